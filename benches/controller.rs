@@ -1,0 +1,2 @@
+//! Benchmarks of the controller step, missions and sweeps.
+fn main() {}

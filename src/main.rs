@@ -1,0 +1,2 @@
+//! The `payload-mpc` command line.
+fn main() {}

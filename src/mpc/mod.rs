@@ -1,0 +1,1 @@
+//! The predictive controller: settings, prediction matrices, QP, estimators, `Controller::step`.

@@ -1,0 +1,50 @@
+//! The small interface between the simulator and whatever computes the inputs.
+
+use crate::model::{Input, Output, State};
+
+use super::Reference;
+
+/// What the controller sees at a sample instant.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Controller sample index, from 0.
+    pub k: usize,
+    /// Time of this sample (s).
+    pub t: f64,
+    /// Measured outputs (with measurement noise when the mission adds it).
+    pub outputs: Output,
+    /// Measured full state (with measurement noise on its output entries when the mission adds it).
+    pub state: State,
+    /// The mission's reference; a policy samples its own preview from it.
+    pub reference: &'a Reference,
+}
+
+/// Per-step report a policy gives back with its input, for the mission's solver metrics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepInfo {
+    /// Short status label (e.g. `optimal`, `softened`, `fallback-infeasible`).
+    pub status: &'static str,
+    /// Time spent computing this input (µs).
+    pub solve_time_us: f64,
+    /// Solver iterations (0 for closed-form laws).
+    pub iterations: u32,
+    /// Whether the status counts as a solver failure (the input is a fallback).
+    pub failed: bool,
+}
+
+/// The input to hold until the next sample, and how it was obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Action {
+    /// Absolute input `[u1 τψ τθ τφ]`.
+    pub u: Input,
+    /// Diagnostics for the metrics.
+    pub info: StepInfo,
+}
+
+/// Anything that turns observations into inputs at a fixed sampling time.
+pub trait Policy {
+    /// Sampling time Ts (s) at which the simulator calls [`Policy::act`].
+    fn sample_time(&self) -> f64;
+    /// Computes the input for this sample. An `Err` ends the mission with that message.
+    fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String>;
+}
