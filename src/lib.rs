@@ -12,4 +12,5 @@
 
 pub mod model;
 pub mod mpc;
+pub mod service;
 pub mod sim;

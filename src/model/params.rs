@@ -62,19 +62,36 @@ pub enum ModelError {
         /// Distance to the singularity below which evaluation is refused (rad).
         margin: f64,
     },
-    /// A state or input entry is not finite.
+    /// A state or input entry is not finite, or a finite but absurdly large one made a
+    /// computed result overflow.
     #[error("{what} entry {index} is not finite ({value})")]
     NonFinite {
-        /// `"state"` or `"input"`.
+        /// `"state"` or `"input"` for arguments; `"derivative"`, `"rk4 step"`, `"A"`, `"B"`,
+        /// `"A_d"` or `"B_d"` when a computed result overflowed.
         what: &'static str,
         /// Index in the vector.
         index: usize,
         /// Offending value.
         value: f64,
     },
-    /// The sampling time for discretization is not a finite positive number.
+    /// The sampling time for discretization (or an integration step) is not a finite positive
+    /// number.
     #[error("sampling time must be a finite positive number of seconds, got {0}")]
     InvalidSamplingTime(f64),
+    /// Discretization was asked of a model that is already discrete.
+    #[error("model is already discrete (ts = {ts} s); discretize the continuous model instead")]
+    AlreadyDiscrete {
+        /// The model's existing sampling time (s).
+        ts: f64,
+    },
+    /// `[A B]·ts` is so large that its matrix exponential cannot be computed in f64.
+    #[error("cannot discretize: 1-norm of [A B]·ts is {norm:e}, expected at most {limit:e}")]
+    NormTooLarge {
+        /// 1-norm of the scaled augmented matrix.
+        norm: f64,
+        /// Largest accepted 1-norm.
+        limit: f64,
+    },
 }
 
 impl Params {

@@ -1,1 +1,16 @@
 //! The predictive controller: settings, prediction matrices, QP, estimators, `Controller::step`.
+
+pub(crate) mod active_set;
+mod clarabel_qp;
+mod controller;
+mod estimator;
+mod prediction;
+mod qp;
+mod riccati;
+mod settings;
+
+pub use controller::{ControlOutput, Controller, Diagnostics, Measurement, ReferenceInput, SolvePath, Status};
+pub use settings::{
+    default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanSettings, MpcError,
+    Settings, SoftPenalty, SolverKind, MAX_HORIZON,
+};

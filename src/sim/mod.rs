@@ -1,9 +1,65 @@
 //! Missions on the nonlinear plant: RK4 at dt, zero-order hold at Ts, disturbances, metrics, sweeps.
+//!
+//! A [`Mission`] says what to fly (plant, initial state, reference, wind, noise, metric
+//! settings); [`run`] flies it with anything implementing [`Policy`] and returns a
+//! [`MissionResult`]; [`sweep`] runs many in parallel. Pure: plain Rust, nalgebra, rand, rayon.
 
+mod disturbance;
+mod metrics;
+mod mission;
 mod policy;
+mod reference;
+mod run;
+mod sweep;
 
+#[cfg(test)]
+mod tests;
+
+use std::fmt::Display;
+
+use thiserror::Error;
+
+pub use disturbance::{derivative_with_force, rk4_step_with_force, Noise, Wind};
+pub use metrics::{
+    settling_time, Metrics, MetricsAccumulator, MetricsConfig, Peaks, Settling, SolverStats, Swing,
+    Violation, Xyz, ZERO_STEP,
+};
+pub use mission::{Mission, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
 pub use policy::{Action, Observation, Policy, StepInfo};
+pub use reference::Reference;
+pub use run::{run, MissionResult, SampleRecord, Termination, Trajectory};
+pub use sweep::sweep;
 
-/// Placeholder until the simulator lands.
-#[derive(Debug, Clone)]
-pub enum Reference {}
+/// Errors of the simulator layer: the mission could not be started as specified.
+/// (A mission that starts and then diverges is not an error; see [`Termination`].)
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SimError {
+    /// A mission field is invalid.
+    #[error("invalid mission field `{field}`: expected {expected}, got {got}")]
+    InvalidField {
+        /// Dotted path of the field, e.g. `reference.waypoints[2].time`.
+        field: String,
+        /// What was expected.
+        expected: String,
+        /// What was given.
+        got: String,
+    },
+    /// Building the mission or its policy failed (reported by a sweep's factory).
+    #[error("mission setup failed: {0}")]
+    Setup(String),
+    /// Mission `index` of a sweep panicked; the other missions are unaffected.
+    #[error("mission {index} panicked: {message}")]
+    Panicked {
+        /// Index in the sweep.
+        index: usize,
+        /// The panic message.
+        message: String,
+    },
+}
+
+impl SimError {
+    /// An [`SimError::InvalidField`] from anything printable.
+    pub fn field(field: impl Into<String>, expected: impl Into<String>, got: impl Display) -> Self {
+        SimError::InvalidField { field: field.into(), expected: expected.into(), got: got.to_string() }
+    }
+}

@@ -1,0 +1,528 @@
+//! `Controller::step`: one measurement in, one graded input out, with diagnostics.
+
+use std::time::Instant;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::model::{
+    discretize_zoh, linearize, Input, LinearModel, Output, State, NU, NX, NY, OUTPUT_NAMES,
+    OUTPUT_STATE_INDEX, STATE_NAMES,
+};
+
+use super::active_set::{ActiveSetQp, AsStatus};
+use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
+use super::estimator::{Estimate, Estimator};
+use super::prediction::{Prediction, NZ};
+use super::qp::{Layout, StepData};
+use super::riccati::lqr_gain;
+use super::settings::{ControllerKind, EstimatorKind, MpcError, Settings, SolverKind};
+
+/// The reference the controller tracks at a step.
+#[derive(Debug, Clone, Copy)]
+pub enum ReferenceInput<'a> {
+    /// One output vector for the whole horizon.
+    Setpoint(Output),
+    /// The reference at steps k+1, k+2, …; shorter than ny holds its last entry, longer is cut.
+    Preview(&'a [Output]),
+}
+
+/// One step's input to the controller.
+#[derive(Debug, Clone, Copy)]
+pub struct Measurement<'a> {
+    /// Measured outputs `[x y z ψ θ φ α β]`.
+    pub outputs: Output,
+    /// Measured full state, required by the full-state estimator, ignored by the others.
+    pub state: Option<State>,
+    /// What to track.
+    pub reference: ReferenceInput<'a>,
+}
+
+/// The graded outcome of a step. Numerical trouble is a status, never an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Status {
+    /// The QP optimum with every soft constraint met (or the baseline law's answer).
+    Optimal,
+    /// The QP optimum, with some soft constraints relaxed (slacks > 0).
+    Softened,
+    /// The baseline law's answer, clipped to the input bounds.
+    Saturated,
+    /// The hard constraints cannot all hold: the fallback input is applied.
+    Infeasible,
+    /// The solver failed (iteration limit, numerical error): the fallback input is applied.
+    SolverFailure,
+}
+
+impl Status {
+    /// Short label used in metrics and the API.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Optimal => "optimal",
+            Self::Softened => "softened",
+            Self::Saturated => "saturated",
+            Self::Infeasible => "infeasible",
+            Self::SolverFailure => "solver_failure",
+        }
+    }
+
+    /// Whether the applied input is the fallback (previous input clipped to the bounds).
+    pub fn is_fallback(self) -> bool {
+        matches!(self, Self::Infeasible | Self::SolverFailure)
+    }
+}
+
+/// Which computation produced the input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolvePath {
+    /// The unconstrained optimum already satisfied every bound (or the unconstrained law).
+    ClosedForm,
+    /// The dense dual active-set method.
+    ActiveSet,
+    /// Clarabel.
+    Clarabel,
+    /// The LQR gain.
+    Lqr,
+    /// No solve: the fallback input.
+    Fallback,
+}
+
+impl SolvePath {
+    /// Short label.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::ClosedForm => "closed-form",
+            Self::ActiveSet => "active-set",
+            Self::Clarabel => "clarabel",
+            Self::Lqr => "lqr",
+            Self::Fallback => "fallback",
+        }
+    }
+}
+
+/// What happened inside a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Diagnostics {
+    /// Which computation produced the input.
+    pub path: SolvePath,
+    /// QP iterations (0 for closed forms).
+    pub iterations: u32,
+    /// Wall time of the whole step computation (µs).
+    pub solve_time_us: f64,
+    /// Constraints active at the optimum, named `kind.channel.side@step`.
+    pub active: Vec<String>,
+    /// Slacks that are non-zero, by softened channel, with their size.
+    pub slacks: Vec<(String, f64)>,
+    /// The output disturbance d̂ used (independent model; zero for the others).
+    pub d_hat: Output,
+    /// The first move Δu applied (absolute u minus previous u).
+    pub du: Input,
+}
+
+/// A step's answer: the absolute input to apply, its status, and diagnostics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlOutput {
+    /// Absolute input `[u1 τψ τθ τφ]` (N, N·m).
+    pub u: Input,
+    /// Generalized torques converted to body-frame torques `[τp τq τr]` at the measured attitude.
+    pub body_torques: [f64; 3],
+    /// Outcome.
+    pub status: Status,
+    /// Details.
+    pub diagnostics: Diagnostics,
+}
+
+/// Slacks below this are zero: the soft constraint held.
+const SLACK_TOL: f64 = 1e-6;
+
+/// The QP solvers the settings call for, set up once.
+struct Solvers {
+    active_set: Option<ActiveSetQp>,
+    clarabel: Option<ClarabelQp>,
+}
+
+/// A ready-to-step predictive controller (or baseline) with its estimator and memory.
+pub struct Controller {
+    settings: Settings,
+    model: LinearModel,
+    pred: Prediction,
+    layout: Layout,
+    solvers: Solvers,
+    estimator: Estimator,
+    /// Disturbance input matrix of the Kalman model, for the free response and the target.
+    dist_target: Option<DMatrix<f64>>,
+    lqr: Option<DMatrix<f64>>,
+    u_eq: Input,
+    u_prev: Input,
+    steps: u64,
+    // Workspaces, so a step allocates little.
+    q: Vec<f64>,
+    b: Vec<f64>,
+    z: Vec<f64>,
+    duals: Vec<f64>,
+}
+
+impl std::fmt::Debug for Controller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Controller")
+            .field("kind", &self.settings.kind)
+            .field("estimator", &self.settings.estimator)
+            .field("steps", &self.steps)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The generalized-force disturbance input: one constant acceleration per coordinate, entering
+/// that coordinate's velocity, discretized exactly with the model (ZOH).
+fn disturbance_input(ct: &LinearModel, ts: f64) -> DMatrix<f64> {
+    let n = NX + NY;
+    let mut m = DMatrix::zeros(n, n);
+    m.view_mut((0, 0), (NX, NX)).copy_from(&ct.a);
+    for (i, &s) in OUTPUT_STATE_INDEX.iter().enumerate() {
+        m[(s + 1, NX + i)] = 1.0;
+    }
+    let e = (m * ts).exp();
+    e.view((0, NX), (NX, NY)).into_owned()
+}
+
+/// `T` such that the steady state `[x_s; u_s] = T [−Bd d; 0]` holds x, y, z, ψ at zero offset
+/// (the controller tracks those; tilt and swing take whatever the disturbance needs).
+fn target_map(model: &LinearModel, bd: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = NX + NU;
+    let mut m = DMatrix::zeros(n, n);
+    let a_minus_i = model.a - nalgebra::SMatrix::<f64, NX, NX>::identity();
+    m.view_mut((0, 0), (NX, NX)).copy_from(&a_minus_i);
+    m.view_mut((0, NX), (NX, NU)).copy_from(&model.b);
+    for (r, s) in [0usize, 2, 4, 6].iter().enumerate() {
+        m[(NX + r, *s)] = 1.0;
+    }
+    // The pseudo-inverse keeps this well defined even where the square system is singular.
+    let pinv = m.pseudo_inverse(1e-12).unwrap_or_else(|_| DMatrix::zeros(n, n));
+    // Output offsets δy = C x_s for a disturbance d: C · T[:NX, :NX] · (−Bd).
+    let c = DMatrix::from_iterator(NY, NX, model.c.iter().copied());
+    -(c * pinv.view((0, 0), (NX, NX)) * bd)
+}
+
+impl Controller {
+    /// Validates the settings and builds everything a step needs: model, predictions, QP,
+    /// solvers, estimator.
+    pub fn new(settings: Settings) -> Result<Self, MpcError> {
+        settings.validate()?;
+        let s = &settings;
+        let ct = linearize(&s.params, s.coefficients)?;
+        let model = discretize_zoh(&ct, s.ts)?;
+        let bd = (s.estimator == EstimatorKind::Kalman && s.kalman.disturbance_states)
+            .then(|| disturbance_input(&ct, s.ts));
+        let with_states = s.kind == ControllerKind::Mpc && s.constraints.states.any();
+        let pred = Prediction::new(&model, s.ny, s.nu, &s.q, &s.r, bd.as_ref(), with_states);
+        let mut constrained = s.clone();
+        if s.kind != ControllerKind::Mpc {
+            // Baselines keep the input bounds only, to saturate their answer.
+            constrained.constraints = super::settings::Constraints {
+                outputs: super::settings::Bounds::none(true),
+                states: super::settings::Bounds::none(true),
+                inputs: s.constraints.inputs,
+                rates: super::settings::Bounds::none(false),
+            };
+        }
+        let layout = Layout::new(&constrained, &pred);
+        let solvers = if s.kind == ControllerKind::Mpc && layout.m() > 0 {
+            let active_set = match s.solver {
+                SolverKind::Clarabel => None,
+                _ => Some(ActiveSetQp::new(&layout.p, &layout.g).map_err(|e| MpcError::invalid("solver", "a QP the active-set method accepts", e))?),
+            };
+            let clarabel = match s.solver {
+                SolverKind::ActiveSet => None,
+                _ => Some(ClarabelQp::new(&layout.p, &layout.g, s.max_iter).map_err(|e| MpcError::invalid("solver", "a QP Clarabel accepts", e))?),
+            };
+            Solvers { active_set, clarabel }
+        } else {
+            Solvers { active_set: None, clarabel: None }
+        };
+        let estimator = Estimator::new(s.estimator, &model, bd.as_ref(), &s.kalman)?;
+        let lqr = if s.kind == ControllerKind::Lqr {
+            let a = DMatrix::from_iterator(NX, NX, model.a.iter().copied());
+            let b = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
+            let c = DMatrix::from_iterator(NY, NX, model.c.iter().copied());
+            let qy = DMatrix::from_diagonal(&DVector::from_column_slice(&s.q));
+            let q = c.transpose() * qy * &c + DMatrix::identity(NX, NX) * 1e-9;
+            let r = DMatrix::from_diagonal(&DVector::from_column_slice(&s.r));
+            Some(lqr_gain(&a, &b, &q, &r).ok_or_else(|| MpcError::invalid("kind", "weights for which the LQR Riccati equation converges", "lqr"))?)
+        } else {
+            None
+        };
+        let dist_target = bd.as_ref().map(|b| target_map(&model, b));
+        let (n, m) = (layout.n(), layout.m());
+        let u_eq = s.params.hover_input();
+        Ok(Self {
+            settings,
+            model,
+            pred,
+            layout,
+            solvers,
+            estimator,
+            dist_target,
+            lqr,
+            u_eq,
+            u_prev: u_eq,
+            steps: 0,
+            q: vec![0.0; n],
+            b: vec![0.0; m],
+            z: vec![0.0; n],
+            duals: vec![0.0; m],
+        })
+    }
+
+    /// The settings this controller was built from.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// The discrete linear model it predicts with.
+    pub fn model(&self) -> &LinearModel {
+        &self.model
+    }
+
+    /// The input applied at the last step (hover before the first step).
+    pub fn previous_input(&self) -> Input {
+        self.u_prev
+    }
+
+    /// Number of steps taken since creation or the last reset.
+    pub fn steps_taken(&self) -> u64 {
+        self.steps
+    }
+
+    /// Whether steps must carry the full state.
+    pub fn needs_state(&self) -> bool {
+        self.estimator.needs_state()
+    }
+
+    /// Names of the QP rows, in order (for tools that inspect the problem).
+    pub fn constraint_names(&self) -> Vec<String> {
+        self.layout.rows.iter().map(|r| r.name()).collect()
+    }
+
+    /// Back to the state right after construction: hover input, fresh estimator.
+    pub fn reset(&mut self) {
+        self.estimator.reset();
+        self.u_prev = self.u_eq;
+        self.steps = 0;
+    }
+
+    /// Checks a measurement; the error names the field. Nothing is changed.
+    pub fn validate(&self, m: &Measurement<'_>) -> Result<(), MpcError> {
+        check_finite("outputs", &OUTPUT_NAMES, m.outputs.as_slice())?;
+        match (&m.state, self.estimator.needs_state()) {
+            (Some(x), _) => check_finite("state", &STATE_NAMES, x.as_slice())?,
+            (None, true) => {
+                return Err(MpcError::invalid("state", "the full state (16 values): this session uses the full-state estimator", "none"))
+            }
+            (None, false) => {}
+        }
+        match m.reference {
+            ReferenceInput::Setpoint(r) => check_finite("reference", &OUTPUT_NAMES, r.as_slice())?,
+            ReferenceInput::Preview(p) => {
+                if p.is_empty() {
+                    return Err(MpcError::invalid("reference.preview", "at least one output vector", "an empty list"));
+                }
+                for (i, r) in p.iter().enumerate() {
+                    check_finite(&format!("reference.preview[{i}]"), &OUTPUT_NAMES, r.as_slice())?;
+                }
+            }
+        }
+        if let Some(x) = &m.state {
+            // The rotation kinematics are singular at θ = ±90°: refuse before touching anything.
+            crate::model::body_torques(x, &self.u_prev)?;
+        }
+        Ok(())
+    }
+
+    /// One control step: validates the measurement (an `Err` changes nothing), estimates,
+    /// solves, advances the estimator and the previous input, and returns the graded answer.
+    pub fn step(&mut self, m: &Measurement<'_>) -> Result<ControlOutput, MpcError> {
+        self.validate(m)?;
+        let started = Instant::now();
+        let est = self.estimator.estimate(&m.outputs, m.state.as_ref());
+        let (du, status, mut diag) = self.solve(&est, &m.reference);
+        let u = if status.is_fallback() { self.fallback_input() } else { self.u_prev + du };
+        let u_dev = u - self.u_eq;
+        self.estimator.commit(&est, &u_dev);
+        diag.du = u - self.u_prev;
+        diag.d_hat = est.d_out;
+        self.u_prev = u;
+        self.steps += 1;
+        diag.solve_time_us = started.elapsed().as_secs_f64() * 1e6;
+        let attitude = m.state.unwrap_or(est.x);
+        let body_torques = crate::model::body_torques(&attitude, &u).unwrap_or([u[3], u[2], u[1]]);
+        Ok(ControlOutput { u, body_torques, status, diagnostics: diag })
+    }
+
+    /// The previous input clipped to the input bounds.
+    pub fn fallback_input(&self) -> Input {
+        clip(&self.u_prev, &self.settings.constraints.inputs.lower, &self.settings.constraints.inputs.upper)
+    }
+
+    fn reference_stack(&self, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {
+        let ny = self.pred.ny;
+        let offset = match (&self.dist_target, &est.d_force) {
+            (Some(t), Some(d)) => t * d,
+            _ => DVector::zeros(NY),
+        };
+        let mut out = DVector::zeros(NY * ny);
+        for i in 0..ny {
+            let ri = match r {
+                ReferenceInput::Setpoint(v) => *v,
+                ReferenceInput::Preview(p) => p[i.min(p.len() - 1)],
+            };
+            for c in 0..NY {
+                out[i * NY + c] = ri[c] + offset[c];
+            }
+        }
+        out
+    }
+
+    fn free_response(&self, est: &Estimate) -> (DVector<f64>, Option<DVector<f64>>) {
+        let mut zeta = DVector::zeros(NZ);
+        zeta.rows_mut(0, NX).copy_from(&est.x);
+        zeta.rows_mut(NX, NU).copy_from(&(self.u_prev - self.u_eq));
+        let mut free_y = &self.pred.y.free * &zeta;
+        for i in 0..self.pred.ny {
+            for c in 0..NY {
+                free_y[i * NY + c] += est.d_out[c];
+            }
+        }
+        if let (Some(g), Some(d)) = (&self.pred.y.dist, &est.d_force) {
+            free_y += g * d;
+        }
+        let free_x = self.pred.x.as_ref().map(|x| {
+            let mut v = &x.free * &zeta;
+            if let (Some(g), Some(d)) = (&x.dist, &est.d_force) {
+                v += g * d;
+            }
+            v
+        });
+        (free_y, free_x)
+    }
+
+    fn solve(&mut self, est: &Estimate, r: &ReferenceInput<'_>) -> (Input, Status, Diagnostics) {
+        let mut diag = Diagnostics {
+            path: SolvePath::ClosedForm,
+            iterations: 0,
+            solve_time_us: 0.0,
+            active: Vec::new(),
+            slacks: Vec::new(),
+            d_hat: Output::zeros(),
+            du: Input::zeros(),
+        };
+        if let Some(k) = &self.lqr {
+            diag.path = SolvePath::Lqr;
+            let rr = match r {
+                ReferenceInput::Setpoint(v) => *v,
+                ReferenceInput::Preview(p) => p[0],
+            };
+            let mut x_ref = State::zeros();
+            for (i, &s) in OUTPUT_STATE_INDEX.iter().enumerate() {
+                x_ref[s] = rr[i] - est.d_out[i];
+            }
+            let dx = DVector::from_iterator(NX, (est.x - x_ref).iter().copied());
+            let u_dev = -(k * dx);
+            let u = self.u_eq + Input::from_iterator(u_dev.iter().copied());
+            return self.saturated(u - self.u_prev, diag);
+        }
+        let (free_y, free_x) = self.free_response(est);
+        let error = self.reference_stack(r, est) - &free_y;
+        let du_all = &self.pred.k_unc * &error;
+        let du0 = Input::from_iterator(du_all.rows(0, NU).iter().copied());
+        if self.settings.kind == ControllerKind::MpcUnconstrained {
+            return self.saturated(du0, diag);
+        }
+        if self.layout.m() == 0 {
+            return (du0, Status::Optimal, diag);
+        }
+        let u_prev: [f64; NU] = self.u_prev.into();
+        self.layout.rhs(&StepData { free_y: &free_y, free_x: free_x.as_ref(), u_prev: &u_prev }, &mut self.b);
+        if self.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
+            return (du0, Status::Optimal, diag);
+        }
+        self.layout.linear_term(&self.pred, &error, &mut self.q);
+        let mut solved = false;
+        if let Some(qp) = self.solvers.active_set.as_mut() {
+            let info = qp.solve(&self.q, &self.b, &mut self.z, self.settings.max_iter as usize);
+            diag.iterations = info.iterations;
+            diag.path = SolvePath::ActiveSet;
+            match info.status {
+                AsStatus::Solved => {
+                    solved = true;
+                    diag.active = qp.active_set().iter().filter_map(|&i| self.layout.rows.get(i).map(|r| r.name())).collect();
+                }
+                AsStatus::Infeasible if self.solvers.clarabel.is_none() => {
+                    return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag });
+                }
+                _ if self.solvers.clarabel.is_none() => {
+                    return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
+                }
+                _ => {}
+            }
+        }
+        if !solved {
+            let qp = self.solvers.clarabel.as_mut().expect("a constrained MPC has at least one solver");
+            let (outcome, iters) = qp.solve(&self.q, &self.b, &mut self.z, &mut self.duals);
+            diag.iterations += iters;
+            diag.path = SolvePath::Clarabel;
+            match outcome {
+                ClarabelOutcome::Solved => {
+                    let scale = self.duals.iter().fold(1.0f64, |a, v| a.max(v.abs()));
+                    diag.active = self
+                        .layout
+                        .rows
+                        .iter()
+                        .zip(&self.duals)
+                        .filter(|(_, d)| **d > 1e-7 * scale)
+                        .map(|(r, _)| r.name())
+                        .collect();
+                }
+                ClarabelOutcome::Infeasible => {
+                    return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag })
+                }
+                ClarabelOutcome::Failed => {
+                    return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag })
+                }
+            }
+        }
+        let n_du = self.layout.n_du;
+        for (k, name) in self.layout.slacks.iter().enumerate() {
+            let e = self.z[n_du + k];
+            if e > SLACK_TOL {
+                diag.slacks.push((name.clone(), e));
+            }
+        }
+        let du0 = Input::from_iterator(self.z[..NU].iter().copied());
+        let status = if diag.slacks.is_empty() { Status::Optimal } else { Status::Softened };
+        (du0, status, diag)
+    }
+
+    /// A baseline's move, clipped so that the input stays within its bounds.
+    fn saturated(&self, du: Input, diag: Diagnostics) -> (Input, Status, Diagnostics) {
+        let u = self.u_prev + du;
+        if !self.settings.saturate_baselines {
+            return (du, Status::Optimal, diag);
+        }
+        let b = &self.settings.constraints.inputs;
+        let clipped = clip(&u, &b.lower, &b.upper);
+        let status = if clipped == u { Status::Optimal } else { Status::Saturated };
+        (clipped - self.u_prev, status, diag)
+    }
+}
+
+fn clip(u: &Input, lo: &[f64; NU], hi: &[f64; NU]) -> Input {
+    Input::from_fn(|i, _| u[i].clamp(lo[i], hi[i]))
+}
+
+fn check_finite(field: &str, names: &[&str], v: &[f64]) -> Result<(), MpcError> {
+    for (i, x) in v.iter().enumerate() {
+        if !x.is_finite() {
+            return Err(MpcError::invalid(&format!("{field}.{}", names[i]), "a finite number", x));
+        }
+    }
+    Ok(())
+}
+

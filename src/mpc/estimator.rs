@@ -1,0 +1,177 @@
+//! State estimators: the paper's independent model, full-state feedback, a steady-state Kalman filter.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::model::{Input, LinearModel, Output, State, NU, NX, NY, OUTPUT_STATE_INDEX};
+
+use super::riccati::kalman_gain;
+use super::settings::{EstimatorKind, KalmanSettings, MpcError};
+
+/// What the predictions start from at one step.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    /// State estimate (positions absolute, the rest in deviation from hover).
+    pub x: State,
+    /// Output offset held over the horizon (the independent model's d̂; zero otherwise).
+    pub d_out: Output,
+    /// Estimated constant generalized-force disturbances (Kalman with disturbance states).
+    pub d_force: Option<DVector<f64>>,
+}
+
+/// A state with the coordinates of the measurement and zero velocities: how the independent
+/// model and the Kalman filter start, so that the first residual is zero.
+fn state_from_outputs(y: &Output) -> State {
+    let mut x = State::zeros();
+    for (i, &s) in OUTPUT_STATE_INDEX.iter().enumerate() {
+        x[s] = y[i];
+    }
+    x
+}
+
+/// The estimators, each holding only what it needs between steps.
+#[derive(Debug, Clone)]
+pub enum Estimator {
+    /// Paper's independent model: `x̂⁺ = A x̂ + B (u − u_eq)`, `d̂ = y − C x̂`.
+    Independent {
+        /// Discrete model.
+        model: LinearModel,
+        /// Model state for the coming step; `None` before the first measurement.
+        xhat: Option<State>,
+    },
+    /// The measured state is the estimate.
+    FullState,
+    /// Steady-state Kalman filter on the model augmented with disturbance states.
+    Kalman(Box<Kalman>),
+}
+
+/// Steady-state Kalman filter in predictor–corrector form.
+#[derive(Debug, Clone)]
+pub struct Kalman {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    c: DMatrix<f64>,
+    l: DMatrix<f64>,
+    nd: usize,
+    prior: Option<DVector<f64>>,
+}
+
+impl Kalman {
+    /// Designs the filter. `bd` is the disturbance input matrix (16 × nd) or `None`.
+    pub fn new(model: &LinearModel, bd: Option<&DMatrix<f64>>, s: &KalmanSettings) -> Result<Self, MpcError> {
+        let nd = bd.map_or(0, |b| b.ncols());
+        let n = NX + nd;
+        let mut a = DMatrix::zeros(n, n);
+        a.view_mut((0, 0), (NX, NX)).copy_from(&model.a);
+        if let Some(bd) = bd {
+            a.view_mut((0, NX), (NX, nd)).copy_from(bd);
+            a.view_mut((NX, NX), (nd, nd)).fill_with_identity();
+        }
+        let mut b = DMatrix::zeros(n, NU);
+        b.view_mut((0, 0), (NX, NU)).copy_from(&model.b);
+        let mut c = DMatrix::zeros(NY, n);
+        c.view_mut((0, 0), (NY, NX)).copy_from(&model.c);
+        let bd16 = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
+        let mut qn = DMatrix::zeros(n, n);
+        qn.view_mut((0, 0), (NX, NX)).copy_from(&(&bd16 * bd16.transpose() * s.process));
+        for i in 0..NX {
+            qn[(i, i)] += s.identity;
+        }
+        for i in NX..n {
+            qn[(i, i)] = s.disturbance;
+        }
+        let rn = DMatrix::identity(NY, NY) * s.measurement;
+        let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
+            MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
+        })?;
+        Ok(Self { a, b, c, l, nd, prior: None })
+    }
+
+    fn correct(&self, y: &Output) -> DVector<f64> {
+        let prior = self.prior.clone().unwrap_or_else(|| {
+            let mut v = DVector::zeros(NX + self.nd);
+            v.rows_mut(0, NX).copy_from(&state_from_outputs(y));
+            v
+        });
+        let innovation = DVector::from_iterator(NY, y.iter().copied()) - &self.c * &prior;
+        prior + &self.l * innovation
+    }
+}
+
+impl Estimator {
+    /// Builds the estimator of `kind` for the discrete model.
+    pub fn new(
+        kind: EstimatorKind,
+        model: &LinearModel,
+        bd: Option<&DMatrix<f64>>,
+        kalman: &KalmanSettings,
+    ) -> Result<Self, MpcError> {
+        Ok(match kind {
+            EstimatorKind::IndependentModel => Self::Independent { model: model.clone(), xhat: None },
+            EstimatorKind::FullState => Self::FullState,
+            EstimatorKind::Kalman => Self::Kalman(Box::new(Kalman::new(model, bd, kalman)?)),
+        })
+    }
+
+    /// Whether steps must carry the full state.
+    pub fn needs_state(&self) -> bool {
+        matches!(self, Self::FullState)
+    }
+
+    /// The estimate for this measurement, without changing anything (a step that is rejected
+    /// later leaves the estimator as it was).
+    pub fn estimate(&self, y: &Output, state: Option<&State>) -> Estimate {
+        match self {
+            Self::Independent { model, xhat } => {
+                let x = xhat.unwrap_or_else(|| state_from_outputs(y));
+                Estimate { x, d_out: y - model.c * x, d_force: None }
+            }
+            Self::FullState => Estimate {
+                // Steps are validated to carry the state; outputs alone are the safe reading.
+                x: state.copied().unwrap_or_else(|| state_from_outputs(y)),
+                d_out: Output::zeros(),
+                d_force: None,
+            },
+            Self::Kalman(k) => {
+                let post = k.correct(y);
+                let x = State::from_iterator(post.rows(0, NX).iter().copied());
+                let d_force = (k.nd > 0).then(|| post.rows(NX, k.nd).into_owned());
+                Estimate { x, d_out: Output::zeros(), d_force }
+            }
+        }
+    }
+
+    /// Advances the estimator past this step, given the estimate it used and the applied
+    /// input in deviation from hover.
+    pub fn commit(&mut self, est: &Estimate, u_dev: &Input) {
+        match self {
+            Self::Independent { model, xhat } => *xhat = Some(model.a * est.x + model.b * u_dev),
+            Self::FullState => {}
+            Self::Kalman(k) => {
+                let mut post = DVector::zeros(NX + k.nd);
+                post.rows_mut(0, NX).copy_from(&est.x);
+                if let Some(d) = &est.d_force {
+                    post.rows_mut(NX, k.nd).copy_from(d);
+                }
+                let u = DVector::from_iterator(NU, u_dev.iter().copied());
+                k.prior = Some(&k.a * post + &k.b * u);
+            }
+        }
+    }
+
+    /// Forgets everything learned from measurements.
+    pub fn reset(&mut self) {
+        match self {
+            Self::Independent { xhat, .. } => *xhat = None,
+            Self::FullState => {}
+            Self::Kalman(k) => k.prior = None,
+        }
+    }
+
+    /// The independent model's current prediction of the state, if it has one.
+    pub fn model_state(&self) -> Option<State> {
+        match self {
+            Self::Independent { xhat, .. } => *xhat,
+            _ => None,
+        }
+    }
+}

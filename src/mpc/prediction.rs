@@ -1,0 +1,199 @@
+//! Augmented model and condensed prediction matrices (paper eq. 23–29).
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::model::{LinearModel, NU, NX};
+
+/// Number of augmented states: the model state and the previous input (eq. 23).
+pub const NZ: usize = NX + NU;
+
+/// Free and forced responses of one family of predicted quantities over the horizon:
+/// `stacked = free · ζ + forced · ΔU + dist · d`.
+#[derive(Debug, Clone)]
+pub struct Stacked {
+    /// Response to the augmented state ζ (rows = quantities × ny, columns = 20).
+    pub free: DMatrix<f64>,
+    /// Response to the moves ΔU (columns = 4 nu).
+    pub forced: DMatrix<f64>,
+    /// Response to constant disturbance inputs, when the model has them.
+    pub dist: Option<DMatrix<f64>>,
+}
+
+/// The augmented model and the condensed matrices the controller needs.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// Prediction horizon (steps).
+    pub ny: usize,
+    /// Control horizon (steps).
+    pub nu: usize,
+    /// Predicted outputs (8 ny rows).
+    pub y: Stacked,
+    /// Predicted states (16 ny rows); built only when state constraints exist.
+    pub x: Option<Stacked>,
+    /// Condensed Hessian `H = Φᵀ Q̄ Φ + R̄` (4 nu square).
+    pub h: DMatrix<f64>,
+    /// Output weights stacked over the horizon (diagonal of Q̄).
+    pub qbar: DVector<f64>,
+    /// Unconstrained gain `H⁻¹ Φᵀ Q̄`, so that `ΔU = K (R̂ − Ŷfree)` (eq. 29).
+    pub k_unc: DMatrix<f64>,
+    /// `Φᵀ Q̄`, the gradient map of the QP: `q = −Φᵀ Q̄ (R̂ − Ŷfree)`.
+    pub phit_q: DMatrix<f64>,
+}
+
+/// Augmented matrices `Aa = [[A, B], [0, I]]`, `Ba = [[B], [I]]`.
+pub fn augmented(model: &LinearModel) -> (DMatrix<f64>, DMatrix<f64>) {
+    let mut aa = DMatrix::zeros(NZ, NZ);
+    aa.view_mut((0, 0), (NX, NX)).copy_from(&model.a);
+    aa.view_mut((0, NX), (NX, NU)).copy_from(&model.b);
+    aa.view_mut((NX, NX), (NU, NU)).fill_with_identity();
+    let mut ba = DMatrix::zeros(NZ, NU);
+    ba.view_mut((0, 0), (NX, NU)).copy_from(&model.b);
+    ba.view_mut((NX, 0), (NU, NU)).fill_with_identity();
+    (aa, ba)
+}
+
+/// Stacks `sel · Aa^i` (i = 1..ny) and the move responses for a selection `sel` of ζ.
+fn stack(
+    aa: &DMatrix<f64>,
+    ba: &DMatrix<f64>,
+    bd: Option<&DMatrix<f64>>,
+    sel: &DMatrix<f64>,
+    ny: usize,
+    nu: usize,
+) -> Stacked {
+    let p = sel.nrows();
+    let mut free = DMatrix::zeros(p * ny, NZ);
+    let mut forced = DMatrix::zeros(p * ny, NU * nu);
+    let mut dist = bd.map(|b| DMatrix::zeros(p * ny, b.ncols()));
+    // markov[l] = sel · Aa^l · Ba: the response l steps after a unit move.
+    let mut power = sel.clone(); // sel · Aa^l
+    let mut markov = Vec::with_capacity(ny);
+    let mut dist_sum = bd.map(|b| DMatrix::zeros(p, b.ncols()));
+    for i in 1..=ny {
+        markov.push(&power * ba);
+        if let (Some(b), Some(sum)) = (bd, dist_sum.as_mut()) {
+            *sum += &power * b;
+        }
+        power = &power * aa;
+        free.view_mut(((i - 1) * p, 0), (p, NZ)).copy_from(&power);
+        if let (Some(d), Some(sum)) = (dist.as_mut(), dist_sum.as_ref()) {
+            d.view_mut(((i - 1) * p, 0), (p, sum.ncols())).copy_from(sum);
+        }
+    }
+    for i in 1..=ny {
+        for j in 0..nu.min(i) {
+            forced.view_mut(((i - 1) * p, j * NU), (p, NU)).copy_from(&markov[i - 1 - j]);
+        }
+    }
+    Stacked { free, forced, dist }
+}
+
+impl Prediction {
+    /// Builds the prediction matrices of a discrete model. `q` and `r` are the diagonal
+    /// weights; `bd` (16 × nd) is the disturbance input matrix, if the estimator has one;
+    /// `with_states` also stacks the state predictions (for state constraints).
+    pub fn new(
+        model: &LinearModel,
+        ny: usize,
+        nu: usize,
+        q: &[f64],
+        r: &[f64],
+        bd: Option<&DMatrix<f64>>,
+        with_states: bool,
+    ) -> Self {
+        let (aa, ba) = augmented(model);
+        let bd_aug = bd.map(|b| {
+            let mut m = DMatrix::zeros(NZ, b.ncols());
+            m.view_mut((0, 0), (NX, b.ncols())).copy_from(b);
+            m
+        });
+        let mut sel_y = DMatrix::zeros(model.c.nrows(), NZ);
+        sel_y.view_mut((0, 0), (model.c.nrows(), NX)).copy_from(&model.c);
+        let y = stack(&aa, &ba, bd_aug.as_ref(), &sel_y, ny, nu);
+        let x = with_states.then(|| {
+            let mut sel_x = DMatrix::zeros(NX, NZ);
+            sel_x.view_mut((0, 0), (NX, NX)).fill_with_identity();
+            stack(&aa, &ba, bd_aug.as_ref(), &sel_x, ny, nu)
+        });
+        let qbar = DVector::from_iterator(q.len() * ny, (0..ny).flat_map(|_| q.iter().copied()));
+        let phit_q = {
+            let mut m = y.forced.transpose();
+            for (c, w) in qbar.iter().enumerate() {
+                m.column_mut(c).scale_mut(*w);
+            }
+            m
+        };
+        let mut h = &phit_q * &y.forced;
+        for j in 0..nu {
+            for (c, w) in r.iter().enumerate() {
+                h[(j * NU + c, j * NU + c)] += w;
+            }
+        }
+        // H is SPD because R > 0 (validated), so Cholesky cannot fail.
+        let chol = h.clone().cholesky().expect("H = ΦᵀQ̄Φ + R̄ with R > 0 is positive definite");
+        let k_unc = chol.solve(&phit_q);
+        Self { ny, nu, y, x, h, qbar, k_unc, phit_q }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{discretize_zoh, linearize, Coefficients, Params};
+
+    fn reference() -> serde_json::Value {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
+        serde_json::from_str(&text).unwrap()
+    }
+
+    fn paper_prediction() -> Prediction {
+        let lin = linearize(&Params::default(), Coefficients::Derived).unwrap();
+        let d = discretize_zoh(&lin, 0.1).unwrap();
+        Prediction::new(&d, 10, 3, &[1.0; 8], &[1e-5; 4], None, false)
+    }
+
+    #[test]
+    fn hessian_matches_the_reference() {
+        let reference = reference();
+        let p = paper_prediction();
+        let h_ref = reference["H"].as_array().unwrap();
+        assert_eq!(h_ref.len(), 12);
+        for (i, row) in h_ref.iter().enumerate() {
+            for (j, v) in row.as_array().unwrap().iter().enumerate() {
+                let v = v.as_f64().unwrap();
+                let got = p.h[(i, j)];
+                assert!((got - v).abs() <= 1e-9 * v.abs().max(1.0), "H[{i}][{j}] = {got}, want {v}");
+            }
+        }
+    }
+
+    #[test]
+    fn unconstrained_first_move_matches_the_reference() {
+        let reference = reference();
+        let p = paper_prediction();
+        let case = &reference["unconstrained_first_move"];
+        let zeta: Vec<f64> = case["zeta"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let r: Vec<f64> = case["reference"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let want: Vec<f64> = case["delta_U"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let zeta = DVector::from_vec(zeta);
+        let free = &p.y.free * &zeta;
+        let rhat = DVector::from_iterator(80, (0..10).flat_map(|_| r.iter().copied()));
+        let du = &p.k_unc * (rhat - free);
+        assert_eq!(want.len(), du.len());
+        for (i, (g, w)) in du.iter().zip(&want).enumerate() {
+            assert!((g - w).abs() <= 1e-8 * w.abs().max(1e-3), "ΔU[{i}] = {g}, want {w}");
+        }
+    }
+
+    #[test]
+    fn forced_response_is_causal_and_holds_after_nu() {
+        let p = paper_prediction();
+        // Output at step 1 cannot depend on the second move.
+        assert!(p.y.forced.view((0, 4), (8, 8)).iter().all(|v| *v == 0.0));
+        // A thrust move raises z at every step after it.
+        for i in 0..10 {
+            assert!(p.y.forced[(i * 8 + 2, 0)] > 0.0);
+        }
+    }
+}

@@ -1,0 +1,239 @@
+//! Assembly of the condensed QP (paper eq. 30–32): constraint rows, slacks, and per-step data.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::model::{INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+
+use super::prediction::Prediction;
+use super::settings::{Bounds, Settings};
+
+/// The kind of predicted quantity a constraint row bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quantity {
+    /// A predicted output.
+    Output,
+    /// A predicted state.
+    State,
+    /// An absolute input over the control horizon.
+    Input,
+    /// An input move over the control horizon.
+    Rate,
+}
+
+impl Quantity {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Output => "outputs",
+            Self::State => "states",
+            Self::Input => "inputs",
+            Self::Rate => "rates",
+        }
+    }
+
+    fn channel_name(self, c: usize) -> &'static str {
+        match self {
+            Self::Output => OUTPUT_NAMES[c],
+            Self::State => STATE_NAMES[c],
+            Self::Input | Self::Rate => INPUT_NAMES[c],
+        }
+    }
+}
+
+/// One inequality row: `sign · (value − bound) ≤ slack`, with `value = free + g · ΔU`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// Which quantity.
+    pub quantity: Quantity,
+    /// Channel index within the quantity.
+    pub channel: usize,
+    /// Horizon step: 1..=ny for outputs and states, 0..nu for inputs and rates.
+    pub step: usize,
+    /// Upper (`true`) or lower bound.
+    pub upper: bool,
+    /// The bound, after tightening.
+    pub bound: f64,
+    /// Index of the slack variable that softens this row, if soft.
+    pub slack: Option<usize>,
+}
+
+impl Row {
+    /// A readable name, e.g. `outputs.alpha.upper@3`.
+    pub fn name(&self) -> String {
+        format!(
+            "{}.{}.{}@{}",
+            self.quantity.name(),
+            self.quantity.channel_name(self.channel),
+            if self.upper { "upper" } else { "lower" },
+            self.step
+        )
+    }
+}
+
+/// The fixed structure of the QP: variables `[ΔU; ε]`, rows `G z ≤ b`, Hessian P.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    /// Number of move variables (4 nu).
+    pub n_du: usize,
+    /// Slack names (`outputs.alpha`), one per softened channel.
+    pub slacks: Vec<String>,
+    /// Constraint rows, in G's order; the slack sign rows `−ε ≤ 0` follow them in G.
+    pub rows: Vec<Row>,
+    /// Inequality matrix over `[ΔU; ε]` (rows + slacks rows).
+    pub g: DMatrix<f64>,
+    /// Hessian over `[ΔU; ε]`.
+    pub p: DMatrix<f64>,
+    /// Linear slack weight.
+    pub rho: f64,
+}
+
+/// Per-step data that the rows' right-hand sides depend on.
+pub struct StepData<'a> {
+    /// Free output response over the horizon (8 ny), disturbance estimate included.
+    pub free_y: &'a DVector<f64>,
+    /// Free state response (16 ny), when state constraints exist.
+    pub free_x: Option<&'a DVector<f64>>,
+    /// Previous absolute input.
+    pub u_prev: &'a [f64; NU],
+}
+
+fn add_rows<const N: usize>(
+    rows: &mut Vec<Row>,
+    slacks: &mut Vec<String>,
+    q: Quantity,
+    bounds: &Bounds<N>,
+    tightening: Option<&[f64; NY]>,
+    steps: std::ops::Range<usize>,
+) {
+    for c in 0..N {
+        let shrink = tightening.map_or(0.0, |t| t[c]);
+        let lo = bounds.lower[c];
+        let hi = bounds.upper[c];
+        if !lo.is_finite() && !hi.is_finite() {
+            continue;
+        }
+        let slack = bounds.soft.then(|| {
+            slacks.push(format!("{}.{}", q.name(), q.channel_name(c)));
+            slacks.len() - 1
+        });
+        // Tightening moves a bound towards zero by a fraction of its size, which for the
+        // symmetric swing bounds is the usual back-off margin.
+        let (lo, hi) = (lo * (1.0 - shrink), hi * (1.0 - shrink));
+        for step in steps.clone() {
+            for (upper, bound) in [(false, lo), (true, hi)] {
+                if bound.is_finite() {
+                    rows.push(Row { quantity: q, channel: c, step, upper, bound, slack });
+                }
+            }
+        }
+    }
+}
+
+impl Layout {
+    /// Lays out every finite bound of the settings as QP rows over the horizon.
+    pub fn new(s: &Settings, pred: &Prediction) -> Self {
+        let (ny, nu) = (pred.ny, pred.nu);
+        let c = &s.constraints;
+        let mut rows = Vec::new();
+        let mut slacks = Vec::new();
+        add_rows(&mut rows, &mut slacks, Quantity::Output, &c.outputs, Some(&s.tightening), 1..ny + 1);
+        add_rows(&mut rows, &mut slacks, Quantity::State, &c.states, None, 1..ny + 1);
+        add_rows(&mut rows, &mut slacks, Quantity::Input, &c.inputs, None, 0..nu);
+        add_rows(&mut rows, &mut slacks, Quantity::Rate, &c.rates, None, 0..nu);
+        let n_du = NU * nu;
+        let ns = slacks.len();
+        let n = n_du + ns;
+        let m = rows.len() + ns;
+        let mut g = DMatrix::zeros(m, n);
+        for (r, row) in rows.iter().enumerate() {
+            let sign = if row.upper { 1.0 } else { -1.0 };
+            match row.quantity {
+                Quantity::Output => {
+                    let src = (row.step - 1) * NY + row.channel;
+                    for j in 0..n_du {
+                        g[(r, j)] = sign * pred.y.forced[(src, j)];
+                    }
+                }
+                Quantity::State => {
+                    let x = pred.x.as_ref().expect("state predictions are built when state bounds exist");
+                    let src = (row.step - 1) * NX + row.channel;
+                    for j in 0..n_du {
+                        g[(r, j)] = sign * x.forced[(src, j)];
+                    }
+                }
+                Quantity::Input => {
+                    for j in 0..=row.step {
+                        g[(r, j * NU + row.channel)] = sign;
+                    }
+                }
+                Quantity::Rate => g[(r, row.step * NU + row.channel)] = sign,
+            }
+            if let Some(k) = row.slack {
+                g[(r, n_du + k)] = -1.0;
+            }
+        }
+        for k in 0..ns {
+            g[(rows.len() + k, n_du + k)] = -1.0;
+        }
+        let mut p = DMatrix::zeros(n, n);
+        p.view_mut((0, 0), (n_du, n_du)).copy_from(&pred.h);
+        for k in 0..ns {
+            p[(n_du + k, n_du + k)] = s.penalty.quadratic;
+        }
+        Self { n_du, slacks, rows, g, p, rho: s.penalty.linear }
+    }
+
+    /// Number of variables.
+    pub fn n(&self) -> usize {
+        self.n_du + self.slacks.len()
+    }
+
+    /// Number of inequality rows (constraint rows and slack sign rows).
+    pub fn m(&self) -> usize {
+        self.g.nrows()
+    }
+
+    /// The value of a row's quantity with no move (its free response).
+    fn free_value(&self, row: &Row, d: &StepData<'_>) -> f64 {
+        match row.quantity {
+            Quantity::Output => d.free_y[(row.step - 1) * NY + row.channel],
+            Quantity::State => d.free_x.map_or(0.0, |x| x[(row.step - 1) * NX + row.channel]),
+            Quantity::Input => d.u_prev[row.channel],
+            Quantity::Rate => 0.0,
+        }
+    }
+
+    /// Right-hand sides `b` for this step (length m).
+    pub fn rhs(&self, d: &StepData<'_>, b: &mut [f64]) {
+        for (r, row) in self.rows.iter().enumerate() {
+            let free = self.free_value(row, d);
+            b[r] = if row.upper { row.bound - free } else { free - row.bound };
+        }
+        for v in &mut b[self.rows.len()..] {
+            *v = 0.0;
+        }
+    }
+
+    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ·1]` for this step.
+    pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, q: &mut [f64]) {
+        let g = &pred.phit_q * error;
+        for j in 0..self.n_du {
+            q[j] = -g[j];
+        }
+        for v in &mut q[self.n_du..] {
+            *v = self.rho;
+        }
+    }
+
+    /// Largest violation of the rows by moves `du` with zero slacks (≤ 0 when all hold).
+    pub fn max_violation(&self, du: &[f64], b: &[f64]) -> f64 {
+        let mut worst = f64::NEG_INFINITY;
+        for r in 0..self.rows.len() {
+            let mut v = -b[r];
+            for (j, x) in du.iter().enumerate() {
+                v += self.g[(r, j)] * x;
+            }
+            worst = worst.max(v);
+        }
+        worst
+    }
+}

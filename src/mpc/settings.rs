@@ -1,0 +1,466 @@
+//! Controller settings: presets, documented defaults, and validation before anything is built.
+
+use thiserror::Error;
+
+use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+
+/// Which control law the controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ControllerKind {
+    /// The constrained MPC of the paper (eq. 30–32), soft constraints by default.
+    #[default]
+    Mpc,
+    /// The unconstrained MPC law (eq. 29); the result is clipped to the input bounds when
+    /// [`Settings::saturate_baselines`] is set (an actuator cannot deliver more).
+    MpcUnconstrained,
+    /// Discrete infinite-horizon LQR on the same linear model and weights (baseline).
+    Lqr,
+}
+
+impl ControllerKind {
+    /// The name used in mission files and the API.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mpc => "mpc",
+            Self::MpcUnconstrained => "mpc-unconstrained",
+            Self::Lqr => "lqr",
+        }
+    }
+}
+
+/// How the controller obtains the state it predicts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EstimatorKind {
+    /// The paper's independent model: the linear model run in parallel, fed the applied inputs;
+    /// the output residual d̂ is held over the horizon. Weak on the nonlinear plant.
+    IndependentModel,
+    /// Measured full state (16 values) in every step; d̂ = 0.
+    FullState,
+    /// Steady-state Kalman filter from outputs only, with optional disturbance states.
+    #[default]
+    Kalman,
+}
+
+impl EstimatorKind {
+    /// The name used in mission files and the API.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::IndependentModel => "independent-model",
+            Self::FullState => "full-state",
+            Self::Kalman => "kalman",
+        }
+    }
+}
+
+/// Which QP path the constrained MPC uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SolverKind {
+    /// Closed form when no bound binds, else the dense dual active-set method, with Clarabel as
+    /// the fallback when the active set fails. Fast and checked against Clarabel in the tests.
+    #[default]
+    Auto,
+    /// Clarabel's interior-point method on every step (setup reused, data updated in place).
+    Clarabel,
+    /// The dense dual active-set method only (after the closed-form check).
+    ActiveSet,
+}
+
+impl SolverKind {
+    /// The name used in mission files and the API.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Clarabel => "clarabel",
+            Self::ActiveSet => "active-set",
+        }
+    }
+}
+
+/// Per-channel lower/upper bounds; an infinite value means "no bound on that side".
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds<const N: usize> {
+    /// Lower bounds.
+    pub lower: [f64; N],
+    /// Upper bounds.
+    pub upper: [f64; N],
+    /// Soft (slack with an exact penalty) or hard.
+    pub soft: bool,
+}
+
+impl<const N: usize> Bounds<N> {
+    /// No bound on any channel.
+    pub fn none(soft: bool) -> Self {
+        Self { lower: [f64::NEG_INFINITY; N], upper: [f64::INFINITY; N], soft }
+    }
+
+    /// Whether any channel has a finite bound.
+    pub fn any(&self) -> bool {
+        self.lower.iter().chain(self.upper.iter()).any(|v| v.is_finite())
+    }
+
+    fn validate(&self, kind: &'static str, names: &[&'static str]) -> Result<(), MpcError> {
+        for i in 0..N {
+            let (lo, hi) = (self.lower[i], self.upper[i]);
+            if lo.is_nan() || hi.is_nan() || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
+                return Err(MpcError::Invalid {
+                    field: format!("constraints.{kind}.{}", names[i]),
+                    expected: "a lower bound below +inf and an upper bound above -inf, not NaN".into(),
+                    got: format!("[{lo}, {hi}]"),
+                });
+            }
+            if lo > hi {
+                return Err(MpcError::Invalid {
+                    field: format!("constraints.{kind}.{}", names[i]),
+                    expected: "lower bound <= upper bound".into(),
+                    got: format!("lower {lo} > upper {hi}"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The four kinds of constraint of the QP (paper eq. 30–32), each with per-channel bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Constraints {
+    /// Bounds on the predicted outputs `[x y z ψ θ φ α β]` over the horizon.
+    pub outputs: Bounds<NY>,
+    /// Bounds on the predicted states over the horizon.
+    pub states: Bounds<NX>,
+    /// Bounds on the absolute inputs `[u1 τψ τθ τφ]` over the control horizon.
+    pub inputs: Bounds<NU>,
+    /// Bounds on the input moves Δu over the control horizon.
+    pub rates: Bounds<NU>,
+}
+
+impl Constraints {
+    /// The paper scenario's output bounds (0 ≤ x ≤ 1, 0 ≤ y ≤ 2, 0 ≤ z ≤ 3, |α| ≤ 0.1047,
+    /// |β| ≤ 0.1745), soft, plus the default input bounds of [`default_input_bounds`].
+    pub fn paper(p: &Params) -> Self {
+        let inf = f64::INFINITY;
+        Self {
+            outputs: Bounds {
+                lower: [0.0, 0.0, 0.0, -inf, -inf, -inf, -0.1047, -0.1745],
+                upper: [1.0, 2.0, 3.0, inf, inf, inf, 0.1047, 0.1745],
+                soft: true,
+            },
+            states: Bounds::none(true),
+            inputs: default_input_bounds(p),
+            rates: Bounds::none(false),
+        }
+    }
+
+    /// Only the default input bounds.
+    pub fn inputs_only(p: &Params) -> Self {
+        Self {
+            outputs: Bounds::none(true),
+            states: Bounds::none(true),
+            inputs: default_input_bounds(p),
+            rates: Bounds::none(false),
+        }
+    }
+}
+
+/// Default actuator bounds, hard: `0 ≤ u1 ≤ 2 (M+m) g`; `|τθ|, |τφ| ≤ d · u1_max / 4` (one
+/// rotor at full thrust on an arm of length d against one at zero); `|τψ| ≤ 0.25 ·` that (rotor
+/// drag torques are several times smaller than lift torques).
+pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
+    let u1_max = 2.0 * p.hover_thrust();
+    let tau = p.arm_length * u1_max / 4.0;
+    let tau_psi = 0.25 * tau;
+    Bounds { lower: [0.0, -tau_psi, -tau, -tau], upper: [u1_max, tau_psi, tau, tau], soft: false }
+}
+
+/// Kalman filter design (MODEL.md §5): process noise `q · B_d B_dᵀ + identity · I`, measurement
+/// noise `measurement · I`, and `disturbance` noise on the disturbance states.
+///
+/// The defaults were chosen on the paper scenario (nonlinear plant, outputs only): |α| ≈ 0.105,
+/// |β| ≈ 0.176, x and y settled in ≈ 3.5 s. Disturbance states make tracking offset-free under
+/// a constant wind, at the price of a slower nominal transient (≈ 5.5–6 s settling), so they
+/// are off by default.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KalmanSettings {
+    /// Weight q of the input-channel process noise `q · B_d B_dᵀ`.
+    pub process: f64,
+    /// Small identity added to the process noise so every state is excited.
+    pub identity: f64,
+    /// Measurement noise variance on every output.
+    pub measurement: f64,
+    /// Add constant generalized-force disturbance states (one per coordinate, entering its
+    /// velocity) for offset-free tracking under wind and model mismatch.
+    pub disturbance_states: bool,
+    /// Process noise variance of the disturbance states (per step).
+    pub disturbance: f64,
+}
+
+impl Default for KalmanSettings {
+    fn default() -> Self {
+        Self { process: 1.0, identity: 1e-6, measurement: 1e-6, disturbance_states: false, disturbance: 1e-6 }
+    }
+}
+
+/// Exact-penalty weights for soft constraints: `linear · ε + ½ quadratic · ε²` per slack.
+/// The linear weight must exceed the constraint multipliers for the soft answer to equal
+/// the hard one whenever the hard problem is feasible; the default is far above those met on
+/// this model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SoftPenalty {
+    /// L1 weight.
+    pub linear: f64,
+    /// Quadratic weight (keeps the QP strictly convex in the slacks).
+    pub quadratic: f64,
+}
+
+impl Default for SoftPenalty {
+    fn default() -> Self {
+        Self { linear: 1e5, quadratic: 1e2 }
+    }
+}
+
+/// Every setting of a controller. Start from [`Settings::tuned`] (the default) or
+/// [`Settings::paper`], change fields, and hand it to [`crate::mpc::Controller::new`], which
+/// validates it once; a controller that exists is ready to step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    /// Control law.
+    pub kind: ControllerKind,
+    /// The controller's model parameters (may differ from the plant's).
+    pub params: Params,
+    /// Linear-model coefficients.
+    pub coefficients: Coefficients,
+    /// Sampling time Ts (s).
+    pub ts: f64,
+    /// Prediction horizon ny (steps).
+    pub ny: usize,
+    /// Control horizon nu (steps), 1 ≤ nu ≤ ny.
+    pub nu: usize,
+    /// Output weights (diagonal of Q).
+    pub q: [f64; NY],
+    /// Input-move weights (diagonal of R).
+    pub r: [f64; NU],
+    /// Constraints (MPC only; the baselines use only the input bounds, for saturation).
+    pub constraints: Constraints,
+    /// Fraction by which each finite output bound is tightened towards zero inside the
+    /// controller (0.05 moves |α| ≤ 0.1047 to |α| ≤ 0.0995); the mission still judges the
+    /// original bound. A back-off margin for what the linear prediction misses.
+    pub tightening: [f64; NY],
+    /// Soft-constraint penalty.
+    pub penalty: SoftPenalty,
+    /// Estimator.
+    pub estimator: EstimatorKind,
+    /// Kalman design, used when `estimator` is Kalman.
+    pub kalman: KalmanSettings,
+    /// QP path.
+    pub solver: SolverKind,
+    /// Iteration limit of the QP solver.
+    pub max_iter: u32,
+    /// Clip the baselines' inputs to the input bounds (actuator saturation).
+    pub saturate_baselines: bool,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self::tuned()
+    }
+}
+
+impl Settings {
+    /// The paper as printed, made safe: Ts = 0.1 s, ny = 10, nu = 3, Q = I8, R = 1e-5·I4, the
+    /// paper's independent-model estimator, the scenario's output bounds (soft) and the default
+    /// input bounds, no tightening.
+    pub fn paper() -> Self {
+        let params = Params::default();
+        Self {
+            kind: ControllerKind::Mpc,
+            params,
+            coefficients: Coefficients::Derived,
+            ts: 0.1,
+            ny: 10,
+            nu: 3,
+            q: [1.0; NY],
+            r: [1e-5; NU],
+            constraints: Constraints::paper(&params),
+            tightening: [0.0; NY],
+            penalty: SoftPenalty::default(),
+            estimator: EstimatorKind::IndependentModel,
+            kalman: KalmanSettings::default(),
+            solver: SolverKind::Auto,
+            max_iter: 200,
+            saturate_baselines: true,
+        }
+    }
+
+    /// The project's default: the paper's tuning with ny = 15 and the swing bounds tightened
+    /// by 5 % inside the controller, and a Kalman filter with disturbance states in place of
+    /// the independent model, which keeps the swing within the paper's bounds on the
+    /// nonlinear plant from outputs alone (MODEL.md §5).
+    pub fn tuned() -> Self {
+        let mut s = Self::paper();
+        s.ny = 15;
+        s.estimator = EstimatorKind::Kalman;
+        s.tightening[6] = 0.05;
+        s.tightening[7] = 0.05;
+        s
+    }
+
+    /// Looks a preset up by name (`tuned`, `paper`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "tuned" => Some(Self::tuned()),
+            "paper" => Some(Self::paper()),
+            _ => None,
+        }
+    }
+
+    /// Checks every setting; the error names the field and says what was expected.
+    pub fn validate(&self) -> Result<(), MpcError> {
+        self.params.validate().map_err(MpcError::Model)?;
+        positive("ts", self.ts)?;
+        if self.ny == 0 || self.ny > MAX_HORIZON {
+            return Err(MpcError::invalid("ny", format!("1 ..= {MAX_HORIZON}"), self.ny));
+        }
+        if self.nu == 0 || self.nu > self.ny {
+            return Err(MpcError::invalid(
+                "nu",
+                format!("1 ..= ny ({}), since moves after the prediction horizon have no effect", self.ny),
+                self.nu,
+            ));
+        }
+        for (i, &v) in self.q.iter().enumerate() {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(MpcError::invalid(&format!("q.{}", OUTPUT_NAMES[i]), "a finite weight >= 0", v));
+            }
+        }
+        for (i, &v) in self.r.iter().enumerate() {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(MpcError::invalid(&format!("r.{}", INPUT_NAMES[i]), "a finite weight > 0", v));
+            }
+        }
+        for (i, &v) in self.tightening.iter().enumerate() {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(MpcError::invalid(
+                    &format!("tightening.{}", OUTPUT_NAMES[i]),
+                    "a fraction in [0, 1)",
+                    v,
+                ));
+            }
+        }
+        self.constraints.outputs.validate("outputs", &OUTPUT_NAMES)?;
+        self.constraints.states.validate("states", &STATE_NAMES)?;
+        self.constraints.inputs.validate("inputs", &INPUT_NAMES)?;
+        self.constraints.rates.validate("rates", &INPUT_NAMES)?;
+        positive("penalty.linear", self.penalty.linear)?;
+        positive("penalty.quadratic", self.penalty.quadratic)?;
+        if self.estimator == EstimatorKind::Kalman {
+            positive("kalman.process", self.kalman.process)?;
+            positive("kalman.identity", self.kalman.identity)?;
+            positive("kalman.measurement", self.kalman.measurement)?;
+            positive("kalman.disturbance", self.kalman.disturbance)?;
+        }
+        if self.max_iter == 0 || self.max_iter > 10_000 {
+            return Err(MpcError::invalid("max_iter", "1 ..= 10000", self.max_iter));
+        }
+        Ok(())
+    }
+}
+
+/// Largest prediction horizon accepted; keeps the condensed QP small enough to build quickly.
+pub const MAX_HORIZON: usize = 200;
+
+fn positive(field: &str, v: f64) -> Result<(), MpcError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(MpcError::invalid(field, "a finite number > 0", v))
+    }
+}
+
+/// Errors of the controller layer: settings or step inputs that cannot be used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MpcError {
+    /// A field has a value outside what it accepts.
+    #[error("`{field}`: expected {expected}, got {got}")]
+    Invalid {
+        /// Dotted field path, as in the mission JSON.
+        field: String,
+        /// What the field accepts.
+        expected: String,
+        /// What it was given.
+        got: String,
+    },
+    /// The model parameters or the model evaluation failed.
+    #[error("params: {0}")]
+    Model(#[from] ModelError),
+}
+
+impl MpcError {
+    /// Builds an [`MpcError::Invalid`].
+    pub fn invalid(field: &str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
+        Self::Invalid { field: field.to_string(), expected: expected.into(), got: got.to_string() }
+    }
+
+    /// The field the error is about, as a dotted path.
+    pub fn field(&self) -> String {
+        match self {
+            Self::Invalid { field, .. } => field.clone(),
+            Self::Model(ModelError::InvalidParameter { name, .. }) => format!("params.{name}"),
+            Self::Model(_) => "params".into(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate() {
+        Settings::paper().validate().unwrap();
+        Settings::tuned().validate().unwrap();
+        assert_eq!(Settings::default(), Settings::tuned());
+        assert_eq!(Settings::preset("paper"), Some(Settings::paper()));
+        assert!(Settings::preset("fast").is_none());
+    }
+
+    #[test]
+    fn default_input_bounds_follow_the_parameters() {
+        let b = default_input_bounds(&Params::default());
+        assert!((b.upper[0] - 8.428).abs() < 1e-12);
+        assert_eq!(b.lower[0], 0.0);
+        assert!((b.upper[2] - 0.1 * 8.428 / 4.0).abs() < 1e-12);
+        assert!(!b.soft);
+    }
+
+    #[test]
+    fn nu_greater_than_ny_is_rejected_by_name() {
+        let mut s = Settings::paper();
+        s.nu = 11;
+        let e = s.validate().unwrap_err();
+        assert_eq!(e.field(), "nu");
+        assert!(e.to_string().contains("1 ..= ny (10)"), "{e}");
+    }
+
+    #[test]
+    fn lower_above_upper_is_rejected_by_name() {
+        let mut s = Settings::paper();
+        s.constraints.outputs.lower[6] = 0.2;
+        let e = s.validate().unwrap_err();
+        assert_eq!(e.field(), "constraints.outputs.alpha");
+    }
+
+    #[test]
+    fn non_positive_parameter_is_rejected_by_name() {
+        let mut s = Settings::paper();
+        s.params.cable_length = -0.35;
+        assert_eq!(s.validate().unwrap_err().field(), "params.cable_length");
+        let mut s = Settings::paper();
+        s.ts = f64::NAN;
+        assert_eq!(s.validate().unwrap_err().field(), "ts");
+        let mut s = Settings::paper();
+        s.r[1] = 0.0;
+        assert_eq!(s.validate().unwrap_err().field(), "r.tau_psi");
+        let mut s = Settings::paper();
+        s.ny = 0;
+        assert_eq!(s.validate().unwrap_err().field(), "ny");
+    }
+}

@@ -1,0 +1,267 @@
+//! Disturbances: wind as an external force on the vehicle (mean + gusts) and measurement noise.
+
+use nalgebra::{Matrix5, Vector3, Vector5};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+use crate::model::{self, Input, ModelError, Output, Params, State, NY, OUTPUT_STATE_INDEX};
+
+/// Wind, modelled as a force (N, inertial frame `[x y z]`) acting at the quadrotor's centre.
+///
+/// The force is `mean + g(t)` where each axis of `g` is an independent Ornstein–Uhlenbeck
+/// process with stationary standard deviation `gust_std` and correlation time
+/// `gust_time_constant` (autocorrelation `exp(−|τ|/T)`): band-limited, zero-mean, seeded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wind {
+    /// Constant part of the force (N).
+    pub mean: [f64; 3],
+    /// Stationary standard deviation of the gust force per axis (N), ≥ 0; 0 disables gusts.
+    pub gust_std: [f64; 3],
+    /// Correlation time of the gusts (s), > 0. Default 1 s.
+    pub gust_time_constant: f64,
+}
+
+impl Default for Wind {
+    /// No wind; gust correlation time 1 s.
+    fn default() -> Self {
+        Self { mean: [0.0; 3], gust_std: [0.0; 3], gust_time_constant: 1.0 }
+    }
+}
+
+impl Wind {
+    /// A constant force (N), no gusts.
+    pub fn constant(force: [f64; 3]) -> Self {
+        Self { mean: force, ..Self::default() }
+    }
+
+    /// Whether the gust part is active on any axis.
+    pub fn has_gusts(&self) -> bool {
+        self.gust_std.iter().any(|s| *s > 0.0)
+    }
+}
+
+/// Gaussian measurement noise added to what the policy observes (never to the plant itself).
+///
+/// `output_std[i]` is added to output `i` and, with the same draw, to that output's entry of
+/// the measured full state, so the two views agree. `velocity_std[i]` is added to the
+/// derivative entry that follows it in the state (ẋ, ẏ, ż, ψ̇, θ̇, φ̇, α̇, β̇).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Noise {
+    /// Standard deviation per output `[x y z ψ θ φ α β]` (m, rad), ≥ 0.
+    pub output_std: [f64; NY],
+    /// Standard deviation per velocity `[ẋ ẏ ż ψ̇ θ̇ φ̇ α̇ β̇]` (m/s, rad/s), ≥ 0.
+    pub velocity_std: [f64; NY],
+}
+
+impl Noise {
+    /// Noise on the outputs only.
+    pub fn outputs(std: [f64; NY]) -> Self {
+        Self { output_std: std, velocity_std: [0.0; NY] }
+    }
+
+    /// Whether any channel is noisy.
+    pub fn is_active(&self) -> bool {
+        self.output_std.iter().chain(self.velocity_std.iter()).any(|s| *s > 0.0)
+    }
+
+    /// Noisy copies of the output and the full state, drawn from `rng`. Draws all 16 normals
+    /// whenever any channel is noisy, so which channels are enabled does not shift the stream.
+    pub(crate) fn measure<R: Rng>(&self, x: &State, rng: &mut R) -> (Output, State) {
+        let mut y = model::output(x);
+        let mut xm = *x;
+        if self.is_active() {
+            for i in 0..NY {
+                let n: f64 = rng.sample(StandardNormal);
+                let nv: f64 = rng.sample(StandardNormal);
+                let j = OUTPUT_STATE_INDEX[i];
+                y[i] += self.output_std[i] * n;
+                xm[j] += self.output_std[i] * n;
+                xm[j + 1] += self.velocity_std[i] * nv;
+            }
+        }
+        (y, xm)
+    }
+}
+
+/// The wind force process, advanced once per integration step (the force is held constant
+/// within one RK4 step).
+#[derive(Debug, Clone)]
+pub(crate) struct WindProcess {
+    mean: Vector3<f64>,
+    std: Vector3<f64>,
+    /// `exp(−dt/T)`: exact one-step decay of the OU process.
+    decay: f64,
+    /// `sqrt(1 − decay²)`: keeps the stationary variance exactly `std²` at any dt.
+    drive: f64,
+    gust: Vector3<f64>,
+}
+
+impl WindProcess {
+    /// Starts the gusts from their stationary distribution, so the statistics do not depend on
+    /// how long the mission runs (a start at zero would bias short missions towards calm air).
+    pub(crate) fn new<R: Rng>(wind: &Wind, dt: f64, rng: &mut R) -> Self {
+        let std = Vector3::from(wind.gust_std);
+        let decay = (-dt / wind.gust_time_constant).exp();
+        let mut gust = Vector3::zeros();
+        if wind.has_gusts() {
+            for i in 0..3 {
+                let n: f64 = rng.sample(StandardNormal);
+                gust[i] = std[i] * n;
+            }
+        }
+        Self { mean: Vector3::from(wind.mean), std, decay, drive: (1.0 - decay * decay).sqrt(), gust }
+    }
+
+    /// The force to apply over the current step (N).
+    pub(crate) fn force(&self) -> Vector3<f64> {
+        self.mean + self.gust
+    }
+
+    /// Moves the gusts one step on; no draws when gusts are off.
+    pub(crate) fn advance<R: Rng>(&mut self, rng: &mut R) {
+        if self.std == Vector3::zeros() {
+            return;
+        }
+        for i in 0..3 {
+            let n: f64 = rng.sample(StandardNormal);
+            self.gust[i] = self.decay * self.gust[i] + self.drive * self.std[i] * n;
+        }
+    }
+}
+
+/// The plant derivative with an extra external force `force` (N, inertial) applied at the
+/// quadrotor's centre.
+///
+/// Exact, not an approximation: the force's generalized force on `s = [x y z α β]` is
+/// `[F; 0; 0]` (it acts at ξ, which does not depend on α, β) and the rotation equations do not
+/// see it. Since the translation–swing equations are `M(α,β) s̈ = rhs`, the forced accelerations
+/// are those of [`model::derivative`] plus `M(α,β)⁻¹ [F; 0; 0]`, with MODEL.md §2's mass matrix
+/// rebuilt here. Note the quad alone does not accelerate at `F/(M+m)`: the payload hangs from a
+/// pivot, so the initial response at hover is ≈ `F/M`; the centre of mass does accelerate at
+/// exactly `F/(M+m)` while the thrust stays vertical.
+pub fn derivative_with_force(
+    p: &Params,
+    x: &State,
+    u: &Input,
+    force: &Vector3<f64>,
+) -> Result<State, ModelError> {
+    let mut dx = model::derivative(p, x, u)?;
+    if *force == Vector3::zeros() {
+        return Ok(dx);
+    }
+    for i in 0..3 {
+        if !force[i].is_finite() {
+            return Err(ModelError::NonFinite { what: "wind force", index: i, value: force[i] });
+        }
+    }
+    let accel = forced_acceleration(p, x[12], x[14], force)?;
+    for (k, idx) in [1, 3, 5, 13, 15].into_iter().enumerate() {
+        dx[idx] += accel[k];
+    }
+    Ok(dx)
+}
+
+/// `M(α,β)⁻¹ [F; 0; 0]` for `s = [x y z α β]` (MODEL.md §2).
+fn forced_acceleration(
+    p: &Params,
+    alpha: f64,
+    beta: f64,
+    force: &Vector3<f64>,
+) -> Result<Vector5<f64>, ModelError> {
+    let (m, l) = (p.payload_mass, p.cable_length);
+    let (sa, ca) = alpha.sin_cos();
+    let (sb, cb) = beta.sin_cos();
+    let r_a = [ca * cb, 0.0, sa * cb];
+    let r_b = [-sa * sb, cb, ca * sb];
+    let mut mm = Matrix5::zeros();
+    for i in 0..3 {
+        mm[(i, i)] = p.total_mass();
+        mm[(i, 3)] = m * l * r_a[i];
+        mm[(3, i)] = m * l * r_a[i];
+        mm[(i, 4)] = m * l * r_b[i];
+        mm[(4, i)] = m * l * r_b[i];
+    }
+    mm[(3, 3)] = m * l * l * cb * cb + p.ip;
+    mm[(4, 4)] = m * l * l + p.ip;
+    let rhs = Vector5::new(force[0], force[1], force[2], 0.0, 0.0);
+    // Symmetric positive definite for any valid Params (Ip > 0 keeps it so even at cos β = 0),
+    // so Cholesky only fails on parameters the mission has already rejected.
+    match mm.cholesky() {
+        Some(ch) => Ok(ch.solve(&rhs)),
+        None => Err(ModelError::InvalidParameter { name: "mass_matrix", value: mm.determinant() }),
+    }
+}
+
+/// One RK4 step of length `dt` with the input and the external force held over the step.
+/// With a zero force this is exactly [`model::rk4_step`].
+pub fn rk4_step_with_force(
+    p: &Params,
+    x: &State,
+    u: &Input,
+    force: &Vector3<f64>,
+    dt: f64,
+) -> Result<State, ModelError> {
+    if *force == Vector3::zeros() {
+        return model::rk4_step(p, x, u, dt);
+    }
+    let k1 = derivative_with_force(p, x, u, force)?;
+    let k2 = derivative_with_force(p, &(x + k1 * (0.5 * dt)), u, force)?;
+    let k3 = derivative_with_force(p, &(x + k2 * (0.5 * dt)), u, force)?;
+    let k4 = derivative_with_force(p, &(x + k3 * dt), u, force)?;
+    Ok(x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn forced_acceleration_at_hover_matches_the_pivot_model() {
+        let p = Params::default();
+        let f = Vector3::new(0.1, -0.2, 0.05);
+        let a = forced_acceleration(&p, 0.0, 0.0, &f).unwrap();
+        let (m, l) = (p.payload_mass, p.cable_length);
+        // At hover x couples with α only: (M+m)ẍ + m l α̈ = F, m l ẍ + (m l² + Ip) α̈ = 0.
+        let j = m * l * l + p.ip;
+        let m_eff = p.total_mass() - m * m * l * l / j;
+        assert!((a[0] - f[0] / m_eff).abs() < 1e-12, "{}", a[0]);
+        assert!((a[1] - f[1] / m_eff).abs() < 1e-12, "{}", a[1]);
+        assert!((a[2] - f[2] / p.total_mass()).abs() < 1e-12, "vertical sees the full mass");
+        assert!((a[3] + m * l * a[0] / j).abs() < 1e-9);
+        assert!((a[4] + m * l * a[1] / j).abs() < 1e-9);
+        // The centre of mass feels F/(M+m): M ẍ + m (ẍ + l α̈) = F.
+        let com = (p.total_mass() * a[0] + m * l * a[3]) / p.total_mass();
+        assert!((com - f[0] / p.total_mass()).abs() < 1e-12);
+        assert!(forced_acceleration(&p, 0.3, -0.4, &f).unwrap().iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn ou_gusts_have_the_configured_statistics() {
+        let wind = Wind { mean: [0.5, 0.0, -0.1], gust_std: [0.2, 0.0, 0.05], gust_time_constant: 0.05 };
+        let dt = 1e-3;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut w = WindProcess::new(&wind, dt, &mut rng);
+        let n = 400_000;
+        let lag = 50; // one correlation time
+        let mut xs = Vec::with_capacity(n);
+        for _ in 0..n {
+            xs.push(w.force());
+            w.advance(&mut rng);
+        }
+        for axis in [0, 2] {
+            let v: Vec<f64> = xs.iter().map(|f| f[axis]).collect();
+            let mean = v.iter().sum::<f64>() / n as f64;
+            let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n as f64;
+            let std = var.sqrt();
+            assert!((mean - wind.mean[axis]).abs() < 0.1 * wind.gust_std[axis], "mean {mean}");
+            assert!((std / wind.gust_std[axis] - 1.0).abs() < 0.1, "std {std}");
+            let cov = (0..n - lag).map(|i| (v[i] - mean) * (v[i + lag] - mean)).sum::<f64>()
+                / (n - lag) as f64;
+            let rho = cov / var;
+            assert!((rho - (-1.0f64).exp()).abs() < 0.08, "autocorrelation at T: {rho}");
+        }
+        assert!(xs.iter().all(|f| f[1] == 0.0), "a zero-std axis stays at its mean");
+    }
+}

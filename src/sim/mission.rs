@@ -1,0 +1,298 @@
+//! What a mission is: plant, initial state, timing, reference, disturbances, metrics; validated once.
+
+use crate::model::{ModelError, Output, Params, State, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+
+use super::disturbance::{Noise, Wind};
+use super::metrics::MetricsConfig;
+use super::{Reference, SimError};
+
+/// Most integration steps one mission may take (10⁸ = a day at 1 ms), so a typo in `duration`
+/// is an error rather than hours of CPU.
+pub const MAX_STEPS: usize = 100_000_000;
+/// Most trajectory points one mission may record (≈ 0.3 KB each).
+pub const MAX_RECORDS: usize = 2_000_000;
+/// Relative tolerance for "Ts is an integer multiple of dt".
+pub const TS_TOLERANCE: f64 = 1e-9;
+
+/// One closed-loop run of the nonlinear plant. Fields are public; [`crate::sim::run`] calls
+/// [`Mission::validate`] before integrating, so a mission is checked exactly once per run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mission {
+    /// Plant parameters (may differ from the controller's model: that is parameter mismatch).
+    pub plant: Params,
+    /// Initial state (an initial swing goes here).
+    pub initial_state: State,
+    /// Length of the mission (s). Default 10.
+    pub duration: f64,
+    /// RK4 integration step (s). Default 1e-3. The controller's Ts must be a multiple of it.
+    pub dt: f64,
+    /// What the outputs should follow.
+    pub reference: Reference,
+    /// Wind force on the vehicle. Default none.
+    pub wind: Wind,
+    /// Measurement noise on what the policy observes. Default none.
+    pub noise: Noise,
+    /// Metric weights, thresholds and bounds.
+    pub metrics: MetricsConfig,
+    /// Record every n-th integration point in the trajectory (≥ 1; the last point is always
+    /// recorded). Default 10, i.e. every 10 ms at the default dt.
+    pub record_every: usize,
+    /// Seed of the noise and gust generators (ChaCha8); same seed, same mission.
+    pub seed: u64,
+}
+
+/// Timing derived from a valid mission and the policy's Ts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Plan {
+    /// Integration steps in the mission, `round(duration/dt)`.
+    pub steps: usize,
+    /// Integration steps per controller sample, `Ts/dt`.
+    pub steps_per_sample: usize,
+}
+
+impl Mission {
+    /// A mission with the defaults: paper plant, hovering at rest at the origin, 10 s at 1 ms,
+    /// no disturbances, default metrics, every 10th point recorded, seed 0.
+    pub fn new(reference: Reference) -> Self {
+        Self {
+            plant: Params::default(),
+            initial_state: State::zeros(),
+            duration: 10.0,
+            dt: 1e-3,
+            reference,
+            wind: Wind::default(),
+            noise: Noise::default(),
+            metrics: MetricsConfig::default(),
+            record_every: 10,
+            seed: 0,
+        }
+    }
+
+    /// The paper scenario (MODEL.md §4): from hover at the origin to (1, 2, 3), 10 s, 1 ms,
+    /// Q = I8, R = 1e-5·I4, violation measured against 0 ≤ x ≤ 1, 0 ≤ y ≤ 2, 0 ≤ z ≤ 3,
+    /// |α| ≤ 0.1047, |β| ≤ 0.1745.
+    pub fn paper() -> Self {
+        let mut m = Self::new(Reference::Setpoint(Output::from_column_slice(&[
+            1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ])));
+        m.metrics.output_bounds = [
+            Some((0.0, 1.0)),
+            Some((0.0, 2.0)),
+            Some((0.0, 3.0)),
+            None,
+            None,
+            None,
+            Some((-0.1047, 0.1047)),
+            Some((-0.1745, 0.1745)),
+        ];
+        m
+    }
+
+    /// Checks the mission against the policy's sampling time `sample_time` (s). Errors name the
+    /// field and say expected versus got.
+    pub fn validate(&self, sample_time: f64) -> Result<(), SimError> {
+        self.plan(sample_time).map(|_| ())
+    }
+
+    /// Validates and derives the step counts.
+    pub(crate) fn plan(&self, sample_time: f64) -> Result<Plan, SimError> {
+        self.plant.validate().map_err(|e| match e {
+            ModelError::InvalidParameter { name, value } => {
+                SimError::field(format!("plant.{name}"), "a finite number > 0", value)
+            }
+            other => SimError::field("plant", "valid parameters", other),
+        })?;
+        for i in 0..NX {
+            if !self.initial_state[i].is_finite() {
+                return Err(SimError::field(
+                    format!("initial_state.{}", STATE_NAMES[i]),
+                    "a finite number",
+                    self.initial_state[i],
+                ));
+            }
+        }
+        positive("duration", self.duration)?;
+        positive("dt", self.dt)?;
+        if self.dt > self.duration {
+            return Err(SimError::field("dt", format!("at most duration = {} s", self.duration), self.dt));
+        }
+        positive("policy.sample_time", sample_time)?;
+        let ratio = sample_time / self.dt;
+        let steps_per_sample = ratio.round();
+        if steps_per_sample < 1.0 || (ratio - steps_per_sample).abs() > TS_TOLERANCE * ratio {
+            return Err(SimError::field(
+                "policy.sample_time",
+                format!("an integer multiple of dt = {} s", self.dt),
+                format!("{sample_time} s ({ratio} × dt)"),
+            ));
+        }
+        let steps = (self.duration / self.dt).round();
+        if steps > MAX_STEPS as f64 {
+            return Err(SimError::field(
+                "duration",
+                format!("at most {MAX_STEPS} integration steps of dt = {} s", self.dt),
+                format!("{} s ({steps} steps)", self.duration),
+            ));
+        }
+        if self.record_every == 0 {
+            return Err(SimError::field("record_every", "at least 1", 0));
+        }
+        let steps = (steps as usize).max(1);
+        if steps / self.record_every + 2 > MAX_RECORDS {
+            return Err(SimError::field(
+                "record_every",
+                format!("at most {MAX_RECORDS} recorded points ({steps} steps)"),
+                self.record_every,
+            ));
+        }
+        self.reference.validate()?;
+        self.validate_wind()?;
+        self.validate_noise()?;
+        self.validate_metrics()?;
+        Ok(Plan { steps, steps_per_sample: steps_per_sample as usize })
+    }
+
+    fn validate_wind(&self) -> Result<(), SimError> {
+        for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+            finite(&format!("wind.mean.{axis}"), self.wind.mean[i])?;
+            non_negative(&format!("wind.gust_std.{axis}"), self.wind.gust_std[i])?;
+        }
+        positive("wind.gust_time_constant", self.wind.gust_time_constant)
+    }
+
+    fn validate_noise(&self) -> Result<(), SimError> {
+        for i in 0..NY {
+            non_negative(&format!("noise.output_std.{}", OUTPUT_NAMES[i]), self.noise.output_std[i])?;
+            non_negative(&format!("noise.velocity_std.{}", OUTPUT_NAMES[i]), self.noise.velocity_std[i])?;
+        }
+        Ok(())
+    }
+
+    fn validate_metrics(&self) -> Result<(), SimError> {
+        let m = &self.metrics;
+        for i in 0..NY {
+            non_negative(&format!("metrics.q.{}", OUTPUT_NAMES[i]), m.q[i])?;
+        }
+        for i in 0..NU {
+            non_negative(&format!("metrics.r[{i}]"), m.r[i])?;
+        }
+        positive("metrics.settling_band", m.settling_band)?;
+        positive("metrics.swing_threshold", m.swing_threshold)?;
+        for (i, b) in m.output_bounds.iter().enumerate() {
+            if let Some((lo, hi)) = b {
+                // Infinite ends are fine (one-sided bounds); NaN or lo > hi are not.
+                if lo.is_nan() || hi.is_nan() || lo > hi {
+                    return Err(SimError::field(
+                        format!("metrics.output_bounds.{}", OUTPUT_NAMES[i]),
+                        "lo ≤ hi, neither NaN",
+                        format!("({lo}, {hi})"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn finite(field: &str, v: f64) -> Result<(), SimError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(SimError::field(field, "a finite number", v))
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), SimError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(SimError::field(field, "a finite number > 0", v))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), SimError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(SimError::field(field, "a finite number ≥ 0", v))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(r: Result<(), SimError>) -> String {
+        match r {
+            Err(SimError::InvalidField { field, .. }) => field,
+            other => panic!("expected an invalid field, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn paper_mission_is_valid_at_the_paper_ts() {
+        let m = Mission::paper();
+        assert_eq!(m.plan(0.1), Ok(Plan { steps: 10_000, steps_per_sample: 100 }));
+        assert_eq!(m.reference.final_value()[2], 3.0);
+        assert_eq!(m.metrics.output_bounds[7], Some((-0.1745, 0.1745)));
+        assert_eq!(m.metrics.q, [1.0; NY]);
+        assert_eq!(m.metrics.r, [1e-5; NU]);
+    }
+
+    #[test]
+    fn each_invalid_field_is_named() {
+        let base = Mission::paper();
+        let check = |f: &dyn Fn(&mut Mission), ts: f64, field: &str| {
+            let mut m = base.clone();
+            f(&mut m);
+            assert_eq!(field_of(m.validate(ts)), field);
+        };
+        check(&|m| m.dt = 0.0, 0.1, "dt");
+        check(&|m| m.dt = f64::NAN, 0.1, "dt");
+        check(&|m| m.dt = 20.0, 0.1, "dt");
+        check(&|m| m.duration = -1.0, 0.1, "duration");
+        check(&|m| m.duration = f64::INFINITY, 0.1, "duration");
+        check(&|m| m.duration = 1e9, 0.1, "duration");
+        check(&|_| {}, 0.1005, "policy.sample_time");
+        check(&|_| {}, 0.0004, "policy.sample_time");
+        check(&|_| {}, -0.1, "policy.sample_time");
+        check(&|m| m.plant.cable_length = 0.0, 0.1, "plant.cable_length");
+        check(&|m| m.initial_state[13] = f64::NAN, 0.1, "initial_state.alpha_dot");
+        check(&|m| m.record_every = 0, 0.1, "record_every");
+        check(&|m| m.reference = Reference::Waypoints(vec![]), 0.1, "reference.waypoints");
+        check(&|m| m.wind.gust_std[1] = -1.0, 0.1, "wind.gust_std.y");
+        check(&|m| m.wind.gust_time_constant = 0.0, 0.1, "wind.gust_time_constant");
+        check(&|m| m.wind.mean[2] = f64::NAN, 0.1, "wind.mean.z");
+        check(&|m| m.noise.output_std[6] = -0.1, 0.1, "noise.output_std.alpha");
+        check(&|m| m.noise.velocity_std[0] = f64::INFINITY, 0.1, "noise.velocity_std.x");
+        check(&|m| m.metrics.q[2] = -1.0, 0.1, "metrics.q.z");
+        check(&|m| m.metrics.r[3] = f64::NAN, 0.1, "metrics.r[3]");
+        check(&|m| m.metrics.settling_band = 0.0, 0.1, "metrics.settling_band");
+        check(&|m| m.metrics.swing_threshold = -0.01, 0.1, "metrics.swing_threshold");
+        check(&|m| m.metrics.output_bounds[1] = Some((2.0, 1.0)), 0.1, "metrics.output_bounds.y");
+        // One-sided bounds are allowed.
+        let mut m = base.clone();
+        m.metrics.output_bounds[3] = Some((f64::NEG_INFINITY, 0.5));
+        assert!(m.validate(0.1).is_ok());
+    }
+
+    #[test]
+    fn messages_say_expected_and_got() {
+        let e = Mission::paper().validate(0.1005).unwrap_err().to_string();
+        assert!(e.contains("policy.sample_time") && e.contains("multiple of dt = 0.001") && e.contains("0.1005"), "{e}");
+        let mut m = Mission::paper();
+        m.dt = -2.0;
+        let e = m.validate(0.1).unwrap_err().to_string();
+        assert!(e.contains("`dt`") && e.contains("> 0") && e.contains("-2"), "{e}");
+    }
+
+    #[test]
+    fn ts_equal_to_dt_and_float_ratios_are_accepted() {
+        let m = Mission::paper();
+        assert_eq!(m.plan(1e-3).unwrap().steps_per_sample, 1);
+        assert_eq!(m.plan(0.3).unwrap().steps_per_sample, 300);
+        let mut m = Mission::paper();
+        m.dt = 0.1 / 7.0;
+        assert_eq!(m.plan(0.1).unwrap().steps_per_sample, 7);
+    }
+}
