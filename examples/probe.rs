@@ -1,33 +1,30 @@
-//! Scratch: closed-loop numbers of the paper scenario for several estimators.
-use payload_mpc::mpc::{Controller, EstimatorKind, Settings, ControllerKind};
-use payload_mpc::service::ControllerPolicy;
-use payload_mpc::sim::{run, Mission};
+//! Scratch: compare QP solutions.
+use payload_mpc::mpc::{Controller, EstimatorKind, Settings, SolverKind, Measurement, ReferenceInput};
+use payload_mpc::model::{Output, State};
 
-fn show(name: &str, s: &Settings) {
-    let c = Controller::new(s.clone()).unwrap();
-    let mut p = ControllerPolicy::new(c);
-    let r = run(&Mission::paper(), &mut p).unwrap();
-    let m = &r.metrics;
-    println!("{name:28} {:?} |a|={:.4} |b|={:.4} settle x={:?} y={:?} z={:?} a={:?} b={:?} os={:.4}/{:.4}/{:.4} cost={:.1} st={:?}",
-        r.termination, m.max_swing.alpha, m.max_swing.beta, m.settling_time.x, m.settling_time.y, m.settling_time.z, m.settling_time.alpha, m.settling_time.beta,
-        m.overshoot.x, m.overshoot.y, m.overshoot.z, m.cost, m.solver.status_counts);
+fn obj(p: &nalgebra::DMatrix<f64>, q: &[f64], z: &[f64]) -> f64 {
+    let z = nalgebra::DVector::from_column_slice(z);
+    0.5 * (z.transpose() * p * &z)[0] + q.iter().zip(z.iter()).map(|(a, b)| a * b).sum::<f64>()
 }
-
 fn main() {
     let mut s = Settings::tuned();
     s.estimator = EstimatorKind::FullState;
-    for kind in [ControllerKind::MpcUnconstrained, ControllerKind::Lqr] {
-        s.kind = kind; s.saturate_baselines = false;
-        show(&format!("fs {} unsat", kind.name()), &s);
-    }
-    let mut s = Settings::tuned();
-    for dist in [false, true] {
-        for id in [1e-8, 1e-6, 1e-4, 1e-2] {
-            for dq in [1e-8, 1e-6] {
-                if !dist && dq != 1e-6 { continue; }
-                s.kalman.disturbance_states = dist; s.kalman.identity = id; s.kalman.disturbance = dq;
-                show(&format!("kal d={dist} id={id} dq={dq}"), &s);
-            }
+    let mut auto = Controller::new(s.clone()).unwrap();
+    s.solver = SolverKind::Clarabel;
+    let mut cl = Controller::new(s).unwrap();
+    let model = auto.model().clone();
+    let u_eq = auto.previous_input();
+    let mut x = State::zeros();
+    let r = Output::from_column_slice(&[1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    for k in 0..30 {
+        let m = Measurement { outputs: model.c * x, state: Some(x), reference: ReferenceInput::Setpoint(r) };
+        let a = auto.step(&m).unwrap();
+        let c = cl.step(&m).unwrap();
+        if (a.u - c.u).norm() > 1e-6 * a.u.norm() {
+            println!("k={k} auto {:?} {:?} it {} active {:?} slacks {:?}", a.u.as_slice(), a.diagnostics.path, a.diagnostics.iterations, a.diagnostics.active, a.diagnostics.slacks);
+            println!("      clar {:?} {:?} it {} active {:?} slacks {:?}", c.u.as_slice(), c.diagnostics.path, c.diagnostics.iterations, c.diagnostics.active, c.diagnostics.slacks);
         }
+        x = model.a * x + model.b * (a.u - u_eq);
     }
+    println!("final y {:?}", (model.c * x).as_slice());
 }

@@ -16,11 +16,35 @@ use super::{Input, ModelError, Output, Params, State, OUTPUT_STATE_INDEX};
 /// that overflow anyway (absurd but finite rates) are reported as [`ModelError::NonFinite`].
 pub const SINGULARITY_MARGIN: f64 = 1e-6;
 
+/// The checks run on every evaluation, so the common all-good case is a branch-free fold and
+/// the offending index is looked for only on failure.
+#[inline]
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), ModelError> {
-    match v.iter().position(|e| !e.is_finite()) {
-        Some(index) => Err(ModelError::NonFinite { what, index, value: v[index] }),
-        None => Ok(()),
+    if v.iter().fold(true, |ok, e| ok & e.is_finite()) {
+        return Ok(());
     }
+    let index = v.iter().position(|e| !e.is_finite()).unwrap_or(0);
+    Err(ModelError::NonFinite { what, index, value: v[index] })
+}
+
+#[inline]
+fn check_params(p: &Params) -> Result<(), ModelError> {
+    let values = [
+        p.quad_mass,
+        p.payload_mass,
+        p.arm_length,
+        p.cable_length,
+        p.gravity,
+        p.ix,
+        p.iy,
+        p.iz,
+        p.ip,
+    ];
+    // `0 < v <= MAX` is false for NaN and ±inf too: one range test per parameter.
+    if values.iter().fold(true, |ok, &v| ok & (v > 0.0) & (v <= f64::MAX)) {
+        return Ok(());
+    }
+    p.validate()
 }
 
 /// Returns `(sin θ, cos θ)` of the pitch, or the singularity error.
@@ -63,7 +87,7 @@ fn body_torques_from(st: f64, ct: f64, sf: f64, cf: f64, u: &Input) -> [f64; 3] 
 /// [`ModelError::Singular`] within [`SINGULARITY_MARGIN`] of θ = ±90°. An `Ok` is always
 /// finite.
 pub fn derivative(p: &Params, x: &State, u: &Input) -> Result<State, ModelError> {
-    p.validate()?;
+    check_params(p)?;
     check_finite("state", x.as_slice())?;
     check_finite("input", u.as_slice())?;
     let (st, ct) = pitch_trig(x[8])?;

@@ -21,6 +21,12 @@ pub enum ClarabelOutcome {
 pub struct ClarabelQp {
     solver: DefaultSolver<f64>,
     m: usize,
+    /// Variable scaling `z = D z'` that gives P a unit diagonal: the thrust and torque moves
+    /// differ by five orders of magnitude in curvature, and without it the interior point
+    /// stops with the thrust move off by ~1e-2 N while the torques are exact.
+    d: Vec<f64>,
+    q_scaled: Vec<f64>,
+    b_buf: Vec<f64>,
 }
 
 impl std::fmt::Debug for ClarabelQp {
@@ -55,6 +61,10 @@ impl ClarabelQp {
     pub fn new(p: &DMatrix<f64>, g: &DMatrix<f64>, max_iter: u32) -> Result<Self, String> {
         let n = p.nrows();
         let m = g.nrows();
+        let d: Vec<f64> = (0..n).map(|i| 1.0 / p[(i, i)].max(1e-300).sqrt()).collect();
+        let dm = DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&d));
+        let p = &dm * p * &dm;
+        let g = g * &dm;
         // Presolve off and structural zeros kept, so that q and b can be updated in place;
         // iterative refinement off roughly halves the solve time at the same accuracy here.
         let settings = DefaultSettingsBuilder::default()
@@ -62,19 +72,25 @@ impl ClarabelQp {
             .presolve_enable(false)
             .input_sparse_dropzeros(false)
             .iterative_refinement_enable(false)
+            .tol_gap_abs(1e-9)
+            .tol_gap_rel(1e-9)
             .max_iter(max_iter)
             .build()
             .map_err(|e| e.to_string())?;
         let cones: Vec<SupportedConeT<f64>> = vec![NonnegativeConeT(m)];
-        let solver = DefaultSolver::new(&csc(p, true), &vec![0.0; n], &csc(g, false), &vec![1.0; m], &cones, settings)
+        let solver = DefaultSolver::new(&csc(&p, true), &vec![0.0; n], &csc(&g, false), &vec![1.0; m], &cones, settings)
             .map_err(|e| e.to_string())?;
-        Ok(Self { solver, m })
+        Ok(Self { solver, m, d, q_scaled: vec![0.0; n], b_buf: vec![0.0; m] })
     }
 
     /// Solves for this `q` and `b`; on success writes the minimiser into `z` and the
     /// constraint multipliers into `duals` (length m). Returns the outcome and the iterations.
     pub fn solve(&mut self, q: &[f64], b: &[f64], z: &mut [f64], duals: &mut [f64]) -> (ClarabelOutcome, u32) {
-        if self.solver.update_q(&q.to_vec()).is_err() || self.solver.update_b(&b.to_vec()).is_err() {
+        for ((qs, qi), di) in self.q_scaled.iter_mut().zip(q).zip(&self.d) {
+            *qs = qi * di;
+        }
+        self.b_buf.copy_from_slice(b);
+        if self.solver.update_q(&self.q_scaled).is_err() || self.solver.update_b(&self.b_buf).is_err() {
             return (ClarabelOutcome::Failed, 0);
         }
         self.solver.solve();
@@ -88,7 +104,9 @@ impl ClarabelQp {
             if sol.x.iter().any(|v| !v.is_finite()) {
                 return (ClarabelOutcome::Failed, sol.iterations);
             }
-            z.copy_from_slice(&sol.x);
+            for ((zi, xi), di) in z.iter_mut().zip(&sol.x).zip(&self.d) {
+                *zi = xi * di;
+            }
             duals[..self.m].copy_from_slice(&sol.z);
         }
         (outcome, sol.iterations)

@@ -130,6 +130,19 @@ pub struct ControlOutput {
     pub diagnostics: Diagnostics,
 }
 
+/// A dense copy of one step's QP (see [`Controller::qp_snapshot`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct QpSnapshot {
+    /// Hessian (n × n, symmetric).
+    pub p: DMatrix<f64>,
+    /// Linear term (n).
+    pub q: Vec<f64>,
+    /// Inequality rows (m × n).
+    pub g: DMatrix<f64>,
+    /// Right-hand sides (m).
+    pub b: Vec<f64>,
+}
+
 /// Slacks below this are zero: the soft constraint held.
 const SLACK_TOL: f64 = 1e-6;
 
@@ -299,6 +312,19 @@ impl Controller {
     /// Names of the QP rows, in order (for tools that inspect the problem).
     pub fn constraint_names(&self) -> Vec<String> {
         self.layout.rows.iter().map(|r| r.name()).collect()
+    }
+
+    /// The QP of the most recent step that reached the solver, as dense data
+    /// `min ½ zᵀPz + qᵀz s.t. G z ≤ b` (for benchmarks and external solver comparisons).
+    /// `None` for laws without a QP. The `q` and `b` are those of the last step that needed a
+    /// QP solve (zero before any).
+    pub fn qp_snapshot(&self) -> Option<QpSnapshot> {
+        (self.settings.kind == ControllerKind::Mpc && self.layout.m() > 0).then(|| QpSnapshot {
+            p: self.layout.p.clone(),
+            q: self.q.clone(),
+            g: self.layout.g.clone(),
+            b: self.b.clone(),
+        })
     }
 
     /// Back to the state right after construction: hover input, fresh estimator.

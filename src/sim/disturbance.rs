@@ -1,6 +1,6 @@
 //! Disturbances: wind as an external force on the vehicle (mean + gusts) and measurement noise.
 
-use nalgebra::{Matrix5, Vector3, Vector5};
+use nalgebra::{Vector3, Vector5};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
@@ -154,42 +154,36 @@ pub fn derivative_with_force(
             return Err(ModelError::NonFinite { what: "wind force", index: i, value: force[i] });
         }
     }
-    let accel = forced_acceleration(p, x[12], x[14], force)?;
+    let accel = forced_acceleration(p, x[12], x[14], force);
     for (k, idx) in [1, 3, 5, 13, 15].into_iter().enumerate() {
         dx[idx] += accel[k];
     }
     Ok(dx)
 }
 
-/// `M(α,β)⁻¹ [F; 0; 0]` for `s = [x y z α β]` (MODEL.md §2).
-fn forced_acceleration(
-    p: &Params,
-    alpha: f64,
-    beta: f64,
-    force: &Vector3<f64>,
-) -> Result<Vector5<f64>, ModelError> {
+/// `M(α,β)⁻¹ [F; 0; 0]` for `s = [x y z α β]` (MODEL.md §2), in closed form.
+///
+/// With `a = M+m`, `b = m l`, `c = m l² cβ² + Ip`, `e = m l² + Ip`, the last two rows give
+/// `α̈ = −b rα·ξ̈ / c`, `β̈ = −b rβ·ξ̈ / e`; substituting, and using `rα ⟂ rβ`, `|rα| = cβ`,
+/// `|rβ| = 1`, the translation block inverts to
+/// `ξ̈ = F/a + kα rα (rα·F) + kβ rβ (rβ·F)` with `kα = b² / (a (a c − b² cβ²))`,
+/// `kβ = b² / (a (a e − b²))`. Since `a c − b² cβ² = M m l² cβ² + (M+m) Ip` and
+/// `a e − b² = M m l² + (M+m) Ip`, both are positive for valid parameters: nothing is singular,
+/// even at `cos β = 0`. Closed form
+/// because this runs four times per step; the test checks it against a dense solve.
+fn forced_acceleration(p: &Params, alpha: f64, beta: f64, force: &Vector3<f64>) -> Vector5<f64> {
     let (m, l) = (p.payload_mass, p.cable_length);
     let (sa, ca) = alpha.sin_cos();
     let (sb, cb) = beta.sin_cos();
-    let r_a = [ca * cb, 0.0, sa * cb];
-    let r_b = [-sa * sb, cb, ca * sb];
-    let mut mm = Matrix5::zeros();
-    for i in 0..3 {
-        mm[(i, i)] = p.total_mass();
-        mm[(i, 3)] = m * l * r_a[i];
-        mm[(3, i)] = m * l * r_a[i];
-        mm[(i, 4)] = m * l * r_b[i];
-        mm[(4, i)] = m * l * r_b[i];
-    }
-    mm[(3, 3)] = m * l * l * cb * cb + p.ip;
-    mm[(4, 4)] = m * l * l + p.ip;
-    let rhs = Vector5::new(force[0], force[1], force[2], 0.0, 0.0);
-    // Symmetric positive definite for any valid Params (Ip > 0 keeps it so even at cos β = 0),
-    // so Cholesky only fails on parameters the mission has already rejected.
-    match mm.cholesky() {
-        Some(ch) => Ok(ch.solve(&rhs)),
-        None => Err(ModelError::InvalidParameter { name: "mass_matrix", value: mm.determinant() }),
-    }
+    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
+    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+    let (a, b) = (p.total_mass(), m * l);
+    let c = m * l * l * cb * cb + p.ip;
+    let e = m * l * l + p.ip;
+    let k_a = b * b / (a * (a * c - b * b * cb * cb));
+    let k_b = b * b / (a * (a * e - b * b));
+    let xi = force / a + r_a * (k_a * r_a.dot(force)) + r_b * (k_b * r_b.dot(force));
+    Vector5::new(xi[0], xi[1], xi[2], -b * r_a.dot(&xi) / c, -b * r_b.dot(&xi) / e)
 }
 
 /// One RK4 step of length `dt` with the input and the external force held over the step.
@@ -214,6 +208,7 @@ pub fn rk4_step_with_force(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Matrix5;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -221,7 +216,7 @@ mod tests {
     fn forced_acceleration_at_hover_matches_the_pivot_model() {
         let p = Params::default();
         let f = Vector3::new(0.1, -0.2, 0.05);
-        let a = forced_acceleration(&p, 0.0, 0.0, &f).unwrap();
+        let a = forced_acceleration(&p, 0.0, 0.0, &f);
         let (m, l) = (p.payload_mass, p.cable_length);
         // At hover x couples with α only: (M+m)ẍ + m l α̈ = F, m l ẍ + (m l² + Ip) α̈ = 0.
         let j = m * l * l + p.ip;
@@ -234,7 +229,70 @@ mod tests {
         // The centre of mass feels F/(M+m): M ẍ + m (ẍ + l α̈) = F.
         let com = (p.total_mass() * a[0] + m * l * a[3]) / p.total_mass();
         assert!((com - f[0] / p.total_mass()).abs() < 1e-12);
-        assert!(forced_acceleration(&p, 0.3, -0.4, &f).unwrap().iter().all(|v| v.is_finite()));
+    }
+
+    /// MODEL.md §2's 5×5 mass matrix, built entry by entry.
+    fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> Matrix5<f64> {
+        let (m, l) = (p.payload_mass, p.cable_length);
+        let (sa, ca) = alpha.sin_cos();
+        let (sb, cb) = beta.sin_cos();
+        let r_a = [ca * cb, 0.0, sa * cb];
+        let r_b = [-sa * sb, cb, ca * sb];
+        let mut mm = Matrix5::zeros();
+        for i in 0..3 {
+            mm[(i, i)] = p.total_mass();
+            mm[(i, 3)] = m * l * r_a[i];
+            mm[(3, i)] = m * l * r_a[i];
+            mm[(i, 4)] = m * l * r_b[i];
+            mm[(4, i)] = m * l * r_b[i];
+        }
+        mm[(3, 3)] = m * l * l * cb * cb + p.ip;
+        mm[(4, 4)] = m * l * l + p.ip;
+        mm
+    }
+
+    #[test]
+    fn closed_form_equals_the_dense_mass_matrix_solve() {
+        let mut p = Params::default();
+        let f = Vector3::new(0.3, -0.7, 0.2);
+        for (alpha, beta) in [(0.0, 0.0), (0.3, -0.4), (-1.2, 0.9), (2.5, 1.5), (0.7, std::f64::consts::FRAC_PI_2)] {
+            for mass in [0.03, 0.5] {
+                p.payload_mass = mass;
+                let mm = mass_matrix(&p, alpha, beta);
+                let dense = mm.cholesky().expect("SPD").solve(&Vector5::new(f[0], f[1], f[2], 0.0, 0.0));
+                let closed = forced_acceleration(&p, alpha, beta, &f);
+                assert!((dense - closed).norm() < 1e-9 * dense.norm(), "α={alpha} β={beta}: {dense} vs {closed}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_forced_derivative_adds_only_to_translation_and_swing() {
+        let p = Params::default();
+        let mut x = State::zeros();
+        x[12] = 0.2;
+        x[13] = -0.5;
+        x[8] = 0.1;
+        let u = Input::new(4.0, 0.001, -0.002, 0.003);
+        let f = Vector3::new(0.1, 0.2, -0.3);
+        let d0 = model::derivative(&p, &x, &u).unwrap();
+        let d1 = derivative_with_force(&p, &x, &u, &f).unwrap();
+        let a = forced_acceleration(&p, x[12], x[14], &f);
+        for i in 0..16 {
+            let want = match i {
+                1 => a[0],
+                3 => a[1],
+                5 => a[2],
+                13 => a[3],
+                15 => a[4],
+                _ => 0.0,
+            };
+            assert!((d1[i] - d0[i] - want).abs() < 1e-12, "entry {i}");
+        }
+        let bad = Vector3::new(f64::NAN, 0.0, 0.0);
+        assert!(matches!(derivative_with_force(&p, &x, &u, &bad), Err(ModelError::NonFinite { what: "wind force", .. })));
+        // Zero force: bit-for-bit the model's RK4.
+        assert_eq!(rk4_step_with_force(&p, &x, &u, &Vector3::zeros(), 1e-3), model::rk4_step(&p, &x, &u, 1e-3));
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! What a mission is: plant, initial state, timing, reference, disturbances, metrics; validated once.
 
-use crate::model::{ModelError, Output, Params, State, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{ModelError, Output, Params, State, OUTPUT_NAMES, STATE_NAMES};
 
 use super::disturbance::{Noise, Wind};
 use super::metrics::MetricsConfig;
@@ -102,14 +102,8 @@ impl Mission {
             }
             other => SimError::field("plant", "valid parameters", other),
         })?;
-        for i in 0..NX {
-            if !self.initial_state[i].is_finite() {
-                return Err(SimError::field(
-                    format!("initial_state.{}", STATE_NAMES[i]),
-                    "a finite number",
-                    self.initial_state[i],
-                ));
-            }
+        for (v, name) in self.initial_state.iter().zip(STATE_NAMES) {
+            finite(&format!("initial_state.{name}"), *v)?;
         }
         positive("duration", self.duration)?;
         positive("dt", self.dt)?;
@@ -161,20 +155,20 @@ impl Mission {
     }
 
     fn validate_noise(&self) -> Result<(), SimError> {
-        for i in 0..NY {
-            non_negative(&format!("noise.output_std.{}", OUTPUT_NAMES[i]), self.noise.output_std[i])?;
-            non_negative(&format!("noise.velocity_std.{}", OUTPUT_NAMES[i]), self.noise.velocity_std[i])?;
+        for (i, name) in OUTPUT_NAMES.iter().enumerate() {
+            non_negative(&format!("noise.output_std.{name}"), self.noise.output_std[i])?;
+            non_negative(&format!("noise.velocity_std.{name}"), self.noise.velocity_std[i])?;
         }
         Ok(())
     }
 
     fn validate_metrics(&self) -> Result<(), SimError> {
         let m = &self.metrics;
-        for i in 0..NY {
-            non_negative(&format!("metrics.q.{}", OUTPUT_NAMES[i]), m.q[i])?;
+        for (q, name) in m.q.iter().zip(OUTPUT_NAMES) {
+            non_negative(&format!("metrics.q.{name}"), *q)?;
         }
-        for i in 0..NU {
-            non_negative(&format!("metrics.r[{i}]"), m.r[i])?;
+        for (i, r) in m.r.iter().enumerate() {
+            non_negative(&format!("metrics.r[{i}]"), *r)?;
         }
         positive("metrics.settling_band", m.settling_band)?;
         positive("metrics.swing_threshold", m.swing_threshold)?;
@@ -221,6 +215,7 @@ fn non_negative(field: &str, v: f64) -> Result<(), SimError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{NU, NY};
 
     fn field_of(r: Result<(), SimError>) -> String {
         match r {

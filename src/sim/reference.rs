@@ -46,8 +46,8 @@ impl Reference {
                     return Output::zeros();
                 };
                 let s = (t - t0) / dt;
-                // `!(s > 0)` also catches NaN: hold the first value rather than propagate NaN.
-                if !(s > 0.0) {
+                // NaN holds the first value rather than propagating.
+                if s.is_nan() || s <= 0.0 {
                     return *first;
                 }
                 let i = s.floor();

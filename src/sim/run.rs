@@ -182,7 +182,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         let end = (n + plan.steps_per_sample).min(plan.steps);
         while n < end {
             let t = n as f64 * dt;
-            if n % mission.record_every == 0 {
+            if n.is_multiple_of(mission.record_every) {
                 trajectory.push(t, &x, &u, mission.reference.at(t));
                 last_recorded = Some(n);
             }

@@ -1,0 +1,1172 @@
+//! The mission JSON document: serde DTOs with documented defaults, decoded and validated into a `MissionSpec`.
+//!
+//! This is the document the CLI reads and the REST API takes. Every field is optional; `{}` is
+//! the paper scenario flown by the default (tuned) constrained MPC. Fields given override the
+//! preset and the paper scenario; unknown fields are errors. Vectors follow MODEL.md §1:
+//! outputs `[x y z ψ θ φ α β]` (8), state `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (16), inputs
+//! `[u1 τψ τθ τφ]` (4); SI units, angles in rad.
+//!
+//! Two links keep a partial document consistent: `controller.params` absent means "the same
+//! as `plant`" (so setting only `plant` changes plant and model together, no mismatch), and
+//! `metrics.q`, `metrics.r`, `metrics.output_bounds` absent mean "the controller's `q`, `r` and
+//! output constraints" (the paper's `J_MPC`, judged against the bounds the controller was
+//! given). [`render_mission`] writes those links as `null`, so an edited copy keeps them.
+//!
+//! Every error names the JSON path of the field (`controller.ny`, `reference.waypoints[2].t`,
+//! `controller.constraints.outputs.upper[6]`) and says expected versus got.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::model::{Coefficients, ModelError, Output, Params, State, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::mpc::{
+    default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanSettings, Settings, SoftPenalty, SolverKind,
+};
+use crate::service::{MissionSpec, ServiceError};
+use crate::sim::{Mission, Noise, Reference, Wind};
+
+/// Most points a reference may list (waypoints or trajectory samples).
+pub const MAX_REFERENCE_POINTS: usize = 1_000_000;
+
+/// A mission document that cannot be used: where (a JSON path from the document's root, or
+/// `mission` for the document itself) and why (expected versus got).
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{path}: {message}")]
+pub struct InputError {
+    /// Dotted JSON path, e.g. `controller.ny` or `controller.q[3]`.
+    pub path: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl InputError {
+    fn new(path: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { path: path.into(), message: message.into() }
+    }
+
+    fn expected(path: impl Into<String>, expected: impl std::fmt::Display, got: impl std::fmt::Display) -> Self {
+        Self::new(path, format!("expected {expected}, got {got}"))
+    }
+}
+
+impl From<ServiceError> for InputError {
+    fn from(e: ServiceError) -> Self {
+        let field = e.field();
+        let path = if field.is_empty() { "mission".to_string() } else { json_path(&field) };
+        Self::new(path, e.reason())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The document
+// ---------------------------------------------------------------------------------------------
+
+/// The whole mission document. Every field is optional; the defaults are the paper scenario
+/// (MODEL.md §4) flown by the `tuned` controller preset.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a mission object")]
+pub struct MissionDoc {
+    /// The controller. Default: the `tuned` preset (constrained MPC, Kalman estimator, ny = 15).
+    pub controller: Option<ControllerDoc>,
+    /// Physical parameters of the simulated plant. Default: the paper's (MODEL.md §1).
+    pub plant: Option<ParamsDoc>,
+    /// Initial state, 16 numbers `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (m, m/s, rad, rad/s).
+    /// Default: all zero (hovering at rest at the origin).
+    pub initial_state: Option<Vec<f64>>,
+    /// Length of the mission (s), > 0. Default 10.
+    pub duration: Option<f64>,
+    /// RK4 integration step of the plant (s), > 0; `controller.ts` must be a multiple of it, and
+    /// `duration / dt` at most 10⁸ steps. Default 0.001.
+    pub dt: Option<f64>,
+    /// What the outputs should follow. Default: `{"setpoint": [1, 2, 3, 0, 0, 0, 0, 0]}`.
+    pub reference: Option<ReferenceDoc>,
+    /// Wind force on the vehicle. Default: none.
+    pub wind: Option<WindDoc>,
+    /// Measurement noise on what the controller observes. Default: none.
+    pub noise: Option<NoiseDoc>,
+    /// What the mission is judged by. Defaults in [`MetricsDoc`].
+    pub metrics: Option<MetricsDoc>,
+    /// Record every n-th integration point in the trajectory, ≥ 1 (the last point is always
+    /// recorded). Default 10 (every 10 ms at the default dt).
+    pub record_every: Option<usize>,
+    /// Seed of the noise and gust generators; same seed, same mission. Default 0.
+    pub seed: Option<u64>,
+}
+
+/// Physical parameters (paper Table 1); each must be finite and > 0. A missing field keeps
+/// its base value: the paper's for `plant`, the plant's for `controller.params`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "an object of physical parameters")]
+pub struct ParamsDoc {
+    /// Quadrotor mass M (kg). Default 0.4.
+    pub quad_mass: Option<f64>,
+    /// Payload mass m (kg). Default 0.03.
+    pub payload_mass: Option<f64>,
+    /// Arm length d (m); sets the default torque bounds. Default 0.1.
+    pub arm_length: Option<f64>,
+    /// Cable length l (m). Default 0.35.
+    pub cable_length: Option<f64>,
+    /// Gravity g (m/s²). Default 9.8.
+    pub gravity: Option<f64>,
+    /// Moment of inertia about body x, Ix (kg·m²). Default 1.77e-3.
+    pub ix: Option<f64>,
+    /// Moment of inertia about body y, Iy (kg·m²). Default 1.77e-3.
+    pub iy: Option<f64>,
+    /// Moment of inertia about body z, Iz (kg·m²). Default 3.54e-3.
+    pub iz: Option<f64>,
+    /// Payload moment of inertia Ip (kg·m²). Default 1e-6.
+    pub ip: Option<f64>,
+}
+
+/// Controller preset, the base that the other controller fields override.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PresetDoc {
+    /// [`Settings::tuned`]: ny = 15, swing bounds tightened 5 %, Kalman estimator.
+    #[default]
+    Tuned,
+    /// [`Settings::paper`]: the paper's tuning and independent-model estimator.
+    Paper,
+}
+
+/// Control law; names as [`ControllerKind::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KindDoc {
+    /// Constrained MPC.
+    Mpc,
+    /// Unconstrained MPC law (clipped to the input bounds when `saturate_baselines`).
+    MpcUnconstrained,
+    /// Infinite-horizon LQR on the same model and weights.
+    Lqr,
+}
+
+/// Estimator; names as [`EstimatorKind::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimatorDoc {
+    /// The paper's independent model.
+    IndependentModel,
+    /// Measured full state.
+    FullState,
+    /// Steady-state Kalman filter from the outputs.
+    Kalman,
+}
+
+/// QP path; names as [`SolverKind::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverDoc {
+    /// Closed form, then dense active set, Clarabel as fallback.
+    Auto,
+    /// Clarabel on every step.
+    Clarabel,
+    /// Dense active set only.
+    ActiveSet,
+}
+
+/// Linear-model coefficients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoefficientsDoc {
+    /// Derived from the nonlinear model (MODEL.md §3).
+    Derived,
+    /// The paper's printed coefficients (comparison only).
+    Paper,
+}
+
+/// The controller. Fields given override the preset; defaults below are the `tuned` preset's
+/// (the `paper` preset differs in `ny` = 10, `estimator` = `independent-model`, no tightening).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a controller object")]
+pub struct ControllerDoc {
+    /// Base settings, `"tuned"` or `"paper"`. Default `"tuned"`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preset: Option<PresetDoc>,
+    /// Control law: `"mpc"`, `"mpc-unconstrained"` or `"lqr"`. Default `"mpc"`.
+    pub kind: Option<KindDoc>,
+    /// State source: `"independent-model"`, `"full-state"` or `"kalman"`. Default `"kalman"`
+    /// (`"independent-model"` in the paper preset).
+    pub estimator: Option<EstimatorDoc>,
+    /// QP path: `"auto"`, `"clarabel"` or `"active-set"`. Default `"auto"`.
+    pub solver: Option<SolverDoc>,
+    /// Sampling time Ts (s), > 0 and a multiple of `dt`. Default 0.1.
+    pub ts: Option<f64>,
+    /// Prediction horizon (steps), 1 ..= 200. Default 15 (10 in the paper preset).
+    pub ny: Option<usize>,
+    /// Control horizon (steps), 1 ..= ny. Default 3.
+    pub nu: Option<usize>,
+    /// Output weights, diagonal of Q, 8 numbers ≥ 0. Default all 1.
+    pub q: Option<Vec<f64>>,
+    /// Input-move weights, diagonal of R, 4 numbers > 0. Default all 1e-5.
+    pub r: Option<Vec<f64>>,
+    /// The controller's model parameters. Absent or `null`: the plant's. Given fields override
+    /// the plant's values, which makes a model mismatch.
+    pub params: Option<ParamsDoc>,
+    /// Linear-model coefficients, `"derived"` or `"paper"`. Default `"derived"`.
+    pub coefficients: Option<CoefficientsDoc>,
+    /// Constraint bounds; each kind and side given overrides the preset's.
+    pub constraints: Option<ConstraintsDoc>,
+    /// Fraction by which each finite output bound is tightened inside the controller, 8
+    /// numbers in [0, 1). Default 0.05 on α and β, 0 elsewhere (all 0 in the paper preset).
+    pub tightening: Option<Vec<f64>>,
+    /// Soft-constraint penalty. Defaults in [`PenaltyDoc`].
+    pub penalty: Option<PenaltyDoc>,
+    /// Kalman filter design (used with `estimator` = `"kalman"`). Defaults in [`KalmanDoc`].
+    pub kalman: Option<KalmanDoc>,
+    /// Iteration limit of the QP solver, 1 ..= 10000. Default 200.
+    pub max_iter: Option<u32>,
+    /// Clip the baselines' inputs to the input bounds (actuator saturation). Default true.
+    pub saturate_baselines: Option<bool>,
+}
+
+/// The four constraint kinds (paper eq. 30–32). A kind left out keeps the preset's bounds.
+///
+/// Preset bounds: `outputs` the paper scenario's, soft: 0 ≤ x ≤ 1, 0 ≤ y ≤ 2, 0 ≤ z ≤ 3,
+/// |α| ≤ 0.1047, |β| ≤ 0.1745, ψ θ φ unbounded; `states` none (soft); `inputs` hard,
+/// 0 ≤ u1 ≤ 2(M+m)g, |τθ|, |τφ| ≤ d·u1_max/4, |τψ| ≤ that/4, computed from the controller's
+/// `params`; `rates` none (hard).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a constraints object")]
+pub struct ConstraintsDoc {
+    /// Bounds on the predicted outputs (8 channels; m, rad).
+    pub outputs: Option<BoundsDoc>,
+    /// Bounds on the predicted states (16 channels; SI).
+    pub states: Option<BoundsDoc>,
+    /// Bounds on the absolute inputs (4 channels; N, N·m).
+    pub inputs: Option<BoundsDoc>,
+    /// Bounds on the input moves Δu per sample (4 channels; N, N·m).
+    pub rates: Option<BoundsDoc>,
+}
+
+/// Per-channel bounds of one constraint kind; `null` entries are unbounded on that side.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a bounds object {lower, upper, soft}")]
+pub struct BoundsDoc {
+    /// Lower bounds, one per channel, number or `null` (no bound). Default: the preset's.
+    pub lower: Option<Vec<Option<f64>>>,
+    /// Upper bounds, one per channel, number or `null` (no bound). Default: the preset's.
+    pub upper: Option<Vec<Option<f64>>>,
+    /// Soft (slack with an exact penalty) or hard. Default: the preset's.
+    pub soft: Option<bool>,
+}
+
+/// Exact penalty on soft-constraint slacks: `linear·ε + ½·quadratic·ε²`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a penalty object {linear, quadratic}")]
+pub struct PenaltyDoc {
+    /// L1 weight, > 0. Default 1e5.
+    pub linear: Option<f64>,
+    /// Quadratic weight, > 0. Default 100.
+    pub quadratic: Option<f64>,
+}
+
+/// Kalman filter design (MODEL.md §5).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a kalman object")]
+pub struct KalmanDoc {
+    /// Weight q of the input-channel process noise `q·B_d B_dᵀ`, > 0. Default 1.
+    pub process: Option<f64>,
+    /// Identity added to the process noise, > 0. Default 1e-6.
+    pub identity: Option<f64>,
+    /// Measurement noise variance per output, > 0. Default 1e-6.
+    pub measurement: Option<f64>,
+    /// Add constant disturbance states (offset-free under wind). Default false.
+    pub disturbance_states: Option<bool>,
+    /// Process noise variance of the disturbance states, > 0. Default 1e-6.
+    pub disturbance: Option<f64>,
+}
+
+/// The reference: exactly one of `setpoint`, `waypoints`, `trajectory`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a reference object with one of setpoint, waypoints, trajectory")]
+pub struct ReferenceDoc {
+    /// One constant output reference, 8 numbers (m, rad).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub setpoint: Option<Vec<f64>>,
+    /// Piecewise-constant references, times nondecreasing; before the first time, the first
+    /// holds; at equal times the later entry wins.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub waypoints: Option<Vec<WaypointDoc>>,
+    /// A uniformly sampled reference, linearly interpolated, held at its ends.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<TrajectoryDoc>,
+}
+
+/// One waypoint: from time `t` on, the outputs should be `y`. Both fields are required.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a waypoint object {t, y}")]
+pub struct WaypointDoc {
+    /// Time from which this waypoint holds (s). Required.
+    pub t: f64,
+    /// Output reference, 8 numbers (m, rad). Required.
+    pub y: Vec<f64>,
+}
+
+/// A sampled reference: `samples[i]` at `t0 + i·dt`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a trajectory object {t0, dt, samples}")]
+pub struct TrajectoryDoc {
+    /// Time of the first sample (s). Default 0.
+    pub t0: Option<f64>,
+    /// Sample spacing (s), > 0. Required.
+    pub dt: f64,
+    /// Output references, each 8 numbers (m, rad); at least one. Required.
+    pub samples: Vec<Vec<f64>>,
+}
+
+/// Wind: a force on the vehicle, `force + gusts` (inertial `[x y z]`, N).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a wind object {force, gust_std, gust_tau}")]
+pub struct WindDoc {
+    /// Constant force, 3 numbers (N). Default `[0, 0, 0]`.
+    pub force: Option<Vec<f64>>,
+    /// Stationary standard deviation of the gust force per axis, 3 numbers ≥ 0 (N); 0 turns
+    /// gusts off. Default `[0, 0, 0]`.
+    pub gust_std: Option<Vec<f64>>,
+    /// Correlation time of the gusts (s), > 0. Default 1.
+    pub gust_tau: Option<f64>,
+}
+
+/// Gaussian measurement noise on what the controller observes (never on the plant).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a noise object {outputs, velocities}")]
+pub struct NoiseDoc {
+    /// Standard deviation per output, 8 numbers ≥ 0 (m, rad). Default all 0.
+    pub outputs: Option<Vec<f64>>,
+    /// Standard deviation per velocity `[ẋ ẏ ż ψ̇ θ̇ φ̇ α̇ β̇]`, 8 numbers ≥ 0 (m/s, rad/s).
+    /// Default all 0.
+    pub velocities: Option<Vec<f64>>,
+}
+
+/// What the mission is judged by (MODEL.md §6).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a metrics object")]
+pub struct MetricsDoc {
+    /// Position settling band, a fraction of the step (of 1 m for a zero step), > 0.
+    /// Default 0.02.
+    pub settling_band: Option<f64>,
+    /// Swing settling threshold on |α|, |β| (rad), > 0. Default 0.01.
+    pub swing_threshold: Option<f64>,
+    /// Bounds for the constraint-violation metric, 8 entries, each `[lo, hi]` (either may be
+    /// `null`: one-sided) or `null` (unbounded). Absent or `null`: the controller's output
+    /// constraints (before tightening).
+    pub output_bounds: Option<Vec<Option<Vec<Option<f64>>>>>,
+    /// Output weights of the running cost, 8 numbers ≥ 0. Absent or `null`: `controller.q`.
+    pub q: Option<Vec<f64>>,
+    /// Input-move weights of the running cost, 4 numbers ≥ 0. Absent or `null`: `controller.r`.
+    pub r: Option<Vec<f64>>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Decoding
+// ---------------------------------------------------------------------------------------------
+
+/// Decodes and validates a mission document from JSON text. `{}` gives [`MissionSpec::paper`].
+pub fn parse_mission(text: &str) -> Result<MissionSpec, InputError> {
+    decode_mission(text)?.to_spec()
+}
+
+/// Decodes and validates a mission document already parsed to a JSON value (what an HTTP
+/// framework hands over).
+pub fn parse_mission_value(value: serde_json::Value) -> Result<MissionSpec, InputError> {
+    let doc: MissionDoc = serde_path_to_error::deserialize(value).map_err(path_error)?;
+    doc.to_spec()
+}
+
+/// Decodes the document without validating it (structure and types only).
+pub fn decode_mission(text: &str) -> Result<MissionDoc, InputError> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let doc: MissionDoc = serde_path_to_error::deserialize(&mut de).map_err(path_error)?;
+    de.end().map_err(|e| InputError::new("mission", e.to_string()))?;
+    Ok(doc)
+}
+
+fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> InputError {
+    let path = match e.path().to_string() {
+        p if p == "." => "mission".to_string(),
+        p => p,
+    };
+    let inner = e.into_inner();
+    let mut message = inner.to_string();
+    // A type or value error is located by its path; the position only helps for syntax errors.
+    if inner.is_data() && inner.line() > 0 {
+        let suffix = format!(" at line {} column {}", inner.line(), inner.column());
+        if let Some(stripped) = message.strip_suffix(&suffix) {
+            message = stripped.to_string();
+        }
+    }
+    InputError::new(path, message)
+}
+
+/// A vector of exactly `N` numbers.
+fn fixed<const N: usize>(path: &str, v: &[f64], what: &str) -> Result<[f64; N], InputError> {
+    <[f64; N]>::try_from(v).map_err(|_| InputError::expected(path, format!("{N} numbers ({what})"), format!("{} numbers", v.len())))
+}
+
+fn outputs_of(path: &str, v: &[f64]) -> Result<[f64; NY], InputError> {
+    fixed::<NY>(path, v, "x, y, z, psi, theta, phi, alpha, beta")
+}
+
+fn inputs_of(path: &str, v: &[f64]) -> Result<[f64; NU], InputError> {
+    fixed::<NU>(path, v, "u1, tau_psi, tau_theta, tau_phi")
+}
+
+fn params_error(prefix: &str, e: ModelError) -> InputError {
+    match e {
+        ModelError::InvalidParameter { name, value } => {
+            InputError::expected(format!("{prefix}.{name}"), "a finite number > 0", value)
+        }
+        other => InputError::new(prefix, other.to_string()),
+    }
+}
+
+impl ParamsDoc {
+    fn apply(&self, p: &mut Params) {
+        let fields = [
+            (self.quad_mass, &mut p.quad_mass),
+            (self.payload_mass, &mut p.payload_mass),
+            (self.arm_length, &mut p.arm_length),
+            (self.cable_length, &mut p.cable_length),
+            (self.gravity, &mut p.gravity),
+            (self.ix, &mut p.ix),
+            (self.iy, &mut p.iy),
+            (self.iz, &mut p.iz),
+            (self.ip, &mut p.ip),
+        ];
+        for (given, slot) in fields {
+            if let Some(v) = given {
+                *slot = v;
+            }
+        }
+    }
+
+    fn full(p: &Params) -> Self {
+        Self {
+            quad_mass: Some(p.quad_mass),
+            payload_mass: Some(p.payload_mass),
+            arm_length: Some(p.arm_length),
+            cable_length: Some(p.cable_length),
+            gravity: Some(p.gravity),
+            ix: Some(p.ix),
+            iy: Some(p.iy),
+            iz: Some(p.iz),
+            ip: Some(p.ip),
+        }
+    }
+}
+
+impl BoundsDoc {
+    /// Overrides `b` with the sides given; `lower > upper` names the side this document gave.
+    fn apply<const N: usize>(&self, path: &str, names: &str, b: &mut Bounds<N>) -> Result<(), InputError> {
+        let side = |v: &Option<Vec<Option<f64>>>, key: &str, missing: f64| -> Result<Option<[f64; N]>, InputError> {
+            let Some(v) = v else { return Ok(None) };
+            if v.len() != N {
+                return Err(InputError::expected(
+                    format!("{path}.{key}"),
+                    format!("{N} entries, number or null ({names})"),
+                    format!("{} entries", v.len()),
+                ));
+            }
+            Ok(Some(std::array::from_fn(|i| v[i].unwrap_or(missing))))
+        };
+        if let Some(lower) = side(&self.lower, "lower", f64::NEG_INFINITY)? {
+            b.lower = lower;
+        }
+        if let Some(upper) = side(&self.upper, "upper", f64::INFINITY)? {
+            b.upper = upper;
+        }
+        if let Some(soft) = self.soft {
+            b.soft = soft;
+        }
+        for i in 0..N {
+            if b.lower[i] > b.upper[i] {
+                let key = if self.lower.is_some() { "lower" } else { "upper" };
+                return Err(InputError::expected(
+                    format!("{path}.{key}[{i}]"),
+                    "lower bound <= upper bound",
+                    format!("lower {} > upper {}", b.lower[i], b.upper[i]),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn full<const N: usize>(b: &Bounds<N>) -> Self {
+        let finite = |v: f64| v.is_finite().then_some(v);
+        Self {
+            lower: Some(b.lower.iter().map(|&v| finite(v)).collect()),
+            upper: Some(b.upper.iter().map(|&v| finite(v)).collect()),
+            soft: Some(b.soft),
+        }
+    }
+}
+
+impl ControllerDoc {
+    /// The settings this document asks for, on top of the preset, with the model parameters
+    /// starting from `plant`.
+    fn to_settings(&self, plant: &Params) -> Result<Settings, InputError> {
+        let mut s = match self.preset.unwrap_or_default() {
+            PresetDoc::Tuned => Settings::tuned(),
+            PresetDoc::Paper => Settings::paper(),
+        };
+        s.params = *plant;
+        if let Some(p) = &self.params {
+            p.apply(&mut s.params);
+        }
+        s.params.validate().map_err(|e| params_error("controller.params", e))?;
+        // The preset's actuator bounds, evaluated at this controller's parameters (a heavier
+        // payload needs more than the paper's 2·(M+m)g of thrust headroom).
+        s.constraints.inputs = default_input_bounds(&s.params);
+        if let Some(k) = self.kind {
+            s.kind = k.into();
+        }
+        if let Some(e) = self.estimator {
+            s.estimator = e.into();
+        }
+        if let Some(v) = self.solver {
+            s.solver = v.into();
+        }
+        if let Some(c) = self.coefficients {
+            s.coefficients = c.into();
+        }
+        if let Some(ts) = self.ts {
+            s.ts = ts;
+        }
+        if let Some(ny) = self.ny {
+            s.ny = ny;
+        }
+        if let Some(nu) = self.nu {
+            s.nu = nu;
+        }
+        if let Some(q) = &self.q {
+            s.q = outputs_of("controller.q", q)?;
+        }
+        if let Some(r) = &self.r {
+            s.r = inputs_of("controller.r", r)?;
+        }
+        if let Some(t) = &self.tightening {
+            s.tightening = outputs_of("controller.tightening", t)?;
+        }
+        if let Some(c) = &self.constraints {
+            let p = "controller.constraints";
+            if let Some(b) = &c.outputs {
+                b.apply(&format!("{p}.outputs"), "x, y, z, psi, theta, phi, alpha, beta", &mut s.constraints.outputs)?;
+            }
+            if let Some(b) = &c.states {
+                b.apply(&format!("{p}.states"), "the 16 states", &mut s.constraints.states)?;
+            }
+            if let Some(b) = &c.inputs {
+                b.apply(&format!("{p}.inputs"), "u1, tau_psi, tau_theta, tau_phi", &mut s.constraints.inputs)?;
+            }
+            if let Some(b) = &c.rates {
+                b.apply(&format!("{p}.rates"), "u1, tau_psi, tau_theta, tau_phi", &mut s.constraints.rates)?;
+            }
+        }
+        if let Some(p) = &self.penalty {
+            s.penalty.linear = p.linear.unwrap_or(s.penalty.linear);
+            s.penalty.quadratic = p.quadratic.unwrap_or(s.penalty.quadratic);
+        }
+        if let Some(k) = &self.kalman {
+            let d = &mut s.kalman;
+            d.process = k.process.unwrap_or(d.process);
+            d.identity = k.identity.unwrap_or(d.identity);
+            d.measurement = k.measurement.unwrap_or(d.measurement);
+            d.disturbance_states = k.disturbance_states.unwrap_or(d.disturbance_states);
+            d.disturbance = k.disturbance.unwrap_or(d.disturbance);
+        }
+        if let Some(m) = self.max_iter {
+            s.max_iter = m;
+        }
+        if let Some(b) = self.saturate_baselines {
+            s.saturate_baselines = b;
+        }
+        Ok(s)
+    }
+
+    fn full(s: &Settings, plant: &Params) -> Self {
+        let SoftPenalty { linear, quadratic } = s.penalty;
+        let KalmanSettings { process, identity, measurement, disturbance_states, disturbance } = s.kalman;
+        Self {
+            preset: None,
+            kind: Some(s.kind.into()),
+            estimator: Some(s.estimator.into()),
+            solver: Some(s.solver.into()),
+            ts: Some(s.ts),
+            ny: Some(s.ny),
+            nu: Some(s.nu),
+            q: Some(s.q.to_vec()),
+            r: Some(s.r.to_vec()),
+            params: (s.params != *plant).then(|| ParamsDoc::full(&s.params)),
+            coefficients: Some(s.coefficients.into()),
+            constraints: Some(ConstraintsDoc {
+                outputs: Some(BoundsDoc::full(&s.constraints.outputs)),
+                states: Some(BoundsDoc::full(&s.constraints.states)),
+                inputs: Some(BoundsDoc::full(&s.constraints.inputs)),
+                rates: Some(BoundsDoc::full(&s.constraints.rates)),
+            }),
+            tightening: Some(s.tightening.to_vec()),
+            penalty: Some(PenaltyDoc { linear: Some(linear), quadratic: Some(quadratic) }),
+            kalman: Some(KalmanDoc {
+                process: Some(process),
+                identity: Some(identity),
+                measurement: Some(measurement),
+                disturbance_states: Some(disturbance_states),
+                disturbance: Some(disturbance),
+            }),
+            max_iter: Some(s.max_iter),
+            saturate_baselines: Some(s.saturate_baselines),
+        }
+    }
+}
+
+impl ReferenceDoc {
+    fn to_reference(&self) -> Result<Reference, InputError> {
+        let given: Vec<&str> = [
+            self.setpoint.is_some().then_some("setpoint"),
+            self.waypoints.is_some().then_some("waypoints"),
+            self.trajectory.is_some().then_some("trajectory"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        if given.len() != 1 {
+            return Err(InputError::expected(
+                "reference",
+                "exactly one of setpoint, waypoints, trajectory",
+                if given.is_empty() { "none".to_string() } else { given.join(" and ") },
+            ));
+        }
+        if let Some(y) = &self.setpoint {
+            return Ok(Reference::Setpoint(Output::from(outputs_of("reference.setpoint", y)?)));
+        }
+        if let Some(w) = &self.waypoints {
+            cap("reference.waypoints", w.len())?;
+            let points = w
+                .iter()
+                .enumerate()
+                .map(|(i, p)| Ok((p.t, Output::from(outputs_of(&format!("reference.waypoints[{i}].y"), &p.y)?))))
+                .collect::<Result<_, InputError>>()?;
+            return Ok(Reference::Waypoints(points));
+        }
+        let t = self.trajectory.as_ref().expect("exactly one reference kind is given");
+        cap("reference.trajectory.samples", t.samples.len())?;
+        let samples = t
+            .samples
+            .iter()
+            .enumerate()
+            .map(|(i, y)| Ok(Output::from(outputs_of(&format!("reference.trajectory.samples[{i}]"), y)?)))
+            .collect::<Result<_, InputError>>()?;
+        Ok(Reference::Sampled { t0: t.t0.unwrap_or(0.0), dt: t.dt, samples })
+    }
+
+    fn full(r: &Reference) -> Self {
+        match r {
+            Reference::Setpoint(y) => Self { setpoint: Some(y.as_slice().to_vec()), ..Self::default() },
+            Reference::Waypoints(w) => Self {
+                waypoints: Some(w.iter().map(|(t, y)| WaypointDoc { t: *t, y: y.as_slice().to_vec() }).collect()),
+                ..Self::default()
+            },
+            Reference::Sampled { t0, dt, samples } => Self {
+                trajectory: Some(TrajectoryDoc {
+                    t0: Some(*t0),
+                    dt: *dt,
+                    samples: samples.iter().map(|y| y.as_slice().to_vec()).collect(),
+                }),
+                ..Self::default()
+            },
+        }
+    }
+}
+
+fn cap(path: &str, n: usize) -> Result<(), InputError> {
+    if n > MAX_REFERENCE_POINTS {
+        return Err(InputError::expected(path, format!("at most {MAX_REFERENCE_POINTS} points"), n));
+    }
+    Ok(())
+}
+
+/// Metric bounds derived from output constraints: a channel with no finite side is unbounded.
+fn bounds_of(b: &Bounds<NY>) -> [Option<(f64, f64)>; NY] {
+    std::array::from_fn(|i| {
+        let (lo, hi) = (b.lower[i], b.upper[i]);
+        (lo.is_finite() || hi.is_finite()).then_some((lo, hi))
+    })
+}
+
+impl MetricsDoc {
+    fn output_bounds(path: &str, v: &[Option<Vec<Option<f64>>>]) -> Result<[Option<(f64, f64)>; NY], InputError> {
+        if v.len() != NY {
+            return Err(InputError::expected(
+                path,
+                "8 entries, [lo, hi] or null (x, y, z, psi, theta, phi, alpha, beta)",
+                format!("{} entries", v.len()),
+            ));
+        }
+        let mut out = [None; NY];
+        for (i, entry) in v.iter().enumerate() {
+            let Some(pair) = entry else { continue };
+            let [lo, hi] = pair[..] else {
+                return Err(InputError::expected(
+                    format!("{path}[{i}]"),
+                    "[lo, hi] (numbers or null) or null",
+                    format!("{} entries", pair.len()),
+                ));
+            };
+            let (lo, hi) = (lo.unwrap_or(f64::NEG_INFINITY), hi.unwrap_or(f64::INFINITY));
+            if lo > hi {
+                return Err(InputError::expected(format!("{path}[{i}]"), "lo <= hi", format!("[{lo}, {hi}]")));
+            }
+            out[i] = (lo.is_finite() || hi.is_finite()).then_some((lo, hi));
+        }
+        Ok(out)
+    }
+}
+
+impl MissionDoc {
+    /// Fills the defaults, checks the document and returns the spec it describes. Every error
+    /// names the JSON path of the field.
+    pub fn to_spec(&self) -> Result<MissionSpec, InputError> {
+        let mut mission = Mission::paper();
+        if let Some(p) = &self.plant {
+            p.apply(&mut mission.plant);
+        }
+        mission.plant.validate().map_err(|e| params_error("plant", e))?;
+        let controller = self.controller.clone().unwrap_or_default().to_settings(&mission.plant)?;
+        if let Some(x) = &self.initial_state {
+            let x = fixed::<NX>("initial_state", x, "x, x_dot, y, y_dot, z, z_dot, psi, psi_dot, theta, theta_dot, phi, phi_dot, alpha, alpha_dot, beta, beta_dot")?;
+            mission.initial_state = State::from(x);
+        }
+        if let Some(d) = self.duration {
+            mission.duration = d;
+        }
+        if let Some(dt) = self.dt {
+            mission.dt = dt;
+        }
+        if let Some(r) = &self.reference {
+            mission.reference = r.to_reference()?;
+        }
+        if let Some(w) = &self.wind {
+            let mut wind = Wind::default();
+            if let Some(f) = &w.force {
+                wind.mean = fixed::<3>("wind.force", f, "x, y, z")?;
+            }
+            if let Some(s) = &w.gust_std {
+                wind.gust_std = fixed::<3>("wind.gust_std", s, "x, y, z")?;
+            }
+            if let Some(tau) = w.gust_tau {
+                wind.gust_time_constant = tau;
+            }
+            mission.wind = wind;
+        }
+        if let Some(n) = &self.noise {
+            let mut noise = Noise::default();
+            if let Some(o) = &n.outputs {
+                noise.output_std = outputs_of("noise.outputs", o)?;
+            }
+            if let Some(v) = &n.velocities {
+                noise.velocity_std = fixed::<NY>("noise.velocities", v, "x_dot, y_dot, z_dot, psi_dot, theta_dot, phi_dot, alpha_dot, beta_dot")?;
+            }
+            mission.noise = noise;
+        }
+        let metrics = self.metrics.clone().unwrap_or_default();
+        let m = &mut mission.metrics;
+        m.settling_band = metrics.settling_band.unwrap_or(m.settling_band);
+        m.swing_threshold = metrics.swing_threshold.unwrap_or(m.swing_threshold);
+        m.q = match &metrics.q {
+            Some(q) => outputs_of("metrics.q", q)?,
+            None => controller.q,
+        };
+        m.r = match &metrics.r {
+            Some(r) => inputs_of("metrics.r", r)?,
+            None => controller.r,
+        };
+        m.output_bounds = match &metrics.output_bounds {
+            Some(b) => MetricsDoc::output_bounds("metrics.output_bounds", b)?,
+            None => bounds_of(&controller.constraints.outputs),
+        };
+        if let Some(n) = self.record_every {
+            mission.record_every = n;
+        }
+        if let Some(seed) = self.seed {
+            mission.seed = seed;
+        }
+        let spec = MissionSpec { mission, controller };
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// The complete document of `spec`: every field written out, except the links of the
+    /// module docs (`controller.params`, `metrics.q`, `metrics.r`, `metrics.output_bounds`),
+    /// which are `null` where they follow what they link to.
+    pub fn from_spec(spec: &MissionSpec) -> Self {
+        let (m, c) = (&spec.mission, &spec.controller);
+        let derived_bounds = bounds_of(&c.constraints.outputs);
+        Self {
+            controller: Some(ControllerDoc::full(c, &m.plant)),
+            plant: Some(ParamsDoc::full(&m.plant)),
+            initial_state: Some(m.initial_state.as_slice().to_vec()),
+            duration: Some(m.duration),
+            dt: Some(m.dt),
+            reference: Some(ReferenceDoc::full(&m.reference)),
+            wind: Some(WindDoc {
+                force: Some(m.wind.mean.to_vec()),
+                gust_std: Some(m.wind.gust_std.to_vec()),
+                gust_tau: Some(m.wind.gust_time_constant),
+            }),
+            noise: Some(NoiseDoc {
+                outputs: Some(m.noise.output_std.to_vec()),
+                velocities: Some(m.noise.velocity_std.to_vec()),
+            }),
+            metrics: Some(MetricsDoc {
+                settling_band: Some(m.metrics.settling_band),
+                swing_threshold: Some(m.metrics.swing_threshold),
+                output_bounds: (m.metrics.output_bounds != derived_bounds).then(|| {
+                    m.metrics
+                        .output_bounds
+                        .iter()
+                        .map(|b| b.map(|(lo, hi)| vec![lo.is_finite().then_some(lo), hi.is_finite().then_some(hi)]))
+                        .collect()
+                }),
+                q: (m.metrics.q != c.q).then(|| m.metrics.q.to_vec()),
+                r: (m.metrics.r != c.r).then(|| m.metrics.r.to_vec()),
+            }),
+            record_every: Some(m.record_every),
+            seed: Some(m.seed),
+        }
+    }
+}
+
+/// The effective mission of `spec` as pretty JSON (see [`MissionDoc::from_spec`]); parsing it
+/// back gives the same spec.
+pub fn render_mission(spec: &MissionSpec) -> String {
+    serde_json::to_string_pretty(&MissionDoc::from_spec(spec)).expect("a mission document always serializes")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Error paths: from the domain's names to the document's
+// ---------------------------------------------------------------------------------------------
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// Translates a dotted domain path (as [`ServiceError::field`] gives it, channels by name) to
+/// the JSON path of this document (channels by index, the document's field names). Paths it
+/// does not know pass through unchanged.
+pub fn json_path(domain: &str) -> String {
+    const INDEXED: &[(&str, &str, &[&str])] = &[
+        ("controller.q.", "controller.q", &OUTPUT_NAMES),
+        ("controller.r.", "controller.r", &INPUT_NAMES),
+        ("controller.tightening.", "controller.tightening", &OUTPUT_NAMES),
+        ("controller.constraints.outputs.", "controller.constraints.outputs.lower", &OUTPUT_NAMES),
+        ("controller.constraints.states.", "controller.constraints.states.lower", &STATE_NAMES),
+        ("controller.constraints.inputs.", "controller.constraints.inputs.lower", &INPUT_NAMES),
+        ("controller.constraints.rates.", "controller.constraints.rates.lower", &INPUT_NAMES),
+        ("initial_state.", "initial_state", &STATE_NAMES),
+        ("reference.setpoint.", "reference.setpoint", &OUTPUT_NAMES),
+        ("wind.mean.", "wind.force", &AXES),
+        ("wind.gust_std.", "wind.gust_std", &AXES),
+        ("noise.output_std.", "noise.outputs", &OUTPUT_NAMES),
+        ("noise.velocity_std.", "noise.velocities", &OUTPUT_NAMES),
+        ("metrics.q.", "metrics.q", &OUTPUT_NAMES),
+        ("metrics.r.", "metrics.r", &INPUT_NAMES),
+        ("metrics.output_bounds.", "metrics.output_bounds", &OUTPUT_NAMES),
+    ];
+    for (from, to, names) in INDEXED {
+        if let Some(i) = domain.strip_prefix(from).and_then(|rest| names.iter().position(|n| *n == rest)) {
+            return format!("{to}[{i}]");
+        }
+    }
+    match domain {
+        "wind.gust_time_constant" => return "wind.gust_tau".into(),
+        "reference.t0" | "reference.dt" | "reference.samples" => {
+            return domain.replacen("reference.", "reference.trajectory.", 1);
+        }
+        _ => {}
+    }
+    // `reference.waypoints[k].time`, `reference.waypoints[k].output.<name>`,
+    // `reference.samples[k].<name>`.
+    for (from, to) in [("reference.waypoints[", "reference.waypoints["), ("reference.samples[", "reference.trajectory.samples[")] {
+        let Some(rest) = domain.strip_prefix(from) else { continue };
+        let Some((k, tail)) = rest.split_once(']') else { continue };
+        let channel = |name: &str| OUTPUT_NAMES.iter().position(|n| *n == name);
+        let tail = match tail {
+            ".time" => Some(".t".to_string()),
+            _ => tail
+                .strip_prefix(".output.")
+                .or_else(|| tail.strip_prefix('.'))
+                .and_then(channel)
+                .map(|i| if to.starts_with("reference.waypoints") { format!(".y[{i}]") } else { format!("[{i}]") }),
+        };
+        if let Some(tail) = tail {
+            return format!("{to}{k}]{tail}");
+        }
+    }
+    domain.to_string()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Enum names
+// ---------------------------------------------------------------------------------------------
+
+macro_rules! mirror {
+    ($doc:ident <=> $domain:ty { $($variant:ident),+ }) => {
+        impl From<$doc> for $domain {
+            fn from(v: $doc) -> Self {
+                match v { $($doc::$variant => <$domain>::$variant),+ }
+            }
+        }
+        impl From<$domain> for $doc {
+            fn from(v: $domain) -> Self {
+                match v { $(<$domain>::$variant => $doc::$variant),+ }
+            }
+        }
+    };
+}
+
+mirror!(KindDoc <=> ControllerKind { Mpc, MpcUnconstrained, Lqr });
+mirror!(EstimatorDoc <=> EstimatorKind { IndependentModel, FullState, Kalman });
+mirror!(SolverDoc <=> SolverKind { Auto, Clarabel, ActiveSet });
+mirror!(CoefficientsDoc <=> Coefficients { Derived, Paper });
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::MAX_STEPS;
+
+    fn err(text: &str) -> InputError {
+        parse_mission(text).expect_err(text)
+    }
+
+    fn path(text: &str) -> String {
+        err(text).path
+    }
+
+    #[test]
+    fn empty_document_is_the_paper_spec() {
+        assert_eq!(parse_mission("{}").unwrap(), MissionSpec::paper());
+        assert_eq!(parse_mission(" { } \n").unwrap(), MissionSpec::paper());
+        assert_eq!(parse_mission_value(serde_json::json!({})).unwrap(), MissionSpec::paper());
+        assert_eq!(parse_mission(r#"{"controller": {}, "metrics": {}, "plant": {}}"#).unwrap(), MissionSpec::paper());
+    }
+
+    #[test]
+    fn rendered_defaults_parse_back_to_the_same_spec() {
+        let text = render_mission(&MissionSpec::paper());
+        assert_eq!(parse_mission(&text).unwrap(), MissionSpec::paper());
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["controller"]["params"], serde_json::Value::Null, "params follow the plant");
+        assert_eq!(v["metrics"]["q"], serde_json::Value::Null, "metric weights follow the controller");
+        assert_eq!(v["controller"]["ny"], 15);
+        assert_eq!(v["controller"]["constraints"]["outputs"]["upper"][3], serde_json::Value::Null);
+        assert_eq!(v["reference"]["setpoint"][2], 3.0);
+    }
+
+    #[test]
+    fn a_rich_spec_round_trips() {
+        let text = r#"{
+            "controller": {"preset": "paper", "kind": "lqr", "estimator": "full-state", "solver": "clarabel",
+                "ts": 0.05, "ny": 12, "nu": 2, "q": [1,1,2,0,0,0,3,3], "r": [1e-4,1e-4,1e-4,1e-4],
+                "params": {"payload_mass": 0.05}, "coefficients": "paper",
+                "constraints": {"rates": {"lower": [-1, null, null, null], "upper": [1, null, null, null]},
+                                "outputs": {"soft": false}},
+                "tightening": [0,0,0,0,0,0,0.1,0.1], "penalty": {"linear": 1e4},
+                "kalman": {"disturbance_states": true}, "max_iter": 50, "saturate_baselines": false},
+            "plant": {"cable_length": 0.4},
+            "initial_state": [0,0,0,0,0,0,0,0,0,0,0,0,0.05,0,0,0],
+            "duration": 2, "dt": 0.005,
+            "reference": {"waypoints": [{"t": 0, "y": [1,0,1,0,0,0,0,0]}, {"t": 1, "y": [1,1,1,0,0,0,0,0]}]},
+            "wind": {"force": [0.1, 0, 0], "gust_std": [0.02, 0.02, 0], "gust_tau": 0.5},
+            "noise": {"outputs": [0.001,0.001,0.001,0,0,0,0.002,0.002]},
+            "metrics": {"settling_band": 0.05, "swing_threshold": 0.02, "q": [1,1,1,1,1,1,1,1],
+                        "output_bounds": [[0, 1], null, [null, 3], null, null, null, [-0.1, 0.1], null]},
+            "record_every": 5, "seed": 42
+        }"#;
+        let spec = parse_mission(text).unwrap();
+        assert_eq!(spec.controller.kind, ControllerKind::Lqr);
+        assert_eq!(spec.controller.ny, 12);
+        assert_eq!(spec.controller.params.payload_mass, 0.05);
+        assert_eq!(spec.controller.params.cable_length, 0.4, "model params start from the plant's");
+        assert_eq!(spec.mission.plant.payload_mass, 0.03);
+        assert_eq!(spec.controller.constraints.rates.upper[0], 1.0);
+        assert_eq!(spec.controller.constraints.rates.upper[1], f64::INFINITY);
+        assert!(!spec.controller.constraints.outputs.soft);
+        assert_eq!(spec.controller.constraints.outputs.upper[0], 1.0, "unmentioned sides keep the preset");
+        assert_eq!(spec.controller.penalty.quadratic, SoftPenalty::default().quadratic);
+        assert_eq!(spec.mission.metrics.r, spec.controller.r, "metrics.r follows the controller");
+        assert_eq!(spec.mission.metrics.output_bounds[2], Some((f64::NEG_INFINITY, 3.0)));
+        assert_eq!(spec.mission.wind.gust_time_constant, 0.5);
+        let again = parse_mission(&render_mission(&spec)).unwrap();
+        assert_eq!(again, spec);
+        // Trajectory references too.
+        let text = r#"{"reference": {"trajectory": {"dt": 0.5, "samples": [[0,0,0,0,0,0,0,0],[1,1,1,0,0,0,0,0]]}}}"#;
+        let spec = parse_mission(text).unwrap();
+        assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
+    }
+
+    #[test]
+    fn setting_only_the_plant_means_no_mismatch() {
+        let spec = parse_mission(r#"{"plant": {"payload_mass": 0.1}}"#).unwrap();
+        assert_eq!(spec.controller.params, spec.mission.plant);
+        // The default thrust bound follows the heavier system.
+        assert!((spec.controller.constraints.inputs.upper[0] - 2.0 * 0.5 * 9.8).abs() < 1e-12);
+        let spec = parse_mission(r#"{"controller": {"params": {"payload_mass": 0.1}}}"#).unwrap();
+        assert_ne!(spec.controller.params, spec.mission.plant);
+        let v: serde_json::Value = serde_json::from_str(&render_mission(&spec)).unwrap();
+        assert_eq!(v["controller"]["params"]["payload_mass"], 0.1);
+    }
+
+    #[test]
+    fn unknown_fields_are_named() {
+        let e = err(r#"{"controler": {}}"#);
+        assert_eq!(e.path, "controler");
+        assert!(e.message.contains("unknown field `controler`"), "{e}");
+        assert_eq!(path(r#"{"controller": {"horizon": 3}}"#), "controller.horizon");
+        assert_eq!(path(r#"{"controller": {"constraints": {"outputs": {"hard": true}}}}"#), "controller.constraints.outputs.hard");
+        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0], "z": 1}]}}"#), "reference.waypoints[0].z");
+    }
+
+    #[test]
+    fn wrong_types_are_named() {
+        let e = err(r#"{"controller": {"ny": "x"}}"#);
+        assert_eq!(e.to_string(), r#"controller.ny: invalid type: string "x", expected usize"#);
+        assert_eq!(path(r#"{"controller": {"q": [1, 1, "a", 1, 1, 1, 1, 1]}}"#), "controller.q[2]");
+        assert_eq!(path(r#"{"duration": "long"}"#), "duration");
+        assert_eq!(path(r#"{"record_every": 1.5}"#), "record_every");
+        assert_eq!(path(r#"{"seed": -1}"#), "seed");
+        let e = err("[]");
+        assert_eq!(e.path, "mission");
+        assert!(e.message.contains("expected a mission object"), "{e}");
+        let e = err(r#"{"controller": {"ny": }}"#);
+        assert_eq!(e.path, "controller.ny");
+        assert!(e.message.contains("line 1"), "syntax errors keep their position: {e}");
+        assert_eq!(path(r#"{} {}"#), "mission");
+        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0}]}}"#), "reference.waypoints[0]");
+    }
+
+    #[test]
+    fn wrong_vector_lengths_are_named() {
+        let e = err(r#"{"controller": {"q": [1, 2, 3]}}"#);
+        assert_eq!(e.path, "controller.q");
+        assert!(e.message.contains("expected 8 numbers") && e.message.contains("got 3 numbers"), "{e}");
+        assert_eq!(path(r#"{"controller": {"r": [1, 2, 3, 4, 5]}}"#), "controller.r");
+        assert_eq!(path(r#"{"initial_state": [0, 0]}"#), "initial_state");
+        assert_eq!(path(r#"{"reference": {"setpoint": [1, 2, 3]}}"#), "reference.setpoint");
+        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}, {"t": 1, "y": [1]}]}}"#), "reference.waypoints[1].y");
+        assert_eq!(path(r#"{"reference": {"trajectory": {"dt": 1, "samples": [[1]]}}}"#), "reference.trajectory.samples[0]");
+        assert_eq!(path(r#"{"wind": {"force": [1, 2]}}"#), "wind.force");
+        assert_eq!(path(r#"{"noise": {"velocities": [0]}}"#), "noise.velocities");
+        assert_eq!(path(r#"{"metrics": {"output_bounds": [null]}}"#), "metrics.output_bounds");
+        assert_eq!(path(r#"{"metrics": {"output_bounds": [null, [1], null, null, null, null, null, null]}}"#), "metrics.output_bounds[1]");
+        assert_eq!(path(r#"{"controller": {"constraints": {"inputs": {"upper": [1, 2]}}}}"#), "controller.constraints.inputs.upper");
+    }
+
+    #[test]
+    fn lower_above_upper_names_the_side_given() {
+        let e = err(r#"{"controller": {"constraints": {"outputs": {"upper": [1, 2, 3, null, null, null, -0.2, 0.1745]}}}}"#);
+        assert_eq!(e.path, "controller.constraints.outputs.upper[6]");
+        assert!(e.message.contains("lower -0.1047 > upper -0.2"), "{e}");
+        assert_eq!(path(r#"{"controller": {"constraints": {"rates": {"lower": [1, null, null, null], "upper": [0, null, null, null]}}}}"#), "controller.constraints.rates.lower[0]");
+        assert_eq!(path(r#"{"metrics": {"output_bounds": [[2, 1], null, null, null, null, null, null, null]}}"#), "metrics.output_bounds[0]");
+    }
+
+    #[test]
+    fn invalid_values_are_named_by_their_json_path() {
+        let e = err(r#"{"plant": {"cable_length": -0.35}}"#);
+        assert_eq!(e.path, "plant.cable_length");
+        assert!(e.message.contains("> 0") && e.message.contains("-0.35"), "{e}");
+        assert_eq!(path(r#"{"controller": {"params": {"ix": 0}}}"#), "controller.params.ix");
+        let e = err(r#"{"controller": {"ny": 2, "nu": 3}}"#);
+        assert_eq!(e.path, "controller.nu");
+        assert!(e.message.contains("1 ..= ny (2)"), "{e}");
+        assert_eq!(path(r#"{"controller": {"ny": 500}}"#), "controller.ny");
+        assert_eq!(path(r#"{"controller": {"ts": 0.1005}}"#), "controller.ts");
+        assert_eq!(path(r#"{"controller": {"ts": 0}}"#), "controller.ts");
+        assert_eq!(path(r#"{"controller": {"q": [1, 1, 1, -1, 1, 1, 1, 1]}}"#), "controller.q[3]");
+        assert_eq!(path(r#"{"controller": {"r": [1, 0, 1, 1]}}"#), "controller.r[1]");
+        assert_eq!(path(r#"{"controller": {"tightening": [0, 0, 0, 0, 0, 0, 1, 0]}}"#), "controller.tightening[6]");
+        assert_eq!(path(r#"{"controller": {"penalty": {"linear": 0}}}"#), "controller.penalty.linear");
+        assert_eq!(path(r#"{"controller": {"kalman": {"measurement": -1}}}"#), "controller.kalman.measurement");
+        assert_eq!(path(r#"{"controller": {"max_iter": 0}}"#), "controller.max_iter");
+        let e = err(&format!(r#"{{"duration": {}, "dt": 1e-3}}"#, MAX_STEPS as f64 * 1e-3 * 2.0));
+        assert_eq!(e.path, "duration");
+        assert!(e.message.contains("100000000"), "{e}");
+        assert_eq!(path(r#"{"dt": 0}"#), "dt");
+        assert_eq!(path(r#"{"record_every": 0}"#), "record_every");
+        assert_eq!(path(r#"{"reference": {"waypoints": []}}"#), "reference.waypoints");
+        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 1, "y": [0,0,0,0,0,0,0,0]}, {"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#), "reference.waypoints[1].t");
+        assert_eq!(path(r#"{"reference": {"trajectory": {"dt": 0, "samples": [[0,0,0,0,0,0,0,0]]}}}"#), "reference.trajectory.dt");
+        assert_eq!(path(r#"{"reference": {"trajectory": {"dt": 1, "samples": []}}}"#), "reference.trajectory.samples");
+        assert_eq!(path(r#"{"wind": {"gust_std": [0, -1, 0]}}"#), "wind.gust_std[1]");
+        assert_eq!(path(r#"{"wind": {"gust_tau": 0}}"#), "wind.gust_tau");
+        assert_eq!(path(r#"{"noise": {"outputs": [0, 0, 0, 0, 0, 0, -1, 0]}}"#), "noise.outputs[6]");
+        assert_eq!(path(r#"{"metrics": {"q": [0, 0, -1, 0, 0, 0, 0, 0]}}"#), "metrics.q[2]");
+        assert_eq!(path(r#"{"metrics": {"r": [0, 0, 0, -1]}}"#), "metrics.r[3]");
+        assert_eq!(path(r#"{"metrics": {"settling_band": 0}}"#), "metrics.settling_band");
+    }
+
+    #[test]
+    fn unknown_enum_names_are_named() {
+        let e = err(r#"{"controller": {"kind": "pid"}}"#);
+        assert_eq!(e.path, "controller.kind");
+        assert!(e.message.contains("unknown variant `pid`") && e.message.contains("`mpc-unconstrained`"), "{e}");
+        assert_eq!(path(r#"{"controller": {"estimator": "luenberger"}}"#), "controller.estimator");
+        assert_eq!(path(r#"{"controller": {"solver": "osqp"}}"#), "controller.solver");
+        assert_eq!(path(r#"{"controller": {"preset": "fast"}}"#), "controller.preset");
+        assert_eq!(path(r#"{"controller": {"coefficients": "printed"}}"#), "controller.coefficients");
+    }
+
+    #[test]
+    fn enum_names_match_the_domain_names() {
+        for k in [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr] {
+            assert_eq!(serde_json::to_value(KindDoc::from(k)).unwrap(), k.name());
+        }
+        for e in [EstimatorKind::IndependentModel, EstimatorKind::FullState, EstimatorKind::Kalman] {
+            assert_eq!(serde_json::to_value(EstimatorDoc::from(e)).unwrap(), e.name());
+        }
+        for s in [SolverKind::Auto, SolverKind::Clarabel, SolverKind::ActiveSet] {
+            assert_eq!(serde_json::to_value(SolverDoc::from(s)).unwrap(), s.name());
+        }
+    }
+
+    #[test]
+    fn reference_must_be_exactly_one_kind() {
+        let e = err(r#"{"reference": {"setpoint": [0,0,0,0,0,0,0,0], "waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#);
+        assert_eq!(e.path, "reference");
+        assert!(e.message.contains("exactly one of") && e.message.contains("got setpoint and waypoints"), "{e}");
+        assert!(err(r#"{"reference": {}}"#).message.contains("got none"));
+    }
+
+    #[test]
+    fn presets_are_the_base() {
+        let spec = parse_mission(r#"{"controller": {"preset": "paper"}}"#).unwrap();
+        assert_eq!(spec.controller, Settings::paper());
+        let spec = parse_mission(r#"{"controller": {"preset": "paper", "ny": 20}}"#).unwrap();
+        assert_eq!(spec.controller.ny, 20);
+        assert_eq!(spec.controller.estimator, EstimatorKind::IndependentModel);
+    }
+
+    #[test]
+    fn domain_paths_translate_to_json_paths() {
+        for (domain, json) in [
+            ("controller.ny", "controller.ny"),
+            ("controller.q.alpha", "controller.q[6]"),
+            ("controller.r.tau_psi", "controller.r[1]"),
+            ("controller.constraints.states.beta_dot", "controller.constraints.states.lower[15]"),
+            ("initial_state.alpha_dot", "initial_state[13]"),
+            ("reference.setpoint.z", "reference.setpoint[2]"),
+            ("reference.waypoints[2].time", "reference.waypoints[2].t"),
+            ("reference.waypoints[0].output.beta", "reference.waypoints[0].y[7]"),
+            ("reference.samples[4].x", "reference.trajectory.samples[4][0]"),
+            ("reference.t0", "reference.trajectory.t0"),
+            ("wind.mean.z", "wind.force[2]"),
+            ("wind.gust_time_constant", "wind.gust_tau"),
+            ("noise.velocity_std.x", "noise.velocities[0]"),
+            ("metrics.output_bounds.y", "metrics.output_bounds[1]"),
+            ("metrics.r[3]", "metrics.r[3]"),
+            ("plant.ip", "plant.ip"),
+            ("something.new", "something.new"),
+        ] {
+            assert_eq!(json_path(domain), json, "{domain}");
+        }
+    }
+}

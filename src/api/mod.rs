@@ -1,0 +1,19 @@
+//! The outer layer's documents: the mission JSON in, result JSON and CSV out (serde lives here).
+//!
+//! Transport-neutral, so the CLI and the REST API speak the same documents: decode with
+//! [`parse_mission`] (errors name the JSON path), call the [`crate::service`], encode with
+//! [`ResultDoc`] or [`trajectory_csv`].
+
+mod mission_json;
+mod result_json;
+
+pub use mission_json::{
+    decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc, CoefficientsDoc,
+    ConstraintsDoc, ControllerDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc, MissionDoc, NoiseDoc,
+    ParamsDoc, PenaltyDoc, PresetDoc, ReferenceDoc, SolverDoc, TrajectoryDoc, WaypointDoc, WindDoc,
+    MAX_REFERENCE_POINTS,
+};
+pub use result_json::{
+    compare_csv, csv_header, trajectory_csv, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc, SampleOut,
+    SettlingOut, SolveTimeOut, SolverOut, SwingOut, TerminationDoc, TrajectoryOut, ViolationOut, XyzOut,
+};

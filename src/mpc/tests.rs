@@ -1,0 +1,264 @@
+//! Controller behaviour: reference values, estimator exactness, soft = hard, statuses, errors.
+
+use super::*;
+use crate::model::{Input, LinearModel, Output, State};
+
+fn reference_json() -> serde_json::Value {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn setpoint() -> Output {
+    Output::from_column_slice(&[1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+}
+
+/// One step of the discrete linear plant in deviation coordinates.
+fn linear_plant(model: &LinearModel, x: &State, u: &Input, u_eq: &Input) -> State {
+    model.a * x + model.b * (u - u_eq)
+}
+
+fn step(c: &mut Controller, y: Output, x: Option<State>) -> ControlOutput {
+    c.step(&Measurement { outputs: y, state: x, reference: ReferenceInput::Setpoint(setpoint()) }).unwrap()
+}
+
+#[test]
+fn unconstrained_law_on_the_linear_plant_matches_the_reference_inputs() {
+    let reference = reference_json();
+    let want = reference["unconstrained_linear_plant_inputs"]["u"].as_array().unwrap();
+    let mut s = Settings::paper();
+    s.kind = ControllerKind::MpcUnconstrained;
+    s.saturate_baselines = false;
+    s.estimator = EstimatorKind::IndependentModel;
+    let mut c = Controller::new(s).unwrap();
+    let model = c.model().clone();
+    let u_eq = c.previous_input();
+    let mut x = State::zeros();
+    for (k, row) in want.iter().enumerate() {
+        let out = step(&mut c, model.c * x, None);
+        for (i, w) in row.as_array().unwrap().iter().enumerate() {
+            let w = w.as_f64().unwrap();
+            assert!((out.u[i] - w).abs() <= 1e-9 * w.abs().max(1e-3), "u[{k}][{i}] = {}, want {w}", out.u[i]);
+        }
+        x = linear_plant(&model, &x, &out.u, &u_eq);
+    }
+}
+
+#[test]
+fn independent_model_predicts_a_linear_plant_exactly() {
+    let mut s = Settings::paper();
+    s.estimator = EstimatorKind::IndependentModel;
+    let mut c = Controller::new(s).unwrap();
+    let model = c.model().clone();
+    let u_eq = c.previous_input();
+    // Start away from the origin: the model's positions come from the first measurement.
+    let mut x = State::zeros();
+    x[0] = 0.3;
+    x[4] = -0.2;
+    for _ in 0..30 {
+        let out = step(&mut c, model.c * x, None);
+        assert!(out.diagnostics.d_hat.norm() < 1e-9, "d̂ = {}", out.diagnostics.d_hat);
+        x = linear_plant(&model, &x, &out.u, &u_eq);
+    }
+}
+
+#[test]
+fn soft_constraints_equal_hard_ones_while_the_hard_problem_is_feasible() {
+    let mut hard = Settings::paper();
+    hard.estimator = EstimatorKind::FullState;
+    hard.constraints.outputs.soft = false;
+    let mut soft = hard.clone();
+    soft.constraints.outputs.soft = true;
+    let mut ch = Controller::new(hard).unwrap();
+    let mut cs = Controller::new(soft).unwrap();
+    let model = ch.model().clone();
+    let u_eq = ch.previous_input();
+    let mut x = State::zeros();
+    let mut compared = 0;
+    let mut constrained = 0;
+    for _ in 0..40 {
+        let oh = step(&mut ch, model.c * x, Some(x));
+        let os = step(&mut cs, model.c * x, Some(x));
+        if oh.status.is_fallback() {
+            break;
+        }
+        compared += 1;
+        if !oh.diagnostics.active.is_empty() {
+            constrained += 1;
+        }
+        assert_eq!(os.status, Status::Optimal, "soft QP relaxed a feasible constraint");
+        for i in 0..4 {
+            let scale = oh.u[i].abs().max(1e-3);
+            assert!((oh.u[i] - os.u[i]).abs() <= 1e-5 * scale, "u[{i}]: hard {} soft {}", oh.u[i], os.u[i]);
+        }
+        x = linear_plant(&model, &x, &oh.u, &u_eq);
+    }
+    assert!(compared >= 3 && constrained >= 1, "compared {compared} steps, {constrained} with active bounds");
+}
+
+#[test]
+fn infeasible_hard_constraints_fall_back_to_the_clipped_previous_input() {
+    let mut s = Settings::paper();
+    s.estimator = EstimatorKind::FullState;
+    s.constraints.outputs.soft = false;
+    // z ≤ −1 one step ahead, from rest at z = 0 with thrust ≥ 0: impossible.
+    s.constraints.outputs.upper[2] = -1.0;
+    s.constraints.outputs.lower[2] = -2.0;
+    for solver in [SolverKind::Auto, SolverKind::Clarabel, SolverKind::ActiveSet] {
+        s.solver = solver;
+        let mut c = Controller::new(s.clone()).unwrap();
+        let hover = c.previous_input();
+        let out = step(&mut c, Output::zeros(), Some(State::zeros()));
+        assert_eq!(out.status, Status::Infeasible, "{solver:?}");
+        assert_eq!(out.diagnostics.path, SolvePath::Fallback);
+        assert_eq!(out.u, hover);
+        assert_eq!(c.previous_input(), hover);
+    }
+}
+
+#[test]
+fn auto_and_clarabel_give_the_same_inputs_along_a_closed_loop() {
+    let mut s = Settings::tuned();
+    s.estimator = EstimatorKind::FullState;
+    let mut auto = Controller::new(s.clone()).unwrap();
+    s.solver = SolverKind::Clarabel;
+    let mut clarabel = Controller::new(s).unwrap();
+    let model = auto.model().clone();
+    let u_eq = auto.previous_input();
+    let mut x = State::zeros();
+    let mut qp_steps = 0;
+    for _ in 0..30 {
+        let a = step(&mut auto, model.c * x, Some(x));
+        let c = step(&mut clarabel, model.c * x, Some(x));
+        assert_eq!(a.status, c.status);
+        if a.diagnostics.path == SolvePath::ActiveSet {
+            qp_steps += 1;
+        }
+        // The reference sits on the bound z ≤ 3, so near the end that row is weakly active and
+        // the interior point stays a barrier's width inside it: up to ~10 mN of thrust (1e-4 m of
+        // z), while the active set lands on it exactly. The torques must agree tightly.
+        assert!((a.u[0] - c.u[0]).abs() <= 1e-2, "u1: auto {} clarabel {}", a.u[0], c.u[0]);
+        for i in 1..4 {
+            let scale = a.u[i].abs().max(0.1);
+            assert!((a.u[i] - c.u[i]).abs() <= 1e-5 * scale, "u[{i}]: auto {} clarabel {}", a.u[i], c.u[i]);
+        }
+        x = linear_plant(&model, &x, &a.u, &u_eq);
+    }
+    assert!(qp_steps > 0, "the scenario never reached the active-set solver");
+}
+
+#[test]
+fn input_bounds_hold_and_active_constraints_are_named() {
+    let mut c = Controller::new(Settings::tuned()).unwrap();
+    let out = step(&mut c, Output::zeros(), None);
+    let b = default_input_bounds(&c.settings().params);
+    for i in 0..4 {
+        assert!(out.u[i] >= b.lower[i] - 1e-9 && out.u[i] <= b.upper[i] + 1e-9, "u[{i}] = {}", out.u[i]);
+    }
+    // The paper's tuning wants ~144 N at the first step: the thrust bound binds.
+    assert!((out.u[0] - b.upper[0]).abs() < 1e-6, "u1 = {}", out.u[0]);
+    assert!(out.diagnostics.active.iter().any(|n| n == "inputs.u1.upper@0"), "{:?}", out.diagnostics.active);
+    assert!(c.constraint_names().iter().any(|n| n == "outputs.alpha.upper@15"));
+}
+
+#[test]
+fn a_rejected_step_changes_nothing() {
+    let mut s = Settings::tuned();
+    s.estimator = EstimatorKind::IndependentModel;
+    let mut c = Controller::new(s.clone()).unwrap();
+    let mut fresh = Controller::new(s).unwrap();
+    let mut bad = Output::zeros();
+    bad[2] = f64::NAN;
+    let err = c
+        .step(&Measurement { outputs: bad, state: None, reference: ReferenceInput::Setpoint(setpoint()) })
+        .unwrap_err();
+    assert_eq!(err.field(), "outputs.z");
+    let err = c.step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Preview(&[]) }).unwrap_err();
+    assert_eq!(err.field(), "reference.preview");
+    assert_eq!(c.steps_taken(), 0);
+    let a = step(&mut c, Output::zeros(), None);
+    let b = step(&mut fresh, Output::zeros(), None);
+    assert_eq!(a.u, b.u);
+}
+
+#[test]
+fn full_state_estimator_requires_the_state_and_refuses_the_singularity() {
+    let mut s = Settings::tuned();
+    s.estimator = EstimatorKind::FullState;
+    let mut c = Controller::new(s).unwrap();
+    let err = c
+        .step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()) })
+        .unwrap_err();
+    assert_eq!(err.field(), "state");
+    let mut x = State::zeros();
+    x[8] = std::f64::consts::FRAC_PI_2;
+    let err = c
+        .step(&Measurement { outputs: Output::zeros(), state: Some(x), reference: ReferenceInput::Setpoint(setpoint()) })
+        .unwrap_err();
+    assert!(err.to_string().contains("singular"), "{err}");
+    assert_eq!(c.steps_taken(), 0);
+}
+
+#[test]
+fn a_preview_is_used_step_by_step() {
+    let mut s = Settings::tuned();
+    s.estimator = EstimatorKind::FullState;
+    let mut a = Controller::new(s.clone()).unwrap();
+    let mut b = Controller::new(s).unwrap();
+    let r = setpoint();
+    let same = [r; 15];
+    let ua = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&same) }).unwrap();
+    let ub = b.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Setpoint(r) }).unwrap();
+    assert_eq!(ua.u, ub.u, "a constant preview equals the setpoint");
+    let mut late = [Output::zeros(); 15];
+    late[10..].iter_mut().for_each(|v| *v = r);
+    a.reset();
+    let ul = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&late) }).unwrap();
+    assert!(ul.u[0] < ub.u[0], "a step coming later asks for less thrust now");
+}
+
+#[test]
+fn lqr_stabilizes_the_linear_model_and_reaches_the_setpoint() {
+    let mut s = Settings::paper();
+    s.kind = ControllerKind::Lqr;
+    s.estimator = EstimatorKind::FullState;
+    s.saturate_baselines = false;
+    s.r = [1.0; 4];
+    let mut c = Controller::new(s).unwrap();
+    let model = c.model().clone();
+    let u_eq = c.previous_input();
+    let mut x = State::zeros();
+    for _ in 0..400 {
+        let out = step(&mut c, model.c * x, Some(x));
+        assert_eq!(out.diagnostics.path, SolvePath::Lqr);
+        x = linear_plant(&model, &x, &out.u, &u_eq);
+    }
+    let y = model.c * x;
+    assert!((y - setpoint()).norm() < 1e-3, "y = {y}");
+}
+
+#[test]
+fn kalman_recovers_velocities_from_outputs_on_the_linear_plant() {
+    let mut s = Settings::tuned();
+    s.estimator = EstimatorKind::Kalman;
+    let mut c = Controller::new(s).unwrap();
+    let model = c.model().clone();
+    let u_eq = c.previous_input();
+    let mut x = State::zeros();
+    let mut ref_c = {
+        let mut fs = Settings::tuned();
+        fs.estimator = EstimatorKind::FullState;
+        Controller::new(fs).unwrap()
+    };
+    let mut last = (Input::zeros(), Input::zeros());
+    for _ in 0..150 {
+        let out = step(&mut c, model.c * x, None);
+        let out_fs = step(&mut ref_c, model.c * x, Some(x));
+        last = (out.u, out_fs.u);
+        x = linear_plant(&model, &x, &out.u, &u_eq);
+    }
+    // By then the filter has converged: it commands what full-state feedback would.
+    assert!((last.0 - last.1).norm() < 1e-4 * last.1.norm().max(1.0), "{:?}", last);
+    let err = (model.c * x - setpoint()).norm();
+    assert!(err < 0.02, "|y − r| = {err}");
+}

@@ -1,0 +1,246 @@
+//! Missions and sweeps for every caller: a mission spec in, a controller built and flown, results out.
+//!
+//! Pure like the layers below it (no serde, no async runtime): the CLI and the transports decode
+//! their own formats into a [`MissionSpec`] and call [`run_mission`], [`run_compare`] or
+//! [`run_sweep`]. CPU-bound; an async caller runs these on a blocking thread.
+
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::model::ModelError;
+use crate::mpc::{Controller, ControllerKind, MpcError, Settings};
+use crate::sim::{self, Mission, MissionResult, Policy, SimError};
+
+use super::ControllerPolicy;
+
+/// What to fly and with which controller.
+///
+/// The mission's metric weights (`mission.metrics.q`/`r`) are independent fields: callers that
+/// want the running cost measured with the controller's own weights (the paper's `J_MPC`) set
+/// them equal, as [`MissionSpec::paper`] and the mission JSON do by default.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MissionSpec {
+    /// The scenario: plant, initial state, timing, reference, disturbances, metrics.
+    pub mission: Mission,
+    /// The controller flying it (its `params` are its model; they may differ from the plant's).
+    pub controller: Settings,
+}
+
+impl Default for MissionSpec {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl MissionSpec {
+    /// The paper scenario ([`Mission::paper`]) with the project's default controller
+    /// ([`Settings::tuned`]), the metric weights following the controller's Q and R.
+    pub fn paper() -> Self {
+        let controller = Settings::tuned();
+        let mut mission = Mission::paper();
+        mission.metrics.q = controller.q;
+        mission.metrics.r = controller.r;
+        Self { mission, controller }
+    }
+
+    /// Checks the controller settings, then the mission against the controller's sampling
+    /// time. The error names the field as a dotted path (`controller.ny`, `plant.cable_length`).
+    pub fn validate(&self) -> Result<(), ServiceError> {
+        self.controller.validate()?;
+        self.mission.validate(self.controller.ts)?;
+        Ok(())
+    }
+
+    /// The same scenario flown by another control law (everything else unchanged).
+    pub fn with_kind(&self, kind: ControllerKind) -> Self {
+        let mut spec = self.clone();
+        spec.controller.kind = kind;
+        spec
+    }
+}
+
+/// Errors of the service layer: the spec cannot be flown as given. A mission that starts and
+/// then diverges is not an error; its [`sim::Termination`] says how it ended.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ServiceError {
+    /// The controller settings are invalid (fields are under `controller.`).
+    #[error("{}: {}", self.field(), self.reason())]
+    Controller(#[from] MpcError),
+    /// The mission is invalid, or a sweep entry failed to start or panicked.
+    #[error("{}: {}", self.field(), self.reason())]
+    Mission(#[from] SimError),
+}
+
+impl ServiceError {
+    /// The offending field as a dotted path from the spec's root: `controller.ny`,
+    /// `controller.q.alpha`, `plant.cable_length`, `reference.setpoint.x`; the mission's
+    /// `policy.sample_time` is reported as `controller.ts`. Empty for errors not about a field.
+    pub fn field(&self) -> String {
+        match self {
+            Self::Controller(e) => format!("controller.{}", e.field()),
+            Self::Mission(SimError::InvalidField { field, .. }) if field == "policy.sample_time" => {
+                "controller.ts".into()
+            }
+            Self::Mission(SimError::InvalidField { field, .. }) => field.clone(),
+            Self::Mission(_) => String::new(),
+        }
+    }
+
+    /// What is wrong, without the field: "expected …, got …" where the field is known.
+    pub fn reason(&self) -> String {
+        match self {
+            Self::Controller(MpcError::Invalid { expected, got, .. })
+            | Self::Mission(SimError::InvalidField { expected, got, .. }) => {
+                format!("expected {expected}, got {got}")
+            }
+            Self::Controller(MpcError::Model(ModelError::InvalidParameter { value, .. })) => {
+                format!("expected a finite number > 0, got {value}")
+            }
+            Self::Controller(MpcError::Model(e)) => e.to_string(),
+            Self::Mission(e) => e.to_string(),
+        }
+    }
+}
+
+fn policy_for(spec: &MissionSpec) -> Result<ControllerPolicy, ServiceError> {
+    spec.validate()?;
+    Ok(ControllerPolicy::new(Controller::new(spec.controller.clone())?))
+}
+
+/// Builds the controller, wraps it as a simulator policy and flies the mission.
+///
+/// `Err` only for an invalid spec; a mission that ends early (plant or policy failure) is an
+/// `Ok` whose `termination` says so.
+pub fn run_mission(spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
+    let mut policy = policy_for(spec)?;
+    Ok(sim::run(&spec.mission, &mut policy)?)
+}
+
+/// The control laws [`run_compare`] flies, in its order.
+pub const COMPARED: [ControllerKind; 3] =
+    [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr];
+
+/// Flies the same scenario with the constrained MPC, the unconstrained MPC and LQR (the
+/// spec's own `kind` is ignored), in parallel, results in [`COMPARED`] order.
+///
+/// Validates once up front, so an invalid spec is one error rather than three.
+pub fn run_compare(spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
+    spec.validate()?;
+    COMPARED
+        .par_iter()
+        .map(|&kind| run_mission(&spec.with_kind(kind)).map(|r| (kind, r)))
+        .collect()
+}
+
+/// Flies many specs in parallel (rayon, via [`sim::sweep`]), results in input order. Each entry
+/// is isolated: an invalid spec is that entry's `Err` (with its field), a panic becomes
+/// [`SimError::Panicked`] for that index. `progress(done, total)` as in [`sim::sweep`].
+pub fn run_sweep(
+    specs: &[MissionSpec],
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Vec<Result<MissionResult, ServiceError>> {
+    // The sweep's factory can only return a SimError; the controller's own error (with its
+    // field) is parked here per index and restored afterwards. One lock per slot, taken once.
+    let setup_errors: Vec<Mutex<Option<ServiceError>>> = specs.iter().map(|_| Mutex::new(None)).collect();
+    let results = sim::sweep(
+        specs.len(),
+        |i| {
+            let spec = &specs[i];
+            match policy_for(spec) {
+                Ok(policy) => Ok((spec.mission.clone(), Box::new(policy) as Box<dyn Policy + Send>)),
+                Err(e) => {
+                    let message = e.to_string();
+                    *setup_errors[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                    Err(SimError::Setup(message))
+                }
+            }
+        },
+        progress,
+    );
+    results
+        .into_iter()
+        .zip(setup_errors)
+        .map(|(r, slot)| {
+            let parked = slot.into_inner().unwrap_or_else(|p| p.into_inner());
+            r.map_err(|e| parked.unwrap_or(ServiceError::Mission(e)))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mpc::EstimatorKind;
+
+    fn short(mut spec: MissionSpec) -> MissionSpec {
+        spec.mission.duration = 1.0;
+        spec
+    }
+
+    #[test]
+    fn paper_spec_metrics_follow_the_controller_weights() {
+        let spec = MissionSpec::paper();
+        assert_eq!(spec.controller, Settings::tuned());
+        assert_eq!(spec.mission.metrics.q, spec.controller.q);
+        assert_eq!(spec.mission.metrics.r, spec.controller.r);
+        spec.validate().unwrap();
+    }
+
+    #[test]
+    fn errors_name_the_field_from_the_spec_root() {
+        let mut spec = MissionSpec::paper();
+        spec.controller.ny = 0;
+        let e = run_mission(&spec).unwrap_err();
+        assert_eq!(e.field(), "controller.ny");
+        assert!(e.to_string().starts_with("controller.ny: expected 1 ..= 200"), "{e}");
+
+        let mut spec = MissionSpec::paper();
+        spec.controller.params.payload_mass = 0.0;
+        assert_eq!(run_mission(&spec).unwrap_err().field(), "controller.params.payload_mass");
+
+        let mut spec = MissionSpec::paper();
+        spec.mission.plant.gravity = -9.8;
+        assert_eq!(run_mission(&spec).unwrap_err().field(), "plant.gravity");
+
+        let mut spec = MissionSpec::paper();
+        spec.controller.ts = 0.1005;
+        let e = run_mission(&spec).unwrap_err();
+        assert_eq!(e.field(), "controller.ts");
+        assert!(e.reason().contains("multiple of dt"), "{e}");
+    }
+
+    #[test]
+    fn a_mission_flies_and_reports() {
+        let mut spec = short(MissionSpec::paper());
+        spec.controller.estimator = EstimatorKind::FullState;
+        let r = run_mission(&spec).unwrap();
+        assert!(r.termination.is_completed(), "{:?}", r.termination);
+        assert_eq!(r.samples.len(), 10);
+    }
+
+    #[test]
+    fn compare_runs_three_laws_in_order() {
+        let spec = short(MissionSpec::paper());
+        let results = run_compare(&spec).unwrap();
+        let kinds: Vec<_> = results.iter().map(|(k, _)| *k).collect();
+        assert_eq!(kinds, COMPARED);
+        let mut bad = spec.clone();
+        bad.controller.nu = 20;
+        assert_eq!(run_compare(&bad).unwrap_err().field(), "controller.nu");
+    }
+
+    #[test]
+    fn sweep_keeps_each_entry_isolated_and_named() {
+        let good = short(MissionSpec::paper());
+        let mut bad_controller = good.clone();
+        bad_controller.controller.r[2] = 0.0;
+        let mut bad_mission = good.clone();
+        bad_mission.mission.dt = 0.0;
+        let results = run_sweep(&[good, bad_controller, bad_mission], None);
+        assert!(results[0].as_ref().unwrap().termination.is_completed());
+        assert_eq!(results[1].as_ref().unwrap_err().field(), "controller.r.tau_theta");
+        assert_eq!(results[2].as_ref().unwrap_err().field(), "dt");
+    }
+}
