@@ -1,2 +1,7 @@
-//! The `payload-mpc` command line.
-fn main() {}
+//! The `payload-mpc` command line: parse the arguments, run the command, exit with its code.
+
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
+}

@@ -840,7 +840,53 @@ impl MissionDoc {
 /// The effective mission of `spec` as pretty JSON (see [`MissionDoc::from_spec`]); parsing it
 /// back gives the same spec.
 pub fn render_mission(spec: &MissionSpec) -> String {
-    serde_json::to_string_pretty(&MissionDoc::from_spec(spec)).expect("a mission document always serializes")
+    let value = serde_json::to_value(MissionDoc::from_spec(spec)).expect("a mission document always serializes");
+    let mut out = String::new();
+    pretty(&value, 0, &mut out);
+    out
+}
+
+/// Pretty JSON with arrays of scalars kept on one line, so a vector reads as one.
+fn pretty(v: &serde_json::Value, indent: usize, out: &mut String) {
+    use serde_json::Value;
+    let scalar = |v: &Value| !matches!(v, Value::Array(_) | Value::Object(_));
+    let pad = |n: usize| "  ".repeat(n);
+    match v {
+        Value::Array(items) if items.is_empty() || items.iter().all(scalar) => {
+            out.push('[');
+            for (i, item) in items.iter().enumerate() {
+                if i > 0 {
+                    out.push_str(", ");
+                }
+                out.push_str(&item.to_string());
+            }
+            out.push(']');
+        }
+        Value::Array(items) => {
+            out.push_str("[\n");
+            for (i, item) in items.iter().enumerate() {
+                out.push_str(&pad(indent + 1));
+                pretty(item, indent + 1, out);
+                out.push_str(if i + 1 < items.len() { ",\n" } else { "\n" });
+            }
+            out.push_str(&pad(indent));
+            out.push(']');
+        }
+        Value::Object(map) if map.is_empty() => out.push_str("{}"),
+        Value::Object(map) => {
+            out.push_str("{\n");
+            for (i, (key, item)) in map.iter().enumerate() {
+                out.push_str(&pad(indent + 1));
+                out.push_str(&Value::String(key.clone()).to_string());
+                out.push_str(": ");
+                pretty(item, indent + 1, out);
+                out.push_str(if i + 1 < map.len() { ",\n" } else { "\n" });
+            }
+            out.push_str(&pad(indent));
+            out.push('}');
+        }
+        scalar => out.push_str(&scalar.to_string()),
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

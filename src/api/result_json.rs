@@ -344,13 +344,24 @@ fn push_csv_rows(out: &mut String, result: &MissionResult, controller: Option<&s
             out.push_str(c);
             out.push(',');
         }
-        // Writing to a String cannot fail.
-        let _ = write!(out, "{}", tr.t[i]);
-        for v in tr.outputs[i].iter().chain(tr.inputs[i].iter()).chain(tr.references[i].iter()) {
-            let _ = write!(out, ",{v}");
+        push_number(out, tr.t[i]);
+        for &v in tr.outputs[i].iter().chain(tr.inputs[i].iter()).chain(tr.references[i].iter()) {
+            out.push(',');
+            push_number(out, v);
         }
         out.push('\n');
     }
+}
+
+/// Shortest round-trip form; exponent notation for very small or large magnitudes (plain
+/// `{}` would write 1e-300 with 300 zeros).
+fn push_number(out: &mut String, v: f64) {
+    // Writing to a String cannot fail.
+    let _ = if v != 0.0 && v.is_finite() && !(1e-4..1e15).contains(&v.abs()) {
+        write!(out, "{v:e}")
+    } else {
+        write!(out, "{v}")
+    };
 }
 
 #[cfg(test)]

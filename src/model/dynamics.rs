@@ -2,7 +2,7 @@
 //!
 //! Everything here works on fixed-size stack values: [`derivative`] runs four times per RK4
 //! step at 1 ms, so it allocates nothing and solves the 5×5 translation–swing system in closed
-//! form (see [`derivative`]).
+//! form.
 
 use super::{Input, ModelError, Output, Params, State, OUTPUT_STATE_INDEX};
 
@@ -51,8 +51,8 @@ fn check_params(p: &Params) -> Result<(), ModelError> {
 #[inline]
 fn pitch_trig(theta: f64) -> Result<(f64, f64), ModelError> {
     let (s, c) = theta.sin_cos();
-    // `!(a >= b)` rather than `a < b` so that a NaN cosine would also be refused.
-    if !(c.abs() >= SINGULARITY_MARGIN) {
+    // Callers have checked θ is finite, so the cosine is never NaN.
+    if c.abs() < SINGULARITY_MARGIN {
         return Err(ModelError::Singular { theta, margin: SINGULARITY_MARGIN });
     }
     Ok((s, c))
@@ -84,7 +84,7 @@ fn body_torques_from(st: f64, ct: f64, sf: f64, cf: f64, u: &Input) -> [f64; 3] 
 ///
 /// [`ModelError::InvalidParameter`] for bad parameters, [`ModelError::NonFinite`] for a
 /// non-finite state or input entry (or a result that overflowed, `what = "derivative"`), and
-/// [`ModelError::Singular`] within [`SINGULARITY_MARGIN`] of θ = ±90°. An `Ok` is always
+/// [`ModelError::Singular`] within `SINGULARITY_MARGIN` (1e-6 rad) of θ = ±90°. An `Ok` is always
 /// finite.
 pub fn derivative(p: &Params, x: &State, u: &Input) -> Result<State, ModelError> {
     check_params(p)?;
@@ -218,7 +218,7 @@ pub fn output(x: &State) -> Output {
 /// # Errors
 ///
 /// [`ModelError::NonFinite`] for a non-finite state or input entry, [`ModelError::Singular`]
-/// within [`SINGULARITY_MARGIN`] of θ = ±90°.
+/// within `SINGULARITY_MARGIN` (1e-6 rad) of θ = ±90°.
 pub fn body_torques(x: &State, u: &Input) -> Result<[f64; 3], ModelError> {
     check_finite("state", x.as_slice())?;
     check_finite("input", u.as_slice())?;
@@ -299,7 +299,8 @@ mod tests {
             max_drift = max_drift.max((energy(&p, &x) - e0).abs());
         }
         assert!(max_drift < 1e-9, "energy drift {max_drift:e} J");
-        let want = [0.202641, 0.000815, -19.603138, 0.260805, 0.201366, -0.094650, 1.097370, 0.166070];
+        let want =
+            [0.202641, 0.000815, -19.603138, 0.260805, 0.201366, -0.094650, 1.097370, 0.166070];
         let got = output(&x);
         for (i, w) in want.iter().enumerate() {
             assert!((got[i] - w).abs() < 1e-5, "q[{i}] = {} , reference {w}", got[i]);
@@ -326,7 +327,10 @@ mod tests {
                 + u[1] * x[7]
                 + u[2] * x[9]
                 + u[3] * x[11];
-            assert!((rate - power).abs() < 1e-6 * (1.0 + power.abs()), "dE/dt {rate} vs power {power}");
+            assert!(
+                (rate - power).abs() < 1e-6 * (1.0 + power.abs()),
+                "dE/dt {rate} vs power {power}"
+            );
         }
     }
 
@@ -374,7 +378,12 @@ mod tests {
             let acc = mass.cholesky().expect("mass matrix must be SPD").solve(&rhs);
             let ours = [f[1], f[3], f[5], f[13], f[15]];
             for i in 0..5 {
-                assert!((acc[i] - ours[i]).abs() < 1e-10 * (1.0 + acc[i].abs()), "{i}: {} vs {}", acc[i], ours[i]);
+                assert!(
+                    (acc[i] - ours[i]).abs() < 1e-10 * (1.0 + acc[i].abs()),
+                    "{i}: {} vs {}",
+                    acc[i],
+                    ours[i]
+                );
             }
         }
     }
@@ -441,8 +450,14 @@ mod tests {
             derivative(&p, &State::zeros(), &u),
             Err(ModelError::NonFinite { what: "input", index: 2, value: f64::INFINITY })
         );
-        assert!(matches!(body_torques(&State::zeros(), &u), Err(ModelError::NonFinite { what: "input", .. })));
-        assert!(matches!(rk4_step(&p, &x, &p.hover_input(), 1e-3), Err(ModelError::NonFinite { .. })));
+        assert!(matches!(
+            body_torques(&State::zeros(), &u),
+            Err(ModelError::NonFinite { what: "input", .. })
+        ));
+        assert!(matches!(
+            rk4_step(&p, &x, &p.hover_input(), 1e-3),
+            Err(ModelError::NonFinite { .. })
+        ));
     }
 
     #[test]

@@ -117,7 +117,7 @@ pub const MAX_DISCRETIZATION_NORM: f64 = 1e15;
 /// [`ModelError::AlreadyDiscrete`] if `lin` is already discrete,
 /// [`ModelError::InvalidSamplingTime`] for a non-finite or non-positive `ts`,
 /// [`ModelError::NonFinite`] (`what` = `"A"`, `"B"`, or `"A_d"`/`"B_d"` on overflow) for
-/// non-finite matrices, and [`ModelError::NormTooLarge`] beyond [`MAX_DISCRETIZATION_NORM`].
+/// non-finite matrices, and [`ModelError::NormTooLarge`] beyond `MAX_DISCRETIZATION_NORM` (1e15).
 pub fn discretize_zoh(lin: &LinearModel, ts: f64) -> Result<LinearModel, ModelError> {
     if let Some(existing) = lin.ts {
         return Err(ModelError::AlreadyDiscrete { ts: existing });
@@ -132,7 +132,8 @@ pub fn discretize_zoh(lin: &LinearModel, ts: f64) -> Result<LinearModel, ModelEr
     z.fixed_view_mut::<NX, NX>(0, 0).copy_from(&(lin.a * ts));
     z.fixed_view_mut::<NX, NU>(0, NX).copy_from(&(lin.b * ts));
     let norm = z.column_iter().map(|col| col.lp_norm(1)).fold(0.0, f64::max);
-    if !(norm <= MAX_DISCRETIZATION_NORM) {
+    // Entries are finite, so the norm is never NaN (it may be +inf, which is refused).
+    if norm > MAX_DISCRETIZATION_NORM {
         return Err(ModelError::NormTooLarge { norm, limit: MAX_DISCRETIZATION_NORM });
     }
 
@@ -217,7 +218,10 @@ mod tests {
                     / (2.0 * h);
                 for i in 0..16 {
                     let (fd, an) = (col[i], lin.a[(i, j)]);
-                    assert!((fd - an).abs() < 1e-5 * (1.0 + an.abs()), "A[{i},{j}]: fd {fd} vs {an}");
+                    assert!(
+                        (fd - an).abs() < 1e-5 * (1.0 + an.abs()),
+                        "A[{i},{j}]: fd {fd} vs {an}"
+                    );
                 }
             }
             for j in 0..4 {
@@ -228,7 +232,10 @@ mod tests {
                     / (2.0 * h);
                 for i in 0..16 {
                     let (fd, an) = (col[i], lin.b[(i, j)]);
-                    assert!((fd - an).abs() < 1e-5 * (1.0 + an.abs()), "B[{i},{j}]: fd {fd} vs {an}");
+                    assert!(
+                        (fd - an).abs() < 1e-5 * (1.0 + an.abs()),
+                        "B[{i},{j}]: fd {fd} vs {an}"
+                    );
                 }
             }
         }
@@ -248,14 +255,19 @@ mod tests {
                 r.as_array()
                     .unwrap_or_else(|| panic!("`{name}` row is not an array"))
                     .iter()
-                    .map(|v| v.as_f64().unwrap_or_else(|| panic!("`{name}` entry {v} is not a number")))
+                    .map(|v| {
+                        v.as_f64().unwrap_or_else(|| panic!("`{name}` entry {v} is not a number"))
+                    })
                     .collect()
             })
             .collect()
     }
 
     /// Relative 1e-9, with an absolute floor of 1e-12 because the file prints 12 decimals.
-    fn assert_matches_reference<const R: usize, const C: usize>(got: &SMatrix<f64, R, C>, name: &str) {
+    fn assert_matches_reference<const R: usize, const C: usize>(
+        got: &SMatrix<f64, R, C>,
+        name: &str,
+    ) {
         let want = reference_matrix(name);
         assert_eq!((want.len(), want[0].len()), (R, C), "shape of `{name}`");
         for i in 0..R {
@@ -309,13 +321,21 @@ mod tests {
                 let (pv, dv) = (p.a[(i, j)], d.a[(i, j)]);
                 if (i, j) == (15, 10) {
                     assert!(pv < 0.0 && dv > 0.0, "a(16,11): paper {pv}, derived {dv}");
-                    assert!((pv.abs() - dv).abs() < 0.006 * dv, "|a(16,11)|: paper {pv}, derived {dv}");
+                    assert!(
+                        (pv.abs() - dv).abs() < 0.006 * dv,
+                        "|a(16,11)|: paper {pv}, derived {dv}"
+                    );
                     assert_eq!(pv, at(&p.a, 14, 9));
                 } else if dv == 0.0 {
                     assert_eq!(pv, 0.0, "a({},{}) must stay zero", i + 1, j + 1);
                 } else {
                     let rel = (pv - dv).abs() / dv.abs();
-                    assert!(rel < 0.006, "a({},{}): paper {pv}, derived {dv}, {rel:.2e}", i + 1, j + 1);
+                    assert!(
+                        rel < 0.006,
+                        "a({},{}): paper {pv}, derived {dv}, {rel:.2e}",
+                        i + 1,
+                        j + 1
+                    );
                 }
             }
         }

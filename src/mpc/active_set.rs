@@ -13,10 +13,6 @@
 //! all-rows violation scan is a sequence of vectorisable axpys, and J is column-major because
 //! every update rotates pairs of its columns.
 
-// Until the controller switches its QP back end over to this module, nothing in the library
-// calls it; the tests exercise every item.
-#![cfg_attr(not(test), allow(dead_code))]
-
 use nalgebra::DMatrix;
 
 /// Absolute part of the violation threshold, in units of distance along the (unit) row normal.
@@ -280,7 +276,7 @@ impl ActiveSetQp {
             for k in 0..j {
                 djj -= l[k * n + j] * l[k * n + j];
             }
-            if !(djj > threshold) {
+            if djj.is_nan() || djj <= threshold {
                 return Err(AsError::NotPositiveDefinite {
                     pivot: j,
                     value: djj,
@@ -375,11 +371,13 @@ impl ActiveSetQp {
     }
 
     /// Number of decision variables.
+    #[allow(dead_code)] // Part of the solver's API, not (yet) needed by the controller.
     pub fn n(&self) -> usize {
         self.n
     }
 
     /// Number of constraint rows.
+    #[allow(dead_code)] // Part of the solver's API, not (yet) needed by the controller.
     pub fn m(&self) -> usize {
         self.m
     }
@@ -392,6 +390,7 @@ impl ActiveSetQp {
     /// Lagrange multipliers of the active constraints, same order as active_set().
     ///
     /// They refer to the constraints as given (unscaled rows), so H z + f + Gᵀ λ = 0.
+    #[allow(dead_code)] // Part of the solver's API, not (yet) needed by the controller.
     pub fn multipliers(&self) -> &[f64] {
         &self.out_mult
     }
@@ -422,13 +421,16 @@ impl ActiveSetQp {
             return rejected;
         }
         let mut bad_b = false;
-        for i in 0..m {
-            let bi = b[i];
-            // One comparison rejects both NaN and −∞.
-            bad_b |= !(bi > f64::NEG_INFINITY);
-            let v = bi * self.inv_norm[i];
-            self.bn[i] = v;
-            self.thr[i] = -(FEAS_TOL + FEAS_REL_TOL * v.abs());
+        for (((&bi, &inv), bn), thr) in b
+            .iter()
+            .zip(&self.inv_norm)
+            .zip(&mut self.bn)
+            .zip(&mut self.thr)
+        {
+            bad_b |= bi.is_nan() || bi == f64::NEG_INFINITY;
+            let v = bi * inv;
+            *bn = v;
+            *thr = -(FEAS_TOL + FEAS_REL_TOL * v.abs());
         }
         if bad_b {
             return rejected;
@@ -447,7 +449,11 @@ impl ActiveSetQp {
         }
         self.x.iter_mut().for_each(|v| *v = 0.0);
         for j in 0..n {
-            axpy(-self.w[j], &self.j0[j * n..j * n + j + 1], &mut self.x[..=j]);
+            axpy(
+                -self.w[j],
+                &self.j0[j * n..j * n + j + 1],
+                &mut self.x[..=j],
+            );
         }
         let obj0 = -0.5 * dot(&self.w, &self.w);
 
@@ -512,7 +518,7 @@ impl ActiveSetQp {
                     f64::INFINITY
                 };
                 let t = t1.min(t2);
-                if !(t < f64::INFINITY) {
+                if t == f64::INFINITY || t.is_nan() {
                     // Dependent on the active set and no multiplier limits the dual ray: the
                     // violated constraint is a non-positive combination of active ones.
                     break 'outer AsStatus::Infeasible;
@@ -563,7 +569,11 @@ impl ActiveSetQp {
                 objective: f64::INFINITY,
             };
         }
-        let objective = if iters == 0 { obj0 } else { self.objective_at_x(f) };
+        let objective = if iters == 0 {
+            obj0
+        } else {
+            self.objective_at_x(f)
+        };
         if !objective.is_finite() || !self.x.iter().all(|v| v.is_finite()) {
             // Overflow somewhere (absurdly scaled but finite input): no usable answer.
             return AsSolveInfo {
@@ -691,7 +701,11 @@ mod tests {
     fn clarabel(h: &DMatrix<f64>, f: &[f64], g: &DMatrix<f64>, b: &[f64]) -> Reference {
         let n = h.nrows();
         let p_rows: Vec<Vec<f64>> = (0..n)
-            .map(|i| (0..n).map(|j| if j >= i { h[(i, j)] } else { 0.0 }).collect())
+            .map(|i| {
+                (0..n)
+                    .map(|j| if j >= i { h[(i, j)] } else { 0.0 })
+                    .collect()
+            })
             .collect();
         let a_rows: Vec<Vec<f64>> = (0..g.nrows())
             .map(|i| (0..n).map(|j| g[(i, j)]).collect())
@@ -739,7 +753,10 @@ mod tests {
         let act = qp.active_set();
         let mult = qp.multipliers();
         assert_eq!(act.len(), mult.len());
-        assert!(act.windows(2).all(|w| w[0] < w[1]), "active set not ascending: {act:?}");
+        assert!(
+            act.windows(2).all(|w| w[0] < w[1]),
+            "active set not ascending: {act:?}"
+        );
         let mut lam = vec![0.0; m];
         for (&i, &l) in act.iter().zip(mult) {
             assert!(i < m);
@@ -747,10 +764,14 @@ mod tests {
         }
         let zv = DVector::from_column_slice(z);
         let hz = h * &zv;
-        let grad = &hz + DVector::from_column_slice(f) + g.transpose() * DVector::from_vec(lam.clone());
+        let grad =
+            &hz + DVector::from_column_slice(f) + g.transpose() * DVector::from_vec(lam.clone());
         let scale = 1.0 + inf_norm(f) + inf_norm(hz.as_slice());
         let stat = inf_norm(grad.as_slice());
-        assert!(stat <= 1e-8 * scale, "stationarity residual {stat:e} (scale {scale:e})");
+        assert!(
+            stat <= 1e-8 * scale,
+            "stationarity residual {stat:e} (scale {scale:e})"
+        );
         let gz = g * &zv;
         let znorm = 1.0 + inf_norm(z);
         for i in 0..m {
@@ -760,26 +781,43 @@ mod tests {
             assert!(viol <= tol, "row {i} violated by {viol:e} (tol {tol:e})");
             assert!(lam[i] >= -1e-9, "row {i} has multiplier {}", lam[i]);
             // λ = 0 rows are complementary whatever the slack (which is −∞ for absent bounds).
-            let comp = if lam[i] == 0.0 { 0.0 } else { (lam[i] * viol).abs() };
-            assert!(comp <= 1e-8 * (1.0 + lam[i].abs()) * (1.0 + row_norm * znorm),
-                "row {i}: complementarity {comp:e} (λ = {}, slack = {viol:e})", lam[i]);
+            let comp = if lam[i] == 0.0 {
+                0.0
+            } else {
+                (lam[i] * viol).abs()
+            };
+            assert!(
+                comp <= 1e-8 * (1.0 + lam[i].abs()) * (1.0 + row_norm * znorm),
+                "row {i}: complementarity {comp:e} (λ = {}, slack = {viol:e})",
+                lam[i]
+            );
         }
         assert_eq!(n, z.len());
     }
 
-    fn assert_matches_reference(
-        r: &Reference,
-        info: &AsSolveInfo,
-        z: &[f64],
-        ctx: &str,
-    ) {
-        assert_eq!(r.status, SolverStatus::Solved, "{ctx}: reference did not solve");
+    fn assert_matches_reference(r: &Reference, info: &AsSolveInfo, z: &[f64], ctx: &str) {
+        assert_eq!(
+            r.status,
+            SolverStatus::Solved,
+            "{ctx}: reference did not solve"
+        );
         assert_eq!(info.status, AsStatus::Solved, "{ctx}");
         let rel = (info.objective - r.obj).abs() / (1.0 + r.obj.abs());
-        assert!(rel <= 1e-6, "{ctx}: objective {} vs clarabel {} (rel {rel:e})", info.objective, r.obj);
+        assert!(
+            rel <= 1e-6,
+            "{ctx}: objective {} vs clarabel {} (rel {rel:e})",
+            info.objective,
+            r.obj
+        );
         let zscale = 1.0 + inf_norm(&r.x);
-        let dz = z.iter().zip(&r.x).fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
-        assert!(dz <= 1e-5 * zscale, "{ctx}: z differs from clarabel by {dz:e}");
+        let dz = z
+            .iter()
+            .zip(&r.x)
+            .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+        assert!(
+            dz <= 1e-5 * zscale,
+            "{ctx}: z differs from clarabel by {dz:e}"
+        );
     }
 
     fn uniform_matrix(rng: &mut ChaCha8Rng, r: usize, c: usize) -> DMatrix<f64> {
@@ -807,14 +845,18 @@ mod tests {
         let g = uniform_matrix(rng, m, n);
         let z_feas: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
         let gz = &g * DVector::from_vec(z_feas);
-        let b = (0..m).map(|i| gz[i] + rng.random_range(0.01..1.0)).collect();
-        let f = (0..n).map(|_| f_scale * rng.random_range(-1.0..1.0)).collect();
+        let b = (0..m)
+            .map(|i| gz[i] + rng.random_range(0.01..1.0))
+            .collect();
+        let f = (0..n)
+            .map(|_| f_scale * rng.random_range(-1.0..1.0))
+            .collect();
         Problem { h, g, f, b }
     }
 
     #[test]
     fn random_problems_match_clarabel_and_satisfy_kkt() {
-        let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_a5);
+        let mut rng = ChaCha8Rng::seed_from_u64(0x005e_eda5);
         let mut total_active = 0;
         let mut max_active = 0;
         let mut with_active = 0;
@@ -834,21 +876,32 @@ mod tests {
             assert_matches_reference(&r, &info, &z, &ctx);
             assert_kkt(&qp, &pb.h, &pb.f, &pb.g, &pb.b, &z);
             let obj = objective(&pb.h, &pb.f, &z);
-            assert!((obj - info.objective).abs() <= 1e-9 * (1.0 + obj.abs()), "{ctx}: reported objective");
+            assert!(
+                (obj - info.objective).abs() <= 1e-9 * (1.0 + obj.abs()),
+                "{ctx}: reported objective"
+            );
             let q = qp.active_set().len();
             // Each iteration adds or drops one constraint, and q = adds − drops.
             let iters = info.iterations as usize;
-            assert!(iters >= q && (iters - q) % 2 == 0, "{ctx}: {iters} iterations, {q} active");
+            assert!(
+                iters >= q && (iters - q).is_multiple_of(2),
+                "{ctx}: {iters} iterations, {q} active"
+            );
             drops += (iters - q) / 2;
             total_active += q;
             max_active = max_active.max(q);
             with_active += usize::from(q > 0);
         }
         // Guard against a generator that makes the test vacuous.
-        assert!(with_active >= cases / 2, "only {with_active} problems had active constraints");
+        assert!(
+            with_active >= cases / 2,
+            "only {with_active} problems had active constraints"
+        );
         assert!(max_active >= 5, "largest active set only {max_active}");
         assert!(drops >= 10, "the drop path ran only {drops} times");
-        eprintln!("random: {total_active} active constraints in total, max {max_active}, {drops} drops");
+        eprintln!(
+            "random: {total_active} active constraints in total, max {max_active}, {drops} drops"
+        );
     }
 
     #[test]
@@ -858,7 +911,11 @@ mod tests {
         let h = random_spd(&mut rng, n);
         let g = uniform_matrix(&mut rng, 40, n);
         let f: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let z0 = -h.clone().cholesky().unwrap().solve(&DVector::from_column_slice(&f));
+        let z0 = -h
+            .clone()
+            .cholesky()
+            .unwrap()
+            .solve(&DVector::from_column_slice(&f));
         // Every bound comfortably slack at z0.
         let gz = &g * &z0;
         let b: Vec<f64> = gz.iter().map(|v| v + 1.0).collect();
@@ -869,7 +926,12 @@ mod tests {
         assert_eq!(info.iterations, 0);
         assert!(qp.active_set().is_empty() && qp.multipliers().is_empty());
         for i in 0..n {
-            assert!((z[i] - z0[i]).abs() <= 1e-10 * (1.0 + z0[i].abs()), "z[{i}] = {} vs {}", z[i], z0[i]);
+            assert!(
+                (z[i] - z0[i]).abs() <= 1e-10 * (1.0 + z0[i].abs()),
+                "z[{i}] = {} vs {}",
+                z[i],
+                z0[i]
+            );
         }
         let expected = objective(&h, &f, z0.as_slice());
         assert!((info.objective - expected).abs() <= 1e-10 * (1.0 + expected.abs()));
@@ -913,7 +975,10 @@ mod tests {
             assert_eq!(info.status, AsStatus::Infeasible, "case {case}");
             let r = clarabel(&pb.h, &pb.f, &pb.g, &pb.b);
             assert!(
-                matches!(r.status, SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible),
+                matches!(
+                    r.status,
+                    SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible
+                ),
                 "case {case}: clarabel says {:?}",
                 r.status
             );
@@ -941,7 +1006,13 @@ mod tests {
                 _ => 3.0 * pb.g[(i % m, j)],
             });
             let b2: Vec<f64> = (0..m2)
-                .map(|i| if i / m == 2 { 3.0 * pb.b[i % m] } else { pb.b[i % m] })
+                .map(|i| {
+                    if i / m == 2 {
+                        3.0 * pb.b[i % m]
+                    } else {
+                        pb.b[i % m]
+                    }
+                })
                 .collect();
             let mut qp = ActiveSetQp::new(&pb.h, &g2).unwrap();
             let mut z = vec![0.0; n];
@@ -1001,8 +1072,14 @@ mod tests {
         let mut z_reused = vec![0.0; n];
         let mut z_fresh = vec![0.0; n];
         for step in 0..200 {
-            let f: Vec<f64> = pb.f.iter().map(|v| v + rng.random_range(-10.0..10.0)).collect();
-            let mut b: Vec<f64> = pb.b.iter().map(|v| v + rng.random_range(0.0..0.3)).collect();
+            let f: Vec<f64> =
+                pb.f.iter()
+                    .map(|v| v + rng.random_range(-10.0..10.0))
+                    .collect();
+            let mut b: Vec<f64> =
+                pb.b.iter()
+                    .map(|v| v + rng.random_range(0.0..0.3))
+                    .collect();
             let mut max_iter = MAX_ITER;
             // Interleave calls that end early, so leftover state would show up afterwards.
             match step % 10 {
@@ -1051,14 +1128,23 @@ mod tests {
         let mut z = vec![0.5; 8];
         let mut f = pb.f.clone();
         f[2] = f64::NAN;
-        assert_eq!(qp.solve(&f, &pb.b, &mut z, MAX_ITER).status, AsStatus::Infeasible);
+        assert_eq!(
+            qp.solve(&f, &pb.b, &mut z, MAX_ITER).status,
+            AsStatus::Infeasible
+        );
         f[2] = f64::INFINITY;
-        assert_eq!(qp.solve(&f, &pb.b, &mut z, MAX_ITER).status, AsStatus::Infeasible);
+        assert_eq!(
+            qp.solve(&f, &pb.b, &mut z, MAX_ITER).status,
+            AsStatus::Infeasible
+        );
         assert_eq!(z, vec![0.5; 8], "z must be untouched on rejected input");
         for bad in [f64::NAN, f64::NEG_INFINITY] {
             let mut b = pb.b.clone();
             b[4] = bad;
-            assert_eq!(qp.solve(&pb.f, &b, &mut z, MAX_ITER).status, AsStatus::Infeasible);
+            assert_eq!(
+                qp.solve(&pb.f, &b, &mut z, MAX_ITER).status,
+                AsStatus::Infeasible
+            );
         }
         // Absurd but finite magnitudes: any status is fine as long as there is no panic or hang
         // and a Solved answer is finite.
@@ -1080,7 +1166,10 @@ mod tests {
         let mut z = [0.0; 2];
         let info = qp.solve(&[-1.0, -1.0], &[0.5, 1.0], &mut z, MAX_ITER);
         assert_eq!(info.status, AsStatus::Solved);
-        assert!((z[0] - 0.5).abs() < 1e-12 && (z[1] - 0.5).abs() < 1e-12, "z = {z:?}");
+        assert!(
+            (z[0] - 0.5).abs() < 1e-12 && (z[1] - 0.5).abs() < 1e-12,
+            "z = {z:?}"
+        );
         assert_eq!(qp.active_set(), &[1]);
         let info = qp.solve(&[-1.0, -1.0], &[-0.5, 1.0], &mut z, MAX_ITER);
         assert_eq!(info.status, AsStatus::Infeasible);
@@ -1095,22 +1184,42 @@ mod tests {
         );
         assert_eq!(
             ActiveSetQp::new(&DMatrix::identity(3, 3), &g).unwrap_err(),
-            AsError::ConstraintColumns { expected: 3, got: 2 }
+            AsError::ConstraintColumns {
+                expected: 3,
+                got: 2
+            }
         );
-        assert_eq!(ActiveSetQp::new(&DMatrix::zeros(0, 0), &DMatrix::zeros(0, 0)).unwrap_err(), AsError::Empty);
+        assert_eq!(
+            ActiveSetQp::new(&DMatrix::zeros(0, 0), &DMatrix::zeros(0, 0)).unwrap_err(),
+            AsError::Empty
+        );
         let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
         assert!(matches!(
             ActiveSetQp::new(&indefinite, &g),
             Err(AsError::NotPositiveDefinite { pivot: 1, .. })
         ));
         let singular = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]);
-        assert!(matches!(ActiveSetQp::new(&singular, &g), Err(AsError::NotPositiveDefinite { .. })));
+        assert!(matches!(
+            ActiveSetQp::new(&singular, &g),
+            Err(AsError::NotPositiveDefinite { .. })
+        ));
         let asym = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.0, 2.0]);
-        assert!(matches!(ActiveSetQp::new(&asym, &g), Err(AsError::NotSymmetric { row: 0, col: 1, .. })));
+        assert!(matches!(
+            ActiveSetQp::new(&asym, &g),
+            Err(AsError::NotSymmetric { row: 0, col: 1, .. })
+        ));
         let mut gnan = DMatrix::zeros(3, 2);
         gnan[(2, 1)] = f64::NAN;
         let err = ActiveSetQp::new(&DMatrix::identity(2, 2), &gnan).unwrap_err();
-        assert!(matches!(err, AsError::NonFinite { matrix: "G", row: 2, col: 1, .. }));
+        assert!(matches!(
+            err,
+            AsError::NonFinite {
+                matrix: "G",
+                row: 2,
+                col: 1,
+                ..
+            }
+        ));
         assert!(err.to_string().contains("must be finite"));
         // No constraints at all is a valid (unconstrained) problem.
         let mut qp = ActiveSetQp::new(&DMatrix::identity(2, 2), &DMatrix::zeros(0, 2)).unwrap();
@@ -1139,7 +1248,15 @@ mod tests {
                 g[(i, j)] = rng.random_range(-1.0..1.0);
             }
         }
-        let b: Vec<f64> = (0..m).map(|i| if i < 2 * n { 1.0 } else { rng.random_range(1.0..3.0) }).collect();
+        let b: Vec<f64> = (0..m)
+            .map(|i| {
+                if i < 2 * n {
+                    1.0
+                } else {
+                    rng.random_range(1.0..3.0)
+                }
+            })
+            .collect();
         let dir: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
         let mut qp = ActiveSetQp::new(&h, &g).unwrap();
         let mut z = vec![0.0; n];
@@ -1156,7 +1273,11 @@ mod tests {
         }
         let base: Vec<f64> = dir.iter().map(|v| v * scale).collect();
         let fs: Vec<Vec<f64>> = (0..64)
-            .map(|_| base.iter().map(|v| v * (1.0 + rng.random_range(-0.02..0.02))).collect())
+            .map(|_| {
+                base.iter()
+                    .map(|v| v * (1.0 + rng.random_range(-0.02..0.02)))
+                    .collect()
+            })
             .collect();
         let small: Vec<f64> = dir.iter().map(|v| v * 1e-3).collect();
         for (label, cases) in [("~4 active", fs.clone()), ("nothing active", vec![small])] {

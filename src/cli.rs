@@ -1,0 +1,292 @@
+//! The command line: arguments (clap), reading the mission, writing summary/JSON/CSV, exit codes.
+//!
+//! Exit codes: 0 when the command ran (a mission that ended early is a result, not a failure),
+//! 2 for bad input (arguments, an unreadable file, an invalid mission; one line on stderr,
+//! `error: <field path>: <expected vs got>`), 1 when the output cannot be written.
+
+use std::fmt::Write as _;
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use payload_mpc::api::{self, CompareDoc, ResultDoc};
+use payload_mpc::mpc::ControllerKind;
+use payload_mpc::service::{self, MissionSpec};
+use payload_mpc::sim::{MissionResult, Termination};
+
+/// Constrained predictive control of a quadrotor with a cable-suspended payload.
+#[derive(Debug, Parser)]
+#[command(name = "payload-mpc", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Fly a mission on the nonlinear plant and report how it went.
+    ///
+    /// The mission is a JSON document (every field optional; `{}` is the paper scenario with
+    /// the default constrained MPC). `--print-defaults` shows every field with its value.
+    Mission(MissionArgs),
+}
+
+/// Arguments of `payload-mpc mission`.
+#[derive(Debug, Args)]
+pub struct MissionArgs {
+    /// Mission JSON file, or `-` for standard input. Without it: `{}` (the paper scenario).
+    #[arg(value_name = "FILE|-")]
+    pub file: Option<String>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Summary)]
+    pub format: Format,
+    /// Fly the constrained MPC, the unconstrained MPC and LQR on the same scenario.
+    #[arg(long)]
+    pub compare: bool,
+    /// Write the output to FILE instead of standard output.
+    #[arg(long, short, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Print the effective mission JSON (every default filled in) and do not fly it.
+    #[arg(long)]
+    pub print_defaults: bool,
+}
+
+/// How results are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// A table in the style of the paper's Table 3, one row per controller.
+    Summary,
+    /// The result document (with `--compare`: `{"results": [...]}`), compact JSON.
+    Json,
+    /// The trajectory: t, outputs, inputs, references (with `--compare`: a controller column).
+    Csv,
+}
+
+/// Why a command failed, and so its exit code.
+#[derive(Debug)]
+enum Failure {
+    /// Bad input: exit 2.
+    Input(String),
+    /// Output could not be written: exit 1.
+    Output(String),
+}
+
+/// Parses the arguments, runs the command and returns its exit code.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Input(msg)) => {
+            eprintln!("error: {msg}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Output(msg)) => {
+            eprintln!("error: {msg}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<(), Failure> {
+    match &cli.command {
+        Command::Mission(args) => mission(args),
+    }
+}
+
+fn mission(args: &MissionArgs) -> Result<(), Failure> {
+    let text = read_input(args.file.as_deref())?;
+    let spec = api::parse_mission(&text).map_err(|e| Failure::Input(one_line(&e.to_string())))?;
+    let out = if args.print_defaults {
+        api::render_mission(&spec) + "\n"
+    } else if args.compare {
+        let results = service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        render(&spec, &results, args.format, true)
+    } else {
+        let result = service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        render(&spec, &[(spec.controller.kind, result)], args.format, false)
+    };
+    write_output(args.output.as_ref(), &out)
+}
+
+fn read_input(file: Option<&str>) -> Result<String, Failure> {
+    match file {
+        None => Ok("{}".to_string()),
+        Some("-") => {
+            let mut text = String::new();
+            std::io::stdin()
+                .read_to_string(&mut text)
+                .map_err(|e| Failure::Input(format!("stdin: cannot read the mission: {e}")))?;
+            Ok(text)
+        }
+        Some(path) => std::fs::read_to_string(path)
+            .map_err(|e| Failure::Input(format!("{path}: cannot read the mission: {e}"))),
+    }
+}
+
+fn write_output(path: Option<&PathBuf>, out: &str) -> Result<(), Failure> {
+    match path {
+        Some(p) => std::fs::write(p, out).map_err(|e| Failure::Output(format!("{}: {e}", p.display()))),
+        None => {
+            let mut stdout = std::io::stdout().lock();
+            match stdout.write_all(out.as_bytes()).and_then(|_| stdout.flush()) {
+                Ok(()) => Ok(()),
+                // A closed pipe (`| head`) is the reader's choice, not a failure.
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+                Err(e) => Err(Failure::Output(format!("stdout: {e}"))),
+            }
+        }
+    }
+}
+
+/// Error messages can quote input; keep them on one line.
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// One result is written as itself, a comparison as a list (JSON) or with a controller column (CSV).
+fn render(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)], format: Format, compare: bool) -> String {
+    let estimator = spec.controller.estimator;
+    match format {
+        Format::Summary => summary(spec, results),
+        Format::Json => {
+            let docs: Vec<ResultDoc> = results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
+            let text = match docs.as_slice() {
+                [one] if !compare => serde_json::to_string(one),
+                _ => serde_json::to_string(&CompareDoc { results: docs }),
+            };
+            text.expect("result documents always serialize") + "\n"
+        }
+        Format::Csv => {
+            match results {
+                [(_, one)] if !compare => api::trajectory_csv(one, None),
+                _ => api::compare_csv(results),
+            }
+        }
+    }
+}
+
+/// Formats `v` to `prec` decimals, switching to exponent notation when that would not fit.
+fn num(v: f64, prec: usize) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 10f64.powi(-(prec as i32))) {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.prec$}")
+    }
+}
+
+fn settle(v: Option<f64>) -> String {
+    v.map_or_else(|| "never".to_string(), |t| format!("{t:.2}"))
+}
+
+fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> String {
+    let (m, c) = (&spec.mission, &spec.controller);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "mission: {} s at dt = {} s; controller Ts = {} s, ny = {}, nu = {}, estimator {}, solver {}",
+        m.duration,
+        m.dt,
+        c.ts,
+        c.ny,
+        c.nu,
+        c.estimator.name(),
+        c.solver.name()
+    );
+    let _ = writeln!(
+        out,
+        "{:<17} {:<17} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>7} {:>10} {:>9} {:>8} {:>8}  {}",
+        "controller",
+        "estimator",
+        "max|α|",
+        "max|β|",
+        "ts x",
+        "ts y",
+        "ts z",
+        "ts α",
+        "ts β",
+        "os x",
+        "os y",
+        "os z",
+        "cost",
+        "viol max",
+        "p50 µs",
+        "p99 µs",
+        "statuses"
+    );
+    for (kind, r) in results {
+        let mt = &r.metrics;
+        let statuses: Vec<String> =
+            mt.solver.status_counts.iter().map(|(label, n)| format!("{label} {n}")).collect();
+        let _ = writeln!(
+            out,
+            "{:<17} {:<17} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>7} {:>10} {:>9} {:>8} {:>8}  {}",
+            kind.name(),
+            c.estimator.name(),
+            num(mt.max_swing.alpha, 4),
+            num(mt.max_swing.beta, 4),
+            settle(mt.settling_time.x),
+            settle(mt.settling_time.y),
+            settle(mt.settling_time.z),
+            settle(mt.settling_time.alpha),
+            settle(mt.settling_time.beta),
+            num(mt.overshoot.x, 4),
+            num(mt.overshoot.y, 4),
+            num(mt.overshoot.z, 4),
+            num(mt.cost, 3),
+            num(mt.constraint_violation.max, 4),
+            num(mt.solver.solve_time_p50_us, 1),
+            num(mt.solver.solve_time_p99_us, 1),
+            if statuses.is_empty() { "-".to_string() } else { statuses.join(", ") }
+        );
+    }
+    let _ = writeln!(
+        out,
+        "(swing in rad; ts = settling time in s: positions within ±{}% of the step, swing below {} rad; \
+         os = overshoot in m; viol max = largest bound excess, m or rad; solve times per step)",
+        m.metrics.settling_band * 100.0,
+        m.metrics.swing_threshold
+    );
+    for (kind, r) in results {
+        let how = match &r.termination {
+            Termination::Completed => continue,
+            Termination::PlantError(msg) => format!("plant error: {msg}"),
+            Termination::PolicyError(msg) => format!("controller error: {msg}"),
+        };
+        let _ = writeln!(
+            out,
+            "note: {} ended early at t = {} s ({how}); its metrics cover that part only",
+            kind.name(),
+            r.end_time
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn arguments_are_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn numbers_fit_their_columns() {
+        assert_eq!(num(0.10471, 4), "0.1047");
+        assert_eq!(num(123456.0, 3), "1.23e5");
+        assert_eq!(num(0.0, 4), "0.0000");
+        assert_eq!(num(1e-7, 4), "1.00e-7");
+        assert_eq!(settle(None), "never");
+        assert_eq!(settle(Some(2.346)), "2.35");
+        assert_eq!(one_line("a\n  b"), "a b");
+    }
+}
