@@ -201,7 +201,7 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
     );
     let _ = writeln!(
         out,
-        "{:<17} {:<17} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>7} {:>10} {:>9} {:>8} {:>8}  {}",
+        "{:<17} {:<17} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>7} {:>10} {:>9} {:>8} {:>8}  statuses",
         "controller",
         "estimator",
         "max|α|",
@@ -218,7 +218,6 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
         "viol max",
         "p50 µs",
         "p99 µs",
-        "statuses"
     );
     for (kind, r) in results {
         let mt = &r.metrics;

@@ -15,6 +15,10 @@
 //! Every error names the JSON path of the field (`controller.ny`, `reference.waypoints[2].t`,
 //! `controller.constraints.outputs.upper[6]`) and says expected versus got.
 
+use std::marker::PhantomData;
+
+use serde::de::value::MapAccessDeserializer;
+use serde::de::{Deserializer, MapAccess, Visitor};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -67,8 +71,10 @@ impl From<ServiceError> for InputError {
 #[serde(deny_unknown_fields, expecting = "a mission object")]
 pub struct MissionDoc {
     /// The controller. Default: the `tuned` preset (constrained MPC, Kalman estimator, ny = 15).
+    #[serde(default, deserialize_with = "object")]
     pub controller: Option<ControllerDoc>,
     /// Physical parameters of the simulated plant. Default: the paper's (MODEL.md §1).
+    #[serde(default, deserialize_with = "object")]
     pub plant: Option<ParamsDoc>,
     /// Initial state, 16 numbers `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (m, m/s, rad, rad/s).
     /// Default: all zero (hovering at rest at the origin).
@@ -79,12 +85,16 @@ pub struct MissionDoc {
     /// `duration / dt` at most 10⁸ steps. Default 0.001.
     pub dt: Option<f64>,
     /// What the outputs should follow. Default: `{"setpoint": [1, 2, 3, 0, 0, 0, 0, 0]}`.
+    #[serde(default, deserialize_with = "object")]
     pub reference: Option<ReferenceDoc>,
     /// Wind force on the vehicle. Default: none.
+    #[serde(default, deserialize_with = "object")]
     pub wind: Option<WindDoc>,
     /// Measurement noise on what the controller observes. Default: none.
+    #[serde(default, deserialize_with = "object")]
     pub noise: Option<NoiseDoc>,
     /// What the mission is judged by. Defaults in [`MetricsDoc`].
+    #[serde(default, deserialize_with = "object")]
     pub metrics: Option<MetricsDoc>,
     /// Record every n-th integration point in the trajectory, ≥ 1 (the last point is always
     /// recorded). Default 10 (every 10 ms at the default dt).
@@ -202,17 +212,21 @@ pub struct ControllerDoc {
     pub r: Option<Vec<f64>>,
     /// The controller's model parameters. Absent or `null`: the plant's. Given fields override
     /// the plant's values, which makes a model mismatch.
+    #[serde(default, deserialize_with = "object")]
     pub params: Option<ParamsDoc>,
     /// Linear-model coefficients, `"derived"` or `"paper"`. Default `"derived"`.
     pub coefficients: Option<CoefficientsDoc>,
     /// Constraint bounds; each kind and side given overrides the preset's.
+    #[serde(default, deserialize_with = "object")]
     pub constraints: Option<ConstraintsDoc>,
     /// Fraction by which each finite output bound is tightened inside the controller, 8
     /// numbers in [0, 1). Default 0.05 on α and β, 0 elsewhere (all 0 in the paper preset).
     pub tightening: Option<Vec<f64>>,
     /// Soft-constraint penalty. Defaults in [`PenaltyDoc`].
+    #[serde(default, deserialize_with = "object")]
     pub penalty: Option<PenaltyDoc>,
     /// Kalman filter design (used with `estimator` = `"kalman"`). Defaults in [`KalmanDoc`].
+    #[serde(default, deserialize_with = "object")]
     pub kalman: Option<KalmanDoc>,
     /// Iteration limit of the QP solver, 1 ..= 10000. Default 200.
     pub max_iter: Option<u32>,
@@ -230,12 +244,16 @@ pub struct ControllerDoc {
 #[serde(deny_unknown_fields, expecting = "a constraints object")]
 pub struct ConstraintsDoc {
     /// Bounds on the predicted outputs (8 channels; m, rad).
+    #[serde(default, deserialize_with = "object")]
     pub outputs: Option<BoundsDoc>,
     /// Bounds on the predicted states (16 channels; SI).
+    #[serde(default, deserialize_with = "object")]
     pub states: Option<BoundsDoc>,
     /// Bounds on the absolute inputs (4 channels; N, N·m).
+    #[serde(default, deserialize_with = "object")]
     pub inputs: Option<BoundsDoc>,
     /// Bounds on the input moves Δu per sample (4 channels; N, N·m).
+    #[serde(default, deserialize_with = "object")]
     pub rates: Option<BoundsDoc>,
 }
 
@@ -287,9 +305,11 @@ pub struct ReferenceDoc {
     /// Piecewise-constant references, times nondecreasing; before the first time, the first
     /// holds; at equal times the later entry wins.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, deserialize_with = "objects")]
     pub waypoints: Option<Vec<WaypointDoc>>,
     /// A uniformly sampled reference, linearly interpolated, held at its ends.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, deserialize_with = "object")]
     pub trajectory: Option<TrajectoryDoc>,
 }
 
@@ -362,6 +382,36 @@ pub struct MetricsDoc {
 // Decoding
 // ---------------------------------------------------------------------------------------------
 
+/// A `T` that only a JSON object decodes to: serde's derive would also take an array and read
+/// the fields by position, an undocumented second syntax with baffling errors.
+struct Strict<T>(T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Strict<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct ObjectOnly<T>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectOnly<T> {
+            type Value = T;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an object")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+                T::deserialize(MapAccessDeserializer::new(map))
+            }
+        }
+        d.deserialize_map(ObjectOnly(PhantomData)).map(Strict)
+    }
+}
+
+/// An optional object field (`null` or absent: `None`).
+fn object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    Ok(Option::<Strict<T>>::deserialize(d)?.map(|s| s.0))
+}
+
+/// An optional list of objects.
+fn objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<Vec<T>>, D::Error> {
+    Ok(Option::<Vec<Strict<T>>>::deserialize(d)?.map(|v| v.into_iter().map(|s| s.0).collect()))
+}
+
 /// Decodes and validates a mission document from JSON text. `{}` gives [`MissionSpec::paper`].
 pub fn parse_mission(text: &str) -> Result<MissionSpec, InputError> {
     decode_mission(text)?.to_spec()
@@ -370,16 +420,16 @@ pub fn parse_mission(text: &str) -> Result<MissionSpec, InputError> {
 /// Decodes and validates a mission document already parsed to a JSON value (what an HTTP
 /// framework hands over).
 pub fn parse_mission_value(value: serde_json::Value) -> Result<MissionSpec, InputError> {
-    let doc: MissionDoc = serde_path_to_error::deserialize(value).map_err(path_error)?;
-    doc.to_spec()
+    let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(value).map_err(path_error)?;
+    doc.0.to_spec()
 }
 
 /// Decodes the document without validating it (structure and types only).
 pub fn decode_mission(text: &str) -> Result<MissionDoc, InputError> {
     let mut de = serde_json::Deserializer::from_str(text);
-    let doc: MissionDoc = serde_path_to_error::deserialize(&mut de).map_err(path_error)?;
+    let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(&mut de).map_err(path_error)?;
     de.end().map_err(|e| InputError::new("mission", e.to_string()))?;
-    Ok(doc)
+    Ok(doc.0)
 }
 
 fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> InputError {
@@ -1081,7 +1131,13 @@ mod tests {
         assert_eq!(path(r#"{"seed": -1}"#), "seed");
         let e = err("[]");
         assert_eq!(e.path, "mission");
-        assert!(e.message.contains("expected a mission object"), "{e}");
+        assert_eq!(e.message, "invalid type: sequence, expected an object");
+        // Objects never decode from arrays (serde's derive would read fields by position).
+        assert_eq!(path("[null, null, null, null, null, null, null, null, null, null, null]"), "mission");
+        assert_eq!(path(r#"{"wind": [[1, 0, 0], null, 2]}"#), "wind");
+        assert_eq!(path(r#"{"controller": {"penalty": [1, 2]}}"#), "controller.penalty");
+        assert_eq!(path(r#"{"reference": {"waypoints": [[0, [0,0,0,0,0,0,0,0]]]}}"#), "reference.waypoints[0]");
+        assert_eq!(path(r#"{"reference": {"trajectory": [0, 1, []]}}"#), "reference.trajectory");
         let e = err(r#"{"controller": {"ny": }}"#);
         assert_eq!(e.path, "controller.ny");
         assert!(e.message.contains("line 1"), "syntax errors keep their position: {e}");

@@ -905,6 +905,27 @@ mod tests {
     }
 
     #[test]
+    fn badly_scaled_hessian_still_matches_clarabel() {
+        // MPC Hessians mix thrust and torque moves whose curvatures differ by orders of magnitude.
+        let mut rng = ChaCha8Rng::seed_from_u64(31337);
+        for case in 0..30 {
+            let n = rng.random_range(5..25);
+            let m = rng.random_range(10..120);
+            let mut pb = random_problem(&mut rng, n, m, 30.0);
+            let dscale: Vec<f64> = (0..n)
+                .map(|_| 10f64.powf(rng.random_range(-2.5..2.5)))
+                .collect();
+            pb.h = DMatrix::from_fn(n, n, |i, j| dscale[i] * pb.h[(i, j)] * dscale[j]);
+            let mut qp = ActiveSetQp::new(&pb.h, &pb.g).unwrap();
+            let mut z = vec![0.0; n];
+            let info = qp.solve(&pb.f, &pb.b, &mut z, MAX_ITER);
+            let r = clarabel(&pb.h, &pb.f, &pb.g, &pb.b);
+            assert_matches_reference(&r, &info, &z, &format!("scaled H {case} (n={n}, m={m})"));
+            assert_kkt(&qp, &pb.h, &pb.f, &pb.g, &pb.b, &z);
+        }
+    }
+
+    #[test]
     fn unconstrained_optimum_takes_zero_iterations() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let n = 12;

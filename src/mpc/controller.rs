@@ -1,6 +1,6 @@
 //! `Controller::step`: one measurement in, one graded input out, with diagnostics.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use nalgebra::{DMatrix, DVector};
 
@@ -50,6 +50,8 @@ pub enum Status {
     Infeasible,
     /// The solver failed (iteration limit, numerical error): the fallback input is applied.
     SolverFailure,
+    /// The step's time budget ran out: the fallback input is applied.
+    Deadline,
 }
 
 impl Status {
@@ -61,12 +63,13 @@ impl Status {
             Self::Saturated => "saturated",
             Self::Infeasible => "infeasible",
             Self::SolverFailure => "solver_failure",
+            Self::Deadline => "deadline",
         }
     }
 
     /// Whether the applied input is the fallback (previous input clipped to the bounds).
     pub fn is_fallback(self) -> bool {
-        matches!(self, Self::Infeasible | Self::SolverFailure)
+        matches!(self, Self::Infeasible | Self::SolverFailure | Self::Deadline)
     }
 }
 
@@ -365,10 +368,21 @@ impl Controller {
     /// One control step: validates the measurement (an `Err` changes nothing), estimates,
     /// solves, advances the estimator and the previous input, and returns the graded answer.
     pub fn step(&mut self, m: &Measurement<'_>) -> Result<ControlOutput, MpcError> {
+        self.step_with_deadline(m, None)
+    }
+
+    /// [`Controller::step`] with a time budget: when the computation takes longer than
+    /// `deadline`, its result is discarded and the fallback input is applied with status
+    /// [`Status::Deadline`] (a late optimum is of no use to a vehicle that needed the input).
+    pub fn step_with_deadline(&mut self, m: &Measurement<'_>, deadline: Option<Duration>) -> Result<ControlOutput, MpcError> {
         self.validate(m)?;
         let started = Instant::now();
         let est = self.estimator.estimate(&m.outputs, m.state.as_ref());
-        let (du, status, mut diag) = self.solve(&est, &m.reference);
+        let (du, mut status, mut diag) = self.solve(&est, &m.reference);
+        if deadline.is_some_and(|d| started.elapsed() > d) {
+            status = Status::Deadline;
+            diag.path = SolvePath::Fallback;
+        }
         let u = if status.is_fallback() { self.fallback_input() } else { self.u_prev + du };
         let u_dev = u - self.u_eq;
         self.estimator.commit(&est, &u_dev);
@@ -552,3 +566,9 @@ fn check_finite(field: &str, names: &[&str], v: &[f64]) -> Result<(), MpcError> 
     Ok(())
 }
 
+
+// Sessions live behind locks on a multi-threaded server, and sweeps run on rayon threads.
+const _: () = {
+    const fn assert_send<T: Send>() {}
+    assert_send::<Controller>();
+};

@@ -166,12 +166,4 @@ impl Estimator {
             Self::Kalman(k) => k.prior = None,
         }
     }
-
-    /// The independent model's current prediction of the state, if it has one.
-    pub fn model_state(&self) -> Option<State> {
-        match self {
-            Self::Independent { xhat, .. } => *xhat,
-            _ => None,
-        }
-    }
 }

@@ -32,8 +32,6 @@ pub struct Prediction {
     pub x: Option<Stacked>,
     /// Condensed Hessian `H = Φᵀ Q̄ Φ + R̄` (4 nu square).
     pub h: DMatrix<f64>,
-    /// Output weights stacked over the horizon (diagonal of Q̄).
-    pub qbar: DVector<f64>,
     /// Unconstrained gain `H⁻¹ Φᵀ Q̄`, so that `ΔU = K (R̂ − Ŷfree)` (eq. 29).
     pub k_unc: DMatrix<f64>,
     /// `Φᵀ Q̄`, the gradient map of the QP: `q = −Φᵀ Q̄ (R̂ − Ŷfree)`.
@@ -132,7 +130,7 @@ impl Prediction {
         // H is SPD because R > 0 (validated), so Cholesky cannot fail.
         let chol = h.clone().cholesky().expect("H = ΦᵀQ̄Φ + R̄ with R > 0 is positive definite");
         let k_unc = chol.solve(&phit_q);
-        Self { ny, nu, y, x, h, qbar, k_unc, phit_q }
+        Self { ny, nu, y, x, h, k_unc, phit_q }
     }
 }
 

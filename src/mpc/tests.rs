@@ -262,3 +262,21 @@ fn kalman_recovers_velocities_from_outputs_on_the_linear_plant() {
     let err = (model.c * x - setpoint()).norm();
     assert!(err < 0.02, "|y − r| = {err}");
 }
+
+#[test]
+fn an_exhausted_deadline_applies_the_fallback_input() {
+    let mut c = Controller::new(Settings::tuned()).unwrap();
+    let hover = c.previous_input();
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()) };
+    let out = c.step_with_deadline(&m, Some(std::time::Duration::ZERO)).unwrap();
+    assert_eq!(out.status, Status::Deadline);
+    assert_eq!(out.u, hover);
+    assert_eq!(c.steps_taken(), 1);
+    // A generous budget changes nothing compared with no budget.
+    let mut a = Controller::new(Settings::tuned()).unwrap();
+    let mut b = Controller::new(Settings::tuned()).unwrap();
+    let ua = a.step_with_deadline(&m, Some(std::time::Duration::from_secs(10))).unwrap();
+    let ub = b.step(&m).unwrap();
+    assert_eq!(ua.u, ub.u);
+    assert_ne!(ua.status, Status::Deadline);
+}

@@ -1,0 +1,175 @@
+//! The `payload-mpc` binary end to end: mission JSON in, summary/JSON/CSV out, exit codes.
+
+use std::io::Write;
+use std::process::{Command, Output, Stdio};
+
+use serde_json::Value;
+
+/// Runs `payload-mpc` with `args`, feeding `stdin` when given.
+fn payload_mpc(args: &[&str], stdin: Option<&str>) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
+        .args(args)
+        .stdin(if stdin.is_some() { Stdio::piped() } else { Stdio::null() })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the binary starts");
+    if let Some(text) = stdin {
+        child.stdin.take().unwrap().write_all(text.as_bytes()).unwrap();
+    }
+    child.wait_with_output().expect("the binary finishes")
+}
+
+fn stdout(out: &Output) -> String {
+    assert!(out.status.success(), "exit {:?}, stderr: {}", out.status, String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+fn json(out: &Output) -> Value {
+    serde_json::from_str(&stdout(out)).expect("stdout is one JSON document")
+}
+
+#[test]
+fn empty_mission_json_has_the_documented_keys() {
+    let v = json(&payload_mpc(&["mission", "--format", "json"], None));
+    assert_eq!(v["controller"], "mpc");
+    assert_eq!(v["estimator"], "kalman");
+    assert_eq!(v["termination"]["kind"], "completed");
+    let m = &v["metrics"];
+    assert!(m["cost"].is_number());
+    for k in ["alpha", "beta"] {
+        assert!(m["max_swing"][k].is_number(), "max_swing.{k}");
+    }
+    for k in ["x", "y", "z", "alpha", "beta"] {
+        assert!(m["settling_time"][k].is_number() || m["settling_time"][k].is_null(), "settling_time.{k}");
+    }
+    for k in ["x", "y", "z"] {
+        assert!(m["overshoot"][k].is_number(), "overshoot.{k}");
+    }
+    assert!(m["constraint_violation"]["max"].is_number());
+    assert!(m["constraint_violation"]["integral"].is_number());
+    for k in ["p50", "p99", "max"] {
+        assert!(m["solver"]["solve_time_us"][k].is_number(), "solve_time_us.{k}");
+    }
+    assert!(m["solver"]["status_counts"].is_object());
+    assert!(m["solver"]["iterations"]["max"].is_number());
+    assert!(m["peaks"]["thrust_max"].is_number());
+    let tr = &v["trajectory"];
+    let n = tr["t"].as_array().unwrap().len();
+    assert!((1000..=1002).contains(&n), "{n} points");
+    for (key, width) in [("outputs", 8), ("inputs", 4), ("states", 16), ("references", 8)] {
+        let rows = tr[key].as_array().unwrap();
+        assert_eq!(rows.len(), n, "{key}");
+        assert_eq!(rows[0].as_array().unwrap().len(), width, "{key} width");
+    }
+    let samples = v["samples"].as_array().unwrap();
+    assert_eq!(samples.len(), 100);
+    for k in ["k", "t", "u", "status", "solve_time_us"] {
+        assert!(!samples[0][k].is_null(), "samples[0].{k}");
+    }
+    assert_eq!(v["final_state"].as_array().unwrap().len(), 16);
+}
+
+#[test]
+fn paper_scenario_with_full_state_meets_the_paper_bounds() {
+    let v = json(&payload_mpc(&["mission", "-", "--format", "json"], Some(r#"{"controller": {"estimator": "full-state"}}"#)));
+    assert_eq!(v["estimator"], "full-state");
+    assert_eq!(v["termination"]["kind"], "completed");
+    let m = &v["metrics"];
+    let alpha = m["max_swing"]["alpha"].as_f64().unwrap();
+    let beta = m["max_swing"]["beta"].as_f64().unwrap();
+    assert!(alpha <= 0.1047 * 1.02, "max |alpha| = {alpha}");
+    assert!(beta <= 0.1745 * 1.02, "max |beta| = {beta}");
+    for axis in ["x", "y", "z"] {
+        let t = m["settling_time"][axis].as_f64().unwrap_or_else(|| panic!("{axis} did not settle"));
+        assert!(t <= 3.5, "{axis} settles at {t} s");
+    }
+}
+
+#[test]
+fn bad_input_exits_2_naming_the_field() {
+    for (doc, path) in [
+        (r#"{"controller": {"ny": "x"}}"#, "controller.ny: invalid type: string \"x\", expected usize"),
+        (r#"{"controller": {"q": [1, 2]}}"#, "controller.q: expected 8 numbers"),
+        (r#"{"plant": {"payload_mass": 0}}"#, "plant.payload_mass: expected a finite number > 0"),
+        (r#"{"wind": {"speed": 3}}"#, "wind.speed: unknown field `speed`"),
+        (r#"{"controller": {"ny": 2, "nu": 3}}"#, "controller.nu: expected 1 ..= ny (2)"),
+        ("{\"duration\": \n", "duration: EOF while parsing"),
+    ] {
+        let out = payload_mpc(&["mission", "-"], Some(doc));
+        assert_eq!(out.status.code(), Some(2), "{doc}");
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert_eq!(err.lines().count(), 1, "one line: {err}");
+        assert!(err.starts_with(&format!("error: {path}")), "{doc}: {err}");
+        assert!(out.stdout.is_empty());
+    }
+    let out = payload_mpc(&["mission", "/definitely/not/here.json"], None);
+    assert_eq!(out.status.code(), Some(2));
+    let out = payload_mpc(&["mission", "--format", "yaml"], None);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn compare_gives_three_rows_and_reports_early_ends() {
+    let text = stdout(&payload_mpc(&["mission", "--compare"], None));
+    let rows: Vec<&str> = text
+        .lines()
+        .filter(|l| ["mpc ", "mpc-unconstrained ", "lqr "].iter().any(|p| l.starts_with(p)))
+        .collect();
+    assert_eq!(rows.len(), 3, "{text}");
+    assert!(rows[0].starts_with("mpc ") && rows[1].starts_with("mpc-unconstrained") && rows[2].starts_with("lqr"));
+
+    let v = json(&payload_mpc(&["mission", "--compare", "--format", "json"], None));
+    let results = v["results"].as_array().unwrap();
+    let names: Vec<&str> = results.iter().map(|r| r["controller"].as_str().unwrap()).collect();
+    assert_eq!(names, ["mpc", "mpc-unconstrained", "lqr"]);
+    assert_eq!(results[0]["termination"]["kind"], "completed");
+    for r in results {
+        // The paper-tuned baselines may lose the payload on the nonlinear plant: that is a
+        // reported outcome with its message, not a crash.
+        let kind = r["termination"]["kind"].as_str().unwrap();
+        assert!(["completed", "plant-error", "policy-error"].contains(&kind), "{kind}");
+        if kind != "completed" {
+            assert!(r["termination"]["message"].as_str().is_some_and(|m| !m.is_empty()));
+            assert!(text.contains(&format!("note: {} ended early", r["controller"].as_str().unwrap())), "{text}");
+        }
+    }
+}
+
+#[test]
+fn csv_has_the_header_and_a_row_per_10_ms() {
+    let text = stdout(&payload_mpc(&["mission", "--format", "csv"], None));
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,x,y,z,psi,theta,phi,alpha,beta,u1,tau_psi,tau_theta,tau_phi,ref_x,ref_y,ref_z,ref_psi,ref_theta,ref_phi,ref_alpha,ref_beta"
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert!((1000..=1002).contains(&rows.len()), "{} rows", rows.len());
+    assert!(rows.iter().all(|r| r.split(',').count() == 21));
+    assert!(rows.last().unwrap().starts_with("10,"), "{}", rows.last().unwrap());
+}
+
+#[test]
+fn print_defaults_round_trips_and_output_goes_to_a_file() {
+    let defaults = stdout(&payload_mpc(&["mission", "--print-defaults"], None));
+    let v: Value = serde_json::from_str(&defaults).unwrap();
+    assert_eq!(v["controller"]["ny"], 15);
+    assert_eq!(v["duration"], 10.0);
+    let again = stdout(&payload_mpc(&["mission", "-", "--print-defaults"], Some(&defaults)));
+    assert_eq!(again, defaults, "the rendered mission parses back to itself");
+
+    let dir = std::env::temp_dir().join(format!("payload-mpc-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mission = dir.join("mission.json");
+    std::fs::write(&mission, r#"{"duration": 1, "controller": {"estimator": "full-state"}}"#).unwrap();
+    let target = dir.join("out.json");
+    let out = payload_mpc(
+        &["mission", mission.to_str().unwrap(), "--format", "json", "--output", target.to_str().unwrap()],
+        None,
+    );
+    assert!(stdout(&out).is_empty());
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&target).unwrap()).unwrap();
+    assert_eq!(v["samples"].as_array().unwrap().len(), 10);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
