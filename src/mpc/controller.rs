@@ -360,7 +360,9 @@ impl Controller {
         }
         if let Some(x) = &m.state {
             // The rotation kinematics are singular at θ = ±90°: refuse before touching anything.
-            crate::model::body_torques(x, &self.u_prev)?;
+            crate::model::body_torques(x, &self.u_prev).map_err(|e| {
+                MpcError::invalid("state.theta", "a pitch away from ±90° (the Euler-angle kinematics are singular there)", e)
+            })?;
         }
         Ok(())
     }

@@ -195,6 +195,7 @@ fn full_state_estimator_requires_the_state_and_refuses_the_singularity() {
     let err = c
         .step(&Measurement { outputs: Output::zeros(), state: Some(x), reference: ReferenceInput::Setpoint(setpoint()) })
         .unwrap_err();
+    assert_eq!(err.field(), "state.theta");
     assert!(err.to_string().contains("singular"), "{err}");
     assert_eq!(c.steps_taken(), 0);
 }
