@@ -428,7 +428,55 @@ mod osqp_cmp {
         }
     }
 
+    pub fn experiment(f: &Fixture) {
+        let s = &f.snapshot;
+        let n = s.p.nrows();
+        let d: Vec<f64> = (0..n).map(|i| 1.0 / s.p[(i, i)].sqrt()).collect();
+        println!("diag P = {:?}", (0..n).map(|i| s.p[(i,i)]).collect::<Vec<_>>());
+        println!("q = {:?}", s.q);
+        let bmax = s.b.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        println!("max|b| = {bmax:e}");
+        let dm = DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&d));
+        let ps = &dm * &s.p * &dm;
+        let gs = &s.g * &dm;
+        let qs: Vec<f64> = s.q.iter().zip(&d).map(|(a, b)| a * b).collect();
+        let _ = (&ps, &gs, &qs);
+        for pen in [1e5, 1e4, 1e3, 1e2, 1e1] {
+            let mut q = s.q.clone();
+            for v in q.iter_mut().skip(12) { *v = pen; }
+            // also hard variant: slacks fixed at 0 via huge P? just vary pen
+            for polish in [false, true] {
+                let st = OsqpSettings::default().verbose(false).eps_abs(1e-6).eps_rel(1e-6).warm_start(true).polish(polish).max_iter(20000);
+                let l = vec![-OSQP_INFTY; s.b.len()];
+                let mut prob = Problem::new(&csc(&s.p, true), &q, &csc(&s.g, false), &l, &s.b, &st).unwrap();
+                let t = Instant::now();
+                let stt = prob.solve();
+                let el = t.elapsed().as_secs_f64()*1e6;
+                let it = stt.iter();
+                let (ok, x) = match stt { Status::Solved(sol) => (true, sol.x().to_vec()), Status::SolvedInaccurate(sol) | Status::MaxIterationsReached(sol) => (false, sol.x().to_vec()), _ => (false, vec![0.0; n]) };
+                println!("osqp pen {pen:e} polish {polish}: ok {ok} iters {it} time {el:.1}us diff {:.2e} slacks {:?}", max_du_diff(&x, &f.du_auto), &x[12..]);
+            }
+        }
+        // The 5 slack columns removed (hard constraints), rows that only involve slacks dropped.
+        let keep_rows: Vec<usize> = (0..s.g.nrows()).filter(|&i| (0..12).any(|j| s.g[(i, j)] != 0.0)).collect();
+        let g12 = DMatrix::from_fn(keep_rows.len(), 12, |i, j| s.g[(keep_rows[i], j)]);
+        let b12: Vec<f64> = keep_rows.iter().map(|&i| s.b[i]).collect();
+        let p12 = s.p.view((0, 0), (12, 12)).into_owned();
+        let st = OsqpSettings::default().verbose(false).eps_abs(1e-6).eps_rel(1e-6).warm_start(true).polish(true).max_iter(20000);
+        let l = vec![-OSQP_INFTY; b12.len()];
+        let mut prob = Problem::new(&csc(&p12, true), &s.q[..12], &csc(&g12, false), &l, &b12, &st).unwrap();
+        let t = Instant::now();
+        let stt = prob.solve();
+        let el = t.elapsed().as_secs_f64()*1e6;
+        let it = stt.iter();
+        let (ok, x) = match stt { Status::Solved(sol) => (true, sol.x().to_vec()), Status::SolvedInaccurate(sol) | Status::MaxIterationsReached(sol) => (false, sol.x().to_vec()), _ => (false, vec![0.0; 12]) };
+        println!("osqp hard ({} rows): ok {ok} iters {it} time {el:.1}us diff {:.2e}", b12.len(), max_du_diff(&x, &f.du_auto));
+        let offdiag = (12..17).map(|j| (0..s.p.nrows()).filter(|&i| i != j && s.p[(i,j)] != 0.0).count()).collect::<Vec<_>>();
+        println!("slack cols offdiag nnz in P: {offdiag:?}; rows touching slacks: {}", (0..s.g.nrows()).filter(|&i| (12..17).any(|j| s.g[(i,j)] != 0.0)).count());
+    }
+
     pub fn print_agreement(f: &Fixture) {
+        experiment(f);
         let s = &f.snapshot;
         for polish in [false, true] {
             let mut o = Osqp::new(s, polish);

@@ -103,10 +103,12 @@ fn mission(args: &MissionArgs) -> Result<(), Failure> {
     let out = if args.print_defaults {
         api::render_mission(&spec) + "\n"
     } else if args.compare {
-        let results = service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        let results =
+            service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
         render(&spec, &results, args.format, true)
     } else {
-        let result = service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        let result =
+            service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
         render(&spec, &[(spec.controller.kind, result)], args.format, false)
     };
     write_output(args.output.as_ref(), &out)
@@ -148,24 +150,28 @@ fn one_line(s: &str) -> String {
 }
 
 /// One result is written as itself, a comparison as a list (JSON) or with a controller column (CSV).
-fn render(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)], format: Format, compare: bool) -> String {
+fn render(
+    spec: &MissionSpec,
+    results: &[(ControllerKind, MissionResult)],
+    format: Format,
+    compare: bool,
+) -> String {
     let estimator = spec.controller.estimator;
     match format {
         Format::Summary => summary(spec, results),
         Format::Json => {
-            let docs: Vec<ResultDoc> = results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
+            let docs: Vec<ResultDoc> =
+                results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
             let text = match docs.as_slice() {
                 [one] if !compare => serde_json::to_string(one),
                 _ => serde_json::to_string(&CompareDoc { results: docs }),
             };
             text.expect("result documents always serialize") + "\n"
         }
-        Format::Csv => {
-            match results {
-                [(_, one)] if !compare => api::trajectory_csv(one, None),
-                _ => api::compare_csv(results),
-            }
-        }
+        Format::Csv => match results {
+            [(_, one)] if !compare => api::trajectory_csv(one, None),
+            _ => api::compare_csv(results),
+        },
     }
 }
 

@@ -72,7 +72,10 @@ fn empty_mission_json_has_the_documented_keys() {
 
 #[test]
 fn paper_scenario_with_full_state_meets_the_paper_bounds() {
-    let v = json(&payload_mpc(&["mission", "-", "--format", "json"], Some(r#"{"controller": {"estimator": "full-state"}}"#)));
+    let v = json(&payload_mpc(
+        &["mission", "-", "--format", "json"],
+        Some(r#"{"controller": {"estimator": "full-state"}}"#),
+    ));
     assert_eq!(v["estimator"], "full-state");
     assert_eq!(v["termination"]["kind"], "completed");
     let m = &v["metrics"];
@@ -117,7 +120,9 @@ fn compare_gives_three_rows_and_reports_early_ends() {
         .filter(|l| ["mpc ", "mpc-unconstrained ", "lqr "].iter().any(|p| l.starts_with(p)))
         .collect();
     assert_eq!(rows.len(), 3, "{text}");
-    assert!(rows[0].starts_with("mpc ") && rows[1].starts_with("mpc-unconstrained") && rows[2].starts_with("lqr"));
+    assert!(
+        rows[0].starts_with("mpc ") && rows[1].starts_with("mpc-unconstrained") && rows[2].starts_with("lqr")
+    );
 
     let v = json(&payload_mpc(&["mission", "--compare", "--format", "json"], None));
     let results = v["results"].as_array().unwrap();
@@ -131,7 +136,10 @@ fn compare_gives_three_rows_and_reports_early_ends() {
         assert!(["completed", "plant-error", "policy-error"].contains(&kind), "{kind}");
         if kind != "completed" {
             assert!(r["termination"]["message"].as_str().is_some_and(|m| !m.is_empty()));
-            assert!(text.contains(&format!("note: {} ended early", r["controller"].as_str().unwrap())), "{text}");
+            assert!(
+                text.contains(&format!("note: {} ended early", r["controller"].as_str().unwrap())),
+                "{text}"
+            );
         }
     }
 }

@@ -22,9 +22,12 @@ use serde::de::{Deserializer, MapAccess, Visitor};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::model::{Coefficients, ModelError, Output, Params, State, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{
+    Coefficients, ModelError, Output, Params, State, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES,
+};
 use crate::mpc::{
-    default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanSettings, Settings, SoftPenalty, SolverKind,
+    default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanSettings, Settings, SoftPenalty,
+    SolverKind,
 };
 use crate::service::{MissionSpec, ServiceError};
 use crate::sim::{Mission, Noise, Reference, Wind};
@@ -48,7 +51,11 @@ impl InputError {
         Self { path: path.into(), message: message.into() }
     }
 
-    fn expected(path: impl Into<String>, expected: impl std::fmt::Display, got: impl std::fmt::Display) -> Self {
+    fn expected(
+        path: impl Into<String>,
+        expected: impl std::fmt::Display,
+        got: impl std::fmt::Display,
+    ) -> Self {
         Self::new(path, format!("expected {expected}, got {got}"))
     }
 }
@@ -451,7 +458,9 @@ fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> InputError {
 
 /// A vector of exactly `N` numbers.
 fn fixed<const N: usize>(path: &str, v: &[f64], what: &str) -> Result<[f64; N], InputError> {
-    <[f64; N]>::try_from(v).map_err(|_| InputError::expected(path, format!("{N} numbers ({what})"), format!("{} numbers", v.len())))
+    <[f64; N]>::try_from(v).map_err(|_| {
+        InputError::expected(path, format!("{N} numbers ({what})"), format!("{} numbers", v.len()))
+    })
 }
 
 fn outputs_of(path: &str, v: &[f64]) -> Result<[f64; NY], InputError> {
@@ -509,17 +518,18 @@ impl ParamsDoc {
 impl BoundsDoc {
     /// Overrides `b` with the sides given; `lower > upper` names the side this document gave.
     fn apply<const N: usize>(&self, path: &str, names: &str, b: &mut Bounds<N>) -> Result<(), InputError> {
-        let side = |v: &Option<Vec<Option<f64>>>, key: &str, missing: f64| -> Result<Option<[f64; N]>, InputError> {
-            let Some(v) = v else { return Ok(None) };
-            if v.len() != N {
-                return Err(InputError::expected(
-                    format!("{path}.{key}"),
-                    format!("{N} entries, number or null ({names})"),
-                    format!("{} entries", v.len()),
-                ));
-            }
-            Ok(Some(std::array::from_fn(|i| v[i].unwrap_or(missing))))
-        };
+        let side =
+            |v: &Option<Vec<Option<f64>>>, key: &str, missing: f64| -> Result<Option<[f64; N]>, InputError> {
+                let Some(v) = v else { return Ok(None) };
+                if v.len() != N {
+                    return Err(InputError::expected(
+                        format!("{path}.{key}"),
+                        format!("{N} entries, number or null ({names})"),
+                        format!("{} entries", v.len()),
+                    ));
+                }
+                Ok(Some(std::array::from_fn(|i| v[i].unwrap_or(missing))))
+            };
         if let Some(lower) = side(&self.lower, "lower", f64::NEG_INFINITY)? {
             b.lower = lower;
         }
@@ -601,13 +611,21 @@ impl ControllerDoc {
         if let Some(c) = &self.constraints {
             let p = "controller.constraints";
             if let Some(b) = &c.outputs {
-                b.apply(&format!("{p}.outputs"), "x, y, z, psi, theta, phi, alpha, beta", &mut s.constraints.outputs)?;
+                b.apply(
+                    &format!("{p}.outputs"),
+                    "x, y, z, psi, theta, phi, alpha, beta",
+                    &mut s.constraints.outputs,
+                )?;
             }
             if let Some(b) = &c.states {
                 b.apply(&format!("{p}.states"), "the 16 states", &mut s.constraints.states)?;
             }
             if let Some(b) = &c.inputs {
-                b.apply(&format!("{p}.inputs"), "u1, tau_psi, tau_theta, tau_phi", &mut s.constraints.inputs)?;
+                b.apply(
+                    &format!("{p}.inputs"),
+                    "u1, tau_psi, tau_theta, tau_phi",
+                    &mut s.constraints.inputs,
+                )?;
             }
             if let Some(b) = &c.rates {
                 b.apply(&format!("{p}.rates"), "u1, tau_psi, tau_theta, tau_phi", &mut s.constraints.rates)?;
@@ -695,7 +713,9 @@ impl ReferenceDoc {
             let points = w
                 .iter()
                 .enumerate()
-                .map(|(i, p)| Ok((p.t, Output::from(outputs_of(&format!("reference.waypoints[{i}].y"), &p.y)?))))
+                .map(|(i, p)| {
+                    Ok((p.t, Output::from(outputs_of(&format!("reference.waypoints[{i}].y"), &p.y)?)))
+                })
                 .collect::<Result<_, InputError>>()?;
             return Ok(Reference::Waypoints(points));
         }
@@ -714,7 +734,9 @@ impl ReferenceDoc {
         match r {
             Reference::Setpoint(y) => Self { setpoint: Some(y.as_slice().to_vec()), ..Self::default() },
             Reference::Waypoints(w) => Self {
-                waypoints: Some(w.iter().map(|(t, y)| WaypointDoc { t: *t, y: y.as_slice().to_vec() }).collect()),
+                waypoints: Some(
+                    w.iter().map(|(t, y)| WaypointDoc { t: *t, y: y.as_slice().to_vec() }).collect(),
+                ),
                 ..Self::default()
             },
             Reference::Sampled { t0, dt, samples } => Self {
@@ -745,7 +767,10 @@ fn bounds_of(b: &Bounds<NY>) -> [Option<(f64, f64)>; NY] {
 }
 
 impl MetricsDoc {
-    fn output_bounds(path: &str, v: &[Option<Vec<Option<f64>>>]) -> Result<[Option<(f64, f64)>; NY], InputError> {
+    fn output_bounds(
+        path: &str,
+        v: &[Option<Vec<Option<f64>>>],
+    ) -> Result<[Option<(f64, f64)>; NY], InputError> {
         if v.len() != NY {
             return Err(InputError::expected(
                 path,
@@ -765,7 +790,11 @@ impl MetricsDoc {
             };
             let (lo, hi) = (lo.unwrap_or(f64::NEG_INFINITY), hi.unwrap_or(f64::INFINITY));
             if lo > hi {
-                return Err(InputError::expected(format!("{path}[{i}]"), "lo <= hi", format!("[{lo}, {hi}]")));
+                return Err(InputError::expected(
+                    format!("{path}[{i}]"),
+                    "lo <= hi",
+                    format!("[{lo}, {hi}]"),
+                ));
             }
             out[i] = (lo.is_finite() || hi.is_finite()).then_some((lo, hi));
         }
@@ -815,7 +844,11 @@ impl MissionDoc {
                 noise.output_std = outputs_of("noise.outputs", o)?;
             }
             if let Some(v) = &n.velocities {
-                noise.velocity_std = fixed::<NY>("noise.velocities", v, "x_dot, y_dot, z_dot, psi_dot, theta_dot, phi_dot, alpha_dot, beta_dot")?;
+                noise.velocity_std = fixed::<NY>(
+                    "noise.velocities",
+                    v,
+                    "x_dot, y_dot, z_dot, psi_dot, theta_dot, phi_dot, alpha_dot, beta_dot",
+                )?;
             }
             mission.noise = noise;
         }
@@ -875,7 +908,9 @@ impl MissionDoc {
                     m.metrics
                         .output_bounds
                         .iter()
-                        .map(|b| b.map(|(lo, hi)| vec![lo.is_finite().then_some(lo), hi.is_finite().then_some(hi)]))
+                        .map(|b| {
+                            b.map(|(lo, hi)| vec![lo.is_finite().then_some(lo), hi.is_finite().then_some(hi)])
+                        })
                         .collect()
                 }),
                 q: (m.metrics.q != c.q).then(|| m.metrics.q.to_vec()),
@@ -890,7 +925,8 @@ impl MissionDoc {
 /// The effective mission of `spec` as pretty JSON (see [`MissionDoc::from_spec`]); parsing it
 /// back gives the same spec.
 pub fn render_mission(spec: &MissionSpec) -> String {
-    let value = serde_json::to_value(MissionDoc::from_spec(spec)).expect("a mission document always serializes");
+    let value =
+        serde_json::to_value(MissionDoc::from_spec(spec)).expect("a mission document always serializes");
     let mut out = String::new();
     pretty(&value, 0, &mut out);
     out
@@ -981,17 +1017,24 @@ pub fn json_path(domain: &str) -> String {
     }
     // `reference.waypoints[k].time`, `reference.waypoints[k].output.<name>`,
     // `reference.samples[k].<name>`.
-    for (from, to) in [("reference.waypoints[", "reference.waypoints["), ("reference.samples[", "reference.trajectory.samples[")] {
+    for (from, to) in [
+        ("reference.waypoints[", "reference.waypoints["),
+        ("reference.samples[", "reference.trajectory.samples["),
+    ] {
         let Some(rest) = domain.strip_prefix(from) else { continue };
         let Some((k, tail)) = rest.split_once(']') else { continue };
         let channel = |name: &str| OUTPUT_NAMES.iter().position(|n| *n == name);
         let tail = match tail {
             ".time" => Some(".t".to_string()),
-            _ => tail
-                .strip_prefix(".output.")
-                .or_else(|| tail.strip_prefix('.'))
-                .and_then(channel)
-                .map(|i| if to.starts_with("reference.waypoints") { format!(".y[{i}]") } else { format!("[{i}]") }),
+            _ => {
+                tail.strip_prefix(".output.").or_else(|| tail.strip_prefix('.')).and_then(channel).map(|i| {
+                    if to.starts_with("reference.waypoints") {
+                        format!(".y[{i}]")
+                    } else {
+                        format!("[{i}]")
+                    }
+                })
+            }
         };
         if let Some(tail) = tail {
             return format!("{to}{k}]{tail}");
@@ -1042,7 +1085,10 @@ mod tests {
         assert_eq!(parse_mission("{}").unwrap(), MissionSpec::paper());
         assert_eq!(parse_mission(" { } \n").unwrap(), MissionSpec::paper());
         assert_eq!(parse_mission_value(serde_json::json!({})).unwrap(), MissionSpec::paper());
-        assert_eq!(parse_mission(r#"{"controller": {}, "metrics": {}, "plant": {}}"#).unwrap(), MissionSpec::paper());
+        assert_eq!(
+            parse_mission(r#"{"controller": {}, "metrics": {}, "plant": {}}"#).unwrap(),
+            MissionSpec::paper()
+        );
     }
 
     #[test]
@@ -1094,7 +1140,8 @@ mod tests {
         let again = parse_mission(&render_mission(&spec)).unwrap();
         assert_eq!(again, spec);
         // Trajectory references too.
-        let text = r#"{"reference": {"trajectory": {"dt": 0.5, "samples": [[0,0,0,0,0,0,0,0],[1,1,1,0,0,0,0,0]]}}}"#;
+        let text =
+            r#"{"reference": {"trajectory": {"dt": 0.5, "samples": [[0,0,0,0,0,0,0,0],[1,1,1,0,0,0,0,0]]}}}"#;
         let spec = parse_mission(text).unwrap();
         assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
     }
@@ -1117,8 +1164,14 @@ mod tests {
         assert_eq!(e.path, "controler");
         assert!(e.message.contains("unknown field `controler`"), "{e}");
         assert_eq!(path(r#"{"controller": {"horizon": 3}}"#), "controller.horizon");
-        assert_eq!(path(r#"{"controller": {"constraints": {"outputs": {"hard": true}}}}"#), "controller.constraints.outputs.hard");
-        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0], "z": 1}]}}"#), "reference.waypoints[0].z");
+        assert_eq!(
+            path(r#"{"controller": {"constraints": {"outputs": {"hard": true}}}}"#),
+            "controller.constraints.outputs.hard"
+        );
+        assert_eq!(
+            path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0], "z": 1}]}}"#),
+            "reference.waypoints[0].z"
+        );
     }
 
     #[test]
@@ -1136,7 +1189,10 @@ mod tests {
         assert_eq!(path("[null, null, null, null, null, null, null, null, null, null, null]"), "mission");
         assert_eq!(path(r#"{"wind": [[1, 0, 0], null, 2]}"#), "wind");
         assert_eq!(path(r#"{"controller": {"penalty": [1, 2]}}"#), "controller.penalty");
-        assert_eq!(path(r#"{"reference": {"waypoints": [[0, [0,0,0,0,0,0,0,0]]]}}"#), "reference.waypoints[0]");
+        assert_eq!(
+            path(r#"{"reference": {"waypoints": [[0, [0,0,0,0,0,0,0,0]]]}}"#),
+            "reference.waypoints[0]"
+        );
         assert_eq!(path(r#"{"reference": {"trajectory": [0, 1, []]}}"#), "reference.trajectory");
         let e = err(r#"{"controller": {"ny": }}"#);
         assert_eq!(e.path, "controller.ny");
@@ -1153,22 +1209,44 @@ mod tests {
         assert_eq!(path(r#"{"controller": {"r": [1, 2, 3, 4, 5]}}"#), "controller.r");
         assert_eq!(path(r#"{"initial_state": [0, 0]}"#), "initial_state");
         assert_eq!(path(r#"{"reference": {"setpoint": [1, 2, 3]}}"#), "reference.setpoint");
-        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}, {"t": 1, "y": [1]}]}}"#), "reference.waypoints[1].y");
-        assert_eq!(path(r#"{"reference": {"trajectory": {"dt": 1, "samples": [[1]]}}}"#), "reference.trajectory.samples[0]");
+        assert_eq!(
+            path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}, {"t": 1, "y": [1]}]}}"#),
+            "reference.waypoints[1].y"
+        );
+        assert_eq!(
+            path(r#"{"reference": {"trajectory": {"dt": 1, "samples": [[1]]}}}"#),
+            "reference.trajectory.samples[0]"
+        );
         assert_eq!(path(r#"{"wind": {"force": [1, 2]}}"#), "wind.force");
         assert_eq!(path(r#"{"noise": {"velocities": [0]}}"#), "noise.velocities");
         assert_eq!(path(r#"{"metrics": {"output_bounds": [null]}}"#), "metrics.output_bounds");
-        assert_eq!(path(r#"{"metrics": {"output_bounds": [null, [1], null, null, null, null, null, null]}}"#), "metrics.output_bounds[1]");
-        assert_eq!(path(r#"{"controller": {"constraints": {"inputs": {"upper": [1, 2]}}}}"#), "controller.constraints.inputs.upper");
+        assert_eq!(
+            path(r#"{"metrics": {"output_bounds": [null, [1], null, null, null, null, null, null]}}"#),
+            "metrics.output_bounds[1]"
+        );
+        assert_eq!(
+            path(r#"{"controller": {"constraints": {"inputs": {"upper": [1, 2]}}}}"#),
+            "controller.constraints.inputs.upper"
+        );
     }
 
     #[test]
     fn lower_above_upper_names_the_side_given() {
-        let e = err(r#"{"controller": {"constraints": {"outputs": {"upper": [1, 2, 3, null, null, null, -0.2, 0.1745]}}}}"#);
+        let e = err(
+            r#"{"controller": {"constraints": {"outputs": {"upper": [1, 2, 3, null, null, null, -0.2, 0.1745]}}}}"#,
+        );
         assert_eq!(e.path, "controller.constraints.outputs.upper[6]");
         assert!(e.message.contains("lower -0.1047 > upper -0.2"), "{e}");
-        assert_eq!(path(r#"{"controller": {"constraints": {"rates": {"lower": [1, null, null, null], "upper": [0, null, null, null]}}}}"#), "controller.constraints.rates.lower[0]");
-        assert_eq!(path(r#"{"metrics": {"output_bounds": [[2, 1], null, null, null, null, null, null, null]}}"#), "metrics.output_bounds[0]");
+        assert_eq!(
+            path(
+                r#"{"controller": {"constraints": {"rates": {"lower": [1, null, null, null], "upper": [0, null, null, null]}}}}"#
+            ),
+            "controller.constraints.rates.lower[0]"
+        );
+        assert_eq!(
+            path(r#"{"metrics": {"output_bounds": [[2, 1], null, null, null, null, null, null, null]}}"#),
+            "metrics.output_bounds[0]"
+        );
     }
 
     #[test]
@@ -1185,9 +1263,15 @@ mod tests {
         assert_eq!(path(r#"{"controller": {"ts": 0}}"#), "controller.ts");
         assert_eq!(path(r#"{"controller": {"q": [1, 1, 1, -1, 1, 1, 1, 1]}}"#), "controller.q[3]");
         assert_eq!(path(r#"{"controller": {"r": [1, 0, 1, 1]}}"#), "controller.r[1]");
-        assert_eq!(path(r#"{"controller": {"tightening": [0, 0, 0, 0, 0, 0, 1, 0]}}"#), "controller.tightening[6]");
+        assert_eq!(
+            path(r#"{"controller": {"tightening": [0, 0, 0, 0, 0, 0, 1, 0]}}"#),
+            "controller.tightening[6]"
+        );
         assert_eq!(path(r#"{"controller": {"penalty": {"linear": 0}}}"#), "controller.penalty.linear");
-        assert_eq!(path(r#"{"controller": {"kalman": {"measurement": -1}}}"#), "controller.kalman.measurement");
+        assert_eq!(
+            path(r#"{"controller": {"kalman": {"measurement": -1}}}"#),
+            "controller.kalman.measurement"
+        );
         assert_eq!(path(r#"{"controller": {"max_iter": 0}}"#), "controller.max_iter");
         let e = err(&format!(r#"{{"duration": {}, "dt": 1e-3}}"#, MAX_STEPS as f64 * 1e-3 * 2.0));
         assert_eq!(e.path, "duration");
@@ -1195,9 +1279,20 @@ mod tests {
         assert_eq!(path(r#"{"dt": 0}"#), "dt");
         assert_eq!(path(r#"{"record_every": 0}"#), "record_every");
         assert_eq!(path(r#"{"reference": {"waypoints": []}}"#), "reference.waypoints");
-        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 1, "y": [0,0,0,0,0,0,0,0]}, {"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#), "reference.waypoints[1].t");
-        assert_eq!(path(r#"{"reference": {"trajectory": {"dt": 0, "samples": [[0,0,0,0,0,0,0,0]]}}}"#), "reference.trajectory.dt");
-        assert_eq!(path(r#"{"reference": {"trajectory": {"dt": 1, "samples": []}}}"#), "reference.trajectory.samples");
+        assert_eq!(
+            path(
+                r#"{"reference": {"waypoints": [{"t": 1, "y": [0,0,0,0,0,0,0,0]}, {"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#
+            ),
+            "reference.waypoints[1].t"
+        );
+        assert_eq!(
+            path(r#"{"reference": {"trajectory": {"dt": 0, "samples": [[0,0,0,0,0,0,0,0]]}}}"#),
+            "reference.trajectory.dt"
+        );
+        assert_eq!(
+            path(r#"{"reference": {"trajectory": {"dt": 1, "samples": []}}}"#),
+            "reference.trajectory.samples"
+        );
         assert_eq!(path(r#"{"wind": {"gust_std": [0, -1, 0]}}"#), "wind.gust_std[1]");
         assert_eq!(path(r#"{"wind": {"gust_tau": 0}}"#), "wind.gust_tau");
         assert_eq!(path(r#"{"noise": {"outputs": [0, 0, 0, 0, 0, 0, -1, 0]}}"#), "noise.outputs[6]");
@@ -1210,7 +1305,10 @@ mod tests {
     fn unknown_enum_names_are_named() {
         let e = err(r#"{"controller": {"kind": "pid"}}"#);
         assert_eq!(e.path, "controller.kind");
-        assert!(e.message.contains("unknown variant `pid`") && e.message.contains("`mpc-unconstrained`"), "{e}");
+        assert!(
+            e.message.contains("unknown variant `pid`") && e.message.contains("`mpc-unconstrained`"),
+            "{e}"
+        );
         assert_eq!(path(r#"{"controller": {"estimator": "luenberger"}}"#), "controller.estimator");
         assert_eq!(path(r#"{"controller": {"solver": "osqp"}}"#), "controller.solver");
         assert_eq!(path(r#"{"controller": {"preset": "fast"}}"#), "controller.preset");
@@ -1232,9 +1330,14 @@ mod tests {
 
     #[test]
     fn reference_must_be_exactly_one_kind() {
-        let e = err(r#"{"reference": {"setpoint": [0,0,0,0,0,0,0,0], "waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#);
+        let e = err(
+            r#"{"reference": {"setpoint": [0,0,0,0,0,0,0,0], "waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#,
+        );
         assert_eq!(e.path, "reference");
-        assert!(e.message.contains("exactly one of") && e.message.contains("got setpoint and waypoints"), "{e}");
+        assert!(
+            e.message.contains("exactly one of") && e.message.contains("got setpoint and waypoints"),
+            "{e}"
+        );
         assert!(err(r#"{"reference": {}}"#).message.contains("got none"));
     }
 

@@ -128,10 +128,7 @@ pub const COMPARED: [ControllerKind; 3] =
 /// Validates once up front, so an invalid spec is one error rather than three.
 pub fn run_compare(spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
     spec.validate()?;
-    COMPARED
-        .par_iter()
-        .map(|&kind| run_mission(&spec.with_kind(kind)).map(|r| (kind, r)))
-        .collect()
+    COMPARED.par_iter().map(|&kind| run_mission(&spec.with_kind(kind)).map(|r| (kind, r))).collect()
 }
 
 /// Flies many specs in parallel (rayon, via [`sim::sweep`]), results in input order. Each entry
