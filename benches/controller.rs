@@ -428,55 +428,70 @@ mod osqp_cmp {
         }
     }
 
-    pub fn experiment(f: &Fixture) {
+    /// One solve with explicit settings; returns (status label, iterations, µs, x).
+    fn solve_with(p: &DMatrix<f64>, q: &[f64], g: &DMatrix<f64>, b: &[f64], st: &OsqpSettings) -> (&'static str, u32, f64, Vec<f64>) {
+        let l = vec![-OSQP_INFTY; b.len()];
+        let mut prob = Problem::new(&csc(p, true), q, &csc(g, false), &l, b, st).expect("OSQP setup");
+        let t = Instant::now();
+        let st = prob.solve();
+        let us = t.elapsed().as_secs_f64() * 1e6;
+        let it = st.iter();
+        match st {
+            Status::Solved(sol) => ("solved", it, us, sol.x().to_vec()),
+            Status::SolvedInaccurate(sol) => ("solved_inaccurate", it, us, sol.x().to_vec()),
+            Status::MaxIterationsReached(sol) => ("max_iterations", it, us, sol.x().to_vec()),
+            _ => ("other", it, us, vec![f64::NAN; p.nrows()]),
+        }
+    }
+
+    /// How OSQP fares on the snapshot at several tolerances and iteration limits, on a hard
+    /// variant without the slack columns, and (with `OSQP_GRID=1`) over a rho/scaling grid.
+    fn print_tolerance_study(f: &Fixture) {
         let s = &f.snapshot;
-        let n = s.p.nrows();
-        let d: Vec<f64> = (0..n).map(|i| 1.0 / s.p[(i, i)].sqrt()).collect();
-        println!("diag P = {:?}", (0..n).map(|i| s.p[(i,i)]).collect::<Vec<_>>());
-        println!("q = {:?}", s.q);
-        let bmax = s.b.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        println!("max|b| = {bmax:e}");
-        let dm = DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&d));
-        let ps = &dm * &s.p * &dm;
-        let gs = &s.g * &dm;
-        let qs: Vec<f64> = s.q.iter().zip(&d).map(|(a, b)| a * b).collect();
-        let _ = (&ps, &gs, &qs);
-        for pen in [1e5, 1e4, 1e3, 1e2, 1e1] {
-            let mut q = s.q.clone();
-            for v in q.iter_mut().skip(12) { *v = pen; }
-            // also hard variant: slacks fixed at 0 via huge P? just vary pen
-            for polish in [false, true] {
-                let st = OsqpSettings::default().verbose(false).eps_abs(1e-6).eps_rel(1e-6).warm_start(true).polish(polish).max_iter(20000);
-                let l = vec![-OSQP_INFTY; s.b.len()];
-                let mut prob = Problem::new(&csc(&s.p, true), &q, &csc(&s.g, false), &l, &s.b, &st).unwrap();
-                let t = Instant::now();
-                let stt = prob.solve();
-                let el = t.elapsed().as_secs_f64()*1e6;
-                let it = stt.iter();
-                let (ok, x) = match stt { Status::Solved(sol) => (true, sol.x().to_vec()), Status::SolvedInaccurate(sol) | Status::MaxIterationsReached(sol) => (false, sol.x().to_vec()), _ => (false, vec![0.0; n]) };
-                println!("osqp pen {pen:e} polish {polish}: ok {ok} iters {it} time {el:.1}us diff {:.2e} slacks {:?}", max_du_diff(&x, &f.du_auto), &x[12..]);
+        println!("OSQP on the origin snapshot, setup + one solve (setup excluded from µs):");
+        for max_iter in [4000u32, 20000] {
+            for eps in [1e-3, 1e-4, 1e-5, 1e-6] {
+                for polish in [false, true] {
+                    let st = settings(polish).eps_abs(eps).eps_rel(eps).max_iter(max_iter);
+                    let (label, it, us, x) = solve_with(&s.p, &s.q, &s.g, &s.b, &st);
+                    println!(
+                        "  max_iter {max_iter:>5} eps {eps:.0e} polish {polish:<5}: {label:<17} {it:>5} iterations {us:>9.1} µs, max |du0 - du0_auto| = {:.2e}",
+                        max_du_diff(&x, &f.du_auto)
+                    );
+                }
             }
         }
-        // The 5 slack columns removed (hard constraints), rows that only involve slacks dropped.
-        let keep_rows: Vec<usize> = (0..s.g.nrows()).filter(|&i| (0..12).any(|j| s.g[(i, j)] != 0.0)).collect();
-        let g12 = DMatrix::from_fn(keep_rows.len(), 12, |i, j| s.g[(keep_rows[i], j)]);
-        let b12: Vec<f64> = keep_rows.iter().map(|&i| s.b[i]).collect();
-        let p12 = s.p.view((0, 0), (12, 12)).into_owned();
-        let st = OsqpSettings::default().verbose(false).eps_abs(1e-6).eps_rel(1e-6).warm_start(true).polish(true).max_iter(20000);
-        let l = vec![-OSQP_INFTY; b12.len()];
-        let mut prob = Problem::new(&csc(&p12, true), &s.q[..12], &csc(&g12, false), &l, &b12, &st).unwrap();
-        let t = Instant::now();
-        let stt = prob.solve();
-        let el = t.elapsed().as_secs_f64()*1e6;
-        let it = stt.iter();
-        let (ok, x) = match stt { Status::Solved(sol) => (true, sol.x().to_vec()), Status::SolvedInaccurate(sol) | Status::MaxIterationsReached(sol) => (false, sol.x().to_vec()), _ => (false, vec![0.0; 12]) };
-        println!("osqp hard ({} rows): ok {ok} iters {it} time {el:.1}us diff {:.2e}", b12.len(), max_du_diff(&x, &f.du_auto));
-        let offdiag = (12..17).map(|j| (0..s.p.nrows()).filter(|&i| i != j && s.p[(i,j)] != 0.0).count()).collect::<Vec<_>>();
-        println!("slack cols offdiag nnz in P: {offdiag:?}; rows touching slacks: {}", (0..s.g.nrows()).filter(|&i| (12..17).any(|j| s.g[(i,j)] != 0.0)).count());
+        // Hard variant: the 12 move variables only, rows that involve them.
+        let n_du = 12.min(s.p.nrows());
+        let rows: Vec<usize> = (0..s.g.nrows()).filter(|&i| (0..n_du).any(|j| s.g[(i, j)] != 0.0)).collect();
+        let g = DMatrix::from_fn(rows.len(), n_du, |i, j| s.g[(rows[i], j)]);
+        let b: Vec<f64> = rows.iter().map(|&i| s.b[i]).collect();
+        let p = s.p.view((0, 0), (n_du, n_du)).into_owned();
+        let st = settings(true).max_iter(20000);
+        let (label, it, us, x) = solve_with(&p, &s.q[..n_du], &g, &b, &st);
+        println!(
+            "  hard variant (slack columns removed, {} rows), eps 1e-6 polish, max_iter 20000: {label} {it} iterations {us:.1} µs, max |du0 - du0_auto| = {:.2e}",
+            rows.len(),
+            max_du_diff(&x, &f.du_auto)
+        );
+        if std::env::var_os("OSQP_GRID").is_some() {
+            for scaling in [Some(10u32), Some(50), None] {
+                for rho in [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0] {
+                    for adaptive in [true, false] {
+                        let st = settings(true).max_iter(20000).rho(rho).scaling(scaling).adaptive_rho(adaptive);
+                        let (label, it, us, x) = solve_with(&s.p, &s.q, &s.g, &s.b, &st);
+                        println!(
+                            "  grid scaling {scaling:?} rho {rho:.0e} adaptive_rho {adaptive:<5}: {label:<17} {it:>5} iterations {us:>9.1} µs, diff {:.2e}",
+                            max_du_diff(&x, &f.du_auto)
+                        );
+                    }
+                }
+            }
+        }
     }
 
     pub fn print_agreement(f: &Fixture) {
-        experiment(f);
+        print_tolerance_study(f);
         let s = &f.snapshot;
         for polish in [false, true] {
             let mut o = Osqp::new(s, polish);

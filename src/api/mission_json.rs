@@ -565,7 +565,7 @@ impl BoundsDoc {
 impl ControllerDoc {
     /// The settings this document asks for, on top of the preset, with the model parameters
     /// starting from `plant`.
-    fn to_settings(&self, plant: &Params) -> Result<Settings, InputError> {
+    pub fn to_settings(&self, plant: &Params) -> Result<Settings, InputError> {
         let mut s = match self.preset.unwrap_or_default() {
             PresetDoc::Tuned => Settings::tuned(),
             PresetDoc::Paper => Settings::paper(),

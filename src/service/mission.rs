@@ -7,13 +7,11 @@
 use std::sync::Mutex;
 
 use rayon::prelude::*;
-use thiserror::Error;
 
-use crate::model::ModelError;
-use crate::mpc::{Controller, ControllerKind, MpcError, Settings};
+use crate::mpc::{Controller, ControllerKind, Settings};
 use crate::sim::{self, Mission, MissionResult, Policy, SimError};
 
-use super::ControllerPolicy;
+use super::{ControllerPolicy, ServiceError};
 
 /// What to fly and with which controller.
 ///
@@ -58,49 +56,6 @@ impl MissionSpec {
         let mut spec = self.clone();
         spec.controller.kind = kind;
         spec
-    }
-}
-
-/// Errors of the service layer: the spec cannot be flown as given. A mission that starts and
-/// then diverges is not an error; its [`sim::Termination`] says how it ended.
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum ServiceError {
-    /// The controller settings are invalid (fields are under `controller.`).
-    #[error("{}: {}", self.field(), self.reason())]
-    Controller(#[from] MpcError),
-    /// The mission is invalid, or a sweep entry failed to start or panicked.
-    #[error("{}: {}", self.field(), self.reason())]
-    Mission(#[from] SimError),
-}
-
-impl ServiceError {
-    /// The offending field as a dotted path from the spec's root: `controller.ny`,
-    /// `controller.q.alpha`, `plant.cable_length`, `reference.setpoint.x`; the mission's
-    /// `policy.sample_time` is reported as `controller.ts`. Empty for errors not about a field.
-    pub fn field(&self) -> String {
-        match self {
-            Self::Controller(e) => format!("controller.{}", e.field()),
-            Self::Mission(SimError::InvalidField { field, .. }) if field == "policy.sample_time" => {
-                "controller.ts".into()
-            }
-            Self::Mission(SimError::InvalidField { field, .. }) => field.clone(),
-            Self::Mission(_) => String::new(),
-        }
-    }
-
-    /// What is wrong, without the field: "expected …, got …" where the field is known.
-    pub fn reason(&self) -> String {
-        match self {
-            Self::Controller(MpcError::Invalid { expected, got, .. })
-            | Self::Mission(SimError::InvalidField { expected, got, .. }) => {
-                format!("expected {expected}, got {got}")
-            }
-            Self::Controller(MpcError::Model(ModelError::InvalidParameter { value, .. })) => {
-                format!("expected a finite number > 0, got {value}")
-            }
-            Self::Controller(MpcError::Model(e)) => e.to_string(),
-            Self::Mission(e) => e.to_string(),
-        }
     }
 }
 

@@ -1,7 +1,39 @@
-//! The one API both transports and the CLI call: missions and sweeps (sessions come later).
+//! The one API both transports and the CLI call: sessions, missions and sweeps.
+//!
+//! Knows nothing of HTTP, gRPC or JSON: adapters decode their formats into these types.
 
+mod error;
+mod jobs;
 mod mission;
 mod policy;
+mod session;
 
-pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, ServiceError, COMPARED};
+pub use error::ServiceError;
+pub use jobs::{SweepJobs, SweepStatus, WorkLimits};
+pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
 pub use policy::ControllerPolicy;
+pub use session::{
+    Clock, Limits, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
+};
+
+/// Everything one server holds: its sessions and its sweep jobs, behind cheap-clone handles.
+#[derive(Debug, Clone)]
+pub struct Service {
+    /// Controller sessions.
+    pub sessions: Sessions,
+    /// Missions and sweeps.
+    pub jobs: SweepJobs,
+}
+
+impl Service {
+    /// A service with these limits and the wall clock.
+    pub fn new(limits: Limits, work: WorkLimits) -> Self {
+        Self { sessions: Sessions::new(limits), jobs: SweepJobs::new(work) }
+    }
+}
+
+impl Default for Service {
+    fn default() -> Self {
+        Self::new(Limits::default(), WorkLimits::default())
+    }
+}

@@ -1,0 +1,277 @@
+//! Sweep jobs: many missions on a bounded worker pool, with progress, results and cancellation.
+
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use crate::sim::MissionResult;
+
+use super::mission::{run_sweep, MissionSpec};
+use super::ServiceError;
+
+/// Limits on missions and sweeps, checked before any work starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkLimits {
+    /// Most integration steps in one mission (duration / dt). Default 10⁷ (≈ 2.8 h at 1 ms).
+    pub max_mission_steps: u64,
+    /// Most missions in one sweep. Default 10,000.
+    pub max_sweep_missions: usize,
+    /// Most integration steps in one sweep, all missions together. Default 10⁹.
+    pub max_sweep_steps: u64,
+    /// Most sweeps running at once. Default 2.
+    pub max_running_sweeps: usize,
+    /// Most finished sweeps kept for their results (oldest dropped first). Default 32.
+    pub max_kept_sweeps: usize,
+    /// Worker threads for sweeps. Default: one less than the cores (at least one), so that
+    /// controller steps keep a core while a sweep runs.
+    pub sweep_threads: usize,
+}
+
+impl Default for WorkLimits {
+    fn default() -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        Self {
+            max_mission_steps: 10_000_000,
+            max_sweep_missions: 10_000,
+            max_sweep_steps: 1_000_000_000,
+            max_running_sweeps: 2,
+            max_kept_sweeps: 32,
+            sweep_threads: cores.saturating_sub(1).max(1),
+        }
+    }
+}
+
+/// Integration steps a mission will take.
+fn mission_steps(spec: &MissionSpec) -> u64 {
+    let m = &spec.mission;
+    if m.dt > 0.0 && m.duration.is_finite() {
+        (m.duration / m.dt).round().min(u64::MAX as f64) as u64
+    } else {
+        0
+    }
+}
+
+impl WorkLimits {
+    /// Refuses a mission that is too long, before it is built.
+    pub fn check_mission(&self, spec: &MissionSpec, field_prefix: &str) -> Result<(), ServiceError> {
+        let steps = mission_steps(spec);
+        if steps > self.max_mission_steps {
+            return Err(ServiceError::invalid(
+                &format!("{field_prefix}duration"),
+                format!("at most {} integration steps (duration / dt)", self.max_mission_steps),
+                format!("{steps} steps"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Refuses a sweep that is too large, before any mission starts.
+    pub fn check_sweep(&self, specs: &[MissionSpec]) -> Result<(), ServiceError> {
+        if specs.is_empty() || specs.len() > self.max_sweep_missions {
+            return Err(ServiceError::invalid(
+                "missions",
+                format!("1 ..= {} missions", self.max_sweep_missions),
+                format!("{} missions", specs.len()),
+            ));
+        }
+        let mut total: u64 = 0;
+        for (i, s) in specs.iter().enumerate() {
+            self.check_mission(s, &format!("missions[{i}]."))?;
+            total = total.saturating_add(mission_steps(s));
+        }
+        if total > self.max_sweep_steps {
+            return Err(ServiceError::invalid(
+                "missions",
+                format!("at most {} integration steps in all", self.max_sweep_steps),
+                format!("{total} steps"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// How a sweep job stands.
+#[derive(Debug, Clone)]
+pub struct SweepStatus {
+    /// Job id.
+    pub id: String,
+    /// Missions in the sweep.
+    pub total: usize,
+    /// Missions finished so far.
+    pub done: usize,
+    /// `running`, `finished` or `cancelled`.
+    pub state: &'static str,
+    /// Seconds since the job started.
+    pub elapsed_s: f64,
+    /// Per-mission results in input order, once finished.
+    pub results: Option<Arc<Vec<Result<MissionResult, ServiceError>>>>,
+}
+
+struct Job {
+    total: usize,
+    done: AtomicUsize,
+    cancelled: AtomicBool,
+    started: Instant,
+    results: Mutex<Option<Arc<Vec<Result<MissionResult, ServiceError>>>>>,
+}
+
+/// The sweep jobs of one server, behind a cheap-clone handle.
+#[derive(Clone)]
+pub struct SweepJobs {
+    // One lock for the job table, held only to insert, look up or drop entries; progress is
+    // atomic so that polling never waits on a running sweep.
+    jobs: Arc<Mutex<Vec<(String, Arc<Job>)>>>,
+    pool: Arc<rayon::ThreadPool>,
+    limits: WorkLimits,
+}
+
+impl std::fmt::Debug for SweepJobs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SweepJobs").field("limits", &self.limits).finish_non_exhaustive()
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl SweepJobs {
+    /// A job table with its own worker pool.
+    pub fn new(limits: WorkLimits) -> Self {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(limits.sweep_threads.max(1))
+            .thread_name(|i| format!("sweep-{i}"))
+            .build()
+            .expect("building a thread pool with a positive thread count");
+        Self { jobs: Arc::new(Mutex::new(Vec::new())), pool: Arc::new(pool), limits }
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> WorkLimits {
+        self.limits
+    }
+
+    /// Runs one mission on the sweep pool (blocking the caller), after the length check.
+    pub fn run_one(&self, spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
+        self.limits.check_mission(spec, "")?;
+        self.pool.install(|| super::mission::run_mission(spec))
+    }
+
+    /// Starts a sweep in the background and returns its id; refused before any work when it
+    /// is too large or too many sweeps are running.
+    pub fn start(&self, specs: Vec<MissionSpec>) -> Result<String, ServiceError> {
+        self.limits.check_sweep(&specs)?;
+        let job = Arc::new(Job {
+            total: specs.len(),
+            done: AtomicUsize::new(0),
+            cancelled: AtomicBool::new(false),
+            started: Instant::now(),
+            results: Mutex::new(None),
+        });
+        let id = {
+            let mut jobs = lock(&self.jobs);
+            let running = jobs.iter().filter(|(_, j)| lock(&j.results).is_none()).count();
+            if running >= self.limits.max_running_sweeps {
+                return Err(ServiceError::ResourceExhausted {
+                    what: "running sweeps".into(),
+                    limit: self.limits.max_running_sweeps as u64,
+                });
+            }
+            // Keep the table bounded: drop the oldest finished jobs first.
+            while jobs.len() >= self.limits.max_kept_sweeps + self.limits.max_running_sweeps {
+                match jobs.iter().position(|(_, j)| lock(&j.results).is_some()) {
+                    Some(i) => {
+                        jobs.remove(i);
+                    }
+                    None => break,
+                }
+            }
+            let id = super::session::new_id();
+            jobs.push((id.clone(), job.clone()));
+            id
+        };
+        let pool = self.pool.clone();
+        std::thread::Builder::new()
+            .name("sweep-driver".into())
+            .spawn(move || {
+                let progress = |done: usize, _total: usize| {
+                    job.done.fetch_max(done, Ordering::Relaxed);
+                };
+                let cancelled = &job.cancelled;
+                let specs: Vec<MissionSpec> = specs;
+                let results = pool.install(|| {
+                    if cancelled.load(Ordering::Relaxed) {
+                        return specs.iter().map(|_| Err(ServiceError::Cancelled)).collect();
+                    }
+                    run_sweep_cancellable(&specs, &progress, cancelled)
+                });
+                *lock(&job.results) = Some(Arc::new(results));
+            })
+            .map_err(|e| ServiceError::Internal(format!("starting a sweep thread: {e}")))?;
+        Ok(id)
+    }
+
+    fn find(&self, id: &str) -> Result<Arc<Job>, ServiceError> {
+        lock(&self.jobs)
+            .iter()
+            .find(|(k, _)| k == id)
+            .map(|(_, j)| j.clone())
+            .ok_or_else(|| ServiceError::NotFound { what: "sweep", id: id.to_string() })
+    }
+
+    /// Where a sweep stands (with its results once finished).
+    pub fn status(&self, id: &str) -> Result<SweepStatus, ServiceError> {
+        let job = self.find(id)?;
+        let results = lock(&job.results).clone();
+        let state = match (&results, job.cancelled.load(Ordering::Relaxed)) {
+            (_, true) => "cancelled",
+            (Some(_), false) => "finished",
+            (None, false) => "running",
+        };
+        Ok(SweepStatus {
+            id: id.to_string(),
+            total: job.total,
+            done: job.done.load(Ordering::Relaxed),
+            state,
+            elapsed_s: job.started.elapsed().as_secs_f64(),
+            results,
+        })
+    }
+
+    /// Cancels a sweep: missions not yet started are skipped (reported as cancelled).
+    pub fn cancel(&self, id: &str) -> Result<(), ServiceError> {
+        self.find(id)?.cancelled.store(true, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Drops a sweep's record (cancelling it if still running).
+    pub fn remove(&self, id: &str) -> Result<(), ServiceError> {
+        let job = self.find(id)?;
+        job.cancelled.store(true, Ordering::Relaxed);
+        lock(&self.jobs).retain(|(k, _)| k != id);
+        Ok(())
+    }
+}
+
+/// [`run_sweep`] that skips the missions not yet started once `cancelled` is set.
+fn run_sweep_cancellable(
+    specs: &[MissionSpec],
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancelled: &AtomicBool,
+) -> Vec<Result<MissionResult, ServiceError>> {
+    // Missions are short (milliseconds), so checking between chunks is prompt enough and
+    // keeps run_sweep's own parallel scheduling.
+    const CHUNK: usize = 64;
+    let mut out = Vec::with_capacity(specs.len());
+    for chunk in specs.chunks(CHUNK) {
+        if cancelled.load(Ordering::Relaxed) {
+            out.extend(chunk.iter().map(|_| Err(ServiceError::Cancelled)));
+            continue;
+        }
+        let base = out.len();
+        let total = specs.len();
+        let offset_progress = |done: usize, _t: usize| progress(base + done, total);
+        out.extend(run_sweep(chunk, Some(&offset_progress)));
+    }
+    out
+}

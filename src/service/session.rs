@@ -1,0 +1,341 @@
+//! Controller sessions: create, step (exactly once per index), reset, delete, idle eviction, limits.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use rand::RngCore;
+
+use crate::model::{Input, Output, NX, NY};
+use crate::mpc::{Controller, Diagnostics, Measurement, ReferenceInput, Settings, Status};
+
+use super::ServiceError;
+
+/// How a session is configured at creation. Every field has a default: `Default` is the
+/// paper's scenario with the project's tuned controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionConfig {
+    /// Controller settings (validated when the session is created).
+    pub settings: Settings,
+    /// Setpoint tracked by steps that carry no reference. Default: the paper's (1, 2, 3).
+    pub reference: Output,
+    /// Time budget of one step's computation; over it the fallback input is applied with
+    /// status `deadline`. Default: none.
+    pub deadline: Option<Duration>,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            settings: Settings::tuned(),
+            reference: Output::from_column_slice(&[1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            deadline: None,
+        }
+    }
+}
+
+/// The reference a step may carry, as raw vectors (validated by the service).
+#[derive(Debug, Clone, PartialEq)]
+pub enum StepReference {
+    /// One output vector (8 values) for the whole horizon.
+    Setpoint(Vec<f64>),
+    /// Output vectors (8 values each) for steps k+1, k+2, …
+    Preview(Vec<Vec<f64>>),
+}
+
+/// One step request, as raw vectors: the service checks lengths and values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepInput {
+    /// Step index: 0 for the first step, then consecutive. Retrying the last index returns
+    /// the cached reply.
+    pub k: u64,
+    /// Measured outputs `[x y z ψ θ φ α β]` (m, rad), 8 values.
+    pub outputs: Vec<f64>,
+    /// Measured full state (16 values, MODEL.md §1 order), optional.
+    pub state: Option<Vec<f64>>,
+    /// Reference for this step; the session's setpoint when absent.
+    pub reference: Option<StepReference>,
+}
+
+/// The answer to a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepReply {
+    /// The step index answered.
+    pub k: u64,
+    /// Absolute input `[u1 τψ τθ τφ]` (N, N·m).
+    pub u: Input,
+    /// Body-frame torques `[τp τq τr]` (N·m).
+    pub body_torques: [f64; 3],
+    /// Graded outcome.
+    pub status: Status,
+    /// Solver diagnostics (including d̂ and the solve time in µs).
+    pub diagnostics: Diagnostics,
+}
+
+/// What a session looks like from outside.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionInfo {
+    /// Session id (32 hex digits, 128 random bits).
+    pub id: String,
+    /// The index the next step must carry.
+    pub next_k: u64,
+    /// Time since the last use.
+    pub idle: Duration,
+    /// Settings in force.
+    pub settings: Settings,
+    /// Default setpoint.
+    pub reference: Output,
+    /// Step time budget.
+    pub deadline: Option<Duration>,
+    /// Status of the last step, if any.
+    pub last_status: Option<Status>,
+}
+
+/// Limits that protect the server from one client.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Most sessions alive at once. Default 10,000.
+    pub max_sessions: usize,
+    /// A session unused this long is evicted. Default 10 minutes.
+    pub idle_ttl: Duration,
+    /// Longest reference preview accepted in a step. Default 1,000.
+    pub max_preview: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_sessions: 10_000, idle_ttl: Duration::from_secs(600), max_preview: 1_000 }
+    }
+}
+
+/// A source of monotonic time, so that eviction can be tested with a paused clock.
+pub trait Clock: Send + Sync + 'static {
+    /// Now.
+    fn now(&self) -> Instant;
+}
+
+/// The wall clock.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now(&self) -> Instant {
+        Instant::now()
+    }
+}
+
+struct Session {
+    config: SessionConfig,
+    controller: Controller,
+    next_k: u64,
+    last_reply: Option<StepReply>,
+    last_used: Instant,
+}
+
+/// All sessions, behind a cheap-clone handle.
+#[derive(Clone)]
+pub struct Sessions {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    // One map lock held only to find, insert or remove a session; each session has its own
+    // lock so steps on different sessions run in parallel and never wait on each other.
+    map: Mutex<HashMap<String, Arc<Mutex<Session>>>>,
+    limits: Limits,
+    clock: Box<dyn Clock>,
+}
+
+impl std::fmt::Debug for Sessions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sessions").field("limits", &self.inner.limits).field("count", &self.len()).finish()
+    }
+}
+
+/// A fresh unguessable id: 128 random bits from the thread-local CSPRNG, as 32 hex digits.
+pub(crate) fn new_id() -> String {
+    let mut bytes = [0u8; 16];
+    rand::rng().fill_bytes(&mut bytes);
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn vector<const N: usize>(field: &str, v: &[f64]) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
+    if v.len() != N {
+        return Err(ServiceError::invalid(field, format!("{N} values"), format!("{} values", v.len())));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(ServiceError::invalid(&format!("{field}[{i}]"), "a finite number", v[i]));
+    }
+    Ok(nalgebra::SVector::<f64, N>::from_column_slice(v))
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    // A panic while holding a session lock cannot leave it half-updated (a step mutates only
+    // after validation), so a poisoned lock is still safe to use.
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Sessions {
+    /// An empty store with these limits and the wall clock.
+    pub fn new(limits: Limits) -> Self {
+        Self::with_clock(limits, SystemClock)
+    }
+
+    /// An empty store with these limits and a clock of the caller's.
+    pub fn with_clock(limits: Limits, clock: impl Clock) -> Self {
+        Self { inner: Arc::new(Inner { map: Mutex::new(HashMap::new()), limits, clock: Box::new(clock) }) }
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> Limits {
+        self.inner.limits
+    }
+
+    /// Number of live sessions.
+    pub fn len(&self) -> usize {
+        lock(&self.inner.map).len()
+    }
+
+    /// Whether there are no sessions.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Creates a session: validates the settings, builds its controller, returns its id.
+    pub fn create(&self, config: SessionConfig) -> Result<String, ServiceError> {
+        if let Some(i) = config.reference.iter().position(|x| !x.is_finite()) {
+            return Err(ServiceError::invalid(&format!("reference[{i}]"), "a finite number", config.reference[i]));
+        }
+        // Build outside the map lock: a controller takes about a millisecond.
+        let controller = Controller::new(config.settings.clone()).map_err(ServiceError::Controller)?;
+        let now = self.inner.clock.now();
+        let mut map = lock(&self.inner.map);
+        if map.len() >= self.inner.limits.max_sessions {
+            return Err(ServiceError::ResourceExhausted {
+                what: "sessions".into(),
+                limit: self.inner.limits.max_sessions as u64,
+            });
+        }
+        let id = new_id();
+        map.insert(
+            id.clone(),
+            Arc::new(Mutex::new(Session { config, controller, next_k: 0, last_reply: None, last_used: now })),
+        );
+        Ok(id)
+    }
+
+    fn get_session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
+        lock(&self.inner.map).get(id).cloned().ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+    }
+
+    fn info(&self, id: &str, s: &Session) -> SessionInfo {
+        SessionInfo {
+            id: id.to_string(),
+            next_k: s.next_k,
+            idle: self.inner.clock.now().saturating_duration_since(s.last_used),
+            settings: s.config.settings.clone(),
+            reference: s.config.reference,
+            deadline: s.config.deadline,
+            last_status: s.last_reply.as_ref().map(|r| r.status),
+        }
+    }
+
+    /// Describes one session.
+    pub fn get(&self, id: &str) -> Result<SessionInfo, ServiceError> {
+        let s = self.get_session(id)?;
+        let guard = lock(&s);
+        Ok(self.info(id, &guard))
+    }
+
+    /// Describes every session, ordered by id.
+    pub fn list(&self) -> Vec<SessionInfo> {
+        let all: Vec<(String, Arc<Mutex<Session>>)> =
+            lock(&self.inner.map).iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        let mut out: Vec<SessionInfo> = all.iter().map(|(id, s)| self.info(id, &lock(s))).collect();
+        out.sort_by(|a, b| a.id.cmp(&b.id));
+        out
+    }
+
+    /// Deletes a session.
+    pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
+        lock(&self.inner.map).remove(id).map(|_| ()).ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+    }
+
+    /// Back to step 0 with a fresh estimator and hover as the previous input.
+    pub fn reset(&self, id: &str) -> Result<SessionInfo, ServiceError> {
+        let s = self.get_session(id)?;
+        let mut guard = lock(&s);
+        guard.controller.reset();
+        guard.next_k = 0;
+        guard.last_reply = None;
+        guard.last_used = self.inner.clock.now();
+        Ok(self.info(id, &guard))
+    }
+
+    /// One controller step. Index `k` must be the session's next index; retrying the last
+    /// index returns the cached reply without advancing; anything else is refused with
+    /// [`ServiceError::FailedPrecondition`]. A refused step changes nothing.
+    pub fn step(&self, id: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
+        let s = self.get_session(id)?;
+        let mut guard = lock(&s);
+        let session = &mut *guard;
+        if input.k + 1 == session.next_k {
+            if let Some(reply) = &session.last_reply {
+                session.last_used = self.inner.clock.now();
+                return Ok(reply.clone());
+            }
+        }
+        if input.k != session.next_k {
+            return Err(ServiceError::FailedPrecondition {
+                field: "k".into(),
+                expected: format!("the next step index {} (or {} to retry)", session.next_k, session.next_k.saturating_sub(1)),
+                got: input.k.to_string(),
+            });
+        }
+        let outputs = vector::<NY>("outputs", &input.outputs)?;
+        let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;
+        let preview: Vec<Output>;
+        let reference = match &input.reference {
+            None => ReferenceInput::Setpoint(session.config.reference),
+            Some(StepReference::Setpoint(v)) => ReferenceInput::Setpoint(vector::<NY>("reference.setpoint", v)?),
+            Some(StepReference::Preview(rows)) => {
+                let max = self.inner.limits.max_preview;
+                if rows.is_empty() || rows.len() > max {
+                    return Err(ServiceError::invalid(
+                        "reference.preview",
+                        format!("1 ..= {max} output vectors"),
+                        format!("{} vectors", rows.len()),
+                    ));
+                }
+                preview = rows
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| vector::<NY>(&format!("reference.preview[{i}]"), r))
+                    .collect::<Result<_, _>>()?;
+                ReferenceInput::Preview(&preview)
+            }
+        };
+        let m = Measurement { outputs, state, reference };
+        let out = session.controller.step_with_deadline(&m, session.config.deadline).map_err(ServiceError::from_step)?;
+        let reply = StepReply { k: input.k, u: out.u, body_torques: out.body_torques, status: out.status, diagnostics: out.diagnostics };
+        session.next_k += 1;
+        session.last_reply = Some(reply.clone());
+        session.last_used = self.inner.clock.now();
+        Ok(reply)
+    }
+
+    /// Removes every session idle for longer than the TTL; returns how many went.
+    pub fn evict_idle(&self) -> usize {
+        let now = self.inner.clock.now();
+        let ttl = self.inner.limits.idle_ttl;
+        let mut map = lock(&self.inner.map);
+        let before = map.len();
+        // A session being stepped right now holds its own lock; try_lock skips it, since a
+        // session in use is not idle.
+        map.retain(|_, s| match s.try_lock() {
+            Ok(g) => now.saturating_duration_since(g.last_used) <= ttl,
+            Err(_) => true,
+        });
+        before - map.len()
+    }
+}
