@@ -37,3 +37,6 @@ impl Default for Service {
         Self::new(Limits::default(), WorkLimits::default())
     }
 }
+
+#[cfg(test)]
+mod tests;

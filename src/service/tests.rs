@@ -1,0 +1,221 @@
+//! Session and sweep contracts: ids, exactly-once steps, unchanged state on rejection, limits.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use super::*;
+use crate::mpc::{EstimatorKind, Settings, Status};
+
+fn outputs() -> Vec<f64> {
+    vec![0.0; 8]
+}
+
+fn step(k: u64) -> StepInput {
+    StepInput { k, outputs: outputs(), state: None, reference: None }
+}
+
+/// A clock that moves only when told to.
+#[derive(Clone)]
+struct ManualClock {
+    start: Instant,
+    offset_ms: Arc<AtomicU64>,
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> Instant {
+        self.start + Duration::from_millis(self.offset_ms.load(Ordering::SeqCst))
+    }
+}
+
+#[test]
+fn ids_are_128_bit_hex_and_unique() {
+    let s = Sessions::new(Limits::default());
+    let a = s.create(SessionConfig::default()).unwrap();
+    let b = s.create(SessionConfig::default()).unwrap();
+    assert_eq!(a.len(), 32);
+    assert!(a.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+    assert_ne!(a, b);
+    assert_eq!(s.list().len(), 2);
+}
+
+#[test]
+fn steps_advance_exactly_once_and_retries_return_the_cached_reply() {
+    let s = Sessions::new(Limits::default());
+    let id = s.create(SessionConfig::default()).unwrap();
+    let r0 = s.step(&id, &step(0)).unwrap();
+    let r1 = s.step(&id, &step(1)).unwrap();
+    assert_eq!(s.get(&id).unwrap().next_k, 2);
+    // Retrying index 1, even with different data, returns the same reply and does not advance.
+    let mut again = step(1);
+    again.outputs[0] = 5.0;
+    assert_eq!(s.step(&id, &again).unwrap(), r1);
+    assert_eq!(s.get(&id).unwrap().next_k, 2);
+    // Stale and skipped indices are refused, naming k.
+    for k in [0, 3, 100] {
+        let e = s.step(&id, &step(k)).unwrap_err();
+        assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
+        assert_eq!(e.field(), "k");
+    }
+    assert_ne!(r0.u, r1.u);
+    assert_eq!(r0.k, 0);
+}
+
+#[test]
+fn a_rejected_step_leaves_the_session_as_it_was() {
+    let s = Sessions::new(Limits::default());
+    let a = s.create(SessionConfig::default()).unwrap();
+    let b = s.create(SessionConfig::default()).unwrap();
+    s.step(&a, &step(0)).unwrap();
+    s.step(&b, &step(0)).unwrap();
+    let bad = [
+        (StepInput { outputs: vec![0.0; 7], ..step(1) }, "outputs"),
+        (StepInput { outputs: vec![0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], ..step(1) }, "outputs[2]"),
+        (StepInput { state: Some(vec![0.0; 15]), ..step(1) }, "state"),
+        (StepInput { reference: Some(StepReference::Setpoint(vec![1.0; 9])), ..step(1) }, "reference.setpoint"),
+        (StepInput { reference: Some(StepReference::Preview(vec![])), ..step(1) }, "reference.preview"),
+        (StepInput { reference: Some(StepReference::Preview(vec![vec![0.0; 8], vec![0.0; 3]])), ..step(1) }, "reference.preview[1]"),
+    ];
+    for (input, field) in bad {
+        let e = s.step(&a, &input).unwrap_err();
+        assert_eq!(e.field(), field, "{e}");
+    }
+    // Session a took the same accepted steps as b, so they must still agree.
+    assert_eq!(s.step(&a, &step(1)).unwrap().u, s.step(&b, &step(1)).unwrap().u);
+}
+
+#[test]
+fn full_state_sessions_require_the_state() {
+    let s = Sessions::new(Limits::default());
+    let mut settings = Settings::tuned();
+    settings.estimator = EstimatorKind::FullState;
+    let id = s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap();
+    let e = s.step(&id, &step(0)).unwrap_err();
+    assert_eq!(e.field(), "state");
+    let ok = s.step(&id, &StepInput { state: Some(vec![0.0; 16]), ..step(0) }).unwrap();
+    assert_eq!(ok.k, 0);
+}
+
+#[test]
+fn invalid_settings_are_refused_at_creation_by_field() {
+    let s = Sessions::new(Limits::default());
+    let mut settings = Settings::tuned();
+    settings.nu = 20;
+    let e = s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap_err();
+    assert_eq!(e.field(), "controller.nu");
+    assert!(s.is_empty());
+}
+
+#[test]
+fn reset_and_delete() {
+    let s = Sessions::new(Limits::default());
+    let id = s.create(SessionConfig::default()).unwrap();
+    let first = s.step(&id, &step(0)).unwrap();
+    s.step(&id, &step(1)).unwrap();
+    assert_eq!(s.reset(&id).unwrap().next_k, 0);
+    let replay = s.step(&id, &step(0)).unwrap();
+    assert_eq!((replay.u, replay.status), (first.u, first.status), "a reset session replays from the start");
+    s.delete(&id).unwrap();
+    assert!(matches!(s.get(&id), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.step(&id, &step(0)), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.delete(&id), Err(ServiceError::NotFound { .. })));
+}
+
+#[test]
+fn the_session_limit_is_enforced() {
+    let s = Sessions::new(Limits { max_sessions: 2, ..Limits::default() });
+    s.create(SessionConfig::default()).unwrap();
+    s.create(SessionConfig::default()).unwrap();
+    let e = s.create(SessionConfig::default()).unwrap_err();
+    assert!(matches!(e, ServiceError::ResourceExhausted { limit: 2, .. }), "{e:?}");
+}
+
+#[test]
+fn idle_sessions_are_evicted_after_the_ttl_and_used_ones_kept() {
+    let clock = ManualClock { start: Instant::now(), offset_ms: Arc::new(AtomicU64::new(0)) };
+    let s = Sessions::with_clock(Limits { idle_ttl: Duration::from_secs(60), ..Limits::default() }, clock.clone());
+    let idle = s.create(SessionConfig::default()).unwrap();
+    let busy = s.create(SessionConfig::default()).unwrap();
+    clock.offset_ms.store(50_000, Ordering::SeqCst);
+    s.step(&busy, &step(0)).unwrap();
+    assert_eq!(s.evict_idle(), 0);
+    clock.offset_ms.store(61_000, Ordering::SeqCst);
+    assert_eq!(s.evict_idle(), 1);
+    assert!(s.get(&idle).is_err());
+    assert_eq!(s.get(&busy).unwrap().idle, Duration::from_secs(11));
+}
+
+#[test]
+fn a_deadline_is_reported_as_a_status() {
+    let s = Sessions::new(Limits::default());
+    let id = s.create(SessionConfig { deadline: Some(Duration::ZERO), ..SessionConfig::default() }).unwrap();
+    let r = s.step(&id, &step(0)).unwrap();
+    assert_eq!(r.status, Status::Deadline);
+    assert_eq!(r.u[0], Settings::tuned().params.hover_thrust());
+}
+
+fn short_spec(seconds: f64) -> MissionSpec {
+    let mut spec = MissionSpec::paper();
+    spec.mission.duration = seconds;
+    spec
+}
+
+#[test]
+fn sweeps_run_in_the_background_and_report_progress_and_results() {
+    let jobs = SweepJobs::new(WorkLimits::default());
+    let specs: Vec<MissionSpec> = (0..5).map(|_| short_spec(0.5)).collect();
+    let id = jobs.start(specs).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        let st = jobs.status(&id).unwrap();
+        assert!(st.done <= st.total);
+        if st.state == "finished" {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "sweep did not finish");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert_eq!(status.total, 5);
+    assert_eq!(status.done, 5);
+    let results = status.results.unwrap();
+    assert_eq!(results.len(), 5);
+    assert!(results.iter().all(|r| r.as_ref().is_ok_and(|r| r.termination.is_completed())));
+    jobs.remove(&id).unwrap();
+    assert!(jobs.status(&id).is_err());
+}
+
+#[test]
+fn absurd_work_is_refused_before_it_starts() {
+    let jobs = SweepJobs::new(WorkLimits::default());
+    let e = jobs.run_one(&short_spec(1e9)).unwrap_err();
+    assert_eq!(e.field(), "duration");
+    let e = jobs.start(vec![]).unwrap_err();
+    assert_eq!(e.field(), "missions");
+    let limits = WorkLimits { max_sweep_missions: 3, ..WorkLimits::default() };
+    let jobs = SweepJobs::new(limits);
+    let e = jobs.start((0..4).map(|_| short_spec(0.1)).collect()).unwrap_err();
+    assert_eq!(e.field(), "missions");
+    let e = jobs.start(vec![short_spec(0.1), short_spec(1e9)]).unwrap_err();
+    assert_eq!(e.field(), "missions[1].duration");
+}
+
+#[test]
+fn too_many_running_sweeps_are_refused() {
+    let jobs = SweepJobs::new(WorkLimits { max_running_sweeps: 1, ..WorkLimits::default() });
+    let id = jobs.start((0..200).map(|_| short_spec(1.0)).collect()).unwrap();
+    let e = jobs.start(vec![short_spec(0.1)]).unwrap_err();
+    assert!(matches!(e, ServiceError::ResourceExhausted { .. }), "{e:?}");
+    jobs.cancel(&id).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let st = jobs.status(&id).unwrap();
+        if st.results.is_some() {
+            assert_eq!(st.state, "cancelled");
+            let cancelled = st.results.unwrap().iter().filter(|r| matches!(r, Err(ServiceError::Cancelled))).count();
+            assert!(cancelled > 0, "cancelling skipped no mission");
+            break;
+        }
+        assert!(Instant::now() < deadline);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
