@@ -33,6 +33,51 @@ pub enum Command {
     /// The mission is a JSON document (every field optional; `{}` is the paper scenario with
     /// the default constrained MPC). `--print-defaults` shows every field with its value.
     Mission(MissionArgs),
+    /// Serve controller sessions, missions and sweeps over gRPC and HTTP until SIGINT/SIGTERM.
+    ///
+    /// Every flag has an environment variable (shown in `--help`); defaults bind loopback only.
+    Serve(ServeArgs),
+}
+
+/// Arguments of `payload-mpc serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Address of the gRPC server.
+    #[arg(long, env = "PAYLOAD_MPC_GRPC_ADDR", default_value = "127.0.0.1:50051")]
+    pub grpc_addr: std::net::SocketAddr,
+    /// Address of the HTTP (REST) server.
+    #[arg(long, env = "PAYLOAD_MPC_HTTP_ADDR", default_value = "127.0.0.1:8080")]
+    pub http_addr: std::net::SocketAddr,
+    /// Require `Authorization: Bearer <token>` on every API call (health stays open).
+    #[arg(long, env = "PAYLOAD_MPC_AUTH_TOKEN", hide_env_values = true)]
+    pub auth_token: Option<String>,
+    /// Most sessions alive at once.
+    #[arg(long, env = "PAYLOAD_MPC_MAX_SESSIONS", default_value_t = 10_000)]
+    pub max_sessions: usize,
+    /// Seconds after which an unused session is evicted.
+    #[arg(long, env = "PAYLOAD_MPC_IDLE_TTL_S", default_value_t = 600)]
+    pub idle_ttl_s: u64,
+    /// Most missions in one sweep.
+    #[arg(long, env = "PAYLOAD_MPC_MAX_SWEEP_MISSIONS", default_value_t = 10_000)]
+    pub max_sweep_missions: usize,
+    /// Most integration steps (duration / dt) in one mission.
+    #[arg(long, env = "PAYLOAD_MPC_MAX_MISSION_STEPS", default_value_t = 10_000_000)]
+    pub max_mission_steps: u64,
+    /// Requests served at once per transport before new ones are shed (503 / UNAVAILABLE).
+    #[arg(long, env = "PAYLOAD_MPC_CONCURRENCY_LIMIT", default_value_t = 512)]
+    pub concurrency_limit: usize,
+    /// Log format.
+    #[arg(long, env = "PAYLOAD_MPC_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// How the server logs (the level comes from `RUST_LOG`, default `info`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
 }
 
 /// Arguments of `payload-mpc mission`.
@@ -94,7 +139,53 @@ pub fn main() -> ExitCode {
 fn run(cli: &Cli) -> Result<(), Failure> {
     match &cli.command {
         Command::Mission(args) => mission(args),
+        Command::Serve(args) => serve(args),
     }
+}
+
+fn serve(args: &ServeArgs) -> Result<(), Failure> {
+    use payload_mpc::server::{self, ServerOptions};
+    use payload_mpc::service::{Limits, Service, WorkLimits};
+
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    match args.log_format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+    if args.max_sessions == 0 || args.idle_ttl_s == 0 || args.max_sweep_missions == 0 || args.concurrency_limit == 0 {
+        return Err(Failure::Input(
+            "--max-sessions, --idle-ttl-s, --max-sweep-missions and --concurrency-limit must be positive".into(),
+        ));
+    }
+    let limits = Limits {
+        max_sessions: args.max_sessions,
+        idle_ttl: std::time::Duration::from_secs(args.idle_ttl_s),
+        ..Limits::default()
+    };
+    let work = WorkLimits {
+        max_sweep_missions: args.max_sweep_missions,
+        max_mission_steps: args.max_mission_steps,
+        ..WorkLimits::default()
+    };
+    let mut options = ServerOptions::default();
+    options.grpc.auth_token = args.auth_token.clone();
+    options.grpc.concurrency_limit = args.concurrency_limit;
+    options.rest.auth_token = args.auth_token.clone();
+    options.rest.concurrency_limit = args.concurrency_limit;
+    let runtime = tokio::runtime::Runtime::new().map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
+    runtime.block_on(async {
+        let grpc = tokio::net::TcpListener::bind(args.grpc_addr)
+            .await
+            .map_err(|e| Failure::Input(format!("--grpc-addr {}: {e}", args.grpc_addr)))?;
+        let http = tokio::net::TcpListener::bind(args.http_addr)
+            .await
+            .map_err(|e| Failure::Input(format!("--http-addr {}: {e}", args.http_addr)))?;
+        tracing::info!(grpc = %args.grpc_addr, http = %args.http_addr, auth = args.auth_token.is_some(), "payload-mpc serving");
+        server::run(grpc, http, Service::new(limits, work), options, server::shutdown_signal())
+            .await
+            .map_err(|e| Failure::Output(format!("server: {e}")))
+    })
 }
 
 fn mission(args: &MissionArgs) -> Result<(), Failure> {

@@ -15,5 +15,6 @@
 pub mod api;
 pub mod model;
 pub mod mpc;
+pub mod server;
 pub mod service;
 pub mod sim;

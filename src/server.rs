@@ -1,0 +1,106 @@
+//! Runs both transports over one service until a shutdown signal, then drains them.
+//!
+//! Listeners come from outside (so tests bind port 0), and one shutdown future stops both
+//! servers: each stops accepting, finishes its in-flight requests, and returns.
+
+use std::future::Future;
+use std::time::Duration;
+
+use axum::serve::ListenerExt;
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+
+use crate::api::grpc::{self, GrpcOptions};
+use crate::api::rest::{self, RestOptions};
+use crate::service::Service;
+
+/// Everything the server needs besides its listeners and its service.
+#[derive(Debug, Clone, Default)]
+pub struct ServerOptions {
+    /// gRPC transport options (auth, message size, stream idle timeout, concurrency).
+    pub grpc: GrpcOptions,
+    /// REST transport options (auth, body size, concurrency, timeout).
+    pub rest: RestOptions,
+    /// How often idle sessions are looked for; `None` = a tenth of the idle TTL, at least 1 s.
+    pub evict_every: Option<Duration>,
+}
+
+/// Serves gRPC on `grpc_listener` and HTTP on `http_listener` until `shutdown` completes, then
+/// drains in-flight requests on both and returns. Idle sessions are evicted in the background.
+pub async fn run(
+    grpc_listener: TcpListener,
+    http_listener: TcpListener,
+    service: Service,
+    options: ServerOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stopped = |mut rx: watch::Receiver<bool>| async move {
+        // An error means the sender is gone, which also means stop.
+        let _ = rx.wait_for(|s| *s).await;
+    };
+
+    let ttl = service.sessions.limits().idle_ttl;
+    let every = options.evict_every.unwrap_or_else(|| (ttl / 10).max(Duration::from_secs(1)));
+    let sessions = service.sessions.clone();
+    let evictor = tokio::spawn({
+        let stop = stopped(stop_rx.clone());
+        async move {
+            let mut tick = tokio::time::interval(every);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            tokio::pin!(stop);
+            loop {
+                tokio::select! {
+                    _ = &mut stop => break,
+                    _ = tick.tick() => {
+                        let gone = sessions.evict_idle();
+                        if gone > 0 {
+                            tracing::info!(evicted = gone, "idle sessions evicted");
+                        }
+                    }
+                }
+            }
+        }
+    });
+
+    let grpc_task = tokio::spawn(grpc::serve(grpc_listener, service.clone(), options.grpc.clone(), stopped(stop_rx.clone())));
+    let app = rest::router(service, options.rest.clone());
+    // Without TCP_NODELAY small replies wait on Nagle's algorithm (tens of ms at the tail).
+    let http_listener = http_listener.tap_io(|tcp| {
+        let _ = tcp.set_nodelay(true);
+    });
+    let http_task = tokio::spawn({
+        let serve = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
+        async move { serve.await }
+    });
+
+    shutdown.await;
+    tracing::info!("shutting down: draining in-flight requests");
+    let _ = stop_tx.send(true);
+    let (g, h, _) = tokio::join!(grpc_task, http_task, evictor);
+    g.map_err(std::io::Error::other)?.map_err(std::io::Error::other)?;
+    h.map_err(std::io::Error::other)??;
+    Ok(())
+}
+
+/// Completes on SIGINT (Ctrl-C) or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}
