@@ -76,6 +76,8 @@ struct Sample {
     preview: Vec<Output>,
     u: Input,
     path: SolvePath,
+    status: &'static str,
+    active: Vec<String>,
     /// The QP of this step when it needed one.
     qp: Option<QpSnapshot>,
 }
@@ -110,6 +112,8 @@ impl Policy for RecordingPolicy {
             preview,
             u: out.u,
             path: out.diagnostics.path,
+            status: out.status.label(),
+            active: out.diagnostics.active.clone(),
             qp,
         });
         Ok(Action {
@@ -157,21 +161,41 @@ fn fixture() -> &'static Fixture {
         let du_auto = out.diagnostics.du;
 
         // Record the paper mission through the same adapter logic as ControllerPolicy.
-        let mission = Mission::paper();
-        let mut rec = RecordingPolicy { controller: controller(SolverKind::Auto), samples: Vec::new() };
-        let res = sim::run(&mission, &mut rec).expect("paper mission is valid");
-        assert!(res.termination.is_completed(), "paper mission must complete: {:?}", res.termination);
+        let samples = record_mission(tuned_full_state(SolverKind::Auto));
         // The recording adapter must fly exactly like ControllerPolicy.
         let mut policy = ControllerPolicy::new(controller(SolverKind::Auto));
-        let reference = sim::run(&mission, &mut policy).unwrap();
-        assert_eq!(reference.samples.len(), rec.samples.len());
-        for (a, b) in reference.samples.iter().zip(&rec.samples) {
+        let reference = sim::run(&Mission::paper(), &mut policy).unwrap();
+        assert_eq!(reference.samples.len(), samples.len());
+        for (a, b) in reference.samples.iter().zip(&samples) {
             assert_eq!(a.u, b.u, "recording policy diverged from ControllerPolicy");
         }
-        let f = Fixture { mission: rec.samples, inactive, active, snapshot, du_auto };
+        let f = Fixture { mission: samples, inactive, active, snapshot, du_auto };
         print_summary(&f);
         f
     })
+}
+
+/// Flies the paper mission with a controller built from `settings`, recording every sample.
+fn record_mission(settings: Settings) -> Vec<Sample> {
+    let mut rec = RecordingPolicy { controller: Controller::new(settings).expect("valid settings"), samples: Vec::new() };
+    let res = sim::run(&Mission::paper(), &mut rec).expect("paper mission is valid");
+    assert!(res.termination.is_completed(), "paper mission must complete: {:?}", res.termination);
+    rec.samples
+}
+
+fn print_path_counts(title: &str, samples: &[Sample]) {
+    let mut paths: BTreeMap<&'static str, usize> = BTreeMap::new();
+    let mut statuses: BTreeMap<&'static str, usize> = BTreeMap::new();
+    for s in samples {
+        *paths.entry(s.path.label()).or_default() += 1;
+        *statuses.entry(s.status).or_default() += 1;
+    }
+    let n = samples.len();
+    println!("{title}: {n} controller steps");
+    for (k, v) in &paths {
+        println!("  path {k:<12} {v:>4} steps  ({:.1} %)", 100.0 * *v as f64 / n as f64);
+    }
+    println!("  statuses: {statuses:?}");
 }
 
 fn meas(s: &(State, Output)) -> Measurement<'static> {
@@ -214,6 +238,7 @@ fn print_summary(f: &Fixture) {
     let snap = &f.snapshot;
     let nnz_g = snap.g.iter().filter(|v| **v != 0.0).count();
     println!("\n=== payload-mpc benchmark setup summary ===");
+    println!("load average at start: {}", loadavg());
     println!(
         "QP of the origin step (tuned, full state, ny = 15): n = {} variables, m = {} inequality rows, nnz(G) = {}",
         snap.p.nrows(),
@@ -223,18 +248,18 @@ fn print_summary(f: &Fixture) {
     println!("auto answer at the origin step: du0 = {:?}", f.du_auto.as_slice());
 
     // Path counts over the paper mission.
-    let mut counts: BTreeMap<&'static str, usize> = BTreeMap::new();
-    for s in &f.mission {
-        *counts.entry(s.path.label()).or_default() += 1;
-    }
-    let n = f.mission.len();
-    println!("paper mission (tuned, full state, auto): {n} controller steps");
-    for (k, v) in &counts {
-        println!("  path {k:<12} {v:>4} steps  ({:.1} %)", 100.0 * *v as f64 / n as f64);
-    }
+    print_path_counts("paper mission (tuned, full state, auto)", &f.mission);
     let first_closed = f.mission.iter().position(|s| s.path == SolvePath::ClosedForm);
     let last_qp = f.mission.iter().rposition(|s| s.path != SolvePath::ClosedForm);
     println!("  first closed-form step: {first_closed:?}, last QP step: {last_qp:?}");
+    for k in [0usize, 1, 5, 20, 50, 99] {
+        if let Some(s) = f.mission.get(k) {
+            let shown: Vec<&str> = s.active.iter().take(6).map(String::as_str).collect();
+            println!("  step {k:>3}: {} active rows {:?}{}", s.active.len(), shown, if s.active.len() > 6 { " …" } else { "" });
+        }
+    }
+    print_path_counts("paper mission (tuned as shipped: Kalman estimator, auto)", &record_mission(Settings::tuned()));
+    print_path_counts("paper mission (paper preset: independent model, ny = 10, auto)", &record_mission(Settings::paper()));
 
     // Per-step wall time by path, measured individually over 30 replays, for each solver.
     for solver in [SolverKind::Auto, SolverKind::ActiveSet, SolverKind::Clarabel] {
@@ -279,6 +304,11 @@ fn print_summary(f: &Fixture) {
     #[cfg(feature = "osqp-compare")]
     osqp_cmp::print_agreement(f);
     println!("=== end of summary ===\n");
+}
+
+/// `/proc/loadavg` (the machine is shared: other jobs skew the numbers).
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg").map(|s| s.trim().to_string()).unwrap_or_else(|_| "n/a".into())
 }
 
 fn max_du_diff(z: &[f64], du: &Input) -> f64 {
@@ -526,14 +556,14 @@ mod osqp_cmp {
         }
     }
 
-    pub fn bench(c: &mut Criterion) {
+    pub fn bench(g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>) {
         let f = fixture();
         let s = &f.snapshot;
         let zeros_n = vec![0.0; s.p.nrows()];
         let zeros_m = vec![0.0; s.b.len()];
         let seq: Vec<&QpSnapshot> = f.mission.iter().filter_map(|m| m.qp.as_ref()).collect();
-        let mut g = c.benchmark_group("qp");
-        g.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4)).sample_size(50);
+        // OSQP takes milliseconds here (thousands of iterations): one timing per sample.
+        g.sampling_mode(SamplingMode::Flat).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(20);
         for polish in [false, true] {
             let tag = if polish { "_polish" } else { "" };
             // Setup (incl. KKT factorisation) and solve from scratch every time.
@@ -572,7 +602,6 @@ mod osqp_cmp {
                 })
             });
         }
-        g.finish();
     }
 }
 
@@ -672,10 +701,10 @@ fn bench_qp(cr: &mut Criterion) {
     g.bench_function("clarabel_fresh_setup_solve", |b| b.iter(|| black_box(clarabel_fresh_solve(s).1)));
     let mut cl = ClarabelReused::new(s);
     g.bench_function("clarabel_reused_setup_solve", |b| b.iter(|| black_box(cl.solve())));
-    g.finish();
 
     #[cfg(feature = "osqp-compare")]
-    osqp_cmp::bench(cr);
+    osqp_cmp::bench(&mut g);
+    g.finish();
 }
 
 fn bench_mission(cr: &mut Criterion) {
@@ -684,6 +713,10 @@ fn bench_mission(cr: &mut Criterion) {
     g.warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(10)).sample_size(20);
     let mission = Mission::paper();
     for (name, solver) in [("paper_10s", SolverKind::Auto), ("paper_10s_clarabel", SolverKind::Clarabel)] {
+        if solver == SolverKind::Clarabel {
+            // ~70 ms per mission: one mission per sample.
+            g.sampling_mode(SamplingMode::Flat).sample_size(10).measurement_time(Duration::from_secs(5));
+        }
         g.bench_function(name, |b| {
             b.iter(|| {
                 let mut policy = ControllerPolicy::new(controller(solver));
@@ -703,6 +736,7 @@ fn bench_mission(cr: &mut Criterion) {
             Ok(Action { u: self.0, info: StepInfo { status: "optimal", solve_time_us: 0.0, iterations: 0, failed: false } })
         }
     }
+    g.sampling_mode(SamplingMode::Auto).sample_size(20).measurement_time(Duration::from_secs(8));
     g.bench_function("paper_10s_plant_only", |b| {
         b.iter(|| {
             let mut p = Hold(mission.plant.hover_input());
@@ -734,20 +768,29 @@ fn run_sweep(n: usize) -> Vec<Result<sim::MissionResult, sim::SimError>> {
 
 fn bench_sweep(cr: &mut Criterion) {
     let _ = fixture();
-    // Check once that the sweep is sound before timing it.
-    let t = Instant::now();
-    let results = run_sweep(1000);
-    let elapsed = t.elapsed();
-    let completed = results.iter().filter(|r| matches!(r, Ok(m) if m.termination.is_completed())).count();
-    println!(
-        "sweep check: 1000 missions in {:.2} s on {} rayon threads, {completed} completed",
-        elapsed.as_secs_f64(),
-        rayon::current_num_threads()
-    );
-    assert_eq!(completed, 1000);
     let mut g = cr.benchmark_group("sweep");
-    g.sampling_mode(SamplingMode::Flat).sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(10));
-    g.bench_function("1000", |b| b.iter(|| black_box(run_sweep(1000).len())));
+    g.sampling_mode(SamplingMode::Flat).sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(60));
+    let reported = std::sync::Once::new();
+    g.bench_function("1000", |b| {
+        b.iter(|| {
+            let t = Instant::now();
+            let results = run_sweep(1000);
+            let elapsed = t.elapsed();
+            // Every mission must complete (a cheap check, µs against seconds).
+            let completed = results.iter().filter(|r| matches!(r, Ok(m) if m.termination.is_completed())).count();
+            assert_eq!(completed, 1000, "sweep missions failed");
+            reported.call_once(|| {
+                let mean_cost = results.iter().map(|r| r.as_ref().unwrap().metrics.cost).sum::<f64>() / 1000.0;
+                println!(
+                    "sweep check: 1000 missions in {:.2} s on {} rayon threads, {completed} completed, mean J = {mean_cost:.3}; load average {}",
+                    elapsed.as_secs_f64(),
+                    rayon::current_num_threads(),
+                    loadavg()
+                );
+            });
+            black_box(results.len())
+        })
+    });
     g.finish();
 }
 

@@ -7,6 +7,13 @@
 mod mission_json;
 mod result_json;
 
+/// The gRPC transport (tonic): the Controller service, health, reflection, auth, limits.
+pub mod grpc;
+/// The Prometheus recorder and the metric names both transports record under.
+pub mod metrics;
+/// The REST transport (axum): routes, problem+json errors, auth, limits, OpenAPI.
+pub mod rest;
+
 pub use mission_json::{
     decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,
     CoefficientsDoc, ConstraintsDoc, ControllerDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,

@@ -1,0 +1,301 @@
+//! `ControllerService`: the generated `Controller` trait over the service layer, with per-call metrics.
+
+use std::pin::Pin;
+use std::time::{Duration, Instant};
+
+use futures::Stream;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Code, Request, Response, Status, Streaming};
+
+use crate::api::{metrics, parse_mission};
+use crate::mpc::{ControllerKind, EstimatorKind};
+use crate::service::{MissionSpec, Service, ServiceError, SweepJobs};
+
+use super::convert::{self, step_field, sweep_field};
+use super::pb::{self, controller_server::Controller};
+use super::status::{code_name, Fault};
+
+/// How often a streaming sweep polls its job for progress.
+const SWEEP_POLL: Duration = Duration::from_millis(75);
+
+/// The `payload_mpc.v1.Controller` implementation: a cheap clone of the [`Service`] handles
+/// and the per-message idle deadline of `StepStream`.
+#[derive(Debug, Clone)]
+pub struct ControllerService {
+    service: Service,
+    stream_idle_timeout: Duration,
+}
+
+impl ControllerService {
+    /// The gRPC face of `service`; a `StepStream` with no request for `stream_idle_timeout` is
+    /// closed with `DEADLINE_EXCEEDED` (tonic's own timeout bounds only the response headers).
+    pub fn new(service: Service, stream_idle_timeout: Duration) -> Self {
+        Self { service, stream_idle_timeout }
+    }
+}
+
+/// Counts a finished call in `payload_mpc_requests_total{transport="grpc", method, code}`.
+fn finish<T>(method: &'static str, r: Result<T, Status>) -> Result<T, Status> {
+    let code = match &r {
+        Ok(_) => Code::Ok,
+        Err(s) => s.code(),
+    };
+    count_request(method, code);
+    r
+}
+
+pub(crate) fn count_request(method: &'static str, code: Code) {
+    metrics::record_request("grpc", method, code_name(code).to_string());
+}
+
+fn service_status(e: &ServiceError) -> Status {
+    Fault::from_service(e).into_status()
+}
+
+/// One step through the service, timed and counted; a refusal names the request's fields.
+fn step(service: &Service, req: pb::StepRequest, transport: &'static str) -> Result<pb::StepReply, Fault> {
+    let started = Instant::now();
+    let (id, input) = convert::step_input(req)?;
+    let reply = service
+        .sessions
+        .step(&id, &input)
+        .map_err(|e| Fault::from_service(&e).map_field(step_field))?;
+    let out = convert::step_reply(&reply);
+    metrics::record_step(transport, started.elapsed(), &reply);
+    Ok(out)
+}
+
+/// A step refused inside a stream, answered in-band.
+fn in_band(k: u64, fault: &Fault) -> pb::StepReply {
+    pb::StepReply { k, error_code: Some(code_name(fault.code).into()), error: fault.field_errors(), ..Default::default() }
+}
+
+/// Runs CPU-bound work on the blocking pool; a panic there is an internal error, not a crash.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, Status> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| service_status(&ServiceError::Internal(format!("blocking task: {e}"))))
+}
+
+fn labels(spec: &MissionSpec) -> (ControllerKind, EstimatorKind) {
+    (spec.controller.kind, spec.controller.estimator)
+}
+
+/// A mission JSON text from a request; empty means the paper scenario.
+fn mission_text(s: &str) -> &str {
+    if s.trim().is_empty() {
+        "{}"
+    } else {
+        s
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl Controller for ControllerService {
+    async fn create_session(&self, request: Request<pb::CreateSessionRequest>) -> Result<Response<pb::SessionInfo>, Status> {
+        let sessions = self.service.sessions.clone();
+        let r = (|| {
+            let config = convert::session_config(request.into_inner())?;
+            // Building a controller takes about a millisecond (a Riccati solve, the prediction
+            // matrices): short enough to stay on the runtime thread.
+            let id = sessions.create(config).map_err(|e| Fault::from_service(&e))?;
+            let info = sessions.get(&id).map_err(|e| Fault::from_service(&e))?;
+            Ok::<_, Fault>(Response::new(convert::session_info(info)))
+        })()
+        .map_err(Status::from);
+        finish("CreateSession", r)
+    }
+
+    async fn get_session(&self, request: Request<pb::SessionRef>) -> Result<Response<pb::SessionInfo>, Status> {
+        let id = request.into_inner().session_id;
+        let r = self.service.sessions.get(&id).map(|i| Response::new(convert::session_info(i)));
+        finish("GetSession", r.map_err(|e| service_status(&e)))
+    }
+
+    async fn list_sessions(&self, _request: Request<pb::ListSessionsRequest>) -> Result<Response<pb::ListSessionsReply>, Status> {
+        let sessions = self.service.sessions.list().into_iter().map(convert::session_info).collect();
+        finish("ListSessions", Ok(Response::new(pb::ListSessionsReply { sessions })))
+    }
+
+    async fn reset_session(&self, request: Request<pb::SessionRef>) -> Result<Response<pb::SessionInfo>, Status> {
+        let id = request.into_inner().session_id;
+        let r = self.service.sessions.reset(&id).map(|i| Response::new(convert::session_info(i)));
+        finish("ResetSession", r.map_err(|e| service_status(&e)))
+    }
+
+    async fn delete_session(&self, request: Request<pb::SessionRef>) -> Result<Response<pb::DeleteSessionReply>, Status> {
+        let id = request.into_inner().session_id;
+        let r = self.service.sessions.delete(&id).map(|()| Response::new(pb::DeleteSessionReply {}));
+        finish("DeleteSession", r.map_err(|e| service_status(&e)))
+    }
+
+    async fn step(&self, request: Request<pb::StepRequest>) -> Result<Response<pb::StepReply>, Status> {
+        // A step is ~15 µs of CPU: cheaper to run here than to hop to the blocking pool.
+        let r = step(&self.service, request.into_inner(), "grpc").map(Response::new).map_err(Status::from);
+        finish("Step", r)
+    }
+
+    type StepStreamStream = BoxStream<pb::StepReply>;
+
+    async fn step_stream(
+        &self,
+        request: Request<Streaming<pb::StepRequest>>,
+    ) -> Result<Response<Self::StepStreamStream>, Status> {
+        struct State {
+            inbound: Streaming<pb::StepRequest>,
+            service: Service,
+            idle: Duration,
+            closed: bool,
+        }
+        let state = State { inbound: request.into_inner(), service: self.service.clone(), idle: self.stream_idle_timeout, closed: false };
+        // Pull-driven: the next request is read only when tonic asks for the next reply, so
+        // replies stay in request order and a slow reader slows the writer (no buffering).
+        let replies = futures::stream::unfold(state, |mut st| async move {
+            if st.closed {
+                return None;
+            }
+            match tokio::time::timeout(st.idle, st.inbound.message()).await {
+                Err(_) => {
+                    st.closed = true;
+                    count_request("StepStream", Code::DeadlineExceeded);
+                    let msg = format!("no StepRequest for {:?}: closing the stream", st.idle);
+                    Some((Err(Status::deadline_exceeded(msg)), st))
+                }
+                Ok(Ok(Some(req))) => {
+                    let k = req.k;
+                    let reply = match step(&st.service, req, "grpc_stream") {
+                        Ok(reply) => reply,
+                        Err(fault) => {
+                            count_request("StepStream.step", fault.code);
+                            in_band(k, &fault)
+                        }
+                    };
+                    Some((Ok(reply), st))
+                }
+                Ok(Ok(None)) => None,
+                Ok(Err(status)) => {
+                    // The client's side broke (a message over the size limit, a reset): end the
+                    // stream with its status.
+                    st.closed = true;
+                    count_request("StepStream", status.code());
+                    Some((Err(status), st))
+                }
+            }
+        });
+        finish("StepStream", Ok(Response::new(Box::pin(replies) as BoxStream<pb::StepReply>)))
+    }
+
+    async fn run_mission(&self, request: Request<pb::RunMissionRequest>) -> Result<Response<pb::MissionResult>, Status> {
+        let req = request.into_inner();
+        let jobs = self.service.jobs.clone();
+        // Decoding, flying and encoding are all CPU work: off the async runtime.
+        let r = blocking(move || {
+            let spec = parse_mission(mission_text(&req.mission_json)).map_err(|e| Fault::from_input(e).under("mission_json"))?;
+            let result = jobs.run_one(&spec).map_err(|e| Fault::from_service(&e).under("mission_json"))?;
+            Ok::<_, Fault>(convert::mission_result(labels(&spec), &result, req.include_trajectory))
+        })
+        .await
+        .and_then(|r| r.map_err(Status::from))
+        .map(Response::new);
+        finish("RunMission", r)
+    }
+
+    type RunSweepStream = BoxStream<pb::SweepEvent>;
+
+    async fn run_sweep(&self, request: Request<pb::RunSweepRequest>) -> Result<Response<Self::RunSweepStream>, Status> {
+        let req = request.into_inner();
+        let include = req.include_trajectories;
+        let jobs = self.service.jobs.clone();
+        let r = async {
+            let specs = blocking(move || {
+                req.missions_json
+                    .iter()
+                    .enumerate()
+                    .map(|(i, text)| {
+                        parse_mission(mission_text(text)).map_err(|e| Fault::from_input(e).under(&format!("missions_json[{i}]")))
+                    })
+                    .collect::<Result<Vec<_>, Fault>>()
+            })
+            .await?
+            .map_err(Status::from)?;
+            let labels: Vec<_> = specs.iter().map(labels).collect();
+            let id = jobs.start(specs).map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
+            let (tx, rx) = mpsc::channel(16);
+            tokio::spawn(drive_sweep(jobs, id, labels, include, tx));
+            Ok(Response::new(Box::pin(ReceiverStream::new(rx)) as BoxStream<pb::SweepEvent>))
+        }
+        .await;
+        finish("RunSweep", r)
+    }
+}
+
+/// Streams a running sweep: progress whenever it moves, then one item per mission in input
+/// order. A client that goes away cancels the sweep (missions not yet started are skipped).
+async fn drive_sweep(
+    jobs: SweepJobs,
+    id: String,
+    labels: Vec<(ControllerKind, EstimatorKind)>,
+    include: bool,
+    tx: mpsc::Sender<Result<pb::SweepEvent, Status>>,
+) {
+    let abandon = |jobs: &SweepJobs, id: &str| {
+        tracing::debug!(sweep = %id, "sweep client went away: cancelling");
+        // The job may already be gone; either way nothing is left to do.
+        let _ = jobs.remove(id);
+    };
+    let progress = |done: usize, total: usize| pb::SweepEvent {
+        event: Some(pb::sweep_event::Event::Progress(pb::SweepProgress { done: done as u64, total: total as u64 })),
+    };
+    let mut last_done = None;
+    let mut ticker = tokio::time::interval(SWEEP_POLL);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let results = loop {
+        ticker.tick().await;
+        if tx.is_closed() {
+            return abandon(&jobs, &id);
+        }
+        let status = match jobs.status(&id) {
+            Ok(s) => s,
+            Err(e) => {
+                let _ = tx.send(Err(service_status(&e))).await;
+                return;
+            }
+        };
+        let done = if status.results.is_some() { status.total } else { status.done };
+        if last_done != Some(done) {
+            last_done = Some(done);
+            if tx.send(Ok(progress(done, status.total))).await.is_err() {
+                return abandon(&jobs, &id);
+            }
+        }
+        if let Some(results) = status.results {
+            break results;
+        }
+    };
+    // The job's record is no longer needed: the results are held here.
+    let _ = jobs.remove(&id);
+    for (i, r) in results.iter().enumerate() {
+        let item = match r {
+            Ok(_) => {
+                // Encoding a result is proportional to its trajectory: off the runtime too.
+                let (all, label) = (results.clone(), labels[i]);
+                let encoded = blocking(move || all[i].as_ref().ok().map(|r| convert::mission_result(label, r, include)));
+                match encoded.await {
+                    Ok(m) => pb::SweepItem { index: i as u64, result: m, error: Vec::new() },
+                    Err(status) => {
+                        let _ = tx.send(Err(status)).await;
+                        return;
+                    }
+                }
+            }
+            Err(e) => {
+                let fault = Fault::from_service(e).under(&format!("missions_json[{i}]"));
+                pb::SweepItem { index: i as u64, result: None, error: fault.field_errors() }
+            }
+        };
+        if tx.send(Ok(pb::SweepEvent { event: Some(pb::sweep_event::Event::Item(item)) })).await.is_err() {
+            return;
+        }
+    }
+}

@@ -1,0 +1,345 @@
+//! Conversions between the protobuf messages and the domain: requests into validated domain inputs, results into replies.
+//!
+//! The controller configuration goes through the mission JSON's [`ControllerDoc`], so gRPC and
+//! the JSON documents share one set of defaults and one validation: an unset field (or an
+//! empty string or list) keeps the preset's value; `-inf` / `+inf` bounds are "unbounded on
+//! that side"; NaN anywhere is refused, naming the field.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use serde::de::DeserializeOwned;
+
+use crate::api::{
+    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, MissionDoc, ParamsDoc, PenaltyDoc, ResultDoc,
+};
+use crate::model::{Params, NY};
+use crate::service::{MissionSpec, SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
+use crate::sim::{Metrics, MissionResult, Termination};
+
+use super::pb;
+use super::status::Fault;
+
+// ---------------------------------------------------------------------------------------------
+// Requests
+// ---------------------------------------------------------------------------------------------
+
+/// A kebab-case enum name (`"mpc-unconstrained"`) decoded as the mission JSON decodes it; an
+/// unset or empty string keeps the default.
+fn enum_name<T: DeserializeOwned>(field: &str, v: &Option<String>) -> Result<Option<T>, Fault> {
+    match v.as_deref() {
+        None | Some("") => Ok(None),
+        Some(s) => serde_json::from_value(serde_json::Value::String(s.to_string()))
+            .map(Some)
+            .map_err(|e| Fault::invalid(field, e.to_string())),
+    }
+}
+
+/// An optional list: empty means "not given".
+fn list(v: Vec<f64>) -> Option<Vec<f64>> {
+    (!v.is_empty()).then_some(v)
+}
+
+/// One side of a bounds message: empty keeps the preset's; NaN and the infinity pointing the
+/// wrong way (a lower bound of +inf, an upper bound of -inf) are refused, naming the entry.
+fn side(path: &str, v: &[f64], lower: bool) -> Result<Option<Vec<Option<f64>>>, Fault> {
+    if v.is_empty() {
+        return Ok(None);
+    }
+    for (i, &x) in v.iter().enumerate() {
+        let wrong_infinity = if lower { x == f64::INFINITY } else { x == f64::NEG_INFINITY };
+        if x.is_nan() || wrong_infinity {
+            let expected = if lower { "a number or -inf (unbounded)" } else { "a number or +inf (unbounded)" };
+            return Err(Fault::invalid(format!("{path}[{i}]"), format!("expected {expected}, got {x}")));
+        }
+    }
+    // An infinite bound is the same as no bound: the domain stores "unbounded" as ±inf.
+    Ok(Some(v.iter().map(|&x| x.is_finite().then_some(x)).collect()))
+}
+
+fn bounds(path: &str, b: &Option<pb::Bounds>) -> Result<Option<BoundsDoc>, Fault> {
+    let Some(b) = b else { return Ok(None) };
+    Ok(Some(BoundsDoc {
+        lower: side(&format!("{path}.lower"), &b.lower, true)?,
+        upper: side(&format!("{path}.upper"), &b.upper, false)?,
+        soft: b.soft,
+    }))
+}
+
+fn params(p: &pb::PhysicalParams) -> ParamsDoc {
+    ParamsDoc {
+        quad_mass: p.quad_mass,
+        payload_mass: p.payload_mass,
+        arm_length: p.arm_length,
+        cable_length: p.cable_length,
+        gravity: p.gravity,
+        ix: p.ix,
+        iy: p.iy,
+        iz: p.iz,
+        ip: p.ip,
+    }
+}
+
+/// The controller document a `ControllerConfig` describes (names as in the mission JSON, so
+/// the document's errors already carry the request's paths, `controller.…`).
+pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, Fault> {
+    let p = "controller";
+    let constraints = match &c.constraints {
+        None => None,
+        Some(k) => Some(ConstraintsDoc {
+            outputs: bounds(&format!("{p}.constraints.outputs"), &k.outputs)?,
+            states: bounds(&format!("{p}.constraints.states"), &k.states)?,
+            inputs: bounds(&format!("{p}.constraints.inputs"), &k.inputs)?,
+            rates: bounds(&format!("{p}.constraints.rates"), &k.rates)?,
+        }),
+    };
+    Ok(ControllerDoc {
+        preset: enum_name(&format!("{p}.preset"), &c.preset)?,
+        kind: enum_name(&format!("{p}.kind"), &c.kind)?,
+        estimator: enum_name(&format!("{p}.estimator"), &c.estimator)?,
+        solver: enum_name(&format!("{p}.solver"), &c.solver)?,
+        ts: c.ts,
+        ny: c.ny.map(|v| v as usize),
+        nu: c.nu.map(|v| v as usize),
+        q: list(c.q),
+        r: list(c.r),
+        params: c.params.as_ref().map(params),
+        coefficients: enum_name(&format!("{p}.coefficients"), &c.coefficients)?,
+        constraints,
+        tightening: list(c.tightening),
+        penalty: c.penalty.map(|s| PenaltyDoc { linear: s.linear, quadratic: s.quadratic }),
+        kalman: c.kalman.map(|k| KalmanDoc {
+            process: k.process,
+            identity: k.identity,
+            measurement: k.measurement,
+            disturbance_states: k.disturbance_states,
+            disturbance: k.disturbance,
+        }),
+        max_iter: c.max_iter,
+        saturate_baselines: c.saturate_baselines,
+    })
+}
+
+/// The session a `CreateSessionRequest` asks for; the settings are checked again (fully) when
+/// the session builds its controller.
+pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionConfig, Fault> {
+    let mut config = SessionConfig::default();
+    let doc = controller_doc(req.controller.unwrap_or_default())?;
+    // A session's model starts from the paper's parameters (there is no plant to follow).
+    config.settings = doc.to_settings(&Params::default()).map_err(Fault::from_input)?;
+    if !req.reference.is_empty() {
+        if req.reference.len() != NY {
+            return Err(Fault::invalid(
+                "reference",
+                format!("expected {NY} values (x, y, z, psi, theta, phi, alpha, beta), got {} values", req.reference.len()),
+            ));
+        }
+        // Finiteness is the service's check (it names `reference[i]`).
+        config.reference = nalgebra::SVector::<f64, NY>::from_column_slice(&req.reference);
+    }
+    if let Some(us) = req.deadline_us {
+        // Up to an hour: anything longer is no deadline at all, and keeps Duration in range.
+        let ok = us.is_finite() && us > 0.0 && us <= 3.6e9;
+        let d = ok.then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
+        match d {
+            Some(d) => config.deadline = Some(d),
+            None => {
+                return Err(Fault::invalid("deadline_us", format!("expected a number of µs in (0, 3.6e9], got {us}")))
+            }
+        }
+    }
+    Ok(config)
+}
+
+/// The step a `StepRequest` carries (vectors checked by the service, which names them).
+pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fault> {
+    let reference = match req.reference.and_then(|r| r.kind) {
+        None => None,
+        Some(pb::reference::Kind::Setpoint(s)) => Some(StepReference::Setpoint(s.values)),
+        Some(pb::reference::Kind::Preview(p)) => {
+            if p.values.is_empty() || p.values.len() % NY != 0 {
+                return Err(Fault::invalid(
+                    "reference.preview.values",
+                    format!("expected rows of {NY} outputs (a positive multiple of {NY} values), got {} values", p.values.len()),
+                ));
+            }
+            Some(StepReference::Preview(p.values.chunks(NY).map(<[f64]>::to_vec).collect()))
+        }
+    };
+    let input = StepInput { k: req.k, outputs: req.outputs, state: list(req.state), reference };
+    Ok((req.session_id, input))
+}
+
+/// The service names a step's reference as its domain vectors (`reference.setpoint[2]`,
+/// `reference.preview[3][1]`); the request carries them as `reference.setpoint.values[2]` and a
+/// flattened `reference.preview.values[25]`.
+pub(crate) fn step_field(field: &str) -> String {
+    if let Some(rest) = field.strip_prefix("reference.setpoint") {
+        return format!("reference.setpoint.values{rest}");
+    }
+    if let Some(rest) = field.strip_prefix("reference.preview") {
+        fn index(s: &str) -> Option<(&str, &str)> {
+            s.strip_prefix('[').and_then(|s| s.split_once(']'))
+        }
+        if let Some((row, tail)) = index(rest) {
+            if let (Ok(row), Some((col, ""))) = (row.parse::<usize>(), index(tail)) {
+                if let Ok(col) = col.parse::<usize>() {
+                    return format!("reference.preview.values[{}]", row * NY + col);
+                }
+            }
+        }
+        return "reference.preview.values".into();
+    }
+    field.to_string()
+}
+
+/// A sweep's limits name its missions `missions[i].…`; the request calls them `missions_json`.
+pub(crate) fn sweep_field(field: &str) -> String {
+    match field.strip_prefix("missions") {
+        Some(rest) => format!("missions_json{rest}"),
+        None => field.to_string(),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Replies
+// ---------------------------------------------------------------------------------------------
+
+/// The effective controller settings of a session as the mission JSON's `controller` object.
+fn controller_json(spec: &MissionSpec) -> String {
+    let doc = MissionDoc::from_spec(spec).controller.unwrap_or_default();
+    serde_json::to_string(&doc).unwrap_or_else(|e| {
+        tracing::error!(error = %e, "serializing a controller document");
+        String::new()
+    })
+}
+
+pub(crate) fn session_info(s: SessionInfo) -> pb::SessionInfo {
+    let settings = &s.settings;
+    let mut spec = MissionSpec::paper();
+    spec.controller = settings.clone();
+    spec.mission.plant = Params::default();
+    pb::SessionInfo {
+        id: s.id.clone(),
+        next_k: s.next_k,
+        idle_s: s.idle.as_secs_f64(),
+        kind: settings.kind.name().into(),
+        estimator: settings.estimator.name().into(),
+        ts: settings.ts,
+        ny: settings.ny as u32,
+        nu: settings.nu as u32,
+        reference: s.reference.iter().copied().collect(),
+        deadline_us: s.deadline.map(|d| d.as_secs_f64() * 1e6),
+        last_status: s.last_status.map(|st| st.label().to_string()).unwrap_or_default(),
+        controller_json: controller_json(&spec),
+    }
+}
+
+pub(crate) fn step_reply(r: &StepReply) -> pb::StepReply {
+    let d = &r.diagnostics;
+    pb::StepReply {
+        k: r.k,
+        u: r.u.iter().copied().collect(),
+        body_torques: r.body_torques.to_vec(),
+        status: r.status.label().into(),
+        d_hat: d.d_hat.iter().copied().collect(),
+        path: d.path.label().into(),
+        iterations: d.iterations,
+        solve_time_us: d.solve_time_us,
+        active_constraints: d.active.clone(),
+        slacks: d.slacks.iter().cloned().collect::<HashMap<_, _>>(),
+        du: d.du.iter().copied().collect(),
+        error_code: None,
+        error: Vec::new(),
+    }
+}
+
+fn metrics(m: &Metrics) -> pb::Metrics {
+    let settled = |t: Option<f64>| t.unwrap_or(-1.0);
+    let s = &m.solver;
+    pb::Metrics {
+        cost: m.cost,
+        max_alpha: m.max_swing.alpha,
+        max_beta: m.max_swing.beta,
+        settling_x: settled(m.settling_time.x),
+        settling_y: settled(m.settling_time.y),
+        settling_z: settled(m.settling_time.z),
+        settling_alpha: settled(m.settling_time.alpha),
+        settling_beta: settled(m.settling_time.beta),
+        overshoot_x: m.overshoot.x,
+        overshoot_y: m.overshoot.y,
+        overshoot_z: m.overshoot.z,
+        violation_max: m.constraint_violation.max,
+        violation_integral: m.constraint_violation.integral,
+        status_counts: s.status_counts.iter().map(|(k, &v)| (k.clone(), v as u64)).collect(),
+        solve_time_p50_us: s.solve_time_p50_us,
+        solve_time_p99_us: s.solve_time_p99_us,
+        solve_time_max_us: s.solve_time_max_us,
+    }
+}
+
+/// The reply for a flown mission; with `trajectory`, also the decimated trajectory and the
+/// full result JSON (as the REST API gives it). CPU work proportional to the trajectory: call
+/// it off the async runtime for long missions.
+pub(crate) fn mission_result(spec_labels: (crate::mpc::ControllerKind, crate::mpc::EstimatorKind), r: &MissionResult, trajectory: bool) -> pb::MissionResult {
+    let (termination, message) = match &r.termination {
+        Termination::Completed => ("completed", String::new()),
+        Termination::PlantError(m) => ("plant-error", m.clone()),
+        Termination::PolicyError(m) => ("policy-error", m.clone()),
+    };
+    let mut out = pb::MissionResult {
+        termination: termination.into(),
+        termination_message: message,
+        end_time: r.end_time,
+        metrics: Some(metrics(&r.metrics)),
+        ..Default::default()
+    };
+    if trajectory {
+        let tr = &r.trajectory;
+        out.t = tr.t.clone();
+        out.outputs = tr.outputs.iter().flat_map(|v| v.iter().copied()).collect();
+        out.inputs = tr.inputs.iter().flat_map(|v| v.iter().copied()).collect();
+        let doc = ResultDoc::new(spec_labels.0, spec_labels.1, r);
+        out.result_json = serde_json::to_string(&doc).unwrap_or_else(|e| {
+            tracing::error!(error = %e, "serializing a result document");
+            String::new()
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_fields_follow_the_request() {
+        assert_eq!(step_field("outputs[3]"), "outputs[3]");
+        assert_eq!(step_field("reference.setpoint"), "reference.setpoint.values");
+        assert_eq!(step_field("reference.setpoint[2]"), "reference.setpoint.values[2]");
+        assert_eq!(step_field("reference.preview[3][1]"), "reference.preview.values[25]");
+        assert_eq!(step_field("reference.preview"), "reference.preview.values");
+        assert_eq!(sweep_field("missions[2].duration"), "missions_json[2].duration");
+    }
+
+    #[test]
+    fn empty_config_is_the_tuned_preset() {
+        let c = session_config(pb::CreateSessionRequest::default()).unwrap();
+        assert_eq!(c, SessionConfig::default());
+    }
+
+    #[test]
+    fn infinite_bounds_are_unbounded_and_nan_is_named() {
+        let mut cfg = pb::ControllerConfig::default();
+        cfg.constraints = Some(pb::Constraints {
+            rates: Some(pb::Bounds { lower: vec![f64::NEG_INFINITY; 4], upper: vec![1.0, f64::INFINITY, 1.0, 1.0], soft: None }),
+            ..Default::default()
+        });
+        let s = controller_doc(cfg.clone()).unwrap().to_settings(&Params::default()).unwrap();
+        assert_eq!(s.constraints.rates.upper[0], 1.0);
+        assert_eq!(s.constraints.rates.upper[1], f64::INFINITY);
+        assert_eq!(s.constraints.rates.lower[2], f64::NEG_INFINITY);
+        cfg.constraints.as_mut().unwrap().rates.as_mut().unwrap().upper[2] = f64::NAN;
+        assert_eq!(controller_doc(cfg).unwrap_err().field, "controller.constraints.rates.upper[2]");
+    }
+}

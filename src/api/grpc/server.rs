@@ -1,0 +1,155 @@
+//! `serve`: the tonic server with the controller (behind the bearer-token check), health, reflection and a global concurrency limit.
+
+use std::future::Future;
+use std::time::Duration;
+
+use tonic::metadata::MetadataValue;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::TcpIncoming;
+use tonic::transport::Server;
+use tonic::{Code, Request, Status};
+use tonic_health::ServingStatus;
+
+use crate::service::Service;
+
+use super::controller::{count_request, ControllerService};
+use super::pb::controller_server::ControllerServer;
+use super::{FILE_DESCRIPTOR_SET, SERVICE_NAME};
+
+/// How the gRPC server is run.
+#[derive(Clone)]
+pub struct GrpcOptions {
+    /// When set, every controller call must carry `authorization: Bearer <token>` metadata
+    /// (missing or wrong: `UNAUTHENTICATED`). Health and reflection stay open. Default: none.
+    pub auth_token: Option<String>,
+    /// Largest request message accepted (bytes); larger ones are refused with `OUT_OF_RANGE`
+    /// before they are decoded. Default 4 MiB.
+    pub max_message_bytes: usize,
+    /// A `StepStream` with no request for this long is closed with `DEADLINE_EXCEEDED`.
+    /// Default 30 s.
+    pub stream_idle_timeout: Duration,
+    /// Most requests in progress at once over all connections; over it a request is refused
+    /// at once with `RESOURCE_EXHAUSTED` (load shedding, not queueing). 0 means no limit.
+    /// A streaming call counts until its response starts. Default 1024.
+    pub concurrency_limit: usize,
+}
+
+impl Default for GrpcOptions {
+    fn default() -> Self {
+        Self {
+            auth_token: None,
+            max_message_bytes: 4 * 1024 * 1024,
+            stream_idle_timeout: Duration::from_secs(30),
+            concurrency_limit: 1024,
+        }
+    }
+}
+
+impl std::fmt::Debug for GrpcOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Never print the token itself.
+        f.debug_struct("GrpcOptions")
+            .field("auth_token", &self.auth_token.as_ref().map(|_| "<set>"))
+            .field("max_message_bytes", &self.max_message_bytes)
+            .field("stream_idle_timeout", &self.stream_idle_timeout)
+            .field("concurrency_limit", &self.concurrency_limit)
+            .finish()
+    }
+}
+
+/// Compares without an early exit, so the time taken does not tell how much of a guess matched.
+fn same_bytes(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The bearer-token check in front of the controller service.
+#[derive(Clone)]
+struct BearerAuth {
+    expected: MetadataValue<tonic::metadata::Ascii>,
+}
+
+impl tonic::service::Interceptor for BearerAuth {
+    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+        match request.metadata().get("authorization") {
+            Some(given) if same_bytes(given.as_bytes(), self.expected.as_bytes()) => Ok(request),
+            given => {
+                // The interceptor runs before routing, so the method is not known here.
+                count_request("unknown", Code::Unauthenticated);
+                let why = if given.is_some() { "wrong bearer token" } else { "missing `authorization: Bearer <token>` metadata" };
+                Err(Status::unauthenticated(why))
+            }
+        }
+    }
+}
+
+/// Serves the controller on `listener` until `shutdown` completes, then stops accepting and
+/// waits for the calls in progress (graceful shutdown).
+///
+/// Next to `payload_mpc.v1.Controller` it serves `grpc.health.v1.Health` (the controller
+/// reported `SERVING`, then `NOT_SERVING` once shutdown starts) and server reflection v1 and
+/// v1alpha. Accepted connections get `TCP_NODELAY` (Nagle's algorithm adds tens of ms to a
+/// small unary reply).
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    service: Service,
+    opts: GrpcOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    // Install the process's recorder before anything is recorded (idempotent).
+    crate::api::metrics::prometheus();
+    let controller = ControllerServer::new(ControllerService::new(service, opts.stream_idle_timeout))
+        .max_decoding_message_size(opts.max_message_bytes);
+    let auth = match opts.auth_token.as_deref().map(|t| format!("Bearer {t}").parse::<MetadataValue<_>>()) {
+        None => None,
+        Some(Ok(expected)) => Some(BearerAuth { expected }),
+        Some(Err(_)) => {
+            // A token that cannot be metadata can never be presented: refuse every call
+            // rather than serve without auth.
+            tracing::error!("the gRPC auth token is not valid ASCII metadata; every controller call will be refused");
+            Some(BearerAuth { expected: MetadataValue::from_static("\u{0}invalid") })
+        }
+    };
+    let (open, guarded) = match auth {
+        None => (Some(controller), None),
+        Some(check) => (None, Some(InterceptedService::new(controller, check))),
+    };
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_service_status(SERVICE_NAME, ServingStatus::Serving).await;
+
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    // The descriptor sets are compiled in, so these only fail on a broken build; serve the
+    // controller regardless.
+    let reflection_v1 =
+        reflection().build_v1().map_err(|e| tracing::error!(error = %e, "reflection v1 disabled")).ok();
+    let reflection_v1alpha =
+        reflection().build_v1alpha().map_err(|e| tracing::error!(error = %e, "reflection v1alpha disabled")).ok();
+
+    // One semaphore shared by every connection (the layer is built once and cloned per
+    // connection); tonic's own limit is per connection, which many connections get around.
+    let limit = match opts.concurrency_limit {
+        0 => tokio::sync::Semaphore::MAX_PERMITS,
+        n => n.min(tokio::sync::Semaphore::MAX_PERMITS),
+    };
+    let shedding = tower::ServiceBuilder::new().load_shed().concurrency_limit(limit).into_inner();
+
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let shutdown = async move {
+        shutdown.await;
+        health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
+    };
+    Server::builder()
+        .tcp_nodelay(true)
+        .layer(shedding)
+        .add_service(health_service)
+        .add_optional_service(open)
+        .add_optional_service(guarded)
+        .add_optional_service(reflection_v1)
+        .add_optional_service(reflection_v1alpha)
+        .serve_with_incoming_shutdown(incoming, shutdown)
+        .await
+}

@@ -1,0 +1,405 @@
+//! The REST request and response bodies (names as in the gRPC proto), with their OpenAPI schemas and the conversions to and from the service's types.
+
+use std::collections::BTreeMap;
+use std::marker::PhantomData;
+use std::time::Duration;
+
+use serde::de::value::MapAccessDeserializer;
+use serde::de::{Deserializer, MapAccess, Visitor};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::api::{ControllerDoc, MetricsOut, MissionDoc, ParamsDoc, ResultDoc, TerminationDoc};
+use crate::model::{Output, Params, NY};
+use crate::mpc::{ControllerKind, EstimatorKind, Settings};
+use crate::service::{MissionSpec, SessionInfo, StepInput, StepReference, StepReply};
+use crate::sim::{Mission, MissionResult};
+
+use super::problem::ApiError;
+
+/// Only a JSON object decodes to the controller document: serde's derive would also read an
+/// array positionally, an undocumented second syntax (the mission JSON refuses it too).
+fn object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    struct ObjectOnly<T>(PhantomData<T>);
+    impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectOnly<T> {
+        type Value = Option<T>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a controller object or null")
+        }
+        fn visit_unit<E: serde::de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_none<E: serde::de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_some<D2: Deserializer<'de>>(self, d: D2) -> Result<Self::Value, D2::Error> {
+            d.deserialize_map(self)
+        }
+        fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+            T::deserialize(MapAccessDeserializer::new(map)).map(Some)
+        }
+    }
+    d.deserialize_option(ObjectOnly(PhantomData))
+}
+
+/// `POST /v1/sessions`: every field optional; `{}` is the project's tuned controller tracking
+/// the paper's setpoint (1, 2, 3).
+#[derive(Debug, Clone, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateSessionRequest {
+    /// The controller, exactly as the mission JSON's `controller` object (same field names,
+    /// same defaults; `GET /v1/scenarios/paper` shows every field). Its `params` default to
+    /// the paper's physical parameters.
+    #[serde(default, deserialize_with = "object")]
+    #[schema(value_type = Option<Object>)]
+    pub controller: Option<ControllerDoc>,
+    /// Setpoint of steps that carry no reference: 8 outputs `[x y z ψ θ φ α β]` (m, rad).
+    /// Default `[1, 2, 3, 0, 0, 0, 0, 0]`.
+    #[schema(min_items = 8, max_items = 8)]
+    pub reference: Option<Vec<f64>>,
+    /// Time budget of one step's computation (µs), > 0; over it the fallback input is applied
+    /// with status `deadline`. Default: none.
+    #[schema(exclusive_minimum = 0.0)]
+    pub deadline_us: Option<f64>,
+}
+
+/// The model parameters as their document (every field given).
+fn params_doc(p: &Params) -> ParamsDoc {
+    ParamsDoc {
+        quad_mass: Some(p.quad_mass),
+        payload_mass: Some(p.payload_mass),
+        arm_length: Some(p.arm_length),
+        cable_length: Some(p.cable_length),
+        gravity: Some(p.gravity),
+        ix: Some(p.ix),
+        iy: Some(p.iy),
+        iz: Some(p.iz),
+        ip: Some(p.ip),
+    }
+}
+
+/// The complete controller document of `settings`, `params` written out.
+pub(crate) fn controller_doc(settings: &Settings) -> ControllerDoc {
+    let mut mission = Mission::paper();
+    mission.plant = settings.params;
+    let spec = MissionSpec { mission, controller: settings.clone() };
+    let mut doc = MissionDoc::from_spec(&spec).controller.unwrap_or_default();
+    doc.params = Some(params_doc(&settings.params));
+    doc
+}
+
+/// 8 numbers named `field`, or the error naming it.
+fn outputs(field: &str, v: &[f64]) -> Result<Output, ApiError> {
+    if v.len() != NY {
+        return Err(ApiError::invalid(
+            field,
+            format!("expected 8 numbers (x, y, z, psi, theta, phi, alpha, beta), got {} numbers", v.len()),
+        ));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(ApiError::invalid(format!("{field}[{i}]"), format!("expected a finite number, got {}", v[i])));
+    }
+    Ok(Output::from_column_slice(v))
+}
+
+impl CreateSessionRequest {
+    /// The service's session configuration, or the error naming the field.
+    pub(crate) fn to_config(&self) -> Result<crate::service::SessionConfig, ApiError> {
+        let mut config = crate::service::SessionConfig::default();
+        let doc = self.controller.clone().unwrap_or_default();
+        config.settings = doc.to_settings(&Params::default()).map_err(ApiError::from_input)?;
+        if let Some(r) = &self.reference {
+            config.reference = outputs("reference", r)?;
+        }
+        if let Some(us) = self.deadline_us {
+            let d = (us > 0.0).then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
+            config.deadline = Some(d.ok_or_else(|| {
+                ApiError::invalid("deadline_us", format!("expected a finite number of microseconds > 0, got {us}"))
+            })?);
+        }
+        Ok(config)
+    }
+}
+
+/// A controller session as seen from outside.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct SessionInfoDto {
+    /// Session id, 32 hex digits.
+    #[schema(pattern = "^[0-9a-f]{32}$")]
+    pub id: String,
+    /// The index the next step must carry.
+    pub next_k: u64,
+    /// Seconds since the session was last used.
+    pub idle_s: f64,
+    /// Control law: `mpc`, `mpc-unconstrained` or `lqr`.
+    pub kind: String,
+    /// Estimator: `kalman`, `full-state` or `independent-model`.
+    pub estimator: String,
+    /// Sampling time (s).
+    pub ts: f64,
+    /// Prediction horizon (steps).
+    pub ny: u32,
+    /// Control horizon (steps).
+    pub nu: u32,
+    /// Setpoint of steps without a reference, 8 outputs (m, rad).
+    pub reference: Vec<f64>,
+    /// Step time budget (µs), `null` when none.
+    pub deadline_us: Option<f64>,
+    /// Status of the last step, `null` before the first.
+    pub last_status: Option<String>,
+    /// The effective controller settings, as the mission JSON's `controller` object (every
+    /// field written out; the proto's `controller_json`, here as an object).
+    #[schema(value_type = Object)]
+    pub controller: ControllerDoc,
+}
+
+impl From<&SessionInfo> for SessionInfoDto {
+    fn from(s: &SessionInfo) -> Self {
+        Self {
+            id: s.id.clone(),
+            next_k: s.next_k,
+            idle_s: s.idle.as_secs_f64(),
+            kind: s.settings.kind.name().to_string(),
+            estimator: s.settings.estimator.name().to_string(),
+            ts: s.settings.ts,
+            ny: s.settings.ny as u32,
+            nu: s.settings.nu as u32,
+            reference: s.reference.as_slice().to_vec(),
+            deadline_us: s.deadline.map(|d| d.as_secs_f64() * 1e6),
+            last_status: s.last_status.map(|st| st.label().to_string()),
+            controller: controller_doc(&s.settings),
+        }
+    }
+}
+
+/// `GET /v1/sessions`.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ListSessionsReply {
+    /// Every live session, ordered by id.
+    pub sessions: Vec<SessionInfoDto>,
+}
+
+/// The reference of one step: exactly one of `setpoint` and `preview`.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StepReferenceDto {
+    /// One output vector (8 numbers, m and rad) for the whole horizon.
+    #[schema(min_items = 8, max_items = 8)]
+    pub setpoint: Option<Vec<f64>>,
+    /// Output vectors (8 numbers each) for steps k+1, k+2, …; shorter than the horizon holds
+    /// its last row, longer is cut.
+    pub preview: Option<Vec<Vec<f64>>>,
+}
+
+/// `POST /v1/sessions/{id}/step`.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StepRequest {
+    /// Step index: 0 for the first step, then consecutive. Retrying the last index answers
+    /// the same reply; any other index is 409.
+    pub k: u64,
+    /// Measured outputs `[x y z ψ θ φ α β]` (m, rad), 8 numbers.
+    #[schema(min_items = 8, max_items = 8)]
+    pub outputs: Vec<f64>,
+    /// Measured full state `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`, 16 numbers; required by
+    /// the `full-state` estimator, ignored by the others.
+    #[schema(min_items = 16, max_items = 16)]
+    pub state: Option<Vec<f64>>,
+    /// What to track at this step; the session's setpoint when absent.
+    pub reference: Option<StepReferenceDto>,
+}
+
+impl StepRequest {
+    /// The service's step input (lengths and values are checked by the service, which names
+    /// the field).
+    pub(crate) fn into_input(self) -> Result<StepInput, ApiError> {
+        let reference = match self.reference {
+            None => None,
+            Some(StepReferenceDto { setpoint: Some(s), preview: None }) => Some(StepReference::Setpoint(s)),
+            Some(StepReferenceDto { setpoint: None, preview: Some(p) }) => Some(StepReference::Preview(p)),
+            Some(StepReferenceDto { setpoint, .. }) => {
+                let got = if setpoint.is_some() { "both" } else { "neither" };
+                return Err(ApiError::invalid("reference", format!("expected exactly one of setpoint and preview, got {got}")));
+            }
+        };
+        Ok(StepInput { k: self.k, outputs: self.outputs, state: self.state, reference })
+    }
+}
+
+/// The answer to a step.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct StepReplyDto {
+    /// The step index answered.
+    pub k: u64,
+    /// Absolute input `[u1 τψ τθ τφ]` (N, N·m).
+    pub u: Vec<f64>,
+    /// Body-frame torques `[τp τq τr]` (N·m).
+    pub body_torques: Vec<f64>,
+    /// `optimal`, `softened`, `saturated`, `infeasible`, `solver_failure` or `deadline`.
+    pub status: String,
+    /// Output-disturbance estimate d̂ (8; independent-model estimator, zero otherwise).
+    pub d_hat: Vec<f64>,
+    /// What computed the input: `closed-form`, `active-set`, `clarabel`, `lqr` or `fallback`.
+    pub path: String,
+    /// QP iterations (0 for closed forms).
+    pub iterations: u32,
+    /// Wall time of the controller's computation (µs).
+    pub solve_time_us: f64,
+    /// Constraints active at the optimum, `kind.channel.side@step` (e.g. `outputs.alpha.upper@3`).
+    pub active_constraints: Vec<String>,
+    /// Softened channels with their slack size.
+    pub slacks: BTreeMap<String, f64>,
+    /// The applied move Δu (absolute u minus the previous input).
+    pub du: Vec<f64>,
+}
+
+impl From<&StepReply> for StepReplyDto {
+    fn from(r: &StepReply) -> Self {
+        let d = &r.diagnostics;
+        Self {
+            k: r.k,
+            u: r.u.as_slice().to_vec(),
+            body_torques: r.body_torques.to_vec(),
+            status: r.status.label().to_string(),
+            d_hat: d.d_hat.as_slice().to_vec(),
+            path: d.path.label().to_string(),
+            iterations: d.iterations,
+            solve_time_us: d.solve_time_us,
+            active_constraints: d.active.clone(),
+            slacks: d.slacks.iter().cloned().collect(),
+            du: d.du.as_slice().to_vec(),
+        }
+    }
+}
+
+/// `POST /v1/sweeps`: exactly one of `missions` and `base` (with `grid`).
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepRequest {
+    /// Mission documents, flown in this order.
+    #[schema(value_type = Option<Vec<Object>>)]
+    pub missions: Option<Vec<serde_json::Value>>,
+    /// The mission document every grid point starts from (`{}`: the paper scenario).
+    #[schema(value_type = Option<Object>)]
+    pub base: Option<serde_json::Value>,
+    /// Dotted JSON paths into the mission document (`plant.payload_mass`,
+    /// `controller.q[6]` for an element of an array the base already has), each with the
+    /// values to try; the sweep flies the cartesian product, the first path varying slowest.
+    #[schema(value_type = Option<Object>)]
+    pub grid: Option<serde_json::Map<String, serde_json::Value>>,
+}
+
+/// `POST /v1/sweeps` answered: the job is running.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct SweepStarted {
+    /// Sweep id, 32 hex digits.
+    pub id: String,
+    /// Missions in the sweep.
+    pub total: usize,
+    /// Where to poll: `/v1/sweeps/{id}`.
+    pub status_url: String,
+}
+
+/// One mission's outcome in a finished sweep: a summary, the full result document
+/// (`?trajectories=true`), or why it did not fly.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum SweepItemDto {
+    /// Flown; metrics only.
+    Summary(MissionSummary),
+    /// Flown; the full result document (as `POST /v1/missions` answers it), with its index.
+    Full(FullResult),
+    /// Could not fly.
+    Failed(MissionFailure),
+}
+
+/// A flown mission's metrics.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct MissionSummary {
+    /// Index in the sweep.
+    pub index: usize,
+    /// Control law.
+    pub controller: String,
+    /// Estimator.
+    pub estimator: String,
+    /// How the mission ended: `{"kind": "completed"}` or a failure kind with its message.
+    #[schema(value_type = Object)]
+    pub termination: TerminationDoc,
+    /// Time of the last valid plant state (s).
+    pub end_time: f64,
+    /// The mission metrics, as in the result document.
+    #[schema(value_type = Object)]
+    pub metrics: MetricsOut,
+}
+
+/// A flown mission's full result document.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct FullResult {
+    /// Index in the sweep.
+    pub index: usize,
+    /// The result document.
+    #[serde(flatten)]
+    #[schema(value_type = Object)]
+    pub result: ResultDoc,
+}
+
+/// A mission of the sweep that did not fly.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct MissionFailure {
+    /// Index in the sweep.
+    pub index: usize,
+    /// Why: the field (a path in that mission's document) and the reason.
+    pub error: super::problem::FieldViolation,
+}
+
+/// `GET /v1/sweeps/{id}`.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct SweepStatusDto {
+    /// Sweep id.
+    pub id: String,
+    /// `running`, `finished` or `cancelled`.
+    pub state: String,
+    /// Missions finished so far.
+    pub done: usize,
+    /// Missions in the sweep.
+    pub total: usize,
+    /// Seconds since the sweep started.
+    pub elapsed_s: f64,
+    /// Per-mission outcomes in input order, once every mission has finished.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub results: Option<Vec<SweepItemDto>>,
+}
+
+/// A result as the sweep reports it.
+pub(crate) fn sweep_item(
+    index: usize,
+    flown: (ControllerKind, EstimatorKind),
+    result: &Result<MissionResult, crate::service::ServiceError>,
+    full: bool,
+) -> SweepItemDto {
+    match result {
+        Ok(r) if full => SweepItemDto::Full(FullResult { index, result: ResultDoc::new(flown.0, flown.1, r) }),
+        Ok(r) => SweepItemDto::Summary(MissionSummary {
+            index,
+            controller: flown.0.name().to_string(),
+            estimator: flown.1.name().to_string(),
+            termination: (&r.termination).into(),
+            end_time: r.end_time,
+            metrics: (&r.metrics).into(),
+        }),
+        Err(e) => {
+            let e = crate::api::InputError::from(e.clone());
+            SweepItemDto::Failed(MissionFailure {
+                index,
+                error: super::problem::FieldViolation { field: e.path, message: e.message },
+            })
+        }
+    }
+}
+
+/// `GET /healthz`, `GET /readyz`.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct HealthReply {
+    /// `ok` (live) or `ready` (serving requests).
+    pub status: String,
+}

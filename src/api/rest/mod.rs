@@ -1,0 +1,344 @@
+//! The REST transport: an axum router over the [`Service`], JSON in and out, every failure as problem+json.
+//!
+//! Routes (bodies named as in the gRPC proto, vectors in MODEL.md §1 order, SI units):
+//!
+//! | route | what |
+//! |---|---|
+//! | `POST /v1/sessions` | create a session (`{}` works) → 201 |
+//! | `GET /v1/sessions` | list sessions |
+//! | `GET`, `DELETE /v1/sessions/{id}` | describe, delete (204) |
+//! | `POST /v1/sessions/{id}/step` | one step; a retry of the last `k` answers the same reply, another `k` is 409 |
+//! | `POST /v1/sessions/{id}/reset` | back to step 0 |
+//! | `POST /v1/missions?format=json\|csv` | fly one mission (the CLI's mission JSON; `{}` = the paper scenario) |
+//! | `POST /v1/sweeps` | start a sweep: `{"missions": [...]}` or `{"base": {...}, "grid": {"plant.payload_mass": [...]}}` → 202 |
+//! | `GET`, `DELETE /v1/sweeps/{id}` | progress and results (`?trajectories=true` for full documents); cancel and drop |
+//! | `GET /v1/scenarios/paper` | the paper scenario as a complete mission document |
+//! | `GET /healthz`, `/readyz`, `/metrics` | liveness, readiness, Prometheus text (open, unlimited) |
+//! | `GET /openapi.json`, `/docs` | OpenAPI 3.1 and Swagger UI (open, so a browser can load them) |
+//!
+//! Errors are RFC 9457 documents ([`problem`]). Middleware, outermost first: tracing, body
+//! limit, problem+json for any bare error, request counting; then on the API routes only:
+//! bearer auth, load shedding over a global concurrency limit, the request timeout.
+
+mod dto;
+mod missions;
+mod ops;
+pub mod problem;
+mod sessions;
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use axum::error_handling::HandleErrorLayer;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::http::{header, HeaderValue, Method, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::serve::ListenerExt;
+use axum::{BoxError, Extension, Router};
+use tower::limit::GlobalConcurrencyLimitLayer;
+use tower::ServiceBuilder;
+use tower_http::trace::TraceLayer;
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa::{Modify, OpenApi};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+use utoipa_swagger_ui::SwaggerUi;
+
+use crate::api::metrics;
+use crate::mpc::{ControllerKind, EstimatorKind};
+use crate::service::Service;
+
+pub use dto::{
+    CreateSessionRequest, FullResult, HealthReply, ListSessionsReply, MissionFailure, MissionSummary, SessionInfoDto,
+    StepReferenceDto, StepReplyDto, StepRequest, SweepItemDto, SweepRequest, SweepStarted, SweepStatusDto,
+};
+pub use problem::{ApiError, FieldViolation, JsonBody, Problem, PROBLEM_JSON};
+
+/// How the REST server protects itself.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RestOptions {
+    /// Bearer token required on every API route (`Authorization: Bearer <token>`); `None`
+    /// turns auth off. `/healthz`, `/readyz`, `/metrics`, `/openapi.json` and `/docs` stay
+    /// open. Default: none.
+    pub auth_token: Option<String>,
+    /// Largest request body accepted (bytes); larger is 413. Default 8 MiB.
+    pub max_body_bytes: usize,
+    /// Most API requests in flight at once; more are shed with 503 and `Retry-After` rather
+    /// than queued (a late control input is useless). Default 512.
+    pub concurrency_limit: usize,
+    /// Longest an API request may take before it is answered with 503; a mission already
+    /// running on the blocking pool finishes in the background. Default 60 s.
+    pub request_timeout: Duration,
+}
+
+impl Default for RestOptions {
+    fn default() -> Self {
+        Self {
+            auth_token: None,
+            max_body_bytes: 8 * 1024 * 1024,
+            concurrency_limit: 512,
+            request_timeout: Duration::from_secs(60),
+        }
+    }
+}
+
+/// What the handlers share: the service, and which control law and estimator each sweep's
+/// missions use (the service keeps results only; the documents name both).
+#[derive(Clone)]
+pub(crate) struct AppState {
+    service: Service,
+    // One lock for a small table touched only when a sweep starts, is polled or is dropped;
+    // never held across a service call.
+    sweeps: Arc<Mutex<HashMap<String, Arc<Vec<(ControllerKind, EstimatorKind)>>>>>,
+}
+
+impl AppState {
+    fn sweeps(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<Vec<(ControllerKind, EstimatorKind)>>>> {
+        // The table holds plain data; a panic elsewhere cannot leave it half-written.
+        self.sweeps.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub(crate) fn remember_sweep(&self, id: &str, flown: Vec<(ControllerKind, EstimatorKind)>) {
+        let mut table = self.sweeps();
+        // The service drops old finished sweeps on its own; drop their entries here too, so
+        // the table stays as small as the service's.
+        let jobs = &self.service.jobs;
+        table.retain(|k, _| jobs.status(k).is_ok());
+        table.insert(id.to_string(), Arc::new(flown));
+    }
+
+    pub(crate) fn sweep_kinds(&self, id: &str) -> Option<Arc<Vec<(ControllerKind, EstimatorKind)>>> {
+        self.sweeps().get(id).cloned()
+    }
+
+    pub(crate) fn forget_sweep(&self, id: &str) {
+        self.sweeps().remove(id);
+    }
+}
+
+struct BearerAuth;
+
+impl Modify for BearerAuth {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some("Required when the server is started with a token."))
+                    .build(),
+            ),
+        );
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "payload-mpc",
+        description = "Predictive control of a quadrotor with a cable-suspended payload.\n\n\
+            Vectors follow MODEL.md §1, SI units: outputs `[x y z ψ θ φ α β]` (8; m, rad), state \
+            `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (16), inputs `[u1 τψ τθ τφ]` (4; N, N·m). \
+            Mission bodies are the CLI's mission JSON: every field optional, unknown fields \
+            rejected, `{}` is the paper scenario; `GET /v1/scenarios/paper` shows every field \
+            with its default. Errors are RFC 9457 `application/problem+json` documents whose \
+            `errors[].field` is the JSON path of the field at fault."
+    ),
+    modifiers(&BearerAuth),
+    security(("bearer" = [])),
+    tags(
+        (name = "sessions", description = "Controller sessions: one controller per vehicle, stepped at its sampling rate"),
+        (name = "missions", description = "Missions and sweeps on the simulated nonlinear plant"),
+        (name = "operations", description = "Health, readiness and metrics (no token needed)"),
+    ),
+    components(schemas(Problem, FieldViolation))
+)]
+struct ApiDoc;
+
+/// The OpenAPI 3.1 document of [`router`] (also served at `/openapi.json`).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    parts().2
+}
+
+type Parts = (Router<AppState>, Router<AppState>, utoipa::openapi::OpenApi);
+
+/// The API routes, the operational routes, and the OpenAPI document of both.
+fn parts() -> Parts {
+    let (api, mut doc) = OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(sessions::create_session, sessions::list_sessions))
+        .routes(routes!(sessions::get_session, sessions::delete_session))
+        .routes(routes!(sessions::step))
+        .routes(routes!(sessions::reset_session))
+        .routes(routes!(missions::run_mission))
+        .routes(routes!(missions::start_sweep))
+        .routes(routes!(missions::get_sweep, missions::delete_sweep))
+        .routes(routes!(missions::paper_scenario))
+        .split_for_parts();
+    let (ops, ops_doc) = OpenApiRouter::new()
+        .routes(routes!(ops::healthz))
+        .routes(routes!(ops::readyz))
+        .routes(routes!(ops::metrics_text))
+        .split_for_parts();
+    doc.merge(ops_doc);
+    (api, ops, doc)
+}
+
+/// The REST API over `service`.
+///
+/// Serve it with [`serve`] (which sets TCP_NODELAY), or yourself:
+///
+/// ```no_run
+/// # async fn run(listener: tokio::net::TcpListener, app: axum::Router) -> std::io::Result<()> {
+/// use axum::serve::ListenerExt;
+/// // Without TCP_NODELAY, Nagle's algorithm holds small replies back for tens of ms.
+/// let listener = listener.tap_io(|tcp| { let _ = tcp.set_nodelay(true); });
+/// axum::serve(listener, app).with_graceful_shutdown(async { /* signal */ }).await
+/// # }
+/// ```
+pub fn router(service: Service, opts: RestOptions) -> Router {
+    // Install the recorder before anything records, so that no early step is lost.
+    metrics::prometheus();
+    let state = AppState { service, sweeps: Arc::default() };
+    let (api, ops, doc) = parts();
+
+    let limit = opts.concurrency_limit.max(1);
+    let timeout = opts.request_timeout;
+    // A route_layer is instantiated once per route: the global limit shares one semaphore
+    // across them (a plain concurrency_limit would give every route its own budget).
+    let shed = ServiceBuilder::new()
+        .layer(HandleErrorLayer::new(move |e: BoxError| async move { overload_error(e, limit, timeout) }))
+        .load_shed()
+        .layer(GlobalConcurrencyLimitLayer::new(limit))
+        .timeout(timeout);
+    let mut api = api.route_layer(shed);
+    // Auth outside the limit: a request without the token must not take a slot.
+    if let Some(token) = opts.auth_token.filter(|t| !t.is_empty()) {
+        api = api.route_layer(middleware::from_fn_with_state(Arc::<str>::from(token), require_bearer));
+    }
+
+    let docs = Router::from(SwaggerUi::new("/docs").url("/openapi.json", doc));
+    Router::new()
+        .merge(api.with_state(state.clone()))
+        .merge(ops.with_state(state))
+        .merge(docs)
+        .fallback(no_route)
+        .layer(middleware::from_fn(count_request))
+        .layer(middleware::from_fn(problem_for_bare_errors))
+        .layer(Extension(problem::BodyLimit(opts.max_body_bytes)))
+        .layer(DefaultBodyLimit::max(opts.max_body_bytes))
+        .layer(TraceLayer::new_for_http())
+}
+
+/// Serves `router` on `listener` with TCP_NODELAY on every connection until `shutdown`
+/// completes, then drains the open requests.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    router: Router,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let listener = listener.tap_io(|tcp| {
+        // Nagle's algorithm would hold a small reply until the client's delayed ACK (tens of
+        // ms); a controller step must not wait for that.
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::warn!("cannot set TCP_NODELAY: {e}");
+        }
+    });
+    axum::serve(listener, router).with_graceful_shutdown(shutdown).await
+}
+
+fn overload_error(e: BoxError, limit: usize, timeout: Duration) -> ApiError {
+    if e.is::<tower::load_shed::error::Overloaded>() {
+        ApiError::overloaded(limit)
+    } else if e.is::<tower::timeout::error::Elapsed>() {
+        ApiError::timeout(timeout)
+    } else {
+        ApiError::internal(&format!("middleware error: {e}"))
+    }
+}
+
+/// Constant-time comparison, so response timing does not reveal how much of a guess matched.
+fn same_token(given: &[u8], expected: &[u8]) -> bool {
+    given.len() == expected.len() && given.iter().zip(expected).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
+}
+
+async fn require_bearer(State(token): State<Arc<str>>, req: Request, next: Next) -> Response {
+    let given = req.headers().get(header::AUTHORIZATION).map(|v| v.as_bytes());
+    let bearer = given.and_then(|v| {
+        let (scheme, rest) = v.split_at(v.iter().position(|&b| b == b' ').unwrap_or(v.len()));
+        scheme.eq_ignore_ascii_case(b"bearer").then(|| rest.trim_ascii())
+    });
+    match bearer {
+        Some(t) if same_token(t, token.as_bytes()) => next.run(req).await,
+        _ => ApiError::unauthorized(given.is_some()).into_response(),
+    }
+}
+
+async fn no_route(req: Request) -> ApiError {
+    ApiError::no_route(req.uri().path())
+}
+
+/// The operation name of a route, as the gRPC method names it where there is one.
+fn operation(method: &Method, path: Option<&str>) -> &'static str {
+    match (method.as_str(), path.unwrap_or("")) {
+        ("POST", "/v1/sessions") => "CreateSession",
+        ("GET", "/v1/sessions") => "ListSessions",
+        ("GET", "/v1/sessions/{id}") => "GetSession",
+        ("DELETE", "/v1/sessions/{id}") => "DeleteSession",
+        ("POST", "/v1/sessions/{id}/step") => "Step",
+        ("POST", "/v1/sessions/{id}/reset") => "ResetSession",
+        ("POST", "/v1/missions") => "RunMission",
+        ("POST", "/v1/sweeps") => "StartSweep",
+        ("GET", "/v1/sweeps/{id}") => "GetSweep",
+        ("DELETE", "/v1/sweeps/{id}") => "DeleteSweep",
+        ("GET", "/v1/scenarios/paper") => "GetPaperScenario",
+        ("GET", "/healthz") => "Healthz",
+        ("GET", "/readyz") => "Readyz",
+        ("GET", "/metrics") => "Metrics",
+        ("GET", "/openapi.json") => "OpenApi",
+        (_, p) if p.starts_with("/docs") => "Docs",
+        _ => "Other",
+    }
+}
+
+async fn count_request(req: Request, next: Next) -> Response {
+    let op = operation(req.method(), req.extensions().get::<MatchedPath>().map(MatchedPath::as_str));
+    let response = next.run(req).await;
+    metrics::record_request("rest", op, response.status().as_u16().to_string());
+    response
+}
+
+/// Turns an error response that is not problem+json (axum's own 405, a rejection we did not
+/// wrap) into one, keeping its status and headers, so that every failure has one shape.
+async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
+    let (method, path) = (req.method().clone(), req.uri().path().to_string());
+    let response = next.run(req).await;
+    let status = response.status();
+    let is_problem = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|ct| ct.starts_with(PROBLEM_JSON));
+    if status.as_u16() < 400 || is_problem {
+        return response;
+    }
+    let (mut parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, 64 * 1024).await.unwrap_or_default();
+    let detail = String::from_utf8_lossy(&text).trim().to_string();
+    let problem = if status == StatusCode::METHOD_NOT_ALLOWED {
+        ApiError::method_not_allowed(method.as_str(), &path)
+    } else if status == StatusCode::NOT_FOUND {
+        ApiError::no_route(&path)
+    } else {
+        let reason = status.canonical_reason().unwrap_or("error");
+        ApiError::other(status, if detail.is_empty() { reason.to_string() } else { detail })
+    };
+    let fresh = problem.into_response();
+    parts.headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+    parts.headers.remove(header::CONTENT_LENGTH);
+    let (_, body) = fresh.into_parts();
+    Response::from_parts(parts, body)
+}
