@@ -182,7 +182,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             .await
             .map_err(|e| Failure::Input(format!("--http-addr {}: {e}", args.http_addr)))?;
         tracing::info!(grpc = %args.grpc_addr, http = %args.http_addr, auth = args.auth_token.is_some(), "payload-mpc serving");
-        server::run(grpc, http, Service::new(limits, work), options, server::shutdown_signal())
+        server::run(grpc, http, Service::with_clock(limits, work, server::TokioClock), options, server::shutdown_signal())
             .await
             .map_err(|e| Failure::Output(format!("server: {e}")))
     })

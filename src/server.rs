@@ -83,6 +83,17 @@ pub async fn run(
     Ok(())
 }
 
+/// The runtime's clock for session idle times: it follows tokio's paused time in tests, and is
+/// the monotonic wall clock otherwise.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TokioClock;
+
+impl crate::service::Clock for TokioClock {
+    fn now(&self) -> std::time::Instant {
+        tokio::time::Instant::now().into_std()
+    }
+}
+
 /// Completes on SIGINT (Ctrl-C) or SIGTERM.
 pub async fn shutdown_signal() {
     let ctrl_c = async {

@@ -13,6 +13,8 @@
 //! all-rows violation scan is a sequence of vectorisable axpys, and J is column-major because
 //! every update rotates pairs of its columns.
 
+use std::sync::Arc;
+
 use nalgebra::DMatrix;
 
 /// Absolute part of the violation threshold, in units of distance along the (unit) row normal.
@@ -118,21 +120,9 @@ pub struct AsSolveInfo {
 pub struct ActiveSetQp {
     n: usize,
     m: usize,
-    /// Cholesky factor L of H (lower, column-major), kept for the final objective value.
-    l: Vec<f64>,
-    /// J0 = L⁻ᵀ (upper triangular, column-major): the J of the empty active set.
-    j0: Vec<f64>,
-    /// G with every row scaled to unit length, column-major m×n (violation scan).
-    g_cols: Vec<f64>,
-    /// The same scaled G, row-major (gathering one constraint normal).
-    g_rows: Vec<f64>,
-    /// 1/‖gᵢ‖, or 0 for an all-zero row.
-    inv_norm: Vec<f64>,
-    /// Rows of G that are exactly zero: they only constrain b, never z.
-    zero_rows: Vec<usize>,
-    /// A constraint counts as linearly dependent on the active set when the part of its
-    /// (H-metric) normal outside the active span is below this fraction of the whole.
-    dep_tol: f64,
+    /// The factorisation and scaled rows, shared by every clone: they depend only on H and G,
+    /// so many controllers with the same settings hold one copy.
+    f: Arc<Factors>,
 
     // Per-solve workspaces.
     /// J = L⁻ᵀ Q (column-major n×n); its first q columns span the active normals.
@@ -162,6 +152,26 @@ pub struct ActiveSetQp {
     w: Vec<f64>,
     out_active: Vec<usize>,
     out_mult: Vec<f64>,
+}
+
+/// The parts of the solver that depend only on H and G.
+#[derive(Debug)]
+struct Factors {
+    /// Cholesky factor L of H (lower, column-major), kept for the final objective value.
+    l: Vec<f64>,
+    /// J0 = L⁻ᵀ (upper triangular, column-major): the J of the empty active set.
+    j0: Vec<f64>,
+    /// G with every row scaled to unit length, column-major m×n (violation scan).
+    g_cols: Vec<f64>,
+    /// The same scaled G, row-major (gathering one constraint normal).
+    g_rows: Vec<f64>,
+    /// 1/‖gᵢ‖, or 0 for an all-zero row.
+    inv_norm: Vec<f64>,
+    /// Rows of G that are exactly zero: they only constrain b, never z.
+    zero_rows: Vec<usize>,
+    /// A constraint counts as linearly dependent on the active set when the part of its
+    /// (H-metric) normal outside the active span is below this fraction of the whole.
+    dep_tol: f64,
 }
 
 /// Dot product with four independent accumulators: floating-point adds are not reassociated by
@@ -344,13 +354,7 @@ impl ActiveSetQp {
         Ok(Self {
             n,
             m,
-            l,
-            j0,
-            g_cols,
-            g_rows,
-            inv_norm,
-            zero_rows,
-            dep_tol,
+            f: Arc::new(Factors { l, j0, g_cols, g_rows, inv_norm, zero_rows, dep_tol }),
             jmat: vec![0.0; n * n],
             rmat: vec![0.0; n * n],
             d: vec![0.0; n],
@@ -423,7 +427,7 @@ impl ActiveSetQp {
         let mut bad_b = false;
         for (((&bi, &inv), bn), thr) in b
             .iter()
-            .zip(&self.inv_norm)
+            .zip(&self.f.inv_norm)
             .zip(&mut self.bn)
             .zip(&mut self.thr)
         {
@@ -435,7 +439,7 @@ impl ActiveSetQp {
         if bad_b {
             return rejected;
         }
-        for &i in &self.zero_rows {
+        for &i in &self.f.zero_rows {
             if b[i] < -FEAS_TOL {
                 return rejected;
             }
@@ -445,13 +449,13 @@ impl ActiveSetQp {
 
         // z0 = −J0 J0ᵀ f, and the unconstrained objective is −½‖J0ᵀ f‖².
         for j in 0..n {
-            self.w[j] = dot(&self.j0[j * n..j * n + j + 1], &f[..=j]);
+            self.w[j] = dot(&self.f.j0[j * n..j * n + j + 1], &f[..=j]);
         }
         self.x.iter_mut().for_each(|v| *v = 0.0);
         for j in 0..n {
             axpy(
                 -self.w[j],
-                &self.j0[j * n..j * n + j + 1],
+                &self.f.j0[j * n..j * n + j + 1],
                 &mut self.x[..=j],
             );
         }
@@ -465,7 +469,7 @@ impl ActiveSetQp {
                 break AsStatus::Solved;
             };
             if !j_ready {
-                self.jmat.copy_from_slice(&self.j0);
+                self.jmat.copy_from_slice(&self.f.j0);
                 j_ready = true;
             }
             let mut sp = self.s[p];
@@ -476,7 +480,7 @@ impl ActiveSetQp {
                 }
                 iters += 1;
                 let q = self.q;
-                let gp = &self.g_rows[p * n..(p + 1) * n];
+                let gp = &self.f.g_rows[p * n..(p + 1) * n];
 
                 // The constraint in "≥" form has normal n⁺ = −gₚ, so d = Jᵀ n⁺ = −Jᵀ gₚ.
                 for j in 0..n {
@@ -511,7 +515,7 @@ impl ActiveSetQp {
                 // Primal (full) step: n⁺ᵀ step = ‖d₂‖², so t2 closes the violation exactly.
                 let d1sq = dot(&self.d[..q], &self.d[..q]);
                 let d2sq = dot(&self.d[q..], &self.d[q..]);
-                let independent = d2sq > self.dep_tol * self.dep_tol * (d1sq + d2sq);
+                let independent = d2sq > self.f.dep_tol * self.f.dep_tol * (d1sq + d2sq);
                 let t2 = if independent {
                     (-sp).max(0.0) / d2sq
                 } else {
@@ -540,7 +544,7 @@ impl ActiveSetQp {
                 }
                 self.drop_constraint(drop_pos);
                 if independent {
-                    sp = self.bn[p] - dot(&self.g_rows[p * n..(p + 1) * n], &self.x);
+                    sp = self.bn[p] - dot(&self.f.g_rows[p * n..(p + 1) * n], &self.x);
                 }
             }
         };
@@ -549,7 +553,7 @@ impl ActiveSetQp {
         for k in 0..self.q {
             let i = self.act[k];
             self.out_active.push(i);
-            self.out_mult.push(self.u[k] * self.inv_norm[i]);
+            self.out_mult.push(self.u[k] * self.f.inv_norm[i]);
         }
         // Insertion sort of (index, multiplier) pairs: q ≤ n is tiny and this cannot allocate.
         for k in 1..self.out_active.len() {
@@ -594,7 +598,7 @@ impl ActiveSetQp {
         let n = self.n;
         let mut quad = 0.0;
         for j in 0..n {
-            let v = dot(&self.l[j * n + j..(j + 1) * n], &self.x[j..]);
+            let v = dot(&self.f.l[j * n + j..(j + 1) * n], &self.x[j..]);
             quad += v * v;
         }
         0.5 * quad + dot(f, &self.x)
@@ -608,7 +612,7 @@ impl ActiveSetQp {
             if xj == 0.0 {
                 continue;
             }
-            let col = &self.g_cols[j * m..(j + 1) * m];
+            let col = &self.f.g_cols[j * m..(j + 1) * m];
             for (si, gi) in self.s.iter_mut().zip(col) {
                 *si -= gi * xj;
             }

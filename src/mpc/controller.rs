@@ -1,5 +1,6 @@
 //! `Controller::step`: one measurement in, one graded input out, with diagnostics.
 
+use std::sync::{Arc, Mutex, Weak};
 use std::time::{Duration, Instant};
 
 use nalgebra::{DMatrix, DVector};
@@ -149,23 +150,36 @@ pub struct QpSnapshot {
 /// Slacks below this are zero: the soft constraint held.
 const SLACK_TOL: f64 = 1e-6;
 
-/// The QP solvers the settings call for, set up once.
-struct Solvers {
-    active_set: Option<ActiveSetQp>,
-    clarabel: Option<ClarabelQp>,
-}
-
-/// A ready-to-step predictive controller (or baseline) with its estimator and memory.
-pub struct Controller {
+/// Everything that depends only on the settings, built once and shared (read-only) by every
+/// controller with equal settings: a server's sessions mostly use the same few configurations,
+/// and the matrices are most of a controller's memory.
+struct Design {
     settings: Settings,
     model: LinearModel,
     pred: Prediction,
     layout: Layout,
-    solvers: Solvers,
+    /// A fresh active-set solver; clones share its factorisation.
+    active_set: Option<ActiveSetQp>,
+    /// A fresh estimator; Kalman clones share their gains.
     estimator: Estimator,
-    /// Disturbance input matrix of the Kalman model, for the free response and the target.
+    /// Output offsets of the disturbance steady state, for the reference (Kalman with
+    /// disturbance states).
     dist_target: Option<DMatrix<f64>>,
     lqr: Option<DMatrix<f64>>,
+}
+
+/// Designs alive in the process, looked up by settings. Weak, so that a design goes when its
+/// last controller does; the lock is held only to look up or insert, never to build.
+static DESIGNS: Mutex<Vec<Weak<Design>>> = Mutex::new(Vec::new());
+
+/// A ready-to-step predictive controller (or baseline) with its estimator and memory.
+pub struct Controller {
+    design: Arc<Design>,
+    active_set: Option<ActiveSetQp>,
+    /// Built on first use: with the default `auto` path it is needed only when the active set
+    /// fails, and it is the largest per-controller structure.
+    clarabel: Option<ClarabelQp>,
+    estimator: Estimator,
     u_eq: Input,
     u_prev: Input,
     steps: u64,
@@ -179,8 +193,8 @@ pub struct Controller {
 impl std::fmt::Debug for Controller {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Controller")
-            .field("kind", &self.settings.kind)
-            .field("estimator", &self.settings.estimator)
+            .field("kind", &self.design.settings.kind)
+            .field("estimator", &self.design.settings.estimator)
             .field("steps", &self.steps)
             .finish_non_exhaustive()
     }
@@ -217,10 +231,27 @@ fn target_map(model: &LinearModel, bd: &DMatrix<f64>) -> DMatrix<f64> {
     -(c * pinv.view((0, 0), (NX, NX)) * bd)
 }
 
-impl Controller {
-    /// Validates the settings and builds everything a step needs: model, predictions, QP,
-    /// solvers, estimator.
-    pub fn new(settings: Settings) -> Result<Self, MpcError> {
+impl Design {
+    /// The shared design for these settings: an existing one, or a new one.
+    fn shared(settings: Settings) -> Result<Arc<Self>, MpcError> {
+        let lookup = |designs: &mut Vec<Weak<Design>>| {
+            designs.retain(|w| w.strong_count() > 0);
+            designs.iter().filter_map(Weak::upgrade).find(|d| d.settings == settings)
+        };
+        if let Some(d) = lookup(&mut DESIGNS.lock().unwrap_or_else(|p| p.into_inner())) {
+            return Ok(d);
+        }
+        let built = Arc::new(Self::build(settings.clone())?);
+        let mut designs = DESIGNS.lock().unwrap_or_else(|p| p.into_inner());
+        // Another thread may have built the same design meanwhile: keep one.
+        if let Some(d) = lookup(&mut designs) {
+            return Ok(d);
+        }
+        designs.push(Arc::downgrade(&built));
+        Ok(built)
+    }
+
+    fn build(settings: Settings) -> Result<Self, MpcError> {
         settings.validate()?;
         let s = &settings;
         let ct = linearize(&s.params, s.coefficients)?;
@@ -240,19 +271,21 @@ impl Controller {
             };
         }
         let layout = Layout::new(&constrained, &pred);
-        let solvers = if s.kind == ControllerKind::Mpc && layout.m() > 0 {
-            let active_set = match s.solver {
-                SolverKind::Clarabel => None,
-                _ => Some(ActiveSetQp::new(&layout.p, &layout.g).map_err(|e| MpcError::invalid("solver", "a QP the active-set method accepts", e))?),
-            };
-            let clarabel = match s.solver {
-                SolverKind::ActiveSet => None,
-                _ => Some(ClarabelQp::new(&layout.p, &layout.g, s.max_iter).map_err(|e| MpcError::invalid("solver", "a QP Clarabel accepts", e))?),
-            };
-            Solvers { active_set, clarabel }
+        let qp = s.kind == ControllerKind::Mpc && layout.m() > 0;
+        let active_set = if qp && s.solver != SolverKind::Clarabel {
+            Some(
+                ActiveSetQp::new(&layout.p, &layout.g)
+                    .map_err(|e| MpcError::invalid("solver", "a QP the active-set method accepts", e))?,
+            )
         } else {
-            Solvers { active_set: None, clarabel: None }
+            None
         };
+        if qp && s.solver != SolverKind::ActiveSet {
+            // Check once that Clarabel accepts the problem, so that the lazily built solver
+            // of a controller cannot fail to build later.
+            ClarabelQp::new(&layout.p, &layout.g, s.max_iter)
+                .map_err(|e| MpcError::invalid("solver", "a QP Clarabel accepts", e))?;
+        }
         let estimator = Estimator::new(s.estimator, &model, bd.as_ref(), &s.kalman)?;
         let lqr = if s.kind == ControllerKind::Lqr {
             let a = DMatrix::from_iterator(NX, NX, model.a.iter().copied());
@@ -261,22 +294,29 @@ impl Controller {
             let qy = DMatrix::from_diagonal(&DVector::from_column_slice(&s.q));
             let q = c.transpose() * qy * &c + DMatrix::identity(NX, NX) * 1e-9;
             let r = DMatrix::from_diagonal(&DVector::from_column_slice(&s.r));
-            Some(lqr_gain(&a, &b, &q, &r).ok_or_else(|| MpcError::invalid("kind", "weights for which the LQR Riccati equation converges", "lqr"))?)
+            Some(lqr_gain(&a, &b, &q, &r).ok_or_else(|| {
+                MpcError::invalid("kind", "weights for which the LQR Riccati equation converges", "lqr")
+            })?)
         } else {
             None
         };
         let dist_target = bd.as_ref().map(|b| target_map(&model, b));
-        let (n, m) = (layout.n(), layout.m());
-        let u_eq = s.params.hover_input();
+        Ok(Self { settings, model, pred, layout, active_set, estimator, dist_target, lqr })
+    }
+}
+
+impl Controller {
+    /// Validates the settings and builds everything a step needs: model, predictions, QP,
+    /// solvers, estimator. Controllers with equal settings share their (read-only) matrices.
+    pub fn new(settings: Settings) -> Result<Self, MpcError> {
+        let design = Design::shared(settings)?;
+        let (n, m) = (design.layout.n(), design.layout.m());
+        let u_eq = design.settings.params.hover_input();
         Ok(Self {
-            settings,
-            model,
-            pred,
-            layout,
-            solvers,
-            estimator,
-            dist_target,
-            lqr,
+            active_set: design.active_set.clone(),
+            clarabel: None,
+            estimator: design.estimator.clone(),
+            design,
             u_eq,
             u_prev: u_eq,
             steps: 0,
@@ -289,12 +329,12 @@ impl Controller {
 
     /// The settings this controller was built from.
     pub fn settings(&self) -> &Settings {
-        &self.settings
+        &self.design.settings
     }
 
     /// The discrete linear model it predicts with.
     pub fn model(&self) -> &LinearModel {
-        &self.model
+        &self.design.model
     }
 
     /// The input applied at the last step (hover before the first step).
@@ -314,7 +354,7 @@ impl Controller {
 
     /// Names of the QP rows, in order (for tools that inspect the problem).
     pub fn constraint_names(&self) -> Vec<String> {
-        self.layout.rows.iter().map(|r| r.name()).collect()
+        self.design.layout.rows.iter().map(|r| r.name()).collect()
     }
 
     /// The QP of the most recent step that reached the solver, as dense data
@@ -322,10 +362,10 @@ impl Controller {
     /// `None` for laws without a QP. The `q` and `b` are those of the last step that needed a
     /// QP solve (zero before any).
     pub fn qp_snapshot(&self) -> Option<QpSnapshot> {
-        (self.settings.kind == ControllerKind::Mpc && self.layout.m() > 0).then(|| QpSnapshot {
-            p: self.layout.p.clone(),
+        (self.design.settings.kind == ControllerKind::Mpc && self.design.layout.m() > 0).then(|| QpSnapshot {
+            p: self.design.layout.p.clone(),
             q: self.q.clone(),
-            g: self.layout.g.clone(),
+            g: self.design.layout.g.clone(),
             b: self.b.clone(),
         })
     }
@@ -400,12 +440,12 @@ impl Controller {
 
     /// The previous input clipped to the input bounds.
     pub fn fallback_input(&self) -> Input {
-        clip(&self.u_prev, &self.settings.constraints.inputs.lower, &self.settings.constraints.inputs.upper)
+        clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper)
     }
 
     fn reference_stack(&self, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {
-        let ny = self.pred.ny;
-        let offset = match (&self.dist_target, &est.d_force) {
+        let ny = self.design.pred.ny;
+        let offset = match (&self.design.dist_target, &est.d_force) {
             (Some(t), Some(d)) => t * d,
             _ => DVector::zeros(NY),
         };
@@ -426,16 +466,16 @@ impl Controller {
         let mut zeta = DVector::zeros(NZ);
         zeta.rows_mut(0, NX).copy_from(&est.x);
         zeta.rows_mut(NX, NU).copy_from(&(self.u_prev - self.u_eq));
-        let mut free_y = &self.pred.y.free * &zeta;
-        for i in 0..self.pred.ny {
+        let mut free_y = &self.design.pred.y.free * &zeta;
+        for i in 0..self.design.pred.ny {
             for c in 0..NY {
                 free_y[i * NY + c] += est.d_out[c];
             }
         }
-        if let (Some(g), Some(d)) = (&self.pred.y.dist, &est.d_force) {
+        if let (Some(g), Some(d)) = (&self.design.pred.y.dist, &est.d_force) {
             free_y += g * d;
         }
-        let free_x = self.pred.x.as_ref().map(|x| {
+        let free_x = self.design.pred.x.as_ref().map(|x| {
             let mut v = &x.free * &zeta;
             if let (Some(g), Some(d)) = (&x.dist, &est.d_force) {
                 v += g * d;
@@ -455,7 +495,7 @@ impl Controller {
             d_hat: Output::zeros(),
             du: Input::zeros(),
         };
-        if let Some(k) = &self.lqr {
+        if let Some(k) = &self.design.lqr {
             diag.path = SolvePath::Lqr;
             let rr = match r {
                 ReferenceInput::Setpoint(v) => *v,
@@ -472,41 +512,49 @@ impl Controller {
         }
         let (free_y, free_x) = self.free_response(est);
         let error = self.reference_stack(r, est) - &free_y;
-        let du_all = &self.pred.k_unc * &error;
+        let du_all = &self.design.pred.k_unc * &error;
         let du0 = Input::from_iterator(du_all.rows(0, NU).iter().copied());
-        if self.settings.kind == ControllerKind::MpcUnconstrained {
+        if self.design.settings.kind == ControllerKind::MpcUnconstrained {
             return self.saturated(du0, diag);
         }
-        if self.layout.m() == 0 {
+        if self.design.layout.m() == 0 {
             return (du0, Status::Optimal, diag);
         }
         let u_prev: [f64; NU] = self.u_prev.into();
-        self.layout.rhs(&StepData { free_y: &free_y, free_x: free_x.as_ref(), u_prev: &u_prev }, &mut self.b);
-        if self.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
+        self.design.layout.rhs(&StepData { free_y: &free_y, free_x: free_x.as_ref(), u_prev: &u_prev }, &mut self.b);
+        if self.design.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
             return (du0, Status::Optimal, diag);
         }
-        self.layout.linear_term(&self.pred, &error, &mut self.q);
+        self.design.layout.linear_term(&self.design.pred, &error, &mut self.q);
         let mut solved = false;
-        if let Some(qp) = self.solvers.active_set.as_mut() {
-            let info = qp.solve(&self.q, &self.b, &mut self.z, self.settings.max_iter as usize);
+        let use_clarabel = self.design.settings.solver != SolverKind::ActiveSet;
+        if let Some(qp) = self.active_set.as_mut() {
+            let info = qp.solve(&self.q, &self.b, &mut self.z, self.design.settings.max_iter as usize);
             diag.iterations = info.iterations;
             diag.path = SolvePath::ActiveSet;
             match info.status {
                 AsStatus::Solved => {
                     solved = true;
-                    diag.active = qp.active_set().iter().filter_map(|&i| self.layout.rows.get(i).map(|r| r.name())).collect();
+                    diag.active = qp.active_set().iter().filter_map(|&i| self.design.layout.rows.get(i).map(|r| r.name())).collect();
                 }
-                AsStatus::Infeasible if self.solvers.clarabel.is_none() => {
+                AsStatus::Infeasible if !use_clarabel => {
                     return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag });
                 }
-                _ if self.solvers.clarabel.is_none() => {
+                _ if !use_clarabel => {
                     return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
                 }
                 _ => {}
             }
         }
         if !solved {
-            let qp = self.solvers.clarabel.as_mut().expect("a constrained MPC has at least one solver");
+            if self.clarabel.is_none() {
+                // Checked buildable when the design was made; a failure here is still graded.
+                let layout = &self.design.layout;
+                self.clarabel = ClarabelQp::new(&layout.p, &layout.g, self.design.settings.max_iter).ok();
+            }
+            let Some(qp) = self.clarabel.as_mut() else {
+                return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
+            };
             let (outcome, iters) = qp.solve(&self.q, &self.b, &mut self.z, &mut self.duals);
             diag.iterations += iters;
             diag.path = SolvePath::Clarabel;
@@ -514,6 +562,7 @@ impl Controller {
                 ClarabelOutcome::Solved => {
                     let scale = self.duals.iter().fold(1.0f64, |a, v| a.max(v.abs()));
                     diag.active = self
+                        .design
                         .layout
                         .rows
                         .iter()
@@ -530,8 +579,8 @@ impl Controller {
                 }
             }
         }
-        let n_du = self.layout.n_du;
-        for (k, name) in self.layout.slacks.iter().enumerate() {
+        let n_du = self.design.layout.n_du;
+        for (k, name) in self.design.layout.slacks.iter().enumerate() {
             let e = self.z[n_du + k];
             if e > SLACK_TOL {
                 diag.slacks.push((name.clone(), e));
@@ -545,10 +594,10 @@ impl Controller {
     /// A baseline's move, clipped so that the input stays within its bounds.
     fn saturated(&self, du: Input, diag: Diagnostics) -> (Input, Status, Diagnostics) {
         let u = self.u_prev + du;
-        if !self.settings.saturate_baselines {
+        if !self.design.settings.saturate_baselines {
             return (du, Status::Optimal, diag);
         }
-        let b = &self.settings.constraints.inputs;
+        let b = &self.design.settings.constraints.inputs;
         let clipped = clip(&u, &b.lower, &b.upper);
         let status = if clipped == u { Status::Optimal } else { Status::Saturated };
         (clipped - self.u_prev, status, diag)

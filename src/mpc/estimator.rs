@@ -1,5 +1,7 @@
 //! State estimators: the paper's independent model, full-state feedback, a steady-state Kalman filter.
 
+use std::sync::Arc;
+
 use nalgebra::{DMatrix, DVector};
 
 use crate::model::{Input, LinearModel, Output, State, NU, NX, NY, OUTPUT_STATE_INDEX};
@@ -47,12 +49,19 @@ pub enum Estimator {
 /// Steady-state Kalman filter in predictor–corrector form.
 #[derive(Debug, Clone)]
 pub struct Kalman {
+    /// The design, shared by every filter built from the same settings.
+    gains: Arc<KalmanGains>,
+    nd: usize,
+    prior: Option<DVector<f64>>,
+}
+
+/// The augmented model and gain of a Kalman design.
+#[derive(Debug)]
+struct KalmanGains {
     a: DMatrix<f64>,
     b: DMatrix<f64>,
     c: DMatrix<f64>,
     l: DMatrix<f64>,
-    nd: usize,
-    prior: Option<DVector<f64>>,
 }
 
 impl Kalman {
@@ -83,7 +92,7 @@ impl Kalman {
         let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
             MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
         })?;
-        Ok(Self { a, b, c, l, nd, prior: None })
+        Ok(Self { gains: Arc::new(KalmanGains { a, b, c, l }), nd, prior: None })
     }
 
     fn correct(&self, y: &Output) -> DVector<f64> {
@@ -92,8 +101,9 @@ impl Kalman {
             v.rows_mut(0, NX).copy_from(&state_from_outputs(y));
             v
         });
-        let innovation = DVector::from_iterator(NY, y.iter().copied()) - &self.c * &prior;
-        prior + &self.l * innovation
+        let g = &*self.gains;
+        let innovation = DVector::from_iterator(NY, y.iter().copied()) - &g.c * &prior;
+        prior + &g.l * innovation
     }
 }
 
@@ -153,7 +163,7 @@ impl Estimator {
                     post.rows_mut(NX, k.nd).copy_from(d);
                 }
                 let u = DVector::from_iterator(NU, u_dev.iter().copied());
-                k.prior = Some(&k.a * post + &k.b * u);
+                k.prior = Some(&k.gains.a * post + &k.gains.b * u);
             }
         }
     }

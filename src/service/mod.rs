@@ -32,6 +32,13 @@ impl Service {
     }
 }
 
+impl Service {
+    /// A service whose session idle times come from `clock`.
+    pub fn with_clock(limits: Limits, work: WorkLimits, clock: impl Clock) -> Self {
+        Self { sessions: Sessions::with_clock(limits, clock), jobs: SweepJobs::new(work) }
+    }
+}
+
 impl Default for Service {
     fn default() -> Self {
         Self::new(Limits::default(), WorkLimits::default())

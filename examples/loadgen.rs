@@ -1,0 +1,242 @@
+//! Load generator: step latency and throughput over gRPC (unary, stream) and REST, on loopback.
+//!
+//! Starts its own server on 127.0.0.1 port 0 (or targets `--grpc`/`--http` given) and measures,
+//! in one process so the numbers are comparable: an in-process step (the baseline), gRPC unary
+//! with one client, gRPC unary over 64 sessions, `StepStream` (lock-step and pipelined), REST
+//! over 64 sessions, and the memory of idle sessions. Every loop is bounded in count and time.
+//!
+//! ```sh
+//! cargo run --release --example loadgen            # all scenarios, ~1 minute
+//! cargo run --release --example loadgen -- --quick # a few seconds per scenario
+//! ```
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
+use payload_mpc::server::{self, ServerOptions};
+use payload_mpc::service::{Limits, Service, SessionConfig, Sessions, StepInput, WorkLimits};
+use tokio::net::TcpListener;
+use tonic::transport::{Channel, Endpoint};
+
+/// Hover outputs at the origin: every step then exercises the constrained path (thrust bound).
+fn outputs() -> Vec<f64> {
+    vec![0.0; 8]
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn report(name: &str, mut lat_us: Vec<f64>, steps: usize, elapsed: Duration, baseline_p50: f64) {
+    lat_us.sort_by(|a, b| a.total_cmp(b));
+    let p50 = percentile(&lat_us, 50.0);
+    println!(
+        "{name:34} {steps:>8} steps {:>10.0} steps/s   p50 {:>8.1} µs   p99 {:>8.1} µs   p50/in-process {:>6.1}×",
+        steps as f64 / elapsed.as_secs_f64(),
+        p50,
+        percentile(&lat_us, 99.0),
+        p50 / baseline_p50
+    );
+}
+
+fn rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+async fn channel(addr: &str) -> Channel {
+    Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap()
+}
+
+async fn grpc_session(client: &mut ControllerClient<Channel>) -> String {
+    client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id
+}
+
+fn grpc_step(id: &str, k: u64) -> pb::StepRequest {
+    pb::StepRequest { session_id: id.to_string(), k, outputs: outputs(), ..Default::default() }
+}
+
+#[tokio::main]
+async fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    let arg = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
+    let window = if quick { Duration::from_secs(2) } else { Duration::from_secs(8) };
+
+    // 1. In-process baseline: the service's own step, no transport.
+    let sessions = Sessions::new(Limits::default());
+    let id = sessions.create(SessionConfig::default()).unwrap();
+    let mut lat = Vec::new();
+    let started = Instant::now();
+    let mut k = 0;
+    while started.elapsed() < window / 2 && k < 200_000 {
+        let t = Instant::now();
+        sessions.step(&id, &StepInput { k, outputs: outputs(), state: None, reference: None }).unwrap();
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+        k += 1;
+    }
+    let mut sorted = lat.clone();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let baseline = percentile(&sorted, 50.0);
+    report("in-process step (baseline)", lat, k as usize, started.elapsed(), baseline);
+
+    // The server under test: ours on port 0 unless addresses are given.
+    let (grpc_addr, http_addr, stop) = match (arg("--grpc"), arg("--http")) {
+        (Some(g), Some(h)) => (g, h, None),
+        _ => {
+            let g = TcpListener::bind("127.0.0.1:0").await.unwrap();
+            let h = TcpListener::bind("127.0.0.1:0").await.unwrap();
+            let (ga, ha) = (g.local_addr().unwrap().to_string(), h.local_addr().unwrap().to_string());
+            let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+            let service = Service::new(Limits::default(), WorkLimits::default());
+            tokio::spawn(server::run(g, h, service, ServerOptions::default(), async move {
+                let _ = rx.await;
+            }));
+            (ga, ha, Some(tx))
+        }
+    };
+
+    // 2. gRPC unary, one client, lock-step.
+    let mut client = ControllerClient::new(channel(&grpc_addr).await);
+    let id = grpc_session(&mut client).await;
+    let (mut lat, mut k, started) = (Vec::new(), 0u64, Instant::now());
+    while started.elapsed() < window && k < 100_000 {
+        let t = Instant::now();
+        client.step(grpc_step(&id, k)).await.unwrap();
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+        k += 1;
+    }
+    report("gRPC unary, 1 client", lat, k as usize, started.elapsed(), baseline);
+
+    // 3. gRPC unary, 64 sessions, each its own lock-step loop, over 4 connections.
+    let mut chans = Vec::new();
+    for _ in 0..4 {
+        chans.push(channel(&grpc_addr).await);
+    }
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for i in 0..64 {
+        let mut c = ControllerClient::new(chans[i % 4].clone());
+        tasks.push(tokio::spawn(async move {
+            let id = grpc_session(&mut c).await;
+            let (mut lat, mut k) = (Vec::new(), 0u64);
+            let t0 = Instant::now();
+            while t0.elapsed() < window {
+                let t = Instant::now();
+                c.step(grpc_step(&id, k)).await.unwrap();
+                lat.push(t.elapsed().as_secs_f64() * 1e6);
+                k += 1;
+            }
+            lat
+        }));
+    }
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await.unwrap());
+    }
+    let n = all.len();
+    report("gRPC unary, 64 sessions", all, n, started.elapsed(), baseline);
+
+    // 4. StepStream: lock-step on one stream, then pipelined on 8 streams.
+    let mut c = ControllerClient::new(channel(&grpc_addr).await);
+    let id = grpc_session(&mut c).await;
+    let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(1);
+    let mut replies = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let (mut lat, mut k, started) = (Vec::new(), 0u64, Instant::now());
+    while started.elapsed() < window && k < 200_000 {
+        let t = Instant::now();
+        tx.send(grpc_step(&id, k)).await.unwrap();
+        replies.message().await.unwrap().unwrap();
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+        k += 1;
+    }
+    drop(tx);
+    report("StepStream, 1 stream lock-step", lat, k as usize, started.elapsed(), baseline);
+
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for i in 0..8 {
+        let mut c = ControllerClient::new(chans[i % 4].clone());
+        tasks.push(tokio::spawn(async move {
+            let id = grpc_session(&mut c).await;
+            let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(256);
+            let mut replies = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+            let sender = tokio::spawn({
+                let id = id.clone();
+                async move {
+                    let t0 = Instant::now();
+                    let mut k = 0u64;
+                    while t0.elapsed() < window && k < 1_000_000 {
+                        if tx.send(grpc_step(&id, k)).await.is_err() {
+                            break;
+                        }
+                        k += 1;
+                    }
+                }
+            });
+            let mut n = 0usize;
+            while let Ok(Some(r)) = replies.message().await {
+                assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
+                n += 1;
+            }
+            sender.await.unwrap();
+            n
+        }));
+    }
+    let mut n = 0;
+    for t in tasks {
+        n += t.await.unwrap();
+    }
+    report("StepStream, 8 streams pipelined", Vec::new(), n, started.elapsed(), baseline);
+
+    // 5. REST, 64 sessions, lock-step each.
+    let http = reqwest::Client::builder().tcp_nodelay(true).pool_max_idle_per_host(64).build().unwrap();
+    let base = format!("http://{http_addr}");
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for _ in 0..64 {
+        let (http, base) = (http.clone(), base.clone());
+        tasks.push(tokio::spawn(async move {
+            let created: serde_json::Value =
+                http.post(format!("{base}/v1/sessions")).json(&serde_json::json!({})).send().await.unwrap().json().await.unwrap();
+            let url = format!("{base}/v1/sessions/{}/step", created["id"].as_str().unwrap());
+            let (mut lat, mut k) = (Vec::new(), 0u64);
+            let t0 = Instant::now();
+            while t0.elapsed() < window {
+                let t = Instant::now();
+                let r = http.post(&url).json(&serde_json::json!({"k": k, "outputs": outputs()})).send().await.unwrap();
+                assert!(r.status().is_success(), "REST step failed: {}", r.status());
+                r.bytes().await.unwrap();
+                lat.push(t.elapsed().as_secs_f64() * 1e6);
+                k += 1;
+            }
+            lat
+        }));
+    }
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await.unwrap());
+    }
+    let n = all.len();
+    report("REST, 64 sessions", all, n, started.elapsed(), baseline);
+
+    // 6. Memory per idle session, in-process.
+    let store = Arc::new(Sessions::new(Limits { max_sessions: 100_000, ..Limits::default() }));
+    let before = rss_kib();
+    let count = if quick { 2_000 } else { 10_000 };
+    for _ in 0..count {
+        store.create(SessionConfig::default()).unwrap();
+    }
+    if let (Some(b), Some(a)) = (before, rss_kib()) {
+        println!("idle sessions: {count} sessions, {:.1} KiB each (resident set growth)", (a.saturating_sub(b)) as f64 / count as f64);
+    }
+    if let Some(stop) = stop {
+        let _ = stop.send(());
+    }
+}
