@@ -533,6 +533,19 @@ mod osqp_cmp {
                 max_du_diff(&x, &f.du_auto),
                 max_du_diff(&x2, &f.du_auto)
             );
+            // Keep re-solving (what qp/osqp_warm_same does): ADMM continues from where it stopped.
+            let mut hist = Vec::new();
+            let mut last = (false, 0, Vec::new());
+            for _ in 0..30 {
+                last = solve(&mut o.prob);
+                hist.push(last.1);
+            }
+            println!(
+                "  … 30 further warm re-solves: iterations {:?}; last solved {} diff {:.2e}",
+                hist,
+                last.0,
+                max_du_diff(&last.2, &f.du_auto)
+            );
         }
         // Warm-started along the mission's QP sequence.
         let seq: Vec<&QpSnapshot> = f.mission.iter().filter_map(|m| m.qp.as_ref()).collect();

@@ -6,7 +6,7 @@ use std::time::Duration;
 use payload_mpc::api::grpc::pb::controller_client::ControllerClient;
 use payload_mpc::api::grpc::pb::{self, reference, sweep_event};
 use payload_mpc::api::grpc::{serve, GrpcOptions};
-use payload_mpc::service::{Service, SessionConfig, StepInput};
+use payload_mpc::service::{Limits, Service, SessionConfig, StepInput, WorkLimits};
 use tokio::sync::oneshot;
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Request, Status};
@@ -22,7 +22,12 @@ struct App {
 
 impl App {
     async fn channel(&self) -> Channel {
-        Endpoint::from_shared(format!("http://{}", self.addr)).unwrap().tcp_nodelay(true).connect().await.unwrap()
+        Endpoint::from_shared(format!("http://{}", self.addr))
+            .unwrap()
+            .tcp_nodelay(true)
+            .connect()
+            .await
+            .unwrap()
     }
 
     /// Graceful shutdown: the serve future must end cleanly.
@@ -42,13 +47,18 @@ impl Drop for App {
 }
 
 async fn spawn_app_with(opts: GrpcOptions) -> App {
+    spawn_app_on(Service::default(), opts).await
+}
+
+async fn spawn_app_on(service: Service, opts: GrpcOptions) -> App {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = oneshot::channel::<()>();
-    let server = tokio::spawn(serve(listener, Service::default(), opts, async {
+    let server = tokio::spawn(serve(listener, service, opts, async {
         let _ = rx.await;
     }));
-    let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap();
+    let channel =
+        Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap();
     let client = ControllerClient::new(channel).max_decoding_message_size(64 * 1024 * 1024);
     App { addr, client, shutdown: Some(tx), server: Some(server) }
 }
@@ -65,7 +75,16 @@ async fn spawn_app() -> App {
 /// little swing.
 fn outputs_at(k: u64) -> Vec<f64> {
     let t = k as f64 * 0.1;
-    vec![0.1 * t, 0.2 * t, 0.3 * t, 0.0, 0.01 * t.sin(), -0.01 * t.sin(), 0.02 * t.cos() - 0.02, 0.01 * t.sin()]
+    vec![
+        0.1 * t,
+        0.2 * t,
+        0.3 * t,
+        0.0,
+        0.01 * t.sin(),
+        -0.01 * t.sin(),
+        0.02 * t.cos() - 0.02,
+        0.01 * t.sin(),
+    ]
 }
 
 fn step_req(id: &str, k: u64) -> pb::StepRequest {
@@ -85,7 +104,9 @@ fn with_controller(c: pb::ControllerConfig) -> pb::CreateSessionRequest {
 }
 
 fn violation_fields(s: &Status) -> Vec<String> {
-    s.get_details_bad_request().map(|b| b.field_violations.into_iter().map(|v| v.field).collect()).unwrap_or_default()
+    s.get_details_bad_request()
+        .map(|b| b.field_violations.into_iter().map(|v| v.field).collect())
+        .unwrap_or_default()
 }
 
 #[track_caller]
@@ -125,12 +146,28 @@ async fn an_empty_create_request_gives_a_32_hex_id_and_the_default_controller() 
 async fn sessions_live_through_get_list_reset_and_delete() {
     let mut app = spawn_app().await;
     let a = new_session(&mut app).await;
-    let b = create(&mut app, with_controller(pb::ControllerConfig { ny: Some(12), kind: Some("lqr".into()), ..Default::default() }))
-        .await
-        .unwrap();
+    let b = create(
+        &mut app,
+        with_controller(pb::ControllerConfig {
+            ny: Some(12),
+            kind: Some("lqr".into()),
+            ..Default::default()
+        }),
+    )
+    .await
+    .unwrap();
     assert_eq!((b.ny, b.kind.as_str()), (12, "lqr"));
 
-    let listed: Vec<String> = app.client.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions.into_iter().map(|s| s.id).collect();
+    let listed: Vec<String> = app
+        .client
+        .list_sessions(pb::ListSessionsRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+        .sessions
+        .into_iter()
+        .map(|s| s.id)
+        .collect();
     let mut expected = vec![a.clone(), b.id.clone()];
     expected.sort();
     assert_eq!(listed, expected);
@@ -141,7 +178,8 @@ async fn sessions_live_through_get_list_reset_and_delete() {
     assert_eq!(got.next_k, 2);
     assert!(!got.last_status.is_empty());
 
-    let reset = app.client.reset_session(pb::SessionRef { session_id: a.clone() }).await.unwrap().into_inner();
+    let reset =
+        app.client.reset_session(pb::SessionRef { session_id: a.clone() }).await.unwrap().into_inner();
     assert_eq!((reset.next_k, reset.last_status.as_str()), (0, ""));
     app.client.step(step_req(&a, 0)).await.unwrap();
 
@@ -258,11 +296,16 @@ async fn steps_with_a_setpoint_or_a_preview_reference() {
     let mut app = spawn_app().await;
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
-    req.reference = Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values: vec![0.5, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0] })) });
+    req.reference = Some(pb::Reference {
+        kind: Some(reference::Kind::Setpoint(pb::Setpoint {
+            values: vec![0.5, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        })),
+    });
     app.client.step(req).await.unwrap();
     let mut req = step_req(&id, 1);
     let rows: Vec<f64> = (0..20).flat_map(|i| [0.05 * i as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]).collect();
-    req.reference = Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: rows })) });
+    req.reference =
+        Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: rows })) });
     let r = app.client.step(req).await.unwrap().into_inner();
     assert_eq!(r.u.len(), 4);
     app.stop().await;
@@ -284,25 +327,45 @@ async fn wrong_vector_lengths_are_named() {
     req.state = vec![0.0; 15];
     assert_invalid(app.client.step(req).await, "state");
     let mut req = step_req(&id, 0);
-    req.reference = Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values: vec![1.0; 7] })) });
+    req.reference =
+        Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values: vec![1.0; 7] })) });
     assert_invalid(app.client.step(req).await, "reference.setpoint.values");
     let mut req = step_req(&id, 0);
-    req.reference = Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: vec![1.0; 9] })) });
+    req.reference =
+        Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: vec![1.0; 9] })) });
     assert_invalid(app.client.step(req).await, "reference.preview.values");
 
-    assert_invalid(create(&mut app, with_controller(pb::ControllerConfig { q: vec![1.0; 7], ..Default::default() })).await, "controller.q");
-    assert_invalid(create(&mut app, with_controller(pb::ControllerConfig { r: vec![1.0; 5], ..Default::default() })).await, "controller.r");
+    assert_invalid(
+        create(&mut app, with_controller(pb::ControllerConfig { q: vec![1.0; 7], ..Default::default() }))
+            .await,
+        "controller.q",
+    );
+    assert_invalid(
+        create(&mut app, with_controller(pb::ControllerConfig { r: vec![1.0; 5], ..Default::default() }))
+            .await,
+        "controller.r",
+    );
     assert_invalid(
         create(&mut app, pb::CreateSessionRequest { reference: vec![1.0; 3], ..Default::default() }).await,
         "reference",
     );
-    let bounds = pb::Constraints { inputs: Some(pb::Bounds { lower: vec![0.0; 3], ..Default::default() }), ..Default::default() };
+    let bounds = pb::Constraints {
+        inputs: Some(pb::Bounds { lower: vec![0.0; 3], ..Default::default() }),
+        ..Default::default()
+    };
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() })).await,
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
+        )
+        .await,
         "controller.constraints.inputs.lower",
     );
     // Nothing was created, and the session was not advanced.
-    assert_eq!(app.client.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions.len(), 1);
+    assert_eq!(
+        app.client.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions.len(),
+        1
+    );
     app.client.step(step_req(&id, 0)).await.unwrap();
     app.stop().await;
 }
@@ -316,25 +379,46 @@ async fn nan_is_refused_naming_the_entry() {
     assert_invalid(app.client.step(req).await, "outputs[2]");
     let mut req = step_req(&id, 0);
     req.reference = Some(pb::Reference {
-        kind: Some(reference::Kind::Preview(pb::Preview { values: [vec![0.0; 8], vec![0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]].concat() })),
+        kind: Some(reference::Kind::Preview(pb::Preview {
+            values: [vec![0.0; 8], vec![0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]].concat(),
+        })),
     });
     assert_invalid(app.client.step(req).await, "reference.preview.values[9]");
 
-    assert_invalid(create(&mut app, with_controller(pb::ControllerConfig { ts: Some(f64::NAN), ..Default::default() })).await, "controller.ts");
+    assert_invalid(
+        create(&mut app, with_controller(pb::ControllerConfig { ts: Some(f64::NAN), ..Default::default() }))
+            .await,
+        "controller.ts",
+    );
     let mut q = vec![1.0; 8];
     q[6] = f64::NAN;
-    assert_invalid(create(&mut app, with_controller(pb::ControllerConfig { q, ..Default::default() })).await, "controller.q[6]");
+    assert_invalid(
+        create(&mut app, with_controller(pb::ControllerConfig { q, ..Default::default() })).await,
+        "controller.q[6]",
+    );
     let mut upper = vec![f64::INFINITY; 8];
     upper[1] = f64::NAN;
-    let bounds = pb::Constraints { outputs: Some(pb::Bounds { upper, ..Default::default() }), ..Default::default() };
+    let bounds =
+        pb::Constraints { outputs: Some(pb::Bounds { upper, ..Default::default() }), ..Default::default() };
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() })).await,
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
+        )
+        .await,
         "controller.constraints.outputs.upper[1]",
     );
     let mut reference = vec![0.0; 8];
     reference[4] = f64::NAN;
-    assert_invalid(create(&mut app, pb::CreateSessionRequest { reference, ..Default::default() }).await, "reference[4]");
-    assert_invalid(create(&mut app, pb::CreateSessionRequest { deadline_us: Some(f64::NAN), ..Default::default() }).await, "deadline_us");
+    assert_invalid(
+        create(&mut app, pb::CreateSessionRequest { reference, ..Default::default() }).await,
+        "reference[4]",
+    );
+    assert_invalid(
+        create(&mut app, pb::CreateSessionRequest { deadline_us: Some(f64::NAN), ..Default::default() })
+            .await,
+        "deadline_us",
+    );
     app.stop().await;
 }
 
@@ -342,18 +426,34 @@ async fn nan_is_refused_naming_the_entry() {
 async fn infinite_bounds_mean_unbounded() {
     let mut app = spawn_app().await;
     let bounds = pb::Constraints {
-        outputs: Some(pb::Bounds { lower: vec![f64::NEG_INFINITY; 8], upper: vec![f64::INFINITY; 8], soft: Some(true) }),
+        outputs: Some(pb::Bounds {
+            lower: vec![f64::NEG_INFINITY; 8],
+            upper: vec![f64::INFINITY; 8],
+            soft: Some(true),
+        }),
         rates: Some(pb::Bounds { lower: vec![-1.0; 4], upper: vec![1.0; 4], soft: None }),
         ..Default::default()
     };
-    let info = create(&mut app, with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() })).await.unwrap();
+    let info = create(
+        &mut app,
+        with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
+    )
+    .await
+    .unwrap();
     let doc: serde_json::Value = serde_json::from_str(&info.controller_json).unwrap();
     assert!(doc["constraints"]["outputs"]["upper"].as_array().unwrap().iter().all(|v| v.is_null()), "{doc}");
     assert_eq!(doc["constraints"]["rates"]["upper"][0], 1.0);
     // +inf as a lower bound is not "unbounded": refused.
-    let bad = pb::Constraints { rates: Some(pb::Bounds { lower: vec![f64::INFINITY; 4], ..Default::default() }), ..Default::default() };
+    let bad = pb::Constraints {
+        rates: Some(pb::Bounds { lower: vec![f64::INFINITY; 4], ..Default::default() }),
+        ..Default::default()
+    };
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { constraints: Some(bad), ..Default::default() })).await,
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { constraints: Some(bad), ..Default::default() }),
+        )
+        .await,
         "controller.constraints.rates.lower[0]",
     );
     app.stop().await;
@@ -376,7 +476,10 @@ async fn a_control_horizon_longer_than_the_prediction_horizon_names_nu() {
     let mut app = spawn_app().await;
     let c = pb::ControllerConfig { ny: Some(4), nu: Some(6), ..Default::default() };
     assert_invalid(create(&mut app, with_controller(c)).await, "controller.nu");
-    assert_invalid(create(&mut app, with_controller(pb::ControllerConfig { ny: Some(0), ..Default::default() })).await, "controller.ny");
+    assert_invalid(
+        create(&mut app, with_controller(pb::ControllerConfig { ny: Some(0), ..Default::default() })).await,
+        "controller.ny",
+    );
     app.stop().await;
 }
 
@@ -385,18 +488,37 @@ async fn non_positive_parameters_are_named() {
     let mut app = spawn_app().await;
     let params = pb::PhysicalParams { quad_mass: Some(0.0), ..Default::default() };
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { params: Some(params), ..Default::default() })).await,
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { params: Some(params), ..Default::default() }),
+        )
+        .await,
         "controller.params.quad_mass",
     );
     let penalty = pb::SoftPenalty { linear: Some(-1.0), quadratic: None };
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { penalty: Some(penalty), ..Default::default() })).await,
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { penalty: Some(penalty), ..Default::default() }),
+        )
+        .await,
         "controller.penalty.linear",
     );
-    assert_invalid(create(&mut app, with_controller(pb::ControllerConfig { ts: Some(-0.1), ..Default::default() })).await, "controller.ts");
-    assert_invalid(create(&mut app, pb::CreateSessionRequest { deadline_us: Some(0.0), ..Default::default() }).await, "deadline_us");
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { kind: Some("pid".into()), ..Default::default() })).await,
+        create(&mut app, with_controller(pb::ControllerConfig { ts: Some(-0.1), ..Default::default() }))
+            .await,
+        "controller.ts",
+    );
+    assert_invalid(
+        create(&mut app, pb::CreateSessionRequest { deadline_us: Some(0.0), ..Default::default() }).await,
+        "deadline_us",
+    );
+    assert_invalid(
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { kind: Some("pid".into()), ..Default::default() }),
+        )
+        .await,
         "controller.kind",
     );
     app.stop().await;
@@ -407,9 +529,14 @@ async fn a_lower_bound_above_the_upper_bound_is_named() {
     let mut app = spawn_app().await;
     let mut lower = vec![f64::NEG_INFINITY; 8];
     lower[0] = 2.0; // the preset's upper x bound is 1
-    let bounds = pb::Constraints { outputs: Some(pb::Bounds { lower, ..Default::default() }), ..Default::default() };
+    let bounds =
+        pb::Constraints { outputs: Some(pb::Bounds { lower, ..Default::default() }), ..Default::default() };
     assert_invalid(
-        create(&mut app, with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() })).await,
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
+        )
+        .await,
         "controller.constraints.outputs.lower[0]",
     );
     app.stop().await;
@@ -463,10 +590,19 @@ async fn health_reports_the_controller_serving() {
     let app = spawn_app().await;
     let mut health = tonic_health::pb::health_client::HealthClient::new(app.channel().await);
     for service in ["", "payload_mpc.v1.Controller"] {
-        let r = health.check(tonic_health::pb::HealthCheckRequest { service: service.into() }).await.unwrap().into_inner();
-        assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32, "{service:?}");
+        let r = health
+            .check(tonic_health::pb::HealthCheckRequest { service: service.into() })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            r.status,
+            tonic_health::pb::health_check_response::ServingStatus::Serving as i32,
+            "{service:?}"
+        );
     }
-    let unknown = health.check(tonic_health::pb::HealthCheckRequest { service: "nope.Nope".into() }).await.unwrap_err();
+    let unknown =
+        health.check(tonic_health::pb::HealthCheckRequest { service: "nope.Nope".into() }).await.unwrap_err();
     assert_eq!(unknown.code(), Code::NotFound);
     app.stop().await;
 }
@@ -480,10 +616,16 @@ async fn reflection_v1_and_v1alpha_list_the_controller() {
         use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
         use tonic_reflection::pb::v1::ServerReflectionRequest;
         let mut client = ServerReflectionClient::new(app.channel().await);
-        let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
-        let mut replies = client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+        let req = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut replies =
+            client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
         let reply = replies.message().await.unwrap().unwrap();
-        let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else { panic!("{reply:?}") };
+        let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
+            panic!("{reply:?}")
+        };
         let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
         assert!(names.contains(&"payload_mpc.v1.Controller".to_string()), "{names:?}");
         assert!(names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
@@ -493,9 +635,12 @@ async fn reflection_v1_and_v1alpha_list_the_controller() {
             host: String::new(),
             message_request: Some(MessageRequest::FileContainingSymbol("payload_mpc.v1.Controller".into())),
         };
-        let mut replies = client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+        let mut replies =
+            client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
         let reply = replies.message().await.unwrap().unwrap();
-        let Some(MessageResponse::FileDescriptorResponse(files)) = reply.message_response else { panic!("{reply:?}") };
+        let Some(MessageResponse::FileDescriptorResponse(files)) = reply.message_response else {
+            panic!("{reply:?}")
+        };
         assert!(!files.file_descriptor_proto.is_empty());
     }
     {
@@ -504,10 +649,16 @@ async fn reflection_v1_and_v1alpha_list_the_controller() {
         use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
         use tonic_reflection::pb::v1alpha::ServerReflectionRequest;
         let mut client = ServerReflectionClient::new(app.channel().await);
-        let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
-        let mut replies = client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
+        let req = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut replies =
+            client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
         let reply = replies.message().await.unwrap().unwrap();
-        let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else { panic!("{reply:?}") };
+        let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
+            panic!("{reply:?}")
+        };
         assert!(list.service.iter().any(|s| s.name == "payload_mpc.v1.Controller"));
     }
     app.stop().await;
@@ -519,7 +670,11 @@ async fn over_the_concurrency_limit_a_request_is_shed() {
     // A long mission holds the only slot for a while.
     let mut busy = app.client.clone();
     let long = tokio::spawn(async move {
-        busy.run_mission(pb::RunMissionRequest { mission_json: r#"{"duration": 3000}"#.into(), include_trajectory: false }).await
+        busy.run_mission(pb::RunMissionRequest {
+            mission_json: r#"{"duration": 3000}"#.into(),
+            include_trajectory: false,
+        })
+        .await
     });
     tokio::time::sleep(Duration::from_millis(150)).await;
     let shed = app.client.list_sessions(pb::ListSessionsRequest {}).await;
@@ -539,7 +694,12 @@ async fn over_the_concurrency_limit_a_request_is_shed() {
 #[tokio::test]
 async fn the_paper_mission_completes_within_the_swing_bound() {
     let mut app = spawn_app().await;
-    let r = app.client.run_mission(pb::RunMissionRequest { mission_json: "{}".into(), include_trajectory: true }).await.unwrap().into_inner();
+    let r = app
+        .client
+        .run_mission(pb::RunMissionRequest { mission_json: "{}".into(), include_trajectory: true })
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(r.termination, "completed", "{}", r.termination_message);
     assert!((r.end_time - 10.0).abs() < 1e-9);
     let m = r.metrics.unwrap();
@@ -564,8 +724,14 @@ async fn the_paper_mission_completes_within_the_swing_bound() {
 async fn an_invalid_mission_names_the_json_path() {
     let mut app = spawn_app().await;
     let bad = |json: &str| pb::RunMissionRequest { mission_json: json.into(), include_trajectory: false };
-    assert_invalid(app.client.run_mission(bad(r#"{"controller": {"ny": 0}}"#)).await, "mission_json.controller.ny");
-    assert_invalid(app.client.run_mission(bad(r#"{"plant": {"gravity": -1}}"#)).await, "mission_json.plant.gravity");
+    assert_invalid(
+        app.client.run_mission(bad(r#"{"controller": {"ny": 0}}"#)).await,
+        "mission_json.controller.ny",
+    );
+    assert_invalid(
+        app.client.run_mission(bad(r#"{"plant": {"gravity": -1}}"#)).await,
+        "mission_json.plant.gravity",
+    );
     assert_invalid(app.client.run_mission(bad(r#"{"duration": 1e9}"#)).await, "mission_json.duration");
     assert_invalid(app.client.run_mission(bad("not json")).await, "mission_json");
     app.stop().await;
@@ -576,7 +742,7 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
     let mut app = spawn_app().await;
     let missions = vec![
         r#"{"duration": 1}"#.to_string(),
-        r#"{"duration": 1, "controller": {"kind": "lqr"}}"#.to_string(),
+        r#"{"duration": 1, "controller": {"preset": "paper"}}"#.to_string(),
         r#"{"duration": 1, "controller": {"estimator": "full-state"}}"#.to_string(),
     ];
     let mut events = app
@@ -605,13 +771,43 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
         .iter()
         .map(|i| {
             let r = i.result.as_ref().unwrap();
-            assert_eq!(r.termination, "completed");
+            assert_eq!(r.termination, "completed", "mission {}: {}", i.index, r.termination_message);
             assert!((r.end_time - 1.0).abs() < 1e-9);
             let doc: serde_json::Value = serde_json::from_str(&r.result_json).unwrap();
             format!("{}/{}", doc["controller"].as_str().unwrap(), doc["estimator"].as_str().unwrap())
         })
         .collect();
-    assert_eq!(controllers, ["mpc/kalman", "lqr/kalman", "mpc/full-state"]);
+    assert_eq!(controllers, ["mpc/kalman", "mpc/independent-model", "mpc/full-state"]);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_client_that_leaves_a_sweep_frees_its_slot() {
+    let work = WorkLimits { max_running_sweeps: 1, ..WorkLimits::default() };
+    let mut app = spawn_app_on(Service::new(Limits::default(), work), GrpcOptions::default()).await;
+    let long = || pb::RunSweepRequest {
+        missions_json: vec![r#"{"duration": 2000}"#.to_string(); 3],
+        include_trajectories: false,
+    };
+    let mut events = app.client.run_sweep(long()).await.unwrap().into_inner();
+    events.message().await.unwrap().unwrap();
+    // While it streams, it holds the only sweep slot.
+    let busy = app.client.run_sweep(long()).await.map(|_| ()).unwrap_err();
+    assert_eq!(busy.code(), Code::ResourceExhausted, "{busy:?}");
+    drop(events);
+    // Leaving cancels and drops the job, so a new sweep starts long before the first would end.
+    let short =
+        pb::RunSweepRequest { missions_json: vec![r#"{"duration": 1}"#.into()], include_trajectories: false };
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    loop {
+        match app.client.run_sweep(short.clone()).await {
+            Ok(_) => break,
+            Err(s) if s.code() == Code::ResourceExhausted && std::time::Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(25)).await;
+            }
+            Err(s) => panic!("the slot was not freed: {s:?}"),
+        }
+    }
     app.stop().await;
 }
 
@@ -619,7 +815,10 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
 async fn an_invalid_sweep_entry_is_named_before_anything_runs() {
     let mut app = spawn_app().await;
     let missions = vec!["{}".to_string(), r#"{"controller": {"nu": 99}}"#.to_string()];
-    let r = app.client.run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: false }).await;
+    let r = app
+        .client
+        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: false })
+        .await;
     assert_invalid(r.map(|_| ()), "missions_json[1].controller.nu");
     let r = app.client.run_sweep(pb::RunSweepRequest::default()).await;
     assert_invalid(r.map(|_| ()), "missions_json");
@@ -635,7 +834,8 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
     let mut app = spawn_app().await;
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut replies = app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let mut replies =
+        app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
 
     tx.send(step_req(&id, 0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
@@ -670,14 +870,19 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
 
 #[tokio::test]
 async fn an_idle_stream_is_closed_with_deadline_exceeded() {
-    let mut app = spawn_app_with(GrpcOptions { stream_idle_timeout: Duration::from_millis(200), ..Default::default() }).await;
+    let mut app =
+        spawn_app_with(GrpcOptions { stream_idle_timeout: Duration::from_millis(200), ..Default::default() })
+            .await;
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut replies = app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let mut replies =
+        app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
     tx.send(step_req(&id, 0)).await.unwrap();
     replies.message().await.unwrap().unwrap();
     let started = std::time::Instant::now();
-    let end = tokio::time::timeout(Duration::from_secs(5), replies.message()).await.expect("the server closes the stream");
+    let end = tokio::time::timeout(Duration::from_secs(5), replies.message())
+        .await
+        .expect("the server closes the stream");
     let s = end.unwrap_err();
     assert_eq!(s.code(), Code::DeadlineExceeded, "{s:?}");
     assert!(started.elapsed() >= Duration::from_millis(150));

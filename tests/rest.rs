@@ -203,7 +203,12 @@ async fn a_step_sequence_advances_and_answers_every_field() {
     let r = step(&app, &full, json!({"k": 0, "outputs": hover_outputs(), "state": state, "reference": {"setpoint": [1, 1, 1, 0, 0, 0, 0, 0]}})).await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.text);
     let preview = vec![vec![0.1, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0]; 20];
-    let r = step(&app, &full, json!({"k": 1, "outputs": hover_outputs(), "state": state, "reference": {"preview": preview}})).await;
+    let r = step(
+        &app,
+        &full,
+        json!({"k": 1, "outputs": hover_outputs(), "state": state, "reference": {"preview": preview}}),
+    )
+    .await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.text);
 }
 
@@ -251,10 +256,25 @@ async fn step_validation_names_the_field() {
     let cases: Vec<(&str, Value, StatusCode, &str)> = vec![
         (&id, json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}), u, "outputs"),
         (&id, json!({"k": 0, "outputs": hover_outputs(), "state": vec![0.0; 15]}), u, "state"),
-        (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"setpoint": [1, 2, 3]}}), u, "reference.setpoint"),
-        (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"preview": [vec![0.0; 8], vec![0.0; 9]]}}), u, "reference.preview[1]"),
+        (
+            &id,
+            json!({"k": 0, "outputs": hover_outputs(), "reference": {"setpoint": [1, 2, 3]}}),
+            u,
+            "reference.setpoint",
+        ),
+        (
+            &id,
+            json!({"k": 0, "outputs": hover_outputs(), "reference": {"preview": [vec![0.0; 8], vec![0.0; 9]]}}),
+            u,
+            "reference.preview[1]",
+        ),
         (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"preview": []}}), u, "reference.preview"),
-        (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"setpoint": vec![0.0; 8], "preview": [vec![0.0; 8]]}}), u, "reference"),
+        (
+            &id,
+            json!({"k": 0, "outputs": hover_outputs(), "reference": {"setpoint": vec![0.0; 8], "preview": [vec![0.0; 8]]}}),
+            u,
+            "reference",
+        ),
         (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"trajectory": []}}), u, "reference.trajectory"),
         (&id, json!({"k": 0, "outputs": hover_outputs(), "bogus": 1}), u, "bogus"),
         (&id, json!({"k": "zero", "outputs": hover_outputs()}), u, "k"),
@@ -287,7 +307,10 @@ async fn create_validation_names_the_field() {
         (json!({"controller": {"ny": 0}}), "controller.ny"),
         (json!({"controller": {"params": {"payload_mass": 0}}}), "controller.params.payload_mass"),
         (json!({"controller": {"params": {"cable_length": -0.35}}}), "controller.params.cable_length"),
-        (json!({"controller": {"constraints": {"outputs": {"lower": lower, "upper": upper}}}}), "controller.constraints.outputs.lower[2]"),
+        (
+            json!({"controller": {"constraints": {"outputs": {"lower": lower, "upper": upper}}}}),
+            "controller.constraints.outputs.lower[2]",
+        ),
         (json!({"controller": {"q": [1, 1, 1]}}), "controller.q"),
         (json!({"controller": {"r": [1, 1, 0, 1]}}), "controller.r[2]"),
         (json!({"controller": {"bogus": true}}), "controller.bogus"),
@@ -516,7 +539,12 @@ async fn a_grid_sweep_finishes_with_one_result_per_point() {
 #[tokio::test]
 async fn sweep_of_explicit_missions_reports_each() {
     let app = app();
-    let r = post(&app, "/v1/sweeps", json!({"missions": [{"duration": 0.5}, {"duration": 0.5, "controller": {"kind": "lqr"}}]})).await;
+    let r = post(
+        &app,
+        "/v1/sweeps",
+        json!({"missions": [{"duration": 0.5}, {"duration": 0.5, "controller": {"kind": "lqr"}}]}),
+    )
+    .await;
     assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text);
     let id = r.body["id"].as_str().unwrap().to_string();
     let done = wait_for_sweep(&app, &id, "").await;
@@ -552,7 +580,8 @@ async fn sweep_requests_are_validated_before_any_work() {
 #[tokio::test]
 async fn deleting_a_sweep_cancels_and_drops_it() {
     let app = app();
-    let r = post(&app, "/v1/sweeps", json!({"base": {"duration": 2}, "grid": {"seed": [1, 2, 3, 4, 5, 6, 7, 8]}})).await;
+    let r =
+        post(&app, "/v1/sweeps", json!({"base": {"duration": 2}, "grid": {"seed": [1, 2, 3, 4, 5, 6, 7, 8]}})).await;
     assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text);
     let id = r.body["id"].as_str().unwrap().to_string();
     let r = send(&app, Method::DELETE, &format!("/v1/sweeps/{id}"), None).await;
@@ -567,38 +596,57 @@ async fn deleting_a_sweep_cancels_and_drops_it() {
 // Limits
 // ---------------------------------------------------------------------------------------------
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+/// A request whose body arrives only when the returned sender sends (or is dropped): it holds
+/// its concurrency slot meanwhile, deterministically.
+fn stalled_request(
+    uri: &str,
+) -> (Request<Body>, futures::channel::mpsc::UnboundedSender<Result<Vec<u8>, std::io::Error>>) {
+    let (tx, rx) = futures::channel::mpsc::unbounded::<Result<Vec<u8>, std::io::Error>>();
+    let req = Request::post(uri).header(header::CONTENT_TYPE, "application/json").body(Body::from_stream(rx)).unwrap();
+    (req, tx)
+}
+
+#[tokio::test]
 async fn requests_over_the_concurrency_limit_are_shed_with_503() {
     let app = app_with(RestOptions { concurrency_limit: 1, ..RestOptions::default() });
-    // A long mission holds the only slot while it flies on the blocking pool.
-    let slow = {
+    let (req, body) = stalled_request("/v1/sessions");
+    let holder = tokio::spawn({
         let app = app.clone();
-        tokio::spawn(async move { post(&app, "/v1/missions", json!({"duration": 60})).await.status })
-    };
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let r = get(&app, "/v1/sessions").await;
+        async move { send_raw(&app, req).await.status }
+    });
+    // Let the holder take the only slot (it then waits for its body).
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    // Another route: the limit is one budget for the whole API, not one per route.
+    let r = get(&app, "/v1/scenarios/paper").await;
     assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE, "{}", r.text);
     assert_eq!(r.headers[header::CONTENT_TYPE], "application/problem+json");
     assert!(r.headers.contains_key(header::RETRY_AFTER));
     assert!(r.body["type"].as_str().unwrap().ends_with("overloaded"));
     // Health stays outside the limit.
     assert_eq!(get(&app, "/healthz").await.status, StatusCode::OK);
-    assert_eq!(slow.await.unwrap(), StatusCode::OK);
-    assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::OK);
+    body.unbounded_send(Ok(b"{}".to_vec())).unwrap();
+    drop(body);
+    assert_eq!(holder.await.unwrap(), StatusCode::CREATED);
+    assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::OK, "the slot is free again");
 }
 
 #[tokio::test]
 async fn a_request_over_the_timeout_is_503() {
-    let app = app_with(RestOptions { request_timeout: Duration::from_millis(20), ..RestOptions::default() });
-    let r = post(&app, "/v1/missions", json!({"duration": 30})).await;
+    let app = app_with(RestOptions { request_timeout: Duration::from_millis(50), ..RestOptions::default() });
+    let (req, _body) = stalled_request("/v1/missions");
+    let r = send_raw(&app, req).await;
     assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE, "{}", r.text);
     assert!(r.body["type"].as_str().unwrap().ends_with("timeout"));
     assert!(r.headers.contains_key(header::RETRY_AFTER));
+    assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::OK);
 }
 
 #[tokio::test]
 async fn the_session_limit_is_429_with_retry_after() {
-    let service = Service::new(Limits { max_sessions: 1, ..Limits::default() }, WorkLimits { sweep_threads: 1, ..WorkLimits::default() });
+    let service = Service::new(
+        Limits { max_sessions: 1, ..Limits::default() },
+        WorkLimits { sweep_threads: 1, ..WorkLimits::default() },
+    );
     let app = router(service, RestOptions::default());
     create(&app, json!({})).await;
     let r = post(&app, "/v1/sessions", json!({})).await;
@@ -664,9 +712,14 @@ async fn openapi_lists_every_route_with_schemas() {
         }
     }
     let step = &paths["/v1/sessions/{id}/step"]["post"];
-    assert!(step["requestBody"]["content"]["application/json"]["schema"]["$ref"].as_str().unwrap().ends_with("StepRequest"));
+    assert!(step["requestBody"]["content"]["application/json"]["schema"]["$ref"]
+        .as_str()
+        .unwrap()
+        .ends_with("StepRequest"));
     let schemas = doc["components"]["schemas"].as_object().unwrap();
-    for s in ["StepRequest", "StepReplyDto", "CreateSessionRequest", "SessionInfoDto", "Problem", "SweepRequest"] {
+    for s in
+        ["StepRequest", "StepReply", "CreateSessionRequest", "SessionInfo", "Problem", "SweepRequest", "SweepStatus"]
+    {
         assert!(schemas.contains_key(s), "schema {s} missing");
     }
     assert!(schemas["StepRequest"]["properties"]["outputs"].is_object());

@@ -1,6 +1,6 @@
 //! The process's Prometheus recorder and the metric names both transports record under.
 //!
-//! The recorder is installed once per process ([`prometheus`]); the REST adapter renders it at
+//! The recorder is installed once per process ([`prometheus`](crate::api::metrics::prometheus)); the REST adapter renders it at
 //! `GET /metrics`. Both adapters record with the names below so that one dashboard covers
 //! them, told apart by the `transport` label (`rest`, `grpc`, `grpc_stream`).
 //!
@@ -30,8 +30,8 @@ pub const SESSIONS: &str = "payload_mpc_sessions";
 /// Histogram bucket bounds (s): 1 µs to 1 s, roughly 1–2.5–5 per decade. A step is a few µs
 /// on the closed-form path, hundreds of µs through Clarabel; the upper buckets catch stalls.
 pub const LATENCY_BUCKETS: [f64; 19] = [
-    1e-6, 2.5e-6, 5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1,
-    0.25, 0.5, 1.0,
+    1e-6, 2.5e-6, 5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5,
+    1.0,
 ];
 
 /// The process's Prometheus recorder, installed as the global `metrics` recorder on first use.
@@ -57,7 +57,11 @@ pub fn prometheus() -> &'static PrometheusHandle {
 }
 
 fn describe() {
-    metrics::describe_histogram!(STEP_DURATION, metrics::Unit::Seconds, "Wall time of one controller step in the transport");
+    metrics::describe_histogram!(
+        STEP_DURATION,
+        metrics::Unit::Seconds,
+        "Wall time of one controller step in the transport"
+    );
     metrics::describe_histogram!(SOLVE_TIME, metrics::Unit::Seconds, "Controller computation time of one step");
     metrics::describe_counter!(STEP_STATUS, "Controller steps answered, by status");
     metrics::describe_counter!(REQUESTS, "Requests handled, by transport, method and result code");

@@ -57,10 +57,8 @@ fn service_status(e: &ServiceError) -> Status {
 fn step(service: &Service, req: pb::StepRequest, transport: &'static str) -> Result<pb::StepReply, Fault> {
     let started = Instant::now();
     let (id, input) = convert::step_input(req)?;
-    let reply = service
-        .sessions
-        .step(&id, &input)
-        .map_err(|e| Fault::from_service(&e).map_field(step_field))?;
+    let reply =
+        service.sessions.step(&id, &input).map_err(|e| Fault::from_service(&e).map_field(step_field))?;
     let out = convert::step_reply(&reply);
     metrics::record_step(transport, started.elapsed(), &reply);
     Ok(out)
@@ -68,12 +66,19 @@ fn step(service: &Service, req: pb::StepRequest, transport: &'static str) -> Res
 
 /// A step refused inside a stream, answered in-band.
 fn in_band(k: u64, fault: &Fault) -> pb::StepReply {
-    pb::StepReply { k, error_code: Some(code_name(fault.code).into()), error: fault.field_errors(), ..Default::default() }
+    pb::StepReply {
+        k,
+        error_code: Some(code_name(fault.code).into()),
+        error: fault.field_errors(),
+        ..Default::default()
+    }
 }
 
 /// Runs CPU-bound work on the blocking pool; a panic there is an internal error, not a crash.
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, Status> {
-    tokio::task::spawn_blocking(f).await.map_err(|e| service_status(&ServiceError::Internal(format!("blocking task: {e}"))))
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| service_status(&ServiceError::Internal(format!("blocking task: {e}"))))
 }
 
 fn labels(spec: &MissionSpec) -> (ControllerKind, EstimatorKind) {
@@ -93,7 +98,10 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'stati
 
 #[tonic::async_trait]
 impl Controller for ControllerService {
-    async fn create_session(&self, request: Request<pb::CreateSessionRequest>) -> Result<Response<pb::SessionInfo>, Status> {
+    async fn create_session(
+        &self,
+        request: Request<pb::CreateSessionRequest>,
+    ) -> Result<Response<pb::SessionInfo>, Status> {
         let sessions = self.service.sessions.clone();
         let r = (|| {
             let config = convert::session_config(request.into_inner())?;
@@ -107,24 +115,36 @@ impl Controller for ControllerService {
         finish("CreateSession", r)
     }
 
-    async fn get_session(&self, request: Request<pb::SessionRef>) -> Result<Response<pb::SessionInfo>, Status> {
+    async fn get_session(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::SessionInfo>, Status> {
         let id = request.into_inner().session_id;
         let r = self.service.sessions.get(&id).map(|i| Response::new(convert::session_info(i)));
         finish("GetSession", r.map_err(|e| service_status(&e)))
     }
 
-    async fn list_sessions(&self, _request: Request<pb::ListSessionsRequest>) -> Result<Response<pb::ListSessionsReply>, Status> {
+    async fn list_sessions(
+        &self,
+        _request: Request<pb::ListSessionsRequest>,
+    ) -> Result<Response<pb::ListSessionsReply>, Status> {
         let sessions = self.service.sessions.list().into_iter().map(convert::session_info).collect();
         finish("ListSessions", Ok(Response::new(pb::ListSessionsReply { sessions })))
     }
 
-    async fn reset_session(&self, request: Request<pb::SessionRef>) -> Result<Response<pb::SessionInfo>, Status> {
+    async fn reset_session(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::SessionInfo>, Status> {
         let id = request.into_inner().session_id;
         let r = self.service.sessions.reset(&id).map(|i| Response::new(convert::session_info(i)));
         finish("ResetSession", r.map_err(|e| service_status(&e)))
     }
 
-    async fn delete_session(&self, request: Request<pb::SessionRef>) -> Result<Response<pb::DeleteSessionReply>, Status> {
+    async fn delete_session(
+        &self,
+        request: Request<pb::SessionRef>,
+    ) -> Result<Response<pb::DeleteSessionReply>, Status> {
         let id = request.into_inner().session_id;
         let r = self.service.sessions.delete(&id).map(|()| Response::new(pb::DeleteSessionReply {}));
         finish("DeleteSession", r.map_err(|e| service_status(&e)))
@@ -148,7 +168,12 @@ impl Controller for ControllerService {
             idle: Duration,
             closed: bool,
         }
-        let state = State { inbound: request.into_inner(), service: self.service.clone(), idle: self.stream_idle_timeout, closed: false };
+        let state = State {
+            inbound: request.into_inner(),
+            service: self.service.clone(),
+            idle: self.stream_idle_timeout,
+            closed: false,
+        };
         // Pull-driven: the next request is read only when tonic asks for the next reply, so
         // replies stay in request order and a slow reader slows the writer (no buffering).
         let replies = futures::stream::unfold(state, |mut st| async move {
@@ -186,12 +211,16 @@ impl Controller for ControllerService {
         finish("StepStream", Ok(Response::new(Box::pin(replies) as BoxStream<pb::StepReply>)))
     }
 
-    async fn run_mission(&self, request: Request<pb::RunMissionRequest>) -> Result<Response<pb::MissionResult>, Status> {
+    async fn run_mission(
+        &self,
+        request: Request<pb::RunMissionRequest>,
+    ) -> Result<Response<pb::MissionResult>, Status> {
         let req = request.into_inner();
         let jobs = self.service.jobs.clone();
         // Decoding, flying and encoding are all CPU work: off the async runtime.
         let r = blocking(move || {
-            let spec = parse_mission(mission_text(&req.mission_json)).map_err(|e| Fault::from_input(e).under("mission_json"))?;
+            let spec = parse_mission(mission_text(&req.mission_json))
+                .map_err(|e| Fault::from_input(e).under("mission_json"))?;
             let result = jobs.run_one(&spec).map_err(|e| Fault::from_service(&e).under("mission_json"))?;
             Ok::<_, Fault>(convert::mission_result(labels(&spec), &result, req.include_trajectory))
         })
@@ -203,7 +232,10 @@ impl Controller for ControllerService {
 
     type RunSweepStream = BoxStream<pb::SweepEvent>;
 
-    async fn run_sweep(&self, request: Request<pb::RunSweepRequest>) -> Result<Response<Self::RunSweepStream>, Status> {
+    async fn run_sweep(
+        &self,
+        request: Request<pb::RunSweepRequest>,
+    ) -> Result<Response<Self::RunSweepStream>, Status> {
         let req = request.into_inner();
         let include = req.include_trajectories;
         let jobs = self.service.jobs.clone();
@@ -213,14 +245,17 @@ impl Controller for ControllerService {
                     .iter()
                     .enumerate()
                     .map(|(i, text)| {
-                        parse_mission(mission_text(text)).map_err(|e| Fault::from_input(e).under(&format!("missions_json[{i}]")))
+                        parse_mission(mission_text(text))
+                            .map_err(|e| Fault::from_input(e).under(&format!("missions_json[{i}]")))
                     })
                     .collect::<Result<Vec<_>, Fault>>()
             })
             .await?
             .map_err(Status::from)?;
             let labels: Vec<_> = specs.iter().map(labels).collect();
-            let id = jobs.start(specs).map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
+            let id = jobs
+                .start(specs)
+                .map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
             let (tx, rx) = mpsc::channel(16);
             tokio::spawn(drive_sweep(jobs, id, labels, include, tx));
             Ok(Response::new(Box::pin(ReceiverStream::new(rx)) as BoxStream<pb::SweepEvent>))
@@ -245,7 +280,10 @@ async fn drive_sweep(
         let _ = jobs.remove(id);
     };
     let progress = |done: usize, total: usize| pb::SweepEvent {
-        event: Some(pb::sweep_event::Event::Progress(pb::SweepProgress { done: done as u64, total: total as u64 })),
+        event: Some(pb::sweep_event::Event::Progress(pb::SweepProgress {
+            done: done as u64,
+            total: total as u64,
+        })),
     };
     let mut last_done = None;
     let mut ticker = tokio::time::interval(SWEEP_POLL);
@@ -280,7 +318,9 @@ async fn drive_sweep(
             Ok(_) => {
                 // Encoding a result is proportional to its trajectory: off the runtime too.
                 let (all, label) = (results.clone(), labels[i]);
-                let encoded = blocking(move || all[i].as_ref().ok().map(|r| convert::mission_result(label, r, include)));
+                let encoded = blocking(move || {
+                    all[i].as_ref().ok().map(|r| convert::mission_result(label, r, include))
+                });
                 match encoded.await {
                     Ok(m) => pb::SweepItem { index: i as u64, result: m, error: Vec::new() },
                     Err(status) => {

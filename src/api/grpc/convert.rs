@@ -49,7 +49,8 @@ fn side(path: &str, v: &[f64], lower: bool) -> Result<Option<Vec<Option<f64>>>, 
     for (i, &x) in v.iter().enumerate() {
         let wrong_infinity = if lower { x == f64::INFINITY } else { x == f64::NEG_INFINITY };
         if x.is_nan() || wrong_infinity {
-            let expected = if lower { "a number or -inf (unbounded)" } else { "a number or +inf (unbounded)" };
+            let expected =
+                if lower { "a number or -inf (unbounded)" } else { "a number or +inf (unbounded)" };
             return Err(Fault::invalid(format!("{path}[{i}]"), format!("expected {expected}, got {x}")));
         }
     }
@@ -131,7 +132,10 @@ pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionCon
         if req.reference.len() != NY {
             return Err(Fault::invalid(
                 "reference",
-                format!("expected {NY} values (x, y, z, psi, theta, phi, alpha, beta), got {} values", req.reference.len()),
+                format!(
+                    "expected {NY} values (x, y, z, psi, theta, phi, alpha, beta), got {} values",
+                    req.reference.len()
+                ),
             ));
         }
         // Finiteness is the service's check (it names `reference[i]`).
@@ -144,7 +148,10 @@ pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionCon
         match d {
             Some(d) => config.deadline = Some(d),
             None => {
-                return Err(Fault::invalid("deadline_us", format!("expected a number of µs in (0, 3.6e9], got {us}")))
+                return Err(Fault::invalid(
+                    "deadline_us",
+                    format!("expected a number of µs in (0, 3.6e9], got {us}"),
+                ))
             }
         }
     }
@@ -160,7 +167,10 @@ pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fa
             if p.values.is_empty() || p.values.len() % NY != 0 {
                 return Err(Fault::invalid(
                     "reference.preview.values",
-                    format!("expected rows of {NY} outputs (a positive multiple of {NY} values), got {} values", p.values.len()),
+                    format!(
+                        "expected rows of {NY} outputs (a positive multiple of {NY} values), got {} values",
+                        p.values.len()
+                    ),
                 ));
             }
             Some(StepReference::Preview(p.values.chunks(NY).map(<[f64]>::to_vec).collect()))
@@ -281,7 +291,11 @@ fn metrics(m: &Metrics) -> pb::Metrics {
 /// The reply for a flown mission; with `trajectory`, also the decimated trajectory and the
 /// full result JSON (as the REST API gives it). CPU work proportional to the trajectory: call
 /// it off the async runtime for long missions.
-pub(crate) fn mission_result(spec_labels: (crate::mpc::ControllerKind, crate::mpc::EstimatorKind), r: &MissionResult, trajectory: bool) -> pb::MissionResult {
+pub(crate) fn mission_result(
+    spec_labels: (crate::mpc::ControllerKind, crate::mpc::EstimatorKind),
+    r: &MissionResult,
+    trajectory: bool,
+) -> pb::MissionResult {
     let (termination, message) = match &r.termination {
         Termination::Completed => ("completed", String::new()),
         Termination::PlantError(m) => ("plant-error", m.clone()),
@@ -330,11 +344,17 @@ mod tests {
 
     #[test]
     fn infinite_bounds_are_unbounded_and_nan_is_named() {
-        let mut cfg = pb::ControllerConfig::default();
-        cfg.constraints = Some(pb::Constraints {
-            rates: Some(pb::Bounds { lower: vec![f64::NEG_INFINITY; 4], upper: vec![1.0, f64::INFINITY, 1.0, 1.0], soft: None }),
+        let mut cfg = pb::ControllerConfig {
+            constraints: Some(pb::Constraints {
+                rates: Some(pb::Bounds {
+                    lower: vec![f64::NEG_INFINITY; 4],
+                    upper: vec![1.0, f64::INFINITY, 1.0, 1.0],
+                    soft: None,
+                }),
+                ..Default::default()
+            }),
             ..Default::default()
-        });
+        };
         let s = controller_doc(cfg.clone()).unwrap().to_settings(&Params::default()).unwrap();
         assert_eq!(s.constraints.rates.upper[0], 1.0);
         assert_eq!(s.constraints.rates.upper[1], f64::INFINITY);

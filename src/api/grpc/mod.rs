@@ -1,8 +1,9 @@
 //! The gRPC transport: the `payload_mpc.v1.Controller` service over tonic, with health, reflection, auth and metrics.
 //!
-//! A thin adapter over [`crate::service::Service`]: [`ControllerService`] decodes the protobuf
-//! messages (the contract is `proto/payload_mpc/v1/controller.proto`), calls the service and
-//! encodes the answer; [`serve`] runs it on a listener given from outside, next to
+//! A thin adapter over [`crate::service::Service`]:
+//! [`ControllerService`](crate::api::grpc::ControllerService) decodes the protobuf messages (the
+//! contract is `proto/payload_mpc/v1/controller.proto`), calls the service and encodes the
+//! answer; [`serve`](crate::api::grpc::serve) runs it on a listener given from outside, next to
 //! `grpc.health.v1.Health` and server reflection (v1 and v1alpha), until a shutdown future
 //! completes. Only this module maps [`crate::service::ServiceError`] to [`tonic::Status`]:
 //! validation failures are `INVALID_ARGUMENT` with `google.rpc.BadRequest` field violations
@@ -25,7 +26,8 @@ pub mod pb {
 }
 
 /// The encoded `FileDescriptorSet` of `payload_mpc.v1`, served by reflection.
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/payload_mpc_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/payload_mpc_descriptor.bin"));
 
 /// The fully qualified name of the controller service, as health checks and reflection know it.
 pub const SERVICE_NAME: &str = "payload_mpc.v1.Controller";

@@ -75,7 +75,11 @@ impl tonic::service::Interceptor for BearerAuth {
             given => {
                 // The interceptor runs before routing, so the method is not known here.
                 count_request("unknown", Code::Unauthenticated);
-                let why = if given.is_some() { "wrong bearer token" } else { "missing `authorization: Bearer <token>` metadata" };
+                let why = if given.is_some() {
+                    "wrong bearer token"
+                } else {
+                    "missing `authorization: Bearer <token>` metadata"
+                };
                 Err(Status::unauthenticated(why))
             }
         }
@@ -105,7 +109,9 @@ pub async fn serve(
         Some(Err(_)) => {
             // A token that cannot be metadata can never be presented: refuse every call
             // rather than serve without auth.
-            tracing::error!("the gRPC auth token is not valid ASCII metadata; every controller call will be refused");
+            tracing::error!(
+                "the gRPC auth token is not valid ASCII metadata; every controller call will be refused"
+            );
             Some(BearerAuth { expected: MetadataValue::from_static("\u{0}invalid") })
         }
     };
@@ -126,8 +132,10 @@ pub async fn serve(
     // controller regardless.
     let reflection_v1 =
         reflection().build_v1().map_err(|e| tracing::error!(error = %e, "reflection v1 disabled")).ok();
-    let reflection_v1alpha =
-        reflection().build_v1alpha().map_err(|e| tracing::error!(error = %e, "reflection v1alpha disabled")).ok();
+    let reflection_v1alpha = reflection()
+        .build_v1alpha()
+        .map_err(|e| tracing::error!(error = %e, "reflection v1alpha disabled"))
+        .ok();
 
     // One semaphore shared by every connection (the layer is built once and cloned per
     // connection); tonic's own limit is per connection, which many connections get around.

@@ -22,7 +22,12 @@ pub(crate) struct Fault {
 impl Fault {
     /// `INVALID_ARGUMENT` about one field.
     pub fn invalid(field: impl Into<String>, description: impl Into<String>) -> Self {
-        Self { code: Code::InvalidArgument, field: field.into(), description: description.into(), resource: None }
+        Self {
+            code: Code::InvalidArgument,
+            field: field.into(),
+            description: description.into(),
+            resource: None,
+        }
     }
 
     /// A mission document's error; its path is relative to the document (already the JSON
@@ -51,15 +56,26 @@ impl Fault {
             ServiceError::FailedPrecondition { .. } => {
                 Self { code: Code::FailedPrecondition, field, description: e.reason(), resource: None }
             }
-            ServiceError::ResourceExhausted { .. } => {
-                Self { code: Code::ResourceExhausted, field: String::new(), description: e.to_string(), resource: None }
-            }
-            ServiceError::Cancelled => {
-                Self { code: Code::Cancelled, field: String::new(), description: e.to_string(), resource: None }
-            }
+            ServiceError::ResourceExhausted { .. } => Self {
+                code: Code::ResourceExhausted,
+                field: String::new(),
+                description: e.to_string(),
+                resource: None,
+            },
+            ServiceError::Cancelled => Self {
+                code: Code::Cancelled,
+                field: String::new(),
+                description: e.to_string(),
+                resource: None,
+            },
             ServiceError::Internal(detail) => {
                 tracing::error!(detail = %detail, "internal error in a gRPC call");
-                Self { code: Code::Internal, field: String::new(), description: "internal error".into(), resource: None }
+                Self {
+                    code: Code::Internal,
+                    field: String::new(),
+                    description: "internal error".into(),
+                    resource: None,
+                }
             }
         }
     }
@@ -67,7 +83,8 @@ impl Fault {
     /// Re-roots the field under `prefix` (a document nested in a request field): an empty field
     /// becomes `prefix` itself.
     pub fn under(mut self, prefix: &str) -> Self {
-        self.field = if self.field.is_empty() { prefix.to_string() } else { format!("{prefix}.{}", self.field) };
+        self.field =
+            if self.field.is_empty() { prefix.to_string() } else { format!("{prefix}.{}", self.field) };
         self
     }
 
@@ -95,7 +112,11 @@ impl Fault {
                 details.add_bad_request_violation(self.field.clone(), self.description.clone());
             }
             Code::FailedPrecondition => {
-                details.add_precondition_failure_violation("STEP_INDEX", self.field.clone(), self.description.clone());
+                details.add_precondition_failure_violation(
+                    "STEP_INDEX",
+                    self.field.clone(),
+                    self.description.clone(),
+                );
                 details.add_bad_request_violation(self.field.clone(), self.description.clone());
             }
             _ => {}
@@ -184,6 +205,9 @@ mod tests {
     #[test]
     fn rerooting() {
         assert_eq!(Fault::invalid("", "x").under("mission_json").field, "mission_json");
-        assert_eq!(Fault::invalid("controller.ny", "x").under("mission_json").field, "mission_json.controller.ny");
+        assert_eq!(
+            Fault::invalid("controller.ny", "x").under("mission_json").field,
+            "mission_json.controller.ny"
+        );
     }
 }

@@ -17,14 +17,14 @@ use crate::sim::{Mission, MissionResult};
 
 use super::problem::ApiError;
 
-/// Only a JSON object decodes to the controller document: serde's derive would also read an
-/// array positionally, an undocumented second syntax (the mission JSON refuses it too).
+/// An optional field only a JSON object (or `null`) decodes to: serde's derive would also read
+/// an array positionally, an undocumented second syntax (the mission JSON refuses it too).
 fn object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
     struct ObjectOnly<T>(PhantomData<T>);
     impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectOnly<T> {
         type Value = Option<T>;
         fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-            f.write_str("a controller object or null")
+            f.write_str("an object or null")
         }
         fn visit_unit<E: serde::de::Error>(self) -> Result<Self::Value, E> {
             Ok(None)
@@ -123,6 +123,7 @@ impl CreateSessionRequest {
 
 /// A controller session as seen from outside.
 #[derive(Debug, Clone, Serialize, ToSchema)]
+#[schema(as = SessionInfo)]
 pub struct SessionInfoDto {
     /// Session id, 32 hex digits.
     #[schema(pattern = "^[0-9a-f]{32}$")]
@@ -182,6 +183,7 @@ pub struct ListSessionsReply {
 /// The reference of one step: exactly one of `setpoint` and `preview`.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+#[schema(as = StepReference)]
 pub struct StepReferenceDto {
     /// One output vector (8 numbers, m and rad) for the whole horizon.
     #[schema(min_items = 8, max_items = 8)]
@@ -206,6 +208,7 @@ pub struct StepRequest {
     #[schema(min_items = 16, max_items = 16)]
     pub state: Option<Vec<f64>>,
     /// What to track at this step; the session's setpoint when absent.
+    #[serde(default, deserialize_with = "object")]
     pub reference: Option<StepReferenceDto>,
 }
 
@@ -219,7 +222,10 @@ impl StepRequest {
             Some(StepReferenceDto { setpoint: None, preview: Some(p) }) => Some(StepReference::Preview(p)),
             Some(StepReferenceDto { setpoint, .. }) => {
                 let got = if setpoint.is_some() { "both" } else { "neither" };
-                return Err(ApiError::invalid("reference", format!("expected exactly one of setpoint and preview, got {got}")));
+                return Err(ApiError::invalid(
+                    "reference",
+                    format!("expected exactly one of setpoint and preview, got {got}"),
+                ));
             }
         };
         Ok(StepInput { k: self.k, outputs: self.outputs, state: self.state, reference })
@@ -228,6 +234,7 @@ impl StepRequest {
 
 /// The answer to a step.
 #[derive(Debug, Clone, Serialize, ToSchema)]
+#[schema(as = StepReply)]
 pub struct StepReplyDto {
     /// The step index answered.
     pub k: u64,
@@ -304,6 +311,7 @@ pub struct SweepStarted {
 /// (`?trajectories=true`), or why it did not fly.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 #[serde(untagged)]
+#[schema(as = SweepItem)]
 pub enum SweepItemDto {
     /// Flown; metrics only.
     Summary(MissionSummary),
@@ -354,6 +362,7 @@ pub struct MissionFailure {
 
 /// `GET /v1/sweeps/{id}`.
 #[derive(Debug, Clone, Serialize, ToSchema)]
+#[schema(as = SweepStatus)]
 pub struct SweepStatusDto {
     /// Sweep id.
     pub id: String,

@@ -146,12 +146,18 @@ fn expand_grid(base: Value, grid: Map<String, Value>, max: usize) -> Result<Vec<
     for (key, values) in grid {
         let field = format!("grid.{key}");
         let steps = parse_path(&key).ok_or_else(|| {
-            ApiError::invalid(&field, "expected a dotted path into the mission document, like plant.payload_mass or controller.q[6]")
+            ApiError::invalid(
+                &field,
+                "expected a dotted path into the mission document, like plant.payload_mass or controller.q[6]",
+            )
         })?;
         let values = match values {
             Value::Array(v) if !v.is_empty() => v,
             other => {
-                return Err(ApiError::invalid(field, format!("expected a non-empty list of values, got {}", kind_of(&other))))
+                return Err(ApiError::invalid(
+                    field,
+                    format!("expected a non-empty list of values, got {}", kind_of(&other)),
+                ))
             }
         };
         total = total.saturating_mul(values.len());
@@ -174,7 +180,11 @@ fn expand_grid(base: Value, grid: Map<String, Value>, max: usize) -> Result<Vec<
             set_path(&mut doc, steps, values[j].clone()).map_err(|m| ApiError::invalid(format!("grid.{key}"), m))?;
         }
         let spec = parse_mission_value(doc).map_err(|e: InputError| {
-            match axes.iter().zip(&picks).find(|((key, _, _), _)| e.path == *key || e.path.starts_with(&format!("{key}["))) {
+            match axes
+                .iter()
+                .zip(&picks)
+                .find(|((key, _, _), _)| e.path == *key || e.path.starts_with(&format!("{key}[")))
+            {
                 Some(((key, _, _), j)) => ApiError::invalid(format!("grid.{key}[{j}]"), e.message),
                 None => ApiError::from_input_at("base.", e),
             }
@@ -189,18 +199,27 @@ fn sweep_specs(body: SweepRequest, max: usize) -> Result<Vec<MissionSpec>, ApiEr
     match (body.missions, body.base, body.grid) {
         (Some(missions), None, None) => {
             if missions.is_empty() || missions.len() > max {
-                return Err(ApiError::invalid("missions", format!("expected 1 ..= {max} missions, got {}", missions.len())));
+                return Err(ApiError::invalid(
+                    "missions",
+                    format!("expected 1 ..= {max} missions, got {}", missions.len()),
+                ));
             }
             missions
                 .into_iter()
                 .enumerate()
-                .map(|(i, doc)| parse_mission_value(doc).map_err(|e| ApiError::from_input_at(&format!("missions[{i}]."), e)))
+                .map(|(i, doc)| {
+                    parse_mission_value(doc).map_err(|e| ApiError::from_input_at(&format!("missions[{i}]."), e))
+                })
                 .collect()
         }
         (None, base, Some(grid)) => expand_grid(base.unwrap_or_else(|| Value::Object(Map::new())), grid, max),
-        (Some(_), _, _) => Err(ApiError::invalid("missions", "expected either `missions` or `base` with `grid`, got both")),
+        (Some(_), _, _) => {
+            Err(ApiError::invalid("missions", "expected either `missions` or `base` with `grid`, got both"))
+        }
         (None, Some(_), None) => Err(ApiError::invalid("grid", "expected the grid to sweep over `base`, got none")),
-        (None, None, None) => Err(ApiError::invalid("missions", "expected `missions`, or `base` with `grid`, got neither")),
+        (None, None, None) => {
+            Err(ApiError::invalid("missions", "expected `missions`, or `base` with `grid`, got neither"))
+        }
     }
 }
 
@@ -295,7 +314,10 @@ pub(crate) async fn get_sweep(
         (status = 404, description = "No such sweep", body = Problem, content_type = "application/problem+json"),
     )
 )]
-pub(crate) async fn delete_sweep(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+pub(crate) async fn delete_sweep(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
     let removed = guarded(|| state.service.jobs.remove(&id));
     state.forget_sweep(&id);
     removed?;
@@ -311,7 +333,8 @@ pub(crate) async fn delete_sweep(State(state): State<AppState>, Path(id): Path<S
     responses((status = 200, description = "The effective mission document of `{}`", content_type = "application/json", body = Object))
 )]
 pub(crate) async fn paper_scenario() -> Result<Response, ApiError> {
-    let spec = parse_mission("{}").map_err(|e| ApiError::internal(&format!("the empty mission does not parse: {e}")))?;
+    let spec =
+        parse_mission("{}").map_err(|e| ApiError::internal(&format!("the empty mission does not parse: {e}")))?;
     Ok(([(header::CONTENT_TYPE, "application/json")], render_mission(&spec)).into_response())
 }
 
@@ -323,7 +346,10 @@ mod tests {
     #[test]
     fn paths_parse_and_set() {
         assert_eq!(parse_path("plant.payload_mass").unwrap().len(), 2);
-        assert_eq!(parse_path("controller.q[6]").unwrap(), vec![Step::Key("controller".into()), Step::Key("q".into()), Step::Index(6)]);
+        assert_eq!(
+            parse_path("controller.q[6]").unwrap(),
+            vec![Step::Key("controller".into()), Step::Key("q".into()), Step::Index(6)]
+        );
         assert!(parse_path("a..b").is_none());
         assert!(parse_path("a[x]").is_none());
         assert!(parse_path("[1]").is_none());
@@ -341,7 +367,8 @@ mod tests {
         let Value::Object(grid) = grid else { unreachable!() };
         let specs = expand_grid(json!({}), grid, 100).unwrap();
         assert_eq!(specs.len(), 6);
-        let pairs: Vec<(f64, f64)> = specs.iter().map(|s| (s.mission.plant.payload_mass, s.mission.plant.cable_length)).collect();
+        let pairs: Vec<(f64, f64)> =
+            specs.iter().map(|s| (s.mission.plant.payload_mass, s.mission.plant.cable_length)).collect();
         assert_eq!(pairs[0], (0.02, 0.3));
         assert_eq!(pairs[1], (0.02, 0.4));
         assert_eq!(pairs[3], (0.03, 0.3));

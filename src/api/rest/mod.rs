@@ -1,4 +1,4 @@
-//! The REST transport: an axum router over the [`Service`], JSON in and out, every failure as problem+json.
+//! The REST transport: an axum router over the [`Service`](crate::service::Service), JSON in and out, every failure as problem+json.
 //!
 //! Routes (bodies named as in the gRPC proto, vectors in MODEL.md §1 order, SI units):
 //!
@@ -16,7 +16,7 @@
 //! | `GET /healthz`, `/readyz`, `/metrics` | liveness, readiness, Prometheus text (open, unlimited) |
 //! | `GET /openapi.json`, `/docs` | OpenAPI 3.1 and Swagger UI (open, so a browser can load them) |
 //!
-//! Errors are RFC 9457 documents ([`problem`]). Middleware, outermost first: tracing, body
+//! Errors are RFC 9457 documents ([`problem`](crate::api::rest::problem)). Middleware, outermost first: tracing, body
 //! limit, problem+json for any bare error, request counting; then on the API routes only:
 //! bearer auth, load shedding over a global concurrency limit, the request timeout.
 
@@ -85,18 +85,21 @@ impl Default for RestOptions {
     }
 }
 
+/// Control law and estimator of each mission of a sweep, in input order.
+type Flown = Arc<Vec<(ControllerKind, EstimatorKind)>>;
+
 /// What the handlers share: the service, and which control law and estimator each sweep's
 /// missions use (the service keeps results only; the documents name both).
 #[derive(Clone)]
 pub(crate) struct AppState {
     service: Service,
     // One lock for a small table touched only when a sweep starts, is polled or is dropped;
-    // never held across a service call.
-    sweeps: Arc<Mutex<HashMap<String, Arc<Vec<(ControllerKind, EstimatorKind)>>>>>,
+    // the only service call made under it is `jobs.status`, which never takes this lock.
+    sweeps: Arc<Mutex<HashMap<String, Flown>>>,
 }
 
 impl AppState {
-    fn sweeps(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<Vec<(ControllerKind, EstimatorKind)>>>> {
+    fn sweeps(&self) -> std::sync::MutexGuard<'_, HashMap<String, Flown>> {
         // The table holds plain data; a panic elsewhere cannot leave it half-written.
         self.sweeps.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -110,7 +113,7 @@ impl AppState {
         table.insert(id.to_string(), Arc::new(flown));
     }
 
-    pub(crate) fn sweep_kinds(&self, id: &str) -> Option<Arc<Vec<(ControllerKind, EstimatorKind)>>> {
+    pub(crate) fn sweep_kinds(&self, id: &str) -> Option<Flown> {
         self.sweeps().get(id).cloned()
     }
 

@@ -16,6 +16,7 @@
 //! | `resource-exhausted` | 429 | a server limit (sessions, running sweeps); `Retry-After` |
 //! | `overloaded` | 503 | too many requests in flight (load shedding); `Retry-After` |
 //! | `timeout` | 503 | the request took longer than the server's timeout; `Retry-After` |
+//! | `bad-request` | 4xx | any other client error axum itself answers (kept status) |
 //! | `internal` | 500 | a bug; the detail is logged, the client gets a generic one |
 //!
 //! `errors` lists the fields at fault, each as `{"field", "message"}`, the field a dotted JSON
@@ -26,8 +27,11 @@ use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use serde::de::DeserializeOwned;
-use serde::Serialize;
+use std::marker::PhantomData;
+
+use serde::de::value::MapAccessDeserializer;
+use serde::de::{DeserializeOwned, Deserializer, MapAccess, Visitor};
+use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::api::{json_path, InputError};
@@ -78,7 +82,15 @@ pub struct ApiError {
 
 impl ApiError {
     fn new(status: StatusCode, kind: &'static str, title: &'static str, detail: impl Into<String>) -> Self {
-        Self { status, kind, title, detail: detail.into(), errors: Vec::new(), retry_after: None, www_authenticate: None }
+        Self {
+            status,
+            kind,
+            title,
+            detail: detail.into(),
+            errors: Vec::new(),
+            retry_after: None,
+            www_authenticate: None,
+        }
     }
 
     /// The HTTP status.
@@ -105,15 +117,25 @@ impl ApiError {
     /// 422: a field has a value the request does not accept.
     pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
         let (field, message) = (field.into(), message.into());
-        Self::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid-argument", "Invalid argument", format!("{field}: {message}"))
-            .with_field(field, message)
+        Self::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid-argument",
+            "Invalid argument",
+            format!("{field}: {message}"),
+        )
+        .with_field(field, message)
     }
 
     /// 400: the body is not JSON.
     pub fn malformed(message: impl Into<String>) -> Self {
         let message = message.into();
-        Self::new(StatusCode::BAD_REQUEST, "malformed-json", "Malformed JSON", format!("the body is not valid JSON: {message}"))
-            .with_field("body", message)
+        Self::new(
+            StatusCode::BAD_REQUEST,
+            "malformed-json",
+            "Malformed JSON",
+            format!("the body is not valid JSON: {message}"),
+        )
+        .with_field("body", message)
     }
 
     /// 404 for an unknown route.
@@ -200,18 +222,26 @@ impl ApiError {
     /// 500 with a generic detail; `log` goes to the log only.
     pub fn internal(log: &str) -> Self {
         tracing::error!(error = log, "internal error answering a REST request");
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", "Internal error", "the server failed to answer; the failure is logged")
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            "Internal error",
+            "the server failed to answer; the failure is logged",
+        )
     }
 
     /// 422 from a mission document's error (its path is already the document's).
     pub fn from_input(e: InputError) -> Self {
-        Self::invalid(e.path, e.message)
+        let (field, message) = locate_missing(&e.path, e.message);
+        Self::invalid(if field == "mission" { "body".to_string() } else { field }, message)
     }
 
     /// A mission-document error, located under `prefix` (`missions[2].`, `base.`).
     pub fn from_input_at(prefix: &str, e: InputError) -> Self {
-        let path = if e.path == "mission" { prefix.trim_end_matches('.').to_string() } else { format!("{prefix}{}", e.path) };
-        Self::invalid(path, e.message)
+        let (field, message) = locate_missing(&e.path, e.message);
+        let path =
+            if field == "mission" { prefix.trim_end_matches('.').to_string() } else { format!("{prefix}{field}") };
+        Self::invalid(path, message)
     }
 }
 
@@ -229,9 +259,8 @@ impl From<ServiceError> for ApiError {
             ServiceError::Mission(SimError::Panicked { .. }) | ServiceError::Internal(_) => {
                 Self::internal(&format!("{e:?}"))
             }
-            ServiceError::NotFound { .. } => {
-                Self::new(StatusCode::NOT_FOUND, "not-found", "Not found", e.to_string()).with_field("id", e.to_string())
-            }
+            ServiceError::NotFound { .. } => Self::new(StatusCode::NOT_FOUND, "not-found", "Not found", e.to_string())
+                .with_field("id", e.to_string()),
             ServiceError::FailedPrecondition { .. } => Self::new(
                 StatusCode::CONFLICT,
                 "failed-precondition",
@@ -312,15 +341,22 @@ pub(crate) fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> Ap
     if !inner.is_data() {
         return ApiError::malformed(inner.to_string());
     }
-    let message = without_position(&inner);
-    let join = |parent: &str, child: &str| if parent == "." { child.to_string() } else { format!("{parent}.{child}") };
-    // serde reports a missing field at its parent; name the field itself.
-    let field = match message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
-        Some(name) => join(&path, name),
-        None if path == "." => "body".to_string(),
-        None => path,
-    };
+    let parent = if path == "." { "body".to_string() } else { path };
+    let (field, message) = locate_missing(&parent, without_position(&inner));
     ApiError::invalid(field, message)
+}
+
+/// serde reports a missing field at its parent (`missing field `y``): name the field itself
+/// and say what was expected, like every other message.
+fn locate_missing(parent: &str, message: String) -> (String, String) {
+    match message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
+        Some(name) => {
+            let field =
+                if parent == "body" || parent == "mission" { name.to_string() } else { format!("{parent}.{name}") };
+            (field, format!("expected the required field `{name}`, got none"))
+        }
+        None => (parent.to_string(), message),
+    }
 }
 
 /// `Json<T>` with every rejection as a problem naming the field (axum's own rejections are
@@ -334,9 +370,29 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for JsonBody<T> {
     async fn from_request(req: Request, _state: &S) -> Result<Self, Self::Rejection> {
         let bytes = json_bytes(req).await?;
         let mut de = serde_json::Deserializer::from_slice(&bytes);
-        let value = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
+        let value: Object<T> = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
         de.end().map_err(|e| ApiError::malformed(e.to_string()))?;
-        Ok(Self(value))
+        Ok(Self(value.0))
+    }
+}
+
+/// A `T` only a JSON object decodes to: every body of this API is an object, and serde's
+/// derive would also read an array positionally (an undocumented second syntax).
+struct Object<T>(T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct ObjectOnly<T>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectOnly<T> {
+            type Value = T;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+                T::deserialize(MapAccessDeserializer::new(map))
+            }
+        }
+        d.deserialize_map(ObjectOnly(PhantomData)).map(Object)
     }
 }
 
@@ -347,7 +403,10 @@ pub(crate) fn query_pairs<'a>(query: Option<&'a str>, known: &[&str]) -> Result<
     for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
         let (name, value) = pair.split_once('=').unwrap_or((pair, ""));
         if !known.contains(&name) {
-            return Err(ApiError::invalid(name, format!("expected one of the query parameters {}, got `{name}`", known.join(", "))));
+            return Err(ApiError::invalid(
+                name,
+                format!("expected one of the query parameters {}, got `{name}`", known.join(", ")),
+            ));
         }
         if out.iter().any(|(n, _)| *n == name) {
             return Err(ApiError::invalid(name, "expected the query parameter at most once, got it twice"));

@@ -98,7 +98,10 @@ pub(crate) async fn get_session(
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     )
 )]
-pub(crate) async fn delete_session(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+pub(crate) async fn delete_session(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
     guarded(|| state.service.sessions.delete(&id))?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -1,0 +1,226 @@
+//! The whole server on port 0: both transports agree with the in-process controller, auth,
+//! graceful shutdown, idle eviction in paused time, concurrency, and steps while a sweep runs.
+
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
+use payload_mpc::server::{self, ServerOptions, TokioClock};
+use payload_mpc::service::{Limits, Service, SessionConfig, StepInput, WorkLimits};
+use serde_json::{json, Value};
+use tokio::net::TcpListener;
+use tokio::sync::oneshot;
+use tonic::transport::{Channel, Endpoint};
+
+struct App {
+    grpc: SocketAddr,
+    http: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+impl App {
+    async fn start(service: Service, options: ServerOptions) -> Self {
+        let g = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let h = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let (grpc, http) = (g.local_addr().unwrap(), h.local_addr().unwrap());
+        let (tx, rx) = oneshot::channel::<()>();
+        let task = tokio::spawn(server::run(g, h, service, options, async move {
+            let _ = rx.await;
+        }));
+        Self { grpc, http, stop: Some(tx), task: Some(task) }
+    }
+
+    async fn grpc_client(&self) -> ControllerClient<Channel> {
+        let ch = Endpoint::from_shared(format!("http://{}", self.grpc)).unwrap().tcp_nodelay(true).connect().await.unwrap();
+        ControllerClient::new(ch)
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.http)
+    }
+
+    async fn shutdown(mut self) {
+        self.stop.take().unwrap().send(()).unwrap();
+        let done = tokio::time::timeout(Duration::from_secs(20), self.task.take().unwrap()).await;
+        done.expect("the server drains and stops").unwrap().unwrap();
+    }
+}
+
+/// A measured-output sequence that moves the controller through several regimes.
+fn outputs_at(k: u64) -> Vec<f64> {
+    let t = k as f64 * 0.1;
+    vec![0.2 * t, 0.3 * t, 0.5 * t, 0.0, 0.01 * (t * 3.0).sin(), -0.01 * t.cos(), 0.02 * (t * 2.0).sin(), 0.03 * t.sin()]
+}
+
+const STEPS: u64 = 25;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
+    let app = App::start(Service::default(), ServerOptions::default()).await;
+
+    // In process.
+    let local = Service::default();
+    let id = local.sessions.create(SessionConfig::default()).unwrap();
+    let mut expected = Vec::new();
+    for k in 0..STEPS {
+        let r = local.sessions.step(&id, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
+        expected.push(r.u.as_slice().to_vec());
+    }
+
+    // gRPC unary.
+    let mut client = app.grpc_client().await;
+    let sid = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    for k in 0..STEPS {
+        let r = client
+            .step(pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(r.u, expected[k as usize], "gRPC unary, step {k}");
+    }
+
+    // gRPC stream.
+    let sid = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let requests: Vec<pb::StepRequest> = (0..STEPS)
+        .map(|k| pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
+        .collect();
+    let mut replies = client.step_stream(tokio_stream::iter(requests)).await.unwrap().into_inner();
+    let mut k = 0;
+    while let Some(r) = replies.message().await.unwrap() {
+        assert_eq!(r.k, k);
+        assert_eq!(r.u, expected[k as usize], "gRPC stream, step {k}");
+        k += 1;
+    }
+    assert_eq!(k, STEPS);
+
+    // REST.
+    let http = reqwest::Client::new();
+    let created: Value = http.post(app.url("/v1/sessions")).json(&json!({})).send().await.unwrap().json().await.unwrap();
+    let rid = created["id"].as_str().unwrap().to_string();
+    for k in 0..STEPS {
+        let r: Value = http
+            .post(app.url(&format!("/v1/sessions/{rid}/step")))
+            .json(&json!({"k": k, "outputs": outputs_at(k)}))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let u: Vec<f64> = r["u"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(u, expected[k as usize], "REST, step {k}");
+    }
+    app.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_token_guards_both_transports() {
+    let mut options = ServerOptions::default();
+    options.grpc.auth_token = Some("s3cret".into());
+    options.rest.auth_token = Some("s3cret".into());
+    let app = App::start(Service::default(), options).await;
+    let mut client = app.grpc_client().await;
+    let e = client.create_session(pb::CreateSessionRequest::default()).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::Unauthenticated);
+    let mut req = tonic::Request::new(pb::CreateSessionRequest::default());
+    req.metadata_mut().insert("authorization", "Bearer s3cret".parse().unwrap());
+    client.create_session(req).await.unwrap();
+    let http = reqwest::Client::new();
+    assert_eq!(http.post(app.url("/v1/sessions")).json(&json!({})).send().await.unwrap().status(), 401);
+    let ok = http.post(app.url("/v1/sessions")).bearer_auth("s3cret").json(&json!({})).send().await.unwrap();
+    assert_eq!(ok.status(), 201);
+    assert_eq!(http.get(app.url("/healthz")).send().await.unwrap().status(), 200);
+    app.shutdown().await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn idle_sessions_are_evicted_in_paused_time() {
+    let limits = Limits { idle_ttl: Duration::from_secs(60), ..Limits::default() };
+    let service = Service::with_clock(limits, WorkLimits::default(), TokioClock);
+    let options = ServerOptions { evict_every: Some(Duration::from_secs(5)), ..ServerOptions::default() };
+    let sessions = service.sessions.clone();
+    let app = App::start(service, options).await;
+    let idle = sessions.create(SessionConfig::default()).unwrap();
+    let used = sessions.create(SessionConfig::default()).unwrap();
+    tokio::time::sleep(Duration::from_secs(40)).await;
+    sessions.step(&used, &StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None }).unwrap();
+    tokio::time::sleep(Duration::from_secs(30)).await;
+    assert!(sessions.get(&idle).is_err(), "the idle session outlived its TTL");
+    assert!(sessions.get(&used).is_ok(), "a session used 30 s ago was evicted");
+    tokio::time::sleep(Duration::from_secs(40)).await;
+    assert!(sessions.is_empty());
+    app.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
+    let app = App::start(Service::default(), ServerOptions::default()).await;
+    let client = app.grpc_client().await;
+
+    // Baseline latency of a lone client.
+    let mut c = client.clone();
+    let sid = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let mut quiet = Vec::new();
+    for k in 0..200 {
+        let t = Instant::now();
+        c.step(pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() }).await.unwrap();
+        quiet.push(t.elapsed());
+    }
+
+    // A sweep of 40 full missions in the background.
+    let http = reqwest::Client::new();
+    let missions: Vec<Value> = (0..40).map(|_| json!({})).collect();
+    let started: Value = http.post(app.url("/v1/sweeps")).json(&json!({"missions": missions})).send().await.unwrap().json().await.unwrap();
+    let sweep = started["id"].as_str().unwrap().to_string();
+
+    // 32 sessions stepping at once, while the sweep runs.
+    let mut tasks = Vec::new();
+    for _ in 0..32 {
+        let mut c = client.clone();
+        tasks.push(tokio::spawn(async move {
+            let sid = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+            let mut lat = Vec::new();
+            for k in 0..50 {
+                let t = Instant::now();
+                let r = c
+                    .step(pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                assert_eq!(r.k, k);
+                lat.push(t.elapsed());
+            }
+            lat
+        }));
+    }
+    let mut busy = Vec::new();
+    for t in tasks {
+        busy.extend(t.await.unwrap());
+    }
+    let status: Value = http.get(app.url(&format!("/v1/sweeps/{sweep}"))).send().await.unwrap().json().await.unwrap();
+    assert!(status["done"].as_u64().unwrap() <= 40);
+    quiet.sort();
+    busy.sort();
+    let p50 = |v: &Vec<Duration>| v[v.len() / 2];
+    // Steps are served while the sweep runs: no stall (a stalled server would time out the
+    // clients or show second-long medians). Absolute speed is measured in BENCHMARKS.md.
+    assert!(p50(&busy) < Duration::from_millis(250), "median step latency under load {:?} (quiet {:?})", p50(&busy), p50(&quiet));
+    assert_eq!(busy.len(), 32 * 50);
+    app.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_drains_an_in_flight_mission() {
+    let app = App::start(Service::default(), ServerOptions::default()).await;
+    let url = app.url("/v1/missions");
+    let pending = tokio::spawn(async move { reqwest::Client::new().post(url).json(&json!({"duration": 400})).send().await });
+    // A 400-s mission takes well over 100 ms to fly: shutdown starts while it is in flight.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert!(!pending.is_finished(), "the mission finished before shutdown began; make it longer");
+    app.shutdown().await;
+    let reply = pending.await.unwrap().expect("the in-flight mission is answered, not dropped");
+    assert_eq!(reply.status(), 200);
+    let body: Value = reply.json().await.unwrap();
+    assert_eq!(body["termination"]["kind"], "completed");
+}
