@@ -214,13 +214,18 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
 async fn shutdown_drains_an_in_flight_mission() {
     let app = App::start(Service::default(), ServerOptions::default()).await;
     let url = app.url("/v1/missions");
-    let pending = tokio::spawn(async move { reqwest::Client::new().post(url).json(&json!({"duration": 400})).send().await });
+    // The client reads the whole reply in its task: a 27 MB body must keep flowing while the
+    // server drains.
+    let pending = tokio::spawn(async move {
+        let r = reqwest::Client::new().post(url).json(&json!({"duration": 400})).send().await?;
+        let status = r.status();
+        r.json::<Value>().await.map(|body| (status, body))
+    });
     // A 400-s mission takes well over 100 ms to fly: shutdown starts while it is in flight.
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert!(!pending.is_finished(), "the mission finished before shutdown began; make it longer");
     app.shutdown().await;
-    let reply = pending.await.unwrap().expect("the in-flight mission is answered, not dropped");
-    assert_eq!(reply.status(), 200);
-    let body: Value = reply.json().await.unwrap();
+    let (status, body) = pending.await.unwrap().expect("the in-flight mission is answered, not dropped");
+    assert_eq!(status, 200);
     assert_eq!(body["termination"]["kind"], "completed");
 }
