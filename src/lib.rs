@@ -5,11 +5,14 @@
 //! - [`model`] — the physics of MODEL.md: parameters, nonlinear dynamics, RK4, linearization.
 //! - [`mpc`] — the controller: prediction matrices, constrained QP (Clarabel), estimators.
 //! - [`sim`] — missions on the nonlinear plant, disturbances, metrics, parallel sweeps.
-//! - [`service`] — what every caller uses: mission specs, missions, comparisons, sweeps.
-//! - [`api`] — the documents: mission JSON in (errors name the JSON path), result JSON/CSV out.
+//! - [`service`] — the one API every caller uses: sessions (exactly-once steps, TTL, limits),
+//!   missions, comparisons, sweep jobs.
+//! - [`api`] — the outer layer: mission JSON in (errors name the JSON path), result JSON/CSV
+//!   out, the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), Prometheus metrics.
+//! - [`server`] — both transports over one service, one shutdown.
 //!
-//! Dependencies point one way: `api` → `service` → `sim`, `mpc` → `model`. All but `api` are
-//! pure (no serde, no async runtime); file formats and transports live in the outer layer.
+//! Dependencies point one way: `api`/`server` → `service` → `sim`, `mpc` → `model`. All but
+//! `api` and `server` are pure (no serde, no async runtime).
 #![warn(missing_docs)]
 
 pub mod api;

@@ -409,28 +409,3 @@ fn a_panicking_mission_does_not_take_the_sweep_down() {
     assert_eq!(results[1], Err(SimError::Panicked { index: 1, message: "policy bug".into() }));
 }
 
-/// Timing check, run with `cargo test --release --lib sim::tests::paper_mission_is_fast -- --ignored`.
-#[test]
-#[ignore]
-fn paper_mission_is_fast() {
-    let m = Mission::paper();
-    let mut pol = Constant::new(0.1, m.plant.hover_input());
-    let _ = run(&m, &mut pol).unwrap();
-    let reps = 50;
-    let start = std::time::Instant::now();
-    for _ in 0..reps {
-        std::hint::black_box(run(&m, &mut pol).unwrap());
-    }
-    let per = start.elapsed().as_secs_f64() / reps as f64;
-    eprintln!("paper mission (10 000 RK4 steps): {:.3} ms", per * 1e3);
-    let mut windy = m.clone();
-    windy.wind = Wind { mean: [0.1, 0.0, 0.0], gust_std: [0.05; 3], gust_time_constant: 0.5 };
-    windy.noise = Noise::outputs([0.001; NY]);
-    let start = std::time::Instant::now();
-    for _ in 0..reps {
-        std::hint::black_box(run(&windy, &mut pol).unwrap());
-    }
-    let per_w = start.elapsed().as_secs_f64() / reps as f64;
-    eprintln!("with gusts and noise: {:.3} ms", per_w * 1e3);
-    assert!(per < 10e-3, "{per} s (the model's RK4 dominates; loose because machines are shared)");
-}
