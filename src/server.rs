@@ -14,6 +14,9 @@ use crate::api::grpc::{self, GrpcOptions};
 use crate::api::rest::{self, RestOptions};
 use crate::service::Service;
 
+/// How often buffered histogram samples are folded into the Prometheus registry.
+const METRICS_UPKEEP: Duration = Duration::from_secs(5);
+
 /// Everything the server needs besides its listeners and its service.
 #[derive(Debug, Clone, Default)]
 pub struct ServerOptions {
@@ -48,6 +51,10 @@ pub async fn run(
         async move {
             let mut tick = tokio::time::interval(every);
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            // Histogram samples are buffered until the recorder's upkeep drains them; with no
+            // scraper calling /metrics the buffers would grow for the life of the server.
+            let mut upkeep = tokio::time::interval(METRICS_UPKEEP);
+            upkeep.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             tokio::pin!(stop);
             loop {
                 tokio::select! {
@@ -58,6 +65,7 @@ pub async fn run(
                             tracing::info!(evicted = gone, "idle sessions evicted");
                         }
                     }
+                    _ = upkeep.tick() => crate::api::metrics::prometheus().run_upkeep(),
                 }
             }
         }
