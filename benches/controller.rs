@@ -28,7 +28,8 @@ use nalgebra::DMatrix;
 
 use payload_mpc::model::{self, Input, Output, State};
 use payload_mpc::mpc::{
-    ControllerKind, Controller, EstimatorKind, Measurement, QpSnapshot, ReferenceInput, Settings, SolvePath, SolverKind,
+    Controller, ControllerKind, EstimatorKind, Measurement, QpSnapshot, ReferenceInput, Settings,
+    SolvePath, SolverKind,
 };
 use payload_mpc::service::ControllerPolicy;
 use payload_mpc::sim::{self, Action, Mission, Observation, Policy, StepInfo};
@@ -78,13 +79,18 @@ struct Sample {
     path: SolvePath,
     status: &'static str,
     active: Vec<String>,
-    /// The QP of this step when it needed one.
+    /// The QP of this step when it needed one (the OSQP comparison replays them).
+    #[cfg_attr(not(feature = "osqp-compare"), allow(dead_code))]
     qp: Option<QpSnapshot>,
 }
 
 impl Sample {
     fn measurement(&self) -> Measurement<'_> {
-        Measurement { outputs: self.outputs, state: Some(self.state), reference: ReferenceInput::Preview(&self.preview) }
+        Measurement {
+            outputs: self.outputs,
+            state: Some(self.state),
+            reference: ReferenceInput::Preview(&self.preview),
+        }
     }
 }
 
@@ -102,10 +108,18 @@ impl Policy for RecordingPolicy {
     fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
         let ts = self.controller.settings().ts;
         let ny = self.controller.settings().ny;
-        let preview: Vec<Output> = (1..=ny).map(|i| obs.reference.at(obs.t + i as f64 * ts)).collect();
-        let m = Measurement { outputs: obs.outputs, state: Some(obs.state), reference: ReferenceInput::Preview(&preview) };
+        let preview: Vec<Output> = (1..=ny)
+            .map(|i| obs.reference.at(obs.t + i as f64 * ts))
+            .collect();
+        let m = Measurement {
+            outputs: obs.outputs,
+            state: Some(obs.state),
+            reference: ReferenceInput::Preview(&preview),
+        };
         let out = self.controller.step(&m).map_err(|e| e.to_string())?;
-        let qp = (out.diagnostics.path != SolvePath::ClosedForm).then(|| self.controller.qp_snapshot()).flatten();
+        let qp = (out.diagnostics.path != SolvePath::ClosedForm)
+            .then(|| self.controller.qp_snapshot())
+            .flatten();
         self.samples.push(Sample {
             outputs: obs.outputs,
             state: obs.state,
@@ -150,13 +164,21 @@ fn fixture() -> &'static Fixture {
         let inactive = (hover_state([1.0, 2.0, 3.0]), r);
         let mut c = controller(SolverKind::Auto);
         let out = c.step(&meas(&inactive)).unwrap();
-        assert_eq!(out.diagnostics.path, SolvePath::ClosedForm, "hover at the setpoint must not need a QP");
+        assert_eq!(
+            out.diagnostics.path,
+            SolvePath::ClosedForm,
+            "hover at the setpoint must not need a QP"
+        );
 
         // Active-set state and its QP.
         let active = (hover_state([0.0, 0.0, 0.0]), r);
         let mut c = controller(SolverKind::Auto);
         let out = c.step(&meas(&active)).unwrap();
-        assert_eq!(out.diagnostics.path, SolvePath::ActiveSet, "hover at the origin towards (1,2,3) must take the active-set path");
+        assert_eq!(
+            out.diagnostics.path,
+            SolvePath::ActiveSet,
+            "hover at the origin towards (1,2,3) must take the active-set path"
+        );
         let snapshot = c.qp_snapshot().expect("constrained MPC has a QP");
         let du_auto = out.diagnostics.du;
 
@@ -169,7 +191,13 @@ fn fixture() -> &'static Fixture {
         for (a, b) in reference.samples.iter().zip(&samples) {
             assert_eq!(a.u, b.u, "recording policy diverged from ControllerPolicy");
         }
-        let f = Fixture { mission: samples, inactive, active, snapshot, du_auto };
+        let f = Fixture {
+            mission: samples,
+            inactive,
+            active,
+            snapshot,
+            du_auto,
+        };
         print_summary(&f);
         f
     })
@@ -177,9 +205,16 @@ fn fixture() -> &'static Fixture {
 
 /// Flies the paper mission with a controller built from `settings`, recording every sample.
 fn record_mission(settings: Settings) -> Vec<Sample> {
-    let mut rec = RecordingPolicy { controller: Controller::new(settings).expect("valid settings"), samples: Vec::new() };
+    let mut rec = RecordingPolicy {
+        controller: Controller::new(settings).expect("valid settings"),
+        samples: Vec::new(),
+    };
     let res = sim::run(&Mission::paper(), &mut rec).expect("paper mission is valid");
-    assert!(res.termination.is_completed(), "paper mission must complete: {:?}", res.termination);
+    assert!(
+        res.termination.is_completed(),
+        "paper mission must complete: {:?}",
+        res.termination
+    );
     rec.samples
 }
 
@@ -193,13 +228,20 @@ fn print_path_counts(title: &str, samples: &[Sample]) {
     let n = samples.len();
     println!("{title}: {n} controller steps");
     for (k, v) in &paths {
-        println!("  path {k:<12} {v:>4} steps  ({:.1} %)", 100.0 * *v as f64 / n as f64);
+        println!(
+            "  path {k:<12} {v:>4} steps  ({:.1} %)",
+            100.0 * *v as f64 / n as f64
+        );
     }
     println!("  statuses: {statuses:?}");
 }
 
 fn meas(s: &(State, Output)) -> Measurement<'static> {
-    Measurement { outputs: model::output(&s.0), state: Some(s.0), reference: ReferenceInput::Setpoint(s.1) }
+    Measurement {
+        outputs: model::output(&s.0),
+        state: Some(s.0),
+        reference: ReferenceInput::Setpoint(s.1),
+    }
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -210,12 +252,15 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[i]
 }
 
+/// Per-path samples, keyed by the path label (plus "all").
+type ByPath<T> = BTreeMap<&'static str, Vec<T>>;
+
 /// Replays the mission `reps` times with a controller of the given solver, timing each step
 /// individually; returns per-path step times (µs) and per-path iteration counts.
-fn replay_timed(solver: SolverKind, samples: &[Sample], reps: usize) -> (BTreeMap<&'static str, Vec<f64>>, BTreeMap<&'static str, Vec<u32>>) {
+fn replay_timed(solver: SolverKind, samples: &[Sample], reps: usize) -> (ByPath<f64>, ByPath<u32>) {
     let mut c = controller(solver);
-    let mut times: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
-    let mut iters: BTreeMap<&'static str, Vec<u32>> = BTreeMap::new();
+    let mut times: ByPath<f64> = BTreeMap::new();
+    let mut iters: ByPath<u32> = BTreeMap::new();
     for _ in 0..reps {
         c.reset();
         for s in samples {
@@ -223,8 +268,14 @@ fn replay_timed(solver: SolverKind, samples: &[Sample], reps: usize) -> (BTreeMa
             let t = Instant::now();
             let out = c.step(&m).unwrap();
             let dt = t.elapsed().as_secs_f64() * 1e6;
-            times.entry(out.diagnostics.path.label()).or_default().push(dt);
-            iters.entry(out.diagnostics.path.label()).or_default().push(out.diagnostics.iterations);
+            times
+                .entry(out.diagnostics.path.label())
+                .or_default()
+                .push(dt);
+            iters
+                .entry(out.diagnostics.path.label())
+                .or_default()
+                .push(out.diagnostics.iterations);
             times.entry("all").or_default().push(dt);
         }
     }
@@ -245,26 +296,53 @@ fn print_summary(f: &Fixture) {
         snap.g.nrows(),
         nnz_g
     );
-    println!("auto answer at the origin step: du0 = {:?}", f.du_auto.as_slice());
+    println!(
+        "auto answer at the origin step: du0 = {:?}",
+        f.du_auto.as_slice()
+    );
 
     // Path counts over the paper mission.
     print_path_counts("paper mission (tuned, full state, auto)", &f.mission);
-    let first_closed = f.mission.iter().position(|s| s.path == SolvePath::ClosedForm);
-    let last_qp = f.mission.iter().rposition(|s| s.path != SolvePath::ClosedForm);
+    let first_closed = f
+        .mission
+        .iter()
+        .position(|s| s.path == SolvePath::ClosedForm);
+    let last_qp = f
+        .mission
+        .iter()
+        .rposition(|s| s.path != SolvePath::ClosedForm);
     println!("  first closed-form step: {first_closed:?}, last QP step: {last_qp:?}");
     for k in [0usize, 1, 5, 20, 50, 99] {
         if let Some(s) = f.mission.get(k) {
             let shown: Vec<&str> = s.active.iter().take(6).map(String::as_str).collect();
-            println!("  step {k:>3}: {} active rows {:?}{}", s.active.len(), shown, if s.active.len() > 6 { " …" } else { "" });
+            println!(
+                "  step {k:>3}: {} active rows {:?}{}",
+                s.active.len(),
+                shown,
+                if s.active.len() > 6 { " …" } else { "" }
+            );
         }
     }
-    print_path_counts("paper mission (tuned as shipped: Kalman estimator, auto)", &record_mission(Settings::tuned()));
-    print_path_counts("paper mission (paper preset: independent model, ny = 10, auto)", &record_mission(Settings::paper()));
+    print_path_counts(
+        "paper mission (tuned as shipped: Kalman estimator, auto)",
+        &record_mission(Settings::tuned()),
+    );
+    print_path_counts(
+        "paper mission (paper preset: independent model, ny = 10, auto)",
+        &record_mission(Settings::paper()),
+    );
 
     // Per-step wall time by path, measured individually over 30 replays, for each solver.
-    for solver in [SolverKind::Auto, SolverKind::ActiveSet, SolverKind::Clarabel] {
+    for solver in [
+        SolverKind::Auto,
+        SolverKind::ActiveSet,
+        SolverKind::Clarabel,
+    ] {
         let (times, iters) = replay_timed(solver, &f.mission, 30);
-        println!("per-step wall time over 30 replays of the mission, solver = {} (µs):", solver.name());
+        println!(
+            "per-step wall time over 30 replays of the mission, solver = {} (µs):",
+            solver.name()
+        );
         for (k, v) in &times {
             let it = iters.get(k).map(|x| {
                 let mean = x.iter().map(|&i| i as f64).sum::<f64>() / x.len() as f64;
@@ -308,7 +386,9 @@ fn print_summary(f: &Fixture) {
 
 /// `/proc/loadavg` (the machine is shared: other jobs skew the numbers).
 fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg").map(|s| s.trim().to_string()).unwrap_or_else(|_| "n/a".into())
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "n/a".into())
 }
 
 fn max_du_diff(z: &[f64], du: &Input) -> f64 {
@@ -341,8 +421,13 @@ fn clarabel_csc(dense: &DMatrix<f64>, upper_only: bool) -> clarabel::algebra::Cs
 /// Fresh Clarabel setup and solve on the unscaled snapshot with default settings (verbose off):
 /// the "Clarabel 0.11, fresh setup" figure of MODEL.md §4.
 fn clarabel_fresh_solve(s: &QpSnapshot) -> (bool, u32, Vec<f64>) {
-    use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
-    let settings = DefaultSettingsBuilder::default().verbose(false).build().unwrap();
+    use clarabel::solver::{
+        DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    };
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .build()
+        .unwrap();
     let p = clarabel_csc(&s.p, true);
     let a = clarabel_csc(&s.g, false);
     let cones = [NonnegativeConeT(s.g.nrows())];
@@ -365,7 +450,9 @@ impl ClarabelReused {
     fn new(s: &QpSnapshot) -> Self {
         use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, NonnegativeConeT};
         let n = s.p.nrows();
-        let d: Vec<f64> = (0..n).map(|i| 1.0 / s.p[(i, i)].max(1e-300).sqrt()).collect();
+        let d: Vec<f64> = (0..n)
+            .map(|i| 1.0 / s.p[(i, i)].max(1e-300).sqrt())
+            .collect();
         let dm = DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&d));
         let p = &dm * &s.p * &dm;
         let g = &s.g * &dm;
@@ -379,9 +466,22 @@ impl ClarabelReused {
             .build()
             .unwrap();
         let cones = [NonnegativeConeT(s.g.nrows())];
-        let solver = DefaultSolver::new(&clarabel_csc(&p, true), &vec![0.0; n], &clarabel_csc(&g, false), &vec![1.0; s.g.nrows()], &cones, settings).unwrap();
+        let solver = DefaultSolver::new(
+            &clarabel_csc(&p, true),
+            &vec![0.0; n],
+            &clarabel_csc(&g, false),
+            &vec![1.0; s.g.nrows()],
+            &cones,
+            settings,
+        )
+        .unwrap();
         let q = s.q.iter().zip(&d).map(|(q, d)| q * d).collect();
-        Self { solver, d, q, b: s.b.clone() }
+        Self {
+            solver,
+            d,
+            q,
+            b: s.b.clone(),
+        }
     }
 
     fn solve(&mut self) -> f64 {
@@ -423,12 +523,23 @@ mod osqp_cmp {
             }
             indptr.push(indices.len());
         }
-        CscMatrix { nrows: rows, ncols: cols, indptr: Cow::Owned(indptr), indices: Cow::Owned(indices), data: Cow::Owned(data) }
+        CscMatrix {
+            nrows: rows,
+            ncols: cols,
+            indptr: Cow::Owned(indptr),
+            indices: Cow::Owned(indices),
+            data: Cow::Owned(data),
+        }
     }
 
     /// verbose off, eps_abs = eps_rel = 1e-6, warm start on, polish as asked; the rest default.
     pub fn settings(polish: bool) -> OsqpSettings {
-        OsqpSettings::default().verbose(false).eps_abs(1e-6).eps_rel(1e-6).warm_start(true).polish(polish)
+        OsqpSettings::default()
+            .verbose(false)
+            .eps_abs(1e-6)
+            .eps_rel(1e-6)
+            .warm_start(true)
+            .polish(polish)
     }
 
     /// `G z ≤ b` as `l = −∞ ≤ G z ≤ u = b` (−∞ passed as −OSQP_INFTY).
@@ -453,15 +564,23 @@ mod osqp_cmp {
         let it = st.iter();
         match st {
             Status::Solved(sol) => (true, it, sol.x().to_vec()),
-            Status::SolvedInaccurate(sol) | Status::MaxIterationsReached(sol) => (false, it, sol.x().to_vec()),
+            Status::SolvedInaccurate(sol) | Status::MaxIterationsReached(sol) => {
+                (false, it, sol.x().to_vec())
+            }
             _ => (false, it, Vec::new()),
         }
     }
 
     /// One solve with explicit settings; returns (status label, iterations, µs, x).
-    fn solve_with(p: &DMatrix<f64>, q: &[f64], g: &DMatrix<f64>, b: &[f64], st: &OsqpSettings) -> (&'static str, u32, f64, Vec<f64>) {
+    fn solve_with(
+        p: &DMatrix<f64>,
+        q: &[f64],
+        g: &DMatrix<f64>,
+        b: &[f64],
+        st: &OsqpSettings,
+    ) -> (&'static str, u32, f64, Vec<f64>) {
         let l = vec![-OSQP_INFTY; b.len()];
-        let mut prob = Problem::new(&csc(p, true), q, &csc(g, false), &l, b, st).expect("OSQP setup");
+        let mut prob = Problem::new(csc(p, true), q, csc(g, false), &l, b, st).expect("OSQP setup");
         let t = Instant::now();
         let st = prob.solve();
         let us = t.elapsed().as_secs_f64() * 1e6;
@@ -482,7 +601,10 @@ mod osqp_cmp {
         for max_iter in [4000u32, 20000] {
             for eps in [1e-3, 1e-4, 1e-5, 1e-6] {
                 for polish in [false, true] {
-                    let st = settings(polish).eps_abs(eps).eps_rel(eps).max_iter(max_iter);
+                    let st = settings(polish)
+                        .eps_abs(eps)
+                        .eps_rel(eps)
+                        .max_iter(max_iter);
                     let (label, it, us, x) = solve_with(&s.p, &s.q, &s.g, &s.b, &st);
                     println!(
                         "  max_iter {max_iter:>5} eps {eps:.0e} polish {polish:<5}: {label:<17} {it:>5} iterations {us:>9.1} µs, max |du0 - du0_auto| = {:.2e}",
@@ -493,7 +615,9 @@ mod osqp_cmp {
         }
         // Hard variant: the 12 move variables only, rows that involve them.
         let n_du = 12.min(s.p.nrows());
-        let rows: Vec<usize> = (0..s.g.nrows()).filter(|&i| (0..n_du).any(|j| s.g[(i, j)] != 0.0)).collect();
+        let rows: Vec<usize> = (0..s.g.nrows())
+            .filter(|&i| (0..n_du).any(|j| s.g[(i, j)] != 0.0))
+            .collect();
         let g = DMatrix::from_fn(rows.len(), n_du, |i, j| s.g[(rows[i], j)]);
         let b: Vec<f64> = rows.iter().map(|&i| s.b[i]).collect();
         let p = s.p.view((0, 0), (n_du, n_du)).into_owned();
@@ -508,7 +632,11 @@ mod osqp_cmp {
             for scaling in [Some(10u32), Some(50), None] {
                 for rho in [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0] {
                     for adaptive in [true, false] {
-                        let st = settings(true).max_iter(20000).rho(rho).scaling(scaling).adaptive_rho(adaptive);
+                        let st = settings(true)
+                            .max_iter(20000)
+                            .rho(rho)
+                            .scaling(scaling)
+                            .adaptive_rho(adaptive);
                         let (label, it, us, x) = solve_with(&s.p, &s.q, &s.g, &s.b, &st);
                         println!(
                             "  grid scaling {scaling:?} rho {rho:.0e} adaptive_rho {adaptive:<5}: {label:<17} {it:>5} iterations {us:>9.1} µs, diff {:.2e}",
@@ -576,7 +704,10 @@ mod osqp_cmp {
         let zeros_m = vec![0.0; s.b.len()];
         let seq: Vec<&QpSnapshot> = f.mission.iter().filter_map(|m| m.qp.as_ref()).collect();
         // OSQP takes milliseconds here (thousands of iterations): one timing per sample.
-        g.sampling_mode(SamplingMode::Flat).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(20);
+        g.sampling_mode(SamplingMode::Flat)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(3))
+            .sample_size(20);
         for polish in [false, true] {
             let tag = if polish { "_polish" } else { "" };
             // Setup (incl. KKT factorisation) and solve from scratch every time.
@@ -600,7 +731,9 @@ mod osqp_cmp {
             });
             // Setup reused, warm-started from the previous answer to the very same QP (best case).
             let mut o = Osqp::new(s, polish);
-            g.bench_function(format!("osqp_warm_same{tag}"), |bch| bch.iter(|| black_box(solve(&mut o.prob).1)));
+            g.bench_function(format!("osqp_warm_same{tag}"), |bch| {
+                bch.iter(|| black_box(solve(&mut o.prob).1))
+            });
             // Warm-started along the mission's sequence of QPs (q and b updated, cycling);
             // time per QP.
             let mut o = Osqp::new(seq[0], polish);
@@ -662,7 +795,9 @@ fn bench_mission_replay(b: &mut criterion::Bencher<'_>, c: &mut Controller, samp
 fn bench_step(cr: &mut Criterion) {
     let f = fixture();
     let mut g = cr.benchmark_group("step");
-    g.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4)).sample_size(60);
+    g.warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(4))
+        .sample_size(60);
 
     let mut c = controller(SolverKind::Auto);
     let m = meas(&f.inactive);
@@ -675,17 +810,23 @@ fn bench_step(cr: &mut Criterion) {
     g.bench_function("constrained_active", |b| bench_fixed_step(b, &mut c, &m));
 
     let mut c = controller(SolverKind::Auto);
-    g.bench_function("constrained_mission_avg", |b| bench_mission_replay(b, &mut c, &f.mission));
+    g.bench_function("constrained_mission_avg", |b| {
+        bench_mission_replay(b, &mut c, &f.mission)
+    });
 
     let mut c = unconstrained_controller();
     let m = meas(&f.active);
     assert_eq!(c.step(&m).unwrap().diagnostics.path, SolvePath::ClosedForm);
     g.bench_function("unconstrained", |b| bench_fixed_step(b, &mut c, &m));
     let m = meas(&f.inactive);
-    g.bench_function("unconstrained_inactive", |b| bench_fixed_step(b, &mut c, &m));
+    g.bench_function("unconstrained_inactive", |b| {
+        bench_fixed_step(b, &mut c, &m)
+    });
 
     let mut c = unconstrained_controller();
-    g.bench_function("unconstrained_mission_avg", |b| bench_mission_replay(b, &mut c, &f.mission));
+    g.bench_function("unconstrained_mission_avg", |b| {
+        bench_mission_replay(b, &mut c, &f.mission)
+    });
 
     // The cost of the reset that the fixed-state benchmarks keep out of the timing.
     let mut c = controller(SolverKind::Auto);
@@ -696,24 +837,38 @@ fn bench_step(cr: &mut Criterion) {
 fn bench_qp(cr: &mut Criterion) {
     let f = fixture();
     let mut g = cr.benchmark_group("qp");
-    g.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4)).sample_size(50);
+    g.warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(4))
+        .sample_size(50);
 
     // The whole step on the origin measurement, per solver (auto = step/constrained_active).
-    for solver in [SolverKind::Auto, SolverKind::ActiveSet, SolverKind::Clarabel] {
+    for solver in [
+        SolverKind::Auto,
+        SolverKind::ActiveSet,
+        SolverKind::Clarabel,
+    ] {
         let mut c = controller(solver);
         let m = meas(&f.active);
-        g.bench_function(format!("step_origin_{}", solver.name()), |b| bench_fixed_step(b, &mut c, &m));
+        g.bench_function(format!("step_origin_{}", solver.name()), |b| {
+            bench_fixed_step(b, &mut c, &m)
+        });
     }
     // The whole step along the recorded mission, per solver.
     for solver in [SolverKind::ActiveSet, SolverKind::Clarabel] {
         let mut c = controller(solver);
-        g.bench_function(format!("step_mission_avg_{}", solver.name()), |b| bench_mission_replay(b, &mut c, &f.mission));
+        g.bench_function(format!("step_mission_avg_{}", solver.name()), |b| {
+            bench_mission_replay(b, &mut c, &f.mission)
+        });
     }
     // Clarabel alone on the snapshot: fresh setup each time, and setup reused (data updated).
     let s = &f.snapshot;
-    g.bench_function("clarabel_fresh_setup_solve", |b| b.iter(|| black_box(clarabel_fresh_solve(s).1)));
+    g.bench_function("clarabel_fresh_setup_solve", |b| {
+        b.iter(|| black_box(clarabel_fresh_solve(s).1))
+    });
     let mut cl = ClarabelReused::new(s);
-    g.bench_function("clarabel_reused_setup_solve", |b| b.iter(|| black_box(cl.solve())));
+    g.bench_function("clarabel_reused_setup_solve", |b| {
+        b.iter(|| black_box(cl.solve()))
+    });
 
     #[cfg(feature = "osqp-compare")]
     osqp_cmp::bench(&mut g);
@@ -723,12 +878,19 @@ fn bench_qp(cr: &mut Criterion) {
 fn bench_mission(cr: &mut Criterion) {
     let _ = fixture();
     let mut g = cr.benchmark_group("mission");
-    g.warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(10)).sample_size(20);
+    g.warm_up_time(Duration::from_secs(2))
+        .measurement_time(Duration::from_secs(10))
+        .sample_size(20);
     let mission = Mission::paper();
-    for (name, solver) in [("paper_10s", SolverKind::Auto), ("paper_10s_clarabel", SolverKind::Clarabel)] {
+    for (name, solver) in [
+        ("paper_10s", SolverKind::Auto),
+        ("paper_10s_clarabel", SolverKind::Clarabel),
+    ] {
         if solver == SolverKind::Clarabel {
             // ~70 ms per mission: one mission per sample.
-            g.sampling_mode(SamplingMode::Flat).sample_size(10).measurement_time(Duration::from_secs(5));
+            g.sampling_mode(SamplingMode::Flat)
+                .sample_size(10)
+                .measurement_time(Duration::from_secs(5));
         }
         g.bench_function(name, |b| {
             b.iter(|| {
@@ -746,18 +908,46 @@ fn bench_mission(cr: &mut Criterion) {
             0.1
         }
         fn act(&mut self, _: &Observation<'_>) -> Result<Action, String> {
-            Ok(Action { u: self.0, info: StepInfo { status: "optimal", solve_time_us: 0.0, iterations: 0, failed: false } })
+            Ok(Action {
+                u: self.0,
+                info: StepInfo {
+                    status: "optimal",
+                    solve_time_us: 0.0,
+                    iterations: 0,
+                    failed: false,
+                },
+            })
         }
     }
-    g.sampling_mode(SamplingMode::Auto).sample_size(20).measurement_time(Duration::from_secs(8));
+    g.sampling_mode(SamplingMode::Auto)
+        .sample_size(20)
+        .measurement_time(Duration::from_secs(8));
     g.bench_function("paper_10s_plant_only", |b| {
         b.iter(|| {
             let mut p = Hold(mission.plant.hover_input());
             black_box(sim::run(&mission, &mut p).unwrap().metrics.cost)
         })
     });
-    // Controller construction alone.
-    g.bench_function("controller_new", |b| b.iter_batched(|| tuned_full_state(SolverKind::Auto), |s| Controller::new(s).unwrap(), BatchSize::SmallInput));
+    // Controller construction alone. Controllers share their design (prediction matrices, QP
+    // setup) through a process-wide registry of weak references, keyed by settings: dropping
+    // each controller before the next is built measures a full build; with another controller
+    // of the same settings alive, `new` reuses its design.
+    g.bench_function("controller_new_cold", |b| {
+        b.iter_batched(
+            || tuned_full_state(SolverKind::Auto),
+            |s| drop(black_box(Controller::new(s).unwrap())),
+            BatchSize::SmallInput,
+        )
+    });
+    let keep_alive = controller(SolverKind::Auto);
+    g.bench_function("controller_new_shared", |b| {
+        b.iter_batched(
+            || tuned_full_state(SolverKind::Auto),
+            |s| drop(black_box(Controller::new(s).unwrap())),
+            BatchSize::SmallInput,
+        )
+    });
+    drop(keep_alive);
     g.finish();
 }
 
@@ -765,7 +955,11 @@ fn bench_mission(cr: &mut Criterion) {
 /// (the controller keeps the nominal model: parameter mismatch).
 fn sweep_mission(i: usize, n: usize) -> Mission {
     let mut m = Mission::paper();
-    let frac = if n > 1 { i as f64 / (n - 1) as f64 } else { 0.5 };
+    let frac = if n > 1 {
+        i as f64 / (n - 1) as f64
+    } else {
+        0.5
+    };
     m.plant.payload_mass *= 1.0 + 0.1 * (frac - 0.5);
     m.seed = i as u64;
     m
@@ -774,7 +968,13 @@ fn sweep_mission(i: usize, n: usize) -> Mission {
 fn run_sweep(n: usize) -> Vec<Result<sim::MissionResult, sim::SimError>> {
     sim::sweep(
         n,
-        |i| Ok((sweep_mission(i, n), Box::new(ControllerPolicy::new(controller(SolverKind::Auto))) as Box<dyn Policy + Send>)),
+        |i| {
+            Ok((
+                sweep_mission(i, n),
+                Box::new(ControllerPolicy::new(controller(SolverKind::Auto)))
+                    as Box<dyn Policy + Send>,
+            ))
+        },
         None,
     )
 }
@@ -782,7 +982,10 @@ fn run_sweep(n: usize) -> Vec<Result<sim::MissionResult, sim::SimError>> {
 fn bench_sweep(cr: &mut Criterion) {
     let _ = fixture();
     let mut g = cr.benchmark_group("sweep");
-    g.sampling_mode(SamplingMode::Flat).sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(60));
+    g.sampling_mode(SamplingMode::Flat)
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(1))
+        .measurement_time(Duration::from_secs(60));
     let reported = std::sync::Once::new();
     g.bench_function("1000", |b| {
         b.iter(|| {

@@ -500,7 +500,8 @@ impl ParamsDoc {
         }
     }
 
-    fn full(p: &Params) -> Self {
+    /// The document of these parameters, every field given.
+    pub fn full(p: &Params) -> Self {
         Self {
             quad_mass: Some(p.quad_mass),
             payload_mass: Some(p.payload_mass),

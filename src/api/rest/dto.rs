@@ -63,28 +63,13 @@ pub struct CreateSessionRequest {
     pub deadline_us: Option<f64>,
 }
 
-/// The model parameters as their document (every field given).
-fn params_doc(p: &Params) -> ParamsDoc {
-    ParamsDoc {
-        quad_mass: Some(p.quad_mass),
-        payload_mass: Some(p.payload_mass),
-        arm_length: Some(p.arm_length),
-        cable_length: Some(p.cable_length),
-        gravity: Some(p.gravity),
-        ix: Some(p.ix),
-        iy: Some(p.iy),
-        iz: Some(p.iz),
-        ip: Some(p.ip),
-    }
-}
-
 /// The complete controller document of `settings`, `params` written out.
 pub(crate) fn controller_doc(settings: &Settings) -> ControllerDoc {
     let mut mission = Mission::paper();
     mission.plant = settings.params;
     let spec = MissionSpec { mission, controller: settings.clone() };
     let mut doc = MissionDoc::from_spec(&spec).controller.unwrap_or_default();
-    doc.params = Some(params_doc(&settings.params));
+    doc.params = Some(ParamsDoc::full(&settings.params));
     doc
 }
 
