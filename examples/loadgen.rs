@@ -15,13 +15,23 @@ use std::time::{Duration, Instant};
 
 use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
 use payload_mpc::server::{self, ServerOptions};
-use payload_mpc::service::{Limits, Service, SessionConfig, Sessions, StepInput, WorkLimits};
+use payload_mpc::service::{run_mission, Limits, MissionSpec, Service, SessionConfig, Sessions, StepInput, WorkLimits};
 use tokio::net::TcpListener;
 use tonic::transport::{Channel, Endpoint};
 
-/// Hover outputs at the origin: every step then exercises the constrained path (thrust bound).
-fn outputs() -> Vec<f64> {
-    vec![0.0; 8]
+/// The measured outputs of the paper mission flown once by the default controller: every
+/// session replays them (cycling every 100 steps), so steps take the paths a real flight takes
+/// — constrained at the start, mostly closed-form later.
+fn paper_measurements() -> Arc<Vec<Vec<f64>>> {
+    let result = run_mission(&MissionSpec::paper()).expect("the paper mission flies");
+    Arc::new(result.samples.iter().map(|s| s.measured.as_slice().to_vec()).collect())
+}
+
+static MEASURED: std::sync::OnceLock<Arc<Vec<Vec<f64>>>> = std::sync::OnceLock::new();
+
+fn outputs_at(k: u64) -> Vec<f64> {
+    let m = MEASURED.get_or_init(paper_measurements);
+    m[(k as usize) % m.len()].clone()
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -59,7 +69,7 @@ async fn grpc_session(client: &mut ControllerClient<Channel>) -> String {
 }
 
 fn grpc_step(id: &str, k: u64) -> pb::StepRequest {
-    pb::StepRequest { session_id: id.to_string(), k, outputs: outputs(), ..Default::default() }
+    pb::StepRequest { session_id: id.to_string(), k, outputs: outputs_at(k), ..Default::default() }
 }
 
 #[tokio::main]
@@ -69,6 +79,7 @@ async fn main() {
     let arg = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
     let window = if quick { Duration::from_secs(2) } else { Duration::from_secs(8) };
 
+    MEASURED.get_or_init(paper_measurements);
     // 1. In-process baseline: the service's own step, no transport.
     let sessions = Sessions::new(Limits::default());
     let id = sessions.create(SessionConfig::default()).unwrap();
@@ -77,7 +88,7 @@ async fn main() {
     let mut k = 0;
     while started.elapsed() < window / 2 && k < 200_000 {
         let t = Instant::now();
-        sessions.step(&id, &StepInput { k, outputs: outputs(), state: None, reference: None }).unwrap();
+        sessions.step(&id, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         k += 1;
     }
@@ -210,7 +221,7 @@ async fn main() {
             let t0 = Instant::now();
             while t0.elapsed() < window {
                 let t = Instant::now();
-                let r = http.post(&url).json(&serde_json::json!({"k": k, "outputs": outputs()})).send().await.unwrap();
+                let r = http.post(&url).json(&serde_json::json!({"k": k, "outputs": outputs_at(k)})).send().await.unwrap();
                 assert!(r.status().is_success(), "REST step failed: {}", r.status());
                 r.bytes().await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);
