@@ -354,7 +354,7 @@ impl Controller {
 
     /// Names of the QP rows, in order (for tools that inspect the problem).
     pub fn constraint_names(&self) -> Vec<String> {
-        self.design.layout.rows.iter().map(|r| r.name()).collect()
+        self.design.layout.names.clone()
     }
 
     /// The QP of the most recent step that reached the solver, as dense data
@@ -535,7 +535,7 @@ impl Controller {
             match info.status {
                 AsStatus::Solved => {
                     solved = true;
-                    diag.active = qp.active_set().iter().filter_map(|&i| self.design.layout.rows.get(i).map(|r| r.name())).collect();
+                    diag.active = qp.active_set().iter().filter_map(|&i| self.design.layout.names.get(i).cloned()).collect();
                 }
                 AsStatus::Infeasible if !use_clarabel => {
                     return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag });
@@ -564,11 +564,11 @@ impl Controller {
                     diag.active = self
                         .design
                         .layout
-                        .rows
+                        .names
                         .iter()
                         .zip(&self.duals)
                         .filter(|(_, d)| **d > 1e-7 * scale)
-                        .map(|(r, _)| r.name())
+                        .map(|(n, _)| n.clone())
                         .collect();
                 }
                 ClarabelOutcome::Infeasible => {

@@ -78,6 +78,8 @@ pub struct Layout {
     pub slacks: Vec<String>,
     /// Constraint rows, in G's order; the slack sign rows `−ε ≤ 0` follow them in G.
     pub rows: Vec<Row>,
+    /// `rows[i].name()`, formatted once: diagnostics name the active rows on every step.
+    pub names: Vec<String>,
     /// Inequality matrix over `[ΔU; ε]` (rows + slacks rows).
     pub g: DMatrix<f64>,
     /// Hessian over `[ΔU; ε]`.
@@ -179,7 +181,8 @@ impl Layout {
         for k in 0..ns {
             p[(n_du + k, n_du + k)] = s.penalty.quadratic;
         }
-        Self { n_du, slacks, rows, g, p, rho: s.penalty.linear }
+        let names = rows.iter().map(Row::name).collect();
+        Self { n_du, slacks, rows, names, g, p, rho: s.penalty.linear }
     }
 
     /// Number of variables.
