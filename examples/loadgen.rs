@@ -19,9 +19,9 @@ use payload_mpc::service::{run_mission, Limits, MissionSpec, Service, SessionCon
 use tokio::net::TcpListener;
 use tonic::transport::{Channel, Endpoint};
 
-/// The measured outputs of the paper mission flown once by the default controller: every
-/// session replays them (cycling every 100 steps), so steps take the paths a real flight takes
-/// — constrained at the start, mostly closed-form later.
+/// The measured outputs of the paper mission flown once by the default controller. Every
+/// session replays them as one 10-s mission (100 steps) and is then reset (or replaced) to fly
+/// it again, so steps take the paths a real flight takes.
 fn paper_measurements() -> Arc<Vec<Vec<f64>>> {
     let result = run_mission(&MissionSpec::paper()).expect("the paper mission flies");
     Arc::new(result.samples.iter().map(|s| s.measured.as_slice().to_vec()).collect())
@@ -33,6 +33,9 @@ fn outputs_at(k: u64) -> Vec<f64> {
     let m = MEASURED.get_or_init(paper_measurements);
     m[(k as usize) % m.len()].clone()
 }
+
+/// Steps in one replayed mission.
+const MISSION_STEPS: u64 = 100;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
@@ -86,16 +89,22 @@ async fn main() {
     let mut lat = Vec::new();
     let started = Instant::now();
     let mut k = 0;
-    while started.elapsed() < window / 2 && k < 200_000 {
+    let mut total = 0;
+    while started.elapsed() < window / 2 && total < 200_000 {
+        if k == MISSION_STEPS {
+            sessions.reset(&id).unwrap();
+            k = 0;
+        }
         let t = Instant::now();
         sessions.step(&id, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         k += 1;
+        total += 1;
     }
     let mut sorted = lat.clone();
     sorted.sort_by(|a, b| a.total_cmp(b));
     let baseline = percentile(&sorted, 50.0);
-    report("in-process step (baseline)", lat, k as usize, started.elapsed(), baseline);
+    report("in-process step (baseline)", lat, total, started.elapsed(), baseline);
 
     // The server under test: ours on port 0 unless addresses are given.
     let (grpc_addr, http_addr, stop) = match (arg("--grpc"), arg("--http")) {
@@ -116,14 +125,19 @@ async fn main() {
     // 2. gRPC unary, one client, lock-step.
     let mut client = ControllerClient::new(channel(&grpc_addr).await);
     let id = grpc_session(&mut client).await;
-    let (mut lat, mut k, started) = (Vec::new(), 0u64, Instant::now());
-    while started.elapsed() < window && k < 100_000 {
+    let (mut lat, mut k, mut total, started) = (Vec::new(), 0u64, 0usize, Instant::now());
+    while started.elapsed() < window && total < 100_000 {
+        if k == MISSION_STEPS {
+            client.reset_session(pb::SessionRef { session_id: id.clone() }).await.unwrap();
+            k = 0;
+        }
         let t = Instant::now();
         client.step(grpc_step(&id, k)).await.unwrap();
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         k += 1;
+        total += 1;
     }
-    report("gRPC unary, 1 client", lat, k as usize, started.elapsed(), baseline);
+    report("gRPC unary, 1 client", lat, total, started.elapsed(), baseline);
 
     // 3. gRPC unary, 64 sessions, each its own lock-step loop, over 4 connections.
     let mut chans = Vec::new();
@@ -139,6 +153,10 @@ async fn main() {
             let (mut lat, mut k) = (Vec::new(), 0u64);
             let t0 = Instant::now();
             while t0.elapsed() < window {
+                if k == MISSION_STEPS {
+                    c.reset_session(pb::SessionRef { session_id: id.clone() }).await.unwrap();
+                    k = 0;
+                }
                 let t = Instant::now();
                 c.step(grpc_step(&id, k)).await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);
@@ -155,39 +173,50 @@ async fn main() {
     report("gRPC unary, 64 sessions", all, n, started.elapsed(), baseline);
 
     // 4. StepStream: lock-step on one stream, then pipelined on 8 streams.
+    // One stream carries many sessions (each request names its session): a session per
+    // replayed mission, created up front so the timed loop only steps.
     let mut c = ControllerClient::new(channel(&grpc_addr).await);
-    let id = grpc_session(&mut c).await;
+    let mut pool = Vec::new();
+    for _ in 0..300 {
+        pool.push(grpc_session(&mut c).await);
+    }
+    let pool = Arc::new(pool);
     let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(1);
     let mut replies = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
-    let (mut lat, mut k, started) = (Vec::new(), 0u64, Instant::now());
-    while started.elapsed() < window && k < 200_000 {
+    let (mut lat, mut i, started) = (Vec::new(), 0u64, Instant::now());
+    while started.elapsed() < window && i < pool.len() as u64 * MISSION_STEPS {
         let t = Instant::now();
-        tx.send(grpc_step(&id, k)).await.unwrap();
-        replies.message().await.unwrap().unwrap();
+        tx.send(grpc_step(&pool[(i / MISSION_STEPS) as usize], i % MISSION_STEPS)).await.unwrap();
+        let r = replies.message().await.unwrap().unwrap();
+        assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
         lat.push(t.elapsed().as_secs_f64() * 1e6);
-        k += 1;
+        i += 1;
     }
     drop(tx);
-    report("StepStream, 1 stream lock-step", lat, k as usize, started.elapsed(), baseline);
+    report("StepStream, 1 stream lock-step", lat, i as usize, started.elapsed(), baseline);
 
-    let started = Instant::now();
     let mut tasks = Vec::new();
     for i in 0..8 {
         let mut c = ControllerClient::new(chans[i % 4].clone());
         tasks.push(tokio::spawn(async move {
-            let id = grpc_session(&mut c).await;
+            let mut pool = Vec::new();
+            for _ in 0..600 {
+                pool.push(grpc_session(&mut c).await);
+            }
             let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(256);
+            // Timed from here: creating the session pools is not stepping.
+            let streaming = Instant::now();
             let mut replies = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
             let sender = tokio::spawn({
-                let id = id.clone();
                 async move {
                     let t0 = Instant::now();
-                    let mut k = 0u64;
-                    while t0.elapsed() < window && k < 1_000_000 {
-                        if tx.send(grpc_step(&id, k)).await.is_err() {
+                    let mut i = 0u64;
+                    while t0.elapsed() < window && i < pool.len() as u64 * MISSION_STEPS {
+                        let req = grpc_step(&pool[(i / MISSION_STEPS) as usize], i % MISSION_STEPS);
+                        if tx.send(req).await.is_err() {
                             break;
                         }
-                        k += 1;
+                        i += 1;
                     }
                 }
             });
@@ -197,14 +226,16 @@ async fn main() {
                 n += 1;
             }
             sender.await.unwrap();
-            n
+            (n, streaming.elapsed())
         }));
     }
-    let mut n = 0;
+    let (mut n, mut longest) = (0, Duration::ZERO);
     for t in tasks {
-        n += t.await.unwrap();
+        let (count, took) = t.await.unwrap();
+        n += count;
+        longest = longest.max(took);
     }
-    report("StepStream, 8 streams pipelined", Vec::new(), n, started.elapsed(), baseline);
+    report("StepStream, 8 streams pipelined", Vec::new(), n, longest, baseline);
 
     // 5. REST, 64 sessions, lock-step each.
     let http = reqwest::Client::builder().tcp_nodelay(true).pool_max_idle_per_host(64).build().unwrap();
@@ -219,7 +250,12 @@ async fn main() {
             let url = format!("{base}/v1/sessions/{}/step", created["id"].as_str().unwrap());
             let (mut lat, mut k) = (Vec::new(), 0u64);
             let t0 = Instant::now();
+            let reset = url.replace("/step", "/reset");
             while t0.elapsed() < window {
+                if k == MISSION_STEPS {
+                    http.post(&reset).send().await.unwrap().bytes().await.unwrap();
+                    k = 0;
+                }
                 let t = Instant::now();
                 let r = http.post(&url).json(&serde_json::json!({"k": k, "outputs": outputs_at(k)})).send().await.unwrap();
                 assert!(r.status().is_success(), "REST step failed: {}", r.status());
