@@ -122,22 +122,33 @@ async fn main() {
         }
     };
 
-    // 2. gRPC unary, one client, lock-step.
-    let mut client = ControllerClient::new(channel(&grpc_addr).await);
-    let id = grpc_session(&mut client).await;
-    let (mut lat, mut k, mut total, started) = (Vec::new(), 0u64, 0usize, Instant::now());
-    while started.elapsed() < window && total < 100_000 {
-        if k == MISSION_STEPS {
-            client.reset_session(pb::SessionRef { session_id: id.clone() }).await.unwrap();
-            k = 0;
-        }
-        let t = Instant::now();
-        client.step(grpc_step(&id, k)).await.unwrap();
-        lat.push(t.elapsed().as_secs_f64() * 1e6);
-        k += 1;
-        total += 1;
-    }
-    report("gRPC unary, 1 client", lat, total, started.elapsed(), baseline);
+    // 2. gRPC unary, one client, lock-step. A lone lock-step client is single-threaded by
+    // nature, so it runs on its own current-thread runtime: no cross-thread wake-ups on the
+    // client side of each round trip.
+    let addr = grpc_addr.clone();
+    let (lat, total, elapsed) = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        rt.block_on(async move {
+            let mut client = ControllerClient::new(channel(&addr).await);
+            let id = grpc_session(&mut client).await;
+            let (mut lat, mut k, mut total, started) = (Vec::new(), 0u64, 0usize, Instant::now());
+            while started.elapsed() < window && total < 100_000 {
+                if k == MISSION_STEPS {
+                    client.reset_session(pb::SessionRef { session_id: id.clone() }).await.unwrap();
+                    k = 0;
+                }
+                let t = Instant::now();
+                client.step(grpc_step(&id, k)).await.unwrap();
+                lat.push(t.elapsed().as_secs_f64() * 1e6);
+                k += 1;
+                total += 1;
+            }
+            (lat, total, started.elapsed())
+        })
+    })
+    .join()
+    .unwrap();
+    report("gRPC unary, 1 client", lat, total, elapsed, baseline);
 
     // 3. gRPC unary, 64 sessions, each its own lock-step loop, over 4 connections.
     let mut chans = Vec::new();
