@@ -57,6 +57,15 @@ fn report(name: &str, mut lat_us: Vec<f64>, steps: usize, elapsed: Duration, bas
     );
 }
 
+/// Waits for every per-session task and pools their latencies.
+async fn join_latencies(tasks: Vec<tokio::task::JoinHandle<Vec<f64>>>) -> Vec<f64> {
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await.unwrap());
+    }
+    all
+}
+
 fn rss_kib() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
@@ -176,10 +185,7 @@ async fn main() {
             lat
         }));
     }
-    let mut all = Vec::new();
-    for t in tasks {
-        all.extend(t.await.unwrap());
-    }
+    let all = join_latencies(tasks).await;
     let n = all.len();
     report("gRPC unary, 64 sessions", all, n, started.elapsed(), baseline);
 
@@ -277,15 +283,12 @@ async fn main() {
             lat
         }));
     }
-    let mut all = Vec::new();
-    for t in tasks {
-        all.extend(t.await.unwrap());
-    }
+    let all = join_latencies(tasks).await;
     let n = all.len();
     report("REST, 64 sessions", all, n, started.elapsed(), baseline);
 
     // 6. Memory per idle session, in-process.
-    let store = Arc::new(Sessions::new(Limits { max_sessions: 100_000, ..Limits::default() }));
+    let store = Sessions::new(Limits { max_sessions: 100_000, ..Limits::default() });
     let before = rss_kib();
     let count = if quick { 2_000 } else { 10_000 };
     for _ in 0..count {
