@@ -32,6 +32,28 @@ pub struct ResultDoc {
     pub samples: Vec<SampleOut>,
     /// Last valid plant state (16 numbers).
     pub final_state: Vec<f64>,
+    /// The output bounds the violation metrics judged against (the mission's
+    /// `metrics.output_bounds`, by default the controller's output constraints).
+    pub bounds: BoundsOut,
+}
+
+/// Lower and upper bound per output `[x y z ψ θ φ α β]` (m, rad); `null` where that side is
+/// unbounded.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoundsOut {
+    /// Lower bounds, 8 entries.
+    pub lower: [Option<f64>; 8],
+    /// Upper bounds, 8 entries.
+    pub upper: [Option<f64>; 8],
+}
+
+impl BoundsOut {
+    /// The document of per-output `(lo, hi)` bounds; infinite ends become `null`.
+    pub fn new(bounds: &[Option<(f64, f64)>; 8]) -> Self {
+        let side = |f: fn(&(f64, f64)) -> f64| bounds.map(|b| b.as_ref().map(f).filter(|v| v.is_finite()));
+        Self { lower: side(|b| b.0), upper: side(|b| b.1) }
+    }
 }
 
 /// How a mission ended: `{"kind": "completed"}`, or a failure kind with its message.
@@ -292,6 +314,7 @@ impl ResultDoc {
                 })
                 .collect(),
             final_state: result.final_state.as_slice().to_vec(),
+            bounds: BoundsOut::new(&result.output_bounds),
         }
     }
 }
@@ -396,6 +419,7 @@ mod tests {
             termination: Termination::PlantError("at t = 0.01 s: boom".into()),
             final_state: State::from_element(0.5),
             end_time: 0.01,
+            output_bounds: [Some((0.0, 1.0)), None, Some((f64::NEG_INFINITY, 3.0)), None, None, None, None, None],
         }
     }
 
@@ -418,6 +442,11 @@ mod tests {
         assert_eq!(v["trajectory"]["states"][0].as_array().unwrap().len(), 16);
         assert_eq!(v["samples"][0]["solve_time_us"], 12.5);
         assert_eq!(v["samples"][0]["status"], "optimal");
+        assert_eq!(v["bounds"]["lower"][0], 0.0);
+        assert_eq!(v["bounds"]["upper"][0], 1.0);
+        assert!(v["bounds"]["lower"][1].is_null() && v["bounds"]["upper"][1].is_null());
+        assert!(v["bounds"]["lower"][2].is_null(), "an infinite end is null");
+        assert_eq!(v["bounds"]["upper"][2], 3.0);
         let back: ResultDoc = serde_json::from_value(v).unwrap();
         assert_eq!(back, doc);
         let done = TerminationDoc::from(&Termination::Completed);

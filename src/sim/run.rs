@@ -3,7 +3,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::model::{self, Input, Output, State};
+use crate::model::{self, Input, Output, State, NY};
 
 use super::disturbance::{rk4_step_with_force, WindProcess};
 use super::metrics::{Metrics, MetricsAccumulator};
@@ -111,6 +111,10 @@ pub struct MissionResult {
     pub final_state: State,
     /// Time of the last valid plant state (s): the duration if completed.
     pub end_time: f64,
+    /// The output bounds the violation metrics judged against (the mission's
+    /// [`MetricsConfig::output_bounds`](crate::sim::MetricsConfig::output_bounds)), so a plot
+    /// of the result can draw them.
+    pub output_bounds: [Option<(f64, f64)>; NY],
 }
 
 /// Runs `mission` in closed loop with `policy`.
@@ -220,5 +224,6 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         termination,
         final_state: x,
         end_time,
+        output_bounds: mission.metrics.output_bounds,
     })
 }
