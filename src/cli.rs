@@ -148,7 +148,10 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     use payload_mpc::service::{Limits, Service, WorkLimits};
 
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    // Colour codes only on a terminal: logs piped to a file or a supervisor stay plain text.
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stdout()));
     match args.log_format {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
@@ -181,7 +184,15 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         let http = tokio::net::TcpListener::bind(args.http_addr)
             .await
             .map_err(|e| Failure::Input(format!("--http-addr {}: {e}", args.http_addr)))?;
-        tracing::info!(grpc = %args.grpc_addr, http = %args.http_addr, auth = args.auth_token.is_some(), "payload-mpc serving");
+        // The bound addresses, not the requested ones: with port 0 this is how a caller (a test
+        // harness, a supervisor) learns the ports.
+        let shown = |l: &tokio::net::TcpListener, asked| l.local_addr().unwrap_or(asked);
+        tracing::info!(
+            grpc = %shown(&grpc, args.grpc_addr),
+            http = %shown(&http, args.http_addr),
+            auth = args.auth_token.is_some(),
+            "payload-mpc serving"
+        );
         server::run(grpc, http, Service::with_clock(limits, work, server::TokioClock), options, server::shutdown_signal())
             .await
             .map_err(|e| Failure::Output(format!("server: {e}")))
