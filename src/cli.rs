@@ -109,6 +109,8 @@ pub enum Format {
     Json,
     /// The trajectory: t, outputs, inputs, references (with `--compare`: a controller column).
     Csv,
+    /// A figure: the paper's Figure 2 panels (with `--compare`: Figure 3, the controllers overlaid).
+    Svg,
 }
 
 /// Why a command failed, and so its exit code.
@@ -207,11 +209,11 @@ fn mission(args: &MissionArgs) -> Result<(), Failure> {
     } else if args.compare {
         let results =
             service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
-        render(&spec, &results, args.format, true)
+        render(&spec, &results, args.format, true)?
     } else {
         let result =
             service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
-        render(&spec, &[(spec.controller.kind, result)], args.format, false)
+        render(&spec, &[(spec.controller.kind, result)], args.format, false)?
     };
     write_output(args.output.as_ref(), &out)
 }
@@ -257,9 +259,9 @@ fn render(
     results: &[(ControllerKind, MissionResult)],
     format: Format,
     compare: bool,
-) -> String {
+) -> Result<String, Failure> {
     let estimator = spec.controller.estimator;
-    match format {
+    Ok(match format {
         Format::Summary => summary(spec, results),
         Format::Json => {
             let docs: Vec<ResultDoc> =
@@ -274,7 +276,16 @@ fn render(
             [(_, one)] if !compare => api::trajectory_csv(one, None),
             _ => api::compare_csv(results),
         },
-    }
+        Format::Svg => {
+            let docs: Vec<ResultDoc> =
+                results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
+            let svg = match docs.as_slice() {
+                [one] if !compare => api::mission_svg(one),
+                _ => api::compare_svg(&docs, None),
+            };
+            svg.map_err(|e| Failure::Output(e.to_string()))?
+        }
+    })
 }
 
 /// Formats `v` to `prec` decimals, switching to exponent notation when that would not fit.

@@ -159,6 +159,15 @@ fn csv_has_the_header_and_a_row_per_10_ms() {
 }
 
 #[test]
+fn svg_draws_the_figure_and_the_comparison() {
+    let one = stdout(&payload_mpc(&["mission", "-", "--format", "svg"], Some(r#"{"duration": 1}"#)));
+    assert!(one.starts_with("<svg") && one.trim_end().ends_with("</svg>"));
+    assert!(one.contains("Swing angles") && one.contains("Torques"));
+    let many = stdout(&payload_mpc(&["mission", "-", "--compare", "--format", "svg"], Some(r#"{"duration": 1}"#)));
+    assert!(many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman"), "{}", &many[..400]);
+}
+
+#[test]
 fn print_defaults_round_trips_and_output_goes_to_a_file() {
     let defaults = stdout(&payload_mpc(&["mission", "--print-defaults"], None));
     let v: Value = serde_json::from_str(&defaults).unwrap();

@@ -452,6 +452,40 @@ async fn a_mission_as_csv() {
 }
 
 #[tokio::test]
+async fn a_mission_as_an_svg_figure() {
+    let app = app();
+    let r = post(&app, "/v1/missions?format=svg", json!({"duration": 1})).await;
+    assert_eq!(r.status, StatusCode::OK, "{}", &r.text[..r.text.len().min(500)]);
+    assert_eq!(r.headers[header::CONTENT_TYPE], "image/svg+xml");
+    assert!(r.text.starts_with("<svg") && r.text.trim_end().ends_with("</svg>"));
+    for panel in ["Positions", "Attitude", "Swing angles", "Thrust", "Torques", "bounds"] {
+        assert!(r.text.contains(panel), "panel `{panel}` missing");
+    }
+    let r = post(&app, "/v1/missions?format=svg&compare=true", json!({"duration": 1})).await;
+    assert_eq!(r.status, StatusCode::OK);
+    for label in ["mpc / kalman", "mpc-unconstrained / kalman", "lqr / kalman", "Swing β"] {
+        assert!(r.text.contains(label), "`{label}` missing from the comparison");
+    }
+}
+
+#[tokio::test]
+async fn a_compared_mission_answers_one_document_per_control_law() {
+    let app = app();
+    let r = post(&app, "/v1/missions?compare", json!({"duration": 1})).await;
+    assert_eq!(r.status, StatusCode::OK, "{}", &r.text[..r.text.len().min(500)]);
+    let kinds: Vec<&str> = r.body["results"].as_array().unwrap().iter().map(|d| d["controller"].as_str().unwrap()).collect();
+    assert_eq!(kinds, ["mpc", "mpc-unconstrained", "lqr"]);
+    // The documents carry the bounds their metrics judged against: the paper's swing bounds.
+    assert_eq!(r.body["results"][0]["bounds"]["upper"][6], 0.1047);
+    let r = post(&app, "/v1/missions?compare=1&format=csv", json!({"duration": 1})).await;
+    assert!(r.text.starts_with("controller,t,x,"), "{}", &r.text[..80]);
+    for (query, field) in [("format=png", "format"), ("compare=maybe", "compare"), ("colour=red", "colour")] {
+        let r = post(&app, &format!("/v1/missions?{query}"), json!({})).await;
+        assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
+    }
+}
+
+#[tokio::test]
 async fn mission_errors_name_the_json_path() {
     let app = app();
     let cases: Vec<(Value, &str)> = vec![

@@ -1,4 +1,4 @@
-//! The outer layer's documents: the mission JSON in, result JSON and CSV out (serde lives here).
+//! The outer layer's documents: the mission JSON in; result JSON, CSV and SVG figures out (serde lives here).
 //!
 //! Transport-neutral, so the CLI and the REST API speak the same documents: decode with
 //! [`parse_mission`] (errors name the JSON path), call the [`crate::service`], encode with
@@ -6,6 +6,7 @@
 
 mod mission_json;
 mod result_json;
+mod svg;
 
 /// The gRPC transport (tonic): the Controller service, health, reflection, auth, limits.
 pub mod grpc;
@@ -21,7 +22,8 @@ pub use mission_json::{
     WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
 };
 pub use result_json::{
-    compare_csv, csv_header, trajectory_csv, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,
+    compare_csv, csv_header, trajectory_csv, BoundsOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,
     SampleOut, SettlingOut, SolveTimeOut, SolverOut, SwingOut, TerminationDoc, TrajectoryOut, ViolationOut,
     XyzOut,
 };
+pub use svg::{compare_svg, mission_svg, SvgError};

@@ -4,6 +4,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use crate::mpc::ControllerKind;
 use crate::sim::MissionResult;
 
 use super::mission::{run_sweep, MissionSpec};
@@ -155,6 +156,13 @@ impl SweepJobs {
     pub fn run_one(&self, spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
         self.limits.check_mission(spec, "")?;
         self.pool.install(|| super::mission::run_mission(spec))
+    }
+
+    /// Flies `spec` once per compared control law ([`run_compare`](super::mission::run_compare))
+    /// on the sweep pool (blocking the caller), after the length check.
+    pub fn run_compare(&self, spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
+        self.limits.check_mission(spec, "")?;
+        self.pool.install(|| super::mission::run_compare(spec))
     }
 
     /// Starts a sweep in the background and returns its id; refused before any work when it

@@ -6,7 +6,10 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde_json::{Map, Value};
 
-use crate::api::{parse_mission, parse_mission_value, render_mission, trajectory_csv, InputError, ResultDoc};
+use crate::api::{
+    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc,
+    InputError, ResultDoc,
+};
 use crate::service::MissionSpec;
 
 use super::dto::{sweep_item, SweepRequest, SweepStarted, SweepStatusDto};
@@ -19,24 +22,38 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, ApiError> + S
     tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::internal(&format!("a blocking task failed: {e}")))?
 }
 
+/// What `POST /v1/missions` answers with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum MissionFormat {
+    Json,
+    Csv,
+    Svg,
+}
+
 /// Flies one mission on the nonlinear plant.
 ///
 /// The body is the CLI's mission JSON (every field optional; `{}` is the paper scenario with
 /// the tuned constrained MPC; `GET /v1/scenarios/paper` shows every field with its default).
+/// With `compare=true` the mission is flown once per control law (constrained MPC,
+/// unconstrained MPC, LQR), as the CLI's `--compare` does.
 #[utoipa::path(
     post,
     path = "/v1/missions",
     tag = "missions",
-    params(("format" = Option<String>, Query, description = "`json` (default): the result document; `csv`: the trajectory (t, outputs, inputs, references)")),
+    params(
+        ("format" = Option<String>, Query, description = "`json` (default): the result document; `csv`: the trajectory (t, outputs, inputs, references); `svg`: a figure of the paper's Figure 2 panels (positions with references and bounds, attitude, swing angles with bounds, thrust, torques)"),
+        ("compare" = Option<bool>, Query, description = "Fly the mission with each control law (mpc, mpc-unconstrained, lqr): `json` answers `{\"results\": [...]}`, `csv` gains a `controller` column, `svg` overlays them (the paper's Figure 3). Default false."),
+    ),
     request_body(content = Object, description = "A mission document: the mission JSON of the CLI (see `GET /v1/scenarios/paper` for every field and its default; unknown fields are errors)."),
     responses(
-        (status = 200, description = "The result document (`format=json`) or the trajectory CSV (`format=csv`)",
+        (status = 200, description = "The result document (`format=json`), the trajectory CSV (`format=csv`) or the figure (`format=svg`)",
             content(
                 (Object = "application/json"),
                 (String = "text/csv"),
+                (String = "image/svg+xml"),
             )),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid mission field", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid mission field or query parameter", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub(crate) async fn run_mission(
@@ -44,26 +61,50 @@ pub(crate) async fn run_mission(
     uri: Uri,
     JsonBody(doc): JsonBody<Value>,
 ) -> Result<Response, ApiError> {
-    let mut csv = false;
-    for (name, value) in query_pairs(uri.query(), &["format"])? {
-        csv = match (name, value) {
-            (_, "json") => false,
-            (_, "csv") => true,
-            (_, other) => return Err(ApiError::invalid("format", format!("expected json or csv, got `{other}`"))),
-        };
+    let mut format = MissionFormat::Json;
+    let mut compare = false;
+    for (name, value) in query_pairs(uri.query(), &["format", "compare"])? {
+        match name {
+            "compare" => compare = query_bool(name, value)?,
+            _ => {
+                format = match value {
+                    "json" => MissionFormat::Json,
+                    "csv" => MissionFormat::Csv,
+                    "svg" => MissionFormat::Svg,
+                    other => return Err(ApiError::invalid("format", format!("expected json, csv or svg, got `{other}`"))),
+                }
+            }
+        }
     }
     let jobs = state.service.jobs.clone();
-    let (spec, result) = blocking(move || {
+    let (spec, results) = blocking(move || {
         let spec = parse_mission_value(doc).map_err(ApiError::from_input)?;
-        let result = guarded(|| jobs.run_one(&spec))?;
-        Ok((spec, result))
+        let results = if compare {
+            guarded(|| jobs.run_compare(&spec))?
+        } else {
+            vec![(spec.controller.kind, guarded(|| jobs.run_one(&spec))?)]
+        };
+        Ok((spec, results))
     })
     .await?;
-    if csv {
-        let body = trajectory_csv(&result, None);
-        return Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response());
-    }
-    Ok(Json(ResultDoc::new(spec.controller.kind, spec.controller.estimator, &result)).into_response())
+    let estimator = spec.controller.estimator;
+    let docs = || results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect::<Vec<_>>();
+    Ok(match (format, results.as_slice()) {
+        (MissionFormat::Csv, [(_, one)]) if !compare => csv_response(trajectory_csv(one, None)),
+        (MissionFormat::Csv, _) => csv_response(compare_csv(&results)),
+        (MissionFormat::Json, [_]) if !compare => Json(docs().remove(0)).into_response(),
+        (MissionFormat::Json, _) => Json(CompareDoc { results: docs() }).into_response(),
+        (MissionFormat::Svg, _) => {
+            let docs = docs();
+            let svg = if compare { compare_svg(&docs, None) } else { mission_svg(&docs[0]) };
+            let svg = svg.map_err(|e| ApiError::internal(&e.to_string()))?;
+            ([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response()
+        }
+    })
+}
+
+fn csv_response(body: String) -> Response {
+    ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response()
 }
 
 /// One step of a dotted path: an object key or an array index.
