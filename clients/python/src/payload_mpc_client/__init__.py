@@ -1,0 +1,96 @@
+"""payload_mpc_client: Python client of the payload-mpc predictive controller service (gRPC and REST).
+
+::
+
+    from payload_mpc_client import GrpcClient, RestClient
+
+    with GrpcClient("127.0.0.1:50051") as client:          # or RestClient("http://127.0.0.1:8080")
+        result = client.run_mission({})                      # the paper scenario
+        print(result.metrics.max_swing.alpha)
+        with client.session(controller={"estimator": "full-state"}) as s:
+            reply = s.step(outputs, state=state)              # k is tracked by the session
+
+Both clients have the same methods and return the same typed results
+(:mod:`payload_mpc_client.results`); refusals raise :class:`PayloadMpcError` subclasses that
+name the field at fault. Plotting (matplotlib) is in :mod:`payload_mpc_client.plot`.
+"""
+
+from ._base import BaseClient, ProgressCallback, SweepOutcome
+from .errors import (
+    Cancelled,
+    Conflict,
+    DeadlineExceeded,
+    FailedPrecondition,
+    FieldViolation,
+    InternalError,
+    InvalidArgument,
+    MissionFailed,
+    NotFound,
+    PayloadMpcError,
+    ResourceExhausted,
+    Unauthenticated,
+    Unavailable,
+)
+from .grpc_client import GrpcClient, StepStream
+from .rest_client import RestClient
+from .results import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    STATE_NAMES,
+    Metrics,
+    MissionResult,
+    SessionInfo,
+    StepResult,
+    Termination,
+)
+from .session import Session
+
+__version__ = "0.1.0"
+
+
+def plot_mission(*args, **kwargs):  # type: ignore[no-untyped-def]
+    """The paper's Figure 2 for one result; see :func:`payload_mpc_client.plot.plot_mission`."""
+    from .plot import plot_mission as impl
+
+    return impl(*args, **kwargs)
+
+
+def plot_compare(*args, **kwargs):  # type: ignore[no-untyped-def]
+    """The paper's Figure 3 for several results; see :func:`payload_mpc_client.plot.plot_compare`."""
+    from .plot import plot_compare as impl
+
+    return impl(*args, **kwargs)
+
+
+__all__ = [
+    "BaseClient",
+    "Cancelled",
+    "Conflict",
+    "DeadlineExceeded",
+    "FailedPrecondition",
+    "FieldViolation",
+    "GrpcClient",
+    "INPUT_NAMES",
+    "InternalError",
+    "InvalidArgument",
+    "Metrics",
+    "MissionFailed",
+    "MissionResult",
+    "NotFound",
+    "OUTPUT_NAMES",
+    "PayloadMpcError",
+    "ProgressCallback",
+    "ResourceExhausted",
+    "RestClient",
+    "STATE_NAMES",
+    "Session",
+    "SessionInfo",
+    "StepResult",
+    "StepStream",
+    "SweepOutcome",
+    "Termination",
+    "Unauthenticated",
+    "Unavailable",
+    "plot_compare",
+    "plot_mission",
+]

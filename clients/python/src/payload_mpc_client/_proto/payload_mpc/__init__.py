@@ -1,0 +1,1 @@
+"""Stubs of the ``payload_mpc`` proto package (generated files live in ``v1``)."""

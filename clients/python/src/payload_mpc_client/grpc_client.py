@@ -1,0 +1,315 @@
+"""`GrpcClient`: the payload-mpc API over gRPC (grpcio), with `StepStream` for lock-step loops over the bidirectional stream."""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+from typing import Any, Iterator, Optional, Sequence
+
+import grpc
+from google.protobuf import json_format
+
+from ._base import BaseClient, ProgressCallback, SweepOutcome, floats, preview_rows
+from ._proto.payload_mpc.v1 import controller_pb2 as pb
+from ._proto.payload_mpc.v1 import controller_pb2_grpc as pb_grpc
+from .errors import FieldViolation, InvalidArgument, MissionFailed, PayloadMpcError, Unavailable, from_field_errors, from_rpc_error
+from .results import MissionResult, SessionInfo, StepResult
+
+_HEALTH_CHECK = "/grpc.health.v1.Health/Check"
+_SERVING = 1  # grpc.health.v1.HealthCheckResponse.ServingStatus.SERVING
+
+
+def _health_status(data: bytes) -> int:
+    """The ``status`` (field 1, a varint) of a serialized ``HealthCheckResponse``."""
+    i, status = 0, 0
+    while i < len(data):
+        tag = data[i]
+        i += 1
+        if tag == 0x08:
+            shift, value = 0, 0
+            while True:
+                b = data[i]
+                i += 1
+                value |= (b & 0x7F) << shift
+                shift += 7
+                if not b & 0x80:
+                    break
+            status = value
+        else:  # no other field is expected; stop rather than guess its length
+            break
+    return status
+
+
+def controller_config(controller: Optional[dict[str, Any]]) -> pb.ControllerConfig:
+    """The ``ControllerConfig`` message of a mission-JSON ``controller`` object (same names);
+    ``null`` bounds become ±inf, the proto's "unbounded"."""
+    if not controller:
+        return pb.ControllerConfig()
+    doc = dict(controller)
+    constraints = doc.get("constraints")
+    if isinstance(constraints, dict):
+        fixed = {}
+        for kind, b in constraints.items():
+            if isinstance(b, dict):
+                b = dict(b)
+                for side, inf in (("lower", "-Infinity"), ("upper", "Infinity")):
+                    if b.get(side) is not None:
+                        b[side] = [
+                            inf if v is None else ("Infinity" if v == math.inf else "-Infinity" if v == -math.inf else v)
+                            for v in b[side]
+                        ]
+            fixed[kind] = b
+        doc["constraints"] = fixed
+    try:
+        return json_format.ParseDict(doc, pb.ControllerConfig())
+    except json_format.ParseError as e:
+        raise InvalidArgument(f"controller: {e}", violations=[FieldViolation("controller", str(e))]) from e
+
+
+def step_request(
+    session_id: str,
+    k: int,
+    outputs: Sequence[float],
+    state: Optional[Sequence[float]] = None,
+    setpoint: Optional[Sequence[float]] = None,
+    preview: Optional[Sequence[Sequence[float]]] = None,
+) -> pb.StepRequest:
+    """The ``StepRequest`` message of a step."""
+    if setpoint is not None and preview is not None:
+        raise ValueError("give setpoint or preview, not both")
+    req = pb.StepRequest(session_id=session_id, k=int(k), outputs=floats(outputs))
+    if state is not None:
+        req.state.extend(floats(state))
+    if setpoint is not None:
+        req.reference.setpoint.values.extend(floats(setpoint))
+    elif preview is not None:
+        req.reference.preview.values.extend(v for row in preview_rows(preview) for v in row)
+    return req
+
+
+def _step_reply(reply: pb.StepReply) -> StepResult:
+    """The result of a reply, or the in-band error raised."""
+    if reply.HasField("error_code"):
+        raise from_field_errors(reply.error_code, reply.error)
+    return StepResult.from_proto(reply)
+
+
+class StepStream:
+    """A ``StepStream`` call used in lock-step: each :meth:`step` sends one request and waits
+    for its reply. A refused step raises its error (the server answers it in-band) and the
+    stream stays usable; a broken stream raises and is closed. Use as a context manager or
+    call :meth:`close`.
+
+    Requests may name any session (the stream is not bound to one).
+    """
+
+    _END = object()
+
+    def __init__(self, stub: pb_grpc.ControllerStub, metadata: Sequence[tuple[str, str]]) -> None:
+        self._requests: "queue.Queue[Any]" = queue.Queue()
+        self._lock = threading.Lock()
+        self.closed = False
+        """Whether the stream is closed (by :meth:`close` or because it broke)."""
+        self._call = stub.StepStream(self._feed(), metadata=list(metadata))
+
+    def _feed(self) -> Iterator[pb.StepRequest]:
+        while True:
+            item = self._requests.get()
+            if item is self._END:
+                return
+            yield item
+
+    def step(
+        self,
+        session_id: str,
+        k: int,
+        outputs: Sequence[float],
+        state: Optional[Sequence[float]] = None,
+        setpoint: Optional[Sequence[float]] = None,
+        preview: Optional[Sequence[Sequence[float]]] = None,
+    ) -> StepResult:
+        """Sends one step and returns its reply; arguments as :meth:`GrpcClient.step`."""
+        req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
+        with self._lock:
+            if self.closed:
+                raise Unavailable("the StepStream is closed", status=grpc.StatusCode.CANCELLED)
+            self._requests.put(req)
+            try:
+                reply = next(self._call)
+            except grpc.RpcError as e:
+                self._shut()
+                raise from_rpc_error(e) from None
+            except StopIteration:
+                self._shut()
+                raise Unavailable("the server ended the StepStream", status=grpc.StatusCode.UNAVAILABLE) from None
+        return _step_reply(reply)
+
+    def _shut(self) -> None:
+        self.closed = True
+        self._requests.put(self._END)
+
+    def close(self) -> None:
+        """Half-closes the stream and waits for the server to end it (idempotent)."""
+        if self.closed:
+            return
+        with self._lock:
+            self._shut()
+            try:
+                for _ in self._call:  # nothing is pending in lock-step; this sees the end
+                    pass
+            except grpc.RpcError:
+                pass
+
+    def __enter__(self) -> "StepStream":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class GrpcClient(BaseClient):
+    """Client of the gRPC service ``payload_mpc.v1.Controller`` at ``target``.
+
+    ``token`` is sent as ``authorization: Bearer <token>`` metadata on every call; ``timeout``
+    (s) is the deadline of each unary call (streams have none). ``options`` are extra channel
+    options; the receive limit is raised to 256 MiB by default so long missions with a
+    trajectory fit.
+    """
+
+    def __init__(
+        self,
+        target: str = "127.0.0.1:50051",
+        token: Optional[str] = None,
+        timeout: Optional[float] = 60.0,
+        options: Optional[Sequence[tuple[str, Any]]] = None,
+    ) -> None:
+        opts = [("grpc.max_receive_message_length", 256 * 1024 * 1024)]
+        opts.extend(options or [])
+        self.target = target
+        self.timeout = timeout
+        self._metadata: list[tuple[str, str]] = [("authorization", f"Bearer {token}")] if token is not None else []
+        self._channel = grpc.insecure_channel(target, options=opts)
+        self._stub = pb_grpc.ControllerStub(self._channel)
+
+    def _call(self, method: Any, request: Any) -> Any:
+        try:
+            return method(request, timeout=self.timeout, metadata=self._metadata)
+        except grpc.RpcError as e:
+            raise from_rpc_error(e) from None
+
+    # -- sessions ---------------------------------------------------------------------------
+
+    def create_session(
+        self,
+        controller: Optional[dict[str, Any]] = None,
+        reference: Optional[Sequence[float]] = None,
+        deadline_us: Optional[float] = None,
+    ) -> SessionInfo:
+        """``CreateSession``; see :meth:`BaseClient.create_session`."""
+        req = pb.CreateSessionRequest(controller=controller_config(controller))
+        if reference is not None:
+            req.reference.extend(floats(reference))
+        if deadline_us is not None:
+            req.deadline_us = float(deadline_us)
+        return SessionInfo.from_proto(self._call(self._stub.CreateSession, req))
+
+    def get_session(self, session_id: str) -> SessionInfo:
+        """``GetSession``."""
+        return SessionInfo.from_proto(self._call(self._stub.GetSession, pb.SessionRef(session_id=session_id)))
+
+    def list_sessions(self) -> list[SessionInfo]:
+        """``ListSessions``."""
+        reply = self._call(self._stub.ListSessions, pb.ListSessionsRequest())
+        return [SessionInfo.from_proto(s) for s in reply.sessions]
+
+    def reset_session(self, session_id: str) -> SessionInfo:
+        """``ResetSession``."""
+        return SessionInfo.from_proto(self._call(self._stub.ResetSession, pb.SessionRef(session_id=session_id)))
+
+    def delete_session(self, session_id: str) -> None:
+        """``DeleteSession``."""
+        self._call(self._stub.DeleteSession, pb.SessionRef(session_id=session_id))
+
+    def step(
+        self,
+        session_id: str,
+        k: int,
+        outputs: Sequence[float],
+        state: Optional[Sequence[float]] = None,
+        setpoint: Optional[Sequence[float]] = None,
+        preview: Optional[Sequence[Sequence[float]]] = None,
+    ) -> StepResult:
+        """``Step``; see :meth:`BaseClient.step`."""
+        req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
+        return _step_reply(self._call(self._stub.Step, req))
+
+    def step_stream(self) -> StepStream:
+        """Opens a ``StepStream`` for lock-step stepping (see :class:`StepStream`)."""
+        return StepStream(self._stub, self._metadata)
+
+    # -- missions ---------------------------------------------------------------------------
+
+    def run_mission(self, mission: Optional[dict[str, Any]] = None, trajectory: bool = True) -> MissionResult:
+        """``RunMission``; with ``trajectory`` the full result document (``result_json``),
+        without it the summary the proto carries (no controller name, peaks or bounds)."""
+        req = pb.RunMissionRequest(mission_json=json.dumps(mission or {}), include_trajectory=trajectory)
+        return MissionResult.from_proto(self._call(self._stub.RunMission, req), trajectory=trajectory)
+
+    def run_sweep(
+        self,
+        missions: Sequence[dict[str, Any]],
+        progress: Optional[ProgressCallback] = None,
+        trajectories: bool = False,
+    ) -> list[SweepOutcome]:
+        """``RunSweep``: progress events go to ``progress(done, total)``, then one item per
+        mission; returns them in input order. Closing early cancels the sweep on the server."""
+        req = pb.RunSweepRequest(
+            missions_json=[json.dumps(m or {}) for m in missions], include_trajectories=trajectories
+        )
+        out: dict[int, SweepOutcome] = {}
+        call = self._stub.RunSweep(req, metadata=self._metadata)
+        try:
+            for event in call:
+                which = event.WhichOneof("event")
+                if which == "progress" and progress is not None:
+                    progress(int(event.progress.done), int(event.progress.total))
+                elif which == "item":
+                    item = event.item
+                    index = int(item.index)
+                    if item.HasField("result"):
+                        out[index] = MissionResult.from_proto(item.result, trajectory=trajectories)
+                    else:
+                        err = from_field_errors("INVALID_ARGUMENT", item.error)
+                        out[index] = MissionFailed(
+                            err.message, index=index, violations=err.violations, status=None
+                        )
+        except grpc.RpcError as e:
+            raise from_rpc_error(e) from None
+        finally:
+            call.cancel()
+        if len(out) != len(missions):
+            raise PayloadMpcError(
+                f"the sweep stream ended after {len(out)} of {len(missions)} results", code="DATA_LOSS"
+            )
+        return [out[i] for i in range(len(missions))]
+
+    # -- operations -------------------------------------------------------------------------
+
+    def health(self) -> bool:
+        """``grpc.health.v1.Health/Check`` of the whole server answers SERVING."""
+        check = self._channel.unary_unary(
+            _HEALTH_CHECK, request_serializer=lambda _: b"", response_deserializer=_health_status
+        )
+        try:
+            return check(None, timeout=self.timeout) == _SERVING
+        except grpc.RpcError:
+            return False
+
+    def close(self) -> None:
+        """Closes the channel (open streams end with it)."""
+        self._channel.close()
+
+    def __repr__(self) -> str:
+        return f"GrpcClient({self.target!r})"

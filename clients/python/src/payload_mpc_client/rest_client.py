@@ -1,0 +1,184 @@
+"""`RestClient`: the payload-mpc API over HTTP/JSON (httpx), errors decoded from problem+json."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Optional, Sequence
+
+import httpx
+
+from ._base import BaseClient, ProgressCallback, SweepOutcome, bounds_to_null, floats, preview_rows
+from .errors import FieldViolation, MissionFailed, PayloadMpcError, Unavailable, DeadlineExceeded, from_problem
+from .results import MissionResult, SessionInfo, StepResult
+
+
+class RestClient(BaseClient):
+    """Client of the REST API at ``base_url``.
+
+    ``token`` is sent as ``Authorization: Bearer <token>``; ``timeout`` (s) bounds each HTTP
+    request; ``poll_interval`` (s) is how often :meth:`run_sweep` asks for progress.
+    """
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8080",
+        token: Optional[str] = None,
+        timeout: Optional[float] = 60.0,
+        poll_interval: float = 0.1,
+    ) -> None:
+        headers = {"accept": "application/json"}
+        if token is not None:
+            headers["authorization"] = f"Bearer {token}"
+        self.base_url = base_url.rstrip("/")
+        self.timeout = timeout
+        self.poll_interval = poll_interval
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+
+    # -- plumbing ---------------------------------------------------------------------------
+
+    def _request(self, method: str, path: str, json: Any = None, params: Optional[dict[str, str]] = None) -> Any:
+        """One request; the decoded JSON body (``None`` for 204), or the decoded error."""
+        try:
+            r = self._http.request(method, path, json=json, params=params)
+        except httpx.TimeoutException as e:
+            raise DeadlineExceeded(f"{method} {path}: {e}", status=None) from e
+        except httpx.TransportError as e:
+            raise Unavailable(f"{method} {path}: {e}", status=None) from e
+        if r.status_code >= 400:
+            try:
+                body = r.json()
+            except ValueError:
+                body = None
+            raise from_problem(r.status_code, body, r.text)
+        if r.status_code == 204 or not r.content:
+            return None
+        return r.json()
+
+    # -- sessions ---------------------------------------------------------------------------
+
+    def create_session(
+        self,
+        controller: Optional[dict[str, Any]] = None,
+        reference: Optional[Sequence[float]] = None,
+        deadline_us: Optional[float] = None,
+    ) -> SessionInfo:
+        """``POST /v1/sessions``; see :meth:`BaseClient.create_session`."""
+        body: dict[str, Any] = {}
+        if controller is not None:
+            body["controller"] = bounds_to_null(controller)
+        if reference is not None:
+            body["reference"] = floats(reference)
+        if deadline_us is not None:
+            body["deadline_us"] = float(deadline_us)
+        return SessionInfo.from_json(self._request("POST", "/v1/sessions", json=body))
+
+    def get_session(self, session_id: str) -> SessionInfo:
+        """``GET /v1/sessions/{id}``."""
+        return SessionInfo.from_json(self._request("GET", f"/v1/sessions/{session_id}"))
+
+    def list_sessions(self) -> list[SessionInfo]:
+        """``GET /v1/sessions``."""
+        return [SessionInfo.from_json(s) for s in self._request("GET", "/v1/sessions")["sessions"]]
+
+    def reset_session(self, session_id: str) -> SessionInfo:
+        """``POST /v1/sessions/{id}/reset``."""
+        return SessionInfo.from_json(self._request("POST", f"/v1/sessions/{session_id}/reset", json={}))
+
+    def delete_session(self, session_id: str) -> None:
+        """``DELETE /v1/sessions/{id}``."""
+        self._request("DELETE", f"/v1/sessions/{session_id}")
+
+    def step(
+        self,
+        session_id: str,
+        k: int,
+        outputs: Sequence[float],
+        state: Optional[Sequence[float]] = None,
+        setpoint: Optional[Sequence[float]] = None,
+        preview: Optional[Sequence[Sequence[float]]] = None,
+    ) -> StepResult:
+        """``POST /v1/sessions/{id}/step``; see :meth:`BaseClient.step`."""
+        body: dict[str, Any] = {"k": int(k), "outputs": floats(outputs)}
+        if state is not None:
+            body["state"] = floats(state)
+        if setpoint is not None and preview is not None:
+            raise ValueError("give setpoint or preview, not both")
+        if setpoint is not None:
+            body["reference"] = {"setpoint": floats(setpoint)}
+        elif preview is not None:
+            body["reference"] = {"preview": preview_rows(preview)}
+        return StepResult.from_json(self._request("POST", f"/v1/sessions/{session_id}/step", json=body))
+
+    # -- missions ---------------------------------------------------------------------------
+
+    def run_mission(self, mission: Optional[dict[str, Any]] = None, trajectory: bool = True) -> MissionResult:
+        """``POST /v1/missions``; the server always sends the trajectory, ``trajectory=False``
+        leaves the arrays empty so results look the same on both transports."""
+        doc = self._request("POST", "/v1/missions", json=mission or {})
+        return MissionResult.from_json(doc, trajectory=trajectory)
+
+    def run_sweep(
+        self,
+        missions: Sequence[dict[str, Any]],
+        progress: Optional[ProgressCallback] = None,
+        trajectories: bool = False,
+    ) -> list[SweepOutcome]:
+        """``POST /v1/sweeps``, then polls ``GET /v1/sweeps/{id}`` until every mission has
+        finished; the sweep is deleted on the server afterwards (cancelled if interrupted)."""
+        started = self._request("POST", "/v1/sweeps", json={"missions": list(missions)})
+        sweep_id, total = started["id"], int(started["total"])
+        path = f"/v1/sweeps/{sweep_id}"
+        params = {"trajectories": "true" if trajectories else "false"}
+        last_done = -1
+        finished = False
+        try:
+            while True:
+                status = self._request("GET", path, params=params)
+                done = int(status["done"])
+                results = status.get("results")
+                if results is not None:
+                    done = int(status["total"])
+                if progress is not None and done != last_done:
+                    progress(done, total)
+                last_done = done
+                if results is not None:
+                    finished = True
+                    return [self._sweep_item(item, trajectories) for item in results]
+                if status.get("state") == "cancelled":
+                    raise PayloadMpcError(f"sweep {sweep_id} was cancelled", code="CANCELLED", status=200)
+                time.sleep(self.poll_interval)
+        finally:
+            try:
+                self._request("DELETE", path)
+            except PayloadMpcError:
+                if not finished:
+                    raise
+
+    @staticmethod
+    def _sweep_item(item: dict[str, Any], trajectories: bool) -> SweepOutcome:
+        if "error" in item:
+            err = item["error"]
+            v = FieldViolation(str(err.get("field", "")), str(err.get("message", "")))
+            return MissionFailed(f"{v.field}: {v.description}", index=int(item["index"]), violations=[v])
+        return MissionResult.from_json(item, trajectory=trajectories)
+
+    def paper_scenario(self) -> dict[str, Any]:
+        """``GET /v1/scenarios/paper``: the paper scenario as a complete mission document
+        (every field with its default), a starting point to edit."""
+        return self._request("GET", "/v1/scenarios/paper")
+
+    # -- operations -------------------------------------------------------------------------
+
+    def health(self) -> bool:
+        """``GET /readyz`` answers ``ready``."""
+        try:
+            return self._request("GET", "/readyz").get("status") == "ready"
+        except PayloadMpcError:
+            return False
+
+    def close(self) -> None:
+        """Closes the HTTP connection pool."""
+        self._http.close()
+
+    def __repr__(self) -> str:
+        return f"RestClient({self.base_url!r})"
