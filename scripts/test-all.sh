@@ -1,7 +1,37 @@
 #!/usr/bin/env bash
-# Runs every test of the project: the Rust workspace (unit, integration, CLI, doc tests).
+# Runs every test of the project: the Rust workspace (library, server, Rust client; unit,
+# integration, CLI, doc tests), then the Python client's pytest suite against a live server.
 # This is the README's test command; .ci/run calls exactly this script.
+#
+# Needs the Rust toolchain, Python 3, Node's npm, curl, and network access to crates.io, PyPI
+# and the npm registry (for `buf`, which the gRPC reflection recipe test uses). Everything it installs
+# goes under target/ (a virtualenv, an npm prefix), so `cargo clean` removes it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+root=$(pwd)
+
+# `buf curl` speaks gRPC through server reflection; tests/recipes.rs runs the README's grpc
+# recipe with it (grpcurl is not packaged here). Pinned, installed under target/node.
+echo "== buf (npm @bufbuild/buf) for the gRPC reflection recipe" >&2
+buf="$root/target/node/node_modules/.bin/buf"
+if [ ! -x "$buf" ] || [ "$("$buf" --version)" != "1.76.0" ]; then
+  mkdir -p "$root/target/node"
+  npm install --silent --no-audit --no-fund --prefix "$root/target/node" @bufbuild/buf@1.76.0 > /dev/null
+fi
+export PAYLOAD_MPC_BUF="$buf"
+
 # The reference numbers live in ../shared/reference (MODEL.md §3); tests fail loudly without them.
+echo "== Rust workspace" >&2
 cargo test --workspace --locked
+
+# The server binary the Python tests start: the one `cargo test` just built.
+export PAYLOAD_MPC_BIN="$root/target/debug/payload-mpc"
+
+echo "== Python client" >&2
+venv="$root/target/py-venv"
+if [ ! -x "$venv/bin/python" ]; then
+  python3 -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$root/clients/python[test]"
+MPLBACKEND=Agg "$venv/bin/python" -m pytest -q "$root/clients/python/tests"
