@@ -1,0 +1,140 @@
+"""Figures of mission results (matplotlib): the paper's Figure 2 for one flight, Figure 3 for several overlaid.
+
+Figures are built on :class:`matplotlib.figure.Figure` directly, never through pyplot, so they
+need no GUI backend (safe under ``MPLBACKEND=Agg``, in threads and on servers). Needs the
+``plot`` extra (``pip install "payload-mpc-client[plot]"``).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional, Sequence, Union
+
+import numpy as np
+
+from .results import MissionResult
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+_LABELS = {
+    "x": "x (m)", "y": "y (m)", "z": "z (m)",
+    "psi": "ψ (rad)", "theta": "θ (rad)", "phi": "φ (rad)",
+    "alpha": "α (rad)", "beta": "β (rad)",
+    "u1": "u1 thrust (N)", "tau_psi": "τψ (N·m)", "tau_theta": "τθ (N·m)", "tau_phi": "τφ (N·m)",
+}
+_OUTPUT_INDEX = {n: i for i, n in enumerate(("x", "y", "z", "psi", "theta", "phi", "alpha", "beta"))}
+_INPUT_INDEX = {n: i for i, n in enumerate(("u1", "tau_psi", "tau_theta", "tau_phi"))}
+
+
+def _figure(rows: int, cols: int, width: float, height: float):  # type: ignore[no-untyped-def]
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
+    return fig, axes
+
+
+def _check(result: MissionResult) -> None:
+    if len(result.t) == 0:
+        raise ValueError("the result has no trajectory: run the mission with trajectory=True")
+
+
+def _bounds(ax, result: MissionResult, i: int, label: bool) -> None:  # type: ignore[no-untyped-def]
+    """Dotted red lines at the finite output bounds of channel ``i``."""
+    for j, v in enumerate((result.bounds_lower[i], result.bounds_upper[i])):
+        if np.isfinite(v):
+            ax.axhline(v, color="tab:red", linestyle=":", linewidth=1.0, label="bound" if label and j == 0 else None)
+
+
+def _output_panel(ax, results: Sequence[MissionResult], name: str, colors, labels, reference: bool, bounds: bool):  # type: ignore[no-untyped-def]
+    i = _OUTPUT_INDEX[name]
+    for r, c, lab in zip(results, colors, labels):
+        ax.plot(r.t, r.outputs[:, i], color=c, linewidth=1.3, label=lab)
+    first = results[0]
+    if reference and len(first.references):
+        ax.plot(first.t, first.references[:, i], color="0.35", linestyle="--", linewidth=1.0, label="reference")
+    if bounds:
+        _bounds(ax, first, i, label=True)
+    ax.set_ylabel(_LABELS[name])
+    ax.grid(True, alpha=0.3)
+
+
+def _input_panel(ax, results: Sequence[MissionResult], name: str, colors, labels):  # type: ignore[no-untyped-def]
+    i = _INPUT_INDEX[name]
+    for r, c, lab in zip(results, colors, labels):
+        ax.step(r.t, r.inputs[:, i], where="post", color=c, linewidth=1.2, label=lab)
+    ax.set_ylabel(_LABELS[name])
+    ax.grid(True, alpha=0.3)
+
+
+def _finish(fig, axes, path: Optional[PathLike]):  # type: ignore[no-untyped-def]
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    if path is not None:
+        fig.savefig(os.fspath(path), dpi=110)
+    return fig
+
+
+def plot_mission(result: MissionResult, path: Optional[PathLike] = None, title: Optional[str] = None):  # type: ignore[no-untyped-def]
+    """The paper's Figure 2 for one flight: positions x, y, z with their references and bounds,
+    attitude ψ θ φ, swing α β with their bounds, thrust u1 and the three torques.
+
+    Returns the :class:`matplotlib.figure.Figure`; with ``path``, also saves it there (the
+    format follows the extension: ``.png``, ``.svg``, ``.pdf``). The result needs its
+    trajectory (``run_mission(..., trajectory=True)``).
+    """
+    _check(result)
+    fig, axes = _figure(4, 3, 13.0, 10.5)
+    color = ["tab:blue"]
+    label = [result.controller or "flight"]
+    for ax, name in zip(axes[0], ("x", "y", "z")):
+        _output_panel(ax, [result], name, color, label, reference=True, bounds=True)
+    for ax, name in zip(axes[1], ("psi", "theta", "phi")):
+        _output_panel(ax, [result], name, color, label, reference=False, bounds=False)
+    for ax, name in zip(axes[2][:2], ("alpha", "beta")):
+        _output_panel(ax, [result], name, color, label, reference=False, bounds=True)
+    _input_panel(axes[2][2], [result], "u1", color, label)
+    for ax, name in zip(axes[3], ("tau_psi", "tau_theta", "tau_phi")):
+        _input_panel(ax, [result], name, color, label)
+    axes[0][0].legend(loc="lower right", fontsize="small")
+    m = result.metrics
+    fig.suptitle(
+        title
+        or f"{result.controller or 'mission'} / {result.estimator or '?'}: "
+        f"max |α| = {m.max_swing.alpha:.4f}, max |β| = {m.max_swing.beta:.4f} rad"
+    )
+    return _finish(fig, axes, path)
+
+
+def plot_compare(
+    results: Sequence[MissionResult],
+    labels: Optional[Sequence[str]] = None,
+    path: Optional[PathLike] = None,
+    title: Optional[str] = None,
+):  # type: ignore[no-untyped-def]
+    """The paper's Figure 3: several flights overlaid, one colour each: positions x, y, z with
+    the reference and bounds, swing α β with bounds, thrust u1 and the torques.
+
+    ``labels`` default to each result's controller and estimator. Returns the Figure; with
+    ``path``, also saves it.
+    """
+    if not results:
+        raise ValueError("plot_compare needs at least one result")
+    for r in results:
+        _check(r)
+    if labels is None:
+        labels = [f"{r.controller or 'mission'} / {r.estimator or '?'}" for r in results]
+    if len(labels) != len(results):
+        raise ValueError(f"expected {len(results)} labels, got {len(labels)}")
+    colors = [f"C{i % 10}" for i in range(len(results))]
+    fig, axes = _figure(3, 3, 13.0, 8.5)
+    for ax, name in zip(axes[0], ("x", "y", "z")):
+        _output_panel(ax, results, name, colors, labels, reference=True, bounds=True)
+    for ax, name in zip(axes[1][:2], ("alpha", "beta")):
+        _output_panel(ax, results, name, colors, labels, reference=False, bounds=True)
+    _input_panel(axes[1][2], results, "u1", colors, labels)
+    for ax, name in zip(axes[2], ("tau_psi", "tau_theta", "tau_phi")):
+        _input_panel(ax, results, name, colors, labels)
+    axes[0][0].legend(loc="lower right", fontsize="small")
+    fig.suptitle(title or "comparison")
+    return _finish(fig, axes, path)
