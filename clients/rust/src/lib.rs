@@ -1,0 +1,57 @@
+//! Typed clients of the payload-mpc controller service, over gRPC and REST, with the same methods and types on both.
+//!
+//! ```no_run
+//! # async fn demo() -> payload_mpc_client::Result<()> {
+//! use payload_mpc_client::{Estimator, GrpcClient, Session, SessionConfig};
+//!
+//! let client = GrpcClient::connect("http://127.0.0.1:50051").await?;
+//! let mut session = Session::create(client, &SessionConfig::with_estimator(Estimator::Kalman)).await?;
+//! session.open_stream().await?;
+//! let reply = session.step([0.0; 8], None).await?; // measured outputs [x y z ψ θ φ α β]
+//! println!("apply u = {:?} ({})", reply.u, reply.status);
+//! session.close().await?;
+//! # Ok(()) }
+//! ```
+//!
+//! # Layout
+//!
+//! - [`GrpcClient`] — gRPC (tonic): every call, plus [`GrpcClient::step_stream`], the
+//!   lock-step [`StepStream`]; [`proto`] is the generated code for calls the typed API does
+//!   not make.
+//! - [`RestClient`] — REST (reqwest, HTTP/1.1, no TLS): the same calls, plus raw JSON
+//!   [`RestClient::get_json`] / [`RestClient::post_json`] for other routes.
+//! - [`Client`] — either one behind one type; [`Session`] — a session with its step index.
+//! - Types (`types` module, re-exported here): [`SessionConfig`], [`StepRequest`],
+//!   [`StepReply`], [`Status`], [`MissionResult`], …; vectors are fixed-size arrays in
+//!   MODEL.md §1 order, SI units.
+//! - [`Error`] — one error for both transports: gRPC statuses (with their
+//!   `google.rpc.BadRequest` details) and REST problem+json documents map to the same
+//!   variants.
+#![warn(missing_docs)]
+
+mod client;
+mod error;
+mod grpc;
+mod num;
+mod rest;
+mod session;
+mod types;
+
+/// The protobuf messages and the tonic client of `payload_mpc.v1`, generated from
+/// `proto/payload_mpc/v1/controller.proto`.
+#[allow(missing_docs, clippy::all, clippy::pedantic, rustdoc::all)]
+pub mod proto {
+    tonic::include_proto!("payload_mpc.v1");
+}
+
+pub use client::Client;
+pub use error::{Error, Result};
+pub use grpc::{BearerAuth, GrpcClient, RawClient, StepStream, DEFAULT_STREAM_REPLY_TIMEOUT};
+pub use rest::RestClient;
+pub use session::Session;
+pub use types::{
+    Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations,
+    KalmanSettings, Metrics, MissionResult, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample,
+    SessionConfig, SessionInfo, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply,
+    StepRequest, SweepProgress, Swing, Termination, Trajectory, Violation, Xyz,
+};

@@ -1,0 +1,337 @@
+//! The REST client: the service's routes in the crate's types over reqwest (HTTP/1.1, no TLS), problem+json errors as the crate's `Error`.
+
+use std::time::Duration;
+
+use reqwest::header::{HeaderValue, AUTHORIZATION, RETRY_AFTER};
+use reqwest::{Method, RequestBuilder, Url};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use crate::error::{from_problem, snippet};
+use crate::types::{
+    Health, MissionResult, Reference, SessionConfig, SessionInfo, StepReply, StepRequest, SweepProgress,
+};
+use crate::{Error, Result};
+
+/// How often a sweep is polled at first; the interval doubles up to [`SWEEP_POLL_MAX`].
+const SWEEP_POLL_MIN: Duration = Duration::from_millis(20);
+/// The longest interval between two polls of a sweep.
+const SWEEP_POLL_MAX: Duration = Duration::from_millis(250);
+
+/// A REST client of the controller service. Cheap to clone (clones share one connection
+/// pool); every method takes `&self`.
+#[derive(Clone)]
+pub struct RestClient {
+    http: reqwest::Client,
+    base: Url,
+    token: Option<HeaderValue>,
+}
+
+impl std::fmt::Debug for RestClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Never print the token itself.
+        f.debug_struct("RestClient")
+            .field("base", &self.base.as_str())
+            .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .finish()
+    }
+}
+
+/// The body of `POST /v1/sessions/{id}/step`.
+#[derive(Serialize)]
+struct StepBody<'a> {
+    k: u64,
+    outputs: &'a [f64; 8],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    state: Option<&'a [f64; 16]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reference: Option<&'a Reference>,
+}
+
+#[derive(Deserialize)]
+struct SessionList {
+    sessions: Vec<SessionInfo>,
+}
+
+#[derive(Deserialize)]
+struct SweepStarted {
+    id: String,
+}
+
+#[derive(Deserialize)]
+struct SweepStatus {
+    done: u64,
+    total: u64,
+    results: Option<Vec<Value>>,
+}
+
+#[derive(Deserialize)]
+struct HealthReply {
+    status: String,
+}
+
+impl RestClient {
+    /// A client of the server at `base_url` (`http://127.0.0.1:8080`; a bare `host:port`
+    /// means `http://`; a path prefix such as `http://host/mpc` is kept). Nothing is sent
+    /// until the first call. No TLS: `https://` URLs fail on the first call.
+    pub fn new(base_url: &str) -> Result<Self> {
+        let expected = || format!("expected an http:// URL like http://127.0.0.1:8080, got `{base_url}`");
+        let full = if base_url.contains("://") { base_url.to_string() } else { format!("http://{base_url}") };
+        let base = Url::parse(&full).map_err(|e| Error::invalid("base_url", format!("{} ({e})", expected())))?;
+        if base.cannot_be_a_base() || !matches!(base.scheme(), "http" | "https") {
+            return Err(Error::invalid("base_url", expected()));
+        }
+        let http = reqwest::Client::builder()
+            // Nagle's algorithm would hold a small request until the server's delayed ACK.
+            .tcp_nodelay(true)
+            .connect_timeout(Duration::from_secs(10))
+            .build()
+            .map_err(Error::transport)?;
+        Ok(Self { http, base, token: None })
+    }
+
+    /// The same client, sending `Authorization: Bearer <token>` on every call.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Invalid`] (field `token`) for a token that cannot be a header value.
+    pub fn with_token(mut self, token: &str) -> Result<Self> {
+        let mut value = HeaderValue::from_str(&format!("Bearer {token}"))
+            .map_err(|_| Error::invalid("token", "expected visible ASCII characters, got others"))?;
+        value.set_sensitive(true);
+        self.token = Some(value);
+        Ok(self)
+    }
+
+    /// The server's base URL.
+    pub fn base_url(&self) -> &Url {
+        &self.base
+    }
+
+    /// The URL of `segments` under the base, each segment percent-encoded.
+    fn url(&self, segments: &[&str]) -> Url {
+        let mut url = self.base.clone();
+        // `new` refused URLs that cannot be a base, so the segments are always there.
+        if let Ok(mut path) = url.path_segments_mut() {
+            path.pop_if_empty().extend(segments);
+        }
+        url
+    }
+
+    /// The URL of a path (`/v1/sweeps/abc?trajectories=true`) under the base (its prefix kept).
+    fn path_url(&self, path: &str) -> Url {
+        let (path, query) = path.split_once('?').map_or((path, None), |(p, q)| (p, Some(q)));
+        let segments: Vec<&str> = path.split('/').filter(|s| !s.is_empty()).collect();
+        let mut url = self.url(&segments);
+        url.set_query(query);
+        url
+    }
+
+    fn request(&self, method: Method, url: Url) -> RequestBuilder {
+        let req = self.http.request(method, url);
+        match &self.token {
+            Some(t) => req.header(AUTHORIZATION, t.clone()),
+            None => req,
+        }
+    }
+
+    /// Sends `req`; a success's body, or the error its problem document describes.
+    async fn send(&self, req: RequestBuilder) -> Result<(u16, Vec<u8>)> {
+        let resp = req.send().await.map_err(|e| Error::transport(describe(&e)))?;
+        let status = resp.status().as_u16();
+        let retry_after = resp
+            .headers()
+            .get(RETRY_AFTER)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.trim().parse::<u64>().ok())
+            .map(Duration::from_secs);
+        let body = resp.bytes().await.map_err(|e| Error::transport(describe(&e)))?;
+        if (200..300).contains(&status) {
+            Ok((status, body.to_vec()))
+        } else {
+            Err(from_problem(status, retry_after, &body))
+        }
+    }
+
+    /// Sends `req` and decodes the success's JSON body as `what`.
+    async fn call<T: DeserializeOwned>(&self, req: RequestBuilder, what: &str) -> Result<T> {
+        let (_, body) = self.send(req).await?;
+        decode(&body, what)
+    }
+
+    /// `GET` a path under the base (`"/v1/scenarios/paper"`) and answer its JSON: for routes the
+    /// typed API does not cover.
+    pub async fn get_json(&self, path: &str) -> Result<Value> {
+        self.call(self.request(Method::GET, self.path_url(path)), "a JSON document").await
+    }
+
+    /// `POST` a JSON body to a path under the base and answer the reply's JSON (`null` for an
+    /// empty reply): for routes and bodies the typed API does not cover (grid sweeps, raw
+    /// step bodies).
+    pub async fn post_json(&self, path: &str, body: &Value) -> Result<Value> {
+        let (_, bytes) = self.send(self.request(Method::POST, self.path_url(path)).json(body)).await?;
+        if bytes.is_empty() {
+            return Ok(Value::Null);
+        }
+        decode(&bytes, "a JSON document")
+    }
+
+    /// Creates a session; `&SessionConfig::default()` is the paper's controller tracking (1, 2, 3).
+    pub async fn create_session(&self, config: &SessionConfig) -> Result<SessionInfo> {
+        config.controller.check()?;
+        let req = self.request(Method::POST, self.url(&["v1", "sessions"])).json(config);
+        self.call(req, "a SessionInfo document").await
+    }
+
+    /// Describes one session.
+    pub async fn get_session(&self, id: &str) -> Result<SessionInfo> {
+        let req = self.request(Method::GET, self.url(&["v1", "sessions", id]));
+        self.call(req, "a SessionInfo document").await
+    }
+
+    /// Every live session, ordered by id.
+    pub async fn list_sessions(&self) -> Result<Vec<SessionInfo>> {
+        let req = self.request(Method::GET, self.url(&["v1", "sessions"]));
+        Ok(self.call::<SessionList>(req, "a session list").await?.sessions)
+    }
+
+    /// Back to step 0: fresh estimator, hover as the previous input.
+    pub async fn reset_session(&self, id: &str) -> Result<SessionInfo> {
+        let req = self.request(Method::POST, self.url(&["v1", "sessions", id, "reset"]));
+        self.call(req, "a SessionInfo document").await
+    }
+
+    /// Deletes a session.
+    pub async fn delete_session(&self, id: &str) -> Result<()> {
+        self.send(self.request(Method::DELETE, self.url(&["v1", "sessions", id]))).await?;
+        Ok(())
+    }
+
+    /// One controller step.
+    pub async fn step(&self, request: &StepRequest) -> Result<StepReply> {
+        let body = StepBody {
+            k: request.k,
+            outputs: &request.outputs,
+            state: request.state.as_ref(),
+            reference: request.reference.as_ref(),
+        };
+        let req = self.request(Method::POST, self.url(&["v1", "sessions", &request.session_id, "step"])).json(&body);
+        self.call(req, "a StepReply document").await
+    }
+
+    /// Flies one mission on the server's nonlinear plant. `mission` is the mission JSON
+    /// (`{}` is the paper scenario); error fields are paths in it (`body` for the whole).
+    pub async fn run_mission(&self, mission: &Value) -> Result<MissionResult> {
+        let req = self.request(Method::POST, self.url(&["v1", "missions"])).json(mission);
+        let (_, body) = self.send(req).await?;
+        MissionResult::from_json(&body)
+    }
+
+    /// Flies many missions (`POST /v1/sweeps`, then polls the sweep); `on_progress` hears
+    /// where it stands as it moves (first with `done = 0`, last with `done = total`).
+    /// Answers one result per mission, in input order; a mission that could not fly is an
+    /// [`Error::Invalid`] naming the field in its document (`mission` for the whole). A
+    /// request refused as a whole names `missions[i].…`.
+    pub async fn run_sweep(
+        &self,
+        missions: &[Value],
+        mut on_progress: impl FnMut(SweepProgress) + Send,
+    ) -> Result<Vec<Result<MissionResult>>> {
+        let req = self.request(Method::POST, self.url(&["v1", "sweeps"])).json(&json!({ "missions": missions }));
+        let started: SweepStarted = self.call(req, "a started sweep").await?;
+        let mut url = self.url(&["v1", "sweeps", &started.id]);
+        url.set_query(Some("trajectories=true"));
+        let mut last = None;
+        let mut wait = SWEEP_POLL_MIN;
+        let results = loop {
+            let status: SweepStatus = self.call(self.request(Method::GET, url.clone()), "a sweep status").await?;
+            let done = if status.results.is_some() { status.total } else { status.done };
+            if last != Some(done) {
+                last = Some(done);
+                on_progress(SweepProgress { done, total: status.total });
+            }
+            if let Some(results) = status.results {
+                break results;
+            }
+            tokio::time::sleep(wait).await;
+            wait = (wait * 2).min(SWEEP_POLL_MAX);
+        };
+        // The record is no longer needed; the server would drop it later on its own.
+        let _ = self.send(self.request(Method::DELETE, self.url(&["v1", "sweeps", &started.id]))).await;
+        if results.len() != missions.len() {
+            return Err(Error::protocol(format!("{} sweep results", missions.len()), results.len().to_string()));
+        }
+        Ok(results.into_iter().map(sweep_item).collect())
+    }
+
+    /// Whether the server is ready (`GET /readyz`, open without a token).
+    pub async fn health(&self) -> Result<Health> {
+        match self.call::<HealthReply>(self.request(Method::GET, self.url(&["readyz"])), "a health reply").await {
+            Ok(h) if h.status == "ready" => Ok(Health::Serving),
+            Ok(_) | Err(Error::Unavailable { .. }) => Ok(Health::NotServing),
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// One item of a finished sweep: a full result document (with its `index`), or
+/// `{"index", "error": {"field", "message"}}`.
+fn sweep_item(item: Value) -> Result<MissionResult> {
+    if let Some(e) = item.get("error") {
+        let text = |k: &str| e.get(k).and_then(Value::as_str).unwrap_or_default().to_string();
+        return Err(Error::Invalid { field: text("field"), description: text("message") });
+    }
+    MissionResult::from_value(item)
+}
+
+fn decode<T: DeserializeOwned>(body: &[u8], what: &str) -> Result<T> {
+    serde_json::from_slice(body).map_err(|e| Error::protocol(what, format!("{e} in {}", snippet(body))))
+}
+
+/// A reqwest error with its causes (its own message is only "error sending request").
+fn describe(e: &reqwest::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = std::error::Error::source(e);
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_keep_the_prefix_and_encode_ids() {
+        let c = RestClient::new("http://127.0.0.1:8080").unwrap();
+        assert_eq!(c.url(&["v1", "sessions", "ab"]).as_str(), "http://127.0.0.1:8080/v1/sessions/ab");
+        let c = RestClient::new("http://host/mpc/").unwrap();
+        assert_eq!(c.url(&["v1", "sessions", "a/b c"]).as_str(), "http://host/mpc/v1/sessions/a%2Fb%20c");
+        assert_eq!(c.path_url("/v1/sweeps/x?trajectories=true").as_str(), "http://host/mpc/v1/sweeps/x?trajectories=true");
+        assert_eq!(RestClient::new("127.0.0.1:9").unwrap().base_url().as_str(), "http://127.0.0.1:9/");
+        assert!(matches!(RestClient::new("ftp://host"), Err(Error::Invalid { .. })));
+        assert!(matches!(RestClient::new("not a url"), Err(Error::Invalid { .. })));
+    }
+
+    #[test]
+    fn step_bodies_are_the_server_s() {
+        let req = StepRequest::new("s", 4, [1.0; 8]).with_reference(Reference::Setpoint([2.0; 8]));
+        let body = StepBody { k: req.k, outputs: &req.outputs, state: None, reference: req.reference.as_ref() };
+        let v = serde_json::to_value(&body).unwrap();
+        assert_eq!(v["k"], 4);
+        assert_eq!(v["outputs"].as_array().unwrap().len(), 8);
+        assert!(v.get("state").is_none());
+        assert_eq!(v["reference"]["setpoint"][0], 2.0);
+    }
+
+    #[test]
+    fn failed_sweep_items_are_invalid() {
+        let e = sweep_item(json!({"index": 1, "error": {"field": "duration", "message": "expected > 0, got -1"}}))
+            .unwrap_err();
+        assert_eq!(e.field(), Some("duration"));
+    }
+}
