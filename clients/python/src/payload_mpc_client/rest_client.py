@@ -2,14 +2,35 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, Optional, Sequence
 
 import httpx
 
 from ._base import BaseClient, ProgressCallback, SweepOutcome, bounds_to_null, floats, preview_rows
-from .errors import FieldViolation, MissionFailed, PayloadMpcError, Unavailable, DeadlineExceeded, from_problem
+from .errors import (
+    DeadlineExceeded,
+    FieldViolation,
+    InvalidArgument,
+    MissionFailed,
+    PayloadMpcError,
+    Unavailable,
+    from_problem,
+)
 from .results import MissionResult, SessionInfo, StepResult
+
+
+def _finite(field: str, values: list[float]) -> list[float]:
+    """``values``, or the error naming the first non-finite entry as the server names it
+    (JSON cannot carry NaN or infinity, so the client checks what gRPC leaves to the server)."""
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise InvalidArgument(
+                f"{field}[{i}]: expected a finite number, got {v}",
+                violations=[FieldViolation(f"{field}[{i}]", f"expected a finite number, got {v}")],
+            )
+    return values
 
 
 class RestClient(BaseClient):
@@ -40,6 +61,8 @@ class RestClient(BaseClient):
         """One request; the decoded JSON body (``None`` for 204), or the decoded error."""
         try:
             r = self._http.request(method, path, json=json, params=params)
+        except ValueError as e:  # JSON has no NaN or infinity: refused before sending
+            raise InvalidArgument(f"body: {e}", violations=[FieldViolation("body", str(e))]) from e
         except httpx.TimeoutException as e:
             raise DeadlineExceeded(f"{method} {path}: {e}", status=None) from e
         except httpx.TransportError as e:
@@ -98,15 +121,18 @@ class RestClient(BaseClient):
         preview: Optional[Sequence[Sequence[float]]] = None,
     ) -> StepResult:
         """``POST /v1/sessions/{id}/step``; see :meth:`BaseClient.step`."""
-        body: dict[str, Any] = {"k": int(k), "outputs": floats(outputs)}
+        body: dict[str, Any] = {"k": int(k), "outputs": _finite("outputs", floats(outputs))}
         if state is not None:
-            body["state"] = floats(state)
+            body["state"] = _finite("state", floats(state))
         if setpoint is not None and preview is not None:
             raise ValueError("give setpoint or preview, not both")
         if setpoint is not None:
-            body["reference"] = {"setpoint": floats(setpoint)}
+            body["reference"] = {"setpoint": _finite("reference.setpoint", floats(setpoint))}
         elif preview is not None:
-            body["reference"] = {"preview": preview_rows(preview)}
+            rows = preview_rows(preview)
+            for i, row in enumerate(rows):
+                _finite(f"reference.preview[{i}]", row)
+            body["reference"] = {"preview": rows}
         return StepResult.from_json(self._request("POST", f"/v1/sessions/{session_id}/step", json=body))
 
     # -- missions ---------------------------------------------------------------------------

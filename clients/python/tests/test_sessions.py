@@ -1,0 +1,100 @@
+"""Sessions and steps over both transports: create, get, list, step, retry, reset, delete, and that both transports answer alike."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from payload_mpc_client import BaseClient, GrpcClient, NotFound, RestClient, SessionInfo, StepResult
+
+HOVER = np.zeros(8)
+STATUSES = {"optimal", "softened", "saturated", "infeasible", "solver_failure", "deadline"}
+
+
+def test_health(client: BaseClient) -> None:
+    assert client.health() is True
+
+
+def test_create_get_list_reset_delete(client: BaseClient) -> None:
+    reference = [0.5, 1.0, 1.5, 0, 0, 0, 0, 0]
+    info = client.create_session(
+        controller={"estimator": "full-state", "ny": 12}, reference=reference, deadline_us=50_000.0
+    )
+    assert isinstance(info, SessionInfo)
+    assert len(info.id) == 32 and int(info.id, 16) >= 0
+    assert (info.next_k, info.kind, info.estimator, info.ny, info.nu) == (0, "mpc", "full-state", 12, 3)
+    assert info.ts == pytest.approx(0.1)
+    np.testing.assert_array_equal(info.reference, reference)
+    assert info.deadline_us == pytest.approx(50_000.0)
+    assert info.last_status is None
+    assert info.controller["estimator"] == "full-state" and info.controller["ny"] == 12
+    try:
+        assert client.get_session(info.id).id == info.id
+        assert info.id in {s.id for s in client.list_sessions()}
+
+        r = client.step(info.id, 0, HOVER, state=np.zeros(16))
+        assert isinstance(r, StepResult)
+        assert r.k == 0 and r.status in STATUSES
+        assert r.u.shape == (4,) and r.body_torques.shape == (3,) and r.d_hat.shape == (8,) and r.du.shape == (4,)
+        assert 0.0 < r.u[0] <= 2 * 0.43 * 9.8 + 1e-9, "thrust within its default bounds"
+        np.testing.assert_allclose(r.du, r.u - [0.43 * 9.8, 0, 0, 0], atol=1e-12)
+        assert isinstance(r.active_constraints, list) and isinstance(r.slacks, dict)
+        assert r.iterations >= 0 and r.solve_time_us > 0
+
+        after = client.get_session(info.id)
+        assert after.next_k == 1 and after.last_status == r.status
+
+        again = client.step(info.id, 0, HOVER, state=np.zeros(16))
+        np.testing.assert_array_equal(again.u, r.u)  # a retry answers the cached reply
+        assert client.get_session(info.id).next_k == 1
+
+        second = client.step(info.id, 1, HOVER, state=np.zeros(16), setpoint=[1, 1, 1, 0, 0, 0, 0, 0])
+        assert second.k == 1
+        third = client.step(info.id, 2, HOVER, state=np.zeros(16), preview=np.tile([1, 2, 3, 0, 0, 0, 0, 0], (4, 1)))
+        assert third.k == 2
+
+        reset = client.reset_session(info.id)
+        assert reset.next_k == 0
+        assert client.step(info.id, 0, HOVER, state=np.zeros(16)).k == 0
+    finally:
+        client.delete_session(info.id)
+    with pytest.raises(NotFound):
+        client.get_session(info.id)
+    assert info.id not in {s.id for s in client.list_sessions()}
+
+
+def test_empty_create_is_the_default_controller(client: BaseClient) -> None:
+    info = client.create_session()
+    try:
+        assert (info.kind, info.estimator, info.ny) == ("mpc", "kalman", 15)
+        np.testing.assert_array_equal(info.reference, [1, 2, 3, 0, 0, 0, 0, 0])
+        assert info.deadline_us is None
+    finally:
+        client.delete_session(info.id)
+
+
+def test_unbounded_sides_round_trip(client: BaseClient) -> None:
+    """None (REST's null) and ±inf (gRPC's unbounded) both mean "no bound" on either transport."""
+    controller = {"constraints": {"rates": {"lower": [None, -np.inf, -1.0, -1.0], "upper": [np.inf, None, 1.0, 1.0]}}}
+    info = client.create_session(controller=controller)
+    try:
+        rates = info.controller["constraints"]["rates"]
+        assert rates["lower"] == [None, None, -1.0, -1.0]
+        assert rates["upper"] == [None, None, 1.0, 1.0]
+    finally:
+        client.delete_session(info.id)
+
+
+def test_transports_agree(grpc_client: GrpcClient, rest_client: RestClient) -> None:
+    """The same steps give bit-identical inputs over gRPC and REST."""
+    rng = np.random.default_rng(7)
+    measurements = [rng.normal(scale=0.05, size=8) for _ in range(5)]
+    replies = []
+    for c in (grpc_client, rest_client):
+        info = c.create_session()
+        try:
+            replies.append([c.step(info.id, k, y).u for k, y in enumerate(measurements)])
+        finally:
+            c.delete_session(info.id)
+    for a, b in zip(*replies):
+        np.testing.assert_array_equal(a, b)
