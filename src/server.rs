@@ -63,6 +63,7 @@ pub async fn run(
                         let gone = sessions.evict_idle();
                         if gone > 0 {
                             tracing::info!(evicted = gone, "idle sessions evicted");
+                            crate::api::metrics::record_evictions(gone);
                         }
                     }
                     _ = upkeep.tick() => crate::api::metrics::prometheus().run_upkeep(),

@@ -26,6 +26,8 @@ pub const STEP_STATUS: &str = "payload_mpc_step_status_total";
 pub const REQUESTS: &str = "payload_mpc_requests_total";
 /// Gauge: live controller sessions (set when scraped).
 pub const SESSIONS: &str = "payload_mpc_sessions";
+/// Counter: sessions evicted after their idle TTL.
+pub const SESSIONS_EVICTED: &str = "payload_mpc_sessions_evicted_total";
 
 /// Histogram bucket bounds (s): 1 µs to 1 s, roughly 1–2.5–5 per decade. A step is a few µs
 /// on the closed-form path, hundreds of µs through Clarabel; the upper buckets catch stalls.
@@ -66,6 +68,13 @@ fn describe() {
     metrics::describe_counter!(STEP_STATUS, "Controller steps answered, by status");
     metrics::describe_counter!(REQUESTS, "Requests handled, by transport, method and result code");
     metrics::describe_gauge!(SESSIONS, "Live controller sessions");
+    metrics::describe_counter!(SESSIONS_EVICTED, "Sessions evicted after their idle TTL");
+}
+
+/// Records `n` sessions evicted for idleness.
+pub fn record_evictions(n: usize) {
+    prometheus();
+    metrics::counter!(SESSIONS_EVICTED).increment(n as u64);
 }
 
 /// Records one answered step: its transport-level duration, the controller's solve time and

@@ -1,0 +1,81 @@
+//! Soak test: 256 sessions stepping at 100 Hz over StepStream for 10 minutes while sweeps run, on loopback.
+//!
+//! Prints one line per report interval (steps, p50/p99/max step latency, errors, missed ticks,
+//! resident memory, live sessions, evictions, sweep missions) and a verdict; exits 1 when any
+//! error occurred or resident memory grew by more than `--max-rss-growth` after warm-up.
+//!
+//! ```sh
+//! cargo run --release --example soak                       # the full 10-minute run
+//! cargo run --release --example soak -- --duration-s 30    # what tests/soak.rs runs
+//! ```
+
+mod engine;
+
+use std::time::Duration;
+
+use clap::Parser;
+
+/// Command-line options (defaults: the issue's load).
+#[derive(Debug, Parser)]
+struct Args {
+    /// How long the load runs (s).
+    #[arg(long, default_value_t = 600.0)]
+    duration_s: f64,
+    /// Sessions stepping at once.
+    #[arg(long, default_value_t = 256)]
+    sessions: usize,
+    /// Steps per second per session.
+    #[arg(long, default_value_t = 100.0)]
+    rate_hz: f64,
+    /// Missions per sweep (0: no sweeps).
+    #[arg(long, default_value_t = 16)]
+    sweep_missions: usize,
+    /// Report interval (s).
+    #[arg(long, default_value_t = 30.0)]
+    report_every_s: f64,
+    /// Largest allowed resident-memory growth after warm-up, as a fraction.
+    #[arg(long, default_value_t = 0.10)]
+    max_rss_growth: f64,
+}
+
+#[tokio::main]
+async fn main() {
+    let args = Args::parse();
+    if !(args.duration_s > 0.0 && args.rate_hz > 0.0 && args.report_every_s > 0.0) {
+        eprintln!("error: --duration-s, --rate-hz and --report-every-s must be positive");
+        std::process::exit(2);
+    }
+    let mut cfg = engine::SoakConfig::standard(Duration::from_secs_f64(args.duration_s));
+    cfg.sessions = args.sessions;
+    cfg.rate_hz = args.rate_hz;
+    cfg.sweep_missions = args.sweep_missions;
+    cfg.report_every = Duration::from_secs_f64(args.report_every_s);
+    println!(
+        "soak: {} sessions at {} Hz over StepStream, sweeps of {} missions, REST churn every {:?}, idle TTL {:?}, {} s",
+        cfg.sessions, cfg.rate_hz, cfg.sweep_missions, cfg.churn_every, cfg.idle_ttl, args.duration_s
+    );
+    println!("{}", engine::HEADER);
+    let report = engine::run(cfg, |i| println!("{}", engine::format_interval(i))).await;
+    let growth = report.rss_growth();
+    println!(
+        "steps {} of {} nominal ({:.1} %), errors {}, max latency {:.0} µs, fewest steps of a session {}, sweep missions {}, evicted {}, RSS growth after warm-up {}",
+        report.steps,
+        report.nominal_steps,
+        100.0 * report.steps as f64 / report.nominal_steps.max(1) as f64,
+        report.errors,
+        report.max_us,
+        report.min_session_steps,
+        report.sweep_missions,
+        report.evicted,
+        growth.map_or_else(|| "unknown".to_string(), |g| format!("{:+.1} %", 100.0 * g))
+    );
+    for e in &report.error_samples {
+        println!("error: {e}");
+    }
+    let flat = growth.is_none_or(|g| g <= args.max_rss_growth);
+    if report.errors > 0 || !flat {
+        println!("FAIL");
+        std::process::exit(1);
+    }
+    println!("PASS");
+}
