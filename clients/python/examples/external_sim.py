@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Optional, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from payload_mpc_client import GrpcClient, MissionResult, PayloadMpcError
 
@@ -171,7 +172,7 @@ class Flight:
 def fly(
     client: GrpcClient,
     duration: float = DURATION,
-    setpoint: Sequence[float] = SETPOINT,
+    setpoint: ArrayLike = SETPOINT,
     params: Params = Params(),
     controller: Optional[dict[str, Any]] = None,
 ) -> Flight:
@@ -224,7 +225,7 @@ def settling_time(t: np.ndarray, y: np.ndarray, target: float, half_width: float
 def flight_metrics(
     t: np.ndarray,
     outputs: np.ndarray,
-    setpoint: Sequence[float] = SETPOINT,
+    setpoint: ArrayLike = SETPOINT,
     band: float = 0.02,
     swing_threshold: float = 0.01,
 ) -> dict[str, Any]:

@@ -90,7 +90,7 @@ def sweep(
 
 def heatmap(
     data: dict[str, np.ndarray], masses: Sequence[float], lengths: Sequence[float], path: Optional[str] = None
-):  # type: ignore[no-untyped-def]
+) -> Any:
     """The three heat maps side by side (values written in the cells); saved to ``path``."""
     import matplotlib
     from matplotlib.figure import Figure

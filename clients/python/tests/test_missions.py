@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from payload_mpc_client import BaseClient, GrpcClient, InvalidArgument, MissionResult, RestClient
+from payload_mpc_client import (
+    BaseClient,
+    GrpcClient,
+    InvalidArgument,
+    MissionFailed,
+    MissionResult,
+    PayloadMpcError,
+    RestClient,
+)
 
 SHORT = {"duration": 1.0, "controller": {"estimator": "full-state"}}
 
@@ -65,14 +73,28 @@ def test_run_sweep_reports_progress_and_keeps_order(client: BaseClient) -> None:
     assert [d for d, _ in calls] == sorted(d for d, _ in calls)
     # Each result is its own mission: fly the middle one alone and compare.
     alone = client.run_mission(missions[1], trajectory=False)
-    assert results[1].metrics.cost == alone.metrics.cost
-    assert results[0].metrics.cost != results[2].metrics.cost
+    first, middle, last = (r for r in results if isinstance(r, MissionResult))
+    assert middle.metrics.cost == alone.metrics.cost
+    assert first.metrics.cost != last.metrics.cost
 
 
 def test_run_sweep_with_trajectories(client: BaseClient) -> None:
     results = client.run_sweep([{"duration": 0.3}, {"duration": 0.2}], trajectories=True)
     assert [len(r.t) for r in results] == [31, 21]  # type: ignore[union-attr]
     assert all(r.controller == "mpc" for r in results)  # type: ignore[union-attr]
+
+
+def test_sweep_isolates_a_mission_that_cannot_fly(client: BaseClient) -> None:
+    """A mission whose controller cannot be built at run time fails alone, as a MissionFailed
+    naming the field. (Ts = 5 s is accepted by validation but gives a QP the server's solver
+    refuses; should the server learn to build it, use another controller it cannot build.)"""
+    results = client.run_sweep([{"duration": 0.2}, {"duration": 0.2, "controller": {"ts": 5.0}}])
+    assert isinstance(results[0], MissionResult) and results[0].termination.completed
+    failed = results[1]
+    assert isinstance(failed, MissionFailed) and isinstance(failed, PayloadMpcError)
+    assert failed.index == 1
+    assert failed.field is not None and "controller" in failed.field
+    assert failed.description
 
 
 def test_sweep_with_an_invalid_mission_names_it(client: BaseClient) -> None:

@@ -22,13 +22,13 @@ def test_in_band_errors_keep_the_stream_usable(grpc_client: GrpcClient) -> None:
 
             assert stream.step(info.id, 1, np.zeros(8)).k == 1
 
-            with pytest.raises(InvalidArgument) as e:
+            with pytest.raises(InvalidArgument) as invalid:
                 stream.step(info.id, 2, np.zeros(3))
-            assert e.value.field == "outputs" and e.value.code == "INVALID_ARGUMENT"
+            assert invalid.value.field == "outputs" and invalid.value.code == "INVALID_ARGUMENT"
 
-            with pytest.raises(NotFound) as e:
+            with pytest.raises(NotFound) as missing:
                 stream.step("f" * 32, 0, np.zeros(8))
-            assert e.value.field == "session_id"
+            assert missing.value.field == "session_id"
 
             r = stream.step(info.id, 2, np.zeros(8), setpoint=[0, 0, 1, 0, 0, 0, 0, 0])
             assert r.k == 2 and r.u.shape == (4,)

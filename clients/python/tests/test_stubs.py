@@ -28,6 +28,7 @@ def test_installed_stubs_are_the_committed_ones() -> None:
     from payload_mpc_client._proto.payload_mpc.v1 import controller_pb2, controller_pb2_grpc
 
     for module, name in ((controller_pb2, regen.GENERATED[0]), (controller_pb2_grpc, regen.GENERATED[2])):
+        assert module.__file__ is not None
         assert pathlib.Path(module.__file__).read_bytes() == (regen.STUB_ROOT / name).read_bytes()
 
 

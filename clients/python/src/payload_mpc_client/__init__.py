@@ -15,6 +15,8 @@ Both clients have the same methods and return the same typed results
 name the field at fault. Plotting (matplotlib) is in :mod:`payload_mpc_client.plot`.
 """
 
+from typing import Any
+
 from ._base import BaseClient, ProgressCallback, SweepOutcome
 from .errors import (
     Cancelled,
@@ -48,15 +50,17 @@ from .session import Session
 __version__ = "0.1.0"
 
 
-def plot_mission(*args, **kwargs):  # type: ignore[no-untyped-def]
-    """The paper's Figure 2 for one result; see :func:`payload_mpc_client.plot.plot_mission`."""
+def plot_mission(*args: Any, **kwargs: Any) -> Any:
+    """The paper's Figure 2 for one result; see :func:`payload_mpc_client.plot.plot_mission`
+    (imported on first use, so the client works without matplotlib)."""
     from .plot import plot_mission as impl
 
     return impl(*args, **kwargs)
 
 
-def plot_compare(*args, **kwargs):  # type: ignore[no-untyped-def]
-    """The paper's Figure 3 for several results; see :func:`payload_mpc_client.plot.plot_compare`."""
+def plot_compare(*args: Any, **kwargs: Any) -> Any:
+    """The paper's Figure 3 for several results; see :func:`payload_mpc_client.plot.plot_compare`
+    (imported on first use)."""
     from .plot import plot_compare as impl
 
     return impl(*args, **kwargs)

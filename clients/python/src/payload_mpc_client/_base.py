@@ -5,13 +5,16 @@ from __future__ import annotations
 import abc
 import math
 from types import TracebackType
-from typing import Any, Callable, Optional, Sequence, Union
+from typing import Any, Callable, Optional, Sequence, TypeVar, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import MissionFailed
 from .results import MissionResult, SessionInfo, StepResult
 from .session import Session
+
+_Client = TypeVar("_Client", bound="BaseClient")
 
 ProgressCallback = Callable[[int, int], None]
 """``progress(done, total)``, called whenever a sweep's count of finished missions moves."""
@@ -61,7 +64,7 @@ class BaseClient(abc.ABC):
     def create_session(
         self,
         controller: Optional[dict[str, Any]] = None,
-        reference: Optional[Sequence[float]] = None,
+        reference: Optional[ArrayLike] = None,
         deadline_us: Optional[float] = None,
     ) -> SessionInfo:
         """Creates a controller session. ``controller`` is the mission JSON's ``controller``
@@ -89,10 +92,10 @@ class BaseClient(abc.ABC):
         self,
         session_id: str,
         k: int,
-        outputs: Sequence[float],
-        state: Optional[Sequence[float]] = None,
-        setpoint: Optional[Sequence[float]] = None,
-        preview: Optional[Sequence[Sequence[float]]] = None,
+        outputs: ArrayLike,
+        state: Optional[ArrayLike] = None,
+        setpoint: Optional[ArrayLike] = None,
+        preview: Optional[ArrayLike] = None,
     ) -> StepResult:
         """One controller step: index ``k`` (the session's next, or the last to retry), the 8
         measured ``outputs``, optionally the 16-value ``state`` (the full-state estimator needs
@@ -125,14 +128,14 @@ class BaseClient(abc.ABC):
     def session(
         self,
         controller: Optional[dict[str, Any]] = None,
-        reference: Optional[Sequence[float]] = None,
+        reference: Optional[ArrayLike] = None,
         deadline_us: Optional[float] = None,
     ) -> Session:
         """A :class:`Session` to use as ``with client.session(...) as s:``; it is created on
         entering and deleted on leaving."""
         return Session(self, controller=controller, reference=reference, deadline_us=deadline_us)
 
-    def __enter__(self) -> "BaseClient":
+    def __enter__(self: _Client) -> _Client:
         return self
 
     def __exit__(

@@ -10,6 +10,7 @@ from typing import Any, Iterator, Optional, Sequence
 
 import grpc
 from google.protobuf import json_format
+from numpy.typing import ArrayLike
 
 from ._base import BaseClient, ProgressCallback, SweepOutcome, floats, preview_rows
 from ._proto.payload_mpc.v1 import controller_pb2 as pb
@@ -71,10 +72,10 @@ def controller_config(controller: Optional[dict[str, Any]]) -> pb.ControllerConf
 def step_request(
     session_id: str,
     k: int,
-    outputs: Sequence[float],
-    state: Optional[Sequence[float]] = None,
-    setpoint: Optional[Sequence[float]] = None,
-    preview: Optional[Sequence[Sequence[float]]] = None,
+    outputs: ArrayLike,
+    state: Optional[ArrayLike] = None,
+    setpoint: Optional[ArrayLike] = None,
+    preview: Optional[ArrayLike] = None,
 ) -> pb.StepRequest:
     """The ``StepRequest`` message of a step."""
     if setpoint is not None and preview is not None:
@@ -125,10 +126,10 @@ class StepStream:
         self,
         session_id: str,
         k: int,
-        outputs: Sequence[float],
-        state: Optional[Sequence[float]] = None,
-        setpoint: Optional[Sequence[float]] = None,
-        preview: Optional[Sequence[Sequence[float]]] = None,
+        outputs: ArrayLike,
+        state: Optional[ArrayLike] = None,
+        setpoint: Optional[ArrayLike] = None,
+        preview: Optional[ArrayLike] = None,
     ) -> StepResult:
         """Sends one step and returns its reply; arguments as :meth:`GrpcClient.step`."""
         req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
@@ -204,7 +205,7 @@ class GrpcClient(BaseClient):
     def create_session(
         self,
         controller: Optional[dict[str, Any]] = None,
-        reference: Optional[Sequence[float]] = None,
+        reference: Optional[ArrayLike] = None,
         deadline_us: Optional[float] = None,
     ) -> SessionInfo:
         """``CreateSession``; see :meth:`BaseClient.create_session`."""
@@ -236,10 +237,10 @@ class GrpcClient(BaseClient):
         self,
         session_id: str,
         k: int,
-        outputs: Sequence[float],
-        state: Optional[Sequence[float]] = None,
-        setpoint: Optional[Sequence[float]] = None,
-        preview: Optional[Sequence[Sequence[float]]] = None,
+        outputs: ArrayLike,
+        state: Optional[ArrayLike] = None,
+        setpoint: Optional[ArrayLike] = None,
+        preview: Optional[ArrayLike] = None,
     ) -> StepResult:
         """``Step``; see :meth:`BaseClient.step`."""
         req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)

@@ -8,11 +8,15 @@ need no GUI backend (safe under ``MPLBACKEND=Agg``, in threads and on servers). 
 from __future__ import annotations
 
 import os
-from typing import Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Optional, Sequence, Union
 
 import numpy as np
 
 from .results import MissionResult
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -26,7 +30,7 @@ _OUTPUT_INDEX = {n: i for i, n in enumerate(("x", "y", "z", "psi", "theta", "phi
 _INPUT_INDEX = {n: i for i, n in enumerate(("u1", "tau_psi", "tau_theta", "tau_phi"))}
 
 
-def _figure(rows: int, cols: int, width: float, height: float):  # type: ignore[no-untyped-def]
+def _figure(rows: int, cols: int, width: float, height: float) -> "tuple[Figure, Any]":
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width, height), layout="constrained")
@@ -39,14 +43,22 @@ def _check(result: MissionResult) -> None:
         raise ValueError("the result has no trajectory: run the mission with trajectory=True")
 
 
-def _bounds(ax, result: MissionResult, i: int, label: bool) -> None:  # type: ignore[no-untyped-def]
+def _bounds(ax: "Axes", result: MissionResult, i: int, label: bool) -> None:
     """Dotted red lines at the finite output bounds of channel ``i``."""
     for j, v in enumerate((result.bounds_lower[i], result.bounds_upper[i])):
         if np.isfinite(v):
             ax.axhline(v, color="tab:red", linestyle=":", linewidth=1.0, label="bound" if label and j == 0 else None)
 
 
-def _output_panel(ax, results: Sequence[MissionResult], name: str, colors, labels, reference: bool, bounds: bool):  # type: ignore[no-untyped-def]
+def _output_panel(
+    ax: "Axes",
+    results: Sequence[MissionResult],
+    name: str,
+    colors: Sequence[str],
+    labels: Sequence[str],
+    reference: bool,
+    bounds: bool,
+) -> None:
     i = _OUTPUT_INDEX[name]
     for r, c, lab in zip(results, colors, labels):
         ax.plot(r.t, r.outputs[:, i], color=c, linewidth=1.3, label=lab)
@@ -59,7 +71,9 @@ def _output_panel(ax, results: Sequence[MissionResult], name: str, colors, label
     ax.grid(True, alpha=0.3)
 
 
-def _input_panel(ax, results: Sequence[MissionResult], name: str, colors, labels):  # type: ignore[no-untyped-def]
+def _input_panel(
+    ax: "Axes", results: Sequence[MissionResult], name: str, colors: Sequence[str], labels: Sequence[str]
+) -> None:
     i = _INPUT_INDEX[name]
     for r, c, lab in zip(results, colors, labels):
         ax.step(r.t, r.inputs[:, i], where="post", color=c, linewidth=1.2, label=lab)
@@ -67,7 +81,7 @@ def _input_panel(ax, results: Sequence[MissionResult], name: str, colors, labels
     ax.grid(True, alpha=0.3)
 
 
-def _finish(fig, axes, path: Optional[PathLike]):  # type: ignore[no-untyped-def]
+def _finish(fig: "Figure", axes: Any, path: Optional[PathLike]) -> "Figure":
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     if path is not None:
@@ -75,7 +89,7 @@ def _finish(fig, axes, path: Optional[PathLike]):  # type: ignore[no-untyped-def
     return fig
 
 
-def plot_mission(result: MissionResult, path: Optional[PathLike] = None, title: Optional[str] = None):  # type: ignore[no-untyped-def]
+def plot_mission(result: MissionResult, path: Optional[PathLike] = None, title: Optional[str] = None) -> "Figure":
     """The paper's Figure 2 for one flight: positions x, y, z with their references and bounds,
     attitude ψ θ φ, swing α β with their bounds, thrust u1 and the three torques.
 
@@ -111,7 +125,7 @@ def plot_compare(
     labels: Optional[Sequence[str]] = None,
     path: Optional[PathLike] = None,
     title: Optional[str] = None,
-):  # type: ignore[no-untyped-def]
+) -> "Figure":
     """The paper's Figure 3: several flights overlaid, one colour each: positions x, y, z with
     the reference and bounds, swing α β with bounds, thrust u1 and the torques.
 

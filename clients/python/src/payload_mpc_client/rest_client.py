@@ -7,6 +7,7 @@ import time
 from typing import Any, Optional, Sequence
 
 import httpx
+from numpy.typing import ArrayLike
 
 from ._base import BaseClient, ProgressCallback, SweepOutcome, bounds_to_null, floats, preview_rows
 from .errors import (
@@ -82,7 +83,7 @@ class RestClient(BaseClient):
     def create_session(
         self,
         controller: Optional[dict[str, Any]] = None,
-        reference: Optional[Sequence[float]] = None,
+        reference: Optional[ArrayLike] = None,
         deadline_us: Optional[float] = None,
     ) -> SessionInfo:
         """``POST /v1/sessions``; see :meth:`BaseClient.create_session`."""
@@ -115,10 +116,10 @@ class RestClient(BaseClient):
         self,
         session_id: str,
         k: int,
-        outputs: Sequence[float],
-        state: Optional[Sequence[float]] = None,
-        setpoint: Optional[Sequence[float]] = None,
-        preview: Optional[Sequence[Sequence[float]]] = None,
+        outputs: ArrayLike,
+        state: Optional[ArrayLike] = None,
+        setpoint: Optional[ArrayLike] = None,
+        preview: Optional[ArrayLike] = None,
     ) -> StepResult:
         """``POST /v1/sessions/{id}/step``; see :meth:`BaseClient.step`."""
         body: dict[str, Any] = {"k": int(k), "outputs": _finite("outputs", floats(outputs))}

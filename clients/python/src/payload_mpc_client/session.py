@@ -11,7 +11,9 @@
 from __future__ import annotations
 
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Optional
+
+from numpy.typing import ArrayLike
 
 from .errors import NotFound, PayloadMpcError
 from .results import SessionInfo, StepResult
@@ -34,7 +36,7 @@ class Session:
         self,
         client: "BaseClient",
         controller: Optional[dict[str, Any]] = None,
-        reference: Optional[Sequence[float]] = None,
+        reference: Optional[ArrayLike] = None,
         deadline_us: Optional[float] = None,
     ) -> None:
         self._client = client
@@ -62,10 +64,10 @@ class Session:
 
     def step(
         self,
-        outputs: Sequence[float],
-        state: Optional[Sequence[float]] = None,
-        setpoint: Optional[Sequence[float]] = None,
-        preview: Optional[Sequence[Sequence[float]]] = None,
+        outputs: ArrayLike,
+        state: Optional[ArrayLike] = None,
+        setpoint: Optional[ArrayLike] = None,
+        preview: Optional[ArrayLike] = None,
     ) -> StepResult:
         """Sends step ``k`` (over the session's stream when :meth:`stream` was called, else a
         unary call) and advances ``k`` when it is answered."""
