@@ -103,7 +103,9 @@ class StepStream:
     stream stays usable; a broken stream raises and is closed. Use as a context manager or
     call :meth:`close`.
 
-    Requests may name any session (the stream is not bound to one).
+    Requests may name any session (the stream is not bound to one). A reply has no deadline
+    of its own; the server closes a stream that sends nothing for its idle timeout (30 s by
+    default), and the next step then raises.
     """
 
     _END = object()

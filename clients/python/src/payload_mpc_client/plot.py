@@ -31,7 +31,10 @@ _INPUT_INDEX = {n: i for i, n in enumerate(("u1", "tau_psi", "tau_theta", "tau_p
 
 
 def _figure(rows: int, cols: int, width: float, height: float) -> "tuple[Figure, Any]":
-    from matplotlib.figure import Figure
+    try:
+        from matplotlib.figure import Figure
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError('plotting needs matplotlib: pip install "payload-mpc-client[plot]"') from e
 
     fig = Figure(figsize=(width, height), layout="constrained")
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False)

@@ -70,7 +70,8 @@ class Session:
         preview: Optional[ArrayLike] = None,
     ) -> StepResult:
         """Sends step ``k`` (over the session's stream when :meth:`stream` was called, else a
-        unary call) and advances ``k`` when it is answered."""
+        unary call) and advances ``k`` when it is answered. If the stream breaks, that error
+        is raised and later steps go unary until :meth:`stream` is called again."""
         if self._stream is not None and not self._stream.closed:
             reply = self._stream.step(self.id, self.k, outputs, state=state, setpoint=setpoint, preview=preview)
         else:
