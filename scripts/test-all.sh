@@ -3,22 +3,27 @@
 # integration, CLI, doc tests), then the Python client's pytest suite against a live server.
 # This is the README's test command; .ci/run calls exactly this script.
 #
-# Needs the Rust toolchain, Python 3, Node's npm, curl, and network access to crates.io, PyPI
-# and the npm registry (for `buf`, which the gRPC reflection recipe test uses). Everything it installs
+# Needs the Rust toolchain, Python 3 and curl, with network access to crates.io and PyPI; with
+# npm (and the npm registry) it also installs `buf` for the gRPC reflection recipe test. Everything it installs
 # goes under target/ (a virtualenv, an npm prefix), so `cargo clean` removes it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 
 # `buf curl` speaks gRPC through server reflection; tests/recipes.rs runs the README's grpc
-# recipe with it (grpcurl is not packaged here). Pinned, installed under target/node.
-echo "== buf (npm @bufbuild/buf) for the gRPC reflection recipe" >&2
+# recipe with it (grpcurl is not packaged here). Pinned, installed under target/node. Without
+# npm the recipe test runs the curl recipes only and says so.
 buf="$root/target/node/node_modules/.bin/buf"
-if [ ! -x "$buf" ] || [ "$("$buf" --version)" != "1.76.0" ]; then
-  mkdir -p "$root/target/node"
-  npm install --silent --no-audit --no-fund --prefix "$root/target/node" @bufbuild/buf@1.76.0 > /dev/null
+if command -v npm > /dev/null; then
+  echo "== buf (npm @bufbuild/buf) for the gRPC reflection recipe" >&2
+  if [ ! -x "$buf" ] || [ "$("$buf" --version)" != "1.76.0" ]; then
+    mkdir -p "$root/target/node"
+    npm install --silent --no-audit --no-fund --prefix "$root/target/node" @bufbuild/buf@1.76.0 > /dev/null
+  fi
+  export PAYLOAD_MPC_BUF="$buf"
+else
+  echo "== no npm: the gRPC reflection recipe (buf curl) will not be exercised" >&2
 fi
-export PAYLOAD_MPC_BUF="$buf"
 
 # The reference numbers live in ../shared/reference (MODEL.md §3); tests fail loudly without them.
 echo "== Rust workspace" >&2
