@@ -335,10 +335,8 @@ mod tests {
         assert!(matches!(Error::from(tonic::Status::not_found("no session")), Error::NotFound { .. }));
         assert!(matches!(Error::from(tonic::Status::unauthenticated("x")), Error::Unauthenticated { .. }));
         assert!(matches!(Error::from(tonic::Status::internal("x")), Error::Server { code, .. } if code == "INTERNAL"));
-        assert!(
-            matches!(Error::from_code(Code::FailedPrecondition, "", &[("k".into(), "expected 2, got 5".into())]),
-            Error::Conflict { field, .. } if field == "k")
-        );
+        assert!(matches!(Error::from_code(Code::FailedPrecondition, "", &[("k".into(), "expected 2, got 5".into())]),
+            Error::Conflict { field, .. } if field == "k"));
         for code in [Code::InvalidArgument, Code::Unauthenticated, Code::DataLoss] {
             assert_eq!(code_of_name(code_name(code)), Some(code));
         }

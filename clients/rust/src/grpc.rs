@@ -16,8 +16,8 @@ use crate::error::code_of_name;
 use crate::num::fixed;
 use crate::proto as pb;
 use crate::types::{
-    Coefficients, ControllerConfig, ControllerKind, Estimator, Health, MissionResult, Preset, Reference,
-    SessionConfig, SessionInfo, Solver, Status, StepReply, StepRequest, SweepProgress,
+    Coefficients, ControllerConfig, ControllerKind, Estimator, Health, MissionResult, Preset, Reference, SessionConfig,
+    SessionInfo, Solver, Status, StepReply, StepRequest, SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -86,13 +86,13 @@ impl GrpcClient {
             url = format!("http://{url}");
         }
         let ep = Endpoint::from_shared(url.clone())
-            .map_err(|e| Error::invalid("endpoint", format!("expected a URL like http://127.0.0.1:50051, got `{url}` ({e})")))?
+            .map_err(|e| {
+                Error::invalid("endpoint", format!("expected a URL like http://127.0.0.1:50051, got `{url}` ({e})"))
+            })?
             .tcp_nodelay(true)
             .connect_timeout(Duration::from_secs(10));
-        let channel = ep
-            .connect()
-            .await
-            .map_err(|e| Error::transport(format!("cannot connect to {url}: {}", chain(&e))))?;
+        let channel =
+            ep.connect().await.map_err(|e| Error::transport(format!("cannot connect to {url}: {}", chain(&e))))?;
         Ok(Self { channel, auth: BearerAuth::default(), endpoint: url })
     }
 
@@ -191,11 +191,14 @@ impl GrpcClient {
             missions_json: missions.iter().map(Value::to_string).collect(),
             include_trajectories: true,
         };
-        let mut events = self.raw().run_sweep(request).await.map_err(|s| Error::from(s).map_field(sweep_field))?.into_inner();
+        let mut events =
+            self.raw().run_sweep(request).await.map_err(|s| Error::from(s).map_field(sweep_field))?.into_inner();
         let mut slots: Vec<Option<Result<MissionResult>>> = missions.iter().map(|_| None).collect();
         while let Some(event) = events.message().await.map_err(|s| Error::from(s).map_field(sweep_field))? {
             match event.event {
-                Some(pb::sweep_event::Event::Progress(p)) => on_progress(SweepProgress { done: p.done, total: p.total }),
+                Some(pb::sweep_event::Event::Progress(p)) => {
+                    on_progress(SweepProgress { done: p.done, total: p.total })
+                }
                 Some(pb::sweep_event::Event::Item(item)) => {
                     let i = usize::try_from(item.index).unwrap_or(usize::MAX);
                     let Some(slot) = slots.get_mut(i) else {
@@ -220,7 +223,9 @@ impl GrpcClient {
         slots
             .into_iter()
             .enumerate()
-            .map(|(i, s)| s.ok_or_else(|| Error::protocol(format!("a result for mission {i}"), "the end of the sweep stream")))
+            .map(|(i, s)| {
+                s.ok_or_else(|| Error::protocol(format!("a result for mission {i}"), "the end of the sweep stream"))
+            })
             .collect()
     }
 
@@ -302,7 +307,10 @@ impl StepStream {
         match got {
             Ok(Some(reply)) => {
                 if reply.k != request.k {
-                    let e = Error::protocol(format!("the reply to step {}", request.k), format!("a reply to step {}", reply.k));
+                    let e = Error::protocol(
+                        format!("the reply to step {}", request.k),
+                        format!("a reply to step {}", reply.k),
+                    );
                     self.break_with(e.to_string());
                     return Err(e);
                 }
@@ -330,7 +338,9 @@ impl StepStream {
         };
         match tokio::time::timeout(Duration::from_secs(5), drain).await {
             Ok(r) => r.map_err(Error::from),
-            Err(_) => Err(Error::Unavailable { message: "the stream did not close within 5 s".into(), retry_after: None }),
+            Err(_) => {
+                Err(Error::Unavailable { message: "the stream did not close within 5 s".into(), retry_after: None })
+            }
         }
     }
 }
@@ -526,7 +536,9 @@ mod tests {
             ..Default::default()
         };
         match step_reply(r).unwrap_err() {
-            Error::Conflict { field, description } => assert_eq!((field.as_str(), description.as_str()), ("k", "expected 2, got 3")),
+            Error::Conflict { field, description } => {
+                assert_eq!((field.as_str(), description.as_str()), ("k", "expected 2, got 3"))
+            }
             other => panic!("{other:?}"),
         }
         let short = pb::StepReply { u: vec![1.0; 3], status: "optimal".into(), ..Default::default() };

@@ -50,8 +50,8 @@ pub use grpc::{BearerAuth, GrpcClient, RawClient, StepStream, DEFAULT_STREAM_REP
 pub use rest::RestClient;
 pub use session::Session;
 pub use types::{
-    Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations,
-    KalmanSettings, Metrics, MissionResult, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample,
-    SessionConfig, SessionInfo, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply,
-    StepRequest, SweepProgress, Swing, Termination, Trajectory, Violation, Xyz,
+    Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanSettings,
+    Metrics, MissionResult, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig, SessionInfo,
+    Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
+    Termination, Trajectory, Violation, Xyz,
 };

@@ -311,7 +311,10 @@ mod tests {
         assert_eq!(c.url(&["v1", "sessions", "ab"]).as_str(), "http://127.0.0.1:8080/v1/sessions/ab");
         let c = RestClient::new("http://host/mpc/").unwrap();
         assert_eq!(c.url(&["v1", "sessions", "a/b c"]).as_str(), "http://host/mpc/v1/sessions/a%2Fb%20c");
-        assert_eq!(c.path_url("/v1/sweeps/x?trajectories=true").as_str(), "http://host/mpc/v1/sweeps/x?trajectories=true");
+        assert_eq!(
+            c.path_url("/v1/sweeps/x?trajectories=true").as_str(),
+            "http://host/mpc/v1/sweeps/x?trajectories=true"
+        );
         assert_eq!(RestClient::new("127.0.0.1:9").unwrap().base_url().as_str(), "http://127.0.0.1:9/");
         assert!(matches!(RestClient::new("ftp://host"), Err(Error::Invalid { .. })));
         assert!(matches!(RestClient::new("not a url"), Err(Error::Invalid { .. })));

@@ -708,8 +708,8 @@ impl MissionResult {
 
     /// A result document already parsed as JSON.
     pub(crate) fn from_value(v: serde_json::Value) -> Result<Self> {
-        let r: Self = serde_json::from_value(v)
-            .map_err(|e| Error::protocol("a mission result document", e.to_string()))?;
+        let r: Self =
+            serde_json::from_value(v).map_err(|e| Error::protocol("a mission result document", e.to_string()))?;
         r.checked()
     }
 
