@@ -10,7 +10,7 @@ use crate::model::{
     OUTPUT_STATE_INDEX, STATE_NAMES,
 };
 
-use super::active_set::{ActiveSetQp, AsStatus};
+use super::active_set::{ActiveSetQp, AsError, AsStatus};
 use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
 use super::estimator::{Estimate, Estimator};
 use super::prediction::{Prediction, NZ};
@@ -259,7 +259,8 @@ impl Design {
         let bd = (s.estimator == EstimatorKind::Kalman && s.kalman.disturbance_states)
             .then(|| disturbance_input(&ct, s.ts));
         let with_states = s.kind == ControllerKind::Mpc && s.constraints.states.any();
-        let pred = Prediction::new(&model, s.ny, s.nu, &s.q, &s.r, bd.as_ref(), with_states);
+        let pred = Prediction::new(&model, s.ny, s.nu, &s.q, &s.r, bd.as_ref(), with_states)
+            .map_err(|e| ill_posed(s, e.pivot))?;
         let mut constrained = s.clone();
         if s.kind != ControllerKind::Mpc {
             // Baselines keep the input bounds only, to saturate their answer.
@@ -274,8 +275,10 @@ impl Design {
         let qp = s.kind == ControllerKind::Mpc && layout.m() > 0;
         let active_set = if qp && s.solver != SolverKind::Clarabel {
             Some(
-                ActiveSetQp::new(&layout.p, &layout.g)
-                    .map_err(|e| MpcError::invalid("solver", "a QP the active-set method accepts", e))?,
+                ActiveSetQp::new(&layout.p, &layout.g).map_err(|e| match e {
+                    AsError::NotPositiveDefinite { pivot, .. } => ill_posed(s, Some(pivot)),
+                    other => MpcError::invalid("solver", "a QP the active-set method accepts", other),
+                })?,
             )
         } else {
             None
@@ -623,3 +626,18 @@ const _: () = {
     const fn assert_send<T: Send>() {}
     assert_send::<Controller>();
 };
+
+/// The error for settings whose condensed QP is not positive definite in floating point.
+///
+/// It names `ny`, the usual cause: the prediction grows like ny⁴·ts⁴ through the chain of
+/// integrators (input → attitude → velocity → position), so with the paper's small R the
+/// Hessian's condition number passes 1/ε somewhere past ny ≈ 25 at ts = 0.1 s.
+fn ill_posed(s: &Settings, pivot: Option<usize>) -> MpcError {
+    let at = pivot.map_or_else(String::new, |p| format!(" (Cholesky pivot {p} broke down)"));
+    MpcError::invalid(
+        "ny",
+        "a horizon short enough for the QP to stay numerically positive definite: shorten ny or nu, \
+         lower ts, or raise r",
+        format!("ny = {}, nu = {}, ts = {} s, r = {:?}{at}", s.ny, s.nu, s.ts, s.r),
+    )
+}

@@ -86,6 +86,14 @@ fn stack(
     Stacked { free, forced, dist }
 }
 
+/// The condensed Hessian H = ΦᵀQ̄Φ + R̄ is not positive definite in floating point (the
+/// horizon is too long for the sampling time and input weights).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct IllPosed {
+    /// The failing Cholesky pivot, when known.
+    pub pivot: Option<usize>,
+}
+
 impl Prediction {
     /// Builds the prediction matrices of a discrete model. `q` and `r` are the diagonal
     /// weights; `bd` (16 × nd) is the disturbance input matrix, if the estimator has one;
@@ -98,7 +106,7 @@ impl Prediction {
         r: &[f64],
         bd: Option<&DMatrix<f64>>,
         with_states: bool,
-    ) -> Self {
+    ) -> Result<Self, IllPosed> {
         let (aa, ba) = augmented(model);
         let bd_aug = bd.map(|b| {
             let mut m = DMatrix::zeros(NZ, b.ncols());
@@ -127,10 +135,22 @@ impl Prediction {
                 h[(j * NU + c, j * NU + c)] += w;
             }
         }
-        // H is SPD because R > 0 (validated), so Cholesky cannot fail.
-        let chol = h.clone().cholesky().expect("H = ΦᵀQ̄Φ + R̄ with R > 0 is positive definite");
+        // H is SPD in exact arithmetic because R > 0 (validated). In floating point it is not
+        // always: the prediction grows like ny⁴·ts⁴ through the chain of integrators, so with
+        // a long horizon and a small R the Hessian's condition number passes 1/ε and Cholesky
+        // breaks down. That is a property of the settings, reported as such.
+        let Some(chol) = h.clone().cholesky() else {
+            return Err(IllPosed { pivot: None });
+        };
+        // The active-set solver's criterion (a pivot below n·ε·max Hᵢᵢ has lost every digit),
+        // so the constrained and unconstrained laws accept the same settings.
+        let n = h.nrows();
+        let threshold = n as f64 * f64::EPSILON * h.diagonal().max();
+        if let Some(pivot) = (0..n).find(|&j| chol.l_dirty()[(j, j)].powi(2) <= threshold) {
+            return Err(IllPosed { pivot: Some(pivot) });
+        }
         let k_unc = chol.solve(&phit_q);
-        Self { ny, nu, y, x, h, k_unc, phit_q }
+        Ok(Self { ny, nu, y, x, h, k_unc, phit_q })
     }
 }
 
@@ -148,7 +168,7 @@ mod tests {
     fn paper_prediction() -> Prediction {
         let lin = linearize(&Params::default(), Coefficients::Derived).unwrap();
         let d = discretize_zoh(&lin, 0.1).unwrap();
-        Prediction::new(&d, 10, 3, &[1.0; 8], &[1e-5; 4], None, false)
+        Prediction::new(&d, 10, 3, &[1.0; 8], &[1e-5; 4], None, false).unwrap()
     }
 
     #[test]

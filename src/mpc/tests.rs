@@ -281,3 +281,24 @@ fn an_exhausted_deadline_applies_the_fallback_input() {
     assert_eq!(ua.u, ub.u);
     assert_ne!(ua.status, Status::Deadline);
 }
+
+#[test]
+fn horizons_too_long_for_floating_point_are_refused_naming_ny_not_a_panic() {
+    // Measured: these settings make H = ΦᵀQ̄Φ + R̄ lose positive definiteness in floating point
+    // (in Prediction's Cholesky or in the active set's), which once panicked.
+    for (ny, nu, ts) in [(200, 20, 0.1), (100, 100, 0.1), (30, 30, 0.1), (200, 3, 0.1), (15, 3, 5.0)] {
+        for kind in [ControllerKind::Mpc, ControllerKind::MpcUnconstrained] {
+            let mut s = Settings::tuned();
+            (s.ny, s.nu, s.ts, s.kind) = (ny, nu, ts, kind);
+            let got = std::panic::catch_unwind(|| Controller::new(s.clone()));
+            let err = got.unwrap_or_else(|_| panic!("ny {ny} nu {nu} ts {ts} {kind:?}: panicked"));
+            let err = err.err().unwrap_or_else(|| panic!("ny {ny} nu {nu} ts {ts} {kind:?}: accepted"));
+            assert_eq!(err.field(), "ny", "{err}");
+            assert!(err.to_string().contains("shorten ny or nu"), "{err}");
+        }
+    }
+    // A long horizon that is well posed still builds.
+    let mut s = Settings::tuned();
+    s.ny = 25;
+    assert!(Controller::new(s).is_ok());
+}
