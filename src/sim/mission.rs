@@ -135,7 +135,10 @@ impl Mission {
         if steps / self.record_every + 2 > MAX_RECORDS {
             return Err(SimError::field(
                 "record_every",
-                format!("at most {MAX_RECORDS} recorded points ({steps} steps)"),
+                format!(
+                    "at most {MAX_RECORDS} recorded points (duration / dt / record_every, with {steps} steps): \
+                     raise record_every or shorten duration"
+                ),
                 self.record_every,
             ));
         }
