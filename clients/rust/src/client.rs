@@ -94,3 +94,24 @@ impl Client {
         either!(self.health())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Session, StepStream};
+
+    fn is_send<T: Send>(_: &T) {}
+
+    /// Compiles only if the futures can be spawned on a multi-threaded runtime.
+    #[allow(dead_code)]
+    fn futures_are_send(c: &Client, s: &mut Session, stream: &mut StepStream, req: &StepRequest, v: &Value) {
+        is_send(&c.create_session(&SessionConfig::default()));
+        is_send(&c.step(req));
+        is_send(&c.run_mission(v));
+        is_send(&c.run_sweep(std::slice::from_ref(v), |_| {}));
+        is_send(&c.health());
+        is_send(&GrpcClient::connect("http://127.0.0.1:1"));
+        is_send(&stream.step(req));
+        is_send(&s.step([0.0; 8], None));
+    }
+}

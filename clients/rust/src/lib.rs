@@ -21,9 +21,9 @@
 //! - [`RestClient`] — REST (reqwest, HTTP/1.1, no TLS): the same calls, plus raw JSON
 //!   [`RestClient::get_json`] / [`RestClient::post_json`] for other routes.
 //! - [`Client`] — either one behind one type; [`Session`] — a session with its step index.
-//! - Types (`types` module, re-exported here): [`SessionConfig`], [`StepRequest`],
-//!   [`StepReply`], [`Status`], [`MissionResult`], …; vectors are fixed-size arrays in
-//!   MODEL.md §1 order, SI units.
+//! - Plain domain types, at the crate root: [`SessionConfig`] (with [`ControllerConfig`]),
+//!   [`StepRequest`], [`StepReply`], [`Status`], [`SessionInfo`], [`MissionResult`], …;
+//!   vectors are fixed-size arrays in MODEL.md §1 order, SI units.
 //! - [`Error`] — one error for both transports: gRPC statuses (with their
 //!   `google.rpc.BadRequest` details) and REST problem+json documents map to the same
 //!   variants.
