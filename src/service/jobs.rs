@@ -66,15 +66,22 @@ impl WorkLimits {
         Ok(())
     }
 
-    /// Refuses a sweep that is too large, before any mission starts.
-    pub fn check_sweep(&self, specs: &[MissionSpec]) -> Result<(), ServiceError> {
-        if specs.is_empty() || specs.len() > self.max_sweep_missions {
+    /// Refuses a sweep of `count` missions when that is too many: callers with the missions
+    /// still undecoded check this first, so that an oversized list is never decoded.
+    pub fn check_sweep_size(&self, count: usize) -> Result<(), ServiceError> {
+        if count == 0 || count > self.max_sweep_missions {
             return Err(ServiceError::invalid(
                 "missions",
                 format!("1 ..= {} missions", self.max_sweep_missions),
-                format!("{} missions", specs.len()),
+                format!("{count} missions"),
             ));
         }
+        Ok(())
+    }
+
+    /// Refuses a sweep that is too large, before any mission starts.
+    pub fn check_sweep(&self, specs: &[MissionSpec]) -> Result<(), ServiceError> {
+        self.check_sweep_size(specs.len())?;
         let mut total: u64 = 0;
         for (i, s) in specs.iter().enumerate() {
             self.check_mission(s, &format!("missions[{i}]."))?;

@@ -14,6 +14,7 @@ pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
 pub use policy::ControllerPolicy;
 pub use session::{
     Clock, Limits, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
+    MAX_ABS_VALUE,
 };
 
 /// Everything one server holds: its sessions and its sweep jobs, behind cheap-clone handles.

@@ -1,6 +1,7 @@
 //! Controller sessions: create, step (exactly once per index), reset, delete, idle eviction, limits.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -142,6 +143,9 @@ struct Inner {
     // One map lock held only to find, insert or remove a session; each session has its own
     // lock so steps on different sessions run in parallel and never wait on each other.
     map: Mutex<HashMap<String, Arc<Mutex<Session>>>>,
+    /// Sessions whose controller is being built: they count against the limit, so the limit
+    /// is checked before the (slow) build, not after it. Raised only under the map lock.
+    building: AtomicUsize,
     limits: Limits,
     clock: Box<dyn Clock>,
 }
@@ -152,6 +156,15 @@ impl std::fmt::Debug for Sessions {
     }
 }
 
+/// A place under the session limit, held while a session's controller is built.
+struct Reserved<'a>(&'a AtomicUsize);
+
+impl Drop for Reserved<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 /// A fresh unguessable id: 128 random bits from the thread-local CSPRNG, as 32 hex digits.
 pub(crate) fn new_id() -> String {
     let mut bytes = [0u8; 16];
@@ -159,14 +172,35 @@ pub(crate) fn new_id() -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Largest magnitude accepted in a measured or reference vector (SI units: m, rad, m/s,
+/// rad/s). Far beyond any flight (1000 km, 10⁶ rad), and far below where the controller's
+/// quadratic forms overflow: the OpenAPI property test found a session with a reference near
+/// 1e275 and outputs near 1e308 answering NaN inputs, labelled `optimal`.
+pub const MAX_ABS_VALUE: f64 = 1e6;
+
+/// Whether `x` is a number a measurement or reference may carry.
+fn in_range(x: f64) -> bool {
+    x.is_finite() && x.abs() <= MAX_ABS_VALUE
+}
+
+const IN_RANGE: &str = "a finite number with |value| <= 1e6";
+
 fn vector<const N: usize>(field: &str, v: &[f64]) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
     if v.len() != N {
         return Err(ServiceError::invalid(field, format!("{N} values"), format!("{} values", v.len())));
     }
-    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ServiceError::invalid(&format!("{field}[{i}]"), "a finite number", v[i]));
+    if let Some(i) = v.iter().position(|&x| !in_range(x)) {
+        return Err(ServiceError::invalid(&format!("{field}[{i}]"), IN_RANGE, v[i]));
     }
     Ok(nalgebra::SVector::<f64, N>::from_column_slice(v))
+}
+
+/// A step's reference, checked, before the session's setpoint is known.
+enum CheckedReference {
+    /// The session's own setpoint.
+    Session,
+    Setpoint(Output),
+    Preview(Vec<Output>),
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -183,7 +217,9 @@ impl Sessions {
 
     /// An empty store with these limits and a clock of the caller's.
     pub fn with_clock(limits: Limits, clock: impl Clock) -> Self {
-        Self { inner: Arc::new(Inner { map: Mutex::new(HashMap::new()), limits, clock: Box::new(clock) }) }
+        let inner =
+            Inner { map: Mutex::new(HashMap::new()), building: AtomicUsize::new(0), limits, clock: Box::new(clock) };
+        Self { inner: Arc::new(inner) }
     }
 
     /// The limits in force.
@@ -201,27 +237,45 @@ impl Sessions {
         self.len() == 0
     }
 
-    /// Creates a session: validates the settings, builds its controller, returns its id.
+    /// Creates a session: validates the settings, reserves a place under the session limit,
+    /// builds its controller, returns its id. A full store refuses before anything is built.
     pub fn create(&self, config: SessionConfig) -> Result<String, ServiceError> {
-        if let Some(i) = config.reference.iter().position(|x| !x.is_finite()) {
-            return Err(ServiceError::invalid(&format!("reference[{i}]"), "a finite number", config.reference[i]));
+        if let Some(i) = config.reference.iter().position(|&x| !in_range(x)) {
+            return Err(ServiceError::invalid(&format!("reference[{i}]"), IN_RANGE, config.reference[i]));
         }
-        // Build outside the map lock: a controller takes about a millisecond.
+        // Cheap (microseconds), so a bad request hears what is wrong even when the store is full.
+        config.settings.validate().map_err(ServiceError::Controller)?;
+        let slot = self.reserve()?;
+        // Build outside the map lock: a controller takes about a millisecond (a design at the
+        // largest horizon, far longer).
         let controller = Controller::new(config.settings.clone()).map_err(ServiceError::Controller)?;
         let now = self.inner.clock.now();
         let mut map = lock(&self.inner.map);
-        if map.len() >= self.inner.limits.max_sessions {
-            return Err(ServiceError::ResourceExhausted {
-                what: "sessions".into(),
-                limit: self.inner.limits.max_sessions as u64,
-            });
-        }
         let id = new_id();
         map.insert(
             id.clone(),
             Arc::new(Mutex::new(Session { config, controller, next_k: 0, last_reply: None, last_used: now })),
         );
+        // Hand the reserved place over to the session while the map is still locked, so the
+        // count never sees both.
+        drop(slot);
         Ok(id)
+    }
+
+    /// Takes one of the places left under the session limit, counting the sessions being built;
+    /// the place is given back when the returned guard drops.
+    fn reserve(&self) -> Result<Reserved<'_>, ServiceError> {
+        let map = lock(&self.inner.map);
+        let building = self.inner.building.load(Ordering::SeqCst);
+        if map.len() + building >= self.inner.limits.max_sessions {
+            return Err(ServiceError::ResourceExhausted {
+                what: "sessions".into(),
+                limit: self.inner.limits.max_sessions as u64,
+            });
+        }
+        // Taken under the map lock, so two creates cannot both take the last place.
+        self.inner.building.fetch_add(1, Ordering::SeqCst);
+        Ok(Reserved(&self.inner.building))
     }
 
     fn get_session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
@@ -274,12 +328,36 @@ impl Sessions {
 
     /// One controller step. Index `k` must be the session's next index; retrying the last
     /// index returns the cached reply without advancing; anything else is refused with
-    /// [`ServiceError::FailedPrecondition`]. A refused step changes nothing.
+    /// [`ServiceError::FailedPrecondition`]. The vectors are checked first, so a malformed
+    /// request is refused even as a retry. A refused step changes nothing.
     pub fn step(&self, id: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
         let s = self.get_session(id)?;
+        let outputs = vector::<NY>("outputs", &input.outputs)?;
+        let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;
+        let reference = match &input.reference {
+            None => CheckedReference::Session,
+            Some(StepReference::Setpoint(v)) => CheckedReference::Setpoint(vector::<NY>("reference.setpoint", v)?),
+            Some(StepReference::Preview(rows)) => {
+                let max = self.inner.limits.max_preview;
+                if rows.is_empty() || rows.len() > max {
+                    return Err(ServiceError::invalid(
+                        "reference.preview",
+                        format!("1 ..= {max} output vectors"),
+                        format!("{} vectors", rows.len()),
+                    ));
+                }
+                let rows = rows
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| vector::<NY>(&format!("reference.preview[{i}]"), r))
+                    .collect::<Result<_, _>>()?;
+                CheckedReference::Preview(rows)
+            }
+        };
         let mut guard = lock(&s);
         let session = &mut *guard;
-        if input.k + 1 == session.next_k {
+        // `next_k - 1`, not `k + 1`: a client may send k = u64::MAX.
+        if session.next_k.checked_sub(1) == Some(input.k) {
             if let Some(reply) = &session.last_reply {
                 session.last_used = self.inner.clock.now();
                 return Ok(reply.clone());
@@ -292,28 +370,10 @@ impl Sessions {
                 got: input.k.to_string(),
             });
         }
-        let outputs = vector::<NY>("outputs", &input.outputs)?;
-        let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;
-        let preview: Vec<Output>;
-        let reference = match &input.reference {
-            None => ReferenceInput::Setpoint(session.config.reference),
-            Some(StepReference::Setpoint(v)) => ReferenceInput::Setpoint(vector::<NY>("reference.setpoint", v)?),
-            Some(StepReference::Preview(rows)) => {
-                let max = self.inner.limits.max_preview;
-                if rows.is_empty() || rows.len() > max {
-                    return Err(ServiceError::invalid(
-                        "reference.preview",
-                        format!("1 ..= {max} output vectors"),
-                        format!("{} vectors", rows.len()),
-                    ));
-                }
-                preview = rows
-                    .iter()
-                    .enumerate()
-                    .map(|(i, r)| vector::<NY>(&format!("reference.preview[{i}]"), r))
-                    .collect::<Result<_, _>>()?;
-                ReferenceInput::Preview(&preview)
-            }
+        let reference = match &reference {
+            CheckedReference::Session => ReferenceInput::Setpoint(session.config.reference),
+            CheckedReference::Setpoint(r) => ReferenceInput::Setpoint(*r),
+            CheckedReference::Preview(rows) => ReferenceInput::Preview(rows),
         };
         let m = Measurement { outputs, state, reference };
         let out = session.controller.step_with_deadline(&m, session.config.deadline).map_err(ServiceError::from_step)?;

@@ -131,6 +131,93 @@ fn the_session_limit_is_enforced() {
 }
 
 #[test]
+fn the_session_limit_is_checked_before_the_controller_is_built() {
+    // A sampling time of 10⁶ s passes every cheap check, but its design fails to build.
+    let mut settings = Settings::tuned();
+    settings.ts = 1e6;
+    let build_fails = SessionConfig { settings, ..SessionConfig::default() };
+    let s = Sessions::new(Limits { max_sessions: 1, ..Limits::default() });
+    assert!(matches!(s.create(build_fails.clone()), Err(ServiceError::Controller(_))), "the build runs below the limit");
+    s.create(SessionConfig::default()).unwrap();
+    let e = s.create(build_fails).unwrap_err();
+    assert!(matches!(e, ServiceError::ResourceExhausted { limit: 1, .. }), "built before the limit was checked: {e:?}");
+    // Settings that fail their cheap check still say so at the limit.
+    let mut settings = Settings::tuned();
+    settings.ny = 100_000;
+    assert_eq!(s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap_err().field(), "controller.ny");
+    assert_eq!(s.len(), 1);
+}
+
+#[test]
+fn concurrent_creates_never_pass_the_limit() {
+    let s = Sessions::new(Limits { max_sessions: 5, ..Limits::default() });
+    let created = AtomicU64::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..4 {
+            scope.spawn(|| {
+                for _ in 0..10 {
+                    if s.create(SessionConfig::default()).is_ok() {
+                        created.fetch_add(1, Ordering::SeqCst);
+                    }
+                }
+            });
+        }
+    });
+    assert_eq!(created.load(Ordering::SeqCst), 5);
+    assert_eq!(s.len(), 5);
+    // Every reserved place was handed back: deleting one lets exactly one more in.
+    let any = s.list()[0].id.clone();
+    s.delete(&any).unwrap();
+    s.create(SessionConfig::default()).unwrap();
+    assert!(s.create(SessionConfig::default()).is_err());
+}
+
+#[test]
+fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
+    let s = Sessions::new(Limits::default());
+    let mut reference = SessionConfig::default().reference;
+    reference[4] = 1e300;
+    let e = s.create(SessionConfig { reference, ..SessionConfig::default() }).unwrap_err();
+    assert_eq!(e.field(), "reference[4]");
+    let id = s.create(SessionConfig::default()).unwrap();
+    let big = |i: usize, v: f64| {
+        let mut o = outputs();
+        o[i] = v;
+        o
+    };
+    let cases = [
+        (StepInput { outputs: big(0, 1.7e308), ..step(0) }, "outputs[0]"),
+        (StepInput { outputs: big(7, -(MAX_ABS_VALUE * 1.01)), ..step(0) }, "outputs[7]"),
+        (StepInput { state: Some(vec![1e300; 16]), ..step(0) }, "state[0]"),
+        (StepInput { reference: Some(StepReference::Setpoint(big(2, 1e300))), ..step(0) }, "reference.setpoint[2]"),
+        (StepInput { reference: Some(StepReference::Preview(vec![outputs(), big(5, 1e300)])), ..step(0) }, "reference.preview[1][5]"),
+    ];
+    for (input, field) in cases {
+        assert_eq!(s.step(&id, &input).unwrap_err().field(), field);
+    }
+    // The bound itself is accepted, and the reply is a number.
+    let r = s.step(&id, &StepInput { outputs: big(0, MAX_ABS_VALUE), ..step(0) }).unwrap();
+    assert!(r.u.iter().all(|u| u.is_finite()), "{:?}", r.u);
+}
+
+#[test]
+fn a_malformed_retry_is_refused_and_the_largest_index_is_a_precondition_failure() {
+    let s = Sessions::new(Limits::default());
+    let id = s.create(SessionConfig::default()).unwrap();
+    let first = s.step(&id, &step(0)).unwrap();
+    // A retry of k = 0 answers the cached reply only when the request itself is valid.
+    let e = s.step(&id, &StepInput { outputs: vec![0.0; 7], ..step(0) }).unwrap_err();
+    assert_eq!(e.field(), "outputs");
+    assert_eq!(s.step(&id, &step(0)).unwrap(), first);
+    // k + 1 overflows here: it is a stale index like any other, not a panic.
+    let e = s.step(&id, &step(u64::MAX)).unwrap_err();
+    assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
+    let fresh = s.create(SessionConfig::default()).unwrap();
+    assert!(matches!(s.step(&fresh, &step(u64::MAX)), Err(ServiceError::FailedPrecondition { .. })));
+    assert_eq!(s.get(&id).unwrap().next_k, 1);
+}
+
+#[test]
 fn idle_sessions_are_evicted_after_the_ttl_and_used_ones_kept() {
     let clock = ManualClock { start: Instant::now(), offset_ms: Arc::new(AtomicU64::new(0)) };
     let s = Sessions::with_clock(Limits { idle_ttl: Duration::from_secs(60), ..Limits::default() }, clock.clone());
@@ -197,6 +284,10 @@ fn absurd_work_is_refused_before_it_starts() {
     assert_eq!(e.field(), "missions");
     let e = jobs.start(vec![short_spec(0.1), short_spec(1e9)]).unwrap_err();
     assert_eq!(e.field(), "missions[1].duration");
+    // The count alone, for callers that have not decoded the missions yet.
+    assert_eq!(limits.check_sweep_size(4).unwrap_err().field(), "missions");
+    assert_eq!(limits.check_sweep_size(0).unwrap_err().field(), "missions");
+    limits.check_sweep_size(3).unwrap();
 }
 
 #[test]

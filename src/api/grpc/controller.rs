@@ -240,6 +240,12 @@ impl Controller for ControllerService {
         let include = req.include_trajectories;
         let jobs = self.service.jobs.clone();
         let r = async {
+            // Count before decoding: a 4 MiB message holds two million empty mission texts, and
+            // decoding each into a mission would take seconds and gigabytes before the count
+            // check in `start` refused them.
+            jobs.limits()
+                .check_sweep_size(req.missions_json.len())
+                .map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
             let specs = blocking(move || {
                 req.missions_json
                     .iter()

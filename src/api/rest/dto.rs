@@ -10,9 +10,9 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::api::{ControllerDoc, MetricsOut, MissionDoc, ParamsDoc, ResultDoc, TerminationDoc};
-use crate::model::{Output, Params, NY};
+use crate::model::{Output, Params, NX, NY};
 use crate::mpc::{ControllerKind, EstimatorKind, Settings};
-use crate::service::{MissionSpec, SessionInfo, StepInput, StepReference, StepReply};
+use crate::service::{MissionSpec, SessionInfo, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
 use crate::sim::{Mission, MissionResult};
 
 use super::problem::ApiError;
@@ -55,13 +55,16 @@ pub struct CreateSessionRequest {
     pub controller: Option<ControllerDoc>,
     /// Setpoint of steps that carry no reference: 8 outputs `[x y z ψ θ φ α β]` (m, rad).
     /// Default `[1, 2, 3, 0, 0, 0, 0, 0]`.
-    #[schema(min_items = 8, max_items = 8)]
+    #[schema(value_type = Option<OutputVector>)]
     pub reference: Option<Vec<f64>>,
-    /// Time budget of one step's computation (µs), > 0; over it the fallback input is applied
-    /// with status `deadline`. Default: none.
-    #[schema(exclusive_minimum = 0.0)]
+    /// Time budget of one step's computation (µs), in (0, 3.6e9] (an hour); over it the
+    /// fallback input is applied with status `deadline`. Default: none.
+    #[schema(exclusive_minimum = 0.0, maximum = 3.6e9)]
     pub deadline_us: Option<f64>,
 }
+
+/// Longest step time budget accepted (µs): an hour.
+const MAX_DEADLINE_US: f64 = 3.6e9;
 
 /// The complete controller document of `settings`, `params` written out.
 pub(crate) fn controller_doc(settings: &Settings) -> ControllerDoc {
@@ -97,9 +100,11 @@ impl CreateSessionRequest {
             config.reference = outputs("reference", r)?;
         }
         if let Some(us) = self.deadline_us {
-            let d = (us > 0.0).then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
+            // Up to an hour, as over gRPC: anything longer is no deadline at all.
+            let ok = us.is_finite() && us > 0.0 && us <= MAX_DEADLINE_US;
+            let d = ok.then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
             config.deadline = Some(d.ok_or_else(|| {
-                ApiError::invalid("deadline_us", format!("expected a finite number of microseconds > 0, got {us}"))
+                ApiError::invalid("deadline_us", format!("expected a number of µs in (0, 3.6e9], got {us}"))
             })?);
         }
         Ok(config)
@@ -165,16 +170,52 @@ pub struct ListSessionsReply {
     pub sessions: Vec<SessionInfoDto>,
 }
 
+/// `n` numbers within the range the service accepts in a measurement or reference
+/// (`|value| <= 1e6`, [`MAX_ABS_VALUE`]).
+fn bounded_numbers(n: usize, description: &str) -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+    use utoipa::openapi::schema::{ArrayBuilder, KnownFormat, ObjectBuilder, SchemaFormat, Type};
+    let number = ObjectBuilder::new()
+        .schema_type(Type::Number)
+        .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
+        .minimum(Some(-MAX_ABS_VALUE))
+        .maximum(Some(MAX_ABS_VALUE));
+    ArrayBuilder::new().items(number).min_items(Some(n)).max_items(Some(n)).description(Some(description)).into()
+}
+
+/// 8 outputs `[x y z ψ θ φ α β]` (m, rad). Only a schema: the vectors decode as plain lists,
+/// which the service checks.
+pub(crate) struct OutputVector;
+
+impl utoipa::PartialSchema for OutputVector {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        bounded_numbers(NY, "8 outputs `[x y z ψ θ φ α β]` (m, rad), each within ±1e6")
+    }
+}
+
+impl ToSchema for OutputVector {}
+
+/// 16 states `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`. Only a schema, like [`OutputVector`].
+pub(crate) struct StateVector;
+
+impl utoipa::PartialSchema for StateVector {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        bounded_numbers(NX, "16 states `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (SI units), each within ±1e6")
+    }
+}
+
+impl ToSchema for StateVector {}
+
 /// The reference of one step: exactly one of `setpoint` and `preview`.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[schema(as = StepReference)]
 pub struct StepReferenceDto {
     /// One output vector (8 numbers, m and rad) for the whole horizon.
-    #[schema(min_items = 8, max_items = 8)]
+    #[schema(value_type = Option<OutputVector>)]
     pub setpoint: Option<Vec<f64>>,
     /// Output vectors (8 numbers each) for steps k+1, k+2, …; shorter than the horizon holds
-    /// its last row, longer is cut.
+    /// its last row, longer is cut. At most 1,000 rows.
+    #[schema(min_items = 1, max_items = 1000, value_type = Option<Vec<OutputVector>>)]
     pub preview: Option<Vec<Vec<f64>>>,
 }
 
@@ -186,11 +227,11 @@ pub struct StepRequest {
     /// the same reply; any other index is 409.
     pub k: u64,
     /// Measured outputs `[x y z ψ θ φ α β]` (m, rad), 8 numbers.
-    #[schema(min_items = 8, max_items = 8)]
+    #[schema(value_type = OutputVector)]
     pub outputs: Vec<f64>,
     /// Measured full state `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`, 16 numbers; required by
     /// the `full-state` estimator, ignored by the others.
-    #[schema(min_items = 16, max_items = 16)]
+    #[schema(value_type = Option<StateVector>)]
     pub state: Option<Vec<f64>>,
     /// What to track at this step; the session's setpoint when absent.
     #[serde(default, deserialize_with = "object")]
@@ -268,8 +309,9 @@ impl From<&StepReply> for StepReplyDto {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SweepRequest {
-    /// Mission documents, flown in this order.
-    #[schema(value_type = Option<Vec<Object>>)]
+    /// Mission documents, flown in this order (at least one; at most the server's
+    /// `--max-sweep-missions`).
+    #[schema(value_type = Option<Vec<Object>>, min_items = 1)]
     pub missions: Option<Vec<serde_json::Value>>,
     /// The mission document every grid point starts from (`{}`: the paper scenario).
     #[schema(value_type = Option<Object>)]
@@ -294,9 +336,8 @@ pub struct SweepStarted {
 
 /// One mission's outcome in a finished sweep: a summary, the full result document
 /// (`?trajectories=true`), or why it did not fly.
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, Serialize)]
 #[serde(untagged)]
-#[schema(as = SweepItem)]
 pub enum SweepItemDto {
     /// Flown; metrics only.
     Summary(MissionSummary),
@@ -304,6 +345,48 @@ pub enum SweepItemDto {
     Full(FullResult),
     /// Could not fly.
     Failed(MissionFailure),
+}
+
+// The schema by hand: the derive says `oneOf`, but the shapes overlap (a summary is also an
+// open result document), so a valid item matched two and broke `oneOf`; `anyOf` is the truth.
+impl utoipa::PartialSchema for SweepItemDto {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::AnyOfBuilder;
+        use utoipa::openapi::Ref;
+        let described = |name: std::borrow::Cow<'static, str>, what: &str| {
+            let mut r = Ref::from_schema_name(name);
+            r.description = what.to_string();
+            r
+        };
+        AnyOfBuilder::new()
+            .item(described(MissionSummary::name(), "Flown; metrics only."))
+            .item(described(
+                FullResult::name(),
+                "Flown; the full result document (as `POST /v1/missions` answers it), with its index.",
+            ))
+            .item(described(MissionFailure::name(), "Could not fly."))
+            .description(Some(
+                "One mission's outcome in a finished sweep: a summary, the full result document \
+                 (`?trajectories=true`), or why it did not fly.",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for SweepItemDto {
+    fn name() -> std::borrow::Cow<'static, str> {
+        "SweepItem".into()
+    }
+
+    fn schemas(schemas: &mut Vec<(String, utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>)>) {
+        use utoipa::PartialSchema;
+        schemas.push((MissionSummary::name().into(), MissionSummary::schema()));
+        schemas.push((FullResult::name().into(), FullResult::schema()));
+        schemas.push((MissionFailure::name().into(), MissionFailure::schema()));
+        MissionSummary::schemas(schemas);
+        FullResult::schemas(schemas);
+        MissionFailure::schemas(schemas);
+    }
 }
 
 /// A flown mission's metrics.

@@ -13,7 +13,7 @@ use crate::api::{
 use crate::service::MissionSpec;
 
 use super::dto::{sweep_item, SweepRequest, SweepStarted, SweepStatusDto};
-use super::problem::{query_bool, query_pairs, ApiError, JsonBody, Problem};
+use super::problem::{query_bool, query_pairs, ApiError, JsonBody, Problem, QueryBool};
 use super::sessions::guarded;
 use super::AppState;
 
@@ -22,8 +22,9 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, ApiError> + S
     tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::internal(&format!("a blocking task failed: {e}")))?
 }
 
-/// What `POST /v1/missions` answers with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What `POST /v1/missions` answers with (the `format` query parameter).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, utoipa::ToSchema)]
+#[schema(rename_all = "lowercase")]
 enum MissionFormat {
     Json,
     Csv,
@@ -41,10 +42,11 @@ enum MissionFormat {
     path = "/v1/missions",
     tag = "missions",
     params(
-        ("format" = Option<String>, Query, description = "`json` (default): the result document; `csv`: the trajectory (t, outputs, inputs, references); `svg`: a figure of the paper's Figure 2 panels (positions with references and bounds, attitude, swing angles with bounds, thrust, torques)"),
-        ("compare" = Option<bool>, Query, description = "Fly the mission with each control law (mpc, mpc-unconstrained, lqr): `json` answers `{\"results\": [...]}`, `csv` gains a `controller` column, `svg` overlays them (the paper's Figure 3). Default false."),
+        ("format" = inline(Option<MissionFormat>), Query, description = "`json` (default): the result document; `csv`: the trajectory (t, outputs, inputs, references); `svg`: a figure of the paper's Figure 2 panels (positions with references and bounds, attitude, swing angles with bounds, thrust, torques)"),
+        ("compare" = inline(Option<QueryBool>), Query, description = "Fly the mission with each control law (mpc, mpc-unconstrained, lqr): `json` answers `{\"results\": [...]}`, `csv` gains a `controller` column, `svg` overlays them (the paper's Figure 3). Default false."),
     ),
-    request_body(content = Object, description = "A mission document: the mission JSON of the CLI (see `GET /v1/scenarios/paper` for every field and its default; unknown fields are errors)."),
+    request_body(content = Object, description = "A mission document (an empty body is `{}`): the mission JSON of the CLI (see `GET /v1/scenarios/paper` for every field and its default; unknown fields are errors).",
+        example = json!({"duration": 2, "plant": {"payload_mass": 0.05}, "controller": {"estimator": "full-state"}})),
     responses(
         (status = 200, description = "The result document (`format=json`), the trajectory CSV (`format=csv`) or the figure (`format=svg`)",
             content(
@@ -269,7 +271,7 @@ fn sweep_specs(body: SweepRequest, max: usize) -> Result<Vec<MissionSpec>, ApiEr
     post,
     path = "/v1/sweeps",
     tag = "missions",
-    request_body = SweepRequest,
+    request_body(content = SweepRequest, example = json!({"base": {"duration": 1}, "grid": {"plant.payload_mass": [0.02, 0.04]}})),
     responses(
         (status = 202, description = "Started; poll `status_url`", body = SweepStarted,
             headers(("Location" = String, description = "`/v1/sweeps/{id}`"))),
@@ -300,11 +302,12 @@ pub(crate) async fn start_sweep(
     tag = "missions",
     params(
         ("id" = String, Path, description = "Sweep id (32 hex digits)"),
-        ("trajectories" = Option<bool>, Query, description = "Full result documents instead of metrics only (default false)"),
+        ("trajectories" = inline(Option<QueryBool>), Query, description = "Full result documents instead of metrics only (default false)"),
     ),
     responses(
         (status = 200, description = "Progress, and the results when finished", body = SweepStatusDto),
         (status = 404, description = "No such sweep", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid query parameter", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub(crate) async fn get_sweep(

@@ -162,7 +162,8 @@ impl Modify for BearerAuth {
 )]
 struct ApiDoc;
 
-/// The OpenAPI 3.1 document of [`router`] (also served at `/openapi.json`).
+/// The OpenAPI 3.1 document of [`router`] (also served at `/openapi.json`, without the bearer
+/// security requirement when the server has no token).
 pub fn openapi() -> utoipa::openapi::OpenApi {
     parts().2
 }
@@ -187,7 +188,54 @@ fn parts() -> Parts {
         .routes(routes!(ops::metrics_text))
         .split_for_parts();
     doc.merge(ops_doc);
+    document_middleware_responses(&mut doc);
+    // An empty body reads as `{}`, which these two accept (utoipa can only say "optional" by
+    // making the schema nullable too, and a `null` body is refused).
+    for path in ["/v1/sessions", "/v1/missions"] {
+        let body = doc.paths.paths.get_mut(path).and_then(|p| p.post.as_mut()).and_then(|op| op.request_body.as_mut());
+        if let Some(utoipa::openapi::RefOr::T(body)) = body {
+            body.required = Some(utoipa::openapi::Required::False);
+        }
+    }
     (api, ops, doc)
+}
+
+/// Adds to every API operation the responses the middleware gives rather than its handler, so
+/// that the document lists every status a client can get (the property test of
+/// `tests/openapi/` holds the server to it): 401 (auth), 503 (load shedding, timeout), and
+/// for a route with a body 400, 413 and 415; for a route with a path id, 400 (a segment that is
+/// not UTF-8).
+fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::{Content, Ref, ResponseBuilder};
+    let problem = |description: &str| {
+        ResponseBuilder::new()
+            .description(description)
+            .content(PROBLEM_JSON, Content::new(Some(Ref::from_schema_name("Problem"))))
+            .build()
+    };
+    for (path, item) in doc.paths.paths.iter_mut() {
+        if !path.starts_with("/v1/") {
+            continue;
+        }
+        let has_id = path.contains('{');
+        let ops = [&mut item.get, &mut item.post, &mut item.put, &mut item.delete, &mut item.patch];
+        for op in ops.into_iter().flatten() {
+            let has_body = op.request_body.is_some();
+            let mut add = |status: &str, description: &str| {
+                op.responses.responses.entry(status.to_string()).or_insert_with(|| problem(description).into());
+            };
+            add("401", "Bearer token missing or wrong (only when the server has a token); `WWW-Authenticate: Bearer`");
+            add("503", "Overloaded (too many requests in flight) or over the request timeout; `Retry-After`");
+            if has_body {
+                add("400", "Malformed JSON");
+                add("413", "Body over the server's size limit");
+                add("415", "Body not declared `application/json`");
+            }
+            if has_id {
+                add("400", "A path segment that is not valid UTF-8");
+            }
+        }
+    }
 }
 
 /// The REST API over `service`.
@@ -219,10 +267,18 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
         .timeout(timeout);
     let mut api = api.route_layer(shed);
     // Auth outside the limit: a request without the token must not take a slot.
-    if let Some(token) = opts.auth_token.filter(|t| !t.is_empty()) {
+    let token = opts.auth_token.filter(|t| !t.is_empty());
+    let auth = token.is_some();
+    if let Some(token) = token {
         api = api.route_layer(middleware::from_fn_with_state(Arc::<str>::from(token), require_bearer));
     }
 
+    let mut doc = doc;
+    if !auth {
+        // Without a token no route needs one: the document says so, rather than promising a
+        // 401 the server never gives.
+        doc.security = None;
+    }
     let docs = Router::from(SwaggerUi::new("/docs").url("/openapi.json", doc));
     Router::new()
         .merge(api.with_state(state.clone()))

@@ -416,12 +416,29 @@ pub(crate) fn query_pairs<'a>(query: Option<&'a str>, known: &[&str]) -> Result<
     Ok(out)
 }
 
+/// The words [`query_bool`] accepts, true ones first.
+const QUERY_BOOL_WORDS: [&str; 5] = ["true", "1", "", "false", "0"];
+
 /// A boolean query value: `true`/`false`/`1`/`0`, or empty (a bare `?name`) for true.
 pub(crate) fn query_bool(name: &str, value: &str) -> Result<bool, ApiError> {
-    match value {
-        "" | "true" | "1" => Ok(true),
-        "false" | "0" => Ok(false),
-        other => Err(ApiError::invalid(name, format!("expected true or false, got `{other}`"))),
+    match QUERY_BOOL_WORDS.iter().position(|w| *w == value) {
+        Some(i) => Ok(i < 3),
+        None => Err(ApiError::invalid(name, format!("expected true or false, got `{value}`"))),
+    }
+}
+
+/// The OpenAPI schema of a [`query_bool`] parameter: the exact words it accepts (a plain
+/// `boolean` would promise that `?name` and `?name=1` are refused).
+pub(crate) struct QueryBool;
+
+impl utoipa::PartialSchema for QueryBool {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ObjectBuilder, Type};
+        ObjectBuilder::new()
+            .schema_type(Type::String)
+            .enum_values(Some(QUERY_BOOL_WORDS))
+            .description(Some("`true`, `1` or empty (a bare `?name`) for true; `false` or `0` for false"))
+            .into()
     }
 }
 

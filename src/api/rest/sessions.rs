@@ -36,7 +36,8 @@ pub(crate) fn guarded<T>(f: impl FnOnce() -> Result<T, ServiceError>) -> Result<
     post,
     path = "/v1/sessions",
     tag = "sessions",
-    request_body(content = CreateSessionRequest, description = "Every field optional: `{}` (or an empty body) is the tuned controller tracking (1, 2, 3)."),
+    request_body(content = CreateSessionRequest, description = "Every field optional: `{}` (or an empty body) is the tuned controller tracking (1, 2, 3).",
+        example = json!({"controller": {"estimator": "full-state", "ny": 12}, "reference": [0.5, 1, 1.5, 0, 0, 0, 0, 0]})),
     responses(
         (status = 201, description = "Created; `Location` names the session", body = SessionInfoDto,
             headers(("Location" = String, description = "`/v1/sessions/{id}`"))),
@@ -134,7 +135,7 @@ pub(crate) async fn reset_session(
     path = "/v1/sessions/{id}/step",
     tag = "sessions",
     params(("id" = String, Path, description = "Session id (32 hex digits)")),
-    request_body = StepRequest,
+    request_body(content = StepRequest, example = json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0, 0], "state": [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]})),
     responses(
         (status = 200, description = "The input to apply, with diagnostics", body = StepReplyDto),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
