@@ -229,3 +229,40 @@ async fn shutdown_drains_an_in_flight_mission() {
     assert_eq!(status, 200);
     assert_eq!(body["termination"]["kind"], "completed");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
+    let service = Service::default();
+    let app = App::start(service.clone(), ServerOptions::default()).await;
+    let mut client = app.grpc_client().await;
+    let id = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut replies = client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let request = |k: u64| pb::StepRequest { session_id: id.clone(), k, outputs: outputs_at(k), ..Default::default() };
+    let mut answered = Vec::new();
+    for k in 0..3 {
+        tx.send(request(k)).await.unwrap();
+        let reply = replies.message().await.unwrap().expect("a reply");
+        assert!(reply.error_code.is_none());
+        answered.push(reply.u);
+    }
+    // The client keeps its stream open; shutdown must not wait for it to hang up.
+    let started = Instant::now();
+    let stopping = tokio::spawn(app.shutdown());
+    let end = replies.message().await;
+    let status = end.expect_err("the stream ends with a status once shutdown starts");
+    assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
+    stopping.await.unwrap();
+    assert!(started.elapsed() < Duration::from_secs(10), "shutdown took {:?}", started.elapsed());
+    // Every answered step was applied, and nothing after it.
+    assert_eq!(service.sessions.get(&id).unwrap().next_k, 3);
+    // The answered inputs are the ones an uninterrupted in-process session gives.
+    let fresh = Service::default();
+    let other = fresh.sessions.create(SessionConfig::default()).unwrap();
+    for (k, u) in answered.iter().enumerate() {
+        let input = StepInput { k: k as u64, outputs: outputs_at(k as u64), state: None, reference: None };
+        let reply = fresh.sessions.step(&other, &input).unwrap();
+        assert_eq!(reply.u.as_slice(), u.as_slice());
+    }
+    drop(tx);
+}

@@ -4,7 +4,7 @@ use std::pin::Pin;
 use std::time::{Duration, Instant};
 
 use futures::Stream;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
 
@@ -19,19 +19,24 @@ use super::status::{code_name, Fault};
 /// How often a streaming sweep polls its job for progress.
 const SWEEP_POLL: Duration = Duration::from_millis(75);
 
-/// The `payload_mpc.v1.Controller` implementation: a cheap clone of the [`Service`] handles
-/// and the per-message idle deadline of `StepStream`.
+/// The `payload_mpc.v1.Controller` implementation: a cheap clone of the [`Service`] handles,
+/// the per-message idle deadline of `StepStream`, and the server's draining flag.
 #[derive(Debug, Clone)]
 pub struct ControllerService {
     service: Service,
     stream_idle_timeout: Duration,
+    draining: watch::Receiver<bool>,
 }
 
 impl ControllerService {
     /// The gRPC face of `service`; a `StepStream` with no request for `stream_idle_timeout` is
     /// closed with `DEADLINE_EXCEEDED` (tonic's own timeout bounds only the response headers).
-    pub fn new(service: Service, stream_idle_timeout: Duration) -> Self {
-        Self { service, stream_idle_timeout }
+    /// Once `draining` turns true (the server is shutting down) every open `StepStream` is
+    /// ended with `UNAVAILABLE` between two steps: each step already answered stays answered,
+    /// and a request not yet read gets no reply, so the client knows it was not applied.
+    /// Without this, graceful shutdown would wait for every stream's client to hang up.
+    pub fn new(service: Service, stream_idle_timeout: Duration, draining: watch::Receiver<bool>) -> Self {
+        Self { service, stream_idle_timeout, draining }
     }
 }
 
@@ -166,12 +171,14 @@ impl Controller for ControllerService {
             inbound: Streaming<pb::StepRequest>,
             service: Service,
             idle: Duration,
+            draining: watch::Receiver<bool>,
             closed: bool,
         }
         let state = State {
             inbound: request.into_inner(),
             service: self.service.clone(),
             idle: self.stream_idle_timeout,
+            draining: self.draining.clone(),
             closed: false,
         };
         // Pull-driven: the next request is read only when tonic asks for the next reply, so
@@ -180,7 +187,19 @@ impl Controller for ControllerService {
             if st.closed {
                 return None;
             }
-            match tokio::time::timeout(st.idle, st.inbound.message()).await {
+            let next = tokio::select! {
+                // Draining first: a pipelining client must not keep a stream open forever.
+                biased;
+                _ = st.draining.wait_for(|d| *d) => None,
+                next = tokio::time::timeout(st.idle, st.inbound.message()) => Some(next),
+            };
+            let Some(next) = next else {
+                st.closed = true;
+                count_request("StepStream", Code::Unavailable);
+                let msg = "the server is shutting down: steps answered so far are applied, later ones are not";
+                return Some((Err(Status::unavailable(msg)), st));
+            };
+            match next {
                 Err(_) => {
                     st.closed = true;
                     count_request("StepStream", Code::DeadlineExceeded);

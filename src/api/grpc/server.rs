@@ -101,7 +101,9 @@ pub async fn serve(
 ) -> Result<(), tonic::transport::Error> {
     // Install the process's recorder before anything is recorded (idempotent).
     crate::api::metrics::prometheus();
-    let controller = ControllerServer::new(ControllerService::new(service, opts.stream_idle_timeout))
+    // Turned true when shutdown starts, so open StepStreams end instead of holding the server.
+    let (draining_tx, draining) = tokio::sync::watch::channel(false);
+    let controller = ControllerServer::new(ControllerService::new(service, opts.stream_idle_timeout, draining))
         .max_decoding_message_size(opts.max_message_bytes);
     let auth = match opts.auth_token.as_deref().map(|t| format!("Bearer {t}").parse::<MetadataValue<_>>()) {
         None => None,
@@ -149,6 +151,8 @@ pub async fn serve(
     let shutdown = async move {
         shutdown.await;
         health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
+        // The sender is dropped right after; a stream sees that as draining too.
+        let _ = draining_tx.send(true);
     };
     Server::builder()
         .tcp_nodelay(true)
