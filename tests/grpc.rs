@@ -139,6 +139,8 @@ async fn an_empty_create_request_gives_a_32_hex_id_and_the_default_controller() 
     assert_eq!(info.last_status, "");
     let doc: serde_json::Value = serde_json::from_str(&info.controller_json).unwrap();
     assert_eq!(doc["ny"], 15);
+    // Written out in full, as REST shows it: the model parameters too.
+    assert_eq!(doc["params"]["payload_mass"], 0.03, "{doc}");
     app.stop().await;
 }
 

@@ -564,6 +564,14 @@ impl BoundsDoc {
 }
 
 impl ControllerDoc {
+    /// The complete document of `settings`, every field written out (`params` included): what
+    /// both transports show as a session's effective controller.
+    pub fn complete(settings: &Settings) -> Self {
+        let mut doc = Self::full(settings, &settings.params);
+        doc.params = Some(ParamsDoc::full(&settings.params));
+        doc
+    }
+
     /// The settings this document asks for, on top of the preset, with the model parameters
     /// starting from `plant`.
     pub fn to_settings(&self, plant: &Params) -> Result<Settings, InputError> {

@@ -11,9 +11,10 @@ use std::time::Duration;
 use serde::de::DeserializeOwned;
 
 use crate::api::{
-    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, MissionDoc, ParamsDoc, PenaltyDoc, ResultDoc,
+    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc,
 };
 use crate::model::{Params, NY};
+use crate::mpc::Settings;
 use crate::service::{MissionSpec, SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
 use crate::sim::{Metrics, MissionResult, Termination};
 
@@ -215,10 +216,10 @@ pub(crate) fn sweep_field(field: &str) -> String {
 // Replies
 // ---------------------------------------------------------------------------------------------
 
-/// The effective controller settings of a session as the mission JSON's `controller` object.
-fn controller_json(spec: &MissionSpec) -> String {
-    let doc = MissionDoc::from_spec(spec).controller.unwrap_or_default();
-    serde_json::to_string(&doc).unwrap_or_else(|e| {
+/// The effective controller settings of a session as the mission JSON's `controller` object,
+/// every field written out (as the REST API shows them).
+fn controller_json(settings: &Settings) -> String {
+    serde_json::to_string(&ControllerDoc::complete(settings)).unwrap_or_else(|e| {
         tracing::error!(error = %e, "serializing a controller document");
         String::new()
     })
@@ -241,7 +242,7 @@ pub(crate) fn session_info(s: SessionInfo) -> pb::SessionInfo {
         reference: s.reference.iter().copied().collect(),
         deadline_us: s.deadline.map(|d| d.as_secs_f64() * 1e6),
         last_status: s.last_status.map(|st| st.label().to_string()).unwrap_or_default(),
-        controller_json: controller_json(&spec),
+        controller_json: controller_json(settings),
     }
 }
 

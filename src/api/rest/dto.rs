@@ -9,11 +9,11 @@ use serde::de::{Deserializer, MapAccess, Visitor};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::api::{ControllerDoc, MetricsOut, MissionDoc, ParamsDoc, ResultDoc, TerminationDoc};
+use crate::api::{ControllerDoc, MetricsOut, ResultDoc, TerminationDoc};
 use crate::model::{Output, Params, NX, NY};
-use crate::mpc::{ControllerKind, EstimatorKind, Settings};
-use crate::service::{MissionSpec, SessionInfo, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
-use crate::sim::{Mission, MissionResult};
+use crate::mpc::{ControllerKind, EstimatorKind};
+use crate::service::{SessionInfo, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
+use crate::sim::MissionResult;
 
 use super::problem::ApiError;
 
@@ -65,16 +65,6 @@ pub struct CreateSessionRequest {
 
 /// Longest step time budget accepted (µs): an hour.
 const MAX_DEADLINE_US: f64 = 3.6e9;
-
-/// The complete controller document of `settings`, `params` written out.
-pub(crate) fn controller_doc(settings: &Settings) -> ControllerDoc {
-    let mut mission = Mission::paper();
-    mission.plant = settings.params;
-    let spec = MissionSpec { mission, controller: settings.clone() };
-    let mut doc = MissionDoc::from_spec(&spec).controller.unwrap_or_default();
-    doc.params = Some(ParamsDoc::full(&settings.params));
-    doc
-}
 
 /// 8 numbers named `field`, or the error naming it.
 fn outputs(field: &str, v: &[f64]) -> Result<Output, ApiError> {
@@ -158,7 +148,7 @@ impl From<&SessionInfo> for SessionInfoDto {
             reference: s.reference.as_slice().to_vec(),
             deadline_us: s.deadline.map(|d| d.as_secs_f64() * 1e6),
             last_status: s.last_status.map(|st| st.label().to_string()),
-            controller: controller_doc(&s.settings),
+            controller: ControllerDoc::complete(&s.settings),
         }
     }
 }
