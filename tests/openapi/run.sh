@@ -24,8 +24,8 @@ here="$root/tests/openapi"
 
 profile="${1:-quick}"
 case "$profile" in
-  quick) examples="${EXAMPLES:-25}"; seed="${SEED:-20261212}" ;;
-  long) examples="${EXAMPLES:-500}"; seed="${SEED:-$((RANDOM * 32768 + RANDOM))}" ;;
+  quick) examples="${EXAMPLES:-100}"; seed="${SEED:-20261212}" ;;
+  long) examples="${EXAMPLES:-1000}"; seed="${SEED:-$((RANDOM * 32768 + RANDOM))}" ;;
   *) echo "usage: $0 [quick|long]" >&2; exit 2 ;;
 esac
 
