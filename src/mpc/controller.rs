@@ -150,6 +150,11 @@ pub struct QpSnapshot {
 /// Slacks below this are zero: the soft constraint held.
 const SLACK_TOL: f64 = 1e-6;
 
+/// Largest magnitude an estimated state or disturbance may have (SI units) for the step to be
+/// trusted. The model is linearized about hover, and the service refuses measurements beyond
+/// ±1e6; an estimate past 1e12 can only come from overflowing data.
+const MAX_ESTIMATE: f64 = 1e12;
+
 /// Everything that depends only on the settings, built once and shared (read-only) by every
 /// controller with equal settings: a server's sessions mostly use the same few configurations,
 /// and the matrices are most of a controller's memory.
@@ -423,16 +428,33 @@ impl Controller {
         self.validate(m)?;
         let started = Instant::now();
         let est = self.estimator.estimate(&m.outputs, m.state.as_ref());
+        // Finite data can still overflow (measurements near f64::MAX): an estimate beyond
+        // MAX_ESTIMATE (or NaN) or a non-finite move is a solver failure answered with the
+        // fallback, and that step's estimate is not kept, so the controller is never left
+        // holding NaN or a state no later measurement could pull back.
+        let finite_est = est
+            .x
+            .iter()
+            .chain(est.d_out.iter())
+            .chain(est.d_force.iter().flatten())
+            .all(|v| v.abs() <= MAX_ESTIMATE);
         let (du, mut status, mut diag) = self.solve(&est, &m.reference);
+        let numeric_ok = finite_est && du.iter().all(|v| v.is_finite());
+        if !numeric_ok {
+            status = Status::SolverFailure;
+            diag.path = SolvePath::Fallback;
+        }
         if deadline.is_some_and(|d| started.elapsed() > d) {
             status = Status::Deadline;
             diag.path = SolvePath::Fallback;
         }
         let u = if status.is_fallback() { self.fallback_input() } else { self.u_prev + du };
         let u_dev = u - self.u_eq;
-        self.estimator.commit(&est, &u_dev);
+        if numeric_ok {
+            self.estimator.commit(&est, &u_dev);
+        }
         diag.du = u - self.u_prev;
-        diag.d_hat = est.d_out;
+        diag.d_hat = if finite_est { est.d_out } else { Output::zeros() };
         self.u_prev = u;
         self.steps += 1;
         diag.solve_time_us = started.elapsed().as_secs_f64() * 1e6;
@@ -550,6 +572,11 @@ impl Controller {
             }
         }
         if !solved {
+            // Clarabel keeps its problem data between solves: NaN handed to it would stay
+            // there. Data that overflowed is a solver failure without asking it.
+            if !self.q.iter().all(|v| v.is_finite()) || self.b.iter().any(|v| v.is_nan() || *v == f64::NEG_INFINITY) {
+                return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
+            }
             if self.clarabel.is_none() {
                 // Checked buildable when the design was made; a failure here is still graded.
                 let layout = &self.design.layout;

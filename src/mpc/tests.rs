@@ -302,3 +302,32 @@ fn horizons_too_long_for_floating_point_are_refused_naming_ny_not_a_panic() {
     s.ny = 25;
     assert!(Controller::new(s).is_ok());
 }
+
+#[test]
+fn overflowing_measurements_are_a_solver_failure_and_do_not_poison_the_controller() {
+    for estimator in [EstimatorKind::Kalman, EstimatorKind::IndependentModel, EstimatorKind::FullState] {
+        let mut s = Settings::tuned();
+        s.estimator = estimator;
+        let mut hit = Controller::new(s.clone()).unwrap();
+        let mut twin = Controller::new(s).unwrap();
+        let state = |v: f64| (estimator == EstimatorKind::FullState).then(|| State::from_element(v));
+        let normal = Output::from_column_slice(&[0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let a = step(&mut hit, normal, state(0.0));
+        let b = step(&mut twin, normal, state(0.0));
+        assert_eq!(a.u, b.u);
+        // Finite but overflowing: the prediction turns it into inf/NaN.
+        let huge = Output::from_element(1e300);
+        let out = step(&mut hit, huge, state(1e300));
+        assert_eq!(out.status, Status::SolverFailure, "{estimator:?}");
+        assert_eq!(out.diagnostics.path, SolvePath::Fallback);
+        assert!(out.u.iter().all(|v| v.is_finite()) && out.diagnostics.d_hat.iter().all(|v| v.is_finite()));
+        assert_eq!(out.u, a.u, "the fallback holds the previous input");
+        // The next normal step is finite and graded normally: nothing NaN was kept.
+        let t2 = step(&mut twin, normal, state(0.0));
+        let next = step(&mut hit, normal, state(0.0));
+        assert!(next.u.iter().all(|v| v.is_finite()), "{estimator:?}: {:?}", next.u);
+        assert!(!next.status.is_fallback(), "{estimator:?}: {:?} {:?} {:?}", next.status, next.diagnostics.path, next.u);
+        // It is exactly the step a controller that never saw the overflow takes.
+        assert_eq!(next.u, t2.u, "{estimator:?}");
+    }
+}
