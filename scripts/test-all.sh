@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the project: the Rust workspace (library, server, Rust client; unit,
-# integration, CLI, doc tests), then the Python client's pytest suite against a live server.
+# integration, CLI, doc tests), the OpenAPI property test, then the Python client's pytest
+# suite against a live server.
 # This is the README's test command; .ci/run calls exactly this script.
 #
 # Needs the Rust toolchain, Python 3 and curl, with network access to crates.io and PyPI; with
@@ -31,6 +32,11 @@ cargo test --workspace --locked
 
 # The server binary the Python tests start: the one `cargo test` just built.
 export PAYLOAD_MPC_BIN="$root/target/debug/payload-mpc"
+
+# Property test of the REST API against its own OpenAPI document (schemathesis, quick profile:
+# fixed seed, 100 examples per operation, with and without a token; its own venv under target/).
+echo "== OpenAPI property test (schemathesis against a live server)" >&2
+"$root/tests/openapi/run.sh"
 
 echo "== Python client" >&2
 venv="$root/target/py-venv"
