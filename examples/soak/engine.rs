@@ -20,6 +20,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use hdrhistogram::Histogram;
 use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
 use payload_mpc::server::{self, ServerOptions};
 use payload_mpc::service::{run_mission, Limits, MissionSpec, Service, WorkLimits};
@@ -130,19 +131,31 @@ impl SoakReport {
 }
 
 /// Shared counters of the load tasks.
-#[derive(Default)]
 struct Counters {
     steps: AtomicU64,
     errors: AtomicU64,
     missed: AtomicU64,
     sweep_missions: AtomicU64,
-    /// Latencies of the current interval (µs); swapped out at each report.
-    latencies: Mutex<Vec<f64>>,
+    /// Latencies of the current interval (µs), in a fixed-size histogram (1 µs to 100 s,
+    /// 3 significant digits) so the soak's own memory does not grow with its load; reset at
+    /// each report.
+    latencies: Mutex<Histogram<u64>>,
     /// The first few errors, for the report.
     error_samples: Mutex<Vec<String>>,
 }
 
 impl Counters {
+    fn new() -> Self {
+        Self {
+            steps: AtomicU64::new(0),
+            errors: AtomicU64::new(0),
+            missed: AtomicU64::new(0),
+            sweep_missions: AtomicU64::new(0),
+            latencies: Mutex::new(Histogram::new_with_bounds(1, 100_000_000, 3).expect("valid histogram bounds")),
+            error_samples: Mutex::new(Vec::new()),
+        }
+    }
+
     fn error(&self, what: String) {
         self.errors.fetch_add(1, Ordering::Relaxed);
         let mut samples = self.error_samples.lock().unwrap();
@@ -158,11 +171,13 @@ fn paper_measurements() -> Arc<Vec<Vec<f64>>> {
     Arc::new(result.samples.iter().map(|s| s.measured.as_slice().to_vec()).collect())
 }
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
+/// The `q` quantile of `h` (µs), NaN when empty.
+fn quantile(h: &Histogram<u64>, q: f64) -> f64 {
+    if h.is_empty() {
+        f64::NAN
+    } else {
+        h.value_at_quantile(q) as f64
     }
-    sorted[(((p / 100.0) * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
 }
 
 /// Resident memory of this process (KiB).
@@ -229,7 +244,8 @@ async fn stepper(
         }
         match replies.message().await {
             Ok(Some(r)) if r.error_code.is_none() && r.k == k && r.u.len() == 4 => {
-                counters.latencies.lock().unwrap().push(sent.elapsed().as_secs_f64() * 1e6);
+                let us = sent.elapsed().as_micros().min(u128::from(u64::MAX)) as u64;
+                counters.latencies.lock().unwrap().saturating_record(us.max(1));
                 counters.steps.fetch_add(1, Ordering::Relaxed);
                 k += 1;
                 done += 1;
@@ -345,7 +361,7 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
         let endpoint = Endpoint::from_shared(format!("http://{grpc}")).unwrap().tcp_nodelay(true);
         channels.push(endpoint.connect().await.expect("connect"));
     }
-    let counters = Arc::new(Counters::default());
+    let counters = Arc::new(Counters::new());
     let start = Instant::now();
     let end = start + cfg.duration;
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
@@ -366,8 +382,12 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
     let mut next = start + cfg.report_every;
     loop {
         tokio::time::sleep_until(next.min(end).into()).await;
-        let mut lat = std::mem::take(&mut *counters.latencies.lock().unwrap());
-        lat.sort_by(|a, b| a.total_cmp(b));
+        let lat = {
+            let mut h = counters.latencies.lock().unwrap();
+            let snapshot = h.clone();
+            h.reset();
+            snapshot
+        };
         let metrics = match rest.get(format!("{base}/metrics")).send().await {
             Ok(r) => r.text().await.ok(),
             Err(_) => None,
@@ -376,9 +396,9 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
         let interval = Interval {
             t_s: start.elapsed().as_secs_f64(),
             steps: steps - last_steps,
-            p50_us: percentile(&lat, 50.0),
-            p99_us: percentile(&lat, 99.0),
-            max_us: lat.last().copied().unwrap_or(f64::NAN),
+            p50_us: quantile(&lat, 0.50),
+            p99_us: quantile(&lat, 0.99),
+            max_us: if lat.is_empty() { f64::NAN } else { lat.max() as f64 },
             errors: counters.errors.load(Ordering::Relaxed),
             missed_ticks: counters.missed.load(Ordering::Relaxed),
             rss_kib: rss_kib(),

@@ -30,6 +30,9 @@ struct Args {
     /// Missions per sweep (0: no sweeps).
     #[arg(long, default_value_t = 16)]
     sweep_missions: usize,
+    /// One abandoned REST session per this many ms (0: no churn).
+    #[arg(long, default_value_t = 100)]
+    churn_ms: u64,
     /// Report interval (s).
     #[arg(long, default_value_t = 30.0)]
     report_every_s: f64,
@@ -50,6 +53,7 @@ async fn main() {
     cfg.rate_hz = args.rate_hz;
     cfg.sweep_missions = args.sweep_missions;
     cfg.report_every = Duration::from_secs_f64(args.report_every_s);
+    cfg.churn_every = (args.churn_ms > 0).then(|| Duration::from_millis(args.churn_ms));
     println!(
         "soak: {} sessions at {} Hz over StepStream, sweeps of {} missions, REST churn every {:?}, idle TTL {:?}, {} s",
         cfg.sessions, cfg.rate_hz, cfg.sweep_missions, cfg.churn_every, cfg.idle_ttl, args.duration_s
