@@ -16,7 +16,8 @@ BUF=${BUF:-buf}
 AUTH=()
 if [ -n "${TOKEN:-}" ]; then AUTH=(-H "authorization: Bearer $TOKEN"); fi
 # curl that fails on an HTTP error but still prints the problem document the server sent.
-api() { curl -sS --fail-with-body "${AUTH[@]}" -H 'content-type: application/json' "$@"; }
+# (--fail-with-body needs curl 7.76 or later.)
+api() { curl -sS --fail-with-body ${AUTH[@]+"${AUTH[@]}"} -H 'content-type: application/json' "$@"; }
 # Reads one field of the JSON on stdin: json_get id, json_get metrics.max_swing.alpha.
 json_get() { python3 -c 'import sys, json
 v = json.load(sys.stdin)
@@ -61,13 +62,14 @@ echo "wrote $OUT/compare.svg ($(wc -c < "$OUT/compare.svg") bytes)"
 echo "== 8. Sweep payload mass x cable length (2 x 2 missions of 5 s), poll until done"
 SWEEP=$(api -X POST "$BASE/v1/sweeps" \
     -d '{"base": {"duration": 5}, "grid": {"plant.payload_mass": [0.02, 0.04], "plant.cable_length": [0.3, 0.5]}}' | json_get id)
-while :; do
+for _ in $(seq 240); do   # at most 2 minutes
   api "$BASE/v1/sweeps/$SWEEP" > "$OUT/sweep.json"
   STATE=$(json_get state < "$OUT/sweep.json")
   echo "sweep $SWEEP: $STATE, $(json_get done < "$OUT/sweep.json")/$(json_get total < "$OUT/sweep.json")"
   [ "$STATE" = running ] || break
   sleep 0.5
 done
+if [ "$STATE" = running ]; then echo "the sweep did not finish within 2 minutes" >&2; exit 1; fi
 python3 -c 'import sys, json
 for r in json.load(sys.stdin)["results"]:
     print("mission %d: max |beta| %.4f rad" % (r["index"], r["metrics"]["max_swing"]["beta"]))' < "$OUT/sweep.json"
@@ -77,15 +79,15 @@ if command -v "$BUF" > /dev/null; then
   GRPC_AUTH=()
   if [ -n "${TOKEN:-}" ]; then GRPC_AUTH=(-H "authorization: Bearer $TOKEN"); fi
   "$BUF" curl --protocol grpc --http2-prior-knowledge --list-methods "http://$GRPC"
-  "$BUF" curl --protocol grpc --http2-prior-knowledge "${GRPC_AUTH[@]}" -d '{"reference": [1, 2, 3, 0, 0, 0, 0, 0]}' \
+  "$BUF" curl --protocol grpc --http2-prior-knowledge ${GRPC_AUTH[@]+"${GRPC_AUTH[@]}"} -d '{"reference": [1, 2, 3, 0, 0, 0, 0, 0]}' \
       "http://$GRPC/payload_mpc.v1.Controller/CreateSession" > "$OUT/grpc-session.json"
   GID=$(json_get id < "$OUT/grpc-session.json")
   echo "gRPC session $GID"
-  "$BUF" curl --protocol grpc --http2-prior-knowledge "${GRPC_AUTH[@]}" \
+  "$BUF" curl --protocol grpc --http2-prior-knowledge ${GRPC_AUTH[@]+"${GRPC_AUTH[@]}"} \
       -d "{\"session_id\": \"$GID\", \"k\": 0, \"outputs\": [0,0,0,0,0,0,0,0]}" \
       "http://$GRPC/payload_mpc.v1.Controller/Step" > "$OUT/grpc-step.json"
   echo "gRPC step: u = $(json_get u < "$OUT/grpc-step.json"), status $(json_get status < "$OUT/grpc-step.json")"
-  "$BUF" curl --protocol grpc --http2-prior-knowledge "${GRPC_AUTH[@]}" -d "{\"session_id\": \"$GID\"}" \
+  "$BUF" curl --protocol grpc --http2-prior-knowledge ${GRPC_AUTH[@]+"${GRPC_AUTH[@]}"} -d "{\"session_id\": \"$GID\"}" \
       "http://$GRPC/payload_mpc.v1.Controller/DeleteSession" > /dev/null
 else
   echo "skipped: no \`$BUF\` (npm install @bufbuild/buf, or set BUF)"

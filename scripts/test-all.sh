@@ -31,7 +31,7 @@ echo "== Rust workspace" >&2
 cargo test --workspace --locked
 
 # The server binary the Python tests start: the one `cargo test` just built.
-export PAYLOAD_MPC_BIN="$root/target/debug/payload-mpc"
+export PAYLOAD_MPC_BIN="${CARGO_TARGET_DIR:-$root/target}/debug/payload-mpc"
 
 # Property test of the REST API against its own OpenAPI document (schemathesis, quick profile:
 # fixed seed, 100 examples per operation, with and without a token; its own venv under target/).
@@ -41,7 +41,10 @@ echo "== OpenAPI property test (schemathesis against a live server)" >&2
 echo "== Python client" >&2
 venv="$root/target/py-venv"
 if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
+  python3 -m venv "$venv" || {
+    echo "error: python3 -m venv failed; on Debian or Ubuntu install python3-venv first" >&2
+    exit 1
+  }
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$root/clients/python[test]"

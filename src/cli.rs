@@ -1,4 +1,4 @@
-//! The command line: arguments (clap), reading the mission, writing summary/JSON/CSV, exit codes.
+//! The command line: arguments (clap), reading the mission, writing summary/JSON/CSV/SVG, exit codes.
 //!
 //! Exit codes: 0 when the command ran (a mission that ended early is a result, not a failure),
 //! 2 for bad input (arguments, an unreadable file, an invalid mission; one line on stderr,

@@ -7,7 +7,7 @@
 //! - [`sim`] — missions on the nonlinear plant, disturbances, metrics, parallel sweeps.
 //! - [`service`] — the one API every caller uses: sessions (exactly-once steps, TTL, limits),
 //!   missions, comparisons, sweep jobs.
-//! - [`api`] — the outer layer: mission JSON in (errors name the JSON path), result JSON/CSV
+//! - [`api`] — the outer layer: mission JSON in (errors name the JSON path), result JSON/CSV/SVG
 //!   out, the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), Prometheus metrics.
 //! - [`server`] — both transports over one service, one shutdown.
 //!

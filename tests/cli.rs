@@ -164,7 +164,7 @@ fn svg_draws_the_figure_and_the_comparison() {
     assert!(one.starts_with("<svg") && one.trim_end().ends_with("</svg>"));
     assert!(one.contains("Swing angles") && one.contains("Torques"));
     let many = stdout(&payload_mpc(&["mission", "-", "--compare", "--format", "svg"], Some(r#"{"duration": 1}"#)));
-    assert!(many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman"), "{}", &many[..400]);
+    assert!(many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman"), "{}", many.chars().take(400).collect::<String>());
 }
 
 #[test]

@@ -33,28 +33,38 @@ fn at_altitude(z: f64) -> StepInput {
 #[test]
 fn an_infeasible_step_falls_back_and_the_session_steps_on_as_if_it_never_happened() {
     // Hard z ≤ −1 with thrust ≥ 0: infeasible one step ahead from rest at z = 0, feasible from
-    // z = −1.5 (inside the band, hovering).
-    let controller = json!({
-        "estimator": "full-state",
-        "constraints": {"outputs": {"soft": false,
-            "lower": [0, 0, -2, null, null, null, -0.1047, -0.1745],
-            "upper": [1, 2, -1, null, null, null, 0.1047, 0.1745]}},
-    });
-    let service = Service::default();
-    let hit = service.sessions.create(config(controller.clone())).unwrap();
-    let first = service.sessions.step(&hit, &at_altitude(0.0)).unwrap();
-    assert_eq!(first.status.label(), "infeasible");
-    // The fallback holds hover (the previous input, clipped to the bounds).
-    assert_eq!(first.u, payload_mpc::model::Params::default().hover_input());
+    // z = −1.5 (inside the band, hovering). Each solver path keeps its own state (warm starts,
+    // Clarabel's problem data), so each is checked.
+    for solver in ["auto", "clarabel", "active-set"] {
+        let controller = json!({
+            "estimator": "full-state",
+            "solver": solver,
+            "constraints": {"outputs": {"soft": false,
+                "lower": [0, 0, -2, null, null, null, -0.1047, -0.1745],
+                "upper": [1, 2, -1, null, null, null, 0.1047, 0.1745]}},
+        });
+        let service = Service::default();
+        let hit = service.sessions.create(config(controller.clone())).unwrap();
+        let first = service.sessions.step(&hit, &at_altitude(0.0)).unwrap();
+        assert_eq!(first.status.label(), "infeasible", "{solver}");
+        // The fallback holds hover (the previous input, clipped to the bounds).
+        assert_eq!(first.u, payload_mpc::model::Params::default().hover_input(), "{solver}");
 
-    // From a feasible state the faulted session answers exactly what a fresh one does.
-    let fresh = service.sessions.create(config(controller)).unwrap();
-    let mut next = at_altitude(-1.5);
-    next.k = 1;
-    let after = service.sessions.step(&hit, &next).unwrap();
-    let clean = service.sessions.step(&fresh, &at_altitude(-1.5)).unwrap();
-    assert!(!after.status.is_fallback(), "{:?}", after.status);
-    assert_eq!(after.u, clean.u, "the infeasible step left nothing behind");
+        // From a feasible state the faulted session answers exactly what a fresh one does,
+        // for several steps (the solver's own state included).
+        let fresh = service.sessions.create(config(controller)).unwrap();
+        for k in 0..5u64 {
+            let z = -1.5 + 0.01 * k as f64;
+            let mut next = at_altitude(z);
+            next.k = k + 1;
+            let after = service.sessions.step(&hit, &next).unwrap();
+            next.k = k;
+            let clean = service.sessions.step(&fresh, &next).unwrap();
+            assert!(!after.status.is_fallback(), "{solver} step {k}: {:?}", after.status);
+            assert_eq!(after.u, clean.u, "{solver} step {k}: the infeasible step left nothing behind");
+            assert_eq!(after.status, clean.status, "{solver} step {k}");
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -208,7 +208,9 @@ async fn a_sweep_of_a_million_missions_is_refused_before_they_are_decoded_grpc()
     // so the count was checked before the first text was decoded.
     let req = pb::RunSweepRequest { missions_json: vec!["x".into(); 1_000_000], include_trajectories: false };
     assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions_json");
-    let too_big = pb::RunSweepRequest { missions_json: vec!["{}".into(); 10_000_000], include_trajectories: false };
+    // Over the 4 MiB message limit (as 10⁷ texts would be; one 5 MiB text shows the same
+    // refusal without half a gigabyte of test strings).
+    let too_big = pb::RunSweepRequest { missions_json: vec!["x".repeat(5 << 20)], include_trajectories: false };
     let s = app.client.run_sweep(too_big).await.map(|_| ()).unwrap_err();
     assert_eq!(s.code(), Code::OutOfRange, "{s:?}");
 

@@ -427,7 +427,7 @@ async fn bearer_token_guards_the_api_but_not_health() {
 async fn the_paper_mission_flies_within_the_swing_bound() {
     let app = app();
     let r = post(&app, "/v1/missions", json!({})).await;
-    assert_eq!(r.status, StatusCode::OK, "{}", &r.text[..r.text.len().min(500)]);
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
     assert_eq!(r.body["termination"]["kind"], "completed");
     assert_eq!(r.body["controller"], "mpc");
     let alpha = r.body["metrics"]["max_swing"]["alpha"].as_f64().unwrap();
@@ -455,7 +455,7 @@ async fn a_mission_as_csv() {
 async fn a_mission_as_an_svg_figure() {
     let app = app();
     let r = post(&app, "/v1/missions?format=svg", json!({"duration": 1})).await;
-    assert_eq!(r.status, StatusCode::OK, "{}", &r.text[..r.text.len().min(500)]);
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
     assert_eq!(r.headers[header::CONTENT_TYPE], "image/svg+xml");
     assert!(r.text.starts_with("<svg") && r.text.trim_end().ends_with("</svg>"));
     for panel in ["Positions", "Attitude", "Swing angles", "Thrust", "Torques", "bounds"] {
@@ -472,13 +472,13 @@ async fn a_mission_as_an_svg_figure() {
 async fn a_compared_mission_answers_one_document_per_control_law() {
     let app = app();
     let r = post(&app, "/v1/missions?compare", json!({"duration": 1})).await;
-    assert_eq!(r.status, StatusCode::OK, "{}", &r.text[..r.text.len().min(500)]);
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
     let kinds: Vec<&str> = r.body["results"].as_array().unwrap().iter().map(|d| d["controller"].as_str().unwrap()).collect();
     assert_eq!(kinds, ["mpc", "mpc-unconstrained", "lqr"]);
     // The documents carry the bounds their metrics judged against: the paper's swing bounds.
     assert_eq!(r.body["results"][0]["bounds"]["upper"][6], 0.1047);
     let r = post(&app, "/v1/missions?compare=1&format=csv", json!({"duration": 1})).await;
-    assert!(r.text.starts_with("controller,t,x,"), "{}", &r.text[..80]);
+    assert!(r.text.starts_with("controller,t,x,"), "{}", r.text.chars().take(80).collect::<String>());
     for (query, field) in [("format=png", "format"), ("compare=maybe", "compare"), ("colour=red", "colour")] {
         let r = post(&app, &format!("/v1/missions?{query}"), json!({})).await;
         assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
@@ -766,7 +766,7 @@ async fn docs_page_is_html() {
     let r = get(&app, "/docs/").await;
     assert_eq!(r.status, StatusCode::OK);
     assert!(r.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
-    assert!(r.text.to_lowercase().contains("swagger"), "{}", &r.text[..r.text.len().min(300)]);
+    assert!(r.text.to_lowercase().contains("swagger"), "{}", r.text.chars().take(300).collect::<String>());
     let r = get(&app, "/docs").await;
     assert!(r.status.is_redirection(), "{}", r.status);
 }

@@ -249,13 +249,28 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     // The client keeps its stream open; shutdown must not wait for it to hang up.
     let started = Instant::now();
     let stopping = tokio::spawn(app.shutdown());
-    let end = replies.message().await;
-    let status = end.expect_err("the stream ends with a status once shutdown starts");
+    // Wait until the server no longer accepts new connections (shutdown has begun), then
+    // send one more step: it must be either answered (and applied) or refused, never applied
+    // without an answer.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let _ = tx.send(request(3)).await;
+    let mut late_answered = false;
+    let status = loop {
+        match tokio::time::timeout(Duration::from_secs(10), replies.message()).await {
+            Err(_) => panic!("the stream stayed open after shutdown began"),
+            Ok(Ok(Some(reply))) => {
+                assert_eq!(reply.k, 3);
+                late_answered = true;
+            }
+            Ok(Ok(None)) => panic!("the stream ended without a status"),
+            Ok(Err(status)) => break status,
+        }
+    };
     assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
     stopping.await.unwrap();
     assert!(started.elapsed() < Duration::from_secs(10), "shutdown took {:?}", started.elapsed());
-    // Every answered step was applied, and nothing after it.
-    assert_eq!(service.sessions.get(&id).unwrap().next_k, 3);
+    // Every answered step was applied, and nothing unanswered.
+    assert_eq!(service.sessions.get(&id).unwrap().next_k, if late_answered { 4 } else { 3 });
     // The answered inputs are the ones an uninterrupted in-process session gives.
     let fresh = Service::default();
     let other = fresh.sessions.create(SessionConfig::default()).unwrap();

@@ -175,6 +175,10 @@ fn y_range(panel: &Panel) -> (f64, f64) {
         return (-1.0, 1.0);
     }
     let span = hi - lo;
+    if !span.is_finite() {
+        // Values near ±f64::MAX in one panel: no finite axis holds them.
+        return (-1.0, 1.0);
+    }
     if span < 1e-9 * (1.0 + lo.abs()) {
         let half = 0.5 * (1.0 + lo.abs()) * 0.1;
         return (lo - half, hi + half);

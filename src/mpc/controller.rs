@@ -121,6 +121,21 @@ pub struct Diagnostics {
     pub du: Input,
 }
 
+impl Diagnostics {
+    /// The diagnostics of a step that applied the fallback without solving.
+    fn fallback() -> Self {
+        Self {
+            path: SolvePath::Fallback,
+            iterations: 0,
+            solve_time_us: 0.0,
+            active: Vec::new(),
+            slacks: Vec::new(),
+            d_hat: Output::zeros(),
+            du: Input::zeros(),
+        }
+    }
+}
+
 /// A step's answer: the absolute input to apply, its status, and diagnostics.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControlOutput {
@@ -438,7 +453,11 @@ impl Controller {
             .chain(est.d_out.iter())
             .chain(est.d_force.iter().flatten())
             .all(|v| v.abs() <= MAX_ESTIMATE);
-        let (du, mut status, mut diag) = self.solve(&est, &m.reference);
+        let (du, mut status, mut diag) = if finite_est {
+            self.solve(&est, &m.reference)
+        } else {
+            (Input::zeros(), Status::SolverFailure, Diagnostics::fallback())
+        };
         let numeric_ok = finite_est && du.iter().all(|v| v.is_finite());
         if !numeric_ok {
             status = Status::SolverFailure;
@@ -573,7 +592,8 @@ impl Controller {
         }
         if !solved {
             // Clarabel keeps its problem data between solves: NaN handed to it would stay
-            // there. Data that overflowed is a solver failure without asking it.
+            // there. Data that overflowed is a solver failure without asking it (+∞ in b is an
+            // absent bound, which the Clarabel wrapper handles).
             if !self.q.iter().all(|v| v.is_finite()) || self.b.iter().any(|v| v.is_nan() || *v == f64::NEG_INFINITY) {
                 return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
             }

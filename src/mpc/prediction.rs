@@ -97,7 +97,8 @@ pub(crate) struct IllPosed {
 impl Prediction {
     /// Builds the prediction matrices of a discrete model. `q` and `r` are the diagonal
     /// weights; `bd` (16 × nd) is the disturbance input matrix, if the estimator has one;
-    /// `with_states` also stacks the state predictions (for state constraints).
+    /// `with_states` also stacks the state predictions (for state constraints). `Err` when
+    /// the condensed Hessian is not numerically positive definite ([`IllPosed`]).
     pub fn new(
         model: &LinearModel,
         ny: usize,

@@ -166,7 +166,8 @@ impl SweepJobs {
     }
 
     /// Flies `spec` once per compared control law ([`run_compare`](super::mission::run_compare))
-    /// on the sweep pool (blocking the caller), after the length check.
+    /// on the sweep pool (blocking the caller), after the length check. The check is of one
+    /// mission: the three laws fly in parallel, so the wall time is that of one.
     pub fn run_compare(&self, spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
         self.limits.check_mission(spec, "")?;
         self.pool.install(|| super::mission::run_compare(spec))

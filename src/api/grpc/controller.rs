@@ -99,6 +99,11 @@ fn mission_text(s: &str) -> &str {
     }
 }
 
+/// Waits until `rx` reads true (`true`), or its sender is gone without that (`false`).
+async fn draining(rx: &mut watch::Receiver<bool>) -> bool {
+    rx.wait_for(|d| *d).await.is_ok()
+}
+
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
 #[tonic::async_trait]
@@ -108,15 +113,18 @@ impl Controller for ControllerService {
         request: Request<pb::CreateSessionRequest>,
     ) -> Result<Response<pb::SessionInfo>, Status> {
         let sessions = self.service.sessions.clone();
-        let r = (|| {
-            let config = convert::session_config(request.into_inner())?;
-            // Building a controller takes about a millisecond (a Riccati solve, the prediction
-            // matrices): short enough to stay on the runtime thread.
+        let req = request.into_inner();
+        // Building a controller is CPU work (a Riccati solve, the prediction matrices: about a
+        // millisecond, far longer at the largest horizons): off the runtime threads, so steps
+        // on other sessions never wait behind it.
+        let r = blocking(move || {
+            let config = convert::session_config(req)?;
             let id = sessions.create(config).map_err(|e| Fault::from_service(&e))?;
             let info = sessions.get(&id).map_err(|e| Fault::from_service(&e))?;
             Ok::<_, Fault>(Response::new(convert::session_info(info)))
-        })()
-        .map_err(Status::from);
+        })
+        .await
+        .and_then(|r| r.map_err(Status::from));
         finish("CreateSession", r)
     }
 
@@ -190,7 +198,12 @@ impl Controller for ControllerService {
             let next = tokio::select! {
                 // Draining first: a pipelining client must not keep a stream open forever.
                 biased;
-                _ = st.draining.wait_for(|d| *d) => None,
+                // A dropped sender is not a shutdown (a library user may pass a receiver
+                // whose sender is gone): only `true` drains.
+                drained = draining(&mut st.draining) => match drained {
+                    true => None,
+                    false => std::future::pending().await,
+                },
                 next = tokio::time::timeout(st.idle, st.inbound.message()) => Some(next),
             };
             let Some(next) = next else {

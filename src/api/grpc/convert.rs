@@ -15,7 +15,7 @@ use crate::api::{
 };
 use crate::model::{Params, NY};
 use crate::mpc::Settings;
-use crate::service::{MissionSpec, SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
+use crate::service::{SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
 use crate::sim::{Metrics, MissionResult, Termination};
 
 use super::pb;
@@ -227,9 +227,6 @@ fn controller_json(settings: &Settings) -> String {
 
 pub(crate) fn session_info(s: SessionInfo) -> pb::SessionInfo {
     let settings = &s.settings;
-    let mut spec = MissionSpec::paper();
-    spec.controller = settings.clone();
-    spec.mission.plant = Params::default();
     pb::SessionInfo {
         id: s.id.clone(),
         next_k: s.next_k,

@@ -86,8 +86,9 @@ impl tonic::service::Interceptor for BearerAuth {
     }
 }
 
-/// Serves the controller on `listener` until `shutdown` completes, then stops accepting and
-/// waits for the calls in progress (graceful shutdown).
+/// Serves the controller on `listener` until `shutdown` completes, then stops accepting, ends
+/// open `StepStream`s with `UNAVAILABLE` between two steps, and waits for the other calls in
+/// progress (graceful shutdown).
 ///
 /// Next to `payload_mpc.v1.Controller` it serves `grpc.health.v1.Health` (the controller
 /// reported `SERVING`, then `NOT_SERVING` once shutdown starts) and server reflection v1 and
@@ -148,13 +149,15 @@ pub async fn serve(
     let shedding = tower::ServiceBuilder::new().load_shed().concurrency_limit(limit).into_inner();
 
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    // The sender lives until the server is done (a dropped sender does not drain a stream).
+    let draining_tx = std::sync::Arc::new(draining_tx);
+    let drain = draining_tx.clone();
     let shutdown = async move {
         shutdown.await;
         health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
-        // The sender is dropped right after; a stream sees that as draining too.
-        let _ = draining_tx.send(true);
+        let _ = drain.send(true);
     };
-    Server::builder()
+    let served = Server::builder()
         .tcp_nodelay(true)
         .layer(shedding)
         .add_service(health_service)
@@ -163,5 +166,7 @@ pub async fn serve(
         .add_optional_service(reflection_v1)
         .add_optional_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(incoming, shutdown)
-        .await
+        .await;
+    drop(draining_tx);
+    served
 }

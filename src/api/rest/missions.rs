@@ -18,7 +18,9 @@ use super::sessions::guarded;
 use super::AppState;
 
 /// Runs CPU-bound work on the blocking pool, so the runtime threads keep serving steps.
-async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, ApiError> + Send + 'static) -> Result<T, ApiError> {
+pub(crate) async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::internal(&format!("a blocking task failed: {e}")))?
 }
 

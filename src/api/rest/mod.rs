@@ -9,7 +9,7 @@
 //! | `GET`, `DELETE /v1/sessions/{id}` | describe, delete (204) |
 //! | `POST /v1/sessions/{id}/step` | one step; a retry of the last `k` answers the same reply, another `k` is 409 |
 //! | `POST /v1/sessions/{id}/reset` | back to step 0 |
-//! | `POST /v1/missions?format=json\|csv` | fly one mission (the CLI's mission JSON; `{}` = the paper scenario) |
+//! | `POST /v1/missions?format=json\|csv\|svg&compare=true` | fly one mission (the CLI's mission JSON; `{}` = the paper scenario), or one per control law |
 //! | `POST /v1/sweeps` | start a sweep: `{"missions": [...]}` or `{"base": {...}, "grid": {"plant.payload_mass": [...]}}` → 202 |
 //! | `GET`, `DELETE /v1/sweeps/{id}` | progress and results (`?trajectories=true` for full documents); cancel and drop |
 //! | `GET /v1/scenarios/paper` | the paper scenario as a complete mission document |

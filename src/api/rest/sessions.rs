@@ -51,8 +51,11 @@ pub(crate) async fn create_session(
     JsonBody(body): JsonBody<CreateSessionRequest>,
 ) -> Result<Response, ApiError> {
     let config = body.to_config()?;
-    let sessions = &state.service.sessions;
-    let info = guarded(|| sessions.create(config).and_then(|id| sessions.get(&id)))?;
+    let sessions = state.service.sessions.clone();
+    // Building a controller is CPU work (a Riccati solve, the prediction matrices: about a
+    // millisecond, far longer at the largest horizons): off the runtime threads, so steps on
+    // other sessions never wait behind it.
+    let info = super::missions::blocking(move || guarded(|| sessions.create(config).and_then(|id| sessions.get(&id)))).await?;
     let location = format!("/v1/sessions/{}", info.id);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(SessionInfoDto::from(&info))).into_response())
 }
