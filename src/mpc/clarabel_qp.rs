@@ -84,8 +84,14 @@ impl ClarabelQp {
     }
 
     /// Solves for this `q` and `b`; on success writes the minimiser into `z` and the
-    /// constraint multipliers into `duals` (length m). Returns the outcome and the iterations.
+    /// constraint multipliers into `duals` (length m). Returns the outcome and the iterations;
+    /// non-finite `q`, or NaN or −∞ in `b`, is `Failed` without touching the solver.
     pub fn solve(&mut self, q: &[f64], b: &[f64], z: &mut [f64], duals: &mut [f64]) -> (ClarabelOutcome, u32) {
+        // Clarabel keeps its problem data between solves: NaN handed to it would stay there
+        // and fail every later solve. Data that overflowed is a failure without asking it.
+        if !q.iter().all(|v| v.is_finite()) || b.iter().any(|v| v.is_nan() || *v == f64::NEG_INFINITY) {
+            return (ClarabelOutcome::Failed, 0);
+        }
         for ((qs, qi), di) in self.q_scaled.iter_mut().zip(q).zip(&self.d) {
             *qs = qi * di;
         }
@@ -110,5 +116,28 @@ impl ClarabelQp {
             duals[..self.m].copy_from_slice(&sol.z);
         }
         (outcome, sol.iterations)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_data_fails_without_reaching_the_solver_and_later_solves_still_work() {
+        // min ½z² + qz subject to z ≤ b (one variable, one row).
+        let p = DMatrix::from_element(1, 1, 1.0);
+        let g = DMatrix::from_element(1, 1, 1.0);
+        let mut qp = ClarabelQp::new(&p, &g, 50).unwrap();
+        let (mut z, mut duals) = (vec![0.0], vec![0.0]);
+        for (q, b) in [(f64::NAN, 1.0), (f64::INFINITY, 1.0), (0.0, f64::NAN), (0.0, f64::NEG_INFINITY)] {
+            let (outcome, iters) = qp.solve(&[q], &[b], &mut z, &mut duals);
+            assert_eq!((outcome, iters), (ClarabelOutcome::Failed, 0), "q {q} b {b}");
+            assert_eq!(z, [0.0], "z untouched");
+        }
+        // q = −2 wants z = 2; the bound z ≤ 1 holds it at 1.
+        let (outcome, _) = qp.solve(&[-2.0], &[1.0], &mut z, &mut duals);
+        assert_eq!(outcome, ClarabelOutcome::Solved);
+        assert!((z[0] - 1.0).abs() < 1e-6, "z = {}", z[0]);
     }
 }

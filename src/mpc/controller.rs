@@ -591,12 +591,6 @@ impl Controller {
             }
         }
         if !solved {
-            // Clarabel keeps its problem data between solves: NaN handed to it would stay
-            // there. Data that overflowed is a solver failure without asking it (+∞ in b is an
-            // absent bound, which the Clarabel wrapper handles).
-            if !self.q.iter().all(|v| v.is_finite()) || self.b.iter().any(|v| v.is_nan() || *v == f64::NEG_INFINITY) {
-                return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
-            }
             if self.clarabel.is_none() {
                 // Checked buildable when the design was made; a failure here is still graded.
                 let layout = &self.design.layout;
