@@ -13,6 +13,7 @@ use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{MissionSpec, Service, ServiceError, SweepJobs};
 
 use super::convert::{self, step_field, sweep_field};
+use super::credentials::{SessionMetadata, SESSION_ID_METADATA};
 use super::pb::{self, controller_server::Controller};
 use super::status::{code_name, Fault};
 
@@ -20,12 +21,14 @@ use super::status::{code_name, Fault};
 const SWEEP_POLL: Duration = Duration::from_millis(75);
 
 /// The `payload_mpc.v1.Controller` implementation: a cheap clone of the [`Service`] handles,
-/// the per-message idle deadline of `StepStream`, and the server's draining flag.
+/// the per-message idle deadline of `StepStream`, the server's draining flag, and whether the
+/// operator's calls (`ListSessions`) are open.
 #[derive(Debug, Clone)]
 pub struct ControllerService {
     service: Service,
     stream_idle_timeout: Duration,
     draining: watch::Receiver<bool>,
+    operator_calls: bool,
 }
 
 impl ControllerService {
@@ -35,8 +38,20 @@ impl ControllerService {
     /// ended with `UNAVAILABLE` between two steps: each step already answered stays answered,
     /// and a request not yet read gets no reply, so the client knows it was not applied.
     /// Without this, graceful shutdown would wait for every stream's client to hang up.
+    ///
+    /// `ListSessions` is refused with `PERMISSION_DENIED` until [`with_operator_calls`]
+    /// opens it.
+    ///
+    /// [`with_operator_calls`]: ControllerService::with_operator_calls
     pub fn new(service: Service, stream_idle_timeout: Duration, draining: watch::Receiver<bool>) -> Self {
-        Self { service, stream_idle_timeout, draining }
+        Self { service, stream_idle_timeout, draining, operator_calls: false }
+    }
+
+    /// Answers `ListSessions` when `open`. It shows every session's id, so open it only behind
+    /// a bearer-token check: [`serve`](super::serve) does when the server has a token.
+    pub fn with_operator_calls(mut self, open: bool) -> Self {
+        self.operator_calls = open;
+        self
     }
 }
 
@@ -58,12 +73,35 @@ fn service_status(e: &ServiceError) -> Status {
     Fault::from_service(e).into_status()
 }
 
-/// One step through the service, timed and counted; a refusal names the request's fields.
-fn step(service: &Service, req: pb::StepRequest, transport: &'static str) -> Result<pb::StepReply, Fault> {
+/// The session metadata of a unary session call, checked against the request's `session_id`.
+fn session_metadata<T>(request: &Request<T>, session_id: &str) -> Result<SessionMetadata, Status> {
+    let meta = SessionMetadata::read(request.metadata())?;
+    meta.check(session_id)?;
+    Ok(meta)
+}
+
+/// A session call of the service with the secret `meta` carries, its refusal as a status.
+fn with_session<T>(
+    meta: &SessionMetadata,
+    call: impl FnOnce(&str) -> Result<T, ServiceError>,
+) -> Result<T, Status> {
+    call(&meta.secret).map_err(|e| Fault::from_session(&e, meta.has_secret()).into_status())
+}
+
+/// One step through the service with the session's secret, timed and counted; a refusal names
+/// the request's fields.
+fn step(
+    service: &Service,
+    req: pb::StepRequest,
+    meta: &SessionMetadata,
+    transport: &'static str,
+) -> Result<pb::StepReply, Fault> {
     let started = Instant::now();
     let (id, input) = convert::step_input(req)?;
-    let reply =
-        service.sessions.step(&id, &input).map_err(|e| Fault::from_service(&e).map_field(step_field))?;
+    let reply = service
+        .sessions
+        .step(&id, &meta.secret, &input)
+        .map_err(|e| Fault::from_session(&e, meta.has_secret()).map_field(step_field))?;
     let out = convert::step_reply(&reply);
     metrics::record_step(transport, started.elapsed(), &reply);
     Ok(out)
@@ -119,9 +157,10 @@ impl Controller for ControllerService {
         // on other sessions never wait behind it.
         let r = blocking(move || {
             let config = convert::session_config(req)?;
-            let id = sessions.create(config).map_err(|e| Fault::from_service(&e))?;
-            let info = sessions.get(&id).map_err(|e| Fault::from_service(&e))?;
-            Ok::<_, Fault>(Response::new(convert::session_info(info)))
+            let created = sessions.create(config).map_err(|e| Fault::from_service(&e))?;
+            // The one reply that carries the secret: the server keeps only its hash.
+            let info = pb::SessionInfo { secret: created.secret, ..convert::session_info(created.info) };
+            Ok::<_, Fault>(Response::new(info))
         })
         .await
         .and_then(|r| r.map_err(Status::from));
@@ -132,15 +171,25 @@ impl Controller for ControllerService {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionInfo>, Status> {
-        let id = request.into_inner().session_id;
-        let r = self.service.sessions.get(&id).map(|i| Response::new(convert::session_info(i)));
-        finish("GetSession", r.map_err(|e| service_status(&e)))
+        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
+            let id = &request.get_ref().session_id;
+            with_session(&meta, |secret| self.service.sessions.get(id, secret))
+        });
+        finish("GetSession", r.map(|i| Response::new(convert::session_info(i))))
     }
 
     async fn list_sessions(
         &self,
         _request: Request<pb::ListSessionsRequest>,
     ) -> Result<Response<pb::ListSessionsReply>, Status> {
+        if !self.operator_calls {
+            // Without a token anyone could list every session's id: an operator's call needs
+            // the operator's credential, which only a server with a token asks for.
+            let msg = "ListSessions is an operator's call: it needs the server started with a bearer token \
+                (`--auth-token`), sent as `authorization: Bearer <token>` metadata";
+            return finish("ListSessions", Err(Status::permission_denied(msg)));
+        }
+        // `session_info` leaves the secret empty: the server does not have it.
         let sessions = self.service.sessions.list().into_iter().map(convert::session_info).collect();
         finish("ListSessions", Ok(Response::new(pb::ListSessionsReply { sessions })))
     }
@@ -149,23 +198,29 @@ impl Controller for ControllerService {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionInfo>, Status> {
-        let id = request.into_inner().session_id;
-        let r = self.service.sessions.reset(&id).map(|i| Response::new(convert::session_info(i)));
-        finish("ResetSession", r.map_err(|e| service_status(&e)))
+        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
+            let id = &request.get_ref().session_id;
+            with_session(&meta, |secret| self.service.sessions.reset(id, secret))
+        });
+        finish("ResetSession", r.map(|i| Response::new(convert::session_info(i))))
     }
 
     async fn delete_session(
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::DeleteSessionReply>, Status> {
-        let id = request.into_inner().session_id;
-        let r = self.service.sessions.delete(&id).map(|()| Response::new(pb::DeleteSessionReply {}));
-        finish("DeleteSession", r.map_err(|e| service_status(&e)))
+        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
+            let id = &request.get_ref().session_id;
+            with_session(&meta, |secret| self.service.sessions.delete(id, secret))
+        });
+        finish("DeleteSession", r.map(|()| Response::new(pb::DeleteSessionReply {})))
     }
 
     async fn step(&self, request: Request<pb::StepRequest>) -> Result<Response<pb::StepReply>, Status> {
         // A step is ~15 µs of CPU: cheaper to run here than to hop to the blocking pool.
-        let r = step(&self.service, request.into_inner(), "grpc").map(Response::new).map_err(Status::from);
+        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
+            step(&self.service, request.into_inner(), &meta, "grpc").map(Response::new).map_err(Status::from)
+        });
         finish("Step", r)
     }
 
@@ -181,8 +236,19 @@ impl Controller for ControllerService {
             idle: Duration,
             draining: watch::Receiver<bool>,
             closed: bool,
+            /// The stream's secret, and the session it serves once known (`x-session-id`, else
+            /// the first request's).
+            meta: SessionMetadata,
+            /// Whether the session was named by `x-session-id` (for the refusal's message).
+            routed: bool,
         }
+        let meta = match SessionMetadata::read(request.metadata()) {
+            Ok(meta) => meta,
+            Err(fault) => return finish("StepStream", Err(fault.into_status())),
+        };
         let state = State {
+            routed: meta.session_id.is_some(),
+            meta,
             inbound: request.into_inner(),
             service: self.service.clone(),
             idle: self.stream_idle_timeout,
@@ -221,7 +287,26 @@ impl Controller for ControllerService {
                 }
                 Ok(Ok(Some(req))) => {
                     let k = req.k;
-                    let reply = match step(&st.service, req, "grpc_stream") {
+                    // One session per stream: bound by the metadata, else by the first request.
+                    let bound = st.meta.session_id.get_or_insert_with(|| req.session_id.clone()).clone();
+                    let answer = if req.session_id == bound {
+                        step(&st.service, req, &st.meta, "grpc_stream")
+                    } else {
+                        let by = if st.routed {
+                            format!("its `{SESSION_ID_METADATA}` metadata")
+                        } else {
+                            "its first request".to_string()
+                        };
+                        Err(Fault::invalid(
+                            "session_id",
+                            format!(
+                                "expected this stream's session `{bound}` (named by {by}), got `{}`: \
+                                 open one stream per session",
+                                req.session_id
+                            ),
+                        ))
+                    };
+                    let reply = match answer {
                         Ok(reply) => reply,
                         Err(fault) => {
                             count_request("StepStream.step", fault.code);

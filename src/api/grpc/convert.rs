@@ -240,6 +240,8 @@ pub(crate) fn session_info(s: SessionInfo) -> pb::SessionInfo {
         deadline_us: s.deadline.map(|d| d.as_secs_f64() * 1e6),
         last_status: s.last_status.map(|st| st.label().to_string()).unwrap_or_default(),
         controller_json: controller_json(settings),
+        // Only the CreateSession reply carries the secret; the server does not keep it.
+        secret: String::new(),
     }
 }
 

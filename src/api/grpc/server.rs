@@ -20,7 +20,8 @@ use super::{FILE_DESCRIPTOR_SET, SERVICE_NAME};
 #[derive(Clone)]
 pub struct GrpcOptions {
     /// When set, every controller call must carry `authorization: Bearer <token>` metadata
-    /// (missing or wrong: `UNAUTHENTICATED`). Health and reflection stay open. Default: none.
+    /// (missing or wrong: `UNAUTHENTICATED`). Health and reflection stay open. The operator's
+    /// call `ListSessions` is answered only when a token is set. Default: none.
     pub auth_token: Option<String>,
     /// Largest request message accepted (bytes); larger ones are refused with `OUT_OF_RANGE`
     /// before they are decoded. Default 4 MiB.
@@ -104,8 +105,13 @@ pub async fn serve(
     crate::api::metrics::prometheus();
     // Turned true when shutdown starts, so open StepStreams end instead of holding the server.
     let (draining_tx, draining) = tokio::sync::watch::channel(false);
-    let controller = ControllerServer::new(ControllerService::new(service, opts.stream_idle_timeout, draining))
-        .max_decoding_message_size(opts.max_message_bytes);
+    // The operator's calls need the operator's credential: with a token, the interceptor below
+    // has checked it before any call arrives.
+    let has_token = opts.auth_token.as_deref().is_some_and(|t| !t.is_empty());
+    let controller = ControllerServer::new(
+        ControllerService::new(service, opts.stream_idle_timeout, draining).with_operator_calls(has_token),
+    )
+    .max_decoding_message_size(opts.max_message_bytes);
     let auth = match opts.auth_token.as_deref().map(|t| format!("Bearer {t}").parse::<MetadataValue<_>>()) {
         None => None,
         Some(Ok(expected)) => Some(BearerAuth { expected }),

@@ -30,6 +30,25 @@ impl Fault {
         }
     }
 
+    /// `PERMISSION_DENIED` about the session secret: `given` says whether the call carried one
+    /// at all (a wrong one and none are refused alike; only the message differs).
+    pub fn permission_denied(given: bool) -> Self {
+        let description = if given {
+            "the `x-session-secret` metadata is not this session's secret; send the secret CreateSession returned"
+        } else {
+            "expected the session's secret in the `x-session-secret` metadata (CreateSession returned it), got none"
+        };
+        Self { code: Code::PermissionDenied, field: "secret".into(), description: description.into(), resource: None }
+    }
+
+    /// The fault `e` is, with a refused secret's message telling a missing secret from a wrong one.
+    pub fn from_session(e: &ServiceError, secret_given: bool) -> Self {
+        match e {
+            ServiceError::PermissionDenied { .. } => Self::permission_denied(secret_given),
+            _ => Self::from_service(e),
+        }
+    }
+
     /// A mission document's error; its path is relative to the document (already the JSON
     /// path), `mission` meaning the document itself.
     pub fn from_input(e: InputError) -> Self {
@@ -62,6 +81,18 @@ impl Fault {
                 description: e.to_string(),
                 resource: None,
             },
+            ServiceError::PermissionDenied { .. } => Self::permission_denied(true),
+            ServiceError::Unavailable(detail) => {
+                // The store's own reason may name internals: logged, not sent.
+                tracing::warn!(detail = %detail, "session store unavailable answering a gRPC call");
+                Self {
+                    code: Code::Unavailable,
+                    field: String::new(),
+                    description: "the session store could not record the change; nothing was changed, retry the call"
+                        .into(),
+                    resource: None,
+                }
+            }
             ServiceError::Cancelled => Self {
                 code: Code::Cancelled,
                 field: String::new(),
@@ -102,13 +133,16 @@ impl Fault {
         }
     }
 
-    /// The status, with `google.rpc.BadRequest` field violations for invalid arguments, a
-    /// `PreconditionFailure` (and the field violation) for a failed precondition, and
-    /// `ResourceInfo` for a missing resource.
+    /// The status, with `google.rpc.BadRequest` field violations for invalid arguments and a
+    /// refused session secret, a `PreconditionFailure` (and the field violation) for a failed
+    /// precondition, and `ResourceInfo` for a missing resource.
     pub fn into_status(self) -> Status {
         let mut details = ErrorDetails::new();
         match self.code {
             Code::InvalidArgument => {
+                details.add_bad_request_violation(self.field.clone(), self.description.clone());
+            }
+            Code::PermissionDenied if !self.field.is_empty() => {
                 details.add_bad_request_violation(self.field.clone(), self.description.clone());
             }
             Code::FailedPrecondition => {
@@ -200,6 +234,26 @@ mod tests {
         assert_eq!(s.code(), Code::FailedPrecondition);
         assert_eq!(s.get_details_precondition_failure().unwrap().violations[0].subject, "k");
         assert_eq!(s.get_details_bad_request().unwrap().field_violations[0].field, "k");
+    }
+
+    #[test]
+    fn a_refused_secret_names_it() {
+        let e = ServiceError::PermissionDenied { id: "abc".into() };
+        for given in [false, true] {
+            let s = Fault::from_session(&e, given).into_status();
+            assert_eq!(s.code(), Code::PermissionDenied);
+            assert_eq!(s.get_details_bad_request().unwrap().field_violations[0].field, "secret");
+            assert!(s.message().contains("x-session-secret"), "{}", s.message());
+            assert_eq!(s.message().contains("got none"), !given, "{}", s.message());
+        }
+    }
+
+    #[test]
+    fn an_unavailable_store_is_unavailable() {
+        let s = Fault::from_service(&ServiceError::Unavailable("disk /var/x full".into())).into_status();
+        assert_eq!(s.code(), Code::Unavailable);
+        assert!(s.message().contains("retry"), "{}", s.message());
+        assert!(!s.message().contains("/var/x"), "{}", s.message());
     }
 
     #[test]

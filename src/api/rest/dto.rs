@@ -153,6 +153,20 @@ impl From<&SessionInfo> for SessionInfoDto {
     }
 }
 
+/// `POST /v1/sessions`: the session as created, and its secret (the one reply that has it).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[schema(as = CreatedSession)]
+pub struct CreatedSessionDto {
+    /// The session.
+    #[serde(flatten)]
+    pub session: SessionInfoDto,
+    /// The session's secret, 64 hex digits: send it as the `X-Session-Secret` header on every
+    /// call on the session. Returned only here; the server keeps only its hash, so a client
+    /// that loses it loses the session.
+    #[schema(pattern = "^[0-9a-f]{64}$")]
+    pub secret: String,
+}
+
 /// `GET /v1/sessions`.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct ListSessionsReply {

@@ -5,7 +5,7 @@
 //! | route | what |
 //! |---|---|
 //! | `POST /v1/sessions` | create a session (`{}` works) → 201 |
-//! | `GET /v1/sessions` | list sessions |
+//! | `GET /v1/sessions` | list sessions (an operator's call: 403 unless the server has a token) |
 //! | `GET`, `DELETE /v1/sessions/{id}` | describe, delete (204) |
 //! | `POST /v1/sessions/{id}/step` | one step; a retry of the last `k` answers the same reply, another `k` is 409 |
 //! | `POST /v1/sessions/{id}/reset` | back to step 0 |
@@ -15,6 +15,10 @@
 //! | `GET /v1/scenarios/paper` | the paper scenario as a complete mission document |
 //! | `GET /healthz`, `/readyz`, `/metrics` | liveness, readiness, Prometheus text (open, unlimited) |
 //! | `GET /openapi.json`, `/docs` | OpenAPI 3.1 and Swagger UI (open, so a browser can load them) |
+//!
+//! `POST /v1/sessions` answers the session's secret (`secret`, only there); every
+//! `/v1/sessions/{id}…` route needs it in the `X-Session-Secret` header (403 naming `secret`
+//! when missing or wrong).
 //!
 //! Errors are RFC 9457 documents ([`problem`](crate::api::rest::problem)). Middleware, outermost first: tracing, body
 //! limit, problem+json for any bare error, request counting; then on the API routes only:
@@ -52,10 +56,11 @@ use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::Service;
 
 pub use dto::{
-    CreateSessionRequest, FullResult, HealthReply, ListSessionsReply, MissionFailure, MissionSummary, SessionInfoDto,
+    CreateSessionRequest, CreatedSessionDto, FullResult, HealthReply, ListSessionsReply, MissionFailure, MissionSummary, SessionInfoDto,
     StepReferenceDto, StepReplyDto, StepRequest, SweepItemDto, SweepRequest, SweepStarted, SweepStatusDto,
 };
 pub use problem::{ApiError, FieldViolation, JsonBody, Problem, PROBLEM_JSON};
+pub use sessions::SECRET_HEADER;
 
 /// How the REST server protects itself.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -93,6 +98,8 @@ type Flown = Arc<Vec<(ControllerKind, EstimatorKind)>>;
 #[derive(Clone)]
 pub(crate) struct AppState {
     service: Service,
+    /// Whether the operator's routes (listing sessions) are answered: only behind a token.
+    operator_calls: bool,
     // One lock for a small table touched only when a sweep starts, is polled or is dropped;
     // the only service call made under it is `jobs.status`, which never takes this lock.
     sweeps: Arc<Mutex<HashMap<String, Flown>>>,
@@ -253,7 +260,11 @@ fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
 pub fn router(service: Service, opts: RestOptions) -> Router {
     // Install the recorder before anything records, so that no early step is lost.
     metrics::prometheus();
-    let state = AppState { service, sweeps: Arc::default() };
+    let token = opts.auth_token.filter(|t| !t.is_empty());
+    let auth = token.is_some();
+    // The operator's routes need the operator's credential: with a token, `require_bearer` has
+    // checked it before a handler runs.
+    let state = AppState { service, operator_calls: auth, sweeps: Arc::default() };
     let (api, ops, doc) = parts();
 
     let limit = opts.concurrency_limit.max(1);
@@ -267,8 +278,6 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
         .timeout(timeout);
     let mut api = api.route_layer(shed);
     // Auth outside the limit: a request without the token must not take a slot.
-    let token = opts.auth_token.filter(|t| !t.is_empty());
-    let auth = token.is_some();
     if let Some(token) = token {
         api = api.route_layer(middleware::from_fn_with_state(Arc::<str>::from(token), require_bearer));
     }

@@ -6,6 +6,7 @@
 //! |---|---|---|
 //! | `malformed-json` | 400 | the body is not JSON (syntax, truncated, not UTF-8) |
 //! | `unauthorized` | 401 | bearer token missing or wrong (`WWW-Authenticate: Bearer`) |
+//! | `permission-denied` | 403 | the `X-Session-Secret` header is missing or is not the session's secret (field `secret`); listing sessions on a server without a token |
 //! | `not-found` | 404 | unknown session, sweep or route |
 //! | `method-not-allowed` | 405 | known route, other method |
 //! | `failed-precondition` | 409 | a skipped or stale step index `k` |
@@ -16,6 +17,7 @@
 //! | `resource-exhausted` | 429 | a server limit (sessions, running sweeps); `Retry-After` |
 //! | `overloaded` | 503 | too many requests in flight (load shedding); `Retry-After` |
 //! | `timeout` | 503 | the request took longer than the server's timeout; `Retry-After` |
+//! | `unavailable` | 503 | the session store could not record the change (nothing changed); `Retry-After` |
 //! | `bad-request` | 4xx | any other client error axum itself answers (kept status) |
 //! | `internal` | 500 | a bug; the detail is logged, the client gets a generic one |
 //!
@@ -37,6 +39,9 @@ use utoipa::ToSchema;
 use crate::api::{json_path, InputError};
 use crate::service::ServiceError;
 use crate::sim::SimError;
+
+/// What a client is told when the session store could not record a change.
+pub(crate) const UNAVAILABLE: &str = "the session store could not record the change; nothing was changed, retry the request";
 
 /// The media type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
@@ -166,6 +171,37 @@ impl ApiError {
         e
     }
 
+    /// 403 about the session secret: `given` says whether the request carried one at all (a
+    /// wrong one and none are refused alike; only the message differs).
+    pub fn permission_denied(given: bool) -> Self {
+        let message = if given {
+            "the `X-Session-Secret` header is not this session's secret; send the secret that creating the session returned"
+        } else {
+            "expected the session's secret in the `X-Session-Secret` header (creating the session returned it), got none"
+        };
+        Self::new(StatusCode::FORBIDDEN, "permission-denied", "Permission denied", message).with_field("secret", message)
+    }
+
+    /// 403 for an operator's route on a server that has no operator credential (no token).
+    pub fn operator_only(what: &str) -> Self {
+        Self::new(
+            StatusCode::FORBIDDEN,
+            "permission-denied",
+            "Permission denied",
+            format!(
+                "{what} is an operator's call: it needs the server started with a bearer token (`--auth-token`), \
+                 sent as `Authorization: Bearer <token>`"
+            ),
+        )
+    }
+
+    /// 503: the session store could not record a change; nothing changed, a retry may work.
+    pub fn unavailable(detail: impl Into<String>) -> Self {
+        let mut e = Self::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", "Unavailable", detail);
+        e.retry_after = Some(1);
+        e
+    }
+
     /// 413: the body is larger than the limit.
     pub fn too_large(limit: usize) -> Self {
         Self::new(
@@ -275,6 +311,12 @@ impl From<ServiceError> for ApiError {
                 out
             }
             ServiceError::Cancelled => Self::new(StatusCode::CONFLICT, "cancelled", "Cancelled", e.to_string()),
+            ServiceError::PermissionDenied { .. } => Self::permission_denied(true),
+            ServiceError::Unavailable(detail) => {
+                // The store's own reason may name internals: logged, not sent.
+                tracing::warn!(detail = %detail, "session store unavailable answering a REST request");
+                Self::unavailable(UNAVAILABLE)
+            }
         }
     }
 }
@@ -477,6 +519,30 @@ mod tests {
         assert_eq!(field_of(r#"{"v": [1, "x"]}"#).1, "v[1]");
         assert_eq!(field_of(r#"[]"#).1, "body");
         assert_eq!(field_of(r#"{"v": [1,"#), (StatusCode::BAD_REQUEST, "body".into()));
+    }
+
+    #[test]
+    fn a_refused_secret_is_403_naming_it() {
+        for given in [false, true] {
+            let e = ApiError::permission_denied(given);
+            let p = e.problem();
+            assert_eq!((p.status, p.type_.as_str()), (403, "urn:payload-mpc:problem:permission-denied"));
+            assert_eq!(p.errors[0].field, "secret");
+            assert!(p.detail.contains("X-Session-Secret"), "{}", p.detail);
+            assert_eq!(p.detail.contains("got none"), !given, "{}", p.detail);
+        }
+        let from_service = ApiError::from(ServiceError::PermissionDenied { id: "abc".into() });
+        assert_eq!(from_service.status(), StatusCode::FORBIDDEN);
+    }
+
+    #[test]
+    fn an_unavailable_store_is_503_with_retry_after() {
+        let e = ApiError::from(ServiceError::Unavailable("disk /var/x full".into()));
+        assert_eq!(e.problem().type_, "urn:payload-mpc:problem:unavailable");
+        assert!(!e.problem().detail.contains("/var/x"));
+        let response = e.into_response();
+        assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(response.headers()[header::RETRY_AFTER], "1");
     }
 
     #[test]

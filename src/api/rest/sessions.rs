@@ -1,9 +1,15 @@
 //! Session routes: create, list, describe, delete, reset and step a controller session.
+//!
+//! Every route under `/v1/sessions/{id}` needs the session's secret in the `X-Session-Secret`
+//! header (creating the session answered it, once); missing or wrong is 403 naming `secret`.
+//! Listing every session is an operator's call, answered only on a server with a token.
 
+use std::convert::Infallible;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::Instant;
 
-use axum::extract::{Path, State};
+use axum::extract::{FromRequestParts, Path, State};
+use axum::http::request::Parts;
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -11,15 +17,56 @@ use axum::Json;
 use crate::api::metrics;
 use crate::service::ServiceError;
 
-use super::dto::{CreateSessionRequest, ListSessionsReply, SessionInfoDto, StepReplyDto, StepRequest};
+use super::dto::{CreateSessionRequest, CreatedSessionDto, ListSessionsReply, SessionInfoDto, StepReplyDto, StepRequest};
 use super::problem::{ApiError, JsonBody, Problem};
 use super::AppState;
+
+/// The header that carries a session's secret on every call on the session.
+pub const SECRET_HEADER: &str = "x-session-secret";
+
+/// The `X-Session-Secret` header of a request (never a rejection: a missing secret is refused
+/// by the service, as a wrong one is, after the session is found).
+#[derive(Debug, Clone)]
+pub(crate) struct SessionSecret(Option<String>);
+
+impl SessionSecret {
+    /// The secret to show the service: empty when none was given. A value that is not visible
+    /// ASCII cannot be a secret the server handed out (they are hex), so it reads as a wrong one.
+    fn as_str(&self) -> &str {
+        self.0.as_deref().unwrap_or("")
+    }
+
+    /// The service error as a problem, telling a missing secret from a wrong one.
+    fn explain(&self, e: ServiceError) -> ApiError {
+        match e {
+            ServiceError::PermissionDenied { .. } => ApiError::permission_denied(self.0.is_some()),
+            e => ApiError::from(e),
+        }
+    }
+}
+
+impl<S: Send + Sync> FromRequestParts<S> for SessionSecret {
+    type Rejection = Infallible;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        let given = parts.headers.get(SECRET_HEADER).map(|v| v.to_str().unwrap_or("\u{0}").to_string());
+        Ok(Self(given.filter(|v| !v.is_empty())))
+    }
+}
 
 /// Runs a service call, turning a panic into a logged 500 instead of a dropped connection
 /// (the service's locks tolerate poisoning, so the session stays usable).
 pub(crate) fn guarded<T>(f: impl FnOnce() -> Result<T, ServiceError>) -> Result<T, ApiError> {
+    guarded_with(f, ApiError::from)
+}
+
+/// [`guarded`] with the service's refusals explained by `explain`.
+fn guarded_with<T>(
+    f: impl FnOnce() -> Result<T, ServiceError>,
+    explain: impl FnOnce(ServiceError) -> ApiError,
+) -> Result<T, ApiError> {
     match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(r) => r.map_err(ApiError::from),
+        Ok(r) => r.map_err(explain),
         Err(panic) => {
             let message = panic
                 .downcast_ref::<&str>()
@@ -39,8 +86,10 @@ pub(crate) fn guarded<T>(f: impl FnOnce() -> Result<T, ServiceError>) -> Result<
     request_body(content = CreateSessionRequest, description = "Every field optional: `{}` (or an empty body) is the tuned controller tracking (1, 2, 3).",
         example = json!({"controller": {"estimator": "full-state", "ny": 12}, "reference": [0.5, 1, 1.5, 0, 0, 0, 0, 0]})),
     responses(
-        (status = 201, description = "Created; `Location` names the session", body = SessionInfoDto,
-            headers(("Location" = String, description = "`/v1/sessions/{id}`"))),
+        (status = 201, description = "Created; `Location` names the session. The body's `secret` is returned only here: \
+            send it as `X-Session-Secret` on every call on the session", body = CreatedSessionDto,
+            headers(("Location" = String, description = "`/v1/sessions/{id}`"),
+                    ("Cache-Control" = String, description = "`no-store`: the body carries the session's secret"))),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid field", body = Problem, content_type = "application/problem+json"),
         (status = 429, description = "Session limit reached", body = Problem, content_type = "application/problem+json"),
@@ -55,19 +104,31 @@ pub(crate) async fn create_session(
     // Building a controller is CPU work (a Riccati solve, the prediction matrices: about a
     // millisecond, far longer at the largest horizons): off the runtime threads, so steps on
     // other sessions never wait behind it.
-    let info = super::missions::blocking(move || guarded(|| sessions.create(config).and_then(|id| sessions.get(&id)))).await?;
-    let location = format!("/v1/sessions/{}", info.id);
-    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(SessionInfoDto::from(&info))).into_response())
+    let created = super::missions::blocking(move || guarded(|| sessions.create(config))).await?;
+    let location = format!("/v1/sessions/{}", created.id);
+    let body = CreatedSessionDto { session: SessionInfoDto::from(&created.info), secret: created.secret };
+    // The body carries a credential: no cache may keep it.
+    let headers = [(header::LOCATION, location), (header::CACHE_CONTROL, "no-store".to_string())];
+    Ok((StatusCode::CREATED, headers, Json(body)).into_response())
 }
 
-/// Lists every session.
+/// Lists every session (an operator's call).
+///
+/// Answered only when the server has a bearer token (which the caller then presented): the
+/// list shows every session's id. Secrets are never listed.
 #[utoipa::path(
     get,
     path = "/v1/sessions",
     tag = "sessions",
-    responses((status = 200, description = "Every live session, ordered by id", body = ListSessionsReply))
+    responses(
+        (status = 200, description = "Every live session, ordered by id (no secrets)", body = ListSessionsReply),
+        (status = 403, description = "The server has no token, so there is no operator to answer", body = Problem, content_type = "application/problem+json"),
+    )
 )]
 pub(crate) async fn list_sessions(State(state): State<AppState>) -> Result<Json<ListSessionsReply>, ApiError> {
+    if !state.operator_calls {
+        return Err(ApiError::operator_only("listing sessions"));
+    }
     let all = guarded(|| Ok(state.service.sessions.list()))?;
     Ok(Json(ListSessionsReply { sessions: all.iter().map(SessionInfoDto::from).collect() }))
 }
@@ -77,17 +138,22 @@ pub(crate) async fn list_sessions(State(state): State<AppState>) -> Result<Json<
     get,
     path = "/v1/sessions/{id}",
     tag = "sessions",
-    params(("id" = String, Path, description = "Session id (32 hex digits)")),
+    params(
+        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
+    ),
     responses(
         (status = 200, description = "The session", body = SessionInfoDto),
+        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub(crate) async fn get_session(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
-    let info = guarded(|| state.service.sessions.get(&id))?;
+    let info = guarded_with(|| state.service.sessions.get(&id, secret.as_str()), |e| secret.explain(e))?;
     Ok(Json(SessionInfoDto::from(&info)))
 }
 
@@ -96,17 +162,22 @@ pub(crate) async fn get_session(
     delete,
     path = "/v1/sessions/{id}",
     tag = "sessions",
-    params(("id" = String, Path, description = "Session id (32 hex digits)")),
+    params(
+        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
+    ),
     responses(
         (status = 204, description = "Deleted"),
+        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub(crate) async fn delete_session(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    secret: SessionSecret,
 ) -> Result<StatusCode, ApiError> {
-    guarded(|| state.service.sessions.delete(&id))?;
+    guarded_with(|| state.service.sessions.delete(&id, secret.as_str()), |e| secret.explain(e))?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -115,17 +186,22 @@ pub(crate) async fn delete_session(
     post,
     path = "/v1/sessions/{id}/reset",
     tag = "sessions",
-    params(("id" = String, Path, description = "Session id (32 hex digits)")),
+    params(
+        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
+    ),
     responses(
         (status = 200, description = "The session after the reset (`next_k` = 0)", body = SessionInfoDto),
+        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub(crate) async fn reset_session(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
-    let info = guarded(|| state.service.sessions.reset(&id))?;
+    let info = guarded_with(|| state.service.sessions.reset(&id, secret.as_str()), |e| secret.explain(e))?;
     Ok(Json(SessionInfoDto::from(&info)))
 }
 
@@ -137,11 +213,15 @@ pub(crate) async fn reset_session(
     post,
     path = "/v1/sessions/{id}/step",
     tag = "sessions",
-    params(("id" = String, Path, description = "Session id (32 hex digits)")),
+    params(
+        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
+    ),
     request_body(content = StepRequest, example = json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0, 0], "state": [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]})),
     responses(
         (status = 200, description = "The input to apply, with diagnostics", body = StepReplyDto),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Skipped or stale step index", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid field (vector length, missing state, …)", body = Problem, content_type = "application/problem+json"),
@@ -150,14 +230,16 @@ pub(crate) async fn reset_session(
 pub(crate) async fn step(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    secret: SessionSecret,
     JsonBody(body): JsonBody<StepRequest>,
 ) -> Result<Response, ApiError> {
     let started = Instant::now();
     let input = body.into_input()?;
     // Inline on the runtime thread: a step takes microseconds (a Clarabel solve, the slow path,
     // a few hundred), well under what a hop to the blocking pool would add to the latency.
-    let reply = guarded(|| state.service.sessions.step(&id, &input))?;
+    let reply = guarded_with(|| state.service.sessions.step(&id, secret.as_str(), &input), |e| secret.explain(e))?;
     let response = Json(StepReplyDto::from(&reply)).into_response();
     metrics::record_step("rest", started.elapsed(), &reply);
     Ok(response)
 }
+
