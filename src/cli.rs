@@ -69,6 +69,14 @@ pub struct ServeArgs {
     /// Log format.
     #[arg(long, env = "PAYLOAD_MPC_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// File the sessions are kept in (redb; created when missing). Sessions in it are restored
+    /// at start, and every acknowledged create, step, reset and delete is committed (fsync'd)
+    /// to it first, so a crash or `kill -9` loses no acknowledged step. One server per file.
+    #[arg(long, env = "PAYLOAD_MPC_STORE", value_name = "PATH", default_value = "payload-mpc-sessions.redb")]
+    pub store: PathBuf,
+    /// Keep sessions in memory only (no file; a restart forgets them).
+    #[arg(long, env = "PAYLOAD_MPC_EPHEMERAL", conflicts_with = "store")]
+    pub ephemeral: bool,
 }
 
 /// How the server logs (the level comes from `RUST_LOG`, default `info`).
@@ -178,6 +186,14 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     options.grpc.concurrency_limit = args.concurrency_limit;
     options.rest.auth_token = args.auth_token.clone();
     options.rest.concurrency_limit = args.concurrency_limit;
+    let service = if args.ephemeral {
+        Service::with_clock(limits, work, server::TokioClock)
+    } else {
+        let service = Service::durable(limits, work, server::TokioClock, &args.store)
+            .map_err(|e| Failure::Input(format!("--store: {e}")))?;
+        tracing::info!(store = %args.store.display(), restored = service.sessions.len(), "sessions are durable");
+        service
+    };
     let runtime = tokio::runtime::Runtime::new().map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
     runtime.block_on(async {
         let grpc = tokio::net::TcpListener::bind(args.grpc_addr)
@@ -195,7 +211,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             auth = args.auth_token.is_some(),
             "payload-mpc serving"
         );
-        server::run(grpc, http, Service::with_clock(limits, work, server::TokioClock), options, server::shutdown_signal())
+        server::run(grpc, http, service, options, server::shutdown_signal())
             .await
             .map_err(|e| Failure::Output(format!("server: {e}")))
     })

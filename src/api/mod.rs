@@ -14,6 +14,8 @@ pub mod grpc;
 pub mod metrics;
 /// The REST transport (axum): routes, problem+json errors, auth, limits, OpenAPI.
 pub mod rest;
+/// TLS (rustls) for both transports.
+pub mod tls;
 
 pub use mission_json::{
     decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,

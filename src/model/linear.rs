@@ -5,7 +5,7 @@ use nalgebra::SMatrix;
 use super::{ModelError, Params, NU, NX, NY, OUTPUT_STATE_INDEX};
 
 /// Which coefficients the linear model uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Coefficients {
     /// Derived from the nonlinear model (MODEL.md §3 formulas). The default.
     #[default]

@@ -39,7 +39,7 @@ pub struct Measurement<'a> {
 }
 
 /// The graded outcome of a step. Numerical trouble is a status, never an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 pub enum Status {
     /// The QP optimum with every soft constraint met (or the baseline law's answer).
     Optimal,
@@ -75,7 +75,7 @@ impl Status {
 }
 
 /// Which computation produced the input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum SolvePath {
     /// The unconstrained optimum already satisfied every bound (or the unconstrained law).
     ClosedForm,
@@ -103,7 +103,7 @@ impl SolvePath {
 }
 
 /// What happened inside a step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Diagnostics {
     /// Which computation produced the input.
     pub path: SolvePath,
@@ -134,6 +134,21 @@ impl Diagnostics {
             du: Input::zeros(),
         }
     }
+}
+
+/// Everything a controller carries from one step to the next beyond its settings: with the
+/// settings it rebuilds the controller exactly (every later step bit-identical), which is how
+/// sessions survive a restart. The solvers keep nothing between steps (the active set starts
+/// cold, Clarabel from its own initial point), so they are not part of it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ControllerState {
+    /// The input applied at the last step (hover before the first).
+    pub u_prev: Input,
+    /// Steps taken since creation or the last reset.
+    pub steps: u64,
+    /// The estimator's memory: the independent model's x̂ (16 values) or the Kalman prior
+    /// (16 plus the disturbance states); `None` before the first measurement and for full state.
+    pub estimator: Option<Vec<f64>>,
 }
 
 /// A step's answer: the absolute input to apply, its status, and diagnostics.
@@ -391,6 +406,24 @@ impl Controller {
             g: self.design.layout.g.clone(),
             b: self.b.clone(),
         })
+    }
+
+    /// What this controller carries between steps ([`ControllerState`]).
+    pub fn state(&self) -> ControllerState {
+        ControllerState { u_prev: self.u_prev, steps: self.steps, estimator: self.estimator.memory() }
+    }
+
+    /// Puts back a [`ControllerState`] taken from a controller with the same settings. A
+    /// state that does not fit (wrong estimator size, non-finite input) is refused and nothing
+    /// changes.
+    pub fn set_state(&mut self, s: &ControllerState) -> Result<(), MpcError> {
+        if let Some(i) = s.u_prev.iter().position(|v| !v.is_finite()) {
+            return Err(MpcError::invalid(&format!("u_prev[{i}]"), "a finite number", s.u_prev[i]));
+        }
+        self.estimator.set_memory(s.estimator.as_deref())?;
+        self.u_prev = s.u_prev;
+        self.steps = s.steps;
+        Ok(())
     }
 
     /// Back to the state right after construction: hover input, fresh estimator.

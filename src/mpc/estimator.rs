@@ -168,6 +168,42 @@ impl Estimator {
         }
     }
 
+    /// What the estimator carries between steps, as plain numbers: the independent model's
+    /// x̂ (16 values) or the Kalman prior (16 + disturbance states); `None` before the first
+    /// measurement and for full-state feedback.
+    pub fn memory(&self) -> Option<Vec<f64>> {
+        match self {
+            Self::Independent { xhat, .. } => xhat.map(|x| x.as_slice().to_vec()),
+            Self::FullState => None,
+            Self::Kalman(k) => k.prior.as_ref().map(|p| p.as_slice().to_vec()),
+        }
+    }
+
+    /// Puts back what [`Estimator::memory`] returned. A vector of the wrong length for this
+    /// estimator is refused and nothing changes.
+    pub fn set_memory(&mut self, memory: Option<&[f64]>) -> Result<(), MpcError> {
+        let expected = match self {
+            Self::Independent { .. } => NX,
+            Self::FullState => 0,
+            Self::Kalman(k) => NX + k.nd,
+        };
+        if let Some(m) = memory {
+            if m.len() != expected || expected == 0 {
+                return Err(MpcError::invalid(
+                    "estimator",
+                    format!("estimator memory of {expected} values"),
+                    format!("{} values", m.len()),
+                ));
+            }
+        }
+        match self {
+            Self::Independent { xhat, .. } => *xhat = memory.map(State::from_column_slice),
+            Self::FullState => {}
+            Self::Kalman(k) => k.prior = memory.map(DVector::from_column_slice),
+        }
+        Ok(())
+    }
+
     /// Forgets everything learned from measurements.
     pub fn reset(&mut self) {
         match self {

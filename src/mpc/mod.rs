@@ -9,7 +9,7 @@ mod qp;
 mod riccati;
 mod settings;
 
-pub use controller::{ControlOutput, Controller, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
+pub use controller::{ControlOutput, Controller, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanSettings, MpcError,
     Settings, SoftPenalty, SolverKind, MAX_HORIZON,

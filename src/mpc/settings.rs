@@ -5,7 +5,7 @@ use thiserror::Error;
 use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 /// Which control law the controller runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum ControllerKind {
     /// The constrained MPC of the paper (eq. 30–32), soft constraints by default.
     #[default]
@@ -29,7 +29,7 @@ impl ControllerKind {
 }
 
 /// How the controller obtains the state it predicts from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum EstimatorKind {
     /// The paper's independent model: the linear model run in parallel, fed the applied inputs;
     /// the output residual d̂ is held over the horizon. Weak on the nonlinear plant.
@@ -53,7 +53,7 @@ impl EstimatorKind {
 }
 
 /// Which QP path the constrained MPC uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum SolverKind {
     /// Closed form when no bound binds, else the dense dual active-set method, with Clarabel as
     /// the fallback when the active set fails. Fast and checked against Clarabel in the tests.
@@ -77,7 +77,8 @@ impl SolverKind {
 }
 
 /// Per-channel lower/upper bounds; an infinite value means "no bound on that side".
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "BoundsRepr", try_from = "BoundsRepr")]
 pub struct Bounds<const N: usize> {
     /// Lower bounds.
     pub lower: [f64; N],
@@ -85,6 +86,31 @@ pub struct Bounds<const N: usize> {
     pub upper: [f64; N],
     /// Soft (slack with an exact penalty) or hard.
     pub soft: bool,
+}
+
+/// The serialized form of [`Bounds`]: serde derives arrays only of literal lengths.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct BoundsRepr {
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    soft: bool,
+}
+
+impl<const N: usize> From<Bounds<N>> for BoundsRepr {
+    fn from(b: Bounds<N>) -> Self {
+        Self { lower: b.lower.to_vec(), upper: b.upper.to_vec(), soft: b.soft }
+    }
+}
+
+impl<const N: usize> TryFrom<BoundsRepr> for Bounds<N> {
+    type Error = String;
+
+    fn try_from(r: BoundsRepr) -> Result<Self, String> {
+        let array = |v: Vec<f64>, side: &str| {
+            <[f64; N]>::try_from(v).map_err(|v| format!("{side} bounds: expected {N} values, got {}", v.len()))
+        };
+        Ok(Self { lower: array(r.lower, "lower")?, upper: array(r.upper, "upper")?, soft: r.soft })
+    }
 }
 
 impl<const N: usize> Bounds<N> {
@@ -121,7 +147,7 @@ impl<const N: usize> Bounds<N> {
 }
 
 /// The four kinds of constraint of the QP (paper eq. 30–32), each with per-channel bounds.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Constraints {
     /// Bounds on the predicted outputs `[x y z ψ θ φ α β]` over the horizon.
     pub outputs: Bounds<NY>,
@@ -178,7 +204,7 @@ pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
 /// |β| ≈ 0.176, x and y settled in ≈ 3.5 s. Disturbance states make tracking offset-free under
 /// a constant wind, at the price of a slower nominal transient (≈ 5.5–6 s settling), so they
 /// are off by default.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct KalmanSettings {
     /// Weight q of the input-channel process noise `q · B_d B_dᵀ`.
     pub process: f64,
@@ -203,7 +229,7 @@ impl Default for KalmanSettings {
 /// The linear weight must exceed the constraint multipliers for the soft answer to equal
 /// the hard one whenever the hard problem is feasible; the default is far above those met on
 /// this model.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SoftPenalty {
     /// L1 weight.
     pub linear: f64,
@@ -220,7 +246,7 @@ impl Default for SoftPenalty {
 /// Every setting of a controller. Start from [`Settings::tuned`] (the default) or
 /// [`Settings::paper`], change fields, and hand it to [`crate::mpc::Controller::new`], which
 /// validates it once; a controller that exists is ready to step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Settings {
     /// Control law.
     pub kind: ControllerKind,

@@ -52,6 +52,15 @@ pub enum ServiceError {
         /// The limit.
         limit: u64,
     },
+    /// The session exists, but the request did not carry its secret (or carried another).
+    #[error("session `{id}`: the session secret is missing or does not match; send the secret that creating the session returned")]
+    PermissionDenied {
+        /// The session asked for.
+        id: String,
+    },
+    /// The session store could not record the change, so it was not made; retrying may work.
+    #[error("the session store is unavailable ({0}); nothing was changed, retry the request")]
+    Unavailable(String),
     /// The work was cancelled before it ran.
     #[error("cancelled before it ran")]
     Cancelled,
@@ -87,7 +96,8 @@ impl ServiceError {
             Self::Mission(SimError::InvalidField { field, .. }) => field.clone(),
             Self::InvalidArgument { field, .. } | Self::FailedPrecondition { field, .. } => field.clone(),
             Self::NotFound { .. } => "id".into(),
-            Self::Mission(_) | Self::ResourceExhausted { .. } | Self::Cancelled | Self::Internal(_) => String::new(),
+            Self::PermissionDenied { .. } => "secret".into(),
+            Self::Mission(_) | Self::Unavailable(_) | Self::ResourceExhausted { .. } | Self::Cancelled | Self::Internal(_) => String::new(),
         }
     }
 

@@ -7,13 +7,15 @@ mod jobs;
 mod mission;
 mod policy;
 mod session;
+mod store;
 
 pub use error::ServiceError;
 pub use jobs::{SweepJobs, SweepStatus, WorkLimits};
 pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
 pub use policy::ControllerPolicy;
+pub use store::{Store, StoreError};
 pub use session::{
-    Clock, Limits, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
+    Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
     MAX_ABS_VALUE,
 };
 
@@ -37,6 +39,14 @@ impl Service {
     /// A service whose session idle times come from `clock`.
     pub fn with_clock(limits: Limits, work: WorkLimits, clock: impl Clock) -> Self {
         Self { sessions: Sessions::with_clock(limits, clock), jobs: SweepJobs::new(work) }
+    }
+}
+
+impl Service {
+    /// A service whose sessions are kept durably in the redb file at `path` (see
+    /// [`Sessions::durable`]): the sessions in it are restored first.
+    pub fn durable(limits: Limits, work: WorkLimits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
+        Ok(Self { sessions: Sessions::durable(limits, clock, path)?, jobs: SweepJobs::new(work) })
     }
 }
 

@@ -6,10 +6,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rand::RngCore;
+use sha2::{Digest, Sha256};
+use subtle::ConstantTimeEq;
 
 use crate::model::{Input, Output, NX, NY};
 use crate::mpc::{Controller, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
+use super::store::{ConfigRecord, StateRecord, Store, StoreError};
 use super::ServiceError;
 
 /// How a session is configured at creation. Every field has a default: `Default` is the
@@ -59,7 +62,7 @@ pub struct StepInput {
 }
 
 /// The answer to a step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepReply {
     /// The step index answered.
     pub k: u64,
@@ -125,7 +128,16 @@ impl Clock for SystemClock {
     }
 }
 
+impl Session {
+    /// The state record of this session as it is now.
+    fn record(&self) -> StateRecord {
+        StateRecord { next_k: self.next_k, controller: self.controller.state(), last_reply: self.last_reply.clone() }
+    }
+}
+
 struct Session {
+    /// SHA-256 of the session's secret: the secret itself is never kept.
+    secret_digest: [u8; 32],
     config: SessionConfig,
     controller: Controller,
     next_k: u64,
@@ -148,6 +160,8 @@ struct Inner {
     building: AtomicUsize,
     limits: Limits,
     clock: Box<dyn Clock>,
+    /// Where sessions are kept across restarts; `None` keeps them in memory only.
+    store: Option<Store>,
 }
 
 impl std::fmt::Debug for Sessions {
@@ -167,9 +181,32 @@ impl Drop for Reserved<'_> {
 
 /// A fresh unguessable id: 128 random bits from the thread-local CSPRNG, as 32 hex digits.
 pub(crate) fn new_id() -> String {
-    let mut bytes = [0u8; 16];
+    random_hex::<16>()
+}
+
+/// `N` random bytes from the thread-local CSPRNG, as 2N hex digits.
+fn random_hex<const N: usize>() -> String {
+    let mut bytes = [0u8; N];
     rand::rng().fill_bytes(&mut bytes);
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// SHA-256 of a session secret.
+fn digest(secret: &str) -> [u8; 32] {
+    Sha256::digest(secret.as_bytes()).into()
+}
+
+/// A session just created: its id, its secret (returned once, required by every later call on
+/// the session) and its description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewSession {
+    /// Session id (32 hex digits).
+    pub id: String,
+    /// Session secret: 256 random bits as 64 hex digits. The server keeps only its SHA-256,
+    /// so it cannot be read back: a client that loses it loses the session.
+    pub secret: String,
+    /// The session as created.
+    pub info: SessionInfo,
 }
 
 /// Largest magnitude accepted in a measured or reference vector (SI units: m, rad, m/s,
@@ -217,9 +254,63 @@ impl Sessions {
 
     /// An empty store with these limits and a clock of the caller's.
     pub fn with_clock(limits: Limits, clock: impl Clock) -> Self {
-        let inner =
-            Inner { map: Mutex::new(HashMap::new()), building: AtomicUsize::new(0), limits, clock: Box::new(clock) };
+        let inner = Inner {
+            map: Mutex::new(HashMap::new()),
+            building: AtomicUsize::new(0),
+            limits,
+            clock: Box::new(clock),
+            store: None,
+        };
         Self { inner: Arc::new(inner) }
+    }
+
+    /// Sessions kept durably in the redb file at `path` (created when missing): every session
+    /// in it is restored, exactly as it was after its last acknowledged change, with its idle
+    /// time starting now. From then on each create, step, reset and delete returns only once
+    /// its change is committed (fsync'd) to the file; a store that cannot record a change
+    /// refuses it with [`ServiceError::Unavailable`] and the session stays as it was.
+    pub fn durable(limits: Limits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
+        let (store, stored) = Store::open(path)?;
+        let now = clock.now();
+        let mut map = HashMap::with_capacity(stored.len());
+        for s in stored {
+            let bad = |reason: String| StoreError {
+                path: path.display().to_string(),
+                reason: format!("session {}: {reason}", s.id),
+            };
+            let mut controller = Controller::new(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
+            controller.set_state(&s.state.controller).map_err(|e| bad(e.to_string()))?;
+            let session = Session {
+                secret_digest: s.config.secret_digest,
+                config: s.config.config(),
+                controller,
+                next_k: s.state.next_k,
+                last_reply: s.state.last_reply,
+                last_used: now,
+            };
+            map.insert(s.id, Arc::new(Mutex::new(session)));
+        }
+        let inner = Inner {
+            map: Mutex::new(map),
+            building: AtomicUsize::new(0),
+            limits,
+            clock: Box::new(clock),
+            store: Some(store),
+        };
+        Ok(Self { inner: Arc::new(inner) })
+    }
+
+    /// The file sessions are kept in, when they are durable.
+    pub fn store_path(&self) -> Option<&std::path::Path> {
+        self.inner.store.as_ref().map(Store::path)
+    }
+
+    /// Commits what is queued to the store and closes it (a no-op in memory). Later changes
+    /// are refused with [`ServiceError::Unavailable`]; for the end of a graceful shutdown.
+    pub fn close_store(&self) {
+        if let Some(s) = &self.inner.store {
+            s.close();
+        }
     }
 
     /// The limits in force.
@@ -238,8 +329,9 @@ impl Sessions {
     }
 
     /// Creates a session: validates the settings, reserves a place under the session limit,
-    /// builds its controller, returns its id. A full store refuses before anything is built.
-    pub fn create(&self, config: SessionConfig) -> Result<String, ServiceError> {
+    /// builds its controller, returns its id and secret. A full store refuses before anything
+    /// is built.
+    pub fn create(&self, config: SessionConfig) -> Result<NewSession, ServiceError> {
         if let Some(i) = config.reference.iter().position(|&x| !in_range(x)) {
             return Err(ServiceError::invalid(&format!("reference[{i}]"), IN_RANGE, config.reference[i]));
         }
@@ -250,16 +342,21 @@ impl Sessions {
         // largest horizon, far longer).
         let controller = Controller::new(config.settings.clone()).map_err(ServiceError::Controller)?;
         let now = self.inner.clock.now();
-        let mut map = lock(&self.inner.map);
+        let secret = random_hex::<32>();
+        let session =
+            Session { secret_digest: digest(&secret), config, controller, next_k: 0, last_reply: None, last_used: now };
         let id = new_id();
-        map.insert(
-            id.clone(),
-            Arc::new(Mutex::new(Session { config, controller, next_k: 0, last_reply: None, last_used: now })),
-        );
+        if let Some(store) = &self.inner.store {
+            let config = ConfigRecord::new(session.secret_digest, &session.config);
+            store.create(&id, &config, &session.record()).map_err(ServiceError::Unavailable)?;
+        }
+        let mut map = lock(&self.inner.map);
+        let info = self.info(&id, &session);
+        map.insert(id.clone(), Arc::new(Mutex::new(session)));
         // Hand the reserved place over to the session while the map is still locked, so the
         // count never sees both.
         drop(slot);
-        Ok(id)
+        Ok(NewSession { id, secret, info })
     }
 
     /// Takes one of the places left under the session limit, counting the sessions being built;
@@ -278,8 +375,19 @@ impl Sessions {
         Ok(Reserved(&self.inner.building))
     }
 
-    fn get_session(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
-        lock(&self.inner.map).get(id).cloned().ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
+    /// The session `id`, once `secret` is shown to be its secret (compared in constant time).
+    fn get_session(&self, id: &str, secret: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
+        let s = lock(&self.inner.map)
+            .get(id)
+            .cloned()
+            .ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })?;
+        // The digest never changes after creation, so this short lock never waits on a step
+        // for long; it is taken again by the caller.
+        let matches: bool = lock(&s).secret_digest.ct_eq(&digest(secret)).into();
+        if !matches {
+            return Err(ServiceError::PermissionDenied { id: id.to_string() });
+        }
+        Ok(s)
     }
 
     fn info(&self, id: &str, s: &Session) -> SessionInfo {
@@ -295,13 +403,14 @@ impl Sessions {
     }
 
     /// Describes one session.
-    pub fn get(&self, id: &str) -> Result<SessionInfo, ServiceError> {
-        let s = self.get_session(id)?;
+    pub fn get(&self, id: &str, secret: &str) -> Result<SessionInfo, ServiceError> {
+        let s = self.get_session(id, secret)?;
         let guard = lock(&s);
         Ok(self.info(id, &guard))
     }
 
-    /// Describes every session, ordered by id.
+    /// Describes every session, ordered by id. An operator's call: it shows ids (never
+    /// secrets), so the transports offer it only to a caller holding the server's token.
     pub fn list(&self) -> Vec<SessionInfo> {
         let all: Vec<(String, Arc<Mutex<Session>>)> =
             lock(&self.inner.map).iter().map(|(k, v)| (k.clone(), v.clone())).collect();
@@ -311,15 +420,29 @@ impl Sessions {
     }
 
     /// Deletes a session.
-    pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
+    pub fn delete(&self, id: &str, secret: &str) -> Result<(), ServiceError> {
+        let s = self.get_session(id, secret)?;
+        // Held while the removal is committed, so no step lands on a session being deleted.
+        let _guard = lock(&s);
+        if let Some(store) = &self.inner.store {
+            store.remove(id, true).map_err(ServiceError::Unavailable)?;
+        }
         lock(&self.inner.map).remove(id).map(|_| ()).ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
     }
 
     /// Back to step 0 with a fresh estimator and hover as the previous input.
-    pub fn reset(&self, id: &str) -> Result<SessionInfo, ServiceError> {
-        let s = self.get_session(id)?;
+    pub fn reset(&self, id: &str, secret: &str) -> Result<SessionInfo, ServiceError> {
+        let s = self.get_session(id, secret)?;
         let mut guard = lock(&s);
+        let before = guard.controller.state();
         guard.controller.reset();
+        if let Some(store) = &self.inner.store {
+            let record = StateRecord { next_k: 0, controller: guard.controller.state(), last_reply: None };
+            if let Err(e) = store.put_state(id, &record) {
+                guard.controller.set_state(&before).map_err(|e| ServiceError::Internal(e.to_string()))?;
+                return Err(ServiceError::Unavailable(e));
+            }
+        }
         guard.next_k = 0;
         guard.last_reply = None;
         guard.last_used = self.inner.clock.now();
@@ -330,8 +453,8 @@ impl Sessions {
     /// index returns the cached reply without advancing; anything else is refused with
     /// [`ServiceError::FailedPrecondition`]. The vectors are checked first, so a malformed
     /// request is refused even as a retry. A refused step changes nothing.
-    pub fn step(&self, id: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
-        let s = self.get_session(id)?;
+    pub fn step(&self, id: &str, secret: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
+        let s = self.get_session(id, secret)?;
         let outputs = vector::<NY>("outputs", &input.outputs)?;
         let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;
         let reference = match &input.reference {
@@ -376,8 +499,18 @@ impl Sessions {
             CheckedReference::Preview(rows) => ReferenceInput::Preview(rows),
         };
         let m = Measurement { outputs, state, reference };
+        let before = self.inner.store.as_ref().map(|_| session.controller.state());
         let out = session.controller.step_with_deadline(&m, session.config.deadline).map_err(ServiceError::from_step)?;
         let reply = StepReply { k: input.k, u: out.u, body_torques: out.body_torques, status: out.status, diagnostics: out.diagnostics };
+        if let (Some(store), Some(before)) = (&self.inner.store, before) {
+            let record =
+                StateRecord { next_k: input.k + 1, controller: session.controller.state(), last_reply: Some(reply.clone()) };
+            if let Err(e) = store.put_state(id, &record) {
+                // Not recorded, so not applied: the session goes back to where it was.
+                session.controller.set_state(&before).map_err(|e| ServiceError::Internal(e.to_string()))?;
+                return Err(ServiceError::Unavailable(e));
+            }
+        }
         session.next_k += 1;
         session.last_reply = Some(reply.clone());
         session.last_used = self.inner.clock.now();
@@ -392,10 +525,26 @@ impl Sessions {
         let before = map.len();
         // A session being stepped right now holds its own lock; try_lock skips it, since a
         // session in use is not idle.
-        map.retain(|_, s| match s.try_lock() {
-            Ok(g) => now.saturating_duration_since(g.last_used) <= ttl,
-            Err(_) => true,
+        let mut evicted = Vec::new();
+        map.retain(|id, s| {
+            let keep = match s.try_lock() {
+                Ok(g) => now.saturating_duration_since(g.last_used) <= ttl,
+                Err(_) => true,
+            };
+            if !keep {
+                evicted.push(id.clone());
+            }
+            keep
         });
-        before - map.len()
+        let gone = before - map.len();
+        drop(map);
+        if let Some(store) = &self.inner.store {
+            // Not waited for: an evicted session is gone from memory either way, and one whose
+            // removal did not reach the file comes back at a restart with a fresh idle time.
+            for id in &evicted {
+                let _ = store.remove(id, false);
+            }
+        }
+        gone
     }
 }

@@ -33,9 +33,13 @@ fn ids_are_128_bit_hex_and_unique() {
     let s = Sessions::new(Limits::default());
     let a = s.create(SessionConfig::default()).unwrap();
     let b = s.create(SessionConfig::default()).unwrap();
-    assert_eq!(a.len(), 32);
-    assert!(a.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
-    assert_ne!(a, b);
+    assert_eq!(a.id.len(), 32);
+    assert!(a.id.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+    assert_ne!(a.id, b.id);
+    assert_eq!(a.secret.len(), 64);
+    assert!(a.secret.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+    assert_ne!(a.secret, b.secret);
+    assert_eq!(a.info.id, a.id);
     assert_eq!(s.list().len(), 2);
 }
 
@@ -43,17 +47,17 @@ fn ids_are_128_bit_hex_and_unique() {
 fn steps_advance_exactly_once_and_retries_return_the_cached_reply() {
     let s = Sessions::new(Limits::default());
     let id = s.create(SessionConfig::default()).unwrap();
-    let r0 = s.step(&id, &step(0)).unwrap();
-    let r1 = s.step(&id, &step(1)).unwrap();
-    assert_eq!(s.get(&id).unwrap().next_k, 2);
+    let r0 = s.step(&id.id, &id.secret, &step(0)).unwrap();
+    let r1 = s.step(&id.id, &id.secret, &step(1)).unwrap();
+    assert_eq!(s.get(&id.id, &id.secret).unwrap().next_k, 2);
     // Retrying index 1, even with different data, returns the same reply and does not advance.
     let mut again = step(1);
     again.outputs[0] = 5.0;
-    assert_eq!(s.step(&id, &again).unwrap(), r1);
-    assert_eq!(s.get(&id).unwrap().next_k, 2);
+    assert_eq!(s.step(&id.id, &id.secret, &again).unwrap(), r1);
+    assert_eq!(s.get(&id.id, &id.secret).unwrap().next_k, 2);
     // Stale and skipped indices are refused, naming k.
     for k in [0, 3, 100] {
-        let e = s.step(&id, &step(k)).unwrap_err();
+        let e = s.step(&id.id, &id.secret, &step(k)).unwrap_err();
         assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
         assert_eq!(e.field(), "k");
     }
@@ -66,8 +70,8 @@ fn a_rejected_step_leaves_the_session_as_it_was() {
     let s = Sessions::new(Limits::default());
     let a = s.create(SessionConfig::default()).unwrap();
     let b = s.create(SessionConfig::default()).unwrap();
-    s.step(&a, &step(0)).unwrap();
-    s.step(&b, &step(0)).unwrap();
+    s.step(&a.id, &a.secret, &step(0)).unwrap();
+    s.step(&b.id, &b.secret, &step(0)).unwrap();
     let bad = [
         (StepInput { outputs: vec![0.0; 7], ..step(1) }, "outputs"),
         (StepInput { outputs: vec![0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], ..step(1) }, "outputs[2]"),
@@ -77,11 +81,11 @@ fn a_rejected_step_leaves_the_session_as_it_was() {
         (StepInput { reference: Some(StepReference::Preview(vec![vec![0.0; 8], vec![0.0; 3]])), ..step(1) }, "reference.preview[1]"),
     ];
     for (input, field) in bad {
-        let e = s.step(&a, &input).unwrap_err();
+        let e = s.step(&a.id, &a.secret, &input).unwrap_err();
         assert_eq!(e.field(), field, "{e}");
     }
     // Session a took the same accepted steps as b, so they must still agree.
-    assert_eq!(s.step(&a, &step(1)).unwrap().u, s.step(&b, &step(1)).unwrap().u);
+    assert_eq!(s.step(&a.id, &a.secret, &step(1)).unwrap().u, s.step(&b.id, &b.secret, &step(1)).unwrap().u);
 }
 
 #[test]
@@ -90,9 +94,9 @@ fn full_state_sessions_require_the_state() {
     let mut settings = Settings::tuned();
     settings.estimator = EstimatorKind::FullState;
     let id = s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap();
-    let e = s.step(&id, &step(0)).unwrap_err();
+    let e = s.step(&id.id, &id.secret, &step(0)).unwrap_err();
     assert_eq!(e.field(), "state");
-    let ok = s.step(&id, &StepInput { state: Some(vec![0.0; 16]), ..step(0) }).unwrap();
+    let ok = s.step(&id.id, &id.secret, &StepInput { state: Some(vec![0.0; 16]), ..step(0) }).unwrap();
     assert_eq!(ok.k, 0);
 }
 
@@ -110,15 +114,15 @@ fn invalid_settings_are_refused_at_creation_by_field() {
 fn reset_and_delete() {
     let s = Sessions::new(Limits::default());
     let id = s.create(SessionConfig::default()).unwrap();
-    let first = s.step(&id, &step(0)).unwrap();
-    s.step(&id, &step(1)).unwrap();
-    assert_eq!(s.reset(&id).unwrap().next_k, 0);
-    let replay = s.step(&id, &step(0)).unwrap();
+    let first = s.step(&id.id, &id.secret, &step(0)).unwrap();
+    s.step(&id.id, &id.secret, &step(1)).unwrap();
+    assert_eq!(s.reset(&id.id, &id.secret).unwrap().next_k, 0);
+    let replay = s.step(&id.id, &id.secret, &step(0)).unwrap();
     assert_eq!((replay.u, replay.status), (first.u, first.status), "a reset session replays from the start");
-    s.delete(&id).unwrap();
-    assert!(matches!(s.get(&id), Err(ServiceError::NotFound { .. })));
-    assert!(matches!(s.step(&id, &step(0)), Err(ServiceError::NotFound { .. })));
-    assert!(matches!(s.delete(&id), Err(ServiceError::NotFound { .. })));
+    s.delete(&id.id, &id.secret).unwrap();
+    assert!(matches!(s.get(&id.id, &id.secret), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.step(&id.id, &id.secret, &step(0)), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.delete(&id.id, &id.secret), Err(ServiceError::NotFound { .. })));
 }
 
 #[test]
@@ -152,12 +156,14 @@ fn the_session_limit_is_checked_before_the_controller_is_built() {
 fn concurrent_creates_never_pass_the_limit() {
     let s = Sessions::new(Limits { max_sessions: 5, ..Limits::default() });
     let created = AtomicU64::new(0);
+    let kept = std::sync::Mutex::new(Vec::new());
     std::thread::scope(|scope| {
         for _ in 0..4 {
             scope.spawn(|| {
                 for _ in 0..10 {
-                    if s.create(SessionConfig::default()).is_ok() {
+                    if let Ok(new) = s.create(SessionConfig::default()) {
                         created.fetch_add(1, Ordering::SeqCst);
+                        kept.lock().unwrap().push(new);
                     }
                 }
             });
@@ -166,8 +172,8 @@ fn concurrent_creates_never_pass_the_limit() {
     assert_eq!(created.load(Ordering::SeqCst), 5);
     assert_eq!(s.len(), 5);
     // Every reserved place was handed back: deleting one lets exactly one more in.
-    let any = s.list()[0].id.clone();
-    s.delete(&any).unwrap();
+    let any = kept.lock().unwrap().pop().unwrap();
+    s.delete(&any.id, &any.secret).unwrap();
     s.create(SessionConfig::default()).unwrap();
     assert!(s.create(SessionConfig::default()).is_err());
 }
@@ -193,10 +199,10 @@ fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
         (StepInput { reference: Some(StepReference::Preview(vec![outputs(), big(5, 1e300)])), ..step(0) }, "reference.preview[1][5]"),
     ];
     for (input, field) in cases {
-        assert_eq!(s.step(&id, &input).unwrap_err().field(), field);
+        assert_eq!(s.step(&id.id, &id.secret, &input).unwrap_err().field(), field);
     }
     // The bound itself is accepted, and the reply is a number.
-    let r = s.step(&id, &StepInput { outputs: big(0, MAX_ABS_VALUE), ..step(0) }).unwrap();
+    let r = s.step(&id.id, &id.secret, &StepInput { outputs: big(0, MAX_ABS_VALUE), ..step(0) }).unwrap();
     assert!(r.u.iter().all(|u| u.is_finite()), "{:?}", r.u);
 }
 
@@ -204,17 +210,17 @@ fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
 fn a_malformed_retry_is_refused_and_the_largest_index_is_a_precondition_failure() {
     let s = Sessions::new(Limits::default());
     let id = s.create(SessionConfig::default()).unwrap();
-    let first = s.step(&id, &step(0)).unwrap();
+    let first = s.step(&id.id, &id.secret, &step(0)).unwrap();
     // A retry of k = 0 answers the cached reply only when the request itself is valid.
-    let e = s.step(&id, &StepInput { outputs: vec![0.0; 7], ..step(0) }).unwrap_err();
+    let e = s.step(&id.id, &id.secret, &StepInput { outputs: vec![0.0; 7], ..step(0) }).unwrap_err();
     assert_eq!(e.field(), "outputs");
-    assert_eq!(s.step(&id, &step(0)).unwrap(), first);
+    assert_eq!(s.step(&id.id, &id.secret, &step(0)).unwrap(), first);
     // k + 1 overflows here: it is a stale index like any other, not a panic.
-    let e = s.step(&id, &step(u64::MAX)).unwrap_err();
+    let e = s.step(&id.id, &id.secret, &step(u64::MAX)).unwrap_err();
     assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
     let fresh = s.create(SessionConfig::default()).unwrap();
-    assert!(matches!(s.step(&fresh, &step(u64::MAX)), Err(ServiceError::FailedPrecondition { .. })));
-    assert_eq!(s.get(&id).unwrap().next_k, 1);
+    assert!(matches!(s.step(&fresh.id, &fresh.secret, &step(u64::MAX)), Err(ServiceError::FailedPrecondition { .. })));
+    assert_eq!(s.get(&id.id, &id.secret).unwrap().next_k, 1);
 }
 
 #[test]
@@ -224,19 +230,19 @@ fn idle_sessions_are_evicted_after_the_ttl_and_used_ones_kept() {
     let idle = s.create(SessionConfig::default()).unwrap();
     let busy = s.create(SessionConfig::default()).unwrap();
     clock.offset_ms.store(50_000, Ordering::SeqCst);
-    s.step(&busy, &step(0)).unwrap();
+    s.step(&busy.id, &busy.secret, &step(0)).unwrap();
     assert_eq!(s.evict_idle(), 0);
     clock.offset_ms.store(61_000, Ordering::SeqCst);
     assert_eq!(s.evict_idle(), 1);
-    assert!(s.get(&idle).is_err());
-    assert_eq!(s.get(&busy).unwrap().idle, Duration::from_secs(11));
+    assert!(s.get(&idle.id, &idle.secret).is_err());
+    assert_eq!(s.get(&busy.id, &busy.secret).unwrap().idle, Duration::from_secs(11));
 }
 
 #[test]
 fn a_deadline_is_reported_as_a_status() {
     let s = Sessions::new(Limits::default());
     let id = s.create(SessionConfig { deadline: Some(Duration::ZERO), ..SessionConfig::default() }).unwrap();
-    let r = s.step(&id, &step(0)).unwrap();
+    let r = s.step(&id.id, &id.secret, &step(0)).unwrap();
     assert_eq!(r.status, Status::Deadline);
     assert_eq!(r.u[0], Settings::tuned().params.hover_thrust());
 }
@@ -309,4 +315,161 @@ fn too_many_running_sweeps_are_refused() {
         assert!(Instant::now() < deadline);
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+#[test]
+fn a_session_answers_only_to_its_own_secret() {
+    let s = Sessions::new(Limits::default());
+    let a = s.create(SessionConfig::default()).unwrap();
+    let b = s.create(SessionConfig::default()).unwrap();
+    s.step(&a.id, &a.secret, &step(0)).unwrap();
+    let before = s.get(&a.id, &a.secret).unwrap();
+    for secret in [b.secret.as_str(), "", &a.secret[..63], &a.secret.to_uppercase()] {
+        let denied = |r: Result<(), ServiceError>| {
+            let e = r.unwrap_err();
+            assert!(matches!(&e, ServiceError::PermissionDenied { id } if *id == a.id), "{e:?}");
+            assert_eq!(e.field(), "secret");
+        };
+        denied(s.get(&a.id, secret).map(|_| ()));
+        denied(s.step(&a.id, secret, &step(1)).map(|_| ()));
+        denied(s.step(&a.id, secret, &step(0)).map(|_| ()));
+        denied(s.reset(&a.id, secret).map(|_| ()));
+        denied(s.delete(&a.id, secret));
+    }
+    let after = s.get(&a.id, &a.secret).unwrap();
+    assert_eq!((after.next_k, after.last_status), (before.next_k, before.last_status));
+    // An unknown id is still "not found", whatever the secret.
+    assert!(matches!(s.get("0123", &a.secret), Err(ServiceError::NotFound { .. })));
+    s.delete(&a.id, &a.secret).unwrap();
+    assert_eq!(s.len(), 1);
+}
+
+/// A scratch store file, removed when dropped.
+struct TempStore(std::path::PathBuf);
+
+impl TempStore {
+    fn new(name: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("payload-mpc-sessions-{}-{name}.redb", std::process::id()));
+        let _ = std::fs::remove_file(&p);
+        Self(p)
+    }
+}
+
+impl Drop for TempStore {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Measurements that depend on k and on the previous input, as a plant's would, so that a
+/// restored estimator or previous input that differed by one bit would show in the inputs.
+fn closed_loop_input(k: u64, last_u: Option<&crate::model::Input>) -> StepInput {
+    let t = k as f64 * 0.1;
+    let push = last_u.map_or(0.0, |u| (u[0] - 4.2) * 1e-3 + u[2] * 1e-1);
+    let outputs = vec![0.3 * t.min(2.0) + push, 0.5 * t.min(2.0), 0.8 * t.min(3.0), 0.0, push, -push, 0.02 * t.sin(), 0.03 * t.cos()];
+    StepInput { k, outputs, state: None, reference: None }
+}
+
+fn same_reply(a: &StepReply, b: &StepReply) -> bool {
+    // The solve time is a measurement of this run; everything else must match to the bit.
+    let bits = |r: &StepReply| {
+        let mut v: Vec<u64> = r.u.iter().chain(r.body_torques.iter()).map(|x| x.to_bits()).collect();
+        v.extend(r.diagnostics.d_hat.iter().chain(r.diagnostics.du.iter()).map(|x| x.to_bits()));
+        v
+    };
+    a.k == b.k
+        && a.status == b.status
+        && a.diagnostics.path == b.diagnostics.path
+        && a.diagnostics.active == b.diagnostics.active
+        && a.diagnostics.iterations == b.diagnostics.iterations
+        && bits(a) == bits(b)
+}
+
+#[test]
+fn durable_sessions_come_back_after_a_restart_and_step_bit_identically() {
+    for estimator in [EstimatorKind::Kalman, EstimatorKind::IndependentModel] {
+        let store = TempStore::new(&format!("restart-{}", estimator.name()));
+        let mut settings = Settings::tuned();
+        settings.estimator = estimator;
+        let config = SessionConfig { settings, ..SessionConfig::default() };
+        // The uninterrupted run, in memory.
+        let mem = Sessions::new(Limits::default());
+        let m = mem.create(config.clone()).unwrap();
+        let mut reference = Vec::new();
+        for k in 0..60 {
+            let input = closed_loop_input(k, reference.last().map(|r: &StepReply| &r.u));
+            reference.push(mem.step(&m.id, &m.secret, &input).unwrap());
+        }
+        assert!(reference.iter().any(|r| !r.diagnostics.active.is_empty()), "the run never reached a constraint");
+        // The same run, stopped after step 29 and continued by a second store on the file.
+        let (id, secret, answered) = {
+            let durable = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+            let d = durable.create(config.clone()).unwrap();
+            let mut last = None;
+            for k in 0..30 {
+                let r = durable.step(&d.id, &d.secret, &closed_loop_input(k, last.as_ref().map(|r: &StepReply| &r.u))).unwrap();
+                assert!(same_reply(&r, &reference[k as usize]), "k = {k} differs before the restart");
+                last = Some(r);
+            }
+            (d.id, d.secret, last.unwrap())
+        };
+        let durable = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+        let info = durable.get(&id, &secret).unwrap();
+        assert_eq!((info.next_k, info.settings), (30, config.settings.clone()));
+        assert!(matches!(durable.get(&id, "wrong"), Err(ServiceError::PermissionDenied { .. })), "the secret survives");
+        // The retry of the last acknowledged step is the cached reply, solve time included.
+        let retry = durable.step(&id, &secret, &closed_loop_input(29, Some(&reference[28].u))).unwrap();
+        assert_eq!(retry, answered);
+        for k in 30..60 {
+            let r = durable.step(&id, &secret, &closed_loop_input(k, Some(&reference[k as usize - 1].u))).unwrap();
+            assert!(same_reply(&r, &reference[k as usize]), "{estimator:?}: k = {k} differs after the restart");
+        }
+    }
+}
+
+#[test]
+fn a_change_the_store_cannot_record_is_refused_and_not_applied() {
+    let store = TempStore::new("closed");
+    let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+    let a = s.create(SessionConfig::default()).unwrap();
+    let first = s.step(&a.id, &a.secret, &step(0)).unwrap();
+    s.close_store();
+    for e in [
+        s.step(&a.id, &a.secret, &step(1)).map(|_| ()),
+        s.reset(&a.id, &a.secret).map(|_| ()),
+        s.delete(&a.id, &a.secret),
+        s.create(SessionConfig::default()).map(|_| ()),
+    ] {
+        assert!(matches!(e, Err(ServiceError::Unavailable(_))), "{e:?}");
+    }
+    let info = s.get(&a.id, &a.secret).unwrap();
+    assert_eq!((info.next_k, s.len()), (1, 1), "a refused change was applied");
+    // The retry of the recorded step still answers from memory, unchanged.
+    assert_eq!(s.step(&a.id, &a.secret, &step(0)).unwrap(), first);
+    drop(s);
+    // And the file holds the session as last acknowledged.
+    let again = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+    assert_eq!(again.get(&a.id, &a.secret).unwrap().next_k, 1);
+}
+
+#[test]
+fn deleted_and_evicted_sessions_do_not_come_back() {
+    let store = TempStore::new("evict");
+    let clock = ManualClock { start: Instant::now(), offset_ms: Arc::new(AtomicU64::new(0)) };
+    let (gone, evicted, kept) = {
+        let s = Sessions::durable(Limits { idle_ttl: Duration::from_secs(10), ..Limits::default() }, clock.clone(), &store.0).unwrap();
+        let gone = s.create(SessionConfig::default()).unwrap();
+        let evicted = s.create(SessionConfig::default()).unwrap();
+        s.delete(&gone.id, &gone.secret).unwrap();
+        clock.offset_ms.store(8_000, Ordering::SeqCst);
+        let kept = s.create(SessionConfig::default()).unwrap();
+        clock.offset_ms.store(16_000, Ordering::SeqCst);
+        assert_eq!(s.evict_idle(), 1);
+        (gone, evicted, kept)
+    };
+    let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+    assert_eq!(s.len(), 1);
+    assert!(s.get(&kept.id, &kept.secret).is_ok());
+    assert!(matches!(s.get(&gone.id, &gone.secret), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.get(&evicted.id, &evicted.secret), Err(ServiceError::NotFound { .. })));
 }

@@ -1,0 +1,350 @@
+//! Durable sessions: every session's record in an embedded redb file, committed before a change is acknowledged.
+//!
+//! One writer thread owns the write transactions and commits whatever has queued up since
+//! its last commit in one fsync'd transaction (group commit): a step waits for the commit
+//! that holds its record, so a reply the client sees is on disk, and many sessions stepping
+//! at once share one fsync instead of paying one each.
+//!
+//! Two tables, both keyed by session id: `config` (written once, at creation: the secret's
+//! digest and the session's configuration) and `state` (rewritten by every step and reset:
+//! the step index, the controller's memory and the last reply). Records are postcard, which
+//! keeps every `f64` as its exact bytes, so a restored session steps bit-identically.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::sync::Mutex;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
+use serde::{Deserialize, Serialize};
+
+use crate::model::Output;
+use crate::mpc::{ControllerState, Settings};
+
+use super::session::{SessionConfig, StepReply};
+
+const CONFIG: TableDefinition<&str, &[u8]> = TableDefinition::new("config");
+const STATE: TableDefinition<&str, &[u8]> = TableDefinition::new("state");
+const META: TableDefinition<&str, u32> = TableDefinition::new("meta");
+
+/// Version of the record layout; a store written by another layout is refused at start.
+const FORMAT: u32 = 1;
+
+/// Most queued changes committed in one transaction.
+const MAX_BATCH: usize = 4096;
+
+/// What a session was created with: written once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct ConfigRecord {
+    pub secret_digest: [u8; 32],
+    pub settings: Settings,
+    pub reference: Output,
+    pub deadline_ns: Option<u64>,
+}
+
+impl ConfigRecord {
+    pub fn new(secret_digest: [u8; 32], config: &SessionConfig) -> Self {
+        Self {
+            secret_digest,
+            settings: config.settings.clone(),
+            reference: config.reference,
+            deadline_ns: config.deadline.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)),
+        }
+    }
+
+    pub fn config(&self) -> SessionConfig {
+        SessionConfig {
+            settings: self.settings.clone(),
+            reference: self.reference,
+            deadline: self.deadline_ns.map(Duration::from_nanos),
+        }
+    }
+}
+
+/// Where a session is between two steps: rewritten by every step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct StateRecord {
+    pub next_k: u64,
+    pub controller: ControllerState,
+    pub last_reply: Option<StepReply>,
+}
+
+/// A session read back from the store.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct StoredSession {
+    pub id: String,
+    pub config: ConfigRecord,
+    pub state: StateRecord,
+}
+
+/// One change to the store.
+enum Change {
+    /// Write the state record, and the config record when given (a new session).
+    Put { id: String, config: Option<Vec<u8>>, state: Vec<u8> },
+    /// Forget a session.
+    Remove { id: String },
+}
+
+struct Job {
+    change: Change,
+    /// Told the outcome once the commit that holds the change returns.
+    done: Option<mpsc::SyncSender<Result<(), String>>>,
+}
+
+/// The session store: a redb file and its writer thread. Dropping it commits what is queued
+/// and closes the file.
+pub struct Store {
+    path: PathBuf,
+    jobs: Mutex<Option<mpsc::Sender<Job>>>,
+    writer: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl std::fmt::Debug for Store {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Store").field("path", &self.path).finish_non_exhaustive()
+    }
+}
+
+/// Why the store could not be opened or read, with the path, for the operator.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("session store {path}: {reason}")]
+pub struct StoreError {
+    /// The file.
+    pub path: String,
+    /// What went wrong, and what to do about it where that is known.
+    pub reason: String,
+}
+
+fn encode<T: Serialize>(v: &T) -> Result<Vec<u8>, String> {
+    postcard::to_stdvec(v).map_err(|e| format!("cannot encode a record: {e}"))
+}
+
+impl Store {
+    /// Opens (or creates) the store at `path` and reads every session in it. A file another
+    /// process holds open, a file that is not a store, or a record this build cannot read is
+    /// an error naming the file: nothing is silently dropped.
+    pub(crate) fn open(path: &Path) -> Result<(Self, Vec<StoredSession>), StoreError> {
+        let err = |reason: String| StoreError { path: path.display().to_string(), reason };
+        let db = Database::create(path).map_err(|e| match e {
+            redb::DatabaseError::DatabaseAlreadyOpen => err(
+                "already open in another process (one server per store: give each its own --store path, \
+                 or run with --ephemeral)"
+                    .into(),
+            ),
+            other => err(other.to_string()),
+        })?;
+        let init = (|| -> Result<(), redb::Error> {
+            let txn = db.begin_write()?;
+            {
+                let mut meta = txn.open_table(META)?;
+                if meta.get("format")?.is_none() {
+                    meta.insert("format", FORMAT)?;
+                }
+                txn.open_table(CONFIG)?;
+                txn.open_table(STATE)?;
+            }
+            txn.commit()?;
+            Ok(())
+        })();
+        init.map_err(|e| err(e.to_string()))?;
+        let sessions = Self::read_all(&db).map_err(err)?;
+        let (tx, rx) = mpsc::channel::<Job>();
+        let writer = std::thread::Builder::new()
+            .name("session-store".into())
+            .spawn(move || write_loop(db, rx))
+            .map_err(|e| err(format!("cannot start the writer thread: {e}")))?;
+        let store = Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)) };
+        Ok((store, sessions))
+    }
+
+    fn read_all(db: &Database) -> Result<Vec<StoredSession>, String> {
+        let read = || -> Result<Vec<StoredSession>, redb::Error> {
+            let txn = db.begin_read()?;
+            let format = txn.open_table(META)?.get("format")?.map(|v| v.value());
+            if format != Some(FORMAT) {
+                return Err(redb::Error::Corrupted(format!(
+                    "record format {format:?}, this build reads format {FORMAT}: start with another --store path \
+                     or --ephemeral"
+                )));
+            }
+            let configs = txn.open_table(CONFIG)?;
+            let states = txn.open_table(STATE)?;
+            let mut out = Vec::new();
+            for row in configs.iter()? {
+                let (id, config) = row?;
+                let id = id.value().to_string();
+                let bad = |what: &str, e: String| redb::Error::Corrupted(format!("session {id}: {what} record: {e}"));
+                let config: ConfigRecord = postcard::from_bytes(config.value()).map_err(|e| bad("config", e.to_string()))?;
+                let state = states.get(id.as_str())?.ok_or_else(|| bad("state", "missing".into()))?;
+                let state: StateRecord = postcard::from_bytes(state.value()).map_err(|e| bad("state", e.to_string()))?;
+                out.push(StoredSession { id, config, state });
+            }
+            Ok(out)
+        };
+        read().map_err(|e| e.to_string())
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn submit(&self, change: Change, wait: bool) -> Result<(), String> {
+        let (done, outcome) = if wait {
+            let (tx, rx) = mpsc::sync_channel(1);
+            (Some(tx), Some(rx))
+        } else {
+            (None, None)
+        };
+        {
+            let jobs = self.jobs.lock().unwrap_or_else(|p| p.into_inner());
+            let Some(jobs) = jobs.as_ref() else { return Err("the store is closed".into()) };
+            jobs.send(Job { change, done }).map_err(|_| "the store's writer has stopped".to_string())?;
+        }
+        match outcome {
+            Some(rx) => rx.recv().unwrap_or_else(|_| Err("the store's writer has stopped".into())),
+            None => Ok(()),
+        }
+    }
+
+    /// Records a new session; returns once it is committed.
+    pub(crate) fn create(&self, id: &str, config: &ConfigRecord, state: &StateRecord) -> Result<(), String> {
+        let change = Change::Put { id: id.to_string(), config: Some(encode(config)?), state: encode(state)? };
+        self.submit(change, true)
+    }
+
+    /// Records a session's new state; returns once it is committed.
+    pub(crate) fn put_state(&self, id: &str, state: &StateRecord) -> Result<(), String> {
+        self.submit(Change::Put { id: id.to_string(), config: None, state: encode(state)? }, true)
+    }
+
+    /// Forgets a session; with `wait`, returns once that is committed.
+    pub(crate) fn remove(&self, id: &str, wait: bool) -> Result<(), String> {
+        self.submit(Change::Remove { id: id.to_string() }, wait)
+    }
+
+    /// Commits what is queued and stops the writer; later changes fail. Also done on drop.
+    pub fn close(&self) {
+        drop(self.jobs.lock().unwrap_or_else(|p| p.into_inner()).take());
+        if let Some(h) = self.writer.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            let _ = h.join();
+        }
+    }
+}
+
+impl Drop for Store {
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
+/// The writer thread: takes the first queued change, everything queued behind it (up to
+/// [`MAX_BATCH`]), commits them in one durable transaction, and tells each waiter.
+fn write_loop(db: Database, jobs: mpsc::Receiver<Job>) {
+    while let Ok(first) = jobs.recv() {
+        let mut batch = vec![first];
+        while batch.len() < MAX_BATCH {
+            match jobs.try_recv() {
+                Ok(j) => batch.push(j),
+                Err(_) => break,
+            }
+        }
+        let outcome = commit(&db, &batch).map_err(|e| {
+            tracing::error!(error = %e, changes = batch.len(), "session store commit failed");
+            e.to_string()
+        });
+        for job in batch {
+            if let Some(done) = job.done {
+                let _ = done.send(outcome.clone());
+            }
+        }
+    }
+}
+
+fn commit(db: &Database, batch: &[Job]) -> Result<(), redb::Error> {
+    let txn = db.begin_write()?;
+    {
+        let mut configs = txn.open_table(CONFIG)?;
+        let mut states = txn.open_table(STATE)?;
+        for job in batch {
+            match &job.change {
+                Change::Put { id, config, state } => {
+                    if let Some(c) = config {
+                        configs.insert(id.as_str(), c.as_slice())?;
+                    }
+                    states.insert(id.as_str(), state.as_slice())?;
+                }
+                Change::Remove { id } => {
+                    configs.remove(id.as_str())?;
+                    states.remove(id.as_str())?;
+                }
+            }
+        }
+    }
+    // Immediate durability (the default) is an fsync: the commit survives kill -9 and power loss.
+    txn.commit()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Input;
+
+    fn temp(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("payload-mpc-store-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_file(&dir);
+        dir
+    }
+
+    fn state(next_k: u64) -> StateRecord {
+        let controller = ControllerState { u_prev: Input::new(4.2, 0.1, -0.2, 1e-300), steps: next_k, estimator: Some(vec![0.1; 16]) };
+        StateRecord { next_k, controller, last_reply: None }
+    }
+
+    #[test]
+    fn records_come_back_exactly_and_removed_ones_do_not() {
+        let path = temp("roundtrip");
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        {
+            let (store, found) = Store::open(&path).unwrap();
+            assert!(found.is_empty());
+            store.create("a", &config, &state(0)).unwrap();
+            store.create("b", &config, &state(0)).unwrap();
+            store.put_state("a", &state(5)).unwrap();
+            store.remove("b", true).unwrap();
+        }
+        let (_store, found) = Store::open(&path).unwrap();
+        assert_eq!(found, vec![StoredSession { id: "a".into(), config: config.clone(), state: state(5) }]);
+        assert_eq!(found[0].config.config(), SessionConfig::default());
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_store_held_by_another_handle_is_refused_with_its_path() {
+        let path = temp("locked");
+        let (_held, _) = Store::open(&path).unwrap();
+        let e = Store::open(&path).unwrap_err();
+        assert!(e.reason.contains("already open"), "{e}");
+        assert!(e.to_string().contains(&path.display().to_string()), "{e}");
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_file_that_is_not_a_store_is_refused() {
+        let path = temp("garbage");
+        std::fs::write(&path, vec![0x5a; 8192]).unwrap();
+        assert!(Store::open(&path).is_err());
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_closed_store_refuses_changes() {
+        let path = temp("closed");
+        let (store, _) = Store::open(&path).unwrap();
+        store.close();
+        assert!(store.put_state("a", &state(1)).is_err());
+        let _ = std::fs::remove_file(&path);
+    }
+}
