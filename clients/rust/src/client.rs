@@ -2,7 +2,9 @@
 
 use serde_json::Value;
 
-use crate::types::{Health, MissionResult, SessionConfig, SessionInfo, StepReply, StepRequest, SweepProgress};
+use crate::types::{
+    Health, MissionResult, NewSession, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest, SweepProgress,
+};
 use crate::{GrpcClient, RestClient, Result};
 
 /// A client over gRPC or REST; every method behaves the same on both. Cheap to clone.
@@ -45,29 +47,29 @@ impl Client {
         }
     }
 
-    /// Creates a session (see [`GrpcClient::create_session`]).
-    pub async fn create_session(&self, config: &SessionConfig) -> Result<SessionInfo> {
+    /// Creates a session and answers its key (see [`GrpcClient::create_session`]).
+    pub async fn create_session(&self, config: &SessionConfig) -> Result<NewSession> {
         either!(self.create_session(config))
     }
 
     /// Describes one session.
-    pub async fn get_session(&self, id: &str) -> Result<SessionInfo> {
-        either!(self.get_session(id))
+    pub async fn get_session(&self, key: &SessionKey) -> Result<SessionInfo> {
+        either!(self.get_session(key))
     }
 
-    /// Every live session, ordered by id.
+    /// Every live session, ordered by id: an operator's call (see [`GrpcClient::list_sessions`]).
     pub async fn list_sessions(&self) -> Result<Vec<SessionInfo>> {
         either!(self.list_sessions())
     }
 
     /// Back to step 0.
-    pub async fn reset_session(&self, id: &str) -> Result<SessionInfo> {
-        either!(self.reset_session(id))
+    pub async fn reset_session(&self, key: &SessionKey) -> Result<SessionInfo> {
+        either!(self.reset_session(key))
     }
 
     /// Deletes a session.
-    pub async fn delete_session(&self, id: &str) -> Result<()> {
-        either!(self.delete_session(id))
+    pub async fn delete_session(&self, key: &SessionKey) -> Result<()> {
+        either!(self.delete_session(key))
     }
 
     /// One controller step (unary on gRPC).

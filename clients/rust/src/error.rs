@@ -36,6 +36,16 @@ pub enum Error {
         /// What the session expected and what came.
         description: String,
     },
+    /// The call is not allowed (gRPC `PERMISSION_DENIED`, REST 403): the session's secret is
+    /// missing or wrong (field `secret`), or an operator's call (listing sessions) on a server
+    /// without a token (no field).
+    #[error("permission denied{}: {description}", if field.is_empty() { String::new() } else { format!(" on `{field}`") })]
+    PermissionDenied {
+        /// The field at fault (`secret`), empty when not about one.
+        field: String,
+        /// What the server said.
+        description: String,
+    },
     /// The bearer token is missing or wrong (gRPC `UNAUTHENTICATED`, REST 401).
     #[error("unauthenticated: {message}")]
     Unauthenticated {
@@ -101,10 +111,12 @@ impl Error {
         Self::Invalid { field: field.into(), description: description.into() }
     }
 
-    /// The field a field-level error names (`Invalid`, `Conflict`), if any.
+    /// The field a field-level error names (`Invalid`, `Conflict`, `PermissionDenied` about
+    /// the secret), if any.
     pub fn field(&self) -> Option<&str> {
         match self {
             Self::Invalid { field, .. } | Self::Conflict { field, .. } => Some(field),
+            Self::PermissionDenied { field, .. } if !field.is_empty() => Some(field),
             _ => None,
         }
     }
@@ -137,6 +149,10 @@ impl Error {
             Code::FailedPrecondition => {
                 let (field, description) = first.unwrap_or_else(|| (String::new(), message));
                 Self::Conflict { field, description }
+            }
+            Code::PermissionDenied => {
+                let (field, description) = first.unwrap_or_else(|| (String::new(), message));
+                Self::PermissionDenied { field, description }
             }
             Code::NotFound => Self::NotFound { message: with_field(message, first) },
             Code::Unauthenticated => Self::Unauthenticated { message: with_field(message, first) },
@@ -269,6 +285,10 @@ pub(crate) fn from_problem(status: u16, retry_after: Option<Duration>, body: &[u
             Error::Invalid { field, description }
         }
         401 => Error::Unauthenticated { message: detail },
+        403 => {
+            let (field, description) = first.unwrap_or_else(|| (String::new(), detail));
+            Error::PermissionDenied { field, description }
+        }
         404 => Error::NotFound { message: detail },
         409 if kind == "failed-precondition" || kind.is_empty() => {
             let (field, description) = first.unwrap_or_else(|| (String::new(), detail));
@@ -317,6 +337,15 @@ mod tests {
         let e = from_problem(503, Some(Duration::from_secs(1)), b"not json");
         assert!(matches!(e, Error::Unavailable { retry_after: Some(_), ref message } if message.contains("not json")));
         assert!(matches!(from_problem(401, None, b"{}"), Error::Unauthenticated { .. }));
+        let denied = br#"{"type":"urn:payload-mpc:problem:permission-denied","detail":"no secret",
+            "errors":[{"field":"secret","message":"expected the session's secret, got none"}]}"#;
+        let e = from_problem(403, None, denied);
+        assert!(matches!(&e, Error::PermissionDenied { description, .. } if description.contains("got none")), "{e:?}");
+        assert_eq!(e.field(), Some("secret"));
+        let operator = br#"{"type":"urn:payload-mpc:problem:permission-denied","detail":"needs a token","errors":[]}"#;
+        let e = from_problem(403, None, operator);
+        assert!(matches!(&e, Error::PermissionDenied { description, .. } if description == "needs a token"), "{e:?}");
+        assert_eq!(e.field(), None);
         assert!(matches!(from_problem(500, None, b""), Error::Server { code, .. } if code == "500"));
     }
 
@@ -334,6 +363,12 @@ mod tests {
         }
         assert!(matches!(Error::from(tonic::Status::not_found("no session")), Error::NotFound { .. }));
         assert!(matches!(Error::from(tonic::Status::unauthenticated("x")), Error::Unauthenticated { .. }));
+        let mut details = tonic_types::ErrorDetails::new();
+        details.add_bad_request_violation("secret", "not this session's secret");
+        let denied = Error::from(tonic::Status::with_error_details(Code::PermissionDenied, "secret: …", details));
+        assert!(matches!(&denied, Error::PermissionDenied { field, .. } if field == "secret"), "{denied:?}");
+        let operator = Error::from(tonic::Status::permission_denied("needs a token"));
+        assert!(matches!(&operator, Error::PermissionDenied { field, description } if field.is_empty() && description == "needs a token"));
         assert!(matches!(Error::from(tonic::Status::internal("x")), Error::Server { code, .. } if code == "INTERNAL"));
         assert!(matches!(Error::from_code(Code::FailedPrecondition, "", &[("k".into(), "expected 2, got 5".into())]),
             Error::Conflict { field, .. } if field == "k"));

@@ -1,4 +1,4 @@
-//! The gRPC client: the service's calls in the crate's types over tonic, a bearer token as metadata, TCP_NODELAY on, and the lock-step `StepStream`.
+//! The gRPC client: the service's calls in the crate's types over tonic, a bearer token and session secrets as metadata, TCP_NODELAY on, and the lock-step `StepStream`.
 
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -16,8 +16,8 @@ use crate::error::code_of_name;
 use crate::num::fixed;
 use crate::proto as pb;
 use crate::types::{
-    Coefficients, ControllerConfig, ControllerKind, Estimator, Health, MissionResult, Preset, Reference, SessionConfig,
-    SessionInfo, Solver, Status, StepReply, StepRequest, SweepProgress,
+    Coefficients, ControllerConfig, ControllerKind, Estimator, Health, MissionResult, NewSession, Preset, Reference,
+    SessionConfig, SessionInfo, SessionKey, Solver, Status, StepReply, StepRequest, SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -27,6 +27,30 @@ const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 
 /// The fully qualified name of the controller service, as health checks know it.
 const SERVICE_NAME: &str = "payload_mpc.v1.Controller";
+
+/// Metadata key of the session secret on every call on a session.
+const SECRET_METADATA: &str = "x-session-secret";
+
+/// Metadata key of the session id, for proxies that route by session.
+const SESSION_ID_METADATA: &str = "x-session-id";
+
+/// `message` as a call on the session `key` opens: its secret as `x-session-secret` (marked
+/// sensitive, so tonic never logs it) and its id as `x-session-id`.
+fn on_session<T>(key: &SessionKey, message: T) -> Result<tonic::Request<T>> {
+    let mut request = tonic::Request::new(message);
+    let mut secret: MetadataValue<Ascii> = key
+        .secret()
+        .parse()
+        .map_err(|_| Error::invalid("secret", "expected the session's secret in visible ASCII, got other characters"))?;
+    secret.set_sensitive(true);
+    let id: MetadataValue<Ascii> = key
+        .id()
+        .parse()
+        .map_err(|_| Error::invalid("session_id", "expected a session id in visible ASCII, got other characters"))?;
+    request.metadata_mut().insert(SECRET_METADATA, secret);
+    request.metadata_mut().insert(SESSION_ID_METADATA, id);
+    Ok(request)
+}
 
 /// How long [`StepStream::step`] waits for a reply unless told otherwise.
 pub const DEFAULT_STREAM_REPLY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -124,48 +148,57 @@ impl GrpcClient {
     }
 
     /// Creates a session; `&SessionConfig::default()` is the paper's controller tracking (1, 2, 3).
-    pub async fn create_session(&self, config: &SessionConfig) -> Result<SessionInfo> {
+    /// Answers its key (id and secret: the only time the server gives the secret) and its
+    /// description.
+    pub async fn create_session(&self, config: &SessionConfig) -> Result<NewSession> {
         config.controller.check()?;
-        let reply = self.raw().create_session(create_request(config)).await?;
-        session_info(reply.into_inner())
+        let reply = self.raw().create_session(create_request(config)).await?.into_inner();
+        if reply.secret.is_empty() {
+            return Err(Error::protocol("the session's secret in the CreateSession reply", "none"));
+        }
+        let key = SessionKey::new(reply.id.clone(), reply.secret.clone());
+        Ok(NewSession { key, info: session_info(reply)? })
     }
 
     /// Describes one session.
-    pub async fn get_session(&self, id: &str) -> Result<SessionInfo> {
-        let reply = self.raw().get_session(pb::SessionRef { session_id: id.into() }).await?;
+    pub async fn get_session(&self, key: &SessionKey) -> Result<SessionInfo> {
+        let reply = self.raw().get_session(on_session(key, session_ref(key))?).await?;
         session_info(reply.into_inner())
     }
 
-    /// Every live session, ordered by id.
+    /// Every live session, ordered by id, without secrets: an operator's call, answered only
+    /// by a server started with a token ([`Error::PermissionDenied`] otherwise).
     pub async fn list_sessions(&self) -> Result<Vec<SessionInfo>> {
         let reply = self.raw().list_sessions(pb::ListSessionsRequest {}).await?;
         reply.into_inner().sessions.into_iter().map(session_info).collect()
     }
 
     /// Back to step 0: fresh estimator, hover as the previous input.
-    pub async fn reset_session(&self, id: &str) -> Result<SessionInfo> {
-        let reply = self.raw().reset_session(pb::SessionRef { session_id: id.into() }).await?;
+    pub async fn reset_session(&self, key: &SessionKey) -> Result<SessionInfo> {
+        let reply = self.raw().reset_session(on_session(key, session_ref(key))?).await?;
         session_info(reply.into_inner())
     }
 
     /// Deletes a session.
-    pub async fn delete_session(&self, id: &str) -> Result<()> {
-        self.raw().delete_session(pb::SessionRef { session_id: id.into() }).await?;
+    pub async fn delete_session(&self, key: &SessionKey) -> Result<()> {
+        self.raw().delete_session(on_session(key, session_ref(key))?).await?;
         Ok(())
     }
 
     /// One controller step (unary). For a high-rate loop, [`GrpcClient::step_stream`] saves
     /// the per-call overhead.
     pub async fn step(&self, request: &StepRequest) -> Result<StepReply> {
-        let reply = self.raw().step(step_request(request)).await?;
+        let reply = self.raw().step(on_session(&request.session, step_request(request))?).await?;
         step_reply(reply.into_inner())
     }
 
-    /// Opens a `StepStream`: one request, then its reply, in lock step.
-    pub async fn step_stream(&self) -> Result<StepStream> {
+    /// Opens a `StepStream` for the session `key` opens: one request, then its reply, in lock
+    /// step. The server binds the stream to that session; a request for another one is
+    /// refused ([`Error::Invalid`] on `session_id`) and the stream stays usable.
+    pub async fn step_stream(&self, key: &SessionKey) -> Result<StepStream> {
         // Capacity 1: the handle sends one request and waits for its reply before the next.
         let (tx, rx) = mpsc::channel(1);
-        let replies = self.raw().step_stream(ReceiverStream::new(rx)).await?.into_inner();
+        let replies = self.raw().step_stream(on_session(key, ReceiverStream::new(rx))?).await?.into_inner();
         Ok(StepStream { tx: Some(tx), replies, timeout: Some(DEFAULT_STREAM_REPLY_TIMEOUT), broken: None })
     }
 
@@ -242,7 +275,7 @@ impl GrpcClient {
 }
 
 /// A bidirectional `StepStream` used in lock step: [`StepStream::step`] sends one request and
-/// waits for its reply.
+/// waits for its reply. It serves the one session it was opened for.
 ///
 /// A step the server refuses (a wrong `k`, a bad field) comes back as `Err` and the stream
 /// stays usable. A broken stream (the connection dropped, no reply within the timeout, the
@@ -444,6 +477,10 @@ fn create_request(c: &SessionConfig) -> pb::CreateSessionRequest {
     }
 }
 
+fn session_ref(key: &SessionKey) -> pb::SessionRef {
+    pb::SessionRef { session_id: key.id().to_string() }
+}
+
 fn session_info(s: pb::SessionInfo) -> Result<SessionInfo> {
     let controller = if s.controller_json.is_empty() {
         Value::Null
@@ -480,7 +517,7 @@ fn step_request(r: &StepRequest) -> pb::StepRequest {
         }),
     });
     pb::StepRequest {
-        session_id: r.session_id.clone(),
+        session_id: r.session.id().to_string(),
         k: r.k,
         outputs: r.outputs.to_vec(),
         state: r.state.map(Vec::from).unwrap_or_default(),
@@ -548,7 +585,7 @@ mod tests {
 
     #[test]
     fn previews_are_flattened_row_by_row() {
-        let req = StepRequest::new("s", 0, [0.0; 8]).with_reference(Reference::Preview(vec![[1.0; 8], [2.0; 8]]));
+        let req = StepRequest::new(&SessionKey::new("s", "x"), 0, [0.0; 8]).with_reference(Reference::Preview(vec![[1.0; 8], [2.0; 8]]));
         let Some(pb::reference::Kind::Preview(p)) = step_request(&req).reference.and_then(|r| r.kind) else {
             panic!("a preview")
         };

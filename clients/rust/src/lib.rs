@@ -20,7 +20,13 @@
 //!   not make.
 //! - [`RestClient`] — REST (reqwest, HTTP/1.1, no TLS): the same calls, plus raw JSON
 //!   [`RestClient::get_json`] / [`RestClient::post_json`] for other routes.
-//! - [`Client`] — either one behind one type; [`Session`] — a session with its step index.
+//! - [`Client`] — either one behind one type; [`Session`] — a session with its key and step
+//!   index.
+//! - Sessions are isolated by a secret: [`GrpcClient::create_session`] answers a
+//!   [`NewSession`] whose [`SessionKey`] (id and secret) every later call on the session takes;
+//!   the clients send the secret as `x-session-secret` metadata (gRPC, with the id as
+//!   `x-session-id` for proxies that route by session) or the `X-Session-Secret` header (REST).
+//!   A missing or wrong secret is [`Error::PermissionDenied`].
 //! - Plain domain types, at the crate root: [`SessionConfig`] (with [`ControllerConfig`]),
 //!   [`StepRequest`], [`StepReply`], [`Status`], [`SessionInfo`], [`MissionResult`], …;
 //!   vectors are fixed-size arrays in MODEL.md §1 order, SI units.
@@ -51,7 +57,7 @@ pub use rest::RestClient;
 pub use session::Session;
 pub use types::{
     Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanSettings,
-    Metrics, MissionResult, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig, SessionInfo,
-    Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
+    Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,
+    SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
     Termination, Trajectory, Violation, Xyz,
 };

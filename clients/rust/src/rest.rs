@@ -10,7 +10,8 @@ use serde_json::{json, Value};
 
 use crate::error::{from_problem, snippet};
 use crate::types::{
-    Health, MissionResult, Reference, SessionConfig, SessionInfo, StepReply, StepRequest, SweepProgress,
+    Health, MissionResult, NewSession, Reference, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest,
+    SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -48,6 +49,17 @@ struct StepBody<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     reference: Option<&'a Reference>,
 }
+
+/// The reply of `POST /v1/sessions`: the session and, only there, its secret.
+#[derive(Deserialize)]
+struct Created {
+    #[serde(flatten)]
+    info: SessionInfo,
+    secret: String,
+}
+
+/// The header that carries a session's secret on every call on the session.
+const SECRET_HEADER: &str = "x-session-secret";
 
 #[derive(Deserialize)]
 struct SessionList {
@@ -136,6 +148,15 @@ impl RestClient {
         }
     }
 
+    /// `request` on the session `key` opens: its secret as `X-Session-Secret` (marked
+    /// sensitive).
+    fn on_session(&self, request: RequestBuilder, key: &SessionKey) -> Result<RequestBuilder> {
+        let mut secret = HeaderValue::from_str(key.secret())
+            .map_err(|_| Error::invalid("secret", "expected the session's secret in visible ASCII, got other characters"))?;
+        secret.set_sensitive(true);
+        Ok(request.header(SECRET_HEADER, secret))
+    }
+
     /// Sends `req`; a success's body, or the error its problem document describes.
     async fn send(&self, req: RequestBuilder) -> Result<(u16, Vec<u8>)> {
         let resp = req.send().await.map_err(|e| Error::transport(describe(&e)))?;
@@ -178,33 +199,39 @@ impl RestClient {
     }
 
     /// Creates a session; `&SessionConfig::default()` is the paper's controller tracking (1, 2, 3).
-    pub async fn create_session(&self, config: &SessionConfig) -> Result<SessionInfo> {
+    /// Answers its key (id and secret: the only time the server gives the secret) and its
+    /// description.
+    pub async fn create_session(&self, config: &SessionConfig) -> Result<NewSession> {
         config.controller.check()?;
         let req = self.request(Method::POST, self.url(&["v1", "sessions"])).json(config);
-        self.call(req, "a SessionInfo document").await
+        let created: Created = self.call(req, "a created session (SessionInfo with its secret)").await?;
+        Ok(NewSession { key: SessionKey::new(created.info.id.clone(), created.secret), info: created.info })
     }
 
     /// Describes one session.
-    pub async fn get_session(&self, id: &str) -> Result<SessionInfo> {
-        let req = self.request(Method::GET, self.url(&["v1", "sessions", id]));
+    pub async fn get_session(&self, key: &SessionKey) -> Result<SessionInfo> {
+        let req = self.on_session(self.request(Method::GET, self.url(&["v1", "sessions", key.id()])), key)?;
         self.call(req, "a SessionInfo document").await
     }
 
-    /// Every live session, ordered by id.
+    /// Every live session, ordered by id, without secrets: an operator's call, answered only
+    /// by a server started with a token ([`Error::PermissionDenied`] otherwise).
     pub async fn list_sessions(&self) -> Result<Vec<SessionInfo>> {
         let req = self.request(Method::GET, self.url(&["v1", "sessions"]));
         Ok(self.call::<SessionList>(req, "a session list").await?.sessions)
     }
 
     /// Back to step 0: fresh estimator, hover as the previous input.
-    pub async fn reset_session(&self, id: &str) -> Result<SessionInfo> {
-        let req = self.request(Method::POST, self.url(&["v1", "sessions", id, "reset"]));
+    pub async fn reset_session(&self, key: &SessionKey) -> Result<SessionInfo> {
+        let url = self.url(&["v1", "sessions", key.id(), "reset"]);
+        let req = self.on_session(self.request(Method::POST, url), key)?;
         self.call(req, "a SessionInfo document").await
     }
 
     /// Deletes a session.
-    pub async fn delete_session(&self, id: &str) -> Result<()> {
-        self.send(self.request(Method::DELETE, self.url(&["v1", "sessions", id]))).await?;
+    pub async fn delete_session(&self, key: &SessionKey) -> Result<()> {
+        let req = self.on_session(self.request(Method::DELETE, self.url(&["v1", "sessions", key.id()])), key)?;
+        self.send(req).await?;
         Ok(())
     }
 
@@ -216,7 +243,8 @@ impl RestClient {
             state: request.state.as_ref(),
             reference: request.reference.as_ref(),
         };
-        let req = self.request(Method::POST, self.url(&["v1", "sessions", &request.session_id, "step"])).json(&body);
+        let url = self.url(&["v1", "sessions", request.session.id(), "step"]);
+        let req = self.on_session(self.request(Method::POST, url), &request.session)?.json(&body);
         self.call(req, "a StepReply document").await
     }
 
@@ -322,7 +350,7 @@ mod tests {
 
     #[test]
     fn step_bodies_are_the_server_s() {
-        let req = StepRequest::new("s", 4, [1.0; 8]).with_reference(Reference::Setpoint([2.0; 8]));
+        let req = StepRequest::new(&SessionKey::new("s", "x"), 4, [1.0; 8]).with_reference(Reference::Setpoint([2.0; 8]));
         let body = StepBody { k: req.k, outputs: &req.outputs, state: None, reference: req.reference.as_ref() };
         let v = serde_json::to_value(&body).unwrap();
         assert_eq!(v["k"], 4);

@@ -1,9 +1,13 @@
 //! `Session`: one controller session with its step index tracked, stepped unary or over a gRPC stream.
 
-use crate::types::{Reference, SessionConfig, SessionInfo, StepReply, StepRequest};
+use crate::types::{Reference, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest};
 use crate::{Client, Result, StepStream};
 
-/// One controller session on the server, with the index of its next step.
+/// One controller session on the server, with its key (id and secret) and the index of its
+/// next step.
+///
+/// The key is the only way back to the session: keep [`Session::key`] (it serializes) to
+/// [`Session::attach`] again after a restart.
 ///
 /// `k` advances only when a step succeeds, so a failed step can simply be called again: the
 /// same `k` is sent, and the server answers the reply it already computed if the first try
@@ -16,7 +20,7 @@ use crate::{Client, Result, StepStream};
 #[derive(Debug)]
 pub struct Session {
     client: Client,
-    id: String,
+    key: SessionKey,
     next_k: u64,
     stream: Option<StepStream>,
 }
@@ -25,20 +29,27 @@ impl Session {
     /// Creates a session on the server.
     pub async fn create(client: impl Into<Client>, config: &SessionConfig) -> Result<Self> {
         let client = client.into();
-        let info = client.create_session(config).await?;
-        Ok(Self { client, id: info.id, next_k: info.next_k, stream: None })
+        let created = client.create_session(config).await?;
+        Ok(Self { client, key: created.key, next_k: created.info.next_k, stream: None })
     }
 
-    /// Takes over an existing session, at the server's next index.
-    pub async fn attach(client: impl Into<Client>, id: &str) -> Result<Self> {
+    /// Takes over an existing session given its key (as [`Session::key`] gave it, say before
+    /// a restart), at the server's next index. A wrong secret is
+    /// [`crate::Error::PermissionDenied`].
+    pub async fn attach(client: impl Into<Client>, key: SessionKey) -> Result<Self> {
         let client = client.into();
-        let info = client.get_session(id).await?;
-        Ok(Self { client, id: info.id, next_k: info.next_k, stream: None })
+        let info = client.get_session(&key).await?;
+        Ok(Self { client, key, next_k: info.next_k, stream: None })
     }
 
     /// The session id.
     pub fn id(&self) -> &str {
-        &self.id
+        self.key.id()
+    }
+
+    /// The session's key: its id and secret, everything needed to [`Session::attach`] again.
+    pub fn key(&self) -> &SessionKey {
+        &self.key
     }
 
     /// The index the next step will carry.
@@ -63,7 +74,7 @@ impl Session {
     pub async fn open_stream(&mut self) -> Result<()> {
         if let Client::Grpc(c) = &self.client {
             if !self.is_streaming() {
-                self.stream = Some(c.step_stream().await?);
+                self.stream = Some(c.step_stream(&self.key).await?);
             }
         }
         Ok(())
@@ -72,7 +83,7 @@ impl Session {
     /// Steps with the measured outputs (and, for the full-state estimator, the state),
     /// tracking the session's setpoint.
     pub async fn step(&mut self, outputs: [f64; 8], state: Option<[f64; 16]>) -> Result<StepReply> {
-        let request = StepRequest { session_id: self.id.clone(), k: self.next_k, outputs, state, reference: None };
+        let request = StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference: None };
         self.send(request).await
     }
 
@@ -84,7 +95,7 @@ impl Session {
         reference: Reference,
     ) -> Result<StepReply> {
         let request =
-            StepRequest { session_id: self.id.clone(), k: self.next_k, outputs, state, reference: Some(reference) };
+            StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference: Some(reference) };
         self.send(request).await
     }
 
@@ -105,7 +116,7 @@ impl Session {
 
     /// The server's description of the session.
     pub async fn info(&self) -> Result<SessionInfo> {
-        self.client.get_session(&self.id).await
+        self.client.get_session(&self.key).await
     }
 
     /// Reads the server's next index (after a [`crate::Error::Conflict`]).
@@ -117,7 +128,7 @@ impl Session {
 
     /// Back to step 0: fresh estimator, hover as the previous input.
     pub async fn reset(&mut self) -> Result<SessionInfo> {
-        let info = self.client.reset_session(&self.id).await?;
+        let info = self.client.reset_session(&self.key).await?;
         self.next_k = info.next_k;
         Ok(info)
     }
@@ -128,6 +139,6 @@ impl Session {
             // The stream's end does not matter once the session is deleted.
             let _ = stream.close().await;
         }
-        self.client.delete_session(&self.id).await
+        self.client.delete_session(&self.key).await
     }
 }

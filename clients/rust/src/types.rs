@@ -341,7 +341,55 @@ impl SessionConfig {
     }
 }
 
-/// A controller session as the server describes it.
+/// What names a session and unlocks it: its id and its secret.
+///
+/// Creating a session answers both ([`NewSession::key`]); every later call on the session
+/// needs them, and the server cannot give the secret again (it keeps only its hash). Keep the
+/// key to go on after a restart: it serializes as `{"id", "secret"}`, and
+/// [`Session::attach`](crate::Session::attach) takes it back. `Debug` does not print the
+/// secret.
+#[derive(Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct SessionKey {
+    id: String,
+    secret: String,
+}
+
+impl SessionKey {
+    /// The key of session `id` with its `secret` (as creating it answered them).
+    pub fn new(id: impl Into<String>, secret: impl Into<String>) -> Self {
+        Self { id: id.into(), secret: secret.into() }
+    }
+
+    /// The session id.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// The session's secret (64 hex digits), sent as `x-session-secret` (gRPC metadata) or
+    /// `X-Session-Secret` (REST header).
+    pub fn secret(&self) -> &str {
+        &self.secret
+    }
+}
+
+impl std::fmt::Debug for SessionKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Never print the secret itself.
+        f.debug_struct("SessionKey").field("id", &self.id).field("secret", &"<redacted>").finish()
+    }
+}
+
+/// A session just created: its key (the only time the server gives the secret) and its
+/// description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewSession {
+    /// The id and secret every later call on the session needs.
+    pub key: SessionKey,
+    /// The session as created.
+    pub info: SessionInfo,
+}
+
+/// A controller session as the server describes it (never with its secret).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SessionInfo {
     /// Session id (32 hex digits).
@@ -383,8 +431,8 @@ pub enum Reference {
 /// One controller step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepRequest {
-    /// The session stepped.
-    pub session_id: String,
+    /// The session stepped, with its secret.
+    pub session: SessionKey,
     /// Step index: 0, 1, 2, … Retrying the last index answers the same reply; any other
     /// index is [`Error::Conflict`].
     pub k: u64,
@@ -397,9 +445,10 @@ pub struct StepRequest {
 }
 
 impl StepRequest {
-    /// Step `k` of `session_id` with these outputs, no state, the session's setpoint.
-    pub fn new(session_id: impl Into<String>, k: u64, outputs: [f64; 8]) -> Self {
-        Self { session_id: session_id.into(), k, outputs, state: None, reference: None }
+    /// Step `k` of the session `key` opens, with these outputs, no state, the session's
+    /// setpoint.
+    pub fn new(key: &SessionKey, k: u64, outputs: [f64; 8]) -> Self {
+        Self { session: key.clone(), k, outputs, state: None, reference: None }
     }
 
     /// The same step carrying the measured full state.
@@ -736,6 +785,16 @@ impl MissionResult {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn keys_do_not_print_their_secret() {
+        let key = SessionKey::new("ab12", "f00d");
+        let shown = format!("{key:?} {:?}", StepRequest::new(&key, 0, [0.0; 8]));
+        assert!(shown.contains("ab12") && !shown.contains("f00d"), "{shown}");
+        let json = serde_json::to_value(&key).unwrap();
+        assert_eq!(json, serde_json::json!({"id": "ab12", "secret": "f00d"}));
+        assert_eq!(serde_json::from_value::<SessionKey>(json).unwrap(), key);
+    }
 
     #[test]
     fn names_round_trip() {

@@ -9,7 +9,7 @@ use payload_mpc::server::{run, ServerOptions};
 use payload_mpc::service::Service;
 use payload_mpc_client::{
     proto, Client, ControllerKind, Error, Estimator, GrpcClient, Health, Reference, RestClient, Session, SessionConfig,
-    Status, StepRequest, SweepProgress, Termination,
+    SessionKey, Status, StepRequest, SweepProgress, Termination,
 };
 use serde_json::json;
 use tokio::sync::oneshot;
@@ -52,6 +52,15 @@ async fn spawn_app() -> App {
     spawn_app_with(ServerOptions::default()).await
 }
 
+/// The token of [`spawn_operator_app`]'s server.
+const OPERATOR_TOKEN: &str = "operator-token";
+
+/// A server with a token, so that its operator's call (listing sessions) is open to a client
+/// holding it ([`App::operator_client`]).
+async fn spawn_operator_app() -> App {
+    spawn_app_with_token(OPERATOR_TOKEN).await
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Transport {
     Grpc,
@@ -61,6 +70,11 @@ enum Transport {
 impl App {
     async fn client(&self, t: Transport) -> Client {
         self.client_with(t, None).await.unwrap()
+    }
+
+    /// A client with [`OPERATOR_TOKEN`].
+    async fn operator_client(&self, t: Transport) -> Client {
+        self.client_with(t, Some(OPERATOR_TOKEN)).await.unwrap()
     }
 
     async fn client_with(&self, t: Transport, token: Option<&str>) -> Result<Client, Error> {
@@ -108,6 +122,8 @@ on_both_transports!(
     a_short_mission_has_a_consistent_trajectory,
     a_small_sweep_reports_progress_then_results,
     the_session_helper_tracks_k,
+    a_session_needs_its_own_secret,
+    listing_sessions_is_an_operator_call,
     closed_loop_keeps_the_swing_within_the_paper_bounds,
 );
 
@@ -155,12 +171,29 @@ fn assert_conflict<T: std::fmt::Debug>(r: Result<T, Error>, expected_k: u64, got
 // Bodies run on both transports
 // ---------------------------------------------------------------------------------------------
 
+#[track_caller]
+fn assert_denied<T: std::fmt::Debug>(r: Result<T, Error>) {
+    match r {
+        Err(Error::PermissionDenied { field, description }) => {
+            assert_eq!(field, "secret", "{description}");
+            assert!(description.contains("secret"), "{description}");
+        }
+        other => panic!("expected Error::PermissionDenied on the secret, got {other:?}"),
+    }
+}
+
 async fn session_lifecycle(t: Transport) {
-    let app = spawn_app().await;
-    let c = app.client(t).await;
+    // With a token, so that the operator's list is open.
+    let app = spawn_operator_app().await;
+    let c = app.operator_client(t).await;
     assert_eq!(c.health().await.unwrap(), Health::Serving);
 
-    let info = c.create_session(&SessionConfig::default()).await.unwrap();
+    let created = c.create_session(&SessionConfig::default()).await.unwrap();
+    let key = created.key.clone();
+    assert_eq!(key.secret().len(), 64);
+    assert!(key.secret().chars().all(|ch| ch.is_ascii_hexdigit()), "the secret is 64 hex digits");
+    assert_eq!(key.id(), created.info.id);
+    let info = created.info;
     assert_eq!(info.id.len(), 32);
     assert!(info.id.chars().all(|ch| ch.is_ascii_hexdigit()), "{}", info.id);
     assert_eq!((info.next_k, info.kind, info.estimator), (0, ControllerKind::Mpc, Estimator::Kalman));
@@ -168,11 +201,11 @@ async fn session_lifecycle(t: Transport) {
     assert_eq!(info.reference, [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     assert_eq!(info.last_status, None);
     assert_eq!(info.controller["ny"], 15, "{}", info.controller);
-    let id = info.id.clone();
+    let id = key.clone();
 
-    let other = c.create_session(&SessionConfig::with_estimator(Estimator::FullState)).await.unwrap();
+    let other = c.create_session(&SessionConfig::with_estimator(Estimator::FullState)).await.unwrap().info;
     let mut listed: Vec<String> = c.list_sessions().await.unwrap().into_iter().map(|s| s.id).collect();
-    let mut expected = vec![id.clone(), other.id.clone()];
+    let mut expected = vec![id.id().to_string(), other.id.clone()];
     expected.sort();
     listed.sort();
     assert_eq!(listed, expected);
@@ -216,21 +249,38 @@ async fn session_lifecycle(t: Transport) {
 }
 
 async fn field_errors_name_the_field(t: Transport) {
-    let app = spawn_app().await;
-    let c = app.client(t).await;
-    let id = c.create_session(&SessionConfig::default()).await.unwrap().id;
+    let app = spawn_operator_app().await;
+    let c = app.operator_client(t).await;
+    let id = c.create_session(&SessionConfig::default()).await.unwrap().key;
 
     // The typed API cannot send a wrong-length vector; the raw escape hatch of each transport
-    // can, and its refusal maps to the same error.
+    // can (with the secret the raw call must carry itself), and its refusal maps to the same
+    // error.
     let wrong_length = match &c {
         Client::Grpc(g) => {
-            let req = proto::StepRequest { session_id: id.clone(), k: 0, outputs: vec![0.0; 7], ..Default::default() };
+            let req = proto::StepRequest { session_id: id.id().into(), k: 0, outputs: vec![0.0; 7], ..Default::default() };
+            let mut req = tonic::Request::new(req);
+            req.metadata_mut().insert("x-session-secret", id.secret().parse().unwrap());
             g.raw().step(req).await.map(|_| ()).map_err(Error::from)
         }
-        Client::Rest(r) => r
-            .post_json(&format!("/v1/sessions/{id}/step"), &json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}))
-            .await
-            .map(|_| ()),
+        Client::Rest(_) => {
+            let url = format!("{}/v1/sessions/{}/step", app.rest_url, id.id());
+            let resp = reqwest::Client::new()
+                .post(url)
+                .bearer_auth(OPERATOR_TOKEN)
+                .header("x-session-secret", id.secret())
+                .json(&json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}))
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(resp.status().as_u16(), 422);
+            let problem: serde_json::Value = resp.json().await.unwrap();
+            let e = &problem["errors"][0];
+            Err(Error::Invalid {
+                field: e["field"].as_str().unwrap().into(),
+                description: e["message"].as_str().unwrap().into(),
+            })
+        }
     };
     assert_invalid(wrong_length, "outputs");
 
@@ -241,7 +291,7 @@ async fn field_errors_name_the_field(t: Transport) {
     assert!(matches!(&r, Err(Error::Invalid { field, .. }) if field == "outputs[3]"), "{r:?}");
 
     // The full-state estimator needs the state.
-    let full = c.create_session(&SessionConfig::with_estimator(Estimator::FullState)).await.unwrap().id;
+    let full = c.create_session(&SessionConfig::with_estimator(Estimator::FullState)).await.unwrap().key;
     assert_invalid(c.step(&StepRequest::new(&full, 0, outputs_at(0))).await, "state");
 
     // Settings errors name the controller's field; a session that was refused does not exist.
@@ -277,7 +327,7 @@ async fn auth_needs_the_right_token(t: Transport) {
     assert!(!e.to_string().contains("s3cret"), "{e}");
 
     let right = app.client_with(t, Some("s3cret")).await.unwrap();
-    let id = right.create_session(&SessionConfig::default()).await.unwrap().id;
+    let id = right.create_session(&SessionConfig::default()).await.unwrap().key;
     right.step(&StepRequest::new(&id, 0, outputs_at(0))).await.unwrap();
     right.delete_session(&id).await.unwrap();
 
@@ -368,7 +418,7 @@ async fn the_session_helper_tracks_k(t: Transport) {
     // Someone else steps the session twice: the helper's next step is stale and refused
     // (after one, it would have been a retry of the last step, answered from the cache).
     for k in 3..5 {
-        c.step(&StepRequest::new(s.id(), k, outputs_at(k))).await.unwrap();
+        c.step(&StepRequest::new(s.key(), k, outputs_at(k))).await.unwrap();
     }
     assert_conflict(s.step(outputs_at(3), None).await, 5, 3);
     assert_eq!(s.next_k(), 3, "a refused step does not advance");
@@ -380,11 +430,63 @@ async fn the_session_helper_tracks_k(t: Transport) {
     assert_eq!(s.next_k(), 0);
     s.step(outputs_at(0), None).await.unwrap();
 
-    let attached = Session::attach(c.clone(), s.id()).await.unwrap();
+    let attached = Session::attach(c.clone(), s.key().clone()).await.unwrap();
     assert_eq!(attached.next_k(), 1);
-    let id = s.id().to_string();
+    let id = s.key().clone();
     s.close().await.unwrap();
     assert!(matches!(c.get_session(&id).await, Err(Error::NotFound { .. })));
+}
+
+async fn a_session_needs_its_own_secret(t: Transport) {
+    let app = spawn_app().await;
+    let c = app.client(t).await;
+    let a = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    let b = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    assert_ne!(a.secret(), b.secret());
+    c.step(&StepRequest::new(&a, 0, outputs_at(0))).await.unwrap();
+
+    // B's secret, or none, does not open A: not to read, step, reset or delete it.
+    for guess in [SessionKey::new(a.id(), b.secret()), SessionKey::new(a.id(), "")] {
+        assert_denied(c.get_session(&guess).await);
+        assert_denied(c.step(&StepRequest::new(&guess, 1, outputs_at(1))).await);
+        assert_denied(c.reset_session(&guess).await);
+        assert_denied(c.delete_session(&guess).await);
+        assert_denied(Session::attach(c.clone(), guess.clone()).await);
+    }
+    // A is as it was: one step taken, its next step is 1.
+    let info = c.get_session(&a).await.unwrap();
+    assert_eq!((info.next_k, info.last_status.is_some()), (1, true));
+
+    // The key is all a restarted client needs: it serializes, and attaches on a new connection.
+    let saved = serde_json::to_string(&a).unwrap();
+    let restarted = app.client(t).await;
+    let mut s = Session::attach(restarted, serde_json::from_str(&saved).unwrap()).await.unwrap();
+    assert_eq!(s.next_k(), 1);
+    assert_eq!(s.step(outputs_at(1), None).await.unwrap().k, 1);
+    s.close().await.unwrap();
+    assert!(matches!(c.get_session(&a).await, Err(Error::NotFound { .. })));
+    c.delete_session(&b).await.unwrap();
+}
+
+async fn listing_sessions_is_an_operator_call(t: Transport) {
+    // Without a server token there is no operator: refused, naming no field.
+    let open = spawn_app().await;
+    let c = open.client(t).await;
+    c.create_session(&SessionConfig::default()).await.unwrap();
+    match c.list_sessions().await {
+        Err(e @ Error::PermissionDenied { .. }) => {
+            assert_eq!(e.field(), None);
+            assert!(e.to_string().contains("token"), "{e}");
+        }
+        other => panic!("expected PermissionDenied, got {other:?}"),
+    }
+
+    // With one, the operator lists every session.
+    let app = spawn_operator_app().await;
+    let op = app.operator_client(t).await;
+    let key = op.create_session(&SessionConfig::default()).await.unwrap().key;
+    let listed = op.list_sessions().await.unwrap();
+    assert_eq!(listed.iter().map(|s| s.id.as_str()).collect::<Vec<_>>(), [key.id()]);
 }
 
 async fn closed_loop_keeps_the_swing_within_the_paper_bounds(t: Transport) {
@@ -417,14 +519,16 @@ async fn closed_loop_keeps_the_swing_within_the_paper_bounds(t: Transport) {
 async fn step_stream_answers_refusals_in_band_and_stays_usable() {
     let app = spawn_app().await;
     let c = GrpcClient::connect(&app.grpc_url).await.unwrap();
-    let id = c.create_session(&SessionConfig::default()).await.unwrap().id;
-    let full = c.create_session(&SessionConfig::with_estimator(Estimator::FullState)).await.unwrap().id;
-    let mut stream = c.step_stream().await.unwrap();
+    let id = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    let other = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    let mut stream = c.step_stream(&id).await.unwrap();
 
     assert_conflict(stream.step(&StepRequest::new(&id, 5, outputs_at(5))).await, 0, 5);
     assert!(stream.is_usable());
-    assert_invalid(stream.step(&StepRequest::new(&full, 0, outputs_at(0))).await, "state");
-    assert!(matches!(stream.step(&StepRequest::new("0123", 0, outputs_at(0))).await, Err(Error::NotFound { .. })));
+    // The stream serves the session it was opened for: another one is refused in-band.
+    assert_invalid(stream.step(&StepRequest::new(&other, 0, outputs_at(0))).await, "session_id");
+    assert!(stream.is_usable());
+    assert_eq!(c.get_session(&other).await.unwrap().next_k, 0, "the other session was not stepped");
 
     let first = stream.step(&StepRequest::new(&id, 0, outputs_at(0))).await.unwrap();
     assert_eq!(first.k, 0);
@@ -438,6 +542,32 @@ async fn step_stream_answers_refusals_in_band_and_stays_usable() {
     assert_eq!(stream.step(&StepRequest::new(&id, 6, outputs_at(6))).await.unwrap().k, 6);
     stream.close().await.unwrap();
     assert_eq!(c.get_session(&id).await.unwrap().next_k, 7);
+
+    // The full-state estimator's missing state and an unknown session are refused in-band too.
+    let full = c.create_session(&SessionConfig::with_estimator(Estimator::FullState)).await.unwrap().key;
+    let mut stream = c.step_stream(&full).await.unwrap();
+    assert_invalid(stream.step(&StepRequest::new(&full, 0, outputs_at(0))).await, "state");
+    stream.close().await.unwrap();
+    let gone = SessionKey::new("0123", "00");
+    let mut stream = c.step_stream(&gone).await.unwrap();
+    assert!(matches!(stream.step(&StepRequest::new(&gone, 0, outputs_at(0))).await, Err(Error::NotFound { .. })));
+    stream.close().await.unwrap();
+}
+
+#[tokio::test]
+async fn a_stream_with_a_wrong_secret_steps_nothing() {
+    let app = spawn_app().await;
+    let c = GrpcClient::connect(&app.grpc_url).await.unwrap();
+    let a = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    let guess = SessionKey::new(a.id(), "f".repeat(64));
+    let mut stream = c.step_stream(&guess).await.unwrap();
+    for _ in 0..2 {
+        // Refused in-band, every time; the stream stays open.
+        assert_denied(stream.step(&StepRequest::new(&guess, 0, outputs_at(0))).await);
+        assert!(stream.is_usable());
+    }
+    stream.close().await.unwrap();
+    assert_eq!(c.get_session(&a).await.unwrap().next_k, 0);
 }
 
 #[tokio::test]
@@ -446,8 +576,8 @@ async fn a_stream_the_server_closed_is_broken_and_the_session_goes_on_unary() {
     options.grpc.stream_idle_timeout = Duration::from_millis(200);
     let app = spawn_app_with(options).await;
     let c = GrpcClient::connect(&app.grpc_url).await.unwrap();
-    let id = c.create_session(&SessionConfig::default()).await.unwrap().id;
-    let mut stream = c.step_stream().await.unwrap();
+    let id = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    let mut stream = c.step_stream(&id).await.unwrap();
     stream.step(&StepRequest::new(&id, 0, outputs_at(0))).await.unwrap();
     // Idle past the server's per-stream deadline: it ends the call.
     tokio::time::sleep(Duration::from_millis(500)).await;
@@ -460,7 +590,7 @@ async fn a_stream_the_server_closed_is_broken_and_the_session_goes_on_unary() {
     assert_eq!(c.get_session(&id).await.unwrap().next_k, 1);
 
     // The session helper drops a broken stream and goes on with unary steps.
-    let mut s = Session::attach(c.clone(), &id).await.unwrap();
+    let mut s = Session::attach(c.clone(), id.clone()).await.unwrap();
     s.open_stream().await.unwrap();
     assert_eq!(s.step(outputs_at(1), None).await.unwrap().k, 1);
     tokio::time::sleep(Duration::from_millis(500)).await;
@@ -512,7 +642,7 @@ async fn a_reply_that_is_not_the_service_s_is_a_protocol_error() {
             let _ = sock.write_all(reply.as_bytes()).await;
         }
     });
-    let e = RestClient::new(&url).unwrap().get_session("x").await.unwrap_err();
+    let e = RestClient::new(&url).unwrap().get_session(&SessionKey::new("x", "y")).await.unwrap_err();
     match e {
         Error::Protocol { expected, got } => {
             assert!(expected.contains("SessionInfo"), "{expected}");
