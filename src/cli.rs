@@ -74,6 +74,13 @@ pub struct ServeArgs {
     /// to it first, so a crash or `kill -9` loses no acknowledged step. One server per file.
     #[arg(long, env = "PAYLOAD_MPC_STORE", value_name = "PATH", default_value = "payload-mpc-sessions.redb")]
     pub store: PathBuf,
+    /// Serve both gRPC and HTTP over TLS with this PEM certificate chain (leaf first); needs
+    /// --tls-key.
+    #[arg(long, env = "PAYLOAD_MPC_TLS_CERT", value_name = "PEM", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key (PKCS#8, PKCS#1 or SEC1) of --tls-cert.
+    #[arg(long, env = "PAYLOAD_MPC_TLS_KEY", value_name = "PEM", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
     /// Keep sessions in memory only (no file; a restart forgets them).
     #[arg(long, env = "PAYLOAD_MPC_EPHEMERAL", conflicts_with = "store")]
     pub ephemeral: bool,
@@ -186,6 +193,11 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     options.grpc.concurrency_limit = args.concurrency_limit;
     options.rest.auth_token = args.auth_token.clone();
     options.rest.concurrency_limit = args.concurrency_limit;
+    if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
+        let identity = payload_mpc::api::tls::TlsIdentity::from_files(cert, key)
+            .map_err(|e| Failure::Input(format!("--tls-cert/--tls-key: {e}")))?;
+        options.tls = Some(identity);
+    }
     let service = if args.ephemeral {
         Service::with_clock(limits, work, server::TokioClock)
     } else {
@@ -209,6 +221,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             grpc = %shown(&grpc, args.grpc_addr),
             http = %shown(&http, args.http_addr),
             auth = args.auth_token.is_some(),
+            tls = args.tls_cert.is_some(),
             "payload-mpc serving"
         );
         server::run(grpc, http, service, options, server::shutdown_signal())

@@ -26,6 +26,8 @@ pub struct ServerOptions {
     pub rest: RestOptions,
     /// How often idle sessions are looked for; `None` = a tenth of the idle TTL, at least 1 s.
     pub evict_every: Option<Duration>,
+    /// Serve both transports over TLS with this identity (`--tls-cert`, `--tls-key`).
+    pub tls: Option<crate::api::tls::TlsIdentity>,
 }
 
 /// Serves gRPC on `grpc_listener` and HTTP on `http_listener` until `shutdown` completes, then
@@ -72,16 +74,25 @@ pub async fn run(
         }
     });
 
-    let grpc_task = tokio::spawn(grpc::serve(grpc_listener, service.clone(), options.grpc.clone(), stopped(stop_rx.clone())));
+    let mut grpc_options = options.grpc.clone();
+    grpc_options.tls = grpc_options.tls.or_else(|| options.tls.clone());
+    let grpc_task = tokio::spawn(grpc::serve(grpc_listener, service.clone(), grpc_options, stopped(stop_rx.clone())));
     let app = rest::router(service, options.rest.clone());
-    // Without TCP_NODELAY small replies wait on Nagle's algorithm (tens of ms at the tail).
-    let http_listener = http_listener.tap_io(|tcp| {
-        let _ = tcp.set_nodelay(true);
-    });
-    let http_task = tokio::spawn({
-        let serve = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
-        async move { serve.await }
-    });
+    let http_task = match &options.tls {
+        Some(tls) => {
+            let listener = tls.listener(http_listener)?;
+            let serve = axum::serve(listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
+            tokio::spawn(async move { serve.await })
+        }
+        None => {
+            // Without TCP_NODELAY small replies wait on Nagle's algorithm (tens of ms at the tail).
+            let http_listener = http_listener.tap_io(|tcp| {
+                let _ = tcp.set_nodelay(true);
+            });
+            let serve = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
+            tokio::spawn(async move { serve.await })
+        }
+    };
 
     shutdown.await;
     tracing::info!("shutting down: draining in-flight requests");

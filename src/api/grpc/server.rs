@@ -33,6 +33,8 @@ pub struct GrpcOptions {
     /// at once with `RESOURCE_EXHAUSTED` (load shedding, not queueing). 0 means no limit.
     /// A streaming call counts until its response starts. Default 1024.
     pub concurrency_limit: usize,
+    /// Serve TLS (HTTP/2 over rustls) with this identity instead of plaintext. Default: none.
+    pub tls: Option<crate::api::tls::TlsIdentity>,
 }
 
 impl Default for GrpcOptions {
@@ -42,6 +44,7 @@ impl Default for GrpcOptions {
             max_message_bytes: 4 * 1024 * 1024,
             stream_idle_timeout: Duration::from_secs(30),
             concurrency_limit: 1024,
+            tls: None,
         }
     }
 }
@@ -54,6 +57,7 @@ impl std::fmt::Debug for GrpcOptions {
             .field("max_message_bytes", &self.max_message_bytes)
             .field("stream_idle_timeout", &self.stream_idle_timeout)
             .field("concurrency_limit", &self.concurrency_limit)
+            .field("tls", &self.tls.is_some())
             .finish()
     }
 }
@@ -163,7 +167,11 @@ pub async fn serve(
         health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
         let _ = drain.send(true);
     };
-    let served = Server::builder()
+    let mut builder = Server::builder();
+    if let Some(tls) = &opts.tls {
+        builder = builder.tls_config(tls.tonic())?;
+    }
+    let served = builder
         .tcp_nodelay(true)
         .layer(shedding)
         .add_service(health_service)
