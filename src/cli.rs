@@ -81,6 +81,10 @@ pub struct ServeArgs {
     /// The PEM private key (PKCS#8, PKCS#1 or SEC1) of --tls-cert.
     #[arg(long, env = "PAYLOAD_MPC_TLS_KEY", value_name = "PEM", requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
+    /// Name of this server among several behind one proxy: session and sweep ids start with
+    /// `NAME.` so the proxy can route each id to its server (docs/deploy.md). a-z, 0-9, -.
+    #[arg(long, env = "PAYLOAD_MPC_INSTANCE", value_name = "NAME")]
+    pub instance: Option<String>,
     /// Keep sessions in memory only (no file; a restart forgets them).
     #[arg(long, env = "PAYLOAD_MPC_EPHEMERAL", conflicts_with = "store")]
     pub ephemeral: bool,
@@ -205,6 +209,10 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             .map_err(|e| Failure::Input(format!("--store: {e}")))?;
         tracing::info!(store = %args.store.display(), restored = service.sessions.len(), "sessions are durable");
         service
+    };
+    let service = match &args.instance {
+        Some(name) => service.with_instance(name).map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
+        None => service,
     };
     let runtime = tokio::runtime::Runtime::new().map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
     runtime.block_on(async {

@@ -131,6 +131,8 @@ pub struct SweepJobs {
     jobs: Arc<Mutex<Vec<(String, Arc<Job>)>>>,
     pool: Arc<rayon::ThreadPool>,
     limits: WorkLimits,
+    /// Put before every sweep id (`name.`), empty without an instance name.
+    id_prefix: Arc<str>,
 }
 
 impl std::fmt::Debug for SweepJobs {
@@ -151,7 +153,12 @@ impl SweepJobs {
             .thread_name(|i| format!("sweep-{i}"))
             .build()
             .expect("building a thread pool with a positive thread count");
-        Self { jobs: Arc::new(Mutex::new(Vec::new())), pool: Arc::new(pool), limits }
+        Self { jobs: Arc::new(Mutex::new(Vec::new())), pool: Arc::new(pool), limits, id_prefix: "".into() }
+    }
+
+    /// Starts every later sweep id with `prefix` (see [`super::Service::with_instance`]).
+    pub(crate) fn set_id_prefix(&mut self, prefix: &str) {
+        self.id_prefix = prefix.into();
     }
 
     /// The limits in force.
@@ -202,7 +209,7 @@ impl SweepJobs {
                     None => break,
                 }
             }
-            let id = super::session::new_id();
+            let id = format!("{}{}", self.id_prefix, super::session::new_id());
             jobs.push((id.clone(), job.clone()));
             id
         };

@@ -50,6 +50,27 @@ impl Service {
     }
 }
 
+/// Longest instance name (see [`Service::with_instance`]).
+pub const MAX_INSTANCE_NAME: usize = 32;
+
+impl Service {
+    /// Names this server in the ids it hands out: session and sweep ids become
+    /// `<name>.<32 hex digits>`, so a proxy in front of several servers can send every call on
+    /// an id to the server that holds it (docs/deploy.md). `name` is 1 to 32 characters of
+    /// `a-z`, `0-9` and `-`. Call it on a service not yet cloned (at start-up).
+    pub fn with_instance(mut self, name: &str) -> Result<Self, ServiceError> {
+        let ok = (1..=MAX_INSTANCE_NAME).contains(&name.len())
+            && name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+        if !ok {
+            return Err(ServiceError::invalid("instance", "1 to 32 characters of a-z, 0-9 and -", format!("{name:?}")));
+        }
+        let prefix = format!("{name}.");
+        self.sessions.set_id_prefix(&prefix)?;
+        self.jobs.set_id_prefix(&prefix);
+        Ok(self)
+    }
+}
+
 impl Default for Service {
     fn default() -> Self {
         Self::new(Limits::default(), WorkLimits::default())

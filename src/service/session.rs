@@ -162,6 +162,8 @@ struct Inner {
     clock: Box<dyn Clock>,
     /// Where sessions are kept across restarts; `None` keeps them in memory only.
     store: Option<Store>,
+    /// Put before every new session id (`name.`), empty without an instance name.
+    id_prefix: String,
 }
 
 impl std::fmt::Debug for Sessions {
@@ -260,6 +262,7 @@ impl Sessions {
             limits,
             clock: Box::new(clock),
             store: None,
+            id_prefix: String::new(),
         };
         Self { inner: Arc::new(inner) }
     }
@@ -296,6 +299,7 @@ impl Sessions {
             limits,
             clock: Box::new(clock),
             store: Some(store),
+            id_prefix: String::new(),
         };
         Ok(Self { inner: Arc::new(inner) })
     }
@@ -311,6 +315,15 @@ impl Sessions {
         if let Some(s) = &self.inner.store {
             s.close();
         }
+    }
+
+    /// Starts every later session id with `prefix`; only before the handle is shared (see
+    /// [`super::Service::with_instance`]).
+    pub(crate) fn set_id_prefix(&mut self, prefix: &str) -> Result<(), ServiceError> {
+        let inner = Arc::get_mut(&mut self.inner)
+            .ok_or_else(|| ServiceError::Internal("the instance name is set before the sessions are shared".into()))?;
+        inner.id_prefix = prefix.to_string();
+        Ok(())
     }
 
     /// The limits in force.
@@ -345,7 +358,7 @@ impl Sessions {
         let secret = random_hex::<32>();
         let session =
             Session { secret_digest: digest(&secret), config, controller, next_k: 0, last_reply: None, last_used: now };
-        let id = new_id();
+        let id = format!("{}{}", self.inner.id_prefix, new_id());
         if let Some(store) = &self.inner.store {
             let config = ConfigRecord::new(session.secret_digest, &session.config);
             store.create(&id, &config, &session.record()).map_err(ServiceError::Unavailable)?;

@@ -473,3 +473,22 @@ fn deleted_and_evicted_sessions_do_not_come_back() {
     assert!(matches!(s.get(&gone.id, &gone.secret), Err(ServiceError::NotFound { .. })));
     assert!(matches!(s.get(&evicted.id, &evicted.secret), Err(ServiceError::NotFound { .. })));
 }
+
+#[test]
+fn an_instance_name_prefixes_session_and_sweep_ids() {
+    let svc = Service::default().with_instance("edge-2").unwrap();
+    let s = svc.sessions.create(SessionConfig::default()).unwrap();
+    let (name, rest) = s.id.split_once('.').unwrap();
+    assert_eq!((name, rest.len()), ("edge-2", 32));
+    svc.sessions.step(&s.id, &s.secret, &step(0)).unwrap();
+    let sweep = svc.jobs.start(vec![short_spec(0.1)]).unwrap();
+    assert!(sweep.starts_with("edge-2.") && sweep.len() == 39, "{sweep}");
+    for bad in ["", "Edge", "a.b", "a_b", &"x".repeat(33)] {
+        let e = Service::default().with_instance(bad).unwrap_err();
+        assert_eq!(e.field(), "instance", "{bad:?}");
+    }
+    // A handle already shared cannot be renamed (its ids are out).
+    let shared = Service::default();
+    let _other = shared.clone();
+    assert!(shared.with_instance("late").is_err());
+}
