@@ -205,11 +205,10 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let service = if args.ephemeral {
         Service::with_clock(limits, work, server::TokioClock)
     } else {
-        let service = Service::durable(limits, work, server::TokioClock, &args.store)
-            .map_err(|e| Failure::Input(format!("--store: {e}")))?;
-        tracing::info!(store = %args.store.display(), restored = service.sessions.len(), "sessions are durable");
-        service
+        Service::durable(limits, work, server::TokioClock, &args.store).map_err(|e| Failure::Input(format!("--store: {e}")))?
     };
+    let store = if args.ephemeral { "memory (--ephemeral)".to_string() } else { args.store.display().to_string() };
+    let restored = service.sessions.len();
     let service = match &args.instance {
         Some(name) => service.with_instance(name).map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
         None => service,
@@ -230,6 +229,8 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             http = %shown(&http, args.http_addr),
             auth = args.auth_token.is_some(),
             tls = args.tls_cert.is_some(),
+            store = %store,
+            restored,
             "payload-mpc serving"
         );
         server::run(grpc, http, service, options, server::shutdown_signal())
