@@ -1,5 +1,6 @@
 //! The gRPC transport end to end: a real server on 127.0.0.1:0, the generated client, every RPC and its error codes.
 
+use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::time::Duration;
 
@@ -9,18 +10,83 @@ use payload_mpc::api::grpc::{serve, GrpcOptions};
 use payload_mpc::service::{Limits, Service, SessionConfig, StepInput, WorkLimits};
 use tokio::sync::oneshot;
 use tonic::transport::{Channel, Endpoint};
-use tonic::{Code, Request, Status};
+use tonic::{Code, Request, Response, Status};
 use tonic_types::StatusExt;
 
 /// A running server and a client connected to it; dropping it shuts the server down.
+///
+/// The helpers that call a session (`step`, `get_session`, …) send what a client sends: the
+/// session's secret as `x-session-secret` (for the sessions [`create`] made through this app;
+/// none for others) and its id as `x-session-id`, plus the server's token when it has one.
 struct App {
     addr: SocketAddr,
     client: ControllerClient<Channel>,
     shutdown: Option<oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<Result<(), tonic::transport::Error>>>,
+    /// The secret of every session created through [`create`], by id.
+    secrets: HashMap<String, String>,
+    /// The server's token, sent as `authorization: Bearer …` by the helpers.
+    token: Option<String>,
 }
 
 impl App {
+    /// `message` with the server's token, if any.
+    fn authorized<T>(&self, message: T) -> Request<T> {
+        let mut r = Request::new(message);
+        if let Some(t) = &self.token {
+            r.metadata_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
+        }
+        r
+    }
+
+    /// `message` as a call on session `id`: the token, the session's secret if this app knows
+    /// it, and `x-session-id`.
+    fn on_session<T>(&self, id: &str, message: T) -> Request<T> {
+        let mut r = self.authorized(message);
+        if let Some(secret) = self.secrets.get(id) {
+            r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
+        }
+        if let Ok(v) = id.parse() {
+            r.metadata_mut().insert("x-session-id", v);
+        }
+        r
+    }
+
+    async fn step(&mut self, req: pb::StepRequest) -> Result<Response<pb::StepReply>, Status> {
+        let r = self.on_session(&req.session_id.clone(), req);
+        self.client.step(r).await
+    }
+
+    async fn get_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
+        let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
+        self.client.get_session(r).await
+    }
+
+    async fn reset_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
+        let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
+        self.client.reset_session(r).await
+    }
+
+    async fn delete_session(&mut self, id: &str) -> Result<Response<pb::DeleteSessionReply>, Status> {
+        let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
+        self.client.delete_session(r).await
+    }
+
+    async fn list_sessions(&mut self) -> Result<Response<pb::ListSessionsReply>, Status> {
+        let r = self.authorized(pb::ListSessionsRequest {});
+        self.client.list_sessions(r).await
+    }
+
+    /// A `StepStream` for session `id`, with its metadata.
+    async fn step_stream(
+        &mut self,
+        id: &str,
+        requests: impl tokio_stream::Stream<Item = pb::StepRequest> + Send + 'static,
+    ) -> Result<Response<tonic::Streaming<pb::StepReply>>, Status> {
+        let r = self.on_session(id, requests);
+        self.client.step_stream(r).await
+    }
+
     async fn channel(&self) -> Channel {
         Endpoint::from_shared(format!("http://{}", self.addr))
             .unwrap()
@@ -54,13 +120,14 @@ async fn spawn_app_on(service: Service, opts: GrpcOptions) -> App {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = oneshot::channel::<()>();
-    let server = tokio::spawn(serve(listener, service, opts, async {
+    let server = tokio::spawn(serve(listener, service, opts.clone(), async {
         let _ = rx.await;
     }));
     let channel =
         Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap();
     let client = ControllerClient::new(channel).max_decoding_message_size(64 * 1024 * 1024);
-    App { addr, client, shutdown: Some(tx), server: Some(server) }
+    let token = opts.auth_token.clone();
+    App { addr, client, shutdown: Some(tx), server: Some(server), secrets: HashMap::new(), token }
 }
 
 async fn spawn_app() -> App {
@@ -91,8 +158,12 @@ fn step_req(id: &str, k: u64) -> pb::StepRequest {
     pb::StepRequest { session_id: id.into(), k, outputs: outputs_at(k), ..Default::default() }
 }
 
+/// Creates a session; the app keeps its secret for the helpers' later calls.
 async fn create(app: &mut App, req: pb::CreateSessionRequest) -> Result<pb::SessionInfo, Status> {
-    app.client.create_session(req).await.map(|r| r.into_inner())
+    let req = app.authorized(req);
+    let info = app.client.create_session(req).await.map(|r| r.into_inner())?;
+    app.secrets.insert(info.id.clone(), info.secret.clone());
+    Ok(info)
 }
 
 async fn new_session(app: &mut App) -> String {
@@ -146,7 +217,8 @@ async fn an_empty_create_request_gives_a_32_hex_id_and_the_default_controller() 
 
 #[tokio::test]
 async fn sessions_live_through_get_list_reset_and_delete() {
-    let mut app = spawn_app().await;
+    // With a token: listing is an operator's call.
+    let mut app = spawn_app_with(GrpcOptions { auth_token: Some("operator".into()), ..Default::default() }).await;
     let a = new_session(&mut app).await;
     let b = create(
         &mut app,
@@ -160,36 +232,29 @@ async fn sessions_live_through_get_list_reset_and_delete() {
     .unwrap();
     assert_eq!((b.ny, b.kind.as_str()), (12, "lqr"));
 
-    let listed: Vec<String> = app
-        .client
-        .list_sessions(pb::ListSessionsRequest {})
-        .await
-        .unwrap()
-        .into_inner()
-        .sessions
-        .into_iter()
-        .map(|s| s.id)
-        .collect();
+    let all = app.list_sessions().await.unwrap().into_inner().sessions;
+    assert!(all.iter().all(|s| s.secret.is_empty()), "a list carries no secrets");
+    let listed: Vec<String> = all.into_iter().map(|s| s.id).collect();
     let mut expected = vec![a.clone(), b.id.clone()];
     expected.sort();
     assert_eq!(listed, expected);
 
-    app.client.step(step_req(&a, 0)).await.unwrap();
-    app.client.step(step_req(&a, 1)).await.unwrap();
-    let got = app.client.get_session(pb::SessionRef { session_id: a.clone() }).await.unwrap().into_inner();
+    app.step(step_req(&a, 0)).await.unwrap();
+    app.step(step_req(&a, 1)).await.unwrap();
+    let got = app.get_session(&a.clone()).await.unwrap().into_inner();
     assert_eq!(got.next_k, 2);
     assert!(!got.last_status.is_empty());
 
     let reset =
-        app.client.reset_session(pb::SessionRef { session_id: a.clone() }).await.unwrap().into_inner();
+        app.reset_session(&a.clone()).await.unwrap().into_inner();
     assert_eq!((reset.next_k, reset.last_status.as_str()), (0, ""));
-    app.client.step(step_req(&a, 0)).await.unwrap();
+    app.step(step_req(&a, 0)).await.unwrap();
 
-    app.client.delete_session(pb::SessionRef { session_id: a.clone() }).await.unwrap();
-    let gone = app.client.get_session(pb::SessionRef { session_id: a.clone() }).await.unwrap_err();
+    app.delete_session(&a.clone()).await.unwrap();
+    let gone = app.get_session(&a.clone()).await.unwrap_err();
     assert_eq!(gone.code(), Code::NotFound);
     assert_eq!(gone.get_details_resource_info().unwrap().resource_name, a);
-    let again = app.client.delete_session(pb::SessionRef { session_id: a }).await.unwrap_err();
+    let again = app.delete_session(&a).await.unwrap_err();
     assert_eq!(again.code(), Code::NotFound);
     app.stop().await;
 }
@@ -199,7 +264,7 @@ async fn steps_answer_four_inputs_and_a_status_and_advance_k() {
     let mut app = spawn_app().await;
     let id = new_session(&mut app).await;
     for k in 0..20 {
-        let r = app.client.step(step_req(&id, k)).await.unwrap().into_inner();
+        let r = app.step(step_req(&id, k)).await.unwrap().into_inner();
         assert_eq!(r.k, k);
         assert_eq!(r.u.len(), 4);
         assert!(r.u.iter().all(|v| v.is_finite()));
@@ -211,9 +276,9 @@ async fn steps_answer_four_inputs_and_a_status_and_advance_k() {
         assert!(r.error_code.is_none() && r.error.is_empty());
     }
     // Hover thrust is (M + m)·g = 0.43·9.8 ≈ 4.2 N; the first move may not be far from it.
-    let r = app.client.step(step_req(&id, 20)).await.unwrap().into_inner();
+    let r = app.step(step_req(&id, 20)).await.unwrap().into_inner();
     assert!(r.u[0] > 0.0 && r.u[0] < 2.0 * 4.214 + 1e-9, "{:?}", r.u);
-    let info = app.client.get_session(pb::SessionRef { session_id: id }).await.unwrap().into_inner();
+    let info = app.get_session(&id).await.unwrap().into_inner();
     assert_eq!(info.next_k, 21);
     app.stop().await;
 }
@@ -222,16 +287,16 @@ async fn steps_answer_four_inputs_and_a_status_and_advance_k() {
 async fn retrying_the_last_k_returns_the_identical_reply_without_advancing() {
     let mut app = spawn_app().await;
     let id = new_session(&mut app).await;
-    app.client.step(step_req(&id, 0)).await.unwrap();
-    let first = app.client.step(step_req(&id, 1)).await.unwrap().into_inner();
+    app.step(step_req(&id, 0)).await.unwrap();
+    let first = app.step(step_req(&id, 1)).await.unwrap().into_inner();
     // A retry carries the same index; even different data gets the cached answer.
     let mut retry = step_req(&id, 1);
     retry.outputs = vec![9.0; 8];
-    let again = app.client.step(retry).await.unwrap().into_inner();
+    let again = app.step(retry).await.unwrap().into_inner();
     assert_eq!(again, first);
-    let info = app.client.get_session(pb::SessionRef { session_id: id.clone() }).await.unwrap().into_inner();
+    let info = app.get_session(&id.clone()).await.unwrap().into_inner();
     assert_eq!(info.next_k, 2);
-    app.client.step(step_req(&id, 2)).await.unwrap();
+    app.step(step_req(&id, 2)).await.unwrap();
     app.stop().await;
 }
 
@@ -239,20 +304,20 @@ async fn retrying_the_last_k_returns_the_identical_reply_without_advancing() {
 async fn skipped_and_stale_indices_are_failed_preconditions_naming_k() {
     let mut app = spawn_app().await;
     let id = new_session(&mut app).await;
-    let skipped = app.client.step(step_req(&id, 1)).await.unwrap_err();
+    let skipped = app.step(step_req(&id, 1)).await.unwrap_err();
     assert_eq!(skipped.code(), Code::FailedPrecondition, "{skipped:?}");
     assert_eq!(violation_fields(&skipped), vec!["k"]);
     assert_eq!(skipped.get_details_precondition_failure().unwrap().violations[0].subject, "k");
     for k in 0..4 {
-        app.client.step(step_req(&id, k)).await.unwrap();
+        app.step(step_req(&id, k)).await.unwrap();
     }
-    let stale = app.client.step(step_req(&id, 1)).await.unwrap_err();
+    let stale = app.step(step_req(&id, 1)).await.unwrap_err();
     assert_eq!(stale.code(), Code::FailedPrecondition);
     assert_eq!(violation_fields(&stale), vec!["k"]);
-    let ahead = app.client.step(step_req(&id, 9)).await.unwrap_err();
+    let ahead = app.step(step_req(&id, 9)).await.unwrap_err();
     assert_eq!(ahead.code(), Code::FailedPrecondition);
     // Refusals changed nothing.
-    app.client.step(step_req(&id, 4)).await.unwrap();
+    app.step(step_req(&id, 4)).await.unwrap();
     app.stop().await;
 }
 
@@ -265,11 +330,11 @@ async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
 
     let mut unary = Vec::new();
     for k in 0..N {
-        unary.push(app.client.step(step_req(&unary_id, k)).await.unwrap().into_inner().u);
+        unary.push(app.step(step_req(&unary_id, k)).await.unwrap().into_inner().u);
     }
 
     let requests: Vec<pb::StepRequest> = (0..N).map(|k| step_req(&stream_id, k)).collect();
-    let mut replies = app.client.step_stream(tokio_stream::iter(requests)).await.unwrap().into_inner();
+    let mut replies = app.step_stream(&stream_id, tokio_stream::iter(requests)).await.unwrap().into_inner();
     let mut streamed = Vec::new();
     while let Some(r) = replies.message().await.unwrap() {
         assert_eq!(r.k, streamed.len() as u64, "replies come in request order");
@@ -277,11 +342,12 @@ async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
     }
 
     let local = Service::default();
-    let id = local.sessions.create(SessionConfig::default()).unwrap();
+    let local_session = local.sessions.create(SessionConfig::default()).unwrap();
+    let (id, secret) = (&local_session.id, &local_session.secret);
     let in_process: Vec<Vec<f64>> = (0..N)
         .map(|k| {
             let input = StepInput { k, outputs: outputs_at(k), state: None, reference: None };
-            local.sessions.step(&id, &input).unwrap().u.iter().copied().collect()
+            local.sessions.step(id, secret, &input).unwrap().u.iter().copied().collect()
         })
         .collect();
 
@@ -303,12 +369,12 @@ async fn steps_with_a_setpoint_or_a_preview_reference() {
             values: vec![0.5, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         })),
     });
-    app.client.step(req).await.unwrap();
+    app.step(req).await.unwrap();
     let mut req = step_req(&id, 1);
     let rows: Vec<f64> = (0..20).flat_map(|i| [0.05 * i as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]).collect();
     req.reference =
         Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: rows })) });
-    let r = app.client.step(req).await.unwrap().into_inner();
+    let r = app.step(req).await.unwrap().into_inner();
     assert_eq!(r.u.len(), 4);
     app.stop().await;
 }
@@ -319,23 +385,24 @@ async fn steps_with_a_setpoint_or_a_preview_reference() {
 
 #[tokio::test]
 async fn wrong_vector_lengths_are_named() {
-    let mut app = spawn_app().await;
+    let service = Service::default();
+    let mut app = spawn_app_on(service.clone(), GrpcOptions::default()).await;
     let id = new_session(&mut app).await;
 
     let mut req = step_req(&id, 0);
     req.outputs.pop();
-    assert_invalid(app.client.step(req).await, "outputs");
+    assert_invalid(app.step(req).await, "outputs");
     let mut req = step_req(&id, 0);
     req.state = vec![0.0; 15];
-    assert_invalid(app.client.step(req).await, "state");
+    assert_invalid(app.step(req).await, "state");
     let mut req = step_req(&id, 0);
     req.reference =
         Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values: vec![1.0; 7] })) });
-    assert_invalid(app.client.step(req).await, "reference.setpoint.values");
+    assert_invalid(app.step(req).await, "reference.setpoint.values");
     let mut req = step_req(&id, 0);
     req.reference =
         Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: vec![1.0; 9] })) });
-    assert_invalid(app.client.step(req).await, "reference.preview.values");
+    assert_invalid(app.step(req).await, "reference.preview.values");
 
     assert_invalid(
         create(&mut app, with_controller(pb::ControllerConfig { q: vec![1.0; 7], ..Default::default() }))
@@ -364,11 +431,8 @@ async fn wrong_vector_lengths_are_named() {
         "controller.constraints.inputs.lower",
     );
     // Nothing was created, and the session was not advanced.
-    assert_eq!(
-        app.client.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions.len(),
-        1
-    );
-    app.client.step(step_req(&id, 0)).await.unwrap();
+    assert_eq!(service.sessions.list().len(), 1);
+    app.step(step_req(&id, 0)).await.unwrap();
     app.stop().await;
 }
 
@@ -378,14 +442,14 @@ async fn nan_is_refused_naming_the_entry() {
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
     req.outputs[2] = f64::NAN;
-    assert_invalid(app.client.step(req).await, "outputs[2]");
+    assert_invalid(app.step(req).await, "outputs[2]");
     let mut req = step_req(&id, 0);
     req.reference = Some(pb::Reference {
         kind: Some(reference::Kind::Preview(pb::Preview {
             values: [vec![0.0; 8], vec![0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]].concat(),
         })),
     });
-    assert_invalid(app.client.step(req).await, "reference.preview.values[9]");
+    assert_invalid(app.step(req).await, "reference.preview.values[9]");
 
     assert_invalid(
         create(&mut app, with_controller(pb::ControllerConfig { ts: Some(f64::NAN), ..Default::default() }))
@@ -464,11 +528,11 @@ async fn infinite_bounds_mean_unbounded() {
 #[tokio::test]
 async fn unknown_session_ids_are_not_found() {
     let mut app = spawn_app().await;
-    let s = app.client.step(step_req("0123456789abcdef0123456789abcdef", 0)).await.unwrap_err();
+    let s = app.step(step_req("0123456789abcdef0123456789abcdef", 0)).await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound, "{s:?}");
-    let s = app.client.get_session(pb::SessionRef { session_id: "nope".into() }).await.unwrap_err();
+    let s = app.get_session("nope").await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound);
-    let s = app.client.reset_session(pb::SessionRef { session_id: String::new() }).await.unwrap_err();
+    let s = app.reset_session(&String::new()).await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound);
     app.stop().await;
 }
@@ -550,10 +614,10 @@ async fn an_oversized_message_is_refused_before_decoding() {
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
     req.state = vec![0.0; 4096]; // 32 KiB
-    let s = app.client.step(req).await.unwrap_err();
+    let s = app.step(req).await.unwrap_err();
     assert_eq!(s.code(), Code::OutOfRange, "{s:?}");
     // The connection and the session are still fine.
-    app.client.step(step_req(&id, 0)).await.unwrap();
+    app.step(step_req(&id, 0)).await.unwrap();
     app.stop().await;
 }
 
@@ -679,13 +743,13 @@ async fn over_the_concurrency_limit_a_request_is_shed() {
         .await
     });
     tokio::time::sleep(Duration::from_millis(150)).await;
-    let shed = app.client.list_sessions(pb::ListSessionsRequest {}).await;
+    let shed = app.client.create_session(pb::CreateSessionRequest::default()).await;
     let done = long.await.unwrap();
     assert!(done.is_ok(), "{done:?}");
     let s = shed.expect_err("the second request should be shed while the mission runs");
     assert!(matches!(s.code(), Code::ResourceExhausted | Code::Unavailable), "{s:?}");
     // The slot is free again.
-    app.client.list_sessions(pb::ListSessionsRequest {}).await.unwrap();
+    app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap();
     app.stop().await;
 }
 
@@ -837,7 +901,7 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     let mut replies =
-        app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+        app.step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
 
     tx.send(step_req(&id, 0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
@@ -857,9 +921,13 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
     assert_eq!(r.error_code.as_deref(), Some("FAILED_PRECONDITION"));
     assert_eq!(r.error[0].field, "k");
 
-    tx.send(step_req("missing", 0)).await.unwrap();
+    // The stream serves the session of its metadata: a request for another is refused.
+    let other = new_session(&mut app).await;
+    tx.send(step_req(&other, 0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
-    assert_eq!(r.error_code.as_deref(), Some("NOT_FOUND"));
+    assert_eq!(r.error_code.as_deref(), Some("INVALID_ARGUMENT"));
+    assert_eq!(r.error[0].field, "session_id");
+    assert!(r.error[0].description.contains("x-session-id"), "{}", r.error[0].description);
 
     tx.send(step_req(&id, 1)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
@@ -878,7 +946,7 @@ async fn an_idle_stream_is_closed_with_deadline_exceeded() {
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     let mut replies =
-        app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+        app.step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
     tx.send(step_req(&id, 0)).await.unwrap();
     replies.message().await.unwrap().unwrap();
     let started = std::time::Instant::now();
