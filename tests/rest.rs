@@ -1,5 +1,7 @@
 //! The REST transport end to end: routes through `Router::oneshot`, plus one real server on 127.0.0.1:0.
 
+use std::collections::HashMap;
+use std::sync::{LazyLock, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::body::{to_bytes, Body};
@@ -28,6 +30,28 @@ fn app_with(opts: RestOptions) -> Router {
     router(service(), opts)
 }
 
+/// A server with a token, every request to it sent by the operator (the token added on the
+/// way in): for the operator's call, listing sessions.
+fn operator_app() -> Router {
+    const TOKEN: &str = "operator-token";
+    router(service(), RestOptions { auth_token: Some(TOKEN.into()), ..RestOptions::default() }).layer(
+        axum::middleware::map_request(|mut req: Request<Body>| async move {
+            req.headers_mut().insert(header::AUTHORIZATION, format!("Bearer {TOKEN}").parse().unwrap());
+            req
+        }),
+    )
+}
+
+/// The secret of every session these tests created, by id (ids are unique across the whole
+/// test binary): [`send`] sends it with every call on the session, as a client does.
+static SECRETS: LazyLock<Mutex<HashMap<String, String>>> = LazyLock::new(Mutex::default);
+
+/// The session id a `/v1/sessions/{id}…` URI names.
+fn session_of(uri: &str) -> Option<&str> {
+    let rest = uri.strip_prefix("/v1/sessions/")?;
+    Some(rest.split(['/', '?']).next().unwrap_or(rest))
+}
+
 /// A response, its body parsed as JSON when it is JSON (else a string).
 struct Reply {
     status: StatusCode,
@@ -46,13 +70,24 @@ async fn send_raw(app: &Router, req: Request<Body>) -> Reply {
     Reply { status, headers, body, text }
 }
 
+/// One request; a call on a session this binary created carries its `X-Session-Secret`, and a
+/// session created here has its secret remembered.
 async fn send(app: &Router, method: Method, uri: &str, body: Option<Value>) -> Reply {
-    let builder = Request::builder().method(method).uri(uri);
+    let creating = method == Method::POST && uri == "/v1/sessions";
+    let mut builder = Request::builder().method(method).uri(uri);
+    if let Some(secret) = session_of(uri).and_then(|id| SECRETS.lock().unwrap().get(id).cloned()) {
+        builder = builder.header("x-session-secret", secret);
+    }
     let req = match body {
         Some(v) => builder.header(header::CONTENT_TYPE, "application/json").body(Body::from(v.to_string())).unwrap(),
         None => builder.body(Body::empty()).unwrap(),
     };
-    send_raw(app, req).await
+    let r = send_raw(app, req).await;
+    if creating && r.status == StatusCode::CREATED {
+        let (id, secret) = (r.body["id"].as_str().unwrap(), r.body["secret"].as_str().unwrap());
+        SECRETS.lock().unwrap().insert(id.to_string(), secret.to_string());
+    }
+    r
 }
 
 async fn get(app: &Router, uri: &str) -> Reply {
@@ -128,7 +163,7 @@ async fn empty_create_answers_a_32_hex_id_and_the_defaults() {
 
 #[tokio::test]
 async fn session_lifecycle() {
-    let app = app();
+    let app = operator_app();
     let body = json!({"controller": {"preset": "paper", "ny": 12}, "reference": [0.5, 0, 1, 0, 0, 0, 0, 0], "deadline_us": 50000});
     let id = create(&app, body).await;
 
@@ -143,6 +178,7 @@ async fn session_lifecycle() {
 
     let other = create(&app, json!({})).await;
     let r = get(&app, "/v1/sessions").await;
+    assert!(r.body["sessions"].as_array().unwrap().iter().all(|s| s.get("secret").is_none()), "{}", r.text);
     let ids: Vec<&str> = r.body["sessions"].as_array().unwrap().iter().map(|s| s["id"].as_str().unwrap()).collect();
     assert_eq!(ids.len(), 2);
     assert!(ids.contains(&id.as_str()) && ids.contains(&other.as_str()));
@@ -298,7 +334,7 @@ async fn step_validation_names_the_field() {
 
 #[tokio::test]
 async fn create_validation_names_the_field() {
-    let app = app();
+    let app = operator_app();
     let u = StatusCode::UNPROCESSABLE_ENTITY;
     let lower = json!([0, 0, 0, null, null, null, -0.1, -0.1]);
     let upper = json!([1, 2, -3, null, null, null, 0.1, 0.1]);
@@ -326,7 +362,7 @@ async fn create_validation_names_the_field() {
         let r = post(&app, "/v1/sessions", body.clone()).await;
         assert_problem(&r, u, field);
     }
-    assert!(get(&app, "/v1/sessions").await.body["sessions"].as_array().unwrap().is_empty());
+    assert!(get(&app, "/v1/sessions").await.body["sessions"].as_array().unwrap().is_empty(), "none was created");
 }
 
 #[tokio::test]
@@ -661,7 +697,7 @@ async fn requests_over_the_concurrency_limit_are_shed_with_503() {
     body.unbounded_send(Ok(b"{}".to_vec())).unwrap();
     drop(body);
     assert_eq!(holder.await.unwrap(), StatusCode::CREATED);
-    assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::OK, "the slot is free again");
+    assert_eq!(get(&app, "/v1/scenarios/paper").await.status, StatusCode::OK, "the slot is free again");
 }
 
 #[tokio::test]
@@ -672,7 +708,7 @@ async fn a_request_over_the_timeout_is_503() {
     assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE, "{}", r.text);
     assert!(r.body["type"].as_str().unwrap().ends_with("timeout"));
     assert!(r.headers.contains_key(header::RETRY_AFTER));
-    assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::OK);
+    assert_eq!(get(&app, "/v1/scenarios/paper").await.status, StatusCode::OK);
 }
 
 #[tokio::test]
@@ -758,6 +794,26 @@ async fn openapi_lists_every_route_with_schemas() {
     }
     assert!(schemas["StepRequest"]["properties"]["outputs"].is_object());
     assert!(doc["components"]["securitySchemes"]["bearer"].is_object());
+
+    // Every call on a session documents the secret header and its 403; only creating answers it.
+    for (path, method) in [
+        ("/v1/sessions/{id}", "get"),
+        ("/v1/sessions/{id}", "delete"),
+        ("/v1/sessions/{id}/step", "post"),
+        ("/v1/sessions/{id}/reset", "post"),
+    ] {
+        let op = &paths[path][method];
+        let header = op["parameters"].as_array().unwrap().iter().find(|p| p["in"] == "header");
+        let header = header.unwrap_or_else(|| panic!("{method} {path}: no header parameter"));
+        assert_eq!((&header["name"], &header["required"]), (&json!("X-Session-Secret"), &json!(true)), "{method} {path}");
+        assert!(op["responses"]["403"].is_object(), "{method} {path}: no 403");
+    }
+    assert!(paths["/v1/sessions"]["get"]["responses"]["403"].is_object(), "listing: no 403");
+    let created = &paths["/v1/sessions"]["post"]["responses"]["201"]["content"]["application/json"]["schema"]["$ref"];
+    assert!(created.as_str().unwrap().ends_with("CreatedSession"), "{created}");
+    let parts = schemas["CreatedSession"]["allOf"].as_array().unwrap();
+    assert!(parts.iter().any(|p| p["required"] == json!(["secret"])), "{}", schemas["CreatedSession"]);
+    assert!(schemas["SessionInfo"]["properties"].get("secret").is_none(), "SessionInfo has no secret");
 }
 
 #[tokio::test]
@@ -795,11 +851,13 @@ async fn a_real_server_on_localhost() {
 
     let r = client.post(format!("{base}/v1/sessions")).bearer_auth("tok").json(&json!({})).send().await.unwrap();
     assert_eq!(r.status(), 201);
-    let id = r.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
+    let created: Value = r.json().await.unwrap();
+    let (id, secret) = (created["id"].as_str().unwrap(), created["secret"].as_str().unwrap());
     for k in 0..3 {
         let r = client
             .post(format!("{base}/v1/sessions/{id}/step"))
             .bearer_auth("tok")
+            .header("x-session-secret", secret)
             .json(&json!({"k": k, "outputs": hover_outputs()}))
             .send()
             .await
@@ -811,12 +869,16 @@ async fn a_real_server_on_localhost() {
     let r = client
         .post(format!("{base}/v1/sessions/{id}/step"))
         .bearer_auth("tok")
+        .header("x-session-secret", secret)
         .json(&json!({"k": 9, "outputs": hover_outputs()}))
         .send()
         .await
         .unwrap();
     assert_eq!(r.status(), 409);
     assert_eq!(r.headers()["content-type"], "application/problem+json");
+    // The token is the server's; the session still needs its own secret.
+    let r = client.get(format!("{base}/v1/sessions/{id}")).bearer_auth("tok").send().await.unwrap();
+    assert_eq!(r.status(), 403);
 
     // Docs: the redirect is followed to the Swagger UI page.
     let r = client.get(format!("{base}/docs")).send().await.unwrap();

@@ -232,7 +232,11 @@ fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
                 op.responses.responses.entry(status.to_string()).or_insert_with(|| problem(description).into());
             };
             add("401", "Bearer token missing or wrong (only when the server has a token); `WWW-Authenticate: Bearer`");
-            add("503", "Overloaded (too many requests in flight) or over the request timeout; `Retry-After`");
+            add(
+                "503",
+                "Overloaded (too many requests in flight), over the request timeout, or the session store could \
+                 not record a change; `Retry-After`",
+            );
             if has_body {
                 add("400", "Malformed JSON");
                 add("413", "Body over the server's size limit");
