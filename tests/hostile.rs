@@ -6,7 +6,9 @@
 //! whose work would take hours. REST goes through `Router::oneshot`, gRPC through a real server
 //! on 127.0.0.1:0; both share one `Service` per test so its state can be inspected.
 
+use std::collections::HashMap;
 use std::net::SocketAddr;
+use std::sync::{LazyLock, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::body::{to_bytes, Body};
@@ -15,7 +17,7 @@ use axum::Router;
 use serde_json::{json, Value};
 use tokio::sync::oneshot;
 use tonic::transport::{Channel, Endpoint};
-use tonic::{Code, Status};
+use tonic::{Code, Request as GrpcRequest, Status};
 use tonic_types::StatusExt;
 use tower::ServiceExt;
 
@@ -49,8 +51,17 @@ struct Reply {
     text: String,
 }
 
+/// The secret of every session these tests created over REST, by id: [`send`] sends it with
+/// every call on the session, as a client does (hostile data, not a hostile caller).
+static SECRETS: LazyLock<Mutex<HashMap<String, String>>> = LazyLock::new(Mutex::default);
+
 async fn send(app: &Router, method: Method, uri: &str, body: Option<String>) -> Reply {
-    let builder = Request::builder().method(method).uri(uri);
+    let creating = method == Method::POST && uri == "/v1/sessions";
+    let mut builder = Request::builder().method(method).uri(uri);
+    let session = uri.strip_prefix("/v1/sessions/").map(|rest| rest.split('/').next().unwrap_or(rest));
+    if let Some(secret) = session.and_then(|id| SECRETS.lock().unwrap().get(id).cloned()) {
+        builder = builder.header("x-session-secret", secret);
+    }
     let req = match body {
         Some(b) => builder.header(header::CONTENT_TYPE, "application/json").body(Body::from(b)).unwrap(),
         None => builder.body(Body::empty()).unwrap(),
@@ -62,6 +73,10 @@ async fn send(app: &Router, method: Method, uri: &str, body: Option<String>) -> 
     let bytes = to_bytes(response.into_body(), usize::MAX).await.unwrap();
     let text = String::from_utf8_lossy(&bytes).to_string();
     let body = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+    if creating && status == StatusCode::CREATED {
+        let (id, secret) = (body["id"].as_str().unwrap(), body["secret"].as_str().unwrap());
+        SECRETS.lock().unwrap().insert(id.to_string(), secret.to_string());
+    }
     Reply { status, content_type, body, text }
 }
 
@@ -93,6 +108,14 @@ async fn grpc(service: Service, opts: GrpcOptions) -> Grpc {
     }));
     let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap();
     Grpc { client: ControllerClient::new(channel), _shutdown: tx }
+}
+
+/// `message` as a call on the session `id` whose secret is `secret`, with the metadata a client sends.
+fn on_session<T>(id: &str, secret: &str, message: T) -> GrpcRequest<T> {
+    let mut r = GrpcRequest::new(message);
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
+    r.metadata_mut().insert("x-session-id", id.parse().unwrap());
+    r
 }
 
 /// `r` is `INVALID_ARGUMENT` with exactly one `BadRequest` field violation, on `field`.
@@ -342,6 +365,16 @@ async fn sessions_over_the_limit_are_refused_before_a_controller_is_built_grpc()
 struct Twins {
     a: String,
     b: String,
+    /// The secrets of `a` and `b`.
+    secret_a: String,
+    secret_b: String,
+}
+
+impl Twins {
+    /// `message` as a call on `a`.
+    fn on_a<T>(&self, message: T) -> GrpcRequest<T> {
+        on_session(&self.a, &self.secret_a, message)
+    }
 }
 
 fn hover_step(k: u64) -> Value {
@@ -350,19 +383,21 @@ fn hover_step(k: u64) -> Value {
 
 async fn twins_rest(app: &Router) -> Twins {
     let mut ids = Vec::new();
+    let mut secrets = Vec::new();
     for _ in 0..2 {
         let r = post(app, "/v1/sessions", "{}").await;
         assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
         let id = r.body["id"].as_str().unwrap().to_string();
+        secrets.push(r.body["secret"].as_str().unwrap().to_string());
         let r = post(app, &format!("/v1/sessions/{id}/step"), hover_step(0).to_string()).await;
         assert_eq!(r.status, StatusCode::OK, "{}", r.text);
         ids.push(id);
     }
-    Twins { b: ids.pop().unwrap(), a: ids.pop().unwrap() }
+    Twins { b: ids.pop().unwrap(), a: ids.pop().unwrap(), secret_b: secrets.pop().unwrap(), secret_a: secrets.pop().unwrap() }
 }
 
 async fn assert_twins_rest(app: &Router, svc: &Service, t: &Twins) {
-    assert_eq!(svc.sessions.get(&t.a).unwrap().next_k, 1, "a refused step advanced the session");
+    assert_eq!(svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k, 1, "a refused step advanced the session");
     let next = json!({"k": 1, "outputs": [0.1, 0.2, 0.3, 0.0, 0.01, -0.01, 0.02, 0.01]}).to_string();
     let a = post(app, &format!("/v1/sessions/{}/step", t.a), next.clone()).await;
     let b = post(app, &format!("/v1/sessions/{}/step", t.b), next).await;
@@ -452,26 +487,27 @@ async fn a_million_row_preview_is_refused_by_the_preview_limit_when_the_body_lim
 }
 
 async fn twins_grpc(app: &mut Grpc) -> Twins {
-    let mut ids = Vec::new();
+    let mut made = Vec::new();
     for _ in 0..2 {
-        let id = app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
-        let step = pb::StepRequest { session_id: id.clone(), k: 0, outputs: zeros(8), ..Default::default() };
-        app.client.step(step).await.unwrap();
-        ids.push(id);
+        let info = app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+        let step = pb::StepRequest { session_id: info.id.clone(), k: 0, outputs: zeros(8), ..Default::default() };
+        app.client.step(on_session(&info.id, &info.secret, step)).await.unwrap();
+        made.push((info.id, info.secret));
     }
-    Twins { b: ids.pop().unwrap(), a: ids.pop().unwrap() }
+    let ((b, secret_b), (a, secret_a)) = (made.pop().unwrap(), made.pop().unwrap());
+    Twins { a, b, secret_a, secret_b }
 }
 
 async fn assert_twins_grpc(app: &mut Grpc, svc: &Service, t: &Twins) {
-    assert_eq!(svc.sessions.get(&t.a).unwrap().next_k, 1, "a refused step advanced the session");
+    assert_eq!(svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k, 1, "a refused step advanced the session");
     let next = |id: &str| pb::StepRequest {
         session_id: id.into(),
         k: 1,
         outputs: vec![0.1, 0.2, 0.3, 0.0, 0.01, -0.01, 0.02, 0.01],
         ..Default::default()
     };
-    let a = app.client.step(next(&t.a)).await.unwrap().into_inner();
-    let b = app.client.step(next(&t.b)).await.unwrap().into_inner();
+    let a = app.client.step(t.on_a(next(&t.a))).await.unwrap().into_inner();
+    let b = app.client.step(on_session(&t.b, &t.secret_b, next(&t.b))).await.unwrap().into_inner();
     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&a.u), bits(&b.u), "a refused step changed the session");
     assert_eq!(bits(&a.d_hat), bits(&b.d_hat));
@@ -519,15 +555,15 @@ async fn bad_step_data_is_refused_naming_the_entry_and_changes_nothing_grpc() {
         (pb::StepRequest { k: 0, outputs: with_entry(8, 1, f64::NAN), ..base() }, "outputs[1]"),
     ];
     for (req, field) in cases {
-        assert_invalid(app.client.step(req).await, field);
+        assert_invalid(app.client.step(t.on_a(req)).await, field);
     }
     // The largest index a client can send is a stale one, not an overflow (it was a panic).
-    let s = app.client.step(pb::StepRequest { k: u64::MAX, ..base() }).await.unwrap_err();
+    let s = app.client.step(t.on_a(pb::StepRequest { k: u64::MAX, ..base() })).await.unwrap_err();
     assert_eq!(s.code(), Code::FailedPrecondition, "{s:?}");
     // In a stream, the same refusal comes back in-band and the stream goes on.
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     let mut replies =
-        app.client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+        app.client.step_stream(t.on_a(tokio_stream::wrappers::ReceiverStream::new(rx))).await.unwrap().into_inner();
     tx.send(pb::StepRequest { outputs: with_entry(8, 6, f64::NAN), ..base() }).await.unwrap();
     let reply = replies.message().await.unwrap().unwrap();
     assert_eq!(reply.error_code.as_deref(), Some("INVALID_ARGUMENT"), "{reply:?}");
@@ -544,9 +580,9 @@ async fn bad_step_data_is_refused_naming_the_entry_and_changes_nothing_grpc() {
         reference: preview(zeros(8_000_000)),
         ..Default::default()
     };
-    let s = small.client.step(req).await.unwrap_err();
+    let s = small.client.step(t.on_a(req)).await.unwrap_err();
     assert_eq!(s.code(), Code::OutOfRange, "{s:?}");
-    assert_eq!(svc.sessions.get(&t.a).unwrap().next_k, 2);
+    assert_eq!(svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k, 2);
 }
 
 // ---------------------------------------------------------------------------------------------
