@@ -45,7 +45,7 @@ fn an_infeasible_step_falls_back_and_the_session_steps_on_as_if_it_never_happene
         });
         let service = Service::default();
         let hit = service.sessions.create(config(controller.clone())).unwrap();
-        let first = service.sessions.step(&hit, &at_altitude(0.0)).unwrap();
+        let first = service.sessions.step(&hit.id, &hit.secret, &at_altitude(0.0)).unwrap();
         assert_eq!(first.status.label(), "infeasible", "{solver}");
         // The fallback holds hover (the previous input, clipped to the bounds).
         assert_eq!(first.u, payload_mpc::model::Params::default().hover_input(), "{solver}");
@@ -57,9 +57,9 @@ fn an_infeasible_step_falls_back_and_the_session_steps_on_as_if_it_never_happene
             let z = -1.5 + 0.01 * k as f64;
             let mut next = at_altitude(z);
             next.k = k + 1;
-            let after = service.sessions.step(&hit, &next).unwrap();
+            let after = service.sessions.step(&hit.id, &hit.secret, &next).unwrap();
             next.k = k;
-            let clean = service.sessions.step(&fresh, &next).unwrap();
+            let clean = service.sessions.step(&fresh.id, &fresh.secret, &next).unwrap();
             assert!(!after.status.is_fallback(), "{solver} step {k}: {:?}", after.status);
             assert_eq!(after.u, clean.u, "{solver} step {k}: the infeasible step left nothing behind");
             assert_eq!(after.status, clean.status, "{solver} step {k}");
@@ -79,14 +79,21 @@ async fn a_client_that_drops_its_stream_mid_mission_leaves_the_session_usable() 
     }));
     let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
     let mut client = ControllerClient::new(channel);
-    let id = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let created = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+    let (id, secret) = (created.id, created.secret);
     let step = |k: u64| pb::StepRequest { session_id: id.clone(), k, outputs: vec![0.01 * k as f64; 8], ..Default::default() };
+    // Every call on the session carries its secret, as a client's does.
+    fn with_secret<T>(secret: &str, message: T) -> tonic::Request<T> {
+        let mut r = tonic::Request::new(message);
+        r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
+        r
+    }
 
     // Five steps over a stream, then the client vanishes without closing it cleanly.
     {
         let (tx, rx) = tokio::sync::mpsc::channel(4);
         let mut replies =
-            client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+            client.step_stream(with_secret(&secret, tokio_stream::wrappers::ReceiverStream::new(rx))).await.unwrap().into_inner();
         for k in 0..5 {
             tx.send(step(k)).await.unwrap();
             assert!(replies.message().await.unwrap().unwrap().error_code.is_none());
@@ -97,9 +104,10 @@ async fn a_client_that_drops_its_stream_mid_mission_leaves_the_session_usable() 
     // The session goes on over unary from where the stream left it (k = 5 answered or not,
     // never half-applied), and a second stream can be opened on it.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    let next_k = client.get_session(pb::SessionRef { session_id: id.clone() }).await.unwrap().into_inner().next_k;
+    let get = with_secret(&secret, pb::SessionRef { session_id: id.clone() });
+    let next_k = client.get_session(get).await.unwrap().into_inner().next_k;
     assert!(next_k == 5 || next_k == 6, "next_k {next_k}");
-    let reply = client.step(step(next_k)).await.unwrap().into_inner();
+    let reply = client.step(with_secret(&secret, step(next_k))).await.unwrap().into_inner();
     assert_eq!(reply.k, next_k);
     // Nothing holds the server open: it stops promptly.
     stop_tx.send(()).unwrap();
