@@ -47,6 +47,14 @@ impl App {
     }
 }
 
+/// `message` as a call on a session: its secret and id as metadata, as a client sends them.
+fn on_session<T>(id: &str, secret: &str, message: T) -> tonic::Request<T> {
+    let mut r = tonic::Request::new(message);
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
+    r.metadata_mut().insert("x-session-id", id.parse().unwrap());
+    r
+}
+
 /// A measured-output sequence that moves the controller through several regimes.
 fn outputs_at(k: u64) -> Vec<f64> {
     let t = k as f64 * 0.1;
@@ -61,19 +69,21 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
 
     // In process.
     let local = Service::default();
-    let id = local.sessions.create(SessionConfig::default()).unwrap();
+    let local_session = local.sessions.create(SessionConfig::default()).unwrap();
+    let (id, secret) = (&local_session.id, &local_session.secret);
     let mut expected = Vec::new();
     for k in 0..STEPS {
-        let r = local.sessions.step(&id, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
+        let r = local.sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
         expected.push(r.u.as_slice().to_vec());
     }
 
     // gRPC unary.
     let mut client = app.grpc_client().await;
-    let sid = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let s = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+    let (sid, secret) = (s.id, s.secret);
     for k in 0..STEPS {
         let r = client
-            .step(pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
+            .step(on_session(&sid, &secret, pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() }))
             .await
             .unwrap()
             .into_inner();
@@ -81,11 +91,12 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
     }
 
     // gRPC stream.
-    let sid = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let s = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+    let (sid, secret) = (s.id, s.secret);
     let requests: Vec<pb::StepRequest> = (0..STEPS)
         .map(|k| pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
         .collect();
-    let mut replies = client.step_stream(tokio_stream::iter(requests)).await.unwrap().into_inner();
+    let mut replies = client.step_stream(on_session(&sid, &secret, tokio_stream::iter(requests))).await.unwrap().into_inner();
     let mut k = 0;
     while let Some(r) = replies.message().await.unwrap() {
         assert_eq!(r.k, k);
@@ -97,10 +108,11 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
     // REST.
     let http = reqwest::Client::new();
     let created: Value = http.post(app.url("/v1/sessions")).json(&json!({})).send().await.unwrap().json().await.unwrap();
-    let rid = created["id"].as_str().unwrap().to_string();
+    let (rid, rsecret) = (created["id"].as_str().unwrap(), created["secret"].as_str().unwrap());
     for k in 0..STEPS {
         let r: Value = http
             .post(app.url(&format!("/v1/sessions/{rid}/step")))
+            .header("x-session-secret", rsecret)
             .json(&json!({"k": k, "outputs": outputs_at(k)}))
             .send()
             .await
@@ -144,10 +156,11 @@ async fn idle_sessions_are_evicted_in_paused_time() {
     let idle = sessions.create(SessionConfig::default()).unwrap();
     let used = sessions.create(SessionConfig::default()).unwrap();
     tokio::time::sleep(Duration::from_secs(40)).await;
-    sessions.step(&used, &StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None }).unwrap();
+    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+    sessions.step(&used.id, &used.secret, &input).unwrap();
     tokio::time::sleep(Duration::from_secs(30)).await;
-    assert!(sessions.get(&idle).is_err(), "the idle session outlived its TTL");
-    assert!(sessions.get(&used).is_ok(), "a session used 30 s ago was evicted");
+    assert!(sessions.get(&idle.id, &idle.secret).is_err(), "the idle session outlived its TTL");
+    assert!(sessions.get(&used.id, &used.secret).is_ok(), "a session used 30 s ago was evicted");
     tokio::time::sleep(Duration::from_secs(40)).await;
     assert!(sessions.is_empty());
     app.shutdown().await;
@@ -160,11 +173,13 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
 
     // Baseline latency of a lone client.
     let mut c = client.clone();
-    let sid = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let s = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+    let (sid, secret) = (s.id, s.secret);
     let mut quiet = Vec::new();
     for k in 0..200 {
         let t = Instant::now();
-        c.step(pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() }).await.unwrap();
+        let req = pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() };
+        c.step(on_session(&sid, &secret, req)).await.unwrap();
         quiet.push(t.elapsed());
     }
 
@@ -179,12 +194,14 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
     for _ in 0..32 {
         let mut c = client.clone();
         tasks.push(tokio::spawn(async move {
-            let sid = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+            let s = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+            let (sid, secret) = (s.id, s.secret);
             let mut lat = Vec::new();
             for k in 0..50 {
                 let t = Instant::now();
+                let req = pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() };
                 let r = c
-                    .step(pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
+                    .step(on_session(&sid, &secret, req))
                     .await
                     .unwrap()
                     .into_inner();
@@ -235,9 +252,11 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     let service = Service::default();
     let app = App::start(service.clone(), ServerOptions::default()).await;
     let mut client = app.grpc_client().await;
-    let id = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id;
+    let s = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+    let (id, secret) = (s.id, s.secret);
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut replies = client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let stream = on_session(&id, &secret, tokio_stream::wrappers::ReceiverStream::new(rx));
+    let mut replies = client.step_stream(stream).await.unwrap().into_inner();
     let request = |k: u64| pb::StepRequest { session_id: id.clone(), k, outputs: outputs_at(k), ..Default::default() };
     let mut answered = Vec::new();
     for k in 0..3 {
@@ -270,13 +289,13 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     stopping.await.unwrap();
     assert!(started.elapsed() < Duration::from_secs(10), "shutdown took {:?}", started.elapsed());
     // Every answered step was applied, and nothing unanswered.
-    assert_eq!(service.sessions.get(&id).unwrap().next_k, if late_answered { 4 } else { 3 });
+    assert_eq!(service.sessions.get(&id, &secret).unwrap().next_k, if late_answered { 4 } else { 3 });
     // The answered inputs are the ones an uninterrupted in-process session gives.
     let fresh = Service::default();
     let other = fresh.sessions.create(SessionConfig::default()).unwrap();
     for (k, u) in answered.iter().enumerate() {
         let input = StepInput { k: k as u64, outputs: outputs_at(k as u64), state: None, reference: None };
-        let reply = fresh.sessions.step(&other, &input).unwrap();
+        let reply = fresh.sessions.step(&other.id, &other.secret, &input).unwrap();
         assert_eq!(reply.u.as_slice(), u.as_slice());
     }
     drop(tx);
