@@ -76,8 +76,24 @@ async fn channel(addr: &str) -> Channel {
     Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap()
 }
 
-async fn grpc_session(client: &mut ControllerClient<Channel>) -> String {
-    client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner().id
+/// A session's id and secret.
+type Key = (String, String);
+
+async fn grpc_session(client: &mut ControllerClient<Channel>) -> Key {
+    let info = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+    (info.id, info.secret)
+}
+
+/// `message` as a call on the session `key`: its secret and id as metadata, as a client sends them.
+fn on_session<T>((id, secret): &Key, message: T) -> tonic::Request<T> {
+    let mut r = tonic::Request::new(message);
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
+    r.metadata_mut().insert("x-session-id", id.parse().unwrap());
+    r
+}
+
+fn session_ref(key: &Key) -> tonic::Request<pb::SessionRef> {
+    on_session(key, pb::SessionRef { session_id: key.0.clone() })
 }
 
 fn grpc_step(id: &str, k: u64) -> pb::StepRequest {
@@ -94,18 +110,19 @@ async fn main() {
     MEASURED.get_or_init(paper_measurements);
     // 1. In-process baseline: the service's own step, no transport.
     let sessions = Sessions::new(Limits::default());
-    let id = sessions.create(SessionConfig::default()).unwrap();
+    let local = sessions.create(SessionConfig::default()).unwrap();
+    let (id, secret) = (&local.id, &local.secret);
     let mut lat = Vec::new();
     let started = Instant::now();
     let mut k = 0;
     let mut total = 0;
     while started.elapsed() < window / 2 && total < 200_000 {
         if k == MISSION_STEPS {
-            sessions.reset(&id).unwrap();
+            sessions.reset(id, secret).unwrap();
             k = 0;
         }
         let t = Instant::now();
-        sessions.step(&id, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
+        sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         k += 1;
         total += 1;
@@ -139,15 +156,15 @@ async fn main() {
         let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
         rt.block_on(async move {
             let mut client = ControllerClient::new(channel(&addr).await);
-            let id = grpc_session(&mut client).await;
+            let key = grpc_session(&mut client).await;
             let (mut lat, mut k, mut total, started) = (Vec::new(), 0u64, 0usize, Instant::now());
             while started.elapsed() < window && total < 100_000 {
                 if k == MISSION_STEPS {
-                    client.reset_session(pb::SessionRef { session_id: id.clone() }).await.unwrap();
+                    client.reset_session(session_ref(&key)).await.unwrap();
                     k = 0;
                 }
                 let t = Instant::now();
-                client.step(grpc_step(&id, k)).await.unwrap();
+                client.step(on_session(&key, grpc_step(&key.0, k))).await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);
                 k += 1;
                 total += 1;
@@ -169,16 +186,16 @@ async fn main() {
     for i in 0..64 {
         let mut c = ControllerClient::new(chans[i % 4].clone());
         tasks.push(tokio::spawn(async move {
-            let id = grpc_session(&mut c).await;
+            let key = grpc_session(&mut c).await;
             let (mut lat, mut k) = (Vec::new(), 0u64);
             let t0 = Instant::now();
             while t0.elapsed() < window {
                 if k == MISSION_STEPS {
-                    c.reset_session(pb::SessionRef { session_id: id.clone() }).await.unwrap();
+                    c.reset_session(session_ref(&key)).await.unwrap();
                     k = 0;
                 }
                 let t = Instant::now();
-                c.step(grpc_step(&id, k)).await.unwrap();
+                c.step(on_session(&key, grpc_step(&key.0, k))).await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);
                 k += 1;
             }
@@ -189,21 +206,22 @@ async fn main() {
     let n = all.len();
     report("gRPC unary, 64 sessions", all, n, started.elapsed(), baseline);
 
-    // 4. StepStream: lock-step on one stream, then pipelined on 8 streams.
-    // One stream carries many sessions (each request names its session): a session per
-    // replayed mission, created up front so the timed loop only steps.
+    // 4. StepStream: lock-step on one stream, then pipelined on 8 streams. A stream serves
+    // one session: the lock-step one resets its session between replayed missions (untimed);
+    // the pipelined ones fly one replayed mission per stream, over sessions created up front
+    // so the timed loop only opens streams and steps.
     let mut c = ControllerClient::new(channel(&grpc_addr).await);
-    let mut pool = Vec::new();
-    for _ in 0..300 {
-        pool.push(grpc_session(&mut c).await);
-    }
-    let pool = Arc::new(pool);
+    let key = grpc_session(&mut c).await;
     let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(1);
-    let mut replies = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let mut replies = c.step_stream(on_session(&key, tokio_stream::wrappers::ReceiverStream::new(rx))).await.unwrap().into_inner();
     let (mut lat, mut i, started) = (Vec::new(), 0u64, Instant::now());
-    while started.elapsed() < window && i < pool.len() as u64 * MISSION_STEPS {
+    while started.elapsed() < window && i < 300 * MISSION_STEPS {
+        let k = i % MISSION_STEPS;
+        if k == 0 && i > 0 {
+            c.reset_session(session_ref(&key)).await.unwrap();
+        }
         let t = Instant::now();
-        tx.send(grpc_step(&pool[(i / MISSION_STEPS) as usize], i % MISSION_STEPS)).await.unwrap();
+        tx.send(grpc_step(&key.0, k)).await.unwrap();
         let r = replies.message().await.unwrap().unwrap();
         assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
         lat.push(t.elapsed().as_secs_f64() * 1e6);
@@ -220,29 +238,22 @@ async fn main() {
             for _ in 0..600 {
                 pool.push(grpc_session(&mut c).await);
             }
-            let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(256);
-            // Timed from here: creating the session pools is not stepping.
+            // Timed from here: creating the session pool is not stepping.
             let streaming = Instant::now();
-            let mut replies = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
-            let sender = tokio::spawn({
-                async move {
-                    let t0 = Instant::now();
-                    let mut i = 0u64;
-                    while t0.elapsed() < window && i < pool.len() as u64 * MISSION_STEPS {
-                        let req = grpc_step(&pool[(i / MISSION_STEPS) as usize], i % MISSION_STEPS);
-                        if tx.send(req).await.is_err() {
-                            break;
-                        }
-                        i += 1;
-                    }
-                }
-            });
             let mut n = 0usize;
-            while let Ok(Some(r)) = replies.message().await {
-                assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
-                n += 1;
+            for key in &pool {
+                if streaming.elapsed() >= window {
+                    break;
+                }
+                // A whole replayed mission in flight at once: the server answers in order.
+                let requests: Vec<pb::StepRequest> = (0..MISSION_STEPS).map(|k| grpc_step(&key.0, k)).collect();
+                let mut replies =
+                    c.step_stream(on_session(key, tokio_stream::iter(requests))).await.unwrap().into_inner();
+                while let Ok(Some(r)) = replies.message().await {
+                    assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
+                    n += 1;
+                }
             }
-            sender.await.unwrap();
             (n, streaming.elapsed())
         }));
     }
@@ -265,16 +276,23 @@ async fn main() {
             let created: serde_json::Value =
                 http.post(format!("{base}/v1/sessions")).json(&serde_json::json!({})).send().await.unwrap().json().await.unwrap();
             let url = format!("{base}/v1/sessions/{}/step", created["id"].as_str().unwrap());
+            let secret = created["secret"].as_str().unwrap().to_string();
             let (mut lat, mut k) = (Vec::new(), 0u64);
             let t0 = Instant::now();
             let reset = url.replace("/step", "/reset");
             while t0.elapsed() < window {
                 if k == MISSION_STEPS {
-                    http.post(&reset).send().await.unwrap().bytes().await.unwrap();
+                    http.post(&reset).header("x-session-secret", &secret).send().await.unwrap().bytes().await.unwrap();
                     k = 0;
                 }
                 let t = Instant::now();
-                let r = http.post(&url).json(&serde_json::json!({"k": k, "outputs": outputs_at(k)})).send().await.unwrap();
+                let r = http
+                    .post(&url)
+                    .header("x-session-secret", &secret)
+                    .json(&serde_json::json!({"k": k, "outputs": outputs_at(k)}))
+                    .send()
+                    .await
+                    .unwrap();
                 assert!(r.status().is_success(), "REST step failed: {}", r.status());
                 r.bytes().await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);

@@ -186,6 +186,17 @@ pub fn rss_kib() -> Option<u64> {
     status.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// `message` as a call on a session: its secret and id as metadata, as a client sends them.
+fn on_session<T>(id: &str, secret: &str, message: T) -> tonic::Request<T> {
+    let mut r = tonic::Request::new(message);
+    // The server made both (hex, and an id of visible ASCII): they are valid metadata.
+    if let (Ok(secret), Ok(id)) = (secret.parse(), id.parse()) {
+        r.metadata_mut().insert("x-session-secret", secret);
+        r.metadata_mut().insert("x-session-id", id);
+    }
+    r
+}
+
 /// One stepping session: a stream, a tick, replayed measurements; returns its step count.
 async fn stepper(
     mut client: ControllerClient<Channel>,
@@ -194,15 +205,18 @@ async fn stepper(
     end: Instant,
     counters: Arc<Counters>,
 ) -> u64 {
-    let id = match client.create_session(pb::CreateSessionRequest::default()).await {
-        Ok(r) => r.into_inner().id,
+    let (id, secret) = match client.create_session(pb::CreateSessionRequest::default()).await {
+        Ok(r) => {
+            let info = r.into_inner();
+            (info.id, info.secret)
+        }
         Err(e) => {
             counters.error(format!("create: {e}"));
             return 0;
         }
     };
     let (tx, rx) = mpsc::channel(2);
-    let mut replies = match client.step_stream(ReceiverStream::new(rx)).await {
+    let mut replies = match client.step_stream(on_session(&id, &secret, ReceiverStream::new(rx))).await {
         Ok(r) => r.into_inner(),
         Err(e) => {
             counters.error(format!("open stream: {e}"));
@@ -225,7 +239,7 @@ async fn stepper(
         }
         last_tick = at;
         if k == 100 {
-            if let Err(e) = client.reset_session(pb::SessionRef { session_id: id.clone() }).await {
+            if let Err(e) = client.reset_session(on_session(&id, &secret, pb::SessionRef { session_id: id.clone() })).await {
                 counters.error(format!("reset: {e}"));
                 break;
             }
@@ -265,7 +279,7 @@ async fn stepper(
         }
     }
     drop(tx);
-    let _ = client.delete_session(pb::SessionRef { session_id: id }).await;
+    let _ = client.delete_session(on_session(&id, &secret, pb::SessionRef { session_id: id.clone() })).await;
     done
 }
 
@@ -307,9 +321,12 @@ async fn churner(http: reqwest::Client, base: String, every: Duration, end: Inst
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     while tick.tick().await.into_std() < end {
         let created = http.post(format!("{base}/v1/sessions")).json(&serde_json::json!({})).send().await;
-        let id = match created {
+        let (id, secret) = match created {
             Ok(r) if r.status() == 201 => match r.json::<serde_json::Value>().await {
-                Ok(v) => v["id"].as_str().unwrap_or_default().to_string(),
+                Ok(v) => {
+                    let text = |key: &str| v[key].as_str().unwrap_or_default().to_string();
+                    (text("id"), text("secret"))
+                }
                 Err(e) => {
                     counters.error(format!("churn create body: {e}"));
                     continue;
@@ -325,7 +342,7 @@ async fn churner(http: reqwest::Client, base: String, every: Duration, end: Inst
             }
         };
         let step = serde_json::json!({"k": 0, "outputs": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]});
-        match http.post(format!("{base}/v1/sessions/{id}/step")).json(&step).send().await {
+        match http.post(format!("{base}/v1/sessions/{id}/step")).header("x-session-secret", secret).json(&step).send().await {
             Ok(r) if r.status() == 200 => {}
             Ok(r) => counters.error(format!("churn step: HTTP {}", r.status())),
             Err(e) => counters.error(format!("churn step: {e}")),
