@@ -11,7 +11,7 @@
 use libfuzzer_sys::fuzz_target;
 use payload_mpc::api::rest::{StepReferenceDto, StepRequest};
 use payload_mpc::mpc::{EstimatorKind, Settings};
-use payload_mpc::service::{Limits, SessionConfig, Sessions, StepInput, StepReference};
+use payload_mpc::service::{Limits, NewSession, SessionConfig, Sessions, StepInput, StepReference};
 use serde::Deserialize;
 use std::sync::OnceLock;
 
@@ -26,17 +26,17 @@ fn input_of(req: StepRequest) -> Option<StepInput> {
 }
 
 /// Sessions built once (a build is the slow part); each input resets them first.
-fn sessions() -> &'static (Sessions, Vec<String>) {
-    static S: OnceLock<(Sessions, Vec<String>)> = OnceLock::new();
+fn sessions() -> &'static (Sessions, Vec<NewSession>) {
+    static S: OnceLock<(Sessions, Vec<NewSession>)> = OnceLock::new();
     S.get_or_init(|| {
         let sessions = Sessions::new(Limits { max_preview: 6, ..Limits::default() });
         let mut full_state = Settings::tuned();
         full_state.estimator = EstimatorKind::FullState;
-        let ids = [SessionConfig::default(), SessionConfig { settings: full_state, ..SessionConfig::default() }]
+        let made = [SessionConfig::default(), SessionConfig { settings: full_state, ..SessionConfig::default() }]
             .into_iter()
             .map(|c| sessions.create(c).expect("menu controllers build"))
             .collect();
-        (sessions, ids)
+        (sessions, made)
     })
 }
 
@@ -47,13 +47,13 @@ fuzz_target!(|data: &[u8]| {
         return;
     }
     let Some(input) = input_of(req) else { return };
-    let (sessions, ids) = sessions();
-    for id in ids {
-        sessions.reset(id).unwrap();
-        if let Ok(reply) = sessions.step(id, &input) {
+    let (sessions, made) = sessions();
+    for s in made {
+        sessions.reset(&s.id, &s.secret).unwrap();
+        if let Ok(reply) = sessions.step(&s.id, &s.secret, &input) {
             assert_eq!(input.k, 0, "a fresh session accepted k = {}", input.k);
             assert!(reply.u.iter().all(|x| x.is_finite()), "non-finite u {reply:?} for {input:?}");
-            assert_eq!(sessions.get(id).unwrap().next_k, 1);
+            assert_eq!(sessions.get(&s.id, &s.secret).unwrap().next_k, 1);
         }
     }
 });

@@ -14,7 +14,7 @@ use libfuzzer_sys::fuzz_target;
 use payload_mpc::model::Output;
 use payload_mpc::mpc::{Constraints, ControllerKind, EstimatorKind, Settings, SolverKind};
 use payload_mpc::service::{
-    Limits, ServiceError, SessionConfig, Sessions, StepInput, StepReference, StepReply, MAX_ABS_VALUE,
+    Limits, NewSession, ServiceError, SessionConfig, Sessions, StepInput, StepReference, StepReply, MAX_ABS_VALUE,
 };
 
 /// Preview limit of the fuzzed store: small, so the fuzzer crosses it cheaply.
@@ -200,30 +200,30 @@ fn limits() -> Limits {
     Limits { max_sessions: 4, max_preview: MAX_PREVIEW, ..Limits::default() }
 }
 
-/// One session in both stores, and the last reply it accepted.
+/// One session in both stores (id and secret of each), and the last reply it accepted.
 struct Pair {
-    main: String,
-    twin: String,
+    main: NewSession,
+    twin: NewSession,
     last: Option<StepReply>,
 }
 
 /// Steps `pair` in `main` and, when accepted, in `twin`, checking every invariant.
 fn apply(main: &Sessions, twin: &Sessions, pair: &mut Pair, input: &StepInput) {
-    let before = main.get(&pair.main).unwrap();
+    let before = main.get(&pair.main.id, &pair.main.secret).unwrap();
     let (next, k) = (before.next_k, input.k);
     let is_retry = next > 0 && k == next - 1;
-    match main.step(&pair.main, input) {
+    match main.step(&pair.main.id, &pair.main.secret, input) {
         Ok(reply) => {
             assert!(well_formed(input), "accepted a malformed step {input:?}");
             assert!(k == next || is_retry, "accepted k = {k} with next_k = {next}");
             assert!(reply.u.iter().all(|x| x.is_finite()), "non-finite u {reply:?} for {input:?}");
-            assert_eq!(main.get(&pair.main).unwrap().next_k, if k == next { next + 1 } else { next });
+            assert_eq!(main.get(&pair.main.id, &pair.main.secret).unwrap().next_k, if k == next { next + 1 } else { next });
             if k != next {
                 let last = pair.last.as_ref().expect("a retry is accepted only after a step");
                 assert_same(&reply, last, input);
             }
             let twin_reply = twin
-                .step(&pair.twin, input)
+                .step(&pair.twin.id, &pair.twin.secret, input)
                 .unwrap_or_else(|e| panic!("the twin refused {input:?}, which was accepted: {e}"));
             assert_same(&reply, &twin_reply, input);
             pair.last = Some(reply);
@@ -238,7 +238,7 @@ fn apply(main: &Sessions, twin: &Sessions, pair: &mut Pair, input: &StepInput) {
                 ),
                 "unexpected error kind {e:?}"
             );
-            let after = main.get(&pair.main).unwrap();
+            let after = main.get(&pair.main.id, &pair.main.secret).unwrap();
             assert_eq!(after.next_k, next, "a refused step moved next_k: {e}");
             assert_eq!(after.last_status, before.last_status, "a refused step changed the last status");
         }
@@ -264,14 +264,14 @@ fuzz_target!(|input: Input| {
         match op {
             Op::Reset { second } => {
                 let pair = &mut pairs[usize::from(*second) % n];
-                assert_eq!(main.reset(&pair.main).unwrap().next_k, 0);
-                assert_eq!(twin.reset(&pair.twin).unwrap().next_k, 0);
+                assert_eq!(main.reset(&pair.main.id, &pair.main.secret).unwrap().next_k, 0);
+                assert_eq!(twin.reset(&pair.twin.id, &pair.twin.secret).unwrap().next_k, 0);
                 pair.last = None;
             }
             Op::Fly { second, steps, drift } => {
                 let pair = &mut pairs[usize::from(*second) % n];
                 for i in 0..=(steps % 16) {
-                    let next = main.get(&pair.main).unwrap().next_k;
+                    let next = main.get(&pair.main.id, &pair.main.secret).unwrap().next_k;
                     let x = f64::from(*drift) / 1000.0 * f64::from(i + 1);
                     let step = StepInput {
                         k: next,
@@ -284,7 +284,7 @@ fuzz_target!(|input: Input| {
             }
             Op::Step(step) => {
                 let pair = &mut pairs[usize::from(step.second) % n];
-                let next = main.get(&pair.main).unwrap().next_k;
+                let next = main.get(&pair.main.id, &pair.main.secret).unwrap().next_k;
                 let k = match step.k {
                     K::Next => next,
                     K::Retry => next.wrapping_sub(1),
