@@ -80,6 +80,8 @@ fn every_readme_recipe_runs_against_a_live_server() {
         "status optimal",
         "HTTP 422 Invalid argument: outputs: expected 8 values, got 7 values",
         "next k still 1",
+        "secret kept: 64 hex digits",
+        "HTTP 403 Permission denied: secret",
         "HTTP 204",
         "termination completed",
         "finished, 4/4",
