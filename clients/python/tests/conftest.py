@@ -132,6 +132,15 @@ def client(request: pytest.FixtureRequest, server: Server) -> Iterator[BaseClien
         yield c
 
 
+@pytest.fixture(params=["grpc", "rest"])
+def operator_client(request: pytest.FixtureRequest, auth_server: Server) -> Iterator[BaseClient]:
+    """A client of each transport holding the token of a server that has one, so that the
+    operator's call (listing sessions) is answered."""
+    c: BaseClient = auth_server.grpc_client() if request.param == "grpc" else auth_server.rest_client()
+    with c:
+        yield c
+
+
 @pytest.fixture
 def grpc_client(server: Server) -> Iterator[GrpcClient]:
     """A gRPC client."""

@@ -43,13 +43,14 @@ def test_right_token_is_accepted(auth_server: Server, transport: str) -> None:
 def test_stream_needs_the_token(auth_server: Server) -> None:
     with GrpcClient(auth_server.grpc, token=TOKEN) as good, GrpcClient(auth_server.grpc) as bad:
         info = good.create_session()
+        secret = info.secret or ""
         try:
-            with good.step_stream() as stream:
-                assert stream.step(info.id, 0, np.zeros(8)).k == 0
-            stream = bad.step_stream()
+            with good.step_stream(info.id, secret) as stream:
+                assert stream.step(0, np.zeros(8)).k == 0
+            stream = bad.step_stream(info.id, secret)
             with pytest.raises(Unauthenticated):
-                stream.step(info.id, 1, np.zeros(8))
+                stream.step(1, np.zeros(8))
             assert stream.closed
-            assert good.get_session(info.id).next_k == 1
+            assert good.get_session(info.id, secret=secret).next_k == 1
         finally:
-            good.delete_session(info.id)
+            good.delete_session(info.id, secret=secret)

@@ -13,7 +13,8 @@ def test_sigterm_drains_and_exits_cleanly() -> None:
         with server.grpc_client() as g, server.rest_client() as r:
             assert g.health() and r.health()
             info = g.create_session()
-            assert info.id in {s.id for s in r.list_sessions()}, "both transports share one service"
+            same = r.get_session(info.id, secret=info.secret or "")
+            assert same.id == info.id, "both transports share one service"
     finally:
         started = time.monotonic()
         stop_server(server)

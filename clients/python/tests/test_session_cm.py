@@ -11,8 +11,8 @@ from payload_mpc_client import BaseClient, GrpcClient, InvalidArgument, NotFound
 def test_session_counts_k_and_deletes_on_exit(client: BaseClient) -> None:
     with client.session(controller={"estimator": "full-state"}) as s:
         assert isinstance(s, Session)
-        sid = s.id
-        assert client.get_session(sid).next_k == 0
+        sid, secret = s.id, s.secret
+        assert client.get_session(sid, secret=secret).next_k == 0
         for expected in range(3):
             r = s.step(np.zeros(8), state=np.zeros(16))
             assert r.k == expected
@@ -22,17 +22,17 @@ def test_session_counts_k_and_deletes_on_exit(client: BaseClient) -> None:
         assert s.k == 0
         assert s.step(np.zeros(8), state=np.zeros(16)).k == 0
     with pytest.raises(NotFound):
-        client.get_session(sid)
+        client.get_session(sid, secret=secret)
 
 
 def test_session_is_deleted_when_the_block_raises(client: BaseClient) -> None:
     with pytest.raises(RuntimeError, match="boom"):
         with client.session() as s:
-            sid = s.id
+            sid, secret = s.id, s.secret
             s.step(np.zeros(8))
             raise RuntimeError("boom")
     with pytest.raises(NotFound):
-        client.get_session(sid)
+        client.get_session(sid, secret=secret)
 
 
 def test_refused_step_does_not_advance_k(client: BaseClient) -> None:
@@ -46,7 +46,7 @@ def test_refused_step_does_not_advance_k(client: BaseClient) -> None:
 
 def test_session_already_gone_closes_quietly(client: BaseClient) -> None:
     with client.session() as s:
-        client.delete_session(s.id)
+        client.delete_session(s.id, secret=s.secret)
     assert s.info is None
 
 

@@ -15,7 +15,8 @@ def test_health(client: BaseClient) -> None:
     assert client.health() is True
 
 
-def test_create_get_list_reset_delete(client: BaseClient) -> None:
+def test_create_get_list_reset_delete(operator_client: BaseClient) -> None:
+    client = operator_client  # listing is an operator's call: a server with a token
     reference = [0.5, 1.0, 1.5, 0, 0, 0, 0, 0]
     info = client.create_session(
         controller={"estimator": "full-state", "ny": 12}, reference=reference, deadline_us=50_000.0
@@ -28,11 +29,16 @@ def test_create_get_list_reset_delete(client: BaseClient) -> None:
     assert info.deadline_us == pytest.approx(50_000.0)
     assert info.last_status is None
     assert info.controller["estimator"] == "full-state" and info.controller["ny"] == 12
+    secret = info.secret
+    assert secret is not None and len(secret) == 64 and int(secret, 16) >= 0
+    assert secret not in repr(info), "repr leaves the secret out"
     try:
-        assert client.get_session(info.id).id == info.id
-        assert info.id in {s.id for s in client.list_sessions()}
+        got = client.get_session(info.id, secret=secret)
+        assert got.id == info.id and got.secret is None, "only the create reply carries the secret"
+        listed = {s.id: s for s in client.list_sessions()}
+        assert info.id in listed and listed[info.id].secret is None
 
-        r = client.step(info.id, 0, HOVER, state=np.zeros(16))
+        r = client.step(info.id, 0, HOVER, state=np.zeros(16), secret=secret)
         assert isinstance(r, StepResult)
         assert r.k == 0 and r.status in STATUSES
         assert r.u.shape == (4,) and r.body_torques.shape == (3,) and r.d_hat.shape == (8,) and r.du.shape == (4,)
@@ -41,25 +47,26 @@ def test_create_get_list_reset_delete(client: BaseClient) -> None:
         assert isinstance(r.active_constraints, list) and isinstance(r.slacks, dict)
         assert r.iterations >= 0 and r.solve_time_us > 0
 
-        after = client.get_session(info.id)
+        after = client.get_session(info.id, secret=secret)
         assert after.next_k == 1 and after.last_status == r.status
 
-        again = client.step(info.id, 0, HOVER, state=np.zeros(16))
+        again = client.step(info.id, 0, HOVER, state=np.zeros(16), secret=secret)
         np.testing.assert_array_equal(again.u, r.u)  # a retry answers the cached reply
-        assert client.get_session(info.id).next_k == 1
+        assert client.get_session(info.id, secret=secret).next_k == 1
 
-        second = client.step(info.id, 1, HOVER, state=np.zeros(16), setpoint=[1, 1, 1, 0, 0, 0, 0, 0])
+        second = client.step(info.id, 1, HOVER, state=np.zeros(16), setpoint=[1, 1, 1, 0, 0, 0, 0, 0], secret=secret)
         assert second.k == 1
-        third = client.step(info.id, 2, HOVER, state=np.zeros(16), preview=np.tile([1, 2, 3, 0, 0, 0, 0, 0], (4, 1)))
+        preview = np.tile([1, 2, 3, 0, 0, 0, 0, 0], (4, 1))
+        third = client.step(info.id, 2, HOVER, state=np.zeros(16), preview=preview, secret=secret)
         assert third.k == 2
 
-        reset = client.reset_session(info.id)
+        reset = client.reset_session(info.id, secret=secret)
         assert reset.next_k == 0
-        assert client.step(info.id, 0, HOVER, state=np.zeros(16)).k == 0
+        assert client.step(info.id, 0, HOVER, state=np.zeros(16), secret=secret).k == 0
     finally:
-        client.delete_session(info.id)
+        client.delete_session(info.id, secret=secret)
     with pytest.raises(NotFound):
-        client.get_session(info.id)
+        client.get_session(info.id, secret=secret)
     assert info.id not in {s.id for s in client.list_sessions()}
 
 
@@ -70,7 +77,7 @@ def test_empty_create_is_the_default_controller(client: BaseClient) -> None:
         np.testing.assert_array_equal(info.reference, [1, 2, 3, 0, 0, 0, 0, 0])
         assert info.deadline_us is None
     finally:
-        client.delete_session(info.id)
+        client.delete_session(info.id, secret=info.secret or "")
 
 
 def test_unbounded_sides_round_trip(client: BaseClient) -> None:
@@ -82,7 +89,7 @@ def test_unbounded_sides_round_trip(client: BaseClient) -> None:
         assert rates["lower"] == [None, None, -1.0, -1.0]
         assert rates["upper"] == [None, None, 1.0, 1.0]
     finally:
-        client.delete_session(info.id)
+        client.delete_session(info.id, secret=info.secret or "")
 
 
 def test_transports_agree(grpc_client: GrpcClient, rest_client: RestClient) -> None:
@@ -93,8 +100,8 @@ def test_transports_agree(grpc_client: GrpcClient, rest_client: RestClient) -> N
     for c in (grpc_client, rest_client):
         info = c.create_session()
         try:
-            replies.append([c.step(info.id, k, y).u for k, y in enumerate(measurements)])
+            replies.append([c.step(info.id, k, y, secret=info.secret or "").u for k, y in enumerate(measurements)])
         finally:
-            c.delete_session(info.id)
+            c.delete_session(info.id, secret=info.secret or "")
     for a, b in zip(*replies):
         np.testing.assert_array_equal(a, b)

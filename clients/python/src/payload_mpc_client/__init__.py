@@ -10,6 +10,11 @@
         with client.session(controller={"estimator": "full-state"}) as s:
             reply = s.step(outputs, state=state)              # k is tracked by the session
 
+Sessions are isolated by a secret the server gives once, when it creates the session
+(``SessionInfo.secret``): every call on the session takes it (``secret=``), a
+:class:`Session` holds it (``s.id``, ``s.secret``; ``client.attach(id, secret)`` takes a
+session over again), and a missing or wrong one raises :class:`PermissionDenied`.
+
 Both clients have the same methods and return the same typed results
 (:mod:`payload_mpc_client.results`); refusals raise :class:`PayloadMpcError` subclasses that
 name the field at fault. Plotting (matplotlib) is in :mod:`payload_mpc_client.plot`.
@@ -29,6 +34,7 @@ from .errors import (
     MissionFailed,
     NotFound,
     PayloadMpcError,
+    PermissionDenied,
     ResourceExhausted,
     Unauthenticated,
     Unavailable,
@@ -83,6 +89,7 @@ __all__ = [
     "NotFound",
     "OUTPUT_NAMES",
     "PayloadMpcError",
+    "PermissionDenied",
     "ProgressCallback",
     "ResourceExhausted",
     "RestClient",

@@ -69,22 +69,25 @@ class BaseClient(abc.ABC):
     ) -> SessionInfo:
         """Creates a controller session. ``controller`` is the mission JSON's ``controller``
         object (``None``/``{}``: the tuned preset); ``reference`` the 8-output setpoint of steps
-        without one (default (1, 2, 3)); ``deadline_us`` a step time budget."""
+        without one (default (1, 2, 3)); ``deadline_us`` a step time budget. The returned
+        info's ``secret`` is the session's secret, given only here: every later call on the
+        session takes it as ``secret=``."""
 
     @abc.abstractmethod
-    def get_session(self, session_id: str) -> SessionInfo:
-        """Describes one session."""
+    def get_session(self, session_id: str, *, secret: str) -> SessionInfo:
+        """Describes one session (``secret``: the session's, as ``create_session`` gave it)."""
 
     @abc.abstractmethod
     def list_sessions(self) -> list[SessionInfo]:
-        """Every live session."""
+        """Every live session, without secrets: an operator's call, answered only by a server
+        started with a token (:class:`PermissionDenied` otherwise)."""
 
     @abc.abstractmethod
-    def reset_session(self, session_id: str) -> SessionInfo:
+    def reset_session(self, session_id: str, *, secret: str) -> SessionInfo:
         """Back to step 0: fresh estimator, hover as the previous input."""
 
     @abc.abstractmethod
-    def delete_session(self, session_id: str) -> None:
+    def delete_session(self, session_id: str, *, secret: str) -> None:
         """Deletes a session."""
 
     @abc.abstractmethod
@@ -96,10 +99,13 @@ class BaseClient(abc.ABC):
         state: Optional[ArrayLike] = None,
         setpoint: Optional[ArrayLike] = None,
         preview: Optional[ArrayLike] = None,
+        *,
+        secret: str,
     ) -> StepResult:
         """One controller step: index ``k`` (the session's next, or the last to retry), the 8
         measured ``outputs``, optionally the 16-value ``state`` (the full-state estimator needs
-        it) and a reference (``setpoint``: 8 outputs, or ``preview``: rows of 8 for k+1, k+2, …)."""
+        it) and a reference (``setpoint``: 8 outputs, or ``preview``: rows of 8 for k+1, k+2, …);
+        ``secret`` is the session's. A missing or wrong secret raises :class:`PermissionDenied`."""
 
     @abc.abstractmethod
     def run_mission(self, mission: Optional[dict[str, Any]] = None, trajectory: bool = True) -> MissionResult:
@@ -132,8 +138,15 @@ class BaseClient(abc.ABC):
         deadline_us: Optional[float] = None,
     ) -> Session:
         """A :class:`Session` to use as ``with client.session(...) as s:``; it is created on
-        entering and deleted on leaving."""
+        entering and deleted on leaving, and holds the session's secret meanwhile."""
         return Session(self, controller=controller, reference=reference, deadline_us=deadline_us)
+
+    def attach(self, session_id: str, secret: str) -> Session:
+        """An existing session as a :class:`Session` (say after a restart, from the ``id`` and
+        ``secret`` kept when it was created), at the server's next index. It is open already;
+        leaving a ``with`` block (or :meth:`Session.close`) deletes it, as for any session.
+        A wrong secret raises :class:`PermissionDenied`."""
+        return Session.attached(self, session_id, secret)
 
     def __enter__(self: _Client) -> _Client:
         return self

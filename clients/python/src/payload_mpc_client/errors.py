@@ -99,6 +99,14 @@ class Unauthenticated(PayloadMpcError):
     default_code = "UNAUTHENTICATED"
 
 
+class PermissionDenied(PayloadMpcError):
+    """The call is not allowed (gRPC PERMISSION_DENIED, HTTP 403): the session's secret is
+    missing or is not this session's (``field`` is ``secret``), or an operator's call
+    (listing sessions) on a server started without a token (no field)."""
+
+    default_code = "PERMISSION_DENIED"
+
+
 class ResourceExhausted(PayloadMpcError):
     """A server limit was hit: sessions, running sweeps, requests in flight (gRPC
     RESOURCE_EXHAUSTED, HTTP 429)."""
@@ -146,7 +154,7 @@ _BY_CODE: dict[str, type[PayloadMpcError]] = {
     "NOT_FOUND": NotFound,
     "FAILED_PRECONDITION": FailedPrecondition,
     "UNAUTHENTICATED": Unauthenticated,
-    "PERMISSION_DENIED": Unauthenticated,
+    "PERMISSION_DENIED": PermissionDenied,
     "RESOURCE_EXHAUSTED": ResourceExhausted,
     "UNAVAILABLE": Unavailable,
     "DEADLINE_EXCEEDED": DeadlineExceeded,
@@ -241,19 +249,21 @@ _BY_PROBLEM: dict[str, str] = {
     "bad-request": "INVALID_ARGUMENT",
     "method-not-allowed": "INVALID_ARGUMENT",
     "unauthorized": "UNAUTHENTICATED",
+    "permission-denied": "PERMISSION_DENIED",
     "not-found": "NOT_FOUND",
     "failed-precondition": "FAILED_PRECONDITION",
     "cancelled": "CANCELLED",
     "resource-exhausted": "RESOURCE_EXHAUSTED",
     "overloaded": "UNAVAILABLE",
     "timeout": "UNAVAILABLE",
+    "unavailable": "UNAVAILABLE",
     "internal": "INTERNAL",
 }
 
 _BY_HTTP: dict[int, str] = {
     400: "INVALID_ARGUMENT",
     401: "UNAUTHENTICATED",
-    403: "UNAUTHENTICATED",
+    403: "PERMISSION_DENIED",
     404: "NOT_FOUND",
     409: "FAILED_PRECONDITION",
     413: "INVALID_ARGUMENT",

@@ -19,6 +19,10 @@ from .errors import FieldViolation, InvalidArgument, MissionFailed, PayloadMpcEr
 from .results import MissionResult, SessionInfo, StepResult
 
 _HEALTH_CHECK = "/grpc.health.v1.Health/Check"
+SECRET_METADATA = "x-session-secret"
+"""Metadata key of the session secret, on every call on a session."""
+SESSION_ID_METADATA = "x-session-id"
+"""Metadata key of the session id, sent so that a proxy can route every call of a session alike."""
 _SERVING = 1  # grpc.health.v1.HealthCheckResponse.ServingStatus.SERVING
 
 
@@ -98,21 +102,23 @@ def _step_reply(reply: pb.StepReply) -> StepResult:
 
 
 class StepStream:
-    """A ``StepStream`` call used in lock-step: each :meth:`step` sends one request and waits
-    for its reply. A refused step raises its error (the server answers it in-band) and the
-    stream stays usable; a broken stream raises and is closed. Use as a context manager or
-    call :meth:`close`.
+    """A ``StepStream`` call for one session, used in lock-step: each :meth:`step` sends one
+    request and waits for its reply. A refused step raises its error (the server answers it
+    in-band) and the stream stays usable; a broken stream raises and is closed. Use as a
+    context manager or call :meth:`close`.
 
-    Requests may name any session (the stream is not bound to one). A reply has no deadline
-    of its own; the server closes a stream that sends nothing for its idle timeout (30 s by
-    default), and the next step then raises.
+    The stream serves the session it was opened for (:attr:`session_id`, sent with its secret
+    as the call's metadata). A reply has no deadline of its own; the server closes a stream
+    that sends nothing for its idle timeout (30 s by default), and the next step then raises.
     """
 
     _END = object()
 
-    def __init__(self, stub: pb_grpc.ControllerStub, metadata: Sequence[tuple[str, str]]) -> None:
+    def __init__(self, stub: pb_grpc.ControllerStub, metadata: Sequence[tuple[str, str]], session_id: str) -> None:
         self._requests: "queue.Queue[Any]" = queue.Queue()
         self._lock = threading.Lock()
+        self.session_id = session_id
+        """The session this stream steps."""
         self.closed = False
         """Whether the stream is closed (by :meth:`close` or because it broke)."""
         self._call = stub.StepStream(self._feed(), metadata=list(metadata))
@@ -126,15 +132,15 @@ class StepStream:
 
     def step(
         self,
-        session_id: str,
         k: int,
         outputs: ArrayLike,
         state: Optional[ArrayLike] = None,
         setpoint: Optional[ArrayLike] = None,
         preview: Optional[ArrayLike] = None,
     ) -> StepResult:
-        """Sends one step and returns its reply; arguments as :meth:`GrpcClient.step`."""
-        req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
+        """Sends step ``k`` of the stream's session and returns its reply; the other arguments
+        as :meth:`GrpcClient.step`."""
+        req = step_request(self.session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
         with self._lock:
             if self.closed:
                 raise Unavailable("the StepStream is closed", status=grpc.StatusCode.CANCELLED)
@@ -175,7 +181,9 @@ class StepStream:
 class GrpcClient(BaseClient):
     """Client of the gRPC service ``payload_mpc.v1.Controller`` at ``target``.
 
-    ``token`` is sent as ``authorization: Bearer <token>`` metadata on every call; ``timeout``
+    ``token`` is sent as ``authorization: Bearer <token>`` metadata on every call; a call on a
+    session also sends the session's secret as ``x-session-secret`` and its id as
+    ``x-session-id`` (for proxies that route by session). ``timeout``
     (s) is the deadline of each unary call (streams have none). ``options`` are extra channel
     options; the receive limit is raised to 256 MiB by default so long missions with a
     trajectory fit.
@@ -196,11 +204,15 @@ class GrpcClient(BaseClient):
         self._channel = grpc.insecure_channel(target, options=opts)
         self._stub = pb_grpc.ControllerStub(self._channel)
 
-    def _call(self, method: Any, request: Any) -> Any:
+    def _call(self, method: Any, request: Any, metadata: Optional[list[tuple[str, str]]] = None) -> Any:
         try:
-            return method(request, timeout=self.timeout, metadata=self._metadata)
+            return method(request, timeout=self.timeout, metadata=metadata if metadata is not None else self._metadata)
         except grpc.RpcError as e:
             raise from_rpc_error(e) from None
+
+    def _session_metadata(self, session_id: str, secret: str) -> list[tuple[str, str]]:
+        """The call metadata of a call on a session: the token's, the secret and the id."""
+        return [*self._metadata, (SECRET_METADATA, secret), (SESSION_ID_METADATA, session_id)]
 
     # -- sessions ---------------------------------------------------------------------------
 
@@ -218,22 +230,25 @@ class GrpcClient(BaseClient):
             req.deadline_us = float(deadline_us)
         return SessionInfo.from_proto(self._call(self._stub.CreateSession, req))
 
-    def get_session(self, session_id: str) -> SessionInfo:
+    def _on_session(self, method: Any, session_id: str, secret: str) -> Any:
+        return self._call(method, pb.SessionRef(session_id=session_id), self._session_metadata(session_id, secret))
+
+    def get_session(self, session_id: str, *, secret: str) -> SessionInfo:
         """``GetSession``."""
-        return SessionInfo.from_proto(self._call(self._stub.GetSession, pb.SessionRef(session_id=session_id)))
+        return SessionInfo.from_proto(self._on_session(self._stub.GetSession, session_id, secret))
 
     def list_sessions(self) -> list[SessionInfo]:
-        """``ListSessions``."""
+        """``ListSessions`` (an operator's call; see :meth:`BaseClient.list_sessions`)."""
         reply = self._call(self._stub.ListSessions, pb.ListSessionsRequest())
         return [SessionInfo.from_proto(s) for s in reply.sessions]
 
-    def reset_session(self, session_id: str) -> SessionInfo:
+    def reset_session(self, session_id: str, *, secret: str) -> SessionInfo:
         """``ResetSession``."""
-        return SessionInfo.from_proto(self._call(self._stub.ResetSession, pb.SessionRef(session_id=session_id)))
+        return SessionInfo.from_proto(self._on_session(self._stub.ResetSession, session_id, secret))
 
-    def delete_session(self, session_id: str) -> None:
+    def delete_session(self, session_id: str, *, secret: str) -> None:
         """``DeleteSession``."""
-        self._call(self._stub.DeleteSession, pb.SessionRef(session_id=session_id))
+        self._on_session(self._stub.DeleteSession, session_id, secret)
 
     def step(
         self,
@@ -243,14 +258,16 @@ class GrpcClient(BaseClient):
         state: Optional[ArrayLike] = None,
         setpoint: Optional[ArrayLike] = None,
         preview: Optional[ArrayLike] = None,
+        *,
+        secret: str,
     ) -> StepResult:
         """``Step``; see :meth:`BaseClient.step`."""
         req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
-        return _step_reply(self._call(self._stub.Step, req))
+        return _step_reply(self._call(self._stub.Step, req, self._session_metadata(session_id, secret)))
 
-    def step_stream(self) -> StepStream:
-        """Opens a ``StepStream`` for lock-step stepping (see :class:`StepStream`)."""
-        return StepStream(self._stub, self._metadata)
+    def step_stream(self, session_id: str, secret: str) -> StepStream:
+        """Opens a ``StepStream`` for lock-step stepping of one session (see :class:`StepStream`)."""
+        return StepStream(self._stub, self._session_metadata(session_id, secret), session_id)
 
     # -- missions ---------------------------------------------------------------------------
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from typing import Any, Optional, Sequence
+from urllib.parse import quote
 
 import httpx
 from numpy.typing import ArrayLike
@@ -22,6 +23,15 @@ from .errors import (
 from .results import MissionResult, SessionInfo, StepResult
 
 
+SECRET_HEADER = "x-session-secret"
+"""The header of the session secret, on every call on a session (HTTP names are case-blind)."""
+
+
+def _session_path(session_id: str, *rest: str) -> str:
+    """``/v1/sessions/{id}[/rest]``, the id percent-encoded (it is one path segment)."""
+    return "/".join(["/v1/sessions", quote(session_id, safe=""), *rest])
+
+
 def _finite(field: str, values: list[float]) -> list[float]:
     """``values``, or the error naming the first non-finite entry as the server names it
     (JSON cannot carry NaN or infinity, so the client checks what gRPC leaves to the server)."""
@@ -37,8 +47,8 @@ def _finite(field: str, values: list[float]) -> list[float]:
 class RestClient(BaseClient):
     """Client of the REST API at ``base_url``.
 
-    ``token`` is sent as ``Authorization: Bearer <token>``; ``timeout`` (s) bounds each HTTP
-    request; ``poll_interval`` (s) is how often :meth:`run_sweep` asks for progress.
+    ``token`` is sent as ``Authorization: Bearer <token>``; a call on a session sends the
+    session's secret as ``X-Session-Secret``. ``timeout`` (s) bounds each HTTP request; ``poll_interval`` (s) is how often :meth:`run_sweep` asks for progress.
     """
 
     def __init__(
@@ -58,10 +68,19 @@ class RestClient(BaseClient):
 
     # -- plumbing ---------------------------------------------------------------------------
 
-    def _request(self, method: str, path: str, json: Any = None, params: Optional[dict[str, str]] = None) -> Any:
-        """One request; the decoded JSON body (``None`` for 204), or the decoded error."""
+    def _request(
+        self,
+        method: str,
+        path: str,
+        json: Any = None,
+        params: Optional[dict[str, str]] = None,
+        secret: Optional[str] = None,
+    ) -> Any:
+        """One request (on a session when ``secret`` is given); the decoded JSON body (``None``
+        for 204), or the decoded error."""
+        headers = {SECRET_HEADER: secret} if secret is not None else None
         try:
-            r = self._http.request(method, path, json=json, params=params)
+            r = self._http.request(method, path, json=json, params=params, headers=headers)
         except ValueError as e:  # JSON has no NaN or infinity: refused before sending
             raise InvalidArgument(f"body: {e}", violations=[FieldViolation("body", str(e))]) from e
         except httpx.TimeoutException as e:
@@ -96,21 +115,21 @@ class RestClient(BaseClient):
             body["deadline_us"] = float(deadline_us)
         return SessionInfo.from_json(self._request("POST", "/v1/sessions", json=body))
 
-    def get_session(self, session_id: str) -> SessionInfo:
+    def get_session(self, session_id: str, *, secret: str) -> SessionInfo:
         """``GET /v1/sessions/{id}``."""
-        return SessionInfo.from_json(self._request("GET", f"/v1/sessions/{session_id}"))
+        return SessionInfo.from_json(self._request("GET", _session_path(session_id), secret=secret))
 
     def list_sessions(self) -> list[SessionInfo]:
-        """``GET /v1/sessions``."""
+        """``GET /v1/sessions`` (an operator's call; see :meth:`BaseClient.list_sessions`)."""
         return [SessionInfo.from_json(s) for s in self._request("GET", "/v1/sessions")["sessions"]]
 
-    def reset_session(self, session_id: str) -> SessionInfo:
+    def reset_session(self, session_id: str, *, secret: str) -> SessionInfo:
         """``POST /v1/sessions/{id}/reset``."""
-        return SessionInfo.from_json(self._request("POST", f"/v1/sessions/{session_id}/reset", json={}))
+        return SessionInfo.from_json(self._request("POST", _session_path(session_id, "reset"), json={}, secret=secret))
 
-    def delete_session(self, session_id: str) -> None:
+    def delete_session(self, session_id: str, *, secret: str) -> None:
         """``DELETE /v1/sessions/{id}``."""
-        self._request("DELETE", f"/v1/sessions/{session_id}")
+        self._request("DELETE", _session_path(session_id), secret=secret)
 
     def step(
         self,
@@ -120,6 +139,8 @@ class RestClient(BaseClient):
         state: Optional[ArrayLike] = None,
         setpoint: Optional[ArrayLike] = None,
         preview: Optional[ArrayLike] = None,
+        *,
+        secret: str,
     ) -> StepResult:
         """``POST /v1/sessions/{id}/step``; see :meth:`BaseClient.step`."""
         body: dict[str, Any] = {"k": int(k), "outputs": _finite("outputs", floats(outputs))}
@@ -134,7 +155,7 @@ class RestClient(BaseClient):
             for i, row in enumerate(rows):
                 _finite(f"reference.preview[{i}]", row)
             body["reference"] = {"preview": rows}
-        return StepResult.from_json(self._request("POST", f"/v1/sessions/{session_id}/step", json=body))
+        return StepResult.from_json(self._request("POST", _session_path(session_id, "step"), json=body, secret=secret))
 
     # -- missions ---------------------------------------------------------------------------
 

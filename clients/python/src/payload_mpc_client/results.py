@@ -73,6 +73,10 @@ class SessionInfo:
     """Status of the last step, ``None`` before the first."""
     controller: dict[str, Any]
     """The effective controller settings as the mission JSON's ``controller`` object."""
+    secret: Optional[str] = field(default=None, repr=False)
+    """The session's secret (64 hex digits): set only in what ``create_session`` returns (the
+    server gives it once and keeps only its hash), ``None`` everywhere else. Every later call
+    on the session needs it; it is left out of ``repr``."""
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "SessionInfo":
@@ -90,6 +94,7 @@ class SessionInfo:
             deadline_us=_opt_float(d.get("deadline_us")),
             last_status=d.get("last_status") or None,
             controller=dict(d.get("controller") or {}),
+            secret=d.get("secret") or None,
         )
 
     @classmethod
@@ -108,6 +113,7 @@ class SessionInfo:
             deadline_us=float(m.deadline_us) if m.HasField("deadline_us") else None,
             last_status=m.last_status or None,
             controller=json.loads(m.controller_json) if m.controller_json else {},
+            secret=m.secret or None,
         )
 
 

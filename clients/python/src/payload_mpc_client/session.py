@@ -5,6 +5,7 @@
     with client.session(controller={"estimator": "full-state"}) as s:
         r = s.step(outputs, state=state)      # k = 0, 1, 2, … tracked here
         s.reset()                              # back to k = 0
+        saved = (s.id, s.secret)               # enough to client.attach(*saved) after a restart
     # the session is deleted here, also when the block raised
 """
 
@@ -28,8 +29,9 @@ class Session:
 
     Created by :meth:`GrpcClient.session` / :meth:`RestClient.session`; the session itself is
     created on ``__enter__`` (or :meth:`open`) and deleted on ``__exit__`` (or :meth:`close`).
-    ``k`` is the index the next :meth:`step` sends; it advances only when a step is answered
-    (a refused step changes nothing on the server either).
+    :meth:`BaseClient.attach` takes over one that exists. ``k`` is the index the next
+    :meth:`step` sends; it advances only when a step is answered (a refused step changes
+    nothing on the server either). The session's secret (:attr:`secret`) goes with every call.
     """
 
     def __init__(
@@ -42,24 +44,46 @@ class Session:
         self._client = client
         self._config = (controller, reference, deadline_us)
         self.info: Optional[SessionInfo] = None
-        """The session as created (or as last reset)."""
+        """The session as created, attached or last reset."""
         self.k: int = 0
         """The index the next step carries."""
         self._stream: Optional["StepStream"] = None
+        self._key: Optional[tuple[str, str]] = None
+
+    @classmethod
+    def attached(cls, client: "BaseClient", session_id: str, secret: str) -> "Session":
+        """An open :class:`Session` for the existing session ``session_id`` (see
+        :meth:`BaseClient.attach`), at the server's next index."""
+        s = cls(client)
+        s.info = client.get_session(session_id, secret=secret)
+        s._key = (s.info.id, secret)
+        s.k = s.info.next_k
+        return s
+
+    def _require(self) -> tuple[str, str]:
+        if self._key is None:
+            raise RuntimeError("the session is not open: use `with client.session(...) as s:` or s.open()")
+        return self._key
 
     @property
     def id(self) -> str:
         """The session id; raises ``RuntimeError`` before the session is open."""
-        if self.info is None:
-            raise RuntimeError("the session is not open: use `with client.session(...) as s:` or s.open()")
-        return self.info.id
+        return self._require()[0]
+
+    @property
+    def secret(self) -> str:
+        """The session's secret (keep it with :attr:`id` to :meth:`BaseClient.attach` later);
+        raises ``RuntimeError`` before the session is open."""
+        return self._require()[1]
 
     def open(self) -> "Session":
         """Creates the session on the server (idempotent); returns self."""
-        if self.info is None:
+        if self._key is None:
             controller, reference, deadline_us = self._config
-            self.info = self._client.create_session(controller=controller, reference=reference, deadline_us=deadline_us)
-            self.k = 0
+            info = self._client.create_session(controller=controller, reference=reference, deadline_us=deadline_us)
+            if not info.secret:
+                raise PayloadMpcError("the server's create reply carried no session secret", code="DATA_LOSS")
+            self.info, self._key, self.k = info, (info.id, info.secret), 0
         return self
 
     def step(
@@ -72,31 +96,37 @@ class Session:
         """Sends step ``k`` (over the session's stream when :meth:`stream` was called, else a
         unary call) and advances ``k`` when it is answered. If the stream breaks, that error
         is raised and later steps go unary until :meth:`stream` is called again."""
+        session_id, secret = self._require()
         if self._stream is not None and not self._stream.closed:
-            reply = self._stream.step(self.id, self.k, outputs, state=state, setpoint=setpoint, preview=preview)
+            reply = self._stream.step(self.k, outputs, state=state, setpoint=setpoint, preview=preview)
         else:
-            reply = self._client.step(self.id, self.k, outputs, state=state, setpoint=setpoint, preview=preview)
+            reply = self._client.step(
+                session_id, self.k, outputs, state=state, setpoint=setpoint, preview=preview, secret=secret
+            )
         self.k = reply.k + 1
         return reply
 
     def reset(self) -> SessionInfo:
         """Back to step 0 on the server (fresh estimator, hover as the previous input)."""
-        self.info = self._client.reset_session(self.id)
+        session_id, secret = self._require()
+        self.info = self._client.reset_session(session_id, secret=secret)
         self.k = 0
         return self.info
 
     def get(self) -> SessionInfo:
         """The session as the server describes it now."""
-        return self._client.get_session(self.id)
+        session_id, secret = self._require()
+        return self._client.get_session(session_id, secret=secret)
 
     def stream(self) -> "StepStream":
-        """gRPC only: from now on :meth:`step` goes over one ``StepStream`` (opened here, closed
-        with the session). Returns the stream."""
+        """gRPC only: from now on :meth:`step` goes over one ``StepStream`` for this session
+        (opened here, closed with the session). Returns the stream."""
         opener = getattr(self._client, "step_stream", None)
         if opener is None:
             raise TypeError(f"{type(self._client).__name__} has no StepStream; use a GrpcClient")
         if self._stream is None or self._stream.closed:
-            self._stream = opener()
+            session_id, secret = self._require()
+            self._stream = opener(session_id, secret)
         return self._stream
 
     def close(self) -> None:
@@ -104,10 +134,10 @@ class Session:
         if self._stream is not None:
             self._stream.close()
             self._stream = None
-        if self.info is not None:
-            session_id, self.info = self.info.id, None
+        if self._key is not None:
+            (session_id, secret), self._key, self.info = self._key, None, None
             try:
-                self._client.delete_session(session_id)
+                self._client.delete_session(session_id, secret=secret)
             except NotFound:
                 pass
 
@@ -130,5 +160,5 @@ class Session:
             pass
 
     def __repr__(self) -> str:
-        sid = self.info.id if self.info else None
+        sid = self._key[0] if self._key else None
         return f"Session(id={sid!r}, k={self.k})"

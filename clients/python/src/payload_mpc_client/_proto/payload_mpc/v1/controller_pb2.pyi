@@ -127,7 +127,7 @@ class SessionRef(_message.Message):
     def __init__(self, session_id: _Optional[str] = ...) -> None: ...
 
 class SessionInfo(_message.Message):
-    __slots__ = ("id", "next_k", "idle_s", "kind", "estimator", "ts", "ny", "nu", "reference", "deadline_us", "last_status", "controller_json")
+    __slots__ = ("id", "next_k", "idle_s", "kind", "estimator", "ts", "ny", "nu", "reference", "deadline_us", "last_status", "controller_json", "secret")
     ID_FIELD_NUMBER: _ClassVar[int]
     NEXT_K_FIELD_NUMBER: _ClassVar[int]
     IDLE_S_FIELD_NUMBER: _ClassVar[int]
@@ -140,6 +140,7 @@ class SessionInfo(_message.Message):
     DEADLINE_US_FIELD_NUMBER: _ClassVar[int]
     LAST_STATUS_FIELD_NUMBER: _ClassVar[int]
     CONTROLLER_JSON_FIELD_NUMBER: _ClassVar[int]
+    SECRET_FIELD_NUMBER: _ClassVar[int]
     id: str
     next_k: int
     idle_s: float
@@ -152,7 +153,8 @@ class SessionInfo(_message.Message):
     deadline_us: float
     last_status: str
     controller_json: str
-    def __init__(self, id: _Optional[str] = ..., next_k: _Optional[int] = ..., idle_s: _Optional[float] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., reference: _Optional[_Iterable[float]] = ..., deadline_us: _Optional[float] = ..., last_status: _Optional[str] = ..., controller_json: _Optional[str] = ...) -> None: ...
+    secret: str
+    def __init__(self, id: _Optional[str] = ..., next_k: _Optional[int] = ..., idle_s: _Optional[float] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., reference: _Optional[_Iterable[float]] = ..., deadline_us: _Optional[float] = ..., last_status: _Optional[str] = ..., controller_json: _Optional[str] = ..., secret: _Optional[str] = ...) -> None: ...
 
 class ListSessionsRequest(_message.Message):
     __slots__ = ()

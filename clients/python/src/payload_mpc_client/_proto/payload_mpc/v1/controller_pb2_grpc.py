@@ -26,7 +26,17 @@ if _version_not_supported:
 
 
 class ControllerStub:
-    """Missing associated documentation comment in .proto file."""
+    """
+    Sessions are isolated by a per-session secret. CreateSession answers it once, in
+    SessionInfo.secret; the server keeps only its SHA-256, so it cannot be read back. Every later
+    call on the session (GetSession, ResetSession, DeleteSession, Step, StepStream) must carry it
+    as the metadata `x-session-secret`; missing or wrong: PERMISSION_DENIED, with a
+    google.rpc.BadRequest field violation on `secret`, and nothing changes.
+    Clients also send the session id as the metadata `x-session-id`, so that a proxy can route
+    every call of a session to the same place (hash or map on that header) without decoding the
+    body. When `x-session-id` is present it must equal the request's session_id
+    (INVALID_ARGUMENT on `session_id` otherwise).
+    """
 
     def __init__(self, channel):
         """Constructor.
@@ -82,46 +92,59 @@ class ControllerStub:
 
 
 class ControllerServicer:
-    """Missing associated documentation comment in .proto file."""
+    """
+    Sessions are isolated by a per-session secret. CreateSession answers it once, in
+    SessionInfo.secret; the server keeps only its SHA-256, so it cannot be read back. Every later
+    call on the session (GetSession, ResetSession, DeleteSession, Step, StepStream) must carry it
+    as the metadata `x-session-secret`; missing or wrong: PERMISSION_DENIED, with a
+    google.rpc.BadRequest field violation on `secret`, and nothing changes.
+    Clients also send the session id as the metadata `x-session-id`, so that a proxy can route
+    every call of a session to the same place (hash or map on that header) without decoding the
+    body. When `x-session-id` is present it must equal the request's session_id
+    (INVALID_ARGUMENT on `session_id` otherwise).
+    """
 
     def CreateSession(self, request, context):
-        """Creates a controller session; answers its id.
+        """Creates a controller session; answers its id and, only here, its secret.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def GetSession(self, request, context):
-        """Describes one session.
+        """Describes one session (metadata `x-session-secret`).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ListSessions(self, request, context):
-        """Lists every session.
+        """Lists every session, without secrets. An operator's call: answered only when the server
+        was started with a bearer token (`--auth-token`), which the caller has then shown;
+        otherwise PERMISSION_DENIED.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ResetSession(self, request, context):
-        """Back to step 0: fresh estimator, hover as the previous input.
+        """Back to step 0: fresh estimator, hover as the previous input (metadata `x-session-secret`).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def DeleteSession(self, request, context):
-        """Deletes a session.
+        """Deletes a session (metadata `x-session-secret`).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def Step(self, request, context):
-        """One controller step. Index k must be the session's next index; retrying the last index
-        returns the cached reply; anything else is FAILED_PRECONDITION.
+        """One controller step (metadata `x-session-secret`). Index k must be the session's next
+        index; retrying the last index returns the cached reply; anything else is
+        FAILED_PRECONDITION.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -129,7 +152,11 @@ class ControllerServicer:
 
     def StepStream(self, request_iterator, context):
         """Steps for high-rate loops: one reply per request, in order. A rejected step is answered
-        in-band (StepReply.error) and the stream stays open.
+        in-band (StepReply.error) and the stream stays open. A stream serves one session: the one
+        its `x-session-id` metadata names, or, without that metadata, the first request's
+        session_id; its `x-session-secret` metadata is that session's secret. A request for
+        another session is refused in-band with INVALID_ARGUMENT on `session_id` (open one stream
+        per session); a wrong or missing secret, in-band with PERMISSION_DENIED on `secret`.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -206,7 +233,17 @@ def add_ControllerServicer_to_server(servicer, server):
 
  # This class is part of an EXPERIMENTAL API.
 class Controller:
-    """Missing associated documentation comment in .proto file."""
+    """
+    Sessions are isolated by a per-session secret. CreateSession answers it once, in
+    SessionInfo.secret; the server keeps only its SHA-256, so it cannot be read back. Every later
+    call on the session (GetSession, ResetSession, DeleteSession, Step, StepStream) must carry it
+    as the metadata `x-session-secret`; missing or wrong: PERMISSION_DENIED, with a
+    google.rpc.BadRequest field violation on `secret`, and nothing changes.
+    Clients also send the session id as the metadata `x-session-id`, so that a proxy can route
+    every call of a session to the same place (hash or map on that header) without decoding the
+    body. When `x-session-id` is present it must equal the request's session_id
+    (INVALID_ARGUMENT on `session_id` otherwise).
+    """
 
     @staticmethod
     def CreateSession(request,
