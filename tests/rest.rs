@@ -814,6 +814,13 @@ async fn openapi_lists_every_route_with_schemas() {
     let parts = schemas["CreatedSession"]["allOf"].as_array().unwrap();
     assert!(parts.iter().any(|p| p["required"] == json!(["secret"])), "{}", schemas["CreatedSession"]);
     assert!(schemas["SessionInfo"]["properties"].get("secret").is_none(), "SessionInfo has no secret");
+    // The create reply links to the calls on its session, the secret going to their header.
+    let links = &paths["/v1/sessions"]["post"]["responses"]["201"]["links"];
+    for (name, op) in [("GetSession", "get_session"), ("Step", "step"), ("ResetSession", "reset_session"), ("DeleteSession", "delete_session")] {
+        assert_eq!(links[name]["operationId"], op, "{links}");
+        assert_eq!(links[name]["parameters"]["header.X-Session-Secret"], "$response.body#/secret", "{links}");
+        assert_eq!(links[name]["parameters"]["path.id"], "$response.body#/id", "{links}");
+    }
 }
 
 #[tokio::test]

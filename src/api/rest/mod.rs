@@ -196,6 +196,7 @@ fn parts() -> Parts {
         .split_for_parts();
     doc.merge(ops_doc);
     document_middleware_responses(&mut doc);
+    link_created_sessions(&mut doc);
     // An empty body reads as `{}`, which these two accept (utoipa can only say "optional" by
     // making the schema nullable too, and a `null` body is refused).
     for path in ["/v1/sessions", "/v1/missions"] {
@@ -205,6 +206,29 @@ fn parts() -> Parts {
         }
     }
     (api, ops, doc)
+}
+
+/// Links the create reply to the calls on the session it made: the body's `id` is their path id
+/// and its `secret` their `X-Session-Secret`. Clients (and the property test's stateful phase)
+/// learn from them that the secret travels from that reply to those headers.
+fn link_created_sessions(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::link::LinkBuilder;
+    use utoipa::openapi::RefOr;
+    let created = doc.paths.paths.get_mut("/v1/sessions").and_then(|p| p.post.as_mut());
+    let Some(RefOr::T(created)) = created.and_then(|op| op.responses.responses.get_mut("201")) else {
+        return;
+    };
+    for (name, operation) in
+        [("GetSession", "get_session"), ("Step", "step"), ("ResetSession", "reset_session"), ("DeleteSession", "delete_session")]
+    {
+        let link = LinkBuilder::new()
+            .operation_id(operation)
+            .parameter("path.id", "$response.body#/id")
+            .parameter("header.X-Session-Secret", "$response.body#/secret")
+            .description("The session just created, opened with its secret")
+            .build();
+        created.links.insert(name.to_string(), RefOr::T(link));
+    }
 }
 
 /// Adds to every API operation the responses the middleware gives rather than its handler, so
