@@ -532,7 +532,7 @@ async fn unknown_session_ids_are_not_found() {
     assert_eq!(s.code(), Code::NotFound, "{s:?}");
     let s = app.get_session("nope").await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound);
-    let s = app.reset_session(&String::new()).await.unwrap_err();
+    let s = app.reset_session("").await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound);
     app.stop().await;
 }
