@@ -61,8 +61,20 @@ class Server:
 
 def start_server(*extra: str, token: Optional[str] = None) -> Server:
     """Starts ``payload-mpc serve`` on ports 0 and reads the bound addresses from its first
-    JSON log line; its output keeps being drained (the last lines are kept for diagnostics)."""
-    args = [str(server_binary()), "serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--log-format", "json"]
+    JSON log line; its output keeps being drained (the last lines are kept for diagnostics).
+    Sessions stay in memory (``--ephemeral``): several servers run at once, and none should
+    leave a store file behind."""
+    args = [
+        str(server_binary()),
+        "serve",
+        "--ephemeral",
+        "--grpc-addr",
+        "127.0.0.1:0",
+        "--http-addr",
+        "127.0.0.1:0",
+        "--log-format",
+        "json",
+    ]
     if token is not None:
         args += ["--auth-token", token]
     args += list(extra)
