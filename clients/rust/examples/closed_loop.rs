@@ -4,27 +4,31 @@
 //! cargo run --release -- serve                                    # in one terminal
 //! cargo run -p payload-mpc-client --example closed_loop           # gRPC on 127.0.0.1:50051
 //! cargo run -p payload-mpc-client --example closed_loop -- --rest http://127.0.0.1:8080
+//! # a server with --tls-cert/--tls-key: https:// URLs, --ca for a CA the system does not hold
+//! cargo run -p payload-mpc-client --example closed_loop -- --grpc https://localhost:50051 --ca ca.pem
 //! ```
 //!
 //! Flags: `--grpc URL` or `--rest URL`, `--token TOKEN` (when the server has `--auth-token`),
-//! `--duration S` (default 10).
+//! `--ca FILE` (trust this PEM CA certificate as well as the system's roots), `--duration S`
+//! (default 10).
 
 #[path = "common/flight.rs"]
 mod flight;
 
-use payload_mpc_client::{Client, Estimator, GrpcClient, RestClient, Session, SessionConfig};
+use payload_mpc_client::{Client, Estimator, GrpcClient, RestClient, Session, SessionConfig, TlsConfig};
 
-const USAGE: &str = "usage: closed_loop [--grpc URL | --rest URL] [--token TOKEN] [--duration S]";
+const USAGE: &str = "usage: closed_loop [--grpc URL | --rest URL] [--token TOKEN] [--ca FILE] [--duration S]";
 
 struct Args {
     grpc: Option<String>,
     rest: Option<String>,
     token: Option<String>,
+    ca: Option<String>,
     duration: f64,
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut args = Args { grpc: None, rest: None, token: None, duration: 10.0 };
+    let mut args = Args { grpc: None, rest: None, token: None, ca: None, duration: 10.0 };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut value = || it.next().ok_or_else(|| format!("{flag} expects a value\n{USAGE}"));
@@ -32,6 +36,7 @@ fn parse_args() -> Result<Args, String> {
             "--grpc" => args.grpc = Some(value()?),
             "--rest" => args.rest = Some(value()?),
             "--token" => args.token = Some(value()?),
+            "--ca" => args.ca = Some(value()?),
             "--duration" => {
                 let v = value()?;
                 args.duration = v.parse().map_err(|_| format!("--duration expects seconds, got `{v}`"))?;
@@ -55,9 +60,16 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
             std::process::exit(2);
         }
     };
+    let tls = match &args.ca {
+        Some(path) => Some(TlsConfig::new().with_ca_file(path)?),
+        None => None,
+    };
     let client: Client = match &args.rest {
         Some(url) => {
-            let c = RestClient::new(url)?;
+            let c = match &tls {
+                Some(tls) => RestClient::new_with_tls(url, tls)?,
+                None => RestClient::new(url)?,
+            };
             match &args.token {
                 Some(t) => c.with_token(t)?.into(),
                 None => c.into(),
@@ -65,7 +77,10 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         }
         None => {
             let url = args.grpc.as_deref().unwrap_or("http://127.0.0.1:50051");
-            let c = GrpcClient::connect(url).await?;
+            let c = match &tls {
+                Some(tls) => GrpcClient::connect_with_tls(url, tls).await?,
+                None => GrpcClient::connect(url).await?,
+            };
             match &args.token {
                 Some(t) => c.with_token(t)?.into(),
                 None => c.into(),

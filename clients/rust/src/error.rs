@@ -70,6 +70,15 @@ pub enum Error {
         /// How long the server asked to wait before retrying, when it said.
         retry_after: Option<Duration>,
     },
+    /// TLS could not be set up: a CA certificate file that cannot be read or holds no usable
+    /// certificate, nothing to trust, or a handshake that failed (the server's certificate is
+    /// not signed by a trusted authority or does not name the host; a plaintext server on an
+    /// `https://` URL). Retrying does not help: the trust settings or the URL must change.
+    #[error("TLS: {message}")]
+    Tls {
+        /// What failed, the file or host it concerns, and what usually fixes it.
+        message: String,
+    },
     /// The connection could not be made or broke (DNS, refused, reset, a broken stream).
     #[error("transport error: {0}")]
     Transport(#[source] Box<dyn std::error::Error + Send + Sync + 'static>),
@@ -192,7 +201,12 @@ impl From<tonic::Status> for Error {
         // carries its cause as the source: that is a transport failure, not the server's word.
         if status.code() == Code::Unknown || status.code() == Code::Unavailable {
             if let Some(source) = std::error::Error::source(&status) {
-                return Self::Unavailable { message: format!("{}: {source}", status.message()), retry_after: None };
+                // A reconnection whose handshake failed (the first connection's is
+                // `GrpcClient::connect`'s to report).
+                if let Some(tls) = crate::tls::tls_cause(source) {
+                    return crate::tls::handshake_error("the server", tls);
+                }
+                return Self::Unavailable { message: format!("{}: {}", status.message(), chain(source)), retry_after: None };
             }
         }
         Self::from_code(status.code(), status.message(), &fields)
@@ -203,6 +217,18 @@ impl From<tonic::transport::Error> for Error {
     fn from(e: tonic::transport::Error) -> Self {
         Self::transport(e)
     }
+}
+
+/// An error and its causes on one line (tonic's own message is often only "transport error").
+pub(crate) fn chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
 }
 
 /// The gRPC code of its canonical name (`INVALID_ARGUMENT`), as in-band stream errors carry it.

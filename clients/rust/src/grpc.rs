@@ -1,4 +1,4 @@
-//! The gRPC client: the service's calls in the crate's types over tonic, a bearer token and session secrets as metadata, TCP_NODELAY on, and the lock-step `StepStream`.
+//! The gRPC client: the service's calls in the crate's types over tonic (plaintext or TLS), a bearer token and session secrets as metadata, TCP_NODELAY on, and the lock-step `StepStream`.
 
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -9,12 +9,13 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::interceptor::InterceptedService;
 use tonic::service::Interceptor;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
 use tonic::Code;
 
-use crate::error::code_of_name;
+use crate::error::{chain, code_of_name};
 use crate::num::fixed;
 use crate::proto as pb;
+use crate::tls::{handshake_error, tls_cause, TlsConfig};
 use crate::types::{
     Coefficients, ControllerConfig, ControllerKind, Estimator, Health, MissionResult, NewSession, Preset, Reference,
     SessionConfig, SessionInfo, SessionKey, Solver, Status, StepReply, StepRequest, SweepProgress,
@@ -50,6 +51,20 @@ fn on_session<T>(key: &SessionKey, message: T) -> Result<tonic::Request<T>> {
     request.metadata_mut().insert(SECRET_METADATA, secret);
     request.metadata_mut().insert(SESSION_ID_METADATA, id);
     Ok(request)
+}
+
+/// How long connecting (TCP, then the TLS handshake) may take.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The endpoint of a URL, `scheme://` put in front of a bare `host:port`.
+fn endpoint_of(mut url: String, scheme: &str) -> Result<(Endpoint, String)> {
+    if !url.contains("://") {
+        url = format!("{scheme}://{url}");
+    }
+    let ep = Endpoint::from_shared(url.clone()).map_err(|e| {
+        Error::invalid("endpoint", format!("expected a URL like {scheme}://127.0.0.1:50051, got `{url}` ({e})"))
+    })?;
+    Ok((ep, url))
 }
 
 /// How long [`StepStream::step`] waits for a reply unless told otherwise.
@@ -88,35 +103,48 @@ pub struct GrpcClient {
     endpoint: String,
 }
 
-/// An error and its causes on one line (tonic's own message is only "transport error").
-fn chain(e: &dyn std::error::Error) -> String {
-    let mut out = e.to_string();
-    let mut source = e.source();
-    while let Some(s) = source {
-        out.push_str(": ");
-        out.push_str(&s.to_string());
-        source = s.source();
-    }
-    out
-}
-
 impl GrpcClient {
     /// Connects to `endpoint` (`http://127.0.0.1:50051`; a bare `host:port` means `http://`),
     /// with TCP_NODELAY (Nagle's algorithm adds tens of ms to small replies) and a 10 s
-    /// connect timeout. No TLS: `https://` endpoints fail to connect.
+    /// connect timeout. An `https://` endpoint connects over TLS trusting the system's roots
+    /// ([`TlsConfig::new`]); to trust a CA of your own, use [`GrpcClient::connect_with_tls`].
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Invalid`] (field `endpoint`) for a URL that is not one, [`Error::Tls`] when
+    /// the TLS handshake fails, [`Error::Transport`] when the server cannot be reached.
     pub async fn connect(endpoint: impl Into<String>) -> Result<Self> {
-        let mut url = endpoint.into();
-        if !url.contains("://") {
-            url = format!("http://{url}");
+        let (ep, url) = endpoint_of(endpoint.into(), "http")?;
+        let tls = (ep.uri().scheme_str() == Some("https")).then(TlsConfig::new);
+        Self::connect_endpoint(ep, url, tls.as_ref()).await
+    }
+
+    /// Connects to `endpoint` over TLS, trusting what `tls` says (`https://host:port`; a bare
+    /// `host:port` means `https://`). The server's certificate must name the URL's host.
+    ///
+    /// # Errors
+    ///
+    /// As [`GrpcClient::connect`]; an `http://` endpoint is [`Error::Invalid`] (field
+    /// `endpoint`) rather than a silent plaintext connection.
+    pub async fn connect_with_tls(endpoint: impl Into<String>, tls: &TlsConfig) -> Result<Self> {
+        let (ep, url) = endpoint_of(endpoint.into(), "https")?;
+        if ep.uri().scheme_str() != Some("https") {
+            return Err(Error::invalid("endpoint", format!("expected an https:// URL with TLS settings, got `{url}`")));
         }
-        let ep = Endpoint::from_shared(url.clone())
-            .map_err(|e| {
-                Error::invalid("endpoint", format!("expected a URL like http://127.0.0.1:50051, got `{url}` ({e})"))
-            })?
-            .tcp_nodelay(true)
-            .connect_timeout(Duration::from_secs(10));
-        let channel =
-            ep.connect().await.map_err(|e| Error::transport(format!("cannot connect to {url}: {}", chain(&e))))?;
+        Self::connect_endpoint(ep, url, Some(tls)).await
+    }
+
+    async fn connect_endpoint(ep: Endpoint, url: String, tls: Option<&TlsConfig>) -> Result<Self> {
+        let mut ep = ep.tcp_nodelay(true).connect_timeout(CONNECT_TIMEOUT);
+        if let Some(tls) = tls {
+            let trusted = tls.trusted()?;
+            let config = ClientTlsConfig::new().trust_anchors(trusted.anchors).timeout(CONNECT_TIMEOUT);
+            ep = ep.tls_config(config).map_err(|e| Error::Tls { message: format!("for {url}: {}", chain(&e)) })?;
+        }
+        let channel = ep.connect().await.map_err(|e| match tls_cause(&e) {
+            Some(t) => handshake_error(&url, t),
+            None => Error::transport(format!("cannot connect to {url}: {}", chain(&e))),
+        })?;
         Ok(Self { channel, auth: BearerAuth::default(), endpoint: url })
     }
 

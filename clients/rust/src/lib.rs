@@ -18,8 +18,12 @@
 //! - [`GrpcClient`] — gRPC (tonic): every call, plus [`GrpcClient::step_stream`], the
 //!   lock-step [`StepStream`]; [`proto`] is the generated code for calls the typed API does
 //!   not make.
-//! - [`RestClient`] — REST (reqwest, HTTP/1.1, no TLS): the same calls, plus raw JSON
+//! - [`RestClient`] — REST (reqwest, HTTP/1.1): the same calls, plus raw JSON
 //!   [`RestClient::get_json`] / [`RestClient::post_json`] for other routes.
+//! - [`TlsConfig`] — which certificate authorities an `https://` connection trusts (the
+//!   system's roots by default, a CA of your own in addition or instead), for both transports
+//!   ([`GrpcClient::connect_with_tls`], [`RestClient::new_with_tls`]); rustls on ring. A
+//!   failed handshake or an unreadable CA file is [`Error::Tls`].
 //! - [`Client`] — either one behind one type; [`Session`] — a session with its key and step
 //!   index.
 //! - Sessions are isolated by a secret: [`GrpcClient::create_session`] answers a
@@ -41,6 +45,7 @@ mod grpc;
 mod num;
 mod rest;
 mod session;
+mod tls;
 mod types;
 
 /// The protobuf messages and the tonic client of `payload_mpc.v1`, generated from
@@ -55,6 +60,7 @@ pub use error::{Error, Result};
 pub use grpc::{BearerAuth, GrpcClient, RawClient, StepStream, DEFAULT_STREAM_REPLY_TIMEOUT};
 pub use rest::RestClient;
 pub use session::Session;
+pub use tls::TlsConfig;
 pub use types::{
     Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanSettings,
     Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,

@@ -1,4 +1,4 @@
-//! The REST client: the service's routes in the crate's types over reqwest (HTTP/1.1, no TLS), problem+json errors as the crate's `Error`.
+//! The REST client: the service's routes in the crate's types over reqwest (HTTP/1.1, plaintext or TLS), problem+json errors as the crate's `Error`.
 
 use std::time::Duration;
 
@@ -8,7 +8,8 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use crate::error::{from_problem, snippet};
+use crate::error::{chain, from_problem, snippet};
+use crate::tls::{handshake_error, tls_cause, TlsConfig};
 use crate::types::{
     Health, MissionResult, NewSession, Reference, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest,
     SweepProgress,
@@ -86,20 +87,54 @@ struct HealthReply {
 impl RestClient {
     /// A client of the server at `base_url` (`http://127.0.0.1:8080`; a bare `host:port`
     /// means `http://`; a path prefix such as `http://host/mpc` is kept). Nothing is sent
-    /// until the first call. No TLS: `https://` URLs fail on the first call.
+    /// until the first call. An `https://` URL speaks TLS trusting the system's roots
+    /// ([`TlsConfig::new`]); to trust a CA of your own, use [`RestClient::new_with_tls`].
+    ///
+    /// # Errors
+    ///
+    /// [`Error::Invalid`] (field `base_url`) for a URL that is not an http:// or https:// one;
+    /// [`Error::Tls`] for an `https://` URL on a system without root certificates.
     pub fn new(base_url: &str) -> Result<Self> {
-        let expected = || format!("expected an http:// URL like http://127.0.0.1:8080, got `{base_url}`");
-        let full = if base_url.contains("://") { base_url.to_string() } else { format!("http://{base_url}") };
-        let base = Url::parse(&full).map_err(|e| Error::invalid("base_url", format!("{} ({e})", expected())))?;
-        if base.cannot_be_a_base() || !matches!(base.scheme(), "http" | "https") {
-            return Err(Error::invalid("base_url", expected()));
+        let base = parse_base(base_url, "http")?;
+        let tls = (base.scheme() == "https").then(TlsConfig::new);
+        Self::build(base, tls.as_ref())
+    }
+
+    /// A client of the server at `base_url` over TLS, trusting what `tls` says
+    /// (`https://host:port`; a bare `host:port` means `https://`). The server's certificate
+    /// must name the URL's host. The handshake happens on the first call; one that fails is
+    /// [`Error::Tls`].
+    ///
+    /// # Errors
+    ///
+    /// As [`RestClient::new`]; an `http://` URL is [`Error::Invalid`] (field `base_url`) rather
+    /// than a silent plaintext client; [`Error::Tls`] when `tls` leaves nothing to trust.
+    pub fn new_with_tls(base_url: &str, tls: &TlsConfig) -> Result<Self> {
+        let base = parse_base(base_url, "https")?;
+        if base.scheme() != "https" {
+            return Err(Error::invalid("base_url", format!("expected an https:// URL with TLS settings, got `{base_url}`")));
         }
-        let http = reqwest::Client::builder()
+        Self::build(base, Some(tls))
+    }
+
+    fn build(base: Url, tls: Option<&TlsConfig>) -> Result<Self> {
+        let mut builder = reqwest::Client::builder()
             // Nagle's algorithm would hold a small request until the server's delayed ACK.
             .tcp_nodelay(true)
-            .connect_timeout(Duration::from_secs(10))
-            .build()
-            .map_err(Error::transport)?;
+            .connect_timeout(Duration::from_secs(10));
+        if let Some(tls) = tls {
+            // Only what `tls` trusts: the crate's one trust store, the same as gRPC's.
+            builder = builder.tls_built_in_root_certs(false);
+            for der in tls.trusted()?.ders {
+                let cert = reqwest::Certificate::from_der(&der)
+                    .map_err(|e| Error::Tls { message: format!("a trusted certificate reqwest refused: {e}") })?;
+                builder = builder.add_root_certificate(cert);
+            }
+        }
+        let http = builder.build().map_err(|e| match tls {
+            Some(_) => Error::Tls { message: format!("cannot set up TLS for {base}: {}", describe(&e)) },
+            None => Error::transport(e),
+        })?;
         Ok(Self { http, base, token: None })
     }
 
@@ -159,7 +194,10 @@ impl RestClient {
 
     /// Sends `req`; a success's body, or the error its problem document describes.
     async fn send(&self, req: RequestBuilder) -> Result<(u16, Vec<u8>)> {
-        let resp = req.send().await.map_err(|e| Error::transport(describe(&e)))?;
+        let resp = req.send().await.map_err(|e| match tls_cause(&e) {
+            Some(t) => handshake_error(&self.base.origin().ascii_serialization(), t),
+            None => Error::transport(describe(&e)),
+        })?;
         let status = resp.status().as_u16();
         let retry_after = resp
             .headers()
@@ -313,20 +351,24 @@ fn sweep_item(item: Value) -> Result<MissionResult> {
     MissionResult::from_value(item)
 }
 
+/// The base URL of `base_url`, `scheme://` put in front of a bare `host:port`.
+fn parse_base(base_url: &str, scheme: &str) -> Result<Url> {
+    let expected = || format!("expected an http:// or https:// URL like {scheme}://127.0.0.1:8080, got `{base_url}`");
+    let full = if base_url.contains("://") { base_url.to_string() } else { format!("{scheme}://{base_url}") };
+    let base = Url::parse(&full).map_err(|e| Error::invalid("base_url", format!("{} ({e})", expected())))?;
+    if base.cannot_be_a_base() || !matches!(base.scheme(), "http" | "https") {
+        return Err(Error::invalid("base_url", expected()));
+    }
+    Ok(base)
+}
+
 fn decode<T: DeserializeOwned>(body: &[u8], what: &str) -> Result<T> {
     serde_json::from_slice(body).map_err(|e| Error::protocol(what, format!("{e} in {}", snippet(body))))
 }
 
 /// A reqwest error with its causes (its own message is only "error sending request").
 fn describe(e: &reqwest::Error) -> String {
-    let mut out = e.to_string();
-    let mut source = std::error::Error::source(e);
-    while let Some(s) = source {
-        out.push_str(": ");
-        out.push_str(&s.to_string());
-        source = s.source();
-    }
-    out
+    chain(e)
 }
 
 #[cfg(test)]
@@ -346,6 +388,15 @@ mod tests {
         assert_eq!(RestClient::new("127.0.0.1:9").unwrap().base_url().as_str(), "http://127.0.0.1:9/");
         assert!(matches!(RestClient::new("ftp://host"), Err(Error::Invalid { .. })));
         assert!(matches!(RestClient::new("not a url"), Err(Error::Invalid { .. })));
+    }
+
+    #[test]
+    fn tls_settings_want_an_https_url() {
+        let tls = TlsConfig::new();
+        let e = RestClient::new_with_tls("http://127.0.0.1:8080", &tls).unwrap_err();
+        assert!(matches!(&e, Error::Invalid { field, description } if field == "base_url" && description.contains("https://")), "{e}");
+        let nothing = TlsConfig::new().with_system_roots(false);
+        assert!(matches!(RestClient::new_with_tls("https://localhost:1", &nothing), Err(Error::Tls { .. })));
     }
 
     #[test]

@@ -5,11 +5,12 @@ mod flight;
 
 use std::time::Duration;
 
+use payload_mpc::api::tls::TlsIdentity;
 use payload_mpc::server::{run, ServerOptions};
 use payload_mpc::service::Service;
 use payload_mpc_client::{
     proto, Client, ControllerKind, Error, Estimator, GrpcClient, Health, Reference, RestClient, Session, SessionConfig,
-    SessionKey, Status, StepRequest, SweepProgress, Termination,
+    SessionKey, Status, StepRequest, SweepProgress, Termination, TlsConfig,
 };
 use serde_json::json;
 use tokio::sync::oneshot;
@@ -39,8 +40,12 @@ async fn spawn_app_with_token(token: &str) -> App {
 async fn spawn_app_with(options: ServerOptions) -> App {
     let grpc = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let http = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let grpc_url = format!("http://{}", grpc.local_addr().unwrap());
-    let rest_url = format!("http://{}", http.local_addr().unwrap());
+    // A TLS server is reached by the name its certificate holds.
+    let url = |l: &tokio::net::TcpListener| match options.tls {
+        Some(_) => format!("https://localhost:{}", l.local_addr().unwrap().port()),
+        None => format!("http://{}", l.local_addr().unwrap()),
+    };
+    let (grpc_url, rest_url) = (url(&grpc), url(&http));
     let (tx, rx) = oneshot::channel::<()>();
     tokio::spawn(run(grpc, http, Service::default(), options, async {
         let _ = rx.await;
@@ -50,6 +55,21 @@ async fn spawn_app_with(options: ServerOptions) -> App {
 
 async fn spawn_app() -> App {
     spawn_app_with(ServerOptions::default()).await
+}
+
+/// A self-signed certificate for `localhost` and its key, both PEM.
+fn self_signed_localhost() -> (String, String) {
+    let issued = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    (issued.cert.pem(), issued.signing_key.serialize_pem())
+}
+
+/// A server serving both transports over TLS with a fresh self-signed certificate for
+/// `localhost` (URLs `https://localhost:PORT`), and that certificate, which a client must
+/// trust.
+async fn spawn_tls_app() -> (App, String) {
+    let (cert, key) = self_signed_localhost();
+    let identity = TlsIdentity::from_pem(cert.clone().into_bytes(), key.into_bytes()).unwrap();
+    (spawn_app_with(ServerOptions { tls: Some(identity), ..ServerOptions::default() }).await, cert)
 }
 
 /// The token of [`spawn_operator_app`]'s server.
@@ -97,6 +117,25 @@ impl App {
     }
 }
 
+impl App {
+    /// A client of this (TLS) server trusting what `tls` says. gRPC connects (and shakes hands)
+    /// here, REST on its first call.
+    async fn tls_client(&self, t: Transport, tls: &TlsConfig) -> Result<Client, Error> {
+        Ok(match t {
+            Transport::Grpc => GrpcClient::connect_with_tls(&self.grpc_url, tls).await?.into(),
+            Transport::Rest => RestClient::new_with_tls(&self.rest_url, tls)?.into(),
+        })
+    }
+
+    /// A client of this server's URL as given (`https://` with the system's roots alone).
+    async fn bare_client(&self, t: Transport) -> Result<Client, Error> {
+        Ok(match t {
+            Transport::Grpc => GrpcClient::connect(&self.grpc_url).await?.into(),
+            Transport::Rest => RestClient::new(&self.rest_url)?.into(),
+        })
+    }
+}
+
 /// Runs one test body on each transport, as `name::grpc` and `name::rest`.
 macro_rules! on_both_transports {
     ($($name:ident),* $(,)?) => {
@@ -125,6 +164,9 @@ on_both_transports!(
     a_session_needs_its_own_secret,
     listing_sessions_is_an_operator_call,
     closed_loop_keeps_the_swing_within_the_paper_bounds,
+    tls_sessions_step_when_the_ca_is_trusted,
+    tls_refuses_a_certificate_it_does_not_trust,
+    a_tls_client_of_a_plaintext_server_says_so,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -509,6 +551,118 @@ async fn closed_loop_keeps_the_swing_within_the_paper_bounds(t: Transport) {
         .map(|s| f.statuses.get(s).copied().unwrap_or(0))
         .sum();
     assert_eq!(fallbacks, 0, "{:?}", f.statuses);
+}
+
+/// A PEM file under the temp dir holding `pem`, removed when dropped.
+struct TempPem(std::path::PathBuf);
+
+impl TempPem {
+    fn new(pem: &str) -> Self {
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!("payload-mpc-client-ca-{}-{n}.pem", std::process::id()));
+        std::fs::write(&path, pem).unwrap();
+        Self(path)
+    }
+}
+
+impl Drop for TempPem {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+#[track_caller]
+fn assert_tls_error<T: std::fmt::Debug>(r: Result<T, Error>, says: &[&str]) {
+    match r {
+        Err(e @ Error::Tls { .. }) => {
+            let message = e.to_string();
+            for part in says {
+                assert!(message.contains(part), "expected the TLS error to say `{part}`, got: {message}");
+            }
+            assert!(!e.is_retryable(), "a refused handshake is not retried: {message}");
+        }
+        other => panic!("expected Error::Tls saying {says:?}, got {other:?}"),
+    }
+}
+
+async fn tls_sessions_step_when_the_ca_is_trusted(t: Transport) {
+    let (app, cert) = spawn_tls_app().await;
+    // The server's certificate from a file, trusted in addition to the system's roots.
+    let file = TempPem::new(&cert);
+    let c = app.tls_client(t, &TlsConfig::new().with_ca_file(&file.0).unwrap()).await.unwrap();
+    assert_eq!(c.health().await.unwrap(), Health::Serving);
+    let key = c.create_session(&SessionConfig::default()).await.unwrap().key;
+    for k in 0..3 {
+        let r = c.step(&StepRequest::new(&key, k, outputs_at(k))).await.unwrap();
+        assert_eq!(r.k, k);
+        assert!(r.u[0] > 0.0, "thrust is positive: {:?}", r.u);
+    }
+    assert_eq!(c.get_session(&key).await.unwrap().next_k, 3);
+    c.delete_session(&key).await.unwrap();
+
+    // The certificate as PEM bytes and nothing else trusted; the session helper (over gRPC it
+    // steps on one StepStream, so the stream runs over TLS too).
+    let only = TlsConfig::new().with_ca_pem(&cert).unwrap().with_system_roots(false);
+    let mut s = Session::create(app.tls_client(t, &only).await.unwrap(), &SessionConfig::default()).await.unwrap();
+    s.open_stream().await.unwrap();
+    for k in 0..3 {
+        assert_eq!(s.step(outputs_at(k), None).await.unwrap().k, k);
+    }
+    s.close().await.unwrap();
+}
+
+async fn tls_refuses_a_certificate_it_does_not_trust(t: Transport) {
+    let (app, cert) = spawn_tls_app().await;
+    let create = |c: Result<Client, Error>| async move { c?.create_session(&SessionConfig::default()).await };
+
+    // Another authority than the one that signed the server's certificate.
+    let (other, _) = self_signed_localhost();
+    let wrong = TlsConfig::new().with_ca_pem(&other).unwrap().with_system_roots(false);
+    assert_tls_error(create(app.tls_client(t, &wrong).await).await, &["handshake", "localhost", "not signed by a trusted"]);
+
+    // A bare https:// URL trusts the system's roots, which do not hold a self-signed
+    // certificate (on a machine without roots, it is refused before the handshake).
+    assert_tls_error(create(app.bare_client(t).await).await, &[]);
+
+    // The right authority, but the server reached by an address its certificate does not name.
+    let trusted = TlsConfig::new().with_ca_pem(&cert).unwrap().with_system_roots(false);
+    let by_ip = match t {
+        Transport::Grpc => GrpcClient::connect_with_tls(app.grpc_url.replace("localhost", "127.0.0.1"), &trusted)
+            .await
+            .map(Client::from),
+        Transport::Rest => RestClient::new_with_tls(&app.rest_url.replace("localhost", "127.0.0.1"), &trusted).map(Client::from),
+    };
+    assert_tls_error(create(by_ip).await, &["handshake", "does not name the host"]);
+
+    // TLS settings with an http:// URL are refused rather than ignored.
+    let plain = app.grpc_url.replace("https://", "http://");
+    let refused = match t {
+        Transport::Grpc => GrpcClient::connect_with_tls(&plain, &trusted).await.map(Client::from),
+        Transport::Rest => RestClient::new_with_tls(&plain, &trusted).map(Client::from),
+    };
+    assert_invalid(refused, if t == Transport::Grpc { "endpoint" } else { "base_url" });
+
+    // The server still serves a client that trusts it.
+    let c = app.tls_client(t, &trusted).await.unwrap();
+    assert_eq!(c.health().await.unwrap(), Health::Serving);
+}
+
+async fn a_tls_client_of_a_plaintext_server_says_so(t: Transport) {
+    let app = spawn_app().await;
+    let (cert, _) = self_signed_localhost();
+    let tls = TlsConfig::new().with_ca_pem(&cert).unwrap().with_system_roots(false);
+    let url = match t {
+        Transport::Grpc => &app.grpc_url,
+        Transport::Rest => &app.rest_url,
+    };
+    let https = url.replace("http://", "https://");
+    let c = match t {
+        Transport::Grpc => GrpcClient::connect_with_tls(&https, &tls).await.map(Client::from),
+        Transport::Rest => RestClient::new_with_tls(&https, &tls).map(Client::from),
+    };
+    let r = async move { c?.create_session(&SessionConfig::default()).await }.await;
+    assert_tls_error(r, &["handshake", "plaintext"]);
 }
 
 // ---------------------------------------------------------------------------------------------
