@@ -15,6 +15,10 @@ Sessions are isolated by a secret the server gives once, when it creates the ses
 :class:`Session` holds it (``s.id``, ``s.secret``; ``client.attach(id, secret)`` takes a
 session over again), and a missing or wrong one raises :class:`PermissionDenied`.
 
+Both connect over TLS when asked (``GrpcClient("https://host:50051")`` or ``tls=True``,
+``RestClient("https://host:8080")``), trusting the default roots or, with ``ca_file=`` /
+``root_certificates=``, that CA alone; a refused handshake raises :class:`TlsError`.
+
 Both clients have the same methods and return the same typed results
 (:mod:`payload_mpc_client.results`); refusals raise :class:`PayloadMpcError` subclasses that
 name the field at fault. Plotting (matplotlib) is in :mod:`payload_mpc_client.plot`.
@@ -36,6 +40,7 @@ from .errors import (
     PayloadMpcError,
     PermissionDenied,
     ResourceExhausted,
+    TlsError,
     Unauthenticated,
     Unavailable,
 )
@@ -100,6 +105,7 @@ __all__ = [
     "StepStream",
     "SweepOutcome",
     "Termination",
+    "TlsError",
     "Unauthenticated",
     "Unavailable",
     "plot_compare",

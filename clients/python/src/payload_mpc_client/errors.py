@@ -120,6 +120,14 @@ class Unavailable(PayloadMpcError):
     default_code = "UNAVAILABLE"
 
 
+class TlsError(Unavailable):
+    """TLS could not be set up: a CA certificate file that cannot be read or holds no usable
+    certificate, or a handshake the client refused (the server's certificate is not signed by
+    a trusted authority or does not name the host; a plaintext server at a TLS address).
+    A kind of :class:`Unavailable` (the server could not be reached), but retrying does not
+    help: the trust settings or the address must change."""
+
+
 class DeadlineExceeded(PayloadMpcError):
     """The call took longer than its timeout (gRPC DEADLINE_EXCEEDED, an HTTP read timeout)."""
 

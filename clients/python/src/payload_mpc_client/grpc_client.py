@@ -1,4 +1,4 @@
-"""`GrpcClient`: the payload-mpc API over gRPC (grpcio), with `StepStream` for lock-step loops over the bidirectional stream."""
+"""`GrpcClient`: the payload-mpc API over gRPC (grpcio, plaintext or TLS), with `StepStream` for lock-step loops over the bidirectional stream."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from google.protobuf import json_format
 from numpy.typing import ArrayLike
 
 from ._base import BaseClient, ProgressCallback, SweepOutcome, floats, preview_rows
+from ._tls import PathLike, handshake_error, is_handshake_failure, load_root_certificates
 from ._proto.payload_mpc.v1 import controller_pb2 as pb
 from ._proto.payload_mpc.v1 import controller_pb2_grpc as pb_grpc
 from .errors import FieldViolation, InvalidArgument, MissionFailed, PayloadMpcError, Unavailable, from_field_errors, from_rpc_error
@@ -94,6 +95,19 @@ def step_request(
     return req
 
 
+def rpc_error(e: grpc.RpcError, target: str) -> PayloadMpcError:
+    """The client exception of a failed call to ``target``: a refused TLS handshake (which
+    grpc reports as ``UNAVAILABLE`` with OpenSSL's words) as :class:`TlsError`, any other
+    failure as :func:`from_rpc_error` decodes it."""
+    code = e.code() if hasattr(e, "code") else None
+    details = (e.details() if hasattr(e, "details") else "") or ""
+    if code == grpc.StatusCode.UNAVAILABLE and is_handshake_failure(details):
+        err = handshake_error(target, details)
+        err.status = code
+        return err
+    return from_rpc_error(e)
+
+
 def _step_reply(reply: pb.StepReply) -> StepResult:
     """The result of a reply, or the in-band error raised."""
     if reply.HasField("error_code"):
@@ -114,8 +128,11 @@ class StepStream:
 
     _END = object()
 
-    def __init__(self, stub: pb_grpc.ControllerStub, metadata: Sequence[tuple[str, str]], session_id: str) -> None:
+    def __init__(
+        self, stub: pb_grpc.ControllerStub, metadata: Sequence[tuple[str, str]], session_id: str, target: str = ""
+    ) -> None:
         self._requests: "queue.Queue[Any]" = queue.Queue()
+        self._target = target
         self._lock = threading.Lock()
         self.session_id = session_id
         """The session this stream steps."""
@@ -149,7 +166,7 @@ class StepStream:
                 reply = next(self._call)
             except grpc.RpcError as e:
                 self._shut()
-                raise from_rpc_error(e) from None
+                raise rpc_error(e, self._target) from None
             except StopIteration:
                 self._shut()
                 raise Unavailable("the server ended the StepStream", status=grpc.StatusCode.UNAVAILABLE) from None
@@ -187,6 +204,13 @@ class GrpcClient(BaseClient):
     (s) is the deadline of each unary call (streams have none). ``options`` are extra channel
     options; the receive limit is raised to 256 MiB by default so long missions with a
     trajectory fit.
+
+    ``target`` is ``host:port``, optionally with a scheme: ``https://host:port`` (or
+    ``tls=True``) connects over TLS trusting grpc's default roots; ``ca_file=`` (a PEM file) or
+    ``root_certificates=`` (PEM bytes) trusts that CA instead, and implies TLS. The server's
+    certificate must name ``host``. A CA that cannot be read, and a handshake the channel
+    refuses, raise :class:`TlsError`; TLS settings with an ``http://`` target raise
+    ``ValueError`` rather than connect in plaintext.
     """
 
     def __init__(
@@ -195,20 +219,40 @@ class GrpcClient(BaseClient):
         token: Optional[str] = None,
         timeout: Optional[float] = 60.0,
         options: Optional[Sequence[tuple[str, Any]]] = None,
+        *,
+        tls: Optional[bool] = None,
+        ca_file: Optional[PathLike] = None,
+        root_certificates: Optional[bytes] = None,
     ) -> None:
         opts = [("grpc.max_receive_message_length", 256 * 1024 * 1024)]
         opts.extend(options or [])
-        self.target = target
+        scheme, sep, rest = target.partition("://")
+        if sep and scheme.lower() not in ("http", "https"):
+            raise ValueError(f"target: expected host:port, http://host:port or https://host:port, got {target!r}")
+        address = rest.rstrip("/") if sep else target
+        wants_tls = ca_file is not None or root_certificates is not None
+        if sep and scheme.lower() == "http" and (tls or wants_tls):
+            raise ValueError(f"target: TLS settings with a plaintext http:// target {target!r}; use https://")
+        if tls is False and wants_tls:
+            raise ValueError("tls=False with ca_file or root_certificates: the CA is only used over TLS")
+        self.tls: bool = bool(tls) or wants_tls or (sep != "" and scheme.lower() == "https")
+        """Whether the channel speaks TLS."""
+        self.target = address
         self.timeout = timeout
         self._metadata: list[tuple[str, str]] = [("authorization", f"Bearer {token}")] if token is not None else []
-        self._channel = grpc.insecure_channel(target, options=opts)
+        if self.tls:
+            roots = load_root_certificates(ca_file, root_certificates)
+            credentials = grpc.ssl_channel_credentials(root_certificates=roots)
+            self._channel = grpc.secure_channel(address, credentials, options=opts)
+        else:
+            self._channel = grpc.insecure_channel(address, options=opts)
         self._stub = pb_grpc.ControllerStub(self._channel)
 
     def _call(self, method: Any, request: Any, metadata: Optional[list[tuple[str, str]]] = None) -> Any:
         try:
             return method(request, timeout=self.timeout, metadata=metadata if metadata is not None else self._metadata)
         except grpc.RpcError as e:
-            raise from_rpc_error(e) from None
+            raise rpc_error(e, self.target) from None
 
     def _session_metadata(self, session_id: str, secret: str) -> list[tuple[str, str]]:
         """The call metadata of a call on a session: the token's, the secret and the id."""
@@ -267,7 +311,7 @@ class GrpcClient(BaseClient):
 
     def step_stream(self, session_id: str, secret: str) -> StepStream:
         """Opens a ``StepStream`` for lock-step stepping of one session (see :class:`StepStream`)."""
-        return StepStream(self._stub, self._session_metadata(session_id, secret), session_id)
+        return StepStream(self._stub, self._session_metadata(session_id, secret), session_id, self.target)
 
     # -- missions ---------------------------------------------------------------------------
 
@@ -306,7 +350,7 @@ class GrpcClient(BaseClient):
                             err.message, index=index, violations=err.violations, status=None
                         )
         except grpc.RpcError as e:
-            raise from_rpc_error(e) from None
+            raise rpc_error(e, self.target) from None
         finally:
             call.cancel()
         if len(out) != len(missions):
@@ -332,4 +376,4 @@ class GrpcClient(BaseClient):
         self._channel.close()
 
     def __repr__(self) -> str:
-        return f"GrpcClient({self.target!r})"
+        return f"GrpcClient({self.target!r}, tls=True)" if self.tls else f"GrpcClient({self.target!r})"

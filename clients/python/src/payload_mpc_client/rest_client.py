@@ -1,8 +1,9 @@
-"""`RestClient`: the payload-mpc API over HTTP/JSON (httpx), errors decoded from problem+json."""
+"""`RestClient`: the payload-mpc API over HTTP/JSON (httpx, plaintext or TLS), errors decoded from problem+json."""
 
 from __future__ import annotations
 
 import math
+import ssl
 import time
 from typing import Any, Optional, Sequence
 from urllib.parse import quote
@@ -11,6 +12,7 @@ import httpx
 from numpy.typing import ArrayLike
 
 from ._base import BaseClient, ProgressCallback, SweepOutcome, bounds_to_null, floats, preview_rows
+from ._tls import PathLike, handshake_error, load_root_certificates, ssl_context
 from .errors import (
     DeadlineExceeded,
     FieldViolation,
@@ -44,11 +46,31 @@ def _finite(field: str, values: list[float]) -> list[float]:
     return values
 
 
+def _ssl_cause(e: BaseException) -> Optional[ssl.SSLError]:
+    """The ``ssl.SSLError`` among an exception's causes (httpx wraps httpcore's error, which
+    wraps OpenSSL's), if a TLS handshake is what failed."""
+    seen: set[int] = set()
+    cur: Optional[BaseException] = e
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, ssl.SSLError):
+            return cur
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return None
+
+
 class RestClient(BaseClient):
     """Client of the REST API at ``base_url``.
 
     ``token`` is sent as ``Authorization: Bearer <token>``; a call on a session sends the
     session's secret as ``X-Session-Secret``. ``timeout`` (s) bounds each HTTP request; ``poll_interval`` (s) is how often :meth:`run_sweep` asks for progress.
+
+    An ``https://`` base URL speaks TLS, trusting httpx's default roots (certifi's bundle, or
+    ``SSL_CERT_FILE`` / ``SSL_CERT_DIR``); ``ca_file=`` (a PEM file) or
+    ``root_certificates=`` (PEM bytes) trusts that CA instead. The server's certificate must
+    name the URL's host. A CA that cannot be read, and a handshake the client refuses (on the
+    first call), raise :class:`TlsError`; TLS settings with an ``http://`` URL raise
+    ``ValueError`` rather than connect in plaintext.
     """
 
     def __init__(
@@ -57,6 +79,9 @@ class RestClient(BaseClient):
         token: Optional[str] = None,
         timeout: Optional[float] = 60.0,
         poll_interval: float = 0.1,
+        *,
+        ca_file: Optional[PathLike] = None,
+        root_certificates: Optional[bytes] = None,
     ) -> None:
         headers = {"accept": "application/json"}
         if token is not None:
@@ -64,7 +89,14 @@ class RestClient(BaseClient):
         self.base_url = base_url.rstrip("/")
         self.timeout = timeout
         self.poll_interval = poll_interval
-        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+        verify: "ssl.SSLContext | bool" = True
+        if ca_file is not None or root_certificates is not None:
+            if not self.base_url.lower().startswith("https://"):
+                raise ValueError(f"base_url: TLS settings with a plaintext URL {base_url!r}; use https://")
+            pem = load_root_certificates(ca_file, root_certificates)
+            if pem is not None:
+                verify = ssl_context(pem)
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout, verify=verify)
 
     # -- plumbing ---------------------------------------------------------------------------
 
@@ -85,6 +117,11 @@ class RestClient(BaseClient):
             raise InvalidArgument(f"body: {e}", violations=[FieldViolation("body", str(e))]) from e
         except httpx.TimeoutException as e:
             raise DeadlineExceeded(f"{method} {path}: {e}", status=None) from e
+        except httpx.ConnectError as e:
+            cause = _ssl_cause(e)
+            if cause is not None:
+                raise handshake_error(self.base_url, str(cause)) from e
+            raise Unavailable(f"{method} {path}: {e}", status=None) from e
         except httpx.TransportError as e:
             raise Unavailable(f"{method} {path}: {e}", status=None) from e
         if r.status_code >= 400:
