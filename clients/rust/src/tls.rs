@@ -27,11 +27,18 @@ use crate::{Error, Result};
 /// let rest = RestClient::new_with_tls("https://mpc.example:8443", &tls)?;
 /// # Ok(()) }
 /// ```
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct TlsConfig {
     /// The certificate authorities given, each already accepted as a trust anchor.
     cas: Vec<CertificateDer<'static>>,
     system_roots: bool,
+}
+
+impl std::fmt::Debug for TlsConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The certificates' bytes say nothing to a reader; their count does.
+        f.debug_struct("TlsConfig").field("cas", &self.cas.len()).field("system_roots", &self.system_roots).finish()
+    }
 }
 
 impl Default for TlsConfig {
