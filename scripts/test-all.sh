@@ -5,7 +5,8 @@
 # This is the README's test command; .ci/run calls exactly this script.
 #
 # Needs the Rust toolchain, Python 3 and curl, with network access to crates.io and PyPI; with
-# npm (and the npm registry) it also installs `buf` for the gRPC reflection recipe test. Everything it installs
+# npm (and the npm registry) it also installs `buf` for the gRPC reflection recipe test, and
+# with apt-get (as root) Debian's nginx for the multi-server deploy test. Everything it installs
 # goes under target/ (a virtualenv, an npm prefix), so `cargo clean` removes it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,6 +25,25 @@ if command -v npm > /dev/null; then
   export PAYLOAD_MPC_BUF="$buf"
 else
   echo "== no npm: the gRPC reflection recipe (buf curl) will not be exercised" >&2
+fi
+
+# nginx (Debian's package) is the proxy of docs/deploy.md, which tests/deploy.rs runs for real.
+# Installed with apt-get when it is missing and this script may (root, or passwordless sudo);
+# without it the deploy test says it was skipped.
+nginx=$(command -v nginx || { [ -x /usr/sbin/nginx ] && echo /usr/sbin/nginx; } || true)
+if [ -z "$nginx" ] && command -v apt-get > /dev/null; then
+  sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo -n"
+  echo "== nginx (apt-get) for the multi-server deploy test" >&2
+  if $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq > /dev/null \
+    && $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nginx > /dev/null; then
+    nginx=$(command -v nginx || echo /usr/sbin/nginx)
+  else
+    echo "== could not install nginx: the deploy test will be skipped" >&2
+  fi
+fi
+if [ -n "$nginx" ] && [ -x "$nginx" ]; then
+  export PAYLOAD_MPC_NGINX="$nginx"
 fi
 
 # The reference numbers live in ../shared/reference (MODEL.md §3); tests fail loudly without them.

@@ -26,9 +26,10 @@ impl Drop for Server {
     }
 }
 
-fn serve() -> Server {
+fn serve(store: &Path) -> Server {
     let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
-        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--log-format", "json"])
+        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--log-format", "json", "--store"])
+        .arg(store)
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -58,9 +59,12 @@ fn buf() -> (Option<PathBuf>, bool) {
 
 #[test]
 fn every_readme_recipe_runs_against_a_live_server() {
-    let server = serve();
     let out_dir = std::env::temp_dir().join(format!("payload-mpc-recipes-{}", std::process::id()));
     std::fs::create_dir_all(&out_dir).unwrap();
+    // The default durable store, in a fresh file of its own (not the working directory's).
+    let store = out_dir.join("sessions.redb");
+    let _ = std::fs::remove_file(&store);
+    let server = serve(&store);
     let (buf, required) = buf();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/recipes.sh");
     let mut cmd = Command::new("bash");

@@ -79,7 +79,7 @@ pub struct StepReply {
 /// What a session looks like from outside.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionInfo {
-    /// Session id (32 hex digits, 128 random bits).
+    /// Session id (32 hex digits, 128 random bits; after `NAME.` with an instance name).
     pub id: String,
     /// The index the next step must carry.
     pub next_k: u64,
@@ -202,7 +202,7 @@ fn digest(secret: &str) -> [u8; 32] {
 /// the session) and its description.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewSession {
-    /// Session id (32 hex digits).
+    /// Session id (32 hex digits; after `NAME.` with an instance name).
     pub id: String,
     /// Session secret: 256 random bits as 64 hex digits. The server keeps only its SHA-256,
     /// so it cannot be read back: a client that loses it loses the session.
@@ -302,6 +302,12 @@ impl Sessions {
             id_prefix: String::new(),
         };
         Ok(Self { inner: Arc::new(inner) })
+    }
+
+    /// Whether changes wait for the store's commit (an fsync, hundreds of µs): callers on an
+    /// async runtime then run create, step, reset and delete on a blocking thread.
+    pub fn is_durable(&self) -> bool {
+        self.inner.store.is_some()
     }
 
     /// The file sessions are kept in, when they are durable.

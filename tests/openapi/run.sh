@@ -61,7 +61,10 @@ trap stop_server EXIT
 # Starts the server with the extra flags "$@"; sets server_pid and http (host:port).
 start_server() {
   local log="$1"; shift
-  "$bin" serve --grpc-addr 127.0.0.1:0 --http-addr 127.0.0.1:0 --log-format json \
+  # A fresh durable store per run, beside the logs: the generated calls go through the store
+  # as a deployed server's would.
+  rm -f "$log.redb"
+  "$bin" serve --grpc-addr 127.0.0.1:0 --http-addr 127.0.0.1:0 --log-format json --store "$log.redb" \
     --max-sweep-missions 4 --max-mission-steps 20000 "$@" > "$log.stdout" 2> "$log.stderr" &
   server_pid=$!
   http=""

@@ -392,7 +392,7 @@ pub struct NewSession {
 /// A controller session as the server describes it (never with its secret).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SessionInfo {
-    /// Session id (32 hex digits).
+    /// Session id (32 hex digits, after `NAME.` when the server has an instance name).
     pub id: String,
     /// The index the next step must carry.
     pub next_k: u64,

@@ -117,6 +117,18 @@ fn in_band(k: u64, fault: &Fault) -> pb::StepReply {
     }
 }
 
+/// Runs a call that changes a session: inline when sessions are in memory (it takes
+/// microseconds, less than a hop to the blocking pool), on the blocking pool when they are
+/// durable (it then waits for the store's fsync, which must not hold a runtime thread).
+async fn changing<T: Send + 'static>(service: &Service, f: impl FnOnce(&Service) -> T + Send + 'static) -> Result<T, Status> {
+    if service.sessions.is_durable() {
+        let service = service.clone();
+        blocking(move || f(&service)).await
+    } else {
+        Ok(f(service))
+    }
+}
+
 /// Runs CPU-bound work on the blocking pool; a panic there is an internal error, not a crash.
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, Status> {
     tokio::task::spawn_blocking(f)
@@ -198,10 +210,15 @@ impl Controller for ControllerService {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionInfo>, Status> {
-        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
-            let id = &request.get_ref().session_id;
-            with_session(&meta, |secret| self.service.sessions.reset(id, secret))
-        });
+        let r = match session_metadata(&request, &request.get_ref().session_id) {
+            Ok(meta) => {
+                let id = request.into_inner().session_id;
+                changing(&self.service, move |s| with_session(&meta, |secret| s.sessions.reset(&id, secret)))
+                    .await
+                    .and_then(|r| r)
+            }
+            Err(status) => Err(status),
+        };
         finish("ResetSession", r.map(|i| Response::new(convert::session_info(i))))
     }
 
@@ -209,18 +226,28 @@ impl Controller for ControllerService {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::DeleteSessionReply>, Status> {
-        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
-            let id = &request.get_ref().session_id;
-            with_session(&meta, |secret| self.service.sessions.delete(id, secret))
-        });
+        let r = match session_metadata(&request, &request.get_ref().session_id) {
+            Ok(meta) => {
+                let id = request.into_inner().session_id;
+                changing(&self.service, move |s| with_session(&meta, |secret| s.sessions.delete(&id, secret)))
+                    .await
+                    .and_then(|r| r)
+            }
+            Err(status) => Err(status),
+        };
         finish("DeleteSession", r.map(|()| Response::new(pb::DeleteSessionReply {})))
     }
 
     async fn step(&self, request: Request<pb::StepRequest>) -> Result<Response<pb::StepReply>, Status> {
-        // A step is ~15 µs of CPU: cheaper to run here than to hop to the blocking pool.
-        let r = session_metadata(&request, &request.get_ref().session_id).and_then(|meta| {
-            step(&self.service, request.into_inner(), &meta, "grpc").map(Response::new).map_err(Status::from)
-        });
+        let r = match session_metadata(&request, &request.get_ref().session_id) {
+            Ok(meta) => {
+                let req = request.into_inner();
+                changing(&self.service, move |s| step(s, req, &meta, "grpc"))
+                    .await
+                    .and_then(|r| r.map(Response::new).map_err(Status::from))
+            }
+            Err(status) => Err(status),
+        };
         finish("Step", r)
     }
 
@@ -290,7 +317,10 @@ impl Controller for ControllerService {
                     // One session per stream: bound by the metadata, else by the first request.
                     let bound = st.meta.session_id.get_or_insert_with(|| req.session_id.clone()).clone();
                     let answer = if req.session_id == bound {
-                        step(&st.service, req, &st.meta, "grpc_stream")
+                        let meta = st.meta.clone();
+                        changing(&st.service, move |s| step(s, req, &meta, "grpc_stream"))
+                            .await
+                            .unwrap_or_else(|status| Err(Fault::from_service(&ServiceError::Internal(status.message().into()))))
                     } else {
                         let by = if st.routed {
                             format!("its `{SESSION_ID_METADATA}` metadata")

@@ -105,8 +105,8 @@ impl CreateSessionRequest {
 #[derive(Debug, Clone, Serialize, ToSchema)]
 #[schema(as = SessionInfo)]
 pub struct SessionInfoDto {
-    /// Session id, 32 hex digits.
-    #[schema(pattern = "^[0-9a-f]{32}$")]
+    /// Session id: 32 hex digits, after `NAME.` when the server runs with `--instance NAME`.
+    #[schema(pattern = "^([a-z0-9-]{1,32}\\.)?[0-9a-f]{32}$")]
     pub id: String,
     /// The index the next step must carry.
     pub next_k: u64,
@@ -330,7 +330,7 @@ pub struct SweepRequest {
 /// `POST /v1/sweeps` answered: the job is running.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct SweepStarted {
-    /// Sweep id, 32 hex digits.
+    /// Sweep id: 32 hex digits, after `NAME.` when the server runs with `--instance NAME`.
     pub id: String,
     /// Missions in the sweep.
     pub total: usize,

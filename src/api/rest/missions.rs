@@ -303,7 +303,7 @@ pub(crate) async fn start_sweep(
     path = "/v1/sweeps/{id}",
     tag = "missions",
     params(
-        ("id" = String, Path, description = "Sweep id (32 hex digits)"),
+        ("id" = String, Path, description = "Sweep id: 32 hex digits, after `NAME.` when the server has an instance name"),
         ("trajectories" = inline(Option<QueryBool>), Query, description = "Full result documents instead of metrics only (default false)"),
     ),
     responses(
@@ -354,7 +354,7 @@ pub(crate) async fn get_sweep(
     delete,
     path = "/v1/sweeps/{id}",
     tag = "missions",
-    params(("id" = String, Path, description = "Sweep id (32 hex digits)")),
+    params(("id" = String, Path, description = "Sweep id: 32 hex digits, after `NAME.` when the server has an instance name")),
     responses(
         (status = 204, description = "Cancelled and dropped"),
         (status = 404, description = "No such sweep", body = Problem, content_type = "application/problem+json"),

@@ -15,7 +15,7 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 
 use crate::api::metrics;
-use crate::service::ServiceError;
+use crate::service::{Service, ServiceError};
 
 use super::dto::{CreateSessionRequest, CreatedSessionDto, ListSessionsReply, SessionInfoDto, StepReplyDto, StepRequest};
 use super::problem::{ApiError, JsonBody, Problem};
@@ -61,6 +61,21 @@ pub(crate) fn guarded<T>(f: impl FnOnce() -> Result<T, ServiceError>) -> Result<
 }
 
 /// [`guarded`] with the service's refusals explained by `explain`.
+/// Runs a call that changes a session: inline when sessions are in memory (it takes
+/// microseconds, less than a hop to the blocking pool), on the blocking pool when they are
+/// durable (it then waits for the store's fsync, which must not hold a runtime thread).
+async fn changing<T: Send + 'static>(
+    state: &AppState,
+    f: impl FnOnce(&Service) -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    if state.service.sessions.is_durable() {
+        let service = state.service.clone();
+        super::missions::blocking(move || f(&service)).await
+    } else {
+        f(&state.service)
+    }
+}
+
 fn guarded_with<T>(
     f: impl FnOnce() -> Result<T, ServiceError>,
     explain: impl FnOnce(ServiceError) -> ApiError,
@@ -139,7 +154,7 @@ pub(crate) async fn list_sessions(State(state): State<AppState>) -> Result<Json<
     path = "/v1/sessions/{id}",
     tag = "sessions",
     params(
-        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
         ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
     ),
     responses(
@@ -163,7 +178,7 @@ pub(crate) async fn get_session(
     path = "/v1/sessions/{id}",
     tag = "sessions",
     params(
-        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
         ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
     ),
     responses(
@@ -177,7 +192,7 @@ pub(crate) async fn delete_session(
     Path(id): Path<String>,
     secret: SessionSecret,
 ) -> Result<StatusCode, ApiError> {
-    guarded_with(|| state.service.sessions.delete(&id, secret.as_str()), |e| secret.explain(e))?;
+    changing(&state, move |s| guarded_with(|| s.sessions.delete(&id, secret.as_str()), |e| secret.explain(e))).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -187,7 +202,7 @@ pub(crate) async fn delete_session(
     path = "/v1/sessions/{id}/reset",
     tag = "sessions",
     params(
-        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
         ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
     ),
     responses(
@@ -201,7 +216,8 @@ pub(crate) async fn reset_session(
     Path(id): Path<String>,
     secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
-    let info = guarded_with(|| state.service.sessions.reset(&id, secret.as_str()), |e| secret.explain(e))?;
+    let info =
+        changing(&state, move |s| guarded_with(|| s.sessions.reset(&id, secret.as_str()), |e| secret.explain(e))).await?;
     Ok(Json(SessionInfoDto::from(&info)))
 }
 
@@ -214,7 +230,7 @@ pub(crate) async fn reset_session(
     path = "/v1/sessions/{id}/step",
     tag = "sessions",
     params(
-        ("id" = String, Path, description = "Session id (32 hex digits)"),
+        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
         ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
     ),
     request_body(content = StepRequest, example = json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0, 0], "state": [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]})),
@@ -235,9 +251,11 @@ pub(crate) async fn step(
 ) -> Result<Response, ApiError> {
     let started = Instant::now();
     let input = body.into_input()?;
-    // Inline on the runtime thread: a step takes microseconds (a Clarabel solve, the slow path,
-    // a few hundred), well under what a hop to the blocking pool would add to the latency.
-    let reply = guarded_with(|| state.service.sessions.step(&id, secret.as_str(), &input), |e| secret.explain(e))?;
+    // In memory, inline on the runtime thread: a step takes microseconds (a Clarabel solve, the
+    // slow path, a few hundred), well under what a hop to the blocking pool would add.
+    let reply =
+        changing(&state, move |s| guarded_with(|| s.sessions.step(&id, secret.as_str(), &input), |e| secret.explain(e)))
+            .await?;
     let response = Json(StepReplyDto::from(&reply)).into_response();
     metrics::record_step("rest", started.elapsed(), &reply);
     Ok(response)

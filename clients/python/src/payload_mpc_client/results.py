@@ -50,7 +50,7 @@ class SessionInfo:
     """A controller session as the server describes it."""
 
     id: str
-    """Session id (32 hex digits)."""
+    """Session id (32 hex digits, after ``NAME.`` when the server has an instance name)."""
     next_k: int
     """The index the next step must carry."""
     idle_s: float

@@ -1,0 +1,223 @@
+//! docs/deploy.md for real: two `payload-mpc serve --instance` behind nginx with the
+//! documented `docs/deploy/nginx.conf`; every session call and sweep poll through the proxy
+//! reaches the server holding that id, on gRPC (unary and StepStream) and REST, and a sweep
+//! split in chunks fans out over both servers.
+//!
+//! Needs nginx (Debian's `nginx` package). `scripts/test-all.sh` installs it when it can and
+//! sets `PAYLOAD_MPC_NGINX`; then this test must run. Without the variable an `nginx` on PATH
+//! (or /usr/sbin/nginx) is used, and with none the test says so and passes.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
+use serde_json::{json, Value};
+use tonic::transport::{Channel, Endpoint};
+
+/// A child process killed on drop.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// One `serve --instance NAME --ephemeral` on ephemeral ports: (process, gRPC, HTTP).
+fn serve(name: &str) -> (Proc, String, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
+        .args(["serve", "--instance", name, "--ephemeral", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
+        .args(["--log-format", "json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("the server binary starts");
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let first = lines.next().expect("a first log line").expect("readable log");
+    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
+    let addr = |k: &str| v["fields"][k].as_str().unwrap_or_else(|| panic!("no {k} in {first}")).to_string();
+    let (grpc, http) = (addr("grpc"), addr("http"));
+    std::thread::spawn(move || for _ in lines {});
+    (Proc(child), grpc, http)
+}
+
+fn nginx() -> Option<PathBuf> {
+    if let Ok(p) = std::env::var("PAYLOAD_MPC_NGINX") {
+        let p = PathBuf::from(p);
+        assert!(p.exists(), "PAYLOAD_MPC_NGINX={} does not exist", p.display());
+        return Some(p);
+    }
+    let on_path = Command::new("nginx").arg("-v").output().is_ok_and(|o| o.status.success());
+    if on_path {
+        return Some("nginx".into());
+    }
+    Path::new("/usr/sbin/nginx").exists().then(|| "/usr/sbin/nginx".into())
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// The documented config with its addresses replaced by these (first all by placeholders, so a
+/// new port can never be mistaken for an old one).
+fn config(addrs: &[(&str, String)]) -> String {
+    let doc = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/deploy/nginx.conf")).unwrap();
+    let mut text = doc;
+    for (i, (from, _)) in addrs.iter().enumerate() {
+        assert!(text.contains(from), "docs/deploy/nginx.conf no longer mentions {from}");
+        text = text.replace(from, &format!("@addr{i}@"));
+    }
+    for (i, (_, to)) in addrs.iter().enumerate() {
+        text = text.replace(&format!("@addr{i}@"), to);
+    }
+    text
+}
+
+async fn wait_for(url: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while reqwest::get(url).await.map(|r| r.status() != 200).unwrap_or(true) {
+        assert!(Instant::now() < deadline, "{url} never answered");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn session_request<T>(msg: T, id: &str, secret: &str) -> tonic::Request<T> {
+    let mut r = tonic::Request::new(msg);
+    r.metadata_mut().insert("x-session-id", id.parse().unwrap());
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
+    r
+}
+
+fn step_request(id: &str, k: u64) -> pb::StepRequest {
+    let t = k as f64 * 0.1;
+    pb::StepRequest {
+        session_id: id.into(),
+        k,
+        outputs: vec![0.1 * t, 0.2 * t, 0.3 * t, 0.0, 0.0, 0.0, 0.01 * t.sin(), 0.0],
+        ..Default::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_servers_behind_nginx_route_every_session_to_its_server() {
+    let Some(nginx) = nginx() else {
+        eprintln!("skipped: no nginx (apt-get install nginx, or set PAYLOAD_MPC_NGINX)");
+        return;
+    };
+    let (_a, a_grpc, a_http) = serve("a");
+    let (_b, b_grpc, b_http) = serve("b");
+    let (proxy_grpc, proxy_http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+    let dir = std::env::temp_dir().join(format!("payload-mpc-deploy-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("tmp")).unwrap();
+    let conf = dir.join("nginx.conf");
+    std::fs::write(
+        &conf,
+        config(&[
+            ("127.0.0.1:50061", a_grpc.clone()),
+            ("127.0.0.1:50062", b_grpc.clone()),
+            ("127.0.0.1:8081", a_http.clone()),
+            ("127.0.0.1:8082", b_http.clone()),
+            ("127.0.0.1:50051", proxy_grpc.clone()),
+            ("127.0.0.1:8080", proxy_http.clone()),
+        ]),
+    )
+    .unwrap();
+    let check = Command::new(&nginx).arg("-p").arg(&dir).arg("-c").arg(&conf).args(["-e", "stderr", "-t"]).output().unwrap();
+    assert!(check.status.success(), "nginx -t refused the config: {}", String::from_utf8_lossy(&check.stderr));
+    let _proxy = Proc(
+        Command::new(&nginx)
+            .arg("-p")
+            .arg(&dir)
+            .arg("-c")
+            .arg(&conf)
+            .args(["-e", "stderr", "-g", "daemon off;"])
+            .spawn()
+            .expect("nginx starts"),
+    );
+    let base = format!("http://{proxy_http}");
+    wait_for(&format!("{base}/healthz")).await;
+    let http = reqwest::Client::new();
+
+    // REST: sessions created through the proxy land on both servers; every later call on one
+    // goes to its own server (a wrong one would answer 404).
+    let mut sessions = Vec::new();
+    for _ in 0..6 {
+        let v: Value = http.post(format!("{base}/v1/sessions")).json(&json!({})).send().await.unwrap().json().await.unwrap();
+        sessions.push((v["id"].as_str().unwrap().to_string(), v["secret"].as_str().unwrap().to_string()));
+    }
+    let on = |server: &str| sessions.iter().filter(|(id, _)| id.starts_with(&format!("{server}."))).count();
+    assert!(on("a") > 0 && on("b") > 0, "round robin left a server without sessions: {sessions:?}");
+    for (id, secret) in &sessions {
+        for k in 0..15u64 {
+            let r = http
+                .post(format!("{base}/v1/sessions/{id}/step"))
+                .header("x-session-secret", secret)
+                .json(&json!({"k": k, "outputs": step_request(id, k).outputs}))
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(r.status(), 200, "step {k} of {id} through the proxy: {}", r.text().await.unwrap());
+        }
+        // The session lives on the server its id names, and only there.
+        let (own, other) = if id.starts_with("a.") { (&a_http, &b_http) } else { (&b_http, &a_http) };
+        let direct = |addr: &String| http.get(format!("http://{addr}/v1/sessions/{id}")).header("x-session-secret", secret).send();
+        let mine: Value = direct(own).await.unwrap().json().await.unwrap();
+        assert_eq!(mine["next_k"], 15, "{id}");
+        assert_eq!(direct(other).await.unwrap().status(), 404, "{id} is also on the other server");
+    }
+
+    // gRPC: unary steps and a StepStream through the proxy, routed by x-session-id.
+    let channel: Channel = Endpoint::from_shared(format!("http://{proxy_grpc}")).unwrap().connect().await.unwrap();
+    let mut client = ControllerClient::new(channel);
+    let mut grpc_sessions = Vec::new();
+    for _ in 0..4 {
+        let info = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+        grpc_sessions.push((info.id, info.secret));
+    }
+    assert!(grpc_sessions.iter().any(|(id, _)| id.starts_with("a.")) && grpc_sessions.iter().any(|(id, _)| id.starts_with("b.")));
+    for (id, secret) in &grpc_sessions {
+        for k in 0..10 {
+            let reply = client.step(session_request(step_request(id, k), id, secret)).await.unwrap().into_inner();
+            assert_eq!((reply.k, reply.error_code.as_deref()), (k, None), "{id}");
+        }
+        let requests: Vec<pb::StepRequest> = (10..60).map(|k| step_request(id, k)).collect();
+        let mut replies =
+            client.step_stream(session_request(tokio_stream::iter(requests), id, secret)).await.unwrap().into_inner();
+        let mut next = 10;
+        while let Some(r) = replies.message().await.unwrap() {
+            assert_eq!((r.k, r.error_code.as_deref()), (next, None), "{id}: stream reply {r:?}");
+            next += 1;
+        }
+        assert_eq!(next, 60, "{id}: the stream through the proxy ended early");
+        let info = client.get_session(session_request(pb::SessionRef { session_id: id.clone() }, id, secret)).await.unwrap();
+        assert_eq!(info.into_inner().next_k, 60);
+    }
+
+    // Sweeps fan out: a sweep split in two chunks runs one chunk on each server; each chunk is
+    // polled through the proxy by its id.
+    let mut sweeps = Vec::new();
+    for chunk in 0..2 {
+        let missions: Vec<Value> = (0..3).map(|i| json!({"duration": 1.0, "plant": {"payload_mass": 0.03 + 0.001 * f64::from(chunk * 3 + i)}})).collect();
+        let r: Value = http.post(format!("{base}/v1/sweeps")).json(&json!({"missions": missions})).send().await.unwrap().json().await.unwrap();
+        sweeps.push(r["id"].as_str().unwrap_or_else(|| panic!("no sweep id in {r}")).to_string());
+    }
+    assert!(sweeps.iter().any(|s| s.starts_with("a.")) && sweeps.iter().any(|s| s.starts_with("b.")), "{sweeps:?}");
+    for id in &sweeps {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        loop {
+            let st: Value = http.get(format!("{base}/v1/sweeps/{id}")).send().await.unwrap().json().await.unwrap();
+            if st["state"] == "finished" {
+                assert_eq!(st["results"].as_array().map(Vec::len), Some(3), "{st}");
+                break;
+            }
+            assert_eq!(st["state"], "running", "{st}");
+            assert!(Instant::now() < deadline, "sweep {id} never finished");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
