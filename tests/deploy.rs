@@ -7,16 +7,15 @@
 //! sets `PAYLOAD_MPC_NGINX`; then this test must run. Without the variable an `nginx` on PATH
 //! (or /usr/sbin/nginx) is used, and with none the test says so and passes.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
 use serde_json::{json, Value};
 use tonic::transport::{Channel, Endpoint};
 
-/// A child process killed on drop.
+/// The proxy process, killed on drop.
 struct Proc(Child);
 
 impl Drop for Proc {
@@ -26,22 +25,11 @@ impl Drop for Proc {
     }
 }
 
-/// One `serve --instance NAME --ephemeral` on ephemeral ports: (process, gRPC, HTTP).
-fn serve(name: &str) -> (Proc, String, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
-        .args(["serve", "--instance", name, "--ephemeral", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
-        .args(["--log-format", "json"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the server binary starts");
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let first = lines.next().expect("a first log line").expect("readable log");
-    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
-    let addr = |k: &str| v["fields"][k].as_str().unwrap_or_else(|| panic!("no {k} in {first}")).to_string();
-    let (grpc, http) = (addr("grpc"), addr("http"));
-    std::thread::spawn(move || for _ in lines {});
-    (Proc(child), grpc, http)
+mod common;
+
+/// One `serve --instance NAME --ephemeral` on ephemeral ports.
+fn serve(name: &str) -> common::Server {
+    common::serve(["--instance", name, "--ephemeral"])
 }
 
 fn nginx() -> Option<PathBuf> {
@@ -107,8 +95,9 @@ async fn two_servers_behind_nginx_route_every_session_to_its_server() {
         eprintln!("skipped: no nginx (apt-get install nginx, or set PAYLOAD_MPC_NGINX)");
         return;
     };
-    let (_a, a_grpc, a_http) = serve("a");
-    let (_b, b_grpc, b_http) = serve("b");
+    let a = serve("a");
+    let b = serve("b");
+    let (a_grpc, a_http, b_grpc, b_http) = (a.grpc.clone(), a.http.clone(), b.grpc.clone(), b.http.clone());
     let (proxy_grpc, proxy_http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
     let dir = std::env::temp_dir().join(format!("payload-mpc-deploy-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -2,44 +2,23 @@
 //! a restart on the same store, and the client's retry gives the reply it would have had; the
 //! whole mission is bit-identical to an uninterrupted run.
 
-use std::io::{BufRead, BufReader};
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use payload_mpc::service::{Limits, SessionConfig, Sessions, StepInput, StepReply};
 use serde_json::{json, Value};
 
-/// A `payload-mpc serve` child on ephemeral ports with a store file, killed on drop.
-struct Server {
-    child: Child,
-    http: String,
-}
+mod common;
 
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+use common::Server;
 
+/// A server on the store file `store`.
 fn serve(store: &Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
-        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--log-format", "json", "--store"])
-        .arg(store)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the server binary starts");
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let first = lines.next().expect("a first log line").expect("readable log");
-    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
-    assert_eq!(v["fields"]["message"], "payload-mpc serving", "{first}");
-    assert_eq!(v["fields"]["store"], store.display().to_string(), "{first}");
-    let http = v["fields"]["http"].as_str().unwrap().to_string();
-    std::thread::spawn(move || for _ in lines {});
-    Server { child, http }
+    let server = common::serve([OsStr::new("--store"), store.as_os_str()]);
+    assert_eq!(server.first_line["fields"]["store"], store.display().to_string(), "{}", server.first_line);
+    server
 }
 
 /// A scratch directory, removed when dropped.

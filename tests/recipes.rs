@@ -6,44 +6,17 @@
 //! the variable a `buf` on PATH is used if there is one, else the script's "skipped" line is
 //! what is checked.
 
-use std::io::{BufRead, BufReader};
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 
 use serde_json::Value;
 
-/// A `payload-mpc serve` child on ephemeral ports, killed on drop.
-struct Server {
-    child: Child,
-    grpc: String,
-    http: String,
-}
+mod common;
 
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn serve(store: &Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
-        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--log-format", "json", "--store"])
-        .arg(store)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the server binary starts");
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let first = lines.next().expect("a first log line").expect("readable log");
-    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
-    assert_eq!(v["fields"]["message"], "payload-mpc serving", "{first}");
-    let grpc = v["fields"]["grpc"].as_str().unwrap().to_string();
-    let http = v["fields"]["http"].as_str().unwrap().to_string();
-    // Keep draining the log so the server never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
-    Server { child, grpc, http }
+/// A server with its store in a file of its own (not the working directory's).
+fn serve(store: &Path) -> common::Server {
+    common::serve([OsStr::new("--store"), store.as_os_str()])
 }
 
 /// The `buf` to use and whether the gRPC block is required to run.
