@@ -15,11 +15,21 @@ use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
 use serde_json::{json, Value};
 use tonic::transport::{Channel, Endpoint};
 
-/// The proxy process, killed on drop.
+/// The proxy process, stopped on drop.
 struct Proc(Child);
 
 impl Drop for Proc {
     fn drop(&mut self) {
+        // SIGTERM, nginx's fast shutdown: its master stops the workers. SIGKILL would kill the
+        // master alone and leave the workers running, holding the ports.
+        let stopped = Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status().is_ok_and(|s| s.success());
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while stopped && Instant::now() < deadline {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
