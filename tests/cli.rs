@@ -190,3 +190,25 @@ fn print_defaults_round_trips_and_output_goes_to_a_file() {
     assert_eq!(v["samples"].as_array().unwrap().len(), 10);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn serve_refuses_bad_store_tls_and_instance_flags_before_serving() {
+    let key_only = std::env::temp_dir().join(format!("payload-mpc-cli-{}-key.pem", std::process::id()));
+    std::fs::write(&key_only, "-----BEGIN PRIVATE KEY-----\nAAAA\n-----END PRIVATE KEY-----\n").unwrap();
+    let key = key_only.to_str().unwrap();
+    let cases: [(&[&str], &str); 4] = [
+        (&["--ephemeral", "--instance", "Bad_Name"], "--instance"),
+        (&["--ephemeral", "--tls-cert", "/nonexistent/cert.pem", "--tls-key", key], "/nonexistent/cert.pem"),
+        (&["--ephemeral", "--tls-cert", key, "--tls-key", key], "certificate"),
+        (&["--ephemeral", "--store", "elsewhere.redb"], "--ephemeral"),
+    ];
+    for (flags, named) in cases {
+        let mut args = vec!["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"];
+        args.extend_from_slice(flags);
+        let out = payload_mpc(&args, None);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flags:?}: {err}");
+        assert!(err.contains(named), "{flags:?} should name {named}: {err}");
+    }
+    let _ = std::fs::remove_file(&key_only);
+}
