@@ -55,8 +55,12 @@ fn nginx() -> Option<PathBuf> {
     Path::new("/usr/sbin/nginx").exists().then(|| "/usr/sbin/nginx".into())
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+/// `N` distinct free ports for nginx to listen on. The listeners are held until all are
+/// taken: dropped one by one, the kernel may hand out the same port twice (it did, and nginx
+/// then served both blocks on one port).
+fn free_ports<const N: usize>() -> [u16; N] {
+    let held: Vec<std::net::TcpListener> = (0..N).map(|_| std::net::TcpListener::bind("127.0.0.1:0").unwrap()).collect();
+    std::array::from_fn(|i| held[i].local_addr().unwrap().port())
 }
 
 /// The documented config with its addresses replaced by these (first all by placeholders, so a
@@ -108,7 +112,8 @@ async fn two_servers_behind_nginx_route_every_session_to_its_server() {
     let a = serve("a");
     let b = serve("b");
     let (a_grpc, a_http, b_grpc, b_http) = (a.grpc.clone(), a.http.clone(), b.grpc.clone(), b.http.clone());
-    let (proxy_grpc, proxy_http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+    let [grpc_port, http_port] = free_ports::<2>();
+    let (proxy_grpc, proxy_http) = (format!("127.0.0.1:{grpc_port}"), format!("127.0.0.1:{http_port}"));
     let dir = std::env::temp_dir().join(format!("payload-mpc-deploy-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("tmp")).unwrap();
