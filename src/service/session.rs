@@ -256,12 +256,21 @@ impl Sessions {
 
     /// An empty store with these limits and a clock of the caller's.
     pub fn with_clock(limits: Limits, clock: impl Clock) -> Self {
+        Self::from_parts(limits, Box::new(clock), HashMap::new(), None)
+    }
+
+    fn from_parts(
+        limits: Limits,
+        clock: Box<dyn Clock>,
+        sessions: HashMap<String, Arc<Mutex<Session>>>,
+        store: Option<Store>,
+    ) -> Self {
         let inner = Inner {
-            map: Mutex::new(HashMap::new()),
+            map: Mutex::new(sessions),
             building: AtomicUsize::new(0),
             limits,
-            clock: Box::new(clock),
-            store: None,
+            clock,
+            store,
             id_prefix: String::new(),
         };
         Self { inner: Arc::new(inner) }
@@ -293,15 +302,7 @@ impl Sessions {
             };
             map.insert(s.id, Arc::new(Mutex::new(session)));
         }
-        let inner = Inner {
-            map: Mutex::new(map),
-            building: AtomicUsize::new(0),
-            limits,
-            clock: Box::new(clock),
-            store: Some(store),
-            id_prefix: String::new(),
-        };
-        Ok(Self { inner: Arc::new(inner) })
+        Ok(Self::from_parts(limits, Box::new(clock), map, Some(store)))
     }
 
     /// Whether changes wait for the store's commit (an fsync, hundreds of µs): callers on an

@@ -129,6 +129,18 @@ async fn changing<T: Send + 'static>(service: &Service, f: impl FnOnce(&Service)
     }
 }
 
+/// A call that changes the session a request names (reset, delete): the metadata is checked,
+/// then `call` runs with the session's id and the secret given, as [`changing`] runs it.
+async fn on_session<T: Send + 'static>(
+    service: &Service,
+    request: Request<pb::SessionRef>,
+    call: impl FnOnce(&Service, &str, &str) -> Result<T, ServiceError> + Send + 'static,
+) -> Result<T, Status> {
+    let meta = session_metadata(&request, &request.get_ref().session_id)?;
+    let id = request.into_inner().session_id;
+    changing(service, move |s| with_session(&meta, |secret| call(s, &id, secret))).await?
+}
+
 /// Runs CPU-bound work on the blocking pool; a panic there is an internal error, not a crash.
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, Status> {
     tokio::task::spawn_blocking(f)
@@ -210,15 +222,7 @@ impl Controller for ControllerService {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionInfo>, Status> {
-        let r = match session_metadata(&request, &request.get_ref().session_id) {
-            Ok(meta) => {
-                let id = request.into_inner().session_id;
-                changing(&self.service, move |s| with_session(&meta, |secret| s.sessions.reset(&id, secret)))
-                    .await
-                    .and_then(|r| r)
-            }
-            Err(status) => Err(status),
-        };
+        let r = on_session(&self.service, request, |s, id, secret| s.sessions.reset(id, secret)).await;
         finish("ResetSession", r.map(|i| Response::new(convert::session_info(i))))
     }
 
@@ -226,29 +230,18 @@ impl Controller for ControllerService {
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::DeleteSessionReply>, Status> {
-        let r = match session_metadata(&request, &request.get_ref().session_id) {
-            Ok(meta) => {
-                let id = request.into_inner().session_id;
-                changing(&self.service, move |s| with_session(&meta, |secret| s.sessions.delete(&id, secret)))
-                    .await
-                    .and_then(|r| r)
-            }
-            Err(status) => Err(status),
-        };
+        let r = on_session(&self.service, request, |s, id, secret| s.sessions.delete(id, secret)).await;
         finish("DeleteSession", r.map(|()| Response::new(pb::DeleteSessionReply {})))
     }
 
     async fn step(&self, request: Request<pb::StepRequest>) -> Result<Response<pb::StepReply>, Status> {
-        let r = match session_metadata(&request, &request.get_ref().session_id) {
-            Ok(meta) => {
-                let req = request.into_inner();
-                changing(&self.service, move |s| step(s, req, &meta, "grpc"))
-                    .await
-                    .and_then(|r| r.map(Response::new).map_err(Status::from))
-            }
-            Err(status) => Err(status),
+        let r = async {
+            let meta = session_metadata(&request, &request.get_ref().session_id)?;
+            let req = request.into_inner();
+            let reply = changing(&self.service, move |s| step(s, req, &meta, "grpc")).await?;
+            reply.map(Response::new).map_err(Status::from)
         };
-        finish("Step", r)
+        finish("Step", r.await)
     }
 
     type StepStreamStream = BoxStream<pb::StepReply>;
