@@ -37,6 +37,71 @@ pub enum Command {
     ///
     /// Every flag has an environment variable (shown in `--help`); defaults bind loopback only.
     Serve(ServeArgs),
+    /// Run a named grid of missions and print a pass/fail table against stated thresholds.
+    ///
+    /// `suite robustness` flies the robustness grid (steady forces on the vehicle and the
+    /// payload, sensor noise, payload mismatch, initial swing, rotor lag, gusts and mixes of
+    /// them; docs/robustness.md) for each estimator asked for. Exit 0 when it ran, whatever
+    /// the verdicts; `--strict` makes a failed case exit 3.
+    Suite(SuiteArgs),
+}
+
+/// The suites `payload-mpc suite` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SuiteName {
+    /// Forces, noise, mismatch, initial swing, lag, gusts, combinations.
+    Robustness,
+}
+
+/// Estimators the suite can fly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SuiteEstimator {
+    /// Kalman filter from outputs only (the default controller).
+    Kalman,
+    /// Measured full state.
+    FullState,
+    /// The paper's independent model.
+    IndependentModel,
+}
+
+/// Arguments of `payload-mpc suite`.
+#[derive(Debug, Args)]
+pub struct SuiteArgs {
+    /// Which suite.
+    #[arg(value_enum)]
+    pub suite: SuiteName,
+    /// The short grid the tests run (one or two cases per group).
+    #[arg(long)]
+    pub quick: bool,
+    /// Estimators to fly the grid with (repeat the flag); default: kalman and full-state.
+    #[arg(long, value_enum)]
+    pub estimator: Vec<SuiteEstimator>,
+    /// A JSON file (or `-`) with a `controller` object, as in the mission JSON, to fly instead
+    /// of the default controller (its `estimator` is replaced by each `--estimator`).
+    #[arg(long, value_name = "FILE|-")]
+    pub controller: Option<String>,
+    /// Also measure the lag margin: the largest unmodelled actuator lag (5 ms steps up to
+    /// 100 ms) the paper scenario survives.
+    #[arg(long)]
+    pub lag_margin: bool,
+    /// `table` (default) or `json`.
+    #[arg(long, value_enum, default_value_t = SuiteFormat::Table)]
+    pub format: SuiteFormat,
+    /// Exit 3 when any case fails.
+    #[arg(long)]
+    pub strict: bool,
+    /// Write the output to FILE instead of standard output.
+    #[arg(long, short, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+}
+
+/// How suite results are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SuiteFormat {
+    /// One row per case, failures spelled out, a summary per group.
+    Table,
+    /// Every case with every measured value, as JSON.
+    Json,
 }
 
 /// Arguments of `payload-mpc serve`.
@@ -139,6 +204,8 @@ enum Failure {
     Input(String),
     /// Output could not be written: exit 1.
     Output(String),
+    /// `--strict` and some case failed: exit 3 (the output was written).
+    Verdict,
 }
 
 /// Parses the arguments, runs the command and returns its exit code.
@@ -154,6 +221,7 @@ pub fn main() -> ExitCode {
             eprintln!("error: {msg}");
             ExitCode::from(1)
         }
+        Err(Failure::Verdict) => ExitCode::from(3),
     }
 }
 
@@ -161,6 +229,129 @@ fn run(cli: &Cli) -> Result<(), Failure> {
     match &cli.command {
         Command::Mission(args) => mission(args),
         Command::Serve(args) => serve(args),
+        Command::Suite(args) => suite(args),
+    }
+}
+
+fn suite(args: &SuiteArgs) -> Result<(), Failure> {
+    use payload_mpc::mpc::EstimatorKind;
+    use payload_mpc::service::{lag_margin, robustness_cases, run_suite, Grid};
+
+    let base = match &args.controller {
+        None => payload_mpc::mpc::Settings::tuned(),
+        Some(file) => {
+            let text = read_input(Some(file))?;
+            let value: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| Failure::Input(format!("{file}: not JSON: {e}")))?;
+            let Some(controller) = value.get("controller") else {
+                return Err(Failure::Input(format!("{file}: expected an object with a `controller` object")));
+            };
+            let doc = serde_json::json!({ "controller": controller }).to_string();
+            api::parse_mission(&doc).map_err(|e| Failure::Input(one_line(&e.to_string())))?.controller
+        }
+    };
+    let estimators = if args.estimator.is_empty() {
+        vec![SuiteEstimator::Kalman, SuiteEstimator::FullState]
+    } else {
+        args.estimator.clone()
+    };
+    let SuiteName::Robustness = args.suite;
+    let cases = robustness_cases(if args.quick { Grid::Quick } else { Grid::Full });
+    let mut table = String::new();
+    let mut json = Vec::new();
+    let mut failed = 0usize;
+    for e in estimators {
+        let mut settings = base.clone();
+        settings.estimator = match e {
+            SuiteEstimator::Kalman => EstimatorKind::Kalman,
+            SuiteEstimator::FullState => EstimatorKind::FullState,
+            SuiteEstimator::IndependentModel => EstimatorKind::IndependentModel,
+        };
+        let name = settings.estimator.name();
+        let total = cases.len();
+        let report = |done: usize, total: usize| {
+            if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                eprint!("\r{name}: {done}/{total} missions");
+            }
+        };
+        let results = run_suite(&cases, &settings, Some(&report));
+        if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+            eprintln!();
+        }
+        let passed = results.iter().filter(|r| r.pass()).count();
+        failed += total - passed;
+        let margin = args.lag_margin.then(|| lag_margin(&settings, 0.005, 0.1));
+        let _ = writeln!(table, "## estimator {name}: {passed} of {total} cases pass\n");
+        let _ = writeln!(table, "| case | verdict | max |α| | max |β| | checks (measured / limit) |");
+        let _ = writeln!(table, "|---|---|---|---|---|");
+        for r in &results {
+            let checks: Vec<String> = r
+                .checks
+                .iter()
+                .map(|c| format!("{}{} {} / {}", if c.pass { "" } else { "**FAIL** " }, c.name, fmt_value(c.value), fmt_value(c.limit)))
+                .collect();
+            let _ = writeln!(
+                table,
+                "| {} | {} | {:.4} | {:.4} | {} |",
+                r.name,
+                if r.pass() { "pass" } else { "FAIL" },
+                r.max_swing[0],
+                r.max_swing[1],
+                checks.join("; ")
+            );
+        }
+        let mut groups: Vec<&str> = results.iter().map(|r| r.group).collect();
+        groups.dedup();
+        let _ = writeln!(table, "\n| group | pass |\n|---|---|");
+        for g in &groups {
+            let of: Vec<_> = results.iter().filter(|r| r.group == *g).collect();
+            let _ = writeln!(table, "| {g} | {} / {} |", of.iter().filter(|r| r.pass()).count(), of.len());
+        }
+        if let Some((m, per)) = &margin {
+            let _ = writeln!(table, "\nlag margin (unmodelled, same τ on all inputs): {:.0} ms", m * 1e3);
+            let row: Vec<String> = per.iter().map(|(t, ok)| format!("{:.0}ms:{}", t * 1e3, if *ok { "ok" } else { "lost" })).collect();
+            let _ = writeln!(table, "{}", row.join(" "));
+        }
+        let _ = writeln!(table);
+        json.push(serde_json::json!({
+            "estimator": name,
+            "passed": passed,
+            "total": total,
+            "lag_margin_s": margin.as_ref().map(|(m, _)| *m),
+            "lag_sweep": margin.as_ref().map(|(_, per)| per.iter().map(|(t, ok)| serde_json::json!({"tau": t, "ok": ok})).collect::<Vec<_>>()),
+            "cases": results.iter().map(|r| serde_json::json!({
+                "group": r.group,
+                "name": r.name,
+                "pass": r.pass(),
+                "termination": r.termination,
+                "max_swing": {"alpha": r.max_swing[0], "beta": r.max_swing[1]},
+                "checks": r.checks.iter().map(|c| serde_json::json!({
+                    "name": c.name,
+                    "value": c.value.is_finite().then_some(c.value),
+                    "limit": c.limit,
+                    "pass": c.pass,
+                })).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
+        }));
+    }
+    let out = match args.format {
+        SuiteFormat::Table => table,
+        SuiteFormat::Json => serde_json::json!({ "suite": "robustness", "quick": args.quick, "results": json }).to_string() + "\n",
+    };
+    write_output(args.output.as_ref(), &out)?;
+    if args.strict && failed > 0 {
+        return Err(Failure::Verdict);
+    }
+    Ok(())
+}
+
+fn fmt_value(v: f64) -> String {
+    if !v.is_finite() {
+        "never".into()
+    } else if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e4) {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.4}")
     }
 }
 
@@ -414,6 +605,7 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
             Termination::Completed => continue,
             Termination::PlantError(msg) => format!("plant error: {msg}"),
             Termination::PolicyError(msg) => format!("controller error: {msg}"),
+            Termination::Diverged(msg) => format!("diverged: {msg}"),
         };
         let _ = writeln!(
             out,

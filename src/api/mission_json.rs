@@ -26,7 +26,7 @@ use crate::model::{
     Coefficients, ModelError, Output, Params, State, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES,
 };
 use crate::mpc::{
-    default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanSettings, Settings, SoftPenalty,
+    default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, Settings, SoftPenalty,
     SolverKind,
 };
 use crate::service::{MissionSpec, ServiceError};
@@ -100,6 +100,12 @@ pub struct MissionDoc {
     /// Measurement noise on what the controller observes. Default: none.
     #[serde(default, deserialize_with = "object")]
     pub noise: Option<NoiseDoc>,
+    /// First-order lag time constant of each actuator `[u1 τψ τθ τφ]` (s), 4 numbers ≥ 0; the
+    /// plant gets the lagged input. Default `[0, 0, 0, 0]` (instant).
+    pub actuator_lag: Option<Vec<f64>>,
+    /// A swing beyond π/2, or a position more than this far (m) outside the box spanned by the
+    /// start and the final reference, ends the mission as `diverged`. > 0. Default 100.
+    pub divergence_margin: Option<f64>,
     /// What the mission is judged by. Defaults in [`MetricsDoc`].
     #[serde(default, deserialize_with = "object")]
     pub metrics: Option<MetricsDoc>,
@@ -190,6 +196,16 @@ pub enum CoefficientsDoc {
     Derived,
     /// The paper's printed coefficients (comparison only).
     Paper,
+}
+
+/// How the Kalman filter predicts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictionDoc {
+    /// RK4 of the nonlinear model over the sample (constant-gain extended Kalman filter).
+    Nonlinear,
+    /// The discrete linear model.
+    Linear,
 }
 
 /// The controller. Fields given override the preset; defaults below are the `tuned` preset's
@@ -284,6 +300,10 @@ pub struct PenaltyDoc {
     pub linear: Option<f64>,
     /// Quadratic weight, > 0. Default 100.
     pub quadratic: Option<f64>,
+    /// Per-output factor on both weights, 8 numbers > 0: the priority of the bounds when not
+    /// all can hold. Default `[0.001, 0.001, 0.001, 1, 1, 1, 1, 1]` (the position box gives
+    /// before the swing bounds); the `paper` preset uses 1 for all.
+    pub scale: Option<Vec<f64>>,
 }
 
 /// Kalman filter design (MODEL.md §5).
@@ -294,12 +314,18 @@ pub struct KalmanDoc {
     pub process: Option<f64>,
     /// Identity added to the process noise, > 0. Default 1e-6.
     pub identity: Option<f64>,
-    /// Measurement noise variance per output, > 0. Default 1e-6.
+    /// Measurement noise variance floor on every output, > 0. Default 1e-6.
     pub measurement: Option<f64>,
-    /// Add constant disturbance states (offset-free under wind). Default false.
+    /// Sensor noise standard deviation per output, 8 numbers in [0, 1000] (m, rad); its square
+    /// is added to `measurement`. Default: the mission's `noise.outputs` (0 without noise).
+    pub noise_std: Option<Vec<f64>>,
+    /// Constant generalized-force disturbance states (offset-free under steady forces and
+    /// payload mismatch). Default true.
     pub disturbance_states: Option<bool>,
     /// Process noise variance of the disturbance states, > 0. Default 1e-6.
     pub disturbance: Option<f64>,
+    /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
+    pub prediction: Option<PredictionDoc>,
 }
 
 /// The reference: exactly one of `setpoint`, `waypoints`, `trajectory`.
@@ -342,12 +368,23 @@ pub struct TrajectoryDoc {
     pub samples: Vec<Vec<f64>>,
 }
 
-/// Wind: a force on the vehicle, `force + gusts` (inertial `[x y z]`, N).
+/// Wind: external forces (inertial `[x y z]`, N): `e(t)·force + gusts` on the vehicle and
+/// `e(t)·payload_force` on the payload, where the schedule `e(t)` is 0 before `onset`, ramps
+/// linearly to 1 over `ramp` seconds (a step when 0) and then stays 1.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, expecting = "a wind object {force, gust_std, gust_tau}")]
+#[serde(
+    deny_unknown_fields,
+    expecting = "a wind object {force, payload_force, onset, ramp, gust_std, gust_tau}"
+)]
 pub struct WindDoc {
-    /// Constant force, 3 numbers (N). Default `[0, 0, 0]`.
+    /// Steady force on the vehicle, 3 numbers (N). Default `[0, 0, 0]`.
     pub force: Option<Vec<f64>>,
+    /// Steady force on the payload, 3 numbers (N). Default `[0, 0, 0]`.
+    pub payload_force: Option<Vec<f64>>,
+    /// When the steady forces start (s), ≥ 0. Default 0.
+    pub onset: Option<f64>,
+    /// How long they ramp up after `onset` (s), ≥ 0; 0 is a step. Default 0.
+    pub ramp: Option<f64>,
     /// Stationary standard deviation of the gust force per axis, 3 numbers ≥ 0 (N); 0 turns
     /// gusts off. Default `[0, 0, 0]`.
     pub gust_std: Option<Vec<f64>>,
@@ -643,6 +680,9 @@ impl ControllerDoc {
         if let Some(p) = &self.penalty {
             s.penalty.linear = p.linear.unwrap_or(s.penalty.linear);
             s.penalty.quadratic = p.quadratic.unwrap_or(s.penalty.quadratic);
+            if let Some(v) = &p.scale {
+                s.penalty.scale = outputs_of("controller.penalty.scale", v)?;
+            }
         }
         if let Some(k) = &self.kalman {
             let d = &mut s.kalman;
@@ -651,6 +691,12 @@ impl ControllerDoc {
             d.measurement = k.measurement.unwrap_or(d.measurement);
             d.disturbance_states = k.disturbance_states.unwrap_or(d.disturbance_states);
             d.disturbance = k.disturbance.unwrap_or(d.disturbance);
+            if let Some(n) = &k.noise_std {
+                d.noise_std = outputs_of("controller.kalman.noise_std", n)?;
+            }
+            if let Some(p) = k.prediction {
+                d.prediction = p.into();
+            }
         }
         if let Some(m) = self.max_iter {
             s.max_iter = m;
@@ -662,8 +708,9 @@ impl ControllerDoc {
     }
 
     fn full(s: &Settings, plant: &Params) -> Self {
-        let SoftPenalty { linear, quadratic } = s.penalty;
-        let KalmanSettings { process, identity, measurement, disturbance_states, disturbance } = s.kalman;
+        let SoftPenalty { linear, quadratic, scale } = s.penalty;
+        let KalmanSettings { process, identity, measurement, noise_std, disturbance_states, disturbance, prediction } =
+            s.kalman;
         Self {
             preset: None,
             kind: Some(s.kind.into()),
@@ -683,13 +730,15 @@ impl ControllerDoc {
                 rates: Some(BoundsDoc::full(&s.constraints.rates)),
             }),
             tightening: Some(s.tightening.to_vec()),
-            penalty: Some(PenaltyDoc { linear: Some(linear), quadratic: Some(quadratic) }),
+            penalty: Some(PenaltyDoc { linear: Some(linear), quadratic: Some(quadratic), scale: Some(scale.to_vec()) }),
             kalman: Some(KalmanDoc {
                 process: Some(process),
                 identity: Some(identity),
                 measurement: Some(measurement),
+                noise_std: Some(noise_std.to_vec()),
                 disturbance_states: Some(disturbance_states),
                 disturbance: Some(disturbance),
+                prediction: Some(prediction.into()),
             }),
             max_iter: Some(s.max_iter),
             saturate_baselines: Some(s.saturate_baselines),
@@ -820,7 +869,8 @@ impl MissionDoc {
             p.apply(&mut mission.plant);
         }
         mission.plant.validate().map_err(|e| params_error("plant", e))?;
-        let controller = self.controller.clone().unwrap_or_default().to_settings(&mission.plant)?;
+        let controller_doc = self.controller.clone().unwrap_or_default();
+        let mut controller = controller_doc.to_settings(&mission.plant)?;
         if let Some(x) = &self.initial_state {
             let x = fixed::<NX>("initial_state", x, "x, x_dot, y, y_dot, z, z_dot, psi, psi_dot, theta, theta_dot, phi, phi_dot, alpha, alpha_dot, beta, beta_dot")?;
             mission.initial_state = State::from(x);
@@ -838,6 +888,15 @@ impl MissionDoc {
             let mut wind = Wind::default();
             if let Some(f) = &w.force {
                 wind.mean = fixed::<3>("wind.force", f, "x, y, z")?;
+            }
+            if let Some(f) = &w.payload_force {
+                wind.payload_mean = fixed::<3>("wind.payload_force", f, "x, y, z")?;
+            }
+            if let Some(t) = w.onset {
+                wind.onset = t;
+            }
+            if let Some(t) = w.ramp {
+                wind.ramp = t;
             }
             if let Some(s) = &w.gust_std {
                 wind.gust_std = fixed::<3>("wind.gust_std", s, "x, y, z")?;
@@ -860,6 +919,17 @@ impl MissionDoc {
                 )?;
             }
             mission.noise = noise;
+        }
+        if let Some(l) = &self.actuator_lag {
+            mission.actuator_lag = inputs_of("actuator_lag", l)?;
+        }
+        if let Some(m) = self.divergence_margin {
+            mission.divergence_margin = m;
+        }
+        // The filter is told the sensor noise the mission adds, unless the document says
+        // otherwise: a stated noise model, not a guess.
+        if controller_doc.kalman.as_ref().is_none_or(|k| k.noise_std.is_none()) {
+            controller.kalman.noise_std = mission.noise.output_std;
         }
         let metrics = self.metrics.clone().unwrap_or_default();
         let m = &mut mission.metrics;
@@ -901,8 +971,13 @@ impl MissionDoc {
             duration: Some(m.duration),
             dt: Some(m.dt),
             reference: Some(ReferenceDoc::full(&m.reference)),
+            actuator_lag: Some(m.actuator_lag.to_vec()),
+            divergence_margin: Some(m.divergence_margin),
             wind: Some(WindDoc {
                 force: Some(m.wind.mean.to_vec()),
+                payload_force: Some(m.wind.payload_mean.to_vec()),
+                onset: Some(m.wind.onset),
+                ramp: Some(m.wind.ramp),
                 gust_std: Some(m.wind.gust_std.to_vec()),
                 gust_tau: Some(m.wind.gust_time_constant),
             }),
@@ -998,6 +1073,8 @@ pub fn json_path(domain: &str) -> String {
         ("controller.q.", "controller.q", &OUTPUT_NAMES),
         ("controller.r.", "controller.r", &INPUT_NAMES),
         ("controller.tightening.", "controller.tightening", &OUTPUT_NAMES),
+        ("controller.kalman.noise_std.", "controller.kalman.noise_std", &OUTPUT_NAMES),
+        ("controller.penalty.scale.", "controller.penalty.scale", &OUTPUT_NAMES),
         ("controller.constraints.outputs.", "controller.constraints.outputs.lower", &OUTPUT_NAMES),
         ("controller.constraints.states.", "controller.constraints.states.lower", &STATE_NAMES),
         ("controller.constraints.inputs.", "controller.constraints.inputs.lower", &INPUT_NAMES),
@@ -1005,6 +1082,8 @@ pub fn json_path(domain: &str) -> String {
         ("initial_state.", "initial_state", &STATE_NAMES),
         ("reference.setpoint.", "reference.setpoint", &OUTPUT_NAMES),
         ("wind.mean.", "wind.force", &AXES),
+        ("wind.payload_mean.", "wind.payload_force", &AXES),
+        ("actuator_lag.", "actuator_lag", &INPUT_NAMES),
         ("wind.gust_std.", "wind.gust_std", &AXES),
         ("noise.output_std.", "noise.outputs", &OUTPUT_NAMES),
         ("noise.velocity_std.", "noise.velocities", &OUTPUT_NAMES),
@@ -1075,6 +1154,7 @@ mirror!(KindDoc <=> ControllerKind { Mpc, MpcUnconstrained, Lqr });
 mirror!(EstimatorDoc <=> EstimatorKind { IndependentModel, FullState, Kalman });
 mirror!(SolverDoc <=> SolverKind { Auto, Clarabel, ActiveSet });
 mirror!(CoefficientsDoc <=> Coefficients { Derived, Paper });
+mirror!(PredictionDoc <=> KalmanPrediction { Nonlinear, Linear });
 
 #[cfg(test)]
 mod tests {

@@ -35,6 +35,22 @@ pub struct ResultDoc {
     /// The output bounds the violation metrics judged against (the mission's
     /// `metrics.output_bounds`, by default the controller's output constraints).
     pub bounds: BoundsOut,
+    /// Cable tension of the rigid-cable model and the intervals it went slack (tension ≤ 0,
+    /// where the model no longer holds). Absent in documents from before it was reported.
+    #[serde(default)]
+    pub cable: CableOut,
+}
+
+/// Cable tension and slack intervals of a mission.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CableOut {
+    /// Smallest tension over the mission (N).
+    pub min_tension: f64,
+    /// Total time with tension ≤ 0 (s).
+    pub slack_time: f64,
+    /// The slack intervals `[start, end]` (s), in order, at most 100.
+    pub slack_intervals: Vec<[f64; 2]>,
 }
 
 /// Lower and upper bound per output `[x y z ψ θ φ α β]` (m, rad); `null` where that side is
@@ -70,6 +86,11 @@ pub enum TerminationDoc {
     },
     /// The controller returned an error or a non-finite input.
     PolicyError {
+        /// What happened, and when.
+        message: String,
+    },
+    /// The vehicle was lost: a swing beyond π/2 or a position far outside the mission's box.
+    Diverged {
         /// What happened, and when.
         message: String,
     },
@@ -239,6 +260,7 @@ impl From<&Termination> for TerminationDoc {
             Termination::Completed => Self::Completed,
             Termination::PlantError(m) => Self::PlantError { message: m.clone() },
             Termination::PolicyError(m) => Self::PolicyError { message: m.clone() },
+            Termination::Diverged(m) => Self::Diverged { message: m.clone() },
         }
     }
 }
@@ -315,6 +337,11 @@ impl ResultDoc {
                 .collect(),
             final_state: result.final_state.as_slice().to_vec(),
             bounds: BoundsOut::new(&result.output_bounds),
+            cable: CableOut {
+                min_tension: result.cable.min_tension,
+                slack_time: result.cable.slack_time,
+                slack_intervals: result.cable.slack_intervals.iter().map(|&(a, b)| [a, b]).collect(),
+            },
         }
     }
 }

@@ -106,6 +106,7 @@ fn summary(doc: &ResultDoc) -> String {
         super::result_json::TerminationDoc::Completed => "completed".to_string(),
         super::result_json::TerminationDoc::PlantError { .. } => format!("plant error at {:.2} s", doc.end_time),
         super::result_json::TerminationDoc::PolicyError { .. } => format!("policy error at {:.2} s", doc.end_time),
+        super::result_json::TerminationDoc::Diverged { .. } => format!("diverged at {:.2} s", doc.end_time),
     };
     let swing = &doc.metrics.max_swing;
     format!(

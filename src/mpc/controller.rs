@@ -324,7 +324,7 @@ impl Design {
             ClarabelQp::new(&layout.p, &layout.g, s.max_iter)
                 .map_err(|e| MpcError::invalid("solver", "a QP Clarabel accepts", e))?;
         }
-        let estimator = Estimator::new(s.estimator, &model, bd.as_ref(), &s.kalman)?;
+        let estimator = Estimator::new(s.estimator, &model, bd.as_ref(), &s.kalman, &s.params, s.ts)?;
         let lqr = if s.kind == ControllerKind::Lqr {
             let a = DMatrix::from_iterator(NX, NX, model.a.iter().copied());
             let b = DMatrix::from_iterator(NX, NU, model.b.iter().copied());

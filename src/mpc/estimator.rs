@@ -1,13 +1,19 @@
 //! State estimators: the paper's independent model, full-state feedback, a steady-state Kalman filter.
+//!
+//! The Kalman filter's gain comes from the hover linearization (so it is computed once per
+//! design), but by default its prediction runs the nonlinear model over the sample (a
+//! constant-gain extended Kalman filter): the linear model's error during a fast transient is
+//! then not mistaken for a disturbance, which is what made the disturbance states slow the
+//! calm transient. See docs/robustness.md.
 
 use std::sync::Arc;
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::model::{Input, LinearModel, Output, State, NU, NX, NY, OUTPUT_STATE_INDEX};
+use crate::model::{rk4_step, Input, LinearModel, Output, Params, State, NU, NX, NY, OUTPUT_STATE_INDEX};
 
 use super::riccati::kalman_gain;
-use super::settings::{EstimatorKind, KalmanSettings, MpcError};
+use super::settings::{EstimatorKind, KalmanPrediction, KalmanSettings, MpcError};
 
 /// What the predictions start from at one step.
 #[derive(Debug, Clone)]
@@ -62,11 +68,35 @@ struct KalmanGains {
     b: DMatrix<f64>,
     c: DMatrix<f64>,
     l: DMatrix<f64>,
+    /// Nonlinear prediction: the model's parameters, the hover input, the sample time and the
+    /// RK4 sub-steps per sample. `None` predicts with the linear model.
+    nonlinear: Option<NonlinearPredictor>,
 }
+
+/// What the nonlinear prediction of the Kalman filter needs.
+#[derive(Debug, Clone, Copy)]
+struct NonlinearPredictor {
+    params: Params,
+    u_eq: Input,
+    substeps: usize,
+    h: f64,
+}
+
+/// Longest RK4 sub-step of the nonlinear prediction (s). The fastest mode of the hover model is
+/// the swing (≈ 5.5 rad/s at the paper's parameters, faster for shorter cables); 20 ms keeps
+/// ω·h ≤ 0.2 there even for a 0.1 m cable, where RK4's relative error per step is ~1e-5.
+const MAX_SUBSTEP: f64 = 0.02;
 
 impl Kalman {
     /// Designs the filter. `bd` is the disturbance input matrix (16 × nd) or `None`.
-    pub fn new(model: &LinearModel, bd: Option<&DMatrix<f64>>, s: &KalmanSettings) -> Result<Self, MpcError> {
+    /// `params` and `ts` are the model's, for the nonlinear prediction.
+    pub fn new(
+        model: &LinearModel,
+        bd: Option<&DMatrix<f64>>,
+        s: &KalmanSettings,
+        params: &Params,
+        ts: f64,
+    ) -> Result<Self, MpcError> {
         let nd = bd.map_or(0, |b| b.ncols());
         let n = NX + nd;
         let mut a = DMatrix::zeros(n, n);
@@ -88,11 +118,46 @@ impl Kalman {
         for i in NX..n {
             qn[(i, i)] = s.disturbance;
         }
-        let rn = DMatrix::identity(NY, NY) * s.measurement;
+        let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
         let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
             MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
         })?;
-        Ok(Self { gains: Arc::new(KalmanGains { a, b, c, l }), nd, prior: None })
+        let nonlinear = (s.prediction == KalmanPrediction::Nonlinear).then(|| {
+            let substeps = (ts / MAX_SUBSTEP).ceil().max(1.0) as usize;
+            NonlinearPredictor { params: *params, u_eq: params.hover_input(), substeps, h: ts / substeps as f64 }
+        });
+        Ok(Self { gains: Arc::new(KalmanGains { a, b, c, l, nonlinear }), nd, prior: None })
+    }
+
+    /// The prior of the next step from this step's posterior and applied input (deviation).
+    ///
+    /// Nonlinear: RK4 of the model over the sample with the input held, plus the linear effect
+    /// `Bd d` of the estimated disturbances; the disturbances themselves are constant. Where
+    /// the model cannot be integrated (pitch at ±90°, overflow) the linear prediction is used,
+    /// so the filter always has a prior.
+    fn predict(&self, post: &DVector<f64>, u_dev: &Input) -> DVector<f64> {
+        let g = &*self.gains;
+        let u = DVector::from_iterator(NU, u_dev.iter().copied());
+        let linear = || &g.a * post + &g.b * &u;
+        let Some(nl) = &g.nonlinear else { return linear() };
+        let mut x = State::from_iterator(post.rows(0, NX).iter().copied());
+        let u_abs = nl.u_eq + u_dev;
+        for _ in 0..nl.substeps {
+            match rk4_step(&nl.params, &x, &u_abs, nl.h) {
+                Ok(next) => x = next,
+                Err(_) => return linear(),
+            }
+        }
+        let mut prior = DVector::zeros(NX + self.nd);
+        prior.rows_mut(0, NX).copy_from(&x);
+        if self.nd > 0 {
+            let d = post.rows(NX, self.nd);
+            let bd = g.a.view((0, NX), (NX, self.nd));
+            let mut xs = prior.rows_mut(0, NX);
+            xs += bd * d;
+            prior.rows_mut(NX, self.nd).copy_from(&d);
+        }
+        prior
     }
 
     fn correct(&self, y: &Output) -> DVector<f64> {
@@ -114,11 +179,13 @@ impl Estimator {
         model: &LinearModel,
         bd: Option<&DMatrix<f64>>,
         kalman: &KalmanSettings,
+        params: &Params,
+        ts: f64,
     ) -> Result<Self, MpcError> {
         Ok(match kind {
             EstimatorKind::IndependentModel => Self::Independent { model: model.clone(), xhat: None },
             EstimatorKind::FullState => Self::FullState,
-            EstimatorKind::Kalman => Self::Kalman(Box::new(Kalman::new(model, bd, kalman)?)),
+            EstimatorKind::Kalman => Self::Kalman(Box::new(Kalman::new(model, bd, kalman, params, ts)?)),
         })
     }
 
@@ -162,8 +229,7 @@ impl Estimator {
                 if let Some(d) = &est.d_force {
                     post.rows_mut(NX, k.nd).copy_from(d);
                 }
-                let u = DVector::from_iterator(NU, u_dev.iter().copied());
-                k.prior = Some(&k.gains.a * post + &k.gains.b * u);
+                k.prior = Some(k.predict(&post, u_dev));
             }
         }
     }

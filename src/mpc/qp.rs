@@ -84,8 +84,8 @@ pub struct Layout {
     pub g: DMatrix<f64>,
     /// Hessian over `[ΔU; ε]`.
     pub p: DMatrix<f64>,
-    /// Linear slack weight.
-    pub rho: f64,
+    /// Linear weight of each slack (the penalty, times the output's priority scale).
+    pub rho: Vec<f64>,
 }
 
 /// Per-step data that the rows' right-hand sides depend on.
@@ -98,12 +98,15 @@ pub struct StepData<'a> {
     pub u_prev: &'a [f64; NU],
 }
 
+/// Adds the rows of one kind of bound; each softened channel gets one slack, weighted by
+/// `scale[c]` (1 when `None`).
 fn add_rows<const N: usize>(
     rows: &mut Vec<Row>,
-    slacks: &mut Vec<String>,
+    slacks: &mut Vec<(String, f64)>,
     q: Quantity,
     bounds: &Bounds<N>,
     tightening: Option<&[f64; NY]>,
+    scale: Option<&[f64; NY]>,
     steps: std::ops::Range<usize>,
 ) {
     for c in 0..N {
@@ -114,7 +117,7 @@ fn add_rows<const N: usize>(
             continue;
         }
         let slack = bounds.soft.then(|| {
-            slacks.push(format!("{}.{}", q.name(), q.channel_name(c)));
+            slacks.push((format!("{}.{}", q.name(), q.channel_name(c)), scale.map_or(1.0, |s| s[c])));
             slacks.len() - 1
         });
         // Tightening moves a bound towards zero by a fraction of its size, which for the
@@ -137,10 +140,12 @@ impl Layout {
         let c = &s.constraints;
         let mut rows = Vec::new();
         let mut slacks = Vec::new();
-        add_rows(&mut rows, &mut slacks, Quantity::Output, &c.outputs, Some(&s.tightening), 1..ny + 1);
-        add_rows(&mut rows, &mut slacks, Quantity::State, &c.states, None, 1..ny + 1);
-        add_rows(&mut rows, &mut slacks, Quantity::Input, &c.inputs, None, 0..nu);
-        add_rows(&mut rows, &mut slacks, Quantity::Rate, &c.rates, None, 0..nu);
+        let scale = Some(&s.penalty.scale);
+        add_rows(&mut rows, &mut slacks, Quantity::Output, &c.outputs, Some(&s.tightening), scale, 1..ny + 1);
+        add_rows(&mut rows, &mut slacks, Quantity::State, &c.states, None, None, 1..ny + 1);
+        add_rows(&mut rows, &mut slacks, Quantity::Input, &c.inputs, None, None, 0..nu);
+        add_rows(&mut rows, &mut slacks, Quantity::Rate, &c.rates, None, None, 0..nu);
+        let (slacks, scales): (Vec<String>, Vec<f64>) = slacks.into_iter().unzip();
         let n_du = NU * nu;
         let ns = slacks.len();
         let n = n_du + ns;
@@ -179,10 +184,11 @@ impl Layout {
         let mut p = DMatrix::zeros(n, n);
         p.view_mut((0, 0), (n_du, n_du)).copy_from(&pred.h);
         for k in 0..ns {
-            p[(n_du + k, n_du + k)] = s.penalty.quadratic;
+            p[(n_du + k, n_du + k)] = s.penalty.quadratic * scales[k];
         }
         let names = rows.iter().map(Row::name).collect();
-        Self { n_du, slacks, rows, names, g, p, rho: s.penalty.linear }
+        let rho = scales.iter().map(|f| s.penalty.linear * f).collect();
+        Self { n_du, slacks, rows, names, g, p, rho }
     }
 
     /// Number of variables.
@@ -216,15 +222,13 @@ impl Layout {
         }
     }
 
-    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ·1]` for this step.
+    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ]` for this step.
     pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, q: &mut [f64]) {
         let g = &pred.phit_q * error;
         for j in 0..self.n_du {
             q[j] = -g[j];
         }
-        for v in &mut q[self.n_du..] {
-            *v = self.rho;
-        }
+        q[self.n_du..].copy_from_slice(&self.rho);
     }
 
     /// Largest violation of the rows by moves `du` with zero slacks (≤ 0 when all hold).

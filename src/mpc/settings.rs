@@ -197,49 +197,104 @@ pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
     Bounds { lower: [0.0, -tau_psi, -tau, -tau], upper: [u1_max, tau_psi, tau, tau], soft: false }
 }
 
-/// Kalman filter design (MODEL.md §5): process noise `q · B_d B_dᵀ + identity · I`, measurement
-/// noise `measurement · I`, and `disturbance` noise on the disturbance states.
+/// How the Kalman filter predicts the next state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum KalmanPrediction {
+    /// RK4 of the nonlinear model over the sample (gain from the hover linearization): a
+    /// constant-gain extended Kalman filter.
+    #[default]
+    Nonlinear,
+    /// The discrete linear model (the classic steady-state filter).
+    Linear,
+}
+
+impl KalmanPrediction {
+    /// The name used in mission files and the API.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nonlinear => "nonlinear",
+            Self::Linear => "linear",
+        }
+    }
+}
+
+/// Kalman filter design: process noise `q · B_d B_dᵀ + identity · I` (uncertainty entering
+/// through the input channels, MODEL.md §5), measurement noise `measurement + σᵢ²` on output i
+/// (a floor for what the model misses, plus the stated sensor noise σ), and `disturbance`
+/// noise on the disturbance states.
 ///
-/// The defaults were chosen on the paper scenario (nonlinear plant, outputs only): |α| ≈ 0.105,
-/// |β| ≈ 0.176, x and y settled in ≈ 3.5 s. Disturbance states make tracking offset-free under
-/// a constant wind, at the price of a slower nominal transient (≈ 5.5–6 s settling), so they
-/// are off by default.
+/// The defaults are chosen by the analysis and the grid of docs/robustness.md: disturbance
+/// states on (offset-free under steady forces and payload mismatch), nonlinear prediction (so
+/// they stay near zero in calm air and the nominal transient keeps its speed).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct KalmanSettings {
     /// Weight q of the input-channel process noise `q · B_d B_dᵀ`.
     pub process: f64,
     /// Small identity added to the process noise so every state is excited.
     pub identity: f64,
-    /// Measurement noise variance on every output.
+    /// Measurement noise variance floor on every output.
     pub measurement: f64,
+    /// Sensor noise standard deviation per output `[x y z ψ θ φ α β]` (m, rad), ≥ 0; its
+    /// square is added to `measurement`. Missions fill it from their `noise` unless given.
+    pub noise_std: [f64; NY],
     /// Add constant generalized-force disturbance states (one per coordinate, entering its
     /// velocity) for offset-free tracking under wind and model mismatch.
     pub disturbance_states: bool,
     /// Process noise variance of the disturbance states (per step).
     pub disturbance: f64,
+    /// How the next state is predicted.
+    pub prediction: KalmanPrediction,
+}
+
+impl KalmanSettings {
+    /// The measurement noise variance of each output: `measurement + noise_std[i]²`.
+    pub fn measurement_variances(&self) -> impl Iterator<Item = f64> + '_ {
+        self.noise_std.iter().map(|s| self.measurement + s * s)
+    }
 }
 
 impl Default for KalmanSettings {
     fn default() -> Self {
-        Self { process: 1.0, identity: 1e-6, measurement: 1e-6, disturbance_states: false, disturbance: 1e-6 }
+        Self {
+            process: 1.0,
+            identity: 1e-6,
+            measurement: 1e-6,
+            noise_std: [0.0; NY],
+            disturbance_states: true,
+            disturbance: 1e-6,
+            prediction: KalmanPrediction::Nonlinear,
+        }
     }
 }
 
-/// Exact-penalty weights for soft constraints: `linear · ε + ½ quadratic · ε²` per slack.
-/// The linear weight must exceed the constraint multipliers for the soft answer to equal
-/// the hard one whenever the hard problem is feasible; the default is far above those met on
-/// this model.
+/// Exact-penalty weights for soft constraints: `s · (linear · ε + ½ quadratic · ε²)` per
+/// slack, where `s` is the output's entry of `scale` (1 for state, input and rate bounds).
+///
+/// A linear weight above the constraint's multiplier makes the soft answer equal the hard one
+/// whenever the hard problem is feasible (the exact-penalty theorem). When the bounds cannot
+/// all hold, the scales set the priority: the cheaper slack gives first. The default keeps the
+/// swing (and attitude) bounds exact at 1e5 and prices the position box 1000× lower, so that a
+/// steady force or sensor noise pushing a position against its bound (the paper's reference
+/// sits exactly on the box) is met by the tracking cost, not by the swing: a position slack
+/// then costs about as much as the tracking error it stands for, which keeps the controller's
+/// gain on noise near the bound finite (docs/robustness.md).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SoftPenalty {
     /// L1 weight.
     pub linear: f64,
     /// Quadratic weight (keeps the QP strictly convex in the slacks).
     pub quadratic: f64,
+    /// Per-output factor `[x y z ψ θ φ α β]` on both weights, > 0: the priority of the bounds.
+    pub scale: [f64; NY],
 }
+
+/// Default priority scale of the position bounds relative to the swing bounds.
+pub const POSITION_PENALTY_SCALE: f64 = 1e-3;
 
 impl Default for SoftPenalty {
     fn default() -> Self {
-        Self { linear: 1e5, quadratic: 1e2 }
+        let p = POSITION_PENALTY_SCALE;
+        Self { linear: 1e5, quadratic: 1e2, scale: [p, p, p, 1.0, 1.0, 1.0, 1.0, 1.0] }
     }
 }
 
@@ -307,7 +362,8 @@ impl Settings {
             r: [1e-5; NU],
             constraints: Constraints::paper(&params),
             tightening: [0.0; NY],
-            penalty: SoftPenalty::default(),
+            // As printed: one weight for every bound (no priority between them).
+            penalty: SoftPenalty { scale: [1.0; NY], ..SoftPenalty::default() },
             estimator: EstimatorKind::IndependentModel,
             kalman: KalmanSettings::default(),
             solver: SolverKind::Auto,
@@ -326,6 +382,7 @@ impl Settings {
         s.estimator = EstimatorKind::Kalman;
         s.tightening[6] = 0.05;
         s.tightening[7] = 0.05;
+        s.penalty = SoftPenalty::default();
         s
     }
 
@@ -377,11 +434,23 @@ impl Settings {
         self.constraints.rates.validate("rates", &INPUT_NAMES)?;
         positive("penalty.linear", self.penalty.linear)?;
         positive("penalty.quadratic", self.penalty.quadratic)?;
+        for (i, &v) in self.penalty.scale.iter().enumerate() {
+            positive(&format!("penalty.scale.{}", OUTPUT_NAMES[i]), v)?;
+        }
         if self.estimator == EstimatorKind::Kalman {
             positive("kalman.process", self.kalman.process)?;
             positive("kalman.identity", self.kalman.identity)?;
             positive("kalman.measurement", self.kalman.measurement)?;
             positive("kalman.disturbance", self.kalman.disturbance)?;
+            for (i, &v) in self.kalman.noise_std.iter().enumerate() {
+                if !(v.is_finite() && (0.0..=1e3).contains(&v)) {
+                    return Err(MpcError::invalid(
+                        &format!("kalman.noise_std.{}", OUTPUT_NAMES[i]),
+                        "a finite standard deviation in [0, 1000]",
+                        v,
+                    ));
+                }
+            }
         }
         if self.max_iter == 0 || self.max_iter > 10_000 {
             return Err(MpcError::invalid("max_iter", "1 ..= 10000", self.max_iter));

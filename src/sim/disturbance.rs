@@ -1,4 +1,4 @@
-//! Disturbances: wind as an external force on the vehicle (mean + gusts) and measurement noise.
+//! Disturbances: external forces on the vehicle and the payload (scheduled mean + gusts) and measurement noise.
 
 use nalgebra::{Vector3, Vector5};
 use rand::Rng;
@@ -6,15 +6,24 @@ use rand_distr::StandardNormal;
 
 use crate::model::{self, Input, ModelError, Output, Params, State, NY, OUTPUT_STATE_INDEX};
 
-/// Wind, modelled as a force (N, inertial frame `[x y z]`) acting at the quadrotor's centre.
+/// Wind, modelled as external forces (N, inertial frame `[x y z]`): one at the quadrotor's
+/// centre, one at the payload.
 ///
-/// The force is `mean + g(t)` where each axis of `g` is an independent Ornstein–Uhlenbeck
+/// The vehicle's force is `e(t)·mean + g(t)` and the payload's `e(t)·payload_mean`, where the
+/// schedule `e(t)` is 0 before `onset`, rises linearly to 1 over `ramp` seconds (a step when
+/// `ramp` is 0) and stays 1; each axis of the gusts `g` is an independent Ornstein–Uhlenbeck
 /// process with stationary standard deviation `gust_std` and correlation time
 /// `gust_time_constant` (autocorrelation `exp(−|τ|/T)`): band-limited, zero-mean, seeded.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wind {
-    /// Constant part of the force (N).
+    /// Steady force on the vehicle (N), scaled by the schedule.
     pub mean: [f64; 3],
+    /// Steady force on the payload (N), scaled by the schedule.
+    pub payload_mean: [f64; 3],
+    /// When the steady forces start (s), ≥ 0. Default 0.
+    pub onset: f64,
+    /// How long they take to reach full strength after `onset` (s), ≥ 0; 0 is a step. Default 0.
+    pub ramp: f64,
     /// Stationary standard deviation of the gust force per axis (N), ≥ 0; 0 disables gusts.
     pub gust_std: [f64; 3],
     /// Correlation time of the gusts (s), > 0. Default 1 s.
@@ -24,14 +33,32 @@ pub struct Wind {
 impl Default for Wind {
     /// No wind; gust correlation time 1 s.
     fn default() -> Self {
-        Self { mean: [0.0; 3], gust_std: [0.0; 3], gust_time_constant: 1.0 }
+        Self {
+            mean: [0.0; 3],
+            payload_mean: [0.0; 3],
+            onset: 0.0,
+            ramp: 0.0,
+            gust_std: [0.0; 3],
+            gust_time_constant: 1.0,
+        }
     }
 }
 
 impl Wind {
-    /// A constant force (N), no gusts.
+    /// A constant force (N) on the vehicle, from the start, no gusts.
     pub fn constant(force: [f64; 3]) -> Self {
         Self { mean: force, ..Self::default() }
+    }
+
+    /// The schedule `e(t)` of the steady forces: 0 before `onset`, a linear ramp, then 1.
+    pub fn envelope(&self, t: f64) -> f64 {
+        if t < self.onset {
+            0.0
+        } else if self.ramp > 0.0 {
+            ((t - self.onset) / self.ramp).min(1.0)
+        } else {
+            1.0
+        }
     }
 
     /// Whether the gust part is active on any axis.
@@ -87,6 +114,7 @@ impl Noise {
 /// within one RK4 step).
 #[derive(Debug, Clone)]
 pub(crate) struct WindProcess {
+    wind: Wind,
     mean: Vector3<f64>,
     std: Vector3<f64>,
     /// `exp(−dt/T)`: exact one-step decay of the OU process.
@@ -109,12 +137,13 @@ impl WindProcess {
                 gust[i] = std[i] * n;
             }
         }
-        Self { mean: Vector3::from(wind.mean), std, decay, drive: (1.0 - decay * decay).sqrt(), gust }
+        Self { wind: *wind, mean: Vector3::from(wind.mean), std, decay, drive: (1.0 - decay * decay).sqrt(), gust }
     }
 
-    /// The force to apply over the current step (N).
-    pub(crate) fn force(&self) -> Vector3<f64> {
-        self.mean + self.gust
+    /// The forces on the vehicle and on the payload over the step starting at `t` (N).
+    pub(crate) fn forces(&self, t: f64) -> Forces {
+        let e = self.wind.envelope(t);
+        Forces { vehicle: self.mean * e + self.gust, payload: Vector3::from(self.wind.payload_mean) * e }
     }
 
     /// Moves the gusts one step on; no draws when gusts are off.
@@ -127,6 +156,109 @@ impl WindProcess {
             self.gust[i] = self.decay * self.gust[i] + self.drive * self.std[i] * n;
         }
     }
+}
+
+/// External forces (N, inertial) held over one integration step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Forces {
+    /// At the quadrotor's centre.
+    pub vehicle: Vector3<f64>,
+    /// At the payload.
+    pub payload: Vector3<f64>,
+}
+
+impl Forces {
+    fn is_zero(&self) -> bool {
+        self.vehicle == Vector3::zeros() && self.payload == Vector3::zeros()
+    }
+}
+
+/// The plant derivative with external forces on the vehicle and on the payload.
+///
+/// A force `F` at the payload `ξp = ξ + l r(α, β)` has the generalized force
+/// `[F; l rα·F; l rβ·F]` on `s = [x y z α β]` (the virtual work `F·δξp`); its accelerations are
+/// `M(α,β)⁻¹` of that, solved with the mass matrix of MODEL.md §2 (symmetric positive definite).
+pub fn derivative_with_forces(p: &Params, x: &State, u: &Input, f: &Forces) -> Result<State, ModelError> {
+    let mut dx = derivative_with_force(p, x, u, &f.vehicle)?;
+    if f.payload == Vector3::zeros() {
+        return Ok(dx);
+    }
+    for i in 0..3 {
+        if !f.payload[i].is_finite() {
+            return Err(ModelError::NonFinite { what: "payload force", index: i, value: f.payload[i] });
+        }
+    }
+    let (alpha, beta) = (x[12], x[14]);
+    let (sa, ca) = alpha.sin_cos();
+    let (sb, cb) = beta.sin_cos();
+    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
+    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+    let l = p.cable_length;
+    let q = Vector5::new(f.payload[0], f.payload[1], f.payload[2], l * r_a.dot(&f.payload), l * r_b.dot(&f.payload));
+    let accel = mass_matrix(p, alpha, beta)
+        .cholesky()
+        .ok_or(ModelError::NonFinite { what: "payload mass matrix", index: 0, value: f64::NAN })?
+        .solve(&q);
+    for (k, idx) in [1, 3, 5, 13, 15].into_iter().enumerate() {
+        dx[idx] += accel[k];
+    }
+    Ok(dx)
+}
+
+/// MODEL.md §2's 5×5 mass matrix of `s = [x y z α β]`, built entry by entry.
+pub(crate) fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> nalgebra::Matrix5<f64> {
+    let (m, l) = (p.payload_mass, p.cable_length);
+    let (sa, ca) = alpha.sin_cos();
+    let (sb, cb) = beta.sin_cos();
+    let r_a = [ca * cb, 0.0, sa * cb];
+    let r_b = [-sa * sb, cb, ca * sb];
+    let mut mm = nalgebra::Matrix5::zeros();
+    for i in 0..3 {
+        mm[(i, i)] = p.total_mass();
+        mm[(i, 3)] = m * l * r_a[i];
+        mm[(3, i)] = m * l * r_a[i];
+        mm[(i, 4)] = m * l * r_b[i];
+        mm[(4, i)] = m * l * r_b[i];
+    }
+    mm[(3, 3)] = m * l * l * cb * cb + p.ip;
+    mm[(4, 4)] = m * l * l + p.ip;
+    mm
+}
+
+/// One RK4 step of length `dt` with the input and the external forces held over the step.
+/// With zero forces this is exactly [`model::rk4_step`].
+pub fn rk4_step_with_forces(p: &Params, x: &State, u: &Input, f: &Forces, dt: f64) -> Result<State, ModelError> {
+    if f.is_zero() {
+        return model::rk4_step(p, x, u, dt);
+    }
+    let k1 = derivative_with_forces(p, x, u, f)?;
+    let k2 = derivative_with_forces(p, &(x + k1 * (0.5 * dt)), u, f)?;
+    let k3 = derivative_with_forces(p, &(x + k2 * (0.5 * dt)), u, f)?;
+    let k4 = derivative_with_forces(p, &(x + k3 * dt), u, f)?;
+    Ok(x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0))
+}
+
+/// The cable tension (N) of the rigid-cable model: the force along the cable that holds the
+/// payload on its sphere, `T = −r·(m ξ̈p + m g e3 − F_p)`. Positive when the cable pulls;
+/// `≤ 0` means a real cable would go slack, where the rigid-rod model no longer holds.
+pub fn cable_tension(p: &Params, x: &State, dx: &State, payload_force: &Vector3<f64>) -> f64 {
+    let (alpha, beta) = (x[12], x[14]);
+    let (ad, bd) = (x[13], x[15]);
+    let (add, bdd) = (dx[13], dx[15]);
+    let (sa, ca) = alpha.sin_cos();
+    let (sb, cb) = beta.sin_cos();
+    let r = Vector3::new(sa * cb, sb, -ca * cb);
+    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
+    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+    let r_aa = Vector3::new(-sa * cb, 0.0, ca * cb);
+    let r_ab = Vector3::new(-ca * sb, 0.0, -sa * sb);
+    let r_bb = Vector3::new(-sa * cb, -sb, ca * cb);
+    let l = p.cable_length;
+    let xi_dd = Vector3::new(dx[1], dx[3], dx[5]);
+    let rdd = r_a * add + r_b * bdd + r_aa * (ad * ad) + r_ab * (2.0 * ad * bd) + r_bb * (bd * bd);
+    let acc_p = xi_dd + rdd * l;
+    let m = p.payload_mass;
+    -r.dot(&(acc_p * m + Vector3::new(0.0, 0.0, m * p.gravity) - payload_force))
 }
 
 /// The plant derivative with an extra external force `force` (N, inertial) applied at the
@@ -208,7 +340,6 @@ pub fn rk4_step_with_force(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Matrix5;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -229,26 +360,6 @@ mod tests {
         // The centre of mass feels F/(M+m): M ẍ + m (ẍ + l α̈) = F.
         let com = (p.total_mass() * a[0] + m * l * a[3]) / p.total_mass();
         assert!((com - f[0] / p.total_mass()).abs() < 1e-12);
-    }
-
-    /// MODEL.md §2's 5×5 mass matrix, built entry by entry.
-    fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> Matrix5<f64> {
-        let (m, l) = (p.payload_mass, p.cable_length);
-        let (sa, ca) = alpha.sin_cos();
-        let (sb, cb) = beta.sin_cos();
-        let r_a = [ca * cb, 0.0, sa * cb];
-        let r_b = [-sa * sb, cb, ca * sb];
-        let mut mm = Matrix5::zeros();
-        for i in 0..3 {
-            mm[(i, i)] = p.total_mass();
-            mm[(i, 3)] = m * l * r_a[i];
-            mm[(3, i)] = m * l * r_a[i];
-            mm[(i, 4)] = m * l * r_b[i];
-            mm[(4, i)] = m * l * r_b[i];
-        }
-        mm[(3, 3)] = m * l * l * cb * cb + p.ip;
-        mm[(4, 4)] = m * l * l + p.ip;
-        mm
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! What a mission is: plant, initial state, timing, reference, disturbances, metrics; validated once.
 
-use crate::model::{ModelError, Output, Params, State, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{ModelError, Output, Params, State, INPUT_NAMES, NU, OUTPUT_NAMES, STATE_NAMES};
 
 use super::disturbance::{Noise, Wind};
 use super::metrics::MetricsConfig;
@@ -32,6 +32,13 @@ pub struct Mission {
     pub wind: Wind,
     /// Measurement noise on what the policy observes. Default none.
     pub noise: Noise,
+    /// First-order lag time constant τ (s) of each actuator `[u1 τψ τθ τφ]`, ≥ 0: the plant
+    /// receives `u̇_act = (u_cmd − u_act)/τ` instead of the commanded input (0 = instant, the
+    /// default). Real rotors take 20–50 ms on a vehicle of this size.
+    pub actuator_lag: [f64; NU],
+    /// When the mission stops as diverged: a swing beyond π/2, or a position more than this
+    /// far (m) outside the box spanned by the start and the final reference. Default 100.
+    pub divergence_margin: f64,
     /// Metric weights, thresholds and bounds.
     pub metrics: MetricsConfig,
     /// Record every n-th integration point in the trajectory (≥ 1; the last point is always
@@ -62,6 +69,8 @@ impl Mission {
             reference,
             wind: Wind::default(),
             noise: Noise::default(),
+            actuator_lag: [0.0; NU],
+            divergence_margin: 100.0,
             metrics: MetricsConfig::default(),
             record_every: 10,
             seed: 0,
@@ -145,6 +154,10 @@ impl Mission {
         self.reference.validate()?;
         self.validate_wind()?;
         self.validate_noise()?;
+        for (i, name) in INPUT_NAMES.iter().enumerate() {
+            non_negative(&format!("actuator_lag.{name}"), self.actuator_lag[i])?;
+        }
+        positive("divergence_margin", self.divergence_margin)?;
         self.validate_metrics()?;
         Ok(Plan { steps, steps_per_sample: steps_per_sample as usize })
     }
@@ -152,8 +165,11 @@ impl Mission {
     fn validate_wind(&self) -> Result<(), SimError> {
         for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
             finite(&format!("wind.mean.{axis}"), self.wind.mean[i])?;
+            finite(&format!("wind.payload_mean.{axis}"), self.wind.payload_mean[i])?;
             non_negative(&format!("wind.gust_std.{axis}"), self.wind.gust_std[i])?;
         }
+        non_negative("wind.onset", self.wind.onset)?;
+        non_negative("wind.ramp", self.wind.ramp)?;
         positive("wind.gust_time_constant", self.wind.gust_time_constant)
     }
 
@@ -218,7 +234,7 @@ fn non_negative(field: &str, v: f64) -> Result<(), SimError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{NU, NY};
+    use crate::model::NY;
 
     fn field_of(r: Result<(), SimError>) -> String {
         match r {
@@ -261,6 +277,11 @@ mod tests {
         check(&|m| m.wind.gust_std[1] = -1.0, 0.1, "wind.gust_std.y");
         check(&|m| m.wind.gust_time_constant = 0.0, 0.1, "wind.gust_time_constant");
         check(&|m| m.wind.mean[2] = f64::NAN, 0.1, "wind.mean.z");
+        check(&|m| m.wind.payload_mean[0] = f64::INFINITY, 0.1, "wind.payload_mean.x");
+        check(&|m| m.wind.onset = -1.0, 0.1, "wind.onset");
+        check(&|m| m.wind.ramp = f64::NAN, 0.1, "wind.ramp");
+        check(&|m| m.actuator_lag[2] = -0.01, 0.1, "actuator_lag.tau_theta");
+        check(&|m| m.divergence_margin = 0.0, 0.1, "divergence_margin");
         check(&|m| m.noise.output_std[6] = -0.1, 0.1, "noise.output_std.alpha");
         check(&|m| m.noise.velocity_std[0] = f64::INFINITY, 0.1, "noise.velocity_std.x");
         check(&|m| m.metrics.q[2] = -1.0, 0.1, "metrics.q.z");

@@ -19,7 +19,10 @@ use std::fmt::Display;
 
 use thiserror::Error;
 
-pub use disturbance::{derivative_with_force, rk4_step_with_force, Noise, Wind};
+pub use disturbance::{
+    cable_tension, derivative_with_force, derivative_with_forces, rk4_step_with_force, rk4_step_with_forces, Forces, Noise,
+    Wind,
+};
 pub use metrics::{
     settling_time, Metrics, MetricsAccumulator, MetricsConfig, Peaks, Settling, SolverStats, Swing,
     Violation, Xyz, ZERO_STEP,
@@ -27,7 +30,7 @@ pub use metrics::{
 pub use mission::{Mission, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
 pub use policy::{Action, Observation, Policy, StepInfo};
 pub use reference::Reference;
-pub use run::{run, MissionResult, SampleRecord, Termination, Trajectory};
+pub use run::{run, CableReport, MissionResult, SampleRecord, Termination, Trajectory};
 pub use sweep::sweep;
 
 /// Errors of the simulator layer: the mission could not be started as specified.

@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::model::{self, Input, Output, State, NY};
 
-use super::disturbance::{rk4_step_with_force, WindProcess};
+use super::disturbance::{cable_tension, derivative_with_forces, rk4_step_with_forces, WindProcess};
 use super::metrics::{Metrics, MetricsAccumulator};
 use super::policy::{Observation, Policy};
 use super::{Mission, SimError};
@@ -87,6 +87,11 @@ pub enum Termination {
     PlantError(String),
     /// The policy returned an error or a non-finite input.
     PolicyError(String),
+    /// The vehicle was lost: a swing angle beyond π/2 (the payload above the vehicle's
+    /// horizon, far outside the model the controller linearizes), or a position more than
+    /// [`Mission::divergence_margin`] outside the box spanned by the start and the final
+    /// reference.
+    Diverged(String),
 }
 
 impl Termination {
@@ -94,6 +99,38 @@ impl Termination {
     pub fn is_completed(&self) -> bool {
         matches!(self, Termination::Completed)
     }
+}
+
+/// Where the rigid-cable model stopped holding: the cable tension it implies went to zero or
+/// below (a real cable would be slack there).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CableReport {
+    /// Smallest tension over the mission (N); the hanging payload alone gives `m g`.
+    pub min_tension: f64,
+    /// Total time with tension ≤ 0 (s).
+    pub slack_time: f64,
+    /// The intervals `[start, end]` (s) with tension ≤ 0, in order (at most 100 are listed).
+    pub slack_intervals: Vec<(f64, f64)>,
+}
+
+/// Most slack intervals a [`CableReport`] lists.
+const MAX_SLACK_INTERVALS: usize = 100;
+
+/// Why a state is outside what the mission accepts as flying, if it is.
+fn divergence(x: &State, lo: &[f64; 3], hi: &[f64; 3]) -> Option<String> {
+    let half_pi = std::f64::consts::FRAC_PI_2;
+    for (i, name) in [(12, "alpha"), (14, "beta")] {
+        if x[i].abs() > half_pi {
+            return Some(format!("swing {name} = {:.3} rad is beyond π/2", x[i]));
+        }
+    }
+    for (axis, name) in ["x", "y", "z"].into_iter().enumerate() {
+        let v = x[2 * axis];
+        if v < lo[axis] || v > hi[axis] {
+            return Some(format!("position {name} = {v:.3} m left the box [{:.1}, {:.1}] m", lo[axis], hi[axis]));
+        }
+    }
+    None
 }
 
 /// Everything a mission produced.
@@ -115,12 +152,16 @@ pub struct MissionResult {
     /// [`MetricsConfig::output_bounds`](crate::sim::MetricsConfig::output_bounds)), so a plot
     /// of the result can draw them.
     pub output_bounds: [Option<(f64, f64)>; NY],
+    /// Cable tension and slack intervals.
+    pub cable: CableReport,
 }
 
 /// Runs `mission` in closed loop with `policy`.
 ///
 /// At each sample `t_k = k·Ts` the policy observes noisy outputs and state and returns an input,
-/// held for `Ts/dt` RK4 steps of the plant (with the wind force, held over each step). The plant
+/// held for `Ts/dt` RK4 steps of the plant (with the wind forces, held over each step; through
+/// the actuator lags when the mission has them). The trajectory records the commanded input.
+/// A state beyond what the mission accepts as flying ends it as [`Termination::Diverged`]. The plant
 /// runs `round(duration/dt)` steps; the last sample interval may be partial.
 ///
 /// `Err` only for an invalid mission (see [`Mission::validate`]). A plant failure, a policy
@@ -140,6 +181,20 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
 
     let mut x = mission.initial_state;
     let hover = p.hover_input();
+    // The divergence box: the start and the final reference, widened by the margin.
+    let goal = mission.reference.final_value();
+    let (mut box_lo, mut box_hi) = ([0.0; 3], [0.0; 3]);
+    for axis in 0..3 {
+        let (a, b) = (x[2 * axis], goal[axis]);
+        box_lo[axis] = a.min(b) - mission.divergence_margin;
+        box_hi[axis] = a.max(b) + mission.divergence_margin;
+    }
+    // Actuator lag: the exact one-step decay of each first-order lag at dt.
+    let lag_decay: [f64; crate::model::NU] =
+        std::array::from_fn(|i| if mission.actuator_lag[i] > 0.0 { (-dt / mission.actuator_lag[i]).exp() } else { 0.0 });
+    let mut u_act = hover;
+    let mut cable = CableReport { min_tension: f64::INFINITY, ..CableReport::default() };
+    let mut slack_since: Option<f64> = None;
     let mut acc = MetricsAccumulator::new(&mission.metrics, &model::output(&x), &mission.reference.final_value(), hover);
     let mut trajectory = Trajectory::with_capacity(plan.steps / mission.record_every + 2);
     let mut samples = Vec::with_capacity(plan.steps.div_ceil(plan.steps_per_sample));
@@ -190,7 +245,24 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
                 trajectory.push(t, &x, &u, mission.reference.at(t));
                 last_recorded = Some(n);
             }
-            let next = match rk4_step_with_force(p, &x, &u, &wind.force(), dt) {
+            for i in 0..crate::model::NU {
+                u_act[i] = u[i] + (u_act[i] - u[i]) * lag_decay[i];
+            }
+            let forces = wind.forces(t);
+            // The tension at the start of the step (its derivative is the first RK4 stage).
+            if let Ok(dx) = derivative_with_forces(p, &x, &u_act, &forces) {
+                let tension = cable_tension(p, &x, &dx, &forces.payload);
+                cable.min_tension = cable.min_tension.min(tension);
+                match (tension <= 0.0, slack_since) {
+                    (true, None) => slack_since = Some(t),
+                    (false, Some(t0)) => {
+                        close_slack(&mut cable, t0, t);
+                        slack_since = None;
+                    }
+                    _ => {}
+                }
+            }
+            let next = match rk4_step_with_forces(p, &x, &u_act, &forces, dt) {
                 Ok(next) => next,
                 Err(e) => {
                     termination = Termination::PlantError(format!("at t = {t} s: {e}"));
@@ -210,10 +282,20 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             wind.advance(&mut wind_rng);
             n += 1;
             acc.push_point(n as f64 * dt, &model::output(&x));
+            if let Some(why) = divergence(&x, &box_lo, &box_hi) {
+                termination = Termination::Diverged(format!("at t = {:.3} s: {why}", n as f64 * dt));
+                break 'mission;
+            }
         }
     }
 
     let end_time = n as f64 * dt;
+    if let Some(t0) = slack_since {
+        close_slack(&mut cable, t0, end_time);
+    }
+    if !cable.min_tension.is_finite() {
+        cable.min_tension = 0.0;
+    }
     if last_recorded != Some(n) {
         trajectory.push(end_time, &x, &u, mission.reference.at(end_time));
     }
@@ -225,5 +307,13 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         final_state: x,
         end_time,
         output_bounds: mission.metrics.output_bounds,
+        cable,
     })
+}
+
+fn close_slack(cable: &mut CableReport, t0: f64, t1: f64) {
+    cable.slack_time += t1 - t0;
+    if cable.slack_intervals.len() < MAX_SLACK_INTERVALS {
+        cable.slack_intervals.push((t0, t1));
+    }
 }

@@ -109,14 +109,19 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
         coefficients: enum_name(&format!("{p}.coefficients"), &c.coefficients)?,
         constraints,
         tightening: list(c.tightening),
-        penalty: c.penalty.map(|s| PenaltyDoc { linear: s.linear, quadratic: s.quadratic }),
-        kalman: c.kalman.map(|k| KalmanDoc {
-            process: k.process,
-            identity: k.identity,
-            measurement: k.measurement,
-            disturbance_states: k.disturbance_states,
-            disturbance: k.disturbance,
-        }),
+        penalty: c.penalty.map(|s| PenaltyDoc { linear: s.linear, quadratic: s.quadratic, scale: list(s.scale) }),
+        kalman: match c.kalman {
+            None => None,
+            Some(k) => Some(KalmanDoc {
+                process: k.process,
+                identity: k.identity,
+                measurement: k.measurement,
+                noise_std: list(k.noise_std),
+                disturbance_states: k.disturbance_states,
+                disturbance: k.disturbance,
+                prediction: enum_name(&format!("{p}.kalman.prediction"), &k.prediction)?,
+            }),
+        },
         max_iter: c.max_iter,
         saturate_baselines: c.saturate_baselines,
     })
@@ -300,6 +305,7 @@ pub(crate) fn mission_result(
         Termination::Completed => ("completed", String::new()),
         Termination::PlantError(m) => ("plant-error", m.clone()),
         Termination::PolicyError(m) => ("policy-error", m.clone()),
+        Termination::Diverged(m) => ("diverged", m.clone()),
     };
     let mut out = pb::MissionResult {
         termination: termination.into(),

@@ -1,0 +1,422 @@
+//! The robustness suite: a named grid of disturbed, noisy, mismatched and lagged missions, each judged against stated thresholds.
+//!
+//! [`robustness_cases`] builds the grid (the full one, or the short one the tests run);
+//! [`run_suite`] flies it for a controller on rayon's pool and grades every case. The
+//! thresholds are the acceptance targets of docs/robustness.md, written once here:
+//!
+//! - the paper scenario: swing within the bounds with no excess, x, y, z settled in 3 s, no yaw
+//!   chatter (RMS of τψ after 5 s ≤ 1e-4 N·m);
+//! - steady forces stepping on mid-flight (vehicle ≤ 0.3 N, payload ≤ 0.01 N, any horizontal
+//!   direction): position within 1 cm from 5 s after the step on, swing within 1.1× the bounds,
+//!   no sustained oscillation;
+//! - sensor noise (5 mm, 2 mrad): swing within 1.1×, steady position RMS ≤ 1 cm per axis;
+//! - payload mismatch (0.015–0.045 kg, 0.25–0.5 m): swing within 1.1×, settled in 5 s;
+//! - initial swing up to 0.15 rad at hover: below 0.01 rad within 4 s, never growing past
+//!   1.1× the bound (or the initial swing, if larger);
+//! - unmodelled rotor lag (10–50 ms) and combinations: the mission completes with the swing
+//!   within 1.5× the bounds.
+
+use rayon::prelude::*;
+
+use crate::model::{Output, State};
+use crate::mpc::Settings;
+use crate::sim::{MissionResult, Reference, Wind};
+
+use super::{run_mission, MissionSpec};
+
+/// The paper's swing bounds |α| ≤ 0.1047, |β| ≤ 0.1745 (rad).
+pub const SWING_BOUNDS: [f64; 2] = [0.1047, 0.1745];
+
+/// One graded property of a case.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Check {
+    /// The mission ran its whole duration.
+    Completes,
+    /// max |α| ≤ factor · 0.1047 and max |β| ≤ factor · 0.1745 (or the initial swing, when
+    /// that is larger: a swing the mission starts with is not the controller's excess).
+    SwingWithin(f64),
+    /// x, y and z settle (MODEL.md §6, 2 % band) within this many seconds.
+    SettlesWithin(f64),
+    /// RMS of τψ after 5 s ≤ this (N·m).
+    YawQuiet(f64),
+    /// Every position within this distance (m) of the reference from time `from` (s) on.
+    OffsetFrom {
+        /// From when (s).
+        from: f64,
+        /// Largest allowed error per axis (m).
+        max: f64,
+    },
+    /// Over the last 5 s, the positions move by at most 2 cm and the swing by at most
+    /// 0.02 rad peak to peak: no sustained oscillation.
+    NoLimitCycle,
+    /// Per-axis RMS of the position error after time `from` (s) ≤ `max` (m).
+    PositionRms {
+        /// From when (s).
+        from: f64,
+        /// Largest allowed RMS per axis (m).
+        max: f64,
+    },
+    /// |α| and |β| stay below 0.01 rad from this time (s) on.
+    SwingDampedBy(f64),
+}
+
+/// The outcome of one check: what was measured against what was allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckResult {
+    /// A short name (`swing`, `settle`, `yaw_rms`, `offset`, `limit_cycle`, `pos_rms`,
+    /// `swing_damped`, `completes`).
+    pub name: &'static str,
+    /// What was measured (in the check's units; for `swing`, the larger of the two ratios
+    /// to the bounds; infinite when it could not be measured, e.g. never settled).
+    pub value: f64,
+    /// The threshold it is held to.
+    pub limit: f64,
+    /// Whether it held.
+    pub pass: bool,
+}
+
+/// One scenario of the grid and what it is held to.
+#[derive(Debug, Clone)]
+pub struct Case {
+    /// Group (`paper`, `vehicle-force`, `payload-force`, `noise`, `mismatch`, `initial-swing`,
+    /// `lag`, `gusts`, `combined`).
+    pub group: &'static str,
+    /// Unique name within the suite, e.g. `vehicle-force/0.30N@90`.
+    pub name: String,
+    /// The mission; its controller is replaced by the one under test.
+    pub spec: MissionSpec,
+    /// What it is held to.
+    pub checks: Vec<Check>,
+}
+
+/// A graded case.
+#[derive(Debug, Clone)]
+pub struct CaseResult {
+    /// Group of the case.
+    pub group: &'static str,
+    /// Name of the case.
+    pub name: String,
+    /// How the mission ended (`completed`, `diverged`, …) or why it could not start.
+    pub termination: String,
+    /// max |α|, max |β| (rad).
+    pub max_swing: [f64; 2],
+    /// Every check, in order.
+    pub checks: Vec<CheckResult>,
+}
+
+impl CaseResult {
+    /// Whether every check held.
+    pub fn pass(&self) -> bool {
+        self.checks.iter().all(|c| c.pass)
+    }
+}
+
+/// Which grid to build.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Grid {
+    /// Every case (about 90 missions).
+    Full,
+    /// One or two cases per group, for the tests.
+    Quick,
+}
+
+/// The eight horizontal directions (degrees) the force cases blow from.
+const DIRECTIONS: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0];
+
+/// When the force cases' forces step on (s): after the nominal transient has settled.
+const FORCE_ONSET: f64 = 6.0;
+
+/// Sensor noise of the noise cases: 5 mm on positions, 2 mrad on angles.
+pub const SUITE_NOISE: [f64; 8] = [0.005, 0.005, 0.005, 0.002, 0.002, 0.002, 0.002, 0.002];
+
+fn base() -> MissionSpec {
+    MissionSpec::paper()
+}
+
+fn horizontal(magnitude: f64, degrees: f64) -> [f64; 3] {
+    let (s, c) = degrees.to_radians().sin_cos();
+    [magnitude * c, magnitude * s, 0.0]
+}
+
+/// The robustness grid. Every case starts from the paper scenario (MODEL.md §4).
+pub fn robustness_cases(grid: Grid) -> Vec<Case> {
+    let quick = grid == Grid::Quick;
+    let mut cases = Vec::new();
+    let swing = |f| Check::SwingWithin(f);
+
+    cases.push(Case {
+        group: "paper",
+        name: "paper".into(),
+        spec: base(),
+        checks: vec![Check::Completes, swing(1.0), Check::SettlesWithin(3.0), Check::YawQuiet(1e-4)],
+    });
+
+    let force_checks = || {
+        vec![
+            Check::Completes,
+            swing(1.1),
+            Check::OffsetFrom { from: FORCE_ONSET + 5.0, max: 0.01 },
+            Check::NoLimitCycle,
+        ]
+    };
+    let (vehicle, payload, dirs): (&[f64], &[f64], &[f64]) =
+        if quick { (&[0.3], &[0.01], &[0.0, 270.0]) } else { (&[0.1, 0.2, 0.3], &[0.005, 0.01], &DIRECTIONS) };
+    for &f in vehicle {
+        for &d in dirs {
+            let mut spec = base();
+            spec.mission.duration = 16.0;
+            spec.mission.wind = Wind { mean: horizontal(f, d), onset: FORCE_ONSET, ..Wind::default() };
+            cases.push(Case { group: "vehicle-force", name: format!("vehicle-force/{f:.2}N@{d:.0}"), spec, checks: force_checks() });
+        }
+    }
+    for &f in payload {
+        for &d in dirs {
+            let mut spec = base();
+            spec.mission.duration = 16.0;
+            spec.mission.wind = Wind { payload_mean: horizontal(f, d), onset: FORCE_ONSET, ..Wind::default() };
+            cases.push(Case { group: "payload-force", name: format!("payload-force/{f:.3}N@{d:.0}"), spec, checks: force_checks() });
+        }
+    }
+
+    let seeds = if quick { 0..2 } else { 0..10 };
+    for seed in seeds {
+        let mut spec = base();
+        spec.mission.duration = 15.0;
+        spec.mission.noise.output_std = SUITE_NOISE;
+        spec.mission.seed = seed;
+        cases.push(Case {
+            group: "noise",
+            name: format!("noise/seed{seed}"),
+            spec,
+            checks: vec![Check::Completes, swing(1.1), Check::PositionRms { from: 6.0, max: 0.01 }],
+        });
+    }
+
+    let (masses, cables): (&[f64], &[f64]) =
+        if quick { (&[0.045], &[0.25, 0.5]) } else { (&[0.015, 0.03, 0.045], &[0.25, 0.35, 0.5]) };
+    for &m in masses {
+        for &l in cables {
+            let mut spec = base();
+            spec.mission.plant.payload_mass = m;
+            spec.mission.plant.cable_length = l;
+            cases.push(Case {
+                group: "mismatch",
+                name: format!("mismatch/{m:.3}kg-{l:.2}m"),
+                spec,
+                checks: vec![Check::Completes, swing(1.1), Check::SettlesWithin(5.0)],
+            });
+        }
+    }
+
+    let swings: &[(f64, f64)] =
+        if quick { &[(0.15, 0.0)] } else { &[(0.15, 0.0), (-0.15, 0.0), (0.0, 0.15), (0.0, -0.15), (0.1, 0.1), (0.05, 0.0)] };
+    for &(a0, b0) in swings {
+        let mut spec = base();
+        let hold = [0.5, 1.0, 1.5];
+        let mut x0 = State::zeros();
+        x0[0] = hold[0];
+        x0[2] = hold[1];
+        x0[4] = hold[2];
+        x0[12] = a0;
+        x0[14] = b0;
+        spec.mission.initial_state = x0;
+        spec.mission.reference = Reference::Setpoint(Output::from_column_slice(&[hold[0], hold[1], hold[2], 0.0, 0.0, 0.0, 0.0, 0.0]));
+        cases.push(Case {
+            group: "initial-swing",
+            name: format!("initial-swing/a{a0:+.2}-b{b0:+.2}"),
+            spec,
+            checks: vec![Check::Completes, swing(1.1), Check::SwingDampedBy(4.0)],
+        });
+    }
+
+    let lags: &[f64] = if quick { &[0.02] } else { &[0.01, 0.02, 0.03, 0.05] };
+    for &tau in lags {
+        let mut spec = base();
+        spec.mission.actuator_lag = [tau; 4];
+        cases.push(Case {
+            group: "lag",
+            name: format!("lag/{:.0}ms-unmodelled", tau * 1e3),
+            spec,
+            checks: vec![Check::Completes, swing(1.5)],
+        });
+    }
+
+    if !quick {
+        for seed in 0..3 {
+            let mut spec = base();
+            spec.mission.duration = 15.0;
+            spec.mission.wind = Wind { gust_std: [0.1, 0.1, 0.05], gust_time_constant: 1.0, ..Wind::default() };
+            spec.mission.seed = seed;
+            cases.push(Case { group: "gusts", name: format!("gusts/0.1N-seed{seed}"), spec, checks: vec![Check::Completes, swing(1.5)] });
+        }
+        for seed in 0..3 {
+            let mut spec = base();
+            spec.mission.duration = 16.0;
+            spec.mission.wind = Wind { mean: horizontal(0.2, 45.0 + 90.0 * seed as f64), onset: FORCE_ONSET, ..Wind::default() };
+            spec.mission.noise.output_std = SUITE_NOISE;
+            spec.mission.seed = seed;
+            spec.mission.plant.payload_mass = 0.045;
+            spec.mission.plant.cable_length = 0.5;
+            spec.mission.actuator_lag = [0.02; 4];
+            cases.push(Case {
+                group: "combined",
+                name: format!("combined/wind0.2N-noise-0.045kg-0.5m-lag20ms-seed{seed}"),
+                spec,
+                checks: vec![Check::Completes, swing(1.5)],
+            });
+        }
+    }
+    cases
+}
+
+/// The controller a case is flown with: `controller`, told the case's sensor noise when it
+/// states none itself (what the mission document does too), with its model at `controller`'s
+/// parameters (nominal: the plant's mismatch is the point).
+fn controller_for(case: &Case, controller: &Settings) -> Settings {
+    let mut s = controller.clone();
+    if s.kalman.noise_std.iter().all(|v| *v == 0.0) {
+        s.kalman.noise_std = case.spec.mission.noise.output_std;
+    }
+    s
+}
+
+/// Flies every case with `controller` (in parallel) and grades it. `progress(done, total)` is
+/// called as cases finish.
+pub fn run_suite(cases: &[Case], controller: &Settings, progress: Option<&(dyn Fn(usize, usize) + Sync)>) -> Vec<CaseResult> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    cases
+        .par_iter()
+        .map(|case| {
+            let mut spec = case.spec.clone();
+            spec.controller = controller_for(case, controller);
+            spec.mission.metrics.q = spec.controller.q;
+            spec.mission.metrics.r = spec.controller.r;
+            let graded = match run_mission(&spec) {
+                Ok(r) => grade(case, &spec, &r),
+                Err(e) => CaseResult {
+                    group: case.group,
+                    name: case.name.clone(),
+                    termination: format!("invalid: {e}"),
+                    max_swing: [f64::NAN; 2],
+                    checks: vec![CheckResult { name: "completes", value: 0.0, limit: 1.0, pass: false }],
+                },
+            };
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if let Some(p) = progress {
+                p(n, cases.len());
+            }
+            graded
+        })
+        .collect()
+}
+
+fn termination_label(r: &MissionResult) -> String {
+    use crate::sim::Termination::*;
+    match &r.termination {
+        Completed => "completed".into(),
+        PlantError(m) => format!("plant-error: {m}"),
+        PolicyError(m) => format!("policy-error: {m}"),
+        Diverged(m) => format!("diverged: {m}"),
+    }
+}
+
+fn grade(case: &Case, spec: &MissionSpec, r: &MissionResult) -> CaseResult {
+    let tr = &r.trajectory;
+    let goal = spec.mission.reference.final_value();
+    let completed = r.termination.is_completed();
+    let x0 = &spec.mission.initial_state;
+    let swing = [r.metrics.max_swing.alpha, r.metrics.max_swing.beta];
+    let t_end = r.end_time;
+    let after = |from: f64| tr.t.iter().enumerate().filter(move |(_, t)| **t >= from).map(|(i, _)| i);
+    let checks = case
+        .checks
+        .iter()
+        .map(|check| match *check {
+            Check::Completes => {
+                CheckResult { name: "completes", value: f64::from(u8::from(completed)), limit: 1.0, pass: completed }
+            }
+            Check::SwingWithin(factor) => {
+                let ratio = |k: usize| {
+                    let allowed = (factor * SWING_BOUNDS[k]).max(x0[12 + 2 * k].abs());
+                    swing[k] / allowed * factor
+                };
+                let value = ratio(0).max(ratio(1));
+                CheckResult { name: "swing", value, limit: factor, pass: completed && value <= factor }
+            }
+            Check::SettlesWithin(limit) => {
+                let s = &r.metrics.settling_time;
+                let value = [s.x, s.y, s.z].iter().map(|v| v.unwrap_or(f64::INFINITY)).fold(0.0, f64::max);
+                CheckResult { name: "settle", value, limit, pass: value <= limit }
+            }
+            Check::YawQuiet(limit) => {
+                let v: Vec<f64> = after(5.0).map(|i| tr.inputs[i][1]).collect();
+                let value = rms(&v);
+                CheckResult { name: "yaw_rms", value, limit, pass: completed && value <= limit }
+            }
+            Check::OffsetFrom { from, max } => {
+                let value = after(from)
+                    .map(|i| (0..3).map(|a| (tr.outputs[i][a] - goal[a]).abs()).fold(0.0, f64::max))
+                    .fold(0.0, f64::max);
+                CheckResult { name: "offset", value, limit: max, pass: completed && value <= max }
+            }
+            Check::NoLimitCycle => {
+                let idx: Vec<usize> = after(t_end - 5.0).collect();
+                let p2p = |c: usize| {
+                    let (lo, hi) = idx.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
+                        (lo.min(tr.outputs[i][c]), hi.max(tr.outputs[i][c]))
+                    });
+                    hi - lo
+                };
+                let pos = (0..3).map(p2p).fold(0.0, f64::max);
+                let sw = p2p(6).max(p2p(7));
+                // One number: the larger of the two ratios to their limits (2 cm, 0.02 rad).
+                let value = (pos / 0.02).max(sw / 0.02);
+                CheckResult { name: "limit_cycle", value, limit: 1.0, pass: completed && value <= 1.0 }
+            }
+            Check::PositionRms { from, max } => {
+                let value = (0..3)
+                    .map(|a| rms(&after(from).map(|i| tr.outputs[i][a] - goal[a]).collect::<Vec<_>>()))
+                    .fold(0.0, f64::max);
+                CheckResult { name: "pos_rms", value, limit: max, pass: completed && value <= max }
+            }
+            Check::SwingDampedBy(limit) => {
+                let s = &r.metrics.settling_time;
+                let value = s.alpha.unwrap_or(f64::INFINITY).max(s.beta.unwrap_or(f64::INFINITY));
+                CheckResult { name: "swing_damped", value, limit, pass: value <= limit }
+            }
+        })
+        .collect();
+    CaseResult { group: case.group, name: case.name.clone(), termination: termination_label(r), max_swing: swing, checks }
+}
+
+fn rms(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::INFINITY;
+    }
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// The lag margin: the largest first-order actuator lag (the same τ on all four inputs) up to
+/// which every lag on the grid `0, step, 2·step, …, max` still flies the paper scenario to the
+/// end with the swing within 1.5× the bounds, for a controller that does not model the lag.
+/// Returns the margin and, per τ, whether it passed.
+pub fn lag_margin(controller: &Settings, step: f64, max: f64) -> (f64, Vec<(f64, bool)>) {
+    let n = (max / step).round() as usize;
+    let taus: Vec<f64> = (0..=n).map(|i| i as f64 * step).collect();
+    let outcomes: Vec<(f64, bool)> = taus
+        .par_iter()
+        .map(|&tau| {
+            let mut spec = base();
+            spec.controller = controller.clone();
+            spec.mission.actuator_lag = [tau; 4];
+            let ok = run_mission(&spec).is_ok_and(|r| {
+                r.termination.is_completed()
+                    && r.metrics.max_swing.alpha <= 1.5 * SWING_BOUNDS[0]
+                    && r.metrics.max_swing.beta <= 1.5 * SWING_BOUNDS[1]
+            });
+            (tau, ok)
+        })
+        .collect();
+    let margin = outcomes.iter().take_while(|(_, ok)| *ok).last().map_or(0.0, |(t, _)| *t);
+    (margin, outcomes)
+}
