@@ -322,8 +322,11 @@ pub struct KalmanDoc {
     /// Constant generalized-force disturbance states (offset-free under steady forces and
     /// payload mismatch). Default true.
     pub disturbance_states: Option<bool>,
-    /// Process noise variance of the disturbance states, > 0. Default 1e-6.
+    /// Process noise variance of the disturbance states, > 0. Default 0.01.
     pub disturbance: Option<f64>,
+    /// Per-coordinate factor on `disturbance`, 8 numbers ≥ 0 `[x y z ψ θ φ α β]`. Default
+    /// `[1, 1, 1, 1e-4, 1e-4, 1e-4, 1, 1]` (forces move fast, attitude torques slowly).
+    pub disturbance_scale: Option<Vec<f64>>,
     /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
     pub prediction: Option<PredictionDoc>,
 }
@@ -694,6 +697,9 @@ impl ControllerDoc {
             if let Some(n) = &k.noise_std {
                 d.noise_std = outputs_of("controller.kalman.noise_std", n)?;
             }
+            if let Some(v) = &k.disturbance_scale {
+                d.disturbance_scale = outputs_of("controller.kalman.disturbance_scale", v)?;
+            }
             if let Some(p) = k.prediction {
                 d.prediction = p.into();
             }
@@ -709,8 +715,16 @@ impl ControllerDoc {
 
     fn full(s: &Settings, plant: &Params) -> Self {
         let SoftPenalty { linear, quadratic, scale } = s.penalty;
-        let KalmanSettings { process, identity, measurement, noise_std, disturbance_states, disturbance, prediction } =
-            s.kalman;
+        let KalmanSettings {
+            process,
+            identity,
+            measurement,
+            noise_std,
+            disturbance_states,
+            disturbance,
+            disturbance_scale,
+            prediction,
+        } = s.kalman;
         Self {
             preset: None,
             kind: Some(s.kind.into()),
@@ -738,6 +752,7 @@ impl ControllerDoc {
                 noise_std: Some(noise_std.to_vec()),
                 disturbance_states: Some(disturbance_states),
                 disturbance: Some(disturbance),
+                disturbance_scale: Some(disturbance_scale.to_vec()),
                 prediction: Some(prediction.into()),
             }),
             max_iter: Some(s.max_iter),
@@ -1074,6 +1089,7 @@ pub fn json_path(domain: &str) -> String {
         ("controller.r.", "controller.r", &INPUT_NAMES),
         ("controller.tightening.", "controller.tightening", &OUTPUT_NAMES),
         ("controller.kalman.noise_std.", "controller.kalman.noise_std", &OUTPUT_NAMES),
+        ("controller.kalman.disturbance_scale.", "controller.kalman.disturbance_scale", &OUTPUT_NAMES),
         ("controller.penalty.scale.", "controller.penalty.scale", &OUTPUT_NAMES),
         ("controller.constraints.outputs.", "controller.constraints.outputs.lower", &OUTPUT_NAMES),
         ("controller.constraints.states.", "controller.constraints.states.lower", &STATE_NAMES),

@@ -116,7 +116,9 @@ impl Kalman {
             qn[(i, i)] += s.identity;
         }
         for i in NX..n {
-            qn[(i, i)] = s.disturbance;
+            // One disturbance per coordinate (Bd's columns follow the outputs' order).
+            let scale = if nd == NY { s.disturbance_scale[i - NX] } else { 1.0 };
+            qn[(i, i)] = s.disturbance * scale;
         }
         let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
         let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {

@@ -242,6 +242,11 @@ pub struct KalmanSettings {
     pub disturbance_states: bool,
     /// Process noise variance of the disturbance states (per step).
     pub disturbance: f64,
+    /// Per-coordinate factor `[x y z ψ θ φ α β]` on `disturbance`, ≥ 0: how fast each
+    /// generalized-force estimate may move. Wind and payload forces act on translation and
+    /// swing; the attitude channels get a small factor so that attitude sensor noise is not
+    /// read as a torque (which the vehicle would answer with a tilt, and so a position error).
+    pub disturbance_scale: [f64; NY],
     /// How the next state is predicted.
     pub prediction: KalmanPrediction,
 }
@@ -256,12 +261,13 @@ impl KalmanSettings {
 impl Default for KalmanSettings {
     fn default() -> Self {
         Self {
-            process: 1.0,
+            process: 1e-6,
             identity: 1e-6,
             measurement: 1e-6,
             noise_std: [0.0; NY],
             disturbance_states: true,
-            disturbance: 1e-6,
+            disturbance: 1e-2,
+            disturbance_scale: [1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0],
             prediction: KalmanPrediction::Nonlinear,
         }
     }
@@ -442,6 +448,15 @@ impl Settings {
             positive("kalman.identity", self.kalman.identity)?;
             positive("kalman.measurement", self.kalman.measurement)?;
             positive("kalman.disturbance", self.kalman.disturbance)?;
+            for (i, &v) in self.kalman.disturbance_scale.iter().enumerate() {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(MpcError::invalid(
+                        &format!("kalman.disturbance_scale.{}", OUTPUT_NAMES[i]),
+                        "a finite factor >= 0",
+                        v,
+                    ));
+                }
+            }
             for (i, &v) in self.kalman.noise_std.iter().enumerate() {
                 if !(v.is_finite() && (0.0..=1e3).contains(&v)) {
                     return Err(MpcError::invalid(

@@ -119,6 +119,7 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
                 noise_std: list(k.noise_std),
                 disturbance_states: k.disturbance_states,
                 disturbance: k.disturbance,
+                disturbance_scale: list(k.disturbance_scale),
                 prediction: enum_name(&format!("{p}.kalman.prediction"), &k.prediction)?,
             }),
         },
