@@ -126,7 +126,11 @@ pub struct ServeArgs {
     #[arg(long, env = "PAYLOAD_MPC_MAX_SWEEP_MISSIONS", default_value_t = 10_000)]
     pub max_sweep_missions: usize,
     /// Most integration steps (duration / dt) in one mission.
-    #[arg(long, env = "PAYLOAD_MPC_MAX_MISSION_STEPS", default_value_t = 10_000_000)]
+    #[arg(
+        long,
+        env = "PAYLOAD_MPC_MAX_MISSION_STEPS",
+        default_value_t = 10_000_000
+    )]
     pub max_mission_steps: u64,
     /// Requests served at once per transport before new ones are shed (503 / UNAVAILABLE).
     #[arg(long, env = "PAYLOAD_MPC_CONCURRENCY_LIMIT", default_value_t = 512)]
@@ -137,14 +141,29 @@ pub struct ServeArgs {
     /// File the sessions are kept in (redb; created when missing). Sessions in it are restored
     /// at start, and every acknowledged create, step, reset and delete is committed (fsync'd)
     /// to it first, so a crash or `kill -9` loses no acknowledged step. One server per file.
-    #[arg(long, env = "PAYLOAD_MPC_STORE", value_name = "PATH", default_value = "payload-mpc-sessions.redb")]
+    #[arg(
+        long,
+        env = "PAYLOAD_MPC_STORE",
+        value_name = "PATH",
+        default_value = "payload-mpc-sessions.redb"
+    )]
     pub store: PathBuf,
     /// Serve both gRPC and HTTP over TLS with this PEM certificate chain (leaf first); needs
     /// --tls-key.
-    #[arg(long, env = "PAYLOAD_MPC_TLS_CERT", value_name = "PEM", requires = "tls_key")]
+    #[arg(
+        long,
+        env = "PAYLOAD_MPC_TLS_CERT",
+        value_name = "PEM",
+        requires = "tls_key"
+    )]
     pub tls_cert: Option<PathBuf>,
     /// The PEM private key (PKCS#8, PKCS#1 or SEC1) of --tls-cert.
-    #[arg(long, env = "PAYLOAD_MPC_TLS_KEY", value_name = "PEM", requires = "tls_cert")]
+    #[arg(
+        long,
+        env = "PAYLOAD_MPC_TLS_KEY",
+        value_name = "PEM",
+        requires = "tls_cert"
+    )]
     pub tls_key: Option<PathBuf>,
     /// Name of this server among several behind one proxy: session and sweep ids start with
     /// `NAME.` so the proxy can route each id to its server (docs/deploy.md). a-z, 0-9, -.
@@ -241,13 +260,17 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
         None => payload_mpc::mpc::Settings::tuned(),
         Some(file) => {
             let text = read_input(Some(file))?;
-            let value: serde_json::Value =
-                serde_json::from_str(&text).map_err(|e| Failure::Input(format!("{file}: not JSON: {e}")))?;
+            let value: serde_json::Value = serde_json::from_str(&text)
+                .map_err(|e| Failure::Input(format!("{file}: not JSON: {e}")))?;
             let Some(controller) = value.get("controller") else {
-                return Err(Failure::Input(format!("{file}: expected an object with a `controller` object")));
+                return Err(Failure::Input(format!(
+                    "{file}: expected an object with a `controller` object"
+                )));
             };
             let doc = serde_json::json!({ "controller": controller }).to_string();
-            api::parse_mission(&doc).map_err(|e| Failure::Input(one_line(&e.to_string())))?.controller
+            api::parse_mission(&doc)
+                .map_err(|e| Failure::Input(one_line(&e.to_string())))?
+                .controller
         }
     };
     let estimators = if args.estimator.is_empty() {
@@ -281,14 +304,28 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
         let passed = results.iter().filter(|r| r.pass()).count();
         failed += total - passed;
         let margin = args.lag_margin.then(|| lag_margin(&settings, 0.005, 0.1));
-        let _ = writeln!(table, "## estimator {name}: {passed} of {total} cases pass\n");
-        let _ = writeln!(table, "| case | verdict | max |α| | max |β| | checks (measured / limit) |");
+        let _ = writeln!(
+            table,
+            "## estimator {name}: {passed} of {total} cases pass\n"
+        );
+        let _ = writeln!(
+            table,
+            "| case | verdict | max |α| | max |β| | checks (measured / limit) |"
+        );
         let _ = writeln!(table, "|---|---|---|---|---|");
         for r in &results {
             let checks: Vec<String> = r
                 .checks
                 .iter()
-                .map(|c| format!("{}{} {} / {}", if c.pass { "" } else { "**FAIL** " }, c.name, fmt_value(c.value), fmt_value(c.limit)))
+                .map(|c| {
+                    format!(
+                        "{}{} {} / {}",
+                        if c.pass { "" } else { "**FAIL** " },
+                        c.name,
+                        fmt_value(c.value),
+                        fmt_value(c.limit)
+                    )
+                })
                 .collect();
             let _ = writeln!(
                 table,
@@ -300,16 +337,32 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
                 checks.join("; ")
             );
         }
-        let mut groups: Vec<&str> = results.iter().map(|r| r.group).collect();
-        groups.dedup();
+        let mut groups: Vec<&str> = Vec::new();
+        for r in &results {
+            if !groups.contains(&r.group) {
+                groups.push(r.group);
+            }
+        }
         let _ = writeln!(table, "\n| group | pass |\n|---|---|");
         for g in &groups {
             let of: Vec<_> = results.iter().filter(|r| r.group == *g).collect();
-            let _ = writeln!(table, "| {g} | {} / {} |", of.iter().filter(|r| r.pass()).count(), of.len());
+            let _ = writeln!(
+                table,
+                "| {g} | {} / {} |",
+                of.iter().filter(|r| r.pass()).count(),
+                of.len()
+            );
         }
         if let Some((m, per)) = &margin {
-            let _ = writeln!(table, "\nlag margin (unmodelled, same τ on all inputs): {:.0} ms", m * 1e3);
-            let row: Vec<String> = per.iter().map(|(t, ok)| format!("{:.0}ms:{}", t * 1e3, if *ok { "ok" } else { "lost" })).collect();
+            let _ = writeln!(
+                table,
+                "\nlag margin (unmodelled, same τ on all inputs): {:.0} ms",
+                m * 1e3
+            );
+            let row: Vec<String> = per
+                .iter()
+                .map(|(t, ok)| format!("{:.0}ms:{}", t * 1e3, if *ok { "ok" } else { "lost" }))
+                .collect();
             let _ = writeln!(table, "{}", row.join(" "));
         }
         let _ = writeln!(table);
@@ -336,7 +389,11 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
     }
     let out = match args.format {
         SuiteFormat::Table => table,
-        SuiteFormat::Json => serde_json::json!({ "suite": "robustness", "quick": args.quick, "results": json }).to_string() + "\n",
+        SuiteFormat::Json => {
+            serde_json::json!({ "suite": "robustness", "quick": args.quick, "results": json })
+                .to_string()
+                + "\n"
+        }
     };
     write_output(args.output.as_ref(), &out)?;
     if args.strict && failed > 0 {
@@ -359,7 +416,8 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     use payload_mpc::server::{self, ServerOptions};
     use payload_mpc::service::{Limits, Service, WorkLimits};
 
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     // Colour codes only on a terminal: logs piped to a file or a supervisor stay plain text.
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
@@ -368,7 +426,11 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
     }
-    if args.max_sessions == 0 || args.idle_ttl_s == 0 || args.max_sweep_missions == 0 || args.concurrency_limit == 0 {
+    if args.max_sessions == 0
+        || args.idle_ttl_s == 0
+        || args.max_sweep_missions == 0
+        || args.concurrency_limit == 0
+    {
         return Err(Failure::Input(
             "--max-sessions, --idle-ttl-s, --max-sweep-missions and --concurrency-limit must be positive".into(),
         ));
@@ -396,15 +458,23 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let service = if args.ephemeral {
         Service::with_clock(limits, work, server::TokioClock)
     } else {
-        Service::durable(limits, work, server::TokioClock, &args.store).map_err(|e| Failure::Input(format!("--store: {e}")))?
+        Service::durable(limits, work, server::TokioClock, &args.store)
+            .map_err(|e| Failure::Input(format!("--store: {e}")))?
     };
-    let store = if args.ephemeral { "memory (--ephemeral)".to_string() } else { args.store.display().to_string() };
+    let store = if args.ephemeral {
+        "memory (--ephemeral)".to_string()
+    } else {
+        args.store.display().to_string()
+    };
     let restored = service.sessions.len();
     let service = match &args.instance {
-        Some(name) => service.with_instance(name).map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
+        Some(name) => service
+            .with_instance(name)
+            .map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
         None => service,
     };
-    let runtime = tokio::runtime::Runtime::new().map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
+    let runtime = tokio::runtime::Runtime::new()
+        .map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
     runtime.block_on(async {
         let grpc = tokio::net::TcpListener::bind(args.grpc_addr)
             .await
@@ -436,12 +506,12 @@ fn mission(args: &MissionArgs) -> Result<(), Failure> {
     let out = if args.print_defaults {
         api::render_mission(&spec) + "\n"
     } else if args.compare {
-        let results =
-            service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        let results = service::run_compare(&spec)
+            .map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
         render(&spec, &results, args.format, true)?
     } else {
-        let result =
-            service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        let result = service::run_mission(&spec)
+            .map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
         render(&spec, &[(spec.controller.kind, result)], args.format, false)?
     };
     write_output(args.output.as_ref(), &out)
@@ -464,10 +534,15 @@ fn read_input(file: Option<&str>) -> Result<String, Failure> {
 
 fn write_output(path: Option<&PathBuf>, out: &str) -> Result<(), Failure> {
     match path {
-        Some(p) => std::fs::write(p, out).map_err(|e| Failure::Output(format!("{}: {e}", p.display()))),
+        Some(p) => {
+            std::fs::write(p, out).map_err(|e| Failure::Output(format!("{}: {e}", p.display())))
+        }
         None => {
             let mut stdout = std::io::stdout().lock();
-            match stdout.write_all(out.as_bytes()).and_then(|_| stdout.flush()) {
+            match stdout
+                .write_all(out.as_bytes())
+                .and_then(|_| stdout.flush())
+            {
                 Ok(()) => Ok(()),
                 // A closed pipe (`| head`) is the reader's choice, not a failure.
                 Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
@@ -493,8 +568,10 @@ fn render(
     Ok(match format {
         Format::Summary => summary(spec, results),
         Format::Json => {
-            let docs: Vec<ResultDoc> =
-                results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
+            let docs: Vec<ResultDoc> = results
+                .iter()
+                .map(|(k, r)| ResultDoc::new(*k, estimator, r))
+                .collect();
             let text = match docs.as_slice() {
                 [one] if !compare => serde_json::to_string(one),
                 _ => serde_json::to_string(&CompareDoc { results: docs }),
@@ -506,8 +583,10 @@ fn render(
             _ => api::compare_csv(results),
         },
         Format::Svg => {
-            let docs: Vec<ResultDoc> =
-                results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
+            let docs: Vec<ResultDoc> = results
+                .iter()
+                .map(|(k, r)| ResultDoc::new(*k, estimator, r))
+                .collect();
             let svg = match docs.as_slice() {
                 [one] if !compare => api::mission_svg(one),
                 _ => api::compare_svg(&docs, None),
@@ -569,8 +648,12 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
     );
     for (kind, r) in results {
         let mt = &r.metrics;
-        let statuses: Vec<String> =
-            mt.solver.status_counts.iter().map(|(label, n)| format!("{label} {n}")).collect();
+        let statuses: Vec<String> = mt
+            .solver
+            .status_counts
+            .iter()
+            .map(|(label, n)| format!("{label} {n}"))
+            .collect();
         let _ = writeln!(
             out,
             "{:<17} {:<17} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>7} {:>10} {:>9} {:>8} {:>8}  {}",

@@ -19,7 +19,13 @@ fn tuned(estimator: EstimatorKind) -> Settings {
 }
 
 fn failures(r: &MissionResult) -> usize {
-    r.metrics.solver.status_counts.iter().filter(|(k, _)| k.as_str() == "infeasible" || k.as_str() == "solver_failure").map(|(_, v)| v).sum()
+    r.metrics
+        .solver
+        .status_counts
+        .iter()
+        .filter(|(k, _)| k.as_str() == "infeasible" || k.as_str() == "solver_failure")
+        .map(|(_, v)| v)
+        .sum()
 }
 
 #[test]
@@ -27,8 +33,16 @@ fn full_state_keeps_the_swing_within_the_paper_bounds_and_settles_in_time() {
     let r = fly(tuned(EstimatorKind::FullState), &Mission::paper());
     let m = &r.metrics;
     assert!(r.termination.is_completed(), "{:?}", r.termination);
-    assert!(m.max_swing.alpha <= ALPHA_MAX * 1.02, "max |α| = {}", m.max_swing.alpha);
-    assert!(m.max_swing.beta <= BETA_MAX * 1.02, "max |β| = {}", m.max_swing.beta);
+    assert!(
+        m.max_swing.alpha <= ALPHA_MAX * 1.02,
+        "max |α| = {}",
+        m.max_swing.alpha
+    );
+    assert!(
+        m.max_swing.beta <= BETA_MAX * 1.02,
+        "max |β| = {}",
+        m.max_swing.beta
+    );
     // Settling within 3.5 s and at most 1 % overshoot of each step (1, 2, 3 m).
     for (name, t, over, step) in [
         ("x", m.settling_time.x, m.overshoot.x, 1.0),
@@ -49,8 +63,15 @@ fn the_paper_preset_stays_selectable_and_flies_with_full_state() {
     let r = fly(s, &Mission::paper());
     assert!(r.termination.is_completed());
     // MODEL.md §5: about 0.106 / 0.196 with ny = 10 and no tightening — just outside.
-    assert!(r.metrics.max_swing.alpha < 0.12 && r.metrics.max_swing.beta < 0.22, "{:?}", r.metrics.max_swing);
-    assert!(r.metrics.max_swing.beta > BETA_MAX, "the paper preset is expected to exceed |β| ≤ 0.1745 slightly");
+    assert!(
+        r.metrics.max_swing.alpha < 0.12 && r.metrics.max_swing.beta < 0.22,
+        "{:?}",
+        r.metrics.max_swing
+    );
+    assert!(
+        r.metrics.max_swing.beta > BETA_MAX,
+        "the paper preset is expected to exceed |β| ≤ 0.1745 slightly"
+    );
 }
 
 #[test]
@@ -58,10 +79,22 @@ fn kalman_from_outputs_only_stays_near_the_bounds_and_settles_within_five_second
     let r = fly(tuned(EstimatorKind::Kalman), &Mission::paper());
     let m = &r.metrics;
     assert!(r.termination.is_completed());
-    assert!(m.max_swing.alpha <= ALPHA_MAX * 1.10, "max |α| = {}", m.max_swing.alpha);
-    assert!(m.max_swing.beta <= BETA_MAX * 1.10, "max |β| = {}", m.max_swing.beta);
+    assert!(
+        m.max_swing.alpha <= ALPHA_MAX * 1.10,
+        "max |α| = {}",
+        m.max_swing.alpha
+    );
+    assert!(
+        m.max_swing.beta <= BETA_MAX * 1.10,
+        "max |β| = {}",
+        m.max_swing.beta
+    );
     for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
-        assert!(t.is_some_and(|t| t <= 5.0), "settling {:?}", m.settling_time);
+        assert!(
+            t.is_some_and(|t| t <= 5.0),
+            "settling {:?}",
+            m.settling_time
+        );
     }
     assert_eq!(failures(&r), 0);
 }
@@ -71,7 +104,11 @@ fn the_independent_model_is_available_and_reported_honestly() {
     // MODEL.md §5: on the nonlinear plant it cannot hold the swing bounds with this tuning.
     let r = fly(tuned(EstimatorKind::IndependentModel), &Mission::paper());
     assert!(r.termination.is_completed());
-    assert!(r.metrics.max_swing.beta > BETA_MAX, "{:?}", r.metrics.max_swing);
+    assert!(
+        r.metrics.max_swing.beta > BETA_MAX,
+        "{:?}",
+        r.metrics.max_swing
+    );
 }
 
 #[test]
@@ -82,7 +119,10 @@ fn unconstrained_mpc_swings_more_than_constrained() {
     let unconstrained = fly(s, &Mission::paper());
     let c = &constrained.metrics.max_swing;
     let u = &unconstrained.metrics.max_swing;
-    assert!(u.alpha > c.alpha && u.beta > c.beta, "constrained {c:?}, unconstrained {u:?}");
+    assert!(
+        u.alpha > c.alpha && u.beta > c.beta,
+        "constrained {c:?}, unconstrained {u:?}"
+    );
 }
 
 #[test]
@@ -95,7 +135,12 @@ fn kalman_with_disturbance_states_is_offset_free_under_a_constant_wind() {
     with.kalman.disturbance = 1e-4;
     let r = fly(with, &mission);
     let y = r.trajectory.outputs.last().unwrap();
-    assert!((y[0] - 1.0).abs() < 5e-3 && (y[1] - 2.0).abs() < 5e-3, "final x {} y {}", y[0], y[1]);
+    assert!(
+        (y[0] - 1.0).abs() < 5e-3 && (y[1] - 2.0).abs() < 5e-3,
+        "final x {} y {}",
+        y[0],
+        y[1]
+    );
     // Full-state feedback without a disturbance model keeps a steady offset.
     let r = fly(tuned(EstimatorKind::FullState), &mission);
     let y = r.trajectory.outputs.last().unwrap();

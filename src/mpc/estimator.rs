@@ -10,7 +10,9 @@ use std::sync::Arc;
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::model::{rk4_step, Input, LinearModel, Output, Params, State, NU, NX, NY, OUTPUT_STATE_INDEX};
+use crate::model::{
+    rk4_step, Input, LinearModel, Output, Params, State, NU, NX, NY, OUTPUT_STATE_INDEX,
+};
 
 use super::riccati::kalman_gain;
 use super::settings::{EstimatorKind, KalmanPrediction, KalmanSettings, MpcError};
@@ -80,6 +82,8 @@ struct NonlinearPredictor {
     u_eq: Input,
     substeps: usize,
     h: f64,
+    /// The modelled actuator lag τ per input (0 = instant).
+    lag: [f64; NU],
 }
 
 /// Longest RK4 sub-step of the nonlinear prediction (s). The fastest mode of the hover model is
@@ -96,6 +100,7 @@ impl Kalman {
         s: &KalmanSettings,
         params: &Params,
         ts: f64,
+        lag: &[f64; NU],
     ) -> Result<Self, MpcError> {
         let nd = bd.map_or(0, |b| b.ncols());
         let n = NX + nd;
@@ -111,41 +116,79 @@ impl Kalman {
         c.view_mut((0, 0), (NY, NX)).copy_from(&model.c);
         let bd16 = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
         let mut qn = DMatrix::zeros(n, n);
-        qn.view_mut((0, 0), (NX, NX)).copy_from(&(&bd16 * bd16.transpose() * s.process));
+        qn.view_mut((0, 0), (NX, NX))
+            .copy_from(&(&bd16 * bd16.transpose() * s.process));
         for i in 0..NX {
             qn[(i, i)] += s.identity;
         }
         for i in NX..n {
             // One disturbance per coordinate (Bd's columns follow the outputs' order).
-            let scale = if nd == NY { s.disturbance_scale[i - NX] } else { 1.0 };
+            let scale = if nd == NY {
+                s.disturbance_scale[i - NX]
+            } else {
+                1.0
+            };
             qn[(i, i)] = s.disturbance * scale;
         }
         let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
         let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
-            MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
+            MpcError::invalid(
+                "kalman",
+                "a detectable design (the Riccati equation did not converge)",
+                "these weights",
+            )
         })?;
         let nonlinear = (s.prediction == KalmanPrediction::Nonlinear).then(|| {
             let substeps = (ts / MAX_SUBSTEP).ceil().max(1.0) as usize;
-            NonlinearPredictor { params: *params, u_eq: params.hover_input(), substeps, h: ts / substeps as f64 }
+            NonlinearPredictor {
+                params: *params,
+                u_eq: params.hover_input(),
+                substeps,
+                h: ts / substeps as f64,
+                lag: *lag,
+            }
         });
-        Ok(Self { gains: Arc::new(KalmanGains { a, b, c, l, nonlinear }), nd, prior: None })
+        Ok(Self {
+            gains: Arc::new(KalmanGains {
+                a,
+                b,
+                c,
+                l,
+                nonlinear,
+            }),
+            nd,
+            prior: None,
+        })
     }
 
-    /// The prior of the next step from this step's posterior and applied input (deviation).
+    /// The prior of the next step from this step's posterior and applied input (deviation),
+    /// with the actuators at `act_dev` (deviation) at the start of the sample.
     ///
-    /// Nonlinear: RK4 of the model over the sample with the input held, plus the linear effect
-    /// `Bd d` of the estimated disturbances; the disturbances themselves are constant. Where
-    /// the model cannot be integrated (pitch at ±90°, overflow) the linear prediction is used,
-    /// so the filter always has a prior.
-    fn predict(&self, post: &DVector<f64>, u_dev: &Input) -> DVector<f64> {
+    /// Nonlinear: RK4 of the model over the sample with the command held (through the
+    /// modelled actuator lag, whose exact exponential is sampled at each RK4 sub-step's
+    /// middle), plus the linear effect `Bd d` of the estimated disturbances; the disturbances
+    /// themselves are constant. Where the model cannot be integrated (pitch at ±90°, overflow)
+    /// the linear prediction is used, so the filter always has a prior.
+    fn predict(&self, post: &DVector<f64>, u_dev: &Input, act_dev: &Input) -> DVector<f64> {
         let g = &*self.gains;
         let u = DVector::from_iterator(NU, u_dev.iter().copied());
         let linear = || &g.a * post + &g.b * &u;
-        let Some(nl) = &g.nonlinear else { return linear() };
+        let Some(nl) = &g.nonlinear else {
+            return linear();
+        };
         let mut x = State::from_iterator(post.rows(0, NX).iter().copied());
         let u_abs = nl.u_eq + u_dev;
-        for _ in 0..nl.substeps {
-            match rk4_step(&nl.params, &x, &u_abs, nl.h) {
+        let a0 = nl.u_eq + act_dev;
+        for k in 0..nl.substeps {
+            let t_mid = (k as f64 + 0.5) * nl.h;
+            let applied = Input::from_fn(|i, _| {
+                if nl.lag[i] > 0.0 {
+                    u_abs[i] + (a0[i] - u_abs[i]) * (-t_mid / nl.lag[i]).exp()
+                } else {
+                    u_abs[i]
+                }
+            });
+            match rk4_step(&nl.params, &x, &applied, nl.h) {
                 Ok(next) => x = next,
                 Err(_) => return linear(),
             }
@@ -183,11 +226,17 @@ impl Estimator {
         kalman: &KalmanSettings,
         params: &Params,
         ts: f64,
+        lag: &[f64; NU],
     ) -> Result<Self, MpcError> {
         Ok(match kind {
-            EstimatorKind::IndependentModel => Self::Independent { model: model.clone(), xhat: None },
+            EstimatorKind::IndependentModel => Self::Independent {
+                model: model.clone(),
+                xhat: None,
+            },
             EstimatorKind::FullState => Self::FullState,
-            EstimatorKind::Kalman => Self::Kalman(Box::new(Kalman::new(model, bd, kalman, params, ts)?)),
+            EstimatorKind::Kalman => {
+                Self::Kalman(Box::new(Kalman::new(model, bd, kalman, params, ts, lag)?))
+            }
         })
     }
 
@@ -202,7 +251,11 @@ impl Estimator {
         match self {
             Self::Independent { model, xhat } => {
                 let x = xhat.unwrap_or_else(|| state_from_outputs(y));
-                Estimate { x, d_out: y - model.c * x, d_force: None }
+                Estimate {
+                    x,
+                    d_out: y - model.c * x,
+                    d_force: None,
+                }
             }
             Self::FullState => Estimate {
                 // Steps are validated to carry the state; outputs alone are the safe reading.
@@ -214,14 +267,19 @@ impl Estimator {
                 let post = k.correct(y);
                 let x = State::from_iterator(post.rows(0, NX).iter().copied());
                 let d_force = (k.nd > 0).then(|| post.rows(NX, k.nd).into_owned());
-                Estimate { x, d_out: Output::zeros(), d_force }
+                Estimate {
+                    x,
+                    d_out: Output::zeros(),
+                    d_force,
+                }
             }
         }
     }
 
-    /// Advances the estimator past this step, given the estimate it used and the applied
-    /// input in deviation from hover.
-    pub fn commit(&mut self, est: &Estimate, u_dev: &Input) {
+    /// Advances the estimator past this step, given the estimate it used, the applied input
+    /// and the actuators' state at the start of the step (both in deviation from hover; the
+    /// actuators equal the previous input when no lag is modelled).
+    pub fn commit(&mut self, est: &Estimate, u_dev: &Input, act_dev: &Input) {
         match self {
             Self::Independent { model, xhat } => *xhat = Some(model.a * est.x + model.b * u_dev),
             Self::FullState => {}
@@ -231,7 +289,7 @@ impl Estimator {
                 if let Some(d) = &est.d_force {
                     post.rows_mut(NX, k.nd).copy_from(d);
                 }
-                k.prior = Some(k.predict(&post, u_dev));
+                k.prior = Some(k.predict(&post, u_dev, act_dev));
             }
         }
     }

@@ -1,11 +1,11 @@
 //! Augmented model and condensed prediction matrices (paper eq. 23–29).
+//!
+//! The model predicted from is the discrete linear model, optionally extended with the
+//! actuator-lag states (`[x; a]`, 16 + 4): the augmented state is then `ζ = [x; a; u_{k−1}]`.
 
 use nalgebra::{DMatrix, DVector};
 
 use crate::model::{LinearModel, NU, NX};
-
-/// Number of augmented states: the model state and the previous input (eq. 23).
-pub const NZ: usize = NX + NU;
 
 /// Free and forced responses of one family of predicted quantities over the horizon:
 /// `stacked = free · ζ + forced · ΔU + dist · d`.
@@ -26,6 +26,8 @@ pub struct Prediction {
     pub ny: usize,
     /// Control horizon (steps).
     pub nu: usize,
+    /// Number of augmented states ζ (20, or 24 with the actuator-lag states).
+    pub nz: usize,
     /// Predicted outputs (8 ny rows).
     pub y: Stacked,
     /// Predicted states (16 ny rows); built only when state constraints exist.
@@ -38,16 +40,79 @@ pub struct Prediction {
     pub phit_q: DMatrix<f64>,
 }
 
-/// Augmented matrices `Aa = [[A, B], [0, I]]`, `Ba = [[B], [I]]`.
-pub fn augmented(model: &LinearModel) -> (DMatrix<f64>, DMatrix<f64>) {
-    let mut aa = DMatrix::zeros(NZ, NZ);
-    aa.view_mut((0, 0), (NX, NX)).copy_from(&model.a);
-    aa.view_mut((0, NX), (NX, NU)).copy_from(&model.b);
-    aa.view_mut((NX, NX), (NU, NU)).fill_with_identity();
-    let mut ba = DMatrix::zeros(NZ, NU);
-    ba.view_mut((0, 0), (NX, NU)).copy_from(&model.b);
-    ba.view_mut((NX, 0), (NU, NU)).fill_with_identity();
+/// Augmented matrices `Aa = [[A, B], [0, I]]`, `Ba = [[B], [I]]` of a discrete model
+/// `x⁺ = A x + B u` with `nx = A.nrows()` states.
+pub fn augmented(a: &DMatrix<f64>, b: &DMatrix<f64>) -> (DMatrix<f64>, DMatrix<f64>) {
+    let nx = a.nrows();
+    let nz = nx + NU;
+    let mut aa = DMatrix::zeros(nz, nz);
+    aa.view_mut((0, 0), (nx, nx)).copy_from(a);
+    aa.view_mut((0, nx), (nx, NU)).copy_from(b);
+    aa.view_mut((nx, nx), (NU, NU)).fill_with_identity();
+    let mut ba = DMatrix::zeros(nz, NU);
+    ba.view_mut((0, 0), (nx, NU)).copy_from(b);
+    ba.view_mut((nx, 0), (NU, NU)).fill_with_identity();
     (aa, ba)
+}
+
+/// A discrete model as dynamic matrices `(A, B, C)`, possibly with more states than the
+/// plant's 16 (the actuator-lag extension).
+#[derive(Debug, Clone)]
+pub struct ModelMatrices {
+    /// State matrix (nx × nx).
+    pub a: DMatrix<f64>,
+    /// Input matrix (nx × 4).
+    pub b: DMatrix<f64>,
+    /// Output matrix (8 × nx).
+    pub c: DMatrix<f64>,
+}
+
+impl ModelMatrices {
+    /// The matrices of the 16-state discrete model.
+    pub fn of(model: &LinearModel) -> Self {
+        Self {
+            a: DMatrix::from_iterator(NX, NX, model.a.iter().copied()),
+            b: DMatrix::from_iterator(NX, NU, model.b.iter().copied()),
+            c: DMatrix::from_iterator(model.c.nrows(), NX, model.c.iter().copied()),
+        }
+    }
+
+    /// The model extended with a first-order lag per input, `ȧ = (u − a)/τ` (τ = 0: that input
+    /// acts at once), discretized exactly with the model over `ts`: the state becomes `[x; a]`
+    /// (20), and the plant is driven by `a` where it lags, by `u` where it does not. Built
+    /// from the continuous model `ct`.
+    pub fn with_lag(ct: &LinearModel, ts: f64, lag: &[f64; NU]) -> Self {
+        let nx = NX + NU;
+        let n = nx + NU;
+        let mut m = DMatrix::zeros(n, n);
+        m.view_mut((0, 0), (NX, NX)).copy_from(&ct.a);
+        for i in 0..NU {
+            if lag[i] > 0.0 {
+                // x is driven by the actuator state a_i, which follows u_i.
+                for r in 0..NX {
+                    m[(r, NX + i)] = ct.b[(r, i)];
+                }
+                m[(NX + i, NX + i)] = -1.0 / lag[i];
+                m[(NX + i, nx + i)] = 1.0 / lag[i];
+            } else {
+                for r in 0..NX {
+                    m[(r, nx + i)] = ct.b[(r, i)];
+                }
+                // a_i copies u_i at once: it is not needed, and kept at zero.
+            }
+        }
+        let e = (m * ts).exp();
+        let a = e.view((0, 0), (nx, nx)).into_owned();
+        let b = e.view((0, nx), (nx, NU)).into_owned();
+        let mut c = DMatrix::zeros(ct.c.nrows(), nx);
+        c.view_mut((0, 0), (ct.c.nrows(), NX)).copy_from(&ct.c);
+        Self { a, b, c }
+    }
+
+    /// Number of states.
+    pub fn nx(&self) -> usize {
+        self.a.nrows()
+    }
 }
 
 /// Stacks `sel · Aa^i` (i = 1..ny) and the move responses for a selection `sel` of ζ.
@@ -60,7 +125,8 @@ fn stack(
     nu: usize,
 ) -> Stacked {
     let p = sel.nrows();
-    let mut free = DMatrix::zeros(p * ny, NZ);
+    let nz = aa.nrows();
+    let mut free = DMatrix::zeros(p * ny, nz);
     let mut forced = DMatrix::zeros(p * ny, NU * nu);
     let mut dist = bd.map(|b| DMatrix::zeros(p * ny, b.ncols()));
     // markov[l] = sel · Aa^l · Ba: the response l steps after a unit move.
@@ -73,14 +139,17 @@ fn stack(
             *sum += &power * b;
         }
         power = &power * aa;
-        free.view_mut(((i - 1) * p, 0), (p, NZ)).copy_from(&power);
+        free.view_mut(((i - 1) * p, 0), (p, nz)).copy_from(&power);
         if let (Some(d), Some(sum)) = (dist.as_mut(), dist_sum.as_ref()) {
-            d.view_mut(((i - 1) * p, 0), (p, sum.ncols())).copy_from(sum);
+            d.view_mut(((i - 1) * p, 0), (p, sum.ncols()))
+                .copy_from(sum);
         }
     }
     for i in 1..=ny {
         for j in 0..nu.min(i) {
-            forced.view_mut(((i - 1) * p, j * NU), (p, NU)).copy_from(&markov[i - 1 - j]);
+            forced
+                .view_mut(((i - 1) * p, j * NU), (p, NU))
+                .copy_from(&markov[i - 1 - j]);
         }
     }
     Stacked { free, forced, dist }
@@ -95,10 +164,9 @@ pub(crate) struct IllPosed {
 }
 
 impl Prediction {
-    /// Builds the prediction matrices of a discrete model. `q` and `r` are the diagonal
-    /// weights; `bd` (16 × nd) is the disturbance input matrix, if the estimator has one;
-    /// `with_states` also stacks the state predictions (for state constraints). `Err` when
-    /// the condensed Hessian is not numerically positive definite ([`IllPosed`]).
+    /// Builds the prediction matrices of the 16-state discrete model (see
+    /// [`Prediction::from_matrices`]).
+    #[cfg(test)]
     pub fn new(
         model: &LinearModel,
         ny: usize,
@@ -108,17 +176,37 @@ impl Prediction {
         bd: Option<&DMatrix<f64>>,
         with_states: bool,
     ) -> Result<Self, IllPosed> {
-        let (aa, ba) = augmented(model);
+        Self::from_matrices(&ModelMatrices::of(model), ny, nu, q, r, bd, with_states)
+    }
+
+    /// Builds the prediction matrices of a discrete model whose first 16 states are the
+    /// plant's. `q` and `r` are the diagonal weights; `bd` (16 × nd) is the disturbance input
+    /// matrix, if the estimator has one; `with_states` also stacks the predictions of the 16
+    /// plant states (for state constraints). `Err` when the condensed Hessian is not
+    /// numerically positive definite ([`IllPosed`]).
+    pub fn from_matrices(
+        model: &ModelMatrices,
+        ny: usize,
+        nu: usize,
+        q: &[f64],
+        r: &[f64],
+        bd: Option<&DMatrix<f64>>,
+        with_states: bool,
+    ) -> Result<Self, IllPosed> {
+        let (aa, ba) = augmented(&model.a, &model.b);
+        let nz = aa.nrows();
         let bd_aug = bd.map(|b| {
-            let mut m = DMatrix::zeros(NZ, b.ncols());
+            let mut m = DMatrix::zeros(nz, b.ncols());
             m.view_mut((0, 0), (NX, b.ncols())).copy_from(b);
             m
         });
-        let mut sel_y = DMatrix::zeros(model.c.nrows(), NZ);
-        sel_y.view_mut((0, 0), (model.c.nrows(), NX)).copy_from(&model.c);
+        let mut sel_y = DMatrix::zeros(model.c.nrows(), nz);
+        sel_y
+            .view_mut((0, 0), (model.c.nrows(), model.nx()))
+            .copy_from(&model.c);
         let y = stack(&aa, &ba, bd_aug.as_ref(), &sel_y, ny, nu);
         let x = with_states.then(|| {
-            let mut sel_x = DMatrix::zeros(NX, NZ);
+            let mut sel_x = DMatrix::zeros(NX, nz);
             sel_x.view_mut((0, 0), (NX, NX)).fill_with_identity();
             stack(&aa, &ba, bd_aug.as_ref(), &sel_x, ny, nu)
         });
@@ -151,7 +239,16 @@ impl Prediction {
             return Err(IllPosed { pivot: Some(pivot) });
         }
         let k_unc = chol.solve(&phit_q);
-        Ok(Self { ny, nu, y, x, h, k_unc, phit_q })
+        Ok(Self {
+            ny,
+            nu,
+            nz,
+            y,
+            x,
+            h,
+            k_unc,
+            phit_q,
+        })
     }
 }
 
@@ -161,7 +258,10 @@ mod tests {
     use crate::model::{discretize_zoh, linearize, Coefficients, Params};
 
     fn reference() -> serde_json::Value {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../shared/reference/paper-vectors.json"
+        );
         let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
         serde_json::from_str(&text).unwrap()
     }
@@ -182,7 +282,10 @@ mod tests {
             for (j, v) in row.as_array().unwrap().iter().enumerate() {
                 let v = v.as_f64().unwrap();
                 let got = p.h[(i, j)];
-                assert!((got - v).abs() <= 1e-9 * v.abs().max(1.0), "H[{i}][{j}] = {got}, want {v}");
+                assert!(
+                    (got - v).abs() <= 1e-9 * v.abs().max(1.0),
+                    "H[{i}][{j}] = {got}, want {v}"
+                );
             }
         }
     }
@@ -192,16 +295,34 @@ mod tests {
         let reference = reference();
         let p = paper_prediction();
         let case = &reference["unconstrained_first_move"];
-        let zeta: Vec<f64> = case["zeta"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
-        let r: Vec<f64> = case["reference"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
-        let want: Vec<f64> = case["delta_U"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let zeta: Vec<f64> = case["zeta"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let r: Vec<f64> = case["reference"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let want: Vec<f64> = case["delta_U"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         let zeta = DVector::from_vec(zeta);
         let free = &p.y.free * &zeta;
         let rhat = DVector::from_iterator(80, (0..10).flat_map(|_| r.iter().copied()));
         let du = &p.k_unc * (rhat - free);
         assert_eq!(want.len(), du.len());
         for (i, (g, w)) in du.iter().zip(&want).enumerate() {
-            assert!((g - w).abs() <= 1e-8 * w.abs().max(1e-3), "ΔU[{i}] = {g}, want {w}");
+            assert!(
+                (g - w).abs() <= 1e-8 * w.abs().max(1e-3),
+                "ΔU[{i}] = {g}, want {w}"
+            );
         }
     }
 

@@ -117,7 +117,10 @@ fn add_rows<const N: usize>(
             continue;
         }
         let slack = bounds.soft.then(|| {
-            slacks.push((format!("{}.{}", q.name(), q.channel_name(c)), scale.map_or(1.0, |s| s[c])));
+            slacks.push((
+                format!("{}.{}", q.name(), q.channel_name(c)),
+                scale.map_or(1.0, |s| s[c]),
+            ));
             slacks.len() - 1
         });
         // Tightening moves a bound towards zero by a fraction of its size, which for the
@@ -126,7 +129,14 @@ fn add_rows<const N: usize>(
         for step in steps.clone() {
             for (upper, bound) in [(false, lo), (true, hi)] {
                 if bound.is_finite() {
-                    rows.push(Row { quantity: q, channel: c, step, upper, bound, slack });
+                    rows.push(Row {
+                        quantity: q,
+                        channel: c,
+                        step,
+                        upper,
+                        bound,
+                        slack,
+                    });
                 }
             }
         }
@@ -141,10 +151,42 @@ impl Layout {
         let mut rows = Vec::new();
         let mut slacks = Vec::new();
         let scale = Some(&s.penalty.scale);
-        add_rows(&mut rows, &mut slacks, Quantity::Output, &c.outputs, Some(&s.tightening), scale, 1..ny + 1);
-        add_rows(&mut rows, &mut slacks, Quantity::State, &c.states, None, None, 1..ny + 1);
-        add_rows(&mut rows, &mut slacks, Quantity::Input, &c.inputs, None, None, 0..nu);
-        add_rows(&mut rows, &mut slacks, Quantity::Rate, &c.rates, None, None, 0..nu);
+        add_rows(
+            &mut rows,
+            &mut slacks,
+            Quantity::Output,
+            &c.outputs,
+            Some(&s.tightening),
+            scale,
+            1..ny + 1,
+        );
+        add_rows(
+            &mut rows,
+            &mut slacks,
+            Quantity::State,
+            &c.states,
+            None,
+            None,
+            1..ny + 1,
+        );
+        add_rows(
+            &mut rows,
+            &mut slacks,
+            Quantity::Input,
+            &c.inputs,
+            None,
+            None,
+            0..nu,
+        );
+        add_rows(
+            &mut rows,
+            &mut slacks,
+            Quantity::Rate,
+            &c.rates,
+            None,
+            None,
+            0..nu,
+        );
         let (slacks, scales): (Vec<String>, Vec<f64>) = slacks.into_iter().unzip();
         let n_du = NU * nu;
         let ns = slacks.len();
@@ -161,7 +203,10 @@ impl Layout {
                     }
                 }
                 Quantity::State => {
-                    let x = pred.x.as_ref().expect("state predictions are built when state bounds exist");
+                    let x = pred
+                        .x
+                        .as_ref()
+                        .expect("state predictions are built when state bounds exist");
                     let src = (row.step - 1) * NX + row.channel;
                     for j in 0..n_du {
                         g[(r, j)] = sign * x.forced[(src, j)];
@@ -188,7 +233,15 @@ impl Layout {
         }
         let names = rows.iter().map(Row::name).collect();
         let rho = scales.iter().map(|f| s.penalty.linear * f).collect();
-        Self { n_du, slacks, rows, names, g, p, rho }
+        Self {
+            n_du,
+            slacks,
+            rows,
+            names,
+            g,
+            p,
+            rho,
+        }
     }
 
     /// Number of variables.
@@ -205,7 +258,9 @@ impl Layout {
     fn free_value(&self, row: &Row, d: &StepData<'_>) -> f64 {
         match row.quantity {
             Quantity::Output => d.free_y[(row.step - 1) * NY + row.channel],
-            Quantity::State => d.free_x.map_or(0.0, |x| x[(row.step - 1) * NX + row.channel]),
+            Quantity::State => d
+                .free_x
+                .map_or(0.0, |x| x[(row.step - 1) * NX + row.channel]),
             Quantity::Input => d.u_prev[row.channel],
             Quantity::Rate => 0.0,
         }
@@ -215,7 +270,11 @@ impl Layout {
     pub fn rhs(&self, d: &StepData<'_>, b: &mut [f64]) {
         for (r, row) in self.rows.iter().enumerate() {
             let free = self.free_value(row, d);
-            b[r] = if row.upper { row.bound - free } else { free - row.bound };
+            b[r] = if row.upper {
+                row.bound - free
+            } else {
+                free - row.bound
+            };
         }
         for v in &mut b[self.rows.len()..] {
             *v = 0.0;

@@ -2,7 +2,9 @@
 
 use thiserror::Error;
 
-use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{
+    Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES,
+};
 
 /// Which control law the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -98,7 +100,11 @@ struct BoundsRepr {
 
 impl<const N: usize> From<Bounds<N>> for BoundsRepr {
     fn from(b: Bounds<N>) -> Self {
-        Self { lower: b.lower.to_vec(), upper: b.upper.to_vec(), soft: b.soft }
+        Self {
+            lower: b.lower.to_vec(),
+            upper: b.upper.to_vec(),
+            soft: b.soft,
+        }
     }
 }
 
@@ -107,21 +113,33 @@ impl<const N: usize> TryFrom<BoundsRepr> for Bounds<N> {
 
     fn try_from(r: BoundsRepr) -> Result<Self, String> {
         let array = |v: Vec<f64>, side: &str| {
-            <[f64; N]>::try_from(v).map_err(|v| format!("{side} bounds: expected {N} values, got {}", v.len()))
+            <[f64; N]>::try_from(v)
+                .map_err(|v| format!("{side} bounds: expected {N} values, got {}", v.len()))
         };
-        Ok(Self { lower: array(r.lower, "lower")?, upper: array(r.upper, "upper")?, soft: r.soft })
+        Ok(Self {
+            lower: array(r.lower, "lower")?,
+            upper: array(r.upper, "upper")?,
+            soft: r.soft,
+        })
     }
 }
 
 impl<const N: usize> Bounds<N> {
     /// No bound on any channel.
     pub fn none(soft: bool) -> Self {
-        Self { lower: [f64::NEG_INFINITY; N], upper: [f64::INFINITY; N], soft }
+        Self {
+            lower: [f64::NEG_INFINITY; N],
+            upper: [f64::INFINITY; N],
+            soft,
+        }
     }
 
     /// Whether any channel has a finite bound.
     pub fn any(&self) -> bool {
-        self.lower.iter().chain(self.upper.iter()).any(|v| v.is_finite())
+        self.lower
+            .iter()
+            .chain(self.upper.iter())
+            .any(|v| v.is_finite())
     }
 
     fn validate(&self, kind: &'static str, names: &[&'static str]) -> Result<(), MpcError> {
@@ -130,7 +148,8 @@ impl<const N: usize> Bounds<N> {
             if lo.is_nan() || hi.is_nan() || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
                 return Err(MpcError::Invalid {
                     field: format!("constraints.{kind}.{}", names[i]),
-                    expected: "a lower bound below +inf and an upper bound above -inf, not NaN".into(),
+                    expected: "a lower bound below +inf and an upper bound above -inf, not NaN"
+                        .into(),
                     got: format!("[{lo}, {hi}]"),
                 });
             }
@@ -194,7 +213,11 @@ pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
     let u1_max = 2.0 * p.hover_thrust();
     let tau = p.arm_length * u1_max / 4.0;
     let tau_psi = 0.25 * tau;
-    Bounds { lower: [0.0, -tau_psi, -tau, -tau], upper: [u1_max, tau_psi, tau, tau], soft: false }
+    Bounds {
+        lower: [0.0, -tau_psi, -tau, -tau],
+        upper: [u1_max, tau_psi, tau, tau],
+        soft: false,
+    }
 }
 
 /// How the Kalman filter predicts the next state.
@@ -300,7 +323,11 @@ pub const POSITION_PENALTY_SCALE: f64 = 1e-3;
 impl Default for SoftPenalty {
     fn default() -> Self {
         let p = POSITION_PENALTY_SCALE;
-        Self { linear: 1e5, quadratic: 1e2, scale: [p, p, p, 1.0, 1.0, 1.0, 1.0, 1.0] }
+        Self {
+            linear: 1e5,
+            quadratic: 1e2,
+            scale: [p, p, p, 1.0, 1.0, 1.0, 1.0, 1.0],
+        }
     }
 }
 
@@ -333,6 +360,11 @@ pub struct Settings {
     pub tightening: [f64; NY],
     /// Soft-constraint penalty.
     pub penalty: SoftPenalty,
+    /// First-order lag time constant τ (s) of each actuator `[u1 τψ τθ τφ]` that the
+    /// controller models, ≥ 0 (0 = the input acts at once, the default). With a lag the
+    /// prediction model carries the four actuator states, and the Kalman filter's prediction
+    /// drives the model through the same lag.
+    pub actuator_lag: [f64; NU],
     /// Estimator.
     pub estimator: EstimatorKind,
     /// Kalman design, used when `estimator` is Kalman.
@@ -369,7 +401,11 @@ impl Settings {
             constraints: Constraints::paper(&params),
             tightening: [0.0; NY],
             // As printed: one weight for every bound (no priority between them).
-            penalty: SoftPenalty { scale: [1.0; NY], ..SoftPenalty::default() },
+            penalty: SoftPenalty {
+                scale: [1.0; NY],
+                ..SoftPenalty::default()
+            },
+            actuator_lag: [0.0; NU],
             estimator: EstimatorKind::IndependentModel,
             kalman: KalmanSettings::default(),
             solver: SolverKind::Auto,
@@ -406,23 +442,38 @@ impl Settings {
         self.params.validate().map_err(MpcError::Model)?;
         positive("ts", self.ts)?;
         if self.ny == 0 || self.ny > MAX_HORIZON {
-            return Err(MpcError::invalid("ny", format!("1 ..= {MAX_HORIZON}"), self.ny));
+            return Err(MpcError::invalid(
+                "ny",
+                format!("1 ..= {MAX_HORIZON}"),
+                self.ny,
+            ));
         }
         if self.nu == 0 || self.nu > self.ny {
             return Err(MpcError::invalid(
                 "nu",
-                format!("1 ..= ny ({}), since moves after the prediction horizon have no effect", self.ny),
+                format!(
+                    "1 ..= ny ({}), since moves after the prediction horizon have no effect",
+                    self.ny
+                ),
                 self.nu,
             ));
         }
         for (i, &v) in self.q.iter().enumerate() {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(MpcError::invalid(&format!("q.{}", OUTPUT_NAMES[i]), "a finite weight >= 0", v));
+                return Err(MpcError::invalid(
+                    &format!("q.{}", OUTPUT_NAMES[i]),
+                    "a finite weight >= 0",
+                    v,
+                ));
             }
         }
         for (i, &v) in self.r.iter().enumerate() {
             if !(v.is_finite() && v > 0.0) {
-                return Err(MpcError::invalid(&format!("r.{}", INPUT_NAMES[i]), "a finite weight > 0", v));
+                return Err(MpcError::invalid(
+                    &format!("r.{}", INPUT_NAMES[i]),
+                    "a finite weight > 0",
+                    v,
+                ));
             }
         }
         for (i, &v) in self.tightening.iter().enumerate() {
@@ -434,10 +485,21 @@ impl Settings {
                 ));
             }
         }
-        self.constraints.outputs.validate("outputs", &OUTPUT_NAMES)?;
+        self.constraints
+            .outputs
+            .validate("outputs", &OUTPUT_NAMES)?;
         self.constraints.states.validate("states", &STATE_NAMES)?;
         self.constraints.inputs.validate("inputs", &INPUT_NAMES)?;
         self.constraints.rates.validate("rates", &INPUT_NAMES)?;
+        for (i, &v) in self.actuator_lag.iter().enumerate() {
+            if !(v.is_finite() && (0.0..=MAX_LAG).contains(&v)) {
+                return Err(MpcError::invalid(
+                    &format!("actuator_lag.{}", INPUT_NAMES[i]),
+                    format!("a time constant in [0, {MAX_LAG}] s"),
+                    v,
+                ));
+            }
+        }
         positive("penalty.linear", self.penalty.linear)?;
         positive("penalty.quadratic", self.penalty.quadratic)?;
         for (i, &v) in self.penalty.scale.iter().enumerate() {
@@ -474,6 +536,10 @@ impl Settings {
     }
 }
 
+/// Largest actuator lag a controller models (s): far beyond any rotor, and small enough that
+/// its discretization stays well conditioned.
+pub const MAX_LAG: f64 = 10.0;
+
 /// Largest prediction horizon accepted; keeps the condensed QP small enough to build quickly.
 pub const MAX_HORIZON: usize = 200;
 
@@ -506,7 +572,11 @@ pub enum MpcError {
 impl MpcError {
     /// Builds an [`MpcError::Invalid`].
     pub fn invalid(field: &str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
-        Self::Invalid { field: field.to_string(), expected: expected.into(), got: got.to_string() }
+        Self::Invalid {
+            field: field.to_string(),
+            expected: expected.into(),
+            got: got.to_string(),
+        }
     }
 
     /// The field the error is about, as a dotted path.

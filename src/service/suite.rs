@@ -79,12 +79,15 @@ pub struct CheckResult {
 #[derive(Debug, Clone)]
 pub struct Case {
     /// Group (`paper`, `vehicle-force`, `payload-force`, `noise`, `mismatch`, `initial-swing`,
-    /// `lag`, `gusts`, `combined`).
+    /// `lag`, `lag-modelled`, `gusts`, `combined`).
     pub group: &'static str,
     /// Unique name within the suite, e.g. `vehicle-force/0.30N@90`.
     pub name: String,
     /// The mission; its controller is replaced by the one under test.
     pub spec: MissionSpec,
+    /// Whether the controller under test is told the plant's actuator lag (a modelled lag)
+    /// or not (an unmodelled one).
+    pub model_lag: bool,
     /// What it is held to.
     pub checks: Vec<Check>,
 }
@@ -148,33 +151,65 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         group: "paper",
         name: "paper".into(),
         spec: base(),
-        checks: vec![Check::Completes, swing(1.0), Check::SettlesWithin(3.0), Check::YawQuiet(1e-4)],
+        checks: vec![
+            Check::Completes,
+            swing(1.0),
+            Check::SettlesWithin(3.0),
+            Check::YawQuiet(1e-4),
+        ],
+        model_lag: false,
     });
 
     let force_checks = || {
         vec![
             Check::Completes,
             swing(1.1),
-            Check::OffsetFrom { from: FORCE_ONSET + 5.0, max: 0.01 },
+            Check::OffsetFrom {
+                from: FORCE_ONSET + 5.0,
+                max: 0.01,
+            },
             Check::NoLimitCycle,
         ]
     };
-    let (vehicle, payload, dirs): (&[f64], &[f64], &[f64]) =
-        if quick { (&[0.3], &[0.01], &[0.0, 270.0]) } else { (&[0.1, 0.2, 0.3], &[0.005, 0.01], &DIRECTIONS) };
+    let (vehicle, payload, dirs): (&[f64], &[f64], &[f64]) = if quick {
+        (&[0.3], &[0.01], &[0.0, 270.0])
+    } else {
+        (&[0.1, 0.2, 0.3], &[0.005, 0.01], &DIRECTIONS)
+    };
     for &f in vehicle {
         for &d in dirs {
             let mut spec = base();
             spec.mission.duration = 16.0;
-            spec.mission.wind = Wind { mean: horizontal(f, d), onset: FORCE_ONSET, ..Wind::default() };
-            cases.push(Case { group: "vehicle-force", name: format!("vehicle-force/{f:.2}N@{d:.0}"), spec, checks: force_checks() });
+            spec.mission.wind = Wind {
+                mean: horizontal(f, d),
+                onset: FORCE_ONSET,
+                ..Wind::default()
+            };
+            cases.push(Case {
+                group: "vehicle-force",
+                name: format!("vehicle-force/{f:.2}N@{d:.0}"),
+                spec,
+                checks: force_checks(),
+                model_lag: false,
+            });
         }
     }
     for &f in payload {
         for &d in dirs {
             let mut spec = base();
             spec.mission.duration = 16.0;
-            spec.mission.wind = Wind { payload_mean: horizontal(f, d), onset: FORCE_ONSET, ..Wind::default() };
-            cases.push(Case { group: "payload-force", name: format!("payload-force/{f:.3}N@{d:.0}"), spec, checks: force_checks() });
+            spec.mission.wind = Wind {
+                payload_mean: horizontal(f, d),
+                onset: FORCE_ONSET,
+                ..Wind::default()
+            };
+            cases.push(Case {
+                group: "payload-force",
+                name: format!("payload-force/{f:.3}N@{d:.0}"),
+                spec,
+                checks: force_checks(),
+                model_lag: false,
+            });
         }
     }
 
@@ -188,12 +223,23 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
             group: "noise",
             name: format!("noise/seed{seed}"),
             spec,
-            checks: vec![Check::Completes, swing(1.1), Check::PositionRms { from: 6.0, max: 0.01 }],
+            checks: vec![
+                Check::Completes,
+                swing(1.1),
+                Check::PositionRms {
+                    from: 6.0,
+                    max: 0.01,
+                },
+            ],
+            model_lag: false,
         });
     }
 
-    let (masses, cables): (&[f64], &[f64]) =
-        if quick { (&[0.045], &[0.25, 0.5]) } else { (&[0.015, 0.03, 0.045], &[0.25, 0.35, 0.5]) };
+    let (masses, cables): (&[f64], &[f64]) = if quick {
+        (&[0.045], &[0.25, 0.5])
+    } else {
+        (&[0.015, 0.03, 0.045], &[0.25, 0.35, 0.5])
+    };
     for &m in masses {
         for &l in cables {
             let mut spec = base();
@@ -204,12 +250,23 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                 name: format!("mismatch/{m:.3}kg-{l:.2}m"),
                 spec,
                 checks: vec![Check::Completes, swing(1.1), Check::SettlesWithin(5.0)],
+                model_lag: false,
             });
         }
     }
 
-    let swings: &[(f64, f64)] =
-        if quick { &[(0.15, 0.0)] } else { &[(0.15, 0.0), (-0.15, 0.0), (0.0, 0.15), (0.0, -0.15), (0.1, 0.1), (0.05, 0.0)] };
+    let swings: &[(f64, f64)] = if quick {
+        &[(0.15, 0.0)]
+    } else {
+        &[
+            (0.15, 0.0),
+            (-0.15, 0.0),
+            (0.0, 0.15),
+            (0.0, -0.15),
+            (0.1, 0.1),
+            (0.05, 0.0),
+        ]
+    };
     for &(a0, b0) in swings {
         let mut spec = base();
         let hold = [0.5, 1.0, 1.5];
@@ -220,24 +277,44 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         x0[12] = a0;
         x0[14] = b0;
         spec.mission.initial_state = x0;
-        spec.mission.reference = Reference::Setpoint(Output::from_column_slice(&[hold[0], hold[1], hold[2], 0.0, 0.0, 0.0, 0.0, 0.0]));
+        spec.mission.reference = Reference::Setpoint(Output::from_column_slice(&[
+            hold[0], hold[1], hold[2], 0.0, 0.0, 0.0, 0.0, 0.0,
+        ]));
         cases.push(Case {
             group: "initial-swing",
             name: format!("initial-swing/a{a0:+.2}-b{b0:+.2}"),
             spec,
             checks: vec![Check::Completes, swing(1.1), Check::SwingDampedBy(4.0)],
+            model_lag: false,
         });
     }
 
-    let lags: &[f64] = if quick { &[0.02] } else { &[0.01, 0.02, 0.03, 0.05] };
+    let lags: &[f64] = if quick {
+        &[0.02]
+    } else {
+        &[0.01, 0.02, 0.03, 0.05]
+    };
     for &tau in lags {
         let mut spec = base();
         spec.mission.actuator_lag = [tau; 4];
         cases.push(Case {
             group: "lag",
             name: format!("lag/{:.0}ms-unmodelled", tau * 1e3),
-            spec,
+            spec: spec.clone(),
             checks: vec![Check::Completes, swing(1.5)],
+            model_lag: false,
+        });
+        cases.push(Case {
+            group: "lag-modelled",
+            name: format!("lag/{:.0}ms-modelled", tau * 1e3),
+            spec,
+            checks: vec![
+                Check::Completes,
+                swing(1.0),
+                Check::SettlesWithin(4.0),
+                Check::YawQuiet(1e-4),
+            ],
+            model_lag: true,
         });
     }
 
@@ -245,14 +322,28 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         for seed in 0..3 {
             let mut spec = base();
             spec.mission.duration = 15.0;
-            spec.mission.wind = Wind { gust_std: [0.1, 0.1, 0.05], gust_time_constant: 1.0, ..Wind::default() };
+            spec.mission.wind = Wind {
+                gust_std: [0.1, 0.1, 0.05],
+                gust_time_constant: 1.0,
+                ..Wind::default()
+            };
             spec.mission.seed = seed;
-            cases.push(Case { group: "gusts", name: format!("gusts/0.1N-seed{seed}"), spec, checks: vec![Check::Completes, swing(1.5)] });
+            cases.push(Case {
+                group: "gusts",
+                name: format!("gusts/0.1N-seed{seed}"),
+                spec,
+                checks: vec![Check::Completes, swing(1.5)],
+                model_lag: false,
+            });
         }
         for seed in 0..3 {
             let mut spec = base();
             spec.mission.duration = 16.0;
-            spec.mission.wind = Wind { mean: horizontal(0.2, 45.0 + 90.0 * seed as f64), onset: FORCE_ONSET, ..Wind::default() };
+            spec.mission.wind = Wind {
+                mean: horizontal(0.2, 45.0 + 90.0 * seed as f64),
+                onset: FORCE_ONSET,
+                ..Wind::default()
+            };
             spec.mission.noise.output_std = SUITE_NOISE;
             spec.mission.seed = seed;
             spec.mission.plant.payload_mass = 0.045;
@@ -263,6 +354,7 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                 name: format!("combined/wind0.2N-noise-0.045kg-0.5m-lag20ms-seed{seed}"),
                 spec,
                 checks: vec![Check::Completes, swing(1.5)],
+                model_lag: false,
             });
         }
     }
@@ -277,12 +369,19 @@ fn controller_for(case: &Case, controller: &Settings) -> Settings {
     if s.kalman.noise_std.iter().all(|v| *v == 0.0) {
         s.kalman.noise_std = case.spec.mission.noise.output_std;
     }
+    if case.model_lag {
+        s.actuator_lag = case.spec.mission.actuator_lag;
+    }
     s
 }
 
 /// Flies every case with `controller` (in parallel) and grades it. `progress(done, total)` is
 /// called as cases finish.
-pub fn run_suite(cases: &[Case], controller: &Settings, progress: Option<&(dyn Fn(usize, usize) + Sync)>) -> Vec<CaseResult> {
+pub fn run_suite(
+    cases: &[Case],
+    controller: &Settings,
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Vec<CaseResult> {
     let done = std::sync::atomic::AtomicUsize::new(0);
     cases
         .par_iter()
@@ -298,7 +397,12 @@ pub fn run_suite(cases: &[Case], controller: &Settings, progress: Option<&(dyn F
                     name: case.name.clone(),
                     termination: format!("invalid: {e}"),
                     max_swing: [f64::NAN; 2],
-                    checks: vec![CheckResult { name: "completes", value: 0.0, limit: 1.0, pass: false }],
+                    checks: vec![CheckResult {
+                        name: "completes",
+                        value: 0.0,
+                        limit: 1.0,
+                        pass: false,
+                    }],
                 },
             };
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
@@ -327,66 +431,131 @@ fn grade(case: &Case, spec: &MissionSpec, r: &MissionResult) -> CaseResult {
     let x0 = &spec.mission.initial_state;
     let swing = [r.metrics.max_swing.alpha, r.metrics.max_swing.beta];
     let t_end = r.end_time;
-    let after = |from: f64| tr.t.iter().enumerate().filter(move |(_, t)| **t >= from).map(|(i, _)| i);
+    let after = |from: f64| {
+        tr.t.iter()
+            .enumerate()
+            .filter(move |(_, t)| **t >= from)
+            .map(|(i, _)| i)
+    };
     let checks = case
         .checks
         .iter()
         .map(|check| match *check {
-            Check::Completes => {
-                CheckResult { name: "completes", value: f64::from(u8::from(completed)), limit: 1.0, pass: completed }
-            }
+            Check::Completes => CheckResult {
+                name: "completes",
+                value: f64::from(u8::from(completed)),
+                limit: 1.0,
+                pass: completed,
+            },
             Check::SwingWithin(factor) => {
                 let ratio = |k: usize| {
                     let allowed = (factor * SWING_BOUNDS[k]).max(x0[12 + 2 * k].abs());
                     swing[k] / allowed * factor
                 };
                 let value = ratio(0).max(ratio(1));
-                CheckResult { name: "swing", value, limit: factor, pass: completed && value <= factor }
+                CheckResult {
+                    name: "swing",
+                    value,
+                    limit: factor,
+                    pass: completed && value <= factor,
+                }
             }
             Check::SettlesWithin(limit) => {
                 let s = &r.metrics.settling_time;
-                let value = [s.x, s.y, s.z].iter().map(|v| v.unwrap_or(f64::INFINITY)).fold(0.0, f64::max);
-                CheckResult { name: "settle", value, limit, pass: value <= limit }
+                let value = [s.x, s.y, s.z]
+                    .iter()
+                    .map(|v| v.unwrap_or(f64::INFINITY))
+                    .fold(0.0, f64::max);
+                CheckResult {
+                    name: "settle",
+                    value,
+                    limit,
+                    pass: value <= limit,
+                }
             }
             Check::YawQuiet(limit) => {
                 let v: Vec<f64> = after(5.0).map(|i| tr.inputs[i][1]).collect();
                 let value = rms(&v);
-                CheckResult { name: "yaw_rms", value, limit, pass: completed && value <= limit }
+                CheckResult {
+                    name: "yaw_rms",
+                    value,
+                    limit,
+                    pass: completed && value <= limit,
+                }
             }
             Check::OffsetFrom { from, max } => {
                 let value = after(from)
-                    .map(|i| (0..3).map(|a| (tr.outputs[i][a] - goal[a]).abs()).fold(0.0, f64::max))
+                    .map(|i| {
+                        (0..3)
+                            .map(|a| (tr.outputs[i][a] - goal[a]).abs())
+                            .fold(0.0, f64::max)
+                    })
                     .fold(0.0, f64::max);
-                CheckResult { name: "offset", value, limit: max, pass: completed && value <= max }
+                CheckResult {
+                    name: "offset",
+                    value,
+                    limit: max,
+                    pass: completed && value <= max,
+                }
             }
             Check::NoLimitCycle => {
                 let idx: Vec<usize> = after(t_end - 5.0).collect();
                 let p2p = |c: usize| {
-                    let (lo, hi) = idx.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
-                        (lo.min(tr.outputs[i][c]), hi.max(tr.outputs[i][c]))
-                    });
+                    let (lo, hi) = idx
+                        .iter()
+                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
+                            (lo.min(tr.outputs[i][c]), hi.max(tr.outputs[i][c]))
+                        });
                     hi - lo
                 };
                 let pos = (0..3).map(p2p).fold(0.0, f64::max);
                 let sw = p2p(6).max(p2p(7));
                 // One number: the larger of the two ratios to their limits (2 cm, 0.02 rad).
                 let value = (pos / 0.02).max(sw / 0.02);
-                CheckResult { name: "limit_cycle", value, limit: 1.0, pass: completed && value <= 1.0 }
+                CheckResult {
+                    name: "limit_cycle",
+                    value,
+                    limit: 1.0,
+                    pass: completed && value <= 1.0,
+                }
             }
             Check::PositionRms { from, max } => {
                 let value = (0..3)
-                    .map(|a| rms(&after(from).map(|i| tr.outputs[i][a] - goal[a]).collect::<Vec<_>>()))
+                    .map(|a| {
+                        rms(&after(from)
+                            .map(|i| tr.outputs[i][a] - goal[a])
+                            .collect::<Vec<_>>())
+                    })
                     .fold(0.0, f64::max);
-                CheckResult { name: "pos_rms", value, limit: max, pass: completed && value <= max }
+                CheckResult {
+                    name: "pos_rms",
+                    value,
+                    limit: max,
+                    pass: completed && value <= max,
+                }
             }
             Check::SwingDampedBy(limit) => {
                 let s = &r.metrics.settling_time;
-                let value = s.alpha.unwrap_or(f64::INFINITY).max(s.beta.unwrap_or(f64::INFINITY));
-                CheckResult { name: "swing_damped", value, limit, pass: value <= limit }
+                let value = s
+                    .alpha
+                    .unwrap_or(f64::INFINITY)
+                    .max(s.beta.unwrap_or(f64::INFINITY));
+                CheckResult {
+                    name: "swing_damped",
+                    value,
+                    limit,
+                    pass: value <= limit,
+                }
             }
         })
         .collect();
-    CaseResult { group: case.group, name: case.name.clone(), termination: termination_label(r), max_swing: swing, checks }
+    CaseResult {
+        group: case.group,
+        name: case.name.clone(),
+        termination: termination_label(r),
+        max_swing: swing,
+        checks,
+    }
 }
 
 fn rms(v: &[f64]) -> f64 {
@@ -417,6 +586,10 @@ pub fn lag_margin(controller: &Settings, step: f64, max: f64) -> (f64, Vec<(f64,
             (tau, ok)
         })
         .collect();
-    let margin = outcomes.iter().take_while(|(_, ok)| *ok).last().map_or(0.0, |(t, _)| *t);
+    let margin = outcomes
+        .iter()
+        .take_while(|(_, ok)| *ok)
+        .last()
+        .map_or(0.0, |(t, _)| *t);
     (margin, outcomes)
 }

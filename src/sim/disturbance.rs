@@ -47,7 +47,10 @@ impl Default for Wind {
 impl Wind {
     /// A constant force (N) on the vehicle, from the start, no gusts.
     pub fn constant(force: [f64; 3]) -> Self {
-        Self { mean: force, ..Self::default() }
+        Self {
+            mean: force,
+            ..Self::default()
+        }
     }
 
     /// The schedule `e(t)` of the steady forces: 0 before `onset`, a linear ramp, then 1.
@@ -83,12 +86,18 @@ pub struct Noise {
 impl Noise {
     /// Noise on the outputs only.
     pub fn outputs(std: [f64; NY]) -> Self {
-        Self { output_std: std, velocity_std: [0.0; NY] }
+        Self {
+            output_std: std,
+            velocity_std: [0.0; NY],
+        }
     }
 
     /// Whether any channel is noisy.
     pub fn is_active(&self) -> bool {
-        self.output_std.iter().chain(self.velocity_std.iter()).any(|s| *s > 0.0)
+        self.output_std
+            .iter()
+            .chain(self.velocity_std.iter())
+            .any(|s| *s > 0.0)
     }
 
     /// Noisy copies of the output and the full state, drawn from `rng`. Draws all 16 normals
@@ -137,13 +146,23 @@ impl WindProcess {
                 gust[i] = std[i] * n;
             }
         }
-        Self { wind: *wind, mean: Vector3::from(wind.mean), std, decay, drive: (1.0 - decay * decay).sqrt(), gust }
+        Self {
+            wind: *wind,
+            mean: Vector3::from(wind.mean),
+            std,
+            decay,
+            drive: (1.0 - decay * decay).sqrt(),
+            gust,
+        }
     }
 
     /// The forces on the vehicle and on the payload over the step starting at `t` (N).
     pub(crate) fn forces(&self, t: f64) -> Forces {
         let e = self.wind.envelope(t);
-        Forces { vehicle: self.mean * e + self.gust, payload: Vector3::from(self.wind.payload_mean) * e }
+        Forces {
+            vehicle: self.mean * e + self.gust,
+            payload: Vector3::from(self.wind.payload_mean) * e,
+        }
     }
 
     /// Moves the gusts one step on; no draws when gusts are off.
@@ -178,14 +197,23 @@ impl Forces {
 /// A force `F` at the payload `ξp = ξ + l r(α, β)` has the generalized force
 /// `[F; l rα·F; l rβ·F]` on `s = [x y z α β]` (the virtual work `F·δξp`); its accelerations are
 /// `M(α,β)⁻¹` of that, solved with the mass matrix of MODEL.md §2 (symmetric positive definite).
-pub fn derivative_with_forces(p: &Params, x: &State, u: &Input, f: &Forces) -> Result<State, ModelError> {
+pub fn derivative_with_forces(
+    p: &Params,
+    x: &State,
+    u: &Input,
+    f: &Forces,
+) -> Result<State, ModelError> {
     let mut dx = derivative_with_force(p, x, u, &f.vehicle)?;
     if f.payload == Vector3::zeros() {
         return Ok(dx);
     }
     for i in 0..3 {
         if !f.payload[i].is_finite() {
-            return Err(ModelError::NonFinite { what: "payload force", index: i, value: f.payload[i] });
+            return Err(ModelError::NonFinite {
+                what: "payload force",
+                index: i,
+                value: f.payload[i],
+            });
         }
     }
     let (alpha, beta) = (x[12], x[14]);
@@ -194,10 +222,20 @@ pub fn derivative_with_forces(p: &Params, x: &State, u: &Input, f: &Forces) -> R
     let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
     let r_b = Vector3::new(-sa * sb, cb, ca * sb);
     let l = p.cable_length;
-    let q = Vector5::new(f.payload[0], f.payload[1], f.payload[2], l * r_a.dot(&f.payload), l * r_b.dot(&f.payload));
+    let q = Vector5::new(
+        f.payload[0],
+        f.payload[1],
+        f.payload[2],
+        l * r_a.dot(&f.payload),
+        l * r_b.dot(&f.payload),
+    );
     let accel = mass_matrix(p, alpha, beta)
         .cholesky()
-        .ok_or(ModelError::NonFinite { what: "payload mass matrix", index: 0, value: f64::NAN })?
+        .ok_or(ModelError::NonFinite {
+            what: "payload mass matrix",
+            index: 0,
+            value: f64::NAN,
+        })?
         .solve(&q);
     for (k, idx) in [1, 3, 5, 13, 15].into_iter().enumerate() {
         dx[idx] += accel[k];
@@ -227,7 +265,13 @@ pub(crate) fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> nalgebra::Matrix
 
 /// One RK4 step of length `dt` with the input and the external forces held over the step.
 /// With zero forces this is exactly [`model::rk4_step`].
-pub fn rk4_step_with_forces(p: &Params, x: &State, u: &Input, f: &Forces, dt: f64) -> Result<State, ModelError> {
+pub fn rk4_step_with_forces(
+    p: &Params,
+    x: &State,
+    u: &Input,
+    f: &Forces,
+    dt: f64,
+) -> Result<State, ModelError> {
     if f.is_zero() {
         return model::rk4_step(p, x, u, dt);
     }
@@ -283,7 +327,11 @@ pub fn derivative_with_force(
     }
     for i in 0..3 {
         if !force[i].is_finite() {
-            return Err(ModelError::NonFinite { what: "wind force", index: i, value: force[i] });
+            return Err(ModelError::NonFinite {
+                what: "wind force",
+                index: i,
+                value: force[i],
+            });
         }
     }
     let accel = forced_acceleration(p, x[12], x[14], force);
@@ -315,7 +363,13 @@ fn forced_acceleration(p: &Params, alpha: f64, beta: f64, force: &Vector3<f64>) 
     let k_a = b * b / (a * (a * c - b * b * cb * cb));
     let k_b = b * b / (a * (a * e - b * b));
     let xi = force / a + r_a * (k_a * r_a.dot(force)) + r_b * (k_b * r_b.dot(force));
-    Vector5::new(xi[0], xi[1], xi[2], -b * r_a.dot(&xi) / c, -b * r_b.dot(&xi) / e)
+    Vector5::new(
+        xi[0],
+        xi[1],
+        xi[2],
+        -b * r_a.dot(&xi) / c,
+        -b * r_b.dot(&xi) / e,
+    )
 }
 
 /// One RK4 step of length `dt` with the input and the external force held over the step.
@@ -354,7 +408,10 @@ mod tests {
         let m_eff = p.total_mass() - m * m * l * l / j;
         assert!((a[0] - f[0] / m_eff).abs() < 1e-12, "{}", a[0]);
         assert!((a[1] - f[1] / m_eff).abs() < 1e-12, "{}", a[1]);
-        assert!((a[2] - f[2] / p.total_mass()).abs() < 1e-12, "vertical sees the full mass");
+        assert!(
+            (a[2] - f[2] / p.total_mass()).abs() < 1e-12,
+            "vertical sees the full mass"
+        );
         assert!((a[3] + m * l * a[0] / j).abs() < 1e-9);
         assert!((a[4] + m * l * a[1] / j).abs() < 1e-9);
         // The centre of mass feels F/(M+m): M ẍ + m (ẍ + l α̈) = F.
@@ -366,13 +423,25 @@ mod tests {
     fn closed_form_equals_the_dense_mass_matrix_solve() {
         let mut p = Params::default();
         let f = Vector3::new(0.3, -0.7, 0.2);
-        for (alpha, beta) in [(0.0, 0.0), (0.3, -0.4), (-1.2, 0.9), (2.5, 1.5), (0.7, std::f64::consts::FRAC_PI_2)] {
+        for (alpha, beta) in [
+            (0.0, 0.0),
+            (0.3, -0.4),
+            (-1.2, 0.9),
+            (2.5, 1.5),
+            (0.7, std::f64::consts::FRAC_PI_2),
+        ] {
             for mass in [0.03, 0.5] {
                 p.payload_mass = mass;
                 let mm = mass_matrix(&p, alpha, beta);
-                let dense = mm.cholesky().expect("SPD").solve(&Vector5::new(f[0], f[1], f[2], 0.0, 0.0));
+                let dense = mm
+                    .cholesky()
+                    .expect("SPD")
+                    .solve(&Vector5::new(f[0], f[1], f[2], 0.0, 0.0));
                 let closed = forced_acceleration(&p, alpha, beta, &f);
-                assert!((dense - closed).norm() < 1e-9 * dense.norm(), "α={alpha} β={beta}: {dense} vs {closed}");
+                assert!(
+                    (dense - closed).norm() < 1e-9 * dense.norm(),
+                    "α={alpha} β={beta}: {dense} vs {closed}"
+                );
             }
         }
     }
@@ -401,14 +470,27 @@ mod tests {
             assert!((d1[i] - d0[i] - want).abs() < 1e-12, "entry {i}");
         }
         let bad = Vector3::new(f64::NAN, 0.0, 0.0);
-        assert!(matches!(derivative_with_force(&p, &x, &u, &bad), Err(ModelError::NonFinite { what: "wind force", .. })));
+        assert!(matches!(
+            derivative_with_force(&p, &x, &u, &bad),
+            Err(ModelError::NonFinite {
+                what: "wind force",
+                ..
+            })
+        ));
         // Zero force: bit-for-bit the model's RK4.
-        assert_eq!(rk4_step_with_force(&p, &x, &u, &Vector3::zeros(), 1e-3), model::rk4_step(&p, &x, &u, 1e-3));
+        assert_eq!(
+            rk4_step_with_force(&p, &x, &u, &Vector3::zeros(), 1e-3),
+            model::rk4_step(&p, &x, &u, 1e-3)
+        );
     }
 
     #[test]
     fn ou_gusts_have_the_configured_statistics() {
-        let wind = Wind { mean: [0.5, 0.0, -0.1], gust_std: [0.2, 0.0, 0.05], gust_time_constant: 0.05 };
+        let wind = Wind {
+            mean: [0.5, 0.0, -0.1],
+            gust_std: [0.2, 0.0, 0.05],
+            gust_time_constant: 0.05,
+        };
         let dt = 1e-3;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut w = WindProcess::new(&wind, dt, &mut rng);
@@ -424,13 +506,24 @@ mod tests {
             let mean = v.iter().sum::<f64>() / n as f64;
             let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n as f64;
             let std = var.sqrt();
-            assert!((mean - wind.mean[axis]).abs() < 0.1 * wind.gust_std[axis], "mean {mean}");
+            assert!(
+                (mean - wind.mean[axis]).abs() < 0.1 * wind.gust_std[axis],
+                "mean {mean}"
+            );
             assert!((std / wind.gust_std[axis] - 1.0).abs() < 0.1, "std {std}");
-            let cov = (0..n - lag).map(|i| (v[i] - mean) * (v[i + lag] - mean)).sum::<f64>()
+            let cov = (0..n - lag)
+                .map(|i| (v[i] - mean) * (v[i + lag] - mean))
+                .sum::<f64>()
                 / (n - lag) as f64;
             let rho = cov / var;
-            assert!((rho - (-1.0f64).exp()).abs() < 0.08, "autocorrelation at T: {rho}");
+            assert!(
+                (rho - (-1.0f64).exp()).abs() < 0.08,
+                "autocorrelation at T: {rho}"
+            );
         }
-        assert!(xs.iter().all(|f| f[1] == 0.0), "a zero-std axis stays at its mean");
+        assert!(
+            xs.iter().all(|f| f[1] == 0.0),
+            "a zero-std axis stays at its mean"
+        );
     }
 }

@@ -20,8 +20,8 @@ use std::fmt::Display;
 use thiserror::Error;
 
 pub use disturbance::{
-    cable_tension, derivative_with_force, derivative_with_forces, rk4_step_with_force, rk4_step_with_forces, Forces, Noise,
-    Wind,
+    cable_tension, derivative_with_force, derivative_with_forces, rk4_step_with_force,
+    rk4_step_with_forces, Forces, Noise, Wind,
 };
 pub use metrics::{
     settling_time, Metrics, MetricsAccumulator, MetricsConfig, Peaks, Settling, SolverStats, Swing,
@@ -63,6 +63,10 @@ pub enum SimError {
 impl SimError {
     /// An [`SimError::InvalidField`] from anything printable.
     pub fn field(field: impl Into<String>, expected: impl Into<String>, got: impl Display) -> Self {
-        SimError::InvalidField { field: field.into(), expected: expected.into(), got: got.to_string() }
+        SimError::InvalidField {
+            field: field.into(),
+            expected: expected.into(),
+            got: got.to_string(),
+        }
     }
 }

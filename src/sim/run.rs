@@ -5,7 +5,9 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::model::{self, Input, Output, State, NY};
 
-use super::disturbance::{cable_tension, derivative_with_forces, rk4_step_with_forces, WindProcess};
+use super::disturbance::{
+    cable_tension, derivative_with_forces, rk4_step_with_forces, WindProcess,
+};
 use super::metrics::{Metrics, MetricsAccumulator};
 use super::policy::{Observation, Policy};
 use super::{Mission, SimError};
@@ -127,7 +129,10 @@ fn divergence(x: &State, lo: &[f64; 3], hi: &[f64; 3]) -> Option<String> {
     for (axis, name) in ["x", "y", "z"].into_iter().enumerate() {
         let v = x[2 * axis];
         if v < lo[axis] || v > hi[axis] {
-            return Some(format!("position {name} = {v:.3} m left the box [{:.1}, {:.1}] m", lo[axis], hi[axis]));
+            return Some(format!(
+                "position {name} = {v:.3} m left the box [{:.1}, {:.1}] m",
+                lo[axis], hi[axis]
+            ));
         }
     }
     None
@@ -190,12 +195,25 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         box_hi[axis] = a.max(b) + mission.divergence_margin;
     }
     // Actuator lag: the exact one-step decay of each first-order lag at dt.
-    let lag_decay: [f64; crate::model::NU] =
-        std::array::from_fn(|i| if mission.actuator_lag[i] > 0.0 { (-dt / mission.actuator_lag[i]).exp() } else { 0.0 });
+    let lag_decay: [f64; crate::model::NU] = std::array::from_fn(|i| {
+        if mission.actuator_lag[i] > 0.0 {
+            (-dt / mission.actuator_lag[i]).exp()
+        } else {
+            0.0
+        }
+    });
     let mut u_act = hover;
-    let mut cable = CableReport { min_tension: f64::INFINITY, ..CableReport::default() };
+    let mut cable = CableReport {
+        min_tension: f64::INFINITY,
+        ..CableReport::default()
+    };
     let mut slack_since: Option<f64> = None;
-    let mut acc = MetricsAccumulator::new(&mission.metrics, &model::output(&x), &mission.reference.final_value(), hover);
+    let mut acc = MetricsAccumulator::new(
+        &mission.metrics,
+        &model::output(&x),
+        &mission.reference.final_value(),
+        hover,
+    );
     let mut trajectory = Trajectory::with_capacity(plan.steps / mission.record_every + 2);
     let mut samples = Vec::with_capacity(plan.steps.div_ceil(plan.steps_per_sample));
     let mut termination = Termination::Completed;
@@ -210,7 +228,13 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         }
         let t_k = n as f64 * dt;
         let (measured, measured_state) = mission.noise.measure(&x, &mut noise_rng);
-        let obs = Observation { k, t: t_k, outputs: measured, state: measured_state, reference: &mission.reference };
+        let obs = Observation {
+            k,
+            t: t_k,
+            outputs: measured,
+            state: measured_state,
+            reference: &mission.reference,
+        };
         let action = match policy.act(&obs) {
             Ok(a) => a,
             Err(msg) => {
@@ -226,7 +250,12 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             break;
         }
         u = action.u;
-        acc.push_sample(&model::output(&x), &mission.reference.at(t_k), &u, &action.info);
+        acc.push_sample(
+            &model::output(&x),
+            &mission.reference.at(t_k),
+            &u,
+            &action.info,
+        );
         samples.push(SampleRecord {
             k,
             t: t_k,
@@ -283,7 +312,8 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             n += 1;
             acc.push_point(n as f64 * dt, &model::output(&x));
             if let Some(why) = divergence(&x, &box_lo, &box_hi) {
-                termination = Termination::Diverged(format!("at t = {:.3} s: {why}", n as f64 * dt));
+                termination =
+                    Termination::Diverged(format!("at t = {:.3} s: {why}", n as f64 * dt));
                 break 'mission;
             }
         }

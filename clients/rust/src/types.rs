@@ -125,6 +125,16 @@ named! {
     }
 }
 
+named! {
+    /// How the Kalman filter predicts the next state.
+    KalmanPrediction {
+        /// RK4 of the nonlinear model over the sample (default).
+        Nonlinear = "nonlinear",
+        /// The discrete linear model.
+        Linear = "linear",
+    }
+}
+
 /// Health of the server's controller service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Health {
@@ -212,27 +222,41 @@ pub struct SoftPenalty {
     /// Quadratic weight, > 0. Default 100.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub quadratic: Option<f64>,
+    /// Per-output factor on both weights (the bounds' priority), > 0. Default
+    /// `[0.001, 0.001, 0.001, 1, 1, 1, 1, 1]`: the position box gives before the swing bounds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale: Option<[f64; 8]>,
 }
 
 /// Kalman filter design (used with [`Estimator::Kalman`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct KalmanSettings {
-    /// Weight of the input-channel process noise, > 0. Default 1.
+    /// Weight of the input-channel process noise, > 0. Default 1e-6.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub process: Option<f64>,
     /// Identity added to the process noise, > 0. Default 1e-6.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub identity: Option<f64>,
-    /// Measurement noise variance per output, > 0. Default 1e-6.
+    /// Measurement noise variance floor on every output, > 0. Default 1e-6.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub measurement: Option<f64>,
-    /// Add constant disturbance states (offset-free tracking under wind). Default false.
+    /// Sensor noise standard deviation per output (m, rad), ≥ 0; its square is added to
+    /// `measurement`. Default 0: tell a session the noise of the sensors it is fed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noise_std: Option<[f64; 8]>,
+    /// Constant generalized-force disturbance states (offset-free tracking). Default true.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub disturbance_states: Option<bool>,
-    /// Process noise variance of the disturbance states, > 0. Default 1e-6.
+    /// Process noise variance of the disturbance states, > 0. Default 0.01.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub disturbance: Option<f64>,
+    /// Per-coordinate factor on `disturbance`, ≥ 0. Default `[1, 1, 1, 1e-4, 1e-4, 1e-4, 1, 1]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub disturbance_scale: Option<[f64; 8]>,
+    /// How the filter predicts. Default [`KalmanPrediction::Nonlinear`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub prediction: Option<KalmanPrediction>,
 }
 
 /// The controller, as the mission JSON's `controller` object: every field optional, unset
@@ -280,6 +304,10 @@ pub struct ControllerConfig {
     /// [0, 1). Default 0.05 on α and β.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tightening: Option<[f64; 8]>,
+    /// First-order lag τ (s) of each actuator that the controller models, in [0, 10].
+    /// Default all 0.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub actuator_lag: Option<[f64; 4]>,
     /// Soft-constraint penalty.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub penalty: Option<SoftPenalty>,
@@ -298,11 +326,23 @@ impl ControllerConfig {
     /// Refuses NaN bounds before sending: JSON cannot carry NaN (it would arrive as `null`,
     /// "unbounded"), and gRPC refuses it, so both transports refuse it here alike.
     pub(crate) fn check(&self) -> Result<()> {
-        let Some(c) = &self.constraints else { return Ok(()) };
-        for (kind, b) in [("outputs", &c.outputs), ("states", &c.states), ("inputs", &c.inputs), ("rates", &c.rates)] {
+        let Some(c) = &self.constraints else {
+            return Ok(());
+        };
+        for (kind, b) in [
+            ("outputs", &c.outputs),
+            ("states", &c.states),
+            ("inputs", &c.inputs),
+            ("rates", &c.rates),
+        ] {
             let Some(b) = b else { continue };
             for (side, v) in [("lower", &b.lower), ("upper", &b.upper)] {
-                if let Some(i) = v.as_deref().unwrap_or_default().iter().position(|x| x.is_nan()) {
+                if let Some(i) = v
+                    .as_deref()
+                    .unwrap_or_default()
+                    .iter()
+                    .position(|x| x.is_nan())
+                {
                     return Err(Error::invalid(
                         format!("controller.constraints.{kind}.{side}[{i}]"),
                         "expected a number or an infinity (unbounded), got NaN",
@@ -335,7 +375,10 @@ impl SessionConfig {
     /// [`Estimator::FullState`] when the full state is measured).
     pub fn with_estimator(estimator: Estimator) -> Self {
         Self {
-            controller: ControllerConfig { estimator: Some(estimator), ..ControllerConfig::default() },
+            controller: ControllerConfig {
+                estimator: Some(estimator),
+                ..ControllerConfig::default()
+            },
             ..Self::default()
         }
     }
@@ -357,7 +400,10 @@ pub struct SessionKey {
 impl SessionKey {
     /// The key of session `id` with its `secret` (as creating it answered them).
     pub fn new(id: impl Into<String>, secret: impl Into<String>) -> Self {
-        Self { id: id.into(), secret: secret.into() }
+        Self {
+            id: id.into(),
+            secret: secret.into(),
+        }
     }
 
     /// The session id.
@@ -375,7 +421,10 @@ impl SessionKey {
 impl std::fmt::Debug for SessionKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // Never print the secret itself.
-        f.debug_struct("SessionKey").field("id", &self.id).field("secret", &"<redacted>").finish()
+        f.debug_struct("SessionKey")
+            .field("id", &self.id)
+            .field("secret", &"<redacted>")
+            .finish()
     }
 }
 
@@ -448,7 +497,13 @@ impl StepRequest {
     /// Step `k` of the session `key` opens, with these outputs, no state, the session's
     /// setpoint.
     pub fn new(key: &SessionKey, k: u64, outputs: [f64; 8]) -> Self {
-        Self { session: key.clone(), k, outputs, state: None, reference: None }
+        Self {
+            session: key.clone(),
+            k,
+            outputs,
+            state: None,
+            reference: None,
+        }
     }
 
     /// The same step carrying the measured full state.
@@ -522,6 +577,11 @@ pub enum Termination {
     },
     /// The controller returned an error or a non-finite input.
     PolicyError {
+        /// What happened, and when.
+        message: String,
+    },
+    /// The vehicle was lost: a swing beyond π/2 or a position far outside the mission's box.
+    Diverged {
         /// What happened, and when.
         message: String,
     },
@@ -750,15 +810,18 @@ impl MissionResult {
     /// trajectory columns.
     pub fn from_json(text: &[u8]) -> Result<Self> {
         let r: Self = serde_json::from_slice(text).map_err(|e| {
-            Error::protocol("a mission result document", format!("{e} in {}", crate::error::snippet(text)))
+            Error::protocol(
+                "a mission result document",
+                format!("{e} in {}", crate::error::snippet(text)),
+            )
         })?;
         r.checked()
     }
 
     /// A result document already parsed as JSON.
     pub(crate) fn from_value(v: serde_json::Value) -> Result<Self> {
-        let r: Self =
-            serde_json::from_value(v).map_err(|e| Error::protocol("a mission result document", e.to_string()))?;
+        let r: Self = serde_json::from_value(v)
+            .map_err(|e| Error::protocol("a mission result document", e.to_string()))?;
         r.checked()
     }
 
@@ -812,16 +875,33 @@ mod tests {
     fn configs_serialize_as_the_mission_json() {
         let mut c = SessionConfig::with_estimator(Estimator::FullState);
         c.controller.constraints = Some(Constraints {
-            outputs: Some(Bounds { lower: Some(vec![f64::NEG_INFINITY, 0.0]), upper: None, soft: Some(true) }),
+            outputs: Some(Bounds {
+                lower: Some(vec![f64::NEG_INFINITY, 0.0]),
+                upper: None,
+                soft: Some(true),
+            }),
             ..Constraints::default()
         });
         let v = serde_json::to_value(&c).unwrap();
         assert_eq!(v["controller"]["estimator"], "full-state");
-        assert!(v["controller"]["constraints"]["outputs"]["lower"][0].is_null(), "an infinity is unbounded: null");
+        assert!(
+            v["controller"]["constraints"]["outputs"]["lower"][0].is_null(),
+            "an infinity is unbounded: null"
+        );
         assert!(v.get("reference").is_none());
         assert!(c.controller.check().is_ok());
-        c.controller.constraints.as_mut().unwrap().outputs.as_mut().unwrap().lower = Some(vec![0.0, f64::NAN]);
-        assert_eq!(c.controller.check().unwrap_err().field(), Some("controller.constraints.outputs.lower[1]"));
+        c.controller
+            .constraints
+            .as_mut()
+            .unwrap()
+            .outputs
+            .as_mut()
+            .unwrap()
+            .lower = Some(vec![0.0, f64::NAN]);
+        assert_eq!(
+            c.controller.check().unwrap_err().field(),
+            Some("controller.constraints.outputs.lower[1]")
+        );
     }
 
     #[test]

@@ -324,7 +324,7 @@ def _nan(v: Any) -> float:
 
 @dataclass(frozen=True)
 class Termination:
-    """How a mission ended: ``completed``, ``plant-error`` or ``policy-error`` (with a message)."""
+    """How a mission ended: ``completed``, ``plant-error``, ``policy-error`` or ``diverged`` (with a message)."""
 
     kind: str
     message: Optional[str] = None

@@ -51,29 +51,37 @@ class PhysicalParams(_message.Message):
     def __init__(self, quad_mass: _Optional[float] = ..., payload_mass: _Optional[float] = ..., arm_length: _Optional[float] = ..., cable_length: _Optional[float] = ..., gravity: _Optional[float] = ..., ix: _Optional[float] = ..., iy: _Optional[float] = ..., iz: _Optional[float] = ..., ip: _Optional[float] = ...) -> None: ...
 
 class KalmanSettings(_message.Message):
-    __slots__ = ("process", "identity", "measurement", "disturbance_states", "disturbance")
+    __slots__ = ("process", "identity", "measurement", "disturbance_states", "disturbance", "noise_std", "prediction", "disturbance_scale")
     PROCESS_FIELD_NUMBER: _ClassVar[int]
     IDENTITY_FIELD_NUMBER: _ClassVar[int]
     MEASUREMENT_FIELD_NUMBER: _ClassVar[int]
     DISTURBANCE_STATES_FIELD_NUMBER: _ClassVar[int]
     DISTURBANCE_FIELD_NUMBER: _ClassVar[int]
+    NOISE_STD_FIELD_NUMBER: _ClassVar[int]
+    PREDICTION_FIELD_NUMBER: _ClassVar[int]
+    DISTURBANCE_SCALE_FIELD_NUMBER: _ClassVar[int]
     process: float
     identity: float
     measurement: float
     disturbance_states: bool
     disturbance: float
-    def __init__(self, process: _Optional[float] = ..., identity: _Optional[float] = ..., measurement: _Optional[float] = ..., disturbance_states: _Optional[bool] = ..., disturbance: _Optional[float] = ...) -> None: ...
+    noise_std: _containers.RepeatedScalarFieldContainer[float]
+    prediction: str
+    disturbance_scale: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, process: _Optional[float] = ..., identity: _Optional[float] = ..., measurement: _Optional[float] = ..., disturbance_states: _Optional[bool] = ..., disturbance: _Optional[float] = ..., noise_std: _Optional[_Iterable[float]] = ..., prediction: _Optional[str] = ..., disturbance_scale: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class SoftPenalty(_message.Message):
-    __slots__ = ("linear", "quadratic")
+    __slots__ = ("linear", "quadratic", "scale")
     LINEAR_FIELD_NUMBER: _ClassVar[int]
     QUADRATIC_FIELD_NUMBER: _ClassVar[int]
+    SCALE_FIELD_NUMBER: _ClassVar[int]
     linear: float
     quadratic: float
-    def __init__(self, linear: _Optional[float] = ..., quadratic: _Optional[float] = ...) -> None: ...
+    scale: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, linear: _Optional[float] = ..., quadratic: _Optional[float] = ..., scale: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class ControllerConfig(_message.Message):
-    __slots__ = ("preset", "kind", "estimator", "solver", "ts", "ny", "nu", "q", "r", "params", "coefficients", "constraints", "tightening", "penalty", "kalman", "max_iter", "saturate_baselines")
+    __slots__ = ("preset", "kind", "estimator", "solver", "ts", "ny", "nu", "q", "r", "params", "coefficients", "constraints", "tightening", "penalty", "kalman", "max_iter", "saturate_baselines", "actuator_lag")
     PRESET_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
     ESTIMATOR_FIELD_NUMBER: _ClassVar[int]
@@ -91,6 +99,7 @@ class ControllerConfig(_message.Message):
     KALMAN_FIELD_NUMBER: _ClassVar[int]
     MAX_ITER_FIELD_NUMBER: _ClassVar[int]
     SATURATE_BASELINES_FIELD_NUMBER: _ClassVar[int]
+    ACTUATOR_LAG_FIELD_NUMBER: _ClassVar[int]
     preset: str
     kind: str
     estimator: str
@@ -108,7 +117,8 @@ class ControllerConfig(_message.Message):
     kalman: KalmanSettings
     max_iter: int
     saturate_baselines: bool
-    def __init__(self, preset: _Optional[str] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., solver: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., r: _Optional[_Iterable[float]] = ..., params: _Optional[_Union[PhysicalParams, _Mapping]] = ..., coefficients: _Optional[str] = ..., constraints: _Optional[_Union[Constraints, _Mapping]] = ..., tightening: _Optional[_Iterable[float]] = ..., penalty: _Optional[_Union[SoftPenalty, _Mapping]] = ..., kalman: _Optional[_Union[KalmanSettings, _Mapping]] = ..., max_iter: _Optional[int] = ..., saturate_baselines: _Optional[bool] = ...) -> None: ...
+    actuator_lag: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, preset: _Optional[str] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., solver: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., r: _Optional[_Iterable[float]] = ..., params: _Optional[_Union[PhysicalParams, _Mapping]] = ..., coefficients: _Optional[str] = ..., constraints: _Optional[_Union[Constraints, _Mapping]] = ..., tightening: _Optional[_Iterable[float]] = ..., penalty: _Optional[_Union[SoftPenalty, _Mapping]] = ..., kalman: _Optional[_Union[KalmanSettings, _Mapping]] = ..., max_iter: _Optional[int] = ..., saturate_baselines: _Optional[bool] = ..., actuator_lag: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("controller", "reference", "deadline_us")
