@@ -1,4 +1,4 @@
-//! Closed-loop acceptance on the nonlinear plant: the paper scenario, each estimator, baselines.
+//! Closed-loop acceptance on the nonlinear plant: the paper scenario, each estimator, baselines, steady forces, rotor lag.
 
 use payload_mpc::mpc::{Controller, ControllerKind, EstimatorKind, Settings};
 use payload_mpc::service::ControllerPolicy;
@@ -75,27 +75,39 @@ fn the_paper_preset_stays_selectable_and_flies_with_full_state() {
 }
 
 #[test]
-fn kalman_from_outputs_only_stays_near_the_bounds_and_settles_within_five_seconds() {
-    let r = fly(tuned(EstimatorKind::Kalman), &Mission::paper());
+fn the_default_controller_keeps_the_paper_promise_from_outputs_only() {
+    // The default: Kalman filter with nonlinear prediction and disturbance states.
+    let r = fly(Settings::tuned(), &Mission::paper());
     let m = &r.metrics;
     assert!(r.termination.is_completed());
     assert!(
-        m.max_swing.alpha <= ALPHA_MAX * 1.10,
+        m.max_swing.alpha <= ALPHA_MAX,
         "max |α| = {}",
         m.max_swing.alpha
     );
     assert!(
-        m.max_swing.beta <= BETA_MAX * 1.10,
+        m.max_swing.beta <= BETA_MAX,
         "max |β| = {}",
         m.max_swing.beta
     );
     for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
         assert!(
-            t.is_some_and(|t| t <= 5.0),
+            t.is_some_and(|t| t <= 3.0),
             "settling {:?}",
             m.settling_time
         );
     }
+    // No yaw chatter: τψ is quiet once the transient is over.
+    let late: Vec<f64> = r
+        .trajectory
+        .t
+        .iter()
+        .zip(&r.trajectory.inputs)
+        .filter(|(t, _)| **t > 5.0)
+        .map(|(_, u)| u[1])
+        .collect();
+    let rms = (late.iter().map(|v| v * v).sum::<f64>() / late.len() as f64).sqrt();
+    assert!(rms <= 1e-4, "RMS τψ after 5 s = {rms}");
     assert_eq!(failures(&r), 0);
 }
 
@@ -126,23 +138,66 @@ fn unconstrained_mpc_swings_more_than_constrained() {
 }
 
 #[test]
-fn kalman_with_disturbance_states_is_offset_free_under_a_constant_wind() {
+fn the_default_is_offset_free_under_a_steady_force_stepping_on_mid_flight() {
     let mut mission = Mission::paper();
-    mission.wind = Wind::constant([0.2, -0.1, 0.0]);
-    mission.duration = 20.0;
-    let mut with = tuned(EstimatorKind::Kalman);
-    with.kalman.disturbance_states = true;
-    with.kalman.disturbance = 1e-4;
-    let r = fly(with, &mission);
+    mission.wind = Wind {
+        mean: [0.2, -0.1, 0.0],
+        onset: 6.0,
+        ..Wind::default()
+    };
+    mission.duration = 16.0;
+    let r = fly(Settings::tuned(), &mission);
+    assert!(r.termination.is_completed());
+    assert!(
+        r.metrics.max_swing.alpha <= ALPHA_MAX * 1.1,
+        "{:?}",
+        r.metrics.max_swing
+    );
+    // Within 1 cm from 5 s after the step on.
+    for (t, y) in r.trajectory.t.iter().zip(&r.trajectory.outputs) {
+        if *t >= 11.0 {
+            assert!(
+                (y[0] - 1.0).abs() < 0.01 && (y[1] - 2.0).abs() < 0.01,
+                "t = {t}: x {} y {}",
+                y[0],
+                y[1]
+            );
+        }
+    }
+    // Without the disturbance states the same filter keeps an offset.
+    let mut without = Settings::tuned();
+    without.kalman.disturbance_states = false;
+    let r = fly(without, &mission);
     let y = r.trajectory.outputs.last().unwrap();
     assert!(
-        (y[0] - 1.0).abs() < 5e-3 && (y[1] - 2.0).abs() < 5e-3,
+        (y[0] - 1.0).abs() > 0.02 || (y[1] - 2.0).abs() > 0.02,
         "final x {} y {}",
         y[0],
         y[1]
     );
-    // Full-state feedback without a disturbance model keeps a steady offset.
-    let r = fly(tuned(EstimatorKind::FullState), &mission);
-    let y = r.trajectory.outputs.last().unwrap();
-    assert!((y[0] - 1.0).abs() > 0.05, "final x {}", y[0]);
+}
+
+#[test]
+fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
+    let mut mission = Mission::paper();
+    mission.actuator_lag = [0.05; 4];
+    let unmodelled = fly(Settings::tuned(), &mission);
+    assert!(
+        !unmodelled.termination.is_completed(),
+        "{:?}",
+        unmodelled.termination
+    );
+    let mut modelled = Settings::tuned();
+    modelled.actuator_lag = [0.05; 4];
+    let r = fly(modelled, &mission);
+    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    assert!(
+        r.metrics.max_swing.alpha <= ALPHA_MAX && r.metrics.max_swing.beta <= BETA_MAX,
+        "{:?}",
+        r.metrics.max_swing
+    );
+    let s = &r.metrics.settling_time;
+    for t in [s.x, s.y, s.z] {
+        assert!(t.is_some_and(|t| t <= 4.0), "{s:?}");
+    }
 }

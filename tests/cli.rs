@@ -328,3 +328,90 @@ fn serve_refuses_bad_store_tls_and_instance_flags_before_serving() {
     }
     let _ = std::fs::remove_file(&key_only);
 }
+
+#[test]
+fn suite_robustness_prints_a_table_and_json_and_strict_fails_on_a_failed_case() {
+    let out = payload_mpc(
+        &["suite", "robustness", "--quick", "--estimator", "kalman"],
+        None,
+    );
+    let table = stdout(&out);
+    assert!(
+        table.contains("## estimator kalman:") && table.contains("| paper | pass |"),
+        "{table}"
+    );
+    assert!(table.contains("| group | pass |"), "{table}");
+    let out = payload_mpc(
+        &[
+            "suite",
+            "robustness",
+            "--quick",
+            "--estimator",
+            "full-state",
+            "--format",
+            "json",
+        ],
+        None,
+    );
+    let doc: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    let result = &doc["results"][0];
+    assert_eq!(result["estimator"], "full-state");
+    let cases = result["cases"].as_array().unwrap();
+    assert_eq!(result["total"].as_u64().unwrap() as usize, cases.len());
+    assert!(
+        cases.iter().any(|c| c["pass"] == false),
+        "full state is not offset-free"
+    );
+    // --strict turns a failed case into exit 3, after writing the output.
+    let out = payload_mpc(
+        &[
+            "suite",
+            "robustness",
+            "--quick",
+            "--estimator",
+            "full-state",
+            "--strict",
+        ],
+        None,
+    );
+    assert_eq!(out.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("FAIL"));
+    // A controller file with an invalid field is refused by name, exit 2.
+    let out = payload_mpc(
+        &["suite", "robustness", "--quick", "--controller", "-"],
+        Some(r#"{"controller": {"actuator_lag": [0, -1, 0, 0]}}"#),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("controller.actuator_lag[1]"), "{err}");
+}
+
+#[test]
+fn mission_json_takes_the_new_disturbances_and_reports_divergence() {
+    let doc = r#"{"duration": 3, "wind": {"payload_force": [0, 0.01, 0], "onset": 1, "ramp": 0.5},
+                  "actuator_lag": [0.01, 0.01, 0.01, 0.01], "controller": {"actuator_lag": [0.01, 0.01, 0.01, 0.01]}}"#;
+    let out = payload_mpc(&["mission", "-", "--format", "json"], Some(doc));
+    let r: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(r["termination"]["kind"], "completed");
+    assert!(r["cable"]["min_tension"].as_f64().unwrap() > 0.0);
+    // Rotors off from the start: the vehicle falls out of a 1 m box.
+    let doc = r#"{"duration": 3, "divergence_margin": 1, "controller": {"kind": "lqr"},
+                  "initial_state": [0,0,0,0,0,0,0,0,0,0,0,0,1.5,4,0,0]}"#;
+    let out = payload_mpc(&["mission", "-", "--format", "json"], Some(doc));
+    let r: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(r["termination"]["kind"], "diverged", "{}", r["termination"]);
+    // The new fields are named in errors.
+    let out = payload_mpc(&["mission", "-"], Some(r#"{"wind": {"onset": -1}}"#));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("wind.onset"));
+    let out = payload_mpc(
+        &["mission", "-"],
+        Some(r#"{"controller": {"kalman": {"noise_std": [0,0,0,0,0,0,-1,0]}}}"#),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("controller.kalman.noise_std[6]"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

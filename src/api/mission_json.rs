@@ -318,8 +318,8 @@ pub struct PenaltyDoc {
     pub linear: Option<f64>,
     /// Quadratic weight, > 0. Default 100.
     pub quadratic: Option<f64>,
-    /// Per-output factor on both weights, 8 numbers > 0: the priority of the bounds when not
-    /// all can hold. Default `[0.001, 0.001, 0.001, 1, 1, 1, 1, 1]` (the position box gives
+    /// Per-output factor on the L1 weight, 8 numbers > 0: the priority of the bounds when not
+    /// all can hold. Default `[1e-4, 1e-4, 1e-4, 1, 1, 1, 1, 1]` (the position box gives
     /// before the swing bounds); the `paper` preset uses 1 for all.
     pub scale: Option<Vec<f64>>,
 }

@@ -476,6 +476,11 @@ mod tests {
             termination: Termination::PlantError("at t = 0.01 s: boom".into()),
             final_state: State::from_element(0.5),
             end_time: 0.01,
+            cable: crate::sim::CableReport {
+                min_tension: 0.29,
+                slack_time: 0.0,
+                slack_intervals: vec![],
+            },
             output_bounds: [
                 Some((0.0, 1.0)),
                 None,

@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 use crate::model::{INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 use super::prediction::Prediction;
-use super::settings::{Bounds, Settings};
+use super::settings::{Bounds, EstimatorKind, Settings};
 
 /// The kind of predicted quantity a constraint row bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -98,15 +98,15 @@ pub struct StepData<'a> {
     pub u_prev: &'a [f64; NU],
 }
 
-/// Adds the rows of one kind of bound; each softened channel gets one slack, weighted by
-/// `scale[c]` (1 when `None`).
+/// Adds the rows of one kind of bound; each softened channel gets one slack, whose linear
+/// and quadratic weights are the penalty's times the factors `scale[c]` (both 1 when `None`).
 fn add_rows<const N: usize>(
     rows: &mut Vec<Row>,
-    slacks: &mut Vec<(String, f64)>,
+    slacks: &mut Vec<(String, (f64, f64))>,
     q: Quantity,
     bounds: &Bounds<N>,
     tightening: Option<&[f64; NY]>,
-    scale: Option<&[f64; NY]>,
+    scale: Option<&[(f64, f64); NY]>,
     steps: std::ops::Range<usize>,
 ) {
     for c in 0..N {
@@ -119,7 +119,7 @@ fn add_rows<const N: usize>(
         let slack = bounds.soft.then(|| {
             slacks.push((
                 format!("{}.{}", q.name(), q.channel_name(c)),
-                scale.map_or(1.0, |s| s[c]),
+                scale.map_or((1.0, 1.0), |s| s[c]),
             ));
             slacks.len() - 1
         });
@@ -143,6 +143,46 @@ fn add_rows<const N: usize>(
     }
 }
 
+/// Factor on the L1 weight of a position bound whose channel has stated sensor noise.
+pub const NOISY_POSITION_LINEAR: f64 = 1e-3;
+/// Quadratic weight (absolute) of a position bound whose channel has stated sensor noise.
+pub const NOISY_POSITION_QUADRATIC: f64 = 1.0;
+
+/// The (linear, quadratic) factors of each output's slack on the penalty's weights.
+///
+/// `penalty.scale` sets the priority. A position bound (x, y, z) on a channel the Kalman
+/// filter is told is noisy (`kalman.noise_std > 0`) is priced differently: an L1 price is a
+/// kink at the bound, and with the paper's reference sitting on the bound every noisy
+/// estimate past it is answered with a push back, a one-sided reaction that averages to a
+/// bias of a few noise σ (2–3 cm at 5 mm). With sensors that noisy the box cannot be held
+/// more tightly than the estimate anyway, so its L1 weight drops by
+/// [`NOISY_POSITION_LINEAR`] and it is held by a smooth quadratic price
+/// ([`NOISY_POSITION_QUADRATIC`]), whose reaction to a small excursion is proportionally small.
+/// Swing bounds keep their exact L1 weight whatever the noise (docs/robustness.md).
+///
+/// The priority needs an offset-free estimator (Kalman with disturbance states): without a
+/// disturbance model a steady force is held only by the bounds, so there every output keeps
+/// the full price (factors 1), as before priorities existed.
+fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
+    let offset_free = s.estimator == EstimatorKind::Kalman && s.kalman.disturbance_states;
+    std::array::from_fn(|c| {
+        let scale = s.penalty.scale[c];
+        let noisy = c < 3 && s.kalman.noise_std[c] > 0.0;
+        if !offset_free {
+            (1.0, 1.0)
+        } else if noisy {
+            (
+                scale * NOISY_POSITION_LINEAR,
+                NOISY_POSITION_QUADRATIC / s.penalty.quadratic,
+            )
+        } else {
+            // The priority is the L1 price; the quadratic term only keeps the QP strictly
+            // convex in the slacks, and a full one stops a cheap bound from being crossed freely.
+            (scale, 1.0)
+        }
+    })
+}
+
 impl Layout {
     /// Lays out every finite bound of the settings as QP rows over the horizon.
     pub fn new(s: &Settings, pred: &Prediction) -> Self {
@@ -150,7 +190,8 @@ impl Layout {
         let c = &s.constraints;
         let mut rows = Vec::new();
         let mut slacks = Vec::new();
-        let scale = Some(&s.penalty.scale);
+        let factors = output_slack_factors(s);
+        let scale = Some(&factors);
         add_rows(
             &mut rows,
             &mut slacks,
@@ -187,7 +228,7 @@ impl Layout {
             None,
             0..nu,
         );
-        let (slacks, scales): (Vec<String>, Vec<f64>) = slacks.into_iter().unzip();
+        let (slacks, scales): (Vec<String>, Vec<(f64, f64)>) = slacks.into_iter().unzip();
         let n_du = NU * nu;
         let ns = slacks.len();
         let n = n_du + ns;
@@ -229,10 +270,10 @@ impl Layout {
         let mut p = DMatrix::zeros(n, n);
         p.view_mut((0, 0), (n_du, n_du)).copy_from(&pred.h);
         for k in 0..ns {
-            p[(n_du + k, n_du + k)] = s.penalty.quadratic * scales[k];
+            p[(n_du + k, n_du + k)] = s.penalty.quadratic * scales[k].1;
         }
         let names = rows.iter().map(Row::name).collect();
-        let rho = scales.iter().map(|f| s.penalty.linear * f).collect();
+        let rho = scales.iter().map(|f| s.penalty.linear * f.0).collect();
         Self {
             n_du,
             slacks,

@@ -296,29 +296,30 @@ impl Default for KalmanSettings {
     }
 }
 
-/// Exact-penalty weights for soft constraints: `s · (linear · ε + ½ quadratic · ε²)` per
-/// slack, where `s` is the output's entry of `scale` (1 for state, input and rate bounds).
+/// Exact-penalty weights for soft constraints: `s · linear · ε + ½ quadratic · ε²` per slack,
+/// where `s` is the output's entry of `scale` (1 for state, input and rate bounds).
 ///
 /// A linear weight above the constraint's multiplier makes the soft answer equal the hard one
 /// whenever the hard problem is feasible (the exact-penalty theorem). When the bounds cannot
 /// all hold, the scales set the priority: the cheaper slack gives first. The default keeps the
-/// swing (and attitude) bounds exact at 1e5 and prices the position box 1000× lower, so that a
-/// steady force or sensor noise pushing a position against its bound (the paper's reference
-/// sits exactly on the box) is met by the tracking cost, not by the swing: a position slack
-/// then costs about as much as the tracking error it stands for, which keeps the controller's
-/// gain on noise near the bound finite (docs/robustness.md).
+/// swing (and attitude) bounds exact at 1e5 and prices the position box 10⁴× lower, so that a
+/// steady force pushing a position against its bound (the paper's reference sits exactly on
+/// the box) is met by the offset-free tracking, never bought with swing. The priority applies
+/// with an offset-free estimator (Kalman with disturbance states); without one the bounds are
+/// what holds a steady force, and all keep the full price. A position bound on a channel with
+/// stated sensor noise is priced smoothly instead (see docs/robustness.md).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SoftPenalty {
     /// L1 weight.
     pub linear: f64,
     /// Quadratic weight (keeps the QP strictly convex in the slacks).
     pub quadratic: f64,
-    /// Per-output factor `[x y z ψ θ φ α β]` on both weights, > 0: the priority of the bounds.
+    /// Per-output factor `[x y z ψ θ φ α β]` on the L1 weight, > 0: the priority of the bounds.
     pub scale: [f64; NY],
 }
 
 /// Default priority scale of the position bounds relative to the swing bounds.
-pub const POSITION_PENALTY_SCALE: f64 = 1e-3;
+pub const POSITION_PENALTY_SCALE: f64 = 1e-4;
 
 impl Default for SoftPenalty {
     fn default() -> Self {

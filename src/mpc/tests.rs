@@ -342,6 +342,8 @@ fn lqr_stabilizes_the_linear_model_and_reaches_the_setpoint() {
 fn kalman_recovers_velocities_from_outputs_on_the_linear_plant() {
     let mut s = Settings::tuned();
     s.estimator = EstimatorKind::Kalman;
+    // The linear filter, on the plant it models.
+    s.kalman.prediction = KalmanPrediction::Linear;
     let mut c = Controller::new(s).unwrap();
     let model = c.model().clone();
     let u_eq = c.previous_input();
@@ -468,4 +470,102 @@ fn overflowing_measurements_are_a_solver_failure_and_do_not_poison_the_controlle
         // It is exactly the step a controller that never saw the overflow takes.
         assert_eq!(next.u, t2.u, "{estimator:?}");
     }
+}
+
+/// One RK4-at-1-ms sample of the nonlinear plant with the input held.
+fn nonlinear_plant(x: &State, u: &Input, ts: f64) -> State {
+    let p = crate::model::Params::default();
+    let mut x = *x;
+    for _ in 0..(ts / 1e-3).round() as usize {
+        x = crate::model::rk4_step(&p, &x, u, 1e-3).unwrap();
+    }
+    x
+}
+
+#[test]
+fn the_nonlinear_kalman_prediction_tracks_the_nonlinear_plant_from_outputs() {
+    // Calm air, exact sensors, nominal payload: the constant-gain extended filter predicts
+    // with the plant's own model, so after a few samples it commands what full-state feedback
+    // would, through the whole transient; the linear filter does not.
+    let run = |prediction: KalmanPrediction| {
+        let mut s = Settings::tuned();
+        s.kalman.prediction = prediction;
+        let mut c = Controller::new(s).unwrap();
+        let mut fs = Settings::tuned();
+        fs.estimator = EstimatorKind::FullState;
+        let mut f = Controller::new(fs).unwrap();
+        let mut x = State::zeros();
+        let mut worst: f64 = 0.0;
+        for k in 0..40 {
+            let y = crate::model::output(&x);
+            // Both start the step from the input actually applied, so they differ only in
+            // the state they predict from.
+            let mut st = f.state();
+            st.u_prev = c.previous_input();
+            st.actuator = st.u_prev;
+            f.set_state(&st).unwrap();
+            let out = step(&mut c, y, None);
+            let out_fs = step(&mut f, y, Some(x));
+            if k >= 5 {
+                worst = worst.max((out.u - out_fs.u).norm());
+            }
+            x = nonlinear_plant(&x, &out.u, 0.1);
+        }
+        worst
+    };
+    let nonlinear = run(KalmanPrediction::Nonlinear);
+    let linear = run(KalmanPrediction::Linear);
+    assert!(
+        nonlinear < 1e-3,
+        "nonlinear prediction: largest input gap {nonlinear}"
+    );
+    assert!(
+        linear > 10.0 * nonlinear,
+        "linear prediction: {linear} vs {nonlinear}"
+    );
+}
+
+#[test]
+fn new_settings_are_validated_by_name() {
+    let check = |f: &dyn Fn(&mut Settings), field: &str| {
+        let mut s = Settings::tuned();
+        f(&mut s);
+        assert_eq!(Controller::new(s).unwrap_err().field(), field);
+    };
+    check(&|s| s.kalman.noise_std[6] = -0.1, "kalman.noise_std.alpha");
+    check(&|s| s.kalman.noise_std[0] = f64::NAN, "kalman.noise_std.x");
+    check(
+        &|s| s.kalman.disturbance_scale[3] = -1.0,
+        "kalman.disturbance_scale.psi",
+    );
+    check(&|s| s.penalty.scale[1] = 0.0, "penalty.scale.y");
+    check(&|s| s.actuator_lag[2] = -0.01, "actuator_lag.tau_theta");
+    check(&|s| s.actuator_lag[0] = 11.0, "actuator_lag.u1");
+}
+
+#[test]
+fn a_modelled_lag_extends_the_prediction_and_survives_a_restore() {
+    let mut s = Settings::tuned();
+    s.actuator_lag = [0.03; 4];
+    let mut a = Controller::new(s.clone()).unwrap();
+    let mut x = State::zeros();
+    for _ in 0..5 {
+        let out = step(&mut a, crate::model::output(&x), None);
+        x = nonlinear_plant(&x, &out.u, 0.1);
+    }
+    // The actuators lag the last command, and a controller restored from the state steps
+    // bit-identically.
+    let st = a.state();
+    assert!(
+        (st.actuator - a.previous_input()).norm() > 1e-6,
+        "{:?}",
+        st.actuator
+    );
+    let mut b = Controller::new(s).unwrap();
+    b.set_state(&st).unwrap();
+    let y = crate::model::output(&x);
+    assert_eq!(step(&mut a, y, None).u, step(&mut b, y, None).u);
+    let mut bad = st.clone();
+    bad.actuator[1] = f64::NAN;
+    assert!(b.set_state(&bad).is_err());
 }

@@ -346,6 +346,7 @@ mod tests {
             u_prev: Input::new(4.2, 0.1, -0.2, 1e-300),
             steps: next_k,
             estimator: Some(vec![0.1; 16]),
+            actuator: Input::new(4.1, 0.05, -0.1, 2e-300),
         };
         StateRecord {
             next_k,

@@ -490,6 +490,7 @@ mod tests {
             mean: [0.5, 0.0, -0.1],
             gust_std: [0.2, 0.0, 0.05],
             gust_time_constant: 0.05,
+            ..Wind::default()
         };
         let dt = 1e-3;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -498,7 +499,7 @@ mod tests {
         let lag = 50; // one correlation time
         let mut xs = Vec::with_capacity(n);
         for _ in 0..n {
-            xs.push(w.force());
+            xs.push(w.forces(1.0).vehicle);
             w.advance(&mut rng);
         }
         for axis in [0, 2] {

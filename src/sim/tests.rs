@@ -279,6 +279,7 @@ fn noisy_mission(seed: u64) -> Mission {
         mean: [0.02, 0.0, 0.0],
         gust_std: [0.05, 0.05, 0.02],
         gust_time_constant: 0.3,
+        ..Wind::default()
     };
     m
 }
@@ -552,5 +553,204 @@ fn a_panicking_mission_does_not_take_the_sweep_down() {
             index: 1,
             message: "policy bug".into()
         })
+    );
+}
+
+#[test]
+fn a_payload_force_does_the_work_it_should_on_the_system_energy() {
+    // With the rotors off, the mechanical energy changes only by the external force's power at
+    // the point it acts: dE/dt = F · ξ̇p with ξ̇p = ξ̇ + l (rα α̇ + rβ β̇).
+    let p = Params::default();
+    let mut x = State::zeros();
+    x[1] = 0.3;
+    x[5] = -0.2;
+    x[12] = 0.4;
+    x[13] = 0.7;
+    x[14] = -0.3;
+    x[15] = 0.5;
+    let forces = Forces {
+        vehicle: nalgebra::Vector3::zeros(),
+        payload: nalgebra::Vector3::new(0.02, -0.05, 0.01),
+    };
+    let dx = derivative_with_forces(&p, &x, &Input::zeros(), &forces).unwrap();
+    let h = 1e-6;
+    let de = (crate::model::energy(&p, &(x + dx * h)) - crate::model::energy(&p, &(x - dx * h)))
+        / (2.0 * h);
+    let (sa, ca) = x[12].sin_cos();
+    let (sb, cb) = x[14].sin_cos();
+    let r_a = nalgebra::Vector3::new(ca * cb, 0.0, sa * cb);
+    let r_b = nalgebra::Vector3::new(-sa * sb, cb, ca * sb);
+    let v_p =
+        nalgebra::Vector3::new(x[1], x[3], x[5]) + (r_a * x[13] + r_b * x[15]) * p.cable_length;
+    let power = forces.payload.dot(&v_p);
+    assert!(
+        (de - power).abs() < 1e-6 * power.abs().max(1e-3),
+        "dE/dt = {de}, F·v = {power}"
+    );
+    // No force: the plain model, bit for bit.
+    let none = Forces::default();
+    assert_eq!(
+        derivative_with_forces(&p, &x, &Input::zeros(), &none).unwrap(),
+        crate::model::derivative(&p, &x, &Input::zeros()).unwrap()
+    );
+}
+
+#[test]
+fn cable_tension_is_the_payload_weight_at_hover_and_zero_in_free_fall() {
+    let p = Params::default();
+    let x = State::zeros();
+    let hover = derivative_with_forces(&p, &x, &p.hover_input(), &Forces::default()).unwrap();
+    let t = cable_tension(&p, &x, &hover, &nalgebra::Vector3::zeros());
+    assert!(
+        (t - p.payload_mass * p.gravity).abs() < 1e-12,
+        "hover tension {t}"
+    );
+    let fall = derivative_with_forces(&p, &x, &Input::zeros(), &Forces::default()).unwrap();
+    let t = cable_tension(&p, &x, &fall, &nalgebra::Vector3::zeros());
+    assert!(t.abs() < 1e-12, "free-fall tension {t}");
+}
+
+#[test]
+fn a_slack_cable_is_reported_with_its_interval() {
+    // Hover 0.5 s, then rotors off: the cable goes slack from then on.
+    let mut m = hover_mission();
+    m.duration = 1.0;
+    m.divergence_margin = 1e3;
+    let mut pol = Alternating {
+        ts: 0.5,
+        hover: m.plant.hover_thrust(),
+        a: 0.0,
+    };
+    let r = run(&m, &mut pol).unwrap();
+    assert_eq!(r.cable.slack_time, 0.0, "hovering keeps the cable taut");
+    assert!((r.cable.min_tension - m.plant.payload_mass * m.plant.gravity).abs() < 1e-9);
+    struct OffAfter(f64);
+    impl Policy for OffAfter {
+        fn sample_time(&self) -> f64 {
+            0.1
+        }
+        fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
+            let u1 = if obs.t < self.0 - 1e-9 {
+                Params::default().hover_thrust()
+            } else {
+                0.0
+            };
+            Ok(Action {
+                u: Input::new(u1, 0.0, 0.0, 0.0),
+                info: StepInfo {
+                    status: "x",
+                    solve_time_us: 0.0,
+                    iterations: 0,
+                    failed: false,
+                },
+            })
+        }
+    }
+    let r = run(&m, &mut OffAfter(0.5)).unwrap();
+    assert_eq!(r.cable.slack_intervals.len(), 1, "{:?}", r.cable);
+    let (t0, t1) = r.cable.slack_intervals[0];
+    assert!(
+        (t0 - 0.5).abs() < 2e-3 && (t1 - 1.0).abs() < 1e-9,
+        "{t0} .. {t1}"
+    );
+    assert!((r.cable.slack_time - 0.5).abs() < 2e-3);
+}
+
+#[test]
+fn an_actuator_lag_delays_the_thrust_as_a_first_order_filter() {
+    // Vertical only, so z̈ = (a(t) − (M+m) g)/(M+m) with a(t) = u + (hover − u) e^{−t/τ}:
+    // z(t) = Δ/(M+m) · (t²/2 − τ t + τ² (1 − e^{−t/τ})).
+    let mut m = hover_mission();
+    m.duration = 0.3;
+    let tau = 0.05;
+    m.actuator_lag = [tau, 0.0, 0.0, 0.0];
+    let delta = 0.5;
+    let mut pol = Constant::new(
+        0.1,
+        m.plant.hover_input() + Input::new(delta, 0.0, 0.0, 0.0),
+    );
+    let r = run(&m, &mut pol).unwrap();
+    let mass = m.plant.total_mass();
+    for (t, x) in r.trajectory.t.iter().zip(&r.trajectory.states) {
+        let want = delta / mass * (t * t / 2.0 - tau * t + tau * tau * (1.0 - (-t / tau).exp()));
+        assert!(
+            (x[4] - want).abs() < 2e-6,
+            "t = {t}: z = {} vs {want}",
+            x[4]
+        );
+    }
+    // Without the lag the thrust acts at once and climbs farther.
+    m.actuator_lag = [0.0; 4];
+    let instant = run(&m, &mut pol).unwrap();
+    assert!(instant.final_state[4] > r.final_state[4] + 1e-3);
+}
+
+#[test]
+fn leaving_the_box_or_swinging_past_pi_over_two_is_diverged() {
+    let mut m = hover_mission();
+    m.divergence_margin = 0.5;
+    let r = run(&m, &mut Constant::new(0.1, Input::zeros())).unwrap();
+    let Termination::Diverged(msg) = &r.termination else {
+        panic!("{:?}", r.termination)
+    };
+    assert!(
+        msg.contains("position z") && msg.contains("left the box"),
+        "{msg}"
+    );
+    // z = −g t²/2 reaches −0.5 m at t ≈ 0.319 s.
+    assert!(
+        (r.end_time - (1.0 / m.plant.gravity).sqrt()).abs() < 2e-3,
+        "{}",
+        r.end_time
+    );
+    assert_eq!(
+        r.metrics.settling_time,
+        Settling::default(),
+        "a diverged mission has not settled"
+    );
+
+    let mut m = hover_mission();
+    m.initial_state[12] = 1.5;
+    m.initial_state[13] = 3.0;
+    let r = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    let Termination::Diverged(msg) = &r.termination else {
+        panic!("{:?}", r.termination)
+    };
+    assert!(msg.contains("swing alpha") && msg.contains("π/2"), "{msg}");
+}
+
+#[test]
+fn a_scheduled_force_is_off_before_onset_and_ramps_to_full() {
+    let w = Wind {
+        mean: [0.3, 0.0, 0.0],
+        onset: 2.0,
+        ramp: 1.0,
+        ..Wind::default()
+    };
+    assert_eq!(w.envelope(1.999), 0.0);
+    assert!((w.envelope(2.5) - 0.5).abs() < 1e-12);
+    assert_eq!(w.envelope(3.0), 1.0);
+    assert_eq!(w.envelope(10.0), 1.0);
+    let step = Wind { onset: 1.0, ..w };
+    let step = Wind { ramp: 0.0, ..step };
+    assert_eq!(step.envelope(0.99), 0.0);
+    assert_eq!(step.envelope(1.0), 1.0);
+    // Before the onset the mission is the calm one, bit for bit.
+    let mut m = hover_mission();
+    m.duration = 1.0;
+    let calm = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    m.wind = Wind {
+        payload_mean: [0.0, 0.05, 0.0],
+        onset: 1.5,
+        ..Wind::default()
+    };
+    let late = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    assert_eq!(calm.trajectory, late.trajectory);
+    m.wind.onset = 0.5;
+    let early = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    assert!(
+        early.final_state[14] > 1e-3,
+        "a +y force on the payload swings it towards +y: β = {}",
+        early.final_state[14]
     );
 }

@@ -222,8 +222,8 @@ pub struct SoftPenalty {
     /// Quadratic weight, > 0. Default 100.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub quadratic: Option<f64>,
-    /// Per-output factor on both weights (the bounds' priority), > 0. Default
-    /// `[0.001, 0.001, 0.001, 1, 1, 1, 1, 1]`: the position box gives before the swing bounds.
+    /// Per-output factor on the L1 weight (the bounds' priority), > 0. Default
+    /// `[1e-4, 1e-4, 1e-4, 1, 1, 1, 1, 1]`: the position box gives before the swing bounds.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scale: Option<[f64; 8]>,
 }

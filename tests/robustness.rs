@@ -1,0 +1,96 @@
+//! The robustness suite's short grid: what the default controller holds, and that the suite's checks catch what it does not.
+
+use payload_mpc::mpc::{EstimatorKind, Settings};
+use payload_mpc::service::{robustness_cases, run_suite, CaseResult, Grid};
+
+fn quick(estimator: EstimatorKind) -> Vec<CaseResult> {
+    let mut s = Settings::tuned();
+    s.estimator = estimator;
+    run_suite(&robustness_cases(Grid::Quick), &s, None)
+}
+
+fn check<'a>(r: &'a CaseResult, name: &str) -> &'a payload_mpc::service::CheckResult {
+    r.checks
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("{} has no {name} check", r.name))
+}
+
+#[test]
+fn the_quick_grid_names_every_group_once_per_case() {
+    let cases = robustness_cases(Grid::Quick);
+    let mut names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), cases.len(), "case names are unique");
+    for g in [
+        "paper",
+        "vehicle-force",
+        "payload-force",
+        "noise",
+        "mismatch",
+        "initial-swing",
+        "lag",
+        "lag-modelled",
+    ] {
+        assert!(cases.iter().any(|c| c.group == g), "no {g} case");
+    }
+    assert!(robustness_cases(Grid::Full).len() > 3 * cases.len());
+}
+
+#[test]
+fn the_default_controller_holds_forces_swing_and_lag_from_outputs_only() {
+    let results = quick(EstimatorKind::Kalman);
+    let report: Vec<String> = results
+        .iter()
+        .map(|r| {
+            format!(
+                "{} {}: {:?}",
+                r.name,
+                r.pass(),
+                r.checks
+                    .iter()
+                    .map(|c| (c.name, c.value))
+                    .collect::<Vec<_>>()
+            )
+        })
+        .collect();
+    for r in &results {
+        match r.group {
+            // Every check of these groups holds (thresholds in docs/robustness.md).
+            "paper" | "vehicle-force" | "payload-force" | "initial-swing" | "lag" => {
+                assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
+            }
+            // Under sensor noise the swing stays within 1.1× the bounds.
+            "noise" => assert!(check(r, "swing").pass, "{}\n{}", r.name, report.join("\n")),
+            // The short cable of the mismatch corner holds; the long one is documented open.
+            "mismatch" if r.name.contains("0.25m") => {
+                assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
+            }
+            // A modelled lag keeps the swing inside the bounds.
+            "lag-modelled" => assert!(
+                check(r, "swing").pass && check(r, "completes").pass,
+                "{}",
+                report.join("\n")
+            ),
+            _ => {}
+        }
+    }
+    let paper = results.iter().find(|r| r.group == "paper").unwrap();
+    assert!(check(paper, "yaw_rms").value <= 1e-4);
+    assert!(check(paper, "settle").value <= 3.0);
+}
+
+#[test]
+fn the_suite_fails_a_controller_that_is_not_offset_free() {
+    // Full-state feedback has no disturbance model: a steady force leaves an offset, which
+    // the suite must report as a failure, not a pass.
+    let results = quick(EstimatorKind::FullState);
+    let forced = results
+        .iter()
+        .find(|r| r.name == "vehicle-force/0.30N@270")
+        .unwrap();
+    let offset = check(forced, "offset");
+    assert!(!offset.pass && offset.value > 0.05, "{forced:?}");
+    assert!(!forced.pass());
+}
