@@ -5,7 +5,8 @@
 //! - `step/*`: one `Controller::step` (tuned preset, full-state estimator) at a state where no
 //!   bound binds (closed form), at hover at the origin with reference (1, 2, 3) (the thrust bound
 //!   binds: dense dual active set), the per-step average over a replayed paper mission, and the
-//!   unconstrained MPC law.
+//!   unconstrained MPC law; the default Kalman controller along the same mission, against the
+//!   linear filter (the previous default) as the baseline.
 //! - `qp/*`: the QP of the origin step, solved by the controller with `SolverKind::ActiveSet` and
 //!   `SolverKind::Clarabel`, by Clarabel directly on the snapshot (fresh setup, reused setup),
 //!   and by OSQP (feature `osqp-compare`) cold, warm and along the mission's QP sequence.
@@ -28,8 +29,8 @@ use nalgebra::DMatrix;
 
 use payload_mpc::model::{self, Input, Output, State};
 use payload_mpc::mpc::{
-    Controller, ControllerKind, EstimatorKind, Measurement, QpSnapshot, ReferenceInput, Settings,
-    SolvePath, SolverKind,
+    Controller, ControllerKind, EstimatorKind, KalmanPrediction, Measurement, QpSnapshot,
+    ReferenceInput, Settings, SolvePath, SolverKind,
 };
 use payload_mpc::service::ControllerPolicy;
 use payload_mpc::sim::{self, Action, Mission, Observation, Policy, StepInfo};
@@ -813,6 +814,24 @@ fn bench_step(cr: &mut Criterion) {
     g.bench_function("constrained_mission_avg", |b| {
         bench_mission_replay(b, &mut c, &f.mission)
     });
+
+    // The default controller (Kalman filter with nonlinear prediction and disturbance states)
+    // along the same mission, and the linear filter without disturbance states (the previous
+    // default) as the in-process baseline of what the nonlinear prediction costs.
+    for (name, prediction, disturbance_states) in [
+        (
+            "kalman_default_mission_avg",
+            KalmanPrediction::Nonlinear,
+            true,
+        ),
+        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false),
+    ] {
+        let mut s = Settings::tuned();
+        s.kalman.prediction = prediction;
+        s.kalman.disturbance_states = disturbance_states;
+        let mut c = Controller::new(s).expect("valid settings");
+        g.bench_function(name, |b| bench_mission_replay(b, &mut c, &f.mission));
+    }
 
     let mut c = unconstrained_controller();
     let m = meas(&f.active);

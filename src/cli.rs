@@ -310,7 +310,7 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
         );
         let _ = writeln!(
             table,
-            "| case | verdict | max |α| | max |β| | checks (measured / limit) |"
+            "| case | verdict | max \\|α\\| | max \\|β\\| | checks (measured / limit) |"
         );
         let _ = writeln!(table, "|---|---|---|---|---|");
         for r in &results {

@@ -774,6 +774,7 @@ async fn non_positive_parameters_are_named() {
     let penalty = pb::SoftPenalty {
         linear: Some(-1.0),
         quadratic: None,
+        scale: vec![],
     };
     assert_invalid(
         create(

@@ -401,7 +401,7 @@ pub struct TrajectoryDoc {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(
     deny_unknown_fields,
-    expecting = "a wind object {force, payload_force, onset, ramp, gust_std, gust_tau}"
+    expecting = "a wind object {force, payload_force, onset, ramp, velocity, drag, gust_std, gust_tau}"
 )]
 pub struct WindDoc {
     /// Steady force on the vehicle, 3 numbers (N). Default `[0, 0, 0]`.
@@ -412,6 +412,12 @@ pub struct WindDoc {
     pub onset: Option<f64>,
     /// How long they ramp up after `onset` (s), ≥ 0; 0 is a step. Default 0.
     pub ramp: Option<f64>,
+    /// Wind velocity, 3 numbers (m/s), on the same schedule; it acts through `drag`.
+    /// Default `[0, 0, 0]`.
+    pub velocity: Option<Vec<f64>>,
+    /// Linear drag coefficients `[vehicle, payload]` (N·s/m), ≥ 0: each body feels
+    /// `drag · (wind velocity − its own velocity)`. Default `[0, 0]` (no drag).
+    pub drag: Option<Vec<f64>>,
     /// Stationary standard deviation of the gust force per axis, 3 numbers ≥ 0 (N); 0 turns
     /// gusts off. Default `[0, 0, 0]`.
     pub gust_std: Option<Vec<f64>>,
@@ -431,6 +437,8 @@ pub struct NoiseDoc {
     /// Standard deviation per velocity `[ẋ ẏ ż ψ̇ θ̇ φ̇ α̇ β̇]`, 8 numbers ≥ 0 (m/s, rad/s).
     /// Default all 0.
     pub velocities: Option<Vec<f64>>,
+    /// Constant sensor bias per output, 8 finite numbers (m, rad). Default all 0.
+    pub bias: Option<Vec<f64>>,
 }
 
 /// What the mission is judged by (MODEL.md §6).
@@ -1017,6 +1025,12 @@ impl MissionDoc {
             if let Some(t) = w.ramp {
                 wind.ramp = t;
             }
+            if let Some(v) = &w.velocity {
+                wind.velocity = fixed::<3>("wind.velocity", v, "x, y, z")?;
+            }
+            if let Some(d) = &w.drag {
+                wind.drag = fixed::<2>("wind.drag", d, "vehicle, payload")?;
+            }
             if let Some(s) = &w.gust_std {
                 wind.gust_std = fixed::<3>("wind.gust_std", s, "x, y, z")?;
             }
@@ -1036,6 +1050,9 @@ impl MissionDoc {
                     v,
                     "x_dot, y_dot, z_dot, psi_dot, theta_dot, phi_dot, alpha_dot, beta_dot",
                 )?;
+            }
+            if let Some(b) = &n.bias {
+                noise.output_bias = outputs_of("noise.bias", b)?;
             }
             mission.noise = noise;
         }
@@ -1104,12 +1121,15 @@ impl MissionDoc {
                 payload_force: Some(m.wind.payload_mean.to_vec()),
                 onset: Some(m.wind.onset),
                 ramp: Some(m.wind.ramp),
+                velocity: Some(m.wind.velocity.to_vec()),
+                drag: Some(m.wind.drag.to_vec()),
                 gust_std: Some(m.wind.gust_std.to_vec()),
                 gust_tau: Some(m.wind.gust_time_constant),
             }),
             noise: Some(NoiseDoc {
                 outputs: Some(m.noise.output_std.to_vec()),
                 velocities: Some(m.noise.velocity_std.to_vec()),
+                bias: Some(m.noise.output_bias.to_vec()),
             }),
             metrics: Some(MetricsDoc {
                 settling_band: Some(m.metrics.settling_band),
@@ -1249,10 +1269,12 @@ pub fn json_path(domain: &str) -> String {
         ("reference.setpoint.", "reference.setpoint", &OUTPUT_NAMES),
         ("wind.mean.", "wind.force", &AXES),
         ("wind.payload_mean.", "wind.payload_force", &AXES),
+        ("wind.velocity.", "wind.velocity", &AXES),
         ("actuator_lag.", "actuator_lag", &INPUT_NAMES),
         ("wind.gust_std.", "wind.gust_std", &AXES),
         ("noise.output_std.", "noise.outputs", &OUTPUT_NAMES),
         ("noise.velocity_std.", "noise.velocities", &OUTPUT_NAMES),
+        ("noise.output_bias.", "noise.bias", &OUTPUT_NAMES),
         ("metrics.q.", "metrics.q", &OUTPUT_NAMES),
         ("metrics.r.", "metrics.r", &INPUT_NAMES),
         (
@@ -1271,6 +1293,8 @@ pub fn json_path(domain: &str) -> String {
     }
     match domain {
         "wind.gust_time_constant" => return "wind.gust_tau".into(),
+        "wind.drag.vehicle" => return "wind.drag[0]".into(),
+        "wind.drag.payload" => return "wind.drag[1]".into(),
         "reference.t0" | "reference.dt" | "reference.samples" => {
             return domain.replacen("reference.", "reference.trajectory.", 1);
         }

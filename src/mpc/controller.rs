@@ -901,3 +901,45 @@ fn ill_posed(s: &Settings, pivot: Option<usize>) -> MpcError {
         format!("ny = {}, nu = {}, ts = {} s, r = {:?}{at}", s.ny, s.nu, s.ts, s.r),
     )
 }
+
+#[cfg(test)]
+mod disturbance_model_tests {
+    use super::*;
+
+    /// Rank of `[[A − I, Bd], [C, Cd]]`: the augmented pair is detectable (at the integrating
+    /// modes) iff it equals nx + nd (Pannocchia & Rawlings 2003, Maeder et al. 2009).
+    fn rank(model: &LinearModel, bd: &DMatrix<f64>, cd: &DMatrix<f64>) -> usize {
+        let nd = bd.ncols();
+        let mut m = DMatrix::zeros(NX + NY, NX + nd);
+        let a_minus_i = model.a - nalgebra::SMatrix::<f64, NX, NX>::identity();
+        m.view_mut((0, 0), (NX, NX)).copy_from(&a_minus_i);
+        m.view_mut((0, NX), (NX, nd)).copy_from(bd);
+        m.view_mut((NX, 0), (NY, NX)).copy_from(&model.c);
+        m.view_mut((NX, NX), (NY, nd)).copy_from(cd);
+        m.rank(1e-9)
+    }
+
+    #[test]
+    fn generalized_force_disturbances_are_detectable_and_output_disturbances_are_not() {
+        let p = crate::model::Params::default();
+        let ct = linearize(&p, crate::model::Coefficients::Derived).unwrap();
+        let model = discretize_zoh(&ct, 0.1).unwrap();
+        // One constant generalized force per coordinate (8 = the number of measured outputs).
+        let bd = disturbance_input(&ct, 0.1);
+        assert_eq!(bd.ncols(), NY);
+        assert_eq!(rank(&model, &bd, &DMatrix::zeros(NY, NY)), NX + NY);
+        // Output disturbances on this integrating plant: the integrators' modes and a constant
+        // output offset cannot be told apart, so the pair is not detectable.
+        let out = rank(&model, &DMatrix::zeros(NX, NY), &DMatrix::identity(NY, NY));
+        assert!(out < NX + NY, "output-disturbance rank {out}");
+        // The target map holds x, y, z, ψ at zero offset for any constant force.
+        let t = target_map(&model, &bd);
+        for c in 0..4 {
+            assert!(
+                t.row(c).iter().all(|v| v.abs() < 1e-9),
+                "row {c}: {}",
+                t.row(c)
+            );
+        }
+    }
+}

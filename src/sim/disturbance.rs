@@ -28,6 +28,11 @@ pub struct Wind {
     pub gust_std: [f64; 3],
     /// Correlation time of the gusts (s), > 0. Default 1 s.
     pub gust_time_constant: f64,
+    /// Wind velocity (m/s, inertial), scaled by the schedule; it acts through `drag`.
+    pub velocity: [f64; 3],
+    /// Linear drag coefficients `[vehicle, payload]` (N·s/m), ≥ 0: each body feels
+    /// `c (e(t)·velocity − its velocity)`. 0 (the default) turns drag off.
+    pub drag: [f64; 2],
 }
 
 impl Default for Wind {
@@ -40,6 +45,8 @@ impl Default for Wind {
             ramp: 0.0,
             gust_std: [0.0; 3],
             gust_time_constant: 1.0,
+            velocity: [0.0; 3],
+            drag: [0.0; 2],
         }
     }
 }
@@ -70,17 +77,21 @@ impl Wind {
     }
 }
 
-/// Gaussian measurement noise added to what the policy observes (never to the plant itself).
+/// Gaussian measurement noise and constant sensor bias added to what the policy observes
+/// (never to the plant itself).
 ///
 /// `output_std[i]` is added to output `i` and, with the same draw, to that output's entry of
 /// the measured full state, so the two views agree. `velocity_std[i]` is added to the
-/// derivative entry that follows it in the state (ẋ, ẏ, ż, ψ̇, θ̇, φ̇, α̇, β̇).
+/// derivative entry that follows it in the state (ẋ, ẏ, ż, ψ̇, θ̇, φ̇, α̇, β̇). `output_bias[i]`
+/// is added to output `i` (and its state entry) at every sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Noise {
     /// Standard deviation per output `[x y z ψ θ φ α β]` (m, rad), ≥ 0.
     pub output_std: [f64; NY],
     /// Standard deviation per velocity `[ẋ ẏ ż ψ̇ θ̇ φ̇ α̇ β̇]` (m/s, rad/s), ≥ 0.
     pub velocity_std: [f64; NY],
+    /// Constant bias per output (m, rad), finite.
+    pub output_bias: [f64; NY],
 }
 
 impl Noise {
@@ -88,7 +99,7 @@ impl Noise {
     pub fn outputs(std: [f64; NY]) -> Self {
         Self {
             output_std: std,
-            velocity_std: [0.0; NY],
+            ..Self::default()
         }
     }
 
@@ -114,6 +125,10 @@ impl Noise {
                 xm[j] += self.output_std[i] * n;
                 xm[j + 1] += self.velocity_std[i] * nv;
             }
+        }
+        for i in 0..NY {
+            y[i] += self.output_bias[i];
+            xm[OUTPUT_STATE_INDEX[i]] += self.output_bias[i];
         }
         (y, xm)
     }
@@ -163,6 +178,25 @@ impl WindProcess {
             vehicle: self.mean * e + self.gust,
             payload: Vector3::from(self.wind.payload_mean) * e,
         }
+    }
+
+    /// [`WindProcess::forces`] plus the drag of the relative wind on each body at state `x`
+    /// (held over the step, like the other forces).
+    pub(crate) fn forces_at(&self, p: &Params, x: &State, t: f64) -> Forces {
+        let mut f = self.forces(t);
+        let [c_v, c_p] = self.wind.drag;
+        if c_v > 0.0 || c_p > 0.0 {
+            let w = Vector3::from(self.wind.velocity) * self.wind.envelope(t);
+            let v = Vector3::new(x[1], x[3], x[5]);
+            let (sa, ca) = x[12].sin_cos();
+            let (sb, cb) = x[14].sin_cos();
+            let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
+            let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+            let v_p = v + (r_a * x[13] + r_b * x[15]) * p.cable_length;
+            f.vehicle += (w - v) * c_v;
+            f.payload += (w - v_p) * c_p;
+        }
+        f
     }
 
     /// Moves the gusts one step on; no draws when gusts are off.

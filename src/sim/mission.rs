@@ -181,6 +181,18 @@ impl Mission {
             )?;
             non_negative(&format!("wind.gust_std.{axis}"), self.wind.gust_std[i])?;
         }
+        for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+            finite(&format!("wind.velocity.{axis}"), self.wind.velocity[i])?;
+        }
+        non_negative("wind.drag.vehicle", self.wind.drag[0])?;
+        non_negative("wind.drag.payload", self.wind.drag[1])?;
+        if self.wind.velocity.iter().any(|v| *v != 0.0) && self.wind.drag == [0.0; 2] {
+            return Err(SimError::field(
+                "wind.drag",
+                "a drag coefficient > 0 on the vehicle or the payload: a wind velocity acts only through drag",
+                "[0, 0]",
+            ));
+        }
         non_negative("wind.onset", self.wind.onset)?;
         non_negative("wind.ramp", self.wind.ramp)?;
         positive("wind.gust_time_constant", self.wind.gust_time_constant)
@@ -195,6 +207,10 @@ impl Mission {
             non_negative(
                 &format!("noise.velocity_std.{name}"),
                 self.noise.velocity_std[i],
+            )?;
+            finite(
+                &format!("noise.output_bias.{name}"),
+                self.noise.output_bias[i],
             )?;
         }
         Ok(())
@@ -320,6 +336,8 @@ mod tests {
             "wind.payload_mean.x",
         );
         check(&|m| m.wind.onset = -1.0, 0.1, "wind.onset");
+        check(&|m| m.wind.velocity = [1.0, 0.0, 0.0], 0.1, "wind.drag");
+        check(&|m| m.wind.drag[1] = -0.1, 0.1, "wind.drag.payload");
         check(&|m| m.wind.ramp = f64::NAN, 0.1, "wind.ramp");
         check(
             &|m| m.actuator_lag[2] = -0.01,
@@ -336,6 +354,11 @@ mod tests {
             &|m| m.noise.velocity_std[0] = f64::INFINITY,
             0.1,
             "noise.velocity_std.x",
+        );
+        check(
+            &|m| m.noise.output_bias[3] = f64::NAN,
+            0.1,
+            "noise.output_bias.psi",
         );
         check(&|m| m.metrics.q[2] = -1.0, 0.1, "metrics.q.z");
         check(&|m| m.metrics.r[3] = f64::NAN, 0.1, "metrics.r[3]");

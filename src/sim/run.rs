@@ -277,7 +277,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             for i in 0..crate::model::NU {
                 u_act[i] = u[i] + (u_act[i] - u[i]) * lag_decay[i];
             }
-            let forces = wind.forces(t);
+            let forces = wind.forces_at(p, &x, t);
             // The tension at the start of the step (its derivative is the first RK4 stage).
             if let Ok(dx) = derivative_with_forces(p, &x, &u_act, &forces) {
                 let tension = cable_tension(p, &x, &dx, &forces.payload);

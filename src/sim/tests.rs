@@ -274,6 +274,7 @@ fn noisy_mission(seed: u64) -> Mission {
     m.noise = Noise {
         output_std: [0.01; NY],
         velocity_std: [0.05; NY],
+        ..Noise::default()
     };
     m.wind = Wind {
         mean: [0.02, 0.0, 0.0],
@@ -305,6 +306,7 @@ fn measurement_noise_has_the_configured_std_and_agrees_between_views() {
     m.noise = Noise {
         output_std: std,
         velocity_std: vstd,
+        ..Noise::default()
     };
     let mut pol = Constant::new(m.dt, m.plant.hover_input());
     let r = run(&m, &mut pol).unwrap();
@@ -752,5 +754,58 @@ fn a_scheduled_force_is_off_before_onset_and_ramps_to_full() {
         early.final_state[14] > 1e-3,
         "a +y force on the payload swings it towards +y: β = {}",
         early.final_state[14]
+    );
+}
+
+#[test]
+fn a_sensor_bias_shifts_what_the_policy_sees_and_never_the_plant() {
+    let mut m = hover_mission();
+    m.duration = 0.5;
+    m.noise.output_bias = [0.1, -0.2, 0.0, 0.0, 0.0, 0.0, 0.01, 0.0];
+    let mut pol = Constant::new(0.1, m.plant.hover_input());
+    let r = run(&m, &mut pol).unwrap();
+    assert!(r.final_state.norm() < 1e-12, "the plant is untouched");
+    for (y, x) in &pol.seen {
+        assert_eq!((y[0], y[1], y[6]), (0.1, -0.2, 0.01));
+        assert_eq!(
+            (x[0], x[2], x[12]),
+            (0.1, -0.2, 0.01),
+            "the state view agrees"
+        );
+    }
+}
+
+#[test]
+fn drag_pulls_a_hovering_vehicle_along_with_the_wind_and_damps_it_in_still_air() {
+    let mut m = hover_mission();
+    m.duration = 2.0;
+    m.wind = Wind {
+        velocity: [2.0, 0.0, 0.0],
+        drag: [0.1, 0.01],
+        ..Wind::default()
+    };
+    let r = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    let x = r.final_state;
+    assert!(
+        x[0] > 0.05 && x[1] > 0.0 && x[1] < 2.0,
+        "pushed downwind, slower than the wind: x {} ẋ {}",
+        x[0],
+        x[1]
+    );
+    // Still air with drag: a moving vehicle slows down; without drag it coasts.
+    let mut m = hover_mission();
+    m.duration = 1.0;
+    m.initial_state[3] = 1.0;
+    let coast = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    m.wind = Wind {
+        drag: [0.2, 0.0],
+        ..Wind::default()
+    };
+    let damped = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
+    assert!(
+        damped.final_state[3] < coast.final_state[3] - 0.1,
+        "{} vs {}",
+        damped.final_state[3],
+        coast.final_state[3]
     );
 }
