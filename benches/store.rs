@@ -23,16 +23,7 @@ use payload_mpc::service::{Limits, NewSession, SessionConfig, Sessions, StepInpu
 /// Measured outputs of step k: a slow climb with some swing, so the steps take the usual paths.
 fn outputs_at(k: u64) -> Vec<f64> {
     let t = (k % 200) as f64 * 0.1;
-    vec![
-        0.05 * t,
-        0.1 * t,
-        0.15 * t,
-        0.0,
-        0.01 * t.sin(),
-        -0.01 * t.cos(),
-        0.02 * (2.0 * t).sin(),
-        0.03 * t.sin(),
-    ]
+    vec![0.05 * t, 0.1 * t, 0.15 * t, 0.0, 0.01 * t.sin(), -0.01 * t.cos(), 0.02 * (2.0 * t).sin(), 0.03 * t.sin()]
 }
 
 /// A session and the index its next step must carry; reset every 200 steps so the
@@ -45,41 +36,24 @@ struct Stepper {
 
 impl Stepper {
     fn new(sessions: &Sessions) -> Self {
-        let session = sessions
-            .create(SessionConfig::default())
-            .expect("the default session is valid");
-        Self {
-            sessions: sessions.clone(),
-            session,
-            k: 0,
-        }
+        let session = sessions.create(SessionConfig::default()).expect("the default session is valid");
+        Self { sessions: sessions.clone(), session, k: 0 }
     }
 
     fn step(&mut self) {
         if self.k == 200 {
-            self.sessions
-                .reset(&self.session.id, &self.session.secret)
-                .expect("reset");
+            self.sessions.reset(&self.session.id, &self.session.secret).expect("reset");
             self.k = 0;
         }
-        let input = StepInput {
-            k: self.k,
-            outputs: outputs_at(self.k),
-            state: None,
-            reference: None,
-        };
-        self.sessions
-            .step(&self.session.id, &self.session.secret, &input)
-            .expect("step");
+        let input = StepInput { k: self.k, outputs: outputs_at(self.k), state: None, reference: None };
+        self.sessions.step(&self.session.id, &self.session.secret, &input).expect("step");
         self.k += 1;
     }
 }
 
 /// A fresh store file under `target/`, removed first.
 fn store_path(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target")
-        .join("bench-store");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target").join("bench-store");
     std::fs::create_dir_all(&dir).expect("target/ is writable");
     let p = dir.join(format!("{name}.redb"));
     let _ = std::fs::remove_file(&p);
@@ -87,12 +61,8 @@ fn store_path(name: &str) -> PathBuf {
 }
 
 fn stores(name: &str) -> [(&'static str, Sessions); 2] {
-    let durable = Sessions::durable(Limits::default(), SystemClock, &store_path(name))
-        .expect("the store opens");
-    [
-        ("memory", Sessions::new(Limits::default())),
-        ("durable", durable),
-    ]
+    let durable = Sessions::durable(Limits::default(), SystemClock, &store_path(name)).expect("the store opens");
+    [("memory", Sessions::new(Limits::default())), ("durable", durable)]
 }
 
 fn single(c: &mut Criterion) {
@@ -112,9 +82,8 @@ fn concurrent(c: &mut Criterion) {
     g.sample_size(20);
     g.throughput(Throughput::Elements(THREADS as u64));
     for (name, sessions) in stores("concurrent") {
-        let steppers: Vec<std::sync::Mutex<Stepper>> = (0..THREADS)
-            .map(|_| std::sync::Mutex::new(Stepper::new(&sessions)))
-            .collect();
+        let steppers: Vec<std::sync::Mutex<Stepper>> =
+            (0..THREADS).map(|_| std::sync::Mutex::new(Stepper::new(&sessions))).collect();
         // One round = every thread takes one step; `iters` rounds per sample, all threads
         // running side by side.
         g.bench_function(name, |b| {

@@ -15,9 +15,7 @@ use std::time::{Duration, Instant};
 
 use payload_mpc::api::grpc::pb::{self, controller_client::ControllerClient};
 use payload_mpc::server::{self, ServerOptions};
-use payload_mpc::service::{
-    run_mission, Limits, MissionSpec, Service, SessionConfig, Sessions, StepInput, WorkLimits,
-};
+use payload_mpc::service::{run_mission, Limits, MissionSpec, Service, SessionConfig, Sessions, StepInput, WorkLimits};
 use tokio::net::TcpListener;
 use tonic::transport::{Channel, Endpoint};
 
@@ -26,13 +24,7 @@ use tonic::transport::{Channel, Endpoint};
 /// it again, so steps take the paths a real flight takes.
 fn paper_measurements() -> Arc<Vec<Vec<f64>>> {
     let result = run_mission(&MissionSpec::paper()).expect("the paper mission flies");
-    Arc::new(
-        result
-            .samples
-            .iter()
-            .map(|s| s.measured.as_slice().to_vec())
-            .collect(),
-    )
+    Arc::new(result.samples.iter().map(|s| s.measured.as_slice().to_vec()).collect())
 }
 
 static MEASURED: std::sync::OnceLock<Arc<Vec<Vec<f64>>>> = std::sync::OnceLock::new();
@@ -81,68 +73,39 @@ fn rss_kib() -> Option<u64> {
 }
 
 async fn channel(addr: &str) -> Channel {
-    Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .tcp_nodelay(true)
-        .connect()
-        .await
-        .unwrap()
+    Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap()
 }
 
 /// A session's id and secret.
 type Key = (String, String);
 
 async fn grpc_session(client: &mut ControllerClient<Channel>) -> Key {
-    let info = client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let info = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
     (info.id, info.secret)
 }
 
 /// `message` as a call on the session `key`: its secret and id as metadata, as a client sends them.
 fn on_session<T>((id, secret): &Key, message: T) -> tonic::Request<T> {
     let mut r = tonic::Request::new(message);
-    r.metadata_mut()
-        .insert("x-session-secret", secret.parse().unwrap());
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
     r.metadata_mut().insert("x-session-id", id.parse().unwrap());
     r
 }
 
 fn session_ref(key: &Key) -> tonic::Request<pb::SessionRef> {
-    on_session(
-        key,
-        pb::SessionRef {
-            session_id: key.0.clone(),
-        },
-    )
+    on_session(key, pb::SessionRef { session_id: key.0.clone() })
 }
 
 fn grpc_step(id: &str, k: u64) -> pb::StepRequest {
-    pb::StepRequest {
-        session_id: id.to_string(),
-        k,
-        outputs: outputs_at(k),
-        ..Default::default()
-    }
+    pb::StepRequest { session_id: id.to_string(), k, outputs: outputs_at(k), ..Default::default() }
 }
 
 #[tokio::main]
 async fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
-    let arg = |name: &str| {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let window = if quick {
-        Duration::from_secs(2)
-    } else {
-        Duration::from_secs(8)
-    };
+    let arg = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
+    let window = if quick { Duration::from_secs(2) } else { Duration::from_secs(8) };
 
     MEASURED.get_or_init(paper_measurements);
     // 1. In-process baseline: the service's own step, no transport.
@@ -159,18 +122,7 @@ async fn main() {
             k = 0;
         }
         let t = Instant::now();
-        sessions
-            .step(
-                id,
-                secret,
-                &StepInput {
-                    k,
-                    outputs: outputs_at(k),
-                    state: None,
-                    reference: None,
-                },
-            )
-            .unwrap();
+        sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         k += 1;
         total += 1;
@@ -178,13 +130,7 @@ async fn main() {
     let mut sorted = lat.clone();
     sorted.sort_by(|a, b| a.total_cmp(b));
     let baseline = percentile(&sorted, 50.0);
-    report(
-        "in-process step (baseline)",
-        lat,
-        total,
-        started.elapsed(),
-        baseline,
-    );
+    report("in-process step (baseline)", lat, total, started.elapsed(), baseline);
 
     // The server under test: ours on port 0 unless addresses are given.
     let (grpc_addr, http_addr, stop) = match (arg("--grpc"), arg("--http")) {
@@ -192,21 +138,12 @@ async fn main() {
         _ => {
             let g = TcpListener::bind("127.0.0.1:0").await.unwrap();
             let h = TcpListener::bind("127.0.0.1:0").await.unwrap();
-            let (ga, ha) = (
-                g.local_addr().unwrap().to_string(),
-                h.local_addr().unwrap().to_string(),
-            );
+            let (ga, ha) = (g.local_addr().unwrap().to_string(), h.local_addr().unwrap().to_string());
             let (tx, rx) = tokio::sync::oneshot::channel::<()>();
             let service = Service::new(Limits::default(), WorkLimits::default());
-            tokio::spawn(server::run(
-                g,
-                h,
-                service,
-                ServerOptions::default(),
-                async move {
-                    let _ = rx.await;
-                },
-            ));
+            tokio::spawn(server::run(g, h, service, ServerOptions::default(), async move {
+                let _ = rx.await;
+            }));
             (ga, ha, Some(tx))
         }
     };
@@ -216,10 +153,7 @@ async fn main() {
     // client side of each round trip.
     let addr = grpc_addr.clone();
     let (lat, total, elapsed) = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
         rt.block_on(async move {
             let mut client = ControllerClient::new(channel(&addr).await);
             let key = grpc_session(&mut client).await;
@@ -230,10 +164,7 @@ async fn main() {
                     k = 0;
                 }
                 let t = Instant::now();
-                client
-                    .step(on_session(&key, grpc_step(&key.0, k)))
-                    .await
-                    .unwrap();
+                client.step(on_session(&key, grpc_step(&key.0, k))).await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);
                 k += 1;
                 total += 1;
@@ -264,9 +195,7 @@ async fn main() {
                     k = 0;
                 }
                 let t = Instant::now();
-                c.step(on_session(&key, grpc_step(&key.0, k)))
-                    .await
-                    .unwrap();
+                c.step(on_session(&key, grpc_step(&key.0, k))).await.unwrap();
                 lat.push(t.elapsed().as_secs_f64() * 1e6);
                 k += 1;
             }
@@ -275,13 +204,7 @@ async fn main() {
     }
     let all = join_latencies(tasks).await;
     let n = all.len();
-    report(
-        "gRPC unary, 64 sessions",
-        all,
-        n,
-        started.elapsed(),
-        baseline,
-    );
+    report("gRPC unary, 64 sessions", all, n, started.elapsed(), baseline);
 
     // 4. StepStream: lock-step on one stream, then pipelined on 8 streams. A stream serves
     // one session: the lock-step one resets its session between replayed missions (untimed);
@@ -290,14 +213,7 @@ async fn main() {
     let mut c = ControllerClient::new(channel(&grpc_addr).await);
     let key = grpc_session(&mut c).await;
     let (tx, rx) = tokio::sync::mpsc::channel::<pb::StepRequest>(1);
-    let mut replies = c
-        .step_stream(on_session(
-            &key,
-            tokio_stream::wrappers::ReceiverStream::new(rx),
-        ))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut replies = c.step_stream(on_session(&key, tokio_stream::wrappers::ReceiverStream::new(rx))).await.unwrap().into_inner();
     let (mut lat, mut i, started) = (Vec::new(), 0u64, Instant::now());
     while started.elapsed() < window && i < 300 * MISSION_STEPS {
         let k = i % MISSION_STEPS;
@@ -307,22 +223,12 @@ async fn main() {
         let t = Instant::now();
         tx.send(grpc_step(&key.0, k)).await.unwrap();
         let r = replies.message().await.unwrap().unwrap();
-        assert!(
-            r.error_code.is_none(),
-            "stream step rejected: {:?}",
-            r.error
-        );
+        assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         i += 1;
     }
     drop(tx);
-    report(
-        "StepStream, 1 stream lock-step",
-        lat,
-        i as usize,
-        started.elapsed(),
-        baseline,
-    );
+    report("StepStream, 1 stream lock-step", lat, i as usize, started.elapsed(), baseline);
 
     let mut tasks = Vec::new();
     for i in 0..8 {
@@ -340,19 +246,11 @@ async fn main() {
                     break;
                 }
                 // A whole replayed mission in flight at once: the server answers in order.
-                let requests: Vec<pb::StepRequest> =
-                    (0..MISSION_STEPS).map(|k| grpc_step(&key.0, k)).collect();
-                let mut replies = c
-                    .step_stream(on_session(key, tokio_stream::iter(requests)))
-                    .await
-                    .unwrap()
-                    .into_inner();
+                let requests: Vec<pb::StepRequest> = (0..MISSION_STEPS).map(|k| grpc_step(&key.0, k)).collect();
+                let mut replies =
+                    c.step_stream(on_session(key, tokio_stream::iter(requests))).await.unwrap().into_inner();
                 while let Ok(Some(r)) = replies.message().await {
-                    assert!(
-                        r.error_code.is_none(),
-                        "stream step rejected: {:?}",
-                        r.error
-                    );
+                    assert!(r.error_code.is_none(), "stream step rejected: {:?}", r.error);
                     n += 1;
                 }
             }
@@ -365,53 +263,26 @@ async fn main() {
         n += count;
         longest = longest.max(took);
     }
-    report(
-        "StepStream, 8 streams pipelined",
-        Vec::new(),
-        n,
-        longest,
-        baseline,
-    );
+    report("StepStream, 8 streams pipelined", Vec::new(), n, longest, baseline);
 
     // 5. REST, 64 sessions, lock-step each.
-    let http = reqwest::Client::builder()
-        .tcp_nodelay(true)
-        .pool_max_idle_per_host(64)
-        .build()
-        .unwrap();
+    let http = reqwest::Client::builder().tcp_nodelay(true).pool_max_idle_per_host(64).build().unwrap();
     let base = format!("http://{http_addr}");
     let started = Instant::now();
     let mut tasks = Vec::new();
     for _ in 0..64 {
         let (http, base) = (http.clone(), base.clone());
         tasks.push(tokio::spawn(async move {
-            let created: serde_json::Value = http
-                .post(format!("{base}/v1/sessions"))
-                .json(&serde_json::json!({}))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
-            let url = format!(
-                "{base}/v1/sessions/{}/step",
-                created["id"].as_str().unwrap()
-            );
+            let created: serde_json::Value =
+                http.post(format!("{base}/v1/sessions")).json(&serde_json::json!({})).send().await.unwrap().json().await.unwrap();
+            let url = format!("{base}/v1/sessions/{}/step", created["id"].as_str().unwrap());
             let secret = created["secret"].as_str().unwrap().to_string();
             let (mut lat, mut k) = (Vec::new(), 0u64);
             let t0 = Instant::now();
             let reset = url.replace("/step", "/reset");
             while t0.elapsed() < window {
                 if k == MISSION_STEPS {
-                    http.post(&reset)
-                        .header("x-session-secret", &secret)
-                        .send()
-                        .await
-                        .unwrap()
-                        .bytes()
-                        .await
-                        .unwrap();
+                    http.post(&reset).header("x-session-secret", &secret).send().await.unwrap().bytes().await.unwrap();
                     k = 0;
                 }
                 let t = Instant::now();
@@ -435,20 +306,14 @@ async fn main() {
     report("REST, 64 sessions", all, n, started.elapsed(), baseline);
 
     // 6. Memory per idle session, in-process.
-    let store = Sessions::new(Limits {
-        max_sessions: 100_000,
-        ..Limits::default()
-    });
+    let store = Sessions::new(Limits { max_sessions: 100_000, ..Limits::default() });
     let before = rss_kib();
     let count = if quick { 2_000 } else { 10_000 };
     for _ in 0..count {
         store.create(SessionConfig::default()).unwrap();
     }
     if let (Some(b), Some(a)) = (before, rss_kib()) {
-        println!(
-            "idle sessions: {count} sessions, {:.1} KiB each (resident set growth)",
-            (a.saturating_sub(b)) as f64 / count as f64
-        );
+        println!("idle sessions: {count} sessions, {:.1} KiB each (resident set growth)", (a.saturating_sub(b)) as f64 / count as f64);
     }
     if let Some(stop) = stop {
         let _ = stop.send(());

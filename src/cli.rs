@@ -126,11 +126,7 @@ pub struct ServeArgs {
     #[arg(long, env = "PAYLOAD_MPC_MAX_SWEEP_MISSIONS", default_value_t = 10_000)]
     pub max_sweep_missions: usize,
     /// Most integration steps (duration / dt) in one mission.
-    #[arg(
-        long,
-        env = "PAYLOAD_MPC_MAX_MISSION_STEPS",
-        default_value_t = 10_000_000
-    )]
+    #[arg(long, env = "PAYLOAD_MPC_MAX_MISSION_STEPS", default_value_t = 10_000_000)]
     pub max_mission_steps: u64,
     /// Requests served at once per transport before new ones are shed (503 / UNAVAILABLE).
     #[arg(long, env = "PAYLOAD_MPC_CONCURRENCY_LIMIT", default_value_t = 512)]
@@ -141,29 +137,14 @@ pub struct ServeArgs {
     /// File the sessions are kept in (redb; created when missing). Sessions in it are restored
     /// at start, and every acknowledged create, step, reset and delete is committed (fsync'd)
     /// to it first, so a crash or `kill -9` loses no acknowledged step. One server per file.
-    #[arg(
-        long,
-        env = "PAYLOAD_MPC_STORE",
-        value_name = "PATH",
-        default_value = "payload-mpc-sessions.redb"
-    )]
+    #[arg(long, env = "PAYLOAD_MPC_STORE", value_name = "PATH", default_value = "payload-mpc-sessions.redb")]
     pub store: PathBuf,
     /// Serve both gRPC and HTTP over TLS with this PEM certificate chain (leaf first); needs
     /// --tls-key.
-    #[arg(
-        long,
-        env = "PAYLOAD_MPC_TLS_CERT",
-        value_name = "PEM",
-        requires = "tls_key"
-    )]
+    #[arg(long, env = "PAYLOAD_MPC_TLS_CERT", value_name = "PEM", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
     /// The PEM private key (PKCS#8, PKCS#1 or SEC1) of --tls-cert.
-    #[arg(
-        long,
-        env = "PAYLOAD_MPC_TLS_KEY",
-        value_name = "PEM",
-        requires = "tls_cert"
-    )]
+    #[arg(long, env = "PAYLOAD_MPC_TLS_KEY", value_name = "PEM", requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
     /// Name of this server among several behind one proxy: session and sweep ids start with
     /// `NAME.` so the proxy can route each id to its server (docs/deploy.md). a-z, 0-9, -.
@@ -416,8 +397,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     use payload_mpc::server::{self, ServerOptions};
     use payload_mpc::service::{Limits, Service, WorkLimits};
 
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     // Colour codes only on a terminal: logs piped to a file or a supervisor stay plain text.
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
@@ -426,11 +406,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
     }
-    if args.max_sessions == 0
-        || args.idle_ttl_s == 0
-        || args.max_sweep_missions == 0
-        || args.concurrency_limit == 0
-    {
+    if args.max_sessions == 0 || args.idle_ttl_s == 0 || args.max_sweep_missions == 0 || args.concurrency_limit == 0 {
         return Err(Failure::Input(
             "--max-sessions, --idle-ttl-s, --max-sweep-missions and --concurrency-limit must be positive".into(),
         ));
@@ -458,23 +434,15 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let service = if args.ephemeral {
         Service::with_clock(limits, work, server::TokioClock)
     } else {
-        Service::durable(limits, work, server::TokioClock, &args.store)
-            .map_err(|e| Failure::Input(format!("--store: {e}")))?
+        Service::durable(limits, work, server::TokioClock, &args.store).map_err(|e| Failure::Input(format!("--store: {e}")))?
     };
-    let store = if args.ephemeral {
-        "memory (--ephemeral)".to_string()
-    } else {
-        args.store.display().to_string()
-    };
+    let store = if args.ephemeral { "memory (--ephemeral)".to_string() } else { args.store.display().to_string() };
     let restored = service.sessions.len();
     let service = match &args.instance {
-        Some(name) => service
-            .with_instance(name)
-            .map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
+        Some(name) => service.with_instance(name).map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
         None => service,
     };
-    let runtime = tokio::runtime::Runtime::new()
-        .map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
+    let runtime = tokio::runtime::Runtime::new().map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
     runtime.block_on(async {
         let grpc = tokio::net::TcpListener::bind(args.grpc_addr)
             .await
@@ -506,12 +474,12 @@ fn mission(args: &MissionArgs) -> Result<(), Failure> {
     let out = if args.print_defaults {
         api::render_mission(&spec) + "\n"
     } else if args.compare {
-        let results = service::run_compare(&spec)
-            .map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        let results =
+            service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
         render(&spec, &results, args.format, true)?
     } else {
-        let result = service::run_mission(&spec)
-            .map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+        let result =
+            service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
         render(&spec, &[(spec.controller.kind, result)], args.format, false)?
     };
     write_output(args.output.as_ref(), &out)
@@ -534,15 +502,10 @@ fn read_input(file: Option<&str>) -> Result<String, Failure> {
 
 fn write_output(path: Option<&PathBuf>, out: &str) -> Result<(), Failure> {
     match path {
-        Some(p) => {
-            std::fs::write(p, out).map_err(|e| Failure::Output(format!("{}: {e}", p.display())))
-        }
+        Some(p) => std::fs::write(p, out).map_err(|e| Failure::Output(format!("{}: {e}", p.display()))),
         None => {
             let mut stdout = std::io::stdout().lock();
-            match stdout
-                .write_all(out.as_bytes())
-                .and_then(|_| stdout.flush())
-            {
+            match stdout.write_all(out.as_bytes()).and_then(|_| stdout.flush()) {
                 Ok(()) => Ok(()),
                 // A closed pipe (`| head`) is the reader's choice, not a failure.
                 Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
@@ -568,10 +531,8 @@ fn render(
     Ok(match format {
         Format::Summary => summary(spec, results),
         Format::Json => {
-            let docs: Vec<ResultDoc> = results
-                .iter()
-                .map(|(k, r)| ResultDoc::new(*k, estimator, r))
-                .collect();
+            let docs: Vec<ResultDoc> =
+                results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
             let text = match docs.as_slice() {
                 [one] if !compare => serde_json::to_string(one),
                 _ => serde_json::to_string(&CompareDoc { results: docs }),
@@ -583,10 +544,8 @@ fn render(
             _ => api::compare_csv(results),
         },
         Format::Svg => {
-            let docs: Vec<ResultDoc> = results
-                .iter()
-                .map(|(k, r)| ResultDoc::new(*k, estimator, r))
-                .collect();
+            let docs: Vec<ResultDoc> =
+                results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
             let svg = match docs.as_slice() {
                 [one] if !compare => api::mission_svg(one),
                 _ => api::compare_svg(&docs, None),
@@ -648,12 +607,8 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
     );
     for (kind, r) in results {
         let mt = &r.metrics;
-        let statuses: Vec<String> = mt
-            .solver
-            .status_counts
-            .iter()
-            .map(|(label, n)| format!("{label} {n}"))
-            .collect();
+        let statuses: Vec<String> =
+            mt.solver.status_counts.iter().map(|(label, n)| format!("{label} {n}")).collect();
         let _ = writeln!(
             out,
             "{:<17} {:<17} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>7} {:>10} {:>9} {:>8} {:>8}  {}",

@@ -46,9 +46,7 @@ pub async fn run(
     };
 
     let ttl = service.sessions.limits().idle_ttl;
-    let every = options
-        .evict_every
-        .unwrap_or_else(|| (ttl / 10).max(Duration::from_secs(1)));
+    let every = options.evict_every.unwrap_or_else(|| (ttl / 10).max(Duration::from_secs(1)));
     let sessions = service.sessions.clone();
     let evictor = tokio::spawn({
         let stop = stopped(stop_rx.clone());
@@ -78,12 +76,7 @@ pub async fn run(
 
     let mut grpc_options = options.grpc.clone();
     grpc_options.tls = grpc_options.tls.or_else(|| options.tls.clone());
-    let grpc_task = tokio::spawn(grpc::serve(
-        grpc_listener,
-        service.clone(),
-        grpc_options,
-        stopped(stop_rx.clone()),
-    ));
+    let grpc_task = tokio::spawn(grpc::serve(grpc_listener, service.clone(), grpc_options, stopped(stop_rx.clone())));
     let app = rest::router(service, options.rest.clone());
     let http_task = match &options.tls {
         Some(tls) => {
@@ -96,8 +89,7 @@ pub async fn run(
             let http_listener = http_listener.tap_io(|tcp| {
                 let _ = tcp.set_nodelay(true);
             });
-            let serve =
-                axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
+            let serve = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
             tokio::spawn(async move { serve.await })
         }
     };
@@ -106,8 +98,7 @@ pub async fn run(
     tracing::info!("shutting down: draining in-flight requests");
     let _ = stop_tx.send(true);
     let (g, h, _) = tokio::join!(grpc_task, http_task, evictor);
-    g.map_err(std::io::Error::other)?
-        .map_err(std::io::Error::other)?;
+    g.map_err(std::io::Error::other)?.map_err(std::io::Error::other)?;
     h.map_err(std::io::Error::other)??;
     Ok(())
 }

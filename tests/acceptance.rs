@@ -19,13 +19,7 @@ fn tuned(estimator: EstimatorKind) -> Settings {
 }
 
 fn failures(r: &MissionResult) -> usize {
-    r.metrics
-        .solver
-        .status_counts
-        .iter()
-        .filter(|(k, _)| k.as_str() == "infeasible" || k.as_str() == "solver_failure")
-        .map(|(_, v)| v)
-        .sum()
+    r.metrics.solver.status_counts.iter().filter(|(k, _)| k.as_str() == "infeasible" || k.as_str() == "solver_failure").map(|(_, v)| v).sum()
 }
 
 #[test]
@@ -33,16 +27,8 @@ fn full_state_keeps_the_swing_within_the_paper_bounds_and_settles_in_time() {
     let r = fly(tuned(EstimatorKind::FullState), &Mission::paper());
     let m = &r.metrics;
     assert!(r.termination.is_completed(), "{:?}", r.termination);
-    assert!(
-        m.max_swing.alpha <= ALPHA_MAX * 1.02,
-        "max |α| = {}",
-        m.max_swing.alpha
-    );
-    assert!(
-        m.max_swing.beta <= BETA_MAX * 1.02,
-        "max |β| = {}",
-        m.max_swing.beta
-    );
+    assert!(m.max_swing.alpha <= ALPHA_MAX * 1.02, "max |α| = {}", m.max_swing.alpha);
+    assert!(m.max_swing.beta <= BETA_MAX * 1.02, "max |β| = {}", m.max_swing.beta);
     // Settling within 3.5 s and at most 1 % overshoot of each step (1, 2, 3 m).
     for (name, t, over, step) in [
         ("x", m.settling_time.x, m.overshoot.x, 1.0),
@@ -63,15 +49,8 @@ fn the_paper_preset_stays_selectable_and_flies_with_full_state() {
     let r = fly(s, &Mission::paper());
     assert!(r.termination.is_completed());
     // MODEL.md §5: about 0.106 / 0.196 with ny = 10 and no tightening — just outside.
-    assert!(
-        r.metrics.max_swing.alpha < 0.12 && r.metrics.max_swing.beta < 0.22,
-        "{:?}",
-        r.metrics.max_swing
-    );
-    assert!(
-        r.metrics.max_swing.beta > BETA_MAX,
-        "the paper preset is expected to exceed |β| ≤ 0.1745 slightly"
-    );
+    assert!(r.metrics.max_swing.alpha < 0.12 && r.metrics.max_swing.beta < 0.22, "{:?}", r.metrics.max_swing);
+    assert!(r.metrics.max_swing.beta > BETA_MAX, "the paper preset is expected to exceed |β| ≤ 0.1745 slightly");
 }
 
 #[test]
@@ -116,11 +95,7 @@ fn the_independent_model_is_available_and_reported_honestly() {
     // MODEL.md §5: on the nonlinear plant it cannot hold the swing bounds with this tuning.
     let r = fly(tuned(EstimatorKind::IndependentModel), &Mission::paper());
     assert!(r.termination.is_completed());
-    assert!(
-        r.metrics.max_swing.beta > BETA_MAX,
-        "{:?}",
-        r.metrics.max_swing
-    );
+    assert!(r.metrics.max_swing.beta > BETA_MAX, "{:?}", r.metrics.max_swing);
 }
 
 #[test]
@@ -131,10 +106,7 @@ fn unconstrained_mpc_swings_more_than_constrained() {
     let unconstrained = fly(s, &Mission::paper());
     let c = &constrained.metrics.max_swing;
     let u = &unconstrained.metrics.max_swing;
-    assert!(
-        u.alpha > c.alpha && u.beta > c.beta,
-        "constrained {c:?}, unconstrained {u:?}"
-    );
+    assert!(u.alpha > c.alpha && u.beta > c.beta, "constrained {c:?}, unconstrained {u:?}");
 }
 
 #[test]

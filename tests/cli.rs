@@ -9,33 +9,19 @@ use serde_json::Value;
 fn payload_mpc(args: &[&str], stdin: Option<&str>) -> Output {
     let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
         .args(args)
-        .stdin(if stdin.is_some() {
-            Stdio::piped()
-        } else {
-            Stdio::null()
-        })
+        .stdin(if stdin.is_some() { Stdio::piped() } else { Stdio::null() })
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("the binary starts");
     if let Some(text) = stdin {
-        child
-            .stdin
-            .take()
-            .unwrap()
-            .write_all(text.as_bytes())
-            .unwrap();
+        child.stdin.take().unwrap().write_all(text.as_bytes()).unwrap();
     }
     child.wait_with_output().expect("the binary finishes")
 }
 
 fn stdout(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "exit {:?}, stderr: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "exit {:?}, stderr: {}", out.status, String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout.clone()).unwrap()
 }
 
@@ -55,10 +41,7 @@ fn empty_mission_json_has_the_documented_keys() {
         assert!(m["max_swing"][k].is_number(), "max_swing.{k}");
     }
     for k in ["x", "y", "z", "alpha", "beta"] {
-        assert!(
-            m["settling_time"][k].is_number() || m["settling_time"][k].is_null(),
-            "settling_time.{k}"
-        );
+        assert!(m["settling_time"][k].is_number() || m["settling_time"][k].is_null(), "settling_time.{k}");
     }
     for k in ["x", "y", "z"] {
         assert!(m["overshoot"][k].is_number(), "overshoot.{k}");
@@ -66,10 +49,7 @@ fn empty_mission_json_has_the_documented_keys() {
     assert!(m["constraint_violation"]["max"].is_number());
     assert!(m["constraint_violation"]["integral"].is_number());
     for k in ["p50", "p99", "max"] {
-        assert!(
-            m["solver"]["solve_time_us"][k].is_number(),
-            "solve_time_us.{k}"
-        );
+        assert!(m["solver"]["solve_time_us"][k].is_number(), "solve_time_us.{k}");
     }
     assert!(m["solver"]["status_counts"].is_object());
     assert!(m["solver"]["iterations"]["max"].is_number());
@@ -77,12 +57,7 @@ fn empty_mission_json_has_the_documented_keys() {
     let tr = &v["trajectory"];
     let n = tr["t"].as_array().unwrap().len();
     assert!((1000..=1002).contains(&n), "{n} points");
-    for (key, width) in [
-        ("outputs", 8),
-        ("inputs", 4),
-        ("states", 16),
-        ("references", 8),
-    ] {
+    for (key, width) in [("outputs", 8), ("inputs", 4), ("states", 16), ("references", 8)] {
         let rows = tr[key].as_array().unwrap();
         assert_eq!(rows.len(), n, "{key}");
         assert_eq!(rows[0].as_array().unwrap().len(), width, "{key} width");
@@ -109,9 +84,7 @@ fn paper_scenario_with_full_state_meets_the_paper_bounds() {
     assert!(alpha <= 0.1047 * 1.02, "max |alpha| = {alpha}");
     assert!(beta <= 0.1745 * 1.02, "max |beta| = {beta}");
     for axis in ["x", "y", "z"] {
-        let t = m["settling_time"][axis]
-            .as_f64()
-            .unwrap_or_else(|| panic!("{axis} did not settle"));
+        let t = m["settling_time"][axis].as_f64().unwrap_or_else(|| panic!("{axis} did not settle"));
         assert!(t <= 3.5, "{axis} settles at {t} s");
     }
 }
@@ -119,26 +92,11 @@ fn paper_scenario_with_full_state_meets_the_paper_bounds() {
 #[test]
 fn bad_input_exits_2_naming_the_field() {
     for (doc, path) in [
-        (
-            r#"{"controller": {"ny": "x"}}"#,
-            "controller.ny: invalid type: string \"x\", expected usize",
-        ),
-        (
-            r#"{"controller": {"q": [1, 2]}}"#,
-            "controller.q: expected 8 numbers",
-        ),
-        (
-            r#"{"plant": {"payload_mass": 0}}"#,
-            "plant.payload_mass: expected a finite number > 0",
-        ),
-        (
-            r#"{"wind": {"speed": 3}}"#,
-            "wind.speed: unknown field `speed`",
-        ),
-        (
-            r#"{"controller": {"ny": 2, "nu": 3}}"#,
-            "controller.nu: expected 1 ..= ny (2)",
-        ),
+        (r#"{"controller": {"ny": "x"}}"#, "controller.ny: invalid type: string \"x\", expected usize"),
+        (r#"{"controller": {"q": [1, 2]}}"#, "controller.q: expected 8 numbers"),
+        (r#"{"plant": {"payload_mass": 0}}"#, "plant.payload_mass: expected a finite number > 0"),
+        (r#"{"wind": {"speed": 3}}"#, "wind.speed: unknown field `speed`"),
+        (r#"{"controller": {"ny": 2, "nu": 3}}"#, "controller.nu: expected 1 ..= ny (2)"),
         ("{\"duration\": \n", "duration: EOF while parsing"),
     ] {
         let out = payload_mpc(&["mission", "-"], Some(doc));
@@ -159,47 +117,27 @@ fn compare_gives_three_rows_and_reports_early_ends() {
     let text = stdout(&payload_mpc(&["mission", "--compare"], None));
     let rows: Vec<&str> = text
         .lines()
-        .filter(|l| {
-            ["mpc ", "mpc-unconstrained ", "lqr "]
-                .iter()
-                .any(|p| l.starts_with(p))
-        })
+        .filter(|l| ["mpc ", "mpc-unconstrained ", "lqr "].iter().any(|p| l.starts_with(p)))
         .collect();
     assert_eq!(rows.len(), 3, "{text}");
     assert!(
-        rows[0].starts_with("mpc ")
-            && rows[1].starts_with("mpc-unconstrained")
-            && rows[2].starts_with("lqr")
+        rows[0].starts_with("mpc ") && rows[1].starts_with("mpc-unconstrained") && rows[2].starts_with("lqr")
     );
 
-    let v = json(&payload_mpc(
-        &["mission", "--compare", "--format", "json"],
-        None,
-    ));
+    let v = json(&payload_mpc(&["mission", "--compare", "--format", "json"], None));
     let results = v["results"].as_array().unwrap();
-    let names: Vec<&str> = results
-        .iter()
-        .map(|r| r["controller"].as_str().unwrap())
-        .collect();
+    let names: Vec<&str> = results.iter().map(|r| r["controller"].as_str().unwrap()).collect();
     assert_eq!(names, ["mpc", "mpc-unconstrained", "lqr"]);
     assert_eq!(results[0]["termination"]["kind"], "completed");
     for r in results {
         // The paper-tuned baselines may lose the payload on the nonlinear plant: that is a
         // reported outcome with its message, not a crash.
         let kind = r["termination"]["kind"].as_str().unwrap();
-        assert!(
-            ["completed", "plant-error", "policy-error"].contains(&kind),
-            "{kind}"
-        );
+        assert!(["completed", "plant-error", "policy-error"].contains(&kind), "{kind}");
         if kind != "completed" {
-            assert!(r["termination"]["message"]
-                .as_str()
-                .is_some_and(|m| !m.is_empty()));
+            assert!(r["termination"]["message"].as_str().is_some_and(|m| !m.is_empty()));
             assert!(
-                text.contains(&format!(
-                    "note: {} ended early",
-                    r["controller"].as_str().unwrap()
-                )),
+                text.contains(&format!("note: {} ended early", r["controller"].as_str().unwrap())),
                 "{text}"
             );
         }
@@ -217,30 +155,16 @@ fn csv_has_the_header_and_a_row_per_10_ms() {
     let rows: Vec<&str> = lines.collect();
     assert!((1000..=1002).contains(&rows.len()), "{} rows", rows.len());
     assert!(rows.iter().all(|r| r.split(',').count() == 21));
-    assert!(
-        rows.last().unwrap().starts_with("10,"),
-        "{}",
-        rows.last().unwrap()
-    );
+    assert!(rows.last().unwrap().starts_with("10,"), "{}", rows.last().unwrap());
 }
 
 #[test]
 fn svg_draws_the_figure_and_the_comparison() {
-    let one = stdout(&payload_mpc(
-        &["mission", "-", "--format", "svg"],
-        Some(r#"{"duration": 1}"#),
-    ));
+    let one = stdout(&payload_mpc(&["mission", "-", "--format", "svg"], Some(r#"{"duration": 1}"#)));
     assert!(one.starts_with("<svg") && one.trim_end().ends_with("</svg>"));
     assert!(one.contains("Swing angles") && one.contains("Torques"));
-    let many = stdout(&payload_mpc(
-        &["mission", "-", "--compare", "--format", "svg"],
-        Some(r#"{"duration": 1}"#),
-    ));
-    assert!(
-        many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman"),
-        "{}",
-        many.chars().take(400).collect::<String>()
-    );
+    let many = stdout(&payload_mpc(&["mission", "-", "--compare", "--format", "svg"], Some(r#"{"duration": 1}"#)));
+    assert!(many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman"), "{}", many.chars().take(400).collect::<String>());
 }
 
 #[test]
@@ -249,33 +173,16 @@ fn print_defaults_round_trips_and_output_goes_to_a_file() {
     let v: Value = serde_json::from_str(&defaults).unwrap();
     assert_eq!(v["controller"]["ny"], 15);
     assert_eq!(v["duration"], 10.0);
-    let again = stdout(&payload_mpc(
-        &["mission", "-", "--print-defaults"],
-        Some(&defaults),
-    ));
-    assert_eq!(
-        again, defaults,
-        "the rendered mission parses back to itself"
-    );
+    let again = stdout(&payload_mpc(&["mission", "-", "--print-defaults"], Some(&defaults)));
+    assert_eq!(again, defaults, "the rendered mission parses back to itself");
 
     let dir = std::env::temp_dir().join(format!("payload-mpc-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mission = dir.join("mission.json");
-    std::fs::write(
-        &mission,
-        r#"{"duration": 1, "controller": {"estimator": "full-state"}}"#,
-    )
-    .unwrap();
+    std::fs::write(&mission, r#"{"duration": 1, "controller": {"estimator": "full-state"}}"#).unwrap();
     let target = dir.join("out.json");
     let out = payload_mpc(
-        &[
-            "mission",
-            mission.to_str().unwrap(),
-            "--format",
-            "json",
-            "--output",
-            target.to_str().unwrap(),
-        ],
+        &["mission", mission.to_str().unwrap(), "--format", "json", "--output", target.to_str().unwrap()],
         None,
     );
     assert!(stdout(&out).is_empty());
@@ -286,40 +193,17 @@ fn print_defaults_round_trips_and_output_goes_to_a_file() {
 
 #[test]
 fn serve_refuses_bad_store_tls_and_instance_flags_before_serving() {
-    let key_only =
-        std::env::temp_dir().join(format!("payload-mpc-cli-{}-key.pem", std::process::id()));
-    std::fs::write(
-        &key_only,
-        "-----BEGIN PRIVATE KEY-----\nAAAA\n-----END PRIVATE KEY-----\n",
-    )
-    .unwrap();
+    let key_only = std::env::temp_dir().join(format!("payload-mpc-cli-{}-key.pem", std::process::id()));
+    std::fs::write(&key_only, "-----BEGIN PRIVATE KEY-----\nAAAA\n-----END PRIVATE KEY-----\n").unwrap();
     let key = key_only.to_str().unwrap();
     let cases: [(&[&str], &str); 4] = [
         (&["--ephemeral", "--instance", "Bad_Name"], "--instance"),
-        (
-            &[
-                "--ephemeral",
-                "--tls-cert",
-                "/nonexistent/cert.pem",
-                "--tls-key",
-                key,
-            ],
-            "/nonexistent/cert.pem",
-        ),
-        (
-            &["--ephemeral", "--tls-cert", key, "--tls-key", key],
-            "certificate",
-        ),
+        (&["--ephemeral", "--tls-cert", "/nonexistent/cert.pem", "--tls-key", key], "/nonexistent/cert.pem"),
+        (&["--ephemeral", "--tls-cert", key, "--tls-key", key], "certificate"),
         (&["--ephemeral", "--store", "elsewhere.redb"], "--ephemeral"),
     ];
     for (flags, named) in cases {
-        let mut args = vec![
-            "serve",
-            "--grpc-addr",
-            "127.0.0.1:0",
-            "--http-addr",
-            "127.0.0.1:0",
-        ];
+        let mut args = vec!["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"];
         args.extend_from_slice(flags);
         let out = payload_mpc(&args, None);
         let err = String::from_utf8_lossy(&out.stderr);

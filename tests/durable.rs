@@ -17,12 +17,7 @@ use common::Server;
 /// A server on the store file `store`.
 fn serve(store: &Path) -> Server {
     let server = common::serve([OsStr::new("--store"), store.as_os_str()]);
-    assert_eq!(
-        server.first_line["fields"]["store"],
-        store.display().to_string(),
-        "{}",
-        server.first_line
-    );
+    assert_eq!(server.first_line["fields"]["store"], store.display().to_string(), "{}", server.first_line);
     server
 }
 
@@ -36,8 +31,7 @@ impl Drop for Scratch {
 }
 
 fn scratch(name: &str) -> Scratch {
-    let dir =
-        std::env::temp_dir().join(format!("payload-mpc-durable-{}-{name}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("payload-mpc-durable-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     Scratch(dir)
@@ -49,16 +43,7 @@ const STEPS: u64 = 400;
 /// below read the very same doubles).
 fn outputs_at(k: u64) -> Vec<f64> {
     let t = k as f64 * 0.1;
-    let raw = vec![
-        0.4 * t.min(2.0),
-        0.6 * t.min(2.5),
-        0.9 * t.min(3.0),
-        0.0,
-        0.01 * (2.0 * t).sin(),
-        -0.01 * t.cos(),
-        0.03 * (1.5 * t).sin(),
-        0.04 * t.sin(),
-    ];
+    let raw = vec![0.4 * t.min(2.0), 0.6 * t.min(2.5), 0.9 * t.min(3.0), 0.0, 0.01 * (2.0 * t).sin(), -0.01 * t.cos(), 0.03 * (1.5 * t).sin(), 0.04 * t.sin()];
     serde_json::from_str(&serde_json::to_string(&raw).unwrap()).unwrap()
 }
 
@@ -74,19 +59,10 @@ fn expected(r: &StepReply) -> Value {
 }
 
 fn http() -> reqwest::blocking::Client {
-    reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .build()
-        .unwrap()
+    reqwest::blocking::Client::builder().timeout(Duration::from_secs(10)).build().unwrap()
 }
 
-fn step(
-    client: &reqwest::blocking::Client,
-    base: &str,
-    id: &str,
-    secret: &str,
-    k: u64,
-) -> Result<Value, String> {
+fn step(client: &reqwest::blocking::Client, base: &str, id: &str, secret: &str, k: u64) -> Result<Value, String> {
     let r = client
         .post(format!("{base}/v1/sessions/{id}/step"))
         .header("x-session-secret", secret)
@@ -111,36 +87,15 @@ fn kill_9_mid_mission_then_retry_gives_a_bit_identical_mission() {
         let s = Sessions::new(Limits::default());
         let new = s.create(SessionConfig::default()).unwrap();
         (0..STEPS)
-            .map(|k| {
-                s.step(
-                    &new.id,
-                    &new.secret,
-                    &StepInput {
-                        k,
-                        outputs: outputs_at(k),
-                        state: None,
-                        reference: None,
-                    },
-                )
-                .unwrap()
-            })
+            .map(|k| s.step(&new.id, &new.secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap())
             .collect()
     };
-    assert!(
-        reference.iter().any(|r| !r.diagnostics.active.is_empty()),
-        "the mission never reached a constraint"
-    );
+    assert!(reference.iter().any(|r| !r.diagnostics.active.is_empty()), "the mission never reached a constraint");
 
     let client = http();
     let mut server = serve(&store);
     let base = format!("http://{}", server.http);
-    let created: Value = client
-        .post(format!("{base}/v1/sessions"))
-        .json(&json!({}))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let created: Value = client.post(format!("{base}/v1/sessions")).json(&json!({})).send().unwrap().json().unwrap();
     let id = created["id"].as_str().unwrap().to_string();
     let secret = created["secret"].as_str().unwrap().to_string();
 
@@ -170,11 +125,7 @@ fn kill_9_mid_mission_then_retry_gives_a_bit_identical_mission() {
         });
         // Kill while the client is stepping: once step `kill_after` is acknowledged, at a moment
         // that varies with the round (the next request is usually in flight).
-        while acked
-            .recv_timeout(Duration::from_secs(30))
-            .expect("the client steps")
-            < kill_after
-        {}
+        while acked.recv_timeout(Duration::from_secs(30)).expect("the client steps") < kill_after {}
         std::thread::sleep(Duration::from_micros(300 * round as u64));
         server.child.kill().unwrap(); // SIGKILL: no drain, no flush.
         server.child.wait().unwrap();
@@ -186,30 +137,17 @@ fn kill_9_mid_mission_then_retry_gives_a_bit_identical_mission() {
         }
         server = serve(&store);
         let base = format!("http://{}", server.http);
-        let info: Value = client
-            .get(format!("{base}/v1/sessions/{id}"))
-            .header("x-session-secret", &secret)
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
+        let info: Value =
+            client.get(format!("{base}/v1/sessions/{id}")).header("x-session-secret", &secret).send().unwrap().json().unwrap();
         let restored_next = info["next_k"].as_u64().unwrap();
         eprintln!("round {round}: killed after k = {next} acknowledged steps, the store had {restored_next}");
         // The store holds every acknowledged step, and at most the one in flight beyond it.
-        assert!(
-            restored_next == next || restored_next == next + 1,
-            "round {round}: next {next}, restored {restored_next}"
-        );
+        assert!(restored_next == next || restored_next == next + 1, "round {round}: next {next}, restored {restored_next}");
         if next > 0 {
             // Retrying the last acknowledged step gives its reply again, solve time and all.
             let again = step(&client, &base, &id, &secret, next - 1);
             if restored_next == next {
-                assert_eq!(
-                    again.unwrap(),
-                    *answered[next as usize - 1].as_ref().unwrap(),
-                    "round {round}: retry of k = {}",
-                    next - 1
-                );
+                assert_eq!(again.unwrap(), *answered[next as usize - 1].as_ref().unwrap(), "round {round}: retry of k = {}", next - 1);
             }
         }
         // The client retries the step it was waiting for; committed or not, the answer is the one
@@ -227,26 +165,14 @@ fn kill_9_mid_mission_then_retry_gives_a_bit_identical_mission() {
         next += 1;
     }
     for (k, (got, want)) in answered.iter().zip(&reference).enumerate() {
-        let got = got
-            .as_ref()
-            .unwrap_or_else(|| panic!("k = {k} never answered"));
-        assert_eq!(
-            comparable(got),
-            expected(want),
-            "k = {k} differs from the uninterrupted run"
-        );
+        let got = got.as_ref().unwrap_or_else(|| panic!("k = {k} never answered"));
+        assert_eq!(comparable(got), expected(want), "k = {k} differs from the uninterrupted run");
     }
     // A clean stop and start keeps the session too.
     drop(server);
     let server = serve(&store);
     let base = format!("http://{}", server.http);
-    let info: Value = client
-        .get(format!("{base}/v1/sessions/{id}"))
-        .header("x-session-secret", &secret)
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let info: Value = client.get(format!("{base}/v1/sessions/{id}")).header("x-session-secret", &secret).send().unwrap().json().unwrap();
     assert_eq!(info["next_k"], STEPS);
 }
 
@@ -257,28 +183,12 @@ fn a_second_server_on_the_same_store_is_refused_with_the_path() {
     let _first = serve(&store);
     let started = Instant::now();
     let out = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
-        .args([
-            "serve",
-            "--grpc-addr",
-            "127.0.0.1:0",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--store",
-        ])
+        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--store"])
         .arg(&store)
         .output()
         .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(2),
-        "a second server on the store was not refused"
-    );
+    assert_eq!(out.status.code(), Some(2), "a second server on the store was not refused");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("--store")
-            && err.contains(&store.display().to_string())
-            && err.contains("already open"),
-        "{err}"
-    );
+    assert!(err.contains("--store") && err.contains(&store.display().to_string()) && err.contains("already open"), "{err}");
     assert!(started.elapsed() < Duration::from_secs(30));
 }

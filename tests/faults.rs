@@ -18,13 +18,8 @@ use tonic::transport::Endpoint;
 /// A session config from the controller JSON `controller` (the REST body's `controller`).
 fn config(controller: serde_json::Value) -> SessionConfig {
     let doc: payload_mpc::api::ControllerDoc = serde_json::from_value(controller).unwrap();
-    let settings = doc
-        .to_settings(&payload_mpc::model::Params::default())
-        .unwrap();
-    SessionConfig {
-        settings,
-        ..SessionConfig::default()
-    }
+    let settings = doc.to_settings(&payload_mpc::model::Params::default()).unwrap();
+    SessionConfig { settings, ..SessionConfig::default() }
 }
 
 fn at_altitude(z: f64) -> StepInput {
@@ -32,12 +27,7 @@ fn at_altitude(z: f64) -> StepInput {
     state[4] = z;
     let mut outputs = vec![0.0; 8];
     outputs[2] = z;
-    StepInput {
-        k: 0,
-        outputs,
-        state: Some(state),
-        reference: None,
-    }
+    StepInput { k: 0, outputs, state: Some(state), reference: None }
 }
 
 #[test]
@@ -55,17 +45,10 @@ fn an_infeasible_step_falls_back_and_the_session_steps_on_as_if_it_never_happene
         });
         let service = Service::default();
         let hit = service.sessions.create(config(controller.clone())).unwrap();
-        let first = service
-            .sessions
-            .step(&hit.id, &hit.secret, &at_altitude(0.0))
-            .unwrap();
+        let first = service.sessions.step(&hit.id, &hit.secret, &at_altitude(0.0)).unwrap();
         assert_eq!(first.status.label(), "infeasible", "{solver}");
         // The fallback holds hover (the previous input, clipped to the bounds).
-        assert_eq!(
-            first.u,
-            payload_mpc::model::Params::default().hover_input(),
-            "{solver}"
-        );
+        assert_eq!(first.u, payload_mpc::model::Params::default().hover_input(), "{solver}");
 
         // From a feasible state the faulted session answers exactly what a fresh one does,
         // for several steps (the solver's own state included).
@@ -76,19 +59,9 @@ fn an_infeasible_step_falls_back_and_the_session_steps_on_as_if_it_never_happene
             next.k = k + 1;
             let after = service.sessions.step(&hit.id, &hit.secret, &next).unwrap();
             next.k = k;
-            let clean = service
-                .sessions
-                .step(&fresh.id, &fresh.secret, &next)
-                .unwrap();
-            assert!(
-                !after.status.is_fallback(),
-                "{solver} step {k}: {:?}",
-                after.status
-            );
-            assert_eq!(
-                after.u, clean.u,
-                "{solver} step {k}: the infeasible step left nothing behind"
-            );
+            let clean = service.sessions.step(&fresh.id, &fresh.secret, &next).unwrap();
+            assert!(!after.status.is_fallback(), "{solver} step {k}: {:?}", after.status);
+            assert_eq!(after.u, clean.u, "{solver} step {k}: the infeasible step left nothing behind");
             assert_eq!(after.status, clean.status, "{solver} step {k}");
         }
     }
@@ -101,61 +74,29 @@ async fn a_client_that_drops_its_stream_mid_mission_leaves_the_session_usable() 
     let h = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = g.local_addr().unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let task = tokio::spawn(server::run(
-        g,
-        h,
-        service.clone(),
-        ServerOptions::default(),
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
-    let channel = Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .connect()
-        .await
-        .unwrap();
+    let task = tokio::spawn(server::run(g, h, service.clone(), ServerOptions::default(), async move {
+        let _ = stop_rx.await;
+    }));
+    let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
     let mut client = ControllerClient::new(channel);
-    let created = client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let created = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
     let (id, secret) = (created.id, created.secret);
-    let step = |k: u64| pb::StepRequest {
-        session_id: id.clone(),
-        k,
-        outputs: vec![0.01 * k as f64; 8],
-        ..Default::default()
-    };
+    let step = |k: u64| pb::StepRequest { session_id: id.clone(), k, outputs: vec![0.01 * k as f64; 8], ..Default::default() };
     // Every call on the session carries its secret, as a client's does.
     fn with_secret<T>(secret: &str, message: T) -> tonic::Request<T> {
         let mut r = tonic::Request::new(message);
-        r.metadata_mut()
-            .insert("x-session-secret", secret.parse().unwrap());
+        r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
         r
     }
 
     // Five steps over a stream, then the client vanishes without closing it cleanly.
     {
         let (tx, rx) = tokio::sync::mpsc::channel(4);
-        let mut replies = client
-            .step_stream(with_secret(
-                &secret,
-                tokio_stream::wrappers::ReceiverStream::new(rx),
-            ))
-            .await
-            .unwrap()
-            .into_inner();
+        let mut replies =
+            client.step_stream(with_secret(&secret, tokio_stream::wrappers::ReceiverStream::new(rx))).await.unwrap().into_inner();
         for k in 0..5 {
             tx.send(step(k)).await.unwrap();
-            assert!(replies
-                .message()
-                .await
-                .unwrap()
-                .unwrap()
-                .error_code
-                .is_none());
+            assert!(replies.message().await.unwrap().unwrap().error_code.is_none());
         }
         // One more request sent whose reply is never read, then everything is dropped.
         tx.send(step(5)).await.unwrap();
@@ -163,25 +104,12 @@ async fn a_client_that_drops_its_stream_mid_mission_leaves_the_session_usable() 
     // The session goes on over unary from where the stream left it (k = 5 answered or not,
     // never half-applied), and a second stream can be opened on it.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    let get = with_secret(
-        &secret,
-        pb::SessionRef {
-            session_id: id.clone(),
-        },
-    );
+    let get = with_secret(&secret, pb::SessionRef { session_id: id.clone() });
     let next_k = client.get_session(get).await.unwrap().into_inner().next_k;
     assert!(next_k == 5 || next_k == 6, "next_k {next_k}");
-    let reply = client
-        .step(with_secret(&secret, step(next_k)))
-        .await
-        .unwrap()
-        .into_inner();
+    let reply = client.step(with_secret(&secret, step(next_k))).await.unwrap().into_inner();
     assert_eq!(reply.k, next_k);
     // Nothing holds the server open: it stops promptly.
     stop_tx.send(()).unwrap();
-    tokio::time::timeout(Duration::from_secs(10), task)
-        .await
-        .expect("the server stops")
-        .unwrap()
-        .unwrap();
+    tokio::time::timeout(Duration::from_secs(10), task).await.expect("the server stops").unwrap().unwrap();
 }

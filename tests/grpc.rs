@@ -34,8 +34,7 @@ impl App {
     fn authorized<T>(&self, message: T) -> Request<T> {
         let mut r = Request::new(message);
         if let Some(t) = &self.token {
-            r.metadata_mut()
-                .insert("authorization", format!("Bearer {t}").parse().unwrap());
+            r.metadata_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
         }
         r
     }
@@ -45,8 +44,7 @@ impl App {
     fn on_session<T>(&self, id: &str, message: T) -> Request<T> {
         let mut r = self.authorized(message);
         if let Some(secret) = self.secrets.get(id) {
-            r.metadata_mut()
-                .insert("x-session-secret", secret.parse().unwrap());
+            r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
         }
         if let Ok(v) = id.parse() {
             r.metadata_mut().insert("x-session-id", v);
@@ -60,35 +58,17 @@ impl App {
     }
 
     async fn get_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
-        let r = self.on_session(
-            id,
-            pb::SessionRef {
-                session_id: id.into(),
-            },
-        );
+        let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
         self.client.get_session(r).await
     }
 
     async fn reset_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
-        let r = self.on_session(
-            id,
-            pb::SessionRef {
-                session_id: id.into(),
-            },
-        );
+        let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
         self.client.reset_session(r).await
     }
 
-    async fn delete_session(
-        &mut self,
-        id: &str,
-    ) -> Result<Response<pb::DeleteSessionReply>, Status> {
-        let r = self.on_session(
-            id,
-            pb::SessionRef {
-                session_id: id.into(),
-            },
-        );
+    async fn delete_session(&mut self, id: &str) -> Result<Response<pb::DeleteSessionReply>, Status> {
+        let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
         self.client.delete_session(r).await
     }
 
@@ -143,22 +123,11 @@ async fn spawn_app_on(service: Service, opts: GrpcOptions) -> App {
     let server = tokio::spawn(serve(listener, service, opts.clone(), async {
         let _ = rx.await;
     }));
-    let channel = Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .tcp_nodelay(true)
-        .connect()
-        .await
-        .unwrap();
+    let channel =
+        Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap();
     let client = ControllerClient::new(channel).max_decoding_message_size(64 * 1024 * 1024);
     let token = opts.auth_token.clone();
-    App {
-        addr,
-        client,
-        shutdown: Some(tx),
-        server: Some(server),
-        secrets: HashMap::new(),
-        token,
-    }
+    App { addr, client, shutdown: Some(tx), server: Some(server), secrets: HashMap::new(), token }
 }
 
 async fn spawn_app() -> App {
@@ -186,38 +155,23 @@ fn outputs_at(k: u64) -> Vec<f64> {
 }
 
 fn step_req(id: &str, k: u64) -> pb::StepRequest {
-    pb::StepRequest {
-        session_id: id.into(),
-        k,
-        outputs: outputs_at(k),
-        ..Default::default()
-    }
+    pb::StepRequest { session_id: id.into(), k, outputs: outputs_at(k), ..Default::default() }
 }
 
 /// Creates a session; the app keeps its secret for the helpers' later calls.
 async fn create(app: &mut App, req: pb::CreateSessionRequest) -> Result<pb::SessionInfo, Status> {
     let req = app.authorized(req);
-    let info = app
-        .client
-        .create_session(req)
-        .await
-        .map(|r| r.into_inner())?;
+    let info = app.client.create_session(req).await.map(|r| r.into_inner())?;
     app.secrets.insert(info.id.clone(), info.secret.clone());
     Ok(info)
 }
 
 async fn new_session(app: &mut App) -> String {
-    create(app, pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .id
+    create(app, pb::CreateSessionRequest::default()).await.unwrap().id
 }
 
 fn with_controller(c: pb::ControllerConfig) -> pb::CreateSessionRequest {
-    pb::CreateSessionRequest {
-        controller: Some(c),
-        ..Default::default()
-    }
+    pb::CreateSessionRequest { controller: Some(c), ..Default::default() }
 }
 
 fn violation_fields(s: &Status) -> Vec<String> {
@@ -246,20 +200,11 @@ fn bits(u: &[f64]) -> Vec<u64> {
 #[tokio::test]
 async fn an_empty_create_request_gives_a_32_hex_id_and_the_default_controller() {
     let mut app = spawn_app().await;
-    let info = create(&mut app, pb::CreateSessionRequest::default())
-        .await
-        .unwrap();
+    let info = create(&mut app, pb::CreateSessionRequest::default()).await.unwrap();
     assert_eq!(info.id.len(), 32);
-    assert!(
-        info.id.chars().all(|c| c.is_ascii_hexdigit()),
-        "{}",
-        info.id
-    );
+    assert!(info.id.chars().all(|c| c.is_ascii_hexdigit()), "{}", info.id);
     assert_eq!(info.next_k, 0);
-    assert_eq!(
-        (info.kind.as_str(), info.estimator.as_str()),
-        ("mpc", "kalman")
-    );
+    assert_eq!((info.kind.as_str(), info.estimator.as_str()), ("mpc", "kalman"));
     assert_eq!((info.ny, info.nu), (15, 3));
     assert_eq!(info.reference, vec![1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     assert_eq!(info.last_status, "");
@@ -273,11 +218,7 @@ async fn an_empty_create_request_gives_a_32_hex_id_and_the_default_controller() 
 #[tokio::test]
 async fn sessions_live_through_get_list_reset_and_delete() {
     // With a token: listing is an operator's call.
-    let mut app = spawn_app_with(GrpcOptions {
-        auth_token: Some("operator".into()),
-        ..Default::default()
-    })
-    .await;
+    let mut app = spawn_app_with(GrpcOptions { auth_token: Some("operator".into()), ..Default::default() }).await;
     let a = new_session(&mut app).await;
     let b = create(
         &mut app,
@@ -292,10 +233,7 @@ async fn sessions_live_through_get_list_reset_and_delete() {
     assert_eq!((b.ny, b.kind.as_str()), (12, "lqr"));
 
     let all = app.list_sessions().await.unwrap().into_inner().sessions;
-    assert!(
-        all.iter().all(|s| s.secret.is_empty()),
-        "a list carries no secrets"
-    );
+    assert!(all.iter().all(|s| s.secret.is_empty()), "a list carries no secrets");
     let listed: Vec<String> = all.into_iter().map(|s| s.id).collect();
     let mut expected = vec![a.clone(), b.id.clone()];
     expected.sort();
@@ -307,7 +245,8 @@ async fn sessions_live_through_get_list_reset_and_delete() {
     assert_eq!(got.next_k, 2);
     assert!(!got.last_status.is_empty());
 
-    let reset = app.reset_session(&a.clone()).await.unwrap().into_inner();
+    let reset =
+        app.reset_session(&a.clone()).await.unwrap().into_inner();
     assert_eq!((reset.next_k, reset.last_status.as_str()), (0, ""));
     app.step(step_req(&a, 0)).await.unwrap();
 
@@ -332,11 +271,7 @@ async fn steps_answer_four_inputs_and_a_status_and_advance_k() {
         assert_eq!(r.body_torques.len(), 3);
         assert_eq!(r.du.len(), 4);
         assert_eq!(r.d_hat.len(), 8);
-        assert!(
-            ["optimal", "softened", "saturated"].contains(&r.status.as_str()),
-            "{}",
-            r.status
-        );
+        assert!(["optimal", "softened", "saturated"].contains(&r.status.as_str()), "{}", r.status);
         assert!(!r.path.is_empty());
         assert!(r.error_code.is_none() && r.error.is_empty());
     }
@@ -372,14 +307,7 @@ async fn skipped_and_stale_indices_are_failed_preconditions_naming_k() {
     let skipped = app.step(step_req(&id, 1)).await.unwrap_err();
     assert_eq!(skipped.code(), Code::FailedPrecondition, "{skipped:?}");
     assert_eq!(violation_fields(&skipped), vec!["k"]);
-    assert_eq!(
-        skipped
-            .get_details_precondition_failure()
-            .unwrap()
-            .violations[0]
-            .subject,
-        "k"
-    );
+    assert_eq!(skipped.get_details_precondition_failure().unwrap().violations[0].subject, "k");
     for k in 0..4 {
         app.step(step_req(&id, k)).await.unwrap();
     }
@@ -402,21 +330,11 @@ async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
 
     let mut unary = Vec::new();
     for k in 0..N {
-        unary.push(
-            app.step(step_req(&unary_id, k))
-                .await
-                .unwrap()
-                .into_inner()
-                .u,
-        );
+        unary.push(app.step(step_req(&unary_id, k)).await.unwrap().into_inner().u);
     }
 
     let requests: Vec<pb::StepRequest> = (0..N).map(|k| step_req(&stream_id, k)).collect();
-    let mut replies = app
-        .step_stream(&stream_id, tokio_stream::iter(requests))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut replies = app.step_stream(&stream_id, tokio_stream::iter(requests)).await.unwrap().into_inner();
     let mut streamed = Vec::new();
     while let Some(r) = replies.message().await.unwrap() {
         assert_eq!(r.k, streamed.len() as u64, "replies come in request order");
@@ -428,31 +346,15 @@ async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
     let (id, secret) = (&local_session.id, &local_session.secret);
     let in_process: Vec<Vec<f64>> = (0..N)
         .map(|k| {
-            let input = StepInput {
-                k,
-                outputs: outputs_at(k),
-                state: None,
-                reference: None,
-            };
-            local
-                .sessions
-                .step(id, secret, &input)
-                .unwrap()
-                .u
-                .iter()
-                .copied()
-                .collect()
+            let input = StepInput { k, outputs: outputs_at(k), state: None, reference: None };
+            local.sessions.step(id, secret, &input).unwrap().u.iter().copied().collect()
         })
         .collect();
 
     assert_eq!(streamed.len(), N as usize);
     for k in 0..N as usize {
         assert_eq!(bits(&unary[k]), bits(&in_process[k]), "unary step {k}");
-        assert_eq!(
-            bits(&streamed[k]),
-            bits(&in_process[k]),
-            "streamed step {k}"
-        );
+        assert_eq!(bits(&streamed[k]), bits(&in_process[k]), "streamed step {k}");
     }
     app.stop().await;
 }
@@ -469,12 +371,9 @@ async fn steps_with_a_setpoint_or_a_preview_reference() {
     });
     app.step(req).await.unwrap();
     let mut req = step_req(&id, 1);
-    let rows: Vec<f64> = (0..20)
-        .flat_map(|i| [0.05 * i as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        .collect();
-    req.reference = Some(pb::Reference {
-        kind: Some(reference::Kind::Preview(pb::Preview { values: rows })),
-    });
+    let rows: Vec<f64> = (0..20).flat_map(|i| [0.05 * i as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]).collect();
+    req.reference =
+        Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: rows })) });
     let r = app.step(req).await.unwrap().into_inner();
     assert_eq!(r.u.len(), 4);
     app.stop().await;
@@ -497,67 +396,36 @@ async fn wrong_vector_lengths_are_named() {
     req.state = vec![0.0; 15];
     assert_invalid(app.step(req).await, "state");
     let mut req = step_req(&id, 0);
-    req.reference = Some(pb::Reference {
-        kind: Some(reference::Kind::Setpoint(pb::Setpoint {
-            values: vec![1.0; 7],
-        })),
-    });
+    req.reference =
+        Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values: vec![1.0; 7] })) });
     assert_invalid(app.step(req).await, "reference.setpoint.values");
     let mut req = step_req(&id, 0);
-    req.reference = Some(pb::Reference {
-        kind: Some(reference::Kind::Preview(pb::Preview {
-            values: vec![1.0; 9],
-        })),
-    });
+    req.reference =
+        Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: vec![1.0; 9] })) });
     assert_invalid(app.step(req).await, "reference.preview.values");
 
     assert_invalid(
-        create(
-            &mut app,
-            with_controller(pb::ControllerConfig {
-                q: vec![1.0; 7],
-                ..Default::default()
-            }),
-        )
-        .await,
+        create(&mut app, with_controller(pb::ControllerConfig { q: vec![1.0; 7], ..Default::default() }))
+            .await,
         "controller.q",
     );
     assert_invalid(
-        create(
-            &mut app,
-            with_controller(pb::ControllerConfig {
-                r: vec![1.0; 5],
-                ..Default::default()
-            }),
-        )
-        .await,
+        create(&mut app, with_controller(pb::ControllerConfig { r: vec![1.0; 5], ..Default::default() }))
+            .await,
         "controller.r",
     );
     assert_invalid(
-        create(
-            &mut app,
-            pb::CreateSessionRequest {
-                reference: vec![1.0; 3],
-                ..Default::default()
-            },
-        )
-        .await,
+        create(&mut app, pb::CreateSessionRequest { reference: vec![1.0; 3], ..Default::default() }).await,
         "reference",
     );
     let bounds = pb::Constraints {
-        inputs: Some(pb::Bounds {
-            lower: vec![0.0; 3],
-            ..Default::default()
-        }),
+        inputs: Some(pb::Bounds { lower: vec![0.0; 3], ..Default::default() }),
         ..Default::default()
     };
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                constraints: Some(bounds),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
         )
         .await,
         "controller.constraints.inputs.lower",
@@ -578,55 +446,30 @@ async fn nan_is_refused_naming_the_entry() {
     let mut req = step_req(&id, 0);
     req.reference = Some(pb::Reference {
         kind: Some(reference::Kind::Preview(pb::Preview {
-            values: [
-                vec![0.0; 8],
-                vec![0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            ]
-            .concat(),
+            values: [vec![0.0; 8], vec![0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]].concat(),
         })),
     });
     assert_invalid(app.step(req).await, "reference.preview.values[9]");
 
     assert_invalid(
-        create(
-            &mut app,
-            with_controller(pb::ControllerConfig {
-                ts: Some(f64::NAN),
-                ..Default::default()
-            }),
-        )
-        .await,
+        create(&mut app, with_controller(pb::ControllerConfig { ts: Some(f64::NAN), ..Default::default() }))
+            .await,
         "controller.ts",
     );
     let mut q = vec![1.0; 8];
     q[6] = f64::NAN;
     assert_invalid(
-        create(
-            &mut app,
-            with_controller(pb::ControllerConfig {
-                q,
-                ..Default::default()
-            }),
-        )
-        .await,
+        create(&mut app, with_controller(pb::ControllerConfig { q, ..Default::default() })).await,
         "controller.q[6]",
     );
     let mut upper = vec![f64::INFINITY; 8];
     upper[1] = f64::NAN;
-    let bounds = pb::Constraints {
-        outputs: Some(pb::Bounds {
-            upper,
-            ..Default::default()
-        }),
-        ..Default::default()
-    };
+    let bounds =
+        pb::Constraints { outputs: Some(pb::Bounds { upper, ..Default::default() }), ..Default::default() };
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                constraints: Some(bounds),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
         )
         .await,
         "controller.constraints.outputs.upper[1]",
@@ -634,25 +477,12 @@ async fn nan_is_refused_naming_the_entry() {
     let mut reference = vec![0.0; 8];
     reference[4] = f64::NAN;
     assert_invalid(
-        create(
-            &mut app,
-            pb::CreateSessionRequest {
-                reference,
-                ..Default::default()
-            },
-        )
-        .await,
+        create(&mut app, pb::CreateSessionRequest { reference, ..Default::default() }).await,
         "reference[4]",
     );
     assert_invalid(
-        create(
-            &mut app,
-            pb::CreateSessionRequest {
-                deadline_us: Some(f64::NAN),
-                ..Default::default()
-            },
-        )
-        .await,
+        create(&mut app, pb::CreateSessionRequest { deadline_us: Some(f64::NAN), ..Default::default() })
+            .await,
         "deadline_us",
     );
     app.stop().await;
@@ -667,47 +497,27 @@ async fn infinite_bounds_mean_unbounded() {
             upper: vec![f64::INFINITY; 8],
             soft: Some(true),
         }),
-        rates: Some(pb::Bounds {
-            lower: vec![-1.0; 4],
-            upper: vec![1.0; 4],
-            soft: None,
-        }),
+        rates: Some(pb::Bounds { lower: vec![-1.0; 4], upper: vec![1.0; 4], soft: None }),
         ..Default::default()
     };
     let info = create(
         &mut app,
-        with_controller(pb::ControllerConfig {
-            constraints: Some(bounds),
-            ..Default::default()
-        }),
+        with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
     )
     .await
     .unwrap();
     let doc: serde_json::Value = serde_json::from_str(&info.controller_json).unwrap();
-    assert!(
-        doc["constraints"]["outputs"]["upper"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|v| v.is_null()),
-        "{doc}"
-    );
+    assert!(doc["constraints"]["outputs"]["upper"].as_array().unwrap().iter().all(|v| v.is_null()), "{doc}");
     assert_eq!(doc["constraints"]["rates"]["upper"][0], 1.0);
     // +inf as a lower bound is not "unbounded": refused.
     let bad = pb::Constraints {
-        rates: Some(pb::Bounds {
-            lower: vec![f64::INFINITY; 4],
-            ..Default::default()
-        }),
+        rates: Some(pb::Bounds { lower: vec![f64::INFINITY; 4], ..Default::default() }),
         ..Default::default()
     };
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                constraints: Some(bad),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { constraints: Some(bad), ..Default::default() }),
         )
         .await,
         "controller.constraints.rates.lower[0]",
@@ -718,10 +528,7 @@ async fn infinite_bounds_mean_unbounded() {
 #[tokio::test]
 async fn unknown_session_ids_are_not_found() {
     let mut app = spawn_app().await;
-    let s = app
-        .step(step_req("0123456789abcdef0123456789abcdef", 0))
-        .await
-        .unwrap_err();
+    let s = app.step(step_req("0123456789abcdef0123456789abcdef", 0)).await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound, "{s:?}");
     let s = app.get_session("nope").await.unwrap_err();
     assert_eq!(s.code(), Code::NotFound);
@@ -733,21 +540,10 @@ async fn unknown_session_ids_are_not_found() {
 #[tokio::test]
 async fn a_control_horizon_longer_than_the_prediction_horizon_names_nu() {
     let mut app = spawn_app().await;
-    let c = pb::ControllerConfig {
-        ny: Some(4),
-        nu: Some(6),
-        ..Default::default()
-    };
+    let c = pb::ControllerConfig { ny: Some(4), nu: Some(6), ..Default::default() };
     assert_invalid(create(&mut app, with_controller(c)).await, "controller.nu");
     assert_invalid(
-        create(
-            &mut app,
-            with_controller(pb::ControllerConfig {
-                ny: Some(0),
-                ..Default::default()
-            }),
-        )
-        .await,
+        create(&mut app, with_controller(pb::ControllerConfig { ny: Some(0), ..Default::default() })).await,
         "controller.ny",
     );
     app.stop().await;
@@ -756,66 +552,37 @@ async fn a_control_horizon_longer_than_the_prediction_horizon_names_nu() {
 #[tokio::test]
 async fn non_positive_parameters_are_named() {
     let mut app = spawn_app().await;
-    let params = pb::PhysicalParams {
-        quad_mass: Some(0.0),
-        ..Default::default()
-    };
+    let params = pb::PhysicalParams { quad_mass: Some(0.0), ..Default::default() };
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                params: Some(params),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { params: Some(params), ..Default::default() }),
         )
         .await,
         "controller.params.quad_mass",
     );
-    let penalty = pb::SoftPenalty {
-        linear: Some(-1.0),
-        quadratic: None,
-        scale: vec![],
-    };
+    let penalty = pb::SoftPenalty { linear: Some(-1.0), quadratic: None, scale: vec![] };
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                penalty: Some(penalty),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { penalty: Some(penalty), ..Default::default() }),
         )
         .await,
         "controller.penalty.linear",
     );
     assert_invalid(
-        create(
-            &mut app,
-            with_controller(pb::ControllerConfig {
-                ts: Some(-0.1),
-                ..Default::default()
-            }),
-        )
-        .await,
+        create(&mut app, with_controller(pb::ControllerConfig { ts: Some(-0.1), ..Default::default() }))
+            .await,
         "controller.ts",
     );
     assert_invalid(
-        create(
-            &mut app,
-            pb::CreateSessionRequest {
-                deadline_us: Some(0.0),
-                ..Default::default()
-            },
-        )
-        .await,
+        create(&mut app, pb::CreateSessionRequest { deadline_us: Some(0.0), ..Default::default() }).await,
         "deadline_us",
     );
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                kind: Some("pid".into()),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { kind: Some("pid".into()), ..Default::default() }),
         )
         .await,
         "controller.kind",
@@ -828,20 +595,12 @@ async fn a_lower_bound_above_the_upper_bound_is_named() {
     let mut app = spawn_app().await;
     let mut lower = vec![f64::NEG_INFINITY; 8];
     lower[0] = 2.0; // the preset's upper x bound is 1
-    let bounds = pb::Constraints {
-        outputs: Some(pb::Bounds {
-            lower,
-            ..Default::default()
-        }),
-        ..Default::default()
-    };
+    let bounds =
+        pb::Constraints { outputs: Some(pb::Bounds { lower, ..Default::default() }), ..Default::default() };
     assert_invalid(
         create(
             &mut app,
-            with_controller(pb::ControllerConfig {
-                constraints: Some(bounds),
-                ..Default::default()
-            }),
+            with_controller(pb::ControllerConfig { constraints: Some(bounds), ..Default::default() }),
         )
         .await,
         "controller.constraints.outputs.lower[0]",
@@ -851,11 +610,7 @@ async fn a_lower_bound_above_the_upper_bound_is_named() {
 
 #[tokio::test]
 async fn an_oversized_message_is_refused_before_decoding() {
-    let mut app = spawn_app_with(GrpcOptions {
-        max_message_bytes: 16 * 1024,
-        ..Default::default()
-    })
-    .await;
+    let mut app = spawn_app_with(GrpcOptions { max_message_bytes: 16 * 1024, ..Default::default() }).await;
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
     req.state = vec![0.0; 4096]; // 32 KiB
@@ -872,22 +627,14 @@ async fn an_oversized_message_is_refused_before_decoding() {
 
 #[tokio::test]
 async fn a_token_guards_the_controller_but_not_health() {
-    let app = spawn_app_with(GrpcOptions {
-        auth_token: Some("s3cret".into()),
-        ..Default::default()
-    })
-    .await;
+    let app = spawn_app_with(GrpcOptions { auth_token: Some("s3cret".into()), ..Default::default() }).await;
     let mut client = app.client.clone();
-    let none = client
-        .list_sessions(pb::ListSessionsRequest {})
-        .await
-        .unwrap_err();
+    let none = client.list_sessions(pb::ListSessionsRequest {}).await.unwrap_err();
     assert_eq!(none.code(), Code::Unauthenticated);
 
     let with = |token: &str| {
         let mut r = Request::new(pb::ListSessionsRequest {});
-        r.metadata_mut()
-            .insert("authorization", format!("Bearer {token}").parse().unwrap());
+        r.metadata_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
         r
     };
     let wrong = client.list_sessions(with("guess")).await.unwrap_err();
@@ -896,16 +643,11 @@ async fn a_token_guards_the_controller_but_not_health() {
 
     let mut health = tonic_health::pb::health_client::HealthClient::new(app.channel().await);
     let r = health
-        .check(tonic_health::pb::HealthCheckRequest {
-            service: "payload_mpc.v1.Controller".into(),
-        })
+        .check(tonic_health::pb::HealthCheckRequest { service: "payload_mpc.v1.Controller".into() })
         .await
         .unwrap()
         .into_inner();
-    assert_eq!(
-        r.status,
-        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
-    );
+    assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
     app.stop().await;
 }
 
@@ -915,9 +657,7 @@ async fn health_reports_the_controller_serving() {
     let mut health = tonic_health::pb::health_client::HealthClient::new(app.channel().await);
     for service in ["", "payload_mpc.v1.Controller"] {
         let r = health
-            .check(tonic_health::pb::HealthCheckRequest {
-                service: service.into(),
-            })
+            .check(tonic_health::pb::HealthCheckRequest { service: service.into() })
             .await
             .unwrap()
             .into_inner();
@@ -927,12 +667,8 @@ async fn health_reports_the_controller_serving() {
             "{service:?}"
         );
     }
-    let unknown = health
-        .check(tonic_health::pb::HealthCheckRequest {
-            service: "nope.Nope".into(),
-        })
-        .await
-        .unwrap_err();
+    let unknown =
+        health.check(tonic_health::pb::HealthCheckRequest { service: "nope.Nope".into() }).await.unwrap_err();
     assert_eq!(unknown.code(), Code::NotFound);
     app.stop().await;
 }
@@ -950,37 +686,23 @@ async fn reflection_v1_and_v1alpha_list_the_controller() {
             host: String::new(),
             message_request: Some(MessageRequest::ListServices(String::new())),
         };
-        let mut replies = client
-            .server_reflection_info(tokio_stream::iter([req]))
-            .await
-            .unwrap()
-            .into_inner();
+        let mut replies =
+            client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
         let reply = replies.message().await.unwrap().unwrap();
         let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
             panic!("{reply:?}")
         };
         let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-        assert!(
-            names.contains(&"payload_mpc.v1.Controller".to_string()),
-            "{names:?}"
-        );
-        assert!(
-            names.contains(&"grpc.health.v1.Health".to_string()),
-            "{names:?}"
-        );
+        assert!(names.contains(&"payload_mpc.v1.Controller".to_string()), "{names:?}");
+        assert!(names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
 
         // The file that defines the service resolves too (what grpcurl/buf curl do next).
         let req = ServerReflectionRequest {
             host: String::new(),
-            message_request: Some(MessageRequest::FileContainingSymbol(
-                "payload_mpc.v1.Controller".into(),
-            )),
+            message_request: Some(MessageRequest::FileContainingSymbol("payload_mpc.v1.Controller".into())),
         };
-        let mut replies = client
-            .server_reflection_info(tokio_stream::iter([req]))
-            .await
-            .unwrap()
-            .into_inner();
+        let mut replies =
+            client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
         let reply = replies.message().await.unwrap().unwrap();
         let Some(MessageResponse::FileDescriptorResponse(files)) = reply.message_response else {
             panic!("{reply:?}")
@@ -997,30 +719,20 @@ async fn reflection_v1_and_v1alpha_list_the_controller() {
             host: String::new(),
             message_request: Some(MessageRequest::ListServices(String::new())),
         };
-        let mut replies = client
-            .server_reflection_info(tokio_stream::iter([req]))
-            .await
-            .unwrap()
-            .into_inner();
+        let mut replies =
+            client.server_reflection_info(tokio_stream::iter([req])).await.unwrap().into_inner();
         let reply = replies.message().await.unwrap().unwrap();
         let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
             panic!("{reply:?}")
         };
-        assert!(list
-            .service
-            .iter()
-            .any(|s| s.name == "payload_mpc.v1.Controller"));
+        assert!(list.service.iter().any(|s| s.name == "payload_mpc.v1.Controller"));
     }
     app.stop().await;
 }
 
 #[tokio::test]
 async fn over_the_concurrency_limit_a_request_is_shed() {
-    let mut app = spawn_app_with(GrpcOptions {
-        concurrency_limit: 1,
-        ..Default::default()
-    })
-    .await;
+    let mut app = spawn_app_with(GrpcOptions { concurrency_limit: 1, ..Default::default() }).await;
     // A long mission holds the only slot for a while.
     let mut busy = app.client.clone();
     let long = tokio::spawn(async move {
@@ -1031,22 +743,13 @@ async fn over_the_concurrency_limit_a_request_is_shed() {
         .await
     });
     tokio::time::sleep(Duration::from_millis(150)).await;
-    let shed = app
-        .client
-        .create_session(pb::CreateSessionRequest::default())
-        .await;
+    let shed = app.client.create_session(pb::CreateSessionRequest::default()).await;
     let done = long.await.unwrap();
     assert!(done.is_ok(), "{done:?}");
     let s = shed.expect_err("the second request should be shed while the mission runs");
-    assert!(
-        matches!(s.code(), Code::ResourceExhausted | Code::Unavailable),
-        "{s:?}"
-    );
+    assert!(matches!(s.code(), Code::ResourceExhausted | Code::Unavailable), "{s:?}");
     // The slot is free again.
-    app.client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap();
+    app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap();
     app.stop().await;
 }
 
@@ -1059,10 +762,7 @@ async fn the_paper_mission_completes_within_the_swing_bound() {
     let mut app = spawn_app().await;
     let r = app
         .client
-        .run_mission(pb::RunMissionRequest {
-            mission_json: "{}".into(),
-            include_trajectory: true,
-        })
+        .run_mission(pb::RunMissionRequest { mission_json: "{}".into(), include_trajectory: true })
         .await
         .unwrap()
         .into_inner();
@@ -1080,12 +780,7 @@ async fn the_paper_mission_completes_within_the_swing_bound() {
     assert_eq!(doc["termination"]["kind"], "completed");
 
     // An empty mission JSON is the paper scenario too; without the trajectory it is small.
-    let r = app
-        .client
-        .run_mission(pb::RunMissionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let r = app.client.run_mission(pb::RunMissionRequest::default()).await.unwrap().into_inner();
     assert_eq!(r.termination, "completed");
     assert!(r.t.is_empty() && r.result_json.is_empty());
     app.stop().await;
@@ -1094,30 +789,17 @@ async fn the_paper_mission_completes_within_the_swing_bound() {
 #[tokio::test]
 async fn an_invalid_mission_names_the_json_path() {
     let mut app = spawn_app().await;
-    let bad = |json: &str| pb::RunMissionRequest {
-        mission_json: json.into(),
-        include_trajectory: false,
-    };
+    let bad = |json: &str| pb::RunMissionRequest { mission_json: json.into(), include_trajectory: false };
     assert_invalid(
-        app.client
-            .run_mission(bad(r#"{"controller": {"ny": 0}}"#))
-            .await,
+        app.client.run_mission(bad(r#"{"controller": {"ny": 0}}"#)).await,
         "mission_json.controller.ny",
     );
     assert_invalid(
-        app.client
-            .run_mission(bad(r#"{"plant": {"gravity": -1}}"#))
-            .await,
+        app.client.run_mission(bad(r#"{"plant": {"gravity": -1}}"#)).await,
         "mission_json.plant.gravity",
     );
-    assert_invalid(
-        app.client.run_mission(bad(r#"{"duration": 1e9}"#)).await,
-        "mission_json.duration",
-    );
-    assert_invalid(
-        app.client.run_mission(bad("not json")).await,
-        "mission_json",
-    );
+    assert_invalid(app.client.run_mission(bad(r#"{"duration": 1e9}"#)).await, "mission_json.duration");
+    assert_invalid(app.client.run_mission(bad("not json")).await, "mission_json");
     app.stop().await;
 }
 
@@ -1131,10 +813,7 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
     ];
     let mut events = app
         .client
-        .run_sweep(pb::RunSweepRequest {
-            missions_json: missions,
-            include_trajectories: true,
-        })
+        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: true })
         .await
         .unwrap()
         .into_inner();
@@ -1153,46 +832,25 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
     assert!(progress.iter().all(|&(_, total)| total == 3));
     assert!(progress.windows(2).all(|w| w[0].0 < w[1].0), "{progress:?}");
     assert_eq!(progress.last(), Some(&(3, 3)));
-    assert_eq!(
-        items.iter().map(|i| i.index).collect::<Vec<_>>(),
-        vec![0, 1, 2]
-    );
+    assert_eq!(items.iter().map(|i| i.index).collect::<Vec<_>>(), vec![0, 1, 2]);
     let controllers: Vec<String> = items
         .iter()
         .map(|i| {
             let r = i.result.as_ref().unwrap();
-            assert_eq!(
-                r.termination, "completed",
-                "mission {}: {}",
-                i.index, r.termination_message
-            );
+            assert_eq!(r.termination, "completed", "mission {}: {}", i.index, r.termination_message);
             assert!((r.end_time - 1.0).abs() < 1e-9);
             let doc: serde_json::Value = serde_json::from_str(&r.result_json).unwrap();
-            format!(
-                "{}/{}",
-                doc["controller"].as_str().unwrap(),
-                doc["estimator"].as_str().unwrap()
-            )
+            format!("{}/{}", doc["controller"].as_str().unwrap(), doc["estimator"].as_str().unwrap())
         })
         .collect();
-    assert_eq!(
-        controllers,
-        ["mpc/kalman", "mpc/independent-model", "mpc/full-state"]
-    );
+    assert_eq!(controllers, ["mpc/kalman", "mpc/independent-model", "mpc/full-state"]);
     app.stop().await;
 }
 
 #[tokio::test]
 async fn a_client_that_leaves_a_sweep_frees_its_slot() {
-    let work = WorkLimits {
-        max_running_sweeps: 1,
-        ..WorkLimits::default()
-    };
-    let mut app = spawn_app_on(
-        Service::new(Limits::default(), work),
-        GrpcOptions::default(),
-    )
-    .await;
+    let work = WorkLimits { max_running_sweeps: 1, ..WorkLimits::default() };
+    let mut app = spawn_app_on(Service::new(Limits::default(), work), GrpcOptions::default()).await;
     let long = || pb::RunSweepRequest {
         missions_json: vec![r#"{"duration": 2000}"#.to_string(); 3],
         include_trajectories: false,
@@ -1204,17 +862,13 @@ async fn a_client_that_leaves_a_sweep_frees_its_slot() {
     assert_eq!(busy.code(), Code::ResourceExhausted, "{busy:?}");
     drop(events);
     // Leaving cancels and drops the job, so a new sweep starts long before the first would end.
-    let short = pb::RunSweepRequest {
-        missions_json: vec![r#"{"duration": 1}"#.into()],
-        include_trajectories: false,
-    };
+    let short =
+        pb::RunSweepRequest { missions_json: vec![r#"{"duration": 1}"#.into()], include_trajectories: false };
     let deadline = std::time::Instant::now() + Duration::from_secs(2);
     loop {
         match app.client.run_sweep(short.clone()).await {
             Ok(_) => break,
-            Err(s)
-                if s.code() == Code::ResourceExhausted && std::time::Instant::now() < deadline =>
-            {
+            Err(s) if s.code() == Code::ResourceExhausted && std::time::Instant::now() < deadline => {
                 tokio::time::sleep(Duration::from_millis(25)).await;
             }
             Err(s) => panic!("the slot was not freed: {s:?}"),
@@ -1226,16 +880,10 @@ async fn a_client_that_leaves_a_sweep_frees_its_slot() {
 #[tokio::test]
 async fn an_invalid_sweep_entry_is_named_before_anything_runs() {
     let mut app = spawn_app().await;
-    let missions = vec![
-        "{}".to_string(),
-        r#"{"controller": {"nu": 99}}"#.to_string(),
-    ];
+    let missions = vec!["{}".to_string(), r#"{"controller": {"nu": 99}}"#.to_string()];
     let r = app
         .client
-        .run_sweep(pb::RunSweepRequest {
-            missions_json: missions,
-            include_trajectories: false,
-        })
+        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: false })
         .await;
     assert_invalid(r.map(|_| ()), "missions_json[1].controller.nu");
     let r = app.client.run_sweep(pb::RunSweepRequest::default()).await;
@@ -1252,11 +900,8 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
     let mut app = spawn_app().await;
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut replies = app
-        .step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut replies =
+        app.step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
 
     tx.send(step_req(&id, 0)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
@@ -1282,38 +927,26 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
     let r = replies.message().await.unwrap().unwrap();
     assert_eq!(r.error_code.as_deref(), Some("INVALID_ARGUMENT"));
     assert_eq!(r.error[0].field, "session_id");
-    assert!(
-        r.error[0].description.contains("x-session-id"),
-        "{}",
-        r.error[0].description
-    );
+    assert!(r.error[0].description.contains("x-session-id"), "{}", r.error[0].description);
 
     tx.send(step_req(&id, 1)).await.unwrap();
     let r = replies.message().await.unwrap().unwrap();
     assert_eq!((r.k, r.u.len(), r.error_code), (1, 4, None));
 
     drop(tx);
-    assert!(
-        replies.message().await.unwrap().is_none(),
-        "the stream ends when the client's side does"
-    );
+    assert!(replies.message().await.unwrap().is_none(), "the stream ends when the client's side does");
     app.stop().await;
 }
 
 #[tokio::test]
 async fn an_idle_stream_is_closed_with_deadline_exceeded() {
-    let mut app = spawn_app_with(GrpcOptions {
-        stream_idle_timeout: Duration::from_millis(200),
-        ..Default::default()
-    })
-    .await;
+    let mut app =
+        spawn_app_with(GrpcOptions { stream_idle_timeout: Duration::from_millis(200), ..Default::default() })
+            .await;
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut replies = app
-        .step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut replies =
+        app.step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
     tx.send(step_req(&id, 0)).await.unwrap();
     replies.message().await.unwrap().unwrap();
     let started = std::time::Instant::now();

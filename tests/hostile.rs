@@ -39,15 +39,8 @@ const REFUSED_WITHIN: Duration = Duration::from_secs(5);
 /// time (so a sweep that slipped through would hold the only slot), one sweep thread.
 fn service() -> Service {
     Service::new(
-        Limits {
-            max_sessions: 3,
-            ..Limits::default()
-        },
-        WorkLimits {
-            max_running_sweeps: 1,
-            sweep_threads: 1,
-            ..WorkLimits::default()
-        },
+        Limits { max_sessions: 3, ..Limits::default() },
+        WorkLimits { max_running_sweeps: 1, sweep_threads: 1, ..WorkLimits::default() },
     )
 }
 
@@ -65,45 +58,26 @@ static SECRETS: LazyLock<Mutex<HashMap<String, String>>> = LazyLock::new(Mutex::
 async fn send(app: &Router, method: Method, uri: &str, body: Option<String>) -> Reply {
     let creating = method == Method::POST && uri == "/v1/sessions";
     let mut builder = Request::builder().method(method).uri(uri);
-    let session = uri
-        .strip_prefix("/v1/sessions/")
-        .map(|rest| rest.split('/').next().unwrap_or(rest));
+    let session = uri.strip_prefix("/v1/sessions/").map(|rest| rest.split('/').next().unwrap_or(rest));
     if let Some(secret) = session.and_then(|id| SECRETS.lock().unwrap().get(id).cloned()) {
         builder = builder.header("x-session-secret", secret);
     }
     let req = match body {
-        Some(b) => builder
-            .header(header::CONTENT_TYPE, "application/json")
-            .body(Body::from(b))
-            .unwrap(),
+        Some(b) => builder.header(header::CONTENT_TYPE, "application/json").body(Body::from(b)).unwrap(),
         None => builder.body(Body::empty()).unwrap(),
     };
     let response = app.clone().oneshot(req).await.unwrap();
     let status = response.status();
-    let content_type = response
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .map(|v| v.to_str().unwrap().to_string())
-        .unwrap_or_default();
+    let content_type =
+        response.headers().get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
     let bytes = to_bytes(response.into_body(), usize::MAX).await.unwrap();
     let text = String::from_utf8_lossy(&bytes).to_string();
     let body = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
     if creating && status == StatusCode::CREATED {
-        let (id, secret) = (
-            body["id"].as_str().unwrap(),
-            body["secret"].as_str().unwrap(),
-        );
-        SECRETS
-            .lock()
-            .unwrap()
-            .insert(id.to_string(), secret.to_string());
+        let (id, secret) = (body["id"].as_str().unwrap(), body["secret"].as_str().unwrap());
+        SECRETS.lock().unwrap().insert(id.to_string(), secret.to_string());
     }
-    Reply {
-        status,
-        content_type,
-        body,
-        text,
-    }
+    Reply { status, content_type, body, text }
 }
 
 async fn post(app: &Router, uri: &str, body: impl Into<String>) -> Reply {
@@ -116,14 +90,7 @@ fn assert_problem(r: &Reply, status: StatusCode, field: &str) {
     assert_eq!(r.status, status, "{}", r.text);
     assert_eq!(r.content_type, "application/problem+json", "{}", r.text);
     assert_eq!(r.body["errors"][0]["field"], field, "{}", r.text);
-    assert!(
-        !r.body["errors"][0]["message"]
-            .as_str()
-            .unwrap_or("")
-            .is_empty(),
-        "{}",
-        r.text
-    );
+    assert!(!r.body["errors"][0]["message"].as_str().unwrap_or("").is_empty(), "{}", r.text);
 }
 
 /// A real gRPC server over `service`; dropping it shuts the server down.
@@ -139,23 +106,14 @@ async fn grpc(service: Service, opts: GrpcOptions) -> Grpc {
     tokio::spawn(serve(listener, service, opts, async {
         let _ = rx.await;
     }));
-    let channel = Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .tcp_nodelay(true)
-        .connect()
-        .await
-        .unwrap();
-    Grpc {
-        client: ControllerClient::new(channel),
-        _shutdown: tx,
-    }
+    let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().tcp_nodelay(true).connect().await.unwrap();
+    Grpc { client: ControllerClient::new(channel), _shutdown: tx }
 }
 
 /// `message` as a call on the session `id` whose secret is `secret`, with the metadata a client sends.
 fn on_session<T>(id: &str, secret: &str, message: T) -> GrpcRequest<T> {
     let mut r = GrpcRequest::new(message);
-    r.metadata_mut()
-        .insert("x-session-secret", secret.parse().unwrap());
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
     r.metadata_mut().insert("x-session-id", id.parse().unwrap());
     r
 }
@@ -165,10 +123,7 @@ fn on_session<T>(id: &str, secret: &str, message: T) -> GrpcRequest<T> {
 fn assert_invalid<T: std::fmt::Debug>(r: Result<T, Status>, field: &str) {
     let s = r.expect_err("the request should be refused");
     assert_eq!(s.code(), Code::InvalidArgument, "{s:?}");
-    let v = s
-        .get_details_bad_request()
-        .expect("a BadRequest detail")
-        .field_violations;
+    let v = s.get_details_bad_request().expect("a BadRequest detail").field_violations;
     assert_eq!(v.len(), 1, "{v:?}");
     assert_eq!(v[0].field, field, "{s:?}");
     assert!(!v[0].description.is_empty());
@@ -183,11 +138,7 @@ async fn refuse_mission_rest(app: &Router, query: &str, body: &str, field: &str)
     let started = Instant::now();
     let r = post(app, &format!("/v1/missions{query}"), body).await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
-    assert!(
-        started.elapsed() < REFUSED_WITHIN,
-        "{body}: refused only after {:?}",
-        started.elapsed()
-    );
+    assert!(started.elapsed() < REFUSED_WITHIN, "{body}: refused only after {:?}", started.elapsed());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -196,11 +147,8 @@ async fn refuse_mission_rest(app: &Router, query: &str, body: &str, field: &str)
 
 /// 10⁹ steps (1e6 s at 1 ms), 10¹⁰ (10 s at 1 ns), and 1.5·10⁷, which the simulator would
 /// take but the server's limit (10⁷) does not: at a few µs a step, minutes to hours of work.
-const LONG_MISSIONS: [&str; 3] = [
-    r#"{"duration": 1e6, "dt": 1e-3}"#,
-    r#"{"dt": 1e-9, "controller": {"ts": 1e-7}}"#,
-    r#"{"duration": 1.5e4}"#,
-];
+const LONG_MISSIONS: [&str; 3] =
+    [r#"{"duration": 1e6, "dt": 1e-3}"#, r#"{"dt": 1e-9, "controller": {"ts": 1e-7}}"#, r#"{"duration": 1.5e4}"#];
 
 #[tokio::test]
 async fn a_mission_of_a_billion_steps_is_refused_naming_duration_rest() {
@@ -217,16 +165,9 @@ async fn a_mission_of_a_billion_steps_is_refused_naming_duration_grpc() {
     let mut app = grpc(service(), GrpcOptions::default()).await;
     for body in LONG_MISSIONS {
         let started = Instant::now();
-        let req = pb::RunMissionRequest {
-            mission_json: body.into(),
-            include_trajectory: true,
-        };
+        let req = pb::RunMissionRequest { mission_json: body.into(), include_trajectory: true };
         assert_invalid(app.client.run_mission(req).await, "mission_json.duration");
-        assert!(
-            started.elapsed() < REFUSED_WITHIN,
-            "{body}: refused only after {:?}",
-            started.elapsed()
-        );
+        assert!(started.elapsed() < REFUSED_WITHIN, "{body}: refused only after {:?}", started.elapsed());
     }
 }
 
@@ -261,37 +202,20 @@ async fn a_sweep_of_ten_million_missions_is_refused_before_any_starts_rest() {
     let app = router(service(), RestOptions::default());
     let r = post(&app, "/v1/sweeps", ten_million_grid().to_string()).await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "grid");
-    assert!(
-        r.body["detail"].as_str().unwrap().contains("10000000"),
-        "{}",
-        r.text
-    );
+    assert!(r.body["detail"].as_str().unwrap().contains("10000000"), "{}", r.text);
 
     // An explicit list one over the limit names the list; one of 10⁷ entries does not fit the
     // 8 MiB body limit (3 bytes each) and is refused before it is parsed.
     let over = json!({"missions": vec![json!({}); 10_001]}).to_string();
-    assert_problem(
-        &post(&app, "/v1/sweeps", over).await,
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "missions",
-    );
+    assert_problem(&post(&app, "/v1/sweeps", over).await, StatusCode::UNPROCESSABLE_ENTITY, "missions");
     let huge = format!(r#"{{"missions": [{}{{}}]}}"#, "{},".repeat(10_000_000 - 1));
-    assert_problem(
-        &post(&app, "/v1/sweeps", huge).await,
-        StatusCode::PAYLOAD_TOO_LARGE,
-        "body",
-    );
+    assert_problem(&post(&app, "/v1/sweeps", huge).await, StatusCode::PAYLOAD_TOO_LARGE, "body");
 
     // None of them took the only sweep slot: a small sweep starts at once.
     let r = post(&app, "/v1/sweeps", small_sweep().to_string()).await;
     assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text);
     let id = r.body["id"].as_str().unwrap().to_string();
-    assert_eq!(
-        send(&app, Method::DELETE, &format!("/v1/sweeps/{id}"), None)
-            .await
-            .status,
-        StatusCode::NO_CONTENT
-    );
+    assert_eq!(send(&app, Method::DELETE, &format!("/v1/sweeps/{id}"), None).await.status, StatusCode::NO_CONTENT);
 }
 
 #[tokio::test]
@@ -300,42 +224,22 @@ async fn a_sweep_of_a_million_missions_is_refused_before_they_are_decoded_grpc()
     // 10⁷ texts do not fit a 4 MiB message; 10⁶ empty ones (the paper mission each) do (2 MB).
     // Counting them is instant; decoding a million missions first took seconds and gigabytes.
     let started = Instant::now();
-    let req = pb::RunSweepRequest {
-        missions_json: vec![String::new(); 1_000_000],
-        include_trajectories: false,
-    };
+    let req = pb::RunSweepRequest { missions_json: vec![String::new(); 1_000_000], include_trajectories: false };
     assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions_json");
-    assert!(
-        started.elapsed() < REFUSED_WITHIN,
-        "refused only after {:?}",
-        started.elapsed()
-    );
+    assert!(started.elapsed() < REFUSED_WITHIN, "refused only after {:?}", started.elapsed());
     // A million texts that are not JSON: the refusal names the count, not `missions_json[0]`,
     // so the count was checked before the first text was decoded.
-    let req = pb::RunSweepRequest {
-        missions_json: vec!["x".into(); 1_000_000],
-        include_trajectories: false,
-    };
+    let req = pb::RunSweepRequest { missions_json: vec!["x".into(); 1_000_000], include_trajectories: false };
     assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions_json");
     // Over the 4 MiB message limit (as 10⁷ texts would be; one 5 MiB text shows the same
     // refusal without half a gigabyte of test strings).
-    let too_big = pb::RunSweepRequest {
-        missions_json: vec!["x".repeat(5 << 20)],
-        include_trajectories: false,
-    };
+    let too_big = pb::RunSweepRequest { missions_json: vec!["x".repeat(5 << 20)], include_trajectories: false };
     let s = app.client.run_sweep(too_big).await.map(|_| ()).unwrap_err();
     assert_eq!(s.code(), Code::OutOfRange, "{s:?}");
 
     // Neither took the only sweep slot: a small sweep starts.
-    let small = pb::RunSweepRequest {
-        missions_json: vec![r#"{"duration": 0.2}"#.into()],
-        include_trajectories: false,
-    };
-    let stream = app
-        .client
-        .run_sweep(small)
-        .await
-        .expect("the sweep slot is free");
+    let small = pb::RunSweepRequest { missions_json: vec![r#"{"duration": 0.2}"#.into()], include_trajectories: false };
+    let stream = app.client.run_sweep(small).await.expect("the sweep slot is free");
     drop(stream);
 }
 
@@ -355,20 +259,9 @@ async fn horizons_of_a_hundred_thousand_are_refused_naming_the_horizon_rest() {
         (json!({"nu": u64::MAX}), "controller.nu"),
     ];
     for (controller, field) in cases {
-        let r = post(
-            &app,
-            "/v1/sessions",
-            json!({"controller": controller}).to_string(),
-        )
-        .await;
+        let r = post(&app, "/v1/sessions", json!({"controller": controller}).to_string()).await;
         assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
-        refuse_mission_rest(
-            &app,
-            "",
-            &json!({"controller": controller}).to_string(),
-            field,
-        )
-        .await;
+        refuse_mission_rest(&app, "", &json!({"controller": controller}).to_string(), field).await;
     }
     assert_eq!(svc.sessions.len(), 0, "a refused create left a session");
 }
@@ -380,38 +273,16 @@ async fn horizons_of_a_hundred_thousand_are_refused_naming_the_horizon_grpc() {
     let cases = [
         (Some(100_000), None, "controller.ny", r#"{"ny": 100000}"#),
         (None, Some(100_000), "controller.nu", r#"{"nu": 100000}"#),
-        (
-            Some(20),
-            Some(21),
-            "controller.nu",
-            r#"{"ny": 20, "nu": 21}"#,
-        ),
-        (
-            None,
-            Some(u32::MAX),
-            "controller.nu",
-            r#"{"nu": 4294967295}"#,
-        ),
+        (Some(20), Some(21), "controller.nu", r#"{"ny": 20, "nu": 21}"#),
+        (None, Some(u32::MAX), "controller.nu", r#"{"nu": 4294967295}"#),
     ];
     for (ny, nu, field, json) in cases {
-        let controller = pb::ControllerConfig {
-            ny,
-            nu,
-            ..Default::default()
-        };
-        let req = pb::CreateSessionRequest {
-            controller: Some(controller),
-            ..Default::default()
-        };
+        let controller = pb::ControllerConfig { ny, nu, ..Default::default() };
+        let req = pb::CreateSessionRequest { controller: Some(controller), ..Default::default() };
         assert_invalid(app.client.create_session(req).await, field);
-        let mission = pb::RunMissionRequest {
-            mission_json: format!(r#"{{"controller": {json}}}"#),
-            include_trajectory: false,
-        };
-        assert_invalid(
-            app.client.run_mission(mission).await,
-            &format!("mission_json.{field}"),
-        );
+        let mission =
+            pb::RunMissionRequest { mission_json: format!(r#"{{"controller": {json}}}"#), include_trajectory: false };
+        assert_invalid(app.client.run_mission(mission).await, &format!("mission_json.{field}"));
     }
     assert_eq!(svc.sessions.len(), 0, "a refused create left a session");
 }
@@ -429,11 +300,7 @@ const BUILD_FAILS: &str = r#"{"controller": {"ts": 1e6}}"#;
 async fn sessions_over_the_limit_are_refused_before_a_controller_is_built_rest() {
     let svc = service();
     let app = router(svc.clone(), RestOptions::default());
-    assert_problem(
-        &post(&app, "/v1/sessions", BUILD_FAILS).await,
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "controller.ny",
-    );
+    assert_problem(&post(&app, "/v1/sessions", BUILD_FAILS).await, StatusCode::UNPROCESSABLE_ENTITY, "controller.ny");
     let mut ids = Vec::new();
     for _ in 0..3 {
         let r = post(&app, "/v1/sessions", "{}").await;
@@ -445,11 +312,7 @@ async fn sessions_over_the_limit_are_refused_before_a_controller_is_built_rest()
         let r = post(&app, "/v1/sessions", "{}").await;
         assert_eq!(r.status, StatusCode::TOO_MANY_REQUESTS, "{}", r.text);
         assert_eq!(r.content_type, "application/problem+json");
-        assert_eq!(
-            r.body["type"], "urn:payload-mpc:problem:resource-exhausted",
-            "{}",
-            r.text
-        );
+        assert_eq!(r.body["type"], "urn:payload-mpc:problem:resource-exhausted", "{}", r.text);
     }
     assert_eq!(svc.sessions.len(), 3);
     let r = post(&app, "/v1/sessions", BUILD_FAILS).await;
@@ -464,20 +327,10 @@ async fn sessions_over_the_limit_are_refused_before_a_controller_is_built_rest()
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.ny");
     // A freed place is usable again.
     assert_eq!(
-        send(
-            &app,
-            Method::DELETE,
-            &format!("/v1/sessions/{}", ids[0]),
-            None
-        )
-        .await
-        .status,
+        send(&app, Method::DELETE, &format!("/v1/sessions/{}", ids[0]), None).await.status,
         StatusCode::NO_CONTENT
     );
-    assert_eq!(
-        post(&app, "/v1/sessions", "{}").await.status,
-        StatusCode::CREATED
-    );
+    assert_eq!(post(&app, "/v1/sessions", "{}").await.status, StatusCode::CREATED);
     assert_eq!(svc.sessions.len(), 3);
 }
 
@@ -486,37 +339,20 @@ async fn sessions_over_the_limit_are_refused_before_a_controller_is_built_grpc()
     let svc = service();
     let mut app = grpc(svc.clone(), GrpcOptions::default()).await;
     let build_fails = || pb::CreateSessionRequest {
-        controller: Some(pb::ControllerConfig {
-            ts: Some(1e6),
-            ..Default::default()
-        }),
+        controller: Some(pb::ControllerConfig { ts: Some(1e6), ..Default::default() }),
         ..Default::default()
     };
-    assert_invalid(
-        app.client.create_session(build_fails()).await,
-        "controller.ny",
-    );
+    assert_invalid(app.client.create_session(build_fails()).await, "controller.ny");
     for _ in 0..3 {
-        app.client
-            .create_session(pb::CreateSessionRequest::default())
-            .await
-            .unwrap();
+        app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap();
     }
     for _ in 0..1000 {
-        let s = app
-            .client
-            .create_session(pb::CreateSessionRequest::default())
-            .await
-            .unwrap_err();
+        let s = app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap_err();
         assert_eq!(s.code(), Code::ResourceExhausted, "{s:?}");
     }
     assert_eq!(svc.sessions.len(), 3);
     let s = app.client.create_session(build_fails()).await.unwrap_err();
-    assert_eq!(
-        s.code(),
-        Code::ResourceExhausted,
-        "the design was built before the limit was checked: {s:?}"
-    );
+    assert_eq!(s.code(), Code::ResourceExhausted, "the design was built before the limit was checked: {s:?}");
     assert_eq!(svc.sessions.len(), 3);
 }
 
@@ -553,38 +389,20 @@ async fn twins_rest(app: &Router) -> Twins {
         assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
         let id = r.body["id"].as_str().unwrap().to_string();
         secrets.push(r.body["secret"].as_str().unwrap().to_string());
-        let r = post(
-            app,
-            &format!("/v1/sessions/{id}/step"),
-            hover_step(0).to_string(),
-        )
-        .await;
+        let r = post(app, &format!("/v1/sessions/{id}/step"), hover_step(0).to_string()).await;
         assert_eq!(r.status, StatusCode::OK, "{}", r.text);
         ids.push(id);
     }
-    Twins {
-        b: ids.pop().unwrap(),
-        a: ids.pop().unwrap(),
-        secret_b: secrets.pop().unwrap(),
-        secret_a: secrets.pop().unwrap(),
-    }
+    Twins { b: ids.pop().unwrap(), a: ids.pop().unwrap(), secret_b: secrets.pop().unwrap(), secret_a: secrets.pop().unwrap() }
 }
 
 async fn assert_twins_rest(app: &Router, svc: &Service, t: &Twins) {
-    assert_eq!(
-        svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k,
-        1,
-        "a refused step advanced the session"
-    );
-    let next =
-        json!({"k": 1, "outputs": [0.1, 0.2, 0.3, 0.0, 0.01, -0.01, 0.02, 0.01]}).to_string();
+    assert_eq!(svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k, 1, "a refused step advanced the session");
+    let next = json!({"k": 1, "outputs": [0.1, 0.2, 0.3, 0.0, 0.01, -0.01, 0.02, 0.01]}).to_string();
     let a = post(app, &format!("/v1/sessions/{}/step", t.a), next.clone()).await;
     let b = post(app, &format!("/v1/sessions/{}/step", t.b), next).await;
     assert_eq!(a.status, StatusCode::OK, "{}", a.text);
-    assert_eq!(
-        a.body["u"], b.body["u"],
-        "a refused step changed the session"
-    );
+    assert_eq!(a.body["u"], b.body["u"], "a refused step changed the session");
     assert_eq!(a.body["d_hat"], b.body["d_hat"]);
 }
 
@@ -610,48 +428,21 @@ async fn bad_step_data_is_refused_naming_the_entry_and_changes_nothing_rest() {
     let cases = [
         // Past the range of a double: JSON has no NaN or infinity, so these are what a client
         // can send; the decoder refuses them at the entry.
-        (
-            step_with("outputs", "[0, 0, 0, 1e999, 0, 0, 0, 0]"),
-            StatusCode::BAD_REQUEST,
-            "body",
-        ),
-        (
-            step_with("outputs", "[0, 0, 0, NaN, 0, 0, 0, 0]"),
-            StatusCode::BAD_REQUEST,
-            "body",
-        ),
-        (
-            step_with("state", &format!("[{}1e999]", "0, ".repeat(15))),
-            StatusCode::BAD_REQUEST,
-            "body",
-        ),
+        (step_with("outputs", "[0, 0, 0, 1e999, 0, 0, 0, 0]"), StatusCode::BAD_REQUEST, "body"),
+        (step_with("outputs", "[0, 0, 0, NaN, 0, 0, 0, 0]"), StatusCode::BAD_REQUEST, "body"),
+        (step_with("state", &format!("[{}1e999]", "0, ".repeat(15))), StatusCode::BAD_REQUEST, "body"),
         // Finite but absurd (found by the OpenAPI property test: values near 1e300 made the
         // controller answer NaN).
-        (
-            step_with("outputs", "[1.7e308, 0, 0, 0, 0, 0, 0, 0]"),
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "outputs[0]",
-        ),
-        (
-            step_with("outputs", "[0, 0, 0, 0, 0, 0, 0, -1e7]"),
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "outputs[7]",
-        ),
-        (
-            step_with("state", &format!("[{}1e300]", "0, ".repeat(15))),
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "state[15]",
-        ),
+        (step_with("outputs", "[1.7e308, 0, 0, 0, 0, 0, 0, 0]"), StatusCode::UNPROCESSABLE_ENTITY, "outputs[0]"),
+        (step_with("outputs", "[0, 0, 0, 0, 0, 0, 0, -1e7]"), StatusCode::UNPROCESSABLE_ENTITY, "outputs[7]"),
+        (step_with("state", &format!("[{}1e300]", "0, ".repeat(15))), StatusCode::UNPROCESSABLE_ENTITY, "state[15]"),
         (
             step_with("reference", r#"{"setpoint": [0, 0, 1e300, 0, 0, 0, 0, 0]}"#),
             StatusCode::UNPROCESSABLE_ENTITY,
             "reference.setpoint[2]",
         ),
         (
-            step_with(
-                "reference",
-                r#"{"preview": [[0, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 0, 1e300]]}"#,
-            ),
+            step_with("reference", r#"{"preview": [[0, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 0, 1e300]]}"#),
             StatusCode::UNPROCESSABLE_ENTITY,
             "reference.preview[1][7]",
         ),
@@ -660,146 +451,74 @@ async fn bad_step_data_is_refused_naming_the_entry_and_changes_nothing_rest() {
         (
             step_with(
                 "reference",
-                &format!(
-                    r#"{{"preview": [{}[0,0,0,0,0,0,0,0]]}}"#,
-                    "[0,0,0,0,0,0,0,0],".repeat(999_999)
-                ),
+                &format!(r#"{{"preview": [{}[0,0,0,0,0,0,0,0]]}}"#, "[0,0,0,0,0,0,0,0],".repeat(999_999)),
             ),
             StatusCode::PAYLOAD_TOO_LARGE,
             "body",
         ),
         (
-            step_with(
-                "reference",
-                &format!(r#"{{"preview": [{}[]]}}"#, "[],".repeat(999_999)),
-            ),
+            step_with("reference", &format!(r#"{{"preview": [{}[]]}}"#, "[],".repeat(999_999))),
             StatusCode::UNPROCESSABLE_ENTITY,
             "reference.preview",
         ),
         // Even as a retry of the last index (k = 0), a malformed step is refused.
-        (
-            r#"{"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}"#.to_string(),
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "outputs",
-        ),
+        (r#"{"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}"#.to_string(), StatusCode::UNPROCESSABLE_ENTITY, "outputs"),
     ];
     for (body, status, field) in cases {
         let r = step(body.clone()).await;
         assert_problem(&r, status, field);
     }
     // The largest index a client can send is a stale one, not an overflow (it was a 500).
-    let r = step(format!(
-        r#"{{"k": {}, "outputs": [0, 0, 0, 0, 0, 0, 0, 0]}}"#,
-        u64::MAX
-    ))
-    .await;
+    let r = step(format!(r#"{{"k": {}, "outputs": [0, 0, 0, 0, 0, 0, 0, 0]}}"#, u64::MAX)).await;
     assert_problem(&r, StatusCode::CONFLICT, "k");
     assert_twins_rest(&app, &svc, &t).await;
 }
 
 #[tokio::test]
-async fn a_million_row_preview_is_refused_by_the_preview_limit_when_the_body_limit_allows_it_rest()
-{
+async fn a_million_row_preview_is_refused_by_the_preview_limit_when_the_body_limit_allows_it_rest() {
     let svc = service();
-    let app = router(
-        svc.clone(),
-        RestOptions {
-            max_body_bytes: 64 * 1024 * 1024,
-            ..RestOptions::default()
-        },
-    );
+    let app = router(svc.clone(), RestOptions { max_body_bytes: 64 * 1024 * 1024, ..RestOptions::default() });
     let t = twins_rest(&app).await;
-    let rows = format!(
-        r#"{{"preview": [{}[0,0,0,0,0,0,0,0]]}}"#,
-        "[0,0,0,0,0,0,0,0],".repeat(999_999)
-    );
-    let r = post(
-        &app,
-        &format!("/v1/sessions/{}/step", t.a),
-        step_with("reference", &rows),
-    )
-    .await;
+    let rows = format!(r#"{{"preview": [{}[0,0,0,0,0,0,0,0]]}}"#, "[0,0,0,0,0,0,0,0],".repeat(999_999));
+    let r = post(&app, &format!("/v1/sessions/{}/step", t.a), step_with("reference", &rows)).await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "reference.preview");
-    assert!(
-        r.body["detail"]
-            .as_str()
-            .unwrap()
-            .contains("1000000 vectors"),
-        "{}",
-        r.text
-    );
+    assert!(r.body["detail"].as_str().unwrap().contains("1000000 vectors"), "{}", r.text);
     assert_twins_rest(&app, &svc, &t).await;
 }
 
 async fn twins_grpc(app: &mut Grpc) -> Twins {
     let mut made = Vec::new();
     for _ in 0..2 {
-        let info = app
-            .client
-            .create_session(pb::CreateSessionRequest::default())
-            .await
-            .unwrap()
-            .into_inner();
-        let step = pb::StepRequest {
-            session_id: info.id.clone(),
-            k: 0,
-            outputs: zeros(8),
-            ..Default::default()
-        };
-        app.client
-            .step(on_session(&info.id, &info.secret, step))
-            .await
-            .unwrap();
+        let info = app.client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
+        let step = pb::StepRequest { session_id: info.id.clone(), k: 0, outputs: zeros(8), ..Default::default() };
+        app.client.step(on_session(&info.id, &info.secret, step)).await.unwrap();
         made.push((info.id, info.secret));
     }
     let ((b, secret_b), (a, secret_a)) = (made.pop().unwrap(), made.pop().unwrap());
-    Twins {
-        a,
-        b,
-        secret_a,
-        secret_b,
-    }
+    Twins { a, b, secret_a, secret_b }
 }
 
 async fn assert_twins_grpc(app: &mut Grpc, svc: &Service, t: &Twins) {
-    assert_eq!(
-        svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k,
-        1,
-        "a refused step advanced the session"
-    );
+    assert_eq!(svc.sessions.get(&t.a, &t.secret_a).unwrap().next_k, 1, "a refused step advanced the session");
     let next = |id: &str| pb::StepRequest {
         session_id: id.into(),
         k: 1,
         outputs: vec![0.1, 0.2, 0.3, 0.0, 0.01, -0.01, 0.02, 0.01],
         ..Default::default()
     };
-    let a = app
-        .client
-        .step(t.on_a(next(&t.a)))
-        .await
-        .unwrap()
-        .into_inner();
-    let b = app
-        .client
-        .step(on_session(&t.b, &t.secret_b, next(&t.b)))
-        .await
-        .unwrap()
-        .into_inner();
+    let a = app.client.step(t.on_a(next(&t.a))).await.unwrap().into_inner();
+    let b = app.client.step(on_session(&t.b, &t.secret_b, next(&t.b))).await.unwrap().into_inner();
     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&a.u), bits(&b.u), "a refused step changed the session");
     assert_eq!(bits(&a.d_hat), bits(&b.d_hat));
 }
 
 fn setpoint(values: Vec<f64>) -> Option<pb::Reference> {
-    Some(pb::Reference {
-        kind: Some(reference::Kind::Setpoint(pb::Setpoint { values })),
-    })
+    Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values })) })
 }
 
 fn preview(values: Vec<f64>) -> Option<pb::Reference> {
-    Some(pb::Reference {
-        kind: Some(reference::Kind::Preview(pb::Preview { values })),
-    })
+    Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values })) })
 }
 
 fn with_entry(n: usize, i: usize, v: f64) -> Vec<f64> {
@@ -813,139 +532,41 @@ async fn bad_step_data_is_refused_naming_the_entry_and_changes_nothing_grpc() {
     let svc = service();
     // A message limit large enough for a 10⁶-row preview (64 MB), so that the service's own
     // preview limit is what refuses it; the default 4 MiB limit refuses it earlier, below.
-    let big = GrpcOptions {
-        max_message_bytes: 128 * 1024 * 1024,
-        ..GrpcOptions::default()
-    };
+    let big = GrpcOptions { max_message_bytes: 128 * 1024 * 1024, ..GrpcOptions::default() };
     let mut app = grpc(svc.clone(), big).await;
     let t = twins_grpc(&mut app).await;
-    let base = || pb::StepRequest {
-        session_id: t.a.clone(),
-        k: 1,
-        outputs: zeros(8),
-        ..Default::default()
-    };
+    let base = || pb::StepRequest { session_id: t.a.clone(), k: 1, outputs: zeros(8), ..Default::default() };
     let cases = [
+        (pb::StepRequest { outputs: with_entry(8, 3, f64::NAN), ..base() }, "outputs[3]"),
+        (pb::StepRequest { outputs: with_entry(8, 0, f64::INFINITY), ..base() }, "outputs[0]"),
+        (pb::StepRequest { outputs: with_entry(8, 5, -1e300), ..base() }, "outputs[5]"),
+        (pb::StepRequest { state: with_entry(16, 9, f64::NEG_INFINITY), ..base() }, "state[9]"),
+        (pb::StepRequest { state: with_entry(16, 15, f64::NAN), ..base() }, "state[15]"),
+        (pb::StepRequest { state: zeros(100_000), ..base() }, "state"),
+        (pb::StepRequest { outputs: zeros(100_000), ..base() }, "outputs"),
+        (pb::StepRequest { reference: setpoint(with_entry(8, 2, f64::NAN)), ..base() }, "reference.setpoint.values[2]"),
         (
-            pb::StepRequest {
-                outputs: with_entry(8, 3, f64::NAN),
-                ..base()
-            },
-            "outputs[3]",
-        ),
-        (
-            pb::StepRequest {
-                outputs: with_entry(8, 0, f64::INFINITY),
-                ..base()
-            },
-            "outputs[0]",
-        ),
-        (
-            pb::StepRequest {
-                outputs: with_entry(8, 5, -1e300),
-                ..base()
-            },
-            "outputs[5]",
-        ),
-        (
-            pb::StepRequest {
-                state: with_entry(16, 9, f64::NEG_INFINITY),
-                ..base()
-            },
-            "state[9]",
-        ),
-        (
-            pb::StepRequest {
-                state: with_entry(16, 15, f64::NAN),
-                ..base()
-            },
-            "state[15]",
-        ),
-        (
-            pb::StepRequest {
-                state: zeros(100_000),
-                ..base()
-            },
-            "state",
-        ),
-        (
-            pb::StepRequest {
-                outputs: zeros(100_000),
-                ..base()
-            },
-            "outputs",
-        ),
-        (
-            pb::StepRequest {
-                reference: setpoint(with_entry(8, 2, f64::NAN)),
-                ..base()
-            },
-            "reference.setpoint.values[2]",
-        ),
-        (
-            pb::StepRequest {
-                reference: preview(with_entry(16, 9, f64::INFINITY)),
-                ..base()
-            },
+            pb::StepRequest { reference: preview(with_entry(16, 9, f64::INFINITY)), ..base() },
             "reference.preview.values[9]",
         ),
-        (
-            pb::StepRequest {
-                reference: preview(zeros(8 * 1_000_000)),
-                ..base()
-            },
-            "reference.preview.values",
-        ),
-        (
-            pb::StepRequest {
-                reference: preview(zeros(8 * 1_000_000 + 1)),
-                ..base()
-            },
-            "reference.preview.values",
-        ),
+        (pb::StepRequest { reference: preview(zeros(8 * 1_000_000)), ..base() }, "reference.preview.values"),
+        (pb::StepRequest { reference: preview(zeros(8 * 1_000_000 + 1)), ..base() }, "reference.preview.values"),
         // A malformed retry of the last index is refused too.
-        (
-            pb::StepRequest {
-                k: 0,
-                outputs: with_entry(8, 1, f64::NAN),
-                ..base()
-            },
-            "outputs[1]",
-        ),
+        (pb::StepRequest { k: 0, outputs: with_entry(8, 1, f64::NAN), ..base() }, "outputs[1]"),
     ];
     for (req, field) in cases {
         assert_invalid(app.client.step(t.on_a(req)).await, field);
     }
     // The largest index a client can send is a stale one, not an overflow (it was a panic).
-    let s = app
-        .client
-        .step(t.on_a(pb::StepRequest {
-            k: u64::MAX,
-            ..base()
-        }))
-        .await
-        .unwrap_err();
+    let s = app.client.step(t.on_a(pb::StepRequest { k: u64::MAX, ..base() })).await.unwrap_err();
     assert_eq!(s.code(), Code::FailedPrecondition, "{s:?}");
     // In a stream, the same refusal comes back in-band and the stream goes on.
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut replies = app
-        .client
-        .step_stream(t.on_a(tokio_stream::wrappers::ReceiverStream::new(rx)))
-        .await
-        .unwrap()
-        .into_inner();
-    tx.send(pb::StepRequest {
-        outputs: with_entry(8, 6, f64::NAN),
-        ..base()
-    })
-    .await
-    .unwrap();
+    let mut replies =
+        app.client.step_stream(t.on_a(tokio_stream::wrappers::ReceiverStream::new(rx))).await.unwrap().into_inner();
+    tx.send(pb::StepRequest { outputs: with_entry(8, 6, f64::NAN), ..base() }).await.unwrap();
     let reply = replies.message().await.unwrap().unwrap();
-    assert_eq!(
-        reply.error_code.as_deref(),
-        Some("INVALID_ARGUMENT"),
-        "{reply:?}"
-    );
+    assert_eq!(reply.error_code.as_deref(), Some("INVALID_ARGUMENT"), "{reply:?}");
     assert_eq!(reply.error[0].field, "outputs[6]");
     drop(tx);
     assert_twins_grpc(&mut app, &svc, &t).await;
@@ -973,39 +594,15 @@ async fn absurd_deadlines_and_references_are_refused_naming_the_field_rest() {
     let svc = service();
     let app = router(svc.clone(), RestOptions::default());
     let cases = [
-        (
-            r#"{"deadline_us": -5}"#,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "deadline_us",
-        ),
-        (
-            r#"{"deadline_us": 0}"#,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "deadline_us",
-        ),
-        (
-            r#"{"deadline_us": 1e300}"#,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "deadline_us",
-        ),
-        (
-            r#"{"deadline_us": 4e9}"#,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "deadline_us",
-        ),
+        (r#"{"deadline_us": -5}"#, StatusCode::UNPROCESSABLE_ENTITY, "deadline_us"),
+        (r#"{"deadline_us": 0}"#, StatusCode::UNPROCESSABLE_ENTITY, "deadline_us"),
+        (r#"{"deadline_us": 1e300}"#, StatusCode::UNPROCESSABLE_ENTITY, "deadline_us"),
+        (r#"{"deadline_us": 4e9}"#, StatusCode::UNPROCESSABLE_ENTITY, "deadline_us"),
         // NaN and infinity are not JSON: the body is refused as such.
         (r#"{"deadline_us": NaN}"#, StatusCode::BAD_REQUEST, "body"),
         (r#"{"deadline_us": 1e999}"#, StatusCode::BAD_REQUEST, "body"),
-        (
-            r#"{"reference": [1e300, 0, 0, 0, 0, 0, 0, 0]}"#,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "reference[0]",
-        ),
-        (
-            r#"{"reference": [0, 0, 0, 0, 0, 0, 0, -2e6]}"#,
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "reference[7]",
-        ),
+        (r#"{"reference": [1e300, 0, 0, 0, 0, 0, 0, 0]}"#, StatusCode::UNPROCESSABLE_ENTITY, "reference[0]"),
+        (r#"{"reference": [0, 0, 0, 0, 0, 0, 0, -2e6]}"#, StatusCode::UNPROCESSABLE_ENTITY, "reference[7]"),
     ];
     for (body, status, field) in cases {
         assert_problem(&post(&app, "/v1/sessions", body).await, status, field);
@@ -1017,19 +614,8 @@ async fn absurd_deadlines_and_references_are_refused_naming_the_field_rest() {
 async fn absurd_deadlines_and_references_are_refused_naming_the_field_grpc() {
     let svc = service();
     let mut app = grpc(svc.clone(), GrpcOptions::default()).await;
-    for us in [
-        -5.0,
-        0.0,
-        f64::NAN,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        1e300,
-        4e9,
-    ] {
-        let req = pb::CreateSessionRequest {
-            deadline_us: Some(us),
-            ..Default::default()
-        };
+    for us in [-5.0, 0.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e300, 4e9] {
+        let req = pb::CreateSessionRequest { deadline_us: Some(us), ..Default::default() };
         assert_invalid(app.client.create_session(req).await, "deadline_us");
     }
     for (reference, field) in [
@@ -1038,10 +624,7 @@ async fn absurd_deadlines_and_references_are_refused_naming_the_field_grpc() {
         (with_entry(8, 7, 1e300), "reference[7]"),
         (zeros(1_000), "reference"),
     ] {
-        let req = pb::CreateSessionRequest {
-            reference,
-            ..Default::default()
-        };
+        let req = pb::CreateSessionRequest { reference, ..Default::default() };
         assert_invalid(app.client.create_session(req).await, field);
     }
     assert_eq!(svc.sessions.len(), 0, "a refused create left a session");

@@ -2,15 +2,7 @@
 
 use std::path::Path;
 
-const FORBIDDEN: [&str; 7] = [
-    "tokio",
-    "tonic",
-    "axum",
-    "prost",
-    "serde_json",
-    "serde::",
-    "hyper",
-];
+const FORBIDDEN: [&str; 7] = ["tokio", "tonic", "axum", "prost", "serde_json", "serde::", "hyper"];
 
 fn scan(dir: &Path, offenders: &mut Vec<String>) {
     for entry in std::fs::read_dir(dir).unwrap() {
@@ -19,9 +11,7 @@ fn scan(dir: &Path, offenders: &mut Vec<String>) {
             scan(&path, offenders);
             continue;
         }
-        if path.extension().is_none_or(|e| e != "rs")
-            || path.file_name().is_some_and(|n| n == "tests.rs")
-        {
+        if path.extension().is_none_or(|e| e != "rs") || path.file_name().is_some_and(|n| n == "tests.rs") {
             continue;
         }
         let text = std::fs::read_to_string(&path).unwrap();
@@ -33,11 +23,7 @@ fn scan(dir: &Path, offenders: &mut Vec<String>) {
                 continue;
             }
             for crate_name in FORBIDDEN {
-                if line.contains(crate_name)
-                    && (line.starts_with("use ")
-                        || line.contains(&format!("{crate_name}::"))
-                        || line.contains("serde("))
-                {
+                if line.contains(crate_name) && (line.starts_with("use ") || line.contains(&format!("{crate_name}::")) || line.contains("serde(")) {
                     offenders.push(format!("{}:{}: {}", path.display(), n + 1, line));
                 }
             }
@@ -52,9 +38,5 @@ fn model_mpc_and_sim_are_pure() {
     for layer in ["model", "mpc", "sim"] {
         scan(&root.join(layer), &mut offenders);
     }
-    assert!(
-        offenders.is_empty(),
-        "impure imports:\n{}",
-        offenders.join("\n")
-    );
+    assert!(offenders.is_empty(), "impure imports:\n{}", offenders.join("\n"));
 }

@@ -23,17 +23,10 @@ fn serve(store: &Path) -> common::Server {
 fn buf() -> (Option<PathBuf>, bool) {
     if let Ok(path) = std::env::var("PAYLOAD_MPC_BUF") {
         let path = PathBuf::from(path);
-        assert!(
-            path.exists(),
-            "PAYLOAD_MPC_BUF={} does not exist",
-            path.display()
-        );
+        assert!(path.exists(), "PAYLOAD_MPC_BUF={} does not exist", path.display());
         return (Some(path), true);
     }
-    let on_path = Command::new("buf")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
+    let on_path = Command::new("buf").arg("--version").output().is_ok_and(|o| o.status.success());
     (on_path.then(|| PathBuf::from("buf")), false)
 }
 
@@ -54,17 +47,11 @@ fn every_readme_recipe_runs_against_a_live_server() {
         .env("OUT", &out_dir)
         .env_remove("TOKEN");
     // No buf: point BUF at a name that cannot exist, so a stray PATH entry cannot change the run.
-    cmd.env(
-        "BUF",
-        buf.as_deref().unwrap_or(Path::new("payload-mpc-no-buf")),
-    );
+    cmd.env("BUF", buf.as_deref().unwrap_or(Path::new("payload-mpc-no-buf")));
     let output = cmd.output().expect("bash runs");
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(
-        output.status.success(),
-        "recipes failed\n--- stdout\n{stdout}\n--- stderr\n{stderr}"
-    );
+    assert!(output.status.success(), "recipes failed\n--- stdout\n{stdout}\n--- stderr\n{stderr}");
 
     for expected in [
         "status optimal",
@@ -82,38 +69,23 @@ fn every_readme_recipe_runs_against_a_live_server() {
     }
     for figure in ["paper.svg", "compare.svg"] {
         let svg = std::fs::read_to_string(out_dir.join(figure)).unwrap();
-        assert!(
-            svg.starts_with("<svg") && svg.contains("Swing"),
-            "{figure} is not the figure"
-        );
+        assert!(svg.starts_with("<svg") && svg.contains("Swing"), "{figure} is not the figure");
     }
     let csv = std::fs::read_to_string(out_dir.join("paper.csv")).unwrap();
     assert!(csv.starts_with("t,x,y,z,") && csv.lines().count() > 100);
     // The paper mission's swing, as the recipe printed it, within the paper's bounds (+2 %).
-    let paper: Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("paper.json")).unwrap())
-            .unwrap();
+    let paper: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("paper.json")).unwrap()).unwrap();
     assert!(paper["metrics"]["max_swing"]["beta"].as_f64().unwrap() <= 0.1745 * 1.02);
 
     match buf {
         Some(_) => {
-            for expected in [
-                "payload_mpc.v1.Controller/StepStream",
-                "gRPC session ",
-                "gRPC step: u = [8.42",
-            ] {
-                assert!(
-                    stdout.contains(expected),
-                    "`{expected}` missing from the gRPC block\n{stdout}\n{stderr}"
-                );
+            for expected in ["payload_mpc.v1.Controller/StepStream", "gRPC session ", "gRPC step: u = [8.42"] {
+                assert!(stdout.contains(expected), "`{expected}` missing from the gRPC block\n{stdout}\n{stderr}");
             }
         }
         None => {
             assert!(!required);
-            assert!(
-                stdout.contains("skipped: no `payload-mpc-no-buf`"),
-                "{stdout}"
-            );
+            assert!(stdout.contains("skipped: no `payload-mpc-no-buf`"), "{stdout}");
             eprintln!("note: no buf found; the gRPC reflection recipe was not exercised (scripts/test-all.sh installs it)");
         }
     }

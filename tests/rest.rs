@@ -19,13 +19,7 @@ use payload_mpc::service::{Limits, Service, WorkLimits};
 
 /// A small service: two sweep threads, so that many tests in parallel do not oversubscribe.
 fn service() -> Service {
-    Service::new(
-        Limits::default(),
-        WorkLimits {
-            sweep_threads: 2,
-            ..WorkLimits::default()
-        },
-    )
+    Service::new(Limits::default(), WorkLimits { sweep_threads: 2, ..WorkLimits::default() })
 }
 
 fn app() -> Router {
@@ -40,22 +34,12 @@ fn app_with(opts: RestOptions) -> Router {
 /// way in): for the operator's call, listing sessions.
 fn operator_app() -> Router {
     const TOKEN: &str = "operator-token";
-    router(
-        service(),
-        RestOptions {
-            auth_token: Some(TOKEN.into()),
-            ..RestOptions::default()
-        },
-    )
-    .layer(axum::middleware::map_request(
-        |mut req: Request<Body>| async move {
-            req.headers_mut().insert(
-                header::AUTHORIZATION,
-                format!("Bearer {TOKEN}").parse().unwrap(),
-            );
+    router(service(), RestOptions { auth_token: Some(TOKEN.into()), ..RestOptions::default() }).layer(
+        axum::middleware::map_request(|mut req: Request<Body>| async move {
+            req.headers_mut().insert(header::AUTHORIZATION, format!("Bearer {TOKEN}").parse().unwrap());
             req
-        },
-    ))
+        }),
+    )
 }
 
 /// The secret of every session these tests created, by id (ids are unique across the whole
@@ -83,12 +67,7 @@ async fn send_raw(app: &Router, req: Request<Body>) -> Reply {
     let bytes = to_bytes(response.into_body(), usize::MAX).await.unwrap();
     let text = String::from_utf8_lossy(&bytes).to_string();
     let body = serde_json::from_slice(&bytes).unwrap_or(Value::String(text.clone()));
-    Reply {
-        status,
-        headers,
-        body,
-        text,
-    }
+    Reply { status, headers, body, text }
 }
 
 /// One request; a call on a session this binary created carries its `X-Session-Secret`, and a
@@ -100,22 +79,13 @@ async fn send(app: &Router, method: Method, uri: &str, body: Option<Value>) -> R
         builder = builder.header("x-session-secret", secret);
     }
     let req = match body {
-        Some(v) => builder
-            .header(header::CONTENT_TYPE, "application/json")
-            .body(Body::from(v.to_string()))
-            .unwrap(),
+        Some(v) => builder.header(header::CONTENT_TYPE, "application/json").body(Body::from(v.to_string())).unwrap(),
         None => builder.body(Body::empty()).unwrap(),
     };
     let r = send_raw(app, req).await;
     if creating && r.status == StatusCode::CREATED {
-        let (id, secret) = (
-            r.body["id"].as_str().unwrap(),
-            r.body["secret"].as_str().unwrap(),
-        );
-        SECRETS
-            .lock()
-            .unwrap()
-            .insert(id.to_string(), secret.to_string());
+        let (id, secret) = (r.body["id"].as_str().unwrap(), r.body["secret"].as_str().unwrap());
+        SECRETS.lock().unwrap().insert(id.to_string(), secret.to_string());
     }
     r
 }
@@ -147,18 +117,9 @@ async fn step(app: &Router, id: &str, body: Value) -> Reply {
 /// Checks that `r` is a problem+json document with `status` naming `field` first.
 fn assert_problem(r: &Reply, status: StatusCode, field: &str) {
     assert_eq!(r.status, status, "{}", r.text);
-    assert_eq!(
-        r.headers[header::CONTENT_TYPE],
-        "application/problem+json",
-        "{}",
-        r.text
-    );
+    assert_eq!(r.headers[header::CONTENT_TYPE], "application/problem+json", "{}", r.text);
     for key in ["type", "title", "status", "detail", "errors"] {
-        assert!(
-            r.body.get(key).is_some(),
-            "problem without `{key}`: {}",
-            r.text
-        );
+        assert!(r.body.get(key).is_some(), "problem without `{key}`: {}", r.text);
     }
     assert_eq!(r.body["status"], status.as_u16());
     let errors = r.body["errors"].as_array().unwrap();
@@ -168,9 +129,7 @@ fn assert_problem(r: &Reply, status: StatusCode, field: &str) {
 }
 
 fn is_hex_id(s: &str) -> bool {
-    s.len() == 32
-        && s.chars()
-            .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())
+    s.len() == 32 && s.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -190,10 +149,7 @@ async fn empty_create_answers_a_32_hex_id_and_the_defaults() {
     assert_eq!(r.body["estimator"], "kalman");
     assert_eq!(r.body["ny"], 15);
     assert_eq!(r.body["nu"], 3);
-    assert_eq!(
-        r.body["reference"],
-        json!([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    );
+    assert_eq!(r.body["reference"], json!([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
     assert!(r.body["deadline_us"].is_null());
     assert!(r.body["last_status"].is_null());
     assert_eq!(r.body["controller"]["params"]["payload_mass"], 0.03);
@@ -222,21 +178,8 @@ async fn session_lifecycle() {
 
     let other = create(&app, json!({})).await;
     let r = get(&app, "/v1/sessions").await;
-    assert!(
-        r.body["sessions"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|s| s.get("secret").is_none()),
-        "{}",
-        r.text
-    );
-    let ids: Vec<&str> = r.body["sessions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s["id"].as_str().unwrap())
-        .collect();
+    assert!(r.body["sessions"].as_array().unwrap().iter().all(|s| s.get("secret").is_none()), "{}", r.text);
+    let ids: Vec<&str> = r.body["sessions"].as_array().unwrap().iter().map(|s| s["id"].as_str().unwrap()).collect();
     assert_eq!(ids.len(), 2);
     assert!(ids.contains(&id.as_str()) && ids.contains(&other.as_str()));
     assert!(ids.windows(2).all(|w| w[0] < w[1]), "ordered by id");
@@ -276,16 +219,8 @@ async fn a_step_sequence_advances_and_answers_every_field() {
         assert_eq!(b["body_torques"].as_array().unwrap().len(), 3);
         assert_eq!(b["d_hat"].as_array().unwrap().len(), 8);
         assert_eq!(b["du"].as_array().unwrap().len(), 4);
-        assert!(
-            ["optimal", "softened", "saturated"].contains(&b["status"].as_str().unwrap()),
-            "{}",
-            r.text
-        );
-        assert!(
-            ["closed-form", "active-set", "clarabel"].contains(&b["path"].as_str().unwrap()),
-            "{}",
-            r.text
-        );
+        assert!(["optimal", "softened", "saturated"].contains(&b["status"].as_str().unwrap()), "{}", r.text);
+        assert!(["closed-form", "active-set", "clarabel"].contains(&b["path"].as_str().unwrap()), "{}", r.text);
         assert!(b["iterations"].is_u64());
         assert!(b["solve_time_us"].as_f64().unwrap() >= 0.0);
         assert!(b["active_constraints"].is_array());
@@ -319,17 +254,9 @@ async fn retrying_the_last_k_answers_the_same_reply() {
     let id = create(&app, json!({})).await;
     let first = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
     assert_eq!(first.status, StatusCode::OK);
-    let again = step(
-        &app,
-        &id,
-        json!({"k": 0, "outputs": [9, 9, 9, 0, 0, 0, 0, 0]}),
-    )
-    .await;
+    let again = step(&app, &id, json!({"k": 0, "outputs": [9, 9, 9, 0, 0, 0, 0, 0]})).await;
     assert_eq!(again.status, StatusCode::OK, "{}", again.text);
-    assert_eq!(
-        again.body, first.body,
-        "a retry is answered from the cache, not stepped again"
-    );
+    assert_eq!(again.body, first.body, "a retry is answered from the cache, not stepped again");
     let r = get(&app, &format!("/v1/sessions/{id}")).await;
     assert_eq!(r.body["next_k"], 1);
 }
@@ -340,33 +267,16 @@ async fn skipped_or_stale_k_is_409_naming_k() {
     let id = create(&app, json!({})).await;
     let r = step(&app, &id, json!({"k": 1, "outputs": hover_outputs()})).await;
     assert_problem(&r, StatusCode::CONFLICT, "k");
-    assert!(
-        r.body["detail"]
-            .as_str()
-            .unwrap()
-            .contains("expected the next step index 0"),
-        "{}",
-        r.text
-    );
+    assert!(r.body["detail"].as_str().unwrap().contains("expected the next step index 0"), "{}", r.text);
     for k in 0..3 {
-        assert_eq!(
-            step(&app, &id, json!({"k": k, "outputs": hover_outputs()}))
-                .await
-                .status,
-            StatusCode::OK
-        );
+        assert_eq!(step(&app, &id, json!({"k": k, "outputs": hover_outputs()})).await.status, StatusCode::OK);
     }
     let stale = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
     assert_problem(&stale, StatusCode::CONFLICT, "k");
     let skipped = step(&app, &id, json!({"k": 7, "outputs": hover_outputs()})).await;
     assert_problem(&skipped, StatusCode::CONFLICT, "k");
     // A refused step changes nothing.
-    assert_eq!(
-        step(&app, &id, json!({"k": 3, "outputs": hover_outputs()}))
-            .await
-            .status,
-        StatusCode::OK
-    );
+    assert_eq!(step(&app, &id, json!({"k": 3, "outputs": hover_outputs()})).await.status, StatusCode::OK);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -380,18 +290,8 @@ async fn step_validation_names_the_field() {
     let full = create(&app, json!({"controller": {"estimator": "full-state"}})).await;
     let u = StatusCode::UNPROCESSABLE_ENTITY;
     let cases: Vec<(&str, Value, StatusCode, &str)> = vec![
-        (
-            &id,
-            json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}),
-            u,
-            "outputs",
-        ),
-        (
-            &id,
-            json!({"k": 0, "outputs": hover_outputs(), "state": vec![0.0; 15]}),
-            u,
-            "state",
-        ),
+        (&id, json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0]}), u, "outputs"),
+        (&id, json!({"k": 0, "outputs": hover_outputs(), "state": vec![0.0; 15]}), u, "state"),
         (
             &id,
             json!({"k": 0, "outputs": hover_outputs(), "reference": {"setpoint": [1, 2, 3]}}),
@@ -404,73 +304,32 @@ async fn step_validation_names_the_field() {
             u,
             "reference.preview[1]",
         ),
-        (
-            &id,
-            json!({"k": 0, "outputs": hover_outputs(), "reference": {"preview": []}}),
-            u,
-            "reference.preview",
-        ),
+        (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"preview": []}}), u, "reference.preview"),
         (
             &id,
             json!({"k": 0, "outputs": hover_outputs(), "reference": {"setpoint": vec![0.0; 8], "preview": [vec![0.0; 8]]}}),
             u,
             "reference",
         ),
-        (
-            &id,
-            json!({"k": 0, "outputs": hover_outputs(), "reference": {"trajectory": []}}),
-            u,
-            "reference.trajectory",
-        ),
-        (
-            &id,
-            json!({"k": 0, "outputs": hover_outputs(), "bogus": 1}),
-            u,
-            "bogus",
-        ),
-        (
-            &id,
-            json!({"k": "zero", "outputs": hover_outputs()}),
-            u,
-            "k",
-        ),
+        (&id, json!({"k": 0, "outputs": hover_outputs(), "reference": {"trajectory": []}}), u, "reference.trajectory"),
+        (&id, json!({"k": 0, "outputs": hover_outputs(), "bogus": 1}), u, "bogus"),
+        (&id, json!({"k": "zero", "outputs": hover_outputs()}), u, "k"),
         (&id, json!({"k": -1, "outputs": hover_outputs()}), u, "k"),
-        (
-            &id,
-            json!({"k": 0, "outputs": [0, 0, "x", 0, 0, 0, 0, 0]}),
-            u,
-            "outputs[2]",
-        ),
+        (&id, json!({"k": 0, "outputs": [0, 0, "x", 0, 0, 0, 0, 0]}), u, "outputs[2]"),
         (&id, json!({"k": 0}), u, "outputs"),
         (&id, json!({"outputs": hover_outputs()}), u, "k"),
         (&id, json!([0, 1]), u, "body"),
-        (
-            &full,
-            json!({"k": 0, "outputs": hover_outputs()}),
-            u,
-            "state",
-        ),
-        (
-            "0123456789abcdef0123456789abcdef",
-            json!({"k": 0, "outputs": hover_outputs()}),
-            StatusCode::NOT_FOUND,
-            "id",
-        ),
+        (&full, json!({"k": 0, "outputs": hover_outputs()}), u, "state"),
+        ("0123456789abcdef0123456789abcdef", json!({"k": 0, "outputs": hover_outputs()}), StatusCode::NOT_FOUND, "id"),
     ];
     for (session, body, status, field) in cases {
         let r = step(&app, session, body.clone()).await;
         assert_problem(&r, status, field);
         let message = r.body["errors"][0]["message"].as_str().unwrap();
-        assert!(
-            message.contains("expected") || status == StatusCode::NOT_FOUND,
-            "{body}: {message}"
-        );
+        assert!(message.contains("expected") || status == StatusCode::NOT_FOUND, "{body}: {message}");
     }
     // None of those stepped the session.
-    assert_eq!(
-        get(&app, &format!("/v1/sessions/{id}")).await.body["next_k"],
-        0
-    );
+    assert_eq!(get(&app, &format!("/v1/sessions/{id}")).await.body["next_k"], 0);
 }
 
 #[tokio::test]
@@ -482,29 +341,17 @@ async fn create_validation_names_the_field() {
     let cases: Vec<(Value, &str)> = vec![
         (json!({"controller": {"ny": 2, "nu": 3}}), "controller.nu"),
         (json!({"controller": {"ny": 0}}), "controller.ny"),
-        (
-            json!({"controller": {"params": {"payload_mass": 0}}}),
-            "controller.params.payload_mass",
-        ),
-        (
-            json!({"controller": {"params": {"cable_length": -0.35}}}),
-            "controller.params.cable_length",
-        ),
+        (json!({"controller": {"params": {"payload_mass": 0}}}), "controller.params.payload_mass"),
+        (json!({"controller": {"params": {"cable_length": -0.35}}}), "controller.params.cable_length"),
         (
             json!({"controller": {"constraints": {"outputs": {"lower": lower, "upper": upper}}}}),
             "controller.constraints.outputs.lower[2]",
         ),
         (json!({"controller": {"q": [1, 1, 1]}}), "controller.q"),
-        (
-            json!({"controller": {"r": [1, 1, 0, 1]}}),
-            "controller.r[2]",
-        ),
+        (json!({"controller": {"r": [1, 1, 0, 1]}}), "controller.r[2]"),
         (json!({"controller": {"bogus": true}}), "controller.bogus"),
         (json!({"controller": {"ny": "ten"}}), "controller.ny"),
-        (
-            json!({"controller": {"estimator": "oracle"}}),
-            "controller.estimator",
-        ),
+        (json!({"controller": {"estimator": "oracle"}}), "controller.estimator"),
         (json!({"controller": [1, 2]}), "controller"),
         (json!({"reference": [1, 2, 3]}), "reference"),
         (json!({"deadline_us": -5}), "deadline_us"),
@@ -515,13 +362,7 @@ async fn create_validation_names_the_field() {
         let r = post(&app, "/v1/sessions", body.clone()).await;
         assert_problem(&r, u, field);
     }
-    assert!(
-        get(&app, "/v1/sessions").await.body["sessions"]
-            .as_array()
-            .unwrap()
-            .is_empty(),
-        "none was created"
-    );
+    assert!(get(&app, "/v1/sessions").await.body["sessions"].as_array().unwrap().is_empty(), "none was created");
 }
 
 #[tokio::test]
@@ -538,11 +379,7 @@ async fn malformed_bodies_are_problems_too() {
     assert_problem(&r, StatusCode::BAD_REQUEST, "body");
     let r = send_raw(&app, raw("{} trailing", Some("application/json"))).await;
     assert_problem(&r, StatusCode::BAD_REQUEST, "body");
-    let r = send_raw(
-        &app,
-        raw("{\"deadline_us\": NaN}", Some("application/json")),
-    )
-    .await;
+    let r = send_raw(&app, raw("{\"deadline_us\": NaN}", Some("application/json"))).await;
     assert_problem(&r, StatusCode::BAD_REQUEST, "body");
     let r = send_raw(&app, raw("{}", Some("text/plain"))).await;
     assert_problem(&r, StatusCode::UNSUPPORTED_MEDIA_TYPE, "content-type");
@@ -554,29 +391,18 @@ async fn malformed_bodies_are_problems_too() {
 
 #[tokio::test]
 async fn oversized_body_is_413() {
-    let app = app_with(RestOptions {
-        max_body_bytes: 1024,
-        ..RestOptions::default()
-    });
+    let app = app_with(RestOptions { max_body_bytes: 1024, ..RestOptions::default() });
     let big = json!({"controller": {"q": vec![1.0; 400]}});
     let r = post(&app, "/v1/sessions", big.clone()).await;
     assert_problem(&r, StatusCode::PAYLOAD_TOO_LARGE, "body");
-    assert!(
-        r.body["detail"].as_str().unwrap().contains("1024"),
-        "{}",
-        r.text
-    );
+    assert!(r.body["detail"].as_str().unwrap().contains("1024"), "{}", r.text);
     // Also without a Content-Length (a streamed body).
     let stream = futures::stream::iter(vec![Ok::<_, std::io::Error>(big.to_string().into_bytes())]);
     let req = Request::post("/v1/missions")
         .header(header::CONTENT_TYPE, "application/json")
         .body(Body::from_stream(stream))
         .unwrap();
-    assert_problem(
-        &send_raw(&app, req).await,
-        StatusCode::PAYLOAD_TOO_LARGE,
-        "body",
-    );
+    assert_problem(&send_raw(&app, req).await, StatusCode::PAYLOAD_TOO_LARGE, "body");
 }
 
 #[tokio::test]
@@ -602,16 +428,10 @@ async fn unknown_routes_and_methods_are_problems() {
 
 #[tokio::test]
 async fn bearer_token_guards_the_api_but_not_health() {
-    let app = app_with(RestOptions {
-        auth_token: Some("s3cret".into()),
-        ..RestOptions::default()
-    });
+    let app = app_with(RestOptions { auth_token: Some("s3cret".into()), ..RestOptions::default() });
     let r = post(&app, "/v1/sessions", json!({})).await;
     assert_problem(&r, StatusCode::UNAUTHORIZED, "authorization");
-    assert!(r.headers[header::WWW_AUTHENTICATE]
-        .to_str()
-        .unwrap()
-        .starts_with("Bearer"));
+    assert!(r.headers[header::WWW_AUTHENTICATE].to_str().unwrap().starts_with("Bearer"));
 
     let with = |token: &str| {
         Request::post("/v1/sessions")
@@ -622,29 +442,14 @@ async fn bearer_token_guards_the_api_but_not_health() {
     };
     let r = send_raw(&app, with("Bearer wrong")).await;
     assert_problem(&r, StatusCode::UNAUTHORIZED, "authorization");
-    assert!(r.headers[header::WWW_AUTHENTICATE]
-        .to_str()
-        .unwrap()
-        .contains("invalid_token"));
-    assert_eq!(
-        send_raw(&app, with("Basic s3cret")).await.status,
-        StatusCode::UNAUTHORIZED
-    );
-    assert_eq!(
-        send_raw(&app, with("Bearer s3cre")).await.status,
-        StatusCode::UNAUTHORIZED
-    );
+    assert!(r.headers[header::WWW_AUTHENTICATE].to_str().unwrap().contains("invalid_token"));
+    assert_eq!(send_raw(&app, with("Basic s3cret")).await.status, StatusCode::UNAUTHORIZED);
+    assert_eq!(send_raw(&app, with("Bearer s3cre")).await.status, StatusCode::UNAUTHORIZED);
     let r = send_raw(&app, with("Bearer s3cret")).await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
-    assert_eq!(
-        send_raw(&app, with("bearer s3cret")).await.status,
-        StatusCode::CREATED
-    );
+    assert_eq!(send_raw(&app, with("bearer s3cret")).await.status, StatusCode::CREATED);
 
-    assert_eq!(
-        get(&app, "/v1/sessions").await.status,
-        StatusCode::UNAUTHORIZED
-    );
+    assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::UNAUTHORIZED);
     for open in ["/healthz", "/readyz", "/metrics", "/openapi.json"] {
         assert_eq!(get(&app, open).await.status, StatusCode::OK, "{open}");
     }
@@ -658,12 +463,7 @@ async fn bearer_token_guards_the_api_but_not_health() {
 async fn the_paper_mission_flies_within_the_swing_bound() {
     let app = app();
     let r = post(&app, "/v1/missions", json!({})).await;
-    assert_eq!(
-        r.status,
-        StatusCode::OK,
-        "{}",
-        r.text.chars().take(500).collect::<String>()
-    );
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
     assert_eq!(r.body["termination"]["kind"], "completed");
     assert_eq!(r.body["controller"], "mpc");
     let alpha = r.body["metrics"]["max_swing"]["alpha"].as_f64().unwrap();
@@ -677,16 +477,9 @@ async fn a_mission_as_csv() {
     let app = app();
     let r = post(&app, "/v1/missions?format=csv", json!({"duration": 1})).await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.text);
-    assert!(r.headers[header::CONTENT_TYPE]
-        .to_str()
-        .unwrap()
-        .starts_with("text/csv"));
+    assert!(r.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/csv"));
     let lines: Vec<&str> = r.text.lines().collect();
-    assert!(
-        lines[0].starts_with("t,x,y,z,psi,theta,phi,alpha,beta,u1,"),
-        "{}",
-        lines[0]
-    );
+    assert!(lines[0].starts_with("t,x,y,z,psi,theta,phi,alpha,beta,u1,"), "{}", lines[0]);
     assert!(lines.len() > 50);
     assert!(lines.iter().all(|l| l.split(',').count() == 21));
     let r = post(&app, "/v1/missions?format=json", json!({"duration": 1})).await;
@@ -698,41 +491,16 @@ async fn a_mission_as_csv() {
 async fn a_mission_as_an_svg_figure() {
     let app = app();
     let r = post(&app, "/v1/missions?format=svg", json!({"duration": 1})).await;
-    assert_eq!(
-        r.status,
-        StatusCode::OK,
-        "{}",
-        r.text.chars().take(500).collect::<String>()
-    );
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
     assert_eq!(r.headers[header::CONTENT_TYPE], "image/svg+xml");
     assert!(r.text.starts_with("<svg") && r.text.trim_end().ends_with("</svg>"));
-    for panel in [
-        "Positions",
-        "Attitude",
-        "Swing angles",
-        "Thrust",
-        "Torques",
-        "bounds",
-    ] {
+    for panel in ["Positions", "Attitude", "Swing angles", "Thrust", "Torques", "bounds"] {
         assert!(r.text.contains(panel), "panel `{panel}` missing");
     }
-    let r = post(
-        &app,
-        "/v1/missions?format=svg&compare=true",
-        json!({"duration": 1}),
-    )
-    .await;
+    let r = post(&app, "/v1/missions?format=svg&compare=true", json!({"duration": 1})).await;
     assert_eq!(r.status, StatusCode::OK);
-    for label in [
-        "mpc / kalman",
-        "mpc-unconstrained / kalman",
-        "lqr / kalman",
-        "Swing β",
-    ] {
-        assert!(
-            r.text.contains(label),
-            "`{label}` missing from the comparison"
-        );
+    for label in ["mpc / kalman", "mpc-unconstrained / kalman", "lqr / kalman", "Swing β"] {
+        assert!(r.text.contains(label), "`{label}` missing from the comparison");
     }
 }
 
@@ -740,37 +508,14 @@ async fn a_mission_as_an_svg_figure() {
 async fn a_compared_mission_answers_one_document_per_control_law() {
     let app = app();
     let r = post(&app, "/v1/missions?compare", json!({"duration": 1})).await;
-    assert_eq!(
-        r.status,
-        StatusCode::OK,
-        "{}",
-        r.text.chars().take(500).collect::<String>()
-    );
-    let kinds: Vec<&str> = r.body["results"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|d| d["controller"].as_str().unwrap())
-        .collect();
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
+    let kinds: Vec<&str> = r.body["results"].as_array().unwrap().iter().map(|d| d["controller"].as_str().unwrap()).collect();
     assert_eq!(kinds, ["mpc", "mpc-unconstrained", "lqr"]);
     // The documents carry the bounds their metrics judged against: the paper's swing bounds.
     assert_eq!(r.body["results"][0]["bounds"]["upper"][6], 0.1047);
-    let r = post(
-        &app,
-        "/v1/missions?compare=1&format=csv",
-        json!({"duration": 1}),
-    )
-    .await;
-    assert!(
-        r.text.starts_with("controller,t,x,"),
-        "{}",
-        r.text.chars().take(80).collect::<String>()
-    );
-    for (query, field) in [
-        ("format=png", "format"),
-        ("compare=maybe", "compare"),
-        ("colour=red", "colour"),
-    ] {
+    let r = post(&app, "/v1/missions?compare=1&format=csv", json!({"duration": 1})).await;
+    assert!(r.text.starts_with("controller,t,x,"), "{}", r.text.chars().take(80).collect::<String>());
+    for (query, field) in [("format=png", "format"), ("compare=maybe", "compare"), ("colour=red", "colour")] {
         let r = post(&app, &format!("/v1/missions?{query}"), json!({})).await;
         assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
     }
@@ -784,10 +529,7 @@ async fn mission_errors_name_the_json_path() {
         (json!({"plant": {"payload_mass": -1}}), "plant.payload_mass"),
         (json!({"duration": "long"}), "duration"),
         (json!({"initial_state": [0, 0]}), "initial_state"),
-        (
-            json!({"reference": {"waypoints": [{"t": 0}]}}),
-            "reference.waypoints[0].y",
-        ),
+        (json!({"reference": {"waypoints": [{"t": 0}]}}), "reference.waypoints[0].y"),
         (json!({"colour": "red"}), "colour"),
         (json!({"duration": 1e9}), "duration"),
     ];
@@ -802,26 +544,12 @@ async fn the_paper_scenario_document_is_complete() {
     let app = app();
     let r = get(&app, "/v1/scenarios/paper").await;
     assert_eq!(r.status, StatusCode::OK);
-    assert!(r.headers[header::CONTENT_TYPE]
-        .to_str()
-        .unwrap()
-        .starts_with("application/json"));
-    for key in [
-        "controller",
-        "plant",
-        "initial_state",
-        "duration",
-        "dt",
-        "reference",
-        "metrics",
-    ] {
+    assert!(r.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("application/json"));
+    for key in ["controller", "plant", "initial_state", "duration", "dt", "reference", "metrics"] {
         assert!(r.body.get(key).is_some(), "{key} missing");
     }
     assert_eq!(r.body["duration"], 10.0);
-    assert_eq!(
-        r.body["reference"]["setpoint"],
-        json!([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    );
+    assert_eq!(r.body["reference"]["setpoint"], json!([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
     // Edited, it is a valid mission.
     let mut doc = r.body.clone();
     doc["duration"] = json!(0.5);
@@ -837,11 +565,7 @@ async fn wait_for_sweep(app: &Router, id: &str, query: &str) -> Reply {
         if r.body["state"] != "running" {
             return r;
         }
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "sweep still running: {}",
-            r.text
-        );
+        assert!(start.elapsed() < Duration::from_secs(120), "sweep still running: {}", r.text);
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -879,9 +603,7 @@ async fn a_grid_sweep_finishes_with_one_result_per_point() {
 
     let full = get(&app, &format!("/v1/sweeps/{id}?trajectories=true")).await;
     let results = full.body["results"].as_array().unwrap();
-    assert!(results
-        .iter()
-        .all(|r| r["trajectory"]["t"].is_array() && r["index"].is_u64()));
+    assert!(results.iter().all(|r| r["trajectory"]["t"].is_array() && r["index"].is_u64()));
 }
 
 #[tokio::test]
@@ -906,34 +628,16 @@ async fn sweep_requests_are_validated_before_any_work() {
     let app = app();
     let u = StatusCode::UNPROCESSABLE_ENTITY;
     let cases: Vec<(Value, &str)> = vec![
-        (
-            json!({"missions": [{}, {"controller": {"ny": 0}}]}),
-            "missions[1].controller.ny",
-        ),
+        (json!({"missions": [{}, {"controller": {"ny": 0}}]}), "missions[1].controller.ny"),
         (json!({"missions": []}), "missions"),
         (json!({}), "missions"),
-        (
-            json!({"missions": [{}], "grid": {"duration": [1]}}),
-            "missions",
-        ),
+        (json!({"missions": [{}], "grid": {"duration": [1]}}), "missions"),
         (json!({"base": {}}), "grid"),
-        (
-            json!({"grid": {"plant.payload_mass": []}}),
-            "grid.plant.payload_mass",
-        ),
-        (
-            json!({"grid": {"plant.payload_mass": 0.02}}),
-            "grid.plant.payload_mass",
-        ),
+        (json!({"grid": {"plant.payload_mass": []}}), "grid.plant.payload_mass"),
+        (json!({"grid": {"plant.payload_mass": 0.02}}), "grid.plant.payload_mass"),
         (json!({"grid": {"plant..mass": [1]}}), "grid.plant..mass"),
-        (
-            json!({"grid": {"plant.payload_mass": [0.02, 0]}}),
-            "grid.plant.payload_mass[1]",
-        ),
-        (
-            json!({"base": {"dt": -1}, "grid": {"duration": [1]}}),
-            "base.dt",
-        ),
+        (json!({"grid": {"plant.payload_mass": [0.02, 0]}}), "grid.plant.payload_mass[1]"),
+        (json!({"base": {"dt": -1}, "grid": {"duration": [1]}}), "base.dt"),
         (json!({"base": [], "grid": {"duration": [1]}}), "base"),
         (json!({"missions": [{}], "extra": 1}), "extra"),
     ];
@@ -946,31 +650,15 @@ async fn sweep_requests_are_validated_before_any_work() {
 #[tokio::test]
 async fn deleting_a_sweep_cancels_and_drops_it() {
     let app = app();
-    let r = post(
-        &app,
-        "/v1/sweeps",
-        json!({"base": {"duration": 2}, "grid": {"seed": [1, 2, 3, 4, 5, 6, 7, 8]}}),
-    )
-    .await;
+    let r =
+        post(&app, "/v1/sweeps", json!({"base": {"duration": 2}, "grid": {"seed": [1, 2, 3, 4, 5, 6, 7, 8]}})).await;
     assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text);
     let id = r.body["id"].as_str().unwrap().to_string();
     let r = send(&app, Method::DELETE, &format!("/v1/sweeps/{id}"), None).await;
     assert_eq!(r.status, StatusCode::NO_CONTENT, "{}", r.text);
-    assert_problem(
-        &get(&app, &format!("/v1/sweeps/{id}")).await,
-        StatusCode::NOT_FOUND,
-        "id",
-    );
-    assert_problem(
-        &send(&app, Method::DELETE, &format!("/v1/sweeps/{id}"), None).await,
-        StatusCode::NOT_FOUND,
-        "id",
-    );
-    let r = get(
-        &app,
-        "/v1/sweeps/0123456789abcdef0123456789abcdef?trajectories=maybe",
-    )
-    .await;
+    assert_problem(&get(&app, &format!("/v1/sweeps/{id}")).await, StatusCode::NOT_FOUND, "id");
+    assert_problem(&send(&app, Method::DELETE, &format!("/v1/sweeps/{id}"), None).await, StatusCode::NOT_FOUND, "id");
+    let r = get(&app, "/v1/sweeps/0123456789abcdef0123456789abcdef?trajectories=maybe").await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "trajectories");
 }
 
@@ -982,24 +670,15 @@ async fn deleting_a_sweep_cancels_and_drops_it() {
 /// its concurrency slot meanwhile, deterministically.
 fn stalled_request(
     uri: &str,
-) -> (
-    Request<Body>,
-    futures::channel::mpsc::UnboundedSender<Result<Vec<u8>, std::io::Error>>,
-) {
+) -> (Request<Body>, futures::channel::mpsc::UnboundedSender<Result<Vec<u8>, std::io::Error>>) {
     let (tx, rx) = futures::channel::mpsc::unbounded::<Result<Vec<u8>, std::io::Error>>();
-    let req = Request::post(uri)
-        .header(header::CONTENT_TYPE, "application/json")
-        .body(Body::from_stream(rx))
-        .unwrap();
+    let req = Request::post(uri).header(header::CONTENT_TYPE, "application/json").body(Body::from_stream(rx)).unwrap();
     (req, tx)
 }
 
 #[tokio::test]
 async fn requests_over_the_concurrency_limit_are_shed_with_503() {
-    let app = app_with(RestOptions {
-        concurrency_limit: 1,
-        ..RestOptions::default()
-    });
+    let app = app_with(RestOptions { concurrency_limit: 1, ..RestOptions::default() });
     let (req, body) = stalled_request("/v1/sessions");
     let holder = tokio::spawn({
         let app = app.clone();
@@ -1018,41 +697,25 @@ async fn requests_over_the_concurrency_limit_are_shed_with_503() {
     body.unbounded_send(Ok(b"{}".to_vec())).unwrap();
     drop(body);
     assert_eq!(holder.await.unwrap(), StatusCode::CREATED);
-    assert_eq!(
-        get(&app, "/v1/scenarios/paper").await.status,
-        StatusCode::OK,
-        "the slot is free again"
-    );
+    assert_eq!(get(&app, "/v1/scenarios/paper").await.status, StatusCode::OK, "the slot is free again");
 }
 
 #[tokio::test]
 async fn a_request_over_the_timeout_is_503() {
-    let app = app_with(RestOptions {
-        request_timeout: Duration::from_millis(50),
-        ..RestOptions::default()
-    });
+    let app = app_with(RestOptions { request_timeout: Duration::from_millis(50), ..RestOptions::default() });
     let (req, _body) = stalled_request("/v1/missions");
     let r = send_raw(&app, req).await;
     assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE, "{}", r.text);
     assert!(r.body["type"].as_str().unwrap().ends_with("timeout"));
     assert!(r.headers.contains_key(header::RETRY_AFTER));
-    assert_eq!(
-        get(&app, "/v1/scenarios/paper").await.status,
-        StatusCode::OK
-    );
+    assert_eq!(get(&app, "/v1/scenarios/paper").await.status, StatusCode::OK);
 }
 
 #[tokio::test]
 async fn the_session_limit_is_429_with_retry_after() {
     let service = Service::new(
-        Limits {
-            max_sessions: 1,
-            ..Limits::default()
-        },
-        WorkLimits {
-            sweep_threads: 1,
-            ..WorkLimits::default()
-        },
+        Limits { max_sessions: 1, ..Limits::default() },
+        WorkLimits { sweep_threads: 1, ..WorkLimits::default() },
     );
     let app = router(service, RestOptions::default());
     create(&app, json!({})).await;
@@ -1070,38 +733,16 @@ async fn the_session_limit_is_429_with_retry_after() {
 async fn metrics_show_the_step_histogram_after_a_step() {
     let app = app();
     let id = create(&app, json!({})).await;
-    assert_eq!(
-        step(&app, &id, json!({"k": 0, "outputs": hover_outputs()}))
-            .await
-            .status,
-        StatusCode::OK
-    );
+    assert_eq!(step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await.status, StatusCode::OK);
     let r = get(&app, "/metrics").await;
     assert_eq!(r.status, StatusCode::OK);
-    assert!(r.headers[header::CONTENT_TYPE]
-        .to_str()
-        .unwrap()
-        .starts_with("text/plain"));
+    assert!(r.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/plain"));
     let text = &r.text;
-    assert!(
-        text.contains("payload_mpc_step_duration_seconds_bucket{transport=\"rest\""),
-        "{text}"
-    );
+    assert!(text.contains("payload_mpc_step_duration_seconds_bucket{transport=\"rest\""), "{text}");
     assert!(text.contains("le=\"0.0001\""), "µs buckets: {text}");
-    assert!(
-        text.contains("payload_mpc_solve_time_seconds_bucket"),
-        "{text}"
-    );
-    assert!(
-        text.contains("payload_mpc_step_status_total{status="),
-        "{text}"
-    );
-    assert!(
-        text.contains(
-            "payload_mpc_requests_total{transport=\"rest\",method=\"Step\",code=\"200\"}"
-        ),
-        "{text}"
-    );
+    assert!(text.contains("payload_mpc_solve_time_seconds_bucket"), "{text}");
+    assert!(text.contains("payload_mpc_step_status_total{status="), "{text}");
+    assert!(text.contains("payload_mpc_requests_total{transport=\"rest\",method=\"Step\",code=\"200\"}"), "{text}");
     assert!(text.contains("payload_mpc_sessions"), "{text}");
 }
 
@@ -1109,15 +750,9 @@ async fn metrics_show_the_step_histogram_after_a_step() {
 async fn health_and_readiness() {
     let app = app();
     let r = get(&app, "/healthz").await;
-    assert_eq!(
-        (r.status, r.body["status"].as_str()),
-        (StatusCode::OK, Some("ok"))
-    );
+    assert_eq!((r.status, r.body["status"].as_str()), (StatusCode::OK, Some("ok")));
     let r = get(&app, "/readyz").await;
-    assert_eq!(
-        (r.status, r.body["status"].as_str()),
-        (StatusCode::OK, Some("ready"))
-    );
+    assert_eq!((r.status, r.body["status"].as_str()), (StatusCode::OK, Some("ready")));
 }
 
 #[tokio::test]
@@ -1126,11 +761,7 @@ async fn openapi_lists_every_route_with_schemas() {
     let r = get(&app, "/openapi.json").await;
     assert_eq!(r.status, StatusCode::OK);
     let doc = &r.body;
-    assert!(
-        doc["openapi"].as_str().unwrap().starts_with("3.1"),
-        "{}",
-        doc["openapi"]
-    );
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3.1"), "{}", doc["openapi"]);
     let paths = doc["paths"].as_object().unwrap();
     let expect = [
         ("/v1/sessions", &["post", "get"][..]),
@@ -1147,29 +778,18 @@ async fn openapi_lists_every_route_with_schemas() {
     ];
     for (path, methods) in expect {
         for m in methods {
-            assert!(
-                paths.get(path).and_then(|p| p.get(m)).is_some(),
-                "{m} {path} missing"
-            );
+            assert!(paths.get(path).and_then(|p| p.get(m)).is_some(), "{m} {path} missing");
         }
     }
     let step = &paths["/v1/sessions/{id}/step"]["post"];
-    assert!(
-        step["requestBody"]["content"]["application/json"]["schema"]["$ref"]
-            .as_str()
-            .unwrap()
-            .ends_with("StepRequest")
-    );
+    assert!(step["requestBody"]["content"]["application/json"]["schema"]["$ref"]
+        .as_str()
+        .unwrap()
+        .ends_with("StepRequest"));
     let schemas = doc["components"]["schemas"].as_object().unwrap();
-    for s in [
-        "StepRequest",
-        "StepReply",
-        "CreateSessionRequest",
-        "SessionInfo",
-        "Problem",
-        "SweepRequest",
-        "SweepStatus",
-    ] {
+    for s in
+        ["StepRequest", "StepReply", "CreateSessionRequest", "SessionInfo", "Problem", "SweepRequest", "SweepStatus"]
+    {
         assert!(schemas.contains_key(s), "schema {s} missing");
     }
     assert!(schemas["StepRequest"]["properties"]["outputs"].is_object());
@@ -1183,59 +803,23 @@ async fn openapi_lists_every_route_with_schemas() {
         ("/v1/sessions/{id}/reset", "post"),
     ] {
         let op = &paths[path][method];
-        let header = op["parameters"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|p| p["in"] == "header");
+        let header = op["parameters"].as_array().unwrap().iter().find(|p| p["in"] == "header");
         let header = header.unwrap_or_else(|| panic!("{method} {path}: no header parameter"));
-        assert_eq!(
-            (&header["name"], &header["required"]),
-            (&json!("X-Session-Secret"), &json!(true)),
-            "{method} {path}"
-        );
-        assert!(
-            op["responses"]["403"].is_object(),
-            "{method} {path}: no 403"
-        );
+        assert_eq!((&header["name"], &header["required"]), (&json!("X-Session-Secret"), &json!(true)), "{method} {path}");
+        assert!(op["responses"]["403"].is_object(), "{method} {path}: no 403");
     }
-    assert!(
-        paths["/v1/sessions"]["get"]["responses"]["403"].is_object(),
-        "listing: no 403"
-    );
-    let created = &paths["/v1/sessions"]["post"]["responses"]["201"]["content"]["application/json"]
-        ["schema"]["$ref"];
-    assert!(
-        created.as_str().unwrap().ends_with("CreatedSession"),
-        "{created}"
-    );
+    assert!(paths["/v1/sessions"]["get"]["responses"]["403"].is_object(), "listing: no 403");
+    let created = &paths["/v1/sessions"]["post"]["responses"]["201"]["content"]["application/json"]["schema"]["$ref"];
+    assert!(created.as_str().unwrap().ends_with("CreatedSession"), "{created}");
     let parts = schemas["CreatedSession"]["allOf"].as_array().unwrap();
-    assert!(
-        parts.iter().any(|p| p["required"] == json!(["secret"])),
-        "{}",
-        schemas["CreatedSession"]
-    );
-    assert!(
-        schemas["SessionInfo"]["properties"].get("secret").is_none(),
-        "SessionInfo has no secret"
-    );
+    assert!(parts.iter().any(|p| p["required"] == json!(["secret"])), "{}", schemas["CreatedSession"]);
+    assert!(schemas["SessionInfo"]["properties"].get("secret").is_none(), "SessionInfo has no secret");
     // The create reply links to the calls on its session, the secret going to their header.
     let links = &paths["/v1/sessions"]["post"]["responses"]["201"]["links"];
-    for (name, op) in [
-        ("GetSession", "get_session"),
-        ("Step", "step"),
-        ("ResetSession", "reset_session"),
-        ("DeleteSession", "delete_session"),
-    ] {
+    for (name, op) in [("GetSession", "get_session"), ("Step", "step"), ("ResetSession", "reset_session"), ("DeleteSession", "delete_session")] {
         assert_eq!(links[name]["operationId"], op, "{links}");
-        assert_eq!(
-            links[name]["parameters"]["header.X-Session-Secret"], "$response.body#/secret",
-            "{links}"
-        );
-        assert_eq!(
-            links[name]["parameters"]["path.id"], "$response.body#/id",
-            "{links}"
-        );
+        assert_eq!(links[name]["parameters"]["header.X-Session-Secret"], "$response.body#/secret", "{links}");
+        assert_eq!(links[name]["parameters"]["path.id"], "$response.body#/id", "{links}");
     }
 }
 
@@ -1244,15 +828,8 @@ async fn docs_page_is_html() {
     let app = app();
     let r = get(&app, "/docs/").await;
     assert_eq!(r.status, StatusCode::OK);
-    assert!(r.headers[header::CONTENT_TYPE]
-        .to_str()
-        .unwrap()
-        .starts_with("text/html"));
-    assert!(
-        r.text.to_lowercase().contains("swagger"),
-        "{}",
-        r.text.chars().take(300).collect::<String>()
-    );
+    assert!(r.headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
+    assert!(r.text.to_lowercase().contains("swagger"), "{}", r.text.chars().take(300).collect::<String>());
     let r = get(&app, "/docs").await;
     assert!(r.status.is_redirection(), "{}", r.status);
 }
@@ -1265,13 +842,7 @@ async fn docs_page_is_html() {
 async fn a_real_server_on_localhost() {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let app = router(
-        service(),
-        RestOptions {
-            auth_token: Some("tok".into()),
-            ..RestOptions::default()
-        },
-    );
+    let app = router(service(), RestOptions { auth_token: Some("tok".into()), ..RestOptions::default() });
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(payload_mpc::api::rest::serve(listener, app, async {
         let _ = stopped.await;
@@ -1281,31 +852,14 @@ async fn a_real_server_on_localhost() {
 
     let r = client.get(format!("{base}/healthz")).send().await.unwrap();
     assert_eq!(r.status(), 200);
-    let r = client
-        .post(format!("{base}/v1/sessions"))
-        .json(&json!({}))
-        .send()
-        .await
-        .unwrap();
+    let r = client.post(format!("{base}/v1/sessions")).json(&json!({})).send().await.unwrap();
     assert_eq!(r.status(), 401);
-    assert!(r.headers()["www-authenticate"]
-        .to_str()
-        .unwrap()
-        .starts_with("Bearer"));
+    assert!(r.headers()["www-authenticate"].to_str().unwrap().starts_with("Bearer"));
 
-    let r = client
-        .post(format!("{base}/v1/sessions"))
-        .bearer_auth("tok")
-        .json(&json!({}))
-        .send()
-        .await
-        .unwrap();
+    let r = client.post(format!("{base}/v1/sessions")).bearer_auth("tok").json(&json!({})).send().await.unwrap();
     assert_eq!(r.status(), 201);
     let created: Value = r.json().await.unwrap();
-    let (id, secret) = (
-        created["id"].as_str().unwrap(),
-        created["secret"].as_str().unwrap(),
-    );
+    let (id, secret) = (created["id"].as_str().unwrap(), created["secret"].as_str().unwrap());
     for k in 0..3 {
         let r = client
             .post(format!("{base}/v1/sessions/{id}/step"))
@@ -1330,21 +884,13 @@ async fn a_real_server_on_localhost() {
     assert_eq!(r.status(), 409);
     assert_eq!(r.headers()["content-type"], "application/problem+json");
     // The token is the server's; the session still needs its own secret.
-    let r = client
-        .get(format!("{base}/v1/sessions/{id}"))
-        .bearer_auth("tok")
-        .send()
-        .await
-        .unwrap();
+    let r = client.get(format!("{base}/v1/sessions/{id}")).bearer_auth("tok").send().await.unwrap();
     assert_eq!(r.status(), 403);
 
     // Docs: the redirect is followed to the Swagger UI page.
     let r = client.get(format!("{base}/docs")).send().await.unwrap();
     assert_eq!(r.status(), 200);
-    assert!(r.headers()["content-type"]
-        .to_str()
-        .unwrap()
-        .starts_with("text/html"));
+    assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/html"));
 
     stop.send(()).unwrap();
     server.await.unwrap().unwrap();

@@ -28,21 +28,11 @@ impl App {
         let task = tokio::spawn(server::run(g, h, service, options, async move {
             let _ = rx.await;
         }));
-        Self {
-            grpc,
-            http,
-            stop: Some(tx),
-            task: Some(task),
-        }
+        Self { grpc, http, stop: Some(tx), task: Some(task) }
     }
 
     async fn grpc_client(&self) -> ControllerClient<Channel> {
-        let ch = Endpoint::from_shared(format!("http://{}", self.grpc))
-            .unwrap()
-            .tcp_nodelay(true)
-            .connect()
-            .await
-            .unwrap();
+        let ch = Endpoint::from_shared(format!("http://{}", self.grpc)).unwrap().tcp_nodelay(true).connect().await.unwrap();
         ControllerClient::new(ch)
     }
 
@@ -60,8 +50,7 @@ impl App {
 /// `message` as a call on a session: its secret and id as metadata, as a client sends them.
 fn on_session<T>(id: &str, secret: &str, message: T) -> tonic::Request<T> {
     let mut r = tonic::Request::new(message);
-    r.metadata_mut()
-        .insert("x-session-secret", secret.parse().unwrap());
+    r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
     r.metadata_mut().insert("x-session-id", id.parse().unwrap());
     r
 }
@@ -69,16 +58,7 @@ fn on_session<T>(id: &str, secret: &str, message: T) -> tonic::Request<T> {
 /// A measured-output sequence that moves the controller through several regimes.
 fn outputs_at(k: u64) -> Vec<f64> {
     let t = k as f64 * 0.1;
-    vec![
-        0.2 * t,
-        0.3 * t,
-        0.5 * t,
-        0.0,
-        0.01 * (t * 3.0).sin(),
-        -0.01 * t.cos(),
-        0.02 * (t * 2.0).sin(),
-        0.03 * t.sin(),
-    ]
+    vec![0.2 * t, 0.3 * t, 0.5 * t, 0.0, 0.01 * (t * 3.0).sin(), -0.01 * t.cos(), 0.02 * (t * 2.0).sin(), 0.03 * t.sin()]
 }
 
 const STEPS: u64 = 25;
@@ -93,42 +73,17 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
     let (id, secret) = (&local_session.id, &local_session.secret);
     let mut expected = Vec::new();
     for k in 0..STEPS {
-        let r = local
-            .sessions
-            .step(
-                id,
-                secret,
-                &StepInput {
-                    k,
-                    outputs: outputs_at(k),
-                    state: None,
-                    reference: None,
-                },
-            )
-            .unwrap();
+        let r = local.sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
         expected.push(r.u.as_slice().to_vec());
     }
 
     // gRPC unary.
     let mut client = app.grpc_client().await;
-    let s = client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let s = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
     let (sid, secret) = (s.id, s.secret);
     for k in 0..STEPS {
         let r = client
-            .step(on_session(
-                &sid,
-                &secret,
-                pb::StepRequest {
-                    session_id: sid.clone(),
-                    k,
-                    outputs: outputs_at(k),
-                    ..Default::default()
-                },
-            ))
+            .step(on_session(&sid, &secret, pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() }))
             .await
             .unwrap()
             .into_inner();
@@ -136,25 +91,12 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
     }
 
     // gRPC stream.
-    let s = client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let s = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
     let (sid, secret) = (s.id, s.secret);
     let requests: Vec<pb::StepRequest> = (0..STEPS)
-        .map(|k| pb::StepRequest {
-            session_id: sid.clone(),
-            k,
-            outputs: outputs_at(k),
-            ..Default::default()
-        })
+        .map(|k| pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() })
         .collect();
-    let mut replies = client
-        .step_stream(on_session(&sid, &secret, tokio_stream::iter(requests)))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut replies = client.step_stream(on_session(&sid, &secret, tokio_stream::iter(requests))).await.unwrap().into_inner();
     let mut k = 0;
     while let Some(r) = replies.message().await.unwrap() {
         assert_eq!(r.k, k);
@@ -165,19 +107,8 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
 
     // REST.
     let http = reqwest::Client::new();
-    let created: Value = http
-        .post(app.url("/v1/sessions"))
-        .json(&json!({}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let (rid, rsecret) = (
-        created["id"].as_str().unwrap(),
-        created["secret"].as_str().unwrap(),
-    );
+    let created: Value = http.post(app.url("/v1/sessions")).json(&json!({})).send().await.unwrap().json().await.unwrap();
+    let (rid, rsecret) = (created["id"].as_str().unwrap(), created["secret"].as_str().unwrap());
     for k in 0..STEPS {
         let r: Value = http
             .post(app.url(&format!("/v1/sessions/{rid}/step")))
@@ -189,12 +120,7 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
             .json()
             .await
             .unwrap();
-        let u: Vec<f64> = r["u"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let u: Vec<f64> = r["u"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         assert_eq!(u, expected[k as usize], "REST, step {k}");
     }
     app.shutdown().await;
@@ -207,72 +133,34 @@ async fn one_token_guards_both_transports() {
     options.rest.auth_token = Some("s3cret".into());
     let app = App::start(Service::default(), options).await;
     let mut client = app.grpc_client().await;
-    let e = client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap_err();
+    let e = client.create_session(pb::CreateSessionRequest::default()).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::Unauthenticated);
     let mut req = tonic::Request::new(pb::CreateSessionRequest::default());
-    req.metadata_mut()
-        .insert("authorization", "Bearer s3cret".parse().unwrap());
+    req.metadata_mut().insert("authorization", "Bearer s3cret".parse().unwrap());
     client.create_session(req).await.unwrap();
     let http = reqwest::Client::new();
-    assert_eq!(
-        http.post(app.url("/v1/sessions"))
-            .json(&json!({}))
-            .send()
-            .await
-            .unwrap()
-            .status(),
-        401
-    );
-    let ok = http
-        .post(app.url("/v1/sessions"))
-        .bearer_auth("s3cret")
-        .json(&json!({}))
-        .send()
-        .await
-        .unwrap();
+    assert_eq!(http.post(app.url("/v1/sessions")).json(&json!({})).send().await.unwrap().status(), 401);
+    let ok = http.post(app.url("/v1/sessions")).bearer_auth("s3cret").json(&json!({})).send().await.unwrap();
     assert_eq!(ok.status(), 201);
-    assert_eq!(
-        http.get(app.url("/healthz")).send().await.unwrap().status(),
-        200
-    );
+    assert_eq!(http.get(app.url("/healthz")).send().await.unwrap().status(), 200);
     app.shutdown().await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn idle_sessions_are_evicted_in_paused_time() {
-    let limits = Limits {
-        idle_ttl: Duration::from_secs(60),
-        ..Limits::default()
-    };
+    let limits = Limits { idle_ttl: Duration::from_secs(60), ..Limits::default() };
     let service = Service::with_clock(limits, WorkLimits::default(), TokioClock);
-    let options = ServerOptions {
-        evict_every: Some(Duration::from_secs(5)),
-        ..ServerOptions::default()
-    };
+    let options = ServerOptions { evict_every: Some(Duration::from_secs(5)), ..ServerOptions::default() };
     let sessions = service.sessions.clone();
     let app = App::start(service, options).await;
     let idle = sessions.create(SessionConfig::default()).unwrap();
     let used = sessions.create(SessionConfig::default()).unwrap();
     tokio::time::sleep(Duration::from_secs(40)).await;
-    let input = StepInput {
-        k: 0,
-        outputs: vec![0.0; 8],
-        state: None,
-        reference: None,
-    };
+    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
     sessions.step(&used.id, &used.secret, &input).unwrap();
     tokio::time::sleep(Duration::from_secs(30)).await;
-    assert!(
-        sessions.get(&idle.id, &idle.secret).is_err(),
-        "the idle session outlived its TTL"
-    );
-    assert!(
-        sessions.get(&used.id, &used.secret).is_ok(),
-        "a session used 30 s ago was evicted"
-    );
+    assert!(sessions.get(&idle.id, &idle.secret).is_err(), "the idle session outlived its TTL");
+    assert!(sessions.get(&used.id, &used.secret).is_ok(), "a session used 30 s ago was evicted");
     tokio::time::sleep(Duration::from_secs(40)).await;
     assert!(sessions.is_empty());
     app.shutdown().await;
@@ -285,21 +173,12 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
 
     // Baseline latency of a lone client.
     let mut c = client.clone();
-    let s = c
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let s = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
     let (sid, secret) = (s.id, s.secret);
     let mut quiet = Vec::new();
     for k in 0..200 {
         let t = Instant::now();
-        let req = pb::StepRequest {
-            session_id: sid.clone(),
-            k,
-            outputs: outputs_at(k),
-            ..Default::default()
-        };
+        let req = pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() };
         c.step(on_session(&sid, &secret, req)).await.unwrap();
         quiet.push(t.elapsed());
     }
@@ -307,15 +186,7 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
     // A sweep of 40 full missions in the background.
     let http = reqwest::Client::new();
     let missions: Vec<Value> = (0..40).map(|_| json!({})).collect();
-    let started: Value = http
-        .post(app.url("/v1/sweeps"))
-        .json(&json!({"missions": missions}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let started: Value = http.post(app.url("/v1/sweeps")).json(&json!({"missions": missions})).send().await.unwrap().json().await.unwrap();
     let sweep = started["id"].as_str().unwrap().to_string();
 
     // 32 sessions stepping at once, while the sweep runs.
@@ -323,21 +194,12 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
     for _ in 0..32 {
         let mut c = client.clone();
         tasks.push(tokio::spawn(async move {
-            let s = c
-                .create_session(pb::CreateSessionRequest::default())
-                .await
-                .unwrap()
-                .into_inner();
+            let s = c.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
             let (sid, secret) = (s.id, s.secret);
             let mut lat = Vec::new();
             for k in 0..50 {
                 let t = Instant::now();
-                let req = pb::StepRequest {
-                    session_id: sid.clone(),
-                    k,
-                    outputs: outputs_at(k),
-                    ..Default::default()
-                };
+                let req = pb::StepRequest { session_id: sid.clone(), k, outputs: outputs_at(k), ..Default::default() };
                 let r = c
                     .step(on_session(&sid, &secret, req))
                     .await
@@ -353,26 +215,14 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
     for t in tasks {
         busy.extend(t.await.unwrap());
     }
-    let status: Value = http
-        .get(app.url(&format!("/v1/sweeps/{sweep}")))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let status: Value = http.get(app.url(&format!("/v1/sweeps/{sweep}"))).send().await.unwrap().json().await.unwrap();
     assert!(status["done"].as_u64().unwrap() <= 40);
     quiet.sort();
     busy.sort();
     let p50 = |v: &Vec<Duration>| v[v.len() / 2];
     // Steps are served while the sweep runs: no stall (a stalled server would time out the
     // clients or show second-long medians). Absolute speed is measured in BENCHMARKS.md.
-    assert!(
-        p50(&busy) < Duration::from_millis(250),
-        "median step latency under load {:?} (quiet {:?})",
-        p50(&busy),
-        p50(&quiet)
-    );
+    assert!(p50(&busy) < Duration::from_millis(250), "median step latency under load {:?} (quiet {:?})", p50(&busy), p50(&quiet));
     assert_eq!(busy.len(), 32 * 50);
     app.shutdown().await;
 }
@@ -384,25 +234,15 @@ async fn shutdown_drains_an_in_flight_mission() {
     // The client reads the whole reply in its task: a 27 MB body must keep flowing while the
     // server drains.
     let pending = tokio::spawn(async move {
-        let r = reqwest::Client::new()
-            .post(url)
-            .json(&json!({"duration": 400}))
-            .send()
-            .await?;
+        let r = reqwest::Client::new().post(url).json(&json!({"duration": 400})).send().await?;
         let status = r.status();
         r.json::<Value>().await.map(|body| (status, body))
     });
     // A 400-s mission takes well over 100 ms to fly: shutdown starts while it is in flight.
     tokio::time::sleep(Duration::from_millis(100)).await;
-    assert!(
-        !pending.is_finished(),
-        "the mission finished before shutdown began; make it longer"
-    );
+    assert!(!pending.is_finished(), "the mission finished before shutdown began; make it longer");
     app.shutdown().await;
-    let (status, body) = pending
-        .await
-        .unwrap()
-        .expect("the in-flight mission is answered, not dropped");
+    let (status, body) = pending.await.unwrap().expect("the in-flight mission is answered, not dropped");
     assert_eq!(status, 200);
     assert_eq!(body["termination"]["kind"], "completed");
 }
@@ -412,25 +252,12 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     let service = Service::default();
     let app = App::start(service.clone(), ServerOptions::default()).await;
     let mut client = app.grpc_client().await;
-    let s = client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-        .unwrap()
-        .into_inner();
+    let s = client.create_session(pb::CreateSessionRequest::default()).await.unwrap().into_inner();
     let (id, secret) = (s.id, s.secret);
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let stream = on_session(
-        &id,
-        &secret,
-        tokio_stream::wrappers::ReceiverStream::new(rx),
-    );
+    let stream = on_session(&id, &secret, tokio_stream::wrappers::ReceiverStream::new(rx));
     let mut replies = client.step_stream(stream).await.unwrap().into_inner();
-    let request = |k: u64| pb::StepRequest {
-        session_id: id.clone(),
-        k,
-        outputs: outputs_at(k),
-        ..Default::default()
-    };
+    let request = |k: u64| pb::StepRequest { session_id: id.clone(), k, outputs: outputs_at(k), ..Default::default() };
     let mut answered = Vec::new();
     for k in 0..3 {
         tx.send(request(k)).await.unwrap();
@@ -460,30 +287,15 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     };
     assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
     stopping.await.unwrap();
-    assert!(
-        started.elapsed() < Duration::from_secs(10),
-        "shutdown took {:?}",
-        started.elapsed()
-    );
+    assert!(started.elapsed() < Duration::from_secs(10), "shutdown took {:?}", started.elapsed());
     // Every answered step was applied, and nothing unanswered.
-    assert_eq!(
-        service.sessions.get(&id, &secret).unwrap().next_k,
-        if late_answered { 4 } else { 3 }
-    );
+    assert_eq!(service.sessions.get(&id, &secret).unwrap().next_k, if late_answered { 4 } else { 3 });
     // The answered inputs are the ones an uninterrupted in-process session gives.
     let fresh = Service::default();
     let other = fresh.sessions.create(SessionConfig::default()).unwrap();
     for (k, u) in answered.iter().enumerate() {
-        let input = StepInput {
-            k: k as u64,
-            outputs: outputs_at(k as u64),
-            state: None,
-            reference: None,
-        };
-        let reply = fresh
-            .sessions
-            .step(&other.id, &other.secret, &input)
-            .unwrap();
+        let input = StepInput { k: k as u64, outputs: outputs_at(k as u64), state: None, reference: None };
+        let reply = fresh.sessions.step(&other.id, &other.secret, &input).unwrap();
         assert_eq!(reply.u.as_slice(), u.as_slice());
     }
     drop(tx);

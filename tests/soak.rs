@@ -28,45 +28,21 @@ async fn thirty_seconds_of_256_sessions_at_100_hz_with_sweeps() {
     assert_eq!(report.errors, 0, "errors: {:?}", report.error_samples);
     assert_eq!(report.intervals.len(), 6);
     for i in &report.intervals {
-        assert!(
-            i.steps > 0,
-            "no step answered in the interval ending at {:.1} s: a stall",
-            i.t_s
-        );
+        assert!(i.steps > 0, "no step answered in the interval ending at {:.1} s: a stall", i.t_s);
     }
     // Every session kept stepping: at least a tenth of its nominal 3000 steps.
-    assert!(
-        report.min_session_steps >= 300,
-        "a session made only {} steps",
-        report.min_session_steps
-    );
-    assert!(
-        report.max_us < 5e6,
-        "a step took {:.1} s: a stall",
-        report.max_us / 1e6
-    );
+    assert!(report.min_session_steps >= 300, "a session made only {} steps", report.min_session_steps);
+    assert!(report.max_us < 5e6, "a step took {:.1} s: a stall", report.max_us / 1e6);
     assert!(report.sweep_missions > 0, "no sweep mission completed");
     // Churned sessions live about one TTL plus one eviction period: the gauge stays bounded.
     let churn_alive = (ttl.as_secs_f64() + 2.0) / churn.as_secs_f64();
     let bound = cfg.sessions as f64 + 2.0 * churn_alive;
     for i in &report.intervals {
         let live = i.sessions.expect("the sessions gauge is scraped");
-        assert!(
-            live <= bound,
-            "{live} sessions alive at {:.1} s, bound {bound}",
-            i.t_s
-        );
+        assert!(live <= bound, "{live} sessions alive at {:.1} s, bound {bound}", i.t_s);
     }
-    assert!(
-        report.evicted >= 100.0,
-        "only {} abandoned sessions evicted",
-        report.evicted
-    );
+    assert!(report.evicted >= 100.0, "only {} abandoned sessions evicted", report.evicted);
     if let Some(growth) = report.rss_growth() {
-        assert!(
-            growth <= 0.25,
-            "resident memory grew {:.1} % after warm-up",
-            100.0 * growth
-        );
+        assert!(growth <= 0.25, "resident memory grew {:.1} % after warm-up", 100.0 * growth);
     }
 }

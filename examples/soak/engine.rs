@@ -124,10 +124,7 @@ impl SoakReport {
     /// interval's RSS over the smallest RSS after warm-up, as a fraction.
     pub fn rss_growth(&self) -> Option<f64> {
         let warm = self.intervals.len() / 3;
-        let after: Vec<u64> = self.intervals[warm..]
-            .iter()
-            .filter_map(|i| i.rss_kib)
-            .collect();
+        let after: Vec<u64> = self.intervals[warm..].iter().filter_map(|i| i.rss_kib).collect();
         let (first, last) = (*after.iter().min()?, *after.last()?);
         Some(last as f64 / first as f64 - 1.0)
     }
@@ -154,9 +151,7 @@ impl Counters {
             errors: AtomicU64::new(0),
             missed: AtomicU64::new(0),
             sweep_missions: AtomicU64::new(0),
-            latencies: Mutex::new(
-                Histogram::new_with_bounds(1, 100_000_000, 3).expect("valid histogram bounds"),
-            ),
+            latencies: Mutex::new(Histogram::new_with_bounds(1, 100_000_000, 3).expect("valid histogram bounds")),
             error_samples: Mutex::new(Vec::new()),
         }
     }
@@ -173,13 +168,7 @@ impl Counters {
 /// The measured outputs of the paper mission flown once by the default controller.
 fn paper_measurements() -> Arc<Vec<Vec<f64>>> {
     let result = run_mission(&MissionSpec::paper()).expect("the paper mission flies");
-    Arc::new(
-        result
-            .samples
-            .iter()
-            .map(|s| s.measured.as_slice().to_vec())
-            .collect(),
-    )
+    Arc::new(result.samples.iter().map(|s| s.measured.as_slice().to_vec()).collect())
 }
 
 /// The `q` quantile of `h` (µs), NaN when empty.
@@ -194,13 +183,7 @@ fn quantile(h: &Histogram<u64>, q: f64) -> f64 {
 /// Resident memory of this process (KiB).
 pub fn rss_kib() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    status
-        .lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()
+    status.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// `message` as a call on a session: its secret and id as metadata, as a client sends them.
@@ -222,10 +205,7 @@ async fn stepper(
     end: Instant,
     counters: Arc<Counters>,
 ) -> u64 {
-    let (id, secret) = match client
-        .create_session(pb::CreateSessionRequest::default())
-        .await
-    {
+    let (id, secret) = match client.create_session(pb::CreateSessionRequest::default()).await {
         Ok(r) => {
             let info = r.into_inner();
             (info.id, info.secret)
@@ -236,10 +216,7 @@ async fn stepper(
         }
     };
     let (tx, rx) = mpsc::channel(2);
-    let mut replies = match client
-        .step_stream(on_session(&id, &secret, ReceiverStream::new(rx)))
-        .await
-    {
+    let mut replies = match client.step_stream(on_session(&id, &secret, ReceiverStream::new(rx))).await {
         Ok(r) => r.into_inner(),
         Err(e) => {
             counters.error(format!("open stream: {e}"));
@@ -262,16 +239,7 @@ async fn stepper(
         }
         last_tick = at;
         if k == 100 {
-            if let Err(e) = client
-                .reset_session(on_session(
-                    &id,
-                    &secret,
-                    pb::SessionRef {
-                        session_id: id.clone(),
-                    },
-                ))
-                .await
-            {
+            if let Err(e) = client.reset_session(on_session(&id, &secret, pb::SessionRef { session_id: id.clone() })).await {
                 counters.error(format!("reset: {e}"));
                 break;
             }
@@ -291,11 +259,7 @@ async fn stepper(
         match replies.message().await {
             Ok(Some(r)) if r.error_code.is_none() && r.k == k && r.u.len() == 4 => {
                 let us = sent.elapsed().as_micros().min(u128::from(u64::MAX)) as u64;
-                counters
-                    .latencies
-                    .lock()
-                    .unwrap()
-                    .saturating_record(us.max(1));
+                counters.latencies.lock().unwrap().saturating_record(us.max(1));
                 counters.steps.fetch_add(1, Ordering::Relaxed);
                 k += 1;
                 done += 1;
@@ -315,31 +279,15 @@ async fn stepper(
         }
     }
     drop(tx);
-    let _ = client
-        .delete_session(on_session(
-            &id,
-            &secret,
-            pb::SessionRef {
-                session_id: id.clone(),
-            },
-        ))
-        .await;
+    let _ = client.delete_session(on_session(&id, &secret, pb::SessionRef { session_id: id.clone() })).await;
     done
 }
 
 /// Sweeps back to back until `end`; the last one may finish after it.
-async fn sweeper(
-    mut client: ControllerClient<Channel>,
-    cfg: SoakConfig,
-    end: Instant,
-    counters: Arc<Counters>,
-) {
+async fn sweeper(mut client: ControllerClient<Channel>, cfg: SoakConfig, end: Instant, counters: Arc<Counters>) {
     let mission = format!("{{\"duration\": {}}}", cfg.sweep_mission_s);
     while Instant::now() < end {
-        let request = pb::RunSweepRequest {
-            missions_json: vec![mission.clone(); cfg.sweep_missions],
-            include_trajectories: false,
-        };
+        let request = pb::RunSweepRequest { missions_json: vec![mission.clone(); cfg.sweep_missions], include_trajectories: false };
         let mut events = match client.run_sweep(request).await {
             Ok(r) => r.into_inner(),
             Err(e) => {
@@ -349,14 +297,8 @@ async fn sweeper(
         };
         loop {
             match events.message().await {
-                Ok(Some(pb::SweepEvent {
-                    event: Some(pb::sweep_event::Event::Item(item)),
-                })) => {
-                    if item
-                        .result
-                        .as_ref()
-                        .is_some_and(|r| r.termination == "completed")
-                    {
+                Ok(Some(pb::SweepEvent { event: Some(pb::sweep_event::Event::Item(item)) })) => {
+                    if item.result.as_ref().is_some_and(|r| r.termination == "completed") {
                         counters.sweep_missions.fetch_add(1, Ordering::Relaxed);
                     } else {
                         counters.error(format!("sweep item {}: {:?}", item.index, item.error));
@@ -374,21 +316,11 @@ async fn sweeper(
 }
 
 /// Creates a REST session, steps it once and abandons it, every `every` until `end`.
-async fn churner(
-    http: reqwest::Client,
-    base: String,
-    every: Duration,
-    end: Instant,
-    counters: Arc<Counters>,
-) {
+async fn churner(http: reqwest::Client, base: String, every: Duration, end: Instant, counters: Arc<Counters>) {
     let mut tick = tokio::time::interval(every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     while tick.tick().await.into_std() < end {
-        let created = http
-            .post(format!("{base}/v1/sessions"))
-            .json(&serde_json::json!({}))
-            .send()
-            .await;
+        let created = http.post(format!("{base}/v1/sessions")).json(&serde_json::json!({})).send().await;
         let (id, secret) = match created {
             Ok(r) if r.status() == 201 => match r.json::<serde_json::Value>().await {
                 Ok(v) => {
@@ -410,13 +342,7 @@ async fn churner(
             }
         };
         let step = serde_json::json!({"k": 0, "outputs": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]});
-        match http
-            .post(format!("{base}/v1/sessions/{id}/step"))
-            .header("x-session-secret", secret)
-            .json(&step)
-            .send()
-            .await
-        {
+        match http.post(format!("{base}/v1/sessions/{id}/step")).header("x-session-secret", secret).json(&step).send().await {
             Ok(r) if r.status() == 200 => {}
             Ok(r) => counters.error(format!("churn step: HTTP {}", r.status())),
             Err(e) => counters.error(format!("churn step: {e}")),
@@ -439,15 +365,9 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
     let g = TcpListener::bind("127.0.0.1:0").await.expect("bind gRPC");
     let h = TcpListener::bind("127.0.0.1:0").await.expect("bind HTTP");
     let (grpc, http) = (g.local_addr().unwrap(), h.local_addr().unwrap());
-    let limits = Limits {
-        idle_ttl: cfg.idle_ttl,
-        ..Limits::default()
-    };
+    let limits = Limits { idle_ttl: cfg.idle_ttl, ..Limits::default() };
     let service = Service::new(limits, WorkLimits::default());
-    let options = ServerOptions {
-        evict_every: Some(Duration::from_secs(1)),
-        ..ServerOptions::default()
-    };
+    let options = ServerOptions { evict_every: Some(Duration::from_secs(1)), ..ServerOptions::default() };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(server::run(g, h, service, options, async move {
         let _ = stop_rx.await;
@@ -455,9 +375,7 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
 
     let mut channels = Vec::new();
     for _ in 0..cfg.channels.max(1) {
-        let endpoint = Endpoint::from_shared(format!("http://{grpc}"))
-            .unwrap()
-            .tcp_nodelay(true);
+        let endpoint = Endpoint::from_shared(format!("http://{grpc}")).unwrap().tcp_nodelay(true);
         channels.push(endpoint.connect().await.expect("connect"));
     }
     let counters = Arc::new(Counters::new());
@@ -467,34 +385,14 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
     let steppers: Vec<_> = (0..cfg.sessions)
         .map(|i| {
             let client = ControllerClient::new(channels[i % channels.len()].clone());
-            tokio::spawn(stepper(
-                client,
-                measured.clone(),
-                period,
-                end,
-                counters.clone(),
-            ))
+            tokio::spawn(stepper(client, measured.clone(), period, end, counters.clone()))
         })
         .collect();
-    let sweeps = (cfg.sweep_missions > 0).then(|| {
-        tokio::spawn(sweeper(
-            ControllerClient::new(channels[0].clone()),
-            cfg.clone(),
-            end,
-            counters.clone(),
-        ))
-    });
+    let sweeps = (cfg.sweep_missions > 0)
+        .then(|| tokio::spawn(sweeper(ControllerClient::new(channels[0].clone()), cfg.clone(), end, counters.clone())));
     let base = format!("http://{http}");
     let rest = reqwest::Client::new();
-    let churn = cfg.churn_every.map(|every| {
-        tokio::spawn(churner(
-            rest.clone(),
-            base.clone(),
-            every,
-            end,
-            counters.clone(),
-        ))
-    });
+    let churn = cfg.churn_every.map(|every| tokio::spawn(churner(rest.clone(), base.clone(), every, end, counters.clone())));
 
     let mut intervals = Vec::new();
     let mut last_steps = 0;
@@ -517,20 +415,12 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
             steps: steps - last_steps,
             p50_us: quantile(&lat, 0.50),
             p99_us: quantile(&lat, 0.99),
-            max_us: if lat.is_empty() {
-                f64::NAN
-            } else {
-                lat.max() as f64
-            },
+            max_us: if lat.is_empty() { f64::NAN } else { lat.max() as f64 },
             errors: counters.errors.load(Ordering::Relaxed),
             missed_ticks: counters.missed.load(Ordering::Relaxed),
             rss_kib: rss_kib(),
-            sessions: metrics
-                .as_deref()
-                .and_then(|m| scrape_value(m, "payload_mpc_sessions")),
-            evicted: metrics
-                .as_deref()
-                .and_then(|m| scrape_value(m, "payload_mpc_sessions_evicted_total")),
+            sessions: metrics.as_deref().and_then(|m| scrape_value(m, "payload_mpc_sessions")),
+            evicted: metrics.as_deref().and_then(|m| scrape_value(m, "payload_mpc_sessions_evicted_total")),
             sweep_missions: counters.sweep_missions.load(Ordering::Relaxed),
         };
         last_steps = steps;
@@ -561,21 +451,10 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
         nominal_steps: (cfg.sessions as f64 * cfg.rate_hz * cfg.duration.as_secs_f64()) as u64,
         errors,
         error_samples,
-        max_us: intervals
-            .iter()
-            .map(|i| i.max_us)
-            .filter(|v| v.is_finite())
-            .fold(0.0, f64::max),
+        max_us: intervals.iter().map(|i| i.max_us).filter(|v| v.is_finite()).fold(0.0, f64::max),
         sweep_missions: counters.sweep_missions.load(Ordering::Relaxed),
-        evicted: intervals
-            .iter()
-            .filter_map(|i| i.evicted)
-            .fold(0.0, f64::max),
-        min_session_steps: if cfg.sessions == 0 {
-            0
-        } else {
-            min_session_steps
-        },
+        evicted: intervals.iter().filter_map(|i| i.evicted).fold(0.0, f64::max),
+        min_session_steps: if cfg.sessions == 0 { 0 } else { min_session_steps },
         intervals,
     }
 }

@@ -32,8 +32,8 @@ pub const SESSIONS_EVICTED: &str = "payload_mpc_sessions_evicted_total";
 /// Histogram bucket bounds (s): 1 µs to 1 s, roughly 1–2.5–5 per decade. A step is a few µs
 /// on the closed-form path, hundreds of µs through Clarabel; the upper buckets catch stalls.
 pub const LATENCY_BUCKETS: [f64; 19] = [
-    1e-6, 2.5e-6, 5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2,
-    5e-2, 0.1, 0.25, 0.5, 1.0,
+    1e-6, 2.5e-6, 5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5,
+    1.0,
 ];
 
 /// The process's Prometheus recorder, installed as the global `metrics` recorder on first use.
@@ -44,13 +44,10 @@ pub const LATENCY_BUCKETS: [f64; 19] = [
 pub fn prometheus() -> &'static PrometheusHandle {
     static HANDLE: OnceLock<PrometheusHandle> = OnceLock::new();
     HANDLE.get_or_init(|| {
-        let builder =
-            [STEP_DURATION, SOLVE_TIME]
-                .into_iter()
-                .fold(PrometheusBuilder::new(), |b, name| {
-                    b.set_buckets_for_metric(Matcher::Full(name.to_string()), &LATENCY_BUCKETS)
-                        .expect("the bucket list is not empty")
-                });
+        let builder = [STEP_DURATION, SOLVE_TIME].into_iter().fold(PrometheusBuilder::new(), |b, name| {
+            b.set_buckets_for_metric(Matcher::Full(name.to_string()), &LATENCY_BUCKETS)
+                .expect("the bucket list is not empty")
+        });
         let recorder = builder.build_recorder();
         let handle = recorder.handle();
         if let Err(e) = metrics::set_global_recorder(recorder) {
@@ -67,16 +64,9 @@ fn describe() {
         metrics::Unit::Seconds,
         "Wall time of one controller step in the transport"
     );
-    metrics::describe_histogram!(
-        SOLVE_TIME,
-        metrics::Unit::Seconds,
-        "Controller computation time of one step"
-    );
+    metrics::describe_histogram!(SOLVE_TIME, metrics::Unit::Seconds, "Controller computation time of one step");
     metrics::describe_counter!(STEP_STATUS, "Controller steps answered, by status");
-    metrics::describe_counter!(
-        REQUESTS,
-        "Requests handled, by transport, method and result code"
-    );
+    metrics::describe_counter!(REQUESTS, "Requests handled, by transport, method and result code");
     metrics::describe_gauge!(SESSIONS, "Live controller sessions");
     metrics::describe_counter!(SESSIONS_EVICTED, "Sessions evicted after their idle TTL");
 }
@@ -100,8 +90,7 @@ pub fn record_step(transport: &'static str, elapsed: Duration, reply: &StepReply
 
 /// Counts one handled request.
 pub fn record_request(transport: &'static str, method: &'static str, code: String) {
-    metrics::counter!(REQUESTS, "transport" => transport, "method" => method, "code" => code)
-        .increment(1);
+    metrics::counter!(REQUESTS, "transport" => transport, "method" => method, "code" => code).increment(1);
 }
 
 /// Renders the registry in the Prometheus text format, after setting the sessions gauge to

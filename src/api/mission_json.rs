@@ -23,8 +23,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::model::{
-    Coefficients, ModelError, Output, Params, State, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES,
-    STATE_NAMES,
+    Coefficients, ModelError, Output, Params, State, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES,
 };
 use crate::mpc::{
     default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings,
@@ -49,10 +48,7 @@ pub struct InputError {
 
 impl InputError {
     fn new(path: impl Into<String>, message: impl Into<String>) -> Self {
-        Self {
-            path: path.into(),
-            message: message.into(),
-        }
+        Self { path: path.into(), message: message.into() }
     }
 
     fn expected(
@@ -67,11 +63,7 @@ impl InputError {
 impl From<ServiceError> for InputError {
     fn from(e: ServiceError) -> Self {
         let field = e.field();
-        let path = if field.is_empty() {
-            "mission".to_string()
-        } else {
-            json_path(&field)
-        };
+        let path = if field.is_empty() { "mission".to_string() } else { json_path(&field) };
         Self::new(path, e.reason())
     }
 }
@@ -294,10 +286,7 @@ pub struct ConstraintsDoc {
 
 /// Per-channel bounds of one constraint kind; `null` entries are unbounded on that side.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(
-    deny_unknown_fields,
-    expecting = "a bounds object {lower, upper, soft}"
-)]
+#[serde(deny_unknown_fields, expecting = "a bounds object {lower, upper, soft}")]
 pub struct BoundsDoc {
     /// Lower bounds, one per channel, number or `null` (no bound). Default: the preset's.
     pub lower: Option<Vec<Option<f64>>>,
@@ -309,10 +298,7 @@ pub struct BoundsDoc {
 
 /// Exact penalty on soft-constraint slacks: `linear·ε + ½·quadratic·ε²`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(
-    deny_unknown_fields,
-    expecting = "a penalty object {linear, quadratic}"
-)]
+#[serde(deny_unknown_fields, expecting = "a penalty object {linear, quadratic}")]
 pub struct PenaltyDoc {
     /// L1 weight, > 0. Default 1e5.
     pub linear: Option<f64>,
@@ -351,10 +337,7 @@ pub struct KalmanDoc {
 
 /// The reference: exactly one of `setpoint`, `waypoints`, `trajectory`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(
-    deny_unknown_fields,
-    expecting = "a reference object with one of setpoint, waypoints, trajectory"
-)]
+#[serde(deny_unknown_fields, expecting = "a reference object with one of setpoint, waypoints, trajectory")]
 pub struct ReferenceDoc {
     /// One constant output reference, 8 numbers (m, rad).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -382,10 +365,7 @@ pub struct WaypointDoc {
 
 /// A sampled reference: `samples[i]` at `t0 + i·dt`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(
-    deny_unknown_fields,
-    expecting = "a trajectory object {t0, dt, samples}"
-)]
+#[serde(deny_unknown_fields, expecting = "a trajectory object {t0, dt, samples}")]
 pub struct TrajectoryDoc {
     /// Time of the first sample (s). Default 0.
     pub t0: Option<f64>,
@@ -427,10 +407,7 @@ pub struct WindDoc {
 
 /// Gaussian measurement noise on what the controller observes (never on the plant).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(
-    deny_unknown_fields,
-    expecting = "a noise object {outputs, velocities}"
-)]
+#[serde(deny_unknown_fields, expecting = "a noise object {outputs, velocities}")]
 pub struct NoiseDoc {
     /// Standard deviation per output, 8 numbers ≥ 0 (m, rad). Default all 0.
     pub outputs: Option<Vec<f64>>,
@@ -490,9 +467,7 @@ fn object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option
 }
 
 /// An optional list of objects.
-fn objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
-    d: D,
-) -> Result<Option<Vec<T>>, D::Error> {
+fn objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<Vec<T>>, D::Error> {
     Ok(Option::<Vec<Strict<T>>>::deserialize(d)?.map(|v| v.into_iter().map(|s| s.0).collect()))
 }
 
@@ -512,8 +487,7 @@ pub fn parse_mission_value(value: serde_json::Value) -> Result<MissionSpec, Inpu
 pub fn decode_mission(text: &str) -> Result<MissionDoc, InputError> {
     let mut de = serde_json::Deserializer::from_str(text);
     let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(&mut de).map_err(path_error)?;
-    de.end()
-        .map_err(|e| InputError::new("mission", e.to_string()))?;
+    de.end().map_err(|e| InputError::new("mission", e.to_string()))?;
     Ok(doc.0)
 }
 
@@ -537,11 +511,7 @@ fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> InputError {
 /// A vector of exactly `N` numbers.
 fn fixed<const N: usize>(path: &str, v: &[f64], what: &str) -> Result<[f64; N], InputError> {
     <[f64; N]>::try_from(v).map_err(|_| {
-        InputError::expected(
-            path,
-            format!("{N} numbers ({what})"),
-            format!("{} numbers", v.len()),
-        )
+        InputError::expected(path, format!("{N} numbers ({what})"), format!("{} numbers", v.len()))
     })
 }
 
@@ -600,26 +570,19 @@ impl ParamsDoc {
 
 impl BoundsDoc {
     /// Overrides `b` with the sides given; `lower > upper` names the side this document gave.
-    fn apply<const N: usize>(
-        &self,
-        path: &str,
-        names: &str,
-        b: &mut Bounds<N>,
-    ) -> Result<(), InputError> {
-        let side = |v: &Option<Vec<Option<f64>>>,
-                    key: &str,
-                    missing: f64|
-         -> Result<Option<[f64; N]>, InputError> {
-            let Some(v) = v else { return Ok(None) };
-            if v.len() != N {
-                return Err(InputError::expected(
-                    format!("{path}.{key}"),
-                    format!("{N} entries, number or null ({names})"),
-                    format!("{} entries", v.len()),
-                ));
-            }
-            Ok(Some(std::array::from_fn(|i| v[i].unwrap_or(missing))))
-        };
+    fn apply<const N: usize>(&self, path: &str, names: &str, b: &mut Bounds<N>) -> Result<(), InputError> {
+        let side =
+            |v: &Option<Vec<Option<f64>>>, key: &str, missing: f64| -> Result<Option<[f64; N]>, InputError> {
+                let Some(v) = v else { return Ok(None) };
+                if v.len() != N {
+                    return Err(InputError::expected(
+                        format!("{path}.{key}"),
+                        format!("{N} entries, number or null ({names})"),
+                        format!("{} entries", v.len()),
+                    ));
+                }
+                Ok(Some(std::array::from_fn(|i| v[i].unwrap_or(missing))))
+            };
         if let Some(lower) = side(&self.lower, "lower", f64::NEG_INFINITY)? {
             b.lower = lower;
         }
@@ -631,11 +594,7 @@ impl BoundsDoc {
         }
         for i in 0..N {
             if b.lower[i] > b.upper[i] {
-                let key = if self.lower.is_some() {
-                    "lower"
-                } else {
-                    "upper"
-                };
+                let key = if self.lower.is_some() { "lower" } else { "upper" };
                 return Err(InputError::expected(
                     format!("{path}.{key}[{i}]"),
                     "lower bound <= upper bound",
@@ -676,9 +635,7 @@ impl ControllerDoc {
         if let Some(p) = &self.params {
             p.apply(&mut s.params);
         }
-        s.params
-            .validate()
-            .map_err(|e| params_error("controller.params", e))?;
+        s.params.validate().map_err(|e| params_error("controller.params", e))?;
         // The preset's actuator bounds, evaluated at this controller's parameters (a heavier
         // payload needs more than the paper's 2·(M+m)g of thrust headroom).
         s.constraints.inputs = default_input_bounds(&s.params);
@@ -725,11 +682,7 @@ impl ControllerDoc {
                 )?;
             }
             if let Some(b) = &c.states {
-                b.apply(
-                    &format!("{p}.states"),
-                    "the 16 states",
-                    &mut s.constraints.states,
-                )?;
+                b.apply(&format!("{p}.states"), "the 16 states", &mut s.constraints.states)?;
             }
             if let Some(b) = &c.inputs {
                 b.apply(
@@ -739,11 +692,7 @@ impl ControllerDoc {
                 )?;
             }
             if let Some(b) = &c.rates {
-                b.apply(
-                    &format!("{p}.rates"),
-                    "u1, tau_psi, tau_theta, tau_phi",
-                    &mut s.constraints.rates,
-                )?;
+                b.apply(&format!("{p}.rates"), "u1, tau_psi, tau_theta, tau_phi", &mut s.constraints.rates)?;
             }
         }
         if let Some(p) = &self.penalty {
@@ -850,18 +799,11 @@ impl ReferenceDoc {
             return Err(InputError::expected(
                 "reference",
                 "exactly one of setpoint, waypoints, trajectory",
-                if given.is_empty() {
-                    "none".to_string()
-                } else {
-                    given.join(" and ")
-                },
+                if given.is_empty() { "none".to_string() } else { given.join(" and ") },
             ));
         }
         if let Some(y) = &self.setpoint {
-            return Ok(Reference::Setpoint(Output::from(outputs_of(
-                "reference.setpoint",
-                y,
-            )?)));
+            return Ok(Reference::Setpoint(Output::from(outputs_of("reference.setpoint", y)?)));
         }
         if let Some(w) = &self.waypoints {
             cap("reference.waypoints", w.len())?;
@@ -869,51 +811,28 @@ impl ReferenceDoc {
                 .iter()
                 .enumerate()
                 .map(|(i, p)| {
-                    Ok((
-                        p.t,
-                        Output::from(outputs_of(&format!("reference.waypoints[{i}].y"), &p.y)?),
-                    ))
+                    Ok((p.t, Output::from(outputs_of(&format!("reference.waypoints[{i}].y"), &p.y)?)))
                 })
                 .collect::<Result<_, InputError>>()?;
             return Ok(Reference::Waypoints(points));
         }
-        let t = self
-            .trajectory
-            .as_ref()
-            .expect("exactly one reference kind is given");
+        let t = self.trajectory.as_ref().expect("exactly one reference kind is given");
         cap("reference.trajectory.samples", t.samples.len())?;
         let samples = t
             .samples
             .iter()
             .enumerate()
-            .map(|(i, y)| {
-                Ok(Output::from(outputs_of(
-                    &format!("reference.trajectory.samples[{i}]"),
-                    y,
-                )?))
-            })
+            .map(|(i, y)| Ok(Output::from(outputs_of(&format!("reference.trajectory.samples[{i}]"), y)?)))
             .collect::<Result<_, InputError>>()?;
-        Ok(Reference::Sampled {
-            t0: t.t0.unwrap_or(0.0),
-            dt: t.dt,
-            samples,
-        })
+        Ok(Reference::Sampled { t0: t.t0.unwrap_or(0.0), dt: t.dt, samples })
     }
 
     fn full(r: &Reference) -> Self {
         match r {
-            Reference::Setpoint(y) => Self {
-                setpoint: Some(y.as_slice().to_vec()),
-                ..Self::default()
-            },
+            Reference::Setpoint(y) => Self { setpoint: Some(y.as_slice().to_vec()), ..Self::default() },
             Reference::Waypoints(w) => Self {
                 waypoints: Some(
-                    w.iter()
-                        .map(|(t, y)| WaypointDoc {
-                            t: *t,
-                            y: y.as_slice().to_vec(),
-                        })
-                        .collect(),
+                    w.iter().map(|(t, y)| WaypointDoc { t: *t, y: y.as_slice().to_vec() }).collect(),
                 ),
                 ..Self::default()
             },
@@ -931,11 +850,7 @@ impl ReferenceDoc {
 
 fn cap(path: &str, n: usize) -> Result<(), InputError> {
     if n > MAX_REFERENCE_POINTS {
-        return Err(InputError::expected(
-            path,
-            format!("at most {MAX_REFERENCE_POINTS} points"),
-            n,
-        ));
+        return Err(InputError::expected(path, format!("at most {MAX_REFERENCE_POINTS} points"), n));
     }
     Ok(())
 }
@@ -1093,10 +1008,7 @@ impl MissionDoc {
         if let Some(seed) = self.seed {
             mission.seed = seed;
         }
-        let spec = MissionSpec {
-            mission,
-            controller,
-        };
+        let spec = MissionSpec { mission, controller };
         spec.validate()?;
         Ok(spec)
     }
@@ -1139,9 +1051,7 @@ impl MissionDoc {
                         .output_bounds
                         .iter()
                         .map(|b| {
-                            b.map(|(lo, hi)| {
-                                vec![lo.is_finite().then_some(lo), hi.is_finite().then_some(hi)]
-                            })
+                            b.map(|(lo, hi)| vec![lo.is_finite().then_some(lo), hi.is_finite().then_some(hi)])
                         })
                         .collect()
                 }),
@@ -1157,8 +1067,8 @@ impl MissionDoc {
 /// The effective mission of `spec` as pretty JSON (see [`MissionDoc::from_spec`]); parsing it
 /// back gives the same spec.
 pub fn render_mission(spec: &MissionSpec) -> String {
-    let value = serde_json::to_value(MissionDoc::from_spec(spec))
-        .expect("a mission document always serializes");
+    let value =
+        serde_json::to_value(MissionDoc::from_spec(spec)).expect("a mission document always serializes");
     let mut out = String::new();
     pretty(&value, 0, &mut out);
     out
@@ -1277,17 +1187,10 @@ pub fn json_path(domain: &str) -> String {
         ("noise.output_bias.", "noise.bias", &OUTPUT_NAMES),
         ("metrics.q.", "metrics.q", &OUTPUT_NAMES),
         ("metrics.r.", "metrics.r", &INPUT_NAMES),
-        (
-            "metrics.output_bounds.",
-            "metrics.output_bounds",
-            &OUTPUT_NAMES,
-        ),
+        ("metrics.output_bounds.", "metrics.output_bounds", &OUTPUT_NAMES),
     ];
     for (from, to, names) in INDEXED {
-        if let Some(i) = domain
-            .strip_prefix(from)
-            .and_then(|rest| names.iter().position(|n| *n == rest))
-        {
+        if let Some(i) = domain.strip_prefix(from).and_then(|rest| names.iter().position(|n| *n == rest)) {
             return format!("{to}[{i}]");
         }
     }
@@ -1306,26 +1209,20 @@ pub fn json_path(domain: &str) -> String {
         ("reference.waypoints[", "reference.waypoints["),
         ("reference.samples[", "reference.trajectory.samples["),
     ] {
-        let Some(rest) = domain.strip_prefix(from) else {
-            continue;
-        };
-        let Some((k, tail)) = rest.split_once(']') else {
-            continue;
-        };
+        let Some(rest) = domain.strip_prefix(from) else { continue };
+        let Some((k, tail)) = rest.split_once(']') else { continue };
         let channel = |name: &str| OUTPUT_NAMES.iter().position(|n| *n == name);
         let tail = match tail {
             ".time" => Some(".t".to_string()),
-            _ => tail
-                .strip_prefix(".output.")
-                .or_else(|| tail.strip_prefix('.'))
-                .and_then(channel)
-                .map(|i| {
+            _ => {
+                tail.strip_prefix(".output.").or_else(|| tail.strip_prefix('.')).and_then(channel).map(|i| {
                     if to.starts_with("reference.waypoints") {
                         format!(".y[{i}]")
                     } else {
                         format!("[{i}]")
                     }
-                }),
+                })
+            }
         };
         if let Some(tail) = tail {
             return format!("{to}{k}]{tail}");
@@ -1376,10 +1273,7 @@ mod tests {
     fn empty_document_is_the_paper_spec() {
         assert_eq!(parse_mission("{}").unwrap(), MissionSpec::paper());
         assert_eq!(parse_mission(" { } \n").unwrap(), MissionSpec::paper());
-        assert_eq!(
-            parse_mission_value(serde_json::json!({})).unwrap(),
-            MissionSpec::paper()
-        );
+        assert_eq!(parse_mission_value(serde_json::json!({})).unwrap(), MissionSpec::paper());
         assert_eq!(
             parse_mission(r#"{"controller": {}, "metrics": {}, "plant": {}}"#).unwrap(),
             MissionSpec::paper()
@@ -1391,21 +1285,10 @@ mod tests {
         let text = render_mission(&MissionSpec::paper());
         assert_eq!(parse_mission(&text).unwrap(), MissionSpec::paper());
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        assert_eq!(
-            v["controller"]["params"],
-            serde_json::Value::Null,
-            "params follow the plant"
-        );
-        assert_eq!(
-            v["metrics"]["q"],
-            serde_json::Value::Null,
-            "metric weights follow the controller"
-        );
+        assert_eq!(v["controller"]["params"], serde_json::Value::Null, "params follow the plant");
+        assert_eq!(v["metrics"]["q"], serde_json::Value::Null, "metric weights follow the controller");
         assert_eq!(v["controller"]["ny"], 15);
-        assert_eq!(
-            v["controller"]["constraints"]["outputs"]["upper"][3],
-            serde_json::Value::Null
-        );
+        assert_eq!(v["controller"]["constraints"]["outputs"]["upper"][3], serde_json::Value::Null);
         assert_eq!(v["reference"]["setpoint"][2], 3.0);
     }
 
@@ -1433,35 +1316,21 @@ mod tests {
         assert_eq!(spec.controller.kind, ControllerKind::Lqr);
         assert_eq!(spec.controller.ny, 12);
         assert_eq!(spec.controller.params.payload_mass, 0.05);
-        assert_eq!(
-            spec.controller.params.cable_length, 0.4,
-            "model params start from the plant's"
-        );
+        assert_eq!(spec.controller.params.cable_length, 0.4, "model params start from the plant's");
         assert_eq!(spec.mission.plant.payload_mass, 0.03);
         assert_eq!(spec.controller.constraints.rates.upper[0], 1.0);
         assert_eq!(spec.controller.constraints.rates.upper[1], f64::INFINITY);
         assert!(!spec.controller.constraints.outputs.soft);
-        assert_eq!(
-            spec.controller.constraints.outputs.upper[0], 1.0,
-            "unmentioned sides keep the preset"
-        );
-        assert_eq!(
-            spec.controller.penalty.quadratic,
-            SoftPenalty::default().quadratic
-        );
-        assert_eq!(
-            spec.mission.metrics.r, spec.controller.r,
-            "metrics.r follows the controller"
-        );
-        assert_eq!(
-            spec.mission.metrics.output_bounds[2],
-            Some((f64::NEG_INFINITY, 3.0))
-        );
+        assert_eq!(spec.controller.constraints.outputs.upper[0], 1.0, "unmentioned sides keep the preset");
+        assert_eq!(spec.controller.penalty.quadratic, SoftPenalty::default().quadratic);
+        assert_eq!(spec.mission.metrics.r, spec.controller.r, "metrics.r follows the controller");
+        assert_eq!(spec.mission.metrics.output_bounds[2], Some((f64::NEG_INFINITY, 3.0)));
         assert_eq!(spec.mission.wind.gust_time_constant, 0.5);
         let again = parse_mission(&render_mission(&spec)).unwrap();
         assert_eq!(again, spec);
         // Trajectory references too.
-        let text = r#"{"reference": {"trajectory": {"dt": 0.5, "samples": [[0,0,0,0,0,0,0,0],[1,1,1,0,0,0,0,0]]}}}"#;
+        let text =
+            r#"{"reference": {"trajectory": {"dt": 0.5, "samples": [[0,0,0,0,0,0,0,0],[1,1,1,0,0,0,0,0]]}}}"#;
         let spec = parse_mission(text).unwrap();
         assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
     }
@@ -1483,10 +1352,7 @@ mod tests {
         let e = err(r#"{"controler": {}}"#);
         assert_eq!(e.path, "controler");
         assert!(e.message.contains("unknown field `controler`"), "{e}");
-        assert_eq!(
-            path(r#"{"controller": {"horizon": 3}}"#),
-            "controller.horizon"
-        );
+        assert_eq!(path(r#"{"controller": {"horizon": 3}}"#), "controller.horizon");
         assert_eq!(
             path(r#"{"controller": {"constraints": {"outputs": {"hard": true}}}}"#),
             "controller.constraints.outputs.hard"
@@ -1500,14 +1366,8 @@ mod tests {
     #[test]
     fn wrong_types_are_named() {
         let e = err(r#"{"controller": {"ny": "x"}}"#);
-        assert_eq!(
-            e.to_string(),
-            r#"controller.ny: invalid type: string "x", expected usize"#
-        );
-        assert_eq!(
-            path(r#"{"controller": {"q": [1, 1, "a", 1, 1, 1, 1, 1]}}"#),
-            "controller.q[2]"
-        );
+        assert_eq!(e.to_string(), r#"controller.ny: invalid type: string "x", expected usize"#);
+        assert_eq!(path(r#"{"controller": {"q": [1, 1, "a", 1, 1, 1, 1, 1]}}"#), "controller.q[2]");
         assert_eq!(path(r#"{"duration": "long"}"#), "duration");
         assert_eq!(path(r#"{"record_every": 1.5}"#), "record_every");
         assert_eq!(path(r#"{"seed": -1}"#), "seed");
@@ -1515,57 +1375,31 @@ mod tests {
         assert_eq!(e.path, "mission");
         assert_eq!(e.message, "invalid type: sequence, expected an object");
         // Objects never decode from arrays (serde's derive would read fields by position).
-        assert_eq!(
-            path("[null, null, null, null, null, null, null, null, null, null, null]"),
-            "mission"
-        );
+        assert_eq!(path("[null, null, null, null, null, null, null, null, null, null, null]"), "mission");
         assert_eq!(path(r#"{"wind": [[1, 0, 0], null, 2]}"#), "wind");
-        assert_eq!(
-            path(r#"{"controller": {"penalty": [1, 2]}}"#),
-            "controller.penalty"
-        );
+        assert_eq!(path(r#"{"controller": {"penalty": [1, 2]}}"#), "controller.penalty");
         assert_eq!(
             path(r#"{"reference": {"waypoints": [[0, [0,0,0,0,0,0,0,0]]]}}"#),
             "reference.waypoints[0]"
         );
-        assert_eq!(
-            path(r#"{"reference": {"trajectory": [0, 1, []]}}"#),
-            "reference.trajectory"
-        );
+        assert_eq!(path(r#"{"reference": {"trajectory": [0, 1, []]}}"#), "reference.trajectory");
         let e = err(r#"{"controller": {"ny": }}"#);
         assert_eq!(e.path, "controller.ny");
-        assert!(
-            e.message.contains("line 1"),
-            "syntax errors keep their position: {e}"
-        );
+        assert!(e.message.contains("line 1"), "syntax errors keep their position: {e}");
         assert_eq!(path(r#"{} {}"#), "mission");
-        assert_eq!(
-            path(r#"{"reference": {"waypoints": [{"t": 0}]}}"#),
-            "reference.waypoints[0]"
-        );
+        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0}]}}"#), "reference.waypoints[0]");
     }
 
     #[test]
     fn wrong_vector_lengths_are_named() {
         let e = err(r#"{"controller": {"q": [1, 2, 3]}}"#);
         assert_eq!(e.path, "controller.q");
-        assert!(
-            e.message.contains("expected 8 numbers") && e.message.contains("got 3 numbers"),
-            "{e}"
-        );
-        assert_eq!(
-            path(r#"{"controller": {"r": [1, 2, 3, 4, 5]}}"#),
-            "controller.r"
-        );
+        assert!(e.message.contains("expected 8 numbers") && e.message.contains("got 3 numbers"), "{e}");
+        assert_eq!(path(r#"{"controller": {"r": [1, 2, 3, 4, 5]}}"#), "controller.r");
         assert_eq!(path(r#"{"initial_state": [0, 0]}"#), "initial_state");
+        assert_eq!(path(r#"{"reference": {"setpoint": [1, 2, 3]}}"#), "reference.setpoint");
         assert_eq!(
-            path(r#"{"reference": {"setpoint": [1, 2, 3]}}"#),
-            "reference.setpoint"
-        );
-        assert_eq!(
-            path(
-                r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}, {"t": 1, "y": [1]}]}}"#
-            ),
+            path(r#"{"reference": {"waypoints": [{"t": 0, "y": [0,0,0,0,0,0,0,0]}, {"t": 1, "y": [1]}]}}"#),
             "reference.waypoints[1].y"
         );
         assert_eq!(
@@ -1573,18 +1407,10 @@ mod tests {
             "reference.trajectory.samples[0]"
         );
         assert_eq!(path(r#"{"wind": {"force": [1, 2]}}"#), "wind.force");
+        assert_eq!(path(r#"{"noise": {"velocities": [0]}}"#), "noise.velocities");
+        assert_eq!(path(r#"{"metrics": {"output_bounds": [null]}}"#), "metrics.output_bounds");
         assert_eq!(
-            path(r#"{"noise": {"velocities": [0]}}"#),
-            "noise.velocities"
-        );
-        assert_eq!(
-            path(r#"{"metrics": {"output_bounds": [null]}}"#),
-            "metrics.output_bounds"
-        );
-        assert_eq!(
-            path(
-                r#"{"metrics": {"output_bounds": [null, [1], null, null, null, null, null, null]}}"#
-            ),
+            path(r#"{"metrics": {"output_bounds": [null, [1], null, null, null, null, null, null]}}"#),
             "metrics.output_bounds[1]"
         );
         assert_eq!(
@@ -1607,9 +1433,7 @@ mod tests {
             "controller.constraints.rates.lower[0]"
         );
         assert_eq!(
-            path(
-                r#"{"metrics": {"output_bounds": [[2, 1], null, null, null, null, null, null, null]}}"#
-            ),
+            path(r#"{"metrics": {"output_bounds": [[2, 1], null, null, null, null, null, null, null]}}"#),
             "metrics.output_bounds[0]"
         );
     }
@@ -1618,56 +1442,32 @@ mod tests {
     fn invalid_values_are_named_by_their_json_path() {
         let e = err(r#"{"plant": {"cable_length": -0.35}}"#);
         assert_eq!(e.path, "plant.cable_length");
-        assert!(
-            e.message.contains("> 0") && e.message.contains("-0.35"),
-            "{e}"
-        );
-        assert_eq!(
-            path(r#"{"controller": {"params": {"ix": 0}}}"#),
-            "controller.params.ix"
-        );
+        assert!(e.message.contains("> 0") && e.message.contains("-0.35"), "{e}");
+        assert_eq!(path(r#"{"controller": {"params": {"ix": 0}}}"#), "controller.params.ix");
         let e = err(r#"{"controller": {"ny": 2, "nu": 3}}"#);
         assert_eq!(e.path, "controller.nu");
         assert!(e.message.contains("1 ..= ny (2)"), "{e}");
         assert_eq!(path(r#"{"controller": {"ny": 500}}"#), "controller.ny");
         assert_eq!(path(r#"{"controller": {"ts": 0.1005}}"#), "controller.ts");
         assert_eq!(path(r#"{"controller": {"ts": 0}}"#), "controller.ts");
-        assert_eq!(
-            path(r#"{"controller": {"q": [1, 1, 1, -1, 1, 1, 1, 1]}}"#),
-            "controller.q[3]"
-        );
-        assert_eq!(
-            path(r#"{"controller": {"r": [1, 0, 1, 1]}}"#),
-            "controller.r[1]"
-        );
+        assert_eq!(path(r#"{"controller": {"q": [1, 1, 1, -1, 1, 1, 1, 1]}}"#), "controller.q[3]");
+        assert_eq!(path(r#"{"controller": {"r": [1, 0, 1, 1]}}"#), "controller.r[1]");
         assert_eq!(
             path(r#"{"controller": {"tightening": [0, 0, 0, 0, 0, 0, 1, 0]}}"#),
             "controller.tightening[6]"
         );
-        assert_eq!(
-            path(r#"{"controller": {"penalty": {"linear": 0}}}"#),
-            "controller.penalty.linear"
-        );
+        assert_eq!(path(r#"{"controller": {"penalty": {"linear": 0}}}"#), "controller.penalty.linear");
         assert_eq!(
             path(r#"{"controller": {"kalman": {"measurement": -1}}}"#),
             "controller.kalman.measurement"
         );
-        assert_eq!(
-            path(r#"{"controller": {"max_iter": 0}}"#),
-            "controller.max_iter"
-        );
-        let e = err(&format!(
-            r#"{{"duration": {}, "dt": 1e-3}}"#,
-            MAX_STEPS as f64 * 1e-3 * 2.0
-        ));
+        assert_eq!(path(r#"{"controller": {"max_iter": 0}}"#), "controller.max_iter");
+        let e = err(&format!(r#"{{"duration": {}, "dt": 1e-3}}"#, MAX_STEPS as f64 * 1e-3 * 2.0));
         assert_eq!(e.path, "duration");
         assert!(e.message.contains("100000000"), "{e}");
         assert_eq!(path(r#"{"dt": 0}"#), "dt");
         assert_eq!(path(r#"{"record_every": 0}"#), "record_every");
-        assert_eq!(
-            path(r#"{"reference": {"waypoints": []}}"#),
-            "reference.waypoints"
-        );
+        assert_eq!(path(r#"{"reference": {"waypoints": []}}"#), "reference.waypoints");
         assert_eq!(
             path(
                 r#"{"reference": {"waypoints": [{"t": 1, "y": [0,0,0,0,0,0,0,0]}, {"t": 0, "y": [0,0,0,0,0,0,0,0]}]}}"#
@@ -1682,24 +1482,12 @@ mod tests {
             path(r#"{"reference": {"trajectory": {"dt": 1, "samples": []}}}"#),
             "reference.trajectory.samples"
         );
-        assert_eq!(
-            path(r#"{"wind": {"gust_std": [0, -1, 0]}}"#),
-            "wind.gust_std[1]"
-        );
+        assert_eq!(path(r#"{"wind": {"gust_std": [0, -1, 0]}}"#), "wind.gust_std[1]");
         assert_eq!(path(r#"{"wind": {"gust_tau": 0}}"#), "wind.gust_tau");
-        assert_eq!(
-            path(r#"{"noise": {"outputs": [0, 0, 0, 0, 0, 0, -1, 0]}}"#),
-            "noise.outputs[6]"
-        );
-        assert_eq!(
-            path(r#"{"metrics": {"q": [0, 0, -1, 0, 0, 0, 0, 0]}}"#),
-            "metrics.q[2]"
-        );
+        assert_eq!(path(r#"{"noise": {"outputs": [0, 0, 0, 0, 0, 0, -1, 0]}}"#), "noise.outputs[6]");
+        assert_eq!(path(r#"{"metrics": {"q": [0, 0, -1, 0, 0, 0, 0, 0]}}"#), "metrics.q[2]");
         assert_eq!(path(r#"{"metrics": {"r": [0, 0, 0, -1]}}"#), "metrics.r[3]");
-        assert_eq!(
-            path(r#"{"metrics": {"settling_band": 0}}"#),
-            "metrics.settling_band"
-        );
+        assert_eq!(path(r#"{"metrics": {"settling_band": 0}}"#), "metrics.settling_band");
     }
 
     #[test]
@@ -1707,52 +1495,24 @@ mod tests {
         let e = err(r#"{"controller": {"kind": "pid"}}"#);
         assert_eq!(e.path, "controller.kind");
         assert!(
-            e.message.contains("unknown variant `pid`")
-                && e.message.contains("`mpc-unconstrained`"),
+            e.message.contains("unknown variant `pid`") && e.message.contains("`mpc-unconstrained`"),
             "{e}"
         );
-        assert_eq!(
-            path(r#"{"controller": {"estimator": "luenberger"}}"#),
-            "controller.estimator"
-        );
-        assert_eq!(
-            path(r#"{"controller": {"solver": "osqp"}}"#),
-            "controller.solver"
-        );
-        assert_eq!(
-            path(r#"{"controller": {"preset": "fast"}}"#),
-            "controller.preset"
-        );
-        assert_eq!(
-            path(r#"{"controller": {"coefficients": "printed"}}"#),
-            "controller.coefficients"
-        );
+        assert_eq!(path(r#"{"controller": {"estimator": "luenberger"}}"#), "controller.estimator");
+        assert_eq!(path(r#"{"controller": {"solver": "osqp"}}"#), "controller.solver");
+        assert_eq!(path(r#"{"controller": {"preset": "fast"}}"#), "controller.preset");
+        assert_eq!(path(r#"{"controller": {"coefficients": "printed"}}"#), "controller.coefficients");
     }
 
     #[test]
     fn enum_names_match_the_domain_names() {
-        for k in [
-            ControllerKind::Mpc,
-            ControllerKind::MpcUnconstrained,
-            ControllerKind::Lqr,
-        ] {
+        for k in [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr] {
             assert_eq!(serde_json::to_value(KindDoc::from(k)).unwrap(), k.name());
         }
-        for e in [
-            EstimatorKind::IndependentModel,
-            EstimatorKind::FullState,
-            EstimatorKind::Kalman,
-        ] {
-            assert_eq!(
-                serde_json::to_value(EstimatorDoc::from(e)).unwrap(),
-                e.name()
-            );
+        for e in [EstimatorKind::IndependentModel, EstimatorKind::FullState, EstimatorKind::Kalman] {
+            assert_eq!(serde_json::to_value(EstimatorDoc::from(e)).unwrap(), e.name());
         }
-        for s in [
-            SolverKind::Auto,
-            SolverKind::Clarabel,
-            SolverKind::ActiveSet,
-        ] {
+        for s in [SolverKind::Auto, SolverKind::Clarabel, SolverKind::ActiveSet] {
             assert_eq!(serde_json::to_value(SolverDoc::from(s)).unwrap(), s.name());
         }
     }
@@ -1764,8 +1524,7 @@ mod tests {
         );
         assert_eq!(e.path, "reference");
         assert!(
-            e.message.contains("exactly one of")
-                && e.message.contains("got setpoint and waypoints"),
+            e.message.contains("exactly one of") && e.message.contains("got setpoint and waypoints"),
             "{e}"
         );
         assert!(err(r#"{"reference": {}}"#).message.contains("got none"));
@@ -1786,21 +1545,12 @@ mod tests {
             ("controller.ny", "controller.ny"),
             ("controller.q.alpha", "controller.q[6]"),
             ("controller.r.tau_psi", "controller.r[1]"),
-            (
-                "controller.constraints.states.beta_dot",
-                "controller.constraints.states.lower[15]",
-            ),
+            ("controller.constraints.states.beta_dot", "controller.constraints.states.lower[15]"),
             ("initial_state.alpha_dot", "initial_state[13]"),
             ("reference.setpoint.z", "reference.setpoint[2]"),
             ("reference.waypoints[2].time", "reference.waypoints[2].t"),
-            (
-                "reference.waypoints[0].output.beta",
-                "reference.waypoints[0].y[7]",
-            ),
-            (
-                "reference.samples[4].x",
-                "reference.trajectory.samples[4][0]",
-            ),
+            ("reference.waypoints[0].output.beta", "reference.waypoints[0].y[7]"),
+            ("reference.samples[4].x", "reference.trajectory.samples[4][0]"),
             ("reference.t0", "reference.trajectory.t0"),
             ("wind.mean.z", "wind.force[2]"),
             ("wind.gust_time_constant", "wind.gust_tau"),

@@ -19,13 +19,13 @@ pub mod tls;
 
 pub use mission_json::{
     decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,
-    CoefficientsDoc, ConstraintsDoc, ControllerDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc,
-    MetricsDoc, MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PresetDoc, ReferenceDoc, SolverDoc,
-    TrajectoryDoc, WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
+    CoefficientsDoc, ConstraintsDoc, ControllerDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,
+    MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PresetDoc, ReferenceDoc, SolverDoc, TrajectoryDoc,
+    WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
 };
 pub use result_json::{
-    compare_csv, csv_header, trajectory_csv, BoundsOut, CompareDoc, IterationsOut, MetricsOut,
-    PeaksOut, ResultDoc, SampleOut, SettlingOut, SolveTimeOut, SolverOut, SwingOut, TerminationDoc,
-    TrajectoryOut, ViolationOut, XyzOut,
+    compare_csv, csv_header, trajectory_csv, BoundsOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,
+    SampleOut, SettlingOut, SolveTimeOut, SolverOut, SwingOut, TerminationDoc, TrajectoryOut, ViolationOut,
+    XyzOut,
 };
 pub use svg::{compare_svg, mission_svg, SvgError};

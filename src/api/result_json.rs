@@ -67,12 +67,8 @@ pub struct BoundsOut {
 impl BoundsOut {
     /// The document of per-output `(lo, hi)` bounds; infinite ends become `null`.
     pub fn new(bounds: &[Option<(f64, f64)>; 8]) -> Self {
-        let side =
-            |f: fn(&(f64, f64)) -> f64| bounds.map(|b| b.as_ref().map(f).filter(|v| v.is_finite()));
-        Self {
-            lower: side(|b| b.0),
-            upper: side(|b| b.1),
-        }
+        let side = |f: fn(&(f64, f64)) -> f64| bounds.map(|b| b.as_ref().map(f).filter(|v| v.is_finite()));
+        Self { lower: side(|b| b.0), upper: side(|b| b.1) }
     }
 }
 
@@ -274,10 +270,7 @@ impl From<&Metrics> for MetricsOut {
         let s = &m.solver;
         Self {
             cost: m.cost,
-            max_swing: SwingOut {
-                alpha: m.max_swing.alpha,
-                beta: m.max_swing.beta,
-            },
+            max_swing: SwingOut { alpha: m.max_swing.alpha, beta: m.max_swing.beta },
             settling_time: SettlingOut {
                 x: m.settling_time.x,
                 y: m.settling_time.y,
@@ -285,11 +278,7 @@ impl From<&Metrics> for MetricsOut {
                 alpha: m.settling_time.alpha,
                 beta: m.settling_time.beta,
             },
-            overshoot: XyzOut {
-                x: m.overshoot.x,
-                y: m.overshoot.y,
-                z: m.overshoot.z,
-            },
+            overshoot: XyzOut { x: m.overshoot.x, y: m.overshoot.y, z: m.overshoot.z },
             constraint_violation: ViolationOut {
                 max: m.constraint_violation.max,
                 integral: m.constraint_violation.integral,
@@ -303,10 +292,7 @@ impl From<&Metrics> for MetricsOut {
                 samples: s.samples,
                 status_counts: s.status_counts.clone(),
                 failures: s.failures,
-                iterations: IterationsOut {
-                    mean: s.iterations_mean,
-                    max: s.iterations_max,
-                },
+                iterations: IterationsOut { mean: s.iterations_mean, max: s.iterations_max },
                 solve_time_us: SolveTimeOut {
                     p50: s.solve_time_p50_us,
                     p99: s.solve_time_p99_us,
@@ -320,11 +306,7 @@ impl From<&Metrics> for MetricsOut {
 
 impl ResultDoc {
     /// The document of `result`, flown by `controller` with `estimator`.
-    pub fn new(
-        controller: ControllerKind,
-        estimator: EstimatorKind,
-        result: &MissionResult,
-    ) -> Self {
+    pub fn new(controller: ControllerKind, estimator: EstimatorKind, result: &MissionResult) -> Self {
         let tr = &result.trajectory;
         Self {
             controller: controller.name().to_string(),
@@ -418,11 +400,7 @@ fn push_csv_rows(out: &mut String, result: &MissionResult, controller: Option<&s
             out.push(',');
         }
         push_number(out, tr.t[i]);
-        for &v in tr.outputs[i]
-            .iter()
-            .chain(tr.inputs[i].iter())
-            .chain(tr.references[i].iter())
-        {
+        for &v in tr.outputs[i].iter().chain(tr.inputs[i].iter()).chain(tr.references[i].iter()) {
             out.push(',');
             push_number(out, v);
         }
@@ -457,10 +435,7 @@ mod tests {
                 t: vec![0.0, 0.01],
                 states: vec![State::zeros(), State::from_element(0.5)],
                 outputs: vec![Output::zeros(), Output::from_element(0.5)],
-                inputs: vec![
-                    Input::new(4.214, 0.0, 0.0, 0.0),
-                    Input::new(5.0, 0.1, 0.0, 0.0),
-                ],
+                inputs: vec![Input::new(4.214, 0.0, 0.0, 0.0), Input::new(5.0, 0.1, 0.0, 0.0)],
                 references: vec![Output::from_element(1.0); 2],
             },
             samples: vec![SampleRecord {
@@ -506,10 +481,7 @@ mod tests {
         assert!(v["metrics"]["settling_time"]["beta"].is_null());
         assert_eq!(v["metrics"]["solver"]["status_counts"]["optimal"], 2);
         for key in ["p50", "p99", "max", "mean"] {
-            assert!(
-                v["metrics"]["solver"]["solve_time_us"][key].is_number(),
-                "{key}"
-            );
+            assert!(v["metrics"]["solver"]["solve_time_us"][key].is_number(), "{key}");
         }
         assert_eq!(v["trajectory"]["outputs"][1].as_array().unwrap().len(), 8);
         assert_eq!(v["trajectory"]["inputs"][1][0], 5.0);
@@ -524,10 +496,7 @@ mod tests {
         let back: ResultDoc = serde_json::from_value(v).unwrap();
         assert_eq!(back, doc);
         let done = TerminationDoc::from(&Termination::Completed);
-        assert_eq!(
-            serde_json::to_value(done).unwrap(),
-            serde_json::json!({"kind": "completed"})
-        );
+        assert_eq!(serde_json::to_value(done).unwrap(), serde_json::json!({"kind": "completed"}));
     }
 
     #[test]
@@ -538,10 +507,7 @@ mod tests {
         assert_eq!(lines.len(), 3);
         assert_eq!(lines[2].split(',').count(), 21);
         assert!(lines[2].starts_with("0.01,0.5,"));
-        let both = compare_csv(&[
-            (ControllerKind::Mpc, fixture()),
-            (ControllerKind::Lqr, fixture()),
-        ]);
+        let both = compare_csv(&[(ControllerKind::Mpc, fixture()), (ControllerKind::Lqr, fixture())]);
         let lines: Vec<&str> = both.lines().collect();
         assert_eq!(lines.len(), 5);
         assert!(lines[0].starts_with("controller,t,x"));

@@ -63,53 +63,25 @@ fn column<const N: usize>(t: &[f64], rows: &[[f64; N]], col: usize) -> Vec<(f64,
 
 /// The finite bounds of output `col` of `doc`.
 fn bound_lines(doc: &ResultDoc, col: usize) -> Vec<f64> {
-    [doc.bounds.lower[col], doc.bounds.upper[col]]
-        .into_iter()
-        .flatten()
-        .collect()
+    [doc.bounds.lower[col], doc.bounds.upper[col]].into_iter().flatten().collect()
 }
 
 /// Panel of outputs `cols` (with names), each with its reference when `references`, and bounds.
-fn output_panel(
-    doc: &ResultDoc,
-    title: &str,
-    unit: &'static str,
-    cols: &[(usize, &str)],
-    references: bool,
-) -> Panel {
+fn output_panel(doc: &ResultDoc, title: &str, unit: &'static str, cols: &[(usize, &str)], references: bool) -> Panel {
     let tr = &doc.trajectory;
     let mut lines = Vec::new();
     let mut bounds = Vec::new();
     for (i, &(col, name)) in cols.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
-        lines.push(Line {
-            label: name.to_string(),
-            colour,
-            dashed: false,
-            points: column(&tr.t, &tr.outputs, col),
-        });
+        lines.push(Line { label: name.to_string(), colour, dashed: false, points: column(&tr.t, &tr.outputs, col) });
         if references {
             // One legend entry for all references (dashed, in each signal's colour).
-            let label = if i == 0 {
-                "references".to_string()
-            } else {
-                String::new()
-            };
-            lines.push(Line {
-                label,
-                colour,
-                dashed: true,
-                points: column(&tr.t, &tr.references, col),
-            });
+            let label = if i == 0 { "references".to_string() } else { String::new() };
+            lines.push(Line { label, colour, dashed: true, points: column(&tr.t, &tr.references, col) });
         }
         bounds.extend(bound_lines(doc, col));
     }
-    Panel {
-        title: title.to_string(),
-        unit,
-        lines,
-        bounds,
-    }
+    Panel { title: title.to_string(), unit, lines, bounds }
 }
 
 /// Panel of inputs `cols` (with names).
@@ -125,27 +97,16 @@ fn input_panel(doc: &ResultDoc, title: &str, unit: &'static str, cols: &[(usize,
             points: column(&tr.t, &tr.inputs, col),
         })
         .collect();
-    Panel {
-        title: title.to_string(),
-        unit,
-        lines,
-        bounds: Vec::new(),
-    }
+    Panel { title: title.to_string(), unit, lines, bounds: Vec::new() }
 }
 
 /// A one-line summary of how a result ended and how it swung.
 fn summary(doc: &ResultDoc) -> String {
     let end = match &doc.termination {
         super::result_json::TerminationDoc::Completed => "completed".to_string(),
-        super::result_json::TerminationDoc::PlantError { .. } => {
-            format!("plant error at {:.2} s", doc.end_time)
-        }
-        super::result_json::TerminationDoc::PolicyError { .. } => {
-            format!("policy error at {:.2} s", doc.end_time)
-        }
-        super::result_json::TerminationDoc::Diverged { .. } => {
-            format!("diverged at {:.2} s", doc.end_time)
-        }
+        super::result_json::TerminationDoc::PlantError { .. } => format!("plant error at {:.2} s", doc.end_time),
+        super::result_json::TerminationDoc::PolicyError { .. } => format!("policy error at {:.2} s", doc.end_time),
+        super::result_json::TerminationDoc::Diverged { .. } => format!("diverged at {:.2} s", doc.end_time),
     };
     let swing = &doc.metrics.max_swing;
     format!(
@@ -158,13 +119,7 @@ fn summary(doc: &ResultDoc) -> String {
 pub fn mission_svg(doc: &ResultDoc) -> Result<String, SvgError> {
     let panels = vec![
         output_panel(doc, "Positions", "m", &[(0, "x"), (1, "y"), (2, "z")], true),
-        output_panel(
-            doc,
-            "Attitude",
-            "rad",
-            &[(3, "ψ"), (4, "θ"), (5, "φ")],
-            false,
-        ),
+        output_panel(doc, "Attitude", "rad", &[(3, "ψ"), (4, "θ"), (5, "φ")], false),
         output_panel(doc, "Swing angles", "rad", &[(6, "α"), (7, "β")], false),
         input_panel(doc, "Thrust", "N", &[(0, "u1")]),
         input_panel(doc, "Torques", "N·m", &[(1, "τψ"), (2, "τθ"), (3, "τφ")]),
@@ -176,9 +131,7 @@ pub fn mission_svg(doc: &ResultDoc) -> Result<String, SvgError> {
 /// labelled by `labels` (the controller names when `None` or too short).
 pub fn compare_svg(docs: &[ResultDoc], labels: Option<&[String]>) -> Result<String, SvgError> {
     let label = |i: usize| {
-        labels
-            .and_then(|l| l.get(i).cloned())
-            .unwrap_or_else(|| format!("{} / {}", docs[i].controller, docs[i].estimator))
+        labels.and_then(|l| l.get(i).cloned()).unwrap_or_else(|| format!("{} / {}", docs[i].controller, docs[i].estimator))
     };
     let signals: [(&str, &'static str, bool, usize); 6] = [
         ("Position x", "m", true, 0),
@@ -194,17 +147,8 @@ pub fn compare_svg(docs: &[ResultDoc], labels: Option<&[String]>) -> Result<Stri
         let mut bounds = Vec::new();
         for (i, doc) in docs.iter().enumerate() {
             let tr = &doc.trajectory;
-            let points = if is_output {
-                column(&tr.t, &tr.outputs, col)
-            } else {
-                column(&tr.t, &tr.inputs, col)
-            };
-            lines.push(Line {
-                label: label(i),
-                colour: COLOURS[i % COLOURS.len()],
-                dashed: false,
-                points,
-            });
+            let points = if is_output { column(&tr.t, &tr.outputs, col) } else { column(&tr.t, &tr.inputs, col) };
+            lines.push(Line { label: label(i), colour: COLOURS[i % COLOURS.len()], dashed: false, points });
         }
         if let (true, Some(first)) = (is_output, docs.first()) {
             if col < 3 {
@@ -217,12 +161,7 @@ pub fn compare_svg(docs: &[ResultDoc], labels: Option<&[String]>) -> Result<Stri
             }
             bounds = bound_lines(first, col);
         }
-        panels.push(Panel {
-            title: title.to_string(),
-            unit,
-            lines,
-            bounds,
-        });
+        panels.push(Panel { title: title.to_string(), unit, lines, bounds });
     }
     let names: Vec<String> = (0..docs.len()).map(label).collect();
     render(&format!("Comparison: {}", names.join(", ")), &panels)
@@ -231,14 +170,8 @@ pub fn compare_svg(docs: &[ResultDoc], labels: Option<&[String]>) -> Result<Stri
 /// The y range of a panel (lines and bounds, finite values only), padded by 5 %; a flat or
 /// empty panel gets a unit-wide range around its value.
 fn y_range(panel: &Panel) -> (f64, f64) {
-    let values = panel
-        .lines
-        .iter()
-        .flat_map(|l| l.points.iter().map(|p| p.1))
-        .chain(panel.bounds.iter().copied());
-    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
-    });
+    let values = panel.lines.iter().flat_map(|l| l.points.iter().map(|p| p.1)).chain(panel.bounds.iter().copied());
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
         return (-1.0, 1.0);
     }
@@ -256,12 +189,8 @@ fn y_range(panel: &Panel) -> (f64, f64) {
 
 /// The t range shared by all panels.
 fn t_range(panels: &[Panel]) -> (f64, f64) {
-    let ts = panels
-        .iter()
-        .flat_map(|p| p.lines.iter().flat_map(|l| l.points.iter().map(|p| p.0)));
-    let (lo, hi) = ts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
-        (lo.min(t), hi.max(t))
-    });
+    let ts = panels.iter().flat_map(|p| p.lines.iter().flat_map(|l| l.points.iter().map(|p| p.0)));
+    let (lo, hi) = ts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| (lo.min(t), hi.max(t)));
     if !lo.is_finite() || hi <= lo {
         (0.0, 1.0)
     } else {
@@ -281,12 +210,7 @@ fn render(title: &str, panels: &[Panel]) -> Result<String, SvgError> {
         let root = SVGBackend::with_string(&mut buf, (WIDTH, height)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
         let (head, body) = root.split_vertically(TITLE_HEIGHT);
-        head.draw_text(
-            title,
-            &("sans-serif", 18).into_font().color(&BLACK),
-            (16, 14),
-        )
-        .map_err(err)?;
+        head.draw_text(title, &("sans-serif", 18).into_font().color(&BLACK), (16, 14)).map_err(err)?;
         let (t0, t1) = t_range(panels);
         for (panel, area) in panels.iter().zip(body.split_evenly((panels.len(), 1))) {
             draw_panel(&area, panel, (t0, t1))?;
@@ -296,11 +220,7 @@ fn render(title: &str, panels: &[Panel]) -> Result<String, SvgError> {
     Ok(buf)
 }
 
-fn draw_panel(
-    area: &DrawingArea<SVGBackend<'_>, Shift>,
-    panel: &Panel,
-    (t0, t1): (f64, f64),
-) -> Result<(), SvgError> {
+fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel, (t0, t1): (f64, f64)) -> Result<(), SvgError> {
     let (y0, y1) = y_range(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 15))
@@ -319,22 +239,11 @@ fn draw_panel(
     for line in &panel.lines {
         let style = line.colour.stroke_width(if line.dashed { 1 } else { 2 });
         let colour = line.colour;
-        let legend = move |(x, y): (i32, i32)| {
-            PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-        };
+        let legend = move |(x, y): (i32, i32)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2));
         let series = if line.dashed {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    line.points.iter().copied(),
-                    6,
-                    4,
-                    style,
-                ))
-                .map_err(err)?
+            chart.draw_series(DashedLineSeries::new(line.points.iter().copied(), 6, 4, style)).map_err(err)?
         } else {
-            chart
-                .draw_series(LineSeries::new(line.points.iter().copied(), style))
-                .map_err(err)?
+            chart.draw_series(LineSeries::new(line.points.iter().copied(), style)).map_err(err)?
         };
         if !line.label.is_empty() {
             series.label(&line.label).legend(legend);
@@ -343,18 +252,11 @@ fn draw_panel(
     let grey = RGBColor(110, 110, 110);
     for (i, value) in panel.bounds.iter().enumerate() {
         let series = chart
-            .draw_series(DashedLineSeries::new(
-                [(t0, *value), (t1, *value)],
-                2,
-                3,
-                grey.stroke_width(1),
-            ))
+            .draw_series(DashedLineSeries::new([(t0, *value), (t1, *value)], 2, 3, grey.stroke_width(1)))
             .map_err(err)?;
         // One legend entry for all bounds of a panel keeps the legend short.
         if i == 0 {
-            series.label("bounds").legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(1))
-            });
+            series.label("bounds").legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(1)));
         }
     }
     chart
@@ -384,92 +286,46 @@ mod tests {
     fn mission_figure_has_every_panel_and_the_bounds() {
         let doc = flown(r#"{"duration": 2, "controller": {"estimator": "full-state"}}"#);
         let svg = mission_svg(&doc).unwrap();
-        assert!(
-            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
-            "a whole SVG document"
-        );
-        for title in [
-            "Positions",
-            "Attitude",
-            "Swing angles",
-            "Thrust",
-            "Torques",
-            "bounds",
-            "references",
-        ] {
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "a whole SVG document");
+        for title in ["Positions", "Attitude", "Swing angles", "Thrust", "Torques", "bounds", "references"] {
             assert!(svg.contains(title), "missing `{title}`");
         }
         // The bound lines sit at the swing bounds: their labels are on the y axis only if the
         // range reaches them, so check the range does.
         let panel = output_panel(&doc, "Swing angles", "rad", &[(6, "α"), (7, "β")], false);
         let (lo, hi) = y_range(&panel);
-        assert!(
-            lo <= -0.1745 && hi >= 0.1745,
-            "swing range {lo}..{hi} includes the β bounds"
-        );
-        assert!(
-            svg.matches("<polyline").count() >= 12,
-            "one polyline per signal at least"
-        );
+        assert!(lo <= -0.1745 && hi >= 0.1745, "swing range {lo}..{hi} includes the β bounds");
+        assert!(svg.matches("<polyline").count() >= 12, "one polyline per signal at least");
     }
 
     #[test]
     fn a_diverged_run_still_draws() {
         // LQR with the paper's R loses the payload: the trajectory ends early, maybe non-finite.
-        let doc = flown(
-            r#"{"duration": 10, "controller": {"kind": "lqr", "estimator": "full-state", "saturate_baselines": false}}"#,
-        );
+        let doc = flown(r#"{"duration": 10, "controller": {"kind": "lqr", "estimator": "full-state", "saturate_baselines": false}}"#);
         let mut doc = doc;
         doc.trajectory.outputs.push([f64::NAN; 8]);
         doc.trajectory.inputs.push([f64::INFINITY; 4]);
         doc.trajectory.t.push(doc.end_time + 0.01);
         let svg = mission_svg(&doc).unwrap();
-        assert!(
-            !svg.contains("NaN") && !svg.contains("inf"),
-            "no non-finite coordinates in the SVG"
-        );
+        assert!(!svg.contains("NaN") && !svg.contains("inf"), "no non-finite coordinates in the SVG");
     }
 
     #[test]
     fn comparison_labels_each_result() {
         let a = flown(r#"{"duration": 1, "controller": {"estimator": "full-state"}}"#);
-        let b =
-            flown(r#"{"duration": 1, "controller": {"kind": "lqr", "estimator": "full-state"}}"#);
-        let svg =
-            compare_svg(&[a, b], Some(&["tuned MPC".to_string(), "LQR".to_string()])).unwrap();
-        for s in [
-            "tuned MPC",
-            "LQR",
-            "Position x",
-            "Swing β",
-            "Thrust u1",
-            "reference",
-        ] {
+        let b = flown(r#"{"duration": 1, "controller": {"kind": "lqr", "estimator": "full-state"}}"#);
+        let svg = compare_svg(&[a, b], Some(&["tuned MPC".to_string(), "LQR".to_string()])).unwrap();
+        for s in ["tuned MPC", "LQR", "Position x", "Swing β", "Thrust u1", "reference"] {
             assert!(svg.contains(s), "missing `{s}`");
         }
     }
 
     #[test]
     fn flat_and_empty_panels_get_a_usable_range() {
-        let flat = Panel {
-            title: String::new(),
-            unit: "m",
-            lines: vec![Line {
-                label: String::new(),
-                colour: BLACK,
-                dashed: false,
-                points: vec![(0.0, 2.0), (1.0, 2.0)],
-            }],
-            bounds: vec![],
-        };
+        let flat = Panel { title: String::new(), unit: "m", lines: vec![Line { label: String::new(), colour: BLACK, dashed: false, points: vec![(0.0, 2.0), (1.0, 2.0)] }], bounds: vec![] };
         let (lo, hi) = y_range(&flat);
         assert!(lo < 2.0 && hi > 2.0);
-        let empty = Panel {
-            title: String::new(),
-            unit: "m",
-            lines: vec![],
-            bounds: vec![],
-        };
+        let empty = Panel { title: String::new(), unit: "m", lines: vec![], bounds: vec![] };
         assert_eq!(y_range(&empty), (-1.0, 1.0));
     }
 }

@@ -40,9 +40,7 @@ pub struct TlsIdentity {
 impl std::fmt::Debug for TlsIdentity {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // Never print the key.
-        f.debug_struct("TlsIdentity")
-            .field("cert_pem_bytes", &self.cert_pem.len())
-            .finish_non_exhaustive()
+        f.debug_struct("TlsIdentity").field("cert_pem_bytes", &self.cert_pem.len()).finish_non_exhaustive()
     }
 }
 
@@ -51,39 +49,26 @@ impl TlsIdentity {
     /// or SEC1 private key).
     pub fn from_files(cert: &Path, key: &Path) -> Result<Self, TlsError> {
         let read = |what: &str, p: &Path| {
-            std::fs::read(p).map_err(|e| TlsError {
-                what: format!("{what} {}", p.display()),
-                reason: e.to_string(),
-            })
+            std::fs::read(p).map_err(|e| TlsError { what: format!("{what} {}", p.display()), reason: e.to_string() })
         };
         let (cert_pem, key_pem) = (read("certificate", cert)?, read("key", key)?);
         Self::from_pem(cert_pem, key_pem).map_err(|e| {
             let file = if e.what == "certificate" { cert } else { key };
-            TlsError {
-                what: format!("{} {}", e.what, file.display()),
-                ..e
-            }
+            TlsError { what: format!("{} {}", e.what, file.display()), ..e }
         })
     }
 
     /// The identity from PEM text in memory.
     pub fn from_pem(cert_pem: Vec<u8>, key_pem: Vec<u8>) -> Result<Self, TlsError> {
-        let bad = |what: &str, reason: String| TlsError {
-            what: what.into(),
-            reason,
-        };
+        let bad = |what: &str, reason: String| TlsError { what: what.into(), reason };
         let certs = CertificateDer::pem_slice_iter(&cert_pem)
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| bad("certificate", format!("not PEM certificates: {e}")))?;
         if certs.is_empty() {
             return Err(bad("certificate", "no `BEGIN CERTIFICATE` block".into()));
         }
-        let key = PrivateKeyDer::from_pem_slice(&key_pem).map_err(|e| {
-            bad(
-                "key",
-                format!("no PEM private key (PKCS#8, PKCS#1 or SEC1): {e}"),
-            )
-        })?;
+        let key = PrivateKeyDer::from_pem_slice(&key_pem)
+            .map_err(|e| bad("key", format!("no PEM private key (PKCS#8, PKCS#1 or SEC1): {e}")))?;
         // ring, as tonic's `tls-ring` uses: it builds with a C compiler alone (aws-lc-rs, the
         // provider with post-quantum key exchange that rustls now nudges towards with this
         // deprecation, needs cmake). Classic ECDHE key exchange is what clients negotiate.
@@ -96,19 +81,12 @@ impl TlsIdentity {
             .with_single_cert(certs, key)
             .map_err(|e| bad("key", format!("does not fit the certificate: {e}")))?;
         config.alpn_protocols = vec![b"h2".to_vec(), b"http/1.1".to_vec()];
-        Ok(Self {
-            cert_pem,
-            key_pem,
-            config: Arc::new(config),
-        })
+        Ok(Self { cert_pem, key_pem, config: Arc::new(config) })
     }
 
     /// The same identity for tonic's server.
     pub(crate) fn tonic(&self) -> tonic::transport::ServerTlsConfig {
-        tonic::transport::ServerTlsConfig::new().identity(tonic::transport::Identity::from_pem(
-            &self.cert_pem,
-            &self.key_pem,
-        ))
+        tonic::transport::ServerTlsConfig::new().identity(tonic::transport::Identity::from_pem(&self.cert_pem, &self.key_pem))
     }
 
     /// A listener for `axum::serve` that hands over connections once their handshake is done.
@@ -156,11 +134,7 @@ impl TlsListener {
                 });
             }
         });
-        Ok(Self {
-            ready,
-            local,
-            accepting,
-        })
+        Ok(Self { ready, local, accepting })
     }
 }
 
@@ -193,10 +167,7 @@ mod tests {
 
     fn pair() -> (Vec<u8>, Vec<u8>) {
         let c = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
-        (
-            c.cert.pem().into_bytes(),
-            c.signing_key.serialize_pem().into_bytes(),
-        )
+        (c.cert.pem().into_bytes(), c.signing_key.serialize_pem().into_bytes())
     }
 
     #[test]
@@ -211,8 +182,7 @@ mod tests {
         let (_, other_key) = pair();
         let e = TlsIdentity::from_pem(b"hello".to_vec(), key.clone()).unwrap_err();
         assert_eq!(e.what, "certificate", "{e}");
-        let e =
-            TlsIdentity::from_pem(cert.clone(), b"-----BEGIN NOTHING-----".to_vec()).unwrap_err();
+        let e = TlsIdentity::from_pem(cert.clone(), b"-----BEGIN NOTHING-----".to_vec()).unwrap_err();
         assert_eq!(e.what, "key", "{e}");
         let e = TlsIdentity::from_pem(cert, other_key).unwrap_err();
         assert_eq!(e.what, "key", "{e}");
@@ -221,11 +191,7 @@ mod tests {
 
     #[test]
     fn missing_files_are_named() {
-        let e = TlsIdentity::from_files(
-            Path::new("/nonexistent/cert.pem"),
-            Path::new("/nonexistent/key.pem"),
-        )
-        .unwrap_err();
+        let e = TlsIdentity::from_files(Path::new("/nonexistent/cert.pem"), Path::new("/nonexistent/key.pem")).unwrap_err();
         assert!(e.what.contains("/nonexistent/cert.pem"), "{e}");
     }
 }

@@ -24,11 +24,7 @@ fn check_finite(what: &'static str, v: &[f64]) -> Result<(), ModelError> {
         return Ok(());
     }
     let index = v.iter().position(|e| !e.is_finite()).unwrap_or(0);
-    Err(ModelError::NonFinite {
-        what,
-        index,
-        value: v[index],
-    })
+    Err(ModelError::NonFinite { what, index, value: v[index] })
 }
 
 #[inline]
@@ -45,10 +41,7 @@ fn check_params(p: &Params) -> Result<(), ModelError> {
         p.ip,
     ];
     // `0 < v <= MAX` is false for NaN and ±inf too: one range test per parameter.
-    if values
-        .iter()
-        .fold(true, |ok, &v| ok & (v > 0.0) & (v <= f64::MAX))
-    {
+    if values.iter().fold(true, |ok, &v| ok & (v > 0.0) & (v <= f64::MAX)) {
         return Ok(());
     }
     p.validate()
@@ -60,10 +53,7 @@ fn pitch_trig(theta: f64) -> Result<(f64, f64), ModelError> {
     let (s, c) = theta.sin_cos();
     // Callers have checked θ is finite, so the cosine is never NaN.
     if c.abs() < SINGULARITY_MARGIN {
-        return Err(ModelError::Singular {
-            theta,
-            margin: SINGULARITY_MARGIN,
-        });
+        return Err(ModelError::Singular { theta, margin: SINGULARITY_MARGIN });
     }
     Ok((s, c))
 }
@@ -309,16 +299,11 @@ mod tests {
             max_drift = max_drift.max((energy(&p, &x) - e0).abs());
         }
         assert!(max_drift < 1e-9, "energy drift {max_drift:e} J");
-        let want = [
-            0.202641, 0.000815, -19.603138, 0.260805, 0.201366, -0.094650, 1.097370, 0.166070,
-        ];
+        let want =
+            [0.202641, 0.000815, -19.603138, 0.260805, 0.201366, -0.094650, 1.097370, 0.166070];
         let got = output(&x);
         for (i, w) in want.iter().enumerate() {
-            assert!(
-                (got[i] - w).abs() < 1e-5,
-                "q[{i}] = {} , reference {w}",
-                got[i]
-            );
+            assert!((got[i] - w).abs() < 1e-5, "q[{i}] = {} , reference {w}", got[i]);
         }
     }
 
@@ -352,10 +337,7 @@ mod tests {
     /// The closed-form elimination must equal a generic solve of the assembled 5×5 system.
     #[test]
     fn translation_and_swing_match_a_cholesky_solve_of_the_5x5_system() {
-        let p = Params {
-            ip: 3e-4,
-            ..Params::default()
-        };
+        let p = Params { ip: 3e-4, ..Params::default() };
         let (big_m, m, l, g, ip) = (p.quad_mass, p.payload_mass, p.cable_length, p.gravity, p.ip);
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         for _ in 0..20 {
@@ -393,10 +375,7 @@ mod tests {
                 2.0 * m * l * l * sb * cb * ad * bd - m * g * l * sa * cb,
                 -m * l * l * sb * cb * ad * ad - m * g * l * ca * sb,
             ]);
-            let acc = mass
-                .cholesky()
-                .expect("mass matrix must be SPD")
-                .solve(&rhs);
+            let acc = mass.cholesky().expect("mass matrix must be SPD").solve(&rhs);
             let ours = [f[1], f[3], f[5], f[13], f[15]];
             for i in 0..5 {
                 assert!(
@@ -426,12 +405,7 @@ mod tests {
             let lhs = inertia * wdot + w.cross(&(inertia * w));
             let tb = body_torques(&x, &u).unwrap();
             for i in 0..3 {
-                assert!(
-                    (lhs[i] - tb[i]).abs() < 1e-8,
-                    "axis {i}: {} vs {}",
-                    lhs[i],
-                    tb[i]
-                );
+                assert!((lhs[i] - tb[i]).abs() < 1e-8, "axis {i}: {} vs {}", lhs[i], tb[i]);
             }
         }
     }
@@ -441,33 +415,15 @@ mod tests {
         let p = Params::default();
         let half_pi = std::f64::consts::FRAC_PI_2;
         let u = p.hover_input();
-        for theta in [
-            half_pi,
-            -half_pi,
-            half_pi - 5e-7,
-            half_pi + 5e-7,
-            3.0 * half_pi,
-        ] {
+        for theta in [half_pi, -half_pi, half_pi - 5e-7, half_pi + 5e-7, 3.0 * half_pi] {
             let mut x = State::zeros();
             x[8] = theta;
             x[7] = 0.3;
             x[11] = -0.2;
             let err = derivative(&p, &x, &u).unwrap_err();
-            assert_eq!(
-                err,
-                ModelError::Singular {
-                    theta,
-                    margin: SINGULARITY_MARGIN
-                }
-            );
-            assert!(matches!(
-                body_torques(&x, &u),
-                Err(ModelError::Singular { .. })
-            ));
-            assert!(matches!(
-                rk4_step(&p, &x, &u, 1e-3),
-                Err(ModelError::Singular { .. })
-            ));
+            assert_eq!(err, ModelError::Singular { theta, margin: SINGULARITY_MARGIN });
+            assert!(matches!(body_torques(&x, &u), Err(ModelError::Singular { .. })));
+            assert!(matches!(rk4_step(&p, &x, &u, 1e-3), Err(ModelError::Singular { .. })));
         }
         // Just outside the margin the answer is finite.
         let mut x = State::zeros();
@@ -486,21 +442,13 @@ mod tests {
         x[5] = f64::NAN;
         assert!(matches!(
             derivative(&p, &x, &p.hover_input()),
-            Err(ModelError::NonFinite {
-                what: "state",
-                index: 5,
-                ..
-            })
+            Err(ModelError::NonFinite { what: "state", index: 5, .. })
         ));
         let mut u = p.hover_input();
         u[2] = f64::INFINITY;
         assert_eq!(
             derivative(&p, &State::zeros(), &u),
-            Err(ModelError::NonFinite {
-                what: "input",
-                index: 2,
-                value: f64::INFINITY
-            })
+            Err(ModelError::NonFinite { what: "input", index: 2, value: f64::INFINITY })
         );
         assert!(matches!(
             body_torques(&State::zeros(), &u),
@@ -520,33 +468,21 @@ mod tests {
         x[15] = 1e200;
         assert!(matches!(
             derivative(&p, &x, &p.hover_input()),
-            Err(ModelError::NonFinite {
-                what: "derivative",
-                ..
-            })
+            Err(ModelError::NonFinite { what: "derivative", .. })
         ));
     }
 
     #[test]
     fn invalid_parameters_and_step_are_rejected() {
-        let p = Params {
-            cable_length: -0.35,
-            ..Params::default()
-        };
+        let p = Params { cable_length: -0.35, ..Params::default() };
         assert!(matches!(
             derivative(&p, &State::zeros(), &Input::zeros()),
-            Err(ModelError::InvalidParameter {
-                name: "cable_length",
-                ..
-            })
+            Err(ModelError::InvalidParameter { name: "cable_length", .. })
         ));
         let p = Params::default();
         for dt in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
             let r = rk4_step(&p, &State::zeros(), &p.hover_input(), dt);
-            assert!(
-                matches!(r, Err(ModelError::InvalidSamplingTime(_))),
-                "dt {dt}: {r:?}"
-            );
+            assert!(matches!(r, Err(ModelError::InvalidSamplingTime(_))), "dt {dt}: {r:?}");
         }
     }
 
@@ -564,10 +500,7 @@ mod tests {
             let w = body_rates(&x);
             let body_power = tb.dot(&w);
             let euler_power = u[1] * x[7] + u[2] * x[9] + u[3] * x[11];
-            assert!(
-                (body_power - euler_power).abs() < 1e-14,
-                "{body_power} vs {euler_power}"
-            );
+            assert!((body_power - euler_power).abs() < 1e-14, "{body_power} vs {euler_power}");
             // And it really is W^-T τ.
             let back = w_matrix(x[8], x[10]).transpose() * tb;
             assert!((back - Vector3::new(u[1], u[2], u[3])).amax() < 1e-14);
@@ -577,10 +510,7 @@ mod tests {
     #[test]
     fn output_picks_the_generalized_coordinates() {
         let x = State::from_fn(|i, _| i as f64);
-        assert_eq!(
-            output(&x),
-            Output::from([0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0])
-        );
+        assert_eq!(output(&x), Output::from([0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0]));
     }
 
     /// Halving the step must cut the error by about 2⁴ = 16.
@@ -601,16 +531,10 @@ mod tests {
             x
         };
         let reference = run(8000);
-        let errors: Vec<f64> = [25, 50, 100]
-            .iter()
-            .map(|&n| (run(n) - reference).amax())
-            .collect();
+        let errors: Vec<f64> = [25, 50, 100].iter().map(|&n| (run(n) - reference).amax()).collect();
         for pair in errors.windows(2) {
             let ratio = pair[0] / pair[1];
-            assert!(
-                (13.0..19.0).contains(&ratio),
-                "error ratio {ratio} (errors {errors:?})"
-            );
+            assert!((13.0..19.0).contains(&ratio), "error ratio {ratio} (errors {errors:?})");
         }
     }
 }

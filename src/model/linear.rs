@@ -131,16 +131,10 @@ pub fn discretize_zoh(lin: &LinearModel, ts: f64) -> Result<LinearModel, ModelEr
     let mut z = SMatrix::<f64, NZ, NZ>::zeros();
     z.fixed_view_mut::<NX, NX>(0, 0).copy_from(&(lin.a * ts));
     z.fixed_view_mut::<NX, NU>(0, NX).copy_from(&(lin.b * ts));
-    let norm = z
-        .column_iter()
-        .map(|col| col.lp_norm(1))
-        .fold(0.0, f64::max);
+    let norm = z.column_iter().map(|col| col.lp_norm(1)).fold(0.0, f64::max);
     // Entries are finite, so the norm is never NaN (it may be +inf, which is refused).
     if norm > MAX_DISCRETIZATION_NORM {
-        return Err(ModelError::NormTooLarge {
-            norm,
-            limit: MAX_DISCRETIZATION_NORM,
-        });
+        return Err(ModelError::NormTooLarge { norm, limit: MAX_DISCRETIZATION_NORM });
     }
 
     let e = z.exp();
@@ -148,21 +142,12 @@ pub fn discretize_zoh(lin: &LinearModel, ts: f64) -> Result<LinearModel, ModelEr
     let b = e.fixed_view::<NX, NU>(0, NX).into_owned();
     check_finite("A_d", a.as_slice())?;
     check_finite("B_d", b.as_slice())?;
-    Ok(LinearModel {
-        a,
-        b,
-        c: lin.c,
-        ts: Some(ts),
-    })
+    Ok(LinearModel { a, b, c: lin.c, ts: Some(ts) })
 }
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), ModelError> {
     match v.iter().position(|e| !e.is_finite()) {
-        Some(index) => Err(ModelError::NonFinite {
-            what,
-            index,
-            value: v[index],
-        }),
+        Some(index) => Err(ModelError::NonFinite { what, index, value: v[index] }),
         None => Ok(()),
     }
 }
@@ -217,14 +202,7 @@ mod tests {
     /// Ip matters and at a hover position away from the origin.
     #[test]
     fn derived_equals_central_difference_jacobian_of_derivative() {
-        for p in [
-            Params::default(),
-            Params {
-                ip: 2e-3,
-                payload_mass: 0.2,
-                ..Params::default()
-            },
-        ] {
+        for p in [Params::default(), Params { ip: 2e-3, payload_mass: 0.2, ..Params::default() }] {
             let lin = linearize(&p, Coefficients::Derived).unwrap();
             let mut x0 = State::zeros();
             x0[0] = 1.5;
@@ -264,10 +242,7 @@ mod tests {
     }
 
     fn reference_matrix(name: &str) -> Vec<Vec<f64>> {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/reference/paper-vectors.json"
-        );
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
         let text = std::fs::read_to_string(path)
             .unwrap_or_else(|e| panic!("reference file {path} is required for this test: {e}"));
         let json: serde_json::Value = serde_json::from_str(&text)
@@ -281,8 +256,7 @@ mod tests {
                     .unwrap_or_else(|| panic!("`{name}` row is not an array"))
                     .iter()
                     .map(|v| {
-                        v.as_f64()
-                            .unwrap_or_else(|| panic!("`{name}` entry {v} is not a number"))
+                        v.as_f64().unwrap_or_else(|| panic!("`{name}` entry {v} is not a number"))
                     })
                     .collect()
             })
@@ -374,10 +348,7 @@ mod tests {
 
     #[test]
     fn linearize_rejects_invalid_parameters() {
-        let p = Params {
-            iz: 0.0,
-            ..Params::default()
-        };
+        let p = Params { iz: 0.0, ..Params::default() };
         assert!(matches!(
             linearize(&p, Coefficients::Derived),
             Err(ModelError::InvalidParameter { name: "iz", .. })
@@ -389,10 +360,7 @@ mod tests {
         let lin = derived();
         for ts in [0.0, -0.1, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
             let r = discretize_zoh(&lin, ts);
-            assert!(
-                matches!(r, Err(ModelError::InvalidSamplingTime(_))),
-                "ts {ts}: {r:?}"
-            );
+            assert!(matches!(r, Err(ModelError::InvalidSamplingTime(_))), "ts {ts}: {r:?}");
         }
     }
 
@@ -408,15 +376,9 @@ mod tests {
     fn discretize_rejects_non_finite_and_huge_matrices() {
         let mut lin = derived();
         lin.b[(3, 2)] = f64::NAN;
-        assert!(matches!(
-            discretize_zoh(&lin, 0.1),
-            Err(ModelError::NonFinite { what: "B", .. })
-        ));
+        assert!(matches!(discretize_zoh(&lin, 0.1), Err(ModelError::NonFinite { what: "B", .. })));
         let mut lin = derived();
         lin.a[(0, 1)] = 1e300;
-        assert!(matches!(
-            discretize_zoh(&lin, 0.1),
-            Err(ModelError::NormTooLarge { .. })
-        ));
+        assert!(matches!(discretize_zoh(&lin, 0.1), Err(ModelError::NormTooLarge { .. })));
     }
 }

@@ -30,22 +30,8 @@ pub type Input = SVector<f64, NU>;
 
 /// Names of the state entries, in order, for diagnostics and error messages.
 pub const STATE_NAMES: [&str; NX] = [
-    "x",
-    "x_dot",
-    "y",
-    "y_dot",
-    "z",
-    "z_dot",
-    "psi",
-    "psi_dot",
-    "theta",
-    "theta_dot",
-    "phi",
-    "phi_dot",
-    "alpha",
-    "alpha_dot",
-    "beta",
-    "beta_dot",
+    "x", "x_dot", "y", "y_dot", "z", "z_dot", "psi", "psi_dot", "theta", "theta_dot", "phi",
+    "phi_dot", "alpha", "alpha_dot", "beta", "beta_dot",
 ];
 /// Names of the outputs, in order.
 pub const OUTPUT_NAMES: [&str; NY] = ["x", "y", "z", "psi", "theta", "phi", "alpha", "beta"];

@@ -152,10 +152,7 @@ mod tests {
         p.cable_length = 0.0;
         assert_eq!(
             p.validate(),
-            Err(ModelError::InvalidParameter {
-                name: "cable_length",
-                value: 0.0
-            })
+            Err(ModelError::InvalidParameter { name: "cable_length", value: 0.0 })
         );
         let mut p = Params::default();
         p.ip = f64::NAN;
@@ -163,12 +160,6 @@ mod tests {
         assert!(err.to_string().contains("`ip`"), "{err}");
         let mut p = Params::default();
         p.quad_mass = -1.0;
-        assert!(matches!(
-            p.validate(),
-            Err(ModelError::InvalidParameter {
-                name: "quad_mass",
-                ..
-            })
-        ));
+        assert!(matches!(p.validate(), Err(ModelError::InvalidParameter { name: "quad_mass", .. })));
     }
 }

@@ -354,15 +354,7 @@ impl ActiveSetQp {
         Ok(Self {
             n,
             m,
-            f: Arc::new(Factors {
-                l,
-                j0,
-                g_cols,
-                g_rows,
-                inv_norm,
-                zero_rows,
-                dep_tol,
-            }),
+            f: Arc::new(Factors { l, j0, g_cols, g_rows, inv_norm, zero_rows, dep_tol }),
             jmat: vec![0.0; n * n],
             rmat: vec![0.0; n * n],
             d: vec![0.0; n],
@@ -1261,4 +1253,5 @@ mod tests {
         assert_eq!(info.status, AsStatus::Solved);
         assert_eq!(z, [-1.0, 2.0]);
     }
+
 }

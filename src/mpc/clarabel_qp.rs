@@ -31,9 +31,7 @@ pub struct ClarabelQp {
 
 impl std::fmt::Debug for ClarabelQp {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ClarabelQp")
-            .field("m", &self.m)
-            .finish_non_exhaustive()
+        f.debug_struct("ClarabelQp").field("m", &self.m).finish_non_exhaustive()
     }
 }
 
@@ -80,57 +78,32 @@ impl ClarabelQp {
             .build()
             .map_err(|e| e.to_string())?;
         let cones: Vec<SupportedConeT<f64>> = vec![NonnegativeConeT(m)];
-        let solver = DefaultSolver::new(
-            &csc(&p, true),
-            &vec![0.0; n],
-            &csc(&g, false),
-            &vec![1.0; m],
-            &cones,
-            settings,
-        )
-        .map_err(|e| e.to_string())?;
-        Ok(Self {
-            solver,
-            m,
-            d,
-            q_scaled: vec![0.0; n],
-            b_buf: vec![0.0; m],
-        })
+        let solver = DefaultSolver::new(&csc(&p, true), &vec![0.0; n], &csc(&g, false), &vec![1.0; m], &cones, settings)
+            .map_err(|e| e.to_string())?;
+        Ok(Self { solver, m, d, q_scaled: vec![0.0; n], b_buf: vec![0.0; m] })
     }
 
     /// Solves for this `q` and `b`; on success writes the minimiser into `z` and the
     /// constraint multipliers into `duals` (length m). Returns the outcome and the iterations;
     /// non-finite `q`, or NaN or −∞ in `b`, is `Failed` without touching the solver.
-    pub fn solve(
-        &mut self,
-        q: &[f64],
-        b: &[f64],
-        z: &mut [f64],
-        duals: &mut [f64],
-    ) -> (ClarabelOutcome, u32) {
+    pub fn solve(&mut self, q: &[f64], b: &[f64], z: &mut [f64], duals: &mut [f64]) -> (ClarabelOutcome, u32) {
         // Clarabel keeps its problem data between solves: NaN handed to it would stay there
         // and fail every later solve. Data that overflowed is a failure without asking it.
-        if !q.iter().all(|v| v.is_finite())
-            || b.iter().any(|v| v.is_nan() || *v == f64::NEG_INFINITY)
-        {
+        if !q.iter().all(|v| v.is_finite()) || b.iter().any(|v| v.is_nan() || *v == f64::NEG_INFINITY) {
             return (ClarabelOutcome::Failed, 0);
         }
         for ((qs, qi), di) in self.q_scaled.iter_mut().zip(q).zip(&self.d) {
             *qs = qi * di;
         }
         self.b_buf.copy_from_slice(b);
-        if self.solver.update_q(&self.q_scaled).is_err()
-            || self.solver.update_b(&self.b_buf).is_err()
-        {
+        if self.solver.update_q(&self.q_scaled).is_err() || self.solver.update_b(&self.b_buf).is_err() {
             return (ClarabelOutcome::Failed, 0);
         }
         self.solver.solve();
         let sol = &self.solver.solution;
         let outcome = match sol.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => ClarabelOutcome::Solved,
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-                ClarabelOutcome::Infeasible
-            }
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => ClarabelOutcome::Infeasible,
             _ => ClarabelOutcome::Failed,
         };
         if outcome == ClarabelOutcome::Solved {
@@ -157,18 +130,9 @@ mod tests {
         let g = DMatrix::from_element(1, 1, 1.0);
         let mut qp = ClarabelQp::new(&p, &g, 50).unwrap();
         let (mut z, mut duals) = (vec![0.0], vec![0.0]);
-        for (q, b) in [
-            (f64::NAN, 1.0),
-            (f64::INFINITY, 1.0),
-            (0.0, f64::NAN),
-            (0.0, f64::NEG_INFINITY),
-        ] {
+        for (q, b) in [(f64::NAN, 1.0), (f64::INFINITY, 1.0), (0.0, f64::NAN), (0.0, f64::NEG_INFINITY)] {
             let (outcome, iters) = qp.solve(&[q], &[b], &mut z, &mut duals);
-            assert_eq!(
-                (outcome, iters),
-                (ClarabelOutcome::Failed, 0),
-                "q {q} b {b}"
-            );
+            assert_eq!((outcome, iters), (ClarabelOutcome::Failed, 0), "q {q} b {b}");
             assert_eq!(z, [0.0], "z untouched");
         }
         // q = −2 wants z = 2; the bound z ≤ 1 holds it at 1.

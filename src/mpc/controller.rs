@@ -39,9 +39,7 @@ pub struct Measurement<'a> {
 }
 
 /// The graded outcome of a step. Numerical trouble is a status, never an error.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 pub enum Status {
     /// The QP optimum with every soft constraint met (or the baseline law's answer).
     Optimal,
@@ -72,10 +70,7 @@ impl Status {
 
     /// Whether the applied input is the fallback (previous input clipped to the bounds).
     pub fn is_fallback(self) -> bool {
-        matches!(
-            self,
-            Self::Infeasible | Self::SolverFailure | Self::Deadline
-        )
+        matches!(self, Self::Infeasible | Self::SolverFailure | Self::Deadline)
     }
 }
 
@@ -271,9 +266,7 @@ fn target_map(model: &LinearModel, bd: &DMatrix<f64>) -> DMatrix<f64> {
         m[(NX + r, *s)] = 1.0;
     }
     // The pseudo-inverse keeps this well defined even where the square system is singular.
-    let pinv = m
-        .pseudo_inverse(1e-12)
-        .unwrap_or_else(|_| DMatrix::zeros(n, n));
+    let pinv = m.pseudo_inverse(1e-12).unwrap_or_else(|_| DMatrix::zeros(n, n));
     // Output offsets δy = C x_s for a disturbance d: C · T[:NX, :NX] · (−Bd).
     let c = DMatrix::from_iterator(NY, NX, model.c.iter().copied());
     -(c * pinv.view((0, 0), (NX, NX)) * bd)
@@ -284,10 +277,7 @@ impl Design {
     fn shared(settings: Settings) -> Result<Arc<Self>, MpcError> {
         let lookup = |designs: &mut Vec<Weak<Design>>| {
             designs.retain(|w| w.strong_count() > 0);
-            designs
-                .iter()
-                .filter_map(Weak::upgrade)
-                .find(|d| d.settings == settings)
+            designs.iter().filter_map(Weak::upgrade).find(|d| d.settings == settings)
         };
         if let Some(d) = lookup(&mut DESIGNS.lock().unwrap_or_else(|p| p.into_inner())) {
             return Ok(d);
@@ -332,10 +322,12 @@ impl Design {
         let layout = Layout::new(&constrained, &pred);
         let qp = s.kind == ControllerKind::Mpc && layout.m() > 0;
         let active_set = if qp && s.solver != SolverKind::Clarabel {
-            Some(ActiveSetQp::new(&layout.p, &layout.g).map_err(|e| match e {
-                AsError::NotPositiveDefinite { pivot, .. } => ill_posed(s, Some(pivot)),
-                other => MpcError::invalid("solver", "a QP the active-set method accepts", other),
-            })?)
+            Some(
+                ActiveSetQp::new(&layout.p, &layout.g).map_err(|e| match e {
+                    AsError::NotPositiveDefinite { pivot, .. } => ill_posed(s, Some(pivot)),
+                    other => MpcError::invalid("solver", "a QP the active-set method accepts", other),
+                })?,
+            )
         } else {
             None
         };
@@ -362,26 +354,13 @@ impl Design {
             let q = c.transpose() * qy * &c + DMatrix::identity(NX, NX) * 1e-9;
             let r = DMatrix::from_diagonal(&DVector::from_column_slice(&s.r));
             Some(lqr_gain(&a, &b, &q, &r).ok_or_else(|| {
-                MpcError::invalid(
-                    "kind",
-                    "weights for which the LQR Riccati equation converges",
-                    "lqr",
-                )
+                MpcError::invalid("kind", "weights for which the LQR Riccati equation converges", "lqr")
             })?)
         } else {
             None
         };
         let dist_target = bd.as_ref().map(|b| target_map(&model, b));
-        Ok(Self {
-            settings,
-            model,
-            pred,
-            layout,
-            active_set,
-            estimator,
-            dist_target,
-            lqr,
-        })
+        Ok(Self { settings, model, pred, layout, active_set, estimator, dist_target, lqr })
     }
 }
 
@@ -452,14 +431,12 @@ impl Controller {
     /// `None` for laws without a QP. The `q` and `b` are those of the last step that needed a
     /// QP solve (zero before any).
     pub fn qp_snapshot(&self) -> Option<QpSnapshot> {
-        (self.design.settings.kind == ControllerKind::Mpc && self.design.layout.m() > 0).then(
-            || QpSnapshot {
-                p: self.design.layout.p.clone(),
-                q: self.q.clone(),
-                g: self.design.layout.g.clone(),
-                b: self.b.clone(),
-            },
-        )
+        (self.design.settings.kind == ControllerKind::Mpc && self.design.layout.m() > 0).then(|| QpSnapshot {
+            p: self.design.layout.p.clone(),
+            q: self.q.clone(),
+            g: self.design.layout.g.clone(),
+            b: self.b.clone(),
+        })
     }
 
     /// What this controller carries between steps ([`ControllerState`]).
@@ -477,11 +454,7 @@ impl Controller {
     /// changes.
     pub fn set_state(&mut self, s: &ControllerState) -> Result<(), MpcError> {
         if let Some(i) = s.u_prev.iter().position(|v| !v.is_finite()) {
-            return Err(MpcError::invalid(
-                &format!("u_prev[{i}]"),
-                "a finite number",
-                s.u_prev[i],
-            ));
+            return Err(MpcError::invalid(&format!("u_prev[{i}]"), "a finite number", s.u_prev[i]));
         }
         if let Some(i) = s.actuator.iter().position(|v| !v.is_finite()) {
             return Err(MpcError::invalid(
@@ -511,11 +484,7 @@ impl Controller {
         match (&m.state, self.estimator.needs_state()) {
             (Some(x), _) => check_finite("state", &STATE_NAMES, x.as_slice())?,
             (None, true) => {
-                return Err(MpcError::invalid(
-                    "state",
-                    "the full state (16 values): this session uses the full-state estimator",
-                    "none",
-                ))
+                return Err(MpcError::invalid("state", "the full state (16 values): this session uses the full-state estimator", "none"))
             }
             (None, false) => {}
         }
@@ -523,29 +492,17 @@ impl Controller {
             ReferenceInput::Setpoint(r) => check_finite("reference", &OUTPUT_NAMES, r.as_slice())?,
             ReferenceInput::Preview(p) => {
                 if p.is_empty() {
-                    return Err(MpcError::invalid(
-                        "reference.preview",
-                        "at least one output vector",
-                        "an empty list",
-                    ));
+                    return Err(MpcError::invalid("reference.preview", "at least one output vector", "an empty list"));
                 }
                 for (i, r) in p.iter().enumerate() {
-                    check_finite(
-                        &format!("reference.preview[{i}]"),
-                        &OUTPUT_NAMES,
-                        r.as_slice(),
-                    )?;
+                    check_finite(&format!("reference.preview[{i}]"), &OUTPUT_NAMES, r.as_slice())?;
                 }
             }
         }
         if let Some(x) = &m.state {
             // The rotation kinematics are singular at θ = ±90°: refuse before touching anything.
             crate::model::body_torques(x, &self.u_prev).map_err(|e| {
-                MpcError::invalid(
-                    "state.theta",
-                    "a pitch away from ±90° (the Euler-angle kinematics are singular there)",
-                    e,
-                )
+                MpcError::invalid("state.theta", "a pitch away from ±90° (the Euler-angle kinematics are singular there)", e)
             })?;
         }
         Ok(())
@@ -560,11 +517,7 @@ impl Controller {
     /// [`Controller::step`] with a time budget: when the computation takes longer than
     /// `deadline`, its result is discarded and the fallback input is applied with status
     /// [`Status::Deadline`] (a late optimum is of no use to a vehicle that needed the input).
-    pub fn step_with_deadline(
-        &mut self,
-        m: &Measurement<'_>,
-        deadline: Option<Duration>,
-    ) -> Result<ControlOutput, MpcError> {
+    pub fn step_with_deadline(&mut self, m: &Measurement<'_>, deadline: Option<Duration>) -> Result<ControlOutput, MpcError> {
         self.validate(m)?;
         let started = Instant::now();
         let est = self.estimator.estimate(&m.outputs, m.state.as_ref());
@@ -581,11 +534,7 @@ impl Controller {
         let (du, mut status, mut diag) = if finite_est {
             self.solve(&est, &m.reference)
         } else {
-            (
-                Input::zeros(),
-                Status::SolverFailure,
-                Diagnostics::fallback(),
-            )
+            (Input::zeros(), Status::SolverFailure, Diagnostics::fallback())
         };
         let numeric_ok = finite_est && du.iter().all(|v| v.is_finite());
         if !numeric_ok {
@@ -596,11 +545,7 @@ impl Controller {
             status = Status::Deadline;
             diag.path = SolvePath::Fallback;
         }
-        let u = if status.is_fallback() {
-            self.fallback_input()
-        } else {
-            self.u_prev + du
-        };
+        let u = if status.is_fallback() { self.fallback_input() } else { self.u_prev + du };
         let u_dev = u - self.u_eq;
         if numeric_ok {
             self.estimator.commit(&est, &u_dev, &(self.act - self.u_eq));
@@ -608,31 +553,18 @@ impl Controller {
         // The actuators over the coming sample: exact first-order response to the held command.
         self.act = Input::from_fn(|i, _| u[i] + (self.act[i] - u[i]) * self.lag_decay[i]);
         diag.du = u - self.u_prev;
-        diag.d_hat = if finite_est {
-            est.d_out
-        } else {
-            Output::zeros()
-        };
+        diag.d_hat = if finite_est { est.d_out } else { Output::zeros() };
         self.u_prev = u;
         self.steps += 1;
         diag.solve_time_us = started.elapsed().as_secs_f64() * 1e6;
         let attitude = m.state.unwrap_or(est.x);
         let body_torques = crate::model::body_torques(&attitude, &u).unwrap_or([u[3], u[2], u[1]]);
-        Ok(ControlOutput {
-            u,
-            body_torques,
-            status,
-            diagnostics: diag,
-        })
+        Ok(ControlOutput { u, body_torques, status, diagnostics: diag })
     }
 
     /// The previous input clipped to the input bounds.
     pub fn fallback_input(&self) -> Input {
-        clip(
-            &self.u_prev,
-            &self.design.settings.constraints.inputs.lower,
-            &self.design.settings.constraints.inputs.upper,
-        )
+        clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper)
     }
 
     fn reference_stack(&self, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {
@@ -719,59 +651,27 @@ impl Controller {
             return (du0, Status::Optimal, diag);
         }
         let u_prev: [f64; NU] = self.u_prev.into();
-        self.design.layout.rhs(
-            &StepData {
-                free_y: &free_y,
-                free_x: free_x.as_ref(),
-                u_prev: &u_prev,
-            },
-            &mut self.b,
-        );
+        self.design.layout.rhs(&StepData { free_y: &free_y, free_x: free_x.as_ref(), u_prev: &u_prev }, &mut self.b);
         if self.design.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
             return (du0, Status::Optimal, diag);
         }
-        self.design
-            .layout
-            .linear_term(&self.design.pred, &error, &mut self.q);
+        self.design.layout.linear_term(&self.design.pred, &error, &mut self.q);
         let mut solved = false;
         let use_clarabel = self.design.settings.solver != SolverKind::ActiveSet;
         if let Some(qp) = self.active_set.as_mut() {
-            let info = qp.solve(
-                &self.q,
-                &self.b,
-                &mut self.z,
-                self.design.settings.max_iter as usize,
-            );
+            let info = qp.solve(&self.q, &self.b, &mut self.z, self.design.settings.max_iter as usize);
             diag.iterations = info.iterations;
             diag.path = SolvePath::ActiveSet;
             match info.status {
                 AsStatus::Solved => {
                     solved = true;
-                    diag.active = qp
-                        .active_set()
-                        .iter()
-                        .filter_map(|&i| self.design.layout.names.get(i).cloned())
-                        .collect();
+                    diag.active = qp.active_set().iter().filter_map(|&i| self.design.layout.names.get(i).cloned()).collect();
                 }
                 AsStatus::Infeasible if !use_clarabel => {
-                    return (
-                        Input::zeros(),
-                        Status::Infeasible,
-                        Diagnostics {
-                            path: SolvePath::Fallback,
-                            ..diag
-                        },
-                    );
+                    return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag });
                 }
                 _ if !use_clarabel => {
-                    return (
-                        Input::zeros(),
-                        Status::SolverFailure,
-                        Diagnostics {
-                            path: SolvePath::Fallback,
-                            ..diag
-                        },
-                    );
+                    return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
                 }
                 _ => {}
             }
@@ -780,18 +680,10 @@ impl Controller {
             if self.clarabel.is_none() {
                 // Checked buildable when the design was made; a failure here is still graded.
                 let layout = &self.design.layout;
-                self.clarabel =
-                    ClarabelQp::new(&layout.p, &layout.g, self.design.settings.max_iter).ok();
+                self.clarabel = ClarabelQp::new(&layout.p, &layout.g, self.design.settings.max_iter).ok();
             }
             let Some(qp) = self.clarabel.as_mut() else {
-                return (
-                    Input::zeros(),
-                    Status::SolverFailure,
-                    Diagnostics {
-                        path: SolvePath::Fallback,
-                        ..diag
-                    },
-                );
+                return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
             };
             let (outcome, iters) = qp.solve(&self.q, &self.b, &mut self.z, &mut self.duals);
             diag.iterations += iters;
@@ -810,24 +702,10 @@ impl Controller {
                         .collect();
                 }
                 ClarabelOutcome::Infeasible => {
-                    return (
-                        Input::zeros(),
-                        Status::Infeasible,
-                        Diagnostics {
-                            path: SolvePath::Fallback,
-                            ..diag
-                        },
-                    )
+                    return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag })
                 }
                 ClarabelOutcome::Failed => {
-                    return (
-                        Input::zeros(),
-                        Status::SolverFailure,
-                        Diagnostics {
-                            path: SolvePath::Fallback,
-                            ..diag
-                        },
-                    )
+                    return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag })
                 }
             }
         }
@@ -839,11 +717,7 @@ impl Controller {
             }
         }
         let du0 = Input::from_iterator(self.z[..NU].iter().copied());
-        let status = if diag.slacks.is_empty() {
-            Status::Optimal
-        } else {
-            Status::Softened
-        };
+        let status = if diag.slacks.is_empty() { Status::Optimal } else { Status::Softened };
         (du0, status, diag)
     }
 
@@ -855,11 +729,7 @@ impl Controller {
         }
         let b = &self.design.settings.constraints.inputs;
         let clipped = clip(&u, &b.lower, &b.upper);
-        let status = if clipped == u {
-            Status::Optimal
-        } else {
-            Status::Saturated
-        };
+        let status = if clipped == u { Status::Optimal } else { Status::Saturated };
         (clipped - self.u_prev, status, diag)
     }
 }
@@ -871,15 +741,12 @@ fn clip(u: &Input, lo: &[f64; NU], hi: &[f64; NU]) -> Input {
 fn check_finite(field: &str, names: &[&str], v: &[f64]) -> Result<(), MpcError> {
     for (i, x) in v.iter().enumerate() {
         if !x.is_finite() {
-            return Err(MpcError::invalid(
-                &format!("{field}.{}", names[i]),
-                "a finite number",
-                x,
-            ));
+            return Err(MpcError::invalid(&format!("{field}.{}", names[i]), "a finite number", x));
         }
     }
     Ok(())
 }
+
 
 // Sessions live behind locks on a multi-threaded server, and sweeps run on rayon threads.
 const _: () = {

@@ -116,8 +116,7 @@ impl Kalman {
         c.view_mut((0, 0), (NY, NX)).copy_from(&model.c);
         let bd16 = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
         let mut qn = DMatrix::zeros(n, n);
-        qn.view_mut((0, 0), (NX, NX))
-            .copy_from(&(&bd16 * bd16.transpose() * s.process));
+        qn.view_mut((0, 0), (NX, NX)).copy_from(&(&bd16 * bd16.transpose() * s.process));
         for i in 0..NX {
             qn[(i, i)] += s.identity;
         }
@@ -132,11 +131,7 @@ impl Kalman {
         }
         let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
         let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
-            MpcError::invalid(
-                "kalman",
-                "a detectable design (the Riccati equation did not converge)",
-                "these weights",
-            )
+            MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
         })?;
         let nonlinear = (s.prediction == KalmanPrediction::Nonlinear).then(|| {
             let substeps = (ts / MAX_SUBSTEP).ceil().max(1.0) as usize;
@@ -229,10 +224,7 @@ impl Estimator {
         lag: &[f64; NU],
     ) -> Result<Self, MpcError> {
         Ok(match kind {
-            EstimatorKind::IndependentModel => Self::Independent {
-                model: model.clone(),
-                xhat: None,
-            },
+            EstimatorKind::IndependentModel => Self::Independent { model: model.clone(), xhat: None },
             EstimatorKind::FullState => Self::FullState,
             EstimatorKind::Kalman => {
                 Self::Kalman(Box::new(Kalman::new(model, bd, kalman, params, ts, lag)?))
@@ -251,11 +243,7 @@ impl Estimator {
         match self {
             Self::Independent { model, xhat } => {
                 let x = xhat.unwrap_or_else(|| state_from_outputs(y));
-                Estimate {
-                    x,
-                    d_out: y - model.c * x,
-                    d_force: None,
-                }
+                Estimate { x, d_out: y - model.c * x, d_force: None }
             }
             Self::FullState => Estimate {
                 // Steps are validated to carry the state; outputs alone are the safe reading.
@@ -267,11 +255,7 @@ impl Estimator {
                 let post = k.correct(y);
                 let x = State::from_iterator(post.rows(0, NX).iter().copied());
                 let d_force = (k.nd > 0).then(|| post.rows(NX, k.nd).into_owned());
-                Estimate {
-                    x,
-                    d_out: Output::zeros(),
-                    d_force,
-                }
+                Estimate { x, d_out: Output::zeros(), d_force }
             }
         }
     }

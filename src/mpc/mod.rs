@@ -9,13 +9,10 @@ mod qp;
 mod riccati;
 mod settings;
 
-pub use controller::{
-    ControlOutput, Controller, ControllerState, Diagnostics, Measurement, QpSnapshot,
-    ReferenceInput, SolvePath, Status,
-};
+pub use controller::{ControlOutput, Controller, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
-    default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction,
-    KalmanSettings, MpcError, Settings, SoftPenalty, SolverKind, MAX_HORIZON,
+    default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
+    Settings, SoftPenalty, SolverKind, MAX_HORIZON,
 };
 
 #[cfg(test)]

@@ -141,15 +141,12 @@ fn stack(
         power = &power * aa;
         free.view_mut(((i - 1) * p, 0), (p, nz)).copy_from(&power);
         if let (Some(d), Some(sum)) = (dist.as_mut(), dist_sum.as_ref()) {
-            d.view_mut(((i - 1) * p, 0), (p, sum.ncols()))
-                .copy_from(sum);
+            d.view_mut(((i - 1) * p, 0), (p, sum.ncols())).copy_from(sum);
         }
     }
     for i in 1..=ny {
         for j in 0..nu.min(i) {
-            forced
-                .view_mut(((i - 1) * p, j * NU), (p, NU))
-                .copy_from(&markov[i - 1 - j]);
+            forced.view_mut(((i - 1) * p, j * NU), (p, NU)).copy_from(&markov[i - 1 - j]);
         }
     }
     Stacked { free, forced, dist }
@@ -258,10 +255,7 @@ mod tests {
     use crate::model::{discretize_zoh, linearize, Coefficients, Params};
 
     fn reference() -> serde_json::Value {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/reference/paper-vectors.json"
-        );
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
         let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
         serde_json::from_str(&text).unwrap()
     }
@@ -282,10 +276,7 @@ mod tests {
             for (j, v) in row.as_array().unwrap().iter().enumerate() {
                 let v = v.as_f64().unwrap();
                 let got = p.h[(i, j)];
-                assert!(
-                    (got - v).abs() <= 1e-9 * v.abs().max(1.0),
-                    "H[{i}][{j}] = {got}, want {v}"
-                );
+                assert!((got - v).abs() <= 1e-9 * v.abs().max(1.0), "H[{i}][{j}] = {got}, want {v}");
             }
         }
     }
@@ -295,34 +286,16 @@ mod tests {
         let reference = reference();
         let p = paper_prediction();
         let case = &reference["unconstrained_first_move"];
-        let zeta: Vec<f64> = case["zeta"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        let r: Vec<f64> = case["reference"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        let want: Vec<f64> = case["delta_U"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let zeta: Vec<f64> = case["zeta"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let r: Vec<f64> = case["reference"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let want: Vec<f64> = case["delta_U"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         let zeta = DVector::from_vec(zeta);
         let free = &p.y.free * &zeta;
         let rhat = DVector::from_iterator(80, (0..10).flat_map(|_| r.iter().copied()));
         let du = &p.k_unc * (rhat - free);
         assert_eq!(want.len(), du.len());
         for (i, (g, w)) in du.iter().zip(&want).enumerate() {
-            assert!(
-                (g - w).abs() <= 1e-8 * w.abs().max(1e-3),
-                "ΔU[{i}] = {g}, want {w}"
-            );
+            assert!((g - w).abs() <= 1e-8 * w.abs().max(1e-3), "ΔU[{i}] = {g}, want {w}");
         }
     }
 

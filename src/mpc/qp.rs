@@ -129,14 +129,7 @@ fn add_rows<const N: usize>(
         for step in steps.clone() {
             for (upper, bound) in [(false, lo), (true, hi)] {
                 if bound.is_finite() {
-                    rows.push(Row {
-                        quantity: q,
-                        channel: c,
-                        step,
-                        upper,
-                        bound,
-                        slack,
-                    });
+                    rows.push(Row { quantity: q, channel: c, step, upper, bound, slack });
                 }
             }
         }
@@ -244,10 +237,7 @@ impl Layout {
                     }
                 }
                 Quantity::State => {
-                    let x = pred
-                        .x
-                        .as_ref()
-                        .expect("state predictions are built when state bounds exist");
+                    let x = pred.x.as_ref().expect("state predictions are built when state bounds exist");
                     let src = (row.step - 1) * NX + row.channel;
                     for j in 0..n_du {
                         g[(r, j)] = sign * x.forced[(src, j)];
@@ -299,9 +289,7 @@ impl Layout {
     fn free_value(&self, row: &Row, d: &StepData<'_>) -> f64 {
         match row.quantity {
             Quantity::Output => d.free_y[(row.step - 1) * NY + row.channel],
-            Quantity::State => d
-                .free_x
-                .map_or(0.0, |x| x[(row.step - 1) * NX + row.channel]),
+            Quantity::State => d.free_x.map_or(0.0, |x| x[(row.step - 1) * NX + row.channel]),
             Quantity::Input => d.u_prev[row.channel],
             Quantity::Rate => 0.0,
         }
@@ -311,11 +299,7 @@ impl Layout {
     pub fn rhs(&self, d: &StepData<'_>, b: &mut [f64]) {
         for (r, row) in self.rows.iter().enumerate() {
             let free = self.free_value(row, d);
-            b[r] = if row.upper {
-                row.bound - free
-            } else {
-                free - row.bound
-            };
+            b[r] = if row.upper { row.bound - free } else { free - row.bound };
         }
         for v in &mut b[self.rows.len()..] {
             *v = 0.0;

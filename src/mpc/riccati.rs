@@ -7,12 +7,7 @@ use nalgebra::DMatrix;
 /// Doubling converges quadratically (tens of iterations where the plain recursion needs
 /// thousands on this model's slow swing modes), so a controller is built in milliseconds.
 /// Returns `None` when it does not converge (the pair is not stabilizable/detectable).
-pub fn dare(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Option<DMatrix<f64>> {
+pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let n = a.nrows();
     let eye = DMatrix::<f64>::identity(n, n);
     let r_inv = r.clone().try_inverse()?;
@@ -39,12 +34,7 @@ pub fn dare(
 }
 
 /// The LQR gain `K = (R + BᵀXB)⁻¹ BᵀXA` for `u = −K x`.
-pub fn lqr_gain(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Option<DMatrix<f64>> {
+pub fn lqr_gain(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let x = dare(a, b, q, r)?;
     let s = r + b.transpose() * &x * b;
     Some(s.try_inverse()? * b.transpose() * x * a)
@@ -52,12 +42,7 @@ pub fn lqr_gain(
 
 /// The steady-state Kalman gain `L = P Cᵀ (C P Cᵀ + Rn)⁻¹` (P the predicted covariance) for
 /// the update `x̂ = x̂⁻ + L (y − C x̂⁻)`.
-pub fn kalman_gain(
-    a: &DMatrix<f64>,
-    c: &DMatrix<f64>,
-    qn: &DMatrix<f64>,
-    rn: &DMatrix<f64>,
-) -> Option<DMatrix<f64>> {
+pub fn kalman_gain(a: &DMatrix<f64>, c: &DMatrix<f64>, qn: &DMatrix<f64>, rn: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let p = dare(&a.transpose(), &c.transpose(), qn, rn)?;
     let s = c * &p * c.transpose() + rn;
     Some(&p * c.transpose() * s.try_inverse()?)
@@ -76,18 +61,12 @@ mod tests {
         let r = DMatrix::from_element(1, 1, 1e-2);
         let x = dare(&a, &b, &q, &r).unwrap();
         let s = &r + b.transpose() * &x * &b;
-        let rhs = a.transpose() * &x * &a
-            - a.transpose() * &x * &b * s.try_inverse().unwrap() * b.transpose() * &x * &a
-            + &q;
+        let rhs = a.transpose() * &x * &a - a.transpose() * &x * &b * s.try_inverse().unwrap() * b.transpose() * &x * &a + &q;
         assert!((&x - rhs).norm() < 1e-8 * x.norm(), "residual too large");
         // And the closed loop is stable.
         let k = lqr_gain(&a, &b, &q, &r).unwrap();
         let acl = &a - &b * k;
-        let rho = acl
-            .complex_eigenvalues()
-            .iter()
-            .map(|l| l.norm())
-            .fold(0.0, f64::max);
+        let rho = acl.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max);
         assert!(rho < 1.0, "spectral radius {rho}");
     }
 
@@ -100,11 +79,7 @@ mod tests {
         let l = kalman_gain(&a, &c, &qn, &rn).unwrap();
         // Error of the filtered estimate evolves with (I − L C) A.
         let e = (DMatrix::identity(2, 2) - &l * &c) * &a;
-        let rho = e
-            .complex_eigenvalues()
-            .iter()
-            .map(|l| l.norm())
-            .fold(0.0, f64::max);
+        let rho = e.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max);
         assert!(rho < 1.0, "spectral radius {rho}");
     }
 }

@@ -2,9 +2,7 @@
 
 use thiserror::Error;
 
-use crate::model::{
-    Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES,
-};
+use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 /// Which control law the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -100,11 +98,7 @@ struct BoundsRepr {
 
 impl<const N: usize> From<Bounds<N>> for BoundsRepr {
     fn from(b: Bounds<N>) -> Self {
-        Self {
-            lower: b.lower.to_vec(),
-            upper: b.upper.to_vec(),
-            soft: b.soft,
-        }
+        Self { lower: b.lower.to_vec(), upper: b.upper.to_vec(), soft: b.soft }
     }
 }
 
@@ -113,33 +107,21 @@ impl<const N: usize> TryFrom<BoundsRepr> for Bounds<N> {
 
     fn try_from(r: BoundsRepr) -> Result<Self, String> {
         let array = |v: Vec<f64>, side: &str| {
-            <[f64; N]>::try_from(v)
-                .map_err(|v| format!("{side} bounds: expected {N} values, got {}", v.len()))
+            <[f64; N]>::try_from(v).map_err(|v| format!("{side} bounds: expected {N} values, got {}", v.len()))
         };
-        Ok(Self {
-            lower: array(r.lower, "lower")?,
-            upper: array(r.upper, "upper")?,
-            soft: r.soft,
-        })
+        Ok(Self { lower: array(r.lower, "lower")?, upper: array(r.upper, "upper")?, soft: r.soft })
     }
 }
 
 impl<const N: usize> Bounds<N> {
     /// No bound on any channel.
     pub fn none(soft: bool) -> Self {
-        Self {
-            lower: [f64::NEG_INFINITY; N],
-            upper: [f64::INFINITY; N],
-            soft,
-        }
+        Self { lower: [f64::NEG_INFINITY; N], upper: [f64::INFINITY; N], soft }
     }
 
     /// Whether any channel has a finite bound.
     pub fn any(&self) -> bool {
-        self.lower
-            .iter()
-            .chain(self.upper.iter())
-            .any(|v| v.is_finite())
+        self.lower.iter().chain(self.upper.iter()).any(|v| v.is_finite())
     }
 
     fn validate(&self, kind: &'static str, names: &[&'static str]) -> Result<(), MpcError> {
@@ -148,8 +130,7 @@ impl<const N: usize> Bounds<N> {
             if lo.is_nan() || hi.is_nan() || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
                 return Err(MpcError::Invalid {
                     field: format!("constraints.{kind}.{}", names[i]),
-                    expected: "a lower bound below +inf and an upper bound above -inf, not NaN"
-                        .into(),
+                    expected: "a lower bound below +inf and an upper bound above -inf, not NaN".into(),
                     got: format!("[{lo}, {hi}]"),
                 });
             }
@@ -213,11 +194,7 @@ pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
     let u1_max = 2.0 * p.hover_thrust();
     let tau = p.arm_length * u1_max / 4.0;
     let tau_psi = 0.25 * tau;
-    Bounds {
-        lower: [0.0, -tau_psi, -tau, -tau],
-        upper: [u1_max, tau_psi, tau, tau],
-        soft: false,
-    }
+    Bounds { lower: [0.0, -tau_psi, -tau, -tau], upper: [u1_max, tau_psi, tau, tau], soft: false }
 }
 
 /// How the Kalman filter predicts the next state.
@@ -443,38 +420,23 @@ impl Settings {
         self.params.validate().map_err(MpcError::Model)?;
         positive("ts", self.ts)?;
         if self.ny == 0 || self.ny > MAX_HORIZON {
-            return Err(MpcError::invalid(
-                "ny",
-                format!("1 ..= {MAX_HORIZON}"),
-                self.ny,
-            ));
+            return Err(MpcError::invalid("ny", format!("1 ..= {MAX_HORIZON}"), self.ny));
         }
         if self.nu == 0 || self.nu > self.ny {
             return Err(MpcError::invalid(
                 "nu",
-                format!(
-                    "1 ..= ny ({}), since moves after the prediction horizon have no effect",
-                    self.ny
-                ),
+                format!("1 ..= ny ({}), since moves after the prediction horizon have no effect", self.ny),
                 self.nu,
             ));
         }
         for (i, &v) in self.q.iter().enumerate() {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(MpcError::invalid(
-                    &format!("q.{}", OUTPUT_NAMES[i]),
-                    "a finite weight >= 0",
-                    v,
-                ));
+                return Err(MpcError::invalid(&format!("q.{}", OUTPUT_NAMES[i]), "a finite weight >= 0", v));
             }
         }
         for (i, &v) in self.r.iter().enumerate() {
             if !(v.is_finite() && v > 0.0) {
-                return Err(MpcError::invalid(
-                    &format!("r.{}", INPUT_NAMES[i]),
-                    "a finite weight > 0",
-                    v,
-                ));
+                return Err(MpcError::invalid(&format!("r.{}", INPUT_NAMES[i]), "a finite weight > 0", v));
             }
         }
         for (i, &v) in self.tightening.iter().enumerate() {
@@ -486,9 +448,7 @@ impl Settings {
                 ));
             }
         }
-        self.constraints
-            .outputs
-            .validate("outputs", &OUTPUT_NAMES)?;
+        self.constraints.outputs.validate("outputs", &OUTPUT_NAMES)?;
         self.constraints.states.validate("states", &STATE_NAMES)?;
         self.constraints.inputs.validate("inputs", &INPUT_NAMES)?;
         self.constraints.rates.validate("rates", &INPUT_NAMES)?;
@@ -573,11 +533,7 @@ pub enum MpcError {
 impl MpcError {
     /// Builds an [`MpcError::Invalid`].
     pub fn invalid(field: &str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
-        Self::Invalid {
-            field: field.to_string(),
-            expected: expected.into(),
-            got: got.to_string(),
-        }
+        Self::Invalid { field: field.to_string(), expected: expected.into(), got: got.to_string() }
     }
 
     /// The field the error is about, as a dotted path.

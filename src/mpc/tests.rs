@@ -4,10 +4,7 @@ use super::*;
 use crate::model::{Input, LinearModel, Output, State};
 
 fn reference_json() -> serde_json::Value {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/reference/paper-vectors.json"
-    );
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
     serde_json::from_str(&text).unwrap()
 }
@@ -22,20 +19,13 @@ fn linear_plant(model: &LinearModel, x: &State, u: &Input, u_eq: &Input) -> Stat
 }
 
 fn step(c: &mut Controller, y: Output, x: Option<State>) -> ControlOutput {
-    c.step(&Measurement {
-        outputs: y,
-        state: x,
-        reference: ReferenceInput::Setpoint(setpoint()),
-    })
-    .unwrap()
+    c.step(&Measurement { outputs: y, state: x, reference: ReferenceInput::Setpoint(setpoint()) }).unwrap()
 }
 
 #[test]
 fn unconstrained_law_on_the_linear_plant_matches_the_reference_inputs() {
     let reference = reference_json();
-    let want = reference["unconstrained_linear_plant_inputs"]["u"]
-        .as_array()
-        .unwrap();
+    let want = reference["unconstrained_linear_plant_inputs"]["u"].as_array().unwrap();
     let mut s = Settings::paper();
     s.kind = ControllerKind::MpcUnconstrained;
     s.saturate_baselines = false;
@@ -48,11 +38,7 @@ fn unconstrained_law_on_the_linear_plant_matches_the_reference_inputs() {
         let out = step(&mut c, model.c * x, None);
         for (i, w) in row.as_array().unwrap().iter().enumerate() {
             let w = w.as_f64().unwrap();
-            assert!(
-                (out.u[i] - w).abs() <= 1e-9 * w.abs().max(1e-3),
-                "u[{k}][{i}] = {}, want {w}",
-                out.u[i]
-            );
+            assert!((out.u[i] - w).abs() <= 1e-9 * w.abs().max(1e-3), "u[{k}][{i}] = {}, want {w}", out.u[i]);
         }
         x = linear_plant(&model, &x, &out.u, &u_eq);
     }
@@ -71,11 +57,7 @@ fn independent_model_predicts_a_linear_plant_exactly() {
     x[4] = -0.2;
     for _ in 0..30 {
         let out = step(&mut c, model.c * x, None);
-        assert!(
-            out.diagnostics.d_hat.norm() < 1e-9,
-            "d̂ = {}",
-            out.diagnostics.d_hat
-        );
+        assert!(out.diagnostics.d_hat.norm() < 1e-9, "d̂ = {}", out.diagnostics.d_hat);
         x = linear_plant(&model, &x, &out.u, &u_eq);
     }
 }
@@ -104,26 +86,14 @@ fn soft_constraints_equal_hard_ones_while_the_hard_problem_is_feasible() {
         if !oh.diagnostics.active.is_empty() {
             constrained += 1;
         }
-        assert_eq!(
-            os.status,
-            Status::Optimal,
-            "soft QP relaxed a feasible constraint"
-        );
+        assert_eq!(os.status, Status::Optimal, "soft QP relaxed a feasible constraint");
         for i in 0..4 {
             let scale = oh.u[i].abs().max(1e-3);
-            assert!(
-                (oh.u[i] - os.u[i]).abs() <= 1e-5 * scale,
-                "u[{i}]: hard {} soft {}",
-                oh.u[i],
-                os.u[i]
-            );
+            assert!((oh.u[i] - os.u[i]).abs() <= 1e-5 * scale, "u[{i}]: hard {} soft {}", oh.u[i], os.u[i]);
         }
         x = linear_plant(&model, &x, &oh.u, &u_eq);
     }
-    assert!(
-        compared >= 3 && constrained >= 1,
-        "compared {compared} steps, {constrained} with active bounds"
-    );
+    assert!(compared >= 3 && constrained >= 1, "compared {compared} steps, {constrained} with active bounds");
 }
 
 #[test]
@@ -134,11 +104,7 @@ fn infeasible_hard_constraints_fall_back_to_the_clipped_previous_input() {
     // z ≤ −1 one step ahead, from rest at z = 0 with thrust ≥ 0: impossible.
     s.constraints.outputs.upper[2] = -1.0;
     s.constraints.outputs.lower[2] = -2.0;
-    for solver in [
-        SolverKind::Auto,
-        SolverKind::Clarabel,
-        SolverKind::ActiveSet,
-    ] {
+    for solver in [SolverKind::Auto, SolverKind::Clarabel, SolverKind::ActiveSet] {
         s.solver = solver;
         let mut c = Controller::new(s.clone()).unwrap();
         let hover = c.previous_input();
@@ -171,27 +137,14 @@ fn auto_and_clarabel_give_the_same_inputs_along_a_closed_loop() {
         // The reference sits on the bound z ≤ 3, so near the end that row is weakly active and
         // the interior point stays a barrier's width inside it: up to ~10 mN of thrust (1e-4 m of
         // z), while the active set lands on it exactly. The torques must agree tightly.
-        assert!(
-            (a.u[0] - c.u[0]).abs() <= 1e-2,
-            "u1: auto {} clarabel {}",
-            a.u[0],
-            c.u[0]
-        );
+        assert!((a.u[0] - c.u[0]).abs() <= 1e-2, "u1: auto {} clarabel {}", a.u[0], c.u[0]);
         for i in 1..4 {
             let scale = a.u[i].abs().max(0.1);
-            assert!(
-                (a.u[i] - c.u[i]).abs() <= 1e-5 * scale,
-                "u[{i}]: auto {} clarabel {}",
-                a.u[i],
-                c.u[i]
-            );
+            assert!((a.u[i] - c.u[i]).abs() <= 1e-5 * scale, "u[{i}]: auto {} clarabel {}", a.u[i], c.u[i]);
         }
         x = linear_plant(&model, &x, &a.u, &u_eq);
     }
-    assert!(
-        qp_steps > 0,
-        "the scenario never reached the active-set solver"
-    );
+    assert!(qp_steps > 0, "the scenario never reached the active-set solver");
 }
 
 #[test]
@@ -200,26 +153,12 @@ fn input_bounds_hold_and_active_constraints_are_named() {
     let out = step(&mut c, Output::zeros(), None);
     let b = default_input_bounds(&c.settings().params);
     for i in 0..4 {
-        assert!(
-            out.u[i] >= b.lower[i] - 1e-9 && out.u[i] <= b.upper[i] + 1e-9,
-            "u[{i}] = {}",
-            out.u[i]
-        );
+        assert!(out.u[i] >= b.lower[i] - 1e-9 && out.u[i] <= b.upper[i] + 1e-9, "u[{i}] = {}", out.u[i]);
     }
     // The paper's tuning wants ~144 N at the first step: the thrust bound binds.
     assert!((out.u[0] - b.upper[0]).abs() < 1e-6, "u1 = {}", out.u[0]);
-    assert!(
-        out.diagnostics
-            .active
-            .iter()
-            .any(|n| n == "inputs.u1.upper@0"),
-        "{:?}",
-        out.diagnostics.active
-    );
-    assert!(c
-        .constraint_names()
-        .iter()
-        .any(|n| n == "outputs.alpha.upper@15"));
+    assert!(out.diagnostics.active.iter().any(|n| n == "inputs.u1.upper@0"), "{:?}", out.diagnostics.active);
+    assert!(c.constraint_names().iter().any(|n| n == "outputs.alpha.upper@15"));
 }
 
 #[test]
@@ -231,20 +170,10 @@ fn a_rejected_step_changes_nothing() {
     let mut bad = Output::zeros();
     bad[2] = f64::NAN;
     let err = c
-        .step(&Measurement {
-            outputs: bad,
-            state: None,
-            reference: ReferenceInput::Setpoint(setpoint()),
-        })
+        .step(&Measurement { outputs: bad, state: None, reference: ReferenceInput::Setpoint(setpoint()) })
         .unwrap_err();
     assert_eq!(err.field(), "outputs.z");
-    let err = c
-        .step(&Measurement {
-            outputs: Output::zeros(),
-            state: None,
-            reference: ReferenceInput::Preview(&[]),
-        })
-        .unwrap_err();
+    let err = c.step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Preview(&[]) }).unwrap_err();
     assert_eq!(err.field(), "reference.preview");
     assert_eq!(c.steps_taken(), 0);
     let a = step(&mut c, Output::zeros(), None);
@@ -258,21 +187,13 @@ fn full_state_estimator_requires_the_state_and_refuses_the_singularity() {
     s.estimator = EstimatorKind::FullState;
     let mut c = Controller::new(s).unwrap();
     let err = c
-        .step(&Measurement {
-            outputs: Output::zeros(),
-            state: None,
-            reference: ReferenceInput::Setpoint(setpoint()),
-        })
+        .step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()) })
         .unwrap_err();
     assert_eq!(err.field(), "state");
     let mut x = State::zeros();
     x[8] = std::f64::consts::FRAC_PI_2;
     let err = c
-        .step(&Measurement {
-            outputs: Output::zeros(),
-            state: Some(x),
-            reference: ReferenceInput::Setpoint(setpoint()),
-        })
+        .step(&Measurement { outputs: Output::zeros(), state: Some(x), reference: ReferenceInput::Setpoint(setpoint()) })
         .unwrap_err();
     assert_eq!(err.field(), "state.theta");
     assert!(err.to_string().contains("singular"), "{err}");
@@ -287,35 +208,14 @@ fn a_preview_is_used_step_by_step() {
     let mut b = Controller::new(s).unwrap();
     let r = setpoint();
     let same = [r; 15];
-    let ua = a
-        .step(&Measurement {
-            outputs: Output::zeros(),
-            state: Some(State::zeros()),
-            reference: ReferenceInput::Preview(&same),
-        })
-        .unwrap();
-    let ub = b
-        .step(&Measurement {
-            outputs: Output::zeros(),
-            state: Some(State::zeros()),
-            reference: ReferenceInput::Setpoint(r),
-        })
-        .unwrap();
+    let ua = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&same) }).unwrap();
+    let ub = b.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Setpoint(r) }).unwrap();
     assert_eq!(ua.u, ub.u, "a constant preview equals the setpoint");
     let mut late = [Output::zeros(); 15];
     late[10..].iter_mut().for_each(|v| *v = r);
     a.reset();
-    let ul = a
-        .step(&Measurement {
-            outputs: Output::zeros(),
-            state: Some(State::zeros()),
-            reference: ReferenceInput::Preview(&late),
-        })
-        .unwrap();
-    assert!(
-        ul.u[0] < ub.u[0],
-        "a step coming later asks for less thrust now"
-    );
+    let ul = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&late) }).unwrap();
+    assert!(ul.u[0] < ub.u[0], "a step coming later asks for less thrust now");
 }
 
 #[test]
@@ -361,11 +261,7 @@ fn kalman_recovers_velocities_from_outputs_on_the_linear_plant() {
         x = linear_plant(&model, &x, &out.u, &u_eq);
     }
     // By then the filter has converged: it commands what full-state feedback would.
-    assert!(
-        (last.0 - last.1).norm() < 1e-4 * last.1.norm().max(1.0),
-        "{:?}",
-        last
-    );
+    assert!((last.0 - last.1).norm() < 1e-4 * last.1.norm().max(1.0), "{:?}", last);
     let err = (model.c * x - setpoint()).norm();
     assert!(err < 0.02, "|y − r| = {err}");
 }
@@ -374,23 +270,15 @@ fn kalman_recovers_velocities_from_outputs_on_the_linear_plant() {
 fn an_exhausted_deadline_applies_the_fallback_input() {
     let mut c = Controller::new(Settings::tuned()).unwrap();
     let hover = c.previous_input();
-    let m = Measurement {
-        outputs: Output::zeros(),
-        state: None,
-        reference: ReferenceInput::Setpoint(setpoint()),
-    };
-    let out = c
-        .step_with_deadline(&m, Some(std::time::Duration::ZERO))
-        .unwrap();
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()) };
+    let out = c.step_with_deadline(&m, Some(std::time::Duration::ZERO)).unwrap();
     assert_eq!(out.status, Status::Deadline);
     assert_eq!(out.u, hover);
     assert_eq!(c.steps_taken(), 1);
     // A generous budget changes nothing compared with no budget.
     let mut a = Controller::new(Settings::tuned()).unwrap();
     let mut b = Controller::new(Settings::tuned()).unwrap();
-    let ua = a
-        .step_with_deadline(&m, Some(std::time::Duration::from_secs(10)))
-        .unwrap();
+    let ua = a.step_with_deadline(&m, Some(std::time::Duration::from_secs(10))).unwrap();
     let ub = b.step(&m).unwrap();
     assert_eq!(ua.u, ub.u);
     assert_ne!(ua.status, Status::Deadline);
@@ -400,21 +288,13 @@ fn an_exhausted_deadline_applies_the_fallback_input() {
 fn horizons_too_long_for_floating_point_are_refused_naming_ny_not_a_panic() {
     // Measured: these settings make H = ΦᵀQ̄Φ + R̄ lose positive definiteness in floating point
     // (in Prediction's Cholesky or in the active set's), which once panicked.
-    for (ny, nu, ts) in [
-        (200, 20, 0.1),
-        (100, 100, 0.1),
-        (30, 30, 0.1),
-        (200, 3, 0.1),
-        (15, 3, 5.0),
-    ] {
+    for (ny, nu, ts) in [(200, 20, 0.1), (100, 100, 0.1), (30, 30, 0.1), (200, 3, 0.1), (15, 3, 5.0)] {
         for kind in [ControllerKind::Mpc, ControllerKind::MpcUnconstrained] {
             let mut s = Settings::tuned();
             (s.ny, s.nu, s.ts, s.kind) = (ny, nu, ts, kind);
             let got = std::panic::catch_unwind(|| Controller::new(s.clone()));
             let err = got.unwrap_or_else(|_| panic!("ny {ny} nu {nu} ts {ts} {kind:?}: panicked"));
-            let err = err
-                .err()
-                .unwrap_or_else(|| panic!("ny {ny} nu {nu} ts {ts} {kind:?}: accepted"));
+            let err = err.err().unwrap_or_else(|| panic!("ny {ny} nu {nu} ts {ts} {kind:?}: accepted"));
             assert_eq!(err.field(), "ny", "{err}");
             assert!(err.to_string().contains("shorten ny or nu"), "{err}");
         }
@@ -427,17 +307,12 @@ fn horizons_too_long_for_floating_point_are_refused_naming_ny_not_a_panic() {
 
 #[test]
 fn overflowing_measurements_are_a_solver_failure_and_do_not_poison_the_controller() {
-    for estimator in [
-        EstimatorKind::Kalman,
-        EstimatorKind::IndependentModel,
-        EstimatorKind::FullState,
-    ] {
+    for estimator in [EstimatorKind::Kalman, EstimatorKind::IndependentModel, EstimatorKind::FullState] {
         let mut s = Settings::tuned();
         s.estimator = estimator;
         let mut hit = Controller::new(s.clone()).unwrap();
         let mut twin = Controller::new(s).unwrap();
-        let state =
-            |v: f64| (estimator == EstimatorKind::FullState).then(|| State::from_element(v));
+        let state = |v: f64| (estimator == EstimatorKind::FullState).then(|| State::from_element(v));
         let normal = Output::from_column_slice(&[0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]);
         let a = step(&mut hit, normal, state(0.0));
         let b = step(&mut twin, normal, state(0.0));
@@ -447,26 +322,13 @@ fn overflowing_measurements_are_a_solver_failure_and_do_not_poison_the_controlle
         let out = step(&mut hit, huge, state(1e300));
         assert_eq!(out.status, Status::SolverFailure, "{estimator:?}");
         assert_eq!(out.diagnostics.path, SolvePath::Fallback);
-        assert!(
-            out.u.iter().all(|v| v.is_finite())
-                && out.diagnostics.d_hat.iter().all(|v| v.is_finite())
-        );
+        assert!(out.u.iter().all(|v| v.is_finite()) && out.diagnostics.d_hat.iter().all(|v| v.is_finite()));
         assert_eq!(out.u, a.u, "the fallback holds the previous input");
         // The next normal step is finite and graded normally: nothing NaN was kept.
         let t2 = step(&mut twin, normal, state(0.0));
         let next = step(&mut hit, normal, state(0.0));
-        assert!(
-            next.u.iter().all(|v| v.is_finite()),
-            "{estimator:?}: {:?}",
-            next.u
-        );
-        assert!(
-            !next.status.is_fallback(),
-            "{estimator:?}: {:?} {:?} {:?}",
-            next.status,
-            next.diagnostics.path,
-            next.u
-        );
+        assert!(next.u.iter().all(|v| v.is_finite()), "{estimator:?}: {:?}", next.u);
+        assert!(!next.status.is_fallback(), "{estimator:?}: {:?} {:?} {:?}", next.status, next.diagnostics.path, next.u);
         // It is exactly the step a controller that never saw the overflow takes.
         assert_eq!(next.u, t2.u, "{estimator:?}");
     }

@@ -72,26 +72,14 @@ pub enum ServiceError {
 impl ServiceError {
     /// Builds an [`ServiceError::InvalidArgument`].
     pub fn invalid(field: &str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
-        Self::InvalidArgument {
-            field: field.to_string(),
-            expected: expected.into(),
-            got: got.to_string(),
-        }
+        Self::InvalidArgument { field: field.to_string(), expected: expected.into(), got: got.to_string() }
     }
 
     /// A controller's refusal of a step's data: its fields are the step's (`outputs.z`,
     /// `state`), not the settings'.
     pub fn from_step(e: MpcError) -> Self {
         match e {
-            MpcError::Invalid {
-                field,
-                expected,
-                got,
-            } => Self::InvalidArgument {
-                field,
-                expected,
-                got,
-            },
+            MpcError::Invalid { field, expected, got } => Self::InvalidArgument { field, expected, got },
             MpcError::Model(m) => Self::invalid("state", "a state the model can evaluate", m),
         }
     }
@@ -102,22 +90,14 @@ impl ServiceError {
     pub fn field(&self) -> String {
         match self {
             Self::Controller(e) => format!("controller.{}", e.field()),
-            Self::Mission(SimError::InvalidField { field, .. })
-                if field == "policy.sample_time" =>
-            {
+            Self::Mission(SimError::InvalidField { field, .. }) if field == "policy.sample_time" => {
                 "controller.ts".into()
             }
             Self::Mission(SimError::InvalidField { field, .. }) => field.clone(),
-            Self::InvalidArgument { field, .. } | Self::FailedPrecondition { field, .. } => {
-                field.clone()
-            }
+            Self::InvalidArgument { field, .. } | Self::FailedPrecondition { field, .. } => field.clone(),
             Self::NotFound { .. } => "id".into(),
             Self::PermissionDenied { .. } => "secret".into(),
-            Self::Mission(_)
-            | Self::Unavailable(_)
-            | Self::ResourceExhausted { .. }
-            | Self::Cancelled
-            | Self::Internal(_) => String::new(),
+            Self::Mission(_) | Self::Unavailable(_) | Self::ResourceExhausted { .. } | Self::Cancelled | Self::Internal(_) => String::new(),
         }
     }
 
@@ -127,9 +107,7 @@ impl ServiceError {
             Self::Controller(MpcError::Invalid { expected, got, .. })
             | Self::Mission(SimError::InvalidField { expected, got, .. })
             | Self::InvalidArgument { expected, got, .. }
-            | Self::FailedPrecondition { expected, got, .. } => {
-                format!("expected {expected}, got {got}")
-            }
+            | Self::FailedPrecondition { expected, got, .. } => format!("expected {expected}, got {got}"),
             Self::Controller(MpcError::Model(ModelError::InvalidParameter { value, .. })) => {
                 format!("expected a finite number > 0, got {value}")
             }

@@ -54,19 +54,12 @@ fn mission_steps(spec: &MissionSpec) -> u64 {
 
 impl WorkLimits {
     /// Refuses a mission that is too long, before it is built.
-    pub fn check_mission(
-        &self,
-        spec: &MissionSpec,
-        field_prefix: &str,
-    ) -> Result<(), ServiceError> {
+    pub fn check_mission(&self, spec: &MissionSpec, field_prefix: &str) -> Result<(), ServiceError> {
         let steps = mission_steps(spec);
         if steps > self.max_mission_steps {
             return Err(ServiceError::invalid(
                 &format!("{field_prefix}duration"),
-                format!(
-                    "at most {} integration steps (duration / dt)",
-                    self.max_mission_steps
-                ),
+                format!("at most {} integration steps (duration / dt)", self.max_mission_steps),
                 format!("{steps} steps"),
             ));
         }
@@ -144,9 +137,7 @@ pub struct SweepJobs {
 
 impl std::fmt::Debug for SweepJobs {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SweepJobs")
-            .field("limits", &self.limits)
-            .finish_non_exhaustive()
+        f.debug_struct("SweepJobs").field("limits", &self.limits).finish_non_exhaustive()
     }
 }
 
@@ -162,12 +153,7 @@ impl SweepJobs {
             .thread_name(|i| format!("sweep-{i}"))
             .build()
             .expect("building a thread pool with a positive thread count");
-        Self {
-            jobs: Arc::new(Mutex::new(Vec::new())),
-            pool: Arc::new(pool),
-            limits,
-            id_prefix: "".into(),
-        }
+        Self { jobs: Arc::new(Mutex::new(Vec::new())), pool: Arc::new(pool), limits, id_prefix: "".into() }
     }
 
     /// Starts every later sweep id with `prefix` (see [`super::Service::with_instance`]).
@@ -189,10 +175,7 @@ impl SweepJobs {
     /// Flies `spec` once per compared control law ([`run_compare`](super::mission::run_compare))
     /// on the sweep pool (blocking the caller), after the length check. The check is of one
     /// mission: the three laws fly in parallel, so the wall time is that of one.
-    pub fn run_compare(
-        &self,
-        spec: &MissionSpec,
-    ) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
+    pub fn run_compare(&self, spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
         self.limits.check_mission(spec, "")?;
         self.pool.install(|| super::mission::run_compare(spec))
     }
@@ -210,10 +193,7 @@ impl SweepJobs {
         });
         let id = {
             let mut jobs = lock(&self.jobs);
-            let running = jobs
-                .iter()
-                .filter(|(_, j)| lock(&j.results).is_none())
-                .count();
+            let running = jobs.iter().filter(|(_, j)| lock(&j.results).is_none()).count();
             if running >= self.limits.max_running_sweeps {
                 return Err(ServiceError::ResourceExhausted {
                     what: "running sweeps".into(),
@@ -259,10 +239,7 @@ impl SweepJobs {
             .iter()
             .find(|(k, _)| k == id)
             .map(|(_, j)| j.clone())
-            .ok_or_else(|| ServiceError::NotFound {
-                what: "sweep",
-                id: id.to_string(),
-            })
+            .ok_or_else(|| ServiceError::NotFound { what: "sweep", id: id.to_string() })
     }
 
     /// Where a sweep stands (with its results once finished).

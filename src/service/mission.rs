@@ -40,10 +40,7 @@ impl MissionSpec {
         let mut mission = Mission::paper();
         mission.metrics.q = controller.q;
         mission.metrics.r = controller.r;
-        Self {
-            mission,
-            controller,
-        }
+        Self { mission, controller }
     }
 
     /// Checks the controller settings, then the mission against the controller's sampling
@@ -64,9 +61,7 @@ impl MissionSpec {
 
 fn policy_for(spec: &MissionSpec) -> Result<ControllerPolicy, ServiceError> {
     spec.validate()?;
-    Ok(ControllerPolicy::new(Controller::new(
-        spec.controller.clone(),
-    )?))
+    Ok(ControllerPolicy::new(Controller::new(spec.controller.clone())?))
 }
 
 /// Builds the controller, wraps it as a simulator policy and flies the mission.
@@ -79,24 +74,16 @@ pub fn run_mission(spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
 }
 
 /// The control laws [`run_compare`] flies, in its order.
-pub const COMPARED: [ControllerKind; 3] = [
-    ControllerKind::Mpc,
-    ControllerKind::MpcUnconstrained,
-    ControllerKind::Lqr,
-];
+pub const COMPARED: [ControllerKind; 3] =
+    [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr];
 
 /// Flies the same scenario with the constrained MPC, the unconstrained MPC and LQR (the
 /// spec's own `kind` is ignored), in parallel, results in [`COMPARED`] order.
 ///
 /// Validates once up front, so an invalid spec is one error rather than three.
-pub fn run_compare(
-    spec: &MissionSpec,
-) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
+pub fn run_compare(spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
     spec.validate()?;
-    COMPARED
-        .par_iter()
-        .map(|&kind| run_mission(&spec.with_kind(kind)).map(|r| (kind, r)))
-        .collect()
+    COMPARED.par_iter().map(|&kind| run_mission(&spec.with_kind(kind)).map(|r| (kind, r))).collect()
 }
 
 /// Flies many specs in parallel (rayon, via [`sim::sweep`]), results in input order. Each entry
@@ -108,17 +95,13 @@ pub fn run_sweep(
 ) -> Vec<Result<MissionResult, ServiceError>> {
     // The sweep's factory can only return a SimError; the controller's own error (with its
     // field) is parked here per index and restored afterwards. One lock per slot, taken once.
-    let setup_errors: Vec<Mutex<Option<ServiceError>>> =
-        specs.iter().map(|_| Mutex::new(None)).collect();
+    let setup_errors: Vec<Mutex<Option<ServiceError>>> = specs.iter().map(|_| Mutex::new(None)).collect();
     let results = sim::sweep(
         specs.len(),
         |i| {
             let spec = &specs[i];
             match policy_for(spec) {
-                Ok(policy) => Ok((
-                    spec.mission.clone(),
-                    Box::new(policy) as Box<dyn Policy + Send>,
-                )),
+                Ok(policy) => Ok((spec.mission.clone(), Box::new(policy) as Box<dyn Policy + Send>)),
                 Err(e) => {
                     let message = e.to_string();
                     *setup_errors[i].lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
@@ -163,18 +146,11 @@ mod tests {
         spec.controller.ny = 0;
         let e = run_mission(&spec).unwrap_err();
         assert_eq!(e.field(), "controller.ny");
-        assert!(
-            e.to_string()
-                .starts_with("controller.ny: expected 1 ..= 200"),
-            "{e}"
-        );
+        assert!(e.to_string().starts_with("controller.ny: expected 1 ..= 200"), "{e}");
 
         let mut spec = MissionSpec::paper();
         spec.controller.params.payload_mass = 0.0;
-        assert_eq!(
-            run_mission(&spec).unwrap_err().field(),
-            "controller.params.payload_mass"
-        );
+        assert_eq!(run_mission(&spec).unwrap_err().field(), "controller.params.payload_mass");
 
         let mut spec = MissionSpec::paper();
         spec.mission.plant.gravity = -9.8;
@@ -216,10 +192,7 @@ mod tests {
         bad_mission.mission.dt = 0.0;
         let results = run_sweep(&[good, bad_controller, bad_mission], None);
         assert!(results[0].as_ref().unwrap().termination.is_completed());
-        assert_eq!(
-            results[1].as_ref().unwrap_err().field(),
-            "controller.r.tau_theta"
-        );
+        assert_eq!(results[1].as_ref().unwrap_err().field(), "controller.r.tau_theta");
         assert_eq!(results[2].as_ref().unwrap_err().field(), "dt");
     }
 }

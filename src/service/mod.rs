@@ -14,14 +14,13 @@ pub use error::ServiceError;
 pub use jobs::{SweepJobs, SweepStatus, WorkLimits};
 pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
 pub use policy::ControllerPolicy;
-pub use session::{
-    Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepInput, StepReference,
-    StepReply, SystemClock, MAX_ABS_VALUE,
-};
 pub use store::{Store, StoreError};
 pub use suite::{
-    lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid,
-    SUITE_NOISE, SWING_BOUNDS,
+    lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
+};
+pub use session::{
+    Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
+    MAX_ABS_VALUE,
 };
 
 /// Everything one server holds: its sessions and its sweep jobs, behind cheap-clone handles.
@@ -36,36 +35,22 @@ pub struct Service {
 impl Service {
     /// A service with these limits and the wall clock.
     pub fn new(limits: Limits, work: WorkLimits) -> Self {
-        Self {
-            sessions: Sessions::new(limits),
-            jobs: SweepJobs::new(work),
-        }
+        Self { sessions: Sessions::new(limits), jobs: SweepJobs::new(work) }
     }
 }
 
 impl Service {
     /// A service whose session idle times come from `clock`.
     pub fn with_clock(limits: Limits, work: WorkLimits, clock: impl Clock) -> Self {
-        Self {
-            sessions: Sessions::with_clock(limits, clock),
-            jobs: SweepJobs::new(work),
-        }
+        Self { sessions: Sessions::with_clock(limits, clock), jobs: SweepJobs::new(work) }
     }
 }
 
 impl Service {
     /// A service whose sessions are kept durably in the redb file at `path` (see
     /// [`Sessions::durable`]): the sessions in it are restored first.
-    pub fn durable(
-        limits: Limits,
-        work: WorkLimits,
-        clock: impl Clock,
-        path: &std::path::Path,
-    ) -> Result<Self, StoreError> {
-        Ok(Self {
-            sessions: Sessions::durable(limits, clock, path)?,
-            jobs: SweepJobs::new(work),
-        })
+    pub fn durable(limits: Limits, work: WorkLimits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
+        Ok(Self { sessions: Sessions::durable(limits, clock, path)?, jobs: SweepJobs::new(work) })
     }
 }
 
@@ -79,15 +64,9 @@ impl Service {
     /// `a-z`, `0-9` and `-`. Call it on a service not yet cloned (at start-up).
     pub fn with_instance(mut self, name: &str) -> Result<Self, ServiceError> {
         let ok = (1..=MAX_INSTANCE_NAME).contains(&name.len())
-            && name
-                .bytes()
-                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+            && name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
         if !ok {
-            return Err(ServiceError::invalid(
-                "instance",
-                "1 to 32 characters of a-z, 0-9 and -",
-                format!("{name:?}"),
-            ));
+            return Err(ServiceError::invalid("instance", "1 to 32 characters of a-z, 0-9 and -", format!("{name:?}")));
         }
         let prefix = format!("{name}.");
         self.sessions.set_id_prefix(&prefix)?;

@@ -16,10 +16,7 @@ impl ControllerPolicy {
     /// Wraps a controller.
     pub fn new(controller: Controller) -> Self {
         let ny = controller.settings().ny;
-        Self {
-            controller,
-            preview: Vec::with_capacity(ny),
-        }
+        Self { controller, preview: Vec::with_capacity(ny) }
     }
 
     /// The wrapped controller.
@@ -42,8 +39,7 @@ impl Policy for ControllerPolicy {
         let ts = self.controller.settings().ts;
         let ny = self.controller.settings().ny;
         self.preview.clear();
-        self.preview
-            .extend((1..=ny).map(|i| obs.reference.at(obs.t + i as f64 * ts)));
+        self.preview.extend((1..=ny).map(|i| obs.reference.at(obs.t + i as f64 * ts)));
         let m = Measurement {
             outputs: obs.outputs,
             state: self.controller.needs_state().then_some(obs.state),

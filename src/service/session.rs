@@ -108,11 +108,7 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Self {
-            max_sessions: 10_000,
-            idle_ttl: Duration::from_secs(600),
-            max_preview: 1_000,
-        }
+        Self { max_sessions: 10_000, idle_ttl: Duration::from_secs(600), max_preview: 1_000 }
     }
 }
 
@@ -135,11 +131,7 @@ impl Clock for SystemClock {
 impl Session {
     /// The state record of this session as it is now.
     fn record(&self) -> StateRecord {
-        StateRecord {
-            next_k: self.next_k,
-            controller: self.controller.state(),
-            last_reply: self.last_reply.clone(),
-        }
+        StateRecord { next_k: self.next_k, controller: self.controller.state(), last_reply: self.last_reply.clone() }
     }
 }
 
@@ -176,10 +168,7 @@ struct Inner {
 
 impl std::fmt::Debug for Sessions {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Sessions")
-            .field("limits", &self.inner.limits)
-            .field("count", &self.len())
-            .finish()
+        f.debug_struct("Sessions").field("limits", &self.inner.limits).field("count", &self.len()).finish()
     }
 }
 
@@ -235,23 +224,12 @@ fn in_range(x: f64) -> bool {
 
 const IN_RANGE: &str = "a finite number with |value| <= 1e6";
 
-fn vector<const N: usize>(
-    field: &str,
-    v: &[f64],
-) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
+fn vector<const N: usize>(field: &str, v: &[f64]) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
     if v.len() != N {
-        return Err(ServiceError::invalid(
-            field,
-            format!("{N} values"),
-            format!("{} values", v.len()),
-        ));
+        return Err(ServiceError::invalid(field, format!("{N} values"), format!("{} values", v.len())));
     }
     if let Some(i) = v.iter().position(|&x| !in_range(x)) {
-        return Err(ServiceError::invalid(
-            &format!("{field}[{i}]"),
-            IN_RANGE,
-            v[i],
-        ));
+        return Err(ServiceError::invalid(&format!("{field}[{i}]"), IN_RANGE, v[i]));
     }
     Ok(nalgebra::SVector::<f64, N>::from_column_slice(v))
 }
@@ -295,9 +273,7 @@ impl Sessions {
             store,
             id_prefix: String::new(),
         };
-        Self {
-            inner: Arc::new(inner),
-        }
+        Self { inner: Arc::new(inner) }
     }
 
     /// Sessions kept durably in the redb file at `path` (created when missing): every session
@@ -305,11 +281,7 @@ impl Sessions {
     /// time starting now. From then on each create, step, reset and delete returns only once
     /// its change is committed (fsync'd) to the file; a store that cannot record a change
     /// refuses it with [`ServiceError::Unavailable`] and the session stays as it was.
-    pub fn durable(
-        limits: Limits,
-        clock: impl Clock,
-        path: &std::path::Path,
-    ) -> Result<Self, StoreError> {
+    pub fn durable(limits: Limits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
         let (store, stored) = Store::open(path)?;
         let now = clock.now();
         let mut map = HashMap::with_capacity(stored.len());
@@ -318,11 +290,8 @@ impl Sessions {
                 path: path.display().to_string(),
                 reason: format!("session {}: {reason}", s.id),
             };
-            let mut controller =
-                Controller::new(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
-            controller
-                .set_state(&s.state.controller)
-                .map_err(|e| bad(e.to_string()))?;
+            let mut controller = Controller::new(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
+            controller.set_state(&s.state.controller).map_err(|e| bad(e.to_string()))?;
             let session = Session {
                 secret_digest: s.config.secret_digest,
                 config: s.config.config(),
@@ -358,9 +327,8 @@ impl Sessions {
     /// Starts every later session id with `prefix`; only before the handle is shared (see
     /// [`super::Service::with_instance`]).
     pub(crate) fn set_id_prefix(&mut self, prefix: &str) -> Result<(), ServiceError> {
-        let inner = Arc::get_mut(&mut self.inner).ok_or_else(|| {
-            ServiceError::Internal("the instance name is set before the sessions are shared".into())
-        })?;
+        let inner = Arc::get_mut(&mut self.inner)
+            .ok_or_else(|| ServiceError::Internal("the instance name is set before the sessions are shared".into()))?;
         inner.id_prefix = prefix.to_string();
         Ok(())
     }
@@ -385,38 +353,22 @@ impl Sessions {
     /// is built.
     pub fn create(&self, config: SessionConfig) -> Result<NewSession, ServiceError> {
         if let Some(i) = config.reference.iter().position(|&x| !in_range(x)) {
-            return Err(ServiceError::invalid(
-                &format!("reference[{i}]"),
-                IN_RANGE,
-                config.reference[i],
-            ));
+            return Err(ServiceError::invalid(&format!("reference[{i}]"), IN_RANGE, config.reference[i]));
         }
         // Cheap (microseconds), so a bad request hears what is wrong even when the store is full.
-        config
-            .settings
-            .validate()
-            .map_err(ServiceError::Controller)?;
+        config.settings.validate().map_err(ServiceError::Controller)?;
         let slot = self.reserve()?;
         // Build outside the map lock: a controller takes about a millisecond (a design at the
         // largest horizon, far longer).
-        let controller =
-            Controller::new(config.settings.clone()).map_err(ServiceError::Controller)?;
+        let controller = Controller::new(config.settings.clone()).map_err(ServiceError::Controller)?;
         let now = self.inner.clock.now();
         let secret = random_hex::<32>();
-        let session = Session {
-            secret_digest: digest(&secret),
-            config,
-            controller,
-            next_k: 0,
-            last_reply: None,
-            last_used: now,
-        };
+        let session =
+            Session { secret_digest: digest(&secret), config, controller, next_k: 0, last_reply: None, last_used: now };
         let id = format!("{}{}", self.inner.id_prefix, new_id());
         if let Some(store) = &self.inner.store {
             let config = ConfigRecord::new(session.secret_digest, &session.config);
-            store
-                .create(&id, &config, &session.record())
-                .map_err(ServiceError::Unavailable)?;
+            store.create(&id, &config, &session.record()).map_err(ServiceError::Unavailable)?;
         }
         let mut map = lock(&self.inner.map);
         let info = self.info(&id, &session);
@@ -448,10 +400,7 @@ impl Sessions {
         let s = lock(&self.inner.map)
             .get(id)
             .cloned()
-            .ok_or_else(|| ServiceError::NotFound {
-                what: "session",
-                id: id.to_string(),
-            })?;
+            .ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })?;
         // The digest never changes after creation, so this short lock never waits on a step
         // for long; it is taken again by the caller.
         let matches: bool = lock(&s).secret_digest.ct_eq(&digest(secret)).into();
@@ -465,11 +414,7 @@ impl Sessions {
         SessionInfo {
             id: id.to_string(),
             next_k: s.next_k,
-            idle: self
-                .inner
-                .clock
-                .now()
-                .saturating_duration_since(s.last_used),
+            idle: self.inner.clock.now().saturating_duration_since(s.last_used),
             settings: s.config.settings.clone(),
             reference: s.config.reference,
             deadline: s.config.deadline,
@@ -487,10 +432,8 @@ impl Sessions {
     /// Describes every session, ordered by id. An operator's call: it shows ids (never
     /// secrets), so the transports offer it only to a caller holding the server's token.
     pub fn list(&self) -> Vec<SessionInfo> {
-        let all: Vec<(String, Arc<Mutex<Session>>)> = lock(&self.inner.map)
-            .iter()
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
+        let all: Vec<(String, Arc<Mutex<Session>>)> =
+            lock(&self.inner.map).iter().map(|(k, v)| (k.clone(), v.clone())).collect();
         let mut out: Vec<SessionInfo> = all.iter().map(|(id, s)| self.info(id, &lock(s))).collect();
         out.sort_by(|a, b| a.id.cmp(&b.id));
         out
@@ -504,13 +447,7 @@ impl Sessions {
         if let Some(store) = &self.inner.store {
             store.remove(id, true).map_err(ServiceError::Unavailable)?;
         }
-        lock(&self.inner.map)
-            .remove(id)
-            .map(|_| ())
-            .ok_or_else(|| ServiceError::NotFound {
-                what: "session",
-                id: id.to_string(),
-            })
+        lock(&self.inner.map).remove(id).map(|_| ()).ok_or_else(|| ServiceError::NotFound { what: "session", id: id.to_string() })
     }
 
     /// Back to step 0 with a fresh estimator and hover as the previous input.
@@ -520,16 +457,9 @@ impl Sessions {
         let before = guard.controller.state();
         guard.controller.reset();
         if let Some(store) = &self.inner.store {
-            let record = StateRecord {
-                next_k: 0,
-                controller: guard.controller.state(),
-                last_reply: None,
-            };
+            let record = StateRecord { next_k: 0, controller: guard.controller.state(), last_reply: None };
             if let Err(e) = store.put_state(id, &record) {
-                guard
-                    .controller
-                    .set_state(&before)
-                    .map_err(|e| ServiceError::Internal(e.to_string()))?;
+                guard.controller.set_state(&before).map_err(|e| ServiceError::Internal(e.to_string()))?;
                 return Err(ServiceError::Unavailable(e));
             }
         }
@@ -543,24 +473,13 @@ impl Sessions {
     /// index returns the cached reply without advancing; anything else is refused with
     /// [`ServiceError::FailedPrecondition`]. The vectors are checked first, so a malformed
     /// request is refused even as a retry. A refused step changes nothing.
-    pub fn step(
-        &self,
-        id: &str,
-        secret: &str,
-        input: &StepInput,
-    ) -> Result<StepReply, ServiceError> {
+    pub fn step(&self, id: &str, secret: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
         let s = self.get_session(id, secret)?;
         let outputs = vector::<NY>("outputs", &input.outputs)?;
-        let state = input
-            .state
-            .as_deref()
-            .map(|v| vector::<NX>("state", v))
-            .transpose()?;
+        let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;
         let reference = match &input.reference {
             None => CheckedReference::Session,
-            Some(StepReference::Setpoint(v)) => {
-                CheckedReference::Setpoint(vector::<NY>("reference.setpoint", v)?)
-            }
+            Some(StepReference::Setpoint(v)) => CheckedReference::Setpoint(vector::<NY>("reference.setpoint", v)?),
             Some(StepReference::Preview(rows)) => {
                 let max = self.inner.limits.max_preview;
                 if rows.is_empty() || rows.len() > max {
@@ -590,11 +509,7 @@ impl Sessions {
         if input.k != session.next_k {
             return Err(ServiceError::FailedPrecondition {
                 field: "k".into(),
-                expected: format!(
-                    "the next step index {} (or {} to retry)",
-                    session.next_k,
-                    session.next_k.saturating_sub(1)
-                ),
+                expected: format!("the next step index {} (or {} to retry)", session.next_k, session.next_k.saturating_sub(1)),
                 got: input.k.to_string(),
             });
         }
@@ -603,39 +518,16 @@ impl Sessions {
             CheckedReference::Setpoint(r) => ReferenceInput::Setpoint(*r),
             CheckedReference::Preview(rows) => ReferenceInput::Preview(rows),
         };
-        let m = Measurement {
-            outputs,
-            state,
-            reference,
-        };
-        let before = self
-            .inner
-            .store
-            .as_ref()
-            .map(|_| session.controller.state());
-        let out = session
-            .controller
-            .step_with_deadline(&m, session.config.deadline)
-            .map_err(ServiceError::from_step)?;
-        let reply = StepReply {
-            k: input.k,
-            u: out.u,
-            body_torques: out.body_torques,
-            status: out.status,
-            diagnostics: out.diagnostics,
-        };
+        let m = Measurement { outputs, state, reference };
+        let before = self.inner.store.as_ref().map(|_| session.controller.state());
+        let out = session.controller.step_with_deadline(&m, session.config.deadline).map_err(ServiceError::from_step)?;
+        let reply = StepReply { k: input.k, u: out.u, body_torques: out.body_torques, status: out.status, diagnostics: out.diagnostics };
         if let (Some(store), Some(before)) = (&self.inner.store, before) {
-            let record = StateRecord {
-                next_k: input.k + 1,
-                controller: session.controller.state(),
-                last_reply: Some(reply.clone()),
-            };
+            let record =
+                StateRecord { next_k: input.k + 1, controller: session.controller.state(), last_reply: Some(reply.clone()) };
             if let Err(e) = store.put_state(id, &record) {
                 // Not recorded, so not applied: the session goes back to where it was.
-                session
-                    .controller
-                    .set_state(&before)
-                    .map_err(|e| ServiceError::Internal(e.to_string()))?;
+                session.controller.set_state(&before).map_err(|e| ServiceError::Internal(e.to_string()))?;
                 return Err(ServiceError::Unavailable(e));
             }
         }

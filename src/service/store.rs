@@ -49,9 +49,7 @@ impl ConfigRecord {
             secret_digest,
             settings: config.settings.clone(),
             reference: config.reference,
-            deadline_ns: config
-                .deadline
-                .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)),
+            deadline_ns: config.deadline.map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)),
         }
     }
 
@@ -83,11 +81,7 @@ pub(crate) struct StoredSession {
 /// One change to the store.
 enum Change {
     /// Write the state record, and the config record when given (a new session).
-    Put {
-        id: String,
-        config: Option<Vec<u8>>,
-        state: Vec<u8>,
-    },
+    Put { id: String, config: Option<Vec<u8>>, state: Vec<u8> },
     /// Forget a session.
     Remove { id: String },
 }
@@ -108,9 +102,7 @@ pub struct Store {
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Store")
-            .field("path", &self.path)
-            .finish_non_exhaustive()
+        f.debug_struct("Store").field("path", &self.path).finish_non_exhaustive()
     }
 }
 
@@ -133,10 +125,7 @@ impl Store {
     /// process holds open, a file that is not a store, or a record this build cannot read is
     /// an error naming the file: nothing is silently dropped.
     pub(crate) fn open(path: &Path) -> Result<(Self, Vec<StoredSession>), StoreError> {
-        let err = |reason: String| StoreError {
-            path: path.display().to_string(),
-            reason,
-        };
+        let err = |reason: String| StoreError { path: path.display().to_string(), reason };
         let db = Database::create(path).map_err(|e| match e {
             redb::DatabaseError::DatabaseAlreadyOpen => err(
                 "already open in another process (one server per store: give each its own --store path, \
@@ -165,11 +154,7 @@ impl Store {
             .name("session-store".into())
             .spawn(move || write_loop(db, rx))
             .map_err(|e| err(format!("cannot start the writer thread: {e}")))?;
-        let store = Self {
-            path: path.to_path_buf(),
-            jobs: Mutex::new(Some(tx)),
-            writer: Mutex::new(Some(writer)),
-        };
+        let store = Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)) };
         Ok((store, sessions))
     }
 
@@ -189,16 +174,10 @@ impl Store {
             for row in configs.iter()? {
                 let (id, config) = row?;
                 let id = id.value().to_string();
-                let bad = |what: &str, e: String| {
-                    redb::Error::Corrupted(format!("session {id}: {what} record: {e}"))
-                };
-                let config: ConfigRecord = postcard::from_bytes(config.value())
-                    .map_err(|e| bad("config", e.to_string()))?;
-                let state = states
-                    .get(id.as_str())?
-                    .ok_or_else(|| bad("state", "missing".into()))?;
-                let state: StateRecord =
-                    postcard::from_bytes(state.value()).map_err(|e| bad("state", e.to_string()))?;
+                let bad = |what: &str, e: String| redb::Error::Corrupted(format!("session {id}: {what} record: {e}"));
+                let config: ConfigRecord = postcard::from_bytes(config.value()).map_err(|e| bad("config", e.to_string()))?;
+                let state = states.get(id.as_str())?.ok_or_else(|| bad("state", "missing".into()))?;
+                let state: StateRecord = postcard::from_bytes(state.value()).map_err(|e| bad("state", e.to_string()))?;
                 out.push(StoredSession { id, config, state });
             }
             Ok(out)
@@ -220,45 +199,24 @@ impl Store {
         };
         {
             let jobs = self.jobs.lock().unwrap_or_else(|p| p.into_inner());
-            let Some(jobs) = jobs.as_ref() else {
-                return Err("the store is closed".into());
-            };
-            jobs.send(Job { change, done })
-                .map_err(|_| "the store's writer has stopped".to_string())?;
+            let Some(jobs) = jobs.as_ref() else { return Err("the store is closed".into()) };
+            jobs.send(Job { change, done }).map_err(|_| "the store's writer has stopped".to_string())?;
         }
         match outcome {
-            Some(rx) => rx
-                .recv()
-                .unwrap_or_else(|_| Err("the store's writer has stopped".into())),
+            Some(rx) => rx.recv().unwrap_or_else(|_| Err("the store's writer has stopped".into())),
             None => Ok(()),
         }
     }
 
     /// Records a new session; returns once it is committed.
-    pub(crate) fn create(
-        &self,
-        id: &str,
-        config: &ConfigRecord,
-        state: &StateRecord,
-    ) -> Result<(), String> {
-        let change = Change::Put {
-            id: id.to_string(),
-            config: Some(encode(config)?),
-            state: encode(state)?,
-        };
+    pub(crate) fn create(&self, id: &str, config: &ConfigRecord, state: &StateRecord) -> Result<(), String> {
+        let change = Change::Put { id: id.to_string(), config: Some(encode(config)?), state: encode(state)? };
         self.submit(change, true)
     }
 
     /// Records a session's new state; returns once it is committed.
     pub(crate) fn put_state(&self, id: &str, state: &StateRecord) -> Result<(), String> {
-        self.submit(
-            Change::Put {
-                id: id.to_string(),
-                config: None,
-                state: encode(state)?,
-            },
-            true,
-        )
+        self.submit(Change::Put { id: id.to_string(), config: None, state: encode(state)? }, true)
     }
 
     /// Forgets a session; with `wait`, returns once that is committed.
@@ -335,8 +293,7 @@ mod tests {
     use crate::model::Input;
 
     fn temp(name: &str) -> PathBuf {
-        let dir =
-            std::env::temp_dir().join(format!("payload-mpc-store-{}-{name}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("payload-mpc-store-{}-{name}", std::process::id()));
         let _ = std::fs::remove_file(&dir);
         dir
     }
@@ -348,11 +305,7 @@ mod tests {
             estimator: Some(vec![0.1; 16]),
             actuator: Input::new(4.1, 0.05, -0.1, 2e-300),
         };
-        StateRecord {
-            next_k,
-            controller,
-            last_reply: None,
-        }
+        StateRecord { next_k, controller, last_reply: None }
     }
 
     #[test]
@@ -368,14 +321,7 @@ mod tests {
             store.remove("b", true).unwrap();
         }
         let (_store, found) = Store::open(&path).unwrap();
-        assert_eq!(
-            found,
-            vec![StoredSession {
-                id: "a".into(),
-                config: config.clone(),
-                state: state(5)
-            }]
-        );
+        assert_eq!(found, vec![StoredSession { id: "a".into(), config: config.clone(), state: state(5) }]);
         assert_eq!(found[0].config.config(), SessionConfig::default());
         let _ = std::fs::remove_file(&path);
     }

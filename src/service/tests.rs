@@ -12,12 +12,7 @@ fn outputs() -> Vec<f64> {
 }
 
 fn step(k: u64) -> StepInput {
-    StepInput {
-        k,
-        outputs: outputs(),
-        state: None,
-        reference: None,
-    }
+    StepInput { k, outputs: outputs(), state: None, reference: None }
 }
 
 /// A clock that moves only when told to.
@@ -39,16 +34,10 @@ fn ids_are_128_bit_hex_and_unique() {
     let a = s.create(SessionConfig::default()).unwrap();
     let b = s.create(SessionConfig::default()).unwrap();
     assert_eq!(a.id.len(), 32);
-    assert!(a
-        .id
-        .chars()
-        .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+    assert!(a.id.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
     assert_ne!(a.id, b.id);
     assert_eq!(a.secret.len(), 64);
-    assert!(a
-        .secret
-        .chars()
-        .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+    assert!(a.secret.chars().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
     assert_ne!(a.secret, b.secret);
     assert_eq!(a.info.id, a.id);
     assert_eq!(s.list().len(), 2);
@@ -69,10 +58,7 @@ fn steps_advance_exactly_once_and_retries_return_the_cached_reply() {
     // Stale and skipped indices are refused, naming k.
     for k in [0, 3, 100] {
         let e = s.step(&id.id, &id.secret, &step(k)).unwrap_err();
-        assert!(
-            matches!(e, ServiceError::FailedPrecondition { .. }),
-            "{e:?}"
-        );
+        assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
         assert_eq!(e.field(), "k");
     }
     assert_ne!(r0.u, r1.u);
@@ -87,58 +73,19 @@ fn a_rejected_step_leaves_the_session_as_it_was() {
     s.step(&a.id, &a.secret, &step(0)).unwrap();
     s.step(&b.id, &b.secret, &step(0)).unwrap();
     let bad = [
-        (
-            StepInput {
-                outputs: vec![0.0; 7],
-                ..step(1)
-            },
-            "outputs",
-        ),
-        (
-            StepInput {
-                outputs: vec![0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
-                ..step(1)
-            },
-            "outputs[2]",
-        ),
-        (
-            StepInput {
-                state: Some(vec![0.0; 15]),
-                ..step(1)
-            },
-            "state",
-        ),
-        (
-            StepInput {
-                reference: Some(StepReference::Setpoint(vec![1.0; 9])),
-                ..step(1)
-            },
-            "reference.setpoint",
-        ),
-        (
-            StepInput {
-                reference: Some(StepReference::Preview(vec![])),
-                ..step(1)
-            },
-            "reference.preview",
-        ),
-        (
-            StepInput {
-                reference: Some(StepReference::Preview(vec![vec![0.0; 8], vec![0.0; 3]])),
-                ..step(1)
-            },
-            "reference.preview[1]",
-        ),
+        (StepInput { outputs: vec![0.0; 7], ..step(1) }, "outputs"),
+        (StepInput { outputs: vec![0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], ..step(1) }, "outputs[2]"),
+        (StepInput { state: Some(vec![0.0; 15]), ..step(1) }, "state"),
+        (StepInput { reference: Some(StepReference::Setpoint(vec![1.0; 9])), ..step(1) }, "reference.setpoint"),
+        (StepInput { reference: Some(StepReference::Preview(vec![])), ..step(1) }, "reference.preview"),
+        (StepInput { reference: Some(StepReference::Preview(vec![vec![0.0; 8], vec![0.0; 3]])), ..step(1) }, "reference.preview[1]"),
     ];
     for (input, field) in bad {
         let e = s.step(&a.id, &a.secret, &input).unwrap_err();
         assert_eq!(e.field(), field, "{e}");
     }
     // Session a took the same accepted steps as b, so they must still agree.
-    assert_eq!(
-        s.step(&a.id, &a.secret, &step(1)).unwrap().u,
-        s.step(&b.id, &b.secret, &step(1)).unwrap().u
-    );
+    assert_eq!(s.step(&a.id, &a.secret, &step(1)).unwrap().u, s.step(&b.id, &b.secret, &step(1)).unwrap().u);
 }
 
 #[test]
@@ -146,24 +93,10 @@ fn full_state_sessions_require_the_state() {
     let s = Sessions::new(Limits::default());
     let mut settings = Settings::tuned();
     settings.estimator = EstimatorKind::FullState;
-    let id = s
-        .create(SessionConfig {
-            settings,
-            ..SessionConfig::default()
-        })
-        .unwrap();
+    let id = s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap();
     let e = s.step(&id.id, &id.secret, &step(0)).unwrap_err();
     assert_eq!(e.field(), "state");
-    let ok = s
-        .step(
-            &id.id,
-            &id.secret,
-            &StepInput {
-                state: Some(vec![0.0; 16]),
-                ..step(0)
-            },
-        )
-        .unwrap();
+    let ok = s.step(&id.id, &id.secret, &StepInput { state: Some(vec![0.0; 16]), ..step(0) }).unwrap();
     assert_eq!(ok.k, 0);
 }
 
@@ -172,12 +105,7 @@ fn invalid_settings_are_refused_at_creation_by_field() {
     let s = Sessions::new(Limits::default());
     let mut settings = Settings::tuned();
     settings.nu = 20;
-    let e = s
-        .create(SessionConfig {
-            settings,
-            ..SessionConfig::default()
-        })
-        .unwrap_err();
+    let e = s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap_err();
     assert_eq!(e.field(), "controller.nu");
     assert!(s.is_empty());
 }
@@ -190,39 +118,20 @@ fn reset_and_delete() {
     s.step(&id.id, &id.secret, &step(1)).unwrap();
     assert_eq!(s.reset(&id.id, &id.secret).unwrap().next_k, 0);
     let replay = s.step(&id.id, &id.secret, &step(0)).unwrap();
-    assert_eq!(
-        (replay.u, replay.status),
-        (first.u, first.status),
-        "a reset session replays from the start"
-    );
+    assert_eq!((replay.u, replay.status), (first.u, first.status), "a reset session replays from the start");
     s.delete(&id.id, &id.secret).unwrap();
-    assert!(matches!(
-        s.get(&id.id, &id.secret),
-        Err(ServiceError::NotFound { .. })
-    ));
-    assert!(matches!(
-        s.step(&id.id, &id.secret, &step(0)),
-        Err(ServiceError::NotFound { .. })
-    ));
-    assert!(matches!(
-        s.delete(&id.id, &id.secret),
-        Err(ServiceError::NotFound { .. })
-    ));
+    assert!(matches!(s.get(&id.id, &id.secret), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.step(&id.id, &id.secret, &step(0)), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.delete(&id.id, &id.secret), Err(ServiceError::NotFound { .. })));
 }
 
 #[test]
 fn the_session_limit_is_enforced() {
-    let s = Sessions::new(Limits {
-        max_sessions: 2,
-        ..Limits::default()
-    });
+    let s = Sessions::new(Limits { max_sessions: 2, ..Limits::default() });
     s.create(SessionConfig::default()).unwrap();
     s.create(SessionConfig::default()).unwrap();
     let e = s.create(SessionConfig::default()).unwrap_err();
-    assert!(
-        matches!(e, ServiceError::ResourceExhausted { limit: 2, .. }),
-        "{e:?}"
-    );
+    assert!(matches!(e, ServiceError::ResourceExhausted { limit: 2, .. }), "{e:?}");
 }
 
 #[test]
@@ -230,48 +139,22 @@ fn the_session_limit_is_checked_before_the_controller_is_built() {
     // A sampling time of 10⁶ s passes every cheap check, but its design fails to build.
     let mut settings = Settings::tuned();
     settings.ts = 1e6;
-    let build_fails = SessionConfig {
-        settings,
-        ..SessionConfig::default()
-    };
-    let s = Sessions::new(Limits {
-        max_sessions: 1,
-        ..Limits::default()
-    });
-    assert!(
-        matches!(
-            s.create(build_fails.clone()),
-            Err(ServiceError::Controller(_))
-        ),
-        "the build runs below the limit"
-    );
+    let build_fails = SessionConfig { settings, ..SessionConfig::default() };
+    let s = Sessions::new(Limits { max_sessions: 1, ..Limits::default() });
+    assert!(matches!(s.create(build_fails.clone()), Err(ServiceError::Controller(_))), "the build runs below the limit");
     s.create(SessionConfig::default()).unwrap();
     let e = s.create(build_fails).unwrap_err();
-    assert!(
-        matches!(e, ServiceError::ResourceExhausted { limit: 1, .. }),
-        "built before the limit was checked: {e:?}"
-    );
+    assert!(matches!(e, ServiceError::ResourceExhausted { limit: 1, .. }), "built before the limit was checked: {e:?}");
     // Settings that fail their cheap check still say so at the limit.
     let mut settings = Settings::tuned();
     settings.ny = 100_000;
-    assert_eq!(
-        s.create(SessionConfig {
-            settings,
-            ..SessionConfig::default()
-        })
-        .unwrap_err()
-        .field(),
-        "controller.ny"
-    );
+    assert_eq!(s.create(SessionConfig { settings, ..SessionConfig::default() }).unwrap_err().field(), "controller.ny");
     assert_eq!(s.len(), 1);
 }
 
 #[test]
 fn concurrent_creates_never_pass_the_limit() {
-    let s = Sessions::new(Limits {
-        max_sessions: 5,
-        ..Limits::default()
-    });
+    let s = Sessions::new(Limits { max_sessions: 5, ..Limits::default() });
     let created = AtomicU64::new(0);
     let kept = std::sync::Mutex::new(Vec::new());
     std::thread::scope(|scope| {
@@ -300,12 +183,7 @@ fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
     let s = Sessions::new(Limits::default());
     let mut reference = SessionConfig::default().reference;
     reference[4] = 1e300;
-    let e = s
-        .create(SessionConfig {
-            reference,
-            ..SessionConfig::default()
-        })
-        .unwrap_err();
+    let e = s.create(SessionConfig { reference, ..SessionConfig::default() }).unwrap_err();
     assert_eq!(e.field(), "reference[4]");
     let id = s.create(SessionConfig::default()).unwrap();
     let big = |i: usize, v: f64| {
@@ -314,59 +192,17 @@ fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
         o
     };
     let cases = [
-        (
-            StepInput {
-                outputs: big(0, 1.7e308),
-                ..step(0)
-            },
-            "outputs[0]",
-        ),
-        (
-            StepInput {
-                outputs: big(7, -(MAX_ABS_VALUE * 1.01)),
-                ..step(0)
-            },
-            "outputs[7]",
-        ),
-        (
-            StepInput {
-                state: Some(vec![1e300; 16]),
-                ..step(0)
-            },
-            "state[0]",
-        ),
-        (
-            StepInput {
-                reference: Some(StepReference::Setpoint(big(2, 1e300))),
-                ..step(0)
-            },
-            "reference.setpoint[2]",
-        ),
-        (
-            StepInput {
-                reference: Some(StepReference::Preview(vec![outputs(), big(5, 1e300)])),
-                ..step(0)
-            },
-            "reference.preview[1][5]",
-        ),
+        (StepInput { outputs: big(0, 1.7e308), ..step(0) }, "outputs[0]"),
+        (StepInput { outputs: big(7, -(MAX_ABS_VALUE * 1.01)), ..step(0) }, "outputs[7]"),
+        (StepInput { state: Some(vec![1e300; 16]), ..step(0) }, "state[0]"),
+        (StepInput { reference: Some(StepReference::Setpoint(big(2, 1e300))), ..step(0) }, "reference.setpoint[2]"),
+        (StepInput { reference: Some(StepReference::Preview(vec![outputs(), big(5, 1e300)])), ..step(0) }, "reference.preview[1][5]"),
     ];
     for (input, field) in cases {
-        assert_eq!(
-            s.step(&id.id, &id.secret, &input).unwrap_err().field(),
-            field
-        );
+        assert_eq!(s.step(&id.id, &id.secret, &input).unwrap_err().field(), field);
     }
     // The bound itself is accepted, and the reply is a number.
-    let r = s
-        .step(
-            &id.id,
-            &id.secret,
-            &StepInput {
-                outputs: big(0, MAX_ABS_VALUE),
-                ..step(0)
-            },
-        )
-        .unwrap();
+    let r = s.step(&id.id, &id.secret, &StepInput { outputs: big(0, MAX_ABS_VALUE), ..step(0) }).unwrap();
     assert!(r.u.iter().all(|u| u.is_finite()), "{:?}", r.u);
 }
 
@@ -376,45 +212,21 @@ fn a_malformed_retry_is_refused_and_the_largest_index_is_a_precondition_failure(
     let id = s.create(SessionConfig::default()).unwrap();
     let first = s.step(&id.id, &id.secret, &step(0)).unwrap();
     // A retry of k = 0 answers the cached reply only when the request itself is valid.
-    let e = s
-        .step(
-            &id.id,
-            &id.secret,
-            &StepInput {
-                outputs: vec![0.0; 7],
-                ..step(0)
-            },
-        )
-        .unwrap_err();
+    let e = s.step(&id.id, &id.secret, &StepInput { outputs: vec![0.0; 7], ..step(0) }).unwrap_err();
     assert_eq!(e.field(), "outputs");
     assert_eq!(s.step(&id.id, &id.secret, &step(0)).unwrap(), first);
     // k + 1 overflows here: it is a stale index like any other, not a panic.
     let e = s.step(&id.id, &id.secret, &step(u64::MAX)).unwrap_err();
-    assert!(
-        matches!(e, ServiceError::FailedPrecondition { .. }),
-        "{e:?}"
-    );
+    assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
     let fresh = s.create(SessionConfig::default()).unwrap();
-    assert!(matches!(
-        s.step(&fresh.id, &fresh.secret, &step(u64::MAX)),
-        Err(ServiceError::FailedPrecondition { .. })
-    ));
+    assert!(matches!(s.step(&fresh.id, &fresh.secret, &step(u64::MAX)), Err(ServiceError::FailedPrecondition { .. })));
     assert_eq!(s.get(&id.id, &id.secret).unwrap().next_k, 1);
 }
 
 #[test]
 fn idle_sessions_are_evicted_after_the_ttl_and_used_ones_kept() {
-    let clock = ManualClock {
-        start: Instant::now(),
-        offset_ms: Arc::new(AtomicU64::new(0)),
-    };
-    let s = Sessions::with_clock(
-        Limits {
-            idle_ttl: Duration::from_secs(60),
-            ..Limits::default()
-        },
-        clock.clone(),
-    );
+    let clock = ManualClock { start: Instant::now(), offset_ms: Arc::new(AtomicU64::new(0)) };
+    let s = Sessions::with_clock(Limits { idle_ttl: Duration::from_secs(60), ..Limits::default() }, clock.clone());
     let idle = s.create(SessionConfig::default()).unwrap();
     let busy = s.create(SessionConfig::default()).unwrap();
     clock.offset_ms.store(50_000, Ordering::SeqCst);
@@ -423,21 +235,13 @@ fn idle_sessions_are_evicted_after_the_ttl_and_used_ones_kept() {
     clock.offset_ms.store(61_000, Ordering::SeqCst);
     assert_eq!(s.evict_idle(), 1);
     assert!(s.get(&idle.id, &idle.secret).is_err());
-    assert_eq!(
-        s.get(&busy.id, &busy.secret).unwrap().idle,
-        Duration::from_secs(11)
-    );
+    assert_eq!(s.get(&busy.id, &busy.secret).unwrap().idle, Duration::from_secs(11));
 }
 
 #[test]
 fn a_deadline_is_reported_as_a_status() {
     let s = Sessions::new(Limits::default());
-    let id = s
-        .create(SessionConfig {
-            deadline: Some(Duration::ZERO),
-            ..SessionConfig::default()
-        })
-        .unwrap();
+    let id = s.create(SessionConfig { deadline: Some(Duration::ZERO), ..SessionConfig::default() }).unwrap();
     let r = s.step(&id.id, &id.secret, &step(0)).unwrap();
     assert_eq!(r.status, Status::Deadline);
     assert_eq!(r.u[0], Settings::tuned().params.hover_thrust());
@@ -468,9 +272,7 @@ fn sweeps_run_in_the_background_and_report_progress_and_results() {
     assert_eq!(status.done, 5);
     let results = status.results.unwrap();
     assert_eq!(results.len(), 5);
-    assert!(results
-        .iter()
-        .all(|r| r.as_ref().is_ok_and(|r| r.termination.is_completed())));
+    assert!(results.iter().all(|r| r.as_ref().is_ok_and(|r| r.termination.is_completed())));
     jobs.remove(&id).unwrap();
     assert!(jobs.status(&id).is_err());
 }
@@ -482,18 +284,11 @@ fn absurd_work_is_refused_before_it_starts() {
     assert_eq!(e.field(), "duration");
     let e = jobs.start(vec![]).unwrap_err();
     assert_eq!(e.field(), "missions");
-    let limits = WorkLimits {
-        max_sweep_missions: 3,
-        ..WorkLimits::default()
-    };
+    let limits = WorkLimits { max_sweep_missions: 3, ..WorkLimits::default() };
     let jobs = SweepJobs::new(limits);
-    let e = jobs
-        .start((0..4).map(|_| short_spec(0.1)).collect())
-        .unwrap_err();
+    let e = jobs.start((0..4).map(|_| short_spec(0.1)).collect()).unwrap_err();
     assert_eq!(e.field(), "missions");
-    let e = jobs
-        .start(vec![short_spec(0.1), short_spec(1e9)])
-        .unwrap_err();
+    let e = jobs.start(vec![short_spec(0.1), short_spec(1e9)]).unwrap_err();
     assert_eq!(e.field(), "missions[1].duration");
     // The count alone, for callers that have not decoded the missions yet.
     assert_eq!(limits.check_sweep_size(4).unwrap_err().field(), "missions");
@@ -503,13 +298,8 @@ fn absurd_work_is_refused_before_it_starts() {
 
 #[test]
 fn too_many_running_sweeps_are_refused() {
-    let jobs = SweepJobs::new(WorkLimits {
-        max_running_sweeps: 1,
-        ..WorkLimits::default()
-    });
-    let id = jobs
-        .start((0..200).map(|_| short_spec(1.0)).collect())
-        .unwrap();
+    let jobs = SweepJobs::new(WorkLimits { max_running_sweeps: 1, ..WorkLimits::default() });
+    let id = jobs.start((0..200).map(|_| short_spec(1.0)).collect()).unwrap();
     let e = jobs.start(vec![short_spec(0.1)]).unwrap_err();
     assert!(matches!(e, ServiceError::ResourceExhausted { .. }), "{e:?}");
     jobs.cancel(&id).unwrap();
@@ -518,12 +308,7 @@ fn too_many_running_sweeps_are_refused() {
         let st = jobs.status(&id).unwrap();
         if st.results.is_some() {
             assert_eq!(st.state, "cancelled");
-            let cancelled = st
-                .results
-                .unwrap()
-                .iter()
-                .filter(|r| matches!(r, Err(ServiceError::Cancelled)))
-                .count();
+            let cancelled = st.results.unwrap().iter().filter(|r| matches!(r, Err(ServiceError::Cancelled))).count();
             assert!(cancelled > 0, "cancelling skipped no mission");
             break;
         }
@@ -539,18 +324,10 @@ fn a_session_answers_only_to_its_own_secret() {
     let b = s.create(SessionConfig::default()).unwrap();
     s.step(&a.id, &a.secret, &step(0)).unwrap();
     let before = s.get(&a.id, &a.secret).unwrap();
-    for secret in [
-        b.secret.as_str(),
-        "",
-        &a.secret[..63],
-        &a.secret.to_uppercase(),
-    ] {
+    for secret in [b.secret.as_str(), "", &a.secret[..63], &a.secret.to_uppercase()] {
         let denied = |r: Result<(), ServiceError>| {
             let e = r.unwrap_err();
-            assert!(
-                matches!(&e, ServiceError::PermissionDenied { id } if *id == a.id),
-                "{e:?}"
-            );
+            assert!(matches!(&e, ServiceError::PermissionDenied { id } if *id == a.id), "{e:?}");
             assert_eq!(e.field(), "secret");
         };
         denied(s.get(&a.id, secret).map(|_| ()));
@@ -560,15 +337,9 @@ fn a_session_answers_only_to_its_own_secret() {
         denied(s.delete(&a.id, secret));
     }
     let after = s.get(&a.id, &a.secret).unwrap();
-    assert_eq!(
-        (after.next_k, after.last_status),
-        (before.next_k, before.last_status)
-    );
+    assert_eq!((after.next_k, after.last_status), (before.next_k, before.last_status));
     // An unknown id is still "not found", whatever the secret.
-    assert!(matches!(
-        s.get("0123", &a.secret),
-        Err(ServiceError::NotFound { .. })
-    ));
+    assert!(matches!(s.get("0123", &a.secret), Err(ServiceError::NotFound { .. })));
     s.delete(&a.id, &a.secret).unwrap();
     assert_eq!(s.len(), 1);
 }
@@ -578,10 +349,7 @@ struct TempStore(std::path::PathBuf);
 
 impl TempStore {
     fn new(name: &str) -> Self {
-        let p = std::env::temp_dir().join(format!(
-            "payload-mpc-sessions-{}-{name}.redb",
-            std::process::id()
-        ));
+        let p = std::env::temp_dir().join(format!("payload-mpc-sessions-{}-{name}.redb", std::process::id()));
         let _ = std::fs::remove_file(&p);
         Self(p)
     }
@@ -598,39 +366,15 @@ impl Drop for TempStore {
 fn closed_loop_input(k: u64, last_u: Option<&crate::model::Input>) -> StepInput {
     let t = k as f64 * 0.1;
     let push = last_u.map_or(0.0, |u| (u[0] - 4.2) * 1e-3 + u[2] * 1e-1);
-    let outputs = vec![
-        0.3 * t.min(2.0) + push,
-        0.5 * t.min(2.0),
-        0.8 * t.min(3.0),
-        0.0,
-        push,
-        -push,
-        0.02 * t.sin(),
-        0.03 * t.cos(),
-    ];
-    StepInput {
-        k,
-        outputs,
-        state: None,
-        reference: None,
-    }
+    let outputs = vec![0.3 * t.min(2.0) + push, 0.5 * t.min(2.0), 0.8 * t.min(3.0), 0.0, push, -push, 0.02 * t.sin(), 0.03 * t.cos()];
+    StepInput { k, outputs, state: None, reference: None }
 }
 
 fn same_reply(a: &StepReply, b: &StepReply) -> bool {
     // The solve time is a measurement of this run; everything else must match to the bit.
     let bits = |r: &StepReply| {
-        let mut v: Vec<u64> =
-            r.u.iter()
-                .chain(r.body_torques.iter())
-                .map(|x| x.to_bits())
-                .collect();
-        v.extend(
-            r.diagnostics
-                .d_hat
-                .iter()
-                .chain(r.diagnostics.du.iter())
-                .map(|x| x.to_bits()),
-        );
+        let mut v: Vec<u64> = r.u.iter().chain(r.body_torques.iter()).map(|x| x.to_bits()).collect();
+        v.extend(r.diagnostics.d_hat.iter().chain(r.diagnostics.du.iter()).map(|x| x.to_bits()));
         v
     };
     a.k == b.k
@@ -647,10 +391,7 @@ fn durable_sessions_come_back_after_a_restart_and_step_bit_identically() {
         let store = TempStore::new(&format!("restart-{}", estimator.name()));
         let mut settings = Settings::tuned();
         settings.estimator = estimator;
-        let config = SessionConfig {
-            settings,
-            ..SessionConfig::default()
-        };
+        let config = SessionConfig { settings, ..SessionConfig::default() };
         // The uninterrupted run, in memory.
         let mem = Sessions::new(Limits::default());
         let m = mem.create(config.clone()).unwrap();
@@ -659,27 +400,15 @@ fn durable_sessions_come_back_after_a_restart_and_step_bit_identically() {
             let input = closed_loop_input(k, reference.last().map(|r: &StepReply| &r.u));
             reference.push(mem.step(&m.id, &m.secret, &input).unwrap());
         }
-        assert!(
-            reference.iter().any(|r| !r.diagnostics.active.is_empty()),
-            "the run never reached a constraint"
-        );
+        assert!(reference.iter().any(|r| !r.diagnostics.active.is_empty()), "the run never reached a constraint");
         // The same run, stopped after step 29 and continued by a second store on the file.
         let (id, secret, answered) = {
             let durable = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
             let d = durable.create(config.clone()).unwrap();
             let mut last = None;
             for k in 0..30 {
-                let r = durable
-                    .step(
-                        &d.id,
-                        &d.secret,
-                        &closed_loop_input(k, last.as_ref().map(|r: &StepReply| &r.u)),
-                    )
-                    .unwrap();
-                assert!(
-                    same_reply(&r, &reference[k as usize]),
-                    "k = {k} differs before the restart"
-                );
+                let r = durable.step(&d.id, &d.secret, &closed_loop_input(k, last.as_ref().map(|r: &StepReply| &r.u))).unwrap();
+                assert!(same_reply(&r, &reference[k as usize]), "k = {k} differs before the restart");
                 last = Some(r);
             }
             (d.id, d.secret, last.unwrap())
@@ -687,30 +416,13 @@ fn durable_sessions_come_back_after_a_restart_and_step_bit_identically() {
         let durable = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
         let info = durable.get(&id, &secret).unwrap();
         assert_eq!((info.next_k, info.settings), (30, config.settings.clone()));
-        assert!(
-            matches!(
-                durable.get(&id, "wrong"),
-                Err(ServiceError::PermissionDenied { .. })
-            ),
-            "the secret survives"
-        );
+        assert!(matches!(durable.get(&id, "wrong"), Err(ServiceError::PermissionDenied { .. })), "the secret survives");
         // The retry of the last acknowledged step is the cached reply, solve time included.
-        let retry = durable
-            .step(&id, &secret, &closed_loop_input(29, Some(&reference[28].u)))
-            .unwrap();
+        let retry = durable.step(&id, &secret, &closed_loop_input(29, Some(&reference[28].u))).unwrap();
         assert_eq!(retry, answered);
         for k in 30..60 {
-            let r = durable
-                .step(
-                    &id,
-                    &secret,
-                    &closed_loop_input(k, Some(&reference[k as usize - 1].u)),
-                )
-                .unwrap();
-            assert!(
-                same_reply(&r, &reference[k as usize]),
-                "{estimator:?}: k = {k} differs after the restart"
-            );
+            let r = durable.step(&id, &secret, &closed_loop_input(k, Some(&reference[k as usize - 1].u))).unwrap();
+            assert!(same_reply(&r, &reference[k as usize]), "{estimator:?}: k = {k} differs after the restart");
         }
     }
 }
@@ -731,11 +443,7 @@ fn a_change_the_store_cannot_record_is_refused_and_not_applied() {
         assert!(matches!(e, Err(ServiceError::Unavailable(_))), "{e:?}");
     }
     let info = s.get(&a.id, &a.secret).unwrap();
-    assert_eq!(
-        (info.next_k, s.len()),
-        (1, 1),
-        "a refused change was applied"
-    );
+    assert_eq!((info.next_k, s.len()), (1, 1), "a refused change was applied");
     // The retry of the recorded step still answers from memory, unchanged.
     assert_eq!(s.step(&a.id, &a.secret, &step(0)).unwrap(), first);
     drop(s);
@@ -747,20 +455,9 @@ fn a_change_the_store_cannot_record_is_refused_and_not_applied() {
 #[test]
 fn deleted_and_evicted_sessions_do_not_come_back() {
     let store = TempStore::new("evict");
-    let clock = ManualClock {
-        start: Instant::now(),
-        offset_ms: Arc::new(AtomicU64::new(0)),
-    };
+    let clock = ManualClock { start: Instant::now(), offset_ms: Arc::new(AtomicU64::new(0)) };
     let (gone, evicted, kept) = {
-        let s = Sessions::durable(
-            Limits {
-                idle_ttl: Duration::from_secs(10),
-                ..Limits::default()
-            },
-            clock.clone(),
-            &store.0,
-        )
-        .unwrap();
+        let s = Sessions::durable(Limits { idle_ttl: Duration::from_secs(10), ..Limits::default() }, clock.clone(), &store.0).unwrap();
         let gone = s.create(SessionConfig::default()).unwrap();
         let evicted = s.create(SessionConfig::default()).unwrap();
         s.delete(&gone.id, &gone.secret).unwrap();
@@ -773,14 +470,8 @@ fn deleted_and_evicted_sessions_do_not_come_back() {
     let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
     assert_eq!(s.len(), 1);
     assert!(s.get(&kept.id, &kept.secret).is_ok());
-    assert!(matches!(
-        s.get(&gone.id, &gone.secret),
-        Err(ServiceError::NotFound { .. })
-    ));
-    assert!(matches!(
-        s.get(&evicted.id, &evicted.secret),
-        Err(ServiceError::NotFound { .. })
-    ));
+    assert!(matches!(s.get(&gone.id, &gone.secret), Err(ServiceError::NotFound { .. })));
+    assert!(matches!(s.get(&evicted.id, &evicted.secret), Err(ServiceError::NotFound { .. })));
 }
 
 #[test]

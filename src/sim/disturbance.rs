@@ -54,10 +54,7 @@ impl Default for Wind {
 impl Wind {
     /// A constant force (N) on the vehicle, from the start, no gusts.
     pub fn constant(force: [f64; 3]) -> Self {
-        Self {
-            mean: force,
-            ..Self::default()
-        }
+        Self { mean: force, ..Self::default() }
     }
 
     /// The schedule `e(t)` of the steady forces: 0 before `onset`, a linear ramp, then 1.
@@ -105,10 +102,7 @@ impl Noise {
 
     /// Whether any channel is noisy.
     pub fn is_active(&self) -> bool {
-        self.output_std
-            .iter()
-            .chain(self.velocity_std.iter())
-            .any(|s| *s > 0.0)
+        self.output_std.iter().chain(self.velocity_std.iter()).any(|s| *s > 0.0)
     }
 
     /// Noisy copies of the output and the full state, drawn from `rng`. Draws all 16 normals
@@ -361,11 +355,7 @@ pub fn derivative_with_force(
     }
     for i in 0..3 {
         if !force[i].is_finite() {
-            return Err(ModelError::NonFinite {
-                what: "wind force",
-                index: i,
-                value: force[i],
-            });
+            return Err(ModelError::NonFinite { what: "wind force", index: i, value: force[i] });
         }
     }
     let accel = forced_acceleration(p, x[12], x[14], force);
@@ -397,13 +387,7 @@ fn forced_acceleration(p: &Params, alpha: f64, beta: f64, force: &Vector3<f64>) 
     let k_a = b * b / (a * (a * c - b * b * cb * cb));
     let k_b = b * b / (a * (a * e - b * b));
     let xi = force / a + r_a * (k_a * r_a.dot(force)) + r_b * (k_b * r_b.dot(force));
-    Vector5::new(
-        xi[0],
-        xi[1],
-        xi[2],
-        -b * r_a.dot(&xi) / c,
-        -b * r_b.dot(&xi) / e,
-    )
+    Vector5::new(xi[0], xi[1], xi[2], -b * r_a.dot(&xi) / c, -b * r_b.dot(&xi) / e)
 }
 
 /// One RK4 step of length `dt` with the input and the external force held over the step.
@@ -442,10 +426,7 @@ mod tests {
         let m_eff = p.total_mass() - m * m * l * l / j;
         assert!((a[0] - f[0] / m_eff).abs() < 1e-12, "{}", a[0]);
         assert!((a[1] - f[1] / m_eff).abs() < 1e-12, "{}", a[1]);
-        assert!(
-            (a[2] - f[2] / p.total_mass()).abs() < 1e-12,
-            "vertical sees the full mass"
-        );
+        assert!((a[2] - f[2] / p.total_mass()).abs() < 1e-12, "vertical sees the full mass");
         assert!((a[3] + m * l * a[0] / j).abs() < 1e-9);
         assert!((a[4] + m * l * a[1] / j).abs() < 1e-9);
         // The centre of mass feels F/(M+m): M ẍ + m (ẍ + l α̈) = F.
@@ -457,25 +438,13 @@ mod tests {
     fn closed_form_equals_the_dense_mass_matrix_solve() {
         let mut p = Params::default();
         let f = Vector3::new(0.3, -0.7, 0.2);
-        for (alpha, beta) in [
-            (0.0, 0.0),
-            (0.3, -0.4),
-            (-1.2, 0.9),
-            (2.5, 1.5),
-            (0.7, std::f64::consts::FRAC_PI_2),
-        ] {
+        for (alpha, beta) in [(0.0, 0.0), (0.3, -0.4), (-1.2, 0.9), (2.5, 1.5), (0.7, std::f64::consts::FRAC_PI_2)] {
             for mass in [0.03, 0.5] {
                 p.payload_mass = mass;
                 let mm = mass_matrix(&p, alpha, beta);
-                let dense = mm
-                    .cholesky()
-                    .expect("SPD")
-                    .solve(&Vector5::new(f[0], f[1], f[2], 0.0, 0.0));
+                let dense = mm.cholesky().expect("SPD").solve(&Vector5::new(f[0], f[1], f[2], 0.0, 0.0));
                 let closed = forced_acceleration(&p, alpha, beta, &f);
-                assert!(
-                    (dense - closed).norm() < 1e-9 * dense.norm(),
-                    "α={alpha} β={beta}: {dense} vs {closed}"
-                );
+                assert!((dense - closed).norm() < 1e-9 * dense.norm(), "α={alpha} β={beta}: {dense} vs {closed}");
             }
         }
     }
@@ -504,18 +473,9 @@ mod tests {
             assert!((d1[i] - d0[i] - want).abs() < 1e-12, "entry {i}");
         }
         let bad = Vector3::new(f64::NAN, 0.0, 0.0);
-        assert!(matches!(
-            derivative_with_force(&p, &x, &u, &bad),
-            Err(ModelError::NonFinite {
-                what: "wind force",
-                ..
-            })
-        ));
+        assert!(matches!(derivative_with_force(&p, &x, &u, &bad), Err(ModelError::NonFinite { what: "wind force", .. })));
         // Zero force: bit-for-bit the model's RK4.
-        assert_eq!(
-            rk4_step_with_force(&p, &x, &u, &Vector3::zeros(), 1e-3),
-            model::rk4_step(&p, &x, &u, 1e-3)
-        );
+        assert_eq!(rk4_step_with_force(&p, &x, &u, &Vector3::zeros(), 1e-3), model::rk4_step(&p, &x, &u, 1e-3));
     }
 
     #[test]
@@ -541,24 +501,13 @@ mod tests {
             let mean = v.iter().sum::<f64>() / n as f64;
             let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n as f64;
             let std = var.sqrt();
-            assert!(
-                (mean - wind.mean[axis]).abs() < 0.1 * wind.gust_std[axis],
-                "mean {mean}"
-            );
+            assert!((mean - wind.mean[axis]).abs() < 0.1 * wind.gust_std[axis], "mean {mean}");
             assert!((std / wind.gust_std[axis] - 1.0).abs() < 0.1, "std {std}");
-            let cov = (0..n - lag)
-                .map(|i| (v[i] - mean) * (v[i + lag] - mean))
-                .sum::<f64>()
+            let cov = (0..n - lag).map(|i| (v[i] - mean) * (v[i + lag] - mean)).sum::<f64>()
                 / (n - lag) as f64;
             let rho = cov / var;
-            assert!(
-                (rho - (-1.0f64).exp()).abs() < 0.08,
-                "autocorrelation at T: {rho}"
-            );
+            assert!((rho - (-1.0f64).exp()).abs() < 0.08, "autocorrelation at T: {rho}");
         }
-        assert!(
-            xs.iter().all(|f| f[1] == 0.0),
-            "a zero-std axis stays at its mean"
-        );
+        assert!(xs.iter().all(|f| f[1] == 0.0), "a zero-std axis stays at its mean");
     }
 }

@@ -152,11 +152,7 @@ struct Settle {
 
 impl Settle {
     fn new() -> Self {
-        Self {
-            first_t: None,
-            last_outside: None,
-            outside_now: false,
-        }
+        Self { first_t: None, last_outside: None, outside_now: false }
     }
 
     fn push(&mut self, t: f64, outside: bool) {
@@ -220,22 +216,12 @@ impl MetricsAccumulator {
     ///
     /// Position bands are `settling_band·|step|`, or `settling_band·1 m` when
     /// `|step| < ZERO_STEP` (so a hold-position mission still has a meaningful band).
-    pub fn new(
-        config: &MetricsConfig,
-        initial: &Output,
-        final_reference: &Output,
-        u_before: Input,
-    ) -> Self {
+    pub fn new(config: &MetricsConfig, initial: &Output, final_reference: &Output, u_before: Input) -> Self {
         let mut step = [0.0; 3];
         let mut half_width = [0.0; 3];
         for i in 0..3 {
             step[i] = final_reference[i] - initial[i];
-            half_width[i] = config.settling_band
-                * if step[i].abs() < ZERO_STEP {
-                    1.0
-                } else {
-                    step[i].abs()
-                };
+            half_width[i] = config.settling_band * if step[i].abs() < ZERO_STEP { 1.0 } else { step[i].abs() };
         }
         Self {
             config: *config,
@@ -265,11 +251,7 @@ impl MetricsAccumulator {
         for i in 0..3 {
             let dev = y[i] - self.target[i];
             self.settle[i].push(t, dev.abs() > self.half_width[i]);
-            let past = if self.step[i].abs() < ZERO_STEP {
-                dev.abs()
-            } else {
-                dev * self.step[i].signum()
-            };
+            let past = if self.step[i].abs() < ZERO_STEP { dev.abs() } else { dev * self.step[i].signum() };
             self.overshoot[i] = self.overshoot[i].max(past);
         }
         for (k, idx) in [6, 7].into_iter().enumerate() {
@@ -296,9 +278,7 @@ impl MetricsAccumulator {
         let e = y - r;
         let du = u - self.u_prev;
         self.cost += (0..NY).map(|i| self.config.q[i] * e[i] * e[i]).sum::<f64>()
-            + (0..NU)
-                .map(|i| self.config.r[i] * du[i] * du[i])
-                .sum::<f64>();
+            + (0..NU).map(|i| self.config.r[i] * du[i] * du[i]).sum::<f64>();
         self.u_prev = *u;
         self.thrust = Some(match self.thrust {
             None => (u[0], u[0]),
@@ -329,10 +309,7 @@ impl MetricsAccumulator {
         let (thrust_min, thrust_max) = self.thrust.unwrap_or((0.0, 0.0));
         Metrics {
             cost: self.cost,
-            max_swing: Swing {
-                alpha: self.swing[0],
-                beta: self.swing[1],
-            },
+            max_swing: Swing { alpha: self.swing[0], beta: self.swing[1] },
             settling_time: Settling {
                 x: settled(&self.settle[0]),
                 y: settled(&self.settle[1]),
@@ -340,42 +317,19 @@ impl MetricsAccumulator {
                 alpha: settled(&self.settle[3]),
                 beta: settled(&self.settle[4]),
             },
-            overshoot: Xyz {
-                x: self.overshoot[0],
-                y: self.overshoot[1],
-                z: self.overshoot[2],
-            },
-            constraint_violation: Violation {
-                max: self.violation_max,
-                integral: self.violation_integral,
-            },
-            peaks: Peaks {
-                thrust_max,
-                thrust_min,
-                torque_max: self.torque_max,
-            },
+            overshoot: Xyz { x: self.overshoot[0], y: self.overshoot[1], z: self.overshoot[2] },
+            constraint_violation: Violation { max: self.violation_max, integral: self.violation_integral },
+            peaks: Peaks { thrust_max, thrust_min, torque_max: self.torque_max },
             solver: SolverStats {
                 samples: n,
-                status_counts: self
-                    .status_counts
-                    .iter()
-                    .map(|(k, v)| (k.to_string(), *v))
-                    .collect(),
+                status_counts: self.status_counts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
                 failures: self.failures,
-                iterations_mean: if n == 0 {
-                    0.0
-                } else {
-                    self.iterations_sum as f64 / n as f64
-                },
+                iterations_mean: if n == 0 { 0.0 } else { self.iterations_sum as f64 / n as f64 },
                 iterations_max: self.iterations_max,
                 solve_time_p50_us: rank(0.5),
                 solve_time_p99_us: rank(0.99),
                 solve_time_max_us: self.solve_times.last().copied().unwrap_or(0.0),
-                solve_time_mean_us: if n == 0 {
-                    0.0
-                } else {
-                    self.solve_times.iter().sum::<f64>() / n as f64
-                },
+                solve_time_mean_us: if n == 0 { 0.0 } else { self.solve_times.iter().sum::<f64>() / n as f64 },
             },
         }
     }
@@ -386,12 +340,7 @@ mod tests {
     use super::*;
 
     fn info(status: &'static str, us: f64, it: u32, failed: bool) -> StepInfo {
-        StepInfo {
-            status,
-            solve_time_us: us,
-            iterations: it,
-            failed,
-        }
+        StepInfo { status, solve_time_us: us, iterations: it, failed }
     }
 
     /// x: ramp 0 → 1.2 on [0,1], back to 1.0 on [1,2], then at 1.0 except one dip to 0.97 at
@@ -434,11 +383,7 @@ mod tests {
         assert_eq!(m.settling_time.x, Some(5.0));
         assert!((m.settling_time.alpha.unwrap() - 2.99).abs() < 1e-12);
         assert!((m.settling_time.beta.unwrap() - 1.23).abs() < 1e-12);
-        assert_eq!(
-            m.settling_time.y,
-            Some(0.0),
-            "never outside its absolute band"
-        );
+        assert_eq!(m.settling_time.y, Some(0.0), "never outside its absolute band");
         assert!((m.overshoot.x - 0.2).abs() < 1e-12, "{}", m.overshoot.x);
         assert_eq!(m.overshoot.y, 0.0);
         assert!((m.max_swing.alpha - 0.05).abs() < 1e-15);
@@ -446,11 +391,7 @@ mod tests {
         assert!((m.constraint_violation.max - 0.2).abs() < 1e-12);
         // Exact area of the excess above 1: ½·(1 − 1/1.2)·0.2 + ½·1·0.2.
         let exact = 0.5 * (1.0 - 1.0 / 1.2) * 0.2 + 0.1;
-        assert!(
-            (m.constraint_violation.integral - exact).abs() < 2e-4,
-            "{}",
-            m.constraint_violation.integral
-        );
+        assert!((m.constraint_violation.integral - exact).abs() < 2e-4, "{}", m.constraint_violation.integral);
         // A cut-short mission does not claim settling.
         let mut acc = MetricsAccumulator::new(&cfg, &ys[0], &target, Input::zeros());
         acc.push_point(0.0, &ys[0]);
@@ -460,18 +401,9 @@ mod tests {
     #[test]
     fn settling_helper_on_plain_arrays() {
         let t = [0.0, 1.0, 2.0, 3.0, 4.0];
-        assert_eq!(
-            settling_time(&t, &[0.0, 0.5, 0.99, 1.0, 1.0], 1.0, 0.02),
-            Some(1.0)
-        );
-        assert_eq!(
-            settling_time(&t, &[1.0, 1.0, 1.0, 1.0, 1.0], 1.0, 0.02),
-            Some(0.0)
-        );
-        assert_eq!(
-            settling_time(&t, &[0.0, 1.0, 1.0, 1.0, 0.5], 1.0, 0.02),
-            None
-        );
+        assert_eq!(settling_time(&t, &[0.0, 0.5, 0.99, 1.0, 1.0], 1.0, 0.02), Some(1.0));
+        assert_eq!(settling_time(&t, &[1.0, 1.0, 1.0, 1.0, 1.0], 1.0, 0.02), Some(0.0));
+        assert_eq!(settling_time(&t, &[0.0, 1.0, 1.0, 1.0, 0.5], 1.0, 0.02), None);
         assert_eq!(settling_time(&[], &[], 1.0, 0.02), None);
     }
 
@@ -487,10 +419,7 @@ mod tests {
             acc.push_point(n as f64, &y);
         }
         let m = acc.finish(true);
-        assert!(
-            (m.overshoot.z - 0.3).abs() < 1e-12,
-            "past −2 going down; the rebound above does not count"
-        );
+        assert!((m.overshoot.z - 0.3).abs() < 1e-12, "past −2 going down; the rebound above does not count");
         assert_eq!(m.settling_time.z, None, "outside at the end");
     }
 
@@ -505,40 +434,14 @@ mod tests {
         y[0] = 1.0;
         y[6] = 0.5;
         let r = Output::zeros();
-        acc.push_sample(
-            &y,
-            &r,
-            &Input::new(6.0, 0.1, -0.3, 0.0),
-            &info("optimal", 10.0, 5, false),
-        );
-        acc.push_sample(
-            &Output::zeros(),
-            &r,
-            &Input::new(3.0, 0.1, 0.0, 0.2),
-            &info("fallback", 30.0, 9, true),
-        );
-        acc.push_sample(
-            &Output::zeros(),
-            &r,
-            &Input::new(3.0, 0.1, 0.0, 0.2),
-            &info("optimal", 20.0, 1, false),
-        );
+        acc.push_sample(&y, &r, &Input::new(6.0, 0.1, -0.3, 0.0), &info("optimal", 10.0, 5, false));
+        acc.push_sample(&Output::zeros(), &r, &Input::new(3.0, 0.1, 0.0, 0.2), &info("fallback", 30.0, 9, true));
+        acc.push_sample(&Output::zeros(), &r, &Input::new(3.0, 0.1, 0.0, 0.2), &info("optimal", 20.0, 1, false));
         let m = acc.finish(true);
         // k=0: 2·1 + 0.25 + 0.5·4 + 0.01 + 0.09; k=1: 0.5·9 + 0.09 + 0.04; k=2: 0.
         let expected = 2.0 + 0.25 + 2.0 + 0.01 + 0.09 + 4.5 + 0.09 + 0.04;
-        assert!(
-            (m.cost - expected).abs() < 1e-12,
-            "{} vs {expected}",
-            m.cost
-        );
-        assert_eq!(
-            m.peaks,
-            Peaks {
-                thrust_max: 6.0,
-                thrust_min: 3.0,
-                torque_max: [0.1, 0.3, 0.2]
-            }
-        );
+        assert!((m.cost - expected).abs() < 1e-12, "{} vs {expected}", m.cost);
+        assert_eq!(m.peaks, Peaks { thrust_max: 6.0, thrust_min: 3.0, torque_max: [0.1, 0.3, 0.2] });
         let s = &m.solver;
         assert_eq!(s.samples, 3);
         assert_eq!(s.status_counts.get("optimal"), Some(&2));
@@ -546,14 +449,7 @@ mod tests {
         assert_eq!(s.failures, 1);
         assert!((s.iterations_mean - 5.0).abs() < 1e-12);
         assert_eq!(s.iterations_max, 9);
-        assert_eq!(
-            (
-                s.solve_time_p50_us,
-                s.solve_time_p99_us,
-                s.solve_time_max_us
-            ),
-            (20.0, 30.0, 30.0)
-        );
+        assert_eq!((s.solve_time_p50_us, s.solve_time_p99_us, s.solve_time_max_us), (20.0, 30.0, 30.0));
         assert!((s.solve_time_mean_us - 20.0).abs() < 1e-12);
     }
 }

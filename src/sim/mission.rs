@@ -117,11 +117,7 @@ impl Mission {
         positive("duration", self.duration)?;
         positive("dt", self.dt)?;
         if self.dt > self.duration {
-            return Err(SimError::field(
-                "dt",
-                format!("at most duration = {} s", self.duration),
-                self.dt,
-            ));
+            return Err(SimError::field("dt", format!("at most duration = {} s", self.duration), self.dt));
         }
         positive("policy.sample_time", sample_time)?;
         let ratio = sample_time / self.dt;
@@ -137,10 +133,7 @@ impl Mission {
         if steps > MAX_STEPS as f64 {
             return Err(SimError::field(
                 "duration",
-                format!(
-                    "at most {MAX_STEPS} integration steps of dt = {} s",
-                    self.dt
-                ),
+                format!("at most {MAX_STEPS} integration steps of dt = {} s", self.dt),
                 format!("{} s ({steps} steps)", self.duration),
             ));
         }
@@ -166,10 +159,7 @@ impl Mission {
         }
         positive("divergence_margin", self.divergence_margin)?;
         self.validate_metrics()?;
-        Ok(Plan {
-            steps,
-            steps_per_sample: steps_per_sample as usize,
-        })
+        Ok(Plan { steps, steps_per_sample: steps_per_sample as usize })
     }
 
     fn validate_wind(&self) -> Result<(), SimError> {
@@ -281,13 +271,7 @@ mod tests {
     #[test]
     fn paper_mission_is_valid_at_the_paper_ts() {
         let m = Mission::paper();
-        assert_eq!(
-            m.plan(0.1),
-            Ok(Plan {
-                steps: 10_000,
-                steps_per_sample: 100
-            })
-        );
+        assert_eq!(m.plan(0.1), Ok(Plan { steps: 10_000, steps_per_sample: 100 }));
         assert_eq!(m.reference.final_value()[2], 3.0);
         assert_eq!(m.metrics.output_bounds[7], Some((-0.1745, 0.1745)));
         assert_eq!(m.metrics.q, [1.0; NY]);
@@ -312,23 +296,11 @@ mod tests {
         check(&|_| {}, 0.0004, "policy.sample_time");
         check(&|_| {}, -0.1, "policy.sample_time");
         check(&|m| m.plant.cable_length = 0.0, 0.1, "plant.cable_length");
-        check(
-            &|m| m.initial_state[13] = f64::NAN,
-            0.1,
-            "initial_state.alpha_dot",
-        );
+        check(&|m| m.initial_state[13] = f64::NAN, 0.1, "initial_state.alpha_dot");
         check(&|m| m.record_every = 0, 0.1, "record_every");
-        check(
-            &|m| m.reference = Reference::Waypoints(vec![]),
-            0.1,
-            "reference.waypoints",
-        );
+        check(&|m| m.reference = Reference::Waypoints(vec![]), 0.1, "reference.waypoints");
         check(&|m| m.wind.gust_std[1] = -1.0, 0.1, "wind.gust_std.y");
-        check(
-            &|m| m.wind.gust_time_constant = 0.0,
-            0.1,
-            "wind.gust_time_constant",
-        );
+        check(&|m| m.wind.gust_time_constant = 0.0, 0.1, "wind.gust_time_constant");
         check(&|m| m.wind.mean[2] = f64::NAN, 0.1, "wind.mean.z");
         check(
             &|m| m.wind.payload_mean[0] = f64::INFINITY,
@@ -362,21 +334,9 @@ mod tests {
         );
         check(&|m| m.metrics.q[2] = -1.0, 0.1, "metrics.q.z");
         check(&|m| m.metrics.r[3] = f64::NAN, 0.1, "metrics.r[3]");
-        check(
-            &|m| m.metrics.settling_band = 0.0,
-            0.1,
-            "metrics.settling_band",
-        );
-        check(
-            &|m| m.metrics.swing_threshold = -0.01,
-            0.1,
-            "metrics.swing_threshold",
-        );
-        check(
-            &|m| m.metrics.output_bounds[1] = Some((2.0, 1.0)),
-            0.1,
-            "metrics.output_bounds.y",
-        );
+        check(&|m| m.metrics.settling_band = 0.0, 0.1, "metrics.settling_band");
+        check(&|m| m.metrics.swing_threshold = -0.01, 0.1, "metrics.swing_threshold");
+        check(&|m| m.metrics.output_bounds[1] = Some((2.0, 1.0)), 0.1, "metrics.output_bounds.y");
         // One-sided bounds are allowed.
         let mut m = base.clone();
         m.metrics.output_bounds[3] = Some((f64::NEG_INFINITY, 0.5));
@@ -386,19 +346,11 @@ mod tests {
     #[test]
     fn messages_say_expected_and_got() {
         let e = Mission::paper().validate(0.1005).unwrap_err().to_string();
-        assert!(
-            e.contains("policy.sample_time")
-                && e.contains("multiple of dt = 0.001")
-                && e.contains("0.1005"),
-            "{e}"
-        );
+        assert!(e.contains("policy.sample_time") && e.contains("multiple of dt = 0.001") && e.contains("0.1005"), "{e}");
         let mut m = Mission::paper();
         m.dt = -2.0;
         let e = m.validate(0.1).unwrap_err().to_string();
-        assert!(
-            e.contains("`dt`") && e.contains("> 0") && e.contains("-2"),
-            "{e}"
-        );
+        assert!(e.contains("`dt`") && e.contains("> 0") && e.contains("-2"), "{e}");
     }
 
     #[test]

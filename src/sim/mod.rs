@@ -63,10 +63,6 @@ pub enum SimError {
 impl SimError {
     /// An [`SimError::InvalidField`] from anything printable.
     pub fn field(field: impl Into<String>, expected: impl Into<String>, got: impl Display) -> Self {
-        SimError::InvalidField {
-            field: field.into(),
-            expected: expected.into(),
-            got: got.to_string(),
-        }
+        SimError::InvalidField { field: field.into(), expected: expected.into(), got: got.to_string() }
     }
 }

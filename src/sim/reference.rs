@@ -109,11 +109,7 @@ impl Reference {
                     return Err(SimError::field("reference.t0", "a finite time (s)", t0));
                 }
                 if !(dt.is_finite() && *dt > 0.0) {
-                    return Err(SimError::field(
-                        "reference.dt",
-                        "a finite number > 0 (s)",
-                        dt,
-                    ));
+                    return Err(SimError::field("reference.dt", "a finite number > 0 (s)", dt));
                 }
                 if samples.is_empty() {
                     return Err(SimError::field(
@@ -163,12 +159,7 @@ mod tests {
 
     #[test]
     fn waypoints_hold_the_latest_reached() {
-        let r = Reference::Waypoints(vec![
-            (1.0, out(10.0)),
-            (2.0, out(20.0)),
-            (2.0, out(25.0)),
-            (4.0, out(40.0)),
-        ]);
+        let r = Reference::Waypoints(vec![(1.0, out(10.0)), (2.0, out(20.0)), (2.0, out(25.0)), (4.0, out(40.0))]);
         assert_eq!(r.at(0.0), out(10.0), "before the first: the first");
         assert_eq!(r.at(1.0), out(10.0));
         assert_eq!(r.at(1.999), out(10.0));
@@ -181,11 +172,7 @@ mod tests {
 
     #[test]
     fn samples_interpolate_linearly_and_hold_at_ends() {
-        let r = Reference::Sampled {
-            t0: 1.0,
-            dt: 0.5,
-            samples: vec![out(0.0), out(2.0), out(-1.0)],
-        };
+        let r = Reference::Sampled { t0: 1.0, dt: 0.5, samples: vec![out(0.0), out(2.0), out(-1.0)] };
         assert_eq!(r.at(0.0), out(0.0));
         assert_eq!(r.at(1.0), out(0.0));
         assert!((r.at(1.25) - out(1.0)).norm() < 1e-12);
@@ -195,11 +182,7 @@ mod tests {
         assert_eq!(r.at(1e9), out(-1.0));
         assert_eq!(r.at(f64::NAN), out(0.0));
         assert_eq!(r.final_value(), out(-1.0));
-        let single = Reference::Sampled {
-            t0: 0.0,
-            dt: 1.0,
-            samples: vec![out(3.0)],
-        };
+        let single = Reference::Sampled { t0: 0.0, dt: 1.0, samples: vec![out(3.0)] };
         assert_eq!(single.at(5.0), out(3.0));
     }
 
@@ -215,52 +198,21 @@ mod tests {
         assert!(Reference::Setpoint(out(0.0)).validate().is_ok());
         let mut bad = out(0.0);
         bad[6] = f64::NAN;
-        assert_eq!(
-            field_of(Reference::Setpoint(bad).validate().unwrap_err()),
-            "reference.setpoint.alpha"
-        );
-        assert_eq!(
-            field_of(Reference::Waypoints(vec![]).validate().unwrap_err()),
-            "reference.waypoints"
-        );
+        assert_eq!(field_of(Reference::Setpoint(bad).validate().unwrap_err()), "reference.setpoint.alpha");
+        assert_eq!(field_of(Reference::Waypoints(vec![]).validate().unwrap_err()), "reference.waypoints");
         let w = Reference::Waypoints(vec![(0.0, out(0.0)), (2.0, out(0.0)), (1.0, out(0.0))]);
         let e = w.validate().unwrap_err();
-        assert!(
-            e.to_string().contains("nondecreasing") && e.to_string().contains("got 1"),
-            "{e}"
-        );
+        assert!(e.to_string().contains("nondecreasing") && e.to_string().contains("got 1"), "{e}");
         assert_eq!(field_of(e), "reference.waypoints[2].time");
         let w = Reference::Waypoints(vec![(f64::INFINITY, out(0.0))]);
-        assert_eq!(
-            field_of(w.validate().unwrap_err()),
-            "reference.waypoints[0].time"
-        );
-        let s = Reference::Sampled {
-            t0: 0.0,
-            dt: 0.0,
-            samples: vec![out(0.0)],
-        };
+        assert_eq!(field_of(w.validate().unwrap_err()), "reference.waypoints[0].time");
+        let s = Reference::Sampled { t0: 0.0, dt: 0.0, samples: vec![out(0.0)] };
         assert_eq!(field_of(s.validate().unwrap_err()), "reference.dt");
-        let s = Reference::Sampled {
-            t0: f64::NAN,
-            dt: 0.1,
-            samples: vec![out(0.0)],
-        };
+        let s = Reference::Sampled { t0: f64::NAN, dt: 0.1, samples: vec![out(0.0)] };
         assert_eq!(field_of(s.validate().unwrap_err()), "reference.t0");
-        let s = Reference::Sampled {
-            t0: 0.0,
-            dt: 0.1,
-            samples: vec![],
-        };
+        let s = Reference::Sampled { t0: 0.0, dt: 0.1, samples: vec![] };
         assert_eq!(field_of(s.validate().unwrap_err()), "reference.samples");
-        let s = Reference::Sampled {
-            t0: 0.0,
-            dt: 0.1,
-            samples: vec![out(0.0), bad],
-        };
-        assert_eq!(
-            field_of(s.validate().unwrap_err()),
-            "reference.samples[1].alpha"
-        );
+        let s = Reference::Sampled { t0: 0.0, dt: 0.1, samples: vec![out(0.0), bad] };
+        assert_eq!(field_of(s.validate().unwrap_err()), "reference.samples[1].alpha");
     }
 }

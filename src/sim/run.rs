@@ -228,13 +228,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         }
         let t_k = n as f64 * dt;
         let (measured, measured_state) = mission.noise.measure(&x, &mut noise_rng);
-        let obs = Observation {
-            k,
-            t: t_k,
-            outputs: measured,
-            state: measured_state,
-            reference: &mission.reference,
-        };
+        let obs = Observation { k, t: t_k, outputs: measured, state: measured_state, reference: &mission.reference };
         let action = match policy.act(&obs) {
             Ok(a) => a,
             Err(msg) => {
@@ -250,12 +244,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             break;
         }
         u = action.u;
-        acc.push_sample(
-            &model::output(&x),
-            &mission.reference.at(t_k),
-            &u,
-            &action.info,
-        );
+        acc.push_sample(&model::output(&x), &mission.reference.at(t_k), &u, &action.info);
         samples.push(SampleRecord {
             k,
             t: t_k,

@@ -35,12 +35,7 @@ where
                 let (mission, mut policy) = make(i)?;
                 run(&mission, policy.as_mut())
             }))
-            .unwrap_or_else(|payload| {
-                Err(SimError::Panicked {
-                    index: i,
-                    message: panic_message(&*payload),
-                })
-            });
+            .unwrap_or_else(|payload| Err(SimError::Panicked { index: i, message: panic_message(&*payload) }));
             let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
             if let Some(report) = progress {
                 report(finished, n);

@@ -16,11 +16,7 @@ struct Constant {
 
 impl Constant {
     fn new(ts: f64, u: Input) -> Self {
-        Self {
-            ts,
-            u,
-            seen: Vec::new(),
-        }
+        Self { ts, u, seen: Vec::new() }
     }
 }
 
@@ -30,15 +26,7 @@ impl Policy for Constant {
     }
     fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
         self.seen.push((obs.outputs, obs.state));
-        Ok(Action {
-            u: self.u,
-            info: StepInfo {
-                status: "constant",
-                solve_time_us: 0.0,
-                iterations: 0,
-                failed: false,
-            },
-        })
+        Ok(Action { u: self.u, info: StepInfo { status: "constant", solve_time_us: 0.0, iterations: 0, failed: false } })
     }
 }
 
@@ -54,19 +42,10 @@ impl Policy for Alternating {
         self.ts
     }
     fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
-        let s = if obs.k.is_multiple_of(2) {
-            self.a
-        } else {
-            -self.a
-        };
+        let s = if obs.k.is_multiple_of(2) { self.a } else { -self.a };
         Ok(Action {
             u: Input::new(self.hover * (1.0 + s), 0.0, 0.0, 0.0),
-            info: StepInfo {
-                status: "alt",
-                solve_time_us: 1.0,
-                iterations: 1,
-                failed: false,
-            },
+            info: StepInfo { status: "alt", solve_time_us: 1.0, iterations: 1, failed: false },
         })
     }
 }
@@ -83,16 +62,10 @@ impl Policy for AltitudePd {
     }
     fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
         let r = obs.reference.at(obs.t)[2];
-        let u1 = (self.hover + 2.0 * (r - obs.outputs[2]) - 1.5 * obs.state[5])
-            .clamp(0.0, 2.0 * self.hover);
+        let u1 = (self.hover + 2.0 * (r - obs.outputs[2]) - 1.5 * obs.state[5]).clamp(0.0, 2.0 * self.hover);
         Ok(Action {
             u: Input::new(u1, 0.0, 0.0, 0.0),
-            info: StepInfo {
-                status: if obs.k.is_multiple_of(3) { "a" } else { "b" },
-                solve_time_us: obs.k as f64,
-                iterations: 2,
-                failed: obs.k.is_multiple_of(5),
-            },
+            info: StepInfo { status: if obs.k.is_multiple_of(3) { "a" } else { "b" }, solve_time_us: obs.k as f64, iterations: 2, failed: obs.k.is_multiple_of(5) },
         })
     }
 }
@@ -113,25 +86,9 @@ impl Policy for FailsAt {
                 return Err("boom".into());
             }
             let u = Input::new(f64::NAN, 0.0, 0.0, 0.0);
-            return Ok(Action {
-                u,
-                info: StepInfo {
-                    status: "nan",
-                    solve_time_us: 0.0,
-                    iterations: 0,
-                    failed: false,
-                },
-            });
+            return Ok(Action { u, info: StepInfo { status: "nan", solve_time_us: 0.0, iterations: 0, failed: false } });
         }
-        Ok(Action {
-            u: Params::default().hover_input(),
-            info: StepInfo {
-                status: "ok",
-                solve_time_us: 0.0,
-                iterations: 0,
-                failed: false,
-            },
-        })
+        Ok(Action { u: Params::default().hover_input(), info: StepInfo { status: "ok", solve_time_us: 0.0, iterations: 0, failed: false } })
     }
 }
 
@@ -154,32 +111,14 @@ fn hovering_with_hover_thrust_stays_put_and_scores_zero() {
     assert_eq!(r.samples.len(), 100);
     assert!((r.samples[37].t - 3.7).abs() < 1e-12);
     let mt = &r.metrics;
-    assert!(
-        mt.cost.abs() < 1e-20,
-        "Δu_0 is measured from the plant's hover input: {}",
-        mt.cost
-    );
+    assert!(mt.cost.abs() < 1e-20, "Δu_0 is measured from the plant's hover input: {}", mt.cost);
     assert!(mt.max_swing.alpha < 1e-12 && mt.max_swing.beta < 1e-12);
     let s = mt.settling_time;
-    assert_eq!(
-        [s.x, s.y, s.z, s.alpha, s.beta],
-        [Some(0.0); 5],
-        "never left the band"
-    );
+    assert_eq!([s.x, s.y, s.z, s.alpha, s.beta], [Some(0.0); 5], "never left the band");
     assert!(mt.overshoot.x < 1e-12 && mt.overshoot.y < 1e-12 && mt.overshoot.z < 1e-12);
-    assert_eq!(
-        mt.constraint_violation.max, 0.0,
-        "on the lower bounds, not past them"
-    );
+    assert_eq!(mt.constraint_violation.max, 0.0, "on the lower bounds, not past them");
     assert_eq!(mt.constraint_violation.integral, 0.0);
-    assert_eq!(
-        mt.peaks,
-        Peaks {
-            thrust_max: m.plant.hover_thrust(),
-            thrust_min: m.plant.hover_thrust(),
-            torque_max: [0.0; 3]
-        }
-    );
+    assert_eq!(mt.peaks, Peaks { thrust_max: m.plant.hover_thrust(), thrust_min: m.plant.hover_thrust(), torque_max: [0.0; 3] });
     assert_eq!(mt.solver.samples, 100);
     assert_eq!(mt.solver.status_counts.get("constant"), Some(&100));
     assert_eq!(mt.solver.failures, 0);
@@ -197,10 +136,7 @@ fn free_fall_follows_half_g_t_squared() {
         let z = -0.5 * g * t * t;
         assert!((x[4] - z).abs() < 1e-9, "t = {t}: z = {} vs {z}", x[4]);
         assert!((x[5] + g * t).abs() < 1e-9);
-        let others: f64 = (0..16)
-            .filter(|i| *i != 4 && *i != 5)
-            .map(|i| x[i].abs())
-            .sum();
+        let others: f64 = (0..16).filter(|i| *i != 4 && *i != 5).map(|i| x[i].abs()).sum();
         assert!(others < 1e-12, "falling level, the payload does not swing");
     }
     assert!((r.final_state[4] + 0.5 * g).abs() < 1e-9);
@@ -212,11 +148,7 @@ fn inputs_are_held_for_one_sample_period() {
     m.duration = 1.0;
     m.record_every = 1;
     let (ts, a) = (0.05, 0.5);
-    let mut pol = Alternating {
-        ts,
-        hover: m.plant.hover_thrust(),
-        a,
-    };
+    let mut pol = Alternating { ts, hover: m.plant.hover_thrust(), a };
     let r = run(&m, &mut pol).unwrap();
     let g = m.plant.gravity;
     // Exact ZOH answer: constant acceleration ±a·g over each period [k·Ts, (k+1)·Ts).
@@ -260,11 +192,7 @@ fn recorded_references_follow_waypoints() {
         assert_eq!(rr[0], if *t >= 0.42 { 0.5 } else { 0.0 }, "t = {t}");
     }
     // Cost at samples: x is 0 but the reference is 0.5 from the 5th sample on.
-    assert!(
-        (r.metrics.cost - 5.0 * 0.25).abs() < 1e-12,
-        "{}",
-        r.metrics.cost
-    );
+    assert!((r.metrics.cost - 5.0 * 0.25).abs() < 1e-12, "{}", r.metrics.cost);
 }
 
 fn noisy_mission(seed: u64) -> Mission {
@@ -310,10 +238,7 @@ fn measurement_noise_has_the_configured_std_and_agrees_between_views() {
     };
     let mut pol = Constant::new(m.dt, m.plant.hover_input());
     let r = run(&m, &mut pol).unwrap();
-    assert!(
-        r.final_state.norm() < 1e-12,
-        "noise is not fed to the plant"
-    );
+    assert!(r.final_state.norm() < 1e-12, "noise is not fed to the plant");
     let n = pol.seen.len();
     assert_eq!(n, 10_000);
     let sample_std = |f: &dyn Fn(&(Output, State)) -> f64| {
@@ -329,24 +254,14 @@ fn measurement_noise_has_the_configured_std_and_agrees_between_views() {
             if want == 0.0 {
                 assert_eq!(got, 0.0, "channel {i}");
             } else {
-                assert!(
-                    (got / want - 1.0).abs() < 0.1,
-                    "channel {i}: {got} vs {want}"
-                );
+                assert!((got / want - 1.0).abs() < 0.1, "channel {i}: {got} vs {want}");
             }
         }
-        assert!(
-            pol.seen.iter().all(|(y, x)| y[i] == x[j]),
-            "same draw on output and state entry {i}"
-        );
+        assert!(pol.seen.iter().all(|(y, x)| y[i] == x[j]), "same draw on output and state entry {i}");
     }
     // Independent channels: x and y noise uncorrelated.
     let cov = pol.seen.iter().map(|o| o.0[0] * o.0[1]).sum::<f64>() / n as f64;
-    assert!(
-        (cov / (std[0] * std[1])).abs() < 0.05,
-        "correlation {}",
-        cov / (std[0] * std[1])
-    );
+    assert!((cov / (std[0] * std[1])).abs() < 0.05, "correlation {}", cov / (std[0] * std[1]));
 }
 
 #[test]
@@ -365,14 +280,8 @@ fn constant_wind_pushes_the_centre_of_mass_at_f_over_total_mass() {
         let com_y = (mq * x[2] + mp * (x[2] + l * x[14].sin())) / p.total_mass();
         let want_x = 0.5 * f[0] / p.total_mass() * t * t;
         let want_y = 0.5 * f[1] / p.total_mass() * t * t;
-        assert!(
-            (com_x - want_x).abs() < 1e-9 + 1e-7 * want_x.abs(),
-            "t = {t}: {com_x} vs {want_x}"
-        );
-        assert!(
-            (com_y - want_y).abs() < 1e-9 + 1e-7 * want_y.abs(),
-            "t = {t}: {com_y} vs {want_y}"
-        );
+        assert!((com_x - want_x).abs() < 1e-9 + 1e-7 * want_x.abs(), "t = {t}: {com_x} vs {want_x}");
+        assert!((com_y - want_y).abs() < 1e-9 + 1e-7 * want_y.abs(), "t = {t}: {com_y} vs {want_y}");
     }
     // The quad alone starts at F / (M + m·Ip/(m l² + Ip)) ≈ F/M: the payload hangs from a pivot.
     let m_eff = p.total_mass() - mp * mp * l * l / (mp * l * l + p.ip);
@@ -397,15 +306,7 @@ impl Policy for Overflows {
         if obs.k >= self.at {
             u[0] = 1e308; // finite, so the policy is not at fault; u1/(M+m) is not
         }
-        Ok(Action {
-            u,
-            info: StepInfo {
-                status: "ok",
-                solve_time_us: 0.0,
-                iterations: 0,
-                failed: false,
-            },
-        })
+        Ok(Action { u, info: StepInfo { status: "ok", solve_time_us: 0.0, iterations: 0, failed: false } })
     }
 }
 
@@ -413,32 +314,15 @@ impl Policy for Overflows {
 fn a_plant_failure_mid_mission_ends_it_with_a_partial_result() {
     let m = hover_mission();
     let r = run(&m, &mut Overflows { at: 3 }).unwrap();
-    let Termination::PlantError(msg) = &r.termination else {
-        panic!("{:?}", r.termination)
-    };
+    let Termination::PlantError(msg) = &r.termination else { panic!("{:?}", r.termination) };
     assert!(msg.contains("at t = 0.3"), "{msg}");
     assert!((r.end_time - 0.3).abs() < 1e-12, "{}", r.end_time);
     assert_eq!(*r.trajectory.t.last().unwrap(), r.end_time);
-    assert_eq!(
-        r.trajectory.len(),
-        31,
-        "0, 10 ms, …, 300 ms, not duplicated"
-    );
+    assert_eq!(r.trajectory.len(), 31, "0, 10 ms, …, 300 ms, not duplicated");
     assert_eq!(*r.trajectory.states.last().unwrap(), r.final_state);
-    assert!(
-        r.final_state.norm() < 1e-12,
-        "the last valid state, before the failing step"
-    );
-    assert_eq!(
-        r.samples.len(),
-        4,
-        "the sample that asked for it is recorded"
-    );
-    assert_eq!(
-        r.metrics.settling_time,
-        Settling::default(),
-        "a failed mission has not settled"
-    );
+    assert!(r.final_state.norm() < 1e-12, "the last valid state, before the failing step");
+    assert_eq!(r.samples.len(), 4, "the sample that asked for it is recorded");
+    assert_eq!(r.metrics.settling_time, Settling::default(), "a failed mission has not settled");
     assert_eq!(r.metrics.peaks.thrust_max, 1e308);
 }
 
@@ -447,9 +331,7 @@ fn a_singular_initial_attitude_fails_at_the_first_step() {
     let mut m = hover_mission();
     m.initial_state[8] = std::f64::consts::FRAC_PI_2;
     let r = run(&m, &mut Constant::new(0.1, m.plant.hover_input())).unwrap();
-    let Termination::PlantError(msg) = &r.termination else {
-        panic!("{:?}", r.termination)
-    };
+    let Termination::PlantError(msg) = &r.termination else { panic!("{:?}", r.termination) };
     assert!(msg.contains("at t = 0 s"), "{msg}");
     assert_eq!(r.end_time, 0.0);
     assert_eq!(r.trajectory.len(), 1);
@@ -466,9 +348,7 @@ fn a_policy_error_or_nan_input_ends_the_mission() {
     assert_eq!(*r.trajectory.t.last().unwrap(), r.end_time);
     assert_eq!(r.trajectory.len(), 31);
     let r = run(&m, &mut FailsAt { at: 0, nan: true }).unwrap();
-    let Termination::PolicyError(msg) = &r.termination else {
-        panic!("{:?}", r.termination)
-    };
+    let Termination::PolicyError(msg) = &r.termination else { panic!("{:?}", r.termination) };
     assert!(msg.contains("non-finite") && msg.contains("u[0]"), "{msg}");
     assert!(r.samples.is_empty());
     assert_eq!(r.trajectory.len(), 1);
@@ -479,10 +359,7 @@ fn a_policy_error_or_nan_input_ends_the_mission() {
 fn an_invalid_mission_is_an_error_before_anything_runs() {
     let mut pol = Constant::new(0.1005, Input::zeros());
     let e = run(&Mission::paper(), &mut pol).unwrap_err();
-    assert!(
-        matches!(&e, SimError::InvalidField { field, .. } if field == "policy.sample_time"),
-        "{e}"
-    );
+    assert!(matches!(&e, SimError::InvalidField { field, .. } if field == "policy.sample_time"), "{e}");
     assert!(pol.seen.is_empty());
 }
 
@@ -511,11 +388,7 @@ fn sweep_equals_sequential_runs_and_reports_progress() {
     for (i, res) in results.iter().enumerate() {
         match make(i) {
             Err(e) => assert_eq!(res.as_ref().unwrap_err(), &e),
-            Ok((m, mut p)) => assert_eq!(
-                res.as_ref().unwrap(),
-                &run(&m, p.as_mut()).unwrap(),
-                "mission {i}"
-            ),
+            Ok((m, mut p)) => assert_eq!(res.as_ref().unwrap(), &run(&m, p.as_mut()).unwrap(), "mission {i}"),
         }
     }
     let mut seen = reported.into_inner().unwrap();
@@ -539,23 +412,14 @@ fn a_panicking_mission_does_not_take_the_sweep_down() {
         3,
         |i| {
             let m = hover_mission();
-            let p: Box<dyn Policy + Send> = if i == 1 {
-                Box::new(Panics)
-            } else {
-                Box::new(Constant::new(0.1, m.plant.hover_input()))
-            };
+            let p: Box<dyn Policy + Send> =
+                if i == 1 { Box::new(Panics) } else { Box::new(Constant::new(0.1, m.plant.hover_input())) };
             Ok((m, p))
         },
         None,
     );
     assert!(results[0].is_ok() && results[2].is_ok());
-    assert_eq!(
-        results[1],
-        Err(SimError::Panicked {
-            index: 1,
-            message: "policy bug".into()
-        })
-    );
+    assert_eq!(results[1], Err(SimError::Panicked { index: 1, message: "policy bug".into() }));
 }
 
 #[test]

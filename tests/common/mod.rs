@@ -35,15 +35,7 @@ where
     S: AsRef<OsStr>,
 {
     let mut child = Command::new(env!("CARGO_BIN_EXE_payload-mpc"))
-        .args([
-            "serve",
-            "--grpc-addr",
-            "127.0.0.1:0",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--log-format",
-            "json",
-        ])
+        .args(["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--log-format", "json"])
         .args(args)
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
@@ -51,26 +43,12 @@ where
         .spawn()
         .expect("the server binary starts");
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let first = lines
-        .next()
-        .expect("a first log line")
-        .expect("readable log");
-    let v: Value = serde_json::from_str(&first)
-        .unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
+    let first = lines.next().expect("a first log line").expect("readable log");
+    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
     assert_eq!(v["fields"]["message"], "payload-mpc serving", "{first}");
-    let addr = |k: &str| {
-        v["fields"][k]
-            .as_str()
-            .unwrap_or_else(|| panic!("no {k} in {first}"))
-            .to_string()
-    };
+    let addr = |k: &str| v["fields"][k].as_str().unwrap_or_else(|| panic!("no {k} in {first}")).to_string();
     let (grpc, http) = (addr("grpc"), addr("http"));
     // Keep draining the log so the server never blocks on a full pipe.
     std::thread::spawn(move || for _ in lines {});
-    Server {
-        child,
-        grpc,
-        http,
-        first_line: v,
-    }
+    Server { child, grpc, http, first_line: v }
 }

@@ -15,12 +15,9 @@
 #[path = "common/flight.rs"]
 mod flight;
 
-use payload_mpc_client::{
-    Client, Estimator, GrpcClient, RestClient, Session, SessionConfig, TlsConfig,
-};
+use payload_mpc_client::{Client, Estimator, GrpcClient, RestClient, Session, SessionConfig, TlsConfig};
 
-const USAGE: &str =
-    "usage: closed_loop [--grpc URL | --rest URL] [--token TOKEN] [--ca FILE] [--duration S]";
+const USAGE: &str = "usage: closed_loop [--grpc URL | --rest URL] [--token TOKEN] [--ca FILE] [--duration S]";
 
 struct Args {
     grpc: Option<String>,
@@ -31,19 +28,10 @@ struct Args {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut args = Args {
-        grpc: None,
-        rest: None,
-        token: None,
-        ca: None,
-        duration: 10.0,
-    };
+    let mut args = Args { grpc: None, rest: None, token: None, ca: None, duration: 10.0 };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
-        let mut value = || {
-            it.next()
-                .ok_or_else(|| format!("{flag} expects a value\n{USAGE}"))
-        };
+        let mut value = || it.next().ok_or_else(|| format!("{flag} expects a value\n{USAGE}"));
         match flag.as_str() {
             "--grpc" => args.grpc = Some(value()?),
             "--rest" => args.rest = Some(value()?),
@@ -51,9 +39,7 @@ fn parse_args() -> Result<Args, String> {
             "--ca" => args.ca = Some(value()?),
             "--duration" => {
                 let v = value()?;
-                args.duration = v
-                    .parse()
-                    .map_err(|_| format!("--duration expects seconds, got `{v}`"))?;
+                args.duration = v.parse().map_err(|_| format!("--duration expects seconds, got `{v}`"))?;
             }
             "-h" | "--help" => return Err(USAGE.to_string()),
             other => return Err(format!("unknown argument `{other}`\n{USAGE}")),
@@ -102,8 +88,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         }
     };
     let transport = client.transport();
-    let mut session =
-        Session::create(client, &SessionConfig::with_estimator(Estimator::FullState)).await?;
+    let mut session = Session::create(client, &SessionConfig::with_estimator(Estimator::FullState)).await?;
     // Over gRPC the steps go over one StepStream; over REST this does nothing.
     session.open_stream().await?;
     let started = std::time::Instant::now();
@@ -113,20 +98,11 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let f = result?;
     closed?;
     let (alpha_bound, beta_bound) = flight::SWING_BOUNDS;
-    println!(
-        "flew {:.1} s over {transport}: {} steps in {:.2?}",
-        args.duration,
-        f.steps,
-        started.elapsed()
-    );
+    println!("flew {:.1} s over {transport}: {} steps in {:.2?}", args.duration, f.steps, started.elapsed());
     println!("max |alpha| = {:.4} rad (bound {alpha_bound})", f.max_alpha);
     println!("max |beta|  = {:.4} rad (bound {beta_bound})", f.max_beta);
     println!("final position error = {:.4} m", f.final_position_error);
-    let statuses: Vec<String> = f
-        .statuses
-        .iter()
-        .map(|(s, n)| format!("{s}: {n}"))
-        .collect();
+    let statuses: Vec<String> = f.statuses.iter().map(|(s, n)| format!("{s}: {n}")).collect();
     println!("step statuses: {}", statuses.join(", "));
     Ok(())
 }

@@ -3,8 +3,7 @@
 use serde_json::Value;
 
 use crate::types::{
-    Health, MissionResult, NewSession, SessionConfig, SessionInfo, SessionKey, StepReply,
-    StepRequest, SweepProgress,
+    Health, MissionResult, NewSession, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest, SweepProgress,
 };
 use crate::{GrpcClient, RestClient, Result};
 
@@ -107,13 +106,7 @@ mod tests {
 
     /// Compiles only if the futures can be spawned on a multi-threaded runtime.
     #[allow(dead_code)]
-    fn futures_are_send(
-        c: &Client,
-        s: &mut Session,
-        stream: &mut StepStream,
-        req: &StepRequest,
-        v: &Value,
-    ) {
+    fn futures_are_send(c: &Client, s: &mut Session, stream: &mut StepStream, req: &StepRequest, v: &Value) {
         is_send(&c.create_session(&SessionConfig::default()));
         is_send(&c.step(req));
         is_send(&c.run_mission(v));

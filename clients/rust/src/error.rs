@@ -106,26 +106,18 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     /// A transport failure from any error.
-    pub(crate) fn transport(
-        e: impl Into<Box<dyn std::error::Error + Send + Sync + 'static>>,
-    ) -> Self {
+    pub(crate) fn transport(e: impl Into<Box<dyn std::error::Error + Send + Sync + 'static>>) -> Self {
         Self::Transport(e.into())
     }
 
     /// A response that is not what was expected.
     pub(crate) fn protocol(expected: impl Into<String>, got: impl Into<String>) -> Self {
-        Self::Protocol {
-            expected: expected.into(),
-            got: got.into(),
-        }
+        Self::Protocol { expected: expected.into(), got: got.into() }
     }
 
     /// A request this client refuses before sending it.
     pub(crate) fn invalid(field: impl Into<String>, description: impl Into<String>) -> Self {
-        Self::Invalid {
-            field: field.into(),
-            description: description.into(),
-        }
+        Self::Invalid { field: field.into(), description: description.into() }
     }
 
     /// The field a field-level error names (`Invalid`, `Conflict`, `PermissionDenied` about
@@ -142,10 +134,7 @@ impl Error {
     /// `ResourceExhausted`, `Transport`). A step retried with the same `k` is answered at most
     /// once by the server, so retrying a step is always safe.
     pub fn is_retryable(&self) -> bool {
-        matches!(
-            self,
-            Self::Unavailable { .. } | Self::ResourceExhausted { .. } | Self::Transport(_)
-        )
+        matches!(self, Self::Unavailable { .. } | Self::ResourceExhausted { .. } | Self::Transport(_))
     }
 
     /// Renames the field of a field-level error.
@@ -174,24 +163,13 @@ impl Error {
                 let (field, description) = first.unwrap_or_else(|| (String::new(), message));
                 Self::PermissionDenied { field, description }
             }
-            Code::NotFound => Self::NotFound {
-                message: with_field(message, first),
-            },
-            Code::Unauthenticated => Self::Unauthenticated {
-                message: with_field(message, first),
-            },
-            Code::Unavailable => Self::Unavailable {
-                message: with_field(message, first),
-                retry_after: None,
-            },
-            Code::ResourceExhausted => Self::ResourceExhausted {
-                message: with_field(message, first),
-                retry_after: None,
-            },
-            other => Self::Server {
-                code: code_name(other).to_string(),
-                message: with_field(message, first),
-            },
+            Code::NotFound => Self::NotFound { message: with_field(message, first) },
+            Code::Unauthenticated => Self::Unauthenticated { message: with_field(message, first) },
+            Code::Unavailable => Self::Unavailable { message: with_field(message, first), retry_after: None },
+            Code::ResourceExhausted => {
+                Self::ResourceExhausted { message: with_field(message, first), retry_after: None }
+            }
+            other => Self::Server { code: code_name(other).to_string(), message: with_field(message, first) },
         }
     }
 }
@@ -212,20 +190,11 @@ impl From<tonic::Status> for Error {
     fn from(status: tonic::Status) -> Self {
         let mut fields: Vec<(String, String)> = status
             .get_details_bad_request()
-            .map(|b| {
-                b.field_violations
-                    .into_iter()
-                    .map(|v| (v.field, v.description))
-                    .collect()
-            })
+            .map(|b| b.field_violations.into_iter().map(|v| (v.field, v.description)).collect())
             .unwrap_or_default();
         if fields.is_empty() {
             if let Some(p) = status.get_details_precondition_failure() {
-                fields = p
-                    .violations
-                    .into_iter()
-                    .map(|v| (v.subject, v.description))
-                    .collect();
+                fields = p.violations.into_iter().map(|v| (v.subject, v.description)).collect();
             }
         }
         // A status made by the client's own transport (connect refused, connection reset)
@@ -237,10 +206,7 @@ impl From<tonic::Status> for Error {
                 if let Some(tls) = crate::tls::tls_cause(source) {
                     return crate::tls::handshake_error("the server", tls);
                 }
-                return Self::Unavailable {
-                    message: format!("{}: {}", status.message(), chain(source)),
-                    retry_after: None,
-                };
+                return Self::Unavailable { message: format!("{}: {}", status.message(), chain(source)), retry_after: None };
             }
         }
         Self::from_code(status.code(), status.message(), &fields)
@@ -334,27 +300,11 @@ pub(crate) fn from_problem(status: u16, retry_after: Option<Duration>, body: &[u
     let problem: Problem = match serde_json::from_slice(body) {
         Ok(p) => p,
         // Not a problem document (a proxy's page, an empty body): keep what it says.
-        Err(_) => Problem {
-            detail: snippet(body),
-            ..Problem::default()
-        },
+        Err(_) => Problem { detail: snippet(body), ..Problem::default() },
     };
-    let first = problem
-        .errors
-        .into_iter()
-        .next()
-        .map(|f| (f.field, f.message));
-    let detail = if problem.detail.is_empty() {
-        format!("HTTP {status}")
-    } else {
-        problem.detail
-    };
-    let kind = problem
-        .type_
-        .rsplit(':')
-        .next()
-        .unwrap_or_default()
-        .to_string();
+    let first = problem.errors.into_iter().next().map(|f| (f.field, f.message));
+    let detail = if problem.detail.is_empty() { format!("HTTP {status}") } else { problem.detail };
+    let kind = problem.type_.rsplit(':').next().unwrap_or_default().to_string();
     match status {
         400 | 413 | 415 | 422 => {
             let (field, description) = first.unwrap_or_else(|| ("body".to_string(), detail));
@@ -370,18 +320,9 @@ pub(crate) fn from_problem(status: u16, retry_after: Option<Duration>, body: &[u
             let (field, description) = first.unwrap_or_else(|| (String::new(), detail));
             Error::Conflict { field, description }
         }
-        429 => Error::ResourceExhausted {
-            message: detail,
-            retry_after,
-        },
-        503 => Error::Unavailable {
-            message: detail,
-            retry_after,
-        },
-        _ => Error::Server {
-            code: status.to_string(),
-            message: detail,
-        },
+        429 => Error::ResourceExhausted { message: detail, retry_after },
+        503 => Error::Unavailable { message: detail, retry_after },
+        _ => Error::Server { code: status.to_string(), message: detail },
     }
 }
 
@@ -416,40 +357,22 @@ mod tests {
         }
         let conflict = br#"{"type":"urn:payload-mpc:problem:failed-precondition","detail":"k: expected 3, got 5",
             "errors":[{"field":"k","message":"expected 3, got 5"}]}"#;
-        assert!(
-            matches!(from_problem(409, None, conflict), Error::Conflict { field, .. } if field == "k")
-        );
-        let cancelled =
-            br#"{"type":"urn:payload-mpc:problem:cancelled","detail":"cancelled","errors":[]}"#;
-        assert!(
-            matches!(from_problem(409, None, cancelled), Error::Server { code, .. } if code == "409")
-        );
+        assert!(matches!(from_problem(409, None, conflict), Error::Conflict { field, .. } if field == "k"));
+        let cancelled = br#"{"type":"urn:payload-mpc:problem:cancelled","detail":"cancelled","errors":[]}"#;
+        assert!(matches!(from_problem(409, None, cancelled), Error::Server { code, .. } if code == "409"));
         let e = from_problem(503, Some(Duration::from_secs(1)), b"not json");
-        assert!(
-            matches!(e, Error::Unavailable { retry_after: Some(_), ref message } if message.contains("not json"))
-        );
-        assert!(matches!(
-            from_problem(401, None, b"{}"),
-            Error::Unauthenticated { .. }
-        ));
+        assert!(matches!(e, Error::Unavailable { retry_after: Some(_), ref message } if message.contains("not json")));
+        assert!(matches!(from_problem(401, None, b"{}"), Error::Unauthenticated { .. }));
         let denied = br#"{"type":"urn:payload-mpc:problem:permission-denied","detail":"no secret",
             "errors":[{"field":"secret","message":"expected the session's secret, got none"}]}"#;
         let e = from_problem(403, None, denied);
-        assert!(
-            matches!(&e, Error::PermissionDenied { description, .. } if description.contains("got none")),
-            "{e:?}"
-        );
+        assert!(matches!(&e, Error::PermissionDenied { description, .. } if description.contains("got none")), "{e:?}");
         assert_eq!(e.field(), Some("secret"));
         let operator = br#"{"type":"urn:payload-mpc:problem:permission-denied","detail":"needs a token","errors":[]}"#;
         let e = from_problem(403, None, operator);
-        assert!(
-            matches!(&e, Error::PermissionDenied { description, .. } if description == "needs a token"),
-            "{e:?}"
-        );
+        assert!(matches!(&e, Error::PermissionDenied { description, .. } if description == "needs a token"), "{e:?}");
         assert_eq!(e.field(), None);
-        assert!(
-            matches!(from_problem(500, None, b""), Error::Server { code, .. } if code == "500")
-        );
+        assert!(matches!(from_problem(500, None, b""), Error::Server { code, .. } if code == "500"));
     }
 
     #[test]
@@ -464,36 +387,17 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        assert!(matches!(
-            Error::from(tonic::Status::not_found("no session")),
-            Error::NotFound { .. }
-        ));
-        assert!(matches!(
-            Error::from(tonic::Status::unauthenticated("x")),
-            Error::Unauthenticated { .. }
-        ));
+        assert!(matches!(Error::from(tonic::Status::not_found("no session")), Error::NotFound { .. }));
+        assert!(matches!(Error::from(tonic::Status::unauthenticated("x")), Error::Unauthenticated { .. }));
         let mut details = tonic_types::ErrorDetails::new();
         details.add_bad_request_violation("secret", "not this session's secret");
-        let denied = Error::from(tonic::Status::with_error_details(
-            Code::PermissionDenied,
-            "secret: …",
-            details,
-        ));
-        assert!(
-            matches!(&denied, Error::PermissionDenied { field, .. } if field == "secret"),
-            "{denied:?}"
-        );
+        let denied = Error::from(tonic::Status::with_error_details(Code::PermissionDenied, "secret: …", details));
+        assert!(matches!(&denied, Error::PermissionDenied { field, .. } if field == "secret"), "{denied:?}");
         let operator = Error::from(tonic::Status::permission_denied("needs a token"));
-        assert!(
-            matches!(&operator, Error::PermissionDenied { field, description } if field.is_empty() && description == "needs a token")
-        );
-        assert!(
-            matches!(Error::from(tonic::Status::internal("x")), Error::Server { code, .. } if code == "INTERNAL")
-        );
-        assert!(
-            matches!(Error::from_code(Code::FailedPrecondition, "", &[("k".into(), "expected 2, got 5".into())]),
-            Error::Conflict { field, .. } if field == "k")
-        );
+        assert!(matches!(&operator, Error::PermissionDenied { field, description } if field.is_empty() && description == "needs a token"));
+        assert!(matches!(Error::from(tonic::Status::internal("x")), Error::Server { code, .. } if code == "INTERNAL"));
+        assert!(matches!(Error::from_code(Code::FailedPrecondition, "", &[("k".into(), "expected 2, got 5".into())]),
+            Error::Conflict { field, .. } if field == "k"));
         for code in [Code::InvalidArgument, Code::Unauthenticated, Code::DataLoss] {
             assert_eq!(code_of_name(code_name(code)), Some(code));
         }

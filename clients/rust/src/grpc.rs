@@ -17,9 +17,8 @@ use crate::num::fixed;
 use crate::proto as pb;
 use crate::tls::{handshake_error, tls_cause, TlsConfig};
 use crate::types::{
-    Coefficients, ControllerConfig, ControllerKind, Estimator, Health, KalmanPrediction,
-    MissionResult, NewSession, Preset, Reference, SessionConfig, SessionInfo, SessionKey, Solver,
-    Status, StepReply, StepRequest, SweepProgress,
+    Coefficients, ControllerConfig, ControllerKind, Estimator, Health, KalmanPrediction, MissionResult, NewSession, Preset, Reference,
+    SessionConfig, SessionInfo, SessionKey, Solver, Status, StepReply, StepRequest, SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -40,19 +39,15 @@ const SESSION_ID_METADATA: &str = "x-session-id";
 /// sensitive, so tonic never logs it) and its id as `x-session-id`.
 fn on_session<T>(key: &SessionKey, message: T) -> Result<tonic::Request<T>> {
     let mut request = tonic::Request::new(message);
-    let mut secret: MetadataValue<Ascii> = key.secret().parse().map_err(|_| {
-        Error::invalid(
-            "secret",
-            "expected the session's secret in visible ASCII, got other characters",
-        )
-    })?;
+    let mut secret: MetadataValue<Ascii> = key
+        .secret()
+        .parse()
+        .map_err(|_| Error::invalid("secret", "expected the session's secret in visible ASCII, got other characters"))?;
     secret.set_sensitive(true);
-    let id: MetadataValue<Ascii> = key.id().parse().map_err(|_| {
-        Error::invalid(
-            "session_id",
-            "expected a session id in visible ASCII, got other characters",
-        )
-    })?;
+    let id: MetadataValue<Ascii> = key
+        .id()
+        .parse()
+        .map_err(|_| Error::invalid("session_id", "expected a session id in visible ASCII, got other characters"))?;
     request.metadata_mut().insert(SECRET_METADATA, secret);
     request.metadata_mut().insert(SESSION_ID_METADATA, id);
     Ok(request)
@@ -67,10 +62,7 @@ fn endpoint_of(mut url: String, scheme: &str) -> Result<(Endpoint, String)> {
         url = format!("{scheme}://{url}");
     }
     let ep = Endpoint::from_shared(url.clone()).map_err(|e| {
-        Error::invalid(
-            "endpoint",
-            format!("expected a URL like {scheme}://127.0.0.1:50051, got `{url}` ({e})"),
-        )
+        Error::invalid("endpoint", format!("expected a URL like {scheme}://127.0.0.1:50051, got `{url}` ({e})"))
     })?;
     Ok((ep, url))
 }
@@ -85,19 +77,12 @@ pub struct BearerAuth(Option<MetadataValue<Ascii>>);
 impl std::fmt::Debug for BearerAuth {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // Never print the token itself.
-        f.write_str(if self.0.is_some() {
-            "BearerAuth(<set>)"
-        } else {
-            "BearerAuth(none)"
-        })
+        f.write_str(if self.0.is_some() { "BearerAuth(<set>)" } else { "BearerAuth(none)" })
     }
 }
 
 impl Interceptor for BearerAuth {
-    fn call(
-        &mut self,
-        mut request: tonic::Request<()>,
-    ) -> std::result::Result<tonic::Request<()>, tonic::Status> {
+    fn call(&mut self, mut request: tonic::Request<()>) -> std::result::Result<tonic::Request<()>, tonic::Status> {
         if let Some(v) = &self.0 {
             request.metadata_mut().insert("authorization", v.clone());
         }
@@ -107,8 +92,7 @@ impl Interceptor for BearerAuth {
 
 /// The generated tonic client, with the token interceptor: for calls the typed API does not
 /// make (see [`GrpcClient::raw`]).
-pub type RawClient =
-    pb::controller_client::ControllerClient<InterceptedService<Channel, BearerAuth>>;
+pub type RawClient = pb::controller_client::ControllerClient<InterceptedService<Channel, BearerAuth>>;
 
 /// A gRPC connection to the controller service. Cheap to clone (clones share one HTTP/2
 /// connection); every method takes `&self`.
@@ -145,10 +129,7 @@ impl GrpcClient {
     pub async fn connect_with_tls(endpoint: impl Into<String>, tls: &TlsConfig) -> Result<Self> {
         let (ep, url) = endpoint_of(endpoint.into(), "https")?;
         if ep.uri().scheme_str() != Some("https") {
-            return Err(Error::invalid(
-                "endpoint",
-                format!("expected an https:// URL with TLS settings, got `{url}`"),
-            ));
+            return Err(Error::invalid("endpoint", format!("expected an https:// URL with TLS settings, got `{url}`")));
         }
         Self::connect_endpoint(ep, url, Some(tls)).await
     }
@@ -157,22 +138,14 @@ impl GrpcClient {
         let mut ep = ep.tcp_nodelay(true).connect_timeout(CONNECT_TIMEOUT);
         if let Some(tls) = tls {
             let trusted = tls.trusted()?;
-            let config = ClientTlsConfig::new()
-                .trust_anchors(trusted.anchors)
-                .timeout(CONNECT_TIMEOUT);
-            ep = ep.tls_config(config).map_err(|e| Error::Tls {
-                message: format!("for {url}: {}", chain(&e)),
-            })?;
+            let config = ClientTlsConfig::new().trust_anchors(trusted.anchors).timeout(CONNECT_TIMEOUT);
+            ep = ep.tls_config(config).map_err(|e| Error::Tls { message: format!("for {url}: {}", chain(&e)) })?;
         }
         let channel = ep.connect().await.map_err(|e| match tls_cause(&e) {
             Some(t) => handshake_error(&url, t),
             None => Error::transport(format!("cannot connect to {url}: {}", chain(&e))),
         })?;
-        Ok(Self {
-            channel,
-            auth: BearerAuth::default(),
-            endpoint: url,
-        })
+        Ok(Self { channel, auth: BearerAuth::default(), endpoint: url })
     }
 
     /// The same connection, sending `authorization: Bearer <token>` on every call.
@@ -181,9 +154,9 @@ impl GrpcClient {
     ///
     /// [`Error::Invalid`] (field `token`) for a token that cannot be metadata (not visible ASCII).
     pub fn with_token(mut self, token: &str) -> Result<Self> {
-        let mut value: MetadataValue<Ascii> = format!("Bearer {token}").parse().map_err(|_| {
-            Error::invalid("token", "expected visible ASCII characters, got others")
-        })?;
+        let mut value: MetadataValue<Ascii> = format!("Bearer {token}")
+            .parse()
+            .map_err(|_| Error::invalid("token", "expected visible ASCII characters, got others"))?;
         value.set_sensitive(true);
         self.auth = BearerAuth(Some(value));
         Ok(self)
@@ -197,12 +170,9 @@ impl GrpcClient {
     /// The generated client on this connection, with the token, for calls the typed API does
     /// not make. Map its `tonic::Status` errors with `Error::from`.
     pub fn raw(&self) -> RawClient {
-        pb::controller_client::ControllerClient::with_interceptor(
-            self.channel.clone(),
-            self.auth.clone(),
-        )
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES)
+        pb::controller_client::ControllerClient::with_interceptor(self.channel.clone(), self.auth.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES)
     }
 
     /// Creates a session; `&SessionConfig::default()` is the paper's controller tracking (1, 2, 3).
@@ -210,30 +180,17 @@ impl GrpcClient {
     /// description.
     pub async fn create_session(&self, config: &SessionConfig) -> Result<NewSession> {
         config.controller.check()?;
-        let reply = self
-            .raw()
-            .create_session(create_request(config))
-            .await?
-            .into_inner();
+        let reply = self.raw().create_session(create_request(config)).await?.into_inner();
         if reply.secret.is_empty() {
-            return Err(Error::protocol(
-                "the session's secret in the CreateSession reply",
-                "none",
-            ));
+            return Err(Error::protocol("the session's secret in the CreateSession reply", "none"));
         }
         let key = SessionKey::new(reply.id.clone(), reply.secret.clone());
-        Ok(NewSession {
-            key,
-            info: session_info(reply)?,
-        })
+        Ok(NewSession { key, info: session_info(reply)? })
     }
 
     /// Describes one session.
     pub async fn get_session(&self, key: &SessionKey) -> Result<SessionInfo> {
-        let reply = self
-            .raw()
-            .get_session(on_session(key, session_ref(key))?)
-            .await?;
+        let reply = self.raw().get_session(on_session(key, session_ref(key))?).await?;
         session_info(reply.into_inner())
     }
 
@@ -241,38 +198,25 @@ impl GrpcClient {
     /// by a server started with a token ([`Error::PermissionDenied`] otherwise).
     pub async fn list_sessions(&self) -> Result<Vec<SessionInfo>> {
         let reply = self.raw().list_sessions(pb::ListSessionsRequest {}).await?;
-        reply
-            .into_inner()
-            .sessions
-            .into_iter()
-            .map(session_info)
-            .collect()
+        reply.into_inner().sessions.into_iter().map(session_info).collect()
     }
 
     /// Back to step 0: fresh estimator, hover as the previous input.
     pub async fn reset_session(&self, key: &SessionKey) -> Result<SessionInfo> {
-        let reply = self
-            .raw()
-            .reset_session(on_session(key, session_ref(key))?)
-            .await?;
+        let reply = self.raw().reset_session(on_session(key, session_ref(key))?).await?;
         session_info(reply.into_inner())
     }
 
     /// Deletes a session.
     pub async fn delete_session(&self, key: &SessionKey) -> Result<()> {
-        self.raw()
-            .delete_session(on_session(key, session_ref(key))?)
-            .await?;
+        self.raw().delete_session(on_session(key, session_ref(key))?).await?;
         Ok(())
     }
 
     /// One controller step (unary). For a high-rate loop, [`GrpcClient::step_stream`] saves
     /// the per-call overhead.
     pub async fn step(&self, request: &StepRequest) -> Result<StepReply> {
-        let reply = self
-            .raw()
-            .step(on_session(&request.session, step_request(request))?)
-            .await?;
+        let reply = self.raw().step(on_session(&request.session, step_request(request))?).await?;
         step_reply(reply.into_inner())
     }
 
@@ -282,31 +226,15 @@ impl GrpcClient {
     pub async fn step_stream(&self, key: &SessionKey) -> Result<StepStream> {
         // Capacity 1: the handle sends one request and waits for its reply before the next.
         let (tx, rx) = mpsc::channel(1);
-        let replies = self
-            .raw()
-            .step_stream(on_session(key, ReceiverStream::new(rx))?)
-            .await?
-            .into_inner();
-        Ok(StepStream {
-            tx: Some(tx),
-            replies,
-            timeout: Some(DEFAULT_STREAM_REPLY_TIMEOUT),
-            broken: None,
-        })
+        let replies = self.raw().step_stream(on_session(key, ReceiverStream::new(rx))?).await?.into_inner();
+        Ok(StepStream { tx: Some(tx), replies, timeout: Some(DEFAULT_STREAM_REPLY_TIMEOUT), broken: None })
     }
 
     /// Flies one mission on the server's nonlinear plant. `mission` is the mission JSON
     /// (`{}` is the paper scenario); error fields are paths in it (`body` for the whole).
     pub async fn run_mission(&self, mission: &Value) -> Result<MissionResult> {
-        let request = pb::RunMissionRequest {
-            mission_json: mission.to_string(),
-            include_trajectory: true,
-        };
-        let reply = self
-            .raw()
-            .run_mission(request)
-            .await
-            .map_err(|s| Error::from(s).map_field(mission_field))?;
+        let request = pb::RunMissionRequest { mission_json: mission.to_string(), include_trajectory: true };
+        let reply = self.raw().run_mission(request).await.map_err(|s| Error::from(s).map_field(mission_field))?;
         MissionResult::from_json(reply.into_inner().result_json.as_bytes())
     }
 
@@ -324,23 +252,14 @@ impl GrpcClient {
             missions_json: missions.iter().map(Value::to_string).collect(),
             include_trajectories: true,
         };
-        let mut events = self
-            .raw()
-            .run_sweep(request)
-            .await
-            .map_err(|s| Error::from(s).map_field(sweep_field))?
-            .into_inner();
+        let mut events =
+            self.raw().run_sweep(request).await.map_err(|s| Error::from(s).map_field(sweep_field))?.into_inner();
         let mut slots: Vec<Option<Result<MissionResult>>> = missions.iter().map(|_| None).collect();
-        while let Some(event) = events
-            .message()
-            .await
-            .map_err(|s| Error::from(s).map_field(sweep_field))?
-        {
+        while let Some(event) = events.message().await.map_err(|s| Error::from(s).map_field(sweep_field))? {
             match event.event {
-                Some(pb::sweep_event::Event::Progress(p)) => on_progress(SweepProgress {
-                    done: p.done,
-                    total: p.total,
-                }),
+                Some(pb::sweep_event::Event::Progress(p)) => {
+                    on_progress(SweepProgress { done: p.done, total: p.total })
+                }
                 Some(pb::sweep_event::Event::Item(item)) => {
                     let i = usize::try_from(item.index).unwrap_or(usize::MAX);
                     let Some(slot) = slots.get_mut(i) else {
@@ -352,13 +271,9 @@ impl GrpcClient {
                     *slot = Some(match item.result {
                         Some(r) => MissionResult::from_json(r.result_json.as_bytes()),
                         None => {
-                            let fields: Vec<(String, String)> = item
-                                .error
-                                .into_iter()
-                                .map(|e| (e.field, e.description))
-                                .collect();
-                            Err(Error::from_code(Code::InvalidArgument, "", &fields)
-                                .map_field(|f| item_field(i, f)))
+                            let fields: Vec<(String, String)> =
+                                item.error.into_iter().map(|e| (e.field, e.description)).collect();
+                            Err(Error::from_code(Code::InvalidArgument, "", &fields).map_field(|f| item_field(i, f)))
                         }
                     });
                 }
@@ -370,12 +285,7 @@ impl GrpcClient {
             .into_iter()
             .enumerate()
             .map(|(i, s)| {
-                s.ok_or_else(|| {
-                    Error::protocol(
-                        format!("a result for mission {i}"),
-                        "the end of the sweep stream",
-                    )
-                })
+                s.ok_or_else(|| Error::protocol(format!("a result for mission {i}"), "the end of the sweep stream"))
             })
             .collect()
     }
@@ -384,11 +294,7 @@ impl GrpcClient {
     pub async fn health(&self) -> Result<Health> {
         use tonic_health::pb::health_check_response::ServingStatus;
         let mut health = tonic_health::pb::health_client::HealthClient::new(self.channel.clone());
-        let reply = health
-            .check(tonic_health::pb::HealthCheckRequest {
-                service: SERVICE_NAME.into(),
-            })
-            .await?;
+        let reply = health.check(tonic_health::pb::HealthCheckRequest { service: SERVICE_NAME.into() }).await?;
         Ok(match reply.into_inner().status() {
             ServingStatus::Serving => Health::Serving,
             _ => Health::NotServing,
@@ -432,14 +338,10 @@ impl StepStream {
     /// Sends one step and waits for its reply.
     pub async fn step(&mut self, request: &StepRequest) -> Result<StepReply> {
         if let Some(why) = &self.broken {
-            return Err(Error::transport(format!(
-                "the step stream broke earlier ({why}); open a new one"
-            )));
+            return Err(Error::transport(format!("the step stream broke earlier ({why}); open a new one")));
         }
         let Some(tx) = &self.tx else {
-            return Err(Error::transport(
-                "the step stream was closed; open a new one",
-            ));
+            return Err(Error::transport("the step stream was closed; open a new one"));
         };
         if tx.send(step_request(request)).await.is_err() {
             // The call is over; its status says why.
@@ -458,10 +360,7 @@ impl StepStream {
                     // A late reply would be read as the answer to the next request.
                     let why = format!("no StepReply within {t:?}");
                     self.break_with(why.clone());
-                    return Err(Error::Unavailable {
-                        message: why,
-                        retry_after: None,
-                    });
+                    return Err(Error::Unavailable { message: why, retry_after: None });
                 }
             },
             None => next.await,
@@ -500,10 +399,9 @@ impl StepStream {
         };
         match tokio::time::timeout(Duration::from_secs(5), drain).await {
             Ok(r) => r.map_err(Error::from),
-            Err(_) => Err(Error::Unavailable {
-                message: "the stream did not close within 5 s".into(),
-                retry_after: None,
-            }),
+            Err(_) => {
+                Err(Error::Unavailable { message: "the stream did not close within 5 s".into(), retry_after: None })
+            }
         }
     }
 }
@@ -616,9 +514,7 @@ fn create_request(c: &SessionConfig) -> pb::CreateSessionRequest {
 }
 
 fn session_ref(key: &SessionKey) -> pb::SessionRef {
-    pb::SessionRef {
-        session_id: key.id().to_string(),
-    }
+    pb::SessionRef { session_id: key.id().to_string() }
 }
 
 fn session_info(s: pb::SessionInfo) -> Result<SessionInfo> {
@@ -650,12 +546,10 @@ fn session_info(s: pb::SessionInfo) -> Result<SessionInfo> {
 fn step_request(r: &StepRequest) -> pb::StepRequest {
     let reference = r.reference.as_ref().map(|r| pb::Reference {
         kind: Some(match r {
-            Reference::Setpoint(s) => {
-                pb::reference::Kind::Setpoint(pb::Setpoint { values: s.to_vec() })
+            Reference::Setpoint(s) => pb::reference::Kind::Setpoint(pb::Setpoint { values: s.to_vec() }),
+            Reference::Preview(rows) => {
+                pb::reference::Kind::Preview(pb::Preview { values: rows.iter().flatten().copied().collect() })
             }
-            Reference::Preview(rows) => pb::reference::Kind::Preview(pb::Preview {
-                values: rows.iter().flatten().copied().collect(),
-            }),
         }),
     });
     pb::StepRequest {
@@ -669,19 +563,12 @@ fn step_request(r: &StepRequest) -> pb::StepRequest {
 
 fn step_reply(r: pb::StepReply) -> Result<StepReply> {
     if let Some(code) = &r.error_code {
-        let fields: Vec<(String, String)> = r
-            .error
-            .into_iter()
-            .map(|e| (e.field, e.description))
-            .collect();
+        let fields: Vec<(String, String)> = r.error.into_iter().map(|e| (e.field, e.description)).collect();
         return Err(match code_of_name(code) {
             Some(c) => Error::from_code(c, "", &fields),
             None => Error::Server {
                 code: code.clone(),
-                message: fields
-                    .first()
-                    .map(|(f, d)| format!("{f}: {d}"))
-                    .unwrap_or_default(),
+                message: fields.first().map(|(f, d)| format!("{f}: {d}")).unwrap_or_default(),
             },
         });
     }
@@ -708,10 +595,7 @@ mod tests {
     fn fields_follow_the_rest_names() {
         assert_eq!(mission_field("mission_json.controller.ny"), "controller.ny");
         assert_eq!(mission_field("mission_json"), "body");
-        assert_eq!(
-            sweep_field("missions_json[2].duration"),
-            "missions[2].duration"
-        );
+        assert_eq!(sweep_field("missions_json[2].duration"), "missions[2].duration");
         assert_eq!(item_field(2, "missions_json[2].duration"), "duration");
         assert_eq!(item_field(2, "missions_json[2]"), "mission");
     }
@@ -721,41 +605,24 @@ mod tests {
         let r = pb::StepReply {
             k: 3,
             error_code: Some("FAILED_PRECONDITION".into()),
-            error: vec![pb::FieldError {
-                field: "k".into(),
-                description: "expected 2, got 3".into(),
-            }],
+            error: vec![pb::FieldError { field: "k".into(), description: "expected 2, got 3".into() }],
             ..Default::default()
         };
         match step_reply(r).unwrap_err() {
             Error::Conflict { field, description } => {
-                assert_eq!(
-                    (field.as_str(), description.as_str()),
-                    ("k", "expected 2, got 3")
-                )
+                assert_eq!((field.as_str(), description.as_str()), ("k", "expected 2, got 3"))
             }
             other => panic!("{other:?}"),
         }
-        let short = pb::StepReply {
-            u: vec![1.0; 3],
-            status: "optimal".into(),
-            ..Default::default()
-        };
+        let short = pb::StepReply { u: vec![1.0; 3], status: "optimal".into(), ..Default::default() };
         let e = step_reply(short).unwrap_err();
-        assert!(
-            e.to_string()
-                .contains("expected 4 numbers in StepReply.u, got 3"),
-            "{e}"
-        );
+        assert!(e.to_string().contains("expected 4 numbers in StepReply.u, got 3"), "{e}");
     }
 
     #[test]
     fn previews_are_flattened_row_by_row() {
-        let req = StepRequest::new(&SessionKey::new("s", "x"), 0, [0.0; 8])
-            .with_reference(Reference::Preview(vec![[1.0; 8], [2.0; 8]]));
-        let Some(pb::reference::Kind::Preview(p)) =
-            step_request(&req).reference.and_then(|r| r.kind)
-        else {
+        let req = StepRequest::new(&SessionKey::new("s", "x"), 0, [0.0; 8]).with_reference(Reference::Preview(vec![[1.0; 8], [2.0; 8]]));
+        let Some(pb::reference::Kind::Preview(p)) = step_request(&req).reference.and_then(|r| r.kind) else {
             panic!("a preview")
         };
         assert_eq!(p.values.len(), 16);

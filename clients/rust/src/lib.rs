@@ -62,9 +62,8 @@ pub use rest::RestClient;
 pub use session::Session;
 pub use tls::TlsConfig;
 pub use types::{
-    Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health,
-    Iterations, KalmanPrediction, KalmanSettings, Metrics, MissionResult, NewSession, OutputBounds,
-    Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig, SessionInfo, SessionKey,
-    Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest,
-    SweepProgress, Swing, Termination, Trajectory, Violation, Xyz,
+    Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
+    Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,
+    SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
+    Termination, Trajectory, Violation, Xyz,
 };

@@ -11,8 +11,8 @@ use serde_json::{json, Value};
 use crate::error::{chain, from_problem, snippet};
 use crate::tls::{handshake_error, tls_cause, TlsConfig};
 use crate::types::{
-    Health, MissionResult, NewSession, Reference, SessionConfig, SessionInfo, SessionKey,
-    StepReply, StepRequest, SweepProgress,
+    Health, MissionResult, NewSession, Reference, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest,
+    SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -112,10 +112,7 @@ impl RestClient {
     pub fn new_with_tls(base_url: &str, tls: &TlsConfig) -> Result<Self> {
         let base = parse_base(base_url, "https")?;
         if base.scheme() != "https" {
-            return Err(Error::invalid(
-                "base_url",
-                format!("expected an https:// URL with TLS settings, got `{base_url}`"),
-            ));
+            return Err(Error::invalid("base_url", format!("expected an https:// URL with TLS settings, got `{base_url}`")));
         }
         Self::build(base, Some(tls))
     }
@@ -129,23 +126,16 @@ impl RestClient {
             // Only what `tls` trusts: the crate's one trust store, the same as gRPC's.
             builder = builder.tls_built_in_root_certs(false);
             for der in tls.trusted()?.ders {
-                let cert = reqwest::Certificate::from_der(&der).map_err(|e| Error::Tls {
-                    message: format!("a trusted certificate reqwest refused: {e}"),
-                })?;
+                let cert = reqwest::Certificate::from_der(&der)
+                    .map_err(|e| Error::Tls { message: format!("a trusted certificate reqwest refused: {e}") })?;
                 builder = builder.add_root_certificate(cert);
             }
         }
         let http = builder.build().map_err(|e| match tls {
-            Some(_) => Error::Tls {
-                message: format!("cannot set up TLS for {base}: {}", describe(&e)),
-            },
+            Some(_) => Error::Tls { message: format!("cannot set up TLS for {base}: {}", describe(&e)) },
             None => Error::transport(e),
         })?;
-        Ok(Self {
-            http,
-            base,
-            token: None,
-        })
+        Ok(Self { http, base, token: None })
     }
 
     /// The same client, sending `Authorization: Bearer <token>` on every call.
@@ -154,9 +144,8 @@ impl RestClient {
     ///
     /// [`Error::Invalid`] (field `token`) for a token that cannot be a header value.
     pub fn with_token(mut self, token: &str) -> Result<Self> {
-        let mut value = HeaderValue::from_str(&format!("Bearer {token}")).map_err(|_| {
-            Error::invalid("token", "expected visible ASCII characters, got others")
-        })?;
+        let mut value = HeaderValue::from_str(&format!("Bearer {token}"))
+            .map_err(|_| Error::invalid("token", "expected visible ASCII characters, got others"))?;
         value.set_sensitive(true);
         self.token = Some(value);
         Ok(self)
@@ -179,9 +168,7 @@ impl RestClient {
 
     /// The URL of a path (`/v1/sweeps/abc?trajectories=true`) under the base (its prefix kept).
     fn path_url(&self, path: &str) -> Url {
-        let (path, query) = path
-            .split_once('?')
-            .map_or((path, None), |(p, q)| (p, Some(q)));
+        let (path, query) = path.split_once('?').map_or((path, None), |(p, q)| (p, Some(q)));
         let segments: Vec<&str> = path.split('/').filter(|s| !s.is_empty()).collect();
         let mut url = self.url(&segments);
         url.set_query(query);
@@ -199,12 +186,8 @@ impl RestClient {
     /// `request` on the session `key` opens: its secret as `X-Session-Secret` (marked
     /// sensitive).
     fn on_session(&self, request: RequestBuilder, key: &SessionKey) -> Result<RequestBuilder> {
-        let mut secret = HeaderValue::from_str(key.secret()).map_err(|_| {
-            Error::invalid(
-                "secret",
-                "expected the session's secret in visible ASCII, got other characters",
-            )
-        })?;
+        let mut secret = HeaderValue::from_str(key.secret())
+            .map_err(|_| Error::invalid("secret", "expected the session's secret in visible ASCII, got other characters"))?;
         secret.set_sensitive(true);
         Ok(request.header(SECRET_HEADER, secret))
     }
@@ -222,10 +205,7 @@ impl RestClient {
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.trim().parse::<u64>().ok())
             .map(Duration::from_secs);
-        let body = resp
-            .bytes()
-            .await
-            .map_err(|e| Error::transport(describe(&e)))?;
+        let body = resp.bytes().await.map_err(|e| Error::transport(describe(&e)))?;
         if (200..300).contains(&status) {
             Ok((status, body.to_vec()))
         } else {
@@ -242,20 +222,14 @@ impl RestClient {
     /// `GET` a path under the base (`"/v1/scenarios/paper"`) and answer its JSON: for routes the
     /// typed API does not cover.
     pub async fn get_json(&self, path: &str) -> Result<Value> {
-        self.call(
-            self.request(Method::GET, self.path_url(path)),
-            "a JSON document",
-        )
-        .await
+        self.call(self.request(Method::GET, self.path_url(path)), "a JSON document").await
     }
 
     /// `POST` a JSON body to a path under the base and answer the reply's JSON (`null` for an
     /// empty reply): for routes and bodies the typed API does not cover (grid sweeps, raw
     /// step bodies).
     pub async fn post_json(&self, path: &str, body: &Value) -> Result<Value> {
-        let (_, bytes) = self
-            .send(self.request(Method::POST, self.path_url(path)).json(body))
-            .await?;
+        let (_, bytes) = self.send(self.request(Method::POST, self.path_url(path)).json(body)).await?;
         if bytes.is_empty() {
             return Ok(Value::Null);
         }
@@ -267,24 +241,14 @@ impl RestClient {
     /// description.
     pub async fn create_session(&self, config: &SessionConfig) -> Result<NewSession> {
         config.controller.check()?;
-        let req = self
-            .request(Method::POST, self.url(&["v1", "sessions"]))
-            .json(config);
-        let created: Created = self
-            .call(req, "a created session (SessionInfo with its secret)")
-            .await?;
-        Ok(NewSession {
-            key: SessionKey::new(created.info.id.clone(), created.secret),
-            info: created.info,
-        })
+        let req = self.request(Method::POST, self.url(&["v1", "sessions"])).json(config);
+        let created: Created = self.call(req, "a created session (SessionInfo with its secret)").await?;
+        Ok(NewSession { key: SessionKey::new(created.info.id.clone(), created.secret), info: created.info })
     }
 
     /// Describes one session.
     pub async fn get_session(&self, key: &SessionKey) -> Result<SessionInfo> {
-        let req = self.on_session(
-            self.request(Method::GET, self.url(&["v1", "sessions", key.id()])),
-            key,
-        )?;
+        let req = self.on_session(self.request(Method::GET, self.url(&["v1", "sessions", key.id()])), key)?;
         self.call(req, "a SessionInfo document").await
     }
 
@@ -292,10 +256,7 @@ impl RestClient {
     /// by a server started with a token ([`Error::PermissionDenied`] otherwise).
     pub async fn list_sessions(&self) -> Result<Vec<SessionInfo>> {
         let req = self.request(Method::GET, self.url(&["v1", "sessions"]));
-        Ok(self
-            .call::<SessionList>(req, "a session list")
-            .await?
-            .sessions)
+        Ok(self.call::<SessionList>(req, "a session list").await?.sessions)
     }
 
     /// Back to step 0: fresh estimator, hover as the previous input.
@@ -307,10 +268,7 @@ impl RestClient {
 
     /// Deletes a session.
     pub async fn delete_session(&self, key: &SessionKey) -> Result<()> {
-        let req = self.on_session(
-            self.request(Method::DELETE, self.url(&["v1", "sessions", key.id()])),
-            key,
-        )?;
+        let req = self.on_session(self.request(Method::DELETE, self.url(&["v1", "sessions", key.id()])), key)?;
         self.send(req).await?;
         Ok(())
     }
@@ -324,18 +282,14 @@ impl RestClient {
             reference: request.reference.as_ref(),
         };
         let url = self.url(&["v1", "sessions", request.session.id(), "step"]);
-        let req = self
-            .on_session(self.request(Method::POST, url), &request.session)?
-            .json(&body);
+        let req = self.on_session(self.request(Method::POST, url), &request.session)?.json(&body);
         self.call(req, "a StepReply document").await
     }
 
     /// Flies one mission on the server's nonlinear plant. `mission` is the mission JSON
     /// (`{}` is the paper scenario); error fields are paths in it (`body` for the whole).
     pub async fn run_mission(&self, mission: &Value) -> Result<MissionResult> {
-        let req = self
-            .request(Method::POST, self.url(&["v1", "missions"]))
-            .json(mission);
+        let req = self.request(Method::POST, self.url(&["v1", "missions"])).json(mission);
         let (_, body) = self.send(req).await?;
         MissionResult::from_json(&body)
     }
@@ -350,29 +304,18 @@ impl RestClient {
         missions: &[Value],
         mut on_progress: impl FnMut(SweepProgress) + Send,
     ) -> Result<Vec<Result<MissionResult>>> {
-        let req = self
-            .request(Method::POST, self.url(&["v1", "sweeps"]))
-            .json(&json!({ "missions": missions }));
+        let req = self.request(Method::POST, self.url(&["v1", "sweeps"])).json(&json!({ "missions": missions }));
         let started: SweepStarted = self.call(req, "a started sweep").await?;
         let mut url = self.url(&["v1", "sweeps", &started.id]);
         url.set_query(Some("trajectories=true"));
         let mut last = None;
         let mut wait = SWEEP_POLL_MIN;
         let results = loop {
-            let status: SweepStatus = self
-                .call(self.request(Method::GET, url.clone()), "a sweep status")
-                .await?;
-            let done = if status.results.is_some() {
-                status.total
-            } else {
-                status.done
-            };
+            let status: SweepStatus = self.call(self.request(Method::GET, url.clone()), "a sweep status").await?;
+            let done = if status.results.is_some() { status.total } else { status.done };
             if last != Some(done) {
                 last = Some(done);
-                on_progress(SweepProgress {
-                    done,
-                    total: status.total,
-                });
+                on_progress(SweepProgress { done, total: status.total });
             }
             if let Some(results) = status.results {
                 break results;
@@ -381,27 +324,16 @@ impl RestClient {
             wait = (wait * 2).min(SWEEP_POLL_MAX);
         };
         // The record is no longer needed; the server would drop it later on its own.
-        let _ = self
-            .send(self.request(Method::DELETE, self.url(&["v1", "sweeps", &started.id])))
-            .await;
+        let _ = self.send(self.request(Method::DELETE, self.url(&["v1", "sweeps", &started.id]))).await;
         if results.len() != missions.len() {
-            return Err(Error::protocol(
-                format!("{} sweep results", missions.len()),
-                results.len().to_string(),
-            ));
+            return Err(Error::protocol(format!("{} sweep results", missions.len()), results.len().to_string()));
         }
         Ok(results.into_iter().map(sweep_item).collect())
     }
 
     /// Whether the server is ready (`GET /readyz`, open without a token).
     pub async fn health(&self) -> Result<Health> {
-        match self
-            .call::<HealthReply>(
-                self.request(Method::GET, self.url(&["readyz"])),
-                "a health reply",
-            )
-            .await
-        {
+        match self.call::<HealthReply>(self.request(Method::GET, self.url(&["readyz"])), "a health reply").await {
             Ok(h) if h.status == "ready" => Ok(Health::Serving),
             Ok(_) | Err(Error::Unavailable { .. }) => Ok(Health::NotServing),
             Err(e) => Err(e),
@@ -413,34 +345,17 @@ impl RestClient {
 /// `{"index", "error": {"field", "message"}}`.
 fn sweep_item(item: Value) -> Result<MissionResult> {
     if let Some(e) = item.get("error") {
-        let text = |k: &str| {
-            e.get(k)
-                .and_then(Value::as_str)
-                .unwrap_or_default()
-                .to_string()
-        };
-        return Err(Error::Invalid {
-            field: text("field"),
-            description: text("message"),
-        });
+        let text = |k: &str| e.get(k).and_then(Value::as_str).unwrap_or_default().to_string();
+        return Err(Error::Invalid { field: text("field"), description: text("message") });
     }
     MissionResult::from_value(item)
 }
 
 /// The base URL of `base_url`, `scheme://` put in front of a bare `host:port`.
 fn parse_base(base_url: &str, scheme: &str) -> Result<Url> {
-    let expected = || {
-        format!(
-            "expected an http:// or https:// URL like {scheme}://127.0.0.1:8080, got `{base_url}`"
-        )
-    };
-    let full = if base_url.contains("://") {
-        base_url.to_string()
-    } else {
-        format!("{scheme}://{base_url}")
-    };
-    let base = Url::parse(&full)
-        .map_err(|e| Error::invalid("base_url", format!("{} ({e})", expected())))?;
+    let expected = || format!("expected an http:// or https:// URL like {scheme}://127.0.0.1:8080, got `{base_url}`");
+    let full = if base_url.contains("://") { base_url.to_string() } else { format!("{scheme}://{base_url}") };
+    let base = Url::parse(&full).map_err(|e| Error::invalid("base_url", format!("{} ({e})", expected())))?;
     if base.cannot_be_a_base() || !matches!(base.scheme(), "http" | "https") {
         return Err(Error::invalid("base_url", expected()));
     }
@@ -448,8 +363,7 @@ fn parse_base(base_url: &str, scheme: &str) -> Result<Url> {
 }
 
 fn decode<T: DeserializeOwned>(body: &[u8], what: &str) -> Result<T> {
-    serde_json::from_slice(body)
-        .map_err(|e| Error::protocol(what, format!("{e} in {}", snippet(body))))
+    serde_json::from_slice(body).map_err(|e| Error::protocol(what, format!("{e} in {}", snippet(body))))
 }
 
 /// A reqwest error with its causes (its own message is only "error sending request").
@@ -464,58 +378,31 @@ mod tests {
     #[test]
     fn urls_keep_the_prefix_and_encode_ids() {
         let c = RestClient::new("http://127.0.0.1:8080").unwrap();
-        assert_eq!(
-            c.url(&["v1", "sessions", "ab"]).as_str(),
-            "http://127.0.0.1:8080/v1/sessions/ab"
-        );
+        assert_eq!(c.url(&["v1", "sessions", "ab"]).as_str(), "http://127.0.0.1:8080/v1/sessions/ab");
         let c = RestClient::new("http://host/mpc/").unwrap();
-        assert_eq!(
-            c.url(&["v1", "sessions", "a/b c"]).as_str(),
-            "http://host/mpc/v1/sessions/a%2Fb%20c"
-        );
+        assert_eq!(c.url(&["v1", "sessions", "a/b c"]).as_str(), "http://host/mpc/v1/sessions/a%2Fb%20c");
         assert_eq!(
             c.path_url("/v1/sweeps/x?trajectories=true").as_str(),
             "http://host/mpc/v1/sweeps/x?trajectories=true"
         );
-        assert_eq!(
-            RestClient::new("127.0.0.1:9").unwrap().base_url().as_str(),
-            "http://127.0.0.1:9/"
-        );
-        assert!(matches!(
-            RestClient::new("ftp://host"),
-            Err(Error::Invalid { .. })
-        ));
-        assert!(matches!(
-            RestClient::new("not a url"),
-            Err(Error::Invalid { .. })
-        ));
+        assert_eq!(RestClient::new("127.0.0.1:9").unwrap().base_url().as_str(), "http://127.0.0.1:9/");
+        assert!(matches!(RestClient::new("ftp://host"), Err(Error::Invalid { .. })));
+        assert!(matches!(RestClient::new("not a url"), Err(Error::Invalid { .. })));
     }
 
     #[test]
     fn tls_settings_want_an_https_url() {
         let tls = TlsConfig::new();
         let e = RestClient::new_with_tls("http://127.0.0.1:8080", &tls).unwrap_err();
-        assert!(
-            matches!(&e, Error::Invalid { field, description } if field == "base_url" && description.contains("https://")),
-            "{e}"
-        );
+        assert!(matches!(&e, Error::Invalid { field, description } if field == "base_url" && description.contains("https://")), "{e}");
         let nothing = TlsConfig::new().with_system_roots(false);
-        assert!(matches!(
-            RestClient::new_with_tls("https://localhost:1", &nothing),
-            Err(Error::Tls { .. })
-        ));
+        assert!(matches!(RestClient::new_with_tls("https://localhost:1", &nothing), Err(Error::Tls { .. })));
     }
 
     #[test]
     fn step_bodies_are_the_server_s() {
-        let req = StepRequest::new(&SessionKey::new("s", "x"), 4, [1.0; 8])
-            .with_reference(Reference::Setpoint([2.0; 8]));
-        let body = StepBody {
-            k: req.k,
-            outputs: &req.outputs,
-            state: None,
-            reference: req.reference.as_ref(),
-        };
+        let req = StepRequest::new(&SessionKey::new("s", "x"), 4, [1.0; 8]).with_reference(Reference::Setpoint([2.0; 8]));
+        let body = StepBody { k: req.k, outputs: &req.outputs, state: None, reference: req.reference.as_ref() };
         let v = serde_json::to_value(&body).unwrap();
         assert_eq!(v["k"], 4);
         assert_eq!(v["outputs"].as_array().unwrap().len(), 8);
@@ -525,10 +412,8 @@ mod tests {
 
     #[test]
     fn failed_sweep_items_are_invalid() {
-        let e = sweep_item(
-            json!({"index": 1, "error": {"field": "duration", "message": "expected > 0, got -1"}}),
-        )
-        .unwrap_err();
+        let e = sweep_item(json!({"index": 1, "error": {"field": "duration", "message": "expected > 0, got -1"}}))
+            .unwrap_err();
         assert_eq!(e.field(), Some("duration"));
     }
 }

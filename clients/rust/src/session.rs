@@ -30,12 +30,7 @@ impl Session {
     pub async fn create(client: impl Into<Client>, config: &SessionConfig) -> Result<Self> {
         let client = client.into();
         let created = client.create_session(config).await?;
-        Ok(Self {
-            client,
-            key: created.key,
-            next_k: created.info.next_k,
-            stream: None,
-        })
+        Ok(Self { client, key: created.key, next_k: created.info.next_k, stream: None })
     }
 
     /// Takes over an existing session given its key (as [`Session::key`] gave it, say before
@@ -44,12 +39,7 @@ impl Session {
     pub async fn attach(client: impl Into<Client>, key: SessionKey) -> Result<Self> {
         let client = client.into();
         let info = client.get_session(&key).await?;
-        Ok(Self {
-            client,
-            key,
-            next_k: info.next_k,
-            stream: None,
-        })
+        Ok(Self { client, key, next_k: info.next_k, stream: None })
     }
 
     /// The session id.
@@ -93,13 +83,7 @@ impl Session {
     /// Steps with the measured outputs (and, for the full-state estimator, the state),
     /// tracking the session's setpoint.
     pub async fn step(&mut self, outputs: [f64; 8], state: Option<[f64; 16]>) -> Result<StepReply> {
-        let request = StepRequest {
-            session: self.key.clone(),
-            k: self.next_k,
-            outputs,
-            state,
-            reference: None,
-        };
+        let request = StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference: None };
         self.send(request).await
     }
 
@@ -110,13 +94,8 @@ impl Session {
         state: Option<[f64; 16]>,
         reference: Reference,
     ) -> Result<StepReply> {
-        let request = StepRequest {
-            session: self.key.clone(),
-            k: self.next_k,
-            outputs,
-            state,
-            reference: Some(reference),
-        };
+        let request =
+            StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference: Some(reference) };
         self.send(request).await
     }
 

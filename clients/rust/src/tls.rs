@@ -37,10 +37,7 @@ pub struct TlsConfig {
 impl std::fmt::Debug for TlsConfig {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // The certificates' bytes say nothing to a reader; their count does.
-        f.debug_struct("TlsConfig")
-            .field("cas", &self.cas.len())
-            .field("system_roots", &self.system_roots)
-            .finish()
+        f.debug_struct("TlsConfig").field("cas", &self.cas.len()).field("system_roots", &self.system_roots).finish()
     }
 }
 
@@ -53,10 +50,7 @@ impl Default for TlsConfig {
 impl TlsConfig {
     /// Trusts the system's roots and nothing else (what a bare `https://` URL gets).
     pub fn new() -> Self {
-        Self {
-            cas: Vec::new(),
-            system_roots: true,
-        }
+        Self { cas: Vec::new(), system_roots: true }
     }
 
     /// Also trusts the certificate authorities in `pem` (one or more `BEGIN CERTIFICATE`
@@ -79,10 +73,7 @@ impl TlsConfig {
     pub fn with_ca_file(self, path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let pem = std::fs::read(path).map_err(|e| Error::Tls {
-            message: format!(
-                "cannot read the CA certificate file {}: {e}",
-                path.display()
-            ),
+            message: format!("cannot read the CA certificate file {}: {e}", path.display()),
         })?;
         self.with_ca_pem_from(&pem, &format!("the CA certificate file {}", path.display()))
     }
@@ -96,31 +87,18 @@ impl TlsConfig {
     }
 
     fn with_ca_pem_from(mut self, pem: &[u8], what: &str) -> Result<Self> {
-        let bad = |reason: String| Error::Tls {
-            message: format!("{what}: {reason}"),
-        };
+        let bad = |reason: String| Error::Tls { message: format!("{what}: {reason}") };
         let certs = CertificateDer::pem_slice_iter(pem)
             .collect::<std::result::Result<Vec<_>, _>>()
-            .map_err(|e| {
-                bad(format!(
-                    "expected PEM certificates, got unreadable PEM ({e})"
-                ))
-            })?;
+            .map_err(|e| bad(format!("expected PEM certificates, got unreadable PEM ({e})")))?;
         if certs.is_empty() {
-            return Err(bad(
-                "expected at least one `BEGIN CERTIFICATE` block, got none".to_string(),
-            ));
+            return Err(bad("expected at least one `BEGIN CERTIFICATE` block, got none".to_string()));
         }
         // Checked here, once, so that a bad certificate is named where it was given rather
         // than at the first connection.
         let mut check = RootCertStore::empty();
         for (i, cert) in certs.iter().enumerate() {
-            check.add(cert.clone()).map_err(|e| {
-                bad(format!(
-                    "certificate {} is not a usable CA certificate: {e}",
-                    i + 1
-                ))
-            })?;
+            check.add(cert.clone()).map_err(|e| bad(format!("certificate {} is not a usable CA certificate: {e}", i + 1)))?;
         }
         self.cas.extend(certs);
         Ok(self)
@@ -162,10 +140,7 @@ impl TlsConfig {
             };
             return Err(Error::Tls { message });
         }
-        Ok(Trusted {
-            anchors: store.roots,
-            ders,
-        })
+        Ok(Trusted { anchors: store.roots, ders })
     }
 }
 
@@ -186,10 +161,7 @@ pub(crate) fn tls_cause<'a>(e: &'a (dyn std::error::Error + 'static)) -> Option<
         if let Some(t) = err.downcast_ref::<rustls::Error>() {
             return Some(t);
         }
-        next = match err
-            .downcast_ref::<std::io::Error>()
-            .and_then(std::io::Error::get_ref)
-        {
+        next = match err.downcast_ref::<std::io::Error>().and_then(std::io::Error::get_ref) {
             Some(inner) => Some(inner),
             None => err.source(),
         };
@@ -226,9 +198,7 @@ pub(crate) fn handshake_error(target: &str, e: &rustls::Error) -> Error {
         }
         _ => "",
     };
-    Error::Tls {
-        message: format!("TLS handshake with {target} failed: {e}{hint}"),
-    }
+    Error::Tls { message: format!("TLS handshake with {target} failed: {e}{hint}") }
 }
 
 #[cfg(test)]
@@ -238,45 +208,25 @@ mod tests {
     #[test]
     fn a_pem_without_a_certificate_is_refused_by_name() {
         let e = TlsConfig::new().with_ca_pem("no PEM here").unwrap_err();
-        assert!(
-            matches!(&e, Error::Tls { message } if message.contains("got none")),
-            "{e}"
-        );
-        let e = TlsConfig::new()
-            .with_ca_pem("-----BEGIN CERTIFICATE-----\nAAAA\n-----END CERTIFICATE-----\n")
-            .unwrap_err();
-        assert!(
-            matches!(&e, Error::Tls { message } if message.contains("certificate 1")),
-            "{e}"
-        );
+        assert!(matches!(&e, Error::Tls { message } if message.contains("got none")), "{e}");
+        let e = TlsConfig::new().with_ca_pem("-----BEGIN CERTIFICATE-----\nAAAA\n-----END CERTIFICATE-----\n").unwrap_err();
+        assert!(matches!(&e, Error::Tls { message } if message.contains("certificate 1")), "{e}");
     }
 
     #[test]
     fn an_unreadable_ca_file_is_named() {
-        let e = TlsConfig::new()
-            .with_ca_file("/nonexistent/ca.pem")
-            .unwrap_err();
+        let e = TlsConfig::new().with_ca_file("/nonexistent/ca.pem").unwrap_err();
         assert!(
             matches!(&e, Error::Tls { message } if message.contains("/nonexistent/ca.pem") && message.contains("cannot read")),
             "{e}"
         );
-        assert!(
-            !e.is_retryable(),
-            "a TLS setup error does not go away by retrying"
-        );
+        assert!(!e.is_retryable(), "a TLS setup error does not go away by retrying");
     }
 
     #[test]
     fn nothing_to_trust_is_an_error_before_connecting() {
-        let e = TlsConfig::new()
-            .with_system_roots(false)
-            .trusted()
-            .err()
-            .expect("no roots, no CA");
-        assert!(
-            matches!(&e, Error::Tls { message } if message.contains("no certificate authority")),
-            "{e}"
-        );
+        let e = TlsConfig::new().with_system_roots(false).trusted().err().expect("no roots, no CA");
+        assert!(matches!(&e, Error::Tls { message } if message.contains("no certificate authority")), "{e}");
     }
 
     #[test]
@@ -289,10 +239,7 @@ mod tests {
         let outer: Box<dyn std::error::Error + Send + Sync> = Box::new(std::io::Error::other(io));
         let found = tls_cause(outer.as_ref()).expect("the rustls error behind the io::Error");
         let e = handshake_error("localhost:1", found);
-        assert!(
-            matches!(&e, Error::Tls { message } if message.contains("with_ca_file") && message.contains("localhost:1")),
-            "{e}"
-        );
+        assert!(matches!(&e, Error::Tls { message } if message.contains("with_ca_file") && message.contains("localhost:1")), "{e}");
         let plain = std::io::Error::new(std::io::ErrorKind::ConnectionRefused, "refused");
         assert!(tls_cause(&plain).is_none());
     }

@@ -326,23 +326,11 @@ impl ControllerConfig {
     /// Refuses NaN bounds before sending: JSON cannot carry NaN (it would arrive as `null`,
     /// "unbounded"), and gRPC refuses it, so both transports refuse it here alike.
     pub(crate) fn check(&self) -> Result<()> {
-        let Some(c) = &self.constraints else {
-            return Ok(());
-        };
-        for (kind, b) in [
-            ("outputs", &c.outputs),
-            ("states", &c.states),
-            ("inputs", &c.inputs),
-            ("rates", &c.rates),
-        ] {
+        let Some(c) = &self.constraints else { return Ok(()) };
+        for (kind, b) in [("outputs", &c.outputs), ("states", &c.states), ("inputs", &c.inputs), ("rates", &c.rates)] {
             let Some(b) = b else { continue };
             for (side, v) in [("lower", &b.lower), ("upper", &b.upper)] {
-                if let Some(i) = v
-                    .as_deref()
-                    .unwrap_or_default()
-                    .iter()
-                    .position(|x| x.is_nan())
-                {
+                if let Some(i) = v.as_deref().unwrap_or_default().iter().position(|x| x.is_nan()) {
                     return Err(Error::invalid(
                         format!("controller.constraints.{kind}.{side}[{i}]"),
                         "expected a number or an infinity (unbounded), got NaN",
@@ -375,10 +363,7 @@ impl SessionConfig {
     /// [`Estimator::FullState`] when the full state is measured).
     pub fn with_estimator(estimator: Estimator) -> Self {
         Self {
-            controller: ControllerConfig {
-                estimator: Some(estimator),
-                ..ControllerConfig::default()
-            },
+            controller: ControllerConfig { estimator: Some(estimator), ..ControllerConfig::default() },
             ..Self::default()
         }
     }
@@ -400,10 +385,7 @@ pub struct SessionKey {
 impl SessionKey {
     /// The key of session `id` with its `secret` (as creating it answered them).
     pub fn new(id: impl Into<String>, secret: impl Into<String>) -> Self {
-        Self {
-            id: id.into(),
-            secret: secret.into(),
-        }
+        Self { id: id.into(), secret: secret.into() }
     }
 
     /// The session id.
@@ -421,10 +403,7 @@ impl SessionKey {
 impl std::fmt::Debug for SessionKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // Never print the secret itself.
-        f.debug_struct("SessionKey")
-            .field("id", &self.id)
-            .field("secret", &"<redacted>")
-            .finish()
+        f.debug_struct("SessionKey").field("id", &self.id).field("secret", &"<redacted>").finish()
     }
 }
 
@@ -497,13 +476,7 @@ impl StepRequest {
     /// Step `k` of the session `key` opens, with these outputs, no state, the session's
     /// setpoint.
     pub fn new(key: &SessionKey, k: u64, outputs: [f64; 8]) -> Self {
-        Self {
-            session: key.clone(),
-            k,
-            outputs,
-            state: None,
-            reference: None,
-        }
+        Self { session: key.clone(), k, outputs, state: None, reference: None }
     }
 
     /// The same step carrying the measured full state.
@@ -810,18 +783,15 @@ impl MissionResult {
     /// trajectory columns.
     pub fn from_json(text: &[u8]) -> Result<Self> {
         let r: Self = serde_json::from_slice(text).map_err(|e| {
-            Error::protocol(
-                "a mission result document",
-                format!("{e} in {}", crate::error::snippet(text)),
-            )
+            Error::protocol("a mission result document", format!("{e} in {}", crate::error::snippet(text)))
         })?;
         r.checked()
     }
 
     /// A result document already parsed as JSON.
     pub(crate) fn from_value(v: serde_json::Value) -> Result<Self> {
-        let r: Self = serde_json::from_value(v)
-            .map_err(|e| Error::protocol("a mission result document", e.to_string()))?;
+        let r: Self =
+            serde_json::from_value(v).map_err(|e| Error::protocol("a mission result document", e.to_string()))?;
         r.checked()
     }
 
@@ -875,33 +845,16 @@ mod tests {
     fn configs_serialize_as_the_mission_json() {
         let mut c = SessionConfig::with_estimator(Estimator::FullState);
         c.controller.constraints = Some(Constraints {
-            outputs: Some(Bounds {
-                lower: Some(vec![f64::NEG_INFINITY, 0.0]),
-                upper: None,
-                soft: Some(true),
-            }),
+            outputs: Some(Bounds { lower: Some(vec![f64::NEG_INFINITY, 0.0]), upper: None, soft: Some(true) }),
             ..Constraints::default()
         });
         let v = serde_json::to_value(&c).unwrap();
         assert_eq!(v["controller"]["estimator"], "full-state");
-        assert!(
-            v["controller"]["constraints"]["outputs"]["lower"][0].is_null(),
-            "an infinity is unbounded: null"
-        );
+        assert!(v["controller"]["constraints"]["outputs"]["lower"][0].is_null(), "an infinity is unbounded: null");
         assert!(v.get("reference").is_none());
         assert!(c.controller.check().is_ok());
-        c.controller
-            .constraints
-            .as_mut()
-            .unwrap()
-            .outputs
-            .as_mut()
-            .unwrap()
-            .lower = Some(vec![0.0, f64::NAN]);
-        assert_eq!(
-            c.controller.check().unwrap_err().field(),
-            Some("controller.constraints.outputs.lower[1]")
-        );
+        c.controller.constraints.as_mut().unwrap().outputs.as_mut().unwrap().lower = Some(vec![0.0, f64::NAN]);
+        assert_eq!(c.controller.check().unwrap_err().field(), Some("controller.constraints.outputs.lower[1]"));
     }
 
     #[test]

@@ -43,17 +43,8 @@ impl ControllerService {
     /// opens it.
     ///
     /// [`with_operator_calls`]: ControllerService::with_operator_calls
-    pub fn new(
-        service: Service,
-        stream_idle_timeout: Duration,
-        draining: watch::Receiver<bool>,
-    ) -> Self {
-        Self {
-            service,
-            stream_idle_timeout,
-            draining,
-            operator_calls: false,
-        }
+    pub fn new(service: Service, stream_idle_timeout: Duration, draining: watch::Receiver<bool>) -> Self {
+        Self { service, stream_idle_timeout, draining, operator_calls: false }
     }
 
     /// Answers `ListSessions` when `open`. It shows every session's id, so open it only behind
@@ -129,10 +120,7 @@ fn in_band(k: u64, fault: &Fault) -> pb::StepReply {
 /// Runs a call that changes a session: inline when sessions are in memory (it takes
 /// microseconds, less than a hop to the blocking pool), on the blocking pool when they are
 /// durable (it then waits for the store's fsync, which must not hold a runtime thread).
-async fn changing<T: Send + 'static>(
-    service: &Service,
-    f: impl FnOnce(&Service) -> T + Send + 'static,
-) -> Result<T, Status> {
+async fn changing<T: Send + 'static>(service: &Service, f: impl FnOnce(&Service) -> T + Send + 'static) -> Result<T, Status> {
     if service.sessions.is_durable() {
         let service = service.clone();
         blocking(move || f(&service)).await
@@ -150,10 +138,7 @@ async fn on_session<T: Send + 'static>(
 ) -> Result<T, Status> {
     let meta = session_metadata(&request, &request.get_ref().session_id)?;
     let id = request.into_inner().session_id;
-    changing(service, move |s| {
-        with_session(&meta, |secret| call(s, &id, secret))
-    })
-    .await?
+    changing(service, move |s| with_session(&meta, |secret| call(s, &id, secret))).await?
 }
 
 /// Runs CPU-bound work on the blocking pool; a panic there is an internal error, not a crash.
@@ -196,14 +181,9 @@ impl Controller for ControllerService {
         // on other sessions never wait behind it.
         let r = blocking(move || {
             let config = convert::session_config(req)?;
-            let created = sessions
-                .create(config)
-                .map_err(|e| Fault::from_service(&e))?;
+            let created = sessions.create(config).map_err(|e| Fault::from_service(&e))?;
             // The one reply that carries the secret: the server keeps only its hash.
-            let info = pb::SessionInfo {
-                secret: created.secret,
-                ..convert::session_info(created.info)
-            };
+            let info = pb::SessionInfo { secret: created.secret, ..convert::session_info(created.info) };
             Ok::<_, Fault>(Response::new(info))
         })
         .await
@@ -219,10 +199,7 @@ impl Controller for ControllerService {
             let id = &request.get_ref().session_id;
             with_session(&meta, |secret| self.service.sessions.get(id, secret))
         });
-        finish(
-            "GetSession",
-            r.map(|i| Response::new(convert::session_info(i))),
-        )
+        finish("GetSession", r.map(|i| Response::new(convert::session_info(i))))
     }
 
     async fn list_sessions(
@@ -237,51 +214,27 @@ impl Controller for ControllerService {
             return finish("ListSessions", Err(Status::permission_denied(msg)));
         }
         // `session_info` leaves the secret empty: the server does not have it.
-        let sessions = self
-            .service
-            .sessions
-            .list()
-            .into_iter()
-            .map(convert::session_info)
-            .collect();
-        finish(
-            "ListSessions",
-            Ok(Response::new(pb::ListSessionsReply { sessions })),
-        )
+        let sessions = self.service.sessions.list().into_iter().map(convert::session_info).collect();
+        finish("ListSessions", Ok(Response::new(pb::ListSessionsReply { sessions })))
     }
 
     async fn reset_session(
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::SessionInfo>, Status> {
-        let r = on_session(&self.service, request, |s, id, secret| {
-            s.sessions.reset(id, secret)
-        })
-        .await;
-        finish(
-            "ResetSession",
-            r.map(|i| Response::new(convert::session_info(i))),
-        )
+        let r = on_session(&self.service, request, |s, id, secret| s.sessions.reset(id, secret)).await;
+        finish("ResetSession", r.map(|i| Response::new(convert::session_info(i))))
     }
 
     async fn delete_session(
         &self,
         request: Request<pb::SessionRef>,
     ) -> Result<Response<pb::DeleteSessionReply>, Status> {
-        let r = on_session(&self.service, request, |s, id, secret| {
-            s.sessions.delete(id, secret)
-        })
-        .await;
-        finish(
-            "DeleteSession",
-            r.map(|()| Response::new(pb::DeleteSessionReply {})),
-        )
+        let r = on_session(&self.service, request, |s, id, secret| s.sessions.delete(id, secret)).await;
+        finish("DeleteSession", r.map(|()| Response::new(pb::DeleteSessionReply {})))
     }
 
-    async fn step(
-        &self,
-        request: Request<pb::StepRequest>,
-    ) -> Result<Response<pb::StepReply>, Status> {
+    async fn step(&self, request: Request<pb::StepRequest>) -> Result<Response<pb::StepReply>, Status> {
         let r = async {
             let meta = session_metadata(&request, &request.get_ref().session_id)?;
             let req = request.into_inner();
@@ -355,20 +308,12 @@ impl Controller for ControllerService {
                 Ok(Ok(Some(req))) => {
                     let k = req.k;
                     // One session per stream: bound by the metadata, else by the first request.
-                    let bound = st
-                        .meta
-                        .session_id
-                        .get_or_insert_with(|| req.session_id.clone())
-                        .clone();
+                    let bound = st.meta.session_id.get_or_insert_with(|| req.session_id.clone()).clone();
                     let answer = if req.session_id == bound {
                         let meta = st.meta.clone();
                         changing(&st.service, move |s| step(s, req, &meta, "grpc_stream"))
                             .await
-                            .unwrap_or_else(|status| {
-                                Err(Fault::from_service(&ServiceError::Internal(
-                                    status.message().into(),
-                                )))
-                            })
+                            .unwrap_or_else(|status| Err(Fault::from_service(&ServiceError::Internal(status.message().into()))))
                     } else {
                         let by = if st.routed {
                             format!("its `{SESSION_ID_METADATA}` metadata")
@@ -403,10 +348,7 @@ impl Controller for ControllerService {
                 }
             }
         });
-        finish(
-            "StepStream",
-            Ok(Response::new(Box::pin(replies) as BoxStream<pb::StepReply>)),
-        )
+        finish("StepStream", Ok(Response::new(Box::pin(replies) as BoxStream<pb::StepReply>)))
     }
 
     async fn run_mission(
@@ -419,14 +361,8 @@ impl Controller for ControllerService {
         let r = blocking(move || {
             let spec = parse_mission(mission_text(&req.mission_json))
                 .map_err(|e| Fault::from_input(e).under("mission_json"))?;
-            let result = jobs
-                .run_one(&spec)
-                .map_err(|e| Fault::from_service(&e).under("mission_json"))?;
-            Ok::<_, Fault>(convert::mission_result(
-                labels(&spec),
-                &result,
-                req.include_trajectory,
-            ))
+            let result = jobs.run_one(&spec).map_err(|e| Fault::from_service(&e).under("mission_json"))?;
+            Ok::<_, Fault>(convert::mission_result(labels(&spec), &result, req.include_trajectory))
         })
         .await
         .and_then(|r| r.map_err(Status::from))
@@ -468,9 +404,7 @@ impl Controller for ControllerService {
                 .map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
             let (tx, rx) = mpsc::channel(16);
             tokio::spawn(drive_sweep(jobs, id, labels, include, tx));
-            Ok(Response::new(
-                Box::pin(ReceiverStream::new(rx)) as BoxStream<pb::SweepEvent>
-            ))
+            Ok(Response::new(Box::pin(ReceiverStream::new(rx)) as BoxStream<pb::SweepEvent>))
         }
         .await;
         finish("RunSweep", r)
@@ -512,11 +446,7 @@ async fn drive_sweep(
                 return;
             }
         };
-        let done = if status.results.is_some() {
-            status.total
-        } else {
-            status.done
-        };
+        let done = if status.results.is_some() { status.total } else { status.done };
         if last_done != Some(done) {
             last_done = Some(done);
             if tx.send(Ok(progress(done, status.total))).await.is_err() {
@@ -535,17 +465,10 @@ async fn drive_sweep(
                 // Encoding a result is proportional to its trajectory: off the runtime too.
                 let (all, label) = (results.clone(), labels[i]);
                 let encoded = blocking(move || {
-                    all[i]
-                        .as_ref()
-                        .ok()
-                        .map(|r| convert::mission_result(label, r, include))
+                    all[i].as_ref().ok().map(|r| convert::mission_result(label, r, include))
                 });
                 match encoded.await {
-                    Ok(m) => pb::SweepItem {
-                        index: i as u64,
-                        result: m,
-                        error: Vec::new(),
-                    },
+                    Ok(m) => pb::SweepItem { index: i as u64, result: m, error: Vec::new() },
                     Err(status) => {
                         let _ = tx.send(Err(status)).await;
                         return;
@@ -554,20 +477,10 @@ async fn drive_sweep(
             }
             Err(e) => {
                 let fault = Fault::from_service(e).under(&format!("missions_json[{i}]"));
-                pb::SweepItem {
-                    index: i as u64,
-                    result: None,
-                    error: fault.field_errors(),
-                }
+                pb::SweepItem { index: i as u64, result: None, error: fault.field_errors() }
             }
         };
-        if tx
-            .send(Ok(pb::SweepEvent {
-                event: Some(pb::sweep_event::Event::Item(item)),
-            }))
-            .await
-            .is_err()
-        {
+        if tx.send(Ok(pb::SweepEvent { event: Some(pb::sweep_event::Event::Item(item)) })).await.is_err() {
             return;
         }
     }

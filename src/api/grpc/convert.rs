@@ -48,27 +48,15 @@ fn side(path: &str, v: &[f64], lower: bool) -> Result<Option<Vec<Option<f64>>>, 
         return Ok(None);
     }
     for (i, &x) in v.iter().enumerate() {
-        let wrong_infinity = if lower {
-            x == f64::INFINITY
-        } else {
-            x == f64::NEG_INFINITY
-        };
+        let wrong_infinity = if lower { x == f64::INFINITY } else { x == f64::NEG_INFINITY };
         if x.is_nan() || wrong_infinity {
-            let expected = if lower {
-                "a number or -inf (unbounded)"
-            } else {
-                "a number or +inf (unbounded)"
-            };
-            return Err(Fault::invalid(
-                format!("{path}[{i}]"),
-                format!("expected {expected}, got {x}"),
-            ));
+            let expected =
+                if lower { "a number or -inf (unbounded)" } else { "a number or +inf (unbounded)" };
+            return Err(Fault::invalid(format!("{path}[{i}]"), format!("expected {expected}, got {x}")));
         }
     }
     // An infinite bound is the same as no bound: the domain stores "unbounded" as ±inf.
-    Ok(Some(
-        v.iter().map(|&x| x.is_finite().then_some(x)).collect(),
-    ))
+    Ok(Some(v.iter().map(|&x| x.is_finite().then_some(x)).collect()))
 }
 
 fn bounds(path: &str, b: &Option<pb::Bounds>) -> Result<Option<BoundsDoc>, Fault> {
@@ -151,9 +139,7 @@ pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionCon
     let mut config = SessionConfig::default();
     let doc = controller_doc(req.controller.unwrap_or_default())?;
     // A session's model starts from the paper's parameters (there is no plant to follow).
-    config.settings = doc
-        .to_settings(&Params::default())
-        .map_err(Fault::from_input)?;
+    config.settings = doc.to_settings(&Params::default()).map_err(Fault::from_input)?;
     if !req.reference.is_empty() {
         if req.reference.len() != NY {
             return Err(Fault::invalid(
@@ -170,9 +156,7 @@ pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionCon
     if let Some(us) = req.deadline_us {
         // Up to an hour: anything longer is no deadline at all, and keeps Duration in range.
         let ok = us.is_finite() && us > 0.0 && us <= 3.6e9;
-        let d = ok
-            .then(|| Duration::try_from_secs_f64(us * 1e-6).ok())
-            .flatten();
+        let d = ok.then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
         match d {
             Some(d) => config.deadline = Some(d),
             None => {
@@ -201,17 +185,10 @@ pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fa
                     ),
                 ));
             }
-            Some(StepReference::Preview(
-                p.values.chunks(NY).map(<[f64]>::to_vec).collect(),
-            ))
+            Some(StepReference::Preview(p.values.chunks(NY).map(<[f64]>::to_vec).collect()))
         }
     };
-    let input = StepInput {
-        k: req.k,
-        outputs: req.outputs,
-        state: list(req.state),
-        reference,
-    };
+    let input = StepInput { k: req.k, outputs: req.outputs, state: list(req.state), reference };
     Ok((req.session_id, input))
 }
 
@@ -272,10 +249,7 @@ pub(crate) fn session_info(s: SessionInfo) -> pb::SessionInfo {
         nu: settings.nu as u32,
         reference: s.reference.iter().copied().collect(),
         deadline_us: s.deadline.map(|d| d.as_secs_f64() * 1e6),
-        last_status: s
-            .last_status
-            .map(|st| st.label().to_string())
-            .unwrap_or_default(),
+        last_status: s.last_status.map(|st| st.label().to_string()).unwrap_or_default(),
         controller_json: controller_json(settings),
         // Only the CreateSession reply carries the secret; the server does not keep it.
         secret: String::new(),
@@ -318,11 +292,7 @@ fn metrics(m: &Metrics) -> pb::Metrics {
         overshoot_z: m.overshoot.z,
         violation_max: m.constraint_violation.max,
         violation_integral: m.constraint_violation.integral,
-        status_counts: s
-            .status_counts
-            .iter()
-            .map(|(k, &v)| (k.clone(), v as u64))
-            .collect(),
+        status_counts: s.status_counts.iter().map(|(k, &v)| (k.clone(), v as u64)).collect(),
         solve_time_p50_us: s.solve_time_p50_us,
         solve_time_p99_us: s.solve_time_p99_us,
         solve_time_max_us: s.solve_time_max_us,
@@ -371,23 +341,11 @@ mod tests {
     #[test]
     fn step_fields_follow_the_request() {
         assert_eq!(step_field("outputs[3]"), "outputs[3]");
-        assert_eq!(
-            step_field("reference.setpoint"),
-            "reference.setpoint.values"
-        );
-        assert_eq!(
-            step_field("reference.setpoint[2]"),
-            "reference.setpoint.values[2]"
-        );
-        assert_eq!(
-            step_field("reference.preview[3][1]"),
-            "reference.preview.values[25]"
-        );
+        assert_eq!(step_field("reference.setpoint"), "reference.setpoint.values");
+        assert_eq!(step_field("reference.setpoint[2]"), "reference.setpoint.values[2]");
+        assert_eq!(step_field("reference.preview[3][1]"), "reference.preview.values[25]");
         assert_eq!(step_field("reference.preview"), "reference.preview.values");
-        assert_eq!(
-            sweep_field("missions[2].duration"),
-            "missions_json[2].duration"
-        );
+        assert_eq!(sweep_field("missions[2].duration"), "missions_json[2].duration");
     }
 
     #[test]
@@ -409,23 +367,11 @@ mod tests {
             }),
             ..Default::default()
         };
-        let s = controller_doc(cfg.clone())
-            .unwrap()
-            .to_settings(&Params::default())
-            .unwrap();
+        let s = controller_doc(cfg.clone()).unwrap().to_settings(&Params::default()).unwrap();
         assert_eq!(s.constraints.rates.upper[0], 1.0);
         assert_eq!(s.constraints.rates.upper[1], f64::INFINITY);
         assert_eq!(s.constraints.rates.lower[2], f64::NEG_INFINITY);
-        cfg.constraints
-            .as_mut()
-            .unwrap()
-            .rates
-            .as_mut()
-            .unwrap()
-            .upper[2] = f64::NAN;
-        assert_eq!(
-            controller_doc(cfg).unwrap_err().field,
-            "controller.constraints.rates.upper[2]"
-        );
+        cfg.constraints.as_mut().unwrap().rates.as_mut().unwrap().upper[2] = f64::NAN;
+        assert_eq!(controller_doc(cfg).unwrap_err().field, "controller.constraints.rates.upper[2]");
     }
 }

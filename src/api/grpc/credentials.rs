@@ -25,19 +25,13 @@ impl SessionMetadata {
     /// (they are hex), so it reads as a wrong secret; an `x-session-id` that is not visible
     /// ASCII is refused, naming it.
     pub fn read(metadata: &MetadataMap) -> Result<Self, Fault> {
-        let secret = metadata
-            .get(SECRET_METADATA)
-            .map(|v| v.to_str().unwrap_or("\u{0}").to_string())
-            .unwrap_or_default();
+        let secret = metadata.get(SECRET_METADATA).map(|v| v.to_str().unwrap_or("\u{0}").to_string()).unwrap_or_default();
         let session_id = match metadata.get(SESSION_ID_METADATA) {
             None => None,
             Some(v) => Some(
                 v.to_str()
                     .map_err(|_| {
-                        Fault::invalid(
-                            SESSION_ID_METADATA,
-                            "expected a session id in visible ASCII, got other bytes",
-                        )
+                        Fault::invalid(SESSION_ID_METADATA, "expected a session id in visible ASCII, got other bytes")
                     })?
                     .to_string(),
             ),
@@ -81,33 +75,19 @@ mod tests {
     #[test]
     fn absent_keys_are_an_empty_secret_and_no_routing_id() {
         let meta = SessionMetadata::read(&MetadataMap::new()).unwrap();
-        assert_eq!(
-            meta,
-            SessionMetadata {
-                secret: String::new(),
-                session_id: None
-            }
-        );
+        assert_eq!(meta, SessionMetadata { secret: String::new(), session_id: None });
         assert!(!meta.has_secret());
         assert!(meta.check("anything").is_ok());
     }
 
     #[test]
     fn a_routing_id_must_match_the_request() {
-        let meta = SessionMetadata::read(&metadata(&[
-            (SECRET_METADATA, "ab"),
-            (SESSION_ID_METADATA, "s1"),
-        ]))
-        .unwrap();
+        let meta = SessionMetadata::read(&metadata(&[(SECRET_METADATA, "ab"), (SESSION_ID_METADATA, "s1")])).unwrap();
         assert_eq!(meta.secret, "ab");
         assert!(meta.check("s1").is_ok());
         let fault = meta.check("s2").unwrap_err();
         assert_eq!(fault.code, tonic::Code::InvalidArgument);
         assert_eq!(fault.field, "session_id");
-        assert!(
-            fault.description.contains("s1") && fault.description.contains("s2"),
-            "{}",
-            fault.description
-        );
+        assert!(fault.description.contains("s1") && fault.description.contains("s2"), "{}", fault.description);
     }
 }

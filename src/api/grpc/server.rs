@@ -113,15 +113,10 @@ pub async fn serve(
     // has checked it before any call arrives.
     let has_token = opts.auth_token.as_deref().is_some_and(|t| !t.is_empty());
     let controller = ControllerServer::new(
-        ControllerService::new(service, opts.stream_idle_timeout, draining)
-            .with_operator_calls(has_token),
+        ControllerService::new(service, opts.stream_idle_timeout, draining).with_operator_calls(has_token),
     )
     .max_decoding_message_size(opts.max_message_bytes);
-    let auth = match opts
-        .auth_token
-        .as_deref()
-        .map(|t| format!("Bearer {t}").parse::<MetadataValue<_>>())
-    {
+    let auth = match opts.auth_token.as_deref().map(|t| format!("Bearer {t}").parse::<MetadataValue<_>>()) {
         None => None,
         Some(Ok(expected)) => Some(BearerAuth { expected }),
         Some(Err(_)) => {
@@ -130,9 +125,7 @@ pub async fn serve(
             tracing::error!(
                 "the gRPC auth token is not valid ASCII metadata; every controller call will be refused"
             );
-            Some(BearerAuth {
-                expected: MetadataValue::from_static("\u{0}invalid"),
-            })
+            Some(BearerAuth { expected: MetadataValue::from_static("\u{0}invalid") })
         }
     };
     let (open, guarded) = match auth {
@@ -141,9 +134,7 @@ pub async fn serve(
     };
 
     let (health, health_service) = tonic_health::server::health_reporter();
-    health
-        .set_service_status(SERVICE_NAME, ServingStatus::Serving)
-        .await;
+    health.set_service_status(SERVICE_NAME, ServingStatus::Serving).await;
 
     let reflection = || {
         tonic_reflection::server::Builder::configure()
@@ -152,10 +143,8 @@ pub async fn serve(
     };
     // The descriptor sets are compiled in, so these only fail on a broken build; serve the
     // controller regardless.
-    let reflection_v1 = reflection()
-        .build_v1()
-        .map_err(|e| tracing::error!(error = %e, "reflection v1 disabled"))
-        .ok();
+    let reflection_v1 =
+        reflection().build_v1().map_err(|e| tracing::error!(error = %e, "reflection v1 disabled")).ok();
     let reflection_v1alpha = reflection()
         .build_v1alpha()
         .map_err(|e| tracing::error!(error = %e, "reflection v1alpha disabled"))
@@ -167,10 +156,7 @@ pub async fn serve(
         0 => tokio::sync::Semaphore::MAX_PERMITS,
         n => n.min(tokio::sync::Semaphore::MAX_PERMITS),
     };
-    let shedding = tower::ServiceBuilder::new()
-        .load_shed()
-        .concurrency_limit(limit)
-        .into_inner();
+    let shedding = tower::ServiceBuilder::new().load_shed().concurrency_limit(limit).into_inner();
 
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     // The sender lives until the server is done (a dropped sender does not drain a stream).
@@ -178,9 +164,7 @@ pub async fn serve(
     let drain = draining_tx.clone();
     let shutdown = async move {
         shutdown.await;
-        health
-            .set_service_status(SERVICE_NAME, ServingStatus::NotServing)
-            .await;
+        health.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
         let _ = drain.send(true);
     };
     let mut builder = Server::builder();

@@ -38,12 +38,7 @@ impl Fault {
         } else {
             "expected the session's secret in the `x-session-secret` metadata (CreateSession returned it), got none"
         };
-        Self {
-            code: Code::PermissionDenied,
-            field: "secret".into(),
-            description: description.into(),
-            resource: None,
-        }
+        Self { code: Code::PermissionDenied, field: "secret".into(), description: description.into(), resource: None }
     }
 
     /// The fault `e` is, with a refused secret's message telling a missing secret from a wrong one.
@@ -57,11 +52,7 @@ impl Fault {
     /// A mission document's error; its path is relative to the document (already the JSON
     /// path), `mission` meaning the document itself.
     pub fn from_input(e: InputError) -> Self {
-        let field = if e.path == "mission" {
-            String::new()
-        } else {
-            e.path
-        };
+        let field = if e.path == "mission" { String::new() } else { e.path };
         Self::invalid(field, e.message)
     }
 
@@ -71,32 +62,19 @@ impl Fault {
     pub fn from_service(e: &ServiceError) -> Self {
         let field = e.field();
         match e {
-            ServiceError::InvalidArgument { .. }
-            | ServiceError::Controller(_)
-            | ServiceError::Mission(_) => {
-                let field = if field.is_empty() {
-                    field
-                } else {
-                    json_path(&field)
-                };
+            ServiceError::InvalidArgument { .. } | ServiceError::Controller(_) | ServiceError::Mission(_) => {
+                let field = if field.is_empty() { field } else { json_path(&field) };
                 Self::invalid(field, e.reason())
             }
             ServiceError::NotFound { what, id } => Self {
                 code: Code::NotFound,
-                field: if *what == "session" {
-                    "session_id".into()
-                } else {
-                    "id".into()
-                },
+                field: if *what == "session" { "session_id".into() } else { "id".into() },
                 description: e.to_string(),
                 resource: Some((what.to_string(), id.clone())),
             },
-            ServiceError::FailedPrecondition { .. } => Self {
-                code: Code::FailedPrecondition,
-                field,
-                description: e.reason(),
-                resource: None,
-            },
+            ServiceError::FailedPrecondition { .. } => {
+                Self { code: Code::FailedPrecondition, field, description: e.reason(), resource: None }
+            }
             ServiceError::ResourceExhausted { .. } => Self {
                 code: Code::ResourceExhausted,
                 field: String::new(),
@@ -136,11 +114,8 @@ impl Fault {
     /// Re-roots the field under `prefix` (a document nested in a request field): an empty field
     /// becomes `prefix` itself.
     pub fn under(mut self, prefix: &str) -> Self {
-        self.field = if self.field.is_empty() {
-            prefix.to_string()
-        } else {
-            format!("{prefix}.{}", self.field)
-        };
+        self.field =
+            if self.field.is_empty() { prefix.to_string() } else { format!("{prefix}.{}", self.field) };
         self
     }
 
@@ -195,10 +170,7 @@ impl Fault {
 
     /// The in-band form, for a step refused inside a stream.
     pub fn field_errors(&self) -> Vec<pb::FieldError> {
-        vec![pb::FieldError {
-            field: self.field.clone(),
-            description: self.description.clone(),
-        }]
+        vec![pb::FieldError { field: self.field.clone(), description: self.description.clone() }]
     }
 }
 
@@ -239,11 +211,7 @@ mod tests {
 
     #[test]
     fn controller_fields_use_the_document_names() {
-        let e = ServiceError::Controller(MpcError::invalid(
-            "q.alpha",
-            "a finite weight >= 0",
-            f64::NAN,
-        ));
+        let e = ServiceError::Controller(MpcError::invalid("q.alpha", "a finite weight >= 0", f64::NAN));
         let f = Fault::from_service(&e);
         assert_eq!(f.code, Code::InvalidArgument);
         assert_eq!(f.field, "controller.q[6]");
@@ -254,29 +222,18 @@ mod tests {
 
     #[test]
     fn internal_detail_is_not_sent() {
-        let s =
-            Fault::from_service(&ServiceError::Internal("secret path /etc".into())).into_status();
+        let s = Fault::from_service(&ServiceError::Internal("secret path /etc".into())).into_status();
         assert_eq!(s.code(), Code::Internal);
         assert!(!s.message().contains("secret"));
     }
 
     #[test]
     fn precondition_names_k() {
-        let e = ServiceError::FailedPrecondition {
-            field: "k".into(),
-            expected: "3".into(),
-            got: "5".into(),
-        };
+        let e = ServiceError::FailedPrecondition { field: "k".into(), expected: "3".into(), got: "5".into() };
         let s = Fault::from_service(&e).into_status();
         assert_eq!(s.code(), Code::FailedPrecondition);
-        assert_eq!(
-            s.get_details_precondition_failure().unwrap().violations[0].subject,
-            "k"
-        );
-        assert_eq!(
-            s.get_details_bad_request().unwrap().field_violations[0].field,
-            "k"
-        );
+        assert_eq!(s.get_details_precondition_failure().unwrap().violations[0].subject, "k");
+        assert_eq!(s.get_details_bad_request().unwrap().field_violations[0].field, "k");
     }
 
     #[test]
@@ -285,10 +242,7 @@ mod tests {
         for given in [false, true] {
             let s = Fault::from_session(&e, given).into_status();
             assert_eq!(s.code(), Code::PermissionDenied);
-            assert_eq!(
-                s.get_details_bad_request().unwrap().field_violations[0].field,
-                "secret"
-            );
+            assert_eq!(s.get_details_bad_request().unwrap().field_violations[0].field, "secret");
             assert!(s.message().contains("x-session-secret"), "{}", s.message());
             assert_eq!(s.message().contains("got none"), !given, "{}", s.message());
         }
@@ -296,8 +250,7 @@ mod tests {
 
     #[test]
     fn an_unavailable_store_is_unavailable() {
-        let s = Fault::from_service(&ServiceError::Unavailable("disk /var/x full".into()))
-            .into_status();
+        let s = Fault::from_service(&ServiceError::Unavailable("disk /var/x full".into())).into_status();
         assert_eq!(s.code(), Code::Unavailable);
         assert!(s.message().contains("retry"), "{}", s.message());
         assert!(!s.message().contains("/var/x"), "{}", s.message());
@@ -305,14 +258,9 @@ mod tests {
 
     #[test]
     fn rerooting() {
+        assert_eq!(Fault::invalid("", "x").under("mission_json").field, "mission_json");
         assert_eq!(
-            Fault::invalid("", "x").under("mission_json").field,
-            "mission_json"
-        );
-        assert_eq!(
-            Fault::invalid("controller.ny", "x")
-                .under("mission_json")
-                .field,
+            Fault::invalid("controller.ny", "x").under("mission_json").field,
             "mission_json.controller.ny"
         );
     }

@@ -71,17 +71,11 @@ fn outputs(field: &str, v: &[f64]) -> Result<Output, ApiError> {
     if v.len() != NY {
         return Err(ApiError::invalid(
             field,
-            format!(
-                "expected 8 numbers (x, y, z, psi, theta, phi, alpha, beta), got {} numbers",
-                v.len()
-            ),
+            format!("expected 8 numbers (x, y, z, psi, theta, phi, alpha, beta), got {} numbers", v.len()),
         ));
     }
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ApiError::invalid(
-            format!("{field}[{i}]"),
-            format!("expected a finite number, got {}", v[i]),
-        ));
+        return Err(ApiError::invalid(format!("{field}[{i}]"), format!("expected a finite number, got {}", v[i])));
     }
     Ok(Output::from_column_slice(v))
 }
@@ -91,23 +85,16 @@ impl CreateSessionRequest {
     pub(crate) fn to_config(&self) -> Result<crate::service::SessionConfig, ApiError> {
         let mut config = crate::service::SessionConfig::default();
         let doc = self.controller.clone().unwrap_or_default();
-        config.settings = doc
-            .to_settings(&Params::default())
-            .map_err(ApiError::from_input)?;
+        config.settings = doc.to_settings(&Params::default()).map_err(ApiError::from_input)?;
         if let Some(r) = &self.reference {
             config.reference = outputs("reference", r)?;
         }
         if let Some(us) = self.deadline_us {
             // Up to an hour, as over gRPC: anything longer is no deadline at all.
             let ok = us.is_finite() && us > 0.0 && us <= MAX_DEADLINE_US;
-            let d = ok
-                .then(|| Duration::try_from_secs_f64(us * 1e-6).ok())
-                .flatten();
+            let d = ok.then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
             config.deadline = Some(d.ok_or_else(|| {
-                ApiError::invalid(
-                    "deadline_us",
-                    format!("expected a number of µs in (0, 3.6e9], got {us}"),
-                )
+                ApiError::invalid("deadline_us", format!("expected a number of µs in (0, 3.6e9], got {us}"))
             })?);
         }
         Ok(config)
@@ -189,22 +176,14 @@ pub struct ListSessionsReply {
 
 /// `n` numbers within the range the service accepts in a measurement or reference
 /// (`|value| <= 1e6`, [`MAX_ABS_VALUE`]).
-fn bounded_numbers(
-    n: usize,
-    description: &str,
-) -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+fn bounded_numbers(n: usize, description: &str) -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
     use utoipa::openapi::schema::{ArrayBuilder, KnownFormat, ObjectBuilder, SchemaFormat, Type};
     let number = ObjectBuilder::new()
         .schema_type(Type::Number)
         .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
         .minimum(Some(-MAX_ABS_VALUE))
         .maximum(Some(MAX_ABS_VALUE));
-    ArrayBuilder::new()
-        .items(number)
-        .min_items(Some(n))
-        .max_items(Some(n))
-        .description(Some(description))
-        .into()
+    ArrayBuilder::new().items(number).min_items(Some(n)).max_items(Some(n)).description(Some(description)).into()
 }
 
 /// 8 outputs `[x y z ψ θ φ α β]` (m, rad). Only a schema: the vectors decode as plain lists,
@@ -213,10 +192,7 @@ pub(crate) struct OutputVector;
 
 impl utoipa::PartialSchema for OutputVector {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
-        bounded_numbers(
-            NY,
-            "8 outputs `[x y z ψ θ φ α β]` (m, rad), each within ±1e6",
-        )
+        bounded_numbers(NY, "8 outputs `[x y z ψ θ φ α β]` (m, rad), each within ±1e6")
     }
 }
 
@@ -227,10 +203,7 @@ pub(crate) struct StateVector;
 
 impl utoipa::PartialSchema for StateVector {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
-        bounded_numbers(
-            NX,
-            "16 states `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (SI units), each within ±1e6",
-        )
+        bounded_numbers(NX, "16 states `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (SI units), each within ±1e6")
     }
 }
 
@@ -275,32 +248,17 @@ impl StepRequest {
     pub(crate) fn into_input(self) -> Result<StepInput, ApiError> {
         let reference = match self.reference {
             None => None,
-            Some(StepReferenceDto {
-                setpoint: Some(s),
-                preview: None,
-            }) => Some(StepReference::Setpoint(s)),
-            Some(StepReferenceDto {
-                setpoint: None,
-                preview: Some(p),
-            }) => Some(StepReference::Preview(p)),
+            Some(StepReferenceDto { setpoint: Some(s), preview: None }) => Some(StepReference::Setpoint(s)),
+            Some(StepReferenceDto { setpoint: None, preview: Some(p) }) => Some(StepReference::Preview(p)),
             Some(StepReferenceDto { setpoint, .. }) => {
-                let got = if setpoint.is_some() {
-                    "both"
-                } else {
-                    "neither"
-                };
+                let got = if setpoint.is_some() { "both" } else { "neither" };
                 return Err(ApiError::invalid(
                     "reference",
                     format!("expected exactly one of setpoint and preview, got {got}"),
                 ));
             }
         };
-        Ok(StepInput {
-            k: self.k,
-            outputs: self.outputs,
-            state: self.state,
-            reference,
-        })
+        Ok(StepInput { k: self.k, outputs: self.outputs, state: self.state, reference })
     }
 }
 
@@ -424,12 +382,7 @@ impl ToSchema for SweepItemDto {
         "SweepItem".into()
     }
 
-    fn schemas(
-        schemas: &mut Vec<(
-            String,
-            utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>,
-        )>,
-    ) {
+    fn schemas(schemas: &mut Vec<(String, utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>)>) {
         use utoipa::PartialSchema;
         schemas.push((MissionSummary::name().into(), MissionSummary::schema()));
         schemas.push((FullResult::name().into(), FullResult::schema()));
@@ -506,10 +459,7 @@ pub(crate) fn sweep_item(
     full: bool,
 ) -> SweepItemDto {
     match result {
-        Ok(r) if full => SweepItemDto::Full(FullResult {
-            index,
-            result: ResultDoc::new(flown.0, flown.1, r),
-        }),
+        Ok(r) if full => SweepItemDto::Full(FullResult { index, result: ResultDoc::new(flown.0, flown.1, r) }),
         Ok(r) => SweepItemDto::Summary(MissionSummary {
             index,
             controller: flown.0.name().to_string(),
@@ -522,10 +472,7 @@ pub(crate) fn sweep_item(
             let e = crate::api::InputError::from(e.clone());
             SweepItemDto::Failed(MissionFailure {
                 index,
-                error: super::problem::FieldViolation {
-                    field: e.path,
-                    message: e.message,
-                },
+                error: super::problem::FieldViolation { field: e.path, message: e.message },
             })
         }
     }

@@ -7,8 +7,8 @@ use axum::Json;
 use serde_json::{Map, Value};
 
 use crate::api::{
-    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission,
-    trajectory_csv, CompareDoc, InputError, ResultDoc,
+    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc,
+    InputError, ResultDoc,
 };
 use crate::service::MissionSpec;
 
@@ -21,9 +21,7 @@ use super::AppState;
 pub(crate) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(|e| ApiError::internal(&format!("a blocking task failed: {e}")))?
+    tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::internal(&format!("a blocking task failed: {e}")))?
 }
 
 /// What `POST /v1/missions` answers with (the `format` query parameter).
@@ -77,12 +75,7 @@ pub(crate) async fn run_mission(
                     "json" => MissionFormat::Json,
                     "csv" => MissionFormat::Csv,
                     "svg" => MissionFormat::Svg,
-                    other => {
-                        return Err(ApiError::invalid(
-                            "format",
-                            format!("expected json, csv or svg, got `{other}`"),
-                        ))
-                    }
+                    other => return Err(ApiError::invalid("format", format!("expected json, csv or svg, got `{other}`"))),
                 }
             }
         }
@@ -99,12 +92,7 @@ pub(crate) async fn run_mission(
     })
     .await?;
     let estimator = spec.controller.estimator;
-    let docs = || {
-        results
-            .iter()
-            .map(|(k, r)| ResultDoc::new(*k, estimator, r))
-            .collect::<Vec<_>>()
-    };
+    let docs = || results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect::<Vec<_>>();
     Ok(match (format, results.as_slice()) {
         (MissionFormat::Csv, [(_, one)]) if !compare => csv_response(trajectory_csv(one, None)),
         (MissionFormat::Csv, _) => csv_response(compare_csv(&results)),
@@ -112,11 +100,7 @@ pub(crate) async fn run_mission(
         (MissionFormat::Json, _) => Json(CompareDoc { results: docs() }).into_response(),
         (MissionFormat::Svg, _) => {
             let docs = docs();
-            let svg = if compare {
-                compare_svg(&docs, None)
-            } else {
-                mission_svg(&docs[0])
-            };
+            let svg = if compare { compare_svg(&docs, None) } else { mission_svg(&docs[0]) };
             let svg = svg.map_err(|e| ApiError::internal(&e.to_string()))?;
             ([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response()
         }
@@ -139,9 +123,7 @@ enum Step {
 fn parse_path(path: &str) -> Option<Vec<Step>> {
     let mut out = Vec::new();
     for segment in path.split('.') {
-        let (name, mut rest) = segment
-            .find('[')
-            .map_or((segment, ""), |i| segment.split_at(i));
+        let (name, mut rest) = segment.find('[').map_or((segment, ""), |i| segment.split_at(i));
         if name.is_empty() {
             return None;
         }
@@ -169,24 +151,16 @@ fn set_path(target: &mut Value, path: &[Step], value: Value) -> Result<(), Strin
                 *target = Value::Object(Map::new());
             }
             let Value::Object(map) = target else {
-                return Err(format!(
-                    "expected an object to hold `{k}`, got {}",
-                    kind_of(target)
-                ));
+                return Err(format!("expected an object to hold `{k}`, got {}", kind_of(target)));
             };
             set_path(map.entry(k.clone()).or_insert(Value::Null), rest, value)
         }
         Step::Index(i) => {
             let Value::Array(items) = target else {
-                return Err(format!(
-                    "expected an array to index with [{i}], got {}",
-                    kind_of(target)
-                ));
+                return Err(format!("expected an array to index with [{i}], got {}", kind_of(target)));
             };
             let len = items.len();
-            let slot = items
-                .get_mut(*i)
-                .ok_or_else(|| format!("expected an index below {len}, got [{i}]"))?;
+            let slot = items.get_mut(*i).ok_or_else(|| format!("expected an index below {len}, got [{i}]"))?;
             set_path(slot, rest, value)
         }
     }
@@ -205,22 +179,12 @@ fn kind_of(v: &Value) -> &'static str {
 
 /// The cartesian product of `grid` over `base`: one mission spec per combination, the first
 /// path varying slowest. Errors name `grid.<path>` (a bad path or value) or `base.<path>`.
-fn expand_grid(
-    base: Value,
-    grid: Map<String, Value>,
-    max: usize,
-) -> Result<Vec<MissionSpec>, ApiError> {
+fn expand_grid(base: Value, grid: Map<String, Value>, max: usize) -> Result<Vec<MissionSpec>, ApiError> {
     if !base.is_object() {
-        return Err(ApiError::invalid(
-            "base",
-            format!("expected a mission object, got {}", kind_of(&base)),
-        ));
+        return Err(ApiError::invalid("base", format!("expected a mission object, got {}", kind_of(&base))));
     }
     if grid.is_empty() {
-        return Err(ApiError::invalid(
-            "grid",
-            "expected at least one path with its values, got an empty object",
-        ));
+        return Err(ApiError::invalid("grid", "expected at least one path with its values, got an empty object"));
     }
     let mut axes: Vec<(String, Vec<Step>, Vec<Value>)> = Vec::with_capacity(grid.len());
     let mut total: usize = 1;
@@ -237,10 +201,7 @@ fn expand_grid(
             other => {
                 return Err(ApiError::invalid(
                     field,
-                    format!(
-                        "expected a non-empty list of values, got {}",
-                        kind_of(&other)
-                    ),
+                    format!("expected a non-empty list of values, got {}", kind_of(&other)),
                 ))
             }
         };
@@ -248,10 +209,7 @@ fn expand_grid(
         axes.push((key, steps, values));
     }
     if total > max {
-        return Err(ApiError::invalid(
-            "grid",
-            format!("expected at most {max} combinations, got {total}"),
-        ));
+        return Err(ApiError::invalid("grid", format!("expected at most {max} combinations, got {total}")));
     }
     let mut specs = Vec::with_capacity(total);
     for n in 0..total {
@@ -264,8 +222,7 @@ fn expand_grid(
         }
         let mut doc = base.clone();
         for ((key, steps, values), &j) in axes.iter().zip(&picks) {
-            set_path(&mut doc, steps, values[j].clone())
-                .map_err(|m| ApiError::invalid(format!("grid.{key}"), m))?;
+            set_path(&mut doc, steps, values[j].clone()).map_err(|m| ApiError::invalid(format!("grid.{key}"), m))?;
         }
         let spec = parse_mission_value(doc).map_err(|e: InputError| {
             match axes
@@ -296,26 +253,18 @@ fn sweep_specs(body: SweepRequest, max: usize) -> Result<Vec<MissionSpec>, ApiEr
                 .into_iter()
                 .enumerate()
                 .map(|(i, doc)| {
-                    parse_mission_value(doc)
-                        .map_err(|e| ApiError::from_input_at(&format!("missions[{i}]."), e))
+                    parse_mission_value(doc).map_err(|e| ApiError::from_input_at(&format!("missions[{i}]."), e))
                 })
                 .collect()
         }
-        (None, base, Some(grid)) => {
-            expand_grid(base.unwrap_or_else(|| Value::Object(Map::new())), grid, max)
+        (None, base, Some(grid)) => expand_grid(base.unwrap_or_else(|| Value::Object(Map::new())), grid, max),
+        (Some(_), _, _) => {
+            Err(ApiError::invalid("missions", "expected either `missions` or `base` with `grid`, got both"))
         }
-        (Some(_), _, _) => Err(ApiError::invalid(
-            "missions",
-            "expected either `missions` or `base` with `grid`, got both",
-        )),
-        (None, Some(_), None) => Err(ApiError::invalid(
-            "grid",
-            "expected the grid to sweep over `base`, got none",
-        )),
-        (None, None, None) => Err(ApiError::invalid(
-            "missions",
-            "expected `missions`, or `base` with `grid`, got neither",
-        )),
+        (None, Some(_), None) => Err(ApiError::invalid("grid", "expected the grid to sweep over `base`, got none")),
+        (None, None, None) => {
+            Err(ApiError::invalid("missions", "expected `missions`, or `base` with `grid`, got neither"))
+        }
     }
 }
 
@@ -339,25 +288,13 @@ pub(crate) async fn start_sweep(
 ) -> Result<Response, ApiError> {
     let max = state.service.jobs.limits().max_sweep_missions;
     let specs = blocking(move || sweep_specs(body, max)).await?;
-    let flown: Vec<_> = specs
-        .iter()
-        .map(|s| (s.controller.kind, s.controller.estimator))
-        .collect();
+    let flown: Vec<_> = specs.iter().map(|s| (s.controller.kind, s.controller.estimator)).collect();
     let total = specs.len();
     let id = guarded(|| state.service.jobs.start(specs))?;
     state.remember_sweep(&id, flown);
     let status_url = format!("/v1/sweeps/{id}");
-    let body = SweepStarted {
-        id,
-        total,
-        status_url: status_url.clone(),
-    };
-    Ok((
-        StatusCode::ACCEPTED,
-        [(header::LOCATION, status_url)],
-        Json(body),
-    )
-        .into_response())
+    let body = SweepStarted { id, total, status_url: status_url.clone() };
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, status_url)], Json(body)).into_response())
 }
 
 /// Where a sweep stands; with its results once every mission has finished.
@@ -397,10 +334,7 @@ pub(crate) async fn get_sweep(
             .iter()
             .enumerate()
             .map(|(i, r)| {
-                let kinds = flown
-                    .as_ref()
-                    .and_then(|f| f.get(i).copied())
-                    .unwrap_or_default();
+                let kinds = flown.as_ref().and_then(|f| f.get(i).copied()).unwrap_or_default();
                 sweep_item(i, kinds, r, full)
             })
             .collect()
@@ -445,13 +379,9 @@ pub(crate) async fn delete_sweep(
     responses((status = 200, description = "The effective mission document of `{}`", content_type = "application/json", body = Object))
 )]
 pub(crate) async fn paper_scenario() -> Result<Response, ApiError> {
-    let spec = parse_mission("{}")
-        .map_err(|e| ApiError::internal(&format!("the empty mission does not parse: {e}")))?;
-    Ok((
-        [(header::CONTENT_TYPE, "application/json")],
-        render_mission(&spec),
-    )
-        .into_response())
+    let spec =
+        parse_mission("{}").map_err(|e| ApiError::internal(&format!("the empty mission does not parse: {e}")))?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], render_mission(&spec)).into_response())
 }
 
 #[cfg(test)]
@@ -464,48 +394,27 @@ mod tests {
         assert_eq!(parse_path("plant.payload_mass").unwrap().len(), 2);
         assert_eq!(
             parse_path("controller.q[6]").unwrap(),
-            vec![
-                Step::Key("controller".into()),
-                Step::Key("q".into()),
-                Step::Index(6)
-            ]
+            vec![Step::Key("controller".into()), Step::Key("q".into()), Step::Index(6)]
         );
         assert!(parse_path("a..b").is_none());
         assert!(parse_path("a[x]").is_none());
         assert!(parse_path("[1]").is_none());
         let mut doc = json!({"plant": null, "controller": {"q": [1, 1]}});
-        set_path(
-            &mut doc,
-            &parse_path("plant.payload_mass").unwrap(),
-            json!(0.05),
-        )
-        .unwrap();
+        set_path(&mut doc, &parse_path("plant.payload_mass").unwrap(), json!(0.05)).unwrap();
         set_path(&mut doc, &parse_path("controller.q[1]").unwrap(), json!(3)).unwrap();
-        assert_eq!(
-            doc,
-            json!({"plant": {"payload_mass": 0.05}, "controller": {"q": [1, 3]}})
-        );
+        assert_eq!(doc, json!({"plant": {"payload_mass": 0.05}, "controller": {"q": [1, 3]}}));
         assert!(set_path(&mut doc, &parse_path("controller.q[5]").unwrap(), json!(3)).is_err());
-        assert!(set_path(
-            &mut doc,
-            &parse_path("plant.payload_mass.x").unwrap(),
-            json!(3)
-        )
-        .is_err());
+        assert!(set_path(&mut doc, &parse_path("plant.payload_mass.x").unwrap(), json!(3)).is_err());
     }
 
     #[test]
     fn grid_is_a_cartesian_product_first_axis_slowest() {
         let grid = json!({"plant.payload_mass": [0.02, 0.03], "plant.cable_length": [0.3, 0.4, 0.5], "duration": [1]});
-        let Value::Object(grid) = grid else {
-            unreachable!()
-        };
+        let Value::Object(grid) = grid else { unreachable!() };
         let specs = expand_grid(json!({}), grid, 100).unwrap();
         assert_eq!(specs.len(), 6);
-        let pairs: Vec<(f64, f64)> = specs
-            .iter()
-            .map(|s| (s.mission.plant.payload_mass, s.mission.plant.cable_length))
-            .collect();
+        let pairs: Vec<(f64, f64)> =
+            specs.iter().map(|s| (s.mission.plant.payload_mass, s.mission.plant.cable_length)).collect();
         assert_eq!(pairs[0], (0.02, 0.3));
         assert_eq!(pairs[1], (0.02, 0.4));
         assert_eq!(pairs[3], (0.03, 0.3));
@@ -514,22 +423,11 @@ mod tests {
 
     #[test]
     fn grid_errors_name_the_value() {
-        let Value::Object(grid) = json!({"plant.payload_mass": [0.02, -1.0]}) else {
-            unreachable!()
-        };
+        let Value::Object(grid) = json!({"plant.payload_mass": [0.02, -1.0]}) else { unreachable!() };
         let e = expand_grid(json!({}), grid, 100).unwrap_err();
         assert_eq!(e.problem().errors[0].field, "grid.plant.payload_mass[1]");
-        let Value::Object(grid) = json!({"plant.payload_mass": [0.02, 0.03], "x": [1, 2]}) else {
-            unreachable!()
-        };
-        assert_eq!(
-            expand_grid(json!({}), grid.clone(), 3)
-                .unwrap_err()
-                .problem()
-                .errors[0]
-                .field,
-            "grid"
-        );
+        let Value::Object(grid) = json!({"plant.payload_mass": [0.02, 0.03], "x": [1, 2]}) else { unreachable!() };
+        assert_eq!(expand_grid(json!({}), grid.clone(), 3).unwrap_err().problem().errors[0].field, "grid");
         let e = expand_grid(json!({"duration": -1}), grid, 100).unwrap_err();
         assert_eq!(e.problem().errors[0].field, "grid.x[0]");
     }

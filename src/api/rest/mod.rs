@@ -56,9 +56,8 @@ use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::Service;
 
 pub use dto::{
-    CreateSessionRequest, CreatedSessionDto, FullResult, HealthReply, ListSessionsReply,
-    MissionFailure, MissionSummary, SessionInfoDto, StepReferenceDto, StepReplyDto, StepRequest,
-    SweepItemDto, SweepRequest, SweepStarted, SweepStatusDto,
+    CreateSessionRequest, CreatedSessionDto, FullResult, HealthReply, ListSessionsReply, MissionFailure, MissionSummary, SessionInfoDto,
+    StepReferenceDto, StepReplyDto, StepRequest, SweepItemDto, SweepRequest, SweepStarted, SweepStatusDto,
 };
 pub use problem::{ApiError, FieldViolation, JsonBody, Problem, PROBLEM_JSON};
 pub use sessions::SECRET_HEADER;
@@ -201,12 +200,7 @@ fn parts() -> Parts {
     // An empty body reads as `{}`, which these two accept (utoipa can only say "optional" by
     // making the schema nullable too, and a `null` body is refused).
     for path in ["/v1/sessions", "/v1/missions"] {
-        let body = doc
-            .paths
-            .paths
-            .get_mut(path)
-            .and_then(|p| p.post.as_mut())
-            .and_then(|op| op.request_body.as_mut());
+        let body = doc.paths.paths.get_mut(path).and_then(|p| p.post.as_mut()).and_then(|op| op.request_body.as_mut());
         if let Some(utoipa::openapi::RefOr::T(body)) = body {
             body.required = Some(utoipa::openapi::Required::False);
         }
@@ -220,21 +214,13 @@ fn parts() -> Parts {
 fn link_created_sessions(doc: &mut utoipa::openapi::OpenApi) {
     use utoipa::openapi::link::LinkBuilder;
     use utoipa::openapi::RefOr;
-    let created = doc
-        .paths
-        .paths
-        .get_mut("/v1/sessions")
-        .and_then(|p| p.post.as_mut());
-    let Some(RefOr::T(created)) = created.and_then(|op| op.responses.responses.get_mut("201"))
-    else {
+    let created = doc.paths.paths.get_mut("/v1/sessions").and_then(|p| p.post.as_mut());
+    let Some(RefOr::T(created)) = created.and_then(|op| op.responses.responses.get_mut("201")) else {
         return;
     };
-    for (name, operation) in [
-        ("GetSession", "get_session"),
-        ("Step", "step"),
-        ("ResetSession", "reset_session"),
-        ("DeleteSession", "delete_session"),
-    ] {
+    for (name, operation) in
+        [("GetSession", "get_session"), ("Step", "step"), ("ResetSession", "reset_session"), ("DeleteSession", "delete_session")]
+    {
         let link = LinkBuilder::new()
             .operation_id(operation)
             .parameter("path.id", "$response.body#/id")
@@ -255,10 +241,7 @@ fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
     let problem = |description: &str| {
         ResponseBuilder::new()
             .description(description)
-            .content(
-                PROBLEM_JSON,
-                Content::new(Some(Ref::from_schema_name("Problem"))),
-            )
+            .content(PROBLEM_JSON, Content::new(Some(Ref::from_schema_name("Problem"))))
             .build()
     };
     for (path, item) in doc.paths.paths.iter_mut() {
@@ -266,20 +249,11 @@ fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
             continue;
         }
         let has_id = path.contains('{');
-        let ops = [
-            &mut item.get,
-            &mut item.post,
-            &mut item.put,
-            &mut item.delete,
-            &mut item.patch,
-        ];
+        let ops = [&mut item.get, &mut item.post, &mut item.put, &mut item.delete, &mut item.patch];
         for op in ops.into_iter().flatten() {
             let has_body = op.request_body.is_some();
             let mut add = |status: &str, description: &str| {
-                op.responses
-                    .responses
-                    .entry(status.to_string())
-                    .or_insert_with(|| problem(description).into());
+                op.responses.responses.entry(status.to_string()).or_insert_with(|| problem(description).into());
             };
             add("401", "Bearer token missing or wrong (only when the server has a token); `WWW-Authenticate: Bearer`");
             add(
@@ -318,11 +292,7 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
     let auth = token.is_some();
     // The operator's routes need the operator's credential: with a token, `require_bearer` has
     // checked it before a handler runs.
-    let state = AppState {
-        service,
-        operator_calls: auth,
-        sweeps: Arc::default(),
-    };
+    let state = AppState { service, operator_calls: auth, sweeps: Arc::default() };
     let (api, ops, doc) = parts();
 
     let limit = opts.concurrency_limit.max(1);
@@ -330,19 +300,14 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
     // A route_layer is instantiated once per route: the global limit shares one semaphore
     // across them (a plain concurrency_limit would give every route its own budget).
     let shed = ServiceBuilder::new()
-        .layer(HandleErrorLayer::new(move |e: BoxError| async move {
-            overload_error(e, limit, timeout)
-        }))
+        .layer(HandleErrorLayer::new(move |e: BoxError| async move { overload_error(e, limit, timeout) }))
         .load_shed()
         .layer(GlobalConcurrencyLimitLayer::new(limit))
         .timeout(timeout);
     let mut api = api.route_layer(shed);
     // Auth outside the limit: a request without the token must not take a slot.
     if let Some(token) = token {
-        api = api.route_layer(middleware::from_fn_with_state(
-            Arc::<str>::from(token),
-            require_bearer,
-        ));
+        api = api.route_layer(middleware::from_fn_with_state(Arc::<str>::from(token), require_bearer));
     }
 
     let mut doc = doc;
@@ -378,9 +343,7 @@ pub async fn serve(
             tracing::warn!("cannot set TCP_NODELAY: {e}");
         }
     });
-    axum::serve(listener, router)
-        .with_graceful_shutdown(shutdown)
-        .await
+    axum::serve(listener, router).with_graceful_shutdown(shutdown).await
 }
 
 fn overload_error(e: BoxError, limit: usize, timeout: Duration) -> ApiError {
@@ -395,24 +358,14 @@ fn overload_error(e: BoxError, limit: usize, timeout: Duration) -> ApiError {
 
 /// Constant-time comparison, so response timing does not reveal how much of a guess matched.
 fn same_token(given: &[u8], expected: &[u8]) -> bool {
-    given.len() == expected.len()
-        && given
-            .iter()
-            .zip(expected)
-            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-            == 0
+    given.len() == expected.len() && given.iter().zip(expected).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
 }
 
 async fn require_bearer(State(token): State<Arc<str>>, req: Request, next: Next) -> Response {
-    let given = req
-        .headers()
-        .get(header::AUTHORIZATION)
-        .map(|v| v.as_bytes());
+    let given = req.headers().get(header::AUTHORIZATION).map(|v| v.as_bytes());
     let bearer = given.and_then(|v| {
         let (scheme, rest) = v.split_at(v.iter().position(|&b| b == b' ').unwrap_or(v.len()));
-        scheme
-            .eq_ignore_ascii_case(b"bearer")
-            .then(|| rest.trim_ascii())
+        scheme.eq_ignore_ascii_case(b"bearer").then(|| rest.trim_ascii())
     });
     match bearer {
         Some(t) if same_token(t, token.as_bytes()) => next.run(req).await,
@@ -448,12 +401,7 @@ fn operation(method: &Method, path: Option<&str>) -> &'static str {
 }
 
 async fn count_request(req: Request, next: Next) -> Response {
-    let op = operation(
-        req.method(),
-        req.extensions()
-            .get::<MatchedPath>()
-            .map(MatchedPath::as_str),
-    );
+    let op = operation(req.method(), req.extensions().get::<MatchedPath>().map(MatchedPath::as_str));
     let response = next.run(req).await;
     metrics::record_request("rest", op, response.status().as_u16().to_string());
     response
@@ -474,9 +422,7 @@ async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
         return response;
     }
     let (mut parts, body) = response.into_parts();
-    let text = axum::body::to_bytes(body, 64 * 1024)
-        .await
-        .unwrap_or_default();
+    let text = axum::body::to_bytes(body, 64 * 1024).await.unwrap_or_default();
     let detail = String::from_utf8_lossy(&text).trim().to_string();
     let problem = if status == StatusCode::METHOD_NOT_ALLOWED {
         ApiError::method_not_allowed(method.as_str(), &path)
@@ -484,19 +430,10 @@ async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
         ApiError::no_route(&path)
     } else {
         let reason = status.canonical_reason().unwrap_or("error");
-        ApiError::other(
-            status,
-            if detail.is_empty() {
-                reason.to_string()
-            } else {
-                detail
-            },
-        )
+        ApiError::other(status, if detail.is_empty() { reason.to_string() } else { detail })
     };
     let fresh = problem.into_response();
-    parts
-        .headers
-        .insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+    parts.headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
     parts.headers.remove(header::CONTENT_LENGTH);
     let (_, body) = fresh.into_parts();
     Response::from_parts(parts, body)

@@ -19,9 +19,7 @@ use super::AppState;
     responses((status = 200, description = "Alive", body = HealthReply))
 )]
 pub(crate) async fn healthz() -> Json<HealthReply> {
-    Json(HealthReply {
-        status: "ok".into(),
-    })
+    Json(HealthReply { status: "ok".into() })
 }
 
 /// Readiness: the server is accepting requests (a server shutting down stops accepting
@@ -34,9 +32,7 @@ pub(crate) async fn healthz() -> Json<HealthReply> {
     responses((status = 200, description = "Serving", body = HealthReply))
 )]
 pub(crate) async fn readyz() -> Json<HealthReply> {
-    Json(HealthReply {
-        status: "ready".into(),
-    })
+    Json(HealthReply { status: "ready".into() })
 }
 
 /// Prometheus metrics in the text exposition format.
@@ -49,11 +45,5 @@ pub(crate) async fn readyz() -> Json<HealthReply> {
 )]
 pub(crate) async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
     let text = metrics::render(state.service.sessions.len());
-    (
-        [(
-            header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
-        )],
-        text,
-    )
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text)
 }

@@ -41,8 +41,7 @@ use crate::service::ServiceError;
 use crate::sim::SimError;
 
 /// What a client is told when the session store could not record a change.
-pub(crate) const UNAVAILABLE: &str =
-    "the session store could not record the change; nothing was changed, retry the request";
+pub(crate) const UNAVAILABLE: &str = "the session store could not record the change; nothing was changed, retry the request";
 
 /// The media type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
@@ -87,12 +86,7 @@ pub struct ApiError {
 }
 
 impl ApiError {
-    fn new(
-        status: StatusCode,
-        kind: &'static str,
-        title: &'static str,
-        detail: impl Into<String>,
-    ) -> Self {
+    fn new(status: StatusCode, kind: &'static str, title: &'static str, detail: impl Into<String>) -> Self {
         Self {
             status,
             kind,
@@ -121,10 +115,7 @@ impl ApiError {
     }
 
     fn with_field(mut self, field: impl Into<String>, message: impl Into<String>) -> Self {
-        self.errors.push(FieldViolation {
-            field: field.into(),
-            message: message.into(),
-        });
+        self.errors.push(FieldViolation { field: field.into(), message: message.into() });
         self
     }
 
@@ -154,12 +145,7 @@ impl ApiError {
 
     /// 404 for an unknown route.
     pub fn no_route(path: &str) -> Self {
-        Self::new(
-            StatusCode::NOT_FOUND,
-            "not-found",
-            "Not found",
-            format!("no route `{path}`"),
-        )
+        Self::new(StatusCode::NOT_FOUND, "not-found", "Not found", format!("no route `{path}`"))
     }
 
     /// 405 for a known route asked with another method.
@@ -175,23 +161,12 @@ impl ApiError {
     /// 401 with a `WWW-Authenticate: Bearer` challenge.
     pub fn unauthorized(given: bool) -> Self {
         let (detail, challenge) = if given {
-            (
-                "the bearer token is not valid",
-                r#"Bearer realm="payload-mpc", error="invalid_token""#,
-            )
+            ("the bearer token is not valid", r#"Bearer realm="payload-mpc", error="invalid_token""#)
         } else {
-            (
-                "this route needs `Authorization: Bearer <token>`",
-                r#"Bearer realm="payload-mpc""#,
-            )
+            ("this route needs `Authorization: Bearer <token>`", r#"Bearer realm="payload-mpc""#)
         };
-        let mut e = Self::new(
-            StatusCode::UNAUTHORIZED,
-            "unauthorized",
-            "Unauthorized",
-            detail,
-        )
-        .with_field("authorization", detail);
+        let mut e = Self::new(StatusCode::UNAUTHORIZED, "unauthorized", "Unauthorized", detail)
+            .with_field("authorization", detail);
         e.www_authenticate = Some(challenge);
         e
     }
@@ -204,13 +179,7 @@ impl ApiError {
         } else {
             "expected the session's secret in the `X-Session-Secret` header (creating the session returned it), got none"
         };
-        Self::new(
-            StatusCode::FORBIDDEN,
-            "permission-denied",
-            "Permission denied",
-            message,
-        )
-        .with_field("secret", message)
+        Self::new(StatusCode::FORBIDDEN, "permission-denied", "Permission denied", message).with_field("secret", message)
     }
 
     /// 403 for an operator's route on a server that has no operator credential (no token).
@@ -228,12 +197,7 @@ impl ApiError {
 
     /// 503: the session store could not record a change; nothing changed, a retry may work.
     pub fn unavailable(detail: impl Into<String>) -> Self {
-        let mut e = Self::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "unavailable",
-            "Unavailable",
-            detail,
-        );
+        let mut e = Self::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", "Unavailable", detail);
         e.retry_after = Some(1);
         e
     }
@@ -257,10 +221,7 @@ impl ApiError {
             "Unsupported media type",
             format!("expected `Content-Type: application/json`, got `{got}`"),
         )
-        .with_field(
-            "content-type",
-            format!("expected application/json, got {got}"),
-        )
+        .with_field("content-type", format!("expected application/json, got {got}"))
     }
 
     /// 503 from load shedding: too many requests in flight.
@@ -281,10 +242,7 @@ impl ApiError {
             StatusCode::SERVICE_UNAVAILABLE,
             "timeout",
             "Timeout",
-            format!(
-                "the request took longer than the server's limit of {} s",
-                after.as_secs_f64()
-            ),
+            format!("the request took longer than the server's limit of {} s", after.as_secs_f64()),
         );
         e.retry_after = Some(1);
         e
@@ -292,11 +250,7 @@ impl ApiError {
 
     /// Any other error status, with this detail.
     pub fn other(status: StatusCode, detail: impl Into<String>) -> Self {
-        let kind = if status.is_server_error() {
-            "internal"
-        } else {
-            "bad-request"
-        };
+        let kind = if status.is_server_error() { "internal" } else { "bad-request" };
         let title = status.canonical_reason().unwrap_or("Error");
         Self::new(status, kind, title, detail)
     }
@@ -315,24 +269,14 @@ impl ApiError {
     /// 422 from a mission document's error (its path is already the document's).
     pub fn from_input(e: InputError) -> Self {
         let (field, message) = locate_missing(&e.path, e.message);
-        Self::invalid(
-            if field == "mission" {
-                "body".to_string()
-            } else {
-                field
-            },
-            message,
-        )
+        Self::invalid(if field == "mission" { "body".to_string() } else { field }, message)
     }
 
     /// A mission-document error, located under `prefix` (`missions[2].`, `base.`).
     pub fn from_input_at(prefix: &str, e: InputError) -> Self {
         let (field, message) = locate_missing(&e.path, e.message);
-        let path = if field == "mission" {
-            prefix.trim_end_matches('.').to_string()
-        } else {
-            format!("{prefix}{field}")
-        };
+        let path =
+            if field == "mission" { prefix.trim_end_matches('.').to_string() } else { format!("{prefix}{field}") };
         Self::invalid(path, message)
     }
 }
@@ -341,11 +285,7 @@ impl From<ServiceError> for ApiError {
     fn from(e: ServiceError) -> Self {
         let field = e.field();
         // The service names channels (`controller.q.alpha`); the body has arrays (`controller.q[6]`).
-        let path = if field.is_empty() {
-            "body".to_string()
-        } else {
-            json_path(&field)
-        };
+        let path = if field.is_empty() { "body".to_string() } else { json_path(&field) };
         match &e {
             ServiceError::InvalidArgument { .. }
             | ServiceError::Controller(_)
@@ -355,13 +295,8 @@ impl From<ServiceError> for ApiError {
             ServiceError::Mission(SimError::Panicked { .. }) | ServiceError::Internal(_) => {
                 Self::internal(&format!("{e:?}"))
             }
-            ServiceError::NotFound { .. } => Self::new(
-                StatusCode::NOT_FOUND,
-                "not-found",
-                "Not found",
-                e.to_string(),
-            )
-            .with_field("id", e.to_string()),
+            ServiceError::NotFound { .. } => Self::new(StatusCode::NOT_FOUND, "not-found", "Not found", e.to_string())
+                .with_field("id", e.to_string()),
             ServiceError::FailedPrecondition { .. } => Self::new(
                 StatusCode::CONFLICT,
                 "failed-precondition",
@@ -370,21 +305,12 @@ impl From<ServiceError> for ApiError {
             )
             .with_field(path, e.reason()),
             ServiceError::ResourceExhausted { .. } => {
-                let mut out = Self::new(
-                    StatusCode::TOO_MANY_REQUESTS,
-                    "resource-exhausted",
-                    "Resource exhausted",
-                    e.to_string(),
-                );
+                let mut out =
+                    Self::new(StatusCode::TOO_MANY_REQUESTS, "resource-exhausted", "Resource exhausted", e.to_string());
                 out.retry_after = Some(5);
                 out
             }
-            ServiceError::Cancelled => Self::new(
-                StatusCode::CONFLICT,
-                "cancelled",
-                "Cancelled",
-                e.to_string(),
-            ),
+            ServiceError::Cancelled => Self::new(StatusCode::CONFLICT, "cancelled", "Cancelled", e.to_string()),
             ServiceError::PermissionDenied { .. } => Self::permission_denied(true),
             ServiceError::Unavailable(detail) => {
                 // The store's own reason may name internals: logged, not sent.
@@ -413,23 +339,14 @@ impl IntoResponse for ApiError {
 /// Whether a `Content-Type` value is JSON (`application/json`, `application/*+json`, any
 /// parameters).
 fn is_json(content_type: &str) -> bool {
-    let essence = content_type
-        .split(';')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .to_ascii_lowercase();
-    essence == "application/json"
-        || (essence.starts_with("application/") && essence.ends_with("+json"))
+    let essence = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    essence == "application/json" || (essence.starts_with("application/") && essence.ends_with("+json"))
 }
 
 /// The body's bytes, checked to be declared JSON; an empty body reads as `{}` (every request
 /// body of this API has all-optional fields or names what is missing).
 async fn json_bytes(req: Request) -> Result<Bytes, ApiError> {
-    let content_type = req
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .map(|v| v.to_str().unwrap_or("(not text)").to_string());
+    let content_type = req.headers().get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap_or("(not text)").to_string());
     let limit = req.extensions().get::<BodyLimit>().map(|l| l.0);
     let bytes = Bytes::from_request(req, &()).await.map_err(|rejection| {
         if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
@@ -456,10 +373,7 @@ pub(crate) struct BodyLimit(pub usize);
 fn without_position(e: &serde_json::Error) -> String {
     let message = e.to_string();
     let suffix = format!(" at line {} column {}", e.line(), e.column());
-    message
-        .strip_suffix(&suffix)
-        .map(str::to_string)
-        .unwrap_or(message)
+    message.strip_suffix(&suffix).map(str::to_string).unwrap_or(message)
 }
 
 /// A `serde_path_to_error` failure as a problem naming the field.
@@ -469,11 +383,7 @@ pub(crate) fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> Ap
     if !inner.is_data() {
         return ApiError::malformed(inner.to_string());
     }
-    let parent = if path == "." {
-        "body".to_string()
-    } else {
-        path
-    };
+    let parent = if path == "." { "body".to_string() } else { path };
     let (field, message) = locate_missing(&parent, without_position(&inner));
     ApiError::invalid(field, message)
 }
@@ -481,20 +391,11 @@ pub(crate) fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> Ap
 /// serde reports a missing field at its parent (`missing field `y``): name the field itself
 /// and say what was expected, like every other message.
 fn locate_missing(parent: &str, message: String) -> (String, String) {
-    match message
-        .strip_prefix("missing field `")
-        .and_then(|m| m.split('`').next())
-    {
+    match message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
         Some(name) => {
-            let field = if parent == "body" || parent == "mission" {
-                name.to_string()
-            } else {
-                format!("{parent}.{name}")
-            };
-            (
-                field,
-                format!("expected the required field `{name}`, got none"),
-            )
+            let field =
+                if parent == "body" || parent == "mission" { name.to_string() } else { format!("{parent}.{name}") };
+            (field, format!("expected the required field `{name}`, got none"))
         }
         None => (parent.to_string(), message),
     }
@@ -539,27 +440,18 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
 
 /// Query parameters as `(name, value)` pairs; names must be among `known`, each at most once.
 /// Hand-parsed so that an error names the parameter (the values here are plain words).
-pub(crate) fn query_pairs<'a>(
-    query: Option<&'a str>,
-    known: &[&str],
-) -> Result<Vec<(&'a str, &'a str)>, ApiError> {
+pub(crate) fn query_pairs<'a>(query: Option<&'a str>, known: &[&str]) -> Result<Vec<(&'a str, &'a str)>, ApiError> {
     let mut out: Vec<(&str, &str)> = Vec::new();
     for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
         let (name, value) = pair.split_once('=').unwrap_or((pair, ""));
         if !known.contains(&name) {
             return Err(ApiError::invalid(
                 name,
-                format!(
-                    "expected one of the query parameters {}, got `{name}`",
-                    known.join(", ")
-                ),
+                format!("expected one of the query parameters {}, got `{name}`", known.join(", ")),
             ));
         }
         if out.iter().any(|(n, _)| *n == name) {
-            return Err(ApiError::invalid(
-                name,
-                "expected the query parameter at most once, got it twice",
-            ));
+            return Err(ApiError::invalid(name, "expected the query parameter at most once, got it twice"));
         }
         out.push((name, value));
     }
@@ -573,10 +465,7 @@ const QUERY_BOOL_WORDS: [&str; 5] = ["true", "1", "", "false", "0"];
 pub(crate) fn query_bool(name: &str, value: &str) -> Result<bool, ApiError> {
     match QUERY_BOOL_WORDS.iter().position(|w| *w == value) {
         Some(i) => Ok(i < 3),
-        None => Err(ApiError::invalid(
-            name,
-            format!("expected true or false, got `{value}`"),
-        )),
+        None => Err(ApiError::invalid(name, format!("expected true or false, got `{value}`"))),
     }
 }
 
@@ -590,9 +479,7 @@ impl utoipa::PartialSchema for QueryBool {
         ObjectBuilder::new()
             .schema_type(Type::String)
             .enum_values(Some(QUERY_BOOL_WORDS))
-            .description(Some(
-                "`true`, `1` or empty (a bare `?name`) for true; `false` or `0` for false",
-            ))
+            .description(Some("`true`, `1` or empty (a bare `?name`) for true; `false` or `0` for false"))
             .into()
     }
 }
@@ -625,19 +512,13 @@ mod tests {
 
     #[test]
     fn errors_name_the_field() {
-        assert_eq!(
-            field_of(r#"{"inner": {"n": "a"}}"#),
-            (StatusCode::UNPROCESSABLE_ENTITY, "inner.n".into())
-        );
+        assert_eq!(field_of(r#"{"inner": {"n": "a"}}"#), (StatusCode::UNPROCESSABLE_ENTITY, "inner.n".into()));
         assert_eq!(field_of(r#"{"inner": {}}"#).1, "inner.n");
         assert_eq!(field_of(r#"{"bogus": 1}"#).1, "bogus");
         assert_eq!(field_of(r#"{"inner": {"n": 1, "m": 2}}"#).1, "inner.m");
         assert_eq!(field_of(r#"{"v": [1, "x"]}"#).1, "v[1]");
         assert_eq!(field_of(r#"[]"#).1, "body");
-        assert_eq!(
-            field_of(r#"{"v": [1,"#),
-            (StatusCode::BAD_REQUEST, "body".into())
-        );
+        assert_eq!(field_of(r#"{"v": [1,"#), (StatusCode::BAD_REQUEST, "body".into()));
     }
 
     #[test]
@@ -645,10 +526,7 @@ mod tests {
         for given in [false, true] {
             let e = ApiError::permission_denied(given);
             let p = e.problem();
-            assert_eq!(
-                (p.status, p.type_.as_str()),
-                (403, "urn:payload-mpc:problem:permission-denied")
-            );
+            assert_eq!((p.status, p.type_.as_str()), (403, "urn:payload-mpc:problem:permission-denied"));
             assert_eq!(p.errors[0].field, "secret");
             assert!(p.detail.contains("X-Session-Secret"), "{}", p.detail);
             assert_eq!(p.detail.contains("got none"), !given, "{}", p.detail);

@@ -17,10 +17,7 @@ use axum::Json;
 use crate::api::metrics;
 use crate::service::{Service, ServiceError};
 
-use super::dto::{
-    CreateSessionRequest, CreatedSessionDto, ListSessionsReply, SessionInfoDto, StepReplyDto,
-    StepRequest,
-};
+use super::dto::{CreateSessionRequest, CreatedSessionDto, ListSessionsReply, SessionInfoDto, StepReplyDto, StepRequest};
 use super::problem::{ApiError, JsonBody, Problem};
 use super::AppState;
 
@@ -52,10 +49,7 @@ impl<S: Send + Sync> FromRequestParts<S> for SessionSecret {
     type Rejection = Infallible;
 
     async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
-        let given = parts
-            .headers
-            .get(SECRET_HEADER)
-            .map(|v| v.to_str().unwrap_or("\u{0}").to_string());
+        let given = parts.headers.get(SECRET_HEADER).map(|v| v.to_str().unwrap_or("\u{0}").to_string());
         Ok(Self(given.filter(|v| !v.is_empty())))
     }
 }
@@ -94,9 +88,7 @@ fn guarded_with<T>(
                 .map(|s| s.to_string())
                 .or_else(|| panic.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "a panic without a message".into());
-            Err(ApiError::internal(&format!(
-                "panic in a service call: {message}"
-            )))
+            Err(ApiError::internal(&format!("panic in a service call: {message}")))
         }
     }
 }
@@ -129,15 +121,9 @@ pub(crate) async fn create_session(
     // other sessions never wait behind it.
     let created = super::missions::blocking(move || guarded(|| sessions.create(config))).await?;
     let location = format!("/v1/sessions/{}", created.id);
-    let body = CreatedSessionDto {
-        session: SessionInfoDto::from(&created.info),
-        secret: created.secret,
-    };
+    let body = CreatedSessionDto { session: SessionInfoDto::from(&created.info), secret: created.secret };
     // The body carries a credential: no cache may keep it.
-    let headers = [
-        (header::LOCATION, location),
-        (header::CACHE_CONTROL, "no-store".to_string()),
-    ];
+    let headers = [(header::LOCATION, location), (header::CACHE_CONTROL, "no-store".to_string())];
     Ok((StatusCode::CREATED, headers, Json(body)).into_response())
 }
 
@@ -154,16 +140,12 @@ pub(crate) async fn create_session(
         (status = 403, description = "The server has no token, so there is no operator to answer", body = Problem, content_type = "application/problem+json"),
     )
 )]
-pub(crate) async fn list_sessions(
-    State(state): State<AppState>,
-) -> Result<Json<ListSessionsReply>, ApiError> {
+pub(crate) async fn list_sessions(State(state): State<AppState>) -> Result<Json<ListSessionsReply>, ApiError> {
     if !state.operator_calls {
         return Err(ApiError::operator_only("listing sessions"));
     }
     let all = guarded(|| Ok(state.service.sessions.list()))?;
-    Ok(Json(ListSessionsReply {
-        sessions: all.iter().map(SessionInfoDto::from).collect(),
-    }))
+    Ok(Json(ListSessionsReply { sessions: all.iter().map(SessionInfoDto::from).collect() }))
 }
 
 /// Describes one session.
@@ -186,10 +168,7 @@ pub(crate) async fn get_session(
     Path(id): Path<String>,
     secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
-    let info = guarded_with(
-        || state.service.sessions.get(&id, secret.as_str()),
-        |e| secret.explain(e),
-    )?;
+    let info = guarded_with(|| state.service.sessions.get(&id, secret.as_str()), |e| secret.explain(e))?;
     Ok(Json(SessionInfoDto::from(&info)))
 }
 
@@ -213,13 +192,7 @@ pub(crate) async fn delete_session(
     Path(id): Path<String>,
     secret: SessionSecret,
 ) -> Result<StatusCode, ApiError> {
-    changing(&state, move |s| {
-        guarded_with(
-            || s.sessions.delete(&id, secret.as_str()),
-            |e| secret.explain(e),
-        )
-    })
-    .await?;
+    changing(&state, move |s| guarded_with(|| s.sessions.delete(&id, secret.as_str()), |e| secret.explain(e))).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -243,13 +216,8 @@ pub(crate) async fn reset_session(
     Path(id): Path<String>,
     secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
-    let info = changing(&state, move |s| {
-        guarded_with(
-            || s.sessions.reset(&id, secret.as_str()),
-            |e| secret.explain(e),
-        )
-    })
-    .await?;
+    let info =
+        changing(&state, move |s| guarded_with(|| s.sessions.reset(&id, secret.as_str()), |e| secret.explain(e))).await?;
     Ok(Json(SessionInfoDto::from(&info)))
 }
 
@@ -285,14 +253,11 @@ pub(crate) async fn step(
     let input = body.into_input()?;
     // In memory, inline on the runtime thread: a step takes microseconds (a Clarabel solve, the
     // slow path, a few hundred), well under what a hop to the blocking pool would add.
-    let reply = changing(&state, move |s| {
-        guarded_with(
-            || s.sessions.step(&id, secret.as_str(), &input),
-            |e| secret.explain(e),
-        )
-    })
-    .await?;
+    let reply =
+        changing(&state, move |s| guarded_with(|| s.sessions.step(&id, secret.as_str(), &input), |e| secret.explain(e)))
+            .await?;
     let response = Json(StepReplyDto::from(&reply)).into_response();
     metrics::record_step("rest", started.elapsed(), &reply);
     Ok(response)
 }
+

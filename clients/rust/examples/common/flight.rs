@@ -37,13 +37,8 @@ pub async fn fly(
     let substeps = (ts / dt).round() as usize;
     let samples = (duration / ts).round() as u64;
     let mut x = State::zeros();
-    let mut flight = Flight {
-        max_alpha: 0.0,
-        max_beta: 0.0,
-        final_position_error: f64::NAN,
-        steps: 0,
-        statuses: BTreeMap::new(),
-    };
+    let mut flight =
+        Flight { max_alpha: 0.0, max_beta: 0.0, final_position_error: f64::NAN, steps: 0, statuses: BTreeMap::new() };
     for _ in 0..samples {
         let outputs: [f64; 8] = output(&x).into();
         let state: [f64; 16] = x.into();
