@@ -133,7 +133,7 @@ fn compare_gives_three_rows_and_reports_early_ends() {
         // The paper-tuned baselines may lose the payload on the nonlinear plant: that is a
         // reported outcome with its message, not a crash.
         let kind = r["termination"]["kind"].as_str().unwrap();
-        assert!(["completed", "plant-error", "policy-error"].contains(&kind), "{kind}");
+        assert!(["completed", "plant-error", "policy-error", "diverged"].contains(&kind), "{kind}");
         if kind != "completed" {
             assert!(r["termination"]["message"].as_str().is_some_and(|m| !m.is_empty()));
             assert!(

@@ -318,7 +318,7 @@ pub struct KalmanDoc {
     pub process: Option<f64>,
     /// Identity added to the process noise, > 0. Default 1e-6.
     pub identity: Option<f64>,
-    /// Measurement noise variance floor on every output, > 0. Default 1e-6.
+    /// Measurement noise variance floor on every output, > 0. Default 1e-5.
     pub measurement: Option<f64>,
     /// Sensor noise standard deviation per output, 8 numbers in [0, 1000] (m, rad); its square
     /// is added to `measurement`. Default: the mission's `noise.outputs` (0 without noise).
@@ -984,7 +984,11 @@ impl MissionDoc {
             .as_ref()
             .is_none_or(|k| k.noise_std.is_none())
         {
-            controller.kalman.noise_std = mission.noise.output_std;
+            // Only a usable σ: a bad one is reported by the mission's own check, under
+            // `noise.outputs`.
+            if mission.noise.output_std.iter().all(|s| s.is_finite() && *s >= 0.0) {
+                controller.kalman.noise_std = mission.noise.output_std.map(|s| s.min(1e3));
+            }
         }
         let metrics = self.metrics.clone().unwrap_or_default();
         let m = &mut mission.metrics;

@@ -20,11 +20,11 @@ pub mod tls;
 pub use mission_json::{
     decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,
     CoefficientsDoc, ConstraintsDoc, ControllerDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,
-    MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PresetDoc, ReferenceDoc, SolverDoc, TrajectoryDoc,
+    MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PredictionDoc, PresetDoc, ReferenceDoc, SolverDoc, TrajectoryDoc,
     WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
 };
 pub use result_json::{
-    compare_csv, csv_header, trajectory_csv, BoundsOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,
+    compare_csv, csv_header, trajectory_csv, BoundsOut, CableOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,
     SampleOut, SettlingOut, SolveTimeOut, SolverOut, SwingOut, TerminationDoc, TrajectoryOut, ViolationOut,
     XyzOut,
 };

@@ -263,7 +263,7 @@ impl Default for KalmanSettings {
         Self {
             process: 1e-6,
             identity: 1e-6,
-            measurement: 1e-6,
+            measurement: 1e-5,
             noise_std: [0.0; NY],
             disturbance_states: true,
             disturbance: 1e-2,

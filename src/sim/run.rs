@@ -194,7 +194,9 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         box_lo[axis] = a.min(b) - mission.divergence_margin;
         box_hi[axis] = a.max(b) + mission.divergence_margin;
     }
-    // Actuator lag: the exact one-step decay of each first-order lag at dt.
+    // Actuator lag: per integration step, the exact decay of each first-order lag and the
+    // fraction of the starting offset present on average over the step (the input held for
+    // that step is the lag's exact mean, so the hold adds no first-order error).
     let lag_decay: [f64; crate::model::NU] = std::array::from_fn(|i| {
         if mission.actuator_lag[i] > 0.0 {
             (-dt / mission.actuator_lag[i]).exp()
@@ -202,6 +204,16 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             0.0
         }
     });
+    let lag_mean: [f64; crate::model::NU] = std::array::from_fn(|i| {
+        let tau = mission.actuator_lag[i];
+        if tau > 0.0 {
+            tau / dt * (1.0 - lag_decay[i])
+        } else {
+            0.0
+        }
+    });
+    // The actuators' output at the start of the step, and what the plant gets over it.
+    let mut act = hover;
     let mut u_act = hover;
     let mut cable = CableReport {
         min_tension: f64::INFINITY,
@@ -264,7 +276,8 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
                 last_recorded = Some(n);
             }
             for i in 0..crate::model::NU {
-                u_act[i] = u[i] + (u_act[i] - u[i]) * lag_decay[i];
+                u_act[i] = u[i] + (act[i] - u[i]) * lag_mean[i];
+                act[i] = u[i] + (act[i] - u[i]) * lag_decay[i];
             }
             let forces = wind.forces_at(p, &x, t);
             // The tension at the start of the step (its derivative is the first RK4 stage).

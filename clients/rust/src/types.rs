@@ -238,7 +238,7 @@ pub struct KalmanSettings {
     /// Identity added to the process noise, > 0. Default 1e-6.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub identity: Option<f64>,
-    /// Measurement noise variance floor on every output, > 0. Default 1e-6.
+    /// Measurement noise variance floor on every output, > 0. Default 1e-5.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub measurement: Option<f64>,
     /// Sensor noise standard deviation per output (m, rad), ≥ 0; its square is added to
