@@ -895,3 +895,28 @@ async fn a_real_server_on_localhost() {
     stop.send(()).unwrap();
     server.await.unwrap().unwrap();
 }
+
+#[tokio::test]
+async fn a_session_takes_the_robustness_settings_a_mission_takes() {
+    let app = app();
+    let body = json!({"controller": {
+        "kalman": {"noise_std": [0.005, 0.005, 0.005, 0.002, 0.002, 0.002, 0.002, 0.002]},
+        "actuator_lag": [0.02, 0.02, 0.02, 0.02]
+    }});
+    let r = post(&app, "/v1/sessions", body).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
+    let c = &r.body["controller"];
+    assert_eq!(c["kalman"]["noise_std"][0], 0.005);
+    assert_eq!(c["kalman"]["disturbance_states"], true, "offset-free by default, as in missions");
+    assert_eq!(c["kalman"]["prediction"], "nonlinear");
+    assert_eq!(c["actuator_lag"], json!([0.02, 0.02, 0.02, 0.02]));
+    assert_eq!(c["penalty"]["scale"][0], 1e-4);
+    let id = r.body["id"].as_str().unwrap().to_string();
+    let r = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text);
+
+    let r = post(&app, "/v1/sessions", json!({"controller": {"kalman": {"noise_std": [0, 0, -1, 0, 0, 0, 0, 0]}}})).await;
+    assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.kalman.noise_std[2]");
+    let r = post(&app, "/v1/sessions", json!({"controller": {"actuator_lag": [0, 0, 0, 20]}})).await;
+    assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.actuator_lag[3]");
+}
