@@ -184,7 +184,7 @@ fn fixture() -> &'static Fixture {
         let du_auto = out.diagnostics.du;
 
         // Record the paper mission through the same adapter logic as ControllerPolicy.
-        let samples = record_mission(tuned_full_state(SolverKind::Auto));
+        let samples = record_mission(tuned_full_state(SolverKind::Auto), true);
         // The recording adapter must fly exactly like ControllerPolicy.
         let mut policy = ControllerPolicy::new(controller(SolverKind::Auto));
         let reference = sim::run(&Mission::paper(), &mut policy).unwrap();
@@ -205,17 +205,20 @@ fn fixture() -> &'static Fixture {
 }
 
 /// Flies the paper mission with a controller built from `settings`, recording every sample.
-fn record_mission(settings: Settings) -> Vec<Sample> {
+/// The timed replays need the whole mission; the summary's other controllers (the paper
+/// preset loses the payload, and the mission now ends there as diverged) are shown as far as
+/// they flew.
+fn record_mission(settings: Settings, must_complete: bool) -> Vec<Sample> {
     let mut rec = RecordingPolicy {
         controller: Controller::new(settings).expect("valid settings"),
         samples: Vec::new(),
     };
     let res = sim::run(&Mission::paper(), &mut rec).expect("paper mission is valid");
-    assert!(
-        res.termination.is_completed(),
-        "paper mission must complete: {:?}",
-        res.termination
-    );
+    if must_complete {
+        assert!(res.termination.is_completed(), "paper mission must complete: {:?}", res.termination);
+    } else if !res.termination.is_completed() {
+        println!("  (ended early: {:?})", res.termination);
+    }
     rec.samples
 }
 
@@ -326,11 +329,11 @@ fn print_summary(f: &Fixture) {
     }
     print_path_counts(
         "paper mission (tuned as shipped: Kalman estimator, auto)",
-        &record_mission(Settings::tuned()),
+        &record_mission(Settings::tuned(), true),
     );
     print_path_counts(
         "paper mission (paper preset: independent model, ny = 10, auto)",
-        &record_mission(Settings::paper()),
+        &record_mission(Settings::paper(), false),
     );
 
     // Per-step wall time by path, measured individually over 30 replays, for each solver.

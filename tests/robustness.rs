@@ -88,7 +88,7 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
     let results = quick(EstimatorKind::FullState);
     let forced = results
         .iter()
-        .find(|r| r.name == "vehicle-force/0.30N@270")
+        .find(|r| r.name == "vehicle-force/0.300N@270")
         .unwrap();
     let offset = check(forced, "offset");
     assert!(!offset.pass && offset.value > 0.05, "{forced:?}");

@@ -160,8 +160,7 @@ impl Kalman {
     /// with the actuators at `act_dev` (deviation) at the start of the sample.
     ///
     /// Nonlinear: RK4 of the model over the sample with the command held (through the
-    /// modelled actuator lag, whose exact exponential is sampled at each RK4 sub-step's
-    /// middle), plus the linear effect `Bd d` of the estimated disturbances; the disturbances
+    /// modelled actuator lag, held at its exact mean over each RK4 sub-step), plus the linear effect `Bd d` of the estimated disturbances; the disturbances
     /// themselves are constant. Where the model cannot be integrated (pitch at ±90°, overflow)
     /// the linear prediction is used, so the filter always has a prior.
     fn predict(&self, post: &DVector<f64>, u_dev: &Input, act_dev: &Input) -> DVector<f64> {
@@ -175,10 +174,13 @@ impl Kalman {
         let u_abs = nl.u_eq + u_dev;
         let a0 = nl.u_eq + act_dev;
         for k in 0..nl.substeps {
-            let t_mid = (k as f64 + 0.5) * nl.h;
+            let t0 = k as f64 * nl.h;
+            // Held over the sub-step: the lagged actuator's exact mean over it.
             let applied = Input::from_fn(|i, _| {
-                if nl.lag[i] > 0.0 {
-                    u_abs[i] + (a0[i] - u_abs[i]) * (-t_mid / nl.lag[i]).exp()
+                let tau = nl.lag[i];
+                if tau > 0.0 {
+                    let mean = tau / nl.h * ((-t0 / tau).exp() - (-(t0 + nl.h) / tau).exp());
+                    u_abs[i] + (a0[i] - u_abs[i]) * mean
                 } else {
                     u_abs[i]
                 }

@@ -340,8 +340,8 @@ pub struct Settings {
     pub penalty: SoftPenalty,
     /// First-order lag time constant τ (s) of each actuator `[u1 τψ τθ τφ]` that the
     /// controller models, ≥ 0 (0 = the input acts at once, the default). With a lag the
-    /// prediction model carries the four actuator states, and the Kalman filter's prediction
-    /// drives the model through the same lag.
+    /// prediction model carries the four actuator states, and the Kalman filter's nonlinear
+    /// prediction drives the model through the same lag (the linear one ignores it).
     pub actuator_lag: [f64; NU],
     /// Estimator.
     pub estimator: EstimatorKind,

@@ -81,7 +81,7 @@ pub struct Case {
     /// Group (`paper`, `vehicle-force`, `payload-force`, `noise`, `mismatch`, `initial-swing`,
     /// `lag`, `lag-modelled`, `gusts`, `combined`).
     pub group: &'static str,
-    /// Unique name within the suite, e.g. `vehicle-force/0.30N@90`.
+    /// Unique name within the suite, e.g. `vehicle-force/0.300N@90`.
     pub name: String,
     /// The mission; its controller is replaced by the one under test.
     pub spec: MissionSpec,
@@ -176,40 +176,26 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
     } else {
         (&[0.1, 0.2, 0.3], &[0.005, 0.01], &DIRECTIONS)
     };
-    for &f in vehicle {
-        for &d in dirs {
-            let mut spec = base();
-            spec.mission.duration = 16.0;
-            spec.mission.wind = Wind {
-                mean: horizontal(f, d),
-                onset: FORCE_ONSET,
-                ..Wind::default()
-            };
-            cases.push(Case {
-                group: "vehicle-force",
-                name: format!("vehicle-force/{f:.2}N@{d:.0}"),
-                spec,
-                checks: force_checks(),
-                model_lag: false,
-            });
-        }
-    }
-    for &f in payload {
-        for &d in dirs {
-            let mut spec = base();
-            spec.mission.duration = 16.0;
-            spec.mission.wind = Wind {
-                payload_mean: horizontal(f, d),
-                onset: FORCE_ONSET,
-                ..Wind::default()
-            };
-            cases.push(Case {
-                group: "payload-force",
-                name: format!("payload-force/{f:.3}N@{d:.0}"),
-                spec,
-                checks: force_checks(),
-                model_lag: false,
-            });
+    for (group, magnitudes, on_payload) in [("vehicle-force", vehicle, false), ("payload-force", payload, true)] {
+        for &f in magnitudes {
+            for &d in dirs {
+                let mut spec = base();
+                spec.mission.duration = 16.0;
+                let force = horizontal(f, d);
+                spec.mission.wind = Wind { onset: FORCE_ONSET, ..Wind::default() };
+                if on_payload {
+                    spec.mission.wind.payload_mean = force;
+                } else {
+                    spec.mission.wind.mean = force;
+                }
+                cases.push(Case {
+                    group,
+                    name: format!("{group}/{f:.3}N@{d:.0}"),
+                    spec,
+                    checks: force_checks(),
+                    model_lag: false,
+                });
+            }
         }
     }
 

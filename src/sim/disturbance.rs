@@ -390,8 +390,9 @@ fn forced_acceleration(p: &Params, alpha: f64, beta: f64, force: &Vector3<f64>) 
     Vector5::new(xi[0], xi[1], xi[2], -b * r_a.dot(&xi) / c, -b * r_b.dot(&xi) / e)
 }
 
-/// One RK4 step of length `dt` with the input and the external force held over the step.
-/// With a zero force this is exactly [`model::rk4_step`].
+/// One RK4 step of length `dt` with the input and the external force on the vehicle held over
+/// the step ([`rk4_step_with_forces`] without a payload force). With a zero force this is
+/// exactly [`model::rk4_step`].
 pub fn rk4_step_with_force(
     p: &Params,
     x: &State,
@@ -399,14 +400,7 @@ pub fn rk4_step_with_force(
     force: &Vector3<f64>,
     dt: f64,
 ) -> Result<State, ModelError> {
-    if *force == Vector3::zeros() {
-        return model::rk4_step(p, x, u, dt);
-    }
-    let k1 = derivative_with_force(p, x, u, force)?;
-    let k2 = derivative_with_force(p, &(x + k1 * (0.5 * dt)), u, force)?;
-    let k3 = derivative_with_force(p, &(x + k2 * (0.5 * dt)), u, force)?;
-    let k4 = derivative_with_force(p, &(x + k3 * dt), u, force)?;
-    Ok(x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0))
+    rk4_step_with_forces(p, x, u, &Forces { vehicle: *force, payload: Vector3::zeros() }, dt)
 }
 
 #[cfg(test)]
