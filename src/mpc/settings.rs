@@ -36,7 +36,8 @@ pub enum EstimatorKind {
     IndependentModel,
     /// Measured full state (16 values) in every step; d̂ = 0.
     FullState,
-    /// Steady-state Kalman filter from outputs only, with optional disturbance states.
+    /// Kalman filter from outputs only: constant gain, nonlinear prediction and constant
+    /// generalized-force disturbance states by default (see [`KalmanSettings`]).
     #[default]
     Kalman,
 }
@@ -393,9 +394,11 @@ impl Settings {
     }
 
     /// The project's default: the paper's tuning with ny = 15 and the swing bounds tightened
-    /// by 5 % inside the controller, and a Kalman filter with disturbance states in place of
-    /// the independent model, which keeps the swing within the paper's bounds on the
-    /// nonlinear plant from outputs alone (MODEL.md §5).
+    /// by 5 % inside the controller, the soft-constraint priority of [`SoftPenalty`], and in
+    /// place of the independent model a Kalman filter that predicts with the nonlinear model
+    /// and estimates constant generalized forces: the swing stays within the paper's bounds
+    /// on the nonlinear plant from outputs alone, offset-free under steady forces
+    /// (docs/robustness.md).
     pub fn tuned() -> Self {
         let mut s = Self::paper();
         s.ny = 15;

@@ -13,8 +13,9 @@
 //! - payload mismatch (0.015–0.045 kg, 0.25–0.5 m): swing within 1.1×, settled in 5 s;
 //! - initial swing up to 0.15 rad at hover: below 0.01 rad within 4 s, never growing past
 //!   1.1× the bound (or the initial swing, if larger);
-//! - unmodelled rotor lag (10–50 ms) and combinations: the mission completes with the swing
-//!   within 1.5× the bounds.
+//! - unmodelled rotor lag (10–50 ms), gusts and combinations: the mission completes with the
+//!   swing within 1.5× the bounds;
+//! - modelled rotor lag (10–50 ms): the paper-scenario targets, settling relaxed to 4 s.
 
 use rayon::prelude::*;
 
