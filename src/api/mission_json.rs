@@ -381,7 +381,7 @@ pub struct TrajectoryDoc {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(
     deny_unknown_fields,
-    expecting = "a wind object {force, payload_force, onset, ramp, velocity, drag, gust_std, gust_tau}"
+    expecting = "a wind object {force, payload_force, onset, ramp, velocity, drag, dryden, gust_std, gust_tau}"
 )]
 pub struct WindDoc {
     /// Steady force on the vehicle, 3 numbers (N). Default `[0, 0, 0]`.
@@ -396,8 +396,11 @@ pub struct WindDoc {
     /// Default `[0, 0, 0]`.
     pub velocity: Option<Vec<f64>>,
     /// Linear drag coefficients `[vehicle, payload]` (N·s/m), ≥ 0: each body feels
-    /// `drag · (wind velocity − its own velocity)`. Default `[0, 0]` (no drag).
+    /// `drag · (wind velocity + turbulence − its own velocity)`. Default `[0, 0]` (no drag).
     pub drag: Option<Vec<f64>>,
+    /// Dryden turbulence added to the wind velocity (needs `drag`). Default: none.
+    #[serde(default, deserialize_with = "object")]
+    pub dryden: Option<DrydenDoc>,
     /// Stationary standard deviation of the gust force per axis, 3 numbers ≥ 0 (N); 0 turns
     /// gusts off. Default `[0, 0, 0]`.
     pub gust_std: Option<Vec<f64>>,
@@ -405,9 +408,23 @@ pub struct WindDoc {
     pub gust_tau: Option<f64>,
 }
 
+/// Dryden turbulence (MIL-HDBK-1797 spectra), as gust velocities acting through the drag.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a dryden object {sigma, length, airspeed}")]
+pub struct DrydenDoc {
+    /// Stationary standard deviation of the gust velocity per axis, 3 numbers ≥ 0 (m/s).
+    /// Default `[0, 0, 0]` (off).
+    pub sigma: Option<Vec<f64>>,
+    /// Scale lengths `[Lu, Lv, Lw]`, 3 numbers > 0 (m). Default `[23, 23, 3]` (low altitude,
+    /// about 3 m).
+    pub length: Option<Vec<f64>>,
+    /// Airspeed carrying the turbulence past the vehicle (m/s), > 0. Default 5.
+    pub airspeed: Option<f64>,
+}
+
 /// Gaussian measurement noise on what the controller observes (never on the plant).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, expecting = "a noise object {outputs, velocities}")]
+#[serde(deny_unknown_fields, expecting = "a noise object {outputs, velocities, bias}")]
 pub struct NoiseDoc {
     /// Standard deviation per output, 8 numbers ≥ 0 (m, rad). Default all 0.
     pub outputs: Option<Vec<f64>>,
@@ -946,6 +963,17 @@ impl MissionDoc {
             if let Some(d) = &w.drag {
                 wind.drag = fixed::<2>("wind.drag", d, "vehicle, payload")?;
             }
+            if let Some(d) = &w.dryden {
+                if let Some(s) = &d.sigma {
+                    wind.dryden.sigma = fixed::<3>("wind.dryden.sigma", s, "x, y, z")?;
+                }
+                if let Some(l) = &d.length {
+                    wind.dryden.length = fixed::<3>("wind.dryden.length", l, "Lu, Lv, Lw")?;
+                }
+                if let Some(v) = d.airspeed {
+                    wind.dryden.airspeed = v;
+                }
+            }
             if let Some(s) = &w.gust_std {
                 wind.gust_std = fixed::<3>("wind.gust_std", s, "x, y, z")?;
             }
@@ -1039,6 +1067,11 @@ impl MissionDoc {
                 ramp: Some(m.wind.ramp),
                 velocity: Some(m.wind.velocity.to_vec()),
                 drag: Some(m.wind.drag.to_vec()),
+                dryden: Some(DrydenDoc {
+                    sigma: Some(m.wind.dryden.sigma.to_vec()),
+                    length: Some(m.wind.dryden.length.to_vec()),
+                    airspeed: Some(m.wind.dryden.airspeed),
+                }),
                 gust_std: Some(m.wind.gust_std.to_vec()),
                 gust_tau: Some(m.wind.gust_time_constant),
             }),
@@ -1183,6 +1216,8 @@ pub fn json_path(domain: &str) -> String {
         ("reference.setpoint.", "reference.setpoint", &OUTPUT_NAMES),
         ("wind.mean.", "wind.force", &AXES),
         ("wind.payload_mean.", "wind.payload_force", &AXES),
+        ("wind.dryden.sigma.", "wind.dryden.sigma", &AXES),
+        ("wind.dryden.length.", "wind.dryden.length", &AXES),
         ("wind.velocity.", "wind.velocity", &AXES),
         ("actuator_lag.", "actuator_lag", &INPUT_NAMES),
         ("wind.gust_std.", "wind.gust_std", &AXES),

@@ -19,7 +19,7 @@ pub mod tls;
 
 pub use mission_json::{
     decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,
-    CoefficientsDoc, ConstraintsDoc, ControllerDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,
+    CoefficientsDoc, ConstraintsDoc, ControllerDoc, DrydenDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,
     MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PredictionDoc, PresetDoc, ReferenceDoc, SolverDoc, TrajectoryDoc,
     WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
 };

@@ -13,15 +13,15 @@
 //! - payload mismatch (0.015–0.045 kg, 0.25–0.5 m): swing within 1.1×, settled in 5 s;
 //! - initial swing up to 0.15 rad at hover: below 0.01 rad within 4 s, never growing past
 //!   1.1× the bound (or the initial swing, if larger);
-//! - unmodelled rotor lag (10–50 ms), gusts and combinations: the mission completes with the
-//!   swing within 1.5× the bounds;
+//! - unmodelled rotor lag (10–50 ms), gusts, Dryden turbulence through drag, and combinations:
+//!   the mission completes with the swing within 1.5× the bounds;
 //! - modelled rotor lag (10–50 ms): the paper-scenario targets, settling relaxed to 4 s.
 
 use rayon::prelude::*;
 
 use crate::model::{Output, State};
 use crate::mpc::Settings;
-use crate::sim::{MissionResult, Reference, Wind};
+use crate::sim::{Dryden, MissionResult, Reference, Wind};
 
 use super::{run_mission, MissionSpec};
 
@@ -80,7 +80,7 @@ pub struct CheckResult {
 #[derive(Debug, Clone)]
 pub struct Case {
     /// Group (`paper`, `vehicle-force`, `payload-force`, `noise`, `mismatch`, `initial-swing`,
-    /// `lag`, `lag-modelled`, `gusts`, `combined`).
+    /// `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`).
     pub group: &'static str,
     /// Unique name within the suite, e.g. `vehicle-force/0.300N@90`.
     pub name: String,
@@ -318,6 +318,23 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
             cases.push(Case {
                 group: "gusts",
                 name: format!("gusts/0.1N-seed{seed}"),
+                spec,
+                checks: vec![Check::Completes, swing(1.5)],
+                model_lag: false,
+            });
+        }
+        for seed in 0..3 {
+            let mut spec = base();
+            spec.mission.duration = 15.0;
+            spec.mission.wind = Wind {
+                drag: [0.1, 0.005],
+                dryden: Dryden { sigma: [1.0, 1.0, 0.5], ..Dryden::default() },
+                ..Wind::default()
+            };
+            spec.mission.seed = seed;
+            cases.push(Case {
+                group: "turbulence",
+                name: format!("turbulence/dryden-1m/s-seed{seed}"),
                 spec,
                 checks: vec![Check::Completes, swing(1.5)],
                 model_lag: false,

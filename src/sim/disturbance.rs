@@ -31,8 +31,145 @@ pub struct Wind {
     /// Wind velocity (m/s, inertial), scaled by the schedule; it acts through `drag`.
     pub velocity: [f64; 3],
     /// Linear drag coefficients `[vehicle, payload]` (N·s/m), ≥ 0: each body feels
-    /// `c (e(t)·velocity − its velocity)`. 0 (the default) turns drag off.
+    /// `c (e(t)·velocity + Dryden gust − its velocity)`. 0 (the default) turns drag off.
     pub drag: [f64; 2],
+    /// Dryden turbulence added to the wind velocity (acts through `drag`). Off by default.
+    pub dryden: Dryden,
+}
+
+/// Dryden turbulence (the spectra of MIL-HDBK-1797 / MIL-F-8785C): gust velocities with
+/// `Φu(ω) ∝ 1/(1 + (Tu ω)²)` along x and `Φ(ω) ∝ (1 + 3 (T ω)²)/(1 + (T ω)²)²` along y and z,
+/// `T = length / airspeed`, each scaled to the stationary standard deviation `sigma`.
+///
+/// Realized exactly at any integration step: the x component is an Ornstein–Uhlenbeck
+/// process, y and z are the two-state shaping filter `(1 + √3 T s)/(1 + T s)²`, stepped with
+/// its exact transition and the exact noise covariance `P − Φ P Φᵀ` (P the stationary one),
+/// and all start from their stationary distribution. Seeded from the mission's seed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dryden {
+    /// Stationary standard deviation of the gust velocity per axis `[x y z]` (m/s), ≥ 0; all 0
+    /// turns the turbulence off (the default).
+    pub sigma: [f64; 3],
+    /// Scale lengths `[Lu Lv Lw]` (m), > 0. Default `[23, 23, 3]`: MIL-HDBK-1797's low-altitude
+    /// scales at about 3 m (Lw = h, Lu = Lv = h / (0.177 + 0.000823 h)^1.2, h in ft).
+    pub length: [f64; 3],
+    /// Airspeed that carries the frozen turbulence past the vehicle (m/s), > 0. Default 5.
+    pub airspeed: f64,
+}
+
+impl Default for Dryden {
+    fn default() -> Self {
+        Self { sigma: [0.0; 3], length: [23.0, 23.0, 3.0], airspeed: 5.0 }
+    }
+}
+
+impl Dryden {
+    /// Whether any axis is turbulent.
+    pub fn is_active(&self) -> bool {
+        self.sigma.iter().any(|s| *s > 0.0)
+    }
+}
+
+/// The Dryden gust process of one mission (see [`Dryden`]).
+#[derive(Debug, Clone)]
+pub(crate) struct DrydenProcess {
+    sigma: [f64; 3],
+    /// x: `exp(−dt/T)` and its drive `sqrt(1 − decay²)` (unit stationary variance).
+    u_decay: f64,
+    u_drive: f64,
+    u: f64,
+    /// y, z: transition `Φ`, lower Cholesky factor of the step noise, state (unit-intensity
+    /// white noise coordinates), and the time constant.
+    phi: [[[f64; 2]; 2]; 2],
+    chol: [[[f64; 2]; 2]; 2],
+    x: [[f64; 2]; 2],
+    t: [f64; 2],
+}
+
+impl DrydenProcess {
+    pub(crate) fn new<R: Rng>(d: &Dryden, dt: f64, rng: &mut R) -> Self {
+        let tu = d.length[0] / d.airspeed;
+        let u_decay = (-dt / tu).exp();
+        let mut p = Self {
+            sigma: d.sigma,
+            u_decay,
+            u_drive: (1.0 - u_decay * u_decay).sqrt(),
+            u: 0.0,
+            phi: [[[0.0; 2]; 2]; 2],
+            chol: [[[0.0; 2]; 2]; 2],
+            x: [[0.0; 2]; 2],
+            t: [d.length[1] / d.airspeed, d.length[2] / d.airspeed],
+        };
+        if !d.is_active() {
+            return p;
+        }
+        p.u = rng.sample(StandardNormal);
+        for k in 0..2 {
+            let t = p.t[k];
+            // Stationary covariance of T w1' = −w1 + η, T w2' = −w2 + w1 under unit white noise.
+            let s = [[1.0 / (2.0 * t), 1.0 / (4.0 * t)], [1.0 / (4.0 * t), 1.0 / (4.0 * t)]];
+            let e = (-dt / t).exp();
+            let phi = [[e, 0.0], [e * dt / t, e]];
+            // Q = P − Φ P Φᵀ.
+            let mut fp = [[0.0; 2]; 2];
+            for i in 0..2 {
+                for j in 0..2 {
+                    fp[i][j] = (0..2).map(|m| phi[i][m] * s[m][j]).sum();
+                }
+            }
+            let mut q = [[0.0; 2]; 2];
+            for i in 0..2 {
+                for j in 0..2 {
+                    q[i][j] = s[i][j] - (0..2).map(|m| fp[i][m] * phi[j][m]).sum::<f64>();
+                }
+            }
+            p.phi[k] = phi;
+            p.chol[k] = chol2(&q);
+            // Start from the stationary distribution.
+            let c = chol2(&s);
+            let (n1, n2): (f64, f64) = (rng.sample(StandardNormal), rng.sample(StandardNormal));
+            p.x[k] = [c[0][0] * n1, c[1][0] * n1 + c[1][1] * n2];
+        }
+        p
+    }
+
+    /// The gust velocity now (m/s).
+    pub(crate) fn velocity(&self) -> Vector3<f64> {
+        let out = |k: usize| {
+            let t = self.t[k];
+            let [w1, w2] = self.x[k];
+            // y = K (w2 + √3 T w2'), w2' = (w1 − w2)/T, K = σ √T (unit stationary variance).
+            self.sigma[k + 1] * t.sqrt() * (w2 + 3f64.sqrt() * (w1 - w2))
+        };
+        Vector3::new(self.sigma[0] * self.u, out(0), out(1))
+    }
+
+    /// One integration step on; no draws when the turbulence is off.
+    pub(crate) fn advance<R: Rng>(&mut self, rng: &mut R) {
+        if !self.sigma.iter().any(|s| *s > 0.0) {
+            return;
+        }
+        let n: f64 = rng.sample(StandardNormal);
+        self.u = self.u_decay * self.u + self.u_drive * n;
+        for k in 0..2 {
+            let (n1, n2): (f64, f64) = (rng.sample(StandardNormal), rng.sample(StandardNormal));
+            let [x1, x2] = self.x[k];
+            let (f, c) = (&self.phi[k], &self.chol[k]);
+            self.x[k] = [
+                f[0][0] * x1 + f[0][1] * x2 + c[0][0] * n1,
+                f[1][0] * x1 + f[1][1] * x2 + c[1][0] * n1 + c[1][1] * n2,
+            ];
+        }
+    }
+}
+
+/// Lower Cholesky factor of a symmetric positive semi-definite 2×2 matrix (rounding below zero
+/// is taken as zero).
+fn chol2(a: &[[f64; 2]; 2]) -> [[f64; 2]; 2] {
+    let l11 = a[0][0].max(0.0).sqrt();
+    let l21 = if l11 > 0.0 { a[1][0] / l11 } else { 0.0 };
+    let l22 = (a[1][1] - l21 * l21).max(0.0).sqrt();
+    [[l11, 0.0], [l21, l22]]
 }
 
 impl Default for Wind {
@@ -47,6 +184,7 @@ impl Default for Wind {
             gust_time_constant: 1.0,
             velocity: [0.0; 3],
             drag: [0.0; 2],
+            dryden: Dryden::default(),
         }
     }
 }
@@ -174,13 +312,14 @@ impl WindProcess {
         }
     }
 
-    /// [`WindProcess::forces`] plus the drag of the relative wind on each body at state `x`
-    /// (held over the step, like the other forces).
-    pub(crate) fn forces_at(&self, p: &Params, x: &State, t: f64) -> Forces {
+    /// [`WindProcess::forces`] plus the drag of the relative wind (the scheduled velocity plus
+    /// the turbulence `gust`) on each body at state `x` (held over the step, like the other
+    /// forces).
+    pub(crate) fn forces_at(&self, p: &Params, x: &State, t: f64, gust: &Vector3<f64>) -> Forces {
         let mut f = self.forces(t);
         let [c_v, c_p] = self.wind.drag;
         if c_v > 0.0 || c_p > 0.0 {
-            let w = Vector3::from(self.wind.velocity) * self.wind.envelope(t);
+            let w = Vector3::from(self.wind.velocity) * self.wind.envelope(t) + gust;
             let v = Vector3::new(x[1], x[3], x[5]);
             let (sa, ca) = x[12].sin_cos();
             let (sb, cb) = x[14].sin_cos();
@@ -503,5 +642,41 @@ mod tests {
             assert!((rho - (-1.0f64).exp()).abs() < 0.08, "autocorrelation at T: {rho}");
         }
         assert!(xs.iter().all(|f| f[1] == 0.0), "a zero-std axis stays at its mean");
+    }
+
+    #[test]
+    fn dryden_gusts_have_the_stated_variance_and_the_dryden_correlation() {
+        // σ = (1, 0.5, 0.3) m/s; T = L/V = 0.2, 0.2 and 0.05 s at 1 ms steps.
+        let d = Dryden { sigma: [1.0, 0.5, 0.3], length: [1.0, 1.0, 0.25], airspeed: 5.0 };
+        let dt = 1e-3;
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut p = DrydenProcess::new(&d, dt, &mut rng);
+        let n = 400_000;
+        let mut xs = Vec::with_capacity(n);
+        for _ in 0..n {
+            xs.push(p.velocity());
+            p.advance(&mut rng);
+        }
+        for axis in 0..3 {
+            let v: Vec<f64> = xs.iter().map(|g| g[axis]).collect();
+            let mean = v.iter().sum::<f64>() / n as f64;
+            let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n as f64;
+            assert!((var.sqrt() / d.sigma[axis] - 1.0).abs() < 0.08, "axis {axis}: std {}", var.sqrt());
+            // Autocorrelation one time constant T apart: e^{-1} ≈ 0.368 for the first-order
+            // (longitudinal) form; (1 + 1 − 3)·e^{-1}/2 … the two-state form gives
+            // ρ(τ) = (1 − τ/(2T)) e^{−τ/T}, i.e. 0.5·e^{−1} ≈ 0.184 at τ = T.
+            let t = d.length[axis] / d.airspeed;
+            let lag = (t / dt).round() as usize;
+            let cov = (0..n - lag).map(|i| (v[i] - mean) * (v[i + lag] - mean)).sum::<f64>() / (n - lag) as f64;
+            let rho = cov / var;
+            let want = if axis == 0 { (-1.0f64).exp() } else { 0.5 * (-1.0f64).exp() };
+            assert!((rho - want).abs() < 0.06, "axis {axis}: ρ(T) = {rho}, want {want}");
+        }
+        // Off: no motion and no draws.
+        let mut off = DrydenProcess::new(&Dryden::default(), dt, &mut rng);
+        let before = rng.clone();
+        off.advance(&mut rng);
+        assert_eq!(off.velocity(), Vector3::zeros());
+        assert_eq!(rng, before);
     }
 }

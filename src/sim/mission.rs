@@ -176,10 +176,18 @@ impl Mission {
         }
         non_negative("wind.drag.vehicle", self.wind.drag[0])?;
         non_negative("wind.drag.payload", self.wind.drag[1])?;
-        if self.wind.velocity.iter().any(|v| *v != 0.0) && self.wind.drag == [0.0; 2] {
+        let d = &self.wind.dryden;
+        for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
+            non_negative(&format!("wind.dryden.sigma.{axis}"), d.sigma[i])?;
+            positive(&format!("wind.dryden.length.{axis}"), d.length[i])?;
+        }
+        positive("wind.dryden.airspeed", d.airspeed)?;
+        let moving_air = self.wind.velocity.iter().any(|v| *v != 0.0) || d.is_active();
+        if moving_air && self.wind.drag == [0.0; 2] {
             return Err(SimError::field(
                 "wind.drag",
-                "a drag coefficient > 0 on the vehicle or the payload: a wind velocity acts only through drag",
+                "a drag coefficient > 0 on the vehicle or the payload: a wind velocity and Dryden \
+                 turbulence act only through drag",
                 "[0, 0]",
             ));
         }
@@ -310,6 +318,9 @@ mod tests {
         check(&|m| m.wind.onset = -1.0, 0.1, "wind.onset");
         check(&|m| m.wind.velocity = [1.0, 0.0, 0.0], 0.1, "wind.drag");
         check(&|m| m.wind.drag[1] = -0.1, 0.1, "wind.drag.payload");
+        check(&|m| m.wind.dryden.sigma = [1.0, 0.0, 0.0], 0.1, "wind.drag");
+        check(&|m| m.wind.dryden.length[2] = 0.0, 0.1, "wind.dryden.length.z");
+        check(&|m| m.wind.dryden.airspeed = f64::NAN, 0.1, "wind.dryden.airspeed");
         check(&|m| m.wind.ramp = f64::NAN, 0.1, "wind.ramp");
         check(
             &|m| m.actuator_lag[2] = -0.01,

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::model::{self, Input, Output, State, NY};
 
 use super::disturbance::{
-    cable_tension, derivative_with_forces, rk4_step_with_forces, WindProcess,
+    cable_tension, derivative_with_forces, rk4_step_with_forces, DrydenProcess, WindProcess,
 };
 use super::metrics::{Metrics, MetricsAccumulator};
 use super::policy::{Observation, Policy};
@@ -183,6 +183,10 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
     let mut wind_rng = ChaCha8Rng::seed_from_u64(mission.seed);
     wind_rng.set_stream(1);
     let mut wind = WindProcess::new(&mission.wind, dt, &mut wind_rng);
+    // Turbulence has a stream of its own, so turning it on changes no other draw.
+    let mut turbulence_rng = ChaCha8Rng::seed_from_u64(mission.seed);
+    turbulence_rng.set_stream(2);
+    let mut turbulence = DrydenProcess::new(&mission.wind.dryden, dt, &mut turbulence_rng);
 
     let mut x = mission.initial_state;
     let hover = p.hover_input();
@@ -279,7 +283,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
                 u_act[i] = u[i] + (act[i] - u[i]) * lag_mean[i];
                 act[i] = u[i] + (act[i] - u[i]) * lag_decay[i];
             }
-            let forces = wind.forces_at(p, &x, t);
+            let forces = wind.forces_at(p, &x, t, &turbulence.velocity());
             // The tension at the start of the step (its derivative is the first RK4 stage).
             if let Ok(dx) = derivative_with_forces(p, &x, &u_act, &forces) {
                 let tension = cable_tension(p, &x, &dx, &forces.payload);
@@ -311,6 +315,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             }
             x = next;
             wind.advance(&mut wind_rng);
+            turbulence.advance(&mut turbulence_rng);
             n += 1;
             acc.push_point(n as f64 * dt, &model::output(&x));
             if let Some(why) = divergence(&x, &box_lo, &box_hi) {
