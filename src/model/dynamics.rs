@@ -166,8 +166,22 @@ pub fn rk4_step(p: &Params, x: &State, u: &Input, dt: f64) -> Result<State, Mode
     if !(dt.is_finite() && dt > 0.0) {
         return Err(ModelError::InvalidSamplingTime(dt));
     }
+    rk4_step_from(p, x, u, dt, &derivative(p, x, u)?)
+}
+
+/// [`rk4_step`] given its first stage `k1 = derivative(p, x, u)`, for a caller that needs that
+/// derivative anyway (the mission loop reads the cable tension from it): bit-identical to
+/// [`rk4_step`], one derivative evaluation fewer.
+///
+/// # Errors
+///
+/// As [`rk4_step`].
+pub fn rk4_step_from(p: &Params, x: &State, u: &Input, dt: f64, k1: &State) -> Result<State, ModelError> {
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(ModelError::InvalidSamplingTime(dt));
+    }
     let h = 0.5 * dt;
-    let k1 = derivative(p, x, u)?;
+    let k1 = *k1;
     let k2 = derivative(p, &(x + k1 * h), u)?;
     let k3 = derivative(p, &(x + k2 * h), u)?;
     let k4 = derivative(p, &(x + k3 * dt), u)?;

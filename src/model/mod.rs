@@ -8,7 +8,7 @@ mod dynamics;
 mod linear;
 mod params;
 
-pub use dynamics::{body_torques, derivative, energy, output, rk4_step};
+pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
 pub use linear::{discretize_zoh, linearize, Coefficients, LinearModel};
 pub use params::{ModelError, Params};
 

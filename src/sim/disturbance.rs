@@ -442,7 +442,23 @@ pub fn rk4_step_with_forces(
     if f.is_zero() {
         return model::rk4_step(p, x, u, dt);
     }
-    let k1 = derivative_with_forces(p, x, u, f)?;
+    rk4_step_with_forces_from(p, x, u, f, dt, &derivative_with_forces(p, x, u, f)?)
+}
+
+/// [`rk4_step_with_forces`] given its first stage `k1 = derivative_with_forces(p, x, u, f)`,
+/// for a caller that needs that derivative anyway: bit-identical, one evaluation fewer.
+pub fn rk4_step_with_forces_from(
+    p: &Params,
+    x: &State,
+    u: &Input,
+    f: &Forces,
+    dt: f64,
+    k1: &State,
+) -> Result<State, ModelError> {
+    if f.is_zero() {
+        return model::rk4_step_from(p, x, u, dt, k1);
+    }
+    let k1 = *k1;
     let k2 = derivative_with_forces(p, &(x + k1 * (0.5 * dt)), u, f)?;
     let k3 = derivative_with_forces(p, &(x + k2 * (0.5 * dt)), u, f)?;
     let k4 = derivative_with_forces(p, &(x + k3 * dt), u, f)?;

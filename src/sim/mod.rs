@@ -21,7 +21,7 @@ use thiserror::Error;
 
 pub use disturbance::{
     cable_tension, derivative_with_force, derivative_with_forces, rk4_step_with_force,
-    rk4_step_with_forces, Dryden, Forces, Noise, Wind,
+    rk4_step_with_forces, rk4_step_with_forces_from, Dryden, Forces, Noise, Wind,
 };
 pub use metrics::{
     settling_time, Metrics, MetricsAccumulator, MetricsConfig, Peaks, Settling, SolverStats, Swing,

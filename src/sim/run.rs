@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::model::{self, Input, Output, State, NY};
 
 use super::disturbance::{
-    cable_tension, derivative_with_forces, rk4_step_with_forces, DrydenProcess, WindProcess,
+    cable_tension, derivative_with_forces, rk4_step_with_forces_from, DrydenProcess, WindProcess,
 };
 use super::metrics::{Metrics, MetricsAccumulator};
 use super::policy::{Observation, Policy};
@@ -284,20 +284,25 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
                 act[i] = u[i] + (act[i] - u[i]) * lag_decay[i];
             }
             let forces = wind.forces_at(p, &x, t, &turbulence.velocity());
-            // The tension at the start of the step (its derivative is the first RK4 stage).
-            if let Ok(dx) = derivative_with_forces(p, &x, &u_act, &forces) {
-                let tension = cable_tension(p, &x, &dx, &forces.payload);
-                cable.min_tension = cable.min_tension.min(tension);
-                match (tension <= 0.0, slack_since) {
-                    (true, None) => slack_since = Some(t),
-                    (false, Some(t0)) => {
-                        close_slack(&mut cable, t0, t);
-                        slack_since = None;
-                    }
-                    _ => {}
+            // The first RK4 stage, which also gives the cable tension at the start of the step.
+            let k1 = match derivative_with_forces(p, &x, &u_act, &forces) {
+                Ok(k1) => k1,
+                Err(e) => {
+                    termination = Termination::PlantError(format!("at t = {t} s: {e}"));
+                    break 'mission;
                 }
+            };
+            let tension = cable_tension(p, &x, &k1, &forces.payload);
+            cable.min_tension = cable.min_tension.min(tension);
+            match (tension <= 0.0, slack_since) {
+                (true, None) => slack_since = Some(t),
+                (false, Some(t0)) => {
+                    close_slack(&mut cable, t0, t);
+                    slack_since = None;
+                }
+                _ => {}
             }
-            let next = match rk4_step_with_forces(p, &x, &u_act, &forces, dt) {
+            let next = match rk4_step_with_forces_from(p, &x, &u_act, &forces, dt, &k1) {
                 Ok(next) => next,
                 Err(e) => {
                     termination = Termination::PlantError(format!("at t = {t} s: {e}"));
