@@ -161,21 +161,6 @@ pub(crate) struct IllPosed {
 }
 
 impl Prediction {
-    /// Builds the prediction matrices of the 16-state discrete model (see
-    /// [`Prediction::from_matrices`]).
-    #[cfg(test)]
-    pub fn new(
-        model: &LinearModel,
-        ny: usize,
-        nu: usize,
-        q: &[f64],
-        r: &[f64],
-        bd: Option<&DMatrix<f64>>,
-        with_states: bool,
-    ) -> Result<Self, IllPosed> {
-        Self::from_matrices(&ModelMatrices::of(model), ny, nu, q, r, bd, with_states)
-    }
-
     /// Builds the prediction matrices of a discrete model whose first 16 states are the
     /// plant's. `q` and `r` are the diagonal weights; `bd` (16 × nd) is the disturbance input
     /// matrix, if the estimator has one; `with_states` also stacks the predictions of the 16
@@ -263,7 +248,7 @@ mod tests {
     fn paper_prediction() -> Prediction {
         let lin = linearize(&Params::default(), Coefficients::Derived).unwrap();
         let d = discretize_zoh(&lin, 0.1).unwrap();
-        Prediction::new(&d, 10, 3, &[1.0; 8], &[1e-5; 4], None, false).unwrap()
+        Prediction::from_matrices(&ModelMatrices::of(&d), 10, 3, &[1.0; 8], &[1e-5; 4], None, false).unwrap()
     }
 
     #[test]

@@ -306,39 +306,26 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
     }
 
     if !quick {
-        for seed in 0..3 {
-            let mut spec = base();
-            spec.mission.duration = 15.0;
-            spec.mission.wind = Wind {
-                gust_std: [0.1, 0.1, 0.05],
-                gust_time_constant: 1.0,
-                ..Wind::default()
-            };
-            spec.mission.seed = seed;
-            cases.push(Case {
-                group: "gusts",
-                name: format!("gusts/0.1N-seed{seed}"),
-                spec,
-                checks: vec![Check::Completes, swing(1.5)],
-                model_lag: false,
-            });
-        }
-        for seed in 0..3 {
-            let mut spec = base();
-            spec.mission.duration = 15.0;
-            spec.mission.wind = Wind {
-                drag: [0.1, 0.005],
-                dryden: Dryden { sigma: [1.0, 1.0, 0.5], ..Dryden::default() },
-                ..Wind::default()
-            };
-            spec.mission.seed = seed;
-            cases.push(Case {
-                group: "turbulence",
-                name: format!("turbulence/dryden-1m/s-seed{seed}"),
-                spec,
-                checks: vec![Check::Completes, swing(1.5)],
-                model_lag: false,
-            });
+        let gusts = Wind { gust_std: [0.1, 0.1, 0.05], gust_time_constant: 1.0, ..Wind::default() };
+        let turbulence = Wind {
+            drag: [0.1, 0.005],
+            dryden: Dryden { sigma: [1.0, 1.0, 0.5], ..Dryden::default() },
+            ..Wind::default()
+        };
+        for (group, label, wind) in [("gusts", "0.1N", gusts), ("turbulence", "dryden-1m/s", turbulence)] {
+            for seed in 0..3 {
+                let mut spec = base();
+                spec.mission.duration = 15.0;
+                spec.mission.wind = wind;
+                spec.mission.seed = seed;
+                cases.push(Case {
+                    group,
+                    name: format!("{group}/{label}-seed{seed}"),
+                    spec,
+                    checks: vec![Check::Completes, swing(1.5)],
+                    model_lag: false,
+                });
+            }
         }
         for seed in 0..3 {
             let mut spec = base();
@@ -441,116 +428,62 @@ fn grade(case: &Case, spec: &MissionSpec, r: &MissionResult) -> CaseResult {
             .filter(move |(_, t)| **t >= from)
             .map(|(i, _)| i)
     };
+    // Every check is "measured value within its limit, on a mission that ran to the end" (a
+    // settling time of a mission cut short is already `never`).
     let checks = case
         .checks
         .iter()
-        .map(|check| match *check {
-            Check::Completes => CheckResult {
-                name: "completes",
-                value: f64::from(u8::from(completed)),
-                limit: 1.0,
-                pass: completed,
-            },
-            Check::SwingWithin(factor) => {
-                let ratio = |k: usize| {
-                    let allowed = (factor * SWING_BOUNDS[k]).max(x0[12 + 2 * k].abs());
-                    swing[k] / allowed * factor
-                };
-                let value = ratio(0).max(ratio(1));
-                CheckResult {
-                    name: "swing",
-                    value,
-                    limit: factor,
-                    pass: completed && value <= factor,
+        .map(|check| {
+            let (name, value, limit) = match *check {
+                // 1 when it ran to the end, held to 1 (the rule below then reads `completed`).
+                Check::Completes => ("completes", f64::from(u8::from(completed)), 1.0),
+                Check::SwingWithin(factor) => {
+                    let ratio = |k: usize| {
+                        let allowed = (factor * SWING_BOUNDS[k]).max(x0[12 + 2 * k].abs());
+                        swing[k] / allowed * factor
+                    };
+                    ("swing", ratio(0).max(ratio(1)), factor)
                 }
-            }
-            Check::SettlesWithin(limit) => {
-                let s = &r.metrics.settling_time;
-                let value = [s.x, s.y, s.z]
-                    .iter()
-                    .map(|v| v.unwrap_or(f64::INFINITY))
-                    .fold(0.0, f64::max);
-                CheckResult {
-                    name: "settle",
-                    value,
-                    limit,
-                    pass: value <= limit,
+                Check::SettlesWithin(limit) => {
+                    let s = &r.metrics.settling_time;
+                    let value = [s.x, s.y, s.z].iter().map(|v| v.unwrap_or(f64::INFINITY)).fold(0.0, f64::max);
+                    ("settle", value, limit)
                 }
-            }
-            Check::YawQuiet(limit) => {
-                let v: Vec<f64> = after(5.0).map(|i| tr.inputs[i][1]).collect();
-                let value = rms(&v);
-                CheckResult {
-                    name: "yaw_rms",
-                    value,
-                    limit,
-                    pass: completed && value <= limit,
+                Check::YawQuiet(limit) => {
+                    let v: Vec<f64> = after(5.0).map(|i| tr.inputs[i][1]).collect();
+                    ("yaw_rms", rms(&v), limit)
                 }
-            }
-            Check::OffsetFrom { from, max } => {
-                let value = after(from)
-                    .map(|i| {
-                        (0..3)
-                            .map(|a| (tr.outputs[i][a] - goal[a]).abs())
-                            .fold(0.0, f64::max)
-                    })
-                    .fold(0.0, f64::max);
-                CheckResult {
-                    name: "offset",
-                    value,
-                    limit: max,
-                    pass: completed && value <= max,
+                Check::OffsetFrom { from, max } => {
+                    let value = after(from)
+                        .map(|i| (0..3).map(|a| (tr.outputs[i][a] - goal[a]).abs()).fold(0.0, f64::max))
+                        .fold(0.0, f64::max);
+                    ("offset", value, max)
                 }
-            }
-            Check::NoLimitCycle => {
-                let idx: Vec<usize> = after(t_end - 5.0).collect();
-                let p2p = |c: usize| {
-                    let (lo, hi) = idx
-                        .iter()
-                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
+                Check::NoLimitCycle => {
+                    let idx: Vec<usize> = after(t_end - 5.0).collect();
+                    let p2p = |c: usize| {
+                        let (lo, hi) = idx.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
                             (lo.min(tr.outputs[i][c]), hi.max(tr.outputs[i][c]))
                         });
-                    hi - lo
-                };
-                let pos = (0..3).map(p2p).fold(0.0, f64::max);
-                let sw = p2p(6).max(p2p(7));
-                // One number: the larger of the two ratios to their limits (2 cm, 0.02 rad).
-                let value = (pos / 0.02).max(sw / 0.02);
-                CheckResult {
-                    name: "limit_cycle",
-                    value,
-                    limit: 1.0,
-                    pass: completed && value <= 1.0,
+                        hi - lo
+                    };
+                    let pos = (0..3).map(p2p).fold(0.0, f64::max);
+                    let sw = p2p(6).max(p2p(7));
+                    // One number: the larger of the two ratios to their limits (2 cm, 0.02 rad).
+                    ("limit_cycle", (pos / 0.02).max(sw / 0.02), 1.0)
                 }
-            }
-            Check::PositionRms { from, max } => {
-                let value = (0..3)
-                    .map(|a| {
-                        rms(&after(from)
-                            .map(|i| tr.outputs[i][a] - goal[a])
-                            .collect::<Vec<_>>())
-                    })
-                    .fold(0.0, f64::max);
-                CheckResult {
-                    name: "pos_rms",
-                    value,
-                    limit: max,
-                    pass: completed && value <= max,
+                Check::PositionRms { from, max } => {
+                    let value = (0..3)
+                        .map(|a| rms(&after(from).map(|i| tr.outputs[i][a] - goal[a]).collect::<Vec<_>>()))
+                        .fold(0.0, f64::max);
+                    ("pos_rms", value, max)
                 }
-            }
-            Check::SwingDampedBy(limit) => {
-                let s = &r.metrics.settling_time;
-                let value = s
-                    .alpha
-                    .unwrap_or(f64::INFINITY)
-                    .max(s.beta.unwrap_or(f64::INFINITY));
-                CheckResult {
-                    name: "swing_damped",
-                    value,
-                    limit,
-                    pass: value <= limit,
+                Check::SwingDampedBy(limit) => {
+                    let s = &r.metrics.settling_time;
+                    ("swing_damped", s.alpha.unwrap_or(f64::INFINITY).max(s.beta.unwrap_or(f64::INFINITY)), limit)
                 }
-            }
+            };
+            CheckResult { name, value, limit, pass: completed && value <= limit }
         })
         .collect();
     CaseResult {
