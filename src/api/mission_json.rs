@@ -1524,6 +1524,24 @@ mod tests {
         assert_eq!(path(r#"{"wind": {"gust_std": [0, -1, 0]}}"#), "wind.gust_std[1]");
         assert_eq!(path(r#"{"wind": {"gust_tau": 0}}"#), "wind.gust_tau");
         assert_eq!(path(r#"{"noise": {"outputs": [0, 0, 0, 0, 0, 0, -1, 0]}}"#), "noise.outputs[6]");
+        // The robustness fields, named by their JSON paths.
+        assert_eq!(path(r#"{"noise": {"bias": [0, 0, 0, 1e400, 0, 0, 0, 0]}}"#), "noise.bias[3]");
+        assert_eq!(path(r#"{"wind": {"payload_force": [1e400, 0, 0]}}"#), "wind.payload_force[0]");
+        assert_eq!(path(r#"{"wind": {"ramp": -1}}"#), "wind.ramp");
+        assert_eq!(path(r#"{"wind": {"velocity": [0, 0, 1e400], "drag": [1, 0]}}"#), "wind.velocity[2]");
+        assert_eq!(path(r#"{"wind": {"drag": [0, -1]}}"#), "wind.drag[1]");
+        assert_eq!(path(r#"{"wind": {"velocity": [1, 0, 0]}}"#), "wind.drag");
+        assert_eq!(path(r#"{"wind": {"dryden": {"length": [1, 1, -1]}, "drag": [1, 0]}}"#), "wind.dryden.length[2]");
+        assert_eq!(path(r#"{"wind": {"dryden": {"sigma": [0, -1, 0]}, "drag": [1, 0]}}"#), "wind.dryden.sigma[1]");
+        assert_eq!(path(r#"{"wind": {"dryden": {"airspeed": 0}}}"#), "wind.dryden.airspeed");
+        assert_eq!(path(r#"{"actuator_lag": [0, 0, -1, 0]}"#), "actuator_lag[2]");
+        assert_eq!(path(r#"{"divergence_margin": 0}"#), "divergence_margin");
+        assert_eq!(path(r#"{"controller": {"penalty": {"scale": [1, 0, 1, 1, 1, 1, 1, 1]}}}"#), "controller.penalty.scale[1]");
+        assert_eq!(
+            path(r#"{"controller": {"kalman": {"disturbance_scale": [-1, 1, 1, 1, 1, 1, 1, 1]}}}"#),
+            "controller.kalman.disturbance_scale[0]"
+        );
+        assert_eq!(path(r#"{"controller": {"kalman": {"prediction": "exact"}}}"#), "controller.kalman.prediction");
         assert_eq!(path(r#"{"metrics": {"q": [0, 0, -1, 0, 0, 0, 0, 0]}}"#), "metrics.q[2]");
         assert_eq!(path(r#"{"metrics": {"r": [0, 0, 0, -1]}}"#), "metrics.r[3]");
         assert_eq!(path(r#"{"metrics": {"settling_band": 0}}"#), "metrics.settling_band");
