@@ -423,7 +423,7 @@ fn clarabel_csc(dense: &DMatrix<f64>, upper_only: bool) -> clarabel::algebra::Cs
 }
 
 /// Fresh Clarabel setup and solve on the unscaled snapshot with default settings (verbose off):
-/// the "Clarabel 0.11, fresh setup" figure of MODEL.md §4.
+/// the "Clarabel 0.11, fresh setup" figure of docs/model.md §4.
 fn clarabel_fresh_solve(s: &QpSnapshot) -> (bool, u32, Vec<f64>) {
     use clarabel::solver::{
         DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,

@@ -5,12 +5,17 @@
 # This is the README's test command; .ci/run calls exactly this script.
 #
 # Needs the Rust toolchain, Python 3 and curl, with network access to crates.io and PyPI; with
-# npm (and the npm registry) it also installs `buf` for the gRPC reflection recipe test, and
-# with apt-get (as root) Debian's nginx for the multi-server deploy test. Everything it installs
-# goes under target/ (a virtualenv, an npm prefix), so `cargo clean` removes it.
+# npm (and the npm registry) it also installs `buf` for the gRPC reflection recipe test. It
+# installs nothing outside target/ (a virtualenv, an npm prefix, their download caches), so
+# `cargo clean` removes it all. Tests that need a program it does not install (nginx for the
+# deploy test) run when the program is there and are listed as skipped when it is not.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
+skipped=()
+
+# Download caches stay under target/ too.
+export npm_config_cache="$root/target/npm-cache" PIP_CACHE_DIR="$root/target/pip-cache"
 
 # `buf curl` speaks gRPC through server reflection; tests/recipes.rs runs the README's grpc
 # recipe with it (grpcurl is not packaged here). Pinned, installed under target/node. Without
@@ -24,29 +29,26 @@ if command -v npm > /dev/null; then
   fi
   export PAYLOAD_MPC_BUF="$buf"
 else
-  echo "== no npm: the gRPC reflection recipe (buf curl) will not be exercised" >&2
+  skipped+=("the gRPC reflection recipe (buf curl): no npm")
 fi
 
-# nginx (Debian's package) is the proxy of docs/deploy.md, which tests/deploy.rs runs for real.
-# Installed with apt-get when it is missing and this script may (root, or passwordless sudo);
-# without it the deploy test says it was skipped.
+# nginx is the proxy of docs/deploy.md, which tests/deploy.rs runs for real when nginx is on
+# the machine (PATH or /usr/sbin). This script does not install it; .ci/run does, for CI.
+# A PAYLOAD_MPC_NGINX set by the caller is kept as it is: the test then must run (and fails
+# loudly if the path is wrong).
 nginx=$(command -v nginx || { [ -x /usr/sbin/nginx ] && echo /usr/sbin/nginx; } || true)
-if [ -z "$nginx" ] && command -v apt-get > /dev/null; then
-  sudo=""
-  [ "$(id -u)" -eq 0 ] || sudo="sudo -n"
-  echo "== nginx (apt-get) for the multi-server deploy test" >&2
-  if $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq > /dev/null \
-    && $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nginx > /dev/null; then
-    nginx=$(command -v nginx || echo /usr/sbin/nginx)
-  else
-    echo "== could not install nginx: the deploy test will be skipped" >&2
-  fi
-fi
-if [ -n "$nginx" ] && [ -x "$nginx" ]; then
+if [ -n "${PAYLOAD_MPC_NGINX:-}" ]; then
+  :
+elif [ -n "$nginx" ]; then
   export PAYLOAD_MPC_NGINX="$nginx"
+else
+  skipped+=("the two-server deploy test behind nginx (tests/deploy.rs): no nginx")
+fi
+if [ ${#skipped[@]} -gt 0 ]; then
+  echo "== optional tests that will be skipped:" >&2
+  printf '   - %s\n' "${skipped[@]}" >&2
 fi
 
-# The reference numbers live in ../shared/reference (MODEL.md §3); tests fail loudly without them.
 echo "== Rust workspace" >&2
 cargo test --workspace --locked
 
@@ -69,3 +71,8 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$root/clients/python[test]"
 MPLBACKEND=Agg "$venv/bin/python" -m pytest -q "$root/clients/python/tests"
+
+if [ ${#skipped[@]} -gt 0 ]; then
+  echo "== all tests passed; skipped (optional):" >&2
+  printf '   - %s\n' "${skipped[@]}" >&2
+fi

@@ -2,7 +2,7 @@
 //!
 //! # Layout
 //!
-//! - [`model`] — the physics of MODEL.md: parameters, nonlinear dynamics, RK4, linearization.
+//! - [`model`] — the physics of docs/model.md: parameters, nonlinear dynamics, RK4, linearization.
 //! - [`mpc`] — the controller: prediction matrices (optionally with rotor-lag states),
 //!   constrained QP (Clarabel, active set), estimators (the default Kalman filter predicts with
 //!   the nonlinear model and estimates constant generalized forces: docs/robustness.md).
@@ -14,13 +14,17 @@
 //!   out, the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), Prometheus metrics.
 //! - [`server`] — both transports over one service, one shutdown.
 //!
-//! Dependencies point one way: `api`/`server` → `service` → `sim`, `mpc` → `model`. All but
-//! `api` and `server` are pure (no serde, no async runtime).
+//! Dependencies point one way: `api`/`server` → `service` → `sim`, `mpc` → `model`. `model`,
+//! `mpc` and `sim` import no async runtime, transport or JSON crate (`tests/layering.rs`); some of
+//! their data types derive serde only so that the durable store can encode controller state.
+//! docs/architecture.md has the whole picture.
 #![warn(missing_docs)]
 
 pub mod api;
 pub mod model;
 pub mod mpc;
+#[cfg(test)]
+mod reference_data;
 pub mod server;
 pub mod service;
 pub mod sim;

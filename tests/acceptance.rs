@@ -48,7 +48,7 @@ fn the_paper_preset_stays_selectable_and_flies_with_full_state() {
     s.estimator = EstimatorKind::FullState;
     let r = fly(s, &Mission::paper());
     assert!(r.termination.is_completed());
-    // MODEL.md §5: about 0.106 / 0.196 with ny = 10 and no tightening — just outside.
+    // docs/model.md §5: about 0.106 / 0.196 with ny = 10 and no tightening — just outside.
     assert!(r.metrics.max_swing.alpha < 0.12 && r.metrics.max_swing.beta < 0.22, "{:?}", r.metrics.max_swing);
     assert!(r.metrics.max_swing.beta > BETA_MAX, "the paper preset is expected to exceed |β| ≤ 0.1745 slightly");
 }
@@ -92,7 +92,7 @@ fn the_default_controller_keeps_the_paper_promise_from_outputs_only() {
 
 #[test]
 fn the_independent_model_is_available_and_reported_honestly() {
-    // MODEL.md §5: on the nonlinear plant it cannot hold the swing bounds with this tuning.
+    // docs/model.md §5: on the nonlinear plant it cannot hold the swing bounds with this tuning.
     let r = fly(tuned(EstimatorKind::IndependentModel), &Mission::paper());
     assert!(r.termination.is_completed());
     assert!(r.metrics.max_swing.beta > BETA_MAX, "{:?}", r.metrics.max_swing);

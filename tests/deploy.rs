@@ -3,8 +3,8 @@
 //! reaches the server holding that id, on gRPC (unary and StepStream) and REST, and a sweep
 //! split in chunks fans out over both servers.
 //!
-//! Needs nginx (Debian's `nginx` package). `scripts/test-all.sh` installs it when it can and
-//! sets `PAYLOAD_MPC_NGINX`; then this test must run. Without the variable an `nginx` on PATH
+//! Needs nginx (Debian's `nginx` package; `.ci/run` installs it on CI). `scripts/test-all.sh`
+//! sets `PAYLOAD_MPC_NGINX` when it finds one; then this test must run. Without the variable an `nginx` on PATH
 //! (or /usr/sbin/nginx) is used, and with none the test says so and passes.
 
 use std::path::{Path, PathBuf};

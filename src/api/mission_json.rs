@@ -2,7 +2,7 @@
 //!
 //! This is the document the CLI reads and the REST API takes. Every field is optional; `{}` is
 //! the paper scenario flown by the default (tuned) constrained MPC. Fields given override the
-//! preset and the paper scenario; unknown fields are errors. Vectors follow MODEL.md §1:
+//! preset and the paper scenario; unknown fields are errors. Vectors follow docs/model.md §1:
 //! outputs `[x y z ψ θ φ α β]` (8), state `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (16), inputs
 //! `[u1 τψ τθ τφ]` (4); SI units, angles in rad.
 //!
@@ -73,14 +73,14 @@ impl From<ServiceError> for InputError {
 // ---------------------------------------------------------------------------------------------
 
 /// The whole mission document. Every field is optional; the defaults are the paper scenario
-/// (MODEL.md §4) flown by the `tuned` controller preset.
+/// (docs/model.md §4) flown by the `tuned` controller preset.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, expecting = "a mission object")]
 pub struct MissionDoc {
     /// The controller. Default: the `tuned` preset (constrained MPC, Kalman estimator, ny = 15).
     #[serde(default, deserialize_with = "object")]
     pub controller: Option<ControllerDoc>,
-    /// Physical parameters of the simulated plant. Default: the paper's (MODEL.md §1).
+    /// Physical parameters of the simulated plant. Default: the paper's (docs/model.md §1).
     #[serde(default, deserialize_with = "object")]
     pub plant: Option<ParamsDoc>,
     /// Initial state, 16 numbers `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (m, m/s, rad, rad/s).
@@ -192,7 +192,7 @@ pub enum SolverDoc {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum CoefficientsDoc {
-    /// Derived from the nonlinear model (MODEL.md §3).
+    /// Derived from the nonlinear model (docs/model.md §3).
     Derived,
     /// The paper's printed coefficients (comparison only).
     Paper,
@@ -310,7 +310,7 @@ pub struct PenaltyDoc {
     pub scale: Option<Vec<f64>>,
 }
 
-/// Kalman filter design (MODEL.md §5).
+/// Kalman filter design (docs/model.md §5).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, expecting = "a kalman object")]
 pub struct KalmanDoc {
@@ -435,7 +435,7 @@ pub struct NoiseDoc {
     pub bias: Option<Vec<f64>>,
 }
 
-/// What the mission is judged by (MODEL.md §6).
+/// What the mission is judged by (docs/model.md §6).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, expecting = "a metrics object")]
 pub struct MetricsDoc {

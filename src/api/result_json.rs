@@ -1,6 +1,6 @@
 //! Mission results as documents: the result JSON (metrics, termination, trajectory, samples) and a trajectory CSV.
 //!
-//! Units are SI; times in s, solve times in µs, vectors in MODEL.md §1 order. Non-finite
+//! Units are SI; times in s, solve times in µs, vectors in docs/model.md §1 order. Non-finite
 //! numbers (a diverged run) are written as `null`, since JSON has no NaN.
 
 use std::collections::BTreeMap;
@@ -96,7 +96,7 @@ pub enum TerminationDoc {
     },
 }
 
-/// Mission metrics (MODEL.md §6).
+/// Mission metrics (docs/model.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MetricsOut {
@@ -226,7 +226,7 @@ pub struct TrajectoryOut {
     pub outputs: Vec<[f64; 8]>,
     /// Inputs held from each time on `[u1 τψ τθ τφ]` (N, N·m), rows of 4.
     pub inputs: Vec<[f64; 4]>,
-    /// True states (MODEL.md §1 order), rows of 16.
+    /// True states (docs/model.md §1 order), rows of 16.
     pub states: Vec<[f64; 16]>,
     /// References at each time, rows of 8.
     pub references: Vec<[f64; 8]>,

@@ -1,4 +1,4 @@
-//! Nonlinear Euler–Lagrange dynamics (MODEL.md §2), RK4, energy, outputs and body torques.
+//! Nonlinear Euler–Lagrange dynamics (docs/model.md §2), RK4, energy, outputs and body torques.
 //!
 //! Everything here works on fixed-size stack values: [`derivative`] runs four times per RK4
 //! step at 1 ms, so it allocates nothing and solves the 5×5 translation–swing system in closed
@@ -71,7 +71,7 @@ fn body_torques_from(st: f64, ct: f64, sf: f64, cf: f64, u: &Input) -> [f64; 3] 
     ]
 }
 
-/// Time derivative of the state, `χ̇ = f(χ, u)`, of MODEL.md §2.
+/// Time derivative of the state, `χ̇ = f(χ, u)`, of docs/model.md §2.
 ///
 /// Translation and swing: the 5×5 mass matrix of `[x y z α β]` is
 /// `[[(M+m) I₃, m l r_α, m l r_β], [·, m l² cβ² + Ip, 0], [·, 0, m l² + Ip]]`. It is solved
@@ -190,7 +190,7 @@ pub fn rk4_step_from(p: &Params, x: &State, u: &Input, dt: f64, k1: &State) -> R
     Ok(next)
 }
 
-/// Total mechanical energy `T + V` (J) of the Lagrangian of MODEL.md §2, with the potential
+/// Total mechanical energy `T + V` (J) of the Lagrangian of docs/model.md §2, with the potential
 /// zero at z = 0. Conserved when `u = 0`; its rate equals the power of the generalized forces
 /// otherwise. No checks: non-finite states give non-finite energy.
 pub fn energy(p: &Params, x: &State) -> f64 {

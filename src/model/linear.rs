@@ -1,4 +1,4 @@
-//! Linearization at hover (MODEL.md §3) and exact zero-order-hold discretization.
+//! Linearization at hover (docs/model.md §3) and exact zero-order-hold discretization.
 
 use nalgebra::SMatrix;
 
@@ -7,7 +7,7 @@ use super::{ModelError, Params, NU, NX, NY, OUTPUT_STATE_INDEX};
 /// Which coefficients the linear model uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Coefficients {
-    /// Derived from the nonlinear model (MODEL.md §3 formulas). The default.
+    /// Derived from the nonlinear model (docs/model.md §3 formulas). The default.
     #[default]
     Derived,
     /// The paper's printed coefficients (eq. 15–20), kept for comparison only.
@@ -28,7 +28,7 @@ pub struct LinearModel {
     pub ts: Option<f64>,
 }
 
-/// The four distinct swing-coupling coefficients of MODEL.md §3, `(a(2,9), a(2,13), a(14,9),
+/// The four distinct swing-coupling coefficients of docs/model.md §3, `(a(2,9), a(2,13), a(14,9),
 /// a(14,13))`, for a given payload inertia.
 fn swing_coefficients(p: &Params, ip: f64) -> (f64, f64, f64, f64) {
     let (big_m, m, l, g) = (p.quad_mass, p.payload_mass, p.cable_length, p.gravity);
@@ -46,7 +46,7 @@ fn swing_coefficients(p: &Params, ip: f64) -> (f64, f64, f64, f64) {
 /// `u_eq = [(M+m) g, 0, 0, 0]`), in deviation coordinates; `ts` is `None`.
 ///
 /// - [`Coefficients::Derived`]: the exact Jacobian of [`derivative`](super::derivative) at
-///   hover, in the closed form of the MODEL.md §3 table.
+///   hover, in the closed form of the docs/model.md §3 table.
 /// - [`Coefficients::Paper`]: a reconstruction of the paper's printed model, not its printed
 ///   digits: the same formulas with the payload inertia dropped (`Ip → 0`, so e.g.
 ///   `a(2,9) = (M+m) g / M`), and `a(16,11)` with the paper's sign, equal to `a(14,9)` instead
@@ -71,7 +71,7 @@ pub fn linearize(p: &Params, coeffs: Coefficients) -> Result<LinearModel, ModelE
     };
 
     let mut a = SMatrix::<f64, NX, NX>::zeros();
-    // 1-based (row, column) as printed in MODEL.md and the paper, so the table can be read
+    // 1-based (row, column) as printed in docs/model.md and the paper, so the table can be read
     // against the code.
     let mut set = |row: usize, col: usize, v: f64| a[(row - 1, col - 1)] = v;
     for k in 0..NX / 2 {
@@ -242,14 +242,10 @@ mod tests {
     }
 
     fn reference_matrix(name: &str) -> Vec<Vec<f64>> {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
-        let text = std::fs::read_to_string(path)
-            .unwrap_or_else(|e| panic!("reference file {path} is required for this test: {e}"));
-        let json: serde_json::Value = serde_json::from_str(&text)
-            .unwrap_or_else(|e| panic!("reference file {path} is not valid JSON: {e}"));
+        let json = crate::reference_data::paper_vectors();
         let rows = json[name]
             .as_array()
-            .unwrap_or_else(|| panic!("reference file {path} has no matrix `{name}`"));
+            .unwrap_or_else(|| panic!("tests/data/paper-vectors.json has no matrix `{name}`"));
         rows.iter()
             .map(|r| {
                 r.as_array()

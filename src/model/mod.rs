@@ -1,6 +1,6 @@
-//! The physics of MODEL.md: validated parameters, named vectors, nonlinear dynamics, linearization.
+//! The physics of docs/model.md: validated parameters, named vectors, nonlinear dynamics, linearization.
 //!
-//! Pure: plain Rust and nalgebra in and out. Orders are those of MODEL.md §1:
+//! Pure: plain Rust and nalgebra in and out. Orders are those of docs/model.md §1:
 //! state `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`, outputs `[x y z ψ θ φ α β]`,
 //! inputs `[u1 τψ τθ τφ]`.
 

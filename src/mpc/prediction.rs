@@ -239,11 +239,7 @@ mod tests {
     use super::*;
     use crate::model::{discretize_zoh, linearize, Coefficients, Params};
 
-    fn reference() -> serde_json::Value {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
-        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
-        serde_json::from_str(&text).unwrap()
-    }
+    use crate::reference_data::paper_vectors as reference;
 
     fn paper_prediction() -> Prediction {
         let lin = linearize(&Params::default(), Coefficients::Derived).unwrap();

@@ -220,7 +220,7 @@ impl KalmanPrediction {
 }
 
 /// Kalman filter design: process noise `q · B_d B_dᵀ + identity · I` (uncertainty entering
-/// through the input channels, MODEL.md §5), measurement noise `measurement + σᵢ²` on output i
+/// through the input channels, docs/model.md §5), measurement noise `measurement + σᵢ²` on output i
 /// (a floor for what the model misses, plus the stated sensor noise σ), and `disturbance`
 /// noise on the disturbance states.
 ///

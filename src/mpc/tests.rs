@@ -3,11 +3,7 @@
 use super::*;
 use crate::model::{Input, LinearModel, Output, State};
 
-fn reference_json() -> serde_json::Value {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/paper-vectors.json");
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {path}: {e}"));
-    serde_json::from_str(&text).unwrap()
-}
+use crate::reference_data::paper_vectors as reference_json;
 
 fn setpoint() -> Output {
     Output::from_column_slice(&[1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0])

@@ -55,7 +55,7 @@ pub struct StepInput {
     pub k: u64,
     /// Measured outputs `[x y z ψ θ φ α β]` (m, rad), 8 values.
     pub outputs: Vec<f64>,
-    /// Measured full state (16 values, MODEL.md §1 order), optional.
+    /// Measured full state (16 values, docs/model.md §1 order), optional.
     pub state: Option<Vec<f64>>,
     /// Reference for this step; the session's setpoint when absent.
     pub reference: Option<StepReference>,

@@ -36,7 +36,7 @@ pub enum Check {
     /// max |α| ≤ factor · 0.1047 and max |β| ≤ factor · 0.1745 (or the initial swing, when
     /// that is larger: a swing the mission starts with is not the controller's excess).
     SwingWithin(f64),
-    /// x, y and z settle (MODEL.md §6, 2 % band) within this many seconds.
+    /// x, y and z settle (docs/model.md §6, 2 % band) within this many seconds.
     SettlesWithin(f64),
     /// RMS of τψ after 5 s ≤ this (N·m).
     YawQuiet(f64),
@@ -142,7 +142,7 @@ fn horizontal(magnitude: f64, degrees: f64) -> [f64; 3] {
     [magnitude * c, magnitude * s, 0.0]
 }
 
-/// The robustness grid. Every case starts from the paper scenario (MODEL.md §4).
+/// The robustness grid. Every case starts from the paper scenario (docs/model.md §4).
 pub fn robustness_cases(grid: Grid) -> Vec<Case> {
     let quick = grid == Grid::Quick;
     let mut cases = Vec::new();

@@ -363,7 +363,7 @@ impl Forces {
 ///
 /// A force `F` at the payload `ξp = ξ + l r(α, β)` has the generalized force
 /// `[F; l rα·F; l rβ·F]` on `s = [x y z α β]` (the virtual work `F·δξp`); its accelerations are
-/// `M(α,β)⁻¹` of that, solved with the mass matrix of MODEL.md §2 (symmetric positive definite).
+/// `M(α,β)⁻¹` of that, solved with the mass matrix of docs/model.md §2 (symmetric positive definite).
 pub fn derivative_with_forces(
     p: &Params,
     x: &State,
@@ -410,7 +410,7 @@ pub fn derivative_with_forces(
     Ok(dx)
 }
 
-/// MODEL.md §2's 5×5 mass matrix of `s = [x y z α β]`, built entry by entry.
+/// docs/model.md §2's 5×5 mass matrix of `s = [x y z α β]`, built entry by entry.
 pub(crate) fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> nalgebra::Matrix5<f64> {
     let (m, l) = (p.payload_mass, p.cable_length);
     let (sa, ca) = alpha.sin_cos();
@@ -494,7 +494,7 @@ pub fn cable_tension(p: &Params, x: &State, dx: &State, payload_force: &Vector3<
 /// Exact, not an approximation: the force's generalized force on `s = [x y z α β]` is
 /// `[F; 0; 0]` (it acts at ξ, which does not depend on α, β) and the rotation equations do not
 /// see it. Since the translation–swing equations are `M(α,β) s̈ = rhs`, the forced accelerations
-/// are those of [`model::derivative`] plus `M(α,β)⁻¹ [F; 0; 0]`, with MODEL.md §2's mass matrix
+/// are those of [`model::derivative`] plus `M(α,β)⁻¹ [F; 0; 0]`, with docs/model.md §2's mass matrix
 /// rebuilt here. Note the quad alone does not accelerate at `F/(M+m)`: the payload hangs from a
 /// pivot, so the initial response at hover is ≈ `F/M`; the centre of mass does accelerate at
 /// exactly `F/(M+m)` while the thrust stays vertical.
@@ -520,7 +520,7 @@ pub fn derivative_with_force(
     Ok(dx)
 }
 
-/// `M(α,β)⁻¹ [F; 0; 0]` for `s = [x y z α β]` (MODEL.md §2), in closed form.
+/// `M(α,β)⁻¹ [F; 0; 0]` for `s = [x y z α β]` (docs/model.md §2), in closed form.
 ///
 /// With `a = M+m`, `b = m l`, `c = m l² cβ² + Ip`, `e = m l² + Ip`, the last two rows give
 /// `α̈ = −b rα·ξ̈ / c`, `β̈ = −b rβ·ξ̈ / e`; substituting, and using `rα ⟂ rβ`, `|rα| = cβ`,

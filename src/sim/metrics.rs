@@ -1,4 +1,4 @@
-//! Mission metrics (MODEL.md §6), accumulated online from the fine trajectory and the samples.
+//! Mission metrics (docs/model.md §6), accumulated online from the fine trajectory and the samples.
 //!
 //! The accumulator sees every integration point, so the numbers are those of the plant at the
 //! integration step, not only at controller samples, without keeping the fine trajectory in
@@ -121,7 +121,7 @@ pub struct SolverStats {
     pub solve_time_mean_us: f64,
 }
 
-/// Everything a mission is judged by (MODEL.md §6).
+/// Everything a mission is judged by (docs/model.md §6).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Metrics {
     /// Running cost `Σ_k (y_k − r_k)ᵀ Q (y_k − r_k) + Δu_kᵀ R Δu_k` over controller samples, with

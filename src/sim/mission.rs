@@ -77,7 +77,7 @@ impl Mission {
         }
     }
 
-    /// The paper scenario (MODEL.md §4): from hover at the origin to (1, 2, 3), 10 s, 1 ms,
+    /// The paper scenario (docs/model.md §4): from hover at the origin to (1, 2, 3), 10 s, 1 ms,
     /// Q = I8, R = 1e-5·I4, violation measured against 0 ≤ x ≤ 1, 0 ≤ y ≤ 2, 0 ≤ z ≤ 3,
     /// |α| ≤ 0.1047, |β| ≤ 0.1745.
     pub fn paper() -> Self {

@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Flies the paper scenario on a plant simulated here, in Python, with the server as the controller over gRPC ``StepStream``.
 
-The plant is MODEL.md §2 written from the contract (not the server's simulator): the 5×5
+The plant is docs/model.md §2 written from the contract (not the server's simulator): the 5×5
 translation–swing system solved with numpy at every evaluation, Euler's rotation equations
 through ``W(η)``, classic RK4 at dt = 1 ms with the input held between samples. Every
 Ts = 0.1 s the full measured state goes to a ``full-state`` session over one ``StepStream``
-and the reply's input is applied. After 10 s it prints the MODEL.md §6 metrics measured on
+and the reply's input is applied. After 10 s it prints the docs/model.md §6 metrics measured on
 the 1-ms trajectory (max |α|, |β|, settling times with the ±2 % band, overshoot).
 
 ``--compare`` also flies the same scenario server-side (``RunMission``, estimator
@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 
 from payload_mpc_client import GrpcClient, MissionResult, PayloadMpcError
 
-# The paper scenario (MODEL.md §4) and the bounds the swing must respect.
+# The paper scenario (docs/model.md §4) and the bounds the swing must respect.
 SETPOINT = np.array([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 ALPHA_BOUND = 0.1047
 BETA_BOUND = 0.1745
@@ -64,7 +64,7 @@ class Params:
 
 
 def derivative(x: np.ndarray, u: np.ndarray, p: Params = Params()) -> np.ndarray:
-    """χ̇ = f(χ, u) of MODEL.md §2 for the state ``[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`` and
+    """χ̇ = f(χ, u) of docs/model.md §2 for the state ``[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`` and
     input ``[u1 τψ τθ τφ]``; raises ``ValueError`` at the Euler singularity θ = ±90°."""
     psi, th, ph, al, be = x[6], x[8], x[10], x[12], x[14]
     psid, thd, phd, ald, bed = x[7], x[9], x[11], x[13], x[15]
@@ -214,7 +214,7 @@ def fly(
 
 def settling_time(t: np.ndarray, y: np.ndarray, target: float, half_width: float) -> Optional[float]:
     """Last time ``|y − target| > half_width``; the first time if never outside; ``None`` if
-    outside at the end (MODEL.md §6)."""
+    outside at the end (docs/model.md §6)."""
     outside = np.abs(y - target) > half_width
     if outside[-1]:
         return None
@@ -229,7 +229,7 @@ def flight_metrics(
     band: float = 0.02,
     swing_threshold: float = 0.01,
 ) -> dict[str, Any]:
-    """MODEL.md §6 metrics of a trajectory: max swing, settling times (positions: last time
+    """docs/model.md §6 metrics of a trajectory: max swing, settling times (positions: last time
     outside ±band·|step|; swing: last time above the threshold), overshoot past the reference."""
     r = np.asarray(setpoint, dtype=float)
     y0 = outputs[0]

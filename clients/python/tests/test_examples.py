@@ -1,4 +1,4 @@
-"""The examples: the Python plant against MODEL.md's reference values, the external-plant acceptance flight over StepStream, and the sweep heat map."""
+"""The examples: the Python plant against docs/model.md's reference values, the external-plant acceptance flight over StepStream, and the sweep heat map."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 # The paper's bounds with the 2 % tolerance the acceptance allows.
 ALPHA_MAX = 0.1047 * 1.02
 BETA_MAX = 0.1745 * 1.02
-# Server trajectory vs the Python plant's, at the same instants. Both integrate MODEL.md §2
+# Server trajectory vs the Python plant's, at the same instants. Both integrate docs/model.md §2
 # with RK4 at 1 ms and the same controller computes both input sequences, so they differ by
 # floating-point rounding only (measured: about 2e-13 m, 3e-13 rad). 1e-6 leaves six orders of
 # magnitude for rounding amplified by the closed loop and still catches any modelling
@@ -42,7 +42,7 @@ def external_sim() -> types.ModuleType:
 
 
 def test_python_plant_matches_the_model_reference(external_sim: types.ModuleType) -> None:
-    """MODEL.md §2 reference: free fall from a tumbling state, RK4 at 1 ms for 2 s, conserves
+    """docs/model.md §2 reference: free fall from a tumbling state, RK4 at 1 ms for 2 s, conserves
     energy to < 1e-9 J and ends at the listed q."""
     x = np.zeros(16)
     x[0::2] = [0, 0, 0, 0.3, -0.2, 0.1, 0.5, 0.2]

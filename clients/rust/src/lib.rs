@@ -33,7 +33,7 @@
 //!   A missing or wrong secret is [`Error::PermissionDenied`].
 //! - Plain domain types, at the crate root: [`SessionConfig`] (with [`ControllerConfig`]),
 //!   [`StepRequest`], [`StepReply`], [`Status`], [`SessionInfo`], [`MissionResult`], …;
-//!   vectors are fixed-size arrays in MODEL.md §1 order, SI units.
+//!   vectors are fixed-size arrays in docs/model.md §1 order, SI units.
 //! - [`Error`] — one error for both transports: gRPC statuses (with their
 //!   `google.rpc.BadRequest` details) and REST problem+json documents map to the same
 //!   variants.

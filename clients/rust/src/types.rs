@@ -1,6 +1,6 @@
 //! The domain types both clients take and return: session settings, steps and their replies, mission results.
 //!
-//! Vectors follow MODEL.md §1, SI units: outputs `[x y z ψ θ φ α β]` (8; m, rad), state
+//! Vectors follow docs/model.md §1, SI units: outputs `[x y z ψ θ φ α β]` (8; m, rad), state
 //! `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (16), inputs `[u1 τψ τθ τφ]` (4; N, N·m). A number
 //! the server could not write (JSON has no NaN) reads as NaN.
 
@@ -667,7 +667,7 @@ pub struct SolverStats {
     pub solve_time_us: SolveTimes,
 }
 
-/// What a mission is judged by (MODEL.md §6).
+/// What a mission is judged by (docs/model.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Running cost `Σ (y−r)ᵀQ(y−r) + ΔuᵀRΔu` over controller samples.

@@ -1,6 +1,6 @@
 //! The REST transport: an axum router over the [`Service`](crate::service::Service), JSON in and out, every failure as problem+json.
 //!
-//! Routes (bodies named as in the gRPC proto, vectors in MODEL.md §1 order, SI units):
+//! Routes (bodies named as in the gRPC proto, vectors in docs/model.md §1 order, SI units):
 //!
 //! | route | what |
 //! |---|---|
@@ -151,7 +151,7 @@ impl Modify for BearerAuth {
     info(
         title = "payload-mpc",
         description = "Predictive control of a quadrotor with a cable-suspended payload.\n\n\
-            Vectors follow MODEL.md §1, SI units: outputs `[x y z ψ θ φ α β]` (8; m, rad), state \
+            Vectors follow docs/model.md §1, SI units: outputs `[x y z ψ θ φ α β]` (8; m, rad), state \
             `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (16), inputs `[u1 τψ τθ τφ]` (4; N, N·m). \
             Mission bodies are the CLI's mission JSON: every field optional, unknown fields \
             rejected, `{}` is the paper scenario; `GET /v1/scenarios/paper` shows every field \

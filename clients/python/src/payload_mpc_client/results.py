@@ -1,6 +1,6 @@
 """Typed results of the payload-mpc API (sessions, steps, missions), built from either transport's replies.
 
-Vectors are numpy arrays in the order of MODEL.md §1, SI units: outputs ``[x y z ψ θ φ α β]``
+Vectors are numpy arrays in the order of docs/model.md §1, SI units: outputs ``[x y z ψ θ φ α β]``
 (8), state ``[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]`` (16), inputs ``[u1 τψ τθ τφ]`` (4).
 The same dataclasses come back from :class:`~payload_mpc_client.GrpcClient` and
 :class:`~payload_mpc_client.RestClient`; non-finite numbers (a diverged run, which JSON writes
@@ -250,7 +250,7 @@ class SolverStats:
 
 @dataclass(frozen=True)
 class Metrics:
-    """Mission metrics (MODEL.md §6), named as in the result JSON's ``metrics``."""
+    """Mission metrics (docs/model.md §6), named as in the result JSON's ``metrics``."""
 
     cost: float
     max_swing: Swing
