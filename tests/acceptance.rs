@@ -150,6 +150,26 @@ fn the_default_is_offset_free_under_a_steady_force_stepping_on_mid_flight() {
 }
 
 #[test]
+fn a_cable_longer_than_the_model_keeps_the_swing_within_1_1x_the_bounds_by_the_scenario() {
+    // The plant's payload hangs on 0.5 m, the controller's model on 0.35 m.
+    let mut mission = Mission::paper();
+    mission.plant.cable_length = 0.5;
+    let r = fly(Settings::tuned(), &mission);
+    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    let m = &r.metrics;
+    assert!(m.max_swing.alpha <= ALPHA_MAX * 1.1 && m.max_swing.beta <= BETA_MAX * 1.1, "{:?}", m.max_swing);
+    for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
+        assert!(t.is_some_and(|t| t <= 5.0), "{:?}", m.settling_time);
+    }
+    // The nominal model alone lets it swing past 1.1×.
+    let mut nominal = Settings::tuned();
+    nominal.scenario = None;
+    let r = fly(nominal, &mission);
+    let m = &r.metrics;
+    assert!(m.max_swing.alpha > ALPHA_MAX * 1.1 || m.max_swing.beta > BETA_MAX * 1.1, "{:?}", m.max_swing);
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.05; 4];

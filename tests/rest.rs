@@ -920,3 +920,16 @@ async fn a_session_takes_the_robustness_settings_a_mission_takes() {
     let r = post(&app, "/v1/sessions", json!({"controller": {"actuator_lag": [0, 0, 0, 20]}})).await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.actuator_lag[3]");
 }
+
+#[tokio::test]
+async fn a_session_takes_the_swing_scenario_and_names_a_bad_factor() {
+    let app = app();
+    let r = post(&app, "/v1/sessions", json!({})).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
+    assert_eq!(r.body["controller"]["scenario"], json!({"cable_length": 1.4, "payload_mass": 1.0}), "on by default, as in missions");
+    let r = post(&app, "/v1/sessions", json!({"controller": {"scenario": {"cable_length": 1.2, "payload_mass": 0.5}}})).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
+    assert_eq!(r.body["controller"]["scenario"], json!({"cable_length": 1.2, "payload_mass": 0.5}));
+    let r = post(&app, "/v1/sessions", json!({"controller": {"scenario": {"cable_length": 6}}})).await;
+    assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.scenario.cable_length");
+}

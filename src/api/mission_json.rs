@@ -27,7 +27,7 @@ use crate::model::{
 };
 use crate::mpc::{
     default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings,
-    Settings, SoftPenalty, SolverKind,
+    Scenario, Settings, SoftPenalty, SolverKind,
 };
 use crate::service::{MissionSpec, ServiceError};
 use crate::sim::{Mission, Noise, Reference, Wind};
@@ -252,6 +252,10 @@ pub struct ControllerDoc {
     /// Soft-constraint penalty. Defaults in [`PenaltyDoc`].
     #[serde(default, deserialize_with = "object")]
     pub penalty: Option<PenaltyDoc>,
+    /// A second model on which the swing bounds must also hold (robust to a payload that is not
+    /// the model's). Defaults in [`ScenarioDoc`].
+    #[serde(default, deserialize_with = "object")]
+    pub scenario: Option<ScenarioDoc>,
     /// Kalman filter design (used with `estimator` = `"kalman"`). Defaults in [`KalmanDoc`].
     #[serde(default, deserialize_with = "object")]
     pub kalman: Option<KalmanDoc>,
@@ -308,6 +312,20 @@ pub struct PenaltyDoc {
     /// all can hold. Default `[1e-4, 1e-4, 1e-4, 1, 1, 1, 1, 1]` (the position box gives
     /// before the swing bounds); the `paper` preset uses 1 for all.
     pub scale: Option<Vec<f64>>,
+}
+
+/// The swing-bound scenario: the controller's own parameters with the cable length and the
+/// payload mass scaled by these factors, each in [0.2, 5]. The QP bounds the swing predicted by
+/// this model as well as the nominal one. Default `{"cable_length": 1.4, "payload_mass": 1}`
+/// (a cable 40 % longer than the model's); factors 1 and 1 switch it off, as in the `paper`
+/// preset. See docs/robustness.md.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a scenario object {cable_length, payload_mass}")]
+pub struct ScenarioDoc {
+    /// Factor on the controller's cable length. Default 1.4.
+    pub cable_length: Option<f64>,
+    /// Factor on the controller's payload mass. Default 1.
+    pub payload_mass: Option<f64>,
 }
 
 /// Kalman filter design (docs/model.md §5).
@@ -719,6 +737,15 @@ impl ControllerDoc {
                 s.penalty.scale = outputs_of("controller.penalty.scale", v)?;
             }
         }
+        if let Some(d) = &self.scenario {
+            let base = s.scenario.unwrap_or(Scenario { cable_length: 1.0, payload_mass: 1.0 });
+            let sc = Scenario {
+                cable_length: d.cable_length.unwrap_or(base.cable_length),
+                payload_mass: d.payload_mass.unwrap_or(base.payload_mass),
+            };
+            // Factors 1 and 1 are the nominal model itself: no second model.
+            s.scenario = (sc.cable_length != 1.0 || sc.payload_mass != 1.0).then_some(sc);
+        }
         if let Some(k) = &self.kalman {
             let d = &mut s.kalman;
             d.process = k.process.unwrap_or(d.process);
@@ -785,6 +812,10 @@ impl ControllerDoc {
                 linear: Some(linear),
                 quadratic: Some(quadratic),
                 scale: Some(scale.to_vec()),
+            }),
+            scenario: Some(ScenarioDoc {
+                cable_length: Some(s.scenario.map_or(1.0, |c| c.cable_length)),
+                payload_mass: Some(s.scenario.map_or(1.0, |c| c.payload_mass)),
             }),
             kalman: Some(KalmanDoc {
                 process: Some(process),
@@ -1372,6 +1403,24 @@ mod tests {
             r#"{"reference": {"trajectory": {"dt": 0.5, "samples": [[0,0,0,0,0,0,0,0],[1,1,1,0,0,0,0,0]]}}}"#;
         let spec = parse_mission(text).unwrap();
         assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
+    }
+
+    #[test]
+    fn the_scenario_defaults_to_a_longer_cable_and_factors_of_one_switch_it_off() {
+        let spec = parse_mission("{}").unwrap();
+        assert_eq!(spec.controller.scenario, Some(crate::mpc::DEFAULT_SCENARIO));
+        let v: serde_json::Value = serde_json::from_str(&render_mission(&spec)).unwrap();
+        assert_eq!(v["controller"]["scenario"], serde_json::json!({"cable_length": 1.4, "payload_mass": 1.0}));
+        let off = parse_mission(r#"{"controller": {"scenario": {"cable_length": 1, "payload_mass": 1}}}"#).unwrap();
+        assert_eq!(off.controller.scenario, None);
+        assert_eq!(parse_mission(&render_mission(&off)).unwrap(), off, "an absent scenario round-trips");
+        // The paper preset has none; a given factor starts from 1 for the other one.
+        let paper = parse_mission(r#"{"controller": {"preset": "paper", "scenario": {"payload_mass": 1.5}}}"#).unwrap();
+        assert_eq!(paper.controller.scenario, Some(Scenario { cable_length: 1.0, payload_mass: 1.5 }));
+        assert_eq!(path(r#"{"controller": {"scenario": {"cable_length": 0}}}"#), "controller.scenario.cable_length");
+        assert_eq!(path(r#"{"controller": {"scenario": {"payload_mass": 9}}}"#), "controller.scenario.payload_mass");
+        // An unknown field is named by its own path.
+        assert_eq!(path(r#"{"controller": {"scenario": {"length": 1.2}}}"#), "controller.scenario.length");
     }
 
     #[test]

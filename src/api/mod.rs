@@ -20,8 +20,8 @@ pub mod tls;
 pub use mission_json::{
     decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,
     CoefficientsDoc, ConstraintsDoc, ControllerDoc, DrydenDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,
-    MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PredictionDoc, PresetDoc, ReferenceDoc, SolverDoc, TrajectoryDoc,
-    WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
+    MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PredictionDoc, PresetDoc, ReferenceDoc, ScenarioDoc, SolverDoc,
+    TrajectoryDoc, WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
 };
 pub use result_json::{
     compare_csv, csv_header, trajectory_csv, BoundsOut, CableOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,

@@ -14,7 +14,7 @@ use super::active_set::{ActiveSetQp, AsError, AsStatus};
 use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
 use super::estimator::{Estimate, Estimator};
 use super::prediction::{ModelMatrices, Prediction};
-use super::qp::{Layout, StepData};
+use super::qp::{Layout, StepData, SWING_CHANNELS};
 use super::riccati::lqr_gain;
 use super::settings::{ControllerKind, EstimatorKind, MpcError, Settings, SolverKind};
 
@@ -194,13 +194,16 @@ struct Design {
     settings: Settings,
     model: LinearModel,
     pred: Prediction,
+    /// Predictions of the second model whose swing the QP also bounds ([`Settings::scenario`]).
+    scenario: Option<Prediction>,
     layout: Layout,
     /// A fresh active-set solver; clones share its factorisation.
     active_set: Option<ActiveSetQp>,
     /// A fresh estimator; Kalman clones share their gains.
     estimator: Estimator,
-    /// Output offsets of the disturbance steady state, for the reference (Kalman with
-    /// disturbance states).
+    /// The disturbance steady state `[x_s; u_s] = S d` (Kalman with disturbance states).
+    steady: Option<DMatrix<f64>>,
+    /// Its output offsets, for the reference.
     dist_target: Option<DMatrix<f64>>,
     lqr: Option<DMatrix<f64>>,
 }
@@ -254,9 +257,10 @@ fn disturbance_input(ct: &LinearModel, ts: f64) -> DMatrix<f64> {
     e.view((0, NX), (NX, NY)).into_owned()
 }
 
-/// `T` such that the steady state `[x_s; u_s] = T [−Bd d; 0]` holds x, y, z, ψ at zero offset
-/// (the controller tracks those; tilt and swing take whatever the disturbance needs).
-fn target_map(model: &LinearModel, bd: &DMatrix<f64>) -> DMatrix<f64> {
+/// `S` such that `[x_s; u_s] = S d` is the steady state that cancels a constant disturbance `d`
+/// while holding x, y, z, ψ at zero offset (the controller tracks those; tilt and swing take
+/// whatever the disturbance needs): `x_s = A x_s + B u_s + Bd d`.
+fn steady_state_map(model: &LinearModel, bd: &DMatrix<f64>) -> DMatrix<f64> {
     let n = NX + NU;
     let mut m = DMatrix::zeros(n, n);
     let a_minus_i = model.a - nalgebra::SMatrix::<f64, NX, NX>::identity();
@@ -267,9 +271,13 @@ fn target_map(model: &LinearModel, bd: &DMatrix<f64>) -> DMatrix<f64> {
     }
     // The pseudo-inverse keeps this well defined even where the square system is singular.
     let pinv = m.pseudo_inverse(1e-12).unwrap_or_else(|_| DMatrix::zeros(n, n));
-    // Output offsets δy = C x_s for a disturbance d: C · T[:NX, :NX] · (−Bd).
+    -(pinv.view((0, 0), (n, NX)) * bd)
+}
+
+/// Output offsets `δy = C x_s` of the steady state of [`steady_state_map`], for the reference.
+fn target_map(model: &LinearModel, steady: &DMatrix<f64>) -> DMatrix<f64> {
     let c = DMatrix::from_iterator(NY, NX, model.c.iter().copied());
-    -(c * pinv.view((0, 0), (NX, NX)) * bd)
+    c * steady.rows(0, NX)
 }
 
 impl Design {
@@ -309,6 +317,28 @@ impl Design {
         let pred =
             Prediction::from_matrices(&matrices, s.ny, s.nu, &s.q, &s.r, bd.as_ref(), with_states)
                 .map_err(|e| ill_posed(s, e.pivot))?;
+        let swing_bounded = SWING_CHANNELS
+            .clone()
+            .any(|c| s.constraints.outputs.lower[c].is_finite() || s.constraints.outputs.upper[c].is_finite());
+        let scenario = match &s.scenario {
+            // A scenario equal to the nominal model would only repeat rows (a degenerate QP).
+            Some(sc) if s.kind == ControllerKind::Mpc && swing_bounded && sc.params(&s.params) != s.params => {
+                // The same structure as the nominal prediction (lag states, disturbance
+                // input), on the scenario's parameters.
+                let ct_s = linearize(&sc.params(&s.params), s.coefficients)?;
+                let matrices_s = if lagged {
+                    ModelMatrices::with_lag(&ct_s, s.ts, &s.actuator_lag)
+                } else {
+                    ModelMatrices::of(&discretize_zoh(&ct_s, s.ts)?)
+                };
+                let bd_s = bd.as_ref().map(|_| disturbance_input(&ct_s, s.ts));
+                Some(
+                    Prediction::from_matrices(&matrices_s, s.ny, s.nu, &s.q, &s.r, bd_s.as_ref(), false)
+                        .map_err(|e| ill_posed(s, e.pivot))?,
+                )
+            }
+            _ => None,
+        };
         let mut constrained = s.clone();
         if s.kind != ControllerKind::Mpc {
             // Baselines keep the input bounds only, to saturate their answer.
@@ -319,7 +349,7 @@ impl Design {
                 rates: super::settings::Bounds::none(false),
             };
         }
-        let layout = Layout::new(&constrained, &pred);
+        let layout = Layout::new(&constrained, &pred, scenario.as_ref());
         let qp = s.kind == ControllerKind::Mpc && layout.m() > 0;
         let active_set = if qp && s.solver != SolverKind::Clarabel {
             Some(
@@ -359,8 +389,9 @@ impl Design {
         } else {
             None
         };
-        let dist_target = bd.as_ref().map(|b| target_map(&model, b));
-        Ok(Self { settings, model, pred, layout, active_set, estimator, dist_target, lqr })
+        let steady = bd.as_ref().map(|b| steady_state_map(&model, b));
+        let dist_target = steady.as_ref().map(|s| target_map(&model, s));
+        Ok(Self { settings, model, pred, scenario, layout, active_set, estimator, steady, dist_target, lqr })
     }
 }
 
@@ -586,7 +617,9 @@ impl Controller {
         out
     }
 
-    fn free_response(&self, est: &Estimate) -> (DVector<f64>, Option<DVector<f64>>) {
+    /// Free responses of the nominal outputs, of the states (with state bounds) and of the
+    /// scenario's outputs (with a scenario), all from the same ζ and estimated disturbances.
+    fn free_response(&self, est: &Estimate) -> (DVector<f64>, Option<DVector<f64>>, Option<DVector<f64>>) {
         let nz = self.design.pred.nz;
         let mut zeta = DVector::zeros(nz);
         zeta.rows_mut(0, NX).copy_from(&est.x);
@@ -596,15 +629,34 @@ impl Controller {
         }
         zeta.rows_mut(nz - NU, NU)
             .copy_from(&(self.u_prev - self.u_eq));
-        let mut free_y = &self.design.pred.y.free * &zeta;
-        for i in 0..self.design.pred.ny {
+        let pred = &self.design.pred;
+        let mut free_y = &pred.y.free * &zeta;
+        for i in 0..pred.ny {
             for c in 0..NY {
                 free_y[i * NY + c] += est.d_out[c];
             }
         }
-        if let (Some(g), Some(d)) = (&self.design.pred.y.dist, &est.d_force) {
+        if let (Some(g), Some(d)) = (&pred.y.dist, &est.d_force) {
             free_y += g * d;
         }
+        // The scenario model predicts how the deviation from the disturbance steady state
+        // evolves; the steady state itself (and so the estimated forces' effect) is the
+        // nominal model's, since the forces were estimated with that model. Predicting the
+        // forces through the scenario's model instead would turn a steady tilt into a
+        // standing swing that exists in neither model (measured: a limit cycle under 0.3 N).
+        let free_y_scenario = self.design.scenario.as_ref().map(|sp| {
+            let mut zeta_ss = DVector::zeros(nz);
+            if let (Some(s), Some(d)) = (&self.design.steady, &est.d_force) {
+                let xu = s * d;
+                zeta_ss.rows_mut(0, NX).copy_from(&xu.rows(0, NX));
+                if nz > NX + NU {
+                    zeta_ss.rows_mut(NX, NU).copy_from(&xu.rows(NX, NU));
+                }
+                zeta_ss.rows_mut(nz - NU, NU).copy_from(&xu.rows(NX, NU));
+            }
+            let deviation = &zeta - &zeta_ss;
+            &sp.y.free * &deviation + (&free_y - &pred.y.free * &deviation)
+        });
         let free_x = self.design.pred.x.as_ref().map(|x| {
             let mut v = &x.free * &zeta;
             if let (Some(g), Some(d)) = (&x.dist, &est.d_force) {
@@ -612,7 +664,7 @@ impl Controller {
             }
             v
         });
-        (free_y, free_x)
+        (free_y, free_x, free_y_scenario)
     }
 
     fn solve(&mut self, est: &Estimate, r: &ReferenceInput<'_>) -> (Input, Status, Diagnostics) {
@@ -640,7 +692,7 @@ impl Controller {
             let u = self.u_eq + Input::from_iterator(u_dev.iter().copied());
             return self.saturated(u - self.u_prev, diag);
         }
-        let (free_y, free_x) = self.free_response(est);
+        let (free_y, free_x, free_y_scenario) = self.free_response(est);
         let error = self.reference_stack(r, est) - &free_y;
         let du_all = &self.design.pred.k_unc * &error;
         let du0 = Input::from_iterator(du_all.rows(0, NU).iter().copied());
@@ -651,7 +703,13 @@ impl Controller {
             return (du0, Status::Optimal, diag);
         }
         let u_prev: [f64; NU] = self.u_prev.into();
-        self.design.layout.rhs(&StepData { free_y: &free_y, free_x: free_x.as_ref(), u_prev: &u_prev }, &mut self.b);
+        let data = StepData {
+            free_y: &free_y,
+            free_x: free_x.as_ref(),
+            free_y_scenario: free_y_scenario.as_ref(),
+            u_prev: &u_prev,
+        };
+        self.design.layout.rhs(&data, &mut self.b);
         if self.design.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
             return (du0, Status::Optimal, diag);
         }
@@ -799,8 +857,17 @@ mod disturbance_model_tests {
         // output offset cannot be told apart, so the pair is not detectable.
         let out = rank(&model, &DMatrix::zeros(NX, NY), &DMatrix::identity(NY, NY));
         assert!(out < NX + NY, "output-disturbance rank {out}");
-        // The target map holds x, y, z, ψ at zero offset for any constant force.
-        let t = target_map(&model, &bd);
+        // The steady state is an equilibrium of the disturbed model for any constant force...
+        let s = steady_state_map(&model, &bd);
+        let d = DVector::from_fn(NY, |i, _| 0.1 * (i as f64 + 1.0) * if i % 2 == 0 { 1.0 } else { -1.0 });
+        let xu = &s * &d;
+        let (x, u) = (xu.rows(0, NX).into_owned(), xu.rows(NX, NU).into_owned());
+        let a = DMatrix::from_iterator(NX, NX, model.a.iter().copied());
+        let b = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
+        let residual = (&a * &x + &b * &u + &bd * &d - &x).amax();
+        assert!(residual < 1e-9, "x_s = A x_s + B u_s + Bd d misses by {residual}");
+        // ...and the target map holds x, y, z, ψ at zero offset.
+        let t = target_map(&model, &s);
         for c in 0..4 {
             assert!(
                 t.row(c).iter().all(|v| v.abs() < 1e-9),

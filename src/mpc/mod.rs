@@ -12,7 +12,7 @@ mod settings;
 pub use controller::{ControlOutput, Controller, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
-    Settings, SoftPenalty, SolverKind, MAX_HORIZON,
+    Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_SCENARIO, MAX_HORIZON, SCENARIO_FACTORS,
 };
 
 #[cfg(test)]

@@ -18,7 +18,12 @@ pub enum Quantity {
     Input,
     /// An input move over the control horizon.
     Rate,
+    /// A swing angle predicted by the second model of [`super::settings::Scenario`].
+    Scenario,
 }
+
+/// The output channels a scenario's rows bound: the swing angles α, β.
+pub const SWING_CHANNELS: std::ops::Range<usize> = 6..8;
 
 impl Quantity {
     fn name(self) -> &'static str {
@@ -27,12 +32,13 @@ impl Quantity {
             Self::State => "states",
             Self::Input => "inputs",
             Self::Rate => "rates",
+            Self::Scenario => "scenario",
         }
     }
 
     fn channel_name(self, c: usize) -> &'static str {
         match self {
-            Self::Output => OUTPUT_NAMES[c],
+            Self::Output | Self::Scenario => OUTPUT_NAMES[c],
             Self::State => STATE_NAMES[c],
             Self::Input | Self::Rate => INPUT_NAMES[c],
         }
@@ -46,7 +52,7 @@ pub struct Row {
     pub quantity: Quantity,
     /// Channel index within the quantity.
     pub channel: usize,
-    /// Horizon step: 1..=ny for outputs and states, 0..nu for inputs and rates.
+    /// Horizon step: 1..=ny for outputs, states and scenario rows, 0..nu for inputs and rates.
     pub step: usize,
     /// Upper (`true`) or lower bound.
     pub upper: bool,
@@ -94,6 +100,8 @@ pub struct StepData<'a> {
     pub free_y: &'a DVector<f64>,
     /// Free state response (16 ny), when state constraints exist.
     pub free_x: Option<&'a DVector<f64>>,
+    /// Free output response of the scenario model (8 ny), when the design has one.
+    pub free_y_scenario: Option<&'a DVector<f64>>,
     /// Previous absolute input.
     pub u_prev: &'a [f64; NU],
 }
@@ -177,8 +185,11 @@ fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
 }
 
 impl Layout {
-    /// Lays out every finite bound of the settings as QP rows over the horizon.
-    pub fn new(s: &Settings, pred: &Prediction) -> Self {
+    /// Lays out every finite bound of the settings as QP rows over the horizon. With a
+    /// scenario prediction, every swing-bound row is repeated on the scenario's prediction,
+    /// sharing the nominal row's bound and slack: the swing is held on both models at one
+    /// price.
+    pub fn new(s: &Settings, pred: &Prediction, scenario: Option<&Prediction>) -> Self {
         let (ny, nu) = (pred.ny, pred.nu);
         let c = &s.constraints;
         let mut rows = Vec::new();
@@ -194,6 +205,14 @@ impl Layout {
             scale,
             1..ny + 1,
         );
+        if scenario.is_some() {
+            let swing: Vec<Row> = rows
+                .iter()
+                .filter(|r| SWING_CHANNELS.contains(&r.channel))
+                .map(|r| Row { quantity: Quantity::Scenario, ..*r })
+                .collect();
+            rows.extend(swing);
+        }
         add_rows(
             &mut rows,
             &mut slacks,
@@ -243,6 +262,13 @@ impl Layout {
                         g[(r, j)] = sign * x.forced[(src, j)];
                     }
                 }
+                Quantity::Scenario => {
+                    let sp = scenario.expect("scenario rows exist only with a scenario prediction");
+                    let src = (row.step - 1) * NY + row.channel;
+                    for j in 0..n_du {
+                        g[(r, j)] = sign * sp.y.forced[(src, j)];
+                    }
+                }
                 Quantity::Input => {
                     for j in 0..=row.step {
                         g[(r, j * NU + row.channel)] = sign;
@@ -290,6 +316,7 @@ impl Layout {
         match row.quantity {
             Quantity::Output => d.free_y[(row.step - 1) * NY + row.channel],
             Quantity::State => d.free_x.map_or(0.0, |x| x[(row.step - 1) * NX + row.channel]),
+            Quantity::Scenario => d.free_y_scenario.map_or(0.0, |y| y[(row.step - 1) * NY + row.channel]),
             Quantity::Input => d.u_prev[row.channel],
             Quantity::Rate => 0.0,
         }

@@ -310,6 +310,45 @@ impl Default for SoftPenalty {
     }
 }
 
+/// A second model the swing bounds must also hold on: the controller's own parameters with the
+/// cable and the payload mass scaled by these factors.
+///
+/// The controller predicts with one linear model, but the payload it carries is rarely
+/// exactly that model's. A longer cable swings more slowly and further for the same
+/// acceleration, and the excess builds within the first swing period, before any online
+/// estimate could learn the length (docs/robustness.md). With a scenario the QP bounds the
+/// swing angles predicted by both models (the same moves, the same estimated state and
+/// forces, the same slack per channel), so the moves it picks keep the swing inside the
+/// bounds for every payload between the two. This is the two-model case of multi-model
+/// (scenario) robust MPC. The cost and the estimator stay nominal.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Scenario {
+    /// Cable length of the second model, as a factor on `params.cable_length`.
+    pub cable_length: f64,
+    /// Payload mass of the second model, as a factor on `params.payload_mass`.
+    pub payload_mass: f64,
+}
+
+/// The default scenario of the `tuned` preset: a cable 40 % longer than the model's, the
+/// payload mass unchanged. The long cable is the mismatch the nominal controller cannot
+/// absorb; 1.4 is the factor chosen by a sweep that weighed the worst mismatch case against
+/// the unmodelled-lag margin (docs/robustness.md).
+pub const DEFAULT_SCENARIO: Scenario = Scenario { cable_length: 1.4, payload_mass: 1.0 };
+
+/// Range of each scenario factor.
+pub const SCENARIO_FACTORS: std::ops::RangeInclusive<f64> = 0.2..=5.0;
+
+impl Scenario {
+    /// The second model's parameters, from the controller's.
+    pub fn params(&self, nominal: &Params) -> Params {
+        Params {
+            cable_length: nominal.cable_length * self.cable_length,
+            payload_mass: nominal.payload_mass * self.payload_mass,
+            ..*nominal
+        }
+    }
+}
+
 /// Every setting of a controller. Start from [`Settings::tuned`] (the default) or
 /// [`Settings::paper`], change fields, and hand it to [`crate::mpc::Controller::new`], which
 /// validates it once; a controller that exists is ready to step.
@@ -339,6 +378,9 @@ pub struct Settings {
     pub tightening: [f64; NY],
     /// Soft-constraint penalty.
     pub penalty: SoftPenalty,
+    /// A second model the swing bounds must also hold on (MPC with finite swing bounds only;
+    /// `None`: the nominal model alone).
+    pub scenario: Option<Scenario>,
     /// First-order lag time constant τ (s) of each actuator `[u1 τψ τθ τφ]` that the
     /// controller models, ≥ 0 (0 = the input acts at once, the default). With a lag the
     /// prediction model carries the four actuator states, and the Kalman filter's nonlinear
@@ -384,6 +426,7 @@ impl Settings {
                 scale: [1.0; NY],
                 ..SoftPenalty::default()
             },
+            scenario: None,
             actuator_lag: [0.0; NU],
             estimator: EstimatorKind::IndependentModel,
             kalman: KalmanSettings::default(),
@@ -406,6 +449,7 @@ impl Settings {
         s.tightening[6] = 0.05;
         s.tightening[7] = 0.05;
         s.penalty = SoftPenalty::default();
+        s.scenario = Some(DEFAULT_SCENARIO);
         s
     }
 
@@ -463,6 +507,20 @@ impl Settings {
                     v,
                 ));
             }
+        }
+        if let Some(sc) = &self.scenario {
+            for (name, v) in [("scenario.cable_length", sc.cable_length), ("scenario.payload_mass", sc.payload_mass)] {
+                if !(v.is_finite() && SCENARIO_FACTORS.contains(&v)) {
+                    return Err(MpcError::invalid(
+                        name,
+                        format!("a factor in [{}, {}] on the controller's own parameter", SCENARIO_FACTORS.start(), SCENARIO_FACTORS.end()),
+                        v,
+                    ));
+                }
+            }
+            sc.params(&self.params)
+                .validate()
+                .map_err(|e| MpcError::invalid("scenario", "factors that leave the model's parameters valid", e))?;
         }
         positive("penalty.linear", self.penalty.linear)?;
         positive("penalty.quadratic", self.penalty.quadratic)?;

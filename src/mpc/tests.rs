@@ -399,6 +399,57 @@ fn new_settings_are_validated_by_name() {
     check(&|s| s.penalty.scale[1] = 0.0, "penalty.scale.y");
     check(&|s| s.actuator_lag[2] = -0.01, "actuator_lag.tau_theta");
     check(&|s| s.actuator_lag[0] = 11.0, "actuator_lag.u1");
+    check(&|s| s.scenario.as_mut().unwrap().cable_length = 0.1, "scenario.cable_length");
+    check(&|s| s.scenario.as_mut().unwrap().payload_mass = f64::INFINITY, "scenario.payload_mass");
+}
+
+#[test]
+fn a_scenario_repeats_the_swing_rows_on_its_model_and_equal_parameters_add_none() {
+    let base = Controller::new(Settings::tuned()).unwrap().constraint_names();
+    let mut off = Settings::tuned();
+    off.scenario = None;
+    let nominal = Controller::new(off.clone()).unwrap().constraint_names();
+    // 2 swing angles × 2 sides × ny = 15 steps, named apart from the nominal rows.
+    assert_eq!(base.len(), nominal.len() + 60);
+    assert!(base.iter().any(|n| n == "scenario.beta.lower@15"));
+    assert!(!nominal.iter().any(|n| n.starts_with("scenario.")));
+    let mut same = Settings::tuned();
+    same.scenario = Some(crate::mpc::Scenario { cable_length: 1.0, payload_mass: 1.0 });
+    assert_eq!(Controller::new(same).unwrap().constraint_names(), nominal);
+    // Without swing bounds there is nothing to repeat.
+    let mut unbounded = Settings::tuned();
+    for c in 6..8 {
+        unbounded.constraints.outputs.lower[c] = f64::NEG_INFINITY;
+        unbounded.constraints.outputs.upper[c] = f64::INFINITY;
+    }
+    let names = Controller::new(unbounded).unwrap().constraint_names();
+    assert!(!names.iter().any(|n| n.starts_with("scenario.")), "{names:?}");
+}
+
+#[test]
+fn the_scenario_changes_nothing_while_its_swing_stays_inside_the_bounds() {
+    // Near hover with a small reference step no swing row binds on either model, so the
+    // scenario's moves are the nominal ones, bit for bit.
+    let r = Output::from_column_slice(&[0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let mut off = Settings::tuned();
+    off.scenario = None;
+    let (mut a, mut b) = (Controller::new(Settings::tuned()).unwrap(), Controller::new(off).unwrap());
+    let y = Output::zeros();
+    for _ in 0..3 {
+        let m = Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(r) };
+        assert_eq!(a.step(&m).unwrap().u, b.step(&m).unwrap().u);
+    }
+    // On the paper's step the long cable's swing binds, and the first moves differ.
+    let (mut a, mut b) = (Controller::new(Settings::tuned()).unwrap(), {
+        let mut s = Settings::tuned();
+        s.scenario = None;
+        Controller::new(s).unwrap()
+    });
+    let p = setpoint();
+    let m = Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(p) };
+    let (ua, ub) = (a.step(&m).unwrap(), b.step(&m).unwrap());
+    assert!((ua.u - ub.u).norm() > 1e-6, "{:?} vs {:?}", ua.u, ub.u);
+    assert!(ua.diagnostics.active.iter().any(|n| n.starts_with("scenario.")), "{:?}", ua.diagnostics.active);
 }
 
 #[test]

@@ -29,7 +29,7 @@ const STATE: TableDefinition<&str, &[u8]> = TableDefinition::new("state");
 const META: TableDefinition<&str, u32> = TableDefinition::new("meta");
 
 /// Version of the record layout; a store written by another layout is refused at start.
-const FORMAT: u32 = 2;
+const FORMAT: u32 = 3;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;

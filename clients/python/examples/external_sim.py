@@ -347,7 +347,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             d = report["trajectory_difference"]
             print(f"  trajectories: max |Δposition| = {d['position_m']:.3g} m, "
                   f"max |Δswing| = {d['swing_rad']:.3g} rad, max |Δu1| = {d['thrust_n']:.3g} N")
-        print("swing within the paper's bounds (+2 %) and settled within 5 s:", "yes" if report["ok"] else "NO")
+        print("swing within the paper's bounds (+2 %) and x, y, z settled within 5 s:", "yes" if report["ok"] else "NO")
     return 0 if report["ok"] else 1
 
 

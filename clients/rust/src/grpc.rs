@@ -490,6 +490,10 @@ fn controller(c: &ControllerConfig) -> pb::ControllerConfig {
             quadratic: p.quadratic,
             scale: p.scale.map(Vec::from).unwrap_or_default(),
         }),
+        scenario: c.scenario.as_ref().map(|s| pb::Scenario {
+            cable_length: s.cable_length,
+            payload_mass: s.payload_mass,
+        }),
         kalman: c.kalman.as_ref().map(|k| pb::KalmanSettings {
             process: k.process,
             identity: k.identity,

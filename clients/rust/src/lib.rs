@@ -64,6 +64,6 @@ pub use tls::TlsConfig;
 pub use types::{
     Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
     Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,
-    SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
+    Scenario, SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
     Termination, Trajectory, Violation, Xyz,
 };

@@ -228,6 +228,19 @@ pub struct SoftPenalty {
     pub scale: Option<[f64; 8]>,
 }
 
+/// A second model on which the swing bounds must also hold: factors on the controller's own
+/// cable length and payload mass, each in [0.2, 5]. Default 1.4 and 1; 1 and 1 switch it off.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Scenario {
+    /// Factor on the controller's cable length. Default 1.4.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cable_length: Option<f64>,
+    /// Factor on the controller's payload mass. Default 1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub payload_mass: Option<f64>,
+}
+
 /// Kalman filter design (used with [`Estimator::Kalman`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -311,6 +324,9 @@ pub struct ControllerConfig {
     /// Soft-constraint penalty.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub penalty: Option<SoftPenalty>,
+    /// Swing bounds on a second model (robust to a payload that is not the model's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<Scenario>,
     /// Kalman filter design.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kalman: Option<KalmanSettings>,

@@ -11,7 +11,7 @@ use std::time::Duration;
 use serde::de::DeserializeOwned;
 
 use crate::api::{
-    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc,
+    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc, ScenarioDoc,
 };
 use crate::model::{Params, NY};
 use crate::mpc::Settings;
@@ -114,6 +114,10 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
             linear: s.linear,
             quadratic: s.quadratic,
             scale: list(s.scale),
+        }),
+        scenario: c.scenario.map(|s| ScenarioDoc {
+            cable_length: s.cable_length,
+            payload_mass: s.payload_mass,
         }),
         kalman: match c.kalman {
             None => None,

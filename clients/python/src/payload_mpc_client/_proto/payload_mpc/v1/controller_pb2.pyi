@@ -80,8 +80,16 @@ class SoftPenalty(_message.Message):
     scale: _containers.RepeatedScalarFieldContainer[float]
     def __init__(self, linear: _Optional[float] = ..., quadratic: _Optional[float] = ..., scale: _Optional[_Iterable[float]] = ...) -> None: ...
 
+class Scenario(_message.Message):
+    __slots__ = ("cable_length", "payload_mass")
+    CABLE_LENGTH_FIELD_NUMBER: _ClassVar[int]
+    PAYLOAD_MASS_FIELD_NUMBER: _ClassVar[int]
+    cable_length: float
+    payload_mass: float
+    def __init__(self, cable_length: _Optional[float] = ..., payload_mass: _Optional[float] = ...) -> None: ...
+
 class ControllerConfig(_message.Message):
-    __slots__ = ("preset", "kind", "estimator", "solver", "ts", "ny", "nu", "q", "r", "params", "coefficients", "constraints", "tightening", "penalty", "kalman", "max_iter", "saturate_baselines", "actuator_lag")
+    __slots__ = ("preset", "kind", "estimator", "solver", "ts", "ny", "nu", "q", "r", "params", "coefficients", "constraints", "tightening", "penalty", "kalman", "max_iter", "saturate_baselines", "actuator_lag", "scenario")
     PRESET_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
     ESTIMATOR_FIELD_NUMBER: _ClassVar[int]
@@ -100,6 +108,7 @@ class ControllerConfig(_message.Message):
     MAX_ITER_FIELD_NUMBER: _ClassVar[int]
     SATURATE_BASELINES_FIELD_NUMBER: _ClassVar[int]
     ACTUATOR_LAG_FIELD_NUMBER: _ClassVar[int]
+    SCENARIO_FIELD_NUMBER: _ClassVar[int]
     preset: str
     kind: str
     estimator: str
@@ -118,7 +127,8 @@ class ControllerConfig(_message.Message):
     max_iter: int
     saturate_baselines: bool
     actuator_lag: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, preset: _Optional[str] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., solver: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., r: _Optional[_Iterable[float]] = ..., params: _Optional[_Union[PhysicalParams, _Mapping]] = ..., coefficients: _Optional[str] = ..., constraints: _Optional[_Union[Constraints, _Mapping]] = ..., tightening: _Optional[_Iterable[float]] = ..., penalty: _Optional[_Union[SoftPenalty, _Mapping]] = ..., kalman: _Optional[_Union[KalmanSettings, _Mapping]] = ..., max_iter: _Optional[int] = ..., saturate_baselines: _Optional[bool] = ..., actuator_lag: _Optional[_Iterable[float]] = ...) -> None: ...
+    scenario: Scenario
+    def __init__(self, preset: _Optional[str] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., solver: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., r: _Optional[_Iterable[float]] = ..., params: _Optional[_Union[PhysicalParams, _Mapping]] = ..., coefficients: _Optional[str] = ..., constraints: _Optional[_Union[Constraints, _Mapping]] = ..., tightening: _Optional[_Iterable[float]] = ..., penalty: _Optional[_Union[SoftPenalty, _Mapping]] = ..., kalman: _Optional[_Union[KalmanSettings, _Mapping]] = ..., max_iter: _Optional[int] = ..., saturate_baselines: _Optional[bool] = ..., actuator_lag: _Optional[_Iterable[float]] = ..., scenario: _Optional[_Union[Scenario, _Mapping]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("controller", "reference", "deadline_us")
