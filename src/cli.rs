@@ -113,7 +113,8 @@ pub struct ServeArgs {
     /// Address of the HTTP (REST) server.
     #[arg(long, env = "PAYLOAD_MPC_HTTP_ADDR", default_value = "127.0.0.1:8080")]
     pub http_addr: std::net::SocketAddr,
-    /// Require `Authorization: Bearer <token>` on every API call (health stays open).
+    /// Require `Authorization: Bearer <token>` (visible ASCII, not empty) on every API call;
+    /// health, readiness, metrics and the API docs stay open.
     #[arg(long, env = "PAYLOAD_MPC_AUTH_TOKEN", hide_env_values = true)]
     pub auth_token: Option<String>,
     /// Most sessions alive at once.
@@ -421,6 +422,10 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         max_mission_steps: args.max_mission_steps,
         ..WorkLimits::default()
     };
+    if let Some(t) = &args.auth_token {
+        payload_mpc::api::auth::validate_token(t)
+            .map_err(|why| Failure::Input(format!("--auth-token (or PAYLOAD_MPC_AUTH_TOKEN) {why}")))?;
+    }
     let mut options = ServerOptions::default();
     options.grpc.auth_token = args.auth_token.clone();
     options.grpc.concurrency_limit = args.concurrency_limit;
@@ -453,9 +458,11 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         // The bound addresses, not the requested ones: with port 0 this is how a caller (a test
         // harness, a supervisor) learns the ports.
         let shown = |l: &tokio::net::TcpListener, asked| l.local_addr().unwrap_or(asked);
+        let scheme = if args.tls_cert.is_some() { "https" } else { "http" };
         tracing::info!(
             grpc = %shown(&grpc, args.grpc_addr),
             http = %shown(&http, args.http_addr),
+            docs = %format_args!("{scheme}://{}/docs", shown(&http, args.http_addr)),
             auth = args.auth_token.is_some(),
             tls = args.tls_cert.is_some(),
             store = %store,

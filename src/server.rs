@@ -39,6 +39,13 @@ pub async fn run(
     options: ServerOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    for (transport, token) in [("grpc", &options.grpc.auth_token), ("rest", &options.rest.auth_token)] {
+        if let Some(t) = token {
+            crate::api::auth::validate_token(t).map_err(|why| {
+                std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("the {transport} auth token {why}"))
+            })?;
+        }
+    }
     let (stop_tx, stop_rx) = watch::channel(false);
     let stopped = |mut rx: watch::Receiver<bool>| async move {
         // An error means the sender is gone, which also means stop.

@@ -570,6 +570,15 @@ async fn non_positive_parameters_are_named() {
         .await,
         "controller.penalty.linear",
     );
+    let scenario = pb::Scenario { cable_length: Some(0.1), payload_mass: None };
+    assert_invalid(
+        create(
+            &mut app,
+            with_controller(pb::ControllerConfig { scenario: Some(scenario), ..Default::default() }),
+        )
+        .await,
+        "controller.scenario.cable_length",
+    );
     assert_invalid(
         create(&mut app, with_controller(pb::ControllerConfig { ts: Some(-0.1), ..Default::default() }))
             .await,
@@ -640,6 +649,13 @@ async fn a_token_guards_the_controller_but_not_health() {
     let wrong = client.list_sessions(with("guess")).await.unwrap_err();
     assert_eq!(wrong.code(), Code::Unauthenticated);
     client.list_sessions(with("s3cret")).await.unwrap();
+    // The scheme in any case, as on REST (one parser for both transports).
+    for value in ["bearer s3cret", "BEARER  s3cret", "Basic s3cret", "s3cret"] {
+        let mut r = Request::new(pb::ListSessionsRequest {});
+        r.metadata_mut().insert("authorization", value.parse().unwrap());
+        let got = client.list_sessions(r).await;
+        assert_eq!(got.is_ok(), value.to_ascii_lowercase().starts_with("bearer"), "{value}: {got:?}");
+    }
 
     let mut health = tonic_health::pb::health_client::HealthClient::new(app.channel().await);
     let r = health

@@ -300,3 +300,17 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     }
     drop(tx);
 }
+
+#[tokio::test]
+async fn an_unusable_auth_token_is_refused_before_serving() {
+    for token in ["", "tökén"] {
+        let g = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let h = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let mut options = ServerOptions::default();
+        options.rest.auth_token = Some(token.into());
+        let service = Service::with_clock(Limits::default(), WorkLimits::default(), TokioClock);
+        let err = server::run(g, h, service, options, std::future::pending()).await.unwrap_err();
+        assert_eq!(err.kind(), std::io::ErrorKind::InvalidInput, "{token:?}");
+        assert!(err.to_string().contains("rest auth token"), "{err}");
+    }
+}

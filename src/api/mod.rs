@@ -8,6 +8,8 @@ mod mission_json;
 mod result_json;
 mod svg;
 
+/// The bearer token both transports check, parsed and compared one way.
+pub mod auth;
 /// The gRPC transport (tonic): the Controller service, health, reflection, auth, limits.
 pub mod grpc;
 /// The Prometheus recorder and the metric names both transports record under.

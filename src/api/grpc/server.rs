@@ -3,13 +3,13 @@
 use std::future::Future;
 use std::time::Duration;
 
-use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::Server;
 use tonic::{Code, Request, Status};
 use tonic_health::ServingStatus;
 
+use crate::api::auth::{self, Verdict};
 use crate::service::Service;
 
 use super::controller::{count_request, ControllerService};
@@ -62,32 +62,24 @@ impl std::fmt::Debug for GrpcOptions {
     }
 }
 
-/// Compares without an early exit, so the time taken does not tell how much of a guess matched.
-fn same_bytes(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-/// The bearer-token check in front of the controller service.
+/// The bearer-token check in front of the controller service ([`crate::api::auth::check`], as
+/// on REST).
 #[derive(Clone)]
 struct BearerAuth {
-    expected: MetadataValue<tonic::metadata::Ascii>,
+    token: std::sync::Arc<str>,
 }
 
 impl tonic::service::Interceptor for BearerAuth {
     fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
-        match request.metadata().get("authorization") {
-            Some(given) if same_bytes(given.as_bytes(), self.expected.as_bytes()) => Ok(request),
-            given => {
-                // The interceptor runs before routing, so the method is not known here.
-                count_request("unknown", Code::Unauthenticated);
-                let why = if given.is_some() {
-                    "wrong bearer token"
-                } else {
-                    "missing `authorization: Bearer <token>` metadata"
-                };
-                Err(Status::unauthenticated(why))
-            }
-        }
+        let given = request.metadata().get("authorization").map(|v| v.as_bytes());
+        let why = match auth::check(given, &self.token) {
+            Verdict::Granted => return Ok(request),
+            Verdict::Wrong => "wrong bearer token",
+            Verdict::Missing => "missing `authorization: Bearer <token>` metadata",
+        };
+        // The interceptor runs before routing, so the method is not known here.
+        count_request("unknown", Code::Unauthenticated);
+        Err(Status::unauthenticated(why))
     }
 }
 
@@ -111,23 +103,15 @@ pub async fn serve(
     let (draining_tx, draining) = tokio::sync::watch::channel(false);
     // The operator's calls need the operator's credential: with a token, the interceptor below
     // has checked it before any call arrives.
-    let has_token = opts.auth_token.as_deref().is_some_and(|t| !t.is_empty());
+    // Any configured token guards the service, even one `auth::validate_token` would refuse
+    // (the CLI and `server::run` refuse those at start): such a token can never be presented,
+    // so it fails closed.
+    let has_token = opts.auth_token.is_some();
     let controller = ControllerServer::new(
         ControllerService::new(service, opts.stream_idle_timeout, draining).with_operator_calls(has_token),
     )
     .max_decoding_message_size(opts.max_message_bytes);
-    let auth = match opts.auth_token.as_deref().map(|t| format!("Bearer {t}").parse::<MetadataValue<_>>()) {
-        None => None,
-        Some(Ok(expected)) => Some(BearerAuth { expected }),
-        Some(Err(_)) => {
-            // A token that cannot be metadata can never be presented: refuse every call
-            // rather than serve without auth.
-            tracing::error!(
-                "the gRPC auth token is not valid ASCII metadata; every controller call will be refused"
-            );
-            Some(BearerAuth { expected: MetadataValue::from_static("\u{0}invalid") })
-        }
-    };
+    let auth = opts.auth_token.as_deref().map(|t| BearerAuth { token: t.into() });
     let (open, guarded) = match auth {
         None => (Some(controller), None),
         Some(check) => (None, Some(InterceptedService::new(controller, check))),

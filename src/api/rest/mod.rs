@@ -288,7 +288,9 @@ fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
 pub fn router(service: Service, opts: RestOptions) -> Router {
     // Install the recorder before anything records, so that no early step is lost.
     metrics::prometheus();
-    let token = opts.auth_token.filter(|t| !t.is_empty());
+    // Any configured token guards the routes; an empty one (refused at start by the CLI and
+    // `server::run`) can never be presented, so it fails closed rather than open.
+    let token = opts.auth_token;
     let auth = token.is_some();
     // The operator's routes need the operator's credential: with a token, `require_bearer` has
     // checked it before a handler runs.
@@ -356,20 +358,11 @@ fn overload_error(e: BoxError, limit: usize, timeout: Duration) -> ApiError {
     }
 }
 
-/// Constant-time comparison, so response timing does not reveal how much of a guess matched.
-fn same_token(given: &[u8], expected: &[u8]) -> bool {
-    given.len() == expected.len() && given.iter().zip(expected).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
-}
-
 async fn require_bearer(State(token): State<Arc<str>>, req: Request, next: Next) -> Response {
     let given = req.headers().get(header::AUTHORIZATION).map(|v| v.as_bytes());
-    let bearer = given.and_then(|v| {
-        let (scheme, rest) = v.split_at(v.iter().position(|&b| b == b' ').unwrap_or(v.len()));
-        scheme.eq_ignore_ascii_case(b"bearer").then(|| rest.trim_ascii())
-    });
-    match bearer {
-        Some(t) if same_token(t, token.as_bytes()) => next.run(req).await,
-        _ => ApiError::unauthorized(given.is_some()).into_response(),
+    match crate::api::auth::check(given, &token) {
+        crate::api::auth::Verdict::Granted => next.run(req).await,
+        verdict => ApiError::unauthorized(verdict == crate::api::auth::Verdict::Wrong).into_response(),
     }
 }
 
