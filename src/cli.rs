@@ -129,6 +129,10 @@ pub struct ServeArgs {
     /// Most integration steps (duration / dt) in one mission.
     #[arg(long, env = "PAYLOAD_MPC_MAX_MISSION_STEPS", default_value_t = 10_000_000)]
     pub max_mission_steps: u64,
+    /// Seconds to wait for in-flight requests after SIGTERM or Ctrl-C before closing the
+    /// connections still open.
+    #[arg(long, env = "PAYLOAD_MPC_DRAIN_TIMEOUT_S", default_value_t = 25.0)]
+    pub drain_timeout_s: f64,
     /// Requests served at once per transport before new ones are shed (503 / UNAVAILABLE).
     #[arg(long, env = "PAYLOAD_MPC_CONCURRENCY_LIMIT", default_value_t = 512)]
     pub concurrency_limit: usize,
@@ -427,6 +431,10 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             .map_err(|why| Failure::Input(format!("--auth-token (or PAYLOAD_MPC_AUTH_TOKEN) {why}")))?;
     }
     let mut options = ServerOptions::default();
+    options.drain_timeout = Some(
+        std::time::Duration::try_from_secs_f64(args.drain_timeout_s)
+            .map_err(|_| Failure::Input(format!("--drain-timeout-s: expected seconds >= 0, got {}", args.drain_timeout_s)))?,
+    );
     options.grpc.auth_token = args.auth_token.clone();
     options.grpc.concurrency_limit = args.concurrency_limit;
     options.rest.auth_token = args.auth_token.clone();
@@ -448,7 +456,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         None => service,
     };
     let runtime = tokio::runtime::Runtime::new().map_err(|e| Failure::Output(format!("starting the runtime: {e}")))?;
-    runtime.block_on(async {
+    let served = runtime.block_on(async {
         let grpc = tokio::net::TcpListener::bind(args.grpc_addr)
             .await
             .map_err(|e| Failure::Input(format!("--grpc-addr {}: {e}", args.grpc_addr)))?;
@@ -472,7 +480,11 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         server::run(grpc, http, service, options, server::shutdown_signal())
             .await
             .map_err(|e| Failure::Output(format!("server: {e}")))
-    })
+    });
+    // Dropping the runtime would wait for every blocking task (a mission of an abandoned
+    // request, say) without limit; the drain timeout has already been spent.
+    runtime.shutdown_timeout(std::time::Duration::from_millis(500));
+    served
 }
 
 fn mission(args: &MissionArgs) -> Result<(), Failure> {

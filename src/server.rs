@@ -28,10 +28,19 @@ pub struct ServerOptions {
     pub evict_every: Option<Duration>,
     /// Serve both transports over TLS with this identity (`--tls-cert`, `--tls-key`).
     pub tls: Option<crate::api::tls::TlsIdentity>,
+    /// Longest wait for in-flight requests after the shutdown signal; then the remaining
+    /// connections are closed. `None` = [`DEFAULT_DRAIN_TIMEOUT`].
+    pub drain_timeout: Option<Duration>,
 }
 
+/// Default drain time after a shutdown signal: long enough for any step or mission request,
+/// short enough that a client holding a half-sent request (or a long sweep call) cannot keep
+/// the process alive past a supervisor's kill timeout (Kubernetes sends SIGKILL after 30 s).
+pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(25);
+
 /// Serves gRPC on `grpc_listener` and HTTP on `http_listener` until `shutdown` completes, then
-/// drains in-flight requests on both and returns. Idle sessions are evicted in the background.
+/// drains in-flight requests on both (for at most the drain timeout: connections still open
+/// then are closed, their requests unanswered, as after a crash) and returns. Idle sessions are evicted in the background.
 pub async fn run(
     grpc_listener: TcpListener,
     http_listener: TcpListener,
@@ -102,11 +111,26 @@ pub async fn run(
     };
 
     shutdown.await;
-    tracing::info!("shutting down: draining in-flight requests");
+    let drain = options.drain_timeout.unwrap_or(DEFAULT_DRAIN_TIMEOUT);
+    tracing::info!(timeout_s = drain.as_secs_f64(), "shutting down: draining in-flight requests");
     let _ = stop_tx.send(true);
-    let (g, h, _) = tokio::join!(grpc_task, http_task, evictor);
-    g.map_err(std::io::Error::other)?.map_err(std::io::Error::other)?;
-    h.map_err(std::io::Error::other)??;
+    let (grpc_abort, http_abort) = (grpc_task.abort_handle(), http_task.abort_handle());
+    let drained = tokio::time::timeout(drain, async { tokio::join!(grpc_task, http_task) }).await;
+    let _ = evictor.await;
+    match drained {
+        Ok((g, h)) => {
+            g.map_err(std::io::Error::other)?.map_err(std::io::Error::other)?;
+            h.map_err(std::io::Error::other)??;
+        }
+        Err(_) => {
+            // A client that never finishes its request (or a long sweep call) would otherwise
+            // hold the process forever. Every acknowledged step is already durable; the
+            // unanswered ones are retried by their clients, as after a crash.
+            tracing::warn!(timeout_s = drain.as_secs_f64(), "drain timed out: closing the connections still open");
+            grpc_abort.abort();
+            http_abort.abort();
+        }
+    }
     Ok(())
 }
 

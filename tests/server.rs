@@ -229,7 +229,10 @@ async fn many_sessions_step_concurrently_and_a_sweep_does_not_stall_them() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_drains_an_in_flight_mission() {
-    let app = App::start(Service::default(), ServerOptions::default()).await;
+    // Within the drain timeout (long here: a debug build on a loaded machine is slow) the
+    // mission in flight is answered.
+    let options = ServerOptions { drain_timeout: Some(Duration::from_secs(300)), ..ServerOptions::default() };
+    let app = App::start(Service::default(), options).await;
     let url = app.url("/v1/missions");
     // The client reads the whole reply in its task: a 27 MB body must keep flowing while the
     // server drains.
@@ -313,4 +316,29 @@ async fn an_unusable_auth_token_is_refused_before_serving() {
         assert_eq!(err.kind(), std::io::ErrorKind::InvalidInput, "{token:?}");
         assert!(err.to_string().contains("rest auth token"), "{err}");
     }
+}
+
+#[tokio::test]
+async fn a_half_sent_request_does_not_hold_the_shutdown_past_the_drain_timeout() {
+    let g = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let h = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let http = h.local_addr().unwrap();
+    let grpc = g.local_addr().unwrap();
+    let options = ServerOptions { drain_timeout: Some(Duration::from_millis(300)), ..ServerOptions::default() };
+    let service = Service::with_clock(Limits::default(), WorkLimits::default(), TokioClock);
+    let (stop, stopped) = oneshot::channel::<()>();
+    let task = tokio::spawn(server::run(g, h, service, options, async move {
+        let _ = stopped.await;
+    }));
+    // A request line and one header, never finished; and a bare connection on the gRPC port.
+    use tokio::io::AsyncWriteExt;
+    let mut half = tokio::net::TcpStream::connect(http).await.unwrap();
+    half.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n").await.unwrap();
+    let _bare = tokio::net::TcpStream::connect(grpc).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    stop.send(()).unwrap();
+    // Without the drain timeout this waits for the client for ever.
+    let done = tokio::time::timeout(Duration::from_secs(20), task).await;
+    assert!(done.is_ok(), "shutdown still waiting 20 s after the signal");
+    done.unwrap().unwrap().unwrap();
 }
