@@ -821,17 +821,24 @@ fn bench_step(cr: &mut Criterion) {
     // The default controller (Kalman filter with nonlinear prediction and disturbance states)
     // along the same mission, and the linear filter without disturbance states (the previous
     // default) as the in-process baseline of what the nonlinear prediction costs.
-    for (name, prediction, disturbance_states) in [
+    // The default without its swing scenario is the in-process baseline of what the scenario's
+    // 60 extra QP rows cost.
+    for (name, prediction, disturbance_states, scenario) in [
         (
             "kalman_default_mission_avg",
             KalmanPrediction::Nonlinear,
             true,
+            true,
         ),
-        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false),
+        ("kalman_no_scenario_mission_avg", KalmanPrediction::Nonlinear, true, false),
+        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false, true),
     ] {
         let mut s = Settings::tuned();
         s.kalman.prediction = prediction;
         s.kalman.disturbance_states = disturbance_states;
+        if !scenario {
+            s.scenario = None;
+        }
         let mut c = Controller::new(s).expect("valid settings");
         g.bench_function(name, |b| bench_mission_replay(b, &mut c, &f.mission));
     }

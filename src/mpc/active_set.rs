@@ -605,15 +605,37 @@ impl ActiveSetQp {
     }
 
     /// s = bn − Gn x over all rows (column axpys: contiguous and vectorisable).
+    ///
+    /// This is most of a solve's time (it runs once per added constraint over every row), so
+    /// the nonzero columns are applied four at a time: each `s[i]` is read and written once per
+    /// four columns instead of once per column. Every `s[i]` still sees the same operations in
+    /// the same order as one column at a time, so the result is bit-identical.
     fn compute_slacks(&mut self) {
         let m = self.m;
         self.s.copy_from_slice(&self.bn);
+        let cols = &self.f.g_cols;
+        let col = |j: usize| &cols[j * m..(j + 1) * m];
+        let mut pending = [0usize; 4];
+        let mut k = 0;
         for (j, &xj) in self.x.iter().enumerate() {
             if xj == 0.0 {
                 continue;
             }
-            let col = &self.f.g_cols[j * m..(j + 1) * m];
-            for (si, gi) in self.s.iter_mut().zip(col) {
+            pending[k] = j;
+            k += 1;
+            if k == 4 {
+                let [a, b, c, d] = pending;
+                let (xa, xb, xc, xd) = (self.x[a], self.x[b], self.x[c], self.x[d]);
+                let (ga, gb, gc, gd) = (col(a), col(b), col(c), col(d));
+                for ((((si, a), b), c), d) in self.s.iter_mut().zip(ga).zip(gb).zip(gc).zip(gd) {
+                    *si = *si - a * xa - b * xb - c * xc - d * xd;
+                }
+                k = 0;
+            }
+        }
+        for &j in &pending[..k] {
+            let xj = self.x[j];
+            for (si, gi) in self.s.iter_mut().zip(col(j)) {
                 *si -= gi * xj;
             }
         }

@@ -194,8 +194,10 @@ struct Design {
     settings: Settings,
     model: LinearModel,
     pred: Prediction,
-    /// Predictions of the second model whose swing the QP also bounds ([`Settings::scenario`]).
-    scenario: Option<Prediction>,
+    /// `Φ_scenario − Φ_nominal` on the swing rows only (2 ny × nz, rows α, β of each step):
+    /// how the second model whose swing the QP also bounds ([`Settings::scenario`]) disagrees
+    /// with the nominal one about a deviation of ζ.
+    scenario_diff: Option<DMatrix<f64>>,
     layout: Layout,
     /// A fresh active-set solver; clones share its factorisation.
     active_set: Option<ActiveSetQp>,
@@ -350,6 +352,13 @@ impl Design {
             };
         }
         let layout = Layout::new(&constrained, &pred, scenario.as_ref());
+        let scenario_diff = scenario.as_ref().map(|sp| {
+            let swing = SWING_CHANNELS.len();
+            DMatrix::from_fn(swing * s.ny, pred.nz, |r, j| {
+                let row = (r / swing) * NY + SWING_CHANNELS.start + r % swing;
+                sp.y.free[(row, j)] - pred.y.free[(row, j)]
+            })
+        });
         let qp = s.kind == ControllerKind::Mpc && layout.m() > 0;
         let active_set = if qp && s.solver != SolverKind::Clarabel {
             Some(
@@ -391,7 +400,7 @@ impl Design {
         };
         let steady = bd.as_ref().map(|b| steady_state_map(&model, b));
         let dist_target = steady.as_ref().map(|s| target_map(&model, s));
-        Ok(Self { settings, model, pred, scenario, layout, active_set, estimator, steady, dist_target, lqr })
+        Ok(Self { settings, model, pred, scenario_diff, layout, active_set, estimator, steady, dist_target, lqr })
     }
 }
 
@@ -644,7 +653,7 @@ impl Controller {
         // nominal model's, since the forces were estimated with that model. Predicting the
         // forces through the scenario's model instead would turn a steady tilt into a
         // standing swing that exists in neither model (measured: a limit cycle under 0.3 N).
-        let free_y_scenario = self.design.scenario.as_ref().map(|sp| {
+        let free_y_scenario = self.design.scenario_diff.as_ref().map(|diff| {
             let mut zeta_ss = DVector::zeros(nz);
             if let (Some(s), Some(d)) = (&self.design.steady, &est.d_force) {
                 let xu = s * d;
@@ -654,8 +663,14 @@ impl Controller {
                 }
                 zeta_ss.rows_mut(nz - NU, NU).copy_from(&xu.rows(NX, NU));
             }
-            let deviation = &zeta - &zeta_ss;
-            &sp.y.free * &deviation + (&free_y - &pred.y.free * &deviation)
+            // Only the swing rows are read by the scenario's QP rows; the rest stay nominal.
+            let correction = diff * (&zeta - &zeta_ss);
+            let mut y = free_y.clone();
+            let swing = SWING_CHANNELS.len();
+            for (r, v) in correction.iter().enumerate() {
+                y[(r / swing) * NY + SWING_CHANNELS.start + r % swing] += v;
+            }
+            y
         });
         let free_x = self.design.pred.x.as_ref().map(|x| {
             let mut v = &x.free * &zeta;
