@@ -8,7 +8,10 @@
 //! Two tables, both keyed by session id: `config` (written once, at creation: the secret's
 //! digest and the session's configuration) and `state` (rewritten by every step and reset:
 //! the step index, the controller's memory and the last reply). Records are postcard, which
-//! keeps every `f64` as its exact bytes, so a restored session steps bit-identically.
+//! keeps every `f64` as its exact bytes, so a restored session steps bit-identically, followed
+//! by an 8-byte tag (the first bytes of SHA-256 over the table, the id and the record): a byte
+//! changed on disk, or a record moved to another id, is refused at start, never restored as a
+//! wrong controller state.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -18,6 +21,7 @@ use std::time::Duration;
 
 use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 use crate::model::Output;
 use crate::mpc::{ControllerState, Settings};
@@ -120,13 +124,73 @@ fn encode<T: Serialize>(v: &T) -> Result<Vec<u8>, String> {
     postcard::to_stdvec(v).map_err(|e| format!("cannot encode a record: {e}"))
 }
 
+/// Length of a record's integrity tag.
+const TAG: usize = 8;
+
+/// The tag of record `body` stored under `id` in `table`.
+fn tag(table: &str, id: &str, body: &[u8]) -> [u8; TAG] {
+    let mut h = Sha256::new();
+    for part in [table.as_bytes(), &[0], id.as_bytes(), &[0], body] {
+        h.update(part);
+    }
+    let full = h.finalize();
+    let mut out = [0; TAG];
+    out.copy_from_slice(&full[..TAG]);
+    out
+}
+
+/// `body` followed by its tag.
+fn sealed(table: &str, id: &str, mut body: Vec<u8>) -> Vec<u8> {
+    let t = tag(table, id, &body);
+    body.extend_from_slice(&t);
+    body
+}
+
+/// The body of a sealed record, if its tag matches.
+fn unsealed<'a>(table: &str, id: &str, record: &'a [u8]) -> Result<&'a [u8], String> {
+    let split = record.len().checked_sub(TAG).ok_or("shorter than its integrity tag")?;
+    let (body, t) = record.split_at(split);
+    if bool::from(subtle::ConstantTimeEq::ct_eq(t, &tag(table, id, body)[..])) {
+        Ok(body)
+    } else {
+        Err("fails its integrity check: the file was changed outside payload-mpc or the disk damaged it; \
+             restore it from a backup, or start with another --store path"
+            .into())
+    }
+}
+
 impl Store {
     /// Opens (or creates) the store at `path` and reads every session in it. A file another
     /// process holds open, a file that is not a store, or a record this build cannot read is
     /// an error naming the file: nothing is silently dropped.
     pub(crate) fn open(path: &Path) -> Result<(Self, Vec<StoredSession>), StoreError> {
         let err = |reason: String| StoreError { path: path.display().to_string(), reason };
-        let db = Database::create(path).map_err(|e| match e {
+        // redb would take an empty file for a new store, so every session would be gone with
+        // no word said: a store that was written has a header, and an empty file is damage
+        // (or someone else's file).
+        if std::fs::metadata(path).is_ok_and(|m| m.is_file() && m.len() == 0) {
+            return Err(err(
+                "is an empty file, not a session store: if it is a store, it was truncated (restore it from a \
+                 backup); otherwise remove it, or give another --store path"
+                    .into(),
+            ));
+        }
+        // A truncated file trips assertions inside redb: catch that as a damaged store. (The
+        // panic's own line still reaches stderr; swapping the process-wide panic hook here
+        // would race with other threads.)
+        let opened = std::panic::catch_unwind(|| Database::create(path));
+        let opened = opened.map_err(|panic| {
+            let what = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("an internal check failed");
+            err(format!(
+                "is damaged (truncated or overwritten?): the store library failed reading it ({what}); restore it \
+                 from a backup, or start with another --store path"
+            ))
+        })?;
+        let db = opened.map_err(|e| match e {
             redb::DatabaseError::DatabaseAlreadyOpen => err(
                 "already open in another process (one server per store: give each its own --store path, \
                  or run with --ephemeral)"
@@ -152,7 +216,10 @@ impl Store {
         let (tx, rx) = mpsc::channel::<Job>();
         let writer = std::thread::Builder::new()
             .name("session-store".into())
-            .spawn(move || write_loop(db, rx))
+            .spawn({
+                let path = path.to_path_buf();
+                move || write_loop(db, &path, rx)
+            })
             .map_err(|e| err(format!("cannot start the writer thread: {e}")))?;
         let store = Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)) };
         Ok((store, sessions))
@@ -175,9 +242,11 @@ impl Store {
                 let (id, config) = row?;
                 let id = id.value().to_string();
                 let bad = |what: &str, e: String| redb::Error::Corrupted(format!("session {id}: {what} record: {e}"));
-                let config: ConfigRecord = postcard::from_bytes(config.value()).map_err(|e| bad("config", e.to_string()))?;
+                let config = unsealed("config", &id, config.value()).map_err(|e| bad("config", e))?;
+                let config: ConfigRecord = postcard::from_bytes(config).map_err(|e| bad("config", e.to_string()))?;
                 let state = states.get(id.as_str())?.ok_or_else(|| bad("state", "missing".into()))?;
-                let state: StateRecord = postcard::from_bytes(state.value()).map_err(|e| bad("state", e.to_string()))?;
+                let state = unsealed("state", &id, state.value()).map_err(|e| bad("state", e))?;
+                let state: StateRecord = postcard::from_bytes(state).map_err(|e| bad("state", e.to_string()))?;
                 out.push(StoredSession { id, config, state });
             }
             Ok(out)
@@ -210,13 +279,17 @@ impl Store {
 
     /// Records a new session; returns once it is committed.
     pub(crate) fn create(&self, id: &str, config: &ConfigRecord, state: &StateRecord) -> Result<(), String> {
-        let change = Change::Put { id: id.to_string(), config: Some(encode(config)?), state: encode(state)? };
+        let change = Change::Put {
+            id: id.to_string(),
+            config: Some(sealed("config", id, encode(config)?)),
+            state: sealed("state", id, encode(state)?),
+        };
         self.submit(change, true)
     }
 
     /// Records a session's new state; returns once it is committed.
     pub(crate) fn put_state(&self, id: &str, state: &StateRecord) -> Result<(), String> {
-        self.submit(Change::Put { id: id.to_string(), config: None, state: encode(state)? }, true)
+        self.submit(Change::Put { id: id.to_string(), config: None, state: sealed("state", id, encode(state)?) }, true)
     }
 
     /// Forgets a session; with `wait`, returns once that is committed.
@@ -241,7 +314,12 @@ impl Drop for Store {
 
 /// The writer thread: takes the first queued change, everything queued behind it (up to
 /// [`MAX_BATCH`]), commits them in one durable transaction, and tells each waiter.
-fn write_loop(db: Database, jobs: mpsc::Receiver<Job>) {
+/// Commits the queued changes in batches. After a failed commit redb refuses every later
+/// transaction until the database is reopened ("Previous I/O error occurred"), so one full
+/// disk would disable the store for the life of the process: the writer drops the handle and
+/// reopens the file before the next batch, which then succeeds once the cause is gone.
+fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>) {
+    let mut db = Some(db);
     while let Ok(first) = jobs.recv() {
         let mut batch = vec![first];
         while batch.len() < MAX_BATCH {
@@ -250,10 +328,26 @@ fn write_loop(db: Database, jobs: mpsc::Receiver<Job>) {
                 Err(_) => break,
             }
         }
-        let outcome = commit(&db, &batch).map_err(|e| {
-            tracing::error!(error = %e, changes = batch.len(), "session store commit failed");
-            e.to_string()
-        });
+        if db.is_none() {
+            match Database::create(path) {
+                Ok(reopened) => {
+                    tracing::info!(path = %path.display(), "session store reopened after a failed commit");
+                    db = Some(reopened);
+                }
+                Err(e) => tracing::error!(error = %e, "session store still cannot be reopened"),
+            }
+        }
+        let outcome = match &db {
+            Some(open) => commit(open, &batch).map_err(|e| {
+                tracing::error!(error = %e, changes = batch.len(), "session store commit failed; reopening it");
+                e.to_string()
+            }),
+            None => Err("the session store cannot be reopened after a failed write".to_string()),
+        };
+        if outcome.is_err() {
+            // Close it (drop) now; the next batch reopens it.
+            db = None;
+        }
         for job in batch {
             if let Some(done) = job.done {
                 let _ = done.send(outcome.clone());
@@ -341,6 +435,76 @@ mod tests {
         let path = temp("garbage");
         std::fs::write(&path, vec![0x5a; 8192]).unwrap();
         assert!(Store::open(&path).is_err());
+        let _ = std::fs::remove_file(&path);
+    }
+
+    /// Rewrites a stored value behind the store's back, as a damaged disk (or an editor) would.
+    fn tamper(path: &Path, table: TableDefinition<&str, &[u8]>, id: &str, f: impl FnOnce(&mut Vec<u8>)) {
+        let db = Database::create(path).unwrap();
+        let txn = db.begin_write().unwrap();
+        {
+            let mut t = txn.open_table(table).unwrap();
+            let mut v = t.get(id).unwrap().unwrap().value().to_vec();
+            f(&mut v);
+            t.insert(id, v.as_slice()).unwrap();
+        }
+        txn.commit().unwrap();
+    }
+
+    #[test]
+    fn a_changed_byte_or_a_record_under_another_id_is_refused_naming_the_session() {
+        let path = temp("tampered");
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        let fresh = || {
+            let _ = std::fs::remove_file(&path);
+            let (store, _) = Store::open(&path).unwrap();
+            store.create("a", &config, &state(3)).unwrap();
+            store.create("b", &config, &state(4)).unwrap();
+        };
+        // One flipped bit in the middle of the controller state (a value postcard still reads).
+        fresh();
+        tamper(&path, STATE, "a", |v| {
+            let i = v.len() / 2;
+            v[i] ^= 0x04;
+        });
+        let e = Store::open(&path).unwrap_err();
+        assert!(e.reason.contains("session a: state record: fails its integrity check"), "{e}");
+        // A whole valid record copied from another session.
+        fresh();
+        let db = Database::create(&path).unwrap();
+        let b = db.begin_read().unwrap().open_table(STATE).unwrap().get("b").unwrap().unwrap().value().to_vec();
+        drop(db);
+        tamper(&path, STATE, "a", |v| *v = b);
+        assert!(Store::open(&path).unwrap_err().reason.contains("session a: state record: fails"));
+        // The config record too.
+        fresh();
+        tamper(&path, CONFIG, "b", |v| v[0] ^= 1);
+        assert!(Store::open(&path).unwrap_err().reason.contains("session b: config record: fails"));
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn an_empty_or_truncated_file_is_refused_not_taken_for_a_new_store() {
+        let path = temp("truncated");
+        std::fs::write(&path, b"").unwrap();
+        assert!(Store::open(&path).unwrap_err().reason.contains("empty file"));
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        for keep in [0.5, 0.9] {
+            let _ = std::fs::remove_file(&path);
+            {
+                let (store, _) = Store::open(&path).unwrap();
+                for i in 0..20 {
+                    store.create(&format!("s{i}"), &config, &state(i)).unwrap();
+                }
+            }
+            let len = std::fs::metadata(&path).unwrap().len();
+            let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+            f.set_len((len as f64 * keep) as u64).unwrap();
+            drop(f);
+            // An error naming the file, never a panic and never an empty store.
+            let e = Store::open(&path).map(|(_, found)| found.len());
+            assert!(e.is_err(), "a store cut to {keep} of its length opened with {e:?} sessions");
+        }
         let _ = std::fs::remove_file(&path);
     }
 
