@@ -11,7 +11,8 @@
 //! - [`service`] — the one API every caller uses: sessions (exactly-once steps, TTL, limits),
 //!   missions, comparisons, sweep jobs, and the robustness suite.
 //! - [`api`] — the outer layer: mission JSON in (errors name the JSON path), result JSON/CSV/SVG
-//!   out, the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), Prometheus metrics.
+//!   out, the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), the bearer-token check
+//!   both share (`api::auth`), Prometheus metrics.
 //! - [`server`] — both transports over one service, one shutdown.
 //!
 //! Dependencies point one way: `api`/`server` → `service` → `sim`, `mpc` → `model`. `model`,

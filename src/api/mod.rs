@@ -10,6 +10,8 @@ mod svg;
 
 /// The bearer token both transports check, parsed and compared one way.
 pub mod auth;
+/// How both transports run service work (inline or on the blocking pool, panics caught).
+pub mod call;
 /// The gRPC transport (tonic): the Controller service, health, reflection, auth, limits.
 pub mod grpc;
 /// The Prometheus recorder and the metric names both transports record under.

@@ -117,16 +117,14 @@ fn in_band(k: u64, fault: &Fault) -> pb::StepReply {
     }
 }
 
-/// Runs a call that changes a session: inline when sessions are in memory (it takes
-/// microseconds, less than a hop to the blocking pool), on the blocking pool when they are
-/// durable (it then waits for the store's fsync, which must not hold a runtime thread).
+/// A call that changes a session ([`crate::api::call::changing`]; a panic is `INTERNAL`).
 async fn changing<T: Send + 'static>(service: &Service, f: impl FnOnce(&Service) -> T + Send + 'static) -> Result<T, Status> {
-    if service.sessions.is_durable() {
-        let service = service.clone();
-        blocking(move || f(&service)).await
-    } else {
-        Ok(f(service))
-    }
+    crate::api::call::changing(service, f).await.map_err(|p| lost(&p))
+}
+
+/// The status of work that panicked.
+fn lost(p: &crate::api::call::Panicked) -> Status {
+    service_status(&ServiceError::Internal(p.to_string()))
 }
 
 /// A call that changes the session a request names (reset, delete): the metadata is checked,
@@ -141,11 +139,9 @@ async fn on_session<T: Send + 'static>(
     changing(service, move |s| with_session(&meta, |secret| call(s, &id, secret))).await?
 }
 
-/// Runs CPU-bound work on the blocking pool; a panic there is an internal error, not a crash.
+/// CPU-bound work on the blocking pool ([`crate::api::call::blocking`]; a panic is `INTERNAL`).
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, Status> {
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(|e| service_status(&ServiceError::Internal(format!("blocking task: {e}"))))
+    crate::api::call::blocking(f).await.map_err(|p| lost(&p))
 }
 
 fn labels(spec: &MissionSpec) -> (ControllerKind, EstimatorKind) {

@@ -17,11 +17,11 @@ use super::problem::{query_bool, query_pairs, ApiError, JsonBody, Problem, Query
 use super::sessions::guarded;
 use super::AppState;
 
-/// Runs CPU-bound work on the blocking pool, so the runtime threads keep serving steps.
+/// CPU-bound work on the blocking pool ([`crate::api::call::blocking`]).
 pub(crate) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::internal(&format!("a blocking task failed: {e}")))?
+    crate::api::call::blocking(f).await.map_err(ApiError::from)?
 }
 
 /// What `POST /v1/missions` answers with (the `format` query parameter).

@@ -484,6 +484,12 @@ impl utoipa::PartialSchema for QueryBool {
     }
 }
 
+impl From<crate::api::call::Panicked> for ApiError {
+    fn from(p: crate::api::call::Panicked) -> Self {
+        Self::internal(&p.to_string())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,7 +5,6 @@
 //! Listing every session is an operator's call, answered only on a server with a token.
 
 use std::convert::Infallible;
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::Instant;
 
 use axum::extract::{FromRequestParts, Path, State};
@@ -61,36 +60,19 @@ pub(crate) fn guarded<T>(f: impl FnOnce() -> Result<T, ServiceError>) -> Result<
 }
 
 /// [`guarded`] with the service's refusals explained by `explain`.
-/// Runs a call that changes a session: inline when sessions are in memory (it takes
-/// microseconds, less than a hop to the blocking pool), on the blocking pool when they are
-/// durable (it then waits for the store's fsync, which must not hold a runtime thread).
+/// A call that changes a session ([`crate::api::call::changing`]).
 async fn changing<T: Send + 'static>(
     state: &AppState,
     f: impl FnOnce(&Service) -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
-    if state.service.sessions.is_durable() {
-        let service = state.service.clone();
-        super::missions::blocking(move || f(&service)).await
-    } else {
-        f(&state.service)
-    }
+    crate::api::call::changing(&state.service, f).await.map_err(ApiError::from)?
 }
 
 fn guarded_with<T>(
     f: impl FnOnce() -> Result<T, ServiceError>,
     explain: impl FnOnce(ServiceError) -> ApiError,
 ) -> Result<T, ApiError> {
-    match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(r) => r.map_err(explain),
-        Err(panic) => {
-            let message = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "a panic without a message".into());
-            Err(ApiError::internal(&format!("panic in a service call: {message}")))
-        }
-    }
+    crate::api::call::guarded(f).map_err(ApiError::from)?.map_err(explain)
 }
 
 /// Creates a controller session.
