@@ -120,6 +120,10 @@ pub struct ServeArgs {
     /// Most sessions alive at once.
     #[arg(long, env = "PAYLOAD_MPC_MAX_SESSIONS", default_value_t = 10_000)]
     pub max_sessions: usize,
+    /// Largest controller design a session may ask for (MiB): long horizons with long control
+    /// horizons take memory and build time for every distinct design.
+    #[arg(long, env = "PAYLOAD_MPC_MAX_DESIGN_MB", default_value_t = 64)]
+    pub max_design_mb: usize,
     /// Seconds after which an unused session is evicted.
     #[arg(long, env = "PAYLOAD_MPC_IDLE_TTL_S", default_value_t = 600)]
     pub idle_ttl_s: u64,
@@ -419,6 +423,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let limits = Limits {
         max_sessions: args.max_sessions,
         idle_ttl: std::time::Duration::from_secs(args.idle_ttl_s),
+        max_design_bytes: args.max_design_mb.saturating_mul(1 << 20),
         ..Limits::default()
     };
     let work = WorkLimits {

@@ -318,7 +318,8 @@ pub struct PenaltyDoc {
 /// payload mass scaled by these factors, each in [0.2, 5]. The QP bounds the swing predicted by
 /// this model as well as the nominal one. Default `{"cable_length": 1.4, "payload_mass": 1}`
 /// (a cable 40 % longer than the model's); factors 1 and 1 switch it off, as in the `paper`
-/// preset. See docs/robustness.md.
+/// preset. It applies with the offset-free Kalman filter (the default estimator); the other
+/// estimators ignore it. See docs/robustness.md.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, expecting = "a scenario object {cable_length, payload_mass}")]
 pub struct ScenarioDoc {

@@ -319,12 +319,15 @@ impl Design {
         let pred =
             Prediction::from_matrices(&matrices, s.ny, s.nu, &s.q, &s.r, bd.as_ref(), with_states)
                 .map_err(|e| ill_posed(s, e.pivot))?;
+        let offset_free = bd.is_some();
         let swing_bounded = SWING_CHANNELS
             .clone()
             .any(|c| s.constraints.outputs.lower[c].is_finite() || s.constraints.outputs.upper[c].is_finite());
         let scenario = match &s.scenario {
-            // A scenario equal to the nominal model would only repeat rows (a degenerate QP).
-            Some(sc) if s.kind == ControllerKind::Mpc && swing_bounded && sc.params(&s.params) != s.params => {
+            // The scenario predicts around the disturbance steady state, which only an
+            // offset-free estimator provides (as for the soft-constraint priority). A scenario
+            // equal to the nominal model would only repeat rows (a degenerate QP).
+            Some(sc) if s.kind == ControllerKind::Mpc && offset_free && swing_bounded && sc.params(&s.params) != s.params => {
                 // The same structure as the nominal prediction (lag states, disturbance
                 // input), on the scenario's parameters.
                 let ct_s = linearize(&sc.params(&s.params), s.coefficients)?;

@@ -125,6 +125,13 @@ impl<const N: usize> Bounds<N> {
         self.lower.iter().chain(self.upper.iter()).any(|v| v.is_finite())
     }
 
+    /// Number of finite bounds (both sides), and of channels that have one.
+    fn counts(&self) -> (usize, usize) {
+        let sides = self.lower.iter().chain(self.upper.iter()).filter(|v| v.is_finite()).count();
+        let channels = (0..N).filter(|&i| self.lower[i].is_finite() || self.upper[i].is_finite()).count();
+        (sides, channels)
+    }
+
     fn validate(&self, kind: &'static str, names: &[&'static str]) -> Result<(), MpcError> {
         for i in 0..N {
             let (lo, hi) = (self.lower[i], self.upper[i]);
@@ -321,6 +328,10 @@ impl Default for SoftPenalty {
 /// forces, the same slack per channel), so the moves it picks keep the swing inside the
 /// bounds for every payload between the two. This is the two-model case of multi-model
 /// (scenario) robust MPC. The cost and the estimator stay nominal.
+///
+/// The second model predicts the deviation from the disturbance steady state, so it applies
+/// with an offset-free estimator (Kalman with disturbance states, the default); with the
+/// other estimators it adds no rows, as the soft-constraint priority does not apply there.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Scenario {
     /// Cable length of the second model, as a factor on `params.cable_length`.
@@ -378,8 +389,8 @@ pub struct Settings {
     pub tightening: [f64; NY],
     /// Soft-constraint penalty.
     pub penalty: SoftPenalty,
-    /// A second model the swing bounds must also hold on (MPC with finite swing bounds only;
-    /// `None`: the nominal model alone).
+    /// A second model the swing bounds must also hold on (MPC with finite swing bounds and an
+    /// offset-free estimator; `None`: the nominal model alone).
     pub scenario: Option<Scenario>,
     /// First-order lag time constant τ (s) of each actuator `[u1 τψ τθ τφ]` that the
     /// controller models, ≥ 0 (0 = the input acts at once, the default). With a lag the
@@ -451,6 +462,38 @@ impl Settings {
         s.penalty = SoftPenalty::default();
         s.scenario = Some(DEFAULT_SCENARIO);
         s
+    }
+
+    /// Bytes the design of these settings will hold (prediction matrices, QP rows in both the
+    /// assembly and the active-set solver, factorizations), estimated from the sizes alone so
+    /// that a server can refuse a design before building it. Within a factor of about 1.5 of
+    /// the real figure; a long horizon with a long control horizon is what makes it large.
+    pub fn design_bytes(&self) -> usize {
+        let (ny, nu) = (self.ny, self.nu);
+        let nz = NX + NU + if self.actuator_lag.iter().any(|t| *t > 0.0) { NU } else { 0 };
+        let c = &self.constraints;
+        let (out_sides, out_soft) = c.outputs.counts();
+        let (state_sides, state_soft) = c.states.counts();
+        let (input_sides, input_soft) = c.inputs.counts();
+        let (rate_sides, rate_soft) = c.rates.counts();
+        let soft = |b: bool, k: usize| if b { k } else { 0 };
+        let slacks = soft(c.outputs.soft, out_soft)
+            + soft(c.states.soft, state_soft)
+            + soft(c.inputs.soft, input_soft)
+            + soft(c.rates.soft, rate_soft);
+        let n = NU * nu + slacks;
+        let mut rows = (out_sides + state_sides) * ny + (input_sides + rate_sides) * nu + slacks;
+        let swing = |b: &Bounds<NY>| (6..8).map(|i| usize::from(b.lower[i].is_finite()) + usize::from(b.upper[i].is_finite())).sum::<usize>();
+        if self.scenario.is_some() {
+            rows += swing(&c.outputs) * ny;
+        }
+        let predicted = NY * ny + if c.states.any() { NX * ny } else { 0 };
+        let floats = 3 * rows * n            // G in the layout, and rows and columns in the active set
+            + 3 * n * n                      // Hessian, its factor and the active set's work matrix
+            + predicted * (nz + NU * nu + NY) // free, forced and disturbance responses
+            + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
+            + if self.scenario.is_some() { NY * ny * (nz + NU * nu) } else { 0 };
+        floats * std::mem::size_of::<f64>()
     }
 
     /// Looks a preset up by name (`tuned`, `paper`).

@@ -348,6 +348,9 @@ fn the_nonlinear_kalman_prediction_tracks_the_nonlinear_plant_from_outputs() {
     let run = |prediction: KalmanPrediction| {
         let mut s = Settings::tuned();
         s.kalman.prediction = prediction;
+        // The swing scenario applies to the offset-free filter only; without it both
+        // controllers solve the same QP, so only the estimates can differ.
+        s.scenario = None;
         let mut c = Controller::new(s).unwrap();
         let mut fs = Settings::tuned();
         fs.estimator = EstimatorKind::FullState;
@@ -416,6 +419,11 @@ fn a_scenario_repeats_the_swing_rows_on_its_model_and_equal_parameters_add_none(
     let mut same = Settings::tuned();
     same.scenario = Some(crate::mpc::Scenario { cable_length: 1.0, payload_mass: 1.0 });
     assert_eq!(Controller::new(same).unwrap().constraint_names(), nominal);
+    // Without a disturbance model there is no steady state to predict around: no rows.
+    let mut full_state = Settings::tuned();
+    full_state.estimator = EstimatorKind::FullState;
+    let names = Controller::new(full_state).unwrap().constraint_names();
+    assert!(!names.iter().any(|n| n.starts_with("scenario.")), "{names:?}");
     // Without swing bounds there is nothing to repeat.
     let mut unbounded = Settings::tuned();
     for c in 6..8 {

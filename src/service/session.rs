@@ -104,11 +104,25 @@ pub struct Limits {
     pub idle_ttl: Duration,
     /// Longest reference preview accepted in a step. Default 1,000.
     pub max_preview: usize,
+    /// Largest controller design a session may ask for, in bytes
+    /// ([`crate::mpc::Settings::design_bytes`]). Default 64 MiB: the default design is
+    /// estimated at 0.2 MB, ny = 50 with nu = 3 at 0.6 MB; ny = nu = 200 at 140 MB (133 MB
+    /// measured), and that takes over a second to build, for every distinct design and again
+    /// at every restart.
+    pub max_design_bytes: usize,
 }
+
+/// Default [`Limits::max_design_bytes`].
+pub const DEFAULT_MAX_DESIGN_BYTES: usize = 64 << 20;
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_sessions: 10_000, idle_ttl: Duration::from_secs(600), max_preview: 1_000 }
+        Self {
+            max_sessions: 10_000,
+            idle_ttl: Duration::from_secs(600),
+            max_preview: 1_000,
+            max_design_bytes: DEFAULT_MAX_DESIGN_BYTES,
+        }
     }
 }
 
@@ -357,6 +371,25 @@ impl Sessions {
         }
         // Cheap (microseconds), so a bad request hears what is wrong even when the store is full.
         config.settings.validate().map_err(ServiceError::Controller)?;
+        let (bytes, limit) = (config.settings.design_bytes(), self.inner.limits.max_design_bytes);
+        if bytes > limit {
+            let s = &config.settings;
+            // Name the horizon that makes it large.
+            let (field, value) = if s.nu >= 10 { ("nu", s.nu) } else { ("ny", s.ny) };
+            let mib = |b: usize| b as f64 / f64::from(1 << 20);
+            return Err(ServiceError::Controller(crate::mpc::MpcError::invalid(
+                field,
+                format!(
+                    "a design of at most {:.0} MiB (this server's limit); ny = {} with nu = {} needs about {:.0} MiB: \
+                     lower ny or nu",
+                    mib(limit),
+                    s.ny,
+                    s.nu,
+                    mib(bytes)
+                ),
+                value,
+            )));
+        }
         let slot = self.reserve()?;
         // Build outside the map lock: a controller takes about a millisecond (a design at the
         // largest horizon, far longer).

@@ -153,6 +153,33 @@ fn the_session_limit_is_checked_before_the_controller_is_built() {
 }
 
 #[test]
+fn a_design_past_the_size_limit_is_refused_before_it_is_built_naming_the_horizon() {
+    let sized = |ny: usize, nu: usize| {
+        let mut s = Settings::tuned();
+        (s.ny, s.nu) = (ny, nu);
+        s
+    };
+    // The estimate orders designs as their memory does.
+    assert!(Settings::tuned().design_bytes() < 1 << 20, "{}", Settings::tuned().design_bytes());
+    assert!(sized(50, 3).design_bytes() < 1 << 20, "{}", sized(50, 3).design_bytes());
+    assert!(sized(200, 200).design_bytes() > 64 << 20, "{}", sized(200, 200).design_bytes());
+    let s = Sessions::new(Limits::default());
+    let big = SessionConfig { settings: sized(200, 200), ..SessionConfig::default() };
+    let started = Instant::now();
+    let e = s.create(big).unwrap_err();
+    assert_eq!(e.field(), "controller.nu", "{e:?}");
+    assert!(e.to_string().contains("MiB"), "{e}");
+    // Refused from the estimate, not after a build of over a second.
+    assert!(started.elapsed() < Duration::from_millis(500));
+    assert_eq!(s.len(), 0);
+    s.create(SessionConfig { settings: sized(50, 3), ..SessionConfig::default() }).unwrap();
+    // A server may lower the limit; a long horizon alone then names ny.
+    let tight = Sessions::new(Limits { max_design_bytes: 1 << 16, ..Limits::default() });
+    let e = tight.create(SessionConfig { settings: sized(50, 3), ..SessionConfig::default() }).unwrap_err();
+    assert_eq!(e.field(), "controller.ny", "{e:?}");
+}
+
+#[test]
 fn concurrent_creates_never_pass_the_limit() {
     let s = Sessions::new(Limits { max_sessions: 5, ..Limits::default() });
     let created = AtomicU64::new(0);

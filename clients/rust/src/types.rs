@@ -230,6 +230,7 @@ pub struct SoftPenalty {
 
 /// A second model on which the swing bounds must also hold: factors on the controller's own
 /// cable length and payload mass, each in [0.2, 5]. Default 1.4 and 1; 1 and 1 switch it off.
+/// Used with the offset-free Kalman filter (the default estimator); the others ignore it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Scenario {
