@@ -507,6 +507,39 @@ fn objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Optio
     Ok(Option::<Vec<Strict<T>>>::deserialize(d)?.map(|v| v.into_iter().map(|s| s.0).collect()))
 }
 
+/// Longest step time budget a session accepts (µs): an hour. Anything longer is no deadline
+/// at all, and the bound keeps the `Duration` in range.
+pub const MAX_DEADLINE_US: f64 = 3.6e9;
+
+/// The session a create request asks for, built the same way for both transports: the
+/// controller document (a session's model starts from the paper's parameters, since there is
+/// no plant to follow), an optional setpoint of 8 numbers and an optional step time budget.
+/// The settings are checked again, fully, when the session builds its controller; the
+/// setpoint's range is the service's check (it names `reference[i]`).
+pub fn session_config(
+    controller: &ControllerDoc,
+    reference: Option<&[f64]>,
+    deadline_us: Option<f64>,
+) -> Result<crate::service::SessionConfig, InputError> {
+    let mut config = crate::service::SessionConfig { settings: controller.to_settings(&Params::default())?, ..Default::default() };
+    if let Some(r) = reference {
+        if r.len() != NY {
+            return Err(InputError::expected(
+                "reference",
+                format!("{NY} numbers (x, y, z, psi, theta, phi, alpha, beta)"),
+                format!("{} numbers", r.len()),
+            ));
+        }
+        config.reference = Output::from_column_slice(r);
+    }
+    if let Some(us) = deadline_us {
+        let ok = us.is_finite() && us > 0.0 && us <= MAX_DEADLINE_US;
+        let d = ok.then(|| std::time::Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
+        config.deadline = Some(d.ok_or_else(|| InputError::expected("deadline_us", "a number of µs in (0, 3.6e9]", us))?);
+    }
+    Ok(config)
+}
+
 /// Decodes and validates a mission document from JSON text. `{}` gives [`MissionSpec::paper`].
 pub fn parse_mission(text: &str) -> Result<MissionSpec, InputError> {
     decode_mission(text)?.to_spec()
@@ -1422,6 +1455,24 @@ mod tests {
         assert_eq!(path(r#"{"controller": {"scenario": {"payload_mass": 9}}}"#), "controller.scenario.payload_mass");
         // An unknown field is named by its own path.
         assert_eq!(path(r#"{"controller": {"scenario": {"length": 1.2}}}"#), "controller.scenario.length");
+    }
+
+    #[test]
+    fn a_session_config_is_checked_one_way_for_both_transports() {
+        let doc = ControllerDoc::default();
+        let c = session_config(&doc, None, None).unwrap();
+        assert_eq!(c, crate::service::SessionConfig::default());
+        let c = session_config(&doc, Some(&[1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), Some(2500.0)).unwrap();
+        assert_eq!(c.reference[2], 3.0);
+        assert_eq!(c.deadline, Some(std::time::Duration::from_micros(2500)));
+        assert_eq!(session_config(&doc, Some(&[1.0; 3]), None).unwrap_err().path, "reference");
+        for us in [0.0, -5.0, 4e9, f64::NAN, f64::INFINITY] {
+            let e = session_config(&doc, None, Some(us)).unwrap_err();
+            assert_eq!(e.path, "deadline_us", "{us}");
+        }
+        assert!(session_config(&doc, None, Some(MAX_DEADLINE_US)).is_ok());
+        let bad = ControllerDoc { q: Some(vec![1.0; 3]), ..ControllerDoc::default() };
+        assert_eq!(session_config(&bad, None, None).unwrap_err().path, "controller.q");
     }
 
     #[test]

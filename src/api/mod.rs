@@ -22,10 +22,10 @@ pub mod rest;
 pub mod tls;
 
 pub use mission_json::{
-    decode_mission, json_path, parse_mission, parse_mission_value, render_mission, BoundsDoc,
+    decode_mission, json_path, parse_mission, parse_mission_value, render_mission, session_config, BoundsDoc,
     CoefficientsDoc, ConstraintsDoc, ControllerDoc, DrydenDoc, EstimatorDoc, InputError, KalmanDoc, KindDoc, MetricsDoc,
     MissionDoc, NoiseDoc, ParamsDoc, PenaltyDoc, PredictionDoc, PresetDoc, ReferenceDoc, ScenarioDoc, SolverDoc,
-    TrajectoryDoc, WaypointDoc, WindDoc, MAX_REFERENCE_POINTS,
+    TrajectoryDoc, WaypointDoc, WindDoc, MAX_DEADLINE_US, MAX_REFERENCE_POINTS,
 };
 pub use result_json::{
     compare_csv, csv_header, trajectory_csv, BoundsOut, CableOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc,

@@ -6,14 +6,13 @@
 //! that side"; NaN anywhere is refused, naming the field.
 
 use std::collections::HashMap;
-use std::time::Duration;
 
 use serde::de::DeserializeOwned;
 
 use crate::api::{
     BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc, ScenarioDoc,
 };
-use crate::model::{Params, NY};
+use crate::model::NY;
 use crate::mpc::Settings;
 use crate::service::{SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
 use crate::sim::{Metrics, MissionResult, Termination};
@@ -140,38 +139,10 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
 /// The session a `CreateSessionRequest` asks for; the settings are checked again (fully) when
 /// the session builds its controller.
 pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionConfig, Fault> {
-    let mut config = SessionConfig::default();
     let doc = controller_doc(req.controller.unwrap_or_default())?;
-    // A session's model starts from the paper's parameters (there is no plant to follow).
-    config.settings = doc.to_settings(&Params::default()).map_err(Fault::from_input)?;
-    if !req.reference.is_empty() {
-        if req.reference.len() != NY {
-            return Err(Fault::invalid(
-                "reference",
-                format!(
-                    "expected {NY} values (x, y, z, psi, theta, phi, alpha, beta), got {} values",
-                    req.reference.len()
-                ),
-            ));
-        }
-        // Finiteness is the service's check (it names `reference[i]`).
-        config.reference = nalgebra::SVector::<f64, NY>::from_column_slice(&req.reference);
-    }
-    if let Some(us) = req.deadline_us {
-        // Up to an hour: anything longer is no deadline at all, and keeps Duration in range.
-        let ok = us.is_finite() && us > 0.0 && us <= 3.6e9;
-        let d = ok.then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
-        match d {
-            Some(d) => config.deadline = Some(d),
-            None => {
-                return Err(Fault::invalid(
-                    "deadline_us",
-                    format!("expected a number of µs in (0, 3.6e9], got {us}"),
-                ))
-            }
-        }
-    }
-    Ok(config)
+    // An empty repeated field is the proto's "absent".
+    let reference = (!req.reference.is_empty()).then_some(req.reference.as_slice());
+    crate::api::session_config(&doc, reference, req.deadline_us).map_err(Fault::from_input)
 }
 
 /// The step a `StepRequest` carries (vectors checked by the service, which names them).
@@ -371,7 +342,7 @@ mod tests {
             }),
             ..Default::default()
         };
-        let s = controller_doc(cfg.clone()).unwrap().to_settings(&Params::default()).unwrap();
+        let s = controller_doc(cfg.clone()).unwrap().to_settings(&crate::model::Params::default()).unwrap();
         assert_eq!(s.constraints.rates.upper[0], 1.0);
         assert_eq!(s.constraints.rates.upper[1], f64::INFINITY);
         assert_eq!(s.constraints.rates.lower[2], f64::NEG_INFINITY);

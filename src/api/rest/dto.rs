@@ -2,7 +2,6 @@
 
 use std::collections::BTreeMap;
 use std::marker::PhantomData;
-use std::time::Duration;
 
 use serde::de::value::MapAccessDeserializer;
 use serde::de::{Deserializer, MapAccess, Visitor};
@@ -10,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::api::{ControllerDoc, MetricsOut, ResultDoc, TerminationDoc};
-use crate::model::{Output, Params, NX, NY};
+use crate::model::{NX, NY};
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{SessionInfo, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
 use crate::sim::MissionResult;
@@ -63,41 +62,11 @@ pub struct CreateSessionRequest {
     pub deadline_us: Option<f64>,
 }
 
-/// Longest step time budget accepted (µs): an hour.
-const MAX_DEADLINE_US: f64 = 3.6e9;
-
-/// 8 numbers named `field`, or the error naming it.
-fn outputs(field: &str, v: &[f64]) -> Result<Output, ApiError> {
-    if v.len() != NY {
-        return Err(ApiError::invalid(
-            field,
-            format!("expected 8 numbers (x, y, z, psi, theta, phi, alpha, beta), got {} numbers", v.len()),
-        ));
-    }
-    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ApiError::invalid(format!("{field}[{i}]"), format!("expected a finite number, got {}", v[i])));
-    }
-    Ok(Output::from_column_slice(v))
-}
-
 impl CreateSessionRequest {
     /// The service's session configuration, or the error naming the field.
     pub(crate) fn to_config(&self) -> Result<crate::service::SessionConfig, ApiError> {
-        let mut config = crate::service::SessionConfig::default();
         let doc = self.controller.clone().unwrap_or_default();
-        config.settings = doc.to_settings(&Params::default()).map_err(ApiError::from_input)?;
-        if let Some(r) = &self.reference {
-            config.reference = outputs("reference", r)?;
-        }
-        if let Some(us) = self.deadline_us {
-            // Up to an hour, as over gRPC: anything longer is no deadline at all.
-            let ok = us.is_finite() && us > 0.0 && us <= MAX_DEADLINE_US;
-            let d = ok.then(|| Duration::try_from_secs_f64(us * 1e-6).ok()).flatten();
-            config.deadline = Some(d.ok_or_else(|| {
-                ApiError::invalid("deadline_us", format!("expected a number of µs in (0, 3.6e9], got {us}"))
-            })?);
-        }
-        Ok(config)
+        crate::api::session_config(&doc, self.reference.as_deref(), self.deadline_us).map_err(ApiError::from_input)
     }
 }
 
