@@ -14,9 +14,9 @@ use super::active_set::{ActiveSetQp, AsError, AsStatus};
 use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
 use super::estimator::{Estimate, Estimator};
 use super::prediction::{ModelMatrices, Prediction};
-use super::qp::{Layout, StepData, SWING_CHANNELS};
+use super::qp::{Layout, StepData};
 use super::riccati::lqr_gain;
-use super::settings::{ControllerKind, EstimatorKind, MpcError, Settings, SolverKind};
+use super::settings::{ControllerKind, EstimatorKind, MpcError, Settings, SolverKind, SWING_CHANNELS};
 
 /// The reference the controller tracks at a step.
 #[derive(Debug, Clone, Copy)]
@@ -319,15 +319,8 @@ impl Design {
         let pred =
             Prediction::from_matrices(&matrices, s.ny, s.nu, &s.q, &s.r, bd.as_ref(), with_states)
                 .map_err(|e| ill_posed(s, e.pivot))?;
-        let offset_free = bd.is_some();
-        let swing_bounded = SWING_CHANNELS
-            .clone()
-            .any(|c| s.constraints.outputs.lower[c].is_finite() || s.constraints.outputs.upper[c].is_finite());
-        let scenario = match &s.scenario {
-            // The scenario predicts around the disturbance steady state, which only an
-            // offset-free estimator provides (as for the soft-constraint priority). A scenario
-            // equal to the nominal model would only repeat rows (a degenerate QP).
-            Some(sc) if s.kind == ControllerKind::Mpc && offset_free && swing_bounded && sc.params(&s.params) != s.params => {
+        let scenario = match s.active_scenario() {
+            Some(sc) => {
                 // The same structure as the nominal prediction (lag states, disturbance
                 // input), on the scenario's parameters.
                 let ct_s = linearize(&sc.params(&s.params), s.coefficients)?;
@@ -342,7 +335,7 @@ impl Design {
                         .map_err(|e| ill_posed(s, e.pivot))?,
                 )
             }
-            _ => None,
+            None => None,
         };
         let mut constrained = s.clone();
         if s.kind != ControllerKind::Mpc {

@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 use crate::model::{INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 use super::prediction::Prediction;
-use super::settings::{Bounds, EstimatorKind, Settings};
+use super::settings::{Bounds, EstimatorKind, Settings, SWING_CHANNELS};
 
 /// The kind of predicted quantity a constraint row bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,8 +22,6 @@ pub enum Quantity {
     Scenario,
 }
 
-/// The output channels a scenario's rows bound: the swing angles α, β.
-pub const SWING_CHANNELS: std::ops::Range<usize> = 6..8;
 
 impl Quantity {
     fn name(self) -> &'static str {

@@ -346,6 +346,9 @@ pub struct Scenario {
 /// the unmodelled-lag margin (docs/robustness.md).
 pub const DEFAULT_SCENARIO: Scenario = Scenario { cable_length: 1.4, payload_mass: 1.0 };
 
+/// The output channels a scenario's rows bound: the swing angles α, β.
+pub const SWING_CHANNELS: std::ops::Range<usize> = 6..8;
+
 /// Range of each scenario factor.
 pub const SCENARIO_FACTORS: std::ops::RangeInclusive<f64> = 0.2..=5.0;
 
@@ -464,6 +467,19 @@ impl Settings {
         s
     }
 
+    /// The scenario the design will build rows for: the setting, where it applies. It needs the
+    /// constrained MPC, a finite swing bound, and an offset-free estimator (Kalman with
+    /// disturbance states), since it predicts around the disturbance steady state; a scenario
+    /// equal to the nominal model would only repeat rows (a degenerate QP).
+    pub fn active_scenario(&self) -> Option<Scenario> {
+        let offset_free = self.estimator == EstimatorKind::Kalman && self.kalman.disturbance_states;
+        let b = &self.constraints.outputs;
+        let swing_bounded = SWING_CHANNELS.clone().any(|c| b.lower[c].is_finite() || b.upper[c].is_finite());
+        self.scenario.filter(|sc| {
+            self.kind == ControllerKind::Mpc && offset_free && swing_bounded && sc.params(&self.params) != self.params
+        })
+    }
+
     /// Bytes the design of these settings will hold (prediction matrices, QP rows in both the
     /// assembly and the active-set solver, factorizations), estimated from the sizes alone so
     /// that a server can refuse a design before building it. Within a factor of about 1.5 of
@@ -483,16 +499,19 @@ impl Settings {
             + soft(c.rates.soft, rate_soft);
         let n = NU * nu + slacks;
         let mut rows = (out_sides + state_sides) * ny + (input_sides + rate_sides) * nu + slacks;
-        let swing = |b: &Bounds<NY>| (6..8).map(|i| usize::from(b.lower[i].is_finite()) + usize::from(b.upper[i].is_finite())).sum::<usize>();
-        if self.scenario.is_some() {
-            rows += swing(&c.outputs) * ny;
+        let scenario = self.active_scenario().is_some();
+        if scenario {
+            let swing_sides: usize = SWING_CHANNELS
+                .map(|i| usize::from(c.outputs.lower[i].is_finite()) + usize::from(c.outputs.upper[i].is_finite()))
+                .sum();
+            rows += swing_sides * ny;
         }
         let predicted = NY * ny + if c.states.any() { NX * ny } else { 0 };
         let floats = 3 * rows * n            // G in the layout, and rows and columns in the active set
             + 3 * n * n                      // Hessian, its factor and the active set's work matrix
             + predicted * (nz + NU * nu + NY) // free, forced and disturbance responses
             + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
-            + if self.scenario.is_some() { NY * ny * (nz + NU * nu) } else { 0 };
+            + if scenario { NY * ny * (nz + NU * nu) } else { 0 };
         floats * std::mem::size_of::<f64>()
     }
 
