@@ -516,4 +516,44 @@ mod tests {
         assert!(store.put_state("a", &state(1)).is_err());
         let _ = std::fs::remove_file(&path);
     }
+
+    /// The exact bytes of one config and one state record (each sealed under its table and id):
+    /// their length and SHA-256. Every value is a literal, so the bytes depend only on the
+    /// record layout (postcard, the field order and types of the records, `Settings`,
+    /// `ControllerState` and `StepReply`) and on the tag scheme.
+    ///
+    /// If this fails, the on-disk layout changed: a store written before would no longer read
+    /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
+    /// length and digest here.
+    #[test]
+    fn the_record_layout_is_format_3() {
+        use crate::mpc::{Diagnostics, SolvePath, Status};
+
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        let reply = StepReply {
+            k: 41,
+            u: Input::new(0.5, -0.25, 1.0 / 3.0, -0.0),
+            body_torques: [0.125, f64::MIN_POSITIVE, -7.5],
+            status: Status::Softened,
+            diagnostics: Diagnostics {
+                path: SolvePath::ActiveSet,
+                iterations: 13,
+                solve_time_us: 23.25,
+                active: vec!["output.beta.upper@3".into()],
+                slacks: vec![("beta".into(), 1e-3)],
+                d_hat: Output::from_column_slice(&[0.5, 0.0, -0.5, 0.0, 0.0, 0.0, 1e-9, 0.0]),
+                du: Input::new(0.01, 0.0, -0.02, 0.0),
+            },
+        };
+        let state = StateRecord { last_reply: Some(reply), ..state(42) };
+        let mut bytes = sealed("config", "golden", encode(&config).unwrap());
+        bytes.extend(sealed("state", "golden", encode(&state).unwrap()));
+        let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(FORMAT, 3, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(
+            (bytes.len(), digest.as_str()),
+            (1573, "4561a677cc31fe07ba5044792a9347e1c1e37bc3ff6ff778e1f62a2845499e01"),
+            "the store's record layout changed (see this test's comment): bump FORMAT"
+        );
+    }
 }
