@@ -4,7 +4,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use crate::mpc::ControllerKind;
+use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::sim::MissionResult;
 
 use super::mission::{run_sweep, MissionSpec};
@@ -113,10 +113,14 @@ pub struct SweepStatus {
     pub elapsed_s: f64,
     /// Per-mission results in input order, once finished.
     pub results: Option<Arc<Vec<Result<MissionResult, ServiceError>>>>,
+    /// The control law and estimator of each mission, in input order (what a result document
+    /// names beside the metrics).
+    pub flown: Arc<[(ControllerKind, EstimatorKind)]>,
 }
 
 struct Job {
     total: usize,
+    flown: Arc<[(ControllerKind, EstimatorKind)]>,
     done: AtomicUsize,
     cancelled: AtomicBool,
     started: Instant,
@@ -186,6 +190,7 @@ impl SweepJobs {
         self.limits.check_sweep(&specs)?;
         let job = Arc::new(Job {
             total: specs.len(),
+            flown: specs.iter().map(|s| (s.controller.kind, s.controller.estimator)).collect(),
             done: AtomicUsize::new(0),
             cancelled: AtomicBool::new(false),
             started: Instant::now(),
@@ -258,6 +263,7 @@ impl SweepJobs {
             state,
             elapsed_s: job.started.elapsed().as_secs_f64(),
             results,
+            flown: job.flown.clone(),
         })
     }
 

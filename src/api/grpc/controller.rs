@@ -394,12 +394,11 @@ impl Controller for ControllerService {
             })
             .await?
             .map_err(Status::from)?;
-            let labels: Vec<_> = specs.iter().map(labels).collect();
             let id = jobs
                 .start(specs)
                 .map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
             let (tx, rx) = mpsc::channel(16);
-            tokio::spawn(drive_sweep(jobs, id, labels, include, tx));
+            tokio::spawn(drive_sweep(jobs, id, include, tx));
             Ok(Response::new(Box::pin(ReceiverStream::new(rx)) as BoxStream<pb::SweepEvent>))
         }
         .await;
@@ -412,7 +411,6 @@ impl Controller for ControllerService {
 async fn drive_sweep(
     jobs: SweepJobs,
     id: String,
-    labels: Vec<(ControllerKind, EstimatorKind)>,
     include: bool,
     tx: mpsc::Sender<Result<pb::SweepEvent, Status>>,
 ) {
@@ -450,16 +448,17 @@ async fn drive_sweep(
             }
         }
         if let Some(results) = status.results {
-            break results;
+            break (results, status.flown);
         }
     };
+    let (results, flown) = results;
     // The job's record is no longer needed: the results are held here.
     let _ = jobs.remove(&id);
     for (i, r) in results.iter().enumerate() {
         let item = match r {
             Ok(_) => {
                 // Encoding a result is proportional to its trajectory: off the runtime too.
-                let (all, label) = (results.clone(), labels[i]);
+                let (all, label) = (results.clone(), flown[i]);
                 let encoded = blocking(move || {
                     all[i].as_ref().ok().map(|r| convert::mission_result(label, r, include))
                 });

@@ -288,10 +288,8 @@ pub(crate) async fn start_sweep(
 ) -> Result<Response, ApiError> {
     let max = state.service.jobs.limits().max_sweep_missions;
     let specs = blocking(move || sweep_specs(body, max)).await?;
-    let flown: Vec<_> = specs.iter().map(|s| (s.controller.kind, s.controller.estimator)).collect();
     let total = specs.len();
     let id = guarded(|| state.service.jobs.start(specs))?;
-    state.remember_sweep(&id, flown);
     let status_url = format!("/v1/sweeps/{id}");
     let body = SweepStarted { id, total, status_url: status_url.clone() };
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, status_url)], Json(body)).into_response())
@@ -321,23 +319,9 @@ pub(crate) async fn get_sweep(
     for (name, value) in query_pairs(uri.query(), &["trajectories"])? {
         full = query_bool(name, value)?;
     }
-    let status = match guarded(|| state.service.jobs.status(&id)) {
-        Ok(s) => s,
-        Err(e) => {
-            state.forget_sweep(&id);
-            return Err(e);
-        }
-    };
-    let flown = state.sweep_kinds(&id);
+    let status = guarded(|| state.service.jobs.status(&id))?;
     let results = status.results.as_ref().map(|results| {
-        results
-            .iter()
-            .enumerate()
-            .map(|(i, r)| {
-                let kinds = flown.as_ref().and_then(|f| f.get(i).copied()).unwrap_or_default();
-                sweep_item(i, kinds, r, full)
-            })
-            .collect()
+        results.iter().zip(status.flown.iter()).enumerate().map(|(i, (r, &flown))| sweep_item(i, flown, r, full)).collect()
     });
     Ok(Json(SweepStatusDto {
         id: status.id,
@@ -364,9 +348,7 @@ pub(crate) async fn delete_sweep(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    let removed = guarded(|| state.service.jobs.remove(&id));
-    state.forget_sweep(&id);
-    removed?;
+    guarded(|| state.service.jobs.remove(&id))?;
     Ok(StatusCode::NO_CONTENT)
 }
 

@@ -30,9 +30,8 @@ mod ops;
 pub mod problem;
 mod sessions;
 
-use std::collections::HashMap;
 use std::future::Future;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 use axum::error_handling::HandleErrorLayer;
@@ -52,7 +51,6 @@ use utoipa_axum::routes;
 use utoipa_swagger_ui::SwaggerUi;
 
 use crate::api::metrics;
-use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::Service;
 
 pub use dto::{
@@ -90,43 +88,12 @@ impl Default for RestOptions {
     }
 }
 
-/// Control law and estimator of each mission of a sweep, in input order.
-type Flown = Arc<Vec<(ControllerKind, EstimatorKind)>>;
-
-/// What the handlers share: the service, and which control law and estimator each sweep's
-/// missions use (the service keeps results only; the documents name both).
+/// What the handlers share.
 #[derive(Clone)]
 pub(crate) struct AppState {
     service: Service,
     /// Whether the operator's routes (listing sessions) are answered: only behind a token.
     operator_calls: bool,
-    // One lock for a small table touched only when a sweep starts, is polled or is dropped;
-    // the only service call made under it is `jobs.status`, which never takes this lock.
-    sweeps: Arc<Mutex<HashMap<String, Flown>>>,
-}
-
-impl AppState {
-    fn sweeps(&self) -> std::sync::MutexGuard<'_, HashMap<String, Flown>> {
-        // The table holds plain data; a panic elsewhere cannot leave it half-written.
-        self.sweeps.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    pub(crate) fn remember_sweep(&self, id: &str, flown: Vec<(ControllerKind, EstimatorKind)>) {
-        let mut table = self.sweeps();
-        // The service drops old finished sweeps on its own; drop their entries here too, so
-        // the table stays as small as the service's.
-        let jobs = &self.service.jobs;
-        table.retain(|k, _| jobs.status(k).is_ok());
-        table.insert(id.to_string(), Arc::new(flown));
-    }
-
-    pub(crate) fn sweep_kinds(&self, id: &str) -> Option<Flown> {
-        self.sweeps().get(id).cloned()
-    }
-
-    pub(crate) fn forget_sweep(&self, id: &str) {
-        self.sweeps().remove(id);
-    }
 }
 
 struct BearerAuth;
@@ -294,7 +261,7 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
     let auth = token.is_some();
     // The operator's routes need the operator's credential: with a token, `require_bearer` has
     // checked it before a handler runs.
-    let state = AppState { service, operator_calls: auth, sweeps: Arc::default() };
+    let state = AppState { service, operator_calls: auth };
     let (api, ops, doc) = parts();
 
     let limit = opts.concurrency_limit.max(1);
