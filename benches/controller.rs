@@ -29,10 +29,9 @@ use nalgebra::DMatrix;
 
 use payload_mpc::model::{self, Input, Output, State};
 use payload_mpc::mpc::{
-    Controller, ControllerKind, EstimatorKind, KalmanPrediction, Measurement, QpSnapshot,
+    Controller, ControllerKind, ControllerPolicy, EstimatorKind, KalmanPrediction, Measurement, QpSnapshot,
     ReferenceInput, Settings, SolvePath, SolverKind,
 };
-use payload_mpc::service::ControllerPolicy;
 use payload_mpc::sim::{self, Action, Mission, Observation, Policy, StepInfo};
 
 // ---------------------------------------------------------------------------------------------

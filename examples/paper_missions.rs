@@ -11,8 +11,7 @@
 //! callgrind_annotate --inclusive=yes callgrind.out.* | grep step_with_deadline
 //! ```
 
-use payload_mpc::mpc::{Controller, Settings};
-use payload_mpc::service::ControllerPolicy;
+use payload_mpc::mpc::{Controller, ControllerPolicy, Settings};
 use payload_mpc::sim::{run, Mission};
 
 /// Missions flown (300 controller steps in all).

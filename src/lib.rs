@@ -5,7 +5,8 @@
 //! - [`model`] — the physics of docs/model.md: parameters, nonlinear dynamics, RK4, linearization.
 //! - [`mpc`] — the controller: prediction matrices (optionally with rotor-lag states),
 //!   constrained QP (Clarabel, active set), estimators (the default Kalman filter predicts with
-//!   the nonlinear model and estimates constant generalized forces: docs/robustness.md).
+//!   the nonlinear model and estimates constant generalized forces: docs/robustness.md), and
+//!   [`mpc::ControllerPolicy`], the controller as a simulator policy.
 //! - [`sim`] — missions on the nonlinear plant, disturbances (forces on both bodies, schedules,
 //!   gusts, sensor noise, actuator lag), divergence, metrics, parallel sweeps.
 //! - [`service`] — the one API every caller uses: sessions (exactly-once steps, TTL, limits),
@@ -15,17 +16,29 @@
 //!   both share (`api::auth`), Prometheus metrics.
 //! - [`server`] — both transports over one service, one shutdown.
 //!
-//! Dependencies point one way: `api`/`server` → `service` → `sim`, `mpc` → `model`. `model`,
-//! `mpc` and `sim` import no async runtime, transport or JSON crate (`tests/layering.rs`); some of
-//! their data types derive serde only so that the durable store can encode controller state.
+//! Dependencies point one way: `api`/`server` → `service` → `mpc` → `sim` → `model` (`mpc` uses
+//! only the simulator's policy interface). `model`, `mpc` and `sim` import no async runtime,
+//! transport, store or JSON crate, and serde only behind the feature `serde`, which the durable
+//! store turns on (`tests/layering.rs` checks all of this).
+//!
+//! # Features
+//!
+//! - `server` (default): `service`, `api`, `server` and the `payload-mpc` binary. Without it
+//!   (`default-features = false`) the crate is the core alone, `model`, `mpc` and `sim`, with
+//!   none of the server's dependencies (`examples/core_mission.rs`).
+//! - `serde`: serde derives on the domain types (parameters, settings, controller state).
+//!
 //! docs/architecture.md has the whole picture.
 #![warn(missing_docs)]
 
+#[cfg(feature = "server")]
 pub mod api;
 pub mod model;
 pub mod mpc;
 #[cfg(test)]
 mod reference_data;
+#[cfg(feature = "server")]
 pub mod server;
+#[cfg(feature = "server")]
 pub mod service;
 pub mod sim;

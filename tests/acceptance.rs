@@ -1,7 +1,6 @@
 //! Closed-loop acceptance on the nonlinear plant: the paper scenario, each estimator, baselines, steady forces, rotor lag.
 
-use payload_mpc::mpc::{Controller, ControllerKind, EstimatorKind, Settings};
-use payload_mpc::service::ControllerPolicy;
+use payload_mpc::mpc::{Controller, ControllerKind, ControllerPolicy, EstimatorKind, Settings};
 use payload_mpc::sim::{run, Mission, MissionResult, Wind};
 
 const ALPHA_MAX: f64 = 0.1047;

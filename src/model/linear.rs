@@ -5,7 +5,8 @@ use nalgebra::SMatrix;
 use super::{ModelError, Params, NU, NX, NY, OUTPUT_STATE_INDEX};
 
 /// Which coefficients the linear model uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum Coefficients {
     /// Derived from the nonlinear model (docs/model.md §3 formulas). The default.
     #[default]

@@ -5,7 +5,8 @@ use thiserror::Error;
 /// Physical parameters (paper Table 1). Build with [`Params::default`] and change fields,
 /// then call [`Params::validate`]; every constructor in this crate that takes `Params`
 /// validates them.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Params {
     /// Quadrotor mass M (kg).
     pub quad_mass: f64,

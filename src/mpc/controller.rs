@@ -39,7 +39,8 @@ pub struct Measurement<'a> {
 }
 
 /// The graded outcome of a step. Numerical trouble is a status, never an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum Status {
     /// The QP optimum with every soft constraint met (or the baseline law's answer).
     Optimal,
@@ -75,7 +76,8 @@ impl Status {
 }
 
 /// Which computation produced the input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum SolvePath {
     /// The unconstrained optimum already satisfied every bound (or the unconstrained law).
     ClosedForm,
@@ -103,7 +105,8 @@ impl SolvePath {
 }
 
 /// What happened inside a step.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Diagnostics {
     /// Which computation produced the input.
     pub path: SolvePath,
@@ -140,7 +143,8 @@ impl Diagnostics {
 /// settings it rebuilds the controller exactly (every later step bit-identical), which is how
 /// sessions survive a restart. The solvers keep nothing between steps (the active set starts
 /// cold, Clarabel from its own initial point), so they are not part of it.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct ControllerState {
     /// The input applied at the last step (hover before the first).
     pub u_prev: Input,

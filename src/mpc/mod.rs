@@ -4,11 +4,13 @@ pub(crate) mod active_set;
 mod clarabel_qp;
 mod controller;
 mod estimator;
+mod policy;
 mod prediction;
 mod qp;
 mod riccati;
 mod settings;
 
+pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,

@@ -1,7 +1,11 @@
 //! Runs a controller inside a simulated mission: `mpc::Controller` as a `sim::Policy`.
 
+//!
+//! The one place where the controller meets the simulator's interface (`sim` knows nothing of
+//! `mpc`): what a library user flies a mission with (`sim::run(&mission, &mut policy)`).
+
+use super::{Controller, Measurement, ReferenceInput};
 use crate::model::Output;
-use crate::mpc::{Controller, Measurement, ReferenceInput, Status};
 use crate::sim::{Action, Observation, Policy, StepInfo};
 
 /// A controller seen by the simulator: samples the reference preview over the controller's
@@ -25,11 +29,6 @@ impl ControllerPolicy {
     }
 }
 
-/// The label a step's status gets in mission metrics.
-pub fn status_label(status: Status) -> &'static str {
-    status.label()
-}
-
 impl Policy for ControllerPolicy {
     fn sample_time(&self) -> f64 {
         self.controller.settings().ts
@@ -49,7 +48,7 @@ impl Policy for ControllerPolicy {
         Ok(Action {
             u: out.u,
             info: StepInfo {
-                status: status_label(out.status),
+                status: out.status.label(),
                 solve_time_us: out.diagnostics.solve_time_us,
                 iterations: out.diagnostics.iterations,
                 failed: out.status.is_fallback(),

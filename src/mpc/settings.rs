@@ -5,7 +5,8 @@ use thiserror::Error;
 use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 /// Which control law the controller runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum ControllerKind {
     /// The constrained MPC of the paper (eq. 30–32), soft constraints by default.
     #[default]
@@ -29,7 +30,8 @@ impl ControllerKind {
 }
 
 /// How the controller obtains the state it predicts from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum EstimatorKind {
     /// The paper's independent model: the linear model run in parallel, fed the applied inputs;
     /// the output residual d̂ is held over the horizon. Weak on the nonlinear plant.
@@ -54,7 +56,8 @@ impl EstimatorKind {
 }
 
 /// Which QP path the constrained MPC uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum SolverKind {
     /// Closed form when no bound binds, else the dense dual active-set method, with Clarabel as
     /// the fallback when the active set fails. Fast and checked against Clarabel in the tests.
@@ -78,8 +81,9 @@ impl SolverKind {
 }
 
 /// Per-channel lower/upper bounds; an infinite value means "no bound on that side".
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(into = "BoundsRepr", try_from = "BoundsRepr")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(into = "BoundsRepr", try_from = "BoundsRepr"))]
 pub struct Bounds<const N: usize> {
     /// Lower bounds.
     pub lower: [f64; N],
@@ -90,6 +94,7 @@ pub struct Bounds<const N: usize> {
 }
 
 /// The serialized form of [`Bounds`]: serde derives arrays only of literal lengths.
+#[cfg(feature = "serde")]
 #[derive(serde::Serialize, serde::Deserialize)]
 struct BoundsRepr {
     lower: Vec<f64>,
@@ -97,12 +102,14 @@ struct BoundsRepr {
     soft: bool,
 }
 
+#[cfg(feature = "serde")]
 impl<const N: usize> From<Bounds<N>> for BoundsRepr {
     fn from(b: Bounds<N>) -> Self {
         Self { lower: b.lower.to_vec(), upper: b.upper.to_vec(), soft: b.soft }
     }
 }
 
+#[cfg(feature = "serde")]
 impl<const N: usize> TryFrom<BoundsRepr> for Bounds<N> {
     type Error = String;
 
@@ -155,7 +162,8 @@ impl<const N: usize> Bounds<N> {
 }
 
 /// The four kinds of constraint of the QP (paper eq. 30–32), each with per-channel bounds.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Constraints {
     /// Bounds on the predicted outputs `[x y z ψ θ φ α β]` over the horizon.
     pub outputs: Bounds<NY>,
@@ -206,7 +214,8 @@ pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
 }
 
 /// How the Kalman filter predicts the next state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum KalmanPrediction {
     /// RK4 of the nonlinear model over the sample (gain from the hover linearization): a
     /// constant-gain extended Kalman filter.
@@ -234,7 +243,8 @@ impl KalmanPrediction {
 /// The defaults are chosen by the analysis and the grid of docs/robustness.md: disturbance
 /// states on (offset-free under steady forces and payload mismatch), nonlinear prediction (so
 /// they stay near zero in calm air and the nominal transient keeps its speed).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct KalmanSettings {
     /// Weight q of the input-channel process noise `q · B_d B_dᵀ`.
     pub process: f64,
@@ -293,7 +303,8 @@ impl Default for KalmanSettings {
 /// with an offset-free estimator (Kalman with disturbance states); without one the bounds are
 /// what holds a steady force, and all keep the full price. A position bound on a channel with
 /// stated sensor noise is priced smoothly instead (see docs/robustness.md).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SoftPenalty {
     /// L1 weight.
     pub linear: f64,
@@ -332,7 +343,8 @@ impl Default for SoftPenalty {
 /// The second model predicts the deviation from the disturbance steady state, so it applies
 /// with an offset-free estimator (Kalman with disturbance states, the default); with the
 /// other estimators it adds no rows, as the soft-constraint priority does not apply there.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Scenario {
     /// Cable length of the second model, as a factor on `params.cable_length`.
     pub cable_length: f64,
@@ -366,7 +378,8 @@ impl Scenario {
 /// Every setting of a controller. Start from [`Settings::tuned`] (the default) or
 /// [`Settings::paper`], change fields, and hand it to [`crate::mpc::Controller::new`], which
 /// validates it once; a controller that exists is ready to step.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Settings {
     /// Control law.
     pub kind: ControllerKind,

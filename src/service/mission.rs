@@ -8,10 +8,10 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use crate::mpc::{Controller, ControllerKind, Settings};
+use crate::mpc::{Controller, ControllerKind, ControllerPolicy, Settings};
 use crate::sim::{self, Mission, MissionResult, Policy, SimError};
 
-use super::{ControllerPolicy, ServiceError};
+use super::ServiceError;
 
 /// What to fly and with which controller.
 ///

@@ -5,7 +5,6 @@
 mod error;
 mod jobs;
 mod mission;
-mod policy;
 mod session;
 mod store;
 mod suite;
@@ -13,7 +12,6 @@ mod suite;
 pub use error::ServiceError;
 pub use jobs::{SweepJobs, SweepStatus, WorkLimits};
 pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
-pub use policy::ControllerPolicy;
 pub use store::{Store, StoreError};
 pub use suite::{
     lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
