@@ -308,14 +308,16 @@ async fn skipped_and_stale_indices_are_failed_preconditions_naming_k() {
     assert_eq!(skipped.code(), Code::FailedPrecondition, "{skipped:?}");
     assert_eq!(violation_fields(&skipped), vec!["k"]);
     assert_eq!(skipped.get_details_precondition_failure().unwrap().violations[0].subject, "k");
+    let mut answered = Vec::new();
     for k in 0..4 {
-        app.step(step_req(&id, k)).await.unwrap();
+        answered.push(app.step(step_req(&id, k)).await.unwrap().into_inner());
     }
-    let stale = app.step(step_req(&id, 1)).await.unwrap_err();
-    assert_eq!(stale.code(), Code::FailedPrecondition);
-    assert_eq!(violation_fields(&stale), vec!["k"]);
+    // An earlier answered index is in the retry window: that step's reply again.
+    assert_eq!(app.step(step_req(&id, 1)).await.unwrap().into_inner(), answered[1]);
     let ahead = app.step(step_req(&id, 9)).await.unwrap_err();
     assert_eq!(ahead.code(), Code::FailedPrecondition);
+    assert_eq!(violation_fields(&ahead), vec!["k"]);
+    assert!(ahead.message().contains("or 0..=3 to retry"), "{}", ahead.message());
     // Refusals changed nothing.
     app.step(step_req(&id, 4)).await.unwrap();
     app.stop().await;

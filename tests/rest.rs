@@ -268,13 +268,18 @@ async fn skipped_or_stale_k_is_409_naming_k() {
     let r = step(&app, &id, json!({"k": 1, "outputs": hover_outputs()})).await;
     assert_problem(&r, StatusCode::CONFLICT, "k");
     assert!(r.body["detail"].as_str().unwrap().contains("expected the next step index 0"), "{}", r.text);
+    let mut first = None;
     for k in 0..3 {
-        assert_eq!(step(&app, &id, json!({"k": k, "outputs": hover_outputs()})).await.status, StatusCode::OK);
+        let r = step(&app, &id, json!({"k": k, "outputs": hover_outputs()})).await;
+        assert_eq!(r.status, StatusCode::OK);
+        first.get_or_insert(r.body);
     }
-    let stale = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
-    assert_problem(&stale, StatusCode::CONFLICT, "k");
+    // An earlier answered index is in the retry window: that step's reply again.
+    let again = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
+    assert_eq!((again.status, Some(again.body)), (StatusCode::OK, first));
     let skipped = step(&app, &id, json!({"k": 7, "outputs": hover_outputs()})).await;
     assert_problem(&skipped, StatusCode::CONFLICT, "k");
+    assert!(skipped.body["detail"].as_str().unwrap().contains("or 0..=2 to retry"), "{}", skipped.text);
     // A refused step changes nothing.
     assert_eq!(step(&app, &id, json!({"k": 3, "outputs": hover_outputs()})).await.status, StatusCode::OK);
 }

@@ -5,8 +5,9 @@
 //! Invariants: no panic; a refused step leaves `next_k` (and the last status) as it was, and
 //! the session answers its next accepted step exactly (bit for bit) as a twin store that was
 //! fed only the accepted steps; a step whose vectors break the service's contract (lengths,
-//! |value| <= 1e6, preview rows) or whose `k` is neither next nor a retry is refused; an
-//! accepted retry is the last reply again; every accepted reply has a finite input.
+//! |value| <= 1e6, preview rows) or whose `k` is neither next nor in the retry window is
+//! refused; an accepted retry of step k is step k's reply again; every accepted reply has a
+//! finite input.
 #![no_main]
 
 use arbitrary::Arbitrary;
@@ -15,6 +16,7 @@ use payload_mpc::model::Output;
 use payload_mpc::mpc::{Constraints, ControllerKind, EstimatorKind, Settings, SolverKind};
 use payload_mpc::service::{
     Limits, NewSession, ServiceError, SessionConfig, Sessions, StepInput, StepReference, StepReply, MAX_ABS_VALUE,
+    REPLY_WINDOW,
 };
 
 /// Preview limit of the fuzzed store: small, so the fuzzer crosses it cheaply.
@@ -200,18 +202,20 @@ fn limits() -> Limits {
     Limits { max_sessions: 4, max_preview: MAX_PREVIEW, ..Limits::default() }
 }
 
-/// One session in both stores (id and secret of each), and the last reply it accepted.
+/// One session in both stores (id and secret of each), and the replies of its steps since its
+/// creation or last reset (index = k).
 struct Pair {
     main: NewSession,
     twin: NewSession,
-    last: Option<StepReply>,
+    answered: Vec<StepReply>,
 }
 
 /// Steps `pair` in `main` and, when accepted, in `twin`, checking every invariant.
 fn apply(main: &Sessions, twin: &Sessions, pair: &mut Pair, input: &StepInput) {
     let before = main.get(&pair.main.id, &pair.main.secret).unwrap();
     let (next, k) = (before.next_k, input.k);
-    let is_retry = next > 0 && k == next - 1;
+    let window = pair.answered.len().min(REPLY_WINDOW) as u64;
+    let is_retry = k < next && next - k <= window;
     match main.step(&pair.main.id, &pair.main.secret, input) {
         Ok(reply) => {
             assert!(well_formed(input), "accepted a malformed step {input:?}");
@@ -219,14 +223,15 @@ fn apply(main: &Sessions, twin: &Sessions, pair: &mut Pair, input: &StepInput) {
             assert!(reply.u.iter().all(|x| x.is_finite()), "non-finite u {reply:?} for {input:?}");
             assert_eq!(main.get(&pair.main.id, &pair.main.secret).unwrap().next_k, if k == next { next + 1 } else { next });
             if k != next {
-                let last = pair.last.as_ref().expect("a retry is accepted only after a step");
-                assert_same(&reply, last, input);
+                assert_same(&reply, &pair.answered[k as usize], input);
             }
             let twin_reply = twin
                 .step(&pair.twin.id, &pair.twin.secret, input)
                 .unwrap_or_else(|e| panic!("the twin refused {input:?}, which was accepted: {e}"));
             assert_same(&reply, &twin_reply, input);
-            pair.last = Some(reply);
+            if k == next {
+                pair.answered.push(reply);
+            }
         }
         Err(e) => {
             assert!(
@@ -251,7 +256,7 @@ fuzz_target!(|input: Input| {
     for choice in std::iter::once(&input.first).chain(input.second.as_ref()) {
         let config = choice.config();
         match (main.create(config.clone()), twin.create(config)) {
-            (Ok(a), Ok(b)) => pairs.push(Pair { main: a, twin: b, last: None }),
+            (Ok(a), Ok(b)) => pairs.push(Pair { main: a, twin: b, answered: Vec::new() }),
             (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
             (a, b) => panic!("the same config gave {a:?} and {b:?}"),
         }
@@ -266,7 +271,7 @@ fuzz_target!(|input: Input| {
                 let pair = &mut pairs[usize::from(*second) % n];
                 assert_eq!(main.reset(&pair.main.id, &pair.main.secret).unwrap().next_k, 0);
                 assert_eq!(twin.reset(&pair.twin.id, &pair.twin.secret).unwrap().next_k, 0);
-                pair.last = None;
+                pair.answered.clear();
             }
             Op::Fly { second, steps, drift } => {
                 let pair = &mut pairs[usize::from(*second) % n];

@@ -18,7 +18,7 @@ pub use suite::{
 };
 pub use session::{
     Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
-    MAX_ABS_VALUE,
+    MAX_ABS_VALUE, REPLY_WINDOW,
 };
 
 /// Everything one server holds: its sessions and its sweep jobs, behind cheap-clone handles.

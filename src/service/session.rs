@@ -1,6 +1,6 @@
 //! Controller sessions: create, step (exactly once per index), reset, delete, idle eviction, limits.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -50,8 +50,8 @@ pub enum StepReference {
 /// One step request, as raw vectors: the service checks lengths and values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepInput {
-    /// Step index: 0 for the first step, then consecutive. Retrying the last index returns
-    /// the cached reply.
+    /// Step index: 0 for the first step, then consecutive. Retrying any of the last
+    /// [`REPLY_WINDOW`] indices returns that step's reply again.
     pub k: u64,
     /// Measured outputs `[x y z ψ θ φ α β]` (m, rad), 8 values.
     pub outputs: Vec<f64>,
@@ -142,10 +142,23 @@ impl Clock for SystemClock {
     }
 }
 
+/// How many of a session's last replies are kept for retries: a step whose index is one of the
+/// last `REPLY_WINDOW` answered gets that step's reply again (exactly, also after a restart
+/// of a durable server), so a client that pipelines up to this many steps ahead of their
+/// replies can always resume after losing its connection or the server.
+pub const REPLY_WINDOW: usize = 64;
+
 impl Session {
     /// The state record of this session as it is now.
     fn record(&self) -> StateRecord {
-        StateRecord { next_k: self.next_k, controller: self.controller.state(), last_reply: self.last_reply.clone() }
+        StateRecord { next_k: self.next_k, controller: self.controller.state() }
+    }
+
+    /// The kept reply of step `k`, if `k` is in the retry window.
+    fn kept_reply(&self, k: u64) -> Option<&StepReply> {
+        let back = self.next_k.checked_sub(k).filter(|&b| b >= 1)?;
+        let back = usize::try_from(back).ok()?;
+        self.replies.len().checked_sub(back).and_then(|i| self.replies.get(i))
     }
 }
 
@@ -155,7 +168,9 @@ struct Session {
     config: SessionConfig,
     controller: Controller,
     next_k: u64,
-    last_reply: Option<StepReply>,
+    /// The replies of the last steps, oldest first: at most [`REPLY_WINDOW`], the newest is
+    /// step `next_k - 1`.
+    replies: VecDeque<StepReply>,
     last_used: Instant,
 }
 
@@ -306,12 +321,24 @@ impl Sessions {
             };
             let mut controller = Controller::new(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
             controller.set_state(&s.state.controller).map_err(|e| bad(e.to_string()))?;
+            // The kept replies are the last steps', consecutive, ending just before next_k.
+            let next_k = s.state.next_k;
+            let n = s.replies.len() as u64;
+            let consecutive = s.replies.iter().enumerate().all(|(i, r)| Some(r.k) == (next_k + i as u64).checked_sub(n));
+            if s.replies.len() > REPLY_WINDOW || !consecutive {
+                let ks: Vec<u64> = s.replies.iter().map(|r| r.k).collect();
+                return Err(bad(format!(
+                    "its kept replies are of steps {ks:?}, expected at most {REPLY_WINDOW} consecutive ones ending at \
+                     step {}: restore the store from a backup, or start with another --store path",
+                    next_k as i128 - 1
+                )));
+            }
             let session = Session {
                 secret_digest: s.config.secret_digest,
                 config: s.config.config(),
                 controller,
-                next_k: s.state.next_k,
-                last_reply: s.state.last_reply,
+                next_k,
+                replies: s.replies.into(),
                 last_used: now,
             };
             map.insert(s.id, Arc::new(Mutex::new(session)));
@@ -397,7 +424,7 @@ impl Sessions {
         let now = self.inner.clock.now();
         let secret = random_hex::<32>();
         let session =
-            Session { secret_digest: digest(&secret), config, controller, next_k: 0, last_reply: None, last_used: now };
+            Session { secret_digest: digest(&secret), config, controller, next_k: 0, replies: VecDeque::new(), last_used: now };
         let id = format!("{}{}", self.inner.id_prefix, new_id());
         if let Some(store) = &self.inner.store {
             let config = ConfigRecord::new(session.secret_digest, &session.config);
@@ -451,7 +478,7 @@ impl Sessions {
             settings: s.config.settings.clone(),
             reference: s.config.reference,
             deadline: s.config.deadline,
-            last_status: s.last_reply.as_ref().map(|r| r.status),
+            last_status: s.replies.back().map(|r| r.status),
         }
     }
 
@@ -490,22 +517,23 @@ impl Sessions {
         let before = guard.controller.state();
         guard.controller.reset();
         if let Some(store) = &self.inner.store {
-            let record = StateRecord { next_k: 0, controller: guard.controller.state(), last_reply: None };
+            let record = StateRecord { next_k: 0, controller: guard.controller.state() };
             if let Err(e) = store.put_state(id, &record) {
                 guard.controller.set_state(&before).map_err(|e| ServiceError::Internal(e.to_string()))?;
                 return Err(ServiceError::Unavailable(e));
             }
         }
         guard.next_k = 0;
-        guard.last_reply = None;
+        guard.replies.clear();
         guard.last_used = self.inner.clock.now();
         Ok(self.info(id, &guard))
     }
 
-    /// One controller step. Index `k` must be the session's next index; retrying the last
-    /// index returns the cached reply without advancing; anything else is refused with
-    /// [`ServiceError::FailedPrecondition`]. The vectors are checked first, so a malformed
-    /// request is refused even as a retry. A refused step changes nothing.
+    /// One controller step. Index `k` must be the session's next index; retrying one of the
+    /// last [`REPLY_WINDOW`] indices returns that step's reply again without advancing;
+    /// anything else is refused with [`ServiceError::FailedPrecondition`]. The vectors are
+    /// checked first, so a malformed request is refused even as a retry. A refused step
+    /// changes nothing.
     pub fn step(&self, id: &str, secret: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
         let s = self.get_session(id, secret)?;
         let outputs = vector::<NY>("outputs", &input.outputs)?;
@@ -532,19 +560,22 @@ impl Sessions {
         };
         let mut guard = lock(&s);
         let session = &mut *guard;
-        // `next_k - 1`, not `k + 1`: a client may send k = u64::MAX.
-        if session.next_k.checked_sub(1) == Some(input.k) {
-            if let Some(reply) = &session.last_reply {
-                session.last_used = self.inner.clock.now();
-                return Ok(reply.clone());
-            }
+        if let Some(reply) = session.kept_reply(input.k) {
+            let reply = reply.clone();
+            session.last_used = self.inner.clock.now();
+            return Ok(reply);
         }
         if input.k != session.next_k {
-            return Err(ServiceError::FailedPrecondition {
-                field: "k".into(),
-                expected: format!("the next step index {} (or {} to retry)", session.next_k, session.next_k.saturating_sub(1)),
-                got: input.k.to_string(),
-            });
+            let expected = match session.replies.front() {
+                Some(oldest) => format!(
+                    "the next step index {}, or {}..={} to retry an answered step",
+                    session.next_k,
+                    oldest.k,
+                    session.next_k - 1
+                ),
+                None => format!("the next step index {}", session.next_k),
+            };
+            return Err(ServiceError::FailedPrecondition { field: "k".into(), expected, got: input.k.to_string() });
         }
         let reference = match &reference {
             CheckedReference::Session => ReferenceInput::Setpoint(session.config.reference),
@@ -555,17 +586,21 @@ impl Sessions {
         let before = self.inner.store.as_ref().map(|_| session.controller.state());
         let out = session.controller.step_with_deadline(&m, session.config.deadline).map_err(ServiceError::from_step)?;
         let reply = StepReply { k: input.k, u: out.u, body_torques: out.body_torques, status: out.status, diagnostics: out.diagnostics };
+        // The reply that leaves the window as this one enters it.
+        let forget = session.replies.front().filter(|_| session.replies.len() == REPLY_WINDOW).map(|r| r.k);
         if let (Some(store), Some(before)) = (&self.inner.store, before) {
-            let record =
-                StateRecord { next_k: input.k + 1, controller: session.controller.state(), last_reply: Some(reply.clone()) };
-            if let Err(e) = store.put_state(id, &record) {
+            let record = StateRecord { next_k: input.k + 1, controller: session.controller.state() };
+            if let Err(e) = store.put_step(id, &record, &reply, forget) {
                 // Not recorded, so not applied: the session goes back to where it was.
                 session.controller.set_state(&before).map_err(|e| ServiceError::Internal(e.to_string()))?;
                 return Err(ServiceError::Unavailable(e));
             }
         }
         session.next_k += 1;
-        session.last_reply = Some(reply.clone());
+        if forget.is_some() {
+            session.replies.pop_front();
+        }
+        session.replies.push_back(reply.clone());
         session.last_used = self.inner.clock.now();
         Ok(reply)
     }

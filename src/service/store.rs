@@ -5,13 +5,16 @@
 //! that holds its record, so a reply the client sees is on disk, and many sessions stepping
 //! at once share one fsync instead of paying one each.
 //!
-//! Two tables, both keyed by session id: `config` (written once, at creation: the secret's
-//! digest and the session's configuration) and `state` (rewritten by every step and reset:
-//! the step index, the controller's memory and the last reply). Records are postcard, which
-//! keeps every `f64` as its exact bytes, so a restored session steps bit-identically, followed
-//! by an 8-byte tag (the first bytes of SHA-256 over the table, the id and the record): a byte
-//! changed on disk, or a record moved to another id, is refused at start, never restored as a
-//! wrong controller state.
+//! Three tables: `config` and `state`, keyed by session id, and `replies`, keyed by (session id,
+//! step index). `config` is written once, at creation: the secret's digest and the session's
+//! configuration. `state` is rewritten by every step and reset: the step index and the
+//! controller's memory. `replies` holds the replies of the session's last steps (the retry
+//! window, [`super::REPLY_WINDOW`]): a step adds its reply and drops the one that left the
+//! window, in the same transaction as its state, so each step writes one small reply instead of
+//! the whole window. Records are postcard, which keeps every `f64` as its exact bytes, so a
+//! restored session steps bit-identically, followed by an 8-byte tag (the first bytes of
+//! SHA-256 over the table, the key and the record): a byte changed on disk, or a record moved
+//! to another key, is refused at start, never restored as a wrong controller state or reply.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -31,9 +34,11 @@ use super::session::{SessionConfig, StepReply};
 const CONFIG: TableDefinition<&str, &[u8]> = TableDefinition::new("config");
 const STATE: TableDefinition<&str, &[u8]> = TableDefinition::new("state");
 const META: TableDefinition<&str, u32> = TableDefinition::new("meta");
+const REPLIES: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("replies");
 
 /// Version of the record layout; a store written by another layout is refused at start.
-const FORMAT: u32 = 3;
+/// 4: the last replies in their own table (a retry window), no longer one in the state record.
+const FORMAT: u32 = 4;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -71,7 +76,6 @@ impl ConfigRecord {
 pub(crate) struct StateRecord {
     pub next_k: u64,
     pub controller: ControllerState,
-    pub last_reply: Option<StepReply>,
 }
 
 /// A session read back from the store.
@@ -80,14 +84,29 @@ pub(crate) struct StoredSession {
     pub id: String,
     pub config: ConfigRecord,
     pub state: StateRecord,
+    /// Its kept replies, by ascending step index.
+    pub replies: Vec<StepReply>,
+}
+
+/// What a change does to a session's kept replies.
+enum Replies {
+    /// Add the reply of step `k`, and drop the one of step `forget` (the one leaving the window).
+    Add { k: u64, reply: Vec<u8>, forget: Option<u64> },
+    /// Drop them all (a reset).
+    Clear,
 }
 
 /// One change to the store.
 enum Change {
-    /// Write the state record, and the config record when given (a new session).
-    Put { id: String, config: Option<Vec<u8>>, state: Vec<u8> },
+    /// Write the state record, the config record when given (a new session), and the replies.
+    Put { id: String, config: Option<Vec<u8>>, state: Vec<u8>, replies: Replies },
     /// Forget a session.
     Remove { id: String },
+}
+
+/// The key a reply record's tag is computed over: the session id and the step index.
+fn reply_key(id: &str, k: u64) -> String {
+    format!("{id}@{k}")
 }
 
 struct Job {
@@ -207,6 +226,7 @@ impl Store {
                 }
                 txn.open_table(CONFIG)?;
                 txn.open_table(STATE)?;
+                txn.open_table(REPLIES)?;
             }
             txn.commit()?;
             Ok(())
@@ -237,6 +257,7 @@ impl Store {
             }
             let configs = txn.open_table(CONFIG)?;
             let states = txn.open_table(STATE)?;
+            let kept = txn.open_table(REPLIES)?;
             let mut out = Vec::new();
             for row in configs.iter()? {
                 let (id, config) = row?;
@@ -247,7 +268,19 @@ impl Store {
                 let state = states.get(id.as_str())?.ok_or_else(|| bad("state", "missing".into()))?;
                 let state = unsealed("state", &id, state.value()).map_err(|e| bad("state", e))?;
                 let state: StateRecord = postcard::from_bytes(state).map_err(|e| bad("state", e.to_string()))?;
-                out.push(StoredSession { id, config, state });
+                let mut replies = Vec::new();
+                for row in kept.range((id.as_str(), 0)..=(id.as_str(), u64::MAX))? {
+                    let (key, reply) = row?;
+                    let k = key.value().1;
+                    let what = format!("reply {k}");
+                    let reply = unsealed("replies", &reply_key(&id, k), reply.value()).map_err(|e| bad(&what, e))?;
+                    let reply: StepReply = postcard::from_bytes(reply).map_err(|e| bad(&what, e.to_string()))?;
+                    if reply.k != k {
+                        return Err(bad(&what, format!("holds the reply of step {}", reply.k)));
+                    }
+                    replies.push(reply);
+                }
+                out.push(StoredSession { id, config, state, replies });
             }
             Ok(out)
         };
@@ -283,13 +316,24 @@ impl Store {
             id: id.to_string(),
             config: Some(sealed("config", id, encode(config)?)),
             state: sealed("state", id, encode(state)?),
+            replies: Replies::Clear,
         };
         self.submit(change, true)
     }
 
-    /// Records a session's new state; returns once it is committed.
+    /// Records a step: the session's new state, its reply, and that the reply of step
+    /// `forget` left the retry window. Returns once it is committed.
+    pub(crate) fn put_step(&self, id: &str, state: &StateRecord, reply: &StepReply, forget: Option<u64>) -> Result<(), String> {
+        let replies = Replies::Add { k: reply.k, reply: sealed("replies", &reply_key(id, reply.k), encode(reply)?), forget };
+        let change = Change::Put { id: id.to_string(), config: None, state: sealed("state", id, encode(state)?), replies };
+        self.submit(change, true)
+    }
+
+    /// Records a session's new state with no replies kept (a reset); returns once it is committed.
     pub(crate) fn put_state(&self, id: &str, state: &StateRecord) -> Result<(), String> {
-        self.submit(Change::Put { id: id.to_string(), config: None, state: sealed("state", id, encode(state)?) }, true)
+        let change =
+            Change::Put { id: id.to_string(), config: None, state: sealed("state", id, encode(state)?), replies: Replies::Clear };
+        self.submit(change, true)
     }
 
     /// Forgets a session; with `wait`, returns once that is committed.
@@ -361,17 +405,33 @@ fn commit(db: &Database, batch: &[Job]) -> Result<(), redb::Error> {
     {
         let mut configs = txn.open_table(CONFIG)?;
         let mut states = txn.open_table(STATE)?;
+        let mut kept = txn.open_table(REPLIES)?;
+        // Every reply of session `id`.
+        let clear = |kept: &mut redb::Table<(&str, u64), &[u8]>, id: &str| -> Result<(), redb::Error> {
+            kept.retain_in((id, 0)..=(id, u64::MAX), |_, _| false)?;
+            Ok(())
+        };
         for job in batch {
             match &job.change {
-                Change::Put { id, config, state } => {
+                Change::Put { id, config, state, replies } => {
                     if let Some(c) = config {
                         configs.insert(id.as_str(), c.as_slice())?;
                     }
                     states.insert(id.as_str(), state.as_slice())?;
+                    match replies {
+                        Replies::Add { k, reply, forget } => {
+                            kept.insert((id.as_str(), *k), reply.as_slice())?;
+                            if let Some(old) = forget {
+                                kept.remove((id.as_str(), *old))?;
+                            }
+                        }
+                        Replies::Clear => clear(&mut kept, id)?,
+                    }
                 }
                 Change::Remove { id } => {
                     configs.remove(id.as_str())?;
                     states.remove(id.as_str())?;
+                    clear(&mut kept, id)?;
                 }
             }
         }
@@ -399,7 +459,27 @@ mod tests {
             estimator: Some(vec![0.1; 16]),
             actuator: Input::new(4.1, 0.05, -0.1, 2e-300),
         };
-        StateRecord { next_k, controller, last_reply: None }
+        StateRecord { next_k, controller }
+    }
+
+    /// A reply with literal values (every field set, so a layout change shows in its bytes).
+    fn reply(k: u64) -> StepReply {
+        use crate::mpc::{Diagnostics, SolvePath, Status};
+        StepReply {
+            k,
+            u: Input::new(0.5, -0.25, 1.0 / 3.0, -0.0),
+            body_torques: [0.125, f64::MIN_POSITIVE, -7.5],
+            status: Status::Softened,
+            diagnostics: Diagnostics {
+                path: SolvePath::ActiveSet,
+                iterations: 13,
+                solve_time_us: 23.25,
+                active: vec!["output.beta.upper@3".into()],
+                slacks: vec![("beta".into(), 1e-3)],
+                d_hat: Output::from_column_slice(&[0.5, 0.0, -0.5, 0.0, 0.0, 0.0, 1e-9, 0.0]),
+                du: Input::new(0.01, 0.0, -0.02, 0.0),
+            },
+        }
     }
 
     #[test]
@@ -411,12 +491,65 @@ mod tests {
             assert!(found.is_empty());
             store.create("a", &config, &state(0)).unwrap();
             store.create("b", &config, &state(0)).unwrap();
+            store.create("c", &config, &state(0)).unwrap();
             store.put_state("a", &state(5)).unwrap();
             store.remove("b", true).unwrap();
+            // c answers steps 0..4, each step dropping the reply two steps back.
+            for k in 0..4 {
+                store.put_step("c", &state(k + 1), &reply(k), k.checked_sub(2)).unwrap();
+            }
+        }
+        let (_store, mut found) = Store::open(&path).unwrap();
+        found.sort_by(|x, y| x.id.cmp(&y.id));
+        let stored = |id: &str, next_k, replies| StoredSession { id: id.into(), config: config.clone(), state: state(next_k), replies };
+        assert_eq!(found, vec![stored("a", 5, vec![]), stored("c", 4, vec![reply(2), reply(3)])]);
+        assert_eq!(found[0].config.config(), SessionConfig::default());
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_reset_and_a_removal_drop_the_kept_replies() {
+        let path = temp("replies");
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        {
+            let (store, _) = Store::open(&path).unwrap();
+            for id in ["a", "b"] {
+                store.create(id, &config, &state(0)).unwrap();
+                store.put_step(id, &state(1), &reply(0), None).unwrap();
+            }
+            store.put_state("a", &state(0)).unwrap();
+            store.remove("b", true).unwrap();
+            // A new session under b's id starts with no replies of the old one.
+            store.create("b", &config, &state(0)).unwrap();
         }
         let (_store, found) = Store::open(&path).unwrap();
-        assert_eq!(found, vec![StoredSession { id: "a".into(), config: config.clone(), state: state(5) }]);
-        assert_eq!(found[0].config.config(), SessionConfig::default());
+        assert_eq!(found.iter().map(|s| (s.id.as_str(), s.replies.len())).collect::<Vec<_>>(), [("a", 0), ("b", 0)]);
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_reply_under_another_step_is_refused() {
+        let path = temp("moved-reply");
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        {
+            let (store, _) = Store::open(&path).unwrap();
+            store.create("a", &config, &state(0)).unwrap();
+            store.put_step("a", &state(1), &reply(0), None).unwrap();
+        }
+        // Move the record of step 0 to step 1, tag and all.
+        {
+            let db = Database::create(&path).unwrap();
+            let txn = db.begin_write().unwrap();
+            {
+                let mut t = txn.open_table(REPLIES).unwrap();
+                let bytes = t.get(("a", 0)).unwrap().unwrap().value().to_vec();
+                t.remove(("a", 0)).unwrap();
+                t.insert(("a", 1), bytes.as_slice()).unwrap();
+            }
+            txn.commit().unwrap();
+        }
+        let e = Store::open(&path).map(|(_, found)| found.len()).unwrap_err();
+        assert!(e.reason.contains("session a: reply 1"), "{e}");
         let _ = std::fs::remove_file(&path);
     }
 
@@ -517,8 +650,8 @@ mod tests {
         let _ = std::fs::remove_file(&path);
     }
 
-    /// The exact bytes of one config and one state record (each sealed under its table and id):
-    /// their length and SHA-256. Every value is a literal, so the bytes depend only on the
+    /// The exact bytes of one config, one state and one reply record (each sealed under its
+    /// table and key): their length and SHA-256. Every value is a literal, so the bytes depend only on the
     /// record layout (postcard, the field order and types of the records, `Settings`,
     /// `ControllerState` and `StepReply`) and on the tag scheme.
     ///
@@ -526,33 +659,16 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_3() {
-        use crate::mpc::{Diagnostics, SolvePath, Status};
-
+    fn the_record_layout_is_format_4() {
         let config = ConfigRecord::new([7; 32], &SessionConfig::default());
-        let reply = StepReply {
-            k: 41,
-            u: Input::new(0.5, -0.25, 1.0 / 3.0, -0.0),
-            body_torques: [0.125, f64::MIN_POSITIVE, -7.5],
-            status: Status::Softened,
-            diagnostics: Diagnostics {
-                path: SolvePath::ActiveSet,
-                iterations: 13,
-                solve_time_us: 23.25,
-                active: vec!["output.beta.upper@3".into()],
-                slacks: vec![("beta".into(), 1e-3)],
-                d_hat: Output::from_column_slice(&[0.5, 0.0, -0.5, 0.0, 0.0, 0.0, 1e-9, 0.0]),
-                du: Input::new(0.01, 0.0, -0.02, 0.0),
-            },
-        };
-        let state = StateRecord { last_reply: Some(reply), ..state(42) };
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
-        bytes.extend(sealed("state", "golden", encode(&state).unwrap()));
+        bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
+        bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 3, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 4, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1573, "4561a677cc31fe07ba5044792a9347e1c1e37bc3ff6ff778e1f62a2845499e01"),
+            (1580, "5bf33a4b439aa691148da458b7772169810958999cc0c80931cfe7aef0606a8c"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

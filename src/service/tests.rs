@@ -55,11 +55,14 @@ fn steps_advance_exactly_once_and_retries_return_the_cached_reply() {
     again.outputs[0] = 5.0;
     assert_eq!(s.step(&id.id, &id.secret, &again).unwrap(), r1);
     assert_eq!(s.get(&id.id, &id.secret).unwrap().next_k, 2);
-    // Stale and skipped indices are refused, naming k.
-    for k in [0, 3, 100] {
+    // An earlier answered index (in the retry window) is that step's reply.
+    assert_eq!(s.step(&id.id, &id.secret, &step(0)).unwrap(), r0);
+    // Skipped indices are refused, naming k and the indices that would be answered.
+    for k in [3, 100, u64::MAX] {
         let e = s.step(&id.id, &id.secret, &step(k)).unwrap_err();
         assert!(matches!(e, ServiceError::FailedPrecondition { .. }), "{e:?}");
         assert_eq!(e.field(), "k");
+        assert!(e.to_string().contains("the next step index 2, or 0..=1 to retry"), "{e}");
     }
     assert_ne!(r0.u, r1.u);
     assert_eq!(r0.k, 0);
@@ -452,6 +455,46 @@ fn durable_sessions_come_back_after_a_restart_and_step_bit_identically() {
             assert!(same_reply(&r, &reference[k as usize]), "{estimator:?}: k = {k} differs after the restart");
         }
     }
+}
+
+#[test]
+fn every_reply_in_the_window_can_be_retried_also_after_a_restart_and_older_ones_are_refused() {
+    let store = TempStore::new("window");
+    let steps = REPLY_WINDOW as u64 + 20;
+    let (id, secret, answered) = {
+        let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+        let a = s.create(SessionConfig::default()).unwrap();
+        let mut answered: Vec<StepReply> = Vec::new();
+        for k in 0..steps {
+            answered.push(s.step(&a.id, &a.secret, &closed_loop_input(k, answered.last().map(|r| &r.u))).unwrap());
+        }
+        (a.id, a.secret, answered)
+    };
+    // A pipelining client that lost its connection (or the server) resumes from whatever it
+    // last received: every one of the last REPLY_WINDOW replies comes back exactly, solve time
+    // included, and nothing advances.
+    let oldest = steps - REPLY_WINDOW as u64;
+    for restarted in [false, true] {
+        let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+        for k in oldest..steps {
+            let again = s.step(&id, &secret, &closed_loop_input(k, None)).unwrap();
+            assert_eq!(again, answered[k as usize], "k = {k} (restarted twice: {restarted})");
+        }
+        for k in [0, oldest - 1] {
+            let e = s.step(&id, &secret, &step(k)).unwrap_err();
+            let expected = format!("the next step index {steps}, or {oldest}..={} to retry", steps - 1);
+            assert!(e.field() == "k" && e.to_string().contains(&expected), "k = {k}: {e}");
+        }
+        assert_eq!(s.get(&id, &secret).unwrap().next_k, steps);
+    }
+    // A reset forgets them: the indices start again from 0, and none of the old is answered.
+    let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+    s.reset(&id, &secret).unwrap();
+    let e = s.step(&id, &secret, &step(5)).unwrap_err();
+    assert!(e.to_string().contains("the next step index 0"), "{e}");
+    drop(s);
+    let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+    assert!(s.step(&id, &secret, &step(steps - 1)).is_err(), "a reset's forgotten replies came back after a restart");
 }
 
 #[test]

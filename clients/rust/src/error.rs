@@ -28,7 +28,7 @@ pub enum Error {
         message: String,
     },
     /// The request does not fit the resource's state: a step index other than the session's
-    /// next (or last, for a retry) index (gRPC `FAILED_PRECONDITION`, REST 409).
+    /// next index (or one of its last 64, for a retry) (gRPC `FAILED_PRECONDITION`, REST 409).
     #[error("conflict on `{field}`: {description}")]
     Conflict {
         /// The field at fault (`k`).

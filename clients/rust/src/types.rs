@@ -478,8 +478,8 @@ pub enum Reference {
 pub struct StepRequest {
     /// The session stepped, with its secret.
     pub session: SessionKey,
-    /// Step index: 0, 1, 2, … Retrying the last index answers the same reply; any other
-    /// index is [`Error::Conflict`].
+    /// Step index: 0, 1, 2, … Retrying one of the last 64 answered indices answers that
+    /// step's reply again; any other index is [`Error::Conflict`].
     pub k: u64,
     /// Measured outputs `[x y z ψ θ φ α β]` (m, rad).
     pub outputs: [f64; 8],

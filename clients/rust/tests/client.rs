@@ -270,9 +270,12 @@ async fn session_lifecycle(t: Transport) {
     assert_eq!(again.status, replies[2].status);
     assert_eq!(c.get_session(&id).await.unwrap().next_k, 3);
 
-    // Skipped and stale indices are refused and change nothing.
+    // An earlier answered k (in the server's retry window of 64) is that step's reply again.
+    let first = c.step(&StepRequest::new(&id, 0, [9.0; 8])).await.unwrap();
+    assert_eq!(bits(&first.u), bits(&replies[0].u));
+
+    // A skipped index is refused and changes nothing.
     assert_conflict(c.step(&StepRequest::new(&id, 5, outputs_at(5))).await, 3, 5);
-    assert_conflict(c.step(&StepRequest::new(&id, 0, outputs_at(0))).await, 3, 0);
     assert_eq!(c.get_session(&id).await.unwrap().next_k, 3);
 
     // A reset starts over, and the first step then answers as a fresh session's did.
@@ -457,17 +460,19 @@ async fn the_session_helper_tracks_k(t: Transport) {
         assert_eq!(s.next_k(), k);
         assert_eq!(s.step(outputs_at(k), None).await.unwrap().k, k);
     }
-    // Someone else steps the session twice: the helper's next step is stale and refused
-    // (after one, it would have been a retry of the last step, answered from the cache).
-    for k in 3..5 {
+    // Someone else steps the session past the server's retry window (64 replies): the
+    // helper's next step is stale and refused (within the window it would have been answered
+    // with that step's reply).
+    let ahead = 3 + 64 + 2;
+    for k in 3..ahead {
         c.step(&StepRequest::new(s.key(), k, outputs_at(k))).await.unwrap();
     }
-    assert_conflict(s.step(outputs_at(3), None).await, 5, 3);
+    assert_conflict(s.step(outputs_at(3), None).await, ahead, 3);
     assert_eq!(s.next_k(), 3, "a refused step does not advance");
-    assert_eq!(s.resync().await.unwrap().next_k, 5);
+    assert_eq!(s.resync().await.unwrap().next_k, ahead);
     let r = s.step_with(outputs_at(5), None, Reference::Setpoint([0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0])).await;
-    assert_eq!(r.unwrap().k, 5);
-    assert_eq!(s.next_k(), 6);
+    assert_eq!(r.unwrap().k, ahead);
+    assert_eq!(s.next_k(), ahead + 1);
     assert_eq!(s.reset().await.unwrap().next_k, 0);
     assert_eq!(s.next_k(), 0);
     s.step(outputs_at(0), None).await.unwrap();

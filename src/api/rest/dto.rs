@@ -196,8 +196,8 @@ pub struct StepReferenceDto {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepRequest {
-    /// Step index: 0 for the first step, then consecutive. Retrying the last index answers
-    /// the same reply; any other index is 409.
+    /// Step index: 0 for the first step, then consecutive. Retrying one of the last 64
+    /// answered indices answers that step's reply again; any other index is 409.
     pub k: u64,
     /// Measured outputs `[x y z ψ θ φ α β]` (m, rad), 8 numbers.
     #[schema(value_type = OutputVector)]

@@ -7,7 +7,7 @@
 //! | `POST /v1/sessions` | create a session (`{}` works) → 201 |
 //! | `GET /v1/sessions` | list sessions (an operator's call: 403 unless the server has a token) |
 //! | `GET`, `DELETE /v1/sessions/{id}` | describe, delete (204) |
-//! | `POST /v1/sessions/{id}/step` | one step; a retry of the last `k` answers the same reply, another `k` is 409 |
+//! | `POST /v1/sessions/{id}/step` | one step; a retry of one of the last 64 `k` answers that step's reply, another `k` is 409 |
 //! | `POST /v1/sessions/{id}/reset` | back to step 0 |
 //! | `POST /v1/missions?format=json\|csv\|svg&compare=true` | fly one mission (the CLI's mission JSON; `{}` = the paper scenario), or one per control law |
 //! | `POST /v1/sweeps` | start a sweep: `{"missions": [...]}` or `{"base": {...}, "grid": {"plant.payload_mass": [...]}}` → 202 |

@@ -205,8 +205,9 @@ pub(crate) async fn reset_session(
 
 /// One controller step.
 ///
-/// Index `k` must be the session's next index; retrying the last index answers the same
-/// reply (200) without stepping again; a skipped or stale index is 409.
+/// Index `k` must be the session's next index; retrying one of the last 64 answered indices
+/// answers that step's reply again (200) without stepping; a skipped index, or one older than
+/// that window, is 409.
 #[utoipa::path(
     post,
     path = "/v1/sessions/{id}/step",

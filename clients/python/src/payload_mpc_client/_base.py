@@ -102,9 +102,9 @@ class BaseClient(abc.ABC):
         *,
         secret: str,
     ) -> StepResult:
-        """One controller step: index ``k`` (the session's next, or the last to retry), the 8
-        measured ``outputs``, optionally the 16-value ``state`` (the full-state estimator needs
-        it) and a reference (``setpoint``: 8 outputs, or ``preview``: rows of 8 for k+1, k+2, …);
+        """One controller step: index ``k`` (the session's next, or one of the last 64 to retry),
+        the 8 measured ``outputs``, optionally the 16-value ``state`` (the full-state estimator
+        needs it) and a reference (``setpoint``: 8 outputs, or ``preview``: rows of 8 for k+1, k+2, …);
         ``secret`` is the session's. A missing or wrong secret raises :class:`PermissionDenied`."""
 
     @abc.abstractmethod

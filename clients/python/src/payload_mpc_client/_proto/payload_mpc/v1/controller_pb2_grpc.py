@@ -143,8 +143,8 @@ class ControllerServicer:
 
     def Step(self, request, context):
         """One controller step (metadata `x-session-secret`). Index k must be the session's next
-        index; retrying the last index returns the cached reply; anything else is
-        FAILED_PRECONDITION.
+        index; retrying one of the last 64 answered indices returns that step's reply again;
+        anything else is FAILED_PRECONDITION.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
