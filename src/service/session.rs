@@ -352,6 +352,21 @@ impl Sessions {
         self.inner.store.is_some()
     }
 
+    /// Whether changes can be recorded now: always in memory; with a store, whether its last
+    /// commit (or its last probe after a failed one) succeeded ([`Store::is_writable`]).
+    /// Readiness probes report this.
+    pub fn can_record(&self) -> bool {
+        self.inner.store.as_ref().is_none_or(Store::is_writable)
+    }
+
+    /// Makes the store's next `n` commits fail (tests of readiness without a full disk).
+    #[cfg(test)]
+    pub(crate) fn fail_next_commits(&self, n: usize) {
+        if let Some(store) = &self.inner.store {
+            store.fail_next_commits(n);
+        }
+    }
+
     /// The file sessions are kept in, when they are durable.
     pub fn store_path(&self) -> Option<&std::path::Path> {
         self.inner.store.as_ref().map(Store::path)

@@ -17,8 +17,9 @@
 //! to another key, is refused at start, never restored as a wrong controller state or reply.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -121,7 +122,32 @@ pub struct Store {
     path: PathBuf,
     jobs: Mutex<Option<mpsc::Sender<Job>>>,
     writer: Mutex<Option<JoinHandle<()>>>,
+    /// Whether the last commit (or, after a failure, the last probe) succeeded.
+    health: Arc<Health>,
 }
+
+/// How the writer stands, shared with the store's handle.
+#[derive(Debug)]
+struct Health {
+    writable: AtomicBool,
+    /// Commits still to fail, for the tests of recovery (no filesystem to fill up there).
+    #[cfg(test)]
+    fail_next: std::sync::atomic::AtomicUsize,
+}
+
+impl Health {
+    /// An injected failure, if one is due (tests only).
+    fn injected(&self) -> Result<(), redb::Error> {
+        #[cfg(test)]
+        if self.fail_next.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1)).is_ok() {
+            return Err(redb::Error::Io(std::io::Error::other("injected write failure")));
+        }
+        Ok(())
+    }
+}
+
+/// How often a writer whose last commit failed tries the file again, with no change waiting.
+const PROBE_INTERVAL: Duration = Duration::from_millis(500);
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -141,6 +167,30 @@ pub struct StoreError {
 
 fn encode<T: Serialize>(v: &T) -> Result<Vec<u8>, String> {
     postcard::to_stdvec(v).map_err(|e| format!("cannot encode a record: {e}"))
+}
+
+/// Creates `path` (empty) with mode 0600 if it does not exist, or sets an existing file's mode
+/// to 0600 (Unix; elsewhere the platform's defaults stand).
+fn restrict_to_owner(path: &Path) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+        match std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(path) {
+            Ok(_) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                if std::fs::metadata(path)?.is_file() {
+                    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))?;
+                }
+                Ok(())
+            }
+            Err(e) => Err(e),
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        Ok(())
+    }
 }
 
 /// Length of a record's integrity tag.
@@ -194,6 +244,10 @@ impl Store {
                     .into(),
             ));
         }
+        // The file holds controller state and the digests of session secrets: readable by its
+        // owner only. A new file is created so (no moment with wider permissions), and an
+        // older one is tightened.
+        restrict_to_owner(path).map_err(|e| err(format!("cannot create it or restrict it to its owner (mode 0600): {e}")))?;
         // A truncated file trips assertions inside redb: catch that as a damaged store. (The
         // panic's own line still reaches stderr; swapping the process-wide panic hook here
         // would race with other threads.)
@@ -234,14 +288,20 @@ impl Store {
         init.map_err(|e| err(e.to_string()))?;
         let sessions = Self::read_all(&db).map_err(err)?;
         let (tx, rx) = mpsc::channel::<Job>();
+        let health = Arc::new(Health {
+            writable: AtomicBool::new(true),
+            #[cfg(test)]
+            fail_next: std::sync::atomic::AtomicUsize::new(0),
+        });
         let writer = std::thread::Builder::new()
             .name("session-store".into())
             .spawn({
-                let path = path.to_path_buf();
-                move || write_loop(db, &path, rx)
+                let (path, health) = (path.to_path_buf(), health.clone());
+                move || write_loop(db, &path, rx, &health)
             })
             .map_err(|e| err(format!("cannot start the writer thread: {e}")))?;
-        let store = Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)) };
+        let store =
+            Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)), health };
         Ok((store, sessions))
     }
 
@@ -290,6 +350,21 @@ impl Store {
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Whether the store can record changes: its last commit succeeded, or, after a failed one,
+    /// the writer has since reopened the file and committed a probe (it tries every
+    /// [`PROBE_INTERVAL`] while no change is waiting). Readiness probes report this, so a
+    /// balancer stops sending changes that would be refused, and sends them again once the
+    /// disk has room.
+    pub fn is_writable(&self) -> bool {
+        self.health.writable.load(Ordering::SeqCst)
+    }
+
+    /// Makes the next `n` commits (probes included) fail as a full disk would.
+    #[cfg(test)]
+    pub(crate) fn fail_next_commits(&self, n: usize) {
+        self.health.fail_next.store(n, Ordering::SeqCst);
     }
 
     fn submit(&self, change: Change, wait: bool) -> Result<(), String> {
@@ -362,9 +437,28 @@ impl Drop for Store {
 /// transaction until the database is reopened ("Previous I/O error occurred"), so one full
 /// disk would disable the store for the life of the process: the writer drops the handle and
 /// reopens the file before the next batch, which then succeeds once the cause is gone.
-fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>) {
+///
+/// While its last commit has failed it does not wait for a change to find out whether the disk
+/// is healthy again: every [`PROBE_INTERVAL`] without one it reopens the file and commits an
+/// empty transaction, and `health` says writable once that succeeds.
+fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>, health: &Health) {
     let mut db = Some(db);
-    while let Ok(first) = jobs.recv() {
+    loop {
+        let first = if health.writable.load(Ordering::SeqCst) {
+            match jobs.recv() {
+                Ok(j) => j,
+                Err(_) => break,
+            }
+        } else {
+            match jobs.recv_timeout(PROBE_INTERVAL) {
+                Ok(j) => j,
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    probe(&mut db, path, health);
+                    continue;
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+        };
         let mut batch = vec![first];
         while batch.len() < MAX_BATCH {
             match jobs.try_recv() {
@@ -382,20 +476,50 @@ fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>) {
             }
         }
         let outcome = match &db {
-            Some(open) => commit(open, &batch).map_err(|e| {
+            Some(open) => health.injected().and_then(|()| commit(open, &batch)).map_err(|e| {
                 tracing::error!(error = %e, changes = batch.len(), "session store commit failed; reopening it");
                 e.to_string()
             }),
             None => Err("the session store cannot be reopened after a failed write".to_string()),
         };
         if outcome.is_err() {
-            // Close it (drop) now; the next batch reopens it.
+            // Close it (drop) now; the next batch or probe reopens it.
             db = None;
         }
+        health.writable.store(outcome.is_ok(), Ordering::SeqCst);
         for job in batch {
             if let Some(done) = job.done {
                 let _ = done.send(outcome.clone());
             }
+        }
+    }
+}
+
+/// After a failed commit: reopens the file if it is closed and commits an empty transaction;
+/// on success the store is writable again.
+fn probe(db: &mut Option<Database>, path: &Path, health: &Health) {
+    if db.is_none() {
+        match Database::create(path) {
+            Ok(reopened) => *db = Some(reopened),
+            Err(e) => {
+                tracing::debug!(error = %e, "session store still cannot be reopened");
+                return;
+            }
+        }
+    }
+    let Some(open) = db.as_ref() else { return };
+    let tried = health.injected().and_then(|()| {
+        open.begin_write()?.commit()?;
+        Ok(())
+    });
+    match tried {
+        Ok(()) => {
+            tracing::info!(path = %path.display(), "session store writable again");
+            health.writable.store(true, Ordering::SeqCst);
+        }
+        Err(e) => {
+            tracing::debug!(error = %e, "session store still cannot commit");
+            *db = None;
         }
     }
 }
@@ -638,6 +762,48 @@ mod tests {
             let e = Store::open(&path).map(|(_, found)| found.len());
             assert!(e.is_err(), "a store cut to {keep} of its length opened with {e:?} sessions");
         }
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_failed_commit_makes_the_store_unwritable_until_a_probe_succeeds() {
+        let path = temp("health");
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        let (store, _) = Store::open(&path).unwrap();
+        store.create("a", &config, &state(0)).unwrap();
+        assert!(store.is_writable());
+        // The change fails, and so do the next two probes (the disk is still full).
+        store.fail_next_commits(3);
+        assert!(store.put_state("a", &state(1)).is_err());
+        assert!(!store.is_writable(), "a store whose last commit failed says so");
+        let start = std::time::Instant::now();
+        while !store.is_writable() {
+            assert!(start.elapsed() < Duration::from_secs(20), "the store never became writable again");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // Not before the two failing probes: at least two probe intervals went by.
+        assert!(start.elapsed() >= PROBE_INTERVAL, "writable after {:?}", start.elapsed());
+        store.put_state("a", &state(2)).unwrap();
+        drop(store);
+        let (_store, found) = Store::open(&path).unwrap();
+        assert_eq!(found[0].state, state(2));
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn the_file_is_readable_by_its_owner_only() {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        // A new store is created 0600.
+        let path = temp("mode-new");
+        drop(Store::open(&path).unwrap());
+        assert_eq!(mode(&path), 0o600);
+        // A store left 0644 (by an older build, or a copy) is tightened when opened.
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let (_store, found) = Store::open(&path).unwrap();
+        assert!(found.is_empty());
+        assert_eq!(mode(&path), 0o600);
         let _ = std::fs::remove_file(&path);
     }
 

@@ -107,6 +107,7 @@ pub async fn serve(
     // (the CLI and `server::run` refuse those at start): such a token can never be presented,
     // so it fails closed.
     let has_token = opts.auth_token.is_some();
+    let (sessions, draining_seen) = (service.sessions.clone(), draining.clone());
     let controller = ControllerServer::new(
         ControllerService::new(service, opts.stream_idle_timeout, draining).with_operator_calls(has_token),
     )
@@ -119,6 +120,31 @@ pub async fn serve(
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_service_status(SERVICE_NAME, ServingStatus::Serving).await;
+    // The controller is NOT_SERVING while the session store cannot record changes (as REST's
+    // /readyz is 503), and SERVING again once it can; checked every STORE_HEALTH_POLL.
+    let watcher = {
+        let (health, mut draining) = (health.clone(), draining_seen);
+        tokio::spawn(async move {
+            let mut serving = true;
+            let mut tick = tokio::time::interval(STORE_HEALTH_POLL);
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    _ = draining.changed() => return,
+                }
+                if *draining.borrow() {
+                    return;
+                }
+                let now = sessions.can_record();
+                if now != serving {
+                    serving = now;
+                    let status = if now { ServingStatus::Serving } else { ServingStatus::NotServing };
+                    tracing::warn!(serving = now, "controller health follows the session store");
+                    health.set_service_status(SERVICE_NAME, status).await;
+                }
+            }
+        })
+    };
 
     let reflection = || {
         tonic_reflection::server::Builder::configure()
@@ -165,6 +191,10 @@ pub async fn serve(
         .add_optional_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(incoming, shutdown)
         .await;
+    watcher.abort();
     drop(draining_tx);
     served
 }
+
+/// How often the gRPC health status looks at the session store.
+const STORE_HEALTH_POLL: std::time::Duration = std::time::Duration::from_millis(250);

@@ -450,6 +450,7 @@ pub(crate) fn sweep_item(
 /// `GET /healthz`, `GET /readyz`.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct HealthReply {
-    /// `ok` (live) or `ready` (serving requests).
+    /// `ok` (live), `ready` (serving requests) or `store-unavailable` (the session store cannot
+    /// record changes: 503).
     pub status: String,
 }
