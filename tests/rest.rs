@@ -761,6 +761,18 @@ async fn health_and_readiness() {
 }
 
 #[tokio::test]
+async fn json_replies_and_problems_end_with_a_newline_and_say_their_length() {
+    let app = app();
+    let ok = get(&app, "/healthz").await;
+    let problem = post(&app, "/v1/sessions", json!({"controller": {"ny": 0}})).await;
+    assert_eq!(problem.status, StatusCode::UNPROCESSABLE_ENTITY);
+    for r in [ok, problem] {
+        assert!(r.text.ends_with("}\n"), "{:?}", r.text);
+        assert_eq!(r.headers[header::CONTENT_LENGTH], r.text.len().to_string().as_str());
+    }
+}
+
+#[tokio::test]
 async fn openapi_lists_every_route_with_schemas() {
     let app = app();
     let r = get(&app, "/openapi.json").await;

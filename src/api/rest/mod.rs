@@ -293,6 +293,7 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
         .fallback(no_route)
         .layer(middleware::from_fn(count_request))
         .layer(middleware::from_fn(problem_for_bare_errors))
+        .layer(middleware::from_fn(end_json_with_newline))
         .layer(Extension(problem::BodyLimit(opts.max_body_bytes)))
         .layer(DefaultBodyLimit::max(opts.max_body_bytes))
         .layer(TraceLayer::new_for_http())
@@ -369,6 +370,31 @@ async fn count_request(req: Request, next: Next) -> Response {
 
 /// Turns an error response that is not problem+json (axum's own 405, a rejection we did not
 /// wrap) into one, keeping its status and headers, so that every failure has one shape.
+/// Ends every JSON body (replies, problems, the OpenAPI document) with a newline, as a text
+/// reply on a terminal should; the body streams on unchanged, with its length one more.
+async fn end_json_with_newline(req: Request, next: Next) -> Response {
+    use axum::body::{Body, HttpBody as _};
+    use futures::StreamExt as _;
+
+    let response = next.run(req).await;
+    let is_json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|ct| ct.starts_with("application/json") || ct.starts_with(PROBLEM_JSON));
+    if !is_json {
+        return response;
+    }
+    let (mut parts, body) = response.into_parts();
+    if let Some(n) = body.size_hint().exact() {
+        parts.headers.insert(header::CONTENT_LENGTH, HeaderValue::from(n + 1));
+    } else {
+        parts.headers.remove(header::CONTENT_LENGTH);
+    }
+    let newline = futures::stream::once(async { Ok::<_, axum::Error>(axum::body::Bytes::from_static(b"\n")) });
+    Response::from_parts(parts, Body::from_stream(body.into_data_stream().chain(newline)))
+}
+
 async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
     let (method, path) = (req.method().clone(), req.uri().path().to_string());
     let response = next.run(req).await;
