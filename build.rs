@@ -12,7 +12,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let fds = protox::compile(["payload_mpc/v1/controller.proto"], ["proto"])?;
     let out_dir = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     std::fs::write(out_dir.join("payload_mpc_descriptor.bin"), fds.encode_to_vec())?;
-    tonic_prost_build::configure().build_client(true).build_server(true).compile_fds(fds)?;
+    // Prost's codec, except that a request that does not decode is INVALID_ARGUMENT, not INTERNAL.
+    tonic_prost_build::configure()
+        .build_client(true)
+        .build_server(true)
+        .codec_path("crate::api::grpc::codec::ProtobufCodec")
+        .compile_fds(fds)?;
     Ok(())
 }
 

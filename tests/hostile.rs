@@ -629,3 +629,75 @@ async fn absurd_deadlines_and_references_are_refused_naming_the_field_grpc() {
     }
     assert_eq!(svc.sessions.len(), 0, "a refused create left a session");
 }
+
+// ---------------------------------------------------------------------------------------------
+// Bytes that are not protobuf
+// ---------------------------------------------------------------------------------------------
+
+/// A codec that sends and receives raw bytes, to put a malformed message on the wire.
+#[derive(Clone, Copy, Default)]
+struct RawBytes;
+
+impl tonic::codec::Codec for RawBytes {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawBytes;
+    type Decoder = RawBytes;
+    fn encoder(&mut self) -> RawBytes {
+        RawBytes
+    }
+    fn decoder(&mut self) -> RawBytes {
+        RawBytes
+    }
+}
+
+impl tonic::codec::Encoder for RawBytes {
+    type Item = Vec<u8>;
+    type Error = Status;
+    fn encode(&mut self, item: Vec<u8>, buf: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), Status> {
+        prost::bytes::BufMut::put_slice(buf, &item);
+        Ok(())
+    }
+}
+
+impl tonic::codec::Decoder for RawBytes {
+    type Item = Vec<u8>;
+    type Error = Status;
+    fn decode(&mut self, buf: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, Status> {
+        let mut out = vec![0; prost::bytes::Buf::remaining(buf)];
+        prost::bytes::Buf::copy_to_slice(buf, &mut out);
+        Ok(Some(out))
+    }
+}
+
+#[tokio::test]
+async fn a_message_that_is_not_protobuf_is_invalid_argument_on_every_method() {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr: SocketAddr = listener.local_addr().unwrap();
+    let (_stop, stopped) = oneshot::channel::<()>();
+    tokio::spawn(serve(listener, service(), GrpcOptions::default(), async {
+        let _ = stopped.await;
+    }));
+    let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    // Field 1, length-delimited, with a length that never ends: no message type decodes it.
+    let garbage = || vec![0x0a, 0xff];
+    let path = |m: &str| format!("/payload_mpc.v1.Controller/{m}").parse::<tonic::codegen::http::uri::PathAndQuery>().unwrap();
+    let unary = ["CreateSession", "GetSession", "ListSessions", "ResetSession", "DeleteSession", "Step", "RunMission"];
+    for method in unary {
+        grpc.ready().await.unwrap();
+        let r = grpc.unary(GrpcRequest::new(garbage()), path(method), RawBytes).await;
+        let s = r.expect_err(method);
+        assert_eq!(s.code(), Code::InvalidArgument, "{method}: {s:?}");
+        assert!(s.message().contains("not valid protobuf"), "{method}: {}", s.message());
+    }
+    grpc.ready().await.unwrap();
+    let s = match grpc.server_streaming(GrpcRequest::new(garbage()), path("RunSweep"), RawBytes).await {
+        Err(s) => s,
+        Ok(r) => r.into_inner().message().await.expect_err("RunSweep answered a malformed request"),
+    };
+    assert_eq!(s.code(), Code::InvalidArgument, "RunSweep: {s:?}");
+    // The server goes on serving well-formed calls.
+    let mut client = ControllerClient::connect(format!("http://{addr}")).await.unwrap();
+    client.create_session(pb::CreateSessionRequest::default()).await.unwrap();
+}

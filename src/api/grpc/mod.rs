@@ -15,6 +15,7 @@
 //! may carry its id as [`x-session-id`](SESSION_ID_METADATA), for proxies that route by session;
 //! `ListSessions` is an operator's call, open only on a server with a bearer token.
 
+pub mod codec;
 mod controller;
 mod convert;
 mod credentials;
