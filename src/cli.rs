@@ -140,6 +140,10 @@ pub struct ServeArgs {
     /// Requests served at once per transport before new ones are shed (503 / UNAVAILABLE).
     #[arg(long, env = "PAYLOAD_MPC_CONCURRENCY_LIMIT", default_value_t = 512)]
     pub concurrency_limit: usize,
+    /// Most gRPC calls (HTTP/2 streams, open StepStreams included) at once on one connection;
+    /// a client opening more waits for one to end.
+    #[arg(long, env = "PAYLOAD_MPC_MAX_STREAMS_PER_CONNECTION", default_value_t = 256)]
+    pub max_streams_per_connection: u32,
     /// Log format.
     #[arg(long, env = "PAYLOAD_MPC_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -415,9 +419,16 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
     }
-    if args.max_sessions == 0 || args.idle_ttl_s == 0 || args.max_sweep_missions == 0 || args.concurrency_limit == 0 {
+    if args.max_sessions == 0
+        || args.idle_ttl_s == 0
+        || args.max_sweep_missions == 0
+        || args.concurrency_limit == 0
+        || args.max_streams_per_connection == 0
+    {
         return Err(Failure::Input(
-            "--max-sessions, --idle-ttl-s, --max-sweep-missions and --concurrency-limit must be positive".into(),
+            "--max-sessions, --idle-ttl-s, --max-sweep-missions, --concurrency-limit and \
+             --max-streams-per-connection must be positive"
+                .into(),
         ));
     }
     let limits = Limits {
@@ -442,6 +453,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     );
     options.grpc.auth_token = args.auth_token.clone();
     options.grpc.concurrency_limit = args.concurrency_limit;
+    options.grpc.max_streams_per_connection = args.max_streams_per_connection;
     options.rest.auth_token = args.auth_token.clone();
     options.rest.concurrency_limit = args.concurrency_limit;
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {

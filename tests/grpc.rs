@@ -977,3 +977,32 @@ async fn an_idle_stream_is_closed_with_deadline_exceeded() {
     drop(tx);
     app.stop().await;
 }
+
+#[tokio::test]
+async fn one_connection_holds_at_most_its_stream_limit_and_the_next_call_waits() {
+    let mut app = spawn_app_with(GrpcOptions { max_streams_per_connection: 2, ..Default::default() }).await;
+    let id = new_session(&mut app).await;
+    // Two open StepStreams take both of the connection's streams.
+    let mut open = Vec::new();
+    for _ in 0..2 {
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let replies = app.step_stream(&id, tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+        open.push((tx, replies));
+    }
+    // A third call on the same connection waits for one of them (the client honours the
+    // server's SETTINGS_MAX_CONCURRENT_STREAMS)...
+    let mut client = app.client.clone();
+    let pending = tokio::spawn(async move {
+        let r = Request::new(pb::ListSessionsRequest {});
+        client.list_sessions(r).await.map(|_| ()).map_err(|s| s.code())
+    });
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(!pending.is_finished(), "a third stream opened on a connection limited to two");
+    // ...and goes through once one ends.
+    drop(open.pop());
+    let done = tokio::time::timeout(Duration::from_secs(10), pending).await.expect("the waiting call never ran").unwrap();
+    // ListSessions without a token is refused as an operator's call: what matters is that it ran.
+    assert_eq!(done, Err(Code::PermissionDenied));
+    drop(open);
+    app.stop().await;
+}

@@ -33,6 +33,12 @@ pub struct GrpcOptions {
     /// at once with `RESOURCE_EXHAUSTED` (load shedding, not queueing). 0 means no limit.
     /// A streaming call counts until its response starts. Default 1024.
     pub concurrency_limit: usize,
+    /// Most HTTP/2 streams (calls) open at once on one connection, advertised to the client
+    /// (`SETTINGS_MAX_CONCURRENT_STREAMS`): a client opening more waits for one to end. Open
+    /// `StepStream`s count, and so do calls the concurrency limit above would not see (an
+    /// open stream counts against it only until its response starts), so this bounds what one
+    /// connection can hold (50,000 open streams took 0.6 GB). Default 256.
+    pub max_streams_per_connection: u32,
     /// Serve TLS (HTTP/2 over rustls) with this identity instead of plaintext. Default: none.
     pub tls: Option<crate::api::tls::TlsIdentity>,
 }
@@ -44,6 +50,7 @@ impl Default for GrpcOptions {
             max_message_bytes: 4 * 1024 * 1024,
             stream_idle_timeout: Duration::from_secs(30),
             concurrency_limit: 1024,
+            max_streams_per_connection: 256,
             tls: None,
         }
     }
@@ -57,6 +64,7 @@ impl std::fmt::Debug for GrpcOptions {
             .field("max_message_bytes", &self.max_message_bytes)
             .field("stream_idle_timeout", &self.stream_idle_timeout)
             .field("concurrency_limit", &self.concurrency_limit)
+            .field("max_streams_per_connection", &self.max_streams_per_connection)
             .field("tls", &self.tls.is_some())
             .finish()
     }
@@ -183,6 +191,7 @@ pub async fn serve(
     }
     let served = builder
         .tcp_nodelay(true)
+        .max_concurrent_streams(Some(opts.max_streams_per_connection.max(1)))
         .layer(shedding)
         .add_service(health_service)
         .add_optional_service(open)
