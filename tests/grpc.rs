@@ -400,11 +400,11 @@ async fn wrong_vector_lengths_are_named() {
     let mut req = step_req(&id, 0);
     req.reference =
         Some(pb::Reference { kind: Some(reference::Kind::Setpoint(pb::Setpoint { values: vec![1.0; 7] })) });
-    assert_invalid(app.step(req).await, "reference.setpoint.values");
+    assert_invalid(app.step(req).await, "reference.setpoint");
     let mut req = step_req(&id, 0);
     req.reference =
         Some(pb::Reference { kind: Some(reference::Kind::Preview(pb::Preview { values: vec![1.0; 9] })) });
-    assert_invalid(app.step(req).await, "reference.preview.values");
+    assert_invalid(app.step(req).await, "reference.preview");
 
     assert_invalid(
         create(&mut app, with_controller(pb::ControllerConfig { q: vec![1.0; 7], ..Default::default() }))
@@ -451,7 +451,8 @@ async fn nan_is_refused_naming_the_entry() {
             values: [vec![0.0; 8], vec![0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]].concat(),
         })),
     });
-    assert_invalid(app.step(req).await, "reference.preview.values[9]");
+    // Named as REST names it: row 1, column 1 of the preview (the flattened value 9).
+    assert_invalid(app.step(req).await, "reference.preview[1][1]");
 
     assert_invalid(
         create(&mut app, with_controller(pb::ControllerConfig { ts: Some(f64::NAN), ..Default::default() }))
@@ -810,13 +811,14 @@ async fn an_invalid_mission_names_the_json_path() {
     let bad = |json: &str| pb::RunMissionRequest { mission_json: json.into(), include_trajectory: false };
     assert_invalid(
         app.client.run_mission(bad(r#"{"controller": {"ny": 0}}"#)).await,
-        "mission_json.controller.ny",
+        "controller.ny",
     );
     assert_invalid(
         app.client.run_mission(bad(r#"{"plant": {"gravity": -1}}"#)).await,
-        "mission_json.plant.gravity",
+        "plant.gravity",
     );
-    assert_invalid(app.client.run_mission(bad(r#"{"duration": 1e9}"#)).await, "mission_json.duration");
+    assert_invalid(app.client.run_mission(bad(r#"{"duration": 1e9}"#)).await, "duration");
+    // The document as a whole is its request field.
     assert_invalid(app.client.run_mission(bad("not json")).await, "mission_json");
     app.stop().await;
 }
@@ -903,9 +905,9 @@ async fn an_invalid_sweep_entry_is_named_before_anything_runs() {
         .client
         .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: false })
         .await;
-    assert_invalid(r.map(|_| ()), "missions_json[1].controller.nu");
+    assert_invalid(r.map(|_| ()), "missions[1].controller.nu");
     let r = app.client.run_sweep(pb::RunSweepRequest::default()).await;
-    assert_invalid(r.map(|_| ()), "missions_json");
+    assert_invalid(r.map(|_| ()), "missions");
     app.stop().await;
 }
 

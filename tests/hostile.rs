@@ -166,7 +166,7 @@ async fn a_mission_of_a_billion_steps_is_refused_naming_duration_grpc() {
     for body in LONG_MISSIONS {
         let started = Instant::now();
         let req = pb::RunMissionRequest { mission_json: body.into(), include_trajectory: true };
-        assert_invalid(app.client.run_mission(req).await, "mission_json.duration");
+        assert_invalid(app.client.run_mission(req).await, "duration");
         assert!(started.elapsed() < REFUSED_WITHIN, "{body}: refused only after {:?}", started.elapsed());
     }
 }
@@ -225,12 +225,12 @@ async fn a_sweep_of_a_million_missions_is_refused_before_they_are_decoded_grpc()
     // Counting them is instant; decoding a million missions first took seconds and gigabytes.
     let started = Instant::now();
     let req = pb::RunSweepRequest { missions_json: vec![String::new(); 1_000_000], include_trajectories: false };
-    assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions_json");
+    assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions");
     assert!(started.elapsed() < REFUSED_WITHIN, "refused only after {:?}", started.elapsed());
-    // A million texts that are not JSON: the refusal names the count, not `missions_json[0]`,
+    // A million texts that are not JSON: the refusal names the count, not `missions[0]`,
     // so the count was checked before the first text was decoded.
     let req = pb::RunSweepRequest { missions_json: vec!["x".into(); 1_000_000], include_trajectories: false };
-    assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions_json");
+    assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions");
     // Over the 4 MiB message limit (as 10⁷ texts would be; one 5 MiB text shows the same
     // refusal without half a gigabyte of test strings).
     let too_big = pb::RunSweepRequest { missions_json: vec!["x".repeat(5 << 20)], include_trajectories: false };
@@ -282,7 +282,7 @@ async fn horizons_of_a_hundred_thousand_are_refused_naming_the_horizon_grpc() {
         assert_invalid(app.client.create_session(req).await, field);
         let mission =
             pb::RunMissionRequest { mission_json: format!(r#"{{"controller": {json}}}"#), include_trajectory: false };
-        assert_invalid(app.client.run_mission(mission).await, &format!("mission_json.{field}"));
+        assert_invalid(app.client.run_mission(mission).await, field);
     }
     assert_eq!(svc.sessions.len(), 0, "a refused create left a session");
 }
@@ -544,13 +544,13 @@ async fn bad_step_data_is_refused_naming_the_entry_and_changes_nothing_grpc() {
         (pb::StepRequest { state: with_entry(16, 15, f64::NAN), ..base() }, "state[15]"),
         (pb::StepRequest { state: zeros(100_000), ..base() }, "state"),
         (pb::StepRequest { outputs: zeros(100_000), ..base() }, "outputs"),
-        (pb::StepRequest { reference: setpoint(with_entry(8, 2, f64::NAN)), ..base() }, "reference.setpoint.values[2]"),
+        (pb::StepRequest { reference: setpoint(with_entry(8, 2, f64::NAN)), ..base() }, "reference.setpoint[2]"),
         (
             pb::StepRequest { reference: preview(with_entry(16, 9, f64::INFINITY)), ..base() },
-            "reference.preview.values[9]",
+            "reference.preview[1][1]",
         ),
-        (pb::StepRequest { reference: preview(zeros(8 * 1_000_000)), ..base() }, "reference.preview.values"),
-        (pb::StepRequest { reference: preview(zeros(8 * 1_000_000 + 1)), ..base() }, "reference.preview.values"),
+        (pb::StepRequest { reference: preview(zeros(8 * 1_000_000)), ..base() }, "reference.preview"),
+        (pb::StepRequest { reference: preview(zeros(8 * 1_000_000 + 1)), ..base() }, "reference.preview"),
         // A malformed retry of the last index is refused too.
         (pb::StepRequest { k: 0, outputs: with_entry(8, 1, f64::NAN), ..base() }, "outputs[1]"),
     ];

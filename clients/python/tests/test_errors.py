@@ -56,7 +56,8 @@ def test_non_finite_output_names_the_entry(client: BaseClient, key: tuple[str, s
     assert "finite" in e.value.description
     with pytest.raises(InvalidArgument) as e:
         client.run_mission({"duration": float("nan")})
-    assert e.value.field in ("body", "mission_json.duration")  # REST: refused before sending
+    # REST: refused before sending; gRPC: the server names the field in the document.
+    assert e.value.field in ("body", "duration", "mission_json")
 
 
 def test_wrong_k_is_a_failed_precondition(client: BaseClient, key: tuple[str, str]) -> None:
@@ -116,7 +117,7 @@ def test_full_state_session_needs_the_state(client: BaseClient) -> None:
 def test_invalid_mission_names_the_field(client: BaseClient) -> None:
     with pytest.raises(InvalidArgument) as e:
         client.run_mission({"duration": -1})
-    assert e.value.field in ("duration", "mission_json.duration")
+    assert e.value.field == "duration"  # the same path on both transports
     assert e.value.field.endswith("duration")
     with pytest.raises(InvalidArgument) as e:
         client.run_mission({"no_such_field": 1})

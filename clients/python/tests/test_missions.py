@@ -100,7 +100,7 @@ def test_sweep_isolates_a_mission_that_cannot_fly(client: BaseClient) -> None:
 def test_sweep_with_an_invalid_mission_names_it(client: BaseClient) -> None:
     with pytest.raises(InvalidArgument) as e:
         client.run_sweep([{"duration": 0.5}, {"duration": 0}])
-    assert e.value.field in ("missions[1].duration", "missions_json[1].duration")
+    assert e.value.field == "missions[1].duration"  # the same path on both transports
 
 
 def test_paper_scenario_document(rest_client: RestClient) -> None:

@@ -7,7 +7,7 @@ use tonic_types::StatusExt;
 
 /// Everything a call can fail with, the same on both transports.
 ///
-/// Field paths (`outputs`, `controller.ny`, `reference.preview.values[9]`) are the server's:
+/// Field paths (`outputs`, `controller.ny`, `reference.preview[1][1]`) are the server's:
 /// dotted paths from the root of the request (for missions: of the mission document).
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]

@@ -253,9 +253,9 @@ impl GrpcClient {
             include_trajectories: true,
         };
         let mut events =
-            self.raw().run_sweep(request).await.map_err(|s| Error::from(s).map_field(sweep_field))?.into_inner();
+            self.raw().run_sweep(request).await.map_err(Error::from)?.into_inner();
         let mut slots: Vec<Option<Result<MissionResult>>> = missions.iter().map(|_| None).collect();
-        while let Some(event) = events.message().await.map_err(|s| Error::from(s).map_field(sweep_field))? {
+        while let Some(event) = events.message().await.map_err(Error::from)? {
             match event.event {
                 Some(pb::sweep_event::Event::Progress(p)) => {
                     on_progress(SweepProgress { done: p.done, total: p.total })
@@ -273,7 +273,7 @@ impl GrpcClient {
                         None => {
                             let fields: Vec<(String, String)> =
                                 item.error.into_iter().map(|e| (e.field, e.description)).collect();
-                            Err(Error::from_code(Code::InvalidArgument, "", &fields).map_field(|f| item_field(i, f)))
+                            Err(Error::from_code(Code::InvalidArgument, "", &fields))
                         }
                     });
                 }
@@ -407,34 +407,16 @@ impl StepStream {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Field names: the server names the request's fields; report them as the REST API does.
+// Field names: the server names fields as the REST API does (`duration`, `missions[2].…`,
+// `reference.preview[1][7]`); only a mission document as a whole is its request field.
 // ---------------------------------------------------------------------------------------------
 
-/// `mission_json.duration` → `duration`; `mission_json` → `body`.
+/// `mission_json` (the document as a whole) → `body`, as REST names it.
 fn mission_field(f: &str) -> String {
-    match f.strip_prefix("mission_json") {
-        Some("") => "body".into(),
-        Some(rest) => rest.strip_prefix('.').unwrap_or(rest).to_string(),
-        None => f.to_string(),
-    }
-}
-
-/// `missions_json[2].duration` → `missions[2].duration`.
-fn sweep_field(f: &str) -> String {
-    match f.strip_prefix("missions_json") {
-        Some(rest) => format!("missions{rest}"),
-        None => f.to_string(),
-    }
-}
-
-/// A failed sweep item's field relative to its mission: `missions_json[2].duration` →
-/// `duration`; `missions_json[2]` → `mission`.
-fn item_field(i: usize, f: &str) -> String {
-    let prefix = format!("missions_json[{i}]");
-    match f.strip_prefix(&prefix) {
-        Some("") => "mission".into(),
-        Some(rest) => rest.strip_prefix('.').unwrap_or(rest).to_string(),
-        None => f.to_string(),
+    if f == "mission_json" {
+        "body".into()
+    } else {
+        f.to_string()
     }
 }
 
@@ -597,11 +579,8 @@ mod tests {
 
     #[test]
     fn fields_follow_the_rest_names() {
-        assert_eq!(mission_field("mission_json.controller.ny"), "controller.ny");
+        assert_eq!(mission_field("controller.ny"), "controller.ny");
         assert_eq!(mission_field("mission_json"), "body");
-        assert_eq!(sweep_field("missions_json[2].duration"), "missions[2].duration");
-        assert_eq!(item_field(2, "missions_json[2].duration"), "duration");
-        assert_eq!(item_field(2, "missions_json[2]"), "mission");
     }
 
     #[test]

@@ -12,7 +12,7 @@ use crate::api::{metrics, parse_mission};
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{MissionSpec, Service, ServiceError, SweepJobs};
 
-use super::convert::{self, step_field, sweep_field};
+use super::convert;
 use super::credentials::{SessionMetadata, SESSION_ID_METADATA};
 use super::pb::{self, controller_server::Controller};
 use super::status::{code_name, Fault};
@@ -101,7 +101,7 @@ fn step(
     let reply = service
         .sessions
         .step(&id, &meta.secret, &input)
-        .map_err(|e| Fault::from_session(&e, meta.has_secret()).map_field(step_field))?;
+        .map_err(|e| Fault::from_session(&e, meta.has_secret()))?;
     let out = convert::step_reply(&reply);
     metrics::record_step(transport, started.elapsed(), &reply);
     Ok(out)
@@ -355,9 +355,11 @@ impl Controller for ControllerService {
         let jobs = self.service.jobs.clone();
         // Decoding, flying and encoding are all CPU work: off the async runtime.
         let r = blocking(move || {
+            // Fields inside the document are named as REST names them (`duration`); the
+            // document as a whole is `mission_json`.
             let spec = parse_mission(mission_text(&req.mission_json))
-                .map_err(|e| Fault::from_input(e).under("mission_json"))?;
-            let result = jobs.run_one(&spec).map_err(|e| Fault::from_service(&e).under("mission_json"))?;
+                .map_err(|e| Fault::from_input(e).or_named("mission_json"))?;
+            let result = jobs.run_one(&spec).map_err(|e| Fault::from_service(&e).or_named("mission_json"))?;
             Ok::<_, Fault>(convert::mission_result(labels(&spec), &result, req.include_trajectory))
         })
         .await
@@ -381,14 +383,14 @@ impl Controller for ControllerService {
             // check in `start` refused them.
             jobs.limits()
                 .check_sweep_size(req.missions_json.len())
-                .map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
+                .map_err(|e| Fault::from_service(&e).into_status())?;
             let specs = blocking(move || {
                 req.missions_json
                     .iter()
                     .enumerate()
                     .map(|(i, text)| {
                         parse_mission(mission_text(text))
-                            .map_err(|e| Fault::from_input(e).under(&format!("missions_json[{i}]")))
+                            .map_err(|e| Fault::from_input(e).under(&format!("missions[{i}]")))
                     })
                     .collect::<Result<Vec<_>, Fault>>()
             })
@@ -396,7 +398,7 @@ impl Controller for ControllerService {
             .map_err(Status::from)?;
             let id = jobs
                 .start(specs)
-                .map_err(|e| Fault::from_service(&e).map_field(sweep_field).into_status())?;
+                .map_err(|e| Fault::from_service(&e).into_status())?;
             let (tx, rx) = mpsc::channel(16);
             tokio::spawn(drive_sweep(jobs, id, include, tx));
             Ok(Response::new(Box::pin(ReceiverStream::new(rx)) as BoxStream<pb::SweepEvent>))
@@ -471,8 +473,11 @@ async fn drive_sweep(
                 }
             }
             Err(e) => {
-                let fault = Fault::from_service(e).under(&format!("missions_json[{i}]"));
-                pb::SweepItem { index: i as u64, result: None, error: fault.field_errors() }
+                // Named relative to the mission, as REST's failed items are (`duration`, or
+                // `mission` for the mission as a whole).
+                let e = crate::api::InputError::from(e.clone());
+                let error = vec![pb::FieldError { field: e.path, description: e.message }];
+                pb::SweepItem { index: i as u64, result: None, error }
             }
         };
         if tx.send(Ok(pb::SweepEvent { event: Some(pb::sweep_event::Event::Item(item)) })).await.is_err() {

@@ -153,7 +153,7 @@ pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fa
         Some(pb::reference::Kind::Preview(p)) => {
             if p.values.is_empty() || p.values.len() % NY != 0 {
                 return Err(Fault::invalid(
-                    "reference.preview.values",
+                    "reference.preview",
                     format!(
                         "expected rows of {NY} outputs (a positive multiple of {NY} values), got {} values",
                         p.values.len()
@@ -165,37 +165,6 @@ pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fa
     };
     let input = StepInput { k: req.k, outputs: req.outputs, state: list(req.state), reference };
     Ok((req.session_id, input))
-}
-
-/// The service names a step's reference as its domain vectors (`reference.setpoint[2]`,
-/// `reference.preview[3][1]`); the request carries them as `reference.setpoint.values[2]` and a
-/// flattened `reference.preview.values[25]`.
-pub(crate) fn step_field(field: &str) -> String {
-    if let Some(rest) = field.strip_prefix("reference.setpoint") {
-        return format!("reference.setpoint.values{rest}");
-    }
-    if let Some(rest) = field.strip_prefix("reference.preview") {
-        fn index(s: &str) -> Option<(&str, &str)> {
-            s.strip_prefix('[').and_then(|s| s.split_once(']'))
-        }
-        if let Some((row, tail)) = index(rest) {
-            if let (Ok(row), Some((col, ""))) = (row.parse::<usize>(), index(tail)) {
-                if let Ok(col) = col.parse::<usize>() {
-                    return format!("reference.preview.values[{}]", row * NY + col);
-                }
-            }
-        }
-        return "reference.preview.values".into();
-    }
-    field.to_string()
-}
-
-/// A sweep's limits name its missions `missions[i].…`; the request calls them `missions_json`.
-pub(crate) fn sweep_field(field: &str) -> String {
-    match field.strip_prefix("missions") {
-        Some(rest) => format!("missions_json{rest}"),
-        None => field.to_string(),
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -312,16 +281,6 @@ pub(crate) fn mission_result(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn step_fields_follow_the_request() {
-        assert_eq!(step_field("outputs[3]"), "outputs[3]");
-        assert_eq!(step_field("reference.setpoint"), "reference.setpoint.values");
-        assert_eq!(step_field("reference.setpoint[2]"), "reference.setpoint.values[2]");
-        assert_eq!(step_field("reference.preview[3][1]"), "reference.preview.values[25]");
-        assert_eq!(step_field("reference.preview"), "reference.preview.values");
-        assert_eq!(sweep_field("missions[2].duration"), "missions_json[2].duration");
-    }
 
     #[test]
     fn empty_config_is_the_tuned_preset() {

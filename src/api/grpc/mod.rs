@@ -7,7 +7,9 @@
 //! `grpc.health.v1.Health` and server reflection (v1 and v1alpha), until a shutdown future
 //! completes. Only this module maps [`crate::service::ServiceError`] to [`tonic::Status`]:
 //! validation failures are `INVALID_ARGUMENT` with `google.rpc.BadRequest` field violations
-//! whose `field` is the dotted request path (`controller.ny`, `outputs[3]`,
+//! whose `field` is the dotted path REST names too (`controller.ny`, `outputs[3]`,
+//! `reference.preview[1][7]` for the flattened preview's value 15, `duration` inside a
+//! `mission_json`, `missions[2].…` inside a sweep's `missions_json`,
 //! `controller.constraints.outputs.lower[6]`).
 //!
 //! Every call on a session carries the session's secret as the metadata

@@ -119,9 +119,12 @@ impl Fault {
         self
     }
 
-    /// Renames the field (the service's names to the request's).
-    pub fn map_field(mut self, f: impl FnOnce(&str) -> String) -> Self {
-        self.field = f(&self.field);
+    /// Names a fault about a nested document as a whole `name` (the request field holding
+    /// it); a fault about a field inside keeps the document's path, as REST names it.
+    pub fn or_named(mut self, name: &str) -> Self {
+        if self.field.is_empty() {
+            self.field = name.to_string();
+        }
         self
     }
 
