@@ -120,8 +120,9 @@ pub struct ServeArgs {
     /// Most sessions alive at once.
     #[arg(long, env = "PAYLOAD_MPC_MAX_SESSIONS", default_value_t = 10_000)]
     pub max_sessions: usize,
-    /// Largest controller design a session may ask for (MiB): long horizons with long control
-    /// horizons take memory and build time for every distinct design.
+    /// Largest controller design a session, a mission or a sweep's mission may ask for (MiB):
+    /// long horizons with long control horizons take memory and build time for every distinct
+    /// design.
     #[arg(long, env = "PAYLOAD_MPC_MAX_DESIGN_MB", default_value_t = 64)]
     pub max_design_mb: usize,
     /// Seconds after which an unused session is evicted.
@@ -440,6 +441,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let work = WorkLimits {
         max_sweep_missions: args.max_sweep_missions,
         max_mission_steps: args.max_mission_steps,
+        max_design_bytes: args.max_design_mb.saturating_mul(1 << 20),
         ..WorkLimits::default()
     };
     if let Some(t) = &args.auth_token {
@@ -680,6 +682,8 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
             Termination::PlantError(msg) => format!("plant error: {msg}"),
             Termination::PolicyError(msg) => format!("controller error: {msg}"),
             Termination::Diverged(msg) => format!("diverged: {msg}"),
+            // A way of ending added to the library later.
+            other => format!("{other:?}"),
         };
         let _ = writeln!(
             out,

@@ -7,6 +7,7 @@ use super::{ModelError, Params, NU, NX, NY, OUTPUT_STATE_INDEX};
 /// Which coefficients the linear model uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum Coefficients {
     /// Derived from the nonlinear model (docs/model.md §3 formulas). The default.
     #[default]

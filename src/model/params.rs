@@ -46,6 +46,7 @@ impl Default for Params {
 
 /// Errors of the physics layer: bad parameters, or a state the model cannot evaluate.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum ModelError {
     /// A parameter is non-finite or non-positive.
     #[error("parameter `{name}` must be a finite positive number, got {value}")]

@@ -41,6 +41,7 @@ pub struct Measurement<'a> {
 /// The graded outcome of a step. Numerical trouble is a status, never an error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum Status {
     /// The QP optimum with every soft constraint met (or the baseline law's answer).
     Optimal,
@@ -78,6 +79,7 @@ impl Status {
 /// Which computation produced the input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum SolvePath {
     /// The unconstrained optimum already satisfied every bound (or the unconstrained law).
     ClosedForm,
@@ -214,9 +216,63 @@ struct Design {
     lqr: Option<DMatrix<f64>>,
 }
 
-/// Designs alive in the process, looked up by settings. Weak, so that a design goes when its
-/// last controller does; the lock is held only to look up or insert, never to build.
-static DESIGNS: Mutex<Vec<Weak<Design>>> = Mutex::new(Vec::new());
+/// Shared controller designs: the controllers built through one cache share the read-only
+/// matrices of equal settings (models, predictions, the QP's factorisation, the Kalman gains),
+/// so a design is built once for many sessions or missions, not once each.
+///
+/// A cheap-clone handle, owned by whoever wants the sharing (the service's sessions, a sweep);
+/// there is no process-wide cache. It holds designs weakly: a design goes when its last
+/// controller does. The lock is held only to look up or insert, never to build.
+#[derive(Debug, Clone, Default)]
+pub struct DesignCache {
+    designs: Arc<Mutex<Vec<Weak<Design>>>>,
+}
+
+impl DesignCache {
+    /// An empty cache.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A controller for `settings`, on the cached design when one with equal settings is alive
+    /// (else a new design, then cached). As [`Controller::new`] otherwise.
+    pub fn controller(&self, settings: Settings) -> Result<Controller, MpcError> {
+        Ok(Controller::on(self.design(settings)?))
+    }
+
+    /// How many designs are alive in this cache.
+    pub fn len(&self) -> usize {
+        self.lock().iter().filter(|w| w.strong_count() > 0).count()
+    }
+
+    /// Whether no design is alive in this cache.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Weak<Design>>> {
+        // Plain data: a panic elsewhere cannot leave it half-written.
+        self.designs.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn design(&self, settings: Settings) -> Result<Arc<Design>, MpcError> {
+        let lookup = |designs: &mut Vec<Weak<Design>>| {
+            designs.retain(|w| w.strong_count() > 0);
+            designs.iter().filter_map(Weak::upgrade).find(|d| d.settings == settings)
+        };
+        if let Some(d) = lookup(&mut self.lock()) {
+            return Ok(d);
+        }
+        let built = Arc::new(Design::build(settings.clone())?);
+        let mut designs = self.lock();
+        // Another thread may have built the same design meanwhile: keep one.
+        if let Some(d) = lookup(&mut designs) {
+            return Ok(d);
+        }
+        designs.push(Arc::downgrade(&built));
+        Ok(built)
+    }
+}
 
 /// A ready-to-step predictive controller (or baseline) with its estimator and memory.
 pub struct Controller {
@@ -287,25 +343,6 @@ fn target_map(model: &LinearModel, steady: &DMatrix<f64>) -> DMatrix<f64> {
 }
 
 impl Design {
-    /// The shared design for these settings: an existing one, or a new one.
-    fn shared(settings: Settings) -> Result<Arc<Self>, MpcError> {
-        let lookup = |designs: &mut Vec<Weak<Design>>| {
-            designs.retain(|w| w.strong_count() > 0);
-            designs.iter().filter_map(Weak::upgrade).find(|d| d.settings == settings)
-        };
-        if let Some(d) = lookup(&mut DESIGNS.lock().unwrap_or_else(|p| p.into_inner())) {
-            return Ok(d);
-        }
-        let built = Arc::new(Self::build(settings.clone())?);
-        let mut designs = DESIGNS.lock().unwrap_or_else(|p| p.into_inner());
-        // Another thread may have built the same design meanwhile: keep one.
-        if let Some(d) = lookup(&mut designs) {
-            return Ok(d);
-        }
-        designs.push(Arc::downgrade(&built));
-        Ok(built)
-    }
-
     fn build(settings: Settings) -> Result<Self, MpcError> {
         settings.validate()?;
         let s = &settings;
@@ -406,9 +443,14 @@ impl Design {
 
 impl Controller {
     /// Validates the settings and builds everything a step needs: model, predictions, QP,
-    /// solvers, estimator. Controllers with equal settings share their (read-only) matrices.
+    /// solvers, estimator. A [`DesignCache`] builds controllers that share the read-only part
+    /// with others of equal settings; this one has its own.
     pub fn new(settings: Settings) -> Result<Self, MpcError> {
-        let design = Design::shared(settings)?;
+        Ok(Self::on(Arc::new(Design::build(settings)?)))
+    }
+
+    /// A controller at its initial state on `design`.
+    fn on(design: Arc<Design>) -> Self {
         let (n, m) = (design.layout.n(), design.layout.m());
         let u_eq = design.settings.params.hover_input();
         let lag_decay = Input::from_fn(|i, _| {
@@ -419,7 +461,7 @@ impl Controller {
                 0.0
             }
         });
-        Ok(Self {
+        Self {
             active_set: design.active_set.clone(),
             clarabel: None,
             estimator: design.estimator.clone(),
@@ -433,7 +475,7 @@ impl Controller {
             b: vec![0.0; m],
             z: vec![0.0; n],
             duals: vec![0.0; m],
-        })
+        }
     }
 
     /// The settings this controller was built from.

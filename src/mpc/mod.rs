@@ -11,7 +11,7 @@ mod riccati;
 mod settings;
 
 pub use policy::ControllerPolicy;
-pub use controller::{ControlOutput, Controller, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
+pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
     Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_SCENARIO, MAX_HORIZON, SCENARIO_FACTORS,

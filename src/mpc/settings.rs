@@ -7,6 +7,7 @@ use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OU
 /// Which control law the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum ControllerKind {
     /// The constrained MPC of the paper (eq. 30–32), soft constraints by default.
     #[default]
@@ -32,6 +33,7 @@ impl ControllerKind {
 /// How the controller obtains the state it predicts from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum EstimatorKind {
     /// The paper's independent model: the linear model run in parallel, fed the applied inputs;
     /// the output residual d̂ is held over the horizon. Weak on the nonlinear plant.
@@ -58,6 +60,7 @@ impl EstimatorKind {
 /// Which QP path the constrained MPC uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum SolverKind {
     /// Closed form when no bound binds, else the dense dual active-set method, with Clarabel as
     /// the fallback when the active set fails. Fast and checked against Clarabel in the tests.
@@ -216,6 +219,7 @@ pub fn default_input_bounds(p: &Params) -> Bounds<NU> {
 /// How the Kalman filter predicts the next state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum KalmanPrediction {
     /// RK4 of the nonlinear model over the sample (gain from the hover linearization): a
     /// constant-gain extended Kalman filter.
@@ -650,6 +654,7 @@ fn positive(field: &str, v: f64) -> Result<(), MpcError> {
 
 /// Errors of the controller layer: settings or step inputs that cannot be used.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum MpcError {
     /// A field has a value outside what it accepts.
     #[error("`{field}`: expected {expected}, got {got}")]

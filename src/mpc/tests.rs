@@ -486,3 +486,31 @@ fn a_modelled_lag_extends_the_prediction_and_survives_a_restore() {
     bad.actuator[1] = f64::NAN;
     assert!(b.set_state(&bad).is_err());
 }
+
+#[test]
+fn a_design_cache_shares_equal_settings_and_lets_designs_go_with_their_controllers() {
+    let cache = DesignCache::new();
+    let a = cache.controller(Settings::tuned()).unwrap();
+    let b = cache.controller(Settings::tuned()).unwrap();
+    assert_eq!(cache.len(), 1, "equal settings share one design");
+    let mut other = Settings::tuned();
+    other.ny = 12;
+    let c = cache.controller(other).unwrap();
+    assert_eq!(cache.len(), 2);
+    // A controller built on its own is in no cache.
+    let own = Controller::new(Settings::tuned()).unwrap();
+    assert_eq!(cache.len(), 2);
+    // Shared or not, they step alike.
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(Output::zeros()) };
+    let (mut a, mut own) = (a, own);
+    assert_eq!(a.step(&m).unwrap().u, own.step(&m).unwrap().u);
+    drop((a, c));
+    assert_eq!(cache.len(), 1, "b still holds the tuned design");
+    drop(b);
+    assert!(cache.is_empty(), "a design goes with its last controller");
+    // An invalid design is an error, and nothing is cached.
+    let mut bad = Settings::tuned();
+    bad.ny = 0;
+    assert!(cache.controller(bad).is_err());
+    assert!(cache.is_empty());
+}

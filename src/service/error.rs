@@ -9,6 +9,7 @@ use crate::sim::SimError;
 /// Errors of the service layer. Numerical outcomes (a softened or infeasible step, a mission
 /// that diverges) are not errors: they are statuses and terminations in the results.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum ServiceError {
     /// The controller settings are invalid (fields are under `controller.`).
     #[error("{}: {}", self.field(), self.reason())]

@@ -7,7 +7,7 @@ use std::time::Instant;
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::sim::MissionResult;
 
-use super::mission::{run_sweep, MissionSpec};
+use super::mission::{run_sweep_on, MissionSpec};
 use super::ServiceError;
 
 /// Limits on missions and sweeps, checked before any work starts.
@@ -26,6 +26,10 @@ pub struct WorkLimits {
     /// Worker threads for sweeps. Default: one less than the cores (at least one), so that
     /// controller steps keep a core while a sweep runs.
     pub sweep_threads: usize,
+    /// Largest controller design one mission may build (bytes, estimated from its settings
+    /// before anything is built), as [`super::Limits::max_design_bytes`] is for sessions.
+    /// Default 64 MiB.
+    pub max_design_bytes: usize,
 }
 
 impl Default for WorkLimits {
@@ -38,6 +42,7 @@ impl Default for WorkLimits {
             max_running_sweeps: 2,
             max_kept_sweeps: 32,
             sweep_threads: cores.saturating_sub(1).max(1),
+            max_design_bytes: super::session::DEFAULT_MAX_DESIGN_BYTES,
         }
     }
 }
@@ -53,8 +58,10 @@ fn mission_steps(spec: &MissionSpec) -> u64 {
 }
 
 impl WorkLimits {
-    /// Refuses a mission that is too long, before it is built.
+    /// Refuses a mission that is too long, or whose controller design is over the budget,
+    /// before it is built.
     pub fn check_mission(&self, spec: &MissionSpec, field_prefix: &str) -> Result<(), ServiceError> {
+        super::session::check_design(&spec.controller, self.max_design_bytes, field_prefix)?;
         let steps = mission_steps(spec);
         if steps > self.max_mission_steps {
             return Err(ServiceError::invalid(
@@ -282,7 +289,7 @@ impl SweepJobs {
     }
 }
 
-/// [`run_sweep`] that skips the missions not yet started once `cancelled` is set.
+/// [`super::run_sweep`] that skips the missions not yet started once `cancelled` is set.
 fn run_sweep_cancellable(
     specs: &[MissionSpec],
     progress: &(dyn Fn(usize, usize) + Sync),
@@ -291,6 +298,8 @@ fn run_sweep_cancellable(
     // Missions are short (milliseconds), so checking between chunks is prompt enough and
     // keeps run_sweep's own parallel scheduling.
     const CHUNK: usize = 64;
+    // One cache for the whole sweep, so a design is built once, not once per chunk.
+    let designs = crate::mpc::DesignCache::new();
     let mut out = Vec::with_capacity(specs.len());
     for chunk in specs.chunks(CHUNK) {
         if cancelled.load(Ordering::Relaxed) {
@@ -300,7 +309,7 @@ fn run_sweep_cancellable(
         let base = out.len();
         let total = specs.len();
         let offset_progress = |done: usize, _t: usize| progress(base + done, total);
-        out.extend(run_sweep(chunk, Some(&offset_progress)));
+        out.extend(run_sweep_on(chunk, Some(&offset_progress), &designs));
     }
     out
 }

@@ -8,7 +8,7 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use crate::mpc::{Controller, ControllerKind, ControllerPolicy, Settings};
+use crate::mpc::{Controller, ControllerKind, ControllerPolicy, DesignCache, Settings};
 use crate::sim::{self, Mission, MissionResult, Policy, SimError};
 
 use super::ServiceError;
@@ -59,9 +59,13 @@ impl MissionSpec {
     }
 }
 
-fn policy_for(spec: &MissionSpec) -> Result<ControllerPolicy, ServiceError> {
+fn policy_for(spec: &MissionSpec, designs: Option<&DesignCache>) -> Result<ControllerPolicy, ServiceError> {
     spec.validate()?;
-    Ok(ControllerPolicy::new(Controller::new(spec.controller.clone())?))
+    let controller = match designs {
+        Some(cache) => cache.controller(spec.controller.clone())?,
+        None => Controller::new(spec.controller.clone())?,
+    };
+    Ok(ControllerPolicy::new(controller))
 }
 
 /// Builds the controller, wraps it as a simulator policy and flies the mission.
@@ -69,7 +73,7 @@ fn policy_for(spec: &MissionSpec) -> Result<ControllerPolicy, ServiceError> {
 /// `Err` only for an invalid spec; a mission that ends early (plant or policy failure) is an
 /// `Ok` whose `termination` says so.
 pub fn run_mission(spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
-    let mut policy = policy_for(spec)?;
+    let mut policy = policy_for(spec, None)?;
     Ok(sim::run(&spec.mission, &mut policy)?)
 }
 
@@ -89,9 +93,19 @@ pub fn run_compare(spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionRes
 /// Flies many specs in parallel (rayon, via [`sim::sweep`]), results in input order. Each entry
 /// is isolated: an invalid spec is that entry's `Err` (with its field), a panic becomes
 /// [`SimError::Panicked`] for that index. `progress(done, total)` as in [`sim::sweep`].
+/// Missions with equal controller settings share one design, built once.
 pub fn run_sweep(
     specs: &[MissionSpec],
     progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Vec<Result<MissionResult, ServiceError>> {
+    run_sweep_on(specs, progress, &DesignCache::new())
+}
+
+/// [`run_sweep`] with the designs of `designs` (a sweep run in chunks keeps one cache).
+pub(crate) fn run_sweep_on(
+    specs: &[MissionSpec],
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+    designs: &DesignCache,
 ) -> Vec<Result<MissionResult, ServiceError>> {
     // The sweep's factory can only return a SimError; the controller's own error (with its
     // field) is parked here per index and restored afterwards. One lock per slot, taken once.
@@ -100,7 +114,7 @@ pub fn run_sweep(
         specs.len(),
         |i| {
             let spec = &specs[i];
-            match policy_for(spec) {
+            match policy_for(spec, Some(designs)) {
                 Ok(policy) => Ok((spec.mission.clone(), Box::new(policy) as Box<dyn Policy + Send>)),
                 Err(e) => {
                     let message = e.to_string();

@@ -10,7 +10,7 @@ use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
 use crate::model::{Input, Output, NX, NY};
-use crate::mpc::{Controller, Diagnostics, Measurement, ReferenceInput, Settings, Status};
+use crate::mpc::{Controller, DesignCache, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
 use super::store::{ConfigRecord, StateRecord, Store, StoreError};
 use super::ServiceError;
@@ -112,6 +112,30 @@ pub struct Limits {
     pub max_design_bytes: usize,
 }
 
+/// Refuses `settings` whose design would take more than `limit` bytes, from the size estimate
+/// ([`Settings::design_bytes`]), before anything is built. The error names the horizon that
+/// makes it large (`{prefix}controller.nu`, or `.ny`) and the budget.
+pub(crate) fn check_design(settings: &Settings, limit: usize, prefix: &str) -> Result<(), ServiceError> {
+    let bytes = settings.design_bytes();
+    if bytes <= limit {
+        return Ok(());
+    }
+    let (field, value) = if settings.nu >= 10 { ("nu", settings.nu) } else { ("ny", settings.ny) };
+    let mib = |b: usize| b as f64 / f64::from(1 << 20);
+    Err(ServiceError::invalid(
+        &format!("{prefix}controller.{field}"),
+        format!(
+            "a design of at most {:.0} MiB (this server's limit); ny = {} with nu = {} needs about {:.0} MiB: lower ny \
+             or nu",
+            mib(limit),
+            settings.ny,
+            settings.nu,
+            mib(bytes)
+        ),
+        value,
+    ))
+}
+
 /// Default [`Limits::max_design_bytes`].
 pub const DEFAULT_MAX_DESIGN_BYTES: usize = 64 << 20;
 
@@ -191,6 +215,9 @@ struct Inner {
     clock: Box<dyn Clock>,
     /// Where sessions are kept across restarts; `None` keeps them in memory only.
     store: Option<Store>,
+    /// The controller designs the sessions share: many sessions with one settings hold one
+    /// copy of its matrices, and a new session on a live design is built in microseconds.
+    designs: DesignCache,
     /// Put before every new session id (`name.`), empty without an instance name.
     id_prefix: String,
 }
@@ -285,7 +312,7 @@ impl Sessions {
 
     /// An empty store with these limits and a clock of the caller's.
     pub fn with_clock(limits: Limits, clock: impl Clock) -> Self {
-        Self::from_parts(limits, Box::new(clock), HashMap::new(), None)
+        Self::from_parts(limits, Box::new(clock), HashMap::new(), None, DesignCache::new())
     }
 
     fn from_parts(
@@ -293,6 +320,7 @@ impl Sessions {
         clock: Box<dyn Clock>,
         sessions: HashMap<String, Arc<Mutex<Session>>>,
         store: Option<Store>,
+        designs: DesignCache,
     ) -> Self {
         let inner = Inner {
             map: Mutex::new(sessions),
@@ -300,6 +328,7 @@ impl Sessions {
             limits,
             clock,
             store,
+            designs,
             id_prefix: String::new(),
         };
         Self { inner: Arc::new(inner) }
@@ -314,12 +343,13 @@ impl Sessions {
         let (store, stored) = Store::open(path)?;
         let now = clock.now();
         let mut map = HashMap::with_capacity(stored.len());
+        let designs = DesignCache::new();
         for s in stored {
             let bad = |reason: String| StoreError {
                 path: path.display().to_string(),
                 reason: format!("session {}: {reason}", s.id),
             };
-            let mut controller = Controller::new(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
+            let mut controller = designs.controller(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
             controller.set_state(&s.state.controller).map_err(|e| bad(e.to_string()))?;
             // The kept replies are the last steps', consecutive, ending just before next_k.
             let next_k = s.state.next_k;
@@ -343,7 +373,7 @@ impl Sessions {
             };
             map.insert(s.id, Arc::new(Mutex::new(session)));
         }
-        Ok(Self::from_parts(limits, Box::new(clock), map, Some(store)))
+        Ok(Self::from_parts(limits, Box::new(clock), map, Some(store), designs))
     }
 
     /// Whether changes wait for the store's commit (an fsync, hundreds of µs): callers on an
@@ -413,29 +443,11 @@ impl Sessions {
         }
         // Cheap (microseconds), so a bad request hears what is wrong even when the store is full.
         config.settings.validate().map_err(ServiceError::Controller)?;
-        let (bytes, limit) = (config.settings.design_bytes(), self.inner.limits.max_design_bytes);
-        if bytes > limit {
-            let s = &config.settings;
-            // Name the horizon that makes it large.
-            let (field, value) = if s.nu >= 10 { ("nu", s.nu) } else { ("ny", s.ny) };
-            let mib = |b: usize| b as f64 / f64::from(1 << 20);
-            return Err(ServiceError::Controller(crate::mpc::MpcError::invalid(
-                field,
-                format!(
-                    "a design of at most {:.0} MiB (this server's limit); ny = {} with nu = {} needs about {:.0} MiB: \
-                     lower ny or nu",
-                    mib(limit),
-                    s.ny,
-                    s.nu,
-                    mib(bytes)
-                ),
-                value,
-            )));
-        }
+        check_design(&config.settings, self.inner.limits.max_design_bytes, "")?;
         let slot = self.reserve()?;
         // Build outside the map lock: a controller takes about a millisecond (a design at the
         // largest horizon, far longer).
-        let controller = Controller::new(config.settings.clone()).map_err(ServiceError::Controller)?;
+        let controller = self.inner.designs.controller(config.settings.clone()).map_err(ServiceError::Controller)?;
         let now = self.inner.clock.now();
         let secret = random_hex::<32>();
         let session =

@@ -183,6 +183,24 @@ fn a_design_past_the_size_limit_is_refused_before_it_is_built_naming_the_horizon
 }
 
 #[test]
+fn a_mission_or_sweep_past_the_design_limit_is_refused_before_it_is_built() {
+    let jobs = SweepJobs::new(WorkLimits::default());
+    let mut big = MissionSpec::paper();
+    (big.controller.ny, big.controller.nu) = (200, 200);
+    big.mission.duration = 0.5;
+    let started = Instant::now();
+    let e = jobs.run_one(&big).unwrap_err();
+    assert_eq!(e.field(), "controller.nu", "{e:?}");
+    assert!(e.to_string().contains("MiB"), "{e}");
+    let e = jobs.run_compare(&big).unwrap_err();
+    assert_eq!(e.field(), "controller.nu", "{e:?}");
+    let e = jobs.start(vec![short_spec(0.5), big]).unwrap_err();
+    assert_eq!(e.field(), "missions[1].controller.nu", "{e:?}");
+    // From the estimate: three builds of over a second each would be far slower.
+    assert!(started.elapsed() < Duration::from_millis(1500), "{:?}", started.elapsed());
+}
+
+#[test]
 fn concurrent_creates_never_pass_the_limit() {
     let s = Sessions::new(Limits { max_sessions: 5, ..Limits::default() });
     let created = AtomicU64::new(0);

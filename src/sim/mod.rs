@@ -36,6 +36,7 @@ pub use sweep::sweep;
 /// Errors of the simulator layer: the mission could not be started as specified.
 /// (A mission that starts and then diverges is not an error; see [`Termination`].)
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum SimError {
     /// A mission field is invalid.
     #[error("invalid mission field `{field}`: expected {expected}, got {got}")]

@@ -82,6 +82,7 @@ pub struct SampleRecord {
 
 /// How a mission ended. Numerical trouble is an outcome, not an error, so sweeps can report it.
 #[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
 pub enum Termination {
     /// Ran the full duration.
     Completed,
