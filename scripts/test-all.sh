@@ -53,9 +53,10 @@ echo "== Rust workspace" >&2
 cargo test --workspace --locked
 
 # The core alone (model, mpc, sim: no service, transport or store crate; tests/layering.rs
-# checks that Cargo.toml keeps those optional): it builds and its library example flies.
-echo "== the core alone (--no-default-features) and its example" >&2
-cargo run --locked --quiet --profile test --no-default-features --example core_mission
+# checks that Cargo.toml keeps those optional): a package that depends on the library without
+# its default features builds and flies its missions.
+echo "== the core alone (default-features = false) and its example" >&2
+cargo run --locked --quiet --profile test -p payload-mpc-core-example
 
 # The server binary the Python tests start: the one `cargo test` just built.
 export PAYLOAD_MPC_BIN="${CARGO_TARGET_DIR:-$root/target}/debug/payload-mpc"

@@ -25,7 +25,7 @@
 //!
 //! - `server` (default): `service`, `api`, `server` and the `payload-mpc` binary. Without it
 //!   (`default-features = false`) the crate is the core alone, `model`, `mpc` and `sim`, with
-//!   none of the server's dependencies (`examples/core_mission.rs`).
+//!   none of the server's dependencies (`examples/core-mission`, a package that uses it so).
 //! - `serde`: serde derives on the domain types (parameters, settings, controller state).
 //!
 //! docs/architecture.md has the whole picture.

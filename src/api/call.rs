@@ -20,6 +20,15 @@ impl std::fmt::Display for Panicked {
     }
 }
 
+impl Panicked {
+    /// The panic a `catch_unwind` (or tower-http's `CatchPanicLayer`) caught, logged.
+    pub fn caught(panic: &(dyn Any + Send)) -> Self {
+        let m = message(panic);
+        tracing::error!(panic = %m, "a call panicked");
+        Self(m)
+    }
+}
+
 fn message(panic: &(dyn Any + Send)) -> String {
     panic
         .downcast_ref::<&str>()
@@ -31,11 +40,7 @@ fn message(panic: &(dyn Any + Send)) -> String {
 /// Runs `f` here; a panic becomes [`Panicked`] instead of a dropped connection. The service's
 /// locks tolerate poisoning, so the sessions stay usable after one.
 pub fn guarded<T>(f: impl FnOnce() -> T) -> Result<T, Panicked> {
-    catch_unwind(AssertUnwindSafe(f)).map_err(|p| {
-        let m = message(p.as_ref());
-        tracing::error!(panic = %m, "a service call panicked");
-        Panicked(m)
-    })
+    catch_unwind(AssertUnwindSafe(f)).map_err(|p| Panicked::caught(p.as_ref()))
 }
 
 /// Runs `f` on the blocking pool (CPU-bound work, or work that waits for the store's fsync),

@@ -1,9 +1,11 @@
 //! The core alone, no server: fly the paper mission, then the same mission in a side wind.
 //!
-//! Builds and runs without the service, the transports or the durable store:
+//! A package of its own that depends on `payload-mpc` with `default-features = false`, so it
+//! builds and runs without the service, the transports or the durable store (and without
+//! tokio, tonic, axum or redb in its dependency tree):
 //!
 //! ```sh
-//! cargo run --release --no-default-features --example core_mission
+//! cargo run --release -p payload-mpc-core-example
 //! ```
 //!
 //! It uses the three core modules only: `model` (the plant's parameters), `mpc` (the default

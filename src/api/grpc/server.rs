@@ -189,8 +189,12 @@ pub async fn serve(
     if let Some(tls) = &opts.tls {
         builder = builder.tls_config(tls.tonic())?;
     }
+    // A panic below the services' own guards (`api::call`) is an `INTERNAL` status, not a
+    // reset stream.
+    let catch_panics = tower_http::catch_panic::CatchPanicLayer::custom(panic_status);
     let served = builder
         .tcp_nodelay(true)
+        .layer(catch_panics)
         .max_concurrent_streams(Some(opts.max_streams_per_connection.max(1)))
         .layer(shedding)
         .add_service(health_service)
@@ -203,6 +207,22 @@ pub async fn serve(
     watcher.abort();
     drop(draining_tx);
     served
+}
+
+/// The answer to a panic `CatchPanicLayer` caught: `INTERNAL` (the detail is logged).
+fn panic_status(panic: Box<dyn std::any::Any + Send>) -> tonic::codegen::http::Response<tonic::body::Body> {
+    let _ = crate::api::call::Panicked::caught(panic.as_ref());
+    tonic::Status::internal("internal error").into_http()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_caught_panic_is_internal_with_no_detail() {
+        let r = super::panic_status(Box::new("boom"));
+        assert_eq!(r.headers()["grpc-status"], "13");
+        assert_eq!(r.headers()["grpc-message"], "internal%20error");
+    }
 }
 
 /// How often the gRPC health status looks at the session store.

@@ -43,6 +43,7 @@ use axum::serve::ListenerExt;
 use axum::{BoxError, Extension, Router};
 use tower::limit::GlobalConcurrencyLimitLayer;
 use tower::ServiceBuilder;
+use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::trace::TraceLayer;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::{Modify, OpenApi};
@@ -294,6 +295,9 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
         .layer(middleware::from_fn(count_request))
         .layer(middleware::from_fn(problem_for_bare_errors))
         .layer(middleware::from_fn(end_json_with_newline))
+        // A panic anywhere below (an extractor, a middleware, a handler's own code outside
+        // `api::call`) is a problem+json 500, not a dropped connection.
+        .layer(CatchPanicLayer::custom(panic_response))
         .layer(Extension(problem::BodyLimit(opts.max_body_bytes)))
         .layer(DefaultBodyLimit::max(opts.max_body_bytes))
         .layer(TraceLayer::new_for_http())
@@ -370,6 +374,11 @@ async fn count_request(req: Request, next: Next) -> Response {
 
 /// Turns an error response that is not problem+json (axum's own 405, a rejection we did not
 /// wrap) into one, keeping its status and headers, so that every failure has one shape.
+/// The answer to a panic `CatchPanicLayer` caught: a problem+json 500 (the detail is logged).
+fn panic_response(panic: Box<dyn std::any::Any + Send>) -> Response {
+    ApiError::from(crate::api::call::Panicked::caught(panic.as_ref())).into_response()
+}
+
 /// Ends every JSON body (replies, problems, the OpenAPI document) with a newline, as a text
 /// reply on a terminal should; the body streams on unchanged, with its length one more.
 async fn end_json_with_newline(req: Request, next: Next) -> Response {
@@ -423,4 +432,23 @@ async fn problem_for_bare_errors(req: Request, next: Next) -> Response {
     parts.headers.remove(header::CONTENT_LENGTH);
     let (_, body) = fresh.into_parts();
     Response::from_parts(parts, body)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_panic_below_the_handlers_guards_is_a_problem_500() {
+        use tower::ServiceExt as _;
+        let app: Router = Router::new()
+            .route("/boom", axum::routing::get(|| async { panic!("boom") as &'static str }))
+            .layer(CatchPanicLayer::custom(panic_response));
+        let r = app.oneshot(Request::builder().uri("/boom").body(axum::body::Body::empty()).unwrap()).await.unwrap();
+        assert_eq!(r.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        assert_eq!(r.headers()[header::CONTENT_TYPE], PROBLEM_JSON);
+        let body = axum::body::to_bytes(r.into_body(), 1 << 16).await.unwrap();
+        let text = String::from_utf8_lossy(&body);
+        assert!(text.contains("internal") && !text.contains("boom"), "the panic's text is logged, not sent: {text}");
+    }
 }
