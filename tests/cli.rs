@@ -196,13 +196,14 @@ fn serve_refuses_bad_store_tls_and_instance_flags_before_serving() {
     let key_only = std::env::temp_dir().join(format!("payload-mpc-cli-{}-key.pem", std::process::id()));
     std::fs::write(&key_only, "-----BEGIN PRIVATE KEY-----\nAAAA\n-----END PRIVATE KEY-----\n").unwrap();
     let key = key_only.to_str().unwrap();
-    let cases: [(&[&str], &str); 8] = [
+    let cases: [(&[&str], &str); 9] = [
         (&["--ephemeral", "--instance", "Bad_Name"], "--instance"),
         // An empty token would serve openly while claiming auth; a non-ASCII one cannot travel.
         (&["--ephemeral", "--auth-token", ""], "is empty"),
         (&["--ephemeral", "--auth-token", "tökén"], "visible ASCII"),
         (&["--ephemeral", "--auth-token", "two words"], "--auth-token"),
         (&["--ephemeral", "--drain-timeout-s=-1"], "--drain-timeout-s"),
+        (&["--ephemeral", "--max-streams-per-connection", "0"], "--max-streams-per-connection"),
         (&["--ephemeral", "--tls-cert", "/nonexistent/cert.pem", "--tls-key", key], "/nonexistent/cert.pem"),
         (&["--ephemeral", "--tls-cert", key, "--tls-key", key], "certificate"),
         (&["--ephemeral", "--store", "elsewhere.redb"], "--ephemeral"),

@@ -102,6 +102,13 @@ impl Both {
     }
 }
 
+/// Records in `differ` where either transport's `rest` or `grpc` outcome is not `expected`.
+fn compare(differ: &mut Vec<String>, what: impl std::fmt::Display, expected: Outcome, rest: Outcome, grpc: Outcome) {
+    if rest != expected || grpc != expected {
+        differ.push(format!("{what}: expected {expected:?}, REST {rest:?}, gRPC {grpc:?}"));
+    }
+}
+
 fn with_secret<T>(m: T, secret: &str) -> GrpcRequest<T> {
     let mut r = GrpcRequest::new(m);
     r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
@@ -147,10 +154,7 @@ async fn a_bad_session_creation_names_the_same_field_on_both_transports() {
     for (body, message, field) in cases {
         let rest = app.rest_outcome(Method::POST, "/v1/sessions", body.clone(), None).await;
         let grpc = from_status(&app.grpc.clone().create_session(message).await.unwrap_err());
-        let expected = (Some(Kind::Invalid), field.to_string());
-        if rest != expected || grpc != expected {
-            differ.push(format!("{body}: expected {expected:?}, REST {rest:?}, gRPC {grpc:?}"));
-        }
+        compare(&mut differ, &body, (Some(Kind::Invalid), field.to_string()), rest, grpc);
     }
     assert!(differ.is_empty(), "the transports differ:\n{}", differ.join("\n"));
 }
@@ -185,18 +189,12 @@ async fn a_bad_step_names_the_same_field_on_both_transports() {
         let uri = format!("/v1/sessions/{id}/step");
         let rest = app.rest_outcome(Method::POST, &uri, body.clone(), Some(&secret)).await;
         let grpc = from_status(&app.grpc.clone().step(with_secret(message, &secret)).await.unwrap_err());
-        let expected = (Some(kind), field.to_string());
-        if rest != expected || grpc != expected {
-            differ.push(format!("{body}: expected {expected:?}, REST {rest:?}, gRPC {grpc:?}"));
-        }
+        compare(&mut differ, &body, (Some(kind), field.to_string()), rest, grpc);
     }
     // A wrong secret.
     let rest = app.rest_outcome(Method::POST, &format!("/v1/sessions/{id}/step"), json!({"k": 0, "outputs": hover()}), Some("0")).await;
     let grpc = from_status(&app.grpc.clone().step(with_secret(step(0, hover()), "0")).await.unwrap_err());
-    let expected = (Some(Kind::Denied), "secret".to_string());
-    if rest != expected || grpc != expected {
-        differ.push(format!("wrong secret: expected {expected:?}, REST {rest:?}, gRPC {grpc:?}"));
-    }
+    compare(&mut differ, "wrong secret", (Some(Kind::Denied), "secret".to_string()), rest, grpc);
     assert!(differ.is_empty(), "the transports differ:\n{}", differ.join("\n"));
 }
 
@@ -216,10 +214,7 @@ async fn a_bad_mission_or_sweep_names_the_same_path_in_the_document_on_both_tran
         let rest = app.rest_outcome(Method::POST, "/v1/missions", doc.clone(), None).await;
         let request = pb::RunMissionRequest { mission_json: doc.to_string(), include_trajectory: false };
         let grpc = from_status(&app.grpc.clone().run_mission(request).await.unwrap_err());
-        let expected = (Some(Kind::Invalid), field.to_string());
-        if rest != expected || grpc != expected {
-            differ.push(format!("mission {doc}: expected {expected:?}, REST {rest:?}, gRPC {grpc:?}"));
-        }
+        compare(&mut differ, format!("mission {doc}"), (Some(Kind::Invalid), field.to_string()), rest, grpc);
         // The same document as the second mission of a sweep.
         let sweep = [json!({}), doc.clone()];
         let rest = app.rest_outcome(Method::POST, "/v1/sweeps", json!({ "missions": sweep }), None).await;
@@ -228,10 +223,7 @@ async fn a_bad_mission_or_sweep_names_the_same_path_in_the_document_on_both_tran
             Err(s) => from_status(&s),
             Ok(r) => from_status(&r.into_inner().message().await.expect_err("the sweep started")),
         };
-        let expected = (Some(Kind::Invalid), format!("missions[1].{field}"));
-        if rest != expected || grpc != expected {
-            differ.push(format!("sweep with {doc}: expected {expected:?}, REST {rest:?}, gRPC {grpc:?}"));
-        }
+        compare(&mut differ, format!("sweep with {doc}"), (Some(Kind::Invalid), format!("missions[1].{field}")), rest, grpc);
     }
     assert!(differ.is_empty(), "the transports differ:\n{}", differ.join("\n"));
 }
