@@ -808,6 +808,14 @@ mod tests {
     }
 
     #[test]
+    fn a_store_that_cannot_be_created_is_refused_naming_the_path() {
+        let path = temp("no-such-dir").join("sessions.redb");
+        let e = Store::open(&path).map(|(_, found)| found.len()).unwrap_err();
+        assert_eq!(e.path, path.display().to_string());
+        assert!(e.reason.contains("cannot create it"), "{e}");
+    }
+
+    #[test]
     fn a_closed_store_refuses_changes() {
         let path = temp("closed");
         let (store, _) = Store::open(&path).unwrap();

@@ -516,6 +516,32 @@ fn every_reply_in_the_window_can_be_retried_also_after_a_restart_and_older_ones_
 }
 
 #[test]
+fn a_gap_in_the_kept_replies_is_refused_at_restart_naming_the_session() {
+    use redb::ReadableDatabase as _;
+    let store = TempStore::new("reply-gap");
+    let id = {
+        let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
+        let a = s.create(SessionConfig::default()).unwrap();
+        for k in 0..5 {
+            s.step(&a.id, &a.secret, &step(k)).unwrap();
+        }
+        a.id
+    };
+    // Drop the reply of step 2 (its record and tag are valid; the set is not).
+    {
+        let db = redb::Database::create(&store.0).unwrap();
+        let replies = redb::TableDefinition::<(&str, u64), &[u8]>::new("replies");
+        assert!(db.begin_read().unwrap().open_table(replies).unwrap().get((id.as_str(), 2)).unwrap().is_some());
+        let txn = db.begin_write().unwrap();
+        txn.open_table(replies).unwrap().remove((id.as_str(), 2)).unwrap();
+        txn.commit().unwrap();
+    }
+    let e = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap_err();
+    assert!(e.reason.contains(&format!("session {id}")), "{e}");
+    assert!(e.reason.contains("[0, 1, 3, 4]") && e.reason.contains("ending at step 4"), "{e}");
+}
+
+#[test]
 fn a_change_the_store_cannot_record_is_refused_and_not_applied() {
     let store = TempStore::new("closed");
     let s = Sessions::durable(Limits::default(), SystemClock, &store.0).unwrap();
