@@ -134,6 +134,11 @@ pub struct ServeArgs {
     /// Most integration steps (duration / dt) in one mission.
     #[arg(long, env = "PAYLOAD_MPC_MAX_MISSION_STEPS", default_value_t = 10_000_000)]
     pub max_mission_steps: u64,
+    /// Largest recorded result (trajectory and controller samples) one mission request, or a
+    /// sweep that keeps trajectories, may hold (MiB); over it the request is refused naming
+    /// the `record_every` that would fit. The JSON answer is about twice as large.
+    #[arg(long, env = "PAYLOAD_MPC_MAX_RESULT_MB", default_value_t = 64)]
+    pub max_result_mb: usize,
     /// Seconds to wait for in-flight requests after SIGTERM or Ctrl-C before closing the
     /// connections still open.
     #[arg(long, env = "PAYLOAD_MPC_DRAIN_TIMEOUT_S", default_value_t = 25.0)]
@@ -145,6 +150,19 @@ pub struct ServeArgs {
     /// a client opening more waits for one to end.
     #[arg(long, env = "PAYLOAD_MPC_MAX_STREAMS_PER_CONNECTION", default_value_t = 256)]
     pub max_streams_per_connection: u32,
+    /// Most connections open at once, both ports together; one more is answered 503 /
+    /// RESOURCE_EXHAUSTED and closed. Lowered at start to what the open-file limit allows
+    /// (the soft limit is first raised to the hard one).
+    #[arg(long, env = "PAYLOAD_MPC_MAX_CONNECTIONS", default_value_t = 4096)]
+    pub max_connections: usize,
+    /// Seconds a new connection has to send its first 24 bytes (the HTTP/2 preface; any
+    /// HTTP/1 request head is longer) and to finish its TLS handshake before it is closed.
+    #[arg(long, env = "PAYLOAD_MPC_PREFACE_TIMEOUT_S", default_value_t = 10.0)]
+    pub preface_timeout_s: f64,
+    /// Seconds an HTTP/1 request head may take to arrive in full; also the longest idle time
+    /// of a REST keep-alive connection between two requests.
+    #[arg(long, env = "PAYLOAD_MPC_HEADER_READ_TIMEOUT_S", default_value_t = 20.0)]
+    pub header_read_timeout_s: f64,
     /// Log format.
     #[arg(long, env = "PAYLOAD_MPC_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -167,6 +185,11 @@ pub struct ServeArgs {
     /// Keep sessions in memory only (no file; a restart forgets them).
     #[arg(long, env = "PAYLOAD_MPC_EPHEMERAL", conflicts_with = "store")]
     pub ephemeral: bool,
+    /// Start on a store some of whose sessions cannot be restored (a record that fails its
+    /// integrity check, or cannot be read): set those aside in the file's `quarantine` table,
+    /// each logged with why, and serve the rest. Without it such a store stops the start.
+    #[arg(long, conflicts_with = "ephemeral")]
+    pub store_recover: bool,
 }
 
 /// How the server logs (the level comes from `RUST_LOG`, default `info`).
@@ -425,13 +448,46 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         || args.max_sweep_missions == 0
         || args.concurrency_limit == 0
         || args.max_streams_per_connection == 0
+        || args.max_connections == 0
     {
         return Err(Failure::Input(
-            "--max-sessions, --idle-ttl-s, --max-sweep-missions, --concurrency-limit and \
-             --max-streams-per-connection must be positive"
+            "--max-sessions, --idle-ttl-s, --max-sweep-missions, --concurrency-limit, \
+             --max-streams-per-connection and --max-connections must be positive"
                 .into(),
         ));
     }
+    let seconds = |flag: &str, s: f64| {
+        std::time::Duration::try_from_secs_f64(s)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| Failure::Input(format!("{flag}: expected seconds > 0, got {s}")))
+    };
+    let asked = payload_mpc::api::conn::ConnectionOptions {
+        max_connections: args.max_connections,
+        preface_timeout: seconds("--preface-timeout-s", args.preface_timeout_s)?,
+        header_read_timeout: seconds("--header-read-timeout-s", args.header_read_timeout_s)?,
+    };
+    // Idle sockets past the soft limit (often 1024) would lock both ports out: raise it to the
+    // hard limit, and keep the connection cap inside what is left.
+    let connections = match payload_mpc::api::conn::raise_fd_limit() {
+        Ok(Some(limit)) => {
+            let (fitted, lowered) = asked.fitted(limit);
+            if lowered {
+                tracing::warn!(
+                    asked = asked.max_connections,
+                    max_connections = fitted.max_connections,
+                    open_file_limit = limit,
+                    "--max-connections lowered to fit the open-file limit"
+                );
+            }
+            fitted
+        }
+        Ok(None) => asked,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot read or raise the open-file limit; the connection cap is as asked");
+            asked
+        }
+    };
     let limits = Limits {
         max_sessions: args.max_sessions,
         idle_ttl: std::time::Duration::from_secs(args.idle_ttl_s),
@@ -442,6 +498,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         max_sweep_missions: args.max_sweep_missions,
         max_mission_steps: args.max_mission_steps,
         max_design_bytes: args.max_design_mb.saturating_mul(1 << 20),
+        max_result_bytes: args.max_result_mb.saturating_mul(1 << 20),
         ..WorkLimits::default()
     };
     if let Some(t) = &args.auth_token {
@@ -453,6 +510,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         std::time::Duration::try_from_secs_f64(args.drain_timeout_s)
             .map_err(|_| Failure::Input(format!("--drain-timeout-s: expected seconds >= 0, got {}", args.drain_timeout_s)))?,
     );
+    options.connections = connections;
     options.grpc.auth_token = args.auth_token.clone();
     options.grpc.concurrency_limit = args.concurrency_limit;
     options.grpc.max_streams_per_connection = args.max_streams_per_connection;
@@ -463,10 +521,18 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             .map_err(|e| Failure::Input(format!("--tls-cert/--tls-key: {e}")))?;
         options.tls = Some(identity);
     }
-    let service = if args.ephemeral {
-        Service::with_clock(limits, work, server::TokioClock)
+    let store_failure = |e: payload_mpc::service::StoreError| Failure::Input(format!("--store: {e}"));
+    let (service, set_aside) = if args.ephemeral {
+        (Service::with_clock(limits, work, server::TokioClock), 0)
+    } else if args.store_recover {
+        let (service, set_aside) =
+            Service::recovered(limits, work, server::TokioClock, &args.store).map_err(store_failure)?;
+        for q in &set_aside {
+            tracing::warn!(session = %q.id, reason = %q.reason, "session set aside in the store's quarantine table");
+        }
+        (service, set_aside.len())
     } else {
-        Service::durable(limits, work, server::TokioClock, &args.store).map_err(|e| Failure::Input(format!("--store: {e}")))?
+        (Service::durable(limits, work, server::TokioClock, &args.store).map_err(store_failure)?, 0)
     };
     let store = if args.ephemeral { "memory (--ephemeral)".to_string() } else { args.store.display().to_string() };
     let restored = service.sessions.len();
@@ -494,6 +560,8 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             tls = args.tls_cert.is_some(),
             store = %store,
             restored,
+            set_aside,
+            max_connections = options.connections.max_connections,
             "payload-mpc serving"
         );
         server::run(grpc, http, service, options, server::shutdown_signal())

@@ -6,10 +6,10 @@
 use std::future::Future;
 use std::time::Duration;
 
-use axum::serve::ListenerExt;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
+use crate::api::conn::{ConnectionOptions, Connections};
 use crate::api::grpc::{self, GrpcOptions};
 use crate::api::rest::{self, RestOptions};
 use crate::service::Service;
@@ -31,6 +31,9 @@ pub struct ServerOptions {
     /// Longest wait for in-flight requests after the shutdown signal; then the remaining
     /// connections are closed. `None` = [`DEFAULT_DRAIN_TIMEOUT`].
     pub drain_timeout: Option<Duration>,
+    /// The connection cap (over both ports together) and the preface and header-read
+    /// timeouts ([`crate::api::conn`]).
+    pub connections: ConnectionOptions,
 }
 
 /// Default drain time after a shutdown signal: long enough for any step or mission request,
@@ -40,7 +43,8 @@ pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(25);
 
 /// Serves gRPC on `grpc_listener` and HTTP on `http_listener` until `shutdown` completes, then
 /// drains in-flight requests on both (for at most the drain timeout: connections still open
-/// then are closed, their requests unanswered, as after a crash) and returns. Idle sessions are evicted in the background.
+/// then are closed, their requests unanswered, as after a crash), cancels the sweeps still
+/// running, and returns. Idle sessions are evicted in the background.
 pub async fn run(
     grpc_listener: TcpListener,
     http_listener: TcpListener,
@@ -90,25 +94,20 @@ pub async fn run(
         }
     });
 
+    // One count for both ports: they share the process's file descriptors.
+    let connections = Connections::new(options.connections);
     let mut grpc_options = options.grpc.clone();
     grpc_options.tls = grpc_options.tls.or_else(|| options.tls.clone());
-    let grpc_task = tokio::spawn(grpc::serve(grpc_listener, service.clone(), grpc_options, stopped(stop_rx.clone())));
+    let grpc_task = tokio::spawn({
+        let (service, connections, stop) = (service.clone(), connections.clone(), stopped(stop_rx.clone()));
+        async move { grpc::serve_with(grpc_listener, service, grpc_options, &connections, stop).await }
+    });
+    let jobs = service.jobs.clone();
     let app = rest::router(service, options.rest.clone());
-    let http_task = match &options.tls {
-        Some(tls) => {
-            let listener = tls.listener(http_listener)?;
-            let serve = axum::serve(listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
-            tokio::spawn(async move { serve.await })
-        }
-        None => {
-            // Without TCP_NODELAY small replies wait on Nagle's algorithm (tens of ms at the tail).
-            let http_listener = http_listener.tap_io(|tcp| {
-                let _ = tcp.set_nodelay(true);
-            });
-            let serve = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx.clone()));
-            tokio::spawn(async move { serve.await })
-        }
-    };
+    let http_task = tokio::spawn({
+        let (tls, stop) = (options.tls.clone(), stopped(stop_rx.clone()));
+        async move { rest::serve_with(http_listener, app, &connections, tls.as_ref(), stop).await }
+    });
 
     shutdown.await;
     let drain = options.drain_timeout.unwrap_or(DEFAULT_DRAIN_TIMEOUT);
@@ -130,6 +129,12 @@ pub async fn run(
             grpc_abort.abort();
             http_abort.abort();
         }
+    }
+    // No one can fetch a sweep's results once the servers are down (a `RunSweep` still
+    // streaming was given the drain time): the ones still running stop at their next chunk.
+    let cancelled = jobs.cancel_all();
+    if cancelled > 0 {
+        tracing::info!(sweeps = cancelled, "sweeps still running cancelled at shutdown");
     }
     Ok(())
 }

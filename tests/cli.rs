@@ -196,7 +196,7 @@ fn serve_refuses_bad_store_tls_and_instance_flags_before_serving() {
     let key_only = std::env::temp_dir().join(format!("payload-mpc-cli-{}-key.pem", std::process::id()));
     std::fs::write(&key_only, "-----BEGIN PRIVATE KEY-----\nAAAA\n-----END PRIVATE KEY-----\n").unwrap();
     let key = key_only.to_str().unwrap();
-    let cases: [(&[&str], &str); 9] = [
+    let cases: [(&[&str], &str); 13] = [
         (&["--ephemeral", "--instance", "Bad_Name"], "--instance"),
         // An empty token would serve openly while claiming auth; a non-ASCII one cannot travel.
         (&["--ephemeral", "--auth-token", ""], "is empty"),
@@ -204,6 +204,10 @@ fn serve_refuses_bad_store_tls_and_instance_flags_before_serving() {
         (&["--ephemeral", "--auth-token", "two words"], "--auth-token"),
         (&["--ephemeral", "--drain-timeout-s=-1"], "--drain-timeout-s"),
         (&["--ephemeral", "--max-streams-per-connection", "0"], "--max-streams-per-connection"),
+        (&["--ephemeral", "--max-connections", "0"], "--max-connections"),
+        (&["--ephemeral", "--store-recover"], "--store-recover"),
+        (&["--ephemeral", "--preface-timeout-s", "0"], "--preface-timeout-s"),
+        (&["--ephemeral", "--header-read-timeout-s=-1"], "--header-read-timeout-s"),
         (&["--ephemeral", "--tls-cert", "/nonexistent/cert.pem", "--tls-key", key], "/nonexistent/cert.pem"),
         (&["--ephemeral", "--tls-cert", key, "--tls-key", key], "certificate"),
         (&["--ephemeral", "--store", "elsewhere.redb"], "--ephemeral"),

@@ -756,7 +756,7 @@ async fn over_the_concurrency_limit_a_request_is_shed() {
     let mut busy = app.client.clone();
     let long = tokio::spawn(async move {
         busy.run_mission(pb::RunMissionRequest {
-            mission_json: r#"{"duration": 3000}"#.into(),
+            mission_json: r#"{"duration": 3000, "record_every": 100}"#.into(),
             include_trajectory: false,
         })
         .await

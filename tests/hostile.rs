@@ -172,6 +172,35 @@ async fn a_mission_of_a_billion_steps_is_refused_naming_duration_grpc() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Missions whose result would be hundreds of MB
+// ---------------------------------------------------------------------------------------------
+
+/// 10⁴ s at 1 ms, the longest mission the step limit allows: at the default decimation a
+/// million trajectory points, 0.3 GB recorded and a 0.6 GB JSON answer.
+const HUGE_RESULT: &str = r#"{"duration": 10000}"#;
+
+#[tokio::test]
+async fn a_mission_with_a_huge_result_is_refused_naming_record_every_rest() {
+    let app = router(service(), RestOptions::default());
+    refuse_mission_rest(&app, "", HUGE_RESULT, "record_every").await;
+    refuse_mission_rest(&app, "?format=csv", HUGE_RESULT, "record_every").await;
+    refuse_mission_rest(&app, "?compare=true", HUGE_RESULT, "record_every").await;
+    // In a sweep that keeps the metrics only, each mission is still held to the budget while
+    // it flies.
+    let r = post(&app, "/v1/sweeps", format!(r#"{{"missions": [{{}}, {HUGE_RESULT}]}}"#)).await;
+    assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "missions[1].record_every");
+}
+
+#[tokio::test]
+async fn a_mission_with_a_huge_result_is_refused_naming_record_every_grpc() {
+    let mut app = grpc(service(), GrpcOptions::default()).await;
+    for include_trajectory in [true, false] {
+        let req = pb::RunMissionRequest { mission_json: HUGE_RESULT.into(), include_trajectory };
+        assert_invalid(app.client.run_mission(req).await, "record_every");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // Sweeps of 10⁷ missions
 // ---------------------------------------------------------------------------------------------
 

@@ -606,9 +606,26 @@ async fn a_grid_sweep_finishes_with_one_result_per_point() {
     // Heavier payloads swing differently: the grid points are distinct missions.
     assert_ne!(results[0]["metrics"]["cost"], results[3]["metrics"]["cost"]);
 
+    // It kept the metrics only, so the trajectories cannot be asked for afterwards.
     let full = get(&app, &format!("/v1/sweeps/{id}?trajectories=true")).await;
+    assert_problem(&full, StatusCode::UNPROCESSABLE_ENTITY, "trajectories");
+}
+
+#[tokio::test]
+async fn a_sweep_started_with_trajectories_returns_them() {
+    let app = app();
+    let body = json!({"missions": [{"duration": 0.3}, {"duration": 0.2}], "trajectories": true});
+    let r = post(&app, "/v1/sweeps", body).await;
+    assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text);
+    let id = r.body["id"].as_str().unwrap().to_string();
+    wait_for_sweep(&app, &id, "").await;
+    let full = get(&app, &format!("/v1/sweeps/{id}?trajectories=true")).await;
+    assert_eq!(full.status, StatusCode::OK, "{}", full.text);
     let results = full.body["results"].as_array().unwrap();
     assert!(results.iter().all(|r| r["trajectory"]["t"].is_array() && r["index"].is_u64()));
+    // The summary of the same sweep is still there.
+    let summary = get(&app, &format!("/v1/sweeps/{id}")).await;
+    assert!(summary.body["results"][0]["metrics"]["cost"].is_number(), "{}", summary.text);
 }
 
 #[tokio::test]

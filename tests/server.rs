@@ -326,8 +326,11 @@ async fn a_half_sent_request_does_not_hold_the_shutdown_past_the_drain_timeout()
     let grpc = g.local_addr().unwrap();
     let options = ServerOptions { drain_timeout: Some(Duration::from_millis(300)), ..ServerOptions::default() };
     let service = Service::with_clock(Limits::default(), WorkLimits::default(), TokioClock);
+    // A sweep of minutes of work, running when the signal comes.
+    let specs = (0..2000).map(|_| payload_mpc::service::MissionSpec::paper()).collect();
+    let sweep = service.jobs.start(specs, payload_mpc::service::Keep::Summary).unwrap();
     let (stop, stopped) = oneshot::channel::<()>();
-    let task = tokio::spawn(server::run(g, h, service, options, async move {
+    let task = tokio::spawn(server::run(g, h, service.clone(), options, async move {
         let _ = stopped.await;
     }));
     // A request line and one header, never finished; and a bare connection on the gRPC port.
@@ -341,4 +344,93 @@ async fn a_half_sent_request_does_not_hold_the_shutdown_past_the_drain_timeout()
     let done = tokio::time::timeout(Duration::from_secs(20), task).await;
     assert!(done.is_ok(), "shutdown still waiting 20 s after the signal");
     done.unwrap().unwrap().unwrap();
+    // The sweep was cancelled at the deadline, not left running.
+    assert_eq!(service.jobs.status(&sweep).unwrap().state, "cancelled");
+}
+
+/// Reads from `tcp` until the server closes it (end of file or a reset); what it read.
+async fn read_until_closed(tcp: &mut tokio::net::TcpStream, within: Duration) -> Option<Vec<u8>> {
+    use tokio::io::AsyncReadExt;
+    let mut got = Vec::new();
+    let read = async {
+        let mut buf = [0u8; 4096];
+        loop {
+            match tcp.read(&mut buf).await {
+                Ok(0) | Err(_) => return,
+                Ok(n) => got.extend_from_slice(&buf[..n]),
+            }
+        }
+    };
+    tokio::time::timeout(within, read).await.ok().map(|()| got)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_half_sent_request_and_a_silent_connection_are_closed_after_their_timeouts() {
+    use payload_mpc::api::conn::ConnectionOptions;
+    use tokio::io::AsyncWriteExt;
+    let connections = ConnectionOptions {
+        preface_timeout: Duration::from_millis(300),
+        header_read_timeout: Duration::from_millis(300),
+        ..ConnectionOptions::default()
+    };
+    let app = App::start(Service::default(), ServerOptions { connections, ..ServerOptions::default() }).await;
+    // Slowloris: a request line and one header, never finished.
+    let mut half = tokio::net::TcpStream::connect(app.http).await.unwrap();
+    half.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n").await.unwrap();
+    // Bare connections that never send a byte, on both ports.
+    let mut bare_rest = tokio::net::TcpStream::connect(app.http).await.unwrap();
+    let mut bare_grpc = tokio::net::TcpStream::connect(app.grpc).await.unwrap();
+    // Half an HTTP/2 preface on the gRPC port.
+    let mut half_preface = tokio::net::TcpStream::connect(app.grpc).await.unwrap();
+    half_preface.write_all(b"PRI * HTTP/2.0\r\n").await.unwrap();
+    for (what, tcp) in
+        [("half-sent request", &mut half), ("bare REST", &mut bare_rest), ("bare gRPC", &mut bare_grpc), ("half preface", &mut half_preface)]
+    {
+        assert!(read_until_closed(tcp, Duration::from_secs(10)).await.is_some(), "{what}: still open 10 s on");
+    }
+    // A prompt client is served as before, on a keep-alive connection.
+    let http = reqwest::Client::new();
+    for _ in 0..2 {
+        assert_eq!(http.get(app.url("/healthz")).send().await.unwrap().status(), 200);
+    }
+    app.grpc_client().await.create_session(pb::CreateSessionRequest::default()).await.unwrap();
+    app.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_over_the_cap_are_refused_on_both_ports_until_one_closes() {
+    use payload_mpc::api::conn::ConnectionOptions;
+    let connections = ConnectionOptions { max_connections: 2, ..ConnectionOptions::default() };
+    let app = App::start(Service::default(), ServerOptions { connections, ..ServerOptions::default() }).await;
+    // Two idle connections fill the cap: one on each port, as the cap counts both.
+    let idle_rest = tokio::net::TcpStream::connect(app.http).await.unwrap();
+    let idle_grpc = tokio::net::TcpStream::connect(app.grpc).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+
+    let http = reqwest::Client::new();
+    let r = http.get(app.url("/healthz")).send().await.unwrap();
+    assert_eq!(r.status(), 503);
+    assert_eq!(r.headers()["retry-after"], "1");
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    assert_eq!(r.headers()["connection"], "close");
+    let problem: Value = r.json().await.unwrap();
+    assert!(problem["type"].as_str().unwrap().ends_with("too-many-connections"), "{problem}");
+    assert!(problem["detail"].as_str().unwrap().contains("2 connections"), "{problem}");
+    let e = app.grpc_client().await.create_session(pb::CreateSessionRequest::default()).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e:?}");
+    assert!(e.message().contains("--max-connections"), "{e:?}");
+
+    // Once the idle ones close (and the refused ones have gone), both ports serve again.
+    drop((idle_rest, idle_grpc));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let rest = reqwest::Client::new().get(app.url("/healthz")).send().await.unwrap().status();
+        let grpc = app.grpc_client().await.create_session(pb::CreateSessionRequest::default()).await;
+        if rest == 200 && grpc.is_ok() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "still refused 10 s after the idle connections closed: {rest} {grpc:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    app.shutdown().await;
 }

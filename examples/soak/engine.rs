@@ -50,6 +50,9 @@ pub struct SoakConfig {
     pub report_every: Duration,
     /// gRPC channels the stepping sessions share (streams are multiplexed over them).
     pub channels: usize,
+    /// Keep the sessions in this store file (every change fsync'd, as `serve` does by
+    /// default); `None` keeps them in memory (`serve --ephemeral`).
+    pub store: Option<std::path::PathBuf>,
 }
 
 impl SoakConfig {
@@ -65,6 +68,7 @@ impl SoakConfig {
             idle_ttl: Duration::from_secs(3),
             report_every: Duration::from_secs(10),
             channels: 8,
+            store: None,
         }
     }
 }
@@ -366,7 +370,11 @@ pub async fn run(cfg: SoakConfig, mut on_interval: impl FnMut(&Interval)) -> Soa
     let h = TcpListener::bind("127.0.0.1:0").await.expect("bind HTTP");
     let (grpc, http) = (g.local_addr().unwrap(), h.local_addr().unwrap());
     let limits = Limits { idle_ttl: cfg.idle_ttl, ..Limits::default() };
-    let service = Service::new(limits, WorkLimits::default());
+    let service = match &cfg.store {
+        None => Service::new(limits, WorkLimits::default()),
+        Some(path) => Service::durable(limits, WorkLimits::default(), server::TokioClock, path)
+            .unwrap_or_else(|e| panic!("opening the store {}: {e}", path.display())),
+    };
     let options = ServerOptions { evict_every: Some(Duration::from_secs(1)), ..ServerOptions::default() };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(server::run(g, h, service, options, async move {

@@ -7,6 +7,7 @@
 //! ```sh
 //! cargo run --release --example soak                       # the full 10-minute run
 //! cargo run --release --example soak -- --duration-s 30    # what tests/soak.rs runs
+//! cargo run --release --example soak -- --store target/soak.redb   # sessions durable
 //! ```
 
 mod engine;
@@ -39,6 +40,10 @@ struct Args {
     /// Largest allowed resident-memory growth after warm-up, as a fraction.
     #[arg(long, default_value_t = 0.10)]
     max_rss_growth: f64,
+    /// Keep the sessions durable in this store file (created fresh: an existing file is
+    /// refused), as `payload-mpc serve` does by default; without it, in memory.
+    #[arg(long, value_name = "PATH")]
+    store: Option<std::path::PathBuf>,
 }
 
 #[tokio::main]
@@ -54,9 +59,22 @@ async fn main() {
     cfg.sweep_missions = args.sweep_missions;
     cfg.report_every = Duration::from_secs_f64(args.report_every_s);
     cfg.churn_every = (args.churn_ms > 0).then(|| Duration::from_millis(args.churn_ms));
+    if let Some(path) = &args.store {
+        if path.exists() {
+            eprintln!("error: --store {}: the file exists; the soak starts from an empty store", path.display());
+            std::process::exit(2);
+        }
+    }
+    cfg.store = args.store.clone();
     println!(
-        "soak: {} sessions at {} Hz over StepStream, sweeps of {} missions, REST churn every {:?}, idle TTL {:?}, {} s",
-        cfg.sessions, cfg.rate_hz, cfg.sweep_missions, cfg.churn_every, cfg.idle_ttl, args.duration_s
+        "soak: {} sessions at {} Hz over StepStream, sweeps of {} missions, REST churn every {:?}, idle TTL {:?}, {} s, sessions {}",
+        cfg.sessions,
+        cfg.rate_hz,
+        cfg.sweep_missions,
+        cfg.churn_every,
+        cfg.idle_ttl,
+        args.duration_s,
+        cfg.store.as_ref().map_or_else(|| "in memory".to_string(), |p| format!("durable in {}", p.display()))
     );
     println!("{}", engine::HEADER);
     let report = engine::run(cfg, |i| println!("{}", engine::format_interval(i))).await;

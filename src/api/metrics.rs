@@ -28,6 +28,10 @@ pub const REQUESTS: &str = "payload_mpc_requests_total";
 pub const SESSIONS: &str = "payload_mpc_sessions";
 /// Counter: sessions evicted after their idle TTL.
 pub const SESSIONS_EVICTED: &str = "payload_mpc_sessions_evicted_total";
+/// Counter: connections refused or closed by [`crate::api::conn`]. Label `reason`: `over-cap`
+/// (answered with a refusal), `closed` (over the cap and its refusal reserve: closed at once),
+/// `preface-timeout` (too slow to send its first bytes).
+pub const CONNECTIONS_REFUSED: &str = "payload_mpc_connections_refused_total";
 
 /// Histogram bucket bounds (s): 1 µs to 1 s, roughly 1–2.5–5 per decade. A step is a few µs
 /// on the closed-form path, hundreds of µs through Clarabel; the upper buckets catch stalls.
@@ -69,6 +73,7 @@ fn describe() {
     metrics::describe_counter!(REQUESTS, "Requests handled, by transport, method and result code");
     metrics::describe_gauge!(SESSIONS, "Live controller sessions");
     metrics::describe_counter!(SESSIONS_EVICTED, "Sessions evicted after their idle TTL");
+    metrics::describe_counter!(CONNECTIONS_REFUSED, "Connections refused or closed by the connection limits, by reason");
 }
 
 /// Records `n` sessions evicted for idleness.
@@ -86,6 +91,11 @@ pub fn record_step(transport: &'static str, elapsed: Duration, reply: &StepReply
         metrics::histogram!(SOLVE_TIME).record(solve);
     }
     metrics::counter!(STEP_STATUS, "status" => reply.status.label()).increment(1);
+}
+
+/// Counts a connection refused or closed by the connection limits ([`CONNECTIONS_REFUSED`]).
+pub fn record_connection_refused(reason: &'static str) {
+    metrics::counter!(CONNECTIONS_REFUSED, "reason" => reason).increment(1);
 }
 
 /// Counts one handled request.

@@ -10,6 +10,9 @@ mod svg;
 
 /// The bearer token both transports check, parsed and compared one way.
 pub mod auth;
+/// Connection admission for both servers: the connection cap, the preface deadline, the
+/// open-file limit.
+pub mod conn;
 /// How both transports run service work (inline or on the blocking pool, panics caught).
 pub mod call;
 /// The gRPC transport (tonic): the Controller service, health, reflection, auth, limits.

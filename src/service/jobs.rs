@@ -30,6 +30,37 @@ pub struct WorkLimits {
     /// before anything is built), as [`super::Limits::max_design_bytes`] is for sessions.
     /// Default 64 MiB.
     pub max_design_bytes: usize,
+    /// Largest recorded result one request may hold in memory (bytes, estimated from the
+    /// mission before it runs: its trajectory points and controller samples,
+    /// [`crate::sim::Recorded`]): one mission, the three of a comparison together, each
+    /// mission of a sweep, and all of a sweep that keeps its trajectories. The JSON answer is
+    /// about twice as large. Refusals name `record_every` (the decimation that would fit), or
+    /// `duration` when the controller samples alone are over. Default 64 MiB.
+    pub max_result_bytes: usize,
+}
+
+/// Default [`WorkLimits::max_result_bytes`]: 64 MiB, a 10-minute mission at the default
+/// decimation (about 20 MiB) three times over.
+pub const DEFAULT_MAX_RESULT_BYTES: usize = 64 << 20;
+
+/// What a sweep keeps of each mission's result once it has flown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub enum Keep {
+    /// Termination, metrics, final state and cable report; the trajectory and the controller
+    /// samples are dropped as each mission finishes, so a sweep of many missions stays small.
+    #[default]
+    Summary,
+    /// Everything, trajectories and samples included (the whole sweep within
+    /// [`WorkLimits::max_result_bytes`]).
+    Trajectories,
+}
+
+/// `r` without its trajectory and samples ([`Keep::Summary`]).
+fn summary_only(mut r: MissionResult) -> MissionResult {
+    r.trajectory = crate::sim::Trajectory::default();
+    r.samples = Vec::new();
+    r
 }
 
 impl Default for WorkLimits {
@@ -43,6 +74,7 @@ impl Default for WorkLimits {
             max_kept_sweeps: 32,
             sweep_threads: cores.saturating_sub(1).max(1),
             max_design_bytes: super::session::DEFAULT_MAX_DESIGN_BYTES,
+            max_result_bytes: DEFAULT_MAX_RESULT_BYTES,
         }
     }
 }
@@ -58,9 +90,15 @@ fn mission_steps(spec: &MissionSpec) -> u64 {
 }
 
 impl WorkLimits {
-    /// Refuses a mission that is too long, or whose controller design is over the budget,
-    /// before it is built.
+    /// Refuses a mission that is too long, whose controller design is over the budget, or
+    /// whose recorded result would be over the result budget, before it is built.
     pub fn check_mission(&self, spec: &MissionSpec, field_prefix: &str) -> Result<(), ServiceError> {
+        self.check_flown(spec, field_prefix, 1)
+    }
+
+    /// [`check_mission`](Self::check_mission) for `copies` flights of the mission held at
+    /// once (3 for a comparison).
+    fn check_flown(&self, spec: &MissionSpec, field_prefix: &str, copies: usize) -> Result<(), ServiceError> {
         super::session::check_design(&spec.controller, self.max_design_bytes, field_prefix)?;
         let steps = mission_steps(spec);
         if steps > self.max_mission_steps {
@@ -70,7 +108,65 @@ impl WorkLimits {
                 format!("{steps} steps"),
             ));
         }
+        // An invalid mission has no estimate; its validation names the field.
+        if let Some(recorded) = spec.mission.recorded(spec.controller.ts) {
+            self.check_recorded(spec, &recorded, copies, field_prefix)?;
+        }
         Ok(())
+    }
+
+    /// Refuses `copies` recordings of a mission over [`max_result_bytes`](Self::max_result_bytes),
+    /// naming the decimation that would fit.
+    fn check_recorded(
+        &self,
+        spec: &MissionSpec,
+        recorded: &crate::sim::Recorded,
+        copies: usize,
+        field_prefix: &str,
+    ) -> Result<(), ServiceError> {
+        use crate::sim::Recorded;
+        let budget = self.max_result_bytes;
+        if recorded.bytes().saturating_mul(copies) <= budget {
+            return Ok(());
+        }
+        let mib = |b: usize| b as f64 / f64::from(1 << 20);
+        let samples = recorded.sample_bytes().saturating_mul(copies);
+        let per_flight = if copies > 1 { format!(" for each of {copies} control laws") } else { String::new() };
+        // Points that fit beside the samples; record_every = ceil(steps / (points - 2)).
+        let points = (budget.saturating_sub(samples) / (Recorded::POINT_BYTES * copies)).saturating_sub(2);
+        if points == 0 {
+            return Err(ServiceError::invalid(
+                &format!("{field_prefix}duration"),
+                format!(
+                    "a mission whose {} controller samples{per_flight} fit the server's result budget of \
+                     {:.0} MiB (--max-result-mb); shorten it",
+                    recorded.samples,
+                    mib(budget)
+                ),
+                format!("{} s ({:.1} MiB of samples)", spec.mission.duration, mib(samples)),
+            ));
+        }
+        let needed = recorded.steps.div_ceil(points).max(spec.mission.record_every + 1);
+        Err(ServiceError::invalid(
+            &format!("{field_prefix}record_every"),
+            format!(
+                "at least {needed}, so that the recorded result{per_flight} fits the server's budget of \
+                 {:.0} MiB (--max-result-mb); or shorten duration",
+                mib(budget)
+            ),
+            format!(
+                "{} ({} points, {:.1} MiB recorded)",
+                spec.mission.record_every,
+                recorded.points,
+                mib(recorded.bytes().saturating_mul(copies))
+            ),
+        ))
+    }
+
+    /// Refuses a comparison (the mission flown by each of `laws` control laws, held together)
+    /// over the limits, as [`check_mission`](Self::check_mission).
+    pub fn check_compare(&self, spec: &MissionSpec, laws: usize) -> Result<(), ServiceError> {
+        self.check_flown(spec, "", laws.max(1))
     }
 
     /// Refuses a sweep of `count` missions when that is too many: callers with the missions
@@ -86,13 +182,31 @@ impl WorkLimits {
         Ok(())
     }
 
-    /// Refuses a sweep that is too large, before any mission starts.
-    pub fn check_sweep(&self, specs: &[MissionSpec]) -> Result<(), ServiceError> {
+    /// Refuses a sweep that is too large, before any mission starts: too many missions or
+    /// steps, a mission over the limits of [`check_mission`](Self::check_mission), or (when it
+    /// keeps trajectories) more recorded result in all than the result budget.
+    pub fn check_sweep(&self, specs: &[MissionSpec], keep: Keep) -> Result<(), ServiceError> {
         self.check_sweep_size(specs.len())?;
         let mut total: u64 = 0;
+        let mut recorded: usize = 0;
         for (i, s) in specs.iter().enumerate() {
             self.check_mission(s, &format!("missions[{i}]."))?;
             total = total.saturating_add(mission_steps(s));
+            if keep == Keep::Trajectories {
+                recorded = recorded.saturating_add(s.mission.recorded(s.controller.ts).map_or(0, |r| r.bytes()));
+            }
+        }
+        if recorded > self.max_result_bytes {
+            let mib = |b: usize| b as f64 / f64::from(1 << 20);
+            return Err(ServiceError::invalid(
+                "missions",
+                format!(
+                    "at most {:.0} MiB of recorded trajectories and samples in a sweep that keeps them \
+                     (--max-result-mb): raise record_every, fly fewer missions, or keep the metrics only",
+                    mib(self.max_result_bytes)
+                ),
+                format!("{:.1} MiB", mib(recorded)),
+            ));
         }
         if total > self.max_sweep_steps {
             return Err(ServiceError::invalid(
@@ -123,11 +237,14 @@ pub struct SweepStatus {
     /// The control law and estimator of each mission, in input order (what a result document
     /// names beside the metrics).
     pub flown: Arc<[(ControllerKind, EstimatorKind)]>,
+    /// What the sweep keeps of each result.
+    pub keep: Keep,
 }
 
 struct Job {
     total: usize,
     flown: Arc<[(ControllerKind, EstimatorKind)]>,
+    keep: Keep,
     done: AtomicUsize,
     cancelled: AtomicBool,
     started: Instant,
@@ -187,17 +304,18 @@ impl SweepJobs {
     /// on the sweep pool (blocking the caller), after the length check. The check is of one
     /// mission: the three laws fly in parallel, so the wall time is that of one.
     pub fn run_compare(&self, spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
-        self.limits.check_mission(spec, "")?;
+        self.limits.check_compare(spec, super::mission::COMPARED.len())?;
         self.pool.install(|| super::mission::run_compare(spec))
     }
 
     /// Starts a sweep in the background and returns its id; refused before any work when it
-    /// is too large or too many sweeps are running.
-    pub fn start(&self, specs: Vec<MissionSpec>) -> Result<String, ServiceError> {
-        self.limits.check_sweep(&specs)?;
+    /// is too large or too many sweeps are running. `keep` says what it keeps of each result.
+    pub fn start(&self, specs: Vec<MissionSpec>, keep: Keep) -> Result<String, ServiceError> {
+        self.limits.check_sweep(&specs, keep)?;
         let job = Arc::new(Job {
             total: specs.len(),
             flown: specs.iter().map(|s| (s.controller.kind, s.controller.estimator)).collect(),
+            keep,
             done: AtomicUsize::new(0),
             cancelled: AtomicBool::new(false),
             started: Instant::now(),
@@ -238,7 +356,7 @@ impl SweepJobs {
                     if cancelled.load(Ordering::Relaxed) {
                         return specs.iter().map(|_| Err(ServiceError::Cancelled)).collect();
                     }
-                    run_sweep_cancellable(&specs, &progress, cancelled)
+                    run_sweep_cancellable(&specs, &progress, cancelled, keep)
                 });
                 *lock(&job.results) = Some(Arc::new(results));
             })
@@ -271,6 +389,7 @@ impl SweepJobs {
             elapsed_s: job.started.elapsed().as_secs_f64(),
             results,
             flown: job.flown.clone(),
+            keep: job.keep,
         })
     }
 
@@ -287,6 +406,17 @@ impl SweepJobs {
         lock(&self.jobs).retain(|(k, _)| k != id);
         Ok(())
     }
+
+    /// Cancels every running sweep (a shutdown past its drain time): missions not yet started
+    /// are skipped, and the sweeps end as `cancelled`. Returns how many were running.
+    pub fn cancel_all(&self) -> usize {
+        let jobs = lock(&self.jobs);
+        let running: Vec<_> = jobs.iter().filter(|(_, j)| lock(&j.results).is_none()).collect();
+        for (_, job) in &running {
+            job.cancelled.store(true, Ordering::Relaxed);
+        }
+        running.len()
+    }
 }
 
 /// [`super::run_sweep`] that skips the missions not yet started once `cancelled` is set.
@@ -294,7 +424,12 @@ fn run_sweep_cancellable(
     specs: &[MissionSpec],
     progress: &(dyn Fn(usize, usize) + Sync),
     cancelled: &AtomicBool,
+    keep: Keep,
 ) -> Vec<Result<MissionResult, ServiceError>> {
+    let keep: &(dyn Fn(MissionResult) -> MissionResult + Sync) = match keep {
+        Keep::Summary => &summary_only,
+        Keep::Trajectories => &|r| r,
+    };
     // Missions are short (milliseconds), so checking between chunks is prompt enough and
     // keeps run_sweep's own parallel scheduling.
     const CHUNK: usize = 64;
@@ -309,7 +444,7 @@ fn run_sweep_cancellable(
         let base = out.len();
         let total = specs.len();
         let offset_progress = |done: usize, _t: usize| progress(base + done, total);
-        out.extend(run_sweep_on(chunk, Some(&offset_progress), &designs));
+        out.extend(run_sweep_on(chunk, Some(&offset_progress), &designs, keep));
     }
     out
 }

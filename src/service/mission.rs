@@ -98,19 +98,21 @@ pub fn run_sweep(
     specs: &[MissionSpec],
     progress: Option<&(dyn Fn(usize, usize) + Sync)>,
 ) -> Vec<Result<MissionResult, ServiceError>> {
-    run_sweep_on(specs, progress, &DesignCache::new())
+    run_sweep_on(specs, progress, &DesignCache::new(), &|r| r)
 }
 
-/// [`run_sweep`] with the designs of `designs` (a sweep run in chunks keeps one cache).
+/// [`run_sweep`] with the designs of `designs` (a sweep run in chunks keeps one cache), each
+/// result passed through `keep` in its worker ([`sim::sweep_with`]).
 pub(crate) fn run_sweep_on(
     specs: &[MissionSpec],
     progress: Option<&(dyn Fn(usize, usize) + Sync)>,
     designs: &DesignCache,
+    keep: &(dyn Fn(MissionResult) -> MissionResult + Sync),
 ) -> Vec<Result<MissionResult, ServiceError>> {
     // The sweep's factory can only return a SimError; the controller's own error (with its
     // field) is parked here per index and restored afterwards. One lock per slot, taken once.
     let setup_errors: Vec<Mutex<Option<ServiceError>>> = specs.iter().map(|_| Mutex::new(None)).collect();
-    let results = sim::sweep(
+    let results = sim::sweep_with(
         specs.len(),
         |i| {
             let spec = &specs[i];
@@ -123,6 +125,7 @@ pub(crate) fn run_sweep_on(
                 }
             }
         },
+        keep,
         progress,
     );
     results

@@ -10,9 +10,9 @@ mod store;
 mod suite;
 
 pub use error::ServiceError;
-pub use jobs::{SweepJobs, SweepStatus, WorkLimits};
+pub use jobs::{Keep, SweepJobs, SweepStatus, WorkLimits, DEFAULT_MAX_RESULT_BYTES};
 pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
-pub use store::{Store, StoreError};
+pub use store::{Quarantined, Store, StoreError};
 pub use suite::{
     lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
 };
@@ -49,6 +49,18 @@ impl Service {
     /// [`Sessions::durable`]): the sessions in it are restored first.
     pub fn durable(limits: Limits, work: WorkLimits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
         Ok(Self { sessions: Sessions::durable(limits, clock, path)?, jobs: SweepJobs::new(work) })
+    }
+
+    /// [`durable`](Self::durable), setting aside the sessions that cannot be restored
+    /// ([`Sessions::durable_with`] with `recover`), which it returns; `serve --store-recover`.
+    pub fn recovered(
+        limits: Limits,
+        work: WorkLimits,
+        clock: impl Clock,
+        path: &std::path::Path,
+    ) -> Result<(Self, Vec<Quarantined>), StoreError> {
+        let (sessions, set_aside) = Sessions::durable_with(limits, clock, path, true)?;
+        Ok((Self { sessions, jobs: SweepJobs::new(work) }, set_aside))
     }
 }
 

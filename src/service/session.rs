@@ -12,7 +12,7 @@ use subtle::ConstantTimeEq;
 use crate::model::{Input, Output, NX, NY};
 use crate::mpc::{Controller, DesignCache, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
-use super::store::{ConfigRecord, StateRecord, Store, StoreError};
+use super::store::{ConfigRecord, Quarantined, StateRecord, Store, StoreError};
 use super::ServiceError;
 
 /// How a session is configured at creation. Every field has a default: `Default` is the
@@ -340,40 +340,69 @@ impl Sessions {
     /// its change is committed (fsync'd) to the file; a store that cannot record a change
     /// refuses it with [`ServiceError::Unavailable`] and the session stays as it was.
     pub fn durable(limits: Limits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
-        let (store, stored) = Store::open(path)?;
+        Self::durable_with(limits, clock, path, false).map(|(sessions, _)| sessions)
+    }
+
+    /// [`durable`](Self::durable); with `recover`, a session that cannot be restored (its
+    /// records fail their integrity check or cannot be decoded, or its controller cannot be
+    /// rebuilt from them) does not stop the start: its records are moved, as they were, to the
+    /// file's `quarantine` table, and it is returned with the reason. The others are restored.
+    pub fn durable_with(
+        limits: Limits,
+        clock: impl Clock,
+        path: &std::path::Path,
+        recover: bool,
+    ) -> Result<(Self, Vec<Quarantined>), StoreError> {
+        let (store, stored, mut set_aside) = Store::open_with(path, recover)?;
         let now = clock.now();
         let mut map = HashMap::with_capacity(stored.len());
         let designs = DesignCache::new();
         for s in stored {
-            let bad = |reason: String| StoreError {
-                path: path.display().to_string(),
-                reason: format!("session {}: {reason}", s.id),
-            };
-            let mut controller = designs.controller(s.config.settings.clone()).map_err(|e| bad(e.to_string()))?;
-            controller.set_state(&s.state.controller).map_err(|e| bad(e.to_string()))?;
-            // The kept replies are the last steps', consecutive, ending just before next_k.
-            let next_k = s.state.next_k;
-            let n = s.replies.len() as u64;
-            let consecutive = s.replies.iter().enumerate().all(|(i, r)| Some(r.k) == (next_k + i as u64).checked_sub(n));
-            if s.replies.len() > REPLY_WINDOW || !consecutive {
-                let ks: Vec<u64> = s.replies.iter().map(|r| r.k).collect();
-                return Err(bad(format!(
-                    "its kept replies are of steps {ks:?}, expected at most {REPLY_WINDOW} consecutive ones ending at \
-                     step {}: restore the store from a backup, or start with another --store path",
-                    next_k as i128 - 1
-                )));
+            let session = (|| -> Result<Session, String> {
+                let mut controller = designs.controller(s.config.settings.clone()).map_err(|e| e.to_string())?;
+                controller.set_state(&s.state.controller).map_err(|e| e.to_string())?;
+                // The kept replies are the last steps', consecutive, ending just before next_k.
+                let next_k = s.state.next_k;
+                let n = s.replies.len() as u64;
+                let consecutive =
+                    s.replies.iter().enumerate().all(|(i, r)| Some(r.k) == (next_k + i as u64).checked_sub(n));
+                if s.replies.len() > REPLY_WINDOW || !consecutive {
+                    let ks: Vec<u64> = s.replies.iter().map(|r| r.k).collect();
+                    return Err(format!(
+                        "its kept replies are of steps {ks:?}, expected at most {REPLY_WINDOW} consecutive ones \
+                         ending at step {}",
+                        next_k as i128 - 1
+                    ));
+                }
+                Ok(Session {
+                    secret_digest: s.config.secret_digest,
+                    config: s.config.config(),
+                    controller,
+                    next_k,
+                    replies: s.replies.into(),
+                    last_used: now,
+                })
+            })();
+            match session {
+                Ok(session) => {
+                    map.insert(s.id, Arc::new(Mutex::new(session)));
+                }
+                Err(reason) if recover => set_aside.push(Quarantined { id: s.id, reason }),
+                Err(reason) => {
+                    return Err(StoreError {
+                        path: path.display().to_string(),
+                        reason: format!("session {}: {reason}; {}", s.id, super::store::RECOVERY_HINT),
+                    });
+                }
             }
-            let session = Session {
-                secret_digest: s.config.secret_digest,
-                config: s.config.config(),
-                controller,
-                next_k,
-                replies: s.replies.into(),
-                last_used: now,
-            };
-            map.insert(s.id, Arc::new(Mutex::new(session)));
         }
-        Ok(Self::from_parts(limits, Box::new(clock), map, Some(store), designs))
+        for q in &set_aside {
+            store.quarantine(&q.id, &q.reason).map_err(|e| StoreError {
+                path: path.display().to_string(),
+                reason: format!("setting session {} aside: {e}", q.id),
+            })?;
+        }
+        Ok((Self::from_parts(limits, Box::new(clock), map, Some(store), designs), set_aside))
     }
 
     /// Whether changes wait for the store's commit (an fsync, hundreds of µs): callers on an

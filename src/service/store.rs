@@ -36,6 +36,9 @@ const CONFIG: TableDefinition<&str, &[u8]> = TableDefinition::new("config");
 const STATE: TableDefinition<&str, &[u8]> = TableDefinition::new("state");
 const META: TableDefinition<&str, u32> = TableDefinition::new("meta");
 const REPLIES: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("replies");
+/// Records set aside by a recovering start (`serve --store-recover`), as they were, keyed
+/// `<id>/config`, `<id>/state`, `<id>/reply/<k>`, with `<id>/reason` saying why.
+const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantine");
 
 /// Version of the record layout; a store written by another layout is refused at start.
 /// 4: the last replies in their own table (a retry window), no longer one in the state record.
@@ -103,6 +106,8 @@ enum Change {
     Put { id: String, config: Option<Vec<u8>>, state: Vec<u8>, replies: Replies },
     /// Forget a session.
     Remove { id: String },
+    /// Move a session's records to the quarantine table, with why, and forget it.
+    Quarantine { id: String, reason: String },
 }
 
 /// The key a reply record's tag is computed over: the session id and the step index.
@@ -222,17 +227,40 @@ fn unsealed<'a>(table: &str, id: &str, record: &'a [u8]) -> Result<&'a [u8], Str
     if bool::from(subtle::ConstantTimeEq::ct_eq(t, &tag(table, id, body)[..])) {
         Ok(body)
     } else {
-        Err("fails its integrity check: the file was changed outside payload-mpc or the disk damaged it; \
-             restore it from a backup, or start with another --store path"
-            .into())
+        Err("fails its integrity check: the file was changed outside payload-mpc or the disk damaged it".into())
     }
+}
+
+/// What to do about a session whose records cannot be restored, said after the reason.
+pub(crate) const RECOVERY_HINT: &str = "restore the file from a backup, start with --store-recover to set the \
+     sessions that cannot be restored aside (in the file's `quarantine` table) and serve the rest, or start with \
+     another --store path";
+
+/// A session a recovering start set aside instead of restoring.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Quarantined {
+    /// The session's id.
+    pub id: String,
+    /// Why it could not be restored.
+    pub reason: String,
 }
 
 impl Store {
     /// Opens (or creates) the store at `path` and reads every session in it. A file another
     /// process holds open, a file that is not a store, or a record this build cannot read is
     /// an error naming the file: nothing is silently dropped.
+    #[cfg(test)]
     pub(crate) fn open(path: &Path) -> Result<(Self, Vec<StoredSession>), StoreError> {
+        Self::open_with(path, false).map(|(store, found, _)| (store, found))
+    }
+
+    /// [`open`](Self::open); with `recover`, a session whose records fail their integrity
+    /// check or cannot be decoded is not an error but is returned as [`Quarantined`], still in
+    /// the file: [`quarantine`](Self::quarantine) sets it aside.
+    pub(crate) fn open_with(
+        path: &Path,
+        recover: bool,
+    ) -> Result<(Self, Vec<StoredSession>, Vec<Quarantined>), StoreError> {
         let err = |reason: String| StoreError { path: path.display().to_string(), reason };
         // redb would take an empty file for a new store, so every session would be gone with
         // no word said: a store that was written has a header, and an empty file is damage
@@ -286,7 +314,7 @@ impl Store {
             Ok(())
         })();
         init.map_err(|e| err(e.to_string()))?;
-        let sessions = Self::read_all(&db).map_err(err)?;
+        let (sessions, bad) = Self::read_all(&db, recover).map_err(err)?;
         let (tx, rx) = mpsc::channel::<Job>();
         let health = Arc::new(Health {
             writable: AtomicBool::new(true),
@@ -302,11 +330,13 @@ impl Store {
             .map_err(|e| err(format!("cannot start the writer thread: {e}")))?;
         let store =
             Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)), health };
-        Ok((store, sessions))
+        Ok((store, sessions, bad))
     }
 
-    fn read_all(db: &Database) -> Result<Vec<StoredSession>, String> {
-        let read = || -> Result<Vec<StoredSession>, redb::Error> {
+    /// Every session in the file; with `recover`, the ones whose records cannot be restored
+    /// apart (without, the first of them is the error).
+    fn read_all(db: &Database, recover: bool) -> Result<(Vec<StoredSession>, Vec<Quarantined>), String> {
+        let read = || -> Result<(Vec<StoredSession>, Vec<Quarantined>), redb::Error> {
             let txn = db.begin_read()?;
             let format = txn.open_table(META)?.get("format")?.map(|v| v.value());
             if format != Some(FORMAT) {
@@ -318,33 +348,63 @@ impl Store {
             let configs = txn.open_table(CONFIG)?;
             let states = txn.open_table(STATE)?;
             let kept = txn.open_table(REPLIES)?;
-            let mut out = Vec::new();
+            let (mut out, mut set_aside) = (Vec::new(), Vec::new());
             for row in configs.iter()? {
                 let (id, config) = row?;
                 let id = id.value().to_string();
-                let bad = |what: &str, e: String| redb::Error::Corrupted(format!("session {id}: {what} record: {e}"));
-                let config = unsealed("config", &id, config.value()).map_err(|e| bad("config", e))?;
-                let config: ConfigRecord = postcard::from_bytes(config).map_err(|e| bad("config", e.to_string()))?;
-                let state = states.get(id.as_str())?.ok_or_else(|| bad("state", "missing".into()))?;
-                let state = unsealed("state", &id, state.value()).map_err(|e| bad("state", e))?;
-                let state: StateRecord = postcard::from_bytes(state).map_err(|e| bad("state", e.to_string()))?;
-                let mut replies = Vec::new();
-                for row in kept.range((id.as_str(), 0)..=(id.as_str(), u64::MAX))? {
-                    let (key, reply) = row?;
-                    let k = key.value().1;
-                    let what = format!("reply {k}");
-                    let reply = unsealed("replies", &reply_key(&id, k), reply.value()).map_err(|e| bad(&what, e))?;
-                    let reply: StepReply = postcard::from_bytes(reply).map_err(|e| bad(&what, e.to_string()))?;
-                    if reply.k != k {
-                        return Err(bad(&what, format!("holds the reply of step {}", reply.k)));
+                // The outer error is the file's (it stops the start); the inner one this
+                // session's records'.
+                let session = (|| -> Result<Result<StoredSession, String>, redb::Error> {
+                    let bad = |what: &str, e: String| format!("{what} record: {e}");
+                    let config = match unsealed("config", &id, config.value()) {
+                        Ok(c) => c,
+                        Err(e) => return Ok(Err(bad("config", e))),
+                    };
+                    let config: ConfigRecord = match postcard::from_bytes(config) {
+                        Ok(c) => c,
+                        Err(e) => return Ok(Err(bad("config", e.to_string()))),
+                    };
+                    let Some(state) = states.get(id.as_str())? else { return Ok(Err(bad("state", "missing".into()))) };
+                    let state = match unsealed("state", &id, state.value()) {
+                        Ok(s) => postcard::from_bytes::<StateRecord>(s).map_err(|e| bad("state", e.to_string())),
+                        Err(e) => Err(bad("state", e)),
+                    };
+                    let state = match state {
+                        Ok(s) => s,
+                        Err(e) => return Ok(Err(e)),
+                    };
+                    let mut replies = Vec::new();
+                    for row in kept.range((id.as_str(), 0)..=(id.as_str(), u64::MAX))? {
+                        let (key, reply) = row?;
+                        let k = key.value().1;
+                        let what = format!("reply {k}");
+                        let reply = unsealed("replies", &reply_key(&id, k), reply.value())
+                            .and_then(|r| postcard::from_bytes::<StepReply>(r).map_err(|e| e.to_string()))
+                            .and_then(|r| if r.k == k { Ok(r) } else { Err(format!("holds the reply of step {}", r.k)) });
+                        match reply {
+                            Ok(r) => replies.push(r),
+                            Err(e) => return Ok(Err(bad(&what, e))),
+                        }
                     }
-                    replies.push(reply);
+                    Ok(Ok(StoredSession { id: id.clone(), config, state, replies }))
+                })()?;
+                match session {
+                    Ok(s) => out.push(s),
+                    Err(reason) if recover => set_aside.push(Quarantined { id, reason }),
+                    Err(reason) => {
+                        return Err(redb::Error::Corrupted(format!("session {id}: {reason}; {RECOVERY_HINT}")));
+                    }
                 }
-                out.push(StoredSession { id, config, state, replies });
             }
-            Ok(out)
+            Ok((out, set_aside))
         };
         read().map_err(|e| e.to_string())
+    }
+
+    /// Moves a session's records, as they are, to the file's quarantine table with `reason`,
+    /// and forgets the session; returns once that is committed.
+    pub(crate) fn quarantine(&self, id: &str, reason: &str) -> Result<(), String> {
+        self.submit(Change::Quarantine { id: id.to_string(), reason: reason.to_string() }, true)
     }
 
     /// The file.
@@ -530,6 +590,11 @@ fn commit(db: &Database, batch: &[Job]) -> Result<(), redb::Error> {
         let mut configs = txn.open_table(CONFIG)?;
         let mut states = txn.open_table(STATE)?;
         let mut kept = txn.open_table(REPLIES)?;
+        let mut aside = if batch.iter().any(|j| matches!(j.change, Change::Quarantine { .. })) {
+            Some(txn.open_table(QUARANTINE)?)
+        } else {
+            None
+        };
         // Every reply of session `id`.
         let clear = |kept: &mut redb::Table<(&str, u64), &[u8]>, id: &str| -> Result<(), redb::Error> {
             kept.retain_in((id, 0)..=(id, u64::MAX), |_, _| false)?;
@@ -555,6 +620,25 @@ fn commit(db: &Database, batch: &[Job]) -> Result<(), redb::Error> {
                 Change::Remove { id } => {
                     configs.remove(id.as_str())?;
                     states.remove(id.as_str())?;
+                    clear(&mut kept, id)?;
+                }
+                Change::Quarantine { id, reason } => {
+                    let aside = aside.as_mut().expect("opened for a batch with a quarantine");
+                    aside.insert(format!("{id}/reason").as_str(), reason.as_bytes())?;
+                    if let Some(c) = configs.remove(id.as_str())? {
+                        aside.insert(format!("{id}/config").as_str(), c.value())?;
+                    }
+                    if let Some(s) = states.remove(id.as_str())? {
+                        aside.insert(format!("{id}/state").as_str(), s.value())?;
+                    }
+                    let mut replies = Vec::new();
+                    for row in kept.range((id.as_str(), 0)..=(id.as_str(), u64::MAX))? {
+                        let (key, value) = row?;
+                        replies.push((key.value().1, value.value().to_vec()));
+                    }
+                    for (k, value) in replies {
+                        aside.insert(format!("{id}/reply/{k}").as_str(), value.as_slice())?;
+                    }
                     clear(&mut kept, id)?;
                 }
             }
@@ -737,6 +821,71 @@ mod tests {
         fresh();
         tamper(&path, CONFIG, "b", |v| v[0] ^= 1);
         assert!(Store::open(&path).unwrap_err().reason.contains("session b: config record: fails"));
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_recovering_start_sets_the_damaged_sessions_aside_and_serves_the_rest() {
+        use crate::service::{Sessions, SessionConfig as Config, StepInput};
+        let path = temp("recover");
+        let _ = std::fs::remove_file(&path);
+        let ids = {
+            let sessions = Sessions::durable(Default::default(), crate::service::SystemClock, &path).unwrap();
+            let ids: Vec<_> = (0..3).map(|_| sessions.create(Config::default()).unwrap()).collect();
+            for c in &ids {
+                let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+                sessions.step(&c.id, &c.secret, &input).unwrap();
+            }
+            ids
+        };
+        // One flipped bit in the second session's state, one in the third's kept reply.
+        tamper(&path, STATE, &ids[1].id, |v| {
+            let i = v.len() / 2;
+            v[i] ^= 0x10;
+        });
+        {
+            let db = Database::create(&path).unwrap();
+            let txn = db.begin_write().unwrap();
+            {
+                let mut t = txn.open_table(REPLIES).unwrap();
+                let mut v = t.get((ids[2].id.as_str(), 0)).unwrap().unwrap().value().to_vec();
+                v[3] ^= 1;
+                t.insert((ids[2].id.as_str(), 0), v.as_slice()).unwrap();
+            }
+            txn.commit().unwrap();
+        }
+        // Without recovery the start stops, naming a session and saying how to go on.
+        let e = Sessions::durable(Default::default(), crate::service::SystemClock, &path).unwrap_err();
+        assert!(e.reason.contains("--store-recover") && e.reason.contains("fails its integrity check"), "{e}");
+        // With it, the two damaged sessions are set aside with why, and the sound one served.
+        let (sessions, aside) =
+            Sessions::durable_with(Default::default(), crate::service::SystemClock, &path, true).unwrap();
+        let mut named: Vec<_> = aside.iter().map(|q| q.id.clone()).collect();
+        named.sort();
+        let mut expected = vec![ids[1].id.clone(), ids[2].id.clone()];
+        expected.sort();
+        assert_eq!(named, expected);
+        assert!(aside.iter().any(|q| q.reason.starts_with("state record: fails")), "{aside:?}");
+        assert!(aside.iter().any(|q| q.reason.starts_with("reply 0 record: fails")), "{aside:?}");
+        assert_eq!(sessions.len(), 1);
+        let input = StepInput { k: 1, outputs: vec![0.0; 8], state: None, reference: None };
+        sessions.step(&ids[0].id, &ids[0].secret, &input).unwrap();
+        drop(sessions);
+        // The next plain start is clean; the records are kept, as they were, in the quarantine.
+        let sessions = Sessions::durable(Default::default(), crate::service::SystemClock, &path).unwrap();
+        assert_eq!(sessions.len(), 1);
+        drop(sessions);
+        let db = Database::create(&path).unwrap();
+        let txn = db.begin_read().unwrap();
+        let aside = txn.open_table(QUARANTINE).unwrap();
+        let b = &ids[1].id;
+        let reason = aside.get(format!("{b}/reason").as_str()).unwrap().unwrap();
+        assert!(std::str::from_utf8(reason.value()).unwrap().starts_with("state record"));
+        assert!(aside.get(format!("{b}/config").as_str()).unwrap().is_some());
+        assert!(aside.get(format!("{b}/state").as_str()).unwrap().is_some());
+        assert!(aside.get(format!("{}/reply/0", ids[2].id).as_str()).unwrap().is_some());
+        drop(txn);
+        drop(db);
         let _ = std::fs::remove_file(&path);
     }
 

@@ -194,7 +194,7 @@ fn a_mission_or_sweep_past_the_design_limit_is_refused_before_it_is_built() {
     assert!(e.to_string().contains("MiB"), "{e}");
     let e = jobs.run_compare(&big).unwrap_err();
     assert_eq!(e.field(), "controller.nu", "{e:?}");
-    let e = jobs.start(vec![short_spec(0.5), big]).unwrap_err();
+    let e = jobs.start(vec![short_spec(0.5), big], Keep::Summary).unwrap_err();
     assert_eq!(e.field(), "missions[1].controller.nu", "{e:?}");
     // From the estimate: three builds of over a second each would be far slower.
     assert!(started.elapsed() < Duration::from_millis(1500), "{:?}", started.elapsed());
@@ -305,7 +305,7 @@ fn short_spec(seconds: f64) -> MissionSpec {
 fn sweeps_run_in_the_background_and_report_progress_and_results() {
     let jobs = SweepJobs::new(WorkLimits::default());
     let specs: Vec<MissionSpec> = (0..5).map(|_| short_spec(0.5)).collect();
-    let id = jobs.start(specs).unwrap();
+    let id = jobs.start(specs, Keep::Summary).unwrap();
     let deadline = Instant::now() + Duration::from_secs(60);
     let status = loop {
         let st = jobs.status(&id).unwrap();
@@ -330,13 +330,13 @@ fn absurd_work_is_refused_before_it_starts() {
     let jobs = SweepJobs::new(WorkLimits::default());
     let e = jobs.run_one(&short_spec(1e9)).unwrap_err();
     assert_eq!(e.field(), "duration");
-    let e = jobs.start(vec![]).unwrap_err();
+    let e = jobs.start(vec![], Keep::Summary).unwrap_err();
     assert_eq!(e.field(), "missions");
     let limits = WorkLimits { max_sweep_missions: 3, ..WorkLimits::default() };
     let jobs = SweepJobs::new(limits);
-    let e = jobs.start((0..4).map(|_| short_spec(0.1)).collect()).unwrap_err();
+    let e = jobs.start((0..4).map(|_| short_spec(0.1)).collect(), Keep::Summary).unwrap_err();
     assert_eq!(e.field(), "missions");
-    let e = jobs.start(vec![short_spec(0.1), short_spec(1e9)]).unwrap_err();
+    let e = jobs.start(vec![short_spec(0.1), short_spec(1e9)], Keep::Summary).unwrap_err();
     assert_eq!(e.field(), "missions[1].duration");
     // The count alone, for callers that have not decoded the missions yet.
     assert_eq!(limits.check_sweep_size(4).unwrap_err().field(), "missions");
@@ -344,11 +344,80 @@ fn absurd_work_is_refused_before_it_starts() {
     limits.check_sweep_size(3).unwrap();
 }
 
+/// The `at least N` an error's message proposes.
+fn proposed(e: &ServiceError) -> usize {
+    let text = e.to_string();
+    let after = text.split("at least ").nth(1).unwrap_or_else(|| panic!("no `at least` in: {text}"));
+    after.split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn a_result_over_the_budget_is_refused_naming_the_decimation_that_fits() {
+    // 1 MiB: the paper's 10-s mission records about 0.4 MiB.
+    let limits = WorkLimits { max_result_bytes: 1 << 20, ..WorkLimits::default() };
+    let mut long = short_spec(60.0);
+    let e = limits.check_mission(&long, "").unwrap_err();
+    assert_eq!(e.field(), "record_every", "{e}");
+    assert!(e.to_string().contains("--max-result-mb"), "{e}");
+    // What it proposes fits, and one less does not (the samples are the same either way).
+    let needed = proposed(&e);
+    long.mission.record_every = needed;
+    limits.check_mission(&long, "").unwrap();
+    long.mission.record_every = needed - 1;
+    assert_eq!(limits.check_mission(&long, "").unwrap_err().field(), "record_every");
+    // A comparison holds three results: a mission may fit alone and not as three.
+    let twenty = short_spec(20.0);
+    limits.check_mission(&twenty, "").unwrap();
+    let e = limits.check_compare(&twenty, 3).unwrap_err();
+    assert_eq!(e.field(), "record_every");
+    assert!(proposed(&e) > twenty.mission.record_every && e.to_string().contains("each of 3"), "{e}");
+    // When the controller samples alone are over (36,000 at Ts = 0.1 s), no decimation
+    // helps: the duration is named.
+    let e = limits.check_mission(&short_spec(3600.0), "").unwrap_err();
+    assert_eq!(e.field(), "duration", "{e}");
+    // In a sweep, the mission is named inside the list.
+    let jobs = SweepJobs::new(limits);
+    let e = jobs.start(vec![short_spec(0.1), short_spec(60.0)], Keep::Summary).unwrap_err();
+    assert_eq!(e.field(), "missions[1].record_every");
+    // Missions that fit one by one may not fit together when the sweep keeps trajectories; a
+    // sweep that keeps the metrics only is not limited by their sum.
+    let many: Vec<MissionSpec> = (0..4).map(|_| short_spec(10.0)).collect();
+    assert_eq!(jobs.start(many.clone(), Keep::Trajectories).unwrap_err().field(), "missions");
+    let id = jobs.start(many, Keep::Summary).unwrap();
+    jobs.remove(&id).unwrap();
+}
+
+#[test]
+fn a_summary_sweep_drops_the_recordings_and_a_trajectory_sweep_keeps_them() {
+    let jobs = SweepJobs::new(WorkLimits::default());
+    for keep in [Keep::Summary, Keep::Trajectories] {
+        let id = jobs.start(vec![short_spec(0.3), short_spec(0.2)], keep).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let status = loop {
+            let st = jobs.status(&id).unwrap();
+            if st.results.is_some() {
+                break st;
+            }
+            assert!(Instant::now() < deadline, "sweep did not finish");
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        assert_eq!(status.keep, keep);
+        for r in status.results.unwrap().iter() {
+            let r = r.as_ref().unwrap();
+            assert!(r.termination.is_completed() && r.metrics.solver.samples > 0, "{keep:?}");
+            let kept = !r.trajectory.is_empty() && !r.samples.is_empty();
+            let dropped = r.trajectory.is_empty() && r.samples.is_empty();
+            assert!(if keep == Keep::Trajectories { kept } else { dropped }, "{keep:?}");
+        }
+        jobs.remove(&id).unwrap();
+    }
+}
+
 #[test]
 fn too_many_running_sweeps_are_refused() {
     let jobs = SweepJobs::new(WorkLimits { max_running_sweeps: 1, ..WorkLimits::default() });
-    let id = jobs.start((0..200).map(|_| short_spec(1.0)).collect()).unwrap();
-    let e = jobs.start(vec![short_spec(0.1)]).unwrap_err();
+    let id = jobs.start((0..200).map(|_| short_spec(1.0)).collect(), Keep::Summary).unwrap();
+    let e = jobs.start(vec![short_spec(0.1)], Keep::Summary).unwrap_err();
     assert!(matches!(e, ServiceError::ResourceExhausted { .. }), "{e:?}");
     jobs.cancel(&id).unwrap();
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -595,7 +664,7 @@ fn an_instance_name_prefixes_session_and_sweep_ids() {
     let (name, rest) = s.id.split_once('.').unwrap();
     assert_eq!((name, rest.len()), ("edge-2", 32));
     svc.sessions.step(&s.id, &s.secret, &step(0)).unwrap();
-    let sweep = svc.jobs.start(vec![short_spec(0.1)]).unwrap();
+    let sweep = svc.jobs.start(vec![short_spec(0.1)], Keep::Summary).unwrap();
     assert!(sweep.starts_with("edge-2.") && sweep.len() == 39, "{sweep}");
     for bad in ["", "Edge", "a.b", "a_b", &"x".repeat(33)] {
         let e = Service::default().with_instance(bad).unwrap_err();

@@ -57,7 +57,56 @@ pub(crate) struct Plan {
     pub steps_per_sample: usize,
 }
 
+/// What a run of a mission records, known before it starts ([`Mission::recorded`]): its
+/// trajectory points and controller samples, and the memory they take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Recorded {
+    /// Integration steps.
+    pub steps: usize,
+    /// Trajectory points (every `record_every`-th step, the first and the last).
+    pub points: usize,
+    /// Controller samples ([`crate::sim::SampleRecord`]s).
+    pub samples: usize,
+}
+
+impl Recorded {
+    /// Bytes one trajectory point takes: its time, state, output, input and reference.
+    pub const POINT_BYTES: usize = std::mem::size_of::<f64>()
+        + std::mem::size_of::<State>()
+        + 2 * std::mem::size_of::<Output>()
+        + std::mem::size_of::<crate::model::Input>();
+    /// Bytes one controller sample record takes.
+    pub const SAMPLE_BYTES: usize = std::mem::size_of::<super::SampleRecord>();
+
+    /// Bytes of the trajectory.
+    pub fn trajectory_bytes(&self) -> usize {
+        self.points.saturating_mul(Self::POINT_BYTES)
+    }
+
+    /// Bytes of the sample records.
+    pub fn sample_bytes(&self) -> usize {
+        self.samples.saturating_mul(Self::SAMPLE_BYTES)
+    }
+
+    /// Bytes of both: what the run's result holds in memory (its JSON document is about
+    /// twice as large).
+    pub fn bytes(&self) -> usize {
+        self.trajectory_bytes().saturating_add(self.sample_bytes())
+    }
+}
+
 impl Mission {
+    /// What a run at the policy's sampling time `sample_time` records; `None` when the
+    /// mission is invalid (then [`Mission::validate`] says why).
+    pub fn recorded(&self, sample_time: f64) -> Option<Recorded> {
+        let plan = self.plan(sample_time).ok()?;
+        Some(Recorded {
+            steps: plan.steps,
+            points: plan.steps / self.record_every + 2,
+            samples: plan.steps.div_ceil(plan.steps_per_sample),
+        })
+    }
+
     /// A mission with the defaults: paper plant, hovering at rest at the origin, 10 s at 1 ms,
     /// no disturbances, default metrics, every 10th point recorded, seed 0.
     pub fn new(reference: Reference) -> Self {

@@ -27,11 +27,11 @@ pub use metrics::{
     settling_time, Metrics, MetricsAccumulator, MetricsConfig, Peaks, Settling, SolverStats, Swing,
     Violation, Xyz, ZERO_STEP,
 };
-pub use mission::{Mission, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
+pub use mission::{Mission, Recorded, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
 pub use policy::{Action, Observation, Policy, StepInfo};
 pub use reference::Reference;
 pub use run::{run, CableReport, MissionResult, SampleRecord, Termination, Trajectory};
-pub use sweep::sweep;
+pub use sweep::{sweep, sweep_with};
 
 /// Errors of the simulator layer: the mission could not be started as specified.
 /// (A mission that starts and then diverges is not an error; see [`Termination`].)

@@ -25,6 +25,22 @@ pub fn sweep<F>(
 where
     F: Fn(usize) -> Result<(Mission, Box<dyn Policy + Send>), SimError> + Sync,
 {
+    sweep_with(n, make, |r| r, progress)
+}
+
+/// [`sweep`], with each result passed through `keep` in its worker as soon as its mission has
+/// finished: a caller that wants the metrics only can drop the trajectory and the samples
+/// there, so a sweep holds one mission's recording per worker, not one per mission.
+pub fn sweep_with<F, K>(
+    n: usize,
+    make: F,
+    keep: K,
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Vec<Result<MissionResult, SimError>>
+where
+    F: Fn(usize) -> Result<(Mission, Box<dyn Policy + Send>), SimError> + Sync,
+    K: Fn(MissionResult) -> MissionResult + Sync,
+{
     let done = AtomicUsize::new(0);
     (0..n)
         .into_par_iter()
@@ -33,7 +49,7 @@ where
             // panic, so asserting unwind safety is sound.
             let result = catch_unwind(AssertUnwindSafe(|| {
                 let (mission, mut policy) = make(i)?;
-                run(&mission, policy.as_mut())
+                run(&mission, policy.as_mut()).map(&keep)
             }))
             .unwrap_or_else(|payload| Err(SimError::Panicked { index: i, message: panic_message(&*payload) }));
             let finished = done.fetch_add(1, Ordering::Relaxed) + 1;

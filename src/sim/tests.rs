@@ -673,3 +673,40 @@ fn drag_pulls_a_hovering_vehicle_along_with_the_wind_and_damps_it_in_still_air()
         coast.final_state[3]
     );
 }
+
+#[test]
+fn what_a_mission_records_is_known_before_it_runs() {
+    for (duration, record_every, ts) in [(1.0, 10, 0.01), (0.7, 3, 0.05), (0.25, 1, 0.001), (2.0, 1000, 0.1)] {
+        let mut m = hover_mission();
+        (m.duration, m.record_every) = (duration, record_every);
+        let mut pol = Constant::new(ts, m.plant.hover_input());
+        let r = run(&m, &mut pol).unwrap();
+        let told = m.recorded(ts).unwrap();
+        assert_eq!(told.samples, r.samples.len(), "{duration} s at Ts {ts}");
+        // The estimate is an upper bound of at most one point (the last point may coincide
+        // with a decimated one).
+        let points = r.trajectory.len();
+        assert!(told.points == points || told.points == points + 1, "{told:?} vs {points} points");
+        assert_eq!(told.bytes(), told.points * Recorded::POINT_BYTES + told.samples * Recorded::SAMPLE_BYTES);
+    }
+    let mut bad = hover_mission();
+    bad.dt = -1.0;
+    assert_eq!(bad.recorded(0.01), None, "an invalid mission has no estimate");
+    // A sweep that keeps the metrics only drops the recordings in its workers.
+    let m = hover_mission();
+    let results = sweep_with(
+        3,
+        |_| Ok((m.clone(), Box::new(Constant::new(0.01, m.plant.hover_input())) as Box<dyn Policy + Send>)),
+        |mut r| {
+            r.trajectory = Trajectory::default();
+            r.samples = Vec::new();
+            r
+        },
+        None,
+    );
+    for r in results {
+        let r = r.unwrap();
+        assert!(r.trajectory.is_empty() && r.samples.is_empty());
+        assert_eq!(r.termination, Termination::Completed);
+    }
+}

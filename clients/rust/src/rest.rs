@@ -304,7 +304,9 @@ impl RestClient {
         missions: &[Value],
         mut on_progress: impl FnMut(SweepProgress) + Send,
     ) -> Result<Vec<Result<MissionResult>>> {
-        let req = self.request(Method::POST, self.url(&["v1", "sweeps"])).json(&json!({ "missions": missions }));
+        // A sweep keeps trajectories only when asked at the start.
+        let body = json!({ "missions": missions, "trajectories": true });
+        let req = self.request(Method::POST, self.url(&["v1", "sweeps"])).json(&body);
         let started: SweepStarted = self.call(req, "a started sweep").await?;
         let mut url = self.url(&["v1", "sweeps", &started.id]);
         url.set_query(Some("trajectories=true"));

@@ -10,7 +10,7 @@ use tonic::{Code, Request, Response, Status, Streaming};
 
 use crate::api::{metrics, parse_mission};
 use crate::mpc::{ControllerKind, EstimatorKind};
-use crate::service::{MissionSpec, Service, ServiceError, SweepJobs};
+use crate::service::{Keep, MissionSpec, Service, ServiceError, SweepJobs};
 
 use super::convert;
 use super::credentials::{SessionMetadata, SESSION_ID_METADATA};
@@ -397,7 +397,7 @@ impl Controller for ControllerService {
             .await?
             .map_err(Status::from)?;
             let id = jobs
-                .start(specs)
+                .start(specs, if include { Keep::Trajectories } else { Keep::Summary })
                 .map_err(|e| Fault::from_service(&e).into_status())?;
             let (tx, rx) = mpsc::channel(16);
             tokio::spawn(drive_sweep(jobs, id, include, tx));

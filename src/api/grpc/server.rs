@@ -1,15 +1,15 @@
-//! `serve`: the tonic server with the controller (behind the bearer-token check), health, reflection and a global concurrency limit.
+//! `serve`: the tonic server with the controller (behind the bearer-token check), health, reflection, a global concurrency limit and the connection limits.
 
 use std::future::Future;
 use std::time::Duration;
 
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::server::TcpIncoming;
 use tonic::transport::Server;
 use tonic::{Code, Request, Status};
 use tonic_health::ServingStatus;
 
 use crate::api::auth::{self, Verdict};
+use crate::api::conn::{ConnInfo, Connections, KEEPALIVE_INTERVAL, KEEPALIVE_TIMEOUT};
 use crate::service::Service;
 
 use super::controller::{count_request, ControllerService};
@@ -91,18 +91,30 @@ impl tonic::service::Interceptor for BearerAuth {
     }
 }
 
+/// Serves the controller on `listener` under the default connection limits ([`serve_with`]).
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    service: Service,
+    opts: GrpcOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    serve_with(listener, service, opts, &Connections::default(), shutdown).await
+}
+
 /// Serves the controller on `listener` until `shutdown` completes, then stops accepting, ends
 /// open `StepStream`s with `UNAVAILABLE` between two steps, and waits for the other calls in
 /// progress (graceful shutdown).
 ///
 /// Next to `payload_mpc.v1.Controller` it serves `grpc.health.v1.Health` (the controller
 /// reported `SERVING`, then `NOT_SERVING` once shutdown starts) and server reflection v1 and
-/// v1alpha. Accepted connections get `TCP_NODELAY` (Nagle's algorithm adds tens of ms to a
-/// small unary reply).
-pub async fn serve(
+/// v1alpha. Connections are admitted under `connections` ([`crate::api::conn`]): every call on
+/// one over its cap is `RESOURCE_EXHAUSTED`, a connection must send its preface (and finish
+/// its TLS handshake) within the preface timeout, and HTTP/2 pings find dead peers.
+pub async fn serve_with(
     listener: tokio::net::TcpListener,
     service: Service,
     opts: GrpcOptions,
+    connections: &Connections,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), tonic::transport::Error> {
     // Install the process's recorder before anything is recorded (idempotent).
@@ -176,7 +188,8 @@ pub async fn serve(
     };
     let shedding = tower::ServiceBuilder::new().load_shed().concurrency_limit(limit).into_inner();
 
-    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let options = *connections.options();
+    let incoming = connections.acceptor(listener).into_stream();
     // The sender lives until the server is done (a dropped sender does not drain a stream).
     let draining_tx = std::sync::Arc::new(draining_tx);
     let drain = draining_tx.clone();
@@ -187,15 +200,18 @@ pub async fn serve(
     };
     let mut builder = Server::builder();
     if let Some(tls) = &opts.tls {
-        builder = builder.tls_config(tls.tonic())?;
+        builder = builder.tls_config(tls.tonic(options.preface_timeout))?;
     }
     // A panic below the services' own guards (`api::call`) is an `INTERNAL` status, not a
     // reset stream.
     let catch_panics = tower_http::catch_panic::CatchPanicLayer::custom(panic_status);
+    let over_cap = tower::layer::layer_fn(move |inner| RefuseOverCap { inner, cap: options.max_connections });
     let served = builder
-        .tcp_nodelay(true)
+        .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
+        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
         .layer(catch_panics)
         .max_concurrent_streams(Some(opts.max_streams_per_connection.max(1)))
+        .layer(over_cap)
         .layer(shedding)
         .add_service(health_service)
         .add_optional_service(open)
@@ -207,6 +223,41 @@ pub async fn serve(
     watcher.abort();
     drop(draining_tx);
     served
+}
+
+/// Answers every call on a connection accepted over the cap with `RESOURCE_EXHAUSTED`
+/// ([`crate::api::conn`] closes the connection soon after).
+#[derive(Clone)]
+struct RefuseOverCap<S> {
+    inner: S,
+    cap: usize,
+}
+
+type HttpResponse = tonic::codegen::http::Response<tonic::body::Body>;
+
+impl<S, B> tower::Service<tonic::codegen::http::Request<B>> for RefuseOverCap<S>
+where
+    S: tower::Service<tonic::codegen::http::Request<B>, Response = HttpResponse>,
+{
+    type Response = HttpResponse;
+    type Error = S::Error;
+    type Future = futures::future::Either<std::future::Ready<Result<HttpResponse, S::Error>>, S::Future>;
+
+    fn poll_ready(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, request: tonic::codegen::http::Request<B>) -> Self::Future {
+        if request.extensions().get::<ConnInfo>().is_some_and(|c| c.over_cap) {
+            count_request("unknown", Code::ResourceExhausted);
+            let why = format!(
+                "too many connections: the server has its limit of {} open (--max-connections); retry shortly",
+                self.cap
+            );
+            return futures::future::Either::Left(std::future::ready(Ok(Status::resource_exhausted(why).into_http())));
+        }
+        futures::future::Either::Right(self.inner.call(request))
+    }
 }
 
 /// The answer to a panic `CatchPanicLayer` caught: `INTERNAL` (the detail is logged).

@@ -294,6 +294,11 @@ pub struct SweepRequest {
     /// values to try; the sweep flies the cartesian product, the first path varying slowest.
     #[schema(value_type = Option<Object>)]
     pub grid: Option<serde_json::Map<String, serde_json::Value>>,
+    /// Keep each mission's trajectory and controller samples, so that the results can be
+    /// polled with `?trajectories=true` (the whole sweep within the server's
+    /// `--max-result-mb`). Default false: the metrics only, whatever the sweep's size.
+    #[serde(default)]
+    pub trajectories: bool,
 }
 
 /// `POST /v1/sweeps` answered: the job is running.

@@ -10,7 +10,7 @@ use crate::api::{
     compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc,
     InputError, ResultDoc,
 };
-use crate::service::MissionSpec;
+use crate::service::{Keep, MissionSpec};
 
 use super::dto::{sweep_item, SweepRequest, SweepStarted, SweepStatusDto};
 use super::problem::{query_bool, query_pairs, ApiError, JsonBody, Problem, QueryBool};
@@ -287,9 +287,10 @@ pub(crate) async fn start_sweep(
     JsonBody(body): JsonBody<SweepRequest>,
 ) -> Result<Response, ApiError> {
     let max = state.service.jobs.limits().max_sweep_missions;
+    let keep = if body.trajectories { Keep::Trajectories } else { Keep::Summary };
     let specs = blocking(move || sweep_specs(body, max)).await?;
     let total = specs.len();
-    let id = guarded(|| state.service.jobs.start(specs))?;
+    let id = guarded(|| state.service.jobs.start(specs, keep))?;
     let status_url = format!("/v1/sweeps/{id}");
     let body = SweepStarted { id, total, status_url: status_url.clone() };
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, status_url)], Json(body)).into_response())
@@ -302,7 +303,7 @@ pub(crate) async fn start_sweep(
     tag = "missions",
     params(
         ("id" = String, Path, description = "Sweep id: 32 hex digits, after `NAME.` when the server has an instance name"),
-        ("trajectories" = inline(Option<QueryBool>), Query, description = "Full result documents instead of metrics only (default false)"),
+        ("trajectories" = inline(Option<QueryBool>), Query, description = "Full result documents instead of metrics only (default false); only for a sweep started with `\"trajectories\": true`"),
     ),
     responses(
         (status = 200, description = "Progress, and the results when finished", body = SweepStatusDto),
@@ -320,6 +321,12 @@ pub(crate) async fn get_sweep(
         full = query_bool(name, value)?;
     }
     let status = guarded(|| state.service.jobs.status(&id))?;
+    if full && status.keep != Keep::Trajectories {
+        return Err(ApiError::invalid(
+            "trajectories",
+            "expected false: this sweep kept the metrics only (start it with `\"trajectories\": true` to keep them)",
+        ));
+    }
     let results = status.results.as_ref().map(|results| {
         results.iter().zip(status.flown.iter()).enumerate().map(|(i, (r, &flown))| sweep_item(i, flown, r, full)).collect()
     });

@@ -39,7 +39,6 @@ use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{header, HeaderValue, Method, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::serve::ListenerExt;
 use axum::{BoxError, Extension, Router};
 use tower::limit::GlobalConcurrencyLimitLayer;
 use tower::ServiceBuilder;
@@ -51,6 +50,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 use utoipa_swagger_ui::SwaggerUi;
 
+use crate::api::conn::{ConnectionOptions, Connections};
 use crate::api::metrics;
 use crate::service::Service;
 
@@ -243,14 +243,12 @@ fn document_middleware_responses(doc: &mut utoipa::openapi::OpenApi) {
 
 /// The REST API over `service`.
 ///
-/// Serve it with [`serve`] (which sets TCP_NODELAY), or yourself:
+/// Serve it with [`serve`] or [`serve_with`] (connection limits, TCP_NODELAY, TLS), or with
+/// `axum::serve` yourself, which has no header-read timeout and no connection cap:
 ///
 /// ```no_run
 /// # async fn run(listener: tokio::net::TcpListener, app: axum::Router) -> std::io::Result<()> {
-/// use axum::serve::ListenerExt;
-/// // Without TCP_NODELAY, Nagle's algorithm holds small replies back for tens of ms.
-/// let listener = listener.tap_io(|tcp| { let _ = tcp.set_nodelay(true); });
-/// axum::serve(listener, app).with_graceful_shutdown(async { /* signal */ }).await
+/// payload_mpc::api::rest::serve(listener, app, async { /* signal */ }).await
 /// # }
 /// ```
 pub fn router(service: Service, opts: RestOptions) -> Router {
@@ -303,21 +301,109 @@ pub fn router(service: Service, opts: RestOptions) -> Router {
         .layer(TraceLayer::new_for_http())
 }
 
-/// Serves `router` on `listener` with TCP_NODELAY on every connection until `shutdown`
-/// completes, then drains the open requests.
+/// Serves `router` on `listener` under the default connection limits until `shutdown`
+/// completes, then drains the open requests ([`serve_with`]).
 pub async fn serve(
     listener: tokio::net::TcpListener,
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    let listener = listener.tap_io(|tcp| {
-        // Nagle's algorithm would hold a small reply until the client's delayed ACK (tens of
-        // ms); a controller step must not wait for that.
-        if let Err(e) = tcp.set_nodelay(true) {
-            tracing::warn!("cannot set TCP_NODELAY: {e}");
+    serve_with(listener, router, &Connections::default(), None, shutdown).await
+}
+
+/// Serves `router` on `listener` (over TLS with `tls`) until `shutdown` completes, then stops
+/// accepting, lets each connection finish its open requests, and returns once every
+/// connection has ended.
+///
+/// Connections are admitted under `connections` ([`crate::api::conn`]): one over its cap gets
+/// 503 `too-many-connections`; a connection must send its first bytes (and finish its TLS
+/// handshake) within the preface timeout, and every HTTP/1 request head within the
+/// header-read timeout.
+pub async fn serve_with(
+    listener: tokio::net::TcpListener,
+    router: Router,
+    connections: &Connections,
+    tls: Option<&crate::api::tls::TlsIdentity>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let acceptor = connections.acceptor(listener);
+    let options = *connections.options();
+    let tls = tls.map(|t| t.acceptor());
+    let cap = options.max_connections;
+    let refusal = Router::new().fallback(move || async move { ApiError::too_many_connections(cap) });
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    // Each connection task holds a sender; `recv` answers `None` once all of them are gone.
+    let (open_tx, mut open_rx) = tokio::sync::mpsc::channel::<()>(1);
+    tokio::pin!(shutdown);
+    loop {
+        let conn = tokio::select! {
+            conn = acceptor.accept() => conn,
+            () = &mut shutdown => break,
+        };
+        let over_cap = conn.info().over_cap;
+        let app = if over_cap { refusal.clone() } else { router.clone() };
+        let (tls, stop, open) = (tls.clone(), stop_rx.clone(), open_tx.clone());
+        tokio::spawn(async move {
+            match tls {
+                None => serve_connection(conn, app, &options, over_cap, stop).await,
+                Some(tls) => match tokio::time::timeout(options.preface_timeout, tls.accept(conn)).await {
+                    Ok(Ok(stream)) => serve_connection(stream, app, &options, over_cap, stop).await,
+                    Ok(Err(e)) => tracing::debug!(error = %e, "TLS handshake failed"),
+                    Err(_) => tracing::debug!("TLS handshake timed out"),
+                },
+            }
+            drop(open);
+        });
+    }
+    drop(acceptor);
+    let _ = stop_tx.send(true);
+    drop(open_tx);
+    let _ = open_rx.recv().await;
+    Ok(())
+}
+
+/// One connection, HTTP/1 or HTTP/2 (by its first bytes), until it ends; once `stop` turns
+/// true it finishes the requests it has and closes.
+async fn serve_connection<IO>(
+    io: IO,
+    app: Router,
+    options: &ConnectionOptions,
+    over_cap: bool,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) where
+    IO: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
+    use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+    let mut builder = hyper_util::server::conn::auto::Builder::new(TokioExecutor::new());
+    builder
+        .http1()
+        .timer(TokioTimer::new())
+        .header_read_timeout(options.header_read_timeout)
+        // A refusal closes its connection (`Connection: close`).
+        .keep_alive(!over_cap);
+    builder
+        .http2()
+        .timer(TokioTimer::new())
+        .keep_alive_interval(crate::api::conn::KEEPALIVE_INTERVAL)
+        .keep_alive_timeout(crate::api::conn::KEEPALIVE_TIMEOUT);
+    let service = hyper_util::service::TowerToHyperService::new(app);
+    let conn = builder.serve_connection_with_upgrades(TokioIo::new(io), service);
+    tokio::pin!(conn);
+    let mut stopping = false;
+    loop {
+        tokio::select! {
+            ended = conn.as_mut() => {
+                if let Err(e) = ended {
+                    tracing::debug!(error = %e, "connection ended with an error");
+                }
+                return;
+            }
+            _ = stop.wait_for(|s| *s), if !stopping => {
+                stopping = true;
+                conn.as_mut().graceful_shutdown();
+            }
         }
-    });
-    axum::serve(listener, router).with_graceful_shutdown(shutdown).await
+    }
 }
 
 fn overload_error(e: BoxError, limit: usize, timeout: Duration) -> ApiError {

@@ -17,6 +17,7 @@
 //! | `resource-exhausted` | 429 | a server limit (sessions, running sweeps); `Retry-After` |
 //! | `overloaded` | 503 | too many requests in flight (load shedding); `Retry-After` |
 //! | `timeout` | 503 | the request took longer than the server's timeout; `Retry-After` |
+//! | `too-many-connections` | 503 | the connection came in over the server's connection cap (`--max-connections`); `Retry-After`, `Connection: close` |
 //! | `unavailable` | 503 | the session store could not record the change (nothing changed); `Retry-After` |
 //! | `bad-request` | 4xx | any other client error axum itself answers (kept status) |
 //! | `internal` | 500 | a bug; the detail is logged, the client gets a generic one |
@@ -231,6 +232,18 @@ impl ApiError {
             "overloaded",
             "Overloaded",
             format!("the server is handling its limit of {limit} requests; retry shortly"),
+        );
+        e.retry_after = Some(1);
+        e
+    }
+
+    /// 503 on a connection accepted over the connection cap ([`crate::api::conn`]).
+    pub fn too_many_connections(cap: usize) -> Self {
+        let mut e = Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "too-many-connections",
+            "Too many connections",
+            format!("the server has its limit of {cap} connections open (--max-connections); retry shortly"),
         );
         e.retry_after = Some(1);
         e

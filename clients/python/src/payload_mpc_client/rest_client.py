@@ -210,7 +210,9 @@ class RestClient(BaseClient):
     ) -> list[SweepOutcome]:
         """``POST /v1/sweeps``, then polls ``GET /v1/sweeps/{id}`` until every mission has
         finished; the sweep is deleted on the server afterwards (cancelled if interrupted)."""
-        started = self._request("POST", "/v1/sweeps", json={"missions": list(missions)})
+        # A sweep keeps trajectories only when asked at the start.
+        body = {"missions": list(missions), "trajectories": trajectories}
+        started = self._request("POST", "/v1/sweeps", json=body)
         sweep_id, total = started["id"], int(started["total"])
         path = f"/v1/sweeps/{sweep_id}"
         params = {"trajectories": "true" if trajectories else "false"}
