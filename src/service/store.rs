@@ -890,6 +890,85 @@ mod tests {
     }
 
     #[test]
+    fn a_byte_flipped_anywhere_in_the_file_is_refused_at_start_or_harmless_never_silently_wrong() {
+        use crate::service::{Sessions, SessionConfig as Config, StepInput, SystemClock};
+        let original = temp("flips");
+        let _ = std::fs::remove_file(&original);
+        let input = |k: u64| StepInput {
+            k,
+            outputs: vec![0.02 * k as f64, -0.01, 0.03, 0.0, 0.0, 0.0, 0.001, -0.002],
+            state: None,
+            reference: None,
+        };
+        let ids = {
+            let sessions = Sessions::durable(Default::default(), SystemClock, &original).unwrap();
+            let ids: Vec<_> = (0..2).map(|_| sessions.create(Config::default()).unwrap()).collect();
+            for c in &ids {
+                for k in 0..5 {
+                    sessions.step(&c.id, &c.secret, &input(k)).unwrap();
+                }
+            }
+            ids
+        };
+        let bytes = std::fs::read(&original).unwrap();
+        // What a sound file answers: the retry of step 4 (a kept reply) and the new step 5.
+        let answers = |path: &Path| -> Result<Vec<(Input, Input)>, String> {
+            let sessions = Sessions::durable(Default::default(), SystemClock, path).map_err(|e| e.to_string())?;
+            let mut out = Vec::new();
+            for c in &ids {
+                let retried = sessions.step(&c.id, &c.secret, &input(4)).map_err(|e| format!("{}: {e}", c.id))?;
+                let next = sessions.step(&c.id, &c.secret, &input(5)).map_err(|e| format!("{}: {e}", c.id))?;
+                out.push((retried.u, next.u));
+            }
+            if sessions.len() != ids.len() {
+                return Err(format!("{} sessions restored of {}", sessions.len(), ids.len()));
+            }
+            Ok(out)
+        };
+        let copy = temp("flips-copy");
+        std::fs::write(&copy, &bytes).unwrap();
+        let expected = answers(&copy).unwrap();
+        // Every byte of every record, and a spread over the rest of the file.
+        let mut offsets: Vec<usize> = (0..bytes.len()).step_by((bytes.len() / 150).max(1)).collect();
+        {
+            let db = Database::create(&original).unwrap();
+            let txn = db.begin_read().unwrap();
+            let mut records: Vec<Vec<u8>> = Vec::new();
+            for table in [CONFIG, STATE] {
+                for row in txn.open_table(table).unwrap().iter().unwrap() {
+                    records.push(row.unwrap().1.value().to_vec());
+                }
+            }
+            for row in txn.open_table(REPLIES).unwrap().iter().unwrap().take(2) {
+                records.push(row.unwrap().1.value().to_vec());
+            }
+            for r in &records {
+                let at = bytes.windows(r.len()).position(|w| w == r.as_slice()).expect("a record is stored whole");
+                offsets.extend((at..at + r.len()).step_by((r.len() / 24).max(1)));
+            }
+        }
+        let (mut refused, mut harmless) = (0, 0);
+        for &at in &offsets {
+            let mut flipped = bytes.clone();
+            flipped[at] ^= 0x5a;
+            std::fs::write(&copy, &flipped).unwrap();
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| answers(&copy)));
+            match outcome {
+                Err(_) => panic!("a flip at byte {at} of {} panicked", bytes.len()),
+                Ok(Err(_)) => refused += 1,
+                Ok(Ok(got)) => {
+                    assert_eq!(got, expected, "a flip at byte {at} restored silently wrong sessions");
+                    harmless += 1;
+                }
+            }
+        }
+        assert!(refused > offsets.len() / 4, "{refused} refused, {harmless} harmless of {} flips", offsets.len());
+        println!("{} flips: {refused} refused at start, {harmless} harmless", offsets.len());
+        let _ = std::fs::remove_file(&copy);
+        let _ = std::fs::remove_file(&original);
+    }
+
+    #[test]
     fn an_empty_or_truncated_file_is_refused_not_taken_for_a_new_store() {
         let path = temp("truncated");
         std::fs::write(&path, b"").unwrap();
