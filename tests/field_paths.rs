@@ -182,6 +182,13 @@ async fn a_bad_step_names_the_same_field_on_both_transports() {
             Kind::Invalid,
             "reference.preview[1][7]",
         ),
+        // An empty preview: refused by the service for both (the transports only decode it).
+        (
+            json!({"k": 0, "outputs": hover(), "reference": {"preview": []}}),
+            pb::StepRequest { reference: preview(vec![]), ..step(0, hover()) },
+            Kind::Invalid,
+            "reference.preview",
+        ),
         (json!({"k": 4, "outputs": hover()}), step(4, hover()), Kind::Conflict, "k"),
     ];
     let mut differ = Vec::new();

@@ -151,13 +151,12 @@ pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fa
         None => None,
         Some(pb::reference::Kind::Setpoint(s)) => Some(StepReference::Setpoint(s.values)),
         Some(pb::reference::Kind::Preview(p)) => {
-            if p.values.is_empty() || p.values.len() % NY != 0 {
+            // Only the flattening is this transport's to check; the row count (an empty
+            // preview included) is the service's, as on REST.
+            if p.values.len() % NY != 0 {
                 return Err(Fault::invalid(
                     "reference.preview",
-                    format!(
-                        "expected rows of {NY} outputs (a positive multiple of {NY} values), got {} values",
-                        p.values.len()
-                    ),
+                    format!("expected rows of {NY} outputs (a multiple of {NY} values), got {} values", p.values.len()),
                 ));
             }
             Some(StepReference::Preview(p.values.chunks(NY).map(<[f64]>::to_vec).collect()))

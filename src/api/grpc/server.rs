@@ -268,6 +268,58 @@ fn panic_status(panic: Box<dyn std::any::Any + Send>) -> tonic::codegen::http::R
 
 #[cfg(test)]
 mod tests {
+    use std::time::{Duration, Instant};
+
+    use tonic_health::pb::health_check_response::ServingStatus as Health;
+    use tonic_health::pb::{health_client::HealthClient, HealthCheckRequest};
+
+    use crate::service::{Limits, Service, StepInput, SystemClock, WorkLimits};
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_controller_is_not_serving_while_the_store_cannot_commit_and_serving_after() {
+        let path = std::env::temp_dir().join(format!("payload-mpc-grpc-health-{}.redb", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let service = Service::durable(Limits::default(), WorkLimits::default(), SystemClock, &path).unwrap();
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(super::serve(listener, service.clone(), super::GrpcOptions::default(), async {
+            let _ = stopped.await;
+        }));
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
+        let health = HealthClient::new(channel);
+        let status = || {
+            let mut health = health.clone();
+            async move {
+                let request = HealthCheckRequest { service: super::SERVICE_NAME.into() };
+                health.check(request).await.unwrap().into_inner().status
+            }
+        };
+        assert_eq!(status().await, Health::Serving as i32);
+        let s = service.sessions.create(Default::default()).unwrap();
+        // A step the store cannot record, then failing probes for a few seconds.
+        service.sessions.fail_next_commits(10);
+        let step = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+        let sessions = service.sessions.clone();
+        let (id, secret) = (s.id.clone(), s.secret.clone());
+        let refused = tokio::task::spawn_blocking(move || sessions.step(&id, &secret, &step).is_err()).await.unwrap();
+        assert!(refused);
+        let start = Instant::now();
+        while status().await != Health::NotServing as i32 {
+            assert!(start.elapsed() < Duration::from_secs(10), "still SERVING while the store cannot commit");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        while status().await != Health::Serving as i32 {
+            assert!(start.elapsed() < Duration::from_secs(30), "never SERVING again");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        drop(health);
+        stop.send(()).unwrap();
+        server.await.unwrap().unwrap();
+        drop(service);
+        let _ = std::fs::remove_file(&path);
+    }
+
     #[test]
     fn a_caught_panic_is_internal_with_no_detail() {
         let r = super::panic_status(Box::new("boom"));
