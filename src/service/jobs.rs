@@ -40,7 +40,7 @@ pub struct WorkLimits {
 }
 
 /// Default [`WorkLimits::max_result_bytes`]: 64 MiB, a 10-minute mission at the default
-/// decimation (about 20 MiB) three times over.
+/// decimation (about 18 MiB) three times over.
 pub const DEFAULT_MAX_RESULT_BYTES: usize = 64 << 20;
 
 /// What a sweep keeps of each mission's result once it has flown.
@@ -138,12 +138,11 @@ impl WorkLimits {
             return Err(ServiceError::invalid(
                 &format!("{field_prefix}duration"),
                 format!(
-                    "a mission whose {} controller samples{per_flight} fit the server's result budget of \
-                     {:.0} MiB (--max-result-mb); shorten it",
-                    recorded.samples,
+                    "a duration short enough that its controller samples{per_flight} fit the server's result \
+                     budget of {:.0} MiB (--max-result-mb), whatever record_every",
                     mib(budget)
                 ),
-                format!("{} s ({:.1} MiB of samples)", spec.mission.duration, mib(samples)),
+                format!("{} s ({} samples, {:.1} MiB)", spec.mission.duration, recorded.samples, mib(samples)),
             ));
         }
         let needed = recorded.steps.div_ceil(points).max(spec.mission.record_every + 1);
@@ -407,8 +406,9 @@ impl SweepJobs {
         Ok(())
     }
 
-    /// Cancels every running sweep (a shutdown past its drain time): missions not yet started
-    /// are skipped, and the sweeps end as `cancelled`. Returns how many were running.
+    /// Cancels every running sweep (at shutdown, once no client can fetch their results):
+    /// missions not yet started are skipped, and the sweeps end as `cancelled`. Returns how
+    /// many were running.
     pub fn cancel_all(&self) -> usize {
         let jobs = lock(&self.jobs);
         let running: Vec<_> = jobs.iter().filter(|(_, j)| lock(&j.results).is_none()).collect();
