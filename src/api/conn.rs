@@ -239,11 +239,6 @@ impl Acceptor {
             Some((Ok(conn), a))
         })
     }
-
-    /// The options of the policy this acceptor admits under.
-    pub fn options(&self) -> &ConnectionOptions {
-        self.connections.options()
-    }
 }
 
 /// What a server knows of a connection: its addresses and whether it came in over the cap

@@ -8,6 +8,7 @@ use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::sim::MissionResult;
 
 use super::mission::{run_sweep_on, MissionSpec};
+use super::session::mib;
 use super::ServiceError;
 
 /// Limits on missions and sweeps, checked before any work starts.
@@ -129,7 +130,6 @@ impl WorkLimits {
         if recorded.bytes().saturating_mul(copies) <= budget {
             return Ok(());
         }
-        let mib = |b: usize| b as f64 / f64::from(1 << 20);
         let samples = recorded.sample_bytes().saturating_mul(copies);
         let per_flight = if copies > 1 { format!(" for each of {copies} control laws") } else { String::new() };
         // Points that fit beside the samples; record_every = ceil(steps / (points - 2)).
@@ -196,7 +196,6 @@ impl WorkLimits {
             }
         }
         if recorded > self.max_result_bytes {
-            let mib = |b: usize| b as f64 / f64::from(1 << 20);
             return Err(ServiceError::invalid(
                 "missions",
                 format!(

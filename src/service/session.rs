@@ -112,6 +112,11 @@ pub struct Limits {
     pub max_design_bytes: usize,
 }
 
+/// `bytes` in MiB, for messages.
+pub(crate) fn mib(bytes: usize) -> f64 {
+    bytes as f64 / f64::from(1 << 20)
+}
+
 /// Refuses `settings` whose design would take more than `limit` bytes, from the size estimate
 /// ([`Settings::design_bytes`]), before anything is built. The error names the horizon that
 /// makes it large (`{prefix}controller.nu`, or `.ny`) and the budget.
@@ -121,7 +126,6 @@ pub(crate) fn check_design(settings: &Settings, limit: usize, prefix: &str) -> R
         return Ok(());
     }
     let (field, value) = if settings.nu >= 10 { ("nu", settings.nu) } else { ("ny", settings.ny) };
-    let mib = |b: usize| b as f64 / f64::from(1 << 20);
     Err(ServiceError::invalid(
         &format!("{prefix}controller.{field}"),
         format!(
