@@ -11,7 +11,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use payload_mpc::api::{self, CompareDoc, ResultDoc};
+use payload_mpc::doc::{self, CompareDoc, ResultDoc};
 use payload_mpc::mpc::ControllerKind;
 use payload_mpc::service::{self, MissionSpec};
 use payload_mpc::sim::{MissionResult, Termination};
@@ -286,7 +286,7 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
                 )));
             };
             let doc = serde_json::json!({ "controller": controller }).to_string();
-            api::parse_mission(&doc)
+            doc::parse_mission(&doc)
                 .map_err(|e| Failure::Input(one_line(&e.to_string())))?
                 .controller
         }
@@ -576,16 +576,16 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
 
 fn mission(args: &MissionArgs) -> Result<(), Failure> {
     let text = read_input(args.file.as_deref())?;
-    let spec = api::parse_mission(&text).map_err(|e| Failure::Input(one_line(&e.to_string())))?;
+    let spec = doc::parse_mission(&text).map_err(|e| Failure::Input(one_line(&e.to_string())))?;
     let out = if args.print_defaults {
-        api::render_mission(&spec) + "\n"
+        doc::render_mission(&spec) + "\n"
     } else if args.compare {
         let results =
-            service::run_compare(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+            service::run_compare(&spec).map_err(|e| Failure::Input(doc::InputError::from(e).to_string()))?;
         render(&spec, &results, args.format, true)?
     } else {
         let result =
-            service::run_mission(&spec).map_err(|e| Failure::Input(api::InputError::from(e).to_string()))?;
+            service::run_mission(&spec).map_err(|e| Failure::Input(doc::InputError::from(e).to_string()))?;
         render(&spec, &[(spec.controller.kind, result)], args.format, false)?
     };
     write_output(args.output.as_ref(), &out)
@@ -646,15 +646,15 @@ fn render(
             text.expect("result documents always serialize") + "\n"
         }
         Format::Csv => match results {
-            [(_, one)] if !compare => api::trajectory_csv(one, None),
-            _ => api::compare_csv(results),
+            [(_, one)] if !compare => doc::trajectory_csv(one, None),
+            _ => doc::compare_csv(results),
         },
         Format::Svg => {
             let docs: Vec<ResultDoc> =
                 results.iter().map(|(k, r)| ResultDoc::new(*k, estimator, r)).collect();
             let svg = match docs.as_slice() {
-                [one] if !compare => api::mission_svg(one),
-                _ => api::compare_svg(&docs, None),
+                [one] if !compare => doc::mission_svg(one),
+                _ => doc::compare_svg(&docs, None),
             };
             svg.map_err(|e| Failure::Output(e.to_string()))?
         }

@@ -11,12 +11,14 @@
 //!   gusts, sensor noise, actuator lag), divergence, metrics, parallel sweeps.
 //! - [`service`] — the one API every caller uses: sessions (exactly-once steps, TTL, limits),
 //!   missions, comparisons, sweep jobs, and the robustness suite.
-//! - [`api`] — the outer layer: mission JSON in (errors name the JSON path), result JSON/CSV/SVG
-//!   out, the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), the bearer-token check
-//!   both share (`api::auth`), Prometheus metrics.
+//! - [`doc`] — the documents: mission JSON in (errors name the JSON path), result JSON, CSV and
+//!   SVG out; built into the core's types (`mpc::SettingsBuilder`) and the service's.
+//! - [`api`] — the transports: the gRPC adapter (`api::grpc`), the REST adapter (`api::rest`), and
+//!   what both share: the bearer-token check (`api::auth`), connection admission, how calls run,
+//!   Prometheus metrics, TLS.
 //! - [`server`] — both transports over one service, one shutdown.
 //!
-//! Dependencies point one way: `api`/`server` → `service` → `mpc` → `sim` → `model` (`mpc` uses
+//! Dependencies point one way: `api`/`server` → `doc` → `service` → `mpc` → `sim` → `model` (`mpc` uses
 //! only the simulator's policy interface). `model`, `mpc` and `sim` import no async runtime,
 //! transport, store or JSON crate, and serde only behind the feature `serde`, which the durable
 //! store turns on (`tests/layering.rs` checks all of this).
@@ -33,6 +35,8 @@
 
 #[cfg(feature = "server")]
 pub mod api;
+#[cfg(feature = "server")]
+pub mod doc;
 pub mod model;
 pub mod mpc;
 #[cfg(test)]

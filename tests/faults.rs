@@ -17,7 +17,7 @@ use tonic::transport::Endpoint;
 
 /// A session config from the controller JSON `controller` (the REST body's `controller`).
 fn config(controller: serde_json::Value) -> SessionConfig {
-    let doc: payload_mpc::api::ControllerDoc = serde_json::from_value(controller).unwrap();
+    let doc: payload_mpc::doc::ControllerDoc = serde_json::from_value(controller).unwrap();
     let settings = doc.to_settings(&payload_mpc::model::Params::default()).unwrap();
     SessionConfig { settings, ..SessionConfig::default() }
 }

@@ -4,7 +4,10 @@
 //! free to use anything):
 //!
 //! - `model` uses no other module of the crate; `sim` uses `model`; `mpc` uses `model` and `sim`
-//!   (the simulator's policy interface); `service` does not use `api` or `server`.
+//!   (the simulator's policy interface); `service` does not use `doc`, `api` or `server`; `doc`
+//!   uses the core and `service`, never `api` or `server`.
+//! - `doc` (the documents) uses no transport or runtime crate: the transports map to it, not the
+//!   other way.
 //! - `model`, `mpc` and `sim` use no runtime, transport, store or JSON crate, and serde only
 //!   behind the `serde` feature (`cfg_attr(feature = "serde", …)` or an item under
 //!   `#[cfg(feature = "serde")]`).
@@ -22,6 +25,9 @@ const IMPURE: [&str; 19] = [
     "sha2", "subtle", "utoipa", "plotters", "metrics", "clap", "futures", "reqwest",
 ];
 
+/// Crates the document layer must not name: the transports and runtimes it is neutral of.
+const TRANSPORTS: [&str; 10] = ["tokio", "tonic", "axum", "prost", "hyper", "hyper_util", "tower", "tower_http", "redb", "futures"];
+
 /// Crate modules each layer may use (besides itself).
 fn allowed_modules(layer: &str) -> Option<&'static [&'static str]> {
     Some(match layer {
@@ -29,6 +35,7 @@ fn allowed_modules(layer: &str) -> Option<&'static [&'static str]> {
         "sim" => &["model"],
         "mpc" => &["model", "sim"],
         "service" => &["model", "mpc", "sim"],
+        "doc" => &["model", "mpc", "sim", "service"],
         _ => return None,
     })
 }
@@ -104,6 +111,13 @@ fn violations(rel: &str, source: &str) -> Vec<String> {
                 out.push(format!("{at}  (serde in {layer} only behind the `serde` feature)"));
             }
         }
+        if layer == "doc" {
+            for c in TRANSPORTS {
+                if names_crate(line, c) {
+                    out.push(format!("{at}  (doc must not use {c})"));
+                }
+            }
+        }
         if names_crate(line, "clarabel") && rel != CLARABEL_WRAPPER {
             out.push(format!("{at}  (Clarabel only in src/{CLARABEL_WRAPPER})"));
         }
@@ -171,7 +185,11 @@ fn planted_violations_are_caught() {
     assert!(caught("sim/run.rs", "use crate::{model, mpc::Settings};"));
     assert!(caught("model/params.rs", "let s = crate::sim::Mission::paper();"));
     assert!(caught("mpc/qp.rs", "use crate::service::Sessions;"));
-    assert!(caught("service/mission.rs", "use crate::api::mission_json;"));
+    assert!(caught("service/mission.rs", "use crate::api::grpc;"));
+    assert!(caught("service/mission.rs", "use crate::doc::parse_mission;"));
+    assert!(caught("doc/mission.rs", "use crate::api::rest::ApiError;"));
+    assert!(caught("doc/result.rs", "use axum::Json;"));
+    assert!(caught("doc/controller.rs", "    let s = tonic::Status::ok(\"\");"));
     assert!(caught("service/mod.rs", "pub use crate::server::run;"));
     // External crates in the pure layers.
     assert!(caught("mpc/controller.rs", "    tokio::spawn(async {});"));
@@ -199,6 +217,7 @@ fn planted_violations_are_caught() {
         Vec::<String>::new()
     );
     assert_eq!(clean("mpc/clarabel_qp.rs", "use clarabel::solver::*;"), Vec::<String>::new());
+    assert_eq!(clean("doc/mission.rs", "use crate::service::MissionSpec;\nuse serde_json::Value;"), Vec::<String>::new());
     assert_eq!(clean("mpc/qp.rs", "// tokio::spawn is not used here\nuse crate::model::NY;"), Vec::<String>::new());
     assert_eq!(clean("mpc/qp.rs", "fn f() {}\n#[cfg(test)]\nmod tests { use clarabel::solver::*; }"), Vec::<String>::new());
     let optional_tokio = "\n[dependencies]\nnalgebra = \"0.35\"\ntokio = { version = \"1\", optional = true }\n";

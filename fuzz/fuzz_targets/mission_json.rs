@@ -7,7 +7,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use payload_mpc::api::{parse_mission, parse_mission_value, render_mission};
+use payload_mpc::doc::{parse_mission, parse_mission_value, render_mission};
 use payload_mpc::mpc::Controller;
 use payload_mpc::service::WorkLimits;
 

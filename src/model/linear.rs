@@ -16,6 +16,8 @@ pub enum Coefficients {
     Paper,
 }
 
+super::names!(Coefficients { Derived => "derived", Paper => "paper" });
+
 /// A linear state-space model `x' = A x + B u`, `y = C x` in deviation coordinates around
 /// hover; continuous (`ts == None`) or discrete with sampling time `ts`.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,10 +6,13 @@
 
 mod dynamics;
 mod linear;
+mod names;
 mod params;
 
 pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
 pub use linear::{discretize_zoh, linearize, Coefficients, LinearModel};
+pub(crate) use names::names;
+pub use names::UnknownName;
 pub use params::{ModelError, Params};
 
 use nalgebra::SVector;

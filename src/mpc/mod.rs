@@ -1,6 +1,7 @@
 //! The predictive controller: settings, prediction matrices, QP, estimators, `Controller::step`.
 
 pub(crate) mod active_set;
+mod builder;
 mod clarabel_qp;
 mod controller;
 mod estimator;
@@ -10,6 +11,7 @@ mod qp;
 mod riccati;
 mod settings;
 
+pub use builder::{BoundsPatch, Preset, SettingsBuilder};
 pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{

@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-use crate::model::{Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{names, Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 /// Which control law the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -19,16 +19,7 @@ pub enum ControllerKind {
     Lqr,
 }
 
-impl ControllerKind {
-    /// The name used in mission files and the API.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Mpc => "mpc",
-            Self::MpcUnconstrained => "mpc-unconstrained",
-            Self::Lqr => "lqr",
-        }
-    }
-}
+names!(ControllerKind { Mpc => "mpc", MpcUnconstrained => "mpc-unconstrained", Lqr => "lqr" });
 
 /// How the controller obtains the state it predicts from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -46,16 +37,7 @@ pub enum EstimatorKind {
     Kalman,
 }
 
-impl EstimatorKind {
-    /// The name used in mission files and the API.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::IndependentModel => "independent-model",
-            Self::FullState => "full-state",
-            Self::Kalman => "kalman",
-        }
-    }
-}
+names!(EstimatorKind { IndependentModel => "independent-model", FullState => "full-state", Kalman => "kalman" });
 
 /// Which QP path the constrained MPC uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -72,16 +54,7 @@ pub enum SolverKind {
     ActiveSet,
 }
 
-impl SolverKind {
-    /// The name used in mission files and the API.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Auto => "auto",
-            Self::Clarabel => "clarabel",
-            Self::ActiveSet => "active-set",
-        }
-    }
-}
+names!(SolverKind { Auto => "auto", Clarabel => "clarabel", ActiveSet => "active-set" });
 
 /// Per-channel lower/upper bounds; an infinite value means "no bound on that side".
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -229,15 +202,7 @@ pub enum KalmanPrediction {
     Linear,
 }
 
-impl KalmanPrediction {
-    /// The name used in mission files and the API.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Nonlinear => "nonlinear",
-            Self::Linear => "linear",
-        }
-    }
-}
+names!(KalmanPrediction { Nonlinear => "nonlinear", Linear => "linear" });
 
 /// Kalman filter design: process noise `q · B_d B_dᵀ + identity · I` (uncertainty entering
 /// through the input channels, docs/model.md §5), measurement noise `measurement + σᵢ²` on output i
@@ -534,11 +499,7 @@ impl Settings {
 
     /// Looks a preset up by name (`tuned`, `paper`).
     pub fn preset(name: &str) -> Option<Self> {
-        match name {
-            "tuned" => Some(Self::tuned()),
-            "paper" => Some(Self::paper()),
-            _ => None,
-        }
+        name.parse::<super::Preset>().ok().map(Self::from)
     }
 
     /// Checks every setting; the error names the field and says what was expected.

@@ -8,7 +8,8 @@ use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
 
-use crate::api::{metrics, parse_mission};
+use crate::api::metrics;
+use crate::doc::parse_mission;
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{Keep, MissionSpec, Service, ServiceError, SweepJobs};
 
@@ -475,7 +476,7 @@ async fn drive_sweep(
             Err(e) => {
                 // Named relative to the mission, as REST's failed items are (`duration`, or
                 // `mission` for the mission as a whole).
-                let e = crate::api::InputError::from(e.clone());
+                let e = crate::doc::InputError::from(e.clone());
                 let error = vec![pb::FieldError { field: e.path, description: e.message }];
                 pb::SweepItem { index: i as u64, result: None, error }
             }

@@ -6,13 +6,12 @@
 //! that side"; NaN anywhere is refused, naming the field.
 
 use std::collections::HashMap;
+use std::str::FromStr;
 
-use serde::de::DeserializeOwned;
-
-use crate::api::{
+use crate::doc::{
     BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc, ScenarioDoc,
 };
-use crate::model::NY;
+use crate::model::{UnknownName, NY};
 use crate::mpc::Settings;
 use crate::service::{SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
 use crate::sim::{Metrics, MissionResult, Termination};
@@ -24,14 +23,12 @@ use super::status::Fault;
 // Requests
 // ---------------------------------------------------------------------------------------------
 
-/// A kebab-case enum name (`"mpc-unconstrained"`) decoded as the mission JSON decodes it; an
-/// unset or empty string keeps the default.
-fn enum_name<T: DeserializeOwned>(field: &str, v: &Option<String>) -> Result<Option<T>, Fault> {
+/// A kind enum by its name (`"mpc-unconstrained"`), through the enum's own `FromStr` as the
+/// mission JSON reads it; an unset or empty string keeps the default.
+fn enum_name<T: FromStr<Err = UnknownName>>(field: &str, v: &Option<String>) -> Result<Option<T>, Fault> {
     match v.as_deref() {
         None | Some("") => Ok(None),
-        Some(s) => serde_json::from_value(serde_json::Value::String(s.to_string()))
-            .map(Some)
-            .map_err(|e| Fault::invalid(field, e.to_string())),
+        Some(s) => s.parse().map(Some).map_err(|e: UnknownName| Fault::invalid(field, e.to_string())),
     }
 }
 
@@ -142,7 +139,7 @@ pub(crate) fn session_config(req: pb::CreateSessionRequest) -> Result<SessionCon
     let doc = controller_doc(req.controller.unwrap_or_default())?;
     // An empty repeated field is the proto's "absent".
     let reference = (!req.reference.is_empty()).then_some(req.reference.as_slice());
-    crate::api::session_config(&doc, reference, req.deadline_us).map_err(Fault::from_input)
+    crate::doc::session_config(&doc, reference, req.deadline_us).map_err(Fault::from_input)
 }
 
 /// The step a `StepRequest` carries (vectors checked by the service, which names them).

@@ -3,7 +3,7 @@
 use tonic::{Code, Status};
 use tonic_types::{ErrorDetails, StatusExt};
 
-use crate::api::{json_path, InputError};
+use crate::doc::{json_path, InputError};
 use crate::service::ServiceError;
 
 use super::pb;

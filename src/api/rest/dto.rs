@@ -1,45 +1,17 @@
 //! The REST request and response bodies (names as in the gRPC proto), with their OpenAPI schemas and the conversions to and from the service's types.
 
 use std::collections::BTreeMap;
-use std::marker::PhantomData;
 
-use serde::de::value::MapAccessDeserializer;
-use serde::de::{Deserializer, MapAccess, Visitor};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::api::{ControllerDoc, MetricsOut, ResultDoc, TerminationDoc};
+use crate::doc::{object, ControllerDoc, MetricsOut, ResultDoc, TerminationDoc};
 use crate::model::{NX, NY};
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{SessionInfo, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
 use crate::sim::MissionResult;
 
 use super::problem::ApiError;
-
-/// An optional field only a JSON object (or `null`) decodes to: serde's derive would also read
-/// an array positionally, an undocumented second syntax (the mission JSON refuses it too).
-fn object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
-    struct ObjectOnly<T>(PhantomData<T>);
-    impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectOnly<T> {
-        type Value = Option<T>;
-        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-            f.write_str("an object or null")
-        }
-        fn visit_unit<E: serde::de::Error>(self) -> Result<Self::Value, E> {
-            Ok(None)
-        }
-        fn visit_none<E: serde::de::Error>(self) -> Result<Self::Value, E> {
-            Ok(None)
-        }
-        fn visit_some<D2: Deserializer<'de>>(self, d: D2) -> Result<Self::Value, D2::Error> {
-            d.deserialize_map(self)
-        }
-        fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
-            T::deserialize(MapAccessDeserializer::new(map)).map(Some)
-        }
-    }
-    d.deserialize_option(ObjectOnly(PhantomData))
-}
 
 /// `POST /v1/sessions`: every field optional; `{}` is the project's tuned controller tracking
 /// the paper's setpoint (1, 2, 3).
@@ -66,7 +38,7 @@ impl CreateSessionRequest {
     /// The service's session configuration, or the error naming the field.
     pub(crate) fn to_config(&self) -> Result<crate::service::SessionConfig, ApiError> {
         let doc = self.controller.clone().unwrap_or_default();
-        crate::api::session_config(&doc, self.reference.as_deref(), self.deadline_us).map_err(ApiError::from_input)
+        crate::doc::session_config(&doc, self.reference.as_deref(), self.deadline_us).map_err(ApiError::from_input)
     }
 }
 
@@ -443,7 +415,7 @@ pub(crate) fn sweep_item(
             metrics: (&r.metrics).into(),
         }),
         Err(e) => {
-            let e = crate::api::InputError::from(e.clone());
+            let e = crate::doc::InputError::from(e.clone());
             SweepItemDto::Failed(MissionFailure {
                 index,
                 error: super::problem::FieldViolation { field: e.path, message: e.message },

@@ -30,14 +30,12 @@ use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use std::marker::PhantomData;
 
-use serde::de::value::MapAccessDeserializer;
-use serde::de::{DeserializeOwned, Deserializer, MapAccess, Visitor};
-use serde::{Deserialize, Serialize};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::api::{json_path, InputError};
+use crate::doc::{json_path, InputError, Strict};
 use crate::service::ServiceError;
 use crate::sim::SimError;
 
@@ -425,29 +423,9 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for JsonBody<T> {
     async fn from_request(req: Request, _state: &S) -> Result<Self, Self::Rejection> {
         let bytes = json_bytes(req).await?;
         let mut de = serde_json::Deserializer::from_slice(&bytes);
-        let value: Object<T> = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
+        let value: Strict<T> = serde_path_to_error::deserialize(&mut de).map_err(json_error)?;
         de.end().map_err(|e| ApiError::malformed(e.to_string()))?;
         Ok(Self(value.0))
-    }
-}
-
-/// A `T` only a JSON object decodes to: every body of this API is an object, and serde's
-/// derive would also read an array positionally (an undocumented second syntax).
-struct Object<T>(T);
-
-impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct ObjectOnly<T>(PhantomData<T>);
-        impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectOnly<T> {
-            type Value = T;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("a JSON object")
-            }
-            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
-                T::deserialize(MapAccessDeserializer::new(map))
-            }
-        }
-        d.deserialize_map(ObjectOnly(PhantomData)).map(Object)
     }
 }
 

@@ -12,7 +12,7 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::result_json::ResultDoc;
+use super::result::ResultDoc;
 
 /// Width of a figure (px).
 const WIDTH: u32 = 960;
@@ -103,10 +103,10 @@ fn input_panel(doc: &ResultDoc, title: &str, unit: &'static str, cols: &[(usize,
 /// A one-line summary of how a result ended and how it swung.
 fn summary(doc: &ResultDoc) -> String {
     let end = match &doc.termination {
-        super::result_json::TerminationDoc::Completed => "completed".to_string(),
-        super::result_json::TerminationDoc::PlantError { .. } => format!("plant error at {:.2} s", doc.end_time),
-        super::result_json::TerminationDoc::PolicyError { .. } => format!("policy error at {:.2} s", doc.end_time),
-        super::result_json::TerminationDoc::Diverged { .. } => format!("diverged at {:.2} s", doc.end_time),
+        super::result::TerminationDoc::Completed => "completed".to_string(),
+        super::result::TerminationDoc::PlantError { .. } => format!("plant error at {:.2} s", doc.end_time),
+        super::result::TerminationDoc::PolicyError { .. } => format!("policy error at {:.2} s", doc.end_time),
+        super::result::TerminationDoc::Diverged { .. } => format!("diverged at {:.2} s", doc.end_time),
     };
     let swing = &doc.metrics.max_swing;
     format!(
@@ -273,7 +273,7 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel, (t0, t1)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::api::{parse_mission, ResultDoc};
+    use crate::doc::{parse_mission, ResultDoc};
     use crate::service::run_mission;
 
     fn flown(json: &str) -> ResultDoc {
