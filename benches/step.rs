@@ -1,0 +1,94 @@
+//! Benchmarks of one `Controller::step`: at fixed measurements and along a replayed paper mission.
+//!
+//! Group `step/*` (see BENCHMARKS.md for results and targets): one `Controller::step` (tuned
+//! preset, full-state estimator) at a state where no bound binds (closed form), at hover at the
+//! origin with reference (1, 2, 3) (the thrust bound binds: dense dual active set), the per-step
+//! average over a replayed paper mission, and the unconstrained MPC law; the default Kalman
+//! controller along the same mission, against the linear filter (the previous default) as the
+//! baseline.
+//!
+//! Before timing, the setup prints the shared summary (`common`): QP size, which solve path each
+//! step of a paper mission takes, per-path step times, and the agreement of the controller's
+//! solvers with the `auto` path.
+//!
+//! Run: `cargo bench --bench step`.
+
+mod common;
+
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+
+use payload_mpc::mpc::{Controller, KalmanPrediction, Settings, SolvePath, SolverKind};
+
+use common::{bench_fixed_step, bench_mission_replay, controller, fixture, meas, unconstrained_controller};
+
+fn bench_step(cr: &mut Criterion) {
+    let f = fixture();
+    let mut g = cr.benchmark_group("step");
+    g.warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(4))
+        .sample_size(60);
+
+    let mut c = controller(SolverKind::Auto);
+    let m = meas(&f.inactive);
+    assert_eq!(c.step(&m).unwrap().diagnostics.path, SolvePath::ClosedForm);
+    g.bench_function("constrained_inactive", |b| bench_fixed_step(b, &mut c, &m));
+
+    let mut c = controller(SolverKind::Auto);
+    let m = meas(&f.active);
+    assert_eq!(c.step(&m).unwrap().diagnostics.path, SolvePath::ActiveSet);
+    g.bench_function("constrained_active", |b| bench_fixed_step(b, &mut c, &m));
+
+    let mut c = controller(SolverKind::Auto);
+    g.bench_function("constrained_mission_avg", |b| {
+        bench_mission_replay(b, &mut c, &f.mission)
+    });
+
+    // The default controller (Kalman filter with nonlinear prediction and disturbance states)
+    // along the same mission, and the linear filter without disturbance states (the previous
+    // default) as the in-process baseline of what the nonlinear prediction costs.
+    // The default without its swing scenario is the in-process baseline of what the scenario's
+    // 60 extra QP rows cost.
+    for (name, prediction, disturbance_states, scenario) in [
+        (
+            "kalman_default_mission_avg",
+            KalmanPrediction::Nonlinear,
+            true,
+            true,
+        ),
+        ("kalman_no_scenario_mission_avg", KalmanPrediction::Nonlinear, true, false),
+        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false, true),
+    ] {
+        let mut s = Settings::tuned();
+        s.kalman.prediction = prediction;
+        s.kalman.disturbance_states = disturbance_states;
+        if !scenario {
+            s.scenario = None;
+        }
+        let mut c = Controller::new(s).expect("valid settings");
+        g.bench_function(name, |b| bench_mission_replay(b, &mut c, &f.mission));
+    }
+
+    let mut c = unconstrained_controller();
+    let m = meas(&f.active);
+    assert_eq!(c.step(&m).unwrap().diagnostics.path, SolvePath::ClosedForm);
+    g.bench_function("unconstrained", |b| bench_fixed_step(b, &mut c, &m));
+    let m = meas(&f.inactive);
+    g.bench_function("unconstrained_inactive", |b| {
+        bench_fixed_step(b, &mut c, &m)
+    });
+
+    let mut c = unconstrained_controller();
+    g.bench_function("unconstrained_mission_avg", |b| {
+        bench_mission_replay(b, &mut c, &f.mission)
+    });
+
+    // The cost of the reset that the fixed-state benchmarks keep out of the timing.
+    let mut c = controller(SolverKind::Auto);
+    g.bench_function("reset_only", |b| b.iter(|| c.reset()));
+    g.finish();
+}
+
+criterion_group!(benches, bench_step);
+criterion_main!(benches);
