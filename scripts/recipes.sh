@@ -7,7 +7,7 @@
 # Environment: BASE (REST, default http://127.0.0.1:8080), GRPC (default 127.0.0.1:50051),
 # TOKEN (bearer token, when the server has --auth-token), OUT (where files go, default .),
 # BUF (the buf binary, default `buf` on PATH).
-# The project's tests run this script against a server they start (tests/recipes.rs).
+# The project's tests run this script against a server they start (tests/integration/recipes.rs).
 set -euo pipefail
 BASE=${BASE:-http://127.0.0.1:8080}
 GRPC=${GRPC:-127.0.0.1:50051}

@@ -17,7 +17,7 @@ skipped=()
 # Download caches stay under target/ too.
 export npm_config_cache="$root/target/npm-cache" PIP_CACHE_DIR="$root/target/pip-cache"
 
-# `buf curl` speaks gRPC through server reflection; tests/recipes.rs runs the README's grpc
+# `buf curl` speaks gRPC through server reflection; tests/integration/recipes.rs runs the README's grpc
 # recipe with it (grpcurl is not packaged here). Pinned, installed under target/node. Without
 # npm the recipe test runs the curl recipes only and says so.
 buf="$root/target/node/node_modules/.bin/buf"
@@ -32,7 +32,7 @@ else
   skipped+=("the gRPC reflection recipe (buf curl): no npm")
 fi
 
-# nginx is the proxy of docs/deploy.md, which tests/deploy.rs runs for real when nginx is on
+# nginx is the proxy of docs/deploy.md, which tests/integration/deploy.rs runs for real when nginx is on
 # the machine (PATH or /usr/sbin). This script does not install it; .ci/run does, for CI.
 # A PAYLOAD_MPC_NGINX set by the caller is kept as it is: the test then must run (and fails
 # loudly if the path is wrong).
@@ -42,7 +42,7 @@ if [ -n "${PAYLOAD_MPC_NGINX:-}" ]; then
 elif [ -n "$nginx" ]; then
   export PAYLOAD_MPC_NGINX="$nginx"
 else
-  skipped+=("the two-server deploy test behind nginx (tests/deploy.rs): no nginx")
+  skipped+=("the two-server deploy test behind nginx (tests/integration/deploy.rs): no nginx")
 fi
 if [ ${#skipped[@]} -gt 0 ]; then
   echo "== optional tests that will be skipped:" >&2
@@ -52,7 +52,7 @@ fi
 echo "== Rust workspace" >&2
 cargo test --workspace --locked
 
-# The core alone (model, mpc, sim: no service, transport or store crate; tests/layering.rs
+# The core alone (model, mpc, sim: no service, transport or store crate; tests/integration/layering.rs
 # checks that Cargo.toml keeps those optional): a package that depends on the library without
 # its default features builds and flies its missions.
 echo "== the core alone (default-features = false) and its example" >&2

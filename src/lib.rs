@@ -21,7 +21,7 @@
 //! Dependencies point one way: `api`/`server` → `doc` → `service` → `mpc` → `sim` → `model` (`mpc` uses
 //! only the simulator's policy interface). `model`, `mpc` and `sim` import no async runtime,
 //! transport, store or JSON crate, and serde only behind the feature `serde`, which the durable
-//! store turns on (`tests/layering.rs` checks all of this).
+//! store turns on (`tests/integration/layering.rs` checks all of this).
 //!
 //! # Features
 //!

@@ -15,7 +15,7 @@
 #
 # The server runs with --max-sweep-missions 4 --max-mission-steps 20000 so that generated
 # missions and sweeps stay small (a valid sweep of 10-s missions could otherwise run for
-# minutes); the limits themselves are what makes the bigger ones refused, and tests/hostile.rs
+# minutes); the limits themselves are what makes the bigger ones refused, and tests/integration/hostile.rs
 # tests those at their defaults.
 set -euo pipefail
 cd "$(dirname "$0")/../.."

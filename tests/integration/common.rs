@@ -1,6 +1,6 @@
 //! Starts the real `payload-mpc serve` binary for the integration tests that need a process: on ephemeral ports, read from its first log line.
 
-#![allow(dead_code)] // each test crate uses what it needs
+#![allow(dead_code)] // each test module uses what it needs
 
 use std::ffi::OsStr;
 use std::io::{BufRead, BufReader};

@@ -12,7 +12,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-mod common;
+use crate::common;
 
 /// A server with its store in a file of its own (not the working directory's).
 fn serve(store: &Path) -> common::Server {

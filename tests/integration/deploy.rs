@@ -35,7 +35,7 @@ impl Drop for Proc {
     }
 }
 
-mod common;
+use crate::common;
 
 /// One `serve --instance NAME --ephemeral` on ephemeral ports.
 fn serve(name: &str) -> common::Server {

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use payload_mpc::service::{Limits, SessionConfig, Sessions, StepInput, StepReply};
 use serde_json::{json, Value};
 
-mod common;
+use crate::common;
 
 use common::Server;
 

@@ -2,9 +2,9 @@
 //!
 //! Companions elsewhere: overflowing data inside the controller
 //! (`mpc::tests::overflowing_measurements_are_a_solver_failure_and_do_not_poison_the_controller`),
-//! NaN and absurd measurements at the service (`tests/hostile.rs`), a plant that fails inside
-//! a mission (`sim::tests`), a sweep client that leaves (`tests/grpc.rs`), and shutdown with
-//! streams and missions in flight (`tests/server.rs`).
+//! NaN and absurd measurements at the service (`tests/integration/hostile.rs`), a plant that fails inside
+//! a mission (`sim::tests`), a sweep client that leaves (`tests/integration/grpc.rs`), and shutdown with
+//! streams and missions in flight (`tests/integration/server.rs`).
 
 use std::time::Duration;
 

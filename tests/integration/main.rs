@@ -1,0 +1,23 @@
+//! Every integration test in one binary (one link instead of fifteen), a module per concern.
+//!
+//! Run one concern with `cargo test --test integration grpc::`, one test by its name. The soak
+//! test is a binary of its own (`tests/soak.rs`): it judges the resident memory of its process,
+//! which other tests would share here.
+
+mod common;
+
+mod acceptance;
+mod cli;
+mod deploy;
+mod durable;
+mod faults;
+mod field_paths;
+mod grpc;
+mod hostile;
+mod isolation;
+mod layering;
+mod recipes;
+mod rest;
+mod robustness;
+mod server;
+mod tls;
