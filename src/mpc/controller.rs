@@ -725,15 +725,7 @@ impl Controller {
     }
 
     fn solve(&mut self, est: &Estimate, r: &ReferenceInput<'_>) -> (Input, Status, Diagnostics) {
-        let mut diag = Diagnostics {
-            path: SolvePath::ClosedForm,
-            iterations: 0,
-            solve_time_us: 0.0,
-            active: Vec::new(),
-            slacks: Vec::new(),
-            d_hat: Output::zeros(),
-            du: Input::zeros(),
-        };
+        let mut diag = Diagnostics { path: SolvePath::ClosedForm, ..Diagnostics::fallback() };
         if let Some(k) = &self.design.lqr {
             diag.path = SolvePath::Lqr;
             let rr = match r {

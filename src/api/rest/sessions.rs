@@ -14,7 +14,7 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 
 use crate::api::metrics;
-use crate::service::{Service, ServiceError};
+use crate::service::{Service, ServiceError, Sessions};
 
 use super::dto::{CreateSessionRequest, CreatedSessionDto, ListSessionsReply, SessionInfoDto, StepReplyDto, StepRequest};
 use super::problem::{ApiError, JsonBody, Problem};
@@ -53,13 +53,44 @@ impl<S: Send + Sync> FromRequestParts<S> for SessionSecret {
     }
 }
 
+/// The path of every call under `/v1/sessions/{id}`.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Path)]
+pub(crate) struct SessionPath {
+    /// Session id: 32 hex digits, after `NAME.` when the server has an instance name
+    id: String,
+}
+
+/// The secret every call under `/v1/sessions/{id}` carries, as the OpenAPI document shows it
+/// (the handlers read it with [`SessionSecret`], which never rejects).
+#[derive(utoipa::IntoParams)]
+#[into_params(parameter_in = Header)]
+#[allow(dead_code)] // a description only: never built
+pub(crate) struct SecretHeader {
+    /// The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403
+    #[param(rename = "X-Session-Secret")]
+    secret: String,
+}
+
+/// The refusals every call under `/v1/sessions/{id}` may get, as the OpenAPI document shows
+/// them.
+#[derive(utoipa::IntoResponses)]
+#[allow(dead_code)] // a description only: never built
+pub(crate) enum SessionRefusals {
+    /// `X-Session-Secret` missing or not this session's secret
+    #[response(status = 403, content_type = "application/problem+json")]
+    Forbidden(Problem),
+    /// No such session
+    #[response(status = 404, content_type = "application/problem+json")]
+    NotFound(Problem),
+}
+
 /// Runs a service call, turning a panic into a logged 500 instead of a dropped connection
 /// (the service's locks tolerate poisoning, so the session stays usable).
 pub(crate) fn guarded<T>(f: impl FnOnce() -> Result<T, ServiceError>) -> Result<T, ApiError> {
     guarded_with(f, ApiError::from)
 }
 
-/// [`guarded`] with the service's refusals explained by `explain`.
 /// A call that changes a session ([`crate::api::call::changing`]).
 async fn changing<T: Send + 'static>(
     state: &AppState,
@@ -68,6 +99,17 @@ async fn changing<T: Send + 'static>(
     crate::api::call::changing(&state.service, f).await.map_err(ApiError::from)?
 }
 
+/// A change to the session `id`, its refusals explained by `secret` ([`changing`], [`guarded_with`]).
+async fn on_session<T: Send + 'static>(
+    state: &AppState,
+    id: String,
+    secret: SessionSecret,
+    f: impl FnOnce(&Sessions, &str, &str) -> Result<T, ServiceError> + Send + 'static,
+) -> Result<T, ApiError> {
+    changing(state, move |s| guarded_with(|| f(&s.sessions, &id, secret.as_str()), |e| secret.explain(e))).await
+}
+
+/// [`guarded`] with the service's refusals explained by `explain`.
 fn guarded_with<T>(
     f: impl FnOnce() -> Result<T, ServiceError>,
     explain: impl FnOnce(ServiceError) -> ApiError,
@@ -135,19 +177,15 @@ pub(crate) async fn list_sessions(State(state): State<AppState>) -> Result<Json<
     get,
     path = "/v1/sessions/{id}",
     tag = "sessions",
-    params(
-        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
-        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
-    ),
+    params(SessionPath, SecretHeader),
     responses(
         (status = 200, description = "The session", body = SessionInfoDto),
-        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        SessionRefusals,
     )
 )]
 pub(crate) async fn get_session(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    Path(SessionPath { id }): Path<SessionPath>,
     secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
     let info = guarded_with(|| state.service.sessions.get(&id, secret.as_str()), |e| secret.explain(e))?;
@@ -159,22 +197,18 @@ pub(crate) async fn get_session(
     delete,
     path = "/v1/sessions/{id}",
     tag = "sessions",
-    params(
-        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
-        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
-    ),
+    params(SessionPath, SecretHeader),
     responses(
         (status = 204, description = "Deleted"),
-        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        SessionRefusals,
     )
 )]
 pub(crate) async fn delete_session(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    Path(SessionPath { id }): Path<SessionPath>,
     secret: SessionSecret,
 ) -> Result<StatusCode, ApiError> {
-    changing(&state, move |s| guarded_with(|| s.sessions.delete(&id, secret.as_str()), |e| secret.explain(e))).await?;
+    on_session(&state, id, secret, |s, id, secret| s.delete(id, secret)).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -183,23 +217,18 @@ pub(crate) async fn delete_session(
     post,
     path = "/v1/sessions/{id}/reset",
     tag = "sessions",
-    params(
-        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
-        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
-    ),
+    params(SessionPath, SecretHeader),
     responses(
         (status = 200, description = "The session after the reset (`next_k` = 0)", body = SessionInfoDto),
-        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        SessionRefusals,
     )
 )]
 pub(crate) async fn reset_session(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    Path(SessionPath { id }): Path<SessionPath>,
     secret: SessionSecret,
 ) -> Result<Json<SessionInfoDto>, ApiError> {
-    let info =
-        changing(&state, move |s| guarded_with(|| s.sessions.reset(&id, secret.as_str()), |e| secret.explain(e))).await?;
+    let info = on_session(&state, id, secret, |s, id, secret| s.reset(id, secret)).await?;
     Ok(Json(SessionInfoDto::from(&info)))
 }
 
@@ -212,23 +241,19 @@ pub(crate) async fn reset_session(
     post,
     path = "/v1/sessions/{id}/step",
     tag = "sessions",
-    params(
-        ("id" = String, Path, description = "Session id: 32 hex digits, after `NAME.` when the server has an instance name"),
-        ("X-Session-Secret" = String, Header, description = "The session's secret (64 hex digits), as creating the session returned it; missing or wrong is 403"),
-    ),
+    params(SessionPath, SecretHeader),
     request_body(content = StepRequest, example = json!({"k": 0, "outputs": [0, 0, 0, 0, 0, 0, 0, 0], "state": [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]})),
     responses(
         (status = 200, description = "The input to apply, with diagnostics", body = StepReplyDto),
         (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 403, description = "`X-Session-Secret` missing or not this session's secret", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        SessionRefusals,
         (status = 409, description = "Skipped or stale step index", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid field (vector length, missing state, …)", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub(crate) async fn step(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    Path(SessionPath { id }): Path<SessionPath>,
     secret: SessionSecret,
     JsonBody(body): JsonBody<StepRequest>,
 ) -> Result<Response, ApiError> {
@@ -236,9 +261,7 @@ pub(crate) async fn step(
     let input = body.into_input()?;
     // In memory, inline on the runtime thread: a step takes microseconds (a Clarabel solve, the
     // slow path, a few hundred), well under what a hop to the blocking pool would add.
-    let reply =
-        changing(&state, move |s| guarded_with(|| s.sessions.step(&id, secret.as_str(), &input), |e| secret.explain(e)))
-            .await?;
+    let reply = on_session(&state, id, secret, move |s, id, secret| s.step(id, secret, &input)).await?;
     let response = Json(StepReplyDto::from(&reply)).into_response();
     metrics::record_step("rest", started.elapsed(), &reply);
     Ok(response)
