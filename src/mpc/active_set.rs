@@ -5,7 +5,10 @@
 //! The method (Goldfarb & Idnani 1983, with the numerics of quadprog/eiquadprog) is dual
 //! feasible throughout: it starts at the unconstrained optimum z0 = −H⁻¹ f and adds violated
 //! constraints one at a time, so the work is proportional to the number of constraints that
-//! end up active, which in MPC is usually tiny compared with m. The active set is carried as a
+//! end up active, which in MPC is usually tiny compared with m. Every addition costs a scan of
+//! all m rows for the most violated one, which is most of a solve's time; a solve warm-started
+//! from a guessed active set ([`ActiveSetQp::solve_from`], the previous step's in online MPC)
+//! makes the guessed constraints tight without scanning and then scans once to confirm. The active set is carried as a
 //! QR-type factorisation L⁻¹ N = Q [R; 0] with J = L⁻ᵀ Q, updated by 2×2 reflections when a
 //! constraint enters or leaves, so no step ever refactorises.
 //!
@@ -16,6 +19,10 @@
 use std::sync::Arc;
 
 use nalgebra::DMatrix;
+
+/// Guesses a warm start makes before it starts cold: each drops the constraints whose
+/// multipliers came out negative in the one before.
+const WARM_ROUNDS: usize = 3;
 
 /// Absolute part of the violation threshold, in units of distance along the (unit) row normal.
 const FEAS_TOL: f64 = 1e-9;
@@ -102,7 +109,7 @@ pub enum AsError {
     },
 }
 
-/// Result of [`ActiveSetQp::solve`].
+/// Result of [`ActiveSetQp::solve_from`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AsSolveInfo {
     /// How the solve ended.
@@ -111,11 +118,15 @@ pub struct AsSolveInfo {
     pub iterations: u32,
     /// ½ zᵀ H z + fᵀ z at the returned z; +∞ when the status is `Infeasible`.
     pub objective: f64,
+    /// Scans of every row for the most violated one (one per constraint added by the dual
+    /// method, plus the last, which finds none): most of a solve's time.
+    pub scans: u32,
 }
 
-/// Goldfarb–Idnani solver for a fixed H and G; build once, call [`solve`](Self::solve) per step.
+/// Goldfarb–Idnani solver for a fixed H and G; build once, call [`solve_from`](Self::solve_from)
+/// per step.
 ///
-/// All workspaces are allocated in [`new`](Self::new); `solve` does not allocate.
+/// All workspaces are allocated in [`new`](Self::new); a solve does not allocate.
 #[derive(Debug, Clone)]
 pub struct ActiveSetQp {
     n: usize,
@@ -143,6 +154,10 @@ pub struct ActiveSetQp {
     q: usize,
     is_active: Vec<bool>,
     x: Vec<f64>,
+    /// The unconstrained optimum, kept while a warm start is tried (restored if it fails).
+    x0: Vec<f64>,
+    /// The warm start's current guess of the active set.
+    guess: Vec<usize>,
     /// b scaled like the rows of G.
     bn: Vec<f64>,
     /// Per-row violation threshold (negative): a slack below it is a violation.
@@ -365,6 +380,8 @@ impl ActiveSetQp {
             q: 0,
             is_active: vec![false; m],
             x: vec![0.0; n],
+            x0: vec![0.0; n],
+            guess: Vec::with_capacity(m),
             bn: vec![0.0; m],
             thr: vec![0.0; m],
             s: vec![0.0; m],
@@ -399,11 +416,32 @@ impl ActiveSetQp {
         &self.out_mult
     }
 
+    /// A cold solve: [`solve_from`](Self::solve_from) with no guess (what the tests compare
+    /// warm starts and Clarabel with).
+    #[cfg(test)]
+    pub fn solve(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize) -> AsSolveInfo {
+        self.solve_from(f, b, z, max_iter, &[])
+    }
+
     /// Solves for this f (len n) and b (len m); writes the minimiser into `z` (len n).
     ///
     /// Entries of b may be +∞ (absent bound). NaN or −∞ in b, non-finite f, or wrong slice
     /// lengths give `Infeasible` with `z` untouched. `max_iter` bounds additions plus drops.
-    pub fn solve(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize) -> AsSolveInfo {
+    ///
+    /// The solve starts from a guess of the active set, `warm` (empty: the unconstrained
+    /// optimum, a cold start), typically the previous step's [`active_set`](Self::active_set)
+    /// in online MPC, where the active set rarely changes between steps.
+    ///
+    /// The guessed constraints are made tight first, each by one factorisation update and no
+    /// scan of the other rows. When their multipliers come out ≥ 0, that is a dual-feasible
+    /// start, and the method goes on from it as from any of its own iterates: one scan
+    /// confirms that nothing else is violated, or adds what is. A negative multiplier marks a
+    /// constraint that has left the active set: the guess is made again without those (at most
+    /// [`WARM_ROUNDS`] guesses), and if none is dual feasible the solve starts cold. The
+    /// minimiser is the same either way (the QP is strictly convex); the path, and so the last
+    /// bits of rounding, differ. Indices out of range, repeated, dependent on the ones before or
+    /// of absent bounds are passed over. The guessed updates count as iterations.
+    pub fn solve_from(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize, warm: &[usize]) -> AsSolveInfo {
         debug_assert_eq!(f.len(), self.n, "f has the wrong length");
         debug_assert_eq!(b.len(), self.m, "b has the wrong length");
         debug_assert_eq!(z.len(), self.n, "z has the wrong length");
@@ -420,6 +458,7 @@ impl ActiveSetQp {
             status: AsStatus::Infeasible,
             iterations: 0,
             objective: f64::INFINITY,
+            scans: 0,
         };
         if f.len() != n || b.len() != m || z.len() != n || !f.iter().all(|v| v.is_finite()) {
             return rejected;
@@ -463,8 +502,47 @@ impl ActiveSetQp {
 
         let mut iters = 0usize;
         let mut j_ready = false;
+        if !warm.is_empty() && warm.len() < max_iter {
+            self.x0.copy_from_slice(&self.x);
+            let mut guess = std::mem::take(&mut self.guess);
+            guess.clear();
+            guess.extend_from_slice(warm);
+            for _ in 0..WARM_ROUNDS {
+                self.jmat.copy_from_slice(&self.f.j0);
+                iters += self.make_tight(&guess);
+                let scale = self.u[..self.q].iter().fold(1.0f64, |a, v| a.max(v.abs()));
+                let tol = -1e-12 * scale;
+                if self.u[..self.q].iter().all(|&u| u >= tol) {
+                    j_ready = true;
+                    break;
+                }
+                // A negative multiplier: that constraint has left the active set. Guess again
+                // without the ones that came out negative, from z0.
+                guess.clear();
+                guess.extend((0..self.q).filter(|&k| self.u[k] >= tol).map(|k| self.act[k]));
+                for &i in &self.act[..self.q] {
+                    self.is_active[i] = false;
+                }
+                self.q = 0;
+                self.x.copy_from_slice(&self.x0);
+                if guess.is_empty() {
+                    break;
+                }
+            }
+            self.guess = guess;
+            if !j_ready {
+                // No dual-feasible guess: start from z0 as a cold solve does.
+                for &i in &self.act[..self.q] {
+                    self.is_active[i] = false;
+                }
+                self.q = 0;
+                self.x.copy_from_slice(&self.x0);
+            }
+        }
+        let mut scans = 0u32;
         let status = 'outer: loop {
             self.compute_slacks();
+            scans += 1;
             let Some(p) = self.most_violated() else {
                 break AsStatus::Solved;
             };
@@ -571,6 +649,7 @@ impl ActiveSetQp {
                 status,
                 iterations,
                 objective: f64::INFINITY,
+                scans,
             };
         }
         let objective = if iters == 0 {
@@ -584,13 +663,65 @@ impl ActiveSetQp {
                 status: AsStatus::Infeasible,
                 iterations,
                 objective: f64::INFINITY,
+                scans,
             };
         }
         AsSolveInfo {
             status,
             iterations,
             objective,
+            scans,
         }
+    }
+
+    /// Adds the constraints of `warm` to the active set, each made tight by a full step of
+    /// either sign (a cold solve only ever steps towards a violated constraint), so that x is
+    /// the minimiser with those constraints as equalities and u their multipliers, whatever
+    /// their signs. Returns the number of constraints added.
+    fn make_tight(&mut self, warm: &[usize]) -> usize {
+        let n = self.n;
+        let mut added = 0;
+        for &p in warm {
+            let q = self.q;
+            if q == n {
+                break;
+            }
+            if p >= self.m || self.is_active[p] || self.bn[p] == f64::INFINITY {
+                continue;
+            }
+            let gp = &self.f.g_rows[p * n..(p + 1) * n];
+            for j in 0..n {
+                self.d[j] = -dot(&self.jmat[j * n..(j + 1) * n], gp);
+            }
+            let d1sq = dot(&self.d[..q], &self.d[..q]);
+            let d2sq = dot(&self.d[q..], &self.d[q..]);
+            if d2sq <= self.f.dep_tol * self.f.dep_tol * (d1sq + d2sq) {
+                continue;
+            }
+            self.step.iter_mut().for_each(|v| *v = 0.0);
+            for j in q..n {
+                axpy(self.d[j], &self.jmat[j * n..(j + 1) * n], &mut self.step);
+            }
+            self.r[..q].copy_from_slice(&self.d[..q]);
+            for k in (0..q).rev() {
+                let rk = self.r[k] / self.rmat[k * n + k];
+                self.r[k] = rk;
+                axpy(-rk, &self.rmat[k * n..k * n + k], &mut self.r[..k]);
+            }
+            // n⁺ᵀ step = ‖d₂‖² with n⁺ = −gₚ: this t brings the slack bnₚ − gₚ·x to zero.
+            let t = -(self.bn[p] - dot(gp, &self.x)) / d2sq;
+            for k in 0..q {
+                self.u[k] -= t * self.r[k];
+            }
+            self.u[q] = t;
+            axpy(t, &self.step, &mut self.x);
+            self.add_constraint();
+            self.act[q] = p;
+            self.is_active[p] = true;
+            self.q = q + 1;
+            added += 1;
+        }
+        added
     }
 
     /// ½‖Lᵀx‖² + fᵀx.
@@ -1068,6 +1199,55 @@ mod tests {
             assert_matches_reference(&r, &info, &z, &format!("duplicates {case}"));
             assert_kkt(&qp, &pb.h, &pb.f, &g2, &b2, &z);
         }
+    }
+
+    #[test]
+    fn a_warm_start_finds_the_same_minimiser_and_a_right_guess_needs_one_scan() {
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let mut warm_hits = 0;
+        for case in 0..60 {
+            let n = rng.random_range(4..25);
+            let m = rng.random_range(10..120);
+            let pb = random_problem(&mut rng, n, m, 30.0);
+            let mut qp = ActiveSetQp::new(&pb.h, &pb.g).unwrap();
+            let mut z = vec![0.0; n];
+            let cold = qp.solve(&pb.f, &pb.b, &mut z, MAX_ITER);
+            if cold.status != AsStatus::Solved {
+                continue;
+            }
+            let active = qp.active_set().to_vec();
+            // Every constraint active at the end was added once at least, each addition after a scan.
+            assert!(cold.scans as usize > active.len(), "case {case}: {} scans for {} active", cold.scans, active.len());
+            let close = |a: &[f64], b: &[f64]| inf_norm(&a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<_>>()) <= 1e-9 * (1.0 + inf_norm(b));
+
+            // The right guess: the same minimiser and active set, confirmed by a single scan.
+            let mut zw = vec![0.0; n];
+            let warm = qp.solve_from(&pb.f, &pb.b, &mut zw, MAX_ITER, &active);
+            assert_eq!(warm.status, AsStatus::Solved, "case {case}");
+            assert!(close(&zw, &z), "case {case}: warm {zw:?} cold {z:?}");
+            assert_eq!(qp.active_set(), &active[..], "case {case}");
+            if warm.scans == 1 {
+                warm_hits += 1;
+            }
+            assert_kkt(&qp, &pb.h, &pb.f, &pb.g, &pb.b, &zw);
+
+            // A neighbouring problem (the next step of an MPC) from the old set, and wrong or
+            // garbage guesses (every row, rows out of range, repeats): always the minimiser.
+            let f2: Vec<f64> = pb.f.iter().map(|v| v + rng.random_range(-0.05..0.05)).collect();
+            let mut fresh = ActiveSetQp::new(&pb.h, &pb.g).unwrap();
+            let mut z2 = vec![0.0; n];
+            assert_eq!(fresh.solve(&f2, &pb.b, &mut z2, MAX_ITER).status, AsStatus::Solved);
+            let every: Vec<usize> = (0..m).collect();
+            let garbage = [m + 3, 0, 0, usize::MAX];
+            for guess in [&active[..], &every[..], &garbage[..]] {
+                let mut zg = vec![0.0; n];
+                let info = qp.solve_from(&f2, &pb.b, &mut zg, MAX_ITER, guess);
+                assert_eq!(info.status, AsStatus::Solved, "case {case}");
+                assert!(close(&zg, &z2), "case {case}, guess {guess:?}: {zg:?} vs {z2:?}");
+                assert_kkt(&qp, &pb.h, &f2, &pb.g, &pb.b, &zg);
+            }
+        }
+        assert!(warm_hits >= 50, "a right guess should need one scan almost always, got {warm_hits} of 60");
     }
 
     #[test]

@@ -143,8 +143,8 @@ impl Diagnostics {
 
 /// Everything a controller carries from one step to the next beyond its settings: with the
 /// settings it rebuilds the controller exactly (every later step bit-identical), which is how
-/// sessions survive a restart. The solvers keep nothing between steps (the active set starts
-/// cold, Clarabel from its own initial point), so they are not part of it.
+/// sessions survive a restart. Of the solvers only the active set's last working set is kept
+/// (the next solve starts from it); Clarabel starts from its own initial point every time.
 #[derive(Debug, Clone, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct ControllerState {
@@ -157,6 +157,9 @@ pub struct ControllerState {
     pub estimator: Option<Vec<f64>>,
     /// The modelled actuators' output now (equal to `u_prev` when no lag is modelled).
     pub actuator: Input,
+    /// The QP rows active at the last step the active-set solver solved (ascending; empty
+    /// when the last step needed no QP): where the next solve starts.
+    pub active: Vec<usize>,
 }
 
 /// A step's answer: the absolute input to apply, its status, and diagnostics.
@@ -289,6 +292,8 @@ pub struct Controller {
     /// `exp(−Ts/τ)` per input (0 where no lag is modelled).
     lag_decay: Input,
     steps: u64,
+    /// The active set the last QP solve ended with: the next one starts from it.
+    warm: Vec<usize>,
     // Workspaces, so a step allocates little.
     q: Vec<f64>,
     b: Vec<f64>,
@@ -471,6 +476,7 @@ impl Controller {
             act: u_eq,
             lag_decay,
             steps: 0,
+            warm: Vec::with_capacity(n),
             q: vec![0.0; n],
             b: vec![0.0; m],
             z: vec![0.0; n],
@@ -528,6 +534,7 @@ impl Controller {
             steps: self.steps,
             estimator: self.estimator.memory(),
             actuator: self.act,
+            active: self.warm.clone(),
         }
     }
 
@@ -545,7 +552,13 @@ impl Controller {
                 s.actuator[i],
             ));
         }
+        let rows = self.active_set.as_ref().map_or(0, |qp| qp.m());
+        if let Some(i) = s.active.iter().position(|&r| r >= rows) {
+            return Err(MpcError::invalid(&format!("active[{i}]"), format!("a row of the QP, below {rows}"), s.active[i]));
+        }
         self.estimator.set_memory(s.estimator.as_deref())?;
+        self.warm.clear();
+        self.warm.extend_from_slice(&s.active);
         self.u_prev = s.u_prev;
         self.act = s.actuator;
         self.steps = s.steps;
@@ -558,6 +571,7 @@ impl Controller {
         self.u_prev = self.u_eq;
         self.act = self.u_eq;
         self.steps = 0;
+        self.warm.clear();
     }
 
     /// Checks a measurement; the error names the field. Nothing is changed.
@@ -760,18 +774,21 @@ impl Controller {
         };
         self.design.layout.rhs(&data, &mut self.b);
         if self.design.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
+            self.warm.clear();
             return (du0, Status::Optimal, diag);
         }
         self.design.layout.linear_term(&self.design.pred, &error, &mut self.q);
         let mut solved = false;
         let use_clarabel = self.design.settings.solver != SolverKind::ActiveSet;
         if let Some(qp) = self.active_set.as_mut() {
-            let info = qp.solve(&self.q, &self.b, &mut self.z, self.design.settings.max_iter as usize);
+            let info = qp.solve_from(&self.q, &self.b, &mut self.z, self.design.settings.max_iter as usize, &self.warm);
+            self.warm.clear();
             diag.iterations = info.iterations;
             diag.path = SolvePath::ActiveSet;
             match info.status {
                 AsStatus::Solved => {
                     solved = true;
+                    self.warm.extend_from_slice(qp.active_set());
                     diag.active = qp.active_set().iter().filter_map(|&i| self.design.layout.names.get(i).cloned()).collect();
                 }
                 AsStatus::Infeasible if !use_clarabel => {

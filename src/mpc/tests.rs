@@ -514,3 +514,26 @@ fn a_design_cache_shares_equal_settings_and_lets_designs_go_with_their_controlle
     assert!(cache.controller(bad).is_err());
     assert!(cache.is_empty());
 }
+
+#[test]
+fn the_active_set_a_solve_starts_from_is_state_and_a_restored_controller_steps_bit_identically() {
+    let s = Settings::tuned();
+    let mut a = Controller::new(s.clone()).unwrap();
+    let mut x = State::zeros();
+    let mut warm_steps = 0;
+    for k in 0..30 {
+        let y = crate::model::output(&x);
+        let st = a.state();
+        warm_steps += usize::from(!st.active.is_empty());
+        let mut b = Controller::new(s.clone()).unwrap();
+        b.set_state(&st).unwrap();
+        let (ua, ub) = (step(&mut a, y, None).u, step(&mut b, y, None).u);
+        assert_eq!(ua, ub, "step {k}");
+        x = nonlinear_plant(&x, &ua, 0.1);
+    }
+    assert!(warm_steps > 0, "the first steps from hover at the origin bind the thrust bound");
+    let mut bad = a.state();
+    bad.active = vec![10_000];
+    let e = Controller::new(s).unwrap().set_state(&bad).unwrap_err();
+    assert_eq!(e.field(), "active[0]");
+}

@@ -42,7 +42,8 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 
 /// Version of the record layout; a store written by another layout is refused at start.
 /// 4: the last replies in their own table (a retry window), no longer one in the state record.
-const FORMAT: u32 = 4;
+/// 5: the controller state keeps the active set its next QP solve starts from.
+const FORMAT: u32 = 5;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -666,6 +667,7 @@ mod tests {
             steps: next_k,
             estimator: Some(vec![0.1; 16]),
             actuator: Input::new(4.1, 0.05, -0.1, 2e-300),
+            active: vec![3, 140],
         };
         StateRecord { next_k, controller }
     }
@@ -1061,16 +1063,16 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_4() {
+    fn the_record_layout_is_format_5() {
         let config = ConfigRecord::new([7; 32], &SessionConfig::default());
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 4, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 5, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1580, "5bf33a4b439aa691148da458b7772169810958999cc0c80931cfe7aef0606a8c"),
+            (1584, "edba481646a1ec11ca754abeba8b2fca264de31824b5357537321d0222ae40ab"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }
