@@ -558,23 +558,7 @@ impl ActiveSetQp {
                 }
                 iters += 1;
                 let q = self.q;
-                let gp = &self.f.g_rows[p * n..(p + 1) * n];
-
-                // The constraint in "≥" form has normal n⁺ = −gₚ, so d = Jᵀ n⁺ = −Jᵀ gₚ.
-                for j in 0..n {
-                    self.d[j] = -dot(&self.jmat[j * n..(j + 1) * n], gp);
-                }
-                self.step.iter_mut().for_each(|v| *v = 0.0);
-                for j in q..n {
-                    axpy(self.d[j], &self.jmat[j * n..(j + 1) * n], &mut self.step);
-                }
-                // r = R⁻¹ d₁, column-oriented so each update reads a contiguous column of R.
-                self.r[..q].copy_from_slice(&self.d[..q]);
-                for k in (0..q).rev() {
-                    let rk = self.r[k] / self.rmat[k * n + k];
-                    self.r[k] = rk;
-                    axpy(-rk, &self.rmat[k * n..k * n + k], &mut self.r[..k]);
-                }
+                let (d1sq, d2sq) = self.directions(p);
 
                 // Dual (partial) step: largest t keeping the active multipliers ≥ 0.
                 let mut t1 = f64::INFINITY;
@@ -591,8 +575,6 @@ impl ActiveSetQp {
                     }
                 }
                 // Primal (full) step: n⁺ᵀ step = ‖d₂‖², so t2 closes the violation exactly.
-                let d1sq = dot(&self.d[..q], &self.d[..q]);
-                let d2sq = dot(&self.d[q..], &self.d[q..]);
                 let independent = d2sq > self.f.dep_tol * self.f.dep_tol * (d1sq + d2sq);
                 let t2 = if independent {
                     (-sp).max(0.0) / d2sq
@@ -689,27 +671,12 @@ impl ActiveSetQp {
             if p >= self.m || self.is_active[p] || self.bn[p] == f64::INFINITY {
                 continue;
             }
-            let gp = &self.f.g_rows[p * n..(p + 1) * n];
-            for j in 0..n {
-                self.d[j] = -dot(&self.jmat[j * n..(j + 1) * n], gp);
-            }
-            let d1sq = dot(&self.d[..q], &self.d[..q]);
-            let d2sq = dot(&self.d[q..], &self.d[q..]);
+            let (d1sq, d2sq) = self.directions(p);
             if d2sq <= self.f.dep_tol * self.f.dep_tol * (d1sq + d2sq) {
                 continue;
             }
-            self.step.iter_mut().for_each(|v| *v = 0.0);
-            for j in q..n {
-                axpy(self.d[j], &self.jmat[j * n..(j + 1) * n], &mut self.step);
-            }
-            self.r[..q].copy_from_slice(&self.d[..q]);
-            for k in (0..q).rev() {
-                let rk = self.r[k] / self.rmat[k * n + k];
-                self.r[k] = rk;
-                axpy(-rk, &self.rmat[k * n..k * n + k], &mut self.r[..k]);
-            }
             // n⁺ᵀ step = ‖d₂‖² with n⁺ = −gₚ: this t brings the slack bnₚ − gₚ·x to zero.
-            let t = -(self.bn[p] - dot(gp, &self.x)) / d2sq;
+            let t = -(self.bn[p] - dot(&self.f.g_rows[p * n..(p + 1) * n], &self.x)) / d2sq;
             for k in 0..q {
                 self.u[k] -= t * self.r[k];
             }
@@ -722,6 +689,29 @@ impl ActiveSetQp {
             added += 1;
         }
         added
+    }
+
+    /// What adding row `p` to the active set needs: d = Jᵀ n⁺ (the constraint in "≥" form has
+    /// normal n⁺ = −gₚ), the primal direction J₂ d₂ into `step`, the dual direction R⁻¹ d₁ into
+    /// `r`. Returns (‖d₁‖², ‖d₂‖²).
+    fn directions(&mut self, p: usize) -> (f64, f64) {
+        let (n, q) = (self.n, self.q);
+        let gp = &self.f.g_rows[p * n..(p + 1) * n];
+        for j in 0..n {
+            self.d[j] = -dot(&self.jmat[j * n..(j + 1) * n], gp);
+        }
+        self.step.iter_mut().for_each(|v| *v = 0.0);
+        for j in q..n {
+            axpy(self.d[j], &self.jmat[j * n..(j + 1) * n], &mut self.step);
+        }
+        // r = R⁻¹ d₁, column-oriented so each update reads a contiguous column of R.
+        self.r[..q].copy_from_slice(&self.d[..q]);
+        for k in (0..q).rev() {
+            let rk = self.r[k] / self.rmat[k * n + k];
+            self.r[k] = rk;
+            axpy(-rk, &self.rmat[k * n..k * n + k], &mut self.r[..k]);
+        }
+        (dot(&self.d[..q], &self.d[..q]), dot(&self.d[q..], &self.d[q..]))
     }
 
     /// ½‖Lᵀx‖² + fᵀx.

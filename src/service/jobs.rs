@@ -1,8 +1,8 @@
 //! Sweep jobs: many missions on a bounded worker pool, with progress, results and cancellation.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::sim::MissionResult;
@@ -24,9 +24,13 @@ pub struct WorkLimits {
     pub max_running_sweeps: usize,
     /// Most finished sweeps kept for their results (oldest dropped first). Default 32.
     pub max_kept_sweeps: usize,
-    /// Worker threads for sweeps. Default: one less than the cores (at least one), so that
-    /// controller steps keep a core while a sweep runs.
+    /// Worker threads for sweeps while no session is stepping. Default: every core.
     pub sweep_threads: usize,
+    /// Worker threads for sweeps while sessions step (one stepped within the last
+    /// [`STEPPING_WINDOW`]), so that controller steps keep the other cores; at most
+    /// `sweep_threads`. A sweep changes between the two between chunks of 64 missions, a
+    /// fraction of a second. Default: one less than the cores (at least one).
+    pub sweep_threads_stepping: usize,
     /// Largest controller design one mission may build (bytes, estimated from its settings
     /// before anything is built), as [`super::Limits::max_design_bytes`] is for sessions.
     /// Default 64 MiB.
@@ -73,7 +77,8 @@ impl Default for WorkLimits {
             max_sweep_steps: 1_000_000_000,
             max_running_sweeps: 2,
             max_kept_sweeps: 32,
-            sweep_threads: cores.saturating_sub(1).max(1),
+            sweep_threads: cores,
+            sweep_threads_stepping: cores.saturating_sub(1).max(1),
             max_design_bytes: super::session::DEFAULT_MAX_DESIGN_BYTES,
             max_result_bytes: DEFAULT_MAX_RESULT_BYTES,
         }
@@ -255,7 +260,7 @@ pub struct SweepJobs {
     // One lock for the job table, held only to insert, look up or drop entries; progress is
     // atomic so that polling never waits on a running sweep.
     jobs: Arc<Mutex<Vec<(String, Arc<Job>)>>>,
-    pool: Arc<rayon::ThreadPool>,
+    pools: Pools,
     limits: WorkLimits,
     /// Put before every sweep id (`name.`), empty without an instance name.
     id_prefix: Arc<str>,
@@ -271,15 +276,92 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// How long after a controller step the sessions count as stepping ([`Activity`]).
+pub const STEPPING_WINDOW: Duration = Duration::from_millis(500);
+
+/// When a controller step last ran: sweeps run on every core while no session steps, and give
+/// a core back while sessions do ([`WorkLimits::sweep_threads_stepping`]).
+#[derive(Debug)]
+pub struct Activity {
+    origin: Instant,
+    /// Nanoseconds after `origin` of the last step; 0 for none yet.
+    last_step_ns: AtomicU64,
+}
+
+impl Default for Activity {
+    fn default() -> Self {
+        Self { origin: Instant::now(), last_step_ns: AtomicU64::new(0) }
+    }
+}
+
+impl Activity {
+    /// A step runs now.
+    pub fn step(&self) {
+        let ns = u64::try_from(self.origin.elapsed().as_nanos()).unwrap_or(u64::MAX).max(1);
+        self.last_step_ns.store(ns, Ordering::Relaxed);
+    }
+
+    /// Whether a step ran within [`STEPPING_WINDOW`] before `now`.
+    pub fn stepping_at(&self, now: Instant) -> bool {
+        match self.last_step_ns.load(Ordering::Relaxed) {
+            0 => false,
+            ns => now.saturating_duration_since(self.origin + Duration::from_nanos(ns)) < STEPPING_WINDOW,
+        }
+    }
+}
+
+/// The two worker pools of the sweeps and the activity that picks between them.
+#[derive(Clone)]
+struct Pools {
+    idle: Arc<rayon::ThreadPool>,
+    stepping: Arc<rayon::ThreadPool>,
+    activity: Arc<Activity>,
+}
+
+impl Pools {
+    fn new(limits: &WorkLimits) -> Self {
+        let build = |n: usize| {
+            Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .thread_name(|i| format!("sweep-{i}"))
+                    .build()
+                    .expect("building a thread pool with a positive thread count"),
+            )
+        };
+        let all = limits.sweep_threads.max(1);
+        let fewer = limits.sweep_threads_stepping.clamp(1, all);
+        let idle = build(all);
+        let stepping = if fewer == all { idle.clone() } else { build(fewer) };
+        Self { idle, stepping, activity: Arc::new(Activity::default()) }
+    }
+
+    /// The pool for work starting now.
+    fn now(&self) -> &rayon::ThreadPool {
+        if self.activity.stepping_at(Instant::now()) {
+            &self.stepping
+        } else {
+            &self.idle
+        }
+    }
+}
+
 impl SweepJobs {
-    /// A job table with its own worker pool.
+    /// A job table with its own worker pools.
     pub fn new(limits: WorkLimits) -> Self {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(limits.sweep_threads.max(1))
-            .thread_name(|i| format!("sweep-{i}"))
-            .build()
-            .expect("building a thread pool with a positive thread count");
-        Self { jobs: Arc::new(Mutex::new(Vec::new())), pool: Arc::new(pool), limits, id_prefix: "".into() }
+        Self { jobs: Arc::new(Mutex::new(Vec::new())), pools: Pools::new(&limits), limits, id_prefix: "".into() }
+    }
+
+    /// Sweeps that give a core back while the steps `activity` records run (the service
+    /// passes its sessions' activity).
+    pub fn yielding_to(mut self, activity: Arc<Activity>) -> Self {
+        self.pools.activity = activity;
+        self
+    }
+
+    /// Worker threads a sweep chunk starting now would use.
+    pub fn threads_now(&self) -> usize {
+        self.pools.now().current_num_threads()
     }
 
     /// Starts every later sweep id with `prefix` (see [`super::Service::with_instance`]).
@@ -295,7 +377,7 @@ impl SweepJobs {
     /// Runs one mission on the sweep pool (blocking the caller), after the length check.
     pub fn run_one(&self, spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
         self.limits.check_mission(spec, "")?;
-        self.pool.install(|| super::mission::run_mission(spec))
+        self.pools.now().install(|| super::mission::run_mission(spec))
     }
 
     /// Flies `spec` once per compared control law ([`run_compare`](super::mission::run_compare))
@@ -303,7 +385,7 @@ impl SweepJobs {
     /// mission: the three laws fly in parallel, so the wall time is that of one.
     pub fn run_compare(&self, spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
         self.limits.check_compare(spec, super::mission::COMPARED.len())?;
-        self.pool.install(|| super::mission::run_compare(spec))
+        self.pools.now().install(|| super::mission::run_compare(spec))
     }
 
     /// Starts a sweep in the background and returns its id; refused before any work when it
@@ -341,7 +423,7 @@ impl SweepJobs {
             jobs.push((id.clone(), job.clone()));
             id
         };
-        let pool = self.pool.clone();
+        let pools = self.pools.clone();
         std::thread::Builder::new()
             .name("sweep-driver".into())
             .spawn(move || {
@@ -350,12 +432,7 @@ impl SweepJobs {
                 };
                 let cancelled = &job.cancelled;
                 let specs: Vec<MissionSpec> = specs;
-                let results = pool.install(|| {
-                    if cancelled.load(Ordering::Relaxed) {
-                        return specs.iter().map(|_| Err(ServiceError::Cancelled)).collect();
-                    }
-                    run_sweep_cancellable(&specs, &progress, cancelled, keep)
-                });
+                let results = run_sweep_cancellable(&specs, &progress, cancelled, keep, &pools);
                 *lock(&job.results) = Some(Arc::new(results));
             })
             .map_err(|e| ServiceError::Internal(format!("starting a sweep thread: {e}")))?;
@@ -424,13 +501,15 @@ fn run_sweep_cancellable(
     progress: &(dyn Fn(usize, usize) + Sync),
     cancelled: &AtomicBool,
     keep: Keep,
+    pools: &Pools,
 ) -> Vec<Result<MissionResult, ServiceError>> {
     let keep: &(dyn Fn(MissionResult) -> MissionResult + Sync) = match keep {
         Keep::Summary => &summary_only,
         Keep::Trajectories => &|r| r,
     };
-    // Missions are short (milliseconds), so checking between chunks is prompt enough and
-    // keeps run_sweep's own parallel scheduling.
+    // Missions are short (milliseconds), so checking between chunks is prompt enough (for
+    // cancellation and for giving a core back to steps) and keeps run_sweep's own parallel
+    // scheduling.
     const CHUNK: usize = 64;
     // One cache for the whole sweep, so a design is built once, not once per chunk.
     let designs = crate::mpc::DesignCache::new();
@@ -443,7 +522,8 @@ fn run_sweep_cancellable(
         let base = out.len();
         let total = specs.len();
         let offset_progress = |done: usize, _t: usize| progress(base + done, total);
-        out.extend(run_sweep_on(chunk, Some(&offset_progress), &designs, keep));
+        // Each chunk on the pool for now: all cores, or one fewer while sessions step.
+        out.extend(pools.now().install(|| run_sweep_on(chunk, Some(&offset_progress), &designs, keep)));
     }
     out
 }

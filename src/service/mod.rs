@@ -10,7 +10,7 @@ mod store;
 mod suite;
 
 pub use error::ServiceError;
-pub use jobs::{Keep, SweepJobs, SweepStatus, WorkLimits, DEFAULT_MAX_RESULT_BYTES};
+pub use jobs::{Activity, Keep, SweepJobs, SweepStatus, WorkLimits, DEFAULT_MAX_RESULT_BYTES, STEPPING_WINDOW};
 pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
 pub use store::{Quarantined, Store, StoreError};
 pub use suite::{
@@ -31,16 +31,23 @@ pub struct Service {
 }
 
 impl Service {
+    /// The sessions and a job table whose sweeps give a core back while they step.
+    fn from_parts(sessions: Sessions, work: WorkLimits) -> Self {
+        let jobs = SweepJobs::new(work).yielding_to(sessions.activity());
+        Self { sessions, jobs }
+    }
+
     /// A service with these limits and the wall clock.
     pub fn new(limits: Limits, work: WorkLimits) -> Self {
-        Self { sessions: Sessions::new(limits), jobs: SweepJobs::new(work) }
+        let sessions = Sessions::new(limits);
+        Self::from_parts(sessions, work)
     }
 }
 
 impl Service {
     /// A service whose session idle times come from `clock`.
     pub fn with_clock(limits: Limits, work: WorkLimits, clock: impl Clock) -> Self {
-        Self { sessions: Sessions::with_clock(limits, clock), jobs: SweepJobs::new(work) }
+        Self::from_parts(Sessions::with_clock(limits, clock), work)
     }
 }
 
@@ -48,7 +55,7 @@ impl Service {
     /// A service whose sessions are kept durably in the redb file at `path` (see
     /// [`Sessions::durable`]): the sessions in it are restored first.
     pub fn durable(limits: Limits, work: WorkLimits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
-        Ok(Self { sessions: Sessions::durable(limits, clock, path)?, jobs: SweepJobs::new(work) })
+        Ok(Self::from_parts(Sessions::durable(limits, clock, path)?, work))
     }
 
     /// [`durable`](Self::durable), setting aside the sessions that cannot be restored
@@ -60,7 +67,7 @@ impl Service {
         path: &std::path::Path,
     ) -> Result<(Self, Vec<Quarantined>), StoreError> {
         let (sessions, set_aside) = Sessions::durable_with(limits, clock, path, true)?;
-        Ok((Self { sessions, jobs: SweepJobs::new(work) }, set_aside))
+        Ok((Self::from_parts(sessions, work), set_aside))
     }
 }
 

@@ -12,6 +12,7 @@ use subtle::ConstantTimeEq;
 use crate::model::{Input, Output, NX, NY};
 use crate::mpc::{Controller, DesignCache, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
+use super::jobs::Activity;
 use super::store::{ConfigRecord, Quarantined, StateRecord, Store, StoreError};
 use super::ServiceError;
 
@@ -224,6 +225,8 @@ struct Inner {
     designs: DesignCache,
     /// Put before every new session id (`name.`), empty without an instance name.
     id_prefix: String,
+    /// When a step last ran (the sweeps give a core back while sessions step).
+    activity: Arc<Activity>,
 }
 
 impl std::fmt::Debug for Sessions {
@@ -309,6 +312,12 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 impl Sessions {
+    /// When a step last ran on any of these sessions (what [`super::SweepJobs::yielding_to`]
+    /// takes).
+    pub fn activity(&self) -> Arc<Activity> {
+        self.inner.activity.clone()
+    }
+
     /// An empty store with these limits and the wall clock.
     pub fn new(limits: Limits) -> Self {
         Self::with_clock(limits, SystemClock)
@@ -334,6 +343,7 @@ impl Sessions {
             store,
             designs,
             id_prefix: String::new(),
+            activity: Arc::new(Activity::default()),
         };
         Self { inner: Arc::new(inner) }
     }
@@ -595,6 +605,7 @@ impl Sessions {
     /// checked first, so a malformed request is refused even as a retry. A refused step
     /// changes nothing.
     pub fn step(&self, id: &str, secret: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
+        self.inner.activity.step();
         let s = self.get_session(id, secret)?;
         let outputs = vector::<NY>("outputs", &input.outputs)?;
         let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;

@@ -675,3 +675,29 @@ fn an_instance_name_prefixes_session_and_sweep_ids() {
     let _other = shared.clone();
     assert!(shared.with_instance("late").is_err());
 }
+
+#[test]
+fn sweeps_use_every_core_until_a_session_steps_then_give_one_back() {
+    let work = WorkLimits { sweep_threads: 3, sweep_threads_stepping: 1, ..WorkLimits::default() };
+    let service = Service::new(Limits::default(), work);
+    assert_eq!(service.jobs.threads_now(), 3, "no session: every sweep thread");
+    let created = service.sessions.create(SessionConfig::default()).unwrap();
+    assert_eq!(service.jobs.threads_now(), 3, "creating a session is not stepping");
+    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+    service.sessions.step(&created.id, &created.secret, &input).unwrap();
+    assert_eq!(service.jobs.threads_now(), 1, "a session steps: the sweeps give cores back");
+    // A sweep started now still runs (on the smaller pool) and finishes.
+    let id = service.jobs.start(vec![short_spec(0.5), short_spec(0.5)], Keep::Summary).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while service.jobs.status(&id).unwrap().results.is_none() {
+        assert!(Instant::now() < deadline, "the sweep did not finish");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The window: stepping until STEPPING_WINDOW after the last step, not stepping before any.
+    let a = Activity::default();
+    assert!(!a.stepping_at(Instant::now()));
+    let before = Instant::now();
+    a.step();
+    assert!(a.stepping_at(Instant::now()));
+    assert!(!a.stepping_at(before + STEPPING_WINDOW + Duration::from_millis(50)));
+}
