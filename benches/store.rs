@@ -1,13 +1,15 @@
 //! Benchmarks of what durable sessions cost per step: the same steps in memory and with the redb store.
 //!
-//! Groups (results in BENCHMARKS.md):
+//! Groups (results in BENCHMARKS.md), each over three setups: `memory`, `durable` (the
+//! default `Durability::Process`: each step waits for its journal write) and `durable_power`
+//! (`Durability::Power`: each step waits for the fsync'd commit holding it):
 //!
-//! - `session_step/{memory,durable}`: one session stepped in a loop (`Sessions::step`, the
-//!   default Kalman session of the paper scenario). Durable, each step waits for its own
-//!   fsync'd commit, so this is the latency a lone client sees.
-//! - `session_step_64/{memory,durable}`: 64 threads each stepping its own session, timed per
-//!   round of 64 steps. Durable, the writer commits whatever has queued in one transaction
-//!   (group commit), so the 64 steps share fsyncs.
+//! - `session_step/*`: one session stepped in a loop (`Sessions::step`, the default Kalman
+//!   session of the paper scenario): the latency a lone client sees.
+//! - `session_step_64/*`: 64 threads each stepping its own session, timed per round of 64
+//!   steps. `durable` steps append to the journal one after another, under its lock;
+//!   `durable_power` commits whatever has queued in one transaction (group commit), so the 64
+//!   steps share fsyncs.
 //!
 //! The store file is created under `target/` (the disk the server would use), not a tmpfs.
 //!
@@ -18,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
-use payload_mpc::service::{Limits, NewSession, SessionConfig, Sessions, StepInput, SystemClock};
+use payload_mpc::service::{Durability, Limits, NewSession, SessionConfig, Sessions, StepInput, StoreOptions, SystemClock};
 
 /// Measured outputs of step k: a slow climb with some swing, so the steps take the usual paths.
 fn outputs_at(k: u64) -> Vec<f64> {
@@ -60,9 +62,12 @@ fn store_path(name: &str) -> PathBuf {
     p
 }
 
-fn stores(name: &str) -> [(&'static str, Sessions); 2] {
+fn stores(name: &str) -> [(&'static str, Sessions); 3] {
     let durable = Sessions::durable(Limits::default(), SystemClock, &store_path(name)).expect("the store opens");
-    [("memory", Sessions::new(Limits::default())), ("durable", durable)]
+    let power = StoreOptions { durability: Durability::Power, ..StoreOptions::default() };
+    let (durable_power, _) = Sessions::durable_with(Limits::default(), SystemClock, &store_path(&format!("{name}-power")), power)
+        .expect("the store opens");
+    [("memory", Sessions::new(Limits::default())), ("durable", durable), ("durable_power", durable_power)]
 }
 
 fn single(c: &mut Criterion) {

@@ -166,9 +166,9 @@ pub struct ServeArgs {
     /// Log format.
     #[arg(long, env = "PAYLOAD_MPC_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
-    /// File the sessions are kept in (redb; created when missing). Sessions in it are restored
-    /// at start, and every acknowledged create, step, reset and delete is committed (fsync'd)
-    /// to it first, so a crash or `kill -9` loses no acknowledged step. One server per file.
+    /// File the sessions are kept in (redb; created when missing, with its journal `PATH.log`).
+    /// Sessions in it are restored at start, and every acknowledged create, step, reset and
+    /// delete is recorded first, as --durability promises. One server per file.
     #[arg(long, env = "PAYLOAD_MPC_STORE", value_name = "PATH", default_value = "payload-mpc-sessions.redb")]
     pub store: PathBuf,
     /// Serve both gRPC and HTTP over TLS with this PEM certificate chain (leaf first); needs
@@ -190,6 +190,31 @@ pub struct ServeArgs {
     /// each logged with why, and serve the rest. Without it such a store stops the start.
     #[arg(long, conflicts_with = "ephemeral")]
     pub store_recover: bool,
+    /// What an acknowledged change to a session survives. `process`: the server's death
+    /// (`kill -9`, a panic, the OOM killer); it is in the store's journal before the reply and
+    /// fsync'd within a second, so a power cut or kernel crash can lose the last second.
+    /// `power`: a power cut too; it is fsync'd before the reply (slower: one fsync per batch of
+    /// steps).
+    #[arg(long, env = "PAYLOAD_MPC_DURABILITY", value_enum, default_value_t = DurabilityArg::Process, conflicts_with = "ephemeral")]
+    pub durability: DurabilityArg,
+}
+
+/// `serve --durability`: what an acknowledged change survives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DurabilityArg {
+    /// The server process's death (`kill -9`): journal written before the reply, fsync'd within 1 s.
+    Process,
+    /// A power cut: fsync'd before the reply.
+    Power,
+}
+
+impl From<DurabilityArg> for service::Durability {
+    fn from(d: DurabilityArg) -> Self {
+        match d {
+            DurabilityArg::Process => Self::Process,
+            DurabilityArg::Power => Self::Power,
+        }
+    }
 }
 
 /// How the server logs (the level comes from `RUST_LOG`, default `info`).
@@ -524,17 +549,17 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let store_failure = |e: payload_mpc::service::StoreError| Failure::Input(format!("--store: {e}"));
     let (service, set_aside) = if args.ephemeral {
         (Service::with_clock(limits, work, server::TokioClock), 0)
-    } else if args.store_recover {
+    } else {
+        let options = service::StoreOptions { recover: args.store_recover, durability: args.durability.into() };
         let (service, set_aside) =
-            Service::recovered(limits, work, server::TokioClock, &args.store).map_err(store_failure)?;
+            Service::durable_with(limits, work, server::TokioClock, &args.store, options).map_err(store_failure)?;
         for q in &set_aside {
             tracing::warn!(session = %q.id, reason = %q.reason, "session set aside in the store's quarantine table");
         }
         (service, set_aside.len())
-    } else {
-        (Service::durable(limits, work, server::TokioClock, &args.store).map_err(store_failure)?, 0)
     };
     let store = if args.ephemeral { "memory (--ephemeral)".to_string() } else { args.store.display().to_string() };
+    let durability = if args.ephemeral { "none" } else { service::Durability::from(args.durability).name() };
     let restored = service.sessions.len();
     let service = match &args.instance {
         Some(name) => service.with_instance(name).map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,
@@ -559,6 +584,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
             auth = args.auth_token.is_some(),
             tls = args.tls_cert.is_some(),
             store = %store,
+            durability,
             restored,
             set_aside,
             max_connections = options.connections.max_connections,

@@ -52,14 +52,15 @@ pub async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static)
     }
 }
 
-/// Runs a call that changes a session: here when sessions are in memory (it takes
-/// microseconds, less than a hop to the blocking pool), on the blocking pool when they are
-/// durable (it then waits for the store's fsync, which must not hold a runtime thread).
+/// Runs a call that changes a session: here when it takes microseconds (sessions in memory, or
+/// a store that journals each change with one `write`), less than a hop to the blocking pool;
+/// on the blocking pool when the store fsyncs each change (`--durability power`), a wait that
+/// must not hold a runtime thread.
 pub async fn changing<T: Send + 'static>(
     service: &Service,
     f: impl FnOnce(&Service) -> T + Send + 'static,
 ) -> Result<T, Panicked> {
-    if service.sessions.is_durable() {
+    if service.sessions.changes_wait_for_fsync() {
         let service = service.clone();
         blocking(move || f(&service)).await
     } else {

@@ -4,6 +4,7 @@
 
 mod error;
 mod jobs;
+mod journal;
 mod mission;
 mod session;
 mod store;
@@ -12,7 +13,7 @@ mod suite;
 pub use error::ServiceError;
 pub use jobs::{Activity, Keep, SweepJobs, SweepStatus, WorkLimits, DEFAULT_MAX_RESULT_BYTES, STEPPING_WINDOW};
 pub use mission::{run_compare, run_mission, run_sweep, MissionSpec, COMPARED};
-pub use store::{Quarantined, Store, StoreError};
+pub use store::{Durability, Quarantined, Store, StoreError, StoreOptions, CHECKPOINT_INTERVAL};
 pub use suite::{
     lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
 };
@@ -58,15 +59,16 @@ impl Service {
         Ok(Self::from_parts(Sessions::durable(limits, clock, path)?, work))
     }
 
-    /// [`durable`](Self::durable), setting aside the sessions that cannot be restored
-    /// ([`Sessions::durable_with`] with `recover`), which it returns; `serve --store-recover`.
-    pub fn recovered(
+    /// [`durable`](Self::durable) with these store options (see [`Sessions::durable_with`]);
+    /// returns the sessions a recovering start set aside too (`serve --store-recover`).
+    pub fn durable_with(
         limits: Limits,
         work: WorkLimits,
         clock: impl Clock,
         path: &std::path::Path,
+        options: StoreOptions,
     ) -> Result<(Self, Vec<Quarantined>), StoreError> {
-        let (sessions, set_aside) = Sessions::durable_with(limits, clock, path, true)?;
+        let (sessions, set_aside) = Sessions::durable_with(limits, clock, path, options)?;
         Ok((Self::from_parts(sessions, work), set_aside))
     }
 }

@@ -13,7 +13,7 @@ use crate::model::{Input, Output, NX, NY};
 use crate::mpc::{Controller, DesignCache, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
 use super::jobs::Activity;
-use super::store::{ConfigRecord, Quarantined, StateRecord, Store, StoreError};
+use super::store::{ConfigRecord, Quarantined, StateRecord, Store, StoreError, StoreOptions};
 use super::ServiceError;
 
 /// How a session is configured at creation. Every field has a default: `Default` is the
@@ -348,26 +348,28 @@ impl Sessions {
         Self { inner: Arc::new(inner) }
     }
 
-    /// Sessions kept durably in the redb file at `path` (created when missing): every session
-    /// in it is restored, exactly as it was after its last acknowledged change, with its idle
-    /// time starting now. From then on each create, step, reset and delete returns only once
-    /// its change is committed (fsync'd) to the file; a store that cannot record a change
-    /// refuses it with [`ServiceError::Unavailable`] and the session stays as it was.
+    /// Sessions kept durably in the redb file at `path` (created when missing), with the
+    /// default [`StoreOptions`]: every session in it is restored, exactly as it was after its
+    /// last acknowledged change, with its idle time starting now. From then on each create,
+    /// step, reset and delete returns only once its change is recorded as the store's
+    /// [`Durability`](super::Durability) promises; a store that cannot record a change refuses it with
+    /// [`ServiceError::Unavailable`] and the session stays as it was.
     pub fn durable(limits: Limits, clock: impl Clock, path: &std::path::Path) -> Result<Self, StoreError> {
-        Self::durable_with(limits, clock, path, false).map(|(sessions, _)| sessions)
+        Self::durable_with(limits, clock, path, StoreOptions::default()).map(|(sessions, _)| sessions)
     }
 
-    /// [`durable`](Self::durable); with `recover`, a session that cannot be restored (its
-    /// records fail their integrity check or cannot be decoded, or its controller cannot be
-    /// rebuilt from them) does not stop the start: its records are moved, as they were, to the
-    /// file's `quarantine` table, and it is returned with the reason. The others are restored.
+    /// [`durable`](Self::durable) with these options. With `options.recover`, a session that
+    /// cannot be restored (its records fail their integrity check or cannot be decoded, or its
+    /// controller cannot be rebuilt from them) does not stop the start: its records are moved,
+    /// as they were, to the file's `quarantine` table, and it is returned with the reason. The
+    /// others are restored.
     pub fn durable_with(
         limits: Limits,
         clock: impl Clock,
         path: &std::path::Path,
-        recover: bool,
+        options: StoreOptions,
     ) -> Result<(Self, Vec<Quarantined>), StoreError> {
-        let (store, stored, mut set_aside) = Store::open_with(path, recover)?;
+        let (store, stored, mut set_aside) = Store::open_with(path, options)?;
         let now = clock.now();
         let mut map = HashMap::with_capacity(stored.len());
         let designs = DesignCache::new();
@@ -401,7 +403,7 @@ impl Sessions {
                 Ok(session) => {
                     map.insert(s.id, Arc::new(Mutex::new(session)));
                 }
-                Err(reason) if recover => set_aside.push(Quarantined { id: s.id, reason }),
+                Err(reason) if options.recover => set_aside.push(Quarantined { id: s.id, reason }),
                 Err(reason) => {
                     return Err(StoreError {
                         path: path.display().to_string(),
@@ -419,10 +421,12 @@ impl Sessions {
         Ok((Self::from_parts(limits, Box::new(clock), map, Some(store), designs), set_aside))
     }
 
-    /// Whether changes wait for the store's commit (an fsync, hundreds of µs): callers on an
-    /// async runtime then run create, step, reset and delete on a blocking thread.
-    pub fn is_durable(&self) -> bool {
-        self.inner.store.is_some()
+    /// Whether changes wait for an fsync (hundreds of µs; a [`Durability::Power`](super::Durability)
+    /// store): callers on an async runtime then run create, step, reset and delete on a
+    /// blocking thread. In memory, and with the default `Durability::Process` store (a change
+    /// costs one `write` to the page cache, microseconds), they run where they are called.
+    pub fn changes_wait_for_fsync(&self) -> bool {
+        self.inner.store.as_ref().is_some_and(|s| s.waits_for_fsync())
     }
 
     /// Whether changes can be recorded now: always in memory; with a store, whether its last

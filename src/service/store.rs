@@ -1,9 +1,17 @@
-//! Durable sessions: every session's record in an embedded redb file, committed before a change is acknowledged.
+//! Durable sessions: every session's record in an embedded redb file, recorded before a change is acknowledged.
 //!
-//! One writer thread owns the write transactions and commits whatever has queued up since
-//! its last commit in one fsync'd transaction (group commit): a step waits for the commit
-//! that holds its record, so a reply the client sees is on disk, and many sessions stepping
-//! at once share one fsync instead of paying one each.
+//! One writer thread owns the file. What "recorded" means is the store's [`Durability`]:
+//!
+//! - [`Durability::Process`] (the default): the thread making a change appends it to a journal
+//!   beside the file (`<file>.log`) in one `write`, under one lock, and then acknowledges it.
+//!   Once written, the change is the kernel's: it survives the server's own death (`kill -9`, a
+//!   panic, the OOM killer) without an fsync. Every [`CHECKPOINT_INTERVAL`] (and at a clean
+//!   stop) the writer thread commits the journalled changes to redb in one fsync'd transaction
+//!   and empties the journal; a start replays whatever the journal still holds first. A power
+//!   cut or a kernel crash can lose the changes of the last interval.
+//! - [`Durability::Power`]: the writer commits whatever has queued up in one fsync'd redb
+//!   transaction (group commit) before acknowledging it, so a reply the client sees is on the
+//!   disk, and many sessions stepping at once share one fsync instead of paying one each.
 //!
 //! Three tables: `config` and `state`, keyed by session id, and `replies`, keyed by (session id,
 //! step index). `config` is written once, at creation: the secret's digest and the session's
@@ -16,12 +24,13 @@
 //! SHA-256 over the table, the key and the record): a byte changed on disk, or a record moved
 //! to another key, is refused at start, never restored as a wrong controller state or reply.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
@@ -30,6 +39,7 @@ use sha2::{Digest, Sha256};
 use crate::model::Output;
 use crate::mpc::{ControllerState, Settings};
 
+use super::journal::{self, Journal};
 use super::session::{SessionConfig, StepReply};
 
 const CONFIG: TableDefinition<&str, &[u8]> = TableDefinition::new("config");
@@ -47,6 +57,49 @@ const FORMAT: u32 = 5;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
+
+/// Longest time a change of a [`Durability::Process`] store stays in the log only, before it is
+/// committed to redb with an fsync: the most a power cut can lose.
+pub const CHECKPOINT_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Most logged changes kept for the next checkpoint; more start one at once (this bounds the
+/// memory the pending changes take, a few MB).
+const MAX_PENDING: usize = 16_384;
+
+/// What an acknowledged change survives: the promise a store keeps, chosen with
+/// `serve --durability`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub enum Durability {
+    /// Every acknowledged change survives the server process's death (`kill -9`, a panic, the
+    /// OOM killer): it is written to the store's log before the reply, and fsync'd within
+    /// [`CHECKPOINT_INTERVAL`]. A power cut or a kernel crash can lose that last interval.
+    #[default]
+    Process,
+    /// Every acknowledged change survives a power cut too: it is fsync'd before the reply
+    /// (changes queued together share one fsync).
+    Power,
+}
+
+impl Durability {
+    /// Its name on the command line: `process` or `power`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Process => "process",
+            Self::Power => "power",
+        }
+    }
+}
+
+/// How a store is opened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StoreOptions {
+    /// Set aside the sessions whose records cannot be restored instead of refusing the file
+    /// (`serve --store-recover`).
+    pub recover: bool,
+    /// What an acknowledged change survives.
+    pub durability: Durability,
+}
 
 /// What a session was created with: written once.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,6 +147,7 @@ pub(crate) struct StoredSession {
 }
 
 /// What a change does to a session's kept replies.
+#[derive(Serialize, Deserialize)]
 enum Replies {
     /// Add the reply of step `k`, and drop the one of step `forget` (the one leaving the window).
     Add { k: u64, reply: Vec<u8>, forget: Option<u64> },
@@ -101,7 +155,8 @@ enum Replies {
     Clear,
 }
 
-/// One change to the store.
+/// One change to the store (also the unit of the log, in postcard).
+#[derive(Serialize, Deserialize)]
 enum Change {
     /// Write the state record, the config record when given (a new session), and the replies.
     Put { id: String, config: Option<Vec<u8>>, state: Vec<u8>, replies: Replies },
@@ -122,11 +177,14 @@ struct Job {
     done: Option<mpsc::SyncSender<Result<(), String>>>,
 }
 
-/// The session store: a redb file and its writer thread. Dropping it commits what is queued
-/// and closes the file.
+/// The session store: a redb file, its journal (for [`Durability::Process`]) and its writer
+/// thread. Dropping it commits what is queued and closes the file.
 pub struct Store {
     path: PathBuf,
+    /// The changes for the writer to commit ([`Durability::Power`]).
     jobs: Mutex<Option<mpsc::Sender<Job>>>,
+    /// The journal changes are appended to ([`Durability::Process`]).
+    log: Option<SharedLog>,
     writer: Mutex<Option<JoinHandle<()>>>,
     /// Whether the last commit (or, after a failure, the last probe) succeeded.
     health: Arc<Health>,
@@ -139,6 +197,9 @@ struct Health {
     /// Commits still to fail, for the tests of recovery (no filesystem to fill up there).
     #[cfg(test)]
     fail_next: std::sync::atomic::AtomicUsize,
+    /// Stop the writer as `kill -9` would: no last checkpoint (tests only).
+    #[cfg(test)]
+    crash: AtomicBool,
 }
 
 impl Health {
@@ -252,16 +313,19 @@ impl Store {
     /// an error naming the file: nothing is silently dropped.
     #[cfg(test)]
     pub(crate) fn open(path: &Path) -> Result<(Self, Vec<StoredSession>), StoreError> {
-        Self::open_with(path, false).map(|(store, found, _)| (store, found))
+        Self::open_with(path, StoreOptions::default()).map(|(store, found, _)| (store, found))
     }
 
-    /// [`open`](Self::open); with `recover`, a session whose records fail their integrity
-    /// check or cannot be decoded is not an error but is returned as [`Quarantined`], still in
-    /// the file: [`quarantine`](Self::quarantine) sets it aside.
+    /// [`open`](Self::open) with these options. First, whatever the journal still holds (a
+    /// server that stopped without its last checkpoint) is committed to the file, so the
+    /// sessions read are those of every acknowledged change. With `recover`, a session whose
+    /// records fail their integrity check or cannot be decoded is not an error but is returned
+    /// as [`Quarantined`], still in the file: [`quarantine`](Self::quarantine) sets it aside.
     pub(crate) fn open_with(
         path: &Path,
-        recover: bool,
+        options: StoreOptions,
     ) -> Result<(Self, Vec<StoredSession>, Vec<Quarantined>), StoreError> {
+        let recover = options.recover;
         let err = |reason: String| StoreError { path: path.display().to_string(), reason };
         // redb would take an empty file for a new store, so every session would be gone with
         // no word said: a store that was written has a header, and an empty file is damage
@@ -315,23 +379,77 @@ impl Store {
             Ok(())
         })();
         init.map_err(|e| err(e.to_string()))?;
+        let log = journal::path_for(path);
+        let replayed = Self::replay(&db, &log).map_err(|e| err(format!("journal {}: {e}", log.display())))?;
+        if replayed > 0 {
+            tracing::info!(path = %log.display(), changes = replayed, "session store journal replayed");
+        }
         let (sessions, bad) = Self::read_all(&db, recover).map_err(err)?;
+        let shared = match options.durability {
+            Durability::Process => {
+                let journal = restrict_to_owner(&log)
+                    .and_then(|()| Journal::open(&log))
+                    .map_err(|e| err(format!("cannot open its journal {}: {e}", log.display())))?;
+                let log = Log { journal, pending: Vec::new(), since: Instant::now(), closed: false };
+                Some(Arc::new((Mutex::new(log), Condvar::new())))
+            }
+            Durability::Power => None,
+        };
         let (tx, rx) = mpsc::channel::<Job>();
         let health = Arc::new(Health {
             writable: AtomicBool::new(true),
             #[cfg(test)]
             fail_next: std::sync::atomic::AtomicUsize::new(0),
+            #[cfg(test)]
+            crash: AtomicBool::new(false),
         });
         let writer = std::thread::Builder::new()
             .name("session-store".into())
             .spawn({
-                let (path, health) = (path.to_path_buf(), health.clone());
-                move || write_loop(db, &path, rx, &health)
+                let writer = Writer { db: Some(db), path: path.to_path_buf(), health: health.clone() };
+                let shared = shared.clone();
+                move || match shared {
+                    Some(log) => checkpoint_loop(writer, log),
+                    None => write_loop(writer, rx),
+                }
             })
             .map_err(|e| err(format!("cannot start the writer thread: {e}")))?;
+        let jobs = if shared.is_some() { None } else { Some(tx) };
         let store =
-            Self { path: path.to_path_buf(), jobs: Mutex::new(Some(tx)), writer: Mutex::new(Some(writer)), health };
+            Self { path: path.to_path_buf(), jobs: Mutex::new(jobs), log: shared, writer: Mutex::new(Some(writer)), health };
         Ok((store, sessions, bad))
+    }
+
+    /// Commits the changes of the journal at `log` to the file, then empties it; returns how
+    /// many there were. A torn last batch (the server died while writing it) was never
+    /// acknowledged and is left out, with a warning.
+    fn replay(db: &Database, log: &Path) -> Result<usize, String> {
+        let contents = journal::read(log).map_err(|e| e.to_string())?;
+        if contents.dropped > 0 {
+            tracing::warn!(
+                path = %log.display(),
+                bytes = contents.dropped,
+                "session store journal ends in a torn or damaged batch; it was never acknowledged and is left out"
+            );
+        }
+        if contents.batches.is_empty() && contents.dropped == 0 {
+            return Ok(0);
+        }
+        let mut changes = Vec::new();
+        for body in &contents.batches {
+            let batch: Vec<Change> =
+                postcard::from_bytes(body).map_err(|e| {
+                    format!(
+                        "a batch passes its integrity check but cannot be decoded ({e}): was it written by another \
+                         version of payload-mpc? Start that version on the store once (it commits the journal), or \
+                         remove the journal, losing its changes"
+                    )
+                })?;
+            changes.extend(batch);
+        }
+        commit(db, &changes).map_err(|e| format!("cannot commit its changes: {e}"))?;
+        std::fs::OpenOptions::new().write(true).open(log).and_then(|f| f.set_len(0)).map_err(|e| e.to_string())?;
+        Ok(changes.len())
     }
 
     /// Every session in the file; with `recover`, the ones whose records cannot be restored
@@ -408,6 +526,11 @@ impl Store {
         self.submit(Change::Quarantine { id: id.to_string(), reason: reason.to_string() }, true)
     }
 
+    /// Whether a change waits for an fsync before it is acknowledged ([`Durability::Power`]).
+    pub fn waits_for_fsync(&self) -> bool {
+        self.log.is_none()
+    }
+
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path
@@ -429,6 +552,9 @@ impl Store {
     }
 
     fn submit(&self, change: Change, wait: bool) -> Result<(), String> {
+        if let Some(log) = &self.log {
+            return append(log, &self.health, change);
+        }
         let (done, outcome) = if wait {
             let (tx, rx) = mpsc::sync_channel(1);
             (Some(tx), Some(rx))
@@ -477,8 +603,20 @@ impl Store {
         self.submit(Change::Remove { id: id.to_string() }, wait)
     }
 
+    /// Stops the writer as `kill -9` would stop the server: what is queued is recorded, but
+    /// nothing is checkpointed and the journal stays as it is.
+    #[cfg(test)]
+    pub(crate) fn crash(&self) {
+        self.health.crash.store(true, Ordering::SeqCst);
+        self.close();
+    }
+
     /// Commits what is queued and stops the writer; later changes fail. Also done on drop.
     pub fn close(&self) {
+        if let Some(log) = &self.log {
+            log.0.lock().unwrap_or_else(|p| p.into_inner()).closed = true;
+            log.1.notify_one();
+        }
         drop(self.jobs.lock().unwrap_or_else(|p| p.into_inner()).take());
         if let Some(h) = self.writer.lock().unwrap_or_else(|p| p.into_inner()).take() {
             let _ = h.join();
@@ -492,20 +630,88 @@ impl Drop for Store {
     }
 }
 
-/// The writer thread: takes the first queued change, everything queued behind it (up to
-/// [`MAX_BATCH`]), commits them in one durable transaction, and tells each waiter.
-/// Commits the queued changes in batches. After a failed commit redb refuses every later
-/// transaction until the database is reopened ("Previous I/O error occurred"), so one full
-/// disk would disable the store for the life of the process: the writer drops the handle and
-/// reopens the file before the next batch, which then succeeds once the cause is gone.
+/// The journal of a [`Durability::Process`] store and the changes in it that are not yet in
+/// redb, shared by the threads that append to it and the writer's checkpoints (one lock, so a
+/// checkpoint never empties the journal of a change it did not commit).
+struct Log {
+    journal: Journal,
+    /// Changes in the journal and not yet in redb, in the order appended.
+    pending: Vec<Change>,
+    /// When the oldest pending change was appended.
+    since: Instant,
+    /// The store is closed: appends are refused, and the writer checkpoints and stops.
+    closed: bool,
+}
+
+/// A [`Log`] and the condition its writer waits on (a close, a full log, a failed append).
+type SharedLog = Arc<(Mutex<Log>, Condvar)>;
+
+/// The writer thread's side of the store: the file.
 ///
-/// While its last commit has failed it does not wait for a change to find out whether the disk
-/// is healthy again: every [`PROBE_INTERVAL`] without one it reopens the file and commits an
+/// After a failed commit redb refuses every later transaction until the database is reopened
+/// ("Previous I/O error occurred"), so one full disk would disable the store for the life of
+/// the process: the writer drops the handle and reopens the file before its next commit, which
+/// then succeeds once the cause is gone.
+struct Writer {
+    db: Option<Database>,
+    path: PathBuf,
+    health: Arc<Health>,
+}
+
+impl Writer {
+    /// Commits `changes` to redb in one fsync'd transaction, reopening the file first if a
+    /// failed commit closed it; a failure closes it again. `health` says how it went.
+    fn commit(&mut self, changes: &[Change]) -> Result<(), String> {
+        if self.db.is_none() {
+            match Database::create(&self.path) {
+                Ok(reopened) => {
+                    tracing::info!(path = %self.path.display(), "session store reopened after a failed commit");
+                    self.db = Some(reopened);
+                }
+                Err(e) => {
+                    tracing::debug!(error = %e, "session store still cannot be reopened");
+                    self.health.writable.store(false, Ordering::SeqCst);
+                    return Err("the session store cannot be reopened after a failed write".into());
+                }
+            }
+        }
+        let open = self.db.as_ref().expect("opened above");
+        let outcome = self.health.injected().and_then(|()| commit(open, changes)).map_err(|e| {
+            tracing::error!(error = %e, changes = changes.len(), "session store commit failed; reopening it");
+            e.to_string()
+        });
+        if outcome.is_err() {
+            // Close it (drop) now; the next commit reopens it.
+            self.db = None;
+        }
+        let was = self.health.writable.swap(outcome.is_ok(), Ordering::SeqCst);
+        if outcome.is_ok() && !was {
+            tracing::info!(path = %self.path.display(), "session store writable again");
+        }
+        outcome
+    }
+
+    /// Commits the pending changes of `log` and empties its journal.
+    fn checkpoint(&mut self, log: &mut Log) -> Result<(), String> {
+        self.commit(&log.pending)?;
+        log.pending.clear();
+        // Were this to fail, the journal would replay changes already committed at the next
+        // start, which is harmless: every change sets or removes whole records.
+        if let Err(e) = log.journal.clear() {
+            tracing::warn!(error = %e, "session store journal cannot be emptied; it is replayed at the next start");
+        }
+        Ok(())
+    }
+}
+
+/// The writer thread of a [`Durability::Power`] store: takes the first queued change and
+/// everything queued behind it (up to [`MAX_BATCH`]), commits them in one fsync'd transaction,
+/// and tells each waiter. While its last commit has failed it does not wait for a change to find
+/// out whether the disk is healthy again: every [`PROBE_INTERVAL`] without one it commits an
 /// empty transaction, and `health` says writable once that succeeds.
-fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>, health: &Health) {
-    let mut db = Some(db);
+fn write_loop(mut w: Writer, jobs: mpsc::Receiver<Job>) {
     loop {
-        let first = if health.writable.load(Ordering::SeqCst) {
+        let first = if w.health.writable.load(Ordering::SeqCst) {
             match jobs.recv() {
                 Ok(j) => j,
                 Err(_) => break,
@@ -514,7 +720,7 @@ fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>, health: &Hea
             match jobs.recv_timeout(PROBE_INTERVAL) {
                 Ok(j) => j,
                 Err(mpsc::RecvTimeoutError::Timeout) => {
-                    probe(&mut db, path, health);
+                    let _ = w.commit(&[]);
                     continue;
                 }
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -527,71 +733,176 @@ fn write_loop(db: Database, path: &Path, jobs: mpsc::Receiver<Job>, health: &Hea
                 Err(_) => break,
             }
         }
-        if db.is_none() {
-            match Database::create(path) {
-                Ok(reopened) => {
-                    tracing::info!(path = %path.display(), "session store reopened after a failed commit");
-                    db = Some(reopened);
-                }
-                Err(e) => tracing::error!(error = %e, "session store still cannot be reopened"),
-            }
+        let (changes, waiters): (Vec<Change>, Vec<_>) = batch.into_iter().map(|j| (j.change, j.done)).unzip();
+        let outcome = w.commit(&changes);
+        for done in waiters.into_iter().flatten() {
+            let _ = done.send(outcome.clone());
         }
-        let outcome = match &db {
-            Some(open) => health.injected().and_then(|()| commit(open, &batch)).map_err(|e| {
-                tracing::error!(error = %e, changes = batch.len(), "session store commit failed; reopening it");
-                e.to_string()
-            }),
-            None => Err("the session store cannot be reopened after a failed write".to_string()),
+    }
+}
+
+/// The writer thread of a [`Durability::Process`] store: checkpoints the log
+/// [`CHECKPOINT_INTERVAL`] after its oldest pending change, or at once when [`MAX_PENDING`]
+/// have piled up. After a failed checkpoint (or append) it tries again every
+/// [`PROBE_INTERVAL`], an empty commit if nothing is pending, and `health` says writable once
+/// that succeeds. When the store closes it checkpoints once more and removes the journal.
+fn checkpoint_loop(mut w: Writer, log: SharedLog) {
+    let (lock, woken) = &*log;
+    let mut log = lock.lock().unwrap_or_else(|p| p.into_inner());
+    let mut probe_due = false;
+    while !log.closed {
+        let writable = w.health.writable.load(Ordering::SeqCst);
+        let due = writable
+            && !log.pending.is_empty()
+            && (log.since.elapsed() >= CHECKPOINT_INTERVAL || log.pending.len() >= MAX_PENDING);
+        if due || probe_due {
+            let _ = w.checkpoint(&mut log);
+            probe_due = false;
+            continue;
+        }
+        let wait = if !writable {
+            PROBE_INTERVAL
+        } else if log.pending.is_empty() {
+            // Nothing to do until a change (or a close) wakes the writer.
+            Duration::from_secs(3600)
+        } else {
+            CHECKPOINT_INTERVAL.saturating_sub(log.since.elapsed())
         };
-        if outcome.is_err() {
-            // Close it (drop) now; the next batch or probe reopens it.
-            db = None;
-        }
-        health.writable.store(outcome.is_ok(), Ordering::SeqCst);
-        for job in batch {
-            if let Some(done) = job.done {
-                let _ = done.send(outcome.clone());
-            }
-        }
+        let (guard, waited) = woken.wait_timeout(log, wait).unwrap_or_else(|p| p.into_inner());
+        log = guard;
+        probe_due = !writable && waited.timed_out();
+    }
+    #[cfg(test)]
+    if w.health.crash.load(Ordering::SeqCst) {
+        return;
+    }
+    if w.checkpoint(&mut log).is_ok() {
+        let _ = std::fs::remove_file(journal::path_for(&w.path));
     }
 }
 
-/// After a failed commit: reopens the file if it is closed and commits an empty transaction;
-/// on success the store is writable again.
-fn probe(db: &mut Option<Database>, path: &Path, health: &Health) {
-    if db.is_none() {
-        match Database::create(path) {
-            Ok(reopened) => *db = Some(reopened),
-            Err(e) => {
-                tracing::debug!(error = %e, "session store still cannot be reopened");
-                return;
-            }
-        }
+/// Appends `change` to a [`Durability::Process`] store's journal: once this returns `Ok`, the
+/// change survives the process. Refused while the store is closed, and while a failed
+/// checkpoint is still pending (the writer retries it).
+fn append(log: &SharedLog, health: &Health, change: Change) -> Result<(), String> {
+    let (lock, woken) = &**log;
+    let mut log = lock.lock().unwrap_or_else(|p| p.into_inner());
+    if log.closed {
+        return Err("the store is closed".into());
     }
-    let Some(open) = db.as_ref() else { return };
-    let tried = health.injected().and_then(|()| {
-        open.begin_write()?.commit()?;
-        Ok(())
+    if !health.writable.load(Ordering::SeqCst) && !log.pending.is_empty() {
+        return Err("the session store cannot commit its journal (the disk is full or failing?)".into());
+    }
+    let body = postcard::to_stdvec(std::slice::from_ref(&change)).map_err(|e| format!("cannot encode a change: {e}"))?;
+    let written = health.injected().map_err(|e| e.to_string()).and_then(|()| {
+        log.journal.append(&body).map_err(|e| format!("cannot write the session store's journal: {e}"))
     });
-    match tried {
-        Ok(()) => {
-            tracing::info!(path = %path.display(), "session store writable again");
-            health.writable.store(true, Ordering::SeqCst);
-        }
-        Err(e) => {
-            tracing::debug!(error = %e, "session store still cannot commit");
-            *db = None;
-        }
+    if let Err(e) = written {
+        tracing::error!(error = %e, "session store journal write failed");
+        health.writable.store(false, Ordering::SeqCst);
+        woken.notify_one();
+        return Err(e);
     }
+    health.writable.store(true, Ordering::SeqCst);
+    if log.pending.is_empty() {
+        log.since = Instant::now();
+        woken.notify_one();
+    }
+    log.pending.push(change);
+    if log.pending.len() >= MAX_PENDING {
+        woken.notify_one();
+    }
+    Ok(())
 }
 
-fn commit(db: &Database, batch: &[Job]) -> Result<(), redb::Error> {
+/// What a run of changes does to one session's records, written once however many steps it
+/// took: a checkpoint of a session stepped 1,000 times writes its last state and its last
+/// replies, not 1,000 of each.
+#[derive(Default)]
+struct Net<'a> {
+    /// The config to write (`Some(None)`: remove it).
+    config: Option<Option<&'a [u8]>>,
+    /// The state to write (`Some(None)`: remove it).
+    state: Option<Option<&'a [u8]>>,
+    /// Drop every reply in the file first (a reset or a removal came).
+    clear: bool,
+    /// Replies to write (`None`: remove it), by step.
+    replies: BTreeMap<u64, Option<&'a [u8]>>,
+}
+
+/// The net effect of `batch` on each session, the same as applying its changes one by one
+/// (each sets or removes whole records, and a later one wins); `None` if the batch holds a
+/// quarantine, which moves what the file holds and so is applied in order.
+fn net_effect(batch: &[Change]) -> Option<BTreeMap<&str, Net<'_>>> {
+    let mut net: BTreeMap<&str, Net<'_>> = BTreeMap::new();
+    for change in batch {
+        match change {
+            Change::Put { id, config, state, replies } => {
+                let n = net.entry(id.as_str()).or_default();
+                if let Some(c) = config {
+                    n.config = Some(Some(c.as_slice()));
+                }
+                n.state = Some(Some(state.as_slice()));
+                match replies {
+                    Replies::Add { k, reply, forget } => {
+                        n.replies.insert(*k, Some(reply.as_slice()));
+                        if let Some(old) = forget {
+                            n.replies.insert(*old, None);
+                        }
+                    }
+                    Replies::Clear => {
+                        n.clear = true;
+                        n.replies.clear();
+                    }
+                }
+            }
+            Change::Remove { id } => {
+                let n = net.entry(id.as_str()).or_default();
+                (n.config, n.state, n.clear) = (Some(None), Some(None), true);
+                n.replies.clear();
+            }
+            Change::Quarantine { .. } => return None,
+        }
+    }
+    Some(net)
+}
+
+fn commit(db: &Database, batch: &[Change]) -> Result<(), redb::Error> {
     let txn = db.begin_write()?;
+    if let Some(net) = net_effect(batch) {
+        let mut configs = txn.open_table(CONFIG)?;
+        let mut states = txn.open_table(STATE)?;
+        let mut kept = txn.open_table(REPLIES)?;
+        for (id, n) in net {
+            if n.clear {
+                kept.retain_in((id, 0)..=(id, u64::MAX), |_, _| false)?;
+            }
+            match n.config {
+                Some(Some(c)) => drop(configs.insert(id, c)?),
+                Some(None) => drop(configs.remove(id)?),
+                None => {}
+            }
+            match n.state {
+                Some(Some(s)) => drop(states.insert(id, s)?),
+                Some(None) => drop(states.remove(id)?),
+                None => {}
+            }
+            for (k, reply) in n.replies {
+                match reply {
+                    Some(r) => drop(kept.insert((id, k), r)?),
+                    None => drop(kept.remove((id, k))?),
+                }
+            }
+        }
+        drop((configs, states, kept));
+        txn.commit()?;
+        return Ok(());
+    }
     {
         let mut configs = txn.open_table(CONFIG)?;
         let mut states = txn.open_table(STATE)?;
         let mut kept = txn.open_table(REPLIES)?;
-        let mut aside = if batch.iter().any(|j| matches!(j.change, Change::Quarantine { .. })) {
+        let mut aside = if batch.iter().any(|c| matches!(c, Change::Quarantine { .. })) {
             Some(txn.open_table(QUARANTINE)?)
         } else {
             None
@@ -601,8 +912,8 @@ fn commit(db: &Database, batch: &[Job]) -> Result<(), redb::Error> {
             kept.retain_in((id, 0)..=(id, u64::MAX), |_, _| false)?;
             Ok(())
         };
-        for job in batch {
-            match &job.change {
+        for change in batch {
+            match change {
                 Change::Put { id, config, state, replies } => {
                     if let Some(c) = config {
                         configs.insert(id.as_str(), c.as_slice())?;
@@ -861,7 +1172,7 @@ mod tests {
         assert!(e.reason.contains("--store-recover") && e.reason.contains("fails its integrity check"), "{e}");
         // With it, the two damaged sessions are set aside with why, and the sound one served.
         let (sessions, aside) =
-            Sessions::durable_with(Default::default(), crate::service::SystemClock, &path, true).unwrap();
+            Sessions::durable_with(Default::default(), crate::service::SystemClock, &path, StoreOptions { recover: true, ..StoreOptions::default() }).unwrap();
         let mut named: Vec<_> = aside.iter().map(|q| q.id.clone()).collect();
         named.sort();
         let mut expected = vec![ids[1].id.clone(), ids[2].id.clone()];
@@ -997,9 +1308,15 @@ mod tests {
 
     #[test]
     fn a_failed_commit_makes_the_store_unwritable_until_a_probe_succeeds() {
-        let path = temp("health");
+        for durability in [Durability::Process, Durability::Power] {
+            a_failed_commit_makes_the_store_unwritable(durability);
+        }
+    }
+
+    fn a_failed_commit_makes_the_store_unwritable(durability: Durability) {
+        let path = temp(&format!("health-{}", durability.name()));
         let config = ConfigRecord::new([7; 32], &SessionConfig::default());
-        let (store, _) = Store::open(&path).unwrap();
+        let (store, _) = open_as(&path, durability);
         store.create("a", &config, &state(0)).unwrap();
         assert!(store.is_writable());
         // The change fails, and so do the next two probes (the disk is still full).
@@ -1017,6 +1334,160 @@ mod tests {
         drop(store);
         let (_store, found) = Store::open(&path).unwrap();
         assert_eq!(found[0].state, state(2));
+        let _ = std::fs::remove_file(&path);
+    }
+
+    /// Every row of the three session tables, as bytes.
+    fn rows(db: &Database) -> Vec<(String, Vec<u8>)> {
+        let txn = db.begin_read().unwrap();
+        let mut out = Vec::new();
+        for (name, t) in [("config", CONFIG), ("state", STATE)] {
+            for row in txn.open_table(t).unwrap().iter().unwrap() {
+                let (k, v) = row.unwrap();
+                out.push((format!("{name}/{}", k.value()), v.value().to_vec()));
+            }
+        }
+        for row in txn.open_table(REPLIES).unwrap().iter().unwrap() {
+            let (k, v) = row.unwrap();
+            let (id, step) = k.value();
+            out.push((format!("reply/{id}/{step}"), v.value().to_vec()));
+        }
+        out
+    }
+
+    #[test]
+    fn a_batch_committed_at_once_leaves_what_its_changes_one_by_one_leave() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let ids = ["a", "b", "c"];
+        for round in 0..20 {
+            let (at_once, one_by_one) = (temp(&format!("net-{round}-a")), temp(&format!("net-{round}-b")));
+            let (a, b) = (Database::create(&at_once).unwrap(), Database::create(&one_by_one).unwrap());
+            let mut batch = Vec::new();
+            for i in 0..200u64 {
+                let id = ids[rng.random_range(0..ids.len())].to_string();
+                let bytes = |what: &str| format!("{what} {i}").into_bytes();
+                batch.push(match rng.random_range(0..10) {
+                    0 => Change::Remove { id },
+                    1 => Change::Put { id, config: Some(bytes("config")), state: bytes("state"), replies: Replies::Clear },
+                    2 => Change::Put { id, config: None, state: bytes("state"), replies: Replies::Clear },
+                    _ => {
+                        let k = rng.random_range(0..12);
+                        let forget = rng.random_bool(0.7).then(|| rng.random_range(0..12));
+                        Change::Put { id, config: None, state: bytes("state"), replies: Replies::Add { k, reply: bytes("reply"), forget } }
+                    }
+                });
+            }
+            // Both files start from the same records, some of which the batch clears or keeps.
+            let (start, rest) = batch.split_at(20);
+            for db in [&a, &b] {
+                commit(db, start).unwrap();
+            }
+            commit(&a, rest).unwrap();
+            for change in rest {
+                commit(&b, std::slice::from_ref(change)).unwrap();
+            }
+            let (got, want) = (rows(&a), rows(&b));
+            assert!(!want.is_empty(), "round {round}: nothing left to compare");
+            assert_eq!(got, want, "round {round}");
+            drop((a, b));
+            let _ = (std::fs::remove_file(&at_once), std::fs::remove_file(&one_by_one));
+        }
+    }
+
+    fn open_as(path: &Path, durability: Durability) -> (Store, Vec<StoredSession>) {
+        let (store, found, _) = Store::open_with(path, StoreOptions { durability, ..StoreOptions::default() }).unwrap();
+        (store, found)
+    }
+
+    /// Two sessions, one stepped five times (a retry window of 2 kept), one reset; what the
+    /// store must give back after them.
+    fn some_changes(store: &Store) -> Vec<StoredSession> {
+        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        store.create("a", &config, &state(0)).unwrap();
+        store.create("b", &config, &state(0)).unwrap();
+        for k in 0..5 {
+            store.put_step("a", &state(k + 1), &reply(k), k.checked_sub(2)).unwrap();
+        }
+        store.put_state("b", &state(9)).unwrap();
+        let stored = |id: &str, next_k, replies| StoredSession { id: id.into(), config: config.clone(), state: state(next_k), replies };
+        vec![stored("a", 5, vec![reply(3), reply(4)]), stored("b", 9, vec![])]
+    }
+
+    fn sorted(mut found: Vec<StoredSession>) -> Vec<StoredSession> {
+        found.sort_by(|x, y| x.id.cmp(&y.id));
+        found
+    }
+
+    #[test]
+    fn a_killed_process_store_loses_no_acknowledged_change() {
+        let path = temp("crash");
+        let log = journal::path_for(&path);
+        let opened = Instant::now();
+        let (store, _) = open_as(&path, Durability::Process);
+        let want = some_changes(&store);
+        store.crash();
+        let quick = opened.elapsed() < CHECKPOINT_INTERVAL / 2;
+        assert!(std::fs::metadata(&log).unwrap().len() > 0, "the changes are in the journal");
+        let saved = std::fs::read(&log).unwrap();
+        std::fs::remove_file(&log).unwrap();
+        if quick {
+            // The file alone does not have them: no checkpoint was due yet.
+            assert_eq!(Store::open(&path).unwrap().1, vec![], "no checkpoint ran, yet the file has sessions");
+        }
+        // With the journal, every acknowledged change is back, whichever durability the
+        // restart asks for; the replay empties the journal.
+        std::fs::write(&log, &saved).unwrap();
+        let (again, found) = open_as(&path, Durability::Power);
+        assert_eq!(sorted(found), want);
+        assert_eq!(std::fs::metadata(&log).unwrap().len(), 0, "the replay empties the journal");
+        drop(again);
+        // Replaying the same journal a second time (a crash between a checkpoint and emptying
+        // the journal) changes nothing: every change sets or removes whole records.
+        std::fs::write(&log, &saved).unwrap();
+        assert_eq!(sorted(Store::open(&path).unwrap().1), want);
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_file(&log);
+    }
+
+    #[test]
+    fn a_torn_last_batch_is_left_out_and_the_rest_replayed() {
+        let path = temp("torn");
+        let log = journal::path_for(&path);
+        let (store, _) = open_as(&path, Durability::Process);
+        let want = some_changes(&store);
+        store.crash();
+        // A server killed halfway through writing one more batch.
+        let mut bytes = std::fs::read(&log).unwrap();
+        bytes.extend_from_slice(&[200, 1, 0, 0, 1, 2, 3]);
+        std::fs::write(&log, &bytes).unwrap();
+        assert_eq!(sorted(Store::open(&path).unwrap().1), want);
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_file(&log);
+    }
+
+    #[test]
+    fn a_checkpoint_commits_the_journal_within_its_interval_and_a_clean_stop_removes_it() {
+        let path = temp("checkpoint");
+        let log = journal::path_for(&path);
+        let (store, _) = open_as(&path, Durability::Process);
+        let want = some_changes(&store);
+        let start = Instant::now();
+        while std::fs::metadata(&log).unwrap().len() > 0 {
+            assert!(start.elapsed() < CHECKPOINT_INTERVAL * 10, "no checkpoint after {:?}", start.elapsed());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        store.crash();
+        std::fs::remove_file(&log).unwrap();
+        assert_eq!(sorted(Store::open(&path).unwrap().1), want, "the checkpoint put every change in the file");
+        assert!(!log.exists(), "a clean stop leaves no journal");
+        // A power store acknowledges only what is committed, and keeps no journal.
+        let (store, _) = open_as(&path, Durability::Power);
+        store.put_state("b", &state(11)).unwrap();
+        assert!(!log.exists(), "a power store writes no journal");
+        store.crash();
+        let found = sorted(Store::open(&path).unwrap().1);
+        assert_eq!(found[1].state, state(11));
         let _ = std::fs::remove_file(&path);
     }
 

@@ -1,6 +1,6 @@
 //! Durable sessions through a real `payload-mpc serve`: `kill -9` in the middle of a mission,
 //! a restart on the same store, and the client's retry gives the reply it would have had; the
-//! whole mission is bit-identical to an uninterrupted run.
+//! whole mission is bit-identical to an uninterrupted run. Under both `--durability` policies.
 
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
@@ -14,10 +14,16 @@ use crate::common;
 
 use common::Server;
 
-/// A server on the store file `store`.
+/// A server on the store file `store`, with the default durability.
 fn serve(store: &Path) -> Server {
-    let server = common::serve([OsStr::new("--store"), store.as_os_str()]);
+    serve_as(store, "process")
+}
+
+/// A server on the store file `store` with `--durability durability`.
+fn serve_as(store: &Path, durability: &str) -> Server {
+    let server = common::serve([OsStr::new("--store"), store.as_os_str(), OsStr::new("--durability"), OsStr::new(durability)]);
     assert_eq!(server.first_line["fields"]["store"], store.display().to_string(), "{}", server.first_line);
+    assert_eq!(server.first_line["fields"]["durability"], durability, "{}", server.first_line);
     server
 }
 
@@ -79,7 +85,26 @@ fn step(client: &reqwest::blocking::Client, base: &str, id: &str, secret: &str, 
 
 #[test]
 fn kill_9_mid_mission_then_retry_gives_a_bit_identical_mission() {
-    let dir = scratch("kill9");
+    kill_9_mid_mission(None);
+}
+
+#[test]
+fn kill_9_mid_mission_then_retry_gives_a_bit_identical_mission_with_power_durability() {
+    kill_9_mid_mission(Some("power"));
+}
+
+/// The mission, killed three times, on a server with the default durability (`None`: no
+/// flag given) or with `--durability`.
+fn kill_9_mid_mission(durability: Option<&str>) {
+    let serve = |store: &Path| match durability {
+        None => {
+            let server = common::serve([OsStr::new("--store"), store.as_os_str()]);
+            assert_eq!(server.first_line["fields"]["durability"], "process", "the default: {}", server.first_line);
+            server
+        }
+        Some(d) => serve_as(store, d),
+    };
+    let dir = scratch(&format!("kill9-{}", durability.unwrap_or("default")));
     let store = dir.0.join("sessions.redb");
 
     // The uninterrupted run, in process.
