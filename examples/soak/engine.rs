@@ -50,8 +50,9 @@ pub struct SoakConfig {
     pub report_every: Duration,
     /// gRPC channels the stepping sessions share (streams are multiplexed over them).
     pub channels: usize,
-    /// Keep the sessions in this store file (every change fsync'd, as `serve` does by
-    /// default); `None` keeps them in memory (`serve --ephemeral`).
+    /// Keep the sessions in this store file, with `serve`'s default durability (every change
+    /// journalled before its reply, checkpointed every second); `None` keeps them in memory
+    /// (`serve --ephemeral`).
     pub store: Option<std::path::PathBuf>,
 }
 

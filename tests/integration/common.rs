@@ -16,8 +16,10 @@ pub struct Server {
     pub grpc: String,
     /// The bound HTTP address (`host:port`).
     pub http: String,
-    /// The first log line, parsed: the "payload-mpc serving" event with its fields.
+    /// The "payload-mpc serving" log line, parsed, with its fields.
     pub first_line: Value,
+    /// The log lines before it, parsed.
+    pub earlier: Vec<Value>,
 }
 
 impl Drop for Server {
@@ -28,7 +30,8 @@ impl Drop for Server {
 }
 
 /// Starts `payload-mpc serve` on ephemeral ports with JSON logs and the extra `args`, and
-/// waits for its first log line, which names the bound addresses.
+/// waits for its "payload-mpc serving" log line, which names the bound addresses (lines
+/// before it, such as a journal replay, are kept in `earlier`).
 pub fn serve<I, S>(args: I) -> Server
 where
     I: IntoIterator<Item = S>,
@@ -43,12 +46,28 @@ where
         .spawn()
         .expect("the server binary starts");
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let first = lines.next().expect("a first log line").expect("readable log");
-    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("a JSON log line, got {first}: {e}"));
-    assert_eq!(v["fields"]["message"], "payload-mpc serving", "{first}");
-    let addr = |k: &str| v["fields"][k].as_str().unwrap_or_else(|| panic!("no {k} in {first}")).to_string();
-    let (grpc, http) = (addr("grpc"), addr("http"));
+    let mut earlier = Vec::new();
+    let serving = loop {
+        let Some(Ok(line)) = lines.next() else {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the server stopped logging before it was serving; it logged {earlier:#?}");
+        };
+        match serde_json::from_str::<Value>(&line) {
+            Ok(v) if v["fields"]["message"] == "payload-mpc serving" => break v,
+            Ok(v) => earlier.push(v),
+            Err(e) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("a JSON log line, got {line}: {e}");
+            }
+        }
+    };
+    let mut server = Server { child, grpc: String::new(), http: String::new(), first_line: serving.clone(), earlier };
+    // (A panic here drops the server, which kills the child.)
+    let addr = |k: &str| serving["fields"][k].as_str().unwrap_or_else(|| panic!("no {k} in {serving}")).to_string();
+    (server.grpc, server.http) = (addr("grpc"), addr("http"));
     // Keep draining the log so the server never blocks on a full pipe.
     std::thread::spawn(move || for _ in lines {});
-    Server { child, grpc, http, first_line: v }
+    server
 }

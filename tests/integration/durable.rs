@@ -129,6 +129,8 @@ fn kill_9_mid_mission(durability: Option<&str>) {
     let mut answered: Vec<Option<Value>> = vec![None; STEPS as usize];
     let mut next = 0u64;
     let mut kills = 0;
+    // Restarts that found changes in the journal (the kill came between two checkpoints).
+    let mut replayed = 0;
     for (round, kill_after) in [90u64, 200, 310].into_iter().enumerate() {
         let base = format!("http://{}", server.http);
         let (id2, secret2) = (id.clone(), secret.clone());
@@ -161,11 +163,18 @@ fn kill_9_mid_mission(durability: Option<&str>) {
             next = k + 1;
         }
         server = serve(&store);
+        let replay = server.earlier.iter().find(|l| l["fields"]["message"] == "session store journal replayed");
+        if replay.is_some() {
+            replayed += 1;
+        }
         let base = format!("http://{}", server.http);
         let info: Value =
             client.get(format!("{base}/v1/sessions/{id}")).header("x-session-secret", &secret).send().unwrap().json().unwrap();
         let restored_next = info["next_k"].as_u64().unwrap();
-        eprintln!("round {round}: killed after k = {next} acknowledged steps, the store had {restored_next}");
+        eprintln!(
+            "round {round}: killed after k = {next} acknowledged steps, the store had {restored_next}; journal replay: {}",
+            replay.map_or("none".to_string(), |l| l["fields"]["changes"].to_string())
+        );
         // The store holds every acknowledged step, and at most the one in flight beyond it.
         assert!(restored_next == next || restored_next == next + 1, "round {round}: next {next}, restored {restored_next}");
         if next > 0 {
@@ -184,6 +193,11 @@ fn kill_9_mid_mission(durability: Option<&str>) {
         }
     }
     assert_eq!(kills, 3);
+    match durability {
+        // A checkpoint runs every second, and a kill lands between two of them.
+        None => assert!(replayed > 0, "no restart replayed the journal: the test did not exercise it"),
+        Some(_) => assert_eq!(replayed, 0, "a power store keeps no journal"),
+    }
     let base = format!("http://{}", server.http);
     while next < STEPS {
         answered[next as usize] = Some(step(&client, &base, &id, &secret, next).unwrap());
