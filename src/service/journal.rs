@@ -75,6 +75,20 @@ pub(super) fn read(path: &Path) -> std::io::Result<Contents> {
     Ok(out)
 }
 
+/// The frame of one batch `body`, ready to [`append`](Journal::append).
+pub(super) fn frame(body: &[u8]) -> Result<Vec<u8>, String> {
+    let len = u32::try_from(body.len())
+        .ok()
+        .filter(|&n| n as usize <= MAX_BODY)
+        .ok_or_else(|| format!("a batch of {} bytes is too large for the journal", body.len()))?;
+    let len = len.to_le_bytes();
+    let mut frame = Vec::with_capacity(HEADER + body.len());
+    frame.extend_from_slice(&len);
+    frame.extend_from_slice(&tag(len, body));
+    frame.extend_from_slice(body);
+    Ok(frame)
+}
+
 /// An open journal, appended to.
 #[derive(Debug)]
 pub(super) struct Journal {
@@ -88,19 +102,10 @@ impl Journal {
         Ok(Self { file: OpenOptions::new().create(true).append(true).open(path)? })
     }
 
-    /// Appends one batch in a single `write`: once it returns, the batch is the kernel's and
-    /// survives this process.
-    pub(super) fn append(&mut self, body: &[u8]) -> std::io::Result<()> {
-        let len = u32::try_from(body.len())
-            .ok()
-            .filter(|&n| n as usize <= MAX_BODY)
-            .ok_or_else(|| std::io::Error::other(format!("a batch of {} bytes is too large for the journal", body.len())))?;
-        let len = len.to_le_bytes();
-        let mut frame = Vec::with_capacity(HEADER + body.len());
-        frame.extend_from_slice(&len);
-        frame.extend_from_slice(&tag(len, body));
-        frame.extend_from_slice(body);
-        self.file.write_all(&frame)
+    /// Appends one [`frame`] in a single `write`: once it returns, the batch is the kernel's
+    /// and survives this process.
+    pub(super) fn append(&mut self, frame: &[u8]) -> std::io::Result<()> {
+        self.file.write_all(frame)
     }
 
     /// Empties the journal (its batches are in the store now).
@@ -125,13 +130,13 @@ mod tests {
         assert_eq!(read(&path).unwrap(), Contents::default(), "a missing journal holds nothing");
         let mut j = Journal::open(&path).unwrap();
         for body in [&b"first"[..], b"", b"third batch"] {
-            j.append(body).unwrap();
+            j.append(&frame(body).unwrap()).unwrap();
         }
         let got = read(&path).unwrap();
         assert_eq!(got.batches, vec![b"first".to_vec(), vec![], b"third batch".to_vec()]);
         assert_eq!(got.dropped, 0);
         j.clear().unwrap();
-        j.append(b"after").unwrap();
+        j.append(&frame(b"after").unwrap()).unwrap();
         assert_eq!(read(&path).unwrap().batches, vec![b"after".to_vec()], "appends go to the start of a cleared journal");
         let _ = std::fs::remove_file(&path);
     }
@@ -140,8 +145,8 @@ mod tests {
     fn a_torn_or_damaged_frame_ends_the_read_and_is_counted() {
         let path = temp("torn");
         let mut j = Journal::open(&path).unwrap();
-        j.append(b"kept").unwrap();
-        j.append(b"the torn one").unwrap();
+        j.append(&frame(b"kept").unwrap()).unwrap();
+        j.append(&frame(b"the torn one").unwrap()).unwrap();
         let whole = std::fs::read(&path).unwrap();
         let first = HEADER + 4;
         // Cut anywhere inside the second frame: the first still comes back, the rest is counted.

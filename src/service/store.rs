@@ -785,6 +785,9 @@ fn checkpoint_loop(mut w: Writer, log: SharedLog) {
 /// change survives the process. Refused while the store is closed, and while a failed
 /// checkpoint is still pending (the writer retries it).
 fn append(log: &SharedLog, health: &Health, change: Change) -> Result<(), String> {
+    // Framed before the lock is taken: under it, only the write.
+    let body = postcard::to_stdvec(std::slice::from_ref(&change)).map_err(|e| format!("cannot encode a change: {e}"))?;
+    let frame = journal::frame(&body)?;
     let (lock, woken) = &**log;
     let mut log = lock.lock().unwrap_or_else(|p| p.into_inner());
     if log.closed {
@@ -793,9 +796,8 @@ fn append(log: &SharedLog, health: &Health, change: Change) -> Result<(), String
     if !health.writable.load(Ordering::SeqCst) && !log.pending.is_empty() {
         return Err("the session store cannot commit its journal (the disk is full or failing?)".into());
     }
-    let body = postcard::to_stdvec(std::slice::from_ref(&change)).map_err(|e| format!("cannot encode a change: {e}"))?;
     let written = health.injected().map_err(|e| e.to_string()).and_then(|()| {
-        log.journal.append(&body).map_err(|e| format!("cannot write the session store's journal: {e}"))
+        log.journal.append(&frame).map_err(|e| format!("cannot write the session store's journal: {e}"))
     });
     if let Err(e) = written {
         tracing::error!(error = %e, "session store journal write failed");
