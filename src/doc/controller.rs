@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::{Coefficients, Output, Params, NY};
+use crate::model::{Coefficients, FieldPath, Output, Params, NY};
 use crate::mpc::{
     Bounds, BoundsPatch, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, Preset, Settings,
     SettingsBuilder, SoftPenalty, SolverKind,
@@ -226,12 +226,12 @@ impl ParamsDoc {
 
 impl BoundsDoc {
     /// The change this document asks for: `null` entries are unbounded on that side.
-    fn patch<const N: usize>(&self, path: &str, names: &str) -> Result<BoundsPatch<N>, InputError> {
-        let side = |v: &Option<Vec<Option<f64>>>, key: &str, missing: f64| -> Result<Option<[f64; N]>, InputError> {
+    fn patch<const N: usize>(&self, path: FieldPath, names: &str) -> Result<BoundsPatch<N>, InputError> {
+        let side = |v: &Option<Vec<Option<f64>>>, key: &'static str, missing: f64| -> Result<Option<[f64; N]>, InputError> {
             let Some(v) = v else { return Ok(None) };
             if v.len() != N {
                 return Err(InputError::expected(
-                    format!("{path}.{key}"),
+                    path.clone().key(key),
                     format!("{N} entries, number or null ({names})"),
                     format!("{} entries", v.len()),
                 ));
@@ -278,8 +278,8 @@ impl ControllerDoc {
         if let Some(p) = &self.params {
             p.apply(&mut params);
         }
-        let outputs = |path: &str, v: &Option<Vec<f64>>| v.as_deref().map(|v| outputs_of(path, v)).transpose();
-        let inputs = |path: &str, v: &Option<Vec<f64>>| v.as_deref().map(|v| inputs_of(path, v)).transpose();
+        let outputs = |path: &'static str, v: &Option<Vec<f64>>| v.as_deref().map(|v| outputs_of(path, v)).transpose();
+        let inputs = |path: &'static str, v: &Option<Vec<f64>>| v.as_deref().map(|v| inputs_of(path, v)).transpose();
         let mut b = Settings::builder(self.preset.unwrap_or_default()).params(params);
         b = set(b, self.kind, SettingsBuilder::kind);
         b = set(b, self.estimator, SettingsBuilder::estimator);
@@ -293,16 +293,15 @@ impl ControllerDoc {
         b = set(b, outputs("controller.tightening", &self.tightening)?, SettingsBuilder::tightening);
         b = set(b, inputs("controller.actuator_lag", &self.actuator_lag)?, SettingsBuilder::actuator_lag);
         if let Some(c) = &self.constraints {
-            let p = "controller.constraints";
             const INPUTS: &str = "u1, tau_psi, tau_theta, tau_phi";
-            fn patch<const N: usize>(b: &Option<BoundsDoc>, path: &str, names: &str) -> Result<Option<BoundsPatch<N>>, InputError> {
-                b.as_ref().map(|b| b.patch(path, names)).transpose()
+            fn patch<const N: usize>(b: &Option<BoundsDoc>, kind: &'static str, names: &str) -> Result<Option<BoundsPatch<N>>, InputError> {
+                b.as_ref().map(|b| b.patch(FieldPath::new("controller.constraints").key(kind), names)).transpose()
             }
-            let outputs = patch(&c.outputs, &format!("{p}.outputs"), "x, y, z, psi, theta, phi, alpha, beta")?;
+            let outputs = patch(&c.outputs, "outputs", "x, y, z, psi, theta, phi, alpha, beta")?;
             b = set(b, outputs, SettingsBuilder::output_bounds);
-            b = set(b, patch(&c.states, &format!("{p}.states"), "the 16 states")?, SettingsBuilder::state_bounds);
-            b = set(b, patch(&c.inputs, &format!("{p}.inputs"), INPUTS)?, SettingsBuilder::input_bounds);
-            b = set(b, patch(&c.rates, &format!("{p}.rates"), INPUTS)?, SettingsBuilder::rate_bounds);
+            b = set(b, patch(&c.states, "states", "the 16 states")?, SettingsBuilder::state_bounds);
+            b = set(b, patch(&c.inputs, "inputs", INPUTS)?, SettingsBuilder::input_bounds);
+            b = set(b, patch(&c.rates, "rates", INPUTS)?, SettingsBuilder::rate_bounds);
         }
         if let Some(p) = &self.penalty {
             let scale = outputs("controller.penalty.scale", &p.scale)?;

@@ -17,7 +17,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::{State, NX, NY};
+use crate::model::{FieldPath, State, NX, NY};
 use crate::mpc::Bounds;
 use crate::service::MissionSpec;
 use crate::sim::{Mission, Noise, Wind};
@@ -171,10 +171,14 @@ pub fn decode_mission(text: &str) -> Result<MissionDoc, InputError> {
 }
 
 pub(crate) fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> InputError {
-    let path = match e.path().to_string() {
-        p if p == "." => "mission".to_string(),
-        p => p,
-    };
+    use serde_path_to_error::Segment as S;
+    let path = e.path().iter().fold(FieldPath::root(), |p, s| match s {
+        S::Seq { index } => p.index(*index),
+        S::Map { key } => p.key(key.clone()),
+        S::Enum { variant } => p.key(variant.clone()),
+        S::Unknown => p.key("?"),
+    });
+    let path = if path.is_empty() { FieldPath::new("mission") } else { path };
     let inner = e.into_inner();
     let mut message = inner.to_string();
     // A type or value error is located by its path; the position only helps for syntax errors.
@@ -197,7 +201,7 @@ fn bounds_of(b: &Bounds<NY>) -> [Option<(f64, f64)>; NY] {
 
 impl MetricsDoc {
     fn output_bounds(
-        path: &str,
+        path: FieldPath,
         v: &[Option<Vec<Option<f64>>>],
     ) -> Result<[Option<(f64, f64)>; NY], InputError> {
         if v.len() != NY {
@@ -212,7 +216,7 @@ impl MetricsDoc {
             let Some(pair) = entry else { continue };
             let [lo, hi] = pair[..] else {
                 return Err(InputError::expected(
-                    format!("{path}[{i}]"),
+                    path.clone().index(i),
                     "[lo, hi] (numbers or null) or null",
                     format!("{} entries", pair.len()),
                 ));
@@ -220,7 +224,7 @@ impl MetricsDoc {
             let (lo, hi) = (lo.unwrap_or(f64::NEG_INFINITY), hi.unwrap_or(f64::INFINITY));
             if lo > hi {
                 return Err(InputError::expected(
-                    format!("{path}[{i}]"),
+                    path.clone().index(i),
                     "lo <= hi",
                     format!("[{lo}, {hi}]"),
                 ));
@@ -346,7 +350,7 @@ impl MissionDoc {
             None => controller.r,
         };
         m.output_bounds = match &metrics.output_bounds {
-            Some(b) => MetricsDoc::output_bounds("metrics.output_bounds", b)?,
+            Some(b) => MetricsDoc::output_bounds("metrics.output_bounds".into(), b)?,
             None => bounds_of(&controller.constraints.outputs),
         };
         if let Some(n) = self.record_every {
@@ -481,7 +485,7 @@ mod tests {
     }
 
     fn path(text: &str) -> String {
-        err(text).path
+        err(text).path.indexed()
     }
 
     #[test]
@@ -675,7 +679,7 @@ mod tests {
         let e = err(
             r#"{"controller": {"constraints": {"outputs": {"upper": [1, 2, 3, null, null, null, -0.2, 0.1745]}}}}"#,
         );
-        assert_eq!(e.path, "controller.constraints.outputs.upper[6]");
+        assert_eq!(e.path.indexed(), "controller.constraints.outputs.upper[6]");
         assert!(e.message.contains("lower -0.1047 > upper -0.2"), "{e}");
         assert_eq!(
             path(
@@ -816,27 +820,30 @@ mod tests {
 
     #[test]
     fn domain_paths_translate_to_json_paths() {
+        use crate::model::{Channels::*, FieldPath as P};
         for (domain, json) in [
-            ("controller.ny", "controller.ny"),
-            ("controller.q.alpha", "controller.q[6]"),
-            ("controller.r.tau_psi", "controller.r[1]"),
-            ("controller.constraints.states.beta_dot", "controller.constraints.states.lower[15]"),
-            ("controller.constraints.rates.upper.tau_phi", "controller.constraints.rates.upper[3]"),
-            ("initial_state.alpha_dot", "initial_state[13]"),
-            ("reference.setpoint.z", "reference.setpoint[2]"),
-            ("reference.waypoints[2].time", "reference.waypoints[2].t"),
-            ("reference.waypoints[0].output.beta", "reference.waypoints[0].y[7]"),
-            ("reference.samples[4].x", "reference.trajectory.samples[4][0]"),
-            ("reference.t0", "reference.trajectory.t0"),
-            ("wind.mean.z", "wind.force[2]"),
-            ("wind.gust_time_constant", "wind.gust_tau"),
-            ("noise.velocity_std.x", "noise.velocities[0]"),
-            ("metrics.output_bounds.y", "metrics.output_bounds[1]"),
-            ("metrics.r[3]", "metrics.r[3]"),
-            ("plant.ip", "plant.ip"),
-            ("something.new", "something.new"),
+            (P::new("controller.ny"), "controller.ny"),
+            (P::new("controller.q").channel(Outputs, 6), "controller.q[6]"),
+            (P::new("controller.r").channel(Inputs, 1), "controller.r[1]"),
+            (P::new("controller.constraints.states.lower").channel(States, 15), "controller.constraints.states.lower[15]"),
+            (P::new("controller.constraints.rates.upper").channel(Inputs, 3), "controller.constraints.rates.upper[3]"),
+            (P::new("initial_state").channel(States, 13), "initial_state[13]"),
+            (P::new("reference.setpoint").channel(Outputs, 2), "reference.setpoint[2]"),
+            (P::new("reference.waypoints[2].time"), "reference.waypoints[2].t"),
+            (P::new("reference.waypoints[0].output").channel(Outputs, 7), "reference.waypoints[0].y[7]"),
+            (P::new("reference.samples[4]").channel(Outputs, 0), "reference.trajectory.samples[4][0]"),
+            (P::new("reference.t0"), "reference.trajectory.t0"),
+            (P::new("wind.mean").channel(Axes, 2), "wind.force[2]"),
+            (P::new("wind.payload_mean").channel(Axes, 0), "wind.payload_force[0]"),
+            (P::new("wind.drag.payload"), "wind.drag[1]"),
+            (P::new("wind.gust_time_constant"), "wind.gust_tau"),
+            (P::new("noise.velocity_std").channel(Outputs, 0), "noise.velocities[0]"),
+            (P::new("metrics.output_bounds").channel(Outputs, 1), "metrics.output_bounds[1]"),
+            (P::new("metrics.r").channel(Inputs, 3), "metrics.r[3]"),
+            (P::new("plant.ip"), "plant.ip"),
+            (P::new("something.new"), "something.new"),
         ] {
-            assert_eq!(json_path(domain), json, "{domain}");
+            assert_eq!(json_path(&domain).indexed(), json, "{domain}");
         }
     }
 }

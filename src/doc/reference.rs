@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::Output;
+use crate::model::{FieldPath, Output};
 use crate::sim::Reference;
 
 use super::path::{outputs_of, InputError};
@@ -77,7 +77,7 @@ impl ReferenceDoc {
                 .iter()
                 .enumerate()
                 .map(|(i, p)| {
-                    Ok((p.t, Output::from(outputs_of(&format!("reference.waypoints[{i}].y"), &p.y)?)))
+                    Ok((p.t, Output::from(outputs_of(FieldPath::new("reference.waypoints").index(i).key("y"), &p.y)?)))
                 })
                 .collect::<Result<_, InputError>>()?;
             return Ok(Reference::Waypoints(points));
@@ -88,7 +88,7 @@ impl ReferenceDoc {
             .samples
             .iter()
             .enumerate()
-            .map(|(i, y)| Ok(Output::from(outputs_of(&format!("reference.trajectory.samples[{i}]"), y)?)))
+            .map(|(i, y)| Ok(Output::from(outputs_of(FieldPath::new("reference.trajectory.samples").index(i), y)?)))
             .collect::<Result<_, InputError>>()?;
         Ok(Reference::Sampled { t0: t.t0.unwrap_or(0.0), dt: t.dt, samples })
     }
@@ -114,7 +114,7 @@ impl ReferenceDoc {
     }
 }
 
-fn cap(path: &str, n: usize) -> Result<(), InputError> {
+fn cap(path: &'static str, n: usize) -> Result<(), InputError> {
     if n > MAX_REFERENCE_POINTS {
         return Err(InputError::expected(path, format!("at most {MAX_REFERENCE_POINTS} points"), n));
     }

@@ -8,12 +8,14 @@ mod dynamics;
 mod linear;
 mod names;
 mod params;
+mod path;
 
 pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
 pub use linear::{discretize_zoh, linearize, Coefficients, LinearModel};
 pub(crate) use names::names;
 pub use names::UnknownName;
 pub use params::{ModelError, Params};
+pub use path::{Channels, FieldPath, Segment};
 
 use nalgebra::SVector;
 

@@ -251,17 +251,7 @@ impl SettingsBuilder {
     /// The settings, checked. A bound whose lower side is above its upper is named by the side
     /// its patch gave (`constraints.outputs.upper.alpha` when only the upper side was given).
     pub fn build(self) -> Result<Settings, MpcError> {
-        self.settings.validate().map_err(|e| match e {
-            MpcError::Invalid { field, expected, got } => {
-                let kinds = ["outputs", "states", "inputs", "rates"];
-                let named = kinds.iter().zip(self.sides).find_map(|(kind, side)| {
-                    let name = field.strip_prefix("constraints.")?.strip_prefix(kind)?.strip_prefix('.')?;
-                    (side == "upper" && expected.starts_with("lower bound <=")).then(|| format!("constraints.{kind}.upper.{name}"))
-                });
-                MpcError::Invalid { field: named.unwrap_or(field), expected, got }
-            }
-            other => other,
-        })?;
+        self.settings.validate_naming(self.sides)?;
         Ok(self.settings)
     }
 }
@@ -309,7 +299,7 @@ mod tests {
             .output_bounds(BoundsPatch { lower: Some(lower), ..BoundsPatch::default() })
             .build()
             .unwrap_err();
-        assert_eq!(e.field(), "constraints.outputs.alpha");
+        assert_eq!(e.field(), "constraints.outputs.lower.alpha");
     }
 
     #[test]

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 use nalgebra::{DMatrix, DVector};
 
 use crate::model::{
-    discretize_zoh, linearize, Input, LinearModel, Output, State, NU, NX, NY, OUTPUT_NAMES,
-    OUTPUT_STATE_INDEX, STATE_NAMES,
+    discretize_zoh, linearize, Channels, FieldPath, Input, LinearModel, Output, State, NU, NX, NY,
+    OUTPUT_STATE_INDEX,
 };
 
 use super::active_set::{ActiveSetQp, AsError, AsStatus};
@@ -543,18 +543,18 @@ impl Controller {
     /// changes.
     pub fn set_state(&mut self, s: &ControllerState) -> Result<(), MpcError> {
         if let Some(i) = s.u_prev.iter().position(|v| !v.is_finite()) {
-            return Err(MpcError::invalid(&format!("u_prev[{i}]"), "a finite number", s.u_prev[i]));
+            return Err(MpcError::invalid(FieldPath::new("u_prev").channel(Channels::Inputs, i), "a finite number", s.u_prev[i]));
         }
         if let Some(i) = s.actuator.iter().position(|v| !v.is_finite()) {
             return Err(MpcError::invalid(
-                &format!("actuator[{i}]"),
+                FieldPath::new("actuator").channel(Channels::Inputs, i),
                 "a finite number",
                 s.actuator[i],
             ));
         }
         let rows = self.active_set.as_ref().map_or(0, |qp| qp.m());
         if let Some(i) = s.active.iter().position(|&r| r >= rows) {
-            return Err(MpcError::invalid(&format!("active[{i}]"), format!("a row of the QP, below {rows}"), s.active[i]));
+            return Err(MpcError::invalid(FieldPath::new("active").index(i), format!("a row of the QP, below {rows}"), s.active[i]));
         }
         self.estimator.set_memory(s.estimator.as_deref())?;
         self.warm.clear();
@@ -576,29 +576,29 @@ impl Controller {
 
     /// Checks a measurement; the error names the field. Nothing is changed.
     pub fn validate(&self, m: &Measurement<'_>) -> Result<(), MpcError> {
-        check_finite("outputs", &OUTPUT_NAMES, m.outputs.as_slice())?;
+        check_finite("outputs".into(), Channels::Outputs, m.outputs.as_slice())?;
         match (&m.state, self.estimator.needs_state()) {
-            (Some(x), _) => check_finite("state", &STATE_NAMES, x.as_slice())?,
+            (Some(x), _) => check_finite("state".into(), Channels::States, x.as_slice())?,
             (None, true) => {
                 return Err(MpcError::invalid("state", "the full state (16 values): this session uses the full-state estimator", "none"))
             }
             (None, false) => {}
         }
         match m.reference {
-            ReferenceInput::Setpoint(r) => check_finite("reference", &OUTPUT_NAMES, r.as_slice())?,
+            ReferenceInput::Setpoint(r) => check_finite("reference".into(), Channels::Outputs, r.as_slice())?,
             ReferenceInput::Preview(p) => {
                 if p.is_empty() {
                     return Err(MpcError::invalid("reference.preview", "at least one output vector", "an empty list"));
                 }
                 for (i, r) in p.iter().enumerate() {
-                    check_finite(&format!("reference.preview[{i}]"), &OUTPUT_NAMES, r.as_slice())?;
+                    check_finite(FieldPath::new("reference.preview").index(i), Channels::Outputs, r.as_slice())?;
                 }
             }
         }
         if let Some(x) = &m.state {
             // The rotation kinematics are singular at θ = ±90°: refuse before touching anything.
             crate::model::body_torques(x, &self.u_prev).map_err(|e| {
-                MpcError::invalid("state.theta", "a pitch away from ±90° (the Euler-angle kinematics are singular there)", e)
+                MpcError::invalid(FieldPath::new("state").channel(Channels::States, 8), "a pitch away from ±90° (the Euler-angle kinematics are singular there)", e)
             })?;
         }
         Ok(())
@@ -862,10 +862,10 @@ fn clip(u: &Input, lo: &[f64; NU], hi: &[f64; NU]) -> Input {
     Input::from_fn(|i, _| u[i].clamp(lo[i], hi[i]))
 }
 
-fn check_finite(field: &str, names: &[&str], v: &[f64]) -> Result<(), MpcError> {
+fn check_finite(field: FieldPath, of: Channels, v: &[f64]) -> Result<(), MpcError> {
     for (i, x) in v.iter().enumerate() {
         if !x.is_finite() {
-            return Err(MpcError::invalid(&format!("{field}.{}", names[i]), "a finite number", x));
+            return Err(MpcError::invalid(field.channel(of, i), "a finite number", x));
         }
     }
     Ok(())

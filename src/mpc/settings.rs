@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-use crate::model::{names, Coefficients, ModelError, Params, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{names, Channels, Coefficients, FieldPath, ModelError, Params, NU, NX, NY};
 
 /// Which control law the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -115,19 +115,23 @@ impl<const N: usize> Bounds<N> {
         (sides, channels)
     }
 
-    fn validate(&self, kind: &'static str, names: &[&'static str]) -> Result<(), MpcError> {
+    /// Checks every channel; a lower bound above its upper is named by `conflict` (the side
+    /// that was given last, `lower` unless told).
+    fn validate(&self, kind: &'static str, of: Channels, conflict: &'static str) -> Result<(), MpcError> {
+        let side = |name: &'static str, i| FieldPath::new("constraints").key(kind).key(name).channel(of, i);
         for i in 0..N {
             let (lo, hi) = (self.lower[i], self.upper[i]);
-            if lo.is_nan() || hi.is_nan() || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
+            let bad_lower = lo.is_nan() || lo == f64::INFINITY;
+            if bad_lower || hi.is_nan() || hi == f64::NEG_INFINITY {
                 return Err(MpcError::Invalid {
-                    field: format!("constraints.{kind}.{}", names[i]),
+                    field: side(if bad_lower { "lower" } else { "upper" }, i),
                     expected: "a lower bound below +inf and an upper bound above -inf, not NaN".into(),
                     got: format!("[{lo}, {hi}]"),
                 });
             }
             if lo > hi {
                 return Err(MpcError::Invalid {
-                    field: format!("constraints.{kind}.{}", names[i]),
+                    field: side(conflict, i),
                     expected: "lower bound <= upper bound".into(),
                     got: format!("lower {lo} > upper {hi}"),
                 });
@@ -504,6 +508,12 @@ impl Settings {
 
     /// Checks every setting; the error names the field and says what was expected.
     pub fn validate(&self) -> Result<(), MpcError> {
+        self.validate_naming(["lower"; 4])
+    }
+
+    /// [`validate`](Self::validate), naming a bound conflict of each constraint kind
+    /// (outputs, states, inputs, rates) by the side given.
+    pub(crate) fn validate_naming(&self, conflicts: [&'static str; 4]) -> Result<(), MpcError> {
         self.params.validate().map_err(MpcError::Model)?;
         positive("ts", self.ts)?;
         if self.ny == 0 || self.ny > MAX_HORIZON {
@@ -518,31 +528,31 @@ impl Settings {
         }
         for (i, &v) in self.q.iter().enumerate() {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(MpcError::invalid(&format!("q.{}", OUTPUT_NAMES[i]), "a finite weight >= 0", v));
+                return Err(MpcError::invalid(FieldPath::new("q").channel(Channels::Outputs, i), "a finite weight >= 0", v));
             }
         }
         for (i, &v) in self.r.iter().enumerate() {
             if !(v.is_finite() && v > 0.0) {
-                return Err(MpcError::invalid(&format!("r.{}", INPUT_NAMES[i]), "a finite weight > 0", v));
+                return Err(MpcError::invalid(FieldPath::new("r").channel(Channels::Inputs, i), "a finite weight > 0", v));
             }
         }
         for (i, &v) in self.tightening.iter().enumerate() {
             if !(v.is_finite() && (0.0..1.0).contains(&v)) {
                 return Err(MpcError::invalid(
-                    &format!("tightening.{}", OUTPUT_NAMES[i]),
+                    FieldPath::new("tightening").channel(Channels::Outputs, i),
                     "a fraction in [0, 1)",
                     v,
                 ));
             }
         }
-        self.constraints.outputs.validate("outputs", &OUTPUT_NAMES)?;
-        self.constraints.states.validate("states", &STATE_NAMES)?;
-        self.constraints.inputs.validate("inputs", &INPUT_NAMES)?;
-        self.constraints.rates.validate("rates", &INPUT_NAMES)?;
+        self.constraints.outputs.validate("outputs", Channels::Outputs, conflicts[0])?;
+        self.constraints.states.validate("states", Channels::States, conflicts[1])?;
+        self.constraints.inputs.validate("inputs", Channels::Inputs, conflicts[2])?;
+        self.constraints.rates.validate("rates", Channels::Inputs, conflicts[3])?;
         for (i, &v) in self.actuator_lag.iter().enumerate() {
             if !(v.is_finite() && (0.0..=MAX_LAG).contains(&v)) {
                 return Err(MpcError::invalid(
-                    &format!("actuator_lag.{}", INPUT_NAMES[i]),
+                    FieldPath::new("actuator_lag").channel(Channels::Inputs, i),
                     format!("a time constant in [0, {MAX_LAG}] s"),
                     v,
                 ));
@@ -565,7 +575,7 @@ impl Settings {
         positive("penalty.linear", self.penalty.linear)?;
         positive("penalty.quadratic", self.penalty.quadratic)?;
         for (i, &v) in self.penalty.scale.iter().enumerate() {
-            positive(&format!("penalty.scale.{}", OUTPUT_NAMES[i]), v)?;
+            positive(FieldPath::new("penalty.scale").channel(Channels::Outputs, i), v)?;
         }
         if self.estimator == EstimatorKind::Kalman {
             positive("kalman.process", self.kalman.process)?;
@@ -575,7 +585,7 @@ impl Settings {
             for (i, &v) in self.kalman.disturbance_scale.iter().enumerate() {
                 if !(v.is_finite() && v >= 0.0) {
                     return Err(MpcError::invalid(
-                        &format!("kalman.disturbance_scale.{}", OUTPUT_NAMES[i]),
+                        FieldPath::new("kalman.disturbance_scale").channel(Channels::Outputs, i),
                         "a finite factor >= 0",
                         v,
                     ));
@@ -584,7 +594,7 @@ impl Settings {
             for (i, &v) in self.kalman.noise_std.iter().enumerate() {
                 if !(v.is_finite() && (0.0..=1e3).contains(&v)) {
                     return Err(MpcError::invalid(
-                        &format!("kalman.noise_std.{}", OUTPUT_NAMES[i]),
+                        FieldPath::new("kalman.noise_std").channel(Channels::Outputs, i),
                         "a finite standard deviation in [0, 1000]",
                         v,
                     ));
@@ -605,7 +615,7 @@ pub const MAX_LAG: f64 = 10.0;
 /// Largest prediction horizon accepted; keeps the condensed QP small enough to build quickly.
 pub const MAX_HORIZON: usize = 200;
 
-fn positive(field: &str, v: f64) -> Result<(), MpcError> {
+fn positive(field: impl Into<FieldPath>, v: f64) -> Result<(), MpcError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -620,8 +630,8 @@ pub enum MpcError {
     /// A field has a value outside what it accepts.
     #[error("`{field}`: expected {expected}, got {got}")]
     Invalid {
-        /// Dotted field path, as in the mission JSON.
-        field: String,
+        /// Where the field sits in the settings (or in a step's data).
+        field: FieldPath,
         /// What the field accepts.
         expected: String,
         /// What it was given.
@@ -634,16 +644,16 @@ pub enum MpcError {
 
 impl MpcError {
     /// Builds an [`MpcError::Invalid`].
-    pub fn invalid(field: &str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
-        Self::Invalid { field: field.to_string(), expected: expected.into(), got: got.to_string() }
+    pub fn invalid(field: impl Into<FieldPath>, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
+        Self::Invalid { field: field.into(), expected: expected.into(), got: got.to_string() }
     }
 
-    /// The field the error is about, as a dotted path.
-    pub fn field(&self) -> String {
+    /// The field the error is about.
+    pub fn field(&self) -> FieldPath {
         match self {
             Self::Invalid { field, .. } => field.clone(),
-            Self::Model(ModelError::InvalidParameter { name, .. }) => format!("params.{name}"),
-            Self::Model(_) => "params".into(),
+            Self::Model(ModelError::InvalidParameter { name, .. }) => FieldPath::new("params").key(*name),
+            Self::Model(_) => FieldPath::new("params"),
         }
     }
 }
@@ -684,7 +694,7 @@ mod tests {
         let mut s = Settings::paper();
         s.constraints.outputs.lower[6] = 0.2;
         let e = s.validate().unwrap_err();
-        assert_eq!(e.field(), "constraints.outputs.alpha");
+        assert_eq!(e.field(), "constraints.outputs.lower.alpha");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-use crate::model::ModelError;
+use crate::model::{FieldPath, ModelError};
 use crate::mpc::MpcError;
 use crate::sim::SimError;
 
@@ -20,8 +20,8 @@ pub enum ServiceError {
     /// A request field has a value outside what it accepts.
     #[error("{field}: expected {expected}, got {got}")]
     InvalidArgument {
-        /// Dotted field path in the request.
-        field: String,
+        /// Where the field sits in the request.
+        field: FieldPath,
         /// What the field accepts.
         expected: String,
         /// What it was given.
@@ -39,7 +39,7 @@ pub enum ServiceError {
     #[error("{field}: expected {expected}, got {got}")]
     FailedPrecondition {
         /// The field at fault (`k`).
-        field: String,
+        field: FieldPath,
         /// What the session expects.
         expected: String,
         /// What it was given.
@@ -72,8 +72,8 @@ pub enum ServiceError {
 
 impl ServiceError {
     /// Builds an [`ServiceError::InvalidArgument`].
-    pub fn invalid(field: &str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
-        Self::InvalidArgument { field: field.to_string(), expected: expected.into(), got: got.to_string() }
+    pub fn invalid(field: impl Into<FieldPath>, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
+        Self::InvalidArgument { field: field.into(), expected: expected.into(), got: got.to_string() }
     }
 
     /// A controller's refusal of a step's data: its fields are the step's (`outputs.z`,
@@ -85,20 +85,23 @@ impl ServiceError {
         }
     }
 
-    /// The offending field as a dotted path from the request's root: `controller.ny`,
-    /// `controller.q.alpha`, `plant.cable_length`, `outputs[3]`, `k`; the mission's
-    /// `policy.sample_time` is reported as `controller.ts`. Empty for errors not about a field.
-    pub fn field(&self) -> String {
+    /// The offending field from the request's root (shown: `controller.ny`,
+    /// `controller.q.alpha`, `plant.cable_length`, `outputs.z`, `k`); the mission's
+    /// `policy.sample_time` is reported as `controller.ts`. The root for errors not about a
+    /// field.
+    pub fn field(&self) -> FieldPath {
         match self {
-            Self::Controller(e) => format!("controller.{}", e.field()),
-            Self::Mission(SimError::InvalidField { field, .. }) if field == "policy.sample_time" => {
-                "controller.ts".into()
+            Self::Controller(e) => e.field().under(&FieldPath::new("controller")),
+            Self::Mission(SimError::InvalidField { field, .. }) if *field == "policy.sample_time" => {
+                FieldPath::new("controller.ts")
             }
             Self::Mission(SimError::InvalidField { field, .. }) => field.clone(),
             Self::InvalidArgument { field, .. } | Self::FailedPrecondition { field, .. } => field.clone(),
-            Self::NotFound { .. } => "id".into(),
-            Self::PermissionDenied { .. } => "secret".into(),
-            Self::Mission(_) | Self::Unavailable(_) | Self::ResourceExhausted { .. } | Self::Cancelled | Self::Internal(_) => String::new(),
+            Self::NotFound { .. } => FieldPath::new("id"),
+            Self::PermissionDenied { .. } => FieldPath::new("secret"),
+            Self::Mission(_) | Self::Unavailable(_) | Self::ResourceExhausted { .. } | Self::Cancelled | Self::Internal(_) => {
+                FieldPath::root()
+            }
         }
     }
 

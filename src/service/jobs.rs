@@ -4,6 +4,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::model::FieldPath;
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::sim::MissionResult;
 
@@ -98,25 +99,25 @@ fn mission_steps(spec: &MissionSpec) -> u64 {
 impl WorkLimits {
     /// Refuses a mission that is too long, whose controller design is over the budget, or
     /// whose recorded result would be over the result budget, before it is built.
-    pub fn check_mission(&self, spec: &MissionSpec, field_prefix: &str) -> Result<(), ServiceError> {
-        self.check_flown(spec, field_prefix, 1)
+    pub fn check_mission(&self, spec: &MissionSpec, at: &FieldPath) -> Result<(), ServiceError> {
+        self.check_flown(spec, at, 1)
     }
 
     /// [`check_mission`](Self::check_mission) for `copies` flights of the mission held at
     /// once (3 for a comparison).
-    fn check_flown(&self, spec: &MissionSpec, field_prefix: &str, copies: usize) -> Result<(), ServiceError> {
-        super::session::check_design(&spec.controller, self.max_design_bytes, field_prefix)?;
+    fn check_flown(&self, spec: &MissionSpec, at: &FieldPath, copies: usize) -> Result<(), ServiceError> {
+        super::session::check_design(&spec.controller, self.max_design_bytes, at)?;
         let steps = mission_steps(spec);
         if steps > self.max_mission_steps {
             return Err(ServiceError::invalid(
-                &format!("{field_prefix}duration"),
+                FieldPath::new("duration").under(at),
                 format!("at most {} integration steps (duration / dt)", self.max_mission_steps),
                 format!("{steps} steps"),
             ));
         }
         // An invalid mission has no estimate; its validation names the field.
         if let Some(recorded) = spec.mission.recorded(spec.controller.ts) {
-            self.check_recorded(spec, &recorded, copies, field_prefix)?;
+            self.check_recorded(spec, &recorded, copies, at)?;
         }
         Ok(())
     }
@@ -128,7 +129,7 @@ impl WorkLimits {
         spec: &MissionSpec,
         recorded: &crate::sim::Recorded,
         copies: usize,
-        field_prefix: &str,
+        at: &FieldPath,
     ) -> Result<(), ServiceError> {
         use crate::sim::Recorded;
         let budget = self.max_result_bytes;
@@ -141,7 +142,7 @@ impl WorkLimits {
         let points = (budget.saturating_sub(samples) / (Recorded::POINT_BYTES * copies)).saturating_sub(2);
         if points == 0 {
             return Err(ServiceError::invalid(
-                &format!("{field_prefix}duration"),
+                FieldPath::new("duration").under(at),
                 format!(
                     "a duration short enough that its controller samples{per_flight} fit the server's result \
                      budget of {:.0} MiB (--max-result-mb), whatever record_every",
@@ -152,7 +153,7 @@ impl WorkLimits {
         }
         let needed = recorded.steps.div_ceil(points).max(spec.mission.record_every + 1);
         Err(ServiceError::invalid(
-            &format!("{field_prefix}record_every"),
+            FieldPath::new("record_every").under(at),
             format!(
                 "at least {needed}, so that the recorded result{per_flight} fits the server's budget of \
                  {:.0} MiB (--max-result-mb); or shorten duration",
@@ -170,7 +171,7 @@ impl WorkLimits {
     /// Refuses a comparison (the mission flown by each of `laws` control laws, held together)
     /// over the limits, as [`check_mission`](Self::check_mission).
     pub fn check_compare(&self, spec: &MissionSpec, laws: usize) -> Result<(), ServiceError> {
-        self.check_flown(spec, "", laws.max(1))
+        self.check_flown(spec, &FieldPath::root(), laws.max(1))
     }
 
     /// Refuses a sweep of `count` missions when that is too many: callers with the missions
@@ -194,7 +195,7 @@ impl WorkLimits {
         let mut total: u64 = 0;
         let mut recorded: usize = 0;
         for (i, s) in specs.iter().enumerate() {
-            self.check_mission(s, &format!("missions[{i}]."))?;
+            self.check_mission(s, &FieldPath::new("missions").index(i))?;
             total = total.saturating_add(mission_steps(s));
             if keep == Keep::Trajectories {
                 recorded = recorded.saturating_add(s.mission.recorded(s.controller.ts).map_or(0, |r| r.bytes()));
@@ -376,7 +377,7 @@ impl SweepJobs {
 
     /// Runs one mission on the sweep pool (blocking the caller), after the length check.
     pub fn run_one(&self, spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
-        self.limits.check_mission(spec, "")?;
+        self.limits.check_mission(spec, &FieldPath::root())?;
         self.pools.now().install(|| super::mission::run_mission(spec))
     }
 

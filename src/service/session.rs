@@ -9,7 +9,7 @@ use rand::RngCore;
 use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
-use crate::model::{Input, Output, NX, NY};
+use crate::model::{Channels, FieldPath, Input, Output, NX, NY};
 use crate::mpc::{Controller, DesignCache, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
 use super::jobs::Activity;
@@ -121,14 +121,14 @@ pub(crate) fn mib(bytes: usize) -> f64 {
 /// Refuses `settings` whose design would take more than `limit` bytes, from the size estimate
 /// ([`Settings::design_bytes`]), before anything is built. The error names the horizon that
 /// makes it large (`{prefix}controller.nu`, or `.ny`) and the budget.
-pub(crate) fn check_design(settings: &Settings, limit: usize, prefix: &str) -> Result<(), ServiceError> {
+pub(crate) fn check_design(settings: &Settings, limit: usize, at: &FieldPath) -> Result<(), ServiceError> {
     let bytes = settings.design_bytes();
     if bytes <= limit {
         return Ok(());
     }
     let (field, value) = if settings.nu >= 10 { ("nu", settings.nu) } else { ("ny", settings.ny) };
     Err(ServiceError::invalid(
-        &format!("{prefix}controller.{field}"),
+        FieldPath::new("controller").key(field).under(at),
         format!(
             "a design of at most {:.0} MiB (this server's limit); ny = {} with nu = {} needs about {:.0} MiB: lower ny \
              or nu",
@@ -287,12 +287,12 @@ fn in_range(x: f64) -> bool {
 
 const IN_RANGE: &str = "a finite number with |value| <= 1e6";
 
-fn vector<const N: usize>(field: &str, v: &[f64]) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
+fn vector<const N: usize>(field: FieldPath, of: Channels, v: &[f64]) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
     if v.len() != N {
         return Err(ServiceError::invalid(field, format!("{N} values"), format!("{} values", v.len())));
     }
     if let Some(i) = v.iter().position(|&x| !in_range(x)) {
-        return Err(ServiceError::invalid(&format!("{field}[{i}]"), IN_RANGE, v[i]));
+        return Err(ServiceError::invalid(field.channel(of, i), IN_RANGE, v[i]));
     }
     Ok(nalgebra::SVector::<f64, N>::from_column_slice(v))
 }
@@ -486,11 +486,11 @@ impl Sessions {
     /// is built.
     pub fn create(&self, config: SessionConfig) -> Result<NewSession, ServiceError> {
         if let Some(i) = config.reference.iter().position(|&x| !in_range(x)) {
-            return Err(ServiceError::invalid(&format!("reference[{i}]"), IN_RANGE, config.reference[i]));
+            return Err(ServiceError::invalid(FieldPath::new("reference").channel(Channels::Outputs, i), IN_RANGE, config.reference[i]));
         }
         // Cheap (microseconds), so a bad request hears what is wrong even when the store is full.
         config.settings.validate().map_err(ServiceError::Controller)?;
-        check_design(&config.settings, self.inner.limits.max_design_bytes, "")?;
+        check_design(&config.settings, self.inner.limits.max_design_bytes, &FieldPath::root())?;
         let slot = self.reserve()?;
         // Build outside the map lock: a controller takes about a millisecond (a design at the
         // largest horizon, far longer).
@@ -611,11 +611,13 @@ impl Sessions {
     pub fn step(&self, id: &str, secret: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
         self.inner.activity.step();
         let s = self.get_session(id, secret)?;
-        let outputs = vector::<NY>("outputs", &input.outputs)?;
-        let state = input.state.as_deref().map(|v| vector::<NX>("state", v)).transpose()?;
+        let outputs = vector::<NY>("outputs".into(), Channels::Outputs, &input.outputs)?;
+        let state = input.state.as_deref().map(|v| vector::<NX>("state".into(), Channels::States, v)).transpose()?;
         let reference = match &input.reference {
             None => CheckedReference::Session,
-            Some(StepReference::Setpoint(v)) => CheckedReference::Setpoint(vector::<NY>("reference.setpoint", v)?),
+            Some(StepReference::Setpoint(v)) => {
+                CheckedReference::Setpoint(vector::<NY>("reference.setpoint".into(), Channels::Outputs, v)?)
+            }
             Some(StepReference::Preview(rows)) => {
                 let max = self.inner.limits.max_preview;
                 if rows.is_empty() || rows.len() > max {
@@ -628,7 +630,7 @@ impl Sessions {
                 let rows = rows
                     .iter()
                     .enumerate()
-                    .map(|(i, r)| vector::<NY>(&format!("reference.preview[{i}]"), r))
+                    .map(|(i, r)| vector::<NY>(FieldPath::new("reference.preview").index(i), Channels::Outputs, r))
                     .collect::<Result<_, _>>()?;
                 CheckedReference::Preview(rows)
             }

@@ -5,6 +5,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use super::*;
+use crate::model::FieldPath;
 use crate::mpc::{EstimatorKind, Settings, Status};
 
 fn outputs() -> Vec<f64> {
@@ -85,7 +86,8 @@ fn a_rejected_step_leaves_the_session_as_it_was() {
     ];
     for (input, field) in bad {
         let e = s.step(&a.id, &a.secret, &input).unwrap_err();
-        assert_eq!(e.field(), field, "{e}");
+        // As the transports name it: channels by index.
+        assert_eq!(e.field().indexed(), field, "{e}");
     }
     // Session a took the same accepted steps as b, so they must still agree.
     assert_eq!(s.step(&a.id, &a.secret, &step(1)).unwrap().u, s.step(&b.id, &b.secret, &step(1)).unwrap().u);
@@ -232,7 +234,8 @@ fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
     let mut reference = SessionConfig::default().reference;
     reference[4] = 1e300;
     let e = s.create(SessionConfig { reference, ..SessionConfig::default() }).unwrap_err();
-    assert_eq!(e.field(), "reference[4]");
+    assert_eq!(e.field(), "reference.theta");
+    assert_eq!(e.field().indexed(), "reference[4]");
     let id = s.create(SessionConfig::default()).unwrap();
     let big = |i: usize, v: f64| {
         let mut o = outputs();
@@ -247,7 +250,7 @@ fn absurd_magnitudes_are_refused_by_field_before_they_reach_the_controller() {
         (StepInput { reference: Some(StepReference::Preview(vec![outputs(), big(5, 1e300)])), ..step(0) }, "reference.preview[1][5]"),
     ];
     for (input, field) in cases {
-        assert_eq!(s.step(&id.id, &id.secret, &input).unwrap_err().field(), field);
+        assert_eq!(s.step(&id.id, &id.secret, &input).unwrap_err().field().indexed(), field);
     }
     // The bound itself is accepted, and the reply is a number.
     let r = s.step(&id.id, &id.secret, &StepInput { outputs: big(0, MAX_ABS_VALUE), ..step(0) }).unwrap();
@@ -356,24 +359,24 @@ fn a_result_over_the_budget_is_refused_naming_the_decimation_that_fits() {
     // 1 MiB: the paper's 10-s mission records about 0.4 MiB.
     let limits = WorkLimits { max_result_bytes: 1 << 20, ..WorkLimits::default() };
     let mut long = short_spec(60.0);
-    let e = limits.check_mission(&long, "").unwrap_err();
+    let e = limits.check_mission(&long, &FieldPath::root()).unwrap_err();
     assert_eq!(e.field(), "record_every", "{e}");
     assert!(e.to_string().contains("--max-result-mb"), "{e}");
     // What it proposes fits, and one less does not (the samples are the same either way).
     let needed = proposed(&e);
     long.mission.record_every = needed;
-    limits.check_mission(&long, "").unwrap();
+    limits.check_mission(&long, &FieldPath::root()).unwrap();
     long.mission.record_every = needed - 1;
-    assert_eq!(limits.check_mission(&long, "").unwrap_err().field(), "record_every");
+    assert_eq!(limits.check_mission(&long, &FieldPath::root()).unwrap_err().field(), "record_every");
     // A comparison holds three results: a mission may fit alone and not as three.
     let twenty = short_spec(20.0);
-    limits.check_mission(&twenty, "").unwrap();
+    limits.check_mission(&twenty, &FieldPath::root()).unwrap();
     let e = limits.check_compare(&twenty, 3).unwrap_err();
     assert_eq!(e.field(), "record_every");
     assert!(proposed(&e) > twenty.mission.record_every && e.to_string().contains("each of 3"), "{e}");
     // When the controller samples alone are over (36,000 at Ts = 0.1 s), no decimation
     // helps: the duration is named.
-    let e = limits.check_mission(&short_spec(3600.0), "").unwrap_err();
+    let e = limits.check_mission(&short_spec(3600.0), &FieldPath::root()).unwrap_err();
     assert_eq!(e.field(), "duration", "{e}");
     // In a sweep, the mission is named inside the list.
     let jobs = SweepJobs::new(limits);

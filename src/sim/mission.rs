@@ -1,6 +1,6 @@
 //! What a mission is: plant, initial state, timing, reference, disturbances, metrics; validated once.
 
-use crate::model::{ModelError, Output, Params, State, INPUT_NAMES, NU, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{Channels, FieldPath, ModelError, Output, Params, State, INPUT_NAMES, NU, OUTPUT_NAMES};
 
 use super::disturbance::{Noise, Wind};
 use super::metrics::MetricsConfig;
@@ -156,12 +156,12 @@ impl Mission {
     pub(crate) fn plan(&self, sample_time: f64) -> Result<Plan, SimError> {
         self.plant.validate().map_err(|e| match e {
             ModelError::InvalidParameter { name, value } => {
-                SimError::field(format!("plant.{name}"), "a finite number > 0", value)
+                SimError::field(FieldPath::new("plant").key(name), "a finite number > 0", value)
             }
             other => SimError::field("plant", "valid parameters", other),
         })?;
-        for (v, name) in self.initial_state.iter().zip(STATE_NAMES) {
-            finite(&format!("initial_state.{name}"), *v)?;
+        for (i, v) in self.initial_state.iter().enumerate() {
+            finite(FieldPath::new("initial_state").channel(Channels::States, i), *v)?;
         }
         positive("duration", self.duration)?;
         positive("dt", self.dt)?;
@@ -203,8 +203,8 @@ impl Mission {
         self.reference.validate()?;
         self.validate_wind()?;
         self.validate_noise()?;
-        for (i, name) in INPUT_NAMES.iter().enumerate() {
-            non_negative(&format!("actuator_lag.{name}"), self.actuator_lag[i])?;
+        for i in 0..INPUT_NAMES.len() {
+            non_negative(FieldPath::new("actuator_lag").channel(Channels::Inputs, i), self.actuator_lag[i])?;
         }
         positive("divergence_margin", self.divergence_margin)?;
         self.validate_metrics()?;
@@ -212,23 +212,23 @@ impl Mission {
     }
 
     fn validate_wind(&self) -> Result<(), SimError> {
-        for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-            finite(&format!("wind.mean.{axis}"), self.wind.mean[i])?;
+        for i in 0..3 {
+            finite(FieldPath::new("wind.mean").channel(Channels::Axes, i), self.wind.mean[i])?;
             finite(
-                &format!("wind.payload_mean.{axis}"),
+                FieldPath::new("wind.payload_mean").channel(Channels::Axes, i),
                 self.wind.payload_mean[i],
             )?;
-            non_negative(&format!("wind.gust_std.{axis}"), self.wind.gust_std[i])?;
+            non_negative(FieldPath::new("wind.gust_std").channel(Channels::Axes, i), self.wind.gust_std[i])?;
         }
-        for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-            finite(&format!("wind.velocity.{axis}"), self.wind.velocity[i])?;
+        for i in 0..3 {
+            finite(FieldPath::new("wind.velocity").channel(Channels::Axes, i), self.wind.velocity[i])?;
         }
         non_negative("wind.drag.vehicle", self.wind.drag[0])?;
         non_negative("wind.drag.payload", self.wind.drag[1])?;
         let d = &self.wind.dryden;
-        for (i, axis) in ["x", "y", "z"].into_iter().enumerate() {
-            non_negative(&format!("wind.dryden.sigma.{axis}"), d.sigma[i])?;
-            positive(&format!("wind.dryden.length.{axis}"), d.length[i])?;
+        for i in 0..3 {
+            non_negative(FieldPath::new("wind.dryden.sigma").channel(Channels::Axes, i), d.sigma[i])?;
+            positive(FieldPath::new("wind.dryden.length").channel(Channels::Axes, i), d.length[i])?;
         }
         positive("wind.dryden.airspeed", d.airspeed)?;
         let moving_air = self.wind.velocity.iter().any(|v| *v != 0.0) || d.is_active();
@@ -246,17 +246,17 @@ impl Mission {
     }
 
     fn validate_noise(&self) -> Result<(), SimError> {
-        for (i, name) in OUTPUT_NAMES.iter().enumerate() {
+        for i in 0..OUTPUT_NAMES.len() {
             non_negative(
-                &format!("noise.output_std.{name}"),
+                FieldPath::new("noise.output_std").channel(Channels::Outputs, i),
                 self.noise.output_std[i],
             )?;
             non_negative(
-                &format!("noise.velocity_std.{name}"),
+                FieldPath::new("noise.velocity_std").channel(Channels::Outputs, i),
                 self.noise.velocity_std[i],
             )?;
             finite(
-                &format!("noise.output_bias.{name}"),
+                FieldPath::new("noise.output_bias").channel(Channels::Outputs, i),
                 self.noise.output_bias[i],
             )?;
         }
@@ -265,11 +265,11 @@ impl Mission {
 
     fn validate_metrics(&self) -> Result<(), SimError> {
         let m = &self.metrics;
-        for (q, name) in m.q.iter().zip(OUTPUT_NAMES) {
-            non_negative(&format!("metrics.q.{name}"), *q)?;
+        for (i, q) in m.q.iter().enumerate() {
+            non_negative(FieldPath::new("metrics.q").channel(Channels::Outputs, i), *q)?;
         }
         for (i, r) in m.r.iter().enumerate() {
-            non_negative(&format!("metrics.r[{i}]"), *r)?;
+            non_negative(FieldPath::new("metrics.r").channel(Channels::Inputs, i), *r)?;
         }
         positive("metrics.settling_band", m.settling_band)?;
         positive("metrics.swing_threshold", m.swing_threshold)?;
@@ -278,7 +278,7 @@ impl Mission {
                 // Infinite ends are fine (one-sided bounds); NaN or lo > hi are not.
                 if lo.is_nan() || hi.is_nan() || lo > hi {
                     return Err(SimError::field(
-                        format!("metrics.output_bounds.{}", OUTPUT_NAMES[i]),
+                        FieldPath::new("metrics.output_bounds").channel(Channels::Outputs, i),
                         "lo ≤ hi, neither NaN",
                         format!("({lo}, {hi})"),
                     ));
@@ -289,7 +289,7 @@ impl Mission {
     }
 }
 
-fn finite(field: &str, v: f64) -> Result<(), SimError> {
+fn finite(field: impl Into<FieldPath>, v: f64) -> Result<(), SimError> {
     if v.is_finite() {
         Ok(())
     } else {
@@ -297,7 +297,7 @@ fn finite(field: &str, v: f64) -> Result<(), SimError> {
     }
 }
 
-fn positive(field: &str, v: f64) -> Result<(), SimError> {
+fn positive(field: impl Into<FieldPath>, v: f64) -> Result<(), SimError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -305,7 +305,7 @@ fn positive(field: &str, v: f64) -> Result<(), SimError> {
     }
 }
 
-fn non_negative(field: &str, v: f64) -> Result<(), SimError> {
+fn non_negative(field: impl Into<FieldPath>, v: f64) -> Result<(), SimError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
@@ -320,7 +320,7 @@ mod tests {
 
     fn field_of(r: Result<(), SimError>) -> String {
         match r {
-            Err(SimError::InvalidField { field, .. }) => field,
+            Err(SimError::InvalidField { field, .. }) => field.to_string(),
             other => panic!("expected an invalid field, got {other:?}"),
         }
     }
@@ -393,7 +393,7 @@ mod tests {
             "noise.output_bias.psi",
         );
         check(&|m| m.metrics.q[2] = -1.0, 0.1, "metrics.q.z");
-        check(&|m| m.metrics.r[3] = f64::NAN, 0.1, "metrics.r[3]");
+        check(&|m| m.metrics.r[3] = f64::NAN, 0.1, "metrics.r.tau_phi");
         check(&|m| m.metrics.settling_band = 0.0, 0.1, "metrics.settling_band");
         check(&|m| m.metrics.swing_threshold = -0.01, 0.1, "metrics.swing_threshold");
         check(&|m| m.metrics.output_bounds[1] = Some((2.0, 1.0)), 0.1, "metrics.output_bounds.y");

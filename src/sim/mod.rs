@@ -19,6 +19,8 @@ use std::fmt::Display;
 
 use thiserror::Error;
 
+use crate::model::FieldPath;
+
 pub use disturbance::{
     cable_tension, derivative_with_force, derivative_with_forces, rk4_step_with_force,
     rk4_step_with_forces, rk4_step_with_forces_from, Dryden, Forces, Noise, Wind,
@@ -41,8 +43,8 @@ pub enum SimError {
     /// A mission field is invalid.
     #[error("invalid mission field `{field}`: expected {expected}, got {got}")]
     InvalidField {
-        /// Dotted path of the field, e.g. `reference.waypoints[2].time`.
-        field: String,
+        /// Where the field sits in the mission, e.g. `reference.waypoints[2].time`.
+        field: FieldPath,
         /// What was expected.
         expected: String,
         /// What was given.
@@ -63,7 +65,7 @@ pub enum SimError {
 
 impl SimError {
     /// An [`SimError::InvalidField`] from anything printable.
-    pub fn field(field: impl Into<String>, expected: impl Into<String>, got: impl Display) -> Self {
+    pub fn field(field: impl Into<FieldPath>, expected: impl Into<String>, got: impl Display) -> Self {
         SimError::InvalidField { field: field.into(), expected: expected.into(), got: got.to_string() }
     }
 }

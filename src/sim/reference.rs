@@ -1,6 +1,6 @@
 //! Output references over time: constant setpoints, piecewise-constant waypoints, sampled signals.
 
-use crate::model::{Output, NY, OUTPUT_NAMES};
+use crate::model::{Channels, FieldPath, Output, NY};
 
 use super::SimError;
 
@@ -77,7 +77,7 @@ impl Reference {
     /// sample spacing > 0. The error names the offending field (e.g. `reference.waypoints[2].time`).
     pub fn validate(&self) -> Result<(), SimError> {
         match self {
-            Reference::Setpoint(r) => check_output("reference.setpoint", r),
+            Reference::Setpoint(r) => check_output(FieldPath::new("reference.setpoint"), r),
             Reference::Waypoints(w) => {
                 if w.is_empty() {
                     return Err(SimError::field(
@@ -88,9 +88,9 @@ impl Reference {
                 }
                 let mut previous = f64::NEG_INFINITY;
                 for (i, (t, r)) in w.iter().enumerate() {
-                    let field = format!("reference.waypoints[{i}].time");
+                    let field = FieldPath::new("reference.waypoints").index(i).key("time");
                     if !t.is_finite() {
-                        return Err(SimError::field(field, "a finite time (s)", t));
+                        return Err(SimError::field(field.clone(), "a finite time (s)", t));
                     }
                     if *t < previous {
                         return Err(SimError::field(
@@ -100,7 +100,7 @@ impl Reference {
                         ));
                     }
                     previous = *t;
-                    check_output(&format!("reference.waypoints[{i}].output"), r)?;
+                    check_output(FieldPath::new("reference.waypoints").index(i).key("output"), r)?;
                 }
                 Ok(())
             }
@@ -119,7 +119,7 @@ impl Reference {
                     ));
                 }
                 for (i, r) in samples.iter().enumerate() {
-                    check_output(&format!("reference.samples[{i}]"), r)?;
+                    check_output(FieldPath::new("reference.samples").index(i), r)?;
                 }
                 Ok(())
             }
@@ -128,11 +128,11 @@ impl Reference {
 }
 
 /// Every entry of an output-sized vector must be finite; the error names the entry.
-fn check_output(prefix: &str, r: &Output) -> Result<(), SimError> {
+fn check_output(prefix: FieldPath, r: &Output) -> Result<(), SimError> {
     for i in 0..NY {
         if !r[i].is_finite() {
             return Err(SimError::field(
-                format!("{prefix}.{}", OUTPUT_NAMES[i]),
+                prefix.clone().channel(Channels::Outputs, i),
                 "a finite number",
                 r[i],
             ));
@@ -188,7 +188,7 @@ mod tests {
 
     fn field_of(e: SimError) -> String {
         match e {
-            SimError::InvalidField { field, .. } => field,
+            SimError::InvalidField { field, .. } => field.to_string(),
             other => panic!("unexpected {other:?}"),
         }
     }

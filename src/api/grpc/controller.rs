@@ -10,6 +10,7 @@ use tonic::{Code, Request, Response, Status, Streaming};
 
 use crate::api::metrics;
 use crate::doc::parse_mission;
+use crate::model::FieldPath;
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{Keep, MissionSpec, Service, ServiceError, SweepJobs};
 
@@ -391,7 +392,7 @@ impl Controller for ControllerService {
                     .enumerate()
                     .map(|(i, text)| {
                         parse_mission(mission_text(text))
-                            .map_err(|e| Fault::from_input(e).under(&format!("missions[{i}]")))
+                            .map_err(|e| Fault::from_input(e).under(&FieldPath::new("missions").index(i)))
                     })
                     .collect::<Result<Vec<_>, Fault>>()
             })
@@ -477,7 +478,7 @@ async fn drive_sweep(
                 // Named relative to the mission, as REST's failed items are (`duration`, or
                 // `mission` for the mission as a whole).
                 let e = crate::doc::InputError::from(e.clone());
-                let error = vec![pb::FieldError { field: e.path, description: e.message }];
+                let error = vec![pb::FieldError { field: e.path.indexed(), description: e.message }];
                 pb::SweepItem { index: i as u64, result: None, error }
             }
         };

@@ -11,7 +11,7 @@ use std::str::FromStr;
 use crate::doc::{
     BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc, ScenarioDoc,
 };
-use crate::model::{UnknownName, NY};
+use crate::model::{FieldPath, UnknownName, NY};
 use crate::mpc::Settings;
 use crate::service::{SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
 use crate::sim::{Metrics, MissionResult, Termination};
@@ -25,7 +25,7 @@ use super::status::Fault;
 
 /// A kind enum by its name (`"mpc-unconstrained"`), through the enum's own `FromStr` as the
 /// mission JSON reads it; an unset or empty string keeps the default.
-fn enum_name<T: FromStr<Err = UnknownName>>(field: &str, v: &Option<String>) -> Result<Option<T>, Fault> {
+fn enum_name<T: FromStr<Err = UnknownName>>(field: &'static str, v: &Option<String>) -> Result<Option<T>, Fault> {
     match v.as_deref() {
         None | Some("") => Ok(None),
         Some(s) => s.parse().map(Some).map_err(|e: UnknownName| Fault::invalid(field, e.to_string())),
@@ -39,7 +39,7 @@ fn list(v: Vec<f64>) -> Option<Vec<f64>> {
 
 /// One side of a bounds message: empty keeps the preset's; NaN and the infinity pointing the
 /// wrong way (a lower bound of +inf, an upper bound of -inf) are refused, naming the entry.
-fn side(path: &str, v: &[f64], lower: bool) -> Result<Option<Vec<Option<f64>>>, Fault> {
+fn side(path: FieldPath, v: &[f64], lower: bool) -> Result<Option<Vec<Option<f64>>>, Fault> {
     if v.is_empty() {
         return Ok(None);
     }
@@ -48,18 +48,18 @@ fn side(path: &str, v: &[f64], lower: bool) -> Result<Option<Vec<Option<f64>>>, 
         if x.is_nan() || wrong_infinity {
             let expected =
                 if lower { "a number or -inf (unbounded)" } else { "a number or +inf (unbounded)" };
-            return Err(Fault::invalid(format!("{path}[{i}]"), format!("expected {expected}, got {x}")));
+            return Err(Fault::invalid(path.index(i), format!("expected {expected}, got {x}")));
         }
     }
     // An infinite bound is the same as no bound: the domain stores "unbounded" as ±inf.
     Ok(Some(v.iter().map(|&x| x.is_finite().then_some(x)).collect()))
 }
 
-fn bounds(path: &str, b: &Option<pb::Bounds>) -> Result<Option<BoundsDoc>, Fault> {
+fn bounds(path: &'static str, b: &Option<pb::Bounds>) -> Result<Option<BoundsDoc>, Fault> {
     let Some(b) = b else { return Ok(None) };
     Ok(Some(BoundsDoc {
-        lower: side(&format!("{path}.lower"), &b.lower, true)?,
-        upper: side(&format!("{path}.upper"), &b.upper, false)?,
+        lower: side(FieldPath::new(path).key("lower"), &b.lower, true)?,
+        upper: side(FieldPath::new(path).key("upper"), &b.upper, false)?,
         soft: b.soft,
     }))
 }
@@ -81,28 +81,27 @@ fn params(p: &pb::PhysicalParams) -> ParamsDoc {
 /// The controller document a `ControllerConfig` describes (names as in the mission JSON, so
 /// the document's errors already carry the request's paths, `controller.…`).
 pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, Fault> {
-    let p = "controller";
     let constraints = match &c.constraints {
         None => None,
         Some(k) => Some(ConstraintsDoc {
-            outputs: bounds(&format!("{p}.constraints.outputs"), &k.outputs)?,
-            states: bounds(&format!("{p}.constraints.states"), &k.states)?,
-            inputs: bounds(&format!("{p}.constraints.inputs"), &k.inputs)?,
-            rates: bounds(&format!("{p}.constraints.rates"), &k.rates)?,
+            outputs: bounds("controller.constraints.outputs", &k.outputs)?,
+            states: bounds("controller.constraints.states", &k.states)?,
+            inputs: bounds("controller.constraints.inputs", &k.inputs)?,
+            rates: bounds("controller.constraints.rates", &k.rates)?,
         }),
     };
     Ok(ControllerDoc {
-        preset: enum_name(&format!("{p}.preset"), &c.preset)?,
-        kind: enum_name(&format!("{p}.kind"), &c.kind)?,
-        estimator: enum_name(&format!("{p}.estimator"), &c.estimator)?,
-        solver: enum_name(&format!("{p}.solver"), &c.solver)?,
+        preset: enum_name("controller.preset", &c.preset)?,
+        kind: enum_name("controller.kind", &c.kind)?,
+        estimator: enum_name("controller.estimator", &c.estimator)?,
+        solver: enum_name("controller.solver", &c.solver)?,
         ts: c.ts,
         ny: c.ny.map(|v| v as usize),
         nu: c.nu.map(|v| v as usize),
         q: list(c.q),
         r: list(c.r),
         params: c.params.as_ref().map(params),
-        coefficients: enum_name(&format!("{p}.coefficients"), &c.coefficients)?,
+        coefficients: enum_name("controller.coefficients", &c.coefficients)?,
         constraints,
         tightening: list(c.tightening),
         actuator_lag: list(c.actuator_lag),
@@ -125,7 +124,7 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
                 disturbance_states: k.disturbance_states,
                 disturbance: k.disturbance,
                 disturbance_scale: list(k.disturbance_scale),
-                prediction: enum_name(&format!("{p}.kalman.prediction"), &k.prediction)?,
+                prediction: enum_name("controller.kalman.prediction", &k.prediction)?,
             }),
         },
         max_iter: c.max_iter,

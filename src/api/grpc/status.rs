@@ -4,16 +4,18 @@ use tonic::{Code, Status};
 use tonic_types::{ErrorDetails, StatusExt};
 
 use crate::doc::{json_path, InputError};
+use crate::model::FieldPath;
 use crate::service::ServiceError;
 
 use super::pb;
 
-/// A refusal ready for the wire: its gRPC code, the request field at fault (dotted path from
-/// the request's root, empty when not about a field) and what is wrong.
+/// A refusal ready for the wire: its gRPC code, the request field at fault (in the request's
+/// names, from its root; the root when not about a field) and what is wrong. The field is
+/// rendered once, as the JSON path (channels by index), when the status is built.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Fault {
     pub code: Code,
-    pub field: String,
+    pub field: FieldPath,
     pub description: String,
     /// `(resource type, name)` of a missing resource, for `google.rpc.ResourceInfo`.
     resource: Option<(String, String)>,
@@ -21,7 +23,7 @@ pub(crate) struct Fault {
 
 impl Fault {
     /// `INVALID_ARGUMENT` about one field.
-    pub fn invalid(field: impl Into<String>, description: impl Into<String>) -> Self {
+    pub fn invalid(field: impl Into<FieldPath>, description: impl Into<String>) -> Self {
         Self {
             code: Code::InvalidArgument,
             field: field.into(),
@@ -38,7 +40,7 @@ impl Fault {
         } else {
             "expected the session's secret in the `x-session-secret` metadata (CreateSession returned it), got none"
         };
-        Self { code: Code::PermissionDenied, field: "secret".into(), description: description.into(), resource: None }
+        Self { code: Code::PermissionDenied, field: FieldPath::new("secret"), description: description.into(), resource: None }
     }
 
     /// The fault `e` is, with a refused secret's message telling a missing secret from a wrong one.
@@ -52,7 +54,7 @@ impl Fault {
     /// A mission document's error; its path is relative to the document (already the JSON
     /// path), `mission` meaning the document itself.
     pub fn from_input(e: InputError) -> Self {
-        let field = if e.path == "mission" { String::new() } else { e.path };
+        let field = if e.path == "mission" { FieldPath::root() } else { e.path };
         Self::invalid(field, e.message)
     }
 
@@ -60,15 +62,14 @@ impl Fault {
     /// translated from the domain's names to the document's (`controller.q.alpha` →
     /// `controller.q[6]`), which are also the protobuf's. Internal detail is logged, not sent.
     pub fn from_service(e: &ServiceError) -> Self {
-        let field = e.field();
+        let field = json_path(&e.field());
         match e {
             ServiceError::InvalidArgument { .. } | ServiceError::Controller(_) | ServiceError::Mission(_) => {
-                let field = if field.is_empty() { field } else { json_path(&field) };
                 Self::invalid(field, e.reason())
             }
             ServiceError::NotFound { what, id } => Self {
                 code: Code::NotFound,
-                field: if *what == "session" { "session_id".into() } else { "id".into() },
+                field: FieldPath::new(if *what == "session" { "session_id" } else { "id" }),
                 description: e.to_string(),
                 resource: Some((what.to_string(), id.clone())),
             },
@@ -77,7 +78,7 @@ impl Fault {
             }
             ServiceError::ResourceExhausted { .. } => Self {
                 code: Code::ResourceExhausted,
-                field: String::new(),
+                field: FieldPath::root(),
                 description: e.to_string(),
                 resource: None,
             },
@@ -87,7 +88,7 @@ impl Fault {
                 tracing::warn!(detail = %detail, "session store unavailable answering a gRPC call");
                 Self {
                     code: Code::Unavailable,
-                    field: String::new(),
+                    field: FieldPath::root(),
                     description: "the session store could not record the change; nothing was changed, retry the call"
                         .into(),
                     resource: None,
@@ -95,7 +96,7 @@ impl Fault {
             }
             ServiceError::Cancelled => Self {
                 code: Code::Cancelled,
-                field: String::new(),
+                field: FieldPath::root(),
                 description: e.to_string(),
                 resource: None,
             },
@@ -103,7 +104,7 @@ impl Fault {
                 tracing::error!(detail = %detail, "internal error in a gRPC call");
                 Self {
                     code: Code::Internal,
-                    field: String::new(),
+                    field: FieldPath::root(),
                     description: "internal error".into(),
                     resource: None,
                 }
@@ -113,17 +114,16 @@ impl Fault {
 
     /// Re-roots the field under `prefix` (a document nested in a request field): an empty field
     /// becomes `prefix` itself.
-    pub fn under(mut self, prefix: &str) -> Self {
-        self.field =
-            if self.field.is_empty() { prefix.to_string() } else { format!("{prefix}.{}", self.field) };
+    pub fn under(mut self, prefix: &FieldPath) -> Self {
+        self.field = self.field.under(prefix);
         self
     }
 
     /// Names a fault about a nested document as a whole `name` (the request field holding
     /// it); a fault about a field inside keeps the document's path, as REST names it.
-    pub fn or_named(mut self, name: &str) -> Self {
+    pub fn or_named(mut self, name: &'static str) -> Self {
         if self.field.is_empty() {
-            self.field = name.to_string();
+            self.field = FieldPath::new(name);
         }
         self
     }
@@ -132,7 +132,7 @@ impl Fault {
         if self.field.is_empty() {
             self.description.clone()
         } else {
-            format!("{}: {}", self.field, self.description)
+            format!("{}: {}", self.field.indexed(), self.description)
         }
     }
 
@@ -143,18 +143,18 @@ impl Fault {
         let mut details = ErrorDetails::new();
         match self.code {
             Code::InvalidArgument => {
-                details.add_bad_request_violation(self.field.clone(), self.description.clone());
+                details.add_bad_request_violation(self.field.indexed(), self.description.clone());
             }
             Code::PermissionDenied if !self.field.is_empty() => {
-                details.add_bad_request_violation(self.field.clone(), self.description.clone());
+                details.add_bad_request_violation(self.field.indexed(), self.description.clone());
             }
             Code::FailedPrecondition => {
                 details.add_precondition_failure_violation(
                     "STEP_INDEX",
-                    self.field.clone(),
+                    self.field.indexed(),
                     self.description.clone(),
                 );
-                details.add_bad_request_violation(self.field.clone(), self.description.clone());
+                details.add_bad_request_violation(self.field.indexed(), self.description.clone());
             }
             _ => {}
         }
@@ -173,7 +173,7 @@ impl Fault {
 
     /// The in-band form, for a step refused inside a stream.
     pub fn field_errors(&self) -> Vec<pb::FieldError> {
-        vec![pb::FieldError { field: self.field.clone(), description: self.description.clone() }]
+        vec![pb::FieldError { field: self.field.indexed(), description: self.description.clone() }]
     }
 }
 
@@ -214,10 +214,10 @@ mod tests {
 
     #[test]
     fn controller_fields_use_the_document_names() {
-        let e = ServiceError::Controller(MpcError::invalid("q.alpha", "a finite weight >= 0", f64::NAN));
+        let e = ServiceError::Controller(MpcError::invalid(FieldPath::new("q").channel(crate::model::Channels::Outputs, 6), "a finite weight >= 0", f64::NAN));
         let f = Fault::from_service(&e);
         assert_eq!(f.code, Code::InvalidArgument);
-        assert_eq!(f.field, "controller.q[6]");
+        assert_eq!(f.field.indexed(), "controller.q[6]");
         let s = f.into_status();
         let v = s.get_details_bad_request().unwrap().field_violations;
         assert_eq!(v[0].field, "controller.q[6]");
@@ -261,9 +261,9 @@ mod tests {
 
     #[test]
     fn rerooting() {
-        assert_eq!(Fault::invalid("", "x").under("mission_json").field, "mission_json");
+        assert_eq!(Fault::invalid(FieldPath::root(), "x").under(&FieldPath::new("mission_json")).field, "mission_json");
         assert_eq!(
-            Fault::invalid("controller.ny", "x").under("mission_json").field,
+            Fault::invalid("controller.ny", "x").under(&FieldPath::new("mission_json")).field,
             "mission_json.controller.ny"
         );
     }

@@ -418,7 +418,7 @@ pub(crate) fn sweep_item(
             let e = crate::doc::InputError::from(e.clone());
             SweepItemDto::Failed(MissionFailure {
                 index,
-                error: super::problem::FieldViolation { field: e.path, message: e.message },
+                error: super::problem::FieldViolation { field: e.path.indexed(), message: e.message },
             })
         }
     }

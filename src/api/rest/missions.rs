@@ -10,6 +10,7 @@ use crate::doc::{
     compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc,
     InputError, ResultDoc,
 };
+use crate::model::FieldPath;
 use crate::service::{Keep, MissionSpec};
 
 use super::dto::{sweep_item, SweepRequest, SweepStarted, SweepStatusDto};
@@ -225,13 +226,10 @@ fn expand_grid(base: Value, grid: Map<String, Value>, max: usize) -> Result<Vec<
             set_path(&mut doc, steps, values[j].clone()).map_err(|m| ApiError::invalid(format!("grid.{key}"), m))?;
         }
         let spec = parse_mission_value(doc).map_err(|e: InputError| {
-            match axes
-                .iter()
-                .zip(&picks)
-                .find(|((key, _, _), _)| e.path == *key || e.path.starts_with(&format!("{key}[")))
-            {
+            let at = e.path.indexed();
+            match axes.iter().zip(&picks).find(|((key, _, _), _)| at == *key || at.starts_with(&format!("{key}["))) {
                 Some(((key, _, _), j)) => ApiError::invalid(format!("grid.{key}[{j}]"), e.message),
-                None => ApiError::from_input_at("base.", e),
+                None => ApiError::from_input_at(&FieldPath::new("base"), e),
             }
         })?;
         specs.push(spec);
@@ -253,7 +251,7 @@ fn sweep_specs(body: SweepRequest, max: usize) -> Result<Vec<MissionSpec>, ApiEr
                 .into_iter()
                 .enumerate()
                 .map(|(i, doc)| {
-                    parse_mission_value(doc).map_err(|e| ApiError::from_input_at(&format!("missions[{i}]."), e))
+                    parse_mission_value(doc).map_err(|e| ApiError::from_input_at(&FieldPath::new("missions").index(i), e))
                 })
                 .collect()
         }

@@ -36,6 +36,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::doc::{json_path, InputError, Strict};
+use crate::model::FieldPath;
 use crate::service::ServiceError;
 use crate::sim::SimError;
 
@@ -279,24 +280,23 @@ impl ApiError {
 
     /// 422 from a mission document's error (its path is already the document's).
     pub fn from_input(e: InputError) -> Self {
-        let (field, message) = locate_missing(&e.path, e.message);
+        let (field, message) = locate_missing(&e.path.indexed(), e.message);
         Self::invalid(if field == "mission" { "body".to_string() } else { field }, message)
     }
 
-    /// A mission-document error, located under `prefix` (`missions[2].`, `base.`).
-    pub fn from_input_at(prefix: &str, e: InputError) -> Self {
-        let (field, message) = locate_missing(&e.path, e.message);
-        let path =
-            if field == "mission" { prefix.trim_end_matches('.').to_string() } else { format!("{prefix}{field}") };
-        Self::invalid(path, message)
+    /// A mission-document error, located under `prefix` (`missions[2]`, `base`).
+    pub fn from_input_at(prefix: &FieldPath, e: InputError) -> Self {
+        let at = if e.path == "mission" { prefix.clone() } else { e.path.under(prefix) };
+        let (field, message) = locate_missing(&at.indexed(), e.message);
+        Self::invalid(field, message)
     }
 }
 
 impl From<ServiceError> for ApiError {
     fn from(e: ServiceError) -> Self {
-        let field = e.field();
+        let field = json_path(&e.field());
         // The service names channels (`controller.q.alpha`); the body has arrays (`controller.q[6]`).
-        let path = if field.is_empty() { "body".to_string() } else { json_path(&field) };
+        let path = if field.is_empty() { "body".to_string() } else { field.indexed() };
         match &e {
             ServiceError::InvalidArgument { .. }
             | ServiceError::Controller(_)
