@@ -36,6 +36,14 @@ pub(super) fn path_for(store: &Path) -> PathBuf {
     PathBuf::from(name)
 }
 
+/// Where a journal goes while its changes are being committed, so that changes made meanwhile
+/// go to a fresh one: `<store>.log.old`. A start replays it before the journal.
+pub(super) fn old_path_for(store: &Path) -> PathBuf {
+    let mut name = path_for(store).into_os_string();
+    name.push(".old");
+    PathBuf::from(name)
+}
+
 /// What a journal held when it was read.
 #[derive(Debug, Default, PartialEq)]
 pub(super) struct Contents {
@@ -108,10 +116,6 @@ impl Journal {
         self.file.write_all(frame)
     }
 
-    /// Empties the journal (its batches are in the store now).
-    pub(super) fn clear(&mut self) -> std::io::Result<()> {
-        self.file.set_len(0)
-    }
 }
 
 #[cfg(test)]
@@ -125,7 +129,7 @@ mod tests {
     }
 
     #[test]
-    fn batches_come_back_in_order_and_a_cleared_journal_is_empty() {
+    fn batches_come_back_in_order() {
         let path = temp("order");
         assert_eq!(read(&path).unwrap(), Contents::default(), "a missing journal holds nothing");
         let mut j = Journal::open(&path).unwrap();
@@ -135,9 +139,6 @@ mod tests {
         let got = read(&path).unwrap();
         assert_eq!(got.batches, vec![b"first".to_vec(), vec![], b"third batch".to_vec()]);
         assert_eq!(got.dropped, 0);
-        j.clear().unwrap();
-        j.append(&frame(b"after").unwrap()).unwrap();
-        assert_eq!(read(&path).unwrap().batches, vec![b"after".to_vec()], "appends go to the start of a cleared journal");
         let _ = std::fs::remove_file(&path);
     }
 

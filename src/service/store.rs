@@ -6,9 +6,10 @@
 //!   beside the file (`<file>.log`) in one `write`, under one lock, and then acknowledges it.
 //!   Once written, the change is the kernel's: it survives the server's own death (`kill -9`, a
 //!   panic, the OOM killer) without an fsync. Every [`CHECKPOINT_INTERVAL`] (and at a clean
-//!   stop) the writer thread commits the journalled changes to redb in one fsync'd transaction
-//!   and empties the journal; a start replays whatever the journal still holds first. A power
-//!   cut or a kernel crash can lose the changes of the last interval.
+//!   stop) the writer thread sets the journal aside (`<file>.log.old`; new changes go to a fresh
+//!   journal meanwhile), commits its changes to redb in one fsync'd transaction, and removes
+//!   it; a start replays whatever the journals still hold first. A power cut or a kernel crash
+//!   can lose the changes of the last interval.
 //! - [`Durability::Power`]: the writer commits whatever has queued up in one fsync'd redb
 //!   transaction (group commit) before acknowledging it, so a reply the client sees is on the
 //!   disk, and many sessions stepping at once share one fsync instead of paying one each.
@@ -380,7 +381,7 @@ impl Store {
         })();
         init.map_err(|e| err(e.to_string()))?;
         let log = journal::path_for(path);
-        let replayed = Self::replay(&db, &log).map_err(|e| err(format!("journal {}: {e}", log.display())))?;
+        let replayed = Self::replay(&db, path).map_err(|e| err(format!("journal {}: {e}", log.display())))?;
         if replayed > 0 {
             tracing::info!(path = %log.display(), changes = replayed, "session store journal replayed");
         }
@@ -390,7 +391,7 @@ impl Store {
                 let journal = restrict_to_owner(&log)
                     .and_then(|()| Journal::open(&log))
                     .map_err(|e| err(format!("cannot open its journal {}: {e}", log.display())))?;
-                let log = Log { journal, pending: Vec::new(), since: Instant::now(), closed: false };
+                let log = Log { journal, pending: Vec::new(), since: Instant::now(), closed: false, backlog: false };
                 Some(Arc::new((Mutex::new(log), Condvar::new())))
             }
             Durability::Power => None,
@@ -406,7 +407,7 @@ impl Store {
         let writer = std::thread::Builder::new()
             .name("session-store".into())
             .spawn({
-                let writer = Writer { db: Some(db), path: path.to_path_buf(), health: health.clone() };
+                let writer = Writer { db: Some(db), path: path.to_path_buf(), health: health.clone(), taken: Vec::new() };
                 let shared = shared.clone();
                 move || match shared {
                     Some(log) => checkpoint_loop(writer, log),
@@ -420,25 +421,29 @@ impl Store {
         Ok((store, sessions, bad))
     }
 
-    /// Commits the changes of the journal at `log` to the file, then empties it; returns how
-    /// many there were. A torn last batch (the server died while writing it) was never
-    /// acknowledged and is left out, with a warning.
-    fn replay(db: &Database, log: &Path) -> Result<usize, String> {
-        let contents = journal::read(log).map_err(|e| e.to_string())?;
-        if contents.dropped > 0 {
-            tracing::warn!(
-                path = %log.display(),
-                bytes = contents.dropped,
-                "session store journal ends in a torn or damaged batch; it was never acknowledged and is left out"
-            );
-        }
-        if contents.batches.is_empty() && contents.dropped == 0 {
-            return Ok(0);
+    /// Commits the changes of the store's journals (`<file>.log.old`, which a checkpoint was
+    /// committing, then `<file>.log`) to the file, then removes the old one and empties the
+    /// other; returns how many changes there were. A torn last batch (the server died while
+    /// writing it) was never acknowledged and is left out, with a warning.
+    fn replay(db: &Database, store: &Path) -> Result<usize, String> {
+        let (old, log) = (journal::old_path_for(store), journal::path_for(store));
+        let mut batches = Vec::new();
+        for path in [&old, &log] {
+            let contents = journal::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            if contents.dropped > 0 {
+                tracing::warn!(
+                    path = %path.display(),
+                    bytes = contents.dropped,
+                    "session store journal ends in a torn or damaged batch; it was never acknowledged and is left out"
+                );
+            }
+            batches.extend(contents.batches);
         }
         let mut changes = Vec::new();
-        for body in &contents.batches {
-            let batch: Vec<Change> =
-                postcard::from_bytes(body).map_err(|e| {
+        for body in &batches {
+            let batch: Vec<Change> = postcard::take_from_bytes(body)
+                .and_then(|(batch, rest)| if rest.is_empty() { Ok(batch) } else { Err(postcard::Error::DeserializeBadEncoding) })
+                .map_err(|e| {
                     format!(
                         "a batch passes its integrity check but cannot be decoded ({e}): was it written by another \
                          version of payload-mpc? Start that version on the store once (it commits the journal), or \
@@ -447,8 +452,16 @@ impl Store {
                 })?;
             changes.extend(batch);
         }
-        commit(db, &changes).map_err(|e| format!("cannot commit its changes: {e}"))?;
-        std::fs::OpenOptions::new().write(true).open(log).and_then(|f| f.set_len(0)).map_err(|e| e.to_string())?;
+        if !changes.is_empty() {
+            commit(db, &changes).map_err(|e| format!("cannot commit its changes: {e}"))?;
+        }
+        if log.exists() {
+            std::fs::OpenOptions::new().write(true).open(&log).and_then(|f| f.set_len(0)).map_err(|e| e.to_string())?;
+        }
+        match std::fs::remove_file(&old) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(format!("{}: {e}", old.display())),
+            _ => {}
+        }
         Ok(changes.len())
     }
 
@@ -641,6 +654,8 @@ struct Log {
     since: Instant,
     /// The store is closed: appends are refused, and the writer checkpoints and stops.
     closed: bool,
+    /// Changes taken out for a checkpoint are not committed yet (their commit failed).
+    backlog: bool,
 }
 
 /// A [`Log`] and the condition its writer waits on (a close, a full log, a failed append).
@@ -656,6 +671,9 @@ struct Writer {
     db: Option<Database>,
     path: PathBuf,
     health: Arc<Health>,
+    /// Changes a checkpoint took out of the journal (now `<file>.log.old`), in order, until
+    /// they are committed ([`Durability::Process`]).
+    taken: Vec<Change>,
 }
 
 impl Writer {
@@ -691,14 +709,40 @@ impl Writer {
         outcome
     }
 
-    /// Commits the pending changes of `log` and empties its journal.
-    fn checkpoint(&mut self, log: &mut Log) -> Result<(), String> {
-        self.commit(&log.pending)?;
-        log.pending.clear();
-        // Were this to fail, the journal would replay changes already committed at the next
+    /// Takes the pending changes out of `log` for a checkpoint: their journal becomes
+    /// `<file>.log.old`, and the changes after them go to a fresh journal, so appends need not
+    /// wait for the commit. Called with the log's lock held.
+    fn take(&mut self, log: &mut Log) -> Result<(), String> {
+        let (current, old) = (journal::path_for(&self.path), journal::old_path_for(&self.path));
+        std::fs::rename(&current, &old).map_err(|e| format!("cannot set the journal aside for a checkpoint: {e}"))?;
+        let fresh = restrict_to_owner(&current).and_then(|()| Journal::open(&current));
+        match fresh {
+            Ok(j) => log.journal = j,
+            Err(e) => {
+                let _ = std::fs::rename(&old, &current);
+                return Err(format!("cannot start a new journal: {e}"));
+            }
+        }
+        self.taken.append(&mut log.pending);
+        log.backlog = true;
+        Ok(())
+    }
+
+    /// Commits the changes taken out by [`take`](Self::take) and removes their journal; with
+    /// none taken, a probe (an empty commit). Called without the log's lock.
+    fn commit_taken(&mut self) -> Result<(), String> {
+        let taken = std::mem::take(&mut self.taken);
+        if let Err(e) = self.commit(&taken) {
+            self.taken = taken;
+            return Err(e);
+        }
+        // Were this to fail, the old journal would replay changes already committed at the next
         // start, which is harmless: every change sets or removes whole records.
-        if let Err(e) = log.journal.clear() {
-            tracing::warn!(error = %e, "session store journal cannot be emptied; it is replayed at the next start");
+        match std::fs::remove_file(journal::old_path_for(&self.path)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                tracing::warn!(error = %e, "session store's old journal cannot be removed; it is replayed at the next start");
+            }
+            _ => {}
         }
         Ok(())
     }
@@ -756,8 +800,20 @@ fn checkpoint_loop(mut w: Writer, log: SharedLog) {
             && !log.pending.is_empty()
             && (log.since.elapsed() >= CHECKPOINT_INTERVAL || log.pending.len() >= MAX_PENDING);
         if due || probe_due {
-            let _ = w.checkpoint(&mut log);
             probe_due = false;
+            // Take the changes under the lock; commit them (an fsync) without it, so steps
+            // keep appending meanwhile. Changes still taken from a failed try go first.
+            if w.taken.is_empty() && !log.pending.is_empty() {
+                if let Err(e) = w.take(&mut log) {
+                    tracing::error!(error = %e, "session store checkpoint failed");
+                    w.health.writable.store(false, Ordering::SeqCst);
+                    continue;
+                }
+            }
+            drop(log);
+            let committed = w.commit_taken().is_ok();
+            log = lock.lock().unwrap_or_else(|p| p.into_inner());
+            log.backlog = !committed;
             continue;
         }
         let wait = if !writable {
@@ -776,7 +832,8 @@ fn checkpoint_loop(mut w: Writer, log: SharedLog) {
     if w.health.crash.load(Ordering::SeqCst) {
         return;
     }
-    if w.checkpoint(&mut log).is_ok() {
+    w.taken.append(&mut log.pending);
+    if w.commit_taken().is_ok() {
         let _ = std::fs::remove_file(journal::path_for(&w.path));
     }
 }
@@ -793,7 +850,7 @@ fn append(log: &SharedLog, health: &Health, change: Change) -> Result<(), String
     if log.closed {
         return Err("the store is closed".into());
     }
-    if !health.writable.load(Ordering::SeqCst) && !log.pending.is_empty() {
+    if !health.writable.load(Ordering::SeqCst) && (log.backlog || !log.pending.is_empty()) {
         return Err("the session store cannot commit its journal (the disk is full or failing?)".into());
     }
     let written = health.injected().map_err(|e| e.to_string()).and_then(|()| {
@@ -1453,6 +1510,30 @@ mod tests {
     }
 
     #[test]
+    fn a_journal_set_aside_by_a_checkpoint_is_replayed_before_the_new_one() {
+        let path = temp("set-aside");
+        let (log, old) = (journal::path_for(&path), journal::old_path_for(&path));
+        let (store, _) = open_as(&path, Durability::Process);
+        let mut want = some_changes(&store);
+        store.crash();
+        // Killed during a checkpoint: its changes' journal set aside, one more step in the new one.
+        std::fs::rename(&log, &old).unwrap();
+        let later = Change::Put {
+            id: "a".into(),
+            config: None,
+            state: sealed("state", "a", encode(&state(6)).unwrap()),
+            replies: Replies::Add { k: 5, reply: sealed("replies", &reply_key("a", 5), encode(&reply(5)).unwrap()), forget: Some(3) },
+        };
+        let body = postcard::to_stdvec(&vec![later]).unwrap();
+        Journal::open(&log).unwrap().append(&journal::frame(&body).unwrap()).unwrap();
+        want[0].state = state(6);
+        want[0].replies = vec![reply(4), reply(5)];
+        assert_eq!(sorted(Store::open(&path).unwrap().1), want, "the old journal first, then the new one");
+        assert!(!old.exists() && !log.exists(), "both journals are gone after a replay and a clean stop");
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
     fn a_torn_last_batch_is_left_out_and_the_rest_replayed() {
         let path = temp("torn");
         let log = journal::path_for(&path);
@@ -1475,7 +1556,9 @@ mod tests {
         let (store, _) = open_as(&path, Durability::Process);
         let want = some_changes(&store);
         let start = Instant::now();
-        while std::fs::metadata(&log).unwrap().len() > 0 {
+        let old = journal::old_path_for(&path);
+        // Done: the changes' journal was set aside, committed and removed; a fresh one is empty.
+        while std::fs::metadata(&log).map_or(true, |m| m.len() > 0) || old.exists() {
             assert!(start.elapsed() < CHECKPOINT_INTERVAL * 10, "no checkpoint after {:?}", start.elapsed());
             std::thread::sleep(Duration::from_millis(20));
         }
