@@ -195,26 +195,20 @@ pub struct ServeArgs {
     /// fsync'd within a second, so a power cut or kernel crash can lose the last second.
     /// `power`: a power cut too; it is fsync'd before the reply (slower: one fsync per batch of
     /// steps).
-    #[arg(long, env = "PAYLOAD_MPC_DURABILITY", value_enum, default_value_t = DurabilityArg::Process, conflicts_with = "ephemeral")]
-    pub durability: DurabilityArg,
+    #[arg(
+        long,
+        env = "PAYLOAD_MPC_DURABILITY",
+        value_name = "process|power",
+        default_value = "process",
+        value_parser = durability,
+        conflicts_with = "ephemeral"
+    )]
+    pub durability: service::Durability,
 }
 
-/// `serve --durability`: what an acknowledged change survives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum DurabilityArg {
-    /// The server process's death (`kill -9`): journal written before the reply, fsync'd within 1 s.
-    Process,
-    /// A power cut: fsync'd before the reply.
-    Power,
-}
-
-impl From<DurabilityArg> for service::Durability {
-    fn from(d: DurabilityArg) -> Self {
-        match d {
-            DurabilityArg::Process => Self::Process,
-            DurabilityArg::Power => Self::Power,
-        }
-    }
+/// `--durability`, by the policy's own names.
+fn durability(s: &str) -> Result<service::Durability, String> {
+    s.parse().map_err(|e: payload_mpc::model::UnknownName| e.to_string())
 }
 
 /// How the server logs (the level comes from `RUST_LOG`, default `info`).
@@ -550,7 +544,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
     let (service, set_aside) = if args.ephemeral {
         (Service::with_clock(limits, work, server::TokioClock), 0)
     } else {
-        let options = service::StoreOptions { recover: args.store_recover, durability: args.durability.into() };
+        let options = service::StoreOptions { recover: args.store_recover, durability: args.durability };
         let (service, set_aside) =
             Service::durable_with(limits, work, server::TokioClock, &args.store, options).map_err(store_failure)?;
         for q in &set_aside {
@@ -559,7 +553,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
         (service, set_aside.len())
     };
     let store = if args.ephemeral { "memory (--ephemeral)".to_string() } else { args.store.display().to_string() };
-    let durability = if args.ephemeral { "none" } else { service::Durability::from(args.durability).name() };
+    let durability = if args.ephemeral { "none" } else { args.durability.name() };
     let restored = service.sessions.len();
     let service = match &args.instance {
         Some(name) => service.with_instance(name).map_err(|e| Failure::Input(format!("--instance: {}", e.reason())))?,

@@ -120,7 +120,7 @@ pub(crate) fn mib(bytes: usize) -> f64 {
 
 /// Refuses `settings` whose design would take more than `limit` bytes, from the size estimate
 /// ([`Settings::design_bytes`]), before anything is built. The error names the horizon that
-/// makes it large (`{prefix}controller.nu`, or `.ny`) and the budget.
+/// makes it large (`controller.nu`, or `.ny`, under `at`) and the budget.
 pub(crate) fn check_design(settings: &Settings, limit: usize, at: &FieldPath) -> Result<(), ServiceError> {
     let bytes = settings.design_bytes();
     if bytes <= limit {

@@ -82,15 +82,7 @@ pub enum Durability {
     Power,
 }
 
-impl Durability {
-    /// Its name on the command line: `process` or `power`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Process => "process",
-            Self::Power => "power",
-        }
-    }
-}
+crate::model::names!(Durability { Process => "process", Power => "power" });
 
 /// How a store is opened.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
