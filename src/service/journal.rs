@@ -44,6 +44,14 @@ pub(super) fn old_path_for(store: &Path) -> PathBuf {
     PathBuf::from(name)
 }
 
+/// Removes the journal at `path`; one that is not there is already removed.
+pub(super) fn remove(path: &Path) -> std::io::Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        other => other,
+    }
+}
+
 /// What a journal held when it was read.
 #[derive(Debug, Default, PartialEq)]
 pub(super) struct Contents {

@@ -450,10 +450,7 @@ impl Store {
         if log.exists() {
             std::fs::OpenOptions::new().write(true).open(&log).and_then(|f| f.set_len(0)).map_err(|e| e.to_string())?;
         }
-        match std::fs::remove_file(&old) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(format!("{}: {e}", old.display())),
-            _ => {}
-        }
+        journal::remove(&old).map_err(|e| format!("{}: {e}", old.display()))?;
         Ok(changes.len())
     }
 
@@ -730,11 +727,8 @@ impl Writer {
         }
         // Were this to fail, the old journal would replay changes already committed at the next
         // start, which is harmless: every change sets or removes whole records.
-        match std::fs::remove_file(journal::old_path_for(&self.path)) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                tracing::warn!(error = %e, "session store's old journal cannot be removed; it is replayed at the next start");
-            }
-            _ => {}
+        if let Err(e) = journal::remove(&journal::old_path_for(&self.path)) {
+            tracing::warn!(error = %e, "session store's old journal cannot be removed; it is replayed at the next start");
         }
         Ok(())
     }
@@ -1523,6 +1517,23 @@ mod tests {
         assert_eq!(sorted(Store::open(&path).unwrap().1), want, "the old journal first, then the new one");
         assert!(!old.exists() && !log.exists(), "both journals are gone after a replay and a clean stop");
         let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_batch_that_passes_its_tag_but_does_not_decode_whole_is_refused_naming_the_journal() {
+        let path = temp("undecodable");
+        let log = journal::path_for(&path);
+        drop(Store::open(&path).unwrap());
+        // One change and a byte after it: a batch written by another layout, not a torn one.
+        let change = Change::Remove { id: "a".into() };
+        let mut body = postcard::to_stdvec(&vec![change]).unwrap();
+        body.push(0);
+        Journal::open(&log).unwrap().append(&journal::frame(&body).unwrap()).unwrap();
+        let e = Store::open(&path).unwrap_err();
+        assert!(e.reason.contains("cannot be decoded") && e.reason.contains(&log.display().to_string()), "{e}");
+        assert!(std::fs::metadata(&log).unwrap().len() > 0, "a refused journal is left as it was");
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_file(&log);
     }
 
     #[test]
