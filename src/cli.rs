@@ -11,6 +11,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+mod sweep;
+
 use payload_mpc::doc::{self, CompareDoc, ResultDoc};
 use payload_mpc::mpc::ControllerKind;
 use payload_mpc::service::{self, MissionSpec};
@@ -44,6 +46,15 @@ pub enum Command {
     /// them; docs/robustness.md) for each estimator asked for. Exit 0 when it ran, whatever
     /// the verdicts; `--strict` makes a failed case exit 3.
     Suite(SuiteArgs),
+    /// Fly a sweep, or one shard of it, and write one record per mission (NDJSON or CSV).
+    ///
+    /// The file is the body of `POST /v1/sweeps` (`missions`, or `base` with `grid`; `repeat`
+    /// flies each with consecutive seeds). `--shard I/N` flies every N-th mission from I, so N
+    /// machines (a Slurm array, a Kubernetes Indexed Job; docs/deploy.md) share a sweep.
+    Sweep(sweep::SweepArgs),
+    /// Put the records of a sweep's shards back together (byte for byte what one process
+    /// writes), or summarise a sweep: terminations and statistics of every metric.
+    Merge(sweep::MergeArgs),
 }
 
 /// The suites `payload-mpc suite` knows.
@@ -262,6 +273,8 @@ enum Failure {
     Output(String),
     /// `--strict` and some case failed: exit 3 (the output was written).
     Verdict,
+    /// Standard output was closed by its reader (`| head`): stop, exit 0.
+    Closed,
 }
 
 /// Parses the arguments, runs the command and returns its exit code.
@@ -278,6 +291,7 @@ pub fn main() -> ExitCode {
             ExitCode::from(1)
         }
         Err(Failure::Verdict) => ExitCode::from(3),
+        Err(Failure::Closed) => ExitCode::SUCCESS,
     }
 }
 
@@ -286,6 +300,8 @@ fn run(cli: &Cli) -> Result<(), Failure> {
         Command::Mission(args) => mission(args),
         Command::Serve(args) => serve(args),
         Command::Suite(args) => suite(args),
+        Command::Sweep(args) => sweep::sweep(args),
+        Command::Merge(args) => sweep::merge(args),
     }
 }
 

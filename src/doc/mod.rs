@@ -11,7 +11,8 @@
 //! - `reference`: setpoint, waypoints or a sampled trajectory;
 //! - `path`: field paths, the error that names one, domain names translated to them;
 //! - `strict`: objects only, kind enums by name;
-//! - `result`, `csv`, `svg`: results as JSON, CSV and figures.
+//! - `result`, `csv`, `svg`: results as JSON, CSV and figures;
+//! - `sweep`: a sweep's missions by index and by shard, its records and their summary.
 
 mod controller;
 mod csv;
@@ -21,6 +22,7 @@ mod reference;
 mod result;
 mod strict;
 mod svg;
+mod sweep;
 
 pub use controller::{
     session_config, BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ScenarioDoc,
@@ -39,3 +41,7 @@ pub use result::{
 };
 pub(crate) use strict::{object, Strict};
 pub use svg::{compare_svg, mission_svg, SvgError};
+pub use sweep::{
+    csv_columns, csv_row, metric_names, sweep_record, MergeError, Merger, MetricSummary, Shard, Summarizer, SweepHeader,
+    SweepPlan, SweepSummary, SWEEP_FORMAT,
+};

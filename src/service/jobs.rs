@@ -62,6 +62,14 @@ pub enum Keep {
     Trajectories,
 }
 
+/// What `keep` does to a result, as a function.
+pub(super) fn keeper(keep: Keep) -> &'static (dyn Fn(MissionResult) -> MissionResult + Sync) {
+    match keep {
+        Keep::Summary => &summary_only,
+        Keep::Trajectories => &|r| r,
+    }
+}
+
 /// `r` without its trajectory and samples ([`Keep::Summary`]).
 fn summary_only(mut r: MissionResult) -> MissionResult {
     r.trajectory = crate::sim::Trajectory::default();
@@ -504,10 +512,7 @@ fn run_sweep_cancellable(
     keep: Keep,
     pools: &Pools,
 ) -> Vec<Result<MissionResult, ServiceError>> {
-    let keep: &(dyn Fn(MissionResult) -> MissionResult + Sync) = match keep {
-        Keep::Summary => &summary_only,
-        Keep::Trajectories => &|r| r,
-    };
+    let keep = keeper(keep);
     // Missions are short (milliseconds), so checking between chunks is prompt enough (for
     // cancellation and for giving a core back to steps) and keeps run_sweep's own parallel
     // scheduling.

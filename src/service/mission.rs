@@ -101,6 +101,17 @@ pub fn run_sweep(
     run_sweep_on(specs, progress, &DesignCache::new(), &|r| r)
 }
 
+/// [`run_sweep`] keeping what `keep` says of each result as its mission finishes, with the
+/// designs of `designs` (a sweep flown in chunks passes one cache to every chunk).
+pub fn run_sweep_kept(
+    specs: &[MissionSpec],
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+    designs: &DesignCache,
+    keep: super::Keep,
+) -> Vec<Result<MissionResult, ServiceError>> {
+    run_sweep_on(specs, progress, designs, super::jobs::keeper(keep))
+}
+
 /// [`run_sweep`] with the designs of `designs` (a sweep run in chunks keeps one cache), each
 /// result passed through `keep` in its worker ([`sim::sweep_with`]).
 pub(crate) fn run_sweep_on(

@@ -3,7 +3,7 @@
 //! whole mission is bit-identical to an uninterrupted run. Under both `--durability` policies.
 
 use std::ffi::OsStr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 
 use crate::common;
 
-use common::Server;
+use common::{Scratch, Server};
 
 /// A server on the store file `store`, with the default durability.
 fn serve(store: &Path) -> Server {
@@ -27,20 +27,8 @@ fn serve_as(store: &Path, durability: &str) -> Server {
     server
 }
 
-/// A scratch directory, removed when dropped.
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn scratch(name: &str) -> Scratch {
-    let dir = std::env::temp_dir().join(format!("payload-mpc-durable-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    Scratch(dir)
+    common::scratch(&format!("durable-{name}"))
 }
 
 const STEPS: u64 = 400;

@@ -19,5 +19,6 @@ mod layering;
 mod recipes;
 mod rest;
 mod robustness;
+mod sweeps;
 mod server;
 mod tls;

@@ -266,6 +266,11 @@ pub struct SweepRequest {
     /// values to try; the sweep flies the cartesian product, the first path varying slowest.
     #[schema(value_type = Option<Object>)]
     pub grid: Option<serde_json::Map<String, serde_json::Value>>,
+    /// Fly each mission (or grid point) this many times, run `r` with the mission's seed plus
+    /// `r` (noise and gusts differ, all else is equal): a Monte Carlo study. Missions are
+    /// numbered point by point, the runs fastest. Default 1.
+    #[schema(minimum = 1)]
+    pub repeat: Option<u64>,
     /// Keep each mission's trajectory and controller samples, so that the results can be
     /// polled with `?trajectories=true` (the whole sweep within the server's
     /// `--max-result-mb`). Default false: the metrics only, whatever the sweep's size.

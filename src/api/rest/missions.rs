@@ -4,13 +4,11 @@ use axum::extract::{Path, State};
 use axum::http::{header, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde_json::{Map, Value};
+use serde_json::Value;
 
 use crate::doc::{
-    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc,
-    InputError, ResultDoc,
+    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc, ResultDoc, SweepPlan,
 };
-use crate::model::FieldPath;
 use crate::service::{Keep, MissionSpec};
 
 use super::dto::{sweep_item, SweepRequest, SweepStarted, SweepStatusDto};
@@ -112,158 +110,11 @@ fn csv_response(body: String) -> Response {
     ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response()
 }
 
-/// One step of a dotted path: an object key or an array index.
-#[derive(Debug, Clone, PartialEq)]
-enum Step {
-    Key(String),
-    Index(usize),
-}
-
-/// `plant.payload_mass`, `controller.q[6]`, `reference.waypoints[1].t` as steps; `None`
-/// when the path is not of that form.
-fn parse_path(path: &str) -> Option<Vec<Step>> {
-    let mut out = Vec::new();
-    for segment in path.split('.') {
-        let (name, mut rest) = segment.find('[').map_or((segment, ""), |i| segment.split_at(i));
-        if name.is_empty() {
-            return None;
-        }
-        out.push(Step::Key(name.to_string()));
-        while !rest.is_empty() {
-            let inner = rest.strip_prefix('[')?;
-            let end = inner.find(']')?;
-            out.push(Step::Index(inner[..end].parse().ok()?));
-            rest = &inner[end + 1..];
-        }
-    }
-    Some(out)
-}
-
-/// Sets `value` at `path` in `target`, creating objects for missing (or `null`) keys; an index
-/// must exist already (a sweep varies a value, it does not invent array entries).
-fn set_path(target: &mut Value, path: &[Step], value: Value) -> Result<(), String> {
-    let Some((first, rest)) = path.split_first() else {
-        *target = value;
-        return Ok(());
-    };
-    match first {
-        Step::Key(k) => {
-            if target.is_null() {
-                *target = Value::Object(Map::new());
-            }
-            let Value::Object(map) = target else {
-                return Err(format!("expected an object to hold `{k}`, got {}", kind_of(target)));
-            };
-            set_path(map.entry(k.clone()).or_insert(Value::Null), rest, value)
-        }
-        Step::Index(i) => {
-            let Value::Array(items) = target else {
-                return Err(format!("expected an array to index with [{i}], got {}", kind_of(target)));
-            };
-            let len = items.len();
-            let slot = items.get_mut(*i).ok_or_else(|| format!("expected an index below {len}, got [{i}]"))?;
-            set_path(slot, rest, value)
-        }
-    }
-}
-
-fn kind_of(v: &Value) -> &'static str {
-    match v {
-        Value::Null => "null",
-        Value::Bool(_) => "a boolean",
-        Value::Number(_) => "a number",
-        Value::String(_) => "a string",
-        Value::Array(_) => "an array",
-        Value::Object(_) => "an object",
-    }
-}
-
-/// The cartesian product of `grid` over `base`: one mission spec per combination, the first
-/// path varying slowest. Errors name `grid.<path>` (a bad path or value) or `base.<path>`.
-fn expand_grid(base: Value, grid: Map<String, Value>, max: usize) -> Result<Vec<MissionSpec>, ApiError> {
-    if !base.is_object() {
-        return Err(ApiError::invalid("base", format!("expected a mission object, got {}", kind_of(&base))));
-    }
-    if grid.is_empty() {
-        return Err(ApiError::invalid("grid", "expected at least one path with its values, got an empty object"));
-    }
-    let mut axes: Vec<(String, Vec<Step>, Vec<Value>)> = Vec::with_capacity(grid.len());
-    let mut total: usize = 1;
-    for (key, values) in grid {
-        let field = format!("grid.{key}");
-        let steps = parse_path(&key).ok_or_else(|| {
-            ApiError::invalid(
-                &field,
-                "expected a dotted path into the mission document, like plant.payload_mass or controller.q[6]",
-            )
-        })?;
-        let values = match values {
-            Value::Array(v) if !v.is_empty() => v,
-            other => {
-                return Err(ApiError::invalid(
-                    field,
-                    format!("expected a non-empty list of values, got {}", kind_of(&other)),
-                ))
-            }
-        };
-        total = total.saturating_mul(values.len());
-        axes.push((key, steps, values));
-    }
-    if total > max {
-        return Err(ApiError::invalid("grid", format!("expected at most {max} combinations, got {total}")));
-    }
-    let mut specs = Vec::with_capacity(total);
-    for n in 0..total {
-        // Mixed-radix digits of n, the last axis fastest.
-        let mut picks = vec![0; axes.len()];
-        let mut rest = n;
-        for (a, (_, _, values)) in axes.iter().enumerate().rev() {
-            picks[a] = rest % values.len();
-            rest /= values.len();
-        }
-        let mut doc = base.clone();
-        for ((key, steps, values), &j) in axes.iter().zip(&picks) {
-            set_path(&mut doc, steps, values[j].clone()).map_err(|m| ApiError::invalid(format!("grid.{key}"), m))?;
-        }
-        let spec = parse_mission_value(doc).map_err(|e: InputError| {
-            let at = e.path.indexed();
-            match axes.iter().zip(&picks).find(|((key, _, _), _)| at == *key || at.starts_with(&format!("{key}["))) {
-                Some(((key, _, _), j)) => ApiError::invalid(format!("grid.{key}[{j}]"), e.message),
-                None => ApiError::from_input_at(&FieldPath::new("base"), e),
-            }
-        })?;
-        specs.push(spec);
-    }
-    Ok(specs)
-}
-
-/// The missions a sweep request asks for.
+/// The missions a sweep request asks for, every one built and checked before any flies.
 fn sweep_specs(body: SweepRequest, max: usize) -> Result<Vec<MissionSpec>, ApiError> {
-    match (body.missions, body.base, body.grid) {
-        (Some(missions), None, None) => {
-            if missions.is_empty() || missions.len() > max {
-                return Err(ApiError::invalid(
-                    "missions",
-                    format!("expected 1 ..= {max} missions, got {}", missions.len()),
-                ));
-            }
-            missions
-                .into_iter()
-                .enumerate()
-                .map(|(i, doc)| {
-                    parse_mission_value(doc).map_err(|e| ApiError::from_input_at(&FieldPath::new("missions").index(i), e))
-                })
-                .collect()
-        }
-        (None, base, Some(grid)) => expand_grid(base.unwrap_or_else(|| Value::Object(Map::new())), grid, max),
-        (Some(_), _, _) => {
-            Err(ApiError::invalid("missions", "expected either `missions` or `base` with `grid`, got both"))
-        }
-        (None, Some(_), None) => Err(ApiError::invalid("grid", "expected the grid to sweep over `base`, got none")),
-        (None, None, None) => {
-            Err(ApiError::invalid("missions", "expected `missions`, or `base` with `grid`, got neither"))
-        }
-    }
+    SweepPlan::new(body.missions, body.base, body.grid, body.repeat, max)
+        .and_then(|plan| plan.specs())
+        .map_err(ApiError::from_input)
 }
 
 /// Starts a sweep: many missions flown in the background on a bounded pool.
@@ -369,53 +220,4 @@ pub(crate) async fn paper_scenario() -> Result<Response, ApiError> {
     let spec =
         parse_mission("{}").map_err(|e| ApiError::internal(&format!("the empty mission does not parse: {e}")))?;
     Ok(([(header::CONTENT_TYPE, "application/json")], render_mission(&spec)).into_response())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use serde_json::json;
-
-    #[test]
-    fn paths_parse_and_set() {
-        assert_eq!(parse_path("plant.payload_mass").unwrap().len(), 2);
-        assert_eq!(
-            parse_path("controller.q[6]").unwrap(),
-            vec![Step::Key("controller".into()), Step::Key("q".into()), Step::Index(6)]
-        );
-        assert!(parse_path("a..b").is_none());
-        assert!(parse_path("a[x]").is_none());
-        assert!(parse_path("[1]").is_none());
-        let mut doc = json!({"plant": null, "controller": {"q": [1, 1]}});
-        set_path(&mut doc, &parse_path("plant.payload_mass").unwrap(), json!(0.05)).unwrap();
-        set_path(&mut doc, &parse_path("controller.q[1]").unwrap(), json!(3)).unwrap();
-        assert_eq!(doc, json!({"plant": {"payload_mass": 0.05}, "controller": {"q": [1, 3]}}));
-        assert!(set_path(&mut doc, &parse_path("controller.q[5]").unwrap(), json!(3)).is_err());
-        assert!(set_path(&mut doc, &parse_path("plant.payload_mass.x").unwrap(), json!(3)).is_err());
-    }
-
-    #[test]
-    fn grid_is_a_cartesian_product_first_axis_slowest() {
-        let grid = json!({"plant.payload_mass": [0.02, 0.03], "plant.cable_length": [0.3, 0.4, 0.5], "duration": [1]});
-        let Value::Object(grid) = grid else { unreachable!() };
-        let specs = expand_grid(json!({}), grid, 100).unwrap();
-        assert_eq!(specs.len(), 6);
-        let pairs: Vec<(f64, f64)> =
-            specs.iter().map(|s| (s.mission.plant.payload_mass, s.mission.plant.cable_length)).collect();
-        assert_eq!(pairs[0], (0.02, 0.3));
-        assert_eq!(pairs[1], (0.02, 0.4));
-        assert_eq!(pairs[3], (0.03, 0.3));
-        assert!(specs.iter().all(|s| s.mission.duration == 1.0));
-    }
-
-    #[test]
-    fn grid_errors_name_the_value() {
-        let Value::Object(grid) = json!({"plant.payload_mass": [0.02, -1.0]}) else { unreachable!() };
-        let e = expand_grid(json!({}), grid, 100).unwrap_err();
-        assert_eq!(e.problem().errors[0].field, "grid.plant.payload_mass[1]");
-        let Value::Object(grid) = json!({"plant.payload_mass": [0.02, 0.03], "x": [1, 2]}) else { unreachable!() };
-        assert_eq!(expand_grid(json!({}), grid.clone(), 3).unwrap_err().problem().errors[0].field, "grid");
-        let e = expand_grid(json!({"duration": -1}), grid, 100).unwrap_err();
-        assert_eq!(e.problem().errors[0].field, "grid.x[0]");
-    }
 }
