@@ -21,7 +21,9 @@ Both connect over TLS when asked (``GrpcClient("https://host:50051")`` or ``tls=
 
 Both clients have the same methods and return the same typed results
 (:mod:`payload_mpc_client.results`); refusals raise :class:`PayloadMpcError` subclasses that
-name the field at fault. Plotting (matplotlib) is in :mod:`payload_mpc_client.plot`.
+name the field at fault. Plotting (matplotlib) is in :mod:`payload_mpc_client.plot`; the
+records of ``payload-mpc sweep`` (one shard or merged) read with
+:func:`payload_mpc_client.sweeps.read_sweep` into numpy arrays or pandas.
 """
 
 from typing import Any
@@ -57,6 +59,7 @@ from .results import (
     Termination,
 )
 from .session import Session
+from .sweeps import SweepRecords, read_sweep
 
 __version__ = "0.1.0"
 
@@ -104,10 +107,12 @@ __all__ = [
     "StepResult",
     "StepStream",
     "SweepOutcome",
+    "SweepRecords",
     "Termination",
     "TlsError",
     "Unauthenticated",
     "Unavailable",
     "plot_compare",
     "plot_mission",
+    "read_sweep",
 ]
