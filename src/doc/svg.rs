@@ -7,7 +7,10 @@
 //! β and u1 (the Python client's `plot_compare`).
 //!
 //! Non-finite samples (a run that diverged) are left out of the lines and the axis ranges, so
-//! a failed mission still draws up to where it failed. Text is SVG `<text>`: no font files.
+//! a failed mission still draws up to where it failed. In a comparison, the axes are scaled to
+//! the runs that completed: a run that ended early is drawn until it ended or left the axes,
+//! where a cross marks it, and its legend entry says when and why. The legend sits beside each
+//! panel, never over a trace. Text is SVG `<text>`: no font files.
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -20,6 +23,8 @@ const WIDTH: u32 = 960;
 const PANEL_HEIGHT: u32 = 240;
 /// Height of the figure's title strip (px).
 const TITLE_HEIGHT: u32 = 44;
+/// Width of the legend column beside each panel (px).
+const LEGEND_WIDTH: u32 = 230;
 
 /// One colour per signal within a panel, and per result in a comparison.
 const COLOURS: [RGBColor; 6] = [
@@ -42,6 +47,17 @@ struct Line {
     colour: RGBColor,
     dashed: bool,
     points: Vec<(f64, f64)>,
+    /// Whether the panel's y range is fitted to this line; a line that is not is cut where it
+    /// first leaves the range.
+    scales: bool,
+    /// The run ended early: the end of the line is marked with a cross.
+    ended: bool,
+}
+
+impl Line {
+    fn new(label: impl Into<String>, colour: RGBColor, dashed: bool, points: Vec<(f64, f64)>) -> Self {
+        Self { label: label.into(), colour, dashed, points, scales: true, ended: false }
+    }
 }
 
 /// A panel: its title, the y-axis unit, its lines, and the values of its horizontal bound lines.
@@ -73,11 +89,10 @@ fn output_panel(doc: &ResultDoc, title: &str, unit: &'static str, cols: &[(usize
     let mut bounds = Vec::new();
     for (i, &(col, name)) in cols.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
-        lines.push(Line { label: name.to_string(), colour, dashed: false, points: column(&tr.t, &tr.outputs, col) });
+        lines.push(Line::new(name, colour, false, column(&tr.t, &tr.outputs, col)));
         if references {
-            // One legend entry for all references (dashed, in each signal's colour).
-            let label = if i == 0 { "references".to_string() } else { String::new() };
-            lines.push(Line { label, colour, dashed: true, points: column(&tr.t, &tr.references, col) });
+            // Each reference dashed in its signal's colour; the legend names them once.
+            lines.push(Line::new("", colour, true, column(&tr.t, &tr.references, col)));
         }
         bounds.extend(bound_lines(doc, col));
     }
@@ -90,24 +105,26 @@ fn input_panel(doc: &ResultDoc, title: &str, unit: &'static str, cols: &[(usize,
     let lines = cols
         .iter()
         .enumerate()
-        .map(|(i, &(col, name))| Line {
-            label: name.to_string(),
-            colour: COLOURS[i % COLOURS.len()],
-            dashed: false,
-            points: column(&tr.t, &tr.inputs, col),
-        })
+        .map(|(i, &(col, name))| Line::new(name, COLOURS[i % COLOURS.len()], false, column(&tr.t, &tr.inputs, col)))
         .collect();
     Panel { title: title.to_string(), unit, lines, bounds: Vec::new() }
 }
 
+/// How a run ended early (`diverged at 3.40 s`), or `None` when it completed.
+fn ended(doc: &ResultDoc) -> Option<String> {
+    use super::result::TerminationDoc as T;
+    let why = match &doc.termination {
+        T::Completed => return None,
+        T::PlantError { .. } => "plant error",
+        T::PolicyError { .. } => "policy error",
+        T::Diverged { .. } => "diverged",
+    };
+    Some(format!("{why} at {:.2} s", doc.end_time))
+}
+
 /// A one-line summary of how a result ended and how it swung.
 fn summary(doc: &ResultDoc) -> String {
-    let end = match &doc.termination {
-        super::result::TerminationDoc::Completed => "completed".to_string(),
-        super::result::TerminationDoc::PlantError { .. } => format!("plant error at {:.2} s", doc.end_time),
-        super::result::TerminationDoc::PolicyError { .. } => format!("policy error at {:.2} s", doc.end_time),
-        super::result::TerminationDoc::Diverged { .. } => format!("diverged at {:.2} s", doc.end_time),
-    };
+    let end = ended(doc).unwrap_or_else(|| "completed".to_string());
     let swing = &doc.metrics.max_swing;
     format!(
         "{} / {}: {end}, max |α| {:.4} rad, max |β| {:.4} rad",
@@ -130,9 +147,17 @@ pub fn mission_svg(doc: &ResultDoc) -> Result<String, SvgError> {
 /// The paper's Figure 3: several results overlaid (x, y, z, α, β, u1), one colour per result,
 /// labelled by `labels` (the controller names when `None` or too short).
 pub fn compare_svg(docs: &[ResultDoc], labels: Option<&[String]>) -> Result<String, SvgError> {
+    let (title, panels) = compare_panels(docs, labels);
+    render(&title, &panels)
+}
+
+/// The title and panels of [`compare_svg`].
+fn compare_panels(docs: &[ResultDoc], labels: Option<&[String]>) -> (String, Vec<Panel>) {
     let label = |i: usize| {
         labels.and_then(|l| l.get(i).cloned()).unwrap_or_else(|| format!("{} / {}", docs[i].controller, docs[i].estimator))
     };
+    // The axes follow the runs that completed; if none did, every run.
+    let any_held = docs.iter().any(|d| ended(d).is_none());
     let signals: [(&str, &'static str, bool, usize); 6] = [
         ("Position x", "m", true, 0),
         ("Position y", "m", true, 1),
@@ -147,30 +172,44 @@ pub fn compare_svg(docs: &[ResultDoc], labels: Option<&[String]>) -> Result<Stri
         let mut bounds = Vec::new();
         for (i, doc) in docs.iter().enumerate() {
             let tr = &doc.trajectory;
-            let points = if is_output { column(&tr.t, &tr.outputs, col) } else { column(&tr.t, &tr.inputs, col) };
-            lines.push(Line { label: label(i), colour: COLOURS[i % COLOURS.len()], dashed: false, points });
+            let mut points = if is_output { column(&tr.t, &tr.outputs, col) } else { column(&tr.t, &tr.inputs, col) };
+            let end = ended(doc);
+            if end.is_some() {
+                points.retain(|p| p.0 <= doc.end_time);
+            }
+            let name = match &end {
+                Some(why) => format!("{}: {why}", label(i)),
+                None => label(i),
+            };
+            let mut line = Line::new(name, COLOURS[i % COLOURS.len()], false, points);
+            line.scales = end.is_none() || !any_held;
+            line.ended = end.is_some();
+            lines.push(line);
         }
-        if let (true, Some(first)) = (is_output, docs.first()) {
+        // References and bounds from a run that completed (its trajectory covers the mission).
+        let whole = docs.iter().find(|d| ended(d).is_none()).or(docs.first());
+        if let (true, Some(first)) = (is_output, whole) {
             if col < 3 {
-                lines.push(Line {
-                    label: "reference".into(),
-                    colour: BLACK,
-                    dashed: true,
-                    points: column(&first.trajectory.t, &first.trajectory.references, col),
-                });
+                let reference = column(&first.trajectory.t, &first.trajectory.references, col);
+                lines.push(Line::new("reference", BLACK, true, reference));
             }
             bounds = bound_lines(first, col);
         }
         panels.push(Panel { title: title.to_string(), unit, lines, bounds });
     }
     let names: Vec<String> = (0..docs.len()).map(label).collect();
-    render(&format!("Comparison: {}", names.join(", ")), &panels)
+    (format!("Comparison: {}", names.join(", ")), panels)
 }
 
 /// The y range of a panel (lines and bounds, finite values only), padded by 5 %; a flat or
 /// empty panel gets a unit-wide range around its value.
 fn y_range(panel: &Panel) -> (f64, f64) {
-    let values = panel.lines.iter().flat_map(|l| l.points.iter().map(|p| p.1)).chain(panel.bounds.iter().copied());
+    let values = panel
+        .lines
+        .iter()
+        .filter(|l| l.scales)
+        .flat_map(|l| l.points.iter().map(|p| p.1))
+        .chain(panel.bounds.iter().copied());
     let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
         return (-1.0, 1.0);
@@ -220,53 +259,125 @@ fn render(title: &str, panels: &[Panel]) -> Result<String, SvgError> {
     Ok(buf)
 }
 
+/// A tick label: as few decimals as the axis span needs, and never `-0`.
+fn tick(v: f64, span: f64) -> String {
+    let decimals = if span >= 20.0 {
+        0
+    } else if span >= 2.0 {
+        1
+    } else if span >= 0.2 {
+        2
+    } else {
+        (-(span.max(1e-12)).log10()).ceil() as usize + 2
+    };
+    let s = format!("{v:.decimals$}");
+    if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        s.trim_start_matches('-').to_string()
+    } else {
+        s
+    }
+}
+
+/// `points` up to (not including) the first one outside `lo..=hi`.
+fn within(points: &[(f64, f64)], (lo, hi): (f64, f64)) -> &[(f64, f64)] {
+    let end = points.iter().position(|p| p.1 < lo || p.1 > hi).unwrap_or(points.len());
+    &points[..end]
+}
+
+/// How a legend entry's sample line is drawn.
+#[derive(Clone, Copy)]
+enum Sample {
+    Solid,
+    Dashed,
+    Dotted,
+}
+
 fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel, (t0, t1): (f64, f64)) -> Result<(), SvgError> {
     let (y0, y1) = y_range(panel);
-    let mut chart = ChartBuilder::on(area)
+    let (plot, side) = area.split_horizontally(WIDTH - LEGEND_WIDTH);
+    let mut chart = ChartBuilder::on(&plot)
         .caption(&panel.title, ("sans-serif", 15))
         .margin(8)
         .x_label_area_size(32)
         .y_label_area_size(64)
         .build_cartesian_2d(t0..t1, y0..y1)
         .map_err(err)?;
+    let (t_span, y_span) = (t1 - t0, y1 - y0);
     chart
         .configure_mesh()
         .light_line_style(WHITE.mix(0.0))
         .x_desc("t (s)")
         .y_desc(panel.unit)
+        .x_label_formatter(&|v| tick(*v, t_span))
+        .y_label_formatter(&|v| tick(*v, y_span))
         .draw()
         .map_err(err)?;
+    let mut legend: Vec<(String, RGBColor, Sample)> = Vec::new();
+    let mut references = false;
     for line in &panel.lines {
+        // A line the axes were not fitted to stops where it leaves them.
+        let points = if line.scales { &line.points[..] } else { within(&line.points, (y0, y1)) };
         let style = line.colour.stroke_width(if line.dashed { 1 } else { 2 });
-        let colour = line.colour;
-        let legend = move |(x, y): (i32, i32)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2));
-        let series = if line.dashed {
-            chart.draw_series(DashedLineSeries::new(line.points.iter().copied(), 6, 4, style)).map_err(err)?
+        if line.dashed {
+            chart.draw_series(DashedLineSeries::new(points.iter().copied(), 6, 4, style)).map_err(err)?;
         } else {
-            chart.draw_series(LineSeries::new(line.points.iter().copied(), style)).map_err(err)?
-        };
-        if !line.label.is_empty() {
-            series.label(&line.label).legend(legend);
+            chart.draw_series(LineSeries::new(points.iter().copied(), style)).map_err(err)?;
+        }
+        let cut = points.len() < line.points.len();
+        if let (true, Some(&last)) = (line.ended || cut, points.last()) {
+            chart.draw_series([Cross::new(last, 6, line.colour.stroke_width(2))]).map_err(err)?;
+        }
+        match (line.label.is_empty(), line.dashed) {
+            (false, dashed) => {
+                let label = if cut && !line.ended { format!("{} (leaves the axes)", line.label) } else { line.label.clone() };
+                legend.push((label, line.colour, if dashed { Sample::Dashed } else { Sample::Solid }));
+            }
+            (true, true) => references = true,
+            (true, false) => {}
         }
     }
     let grey = RGBColor(110, 110, 110);
-    for (i, value) in panel.bounds.iter().enumerate() {
-        let series = chart
-            .draw_series(DashedLineSeries::new([(t0, *value), (t1, *value)], 2, 3, grey.stroke_width(1)))
-            .map_err(err)?;
-        // One legend entry for all bounds of a panel keeps the legend short.
-        if i == 0 {
-            series.label("bounds").legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(1)));
-        }
+    for value in &panel.bounds {
+        chart.draw_series(DashedLineSeries::new([(t0, *value), (t1, *value)], 2, 3, grey.stroke_width(1))).map_err(err)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.3))
-        .label_font(("sans-serif", 12))
-        .draw()
-        .map_err(err)?;
+    if references {
+        legend.push(("references (dashed)".into(), grey, Sample::Dashed));
+    }
+    if !panel.bounds.is_empty() {
+        legend.push(("bounds".into(), grey, Sample::Dotted));
+    }
+    draw_legend(&side, &legend)
+}
+
+/// The legend in its own column beside the panel: a sample of each line's stroke and its label.
+fn draw_legend(area: &DrawingArea<SVGBackend<'_>, Shift>, entries: &[(String, RGBColor, Sample)]) -> Result<(), SvgError> {
+    let font = ("sans-serif", 12).into_font().color(&BLACK);
+    let note = ("sans-serif", 11).into_font().color(&RGBColor(90, 90, 90));
+    let mut y = 40;
+    for (label, colour, sample) in entries {
+        // `name: how it ended` on two rows, so that a long name fits the column.
+        let (name, why) = label.split_once(": ").map_or((label.as_str(), None), |(n, w)| (n, Some(w)));
+        let (x0, x1) = (4, 28);
+        let stroke = colour.stroke_width(2);
+        match sample {
+            Sample::Solid => area.draw(&PathElement::new(vec![(x0, y), (x1, y)], stroke)).map_err(err)?,
+            Sample::Dashed | Sample::Dotted => {
+                let (on, off) = if matches!(sample, Sample::Dashed) { (6, 3) } else { (2, 3) };
+                let mut x = x0;
+                while x < x1 {
+                    let to = (x + on).min(x1);
+                    area.draw(&PathElement::new(vec![(x, y), (to, y)], colour.stroke_width(1))).map_err(err)?;
+                    x = to + off;
+                }
+            }
+        }
+        area.draw(&Text::new(name.to_string(), (x1 + 6, y - 7), font.clone())).map_err(err)?;
+        if let Some(why) = why {
+            y += 14;
+            area.draw(&Text::new(why.to_string(), (x1 + 6, y - 7), note.clone())).map_err(err)?;
+        }
+        y += 18;
+    }
     Ok(())
 }
 
@@ -321,8 +432,50 @@ mod tests {
     }
 
     #[test]
+    fn a_comparison_is_scaled_to_the_runs_that_held_and_marks_where_the_others_ended() {
+        // The paper's Figure 3 trio: the unconstrained MPC and LQR diverge with the paper's
+        // weights (MODEL.md's pitfalls), the constrained MPC holds.
+        let held = flown(r#"{"duration": 6}"#);
+        let lost = flown(r#"{"duration": 6, "controller": {"kind": "lqr", "estimator": "full-state", "saturate_baselines": false}}"#);
+        assert!(ended(&held).is_none() && ended(&lost).is_some(), "{:?} / {:?}", held.termination, lost.termination);
+        let docs = [held.clone(), lost.clone()];
+        let (_, panels) = compare_panels(&docs, None);
+        let alpha = &panels[3];
+        assert_eq!(alpha.title, "Swing α");
+        let (lo, hi) = y_range(alpha);
+        let held_max = held.metrics.max_swing.alpha;
+        assert!(hi <= 0.1047 * 1.2 + held_max, "the α axis follows the held run and the bounds, got up to {hi}");
+        assert!(lo >= -0.2, "{lo}");
+        let lost_line = &alpha.lines[1];
+        assert!(lost_line.ended && !lost_line.scales);
+        assert!(lost_line.label.contains("diverged at") || lost_line.label.contains("error at"), "{}", lost_line.label);
+        assert!(lost_line.points.iter().all(|p| p.0 <= lost.end_time), "the trace ends where the run did");
+        let svg = compare_svg(&docs, None).unwrap();
+        let (name, why) = lost_line.label.split_once(": ").unwrap();
+        assert!(svg.contains(name) && svg.contains(why), "the legend says when and why the run ended");
+        assert!(!svg.contains(">-0.0<") && !svg.contains(">-0<"), "no negative-zero tick labels");
+        // Alone, an ended run is scaled to itself.
+        let (_, alone) = compare_panels(&[lost], None);
+        assert!(alone[3].lines[0].scales);
+    }
+
+    #[test]
+    fn ticks_and_the_cut_of_a_line_that_leaves_the_axes() {
+        assert_eq!(tick(-0.0001, 1.0), "0.00");
+        assert_eq!(tick(-0.0, 5.0), "0.0");
+        assert_eq!(tick(-1.25, 1.0), "-1.25");
+        assert_eq!(tick(12.0, 40.0), "12");
+        assert_eq!(tick(0.0012, 0.01), "0.0012");
+        let points = [(0.0, 0.1), (0.1, 0.5), (0.2, 3.0), (0.3, 0.2)];
+        assert_eq!(within(&points, (-1.0, 1.0)), &points[..2]);
+        assert_eq!(within(&points, (-5.0, 5.0)), &points[..]);
+        let svg = mission_svg(&flown(r#"{"duration": 1}"#)).unwrap();
+        assert!(svg.contains("references (dashed)"));
+    }
+
+    #[test]
     fn flat_and_empty_panels_get_a_usable_range() {
-        let flat = Panel { title: String::new(), unit: "m", lines: vec![Line { label: String::new(), colour: BLACK, dashed: false, points: vec![(0.0, 2.0), (1.0, 2.0)] }], bounds: vec![] };
+        let flat = Panel { title: String::new(), unit: "m", lines: vec![Line::new("", BLACK, false, vec![(0.0, 2.0), (1.0, 2.0)])], bounds: vec![] };
         let (lo, hi) = y_range(&flat);
         assert!(lo < 2.0 && hi > 2.0);
         let empty = Panel { title: String::new(), unit: "m", lines: vec![], bounds: vec![] };
