@@ -126,3 +126,61 @@ def test_sweep_example_over_grpc_without_tqdm(server: Server, monkeypatch: pytes
     close()
     assert "missions 2/2" in capsys.readouterr().err
     assert data["beta"].shape == (1, 2) and np.all(data["beta"] > 0)
+
+
+@pytest.fixture(scope="module")
+def mujoco_sim() -> types.ModuleType:
+    pytest.importorskip("mujoco", reason="examples/mujoco_sim.py needs pip mujoco")
+    return load_example("mujoco_sim")
+
+
+def test_mujoco_plant_reads_out_the_model_state_and_follows_the_model(
+    mujoco_sim: types.ModuleType, external_sim: types.ModuleType
+) -> None:
+    """The MuJoCo bodies read out as docs/model.md's state, hover in equilibrium, and follow the
+    project's equations (RK4, 1 ms) open loop under the same thrust and torques to 1e-5."""
+    p = external_sim.Params()
+    plant = mujoco_sim.MujocoPlant(p)
+    np.testing.assert_allclose(plant.state(), 0.0, atol=1e-15)
+    hover = np.array([p.hover_thrust, 0.0, 0.0, 0.0])
+    for _ in range(200):
+        plant.step(hover)
+    np.testing.assert_allclose(plant.state(), 0.0, atol=1e-9)
+
+    plant, x = mujoco_sim.MujocoPlant(p), np.zeros(16)
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for k in range(1500):
+        if k % 100 == 0:
+            u = np.array([p.hover_thrust * (1 + 0.05 * rng.standard_normal()), *(2e-4 * rng.standard_normal(3))])
+        x = external_sim.rk4_step(x, u, 0.001, p)
+        plant.step(u)
+        worst = max(worst, float(np.abs(plant.state() - x).max()))
+    assert abs(x[12]) + abs(x[14]) > 0.01, "the inputs swing the payload"
+    assert worst < 1e-5, f"MuJoCo and the model part by {worst}"
+
+
+def test_mujoco_example_flies_the_paper_mission_within_the_bounds(
+    server: Server, mujoco_sim: types.ModuleType, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The paper mission in MuJoCo, the default controller fed the outputs only over
+    StepStream: within the swing bounds, settled within 5 s, and close to the server's own
+    plant flying the same controller."""
+    code = mujoco_sim.main(["--grpc", server.grpc, "--compare", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    print(json.dumps(report, indent=2), file=sys.stderr)
+    assert code == 0 and report["ok"] is True
+    assert report["estimator"] == "kalman" and report["steps"] == 100
+    ours = report["mujoco"]
+    assert ours["max_swing"]["alpha"] <= ALPHA_MAX
+    assert ours["max_swing"]["beta"] <= BETA_MAX
+    diff = report["trajectory_difference"]
+    # Measured: about 1.3e-5 m and 7e-6 rad; the integrators differ (see the example's docstring).
+    assert diff["position_m"] < 1e-3
+    assert diff["swing_rad"] < 1e-3
+
+
+def test_mujoco_example_plots(server: Server, mujoco_sim: types.ModuleType, tmp_path: pathlib.Path) -> None:
+    out = tmp_path / "mujoco.png"
+    assert mujoco_sim.main(["--grpc", server.grpc, "--duration", "2", "--plot", str(out)]) in (0, 1)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
