@@ -312,7 +312,7 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
     let base = match &args.controller {
         None => payload_mpc::mpc::Settings::tuned(),
         Some(file) => {
-            let text = read_input(Some(file))?;
+            let text = read_input(Some(file), "the controller")?;
             let value: serde_json::Value = serde_json::from_str(&text)
                 .map_err(|e| Failure::Input(format!("{file}: not JSON: {e}")))?;
             let Some(controller) = value.get("controller") else {
@@ -611,7 +611,7 @@ fn serve(args: &ServeArgs) -> Result<(), Failure> {
 }
 
 fn mission(args: &MissionArgs) -> Result<(), Failure> {
-    let text = read_input(args.file.as_deref())?;
+    let text = read_input(args.file.as_deref(), "the mission")?;
     let spec = doc::parse_mission(&text).map_err(|e| Failure::Input(one_line(&e.to_string())))?;
     let out = if args.print_defaults {
         doc::render_mission(&spec) + "\n"
@@ -627,18 +627,19 @@ fn mission(args: &MissionArgs) -> Result<(), Failure> {
     write_output(args.output.as_ref(), &out)
 }
 
-fn read_input(file: Option<&str>) -> Result<String, Failure> {
+/// The text of `file` (`-`: standard input; none: `{}`), or a refusal naming it and `what` it holds.
+fn read_input(file: Option<&str>, what: &str) -> Result<String, Failure> {
     match file {
         None => Ok("{}".to_string()),
         Some("-") => {
             let mut text = String::new();
             std::io::stdin()
                 .read_to_string(&mut text)
-                .map_err(|e| Failure::Input(format!("stdin: cannot read the mission: {e}")))?;
+                .map_err(|e| Failure::Input(format!("stdin: cannot read {what}: {e}")))?;
             Ok(text)
         }
         Some(path) => std::fs::read_to_string(path)
-            .map_err(|e| Failure::Input(format!("{path}: cannot read the mission: {e}"))),
+            .map_err(|e| Failure::Input(format!("{path}: cannot read {what}: {e}"))),
     }
 }
 

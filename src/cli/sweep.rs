@@ -137,7 +137,7 @@ impl Sink {
 
 /// `payload-mpc sweep`.
 pub fn sweep(args: &SweepArgs) -> Result<(), Failure> {
-    let text = read_input(Some(&args.file))?;
+    let text = read_input(Some(&args.file), "the sweep")?;
     let plan = SweepPlan::parse(&text, usize::MAX).map_err(|e| Failure::Input(one_line(&e.to_string())))?;
     let threads = args.threads.unwrap_or(0);
     if args.threads == Some(0) {

@@ -49,7 +49,8 @@ pub struct SweepPlan {
     source: Source,
     points: usize,
     repeat: usize,
-    /// Keep trajectories (`"trajectories": true`; the server's polled results only).
+    /// Keep trajectories (`"trajectories": true`): for the server's polled results; the
+    /// records of `payload-mpc sweep` carry the metrics whatever it says.
     pub trajectories: bool,
     digest: String,
 }
