@@ -14,6 +14,13 @@ cd "$(dirname "$0")/.."
 root=$(pwd)
 skipped=()
 
+# Each section is announced with the time since the start, so a slow one shows.
+started=$SECONDS
+section() {
+  local t=$((SECONDS - started))
+  printf '== [%d:%02d] %s\n' $((t / 60)) $((t % 60)) "$1" >&2
+}
+
 # Download caches stay under target/ too.
 export npm_config_cache="$root/target/npm-cache" PIP_CACHE_DIR="$root/target/pip-cache"
 
@@ -22,7 +29,7 @@ export npm_config_cache="$root/target/npm-cache" PIP_CACHE_DIR="$root/target/pip
 # npm the recipe test runs the curl recipes only and says so.
 buf="$root/target/node/node_modules/.bin/buf"
 if command -v npm > /dev/null; then
-  echo "== buf (npm @bufbuild/buf) for the gRPC reflection recipe" >&2
+  section "buf (npm @bufbuild/buf) for the gRPC reflection recipe"
   if [ ! -x "$buf" ] || [ "$("$buf" --version)" != "1.76.0" ]; then
     mkdir -p "$root/target/node"
     npm install --silent --no-audit --no-fund --prefix "$root/target/node" @bufbuild/buf@1.76.0 > /dev/null
@@ -49,13 +56,13 @@ if [ ${#skipped[@]} -gt 0 ]; then
   printf '   - %s\n' "${skipped[@]}" >&2
 fi
 
-echo "== Rust workspace" >&2
+section "Rust workspace"
 cargo test --workspace --locked
 
 # The core alone (model, mpc, sim: no service, transport or store crate; tests/integration/layering.rs
 # checks that Cargo.toml keeps those optional): a package that depends on the library without
 # its default features builds and flies its missions.
-echo "== the core alone (default-features = false) and its example" >&2
+section "the core alone (default-features = false) and its example"
 cargo run --locked --quiet --profile test -p payload-mpc-core-example
 
 # The server binary the Python tests start: the one `cargo test` just built.
@@ -63,10 +70,10 @@ export PAYLOAD_MPC_BIN="${CARGO_TARGET_DIR:-$root/target}/debug/payload-mpc"
 
 # Property test of the REST API against its own OpenAPI document (schemathesis, quick profile:
 # fixed seed, 100 examples per operation, with and without a token; its own venv under target/).
-echo "== OpenAPI property test (schemathesis against a live server)" >&2
+section "OpenAPI property test (schemathesis against a live server)"
 "$root/tests/openapi/run.sh"
 
-echo "== Python client" >&2
+section "Python client"
 venv="$root/target/py-venv"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv" || {
@@ -78,7 +85,8 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$root/clients/python[test]"
 MPLBACKEND=Agg "$venv/bin/python" -m pytest -q "$root/clients/python/tests"
 
+section "all tests passed"
 if [ ${#skipped[@]} -gt 0 ]; then
-  echo "== all tests passed; skipped (optional):" >&2
+  echo "== skipped (optional):" >&2
   printf '   - %s\n' "${skipped[@]}" >&2
 fi
