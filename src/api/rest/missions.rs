@@ -7,7 +7,8 @@ use axum::Json;
 use serde_json::Value;
 
 use crate::doc::{
-    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc, ResultDoc, SweepPlan,
+    compare_csv, compare_svg, mission_svg, parse_mission, parse_mission_value, render_mission, trajectory_csv, CompareDoc,
+    ResultDoc, SweepPlan,
 };
 use crate::service::{Keep, MissionSpec};
 
