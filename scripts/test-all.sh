@@ -56,8 +56,32 @@ if [ ${#skipped[@]} -gt 0 ]; then
   printf '   - %s\n' "${skipped[@]}" >&2
 fi
 
+# Both Python environments (the client's tests, the OpenAPI property test) are prepared in the
+# background while the Rust workspace builds: creating a virtualenv and installing wheels is
+# mostly download and unpacking, so its minute or two hides behind the compile.
+venv="$root/target/py-venv"
+setup_log="$root/target/python-setup.log"
+mkdir -p "$root/target"
+section "Python environments: preparing in the background (log: target/python-setup.log)"
+(
+  if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv" || {
+      echo "error: python3 -m venv failed; on Debian or Ubuntu install python3-venv first"
+      exit 1
+    }
+  fi
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$root/clients/python[test]"
+  "$root/tests/openapi/run.sh" prepare
+) > "$setup_log" 2>&1 &
+python_setup=$!
+# A failure elsewhere stops the setup too, rather than leaving it running.
+trap 'kill "$python_setup" 2> /dev/null || true' EXIT
+
 section "Rust workspace"
-cargo test --workspace --locked
+# The core example is built and run on its own below (without the default features); built
+# here as well it would only be built twice.
+cargo test --workspace --exclude payload-mpc-core-example --locked
 
 # The core alone (model, mpc, sim: no service, transport or store crate; tests/integration/layering.rs
 # checks that Cargo.toml keeps those optional): a package that depends on the library without
@@ -68,21 +92,19 @@ cargo run --locked --quiet --profile test -p payload-mpc-core-example
 # The server binary the Python tests start: the one `cargo test` just built.
 export PAYLOAD_MPC_BIN="${CARGO_TARGET_DIR:-$root/target}/debug/payload-mpc"
 
+section "Python environments: waiting for the background setup"
+if ! wait "$python_setup"; then
+  cat "$setup_log" >&2
+  echo "error: preparing the Python environments failed (above, and in target/python-setup.log)" >&2
+  exit 1
+fi
+
 # Property test of the REST API against its own OpenAPI document (schemathesis, quick profile:
 # fixed seed, 100 examples per operation, with and without a token; its own venv under target/).
 section "OpenAPI property test (schemathesis against a live server)"
 "$root/tests/openapi/run.sh"
 
 section "Python client"
-venv="$root/target/py-venv"
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv" || {
-    echo "error: python3 -m venv failed; on Debian or Ubuntu install python3-venv first" >&2
-    exit 1
-  }
-fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$root/clients/python[test]"
 MPLBACKEND=Agg "$venv/bin/python" -m pytest -q "$root/clients/python/tests"
 
 section "all tests passed"

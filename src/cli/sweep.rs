@@ -128,10 +128,20 @@ impl Sink {
     fn finish(mut self) -> Result<(), Failure> {
         self.flush()?;
         if let Some((partial, path)) = self.path.take() {
-            drop(self.out);
+            // Flushed; renaming the open file is safe, and the file is whole from here on.
             std::fs::rename(&partial, &path).map_err(|e| Failure::Output(format!("{}: {e}", path.display())))?;
         }
         Ok(())
+    }
+}
+
+impl Drop for Sink {
+    /// A sink dropped before [`Sink::finish`] (a refusal or a write error part way) removes its
+    /// partial file: only complete files are left behind.
+    fn drop(&mut self) {
+        if let Some((partial, _)) = self.path.take() {
+            let _ = std::fs::remove_file(partial);
+        }
     }
 }
 
@@ -166,7 +176,8 @@ pub fn sweep(args: &SweepArgs) -> Result<(), Failure> {
     let progress = Progress::new(args.quiet, indices.len(), args.shard);
     let designs = DesignCache::new();
     for chunk in indices.chunks(CHUNK) {
-        // Checked above; a spec that fails now is an internal fault, reported as its record.
+        // Built again per chunk rather than kept (a shard may hold millions); each was checked
+        // above, so this cannot fail unless the plan changed, and then it stops with the field.
         let specs: Vec<_> = chunk.iter().map(|&i| plan.spec(i)).collect::<Result<_, _>>().map_err(|e| {
             Failure::Input(one_line(&e.to_string()))
         })?;

@@ -125,7 +125,9 @@ fn a_merge_refuses_what_is_not_every_whole_shard_of_one_sweep() {
     let text = std::fs::read_to_string(&b).unwrap();
     let cut = dir.0.join("cut");
     std::fs::write(&cut, &text[..text.trim_end().rfind('\n').unwrap() + 1]).unwrap();
-    assert!(refused(run(&["merge", s(&a), s(&cut), s(&c)])).contains("an unfinished shard?"));
+    let merged = dir.0.join("merged.ndjson");
+    assert!(refused(run(&["merge", s(&a), s(&cut), s(&c), "-o", s(&merged)])).contains("an unfinished shard?"));
+    assert!(!merged.exists() && !dir.0.join("merged.ndjson.partial").exists(), "a failed merge leaves no file");
     // Another sweep's shard.
     let other = dir.0.join("other.json");
     std::fs::write(&other, SWEEP.replace("0.06", "0.07")).unwrap();

@@ -7,6 +7,8 @@
 #
 #   tests/openapi/run.sh          the quick profile (scripts/test-all.sh): fixed seed, about a minute
 #   tests/openapi/run.sh long     many more examples and a fresh seed (printed; SEED=… replays it)
+#   tests/openapi/run.sh prepare  only create the virtualenv and install the tools (test-all.sh
+#                                 runs it in the background while the Rust workspace builds)
 #
 # Environment: PAYLOAD_MPC_BIN (the server; default target/debug/payload-mpc, built when
 # missing), SEED and EXAMPLES (override the profile's). Tools go to a virtualenv under
@@ -26,13 +28,9 @@ profile="${1:-quick}"
 case "$profile" in
   quick) examples="${EXAMPLES:-100}"; seed="${SEED:-20261212}" ;;
   long) examples="${EXAMPLES:-1000}"; seed="${SEED:-$((RANDOM * 32768 + RANDOM))}" ;;
-  *) echo "usage: $0 [quick|long]" >&2; exit 2 ;;
+  prepare) ;;
+  *) echo "usage: $0 [quick|long|prepare]" >&2; exit 2 ;;
 esac
-
-bin="${PAYLOAD_MPC_BIN:-$root/target/debug/payload-mpc}"
-if [ ! -x "$bin" ]; then
-  cargo build --locked --bin payload-mpc
-fi
 
 venv="$root/target/openapi-venv"
 if [ ! -x "$venv/bin/python" ]; then
@@ -44,6 +42,12 @@ if ! cmp -s "$here/requirements.txt" "$venv/requirements.installed"; then
   cp "$here/requirements.txt" "$venv/requirements.installed"
 fi
 py="$venv/bin/python"
+[ "$profile" = prepare ] && exit 0
+
+bin="${PAYLOAD_MPC_BIN:-$root/target/debug/payload-mpc}"
+if [ ! -x "$bin" ]; then
+  cargo build --locked --bin payload-mpc
+fi
 
 out="$root/target/openapi-report"
 mkdir -p "$out"
