@@ -296,6 +296,45 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
         print(f"  {group:14s} {text}")
 
 
+def flight_report(plant: str, flight: Flight, wall: float, server: Optional[MissionResult]) -> dict[str, Any]:
+    """What a flight came to: its metrics under the key ``plant``, the controller's statuses and
+    round trips, with ``server`` the server-side mission and the differences, and ``ok``: the
+    swing within the paper's bounds (2 % tolerance) and x, y, z settled within 5 s."""
+    ours = flight_metrics(flight.t, flight.outputs)
+    lat = np.array(flight.step_latency_s) * 1e6
+    report: dict[str, Any] = {
+        plant: ours,
+        "steps": len(flight.samples),
+        "statuses": {s: sum(1 for x in flight.samples if x["status"] == s) for s in {x["status"] for x in flight.samples}},
+        "step_latency_us": {"p50": float(np.median(lat)), "max": float(lat.max())},
+        "wall_time_s": wall,
+    }
+    if server is not None:
+        theirs = _server_metrics(server)
+        report["server_mission"] = theirs
+        report["difference"] = _differences(ours, theirs)
+        report["trajectory_difference"] = trajectory_difference(flight, server)
+    swing_ok = ours["max_swing"]["alpha"] <= ALPHA_BOUND * 1.02 and ours["max_swing"]["beta"] <= BETA_BOUND * 1.02
+    settle = [ours["settling_time"][k] for k in "xyz"]
+    settle_ok = all(v is not None and v <= 5.0 for v in settle)
+    report["ok"] = bool(swing_ok and settle_ok)
+    return report
+
+
+def print_report(report: dict[str, Any], plant: str, title: str, server_title: str, diff_title: str) -> None:
+    """:func:`flight_report`'s report as tables, under the given titles."""
+    _print_table(title, report[plant])
+    print(f"  {report['steps']} steps {report['statuses']}, step round trip p50 "
+          f"{report['step_latency_us']['p50']:.0f} µs, flight took {report['wall_time_s']:.1f} s")
+    if "server_mission" in report:
+        _print_table(server_title, report["server_mission"])
+        _print_table(diff_title, report["difference"])
+        d = report["trajectory_difference"]
+        print(f"  trajectories: max |Δposition| = {d['position_m']:.3g} m, "
+              f"max |Δswing| = {d['swing_rad']:.3g} rad, max |Δu1| = {d['thrust_n']:.3g} N")
+    print("swing within the paper's bounds (+2 %) and x, y, z settled within 5 s:", "yes" if report["ok"] else "NO")
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     """Command line; returns 0 when the flight kept the swing within the paper's bounds
     (2 % tolerance) and the positions settled within 5 s, else 1."""
@@ -315,39 +354,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         except PayloadMpcError as e:
             print(f"error: {e} (field: {e.field})", file=sys.stderr)
             return 2
-    ours = flight_metrics(flight.t, flight.outputs)
-    lat = np.array(flight.step_latency_s) * 1e6
-    report: dict[str, Any] = {
-        "python_plant": ours,
-        "steps": len(flight.samples),
-        "statuses": {s: sum(1 for x in flight.samples if x["status"] == s) for s in {x["status"] for x in flight.samples}},
-        "step_latency_us": {"p50": float(np.median(lat)), "max": float(lat.max())},
-        "wall_time_s": wall,
-    }
-    if server is not None:
-        theirs = _server_metrics(server)
-        report["server_mission"] = theirs
-        report["difference"] = _differences(ours, theirs)
-        report["trajectory_difference"] = trajectory_difference(flight, server)
-
-    swing_ok = ours["max_swing"]["alpha"] <= ALPHA_BOUND * 1.02 and ours["max_swing"]["beta"] <= BETA_BOUND * 1.02
-    settle = [ours["settling_time"][k] for k in "xyz"]
-    settle_ok = all(v is not None and v <= 5.0 for v in settle)
-    report["ok"] = bool(swing_ok and settle_ok)
-
+    report = flight_report("python_plant", flight, wall, server)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        _print_table("Python plant (RK4, 1 ms) controlled over StepStream:", ours)
-        print(f"  {len(flight.samples)} steps {report['statuses']}, step round trip p50 "
-              f"{report['step_latency_us']['p50']:.0f} µs, flight took {wall:.1f} s")
-        if server is not None:
-            _print_table("Server-side mission (RunMission, full-state):", report["server_mission"])
-            _print_table("Difference (Python − server):", report["difference"])
-            d = report["trajectory_difference"]
-            print(f"  trajectories: max |Δposition| = {d['position_m']:.3g} m, "
-                  f"max |Δswing| = {d['swing_rad']:.3g} rad, max |Δu1| = {d['thrust_n']:.3g} N")
-        print("swing within the paper's bounds (+2 %) and x, y, z settled within 5 s:", "yes" if report["ok"] else "NO")
+        print_report(report, "python_plant", "Python plant (RK4, 1 ms) controlled over StepStream:",
+                     "Server-side mission (RunMission, full-state):", "Difference (Python − server):")
     return 0 if report["ok"] else 1
 
 

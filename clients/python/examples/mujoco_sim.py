@@ -39,7 +39,7 @@ import math
 import pathlib
 import sys
 import time
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -229,40 +229,15 @@ def main(argv: Optional[list[str]] = None) -> int:
         except PayloadMpcError as e:
             print(f"error: {e} (field: {e.field})", file=sys.stderr)
             return 2
-    ours = ext.flight_metrics(flight.t, flight.outputs)
-    lat = np.array(flight.step_latency_s) * 1e6
-    report: dict[str, Any] = {
-        "mujoco": ours,
-        "estimator": "full-state" if args.full_state else "kalman",
-        "steps": len(flight.samples),
-        "statuses": {s: sum(1 for x in flight.samples if x["status"] == s) for s in {x["status"] for x in flight.samples}},
-        "step_latency_us": {"p50": float(np.median(lat)), "max": float(lat.max())},
-        "wall_time_s": wall,
-    }
-    if server is not None:
-        report["server_mission"] = ext._server_metrics(server)
-        report["difference"] = ext._differences(ours, report["server_mission"])
-        report["trajectory_difference"] = ext.trajectory_difference(flight, server)
-    swing_ok = ours["max_swing"]["alpha"] <= ext.ALPHA_BOUND * 1.02 and ours["max_swing"]["beta"] <= ext.BETA_BOUND * 1.02
-    settle = [ours["settling_time"][k] for k in "xyz"]
-    settle_ok = all(v is not None and v <= 5.0 for v in settle)
-    report["ok"] = bool(swing_ok and settle_ok)
+    report = ext.flight_report("mujoco", flight, wall, server)
+    report["estimator"] = "full-state" if args.full_state else "kalman"
     if args.plot:
         plot(flight, args.plot)
-
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        ext._print_table(f"MuJoCo (RK4, 1 ms) controlled over StepStream ({report['estimator']}):", ours)
-        print(f"  {len(flight.samples)} steps {report['statuses']}, step round trip p50 "
-              f"{report['step_latency_us']['p50']:.0f} µs, flight took {wall:.1f} s")
-        if server is not None:
-            ext._print_table("Server-side mission (RunMission, the project's plant):", report["server_mission"])
-            ext._print_table("Difference (MuJoCo − server):", report["difference"])
-            d = report["trajectory_difference"]
-            print(f"  trajectories: max |Δposition| = {d['position_m']:.3g} m, "
-                  f"max |Δswing| = {d['swing_rad']:.3g} rad, max |Δu1| = {d['thrust_n']:.3g} N")
-        print("swing within the paper's bounds (+2 %) and x, y, z settled within 5 s:", "yes" if report["ok"] else "NO")
+        ext.print_report(report, "mujoco", f"MuJoCo (RK4, 1 ms) controlled over StepStream ({report['estimator']}):",
+                         "Server-side mission (RunMission, the project's plant):", "Difference (MuJoCo − server):")
     return 0 if report["ok"] else 1
 
 
