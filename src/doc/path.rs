@@ -22,6 +22,13 @@ impl InputError {
         Self { path: path.into(), message: message.into() }
     }
 
+    /// This error of a mission document found at `prefix` of a larger one (`missions[2]`,
+    /// `base`): its path under the prefix, the document itself being the prefix.
+    pub fn under(self, prefix: &FieldPath) -> Self {
+        let path = if self.path == "mission" { prefix.clone() } else { self.path.under(prefix) };
+        Self { path, message: self.message }
+    }
+
     pub(crate) fn expected(
         path: impl Into<FieldPath>,
         expected: impl std::fmt::Display,

@@ -38,8 +38,10 @@ struct SweepDoc {
     base: Option<Value>,
     grid: Option<Map<String, Value>>,
     repeat: Option<u64>,
-    #[serde(default)]
-    trajectories: bool,
+    /// The server's choice of what to keep for polling; accepted (a sweep file is a request
+    /// body) and unused here: records carry the metrics.
+    #[serde(default, rename = "trajectories")]
+    _trajectories: bool,
 }
 
 /// The missions of a sweep, by index: built one at a time, so a sweep of a million missions
@@ -49,9 +51,6 @@ pub struct SweepPlan {
     source: Source,
     points: usize,
     repeat: usize,
-    /// Keep trajectories (`"trajectories": true`): for the server's polled results; the
-    /// records of `payload-mpc sweep` carry the metrics whatever it says.
-    pub trajectories: bool,
     digest: String,
 }
 
@@ -89,10 +88,8 @@ impl SweepPlan {
             }
         })?;
         de.end().map_err(|e| InputError::new("sweep", e.to_string()))?;
-        let SweepDoc { missions, base, grid, repeat, trajectories } = doc.0;
-        let mut plan = Self::new(missions, base, grid, repeat, max)?;
-        plan.trajectories = trajectories;
-        Ok(plan)
+        let SweepDoc { missions, base, grid, repeat, .. } = doc.0;
+        Self::new(missions, base, grid, repeat, max)
     }
 
     /// The plan of a sweep request's fields: exactly one of `missions` and `base` (with
@@ -170,7 +167,7 @@ impl SweepPlan {
             let _ = write!(s, "{b:02x}");
             s
         });
-        Ok(Self { source, points, repeat, trajectories: false, digest })
+        Ok(Self { source, points, repeat, digest })
     }
 
     /// Missions in the sweep (points × repeat).
@@ -215,7 +212,7 @@ impl SweepPlan {
     fn point(&self, point: usize) -> Result<MissionSpec, InputError> {
         match &self.source {
             Source::Missions(missions) => parse_mission_value(missions[point].clone())
-                .map_err(|e| under(&FieldPath::new("missions").index(point), e)),
+                .map_err(|e| e.under(&FieldPath::new("missions").index(point))),
             Source::Grid { base, axes } => {
                 // Mixed-radix digits of the point, the last axis fastest.
                 let mut picks = vec![0; axes.len()];
@@ -238,18 +235,12 @@ impl SweepPlan {
                         Some((axis, &j)) => {
                             InputError::new(FieldPath::new("grid").key(axis.key.clone()).index(j), e.message)
                         }
-                        None => under(&FieldPath::new("base"), e),
+                        None => e.under(&FieldPath::new("base")),
                     }
                 })
             }
         }
     }
-}
-
-/// A mission-document error located under `prefix` (the document itself is the prefix).
-fn under(prefix: &FieldPath, e: InputError) -> InputError {
-    let path = if e.path == "mission" { prefix.clone() } else { e.path.under(prefix) };
-    InputError::new(path, e.message)
 }
 
 /// `plant.payload_mass`, `controller.q[6]`, `reference.waypoints[1].t` as steps; `None`
@@ -847,6 +838,8 @@ mod tests {
         }
         let e = SweepPlan::parse("[]", 100).unwrap_err();
         assert_eq!(e.path.indexed(), "sweep");
+        // A server request body is a sweep file: its `trajectories` is accepted.
+        assert_eq!(plan(json!({"missions": [{}], "trajectories": true}), 100).unwrap().len(), 1);
     }
 
     #[test]

@@ -134,8 +134,15 @@ fn a_merge_refuses_what_is_not_every_whole_shard_of_one_sweep() {
     let foreign = dir.0.join("foreign");
     ok(run(&["sweep", s(&other), "-q", "--shard", "1/3", "-o", s(&foreign)]));
     assert!(refused(run(&["merge", s(&a), s(&foreign), s(&c)])).contains("not shards of one sweep"));
+    // More records than the shard's missions.
+    let long = dir.0.join("long");
+    std::fs::write(&long, std::fs::read_to_string(&a).unwrap() + "{\"index\": 99}\n").unwrap();
+    assert!(refused(run(&["merge", s(&long), s(&b), s(&c)])).contains("expected the end of the shard, got more records"));
     // Not records at all.
     assert!(refused(run(&["merge", s(&sweep)])).contains("expected the header of `payload-mpc sweep` records"));
+    let empty = dir.0.join("empty");
+    std::fs::write(&empty, "").unwrap();
+    assert!(refused(run(&["merge", s(&empty)])).contains("expected a sweep header, got an empty file"));
     ok(run(&["merge", s(&a), s(&b), s(&c)]));
 }
 
@@ -157,6 +164,7 @@ fn a_bad_sweep_fails_before_flying_naming_the_field_and_writes_nothing() {
     }
     let good = dir.0.join("good.json");
     std::fs::write(&good, r#"{"grid": {"seed": [1]}}"#).unwrap();
+    assert!(refused(run(&["sweep", s(&good), "--threads", "0"])).contains("--threads: expected at least 1"));
     for bad in ["3/3", "x", "1/0"] {
         let out = run(&["sweep", s(&good), "--shard", bad]);
         assert_eq!(out.status.code(), Some(2), "--shard {bad}");

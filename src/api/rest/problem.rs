@@ -36,7 +36,6 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::doc::{json_path, InputError, Strict};
-use crate::model::FieldPath;
 use crate::service::ServiceError;
 use crate::sim::SimError;
 
@@ -282,13 +281,6 @@ impl ApiError {
     pub fn from_input(e: InputError) -> Self {
         let (field, message) = locate_missing(&e.path.indexed(), e.message);
         Self::invalid(if field == "mission" { "body".to_string() } else { field }, message)
-    }
-
-    /// A mission-document error, located under `prefix` (`missions[2]`, `base`).
-    pub fn from_input_at(prefix: &FieldPath, e: InputError) -> Self {
-        let at = if e.path == "mission" { prefix.clone() } else { e.path.under(prefix) };
-        let (field, message) = locate_missing(&at.indexed(), e.message);
-        Self::invalid(field, message)
     }
 }
 
