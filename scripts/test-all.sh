@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the project: the Rust workspace (library, server, Rust client; unit,
-# integration, CLI, doc tests), the OpenAPI property test, then the Python client's pytest
-# suite against a live server.
+# integration, CLI, doc tests), a 30-s soak, the OpenAPI property test, then the Python
+# client's pytest suite against a live server.
 # This is the README's test command; .ci/run calls exactly this script.
 #
 # Needs the Rust toolchain, Python 3 and curl, with network access to crates.io and PyPI; with
@@ -82,6 +82,14 @@ section "Rust workspace"
 # The core example is built and run on its own below (without the default features); built
 # here as well it would only be built twice.
 cargo test --workspace --exclude payload-mpc-core-example --locked
+target_dir="${CARGO_TARGET_DIR:-$root/target}"
+
+# The soak, 30 s: 256 sessions at 100 Hz over StepStream while sweeps run and REST sessions
+# churn, judged by the example's own verdict (no error or stall, every session stepping,
+# abandoned sessions evicted, memory flat). It judges its own process's memory, so it is a
+# process of its own; `cargo test` has just built it.
+section "soak, 30 s (examples/soak)"
+"$target_dir/debug/examples/soak" --duration-s 30 --report-every-s 5 --max-rss-growth 0.25
 
 # The core alone (model, mpc, sim: no service, transport or store crate; tests/integration/layering.rs
 # checks that Cargo.toml keeps those optional): a package that depends on the library without
@@ -90,7 +98,7 @@ section "the core alone (default-features = false) and its example"
 cargo run --locked --quiet --profile test -p payload-mpc-core-example
 
 # The server binary the Python tests start: the one `cargo test` just built.
-export PAYLOAD_MPC_BIN="${CARGO_TARGET_DIR:-$root/target}/debug/payload-mpc"
+export PAYLOAD_MPC_BIN="$target_dir/debug/payload-mpc"
 
 section "Python environments: waiting for the background setup"
 if ! wait "$python_setup"; then

@@ -1,7 +1,7 @@
-//! The soak test's engine: many sessions stepping at a fixed rate over StepStream while sweeps run, reported per interval.
+//! The soak test's engine: many sessions stepping at a fixed rate over StepStream while sweeps run, reported per interval and judged.
 //!
-//! Shared by `examples/soak` (the documented long run) and `tests/soak.rs` (its 30-second
-//! version in the test suite). Everything is loopback and bounded by `duration`: the server
+//! Used by `examples/soak`, both for the documented long run and for the 30-second version
+//! that the test command runs (`scripts/test-all.sh`). Everything is loopback and bounded by `duration`: the server
 //! runs in this process on port 0 with a short idle TTL, so that abandoned sessions are
 //! evicted during the run and memory can be seen to stay flat.
 //!
@@ -125,6 +125,74 @@ pub struct SoakReport {
 }
 
 impl SoakReport {
+    /// What went wrong in a run of `cfg`, one sentence each; empty when the run passes.
+    ///
+    /// Only what must hold whatever the machine's speed is judged (shared machines): no
+    /// errors; every interval answered steps (no stall) and no step took 5 s; every session
+    /// made at least a tenth of its nominal steps; sweeps completed when there were any;
+    /// abandoned sessions were evicted, so the live count stayed within the stepping sessions
+    /// plus twice the churned ones one idle TTL keeps alive; and resident memory grew by at
+    /// most `max_rss_growth` after warm-up. Latencies are reported, not judged.
+    pub fn failures(&self, cfg: &SoakConfig, max_rss_growth: f64) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.errors > 0 {
+            out.push(format!("{} errors, among them {:?}", self.errors, self.error_samples));
+        }
+        let expected = (cfg.duration.as_secs_f64() / cfg.report_every.as_secs_f64()).ceil() as usize;
+        if self.intervals.len() < expected {
+            out.push(format!("{} report intervals, expected {expected}", self.intervals.len()));
+        }
+        for i in &self.intervals {
+            if i.steps == 0 {
+                out.push(format!("no step answered in the interval ending at {:.1} s: a stall", i.t_s));
+            }
+        }
+        if self.max_us >= 5e6 {
+            out.push(format!("a step took {:.1} s: a stall", self.max_us / 1e6));
+        }
+        let nominal = cfg.rate_hz * cfg.duration.as_secs_f64();
+        if (self.min_session_steps as f64) < 0.1 * nominal {
+            out.push(format!(
+                "a session made only {} steps, under a tenth of its nominal {nominal:.0}",
+                self.min_session_steps
+            ));
+        }
+        if cfg.sweep_missions > 0 && self.sweep_missions == 0 {
+            out.push("no sweep mission completed".to_string());
+        }
+        if let Some(churn) = cfg.churn_every {
+            // Churned sessions live about one TTL plus one eviction period.
+            let churn_alive = (cfg.idle_ttl.as_secs_f64() + 2.0) / churn.as_secs_f64();
+            let bound = cfg.sessions as f64 + 2.0 * churn_alive;
+            for i in &self.intervals {
+                match i.sessions {
+                    Some(live) if live > bound => {
+                        out.push(format!("{live} sessions alive at {:.1} s, bound {bound}", i.t_s))
+                    }
+                    None => out.push(format!("the sessions gauge was not scraped at {:.1} s", i.t_s)),
+                    Some(_) => {}
+                }
+            }
+            // Every session abandoned more than a TTL (plus an eviction period) before the
+            // end should be gone; 40 % of them is the floor (the churn itself slows on a loaded
+            // machine).
+            let due = (cfg.duration.as_secs_f64() - cfg.idle_ttl.as_secs_f64() - 2.0) / churn.as_secs_f64();
+            if due > 0.0 && self.evicted < 0.4 * due {
+                out.push(format!("only {} abandoned sessions evicted, expected at least {:.0}", self.evicted, 0.4 * due));
+            }
+        }
+        if let Some(growth) = self.rss_growth() {
+            if growth > max_rss_growth {
+                out.push(format!(
+                    "resident memory grew {:.1} % after warm-up, more than {:.1} %",
+                    100.0 * growth,
+                    100.0 * max_rss_growth
+                ));
+            }
+        }
+        out
+    }
+
     /// Growth of resident memory over the run after warm-up (the first third): the last
     /// interval's RSS over the smallest RSS after warm-up, as a fraction.
     pub fn rss_growth(&self) -> Option<f64> {

@@ -1,12 +1,15 @@
 //! Soak test: 256 sessions stepping at 100 Hz over StepStream for 10 minutes while sweeps run, on loopback.
 //!
 //! Prints one line per report interval (steps, p50/p99/max step latency, errors, missed ticks,
-//! resident memory, live sessions, evictions, sweep missions) and a verdict; exits 1 when any
-//! error occurred or resident memory grew by more than `--max-rss-growth` after warm-up.
+//! resident memory, live sessions, evictions, sweep missions) and a verdict; exits 1 when the
+//! run fails what must hold on any machine (`SoakReport::failures`: no error, no stall, every
+//! session stepping, abandoned sessions evicted, resident memory grown by at most
+//! `--max-rss-growth` after warm-up).
 //!
 //! ```sh
 //! cargo run --release --example soak                       # the full 10-minute run
-//! cargo run --release --example soak -- --duration-s 30    # what tests/soak.rs runs
+//! cargo run --release --example soak -- --duration-s 30 --report-every-s 5 --max-rss-growth 0.25
+//!                                                          # what scripts/test-all.sh runs
 //! cargo run --release --example soak -- --store target/soak.redb   # sessions durable
 //! ```
 
@@ -77,7 +80,7 @@ async fn main() {
         cfg.store.as_ref().map_or_else(|| "in memory".to_string(), |p| format!("durable in {}", p.display()))
     );
     println!("{}", engine::HEADER);
-    let report = engine::run(cfg, |i| println!("{}", engine::format_interval(i))).await;
+    let report = engine::run(cfg.clone(), |i| println!("{}", engine::format_interval(i))).await;
     let growth = report.rss_growth();
     println!(
         "steps {} of {} nominal ({:.1} %), errors {}, max latency {:.0} µs, fewest steps of a session {}, sweep missions {}, evicted {}, RSS growth after warm-up {}",
@@ -91,11 +94,11 @@ async fn main() {
         report.evicted,
         growth.map_or_else(|| "unknown".to_string(), |g| format!("{:+.1} %", 100.0 * g))
     );
-    for e in &report.error_samples {
-        println!("error: {e}");
+    let failures = report.failures(&cfg, args.max_rss_growth);
+    for f in &failures {
+        println!("failed: {f}");
     }
-    let flat = growth.is_none_or(|g| g <= args.max_rss_growth);
-    if report.errors > 0 || !flat {
+    if !failures.is_empty() {
         println!("FAIL");
         std::process::exit(1);
     }

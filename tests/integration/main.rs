@@ -1,8 +1,8 @@
 //! Every integration test in one binary (one link instead of fifteen), a module per concern.
 //!
 //! Run one concern with `cargo test --test integration grpc::`, one test by its name. The soak
-//! test is a binary of its own (`tests/soak.rs`): it judges the resident memory of its process,
-//! which other tests would share here.
+//! is not here: it judges the resident memory of its process, which other tests would share,
+//! so `scripts/test-all.sh` runs the soak example for 30 s on its own.
 
 mod common;
 
