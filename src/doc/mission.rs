@@ -158,38 +158,18 @@ pub fn parse_mission(text: &str) -> Result<MissionSpec, InputError> {
 /// Decodes and validates a mission document already parsed to a JSON value (what an HTTP
 /// framework hands over).
 pub fn parse_mission_value(value: serde_json::Value) -> Result<MissionSpec, InputError> {
-    let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(value).map_err(path_error)?;
+    let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(value).map_err(InputError::from_json)?;
     doc.0.to_spec()
 }
 
 /// Decodes the document without validating it (structure and types only).
 pub fn decode_mission(text: &str) -> Result<MissionDoc, InputError> {
     let mut de = serde_json::Deserializer::from_str(text);
-    let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(&mut de).map_err(path_error)?;
+    let doc: Strict<MissionDoc> = serde_path_to_error::deserialize(&mut de).map_err(InputError::from_json)?;
     de.end().map_err(|e| InputError::new("mission", e.to_string()))?;
     Ok(doc.0)
 }
 
-pub(crate) fn path_error(e: serde_path_to_error::Error<serde_json::Error>) -> InputError {
-    use serde_path_to_error::Segment as S;
-    let path = e.path().iter().fold(FieldPath::root(), |p, s| match s {
-        S::Seq { index } => p.index(*index),
-        S::Map { key } => p.key(key.clone()),
-        S::Enum { variant } => p.key(variant.clone()),
-        S::Unknown => p.key("?"),
-    });
-    let path = if path.is_empty() { FieldPath::new("mission") } else { path };
-    let inner = e.into_inner();
-    let mut message = inner.to_string();
-    // A type or value error is located by its path; the position only helps for syntax errors.
-    if inner.is_data() && inner.line() > 0 {
-        let suffix = format!(" at line {} column {}", inner.line(), inner.column());
-        if let Some(stripped) = message.strip_suffix(&suffix) {
-            message = stripped.to_string();
-        }
-    }
-    InputError::new(path, message)
-}
 
 /// Metric bounds derived from output constraints: a channel with no finite side is unbounded.
 fn bounds_of(b: &Bounds<NY>) -> [Option<(f64, f64)>; NY] {
@@ -642,7 +622,8 @@ mod tests {
         assert_eq!(e.path, "controller.ny");
         assert!(e.message.contains("line 1"), "syntax errors keep their position: {e}");
         assert_eq!(path(r#"{} {}"#), "mission");
-        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0}]}}"#), "reference.waypoints[0]");
+        // A missing field is named itself (a_missing_field_is_named_itself_not_its_parent).
+        assert_eq!(path(r#"{"reference": {"waypoints": [{"t": 0}]}}"#), "reference.waypoints[0].y");
     }
 
     #[test]
@@ -691,6 +672,19 @@ mod tests {
             path(r#"{"metrics": {"output_bounds": [[2, 1], null, null, null, null, null, null, null]}}"#),
             "metrics.output_bounds[0]"
         );
+    }
+
+    #[test]
+    fn a_missing_field_is_named_itself_not_its_parent() {
+        // serde says "missing field `y`" at `reference.waypoints[0]`; every transport and the
+        // CLI name the field itself.
+        let e = err(r#"{"reference": {"waypoints": [{"t": 0}]}}"#);
+        assert_eq!(e.path.indexed(), "reference.waypoints[0].y");
+        assert_eq!(e.message, "expected the required field `y`, got none");
+        // Other decode errors keep their path and drop serde's position.
+        let e = err(r#"{"duration": "long"}"#);
+        assert_eq!(e.path, "duration");
+        assert!(!e.message.contains("line"), "{e}");
     }
 
     #[test]

@@ -29,6 +29,38 @@ impl InputError {
         Self { path, message: self.message }
     }
 
+    /// The error of a JSON document that did not decode, located by its path (the document
+    /// itself being `mission`). serde reports a missing field at its parent (``missing field
+    /// `y` ``); this names the field itself and says what was expected, like every other
+    /// message, so that every caller (REST, gRPC, the CLI) names `reference.waypoints[0].y`.
+    pub fn from_json(e: serde_path_to_error::Error<serde_json::Error>) -> Self {
+        use serde_path_to_error::Segment as S;
+        let mut path = e.path().iter().fold(FieldPath::root(), |p, s| match s {
+            S::Seq { index } => p.index(*index),
+            S::Map { key } => p.key(key.clone()),
+            S::Enum { variant } => p.key(variant.clone()),
+            S::Unknown => p.key("?"),
+        });
+        let inner = e.into_inner();
+        let mut message = inner.to_string();
+        // A type or value error is located by its path; the position only helps for syntax errors.
+        if inner.is_data() && inner.line() > 0 {
+            let suffix = format!(" at line {} column {}", inner.line(), inner.column());
+            if let Some(stripped) = message.strip_suffix(&suffix) {
+                message = stripped.to_string();
+            }
+        }
+        if inner.is_data() {
+            if let Some(name) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
+                let name = name.to_string();
+                message = format!("expected the required field `{name}`, got none");
+                path = path.key(name);
+            }
+        }
+        let path = if path.is_empty() { FieldPath::new("mission") } else { path };
+        Self::new(path, message)
+    }
+
     pub(crate) fn expected(
         path: impl Into<FieldPath>,
         expected: impl std::fmt::Display,

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 use sha2::{Digest, Sha256};
 
-use super::mission::{parse_mission_value, path_error};
+use super::mission::parse_mission_value;
 use super::path::InputError;
 use super::result::{MetricsOut, TerminationDoc};
 use super::strict::Strict;
@@ -80,7 +80,7 @@ impl SweepPlan {
     pub fn parse(text: &str, max: usize) -> Result<Self, InputError> {
         let mut de = serde_json::Deserializer::from_str(text);
         let doc: Strict<SweepDoc> = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-            let e = path_error(e);
+            let e = InputError::from_json(e);
             if e.path == "mission" {
                 InputError::new("sweep", e.message)
             } else {

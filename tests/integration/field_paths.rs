@@ -13,7 +13,7 @@ use axum::Router;
 use serde_json::{json, Value};
 use tokio::sync::oneshot;
 use tonic::transport::Endpoint;
-use tonic::{Code, Request as GrpcRequest, Status};
+use tonic::{Request as GrpcRequest, Status};
 use tonic_types::StatusExt;
 use tower::ServiceExt;
 
@@ -23,34 +23,10 @@ use payload_mpc::api::grpc::{serve, GrpcOptions};
 use payload_mpc::api::rest::{router, RestOptions};
 use payload_mpc::service::Service;
 
-/// The kind of a refusal, named the same on both transports.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    Invalid,
-    Conflict,
-    Denied,
-}
-
-fn rest_kind(s: StatusCode) -> Option<Kind> {
-    match s {
-        StatusCode::UNPROCESSABLE_ENTITY => Some(Kind::Invalid),
-        StatusCode::CONFLICT => Some(Kind::Conflict),
-        StatusCode::FORBIDDEN => Some(Kind::Denied),
-        _ => None,
-    }
-}
-
-fn grpc_kind(c: Code) -> Option<Kind> {
-    match c {
-        Code::InvalidArgument => Some(Kind::Invalid),
-        Code::FailedPrecondition => Some(Kind::Conflict),
-        Code::PermissionDenied => Some(Kind::Denied),
-        _ => None,
-    }
-}
+use super::both::{grpc_kind, rest_kind, Kind};
 
 /// What a refusal says, in transport-neutral terms: its kind and the field it names.
-type Outcome = (Option<Kind>, String);
+type Outcome = (Kind, String);
 
 fn from_status(s: &Status) -> Outcome {
     let field = s.get_details_bad_request().and_then(|b| b.field_violations.first().map(|v| v.field.clone()));
@@ -154,7 +130,7 @@ async fn a_bad_session_creation_names_the_same_field_on_both_transports() {
     for (body, message, field) in cases {
         let rest = app.rest_outcome(Method::POST, "/v1/sessions", body.clone(), None).await;
         let grpc = from_status(&app.grpc.clone().create_session(message).await.unwrap_err());
-        compare(&mut differ, &body, (Some(Kind::Invalid), field.to_string()), rest, grpc);
+        compare(&mut differ, &body, (Kind::Invalid, field.to_string()), rest, grpc);
     }
     assert!(differ.is_empty(), "the transports differ:\n{}", differ.join("\n"));
 }
@@ -196,12 +172,12 @@ async fn a_bad_step_names_the_same_field_on_both_transports() {
         let uri = format!("/v1/sessions/{id}/step");
         let rest = app.rest_outcome(Method::POST, &uri, body.clone(), Some(&secret)).await;
         let grpc = from_status(&app.grpc.clone().step(with_secret(message, &secret)).await.unwrap_err());
-        compare(&mut differ, &body, (Some(kind), field.to_string()), rest, grpc);
+        compare(&mut differ, &body, (kind, field.to_string()), rest, grpc);
     }
     // A wrong secret.
     let rest = app.rest_outcome(Method::POST, &format!("/v1/sessions/{id}/step"), json!({"k": 0, "outputs": hover()}), Some("0")).await;
     let grpc = from_status(&app.grpc.clone().step(with_secret(step(0, hover()), "0")).await.unwrap_err());
-    compare(&mut differ, "wrong secret", (Some(Kind::Denied), "secret".to_string()), rest, grpc);
+    compare(&mut differ, "wrong secret", (Kind::Denied, "secret".to_string()), rest, grpc);
     assert!(differ.is_empty(), "the transports differ:\n{}", differ.join("\n"));
 }
 
@@ -221,7 +197,7 @@ async fn a_bad_mission_or_sweep_names_the_same_path_in_the_document_on_both_tran
         let rest = app.rest_outcome(Method::POST, "/v1/missions", doc.clone(), None).await;
         let request = pb::RunMissionRequest { mission_json: doc.to_string(), include_trajectory: false };
         let grpc = from_status(&app.grpc.clone().run_mission(request).await.unwrap_err());
-        compare(&mut differ, format!("mission {doc}"), (Some(Kind::Invalid), field.to_string()), rest, grpc);
+        compare(&mut differ, format!("mission {doc}"), (Kind::Invalid, field.to_string()), rest, grpc);
         // The same document as the second mission of a sweep.
         let sweep = [json!({}), doc.clone()];
         let rest = app.rest_outcome(Method::POST, "/v1/sweeps", json!({ "missions": sweep }), None).await;
@@ -230,7 +206,7 @@ async fn a_bad_mission_or_sweep_names_the_same_path_in_the_document_on_both_tran
             Err(s) => from_status(&s),
             Ok(r) => from_status(&r.into_inner().message().await.expect_err("the sweep started")),
         };
-        compare(&mut differ, format!("sweep with {doc}"), (Some(Kind::Invalid), format!("missions[1].{field}")), rest, grpc);
+        compare(&mut differ, format!("sweep with {doc}"), (Kind::Invalid, format!("missions[1].{field}")), rest, grpc);
     }
     assert!(differ.is_empty(), "the transports differ:\n{}", differ.join("\n"));
 }

@@ -18,20 +18,20 @@ use tonic_types::StatusExt;
 /// The helpers that call a session (`step`, `get_session`, …) send what a client sends: the
 /// session's secret as `x-session-secret` (for the sessions [`create`] made through this app;
 /// none for others) and its id as `x-session-id`, plus the server's token when it has one.
-struct App {
+pub(crate) struct App {
     addr: SocketAddr,
-    client: ControllerClient<Channel>,
+    pub(crate) client: ControllerClient<Channel>,
     shutdown: Option<oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<Result<(), tonic::transport::Error>>>,
     /// The secret of every session created through [`create`], by id.
-    secrets: HashMap<String, String>,
+    pub(crate) secrets: HashMap<String, String>,
     /// The server's token, sent as `authorization: Bearer …` by the helpers.
     token: Option<String>,
 }
 
 impl App {
     /// `message` with the server's token, if any.
-    fn authorized<T>(&self, message: T) -> Request<T> {
+    pub(crate) fn authorized<T>(&self, message: T) -> Request<T> {
         let mut r = Request::new(message);
         if let Some(t) = &self.token {
             r.metadata_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
@@ -41,7 +41,7 @@ impl App {
 
     /// `message` as a call on session `id`: the token, the session's secret if this app knows
     /// it, and `x-session-id`.
-    fn on_session<T>(&self, id: &str, message: T) -> Request<T> {
+    pub(crate) fn on_session<T>(&self, id: &str, message: T) -> Request<T> {
         let mut r = self.authorized(message);
         if let Some(secret) = self.secrets.get(id) {
             r.metadata_mut().insert("x-session-secret", secret.parse().unwrap());
@@ -52,29 +52,24 @@ impl App {
         r
     }
 
-    async fn step(&mut self, req: pb::StepRequest) -> Result<Response<pb::StepReply>, Status> {
+    pub(crate) async fn step(&mut self, req: pb::StepRequest) -> Result<Response<pb::StepReply>, Status> {
         let r = self.on_session(&req.session_id.clone(), req);
         self.client.step(r).await
     }
 
-    async fn get_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
+    pub(crate) async fn get_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
         let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
         self.client.get_session(r).await
     }
 
-    async fn reset_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
+    pub(crate) async fn reset_session(&mut self, id: &str) -> Result<Response<pb::SessionInfo>, Status> {
         let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
         self.client.reset_session(r).await
     }
 
-    async fn delete_session(&mut self, id: &str) -> Result<Response<pb::DeleteSessionReply>, Status> {
+    pub(crate) async fn delete_session(&mut self, id: &str) -> Result<Response<pb::DeleteSessionReply>, Status> {
         let r = self.on_session(id, pb::SessionRef { session_id: id.into() });
         self.client.delete_session(r).await
-    }
-
-    async fn list_sessions(&mut self) -> Result<Response<pb::ListSessionsReply>, Status> {
-        let r = self.authorized(pb::ListSessionsRequest {});
-        self.client.list_sessions(r).await
     }
 
     /// A `StepStream` for session `id`, with its metadata.
@@ -112,11 +107,13 @@ impl Drop for App {
     }
 }
 
-async fn spawn_app_with(opts: GrpcOptions) -> App {
-    spawn_app_on(Service::default(), opts).await
+async fn grpc_app_with(opts: GrpcOptions) -> App {
+    grpc_app_on(Service::default(), opts).await
 }
 
-async fn spawn_app_on(service: Service, opts: GrpcOptions) -> App {
+/// A gRPC server over `service` on 127.0.0.1:0 and a client of it (also the gRPC side of
+/// `both::spawn_app`).
+pub(crate) async fn grpc_app_on(service: Service, opts: GrpcOptions) -> App {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = oneshot::channel::<()>();
@@ -130,8 +127,8 @@ async fn spawn_app_on(service: Service, opts: GrpcOptions) -> App {
     App { addr, client, shutdown: Some(tx), server: Some(server), secrets: HashMap::new(), token }
 }
 
-async fn spawn_app() -> App {
-    spawn_app_with(GrpcOptions::default()).await
+async fn grpc_app() -> App {
+    grpc_app_with(GrpcOptions::default()).await
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -198,135 +195,9 @@ fn bits(u: &[f64]) -> Vec<u64> {
 // ---------------------------------------------------------------------------------------------
 
 #[tokio::test]
-async fn an_empty_create_request_gives_a_32_hex_id_and_the_default_controller() {
-    let mut app = spawn_app().await;
-    let info = create(&mut app, pb::CreateSessionRequest::default()).await.unwrap();
-    assert_eq!(info.id.len(), 32);
-    assert!(info.id.chars().all(|c| c.is_ascii_hexdigit()), "{}", info.id);
-    assert_eq!(info.next_k, 0);
-    assert_eq!((info.kind.as_str(), info.estimator.as_str()), ("mpc", "kalman"));
-    assert_eq!((info.ny, info.nu), (15, 3));
-    assert_eq!(info.reference, vec![1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    assert_eq!(info.last_status, "");
-    let doc: serde_json::Value = serde_json::from_str(&info.controller_json).unwrap();
-    assert_eq!(doc["ny"], 15);
-    // Written out in full, as REST shows it: the model parameters too.
-    assert_eq!(doc["params"]["payload_mass"], 0.03, "{doc}");
-    app.stop().await;
-}
-
-#[tokio::test]
-async fn sessions_live_through_get_list_reset_and_delete() {
-    // With a token: listing is an operator's call.
-    let mut app = spawn_app_with(GrpcOptions { auth_token: Some("operator".into()), ..Default::default() }).await;
-    let a = new_session(&mut app).await;
-    let b = create(
-        &mut app,
-        with_controller(pb::ControllerConfig {
-            ny: Some(12),
-            kind: Some("lqr".into()),
-            ..Default::default()
-        }),
-    )
-    .await
-    .unwrap();
-    assert_eq!((b.ny, b.kind.as_str()), (12, "lqr"));
-
-    let all = app.list_sessions().await.unwrap().into_inner().sessions;
-    assert!(all.iter().all(|s| s.secret.is_empty()), "a list carries no secrets");
-    let listed: Vec<String> = all.into_iter().map(|s| s.id).collect();
-    let mut expected = vec![a.clone(), b.id.clone()];
-    expected.sort();
-    assert_eq!(listed, expected);
-
-    app.step(step_req(&a, 0)).await.unwrap();
-    app.step(step_req(&a, 1)).await.unwrap();
-    let got = app.get_session(&a.clone()).await.unwrap().into_inner();
-    assert_eq!(got.next_k, 2);
-    assert!(!got.last_status.is_empty());
-
-    let reset =
-        app.reset_session(&a.clone()).await.unwrap().into_inner();
-    assert_eq!((reset.next_k, reset.last_status.as_str()), (0, ""));
-    app.step(step_req(&a, 0)).await.unwrap();
-
-    app.delete_session(&a.clone()).await.unwrap();
-    let gone = app.get_session(&a.clone()).await.unwrap_err();
-    assert_eq!(gone.code(), Code::NotFound);
-    assert_eq!(gone.get_details_resource_info().unwrap().resource_name, a);
-    let again = app.delete_session(&a).await.unwrap_err();
-    assert_eq!(again.code(), Code::NotFound);
-    app.stop().await;
-}
-
-#[tokio::test]
-async fn steps_answer_four_inputs_and_a_status_and_advance_k() {
-    let mut app = spawn_app().await;
-    let id = new_session(&mut app).await;
-    for k in 0..20 {
-        let r = app.step(step_req(&id, k)).await.unwrap().into_inner();
-        assert_eq!(r.k, k);
-        assert_eq!(r.u.len(), 4);
-        assert!(r.u.iter().all(|v| v.is_finite()));
-        assert_eq!(r.body_torques.len(), 3);
-        assert_eq!(r.du.len(), 4);
-        assert_eq!(r.d_hat.len(), 8);
-        assert!(["optimal", "softened", "saturated"].contains(&r.status.as_str()), "{}", r.status);
-        assert!(!r.path.is_empty());
-        assert!(r.error_code.is_none() && r.error.is_empty());
-    }
-    // Hover thrust is (M + m)·g = 0.43·9.8 ≈ 4.2 N; the first move may not be far from it.
-    let r = app.step(step_req(&id, 20)).await.unwrap().into_inner();
-    assert!(r.u[0] > 0.0 && r.u[0] < 2.0 * 4.214 + 1e-9, "{:?}", r.u);
-    let info = app.get_session(&id).await.unwrap().into_inner();
-    assert_eq!(info.next_k, 21);
-    app.stop().await;
-}
-
-#[tokio::test]
-async fn retrying_the_last_k_returns_the_identical_reply_without_advancing() {
-    let mut app = spawn_app().await;
-    let id = new_session(&mut app).await;
-    app.step(step_req(&id, 0)).await.unwrap();
-    let first = app.step(step_req(&id, 1)).await.unwrap().into_inner();
-    // A retry carries the same index; even different data gets the cached answer.
-    let mut retry = step_req(&id, 1);
-    retry.outputs = vec![9.0; 8];
-    let again = app.step(retry).await.unwrap().into_inner();
-    assert_eq!(again, first);
-    let info = app.get_session(&id.clone()).await.unwrap().into_inner();
-    assert_eq!(info.next_k, 2);
-    app.step(step_req(&id, 2)).await.unwrap();
-    app.stop().await;
-}
-
-#[tokio::test]
-async fn skipped_and_stale_indices_are_failed_preconditions_naming_k() {
-    let mut app = spawn_app().await;
-    let id = new_session(&mut app).await;
-    let skipped = app.step(step_req(&id, 1)).await.unwrap_err();
-    assert_eq!(skipped.code(), Code::FailedPrecondition, "{skipped:?}");
-    assert_eq!(violation_fields(&skipped), vec!["k"]);
-    assert_eq!(skipped.get_details_precondition_failure().unwrap().violations[0].subject, "k");
-    let mut answered = Vec::new();
-    for k in 0..4 {
-        answered.push(app.step(step_req(&id, k)).await.unwrap().into_inner());
-    }
-    // An earlier answered index is in the retry window: that step's reply again.
-    assert_eq!(app.step(step_req(&id, 1)).await.unwrap().into_inner(), answered[1]);
-    let ahead = app.step(step_req(&id, 9)).await.unwrap_err();
-    assert_eq!(ahead.code(), Code::FailedPrecondition);
-    assert_eq!(violation_fields(&ahead), vec!["k"]);
-    assert!(ahead.message().contains("or 0..=3 to retry"), "{}", ahead.message());
-    // Refusals changed nothing.
-    app.step(step_req(&id, 4)).await.unwrap();
-    app.stop().await;
-}
-
-#[tokio::test]
 async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
     const N: u64 = 30;
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let unary_id = new_session(&mut app).await;
     let stream_id = new_session(&mut app).await;
 
@@ -363,7 +234,7 @@ async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
 
 #[tokio::test]
 async fn steps_with_a_setpoint_or_a_preview_reference() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
     req.reference = Some(pb::Reference {
@@ -388,7 +259,7 @@ async fn steps_with_a_setpoint_or_a_preview_reference() {
 #[tokio::test]
 async fn wrong_vector_lengths_are_named() {
     let service = Service::default();
-    let mut app = spawn_app_on(service.clone(), GrpcOptions::default()).await;
+    let mut app = grpc_app_on(service.clone(), GrpcOptions::default()).await;
     let id = new_session(&mut app).await;
 
     let mut req = step_req(&id, 0);
@@ -440,7 +311,7 @@ async fn wrong_vector_lengths_are_named() {
 
 #[tokio::test]
 async fn nan_is_refused_naming_the_entry() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
     req.outputs[2] = f64::NAN;
@@ -493,7 +364,7 @@ async fn nan_is_refused_naming_the_entry() {
 
 #[tokio::test]
 async fn infinite_bounds_mean_unbounded() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let bounds = pb::Constraints {
         outputs: Some(pb::Bounds {
             lower: vec![f64::NEG_INFINITY; 8],
@@ -529,20 +400,8 @@ async fn infinite_bounds_mean_unbounded() {
 }
 
 #[tokio::test]
-async fn unknown_session_ids_are_not_found() {
-    let mut app = spawn_app().await;
-    let s = app.step(step_req("0123456789abcdef0123456789abcdef", 0)).await.unwrap_err();
-    assert_eq!(s.code(), Code::NotFound, "{s:?}");
-    let s = app.get_session("nope").await.unwrap_err();
-    assert_eq!(s.code(), Code::NotFound);
-    let s = app.reset_session("").await.unwrap_err();
-    assert_eq!(s.code(), Code::NotFound);
-    app.stop().await;
-}
-
-#[tokio::test]
 async fn a_control_horizon_longer_than_the_prediction_horizon_names_nu() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let c = pb::ControllerConfig { ny: Some(4), nu: Some(6), ..Default::default() };
     assert_invalid(create(&mut app, with_controller(c)).await, "controller.nu");
     assert_invalid(
@@ -554,7 +413,7 @@ async fn a_control_horizon_longer_than_the_prediction_horizon_names_nu() {
 
 #[tokio::test]
 async fn non_positive_parameters_are_named() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let params = pb::PhysicalParams { quad_mass: Some(0.0), ..Default::default() };
     assert_invalid(
         create(
@@ -604,7 +463,7 @@ async fn non_positive_parameters_are_named() {
 
 #[tokio::test]
 async fn a_lower_bound_above_the_upper_bound_is_named() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let mut lower = vec![f64::NEG_INFINITY; 8];
     lower[0] = 2.0; // the preset's upper x bound is 1
     let bounds =
@@ -622,7 +481,7 @@ async fn a_lower_bound_above_the_upper_bound_is_named() {
 
 #[tokio::test]
 async fn an_oversized_message_is_refused_before_decoding() {
-    let mut app = spawn_app_with(GrpcOptions { max_message_bytes: 16 * 1024, ..Default::default() }).await;
+    let mut app = grpc_app_with(GrpcOptions { max_message_bytes: 16 * 1024, ..Default::default() }).await;
     let id = new_session(&mut app).await;
     let mut req = step_req(&id, 0);
     req.state = vec![0.0; 4096]; // 32 KiB
@@ -639,26 +498,13 @@ async fn an_oversized_message_is_refused_before_decoding() {
 
 #[tokio::test]
 async fn a_token_guards_the_controller_but_not_health() {
-    let app = spawn_app_with(GrpcOptions { auth_token: Some("s3cret".into()), ..Default::default() }).await;
+    let app = grpc_app_with(GrpcOptions { auth_token: Some("s3cret".into()), ..Default::default() }).await;
     let mut client = app.client.clone();
+    // Which tokens pass is `both::a_token_guards_the_operator_calls_…`; here, that none is
+    // refused and that health needs none.
     let none = client.list_sessions(pb::ListSessionsRequest {}).await.unwrap_err();
     assert_eq!(none.code(), Code::Unauthenticated);
-
-    let with = |token: &str| {
-        let mut r = Request::new(pb::ListSessionsRequest {});
-        r.metadata_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
-        r
-    };
-    let wrong = client.list_sessions(with("guess")).await.unwrap_err();
-    assert_eq!(wrong.code(), Code::Unauthenticated);
-    client.list_sessions(with("s3cret")).await.unwrap();
-    // The scheme in any case, as on REST (one parser for both transports).
-    for value in ["bearer s3cret", "BEARER  s3cret", "Basic s3cret", "s3cret"] {
-        let mut r = Request::new(pb::ListSessionsRequest {});
-        r.metadata_mut().insert("authorization", value.parse().unwrap());
-        let got = client.list_sessions(r).await;
-        assert_eq!(got.is_ok(), value.to_ascii_lowercase().starts_with("bearer"), "{value}: {got:?}");
-    }
+    assert!(none.message().contains("authorization"), "{none:?}");
 
     let mut health = tonic_health::pb::health_client::HealthClient::new(app.channel().await);
     let r = health
@@ -672,7 +518,7 @@ async fn a_token_guards_the_controller_but_not_health() {
 
 #[tokio::test]
 async fn health_reports_the_controller_serving() {
-    let app = spawn_app().await;
+    let app = grpc_app().await;
     let mut health = tonic_health::pb::health_client::HealthClient::new(app.channel().await);
     for service in ["", "payload_mpc.v1.Controller"] {
         let r = health
@@ -694,7 +540,7 @@ async fn health_reports_the_controller_serving() {
 
 #[tokio::test]
 async fn reflection_v1_and_v1alpha_list_the_controller() {
-    let app = spawn_app().await;
+    let app = grpc_app().await;
     {
         use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
         use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
@@ -751,7 +597,7 @@ async fn reflection_v1_and_v1alpha_list_the_controller() {
 
 #[tokio::test]
 async fn over_the_concurrency_limit_a_request_is_shed() {
-    let mut app = spawn_app_with(GrpcOptions { concurrency_limit: 1, ..Default::default() }).await;
+    let mut app = grpc_app_with(GrpcOptions { concurrency_limit: 1, ..Default::default() }).await;
     // A long mission holds the only slot for a while.
     let mut busy = app.client.clone();
     let long = tokio::spawn(async move {
@@ -777,19 +623,18 @@ async fn over_the_concurrency_limit_a_request_is_shed() {
 // ---------------------------------------------------------------------------------------------
 
 #[tokio::test]
-async fn the_paper_mission_completes_within_the_swing_bound() {
-    let mut app = spawn_app().await;
+async fn a_mission_reply_carries_the_trajectory_and_the_result_document_on_request() {
+    // The flight itself (completed, within the bounds) is `both::the_paper_mission_…`.
+    let mut app = grpc_app().await;
     let r = app
         .client
-        .run_mission(pb::RunMissionRequest { mission_json: "{}".into(), include_trajectory: true })
+        .run_mission(pb::RunMissionRequest { mission_json: r#"{"duration": 3}"#.into(), include_trajectory: true })
         .await
         .unwrap()
         .into_inner();
     assert_eq!(r.termination, "completed", "{}", r.termination_message);
-    assert!((r.end_time - 10.0).abs() < 1e-9);
+    assert!((r.end_time - 3.0).abs() < 1e-9);
     let m = r.metrics.unwrap();
-    assert!(m.max_alpha <= 0.1047 * 1.1, "max alpha {}", m.max_alpha);
-    assert!(m.max_beta <= 0.1745 * 1.1, "max beta {}", m.max_beta);
     assert!(m.settling_x > 0.0);
     assert!(m.status_counts.values().sum::<u64>() > 0);
     assert!(!r.t.is_empty());
@@ -806,26 +651,18 @@ async fn the_paper_mission_completes_within_the_swing_bound() {
 }
 
 #[tokio::test]
-async fn an_invalid_mission_names_the_json_path() {
-    let mut app = spawn_app().await;
+async fn a_mission_that_is_not_json_names_mission_json() {
+    // Fields inside the document are named by their JSON path (`both::an_invalid_mission_…`);
+    // the document as a whole is its request field.
+    let mut app = grpc_app().await;
     let bad = |json: &str| pb::RunMissionRequest { mission_json: json.into(), include_trajectory: false };
-    assert_invalid(
-        app.client.run_mission(bad(r#"{"controller": {"ny": 0}}"#)).await,
-        "controller.ny",
-    );
-    assert_invalid(
-        app.client.run_mission(bad(r#"{"plant": {"gravity": -1}}"#)).await,
-        "plant.gravity",
-    );
-    assert_invalid(app.client.run_mission(bad(r#"{"duration": 1e9}"#)).await, "duration");
-    // The document as a whole is its request field.
     assert_invalid(app.client.run_mission(bad("not json")).await, "mission_json");
     app.stop().await;
 }
 
 #[tokio::test]
 async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let missions = vec![
         r#"{"duration": 1}"#.to_string(),
         r#"{"duration": 1, "controller": {"preset": "paper"}}"#.to_string(),
@@ -870,7 +707,7 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
 #[tokio::test]
 async fn a_client_that_leaves_a_sweep_frees_its_slot() {
     let work = WorkLimits { max_running_sweeps: 1, ..WorkLimits::default() };
-    let mut app = spawn_app_on(Service::new(Limits::default(), work), GrpcOptions::default()).await;
+    let mut app = grpc_app_on(Service::new(Limits::default(), work), GrpcOptions::default()).await;
     let long = || pb::RunSweepRequest {
         missions_json: vec![r#"{"duration": 2000}"#.to_string(); 3],
         include_trajectories: false,
@@ -899,7 +736,7 @@ async fn a_client_that_leaves_a_sweep_frees_its_slot() {
 
 #[tokio::test]
 async fn an_invalid_sweep_entry_is_named_before_anything_runs() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let missions = vec!["{}".to_string(), r#"{"controller": {"nu": 99}}"#.to_string()];
     let r = app
         .client
@@ -917,7 +754,7 @@ async fn an_invalid_sweep_entry_is_named_before_anything_runs() {
 
 #[tokio::test]
 async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() {
-    let mut app = spawn_app().await;
+    let mut app = grpc_app().await;
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     let mut replies =
@@ -961,7 +798,7 @@ async fn a_bad_request_in_a_stream_is_answered_in_band_and_the_stream_goes_on() 
 #[tokio::test]
 async fn an_idle_stream_is_closed_with_deadline_exceeded() {
     let mut app =
-        spawn_app_with(GrpcOptions { stream_idle_timeout: Duration::from_millis(200), ..Default::default() })
+        grpc_app_with(GrpcOptions { stream_idle_timeout: Duration::from_millis(200), ..Default::default() })
             .await;
     let id = new_session(&mut app).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -982,7 +819,7 @@ async fn an_idle_stream_is_closed_with_deadline_exceeded() {
 
 #[tokio::test]
 async fn one_connection_holds_at_most_its_stream_limit_and_the_next_call_waits() {
-    let mut app = spawn_app_with(GrpcOptions { max_streams_per_connection: 2, ..Default::default() }).await;
+    let mut app = grpc_app_with(GrpcOptions { max_streams_per_connection: 2, ..Default::default() }).await;
     let id = new_session(&mut app).await;
     // Two open StepStreams take both of the connection's streams.
     let mut open = Vec::new();

@@ -7,6 +7,7 @@
 mod common;
 
 mod acceptance;
+mod both;
 mod cli;
 mod deploy;
 mod durable;

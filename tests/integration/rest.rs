@@ -137,22 +137,17 @@ fn is_hex_id(s: &str) -> bool {
 // ---------------------------------------------------------------------------------------------
 
 #[tokio::test]
-async fn empty_create_answers_a_32_hex_id_and_the_defaults() {
+async fn a_create_names_its_location_and_an_empty_body_is_the_defaults() {
+    // What a new session holds is `both::an_empty_create_…`; here, what only REST has.
     let app = app();
     let r = post(&app, "/v1/sessions", json!({})).await;
     assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
     let id = r.body["id"].as_str().unwrap();
     assert!(is_hex_id(id), "{id}");
     assert_eq!(r.headers[header::LOCATION], format!("/v1/sessions/{id}"));
-    assert_eq!(r.body["next_k"], 0);
-    assert_eq!(r.body["kind"], "mpc");
-    assert_eq!(r.body["estimator"], "kalman");
-    assert_eq!(r.body["ny"], 15);
-    assert_eq!(r.body["nu"], 3);
-    assert_eq!(r.body["reference"], json!([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
-    assert!(r.body["deadline_us"].is_null());
-    assert!(r.body["last_status"].is_null());
-    assert_eq!(r.body["controller"]["params"]["payload_mass"], 0.03);
+    assert_eq!(r.headers[header::CACHE_CONTROL], "no-store", "the body carries the secret");
+    let r = get(&app, &format!("/v1/sessions/{id}")).await;
+    assert!(r.body["idle_s"].as_f64().unwrap() >= 0.0, "{}", r.text);
 
     // An empty body without a content type is `{}` too.
     let req = Request::post("/v1/sessions").body(Body::empty()).unwrap();
@@ -162,76 +157,17 @@ async fn empty_create_answers_a_32_hex_id_and_the_defaults() {
 }
 
 #[tokio::test]
-async fn session_lifecycle() {
-    let app = operator_app();
-    let body = json!({"controller": {"preset": "paper", "ny": 12}, "reference": [0.5, 0, 1, 0, 0, 0, 0, 0], "deadline_us": 50000});
-    let id = create(&app, body).await;
-
-    let r = get(&app, &format!("/v1/sessions/{id}")).await;
-    assert_eq!(r.status, StatusCode::OK);
-    assert_eq!(r.body["id"], id.as_str());
-    assert_eq!(r.body["ny"], 12);
-    assert_eq!(r.body["estimator"], "independent-model");
-    assert_eq!(r.body["deadline_us"], 50000.0);
-    assert_eq!(r.body["reference"][0], 0.5);
-    assert!(r.body["idle_s"].as_f64().unwrap() >= 0.0);
-
-    let other = create(&app, json!({})).await;
-    let r = get(&app, "/v1/sessions").await;
-    assert!(r.body["sessions"].as_array().unwrap().iter().all(|s| s.get("secret").is_none()), "{}", r.text);
-    let ids: Vec<&str> = r.body["sessions"].as_array().unwrap().iter().map(|s| s["id"].as_str().unwrap()).collect();
-    assert_eq!(ids.len(), 2);
-    assert!(ids.contains(&id.as_str()) && ids.contains(&other.as_str()));
-    assert!(ids.windows(2).all(|w| w[0] < w[1]), "ordered by id");
-
-    let r = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
-    assert_eq!(r.status, StatusCode::OK, "{}", r.text);
-    let r = get(&app, &format!("/v1/sessions/{id}")).await;
-    assert_eq!(r.body["next_k"], 1);
-    assert!(r.body["last_status"].is_string());
-
-    let r = post(&app, &format!("/v1/sessions/{id}/reset"), json!({})).await;
-    assert_eq!(r.status, StatusCode::OK, "{}", r.text);
-    assert_eq!(r.body["next_k"], 0);
-    assert!(r.body["last_status"].is_null());
-
-    let r = send(&app, Method::DELETE, &format!("/v1/sessions/{id}"), None).await;
-    assert_eq!(r.status, StatusCode::NO_CONTENT);
-    let r = get(&app, &format!("/v1/sessions/{id}")).await;
-    assert_problem(&r, StatusCode::NOT_FOUND, "id");
-    let r = send(&app, Method::DELETE, &format!("/v1/sessions/{id}"), None).await;
-    assert_problem(&r, StatusCode::NOT_FOUND, "id");
-    let r = get(&app, "/v1/sessions").await;
-    assert_eq!(r.body["sessions"].as_array().unwrap().len(), 1);
-}
-
-#[tokio::test]
-async fn a_step_sequence_advances_and_answers_every_field() {
+async fn a_step_answers_the_solver_fields_and_takes_the_state_and_a_preview() {
+    // The inputs, the status and k are `both::steps_answer_every_field_…`.
     let app = app();
     let id = create(&app, json!({})).await;
-    let mut outputs = vec![0.0; 8];
-    for k in 0..5u64 {
-        let r = step(&app, &id, json!({"k": k, "outputs": outputs})).await;
-        assert_eq!(r.status, StatusCode::OK, "{}", r.text);
-        let b = &r.body;
-        assert_eq!(b["k"], k);
-        assert_eq!(b["u"].as_array().unwrap().len(), 4);
-        assert_eq!(b["body_torques"].as_array().unwrap().len(), 3);
-        assert_eq!(b["d_hat"].as_array().unwrap().len(), 8);
-        assert_eq!(b["du"].as_array().unwrap().len(), 4);
-        assert!(["optimal", "softened", "saturated"].contains(&b["status"].as_str().unwrap()), "{}", r.text);
-        assert!(["closed-form", "active-set", "clarabel"].contains(&b["path"].as_str().unwrap()), "{}", r.text);
-        assert!(b["iterations"].is_u64());
-        assert!(b["solve_time_us"].as_f64().unwrap() >= 0.0);
-        assert!(b["active_constraints"].is_array());
-        assert!(b["slacks"].is_object());
-        // Thrust within the default bounds 0 ..= 2(M+m)g.
-        let u1 = b["u"][0].as_f64().unwrap();
-        assert!((0.0..=2.0 * 0.43 * 9.8 + 1e-9).contains(&u1), "{u1}");
-        outputs[2] += 0.01; // climbing towards z = 3
-    }
-    let r = get(&app, &format!("/v1/sessions/{id}")).await;
-    assert_eq!(r.body["next_k"], 5);
+    let r = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text);
+    let b = &r.body;
+    assert!(b["iterations"].is_u64());
+    assert!(b["solve_time_us"].as_f64().unwrap() >= 0.0);
+    assert!(b["active_constraints"].is_array());
+    assert!(b["slacks"].is_object());
 
     // Full state and both reference forms are accepted.
     let full = create(&app, json!({"controller": {"estimator": "full-state"}})).await;
@@ -246,42 +182,6 @@ async fn a_step_sequence_advances_and_answers_every_field() {
     )
     .await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.text);
-}
-
-#[tokio::test]
-async fn retrying_the_last_k_answers_the_same_reply() {
-    let app = app();
-    let id = create(&app, json!({})).await;
-    let first = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
-    assert_eq!(first.status, StatusCode::OK);
-    let again = step(&app, &id, json!({"k": 0, "outputs": [9, 9, 9, 0, 0, 0, 0, 0]})).await;
-    assert_eq!(again.status, StatusCode::OK, "{}", again.text);
-    assert_eq!(again.body, first.body, "a retry is answered from the cache, not stepped again");
-    let r = get(&app, &format!("/v1/sessions/{id}")).await;
-    assert_eq!(r.body["next_k"], 1);
-}
-
-#[tokio::test]
-async fn skipped_or_stale_k_is_409_naming_k() {
-    let app = app();
-    let id = create(&app, json!({})).await;
-    let r = step(&app, &id, json!({"k": 1, "outputs": hover_outputs()})).await;
-    assert_problem(&r, StatusCode::CONFLICT, "k");
-    assert!(r.body["detail"].as_str().unwrap().contains("expected the next step index 0"), "{}", r.text);
-    let mut first = None;
-    for k in 0..3 {
-        let r = step(&app, &id, json!({"k": k, "outputs": hover_outputs()})).await;
-        assert_eq!(r.status, StatusCode::OK);
-        first.get_or_insert(r.body);
-    }
-    // An earlier answered index is in the retry window: that step's reply again.
-    let again = step(&app, &id, json!({"k": 0, "outputs": hover_outputs()})).await;
-    assert_eq!((again.status, Some(again.body)), (StatusCode::OK, first));
-    let skipped = step(&app, &id, json!({"k": 7, "outputs": hover_outputs()})).await;
-    assert_problem(&skipped, StatusCode::CONFLICT, "k");
-    assert!(skipped.body["detail"].as_str().unwrap().contains("or 0..=2 to retry"), "{}", skipped.text);
-    // A refused step changes nothing.
-    assert_eq!(step(&app, &id, json!({"k": 3, "outputs": hover_outputs()})).await.status, StatusCode::OK);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -445,14 +345,11 @@ async fn bearer_token_guards_the_api_but_not_health() {
             .body(Body::from("{}"))
             .unwrap()
     };
+    // Which tokens pass is `both::a_token_guards_the_operator_calls_…`; here, the challenge.
     let r = send_raw(&app, with("Bearer wrong")).await;
     assert_problem(&r, StatusCode::UNAUTHORIZED, "authorization");
     assert!(r.headers[header::WWW_AUTHENTICATE].to_str().unwrap().contains("invalid_token"));
-    assert_eq!(send_raw(&app, with("Basic s3cret")).await.status, StatusCode::UNAUTHORIZED);
-    assert_eq!(send_raw(&app, with("Bearer s3cre")).await.status, StatusCode::UNAUTHORIZED);
-    let r = send_raw(&app, with("Bearer s3cret")).await;
-    assert_eq!(r.status, StatusCode::CREATED, "{}", r.text);
-    assert_eq!(send_raw(&app, with("bearer s3cret")).await.status, StatusCode::CREATED);
+    assert_eq!(send_raw(&app, with("Bearer s3cret")).await.status, StatusCode::CREATED);
 
     assert_eq!(get(&app, "/v1/sessions").await.status, StatusCode::UNAUTHORIZED);
     for open in ["/healthz", "/readyz", "/metrics", "/openapi.json"] {
@@ -465,15 +362,12 @@ async fn bearer_token_guards_the_api_but_not_health() {
 // ---------------------------------------------------------------------------------------------
 
 #[tokio::test]
-async fn the_paper_mission_flies_within_the_swing_bound() {
+async fn a_mission_document_names_its_law_and_ends_with_the_final_state() {
+    // The flight itself (completed, within the bounds) is `both::the_paper_mission_…`.
     let app = app();
-    let r = post(&app, "/v1/missions", json!({})).await;
+    let r = post(&app, "/v1/missions", json!({"duration": 2})).await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
-    assert_eq!(r.body["termination"]["kind"], "completed");
-    assert_eq!(r.body["controller"], "mpc");
-    let alpha = r.body["metrics"]["max_swing"]["alpha"].as_f64().unwrap();
-    assert!(alpha <= 0.1047 * 1.1, "max |alpha| = {alpha}");
-    assert!(!r.body["trajectory"]["t"].as_array().unwrap().is_empty());
+    assert_eq!((&r.body["controller"], &r.body["estimator"]), (&json!("mpc"), &json!("kalman")));
     assert_eq!(r.body["final_state"].as_array().unwrap().len(), 16);
 }
 
@@ -522,24 +416,6 @@ async fn a_compared_mission_answers_one_document_per_control_law() {
     assert!(r.text.starts_with("controller,t,x,"), "{}", r.text.chars().take(80).collect::<String>());
     for (query, field) in [("format=png", "format"), ("compare=maybe", "compare"), ("colour=red", "colour")] {
         let r = post(&app, &format!("/v1/missions?{query}"), json!({})).await;
-        assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
-    }
-}
-
-#[tokio::test]
-async fn mission_errors_name_the_json_path() {
-    let app = app();
-    let cases: Vec<(Value, &str)> = vec![
-        (json!({"controller": {"ny": 0}}), "controller.ny"),
-        (json!({"plant": {"payload_mass": -1}}), "plant.payload_mass"),
-        (json!({"duration": "long"}), "duration"),
-        (json!({"initial_state": [0, 0]}), "initial_state"),
-        (json!({"reference": {"waypoints": [{"t": 0}]}}), "reference.waypoints[0].y"),
-        (json!({"colour": "red"}), "colour"),
-        (json!({"duration": 1e9}), "duration"),
-    ];
-    for (body, field) in cases {
-        let r = post(&app, "/v1/missions", body).await;
         assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, field);
     }
 }

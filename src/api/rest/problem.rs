@@ -277,10 +277,11 @@ impl ApiError {
         )
     }
 
-    /// 422 from a mission document's error (its path is already the document's).
+    /// 422 from a document's error (its path is already the document's; the document itself
+    /// is the body).
     pub fn from_input(e: InputError) -> Self {
-        let (field, message) = locate_missing(&e.path.indexed(), e.message);
-        Self::invalid(if field == "mission" { "body".to_string() } else { field }, message)
+        let field = if e.path == "mission" { "body".to_string() } else { e.path.indexed() };
+        Self::invalid(field, e.message)
     }
 }
 
@@ -372,36 +373,12 @@ async fn json_bytes(req: Request) -> Result<Bytes, ApiError> {
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct BodyLimit(pub usize);
 
-/// Strips serde_json's ` at line L column C`: a data error is located by its path instead.
-fn without_position(e: &serde_json::Error) -> String {
-    let message = e.to_string();
-    let suffix = format!(" at line {} column {}", e.line(), e.column());
-    message.strip_suffix(&suffix).map(str::to_string).unwrap_or(message)
-}
-
 /// A `serde_path_to_error` failure as a problem naming the field.
 pub(crate) fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> ApiError {
-    let path = e.path().to_string();
-    let inner = e.into_inner();
-    if !inner.is_data() {
-        return ApiError::malformed(inner.to_string());
+    if !e.inner().is_data() {
+        return ApiError::malformed(e.into_inner().to_string());
     }
-    let parent = if path == "." { "body".to_string() } else { path };
-    let (field, message) = locate_missing(&parent, without_position(&inner));
-    ApiError::invalid(field, message)
-}
-
-/// serde reports a missing field at its parent (`missing field `y``): name the field itself
-/// and say what was expected, like every other message.
-fn locate_missing(parent: &str, message: String) -> (String, String) {
-    match message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
-        Some(name) => {
-            let field =
-                if parent == "body" || parent == "mission" { name.to_string() } else { format!("{parent}.{name}") };
-            (field, format!("expected the required field `{name}`, got none"))
-        }
-        None => (parent.to_string(), message),
-    }
+    ApiError::from_input(InputError::from_json(e))
 }
 
 /// `Json<T>` with every rejection as a problem naming the field (axum's own rejections are
