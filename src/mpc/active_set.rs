@@ -32,6 +32,7 @@ const FEAS_REL_TOL: f64 = 1e-12;
 
 /// Outcome of an active-set solve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum AsStatus {
     /// The minimiser was found: every constraint holds to tolerance and every multiplier is ≥ 0.
     Solved,
@@ -46,6 +47,7 @@ pub enum AsStatus {
 
 /// Errors building the solver (bad dimensions, H not positive definite, non-finite data).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum AsError {
     /// H has no rows.
     #[error("H must have at least one row (n ≥ 1), got 0")]
@@ -392,13 +394,11 @@ impl ActiveSetQp {
     }
 
     /// Number of decision variables.
-    #[allow(dead_code)] // Part of the solver's API, not (yet) needed by the controller.
     pub fn n(&self) -> usize {
         self.n
     }
 
     /// Number of constraint rows.
-    #[allow(dead_code)] // Part of the solver's API, not (yet) needed by the controller.
     pub fn m(&self) -> usize {
         self.m
     }
@@ -411,14 +411,12 @@ impl ActiveSetQp {
     /// Lagrange multipliers of the active constraints, same order as active_set().
     ///
     /// They refer to the constraints as given (unscaled rows), so H z + f + Gᵀ λ = 0.
-    #[allow(dead_code)] // Part of the solver's API, not (yet) needed by the controller.
     pub fn multipliers(&self) -> &[f64] {
         &self.out_mult
     }
 
     /// A cold solve: [`solve_from`](Self::solve_from) with no guess (what the tests compare
     /// warm starts and Clarabel with).
-    #[cfg(test)]
     pub fn solve(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize) -> AsSolveInfo {
         self.solve_from(f, b, z, max_iter, &[])
     }

@@ -1,6 +1,6 @@
 //! The predictive controller: settings, prediction matrices, QP, estimators, `Controller::step`.
 
-pub(crate) mod active_set;
+mod active_set;
 mod builder;
 mod clarabel_qp;
 mod controller;
@@ -11,6 +11,7 @@ mod qp;
 mod riccati;
 mod settings;
 
+pub use active_set::{ActiveSetQp, AsError, AsSolveInfo, AsStatus};
 pub use builder::{BoundsPatch, Preset, SettingsBuilder};
 pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
