@@ -360,7 +360,7 @@ async fn stepper(
 async fn sweeper(mut client: ControllerClient<Channel>, cfg: SoakConfig, end: Instant, counters: Arc<Counters>) {
     let mission = format!("{{\"duration\": {}}}", cfg.sweep_mission_s);
     while Instant::now() < end {
-        let request = pb::RunSweepRequest { missions_json: vec![mission.clone(); cfg.sweep_missions], include_trajectories: false };
+        let request = pb::RunSweepRequest { missions_json: vec![mission.clone(); cfg.sweep_missions], include_trajectories: false, ..Default::default() };
         let mut events = match client.run_sweep(request).await {
             Ok(r) => r.into_inner(),
             Err(e) => {

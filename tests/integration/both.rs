@@ -436,6 +436,44 @@ impl App {
     }
 }
 
+impl App {
+    /// Runs the sweep file `sweep` (REST's POST /v1/sweeps body, gRPC's `sweep_json`) to its
+    /// end: each mission's index and termination, in index order.
+    pub async fn sweep(&mut self, sweep: Value) -> Result<Vec<(u64, String)>, Refusal> {
+        match self.transport {
+            Transport::Grpc => {
+                let req = pb::RunSweepRequest { sweep_json: sweep.to_string(), ..Default::default() };
+                let app = self.grpc();
+                let req = app.authorized(req);
+                let mut events = app.client.run_sweep(req).await.map_err(from_status)?.into_inner();
+                let mut items = Vec::new();
+                while let Some(e) = events.message().await.map_err(from_status)? {
+                    if let Some(pb::sweep_event::Event::Item(i)) = e.event {
+                        items.push((i.index, i.result.map(|r| r.termination).unwrap_or_default()));
+                    }
+                }
+                Ok(items)
+            }
+            Transport::Rest => {
+                let started = self.rest(Method::POST, "/v1/sweeps", Some(sweep), None).await.expect(StatusCode::ACCEPTED)?;
+                let uri = format!("/v1/sweeps/{}", started["id"].as_str().unwrap());
+                let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+                loop {
+                    let r = self.rest(Method::GET, &uri, None, None).await.expect(StatusCode::OK)?;
+                    if r["state"] != "running" {
+                        let items = r["results"].as_array().unwrap().iter();
+                        return Ok(items
+                            .map(|i| (i["index"].as_u64().unwrap(), i["termination"]["kind"].as_str().unwrap_or("").to_string()))
+                            .collect());
+                    }
+                    assert!(std::time::Instant::now() < deadline, "the sweep is still running: {r}");
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            }
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Fixtures
 // ---------------------------------------------------------------------------------------------
@@ -483,6 +521,8 @@ on_both_transports!(
     a_token_guards_the_operator_calls_with_the_bearer_scheme_in_any_case,
     the_paper_mission_completes_within_the_swing_bounds,
     an_invalid_mission_names_the_json_path,
+    a_sweep_file_flies_every_grid_point_and_run_in_order,
+    an_invalid_sweep_file_names_the_field_before_anything_flies,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -654,5 +694,24 @@ async fn an_invalid_mission_names_the_json_path(t: Transport) {
         (json!({"colour": "red"}), "colour"),
     ] {
         assert_refused(app.mission(mission).await, Kind::Invalid, field);
+    }
+}
+
+async fn a_sweep_file_flies_every_grid_point_and_run_in_order(t: Transport) {
+    let mut app = spawn_app(t, Options::default()).await;
+    let sweep = json!({"base": {"duration": 0.5}, "grid": {"plant.payload_mass": [0.02, 0.04]}, "repeat": 2});
+    let items = app.sweep(sweep).await.unwrap();
+    let expected: Vec<(u64, String)> = (0..4).map(|i| (i, "completed".to_string())).collect();
+    assert_eq!(items, expected, "two points, two runs each, in index order");
+}
+
+async fn an_invalid_sweep_file_names_the_field_before_anything_flies(t: Transport) {
+    let mut app = spawn_app(t, Options::default()).await;
+    for (sweep, field) in [
+        (json!({"base": {}, "grid": {"plant.payload_mass": [0.02, -1]}}), "grid.plant.payload_mass[1]"),
+        (json!({"missions": [{}, {"duration": -1}]}), "missions[1].duration"),
+        (json!({"base": {}, "grid": {"plant.payload_mass": [0.02]}, "repeat": 0}), "repeat"),
+    ] {
+        assert_refused(app.sweep(sweep).await, Kind::Invalid, field);
     }
 }

@@ -201,7 +201,7 @@ async fn a_bad_mission_or_sweep_names_the_same_path_in_the_document_on_both_tran
         // The same document as the second mission of a sweep.
         let sweep = [json!({}), doc.clone()];
         let rest = app.rest_outcome(Method::POST, "/v1/sweeps", json!({ "missions": sweep }), None).await;
-        let request = pb::RunSweepRequest { missions_json: sweep.iter().map(Value::to_string).collect(), include_trajectories: false };
+        let request = pb::RunSweepRequest { missions_json: sweep.iter().map(Value::to_string).collect(), include_trajectories: false, ..Default::default() };
         let grpc = match app.grpc.clone().run_sweep(request).await {
             Err(s) => from_status(&s),
             Ok(r) => from_status(&r.into_inner().message().await.expect_err("the sweep started")),

@@ -670,7 +670,7 @@ async fn a_sweep_streams_progress_then_one_item_per_mission_in_order() {
     ];
     let mut events = app
         .client
-        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: true })
+        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: true, ..Default::default() })
         .await
         .unwrap()
         .into_inner();
@@ -711,6 +711,7 @@ async fn a_client_that_leaves_a_sweep_frees_its_slot() {
     let long = || pb::RunSweepRequest {
         missions_json: vec![r#"{"duration": 2000}"#.to_string(); 3],
         include_trajectories: false,
+        ..Default::default()
     };
     let mut events = app.client.run_sweep(long()).await.unwrap().into_inner();
     events.message().await.unwrap().unwrap();
@@ -720,7 +721,7 @@ async fn a_client_that_leaves_a_sweep_frees_its_slot() {
     drop(events);
     // Leaving cancels and drops the job, so a new sweep starts long before the first would end.
     let short =
-        pb::RunSweepRequest { missions_json: vec![r#"{"duration": 1}"#.into()], include_trajectories: false };
+        pb::RunSweepRequest { missions_json: vec![r#"{"duration": 1}"#.into()], ..Default::default() };
     let deadline = std::time::Instant::now() + Duration::from_secs(2);
     loop {
         match app.client.run_sweep(short.clone()).await {
@@ -740,11 +741,17 @@ async fn an_invalid_sweep_entry_is_named_before_anything_runs() {
     let missions = vec!["{}".to_string(), r#"{"controller": {"nu": 99}}"#.to_string()];
     let r = app
         .client
-        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: false })
+        .run_sweep(pb::RunSweepRequest { missions_json: missions, include_trajectories: false, ..Default::default() })
         .await;
     assert_invalid(r.map(|_| ()), "missions[1].controller.nu");
     let r = app.client.run_sweep(pb::RunSweepRequest::default()).await;
     assert_invalid(r.map(|_| ()), "missions");
+    // A sweep file (both.rs flies them) or a list, not both; a file that is not JSON is named
+    // as the request field.
+    let both = pb::RunSweepRequest { missions_json: vec!["{}".into()], sweep_json: r#"{"base": {}}"#.into(), ..Default::default() };
+    assert_invalid(app.client.run_sweep(both).await.map(|_| ()), "sweep_json");
+    let not_json = pb::RunSweepRequest { sweep_json: "nope".into(), ..Default::default() };
+    assert_invalid(app.client.run_sweep(not_json).await.map(|_| ()), "sweep_json");
     app.stop().await;
 }
 

@@ -253,21 +253,21 @@ async fn a_sweep_of_a_million_missions_is_refused_before_they_are_decoded_grpc()
     // 10⁷ texts do not fit a 4 MiB message; 10⁶ empty ones (the paper mission each) do (2 MB).
     // Counting them is instant; decoding a million missions first took seconds and gigabytes.
     let started = Instant::now();
-    let req = pb::RunSweepRequest { missions_json: vec![String::new(); 1_000_000], include_trajectories: false };
+    let req = pb::RunSweepRequest { missions_json: vec![String::new(); 1_000_000], include_trajectories: false, ..Default::default() };
     assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions");
     assert!(started.elapsed() < REFUSED_WITHIN, "refused only after {:?}", started.elapsed());
     // A million texts that are not JSON: the refusal names the count, not `missions[0]`,
     // so the count was checked before the first text was decoded.
-    let req = pb::RunSweepRequest { missions_json: vec!["x".into(); 1_000_000], include_trajectories: false };
+    let req = pb::RunSweepRequest { missions_json: vec!["x".into(); 1_000_000], include_trajectories: false, ..Default::default() };
     assert_invalid(app.client.run_sweep(req).await.map(|_| ()), "missions");
     // Over the 4 MiB message limit (as 10⁷ texts would be; one 5 MiB text shows the same
     // refusal without half a gigabyte of test strings).
-    let too_big = pb::RunSweepRequest { missions_json: vec!["x".repeat(5 << 20)], include_trajectories: false };
+    let too_big = pb::RunSweepRequest { missions_json: vec!["x".repeat(5 << 20)], include_trajectories: false, ..Default::default() };
     let s = app.client.run_sweep(too_big).await.map(|_| ()).unwrap_err();
     assert_eq!(s.code(), Code::OutOfRange, "{s:?}");
 
     // Neither took the only sweep slot: a small sweep starts.
-    let small = pb::RunSweepRequest { missions_json: vec![r#"{"duration": 0.2}"#.into()], include_trajectories: false };
+    let small = pb::RunSweepRequest { missions_json: vec![r#"{"duration": 0.2}"#.into()], ..Default::default() };
     let stream = app.client.run_sweep(small).await.expect("the sweep slot is free");
     drop(stream);
 }

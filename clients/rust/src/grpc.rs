@@ -251,6 +251,7 @@ impl GrpcClient {
         let request = pb::RunSweepRequest {
             missions_json: missions.iter().map(Value::to_string).collect(),
             include_trajectories: true,
+            ..Default::default()
         };
         let mut events =
             self.raw().run_sweep(request).await.map_err(Error::from)?.into_inner();

@@ -9,7 +9,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
 
 use crate::api::metrics;
-use crate::doc::parse_mission;
+use crate::doc::{parse_mission, SweepPlan};
 use crate::model::FieldPath;
 use crate::mpc::{ControllerKind, EstimatorKind};
 use crate::service::{Keep, MissionSpec, Service, ServiceError, SweepJobs};
@@ -380,13 +380,31 @@ impl Controller for ControllerService {
         let include = req.include_trajectories;
         let jobs = self.service.jobs.clone();
         let r = async {
+            if !req.sweep_json.is_empty() && !req.missions_json.is_empty() {
+                let both = "expected missions_json or sweep_json, got both";
+                return Err(Fault::invalid("sweep_json", both).into_status());
+            }
             // Count before decoding: a 4 MiB message holds two million empty mission texts, and
             // decoding each into a mission would take seconds and gigabytes before the count
-            // check in `start` refused them.
-            jobs.limits()
-                .check_sweep_size(req.missions_json.len())
-                .map_err(|e| Fault::from_service(&e).into_status())?;
+            // check in `start` refused them. A sweep file's plan counts its missions itself.
+            if req.sweep_json.is_empty() {
+                jobs.limits()
+                    .check_sweep_size(req.missions_json.len())
+                    .map_err(|e| Fault::from_service(&e).into_status())?;
+            }
+            let max = jobs.limits().max_sweep_missions;
             let specs = blocking(move || {
+                if !req.sweep_json.is_empty() {
+                    // One plan for the three callers (REST, the CLI, here): the same grid order,
+                    // seeds and field paths.
+                    return SweepPlan::parse(&req.sweep_json, max).and_then(|plan| plan.specs()).map_err(|e| {
+                        if e.path == "sweep" {
+                            Fault::invalid("sweep_json", e.message)
+                        } else {
+                            Fault::from_input(e)
+                        }
+                    });
+                }
                 req.missions_json
                     .iter()
                     .enumerate()

@@ -343,12 +343,14 @@ class MissionResult(_message.Message):
     def __init__(self, termination: _Optional[str] = ..., termination_message: _Optional[str] = ..., end_time: _Optional[float] = ..., metrics: _Optional[_Union[Metrics, _Mapping]] = ..., t: _Optional[_Iterable[float]] = ..., outputs: _Optional[_Iterable[float]] = ..., inputs: _Optional[_Iterable[float]] = ..., result_json: _Optional[str] = ...) -> None: ...
 
 class RunSweepRequest(_message.Message):
-    __slots__ = ("missions_json", "include_trajectories")
+    __slots__ = ("missions_json", "include_trajectories", "sweep_json")
     MISSIONS_JSON_FIELD_NUMBER: _ClassVar[int]
     INCLUDE_TRAJECTORIES_FIELD_NUMBER: _ClassVar[int]
+    SWEEP_JSON_FIELD_NUMBER: _ClassVar[int]
     missions_json: _containers.RepeatedScalarFieldContainer[str]
     include_trajectories: bool
-    def __init__(self, missions_json: _Optional[_Iterable[str]] = ..., include_trajectories: _Optional[bool] = ...) -> None: ...
+    sweep_json: str
+    def __init__(self, missions_json: _Optional[_Iterable[str]] = ..., include_trajectories: _Optional[bool] = ..., sweep_json: _Optional[str] = ...) -> None: ...
 
 class SweepProgress(_message.Message):
     __slots__ = ("done", "total")
