@@ -170,7 +170,6 @@ pub fn decode_mission(text: &str) -> Result<MissionDoc, InputError> {
     Ok(doc.0)
 }
 
-
 /// Metric bounds derived from output constraints: a channel with no finite side is unbounded.
 fn bounds_of(b: &Bounds<NY>) -> [Option<(f64, f64)>; NY] {
     std::array::from_fn(|i| {

@@ -415,8 +415,8 @@ impl ActiveSetQp {
         &self.out_mult
     }
 
-    /// A cold solve: [`solve_from`](Self::solve_from) with no guess (what the tests compare
-    /// warm starts and Clarabel with).
+    /// A cold solve: [`solve_from`](Self::solve_from) with no guess, from the unconstrained
+    /// optimum.
     pub fn solve(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize) -> AsSolveInfo {
         self.solve_from(f, b, z, max_iter, &[])
     }
