@@ -103,6 +103,27 @@ def test_sweep_with_an_invalid_mission_names_it(client: BaseClient) -> None:
     assert e.value.field == "missions[1].duration"  # the same path on both transports
 
 
+def test_run_sweep_file_flies_the_grid_with_repeats_in_order(client: BaseClient) -> None:
+    sweep = {"base": {"duration": 0.3}, "grid": {"plant.payload_mass": [0.02, 0.05]}, "repeat": 2}
+    calls: list[tuple[int, int]] = []
+    results = client.run_sweep_file(sweep, progress=lambda done, total: calls.append((done, total)))
+    assert len(results) == 4
+    assert all(isinstance(r, MissionResult) and r.termination.completed for r in results)
+    assert calls and calls[-1] == (4, 4)
+    costs = [r.metrics.cost for r in results]  # type: ignore[union-attr]
+    # Points in grid order, runs fastest: without noise a point's two runs fly alike.
+    assert costs[0] == costs[1] and costs[2] == costs[3]
+    assert costs[0] != costs[2]
+    alone = client.run_mission({"duration": 0.3, "plant": {"payload_mass": 0.05}}, trajectory=False)
+    assert costs[2] == alone.metrics.cost
+
+
+def test_run_sweep_file_names_a_bad_field_before_flying(client: BaseClient) -> None:
+    with pytest.raises(InvalidArgument) as e:
+        client.run_sweep_file({"base": {}, "grid": {"plant.payload_mass": [0.02, -1]}})
+    assert e.value.field == "grid.plant.payload_mass[1]"  # the same path on both transports
+
+
 def test_paper_scenario_document(rest_client: RestClient) -> None:
     doc = rest_client.paper_scenario()
     assert doc["duration"] == 10.0

@@ -124,6 +124,21 @@ class BaseClient(abc.ABC):
         ``progress(done, total)`` is called as missions finish."""
 
     @abc.abstractmethod
+    def run_sweep_file(
+        self,
+        sweep: dict[str, Any],
+        progress: Optional[ProgressCallback] = None,
+        trajectories: bool = False,
+    ) -> list[SweepOutcome]:
+        """Flies a sweep file, the document of ``payload-mpc sweep`` and ``POST /v1/sweeps``:
+        ``{"missions": [...]}`` or ``{"base": {...}, "grid": {"plant.payload_mass": [...]}}``,
+        optionally with ``"repeat": R`` (each point flown R times, run r with seed + r). The
+        server expands it, so both transports give the same missions in the same order
+        (points in grid order, runs fastest); returns one outcome per mission, as
+        :meth:`run_sweep` does. A bad field raises :class:`InvalidArgument` naming it
+        (``grid.plant.payload_mass[1]``) before anything flies."""
+
+    @abc.abstractmethod
     def health(self) -> bool:
         """Whether the server answers that it is serving (gRPC health / REST ``/readyz``)."""
 

@@ -332,13 +332,37 @@ class GrpcClient(BaseClient):
         req = pb.RunSweepRequest(
             missions_json=[json.dumps(m or {}) for m in missions], include_trajectories=trajectories
         )
+        return self._sweep(req, len(missions), progress, trajectories)
+
+    def run_sweep_file(
+        self,
+        sweep: dict[str, Any],
+        progress: Optional[ProgressCallback] = None,
+        trajectories: bool = False,
+    ) -> list[SweepOutcome]:
+        """``RunSweep`` with the sweep file as ``sweep_json``; the server expands it."""
+        req = pb.RunSweepRequest(sweep_json=json.dumps(sweep), include_trajectories=trajectories)
+        return self._sweep(req, None, progress, trajectories)
+
+    def _sweep(
+        self,
+        req: Any,
+        expected: Optional[int],
+        progress: Optional[ProgressCallback],
+        trajectories: bool,
+    ) -> list[SweepOutcome]:
+        """Reads a ``RunSweep`` stream into outcomes in index order; ``expected`` is the
+        mission count when the caller knows it, else the stream's progress says it."""
         out: dict[int, SweepOutcome] = {}
+        total = expected
         call = self._stub.RunSweep(req, metadata=self._metadata)
         try:
             for event in call:
                 which = event.WhichOneof("event")
-                if which == "progress" and progress is not None:
-                    progress(int(event.progress.done), int(event.progress.total))
+                if which == "progress":
+                    total = int(event.progress.total)
+                    if progress is not None:
+                        progress(int(event.progress.done), total)
                 elif which == "item":
                     item = event.item
                     index = int(item.index)
@@ -353,11 +377,12 @@ class GrpcClient(BaseClient):
             raise rpc_error(e, self.target) from None
         finally:
             call.cancel()
-        if len(out) != len(missions):
+        count = len(out) if total is None else total
+        if len(out) != count or any(i not in out for i in range(count)):
             raise PayloadMpcError(
-                f"the sweep stream ended after {len(out)} of {len(missions)} results", code="DATA_LOSS"
+                f"the sweep stream ended after {len(out)} of {count} results", code="DATA_LOSS"
             )
-        return [out[i] for i in range(len(missions))]
+        return [out[i] for i in range(count)]
 
     # -- operations -------------------------------------------------------------------------
 

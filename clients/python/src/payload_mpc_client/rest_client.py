@@ -210,8 +210,22 @@ class RestClient(BaseClient):
     ) -> list[SweepOutcome]:
         """``POST /v1/sweeps``, then polls ``GET /v1/sweeps/{id}`` until every mission has
         finished; the sweep is deleted on the server afterwards (cancelled if interrupted)."""
+        return self._sweep({"missions": list(missions)}, progress, trajectories)
+
+    def run_sweep_file(
+        self,
+        sweep: dict[str, Any],
+        progress: Optional[ProgressCallback] = None,
+        trajectories: bool = False,
+    ) -> list[SweepOutcome]:
+        """The sweep file as the body of ``POST /v1/sweeps``, then as :meth:`run_sweep`."""
+        return self._sweep(dict(sweep), progress, trajectories)
+
+    def _sweep(
+        self, body: dict[str, Any], progress: Optional[ProgressCallback], trajectories: bool
+    ) -> list[SweepOutcome]:
         # A sweep keeps trajectories only when asked at the start.
-        body = {"missions": list(missions), "trajectories": trajectories}
+        body = {**body, "trajectories": trajectories}
         started = self._request("POST", "/v1/sweeps", json=body)
         sweep_id, total = started["id"], int(started["total"])
         path = f"/v1/sweeps/{sweep_id}"
