@@ -41,6 +41,30 @@ def test_plot_compare_writes_a_png(client: BaseClient, tmp_path: pathlib.Path) -
     assert labels[:2] == ["full state", "kalman"]
 
 
+def test_a_diverged_flight_is_marked_and_does_not_set_the_scales(rest_client: RestClient, tmp_path: pathlib.Path) -> None:
+    flown = rest_client.run_mission({"duration": 1.5})
+    # The paper's LQR with its own weights loses the payload (α past π/2) at about 0.33 s.
+    lost = rest_client.run_mission({"duration": 1.5, "controller": {"preset": "paper", "kind": "lqr"}})
+    assert not lost.termination.completed
+    fig = plot_compare([flown, lost], labels=["mpc", "lqr"], path=tmp_path / "compare.png")
+    assert_png(tmp_path / "compare.png")
+    _, labels = fig.axes[0].get_legend_handles_labels()
+    assert labels[0] == "mpc"
+    assert labels[1] == f"lqr ({lost.termination.kind} at {lost.end_time:.2f} s)", labels
+    alpha = fig.axes[3]  # row 2, first column: the swing α
+    lo, hi = alpha.get_ylim()
+    assert hi < 0.5 and lo > -0.5, (lo, hi)  # the lost flight reached |α| > 1.5 rad
+    assert abs(lost.outputs[:, 6]).max() > hi
+    # Cut with a cross where the lost flight ends or first leaves a panel's scale (a panel it
+    # never enters shows nothing of it), never past its end.
+    crosses = [line for ax in fig.axes for line in ax.get_lines() if line.get_marker() == "x"]
+    assert len(crosses) >= 5, len(crosses)
+    assert all(float(c.get_xdata()[0]) <= lost.end_time + 1e-9 for c in crosses)
+    # With every flight completed, nothing is marked and the scales are matplotlib's own.
+    fig = plot_compare([flown, flown])
+    assert not [line for ax in fig.axes for line in ax.get_lines() if line.get_marker() == "x"]
+
+
 def test_plot_needs_a_trajectory(rest_client: RestClient) -> None:
     summary = rest_client.run_mission({"duration": 0.2}, trajectory=False)
     with pytest.raises(ValueError, match="trajectory"):

@@ -64,7 +64,8 @@ def _output_panel(
 ) -> None:
     i = _OUTPUT_INDEX[name]
     for r, c, lab in zip(results, colors, labels):
-        ax.plot(r.t, r.outputs[:, i], color=c, linewidth=1.3, label=lab)
+        (line,) = ax.plot(r.t, r.outputs[:, i], color=c, linewidth=1.3, label=lab)
+        line._payload_mpc_result = r  # which flight drew it (plot_compare's scales and marks)
     first = results[0]
     if reference and len(first.references):
         ax.plot(first.t, first.references[:, i], color="0.35", linestyle="--", linewidth=1.0, label="reference")
@@ -79,7 +80,8 @@ def _input_panel(
 ) -> None:
     i = _INPUT_INDEX[name]
     for r, c, lab in zip(results, colors, labels):
-        ax.step(r.t, r.inputs[:, i], where="post", color=c, linewidth=1.2, label=lab)
+        (line,) = ax.step(r.t, r.inputs[:, i], where="post", color=c, linewidth=1.2, label=lab)
+        line._payload_mpc_result = r  # which flight drew it (plot_compare's scales and marks)
     ax.set_ylabel(_LABELS[name])
     ax.grid(True, alpha=0.3)
 
@@ -123,6 +125,48 @@ def plot_mission(result: MissionResult, path: Optional[PathLike] = None, title: 
     return _finish(fig, axes, path)
 
 
+def _fit_to_completed(axes: Any, results: Sequence[MissionResult]) -> None:
+    """Each panel's vertical scale from the flights that completed (all of them when none
+    did), so that a flight that diverged does not flatten the others to a line; what a
+    diverged flight draws beyond the scale is clipped by the axes."""
+    done = [r for r in results if r.termination.completed] or list(results)
+    if len(done) == len(results):
+        return
+    for ax in np.ravel(axes):
+        lows, highs = [], []
+        for line in ax.get_lines():
+            owner = getattr(line, "_payload_mpc_result", None)
+            if owner is not None and not any(owner is d for d in done):
+                continue
+            y = np.asarray(line.get_ydata(), dtype=float)
+            y = y[np.isfinite(y)]
+            if y.size:
+                lows.append(y.min())
+                highs.append(y.max())
+        if lows:
+            lo, hi = min(lows), max(highs)
+            pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.05
+            ax.set_ylim(lo - pad, hi + pad)
+
+
+def _mark_ends(axes: Any) -> None:
+    """Each flight that did not complete is cut where it ends, or where it first leaves the
+    panel's scale, and marked there with a cross (a panel it never enters shows nothing of it)."""
+    for ax in np.ravel(axes):
+        lo, hi = ax.get_ylim()
+        for line in list(ax.get_lines()):
+            r = getattr(line, "_payload_mpc_result", None)
+            if r is None or r.termination.completed:
+                continue
+            t = np.asarray(line.get_xdata(), dtype=float)
+            y = np.asarray(line.get_ydata(), dtype=float)
+            outside = np.flatnonzero(~(np.isfinite(y) & (y >= lo) & (y <= hi)))
+            end = len(y) if outside.size == 0 else int(outside[0])
+            line.set_data(t[:end], y[:end])
+            if end > 0:
+                ax.plot([t[end - 1]], [y[end - 1]], marker="x", markersize=8, color=line.get_color(), linestyle="none")
+
+
 def plot_compare(
     results: Sequence[MissionResult],
     labels: Optional[Sequence[str]] = None,
@@ -132,8 +176,10 @@ def plot_compare(
     """The paper's Figure 3: several flights overlaid, one colour each: positions x, y, z with
     the reference and bounds, swing α β with bounds, thrust u1 and the torques.
 
-    ``labels`` default to each result's controller and estimator. Returns the Figure; with
-    ``path``, also saves it.
+    ``labels`` default to each result's controller and estimator. A flight that did not
+    complete (the paper's LQR with its weights diverges) is labelled with how and when it
+    ended, left out of the panels' scales (the completed flights set them), and cut with a
+    cross where it ends or first leaves a panel. Returns the Figure; with ``path``, also saves it.
     """
     if not results:
         raise ValueError("plot_compare needs at least one result")
@@ -143,6 +189,10 @@ def plot_compare(
         labels = [f"{r.controller or 'mission'} / {r.estimator or '?'}" for r in results]
     if len(labels) != len(results):
         raise ValueError(f"expected {len(results)} labels, got {len(labels)}")
+    labels = [
+        lab if r.termination.completed else f"{lab} ({r.termination.kind} at {r.end_time:.2f} s)"
+        for lab, r in zip(labels, results)
+    ]
     colors = [f"C{i % 10}" for i in range(len(results))]
     fig, axes = _figure(3, 3, 13.0, 8.5)
     for ax, name in zip(axes[0], ("x", "y", "z")):
@@ -152,6 +202,8 @@ def plot_compare(
     _input_panel(axes[1][2], results, "u1", colors, labels)
     for ax, name in zip(axes[2], ("tau_psi", "tau_theta", "tau_phi")):
         _input_panel(ax, results, name, colors, labels)
+    _fit_to_completed(axes, results)
+    _mark_ends(axes)
     axes[0][0].legend(loc="lower right", fontsize="small")
     fig.suptitle(title or "comparison")
     return _finish(fig, axes, path)
