@@ -43,14 +43,14 @@ impl InputError {
         });
         let inner = e.into_inner();
         let mut message = inner.to_string();
-        // A type or value error is located by its path; the position only helps for syntax errors.
-        if inner.is_data() && inner.line() > 0 {
-            let suffix = format!(" at line {} column {}", inner.line(), inner.column());
-            if let Some(stripped) = message.strip_suffix(&suffix) {
-                message = stripped.to_string();
-            }
-        }
         if inner.is_data() {
+            // A type or value error is located by its path; the position only helps for syntax errors.
+            if inner.line() > 0 {
+                let suffix = format!(" at line {} column {}", inner.line(), inner.column());
+                if let Some(stripped) = message.strip_suffix(&suffix) {
+                    message = stripped.to_string();
+                }
+            }
             if let Some(name) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
                 let name = name.to_string();
                 message = format!("expected the required field `{name}`, got none");

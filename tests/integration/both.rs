@@ -151,8 +151,9 @@ pub struct App {
     secrets: HashMap<String, String>,
 }
 
-/// A small service: two sweep threads, so that many tests in parallel do not oversubscribe.
-fn service() -> Service {
+/// A small service: two sweep threads, so that many tests in parallel do not oversubscribe
+/// (also the service behind `rest.rs`'s router).
+pub fn service() -> Service {
     Service::new(Limits::default(), WorkLimits { sweep_threads: 2, ..WorkLimits::default() })
 }
 

@@ -13,14 +13,11 @@ use tower::ServiceExt;
 use payload_mpc::api::rest::{router, RestOptions};
 use payload_mpc::service::{Limits, Service, WorkLimits};
 
+use super::both::service;
+
 // ---------------------------------------------------------------------------------------------
 // Fixtures
 // ---------------------------------------------------------------------------------------------
-
-/// A small service: two sweep threads, so that many tests in parallel do not oversubscribe.
-fn service() -> Service {
-    Service::new(Limits::default(), WorkLimits { sweep_threads: 2, ..WorkLimits::default() })
-}
 
 fn app() -> Router {
     router(service(), RestOptions::default())
