@@ -240,7 +240,7 @@ pub struct MissionArgs {
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Summary)]
     pub format: Format,
-    /// Fly the constrained MPC, the unconstrained MPC and LQR on the same scenario.
+    /// Fly the constrained MPC, the unconstrained MPC, LQR and the nonlinear law on the same scenario.
     #[arg(long)]
     pub compare: bool,
     /// Write the output to FILE instead of standard output.
@@ -796,6 +796,17 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
             kind.name(),
             r.end_time
         );
+    }
+    for (kind, _) in results {
+        let ts = spec.with_kind(*kind).controller.ts;
+        if *kind != c.kind && ts != c.ts {
+            let _ = writeln!(
+                out,
+                "note: {} ran at Ts = {ts} s; its cost sums {:.0} times as many samples",
+                kind.name(),
+                c.ts / ts
+            );
+        }
     }
     out
 }

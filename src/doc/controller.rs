@@ -45,7 +45,8 @@ pub struct ControllerDoc {
     /// Base settings, `"tuned"` or `"paper"`. Default `"tuned"`.
     #[serde(default, with = "named", skip_serializing_if = "Option::is_none")]
     pub preset: Option<Preset>,
-    /// Control law: `"mpc"`, `"mpc-unconstrained"` or `"lqr"`. Default `"mpc"`.
+    /// Control law: `"mpc"`, `"mpc-unconstrained"`, `"lqr"` or `"nonlinear"` (the geometric
+    /// anti-swing law, which runs at `ts` = 0.01 s unless `ts` is given). Default `"mpc"`.
     #[serde(default, with = "named")]
     pub kind: Option<ControllerKind>,
     /// First-order lag τ (s) of each actuator `[u1 τψ τθ τφ]` that the controller models, 4

@@ -14,7 +14,7 @@ use crate::sim::{Metrics, MissionResult, Termination};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ResultDoc {
-    /// Control law that flew it (`mpc`, `mpc-unconstrained`, `lqr`).
+    /// Control law that flew it (`mpc`, `mpc-unconstrained`, `lqr`, `nonlinear`).
     pub controller: String,
     /// Estimator it used (`independent-model`, `full-state`, `kalman`).
     pub estimator: String,

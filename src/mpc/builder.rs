@@ -84,6 +84,7 @@ impl<const N: usize> BoundsPatch<N> {
 pub struct SettingsBuilder {
     settings: Settings,
     inputs_given: bool,
+    ts_given: bool,
     /// The side each constraint kind's last patch gave (outputs, states, inputs, rates).
     sides: [&'static str; 4],
 }
@@ -104,7 +105,7 @@ impl Settings {
 impl SettingsBuilder {
     /// Starts from `preset`.
     pub fn new(preset: Preset) -> Self {
-        Self { settings: preset.into(), inputs_given: false, sides: ["lower"; 4] }
+        Self { settings: preset.into(), inputs_given: false, ts_given: false, sides: ["lower"; 4] }
     }
 
     /// The controller's model parameters. Unless the input bounds are set, they become the
@@ -117,7 +118,10 @@ impl SettingsBuilder {
         self
     }
 
-    /// Control law.
+    /// Control law. The nonlinear law runs at [`nonlinear::DEFAULT_TS`] unless
+    /// [`ts`](Self::ts) is set: it is continuous-time, and the presets' 0.1 s is too long for it.
+    ///
+    /// [`nonlinear::DEFAULT_TS`]: super::nonlinear::DEFAULT_TS
     pub fn kind(mut self, kind: ControllerKind) -> Self {
         self.settings.kind = kind;
         self
@@ -144,6 +148,7 @@ impl SettingsBuilder {
     /// Sampling time (s).
     pub fn ts(mut self, ts: f64) -> Self {
         self.settings.ts = ts;
+        self.ts_given = true;
         self
     }
 
@@ -250,7 +255,10 @@ impl SettingsBuilder {
 
     /// The settings, checked. A bound whose lower side is above its upper is named by the side
     /// its patch gave (`constraints.outputs.upper.alpha` when only the upper side was given).
-    pub fn build(self) -> Result<Settings, MpcError> {
+    pub fn build(mut self) -> Result<Settings, MpcError> {
+        if self.settings.kind == ControllerKind::Nonlinear && !self.ts_given {
+            self.settings.ts = super::nonlinear::DEFAULT_TS;
+        }
         self.settings.validate_naming(self.sides)?;
         Ok(self.settings)
     }
@@ -300,6 +308,18 @@ mod tests {
             .build()
             .unwrap_err();
         assert_eq!(e.field(), "constraints.outputs.lower.alpha");
+    }
+
+    #[test]
+    fn the_nonlinear_law_runs_at_its_own_rate_unless_told() {
+        let s = Settings::builder(Preset::Tuned).kind(ControllerKind::Nonlinear).build().unwrap();
+        assert_eq!(s.ts, super::super::nonlinear::DEFAULT_TS);
+        let s = Settings::builder(Preset::Tuned).ts(0.005).kind(ControllerKind::Nonlinear).build().unwrap();
+        assert_eq!(s.ts, 0.005, "a given ts is kept, in either order");
+        let e = Settings::builder(Preset::Tuned).kind(ControllerKind::Nonlinear).ts(0.1).build().unwrap_err();
+        assert_eq!(e.field(), "ts");
+        assert!(e.to_string().contains("nonlinear law"), "{e}");
+        assert_eq!(Settings::builder(Preset::Tuned).kind(ControllerKind::Lqr).build().unwrap().ts, 0.1);
     }
 
     #[test]

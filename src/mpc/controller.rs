@@ -89,6 +89,8 @@ pub enum SolvePath {
     Clarabel,
     /// The LQR gain.
     Lqr,
+    /// The nonlinear law ([`super::nonlinear`]).
+    Nonlinear,
     /// No solve: the fallback input.
     Fallback,
 }
@@ -101,6 +103,7 @@ impl SolvePath {
             Self::ActiveSet => "active-set",
             Self::Clarabel => "clarabel",
             Self::Lqr => "lqr",
+            Self::Nonlinear => "nonlinear",
             Self::Fallback => "fallback",
         }
     }
@@ -217,6 +220,8 @@ struct Design {
     /// Its output offsets, for the reference.
     dist_target: Option<DMatrix<f64>>,
     lqr: Option<DMatrix<f64>>,
+    /// The nonlinear law's gains (kind `nonlinear`).
+    nonlinear: Option<super::nonlinear::Gains>,
 }
 
 /// Shared controller designs: the controllers built through one cache share the read-only
@@ -440,9 +445,23 @@ impl Design {
         } else {
             None
         };
+        // Its sampling time is checked with the settings (`Settings::validate`).
+        let nonlinear = (s.kind == ControllerKind::Nonlinear).then_some(super::nonlinear::DEFAULT_GAINS);
         let steady = bd.as_ref().map(|b| steady_state_map(&model, b));
         let dist_target = steady.as_ref().map(|s| target_map(&model, s));
-        Ok(Self { settings, model, pred, scenario_diff, layout, active_set, estimator, steady, dist_target, lqr })
+        Ok(Self {
+            settings,
+            model,
+            pred,
+            scenario_diff,
+            layout,
+            active_set,
+            estimator,
+            steady,
+            dist_target,
+            lqr,
+            nonlinear,
+        })
     }
 }
 
@@ -755,6 +774,9 @@ impl Controller {
             let u = self.u_eq + Input::from_iterator(u_dev.iter().copied());
             return self.saturated(u - self.u_prev, diag);
         }
+        if let Some(gains) = &self.design.nonlinear {
+            return self.nonlinear(gains, est, r, diag);
+        }
         let (free_y, free_x, free_y_scenario) = self.free_response(est);
         let error = self.reference_stack(r, est) - &free_y;
         let du_all = &self.design.pred.k_unc * &error;
@@ -843,6 +865,46 @@ impl Controller {
         let du0 = Input::from_iterator(self.z[..NU].iter().copied());
         let status = if diag.slacks.is_empty() { Status::Optimal } else { Status::Softened };
         (du0, status, diag)
+    }
+
+    /// The nonlinear law's move at the estimated state (docs/model.md §7): the reference's
+    /// position and yaw with their preview derivatives, less the independent model's output
+    /// residual; the forces on the vehicle and the payload that the Kalman filter's
+    /// disturbance states imply are cancelled.
+    fn nonlinear(
+        &self,
+        gains: &super::nonlinear::Gains,
+        est: &Estimate,
+        r: &ReferenceInput<'_>,
+        mut diag: Diagnostics,
+    ) -> (Input, Status, Diagnostics) {
+        use nalgebra::Vector3;
+        diag.path = SolvePath::Nonlinear;
+        let at = |i: usize| -> Output {
+            let ri = match r {
+                ReferenceInput::Setpoint(v) => *v,
+                ReferenceInput::Preview(p) => p[i.min(p.len() - 1)],
+            };
+            ri - est.d_out
+        };
+        let pos = |o: Output| Vector3::new(o[0], o[1], o[2]);
+        let ts = self.design.settings.ts;
+        // The preview is the reference at k+1, k+2, …: the target now is its first entry,
+        // its rate and curvature the differences of the first three.
+        let (r1, r2, r3) = (at(0), at(1), at(2));
+        let velocity = (pos(r2) - pos(r1)) / ts;
+        let acceleration = (pos(r3) - pos(r2) * 2.0 + pos(r1)) / (ts * ts);
+        let p = &self.design.settings.params;
+        let (vehicle_force, payload_force) =
+            est.d_force.as_ref().map_or((Vector3::zeros(), Vector3::zeros()), |d| super::nonlinear::forces(p, d.as_slice()));
+        let target =
+            super::nonlinear::Target { position: pos(r1), velocity, acceleration, yaw: r1[3], vehicle_force, payload_force };
+        let x = est.x;
+        let thrust_now = super::nonlinear::thrust_vector(&x, self.act[0]);
+        match super::nonlinear::input(p, gains, &x, &target, &thrust_now) {
+            Some((u, _)) => self.saturated(u - self.u_prev, diag),
+            None => (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag }),
+        }
     }
 
     /// A baseline's move, clipped so that the input stays within its bounds.

@@ -5,6 +5,7 @@ mod builder;
 mod clarabel_qp;
 mod controller;
 mod estimator;
+pub mod nonlinear;
 mod policy;
 mod prediction;
 mod qp;

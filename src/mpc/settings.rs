@@ -17,9 +17,13 @@ pub enum ControllerKind {
     MpcUnconstrained,
     /// Discrete infinite-horizon LQR on the same linear model and weights (baseline).
     Lqr,
+    /// The paper's other comparator, a nonlinear anti-swing law: the geometric payload-position
+    /// controller of Sreenath, Lee & Kumar (2013), see [`super::nonlinear`]. Continuous-time,
+    /// so it needs a short sampling time ([`super::nonlinear::Gains::max_ts`]).
+    Nonlinear,
 }
 
-names!(ControllerKind { Mpc => "mpc", MpcUnconstrained => "mpc-unconstrained", Lqr => "lqr" });
+names!(ControllerKind { Mpc => "mpc", MpcUnconstrained => "mpc-unconstrained", Lqr => "lqr", Nonlinear => "nonlinear" });
 
 /// How the controller obtains the state it predicts from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -516,6 +520,18 @@ impl Settings {
     pub(crate) fn validate_naming(&self, conflicts: [&'static str; 4]) -> Result<(), MpcError> {
         self.params.validate().map_err(MpcError::Model)?;
         positive("ts", self.ts)?;
+        let max_ts = super::nonlinear::DEFAULT_GAINS.max_ts();
+        if self.kind == ControllerKind::Nonlinear && self.ts > max_ts * (1.0 + 1e-9) {
+            return Err(MpcError::invalid(
+                "ts",
+                format!(
+                    "at most {max_ts:.4} s for the nonlinear law, which is continuous-time and held between samples \
+                     (its default is {} s)",
+                    super::nonlinear::DEFAULT_TS
+                ),
+                self.ts,
+            ));
+        }
         if self.ny == 0 || self.ny > MAX_HORIZON {
             return Err(MpcError::invalid("ny", format!("1 ..= {MAX_HORIZON}"), self.ny));
         }

@@ -176,10 +176,13 @@ impl WorkLimits {
         ))
     }
 
-    /// Refuses a comparison (the mission flown by each of `laws` control laws, held together)
-    /// over the limits, as [`check_mission`](Self::check_mission).
-    pub fn check_compare(&self, spec: &MissionSpec, laws: usize) -> Result<(), ServiceError> {
-        self.check_flown(spec, &FieldPath::root(), laws.max(1))
+    /// Refuses a comparison (the mission flown by each of `laws`, held together) over the
+    /// limits, as [`check_mission`](Self::check_mission). Each law is counted at the shortest
+    /// sampling time among them ([`MissionSpec::with_kind`]: the nonlinear law runs faster),
+    /// which bounds what they record together.
+    pub fn check_compare(&self, spec: &MissionSpec, laws: &[ControllerKind]) -> Result<(), ServiceError> {
+        let flown = laws.iter().map(|&k| spec.with_kind(k)).min_by(|a, b| a.controller.ts.total_cmp(&b.controller.ts));
+        self.check_flown(flown.as_ref().unwrap_or(spec), &FieldPath::root(), laws.len().max(1))
     }
 
     /// Refuses a sweep of `count` missions when that is too many: callers with the missions
@@ -393,7 +396,7 @@ impl SweepJobs {
     /// on the sweep pool (blocking the caller), after the length check. The check is of one
     /// mission: the three laws fly in parallel, so the wall time is that of one.
     pub fn run_compare(&self, spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {
-        self.limits.check_compare(spec, super::mission::COMPARED.len())?;
+        self.limits.check_compare(spec, &super::mission::COMPARED)?;
         self.pools.now().install(|| super::mission::run_compare(spec))
     }
 

@@ -8,7 +8,7 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use crate::mpc::{Controller, ControllerKind, ControllerPolicy, DesignCache, Settings};
+use crate::mpc::{nonlinear, Controller, ControllerKind, ControllerPolicy, DesignCache, Settings};
 use crate::sim::{self, Mission, MissionResult, Policy, SimError};
 
 use super::ServiceError;
@@ -51,10 +51,19 @@ impl MissionSpec {
         Ok(())
     }
 
-    /// The same scenario flown by another control law (everything else unchanged).
+    /// The same scenario flown by another control law (everything else unchanged), except that
+    /// the nonlinear law, continuous-time, keeps the sampling time only when it can run at it:
+    /// otherwise it runs at [`nonlinear::DEFAULT_TS`] (rounded down to a multiple of the
+    /// mission's `dt`), as it does when a mission names it without a `ts`.
+    ///
+    /// [`nonlinear::DEFAULT_TS`]: crate::mpc::nonlinear::DEFAULT_TS
     pub fn with_kind(&self, kind: ControllerKind) -> Self {
         let mut spec = self.clone();
         spec.controller.kind = kind;
+        if kind == ControllerKind::Nonlinear && spec.controller.ts > nonlinear::DEFAULT_GAINS.max_ts() {
+            let dt = spec.mission.dt;
+            spec.controller.ts = dt * (nonlinear::DEFAULT_TS / dt + 1e-9).floor().max(1.0);
+        }
         spec
     }
 }
@@ -78,11 +87,12 @@ pub fn run_mission(spec: &MissionSpec) -> Result<MissionResult, ServiceError> {
 }
 
 /// The control laws [`run_compare`] flies, in its order.
-pub const COMPARED: [ControllerKind; 3] =
-    [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr];
+pub const COMPARED: [ControllerKind; 4] =
+    [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr, ControllerKind::Nonlinear];
 
-/// Flies the same scenario with the constrained MPC, the unconstrained MPC and LQR (the
-/// spec's own `kind` is ignored), in parallel, results in [`COMPARED`] order.
+/// Flies the same scenario with the constrained MPC, the unconstrained MPC, LQR and the
+/// nonlinear law (the spec's own `kind` is ignored; [`MissionSpec::with_kind`] says the
+/// nonlinear law's rate), in parallel, results in [`COMPARED`] order.
 ///
 /// Validates once up front, so an invalid spec is one error rather than three.
 pub fn run_compare(spec: &MissionSpec) -> Result<Vec<(ControllerKind, MissionResult)>, ServiceError> {

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use super::*;
 use crate::model::FieldPath;
-use crate::mpc::{EstimatorKind, Settings, Status};
+use crate::mpc::{ControllerKind, EstimatorKind, Settings, Status};
 
 fn outputs() -> Vec<f64> {
     vec![0.0; 8]
@@ -371,9 +371,20 @@ fn a_result_over_the_budget_is_refused_naming_the_decimation_that_fits() {
     // A comparison holds three results: a mission may fit alone and not as three.
     let twenty = short_spec(20.0);
     limits.check_mission(&twenty, &FieldPath::root()).unwrap();
-    let e = limits.check_compare(&twenty, 3).unwrap_err();
+    let three = [ControllerKind::Mpc, ControllerKind::MpcUnconstrained, ControllerKind::Lqr];
+    let e = limits.check_compare(&twenty, &three).unwrap_err();
     assert_eq!(e.field(), "record_every");
     assert!(proposed(&e) > twenty.mission.record_every && e.to_string().contains("each of 3"), "{e}");
+    // The nonlinear law records ten times the samples (Ts = 0.01 s): a budget that two
+    // flights at Ts = 0.1 s fit (600 samples each) is refused when one of them is it.
+    let per_sample = crate::sim::Recorded::SAMPLE_BYTES;
+    let samples = WorkLimits { max_result_bytes: 4000 * per_sample, ..WorkLimits::default() };
+    let mut minute = short_spec(60.0);
+    minute.mission.record_every = 60_000;
+    samples.check_compare(&minute, &[ControllerKind::Mpc, ControllerKind::Lqr]).unwrap();
+    let e = samples.check_compare(&minute, &[ControllerKind::Mpc, ControllerKind::Nonlinear]).unwrap_err();
+    assert_eq!(e.field(), "duration", "{e}");
+    assert!(e.to_string().contains("each of 2"), "{e}");
     // When the controller samples alone are over (36,000 at Ts = 0.1 s), no decimation
     // helps: the duration is named.
     let e = limits.check_mission(&short_spec(3600.0), &FieldPath::root()).unwrap_err();
@@ -703,4 +714,47 @@ fn sweeps_use_every_core_until_a_session_steps_then_give_one_back() {
     a.step();
     assert!(a.stepping_at(Instant::now()));
     assert!(!a.stepping_at(before + STEPPING_WINDOW + Duration::from_millis(50)));
+}
+
+#[test]
+fn the_nonlinear_law_swings_less_and_settles_later_than_the_mpc_as_the_paper_reports() {
+    // The paper's Figure 3 / Table 3 trade-off, on the paper scenario from outputs alone.
+    let results = run_compare(&MissionSpec::paper()).unwrap();
+    let kinds: Vec<_> = results.iter().map(|(k, _)| *k).collect();
+    assert_eq!(kinds, COMPARED);
+    let of = |kind| &results.iter().find(|(k, _)| *k == kind).unwrap().1;
+    let (mpc, nl) = (of(ControllerKind::Mpc), of(ControllerKind::Nonlinear));
+    assert!(nl.termination.is_completed(), "{:?}", nl.termination);
+    // It ran at its own rate: ten samples per MPC sample.
+    assert_eq!(nl.samples.len(), 10 * mpc.samples.len());
+    let (a, b) = (nl.metrics.max_swing.alpha, nl.metrics.max_swing.beta);
+    assert!(a < 0.6 * mpc.metrics.max_swing.alpha && b < 0.7 * mpc.metrics.max_swing.beta, "swing {a}, {b}");
+    for (axis, n, m) in [
+        ("x", nl.metrics.settling_time.x, mpc.metrics.settling_time.x),
+        ("y", nl.metrics.settling_time.y, mpc.metrics.settling_time.y),
+        ("z", nl.metrics.settling_time.z, mpc.metrics.settling_time.z),
+    ] {
+        let (n, m) = (n.unwrap(), m.unwrap());
+        assert!(n > m + 1.0 && n < 6.0, "{axis}: settles in {n} s against the MPC's {m} s");
+    }
+    // Pinned (docs/model.md §7; README's comparison table).
+    assert!((a - 0.0545).abs() < 0.002 && (b - 0.1086).abs() < 0.003, "swing {a}, {b}");
+}
+
+#[test]
+fn the_nonlinear_law_is_offset_free_under_steady_forces_from_outputs() {
+    // The Kalman filter's disturbance states, read as forces on the vehicle and the payload
+    // (mpc::nonlinear::forces), are cancelled: no standing error where an uncompensated law
+    // would stand off by F / ((M+m) ω²), 0.46 m for 0.2 N.
+    for (vehicle, payload) in [([0.2, -0.1, 0.0], [0.0; 3]), ([0.0; 3], [0.01, 0.0, 0.0]), ([0.1, 0.0, 0.0], [0.0, -0.01, 0.0])] {
+        let mut spec = MissionSpec::paper().with_kind(ControllerKind::Nonlinear);
+        spec.mission.duration = 15.0;
+        spec.mission.wind.mean = vehicle;
+        spec.mission.wind.payload_mean = payload;
+        let r = run_mission(&spec).unwrap();
+        assert!(r.termination.is_completed(), "{:?}", r.termination);
+        let x = r.final_state;
+        let error = [x[0] - 1.0, x[2] - 2.0, x[4] - 3.0];
+        assert!(error.iter().all(|e| e.abs() < 2e-3), "{vehicle:?} / {payload:?}: error {error:?}");
+    }
 }

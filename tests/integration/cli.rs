@@ -113,21 +113,26 @@ fn bad_input_exits_2_naming_the_field() {
 }
 
 #[test]
-fn compare_gives_three_rows_and_reports_early_ends() {
+fn compare_gives_a_row_per_law_and_reports_early_ends_and_rates() {
     let text = stdout(&payload_mpc(&["mission", "--compare"], None));
     let rows: Vec<&str> = text
         .lines()
-        .filter(|l| ["mpc ", "mpc-unconstrained ", "lqr "].iter().any(|p| l.starts_with(p)))
+        .filter(|l| ["mpc ", "mpc-unconstrained ", "lqr ", "nonlinear "].iter().any(|p| l.starts_with(p)))
         .collect();
-    assert_eq!(rows.len(), 3, "{text}");
+    assert_eq!(rows.len(), 4, "{text}");
     assert!(
-        rows[0].starts_with("mpc ") && rows[1].starts_with("mpc-unconstrained") && rows[2].starts_with("lqr")
+        rows[0].starts_with("mpc ")
+            && rows[1].starts_with("mpc-unconstrained")
+            && rows[2].starts_with("lqr")
+            && rows[3].starts_with("nonlinear")
     );
+    assert!(text.contains("note: nonlinear ran at Ts = 0.01 s; its cost sums 10 times as many samples"), "{text}");
 
     let v = json(&payload_mpc(&["mission", "--compare", "--format", "json"], None));
     let results = v["results"].as_array().unwrap();
     let names: Vec<&str> = results.iter().map(|r| r["controller"].as_str().unwrap()).collect();
-    assert_eq!(names, ["mpc", "mpc-unconstrained", "lqr"]);
+    assert_eq!(names, ["mpc", "mpc-unconstrained", "lqr", "nonlinear"]);
+    assert_eq!(results[3]["termination"]["kind"], "completed");
     assert_eq!(results[0]["termination"]["kind"], "completed");
     for r in results {
         // The paper-tuned baselines may lose the payload on the nonlinear plant: that is a
@@ -164,7 +169,7 @@ fn svg_draws_the_figure_and_the_comparison() {
     assert!(one.starts_with("<svg") && one.trim_end().ends_with("</svg>"));
     assert!(one.contains("Swing angles") && one.contains("Torques"));
     let many = stdout(&payload_mpc(&["mission", "-", "--compare", "--format", "svg"], Some(r#"{"duration": 1}"#)));
-    assert!(many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman"), "{}", many.chars().take(400).collect::<String>());
+    assert!(many.contains("Comparison: mpc / kalman, mpc-unconstrained / kalman, lqr / kalman, nonlinear / kalman"), "{}", many.chars().take(400).collect::<String>());
 }
 
 #[test]

@@ -395,7 +395,7 @@ async fn a_mission_as_an_svg_figure() {
     }
     let r = post(&app, "/v1/missions?format=svg&compare=true", json!({"duration": 1})).await;
     assert_eq!(r.status, StatusCode::OK);
-    for label in ["mpc / kalman", "mpc-unconstrained / kalman", "lqr / kalman", "Swing β"] {
+    for label in ["mpc / kalman", "mpc-unconstrained / kalman", "lqr / kalman", "nonlinear / kalman", "Swing β"] {
         assert!(r.text.contains(label), "`{label}` missing from the comparison");
     }
 }
@@ -406,7 +406,10 @@ async fn a_compared_mission_answers_one_document_per_control_law() {
     let r = post(&app, "/v1/missions?compare", json!({"duration": 1})).await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.text.chars().take(500).collect::<String>());
     let kinds: Vec<&str> = r.body["results"].as_array().unwrap().iter().map(|d| d["controller"].as_str().unwrap()).collect();
-    assert_eq!(kinds, ["mpc", "mpc-unconstrained", "lqr"]);
+    assert_eq!(kinds, ["mpc", "mpc-unconstrained", "lqr", "nonlinear"]);
+    // The nonlinear law runs at 100 Hz: ten samples per MPC sample.
+    let samples = |i: usize| r.body["results"][i]["samples"].as_array().map(Vec::len).unwrap_or(0);
+    assert_eq!((samples(0), samples(3)), (10, 100));
     // The documents carry the bounds their metrics judged against: the paper's swing bounds.
     assert_eq!(r.body["results"][0]["bounds"]["upper"][6], 0.1047);
     let r = post(&app, "/v1/missions?compare=1&format=csv", json!({"duration": 1})).await;

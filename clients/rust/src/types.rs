@@ -78,6 +78,8 @@ named! {
         MpcUnconstrained = "mpc-unconstrained",
         /// LQR with the same weights.
         Lqr = "lqr",
+        /// The geometric anti-swing law (Sreenath, Lee & Kumar 2013), at 100 Hz by default.
+        Nonlinear = "nonlinear",
     }
 }
 
@@ -525,7 +527,8 @@ pub struct StepReply {
     /// Output-disturbance estimate (independent-model estimator; zero otherwise).
     #[serde(deserialize_with = "num::arr")]
     pub d_hat: [f64; 8],
-    /// What computed the input: `closed-form`, `active-set`, `clarabel`, `lqr` or `fallback`.
+    /// What computed the input: `closed-form`, `active-set`, `clarabel`, `lqr`, `nonlinear` or
+    /// `fallback`.
     pub path: String,
     /// QP iterations (0 for closed forms).
     pub iterations: u32,

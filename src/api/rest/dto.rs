@@ -53,7 +53,8 @@ pub struct SessionInfoDto {
     pub next_k: u64,
     /// Seconds since the session was last used.
     pub idle_s: f64,
-    /// Control law: `mpc`, `mpc-unconstrained` or `lqr`.
+    /// Control law: `mpc`, `mpc-unconstrained`, `lqr` or `nonlinear` (at `ts` = 0.01 s unless
+    /// `ts` is given).
     pub kind: String,
     /// Estimator: `kalman`, `full-state` or `independent-model`.
     pub estimator: String,
@@ -217,7 +218,8 @@ pub struct StepReplyDto {
     pub status: String,
     /// Output-disturbance estimate d̂ (8; independent-model estimator, zero otherwise).
     pub d_hat: Vec<f64>,
-    /// What computed the input: `closed-form`, `active-set`, `clarabel`, `lqr` or `fallback`.
+    /// What computed the input: `closed-form`, `active-set`, `clarabel`, `lqr`, `nonlinear` or
+    /// `fallback`.
     pub path: String,
     /// QP iterations (0 for closed forms).
     pub iterations: u32,

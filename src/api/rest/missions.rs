@@ -38,14 +38,14 @@ enum MissionFormat {
 /// The body is the CLI's mission JSON (every field optional; `{}` is the paper scenario with
 /// the tuned constrained MPC; `GET /v1/scenarios/paper` shows every field with its default).
 /// With `compare=true` the mission is flown once per control law (constrained MPC,
-/// unconstrained MPC, LQR), as the CLI's `--compare` does.
+/// unconstrained MPC, LQR, the nonlinear law), as the CLI's `--compare` does.
 #[utoipa::path(
     post,
     path = "/v1/missions",
     tag = "missions",
     params(
         ("format" = inline(Option<MissionFormat>), Query, description = "`json` (default): the result document; `csv`: the trajectory (t, outputs, inputs, references); `svg`: a figure of the paper's Figure 2 panels (positions with references and bounds, attitude, swing angles with bounds, thrust, torques)"),
-        ("compare" = inline(Option<QueryBool>), Query, description = "Fly the mission with each control law (mpc, mpc-unconstrained, lqr): `json` answers `{\"results\": [...]}`, `csv` gains a `controller` column, `svg` overlays them (the paper's Figure 3). Default false."),
+        ("compare" = inline(Option<QueryBool>), Query, description = "Fly the mission with each control law (mpc, mpc-unconstrained, lqr, nonlinear; the nonlinear law at ts = 0.01 s when the mission's is longer): `json` answers `{\"results\": [...]}`, `csv` gains a `controller` column, `svg` overlays them (the paper's Figure 3). Default false."),
     ),
     request_body(content = Object, description = "A mission document (an empty body is `{}`): the mission JSON of the CLI (see `GET /v1/scenarios/paper` for every field and its default; unknown fields are errors).",
         example = json!({"duration": 2, "plant": {"payload_mass": 0.05}, "controller": {"estimator": "full-state"}})),

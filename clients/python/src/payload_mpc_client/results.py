@@ -56,7 +56,7 @@ class SessionInfo:
     idle_s: float
     """Seconds since the session was last used."""
     kind: str
-    """Control law: ``mpc``, ``mpc-unconstrained`` or ``lqr``."""
+    """Control law: ``mpc``, ``mpc-unconstrained``, ``lqr`` or ``nonlinear``."""
     estimator: str
     """Estimator: ``kalman``, ``full-state`` or ``independent-model``."""
     ts: float
@@ -132,7 +132,7 @@ class StepResult:
     d_hat: np.ndarray
     """Output-disturbance estimate (8,) (independent-model estimator; zero otherwise)."""
     path: str
-    """What computed the input: ``closed-form``, ``active-set``, ``clarabel``, ``lqr``, ``fallback``."""
+    """What computed the input: ``closed-form``, ``active-set``, ``clarabel``, ``lqr``, ``nonlinear``, ``fallback``."""
     iterations: int
     """QP iterations (0 for closed forms)."""
     solve_time_us: float
