@@ -86,6 +86,7 @@ pub struct Create {
     pub kind: Option<&'static str>,
     pub estimator: Option<&'static str>,
     pub ny: Option<u32>,
+    pub ts: Option<f64>,
     pub reference: Option<Vec<f64>>,
     pub deadline_us: Option<f64>,
 }
@@ -272,6 +273,7 @@ impl App {
                     kind: c.kind.map(Into::into),
                     estimator: c.estimator.map(Into::into),
                     ny: c.ny,
+                    ts: c.ts,
                     ..Default::default()
                 };
                 let req = pb::CreateSessionRequest {
@@ -292,6 +294,9 @@ impl App {
                 }
                 if let Some(ny) = c.ny {
                     controller.insert("ny".into(), json!(ny));
+                }
+                if let Some(ts) = c.ts {
+                    controller.insert("ts".into(), json!(ts));
                 }
                 let mut body = json!({"controller": controller});
                 if let Some(r) = c.reference {
@@ -524,6 +529,7 @@ on_both_transports!(
     an_invalid_mission_names_the_json_path,
     a_sweep_file_flies_every_grid_point_and_run_in_order,
     an_invalid_sweep_file_names_the_field_before_anything_flies,
+    a_nonlinear_session_runs_at_100_hz_and_steps_through_its_law,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -715,4 +721,24 @@ async fn an_invalid_sweep_file_names_the_field_before_anything_flies(t: Transpor
     ] {
         assert_refused(app.sweep(sweep).await, Kind::Invalid, field);
     }
+}
+
+async fn a_nonlinear_session_runs_at_100_hz_and_steps_through_its_law(t: Transport) {
+    let mut app = spawn_app(t, Options::default()).await;
+    let info = app.create(Create { kind: Some("nonlinear"), ..Create::default() }).await.unwrap();
+    assert_eq!(info.kind, "nonlinear");
+    assert_eq!(info.controller["ts"], 0.01, "the law's own rate when no ts is given: {}", info.controller);
+    for k in 0..3 {
+        let s = app.step(&info.id, k, &outputs_at(k), None).await.unwrap();
+        assert_eq!(s.path, "nonlinear");
+        // Below and behind the reference (1, 2, 3): more thrust than hover.
+        assert!(s.u[0] > 0.43 * 9.8, "u = {:?}", s.u);
+    }
+    // A ts the continuous-time law cannot be held over is refused, naming it.
+    let e = assert_refused(
+        app.create(Create { kind: Some("nonlinear"), ts: Some(0.1), ..Create::default() }).await,
+        Kind::Invalid,
+        "controller.ts",
+    );
+    assert!(e.message.contains("nonlinear law"), "{e:?}");
 }
