@@ -47,7 +47,7 @@ impl Stepper {
             self.sessions.reset(&self.session.id, &self.session.secret).expect("reset");
             self.k = 0;
         }
-        let input = StepInput { k: self.k, outputs: outputs_at(self.k), state: None, reference: None };
+        let input = StepInput { k: self.k, outputs: outputs_at(self.k), state: None, reference: None, bounds: None };
         self.sessions.step(&self.session.id, &self.session.secret, &input).expect("step");
         self.k += 1;
     }

@@ -342,7 +342,7 @@ async fn main() {
             k = 0;
         }
         let t = Instant::now();
-        sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
+        sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None, bounds: None }).unwrap();
         lat.push(t.elapsed().as_secs_f64() * 1e6);
         k += 1;
         total += 1;

@@ -80,6 +80,7 @@ impl Sample {
             outputs: self.outputs,
             state: Some(self.state),
             reference: ReferenceInput::Preview(&self.preview),
+            bounds: None,
         }
     }
 }
@@ -105,6 +106,7 @@ impl Policy for RecordingPolicy {
             outputs: obs.outputs,
             state: Some(obs.state),
             reference: ReferenceInput::Preview(&preview),
+            bounds: None,
         };
         let out = self.controller.step(&m).map_err(|e| e.to_string())?;
         let qp = (out.diagnostics.path != SolvePath::ClosedForm)
@@ -223,6 +225,7 @@ pub fn meas(s: &(State, Output)) -> Measurement<'static> {
         outputs: model::output(&s.0),
         state: Some(s.0),
         reference: ReferenceInput::Setpoint(s.1),
+        bounds: None,
     }
 }
 

@@ -24,6 +24,7 @@ use crate::sim::{Mission, Noise, Wind};
 
 use super::controller::{ControllerDoc, ParamsDoc};
 use super::path::{fixed, inputs_of, outputs_of, params_error, InputError};
+use super::bounds::BoundScheduleDoc;
 use super::reference::ReferenceDoc;
 use super::strict::{object, Strict};
 
@@ -49,6 +50,10 @@ pub struct MissionDoc {
     /// What the outputs should follow. Default: `{"setpoint": [1, 2, 3, 0, 0, 0, 0, 0]}`.
     #[serde(default, deserialize_with = "object")]
     pub reference: Option<ReferenceDoc>,
+    /// Bounds that change over the mission (outputs, states, inputs). Default: none, the
+    /// controller's bounds throughout. See [`BoundScheduleDoc`].
+    #[serde(default, deserialize_with = "object")]
+    pub bounds_schedule: Option<BoundScheduleDoc>,
     /// Wind force on the vehicle. Default: none.
     #[serde(default, deserialize_with = "object")]
     pub wind: Option<WindDoc>,
@@ -238,6 +243,9 @@ impl MissionDoc {
         if let Some(dt) = self.dt {
             mission.dt = dt;
         }
+        if let Some(b) = &self.bounds_schedule {
+            mission.bounds_schedule = b.to_schedule()?;
+        }
         if let Some(r) = &self.reference {
             mission.reference = r.to_reference()?;
         }
@@ -356,6 +364,7 @@ impl MissionDoc {
             duration: Some(m.duration),
             dt: Some(m.dt),
             reference: Some(ReferenceDoc::full(&m.reference)),
+            bounds_schedule: Some(BoundScheduleDoc::full(&m.bounds_schedule)),
             actuator_lag: Some(m.actuator_lag.to_vec()),
             divergence_margin: Some(m.divergence_margin),
             wind: Some(WindDoc {

@@ -14,6 +14,7 @@
 //! - `result`, `csv`, `svg`: results as JSON, CSV and figures;
 //! - `sweep`: a sweep's missions by index and by shard, its records and their summary.
 
+mod bounds;
 mod controller;
 mod csv;
 mod mission;
@@ -28,6 +29,7 @@ pub use controller::{
     session_config, BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ScenarioDoc,
     MAX_DEADLINE_US,
 };
+pub use bounds::{BoundScheduleDoc, KnotDoc};
 pub use csv::{compare_csv, csv_header, trajectory_csv};
 pub use mission::{
     decode_mission, parse_mission, parse_mission_value, render_mission, DrydenDoc, MetricsDoc, MissionDoc, NoiseDoc,
@@ -39,7 +41,7 @@ pub use result::{
     BoundsOut, CableOut, CompareDoc, IterationsOut, MetricsOut, PeaksOut, ResultDoc, SampleOut, SettlingOut,
     SolveTimeOut, SolverOut, SwingOut, TerminationDoc, TrajectoryOut, ViolationOut, XyzOut,
 };
-pub(crate) use strict::{object, Strict};
+pub(crate) use strict::{object, objects, Strict};
 pub use svg::{compare_svg, mission_svg, SvgError};
 pub use sweep::{
     csv_columns, csv_row, metric_names, sweep_record, MergeError, Merger, MetricSummary, Shard, Summarizer, SweepHeader,

@@ -5,12 +5,14 @@
 //! inputs `[u1 τψ τθ τφ]`.
 
 mod dynamics;
+mod bound_values;
 mod linear;
 mod names;
 mod params;
 mod path;
 
 pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
+pub use bound_values::BoundValues;
 pub use linear::{discretize_zoh, linearize, Coefficients, LinearModel};
 pub(crate) use names::names;
 pub use names::UnknownName;

@@ -14,7 +14,7 @@ use super::active_set::{ActiveSetQp, AsError, AsStatus};
 use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
 use super::estimator::{Estimate, Estimator};
 use super::prediction::{ModelMatrices, Prediction};
-use super::qp::{Layout, StepData};
+use super::qp::{BoundsPreview, Layout, StepData};
 use super::riccati::lqr_gain;
 use super::settings::{ControllerKind, EstimatorKind, MpcError, Settings, SolverKind, SWING_CHANNELS};
 
@@ -36,6 +36,10 @@ pub struct Measurement<'a> {
     pub state: Option<State>,
     /// What to track.
     pub reference: ReferenceInput<'a>,
+    /// Bounds that replace the settings' over this step's horizon (a bound schedule's
+    /// preview, or a per-step override); `None`: the settings' bounds. The constrained MPC
+    /// uses them; the other laws ignore them.
+    pub bounds: Option<BoundsPreview<'a>>,
 }
 
 /// The graded outcome of a step. Numerical trouble is a status, never an error.
@@ -614,6 +618,9 @@ impl Controller {
                 }
             }
         }
+        if let Some(b) = &m.bounds {
+            self.design.settings.check_bounds(b)?;
+        }
         if let Some(x) = &m.state {
             // The rotation kinematics are singular at θ = ±90°: refuse before touching anything.
             crate::model::body_torques(x, &self.u_prev).map_err(|e| {
@@ -647,7 +654,7 @@ impl Controller {
             .chain(est.d_force.iter().flatten())
             .all(|v| v.abs() <= MAX_ESTIMATE);
         let (du, mut status, mut diag) = if finite_est {
-            self.solve(&est, &m.reference)
+            self.solve(&est, &m.reference, m.bounds.as_ref())
         } else {
             (Input::zeros(), Status::SolverFailure, Diagnostics::fallback())
         };
@@ -757,7 +764,7 @@ impl Controller {
         (free_y, free_x, free_y_scenario)
     }
 
-    fn solve(&mut self, est: &Estimate, r: &ReferenceInput<'_>) -> (Input, Status, Diagnostics) {
+    fn solve(&mut self, est: &Estimate, r: &ReferenceInput<'_>, bounds: Option<&BoundsPreview<'_>>) -> (Input, Status, Diagnostics) {
         let mut diag = Diagnostics { path: SolvePath::ClosedForm, ..Diagnostics::fallback() };
         if let Some(k) = &self.design.lqr {
             diag.path = SolvePath::Lqr;
@@ -793,6 +800,7 @@ impl Controller {
             free_x: free_x.as_ref(),
             free_y_scenario: free_y_scenario.as_ref(),
             u_prev: &u_prev,
+            bounds,
         };
         self.design.layout.rhs(&data, &mut self.b);
         if self.design.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {

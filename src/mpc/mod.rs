@@ -9,6 +9,7 @@ pub mod nonlinear;
 mod policy;
 mod prediction;
 mod qp;
+pub use qp::BoundsPreview;
 mod riccati;
 mod settings;
 

@@ -327,7 +327,7 @@ mod tests {
         let mut x = State::zeros();
         let mut peak_beta = 0.0f64;
         for _ in 0..1500 {
-            let out = c.step(&Measurement { outputs: model.c * x, state: Some(x), reference: ReferenceInput::Setpoint(r) }).unwrap();
+            let out = c.step(&Measurement { outputs: model.c * x, state: Some(x), reference: ReferenceInput::Setpoint(r), bounds: None }).unwrap();
             assert_eq!(out.diagnostics.path, SolvePath::Nonlinear);
             x = model.a * x + model.b * (out.u - u_eq);
             peak_beta = peak_beta.max(x[14].abs());
@@ -351,7 +351,7 @@ mod tests {
         let dt = 1e-3;
         let mut envelope = Vec::new();
         for k in 0..800 {
-            let out = c.step(&Measurement { outputs: crate::model::output(&x), state: Some(x), reference: ReferenceInput::Setpoint(r) }).unwrap();
+            let out = c.step(&Measurement { outputs: crate::model::output(&x), state: Some(x), reference: ReferenceInput::Setpoint(r), bounds: None }).unwrap();
             for _ in 0..10 {
                 x = crate::model::rk4_step(&p, &x, &out.u, dt).unwrap();
             }

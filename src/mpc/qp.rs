@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::model::{INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
+use crate::model::{BoundValues, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 use super::prediction::Prediction;
 use super::settings::{Bounds, EstimatorKind, Settings, SWING_CHANNELS};
@@ -56,6 +56,9 @@ pub struct Row {
     pub upper: bool,
     /// The bound, after tightening.
     pub bound: f64,
+    /// The tightening factor `1 − tightening[c]` applied to it (1 where none), applied to a
+    /// scheduled bound too.
+    pub keep: f64,
     /// Index of the slack variable that softens this row, if soft.
     pub slack: Option<usize>,
 }
@@ -102,6 +105,39 @@ pub struct StepData<'a> {
     pub free_y_scenario: Option<&'a DVector<f64>>,
     /// Previous absolute input.
     pub u_prev: &'a [f64; NU],
+    /// Bounds that replace the settings' over the horizon, if any.
+    pub bounds: Option<&'a BoundsPreview<'a>>,
+}
+
+/// Bounds that change over the horizon, replacing the settings' where given: the controller
+/// sees a bound schedule the way it sees a reference preview. Each list is indexed by horizon
+/// step (outputs and states at k+1, k+2, …; inputs at k, k+1, … over the control horizon);
+/// a list shorter than the horizon holds its last entry, an empty one keeps the settings'.
+/// Only bounds the settings have can be moved (the QP has rows for those alone), and a moved
+/// bound keeps the settings' softness and tightening. Rates are not scheduled.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BoundsPreview<'a> {
+    /// Output bounds from k+1.
+    pub outputs: &'a [BoundValues<NY>],
+    /// State bounds from k+1.
+    pub states: &'a [BoundValues<NX>],
+    /// Absolute input bounds from k.
+    pub inputs: &'a [BoundValues<NU>],
+}
+
+impl BoundsPreview<'_> {
+    /// The scheduled bound of a row, before tightening, if the preview moves it.
+    fn of(&self, row: &Row) -> Option<f64> {
+        fn pick<const N: usize>(list: &[BoundValues<N>], i: usize, row: &Row) -> Option<f64> {
+            list.get(i.min(list.len().checked_sub(1)?))?.side(row.channel, row.upper)
+        }
+        match row.quantity {
+            Quantity::Output | Quantity::Scenario => pick(self.outputs, row.step - 1, row),
+            Quantity::State => pick(self.states, row.step - 1, row),
+            Quantity::Input => pick(self.inputs, row.step, row),
+            Quantity::Rate => None,
+        }
+    }
 }
 
 /// Adds the rows of one kind of bound; each softened channel gets one slack, whose linear
@@ -131,11 +167,12 @@ fn add_rows<const N: usize>(
         });
         // Tightening moves a bound towards zero by a fraction of its size, which for the
         // symmetric swing bounds is the usual back-off margin.
-        let (lo, hi) = (lo * (1.0 - shrink), hi * (1.0 - shrink));
+        let keep = 1.0 - shrink;
+        let (lo, hi) = (lo * keep, hi * keep);
         for step in steps.clone() {
             for (upper, bound) in [(false, lo), (true, hi)] {
                 if bound.is_finite() {
-                    rows.push(Row { quantity: q, channel: c, step, upper, bound, slack });
+                    rows.push(Row { quantity: q, channel: c, step, upper, bound, keep, slack });
                 }
             }
         }
@@ -324,7 +361,8 @@ impl Layout {
     pub fn rhs(&self, d: &StepData<'_>, b: &mut [f64]) {
         for (r, row) in self.rows.iter().enumerate() {
             let free = self.free_value(row, d);
-            b[r] = if row.upper { row.bound - free } else { free - row.bound };
+            let bound = d.bounds.and_then(|s| s.of(row)).map_or(row.bound, |v| v * row.keep);
+            b[r] = if row.upper { bound - free } else { free - bound };
         }
         for v in &mut b[self.rows.len()..] {
             *v = 0.0;

@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-use crate::model::{names, Channels, Coefficients, FieldPath, ModelError, Params, NU, NX, NY};
+use crate::model::{names, BoundValues, Channels, Coefficients, FieldPath, ModelError, Params, NU, NX, NY};
 
 /// Which control law the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -503,6 +503,55 @@ impl Settings {
             + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
             + if scenario { NY * ny * (nz + NU * nu) } else { 0 };
         floats * std::mem::size_of::<f64>()
+    }
+
+    /// Checks a bound preview against these settings: finite values, only on sides the
+    /// settings bound (the QP has rows for those alone), and lower ≤ upper at every step once
+    /// combined with the settings' other side. Errors name `bounds.outputs[i].upper.alpha` and
+    /// so on. The laws other than the constrained MPC ignore bounds, so accept any.
+    pub fn check_bounds(&self, b: &super::BoundsPreview<'_>) -> Result<(), MpcError> {
+        fn check<const N: usize>(
+            list: &[BoundValues<N>],
+            kind: &'static str,
+            of: Channels,
+            configured: &Bounds<N>,
+        ) -> Result<(), MpcError> {
+            for (i, l) in list.iter().enumerate() {
+                let at = |side: &'static str, c| FieldPath::new("bounds").key(kind).index(i).key(side).channel(of, c);
+                for c in 0..N {
+                    for (side, given, set) in [("lower", l.lower[c], configured.lower[c]), ("upper", l.upper[c], configured.upper[c])] {
+                        let Some(v) = given else { continue };
+                        if !v.is_finite() {
+                            return Err(MpcError::invalid(at(side, c), "a finite number, or null to keep the configured bound", v));
+                        }
+                        if !set.is_finite() {
+                            return Err(MpcError::invalid(
+                                at(side, c),
+                                format!(
+                                    "null: the controller has no {side} bound on {kind} {}, and a schedule can only move \
+                                     a bound the controller has (set one in constraints.{kind}, generous if need be)",
+                                    of.names()[c]
+                                ),
+                                v,
+                            ));
+                        }
+                    }
+                    let (lo, hi) = (l.lower[c].unwrap_or(configured.lower[c]), l.upper[c].unwrap_or(configured.upper[c]));
+                    if lo > hi {
+                        let side = if l.upper[c].is_some() { "upper" } else { "lower" };
+                        return Err(MpcError::invalid(at(side, c), "lower bound <= upper bound", format!("lower {lo} > upper {hi}")));
+                    }
+                }
+            }
+            Ok(())
+        }
+        if self.kind != ControllerKind::Mpc {
+            return Ok(());
+        }
+        let c = &self.constraints;
+        check(b.outputs, "outputs", Channels::Outputs, &c.outputs)?;
+        check(b.states, "states", Channels::States, &c.states)?;
+        check(b.inputs, "inputs", Channels::Inputs, &c.inputs)
     }
 
     /// Looks a preset up by name (`tuned`, `paper`).

@@ -15,7 +15,7 @@ fn linear_plant(model: &LinearModel, x: &State, u: &Input, u_eq: &Input) -> Stat
 }
 
 fn step(c: &mut Controller, y: Output, x: Option<State>) -> ControlOutput {
-    c.step(&Measurement { outputs: y, state: x, reference: ReferenceInput::Setpoint(setpoint()) }).unwrap()
+    c.step(&Measurement { outputs: y, state: x, reference: ReferenceInput::Setpoint(setpoint()), bounds: None }).unwrap()
 }
 
 #[test]
@@ -166,10 +166,10 @@ fn a_rejected_step_changes_nothing() {
     let mut bad = Output::zeros();
     bad[2] = f64::NAN;
     let err = c
-        .step(&Measurement { outputs: bad, state: None, reference: ReferenceInput::Setpoint(setpoint()) })
+        .step(&Measurement { outputs: bad, state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds: None })
         .unwrap_err();
     assert_eq!(err.field(), "outputs.z");
-    let err = c.step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Preview(&[]) }).unwrap_err();
+    let err = c.step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Preview(&[]), bounds: None }).unwrap_err();
     assert_eq!(err.field(), "reference.preview");
     assert_eq!(c.steps_taken(), 0);
     let a = step(&mut c, Output::zeros(), None);
@@ -183,13 +183,13 @@ fn full_state_estimator_requires_the_state_and_refuses_the_singularity() {
     s.estimator = EstimatorKind::FullState;
     let mut c = Controller::new(s).unwrap();
     let err = c
-        .step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()) })
+        .step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds: None })
         .unwrap_err();
     assert_eq!(err.field(), "state");
     let mut x = State::zeros();
     x[8] = std::f64::consts::FRAC_PI_2;
     let err = c
-        .step(&Measurement { outputs: Output::zeros(), state: Some(x), reference: ReferenceInput::Setpoint(setpoint()) })
+        .step(&Measurement { outputs: Output::zeros(), state: Some(x), reference: ReferenceInput::Setpoint(setpoint()), bounds: None })
         .unwrap_err();
     assert_eq!(err.field(), "state.theta");
     assert!(err.to_string().contains("singular"), "{err}");
@@ -204,13 +204,13 @@ fn a_preview_is_used_step_by_step() {
     let mut b = Controller::new(s).unwrap();
     let r = setpoint();
     let same = [r; 15];
-    let ua = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&same) }).unwrap();
-    let ub = b.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Setpoint(r) }).unwrap();
+    let ua = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&same), bounds: None }).unwrap();
+    let ub = b.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Setpoint(r), bounds: None }).unwrap();
     assert_eq!(ua.u, ub.u, "a constant preview equals the setpoint");
     let mut late = [Output::zeros(); 15];
     late[10..].iter_mut().for_each(|v| *v = r);
     a.reset();
-    let ul = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&late) }).unwrap();
+    let ul = a.step(&Measurement { outputs: Output::zeros(), state: Some(State::zeros()), reference: ReferenceInput::Preview(&late), bounds: None }).unwrap();
     assert!(ul.u[0] < ub.u[0], "a step coming later asks for less thrust now");
 }
 
@@ -266,7 +266,7 @@ fn kalman_recovers_velocities_from_outputs_on_the_linear_plant() {
 fn an_exhausted_deadline_applies_the_fallback_input() {
     let mut c = Controller::new(Settings::tuned()).unwrap();
     let hover = c.previous_input();
-    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()) };
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds: None };
     let out = c.step_with_deadline(&m, Some(std::time::Duration::ZERO)).unwrap();
     assert_eq!(out.status, Status::Deadline);
     assert_eq!(out.u, hover);
@@ -444,7 +444,7 @@ fn the_scenario_changes_nothing_while_its_swing_stays_inside_the_bounds() {
     let (mut a, mut b) = (Controller::new(Settings::tuned()).unwrap(), Controller::new(off).unwrap());
     let y = Output::zeros();
     for _ in 0..3 {
-        let m = Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(r) };
+        let m = Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(r), bounds: None };
         assert_eq!(a.step(&m).unwrap().u, b.step(&m).unwrap().u);
     }
     // On the paper's step the long cable's swing binds, and the first moves differ.
@@ -454,7 +454,7 @@ fn the_scenario_changes_nothing_while_its_swing_stays_inside_the_bounds() {
         Controller::new(s).unwrap()
     });
     let p = setpoint();
-    let m = Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(p) };
+    let m = Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(p), bounds: None };
     let (ua, ub) = (a.step(&m).unwrap(), b.step(&m).unwrap());
     assert!((ua.u - ub.u).norm() > 1e-6, "{:?} vs {:?}", ua.u, ub.u);
     assert!(ua.diagnostics.active.iter().any(|n| n.starts_with("scenario.")), "{:?}", ua.diagnostics.active);
@@ -501,7 +501,7 @@ fn a_design_cache_shares_equal_settings_and_lets_designs_go_with_their_controlle
     let own = Controller::new(Settings::tuned()).unwrap();
     assert_eq!(cache.len(), 2);
     // Shared or not, they step alike.
-    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(Output::zeros()) };
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(Output::zeros()), bounds: None };
     let (mut a, mut own) = (a, own);
     assert_eq!(a.step(&m).unwrap().u, own.step(&m).unwrap().u);
     drop((a, c));
@@ -536,4 +536,131 @@ fn the_active_set_a_solve_starts_from_is_state_and_a_restored_controller_steps_b
     bad.active = vec![10_000];
     let e = Controller::new(s).unwrap().set_state(&bad).unwrap_err();
     assert_eq!(e.field(), "active[0]");
+}
+
+/// The paper's swing bounds halved.
+fn halved_swing() -> crate::model::BoundValues<8> {
+    let mut b = crate::model::BoundValues::default();
+    (b.lower[6], b.upper[6]) = (Some(-0.05235), Some(0.05235));
+    (b.lower[7], b.upper[7]) = (Some(-0.08725), Some(0.08725));
+    b
+}
+
+#[test]
+fn a_bound_given_in_the_preview_is_the_same_as_that_bound_configured() {
+    // The same QP either way: a tighter α bound moved by the preview answers bit for bit what
+    // a controller built with that bound answers, step after step.
+    let mut tight = Settings::tuned();
+    tight.constraints.outputs.lower[6] = -0.05235;
+    tight.constraints.outputs.upper[6] = 0.05235;
+    tight.constraints.outputs.lower[7] = -0.08725;
+    tight.constraints.outputs.upper[7] = 0.08725;
+    let mut a = Controller::new(Settings::tuned()).unwrap();
+    let mut b = Controller::new(tight).unwrap();
+    let rows = [halved_swing()];
+    let preview = BoundsPreview { outputs: &rows, ..BoundsPreview::default() };
+    let mut x = State::zeros();
+    let model = a.model().clone();
+    let u_eq = a.previous_input();
+    let mut softened = 0;
+    for _ in 0..30 {
+        let y = model.c * x;
+        let m = |bounds| Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds };
+        let (mut ua, mut ub) = (a.step(&m(Some(preview))).unwrap(), b.step(&m(None)).unwrap());
+        // Everything but the wall-clock time.
+        (ua.diagnostics.solve_time_us, ub.diagnostics.solve_time_us) = (0.0, 0.0);
+        assert_eq!(ua, ub);
+        softened += usize::from(ua.status == Status::Softened);
+        x = linear_plant(&model, &x, &ua.u, &u_eq);
+    }
+    assert!(softened > 0, "the tighter bound binds");
+    // An empty preview is the settings' bounds.
+    let mut c = Controller::new(Settings::tuned()).unwrap();
+    let mut d = Controller::new(Settings::tuned()).unwrap();
+    let y = Output::zeros();
+    let m = |bounds| Measurement { outputs: y, state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds };
+    let (uc, ud) = (c.step(&m(Some(BoundsPreview::default()))).unwrap(), d.step(&m(None)).unwrap());
+    assert_eq!((uc.u, uc.status), (ud.u, ud.status));
+}
+
+#[test]
+fn bounds_a_controller_does_not_have_or_that_cross_are_refused_naming_the_field() {
+    let mut c = Controller::new(Settings::tuned()).unwrap();
+    let before = c.state();
+    let refuse = |c: &mut Controller, outputs: &[crate::model::BoundValues<8>], inputs: &[crate::model::BoundValues<4>]| {
+        let bounds = Some(BoundsPreview { outputs, inputs, ..BoundsPreview::default() });
+        let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds };
+        c.step(&m).unwrap_err().field().to_string()
+    };
+    // ψ has no bound in the settings: there is no row to move.
+    let mut psi = crate::model::BoundValues::default();
+    psi.upper[3] = Some(0.1);
+    assert_eq!(refuse(&mut c, &[halved_swing(), psi], &[]), "bounds.outputs[1].upper.psi");
+    let mut bad = halved_swing();
+    bad.lower[6] = Some(f64::INFINITY);
+    assert_eq!(refuse(&mut c, &[bad], &[]), "bounds.outputs[0].lower.alpha");
+    // A lower bound above the settings' upper one (|α| ≤ 0.1047).
+    let mut crossed = crate::model::BoundValues::default();
+    crossed.lower[6] = Some(0.2);
+    assert_eq!(refuse(&mut c, &[crossed], &[]), "bounds.outputs[0].lower.alpha");
+    let mut thrust = crate::model::BoundValues::default();
+    thrust.upper[0] = Some(-1.0);
+    assert_eq!(refuse(&mut c, &[], &[thrust]), "bounds.inputs[0].upper.u1");
+    assert_eq!(c.state(), before, "a refused step changes nothing");
+    // The laws without constraints ignore bounds.
+    let mut s = Settings::tuned();
+    s.kind = ControllerKind::MpcUnconstrained;
+    let mut u = Controller::new(s).unwrap();
+    let bounds = Some(BoundsPreview { outputs: std::slice::from_ref(&psi), ..BoundsPreview::default() });
+    u.step(&Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds }).unwrap();
+}
+
+/// The paper mission with its swing bounds halved from `t` on.
+fn tightening_mission(t: f64) -> crate::sim::Mission {
+    let mut mission = crate::sim::Mission::paper();
+    mission.bounds_schedule.outputs.push(crate::sim::Knot { t, limits: halved_swing() });
+    mission
+}
+
+/// A policy that sees the bound schedule only as it is now, not over its horizon.
+struct WithoutBoundPreview(ControllerPolicy);
+
+impl crate::sim::Policy for WithoutBoundPreview {
+    fn sample_time(&self) -> f64 {
+        self.0.sample_time()
+    }
+
+    fn act(&mut self, obs: &crate::sim::Observation<'_>) -> Result<crate::sim::Action, String> {
+        let now = crate::sim::BoundSchedule {
+            outputs: vec![crate::sim::Knot { t: 0.0, limits: obs.bounds.outputs_at(obs.t) }],
+            ..Default::default()
+        };
+        self.0.act(&crate::sim::Observation { bounds: &now, ..*obs })
+    }
+}
+
+#[test]
+fn a_scheduled_bound_holds_from_its_sample_and_its_preview_readies_the_swing() {
+    let t_on = 1.5;
+    let mission = tightening_mission(t_on);
+    let flown = |policy: &mut dyn crate::sim::Policy| crate::sim::run(&mission, policy).unwrap();
+    let with = flown(&mut ControllerPolicy::new(Controller::new(Settings::tuned()).unwrap()));
+    let without = flown(&mut WithoutBoundPreview(ControllerPolicy::new(Controller::new(Settings::tuned()).unwrap())));
+    let swing_after = |r: &crate::sim::MissionResult, from: f64| {
+        let tr = &r.trajectory;
+        let mut worst = [0.0f64; 2];
+        for (t, y) in tr.t.iter().zip(&tr.outputs) {
+            if *t >= from {
+                worst = [worst[0].max(y[6].abs() / 0.05235), worst[1].max(y[7].abs() / 0.08725)];
+            }
+        }
+        worst[0].max(worst[1])
+    };
+    assert!(with.termination.is_completed() && without.termination.is_completed());
+    // From the sample it takes effect the halved bound holds, within the soft tolerance.
+    let held = swing_after(&with, t_on);
+    assert!(held <= 1.0, "with the preview: {held:.3} × the halved bounds after {t_on} s");
+    // Seen only when it arrives, the same bound is broken: the swing is still large then.
+    let late = swing_after(&without, t_on);
+    assert!(late > 1.2 * held && late > 1.0, "without the preview: {late:.3}×, with: {held:.3}×");
 }

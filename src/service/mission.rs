@@ -8,7 +8,8 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use crate::mpc::{nonlinear, Controller, ControllerKind, ControllerPolicy, DesignCache, Settings};
+use crate::model::FieldPath;
+use crate::mpc::{nonlinear, BoundsPreview, Controller, MpcError, ControllerKind, ControllerPolicy, DesignCache, Settings};
 use crate::sim::{self, Mission, MissionResult, Policy, SimError};
 
 use super::ServiceError;
@@ -48,6 +49,36 @@ impl MissionSpec {
     pub fn validate(&self) -> Result<(), ServiceError> {
         self.controller.validate()?;
         self.mission.validate(self.controller.ts)?;
+        self.check_schedule()?;
+        Ok(())
+    }
+
+    /// Each knot of the bound schedule against the controller's bounds (only a bound the
+    /// controller has can be moved; lower ≤ upper once combined), named
+    /// `bounds_schedule.outputs[i].upper.alpha`, so that a schedule the controller would refuse
+    /// mid-flight is refused before the mission starts.
+    fn check_schedule(&self) -> Result<(), ServiceError> {
+        let s = &self.mission.bounds_schedule;
+        let knot = |kind: &'static str, i: usize, preview: BoundsPreview<'_>| {
+            self.controller.check_bounds(&preview).map_err(|e| {
+                // The knot's own path (the preview's is `bounds.outputs[0]…`), from the root.
+                let field = e.field().replace_prefix(3, &FieldPath::new("bounds_schedule").key(kind).index(i));
+                let (expected, got) = match e {
+                    MpcError::Invalid { expected, got, .. } => (expected, got),
+                    other => ("bounds the controller accepts".to_string(), other.to_string()),
+                };
+                ServiceError::InvalidArgument { field, expected, got }
+            })
+        };
+        for (i, k) in s.outputs.iter().enumerate() {
+            knot("outputs", i, BoundsPreview { outputs: std::slice::from_ref(&k.limits), ..BoundsPreview::default() })?;
+        }
+        for (i, k) in s.states.iter().enumerate() {
+            knot("states", i, BoundsPreview { states: std::slice::from_ref(&k.limits), ..BoundsPreview::default() })?;
+        }
+        for (i, k) in s.inputs.iter().enumerate() {
+            knot("inputs", i, BoundsPreview { inputs: std::slice::from_ref(&k.limits), ..BoundsPreview::default() })?;
+        }
         Ok(())
     }
 

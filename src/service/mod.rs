@@ -18,7 +18,8 @@ pub use suite::{
     lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
 };
 pub use session::{
-    Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepInput, StepReference, StepReply, SystemClock,
+    Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepBoundValues, StepBounds, StepInput, StepReference,
+    StepReply, SystemClock,
     MAX_ABS_VALUE, REPLY_WINDOW,
 };
 

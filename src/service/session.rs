@@ -9,7 +9,7 @@ use rand::RngCore;
 use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 
-use crate::model::{Channels, FieldPath, Input, Output, NX, NY};
+use crate::model::{BoundValues, Channels, FieldPath, Input, Output, NU, NX, NY};
 use crate::mpc::{Controller, DesignCache, Diagnostics, Measurement, ReferenceInput, Settings, Status};
 
 use super::jobs::Activity;
@@ -60,6 +60,85 @@ pub struct StepInput {
     pub state: Option<Vec<f64>>,
     /// Reference for this step; the session's setpoint when absent.
     pub reference: Option<StepReference>,
+    /// Bounds for this step's horizon, replacing the session's where given; absent: the
+    /// session's bounds.
+    pub bounds: Option<StepBounds>,
+}
+
+/// A step's bound override over its horizon ([`mpc::BoundsPreview`](crate::mpc::BoundsPreview)),
+/// as raw lists that the service checks: each list by horizon step (outputs and states from
+/// k+1, inputs from k), a shorter one holding its last entry, an empty one keeping the
+/// session's bounds. Only bounds the session's controller has can be moved.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepBounds {
+    /// Output bounds from k+1.
+    pub outputs: Vec<StepBoundValues>,
+    /// State bounds from k+1.
+    pub states: Vec<StepBoundValues>,
+    /// Absolute input bounds from k.
+    pub inputs: Vec<StepBoundValues>,
+}
+
+/// One horizon step's bounds: `lower` and `upper` hold one entry per channel (8 outputs, 16
+/// states or 4 inputs), `None` keeping the session's bound; an empty list keeps every one.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepBoundValues {
+    /// Lower bounds.
+    pub lower: Vec<Option<f64>>,
+    /// Upper bounds.
+    pub upper: Vec<Option<f64>>,
+}
+
+/// A step's bounds, checked for shape and range (the controller checks them against its own).
+#[derive(Debug, Default)]
+struct CheckedBounds {
+    outputs: Vec<BoundValues<NY>>,
+    states: Vec<BoundValues<NX>>,
+    inputs: Vec<BoundValues<NU>>,
+}
+
+impl CheckedBounds {
+    fn of(b: &StepBounds, max_rows: usize) -> Result<Self, ServiceError> {
+        fn list<const N: usize>(
+            rows: &[StepBoundValues],
+            kind: &'static str,
+            of: Channels,
+            max_rows: usize,
+        ) -> Result<Vec<BoundValues<N>>, ServiceError> {
+            let field = FieldPath::new("bounds").key(kind);
+            if rows.len() > max_rows {
+                return Err(ServiceError::invalid(field, format!("at most {max_rows} horizon steps"), format!("{} steps", rows.len())));
+            }
+            let side = |v: &[Option<f64>], at: FieldPath| -> Result<[Option<f64>; N], ServiceError> {
+                if v.is_empty() {
+                    return Ok([None; N]);
+                }
+                if v.len() != N {
+                    return Err(ServiceError::invalid(at, format!("{N} values (number or null), or none"), format!("{} values", v.len())));
+                }
+                if let Some(i) = v.iter().position(|x| x.is_some_and(|x| !in_range(x))) {
+                    return Err(ServiceError::invalid(at.channel(of, i), IN_RANGE, v[i].unwrap_or(f64::NAN)));
+                }
+                Ok(std::array::from_fn(|i| v[i]))
+            };
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let at = field.clone().index(i);
+                    Ok(BoundValues { lower: side(&r.lower, at.clone().key("lower"))?, upper: side(&r.upper, at.key("upper"))? })
+                })
+                .collect()
+        }
+        Ok(Self {
+            outputs: list(&b.outputs, "outputs", Channels::Outputs, max_rows)?,
+            states: list(&b.states, "states", Channels::States, max_rows)?,
+            inputs: list(&b.inputs, "inputs", Channels::Inputs, max_rows)?,
+        })
+    }
+
+    fn preview(&self) -> crate::mpc::BoundsPreview<'_> {
+        crate::mpc::BoundsPreview { outputs: &self.outputs, states: &self.states, inputs: &self.inputs }
+    }
 }
 
 /// The answer to a step.
@@ -635,6 +714,7 @@ impl Sessions {
                 CheckedReference::Preview(rows)
             }
         };
+        let bounds = input.bounds.as_ref().map(|b| CheckedBounds::of(b, self.inner.limits.max_preview)).transpose()?;
         let mut guard = lock(&s);
         let session = &mut *guard;
         if let Some(reply) = session.kept_reply(input.k) {
@@ -659,7 +739,7 @@ impl Sessions {
             CheckedReference::Setpoint(r) => ReferenceInput::Setpoint(*r),
             CheckedReference::Preview(rows) => ReferenceInput::Preview(rows),
         };
-        let m = Measurement { outputs, state, reference };
+        let m = Measurement { outputs, state, reference, bounds: bounds.as_ref().map(CheckedBounds::preview) };
         let before = self.inner.store.as_ref().map(|_| session.controller.state());
         let out = session.controller.step_with_deadline(&m, session.config.deadline).map_err(ServiceError::from_step)?;
         let reply = StepReply { k: input.k, u: out.u, body_torques: out.body_torques, status: out.status, diagnostics: out.diagnostics };

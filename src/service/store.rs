@@ -1191,7 +1191,7 @@ mod tests {
             let sessions = Sessions::durable(Default::default(), crate::service::SystemClock, &path).unwrap();
             let ids: Vec<_> = (0..3).map(|_| sessions.create(Config::default()).unwrap()).collect();
             for c in &ids {
-                let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+                let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None, bounds: None };
                 sessions.step(&c.id, &c.secret, &input).unwrap();
             }
             ids
@@ -1226,7 +1226,7 @@ mod tests {
         assert!(aside.iter().any(|q| q.reason.starts_with("state record: fails")), "{aside:?}");
         assert!(aside.iter().any(|q| q.reason.starts_with("reply 0 record: fails")), "{aside:?}");
         assert_eq!(sessions.len(), 1);
-        let input = StepInput { k: 1, outputs: vec![0.0; 8], state: None, reference: None };
+        let input = StepInput { k: 1, outputs: vec![0.0; 8], state: None, reference: None, bounds: None };
         sessions.step(&ids[0].id, &ids[0].secret, &input).unwrap();
         drop(sessions);
         // The next plain start is clean; the records are kept, as they were, in the quarantine.
@@ -1257,6 +1257,7 @@ mod tests {
             outputs: vec![0.02 * k as f64, -0.01, 0.03, 0.0, 0.0, 0.0, 0.001, -0.002],
             state: None,
             reference: None,
+            bounds: None,
         };
         let ids = {
             let sessions = Sessions::durable(Default::default(), SystemClock, &original).unwrap();

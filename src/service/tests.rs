@@ -13,7 +13,7 @@ fn outputs() -> Vec<f64> {
 }
 
 fn step(k: u64) -> StepInput {
-    StepInput { k, outputs: outputs(), state: None, reference: None }
+    StepInput { k, outputs: outputs(), state: None, reference: None, bounds: None }
 }
 
 /// A clock that moves only when told to.
@@ -498,7 +498,7 @@ fn closed_loop_input(k: u64, last_u: Option<&crate::model::Input>) -> StepInput 
     let t = k as f64 * 0.1;
     let push = last_u.map_or(0.0, |u| (u[0] - 4.2) * 1e-3 + u[2] * 1e-1);
     let outputs = vec![0.3 * t.min(2.0) + push, 0.5 * t.min(2.0), 0.8 * t.min(3.0), 0.0, push, -push, 0.02 * t.sin(), 0.03 * t.cos()];
-    StepInput { k, outputs, state: None, reference: None }
+    StepInput { k, outputs, state: None, reference: None, bounds: None }
 }
 
 fn same_reply(a: &StepReply, b: &StepReply) -> bool {
@@ -697,7 +697,7 @@ fn sweeps_use_every_core_until_a_session_steps_then_give_one_back() {
     assert_eq!(service.jobs.threads_now(), 3, "no session: every sweep thread");
     let created = service.sessions.create(SessionConfig::default()).unwrap();
     assert_eq!(service.jobs.threads_now(), 3, "creating a session is not stepping");
-    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None, bounds: None };
     service.sessions.step(&created.id, &created.secret, &input).unwrap();
     assert_eq!(service.jobs.threads_now(), 1, "a session steps: the sweeps give cores back");
     // A sweep started now still runs (on the smaller pool) and finishes.

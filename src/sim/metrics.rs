@@ -246,7 +246,14 @@ impl MetricsAccumulator {
         }
     }
 
-    /// One point of the plant trajectory: true output `y` at time `t` (times increasing).
+    /// The output bounds the violation metrics judge the next points against (a bound
+    /// schedule sets them as it goes).
+    pub fn set_output_bounds(&mut self, bounds: [Option<(f64, f64)>; NY]) {
+        self.config.output_bounds = bounds;
+    }
+
+    /// One point of the plant trajectory: true output `y` at time `t` (times increasing),
+    /// judged against the current output bounds ([`set_output_bounds`](Self::set_output_bounds)).
     pub fn push_point(&mut self, t: f64, y: &Output) {
         for i in 0..3 {
             let dev = y[i] - self.target[i];

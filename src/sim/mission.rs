@@ -4,7 +4,7 @@ use crate::model::{Channels, FieldPath, ModelError, Output, Params, State, INPUT
 
 use super::disturbance::{Noise, Wind};
 use super::metrics::MetricsConfig;
-use super::{Reference, SimError};
+use super::{BoundSchedule, Reference, SimError};
 
 /// Most integration steps one mission may take (10⁸ = a day at 1 ms), so a typo in `duration`
 /// is an error rather than hours of CPU.
@@ -28,6 +28,8 @@ pub struct Mission {
     pub dt: f64,
     /// What the outputs should follow.
     pub reference: Reference,
+    /// Bounds that change over the mission (default none: the controller's own throughout).
+    pub bounds_schedule: BoundSchedule,
     /// Wind force on the vehicle. Default none.
     pub wind: Wind,
     /// Measurement noise on what the policy observes. Default none.
@@ -116,6 +118,7 @@ impl Mission {
             duration: 10.0,
             dt: 1e-3,
             reference,
+            bounds_schedule: BoundSchedule::default(),
             wind: Wind::default(),
             noise: Noise::default(),
             actuator_lag: [0.0; NU],
@@ -165,6 +168,7 @@ impl Mission {
         }
         positive("duration", self.duration)?;
         positive("dt", self.dt)?;
+        self.bounds_schedule.validate()?;
         if self.dt > self.duration {
             return Err(SimError::field("dt", format!("at most duration = {} s", self.duration), self.dt));
         }

@@ -10,6 +10,7 @@ mod mission;
 mod policy;
 mod reference;
 mod run;
+mod schedule;
 mod sweep;
 
 #[cfg(test)]
@@ -32,6 +33,7 @@ pub use metrics::{
 pub use mission::{Mission, Recorded, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
 pub use policy::{Action, Observation, Policy, StepInfo};
 pub use reference::Reference;
+pub use schedule::{BoundSchedule, Interpolation, Knot};
 pub use run::{run, CableReport, MissionResult, SampleRecord, Termination, Trajectory};
 pub use sweep::{sweep, sweep_with};
 

@@ -17,6 +17,8 @@ pub struct Observation<'a> {
     pub state: State,
     /// The mission's reference; a policy samples its own preview from it.
     pub reference: &'a Reference,
+    /// The mission's bound schedule; a policy samples its own preview from it.
+    pub bounds: &'a super::BoundSchedule,
 }
 
 /// Per-step report a policy gives back with its input, for the mission's solver metrics.

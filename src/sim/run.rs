@@ -238,6 +238,10 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
     let mut n = 0usize;
     let mut last_recorded = None;
 
+    let scheduled = !mission.bounds_schedule.outputs.is_empty();
+    if scheduled {
+        acc.set_output_bounds(mission.bounds_schedule.judged(0.0, &mission.metrics.output_bounds));
+    }
     acc.push_point(0.0, &model::output(&x));
     'mission: for k in 0.. {
         if n >= plan.steps {
@@ -245,7 +249,14 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
         }
         let t_k = n as f64 * dt;
         let (measured, measured_state) = mission.noise.measure(&x, &mut noise_rng);
-        let obs = Observation { k, t: t_k, outputs: measured, state: measured_state, reference: &mission.reference };
+        let obs = Observation {
+            k,
+            t: t_k,
+            outputs: measured,
+            state: measured_state,
+            reference: &mission.reference,
+            bounds: &mission.bounds_schedule,
+        };
         let action = match policy.act(&obs) {
             Ok(a) => a,
             Err(msg) => {
@@ -323,6 +334,9 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             wind.advance(&mut wind_rng);
             turbulence.advance(&mut turbulence_rng);
             n += 1;
+            if scheduled {
+                acc.set_output_bounds(mission.bounds_schedule.judged(n as f64 * dt, &mission.metrics.output_bounds));
+            }
             acc.push_point(n as f64 * dt, &model::output(&x));
             if let Some(why) = divergence(&x, &box_lo, &box_hi) {
                 termination =

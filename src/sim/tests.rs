@@ -710,3 +710,25 @@ fn what_a_mission_records_is_known_before_it_runs() {
         assert_eq!(r.termination, Termination::Completed);
     }
 }
+
+#[test]
+fn violation_metrics_judge_the_outputs_against_the_bound_schedule() {
+    // Hovering at z = 0 all along: within the configured bounds (0 ≤ z ≤ 3), but from t = 4 s
+    // a knot moves z's lower bound to 0.1 (held), then runs it linearly to 0.3 at t = 6 s.
+    let mut m = hover_mission();
+    let knot = |t: f64, lo: f64| {
+        let mut limits = crate::model::BoundValues::default();
+        limits.lower[2] = Some(lo);
+        crate::sim::Knot { t, limits }
+    };
+    m.bounds_schedule.outputs = vec![knot(4.0, 0.1), knot(6.0, 0.3)];
+    let mut pol = Constant::new(0.1, m.plant.hover_input());
+    let held = run(&m, &mut pol).unwrap().metrics.constraint_violation;
+    assert!((held.max - 0.3).abs() < 1e-12, "{held:?}");
+    // 0.1 over [4, 6) and 0.3 over [6, 10]: 1.4 m·s, to the trapezoid's step.
+    assert!((held.integral - 1.4).abs() < 2e-3, "{held:?}");
+    m.bounds_schedule.interpolation = crate::sim::Interpolation::Linear;
+    let linear = run(&m, &mut pol).unwrap().metrics.constraint_violation;
+    // 0.1 → 0.3 over [4, 6] (0.4) and 0.3 over [6, 10] (1.2).
+    assert!((linear.integral - 1.6).abs() < 2e-3, "{linear:?}");
+}

@@ -100,7 +100,7 @@ fn kill_9_mid_mission(durability: Option<&str>) {
         let s = Sessions::new(Limits::default());
         let new = s.create(SessionConfig::default()).unwrap();
         (0..STEPS)
-            .map(|k| s.step(&new.id, &new.secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap())
+            .map(|k| s.step(&new.id, &new.secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None, bounds: None }).unwrap())
             .collect()
     };
     assert!(reference.iter().any(|r| !r.diagnostics.active.is_empty()), "the mission never reached a constraint");

@@ -27,7 +27,7 @@ fn at_altitude(z: f64) -> StepInput {
     state[4] = z;
     let mut outputs = vec![0.0; 8];
     outputs[2] = z;
-    StepInput { k: 0, outputs, state: Some(state), reference: None }
+    StepInput { k: 0, outputs, state: Some(state), reference: None, bounds: None }
 }
 
 #[test]

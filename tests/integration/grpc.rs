@@ -219,7 +219,7 @@ async fn unary_and_stream_steps_are_bit_identical_to_the_in_process_service() {
     let (id, secret) = (&local_session.id, &local_session.secret);
     let in_process: Vec<Vec<f64>> = (0..N)
         .map(|k| {
-            let input = StepInput { k, outputs: outputs_at(k), state: None, reference: None };
+            let input = StepInput { k, outputs: outputs_at(k), state: None, reference: None, bounds: None };
             local.sessions.step(id, secret, &input).unwrap().u.iter().copied().collect()
         })
         .collect();

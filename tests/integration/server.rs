@@ -73,7 +73,7 @@ async fn every_transport_gives_the_in_process_inputs_bit_for_bit() {
     let (id, secret) = (&local_session.id, &local_session.secret);
     let mut expected = Vec::new();
     for k in 0..STEPS {
-        let r = local.sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None }).unwrap();
+        let r = local.sessions.step(id, secret, &StepInput { k, outputs: outputs_at(k), state: None, reference: None, bounds: None }).unwrap();
         expected.push(r.u.as_slice().to_vec());
     }
 
@@ -156,7 +156,7 @@ async fn idle_sessions_are_evicted_in_paused_time() {
     let idle = sessions.create(SessionConfig::default()).unwrap();
     let used = sessions.create(SessionConfig::default()).unwrap();
     tokio::time::sleep(Duration::from_secs(40)).await;
-    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+    let input = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None, bounds: None };
     sessions.step(&used.id, &used.secret, &input).unwrap();
     tokio::time::sleep(Duration::from_secs(30)).await;
     assert!(sessions.get(&idle.id, &idle.secret).is_err(), "the idle session outlived its TTL");
@@ -297,7 +297,7 @@ async fn shutdown_ends_open_step_streams_keeping_every_answered_step() {
     let fresh = Service::default();
     let other = fresh.sessions.create(SessionConfig::default()).unwrap();
     for (k, u) in answered.iter().enumerate() {
-        let input = StepInput { k: k as u64, outputs: outputs_at(k as u64), state: None, reference: None };
+        let input = StepInput { k: k as u64, outputs: outputs_at(k as u64), state: None, reference: None, bounds: None };
         let reply = fresh.sessions.step(&other.id, &other.secret, &input).unwrap();
         assert_eq!(reply.u.as_slice(), u.as_slice());
     }

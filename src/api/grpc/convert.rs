@@ -13,7 +13,7 @@ use crate::doc::{
 };
 use crate::model::{FieldPath, UnknownName, NY};
 use crate::mpc::Settings;
-use crate::service::{SessionConfig, SessionInfo, StepInput, StepReference, StepReply};
+use crate::service::{SessionConfig, SessionInfo, StepBoundValues, StepBounds, StepInput, StepReference, StepReply};
 use crate::sim::{Metrics, MissionResult, Termination};
 
 use super::pb;
@@ -158,7 +158,13 @@ pub(crate) fn step_input(req: pb::StepRequest) -> Result<(String, StepInput), Fa
             Some(StepReference::Preview(p.values.chunks(NY).map(<[f64]>::to_vec).collect()))
         }
     };
-    let input = StepInput { k: req.k, outputs: req.outputs, state: list(req.state), reference };
+    let values = |rows: Vec<pb::BoundValues>| {
+        // NaN is the proto's null: keep the session's bound.
+        let side = |v: Vec<f64>| v.into_iter().map(|x| (!x.is_nan()).then_some(x)).collect();
+        rows.into_iter().map(|b| StepBoundValues { lower: side(b.lower), upper: side(b.upper) }).collect()
+    };
+    let bounds = req.bounds.map(|b| StepBounds { outputs: values(b.outputs), states: values(b.states), inputs: values(b.inputs) });
+    let input = StepInput { k: req.k, outputs: req.outputs, state: list(req.state), reference, bounds };
     Ok((req.session_id, input))
 }
 

@@ -299,7 +299,7 @@ mod tests {
         let s = service.sessions.create(Default::default()).unwrap();
         // A step the store cannot record, then failing probes for a few seconds.
         service.sessions.fail_next_commits(10);
-        let step = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+        let step = StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None, bounds: None };
         let sessions = service.sessions.clone();
         let (id, secret) = (s.id.clone(), s.secret.clone());
         let refused = tokio::task::spawn_blocking(move || sessions.step(&id, &secret, &step).is_err()).await.unwrap();

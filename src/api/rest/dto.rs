@@ -5,10 +5,10 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::doc::{object, ControllerDoc, MetricsOut, ResultDoc, TerminationDoc};
+use crate::doc::{object, objects, ControllerDoc, MetricsOut, ResultDoc, TerminationDoc};
 use crate::model::{NX, NY};
 use crate::mpc::{ControllerKind, EstimatorKind};
-use crate::service::{SessionInfo, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
+use crate::service::{SessionInfo, StepBoundValues, StepBounds, StepInput, StepReference, StepReply, MAX_ABS_VALUE};
 use crate::sim::MissionResult;
 
 use super::problem::ApiError;
@@ -182,6 +182,55 @@ pub struct StepRequest {
     /// What to track at this step; the session's setpoint when absent.
     #[serde(default, deserialize_with = "object")]
     pub reference: Option<StepReferenceDto>,
+    /// Bounds for this step's horizon, replacing the session's where given; the session's
+    /// when absent.
+    #[serde(default, deserialize_with = "object")]
+    pub bounds: Option<StepBoundsDto>,
+}
+
+/// Bounds for one step's horizon: each list by horizon step (outputs and states from k+1,
+/// inputs from k), a shorter list holding its last entry, an empty or absent one keeping the
+/// session's bounds. Only bounds the session's controller has can be moved.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(as = StepBounds)]
+pub struct StepBoundsDto {
+    /// Output bounds (8 channels) from k+1.
+    #[serde(default, deserialize_with = "objects")]
+    #[schema(max_items = 1000)]
+    pub outputs: Option<Vec<BoundValuesDto>>,
+    /// State bounds (16 channels) from k+1.
+    #[serde(default, deserialize_with = "objects")]
+    #[schema(max_items = 1000)]
+    pub states: Option<Vec<BoundValuesDto>>,
+    /// Absolute input bounds (4 channels) from k.
+    #[serde(default, deserialize_with = "objects")]
+    #[schema(max_items = 1000)]
+    pub inputs: Option<Vec<BoundValuesDto>>,
+}
+
+/// One horizon step's bounds: one entry per channel, a number or `null` (the session's bound);
+/// an absent side keeps every channel's.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(as = BoundValues)]
+pub struct BoundValuesDto {
+    /// Lower bounds.
+    pub lower: Option<Vec<Option<f64>>>,
+    /// Upper bounds.
+    pub upper: Option<Vec<Option<f64>>>,
+}
+
+impl StepBoundsDto {
+    fn into_bounds(self) -> StepBounds {
+        let values = |rows: Option<Vec<BoundValuesDto>>| {
+            rows.unwrap_or_default()
+                .into_iter()
+                .map(|b| StepBoundValues { lower: b.lower.unwrap_or_default(), upper: b.upper.unwrap_or_default() })
+                .collect()
+        };
+        StepBounds { outputs: values(self.outputs), states: values(self.states), inputs: values(self.inputs) }
+    }
 }
 
 impl StepRequest {
@@ -200,7 +249,13 @@ impl StepRequest {
                 ));
             }
         };
-        Ok(StepInput { k: self.k, outputs: self.outputs, state: self.state, reference })
+        Ok(StepInput {
+            k: self.k,
+            outputs: self.outputs,
+            state: self.state,
+            reference,
+            bounds: self.bounds.map(StepBoundsDto::into_bounds),
+        })
     }
 }
 

@@ -55,8 +55,9 @@ use crate::api::metrics;
 use crate::service::Service;
 
 pub use dto::{
-    CreateSessionRequest, CreatedSessionDto, FullResult, HealthReply, ListSessionsReply, MissionFailure, MissionSummary, SessionInfoDto,
-    StepReferenceDto, StepReplyDto, StepRequest, SweepItemDto, SweepRequest, SweepStarted, SweepStatusDto,
+    BoundValuesDto, CreateSessionRequest, CreatedSessionDto, FullResult, HealthReply, ListSessionsReply, MissionFailure,
+    MissionSummary, SessionInfoDto, StepBoundsDto, StepReferenceDto, StepReplyDto, StepRequest, SweepItemDto, SweepRequest,
+    SweepStarted, SweepStatusDto,
 };
 pub use problem::{ApiError, FieldViolation, JsonBody, Problem, PROBLEM_JSON};
 pub use sessions::SECRET_HEADER;

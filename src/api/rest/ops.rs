@@ -76,7 +76,7 @@ mod tests {
         let s = service.sessions.create(Default::default()).unwrap();
         // A step the store cannot record, then two failing probes.
         service.sessions.fail_next_commits(3);
-        let step = crate::service::StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None };
+        let step = crate::service::StepInput { k: 0, outputs: vec![0.0; 8], state: None, reference: None, bounds: None };
         assert!(service.sessions.step(&s.id, &s.secret, &step).is_err());
         let (status, Json(body)) = readiness(&service);
         assert_eq!((status, body.status.as_str()), (StatusCode::SERVICE_UNAVAILABLE, "store-unavailable"));
