@@ -528,8 +528,8 @@ impl Settings {
                             return Err(MpcError::invalid(
                                 at(side, c),
                                 format!(
-                                    "null: the controller has no {side} bound on {kind} {}, and a schedule can only move \
-                                     a bound the controller has (set one in constraints.{kind}, generous if need be)",
+                                    "null: the controller has no {side} bound on {kind} {} to move (give it one in \
+                                     constraints.{kind}, generous if need be)",
                                     of.names()[c]
                                 ),
                                 v,

@@ -323,12 +323,32 @@ impl App {
 
     /// Step `k` of session `id` with these measured outputs and, optionally, a setpoint.
     pub async fn step(&mut self, id: &str, k: u64, outputs: &[f64], setpoint: Option<&[f64]>) -> Result<Stepped, Refusal> {
+        self.step_bounded(id, k, outputs, setpoint, None).await
+    }
+
+    /// [`step`](Self::step) with a bound override for the step's horizon, written as REST's
+    /// `bounds` (`null` entries become the proto's NaN).
+    pub async fn step_bounded(
+        &mut self,
+        id: &str,
+        k: u64,
+        outputs: &[f64],
+        setpoint: Option<&[f64]>,
+        bounds: Option<&Value>,
+    ) -> Result<Stepped, Refusal> {
         match self.transport {
             Transport::Grpc => {
                 let reference = setpoint.map(|s| pb::Reference {
                     kind: Some(pb::reference::Kind::Setpoint(pb::Setpoint { values: s.to_vec() })),
                 });
-                let req = pb::StepRequest { session_id: id.into(), k, outputs: outputs.to_vec(), reference, ..Default::default() };
+                let side = |v: &Value| v.as_array().map_or_else(Vec::new, |a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect());
+                let rows = |b: &Value, kind: &str| {
+                    b[kind].as_array().map_or_else(Vec::new, |rows| {
+                        rows.iter().map(|r| pb::BoundValues { lower: side(&r["lower"]), upper: side(&r["upper"]) }).collect()
+                    })
+                };
+                let bounds = bounds.map(|b| pb::StepBounds { outputs: rows(b, "outputs"), states: rows(b, "states"), inputs: rows(b, "inputs") });
+                let req = pb::StepRequest { session_id: id.into(), k, outputs: outputs.to_vec(), reference, bounds, ..Default::default() };
                 let r = self.grpc().step(req).await.map_err(from_status)?.into_inner();
                 Ok(Stepped {
                     whole: format!("{r:?}"),
@@ -345,6 +365,9 @@ impl App {
                 let mut body = json!({"k": k, "outputs": outputs});
                 if let Some(s) = setpoint {
                     body["reference"] = json!({"setpoint": s});
+                }
+                if let Some(b) = bounds {
+                    body["bounds"] = b.clone();
                 }
                 let r = self.rest(Method::POST, &format!("/v1/sessions/{id}/step"), Some(body), None).await;
                 let whole = r.text.clone();
@@ -530,6 +553,7 @@ on_both_transports!(
     a_sweep_file_flies_every_grid_point_and_run_in_order,
     an_invalid_sweep_file_names_the_field_before_anything_flies,
     a_nonlinear_session_runs_at_100_hz_and_steps_through_its_law,
+    a_step_may_move_the_bounds_over_its_horizon_and_bad_bounds_are_named,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -741,4 +765,28 @@ async fn a_nonlinear_session_runs_at_100_hz_and_steps_through_its_law(t: Transpo
         "controller.ts",
     );
     assert!(e.message.contains("nonlinear law"), "{e:?}");
+}
+
+async fn a_step_may_move_the_bounds_over_its_horizon_and_bad_bounds_are_named(t: Transport) {
+    let mut app = spawn_app(t, Options::default()).await;
+    let (a, b) = (app.session().await, app.session().await);
+    // Thrust capped at 4.5 N over the control horizon (the default cap is 2 (M+m) g = 8.4 N):
+    // the first step from hover towards (1, 2, 3) asks for more when it may.
+    let capped = json!({"inputs": [{"upper": [4.5, null, null, null]}]});
+    let free = app.step(&a, 0, &[0.0; 8], None).await.unwrap();
+    let held = app.step_bounded(&b, 0, &[0.0; 8], None, Some(&capped)).await.unwrap();
+    assert!(free.u[0] > 4.6, "unbounded first thrust {:?}", free.u);
+    assert!(held.u[0] <= 4.5 + 1e-9, "capped first thrust {:?}", held.u);
+    // Bad bounds are refused naming the field, and change nothing.
+    for (bounds, field) in [
+        (json!({"outputs": [{"lower": [0.0, 0.0]}]}), "bounds.outputs[0].lower"),
+        (json!({"outputs": [{}, {"upper": [null, null, null, 0.1, null, null, null, null]}]}), "bounds.outputs[1].upper[3]"),
+        (json!({"inputs": [{"lower": [5.0, null, null, null], "upper": [4.0, null, null, null]}]}), "bounds.inputs[0].upper[0]"),
+        (json!({"states": [{"upper": [2e6, null, null, null, null, null, null, null, null, null, null, null, null, null, null, null]}]}), "bounds.states[0].upper[0]"),
+    ] {
+        let e = assert_refused(app.step_bounded(&b, 1, &[0.0; 8], None, Some(&bounds)).await, Kind::Invalid, field);
+        assert!(!e.message.is_empty());
+    }
+    assert_eq!(app.get(&b).await.unwrap().next_k, 1, "refused steps change nothing");
+    app.step_bounded(&b, 1, &[0.0; 8], None, Some(&capped)).await.unwrap();
 }

@@ -36,6 +36,25 @@ def preview_rows(preview: Any) -> list[list[float]]:
     return [[float(v) for v in row] for row in arr]
 
 
+def step_bounds(bounds: Optional[dict[str, Any]]) -> Optional[dict[str, list[dict[str, list[Optional[float]]]]]]:
+    """A step's bound override, normalised: ``{"outputs": [...], "states": [...], "inputs": [...]}``,
+    each a list over the horizon (outputs and states from k+1, inputs from k) of
+    ``{"lower": [...], "upper": [...]}`` with one number or ``None`` (the session's bound) per
+    channel; a missing kind or side keeps the session's bounds."""
+    if bounds is None:
+        return None
+    unknown = set(bounds) - {"outputs", "states", "inputs"}
+    if unknown:
+        raise ValueError(f"bounds: unknown kind(s) {sorted(unknown)}; expected outputs, states, inputs")
+    out: dict[str, list[dict[str, list[Optional[float]]]]] = {}
+    for kind, rows in bounds.items():
+        out[kind] = [
+            {side: [None if v is None else float(v) for v in row[side]] for side in ("lower", "upper") if row.get(side) is not None}
+            for row in rows
+        ]
+    return out
+
+
 def bounds_to_null(controller: Optional[dict[str, Any]]) -> Optional[dict[str, Any]]:
     """A copy of a controller document whose ``constraints.*.lower/upper`` ±inf entries are
     ``null`` (JSON has no infinity; ``null`` is the documents' "unbounded")."""
@@ -101,11 +120,15 @@ class BaseClient(abc.ABC):
         preview: Optional[ArrayLike] = None,
         *,
         secret: str,
+        bounds: Optional[dict[str, Any]] = None,
     ) -> StepResult:
         """One controller step: index ``k`` (the session's next, or one of the last 64 to retry),
         the 8 measured ``outputs``, optionally the 16-value ``state`` (the full-state estimator
         needs it) and a reference (``setpoint``: 8 outputs, or ``preview``: rows of 8 for k+1, k+2, …);
-        ``secret`` is the session's. A missing or wrong secret raises :class:`PermissionDenied`."""
+        ``secret`` is the session's. ``bounds`` moves the session's bounds over this step's
+        horizon: ``{"outputs": [{"lower": [8 × number or None], "upper": [...]}, ...]}`` (from
+        k+1; ``states`` likewise, ``inputs`` from k), ``None`` keeping the session's bound on
+        that channel. A missing or wrong secret raises :class:`PermissionDenied`."""
 
     @abc.abstractmethod
     def run_mission(self, mission: Optional[dict[str, Any]] = None, trajectory: bool = True) -> MissionResult:

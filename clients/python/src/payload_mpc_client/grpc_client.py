@@ -12,7 +12,7 @@ import grpc
 from google.protobuf import json_format
 from numpy.typing import ArrayLike
 
-from ._base import BaseClient, ProgressCallback, SweepOutcome, floats, preview_rows
+from ._base import BaseClient, ProgressCallback, SweepOutcome, floats, preview_rows, step_bounds
 from ._tls import PathLike, handshake_error, is_handshake_failure, load_root_certificates
 from ._proto.payload_mpc.v1 import controller_pb2 as pb
 from ._proto.payload_mpc.v1 import controller_pb2_grpc as pb_grpc
@@ -81,8 +81,10 @@ def step_request(
     state: Optional[ArrayLike] = None,
     setpoint: Optional[ArrayLike] = None,
     preview: Optional[ArrayLike] = None,
+    bounds: Optional[dict[str, Any]] = None,
 ) -> pb.StepRequest:
-    """The ``StepRequest`` message of a step."""
+    """The ``StepRequest`` message of a step (``bounds`` as :meth:`BaseClient.step`; ``None``
+    entries go as NaN, the proto's "the session's bound")."""
     if setpoint is not None and preview is not None:
         raise ValueError("give setpoint or preview, not both")
     req = pb.StepRequest(session_id=session_id, k=int(k), outputs=floats(outputs))
@@ -92,6 +94,14 @@ def step_request(
         req.reference.setpoint.values.extend(floats(setpoint))
     elif preview is not None:
         req.reference.preview.values.extend(v for row in preview_rows(preview) for v in row)
+    normalised = step_bounds(bounds)
+    if normalised is not None:
+        req.bounds.SetInParent()
+        for kind, rows in normalised.items():
+            for row in rows:
+                values = getattr(req.bounds, kind).add()
+                for side, entries in row.items():
+                    getattr(values, side).extend(math.nan if v is None else v for v in entries)
     return req
 
 
@@ -154,10 +164,11 @@ class StepStream:
         state: Optional[ArrayLike] = None,
         setpoint: Optional[ArrayLike] = None,
         preview: Optional[ArrayLike] = None,
+        bounds: Optional[dict[str, Any]] = None,
     ) -> StepResult:
         """Sends step ``k`` of the stream's session and returns its reply; the other arguments
         as :meth:`GrpcClient.step`."""
-        req = step_request(self.session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
+        req = step_request(self.session_id, k, outputs, state=state, setpoint=setpoint, preview=preview, bounds=bounds)
         with self._lock:
             if self.closed:
                 raise Unavailable("the StepStream is closed", status=grpc.StatusCode.CANCELLED)
@@ -304,9 +315,10 @@ class GrpcClient(BaseClient):
         preview: Optional[ArrayLike] = None,
         *,
         secret: str,
+        bounds: Optional[dict[str, Any]] = None,
     ) -> StepResult:
         """``Step``; see :meth:`BaseClient.step`."""
-        req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview)
+        req = step_request(session_id, k, outputs, state=state, setpoint=setpoint, preview=preview, bounds=bounds)
         return _step_reply(self._call(self._stub.Step, req, self._session_metadata(session_id, secret)))
 
     def step_stream(self, session_id: str, secret: str) -> StepStream:

@@ -11,7 +11,7 @@ from urllib.parse import quote
 import httpx
 from numpy.typing import ArrayLike
 
-from ._base import BaseClient, ProgressCallback, SweepOutcome, bounds_to_null, floats, preview_rows
+from ._base import BaseClient, ProgressCallback, SweepOutcome, bounds_to_null, floats, preview_rows, step_bounds
 from ._tls import PathLike, handshake_error, load_root_certificates, ssl_context
 from .errors import (
     DeadlineExceeded,
@@ -178,6 +178,7 @@ class RestClient(BaseClient):
         preview: Optional[ArrayLike] = None,
         *,
         secret: str,
+        bounds: Optional[dict[str, Any]] = None,
     ) -> StepResult:
         """``POST /v1/sessions/{id}/step``; see :meth:`BaseClient.step`."""
         body: dict[str, Any] = {"k": int(k), "outputs": _finite("outputs", floats(outputs))}
@@ -192,6 +193,9 @@ class RestClient(BaseClient):
             for i, row in enumerate(rows):
                 _finite(f"reference.preview[{i}]", row)
             body["reference"] = {"preview": rows}
+        normalised = step_bounds(bounds)
+        if normalised is not None:
+            body["bounds"] = normalised
         return StepResult.from_json(self._request("POST", _session_path(session_id, "step"), json=body, secret=secret))
 
     # -- missions ---------------------------------------------------------------------------

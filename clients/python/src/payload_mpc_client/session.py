@@ -92,16 +92,17 @@ class Session:
         state: Optional[ArrayLike] = None,
         setpoint: Optional[ArrayLike] = None,
         preview: Optional[ArrayLike] = None,
+        bounds: Optional[dict[str, Any]] = None,
     ) -> StepResult:
         """Sends step ``k`` (over the session's stream when :meth:`stream` was called, else a
-        unary call) and advances ``k`` when it is answered. If the stream breaks, that error
+        unary call) and advances ``k`` when it is answered; ``bounds`` as :meth:`BaseClient.step`. If the stream breaks, that error
         is raised and later steps go unary until :meth:`stream` is called again."""
         session_id, secret = self._require()
         if self._stream is not None and not self._stream.closed:
-            reply = self._stream.step(self.k, outputs, state=state, setpoint=setpoint, preview=preview)
+            reply = self._stream.step(self.k, outputs, state=state, setpoint=setpoint, preview=preview, bounds=bounds)
         else:
             reply = self._client.step(
-                session_id, self.k, outputs, state=state, setpoint=setpoint, preview=preview, secret=secret
+                session_id, self.k, outputs, state=state, setpoint=setpoint, preview=preview, secret=secret, bounds=bounds
             )
         self.k = reply.k + 1
         return reply

@@ -211,18 +211,38 @@ class Setpoint(_message.Message):
     def __init__(self, values: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class StepRequest(_message.Message):
-    __slots__ = ("session_id", "k", "outputs", "state", "reference")
+    __slots__ = ("session_id", "k", "outputs", "state", "reference", "bounds")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     K_FIELD_NUMBER: _ClassVar[int]
     OUTPUTS_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
     REFERENCE_FIELD_NUMBER: _ClassVar[int]
+    BOUNDS_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     k: int
     outputs: _containers.RepeatedScalarFieldContainer[float]
     state: _containers.RepeatedScalarFieldContainer[float]
     reference: Reference
-    def __init__(self, session_id: _Optional[str] = ..., k: _Optional[int] = ..., outputs: _Optional[_Iterable[float]] = ..., state: _Optional[_Iterable[float]] = ..., reference: _Optional[_Union[Reference, _Mapping]] = ...) -> None: ...
+    bounds: StepBounds
+    def __init__(self, session_id: _Optional[str] = ..., k: _Optional[int] = ..., outputs: _Optional[_Iterable[float]] = ..., state: _Optional[_Iterable[float]] = ..., reference: _Optional[_Union[Reference, _Mapping]] = ..., bounds: _Optional[_Union[StepBounds, _Mapping]] = ...) -> None: ...
+
+class StepBounds(_message.Message):
+    __slots__ = ("outputs", "states", "inputs")
+    OUTPUTS_FIELD_NUMBER: _ClassVar[int]
+    STATES_FIELD_NUMBER: _ClassVar[int]
+    INPUTS_FIELD_NUMBER: _ClassVar[int]
+    outputs: _containers.RepeatedCompositeFieldContainer[BoundValues]
+    states: _containers.RepeatedCompositeFieldContainer[BoundValues]
+    inputs: _containers.RepeatedCompositeFieldContainer[BoundValues]
+    def __init__(self, outputs: _Optional[_Iterable[_Union[BoundValues, _Mapping]]] = ..., states: _Optional[_Iterable[_Union[BoundValues, _Mapping]]] = ..., inputs: _Optional[_Iterable[_Union[BoundValues, _Mapping]]] = ...) -> None: ...
+
+class BoundValues(_message.Message):
+    __slots__ = ("lower", "upper")
+    LOWER_FIELD_NUMBER: _ClassVar[int]
+    UPPER_FIELD_NUMBER: _ClassVar[int]
+    lower: _containers.RepeatedScalarFieldContainer[float]
+    upper: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, lower: _Optional[_Iterable[float]] = ..., upper: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class FieldError(_message.Message):
     __slots__ = ("field", "description")
