@@ -488,6 +488,24 @@ mod tests {
     }
 
     #[test]
+    fn a_bound_schedule_parses_renders_and_parses_back() {
+        let text = r#"{"bounds_schedule": {"interpolation": "linear",
+            "outputs": [{"t": 1, "upper": [null, null, null, null, null, null, 0.05, null]}, {"t": 2}],
+            "inputs": [{"t": 0.5, "lower": [1, null, null, null], "upper": [6, null, null, null]}]}}"#;
+        let spec = parse_mission(text).unwrap();
+        let s = &spec.mission.bounds_schedule;
+        assert_eq!(s.interpolation, crate::sim::Interpolation::Linear);
+        assert_eq!((s.outputs.len(), s.states.len(), s.inputs.len()), (2, 0, 1));
+        assert_eq!(s.outputs[0].limits.upper[6], Some(0.05));
+        assert!(s.outputs[1].limits.is_empty(), "a knot with no sides gives the controller's bounds back");
+        assert_eq!(s.inputs[0].limits.lower[0], Some(1.0));
+        assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
+        assert_eq!(path(r#"{"bounds_schedule": {"outputs": [{"t": 1, "lower": [0]}]}}"#), "bounds_schedule.outputs[0].lower");
+        assert_eq!(path(r#"{"bounds_schedule": {"states": [{"t": 1, "nope": 1}]}}"#), "bounds_schedule.states[0].nope");
+        assert_eq!(path(r#"{"bounds_schedule": {"outputs": [{"upper": []}]}}"#), "bounds_schedule.outputs[0].t");
+    }
+
+    #[test]
     fn rendered_defaults_parse_back_to_the_same_spec() {
         let text = render_mission(&MissionSpec::paper());
         assert_eq!(parse_mission(&text).unwrap(), MissionSpec::paper());

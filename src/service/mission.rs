@@ -67,7 +67,7 @@ impl MissionSpec {
                     MpcError::Invalid { expected, got, .. } => (expected, got),
                     other => ("bounds the controller accepts".to_string(), other.to_string()),
                 };
-                ServiceError::InvalidArgument { field, expected, got }
+                ServiceError::Mission(SimError::InvalidField { field, expected, got })
             })
         };
         for (i, k) in s.outputs.iter().enumerate() {

@@ -314,3 +314,56 @@ fn mission_json_takes_the_new_disturbances_and_reports_divergence() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The CSV trajectory of a mission file as (t, outputs) rows.
+fn trajectory_of(path: &str) -> Vec<(f64, Vec<f64>)> {
+    let file = format!("{}/{path}", env!("CARGO_MANIFEST_DIR"));
+    let text = stdout(&payload_mpc(&["mission", &file, "--format", "csv"], None));
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (v[0], v[1..9].to_vec())
+        })
+        .collect()
+}
+
+#[test]
+fn the_variable_constraint_examples_hold_their_scheduled_bounds() {
+    // docs/missions/tighten-swing.json: the paper scenario with the swing bounds halved from
+    // 1.6 s, when y enters its last metre. They hold from that sample on, and the preview
+    // has the swing small already when they arrive.
+    let tight = trajectory_of("docs/missions/tighten-swing.json");
+    let worst = |rows: &[(f64, Vec<f64>)], from: f64, to: f64, c: usize| {
+        rows.iter().filter(|(t, _)| *t >= from && *t < to).map(|(_, y)| y[c].abs()).fold(0.0, f64::max)
+    };
+    let (alpha, beta) = (worst(&tight, 1.6, 10.1, 6), worst(&tight, 1.6, 10.1, 7));
+    assert!(alpha <= 0.05235 && beta <= 0.08725, "after 1.6 s: |α| {alpha}, |β| {beta}");
+    let y_at = tight.iter().find(|(t, _)| *t >= 1.6).unwrap().1[1];
+    assert!((0.9..1.0).contains(&y_at), "y = {y_at} at 1.6 s: the last metre");
+    // docs/missions/corridor.json: the waypoint reference jumps to y = 2 at 2 s, but the
+    // corridor y ≤ 0.1 holds until 2.5 s (within the soft tolerance); then it opens.
+    let corridor = trajectory_of("docs/missions/corridor.json");
+    let y_max = corridor.iter().filter(|(t, _)| *t < 2.5).map(|(_, y)| y[1]).fold(f64::MIN, f64::max);
+    assert!(y_max <= 0.11, "y reached {y_max} inside the corridor");
+    let end = &corridor.last().unwrap().1;
+    assert!((end[0] - 1.0).abs() < 0.01 && (end[1] - 2.0).abs() < 0.01 && (end[2] - 3.0).abs() < 0.01, "{end:?}");
+}
+
+#[test]
+fn a_bound_schedule_the_controller_cannot_follow_is_refused_before_flying() {
+    let refused = |mission: &str| {
+        let out = payload_mpc(&["mission", "-"], Some(mission));
+        assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stdout));
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    // ψ has no bound in the controller: nothing to move.
+    let e = refused(r#"{"bounds_schedule": {"outputs": [{"t": 1, "upper": [null, null, null, 0.1, null, null, null, null]}]}}"#);
+    assert!(e.contains("bounds_schedule.outputs[0].upper[3]") && e.contains("constraints.outputs"), "{e}");
+    let e = refused(r#"{"bounds_schedule": {"outputs": [{"t": 2, "upper": [1, 2, 3, null, null, null, null, null]}, {"t": 1}]}}"#);
+    assert!(e.contains("bounds_schedule.outputs[1].t"), "{e}");
+    let e = refused(r#"{"bounds_schedule": {"inputs": [{"t": 0, "upper": [1, 2]}]}}"#);
+    assert!(e.contains("bounds_schedule.inputs[0].upper") && e.contains("4 values"), "{e}");
+    let e = refused(r#"{"bounds_schedule": {"interpolation": "cubic"}}"#);
+    assert!(e.contains("bounds_schedule.interpolation") && e.contains("linear"), "{e}");
+}
