@@ -105,3 +105,33 @@ def test_transports_agree(grpc_client: GrpcClient, rest_client: RestClient) -> N
             c.delete_session(info.id, secret=info.secret or "")
     for a, b in zip(*replies):
         np.testing.assert_array_equal(a, b)
+
+
+def test_step_bounds_move_the_sessions_bounds_over_the_horizon(client: BaseClient) -> None:
+    """A step's ``bounds`` caps the thrust over its horizon on either transport; a side the
+    session does not bound is refused naming the field, and changes nothing."""
+    from payload_mpc_client import InvalidArgument
+
+    capped = {"inputs": [{"upper": [4.5, None, None, None]}]}
+    free, held = client.create_session(), client.create_session()
+    try:
+        u_free = client.step(free.id, 0, HOVER, secret=free.secret or "").u
+        u_held = client.step(held.id, 0, HOVER, secret=held.secret or "", bounds=capped).u
+        assert u_free[0] > 4.6 and u_held[0] <= 4.5 + 1e-9, (u_free, u_held)
+        psi = {"outputs": [{"upper": [None, None, None, 0.1, None, None, None, None]}]}
+        with pytest.raises(InvalidArgument) as e:
+            client.step(held.id, 1, HOVER, secret=held.secret or "", bounds=psi)
+        assert e.value.field == "bounds.outputs[0].upper[3]"
+        assert client.get_session(held.id, secret=held.secret or "").next_k == 1
+    finally:
+        for s in (free, held):
+            client.delete_session(s.id, secret=s.secret or "")
+
+
+def test_a_nonlinear_session_runs_at_its_own_rate(client: BaseClient) -> None:
+    info = client.create_session(controller={"kind": "nonlinear"})
+    try:
+        assert info.kind == "nonlinear" and info.controller["ts"] == 0.01
+        assert client.step(info.id, 0, HOVER, secret=info.secret or "").path == "nonlinear"
+    finally:
+        client.delete_session(info.id, secret=info.secret or "")
