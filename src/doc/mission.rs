@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::model::{FieldPath, State, NX, NY};
 use crate::mpc::Bounds;
 use crate::service::MissionSpec;
-use crate::sim::{Mission, Noise, Wind};
+use crate::sim::{Cable, Mission, Noise, Wind};
 
 use super::controller::{ControllerDoc, ParamsDoc};
 use super::path::{fixed, inputs_of, outputs_of, params_error, InputError};
@@ -39,6 +39,9 @@ pub struct MissionDoc {
     /// Physical parameters of the simulated plant. Default: the paper's (docs/model.md §1).
     #[serde(default, deserialize_with = "object")]
     pub plant: Option<ParamsDoc>,
+    /// The simulated plant's cable. Default: the rigid rod of docs/model.md §2.
+    #[serde(default, deserialize_with = "object")]
+    pub cable: Option<CableDoc>,
     /// Initial state, 16 numbers `[x ẋ y ẏ z ż ψ ψ̇ θ θ̇ φ φ̇ α α̇ β β̇]` (m, m/s, rad, rad/s).
     /// Default: all zero (hovering at rest at the origin).
     pub initial_state: Option<Vec<f64>>,
@@ -74,6 +77,46 @@ pub struct MissionDoc {
     pub record_every: Option<usize>,
     /// Seed of the noise and gust generators; same seed, same mission. Default 0.
     pub seed: Option<u64>,
+}
+
+/// The plant's cable: `{"model": "rigid"}` (the default), or `{"model": "links", "links": N,
+/// "mass": kg}`, a chain of N rigid links with ball joints and the cable's mass lumped at the
+/// joints (docs/model.md §9). The controller and the metrics see the chord's angles.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a cable object {model, links, mass}")]
+pub struct CableDoc {
+    /// `"rigid"` or `"links"`. Default `"rigid"`.
+    pub model: Option<String>,
+    /// Number of links, 1 ..= 50 (`links` only). Default 10.
+    pub links: Option<usize>,
+    /// The cable's mass (kg), ≥ 0, > 0 with more than one link (`links` only). Default 0.003.
+    pub mass: Option<f64>,
+}
+
+impl CableDoc {
+    fn to_cable(&self) -> Result<Cable, InputError> {
+        match self.model.as_deref().unwrap_or("rigid") {
+            "rigid" => {
+                if let Some(extra) = [self.links.map(|_| "links"), self.mass.map(|_| "mass")].into_iter().flatten().next() {
+                    return Err(InputError::expected(
+                        FieldPath::new("cable").key(extra),
+                        "no links or mass with the rigid cable (model \"links\" has them)",
+                        "a value",
+                    ));
+                }
+                Ok(Cable::Rigid)
+            }
+            "links" => Ok(Cable::Links { links: self.links.unwrap_or(10), mass: self.mass.unwrap_or(0.003) }),
+            other => Err(InputError::expected("cable.model", "\"rigid\" or \"links\"", format!("\"{other}\""))),
+        }
+    }
+
+    fn full(c: &Cable) -> Self {
+        match *c {
+            Cable::Rigid => Self { model: Some("rigid".into()), links: None, mass: None },
+            Cable::Links { links, mass } => Self { model: Some("links".into()), links: Some(links), mass: Some(mass) },
+        }
+    }
 }
 
 /// Wind: external forces (inertial `[x y z]`, N): `e(t)·force + gusts` on the vehicle and
@@ -243,6 +286,9 @@ impl MissionDoc {
         if let Some(dt) = self.dt {
             mission.dt = dt;
         }
+        if let Some(c) = &self.cable {
+            mission.cable = c.to_cable()?;
+        }
         if let Some(b) = &self.bounds_schedule {
             mission.bounds_schedule = b.to_schedule()?;
         }
@@ -360,6 +406,7 @@ impl MissionDoc {
         Self {
             controller: Some(ControllerDoc::full(c, &m.plant)),
             plant: Some(ParamsDoc::full(&m.plant)),
+            cable: Some(CableDoc::full(&m.cable)),
             initial_state: Some(m.initial_state.as_slice().to_vec()),
             duration: Some(m.duration),
             dt: Some(m.dt),

@@ -32,8 +32,8 @@ pub use controller::{
 pub use bounds::{BoundScheduleDoc, KnotDoc};
 pub use csv::{compare_csv, csv_header, trajectory_csv};
 pub use mission::{
-    decode_mission, parse_mission, parse_mission_value, render_mission, DrydenDoc, MetricsDoc, MissionDoc, NoiseDoc,
-    WindDoc,
+    decode_mission, parse_mission, parse_mission_value, render_mission, CableDoc, DrydenDoc, MetricsDoc, MissionDoc,
+    NoiseDoc, WindDoc,
 };
 pub use path::{json_path, InputError};
 pub use reference::{ReferenceDoc, TrajectoryDoc, WaypointDoc, MAX_REFERENCE_POINTS};

@@ -758,3 +758,42 @@ fn the_nonlinear_law_is_offset_free_under_steady_forces_from_outputs() {
         assert!(error.iter().all(|e| e.abs() < 2e-3), "{vehicle:?} / {payload:?}: error {error:?}");
     }
 }
+
+#[test]
+fn one_link_reproduces_the_rigid_cable_and_ten_links_keep_the_paper_promise() {
+    let rigid = run_mission(&MissionSpec::paper()).unwrap();
+    let mut one = MissionSpec::paper();
+    one.mission.cable = crate::sim::Cable::Links { links: 1, mass: 0.0 };
+    let one = run_mission(&one).unwrap();
+    let gap = rigid
+        .trajectory
+        .states
+        .iter()
+        .zip(&one.trajectory.states)
+        .map(|(a, b)| (a - b).amax())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-6, "one massless link flies {gap} from the rigid plant over the mission");
+    // Ten links with 3 g of cable: the chord's swing and the settling (docs/robustness.md).
+    let mut ten = MissionSpec::paper();
+    ten.mission.cable = crate::sim::Cable::Links { links: 10, mass: 0.003 };
+    let r = run_mission(&ten).unwrap();
+    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    let m = &r.metrics;
+    assert!(m.max_swing.alpha <= 1.1 * 0.1047 && m.max_swing.beta <= 1.1 * 0.1745, "{:?}", m.max_swing);
+    for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
+        assert!(t.is_some_and(|t| t <= 4.0), "{:?}", m.settling_time);
+    }
+}
+
+#[test]
+fn a_chain_pushed_down_faster_than_it_falls_goes_slack_and_says_so() {
+    // 10 N down on the vehicle: more than full thrust and its weight together, so the vehicle
+    // falls faster than the payload and the cable cannot pull.
+    let mut spec = MissionSpec::paper();
+    spec.mission.duration = 0.5;
+    spec.mission.cable = crate::sim::Cable::Links { links: 10, mass: 0.003 };
+    spec.mission.wind.mean = [0.0, 0.0, -10.0];
+    let r = run_mission(&spec).unwrap();
+    assert!(r.cable.slack_time > 0.1 && r.cable.min_tension < 0.0, "{:?}", r.cable);
+    assert!(!r.cable.slack_intervals.is_empty());
+}

@@ -4,7 +4,7 @@ use crate::model::{Channels, FieldPath, ModelError, Output, Params, State, INPUT
 
 use super::disturbance::{Noise, Wind};
 use super::metrics::MetricsConfig;
-use super::{BoundSchedule, Reference, SimError};
+use super::{BoundSchedule, Cable, Reference, SimError, MAX_LINKS};
 
 /// Most integration steps one mission may take (10⁸ = a day at 1 ms), so a typo in `duration`
 /// is an error rather than hours of CPU.
@@ -20,6 +20,8 @@ pub const TS_TOLERANCE: f64 = 1e-9;
 pub struct Mission {
     /// Plant parameters (may differ from the controller's model: that is parameter mismatch).
     pub plant: Params,
+    /// The plant's cable: the rigid rod of the model (default) or a chain of links.
+    pub cable: Cable,
     /// Initial state (an initial swing goes here).
     pub initial_state: State,
     /// Length of the mission (s). Default 10.
@@ -114,6 +116,7 @@ impl Mission {
     pub fn new(reference: Reference) -> Self {
         Self {
             plant: Params::default(),
+            cable: Cable::Rigid,
             initial_state: State::zeros(),
             duration: 10.0,
             dt: 1e-3,
@@ -169,6 +172,21 @@ impl Mission {
         positive("duration", self.duration)?;
         positive("dt", self.dt)?;
         self.bounds_schedule.validate()?;
+        if let Cable::Links { links, mass } = self.cable {
+            if links == 0 || links > MAX_LINKS {
+                return Err(SimError::field("cable.links", format!("1 ..= {MAX_LINKS}"), links));
+            }
+            if !(mass.is_finite() && mass >= 0.0) {
+                return Err(SimError::field("cable.mass", "a finite mass >= 0 kg", mass));
+            }
+            if links > 1 && mass <= 0.0 {
+                return Err(SimError::field(
+                    "cable.mass",
+                    "a mass > 0 kg with more than one link (a massless joint has no dynamics)",
+                    mass,
+                ));
+            }
+        }
         if self.dt > self.duration {
             return Err(SimError::field("dt", format!("at most duration = {} s", self.duration), self.dt));
         }

@@ -4,6 +4,7 @@
 //! settings); [`run`] flies it with anything implementing [`Policy`] and returns a
 //! [`MissionResult`]; [`sweep`] runs many in parallel. Pure: plain Rust, nalgebra, rand, rayon.
 
+mod chain;
 mod disturbance;
 mod metrics;
 mod mission;
@@ -33,6 +34,7 @@ pub use metrics::{
 pub use mission::{Mission, Recorded, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
 pub use policy::{Action, Observation, Policy, StepInfo};
 pub use reference::Reference;
+pub use chain::{Cable, Chain, ChainState, MAX_LINKS};
 pub use schedule::{BoundSchedule, Interpolation, Knot};
 pub use run::{run, CableReport, MissionResult, SampleRecord, Termination, Trajectory};
 pub use sweep::{sweep, sweep_with};

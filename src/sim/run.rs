@@ -8,6 +8,7 @@ use crate::model::{self, Input, Output, State, NY};
 use super::disturbance::{
     cable_tension, derivative_with_forces, rk4_step_with_forces_from, DrydenProcess, WindProcess,
 };
+use super::chain::{Cable, Chain};
 use super::metrics::{Metrics, MetricsAccumulator};
 use super::policy::{Observation, Policy};
 use super::{Mission, SimError};
@@ -190,6 +191,12 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
     let mut turbulence = DrydenProcess::new(&mission.wind.dryden, dt, &mut turbulence_rng);
 
     let mut x = mission.initial_state;
+    // A flexible cable: the chain plant, starting straight along the initial cable.
+    let chain = match mission.cable {
+        Cable::Rigid => None,
+        Cable::Links { links, mass } => Some(Chain::new(p, links, mass)),
+    };
+    let mut chain_state = chain.as_ref().map(|c| c.from_rigid(&x));
     let hover = p.hover_input();
     // The divergence box: the start and the final reference, widened by the margin.
     let goal = mission.reference.final_value();
@@ -296,15 +303,25 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
                 act[i] = u[i] + (act[i] - u[i]) * lag_decay[i];
             }
             let forces = wind.forces_at(p, &x, t, &turbulence.velocity());
-            // The first RK4 stage, which also gives the cable tension at the start of the step.
-            let k1 = match derivative_with_forces(p, &x, &u_act, &forces) {
-                Ok(k1) => k1,
+            let stepped = match (&chain, chain_state.as_mut()) {
+                // The chain plant: its own RK4 step, observed as the vehicle and the chord.
+                (Some(ch), Some(s)) => ch.rk4_step(s, &u_act, &forces, dt).map(|(next, tension)| {
+                    *s = next;
+                    (ch.observe(s), tension)
+                }),
+                // The first RK4 stage also gives the cable tension at the start of the step.
+                _ => derivative_with_forces(p, &x, &u_act, &forces).and_then(|k1| {
+                    let tension = cable_tension(p, &x, &k1, &forces.payload);
+                    rk4_step_with_forces_from(p, &x, &u_act, &forces, dt, &k1).map(|next| (next, tension))
+                }),
+            };
+            let (next, tension) = match stepped {
+                Ok(s) => s,
                 Err(e) => {
                     termination = Termination::PlantError(format!("at t = {t} s: {e}"));
                     break 'mission;
                 }
             };
-            let tension = cable_tension(p, &x, &k1, &forces.payload);
             cable.min_tension = cable.min_tension.min(tension);
             match (tension <= 0.0, slack_since) {
                 (true, None) => slack_since = Some(t),
@@ -314,13 +331,6 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
                 }
                 _ => {}
             }
-            let next = match rk4_step_with_forces_from(p, &x, &u_act, &forces, dt, &k1) {
-                Ok(next) => next,
-                Err(e) => {
-                    termination = Termination::PlantError(format!("at t = {t} s: {e}"));
-                    break 'mission;
-                }
-            };
             if let Some(i) = next.iter().position(|v| !v.is_finite()) {
                 termination = Termination::PlantError(format!(
                     "at t = {t} s: state entry {} ({}) became {}",

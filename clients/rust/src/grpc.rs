@@ -545,6 +545,8 @@ fn step_request(r: &StepRequest) -> pb::StepRequest {
         outputs: r.outputs.to_vec(),
         state: r.state.map(Vec::from).unwrap_or_default(),
         reference,
+        // This client does not send bound overrides yet: the session's bounds apply.
+        bounds: None,
     }
 }
 
