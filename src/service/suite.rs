@@ -15,7 +15,8 @@
 //!   1.1× the bound (or the initial swing, if larger);
 //! - unmodelled rotor lag (10–50 ms), gusts, Dryden turbulence through drag, and combinations:
 //!   the mission completes with the swing within 1.5× the bounds;
-//! - modelled rotor lag (10–50 ms): the paper-scenario targets, settling relaxed to 4 s.
+//! - modelled rotor lag (10–50 ms): the paper-scenario targets, settling relaxed to 4 s;
+//! - a flexible cable (10 and 20 links, 3 g; 10 links, 30 g): swing within 1.1×, settled in 4 s.
 
 use rayon::prelude::*;
 
@@ -80,7 +81,7 @@ pub struct CheckResult {
 #[derive(Debug, Clone)]
 pub struct Case {
     /// Group (`paper`, `vehicle-force`, `payload-force`, `noise`, `mismatch`, `initial-swing`,
-    /// `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`).
+    /// `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`, `flexible-cable`).
     pub group: &'static str,
     /// Unique name within the suite, e.g. `vehicle-force/0.300N@90`.
     pub name: String,
@@ -348,6 +349,20 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                 model_lag: false,
             });
         }
+    }
+    // The flexible cable (docs/model.md §9): a chain of links, its mass from a tenth of the
+    // payload's to all of it, the controller's model still the rigid rod.
+    let chains: &[(usize, f64)] = if quick { &[(10, 0.003)] } else { &[(10, 0.003), (20, 0.003), (10, 0.03)] };
+    for &(links, mass) in chains {
+        let mut spec = base();
+        spec.mission.cable = crate::sim::Cable::Links { links, mass };
+        cases.push(Case {
+            group: "flexible-cable",
+            name: format!("flexible-cable/{links}-links-{:.0}g", mass * 1e3),
+            spec,
+            checks: vec![Check::Completes, swing(1.1), Check::SettlesWithin(4.0)],
+            model_lag: false,
+        });
     }
     cases
 }
