@@ -553,6 +553,21 @@ mod tests {
     }
 
     #[test]
+    fn a_chain_cable_parses_renders_and_its_errors_are_named() {
+        let spec = parse_mission(r#"{"cable": {"model": "links", "links": 12, "mass": 0.01}}"#).unwrap();
+        assert_eq!(spec.mission.cable, Cable::Links { links: 12, mass: 0.01 });
+        assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
+        let defaults = parse_mission(r#"{"cable": {"model": "links"}}"#).unwrap();
+        assert_eq!(defaults.mission.cable, Cable::Links { links: 10, mass: 0.003 });
+        assert_eq!(parse_mission(r#"{"cable": {}}"#).unwrap().mission.cable, Cable::Rigid);
+        assert_eq!(path(r#"{"cable": {"model": "rope"}}"#), "cable.model");
+        assert_eq!(path(r#"{"cable": {"links": 3}}"#), "cable.links");
+        assert_eq!(path(r#"{"cable": {"model": "links", "links": 0}}"#), "cable.links");
+        assert_eq!(path(r#"{"cable": {"model": "links", "links": 5, "mass": 0}}"#), "cable.mass");
+        assert_eq!(path(r#"{"cable": {"model": "links", "stiffness": 100}}"#), "cable.stiffness");
+    }
+
+    #[test]
     fn rendered_defaults_parse_back_to_the_same_spec() {
         let text = render_mission(&MissionSpec::paper());
         assert_eq!(parse_mission(&text).unwrap(), MissionSpec::paper());
