@@ -184,7 +184,9 @@ async fn a_mission_with_a_huge_result_is_refused_naming_record_every_rest() {
     let app = router(service(), RestOptions::default());
     refuse_mission_rest(&app, "", HUGE_RESULT, "record_every").await;
     refuse_mission_rest(&app, "?format=csv", HUGE_RESULT, "record_every").await;
-    refuse_mission_rest(&app, "?compare=true", HUGE_RESULT, "record_every").await;
+    // Compared, the nonlinear law samples at 100 Hz: its samples alone (which no decimation
+    // thins) overflow the budget, so it is the duration that has to give.
+    refuse_mission_rest(&app, "?compare=true", HUGE_RESULT, "duration").await;
     // In a sweep that keeps the metrics only, each mission is still held to the budget while
     // it flies.
     let r = post(&app, "/v1/sweeps", format!(r#"{{"missions": [{{}}, {HUGE_RESULT}]}}"#)).await;
