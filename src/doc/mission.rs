@@ -81,9 +81,10 @@ pub struct MissionDoc {
 
 /// The plant's cable: `{"model": "rigid"}` (the default), or `{"model": "links", "links": N,
 /// "mass": kg}`, a chain of N rigid links with ball joints and the cable's mass lumped at the
-/// joints (docs/model.md §9). The controller and the metrics see the chord's angles.
+/// joints, elastic when `stiffness` (N/m) is given, with `damping` (N·s/m) (docs/model.md §9).
+/// The controller and the metrics see the chord's angles.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, expecting = "a cable object {model, links, mass}")]
+#[serde(deny_unknown_fields, expecting = "a cable object {model, links, mass, stiffness, damping}")]
 pub struct CableDoc {
     /// `"rigid"` or `"links"`. Default `"rigid"`.
     pub model: Option<String>,
@@ -91,30 +92,69 @@ pub struct CableDoc {
     pub links: Option<usize>,
     /// The cable's mass (kg), ≥ 0, > 0 with more than one link (`links` only). Default 0.003.
     pub mass: Option<f64>,
+    /// The whole cable's axial stiffness (N/m), > 0 (`links` only): the links become
+    /// spring–dampers in series that pull but cannot push. Default: none, inextensible links.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stiffness: Option<f64>,
+    /// The whole cable's axial damping (N·s/m), ≥ 0 (elastic links only). Default: 5 % of
+    /// critical for the payload bouncing on the cable, `0.1 √(stiffness · payload_mass)`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damping: Option<f64>,
 }
 
 impl CableDoc {
-    fn to_cable(&self) -> Result<Cable, InputError> {
+    /// The cable, elastic links damped by default as [`crate::sim::default_damping`] says for a
+    /// payload of mass `payload_mass`.
+    fn to_cable(&self, payload_mass: f64) -> Result<Cable, InputError> {
         match self.model.as_deref().unwrap_or("rigid") {
             "rigid" => {
-                if let Some(extra) = [self.links.map(|_| "links"), self.mass.map(|_| "mass")].into_iter().flatten().next() {
+                let given = [
+                    self.links.map(|_| "links"),
+                    self.mass.map(|_| "mass"),
+                    self.stiffness.map(|_| "stiffness"),
+                    self.damping.map(|_| "damping"),
+                ];
+                if let Some(extra) = given.into_iter().flatten().next() {
                     return Err(InputError::expected(
                         FieldPath::new("cable").key(extra),
-                        "no links or mass with the rigid cable (model \"links\" has them)",
+                        "nothing but the model with the rigid cable (model \"links\" has links, mass, stiffness and damping)",
                         "a value",
                     ));
                 }
                 Ok(Cable::Rigid)
             }
-            "links" => Ok(Cable::Links { links: self.links.unwrap_or(10), mass: self.mass.unwrap_or(0.003) }),
+            "links" => {
+                let (links, mass) = (self.links.unwrap_or(10), self.mass.unwrap_or(0.003));
+                match (self.stiffness, self.damping) {
+                    (None, None) => Ok(Cable::Links { links, mass }),
+                    (None, Some(_)) => Err(InputError::expected(
+                        "cable.damping",
+                        "no damping without a stiffness (inextensible links have no axial motion to damp)",
+                        "a value",
+                    )),
+                    (Some(stiffness), damping) => {
+                        let damping = damping.unwrap_or_else(|| crate::sim::default_damping(stiffness, payload_mass));
+                        Ok(Cable::Elastic { links, mass, stiffness, damping })
+                    }
+                }
+            }
             other => Err(InputError::expected("cable.model", "\"rigid\" or \"links\"", format!("\"{other}\""))),
         }
     }
 
     fn full(c: &Cable) -> Self {
         match *c {
-            Cable::Rigid => Self { model: Some("rigid".into()), links: None, mass: None },
-            Cable::Links { links, mass } => Self { model: Some("links".into()), links: Some(links), mass: Some(mass) },
+            Cable::Rigid => Self { model: Some("rigid".into()), ..Self::default() },
+            Cable::Links { links, mass } => {
+                Self { model: Some("links".into()), links: Some(links), mass: Some(mass), ..Self::default() }
+            }
+            Cable::Elastic { links, mass, stiffness, damping } => Self {
+                model: Some("links".into()),
+                links: Some(links),
+                mass: Some(mass),
+                stiffness: Some(stiffness),
+                damping: Some(damping),
+            },
         }
     }
 }
@@ -287,7 +327,7 @@ impl MissionDoc {
             mission.dt = dt;
         }
         if let Some(c) = &self.cable {
-            mission.cable = c.to_cable()?;
+            mission.cable = c.to_cable(mission.plant.payload_mass)?;
         }
         if let Some(b) = &self.bounds_schedule {
             mission.bounds_schedule = b.to_schedule()?;
@@ -564,7 +604,35 @@ mod tests {
         assert_eq!(path(r#"{"cable": {"links": 3}}"#), "cable.links");
         assert_eq!(path(r#"{"cable": {"model": "links", "links": 0}}"#), "cable.links");
         assert_eq!(path(r#"{"cable": {"model": "links", "links": 5, "mass": 0}}"#), "cable.mass");
-        assert_eq!(path(r#"{"cable": {"model": "links", "stiffness": 100}}"#), "cable.stiffness");
+        assert_eq!(path(r#"{"cable": {"stiffness": 100}}"#), "cable.stiffness");
+        assert_eq!(path(r#"{"cable": {"model": "links", "stretch": 100}}"#), "cable.stretch");
+    }
+
+    #[test]
+    fn an_elastic_cable_parses_renders_and_its_errors_are_named() {
+        let spec = parse_mission(r#"{"cable": {"model": "links", "links": 4, "stiffness": 80, "damping": 0.5}}"#).unwrap();
+        assert_eq!(spec.mission.cable, Cable::Elastic { links: 4, mass: 0.003, stiffness: 80.0, damping: 0.5 });
+        assert_eq!(parse_mission(&render_mission(&spec)).unwrap(), spec);
+        // No damping given: 5 % of critical for the 30 g payload on 80 N/m, 2 √(80 · 0.03).
+        let default = parse_mission(r#"{"cable": {"model": "links", "stiffness": 80}}"#).unwrap();
+        let Cable::Elastic { damping, .. } = default.mission.cable else { panic!("{:?}", default.mission.cable) };
+        assert!((damping - 0.05 * 2.0 * (80.0f64 * 0.03).sqrt()).abs() < 1e-15, "{damping}");
+        let undamped = parse_mission(r#"{"cable": {"model": "links", "stiffness": 80, "damping": 0}}"#).unwrap();
+        assert_eq!(undamped.mission.cable, Cable::Elastic { links: 10, mass: 0.003, stiffness: 80.0, damping: 0.0 });
+        let v: serde_json::Value = serde_json::from_str(&render_mission(&MissionSpec::paper())).unwrap();
+        assert_eq!(v["cable"]["model"], "rigid");
+        assert!(v["cable"].get("stiffness").is_none() && v["cable"].get("damping").is_none(), "{}", v["cable"]);
+        assert_eq!(path(r#"{"cable": {"model": "links", "damping": 1}}"#), "cable.damping");
+        assert_eq!(path(r#"{"cable": {"model": "rigid", "damping": 1}}"#), "cable.damping");
+        for bad in ["0", "-5"] {
+            let text = format!(r#"{{"cable": {{"model": "links", "stiffness": {bad}}}}}"#);
+            assert_eq!(path(&text), "cable.stiffness", "{bad}");
+        }
+        assert_eq!(path(r#"{"cable": {"model": "links", "stiffness": 80, "damping": -1}}"#), "cable.damping");
+        // Too stiff to integrate: named, with the substeps it would need.
+        let e = err(r#"{"cable": {"model": "links", "links": 50, "stiffness": 1e9}}"#);
+        assert_eq!(e.path.indexed(), "cable.stiffness", "{e}");
+        assert!(e.to_string().contains("substeps"), "{e}");
     }
 
     #[test]

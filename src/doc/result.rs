@@ -33,8 +33,9 @@ pub struct ResultDoc {
     /// The output bounds the violation metrics judged against (the mission's
     /// `metrics.output_bounds`, by default the controller's output constraints).
     pub bounds: BoundsOut,
-    /// Cable tension of the rigid-cable model and the intervals it went slack (tension ≤ 0,
-    /// where the model no longer holds). Absent in documents from before it was reported.
+    /// Cable tension and the intervals the cable went slack (tension ≤ 0: for the rigid rod or
+    /// rigid links, where the model no longer holds; for elastic links, a link not pulling).
+    /// Absent in documents from before it was reported.
     #[serde(default)]
     pub cable: CableOut,
 }
@@ -43,7 +44,7 @@ pub struct ResultDoc {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CableOut {
-    /// Smallest tension over the mission (N).
+    /// Smallest tension over the mission (N): at the vehicle, or the least over elastic links.
     pub min_tension: f64,
     /// Total time with tension ≤ 0 (s).
     pub slack_time: f64,

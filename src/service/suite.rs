@@ -351,14 +351,28 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         }
     }
     // The flexible cable (docs/model.md §9): a chain of links, its mass from a tenth of the
-    // payload's to all of it, the controller's model still the rigid rod.
-    let chains: &[(usize, f64)] = if quick { &[(10, 0.003)] } else { &[(10, 0.003), (20, 0.003), (10, 0.03)] };
-    for &(links, mass) in chains {
+    // payload's to all of it, inextensible or elastic (a stiff rope, a bungee, a very soft one;
+    // damped at 5 % of critical), the controller's model still the rigid rod.
+    let chains: &[(usize, f64, Option<f64>)] = if quick {
+        &[(10, 0.003, None)]
+    } else {
+        &[(10, 0.003, None), (20, 0.003, None), (10, 0.03, None), (10, 0.003, Some(300.0)), (10, 0.003, Some(20.0)), (10, 0.003, Some(5.0))]
+    };
+    for &(links, mass, stiffness) in chains {
         let mut spec = base();
-        spec.mission.cable = crate::sim::Cable::Links { links, mass };
+        let grams = mass * 1e3;
+        let (cable, name) = match stiffness {
+            None => (crate::sim::Cable::Links { links, mass }, format!("flexible-cable/{links}-links-{grams:.0}g")),
+            Some(stiffness) => {
+                let damping = crate::sim::default_damping(stiffness, spec.mission.plant.payload_mass);
+                let cable = crate::sim::Cable::Elastic { links, mass, stiffness, damping };
+                (cable, format!("flexible-cable/{links}-links-{grams:.0}g-{stiffness:.0}N-per-m"))
+            }
+        };
+        spec.mission.cable = cable;
         cases.push(Case {
             group: "flexible-cable",
-            name: format!("flexible-cable/{links}-links-{:.0}g", mass * 1e3),
+            name,
             spec,
             checks: vec![Check::Completes, swing(1.1), Check::SettlesWithin(4.0)],
             model_lag: false,

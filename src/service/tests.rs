@@ -797,3 +797,34 @@ fn a_chain_pushed_down_faster_than_it_falls_goes_slack_and_says_so() {
     assert!(r.cable.slack_time > 0.1 && r.cable.min_tension < 0.0, "{:?}", r.cable);
     assert!(!r.cable.slack_intervals.is_empty());
 }
+
+#[test]
+fn elastic_links_keep_the_paper_promise_but_cannot_push() {
+    // A rope of 300 N/m (0.1 mm of stretch under the payload) and a bungee of 20 N/m (1.5 cm),
+    // 10 links of 3 g, damped at 5 % of critical: the swing and the settling of the paper
+    // scenario hold (docs/robustness.md). The rigid model's tension falls to 0.045 N when the
+    // controller stops the climb; elastic links ring about it and go slack for moments, and
+    // never pull with a negative tension.
+    for stiffness in [300.0, 20.0] {
+        let mut spec = MissionSpec::paper();
+        let damping = crate::sim::default_damping(stiffness, spec.mission.plant.payload_mass);
+        spec.mission.cable = crate::sim::Cable::Elastic { links: 10, mass: 0.003, stiffness, damping };
+        let r = run_mission(&spec).unwrap();
+        assert!(r.termination.is_completed(), "{stiffness} N/m: {:?}", r.termination);
+        let m = &r.metrics;
+        assert!(m.max_swing.alpha <= 1.1 * 0.1047 && m.max_swing.beta <= 1.1 * 0.1745, "{stiffness} N/m: {:?}", m.max_swing);
+        for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
+            assert!(t.is_some_and(|t| t <= 4.0), "{stiffness} N/m: {:?}", m.settling_time);
+        }
+        assert_eq!(r.cable.min_tension, 0.0, "{stiffness} N/m: {:?}", r.cable);
+        assert!(r.cable.slack_time > 0.0 && r.cable.slack_time < 0.5, "{stiffness} N/m: {:?}", r.cable);
+    }
+    // Pushed down faster than it falls, the elastic cable is slack most of the time, at zero
+    // tension where the inextensible chain reports a push (a_chain_pushed_down_…).
+    let mut spec = MissionSpec::paper();
+    spec.mission.duration = 0.5;
+    spec.mission.cable = crate::sim::Cable::Elastic { links: 10, mass: 0.003, stiffness: 300.0, damping: 0.5 };
+    spec.mission.wind.mean = [0.0, 0.0, -10.0];
+    let r = run_mission(&spec).unwrap();
+    assert!(r.cable.slack_time > 0.3 && r.cable.min_tension == 0.0, "{:?}", r.cable);
+}

@@ -17,7 +17,7 @@
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
-use crate::model::{derivative, ModelError, Params, State};
+use crate::model::{derivative, Input, ModelError, Params, State};
 
 use super::Forces;
 
@@ -35,16 +35,99 @@ pub enum Cable {
         /// dynamics).
         mass: f64,
     },
+    /// `links` elastic links, each a spring–damper that pulls but cannot push, in series, with
+    /// `mass` (kg) lumped at the joints ([`Elastic`](super::Elastic)).
+    Elastic {
+        /// Number of links, 1 ..= [`MAX_LINKS`].
+        links: usize,
+        /// Mass of the cable (kg), as for [`Cable::Links`].
+        mass: f64,
+        /// The whole cable's axial stiffness (N/m), > 0: it stretches by `F/stiffness` under a
+        /// pull `F`, each link `links` times stiffer.
+        stiffness: f64,
+        /// The whole cable's axial damping (N·s/m), ≥ 0, each link `links` times more.
+        damping: f64,
+    },
+}
+
+/// The plant a [`Cable`] other than the rigid rod makes, behind one interface for the mission
+/// loop.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CablePlant {
+    /// Rigid links with ball joints.
+    Links(Chain),
+    /// Elastic links.
+    Elastic(super::Elastic),
+}
+
+impl CablePlant {
+    /// The plant for `cable` on `p`, or `None` for the rigid rod (the model's own plant).
+    pub fn new(p: &Params, cable: &Cable) -> Option<Self> {
+        match *cable {
+            Cable::Rigid => None,
+            Cable::Links { links, mass } => Some(Self::Links(Chain::new(p, links, mass))),
+            Cable::Elastic { links, mass, stiffness, damping } => {
+                Some(Self::Elastic(super::Elastic::new(p, links, mass, stiffness, damping)))
+            }
+        }
+    }
+
+    /// The cable hanging straight along the rigid state's cable (see each plant's
+    /// `from_rigid`).
+    pub fn from_rigid(&self, x: &State) -> ChainState {
+        match self {
+            Self::Links(c) => c.from_rigid(x),
+            Self::Elastic(e) => e.from_rigid(x),
+        }
+    }
+
+    /// The vehicle and the chord as the rigid plant's 16 states.
+    pub fn observe(&self, s: &ChainState) -> State {
+        match self {
+            Self::Links(c) => c.observe(s),
+            Self::Elastic(e) => e.observe(s),
+        }
+    }
+
+    /// One step of length `dt` (the input and forces held), and the least cable tension seen
+    /// in it (N; ≤ 0 where the cable is slack).
+    ///
+    /// # Errors
+    ///
+    /// The rigid plant's errors for the attitude (the Euler singularity, non-finite values).
+    pub fn step(&self, s: &ChainState, u: &Input, forces: &Forces, dt: f64) -> Result<(ChainState, f64), ModelError> {
+        match self {
+            Self::Links(c) => c.rk4_step(s, u, forces, dt),
+            Self::Elastic(e) => e.step(s, u, forces, dt),
+        }
+    }
+
+    /// Kinetic, potential and (for elastic links) spring energy (J).
+    pub fn energy(&self, s: &ChainState) -> f64 {
+        match self {
+            Self::Links(c) => c.energy(s),
+            Self::Elastic(e) => e.energy(s),
+        }
+    }
+
+    /// Linear momentum of the vehicle, the cable and the payload (kg·m/s).
+    pub fn momentum(&self, s: &ChainState) -> Vector3<f64> {
+        match self {
+            Self::Links(c) => c.momentum(s),
+            Self::Elastic(e) => e.momentum(s),
+        }
+    }
 }
 
 /// Most links a chain may have.
 pub const MAX_LINKS: usize = 50;
 
-/// The chain's state: `q` (3 + 2N) and `q̇`, and the vehicle's attitude and rates
-/// `[ψ ψ̇ θ θ̇ φ φ̇]`.
+/// A flexible cable plant's state: coordinates `q`, their rates `q̇`, and the vehicle's attitude
+/// and rates `[ψ ψ̇ θ θ̇ φ φ̇]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChainState {
-    /// `[x y z α₁ β₁ … α_N β_N]`.
+    /// Rigid links: `[x y z α₁ β₁ … α_N β_N]` (3 + 2N). Elastic links: the vehicle's and the
+    /// joints' positions, `[x y z p₁ … p_N]` (3 + 3N), the payload at `p_N`.
     pub q: DVector<f64>,
     /// Its rate.
     pub qd: DVector<f64>,
@@ -83,6 +166,69 @@ fn link(a: f64, b: f64, ad: f64, bd: f64) -> Link {
     let rab = Vector3::new(-ca * sb, 0.0, -sa * sb);
     let rbb = Vector3::new(-sa * cb, -sb, ca * cb);
     Link { r, ra, rb, curvature: raa * (ad * ad) + rab * (2.0 * ad * bd) + rbb * (bd * bd) }
+}
+
+/// The vehicle's attitude rates `[ψ̇ ψ̈ θ̇ θ̈ φ̇ φ̈]` (the rigid plant's rotation block, which no
+/// cable touches) and its thrust vector `f R e3`.
+pub(super) fn vehicle(p: &Params, a: &[f64; 6], u: &Input) -> Result<([f64; 6], Vector3<f64>), ModelError> {
+    let mut rigid = State::zeros();
+    (rigid[6], rigid[7], rigid[8], rigid[9], rigid[10], rigid[11]) = (a[0], a[1], a[2], a[3], a[4], a[5]);
+    let rot = derivative(p, &rigid, u)?;
+    let (st, ct) = a[2].sin_cos();
+    let (sp, cp) = a[0].sin_cos();
+    let (sf, cf) = a[4].sin_cos();
+    let thrust = Vector3::new(cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf) * u[0];
+    Ok(([rot[6], rot[7], rot[8], rot[9], rot[10], rot[11]], thrust))
+}
+
+/// The vehicle's rotational kinetic energy (J): the rigid plant's energy with the vehicle
+/// otherwise at rest, minus that of the state at rest.
+pub(super) fn rotation_energy(p: &Params, a: &[f64; 6]) -> f64 {
+    let mut rot = State::zeros();
+    (rot[6], rot[7], rot[8], rot[9], rot[10], rot[11]) = (a[0], a[1], a[2], a[3], a[4], a[5]);
+    crate::model::energy(p, &rot) - crate::model::energy(p, &State::zeros())
+}
+
+/// The rigid plant's 16 states for a vehicle at `xi` moving at `xi_d` with attitude `a`, and a
+/// payload at `chord` from it moving at `chord_rate` relative to it: α, β are the angles of §2
+/// of the chord's direction, with their rates.
+pub(super) fn chord_state(xi: &Vector3<f64>, xi_d: &Vector3<f64>, a: &[f64; 6], chord: &Vector3<f64>, chord_rate: &Vector3<f64>) -> State {
+    let len = chord.norm().max(f64::MIN_POSITIVE);
+    let d = chord / len;
+    let dd = (chord_rate - d * d.dot(chord_rate)) / len;
+    let beta = d.y.clamp(-1.0, 1.0).asin();
+    let alpha = d.x.atan2(-d.z);
+    let xz = d.x * d.x + d.z * d.z;
+    let (alpha_d, beta_d) = if xz > 1e-24 { ((-d.z * dd.x + d.x * dd.z) / xz, dd.y / xz.sqrt()) } else { (0.0, 0.0) };
+    State::from([
+        xi.x, xi_d.x, xi.y, xi_d.y, xi.z, xi_d.z, a[0], a[1], a[2], a[3], a[4], a[5], alpha, alpha_d, beta, beta_d,
+    ])
+}
+
+/// One classic RK4 step of length `dt` of `f`, which gives a state's rate and a tension; the
+/// tension returned is `f`'s at the start of the step.
+pub(super) fn rk4(
+    s: &ChainState,
+    dt: f64,
+    f: impl Fn(&ChainState) -> Result<(ChainState, f64), ModelError>,
+) -> Result<(ChainState, f64), ModelError> {
+    let add = |a: &ChainState, k: &ChainState, w: f64| ChainState {
+        q: &a.q + &k.q * w,
+        qd: &a.qd + &k.qd * w,
+        attitude: std::array::from_fn(|i| a.attitude[i] + k.attitude[i] * w),
+    };
+    let (k1, tension) = f(s)?;
+    let (k2, _) = f(&add(s, &k1, dt / 2.0))?;
+    let (k3, _) = f(&add(s, &k2, dt / 2.0))?;
+    let (k4, _) = f(&add(s, &k3, dt))?;
+    let next = ChainState {
+        q: &s.q + (&k1.q + &k2.q * 2.0 + &k3.q * 2.0 + &k4.q) * (dt / 6.0),
+        qd: &s.qd + (&k1.qd + &k2.qd * 2.0 + &k3.qd * 2.0 + &k4.qd) * (dt / 6.0),
+        attitude: std::array::from_fn(|i| {
+            s.attitude[i] + (k1.attitude[i] + 2.0 * k2.attitude[i] + 2.0 * k3.attitude[i] + k4.attitude[i]) * (dt / 6.0)
+        }),
+    };
+    Ok((next, tension))
 }
 
 impl Chain {
@@ -135,17 +281,9 @@ impl Chain {
             .map(|(i, l)| l.ra * s.qd[3 + 2 * i] + l.rb * s.qd[4 + 2 * i])
             .sum::<Vector3<f64>>()
             * self.h;
-        let len = chord.norm().max(f64::MIN_POSITIVE);
-        let d = chord / len;
-        let dd = (chord_rate - d * d.dot(&chord_rate)) / len;
-        let beta = d.y.clamp(-1.0, 1.0).asin();
-        let alpha = d.x.atan2(-d.z);
-        let xz = d.x * d.x + d.z * d.z;
-        let (alpha_d, beta_d) = if xz > 1e-24 { ((-d.z * dd.x + d.x * dd.z) / xz, dd.y / xz.sqrt()) } else { (0.0, 0.0) };
-        let a = &s.attitude;
-        State::from([
-            s.q[0], s.qd[0], s.q[1], s.qd[1], s.q[2], s.qd[2], a[0], a[1], a[2], a[3], a[4], a[5], alpha, alpha_d, beta, beta_d,
-        ])
+        let xi = Vector3::new(s.q[0], s.q[1], s.q[2]);
+        let xi_d = Vector3::new(s.qd[0], s.qd[1], s.qd[2]);
+        chord_state(&xi, &xi_d, &s.attitude, &chord, &chord_rate)
     }
 
     /// `(q̈, attitude rates)` under the input `u` and the external forces (on the vehicle, on
@@ -155,19 +293,12 @@ impl Chain {
     /// # Errors
     ///
     /// The rigid plant's errors for the attitude (the Euler singularity, non-finite values).
-    pub fn derivative(&self, s: &ChainState, u: &crate::model::Input, forces: &Forces) -> Result<(ChainState, f64), ModelError> {
+    pub fn derivative(&self, s: &ChainState, u: &Input, forces: &Forces) -> Result<(ChainState, f64), ModelError> {
         let (p, h, n) = (&self.p, self.h, self.n());
         let g = p.gravity;
         let links = self.links_of(s);
-        // The rotation block is the rigid plant's, whatever the cable: evaluate it there.
-        let a = &s.attitude;
-        let mut rigid = State::zeros();
-        (rigid[6], rigid[7], rigid[8], rigid[9], rigid[10], rigid[11]) = (a[0], a[1], a[2], a[3], a[4], a[5]);
-        let rot = derivative(p, &rigid, u)?;
-        let (st, ct) = a[2].sin_cos();
-        let (sp, cp) = a[0].sin_cos();
-        let (sf, cf) = a[4].sin_cos();
-        let thrust = Vector3::new(cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf) * u[0];
+        // The rotation block is the rigid plant's, whatever the cable.
+        let (rot, thrust) = vehicle(p, &s.attitude, u)?;
 
         let mut m = DMatrix::zeros(n, n);
         let mut rhs = DVector::zeros(n);
@@ -224,12 +355,7 @@ impl Chain {
         let xi_dd = Vector3::new(qdd[0], qdd[1], qdd[2]);
         let pull = xi_dd * p.quad_mass - thrust - forces.vehicle + Vector3::z() * (p.quad_mass * g);
         let tension = pull.dot(&links[0].r);
-        let d = ChainState {
-            q: s.qd.clone(),
-            qd: qdd,
-            attitude: [rot[6], rot[7], rot[8], rot[9], rot[10], rot[11]],
-        };
-        Ok((d, tension))
+        Ok((ChainState { q: s.qd.clone(), qd: qdd, attitude: rot }, tension))
     }
 
     /// One classic RK4 step of length `dt`, the input and forces held; also the first link's
@@ -238,24 +364,28 @@ impl Chain {
     /// # Errors
     ///
     /// As [`Chain::derivative`], at any stage.
-    pub fn rk4_step(&self, s: &ChainState, u: &crate::model::Input, forces: &Forces, dt: f64) -> Result<(ChainState, f64), ModelError> {
-        let add = |a: &ChainState, k: &ChainState, w: f64| ChainState {
-            q: &a.q + &k.q * w,
-            qd: &a.qd + &k.qd * w,
-            attitude: std::array::from_fn(|i| a.attitude[i] + k.attitude[i] * w),
-        };
-        let (k1, tension) = self.derivative(s, u, forces)?;
-        let (k2, _) = self.derivative(&add(s, &k1, dt / 2.0), u, forces)?;
-        let (k3, _) = self.derivative(&add(s, &k2, dt / 2.0), u, forces)?;
-        let (k4, _) = self.derivative(&add(s, &k3, dt), u, forces)?;
-        let next = ChainState {
-            q: &s.q + (&k1.q + &k2.q * 2.0 + &k3.q * 2.0 + &k4.q) * (dt / 6.0),
-            qd: &s.qd + (&k1.qd + &k2.qd * 2.0 + &k3.qd * 2.0 + &k4.qd) * (dt / 6.0),
-            attitude: std::array::from_fn(|i| {
-                s.attitude[i] + (k1.attitude[i] + 2.0 * k2.attitude[i] + 2.0 * k3.attitude[i] + k4.attitude[i]) * (dt / 6.0)
-            }),
-        };
-        Ok((next, tension))
+    pub fn rk4_step(&self, s: &ChainState, u: &Input, forces: &Forces, dt: f64) -> Result<(ChainState, f64), ModelError> {
+        rk4(s, dt, |s| self.derivative(s, u, forces))
+    }
+
+    /// The joints' velocities, the payload's last.
+    fn joint_velocities(&self, s: &ChainState) -> Vec<Vector3<f64>> {
+        let mut vel = Vector3::new(s.qd[0], s.qd[1], s.qd[2]);
+        let links = self.links_of(s);
+        links
+            .iter()
+            .enumerate()
+            .map(|(j, l)| {
+                vel += (l.ra * s.qd[3 + 2 * j] + l.rb * s.qd[4 + 2 * j]) * self.h;
+                vel
+            })
+            .collect()
+    }
+
+    /// Linear momentum of the vehicle, the joints and the payload (kg·m/s).
+    pub fn momentum(&self, s: &ChainState) -> Vector3<f64> {
+        let xi_d = Vector3::new(s.qd[0], s.qd[1], s.qd[2]);
+        self.joint_velocities(s).iter().zip(&self.mu).fold(xi_d * self.p.quad_mass, |acc, (v, m)| acc + v * *m)
     }
 
     /// Kinetic plus potential energy (J), the vehicle's rotation included.
@@ -265,22 +395,15 @@ impl Chain {
         let xi_d = Vector3::new(s.qd[0], s.qd[1], s.qd[2]);
         let mut kinetic = 0.5 * p.quad_mass * xi_d.norm_squared();
         let mut potential = p.quad_mass * p.gravity * s.q[2];
-        let (mut pos, mut vel) = (Vector3::new(s.q[0], s.q[1], s.q[2]), xi_d);
-        for (j, l) in links.iter().enumerate() {
+        let mut pos = Vector3::new(s.q[0], s.q[1], s.q[2]);
+        for (j, (l, vel)) in links.iter().zip(self.joint_velocities(s)).enumerate() {
             pos += l.r * self.h;
-            vel += (l.ra * s.qd[3 + 2 * j] + l.rb * s.qd[4 + 2 * j]) * self.h;
             kinetic += 0.5 * self.mu[j] * vel.norm_squared();
             potential += self.mu[j] * p.gravity * pos.z;
         }
         let last = 3 + 2 * (self.links - 1);
         kinetic += 0.5 * p.ip * (s.qd[last] * s.qd[last] + s.qd[last + 1] * s.qd[last + 1]);
-        // The rotation's kinetic energy is the rigid plant's: its energy with the cable at rest
-        // and the vehicle at rest, minus that state's potential.
-        let a = &s.attitude;
-        let mut rot = State::zeros();
-        (rot[6], rot[7], rot[8], rot[9], rot[10], rot[11]) = (a[0], a[1], a[2], a[3], a[4], a[5]);
-        let rest = crate::model::energy(p, &rot) - crate::model::energy(p, &State::zeros());
-        kinetic + potential + rest
+        kinetic + potential + rotation_energy(p, &s.attitude)
     }
 }
 
@@ -368,19 +491,26 @@ mod tests {
         let motion = e0 - chain.energy(&rest);
         assert!(motion > 1e-3, "{motion}");
         let none = Forces { vehicle: Vector3::zeros(), payload: Vector3::zeros() };
+        let (m0, total) = (chain.momentum(&s), p.quad_mass + p.payload_mass + 0.005);
         let drift = |dt: f64| {
             let mut s = s.clone();
-            let mut worst = 0.0f64;
-            for _ in 0..(10.0 / dt).round() as usize {
+            let (mut worst, mut worst_p) = (0.0f64, 0.0f64);
+            for k in 1..=(10.0 / dt).round() as usize {
                 s = chain.rk4_step(&s, &Input::zeros(), &none, dt).unwrap().0;
                 worst = worst.max((chain.energy(&s) - e0).abs());
+                // Internal forces cancel: the momentum changes by gravity alone.
+                let expected = m0 - Vector3::z() * (total * p.gravity * k as f64 * dt);
+                worst_p = worst_p.max((chain.momentum(&s) - expected).amax());
             }
-            worst / motion
+            (worst / motion, worst_p)
         };
         // At the default 1 ms the short links' fast modes cost 4e-5 of it (RK4's error, 16×
         // less per halving); 0.25 ms keeps it below 1e-6 (docs/model.md §9).
-        let (fine, default) = (drift(2.5e-4), drift(1e-3));
+        let ((fine, fine_p), (default, default_p)) = (drift(2.5e-4), drift(1e-3));
         assert!(fine < 1e-6, "at 0.25 ms: {fine:.3e} of the cable's motion energy {motion}");
         assert!((1e-5..1e-4).contains(&default), "at 1 ms: {default:.3e}");
+        // The momentum, in the links' angles, also to RK4's error: 2.5e-8 kg·m/s at 1 ms,
+        // 9.4e-11 at 0.25 ms.
+        assert!(default_p < 1e-7 && fine_p < 1e-9, "momentum off by {default_p:.3e} at 1 ms, {fine_p:.3e} at 0.25 ms");
     }
 }

@@ -4,7 +4,7 @@ use crate::model::{Channels, FieldPath, ModelError, Output, Params, State, INPUT
 
 use super::disturbance::{Noise, Wind};
 use super::metrics::MetricsConfig;
-use super::{BoundSchedule, Cable, Reference, SimError, MAX_LINKS};
+use super::{BoundSchedule, Cable, Elastic, Reference, SimError, MAX_LINKS, MAX_SUBSTEPS};
 
 /// Most integration steps one mission may take (10⁸ = a day at 1 ms), so a typo in `duration`
 /// is an error rather than hours of CPU.
@@ -172,7 +172,11 @@ impl Mission {
         positive("duration", self.duration)?;
         positive("dt", self.dt)?;
         self.bounds_schedule.validate()?;
-        if let Cable::Links { links, mass } = self.cable {
+        let chained = match self.cable {
+            Cable::Rigid => None,
+            Cable::Links { links, mass } | Cable::Elastic { links, mass, .. } => Some((links, mass)),
+        };
+        if let Some((links, mass)) = chained {
             if links == 0 || links > MAX_LINKS {
                 return Err(SimError::field("cable.links", format!("1 ..= {MAX_LINKS}"), links));
             }
@@ -184,6 +188,27 @@ impl Mission {
                     "cable.mass",
                     "a mass > 0 kg with more than one link (a massless joint has no dynamics)",
                     mass,
+                ));
+            }
+        }
+        if let Cable::Elastic { links, mass, stiffness, damping } = self.cable {
+            if !(stiffness.is_finite() && stiffness > 0.0) {
+                return Err(SimError::field("cable.stiffness", "a finite stiffness > 0 N/m", stiffness));
+            }
+            if !(damping.is_finite() && damping >= 0.0) {
+                return Err(SimError::field("cable.damping", "a finite damping >= 0 N·s/m", damping));
+            }
+            let substeps = Elastic::new(&self.plant, links, mass, stiffness, damping).substeps(self.dt);
+            if substeps > MAX_SUBSTEPS {
+                return Err(SimError::field(
+                    "cable.stiffness",
+                    format!(
+                        "a cable the plant can integrate in at most {MAX_SUBSTEPS} substeps of dt = {} s (lower the \
+                         stiffness or damping, add cable mass, use fewer links, or leave stiffness out for \
+                         inextensible links)",
+                        self.dt
+                    ),
+                    format!("{stiffness} N/m, damping {damping} N·s/m: {substeps} substeps"),
                 ));
             }
         }

@@ -6,6 +6,7 @@
 
 mod chain;
 mod disturbance;
+mod elastic;
 mod metrics;
 mod mission;
 mod policy;
@@ -34,7 +35,8 @@ pub use metrics::{
 pub use mission::{Mission, Recorded, MAX_RECORDS, MAX_STEPS, TS_TOLERANCE};
 pub use policy::{Action, Observation, Policy, StepInfo};
 pub use reference::Reference;
-pub use chain::{Cable, Chain, ChainState, MAX_LINKS};
+pub use chain::{Cable, CablePlant, Chain, ChainState, MAX_LINKS};
+pub use elastic::{default_damping, Elastic, DEFAULT_DAMPING_RATIO, MAX_SUBSTEPS, SUBSTEP_DECAY_H, SUBSTEP_RHO_H};
 pub use schedule::{BoundSchedule, Interpolation, Knot};
 pub use run::{run, CableReport, MissionResult, SampleRecord, Termination, Trajectory};
 pub use sweep::{sweep, sweep_with};

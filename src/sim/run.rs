@@ -8,7 +8,7 @@ use crate::model::{self, Input, Output, State, NY};
 use super::disturbance::{
     cable_tension, derivative_with_forces, rk4_step_with_forces_from, DrydenProcess, WindProcess,
 };
-use super::chain::{Cable, Chain};
+use super::chain::CablePlant;
 use super::metrics::{Metrics, MetricsAccumulator};
 use super::policy::{Observation, Policy};
 use super::{Mission, SimError};
@@ -105,11 +105,13 @@ impl Termination {
     }
 }
 
-/// Where the rigid-cable model stopped holding: the cable tension it implies went to zero or
-/// below (a real cable would be slack there).
+/// Where the cable went slack. For the rigid rod and rigid links, the tension the model implies
+/// at the vehicle went to zero or below (a real cable would be slack there, while the model's
+/// rod pushes); for elastic links, some link was not stretched and pulled with no force.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct CableReport {
-    /// Smallest tension over the mission (N); the hanging payload alone gives `m g`.
+    /// Smallest tension over the mission (N): at the vehicle, or for elastic links the least
+    /// over the links; the hanging payload alone gives `m g`.
     pub min_tension: f64,
     /// Total time with tension ≤ 0 (s).
     pub slack_time: f64,
@@ -192,10 +194,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
 
     let mut x = mission.initial_state;
     // A flexible cable: the chain plant, starting straight along the initial cable.
-    let chain = match mission.cable {
-        Cable::Rigid => None,
-        Cable::Links { links, mass } => Some(Chain::new(p, links, mass)),
-    };
+    let chain = CablePlant::new(p, &mission.cable);
     let mut chain_state = chain.as_ref().map(|c| c.from_rigid(&x));
     let hover = p.hover_input();
     // The divergence box: the start and the final reference, widened by the margin.
@@ -305,7 +304,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             let forces = wind.forces_at(p, &x, t, &turbulence.velocity());
             let stepped = match (&chain, chain_state.as_mut()) {
                 // The chain plant: its own RK4 step, observed as the vehicle and the chord.
-                (Some(ch), Some(s)) => ch.rk4_step(s, &u_act, &forces, dt).map(|(next, tension)| {
+                (Some(ch), Some(s)) => ch.step(s, &u_act, &forces, dt).map(|(next, tension)| {
                     *s = next;
                     (ch.observe(s), tension)
                 }),

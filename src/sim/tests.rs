@@ -476,6 +476,55 @@ fn cable_tension_is_the_payload_weight_at_hover_and_zero_in_free_fall() {
     assert!(t.abs() < 1e-12, "free-fall tension {t}");
 }
 
+/// Hover thrust, then rotors off from `.0` s.
+struct OffAfter(f64);
+
+impl Policy for OffAfter {
+    fn sample_time(&self) -> f64 {
+        0.1
+    }
+    fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
+        let u1 = if obs.t < self.0 - 1e-9 {
+            Params::default().hover_thrust()
+        } else {
+            0.0
+        };
+        Ok(Action {
+            u: Input::new(u1, 0.0, 0.0, 0.0),
+            info: StepInfo {
+                status: "x",
+                solve_time_us: 0.0,
+                iterations: 0,
+                failed: false,
+            },
+        })
+    }
+}
+
+#[test]
+fn an_elastic_cable_goes_slack_when_the_rotors_stop() {
+    // Elastic links, no cable mass: hovering, the one link holds the payload's weight at
+    // its static stretch (m g / k); rotors off at 0.5 s, vehicle and payload fall together and
+    // the stretched link springs back, so it is slack from within a quarter of its period on,
+    // apart from brief rebounds.
+    let mut m = hover_mission();
+    m.duration = 1.0;
+    m.divergence_margin = 1e3;
+    m.cable = Cable::Elastic { links: 1, mass: 0.0, stiffness: 200.0, damping: 0.0 };
+    let r = run(&m, &mut OffAfter(2.0)).unwrap();
+    assert_eq!(r.cable.slack_time, 0.0, "hovering keeps the cable taut");
+    let weight = m.plant.payload_mass * m.plant.gravity;
+    assert!((r.cable.min_tension - weight).abs() < 1e-6 * weight, "{} vs m g = {weight}", r.cable.min_tension);
+    let r = run(&m, &mut OffAfter(0.5)).unwrap();
+    let (t0, _) = r.cable.slack_intervals[0];
+    // A quarter period of the payload on its spring, from the released stretch.
+    let quarter = std::f64::consts::FRAC_PI_2 * (m.plant.payload_mass * m.plant.quad_mass
+        / (m.plant.payload_mass + m.plant.quad_mass) / 200.0).sqrt();
+    assert!(t0 > 0.5 && t0 < 0.5 + quarter + 2e-3, "slack from {t0} s (quarter period {quarter:.4} s)");
+    assert!(r.cable.slack_time > 0.4, "{:?}", r.cable);
+    assert_eq!(r.cable.min_tension, 0.0);
+}
+
 #[test]
 fn a_slack_cable_is_reported_with_its_interval() {
     // Hover 0.5 s, then rotors off: the cable goes slack from then on.
@@ -490,28 +539,6 @@ fn a_slack_cable_is_reported_with_its_interval() {
     let r = run(&m, &mut pol).unwrap();
     assert_eq!(r.cable.slack_time, 0.0, "hovering keeps the cable taut");
     assert!((r.cable.min_tension - m.plant.payload_mass * m.plant.gravity).abs() < 1e-9);
-    struct OffAfter(f64);
-    impl Policy for OffAfter {
-        fn sample_time(&self) -> f64 {
-            0.1
-        }
-        fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
-            let u1 = if obs.t < self.0 - 1e-9 {
-                Params::default().hover_thrust()
-            } else {
-                0.0
-            };
-            Ok(Action {
-                u: Input::new(u1, 0.0, 0.0, 0.0),
-                info: StepInfo {
-                    status: "x",
-                    solve_time_us: 0.0,
-                    iterations: 0,
-                    failed: false,
-                },
-            })
-        }
-    }
     let r = run(&m, &mut OffAfter(0.5)).unwrap();
     assert_eq!(r.cable.slack_intervals.len(), 1, "{:?}", r.cable);
     let (t0, t1) = r.cable.slack_intervals[0];
