@@ -797,6 +797,19 @@ fn summary(spec: &MissionSpec, results: &[(ControllerKind, MissionResult)]) -> S
             r.end_time
         );
     }
+    for (kind, r) in results {
+        if let Some((t0, _)) = r.cable.slack_intervals.first() {
+            let _ = writeln!(
+                out,
+                "note: {}: the cable was slack for {:.3} s in {} interval{} from t = {t0:.3} s (least tension {} N)",
+                kind.name(),
+                r.cable.slack_time,
+                r.cable.slack_intervals.len(),
+                if r.cable.slack_intervals.len() == 1 { "" } else { "s" },
+                num(r.cable.min_tension, 3)
+            );
+        }
+    }
     for (kind, _) in results {
         let ts = spec.with_kind(*kind).controller.ts;
         if *kind != c.kind && ts != c.ts {
@@ -819,6 +832,21 @@ mod tests {
     #[test]
     fn arguments_are_consistent() {
         Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn the_summary_says_when_the_cable_went_slack() {
+        let paper = MissionSpec::paper();
+        let rigid = payload_mpc::service::run_mission(&paper).unwrap();
+        assert!(!summary(&paper, &[(paper.controller.kind, rigid)]).contains("slack"), "the paper scenario keeps it taut");
+        let mut bungee = MissionSpec::paper();
+        bungee.mission.cable = payload_mpc::sim::Cable::Elastic { links: 10, mass: 0.003, stiffness: 20.0, damping: 0.08 };
+        let r = payload_mpc::service::run_mission(&bungee).unwrap();
+        let (n, t0) = (r.cable.slack_intervals.len(), r.cable.slack_intervals[0].0);
+        let text = summary(&bungee, &[(bungee.controller.kind, r)]);
+        let note = text.lines().find(|l| l.contains("slack")).unwrap_or_else(|| panic!("{text}"));
+        assert!(note.starts_with("note: mpc: the cable was slack for ") && note.contains(&format!("in {n} interval")), "{note}");
+        assert!(note.contains(&format!("from t = {t0:.3} s")) && note.ends_with("(least tension 0.000 N)"), "{note}");
     }
 
     #[test]
