@@ -774,15 +774,22 @@ fn one_link_reproduces_the_rigid_cable_and_ten_links_keep_the_paper_promise() {
         .fold(0.0, f64::max);
     assert!(gap < 1e-6, "one massless link flies {gap} from the rigid plant over the mission");
     // Ten links with 3 g of cable: the chord's swing and the settling (docs/robustness.md).
-    let mut ten = MissionSpec::paper();
-    ten.mission.cable = crate::sim::Cable::Links { links: 10, mass: 0.003 };
-    let r = run_mission(&ten).unwrap();
-    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    keeps_the_paper_promise(crate::sim::Cable::Links { links: 10, mass: 0.003 });
+}
+
+/// Flies the paper scenario on `cable` and checks the suite's flexible-cable promise: it
+/// completes, the swing stays within 1.1× the bounds, and x, y, z settle within 4 s.
+fn keeps_the_paper_promise(cable: crate::sim::Cable) -> crate::sim::MissionResult {
+    let mut spec = MissionSpec::paper();
+    spec.mission.cable = cable;
+    let r = run_mission(&spec).unwrap();
+    assert!(r.termination.is_completed(), "{cable:?}: {:?}", r.termination);
     let m = &r.metrics;
-    assert!(m.max_swing.alpha <= 1.1 * 0.1047 && m.max_swing.beta <= 1.1 * 0.1745, "{:?}", m.max_swing);
+    assert!(m.max_swing.alpha <= 1.1 * 0.1047 && m.max_swing.beta <= 1.1 * 0.1745, "{cable:?}: {:?}", m.max_swing);
     for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
-        assert!(t.is_some_and(|t| t <= 4.0), "{:?}", m.settling_time);
+        assert!(t.is_some_and(|t| t <= 4.0), "{cable:?}: {:?}", m.settling_time);
     }
+    r
 }
 
 #[test]
@@ -806,16 +813,8 @@ fn elastic_links_keep_the_paper_promise_but_cannot_push() {
     // controller stops the climb; elastic links ring about it and go slack for moments, and
     // never pull with a negative tension.
     for stiffness in [300.0, 20.0] {
-        let mut spec = MissionSpec::paper();
-        let damping = crate::sim::default_damping(stiffness, spec.mission.plant.payload_mass);
-        spec.mission.cable = crate::sim::Cable::Elastic { links: 10, mass: 0.003, stiffness, damping };
-        let r = run_mission(&spec).unwrap();
-        assert!(r.termination.is_completed(), "{stiffness} N/m: {:?}", r.termination);
-        let m = &r.metrics;
-        assert!(m.max_swing.alpha <= 1.1 * 0.1047 && m.max_swing.beta <= 1.1 * 0.1745, "{stiffness} N/m: {:?}", m.max_swing);
-        for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
-            assert!(t.is_some_and(|t| t <= 4.0), "{stiffness} N/m: {:?}", m.settling_time);
-        }
+        let damping = crate::sim::default_damping(stiffness, MissionSpec::paper().mission.plant.payload_mass);
+        let r = keeps_the_paper_promise(crate::sim::Cable::Elastic { links: 10, mass: 0.003, stiffness, damping });
         assert_eq!(r.cable.min_tension, 0.0, "{stiffness} N/m: {:?}", r.cable);
         assert!(r.cable.slack_time > 0.0 && r.cable.slack_time < 0.5, "{stiffness} N/m: {:?}", r.cable);
     }

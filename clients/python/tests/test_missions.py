@@ -43,6 +43,25 @@ def test_run_mission_with_trajectory(client: BaseClient) -> None:
     assert r.raw["trajectory"]["t"][-1] == pytest.approx(1.0)
 
 
+def test_an_elastic_cable_reports_its_slack(client: BaseClient) -> None:
+    # A 20 N/m bungee of 10 links: the paper's promise holds, and the cable goes slack for a
+    # moment where the controller stops the climb; the rigid rod stays taut (docs/model.md §9).
+    bungee = {"duration": 4.0, "cable": {"model": "links", "links": 10, "stiffness": 20}}
+    r = client.run_mission(bungee)
+    assert r.termination.completed
+    assert r.metrics.max_swing.alpha <= 1.1 * 0.1047 and r.metrics.max_swing.beta <= 1.1 * 0.1745
+    assert r.cable is not None and r.cable.min_tension == 0.0
+    assert r.cable.slack_intervals.shape[1] == 2 and len(r.cable.slack_intervals) >= 1
+    assert r.cable.slack_time == pytest.approx(np.diff(r.cable.slack_intervals, axis=1).sum(), abs=1e-9)
+    rigid = client.run_mission({"duration": 4.0})
+    assert rigid.cable is not None and rigid.cable.slack_time == 0.0
+    assert rigid.cable.min_tension == pytest.approx(0.045, abs=0.005)
+    assert rigid.cable.slack_intervals.shape == (0, 2)
+    with pytest.raises(InvalidArgument) as e:
+        client.run_mission({"cable": {"model": "links", "damping": 0.1}})
+    assert e.value.field == "cable.damping"
+
+
 def test_summary_without_trajectory(client: BaseClient) -> None:
     full = client.run_mission(SHORT)
     summary = client.run_mission(SHORT, trajectory=False)

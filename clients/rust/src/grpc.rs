@@ -18,7 +18,7 @@ use crate::proto as pb;
 use crate::tls::{handshake_error, tls_cause, TlsConfig};
 use crate::types::{
     Coefficients, ControllerConfig, ControllerKind, Estimator, Health, KalmanPrediction, MissionResult, NewSession, Preset, Reference,
-    SessionConfig, SessionInfo, SessionKey, Solver, Status, StepReply, StepRequest, SweepProgress,
+    SessionConfig, SessionInfo, SessionKey, Solver, Status, StepBounds, StepReply, StepRequest, SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -545,9 +545,17 @@ fn step_request(r: &StepRequest) -> pb::StepRequest {
         outputs: r.outputs.to_vec(),
         state: r.state.map(Vec::from).unwrap_or_default(),
         reference,
-        // This client does not send bound overrides yet: the session's bounds apply.
-        bounds: None,
+        bounds: r.bounds.as_ref().map(step_bounds),
     }
+}
+
+/// Bound overrides on the wire: `None` (the session's bound) is NaN there.
+fn step_bounds(b: &StepBounds) -> pb::StepBounds {
+    let rows = |rows: &[crate::types::BoundValues]| {
+        let side = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect();
+        rows.iter().map(|r| pb::BoundValues { lower: side(&r.lower), upper: side(&r.upper) }).collect()
+    };
+    pb::StepBounds { outputs: rows(&b.outputs), states: rows(&b.states), inputs: rows(&b.inputs) }
 }
 
 fn step_reply(r: pb::StepReply) -> Result<StepReply> {

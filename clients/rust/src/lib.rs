@@ -62,8 +62,8 @@ pub use rest::RestClient;
 pub use session::Session;
 pub use tls::TlsConfig;
 pub use types::{
-    Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
+    BoundValues, Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
     Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,
-    Scenario, SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepReply, StepRequest, SweepProgress, Swing,
+    Scenario, SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepBounds, StepReply, StepRequest, SweepProgress, Swing,
     Termination, Trajectory, Violation, Xyz,
 };

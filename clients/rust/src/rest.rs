@@ -11,8 +11,8 @@ use serde_json::{json, Value};
 use crate::error::{chain, from_problem, snippet};
 use crate::tls::{handshake_error, tls_cause, TlsConfig};
 use crate::types::{
-    Health, MissionResult, NewSession, Reference, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest,
-    SweepProgress,
+    Health, MissionResult, NewSession, Reference, SessionConfig, SessionInfo, SessionKey, StepBounds, StepReply,
+    StepRequest, SweepProgress,
 };
 use crate::{Error, Result};
 
@@ -49,6 +49,8 @@ struct StepBody<'a> {
     state: Option<&'a [f64; 16]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     reference: Option<&'a Reference>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bounds: Option<&'a StepBounds>,
 }
 
 /// The reply of `POST /v1/sessions`: the session and, only there, its secret.
@@ -280,6 +282,7 @@ impl RestClient {
             outputs: &request.outputs,
             state: request.state.as_ref(),
             reference: request.reference.as_ref(),
+            bounds: request.bounds.as_ref(),
         };
         let url = self.url(&["v1", "sessions", request.session.id(), "step"]);
         let req = self.on_session(self.request(Method::POST, url), &request.session)?.json(&body);
@@ -376,6 +379,7 @@ fn describe(e: &reqwest::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::types::BoundValues;
 
     #[test]
     fn urls_keep_the_prefix_and_encode_ids() {
@@ -404,12 +408,18 @@ mod tests {
     #[test]
     fn step_bodies_are_the_server_s() {
         let req = StepRequest::new(&SessionKey::new("s", "x"), 4, [1.0; 8]).with_reference(Reference::Setpoint([2.0; 8]));
-        let body = StepBody { k: req.k, outputs: &req.outputs, state: None, reference: req.reference.as_ref() };
+        let body = StepBody { k: req.k, outputs: &req.outputs, state: None, reference: req.reference.as_ref(), bounds: None };
         let v = serde_json::to_value(&body).unwrap();
         assert_eq!(v["k"], 4);
         assert_eq!(v["outputs"].as_array().unwrap().len(), 8);
-        assert!(v.get("state").is_none());
+        assert!(v.get("state").is_none() && v.get("bounds").is_none());
         assert_eq!(v["reference"]["setpoint"][0], 2.0);
+        let mut row = BoundValues::upper(&[1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.05, 0.09]);
+        row.upper[3] = None;
+        let bounds = StepBounds { outputs: vec![row], ..StepBounds::default() };
+        let body = StepBody { bounds: Some(&bounds), ..body };
+        let v = serde_json::to_value(&body).unwrap();
+        assert_eq!(v["bounds"], json!({"outputs": [{"upper": [1.0, 2.0, 3.0, null, 0.0, 0.0, 0.05, 0.09]}]}));
     }
 
     #[test]

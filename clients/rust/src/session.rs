@@ -1,6 +1,6 @@
 //! `Session`: one controller session with its step index tracked, stepped unary or over a gRPC stream.
 
-use crate::types::{Reference, SessionConfig, SessionInfo, SessionKey, StepReply, StepRequest};
+use crate::types::{Reference, SessionConfig, SessionInfo, SessionKey, StepBounds, StepReply, StepRequest};
 use crate::{Client, Result, StepStream};
 
 /// One controller session on the server, with its key (id and secret) and the index of its
@@ -83,8 +83,7 @@ impl Session {
     /// Steps with the measured outputs (and, for the full-state estimator, the state),
     /// tracking the session's setpoint.
     pub async fn step(&mut self, outputs: [f64; 8], state: Option<[f64; 16]>) -> Result<StepReply> {
-        let request = StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference: None };
-        self.send(request).await
+        self.send(self.request(outputs, state, None, None)).await
     }
 
     /// Steps tracking `reference` instead of the session's setpoint.
@@ -94,9 +93,29 @@ impl Session {
         state: Option<[f64; 16]>,
         reference: Reference,
     ) -> Result<StepReply> {
-        let request =
-            StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference: Some(reference) };
-        self.send(request).await
+        self.send(self.request(outputs, state, Some(reference), None)).await
+    }
+
+    /// Steps with `bounds` over this step's horizon in place of the session's, tracking
+    /// `reference` (`None`: the session's setpoint).
+    pub async fn step_with_bounds(
+        &mut self,
+        outputs: [f64; 8],
+        state: Option<[f64; 16]>,
+        reference: Option<Reference>,
+        bounds: StepBounds,
+    ) -> Result<StepReply> {
+        self.send(self.request(outputs, state, reference, Some(bounds))).await
+    }
+
+    fn request(
+        &self,
+        outputs: [f64; 8],
+        state: Option<[f64; 16]>,
+        reference: Option<Reference>,
+        bounds: Option<StepBounds>,
+    ) -> StepRequest {
+        StepRequest { session: self.key.clone(), k: self.next_k, outputs, state, reference, bounds }
     }
 
     async fn send(&mut self, request: StepRequest) -> Result<StepReply> {

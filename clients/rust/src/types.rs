@@ -489,13 +489,57 @@ pub struct StepRequest {
     pub state: Option<[f64; 16]>,
     /// What to track; `None` is the session's setpoint.
     pub reference: Option<Reference>,
+    /// Bounds for this step's horizon in place of the session's; `None` keeps them.
+    pub bounds: Option<StepBounds>,
+}
+
+/// One horizon step's bounds of one kind: one entry per channel, `None` keeping the session's
+/// bound there; an empty side keeps every channel's. Only a side the session already bounds
+/// can be moved (its QP has rows only for those); the server names any other.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct BoundValues {
+    /// Lower bounds.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lower: Vec<Option<f64>>,
+    /// Upper bounds.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub upper: Vec<Option<f64>>,
+}
+
+impl BoundValues {
+    /// Upper bounds only, every channel given.
+    pub fn upper(upper: &[f64]) -> Self {
+        Self { lower: Vec::new(), upper: upper.iter().map(|v| Some(*v)).collect() }
+    }
+}
+
+/// Bound overrides for one step's horizon (docs/model.md §8): row i of `outputs` (8 channels)
+/// and `states` (16) holds at k+1+i, of `inputs` (4, absolute) at k+i; a shorter list holds
+/// its last row, an empty one keeps the session's bounds of that kind.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct StepBounds {
+    /// Output bounds `[x y z ψ θ φ α β]` per horizon step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub outputs: Vec<BoundValues>,
+    /// State bounds per horizon step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub states: Vec<BoundValues>,
+    /// Input bounds `[u1 τψ τθ τφ]` per horizon step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub inputs: Vec<BoundValues>,
 }
 
 impl StepRequest {
     /// Step `k` of the session `key` opens, with these outputs, no state, the session's
-    /// setpoint.
+    /// setpoint and bounds.
     pub fn new(key: &SessionKey, k: u64, outputs: [f64; 8]) -> Self {
-        Self { session: key.clone(), k, outputs, state: None, reference: None }
+        Self { session: key.clone(), k, outputs, state: None, reference: None, bounds: None }
+    }
+
+    /// The same step with these bounds over its horizon.
+    pub fn with_bounds(mut self, bounds: StepBounds) -> Self {
+        self.bounds = Some(bounds);
+        self
     }
 
     /// The same step carrying the measured full state.

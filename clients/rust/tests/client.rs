@@ -9,8 +9,8 @@ use payload_mpc::api::tls::TlsIdentity;
 use payload_mpc::server::{run, ServerOptions};
 use payload_mpc::service::Service;
 use payload_mpc_client::{
-    proto, Client, ControllerKind, Error, Estimator, GrpcClient, Health, Reference, RestClient, Session, SessionConfig,
-    SessionKey, Status, StepRequest, SweepProgress, Termination, TlsConfig,
+    proto, BoundValues, Client, ControllerKind, Error, Estimator, GrpcClient, Health, Reference, RestClient, Session,
+    SessionConfig, SessionKey, Status, StepBounds, StepRequest, SweepProgress, Termination, TlsConfig,
 };
 use serde_json::json;
 use tokio::sync::oneshot;
@@ -161,6 +161,7 @@ on_both_transports!(
     a_short_mission_has_a_consistent_trajectory,
     a_small_sweep_reports_progress_then_results,
     the_session_helper_tracks_k,
+    step_bounds_replace_the_session_s_for_that_step,
     a_session_needs_its_own_secret,
     listing_sessions_is_an_operator_call,
     closed_loop_keeps_the_swing_within_the_paper_bounds,
@@ -482,6 +483,35 @@ async fn the_session_helper_tracks_k(t: Transport) {
     let id = s.key().clone();
     s.close().await.unwrap();
     assert!(matches!(c.get_session(&id).await, Err(Error::NotFound { .. })));
+}
+
+async fn step_bounds_replace_the_session_s_for_that_step(t: Transport) {
+    let app = spawn_app().await;
+    let c = app.client(t).await;
+    let config = SessionConfig::default();
+    let (mut plain, mut tight) =
+        (Session::create(c.clone(), &config).await.unwrap(), Session::create(c.clone(), &config).await.unwrap());
+    for k in 0..3 {
+        assert_eq!(bits(&plain.step(outputs_at(k), None).await.unwrap().u), bits(&tight.step(outputs_at(k), None).await.unwrap().u));
+    }
+    // The session bounds ψ on neither side: a bound there has no row to move, and is refused
+    // naming the channel; the refused step changes nothing.
+    let mut row = BoundValues::default();
+    row.upper = vec![None, None, None, Some(0.1), None, None, None, None];
+    let psi = StepBounds { outputs: vec![row], ..StepBounds::default() };
+    assert_invalid(tight.step_with_bounds(outputs_at(3), None, None, psi).await, "bounds.outputs[0].upper[3]");
+    assert_eq!(tight.next_k(), 3);
+    // The swing bounds halved over the whole horizon (one row, held), the position box kept
+    // (None): the optimum moves.
+    let halved = BoundValues {
+        lower: vec![None, None, None, None, None, None, Some(-0.05), Some(-0.087)],
+        upper: vec![None, None, None, None, None, None, Some(0.05), Some(0.087)],
+    };
+    let bounds = StepBounds { outputs: vec![halved], ..StepBounds::default() };
+    let (a, b) = (plain.step(outputs_at(3), None).await.unwrap(), tight.step_with_bounds(outputs_at(3), None, None, bounds).await.unwrap());
+    assert_eq!(b.k, 3);
+    assert_ne!(bits(&a.u), bits(&b.u), "the halved swing bounds change the step");
+    assert_eq!(tight.next_k(), 4);
 }
 
 async fn a_session_needs_its_own_secret(t: Transport) {

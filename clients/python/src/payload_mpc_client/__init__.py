@@ -52,6 +52,7 @@ from .results import (
     INPUT_NAMES,
     OUTPUT_NAMES,
     STATE_NAMES,
+    CableReport,
     Metrics,
     MissionResult,
     SessionInfo,
@@ -82,6 +83,7 @@ def plot_compare(*args: Any, **kwargs: Any) -> Any:
 
 __all__ = [
     "BaseClient",
+    "CableReport",
     "Cancelled",
     "Conflict",
     "DeadlineExceeded",

@@ -323,6 +323,28 @@ def _nan(v: Any) -> float:
 
 
 @dataclass(frozen=True)
+class CableReport:
+    """Where the cable went slack: for the rigid rod and rigid links, where the tension the model
+    implies at the vehicle fell to zero or below; for elastic links, where a link did not pull."""
+
+    min_tension: float
+    """Smallest tension over the mission (N); the hanging payload alone gives m g."""
+    slack_time: float
+    """Total time slack (s)."""
+    slack_intervals: np.ndarray
+    """The slack intervals ``[start, end]`` (s), shape (n, 2), at most 100."""
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "CableReport":
+        """From the result document's ``cable`` object."""
+        return cls(
+            min_tension=float(d["min_tension"]),
+            slack_time=float(d["slack_time"]),
+            slack_intervals=_rows(d.get("slack_intervals"), 2),
+        )
+
+
+@dataclass(frozen=True)
 class Termination:
     """How a mission ended: ``completed``, ``plant-error``, ``policy-error`` or ``diverged`` (with a message)."""
 
@@ -369,6 +391,8 @@ class MissionResult:
     """Upper output bounds (8,)."""
     final_state: np.ndarray
     """Last valid plant state (16,); nan when not sent."""
+    cable: Optional[CableReport] = None
+    """Cable tension and slack (``None`` in a gRPC summary, which does not carry it)."""
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
     """The document as received (the result JSON, or the summary)."""
 
@@ -399,6 +423,7 @@ class MissionResult:
             bounds_lower=lower,
             bounds_upper=upper,
             final_state=_vec(d.get("final_state"), 16),
+            cable=CableReport.from_json(d["cable"]) if d.get("cable") is not None else None,
             raw=dict(d),
         )
 
