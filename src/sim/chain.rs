@@ -147,16 +147,20 @@ pub struct Chain {
     h: f64,
 }
 
-/// `r(α, β)` and its first and second partial derivatives (docs/model.md §2).
-struct Link {
-    r: Vector3<f64>,
-    ra: Vector3<f64>,
-    rb: Vector3<f64>,
+/// The cable direction `r(α, β)` and its first and second partial derivatives (docs/model.md §2).
+pub(super) struct Link {
+    /// `r`.
+    pub(super) r: Vector3<f64>,
+    /// `∂r/∂α`.
+    pub(super) ra: Vector3<f64>,
+    /// `∂r/∂β`.
+    pub(super) rb: Vector3<f64>,
     /// `r_αα α̇² + 2 r_αβ α̇ β̇ + r_ββ β̇²`.
-    curvature: Vector3<f64>,
+    pub(super) curvature: Vector3<f64>,
 }
 
-fn link(a: f64, b: f64, ad: f64, bd: f64) -> Link {
+/// [`Link`] at the angles `a`, `b` moving at `ad`, `bd`.
+pub(super) fn link(a: f64, b: f64, ad: f64, bd: f64) -> Link {
     let (sa, ca) = a.sin_cos();
     let (sb, cb) = b.sin_cos();
     let r = Vector3::new(sa * cb, sb, -ca * cb);

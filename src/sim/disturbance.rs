@@ -469,23 +469,12 @@ pub fn rk4_step_with_forces_from(
 /// payload on its sphere, `T = −r·(m ξ̈p + m g e3 − F_p)`. Positive when the cable pulls;
 /// `≤ 0` means a real cable would go slack, where the rigid-rod model no longer holds.
 pub fn cable_tension(p: &Params, x: &State, dx: &State, payload_force: &Vector3<f64>) -> f64 {
-    let (alpha, beta) = (x[12], x[14]);
-    let (ad, bd) = (x[13], x[15]);
-    let (add, bdd) = (dx[13], dx[15]);
-    let (sa, ca) = alpha.sin_cos();
-    let (sb, cb) = beta.sin_cos();
-    let r = Vector3::new(sa * cb, sb, -ca * cb);
-    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
-    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
-    let r_aa = Vector3::new(-sa * cb, 0.0, ca * cb);
-    let r_ab = Vector3::new(-ca * sb, 0.0, -sa * sb);
-    let r_bb = Vector3::new(-sa * cb, -sb, ca * cb);
-    let l = p.cable_length;
+    let c = super::chain::link(x[12], x[14], x[13], x[15]);
     let xi_dd = Vector3::new(dx[1], dx[3], dx[5]);
-    let rdd = r_a * add + r_b * bdd + r_aa * (ad * ad) + r_ab * (2.0 * ad * bd) + r_bb * (bd * bd);
-    let acc_p = xi_dd + rdd * l;
+    let rdd = c.ra * dx[13] + c.rb * dx[15] + c.curvature;
+    let acc_p = xi_dd + rdd * p.cable_length;
     let m = p.payload_mass;
-    -r.dot(&(acc_p * m + Vector3::new(0.0, 0.0, m * p.gravity) - payload_force))
+    -c.r.dot(&(acc_p * m + Vector3::new(0.0, 0.0, m * p.gravity) - payload_force))
 }
 
 /// The plant derivative with an extra external force `force` (N, inertial) applied at the

@@ -25,7 +25,7 @@ use nalgebra::{DVector, Vector3};
 
 use crate::model::{Input, ModelError, Params, State};
 
-use super::chain::{chord_state, rk4, rotation_energy, vehicle, ChainState};
+use super::chain::{chord_state, link, rk4, rotation_energy, vehicle, ChainState};
 use super::Forces;
 
 /// The largest `h·ω` a substep may take for the fastest oscillation: RK4's stability limit is
@@ -96,10 +96,8 @@ impl Elastic {
     /// link carrying the weight below it), every joint moving as that point of the rigid rod
     /// does.
     pub fn from_rigid(&self, x: &State) -> ChainState {
-        let (sa, ca) = x[12].sin_cos();
-        let (sb, cb) = x[14].sin_cos();
-        let r = Vector3::new(sa * cb, sb, -ca * cb);
-        let rd = Vector3::new(ca * cb, 0.0, sa * cb) * x[13] + Vector3::new(-sa * sb, cb, ca * sb) * x[15];
+        let c = link(x[12], x[14], x[13], x[15]);
+        let (r, rd) = (c.r, c.ra * x[13] + c.rb * x[15]);
         let xi = Vector3::new(x[0], x[2], x[4]);
         let xi_d = Vector3::new(x[1], x[3], x[5]);
         let n = 3 + 3 * self.links;
