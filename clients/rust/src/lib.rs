@@ -62,7 +62,7 @@ pub use rest::RestClient;
 pub use session::Session;
 pub use tls::TlsConfig;
 pub use types::{
-    BoundValues, Bounds, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
+    BoundValues, Bounds, CableReport, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
     Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,
     Scenario, SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepBounds, StepReply, StepRequest, SweepProgress, Swing,
     Termination, Trajectory, Violation, Xyz,

@@ -817,6 +817,20 @@ pub struct OutputBounds {
     pub upper: [Option<f64>; 8],
 }
 
+/// Where the cable went slack: for the rigid rod and rigid links, where the tension the model
+/// implies at the vehicle fell to zero or below; for elastic links, where a link did not pull.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CableReport {
+    /// Smallest tension over the mission (N); the hanging payload alone gives `m g`.
+    #[serde(deserialize_with = "num::f64")]
+    pub min_tension: f64,
+    /// Total time slack (s).
+    #[serde(deserialize_with = "num::f64")]
+    pub slack_time: f64,
+    /// The slack intervals `[start, end]` (s), in order, at most 100.
+    pub slack_intervals: Vec<[f64; 2]>,
+}
+
 /// One flown mission: the server's result document, the same over both transports.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MissionResult {
@@ -840,6 +854,9 @@ pub struct MissionResult {
     pub final_state: [f64; 16],
     /// The output bounds the violation metrics were judged against.
     pub bounds: OutputBounds,
+    /// Cable tension and slack (zeros from a server that predates the report).
+    #[serde(default)]
+    pub cable: CableReport,
 }
 
 impl MissionResult {

@@ -424,6 +424,17 @@ async fn a_short_mission_has_a_consistent_trajectory(t: Transport) {
     let again = other.run_mission(&json!({"duration": 2})).await.unwrap();
     assert_eq!(again.trajectory, r.trajectory);
     assert_eq!(again.bounds, r.bounds);
+    // The rigid rod stays taut in the climb; its least tension is where the controller stops it.
+    assert_eq!(r.cable.slack_time, 0.0);
+    assert!(r.cable.min_tension > 0.0 && r.cable.min_tension < 0.3, "{:?}", r.cable);
+    assert_eq!(again.cable, r.cable);
+    // An elastic cable really goes slack there, and the report says when.
+    let bungee = c.run_mission(&json!({"duration": 2, "cable": {"model": "links", "stiffness": 20}})).await.unwrap();
+    let slack = &bungee.cable;
+    assert_eq!(slack.min_tension, 0.0);
+    assert!(!slack.slack_intervals.is_empty() && slack.slack_intervals.iter().all(|[a, b]| a < b), "{slack:?}");
+    let total: f64 = slack.slack_intervals.iter().map(|[a, b]| b - a).sum();
+    assert!((total - slack.slack_time).abs() < 1e-9, "{slack:?}");
     assert_eq!(again.metrics.max_swing, r.metrics.max_swing);
 }
 
