@@ -1,4 +1,4 @@
-//! A flexible cable for the plant: a chain of rigid links with ball joints, its exact dynamics and its chord.
+//! A flexible cable for the plant: the cable choice, and a chain of rigid links with ball joints, its exact dynamics and its chord.
 //!
 //! The cable of docs/model.md §2 is one massless rigid rod. Here it is `N` rigid links of length
 //! `l/N` joined by frictionless ball joints, the cable's mass lumped at the joints (`mass/N`
@@ -14,6 +14,9 @@
 //!
 //! What the controller and the metrics see is the **chord**: the direction from the vehicle to
 //! the payload, as the angles α, β of §2, with their rates.
+//!
+//! [`CablePlant`] puts this chain and the elastic one (`super::elastic`) behind one interface for
+//! the mission loop; the helpers both use (the vehicle's rotation, the chord, RK4) live here.
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
