@@ -351,6 +351,32 @@ fn the_variable_constraint_examples_hold_their_scheduled_bounds() {
 }
 
 #[test]
+fn the_bungee_descent_goes_slack_where_the_rigid_rod_only_dips() {
+    // docs/missions/bungee-descent.json: down 3 m to (1, 2, 0) on 10 elastic links of 20 N/m.
+    // The controller cuts the thrust to start the descent; the bungee is slack for about 1 s in
+    // all, the first time from the start, and the swing still holds its bounds (docs/model.md §9).
+    let file = format!("{}/docs/missions/bungee-descent.json", env!("CARGO_MANIFEST_DIR"));
+    let r = json(&payload_mpc(&["mission", &file, "--format", "json"], None));
+    assert_eq!(r["termination"]["kind"], "completed");
+    let cable = &r["cable"];
+    let slack = cable["slack_time"].as_f64().unwrap();
+    let first = cable["slack_intervals"][0][0].as_f64().unwrap();
+    assert!((0.5..2.0).contains(&slack) && first < 0.2, "{cable}");
+    assert_eq!(cable["min_tension"], 0.0);
+    let swing = &r["metrics"]["max_swing"];
+    assert!(swing["alpha"].as_f64().unwrap() <= 0.1047 * 1.1 && swing["beta"].as_f64().unwrap() <= 0.1745 * 1.1, "{swing}");
+    // The same descent on the rigid rod: slack for 0.1 s only, and the summary says so.
+    let mut rigid: Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    rigid.as_object_mut().unwrap().remove("cable");
+    let text = rigid.to_string();
+    let r = json(&payload_mpc(&["mission", "-", "--format", "json"], Some(&text)));
+    let rod = r["cable"]["slack_time"].as_f64().unwrap();
+    assert!(rod > 0.0 && rod < 0.2 && rod < slack / 5.0, "rigid rod slack {rod} s, bungee {slack} s");
+    let summary = stdout(&payload_mpc(&["mission", &file], None));
+    assert!(summary.contains("note: mpc: the cable was slack for "), "{summary}");
+}
+
+#[test]
 fn a_bound_schedule_the_controller_cannot_follow_is_refused_before_flying() {
     let refused = |mission: &str| {
         let out = payload_mpc(&["mission", "-"], Some(mission));
