@@ -315,6 +315,8 @@ impl WindProcess {
     /// [`WindProcess::forces`] plus the drag of the relative wind (the scheduled velocity plus
     /// the turbulence `gust`) on each body at state `x` (held over the step, like the other
     /// forces).
+    // Inline across codegen units: it runs at every integration step of every mission.
+    #[inline]
     pub(crate) fn forces_at(&self, p: &Params, x: &State, t: f64, gust: &Vector3<f64>) -> Forces {
         let mut f = self.forces(t);
         let [c_v, c_p] = self.wind.drag;
