@@ -807,7 +807,7 @@ fn a_chain_pushed_down_faster_than_it_falls_goes_slack_and_says_so() {
 
 #[test]
 fn elastic_links_keep_the_paper_promise_but_cannot_push() {
-    // A rope of 300 N/m (0.1 mm of stretch under the payload) and a bungee of 20 N/m (1.5 cm),
+    // A rope of 300 N/m (1 mm of stretch under the payload) and a bungee of 20 N/m (1.5 cm),
     // 10 links of 3 g, damped at 5 % of critical: the swing and the settling of the paper
     // scenario hold (docs/robustness.md). The rigid model's tension falls to 0.045 N when the
     // controller stops the climb; elastic links ring about it and go slack for moments, and
