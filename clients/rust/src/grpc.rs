@@ -216,7 +216,7 @@ impl GrpcClient {
     /// One controller step (unary). For a high-rate loop, [`GrpcClient::step_stream`] saves
     /// the per-call overhead.
     pub async fn step(&self, request: &StepRequest) -> Result<StepReply> {
-        let reply = self.raw().step(on_session(&request.session, step_request(request))?).await?;
+        let reply = self.raw().step(on_session(&request.session, step_request(request)?)?).await?;
         step_reply(reply.into_inner())
     }
 
@@ -344,7 +344,7 @@ impl StepStream {
         let Some(tx) = &self.tx else {
             return Err(Error::transport("the step stream was closed; open a new one"));
         };
-        if tx.send(step_request(request)).await.is_err() {
+        if tx.send(step_request(request)?).await.is_err() {
             // The call is over; its status says why.
             let why = match self.replies.message().await {
                 Err(status) => Error::from(status),
@@ -530,7 +530,10 @@ fn session_info(s: pb::SessionInfo) -> Result<SessionInfo> {
     })
 }
 
-fn step_request(r: &StepRequest) -> pb::StepRequest {
+fn step_request(r: &StepRequest) -> Result<pb::StepRequest> {
+    if let Some(b) = &r.bounds {
+        b.check()?;
+    }
     let reference = r.reference.as_ref().map(|r| pb::Reference {
         kind: Some(match r {
             Reference::Setpoint(s) => pb::reference::Kind::Setpoint(pb::Setpoint { values: s.to_vec() }),
@@ -539,14 +542,14 @@ fn step_request(r: &StepRequest) -> pb::StepRequest {
             }
         }),
     });
-    pb::StepRequest {
+    Ok(pb::StepRequest {
         session_id: r.session.id().to_string(),
         k: r.k,
         outputs: r.outputs.to_vec(),
         state: r.state.map(Vec::from).unwrap_or_default(),
         reference,
         bounds: r.bounds.as_ref().map(step_bounds),
-    }
+    })
 }
 
 /// Bound overrides on the wire: `None` (the session's bound) is NaN there.
@@ -616,7 +619,7 @@ mod tests {
     #[test]
     fn previews_are_flattened_row_by_row() {
         let req = StepRequest::new(&SessionKey::new("s", "x"), 0, [0.0; 8]).with_reference(Reference::Preview(vec![[1.0; 8], [2.0; 8]]));
-        let Some(pb::reference::Kind::Preview(p)) = step_request(&req).reference.and_then(|r| r.kind) else {
+        let Some(pb::reference::Kind::Preview(p)) = step_request(&req).unwrap().reference.and_then(|r| r.kind) else {
             panic!("a preview")
         };
         assert_eq!(p.values.len(), 16);

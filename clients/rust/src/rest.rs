@@ -277,6 +277,9 @@ impl RestClient {
 
     /// One controller step.
     pub async fn step(&self, request: &StepRequest) -> Result<StepReply> {
+        if let Some(b) = &request.bounds {
+            b.check()?;
+        }
         let body = StepBody {
             k: request.k,
             outputs: &request.outputs,

@@ -529,6 +529,27 @@ pub struct StepBounds {
     pub inputs: Vec<BoundValues>,
 }
 
+impl StepBounds {
+    /// Refuses a bound given as NaN or ±inf before it is sent: JSON would carry it as `null`
+    /// (the session's bound) and gRPC as a number the server refuses, so the two transports
+    /// would differ. Leave a side `None` to keep the session's bound.
+    pub(crate) fn check(&self) -> Result<()> {
+        for (kind, rows) in [("outputs", &self.outputs), ("states", &self.states), ("inputs", &self.inputs)] {
+            for (i, row) in rows.iter().enumerate() {
+                for (side, values) in [("lower", &row.lower), ("upper", &row.upper)] {
+                    if let Some((j, v)) = values.iter().enumerate().find_map(|(j, v)| v.filter(|v| !v.is_finite()).map(|v| (j, v))) {
+                        return Err(Error::invalid(
+                            format!("bounds.{kind}[{i}].{side}[{j}]"),
+                            format!("expected a finite bound, or None for the session's, got {v}"),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 impl StepRequest {
     /// Step `k` of the session `key` opens, with these outputs, no state, the session's
     /// setpoint and bounds.

@@ -512,6 +512,12 @@ async fn step_bounds_replace_the_session_s_for_that_step(t: Transport) {
     let psi = StepBounds { outputs: vec![row], ..StepBounds::default() };
     assert_invalid(tight.step_with_bounds(outputs_at(3), None, None, psi).await, "bounds.outputs[0].upper[3]");
     assert_eq!(tight.next_k(), 3);
+    // A non-finite bound is refused by the client on both transports alike (JSON has no inf).
+    let mut row = BoundValues::default();
+    row.lower = vec![None, None, None, None, None, None, Some(f64::NEG_INFINITY), None];
+    let inf = StepBounds { outputs: vec![BoundValues::default(), row], ..StepBounds::default() };
+    assert_invalid(tight.step_with_bounds(outputs_at(3), None, None, inf).await, "bounds.outputs[1].lower[6]");
+    assert_eq!(tight.next_k(), 3);
     // The swing bounds halved over the whole horizon (one row, held), the position box kept
     // (None): the optimum moves.
     let halved = BoundValues {
