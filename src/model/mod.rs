@@ -5,6 +5,7 @@
 //! inputs `[u1 τψ τθ τφ]`.
 
 mod dynamics;
+mod geometry;
 mod bound_values;
 mod linear;
 mod names;
@@ -13,6 +14,7 @@ mod path;
 
 pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
 pub use bound_values::BoundValues;
+pub use geometry::{thrust_axis, CableDirection};
 pub use linear::{discretize_zoh, linearize, Coefficients, LinearModel};
 pub(crate) use names::names;
 pub use names::UnknownName;

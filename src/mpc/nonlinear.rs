@@ -18,7 +18,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::model::{Input, Params, State};
+use crate::model::{thrust_axis, CableDirection, Input, Params, State};
 
 /// The law's gains as natural frequencies (rad/s) with a damping ratio. The loops are separated
 /// in time scale, the outer one slowest, and the attitude loop must be well inside the sampling
@@ -92,12 +92,8 @@ fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
 
 /// The cable direction `q = r(α, β)` and its rate, from the state (docs/model.md §2).
 fn cable(x: &State) -> (Vector3<f64>, Vector3<f64>) {
-    let (sa, ca) = x[12].sin_cos();
-    let (sb, cb) = x[14].sin_cos();
-    let q = Vector3::new(sa * cb, sb, -ca * cb);
-    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
-    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
-    (q, r_a * x[13] + r_b * x[15])
+    let c = CableDirection::new(x[12], x[14], x[13], x[15]);
+    (c.r, c.rate(x[13], x[15]))
 }
 
 /// The constant forces on the vehicle and on the payload (N) that the disturbance states `d`
@@ -117,7 +113,7 @@ pub fn forces(p: &Params, d: &[f64]) -> (Vector3<f64>, Vector3<f64>) {
 
 /// The thrust vector `u1 R e3` (N) at state `x`.
 pub fn thrust_vector(x: &State, u1: f64) -> Vector3<f64> {
-    rotation(x[6], x[8], x[10]).column(2) * u1
+    thrust_axis(x[6], x[8], x[10]) * u1
 }
 
 /// What the law is asked to do at a step.

@@ -20,7 +20,7 @@
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
-use crate::model::{derivative, Input, ModelError, Params, State};
+use crate::model::{derivative, thrust_axis, CableDirection, Input, ModelError, Params, State};
 
 use super::Forces;
 
@@ -150,41 +150,13 @@ pub struct Chain {
     h: f64,
 }
 
-/// The cable direction `r(α, β)` and its first and second partial derivatives (docs/model.md §2).
-pub(super) struct Link {
-    /// `r`.
-    pub(super) r: Vector3<f64>,
-    /// `∂r/∂α`.
-    pub(super) ra: Vector3<f64>,
-    /// `∂r/∂β`.
-    pub(super) rb: Vector3<f64>,
-    /// `r_αα α̇² + 2 r_αβ α̇ β̇ + r_ββ β̇²`.
-    pub(super) curvature: Vector3<f64>,
-}
-
-/// [`Link`] at the angles `a`, `b` moving at `ad`, `bd`.
-pub(super) fn link(a: f64, b: f64, ad: f64, bd: f64) -> Link {
-    let (sa, ca) = a.sin_cos();
-    let (sb, cb) = b.sin_cos();
-    let r = Vector3::new(sa * cb, sb, -ca * cb);
-    let ra = Vector3::new(ca * cb, 0.0, sa * cb);
-    let rb = Vector3::new(-sa * sb, cb, ca * sb);
-    let raa = Vector3::new(-sa * cb, 0.0, ca * cb);
-    let rab = Vector3::new(-ca * sb, 0.0, -sa * sb);
-    let rbb = Vector3::new(-sa * cb, -sb, ca * cb);
-    Link { r, ra, rb, curvature: raa * (ad * ad) + rab * (2.0 * ad * bd) + rbb * (bd * bd) }
-}
-
 /// The vehicle's attitude rates `[ψ̇ ψ̈ θ̇ θ̈ φ̇ φ̈]` (the rigid plant's rotation block, which no
 /// cable touches) and its thrust vector `f R e3`.
 pub(super) fn vehicle(p: &Params, a: &[f64; 6], u: &Input) -> Result<([f64; 6], Vector3<f64>), ModelError> {
     let mut rigid = State::zeros();
     (rigid[6], rigid[7], rigid[8], rigid[9], rigid[10], rigid[11]) = (a[0], a[1], a[2], a[3], a[4], a[5]);
     let rot = derivative(p, &rigid, u)?;
-    let (st, ct) = a[2].sin_cos();
-    let (sp, cp) = a[0].sin_cos();
-    let (sf, cf) = a[4].sin_cos();
-    let thrust = Vector3::new(cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf) * u[0];
+    let thrust = thrust_axis(a[0], a[2], a[4]) * u[0];
     Ok(([rot[6], rot[7], rot[8], rot[9], rot[10], rot[11]], thrust))
 }
 
@@ -256,8 +228,10 @@ impl Chain {
         3 + 2 * self.links
     }
 
-    fn links_of(&self, s: &ChainState) -> Vec<Link> {
-        (0..self.links).map(|i| link(s.q[3 + 2 * i], s.q[4 + 2 * i], s.qd[3 + 2 * i], s.qd[4 + 2 * i])).collect()
+    fn links_of(&self, s: &ChainState) -> Vec<CableDirection> {
+        (0..self.links)
+            .map(|i| CableDirection::new(s.q[3 + 2 * i], s.q[4 + 2 * i], s.qd[3 + 2 * i], s.qd[4 + 2 * i]))
+            .collect()
     }
 
     /// The chain hanging straight along the rigid state's cable, every link moving as the rigid

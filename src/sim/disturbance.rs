@@ -471,7 +471,7 @@ pub fn rk4_step_with_forces_from(
 /// payload on its sphere, `T = −r·(m ξ̈p + m g e3 − F_p)`. Positive when the cable pulls;
 /// `≤ 0` means a real cable would go slack, where the rigid-rod model no longer holds.
 pub fn cable_tension(p: &Params, x: &State, dx: &State, payload_force: &Vector3<f64>) -> f64 {
-    let c = super::chain::link(x[12], x[14], x[13], x[15]);
+    let c = crate::model::CableDirection::new(x[12], x[14], x[13], x[15]);
     let xi_dd = Vector3::new(dx[1], dx[3], dx[5]);
     let rdd = c.ra * dx[13] + c.rb * dx[15] + c.curvature;
     let acc_p = xi_dd + rdd * p.cable_length;

@@ -23,9 +23,9 @@
 
 use nalgebra::{DVector, Vector3};
 
-use crate::model::{Input, ModelError, Params, State};
+use crate::model::{CableDirection, Input, ModelError, Params, State};
 
-use super::chain::{chord_state, link, rk4, rotation_energy, vehicle, ChainState};
+use super::chain::{chord_state, rk4, rotation_energy, vehicle, ChainState};
 use super::Forces;
 
 /// The largest `h·ω` a substep may take for the fastest oscillation: RK4's stability limit is
@@ -96,8 +96,8 @@ impl Elastic {
     /// link carrying the weight below it), every joint moving as that point of the rigid rod
     /// does.
     pub fn from_rigid(&self, x: &State) -> ChainState {
-        let c = link(x[12], x[14], x[13], x[15]);
-        let (r, rd) = (c.r, c.ra * x[13] + c.rb * x[15]);
+        let c = CableDirection::new(x[12], x[14], x[13], x[15]);
+        let (r, rd) = (c.r, c.rate(x[13], x[15]));
         let xi = Vector3::new(x[0], x[2], x[4]);
         let xi_d = Vector3::new(x[1], x[3], x[5]);
         let n = 3 + 3 * self.links;
