@@ -1,4 +1,4 @@
-//! Bounds that change: the mission's `bounds_schedule` and a step's `bounds` override, in and out of JSON.
+//! Bounds that change over a mission: its `bounds_schedule`, in and out of JSON.
 
 use serde::{Deserialize, Serialize};
 
