@@ -9,7 +9,6 @@ use clap::{Args, ValueEnum};
 use rayon::prelude::*;
 
 use payload_mpc::doc::{self, Merger, Shard, Summarizer, SweepHeader, SweepPlan};
-use payload_mpc::mpc::DesignCache;
 use payload_mpc::service::{self, Keep};
 
 use super::{one_line, read_input, Failure};
@@ -174,7 +173,7 @@ pub fn sweep(args: &SweepArgs) -> Result<(), Failure> {
         RecordFormat::Csv => sink.line(&columns.join(","))?,
     }
     let progress = Progress::new(args.quiet, indices.len(), args.shard);
-    let designs = DesignCache::new();
+    let designs = service::sweep_designs();
     for chunk in indices.chunks(CHUNK) {
         // Built again per chunk rather than kept (a shard may hold millions); each was checked
         // above, so this cannot fail unless the plan changed, and then it stops with the field.

@@ -233,17 +233,63 @@ struct Design {
 /// so a design is built once for many sessions or missions, not once each.
 ///
 /// A cheap-clone handle, owned by whoever wants the sharing (the service's sessions, a sweep);
-/// there is no process-wide cache. It holds designs weakly: a design goes when its last
-/// controller does. The lock is held only to look up or insert, never to build.
+/// there is no process-wide cache. [`DesignCache::new`] holds designs weakly: a design goes
+/// when its last controller does, which suits sessions that live side by side.
+/// [`DesignCache::keeping`] also keeps the most recently used designs alive with no controller
+/// on them, which suits a sweep, whose missions come one after another on each worker (held
+/// weakly only, each mission would build its design afresh: about a tenth of a paper mission's
+/// CPU). The lock is held only to look up or insert, never to build.
 #[derive(Debug, Clone, Default)]
 pub struct DesignCache {
-    designs: Arc<Mutex<Vec<Weak<Design>>>>,
+    designs: Arc<Mutex<Designs>>,
+}
+
+/// The cache's contents: every design built and still alive, and the recently used ones kept.
+#[derive(Default)]
+struct Designs {
+    alive: Vec<Weak<Design>>,
+    /// Most recently used last; at most `keep` long.
+    kept: Vec<Arc<Design>>,
+    keep: usize,
+}
+
+impl std::fmt::Debug for Designs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Designs").field("alive", &self.alive.len()).field("kept", &self.kept.len()).field("keep", &self.keep).finish()
+    }
+}
+
+impl Designs {
+    fn lookup(&mut self, settings: &Settings) -> Option<Arc<Design>> {
+        self.alive.retain(|w| w.strong_count() > 0);
+        let found = self.alive.iter().filter_map(Weak::upgrade).find(|d| d.settings == *settings)?;
+        self.keep_recent(&found);
+        Some(found)
+    }
+
+    fn keep_recent(&mut self, design: &Arc<Design>) {
+        if self.keep == 0 {
+            return;
+        }
+        self.kept.retain(|d| !Arc::ptr_eq(d, design));
+        if self.kept.len() == self.keep {
+            self.kept.remove(0);
+        }
+        self.kept.push(Arc::clone(design));
+    }
 }
 
 impl DesignCache {
-    /// An empty cache.
+    /// An empty cache that holds designs weakly: each goes with its last controller.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An empty cache that also keeps the `keep` most recently used designs alive while no
+    /// controller is on them (for a sweep: a few designs, each reused by many missions in
+    /// turn). Designs beyond those are held weakly, as by [`DesignCache::new`].
+    pub fn keeping(keep: usize) -> Self {
+        Self { designs: Arc::new(Mutex::new(Designs { keep, ..Designs::default() })) }
     }
 
     /// A controller for `settings`, on the cached design when one with equal settings is alive
@@ -254,7 +300,7 @@ impl DesignCache {
 
     /// How many designs are alive in this cache.
     pub fn len(&self) -> usize {
-        self.lock().iter().filter(|w| w.strong_count() > 0).count()
+        self.lock().alive.iter().filter(|w| w.strong_count() > 0).count()
     }
 
     /// Whether no design is alive in this cache.
@@ -262,26 +308,23 @@ impl DesignCache {
         self.len() == 0
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Weak<Design>>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Designs> {
         // Plain data: a panic elsewhere cannot leave it half-written.
         self.designs.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     fn design(&self, settings: Settings) -> Result<Arc<Design>, MpcError> {
-        let lookup = |designs: &mut Vec<Weak<Design>>| {
-            designs.retain(|w| w.strong_count() > 0);
-            designs.iter().filter_map(Weak::upgrade).find(|d| d.settings == settings)
-        };
-        if let Some(d) = lookup(&mut self.lock()) {
+        if let Some(d) = self.lock().lookup(&settings) {
             return Ok(d);
         }
         let built = Arc::new(Design::build(settings.clone())?);
         let mut designs = self.lock();
         // Another thread may have built the same design meanwhile: keep one.
-        if let Some(d) = lookup(&mut designs) {
+        if let Some(d) = designs.lookup(&settings) {
             return Ok(d);
         }
-        designs.push(Arc::downgrade(&built));
+        designs.alive.push(Arc::downgrade(&built));
+        designs.keep_recent(&built);
         Ok(built)
     }
 }

@@ -516,6 +516,37 @@ fn a_design_cache_shares_equal_settings_and_lets_designs_go_with_their_controlle
 }
 
 #[test]
+fn a_keeping_cache_keeps_its_recent_designs_with_no_controller_on_them_and_lets_older_ones_go() {
+    let cache = DesignCache::keeping(2);
+    let tuned = Settings::tuned();
+    let mut twelve = Settings::tuned();
+    twelve.ny = 12;
+    let mut eleven = Settings::tuned();
+    eleven.ny = 11;
+    // Missions one after another: the controller is gone before the next is built.
+    drop(cache.controller(tuned.clone()).unwrap());
+    assert_eq!(cache.len(), 1, "kept with no controller on it");
+    let a = cache.controller(tuned.clone()).unwrap();
+    let b = cache.controller(tuned.clone()).unwrap();
+    assert_eq!(cache.len(), 1, "the kept design is the one reused");
+    drop((a, b));
+    drop(cache.controller(twelve.clone()).unwrap());
+    assert_eq!(cache.len(), 2);
+    // A third design pushes out the least recently used one (tuned) ...
+    drop(cache.controller(eleven).unwrap());
+    assert_eq!(cache.len(), 2, "at most `keep` designs outlive their controllers");
+    // ... unless a controller still holds it: then it stays, weakly, as in `new`.
+    let held = cache.controller(twelve).unwrap();
+    drop(cache.controller(tuned.clone()).unwrap());
+    assert_eq!(cache.len(), 2, "twelve is held by `held`, tuned is kept; eleven went");
+    drop(held);
+    assert_eq!(cache.len(), 2);
+    // Shared or built afresh, a controller steps alike.
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(Output::zeros()), bounds: None };
+    assert_eq!(cache.controller(tuned.clone()).unwrap().step(&m).unwrap().u, Controller::new(tuned).unwrap().step(&m).unwrap().u);
+}
+
+#[test]
 fn the_active_set_a_solve_starts_from_is_state_and_a_restored_controller_steps_bit_identically() {
     let s = Settings::tuned();
     let mut a = Controller::new(s.clone()).unwrap();

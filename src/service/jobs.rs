@@ -521,7 +521,7 @@ fn run_sweep_cancellable(
     // scheduling.
     const CHUNK: usize = 64;
     // One cache for the whole sweep, so a design is built once, not once per chunk.
-    let designs = crate::mpc::DesignCache::new();
+    let designs = super::sweep_designs();
     let mut out = Vec::with_capacity(specs.len());
     for chunk in specs.chunks(CHUNK) {
         if cancelled.load(Ordering::Relaxed) {

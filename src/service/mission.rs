@@ -139,7 +139,17 @@ pub fn run_sweep(
     specs: &[MissionSpec],
     progress: Option<&(dyn Fn(usize, usize) + Sync)>,
 ) -> Vec<Result<MissionResult, ServiceError>> {
-    run_sweep_on(specs, progress, &DesignCache::new(), &|r| r)
+    run_sweep_on(specs, progress, &sweep_designs(), &|r| r)
+}
+
+/// How many designs a sweep keeps alive between its missions ([`DesignCache::keeping`]): a
+/// grid over a few controller settings reuses each; a design is a few hundred KiB.
+pub const SWEEP_DESIGNS_KEPT: usize = 16;
+
+/// The design cache for one sweep: it keeps the [`SWEEP_DESIGNS_KEPT`] most recently used
+/// designs, so the missions that follow one another on a worker build each design once.
+pub fn sweep_designs() -> DesignCache {
+    DesignCache::keeping(SWEEP_DESIGNS_KEPT)
 }
 
 /// [`run_sweep`] keeping what `keep` says of each result as its mission finishes, with the
