@@ -4,7 +4,7 @@
 //! step at 1 ms, so it allocates nothing and solves the 5×5 translation–swing system in closed
 //! form.
 
-use super::{Input, ModelError, Output, Params, State, OUTPUT_STATE_INDEX};
+use super::{sin_cos, Input, ModelError, Output, Params, State, OUTPUT_STATE_INDEX};
 
 /// Closest approach to the Euler-angle singularity (pitch θ = ±90°) that is still evaluated, in
 /// rad: a state is refused with [`ModelError::Singular`] when `|cos θ| < SINGULARITY_MARGIN`
@@ -50,7 +50,7 @@ fn check_params(p: &Params) -> Result<(), ModelError> {
 /// Returns `(sin θ, cos θ)` of the pitch, or the singularity error.
 #[inline]
 fn pitch_trig(theta: f64) -> Result<(f64, f64), ModelError> {
-    let (s, c) = theta.sin_cos();
+    let (s, c) = sin_cos(theta);
     // Callers have checked θ is finite, so the cosine is never NaN.
     if c.abs() < SINGULARITY_MARGIN {
         return Err(ModelError::Singular { theta, margin: SINGULARITY_MARGIN });
@@ -96,10 +96,10 @@ pub fn derivative(p: &Params, x: &State, u: &Input) -> Result<State, ModelError>
     let mm = p.total_mass();
     let ml = m * l;
 
-    let (sp, cp) = x[6].sin_cos();
-    let (sf, cf) = x[10].sin_cos();
-    let (sa, ca) = x[12].sin_cos();
-    let (sb, cb) = x[14].sin_cos();
+    let (sp, cp) = sin_cos(x[6]);
+    let (sf, cf) = sin_cos(x[10]);
+    let (sa, ca) = sin_cos(x[12]);
+    let (sb, cb) = sin_cos(x[14]);
     let (ad, bd) = (x[13], x[15]);
 
     // Generalized force on ξ minus gravity and the cable's centripetal terms
@@ -195,10 +195,10 @@ pub fn rk4_step_from(p: &Params, x: &State, u: &Input, dt: f64, k1: &State) -> R
 /// otherwise. No checks: non-finite states give non-finite energy.
 pub fn energy(p: &Params, x: &State) -> f64 {
     let (m, l, g) = (p.payload_mass, p.cable_length, p.gravity);
-    let (st, ct) = x[8].sin_cos();
-    let (sf, cf) = x[10].sin_cos();
-    let (sa, ca) = x[12].sin_cos();
-    let (sb, cb) = x[14].sin_cos();
+    let (st, ct) = sin_cos(x[8]);
+    let (sf, cf) = sin_cos(x[10]);
+    let (sa, ca) = sin_cos(x[12]);
+    let (sb, cb) = sin_cos(x[14]);
     let (ad, bd) = (x[13], x[15]);
     let (xd, yd, zd) = (x[1], x[3], x[5]);
 
@@ -237,7 +237,7 @@ pub fn body_torques(x: &State, u: &Input) -> Result<[f64; 3], ModelError> {
     check_finite("state", x.as_slice())?;
     check_finite("input", u.as_slice())?;
     let (st, ct) = pitch_trig(x[8])?;
-    let (sf, cf) = x[10].sin_cos();
+    let (sf, cf) = sin_cos(x[10]);
     Ok(body_torques_from(st, ct, sf, cf, u))
 }
 

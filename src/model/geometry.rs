@@ -7,6 +7,8 @@
 
 use nalgebra::Vector3;
 
+use super::sin_cos;
+
 /// The cable direction `r(α, β)` and its first and second partial derivatives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CableDirection {
@@ -24,8 +26,8 @@ pub struct CableDirection {
 impl CableDirection {
     /// At the angles `alpha`, `beta` moving at `alpha_d`, `beta_d`.
     pub fn new(alpha: f64, beta: f64, alpha_d: f64, beta_d: f64) -> Self {
-        let (sa, ca) = alpha.sin_cos();
-        let (sb, cb) = beta.sin_cos();
+        let (sa, ca) = sin_cos(alpha);
+        let (sb, cb) = sin_cos(beta);
         let r = Vector3::new(sa * cb, sb, -ca * cb);
         let ra = Vector3::new(ca * cb, 0.0, sa * cb);
         let rb = Vector3::new(-sa * sb, cb, ca * sb);
@@ -44,9 +46,9 @@ impl CableDirection {
 
 /// The thrust axis `R e3` (unit, inertial) at the attitude `ψ, θ, φ`.
 pub fn thrust_axis(psi: f64, theta: f64, phi: f64) -> Vector3<f64> {
-    let (sp, cp) = psi.sin_cos();
-    let (st, ct) = theta.sin_cos();
-    let (sf, cf) = phi.sin_cos();
+    let (sp, cp) = sin_cos(psi);
+    let (st, ct) = sin_cos(theta);
+    let (sf, cf) = sin_cos(phi);
     Vector3::new(cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf)
 }
 

@@ -11,6 +11,7 @@ mod linear;
 mod names;
 mod params;
 mod path;
+mod trig;
 
 pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
 pub use bound_values::BoundValues;
@@ -20,6 +21,7 @@ pub(crate) use names::names;
 pub use names::UnknownName;
 pub use params::{ModelError, Params};
 pub use path::{Channels, FieldPath, Segment};
+pub use trig::sin_cos;
 
 use nalgebra::SVector;
 

@@ -4,7 +4,7 @@ use nalgebra::{Vector3, Vector5};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use crate::model::{self, Input, ModelError, Output, Params, State, NY, OUTPUT_STATE_INDEX};
+use crate::model::{self, sin_cos, Input, ModelError, Output, Params, State, NY, OUTPUT_STATE_INDEX};
 
 /// Wind, modelled as external forces (N, inertial frame `[x y z]`): one at the quadrotor's
 /// centre, one at the payload.
@@ -323,8 +323,8 @@ impl WindProcess {
         if c_v > 0.0 || c_p > 0.0 {
             let w = Vector3::from(self.wind.velocity) * self.wind.envelope(t) + gust;
             let v = Vector3::new(x[1], x[3], x[5]);
-            let (sa, ca) = x[12].sin_cos();
-            let (sb, cb) = x[14].sin_cos();
+            let (sa, ca) = sin_cos(x[12]);
+            let (sb, cb) = sin_cos(x[14]);
             let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
             let r_b = Vector3::new(-sa * sb, cb, ca * sb);
             let v_p = v + (r_a * x[13] + r_b * x[15]) * p.cable_length;
@@ -386,8 +386,8 @@ pub fn derivative_with_forces(
         }
     }
     let (alpha, beta) = (x[12], x[14]);
-    let (sa, ca) = alpha.sin_cos();
-    let (sb, cb) = beta.sin_cos();
+    let (sa, ca) = sin_cos(alpha);
+    let (sb, cb) = sin_cos(beta);
     let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
     let r_b = Vector3::new(-sa * sb, cb, ca * sb);
     let l = p.cable_length;
@@ -415,8 +415,8 @@ pub fn derivative_with_forces(
 /// docs/model.md §2's 5×5 mass matrix of `s = [x y z α β]`, built entry by entry.
 pub(crate) fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> nalgebra::Matrix5<f64> {
     let (m, l) = (p.payload_mass, p.cable_length);
-    let (sa, ca) = alpha.sin_cos();
-    let (sb, cb) = beta.sin_cos();
+    let (sa, ca) = sin_cos(alpha);
+    let (sb, cb) = sin_cos(beta);
     let r_a = [ca * cb, 0.0, sa * cb];
     let r_b = [-sa * sb, cb, ca * sb];
     let mut mm = nalgebra::Matrix5::zeros();
@@ -523,8 +523,8 @@ pub fn derivative_with_force(
 /// because this runs four times per step; the test checks it against a dense solve.
 fn forced_acceleration(p: &Params, alpha: f64, beta: f64, force: &Vector3<f64>) -> Vector5<f64> {
     let (m, l) = (p.payload_mass, p.cable_length);
-    let (sa, ca) = alpha.sin_cos();
-    let (sb, cb) = beta.sin_cos();
+    let (sa, ca) = sin_cos(alpha);
+    let (sb, cb) = sin_cos(beta);
     let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
     let r_b = Vector3::new(-sa * sb, cb, ca * sb);
     let (a, b) = (p.total_mass(), m * l);

@@ -44,7 +44,7 @@ fn allowed_modules(layer: &str) -> Option<&'static [&'static str]> {
 const CLARABEL_WRAPPER: &str = "mpc/clarabel_qp.rs";
 
 /// Dependencies the core itself needs (the only non-optional ones).
-const CORE_DEPENDENCIES: [&str; 7] = ["nalgebra", "clarabel", "thiserror", "rayon", "rand", "rand_chacha", "rand_distr"];
+const CORE_DEPENDENCIES: [&str; 8] = ["nalgebra", "clarabel", "thiserror", "rayon", "rand", "rand_chacha", "rand_distr", "libm"];
 
 /// Whether `line` names `name` as a path root (`name::…`, `use name`), on an identifier boundary.
 fn names_crate(line: &str, name: &str) -> bool {
