@@ -379,15 +379,18 @@ impl Layout {
     }
 
     /// Largest violation of the rows by moves `du` with zero slacks (≤ 0 when all hold).
+    ///
+    /// Column by column, since `g` is stored by columns: each row still sums `−b + Σⱼ g[r, j]
+    /// du[j]` in the order of `j`, so the result is that of a row-by-row sum, bit for bit.
     pub fn max_violation(&self, du: &[f64], b: &[f64]) -> f64 {
-        let mut worst = f64::NEG_INFINITY;
-        for r in 0..self.rows.len() {
-            let mut v = -b[r];
-            for (j, x) in du.iter().enumerate() {
-                v += self.g[(r, j)] * x;
+        let (rows, stride) = (self.rows.len(), self.g.nrows());
+        let mut v: Vec<f64> = b[..rows].iter().map(|x| -x).collect();
+        for (j, x) in du.iter().enumerate() {
+            let column = &self.g.as_slice()[j * stride..j * stride + rows];
+            for (vr, g) in v.iter_mut().zip(column) {
+                *vr += g * x;
             }
-            worst = worst.max(v);
         }
-        worst
+        v.into_iter().fold(f64::NEG_INFINITY, f64::max)
     }
 }
