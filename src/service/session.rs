@@ -366,12 +366,18 @@ fn in_range(x: f64) -> bool {
 
 const IN_RANGE: &str = "a finite number with |value| <= 1e6";
 
-fn vector<const N: usize>(field: FieldPath, of: Channels, v: &[f64]) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
+/// `v` as a vector of `N`, each value in range. The field's path is built only for an error
+/// (a step checks one vector per preview row; building each path was an allocation per row).
+fn vector<const N: usize>(
+    field: impl FnOnce() -> FieldPath,
+    of: Channels,
+    v: &[f64],
+) -> Result<nalgebra::SVector<f64, N>, ServiceError> {
     if v.len() != N {
-        return Err(ServiceError::invalid(field, format!("{N} values"), format!("{} values", v.len())));
+        return Err(ServiceError::invalid(field(), format!("{N} values"), format!("{} values", v.len())));
     }
     if let Some(i) = v.iter().position(|&x| !in_range(x)) {
-        return Err(ServiceError::invalid(field.channel(of, i), IN_RANGE, v[i]));
+        return Err(ServiceError::invalid(field().channel(of, i), IN_RANGE, v[i]));
     }
     Ok(nalgebra::SVector::<f64, N>::from_column_slice(v))
 }
@@ -690,12 +696,12 @@ impl Sessions {
     pub fn step(&self, id: &str, secret: &str, input: &StepInput) -> Result<StepReply, ServiceError> {
         self.inner.activity.step();
         let s = self.get_session(id, secret)?;
-        let outputs = vector::<NY>("outputs".into(), Channels::Outputs, &input.outputs)?;
-        let state = input.state.as_deref().map(|v| vector::<NX>("state".into(), Channels::States, v)).transpose()?;
+        let outputs = vector::<NY>(|| "outputs".into(), Channels::Outputs, &input.outputs)?;
+        let state = input.state.as_deref().map(|v| vector::<NX>(|| "state".into(), Channels::States, v)).transpose()?;
         let reference = match &input.reference {
             None => CheckedReference::Session,
             Some(StepReference::Setpoint(v)) => {
-                CheckedReference::Setpoint(vector::<NY>("reference.setpoint".into(), Channels::Outputs, v)?)
+                CheckedReference::Setpoint(vector::<NY>(|| "reference.setpoint".into(), Channels::Outputs, v)?)
             }
             Some(StepReference::Preview(rows)) => {
                 let max = self.inner.limits.max_preview;
@@ -709,7 +715,7 @@ impl Sessions {
                 let rows = rows
                     .iter()
                     .enumerate()
-                    .map(|(i, r)| vector::<NY>(FieldPath::new("reference.preview").index(i), Channels::Outputs, r))
+                    .map(|(i, r)| vector::<NY>(|| FieldPath::new("reference.preview").index(i), Channels::Outputs, r))
                     .collect::<Result<_, _>>()?;
                 CheckedReference::Preview(rows)
             }
