@@ -439,7 +439,37 @@ impl ActiveSetQp {
     /// minimiser is the same either way (the QP is strictly convex); the path, and so the last
     /// bits of rounding, differ. Indices out of range, repeated, dependent on the ones before or
     /// of absent bounds are passed over. The guessed updates count as iterations.
+    ///
+    /// On an x86-64 processor with AVX2 the same code runs compiled for AVX2 (chosen at run
+    /// time, once per solve): its vector loops take four values at a time instead of two. The
+    /// answer is the same to the bit either way: every loop does the same operations in the
+    /// same order (the dot products' four accumulators are written out, and Rust never fuses a
+    /// multiply and an add), only more of them at once. The in-process step measured 0.88× with
+    /// the whole build at `x86-64-v3` (BENCHMARKS.md).
     pub fn solve_from(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize, warm: &[usize]) -> AsSolveInfo {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2, checked just above.
+            return unsafe { self.solve_from_avx2(f, b, z, max_iter, warm) };
+        }
+        self.solve_from_here(f, b, z, max_iter, warm)
+    }
+
+    /// [`solve_from`](Self::solve_from) compiled for AVX2.
+    ///
+    /// # Safety
+    ///
+    /// The processor must have AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn solve_from_avx2(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize, warm: &[usize]) -> AsSolveInfo {
+        self.solve_from_here(f, b, z, max_iter, warm)
+    }
+
+    /// The solve itself, inlined into each of its entry points (as are the steps it calls), so
+    /// that each is compiled for its entry's instruction set.
+    #[inline(always)]
+    fn solve_from_here(&mut self, f: &[f64], b: &[f64], z: &mut [f64], max_iter: usize, warm: &[usize]) -> AsSolveInfo {
         debug_assert_eq!(f.len(), self.n, "f has the wrong length");
         debug_assert_eq!(b.len(), self.m, "b has the wrong length");
         debug_assert_eq!(z.len(), self.n, "z has the wrong length");
@@ -658,6 +688,7 @@ impl ActiveSetQp {
     /// either sign (a cold solve only ever steps towards a violated constraint), so that x is
     /// the minimiser with those constraints as equalities and u their multipliers, whatever
     /// their signs. Returns the number of constraints added.
+    #[inline(always)]
     fn make_tight(&mut self, warm: &[usize]) -> usize {
         let n = self.n;
         let mut added = 0;
@@ -692,6 +723,7 @@ impl ActiveSetQp {
     /// What adding row `p` to the active set needs: d = Jᵀ n⁺ (the constraint in "≥" form has
     /// normal n⁺ = −gₚ), the primal direction J₂ d₂ into `step`, the dual direction R⁻¹ d₁ into
     /// `r`. Returns (‖d₁‖², ‖d₂‖²).
+    #[inline(always)]
     fn directions(&mut self, p: usize) -> (f64, f64) {
         let (n, q) = (self.n, self.q);
         let gp = &self.f.g_rows[p * n..(p + 1) * n];
@@ -713,6 +745,7 @@ impl ActiveSetQp {
     }
 
     /// ½‖Lᵀx‖² + fᵀx.
+    #[inline(always)]
     fn objective_at_x(&self, f: &[f64]) -> f64 {
         let n = self.n;
         let mut quad = 0.0;
@@ -729,6 +762,7 @@ impl ActiveSetQp {
     /// the nonzero columns are applied four at a time: each `s[i]` is read and written once per
     /// four columns instead of once per column. Every `s[i]` still sees the same operations in
     /// the same order as one column at a time, so the result is bit-identical.
+    #[inline(always)]
     fn compute_slacks(&mut self) {
         let m = self.m;
         self.s.copy_from_slice(&self.bn);
@@ -761,6 +795,7 @@ impl ActiveSetQp {
     }
 
     /// The inactive row with the most negative slack below its threshold, if any.
+    #[inline(always)]
     fn most_violated(&self) -> Option<usize> {
         let mut best = f64::INFINITY;
         let mut arg = None;
@@ -775,6 +810,7 @@ impl ActiveSetQp {
 
     /// Reflects d₂ onto its first entry (updating J's trailing columns alike) and appends d₁ with
     /// that entry as the new last column of R.
+    #[inline(always)]
     fn add_constraint(&mut self) {
         let (n, q) = (self.n, self.q);
         for j in (q + 1..n).rev() {
@@ -794,6 +830,7 @@ impl ActiveSetQp {
 
     /// Removes the active constraint at factorisation position `pos`, shifting the later ones
     /// (and the pending multiplier in slot q) down and restoring R's triangular shape.
+    #[inline(always)]
     fn drop_constraint(&mut self, pos: usize) {
         let n = self.n;
         let q = self.q;
@@ -1317,6 +1354,36 @@ mod tests {
                 assert_kkt(&reused, &pb.h, &f, &pb.g, &b, &z_reused);
             }
         }
+    }
+
+    #[test]
+    fn the_avx2_build_and_the_portable_one_answer_alike_to_the_bit() {
+        // `solve_from` runs the AVX2 build where the processor has it (as on the machines
+        // that test this), so the portable build is called here directly, warm and cold.
+        let mut rng = ChaCha8Rng::seed_from_u64(91);
+        let (n, m) = (17, 239);
+        let pb = random_problem(&mut rng, n, m, 30.0);
+        let mut dispatched = ActiveSetQp::new(&pb.h, &pb.g).unwrap();
+        let mut portable = ActiveSetQp::new(&pb.h, &pb.g).unwrap();
+        let (mut z_d, mut z_p) = (vec![0.0; n], vec![0.0; n]);
+        let mut warm: Vec<usize> = Vec::new();
+        let mut solved = 0;
+        for step in 0..300 {
+            let f: Vec<f64> = pb.f.iter().map(|v| v + rng.random_range(-10.0..10.0)).collect();
+            let b: Vec<f64> = pb.b.iter().map(|v| v + rng.random_range(0.0..0.3)).collect();
+            let guess = if step % 3 == 0 { Vec::new() } else { warm.clone() };
+            let a = dispatched.solve_from(&f, &b, &mut z_d, MAX_ITER, &guess);
+            let c = portable.solve_from_here(&f, &b, &mut z_p, MAX_ITER, &guess);
+            assert_eq!(a, c, "step {step}");
+            let bits = |z: &[f64]| z.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&z_d), bits(&z_p), "step {step}");
+            assert_eq!(dispatched.active_set(), portable.active_set(), "step {step}");
+            let mult = |q: &ActiveSetQp| q.multipliers().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(mult(&dispatched), mult(&portable), "step {step}");
+            solved += usize::from(a.status == AsStatus::Solved && a.iterations > 0);
+            warm = dispatched.active_set().to_vec();
+        }
+        assert!(solved > 100, "only {solved} of 300 solves had an active constraint");
     }
 
     #[test]
