@@ -236,9 +236,9 @@ struct Design {
 /// there is no process-wide cache. [`DesignCache::new`] holds designs weakly: a design goes
 /// when its last controller does, which suits sessions that live side by side.
 /// [`DesignCache::keeping`] also keeps the most recently used designs alive with no controller
-/// on them, which suits a sweep, whose missions come one after another on each worker (held
-/// weakly only, each mission would build its design afresh: about a tenth of a paper mission's
-/// CPU). The lock is held only to look up or insert, never to build.
+/// on them, up to a budget of bytes, which suits a sweep, whose missions come one after another
+/// on each worker (held weakly only, each mission would build its design afresh: about a tenth
+/// of a paper mission's CPU). The lock is held only to look up or insert, never to build.
 #[derive(Debug, Clone, Default)]
 pub struct DesignCache {
     designs: Arc<Mutex<Designs>>,
@@ -248,14 +248,15 @@ pub struct DesignCache {
 #[derive(Default)]
 struct Designs {
     alive: Vec<Weak<Design>>,
-    /// Most recently used last; at most `keep` long.
-    kept: Vec<Arc<Design>>,
-    keep: usize,
+    /// Most recently used last, with their [`Settings::design_bytes`]; at most `budget` bytes
+    /// in all.
+    kept: Vec<(Arc<Design>, usize)>,
+    budget: usize,
 }
 
 impl std::fmt::Debug for Designs {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Designs").field("alive", &self.alive.len()).field("kept", &self.kept.len()).field("keep", &self.keep).finish()
+        f.debug_struct("Designs").field("alive", &self.alive.len()).field("kept", &self.kept.len()).field("budget", &self.budget).finish()
     }
 }
 
@@ -267,15 +268,18 @@ impl Designs {
         Some(found)
     }
 
+    /// Makes `design` the most recently used kept one, then lets the least recently used go
+    /// until the kept ones fit the budget (a design larger than the whole budget is not kept).
     fn keep_recent(&mut self, design: &Arc<Design>) {
-        if self.keep == 0 {
+        if self.budget == 0 {
             return;
         }
-        self.kept.retain(|d| !Arc::ptr_eq(d, design));
-        if self.kept.len() == self.keep {
-            self.kept.remove(0);
+        self.kept.retain(|(d, _)| !Arc::ptr_eq(d, design));
+        self.kept.push((Arc::clone(design), design.settings.design_bytes()));
+        let mut total: usize = self.kept.iter().map(|(_, bytes)| bytes).sum();
+        while total > self.budget {
+            total -= self.kept.remove(0).1;
         }
-        self.kept.push(Arc::clone(design));
     }
 }
 
@@ -285,11 +289,12 @@ impl DesignCache {
         Self::default()
     }
 
-    /// An empty cache that also keeps the `keep` most recently used designs alive while no
-    /// controller is on them (for a sweep: a few designs, each reused by many missions in
-    /// turn). Designs beyond those are held weakly, as by [`DesignCache::new`].
-    pub fn keeping(keep: usize) -> Self {
-        Self { designs: Arc::new(Mutex::new(Designs { keep, ..Designs::default() })) }
+    /// An empty cache that also keeps the most recently used designs alive while no
+    /// controller is on them, as many as fit in `budget` bytes by [`Settings::design_bytes`]
+    /// (for a sweep: a few designs, each reused by many missions in turn). Designs beyond
+    /// those are held weakly, as by [`DesignCache::new`].
+    pub fn keeping(budget: usize) -> Self {
+        Self { designs: Arc::new(Mutex::new(Designs { budget, ..Designs::default() })) }
     }
 
     /// A controller for `settings`, on the cached design when one with equal settings is alive

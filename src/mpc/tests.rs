@@ -517,12 +517,15 @@ fn a_design_cache_shares_equal_settings_and_lets_designs_go_with_their_controlle
 
 #[test]
 fn a_keeping_cache_keeps_its_recent_designs_with_no_controller_on_them_and_lets_older_ones_go() {
-    let cache = DesignCache::keeping(2);
     let tuned = Settings::tuned();
     let mut twelve = Settings::tuned();
     twelve.ny = 12;
     let mut eleven = Settings::tuned();
     eleven.ny = 11;
+    let bytes = |s: &Settings| s.design_bytes();
+    assert!(bytes(&eleven) < bytes(&twelve) && bytes(&twelve) < bytes(&tuned));
+    // Room for tuned and twelve together, so for any two of the three but not all three.
+    let cache = DesignCache::keeping(bytes(&tuned) + bytes(&twelve));
     // Missions one after another: the controller is gone before the next is built.
     drop(cache.controller(tuned.clone()).unwrap());
     assert_eq!(cache.len(), 1, "kept with no controller on it");
@@ -533,8 +536,8 @@ fn a_keeping_cache_keeps_its_recent_designs_with_no_controller_on_them_and_lets_
     drop(cache.controller(twelve.clone()).unwrap());
     assert_eq!(cache.len(), 2);
     // A third design pushes out the least recently used one (tuned) ...
-    drop(cache.controller(eleven).unwrap());
-    assert_eq!(cache.len(), 2, "at most `keep` designs outlive their controllers");
+    drop(cache.controller(eleven.clone()).unwrap());
+    assert_eq!(cache.len(), 2, "only what fits the budget outlives its controllers");
     // ... unless a controller still holds it: then it stays, weakly, as in `new`.
     let held = cache.controller(twelve).unwrap();
     drop(cache.controller(tuned.clone()).unwrap());
@@ -543,7 +546,13 @@ fn a_keeping_cache_keeps_its_recent_designs_with_no_controller_on_them_and_lets_
     assert_eq!(cache.len(), 2);
     // Shared or built afresh, a controller steps alike.
     let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(Output::zeros()), bounds: None };
-    assert_eq!(cache.controller(tuned.clone()).unwrap().step(&m).unwrap().u, Controller::new(tuned).unwrap().step(&m).unwrap().u);
+    assert_eq!(cache.controller(tuned.clone()).unwrap().step(&m).unwrap().u, Controller::new(tuned.clone()).unwrap().step(&m).unwrap().u);
+    // A design larger than the whole budget is held weakly only.
+    let small = DesignCache::keeping(bytes(&tuned) - 1);
+    drop(small.controller(tuned.clone()).unwrap());
+    assert!(small.is_empty());
+    drop(small.controller(eleven).unwrap());
+    assert_eq!(small.len(), 1);
 }
 
 #[test]

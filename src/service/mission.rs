@@ -142,14 +142,17 @@ pub fn run_sweep(
     run_sweep_on(specs, progress, &sweep_designs(), &|r| r)
 }
 
-/// How many designs a sweep keeps alive between its missions ([`DesignCache::keeping`]): a
-/// grid over a few controller settings reuses each; a design is a few hundred KiB.
-pub const SWEEP_DESIGNS_KEPT: usize = 16;
+/// Bytes of designs a sweep keeps alive between its missions ([`DesignCache::keeping`]): a
+/// grid over a few controller settings reuses each. The default design is well under 1 MiB, so
+/// this keeps dozens of those, or one of the largest a server accepts
+/// ([`DEFAULT_MAX_DESIGN_BYTES`](super::session::DEFAULT_MAX_DESIGN_BYTES)).
+pub const SWEEP_DESIGN_BUDGET: usize = 64 << 20;
 
-/// The design cache for one sweep: it keeps the [`SWEEP_DESIGNS_KEPT`] most recently used
-/// designs, so the missions that follow one another on a worker build each design once.
+/// The design cache for one sweep: it keeps the most recently used designs, up to
+/// [`SWEEP_DESIGN_BUDGET`] bytes, so the missions that follow one another on a worker build
+/// each design once.
 pub fn sweep_designs() -> DesignCache {
-    DesignCache::keeping(SWEEP_DESIGNS_KEPT)
+    DesignCache::keeping(SWEEP_DESIGN_BUDGET)
 }
 
 /// [`run_sweep`] keeping what `keep` says of each result as its mission finishes, with the
@@ -204,6 +207,20 @@ pub(crate) fn run_sweep_on(
 mod tests {
     use super::*;
     use crate::mpc::EstimatorKind;
+
+    #[test]
+    fn a_sweep_keeps_dozens_of_default_designs_or_one_of_the_largest_a_server_accepts() {
+        let default = Settings::tuned().design_bytes();
+        assert!(SWEEP_DESIGN_BUDGET / default >= 32, "{default} bytes a design");
+        assert!(default < 1 << 20, "the docs call it well under 1 MiB: {default} bytes");
+        assert!(SWEEP_DESIGN_BUDGET >= crate::service::session::DEFAULT_MAX_DESIGN_BYTES);
+        // Missions in turn on one thread build their design once.
+        let designs = sweep_designs();
+        for _ in 0..3 {
+            drop(designs.controller(Settings::tuned()).unwrap());
+            assert_eq!(designs.len(), 1);
+        }
+    }
 
     fn short(mut spec: MissionSpec) -> MissionSpec {
         spec.mission.duration = 1.0;

@@ -12,7 +12,7 @@ mod suite;
 
 pub use error::ServiceError;
 pub use jobs::{Activity, Keep, SweepJobs, SweepStatus, WorkLimits, DEFAULT_MAX_RESULT_BYTES, STEPPING_WINDOW};
-pub use mission::{run_compare, run_mission, run_sweep, run_sweep_kept, sweep_designs, MissionSpec, COMPARED, SWEEP_DESIGNS_KEPT};
+pub use mission::{run_compare, run_mission, run_sweep, run_sweep_kept, sweep_designs, MissionSpec, COMPARED, SWEEP_DESIGN_BUDGET};
 pub use store::{Durability, Quarantined, Store, StoreError, StoreOptions, CHECKPOINT_INTERVAL};
 pub use suite::{
     lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
