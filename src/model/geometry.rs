@@ -29,8 +29,7 @@ impl CableDirection {
         let (sa, ca) = sin_cos(alpha);
         let (sb, cb) = sin_cos(beta);
         let r = Vector3::new(sa * cb, sb, -ca * cb);
-        let ra = Vector3::new(ca * cb, 0.0, sa * cb);
-        let rb = Vector3::new(-sa * sb, cb, ca * sb);
+        let (ra, rb) = partials(sa, ca, sb, cb);
         let raa = Vector3::new(-sa * cb, 0.0, ca * cb);
         let rab = Vector3::new(-ca * sb, 0.0, -sa * sb);
         let rbb = Vector3::new(-sa * cb, -sb, ca * cb);
@@ -42,6 +41,19 @@ impl CableDirection {
     pub fn rate(&self, alpha_d: f64, beta_d: f64) -> Vector3<f64> {
         self.ra * alpha_d + self.rb * beta_d
     }
+}
+
+/// `∂r/∂α` and `∂r/∂β` at `alpha`, `beta`: the part of [`CableDirection`] that the external
+/// forces' terms need (a force `F` on the payload enters the swing equations as `l r_α·F`,
+/// `l r_β·F`), without the direction and the curvature. `cos β` is the second entry of `∂r/∂β`.
+pub fn cable_partials(alpha: f64, beta: f64) -> (Vector3<f64>, Vector3<f64>) {
+    let (sa, ca) = sin_cos(alpha);
+    let (sb, cb) = sin_cos(beta);
+    partials(sa, ca, sb, cb)
+}
+
+fn partials(sa: f64, ca: f64, sb: f64, cb: f64) -> (Vector3<f64>, Vector3<f64>) {
+    (Vector3::new(ca * cb, 0.0, sa * cb), Vector3::new(-sa * sb, cb, ca * sb))
 }
 
 /// The thrust axis `R e3` (unit, inertial) at the attitude `ψ, θ, φ`.

@@ -15,7 +15,7 @@ mod trig;
 
 pub use dynamics::{body_torques, derivative, energy, output, rk4_step, rk4_step_from};
 pub use bound_values::BoundValues;
-pub use geometry::{thrust_axis, CableDirection};
+pub use geometry::{cable_partials, thrust_axis, CableDirection};
 pub use linear::{discretize_zoh, linearize, Coefficients, LinearModel};
 pub(crate) use names::names;
 pub use names::UnknownName;

@@ -4,7 +4,7 @@ use nalgebra::{Vector3, Vector5};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use crate::model::{self, sin_cos, Input, ModelError, Output, Params, State, NY, OUTPUT_STATE_INDEX};
+use crate::model::{self, cable_partials, Input, ModelError, Output, Params, State, NY, OUTPUT_STATE_INDEX};
 
 /// Wind, modelled as external forces (N, inertial frame `[x y z]`): one at the quadrotor's
 /// centre, one at the payload.
@@ -323,10 +323,7 @@ impl WindProcess {
         if c_v > 0.0 || c_p > 0.0 {
             let w = Vector3::from(self.wind.velocity) * self.wind.envelope(t) + gust;
             let v = Vector3::new(x[1], x[3], x[5]);
-            let (sa, ca) = sin_cos(x[12]);
-            let (sb, cb) = sin_cos(x[14]);
-            let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
-            let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+            let (r_a, r_b) = cable_partials(x[12], x[14]);
             let v_p = v + (r_a * x[13] + r_b * x[15]) * p.cable_length;
             f.vehicle += (w - v) * c_v;
             f.payload += (w - v_p) * c_p;
@@ -385,11 +382,7 @@ pub fn derivative_with_forces(
             });
         }
     }
-    let (alpha, beta) = (x[12], x[14]);
-    let (sa, ca) = sin_cos(alpha);
-    let (sb, cb) = sin_cos(beta);
-    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
-    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+    let (r_a, r_b) = cable_partials(x[12], x[14]);
     let l = p.cable_length;
     let q = Vector5::new(
         f.payload[0],
@@ -398,7 +391,7 @@ pub fn derivative_with_forces(
         l * r_a.dot(&f.payload),
         l * r_b.dot(&f.payload),
     );
-    let accel = mass_matrix(p, alpha, beta)
+    let accel = mass_matrix(p, &r_a, &r_b)
         .cholesky()
         .ok_or(ModelError::NonFinite {
             what: "payload mass matrix",
@@ -412,13 +405,11 @@ pub fn derivative_with_forces(
     Ok(dx)
 }
 
-/// docs/model.md §2's 5×5 mass matrix of `s = [x y z α β]`, built entry by entry.
-pub(crate) fn mass_matrix(p: &Params, alpha: f64, beta: f64) -> nalgebra::Matrix5<f64> {
+/// docs/model.md §2's 5×5 mass matrix of `s = [x y z α β]`, built entry by entry from the
+/// cable's partials ([`cable_partials`]) at the swing angles.
+pub(crate) fn mass_matrix(p: &Params, r_a: &Vector3<f64>, r_b: &Vector3<f64>) -> nalgebra::Matrix5<f64> {
     let (m, l) = (p.payload_mass, p.cable_length);
-    let (sa, ca) = sin_cos(alpha);
-    let (sb, cb) = sin_cos(beta);
-    let r_a = [ca * cb, 0.0, sa * cb];
-    let r_b = [-sa * sb, cb, ca * sb];
+    let cb = r_b[1];
     let mut mm = nalgebra::Matrix5::zeros();
     for i in 0..3 {
         mm[(i, i)] = p.total_mass();
@@ -523,10 +514,8 @@ pub fn derivative_with_force(
 /// because this runs four times per step; the test checks it against a dense solve.
 fn forced_acceleration(p: &Params, alpha: f64, beta: f64, force: &Vector3<f64>) -> Vector5<f64> {
     let (m, l) = (p.payload_mass, p.cable_length);
-    let (sa, ca) = sin_cos(alpha);
-    let (sb, cb) = sin_cos(beta);
-    let r_a = Vector3::new(ca * cb, 0.0, sa * cb);
-    let r_b = Vector3::new(-sa * sb, cb, ca * sb);
+    let (r_a, r_b) = cable_partials(alpha, beta);
+    let cb = r_b[1];
     let (a, b) = (p.total_mass(), m * l);
     let c = m * l * l * cb * cb + p.ip;
     let e = m * l * l + p.ip;
@@ -581,7 +570,8 @@ mod tests {
         for (alpha, beta) in [(0.0, 0.0), (0.3, -0.4), (-1.2, 0.9), (2.5, 1.5), (0.7, std::f64::consts::FRAC_PI_2)] {
             for mass in [0.03, 0.5] {
                 p.payload_mass = mass;
-                let mm = mass_matrix(&p, alpha, beta);
+                let (r_a, r_b) = cable_partials(alpha, beta);
+                let mm = mass_matrix(&p, &r_a, &r_b);
                 let dense = mm.cholesky().expect("SPD").solve(&Vector5::new(f[0], f[1], f[2], 0.0, 0.0));
                 let closed = forced_acceleration(&p, alpha, beta, &f);
                 assert!((dense - closed).norm() < 1e-9 * dense.norm(), "α={alpha} β={beta}: {dense} vs {closed}");
