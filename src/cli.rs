@@ -309,22 +309,32 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
     use payload_mpc::mpc::EstimatorKind;
     use payload_mpc::service::{lag_margin, robustness_cases, run_suite, Grid};
 
+    // The controller object, each estimator set in it and the whole read as a mission's
+    // controller is: the preset's links (the assumed lag goes with the Kalman filter) apply.
     let base = match &args.controller {
-        None => payload_mpc::mpc::Settings::tuned(),
+        None => serde_json::Map::new(),
         Some(file) => {
             let text = read_input(Some(file), "the controller")?;
             let value: serde_json::Value = serde_json::from_str(&text)
                 .map_err(|e| Failure::Input(format!("{file}: not JSON: {e}")))?;
-            let Some(controller) = value.get("controller") else {
-                return Err(Failure::Input(format!(
-                    "{file}: expected an object with a `controller` object"
-                )));
-            };
-            let doc = serde_json::json!({ "controller": controller }).to_string();
-            doc::parse_mission(&doc)
-                .map_err(|e| Failure::Input(one_line(&e.to_string())))?
-                .controller
+            match value.get("controller") {
+                Some(serde_json::Value::Object(controller)) => controller.clone(),
+                _ => {
+                    return Err(Failure::Input(format!(
+                        "{file}: expected an object with a `controller` object"
+                    )))
+                }
+            }
         }
+    };
+    let controller_with = |estimator: EstimatorKind| {
+        let mut controller = base.clone();
+        controller.insert("estimator".into(), estimator.name().into());
+        let doc = serde_json::json!({ "controller": controller }).to_string();
+        doc::parse_mission(&doc).map(|spec| spec.controller).map_err(|e| {
+            let place = args.controller.as_deref().unwrap_or("the default controller");
+            Failure::Input(format!("{place}: {}", one_line(&e.to_string())))
+        })
     };
     let estimators = if args.estimator.is_empty() {
         vec![SuiteEstimator::Kalman, SuiteEstimator::FullState]
@@ -337,12 +347,11 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
     let mut json = Vec::new();
     let mut failed = 0usize;
     for e in estimators {
-        let mut settings = base.clone();
-        settings.estimator = match e {
+        let settings = controller_with(match e {
             SuiteEstimator::Kalman => EstimatorKind::Kalman,
             SuiteEstimator::FullState => EstimatorKind::FullState,
             SuiteEstimator::IndependentModel => EstimatorKind::IndependentModel,
-        };
+        })?;
         let name = settings.estimator.name();
         let total = cases.len();
         let report = |done: usize, total: usize| {

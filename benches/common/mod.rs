@@ -20,8 +20,8 @@ use nalgebra::DMatrix;
 
 use payload_mpc::model::{self, Input, Output, State};
 use payload_mpc::mpc::{
-    Controller, ControllerKind, ControllerPolicy, EstimatorKind, Measurement, QpSnapshot, ReferenceInput, Settings,
-    SolvePath, SolverKind,
+    Controller, ControllerKind, ControllerPolicy, EstimatorKind, Measurement, Preset, QpSnapshot, ReferenceInput,
+    Settings, SolvePath, SolverKind,
 };
 use payload_mpc::sim::{self, Action, Mission, Observation, Policy, StepInfo};
 
@@ -29,12 +29,10 @@ use payload_mpc::sim::{self, Action, Mission, Observation, Policy, StepInfo};
 // Fixtures
 // ---------------------------------------------------------------------------------------------
 
-/// The tuned preset (ny = 15, swing bounds tightened 5 %) with the full-state estimator.
+/// The tuned preset (ny = 15, swing bounds tightened 5 %) with the full-state estimator, built
+/// as a session gets it (the preset's assumed lag goes with the Kalman filter only).
 pub fn tuned_full_state(solver: SolverKind) -> Settings {
-    let mut s = Settings::tuned();
-    s.estimator = EstimatorKind::FullState;
-    s.solver = solver;
-    s
+    Settings::builder(Preset::Tuned).estimator(EstimatorKind::FullState).solver(solver).build().expect("valid settings")
 }
 
 pub fn controller(solver: SolverKind) -> Controller {

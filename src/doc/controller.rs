@@ -50,8 +50,12 @@ pub struct ControllerDoc {
     #[serde(default, with = "named")]
     pub kind: Option<ControllerKind>,
     /// First-order lag τ (s) of each actuator `[u1 τψ τθ τφ]` that the controller models, 4
-    /// numbers in [0, 10]. Default `[0, 0, 0, 0]`. Set it to the plant's `actuator_lag` when
-    /// the rotors are known to lag.
+    /// numbers in [0, 10]. Default: `[0.01, 0.01, 0.01, 0.01]` with the offset-free Kalman
+    /// filter of the `tuned` preset (an assumed lag, for rotors that lag by an amount nobody
+    /// said), `[0, 0, 0, 0]` with any other estimator and in the `paper` preset. Set it to the
+    /// plant's `actuator_lag` when the rotors are known to lag, and to zeros when they act at
+    /// once. A value given is kept whatever the estimator: switching a printed default document
+    /// to `"full-state"`, set it to zeros as well.
     pub actuator_lag: Option<Vec<f64>>,
     /// State source: `"independent-model"`, `"full-state"` or `"kalman"`. Default `"kalman"`
     /// (`"independent-model"` in the paper preset).

@@ -8,7 +8,11 @@
 //! - the preset's input bounds follow the model parameters (a heavier payload needs more
 //!   thrust headroom), unless the input bounds are set;
 //! - a bounds change replaces only the sides it gives ([`BoundsPatch`]);
-//! - scenario factors of 1 and 1 are the nominal model itself: no second model.
+//! - scenario factors of 1 and 1 are the nominal model itself: no second model;
+//! - the preset's assumed rotor lag ([`DEFAULT_ASSUMED_LAG`]) goes with the offset-free Kalman
+//!   filter: with another estimator it is dropped, unless the lag is set.
+//!
+//! [`DEFAULT_ASSUMED_LAG`]: super::DEFAULT_ASSUMED_LAG
 
 use crate::model::{names, Coefficients, Params, NU, NX, NY};
 
@@ -85,6 +89,7 @@ pub struct SettingsBuilder {
     settings: Settings,
     inputs_given: bool,
     ts_given: bool,
+    lag_given: bool,
     /// The side each constraint kind's last patch gave (outputs, states, inputs, rates).
     sides: [&'static str; 4],
 }
@@ -105,7 +110,7 @@ impl Settings {
 impl SettingsBuilder {
     /// Starts from `preset`.
     pub fn new(preset: Preset) -> Self {
-        Self { settings: preset.into(), inputs_given: false, ts_given: false, sides: ["lower"; 4] }
+        Self { settings: preset.into(), inputs_given: false, ts_given: false, lag_given: false, sides: ["lower"; 4] }
     }
 
     /// The controller's model parameters. Unless the input bounds are set, they become the
@@ -182,9 +187,10 @@ impl SettingsBuilder {
         self
     }
 
-    /// Modelled actuator lag time constants (s).
+    /// Modelled actuator lag time constants (s); once set, kept whatever the estimator.
     pub fn actuator_lag(mut self, lag: [f64; NU]) -> Self {
         self.settings.actuator_lag = lag;
+        self.lag_given = true;
         self
     }
 
@@ -259,6 +265,9 @@ impl SettingsBuilder {
         if self.settings.kind == ControllerKind::Nonlinear && !self.ts_given {
             self.settings.ts = super::nonlinear::DEFAULT_TS;
         }
+        if !self.lag_given && !self.settings.offset_free() {
+            self.settings.actuator_lag = [0.0; NU];
+        }
         self.settings.validate_naming(self.sides)?;
         Ok(self.settings)
     }
@@ -308,6 +317,25 @@ mod tests {
             .build()
             .unwrap_err();
         assert_eq!(e.field(), "constraints.outputs.lower.alpha");
+    }
+
+    #[test]
+    fn the_assumed_lag_goes_with_the_offset_free_filter_unless_set() {
+        let lag = [super::super::DEFAULT_ASSUMED_LAG; NU];
+        assert_eq!(Settings::tuned().actuator_lag, lag);
+        assert_eq!(Settings::paper().actuator_lag, [0.0; NU], "the paper's rotors act at once");
+        for e in [EstimatorKind::FullState, EstimatorKind::IndependentModel] {
+            let s = Settings::builder(Preset::Tuned).estimator(e).build().unwrap();
+            assert_eq!(s.actuator_lag, [0.0; NU], "{e:?}");
+            let s = Settings::builder(Preset::Tuned).actuator_lag(lag).estimator(e).build().unwrap();
+            assert_eq!(s.actuator_lag, lag, "{e:?}: a lag that was set is kept");
+        }
+        let s = Settings::builder(Preset::Tuned).kalman(|k| k.disturbance_states = false).build().unwrap();
+        assert_eq!(s.actuator_lag, [0.0; NU], "a Kalman filter that is not offset-free");
+        let s = Settings::builder(Preset::Tuned).estimator(EstimatorKind::Kalman).build().unwrap();
+        assert_eq!(s.actuator_lag, lag);
+        let s = Settings::builder(Preset::Paper).estimator(EstimatorKind::Kalman).build().unwrap();
+        assert_eq!(s.actuator_lag, [0.0; NU], "the paper preset assumes none");
     }
 
     #[test]

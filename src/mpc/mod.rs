@@ -19,7 +19,7 @@ pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
-    Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_SCENARIO, MAX_HORIZON, SCENARIO_FACTORS,
+    Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_ASSUMED_LAG, DEFAULT_SCENARIO, MAX_HORIZON, SCENARIO_FACTORS,
 };
 
 #[cfg(test)]

@@ -335,6 +335,16 @@ pub struct Scenario {
 /// the unmodelled-lag margin (docs/robustness.md).
 pub const DEFAULT_SCENARIO: Scenario = Scenario { cable_length: 1.4, payload_mass: 1.0 };
 
+/// The rotor lag τ (s, on every input) the `tuned` preset assumes, whether or not the plant
+/// has it. A dead-beat attitude loop has little phase to spare against a lag it does not
+/// know; assuming 10 ms keeps the lag-free plant's grid (84 of 89 cases, as with none) and
+/// widens the unmodelled-lag margin from 25 to 40 ms (docs/robustness.md, "Rotor lag"). It
+/// goes with the offset-free Kalman filter only: full-state feedback, whose estimate follows
+/// every sample, is made worse by a lag the plant does not have (38 → 10 of 89), so
+/// [`SettingsBuilder::build`](super::SettingsBuilder::build) drops it for other estimators
+/// unless the lag was set.
+pub const DEFAULT_ASSUMED_LAG: f64 = 0.01;
+
 /// The output channels a scenario's rows bound: the swing angles α, β.
 pub const SWING_CHANNELS: std::ops::Range<usize> = 6..8;
 
@@ -386,7 +396,8 @@ pub struct Settings {
     /// offset-free estimator; `None`: the nominal model alone).
     pub scenario: Option<Scenario>,
     /// First-order lag time constant τ (s) of each actuator `[u1 τψ τθ τφ]` that the
-    /// controller models, ≥ 0 (0 = the input acts at once, the default). With a lag the
+    /// controller models, ≥ 0 (0 = the input acts at once, the paper's;
+    /// [`DEFAULT_ASSUMED_LAG`] on every input in the `tuned` preset). With a lag the
     /// prediction model carries the four actuator states, and the Kalman filter's nonlinear
     /// prediction drives the model through the same lag (the linear one ignores it).
     pub actuator_lag: [f64; NU],
@@ -444,8 +455,10 @@ impl Settings {
     /// by 5 % inside the controller, the soft-constraint priority of [`SoftPenalty`], and in
     /// place of the independent model a Kalman filter that predicts with the nonlinear model
     /// and estimates constant generalized forces: the swing stays within the paper's bounds
-    /// on the nonlinear plant from outputs alone, offset-free under steady forces
-    /// (docs/robustness.md).
+    /// on the nonlinear plant from outputs alone, offset-free under steady forces, and
+    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors that lag by up to 40 ms
+    /// keep it too (docs/robustness.md). Setting `estimator` on the struct keeps that lag;
+    /// the builder drops it for estimators other than the offset-free Kalman filter.
     pub fn tuned() -> Self {
         let mut s = Self::paper();
         s.ny = 15;
@@ -454,7 +467,14 @@ impl Settings {
         s.tightening[7] = 0.05;
         s.penalty = SoftPenalty::default();
         s.scenario = Some(DEFAULT_SCENARIO);
+        s.actuator_lag = [DEFAULT_ASSUMED_LAG; NU];
         s
+    }
+
+    /// Whether the estimator is the offset-free one (Kalman with disturbance states), which
+    /// the default scenario and the default assumed lag go with.
+    pub fn offset_free(&self) -> bool {
+        self.estimator == EstimatorKind::Kalman && self.kalman.disturbance_states
     }
 
     /// The scenario the design will build rows for: the setting, where it applies. It needs the
@@ -462,7 +482,7 @@ impl Settings {
     /// disturbance states), since it predicts around the disturbance steady state; a scenario
     /// equal to the nominal model would only repeat rows (a degenerate QP).
     pub fn active_scenario(&self) -> Option<Scenario> {
-        let offset_free = self.estimator == EstimatorKind::Kalman && self.kalman.disturbance_states;
+        let offset_free = self.offset_free();
         let b = &self.constraints.outputs;
         let swing_bounded = SWING_CHANNELS.clone().any(|c| b.lower[c].is_finite() || b.upper[c].is_finite());
         self.scenario.filter(|sc| {

@@ -1615,7 +1615,9 @@ mod tests {
     }
 
     /// The exact bytes of one config, one state and one reply record (each sealed under its
-    /// table and key): their length and SHA-256. Every value is a literal, so the bytes depend only on the
+    /// table and key): their length and SHA-256. Every value is a literal or pinned here (the
+    /// config is the default one with the assumed lag of the preset before it had one, so that
+    /// a change of default values does not read as a change of layout), so the bytes depend only on the
     /// record layout (postcard, the field order and types of the records, `Settings`,
     /// `ControllerState` and `StepReply`) and on the tag scheme.
     ///
@@ -1624,7 +1626,9 @@ mod tests {
     /// length and digest here.
     #[test]
     fn the_record_layout_is_format_5() {
-        let config = ConfigRecord::new([7; 32], &SessionConfig::default());
+        let mut pinned = SessionConfig::default();
+        pinned.settings.actuator_lag = [0.0; crate::model::NU];
+        let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));

@@ -1,6 +1,6 @@
 //! Closed-loop acceptance on the nonlinear plant: the paper scenario, each estimator, baselines, steady forces, rotor lag.
 
-use payload_mpc::mpc::{Controller, ControllerKind, ControllerPolicy, EstimatorKind, Settings};
+use payload_mpc::mpc::{Controller, ControllerKind, ControllerPolicy, EstimatorKind, Preset, Settings};
 use payload_mpc::sim::{run, Mission, MissionResult, Wind};
 
 const ALPHA_MAX: f64 = 0.1047;
@@ -11,10 +11,10 @@ fn fly(settings: Settings, mission: &Mission) -> MissionResult {
     run(mission, &mut policy).expect("valid mission")
 }
 
+/// The tuned preset with `estimator`, as a mission document or a session gets it: through the
+/// builder, so the preset's assumed rotor lag stays with the offset-free Kalman filter only.
 fn tuned(estimator: EstimatorKind) -> Settings {
-    let mut s = Settings::tuned();
-    s.estimator = estimator;
-    s
+    Settings::builder(Preset::Tuned).estimator(estimator).build().expect("valid settings")
 }
 
 fn failures(r: &MissionResult) -> usize {
@@ -169,9 +169,30 @@ fn a_cable_longer_than_the_model_keeps_the_swing_within_1_1x_the_bounds_by_the_s
 }
 
 #[test]
+fn the_default_assumes_enough_lag_to_keep_30_ms_rotors_near_the_bounds() {
+    // Rotors lagging 30 ms that the controller is not told of: the default, which assumes
+    // 10 ms, keeps the swing within 1.1× the bounds (1.09× measured); the same controller on
+    // instant rotors (no assumed lag) lets it reach 1.8×.
+    let mut mission = Mission::paper();
+    mission.actuator_lag = [0.03; 4];
+    let worst = |s: Settings| {
+        let r = fly(s, &mission);
+        assert!(r.termination.is_completed(), "{:?}", r.termination);
+        (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX)
+    };
+    let assumed = worst(Settings::tuned());
+    assert!(assumed <= 1.1, "with the assumed lag: {assumed:.3}× the bounds");
+    let mut instant = Settings::tuned();
+    instant.actuator_lag = [0.0; 4];
+    let instant = worst(instant);
+    assert!(instant > 1.5, "on instant rotors: {instant:.3}× the bounds");
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.05; 4];
+    // Told nothing of it, the default (which assumes 10 ms) loses the vehicle.
     let unmodelled = fly(Settings::tuned(), &mission);
     assert!(
         !unmodelled.termination.is_completed(),

@@ -1,11 +1,11 @@
 //! The robustness suite's short grid: what the default controller holds, and that the suite's checks catch what it does not.
 
-use payload_mpc::mpc::{EstimatorKind, Settings};
+use payload_mpc::mpc::{EstimatorKind, Preset, Settings};
 use payload_mpc::service::{robustness_cases, run_suite, CaseResult, Grid};
 
 fn quick(estimator: EstimatorKind) -> Vec<CaseResult> {
-    let mut s = Settings::tuned();
-    s.estimator = estimator;
+    // Through the builder, as the suite's command does: the assumed lag goes with Kalman only.
+    let s = Settings::builder(Preset::Tuned).estimator(estimator).build().expect("valid settings");
     run_suite(&robustness_cases(Grid::Quick), &s, None)
 }
 
