@@ -5,7 +5,7 @@
 //! origin with reference (1, 2, 3) (the thrust bound binds: dense dual active set), the per-step
 //! average over a replayed paper mission, and the unconstrained MPC law; the default Kalman
 //! controller along the same mission, against the linear filter (the previous default) as the
-//! baseline.
+//! baseline, and the default on instant rotors (what its assumed lag costs).
 //!
 //! Before timing, the setup prints the shared summary (`common`): QP size, which solve path each
 //! step of a paper mission takes, per-path step times, and the agreement of the controller's
@@ -49,22 +49,23 @@ fn bench_step(cr: &mut Criterion) {
     // along the same mission, and the linear filter without disturbance states (the previous
     // default) as the in-process baseline of what the nonlinear prediction costs.
     // The default without its swing scenario is the in-process baseline of what the scenario's
-    // 60 extra QP rows cost.
-    for (name, prediction, disturbance_states, scenario) in [
-        (
-            "kalman_default_mission_avg",
-            KalmanPrediction::Nonlinear,
-            true,
-            true,
-        ),
-        ("kalman_no_scenario_mission_avg", KalmanPrediction::Nonlinear, true, false),
-        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false, true),
+    // 60 extra QP rows cost, and the default on instant rotors that of what its assumed lag
+    // (four more model states) costs.
+    for (name, prediction, disturbance_states, scenario, lag) in [
+        ("kalman_default_mission_avg", KalmanPrediction::Nonlinear, true, true, true),
+        ("kalman_instant_mission_avg", KalmanPrediction::Nonlinear, true, true, false),
+        ("kalman_no_scenario_mission_avg", KalmanPrediction::Nonlinear, true, false, true),
+        // Without disturbance states the builder drops the assumed lag, and so does this.
+        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false, true, false),
     ] {
         let mut s = Settings::tuned();
         s.kalman.prediction = prediction;
         s.kalman.disturbance_states = disturbance_states;
         if !scenario {
             s.scenario = None;
+        }
+        if !lag {
+            s.actuator_lag = [0.0; 4];
         }
         let mut c = Controller::new(s).expect("valid settings");
         g.bench_function(name, |b| bench_mission_replay(b, &mut c, &f.mission));
