@@ -227,7 +227,10 @@ pub struct KalmanSettings {
     pub process: f64,
     /// Small identity added to the process noise so every state is excited.
     pub identity: f64,
-    /// Measurement noise variance floor on every output.
+    /// Measurement noise variance floor on every output: what the model misses, added to
+    /// every stated sensor variance. Default 5e-5 (about 7 mm and 7 mrad); a floor this high
+    /// keeps the filter from chasing each sample, which is the phase a lag or a mismatched
+    /// pendulum needs (docs/robustness.md, "Covariances from a stated noise model").
     pub measurement: f64,
     /// Sensor noise standard deviation per output `[x y z ψ θ φ α β]` (m, rad), ≥ 0; its
     /// square is added to `measurement`. Missions fill it from their `noise` unless given.
@@ -258,7 +261,7 @@ impl Default for KalmanSettings {
         Self {
             process: 1e-6,
             identity: 1e-6,
-            measurement: 1e-5,
+            measurement: 5e-5,
             noise_std: [0.0; NY],
             disturbance_states: true,
             disturbance: 1e-2,

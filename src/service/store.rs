@@ -1616,8 +1616,8 @@ mod tests {
 
     /// The exact bytes of one config, one state and one reply record (each sealed under its
     /// table and key): their length and SHA-256. Every value is a literal or pinned here (the
-    /// config is the default one with the assumed lag of the preset before it had one, so that
-    /// a change of default values does not read as a change of layout), so the bytes depend only on the
+    /// config is the default one with the values its defaults had when this digest was taken, so
+    /// that a change of default values does not read as a change of layout), so the bytes depend only on the
     /// record layout (postcard, the field order and types of the records, `Settings`,
     /// `ControllerState` and `StepReply`) and on the tag scheme.
     ///
@@ -1628,6 +1628,7 @@ mod tests {
     fn the_record_layout_is_format_5() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
+        pinned.settings.kalman.measurement = 1e-5;
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));

@@ -143,6 +143,16 @@ fn horizontal(magnitude: f64, degrees: f64) -> [f64; 3] {
     [magnitude * c, magnitude * s, 0.0]
 }
 
+/// The `noisy-lag` group's corners: payload mass (kg), cable length (m), unmodelled lag (s)
+/// and seed.
+fn noisy_lag_corners() -> impl Iterator<Item = (f64, f64, f64, u64)> {
+    [0.015, 0.045].into_iter().flat_map(|mass| {
+        [0.25, 0.5].into_iter().flat_map(move |cable| {
+            [0.02, 0.03].into_iter().flat_map(move |lag| (0..2).map(move |seed| (mass, cable, lag, seed)))
+        })
+    })
+}
+
 /// The robustness grid. Every case starts from the paper scenario (docs/model.md §4).
 pub fn robustness_cases(grid: Grid) -> Vec<Case> {
     let quick = grid == Grid::Quick;
@@ -349,6 +359,25 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                 model_lag: false,
             });
         }
+    }
+    // Sensor noise, a payload that is not the model's and rotors that lag, all at once, at
+    // the corners of the mismatch box, over two seeds: an external simulator has some of
+    // each, and their sum is harder than each alone (a lag the calm plant survives can
+    // swing a noisy, mismatched one past its bounds). The quick grid flies one corner.
+    for (mass, cable, lag, seed) in noisy_lag_corners().filter(|c| !quick || *c == (0.045, 0.5, 0.02, 0)) {
+        let mut spec = base();
+        spec.mission.noise.output_std = SUITE_NOISE;
+        spec.mission.seed = seed;
+        spec.mission.plant.payload_mass = mass;
+        spec.mission.plant.cable_length = cable;
+        spec.mission.actuator_lag = [lag; 4];
+        cases.push(Case {
+            group: "noisy-lag",
+            name: format!("noisy-lag/{mass:.3}kg-{cable:.2}m-lag{:.0}ms-seed{seed}", lag * 1e3),
+            spec,
+            checks: vec![Check::Completes, swing(1.5)],
+            model_lag: false,
+        });
     }
     // The flexible cable (docs/model.md §9): a chain of links, its mass from a tenth of the
     // payload's to all of it, inextensible or elastic (a stiff rope, a bungee, a very soft one;

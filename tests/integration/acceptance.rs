@@ -169,30 +169,28 @@ fn a_cable_longer_than_the_model_keeps_the_swing_within_1_1x_the_bounds_by_the_s
 }
 
 #[test]
-fn the_default_assumes_enough_lag_to_keep_30_ms_rotors_near_the_bounds() {
-    // Rotors lagging 30 ms that the controller is not told of: the default, which assumes
-    // 10 ms, keeps the swing within 1.1× the bounds (1.09× measured); the same controller on
-    // instant rotors (no assumed lag) lets it reach 1.8×.
+fn the_default_assumes_enough_lag_to_keep_45_ms_rotors_near_the_bounds() {
+    // Rotors lagging 45 ms that the controller is not told of: the default, which assumes
+    // 10 ms, keeps the swing within 1.1× the bounds (1.01× measured); the same controller on
+    // instant rotors (no assumed lag) loses the vehicle.
     let mut mission = Mission::paper();
-    mission.actuator_lag = [0.03; 4];
-    let worst = |s: Settings| {
-        let r = fly(s, &mission);
-        assert!(r.termination.is_completed(), "{:?}", r.termination);
-        (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX)
-    };
-    let assumed = worst(Settings::tuned());
-    assert!(assumed <= 1.1, "with the assumed lag: {assumed:.3}× the bounds");
+    mission.actuator_lag = [0.045; 4];
+    let r = fly(Settings::tuned(), &mission);
+    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+    assert!(worst <= 1.1, "with the assumed lag: {worst:.3}× the bounds");
     let mut instant = Settings::tuned();
     instant.actuator_lag = [0.0; 4];
-    let instant = worst(instant);
-    assert!(instant > 1.5, "on instant rotors: {instant:.3}× the bounds");
+    let r = fly(instant, &mission);
+    assert!(!r.termination.is_completed(), "on instant rotors: {:?}", r.termination);
 }
 
 #[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
-    mission.actuator_lag = [0.05; 4];
-    // Told nothing of it, the default (which assumes 10 ms) loses the vehicle.
+    mission.actuator_lag = [0.07; 4];
+    // Told nothing of it, the default (which assumes 10 ms; its margin is 50 ms) loses the
+    // vehicle.
     let unmodelled = fly(Settings::tuned(), &mission);
     assert!(
         !unmodelled.termination.is_completed(),
@@ -200,7 +198,7 @@ fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the
         unmodelled.termination
     );
     let mut modelled = Settings::tuned();
-    modelled.actuator_lag = [0.05; 4];
+    modelled.actuator_lag = [0.07; 4];
     let r = fly(modelled, &mission);
     assert!(r.termination.is_completed(), "{:?}", r.termination);
     assert!(

@@ -32,6 +32,7 @@ fn the_quick_grid_names_every_group_once_per_case() {
         "initial-swing",
         "lag",
         "lag-modelled",
+        "noisy-lag",
         "flexible-cable",
     ] {
         assert!(cases.iter().any(|c| c.group == g), "no {g} case");
@@ -59,7 +60,7 @@ fn the_default_controller_holds_forces_swing_and_lag_from_outputs_only() {
     for r in &results {
         match r.group {
             // Every check of these groups holds (thresholds in docs/robustness.md).
-            "paper" | "vehicle-force" | "payload-force" | "initial-swing" | "lag" | "flexible-cable" => {
+            "paper" | "vehicle-force" | "payload-force" | "initial-swing" | "lag" | "noisy-lag" | "flexible-cable" => {
                 assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
             }
             // Under sensor noise the swing stays within 1.1× the bounds.
