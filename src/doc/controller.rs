@@ -171,11 +171,12 @@ pub struct ScenarioDoc {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, expecting = "a kalman object")]
 pub struct KalmanDoc {
-    /// Weight q of the input-channel process noise `q·B_d B_dᵀ`, > 0. Default 1.
+    /// Weight q of the input-channel process noise `q·B_d B_dᵀ`, > 0. Default 1e-6.
     pub process: Option<f64>,
     /// Identity added to the process noise, > 0. Default 1e-6.
     pub identity: Option<f64>,
-    /// Measurement noise variance floor on every output, > 0. Default 1e-5.
+    /// Measurement noise variance floor on every output (what the model misses), > 0.
+    /// Default 5e-5.
     pub measurement: Option<f64>,
     /// Sensor noise standard deviation per output, 8 numbers in [0, 1000] (m, rad); its square
     /// is added to `measurement`. Default: the mission's `noise.outputs` (0 without noise).
