@@ -210,6 +210,23 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
             }
         }
     }
+    // A steady wind already blowing when the flight starts (what a simulator with a wind
+    // setting does): the filter must learn it during the transient, not while hovering.
+    let (magnitudes, directions): (&[f64], &[f64]) =
+        if quick { (&[0.1], &[0.0]) } else { (&[0.1, 0.2, 0.3], &[0.0, 90.0, 180.0, 270.0]) };
+    for &f in magnitudes {
+        for &d in directions {
+            let mut spec = base();
+            spec.mission.wind = Wind { mean: horizontal(f, d), onset: 0.0, ..Wind::default() };
+            cases.push(Case {
+                group: "wind-from-start",
+                name: format!("wind-from-start/{f:.3}N@{d:.0}"),
+                spec,
+                checks: vec![Check::Completes, swing(1.1)],
+                model_lag: false,
+            });
+        }
+    }
 
     let seeds = if quick { 0..2 } else { 0..10 };
     for seed in seeds {

@@ -27,6 +27,7 @@ fn the_quick_grid_names_every_group_once_per_case() {
         "paper",
         "vehicle-force",
         "payload-force",
+        "wind-from-start",
         "noise",
         "mismatch",
         "initial-swing",
@@ -60,7 +61,8 @@ fn the_default_controller_holds_forces_swing_and_lag_from_outputs_only() {
     for r in &results {
         match r.group {
             // Every check of these groups holds (thresholds in docs/robustness.md).
-            "paper" | "vehicle-force" | "payload-force" | "initial-swing" | "lag" | "noisy-lag" | "flexible-cable" => {
+            "paper" | "vehicle-force" | "payload-force" | "wind-from-start" | "initial-swing" | "lag" | "noisy-lag"
+            | "flexible-cable" => {
                 assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
             }
             // Under sensor noise the swing stays within 1.1× the bounds.
