@@ -80,8 +80,9 @@ pub struct CheckResult {
 /// One scenario of the grid and what it is held to.
 #[derive(Debug, Clone)]
 pub struct Case {
-    /// Group (`paper`, `vehicle-force`, `payload-force`, `noise`, `mismatch`, `initial-swing`,
-    /// `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`, `flexible-cable`).
+    /// Group (`paper`, `vehicle-force`, `payload-force`, `wind-from-start`, `noise`, `mismatch`,
+    /// `initial-swing`, `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`, `noisy-lag`,
+    /// `flexible-cable`).
     pub group: &'static str,
     /// Unique name within the suite, e.g. `vehicle-force/0.300N@90`.
     pub name: String,
@@ -141,6 +142,12 @@ fn base() -> MissionSpec {
 fn horizontal(magnitude: f64, degrees: f64) -> [f64; 3] {
     let (s, c) = degrees.to_radians().sin_cos();
     [magnitude * c, magnitude * s, 0.0]
+}
+
+/// A case held to completing with the swing within `factor` × the bounds, its lag (if any)
+/// not told to the controller.
+fn completes_within(group: &'static str, name: String, spec: MissionSpec, factor: f64) -> Case {
+    Case { group, name, spec, checks: vec![Check::Completes, Check::SwingWithin(factor)], model_lag: false }
 }
 
 /// The `noisy-lag` group's corners: payload mass (kg), cable length (m), unmodelled lag (s)
@@ -218,13 +225,7 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         for &d in directions {
             let mut spec = base();
             spec.mission.wind = Wind { mean: horizontal(f, d), onset: 0.0, ..Wind::default() };
-            cases.push(Case {
-                group: "wind-from-start",
-                name: format!("wind-from-start/{f:.3}N@{d:.0}"),
-                spec,
-                checks: vec![Check::Completes, swing(1.1)],
-                model_lag: false,
-            });
+            cases.push(completes_within("wind-from-start", format!("wind-from-start/{f:.3}N@{d:.0}"), spec, 1.1));
         }
     }
 
@@ -388,13 +389,8 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         spec.mission.plant.payload_mass = mass;
         spec.mission.plant.cable_length = cable;
         spec.mission.actuator_lag = [lag; 4];
-        cases.push(Case {
-            group: "noisy-lag",
-            name: format!("noisy-lag/{mass:.3}kg-{cable:.2}m-lag{:.0}ms-seed{seed}", lag * 1e3),
-            spec,
-            checks: vec![Check::Completes, swing(1.5)],
-            model_lag: false,
-        });
+        let name = format!("noisy-lag/{mass:.3}kg-{cable:.2}m-lag{:.0}ms-seed{seed}", lag * 1e3);
+        cases.push(completes_within("noisy-lag", name, spec, 1.5));
     }
     // The flexible cable (docs/model.md §9): a chain of links, its mass from a tenth of the
     // payload's to all of it, inextensible or elastic (a stiff rope, a bungee, a very soft one;
