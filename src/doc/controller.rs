@@ -184,7 +184,7 @@ pub struct KalmanDoc {
     /// Constant generalized-force disturbance states (offset-free under steady forces and
     /// payload mismatch). Default true.
     pub disturbance_states: Option<bool>,
-    /// Process noise variance of the disturbance states, > 0. Default 0.01.
+    /// Process noise variance of the disturbance states, > 0. Default 0.04.
     pub disturbance: Option<f64>,
     /// Per-coordinate factor on `disturbance`, 8 numbers ≥ 0 `[x y z ψ θ φ α β]`. Default
     /// `[1, 1, 1, 1e-4, 1e-4, 1e-4, 1, 1]` (forces move fast, attitude torques slowly).

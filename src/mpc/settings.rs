@@ -238,7 +238,9 @@ pub struct KalmanSettings {
     /// Add constant generalized-force disturbance states (one per coordinate, entering its
     /// velocity) for offset-free tracking under wind and model mismatch.
     pub disturbance_states: bool,
-    /// Process noise variance of the disturbance states (per step).
+    /// Process noise variance of the disturbance states (per step): how fast a force is
+    /// learnt against the measurement floor. Default 0.04 (with the floor of 5e-5: a steady
+    /// force stepping on, or blowing from the start, is learnt before the swing grows).
     pub disturbance: f64,
     /// Per-coordinate factor `[x y z ψ θ φ α β]` on `disturbance`, ≥ 0: how fast each
     /// generalized-force estimate may move. Wind and payload forces act on translation and
@@ -264,7 +266,7 @@ impl Default for KalmanSettings {
             measurement: 5e-5,
             noise_std: [0.0; NY],
             disturbance_states: true,
-            disturbance: 1e-2,
+            disturbance: 4e-2,
             disturbance_scale: [1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0],
             prediction: KalmanPrediction::Nonlinear,
         }
