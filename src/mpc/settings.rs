@@ -343,8 +343,8 @@ pub const DEFAULT_SCENARIO: Scenario = Scenario { cable_length: 1.4, payload_mas
 /// The rotor lag τ (s, on every input) the `tuned` preset assumes, whether or not the plant
 /// has it. A dead-beat attitude loop has little phase to spare against a lag it does not
 /// know; assuming 10 ms kept the lag-free plant's grid (84 of 89 cases, as with none) and
-/// widened the unmodelled-lag margin from 25 to 40 ms, and 50 ms with the filter's floor of
-/// 5e-5 chosen after it (docs/robustness.md, "Rotor lag"). It
+/// widened the unmodelled-lag margin from 25 to 40 ms, and to 55 ms with the filter's floor
+/// and disturbance random walk chosen after it (docs/robustness.md, "Rotor lag"). It
 /// goes with the offset-free Kalman filter only: full-state feedback, whose estimate follows
 /// every sample, is made worse by a lag the plant does not have (38 → 10 of 89), so
 /// [`SettingsBuilder::build`](super::SettingsBuilder::build) drops it for other estimators
@@ -462,7 +462,7 @@ impl Settings {
     /// place of the independent model a Kalman filter that predicts with the nonlinear model
     /// and estimates constant generalized forces: the swing stays within the paper's bounds
     /// on the nonlinear plant from outputs alone, offset-free under steady forces, and
-    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors that lag by up to 50 ms
+    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors that lag by up to 55 ms
     /// keep it too (docs/robustness.md). Setting `estimator` on the struct keeps that lag;
     /// the builder drops it for estimators other than the offset-free Kalman filter.
     pub fn tuned() -> Self {

@@ -169,16 +169,16 @@ fn a_cable_longer_than_the_model_keeps_the_swing_within_1_1x_the_bounds_by_the_s
 }
 
 #[test]
-fn the_default_assumes_enough_lag_to_keep_45_ms_rotors_near_the_bounds() {
-    // Rotors lagging 45 ms that the controller is not told of: the default, which assumes
-    // 10 ms, keeps the swing within 1.1× the bounds (1.01× measured); the same controller on
-    // instant rotors (no assumed lag) loses the vehicle.
+fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
+    // Rotors lagging 50 ms that the controller is not told of: the default, which assumes
+    // 10 ms, completes with the swing within the grid's 1.5× the bounds (1.24× measured); the
+    // same controller on instant rotors (no assumed lag) loses the vehicle.
     let mut mission = Mission::paper();
-    mission.actuator_lag = [0.045; 4];
+    mission.actuator_lag = [0.05; 4];
     let r = fly(Settings::tuned(), &mission);
     assert!(r.termination.is_completed(), "{:?}", r.termination);
     let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
-    assert!(worst <= 1.1, "with the assumed lag: {worst:.3}× the bounds");
+    assert!(worst <= 1.5, "with the assumed lag: {worst:.3}× the bounds");
     let mut instant = Settings::tuned();
     instant.actuator_lag = [0.0; 4];
     let r = fly(instant, &mission);
@@ -189,7 +189,7 @@ fn the_default_assumes_enough_lag_to_keep_45_ms_rotors_near_the_bounds() {
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.07; 4];
-    // Told nothing of it, the default (which assumes 10 ms; its margin is 50 ms) loses the
+    // Told nothing of it, the default (which assumes 10 ms; its margin is 55 ms) loses the
     // vehicle.
     let unmodelled = fly(Settings::tuned(), &mission);
     assert!(

@@ -367,13 +367,14 @@ fn the_bungee_descent_goes_slack_where_the_rigid_rod_only_dips() {
     assert_eq!(cable["min_tension"], 0.0);
     let swing = &r["metrics"]["max_swing"];
     assert!(swing["alpha"].as_f64().unwrap() <= 0.1047 * 1.1 && swing["beta"].as_f64().unwrap() <= 0.1745 * 1.1, "{swing}");
-    // The same descent on the rigid rod: slack for 0.1 s only, and the summary says so.
+    // The same descent on the rigid rod: slack for a tenth of a second at most (0.1 s on
+    // instant rotors; none with the default's assumed lag); the bungee's summary notes its slack.
     let mut rigid: Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
     rigid.as_object_mut().unwrap().remove("cable");
     let text = rigid.to_string();
     let r = json(&payload_mpc(&["mission", "-", "--format", "json"], Some(&text)));
     let rod = r["cable"]["slack_time"].as_f64().unwrap();
-    assert!(rod > 0.0 && rod < 0.2 && rod < slack / 5.0, "rigid rod slack {rod} s, bungee {slack} s");
+    assert!((0.0..0.2).contains(&rod) && rod < slack / 5.0, "rigid rod slack {rod} s, bungee {slack} s");
     let summary = stdout(&payload_mpc(&["mission", &file], None));
     assert!(summary.contains("note: mpc: the cable was slack for "), "{summary}");
 }

@@ -55,7 +55,7 @@ def test_an_elastic_cable_reports_its_slack(client: BaseClient) -> None:
     assert r.cable.slack_time == pytest.approx(np.diff(r.cable.slack_intervals, axis=1).sum(), abs=1e-9)
     rigid = client.run_mission({"duration": 4.0})
     assert rigid.cable is not None and rigid.cable.slack_time == 0.0
-    # Taut throughout: its tension dips where the climb stops (to 0.059 N with the default,
+    # Taut throughout: its tension dips where the climb stops (to 0.042 N with the default,
     # 0.045 N on instant rotors), well above zero and below the hanging payload's weight m g.
     assert 0.03 < rigid.cable.min_tension < 0.03 * 9.81
     assert rigid.cable.slack_intervals.shape == (0, 2)
