@@ -462,8 +462,8 @@ impl Settings {
     /// place of the independent model a Kalman filter that predicts with the nonlinear model
     /// and estimates constant generalized forces: the swing stays within the paper's bounds
     /// on the nonlinear plant from outputs alone, offset-free under steady forces, and
-    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors that lag by up to 55 ms
-    /// keep it too (docs/robustness.md). Setting `estimator` on the struct keeps that lag;
+    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors lagging by up to 55 ms that
+    /// nobody told it of still fly, the swing within 1.5× the bounds (docs/robustness.md). Setting `estimator` on the struct keeps that lag;
     /// the builder drops it for estimators other than the offset-free Kalman filter.
     pub fn tuned() -> Self {
         let mut s = Self::paper();
