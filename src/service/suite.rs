@@ -313,13 +313,7 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
     for &tau in lags {
         let mut spec = base();
         spec.mission.actuator_lag = [tau; 4];
-        cases.push(Case {
-            group: "lag",
-            name: format!("lag/{:.0}ms-unmodelled", tau * 1e3),
-            spec: spec.clone(),
-            checks: vec![Check::Completes, swing(1.5)],
-            model_lag: false,
-        });
+        cases.push(completes_within("lag", format!("lag/{:.0}ms-unmodelled", tau * 1e3), spec.clone(), 1.5));
         cases.push(Case {
             group: "lag-modelled",
             name: format!("lag/{:.0}ms-modelled", tau * 1e3),
@@ -347,13 +341,7 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                 spec.mission.duration = 15.0;
                 spec.mission.wind = wind;
                 spec.mission.seed = seed;
-                cases.push(Case {
-                    group,
-                    name: format!("{group}/{label}-seed{seed}"),
-                    spec,
-                    checks: vec![Check::Completes, swing(1.5)],
-                    model_lag: false,
-                });
+                cases.push(completes_within(group, format!("{group}/{label}-seed{seed}"), spec, 1.5));
             }
         }
         for seed in 0..3 {
@@ -369,13 +357,8 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
             spec.mission.plant.payload_mass = 0.045;
             spec.mission.plant.cable_length = 0.5;
             spec.mission.actuator_lag = [0.02; 4];
-            cases.push(Case {
-                group: "combined",
-                name: format!("combined/wind0.2N-noise-0.045kg-0.5m-lag20ms-seed{seed}"),
-                spec,
-                checks: vec![Check::Completes, swing(1.5)],
-                model_lag: false,
-            });
+            let name = format!("combined/wind0.2N-noise-0.045kg-0.5m-lag20ms-seed{seed}");
+            cases.push(completes_within("combined", name, spec, 1.5));
         }
     }
     // Sensor noise, a payload that is not the model's and rotors that lag, all at once, at
