@@ -283,6 +283,15 @@ fn suite_robustness_prints_a_table_and_json_and_strict_fails_on_a_failed_case() 
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("controller.actuator_lag[1]"), "{err}");
+    // A file without a `controller` object, or with something else under that name, is refused
+    // before any case flies.
+    for doc in [r#"{"kalman": {}}"#, r#"{"controller": 3}"#, r#"{"controller": [1]}"#] {
+        let out = payload_mpc(&["suite", "robustness", "--quick", "--controller", "-"], Some(doc));
+        assert_eq!(out.status.code(), Some(2), "{doc}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("expected an object with a `controller` object"), "{doc}: {err}");
+        assert!(out.stdout.is_empty(), "{doc}: nothing flown");
+    }
 }
 
 #[test]
