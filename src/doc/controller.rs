@@ -4,8 +4,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{Coefficients, FieldPath, Output, Params, NY};
 use crate::mpc::{
-    Bounds, BoundsPatch, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, Preset, Settings,
-    SettingsBuilder, SoftPenalty, SolverKind,
+    Bounds, BoundsPatch, CableBank, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, Preset, Settings,
+    SettingsBuilder, SoftPenalty, SolverKind, MAX_CABLE_BANK,
 };
 use crate::service::{ServiceError, SessionConfig};
 
@@ -192,6 +192,12 @@ pub struct KalmanDoc {
     /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
     #[serde(default, with = "named")]
     pub prediction: Option<KalmanPrediction>,
+    /// Cable lengths of further models the filter runs beside its own, as factors on the
+    /// controller's cable length, each in [0.2, 5], at most 4: the estimate blends the models
+    /// by how well each predicts the measurements, so a cable that is not the model's is
+    /// learnt in flight. Each costs a filter update per step. Default `[0.6, 1.5]` (`[]` in
+    /// the `paper` preset); `[]` or `[1]` (1 is the model's own cable): the one filter.
+    pub cable_bank: Option<Vec<f64>>,
 }
 
 impl ParamsDoc {
@@ -323,6 +329,18 @@ impl ControllerDoc {
         if let Some(k) = &self.kalman {
             let noise_std = outputs("controller.kalman.noise_std", &k.noise_std)?;
             let disturbance_scale = outputs("controller.kalman.disturbance_scale", &k.disturbance_scale)?;
+            let cable_bank = k
+                .cable_bank
+                .as_deref()
+                .map(|v| {
+                    CableBank::new(v).ok_or_else(|| {
+                        InputError::new(
+                            "controller.kalman.cable_bank",
+                            format!("expected at most {MAX_CABLE_BANK} cable-length factors, got {}", v.len()),
+                        )
+                    })
+                })
+                .transpose()?;
             b = b.kalman(|d| {
                 d.process = k.process.unwrap_or(d.process);
                 d.identity = k.identity.unwrap_or(d.identity);
@@ -332,6 +350,7 @@ impl ControllerDoc {
                 d.noise_std = noise_std.unwrap_or(d.noise_std);
                 d.disturbance_scale = disturbance_scale.unwrap_or(d.disturbance_scale);
                 d.prediction = k.prediction.unwrap_or(d.prediction);
+                d.cable_bank = cable_bank.unwrap_or(d.cable_bank);
             });
         }
         b = set(b, self.max_iter, SettingsBuilder::max_iter);
@@ -354,6 +373,7 @@ impl ControllerDoc {
             disturbance,
             disturbance_scale,
             prediction,
+            cable_bank,
         } = s.kalman;
         Self {
             preset: None,
@@ -393,6 +413,7 @@ impl ControllerDoc {
                 disturbance: Some(disturbance),
                 disturbance_scale: Some(disturbance_scale.to_vec()),
                 prediction: Some(prediction),
+                cable_bank: Some(cable_bank.factors().to_vec()),
             }),
             max_iter: Some(s.max_iter),
             saturate_baselines: Some(s.saturate_baselines),

@@ -709,6 +709,24 @@ mod tests {
     }
 
     #[test]
+    fn the_filter_s_cable_bank_defaults_to_two_further_cables_and_names_a_bad_factor() {
+        let spec = parse_mission("{}").unwrap();
+        assert_eq!(spec.controller.kalman.cable_bank.factors(), crate::mpc::DEFAULT_CABLE_BANK);
+        let v: serde_json::Value = serde_json::from_str(&render_mission(&spec)).unwrap();
+        assert_eq!(v["controller"]["kalman"]["cable_bank"], serde_json::json!([0.6, 1.5]));
+        for off in [r#"{"controller": {"kalman": {"cable_bank": []}}}"#, r#"{"controller": {"kalman": {"cable_bank": [1]}}}"#] {
+            let off = parse_mission(off).unwrap();
+            assert_eq!(off.controller.bank_models(), Vec::<f64>::new(), "{off:?}");
+            assert_eq!(parse_mission(&render_mission(&off)).unwrap(), off, "round-trips");
+        }
+        let paper = parse_mission(r#"{"controller": {"preset": "paper", "estimator": "kalman"}}"#).unwrap();
+        assert!(paper.controller.kalman.cable_bank.factors().is_empty(), "the paper preset runs one filter");
+        assert_eq!(path(r#"{"controller": {"kalman": {"cable_bank": [0.6, 0.1]}}}"#), "controller.kalman.cable_bank[1]");
+        assert_eq!(path(r#"{"controller": {"kalman": {"cable_bank": [0.5, 0.6, 0.7, 1.4, 2]}}}"#), "controller.kalman.cable_bank");
+        assert_eq!(path(r#"{"controller": {"kalman": {"cable_bank": 0.6}}}"#), "controller.kalman.cable_bank");
+    }
+
+    #[test]
     fn a_session_config_is_checked_one_way_for_both_transports() {
         let doc = ControllerDoc::default();
         let c = session_config(&doc, None, None).unwrap();

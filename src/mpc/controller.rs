@@ -12,7 +12,7 @@ use crate::model::{
 
 use super::active_set::{ActiveSetQp, AsError, AsStatus};
 use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
-use super::estimator::{Estimate, Estimator};
+use super::estimator::{Estimate, Estimator, KalmanModel};
 use super::prediction::{ModelMatrices, Prediction};
 use super::qp::{BoundsPreview, Layout, StepData};
 use super::riccati::lqr_gain;
@@ -475,15 +475,19 @@ impl Design {
             ClarabelQp::new(&layout.p, &layout.g, s.max_iter)
                 .map_err(|e| MpcError::invalid("solver", "a QP Clarabel accepts", e))?;
         }
-        let estimator = Estimator::new(
-            s.estimator,
-            &model,
-            bd.as_ref(),
-            &s.kalman,
-            &s.params,
-            s.ts,
-            &s.actuator_lag,
-        )?;
+        // A Kalman bank's further models: the same structure on other cable lengths.
+        let factors = s.bank_models();
+        let mut others = Vec::with_capacity(factors.len());
+        for f in &factors {
+            let p = crate::model::Params { cable_length: s.params.cable_length * f, ..s.params };
+            let ct_k = linearize(&p, s.coefficients)?;
+            let model_k = discretize_zoh(&ct_k, s.ts)?;
+            let bd_k = bd.as_ref().map(|_| disturbance_input(&ct_k, s.ts));
+            others.push((model_k, bd_k, p));
+        }
+        let mut models = vec![KalmanModel { model: &model, bd: bd.as_ref(), params: s.params }];
+        models.extend(others.iter().map(|(m, b, p)| KalmanModel { model: m, bd: b.as_ref(), params: *p }));
+        let estimator = Estimator::new(s.estimator, &model, &models, &s.kalman, s.ts, &s.actuator_lag)?;
         let lqr = if s.kind == ControllerKind::Lqr {
             let a = DMatrix::from_iterator(NX, NX, model.a.iter().copied());
             let b = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
@@ -553,6 +557,14 @@ impl Controller {
             z: vec![0.0; n],
             duals: vec![0.0; m],
         }
+    }
+
+    /// With a bank of Kalman models ([`crate::mpc::KalmanSettings::cable_bank`]), each
+    /// model's weight in the last estimate: the controller's own cable first, then the bank's
+    /// further cable lengths in order. A diagnostic of which cable the plant seems to have;
+    /// `None` without a bank.
+    pub fn model_weights(&self) -> Option<Vec<f64>> {
+        self.estimator.model_weights()
     }
 
     /// The settings this controller was built from.

@@ -26,6 +26,17 @@ pub struct Estimate {
     pub d_out: Output,
     /// Estimated constant generalized-force disturbances (Kalman with disturbance states).
     pub d_force: Option<DVector<f64>>,
+    /// A Kalman bank's update for this measurement, committed with the step (`None` with a
+    /// single model).
+    bank: Option<BankUpdate>,
+}
+
+/// What a step of a bank of Kalman filters computes before it is committed: every model's
+/// posterior and innovation score after this measurement.
+#[derive(Debug, Clone)]
+struct BankUpdate {
+    posts: Vec<DVector<f64>>,
+    scores: Vec<f64>,
 }
 
 /// A state with the coordinates of the measurement and zero velocities: how the independent
@@ -54,14 +65,30 @@ pub enum Estimator {
     Kalman(Box<Kalman>),
 }
 
-/// Steady-state Kalman filter in predictor–corrector form.
+/// Steady-state Kalman filter in predictor–corrector form. With a bank of models (cable
+/// lengths other than the controller's, [`KalmanSettings::cable_bank`]) one such filter runs per
+/// model, side by side on the same measurements and inputs, and the estimate is their blend
+/// weighted by how likely each model's predictions have made the measurements: multiple-model adaptive
+/// estimation (docs/robustness.md, "A bank of cable lengths").
 #[derive(Debug, Clone)]
 pub struct Kalman {
-    /// The design, shared by every filter built from the same settings.
-    gains: Arc<KalmanGains>,
+    /// The designs, one per model (the controller's own first), shared by every filter built
+    /// from the same settings.
+    gains: Arc<[KalmanGains]>,
     nd: usize,
-    prior: Option<DVector<f64>>,
+    /// Each model's prior for the coming step; `None` before the first measurement.
+    prior: Option<Vec<DVector<f64>>>,
+    /// Each model's log-likelihood deficit: how much less likely than the most likely model
+    /// the measurements so far make it, in [0, [`BANK_FLOOR`]] (with a bank; a single filter
+    /// keeps `[0]`).
+    scores: Vec<f64>,
 }
+
+/// Largest log-likelihood deficit a bank's model can fall behind the best one (a weight of
+/// e⁻¹⁰ ≈ 4.5e-5 relative to it): no model is ruled out for good, so one that becomes right
+/// later (a payload picked up, a cable that stretches) takes over within a few samples of
+/// evidence.
+pub const BANK_FLOOR: f64 = 10.0;
 
 /// The augmented model and gain of a Kalman design.
 #[derive(Debug)]
@@ -70,6 +97,9 @@ struct KalmanGains {
     b: DMatrix<f64>,
     c: DMatrix<f64>,
     l: DMatrix<f64>,
+    /// Inverse measurement variances, which weigh the innovations of a bank's scores.
+    rn_inv: DVector<f64>,
+    nd: usize,
     /// Nonlinear prediction: the model's parameters, the hover input, the sample time and the
     /// RK4 sub-steps per sample. `None` predicts with the linear model.
     nonlinear: Option<NonlinearPredictor>,
@@ -91,10 +121,37 @@ struct NonlinearPredictor {
 /// ω·h ≤ 0.2 there even for a 0.1 m cable, where RK4's relative error per step is ~1e-5.
 const MAX_SUBSTEP: f64 = 0.02;
 
+/// One model of a Kalman design: its discrete model, disturbance input (16 × nd, or `None`)
+/// and parameters (for the nonlinear prediction).
+pub struct KalmanModel<'a> {
+    /// Discrete hover model.
+    pub model: &'a LinearModel,
+    /// Disturbance input matrix.
+    pub bd: Option<&'a DMatrix<f64>>,
+    /// Physical parameters.
+    pub params: Params,
+}
+
 impl Kalman {
-    /// Designs the filter. `bd` is the disturbance input matrix (16 × nd) or `None`.
-    /// `params` and `ts` are the model's, for the nonlinear prediction.
-    pub fn new(
+    /// Designs the filter: one steady-state filter per model (the controller's own first).
+    /// `ts` and `lag` are the controller's, for the nonlinear prediction.
+    pub fn new(models: &[KalmanModel<'_>], s: &KalmanSettings, ts: f64, lag: &[f64; NU]) -> Result<Self, MpcError> {
+        let gains = models
+            .iter()
+            .map(|m| KalmanGains::new(m.model, m.bd, s, &m.params, ts, lag))
+            .collect::<Result<Vec<_>, _>>()?;
+        let nd = models.first().and_then(|m| m.bd).map_or(0, |b| b.ncols());
+        Ok(Self {
+            scores: vec![0.0; gains.len()],
+            gains: gains.into(),
+            nd,
+            prior: None,
+        })
+    }
+}
+
+impl KalmanGains {
+    fn new(
         model: &LinearModel,
         bd: Option<&DMatrix<f64>>,
         s: &KalmanSettings,
@@ -129,6 +186,7 @@ impl Kalman {
             };
             qn[(i, i)] = s.disturbance * scale;
         }
+        let rn_inv = DVector::from_iterator(NY, s.measurement_variances().map(|v| 1.0 / v));
         let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
         let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
             MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
@@ -143,17 +201,7 @@ impl Kalman {
                 lag: *lag,
             }
         });
-        Ok(Self {
-            gains: Arc::new(KalmanGains {
-                a,
-                b,
-                c,
-                l,
-                nonlinear,
-            }),
-            nd,
-            prior: None,
-        })
+        Ok(Self { a, b, c, l, rn_inv, nd, nonlinear })
     }
 
     /// The prior of the next step from this step's posterior and applied input (deviation),
@@ -164,7 +212,7 @@ impl Kalman {
     /// themselves are constant. Where the model cannot be integrated (pitch at ±90°, overflow)
     /// the linear prediction is used, so the filter always has a prior.
     fn predict(&self, post: &DVector<f64>, u_dev: &Input, act_dev: &Input) -> DVector<f64> {
-        let g = &*self.gains;
+        let g = self;
         let u = DVector::from_iterator(NU, u_dev.iter().copied());
         let linear = || &g.a * post + &g.b * &u;
         let Some(nl) = &g.nonlinear else {
@@ -202,35 +250,78 @@ impl Kalman {
         prior
     }
 
-    fn correct(&self, y: &Output) -> DVector<f64> {
-        let prior = self.prior.clone().unwrap_or_else(|| {
+    /// The posterior from a prior (`None`: the first measurement, with zero velocities and
+    /// disturbances), and the innovation's energy weighed by the measurement variances.
+    fn correct(&self, prior: Option<&DVector<f64>>, y: &Output) -> (DVector<f64>, f64) {
+        let prior = prior.cloned().unwrap_or_else(|| {
             let mut v = DVector::zeros(NX + self.nd);
             v.rows_mut(0, NX).copy_from(&state_from_outputs(y));
             v
         });
-        let g = &*self.gains;
-        let innovation = DVector::from_iterator(NY, y.iter().copied()) - &g.c * &prior;
-        prior + &g.l * innovation
+        let innovation = DVector::from_iterator(NY, y.iter().copied()) - &self.c * &prior;
+        let energy = innovation.iter().zip(self.rn_inv.iter()).map(|(e, w)| e * e * w).sum();
+        (prior + &self.l * innovation, energy)
+    }
+}
+
+impl Kalman {
+    /// Back to before the first measurement.
+    fn reset(&mut self) {
+        self.prior = None;
+        self.scores.fill(0.0);
+    }
+
+    /// Each model's weight from its score, the posterior probability `exp(−s)` normalized
+    /// to sum to 1. Before any measurement every model weighs the same.
+    fn weights(scores: &[f64]) -> Vec<f64> {
+        let w: Vec<f64> = scores.iter().map(|s| (-s).exp()).collect();
+        let total: f64 = w.iter().sum();
+        w.into_iter().map(|v| v / total).collect()
+    }
+
+    /// The posterior the controller uses for `y` and, with a bank, every model's posterior
+    /// and score after it. A model's log-likelihood gains `−½ eᵀ R⁻¹ e` from this innovation
+    /// (recursive Bayes over the bank); the estimate is the blend of the posteriors by
+    /// [`Kalman::weights`]. Innovations that do not tell the models apart (a steady state that
+    /// every model explains) leave the weights where they were.
+    fn correct(&self, y: &Output) -> (DVector<f64>, Option<BankUpdate>) {
+        let prior = |k: usize| self.prior.as_ref().map(|p| &p[k]);
+        if self.gains.len() == 1 {
+            return (self.gains[0].correct(prior(0), y).0, None);
+        }
+        let mut posts = Vec::with_capacity(self.gains.len());
+        let mut log_likelihood = Vec::with_capacity(self.gains.len());
+        for (k, g) in self.gains.iter().enumerate() {
+            let (post, energy) = g.correct(prior(k), y);
+            posts.push(post);
+            log_likelihood.push(-self.scores[k] - 0.5 * energy);
+        }
+        let best = log_likelihood.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let scores: Vec<f64> = log_likelihood.iter().map(|l| (best - l).min(BANK_FLOOR)).collect();
+        let mut blend = DVector::zeros(posts[0].len());
+        for (p, w) in posts.iter().zip(Self::weights(&scores)) {
+            blend.axpy(w, p, 1.0);
+        }
+        (blend, Some(BankUpdate { posts, scores }))
     }
 }
 
 impl Estimator {
-    /// Builds the estimator of `kind` for the discrete model.
+    /// Builds the estimator of `kind` for the discrete model. A Kalman filter runs one
+    /// filter per entry of `models` (the first is `model` itself, with its disturbance input
+    /// and parameters; further ones make a bank).
     pub fn new(
         kind: EstimatorKind,
         model: &LinearModel,
-        bd: Option<&DMatrix<f64>>,
+        models: &[KalmanModel<'_>],
         kalman: &KalmanSettings,
-        params: &Params,
         ts: f64,
         lag: &[f64; NU],
     ) -> Result<Self, MpcError> {
         Ok(match kind {
             EstimatorKind::IndependentModel => Self::Independent { model: model.clone(), xhat: None },
             EstimatorKind::FullState => Self::FullState,
-            EstimatorKind::Kalman => {
-                Self::Kalman(Box::new(Kalman::new(model, bd, kalman, params, ts, lag)?))
-            }
+            EstimatorKind::Kalman => Self::Kalman(Box::new(Kalman::new(models, kalman, ts, lag)?)),
         })
     }
 
@@ -245,19 +336,20 @@ impl Estimator {
         match self {
             Self::Independent { model, xhat } => {
                 let x = xhat.unwrap_or_else(|| state_from_outputs(y));
-                Estimate { x, d_out: y - model.c * x, d_force: None }
+                Estimate { x, d_out: y - model.c * x, d_force: None, bank: None }
             }
             Self::FullState => Estimate {
                 // Steps are validated to carry the state; outputs alone are the safe reading.
                 x: state.copied().unwrap_or_else(|| state_from_outputs(y)),
                 d_out: Output::zeros(),
                 d_force: None,
+                bank: None,
             },
             Self::Kalman(k) => {
-                let post = k.correct(y);
+                let (post, bank) = k.correct(y);
                 let x = State::from_iterator(post.rows(0, NX).iter().copied());
                 let d_force = (k.nd > 0).then(|| post.rows(NX, k.nd).into_owned());
-                Estimate { x, d_out: Output::zeros(), d_force }
+                Estimate { x, d_out: Output::zeros(), d_force, bank }
             }
         }
     }
@@ -275,19 +367,45 @@ impl Estimator {
                 if let Some(d) = &est.d_force {
                     post.rows_mut(NX, k.nd).copy_from(d);
                 }
-                k.prior = Some(k.predict(&post, u_dev, act_dev));
+                let priors = match &est.bank {
+                    None => vec![k.gains[0].predict(&post, u_dev, act_dev)],
+                    Some(bank) => {
+                        // Each model goes on from its own posterior, not from the blend.
+                        k.scores.clone_from(&bank.scores);
+                        let models = k.gains.iter().zip(&bank.posts);
+                        models.map(|(g, p)| g.predict(p, u_dev, act_dev)).collect()
+                    }
+                };
+                k.prior = Some(priors);
             }
         }
     }
 
+    /// With a bank of Kalman models, each model's weight in the last estimate (the
+    /// controller's own first, then [`KalmanSettings::cable_bank`]'s in order); `None` for a
+    /// single filter and every other estimator.
+    pub fn model_weights(&self) -> Option<Vec<f64>> {
+        match self {
+            Self::Kalman(k) if k.gains.len() > 1 => Some(Kalman::weights(&k.scores)),
+            _ => None,
+        }
+    }
+
     /// What the estimator carries between steps, as plain numbers: the independent model's
-    /// x̂ (16 values) or the Kalman prior (16 + disturbance states); `None` before the first
+    /// x̂ (16 values) or the Kalman prior (16 + disturbance states), and for a bank of K
+    /// Kalman models, the K priors followed by the K scores; `None` before the first
     /// measurement and for full-state feedback.
     pub fn memory(&self) -> Option<Vec<f64>> {
         match self {
             Self::Independent { xhat, .. } => xhat.map(|x| x.as_slice().to_vec()),
             Self::FullState => None,
-            Self::Kalman(k) => k.prior.as_ref().map(|p| p.as_slice().to_vec()),
+            Self::Kalman(k) => k.prior.as_ref().map(|priors| {
+                let mut m: Vec<f64> = priors.iter().flat_map(|p| p.iter().copied()).collect();
+                if k.gains.len() > 1 {
+                    m.extend_from_slice(&k.scores);
+                }
+                m
+            }),
         }
     }
 
@@ -297,7 +415,10 @@ impl Estimator {
         let expected = match self {
             Self::Independent { .. } => NX,
             Self::FullState => 0,
-            Self::Kalman(k) => NX + k.nd,
+            Self::Kalman(k) => {
+                let models = k.gains.len();
+                models * (NX + k.nd) + if models > 1 { models } else { 0 }
+            }
         };
         if let Some(m) = memory {
             if m.len() != expected || expected == 0 {
@@ -311,7 +432,24 @@ impl Estimator {
         match self {
             Self::Independent { xhat, .. } => *xhat = memory.map(State::from_column_slice),
             Self::FullState => {}
-            Self::Kalman(k) => k.prior = memory.map(DVector::from_column_slice),
+            Self::Kalman(k) => {
+                let models = k.gains.len();
+                let n = NX + k.nd;
+                let Some(m) = memory else {
+                    k.reset();
+                    return Ok(());
+                };
+                let scores = if models > 1 { m[models * n..].to_vec() } else { vec![0.0] };
+                if !scores.iter().all(|s| (0.0..=BANK_FLOOR).contains(s)) {
+                    return Err(MpcError::invalid(
+                        "estimator",
+                        format!("a bank's scores in [0, {BANK_FLOOR}]"),
+                        format!("{scores:?}"),
+                    ));
+                }
+                k.prior = Some((0..models).map(|i| DVector::from_column_slice(&m[i * n..(i + 1) * n])).collect());
+                k.scores = scores;
+            }
         }
         Ok(())
     }
@@ -321,7 +459,7 @@ impl Estimator {
         match self {
             Self::Independent { xhat, .. } => *xhat = None,
             Self::FullState => {}
-            Self::Kalman(k) => k.prior = None,
+            Self::Kalman(k) => k.reset(),
         }
     }
 }

@@ -18,8 +18,9 @@ pub use builder::{BoundsPatch, Preset, SettingsBuilder};
 pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
-    default_input_bounds, Bounds, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
-    Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_ASSUMED_LAG, DEFAULT_SCENARIO, MAX_HORIZON, SCENARIO_FACTORS,
+    default_input_bounds, Bounds, CableBank, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
+    Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_ASSUMED_LAG, DEFAULT_CABLE_BANK, DEFAULT_SCENARIO, MAX_CABLE_BANK,
+    MAX_HORIZON, SCENARIO_FACTORS,
 };
 
 #[cfg(test)]

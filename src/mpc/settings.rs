@@ -249,6 +249,61 @@ pub struct KalmanSettings {
     pub disturbance_scale: [f64; NY],
     /// How the next state is predicted.
     pub prediction: KalmanPrediction,
+    /// Cable lengths, as factors on the controller's own, of further models the filter runs
+    /// beside its own: a bank whose estimates are blended by how well each model predicts the
+    /// measurements (docs/robustness.md, "A bank of cable lengths"). Default
+    /// [`DEFAULT_CABLE_BANK`]; empty: the one filter.
+    pub cable_bank: CableBank,
+}
+
+/// Most further models a Kalman bank takes; each costs a filter update (a nonlinear
+/// prediction) per step.
+pub const MAX_CABLE_BANK: usize = 4;
+
+/// The cable-length factors of the `tuned` preset's Kalman bank: a pendulum 40 % shorter and
+/// one 50 % longer than the model's, beside the model's own. A controller whose filter knows
+/// the plant's cable holds the swing bounds on a cable 40 % shorter with 20 ms of unmodelled
+/// rotor lag, where the one filter loses the vehicle; the bank recovers most of that without
+/// being told (docs/robustness.md).
+pub const DEFAULT_CABLE_BANK: [f64; 2] = [0.6, 1.5];
+
+/// The cable-length factors of a Kalman bank's further models, at most [`MAX_CABLE_BANK`]
+/// (a fixed-size list, so that the settings stay `Copy`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct CableBank {
+    len: u8,
+    factors: [f64; MAX_CABLE_BANK],
+}
+
+impl CableBank {
+    /// No further model: the one filter.
+    pub const NONE: Self = Self { len: 0, factors: [0.0; MAX_CABLE_BANK] };
+
+    /// A bank of these factors; `None` if there are more than [`MAX_CABLE_BANK`].
+    pub fn new(factors: &[f64]) -> Option<Self> {
+        let mut bank = Self::NONE;
+        bank.factors.get_mut(..factors.len())?.copy_from_slice(factors);
+        bank.len = factors.len() as u8;
+        Some(bank)
+    }
+
+    /// The factors, in order.
+    pub fn factors(&self) -> &[f64] {
+        &self.factors[..usize::from(self.len).min(MAX_CABLE_BANK)]
+    }
+
+    /// The models the filter runs beside its own: the factors other than 1 (the model's own
+    /// cable), each once, in order.
+    pub fn models(&self) -> Vec<f64> {
+        let mut out: Vec<f64> = Vec::with_capacity(MAX_CABLE_BANK);
+        for &f in self.factors() {
+            if f != 1.0 && !out.contains(&f) {
+                out.push(f);
+            }
+        }
+        out
+    }
 }
 
 impl KalmanSettings {
@@ -269,6 +324,7 @@ impl Default for KalmanSettings {
             disturbance: 4e-2,
             disturbance_scale: [1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0],
             prediction: KalmanPrediction::Nonlinear,
+            cable_bank: CableBank::NONE,
         }
     }
 }
@@ -354,7 +410,7 @@ pub const DEFAULT_ASSUMED_LAG: f64 = 0.01;
 /// The output channels a scenario's rows bound: the swing angles α, β.
 pub const SWING_CHANNELS: std::ops::Range<usize> = 6..8;
 
-/// Range of each scenario factor.
+/// Range of each scenario factor, and of each factor of a Kalman bank.
 pub const SCENARIO_FACTORS: std::ops::RangeInclusive<f64> = 0.2..=5.0;
 
 impl Scenario {
@@ -462,9 +518,12 @@ impl Settings {
     /// place of the independent model a Kalman filter that predicts with the nonlinear model
     /// and estimates constant generalized forces: the swing stays within the paper's bounds
     /// on the nonlinear plant from outputs alone, offset-free under steady forces, and
-    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors lagging by up to 55 ms that
-    /// nobody told it of still fly, the swing within 1.5× the bounds (docs/robustness.md). Setting `estimator` on the struct keeps that lag;
-    /// the builder drops it for estimators other than the offset-free Kalman filter.
+    /// [`DEFAULT_ASSUMED_LAG`] of rotor lag assumed, so that rotors lagging by up to 50 ms that
+    /// nobody told it of still fly, the swing within 1.5× the bounds, and a bank of two further
+    /// cable lengths in the filter ([`DEFAULT_CABLE_BANK`]), so that a cable 40 % shorter than
+    /// the model's, with 20 ms of lag, still flies (docs/robustness.md). Setting `estimator` on
+    /// the struct keeps that lag; the builder drops it for estimators other than the
+    /// offset-free Kalman filter.
     pub fn tuned() -> Self {
         let mut s = Self::paper();
         s.ny = 15;
@@ -474,7 +533,21 @@ impl Settings {
         s.penalty = SoftPenalty::default();
         s.scenario = Some(DEFAULT_SCENARIO);
         s.actuator_lag = [DEFAULT_ASSUMED_LAG; NU];
+        s.kalman.cable_bank = CableBank::new(&DEFAULT_CABLE_BANK).expect("the default bank fits");
         s
+    }
+
+    /// The cable-length factors of the further models the Kalman filter runs:
+    /// [`CableBank::models`]. None for the other estimators, and none for the nonlinear law,
+    /// which reads the disturbance estimate as physical forces through the controller's own
+    /// model (a blend of models' estimates does not convert that way: measured, a 5.6 mm
+    /// standing error under 0.2 N where the one filter has none).
+    pub fn bank_models(&self) -> Vec<f64> {
+        if self.estimator == EstimatorKind::Kalman && self.kind != ControllerKind::Nonlinear {
+            self.kalman.cable_bank.models()
+        } else {
+            Vec::new()
+        }
     }
 
     /// Whether the estimator is the offset-free one (Kalman with disturbance states), which
@@ -527,7 +600,8 @@ impl Settings {
             + 3 * n * n                      // Hessian, its factor and the active set's work matrix
             + predicted * (nz + NU * nu + NY) // free, forced and disturbance responses
             + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
-            + if scenario { NY * ny * (nz + NU * nu) } else { 0 };
+            + if scenario { NY * ny * (nz + NU * nu) } else { 0 }
+            + self.bank_models().len() * 4 * (NX + NY) * (NX + NY); // a bank's filters: A, B, C, L
         floats * std::mem::size_of::<f64>()
     }
 
@@ -690,6 +764,19 @@ impl Settings {
                         v,
                     ));
                 }
+            }
+            for (i, &v) in self.kalman.cable_bank.factors().iter().enumerate() {
+                let at = || FieldPath::new("kalman.cable_bank").index(i);
+                if !(v.is_finite() && SCENARIO_FACTORS.contains(&v)) {
+                    return Err(MpcError::invalid(
+                        at(),
+                        format!("a factor in [{}, {}] on the controller's cable length", SCENARIO_FACTORS.start(), SCENARIO_FACTORS.end()),
+                        v,
+                    ));
+                }
+                Params { cable_length: self.params.cable_length * v, ..self.params }
+                    .validate()
+                    .map_err(|e| MpcError::invalid(at(), "a factor that leaves the model's parameters valid", e))?;
             }
         }
         if self.max_iter == 0 || self.max_iter > 10_000 {

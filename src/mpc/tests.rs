@@ -343,12 +343,63 @@ fn overflowing_measurements_are_a_solver_failure_and_do_not_poison_the_controlle
 
 /// One RK4-at-1-ms sample of the nonlinear plant with the input held.
 fn nonlinear_plant(x: &State, u: &Input, ts: f64) -> State {
-    let p = crate::model::Params::default();
+    nonlinear_plant_with(&crate::model::Params::default(), x, u, ts)
+}
+
+/// [`nonlinear_plant`] with other parameters.
+fn nonlinear_plant_with(p: &crate::model::Params, x: &State, u: &Input, ts: f64) -> State {
     let mut x = *x;
     for _ in 0..(ts / 1e-3).round() as usize {
-        x = crate::model::rk4_step(&p, &x, u, 1e-3).unwrap();
+        x = crate::model::rk4_step(p, &x, u, 1e-3).unwrap();
     }
     x
+}
+
+#[test]
+fn a_cable_bank_weighs_the_model_whose_cable_the_plant_has() {
+    // The default's bank runs models at 0.6 and 1.5 times the model's 0.35 m beside its own.
+    // Three seconds of the paper flight are enough for the estimate to rest on the model
+    // the plant's payload swings like.
+    let fly = |cable: f64| {
+        let plant = crate::model::Params { cable_length: cable, ..Default::default() };
+        let mut c = Controller::new(Settings::tuned()).unwrap();
+        let mut x = State::zeros();
+        for _ in 0..30 {
+            let out = step(&mut c, crate::model::output(&x), None);
+            x = nonlinear_plant_with(&plant, &x, &out.u, 0.1);
+        }
+        c
+    };
+    for (cable, model) in [(0.35, 0), (0.21, 1), (0.525, 2)] {
+        let w = fly(cable).model_weights().expect("the default has a bank");
+        assert_eq!(w.len(), 3);
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{w:?}");
+        assert!(w[model] > 0.9, "a {cable} m cable: weights {w:?}");
+    }
+    // Its memory: three priors of 16 states and 8 forces, and three scores. A score that is
+    // not finite and >= 0 is refused, and the controller is left as it was.
+    let mut c = fly(0.21);
+    let st = c.state();
+    let memory = st.estimator.clone().unwrap();
+    assert_eq!(memory.len(), 3 * (16 + 8) + 3);
+    let mut bad = st.clone();
+    *bad.estimator.as_mut().unwrap().last_mut().unwrap() = -1.0;
+    let e = c.set_state(&bad).unwrap_err();
+    assert_eq!(e.field(), "estimator");
+    assert_eq!(c.state(), st);
+    // A bank of only the model's own cable is the one filter, bit for bit.
+    let mut one = Settings::tuned();
+    one.kalman.cable_bank = crate::mpc::CableBank::NONE;
+    let mut own = Settings::tuned();
+    own.kalman.cable_bank = crate::mpc::CableBank::new(&[1.0]).unwrap();
+    let (mut a, mut b) = (Controller::new(one).unwrap(), Controller::new(own).unwrap());
+    assert_eq!(b.model_weights(), None);
+    let mut x = State::zeros();
+    for _ in 0..20 {
+        let (ua, ub) = (step(&mut a, crate::model::output(&x), None).u, step(&mut b, crate::model::output(&x), None).u);
+        assert_eq!(ua, ub);
+        x = nonlinear_plant(&x, &ua, 0.1);
+    }
 }
 
 #[test]

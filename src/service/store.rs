@@ -54,7 +54,9 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// Version of the record layout; a store written by another layout is refused at start.
 /// 4: the last replies in their own table (a retry window), no longer one in the state record.
 /// 5: the controller state keeps the active set its next QP solve starts from.
-const FORMAT: u32 = 5;
+/// 6: the Kalman settings carry a bank of cable lengths (the state's estimator memory then
+/// holds one prior per model and their scores).
+const FORMAT: u32 = 6;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1625,20 +1627,21 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_5() {
+    fn the_record_layout_is_format_6() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
         pinned.settings.kalman.disturbance = 1e-2;
+        pinned.settings.kalman.cable_bank = crate::mpc::CableBank::new(&[0.6, 1.5]).unwrap();
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 5, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 6, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1584, "edba481646a1ec11ca754abeba8b2fca264de31824b5357537321d0222ae40ab"),
+            (1617, "026fb0806891d4724d453a16022decd3fef0da04f52c0e076f4dc0bd72bfd076"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

@@ -16,6 +16,8 @@
 //! - unmodelled rotor lag (10–50 ms), gusts, Dryden turbulence through drag, and combinations:
 //!   the mission completes with the swing within 1.5× the bounds;
 //! - modelled rotor lag (10–50 ms): the paper-scenario targets, settling relaxed to 4 s;
+//! - noise, mismatch and unmodelled lag together, and a cable of 0.2 m or 0.7 m (57 % and
+//!   twice the model's) with and without 20 ms of lag: completes within 1.5×;
 //! - a flexible cable (10 and 20 links, 3 g; 10 links, 30 g): swing within 1.1×, settled in 4 s.
 
 use rayon::prelude::*;
@@ -82,7 +84,7 @@ pub struct CheckResult {
 pub struct Case {
     /// Group (`paper`, `vehicle-force`, `payload-force`, `wind-from-start`, `noise`, `mismatch`,
     /// `initial-swing`, `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`, `noisy-lag`,
-    /// `flexible-cable`).
+    /// `cable-length`, `flexible-cable`).
     pub group: &'static str,
     /// Unique name within the suite, e.g. `vehicle-force/0.300N@90`.
     pub name: String,
@@ -374,6 +376,23 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
         spec.mission.actuator_lag = [lag; 4];
         let name = format!("noisy-lag/{mass:.3}kg-{cable:.2}m-lag{:.0}ms-seed{seed}", lag * 1e3);
         cases.push(completes_within("noisy-lag", name, spec, 1.5));
+    }
+    // Cables far from the model's, told to nobody: 0.2 m (57 % of the model's 0.35 m, a
+    // pendulum a third faster) and 0.7 m (twice the model's), on instant rotors and with 20 ms
+    // of unmodelled lag. The one filter loses the vehicle on the short cable, with or without
+    // the lag; the filter's cable bank is what holds it. The quick grid flies the short cable
+    // with the lag.
+    for cable in [0.2, 0.7] {
+        for lag in [0.0, 0.02] {
+            if quick && (cable, lag) != (0.2, 0.02) {
+                continue;
+            }
+            let mut spec = base();
+            spec.mission.plant.cable_length = cable;
+            spec.mission.actuator_lag = [lag; 4];
+            let name = format!("cable-length/{cable:.2}m-lag{:.0}ms", lag * 1e3);
+            cases.push(completes_within("cable-length", name, spec, 1.5));
+        }
     }
     // The flexible cable (docs/model.md §9): a chain of links, its mass from a tenth of the
     // payload's to all of it, inextensible or elastic (a stiff rope, a bungee, a very soft one;

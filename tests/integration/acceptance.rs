@@ -1,6 +1,6 @@
 //! Closed-loop acceptance on the nonlinear plant: the paper scenario, each estimator, baselines, steady forces, rotor lag.
 
-use payload_mpc::mpc::{Controller, ControllerKind, ControllerPolicy, EstimatorKind, Preset, Settings};
+use payload_mpc::mpc::{CableBank, Controller, ControllerKind, ControllerPolicy, EstimatorKind, Preset, Settings};
 use payload_mpc::sim::{run, Mission, MissionResult, Wind};
 
 const ALPHA_MAX: f64 = 0.1047;
@@ -186,10 +186,29 @@ fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
 }
 
 #[test]
+fn the_filter_s_cable_bank_flies_a_cable_40_percent_shorter_with_lagging_rotors() {
+    // The payload hangs on 0.2 m, the model's cable is 0.35 m, and the rotors lag 20 ms that
+    // nobody told the controller of. The default's bank (models at 0.6 and 1.5 times the
+    // model's cable beside its own) completes within the grid's 1.5× the swing bounds (0.94×
+    // measured); the one filter loses the vehicle, as it does on 0.2 m without any lag.
+    let mut mission = Mission::paper();
+    mission.plant.cable_length = 0.2;
+    mission.actuator_lag = [0.02; 4];
+    let r = fly(Settings::tuned(), &mission);
+    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+    assert!(worst <= 1.5, "with the bank: {worst:.3}× the bounds");
+    let mut one = Settings::tuned();
+    one.kalman.cable_bank = CableBank::NONE;
+    let r = fly(one, &mission);
+    assert!(!r.termination.is_completed(), "the one filter: {:?}", r.termination);
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.07; 4];
-    // Told nothing of it, the default (which assumes 10 ms; its margin is 55 ms) loses the
+    // Told nothing of it, the default (which assumes 10 ms; its margin is 50 ms) loses the
     // vehicle.
     let unmodelled = fly(Settings::tuned(), &mission);
     assert!(

@@ -486,6 +486,7 @@ fn controller(c: &ControllerConfig) -> pb::ControllerConfig {
             disturbance: k.disturbance,
             disturbance_scale: k.disturbance_scale.map(Vec::from).unwrap_or_default(),
             prediction: name(k.prediction, KalmanPrediction::as_str),
+            cable_bank: k.cable_bank.clone().unwrap_or_default(),
         }),
         max_iter: c.max_iter,
         saturate_baselines: c.saturate_baselines,

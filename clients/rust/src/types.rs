@@ -254,7 +254,7 @@ pub struct KalmanSettings {
     /// Identity added to the process noise, > 0. Default 1e-6.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub identity: Option<f64>,
-    /// Measurement noise variance floor on every output, > 0. Default 1e-5.
+    /// Measurement noise variance floor on every output, > 0. Default 5e-5.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub measurement: Option<f64>,
     /// Sensor noise standard deviation per output (m, rad), ≥ 0; its square is added to
@@ -264,7 +264,7 @@ pub struct KalmanSettings {
     /// Constant generalized-force disturbance states (offset-free tracking). Default true.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub disturbance_states: Option<bool>,
-    /// Process noise variance of the disturbance states, > 0. Default 0.01.
+    /// Process noise variance of the disturbance states, > 0. Default 0.04.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub disturbance: Option<f64>,
     /// Per-coordinate factor on `disturbance`, ≥ 0. Default `[1, 1, 1, 1e-4, 1e-4, 1e-4, 1, 1]`.
@@ -273,6 +273,12 @@ pub struct KalmanSettings {
     /// How the filter predicts. Default [`KalmanPrediction::Nonlinear`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub prediction: Option<KalmanPrediction>,
+    /// Cable lengths of further models the filter runs beside its own, as factors on the
+    /// controller's cable length, each in [0.2, 5], at most 4 (the estimate blends them by
+    /// how well each predicts the measurements). Default `[0.6, 1.5]`; `[1.0]` runs the one
+    /// filter on both transports (over gRPC an empty list means the preset's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cable_bank: Option<Vec<f64>>,
 }
 
 /// The controller, as the mission JSON's `controller` object: every field optional, unset

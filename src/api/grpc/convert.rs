@@ -125,6 +125,7 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
                 disturbance: k.disturbance,
                 disturbance_scale: list(k.disturbance_scale),
                 prediction: enum_name("controller.kalman.prediction", &k.prediction)?,
+                cable_bank: list(k.cable_bank),
             }),
         },
         max_iter: c.max_iter,
