@@ -160,9 +160,11 @@ fn a_cable_longer_than_the_model_keeps_the_swing_within_1_1x_the_bounds_by_the_s
     for t in [m.settling_time.x, m.settling_time.y, m.settling_time.z] {
         assert!(t.is_some_and(|t| t <= 5.0), "{:?}", m.settling_time);
     }
-    // The nominal model alone lets it swing past 1.1×.
+    // The nominal model alone, without the scenario and without the filter's cable bank
+    // (whose long model also reads this cable), lets it swing past 1.1×.
     let mut nominal = Settings::tuned();
     nominal.scenario = None;
+    nominal.kalman.cable_bank = CableBank::NONE;
     let r = fly(nominal, &mission);
     let m = &r.metrics;
     assert!(m.max_swing.alpha > ALPHA_MAX * 1.1 || m.max_swing.beta > BETA_MAX * 1.1, "{:?}", m.max_swing);
@@ -171,8 +173,9 @@ fn a_cable_longer_than_the_model_keeps_the_swing_within_1_1x_the_bounds_by_the_s
 #[test]
 fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
     // Rotors lagging 50 ms that the controller is not told of: the default, which assumes
-    // 10 ms, completes with the swing within the grid's 1.5× the bounds (1.24× measured); the
-    // same controller on instant rotors (no assumed lag) loses the vehicle.
+    // 10 ms, completes with the swing within the grid's 1.5× the bounds (1.26× measured); the
+    // same controller on instant rotors (no assumed lag) swings 13× past them, and loses the
+    // vehicle without the filter's cable bank.
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.05; 4];
     let r = fly(Settings::tuned(), &mission);
@@ -181,8 +184,12 @@ fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
     assert!(worst <= 1.5, "with the assumed lag: {worst:.3}× the bounds");
     let mut instant = Settings::tuned();
     instant.actuator_lag = [0.0; 4];
+    let r = fly(instant.clone(), &mission);
+    let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+    assert!(worst > 3.0, "on instant rotors: {:?}, {worst:.3}× the bounds", r.termination);
+    instant.kalman.cable_bank = CableBank::NONE;
     let r = fly(instant, &mission);
-    assert!(!r.termination.is_completed(), "on instant rotors: {:?}", r.termination);
+    assert!(!r.termination.is_completed(), "on instant rotors, one filter: {:?}", r.termination);
 }
 
 #[test]
