@@ -196,7 +196,8 @@ pub struct KalmanDoc {
     /// controller's cable length, each in [0.2, 5], at most 4: the estimate blends the models
     /// by how well each predicts the measurements, so a cable that is not the model's is
     /// learnt in flight. Each costs a filter update per step. Default `[0.6, 1.5]` (`[]` in
-    /// the `paper` preset); `[]` or `[1]` (1 is the model's own cable): the one filter.
+    /// the `paper` preset); `[]` or `[1]` (1 is the model's own cable): the one filter. The
+    /// nonlinear law always runs the one filter (it reads the forces through its own model).
     pub cable_bank: Option<Vec<f64>>,
 }
 

@@ -399,8 +399,9 @@ pub const DEFAULT_SCENARIO: Scenario = Scenario { cable_length: 1.4, payload_mas
 /// The rotor lag τ (s, on every input) the `tuned` preset assumes, whether or not the plant
 /// has it. A dead-beat attitude loop has little phase to spare against a lag it does not
 /// know; assuming 10 ms kept the lag-free plant's grid (84 of 89 cases, as with none) and
-/// widened the unmodelled-lag margin from 25 to 40 ms, and to 55 ms with the filter's floor
-/// and disturbance random walk chosen after it (docs/robustness.md, "Rotor lag"). It
+/// widened the unmodelled-lag margin from 25 to 40 ms, to 55 ms with the filter's floor and
+/// disturbance random walk chosen after it, and 50 ms with its cable bank
+/// (docs/robustness.md, "Rotor lag"). It
 /// goes with the offset-free Kalman filter only: full-state feedback, whose estimate follows
 /// every sample, is made worse by a lag the plant does not have (38 → 10 of 89), so
 /// [`SettingsBuilder::build`](super::SettingsBuilder::build) drops it for other estimators
