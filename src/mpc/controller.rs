@@ -226,6 +226,36 @@ struct Design {
     lqr: Option<DMatrix<f64>>,
     /// The nonlinear law's gains (kind `nonlinear`).
     nonlinear: Option<super::nonlinear::Gains>,
+    /// With a Kalman bank and a predictive law, the MPC designed on each of the bank's further
+    /// models (in the bank's order), which the controller steps with while the evidence
+    /// favours that model ([`Controller::model_in_use`]). Their own estimators are unused.
+    bank: Vec<Design>,
+}
+
+/// How much more likely than the controller's own model (a log-likelihood margin: e¹ ≈ 2.7
+/// times) a bank's model must have become before the MPC designed on it takes over the step.
+/// The own design is kept while the evidence is weak, as at the start of a flight, so a
+/// transient that the models explain about equally does not move it (docs/robustness.md, "The
+/// MPC follows the bank": 0, always the most likely model, loses grid cases and 10 ms of lag
+/// margin; 2 and 3 hold fewer of the short-cable cases).
+pub const MODEL_SWITCH_EVIDENCE: f64 = 1.0;
+
+/// The design a bank's scores select: the most likely model's (0, the controller's own, on
+/// a tie) once the own model's deficit exceeds [`MODEL_SWITCH_EVIDENCE`], else the own.
+fn design_for(scores: Option<&[f64]>, designs: usize) -> usize {
+    let Some(scores) = scores.filter(|s| s.len() == designs && designs > 1) else {
+        return 0;
+    };
+    if scores[0] <= MODEL_SWITCH_EVIDENCE {
+        return 0;
+    }
+    let mut best = 0;
+    for (k, &s) in scores.iter().enumerate() {
+        if s < scores[best] {
+            best = k;
+        }
+    }
+    best
 }
 
 /// Shared controller designs: the controllers built through one cache share the read-only
@@ -351,6 +381,9 @@ pub struct Controller {
     steps: u64,
     /// The active set the last QP solve ended with: the next one starts from it.
     warm: Vec<usize>,
+    /// Which model's design the solvers belong to (0: the controller's own; else the bank's
+    /// k-th further model), as the bank's scores selected it at the last step.
+    in_use: usize,
     // Workspaces, so a step allocates little.
     q: Vec<f64>,
     b: Vec<f64>,
@@ -405,6 +438,15 @@ fn target_map(model: &LinearModel, steady: &DMatrix<f64>) -> DMatrix<f64> {
 }
 
 impl Design {
+    /// The design of model `k` of the bank (0: the controller's own).
+    fn at(&self, k: usize) -> &Design {
+        if k == 0 {
+            self
+        } else {
+            &self.bank[k - 1]
+        }
+    }
+
     fn build(settings: Settings) -> Result<Self, MpcError> {
         settings.validate()?;
         let s = &settings;
@@ -505,7 +547,25 @@ impl Design {
         let nonlinear = (s.kind == ControllerKind::Nonlinear).then_some(super::nonlinear::DEFAULT_GAINS);
         let steady = bd.as_ref().map(|b| steady_state_map(&model, b));
         let dist_target = steady.as_ref().map(|s| target_map(&model, s));
+        // The MPC follows the bank: the same design on each further model's cable.
+        let follows = matches!(s.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained);
+        let bank = if follows {
+            factors
+                .iter()
+                .map(|f| {
+                    let mut sk = s.clone();
+                    sk.params.cable_length = s.params.cable_length * f;
+                    sk.kalman.cable_bank = super::settings::CableBank::NONE;
+                    Design::build(sk).map_err(|e| {
+                        MpcError::invalid("kalman.cable_bank", format!("cable factors on which the MPC can be designed ({e})"), f)
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            Vec::new()
+        };
         Ok(Self {
+            bank,
             settings,
             model,
             pred,
@@ -552,6 +612,7 @@ impl Controller {
             lag_decay,
             steps: 0,
             warm: Vec::with_capacity(n),
+            in_use: 0,
             q: vec![0.0; n],
             b: vec![0.0; m],
             z: vec![0.0; n],
@@ -565,6 +626,24 @@ impl Controller {
     /// `None` without a bank.
     pub fn model_weights(&self) -> Option<Vec<f64>> {
         self.estimator.model_weights()
+    }
+
+    /// Which model's MPC design the last step used: 0 for the controller's own, `k` for the
+    /// bank's k-th further cable ([`crate::mpc::KalmanSettings::cable_bank`], in order). It
+    /// changes when the bank's evidence for another model passes [`MODEL_SWITCH_EVIDENCE`].
+    pub fn model_in_use(&self) -> usize {
+        self.in_use
+    }
+
+    /// Puts the solvers on design `k`'s QP (a fresh active set, no warm start: another
+    /// model's QP has other data on the same rows).
+    fn use_design(&mut self, k: usize) {
+        if k != self.in_use {
+            self.in_use = k;
+            self.active_set = self.design.at(k).active_set.clone();
+            self.clarabel = None;
+            self.warm.clear();
+        }
     }
 
     /// The settings this controller was built from.
@@ -602,10 +681,11 @@ impl Controller {
     /// `None` for laws without a QP. The `q` and `b` are those of the last step that needed a
     /// QP solve (zero before any).
     pub fn qp_snapshot(&self) -> Option<QpSnapshot> {
-        (self.design.settings.kind == ControllerKind::Mpc && self.design.layout.m() > 0).then(|| QpSnapshot {
-            p: self.design.layout.p.clone(),
+        let d = self.design.at(self.in_use);
+        (d.settings.kind == ControllerKind::Mpc && d.layout.m() > 0).then(|| QpSnapshot {
+            p: d.layout.p.clone(),
             q: self.q.clone(),
-            g: self.design.layout.g.clone(),
+            g: d.layout.g.clone(),
             b: self.b.clone(),
         })
     }
@@ -640,6 +720,7 @@ impl Controller {
             return Err(MpcError::invalid(FieldPath::new("active").index(i), format!("a row of the QP, below {rows}"), s.active[i]));
         }
         self.estimator.set_memory(s.estimator.as_deref())?;
+        self.use_design(design_for(self.estimator.bank_scores(), 1 + self.design.bank.len()));
         self.warm.clear();
         self.warm.extend_from_slice(&s.active);
         self.u_prev = s.u_prev;
@@ -651,6 +732,7 @@ impl Controller {
     /// Back to the state right after construction: hover input, fresh estimator.
     pub fn reset(&mut self) {
         self.estimator.reset();
+        self.use_design(0);
         self.u_prev = self.u_eq;
         self.act = self.u_eq;
         self.steps = 0;
@@ -714,7 +796,10 @@ impl Controller {
             .chain(est.d_force.iter().flatten())
             .all(|v| v.abs() <= MAX_ESTIMATE);
         let (du, mut status, mut diag) = if finite_est {
-            self.solve(&est, &m.reference, m.bounds.as_ref())
+            let design = Arc::clone(&self.design);
+            let k = design_for(est.bank_scores(), 1 + design.bank.len());
+            self.use_design(k);
+            self.solve(design.at(k), &est, &m.reference, m.bounds.as_ref())
         } else {
             (Input::zeros(), Status::SolverFailure, Diagnostics::fallback())
         };
@@ -749,9 +834,9 @@ impl Controller {
         clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper)
     }
 
-    fn reference_stack(&self, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {
-        let ny = self.design.pred.ny;
-        let offset = match (&self.design.dist_target, &est.d_force) {
+    fn reference_stack(d: &Design, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {
+        let ny = d.pred.ny;
+        let offset = match (&d.dist_target, &est.d_force) {
             (Some(t), Some(d)) => t * d,
             _ => DVector::zeros(NY),
         };
@@ -770,8 +855,8 @@ impl Controller {
 
     /// Free responses of the nominal outputs, of the states (with state bounds) and of the
     /// scenario's outputs (with a scenario), all from the same ζ and estimated disturbances.
-    fn free_response(&self, est: &Estimate) -> (DVector<f64>, Option<DVector<f64>>, Option<DVector<f64>>) {
-        let nz = self.design.pred.nz;
+    fn free_response(&self, d: &Design, est: &Estimate) -> (DVector<f64>, Option<DVector<f64>>, Option<DVector<f64>>) {
+        let nz = d.pred.nz;
         let mut zeta = DVector::zeros(nz);
         zeta.rows_mut(0, NX).copy_from(&est.x);
         if nz > NX + NU {
@@ -780,7 +865,7 @@ impl Controller {
         }
         zeta.rows_mut(nz - NU, NU)
             .copy_from(&(self.u_prev - self.u_eq));
-        let pred = &self.design.pred;
+        let pred = &d.pred;
         let mut free_y = &pred.y.free * &zeta;
         for i in 0..pred.ny {
             for c in 0..NY {
@@ -795,9 +880,9 @@ impl Controller {
         // nominal model's, since the forces were estimated with that model. Predicting the
         // forces through the scenario's model instead would turn a steady tilt into a
         // standing swing that exists in neither model (measured: a limit cycle under 0.3 N).
-        let free_y_scenario = self.design.scenario_diff.as_ref().map(|diff| {
+        let free_y_scenario = d.scenario_diff.as_ref().map(|diff| {
             let mut zeta_ss = DVector::zeros(nz);
-            if let (Some(s), Some(d)) = (&self.design.steady, &est.d_force) {
+            if let (Some(s), Some(d)) = (&d.steady, &est.d_force) {
                 let xu = s * d;
                 zeta_ss.rows_mut(0, NX).copy_from(&xu.rows(0, NX));
                 if nz > NX + NU {
@@ -814,7 +899,7 @@ impl Controller {
             }
             y
         });
-        let free_x = self.design.pred.x.as_ref().map(|x| {
+        let free_x = d.pred.x.as_ref().map(|x| {
             let mut v = &x.free * &zeta;
             if let (Some(g), Some(d)) = (&x.dist, &est.d_force) {
                 v += g * d;
@@ -824,9 +909,9 @@ impl Controller {
         (free_y, free_x, free_y_scenario)
     }
 
-    fn solve(&mut self, est: &Estimate, r: &ReferenceInput<'_>, bounds: Option<&BoundsPreview<'_>>) -> (Input, Status, Diagnostics) {
+    fn solve(&mut self, d: &Design, est: &Estimate, r: &ReferenceInput<'_>, bounds: Option<&BoundsPreview<'_>>) -> (Input, Status, Diagnostics) {
         let mut diag = Diagnostics { path: SolvePath::ClosedForm, ..Diagnostics::fallback() };
-        if let Some(k) = &self.design.lqr {
+        if let Some(k) = &d.lqr {
             diag.path = SolvePath::Lqr;
             let rr = match r {
                 ReferenceInput::Setpoint(v) => *v,
@@ -844,14 +929,14 @@ impl Controller {
         if let Some(gains) = &self.design.nonlinear {
             return self.nonlinear(gains, est, r, diag);
         }
-        let (free_y, free_x, free_y_scenario) = self.free_response(est);
-        let error = self.reference_stack(r, est) - &free_y;
-        let du_all = &self.design.pred.k_unc * &error;
+        let (free_y, free_x, free_y_scenario) = self.free_response(d, est);
+        let error = Self::reference_stack(d, r, est) - &free_y;
+        let du_all = &d.pred.k_unc * &error;
         let du0 = Input::from_iterator(du_all.rows(0, NU).iter().copied());
-        if self.design.settings.kind == ControllerKind::MpcUnconstrained {
+        if d.settings.kind == ControllerKind::MpcUnconstrained {
             return self.saturated(du0, diag);
         }
-        if self.design.layout.m() == 0 {
+        if d.layout.m() == 0 {
             return (du0, Status::Optimal, diag);
         }
         let u_prev: [f64; NU] = self.u_prev.into();
@@ -862,16 +947,16 @@ impl Controller {
             u_prev: &u_prev,
             bounds,
         };
-        self.design.layout.rhs(&data, &mut self.b);
-        if self.design.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
+        d.layout.rhs(&data, &mut self.b);
+        if d.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
             self.warm.clear();
             return (du0, Status::Optimal, diag);
         }
-        self.design.layout.linear_term(&self.design.pred, &error, &mut self.q);
+        d.layout.linear_term(&d.pred, &error, &mut self.q);
         let mut solved = false;
-        let use_clarabel = self.design.settings.solver != SolverKind::ActiveSet;
+        let use_clarabel = d.settings.solver != SolverKind::ActiveSet;
         if let Some(qp) = self.active_set.as_mut() {
-            let info = qp.solve_from(&self.q, &self.b, &mut self.z, self.design.settings.max_iter as usize, &self.warm);
+            let info = qp.solve_from(&self.q, &self.b, &mut self.z, d.settings.max_iter as usize, &self.warm);
             self.warm.clear();
             diag.iterations = info.iterations;
             diag.path = SolvePath::ActiveSet;
@@ -879,7 +964,7 @@ impl Controller {
                 AsStatus::Solved => {
                     solved = true;
                     self.warm.extend_from_slice(qp.active_set());
-                    diag.active = qp.active_set().iter().filter_map(|&i| self.design.layout.names.get(i).cloned()).collect();
+                    diag.active = qp.active_set().iter().filter_map(|&i| d.layout.names.get(i).cloned()).collect();
                 }
                 AsStatus::Infeasible if !use_clarabel => {
                     return (Input::zeros(), Status::Infeasible, Diagnostics { path: SolvePath::Fallback, ..diag });
@@ -893,8 +978,8 @@ impl Controller {
         if !solved {
             if self.clarabel.is_none() {
                 // Checked buildable when the design was made; a failure here is still graded.
-                let layout = &self.design.layout;
-                self.clarabel = ClarabelQp::new(&layout.p, &layout.g, self.design.settings.max_iter).ok();
+                let layout = &d.layout;
+                self.clarabel = ClarabelQp::new(&layout.p, &layout.g, d.settings.max_iter).ok();
             }
             let Some(qp) = self.clarabel.as_mut() else {
                 return (Input::zeros(), Status::SolverFailure, Diagnostics { path: SolvePath::Fallback, ..diag });
@@ -923,8 +1008,8 @@ impl Controller {
                 }
             }
         }
-        let n_du = self.design.layout.n_du;
-        for (k, name) in self.design.layout.slacks.iter().enumerate() {
+        let n_du = d.layout.n_du;
+        for (k, name) in d.layout.slacks.iter().enumerate() {
             let e = self.z[n_du + k];
             if e > SLACK_TOL {
                 diag.slacks.push((name.clone(), e));

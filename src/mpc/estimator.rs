@@ -31,6 +31,14 @@ pub struct Estimate {
     bank: Option<BankUpdate>,
 }
 
+impl Estimate {
+    /// With a bank, every model's log-likelihood deficit after this measurement (the
+    /// controller's own model first); `None` with a single model.
+    pub fn bank_scores(&self) -> Option<&[f64]> {
+        self.bank.as_ref().map(|b| b.scores.as_slice())
+    }
+}
+
 /// What a step of a bank of Kalman filters computes before it is committed: every model's
 /// posterior and innovation score after this measurement.
 #[derive(Debug, Clone)]
@@ -387,6 +395,15 @@ impl Estimator {
     pub fn model_weights(&self) -> Option<Vec<f64>> {
         match self {
             Self::Kalman(k) if k.gains.len() > 1 => Some(Kalman::weights(&k.scores)),
+            _ => None,
+        }
+    }
+
+    /// With a bank of Kalman models, each model's log-likelihood deficit after the last
+    /// committed measurement (the controller's own first); `None` otherwise.
+    pub fn bank_scores(&self) -> Option<&[f64]> {
+        match self {
+            Self::Kalman(k) if k.gains.len() > 1 => Some(&k.scores),
             _ => None,
         }
     }

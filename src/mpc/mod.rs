@@ -16,7 +16,7 @@ mod settings;
 pub use active_set::{ActiveSetQp, AsError, AsSolveInfo, AsStatus};
 pub use builder::{BoundsPatch, Preset, SettingsBuilder};
 pub use policy::ControllerPolicy;
-pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
+pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, MODEL_SWITCH_EVIDENCE, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, CableBank, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
     Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_ASSUMED_LAG, DEFAULT_CABLE_BANK, DEFAULT_SCENARIO, MAX_CABLE_BANK,

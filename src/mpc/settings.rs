@@ -601,9 +601,12 @@ impl Settings {
             + 3 * n * n                      // Hessian, its factor and the active set's work matrix
             + predicted * (nz + NU * nu + NY) // free, forced and disturbance responses
             + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
-            + if scenario { NY * ny * (nz + NU * nu) } else { 0 }
-            + self.bank_models().len() * 4 * (NX + NY) * (NX + NY); // a bank's filters: A, B, C, L
-        floats * std::mem::size_of::<f64>()
+            + if scenario { NY * ny * (nz + NU * nu) } else { 0 };
+        let bank = self.bank_models().len();
+        // A predictive law keeps one such design per bank model; every model has a filter.
+        let designs = if matches!(self.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained) { 1 + bank } else { 1 };
+        let filters = bank * 4 * (NX + NY) * (NX + NY); // a bank's further filters: A, B, C, L
+        (floats * designs + filters) * std::mem::size_of::<f64>()
     }
 
     /// Checks a bound preview against these settings: finite values, only on sides the

@@ -403,6 +403,55 @@ fn a_cable_bank_weighs_the_model_whose_cable_the_plant_has() {
 }
 
 #[test]
+fn the_mpc_steps_with_the_design_of_the_model_the_bank_favours() {
+    // On the model's own cable the MPC never leaves its own design; on a 0.21 m plant the
+    // evidence moves to the bank's first further model, and the MPC designed on that cable
+    // takes the steps from then on (not at the first step, when the evidence is even).
+    let fly = |cable: f64, settings: Settings, steps: usize| {
+        let plant = crate::model::Params { cable_length: cable, ..Default::default() };
+        let mut c = Controller::new(settings).unwrap();
+        let mut x = State::zeros();
+        let mut used = Vec::new();
+        for _ in 0..steps {
+            let out = step(&mut c, crate::model::output(&x), None);
+            used.push(c.model_in_use());
+            x = nonlinear_plant_with(&plant, &x, &out.u, 0.1);
+        }
+        (c, x, used)
+    };
+    let (_, _, used) = fly(0.35, Settings::tuned(), 60);
+    assert!(used.iter().all(|&k| k == 0), "{used:?}");
+    let (mut c, mut x, used) = fly(0.21, Settings::tuned(), 30);
+    assert_eq!(used[0], 0);
+    assert_eq!(used.last(), Some(&1), "{used:?}");
+    // Its QP is the other design's: the same rows, another Hessian.
+    let fresh = Controller::new(Settings::tuned()).unwrap();
+    let (ours, own) = (c.qp_snapshot().unwrap(), fresh.qp_snapshot().unwrap());
+    assert_eq!(ours.g.shape(), own.g.shape());
+    assert!((&ours.p - &own.p).norm() > 1e-6 * own.p.norm());
+    // Which design is in use follows from the state: a controller rebuilt from it goes on
+    // bit for bit.
+    let mut d = Controller::new(Settings::tuned()).unwrap();
+    d.set_state(&c.state()).unwrap();
+    assert_eq!(d.model_in_use(), 1);
+    let plant = crate::model::Params { cable_length: 0.21, ..Default::default() };
+    for _ in 0..10 {
+        let y = crate::model::output(&x);
+        let (uc, ud) = (step(&mut c, y, None).u, step(&mut d, y, None).u);
+        assert_eq!(uc, ud);
+        x = nonlinear_plant_with(&plant, &x, &uc, 0.1);
+    }
+    c.reset();
+    assert_eq!(c.model_in_use(), 0);
+    // Laws without a prediction to redesign keep their own, bank or not.
+    let mut lqr = Settings::tuned();
+    lqr.kind = ControllerKind::Lqr;
+    let (c, _, used) = fly(0.21, lqr, 30);
+    assert!(used.iter().all(|&k| k == 0), "{used:?}");
+    assert!(c.model_weights().unwrap()[1] > 0.9, "the bank still weighs: {:?}", c.model_weights());
+}
+
+#[test]
 fn the_nonlinear_kalman_prediction_tracks_the_nonlinear_plant_from_outputs() {
     // Calm air, exact sensors, nominal payload: the constant-gain extended filter predicts
     // with the plant's own model, so after a few samples it commands what full-state feedback

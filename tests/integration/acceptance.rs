@@ -212,6 +212,23 @@ fn the_filter_s_cable_bank_flies_a_cable_40_percent_shorter_with_lagging_rotors(
 }
 
 #[test]
+fn the_mpc_follows_the_bank_to_a_cable_less_than_half_the_model_s() {
+    // A 0.15 m cable (43 % of the model's 0.35 m) on instant rotors, and 0.25 m with 30 ms of
+    // lag nobody told the controller of. Before the MPC followed the bank (the filter alone
+    // weighing the cables), the first was lost and the second swung to 1.99× the bounds;
+    // stepping with the design of the most likely model they fly at 1.00× and 1.24×.
+    for (cable, lag) in [(0.15, 0.0), (0.25, 0.03)] {
+        let mut mission = Mission::paper();
+        mission.plant.cable_length = cable;
+        mission.actuator_lag = [lag; 4];
+        let r = fly(Settings::tuned(), &mission);
+        assert!(r.termination.is_completed(), "{cable} m, {lag} s: {:?}", r.termination);
+        let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+        assert!(worst <= 1.5, "{cable} m, {lag} s: {worst:.3}× the bounds");
+    }
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.07; 4];
