@@ -5,7 +5,8 @@
 //! - `mission/*`: one 10-s paper mission including controller construction (`paper_10s`, and
 //!   `paper_10s_clarabel` with `SolverKind::Clarabel`), the same mission with the hover input
 //!   held (the plant integration alone), and `Controller::new` with and without a live
-//!   controller of the same settings to share its design.
+//!   controller of the same settings to share its design, and built in full for the default
+//!   (three designs: its own and one per cable of its filter's bank) and with one filter.
 //! - `sweep/1000`: 1000 paper missions with the payload mass varied by ±5 % (rayon).
 //!
 //! Before timing, the setup prints the shared summary (`common`), as every controller bench does;
@@ -90,6 +91,17 @@ fn bench_mission(cr: &mut Criterion) {
             BatchSize::SmallInput,
         )
     });
+    // The default (Kalman filter, its cable bank, and an MPC design per bank model: three
+    // designs) against the same with one filter (one design), both built in full.
+    for (name, bank) in [("controller_new_cold_default", true), ("controller_new_cold_one_filter", false)] {
+        let mut s = payload_mpc::mpc::Settings::tuned();
+        if !bank {
+            s.kalman.cable_bank = payload_mpc::mpc::CableBank::NONE;
+        }
+        g.bench_function(name, |b| {
+            b.iter_batched(|| s.clone(), |s| drop(black_box(Controller::new(s).unwrap())), BatchSize::SmallInput)
+        });
+    }
     let keep_alive = controller(SolverKind::Auto);
     g.bench_function("controller_new_shared", |b| {
         b.iter_batched(

@@ -196,8 +196,9 @@ fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
 fn the_filter_s_cable_bank_flies_a_cable_40_percent_shorter_with_lagging_rotors() {
     // The payload hangs on 0.2 m, the model's cable is 0.35 m, and the rotors lag 20 ms that
     // nobody told the controller of. The default's bank (models at 0.6 and 1.5 times the
-    // model's cable beside its own) completes within the grid's 1.5× the swing bounds (0.94×
-    // measured); the one filter loses the vehicle, as it does on 0.2 m without any lag.
+    // model's cable beside its own, which the MPC follows) completes within the grid's 1.5× the
+    // swing bounds (1.00× measured); the one filter loses the vehicle, as it does on 0.2 m
+    // without any lag.
     let mut mission = Mission::paper();
     mission.plant.cable_length = 0.2;
     mission.actuator_lag = [0.02; 4];
