@@ -217,8 +217,9 @@ struct Design {
     layout: Layout,
     /// A fresh active-set solver; clones share its factorisation.
     active_set: Option<ActiveSetQp>,
-    /// A fresh estimator; Kalman clones share their gains.
-    estimator: Estimator,
+    /// A fresh estimator; Kalman clones share their gains. `None` in a bank's design, which
+    /// steps on its owner's estimate.
+    estimator: Option<Estimator>,
     /// The disturbance steady state `[x_s; u_s] = S d` (Kalman with disturbance states).
     steady: Option<DMatrix<f64>>,
     /// Its output offsets, for the reference.
@@ -448,6 +449,11 @@ impl Design {
     }
 
     fn build(settings: Settings) -> Result<Self, MpcError> {
+        Self::build_with(settings, true)
+    }
+
+    /// [`Design::build`]; without `estimator` (a bank's design) the filter is not designed.
+    fn build_with(settings: Settings, estimator: bool) -> Result<Self, MpcError> {
         settings.validate()?;
         let s = &settings;
         let ct = linearize(&s.params, s.coefficients)?;
@@ -529,7 +535,11 @@ impl Design {
         }
         let mut models = vec![KalmanModel { model: &model, bd: bd.as_ref(), params: s.params }];
         models.extend(others.iter().map(|(m, b, p)| KalmanModel { model: m, bd: b.as_ref(), params: *p }));
-        let estimator = Estimator::new(s.estimator, &model, &models, &s.kalman, s.ts, &s.actuator_lag)?;
+        let estimator = if estimator {
+            Some(Estimator::new(s.estimator, &model, &models, &s.kalman, s.ts, &s.actuator_lag)?)
+        } else {
+            None
+        };
         let lqr = if s.kind == ControllerKind::Lqr {
             let a = DMatrix::from_iterator(NX, NX, model.a.iter().copied());
             let b = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
@@ -556,7 +566,7 @@ impl Design {
                     let mut sk = s.clone();
                     sk.params.cable_length = s.params.cable_length * f;
                     sk.kalman.cable_bank = super::settings::CableBank::NONE;
-                    Design::build(sk).map_err(|e| {
+                    Design::build_with(sk, false).map_err(|e| {
                         MpcError::invalid("kalman.cable_bank", format!("cable factors on which the MPC can be designed ({e})"), f)
                     })
                 })
@@ -604,7 +614,7 @@ impl Controller {
         Self {
             active_set: design.active_set.clone(),
             clarabel: None,
-            estimator: design.estimator.clone(),
+            estimator: design.estimator.clone().expect("a controller is built on a design of its own, which has its estimator"),
             design,
             u_eq,
             u_prev: u_eq,
@@ -651,7 +661,8 @@ impl Controller {
         &self.design.settings
     }
 
-    /// The discrete linear model it predicts with.
+    /// The discrete linear model of its settings, which it predicts with while its own
+    /// design is in use (with a Kalman bank a step may use another's, [`Controller::model_in_use`]).
     pub fn model(&self) -> &LinearModel {
         &self.design.model
     }
