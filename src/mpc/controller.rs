@@ -131,6 +131,12 @@ pub struct Diagnostics {
     pub d_hat: Output,
     /// The first move Δu applied (absolute u minus previous u).
     pub du: Input,
+    /// Which model's MPC design computed the step: 0 for the controller's own, `k` for the
+    /// k-th further cable of its Kalman bank ([`Controller::model_in_use`]).
+    pub model_in_use: usize,
+    /// With a Kalman bank, each model's weight in this step's estimate (the controller's own
+    /// first, then the bank's cables in order; they sum to 1); empty otherwise.
+    pub model_weights: Vec<f64>,
 }
 
 impl Diagnostics {
@@ -144,6 +150,8 @@ impl Diagnostics {
             slacks: Vec::new(),
             d_hat: Output::zeros(),
             du: Input::zeros(),
+            model_in_use: 0,
+            model_weights: Vec::new(),
         }
     }
 }
@@ -639,7 +647,8 @@ impl Controller {
     }
 
     /// Which model's MPC design the last step used: 0 for the controller's own, `k` for the
-    /// bank's k-th further cable ([`crate::mpc::KalmanSettings::cable_bank`], in order). It
+    /// bank's k-th further cable ([`crate::mpc::KalmanSettings::cable_bank`]'s factors in
+    /// order, a factor of 1 left out). It
     /// changes when the bank's evidence for another model passes [`MODEL_SWITCH_EVIDENCE`].
     pub fn model_in_use(&self) -> usize {
         self.in_use
@@ -832,6 +841,10 @@ impl Controller {
         self.act = Input::from_fn(|i, _| u[i] + (self.act[i] - u[i]) * self.lag_decay[i]);
         diag.du = u - self.u_prev;
         diag.d_hat = if finite_est { est.d_out } else { Output::zeros() };
+        diag.model_in_use = self.in_use;
+        if finite_est {
+            diag.model_weights = est.bank_weights().unwrap_or_default();
+        }
         self.u_prev = u;
         self.steps += 1;
         diag.solve_time_us = started.elapsed().as_secs_f64() * 1e6;

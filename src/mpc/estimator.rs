@@ -37,6 +37,12 @@ impl Estimate {
     pub fn bank_scores(&self) -> Option<&[f64]> {
         self.bank.as_ref().map(|b| b.scores.as_slice())
     }
+
+    /// With a bank, every model's weight in this estimate (summing to 1); `None` with a single
+    /// model.
+    pub fn bank_weights(&self) -> Option<Vec<f64>> {
+        self.bank.as_ref().map(|b| Kalman::weights(&b.scores))
+    }
 }
 
 /// What a step of a bank of Kalman filters computes before it is committed: every model's

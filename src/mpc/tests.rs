@@ -424,6 +424,11 @@ fn the_mpc_steps_with_the_design_of_the_model_the_bank_favours() {
     let (mut c, mut x, used) = fly(0.21, Settings::tuned(), 30);
     assert_eq!(used[0], 0);
     assert_eq!(used.last(), Some(&1), "{used:?}");
+    // A step's diagnostics say so, with the weights of its estimate.
+    let out = step(&mut c, crate::model::output(&x), None);
+    assert_eq!(out.diagnostics.model_in_use, c.model_in_use());
+    assert_eq!(Some(out.diagnostics.model_weights.clone()), c.model_weights());
+    x = nonlinear_plant_with(&crate::model::Params { cable_length: 0.21, ..Default::default() }, &x, &out.u, 0.1);
     // Its QP is the other design's: the same rows, another Hessian.
     let fresh = Controller::new(Settings::tuned()).unwrap();
     let (ours, own) = (c.qp_snapshot().unwrap(), fresh.qp_snapshot().unwrap());

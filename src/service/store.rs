@@ -56,7 +56,8 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// 5: the controller state keeps the active set its next QP solve starts from.
 /// 6: the Kalman settings carry a bank of cable lengths (the state's estimator memory then
 /// holds one prior per model and their scores).
-const FORMAT: u32 = 6;
+/// 7: a step's diagnostics say which model's MPC design computed it and the bank's weights.
+const FORMAT: u32 = 7;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1046,6 +1047,8 @@ mod tests {
                 slacks: vec![("beta".into(), 1e-3)],
                 d_hat: Output::from_column_slice(&[0.5, 0.0, -0.5, 0.0, 0.0, 0.0, 1e-9, 0.0]),
                 du: Input::new(0.01, 0.0, -0.02, 0.0),
+                model_in_use: 2,
+                model_weights: vec![0.125, 0.25, 0.625],
             },
         }
     }
@@ -1627,7 +1630,7 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_6() {
+    fn the_record_layout_is_format_7() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
@@ -1638,10 +1641,10 @@ mod tests {
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 6, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 7, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1617, "026fb0806891d4724d453a16022decd3fef0da04f52c0e076f4dc0bd72bfd076"),
+            (1643, "c4a9cae862fb9b7e5cd8717899f9c3c76390ab85d613432dc9c6cb8aa2d9c6d7"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

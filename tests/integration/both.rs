@@ -120,6 +120,8 @@ pub struct Stepped {
     pub body_torques: Vec<f64>,
     pub status: String,
     pub path: String,
+    pub model_in_use: u64,
+    pub model_weights: Vec<f64>,
     /// The whole reply as the transport sent it: two replies are the same reply when these are
     /// equal.
     pub whole: String,
@@ -359,6 +361,8 @@ impl App {
                     body_torques: r.body_torques,
                     status: r.status,
                     path: r.path,
+                    model_in_use: u64::from(r.model_in_use),
+                    model_weights: r.model_weights,
                 })
             }
             Transport::Rest => {
@@ -380,6 +384,8 @@ impl App {
                     body_torques: floats(&b["body_torques"]),
                     status: b["status"].as_str().unwrap().to_string(),
                     path: b["path"].as_str().unwrap().to_string(),
+                    model_in_use: b["model_in_use"].as_u64().unwrap(),
+                    model_weights: floats(&b["model_weights"]),
                     whole,
                 })
             }
@@ -632,6 +638,9 @@ async fn steps_answer_every_field_and_advance_k(t: Transport) {
         assert!(["closed-form", "active-set", "clarabel"].contains(&r.path.as_str()), "{}", r.path);
         // Thrust within the default bounds 0 ..= 2(M + m)g = 2 · 0.43 · 9.8.
         assert!((0.0..=2.0 * 0.43 * 9.8 + 1e-9).contains(&r.u[0]), "{:?}", r.u);
+        // The default filter's cable bank: three models' weights, and one of their designs.
+        assert!(r.model_in_use < 3 && r.model_weights.len() == 3, "{r:?}");
+        assert!((r.model_weights.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{r:?}");
     }
     assert_eq!(app.get(&id).await.unwrap().next_k, 20);
     // A step with its own setpoint is answered too.

@@ -46,6 +46,9 @@ def test_create_get_list_reset_delete(operator_client: BaseClient) -> None:
         np.testing.assert_allclose(r.du, r.u - [0.43 * 9.8, 0, 0, 0], atol=1e-12)
         assert isinstance(r.active_constraints, list) and isinstance(r.slacks, dict)
         assert r.iterations >= 0 and r.solve_time_us > 0
+        # The default filter's cable bank: three models, the controller's own cable in use.
+        assert r.model_in_use == 0 and r.model_weights.shape == (3,)
+        assert abs(r.model_weights.sum() - 1.0) < 1e-9
 
         after = client.get_session(info.id, secret=secret)
         assert after.next_k == 1 and after.last_status == r.status

@@ -585,6 +585,8 @@ fn step_reply(r: pb::StepReply) -> Result<StepReply> {
         active_constraints: r.active_constraints,
         slacks: r.slacks.into_iter().collect::<BTreeMap<_, _>>(),
         du: fixed("StepReply.du", &r.du)?,
+        model_in_use: r.model_in_use,
+        model_weights: r.model_weights,
     })
 }
 

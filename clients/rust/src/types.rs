@@ -614,6 +614,15 @@ pub struct StepReply {
     /// The applied move Δu.
     #[serde(deserialize_with = "num::arr")]
     pub du: [f64; 4],
+    /// Which model's MPC design computed the step: 0 for the controller's own cable, `k` for
+    /// the k-th further cable of its Kalman bank (`KalmanSettings::cable_bank`'s factors in
+    /// order, a factor of 1 left out). 0 from a server that does not report it.
+    #[serde(default)]
+    pub model_in_use: u32,
+    /// With the Kalman filter's cable bank, each model's weight in this step's estimate (own
+    /// cable first; they sum to 1); empty otherwise.
+    #[serde(default)]
+    pub model_weights: Vec<f64>,
 }
 
 /// Where a sweep stands.

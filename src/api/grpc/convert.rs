@@ -218,6 +218,8 @@ pub(crate) fn step_reply(r: &StepReply) -> pb::StepReply {
         du: d.du.iter().copied().collect(),
         error_code: None,
         error: Vec::new(),
+        model_in_use: u32::try_from(d.model_in_use).unwrap_or(u32::MAX),
+        model_weights: d.model_weights.clone(),
     }
 }
 

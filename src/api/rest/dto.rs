@@ -286,6 +286,13 @@ pub struct StepReplyDto {
     pub slacks: BTreeMap<String, f64>,
     /// The applied move Δu (absolute u minus the previous input).
     pub du: Vec<f64>,
+    /// Which model's MPC design computed the step: 0 for the controller's own cable, `k` for
+    /// the k-th further cable of `controller.kalman.cable_bank` (its factors in order, a
+    /// factor of 1 left out).
+    pub model_in_use: usize,
+    /// With the Kalman filter's cable bank, each model's weight in this step's estimate (the
+    /// controller's own cable first, then the bank's in order; they sum to 1); empty otherwise.
+    pub model_weights: Vec<f64>,
 }
 
 impl From<&StepReply> for StepReplyDto {
@@ -303,6 +310,8 @@ impl From<&StepReply> for StepReplyDto {
             active_constraints: d.active.clone(),
             slacks: d.slacks.iter().cloned().collect(),
             du: d.du.as_slice().to_vec(),
+            model_in_use: d.model_in_use,
+            model_weights: d.model_weights.clone(),
         }
     }
 }

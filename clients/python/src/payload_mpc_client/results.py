@@ -143,6 +143,13 @@ class StepResult:
     """Softened channels with their slack size."""
     du: np.ndarray
     """The applied move Δu (4,)."""
+    model_in_use: int
+    """Which model's MPC design computed the step: 0 for the controller's own cable, ``k`` for
+    the k-th further cable of its Kalman bank (``controller.kalman.cable_bank``'s factors in
+    order, a factor of 1 left out)."""
+    model_weights: np.ndarray
+    """With the Kalman filter's cable bank, each model's weight in this step's estimate (own
+    cable first; they sum to 1); empty otherwise."""
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "StepResult":
@@ -159,6 +166,8 @@ class StepResult:
             active_constraints=list(d.get("active_constraints") or []),
             slacks={str(k): float(v) for k, v in (d.get("slacks") or {}).items()},
             du=_vec(d["du"]),
+            model_in_use=int(d.get("model_in_use", 0)),
+            model_weights=_vec(d.get("model_weights") or []),
         )
 
     @classmethod
@@ -176,6 +185,8 @@ class StepResult:
             active_constraints=list(m.active_constraints),
             slacks={str(k): float(v) for k, v in sorted(m.slacks.items())},
             du=_vec(m.du),
+            model_in_use=int(m.model_in_use),
+            model_weights=_vec(m.model_weights),
         )
 
 

@@ -255,7 +255,7 @@ class FieldError(_message.Message):
     def __init__(self, field: _Optional[str] = ..., description: _Optional[str] = ...) -> None: ...
 
 class StepReply(_message.Message):
-    __slots__ = ("k", "u", "body_torques", "status", "d_hat", "path", "iterations", "solve_time_us", "active_constraints", "slacks", "du", "error_code", "error")
+    __slots__ = ("k", "u", "body_torques", "status", "d_hat", "path", "iterations", "solve_time_us", "active_constraints", "slacks", "du", "error_code", "error", "model_in_use", "model_weights")
     class SlacksEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -276,6 +276,8 @@ class StepReply(_message.Message):
     DU_FIELD_NUMBER: _ClassVar[int]
     ERROR_CODE_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
+    MODEL_IN_USE_FIELD_NUMBER: _ClassVar[int]
+    MODEL_WEIGHTS_FIELD_NUMBER: _ClassVar[int]
     k: int
     u: _containers.RepeatedScalarFieldContainer[float]
     body_torques: _containers.RepeatedScalarFieldContainer[float]
@@ -289,7 +291,9 @@ class StepReply(_message.Message):
     du: _containers.RepeatedScalarFieldContainer[float]
     error_code: str
     error: _containers.RepeatedCompositeFieldContainer[FieldError]
-    def __init__(self, k: _Optional[int] = ..., u: _Optional[_Iterable[float]] = ..., body_torques: _Optional[_Iterable[float]] = ..., status: _Optional[str] = ..., d_hat: _Optional[_Iterable[float]] = ..., path: _Optional[str] = ..., iterations: _Optional[int] = ..., solve_time_us: _Optional[float] = ..., active_constraints: _Optional[_Iterable[str]] = ..., slacks: _Optional[_Mapping[str, float]] = ..., du: _Optional[_Iterable[float]] = ..., error_code: _Optional[str] = ..., error: _Optional[_Iterable[_Union[FieldError, _Mapping]]] = ...) -> None: ...
+    model_in_use: int
+    model_weights: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, k: _Optional[int] = ..., u: _Optional[_Iterable[float]] = ..., body_torques: _Optional[_Iterable[float]] = ..., status: _Optional[str] = ..., d_hat: _Optional[_Iterable[float]] = ..., path: _Optional[str] = ..., iterations: _Optional[int] = ..., solve_time_us: _Optional[float] = ..., active_constraints: _Optional[_Iterable[str]] = ..., slacks: _Optional[_Mapping[str, float]] = ..., du: _Optional[_Iterable[float]] = ..., error_code: _Optional[str] = ..., error: _Optional[_Iterable[_Union[FieldError, _Mapping]]] = ..., model_in_use: _Optional[int] = ..., model_weights: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class RunMissionRequest(_message.Message):
     __slots__ = ("mission_json", "include_trajectory")
