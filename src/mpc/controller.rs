@@ -237,7 +237,8 @@ struct Design {
     nonlinear: Option<super::nonlinear::Gains>,
     /// With a Kalman bank and a predictive law, the MPC designed on each of the bank's further
     /// models (in the bank's order), which the controller steps with while the evidence
-    /// favours that model ([`Controller::model_in_use`]). Their own estimators are unused.
+    /// favours that model ([`Controller::model_in_use`]), on its owner's estimate (they have
+    /// no estimator of their own).
     bank: Vec<Design>,
 }
 
@@ -648,8 +649,8 @@ impl Controller {
 
     /// Which model's MPC design the last step used: 0 for the controller's own, `k` for the
     /// bank's k-th further cable ([`crate::mpc::KalmanSettings::cable_bank`]'s factors in
-    /// order, a factor of 1 left out). It
-    /// changes when the bank's evidence for another model passes [`MODEL_SWITCH_EVIDENCE`].
+    /// order, a factor of 1 left out). It changes when the bank's evidence for another model
+    /// passes [`MODEL_SWITCH_EVIDENCE`].
     pub fn model_in_use(&self) -> usize {
         self.in_use
     }
@@ -861,7 +862,7 @@ impl Controller {
     fn reference_stack(d: &Design, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {
         let ny = d.pred.ny;
         let offset = match (&d.dist_target, &est.d_force) {
-            (Some(t), Some(d)) => t * d,
+            (Some(t), Some(force)) => t * force,
             _ => DVector::zeros(NY),
         };
         let mut out = DVector::zeros(NY * ny);
@@ -906,8 +907,8 @@ impl Controller {
         // standing swing that exists in neither model (measured: a limit cycle under 0.3 N).
         let free_y_scenario = d.scenario_diff.as_ref().map(|diff| {
             let mut zeta_ss = DVector::zeros(nz);
-            if let (Some(s), Some(d)) = (&d.steady, &est.d_force) {
-                let xu = s * d;
+            if let (Some(s), Some(force)) = (&d.steady, &est.d_force) {
+                let xu = s * force;
                 zeta_ss.rows_mut(0, NX).copy_from(&xu.rows(0, NX));
                 if nz > NX + NU {
                     zeta_ss.rows_mut(NX, NU).copy_from(&xu.rows(NX, NU));
@@ -925,8 +926,8 @@ impl Controller {
         });
         let free_x = d.pred.x.as_ref().map(|x| {
             let mut v = &x.free * &zeta;
-            if let (Some(g), Some(d)) = (&x.dist, &est.d_force) {
-                v += g * d;
+            if let (Some(g), Some(force)) = (&x.dist, &est.d_force) {
+                v += g * force;
             }
             v
         });

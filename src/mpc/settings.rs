@@ -251,8 +251,10 @@ pub struct KalmanSettings {
     pub prediction: KalmanPrediction,
     /// Cable lengths, as factors on the controller's own, of further models the filter runs
     /// beside its own: a bank whose estimates are blended by how well each model predicts the
-    /// measurements (docs/robustness.md, "A bank of cable lengths"). Default
-    /// [`DEFAULT_CABLE_BANK`]; empty: the one filter.
+    /// measurements (docs/robustness.md, "A bank of cable lengths"). The predictive laws also
+    /// hold an MPC design per model and step with the most likely model's
+    /// ([`crate::mpc::MODEL_SWITCH_EVIDENCE`]). Default [`DEFAULT_CABLE_BANK`]; empty: the one
+    /// filter and the one design.
     pub cable_bank: CableBank,
 }
 

@@ -46,9 +46,8 @@ def test_create_get_list_reset_delete(operator_client: BaseClient) -> None:
         np.testing.assert_allclose(r.du, r.u - [0.43 * 9.8, 0, 0, 0], atol=1e-12)
         assert isinstance(r.active_constraints, list) and isinstance(r.slacks, dict)
         assert r.iterations >= 0 and r.solve_time_us > 0
-        # The default filter's cable bank: three models, the controller's own cable in use.
-        assert r.model_in_use == 0 and r.model_weights.shape == (3,)
-        assert abs(r.model_weights.sum() - 1.0) < 1e-9
+        # Full state: no filter bank, so nothing to weigh and the one design.
+        assert r.model_in_use == 0 and r.model_weights.shape == (0,)
 
         after = client.get_session(info.id, secret=secret)
         assert after.next_k == 1 and after.last_status == r.status
@@ -79,6 +78,11 @@ def test_empty_create_is_the_default_controller(client: BaseClient) -> None:
         assert (info.kind, info.estimator, info.ny) == ("mpc", "kalman", 15)
         np.testing.assert_array_equal(info.reference, [1, 2, 3, 0, 0, 0, 0, 0])
         assert info.deadline_us is None
+        # Its filter's cable bank: three models weighed; at hover the first step is evenly
+        # explained, so the controller's own design computes it.
+        r = client.step(info.id, 0, HOVER, secret=info.secret or "")
+        assert r.model_in_use == 0 and r.model_weights.shape == (3,)
+        assert abs(r.model_weights.sum() - 1.0) < 1e-9
     finally:
         client.delete_session(info.id, secret=info.secret or "")
 
