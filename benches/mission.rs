@@ -80,10 +80,9 @@ fn bench_mission(cr: &mut Criterion) {
             black_box(sim::run(&mission, &mut p).unwrap().metrics.cost)
         })
     });
-    // Controller construction alone. Controllers share their design (prediction matrices, QP
-    // setup) through a process-wide registry of weak references, keyed by settings: dropping
-    // each controller before the next is built measures a full build; with another controller
-    // of the same settings alive, `new` reuses its design.
+    // Controller construction alone. `Controller::new` builds its design (prediction matrices,
+    // QP setup) in full; controllers built through one `DesignCache` share the design of equal
+    // settings while a controller on it is alive.
     g.bench_function("controller_new_cold", |b| {
         b.iter_batched(
             || tuned_full_state(SolverKind::Auto),
@@ -102,11 +101,12 @@ fn bench_mission(cr: &mut Criterion) {
             b.iter_batched(|| s.clone(), |s| drop(black_box(Controller::new(s).unwrap())), BatchSize::SmallInput)
         });
     }
-    let keep_alive = controller(SolverKind::Auto);
+    let cache = payload_mpc::mpc::DesignCache::new();
+    let keep_alive = cache.controller(tuned_full_state(SolverKind::Auto)).unwrap();
     g.bench_function("controller_new_shared", |b| {
         b.iter_batched(
             || tuned_full_state(SolverKind::Auto),
-            |s| drop(black_box(Controller::new(s).unwrap())),
+            |s| drop(black_box(cache.controller(s).unwrap())),
             BatchSize::SmallInput,
         )
     });
