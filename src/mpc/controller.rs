@@ -567,22 +567,18 @@ impl Design {
         let steady = bd.as_ref().map(|b| steady_state_map(&model, b));
         let dist_target = steady.as_ref().map(|s| target_map(&model, s));
         // The MPC follows the bank: the same design on each further model's cable.
-        let follows = matches!(s.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained);
-        let bank = if follows {
-            factors
-                .iter()
-                .map(|f| {
-                    let mut sk = s.clone();
-                    sk.params.cable_length = s.params.cable_length * f;
-                    sk.kalman.cable_bank = super::settings::CableBank::NONE;
-                    Design::build_with(sk, false).map_err(|e| {
-                        MpcError::invalid("kalman.cable_bank", format!("cable factors on which the MPC can be designed ({e})"), f)
-                    })
+        let bank = s
+            .bank_designs()
+            .into_iter()
+            .map(|f| {
+                let mut sk = s.clone();
+                sk.params.cable_length = s.params.cable_length * f;
+                sk.kalman.cable_bank = super::settings::CableBank::NONE;
+                Design::build_with(sk, false).map_err(|e| {
+                    MpcError::invalid("kalman.cable_bank", format!("cable factors on which the MPC can be designed ({e})"), f)
                 })
-                .collect::<Result<Vec<_>, _>>()?
-        } else {
-            Vec::new()
-        };
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
             bank,
             settings,

@@ -553,6 +553,18 @@ impl Settings {
         }
     }
 
+    /// The cable-length factors of the MPC designs the controller holds beside its own, one per
+    /// further model of the filter's bank ([`Settings::bank_models`]), which it steps with
+    /// while that model is the most likely: the predictive laws follow the bank, LQR and the
+    /// nonlinear law keep their own design.
+    pub fn bank_designs(&self) -> Vec<f64> {
+        if matches!(self.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained) {
+            self.bank_models()
+        } else {
+            Vec::new()
+        }
+    }
+
     /// Whether the estimator is the offset-free one (Kalman with disturbance states), which
     /// the default scenario and the default assumed lag go with.
     pub fn offset_free(&self) -> bool {
@@ -604,10 +616,9 @@ impl Settings {
             + predicted * (nz + NU * nu + NY) // free, forced and disturbance responses
             + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
             + if scenario { NY * ny * (nz + NU * nu) } else { 0 };
-        let bank = self.bank_models().len();
         // A predictive law keeps one such design per bank model; every model has a filter.
-        let designs = if matches!(self.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained) { 1 + bank } else { 1 };
-        let filters = bank * 4 * (NX + NY) * (NX + NY); // a bank's further filters: A, B, C, L
+        let designs = 1 + self.bank_designs().len();
+        let filters = self.bank_models().len() * 4 * (NX + NY) * (NX + NY); // a bank's further filters: A, B, C, L
         (floats * designs + filters) * std::mem::size_of::<f64>()
     }
 

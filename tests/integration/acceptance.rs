@@ -17,6 +17,11 @@ fn tuned(estimator: EstimatorKind) -> Settings {
     Settings::builder(Preset::Tuned).estimator(estimator).build().expect("valid settings")
 }
 
+/// The larger swing of the flight as a multiple of the paper's bound on it.
+fn swing_ratio(r: &MissionResult) -> f64 {
+    (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX)
+}
+
 fn failures(r: &MissionResult) -> usize {
     r.metrics.solver.status_counts.iter().filter(|(k, _)| k.as_str() == "infeasible" || k.as_str() == "solver_failure").map(|(_, v)| v).sum()
 }
@@ -180,12 +185,12 @@ fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
     mission.actuator_lag = [0.05; 4];
     let r = fly(Settings::tuned(), &mission);
     assert!(r.termination.is_completed(), "{:?}", r.termination);
-    let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+    let worst = swing_ratio(&r);
     assert!(worst <= 1.5, "with the assumed lag: {worst:.3}× the bounds");
     let mut instant = Settings::tuned();
     instant.actuator_lag = [0.0; 4];
     let r = fly(instant.clone(), &mission);
-    let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+    let worst = swing_ratio(&r);
     assert!(worst > 3.0, "on instant rotors: {:?}, {worst:.3}× the bounds", r.termination);
     instant.kalman.cable_bank = CableBank::NONE;
     let r = fly(instant, &mission);
@@ -204,7 +209,7 @@ fn the_filter_s_cable_bank_flies_a_cable_40_percent_shorter_with_lagging_rotors(
     mission.actuator_lag = [0.02; 4];
     let r = fly(Settings::tuned(), &mission);
     assert!(r.termination.is_completed(), "{:?}", r.termination);
-    let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+    let worst = swing_ratio(&r);
     assert!(worst <= 1.5, "with the bank: {worst:.3}× the bounds");
     let mut one = Settings::tuned();
     one.kalman.cable_bank = CableBank::NONE;
@@ -224,7 +229,7 @@ fn the_mpc_follows_the_bank_to_a_cable_less_than_half_the_model_s() {
         mission.actuator_lag = [lag; 4];
         let r = fly(Settings::tuned(), &mission);
         assert!(r.termination.is_completed(), "{cable} m, {lag} s: {:?}", r.termination);
-        let worst = (r.metrics.max_swing.alpha / ALPHA_MAX).max(r.metrics.max_swing.beta / BETA_MAX);
+        let worst = swing_ratio(&r);
         assert!(worst <= 1.5, "{cable} m, {lag} s: {worst:.3}× the bounds");
     }
 }
