@@ -67,6 +67,7 @@ fn bench_mission(cr: &mut Criterion) {
                     solve_time_us: 0.0,
                     iterations: 0,
                     failed: false,
+                    model: 0,
                 },
             })
         }

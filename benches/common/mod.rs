@@ -127,6 +127,7 @@ impl Policy for RecordingPolicy {
                 solve_time_us: out.diagnostics.solve_time_us,
                 iterations: out.diagnostics.iterations,
                 failed: out.status.is_fallback(),
+                model: out.diagnostics.model_in_use,
             },
         })
     }

@@ -251,6 +251,11 @@ pub struct SampleOut {
     pub iterations: u32,
     /// Whether the input was a fallback.
     pub failed: bool,
+    /// Which model's MPC design computed the input: 0 the controller's own cable, `k` the
+    /// `k`-th further cable of its Kalman bank (`controller.kalman.cable_bank`). Absent in
+    /// documents from before it was reported.
+    #[serde(default)]
+    pub model_in_use: usize,
 }
 
 impl From<&Termination> for TerminationDoc {
@@ -332,6 +337,7 @@ impl ResultDoc {
                     solve_time_us: s.solve_time_us,
                     iterations: s.iterations,
                     failed: s.failed,
+                    model_in_use: s.model,
                 })
                 .collect(),
             final_state: result.final_state.as_slice().to_vec(),
@@ -386,6 +392,7 @@ pub(crate) mod tests {
                 solve_time_us: 12.5,
                 iterations: 3,
                 failed: false,
+                model: 2,
             }],
             termination: Termination::PlantError("at t = 0.01 s: boom".into()),
             final_state: State::from_element(0.5),
@@ -427,13 +434,18 @@ pub(crate) mod tests {
         assert_eq!(v["trajectory"]["states"][0].as_array().unwrap().len(), 16);
         assert_eq!(v["samples"][0]["solve_time_us"], 12.5);
         assert_eq!(v["samples"][0]["status"], "optimal");
+        assert_eq!(v["samples"][0]["model_in_use"], 2);
         assert_eq!(v["bounds"]["lower"][0], 0.0);
         assert_eq!(v["bounds"]["upper"][0], 1.0);
         assert!(v["bounds"]["lower"][1].is_null() && v["bounds"]["upper"][1].is_null());
         assert!(v["bounds"]["lower"][2].is_null(), "an infinite end is null");
         assert_eq!(v["bounds"]["upper"][2], 3.0);
-        let back: ResultDoc = serde_json::from_value(v).unwrap();
+        let back: ResultDoc = serde_json::from_value(v.clone()).unwrap();
         assert_eq!(back, doc);
+        let mut older = v;
+        older["samples"][0].as_object_mut().unwrap().remove("model_in_use");
+        let back: ResultDoc = serde_json::from_value(older).unwrap();
+        assert_eq!(back.samples[0].model_in_use, 0, "a document from before the field reads as the own model");
         let done = TerminationDoc::from(&Termination::Completed);
         assert_eq!(serde_json::to_value(done).unwrap(), serde_json::json!({"kind": "completed"}));
     }

@@ -76,6 +76,7 @@ impl Policy for ControllerPolicy {
                 solve_time_us: out.diagnostics.solve_time_us,
                 iterations: out.diagnostics.iterations,
                 failed: out.status.is_fallback(),
+                model: out.diagnostics.model_in_use,
             },
         })
     }

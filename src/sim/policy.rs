@@ -32,6 +32,9 @@ pub struct StepInfo {
     pub iterations: u32,
     /// Whether the status counts as a solver failure (the input is a fallback).
     pub failed: bool,
+    /// Which of the policy's models computed the input: 0 for its own (and for a policy with
+    /// one), `k` for its `k`-th further one (a controller that follows a bank of models).
+    pub model: usize,
 }
 
 /// The input to hold until the next sample, and how it was obtained.

@@ -79,6 +79,8 @@ pub struct SampleRecord {
     pub iterations: u32,
     /// Whether the policy flagged this sample as a solver failure.
     pub failed: bool,
+    /// Which of the policy's models computed the input ([`crate::sim::StepInfo::model`]).
+    pub model: usize,
 }
 
 /// How a mission ended. Numerical trouble is an outcome, not an error, so sweeps can report it.
@@ -288,6 +290,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             solve_time_us: action.info.solve_time_us,
             iterations: action.info.iterations,
             failed: action.info.failed,
+            model: action.info.model,
         });
 
         let end = (n + plan.steps_per_sample).min(plan.steps);

@@ -231,6 +231,10 @@ fn the_mpc_follows_the_bank_to_a_cable_less_than_half_the_model_s() {
         assert!(r.termination.is_completed(), "{cable} m, {lag} s: {:?}", r.termination);
         let worst = swing_ratio(&r);
         assert!(worst <= 1.5, "{cable} m, {lag} s: {worst:.3}× the bounds");
+        // The mission records the switch: the first step is the own design's (no evidence
+        // yet), and the 0.6× cable's (model 1) computes some of the steps after.
+        assert_eq!(r.samples[0].model, 0, "{cable} m, {lag} s");
+        assert!(r.samples.iter().any(|s| s.model == 1), "{cable} m, {lag} s: never stepped with the shorter cable's design");
     }
 }
 

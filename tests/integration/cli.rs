@@ -64,7 +64,7 @@ fn empty_mission_json_has_the_documented_keys() {
     }
     let samples = v["samples"].as_array().unwrap();
     assert_eq!(samples.len(), 100);
-    for k in ["k", "t", "u", "status", "solve_time_us"] {
+    for k in ["k", "t", "u", "status", "solve_time_us", "model_in_use"] {
         assert!(!samples[0][k].is_null(), "samples[0].{k}");
     }
     assert_eq!(v["final_state"].as_array().unwrap().len(), 16);

@@ -843,6 +843,11 @@ pub struct Sample {
     pub iterations: u32,
     /// Whether the input was a fallback.
     pub failed: bool,
+    /// Which model's MPC design computed the input: 0 for the controller's own cable, `k` for
+    /// the k-th further cable of its Kalman bank, as in a step's diagnostics. 0 from a server
+    /// that does not report it.
+    #[serde(default)]
+    pub model_in_use: u32,
 }
 
 /// Lower and upper bound per output (m, rad); `None` where that side is unbounded.
