@@ -235,11 +235,12 @@ struct Design {
     lqr: Option<DMatrix<f64>>,
     /// The nonlinear law's gains (kind `nonlinear`).
     nonlinear: Option<super::nonlinear::Gains>,
-    /// With a Kalman bank and a predictive law, the MPC designed on each of the bank's further
-    /// models (in the bank's order), which the controller steps with while the evidence
-    /// favours that model ([`Controller::model_in_use`]), on its owner's estimate (they have
-    /// no estimator of their own).
-    bank: Vec<Design>,
+    /// With a Kalman bank, one entry per further model of the bank (in its order): the MPC
+    /// designed on that model's cable, which the controller steps with while the evidence
+    /// favours that model ([`Controller::model_in_use`]), on its owner's estimate (it has no
+    /// estimator of its own); `None` for a model the law does not follow
+    /// ([`Settings::follows_bank_model`]).
+    bank: Vec<Option<Design>>,
 }
 
 /// How much more likely than the controller's own model (a log-likelihood margin: e¹ ≈ 2.7
@@ -250,10 +251,13 @@ struct Design {
 /// margin; 2 and 3 hold fewer of the short-cable cases).
 pub const MODEL_SWITCH_EVIDENCE: f64 = 1.0;
 
-/// The design a bank's scores select: the most likely model's (0, the controller's own, on
-/// a tie) once the own model's deficit exceeds [`MODEL_SWITCH_EVIDENCE`], else the own.
-fn design_for(scores: Option<&[f64]>, designs: usize) -> usize {
-    let Some(scores) = scores.filter(|s| s.len() == designs && designs > 1) else {
+/// The design a bank's scores select: once the own model's deficit exceeds
+/// [`MODEL_SWITCH_EVIDENCE`], the most likely model's (the first of equals), if the law has a
+/// design on it; else the own. `bank` is [`Design`]'s, one entry per further model. When a
+/// model the law does not follow is the most likely (a longer cable), the own design flies:
+/// not a shorter cable's, which the evidence is against.
+fn design_for(scores: Option<&[f64]>, bank: &[Option<Design>]) -> usize {
+    let Some(scores) = scores.filter(|s| s.len() == 1 + bank.len()) else {
         return 0;
     };
     if scores[0] <= MODEL_SWITCH_EVIDENCE {
@@ -265,7 +269,11 @@ fn design_for(scores: Option<&[f64]>, designs: usize) -> usize {
             best = k;
         }
     }
-    best
+    if best > 0 && bank[best - 1].is_some() {
+        best
+    } else {
+        0
+    }
 }
 
 /// Shared controller designs: the controllers built through one cache share the read-only
@@ -448,13 +456,10 @@ fn target_map(model: &LinearModel, steady: &DMatrix<f64>) -> DMatrix<f64> {
 }
 
 impl Design {
-    /// The design of model `k` of the bank (0: the controller's own).
+    /// The design of model `k` of the bank (0: the controller's own; the own, too, for a model
+    /// the law does not follow, which [`design_for`] never selects).
     fn at(&self, k: usize) -> &Design {
-        if k == 0 {
-            self
-        } else {
-            &self.bank[k - 1]
-        }
+        k.checked_sub(1).and_then(|i| self.bank.get(i)).and_then(Option::as_ref).unwrap_or(self)
     }
 
     fn build(settings: Settings) -> Result<Self, MpcError> {
@@ -566,15 +571,17 @@ impl Design {
         let nonlinear = (s.kind == ControllerKind::Nonlinear).then_some(super::nonlinear::DEFAULT_GAINS);
         let steady = bd.as_ref().map(|b| steady_state_map(&model, b));
         let dist_target = steady.as_ref().map(|s| target_map(&model, s));
-        // The MPC follows the bank: the same design on each further model's cable.
-        let bank = s
-            .bank_designs()
-            .into_iter()
-            .map(|f| {
+        // The MPC follows the bank: the same design on each followed model's cable.
+        let bank = factors
+            .iter()
+            .map(|&f| {
+                if !s.follows_bank_model(f) {
+                    return Ok(None);
+                }
                 let mut sk = s.clone();
                 sk.params.cable_length = s.params.cable_length * f;
                 sk.kalman.cable_bank = super::settings::CableBank::NONE;
-                Design::build_with(sk, false).map_err(|e| {
+                Design::build_with(sk, false).map(Some).map_err(|e| {
                     MpcError::invalid("kalman.cable_bank", format!("cable factors on which the MPC can be designed ({e})"), f)
                 })
             })
@@ -646,7 +653,8 @@ impl Controller {
     /// Which model's MPC design the last step used: 0 for the controller's own, `k` for the
     /// bank's k-th further cable ([`crate::mpc::KalmanSettings::cable_bank`]'s factors in
     /// order, a factor of 1 left out). It changes when the bank's evidence for another model
-    /// passes [`MODEL_SWITCH_EVIDENCE`].
+    /// that the law follows ([`Settings::follows_bank_model`]: a shorter cable) passes
+    /// [`MODEL_SWITCH_EVIDENCE`].
     pub fn model_in_use(&self) -> usize {
         self.in_use
     }
@@ -737,7 +745,7 @@ impl Controller {
             return Err(MpcError::invalid(FieldPath::new("active").index(i), format!("a row of the QP, below {rows}"), s.active[i]));
         }
         self.estimator.set_memory(s.estimator.as_deref())?;
-        self.use_design(design_for(self.estimator.bank_scores(), 1 + self.design.bank.len()));
+        self.use_design(design_for(self.estimator.bank_scores(), &self.design.bank));
         self.warm.clear();
         self.warm.extend_from_slice(&s.active);
         self.u_prev = s.u_prev;
@@ -814,7 +822,7 @@ impl Controller {
             .all(|v| v.abs() <= MAX_ESTIMATE);
         let (du, mut status, mut diag) = if finite_est {
             let design = Arc::clone(&self.design);
-            let k = design_for(est.bank_scores(), 1 + design.bank.len());
+            let k = design_for(est.bank_scores(), &design.bank);
             self.use_design(k);
             self.solve(design.at(k), &est, &m.reference, m.bounds.as_ref())
         } else {

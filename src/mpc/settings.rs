@@ -553,16 +553,28 @@ impl Settings {
         }
     }
 
-    /// The cable-length factors of the MPC designs the controller holds beside its own, one per
-    /// further model of the filter's bank ([`Settings::bank_models`]), which it steps with
-    /// while that model is the most likely: the predictive laws follow the bank, LQR and the
+    /// Whether the MPC holds a design on the filter's further model with cable factor `f`
+    /// ([`Settings::bank_models`]) and steps with it while that model is the most likely. The
+    /// predictive laws follow the bank's **shorter** cables (`f < 1`) only; LQR and the
     /// nonlinear law keep their own design.
+    ///
+    /// Why not the longer ones: a design on a cable shorter than the plant's is robust, one on
+    /// a longer cable is not, and the evidence for a longer cable also comes from a heavier,
+    /// slower vehicle. Measured on the 0.35 m plant with its vehicle mass and inertia off by
+    /// 0.8–1.3× and 0.6–2× (the controller told neither): the 0.21 m design flies all 36
+    /// within 1.51× the swing bounds, the 0.525 m design loses 21 of them, and following it
+    /// lost the heavier vehicles with 1.5–2× the inertia (5 of 36 instead of 1; with 20 ms of
+    /// lag, 14 of 36 instead of 8). A longer cable is left to the design's swing scenario, as
+    /// before the MPC followed the bank (docs/robustness.md, "The MPC follows the bank").
+    pub fn follows_bank_model(&self, f: f64) -> bool {
+        matches!(self.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained) && f < 1.0
+    }
+
+    /// The cable-length factors of the MPC designs the controller holds beside its own: the
+    /// filter's further models it follows ([`Settings::follows_bank_model`]), in the bank's
+    /// order.
     pub fn bank_designs(&self) -> Vec<f64> {
-        if matches!(self.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained) {
-            self.bank_models()
-        } else {
-            Vec::new()
-        }
+        self.bank_models().into_iter().filter(|&f| self.follows_bank_model(f)).collect()
     }
 
     /// Whether the estimator is the offset-free one (Kalman with disturbance states), which

@@ -403,6 +403,27 @@ fn a_cable_bank_weighs_the_model_whose_cable_the_plant_has() {
 }
 
 #[test]
+fn the_predictive_laws_follow_the_bank_s_shorter_cables_only() {
+    let s = Settings::tuned();
+    assert_eq!(s.bank_models(), vec![0.6, 1.5]);
+    assert_eq!(s.bank_designs(), vec![0.6], "a design on the shorter cable, none on the longer");
+    let mut wide = Settings::tuned();
+    wide.kalman.cable_bank = crate::mpc::CableBank::new(&[0.45, 0.6, 1.5, 2.0]).unwrap();
+    assert_eq!(wide.bank_designs(), vec![0.45, 0.6]);
+    // The design budget counts the designs held: one more for the one more shorter cable.
+    let mut shorter = Settings::tuned();
+    shorter.kalman.cable_bank = crate::mpc::CableBank::new(&[0.45, 0.6, 1.5]).unwrap();
+    assert!(shorter.design_bytes() > s.design_bytes());
+    let mut longer = Settings::tuned();
+    longer.kalman.cable_bank = crate::mpc::CableBank::new(&[0.6, 1.5, 2.0]).unwrap();
+    assert!(longer.design_bytes() > s.design_bytes(), "a filter more");
+    assert!(longer.design_bytes() < shorter.design_bytes(), "but no design more");
+    let mut lqr = Settings::tuned();
+    lqr.kind = ControllerKind::Lqr;
+    assert!(lqr.bank_designs().is_empty());
+}
+
+#[test]
 fn the_mpc_steps_with_the_design_of_the_model_the_bank_favours() {
     // On the model's own cable the MPC never leaves its own design; on a 0.21 m plant the
     // evidence moves to the bank's first further model, and the MPC designed on that cable
@@ -448,6 +469,12 @@ fn the_mpc_steps_with_the_design_of_the_model_the_bank_favours() {
     }
     c.reset();
     assert_eq!(c.model_in_use(), 0);
+    // On a longer cable the evidence goes to the bank's longer model, but the MPC keeps its
+    // own design: it follows the shorter cables only (`Settings::follows_bank_model`).
+    let (c, _, used) = fly(0.525, Settings::tuned(), 30);
+    let w = c.model_weights().unwrap();
+    assert!(w[2] > w[0] && w[2] > w[1], "the evidence favours the longer cable: {w:?}");
+    assert!(used.iter().all(|&k| k == 0), "{used:?}");
     // Laws without a prediction to redesign keep their own, bank or not.
     let mut lqr = Settings::tuned();
     lqr.kind = ControllerKind::Lqr;

@@ -394,6 +394,27 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
             cases.push(completes_within("cable-length", name, spec, 1.5));
         }
     }
+    // A vehicle that is not the model's, told to nobody: its mass 0.8 or 1.2 times the
+    // model's and its inertia 0.7 or 1.5 times, on instant rotors and with 20 ms of
+    // unmodelled lag. An external simulator's vehicle is seldom the paper's, and a heavier,
+    // slower one reads as a longer cable to the filter's bank (docs/robustness.md, "The MPC
+    // follows the bank"). The quick grid flies the heavier, slower vehicle on instant rotors.
+    for mass in [0.8, 1.2] {
+        for inertia in [0.7, 1.5] {
+            for lag in [0.0, 0.02] {
+                if quick && (mass, inertia, lag) != (1.2, 1.5, 0.0) {
+                    continue;
+                }
+                let mut spec = base();
+                let p = &mut spec.mission.plant;
+                p.quad_mass *= mass;
+                (p.ix, p.iy, p.iz) = (p.ix * inertia, p.iy * inertia, p.iz * inertia);
+                spec.mission.actuator_lag = [lag; 4];
+                let name = format!("vehicle/mass{mass:.1}x-inertia{inertia:.1}x-lag{:.0}ms", lag * 1e3);
+                cases.push(completes_within("vehicle", name, spec, 1.5));
+            }
+        }
+    }
     // The flexible cable (docs/model.md §9): a chain of links, its mass from a tenth of the
     // payload's to all of it, inextensible or elastic (a stiff rope, a bungee, a very soft one;
     // damped at 5 % of critical), the controller's model still the rigid rod.

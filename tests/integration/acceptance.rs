@@ -239,6 +239,23 @@ fn the_mpc_follows_the_bank_to_a_cable_less_than_half_the_model_s() {
 }
 
 #[test]
+fn a_heavier_slower_vehicle_than_the_model_s_is_not_lost_to_the_bank_s_longer_cable() {
+    // The vehicle 1.2× the model's mass with 1.5× its inertia, on the model's cable: a slower
+    // vehicle reads as a longer cable to the bank. When the MPC followed the bank's longer
+    // cable too, it stepped with the 0.525 m design from 0.3 s on and lost the vehicle at
+    // 6.3 s; keeping its own design it flies within 1.1× the bounds.
+    let mut mission = Mission::paper();
+    let p = &mut mission.plant;
+    p.quad_mass *= 1.2;
+    (p.ix, p.iy, p.iz) = (p.ix * 1.5, p.iy * 1.5, p.iz * 1.5);
+    let r = fly(Settings::tuned(), &mission);
+    assert!(r.termination.is_completed(), "{:?}", r.termination);
+    let worst = swing_ratio(&r);
+    assert!(worst <= 1.2, "{worst:.3}× the bounds");
+    assert!(r.samples.iter().all(|s| s.model != 2), "stepped with the longer cable's design");
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.07; 4];

@@ -35,6 +35,7 @@ fn the_quick_grid_names_every_group_once_per_case() {
         "lag-modelled",
         "noisy-lag",
         "cable-length",
+        "vehicle",
         "flexible-cable",
     ] {
         assert!(cases.iter().any(|c| c.group == g), "no {g} case");
@@ -63,7 +64,7 @@ fn the_default_controller_holds_forces_swing_and_lag_from_outputs_only() {
         match r.group {
             // Every check of these groups holds (thresholds in docs/robustness.md).
             "paper" | "vehicle-force" | "payload-force" | "wind-from-start" | "initial-swing" | "lag" | "noisy-lag"
-            | "cable-length" | "flexible-cable" => {
+            | "cable-length" | "vehicle" | "flexible-cable" => {
                 assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
             }
             // Under sensor noise the swing stays within 1.1× the bounds.
