@@ -82,8 +82,14 @@ pub struct SuiteArgs {
     #[arg(value_enum)]
     pub suite: SuiteName,
     /// The short grid the tests run (one or two cases per group).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "wide")]
     pub quick: bool,
+    /// The wide grid instead of the named one: 325 missions over products of payload, cable,
+    /// noise, lag, wind from the start and the vehicle's mass and inertia, each held to
+    /// completing within 1.5× the swing bounds, with a table of how many were lost and how many
+    /// stayed within 1.1× and 1.5× per group.
+    #[arg(long)]
+    pub wide: bool,
     /// Estimators to fly the grid with (repeat the flag); default: kalman and full-state.
     #[arg(long, value_enum)]
     pub estimator: Vec<SuiteEstimator>,
@@ -342,7 +348,13 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
         args.estimator.clone()
     };
     let SuiteName::Robustness = args.suite;
-    let cases = robustness_cases(if args.quick { Grid::Quick } else { Grid::Full });
+    let cases = robustness_cases(if args.quick {
+        Grid::Quick
+    } else if args.wide {
+        Grid::Wide
+    } else {
+        Grid::Full
+    });
     let mut table = String::new();
     let mut json = Vec::new();
     let mut failed = 0usize;
@@ -415,6 +427,27 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
                 of.len()
             );
         }
+        if args.wide {
+            // The outcome in three grades, as the wide grid is read: lost, within 1.1×, 1.5×.
+            let _ = writeln!(table, "\n| group | missions | lost | swing ≤ 1.1× | swing ≤ 1.5× |\n|---|---|---|---|---|");
+            for g in &groups {
+                let of: Vec<_> = results.iter().filter(|r| r.group == *g).collect();
+                let flown: Vec<f64> = of
+                    .iter()
+                    .filter(|r| r.termination == "completed")
+                    .map(|r| r.checks.iter().find(|c| c.name == "swing").map_or(f64::INFINITY, |c| c.value))
+                    .collect();
+                let within = |f: f64| flown.iter().filter(|v| **v <= f).count();
+                let _ = writeln!(
+                    table,
+                    "| {g} | {} | {} | {} | {} |",
+                    of.len(),
+                    of.len() - flown.len(),
+                    within(1.1),
+                    within(1.5)
+                );
+            }
+        }
         if let Some((m, per)) = &margin {
             let _ = writeln!(
                 table,
@@ -452,7 +485,7 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
     let out = match args.format {
         SuiteFormat::Table => table,
         SuiteFormat::Json => {
-            serde_json::json!({ "suite": "robustness", "quick": args.quick, "results": json })
+            serde_json::json!({ "suite": "robustness", "quick": args.quick, "wide": args.wide, "results": json })
                 .to_string()
                 + "\n"
         }

@@ -126,6 +126,10 @@ pub enum Grid {
     Full,
     /// One or two cases per group, for the tests.
     Quick,
+    /// The wide grid: 325 missions over the products of the conditions the named grid takes
+    /// one at a time or at its corners ([`wide_cases`]), each held to completing within 1.5×
+    /// the swing bounds.
+    Wide,
 }
 
 /// The eight horizontal directions (degrees) the force cases blow from.
@@ -162,8 +166,76 @@ fn noisy_lag_corners() -> impl Iterator<Item = (f64, f64, f64, u64)> {
     })
 }
 
+/// The wide grid (docs/robustness.md, "The wide grid"): everything at once over products of
+/// the conditions, the controller told none of them, every case held to completing with the
+/// swing within 1.5× the bounds (its `swing` check's value tells 1.1× apart):
+///
+/// - `wide-mismatch`: the plant's payload 0.015 / 0.03 / 0.045 kg × cable 0.2 / 0.25 / 0.35 /
+///   0.5 / 0.7 m, sensor noise ([`SUITE_NOISE`]) over seeds 0–2, on instant rotors and with
+///   20 ms of lag (90 missions);
+/// - `wide-mismatch-lag30`: the same with 30 ms of lag (45);
+/// - `wide-wind`: the same payloads, cables and seeds with 0.2 N blowing from t = 0, from 0°,
+///   90° or 180° (by seed), instant rotors and 20 ms of lag (90);
+/// - `wide-vehicle`: the vehicle's mass 0.8 / 0.9 / 1.1 / 1.2 / 1.3× the model's × inertia
+///   0.6 / 0.8 / 1.25 / 1.5 / 2×, instant rotors and 20 ms of lag, no noise (50);
+/// - `wide-vehicle-noise`: the same with sensor noise, seed 0 (50).
+pub fn wide_cases() -> Vec<Case> {
+    let mut cases = Vec::new();
+    let payload_cable = || {
+        [0.015, 0.03, 0.045].into_iter().flat_map(|mass| {
+            [0.2, 0.25, 0.35, 0.5, 0.7].into_iter().flat_map(move |cable| (0..3u64).map(move |seed| (mass, cable, seed)))
+        })
+    };
+    for (group, lags, wind) in [
+        ("wide-mismatch", &[0.0, 0.02][..], false),
+        ("wide-mismatch-lag30", &[0.03][..], false),
+        ("wide-wind", &[0.0, 0.02][..], true),
+    ] {
+        for (mass, cable, seed) in payload_cable() {
+            for &lag in lags {
+                let mut spec = base();
+                spec.mission.plant.payload_mass = mass;
+                spec.mission.plant.cable_length = cable;
+                spec.mission.noise.output_std = SUITE_NOISE;
+                spec.mission.seed = seed;
+                spec.mission.actuator_lag = [lag; 4];
+                let mut name = format!("{group}/{mass:.3}kg-{cable:.2}m-lag{:.0}ms-seed{seed}", lag * 1e3);
+                if wind {
+                    let degrees = 90.0 * seed as f64;
+                    spec.mission.wind = Wind { mean: horizontal(0.2, degrees), onset: 0.0, ..Wind::default() };
+                    name.push_str(&format!("-0.2N@{degrees:.0}"));
+                }
+                cases.push(completes_within(group, name, spec, 1.5));
+            }
+        }
+    }
+    for (group, noise) in [("wide-vehicle", false), ("wide-vehicle-noise", true)] {
+        for mass in [0.8, 0.9, 1.1, 1.2, 1.3] {
+            for inertia in [0.6, 0.8, 1.25, 1.5, 2.0] {
+                for lag in [0.0, 0.02] {
+                    let mut spec = base();
+                    let p = &mut spec.mission.plant;
+                    p.quad_mass *= mass;
+                    (p.ix, p.iy, p.iz) = (p.ix * inertia, p.iy * inertia, p.iz * inertia);
+                    spec.mission.actuator_lag = [lag; 4];
+                    if noise {
+                        spec.mission.noise.output_std = SUITE_NOISE;
+                    }
+                    let name = format!("{group}/mass{mass:.1}x-inertia{inertia:.2}x-lag{:.0}ms", lag * 1e3);
+                    cases.push(completes_within(group, name, spec, 1.5));
+                }
+            }
+        }
+    }
+    cases
+}
+
 /// The robustness grid. Every case starts from the paper scenario (docs/model.md §4).
+/// [`Grid::Wide`] is [`wide_cases`].
 pub fn robustness_cases(grid: Grid) -> Vec<Case> {
+    if grid == Grid::Wide {
+        return wide_cases();
+    }
     let quick = grid == Grid::Quick;
     let mut cases = Vec::new();
     let swing = |f| Check::SwingWithin(f);

@@ -100,3 +100,32 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
     assert!(!offset.pass && offset.value > 0.05, "{forced:?}");
     assert!(!forced.pass());
 }
+
+#[test]
+fn the_wide_grid_loses_no_mismatched_payload_and_at_most_eight_of_fifty_vehicles() {
+    // Everything at once over products of the conditions, the controller told none of them
+    // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag or wind case
+    // lost, 8 of each 50 vehicles (where following the bank's longer cable too lost 18 and
+    // 17, and the one filter 27 of the 90 mismatched payloads and all 45 with 30 ms of lag).
+    let cases = robustness_cases(Grid::Wide);
+    assert_eq!(cases.len(), 325);
+    let mut names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), cases.len(), "case names are unique");
+    let s = Settings::builder(Preset::Tuned).estimator(EstimatorKind::Kalman).build().expect("valid settings");
+    let results = run_suite(&cases, &s, None);
+    let of = |g: &str| results.iter().filter(|r| r.group == g).count();
+    let lost = |g: &str| results.iter().filter(|r| r.group == g && r.termination != "completed").count();
+    let within = |g: &str| results.iter().filter(|r| r.group == g && r.pass()).count();
+    for (g, n, at_least) in [("wide-mismatch", 90, 85), ("wide-mismatch-lag30", 45, 39), ("wide-wind", 90, 62)] {
+        assert_eq!(of(g), n, "{g}");
+        assert_eq!(lost(g), 0, "{g}");
+        assert!(within(g) >= at_least, "{g}: {} of {n} within 1.5× the bounds", within(g));
+    }
+    for g in ["wide-vehicle", "wide-vehicle-noise"] {
+        assert_eq!(of(g), 50, "{g}");
+        assert!(lost(g) <= 8, "{g}: {} of 50 lost", lost(g));
+        assert!(within(g) >= 34, "{g}: {} of 50 within 1.5× the bounds", within(g));
+    }
+}
