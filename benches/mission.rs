@@ -91,8 +91,9 @@ fn bench_mission(cr: &mut Criterion) {
             BatchSize::SmallInput,
         )
     });
-    // The default (Kalman filter, its cable bank, and an MPC design per bank model: three
-    // designs) against the same with one filter (one design), both built in full.
+    // The default (Kalman filter, its cable bank of three models, and an MPC design on its
+    // own and on the bank's shorter cable: two designs) against the same with one filter (one
+    // design), both built in full.
     for (name, bank) in [("controller_new_cold_default", true), ("controller_new_cold_one_filter", false)] {
         let mut s = payload_mpc::mpc::Settings::tuned();
         if !bank {

@@ -195,9 +195,9 @@ pub struct KalmanDoc {
     /// Cable lengths of further models the filter runs beside its own, as factors on the
     /// controller's cable length, each in [0.2, 5], at most 4: the estimate blends the models
     /// by how well each predicts the measurements, so a cable that is not the model's is
-    /// learnt in flight; the predictive laws also hold an MPC design per model and step with
-    /// the most likely model's once the evidence for it is strong. Each costs a filter update
-    /// per step (and a design). Default `[0.6, 1.5]` (`[]` in
+    /// learnt in flight; the predictive laws also hold an MPC design per shorter cable (factor
+    /// below 1) and step with it once the evidence that it is the most likely is strong. Each
+    /// costs a filter update per step (and a shorter one a design). Default `[0.6, 1.5]` (`[]` in
     /// the `paper` preset); `[]` or `[1]` (1 is the model's own cable): the one filter. The
     /// nonlinear law always runs the one filter (it reads the forces through its own model).
     pub cable_bank: Option<Vec<f64>>,

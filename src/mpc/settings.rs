@@ -252,7 +252,8 @@ pub struct KalmanSettings {
     /// Cable lengths, as factors on the controller's own, of further models the filter runs
     /// beside its own: a bank whose estimates are blended by how well each model predicts the
     /// measurements (docs/robustness.md, "A bank of cable lengths"). The predictive laws also
-    /// hold an MPC design per model and step with the most likely model's
+    /// hold an MPC design per shorter cable (factor below 1, [`Settings::follows_bank_model`])
+    /// and step with it while it is the most likely model
     /// ([`crate::mpc::MODEL_SWITCH_EVIDENCE`]). Default [`DEFAULT_CABLE_BANK`]; empty: the one
     /// filter and the one design.
     pub cable_bank: CableBank,

@@ -276,7 +276,7 @@ pub struct KalmanSettings {
     /// Cable lengths of further models the filter runs beside its own, as factors on the
     /// controller's cable length, each in [0.2, 5], at most 4 (the estimate blends them by
     /// how well each predicts the measurements, and the MPC steps with a design on the most
-    /// likely model's cable). Default `[0.6, 1.5]`; `[1.0]` runs the one
+    /// likely model's cable when that cable is shorter than the model's). Default `[0.6, 1.5]`; `[1.0]` runs the one
     /// filter on both transports (over gRPC an empty list means the preset's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cable_bank: Option<Vec<f64>>,
