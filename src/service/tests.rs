@@ -164,8 +164,8 @@ fn a_design_past_the_size_limit_is_refused_before_it_is_built_naming_the_horizon
         (s.ny, s.nu) = (ny, nu);
         s
     };
-    // The estimate orders designs as their memory does (the default holds three: its own and
-    // one per cable of its filter's bank).
+    // The estimate orders designs as their memory does (the default holds two: its own and
+    // one on the shorter cable of its filter's bank).
     assert!(Settings::tuned().design_bytes() < 1 << 20, "{}", Settings::tuned().design_bytes());
     assert!(sized(50, 3).design_bytes() < 4 << 20, "{}", sized(50, 3).design_bytes());
     assert!(sized(200, 200).design_bytes() > 64 << 20, "{}", sized(200, 200).design_bytes());
