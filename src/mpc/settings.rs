@@ -629,7 +629,8 @@ impl Settings {
             + predicted * (nz + NU * nu + NY) // free, forced and disturbance responses
             + 2 * NU * nu * NY * ny          // the unconstrained gain and the gradient map
             + if scenario { NY * ny * (nz + NU * nu) } else { 0 };
-        // A predictive law keeps one such design per bank model; every model has a filter.
+        // A predictive law keeps one such design per bank model it follows (the shorter
+        // cables); every model has a filter.
         let designs = 1 + self.bank_designs().len();
         let filters = self.bank_models().len() * 4 * (NX + NY) * (NX + NY); // a bank's further filters: A, B, C, L
         (floats * designs + filters) * std::mem::size_of::<f64>()

@@ -126,7 +126,7 @@ pub enum Grid {
     Full,
     /// One or two cases per group, for the tests.
     Quick,
-    /// The wide grid: 325 missions over the products of the conditions the named grid takes
+    /// The wide grid: 405 missions over the products of the conditions the named grid takes
     /// one at a time or at its corners ([`wide_cases`]), each held to completing within 1.5×
     /// the swing bounds.
     Wide,
@@ -178,7 +178,10 @@ fn noisy_lag_corners() -> impl Iterator<Item = (f64, f64, f64, u64)> {
 ///   90° or 180° (by seed), instant rotors and 20 ms of lag (90);
 /// - `wide-vehicle`: the vehicle's mass 0.8 / 0.9 / 1.1 / 1.2 / 1.3× the model's × inertia
 ///   0.6 / 0.8 / 1.25 / 1.5 / 2×, instant rotors and 20 ms of lag, no noise (50);
-/// - `wide-vehicle-noise`: the same with sensor noise, seed 0 (50).
+/// - `wide-vehicle-noise`: the same with sensor noise, seed 0 (50);
+/// - `wide-gusts`: the nominal plant in Ornstein–Uhlenbeck gusts of σ = 0.05 and 0.1 N
+///   horizontally (half that vertically, 1 s correlation time), seeds 0–19, with and without
+///   the noise (80).
 pub fn wide_cases() -> Vec<Case> {
     let mut cases = Vec::new();
     let payload_cable = || {
@@ -224,6 +227,20 @@ pub fn wide_cases() -> Vec<Case> {
                     let name = format!("{group}/mass{mass:.1}x-inertia{inertia:.2}x-lag{:.0}ms", lag * 1e3);
                     cases.push(completes_within(group, name, spec, 1.5));
                 }
+            }
+        }
+    }
+    for sigma in [0.05, 0.1] {
+        for noise in [false, true] {
+            for seed in 0..20 {
+                let mut spec = base();
+                spec.mission.wind = Wind { gust_std: [sigma, sigma, sigma / 2.0], gust_time_constant: 1.0, ..Wind::default() };
+                spec.mission.seed = seed;
+                if noise {
+                    spec.mission.noise.output_std = SUITE_NOISE;
+                }
+                let name = format!("wide-gusts/{sigma:.2}N-{}seed{seed}", if noise { "noise-" } else { "" });
+                cases.push(completes_within("wide-gusts", name, spec, 1.5));
             }
         }
     }
