@@ -126,7 +126,7 @@ pub enum Grid {
     Full,
     /// One or two cases per group, for the tests.
     Quick,
-    /// The wide grid: 405 missions over the products of the conditions the named grid takes
+    /// The wide grid: 435 missions over the products of the conditions the named grid takes
     /// one at a time or at its corners ([`wide_cases`]), each held to completing within 1.5×
     /// the swing bounds.
     Wide,
@@ -181,7 +181,10 @@ fn noisy_lag_corners() -> impl Iterator<Item = (f64, f64, f64, u64)> {
 /// - `wide-vehicle-noise`: the same with sensor noise, seed 0 (50);
 /// - `wide-gusts`: the nominal plant in Ornstein–Uhlenbeck gusts of σ = 0.05 and 0.1 N
 ///   horizontally (half that vertically, 1 s correlation time), seeds 0–19, with and without
-///   the noise (80).
+///   the noise (80);
+/// - `wide-bias`: a constant sensor bias of ±0.01, ±0.02 or ±0.035 rad on the pitch, the
+///   roll, either swing angle, or all four at once, with the noise (30). A position bias is
+///   left out: no output tells it from a position, so the vehicle flies to the biased reading.
 pub fn wide_cases() -> Vec<Case> {
     let mut cases = Vec::new();
     let payload_cable = || {
@@ -241,6 +244,22 @@ pub fn wide_cases() -> Vec<Case> {
                 }
                 let name = format!("wide-gusts/{sigma:.2}N-{}seed{seed}", if noise { "noise-" } else { "" });
                 cases.push(completes_within("wide-gusts", name, spec, 1.5));
+            }
+        }
+    }
+    // Output indices of θ, φ, α, β.
+    let channels: [(&str, &[usize]); 5] =
+        [("theta", &[4]), ("phi", &[5]), ("alpha", &[6]), ("beta", &[7]), ("tilt-and-swing", &[4, 5, 6, 7])];
+    for bias in [0.01, 0.02, 0.035] {
+        for (label, on) in channels {
+            for sign in [1.0, -1.0] {
+                let mut spec = base();
+                spec.mission.noise.output_std = SUITE_NOISE;
+                for &i in on {
+                    spec.mission.noise.output_bias[i] = sign * bias;
+                }
+                let name = format!("wide-bias/{label}{:+.3}rad", sign * bias);
+                cases.push(completes_within("wide-bias", name, spec, 1.5));
             }
         }
     }

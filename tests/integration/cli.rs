@@ -244,7 +244,7 @@ fn suite_robustness_prints_a_table_and_json_and_strict_fails_on_a_failed_case() 
     // each other.
     let out = payload_mpc(&["suite", "robustness", "--wide", "--estimator", "kalman"], None);
     let table = stdout(&out);
-    assert!(table.contains("## estimator kalman:") && table.contains("of 405 cases pass"), "{table}");
+    assert!(table.contains("## estimator kalman:") && table.contains("of 435 cases pass"), "{table}");
     assert!(table.contains("| group | missions | lost | swing ≤ 1.1× | swing ≤ 1.5× |"), "{table}");
     assert!(table.contains("| wide-mismatch | 90 | 0 |"), "{table}");
     let out = payload_mpc(&["suite", "robustness", "--wide", "--quick"], None);

@@ -104,11 +104,11 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 #[test]
 fn the_wide_grid_loses_no_mismatched_payload_and_at_most_eight_of_fifty_vehicles() {
     // Everything at once over products of the conditions, the controller told none of them
-    // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind or gust
-    // case lost, 8 of each 50 vehicles (where following the bank's longer cable too lost 18 and
+    // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust or
+    // sensor-bias case lost, 8 of each 50 vehicles (where following the bank's longer cable too lost 18 and
     // 17, and the one filter 27 of the 90 mismatched payloads and all 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
-    assert_eq!(cases.len(), 405);
+    assert_eq!(cases.len(), 435);
     let mut names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
     names.sort_unstable();
     names.dedup();
@@ -119,7 +119,7 @@ fn the_wide_grid_loses_no_mismatched_payload_and_at_most_eight_of_fifty_vehicles
     let lost = |g: &str| results.iter().filter(|r| r.group == g && r.termination != "completed").count();
     let within = |g: &str| results.iter().filter(|r| r.group == g && r.pass()).count();
     for (g, n, at_least) in
-        [("wide-mismatch", 90, 85), ("wide-mismatch-lag30", 45, 39), ("wide-wind", 90, 62), ("wide-gusts", 80, 77)]
+        [("wide-mismatch", 90, 85), ("wide-mismatch-lag30", 45, 39), ("wide-wind", 90, 62), ("wide-gusts", 80, 77), ("wide-bias", 30, 28)]
     {
         assert_eq!(of(g), n, "{g}");
         assert_eq!(lost(g), 0, "{g}");
