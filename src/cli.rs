@@ -85,10 +85,9 @@ pub struct SuiteArgs {
     #[arg(long, conflicts_with = "wide")]
     pub quick: bool,
     /// The wide grid instead of the named one: 435 missions over products of payload, cable,
-    /// noise, lag, wind from the start, the vehicle's mass and inertia, gusts over 20 seeds,
-    /// and sensor biases, each held to
-    /// completing within 1.5× the swing bounds, with a table of how many were lost and how many
-    /// stayed within 1.1× and 1.5× per group.
+    /// noise, lag, wind from the start, the vehicle's mass and inertia, gusts over 20 seeds and
+    /// sensor biases, each held to completing within 1.5× the swing bounds, with a table of how
+    /// many were lost and how many stayed within 1.1× and 1.5× per group.
     #[arg(long)]
     pub wide: bool,
     /// Estimators to fly the grid with (repeat the flag); default: kalman and full-state.

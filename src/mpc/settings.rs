@@ -564,8 +564,8 @@ impl Settings {
     /// slower vehicle. Measured on the 0.35 m plant with its vehicle mass and inertia off by
     /// 0.8–1.3× and 0.6–2× (the controller told neither): the 0.21 m design flies all 36
     /// within 1.51× the swing bounds, the 0.525 m design loses 21 of them, and following it
-    /// lost the heavier vehicles with 1.5–2× the inertia (5 of 36 instead of 1; with 20 ms of
-    /// lag, 14 of 36 instead of 8). A longer cable is left to the design's swing scenario, as
+    /// lost the heavier vehicles with 1.5–2× the inertia (5 of the 36 instead of 1; with 20 ms
+    /// of lag, 14 of the 30 off the nominal inertia instead of 8). A longer cable is left to the design's swing scenario, as
     /// before the MPC followed the bank (docs/robustness.md, "The MPC follows the bank").
     pub fn follows_bank_model(&self, f: f64) -> bool {
         matches!(self.kind, ControllerKind::Mpc | ControllerKind::MpcUnconstrained) && f < 1.0

@@ -1,6 +1,7 @@
 //! The robustness suite: a named grid of disturbed, noisy, mismatched and lagged missions, each judged against stated thresholds.
 //!
-//! [`robustness_cases`] builds the grid (the full one, or the short one the tests run);
+//! [`robustness_cases`] builds the grid (the full one, the short one the tests run, or the
+//! wide one, [`wide_cases`], over products of the conditions);
 //! [`run_suite`] flies it for a controller on rayon's pool and grades every case. The
 //! thresholds are the acceptance targets of docs/robustness.md, written once here:
 //!
@@ -16,8 +17,9 @@
 //! - unmodelled rotor lag (10–50 ms), gusts, Dryden turbulence through drag, and combinations:
 //!   the mission completes with the swing within 1.5× the bounds;
 //! - modelled rotor lag (10–50 ms): the paper-scenario targets, settling relaxed to 4 s;
-//! - noise, mismatch and unmodelled lag together, and a cable of 0.2 m or 0.7 m (57 % and
-//!   twice the model's) with and without 20 ms of lag: completes within 1.5×;
+//! - noise, mismatch and unmodelled lag together, a cable of 0.2 m or 0.7 m (57 % and twice
+//!   the model's) with and without 20 ms of lag, and a vehicle whose mass (0.8 / 1.2×) and
+//!   inertia (0.7 / 1.5×) are not the model's, with and without it: completes within 1.5×;
 //! - a flexible cable (10 and 20 links, 3 g; 10 links, 30 g): swing within 1.1×, settled in 4 s.
 
 use rayon::prelude::*;
@@ -84,7 +86,7 @@ pub struct CheckResult {
 pub struct Case {
     /// Group (`paper`, `vehicle-force`, `payload-force`, `wind-from-start`, `noise`, `mismatch`,
     /// `initial-swing`, `lag`, `lag-modelled`, `gusts`, `turbulence`, `combined`, `noisy-lag`,
-    /// `cable-length`, `flexible-cable`).
+    /// `cable-length`, `vehicle`, `flexible-cable`; the wide grid's `wide-*`, [`wide_cases`]).
     pub group: &'static str,
     /// Unique name within the suite, e.g. `vehicle-force/0.300N@90`.
     pub name: String,
