@@ -105,8 +105,9 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 fn the_wide_grid_loses_no_mismatched_payload_and_at_most_eight_of_fifty_vehicles() {
     // Everything at once over products of the conditions, the controller told none of them
     // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust or
-    // sensor-bias case lost, 8 of each 50 vehicles (where following the bank's longer cable too lost 18 and
-    // 17, and the one filter 27 of the 90 mismatched payloads and all 45 with 30 ms of lag).
+    // sensor-bias case lost, and 8 of each 50 vehicles (where following the bank's longer
+    // cable too lost 18 and 17; the one filter loses 27 of the 90 mismatched payloads and 18
+    // of the 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
     assert_eq!(cases.len(), 435);
     let mut names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
