@@ -147,6 +147,15 @@ fn base() -> MissionSpec {
     MissionSpec::paper()
 }
 
+/// The plant's vehicle made `mass` times as heavy as the model's and `inertia` times its
+/// inertia on every axis, its rotors lagging by `lag` (s), none of it told to the controller.
+fn off_model_vehicle(spec: &mut MissionSpec, mass: f64, inertia: f64, lag: f64) {
+    let p = &mut spec.mission.plant;
+    p.quad_mass *= mass;
+    (p.ix, p.iy, p.iz) = (p.ix * inertia, p.iy * inertia, p.iz * inertia);
+    spec.mission.actuator_lag = [lag; 4];
+}
+
 fn horizontal(magnitude: f64, degrees: f64) -> [f64; 3] {
     let (s, c) = degrees.to_radians().sin_cos();
     [magnitude * c, magnitude * s, 0.0]
@@ -222,10 +231,7 @@ pub fn wide_cases() -> Vec<Case> {
             for inertia in [0.6, 0.8, 1.25, 1.5, 2.0] {
                 for lag in [0.0, 0.02] {
                     let mut spec = base();
-                    let p = &mut spec.mission.plant;
-                    p.quad_mass *= mass;
-                    (p.ix, p.iy, p.iz) = (p.ix * inertia, p.iy * inertia, p.iz * inertia);
-                    spec.mission.actuator_lag = [lag; 4];
+                    off_model_vehicle(&mut spec, mass, inertia, lag);
                     if noise {
                         spec.mission.noise.output_std = SUITE_NOISE;
                     }
@@ -516,10 +522,7 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                     continue;
                 }
                 let mut spec = base();
-                let p = &mut spec.mission.plant;
-                p.quad_mass *= mass;
-                (p.ix, p.iy, p.iz) = (p.ix * inertia, p.iy * inertia, p.iz * inertia);
-                spec.mission.actuator_lag = [lag; 4];
+                off_model_vehicle(&mut spec, mass, inertia, lag);
                 let name = format!("vehicle/mass{mass:.1}x-inertia{inertia:.1}x-lag{:.0}ms", lag * 1e3);
                 cases.push(completes_within("vehicle", name, spec, 1.5));
             }
