@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::model::{Coefficients, FieldPath, Output, Params, NY};
 use crate::mpc::{
     Bounds, BoundsPatch, CableBank, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, Preset, Settings,
-    SettingsBuilder, SoftPenalty, SolverKind, MAX_CABLE_BANK,
+    SettingsBuilder, SoftPenalty, SolverKind, TorqueAdaptation, DEFAULT_TORQUE_ADAPTATION, MAX_CABLE_BANK,
 };
 use crate::service::{ServiceError, SessionConfig};
 
@@ -97,6 +97,10 @@ pub struct ControllerDoc {
     /// Kalman filter design (used with `estimator` = `"kalman"`). Defaults in [`KalmanDoc`].
     #[serde(default, deserialize_with = "object")]
     pub kalman: Option<KalmanDoc>,
+    /// Online adaptation of the torques to the vehicle's inertia (the constrained MPC only).
+    /// Defaults in [`TorqueAdaptationDoc`].
+    #[serde(default, deserialize_with = "object")]
+    pub torque_adaptation: Option<TorqueAdaptationDoc>,
     /// Iteration limit of the QP solver, 1 ..= 10000. Default 200.
     pub max_iter: Option<u32>,
     /// Clip the baselines' inputs to the input bounds (actuator saturation). Default true.
@@ -165,6 +169,24 @@ pub struct ScenarioDoc {
     pub cable_length: Option<f64>,
     /// Factor on the controller's payload mass. Default 1.
     pub payload_mass: Option<f64>,
+}
+
+/// The torque adaptation: per attitude axis, the controller learns from the measured angles
+/// how many times more strongly the vehicle answers a torque than its model (an inertia that is
+/// not the model's) and divides the torques by that ratio, held in [0.4, 2.5]. On by default
+/// with the constrained MPC (off in the `paper` preset and with `"independent-model"`); the
+/// other laws ignore it. See docs/robustness.md, "The vehicle's inertia, learnt".
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a torque_adaptation object {enabled, prior, forgetting}")]
+pub struct TorqueAdaptationDoc {
+    /// On or off. Default: on in the `tuned` preset (except with `"independent-model"`), off in
+    /// the `paper` preset; on when `prior` or `forgetting` is given.
+    pub enabled: Option<bool>,
+    /// Weight of the prior that the vehicle is the model's (rad² of the angle's second
+    /// difference), > 0; larger believes a different vehicle more slowly. Default 0.03.
+    pub prior: Option<f64>,
+    /// Forgetting factor per sample, in [0.5, 1]. Default 0.99.
+    pub forgetting: Option<f64>,
 }
 
 /// Kalman filter design (docs/model.md §5).
@@ -329,6 +351,16 @@ impl ControllerDoc {
         if let Some(d) = &self.scenario {
             b = b.scenario(d.cable_length, d.payload_mass);
         }
+        if let Some(t) = &self.torque_adaptation {
+            let base = Settings::from(self.preset.unwrap_or_default()).torque_adaptation;
+            let on = t.enabled.unwrap_or(base.is_some() || t.prior.is_some() || t.forgetting.is_some());
+            let values = base.unwrap_or(DEFAULT_TORQUE_ADAPTATION);
+            let chosen = TorqueAdaptation {
+                prior: t.prior.unwrap_or(values.prior),
+                forgetting: t.forgetting.unwrap_or(values.forgetting),
+            };
+            b = b.torque_adaptation(on.then_some(chosen));
+        }
         if let Some(k) = &self.kalman {
             let noise_std = outputs("controller.kalman.noise_std", &k.noise_std)?;
             let disturbance_scale = outputs("controller.kalman.disturbance_scale", &k.disturbance_scale)?;
@@ -406,6 +438,14 @@ impl ControllerDoc {
             scenario: Some(ScenarioDoc {
                 cable_length: Some(s.scenario.map_or(1.0, |c| c.cable_length)),
                 payload_mass: Some(s.scenario.map_or(1.0, |c| c.payload_mass)),
+            }),
+            torque_adaptation: Some({
+                let t = s.torque_adaptation.unwrap_or(DEFAULT_TORQUE_ADAPTATION);
+                TorqueAdaptationDoc {
+                    enabled: Some(s.torque_adaptation.is_some()),
+                    prior: Some(t.prior),
+                    forgetting: Some(t.forgetting),
+                }
             }),
             kalman: Some(KalmanDoc {
                 process: Some(process),

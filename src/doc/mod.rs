@@ -27,7 +27,7 @@ mod sweep;
 
 pub use controller::{
     session_config, BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ScenarioDoc,
-    MAX_DEADLINE_US,
+    TorqueAdaptationDoc, MAX_DEADLINE_US,
 };
 pub use bounds::{BoundScheduleDoc, KnotDoc};
 pub use csv::{compare_csv, csv_header, trajectory_csv};

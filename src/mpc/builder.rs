@@ -10,15 +10,18 @@
 //! - a bounds change replaces only the sides it gives ([`BoundsPatch`]);
 //! - scenario factors of 1 and 1 are the nominal model itself: no second model;
 //! - the preset's assumed rotor lag ([`DEFAULT_ASSUMED_LAG`]) goes with the offset-free Kalman
-//!   filter: with another estimator it is dropped, unless the lag is set.
+//!   filter: with another estimator it is dropped, unless the lag is set;
+//! - the preset's torque adaptation ([`DEFAULT_TORQUE_ADAPTATION`]) is dropped with the
+//!   paper's independent model (measured worse there), unless it is set.
 //!
+//! [`DEFAULT_TORQUE_ADAPTATION`]: super::DEFAULT_TORQUE_ADAPTATION
 //! [`DEFAULT_ASSUMED_LAG`]: super::DEFAULT_ASSUMED_LAG
 
 use crate::model::{names, Coefficients, Params, NU, NX, NY};
 
 use super::settings::{
     default_input_bounds, Bounds, ControllerKind, EstimatorKind, KalmanSettings, MpcError, Scenario, Settings,
-    SoftPenalty, SolverKind,
+    SoftPenalty, SolverKind, TorqueAdaptation,
 };
 
 /// The settings a builder starts from.
@@ -90,6 +93,7 @@ pub struct SettingsBuilder {
     inputs_given: bool,
     ts_given: bool,
     lag_given: bool,
+    adaptation_given: bool,
     /// The side each constraint kind's last patch gave (outputs, states, inputs, rates).
     sides: [&'static str; 4],
 }
@@ -110,7 +114,7 @@ impl Settings {
 impl SettingsBuilder {
     /// Starts from `preset`.
     pub fn new(preset: Preset) -> Self {
-        Self { settings: preset.into(), inputs_given: false, ts_given: false, lag_given: false, sides: ["lower"; 4] }
+        Self { settings: preset.into(), inputs_given: false, ts_given: false, lag_given: false, adaptation_given: false, sides: ["lower"; 4] }
     }
 
     /// The controller's model parameters. Unless the input bounds are set, they become the
@@ -194,6 +198,13 @@ impl SettingsBuilder {
         self
     }
 
+    /// The torque adaptation (`None`: off); once set, kept whatever the estimator.
+    pub fn torque_adaptation(mut self, adaptation: Option<TorqueAdaptation>) -> Self {
+        self.settings.torque_adaptation = adaptation;
+        self.adaptation_given = true;
+        self
+    }
+
     /// Changes the output bounds.
     pub fn output_bounds(mut self, patch: BoundsPatch<NY>) -> Self {
         patch.apply(&mut self.settings.constraints.outputs);
@@ -267,6 +278,9 @@ impl SettingsBuilder {
         }
         if !self.lag_given && !self.settings.offset_free() {
             self.settings.actuator_lag = [0.0; NU];
+        }
+        if !self.adaptation_given && self.settings.estimator == EstimatorKind::IndependentModel {
+            self.settings.torque_adaptation = None;
         }
         self.settings.validate_naming(self.sides)?;
         Ok(self.settings)

@@ -12,6 +12,7 @@ use crate::model::{
 
 use super::active_set::{ActiveSetQp, AsError, AsStatus};
 use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
+use super::adaptation::TorqueGain;
 use super::estimator::{Estimate, Estimator, KalmanModel};
 use super::prediction::{ModelMatrices, Prediction};
 use super::qp::{BoundsPreview, Layout, StepData};
@@ -137,6 +138,9 @@ pub struct Diagnostics {
     /// With a Kalman bank, each model's weight in this step's estimate (the controller's own
     /// first, then the bank's cables in order; they sum to 1); empty otherwise.
     pub model_weights: Vec<f64>,
+    /// The torque adaptation's ratio per axis `[ψ θ φ]` that divided this step's torques (1
+    /// without the adaptation, [`Controller::torque_gain`]).
+    pub torque_gain: [f64; 3],
 }
 
 impl Diagnostics {
@@ -152,6 +156,7 @@ impl Diagnostics {
             du: Input::zeros(),
             model_in_use: 0,
             model_weights: Vec::new(),
+            torque_gain: [1.0; 3],
         }
     }
 }
@@ -163,7 +168,8 @@ impl Diagnostics {
 #[derive(Debug, Clone, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct ControllerState {
-    /// The input applied at the last step (hover before the first).
+    /// The model's input at the last step (hover before the first): the input applied, except
+    /// that with the torque adaptation its torques are the applied ones times the ratio.
     pub u_prev: Input,
     /// Steps taken since creation or the last reset.
     pub steps: u64,
@@ -175,6 +181,9 @@ pub struct ControllerState {
     /// The QP rows active at the last step the active-set solver solved (ascending; empty
     /// when the last step needed no QP): where the next solve starts.
     pub active: Vec<usize>,
+    /// The torque adaptation's memory (its sums, ratio and last applied torques); `None`
+    /// without the adaptation.
+    pub torque_adaptation: Option<Vec<f64>>,
 }
 
 /// A step's answer: the absolute input to apply, its status, and diagnostics.
@@ -402,6 +411,9 @@ pub struct Controller {
     /// Which model's design the solvers belong to (0: the controller's own; else the bank's
     /// k-th further model), as the bank's scores selected it at the last step.
     in_use: usize,
+    /// The torque adaptation ([`Settings::adapts_torques`]): its ratio divides the torques
+    /// applied. `u_prev` and `act` are the model's, in its units.
+    adapt: Option<TorqueGain>,
     // Workspaces, so a step allocates little.
     q: Vec<f64>,
     b: Vec<f64>,
@@ -623,6 +635,10 @@ impl Controller {
                 0.0
             }
         });
+        let s = &design.settings;
+        let adapt = s.torque_adaptation.filter(|_| s.adapts_torques()).map(|t| {
+            TorqueGain::new(t, &s.params, s.ts, (s.constraints.inputs.lower, s.constraints.inputs.upper))
+        });
         Self {
             active_set: design.active_set.clone(),
             clarabel: None,
@@ -635,6 +651,7 @@ impl Controller {
             steps: 0,
             warm: Vec::with_capacity(n),
             in_use: 0,
+            adapt,
             q: vec![0.0; n],
             b: vec![0.0; m],
             z: vec![0.0; n],
@@ -683,7 +700,14 @@ impl Controller {
 
     /// The input applied at the last step (hover before the first step).
     pub fn previous_input(&self) -> Input {
-        self.u_prev
+        self.adapt.as_ref().map_or(self.u_prev, |a| a.applied(&self.u_prev))
+    }
+
+    /// The torque adaptation's ratio in force per axis `[ψ θ φ]` (how many times more
+    /// strongly the vehicle seems to answer a torque than the model; 1 without the
+    /// adaptation, [`Settings::adapts_torques`]).
+    pub fn torque_gain(&self) -> [f64; 3] {
+        self.adapt.as_ref().map_or([1.0; 3], TorqueGain::gain)
     }
 
     /// Number of steps taken since creation or the last reset.
@@ -723,6 +747,7 @@ impl Controller {
             estimator: self.estimator.memory(),
             actuator: self.act,
             active: self.warm.clone(),
+            torque_adaptation: self.adapt.as_ref().map(TorqueGain::memory),
         }
     }
 
@@ -744,7 +769,22 @@ impl Controller {
         if let Some(i) = s.active.iter().position(|&r| r >= rows) {
             return Err(MpcError::invalid(FieldPath::new("active").index(i), format!("a row of the QP, below {rows}"), s.active[i]));
         }
+        let adapt = match (&self.adapt, &s.torque_adaptation) {
+            (Some(a), Some(m)) => {
+                let mut a = a.clone();
+                a.set_memory(m)?;
+                Some(a)
+            }
+            (None, None) => None,
+            (Some(_), None) => {
+                return Err(MpcError::invalid("torque_adaptation", "the adaptation's memory: these settings adapt the torques", "none"))
+            }
+            (None, Some(_)) => {
+                return Err(MpcError::invalid("torque_adaptation", "none: these settings do not adapt the torques", "a memory"))
+            }
+        };
         self.estimator.set_memory(s.estimator.as_deref())?;
+        self.adapt = adapt;
         self.use_design(design_for(self.estimator.bank_scores(), &self.design.bank));
         self.warm.clear();
         self.warm.extend_from_slice(&s.active);
@@ -757,6 +797,9 @@ impl Controller {
     /// Back to the state right after construction: hover input, fresh estimator.
     pub fn reset(&mut self) {
         self.estimator.reset();
+        if let Some(a) = self.adapt.as_mut() {
+            a.reset();
+        }
         self.use_design(0);
         self.u_prev = self.u_eq;
         self.act = self.u_eq;
@@ -837,14 +880,25 @@ impl Controller {
             status = Status::Deadline;
             diag.path = SolvePath::Fallback;
         }
-        let u = if status.is_fallback() { self.fallback_input() } else { self.u_prev + du };
+        let u = if status.is_fallback() { clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper) } else { self.u_prev + du };
+        // The torques the vehicle gets are the model's divided by the ratio learnt from this
+        // measurement; the model goes on with its own (what a bound clipped taken off).
+        let previous = self.previous_input();
+        let (applied, u) = match self.adapt.as_mut() {
+            Some(a) => {
+                a.observe(&m.outputs);
+                a.apply(&u)
+            }
+            None => (u, u),
+        };
         let u_dev = u - self.u_eq;
         if numeric_ok {
             self.estimator.commit(&est, &u_dev, &(self.act - self.u_eq));
         }
         // The actuators over the coming sample: exact first-order response to the held command.
         self.act = Input::from_fn(|i, _| u[i] + (self.act[i] - u[i]) * self.lag_decay[i]);
-        diag.du = u - self.u_prev;
+        diag.du = applied - previous;
+        diag.torque_gain = self.adapt.as_ref().map_or([1.0; 3], TorqueGain::gain);
         diag.d_hat = if finite_est { est.d_out } else { Output::zeros() };
         diag.model_in_use = self.in_use;
         if finite_est {
@@ -854,13 +908,17 @@ impl Controller {
         self.steps += 1;
         diag.solve_time_us = started.elapsed().as_secs_f64() * 1e6;
         let attitude = m.state.unwrap_or(est.x);
+        let u = applied;
         let body_torques = crate::model::body_torques(&attitude, &u).unwrap_or([u[3], u[2], u[1]]);
         Ok(ControlOutput { u, body_torques, status, diagnostics: diag })
     }
 
-    /// The previous input clipped to the input bounds.
+    /// What a step that falls back applies: the previous input clipped to the input bounds
+    /// (with the torque adaptation, the model's previous input clipped, and divided by the
+    /// ratio in force).
     pub fn fallback_input(&self) -> Input {
-        clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper)
+        let held = clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper);
+        self.adapt.as_ref().map_or(held, |a| a.divide(&held).0)
     }
 
     fn reference_stack(d: &Design, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {

@@ -1,6 +1,7 @@
 //! The predictive controller: settings, prediction matrices, QP, estimators, `Controller::step`.
 
 mod active_set;
+mod adaptation;
 mod builder;
 mod clarabel_qp;
 mod controller;
@@ -19,7 +20,8 @@ pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, MODEL_SWITCH_EVIDENCE, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, CableBank, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
-    Scenario, Settings, SoftPenalty, SolverKind, DEFAULT_ASSUMED_LAG, DEFAULT_CABLE_BANK, DEFAULT_SCENARIO, MAX_CABLE_BANK,
+    Scenario, Settings, SoftPenalty, SolverKind, TorqueAdaptation, DEFAULT_ASSUMED_LAG, DEFAULT_CABLE_BANK, DEFAULT_SCENARIO,
+    DEFAULT_TORQUE_ADAPTATION, MAX_CABLE_BANK,
     MAX_HORIZON, SCENARIO_FACTORS,
 };
 

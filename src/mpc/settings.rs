@@ -411,6 +411,28 @@ pub const DEFAULT_SCENARIO: Scenario = Scenario { cable_length: 1.4, payload_mas
 /// unless the lag was set.
 pub const DEFAULT_ASSUMED_LAG: f64 = 0.01;
 
+/// Online adaptation of the torques to the vehicle's inertia ([`Settings::torque_adaptation`]):
+/// per attitude axis, a least-squares estimate of how many times more strongly the measured
+/// angle answers the applied torque than the model's, by which the torques are then divided
+/// (docs/robustness.md, "The vehicle's inertia, learnt").
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct TorqueAdaptation {
+    /// Weight of the prior that the vehicle's inertia is the model's, in the regression's units
+    /// (rad² of the angle's second difference over a sample): 0.03 is worth 30 samples in
+    /// which the model's torques move the angle's second difference by 0.03 rad. Larger is
+    /// slower to believe a different vehicle; > 0.
+    pub prior: f64,
+    /// Forgetting factor per sample, in [0.5, 1] (0.99: a memory of about 100 samples).
+    pub forgetting: f64,
+}
+
+/// The `tuned` preset's torque adaptation. Measured over the wide grid (`suite robustness
+/// --wide`): the vehicles off the model's mass and inertia that the controller lost, 16 of 100,
+/// all fly, and every other group is as it was; a prior of 1e-3 learns the inertia within
+/// 0.5 s but costs the noisy, lagging and windy groups a few flights within 1.5× the bounds.
+pub const DEFAULT_TORQUE_ADAPTATION: TorqueAdaptation = TorqueAdaptation { prior: 0.03, forgetting: 0.99 };
+
 /// The output channels a scenario's rows bound: the swing angles α, β.
 pub const SWING_CHANNELS: std::ops::Range<usize> = 6..8;
 
@@ -467,6 +489,11 @@ pub struct Settings {
     /// prediction model carries the four actuator states, and the Kalman filter's nonlinear
     /// prediction drives the model through the same lag (the linear one ignores it).
     pub actuator_lag: [f64; NU],
+    /// Online adaptation of the torques to the vehicle's inertia, for the constrained MPC
+    /// (`None`: the torques the model asks for are applied as they are). On in the `tuned`
+    /// preset, off in the paper's; the builder drops it for the independent model (measured
+    /// worse there) unless it was set.
+    pub torque_adaptation: Option<TorqueAdaptation>,
     /// Estimator.
     pub estimator: EstimatorKind,
     /// Kalman design, used when `estimator` is Kalman.
@@ -509,6 +536,7 @@ impl Settings {
             },
             scenario: None,
             actuator_lag: [0.0; NU],
+            torque_adaptation: None,
             estimator: EstimatorKind::IndependentModel,
             kalman: KalmanSettings::default(),
             solver: SolverKind::Auto,
@@ -537,6 +565,7 @@ impl Settings {
         s.penalty = SoftPenalty::default();
         s.scenario = Some(DEFAULT_SCENARIO);
         s.actuator_lag = [DEFAULT_ASSUMED_LAG; NU];
+        s.torque_adaptation = Some(DEFAULT_TORQUE_ADAPTATION);
         s.kalman.cable_bank = CableBank::new(&DEFAULT_CABLE_BANK).expect("the default bank fits");
         s
     }
@@ -576,6 +605,13 @@ impl Settings {
     /// order.
     pub fn bank_designs(&self) -> Vec<f64> {
         self.bank_models().into_iter().filter(|&f| self.follows_bank_model(f)).collect()
+    }
+
+    /// Whether the controller adapts its torques to the vehicle's inertia: a
+    /// [`Settings::torque_adaptation`] is set and the law is the constrained MPC (the other
+    /// laws apply their torques as they are).
+    pub fn adapts_torques(&self) -> bool {
+        self.torque_adaptation.is_some() && self.kind == ControllerKind::Mpc
     }
 
     /// Whether the estimator is the offset-free one (Kalman with disturbance states), which
@@ -752,6 +788,14 @@ impl Settings {
                     format!("a time constant in [0, {MAX_LAG}] s"),
                     v,
                 ));
+            }
+        }
+        if let Some(t) = &self.torque_adaptation {
+            if !(t.prior.is_finite() && t.prior > 0.0 && t.prior <= 1e6) {
+                return Err(MpcError::invalid("torque_adaptation.prior", "a finite weight in (0, 1e6]", t.prior));
+            }
+            if !(t.forgetting.is_finite() && (0.5..=1.0).contains(&t.forgetting)) {
+                return Err(MpcError::invalid("torque_adaptation.forgetting", "a factor in [0.5, 1]", t.forgetting));
             }
         }
         if let Some(sc) = &self.scenario {

@@ -57,7 +57,9 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// 6: the Kalman settings carry a bank of cable lengths (the state's estimator memory then
 /// holds one prior per model and their scores).
 /// 7: a step's diagnostics say which model's MPC design computed it and the bank's weights.
-const FORMAT: u32 = 7;
+/// 8: the torque adaptation: its settings, its memory in the controller state, and the ratio
+/// in a step's diagnostics.
+const FORMAT: u32 = 8;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1027,6 +1029,7 @@ mod tests {
             estimator: Some(vec![0.1; 16]),
             actuator: Input::new(4.1, 0.05, -0.1, 2e-300),
             active: vec![3, 140],
+            torque_adaptation: Some(vec![12.0, 1.25, 0.5, 2.0, -1e-3]),
         };
         StateRecord { next_k, controller }
     }
@@ -1049,6 +1052,7 @@ mod tests {
                 du: Input::new(0.01, 0.0, -0.02, 0.0),
                 model_in_use: 2,
                 model_weights: vec![0.125, 0.25, 0.625],
+                torque_gain: [1.0, 1.5, 0.75],
             },
         }
     }
@@ -1630,21 +1634,22 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_7() {
+    fn the_record_layout_is_format_8() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
         pinned.settings.kalman.disturbance = 1e-2;
         pinned.settings.kalman.cable_bank = crate::mpc::CableBank::new(&[0.6, 1.5]).unwrap();
+        pinned.settings.torque_adaptation = Some(crate::mpc::TorqueAdaptation { prior: 0.03, forgetting: 0.99 });
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 7, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 8, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1643, "c4a9cae862fb9b7e5cd8717899f9c3c76390ab85d613432dc9c6cb8aa2d9c6d7"),
+            (1726, "a51bd2d7f1e61f2f3386cdee7d4e9e5af4d608366356337d42bae7f49ccab206"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use std::str::FromStr;
 
 use crate::doc::{
-    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc, ScenarioDoc,
+    BoundsDoc, ConstraintsDoc, ControllerDoc, KalmanDoc, ParamsDoc, PenaltyDoc, ResultDoc, ScenarioDoc, TorqueAdaptationDoc,
 };
 use crate::model::{FieldPath, UnknownName, NY};
 use crate::mpc::Settings;
@@ -113,6 +113,11 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
         scenario: c.scenario.map(|s| ScenarioDoc {
             cable_length: s.cable_length,
             payload_mass: s.payload_mass,
+        }),
+        torque_adaptation: c.torque_adaptation.map(|t| TorqueAdaptationDoc {
+            enabled: t.enabled,
+            prior: t.prior,
+            forgetting: t.forgetting,
         }),
         kalman: match c.kalman {
             None => None,
@@ -220,6 +225,7 @@ pub(crate) fn step_reply(r: &StepReply) -> pb::StepReply {
         error: Vec::new(),
         model_in_use: u32::try_from(d.model_in_use).unwrap_or(u32::MAX),
         model_weights: d.model_weights.clone(),
+        torque_gain: d.torque_gain.to_vec(),
     }
 }
 

@@ -293,6 +293,10 @@ pub struct StepReplyDto {
     /// With the Kalman filter's cable bank, each model's weight in this step's estimate (the
     /// controller's own cable first, then the bank's in order; they sum to 1); empty otherwise.
     pub model_weights: Vec<f64>,
+    /// The torque adaptation's ratio per axis `[ψ θ φ]` that divided this step's torques
+    /// (how many times more strongly the vehicle seems to answer a torque than the model; 1
+    /// without the adaptation).
+    pub torque_gain: Vec<f64>,
 }
 
 impl From<&StepReply> for StepReplyDto {
@@ -312,6 +316,7 @@ impl From<&StepReply> for StepReplyDto {
             du: d.du.as_slice().to_vec(),
             model_in_use: d.model_in_use,
             model_weights: d.model_weights.clone(),
+            torque_gain: d.torque_gain.to_vec(),
         }
     }
 }
