@@ -709,6 +709,30 @@ mod tests {
     }
 
     #[test]
+    fn the_torque_adaptation_is_on_by_default_off_in_the_paper_preset_and_named_when_wrong() {
+        let spec = parse_mission("{}").unwrap();
+        assert_eq!(spec.controller.torque_adaptation, Some(crate::mpc::DEFAULT_TORQUE_ADAPTATION));
+        let v: serde_json::Value = serde_json::from_str(&render_mission(&spec)).unwrap();
+        assert_eq!(v["controller"]["torque_adaptation"], serde_json::json!({"enabled": true, "prior": 0.03, "forgetting": 0.99}));
+        let off = parse_mission(r#"{"controller": {"torque_adaptation": {"enabled": false}}}"#).unwrap();
+        assert_eq!(off.controller.torque_adaptation, None);
+        assert_eq!(parse_mission(&render_mission(&off)).unwrap(), off, "off round-trips");
+        let paper = parse_mission(r#"{"controller": {"preset": "paper"}}"#).unwrap();
+        assert_eq!(paper.controller.torque_adaptation, None);
+        // A value given switches it on, in the paper preset and with the independent model too.
+        let on = parse_mission(r#"{"controller": {"preset": "paper", "torque_adaptation": {"prior": 0.1}}}"#).unwrap();
+        assert_eq!(on.controller.torque_adaptation, Some(crate::mpc::TorqueAdaptation { prior: 0.1, forgetting: 0.99 }));
+        assert!(on.controller.adapts_torques());
+        assert_eq!(parse_mission(&render_mission(&on)).unwrap(), on, "round-trips");
+        let im = parse_mission(r#"{"controller": {"estimator": "independent-model"}}"#).unwrap();
+        assert_eq!(im.controller.torque_adaptation, None, "dropped with the independent model");
+        assert_eq!(path(r#"{"controller": {"torque_adaptation": {"prior": -1}}}"#), "controller.torque_adaptation.prior");
+        assert_eq!(path(r#"{"controller": {"torque_adaptation": {"forgetting": 2}}}"#), "controller.torque_adaptation.forgetting");
+        assert_eq!(path(r#"{"controller": {"torque_adaptation": {"gain": 1}}}"#), "controller.torque_adaptation.gain");
+        assert_eq!(path(r#"{"controller": {"torque_adaptation": true}}"#), "controller.torque_adaptation");
+    }
+
+    #[test]
     fn the_filter_s_cable_bank_defaults_to_two_further_cables_and_names_a_bad_factor() {
         let spec = parse_mission("{}").unwrap();
         assert_eq!(spec.controller.kalman.cable_bank.factors(), crate::mpc::DEFAULT_CABLE_BANK);

@@ -14,7 +14,8 @@
 //! rotors is not known and changes `m_k` as much as the inertia does (the torques of a nearly
 //! dead-beat loop change sign from sample to sample), so the regression runs once per
 //! candidate lag of [`LAGS`] and the candidate that fits best gives `g`. The controller then
-//! applies `τ / g`, and its model, fed the undivided `τ`, sees the vehicle it was designed for.
+//! applies `τ / g` (the ratio in force following the fit by at most 3 % a sample), and its
+//! model, fed the undivided `τ`, sees the vehicle it was designed for.
 //! A prior `w (g − 1)²` holds `g` at 1 until the torques have said otherwise
 //! (docs/robustness.md, "The vehicle's inertia, learnt").
 
@@ -32,6 +33,13 @@ const NL: usize = LAGS.len();
 
 /// Range the ratio is held in: a vehicle with 0.4 to 2.5 times the model's inertia.
 pub(crate) const GAIN_RANGE: std::ops::RangeInclusive<f64> = 0.4..=2.5;
+
+/// Largest relative change of the ratio in force from one sample to the next: 3 %, so 1 to
+/// 1.67 takes 17 samples. The fit itself moves faster; applied at once, a ratio that jumps in
+/// the middle of a manoeuvre (1 to 1.27 in one sample on 0.7× the inertia) swung the payload
+/// to 1.33× the bounds where a ratio held from the start gives 0.88–1.01× (docs/robustness.md,
+/// "The vehicle's inertia, learnt").
+const MAX_CHANGE: f64 = 0.03;
 
 /// A second difference larger than this (rad) in one sample is not attitude dynamics the
 /// regression describes (a wrapped yaw, a sensor glitch): the row is left out.
@@ -187,7 +195,8 @@ impl TorqueGain {
             let finite = axis.is_finite();
             if let (Some((g, _)), true) = (best, finite) {
                 self.axes[a] = axis;
-                self.gain[a] = g.clamp(*GAIN_RANGE.start(), *GAIN_RANGE.end());
+                let (now, step) = (self.gain[a], 1.0 + MAX_CHANGE);
+                self.gain[a] = g.clamp(now / step, now * step).clamp(*GAIN_RANGE.start(), *GAIN_RANGE.end());
             }
         }
         self.seen += 1;
@@ -433,6 +442,19 @@ mod tests {
             assert!(one[a] > 1.05 && one[a] < three[a] && three[a] < 2.0, "axis {a}: {:.3} then {:.3}", one[a], three[a]);
         }
         assert!(three[1] > 1.2, "{three:?}");
+    }
+
+    #[test]
+    fn the_ratio_in_force_moves_by_at_most_three_percent_a_sample() {
+        // The fit reads half the inertia from the first rows (without a prior, 2 at once); the
+        // ratio applied follows it step by step: 1.03^k after k rows, then the fit's value.
+        let mut last = 1.0;
+        for n in 3..40 {
+            let g = fly(WEAK, 0.5, 0.0, 0.0, n, pulses).gain()[1];
+            assert!(g <= last * (1.0 + MAX_CHANGE) + 1e-12 && g >= last / (1.0 + MAX_CHANGE) - 1e-12, "{n}: {last} -> {g}");
+            last = g;
+        }
+        assert!((last - 2.0).abs() < 0.05, "{last}");
     }
 
     #[test]

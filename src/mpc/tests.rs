@@ -855,3 +855,83 @@ fn a_scheduled_bound_holds_from_its_sample_and_its_preview_readies_the_swing() {
     let late = swing_after(&without, t_on);
     assert!(late > 1.05 * held && late > 1.0, "without the preview: {late:.3}×, with: {held:.3}×");
 }
+
+#[test]
+fn the_torques_are_divided_by_the_ratio_learnt_and_a_restored_controller_steps_bit_identically() {
+    // The nonlinear plant with 0.6× the model's inertia, flown from outputs: the adaptation
+    // learns that the vehicle answers torques more strongly, and the torques it applies are
+    // the model's divided by that ratio (the diagnostics say by how much).
+    let p = crate::model::Params { ix: 1.77e-3 * 0.6, iy: 1.77e-3 * 0.6, iz: 3.54e-3 * 0.6, ..Default::default() };
+    let s = Settings::tuned();
+    assert!(s.adapts_torques());
+    let mut a = Controller::new(s.clone()).unwrap();
+    let mut x = State::zeros();
+    for k in 0..30 {
+        let y = crate::model::output(&x);
+        let st = a.state();
+        let mut b = Controller::new(s.clone()).unwrap();
+        b.set_state(&st).unwrap();
+        assert_eq!(b.previous_input(), a.previous_input(), "step {k}");
+        let (oa, ob) = (step(&mut a, y, None), step(&mut b, y, None));
+        assert_eq!(oa.u, ob.u, "step {k}");
+        assert_eq!(oa.diagnostics.torque_gain, a.torque_gain());
+        assert_eq!(a.previous_input(), oa.u, "the previous input is the one applied");
+        x = nonlinear_plant_with(&p, &x, &oa.u, 0.1);
+    }
+    let g = a.torque_gain();
+    assert!(g[1] > 1.2 && g[2] > 1.2, "pitch and roll answer 1/0.6 times as strongly: {g:?}");
+    let st = a.state();
+    assert_eq!(st.u_prev[0], a.previous_input()[0], "the thrust is not divided");
+    for i in 1..4 {
+        let applied = a.previous_input()[i];
+        assert!((st.u_prev[i] - applied * g[i - 1]).abs() <= 1e-15 * st.u_prev[i].abs().max(1e-3), "input {i}");
+    }
+    // Without it the controller applies the model's torques, and the memories do not mix.
+    let mut off = s.clone();
+    off.torque_adaptation = None;
+    let mut c = Controller::new(off.clone()).unwrap();
+    assert_eq!(c.torque_gain(), [1.0; 3]);
+    let e = c.set_state(&st).unwrap_err();
+    assert_eq!(e.field(), "torque_adaptation");
+    let e = a.set_state(&Controller::new(off).unwrap().state()).unwrap_err();
+    assert_eq!(e.field(), "torque_adaptation");
+    let mut bad = st.clone();
+    bad.torque_adaptation.as_mut().unwrap()[2] = 9.0;
+    let before = a.state();
+    let e = a.set_state(&bad).unwrap_err();
+    assert_eq!(e.field(), "torque_adaptation[2]");
+    assert_eq!(a.state(), before, "a refused state changes nothing");
+    // A reset forgets what was learnt.
+    a.reset();
+    assert_eq!(a.torque_gain(), [1.0; 3]);
+    assert_eq!(a.state(), Controller::new(s).unwrap().state());
+}
+
+#[test]
+fn the_torque_adaptation_goes_with_the_constrained_mpc_and_is_validated_by_name() {
+    use super::{Preset, TorqueAdaptation};
+    let paper = Settings::paper();
+    assert_eq!(paper.torque_adaptation, None, "the paper's controller applies its torques as they are");
+    for kind in [ControllerKind::MpcUnconstrained, ControllerKind::Lqr] {
+        let s = Settings::builder(Preset::Tuned).kind(kind).build().unwrap();
+        assert!(s.torque_adaptation.is_some() && !s.adapts_torques(), "{kind:?}");
+        assert!(Controller::new(s).unwrap().state().torque_adaptation.is_none());
+    }
+    let independent = Settings::builder(Preset::Tuned).estimator(EstimatorKind::IndependentModel).build().unwrap();
+    assert_eq!(independent.torque_adaptation, None, "dropped with the independent model");
+    let kept = Settings::builder(Preset::Tuned)
+        .torque_adaptation(Some(DEFAULT_TORQUE_ADAPTATION))
+        .estimator(EstimatorKind::IndependentModel)
+        .build()
+        .unwrap();
+    assert!(kept.adapts_torques(), "kept once set");
+    for (t, field) in [
+        (TorqueAdaptation { prior: 0.0, forgetting: 0.99 }, "torque_adaptation.prior"),
+        (TorqueAdaptation { prior: f64::NAN, forgetting: 0.99 }, "torque_adaptation.prior"),
+        (TorqueAdaptation { prior: 0.03, forgetting: 0.4 }, "torque_adaptation.forgetting"),
+        (TorqueAdaptation { prior: 0.03, forgetting: 1.01 }, "torque_adaptation.forgetting"),
+    ] {
+        let e = Settings::builder(Preset::Tuned).torque_adaptation(Some(t)).build().unwrap_err();
+        assert_eq!(e.field(), field, "{t:?}");
+    }
+}

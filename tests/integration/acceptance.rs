@@ -256,6 +256,29 @@ fn a_heavier_slower_vehicle_than_the_model_s_is_not_lost_to_the_bank_s_longer_ca
 }
 
 #[test]
+fn a_vehicle_whose_inertia_is_not_the_model_s_flies_once_its_torques_are_adapted() {
+    // Told nothing of the vehicle, the controller learns from the measured attitude how much
+    // more (or less) strongly it answers a torque, and divides its torques by that. Without
+    // that, both of these were lost: the nearly dead-beat attitude loop's gain margin is about
+    // 1.8, less with rotor lag (docs/robustness.md, "The vehicle's inertia, learnt").
+    for (mass, inertia, lag, within) in [(1.2, 0.6, 0.02, 1.4), (0.8, 2.0, 0.0, 1.3)] {
+        let mut mission = Mission::paper();
+        let p = &mut mission.plant;
+        p.quad_mass *= mass;
+        (p.ix, p.iy, p.iz) = (p.ix * inertia, p.iy * inertia, p.iz * inertia);
+        mission.actuator_lag = [lag; 4];
+        let mut plain = Settings::tuned();
+        plain.torque_adaptation = None;
+        let lost = fly(plain, &mission);
+        assert!(!lost.termination.is_completed(), "{mass}× mass, {inertia}× inertia: flew without the adaptation");
+        let r = fly(Settings::tuned(), &mission);
+        assert!(r.termination.is_completed(), "{mass}× mass, {inertia}× inertia: {:?}", r.termination);
+        let worst = swing_ratio(&r);
+        assert!(worst <= within, "{mass}× mass, {inertia}× inertia: {worst:.3}× the bounds");
+    }
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.07; 4];

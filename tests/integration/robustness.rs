@@ -102,12 +102,13 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 }
 
 #[test]
-fn the_wide_grid_loses_no_mismatched_payload_and_at_most_eight_of_fifty_vehicles() {
+fn the_wide_grid_loses_no_mission_and_flies_most_vehicles_within_one_and_a_half_times_the_bounds() {
     // Everything at once over products of the conditions, the controller told none of them
-    // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust or
-    // sensor-bias case lost, and 8 of each 50 vehicles (where following the bank's longer
-    // cable too lost 18 and 17; the one filter loses 27 of the 90 mismatched payloads and 18
-    // of the 45 with 30 ms of lag).
+    // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust,
+    // sensor-bias or vehicle case lost, and 45 and 43 of the 50 vehicles within 1.5× the
+    // bounds (without the torque adaptation 8 of each 50 vehicles were lost and 36 and 34
+    // flew within; following the bank's longer cable too lost 18 and 17; the one filter loses
+    // 27 of the 90 mismatched payloads and 18 of the 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
     assert_eq!(cases.len(), 435);
     let mut names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
@@ -126,9 +127,9 @@ fn the_wide_grid_loses_no_mismatched_payload_and_at_most_eight_of_fifty_vehicles
         assert_eq!(lost(g), 0, "{g}");
         assert!(within(g) >= at_least, "{g}: {} of {n} within 1.5× the bounds", within(g));
     }
-    for g in ["wide-vehicle", "wide-vehicle-noise"] {
+    for (g, at_least) in [("wide-vehicle", 45), ("wide-vehicle-noise", 43)] {
         assert_eq!(of(g), 50, "{g}");
-        assert!(lost(g) <= 8, "{g}: {} of 50 lost", lost(g));
-        assert!(within(g) >= 34, "{g}: {} of 50 within 1.5× the bounds", within(g));
+        assert_eq!(lost(g), 0, "{g}");
+        assert!(within(g) >= at_least, "{g}: {} of 50 within 1.5× the bounds", within(g));
     }
 }

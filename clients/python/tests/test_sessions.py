@@ -83,6 +83,8 @@ def test_empty_create_is_the_default_controller(client: BaseClient) -> None:
         r = client.step(info.id, 0, HOVER, secret=info.secret or "")
         assert r.model_in_use == 0 and r.model_weights.shape == (3,)
         assert abs(r.model_weights.sum() - 1.0) < 1e-9
+        # Its torque adaptation: nothing learnt from the first measurement.
+        np.testing.assert_array_equal(r.torque_gain, [1.0, 1.0, 1.0])
     finally:
         client.delete_session(info.id, secret=info.secret or "")
 

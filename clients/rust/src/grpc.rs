@@ -587,6 +587,7 @@ fn step_reply(r: pb::StepReply) -> Result<StepReply> {
         du: fixed("StepReply.du", &r.du)?,
         model_in_use: r.model_in_use,
         model_weights: r.model_weights,
+        torque_gain: if r.torque_gain.is_empty() { [1.0; 3] } else { fixed("StepReply.torque_gain", &r.torque_gain)? },
     })
 }
 

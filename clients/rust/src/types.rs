@@ -623,6 +623,15 @@ pub struct StepReply {
     /// cable first; they sum to 1); empty otherwise.
     #[serde(default)]
     pub model_weights: Vec<f64>,
+    /// The torque adaptation's ratio per axis `[ψ θ φ]` that divided this step's torques: how
+    /// many times more strongly the vehicle seems to answer a torque than the controller's
+    /// model. Ones without the adaptation, and from a server that does not report it.
+    #[serde(default = "ones")]
+    pub torque_gain: [f64; 3],
+}
+
+fn ones() -> [f64; 3] {
+    [1.0; 3]
 }
 
 /// Where a sweep stands.

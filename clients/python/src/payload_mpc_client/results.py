@@ -150,6 +150,10 @@ class StepResult:
     model_weights: np.ndarray
     """With the Kalman filter's cable bank, each model's weight in this step's estimate (own
     cable first; they sum to 1); empty otherwise."""
+    torque_gain: np.ndarray
+    """The torque adaptation's ratio per axis ``[ψ θ φ]`` that divided this step's torques:
+    how many times more strongly the vehicle seems to answer a torque than the controller's
+    model (an inertia that is not the model's); ones without the adaptation, shape (3,)."""
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "StepResult":
@@ -168,6 +172,7 @@ class StepResult:
             du=_vec(d["du"]),
             model_in_use=int(d.get("model_in_use", 0)),
             model_weights=_vec(d.get("model_weights") or []),
+            torque_gain=_vec(d.get("torque_gain") or [1.0, 1.0, 1.0]),
         )
 
     @classmethod
@@ -187,6 +192,7 @@ class StepResult:
             du=_vec(m.du),
             model_in_use=int(m.model_in_use),
             model_weights=_vec(m.model_weights),
+            torque_gain=_vec(list(m.torque_gain) or [1.0, 1.0, 1.0]),
         )
 
 

@@ -91,7 +91,7 @@ class Scenario(_message.Message):
     def __init__(self, cable_length: _Optional[float] = ..., payload_mass: _Optional[float] = ...) -> None: ...
 
 class ControllerConfig(_message.Message):
-    __slots__ = ("preset", "kind", "estimator", "solver", "ts", "ny", "nu", "q", "r", "params", "coefficients", "constraints", "tightening", "penalty", "kalman", "max_iter", "saturate_baselines", "actuator_lag", "scenario")
+    __slots__ = ("preset", "kind", "estimator", "solver", "ts", "ny", "nu", "q", "r", "params", "coefficients", "constraints", "tightening", "penalty", "kalman", "max_iter", "saturate_baselines", "actuator_lag", "scenario", "torque_adaptation")
     PRESET_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
     ESTIMATOR_FIELD_NUMBER: _ClassVar[int]
@@ -111,6 +111,7 @@ class ControllerConfig(_message.Message):
     SATURATE_BASELINES_FIELD_NUMBER: _ClassVar[int]
     ACTUATOR_LAG_FIELD_NUMBER: _ClassVar[int]
     SCENARIO_FIELD_NUMBER: _ClassVar[int]
+    TORQUE_ADAPTATION_FIELD_NUMBER: _ClassVar[int]
     preset: str
     kind: str
     estimator: str
@@ -130,7 +131,18 @@ class ControllerConfig(_message.Message):
     saturate_baselines: bool
     actuator_lag: _containers.RepeatedScalarFieldContainer[float]
     scenario: Scenario
-    def __init__(self, preset: _Optional[str] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., solver: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., r: _Optional[_Iterable[float]] = ..., params: _Optional[_Union[PhysicalParams, _Mapping]] = ..., coefficients: _Optional[str] = ..., constraints: _Optional[_Union[Constraints, _Mapping]] = ..., tightening: _Optional[_Iterable[float]] = ..., penalty: _Optional[_Union[SoftPenalty, _Mapping]] = ..., kalman: _Optional[_Union[KalmanSettings, _Mapping]] = ..., max_iter: _Optional[int] = ..., saturate_baselines: _Optional[bool] = ..., actuator_lag: _Optional[_Iterable[float]] = ..., scenario: _Optional[_Union[Scenario, _Mapping]] = ...) -> None: ...
+    torque_adaptation: TorqueAdaptation
+    def __init__(self, preset: _Optional[str] = ..., kind: _Optional[str] = ..., estimator: _Optional[str] = ..., solver: _Optional[str] = ..., ts: _Optional[float] = ..., ny: _Optional[int] = ..., nu: _Optional[int] = ..., q: _Optional[_Iterable[float]] = ..., r: _Optional[_Iterable[float]] = ..., params: _Optional[_Union[PhysicalParams, _Mapping]] = ..., coefficients: _Optional[str] = ..., constraints: _Optional[_Union[Constraints, _Mapping]] = ..., tightening: _Optional[_Iterable[float]] = ..., penalty: _Optional[_Union[SoftPenalty, _Mapping]] = ..., kalman: _Optional[_Union[KalmanSettings, _Mapping]] = ..., max_iter: _Optional[int] = ..., saturate_baselines: _Optional[bool] = ..., actuator_lag: _Optional[_Iterable[float]] = ..., scenario: _Optional[_Union[Scenario, _Mapping]] = ..., torque_adaptation: _Optional[_Union[TorqueAdaptation, _Mapping]] = ...) -> None: ...
+
+class TorqueAdaptation(_message.Message):
+    __slots__ = ("enabled", "prior", "forgetting")
+    ENABLED_FIELD_NUMBER: _ClassVar[int]
+    PRIOR_FIELD_NUMBER: _ClassVar[int]
+    FORGETTING_FIELD_NUMBER: _ClassVar[int]
+    enabled: bool
+    prior: float
+    forgetting: float
+    def __init__(self, enabled: _Optional[bool] = ..., prior: _Optional[float] = ..., forgetting: _Optional[float] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("controller", "reference", "deadline_us")
@@ -255,7 +267,7 @@ class FieldError(_message.Message):
     def __init__(self, field: _Optional[str] = ..., description: _Optional[str] = ...) -> None: ...
 
 class StepReply(_message.Message):
-    __slots__ = ("k", "u", "body_torques", "status", "d_hat", "path", "iterations", "solve_time_us", "active_constraints", "slacks", "du", "error_code", "error", "model_in_use", "model_weights")
+    __slots__ = ("k", "u", "body_torques", "status", "d_hat", "path", "iterations", "solve_time_us", "active_constraints", "slacks", "du", "error_code", "error", "model_in_use", "model_weights", "torque_gain")
     class SlacksEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -278,6 +290,7 @@ class StepReply(_message.Message):
     ERROR_FIELD_NUMBER: _ClassVar[int]
     MODEL_IN_USE_FIELD_NUMBER: _ClassVar[int]
     MODEL_WEIGHTS_FIELD_NUMBER: _ClassVar[int]
+    TORQUE_GAIN_FIELD_NUMBER: _ClassVar[int]
     k: int
     u: _containers.RepeatedScalarFieldContainer[float]
     body_torques: _containers.RepeatedScalarFieldContainer[float]
@@ -293,7 +306,8 @@ class StepReply(_message.Message):
     error: _containers.RepeatedCompositeFieldContainer[FieldError]
     model_in_use: int
     model_weights: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, k: _Optional[int] = ..., u: _Optional[_Iterable[float]] = ..., body_torques: _Optional[_Iterable[float]] = ..., status: _Optional[str] = ..., d_hat: _Optional[_Iterable[float]] = ..., path: _Optional[str] = ..., iterations: _Optional[int] = ..., solve_time_us: _Optional[float] = ..., active_constraints: _Optional[_Iterable[str]] = ..., slacks: _Optional[_Mapping[str, float]] = ..., du: _Optional[_Iterable[float]] = ..., error_code: _Optional[str] = ..., error: _Optional[_Iterable[_Union[FieldError, _Mapping]]] = ..., model_in_use: _Optional[int] = ..., model_weights: _Optional[_Iterable[float]] = ...) -> None: ...
+    torque_gain: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, k: _Optional[int] = ..., u: _Optional[_Iterable[float]] = ..., body_torques: _Optional[_Iterable[float]] = ..., status: _Optional[str] = ..., d_hat: _Optional[_Iterable[float]] = ..., path: _Optional[str] = ..., iterations: _Optional[int] = ..., solve_time_us: _Optional[float] = ..., active_constraints: _Optional[_Iterable[str]] = ..., slacks: _Optional[_Mapping[str, float]] = ..., du: _Optional[_Iterable[float]] = ..., error_code: _Optional[str] = ..., error: _Optional[_Iterable[_Union[FieldError, _Mapping]]] = ..., model_in_use: _Optional[int] = ..., model_weights: _Optional[_Iterable[float]] = ..., torque_gain: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class RunMissionRequest(_message.Message):
     __slots__ = ("mission_json", "include_trajectory")
