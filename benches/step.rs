@@ -51,15 +51,17 @@ fn bench_step(cr: &mut Criterion) {
     // The default without its swing scenario is the in-process baseline of what the scenario's
     // 60 extra QP rows cost, the default on instant rotors that of what its assumed lag
     // (four more model states) costs, and the default with one filter that of what the
-    // filter's bank of two further cable lengths costs.
-    for (name, prediction, disturbance_states, scenario, lag, bank) in [
-        ("kalman_default_mission_avg", KalmanPrediction::Nonlinear, true, true, true, true),
-        ("kalman_instant_mission_avg", KalmanPrediction::Nonlinear, true, true, false, true),
-        ("kalman_no_scenario_mission_avg", KalmanPrediction::Nonlinear, true, false, true, true),
-        ("kalman_one_filter_mission_avg", KalmanPrediction::Nonlinear, true, true, true, false),
+    // filter's bank of two further cable lengths costs; the default without its torque
+    // adaptation, that of the per-axis least-squares fits over the candidate lags.
+    for (name, prediction, disturbance_states, scenario, lag, bank, adapt) in [
+        ("kalman_default_mission_avg", KalmanPrediction::Nonlinear, true, true, true, true, true),
+        ("kalman_no_adaptation_mission_avg", KalmanPrediction::Nonlinear, true, true, true, true, false),
+        ("kalman_instant_mission_avg", KalmanPrediction::Nonlinear, true, true, false, true, true),
+        ("kalman_no_scenario_mission_avg", KalmanPrediction::Nonlinear, true, false, true, true, true),
+        ("kalman_one_filter_mission_avg", KalmanPrediction::Nonlinear, true, true, true, false, true),
         // Without disturbance states the builder drops the assumed lag, and so does this; the
-        // previous default had one filter.
-        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false, true, false, false),
+        // previous default had one filter and no adaptation.
+        ("kalman_linear_mission_avg", KalmanPrediction::Linear, false, true, false, false, false),
     ] {
         let mut s = Settings::tuned();
         s.kalman.prediction = prediction;
@@ -72,6 +74,9 @@ fn bench_step(cr: &mut Criterion) {
         }
         if !bank {
             s.kalman.cable_bank = payload_mpc::mpc::CableBank::NONE;
+        }
+        if !adapt {
+            s.torque_adaptation = None;
         }
         let mut c = Controller::new(s).expect("valid settings");
         g.bench_function(name, |b| bench_mission_replay(b, &mut c, &f.mission));

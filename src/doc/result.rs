@@ -256,6 +256,16 @@ pub struct SampleOut {
     /// documents from before it was reported.
     #[serde(default)]
     pub model_in_use: usize,
+    /// Per attitude axis `[ψ θ φ]`, the ratio the torque adaptation divided this sample's
+    /// torques by (`controller.torque_adaptation`; ones without it, and in documents from
+    /// before it was reported).
+    #[serde(default = "unit_gain")]
+    pub torque_gain: [f64; 3],
+}
+
+/// The torque ratio of a controller that adapts none.
+fn unit_gain() -> [f64; 3] {
+    [1.0; 3]
 }
 
 impl From<&Termination> for TerminationDoc {
@@ -338,6 +348,7 @@ impl ResultDoc {
                     iterations: s.iterations,
                     failed: s.failed,
                     model_in_use: s.model,
+                    torque_gain: s.torque_gain,
                 })
                 .collect(),
             final_state: result.final_state.as_slice().to_vec(),
@@ -393,6 +404,7 @@ pub(crate) mod tests {
                 iterations: 3,
                 failed: false,
                 model: 2,
+                torque_gain: [1.0, 1.25, 0.8],
             }],
             termination: Termination::PlantError("at t = 0.01 s: boom".into()),
             final_state: State::from_element(0.5),
@@ -435,6 +447,7 @@ pub(crate) mod tests {
         assert_eq!(v["samples"][0]["solve_time_us"], 12.5);
         assert_eq!(v["samples"][0]["status"], "optimal");
         assert_eq!(v["samples"][0]["model_in_use"], 2);
+        assert_eq!(v["samples"][0]["torque_gain"], serde_json::json!([1.0, 1.25, 0.8]));
         assert_eq!(v["bounds"]["lower"][0], 0.0);
         assert_eq!(v["bounds"]["upper"][0], 1.0);
         assert!(v["bounds"]["lower"][1].is_null() && v["bounds"]["upper"][1].is_null());
@@ -444,8 +457,10 @@ pub(crate) mod tests {
         assert_eq!(back, doc);
         let mut older = v;
         older["samples"][0].as_object_mut().unwrap().remove("model_in_use");
+        older["samples"][0].as_object_mut().unwrap().remove("torque_gain");
         let back: ResultDoc = serde_json::from_value(older).unwrap();
         assert_eq!(back.samples[0].model_in_use, 0, "a document from before the field reads as the own model");
+        assert_eq!(back.samples[0].torque_gain, [1.0; 3], "and as a controller that adapts no torque");
         let done = TerminationDoc::from(&Termination::Completed);
         assert_eq!(serde_json::to_value(done).unwrap(), serde_json::json!({"kind": "completed"}));
     }

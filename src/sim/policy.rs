@@ -35,6 +35,9 @@ pub struct StepInfo {
     /// Which of the policy's models computed the input: 0 for its own (and for a policy with
     /// one), `k` for its `k`-th further one (a controller that follows a bank of models).
     pub model: usize,
+    /// Per attitude axis `[ψ θ φ]`, the ratio the policy divided its torques by because the
+    /// vehicle answers them more strongly than its model (1 for a policy that adapts none).
+    pub torque_gain: [f64; 3],
 }
 
 /// The input to hold until the next sample, and how it was obtained.

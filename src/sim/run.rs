@@ -81,6 +81,9 @@ pub struct SampleRecord {
     pub failed: bool,
     /// Which of the policy's models computed the input ([`crate::sim::StepInfo::model`]).
     pub model: usize,
+    /// The ratio per attitude axis the policy divided its torques by
+    /// ([`crate::sim::StepInfo::torque_gain`]).
+    pub torque_gain: [f64; 3],
 }
 
 /// How a mission ended. Numerical trouble is an outcome, not an error, so sweeps can report it.
@@ -291,6 +294,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             iterations: action.info.iterations,
             failed: action.info.failed,
             model: action.info.model,
+            torque_gain: action.info.torque_gain,
         });
 
         let end = (n + plan.steps_per_sample).min(plan.steps);

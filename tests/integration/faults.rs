@@ -34,10 +34,13 @@ fn at_altitude(z: f64) -> StepInput {
 fn an_infeasible_step_falls_back_and_the_session_steps_on_as_if_it_never_happened() {
     // Hard z ≤ −1 with thrust ≥ 0: infeasible one step ahead from rest at z = 0, feasible from
     // z = −1.5 (inside the band, hovering). Each solver path keeps its own state (warm starts,
-    // Clarabel's problem data), so each is checked.
+    // Clarabel's problem data), so each is checked. The torque adaptation is off: it remembers
+    // the torques applied, the fallback's too (the plant felt them), so with it a session that
+    // fell back rightly differs from a fresh one in the eighth digit.
     for solver in ["auto", "clarabel", "active-set"] {
         let controller = json!({
             "estimator": "full-state",
+            "torque_adaptation": {"enabled": false},
             "solver": solver,
             "constraints": {"outputs": {"soft": false,
                 "lower": [0, 0, -2, null, null, null, -0.1047, -0.1745],

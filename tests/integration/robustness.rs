@@ -105,8 +105,8 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 fn the_wide_grid_loses_no_mission_and_flies_most_vehicles_within_one_and_a_half_times_the_bounds() {
     // Everything at once over products of the conditions, the controller told none of them
     // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust,
-    // sensor-bias or vehicle case lost, and 45 and 43 of the 50 vehicles within 1.5× the
-    // bounds (without the torque adaptation 8 of each 50 vehicles were lost and 36 and 34
+    // sensor-bias or vehicle case lost, and 45 of each 50 vehicles within 1.5× the bounds
+    // (without the torque adaptation 8 of each 50 vehicles were lost and 36 and 34
     // flew within; following the bank's longer cable too lost 18 and 17; the one filter loses
     // 27 of the 90 mismatched payloads and 18 of the 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
@@ -120,16 +120,17 @@ fn the_wide_grid_loses_no_mission_and_flies_most_vehicles_within_one_and_a_half_
     let of = |g: &str| results.iter().filter(|r| r.group == g).count();
     let lost = |g: &str| results.iter().filter(|r| r.group == g && r.termination != "completed").count();
     let within = |g: &str| results.iter().filter(|r| r.group == g && r.pass()).count();
-    for (g, n, at_least) in
-        [("wide-mismatch", 90, 85), ("wide-mismatch-lag30", 45, 39), ("wide-wind", 90, 62), ("wide-gusts", 80, 77), ("wide-bias", 30, 28)]
-    {
+    for (g, n, at_least) in [
+        ("wide-mismatch", 90, 85),
+        ("wide-mismatch-lag30", 45, 39),
+        ("wide-wind", 90, 62),
+        ("wide-vehicle", 50, 45),
+        ("wide-vehicle-noise", 50, 45),
+        ("wide-gusts", 80, 77),
+        ("wide-bias", 30, 28),
+    ] {
         assert_eq!(of(g), n, "{g}");
         assert_eq!(lost(g), 0, "{g}");
         assert!(within(g) >= at_least, "{g}: {} of {n} within 1.5× the bounds", within(g));
-    }
-    for (g, at_least) in [("wide-vehicle", 45), ("wide-vehicle-noise", 43)] {
-        assert_eq!(of(g), 50, "{g}");
-        assert_eq!(lost(g), 0, "{g}");
-        assert!(within(g) >= at_least, "{g}: {} of 50 within 1.5× the bounds", within(g));
     }
 }
