@@ -10,7 +10,7 @@ pub mod nonlinear;
 mod policy;
 mod prediction;
 mod qp;
-pub use qp::BoundsPreview;
+pub use qp::{BoundsPreview, NOISY_POSITION_BAND, NOISY_POSITION_LINEAR};
 mod riccati;
 mod settings;
 

@@ -59,6 +59,10 @@ pub struct Row {
     /// The tightening factor `1 − tightening[c]` applied to it (1 where none), applied to a
     /// scheduled bound too.
     pub keep: f64,
+    /// How far past the tightened bound, away from the inside, the row holds it: the noise
+    /// band of a position channel with stated sensor noise ([`NOISY_POSITION_BAND`]), 0
+    /// elsewhere. Already in `bound`; added to a scheduled bound too.
+    pub band: f64,
     /// Index of the slack variable that softens this row, if soft.
     pub slack: Option<usize>,
 }
@@ -148,11 +152,13 @@ fn add_rows<const N: usize>(
     q: Quantity,
     bounds: &Bounds<N>,
     tightening: Option<&[f64; NY]>,
+    bands: Option<&[f64; NY]>,
     scale: Option<&[(f64, f64); NY]>,
     steps: std::ops::Range<usize>,
 ) {
     for c in 0..N {
         let shrink = tightening.map_or(0.0, |t| t[c]);
+        let band = bands.map_or(0.0, |b| b[c]);
         let lo = bounds.lower[c];
         let hi = bounds.upper[c];
         if !lo.is_finite() && !hi.is_finite() {
@@ -168,11 +174,11 @@ fn add_rows<const N: usize>(
         // Tightening moves a bound towards zero by a fraction of its size, which for the
         // symmetric swing bounds is the usual back-off margin.
         let keep = 1.0 - shrink;
-        let (lo, hi) = (lo * keep, hi * keep);
+        let (lo, hi) = (lo * keep - band, hi * keep + band);
         for step in steps.clone() {
             for (upper, bound) in [(false, lo), (true, hi)] {
                 if bound.is_finite() {
-                    rows.push(Row { quantity: q, channel: c, step, upper, bound, keep, slack });
+                    rows.push(Row { quantity: q, channel: c, step, upper, bound, keep, band, slack });
                 }
             }
         }
@@ -181,42 +187,56 @@ fn add_rows<const N: usize>(
 
 /// Factor on the L1 weight of a position bound whose channel has stated sensor noise.
 pub const NOISY_POSITION_LINEAR: f64 = 1e-3;
-/// Quadratic weight (absolute) of a position bound whose channel has stated sensor noise.
-pub const NOISY_POSITION_QUADRATIC: f64 = 1.0;
+/// How many standard deviations of the stated sensor noise past a position bound the rows of
+/// a noisy channel hold it ([`Row::band`]).
+pub const NOISY_POSITION_BAND: f64 = 6.0;
+
+/// Whether the output priorities apply: they need an offset-free estimator (Kalman with
+/// disturbance states). Without a disturbance model a steady force is held only by the
+/// bounds, so there every output keeps the full price, as before priorities existed.
+fn prioritized(s: &Settings) -> bool {
+    s.estimator == EstimatorKind::Kalman && s.kalman.disturbance_states
+}
+
+/// Whether output channel `c` is a position the Kalman filter is told is noisy
+/// (`kalman.noise_std > 0`), with the priorities in force.
+fn noisy_position(s: &Settings, c: usize) -> bool {
+    prioritized(s) && c < 3 && s.kalman.noise_std[c] > 0.0
+}
 
 /// The (linear, quadratic) factors of each output's slack on the penalty's weights.
 ///
 /// `penalty.scale` sets the priority. A position bound (x, y, z) on a channel the Kalman
-/// filter is told is noisy (`kalman.noise_std > 0`) is priced differently: an L1 price is a
-/// kink at the bound, and with the paper's reference sitting on the bound every noisy
-/// estimate past it is answered with a push back, a one-sided reaction that averages to a
-/// bias of a few noise σ (2–3 cm at 5 mm). With sensors that noisy the box cannot be held
-/// more tightly than the estimate anyway, so its L1 weight drops by
-/// [`NOISY_POSITION_LINEAR`] and it is held by a smooth quadratic price
-/// ([`NOISY_POSITION_QUADRATIC`]), whose reaction to a small excursion is proportionally small.
-/// Swing bounds keep their exact L1 weight whatever the noise (docs/robustness.md).
-///
-/// The priority needs an offset-free estimator (Kalman with disturbance states): without a
-/// disturbance model a steady force is held only by the bounds, so there every output keeps
-/// the full price (factors 1), as before priorities existed.
+/// filter is told is noisy is priced and placed differently. An L1 price is a kink at the
+/// bound, and with the paper's reference sitting on the bound every noisy prediction past it
+/// is answered with a push back, a one-sided reaction that averages to a bias of a few noise
+/// σ (2–3 cm at 5 mm). With sensors that noisy the box cannot be held more tightly than the
+/// position is known, so its L1 weight drops by [`NOISY_POSITION_LINEAR`], and its rows hold
+/// it [`NOISY_POSITION_BAND`] σ further out ([`output_bands`]), where the noisy predictions
+/// near the reference seldom reach; past that band it keeps the full quadratic price, so a
+/// transient (an approach, a tailwind) is still braked by it. Swing bounds keep their exact
+/// L1 weight whatever the noise (docs/robustness.md, "Soft constraints, their priority, and
+/// noise").
 fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
-    let offset_free = s.estimator == EstimatorKind::Kalman && s.kalman.disturbance_states;
     std::array::from_fn(|c| {
         let scale = s.penalty.scale[c];
-        let noisy = c < 3 && s.kalman.noise_std[c] > 0.0;
-        if !offset_free {
+        if !prioritized(s) {
             (1.0, 1.0)
-        } else if noisy {
-            (
-                scale * NOISY_POSITION_LINEAR,
-                NOISY_POSITION_QUADRATIC / s.penalty.quadratic,
-            )
+        } else if noisy_position(s, c) {
+            (scale * NOISY_POSITION_LINEAR, 1.0)
         } else {
             // The priority is the L1 price; the quadratic term only keeps the QP strictly
             // convex in the slacks, and a full one stops a cheap bound from being crossed freely.
             (scale, 1.0)
         }
     })
+}
+
+/// How far past each output's bounds its rows hold them (m, rad): [`NOISY_POSITION_BAND`]
+/// times the stated noise σ on a noisy position channel ([`output_slack_factors`]), 0 on
+/// every other.
+fn output_bands(s: &Settings) -> [f64; NY] {
+    std::array::from_fn(|c| if noisy_position(s, c) { NOISY_POSITION_BAND * s.kalman.noise_std[c] } else { 0.0 })
 }
 
 impl Layout {
@@ -231,12 +251,14 @@ impl Layout {
         let mut slacks = Vec::new();
         let factors = output_slack_factors(s);
         let scale = Some(&factors);
+        let bands = output_bands(s);
         add_rows(
             &mut rows,
             &mut slacks,
             Quantity::Output,
             &c.outputs,
             Some(&s.tightening),
+            Some(&bands),
             scale,
             1..ny + 1,
         );
@@ -255,6 +277,7 @@ impl Layout {
             &c.states,
             None,
             None,
+            None,
             1..ny + 1,
         );
         add_rows(
@@ -264,6 +287,7 @@ impl Layout {
             &c.inputs,
             None,
             None,
+            None,
             0..nu,
         );
         add_rows(
@@ -271,6 +295,7 @@ impl Layout {
             &mut slacks,
             Quantity::Rate,
             &c.rates,
+            None,
             None,
             None,
             0..nu,
@@ -361,7 +386,9 @@ impl Layout {
     pub fn rhs(&self, d: &StepData<'_>, b: &mut [f64]) {
         for (r, row) in self.rows.iter().enumerate() {
             let free = self.free_value(row, d);
-            let bound = d.bounds.and_then(|s| s.of(row)).map_or(row.bound, |v| v * row.keep);
+            let bound = d.bounds.and_then(|s| s.of(row)).map_or(row.bound, |v| {
+                v * row.keep + if row.upper { row.band } else { -row.band }
+            });
             b[r] = if row.upper { bound - free } else { free - bound };
         }
         for v in &mut b[self.rows.len()..] {

@@ -775,6 +775,49 @@ fn a_bound_given_in_the_preview_is_the_same_as_that_bound_configured() {
 }
 
 #[test]
+fn a_noisy_position_bound_is_held_its_noise_band_further_out_also_when_the_preview_moves_it() {
+    // On a position channel with stated sensor noise the box's rows sit NOISY_POSITION_BAND σ
+    // past the bound (docs/robustness.md, "Soft constraints, their priority, and noise"). With
+    // x ≤ 0.5 and the reference at 1 the vehicle is held near the bound without noise and the
+    // band further out with σ = 5 cm on x; a bound the preview moves gets the same band, bit
+    // for bit.
+    let fly = |sigma: f64, preview: bool| -> (Vec<ControlOutput>, f64) {
+        let mut s = Settings::tuned();
+        s.kalman.noise_std[0] = sigma;
+        if !preview {
+            s.constraints.outputs.upper[0] = 0.5;
+        }
+        let mut c = Controller::new(s).unwrap();
+        let mut half = crate::model::BoundValues::default();
+        half.upper[0] = Some(0.5);
+        let rows = [half];
+        let bounds = preview.then_some(BoundsPreview { outputs: &rows, ..BoundsPreview::default() });
+        let model = c.model().clone();
+        let u_eq = c.previous_input();
+        let mut x = State::zeros();
+        let outs = (0..80)
+            .map(|_| {
+                let m = Measurement { outputs: model.c * x, state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds };
+                let mut out = c.step(&m).unwrap();
+                x = linear_plant(&model, &x, &out.u, &u_eq);
+                out.diagnostics.solve_time_us = 0.0;
+                out
+            })
+            .collect();
+        (outs, (model.c * x)[0])
+    };
+    let settled = |sigma: f64| fly(sigma, false).1;
+    // The soft box (10 per metre past it) gives a little to the tracking cost: 0.60 measured.
+    let quiet = settled(0.0);
+    assert!(quiet > 0.5 && quiet < 0.65, "without noise x is held near 0.5: {quiet}");
+    let band = crate::mpc::NOISY_POSITION_BAND * 0.05;
+    let noisy = settled(0.05);
+    let moved = noisy - quiet;
+    assert!(moved > 0.8 * band && moved < 1.2 * band, "with σ = 5 cm x is held {band} further out: {moved}");
+    assert_eq!(fly(0.05, true), fly(0.05, false), "a bound the preview moves keeps the band");
+}
+
+#[test]
 fn bounds_a_controller_does_not_have_or_that_cross_are_refused_naming_the_field() {
     let mut c = Controller::new(Settings::tuned()).unwrap();
     let before = c.state();

@@ -279,6 +279,34 @@ fn a_vehicle_whose_inertia_is_not_the_model_s_flies_once_its_torques_are_adapted
 }
 
 #[test]
+fn under_sensor_noise_the_position_box_still_brakes_the_approach() {
+    // 5 mm / 2 mrad of noise, told to the filter. The box on a noisy position channel is held
+    // a noise band further out, so that noisy predictions near the reference do not bias it,
+    // and is priced in full past that band (docs/robustness.md, "Soft constraints, their
+    // priority, and noise"). Measured over these 10 seeds: overshoot median 98 mm (46–212),
+    // position RMS ≤ 0.83 cm; with the box nearly free instead (no band, a hundredth of the
+    // quadratic price), the median was 155 mm.
+    let noise = [0.005, 0.005, 0.005, 0.002, 0.002, 0.002, 0.002, 0.002];
+    let mut s = Settings::tuned();
+    s.kalman.noise_std = noise;
+    let mut overshoot: Vec<f64> = (0..10u64)
+        .map(|seed| {
+            let mut mission = Mission::paper();
+            mission.noise.output_std = noise;
+            mission.seed = seed;
+            let r = fly(s.clone(), &mission);
+            assert!(r.termination.is_completed(), "seed {seed}: {:?}", r.termination);
+            assert!(swing_ratio(&r) <= 1.1, "seed {seed}: swing {:.3}× the bounds", swing_ratio(&r));
+            let o = &r.metrics.overshoot;
+            o.x.max(o.y).max(o.z)
+        })
+        .collect();
+    overshoot.sort_by(f64::total_cmp);
+    let median = (overshoot[4] + overshoot[5]) / 2.0;
+    assert!(median <= 0.12, "median overshoot {median:.3} m over 10 seeds: {overshoot:?}");
+}
+
+#[test]
 fn a_modelled_rotor_lag_keeps_the_swing_bounds_where_an_unmodelled_one_loses_the_vehicle() {
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.07; 4];

@@ -102,12 +102,13 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 }
 
 #[test]
-fn the_wide_grid_loses_no_mission_and_flies_most_vehicles_within_one_and_a_half_times_the_bounds() {
+fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_times_the_bounds() {
     // Everything at once over products of the conditions, the controller told none of them
     // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust,
-    // sensor-bias or vehicle case lost, and 45 of each 50 vehicles within 1.5× the bounds
-    // (without the torque adaptation 8 of each 50 vehicles were lost and 36 and 34
-    // flew within; following the bank's longer cable too lost 18 and 17; the one filter loses
+    // sensor-bias or vehicle case lost, and 394 of the 435 within 1.5× the bounds: 74 of the
+    // 90 with wind from the start, 62 while the box on a noisy position channel had no band
+    // and a hundredth of its price (without the torque adaptation 8 of each 50 vehicles were
+    // lost and 36 and 34 flew within; following the bank's longer cable too lost 18 and 17; the one filter loses
     // 27 of the 90 mismatched payloads and 18 of the 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
     assert_eq!(cases.len(), 435);
@@ -121,13 +122,13 @@ fn the_wide_grid_loses_no_mission_and_flies_most_vehicles_within_one_and_a_half_
     let lost = |g: &str| results.iter().filter(|r| r.group == g && r.termination != "completed").count();
     let within = |g: &str| results.iter().filter(|r| r.group == g && r.pass()).count();
     for (g, n, at_least) in [
-        ("wide-mismatch", 90, 85),
-        ("wide-mismatch-lag30", 45, 39),
-        ("wide-wind", 90, 62),
+        ("wide-mismatch", 90, 86),
+        ("wide-mismatch-lag30", 45, 38),
+        ("wide-wind", 90, 74),
         ("wide-vehicle", 50, 45),
-        ("wide-vehicle-noise", 50, 45),
-        ("wide-gusts", 80, 77),
-        ("wide-bias", 30, 28),
+        ("wide-vehicle-noise", 50, 44),
+        ("wide-gusts", 80, 78),
+        ("wide-bias", 30, 29),
     ] {
         assert_eq!(of(g), n, "{g}");
         assert_eq!(lost(g), 0, "{g}");
