@@ -68,6 +68,7 @@ fn bench_mission(cr: &mut Criterion) {
                     iterations: 0,
                     failed: false,
                     model: 0,
+                    torque_gain: [1.0; 3],
                 },
             })
         }

@@ -128,6 +128,7 @@ impl Policy for RecordingPolicy {
                 iterations: out.diagnostics.iterations,
                 failed: out.status.is_fallback(),
                 model: out.diagnostics.model_in_use,
+                torque_gain: out.diagnostics.torque_gain,
             },
         })
     }
