@@ -488,6 +488,11 @@ fn controller(c: &ControllerConfig) -> pb::ControllerConfig {
             prediction: name(k.prediction, KalmanPrediction::as_str),
             cable_bank: k.cable_bank.clone().unwrap_or_default(),
         }),
+        torque_adaptation: c.torque_adaptation.as_ref().map(|t| pb::TorqueAdaptation {
+            enabled: t.enabled,
+            prior: t.prior,
+            forgetting: t.forgetting,
+        }),
         max_iter: c.max_iter,
         saturate_baselines: c.saturate_baselines,
     }

@@ -65,5 +65,5 @@ pub use types::{
     BoundValues, Bounds, CableReport, Coefficients, Constraints, ControllerConfig, ControllerKind, Estimator, Health, Iterations, KalmanPrediction, KalmanSettings,
     Metrics, MissionResult, NewSession, OutputBounds, Peaks, PhysicalParams, Preset, Reference, Sample, SessionConfig,
     Scenario, SessionInfo, SessionKey, Settling, SoftPenalty, SolveTimes, Solver, SolverStats, Status, StepBounds, StepReply, StepRequest, SweepProgress, Swing,
-    Termination, Trajectory, Violation, Xyz,
+    Termination, TorqueAdaptation, Trajectory, Violation, Xyz,
 };

@@ -244,6 +244,27 @@ pub struct Scenario {
     pub payload_mass: Option<f64>,
 }
 
+/// The torque adaptation: per attitude axis the controller learns from the measured angles how
+/// many times more strongly the vehicle answers a torque than its model (an inertia that is
+/// not the model's) and divides its torques by that ratio. On by default with the constrained
+/// MPC (off in [`Preset::Paper`] and with [`Estimator::IndependentModel`]); each step reports the ratio in force
+/// ([`StepReply::torque_gain`](crate::StepReply)).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TorqueAdaptation {
+    /// On or off. Default on (off in the `paper` preset); giving `prior` or `forgetting`
+    /// alone switches it on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub enabled: Option<bool>,
+    /// Weight of the prior that the vehicle is the model's (rad² of second difference), in
+    /// (0, 1e6]. Default 0.03.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub prior: Option<f64>,
+    /// Forgetting factor of the fit per sample, in [0.5, 1]. Default 0.99.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub forgetting: Option<f64>,
+}
+
 /// Kalman filter design (used with [`Estimator::Kalman`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -340,6 +361,9 @@ pub struct ControllerConfig {
     /// Kalman filter design.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kalman: Option<KalmanSettings>,
+    /// Learning the vehicle's inertia from the measured attitude.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub torque_adaptation: Option<TorqueAdaptation>,
     /// Iteration limit of the QP solver. Default 200.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_iter: Option<u32>,
@@ -857,6 +881,11 @@ pub struct Sample {
     /// that does not report it.
     #[serde(default)]
     pub model_in_use: u32,
+    /// The torque adaptation's ratio per axis `[ψ θ φ]` that divided this sample's torques
+    /// (as [`StepReply::torque_gain`]). Ones without the adaptation, and from a server that
+    /// does not report it.
+    #[serde(default = "ones")]
+    pub torque_gain: [f64; 3],
 }
 
 /// Lower and upper bound per output (m, rad); `None` where that side is unbounded.

@@ -10,7 +10,7 @@ use payload_mpc::server::{run, ServerOptions};
 use payload_mpc::service::Service;
 use payload_mpc_client::{
     proto, BoundValues, Client, ControllerKind, Error, Estimator, GrpcClient, Health, Reference, RestClient, Session,
-    SessionConfig, SessionKey, Status, StepBounds, StepRequest, SweepProgress, Termination, TlsConfig,
+    SessionConfig, SessionKey, Status, StepBounds, StepRequest, SweepProgress, Termination, TlsConfig, TorqueAdaptation,
 };
 use serde_json::json;
 use tokio::sync::oneshot;
@@ -347,7 +347,18 @@ async fn field_errors_name_the_field(t: Transport) {
     let mut bad = SessionConfig::default();
     bad.controller.q = Some([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, -1.0, 1.0]);
     assert_invalid(c.create_session(&bad).await, "controller.q[6]");
+    let mut bad = SessionConfig::default();
+    bad.controller.torque_adaptation = Some(TorqueAdaptation { prior: Some(-1.0), ..TorqueAdaptation::default() });
+    assert_invalid(c.create_session(&bad).await, "controller.torque_adaptation.prior");
     assert_eq!(c.list_sessions().await.unwrap().len(), 2);
+    // A valid one is taken as sent, on both transports.
+    let mut slow = SessionConfig::default();
+    slow.controller.torque_adaptation = Some(TorqueAdaptation { prior: Some(0.5), ..TorqueAdaptation::default() });
+    let slow = c.create_session(&slow).await.unwrap().key;
+    let info = c.get_session(&slow).await.unwrap();
+    assert_eq!(info.controller["torque_adaptation"], json!({"enabled": true, "prior": 0.5, "forgetting": 0.99}));
+    assert_eq!(c.step(&StepRequest::new(&slow, 0, outputs_at(0))).await.unwrap().torque_gain, [1.0; 3], "nothing learnt at the first step");
+    c.delete_session(&slow).await.unwrap();
 
     // Mission errors are paths in the mission document.
     assert_invalid(c.run_mission(&json!({"duration": -1})).await, "duration");
