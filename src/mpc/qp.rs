@@ -60,8 +60,9 @@ pub struct Row {
     /// scheduled bound too.
     pub keep: f64,
     /// How far past the tightened bound, away from the inside, the row holds it: the noise
-    /// band of a position channel with stated sensor noise ([`NOISY_POSITION_BAND`]), 0
-    /// elsewhere. Already in `bound`; added to a scheduled bound too.
+    /// band of a soft position bound on a channel with stated sensor noise
+    /// ([`NOISY_POSITION_BAND`]), 0 elsewhere. Already in `bound`; added to a scheduled bound
+    /// too.
     pub band: f64,
     /// Index of the slack variable that softens this row, if soft.
     pub slack: Option<usize>,
@@ -158,7 +159,8 @@ fn add_rows<const N: usize>(
 ) {
     for c in 0..N {
         let shrink = tightening.map_or(0.0, |t| t[c]);
-        let band = bands.map_or(0.0, |b| b[c]);
+        // A hard bound is held where it was set: the band is a softness of its own.
+        let band = if bounds.soft { bands.map_or(0.0, |b| b[c]) } else { 0.0 };
         let lo = bounds.lower[c];
         let hi = bounds.upper[c];
         if !lo.is_finite() && !hi.is_finite() {
@@ -187,8 +189,8 @@ fn add_rows<const N: usize>(
 
 /// Factor on the L1 weight of a position bound whose channel has stated sensor noise.
 pub const NOISY_POSITION_LINEAR: f64 = 1e-3;
-/// How many standard deviations of the stated sensor noise past a position bound the rows of
-/// a noisy channel hold it ([`Row::band`]).
+/// How many standard deviations of the stated sensor noise past a soft position bound the rows
+/// of a noisy channel hold it ([`Row::band`]; a hard bound is held where it is set).
 pub const NOISY_POSITION_BAND: f64 = 6.0;
 
 /// Whether the output priorities apply: they need an offset-free estimator (Kalman with

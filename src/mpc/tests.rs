@@ -780,7 +780,7 @@ fn a_noisy_position_bound_is_held_its_noise_band_further_out_also_when_the_previ
     // past the bound (docs/robustness.md, "Soft constraints, their priority, and noise"). With
     // x ≤ 0.5 and the reference at 1 the vehicle is held near the bound without noise and the
     // band further out with σ = 5 cm on x; a bound the preview moves gets the same band, bit
-    // for bit.
+    // for bit; a hard bound gets none.
     let fly = |sigma: f64, preview: bool| -> (Vec<ControlOutput>, f64) {
         let mut s = Settings::tuned();
         s.kalman.noise_std[0] = sigma;
@@ -815,6 +815,20 @@ fn a_noisy_position_bound_is_held_its_noise_band_further_out_also_when_the_previ
     let moved = noisy - quiet;
     assert!(moved > 0.8 * band && moved < 1.2 * band, "with σ = 5 cm x is held {band} further out: {moved}");
     assert_eq!(fly(0.05, true), fly(0.05, false), "a bound the preview moves keeps the band");
+    // A hard bound's row is where the bound is set, noise or not (first step from rest: the
+    // free response is zero, so the row's right-hand side is the bound).
+    for (soft, at) in [(true, 0.5 + band), (false, 0.5)] {
+        let mut s = Settings::tuned();
+        s.kalman.noise_std[0] = 0.05;
+        s.constraints.outputs.soft = soft;
+        s.constraints.outputs.upper[0] = 0.5;
+        let mut c = Controller::new(s).unwrap();
+        let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds: None };
+        c.step(&m).unwrap();
+        let row = c.constraint_names().iter().position(|n| n == "outputs.x.upper@1").unwrap();
+        let b = c.qp_snapshot().unwrap().b[row];
+        assert!((b - at).abs() < 1e-12, "soft {soft}: the row holds x ≤ {b}, expected {at}");
+    }
 }
 
 #[test]
