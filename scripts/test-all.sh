@@ -84,6 +84,11 @@ section "Rust workspace"
 cargo test --workspace --exclude payload-mpc-core-example --locked
 target_dir="${CARGO_TARGET_DIR:-$root/target}"
 
+# The benches are not built by `cargo test`, and a change to a type they construct broke them
+# unseen once: build them (with the test profile's dependencies, so only the bench binaries).
+section "benches build"
+cargo test --locked --benches --no-run
+
 # The soak, 30 s: 256 sessions at 100 Hz over StepStream while sweeps run and REST sessions
 # churn, judged by the example's own verdict (no error or stall, every session stepping,
 # abandoned sessions evicted, memory flat). It judges its own process's memory, so it is a
