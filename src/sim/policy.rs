@@ -22,7 +22,7 @@ pub struct Observation<'a> {
 }
 
 /// Per-step report a policy gives back with its input, for the mission's solver metrics.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepInfo {
     /// Short status label (e.g. `optimal`, `softened`, `fallback-infeasible`).
     pub status: &'static str,

@@ -10,7 +10,7 @@ use super::disturbance::{
 };
 use super::chain::CablePlant;
 use super::metrics::{Metrics, MetricsAccumulator};
-use super::policy::{Observation, Policy};
+use super::policy::{Observation, Policy, StepInfo};
 use super::{Mission, SimError};
 
 /// The plant trajectory, decimated by [`Mission::record_every`] (plus the last point).
@@ -71,19 +71,8 @@ pub struct SampleRecord {
     pub u: Input,
     /// Outputs the policy observed (with measurement noise).
     pub measured: Output,
-    /// Status label the policy reported.
-    pub status: &'static str,
-    /// Reported computation time (µs).
-    pub solve_time_us: f64,
-    /// Reported solver iterations.
-    pub iterations: u32,
-    /// Whether the policy flagged this sample as a solver failure.
-    pub failed: bool,
-    /// Which of the policy's models computed the input ([`crate::sim::StepInfo::model`]).
-    pub model: usize,
-    /// The ratio per attitude axis the policy divided its torques by
-    /// ([`crate::sim::StepInfo::torque_gain`]).
-    pub torque_gain: [f64; 3],
+    /// What the policy reported with the input (status, time, iterations, model, torque ratio).
+    pub info: StepInfo,
 }
 
 /// How a mission ended. Numerical trouble is an outcome, not an error, so sweeps can report it.
@@ -289,12 +278,7 @@ pub fn run(mission: &Mission, policy: &mut dyn Policy) -> Result<MissionResult, 
             t: t_k,
             u,
             measured,
-            status: action.info.status,
-            solve_time_us: action.info.solve_time_us,
-            iterations: action.info.iterations,
-            failed: action.info.failed,
-            model: action.info.model,
-            torque_gain: action.info.torque_gain,
+            info: action.info,
         });
 
         let end = (n + plan.steps_per_sample).min(plan.steps);

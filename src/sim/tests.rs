@@ -219,8 +219,8 @@ fn same_seed_same_result_different_seed_different_noise() {
     let a = run(&noisy_mission(7), &mut AltitudePd { ts: 0.02, hover }).unwrap();
     let b = run(&noisy_mission(7), &mut AltitudePd { ts: 0.02, hover }).unwrap();
     assert_eq!(a, b);
-    assert!(a.samples.iter().all(|s| s.model == s.k % 2), "each sample records the model its policy reported");
-    assert!(a.samples.iter().all(|s| s.torque_gain == [1.0, 1.0, 1.0 + s.k as f64]), "and the torque ratio it reported");
+    assert!(a.samples.iter().all(|s| s.info.model == s.k % 2), "each sample records the model its policy reported");
+    assert!(a.samples.iter().all(|s| s.info.torque_gain == [1.0, 1.0, 1.0 + s.k as f64]), "and the torque ratio it reported");
     let c = run(&noisy_mission(8), &mut AltitudePd { ts: 0.02, hover }).unwrap();
     assert_ne!(a.samples[0].measured, c.samples[0].measured);
     assert_ne!(a.final_state, c.final_state);

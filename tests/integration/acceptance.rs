@@ -233,8 +233,8 @@ fn the_mpc_follows_the_bank_to_a_cable_less_than_half_the_model_s() {
         assert!(worst <= 1.5, "{cable} m, {lag} s: {worst:.3}× the bounds");
         // The mission records the switch: the first step is the own design's (no evidence
         // yet), and the 0.6× cable's (model 1) computes some of the steps after.
-        assert_eq!(r.samples[0].model, 0, "{cable} m, {lag} s");
-        assert!(r.samples.iter().any(|s| s.model == 1), "{cable} m, {lag} s: never stepped with the shorter cable's design");
+        assert_eq!(r.samples[0].info.model, 0, "{cable} m, {lag} s");
+        assert!(r.samples.iter().any(|s| s.info.model == 1), "{cable} m, {lag} s: never stepped with the shorter cable's design");
     }
 }
 
@@ -252,7 +252,7 @@ fn a_heavier_slower_vehicle_than_the_model_s_is_not_lost_to_the_bank_s_longer_ca
     assert!(r.termination.is_completed(), "{:?}", r.termination);
     let worst = swing_ratio(&r);
     assert!(worst <= 1.2, "{worst:.3}× the bounds");
-    assert!(r.samples.iter().all(|s| s.model != 2), "stepped with the longer cable's design");
+    assert!(r.samples.iter().all(|s| s.info.model != 2), "stepped with the longer cable's design");
 }
 
 #[test]

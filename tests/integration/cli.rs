@@ -64,8 +64,15 @@ fn empty_mission_json_has_the_documented_keys() {
     }
     let samples = v["samples"].as_array().unwrap();
     assert_eq!(samples.len(), 100);
-    for k in ["k", "t", "u", "status", "solve_time_us", "model_in_use"] {
+    for k in ["k", "t", "u", "status", "solve_time_us", "model_in_use", "torque_gain"] {
         assert!(!samples[0][k].is_null(), "samples[0].{k}");
+    }
+    // The paper's vehicle is the model's: the torque adaptation's ratio stays near 1.
+    for s in samples {
+        for g in s["torque_gain"].as_array().unwrap() {
+            let g = g.as_f64().unwrap();
+            assert!((0.98..=1.02).contains(&g), "torque_gain {g} at k = {}", s["k"]);
+        }
     }
     assert_eq!(v["final_state"].as_array().unwrap().len(), 16);
 }
