@@ -880,7 +880,7 @@ impl Controller {
             status = Status::Deadline;
             diag.path = SolvePath::Fallback;
         }
-        let u = if status.is_fallback() { clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper) } else { self.u_prev + du };
+        let u = if status.is_fallback() { self.held_input() } else { self.u_prev + du };
         // The torques the vehicle gets are the model's divided by the ratio learnt from this
         // measurement; the model goes on with its own (what a bound clipped taken off).
         let previous = self.previous_input();
@@ -898,7 +898,7 @@ impl Controller {
         // The actuators over the coming sample: exact first-order response to the held command.
         self.act = Input::from_fn(|i, _| u[i] + (self.act[i] - u[i]) * self.lag_decay[i]);
         diag.du = applied - previous;
-        diag.torque_gain = self.adapt.as_ref().map_or([1.0; 3], TorqueGain::gain);
+        diag.torque_gain = self.torque_gain();
         diag.d_hat = if finite_est { est.d_out } else { Output::zeros() };
         diag.model_in_use = self.in_use;
         if finite_est {
@@ -917,8 +917,14 @@ impl Controller {
     /// (with the torque adaptation, the model's previous input clipped, and divided by the
     /// ratio in force).
     pub fn fallback_input(&self) -> Input {
-        let held = clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper);
+        let held = self.held_input();
         self.adapt.as_ref().map_or(held, |a| a.divide(&held).0)
+    }
+
+    /// The model's previous input clipped to the input bounds: what a fallback holds, in the
+    /// model's units (before the torque adaptation divides it).
+    fn held_input(&self) -> Input {
+        clip(&self.u_prev, &self.design.settings.constraints.inputs.lower, &self.design.settings.constraints.inputs.upper)
     }
 
     fn reference_stack(d: &Design, r: &ReferenceInput<'_>, est: &Estimate) -> DVector<f64> {

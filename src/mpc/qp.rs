@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 use crate::model::{BoundValues, INPUT_NAMES, NU, NX, NY, OUTPUT_NAMES, STATE_NAMES};
 
 use super::prediction::Prediction;
-use super::settings::{Bounds, EstimatorKind, Settings, SWING_CHANNELS};
+use super::settings::{Bounds, Settings, SWING_CHANNELS};
 
 /// The kind of predicted quantity a constraint row bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -193,17 +193,10 @@ pub const NOISY_POSITION_LINEAR: f64 = 1e-3;
 /// of a noisy channel hold it ([`Row::band`]; a hard bound is held where it is set).
 pub const NOISY_POSITION_BAND: f64 = 6.0;
 
-/// Whether the output priorities apply: they need an offset-free estimator (Kalman with
-/// disturbance states). Without a disturbance model a steady force is held only by the
-/// bounds, so there every output keeps the full price, as before priorities existed.
-fn prioritized(s: &Settings) -> bool {
-    s.estimator == EstimatorKind::Kalman && s.kalman.disturbance_states
-}
-
 /// Whether output channel `c` is a position the Kalman filter is told is noisy
-/// (`kalman.noise_std > 0`), with the priorities in force.
+/// (`kalman.noise_std > 0`), with the priorities in force ([`Settings::offset_free`]).
 fn noisy_position(s: &Settings, c: usize) -> bool {
-    prioritized(s) && c < 3 && s.kalman.noise_std[c] > 0.0
+    s.offset_free() && c < 3 && s.kalman.noise_std[c] > 0.0
 }
 
 /// The (linear, quadratic) factors of each output's slack on the penalty's weights.
@@ -222,7 +215,9 @@ fn noisy_position(s: &Settings, c: usize) -> bool {
 fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
     std::array::from_fn(|c| {
         let scale = s.penalty.scale[c];
-        if !prioritized(s) {
+        if !s.offset_free() {
+            // The priorities need an offset-free estimator: without a disturbance model a
+            // steady force is held only by the bounds, so every output keeps the full price.
             (1.0, 1.0)
         } else if noisy_position(s, c) {
             (scale * NOISY_POSITION_LINEAR, 1.0)
