@@ -9,7 +9,7 @@ use crate::mpc::{
 };
 use crate::service::{ServiceError, SessionConfig};
 
-use super::path::{inputs_of, outputs_of, InputError};
+use super::path::{fixed, inputs_of, outputs_of, InputError};
 use super::strict::{named, object};
 
 /// Physical parameters (paper Table 1); each must be finite and > 0. A missing field keeps
@@ -211,6 +211,12 @@ pub struct KalmanDoc {
     /// Per-coordinate factor on `disturbance`, 8 numbers ≥ 0 `[x y z ψ θ φ α β]`. Default
     /// `[1, 1, 1, 1e-4, 1e-4, 1e-4, 1, 1]` (forces move fast, attitude torques slowly).
     pub disturbance_scale: Option<Vec<f64>>,
+    /// Per position coordinate, 3 numbers ≥ 0 `[x y z]` (m): the stated position noise
+    /// (`noise_std`) at which that coordinate's force is learnt at half the rate (its random
+    /// walk divided by `1 + (σ / noise_reference)²`), so that noise is not read as force; 0
+    /// ignores the noise. Default `[0, 0, 0.00016]` (at 5 mm of noise the vertical force is
+    /// learnt at a thousandth of the rate, the horizontal ones at the full rate).
+    pub noise_reference: Option<Vec<f64>>,
     /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
     #[serde(default, with = "named")]
     pub prediction: Option<KalmanPrediction>,
@@ -364,6 +370,11 @@ impl ControllerDoc {
         if let Some(k) = &self.kalman {
             let noise_std = outputs("controller.kalman.noise_std", &k.noise_std)?;
             let disturbance_scale = outputs("controller.kalman.disturbance_scale", &k.disturbance_scale)?;
+            let noise_reference = k
+                .noise_reference
+                .as_deref()
+                .map(|v| fixed::<3>("controller.kalman.noise_reference", v, "x, y, z"))
+                .transpose()?;
             let cable_bank = k
                 .cable_bank
                 .as_deref()
@@ -384,6 +395,7 @@ impl ControllerDoc {
                 d.disturbance = k.disturbance.unwrap_or(d.disturbance);
                 d.noise_std = noise_std.unwrap_or(d.noise_std);
                 d.disturbance_scale = disturbance_scale.unwrap_or(d.disturbance_scale);
+                d.noise_reference = noise_reference.unwrap_or(d.noise_reference);
                 d.prediction = k.prediction.unwrap_or(d.prediction);
                 d.cable_bank = cable_bank.unwrap_or(d.cable_bank);
             });
@@ -407,6 +419,7 @@ impl ControllerDoc {
             disturbance_states,
             disturbance,
             disturbance_scale,
+            noise_reference,
             prediction,
             cable_bank,
         } = s.kalman;
@@ -455,6 +468,7 @@ impl ControllerDoc {
                 disturbance_states: Some(disturbance_states),
                 disturbance: Some(disturbance),
                 disturbance_scale: Some(disturbance_scale.to_vec()),
+                noise_reference: Some(noise_reference.to_vec()),
                 prediction: Some(prediction),
                 cable_bank: Some(cable_bank.factors().to_vec()),
             }),

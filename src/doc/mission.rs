@@ -950,6 +950,8 @@ mod tests {
             "controller.kalman.disturbance_scale[0]"
         );
         assert_eq!(path(r#"{"controller": {"kalman": {"prediction": "exact"}}}"#), "controller.kalman.prediction");
+        assert_eq!(path(r#"{"controller": {"kalman": {"noise_reference": [0, 0, -1]}}}"#), "controller.kalman.noise_reference[2]");
+        assert_eq!(path(r#"{"controller": {"kalman": {"noise_reference": [0, 0]}}}"#), "controller.kalman.noise_reference");
         assert_eq!(path(r#"{"metrics": {"q": [0, 0, -1, 0, 0, 0, 0, 0]}}"#), "metrics.q[2]");
         assert_eq!(path(r#"{"metrics": {"r": [0, 0, 0, -1]}}"#), "metrics.r[3]");
         assert_eq!(path(r#"{"metrics": {"settling_band": 0}}"#), "metrics.settling_band");

@@ -193,12 +193,7 @@ impl KalmanGains {
         }
         for i in NX..n {
             // One disturbance per coordinate (Bd's columns follow the outputs' order).
-            let scale = if nd == NY {
-                s.disturbance_scale[i - NX]
-            } else {
-                1.0
-            };
-            qn[(i, i)] = s.disturbance * scale;
+            qn[(i, i)] = if nd == NY { s.disturbance_variance(i - NX) } else { s.disturbance };
         }
         let rn_inv = DVector::from_iterator(NY, s.measurement_variances().map(|v| 1.0 / v));
         let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));

@@ -20,7 +20,7 @@ pub use policy::ControllerPolicy;
 pub use controller::{ControlOutput, Controller, DesignCache, ControllerState, MODEL_SWITCH_EVIDENCE, Diagnostics, Measurement, QpSnapshot, ReferenceInput, SolvePath, Status};
 pub use settings::{
     default_input_bounds, Bounds, CableBank, Constraints, ControllerKind, EstimatorKind, KalmanPrediction, KalmanSettings, MpcError,
-    Scenario, Settings, SoftPenalty, SolverKind, TorqueAdaptation, DEFAULT_ASSUMED_LAG, DEFAULT_CABLE_BANK, DEFAULT_SCENARIO,
+    Scenario, Settings, SoftPenalty, SolverKind, TorqueAdaptation, DEFAULT_ASSUMED_LAG, DEFAULT_CABLE_BANK, DEFAULT_NOISE_REFERENCE, DEFAULT_SCENARIO,
     DEFAULT_TORQUE_ADAPTATION, MAX_CABLE_BANK,
     MAX_HORIZON, SCENARIO_FACTORS,
 };

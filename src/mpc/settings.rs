@@ -247,6 +247,13 @@ pub struct KalmanSettings {
     /// swing; the attitude channels get a small factor so that attitude sensor noise is not
     /// read as a torque (which the vehicle would answer with a tilt, and so a position error).
     pub disturbance_scale: [f64; NY],
+    /// Per position coordinate `[x y z]`, the stated position noise (`noise_std`, m) at which
+    /// that coordinate's force is learnt at half the rate, ≥ 0: its random walk's variance is
+    /// divided by `1 + (σ / noise_reference)²`. A force learnt fast reads position noise as
+    /// force, and the MPC, holding it over the horizon, answers it with thrust and tilt
+    /// (docs/robustness.md, "Position noise and the learning of forces"). 0 leaves the rate
+    /// whatever the noise. Default [`DEFAULT_NOISE_REFERENCE`].
+    pub noise_reference: [f64; 3],
     /// How the next state is predicted.
     pub prediction: KalmanPrediction,
     /// Cable lengths, as factors on the controller's own, of further models the filter runs
@@ -259,6 +266,13 @@ pub struct KalmanSettings {
     pub cable_bank: CableBank,
 }
 
+/// The default [`KalmanSettings::noise_reference`] (m): the vertical force (the weight the
+/// thrust answers, which gusts move little) is learnt at a thousandth of the calm rate under
+/// the robustness grid's 5 mm of position noise; the horizontal forces (wind, which a tilt
+/// answers) at the calm rate whatever the noise, because slowing them costs the swing under
+/// a wind blowing from the start more than it saves (docs/robustness.md, "Position noise and
+/// the learning of forces").
+pub const DEFAULT_NOISE_REFERENCE: [f64; 3] = [0.0, 0.0, 1.6e-4];
 /// Most further models a Kalman bank takes; each costs a filter update (a nonlinear
 /// prediction) per step.
 pub const MAX_CABLE_BANK: usize = 4;
@@ -314,6 +328,17 @@ impl KalmanSettings {
     pub fn measurement_variances(&self) -> impl Iterator<Item = f64> + '_ {
         self.noise_std.iter().map(|s| self.measurement + s * s)
     }
+
+    /// The variance per step of coordinate `i`'s generalized-force random walk:
+    /// `disturbance · disturbance_scale[i]`, on a position coordinate divided by
+    /// `1 + (noise_std[i] / noise_reference[i])²` ([`KalmanSettings::noise_reference`]).
+    pub fn disturbance_variance(&self, i: usize) -> f64 {
+        let v = self.disturbance * self.disturbance_scale[i];
+        match self.noise_reference.get(i) {
+            Some(&r) if r > 0.0 => v / (1.0 + (self.noise_std[i] / r).powi(2)),
+            _ => v,
+        }
+    }
 }
 
 impl Default for KalmanSettings {
@@ -326,6 +351,7 @@ impl Default for KalmanSettings {
             disturbance_states: true,
             disturbance: 4e-2,
             disturbance_scale: [1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0],
+            noise_reference: DEFAULT_NOISE_REFERENCE,
             prediction: KalmanPrediction::Nonlinear,
             cable_bank: CableBank::NONE,
         }
@@ -827,6 +853,15 @@ impl Settings {
                     return Err(MpcError::invalid(
                         FieldPath::new("kalman.disturbance_scale").channel(Channels::Outputs, i),
                         "a finite factor >= 0",
+                        v,
+                    ));
+                }
+            }
+            for (i, &v) in self.kalman.noise_reference.iter().enumerate() {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(MpcError::invalid(
+                        FieldPath::new("kalman.noise_reference").channel(Channels::Outputs, i),
+                        "a finite position noise >= 0 (m)",
                         v,
                     ));
                 }

@@ -542,6 +542,8 @@ fn new_settings_are_validated_by_name() {
         &|s| s.kalman.disturbance_scale[3] = -1.0,
         "kalman.disturbance_scale.psi",
     );
+    check(&|s| s.kalman.noise_reference[2] = -1e-3, "kalman.noise_reference.z");
+    check(&|s| s.kalman.noise_reference[0] = f64::INFINITY, "kalman.noise_reference.x");
     check(&|s| s.penalty.scale[1] = 0.0, "penalty.scale.y");
     check(&|s| s.actuator_lag[2] = -0.01, "actuator_lag.tau_theta");
     check(&|s| s.actuator_lag[0] = 11.0, "actuator_lag.u1");
@@ -991,4 +993,69 @@ fn the_torque_adaptation_goes_with_the_constrained_mpc_and_is_validated_by_name(
         let e = Settings::builder(Preset::Tuned).torque_adaptation(Some(t)).build().unwrap_err();
         assert_eq!(e.field(), field, "{t:?}");
     }
+}
+
+#[test]
+fn stated_position_noise_slows_the_learning_of_that_coordinates_force_by_its_reference() {
+    // The random walk of a position coordinate's force is divided by 1 + (σ / reference)²;
+    // without noise, with a zero reference, or on a non-position coordinate it is what
+    // `disturbance · disturbance_scale` says.
+    let mut k = KalmanSettings::default();
+    k.noise_std[2] = 0.005;
+    k.noise_std[0] = 0.005;
+    k.noise_std[6] = 0.002;
+    let full = |i: usize| k.disturbance * k.disturbance_scale[i];
+    assert_eq!(k.noise_reference, DEFAULT_NOISE_REFERENCE);
+    let expected_z = full(2) / (1.0 + (0.005_f64 / DEFAULT_NOISE_REFERENCE[2]).powi(2));
+    assert!((k.disturbance_variance(2) - expected_z).abs() < 1e-15 * full(2));
+    assert!(k.disturbance_variance(2) < 2e-3 * full(2), "a thousandth at 5 mm: {}", k.disturbance_variance(2) / full(2));
+    assert_eq!(k.disturbance_variance(0), full(0), "a zero reference ignores the noise");
+    assert_eq!(k.disturbance_variance(6), full(6), "swing forces are not slowed");
+    assert_eq!(k.disturbance_variance(1), full(1), "no noise on y");
+    k.noise_reference = [0.005; 3];
+    assert!((k.disturbance_variance(0) - full(0) / 2.0).abs() < 1e-15, "half the rate at σ = reference");
+}
+
+#[test]
+fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
+    // Hovering at the reference on the linear plant with 5 mm of white noise on z, told to the
+    // filter: learnt at the calm rate, the vertical force follows the noise and the thrust
+    // answers it (about 0.8 N of standard deviation on the nonlinear plant,
+    // docs/robustness.md, "Position noise and the learning of forces"); slowed by the default
+    // reference, the thrust is several times quieter. The position is held as well.
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let fly = |reference: [f64; 3]| -> (f64, f64) {
+        let mut s = tuned_instant();
+        s.kalman.noise_std[2] = 0.005;
+        s.kalman.noise_reference = reference;
+        let mut c = Controller::new(s).unwrap();
+        let model = c.model().clone();
+        let u_eq = c.previous_input();
+        let mut x = State::zeros();
+        for (i, v) in [1.0, 2.0, 3.0].iter().enumerate() {
+            x[crate::model::OUTPUT_STATE_INDEX[i]] = *v;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let noise = rand_distr::Normal::new(0.0, 0.005).unwrap();
+        let (mut thrust, mut z) = (Vec::new(), Vec::new());
+        for k in 0..300 {
+            let mut y = model.c * x;
+            y[2] += noise.sample(&mut rng);
+            let out = step(&mut c, y, None);
+            x = linear_plant(&model, &x, &out.u, &u_eq);
+            if k >= 100 {
+                thrust.push(out.u[0]);
+                z.push((model.c * x)[2] - 3.0);
+            }
+        }
+        let mean = thrust.iter().sum::<f64>() / thrust.len() as f64;
+        let sd = (thrust.iter().map(|u| (u - mean).powi(2)).sum::<f64>() / thrust.len() as f64).sqrt();
+        let z_rms = (z.iter().map(|e| e * e).sum::<f64>() / z.len() as f64).sqrt();
+        (sd, z_rms)
+    };
+    let (fast, fast_z) = fly([0.0; 3]);
+    let (slow, slow_z) = fly(DEFAULT_NOISE_REFERENCE);
+    assert!(slow < fast / 3.0, "thrust sd {slow} N against {fast} N learnt at the calm rate");
+    assert!(slow_z < 0.01 && slow_z < 1.5 * fast_z, "z RMS {slow_z} m against {fast_z} m");
 }

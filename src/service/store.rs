@@ -59,7 +59,9 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// 7: a step's diagnostics say which model's MPC design computed it and the bank's weights.
 /// 8: the torque adaptation: its settings, its memory in the controller state, and the ratio
 /// in a step's diagnostics.
-const FORMAT: u32 = 8;
+/// 9: the Kalman settings carry the position noise at which each position force is learnt
+/// more slowly (`noise_reference`).
+const FORMAT: u32 = 9;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1634,22 +1636,23 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_8() {
+    fn the_record_layout_is_format_9() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
         pinned.settings.kalman.disturbance = 1e-2;
         pinned.settings.kalman.cable_bank = crate::mpc::CableBank::new(&[0.6, 1.5]).unwrap();
         pinned.settings.torque_adaptation = Some(crate::mpc::TorqueAdaptation { prior: 0.03, forgetting: 0.99 });
+        pinned.settings.kalman.noise_reference = [0.0, 0.0, 1.6e-4];
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 8, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 9, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1726, "a51bd2d7f1e61f2f3386cdee7d4e9e5af4d608366356337d42bae7f49ccab206"),
+            (1750, "a8b89aea29fc58c9032211f049655b89546216da582643a0b596101976f51da8"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

@@ -64,13 +64,21 @@ pub enum Check {
     },
     /// |α| and |β| stay below 0.01 rad from this time (s) on.
     SwingDampedBy(f64),
+    /// The standard deviation of the thrust command after time `from` (s) ≤ `max` (N): the
+    /// rotors are not made to chatter (sensor noise read as force is answered with thrust).
+    ThrustQuiet {
+        /// From when (s).
+        from: f64,
+        /// Largest allowed standard deviation (N).
+        max: f64,
+    },
 }
 
 /// The outcome of one check: what was measured against what was allowed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CheckResult {
     /// A short name (`swing`, `settle`, `yaw_rms`, `offset`, `limit_cycle`, `pos_rms`,
-    /// `swing_damped`, `completes`).
+    /// `swing_damped`, `thrust_sd`, `completes`).
     pub name: &'static str,
     /// What was measured (in the check's units; for `swing`, the larger of the two ratios
     /// to the bounds; infinite when it could not be measured, e.g. never settled).
@@ -363,6 +371,10 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
                 Check::PositionRms {
                     from: 6.0,
                     max: 0.01,
+                },
+                Check::ThrustQuiet {
+                    from: 6.0,
+                    max: 0.3,
                 },
             ],
             model_lag: false,
@@ -688,6 +700,12 @@ fn grade(case: &Case, spec: &MissionSpec, r: &MissionResult) -> CaseResult {
                 Check::SwingDampedBy(limit) => {
                     let s = &r.metrics.settling_time;
                     ("swing_damped", s.alpha.unwrap_or(f64::INFINITY).max(s.beta.unwrap_or(f64::INFINITY)), limit)
+                }
+                Check::ThrustQuiet { from, max } => {
+                    let thrust: Vec<f64> = after(from).map(|i| tr.inputs[i][0]).collect();
+                    let mean = thrust.iter().sum::<f64>() / thrust.len().max(1) as f64;
+                    let deviations: Vec<f64> = thrust.iter().map(|u| u - mean).collect();
+                    ("thrust_sd", rms(&deviations), max)
                 }
             };
             CheckResult { name, value, limit, pass: completed && value <= limit }

@@ -67,8 +67,14 @@ fn the_default_controller_holds_forces_swing_and_lag_from_outputs_only() {
             | "cable-length" | "vehicle" | "flexible-cable" => {
                 assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
             }
-            // Under sensor noise the swing stays within 1.1× the bounds.
-            "noise" => assert!(check(r, "swing").pass, "{}\n{}", r.name, report.join("\n")),
+            // Under sensor noise the swing stays within 1.1× the bounds and the rotors do not
+            // chatter.
+            "noise" => assert!(
+                check(r, "swing").pass && check(r, "thrust_sd").pass,
+                "{}\n{}",
+                r.name,
+                report.join("\n")
+            ),
             // The short cable of the mismatch corner holds; the long one is documented open.
             "mismatch" if r.name.contains("0.25m") => {
                 assert!(r.pass(), "{}\n{}", r.name, report.join("\n"))
@@ -85,6 +91,23 @@ fn the_default_controller_holds_forces_swing_and_lag_from_outputs_only() {
     let paper = results.iter().find(|r| r.group == "paper").unwrap();
     assert!(check(paper, "yaw_rms").value <= 1e-4);
     assert!(check(paper, "settle").value <= 3.0);
+}
+
+#[test]
+fn the_noise_group_fails_a_filter_that_reads_vertical_noise_as_force() {
+    // Learnt at the calm rate whatever the noise (`noise_reference` 0), the vertical force
+    // follows the 5 mm of noise on z and the thrust answers it: about 0.8 N of standard
+    // deviation against 0.17 N with the default (docs/robustness.md, "Position noise and the
+    // learning of forces"). The suite's thrust check must see it.
+    let mut s = Settings::builder(Preset::Tuned).estimator(EstimatorKind::Kalman).build().expect("valid settings");
+    s.kalman.noise_reference = [0.0; 3];
+    let cases: Vec<_> = robustness_cases(Grid::Quick).into_iter().filter(|c| c.group == "noise").collect();
+    assert!(!cases.is_empty());
+    for r in run_suite(&cases, &s, None) {
+        let thrust = check(&r, "thrust_sd");
+        assert!(!thrust.pass && thrust.value > 0.5, "{}: {thrust:?}", r.name);
+        assert!(check(&r, "swing").pass, "{}: the swing holds all the same", r.name);
+    }
 }
 
 #[test]
@@ -105,9 +128,11 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_times_the_bounds() {
     // Everything at once over products of the conditions, the controller told none of them
     // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust,
-    // sensor-bias or vehicle case lost, and 394 of the 435 within 1.5× the bounds: 74 of the
-    // 90 with wind from the start, 62 while the box on a noisy position channel had no band
-    // and a hundredth of its price (without the torque adaptation 8 of each 50 vehicles were
+    // sensor-bias or vehicle case lost, and 398 of the 435 within 1.5× the bounds: 66 of the
+    // 90 with wind from the start (74 while the vertical force was learnt at the calm rate
+    // under noise, when 86 of the 90 mismatched payloads and 38 of the 45 with 30 ms of lag
+    // flew within; 62 while the box on a noisy position channel had no band
+    // and a hundredth of its price) (without the torque adaptation 8 of each 50 vehicles were
     // lost and 36 and 34 flew within; following the bank's longer cable too lost 18 and 17; the one filter loses
     // 27 of the 90 mismatched payloads and 18 of the 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
@@ -122,11 +147,11 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
     let lost = |g: &str| results.iter().filter(|r| r.group == g && r.termination != "completed").count();
     let within = |g: &str| results.iter().filter(|r| r.group == g && r.pass()).count();
     for (g, n, at_least) in [
-        ("wide-mismatch", 90, 86),
-        ("wide-mismatch-lag30", 45, 38),
-        ("wide-wind", 90, 74),
+        ("wide-mismatch", 90, 90),
+        ("wide-mismatch-lag30", 45, 44),
+        ("wide-wind", 90, 66),
         ("wide-vehicle", 50, 45),
-        ("wide-vehicle-noise", 50, 44),
+        ("wide-vehicle-noise", 50, 46),
         ("wide-gusts", 80, 78),
         ("wide-bias", 30, 29),
     ] {

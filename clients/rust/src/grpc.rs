@@ -485,6 +485,7 @@ fn controller(c: &ControllerConfig) -> pb::ControllerConfig {
             disturbance_states: k.disturbance_states,
             disturbance: k.disturbance,
             disturbance_scale: k.disturbance_scale.map(Vec::from).unwrap_or_default(),
+            noise_reference: k.noise_reference.map(Vec::from).unwrap_or_default(),
             prediction: name(k.prediction, KalmanPrediction::as_str),
             cable_bank: k.cable_bank.clone().unwrap_or_default(),
         }),

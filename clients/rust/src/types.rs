@@ -291,6 +291,11 @@ pub struct KalmanSettings {
     /// Per-coordinate factor on `disturbance`, ≥ 0. Default `[1, 1, 1, 1e-4, 1e-4, 1e-4, 1, 1]`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub disturbance_scale: Option<[f64; 8]>,
+    /// Per position coordinate `[x y z]` (m), ≥ 0: the stated position noise (`noise_std`)
+    /// at which that coordinate's force is learnt at half the rate; 0 ignores the noise.
+    /// Default `[0, 0, 0.00016]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noise_reference: Option<[f64; 3]>,
     /// How the filter predicts. Default [`KalmanPrediction::Nonlinear`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub prediction: Option<KalmanPrediction>,

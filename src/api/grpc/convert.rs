@@ -129,6 +129,7 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
                 disturbance_states: k.disturbance_states,
                 disturbance: k.disturbance,
                 disturbance_scale: list(k.disturbance_scale),
+                noise_reference: list(k.noise_reference),
                 prediction: enum_name("controller.kalman.prediction", &k.prediction)?,
                 cable_bank: list(k.cable_bank),
             }),
