@@ -81,6 +81,12 @@ fn bench_step(cr: &mut Criterion) {
         let mut c = Controller::new(s).expect("valid settings");
         g.bench_function(name, |b| bench_mission_replay(b, &mut c, &f.mission));
     }
+    // The default without its noise estimate: what learning the position noise from the
+    // residuals (and pricing the box by it) costs a step.
+    let mut s = Settings::tuned();
+    s.kalman.estimate_noise = false;
+    let mut c = Controller::new(s).expect("valid settings");
+    g.bench_function("kalman_no_noise_estimate_mission_avg", |b| bench_mission_replay(b, &mut c, &f.mission));
 
     let mut c = unconstrained_controller();
     let m = meas(&f.active);

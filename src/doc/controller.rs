@@ -217,6 +217,10 @@ pub struct KalmanDoc {
     /// ignores the noise. Default `[0, 0, 0.00016]` (at 5 mm of noise the vertical force is
     /// learnt at a thousandth of the rate, the horizontal ones at the full rate).
     pub noise_reference: Option<Vec<f64>>,
+    /// Learn the position sensor noise from the filter's residuals while hovering, and hold
+    /// the position box as for stated noise of that size where it exceeds `noise_std`
+    /// (docs/robustness.md, "Noise the controller is not told of"). Default true.
+    pub estimate_noise: Option<bool>,
     /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
     #[serde(default, with = "named")]
     pub prediction: Option<KalmanPrediction>,
@@ -396,6 +400,7 @@ impl ControllerDoc {
                 d.noise_std = noise_std.unwrap_or(d.noise_std);
                 d.disturbance_scale = disturbance_scale.unwrap_or(d.disturbance_scale);
                 d.noise_reference = noise_reference.unwrap_or(d.noise_reference);
+                d.estimate_noise = k.estimate_noise.unwrap_or(d.estimate_noise);
                 d.prediction = k.prediction.unwrap_or(d.prediction);
                 d.cable_bank = cable_bank.unwrap_or(d.cable_bank);
             });
@@ -420,6 +425,7 @@ impl ControllerDoc {
             disturbance,
             disturbance_scale,
             noise_reference,
+            estimate_noise,
             prediction,
             cable_bank,
         } = s.kalman;
@@ -469,6 +475,7 @@ impl ControllerDoc {
                 disturbance: Some(disturbance),
                 disturbance_scale: Some(disturbance_scale.to_vec()),
                 noise_reference: Some(noise_reference.to_vec()),
+                estimate_noise: Some(estimate_noise),
                 prediction: Some(prediction),
                 cable_bank: Some(cable_bank.factors().to_vec()),
             }),

@@ -952,6 +952,8 @@ mod tests {
         assert_eq!(path(r#"{"controller": {"kalman": {"prediction": "exact"}}}"#), "controller.kalman.prediction");
         assert_eq!(path(r#"{"controller": {"kalman": {"noise_reference": [0, 0, -1]}}}"#), "controller.kalman.noise_reference[2]");
         assert_eq!(path(r#"{"controller": {"kalman": {"noise_reference": [0, 0]}}}"#), "controller.kalman.noise_reference");
+        assert_eq!(path(r#"{"controller": {"kalman": {"estimate_noise": 1}}}"#), "controller.kalman.estimate_noise");
+        assert!(!parse_mission(r#"{"controller": {"kalman": {"estimate_noise": false}}}"#).unwrap().controller.kalman.estimate_noise);
         assert_eq!(path(r#"{"metrics": {"q": [0, 0, -1, 0, 0, 0, 0, 0]}}"#), "metrics.q[2]");
         assert_eq!(path(r#"{"metrics": {"r": [0, 0, 0, -1]}}"#), "metrics.r[3]");
         assert_eq!(path(r#"{"metrics": {"settling_band": 0}}"#), "metrics.settling_band");

@@ -667,6 +667,13 @@ impl Controller {
         self.estimator.model_weights()
     }
 
+    /// The position sensor noise σ `[x y z]` (m) the filter has learnt from its residuals
+    /// while hovering ([`crate::mpc::KalmanSettings::estimate_noise`]; 0 until it has evidence, and below
+    /// [`crate::mpc::NOISE_DEAD_ZONE`]); `None` without the estimate.
+    pub fn learnt_noise(&self) -> Option<[f64; 3]> {
+        self.estimator.learnt_noise()
+    }
+
     /// Which model's MPC design the last step used: 0 for the controller's own, `k` for the
     /// bank's k-th further cable ([`crate::mpc::KalmanSettings::cable_bank`]'s factors in
     /// order, a factor of 1 left out). It changes when the bank's evidence for another model
@@ -1033,19 +1040,21 @@ impl Controller {
             return (du0, Status::Optimal, diag);
         }
         let u_prev: [f64; NU] = self.u_prev.into();
+        let (band, price) = d.layout.noise_terms(&d.settings, &est.learnt_noise());
         let data = StepData {
             free_y: &free_y,
             free_x: free_x.as_ref(),
             free_y_scenario: free_y_scenario.as_ref(),
             u_prev: &u_prev,
             bounds,
+            band,
         };
         d.layout.rhs(&data, &mut self.b);
         if d.layout.max_violation(du_all.as_slice(), &self.b) <= 1e-9 {
             self.warm.clear();
             return (du0, Status::Optimal, diag);
         }
-        d.layout.linear_term(&d.pred, &error, &mut self.q);
+        d.layout.linear_term(&d.pred, &error, &price, &mut self.q);
         let mut solved = false;
         let use_clarabel = d.settings.solver != SolverKind::ActiveSet;
         if let Some(qp) = self.active_set.as_mut() {

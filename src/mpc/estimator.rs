@@ -29,9 +29,19 @@ pub struct Estimate {
     /// A Kalman bank's update for this measurement, committed with the step (`None` with a
     /// single model).
     bank: Option<BankUpdate>,
+    /// The position noise learnt from the residuals, after this measurement
+    /// ([`KalmanSettings::estimate_noise`]).
+    noise: Option<NoiseUpdate>,
 }
 
 impl Estimate {
+    /// The position sensor noise σ `[x y z]` (m) learnt from the filter's residuals up to this
+    /// measurement, past [`NOISE_DEAD_ZONE`] ([`KalmanSettings::estimate_noise`]); zeros
+    /// without the estimate or before it has evidence.
+    pub fn learnt_noise(&self) -> [f64; 3] {
+        self.noise.as_ref().map_or([0.0; 3], |n| n.sigma)
+    }
+
     /// With a bank, every model's log-likelihood deficit after this measurement (the
     /// controller's own model first); `None` with a single model.
     pub fn bank_scores(&self) -> Option<&[f64]> {
@@ -96,6 +106,11 @@ pub struct Kalman {
     /// the measurements so far make it, in [0, [`BANK_FLOOR`]] (with a bank; a single filter
     /// keeps `[0]`).
     scores: Vec<f64>,
+    /// With the noise estimate ([`KalmanSettings::estimate_noise`]): what its statistic reads
+    /// per unit of sensor noise on each position coordinate ([`noise_readings`]).
+    noise_reading: Option<[f64; 3]>,
+    /// The noise estimate's memory; `None` before the first measurement.
+    noise_memory: Option<NoiseMemory>,
 }
 
 /// Largest log-likelihood deficit a bank's model can fall behind the best one (a weight of
@@ -103,6 +118,121 @@ pub struct Kalman {
 /// later (a payload picked up, a cable that stretches) takes over within a few samples of
 /// evidence.
 pub const BANK_FLOOR: f64 = 10.0;
+
+/// Forgetting per sample of the position noise's running estimate
+/// ([`KalmanSettings::estimate_noise`]): about the last 10 s at the paper's sample time.
+pub const NOISE_FORGETTING: f64 = 0.99;
+
+/// Speed (m/s) of a coordinate's estimate below which its residuals count towards its noise:
+/// while the vehicle manoeuvres the residuals also hold what the model misses of the manoeuvre
+/// (in calm air the climb alone reads as 3 mm of noise on z). Not lower: under 5 mm of noise
+/// on z the estimated climb rate itself jitters past 0.1 m/s, and a gate there keeps only the
+/// quieter samples (z read 3.1 mm for 5).
+pub const NOISE_HOVER_SPEED: f64 = 0.3;
+
+/// Learnt noise below this σ (m) is none, and above it counts as `√(σ² − dead²)`: in calm air
+/// what the model misses reads as a fraction of a millimetre, which must not move the box.
+pub const NOISE_DEAD_ZONE: f64 = 1e-3;
+
+/// How much evidence (the running weight, 1 − forgetting^n for n samples) the noise estimate
+/// needs before it speaks: 10 hovering samples.
+const NOISE_MIN_WEIGHT: f64 = 0.095;
+
+/// What the position noise estimate carries between steps, per position coordinate: the last
+/// posterior residual, the running (exponentially weighted) sum of half the squared first
+/// differences of the residual while hovering, and the running weight of those samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct NoiseMemory {
+    last: [f64; 3],
+    sum: [f64; 3],
+    weight: [f64; 3],
+}
+
+/// A step's update of the noise estimate: the memory after it and the σ it reads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct NoiseUpdate {
+    memory: NoiseMemory,
+    sigma: [f64; 3],
+}
+
+impl NoiseMemory {
+    /// After the posterior `post` for `y` (`prev`: the memory before, `None` at the first
+    /// measurement), with `reading[c]` the standard deviation the statistic has per unit of
+    /// sensor noise on coordinate c ([`noise_readings`]).
+    fn update(prev: Option<&Self>, post: &DVector<f64>, y: &Output, c_mat: &DMatrix<f64>, reading: &[f64; 3]) -> NoiseUpdate {
+        let fitted = c_mat * post;
+        let mut memory = NoiseMemory { last: [0.0; 3], sum: [0.0; 3], weight: [0.0; 3] };
+        for c in 0..3 {
+            let r = y[c] - fitted[c];
+            memory.last[c] = r;
+            let (mut sum, mut weight) = prev.map_or((0.0, 0.0), |p| (p.sum[c], p.weight[c]));
+            // Velocity of coordinate c: the state is [x ẋ y ẏ z ż …].
+            if let Some(p) = prev.filter(|_| post[2 * c + 1].abs() < NOISE_HOVER_SPEED) {
+                let d = r - p.last[c];
+                sum = NOISE_FORGETTING * sum + (1.0 - NOISE_FORGETTING) * 0.5 * d * d;
+                weight = NOISE_FORGETTING * weight + (1.0 - NOISE_FORGETTING);
+            }
+            memory.sum[c] = sum;
+            memory.weight[c] = weight;
+        }
+        NoiseUpdate { memory, sigma: memory.sigma(reading) }
+    }
+
+    /// The σ per position coordinate this memory reads: the statistic's running RMS over
+    /// `reading`, past [`NOISE_DEAD_ZONE`]; 0 before [`NOISE_MIN_WEIGHT`] of evidence.
+    fn sigma(&self, reading: &[f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|c| {
+            if self.weight[c] >= NOISE_MIN_WEIGHT && reading[c] > 0.0 {
+                let raw = (self.sum[c] / self.weight[c]).sqrt() / reading[c];
+                (raw * raw - NOISE_DEAD_ZONE * NOISE_DEAD_ZONE).max(0.0).sqrt()
+            } else {
+                0.0
+            }
+        })
+    }
+
+    fn to_vec(self) -> Vec<f64> {
+        self.last.iter().chain(&self.sum).chain(&self.weight).copied().collect()
+    }
+}
+
+/// Per position coordinate, the standard deviation of the noise statistic (half the squared
+/// first difference of the posterior residual `y − C x̂`, square-rooted) per unit of white
+/// sensor noise on the positions, for this steady-state design: the error dynamics
+/// `e⁺ = A (I − L C) e − A L v` driven by unit noise on x, y and z, their stationary
+/// covariance by doubling, and the residual `r = (I − C L)(C e + v)`'s variance and lag-one
+/// covariance from it. The nonlinear prediction is the linear one near hover.
+fn noise_readings(g: &KalmanGains) -> [f64; 3] {
+    let n = g.a.nrows();
+    let eye_n = DMatrix::<f64>::identity(n, n);
+    let eye_y = DMatrix::<f64>::identity(NY, NY);
+    let f = &g.a * (&eye_n - &g.l * &g.c);
+    let gv = -(&g.a * &g.l);
+    let mut v = DMatrix::<f64>::zeros(NY, NY);
+    for c in 0..3 {
+        v[(c, c)] = 1.0;
+    }
+    // Σ = Σₖ Fᵏ (G V Gᵀ) Fᵀᵏ by doubling: S ← S + Fₖ S Fₖᵀ, Fₖ ← Fₖ².
+    let mut sigma = &gv * &v * gv.transpose();
+    let mut fk = f.clone();
+    for _ in 0..60 {
+        let add = &fk * &sigma * fk.transpose();
+        let done = add.norm() <= 1e-15 * sigma.norm().max(1e-300);
+        sigma += add;
+        fk = &fk * &fk;
+        if done || !sigma.iter().all(|x| x.is_finite()) {
+            break;
+        }
+    }
+    let d = &eye_y - &g.c * &g.l;
+    let h = &d * &g.c;
+    let var_r = &h * &sigma * h.transpose() + &d * &v * d.transpose();
+    let cov1 = &h * &f * &sigma * h.transpose() + &h * &gv * &v * d.transpose();
+    std::array::from_fn(|c| {
+        let var_dr = 2.0 * var_r[(c, c)] - 2.0 * cov1[(c, c)];
+        if var_dr.is_finite() && var_dr > 0.0 { (0.5 * var_dr).sqrt() } else { 0.0 }
+    })
+}
 
 /// The augmented model and gain of a Kalman design.
 #[derive(Debug)]
@@ -155,11 +285,14 @@ impl Kalman {
             .map(|m| KalmanGains::new(m.model, m.bd, s, &m.params, ts, lag))
             .collect::<Result<Vec<_>, _>>()?;
         let nd = models.first().and_then(|m| m.bd).map_or(0, |b| b.ncols());
+        let noise_reading = (s.estimate_noise && nd == NY).then(|| noise_readings(&gains[0]));
         Ok(Self {
             scores: vec![0.0; gains.len()],
             gains: gains.into(),
             nd,
             prior: None,
+            noise_reading,
+            noise_memory: None,
         })
     }
 }
@@ -278,6 +411,16 @@ impl Kalman {
     fn reset(&mut self) {
         self.prior = None;
         self.scores.fill(0.0);
+        self.noise_memory = None;
+    }
+
+    /// How many values the noise estimate adds to the memory: 9 with it, 0 without.
+    fn noise_len(&self) -> usize {
+        if self.noise_reading.is_some() {
+            9
+        } else {
+            0
+        }
     }
 
     /// Each model's weight from its score, the posterior probability `exp(−s)` normalized
@@ -345,7 +488,7 @@ impl Estimator {
         match self {
             Self::Independent { model, xhat } => {
                 let x = xhat.unwrap_or_else(|| state_from_outputs(y));
-                Estimate { x, d_out: y - model.c * x, d_force: None, bank: None }
+                Estimate { x, d_out: y - model.c * x, d_force: None, bank: None, noise: None }
             }
             Self::FullState => Estimate {
                 // Steps are validated to carry the state; outputs alone are the safe reading.
@@ -353,12 +496,14 @@ impl Estimator {
                 d_out: Output::zeros(),
                 d_force: None,
                 bank: None,
+                noise: None,
             },
             Self::Kalman(k) => {
                 let (post, bank) = k.correct(y);
+                let noise = k.noise_reading.map(|r| NoiseMemory::update(k.noise_memory.as_ref(), &post, y, &k.gains[0].c, &r));
                 let x = State::from_iterator(post.rows(0, NX).iter().copied());
                 let d_force = (k.nd > 0).then(|| post.rows(NX, k.nd).into_owned());
-                Estimate { x, d_out: Output::zeros(), d_force, bank }
+                Estimate { x, d_out: Output::zeros(), d_force, bank, noise }
             }
         }
     }
@@ -386,6 +531,7 @@ impl Estimator {
                     }
                 };
                 k.prior = Some(priors);
+                k.noise_memory = est.noise.map(|n| n.memory);
             }
         }
     }
@@ -396,6 +542,16 @@ impl Estimator {
     pub fn model_weights(&self) -> Option<Vec<f64>> {
         match self {
             Self::Kalman(k) if k.gains.len() > 1 => Some(Kalman::weights(&k.scores)),
+            _ => None,
+        }
+    }
+
+    /// With the noise estimate ([`KalmanSettings::estimate_noise`]), the position sensor noise
+    /// σ `[x y z]` (m) learnt up to the last committed measurement ([`Estimate::learnt_noise`]);
+    /// `None` without it.
+    pub fn learnt_noise(&self) -> Option<[f64; 3]> {
+        match self {
+            Self::Kalman(k) => k.noise_reading.map(|r| k.noise_memory.map_or([0.0; 3], |m| m.sigma(&r))),
             _ => None,
         }
     }
@@ -411,8 +567,9 @@ impl Estimator {
 
     /// What the estimator carries between steps, as plain numbers: the independent model's
     /// x̂ (16 values) or the Kalman prior (16 + disturbance states), and for a bank of K
-    /// Kalman models, the K priors followed by the K scores; `None` before the first
-    /// measurement and for full-state feedback.
+    /// Kalman models, the K priors followed by the K scores; then, with the noise estimate,
+    /// its 9 values (per position coordinate the last residual, the running sum and the
+    /// running weight); `None` before the first measurement and for full-state feedback.
     pub fn memory(&self) -> Option<Vec<f64>> {
         match self {
             Self::Independent { xhat, .. } => xhat.map(|x| x.as_slice().to_vec()),
@@ -421,6 +578,10 @@ impl Estimator {
                 let mut m: Vec<f64> = priors.iter().flat_map(|p| p.iter().copied()).collect();
                 if k.gains.len() > 1 {
                     m.extend_from_slice(&k.scores);
+                }
+                if k.noise_reading.is_some() {
+                    let memory = k.noise_memory.unwrap_or(NoiseMemory { last: [0.0; 3], sum: [0.0; 3], weight: [0.0; 3] });
+                    m.extend(memory.to_vec());
                 }
                 m
             }),
@@ -435,7 +596,7 @@ impl Estimator {
             Self::FullState => 0,
             Self::Kalman(k) => {
                 let models = k.gains.len();
-                models * (NX + k.nd) + if models > 1 { models } else { 0 }
+                models * (NX + k.nd) + if models > 1 { models } else { 0 } + k.noise_len()
             }
         };
         if let Some(m) = memory {
@@ -457,7 +618,8 @@ impl Estimator {
                     k.reset();
                     return Ok(());
                 };
-                let scores = if models > 1 { m[models * n..].to_vec() } else { vec![0.0] };
+                let banked = models * n + if models > 1 { models } else { 0 };
+                let scores = if models > 1 { m[models * n..banked].to_vec() } else { vec![0.0] };
                 if !scores.iter().all(|s| (0.0..=BANK_FLOOR).contains(s)) {
                     return Err(MpcError::invalid(
                         "estimator",
@@ -465,8 +627,30 @@ impl Estimator {
                         format!("{scores:?}"),
                     ));
                 }
+                let noise = match &m[banked..] {
+                    [] => None,
+                    v => {
+                        let memory = NoiseMemory {
+                            last: [v[0], v[1], v[2]],
+                            sum: [v[3], v[4], v[5]],
+                            weight: [v[6], v[7], v[8]],
+                        };
+                        let sane = memory.last.iter().all(|x| x.is_finite())
+                            && memory.sum.iter().all(|x| x.is_finite() && *x >= 0.0)
+                            && memory.weight.iter().all(|w| (0.0..=1.0).contains(w));
+                        if !sane {
+                            return Err(MpcError::invalid(
+                                "estimator",
+                                "a noise estimate of finite residuals, sums >= 0 and weights in [0, 1]",
+                                format!("{v:?}"),
+                            ));
+                        }
+                        Some(memory)
+                    }
+                };
                 k.prior = Some((0..models).map(|i| DVector::from_column_slice(&m[i * n..(i + 1) * n])).collect());
                 k.scores = scores;
+                k.noise_memory = noise;
             }
         }
         Ok(())

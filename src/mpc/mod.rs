@@ -11,6 +11,7 @@ mod policy;
 mod prediction;
 mod qp;
 pub use qp::{BoundsPreview, NOISY_POSITION_BAND, NOISY_POSITION_LINEAR};
+pub use estimator::{NOISE_DEAD_ZONE, NOISE_FORGETTING, NOISE_HOVER_SPEED};
 mod riccati;
 mod settings;
 

@@ -98,6 +98,8 @@ pub struct Layout {
     pub p: DMatrix<f64>,
     /// Linear weight of each slack (the penalty, times the output's priority scale).
     pub rho: Vec<f64>,
+    /// The output channel each slack softens, for the output slacks (`None` for the others).
+    pub slack_output: Vec<Option<usize>>,
 }
 
 /// Per-step data that the rows' right-hand sides depend on.
@@ -112,6 +114,9 @@ pub struct StepData<'a> {
     pub u_prev: &'a [f64; NU],
     /// Bounds that replace the settings' over the horizon, if any.
     pub bounds: Option<&'a BoundsPreview<'a>>,
+    /// Per output, how much further out (m) than the layout holds them this step holds its
+    /// soft bounds: the band of noise learnt beyond the stated one ([`Layout::noise_terms`]).
+    pub band: [f64; NY],
 }
 
 /// Bounds that change over the horizon, replacing the settings' where given: the controller
@@ -189,6 +194,10 @@ fn add_rows<const N: usize>(
 
 /// Factor on the L1 weight of a position bound whose channel has stated sensor noise.
 pub const NOISY_POSITION_LINEAR: f64 = 1e-3;
+/// The learnt position noise σ (m) at which a position bound's L1 price has fallen to
+/// [`NOISY_POSITION_LINEAR`] of its own ([`Layout::noise_terms`]): the noise of the grid.
+pub const NOISE_PRICE_SIGMA: f64 = 5e-3;
+
 /// How many standard deviations of the stated sensor noise past a soft position bound the rows
 /// of a noisy channel hold it ([`Row::band`]; a hard bound is held where it is set).
 pub const NOISY_POSITION_BAND: f64 = 6.0;
@@ -347,6 +356,12 @@ impl Layout {
         }
         let names = rows.iter().map(Row::name).collect();
         let rho = scales.iter().map(|f| s.penalty.linear * f.0).collect();
+        let mut slack_output = vec![None; ns];
+        for row in rows.iter().filter(|r| r.quantity == Quantity::Output) {
+            if let Some(k) = row.slack {
+                slack_output[k] = Some(row.channel);
+            }
+        }
         Self {
             n_du,
             slacks,
@@ -355,7 +370,37 @@ impl Layout {
             g,
             p,
             rho,
+            slack_output,
         }
+    }
+
+    /// For noise learnt online (`learnt` σ per position coordinate, m): per output the band
+    /// to add to the rows' right-hand sides this step and the factor on each slack's L1
+    /// weight. A position bound is held as for stated noise of the learnt size where that
+    /// exceeds the stated one: [`NOISY_POSITION_BAND`] σ further out for the excess, and an
+    /// L1 price that falls smoothly to [`NOISY_POSITION_LINEAR`] of its own as the learnt σ
+    /// reaches [`NOISE_PRICE_SIGMA`] (`1 / (1 + (σ / NOISE_PRICE_SIGMA)² (1 / factor − 1))`),
+    /// where a channel with stated noise already has it. Only with the priorities in force and
+    /// on soft bounds: a hard box stays where it is set.
+    pub fn noise_terms(&self, s: &Settings, learnt: &[f64; 3]) -> ([f64; NY], Vec<f64>) {
+        let mut band = [0.0; NY];
+        let mut price = vec![1.0; self.slacks.len()];
+        if !s.offset_free() || !s.constraints.outputs.soft {
+            return (band, price);
+        }
+        for c in 0..3 {
+            let told = s.kalman.noise_std[c];
+            band[c] = NOISY_POSITION_BAND * (learnt[c] - told).max(0.0);
+            if told == 0.0 && learnt[c] > 0.0 {
+                let f = 1.0 / (1.0 + (learnt[c] / NOISE_PRICE_SIGMA).powi(2) * (1.0 / NOISY_POSITION_LINEAR - 1.0));
+                for (k, ch) in self.slack_output.iter().enumerate() {
+                    if *ch == Some(c) {
+                        price[k] = f;
+                    }
+                }
+            }
+        }
+        (band, price)
     }
 
     /// Number of variables.
@@ -387,19 +432,25 @@ impl Layout {
                 v * row.keep + if row.upper { row.band } else { -row.band }
             });
             b[r] = if row.upper { bound - free } else { free - bound };
+            if row.quantity == Quantity::Output && row.slack.is_some() {
+                b[r] += d.band[row.channel];
+            }
         }
         for v in &mut b[self.rows.len()..] {
             *v = 0.0;
         }
     }
 
-    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ]` for this step.
-    pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, q: &mut [f64]) {
+    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ · price]` for this step (`price`: a factor per
+    /// slack, [`Layout::noise_terms`]).
+    pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, price: &[f64], q: &mut [f64]) {
         let g = &pred.phit_q * error;
         for j in 0..self.n_du {
             q[j] = -g[j];
         }
-        q[self.n_du..].copy_from_slice(&self.rho);
+        for ((q, rho), f) in q[self.n_du..].iter_mut().zip(&self.rho).zip(price) {
+            *q = rho * f;
+        }
     }
 
     /// Largest violation of the rows by moves `du` with zero slacks (≤ 0 when all hold).

@@ -254,6 +254,13 @@ pub struct KalmanSettings {
     /// (docs/robustness.md, "Position noise and the learning of forces"). 0 leaves the rate
     /// whatever the noise. Default [`DEFAULT_NOISE_REFERENCE`].
     pub noise_reference: [f64; 3],
+    /// Learn the position sensor noise from the filter's residuals while the vehicle hovers
+    /// (the first difference of `y − C x̂`, [`crate::mpc::NOISE_FORGETTING`]), and hold the
+    /// position box as for stated noise of that size where it exceeds the stated one: the
+    /// band and the L1 price of [`crate::mpc::NOISY_POSITION_BAND`] and
+    /// [`crate::mpc::NOISY_POSITION_LINEAR`] (docs/robustness.md, "Noise the controller is
+    /// not told of"). Default true. The filter's gains stay those of the stated noise.
+    pub estimate_noise: bool,
     /// How the next state is predicted.
     pub prediction: KalmanPrediction,
     /// Cable lengths, as factors on the controller's own, of further models the filter runs
@@ -352,6 +359,7 @@ impl Default for KalmanSettings {
             disturbance: 4e-2,
             disturbance_scale: [1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0],
             noise_reference: DEFAULT_NOISE_REFERENCE,
+            estimate_noise: true,
             prediction: KalmanPrediction::Nonlinear,
             cable_bank: CableBank::NONE,
         }

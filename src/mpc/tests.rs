@@ -376,14 +376,15 @@ fn a_cable_bank_weighs_the_model_whose_cable_the_plant_has() {
         assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{w:?}");
         assert!(w[model] > 0.9, "a {cable} m cable: weights {w:?}");
     }
-    // Its memory: three priors of 16 states and 8 forces, and three scores. A score that is
-    // not finite and >= 0 is refused, and the controller is left as it was.
+    // Its memory: three priors of 16 states and 8 forces, three scores, and the noise
+    // estimate's 9 values. A score that is not finite and >= 0 is refused, and the controller
+    // is left as it was.
     let mut c = fly(0.21);
     let st = c.state();
     let memory = st.estimator.clone().unwrap();
-    assert_eq!(memory.len(), 3 * (16 + 8) + 3);
+    assert_eq!(memory.len(), 3 * (16 + 8) + 3 + 9);
     let mut bad = st.clone();
-    *bad.estimator.as_mut().unwrap().last_mut().unwrap() = -1.0;
+    bad.estimator.as_mut().unwrap()[3 * (16 + 8) + 2] = -1.0;
     let e = c.set_state(&bad).unwrap_err();
     assert_eq!(e.field(), "estimator");
     assert_eq!(c.state(), st);
@@ -1058,4 +1059,95 @@ fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
     let (slow, slow_z) = fly(DEFAULT_NOISE_REFERENCE);
     assert!(slow < fast / 3.0, "thrust sd {slow} N against {fast} N learnt at the calm rate");
     assert!(slow_z < 0.01 && slow_z < 1.5 * fast_z, "z RMS {slow_z} m against {fast_z} m");
+}
+
+/// Hovers the default controller at the reference on the linear plant (instant rotors) for
+/// `steps` samples with white noise of `sigma` (m) on x, y and z; the controller is told
+/// `told` (m) on those channels.
+fn hover_with_noise(sigma: f64, told: f64, estimate: bool, steps: usize) -> Controller {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let mut s = tuned_instant();
+    s.kalman.estimate_noise = estimate;
+    for c in 0..3 {
+        s.kalman.noise_std[c] = told;
+    }
+    let mut c = Controller::new(s).unwrap();
+    let model = c.model().clone();
+    let u_eq = c.previous_input();
+    let mut x = State::zeros();
+    for (i, v) in [1.0, 2.0, 3.0].iter().enumerate() {
+        x[crate::model::OUTPUT_STATE_INDEX[i]] = *v;
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let noise = rand_distr::Normal::new(0.0, sigma.max(1e-300)).unwrap();
+    for _ in 0..steps {
+        let mut y = model.c * x;
+        if sigma > 0.0 {
+            for i in 0..3 {
+                y[i] += noise.sample(&mut rng);
+            }
+        }
+        let out = step(&mut c, y, None);
+        x = linear_plant(&model, &x, &out.u, &u_eq);
+    }
+    c
+}
+
+#[test]
+fn the_filter_learns_the_position_noise_it_is_not_told_of_while_hovering() {
+    // The first difference of the posterior residual, over what it reads per unit of noise
+    // for this design: within 25 % of the true σ on every axis after 30 s of hover, nothing in
+    // calm air, nothing before it has 10 samples of evidence, and no estimate when switched off.
+    for sigma in [0.002, 0.005, 0.01] {
+        let learnt = hover_with_noise(sigma, 0.0, true, 300).learnt_noise().unwrap();
+        for (axis, v) in learnt.iter().enumerate() {
+            assert!((v / sigma - 1.0).abs() < 0.25, "σ = {sigma}: axis {axis} learnt {v}");
+        }
+    }
+    assert_eq!(hover_with_noise(0.0, 0.0, true, 100).learnt_noise(), Some([0.0; 3]), "calm air reads no noise");
+    assert_eq!(hover_with_noise(0.005, 0.0, true, 5).learnt_noise(), Some([0.0; 3]), "too little evidence");
+    assert_eq!(hover_with_noise(0.005, 0.0, false, 50).learnt_noise(), None);
+}
+
+#[test]
+fn learnt_noise_holds_the_box_as_stated_noise_would_and_round_trips_through_the_state() {
+    // After a minute of hover with 5 mm of noise it was not told of, the controller holds the
+    // soft box 6σ̂ further out, as it holds it for stated noise: from the same estimator state,
+    // the x row's right-hand side is the learnt band above that of a controller without the
+    // estimate. The estimate is part of the controller's state.
+    let learnt = hover_with_noise(0.005, 0.0, true, 600);
+    let sigma = learnt.learnt_noise().unwrap()[0];
+    assert!((sigma / 0.005 - 1.0).abs() < 0.25, "learnt {sigma}");
+    let st = learnt.state();
+    let with = |estimate: bool| {
+        let mut s = tuned_instant();
+        s.kalman.estimate_noise = estimate;
+        Controller::new(s).unwrap()
+    };
+    let mut a = with(true);
+    a.set_state(&st).unwrap();
+    assert_eq!(a.learnt_noise(), learnt.learnt_noise(), "the noise estimate is part of the state");
+    let mut b = with(false);
+    let mut trimmed = st.clone();
+    let memory = trimmed.estimator.as_mut().unwrap();
+    memory.truncate(memory.len() - 9);
+    b.set_state(&trimmed).unwrap();
+    assert!(b.set_state(&st).is_err(), "a state with a noise memory does not fit a controller without one");
+    let y = setpoint();
+    let (mut original, oa) = (learnt, step(&mut a, y, None));
+    assert_eq!(step(&mut original, y, None).u, oa.u, "restored from its state it steps as the original");
+    step(&mut b, y, None);
+    let row = a.constraint_names().iter().position(|n| n == "outputs.x.upper@1").unwrap();
+    let moved = a.qp_snapshot().unwrap().b[row] - b.qp_snapshot().unwrap().b[row];
+    let expected = crate::mpc::NOISY_POSITION_BAND * a.learnt_noise().unwrap()[0];
+    assert!((moved - expected).abs() < 1e-9, "moved {moved}, expected {expected}");
+    // A noise memory out of range is refused, naming the estimator, and nothing changes.
+    let mut bad = st.clone();
+    let memory = bad.estimator.as_mut().unwrap();
+    let n = memory.len();
+    memory[n - 1] = 2.0;
+    let before = a.state();
+    assert_eq!(a.set_state(&bad).unwrap_err().field(), "estimator");
+    assert_eq!(a.state(), before);
 }

@@ -61,7 +61,9 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// in a step's diagnostics.
 /// 9: the Kalman settings carry the position noise at which each position force is learnt
 /// more slowly (`noise_reference`).
-const FORMAT: u32 = 9;
+/// 10: the Kalman settings say whether the position noise is learnt (`estimate_noise`); the
+/// estimator memory then ends with the estimate's 9 values.
+const FORMAT: u32 = 10;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1636,7 +1638,7 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_9() {
+    fn the_record_layout_is_format_10() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
@@ -1644,15 +1646,16 @@ mod tests {
         pinned.settings.kalman.cable_bank = crate::mpc::CableBank::new(&[0.6, 1.5]).unwrap();
         pinned.settings.torque_adaptation = Some(crate::mpc::TorqueAdaptation { prior: 0.03, forgetting: 0.99 });
         pinned.settings.kalman.noise_reference = [0.0, 0.0, 1.6e-4];
+        pinned.settings.kalman.estimate_noise = true;
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 9, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 10, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1750, "a8b89aea29fc58c9032211f049655b89546216da582643a0b596101976f51da8"),
+            (1751, "d289bb3468e308f8dc6a110c45ebe87b9a7521c37cc9d1f936c59a524fcd9d28"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

@@ -180,7 +180,9 @@ fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
     // Rotors lagging 50 ms that the controller is not told of: the default, which assumes
     // 10 ms, completes with the swing within the grid's 1.5× the bounds (1.26× measured); the
     // same controller on instant rotors (no assumed lag) swings 13× past them, and loses the
-    // vehicle without the filter's cable bank.
+    // vehicle without the filter's cable bank. (Both controls without the noise estimate: the
+    // oscillation of a loop near its margin reads as position noise, which softens the box,
+    // and the instant-rotor control then swings 2.4×.)
     let mut mission = Mission::paper();
     mission.actuator_lag = [0.05; 4];
     let r = fly(Settings::tuned(), &mission);
@@ -189,6 +191,7 @@ fn the_default_assumes_enough_lag_to_fly_50_ms_rotors_it_was_not_told_of() {
     assert!(worst <= 1.5, "with the assumed lag: {worst:.3}× the bounds");
     let mut instant = Settings::tuned();
     instant.actuator_lag = [0.0; 4];
+    instant.kalman.estimate_noise = false;
     let r = fly(instant.clone(), &mission);
     let worst = swing_ratio(&r);
     assert!(worst > 3.0, "on instant rotors: {:?}, {worst:.3}× the bounds", r.termination);
@@ -260,7 +263,9 @@ fn a_vehicle_whose_inertia_is_not_the_model_s_flies_once_its_torques_are_adapted
     // Told nothing of the vehicle, the controller learns from the measured attitude how much
     // more (or less) strongly it answers a torque, and divides its torques by that. Without
     // that, both of these were lost: the nearly dead-beat attitude loop's gain margin is about
-    // 1.8, less with rotor lag (docs/robustness.md, "The vehicle's inertia, learnt").
+    // 1.8, less with rotor lag (docs/robustness.md, "The vehicle's inertia, learnt"). The
+    // control flies without the noise estimate too: the attitude loop's oscillation reads as
+    // position noise, and the box it then softens lets the 0.8× / 2× vehicle fly unadapted.
     for (mass, inertia, lag, within) in [(1.2, 0.6, 0.02, 1.4), (0.8, 2.0, 0.0, 1.3)] {
         let mut mission = Mission::paper();
         let p = &mut mission.plant;
@@ -269,6 +274,7 @@ fn a_vehicle_whose_inertia_is_not_the_model_s_flies_once_its_torques_are_adapted
         mission.actuator_lag = [lag; 4];
         let mut plain = Settings::tuned();
         plain.torque_adaptation = None;
+        plain.kalman.estimate_noise = false;
         let lost = fly(plain, &mission);
         assert!(!lost.termination.is_completed(), "{mass}× mass, {inertia}× inertia: flew without the adaptation");
         let r = fly(Settings::tuned(), &mission);

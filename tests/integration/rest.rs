@@ -820,6 +820,7 @@ async fn a_session_takes_the_robustness_settings_a_mission_takes() {
     assert_eq!(c["kalman"]["disturbance_states"], true, "offset-free by default, as in missions");
     assert_eq!(c["kalman"]["prediction"], "nonlinear");
     assert_eq!(c["kalman"]["noise_reference"], json!([0.0, 0.0, 0.00016]), "the vertical force is learnt slowly under noise");
+    assert_eq!(c["kalman"]["estimate_noise"], true, "noise it is not told of is learnt");
     assert_eq!(c["actuator_lag"], json!([0.02, 0.02, 0.02, 0.02]));
     assert_eq!(c["penalty"]["scale"][0], 1e-4);
     let id = r.body["id"].as_str().unwrap().to_string();

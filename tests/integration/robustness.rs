@@ -160,3 +160,42 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
         assert!(within(g) >= at_least, "{g}: {} of {n} within 1.5× the bounds", within(g));
     }
 }
+
+#[test]
+fn noise_the_controller_is_not_told_of_is_learnt_and_the_box_held_for_it() {
+    // The paper mission under 5 mm / 2 mrad of sensor noise, the controller told none (a
+    // session's default). Learnt from the residuals while hovering, the noise moves the box as
+    // stated noise would: the per-axis position RMS after 5 s falls from about 2.4 cm to 0.7 cm
+    // (median of 6 seeds; 0.64 cm told) and the thrust jitters half as much (docs/robustness.md,
+    // "Noise the controller is not told of"). In calm air it reads nothing: the flight is the
+    // same to the last bit.
+    use payload_mpc::service::{run_mission, MissionSpec, SUITE_NOISE};
+    let fly = |estimate: bool, noisy: bool, seed: u64| {
+        let mut spec = MissionSpec::paper();
+        if noisy {
+            spec.mission.noise.output_std = SUITE_NOISE;
+        }
+        spec.mission.seed = seed;
+        spec.controller.kalman.estimate_noise = estimate;
+        assert_eq!(spec.controller.kalman.noise_std, [0.0; 8], "told nothing");
+        run_mission(&spec).expect("flies")
+    };
+    let measure = |r: &payload_mpc::sim::MissionResult| {
+        let tr = &r.trajectory;
+        let after: Vec<usize> = (0..tr.t.len()).filter(|&i| tr.t[i] >= 5.0).collect();
+        let rms = |c: usize, goal: f64| {
+            (after.iter().map(|&i| (tr.outputs[i][c] - goal).powi(2)).sum::<f64>() / after.len() as f64).sqrt()
+        };
+        let worst = [1.0, 2.0, 3.0].iter().enumerate().map(|(c, g)| rms(c, *g)).fold(0.0, f64::max);
+        let mean = after.iter().map(|&i| tr.inputs[i][0]).sum::<f64>() / after.len() as f64;
+        let thrust = (after.iter().map(|&i| (tr.inputs[i][0] - mean).powi(2)).sum::<f64>() / after.len() as f64).sqrt();
+        (worst, thrust)
+    };
+    for seed in 0..3 {
+        let (learnt, learnt_thrust) = measure(&fly(true, true, seed));
+        let (plain, plain_thrust) = measure(&fly(false, true, seed));
+        assert!(learnt < 0.015 && learnt < 0.6 * plain, "seed {seed}: position RMS {learnt} m learnt, {plain} m not");
+        assert!(learnt_thrust < 0.7 * plain_thrust, "seed {seed}: thrust sd {learnt_thrust} N learnt, {plain_thrust} N not");
+    }
+    assert_eq!(fly(true, false, 0).trajectory, fly(false, false, 0).trajectory, "calm air: the same flight");
+}

@@ -296,6 +296,10 @@ pub struct KalmanSettings {
     /// Default `[0, 0, 0.00016]`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub noise_reference: Option<[f64; 3]>,
+    /// Learn the position sensor noise from the filter's residuals while hovering and hold
+    /// the position box for it where it exceeds `noise_std`. Default true.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimate_noise: Option<bool>,
     /// How the filter predicts. Default [`KalmanPrediction::Nonlinear`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub prediction: Option<KalmanPrediction>,
