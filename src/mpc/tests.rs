@@ -1024,32 +1024,18 @@ fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
     // answers it (about 0.8 N of standard deviation on the nonlinear plant,
     // docs/robustness.md, "Position noise and the learning of forces"); slowed by the default
     // reference, the thrust is several times quieter. The position is held as well.
-    use rand::SeedableRng;
-    use rand_distr::Distribution;
     let fly = |reference: [f64; 3]| -> (f64, f64) {
         let mut s = tuned_instant();
         s.kalman.noise_std[2] = 0.005;
         s.kalman.noise_reference = reference;
         let mut c = Controller::new(s).unwrap();
-        let model = c.model().clone();
-        let u_eq = c.previous_input();
-        let mut x = State::zeros();
-        for (i, v) in [1.0, 2.0, 3.0].iter().enumerate() {
-            x[crate::model::OUTPUT_STATE_INDEX[i]] = *v;
-        }
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let noise = rand_distr::Normal::new(0.0, 0.005).unwrap();
         let (mut thrust, mut z) = (Vec::new(), Vec::new());
-        for k in 0..300 {
-            let mut y = model.c * x;
-            y[2] += noise.sample(&mut rng);
-            let out = step(&mut c, y, None);
-            x = linear_plant(&model, &x, &out.u, &u_eq);
+        hover_noisy(&mut c, [0.0, 0.0, 0.005], 300, 7, |k, out, y| {
             if k >= 100 {
                 thrust.push(out.u[0]);
-                z.push((model.c * x)[2] - 3.0);
+                z.push(y[2] - 3.0);
             }
-        }
+        });
         let mean = thrust.iter().sum::<f64>() / thrust.len() as f64;
         let sd = (thrust.iter().map(|u| (u - mean).powi(2)).sum::<f64>() / thrust.len() as f64).sqrt();
         let z_rms = (z.iter().map(|e| e * e).sum::<f64>() / z.len() as f64).sqrt();
@@ -1061,36 +1047,42 @@ fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
     assert!(slow_z < 0.01 && slow_z < 1.5 * fast_z, "z RMS {slow_z} m against {fast_z} m");
 }
 
-/// Hovers the default controller at the reference on the linear plant (instant rotors) for
-/// `steps` samples with white noise of `sigma` (m) on x, y and z; the controller is told
-/// `told` (m) on those channels.
-fn hover_with_noise(sigma: f64, told: f64, estimate: bool, steps: usize) -> Controller {
+/// Hovers `c` at the reference (1, 2, 3) on the linear plant for `steps` samples, with white
+/// noise of `sigma` (m) on the measured x, y and z (seeded by `seed`); `each(k, output, y)`
+/// sees every step's output and the true outputs after it.
+fn hover_noisy(c: &mut Controller, sigma: [f64; 3], steps: usize, seed: u64, mut each: impl FnMut(usize, &ControlOutput, &Output)) {
     use rand::SeedableRng;
     use rand_distr::Distribution;
-    let mut s = tuned_instant();
-    s.kalman.estimate_noise = estimate;
-    for c in 0..3 {
-        s.kalman.noise_std[c] = told;
-    }
-    let mut c = Controller::new(s).unwrap();
     let model = c.model().clone();
     let u_eq = c.previous_input();
     let mut x = State::zeros();
     for (i, v) in [1.0, 2.0, 3.0].iter().enumerate() {
         x[crate::model::OUTPUT_STATE_INDEX[i]] = *v;
     }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-    let noise = rand_distr::Normal::new(0.0, sigma.max(1e-300)).unwrap();
-    for _ in 0..steps {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let unit = rand_distr::StandardNormal;
+    for k in 0..steps {
         let mut y = model.c * x;
-        if sigma > 0.0 {
-            for i in 0..3 {
-                y[i] += noise.sample(&mut rng);
-            }
+        for i in 0..3 {
+            let e: f64 = unit.sample(&mut rng);
+            y[i] += sigma[i] * e;
         }
-        let out = step(&mut c, y, None);
+        let out = step(c, y, None);
         x = linear_plant(&model, &x, &out.u, &u_eq);
+        each(k, &out, &(model.c * x));
     }
+}
+
+/// The default controller on instant rotors, told `told` (m) of noise on x, y and z, with the
+/// noise estimate on or off, after hovering `steps` samples with `sigma` (m) of noise on them.
+fn hover_with_noise(sigma: f64, told: f64, estimate: bool, steps: usize) -> Controller {
+    let mut s = tuned_instant();
+    s.kalman.estimate_noise = estimate;
+    for c in 0..3 {
+        s.kalman.noise_std[c] = told;
+    }
+    let mut c = Controller::new(s).unwrap();
+    hover_noisy(&mut c, [sigma; 3], steps, 11, |_, _, _| {});
     c
 }
 
