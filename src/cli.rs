@@ -101,6 +101,10 @@ pub struct SuiteArgs {
     /// 100 ms) the paper scenario survives.
     #[arg(long)]
     pub lag_margin: bool,
+    /// Do not tell the controller the cases' sensor noise (a controller object's own
+    /// `noise_std` still applies): how a session whose client states no noise flies the grid.
+    #[arg(long)]
+    pub untold_noise: bool,
     /// `table` (default) or `json`.
     #[arg(long, value_enum, default_value_t = SuiteFormat::Table)]
     pub format: SuiteFormat,
@@ -313,7 +317,7 @@ fn run(cli: &Cli) -> Result<(), Failure> {
 
 fn suite(args: &SuiteArgs) -> Result<(), Failure> {
     use payload_mpc::mpc::EstimatorKind;
-    use payload_mpc::service::{lag_margin, robustness_cases, run_suite, Grid};
+    use payload_mpc::service::{lag_margin, robustness_cases, run_suite_told, Grid};
 
     // The controller object, each estimator set in it and the whole read as a mission's
     // controller is: the preset's links (the assumed lag goes with the Kalman filter) apply.
@@ -371,7 +375,7 @@ fn suite(args: &SuiteArgs) -> Result<(), Failure> {
                 eprint!("\r{name}: {done}/{total} missions");
             }
         };
-        let results = run_suite(&cases, &settings, Some(&report));
+        let results = run_suite_told(&cases, &settings, !args.untold_noise, Some(&report));
         if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
             eprintln!();
         }

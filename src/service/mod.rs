@@ -15,7 +15,7 @@ pub use jobs::{Activity, Keep, SweepJobs, SweepStatus, WorkLimits, DEFAULT_MAX_R
 pub use mission::{run_compare, run_mission, run_sweep, run_sweep_kept, sweep_designs, MissionSpec, COMPARED, SWEEP_DESIGN_BUDGET};
 pub use store::{Durability, Quarantined, Store, StoreError, StoreOptions, CHECKPOINT_INTERVAL};
 pub use suite::{
-    lag_margin, robustness_cases, run_suite, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
+    lag_margin, robustness_cases, run_suite, run_suite_told, Case, CaseResult, Check, CheckResult, Grid, SUITE_NOISE, SWING_BOUNDS,
 };
 pub use session::{
     Clock, Limits, NewSession, SessionConfig, SessionInfo, Sessions, StepBoundValues, StepBounds, StepInput, StepReference,

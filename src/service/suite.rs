@@ -572,11 +572,11 @@ pub fn robustness_cases(grid: Grid) -> Vec<Case> {
 }
 
 /// The controller a case is flown with: `controller`, told the case's sensor noise when it
-/// states none itself (what the mission document does too), with its model at `controller`'s
-/// parameters (nominal: the plant's mismatch is the point).
-fn controller_for(case: &Case, controller: &Settings) -> Settings {
+/// states none itself and `tell_noise` (what the mission document does too), with its model at
+/// `controller`'s parameters (nominal: the plant's mismatch is the point).
+fn controller_for(case: &Case, controller: &Settings, tell_noise: bool) -> Settings {
     let mut s = controller.clone();
-    if s.kalman.noise_std.iter().all(|v| *v == 0.0) {
+    if tell_noise && s.kalman.noise_std.iter().all(|v| *v == 0.0) {
         s.kalman.noise_std = case.spec.mission.noise.output_std;
     }
     if case.model_lag {
@@ -585,11 +585,22 @@ fn controller_for(case: &Case, controller: &Settings) -> Settings {
     s
 }
 
-/// Flies every case with `controller` (in parallel) and grades it. `progress(done, total)` is
-/// called as cases finish.
+/// Flies every case with `controller` (in parallel) and grades it, the controller told each
+/// case's sensor noise when it states none. `progress(done, total)` is called as cases finish.
 pub fn run_suite(
     cases: &[Case],
     controller: &Settings,
+    progress: Option<&(dyn Fn(usize, usize) + Sync)>,
+) -> Vec<CaseResult> {
+    run_suite_told(cases, controller, true, progress)
+}
+
+/// [`run_suite`], with `tell_noise` false flying every case with the controller's own
+/// `noise_std` (zeros: told nothing, as a session whose client states no noise).
+pub fn run_suite_told(
+    cases: &[Case],
+    controller: &Settings,
+    tell_noise: bool,
     progress: Option<&(dyn Fn(usize, usize) + Sync)>,
 ) -> Vec<CaseResult> {
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -597,7 +608,7 @@ pub fn run_suite(
         .par_iter()
         .map(|case| {
             let mut spec = case.spec.clone();
-            spec.controller = controller_for(case, controller);
+            spec.controller = controller_for(case, controller, tell_noise);
             spec.mission.metrics.q = spec.controller.q;
             spec.mission.metrics.r = spec.controller.r;
             let graded = match run_mission(&spec) {
