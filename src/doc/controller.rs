@@ -218,8 +218,9 @@ pub struct KalmanDoc {
     /// learnt at a thousandth of the rate, the horizontal ones at the full rate).
     pub noise_reference: Option<Vec<f64>>,
     /// Learn the position sensor noise from the filter's residuals while hovering, and hold
-    /// the position box as for stated noise of that size where it exceeds `noise_std`
-    /// (docs/robustness.md, "Noise the controller is not told of"). Default true.
+    /// the position box and pick the filter's z gain as for stated noise of that size where it
+    /// exceeds `noise_std` (docs/robustness.md, "Noise the controller is not told of").
+    /// Default true.
     pub estimate_noise: Option<bool>,
     /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
     #[serde(default, with = "named")]

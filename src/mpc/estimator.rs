@@ -108,7 +108,7 @@ pub struct Kalman {
     scores: Vec<f64>,
     /// With the noise estimate ([`KalmanSettings::estimate_noise`]): what its statistic reads
     /// per unit of sensor noise on each position coordinate ([`noise_readings`]).
-    noise_reading: Option<[f64; 3]>,
+    noise_reading: Option<NoiseReading>,
     /// The noise estimate's memory; `None` before the first measurement.
     noise_memory: Option<NoiseMemory>,
 }
@@ -118,6 +118,11 @@ pub struct Kalman {
 /// later (a payload picked up, a cable that stretches) takes over within a few samples of
 /// evidence.
 pub const BANK_FLOOR: f64 = 10.0;
+
+/// The z noise levels (m) the noise estimate's designs are told ([`KalmanGains::z_column`]):
+/// its gain follows the learnt z noise between them, so that learnt noise slows the vertical
+/// force as stated noise does ([`KalmanSettings::noise_reference`]).
+pub const Z_NOISE_LADDER: [f64; 6] = [1.5e-3, 3e-3, 5e-3, 8e-3, 1.3e-2, 2e-2];
 
 /// Forgetting per sample of the position noise's running estimate
 /// ([`KalmanSettings::estimate_noise`]): about the last 10 s at the paper's sample time.
@@ -148,6 +153,62 @@ struct NoiseMemory {
     weight: [f64; 3],
 }
 
+/// What the noise statistic reads per unit of sensor noise, per position coordinate
+/// ([`noise_readings`]): for the design's own gain, and on z for each gain of its ladder
+/// ([`KalmanGains::z_column`]), since the z gain follows the learnt noise and the reading
+/// follows the gain.
+#[derive(Debug, Clone)]
+struct NoiseReading {
+    base: [f64; 3],
+    told_z: f64,
+    /// `(level, reading on z)` per ladder design, in order.
+    z: Vec<(f64, f64)>,
+}
+
+impl NoiseReading {
+    fn new(g: &KalmanGains) -> Self {
+        let base = noise_readings(&g.a, &g.c, &g.l);
+        let z = g
+            .z_ladder
+            .iter()
+            .map(|(level, column)| {
+                let mut l = g.l.clone();
+                l.set_column(2, column);
+                (*level, noise_readings(&g.a, &g.c, &l)[2])
+            })
+            .collect();
+        Self { base, told_z: g.told_z, z }
+    }
+
+    /// The reading on z with the gain for learnt z noise `sigma`, interpolated as the gain is.
+    fn z_at(&self, sigma: f64) -> f64 {
+        if sigma <= self.told_z {
+            return self.base[2];
+        }
+        let mut below = (self.told_z, self.base[2]);
+        for &(level, r) in &self.z {
+            if sigma <= level {
+                let t = (sigma - below.0) / (level - below.0);
+                return below.1 * (1.0 - t) + r * t;
+            }
+            below = (level, r);
+        }
+        below.1
+    }
+
+    /// The σ a memory reads: on z the fixed point of σ = statistic / reading(σ) (a few
+    /// iterations from the design's own reading; the reading moves slowly with σ).
+    fn sigma(&self, m: &NoiseMemory) -> [f64; 3] {
+        let mut reading = self.base;
+        let mut sigma = m.sigma(&reading);
+        for _ in 0..6 {
+            reading[2] = self.z_at(sigma[2]);
+            sigma = m.sigma(&reading);
+        }
+        sigma
+    }
+}
+
 /// A step's update of the noise estimate: the memory after it and the σ it reads.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct NoiseUpdate {
@@ -157,9 +218,8 @@ struct NoiseUpdate {
 
 impl NoiseMemory {
     /// After the posterior `post` for `y` (`prev`: the memory before, `None` at the first
-    /// measurement), with `reading[c]` the standard deviation the statistic has per unit of
-    /// sensor noise on coordinate c ([`noise_readings`]).
-    fn update(prev: Option<&Self>, post: &DVector<f64>, y: &Output, c_mat: &DMatrix<f64>, reading: &[f64; 3]) -> NoiseUpdate {
+    /// measurement).
+    fn update(prev: Option<&Self>, post: &DVector<f64>, y: &Output, c_mat: &DMatrix<f64>) -> Self {
         let fitted = c_mat * post;
         let mut memory = NoiseMemory { last: [0.0; 3], sum: [0.0; 3], weight: [0.0; 3] };
         for c in 0..3 {
@@ -175,7 +235,7 @@ impl NoiseMemory {
             memory.sum[c] = sum;
             memory.weight[c] = weight;
         }
-        NoiseUpdate { memory, sigma: memory.sigma(reading) }
+        memory
     }
 
     /// The σ per position coordinate this memory reads: the statistic's running RMS over
@@ -202,12 +262,12 @@ impl NoiseMemory {
 /// `e⁺ = A (I − L C) e − A L v` driven by unit noise on x, y and z, their stationary
 /// covariance by doubling, and the residual `r = (I − C L)(C e + v)`'s variance and lag-one
 /// covariance from it. The nonlinear prediction is the linear one near hover.
-fn noise_readings(g: &KalmanGains) -> [f64; 3] {
-    let n = g.a.nrows();
+fn noise_readings(a: &DMatrix<f64>, c_mat: &DMatrix<f64>, l: &DMatrix<f64>) -> [f64; 3] {
+    let n = a.nrows();
     let eye_n = DMatrix::<f64>::identity(n, n);
     let eye_y = DMatrix::<f64>::identity(NY, NY);
-    let f = &g.a * (&eye_n - &g.l * &g.c);
-    let gv = -(&g.a * &g.l);
+    let f = a * (&eye_n - l * c_mat);
+    let gv = -(a * l);
     let mut v = DMatrix::<f64>::zeros(NY, NY);
     for c in 0..3 {
         v[(c, c)] = 1.0;
@@ -224,8 +284,8 @@ fn noise_readings(g: &KalmanGains) -> [f64; 3] {
             break;
         }
     }
-    let d = &eye_y - &g.c * &g.l;
-    let h = &d * &g.c;
+    let d = &eye_y - c_mat * l;
+    let h = &d * c_mat;
     let var_r = &h * &sigma * h.transpose() + &d * &v * d.transpose();
     let cov1 = &h * &f * &sigma * h.transpose() + &h * &gv * &v * d.transpose();
     std::array::from_fn(|c| {
@@ -241,6 +301,11 @@ struct KalmanGains {
     b: DMatrix<f64>,
     c: DMatrix<f64>,
     l: DMatrix<f64>,
+    /// With the noise estimate: the z column of the gain of the same design told each level
+    /// of [`Z_NOISE_LADDER`] above the stated z noise, in order (empty otherwise).
+    z_ladder: Vec<(f64, DVector<f64>)>,
+    /// The stated z noise (m): where the ladder starts from the design's own column.
+    told_z: f64,
     /// Inverse measurement variances, which weigh the innovations of a bank's scores.
     rn_inv: DVector<f64>,
     nd: usize,
@@ -285,7 +350,7 @@ impl Kalman {
             .map(|m| KalmanGains::new(m.model, m.bd, s, &m.params, ts, lag))
             .collect::<Result<Vec<_>, _>>()?;
         let nd = models.first().and_then(|m| m.bd).map_or(0, |b| b.ncols());
-        let noise_reading = (s.estimate_noise && nd == NY).then(|| noise_readings(&gains[0]));
+        let noise_reading = (s.estimate_noise && nd == NY).then(|| NoiseReading::new(&gains[0]));
         Ok(Self {
             scores: vec![0.0; gains.len()],
             gains: gains.into(),
@@ -319,20 +384,33 @@ impl KalmanGains {
         let mut c = DMatrix::zeros(NY, n);
         c.view_mut((0, 0), (NY, NX)).copy_from(&model.c);
         let bd16 = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
-        let mut qn = DMatrix::zeros(n, n);
-        qn.view_mut((0, 0), (NX, NX)).copy_from(&(&bd16 * bd16.transpose() * s.process));
-        for i in 0..NX {
-            qn[(i, i)] += s.identity;
-        }
-        for i in NX..n {
-            // One disturbance per coordinate (Bd's columns follow the outputs' order).
-            qn[(i, i)] = if nd == NY { s.disturbance_variance(i - NX) } else { s.disturbance };
-        }
+        let gain = |s: &KalmanSettings| {
+            let mut qn = DMatrix::zeros(n, n);
+            qn.view_mut((0, 0), (NX, NX)).copy_from(&(&bd16 * bd16.transpose() * s.process));
+            for i in 0..NX {
+                qn[(i, i)] += s.identity;
+            }
+            for i in NX..n {
+                // One disturbance per coordinate (Bd's columns follow the outputs' order).
+                qn[(i, i)] = if nd == NY { s.disturbance_variance(i - NX) } else { s.disturbance };
+            }
+            let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
+            kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
+                MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
+            })
+        };
         let rn_inv = DVector::from_iterator(NY, s.measurement_variances().map(|v| 1.0 / v));
-        let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
-        let l = kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
-            MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
-        })?;
+        let l = gain(s)?;
+        // The z column of the designs for learnt z noise above the stated (the gains follow the
+        // learnt noise as they follow the stated one: above all, the vertical force slows).
+        let mut z_ladder = Vec::new();
+        if s.estimate_noise && nd == NY {
+            for &level in Z_NOISE_LADDER.iter().filter(|&&v| v > s.noise_std[2]) {
+                let mut t = *s;
+                t.noise_std[2] = level;
+                z_ladder.push((level, gain(&t)?.column(2).into_owned()));
+            }
+        }
         let nonlinear = (s.prediction == KalmanPrediction::Nonlinear).then(|| {
             let substeps = (ts / MAX_SUBSTEP).ceil().max(1.0) as usize;
             NonlinearPredictor {
@@ -343,7 +421,7 @@ impl KalmanGains {
                 lag: *lag,
             }
         });
-        Ok(Self { a, b, c, l, rn_inv, nd, nonlinear })
+        Ok(Self { a, b, c, l, z_ladder, told_z: s.noise_std[2], rn_inv, nd, nonlinear })
     }
 
     /// The prior of the next step from this step's posterior and applied input (deviation),
@@ -393,8 +471,10 @@ impl KalmanGains {
     }
 
     /// The posterior from a prior (`None`: the first measurement, with zero velocities and
-    /// disturbances), and the innovation's energy weighed by the measurement variances.
-    fn correct(&self, prior: Option<&DVector<f64>>, y: &Output) -> (DVector<f64>, f64) {
+    /// disturbances), and the innovation's energy weighed by the measurement variances; with
+    /// z noise learnt above the stated (`learnt_z`, m), the z innovation goes in through the
+    /// gain of a design told that noise ([`KalmanGains::z_column`]).
+    fn correct(&self, prior: Option<&DVector<f64>>, y: &Output, learnt_z: f64) -> (DVector<f64>, f64) {
         let prior = prior.cloned().unwrap_or_else(|| {
             let mut v = DVector::zeros(NX + self.nd);
             v.rows_mut(0, NX).copy_from(&state_from_outputs(y));
@@ -402,7 +482,30 @@ impl KalmanGains {
         });
         let innovation = DVector::from_iterator(NY, y.iter().copied()) - &self.c * &prior;
         let energy = innovation.iter().zip(self.rn_inv.iter()).map(|(e, w)| e * e * w).sum();
-        (prior + &self.l * innovation, energy)
+        let mut post = prior + &self.l * &innovation;
+        if let Some(column) = self.z_column(learnt_z) {
+            post += (column - self.l.column(2)) * innovation[2];
+        }
+        (post, energy)
+    }
+
+    /// The z column of the gain for z noise `sigma` (m) learnt above the stated: linear in σ
+    /// between the ladder's designs (from the design's own column at the stated noise), the
+    /// last one's beyond it; `None` at or below the stated noise, or without a ladder.
+    fn z_column(&self, sigma: f64) -> Option<DVector<f64>> {
+        let last = self.z_ladder.last()?;
+        if sigma <= self.told_z {
+            return None;
+        }
+        let mut below = (self.told_z, self.l.column(2).into_owned());
+        for (level, column) in &self.z_ladder {
+            if sigma <= *level {
+                let t = (sigma - below.0) / (level - below.0);
+                return Some(&below.1 * (1.0 - t) + column * t);
+            }
+            below = (*level, column.clone());
+        }
+        Some(last.1.clone())
     }
 }
 
@@ -438,13 +541,15 @@ impl Kalman {
     /// every model explains) leave the weights where they were.
     fn correct(&self, y: &Output) -> (DVector<f64>, Option<BankUpdate>) {
         let prior = |k: usize| self.prior.as_ref().map(|p| &p[k]);
+        // The z noise learnt up to the last committed step picks this step's z gain.
+        let learnt_z = self.noise_reading.as_ref().zip(self.noise_memory.as_ref()).map_or(0.0, |(r, m)| r.sigma(m)[2]);
         if self.gains.len() == 1 {
-            return (self.gains[0].correct(prior(0), y).0, None);
+            return (self.gains[0].correct(prior(0), y, learnt_z).0, None);
         }
         let mut posts = Vec::with_capacity(self.gains.len());
         let mut log_likelihood = Vec::with_capacity(self.gains.len());
         for (k, g) in self.gains.iter().enumerate() {
-            let (post, energy) = g.correct(prior(k), y);
+            let (post, energy) = g.correct(prior(k), y, learnt_z);
             posts.push(post);
             log_likelihood.push(-self.scores[k] - 0.5 * energy);
         }
@@ -500,7 +605,10 @@ impl Estimator {
             },
             Self::Kalman(k) => {
                 let (post, bank) = k.correct(y);
-                let noise = k.noise_reading.map(|r| NoiseMemory::update(k.noise_memory.as_ref(), &post, y, &k.gains[0].c, &r));
+                let noise = k.noise_reading.as_ref().map(|r| {
+                    let memory = NoiseMemory::update(k.noise_memory.as_ref(), &post, y, &k.gains[0].c);
+                    NoiseUpdate { memory, sigma: r.sigma(&memory) }
+                });
                 let x = State::from_iterator(post.rows(0, NX).iter().copied());
                 let d_force = (k.nd > 0).then(|| post.rows(NX, k.nd).into_owned());
                 Estimate { x, d_out: Output::zeros(), d_force, bank, noise }
@@ -551,7 +659,7 @@ impl Estimator {
     /// `None` without it.
     pub fn learnt_noise(&self) -> Option<[f64; 3]> {
         match self {
-            Self::Kalman(k) => k.noise_reading.map(|r| k.noise_memory.map_or([0.0; 3], |m| m.sigma(&r))),
+            Self::Kalman(k) => k.noise_reading.as_ref().map(|r| k.noise_memory.as_ref().map_or([0.0; 3], |m| r.sigma(m))),
             _ => None,
         }
     }

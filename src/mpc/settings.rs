@@ -258,8 +258,9 @@ pub struct KalmanSettings {
     /// (the first difference of `y − C x̂`, [`crate::mpc::NOISE_FORGETTING`]), and hold the
     /// position box as for stated noise of that size where it exceeds the stated one: the
     /// band and the L1 price of [`crate::mpc::NOISY_POSITION_BAND`] and
-    /// [`crate::mpc::NOISY_POSITION_LINEAR`] (docs/robustness.md, "Noise the controller is
-    /// not told of"). Default true. The filter's gains stay those of the stated noise.
+    /// [`crate::mpc::NOISY_POSITION_LINEAR`], and the filter's z gain that of the design told
+    /// that z noise ([`crate::mpc::Z_NOISE_LADDER`]; docs/robustness.md, "Noise the controller
+    /// is not told of"). Default true.
     pub estimate_noise: bool,
     /// How the next state is predicted.
     pub prediction: KalmanPrediction,

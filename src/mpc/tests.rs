@@ -1023,11 +1023,14 @@ fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
     // filter: learnt at the calm rate, the vertical force follows the noise and the thrust
     // answers it (about 0.8 N of standard deviation on the nonlinear plant,
     // docs/robustness.md, "Position noise and the learning of forces"); slowed by the default
-    // reference, the thrust is several times quieter. The position is held as well.
-    let fly = |reference: [f64; 3]| -> (f64, f64) {
+    // reference, the thrust is several times quieter. The position is held as well. Told
+    // nothing, the noise learnt from the residuals picks a gain of the design told that much
+    // (`Z_NOISE_LADDER`) once it has its evidence, and the thrust quietens as much.
+    let fly_told = |told: f64, reference: [f64; 3], estimate: bool| -> (f64, f64) {
         let mut s = tuned_instant();
-        s.kalman.noise_std[2] = 0.005;
+        s.kalman.noise_std[2] = told;
         s.kalman.noise_reference = reference;
+        s.kalman.estimate_noise = estimate;
         let mut c = Controller::new(s).unwrap();
         let (mut thrust, mut z) = (Vec::new(), Vec::new());
         hover_noisy(&mut c, [0.0, 0.0, 0.005], 300, 7, |k, out, y| {
@@ -1041,10 +1044,15 @@ fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
         let z_rms = (z.iter().map(|e| e * e).sum::<f64>() / z.len() as f64).sqrt();
         (sd, z_rms)
     };
+    let fly = |reference: [f64; 3]| fly_told(0.005, reference, true);
     let (fast, fast_z) = fly([0.0; 3]);
     let (slow, slow_z) = fly(DEFAULT_NOISE_REFERENCE);
     assert!(slow < fast / 3.0, "thrust sd {slow} N against {fast} N learnt at the calm rate");
     assert!(slow_z < 0.01 && slow_z < 1.5 * fast_z, "z RMS {slow_z} m against {fast_z} m");
+    let (untold, untold_z) = fly_told(0.0, DEFAULT_NOISE_REFERENCE, false);
+    let (learnt, learnt_z) = fly_told(0.0, DEFAULT_NOISE_REFERENCE, true);
+    assert!(learnt < untold / 3.0 && learnt < 1.5 * slow, "thrust sd {learnt} N learnt, {untold} N untold, {slow} N told");
+    assert!(learnt_z < 0.01 && learnt_z < 1.5 * untold_z, "z RMS {learnt_z} m learnt, {untold_z} m untold");
 }
 
 /// Hovers `c` at the reference (1, 2, 3) on the linear plant for `steps` samples, with white

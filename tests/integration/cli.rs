@@ -254,6 +254,19 @@ fn suite_robustness_prints_a_table_and_json_and_strict_fails_on_a_failed_case() 
     assert!(table.contains("## estimator kalman:") && table.contains("of 435 cases pass"), "{table}");
     assert!(table.contains("| group | missions | lost | swing ≤ 1.1× | swing ≤ 1.5× |"), "{table}");
     assert!(table.contains("| wide-mismatch | 90 | 0 |"), "{table}");
+    // Told no noise, the default learns it and the noise cases still pass; without the
+    // estimate they fail their position and thrust checks.
+    let untold = |controller: Option<&str>| {
+        let mut args = vec!["suite", "robustness", "--quick", "--estimator", "kalman", "--untold-noise"];
+        if controller.is_some() {
+            args.extend(["--controller", "-"]);
+        }
+        stdout(&payload_mpc(&args, controller))
+    };
+    let table = untold(None);
+    assert!(table.contains("| noise/seed0 | pass |") && table.contains("thrust_sd"), "{table}");
+    let table = untold(Some(r#"{"controller": {"kalman": {"estimate_noise": false}}}"#));
+    assert!(table.contains("| noise/seed0 | FAIL |") && table.contains("**FAIL** thrust_sd"), "{table}");
     let out = payload_mpc(&["suite", "robustness", "--wide", "--quick"], None);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--quick"));

@@ -164,11 +164,12 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
 #[test]
 fn noise_the_controller_is_not_told_of_is_learnt_and_the_box_held_for_it() {
     // The paper mission under 5 mm / 2 mrad of sensor noise, the controller told none (a
-    // session's default). Learnt from the residuals while hovering, the noise moves the box as
-    // stated noise would: the per-axis position RMS after 5 s falls from about 2.4 cm to 0.7 cm
-    // (median of 6 seeds; 0.64 cm told) and the thrust jitters half as much (docs/robustness.md,
-    // "Noise the controller is not told of"). In calm air it reads nothing: the flight is the
-    // same to the last bit.
+    // session's default). Learnt from the residuals while hovering, the noise moves the box and
+    // picks the filter's z gain as stated noise would: the per-axis position RMS after 5 s falls
+    // from about 2.4 cm to 0.7 cm (median of 6 seeds; 0.64 cm told) and the thrust deviation
+    // from 1.77 N to 0.18 N (0.17 N told; docs/robustness.md, "Noise the controller is not told
+    // of"). In calm air it reads nothing: the flight is the same to the last bit. The named
+    // grid's noise cases, flown told nothing, pass every check.
     use payload_mpc::service::{run_mission, MissionSpec, SUITE_NOISE};
     let fly = |estimate: bool, noisy: bool, seed: u64| {
         let mut spec = MissionSpec::paper();
@@ -195,7 +196,12 @@ fn noise_the_controller_is_not_told_of_is_learnt_and_the_box_held_for_it() {
         let (learnt, learnt_thrust) = measure(&fly(true, true, seed));
         let (plain, plain_thrust) = measure(&fly(false, true, seed));
         assert!(learnt < 0.015 && learnt < 0.6 * plain, "seed {seed}: position RMS {learnt} m learnt, {plain} m not");
-        assert!(learnt_thrust < 0.7 * plain_thrust, "seed {seed}: thrust sd {learnt_thrust} N learnt, {plain_thrust} N not");
+        assert!(learnt_thrust < 0.3 * plain_thrust, "seed {seed}: thrust sd {learnt_thrust} N learnt, {plain_thrust} N not");
     }
     assert_eq!(fly(true, false, 0).trajectory, fly(false, false, 0).trajectory, "calm air: the same flight");
+    let s = Settings::builder(Preset::Tuned).estimator(EstimatorKind::Kalman).build().expect("valid settings");
+    let noisy: Vec<_> = robustness_cases(Grid::Quick).into_iter().filter(|c| c.group == "noise").collect();
+    for r in payload_mpc::service::run_suite_told(&noisy, &s, false, None) {
+        assert!(r.pass(), "{} told nothing: {:?}", r.name, r.checks);
+    }
 }

@@ -296,8 +296,8 @@ pub struct KalmanSettings {
     /// Default `[0, 0, 0.00016]`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub noise_reference: Option<[f64; 3]>,
-    /// Learn the position sensor noise from the filter's residuals while hovering and hold
-    /// the position box for it where it exceeds `noise_std`. Default true.
+    /// Learn the position sensor noise from the filter's residuals while hovering; where it
+    /// exceeds `noise_std`, the position box and the filter's z gain follow it. Default true.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub estimate_noise: Option<bool>,
     /// How the filter predicts. Default [`KalmanPrediction::Nonlinear`].
