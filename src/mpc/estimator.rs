@@ -121,8 +121,10 @@ pub const BANK_FLOOR: f64 = 10.0;
 
 /// The z noise levels (m) the noise estimate's designs are told ([`KalmanGains::z_column`]):
 /// its gain follows the learnt z noise between them, so that learnt noise slows the vertical
-/// force as stated noise does ([`KalmanSettings::noise_reference`]).
-pub const Z_NOISE_LADDER: [f64; 6] = [1.5e-3, 3e-3, 5e-3, 8e-3, 1.3e-2, 2e-2];
+/// force as stated noise does ([`KalmanSettings::noise_reference`]). Only the controller's own
+/// model holds them (a Riccati solve each); a bank's other models take the same change of
+/// their z column, since the vertical channel of the hover model does not see the cable.
+pub const Z_NOISE_LADDER: [f64; 4] = [2e-3, 4e-3, 8e-3, 1.6e-2];
 
 /// Forgetting per sample of the position noise's running estimate
 /// ([`KalmanSettings::estimate_noise`]): about the last 10 s at the paper's sample time.
@@ -275,9 +277,9 @@ fn noise_readings(a: &DMatrix<f64>, c_mat: &DMatrix<f64>, l: &DMatrix<f64>) -> [
     // Σ = Σₖ Fᵏ (G V Gᵀ) Fᵀᵏ by doubling: S ← S + Fₖ S Fₖᵀ, Fₖ ← Fₖ².
     let mut sigma = &gv * &v * gv.transpose();
     let mut fk = f.clone();
-    for _ in 0..60 {
+    for _ in 0..40 {
         let add = &fk * &sigma * fk.transpose();
-        let done = add.norm() <= 1e-15 * sigma.norm().max(1e-300);
+        let done = add.norm() <= 1e-12 * sigma.norm().max(1e-300);
         sigma += add;
         fk = &fk * &fk;
         if done || !sigma.iter().all(|x| x.is_finite()) {
@@ -347,7 +349,8 @@ impl Kalman {
     pub fn new(models: &[KalmanModel<'_>], s: &KalmanSettings, ts: f64, lag: &[f64; NU]) -> Result<Self, MpcError> {
         let gains = models
             .iter()
-            .map(|m| KalmanGains::new(m.model, m.bd, s, &m.params, ts, lag))
+            .enumerate()
+            .map(|(k, m)| KalmanGains::new(m.model, m.bd, s, &m.params, ts, lag, k == 0))
             .collect::<Result<Vec<_>, _>>()?;
         let nd = models.first().and_then(|m| m.bd).map_or(0, |b| b.ncols());
         let noise_reading = (s.estimate_noise && nd == NY).then(|| NoiseReading::new(&gains[0]));
@@ -363,6 +366,8 @@ impl Kalman {
 }
 
 impl KalmanGains {
+    /// One model's design; `ladder`: also the z columns of [`Z_NOISE_LADDER`] (the
+    /// controller's own model only).
     fn new(
         model: &LinearModel,
         bd: Option<&DMatrix<f64>>,
@@ -370,6 +375,7 @@ impl KalmanGains {
         params: &Params,
         ts: f64,
         lag: &[f64; NU],
+        ladder: bool,
     ) -> Result<Self, MpcError> {
         let nd = bd.map_or(0, |b| b.ncols());
         let n = NX + nd;
@@ -404,7 +410,7 @@ impl KalmanGains {
         // The z column of the designs for learnt z noise above the stated (the gains follow the
         // learnt noise as they follow the stated one: above all, the vertical force slows).
         let mut z_ladder = Vec::new();
-        if s.estimate_noise && nd == NY {
+        if ladder && s.estimate_noise && nd == NY {
             for &level in Z_NOISE_LADDER.iter().filter(|&&v| v > s.noise_std[2]) {
                 let mut t = *s;
                 t.noise_std[2] = level;
@@ -472,9 +478,9 @@ impl KalmanGains {
 
     /// The posterior from a prior (`None`: the first measurement, with zero velocities and
     /// disturbances), and the innovation's energy weighed by the measurement variances; with
-    /// z noise learnt above the stated (`learnt_z`, m), the z innovation goes in through the
-    /// gain of a design told that noise ([`KalmanGains::z_column`]).
-    fn correct(&self, prior: Option<&DVector<f64>>, y: &Output, learnt_z: f64) -> (DVector<f64>, f64) {
+    /// z noise learnt above the stated, `z_change` is what the z column of the gain gains for
+    /// it ([`KalmanGains::z_column`] of the own model, less its own column).
+    fn correct(&self, prior: Option<&DVector<f64>>, y: &Output, z_change: Option<&DVector<f64>>) -> (DVector<f64>, f64) {
         let prior = prior.cloned().unwrap_or_else(|| {
             let mut v = DVector::zeros(NX + self.nd);
             v.rows_mut(0, NX).copy_from(&state_from_outputs(y));
@@ -483,8 +489,8 @@ impl KalmanGains {
         let innovation = DVector::from_iterator(NY, y.iter().copied()) - &self.c * &prior;
         let energy = innovation.iter().zip(self.rn_inv.iter()).map(|(e, w)| e * e * w).sum();
         let mut post = prior + &self.l * &innovation;
-        if let Some(column) = self.z_column(learnt_z) {
-            post += (column - self.l.column(2)) * innovation[2];
+        if let Some(change) = z_change {
+            post += change * innovation[2];
         }
         (post, energy)
     }
@@ -543,13 +549,15 @@ impl Kalman {
         let prior = |k: usize| self.prior.as_ref().map(|p| &p[k]);
         // The z noise learnt up to the last committed step picks this step's z gain.
         let learnt_z = self.noise_reading.as_ref().zip(self.noise_memory.as_ref()).map_or(0.0, |(r, m)| r.sigma(m)[2]);
+        let own = &self.gains[0];
+        let z_change = own.z_column(learnt_z).map(|c| c - own.l.column(2));
         if self.gains.len() == 1 {
-            return (self.gains[0].correct(prior(0), y, learnt_z).0, None);
+            return (own.correct(prior(0), y, z_change.as_ref()).0, None);
         }
         let mut posts = Vec::with_capacity(self.gains.len());
         let mut log_likelihood = Vec::with_capacity(self.gains.len());
         for (k, g) in self.gains.iter().enumerate() {
-            let (post, energy) = g.correct(prior(k), y, learnt_z);
+            let (post, energy) = g.correct(prior(k), y, z_change.as_ref());
             posts.push(post);
             log_likelihood.push(-self.scores[k] - 0.5 * energy);
         }
