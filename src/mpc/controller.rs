@@ -296,9 +296,15 @@ fn design_for(scores: Option<&[f64]>, bank: &[Option<Design>]) -> usize {
 /// on them, up to a budget of bytes, which suits a sweep, whose missions come one after another
 /// on each worker (held weakly only, each mission would build its design afresh: about a tenth
 /// of a paper mission's CPU). The lock is held only to look up or insert, never to build.
+/// A build holds a lock of its settings' own, so that many controllers asked for at once on
+/// one configuration (a fleet of sessions created together) build its design once and share
+/// it, instead of each building it (a default design takes about 3 ms); designs of different
+/// settings still build side by side.
 #[derive(Debug, Clone, Default)]
 pub struct DesignCache {
     designs: Arc<Mutex<Designs>>,
+    /// The settings being built, each with the lock its builder holds.
+    pub(super) building: Arc<Mutex<Vec<(Settings, Arc<Mutex<()>>)>>>,
 }
 
 /// The cache's contents: every design built and still alive, and the recently used ones kept.
@@ -351,7 +357,7 @@ impl DesignCache {
     /// (for a sweep: a few designs, each reused by many missions in turn). Designs beyond
     /// those are held weakly, as by [`DesignCache::new`].
     pub fn keeping(budget: usize) -> Self {
-        Self { designs: Arc::new(Mutex::new(Designs { budget, ..Designs::default() })) }
+        Self { designs: Arc::new(Mutex::new(Designs { budget, ..Designs::default() })), building: Arc::default() }
     }
 
     /// A controller for `settings`, on the cached design when one with equal settings is alive
@@ -379,9 +385,33 @@ impl DesignCache {
         if let Some(d) = self.lock().lookup(&settings) {
             return Ok(d);
         }
+        // One build per settings at a time: whoever waited for a build of the same settings
+        // finds its design when the lock is theirs.
+        let gate = {
+            let mut building = self.building.lock().unwrap_or_else(|p| p.into_inner());
+            match building.iter().find(|(s, _)| *s == settings) {
+                Some((_, g)) => Arc::clone(g),
+                None => {
+                    let g = Arc::new(Mutex::new(()));
+                    building.push((settings.clone(), Arc::clone(&g)));
+                    g
+                }
+            }
+        };
+        let _held = gate.lock().unwrap_or_else(|p| p.into_inner());
+        let found = self.lock().lookup(&settings);
+        let result = match found {
+            Some(d) => Ok(d),
+            None => self.build(settings.clone()),
+        };
+        // Those already waiting hold the gate and find the design; later ones find it at once.
+        self.building.lock().unwrap_or_else(|p| p.into_inner()).retain(|(_, g)| !Arc::ptr_eq(g, &gate));
+        result
+    }
+
+    fn build(&self, settings: Settings) -> Result<Arc<Design>, MpcError> {
         let built = Arc::new(Design::build(settings.clone())?);
         let mut designs = self.lock();
-        // Another thread may have built the same design meanwhile: keep one.
         if let Some(d) = designs.lookup(&settings) {
             return Ok(d);
         }

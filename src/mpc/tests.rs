@@ -642,6 +642,33 @@ fn a_modelled_lag_extends_the_prediction_and_survives_a_restore() {
 }
 
 #[test]
+fn controllers_asked_of_a_cache_at_once_share_one_design_and_another_settings_builds_beside() {
+    // Sixteen threads at once on one configuration and two on another: one design each (the
+    // builds of equal settings wait for one another; the cache holds one design per settings),
+    // every controller steps as one built on its own, and nothing is left waiting.
+    let cache = DesignCache::new();
+    let mut other = Settings::tuned();
+    other.ny = 12;
+    let outputs: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..18)
+            .map(|i| {
+                let cache = cache.clone();
+                let s = if i < 16 { Settings::tuned() } else { other.clone() };
+                scope.spawn(move || cache.controller(s).unwrap())
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert_eq!(cache.len(), 2);
+    let m = Measurement { outputs: Output::zeros(), state: None, reference: ReferenceInput::Setpoint(setpoint()), bounds: None };
+    let want = Controller::new(Settings::tuned()).unwrap().step(&m).unwrap().u;
+    for mut c in outputs.into_iter().take(16) {
+        assert_eq!(c.step(&m).unwrap().u, want);
+    }
+    assert!(cache.building.lock().unwrap().is_empty(), "no build is left registered");
+}
+
+#[test]
 fn a_design_cache_shares_equal_settings_and_lets_designs_go_with_their_controllers() {
     let cache = DesignCache::new();
     let a = cache.controller(Settings::tuned()).unwrap();
