@@ -126,6 +126,26 @@ pub const BANK_FLOOR: f64 = 10.0;
 /// their z column, since the vertical channel of the hover model does not see the cable.
 pub const Z_NOISE_LADDER: [f64; 4] = [2e-3, 4e-3, 8e-3, 1.6e-2];
 
+/// Where z noise `sigma` (m) falls on a ladder of `levels` (ascending, above `told`, the
+/// design's own): the entry below (`None`: the design's own, at `told`), the entry above and
+/// the weight of the one above, for linear interpolation in σ; past the last level, the last
+/// with weight 1. `None` at or below `told`, or on an empty ladder: the design's own.
+fn ladder_point(told: f64, levels: impl Iterator<Item = f64>, sigma: f64) -> Option<(Option<usize>, usize, f64)> {
+    if sigma <= told {
+        return None;
+    }
+    let mut below = (None, told);
+    let mut last = None;
+    for (i, level) in levels.enumerate() {
+        if sigma <= level {
+            return Some((below.0, i, (sigma - below.1) / (level - below.1)));
+        }
+        below = (Some(i), level);
+        last = Some(i);
+    }
+    last.map(|i| (Some(i), i, 1.0))
+}
+
 /// Forgetting per sample of the position noise's running estimate
 /// ([`KalmanSettings::estimate_noise`]): about the last 10 s at the paper's sample time.
 pub const NOISE_FORGETTING: f64 = 0.99;
@@ -184,18 +204,10 @@ impl NoiseReading {
 
     /// The reading on z with the gain for learnt z noise `sigma`, interpolated as the gain is.
     fn z_at(&self, sigma: f64) -> f64 {
-        if sigma <= self.told_z {
-            return self.base[2];
+        match ladder_point(self.told_z, self.z.iter().map(|z| z.0), sigma) {
+            None => self.base[2],
+            Some((below, above, t)) => below.map_or(self.base[2], |i| self.z[i].1) * (1.0 - t) + self.z[above].1 * t,
         }
-        let mut below = (self.told_z, self.base[2]);
-        for &(level, r) in &self.z {
-            if sigma <= level {
-                let t = (sigma - below.0) / (level - below.0);
-                return below.1 * (1.0 - t) + r * t;
-            }
-            below = (level, r);
-        }
-        below.1
     }
 
     /// The σ a memory reads: on z the fixed point of σ = statistic / reading(σ) (a few
@@ -219,11 +231,14 @@ struct NoiseUpdate {
 }
 
 impl NoiseMemory {
+    /// No residual seen, no evidence.
+    const EMPTY: Self = Self { last: [0.0; 3], sum: [0.0; 3], weight: [0.0; 3] };
+
     /// After the posterior `post` for `y` (`prev`: the memory before, `None` at the first
     /// measurement).
     fn update(prev: Option<&Self>, post: &DVector<f64>, y: &Output, c_mat: &DMatrix<f64>) -> Self {
         let fitted = c_mat * post;
-        let mut memory = NoiseMemory { last: [0.0; 3], sum: [0.0; 3], weight: [0.0; 3] };
+        let mut memory = Self::EMPTY;
         for c in 0..3 {
             let r = y[c] - fitted[c];
             memory.last[c] = r;
@@ -499,19 +514,12 @@ impl KalmanGains {
     /// between the ladder's designs (from the design's own column at the stated noise), the
     /// last one's beyond it; `None` at or below the stated noise, or without a ladder.
     fn z_column(&self, sigma: f64) -> Option<DVector<f64>> {
-        let last = self.z_ladder.last()?;
-        if sigma <= self.told_z {
-            return None;
-        }
-        let mut below = (self.told_z, self.l.column(2).into_owned());
-        for (level, column) in &self.z_ladder {
-            if sigma <= *level {
-                let t = (sigma - below.0) / (level - below.0);
-                return Some(&below.1 * (1.0 - t) + column * t);
-            }
-            below = (*level, column.clone());
-        }
-        Some(last.1.clone())
+        let (below, above, t) = ladder_point(self.told_z, self.z_ladder.iter().map(|z| z.0), sigma)?;
+        let upper = &self.z_ladder[above].1 * t;
+        Some(match below {
+            None => self.l.column(2) * (1.0 - t) + upper,
+            Some(i) => &self.z_ladder[i].1 * (1.0 - t) + upper,
+        })
     }
 }
 
@@ -696,7 +704,7 @@ impl Estimator {
                     m.extend_from_slice(&k.scores);
                 }
                 if k.noise_reading.is_some() {
-                    let memory = k.noise_memory.unwrap_or(NoiseMemory { last: [0.0; 3], sum: [0.0; 3], weight: [0.0; 3] });
+                    let memory = k.noise_memory.unwrap_or(NoiseMemory::EMPTY);
                     m.extend(memory.to_vec());
                 }
                 m

@@ -375,16 +375,16 @@ impl Layout {
     }
 
     /// For noise learnt online (`learnt` σ per position coordinate, m): per output the band
-    /// to add to the rows' right-hand sides this step and the factor on each slack's L1
-    /// weight. A position bound is held as for stated noise of the learnt size where that
-    /// exceeds the stated one: [`NOISY_POSITION_BAND`] σ further out for the excess, and an
+    /// to add to the rows' right-hand sides this step, and per position coordinate the factor
+    /// on its slack's L1 weight ([`Layout::linear_term`]). A position bound is held as for
+    /// stated noise of the learnt size where that exceeds the stated one: [`NOISY_POSITION_BAND`] σ further out for the excess, and an
     /// L1 price that falls smoothly to [`NOISY_POSITION_LINEAR`] of its own as the learnt σ
     /// reaches [`NOISE_PRICE_SIGMA`] (`1 / (1 + (σ / NOISE_PRICE_SIGMA)² (1 / factor − 1))`),
     /// where a channel with stated noise already has it. Only with the priorities in force and
     /// on soft bounds: a hard box stays where it is set.
-    pub fn noise_terms(&self, s: &Settings, learnt: &[f64; 3]) -> ([f64; NY], Vec<f64>) {
+    pub fn noise_terms(&self, s: &Settings, learnt: &[f64; 3]) -> ([f64; NY], [f64; 3]) {
         let mut band = [0.0; NY];
-        let mut price = vec![1.0; self.slacks.len()];
+        let mut price = [1.0; 3];
         if !s.offset_free() || !s.constraints.outputs.soft {
             return (band, price);
         }
@@ -392,12 +392,7 @@ impl Layout {
             let told = s.kalman.noise_std[c];
             band[c] = NOISY_POSITION_BAND * (learnt[c] - told).max(0.0);
             if told == 0.0 && learnt[c] > 0.0 {
-                let f = 1.0 / (1.0 + (learnt[c] / NOISE_PRICE_SIGMA).powi(2) * (1.0 / NOISY_POSITION_LINEAR - 1.0));
-                for (k, ch) in self.slack_output.iter().enumerate() {
-                    if *ch == Some(c) {
-                        price[k] = f;
-                    }
-                }
+                price[c] = 1.0 / (1.0 + (learnt[c] / NOISE_PRICE_SIGMA).powi(2) * (1.0 / NOISY_POSITION_LINEAR - 1.0));
             }
         }
         (band, price)
@@ -441,15 +436,15 @@ impl Layout {
         }
     }
 
-    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ · price]` for this step (`price`: a factor per
-    /// slack, [`Layout::noise_terms`]).
-    pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, price: &[f64], q: &mut [f64]) {
+    /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ · price]` for this step (`price`: a factor on the
+    /// slack of each position coordinate's bounds, [`Layout::noise_terms`]; 1 on the others).
+    pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, price: &[f64; 3], q: &mut [f64]) {
         let g = &pred.phit_q * error;
         for j in 0..self.n_du {
             q[j] = -g[j];
         }
-        for ((q, rho), f) in q[self.n_du..].iter_mut().zip(&self.rho).zip(price) {
-            *q = rho * f;
+        for ((q, rho), channel) in q[self.n_du..].iter_mut().zip(&self.rho).zip(&self.slack_output) {
+            *q = rho * channel.and_then(|c| price.get(c)).copied().unwrap_or(1.0);
         }
     }
 
