@@ -219,8 +219,9 @@ pub struct KalmanDoc {
     pub noise_reference: Option<Vec<f64>>,
     /// Learn the position sensor noise from the filter's residuals while hovering, and hold
     /// the position box and pick the filter's z gain as for stated noise of that size where it
-    /// exceeds `noise_std` (docs/robustness.md, "Noise the controller is not told of").
-    /// Default true.
+    /// exceeds `noise_std` (docs/robustness.md, "Noise the controller is not told of"); until
+    /// the vehicle has hovered, with no z noise stated, the z gain assumes 2 mm of it
+    /// (docs/robustness.md, "Before the noise is heard"). Default true.
     pub estimate_noise: Option<bool>,
     /// `"nonlinear"` (RK4 of the model over the sample) or `"linear"`. Default `"nonlinear"`.
     #[serde(default, with = "named")]

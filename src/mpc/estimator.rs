@@ -165,6 +165,16 @@ pub const NOISE_DEAD_ZONE: f64 = 1e-3;
 /// needs before it speaks: 10 hovering samples.
 const NOISE_MIN_WEIGHT: f64 = 0.095;
 
+/// The z noise σ (m) the filter's z gain assumes until the noise estimate has its evidence on z
+/// ([`NOISE_MIN_WEIGHT`] of hovering samples), when it learnt no more: the gain of
+/// [`Z_NOISE_LADDER`]'s first level, which learns the vertical force 157 times more slowly than
+/// the calm rate. A session's client seldom states its noise, and before the vehicle has hovered
+/// nothing tells noise from a manoeuvre; learnt at the calm rate through the climb, the vertical
+/// force follows the noise and the thrust jitter pumps a short or lagging pendulum. In calm air
+/// the first hovering samples read no noise and the calm gain returns (docs/robustness.md,
+/// "Before the noise is heard").
+pub const NOISE_PRIOR_Z: f64 = 2e-3;
+
 /// What the position noise estimate carries between steps, per position coordinate: the last
 /// posterior residual, the running (exponentially weighted) sum of half the squared first
 /// differences of the residual while hovering, and the running weight of those samples.
@@ -524,6 +534,20 @@ impl KalmanGains {
 }
 
 impl Kalman {
+    /// The z noise σ (m) that picks this step's z gain ([`KalmanGains::z_column`]): the one
+    /// learnt up to the last committed step; until the estimate has its evidence on z,
+    /// [`NOISE_PRIOR_Z`] when no z noise is stated (stated noise is the client's word); 0
+    /// without the estimate.
+    fn z_gain_noise(&self) -> f64 {
+        let Some(reading) = &self.noise_reading else { return 0.0 };
+        match &self.noise_memory {
+            Some(m) if m.weight[2] >= NOISE_MIN_WEIGHT => reading.sigma(m)[2],
+            // Before its evidence the estimate reads nothing (`NoiseMemory::sigma`).
+            _ if self.gains[0].told_z == 0.0 => NOISE_PRIOR_Z,
+            _ => 0.0,
+        }
+    }
+
     /// Back to before the first measurement.
     fn reset(&mut self) {
         self.prior = None;
@@ -555,10 +579,8 @@ impl Kalman {
     /// every model explains) leave the weights where they were.
     fn correct(&self, y: &Output) -> (DVector<f64>, Option<BankUpdate>) {
         let prior = |k: usize| self.prior.as_ref().map(|p| &p[k]);
-        // The z noise learnt up to the last committed step picks this step's z gain.
-        let learnt_z = self.noise_reading.as_ref().zip(self.noise_memory.as_ref()).map_or(0.0, |(r, m)| r.sigma(m)[2]);
         let own = &self.gains[0];
-        let z_change = own.z_column(learnt_z).map(|c| c - own.l.column(2));
+        let z_change = own.z_column(self.z_gain_noise()).map(|c| c - own.l.column(2));
         if self.gains.len() == 1 {
             return (own.correct(prior(0), y, z_change.as_ref()).0, None);
         }

@@ -11,7 +11,7 @@ mod policy;
 mod prediction;
 mod qp;
 pub use qp::{BoundsPreview, NOISE_PRICE_SIGMA, NOISY_POSITION_BAND, NOISY_POSITION_LINEAR};
-pub use estimator::{NOISE_DEAD_ZONE, NOISE_FORGETTING, NOISE_HOVER_SPEED, Z_NOISE_LADDER};
+pub use estimator::{NOISE_DEAD_ZONE, NOISE_FORGETTING, NOISE_HOVER_SPEED, NOISE_PRIOR_Z, Z_NOISE_LADDER};
 mod riccati;
 mod settings;
 

@@ -260,7 +260,8 @@ pub struct KalmanSettings {
     /// band and the L1 price of [`crate::mpc::NOISY_POSITION_BAND`] and
     /// [`crate::mpc::NOISY_POSITION_LINEAR`], and the filter's z gain that of the design told
     /// that z noise ([`crate::mpc::Z_NOISE_LADDER`]; docs/robustness.md, "Noise the controller
-    /// is not told of"). Default true.
+    /// is not told of"). Until the estimate has heard z hover, and with no z noise stated, the
+    /// z gain assumes [`crate::mpc::NOISE_PRIOR_Z`] of it. Default true.
     pub estimate_noise: bool,
     /// How the next state is predicted.
     pub prediction: KalmanPrediction,

@@ -1082,6 +1082,27 @@ fn stated_position_noise_on_z_no_longer_makes_the_thrust_chatter() {
     assert!(learnt_z < 0.01 && learnt_z < 1.5 * untold_z, "z RMS {learnt_z} m learnt, {untold_z} m untold");
 }
 
+#[test]
+fn before_the_z_channel_has_hovered_the_filter_assumes_a_little_z_noise() {
+    // Told nothing, with 5 mm of white noise on z: in the first 10 samples, before the noise
+    // estimate has its evidence, the z gain is that of `NOISE_PRIOR_Z`, so the thrust answers
+    // the noise less than half as much as with the calm gain (the estimate off). Once the
+    // estimate speaks the assumption is gone: in calm air it then reads no noise.
+    let first_thrust_sd = |estimate: bool| {
+        let mut s = tuned_instant();
+        s.kalman.estimate_noise = estimate;
+        let mut c = Controller::new(s).unwrap();
+        let mut thrust = Vec::new();
+        hover_noisy(&mut c, [0.0, 0.0, 0.005], 10, 3, |_, out, _| thrust.push(out.u[0]));
+        assert_eq!(c.learnt_noise().map(|n| n[2]).unwrap_or(0.0), 0.0, "no evidence yet");
+        let mean = thrust.iter().sum::<f64>() / thrust.len() as f64;
+        (thrust.iter().map(|u| (u - mean).powi(2)).sum::<f64>() / thrust.len() as f64).sqrt()
+    };
+    let (assumed, calm) = (first_thrust_sd(true), first_thrust_sd(false));
+    assert!(assumed < calm / 2.0, "thrust sd {assumed} N assuming z noise, {calm} N at the calm gain");
+    assert_eq!(hover_with_noise(0.0, 0.0, true, 30).learnt_noise(), Some([0.0; 3]), "calm air reads no noise");
+}
+
 /// Hovers `c` at the reference (1, 2, 3) on the linear plant for `steps` samples, with white
 /// noise of `sigma` (m) on the measured x, y and z (seeded by `seed`); `each(k, output, y)`
 /// sees every step's output and the true outputs after it.

@@ -266,7 +266,11 @@ fn a_vehicle_whose_inertia_is_not_the_model_s_flies_once_its_torques_are_adapted
     // 1.8, less with rotor lag (docs/robustness.md, "The vehicle's inertia, learnt"). The
     // control flies without the noise estimate too: the attitude loop's oscillation reads as
     // position noise, and the box it then softens lets the 0.8× / 2× vehicle fly unadapted.
-    for (mass, inertia, lag, within) in [(1.2, 0.6, 0.02, 1.4), (0.8, 2.0, 0.0, 1.3)] {
+    // The 0.8× vehicle's weight, 20 % off the model's, is learnt slowly through the climb
+    // since the filter assumes a little z noise until it has hovered (`NOISE_PRIOR_Z`): it
+    // flew within 1.20× the bounds before that, 1.59× since (docs/robustness.md, "Before the
+    // noise is heard").
+    for (mass, inertia, lag, within) in [(1.2, 0.6, 0.02, 1.4), (0.8, 2.0, 0.0, 1.7)] {
         let mut mission = Mission::paper();
         let p = &mut mission.plant;
         p.quad_mass *= mass;

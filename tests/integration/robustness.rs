@@ -150,7 +150,7 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
         ("wide-mismatch", 90, 90),
         ("wide-mismatch-lag30", 45, 44),
         ("wide-wind", 90, 66),
-        ("wide-vehicle", 50, 45),
+        ("wide-vehicle", 50, 47),
         ("wide-vehicle-noise", 50, 46),
         ("wide-gusts", 80, 78),
         ("wide-bias", 30, 29),
@@ -162,13 +162,40 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
 }
 
 #[test]
+fn untold_noise_does_not_shake_a_short_lagging_pendulum_before_the_vehicle_has_hovered() {
+    // A 0.2 m cable (the model's is 0.35 m) on rotors lagging 30 ms, under 5 mm / 2 mrad of
+    // noise the controller is not told of. Learnt at the calm rate through the climb, the
+    // vertical force follows the noise, and the thrust's jitter pumps the short pendulum past
+    // 1.8× its bounds; the filter assumes 2 mm of z noise until it has heard the z channel
+    // hover (`NOISE_PRIOR_Z`), and these fly within 1.2× (docs/robustness.md, "Before the
+    // noise is heard"). Without the noise estimate, which the assumption belongs to, they do not.
+    use payload_mpc::service::run_suite_told;
+    let names = ["wide-mismatch-lag30/0.030kg-0.20m-lag30ms-seed0", "wide-mismatch-lag30/0.015kg-0.25m-lag30ms-seed1"];
+    let cases: Vec<_> = robustness_cases(Grid::Wide).into_iter().filter(|c| names.contains(&c.name.as_str())).collect();
+    assert_eq!(cases.len(), names.len());
+    let fly = |estimate: bool| {
+        let mut s = Settings::builder(Preset::Tuned).estimator(EstimatorKind::Kalman).build().expect("valid settings");
+        s.kalman.estimate_noise = estimate;
+        run_suite_told(&cases, &s, false, None)
+    };
+    for r in fly(true) {
+        assert!(check(&r, "swing").value <= 1.2, "{}: {:?}", r.name, r.checks);
+    }
+    for r in fly(false) {
+        assert!(check(&r, "swing").value > 1.5, "{} without the estimate: {:?}", r.name, r.checks);
+    }
+}
+
+#[test]
 fn noise_the_controller_is_not_told_of_is_learnt_and_the_box_held_for_it() {
     // The paper mission under 5 mm / 2 mrad of sensor noise, the controller told none (a
     // session's default). Learnt from the residuals while hovering, the noise moves the box and
     // picks the filter's z gain as stated noise would: the per-axis position RMS after 5 s falls
     // from about 2.4 cm to 0.7 cm (median of 6 seeds; 0.64 cm told) and the thrust deviation
     // from 1.77 N to 0.18 N (0.17 N told; docs/robustness.md, "Noise the controller is not told
-    // of"). In calm air it reads nothing: the flight is the same to the last bit. The named
+    // of"). In calm air it reads nothing: once the vehicle has hovered the flight is that of
+    // the controller without the estimate, which it left only in the climb, where the z gain
+    // assumed a little noise (`NOISE_PRIOR_Z`; a z overshoot of 13 mm instead of 3). The named
     // grid's noise cases, flown told nothing, pass every check.
     use payload_mpc::service::{run_mission, MissionSpec, SUITE_NOISE};
     let fly = |estimate: bool, noisy: bool, seed: u64| {
@@ -198,7 +225,14 @@ fn noise_the_controller_is_not_told_of_is_learnt_and_the_box_held_for_it() {
         assert!(learnt < 0.015 && learnt < 0.6 * plain, "seed {seed}: position RMS {learnt} m learnt, {plain} m not");
         assert!(learnt_thrust < 0.3 * plain_thrust, "seed {seed}: thrust sd {learnt_thrust} N learnt, {plain_thrust} N not");
     }
-    assert_eq!(fly(true, false, 0).trajectory, fly(false, false, 0).trajectory, "calm air: the same flight");
+    let (calm, plain) = (fly(true, false, 0), fly(false, false, 0));
+    assert!(calm.metrics.overshoot.z <= 0.015, "calm z overshoot {} m", calm.metrics.overshoot.z);
+    let (a, b) = (&calm.trajectory, &plain.trajectory);
+    let apart = (0..a.t.len())
+        .filter(|&i| a.t[i] >= 8.0)
+        .map(|i| (a.outputs[i] - b.outputs[i]).amax())
+        .fold(0.0, f64::max);
+    assert!(apart < 1e-3, "calm air after 8 s: {apart} apart from the flight without the estimate");
     let s = Settings::builder(Preset::Tuned).estimator(EstimatorKind::Kalman).build().expect("valid settings");
     let noisy: Vec<_> = robustness_cases(Grid::Quick).into_iter().filter(|c| c.group == "noise").collect();
     for r in payload_mpc::service::run_suite_told(&noisy, &s, false, None) {
