@@ -69,6 +69,7 @@ fn bench_mission(cr: &mut Criterion) {
                     failed: false,
                     model: 0,
                     torque_gain: [1.0; 3],
+                    learnt_noise: [0.0; 3],
                 },
             })
         }

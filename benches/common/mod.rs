@@ -129,6 +129,7 @@ impl Policy for RecordingPolicy {
                 failed: out.status.is_fallback(),
                 model: out.diagnostics.model_in_use,
                 torque_gain: out.diagnostics.torque_gain,
+                learnt_noise: out.diagnostics.learnt_noise,
             },
         })
     }

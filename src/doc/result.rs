@@ -261,6 +261,11 @@ pub struct SampleOut {
     /// before it was reported).
     #[serde(default = "unit_gain")]
     pub torque_gain: [f64; 3],
+    /// The position sensor noise σ `[x y z]` (m) the controller had learnt from its residuals
+    /// after this sample (`controller.kalman.estimate_noise`; zeros without it, before it has
+    /// evidence, in calm air, and in documents from before it was reported).
+    #[serde(default)]
+    pub learnt_noise: [f64; 3],
 }
 
 /// The torque ratio of a controller that adapts none.
@@ -349,6 +354,7 @@ impl ResultDoc {
                     failed: s.info.failed,
                     model_in_use: s.info.model,
                     torque_gain: s.info.torque_gain,
+                    learnt_noise: s.info.learnt_noise,
                 })
                 .collect(),
             final_state: result.final_state.as_slice().to_vec(),
@@ -406,6 +412,7 @@ pub(crate) mod tests {
                     failed: false,
                     model: 2,
                     torque_gain: [1.0, 1.25, 0.8],
+                    learnt_noise: [0.004, 0.005, 0.0],
                 },
             }],
             termination: Termination::PlantError("at t = 0.01 s: boom".into()),
@@ -450,6 +457,7 @@ pub(crate) mod tests {
         assert_eq!(v["samples"][0]["status"], "optimal");
         assert_eq!(v["samples"][0]["model_in_use"], 2);
         assert_eq!(v["samples"][0]["torque_gain"], serde_json::json!([1.0, 1.25, 0.8]));
+        assert_eq!(v["samples"][0]["learnt_noise"], serde_json::json!([0.004, 0.005, 0.0]));
         assert_eq!(v["bounds"]["lower"][0], 0.0);
         assert_eq!(v["bounds"]["upper"][0], 1.0);
         assert!(v["bounds"]["lower"][1].is_null() && v["bounds"]["upper"][1].is_null());
@@ -460,9 +468,11 @@ pub(crate) mod tests {
         let mut older = v;
         older["samples"][0].as_object_mut().unwrap().remove("model_in_use");
         older["samples"][0].as_object_mut().unwrap().remove("torque_gain");
+        older["samples"][0].as_object_mut().unwrap().remove("learnt_noise");
         let back: ResultDoc = serde_json::from_value(older).unwrap();
         assert_eq!(back.samples[0].model_in_use, 0, "a document from before the field reads as the own model");
         assert_eq!(back.samples[0].torque_gain, [1.0; 3], "and as a controller that adapts no torque");
+        assert_eq!(back.samples[0].learnt_noise, [0.0; 3], "that learnt no noise");
         let done = TerminationDoc::from(&Termination::Completed);
         assert_eq!(serde_json::to_value(done).unwrap(), serde_json::json!({"kind": "completed"}));
     }

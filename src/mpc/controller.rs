@@ -141,6 +141,10 @@ pub struct Diagnostics {
     /// The torque adaptation's ratio per axis `[ψ θ φ]` that divided this step's torques (1
     /// without the adaptation, [`Controller::torque_gain`]).
     pub torque_gain: [f64; 3],
+    /// The position sensor noise σ `[x y z]` (m) learnt from the filter's residuals after this
+    /// step's measurement ([`Controller::learnt_noise`]): zeros without the noise estimate,
+    /// before it has evidence, and in calm air.
+    pub learnt_noise: [f64; 3],
 }
 
 impl Diagnostics {
@@ -157,6 +161,7 @@ impl Diagnostics {
             model_in_use: 0,
             model_weights: Vec::new(),
             torque_gain: [1.0; 3],
+            learnt_noise: [0.0; 3],
         }
     }
 }
@@ -936,6 +941,7 @@ impl Controller {
         self.act = Input::from_fn(|i, _| u[i] + (self.act[i] - u[i]) * self.lag_decay[i]);
         diag.du = applied - previous;
         diag.torque_gain = self.torque_gain();
+        diag.learnt_noise = self.learnt_noise().unwrap_or([0.0; 3]);
         diag.d_hat = if finite_est { est.d_out } else { Output::zeros() };
         diag.model_in_use = self.in_use;
         if finite_est {

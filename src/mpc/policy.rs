@@ -78,6 +78,7 @@ impl Policy for ControllerPolicy {
                 failed: out.status.is_fallback(),
                 model: out.diagnostics.model_in_use,
                 torque_gain: out.diagnostics.torque_gain,
+                learnt_noise: out.diagnostics.learnt_noise,
             },
         })
     }

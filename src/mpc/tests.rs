@@ -1148,10 +1148,15 @@ fn the_filter_learns_the_position_noise_it_is_not_told_of_while_hovering() {
     // for this design: within 25 % of the true σ on every axis after 30 s of hover, nothing in
     // calm air, nothing before it has 10 samples of evidence, and no estimate when switched off.
     for sigma in [0.002, 0.005, 0.01] {
-        let learnt = hover_with_noise(sigma, 0.0, true, 300).learnt_noise().unwrap();
+        let mut c = hover_with_noise(sigma, 0.0, true, 300);
+        let learnt = c.learnt_noise().unwrap();
         for (axis, v) in learnt.iter().enumerate() {
             assert!((v / sigma - 1.0).abs() < 0.25, "σ = {sigma}: axis {axis} learnt {v}");
         }
+        // Each step reports what it has learnt after its measurement.
+        let out = step(&mut c, setpoint(), None);
+        assert_eq!(out.diagnostics.learnt_noise, c.learnt_noise().unwrap());
+        assert!(out.diagnostics.learnt_noise.iter().all(|v| (v / sigma - 1.0).abs() < 0.25));
     }
     assert_eq!(hover_with_noise(0.0, 0.0, true, 100).learnt_noise(), Some([0.0; 3]), "calm air reads no noise");
     assert_eq!(hover_with_noise(0.005, 0.0, true, 5).learnt_noise(), Some([0.0; 3]), "too little evidence");

@@ -63,7 +63,8 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// more slowly (`noise_reference`).
 /// 10: the Kalman settings say whether the position noise is learnt (`estimate_noise`); the
 /// estimator memory then ends with the estimate's 9 values.
-const FORMAT: u32 = 10;
+/// 11: a step reply's diagnostics carry the position noise learnt (`learnt_noise`).
+const FORMAT: u32 = 11;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1057,6 +1058,7 @@ mod tests {
                 model_in_use: 2,
                 model_weights: vec![0.125, 0.25, 0.625],
                 torque_gain: [1.0, 1.5, 0.75],
+                learnt_noise: [0.004, 0.0, 2.5e-3],
             },
         }
     }
@@ -1638,7 +1640,7 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_10() {
+    fn the_record_layout_is_format_11() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
@@ -1652,10 +1654,10 @@ mod tests {
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 10, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 11, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1751, "d289bb3468e308f8dc6a110c45ebe87b9a7521c37cc9d1f936c59a524fcd9d28"),
+            (1775, "c63ccfe73f5072df2438d335f73ed6da56b60096347a27ddab0799f099f570ad"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

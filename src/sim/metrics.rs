@@ -347,7 +347,7 @@ mod tests {
     use super::*;
 
     fn info(status: &'static str, us: f64, it: u32, failed: bool) -> StepInfo {
-        StepInfo { status, solve_time_us: us, iterations: it, failed, model: 0, torque_gain: [1.0; 3] }
+        StepInfo { status, solve_time_us: us, iterations: it, failed, model: 0, torque_gain: [1.0; 3], learnt_noise: [0.0; 3] }
     }
 
     /// x: ramp 0 → 1.2 on [0,1], back to 1.0 on [1,2], then at 1.0 except one dip to 0.97 at

@@ -38,6 +38,9 @@ pub struct StepInfo {
     /// Per attitude axis `[ψ θ φ]`, the ratio the policy divided its torques by because the
     /// vehicle answers them more strongly than its model (1 for a policy that adapts none).
     pub torque_gain: [f64; 3],
+    /// The position sensor noise σ `[x y z]` (m) the policy has learnt from its measurements
+    /// (zeros for a policy that learns none).
+    pub learnt_noise: [f64; 3],
 }
 
 /// The input to hold until the next sample, and how it was obtained.

@@ -26,7 +26,7 @@ impl Policy for Constant {
     }
     fn act(&mut self, obs: &Observation<'_>) -> Result<Action, String> {
         self.seen.push((obs.outputs, obs.state));
-        Ok(Action { u: self.u, info: StepInfo { status: "constant", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3] } })
+        Ok(Action { u: self.u, info: StepInfo { status: "constant", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3], learnt_noise: [0.0; 3] } })
     }
 }
 
@@ -45,7 +45,7 @@ impl Policy for Alternating {
         let s = if obs.k.is_multiple_of(2) { self.a } else { -self.a };
         Ok(Action {
             u: Input::new(self.hover * (1.0 + s), 0.0, 0.0, 0.0),
-            info: StepInfo { status: "alt", solve_time_us: 1.0, iterations: 1, failed: false, model: 0, torque_gain: [1.0; 3] },
+            info: StepInfo { status: "alt", solve_time_us: 1.0, iterations: 1, failed: false, model: 0, torque_gain: [1.0; 3], learnt_noise: [0.0; 3] },
         })
     }
 }
@@ -65,7 +65,7 @@ impl Policy for AltitudePd {
         let u1 = (self.hover + 2.0 * (r - obs.outputs[2]) - 1.5 * obs.state[5]).clamp(0.0, 2.0 * self.hover);
         Ok(Action {
             u: Input::new(u1, 0.0, 0.0, 0.0),
-            info: StepInfo { status: if obs.k.is_multiple_of(3) { "a" } else { "b" }, solve_time_us: obs.k as f64, iterations: 2, failed: obs.k.is_multiple_of(5), model: obs.k % 2, torque_gain: [1.0, 1.0, 1.0 + obs.k as f64] },
+            info: StepInfo { status: if obs.k.is_multiple_of(3) { "a" } else { "b" }, solve_time_us: obs.k as f64, iterations: 2, failed: obs.k.is_multiple_of(5), model: obs.k % 2, torque_gain: [1.0, 1.0, 1.0 + obs.k as f64], learnt_noise: [0.0, 1e-3 * obs.k as f64, 0.0] },
         })
     }
 }
@@ -86,9 +86,9 @@ impl Policy for FailsAt {
                 return Err("boom".into());
             }
             let u = Input::new(f64::NAN, 0.0, 0.0, 0.0);
-            return Ok(Action { u, info: StepInfo { status: "nan", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3] } });
+            return Ok(Action { u, info: StepInfo { status: "nan", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3], learnt_noise: [0.0; 3] } });
         }
-        Ok(Action { u: Params::default().hover_input(), info: StepInfo { status: "ok", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3] } })
+        Ok(Action { u: Params::default().hover_input(), info: StepInfo { status: "ok", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3], learnt_noise: [0.0; 3] } })
     }
 }
 
@@ -221,6 +221,7 @@ fn same_seed_same_result_different_seed_different_noise() {
     assert_eq!(a, b);
     assert!(a.samples.iter().all(|s| s.info.model == s.k % 2), "each sample records the model its policy reported");
     assert!(a.samples.iter().all(|s| s.info.torque_gain == [1.0, 1.0, 1.0 + s.k as f64]), "and the torque ratio it reported");
+    assert!(a.samples.iter().all(|s| s.info.learnt_noise == [0.0, 1e-3 * s.k as f64, 0.0]), "and the noise it learnt");
     let c = run(&noisy_mission(8), &mut AltitudePd { ts: 0.02, hover }).unwrap();
     assert_ne!(a.samples[0].measured, c.samples[0].measured);
     assert_ne!(a.final_state, c.final_state);
@@ -308,7 +309,7 @@ impl Policy for Overflows {
         if obs.k >= self.at {
             u[0] = 1e308; // finite, so the policy is not at fault; u1/(M+m) is not
         }
-        Ok(Action { u, info: StepInfo { status: "ok", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3] } })
+        Ok(Action { u, info: StepInfo { status: "ok", solve_time_us: 0.0, iterations: 0, failed: false, model: 0, torque_gain: [1.0; 3], learnt_noise: [0.0; 3] } })
     }
 }
 
@@ -500,6 +501,7 @@ impl Policy for OffAfter {
                 failed: false,
                 model: 0,
                 torque_gain: [1.0; 3],
+                learnt_noise: [0.0; 3],
             },
         })
     }

@@ -64,7 +64,7 @@ fn empty_mission_json_has_the_documented_keys() {
     }
     let samples = v["samples"].as_array().unwrap();
     assert_eq!(samples.len(), 100);
-    for k in ["k", "t", "u", "status", "solve_time_us", "model_in_use", "torque_gain"] {
+    for k in ["k", "t", "u", "status", "solve_time_us", "model_in_use", "torque_gain", "learnt_noise"] {
         assert!(!samples[0][k].is_null(), "samples[0].{k}");
     }
     // The paper's vehicle is the model's: the torque adaptation's ratio stays near 1.
@@ -73,6 +73,12 @@ fn empty_mission_json_has_the_documented_keys() {
             let g = g.as_f64().unwrap();
             assert!((0.98..=1.02).contains(&g), "torque_gain {g} at k = {}", s["k"]);
         }
+        // Calm air: what the climb's end leaves in the residuals reads as less than 2 mm of z
+        // noise for a few seconds, nothing on x and y, and nothing at all from 7 s on.
+        let noise: Vec<f64> = s["learnt_noise"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let k = s["k"].as_u64().unwrap();
+        assert!(noise[0] == 0.0 && noise[1] == 0.0 && noise[2] < 2e-3, "learnt_noise {noise:?} at k = {k}");
+        assert!(k < 70 || noise[2] == 0.0, "learnt_noise {noise:?} at k = {k}");
     }
     assert_eq!(v["final_state"].as_array().unwrap().len(), 16);
 }

@@ -83,8 +83,25 @@ def test_empty_create_is_the_default_controller(client: BaseClient) -> None:
         r = client.step(info.id, 0, HOVER, secret=info.secret or "")
         assert r.model_in_use == 0 and r.model_weights.shape == (3,)
         assert abs(r.model_weights.sum() - 1.0) < 1e-9
-        # Its torque adaptation: nothing learnt from the first measurement.
+        # Its torque adaptation: nothing learnt from the first measurement; nor noise.
         np.testing.assert_array_equal(r.torque_gain, [1.0, 1.0, 1.0])
+        np.testing.assert_array_equal(r.learnt_noise, [0.0, 0.0, 0.0])
+    finally:
+        client.delete_session(info.id, secret=info.secret or "")
+
+
+def test_the_step_reports_the_position_noise_it_learnt(client: BaseClient) -> None:
+    """Told nothing, hovering under 5 mm of position noise, the controller learns it from its
+    residuals and says so in every step's ``learnt_noise``."""
+    info = client.create_session(reference=np.zeros(8))
+    rng = np.random.default_rng(5)
+    try:
+        for k in range(150):
+            y = HOVER.copy()
+            y[:3] = rng.normal(0.0, 0.005, 3)
+            r = client.step(info.id, k, y, secret=info.secret or "")
+        assert r.learnt_noise.shape == (3,)
+        assert np.all((r.learnt_noise > 0.0035) & (r.learnt_noise < 0.0065)), r.learnt_noise
     finally:
         client.delete_session(info.id, secret=info.secret or "")
 

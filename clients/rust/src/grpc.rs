@@ -595,6 +595,7 @@ fn step_reply(r: pb::StepReply) -> Result<StepReply> {
         model_in_use: r.model_in_use,
         model_weights: r.model_weights,
         torque_gain: if r.torque_gain.is_empty() { [1.0; 3] } else { fixed("StepReply.torque_gain", &r.torque_gain)? },
+        learnt_noise: if r.learnt_noise.is_empty() { [0.0; 3] } else { fixed("StepReply.learnt_noise", &r.learnt_noise)? },
     })
 }
 

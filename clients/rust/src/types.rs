@@ -661,6 +661,12 @@ pub struct StepReply {
     /// model. Ones without the adaptation, and from a server that does not report it.
     #[serde(default = "ones")]
     pub torque_gain: [f64; 3],
+    /// The position sensor noise σ `[x y z]` (m) the controller has learnt from its filter's
+    /// residuals after this step (`controller.kalman.estimate_noise`). Zeros without the
+    /// estimate, before it has evidence of hover, in calm air, and from a server that does not
+    /// report it.
+    #[serde(default)]
+    pub learnt_noise: [f64; 3],
 }
 
 fn ones() -> [f64; 3] {
@@ -895,6 +901,10 @@ pub struct Sample {
     /// does not report it.
     #[serde(default = "ones")]
     pub torque_gain: [f64; 3],
+    /// The position sensor noise σ `[x y z]` (m) the controller had learnt after this sample
+    /// (as [`StepReply::learnt_noise`]). Zeros from a server that does not report it.
+    #[serde(default)]
+    pub learnt_noise: [f64; 3],
 }
 
 /// Lower and upper bound per output (m, rad); `None` where that side is unbounded.

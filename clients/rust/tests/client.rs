@@ -357,7 +357,9 @@ async fn field_errors_name_the_field(t: Transport) {
     let slow = c.create_session(&slow).await.unwrap().key;
     let info = c.get_session(&slow).await.unwrap();
     assert_eq!(info.controller["torque_adaptation"], json!({"enabled": true, "prior": 0.5, "forgetting": 0.99}));
-    assert_eq!(c.step(&StepRequest::new(&slow, 0, outputs_at(0))).await.unwrap().torque_gain, [1.0; 3], "nothing learnt at the first step");
+    let first = c.step(&StepRequest::new(&slow, 0, outputs_at(0))).await.unwrap();
+    assert_eq!(first.torque_gain, [1.0; 3], "nothing learnt at the first step");
+    assert_eq!(first.learnt_noise, [0.0; 3], "no noise either");
     c.delete_session(&slow).await.unwrap();
 
     // Mission errors are paths in the mission document.

@@ -228,6 +228,7 @@ pub(crate) fn step_reply(r: &StepReply) -> pb::StepReply {
         model_in_use: u32::try_from(d.model_in_use).unwrap_or(u32::MAX),
         model_weights: d.model_weights.clone(),
         torque_gain: d.torque_gain.to_vec(),
+        learnt_noise: d.learnt_noise.to_vec(),
     }
 }
 

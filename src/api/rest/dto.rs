@@ -297,6 +297,10 @@ pub struct StepReplyDto {
     /// (how many times more strongly the vehicle seems to answer a torque than the model; 1
     /// without the adaptation).
     pub torque_gain: Vec<f64>,
+    /// The position sensor noise σ `[x y z]` (m) learnt from the filter's residuals after this
+    /// step (`controller.kalman.estimate_noise`; zeros without it, before it has evidence of
+    /// hover, and in calm air).
+    pub learnt_noise: Vec<f64>,
 }
 
 impl From<&StepReply> for StepReplyDto {
@@ -317,6 +321,7 @@ impl From<&StepReply> for StepReplyDto {
             model_in_use: d.model_in_use,
             model_weights: d.model_weights.clone(),
             torque_gain: d.torque_gain.to_vec(),
+            learnt_noise: d.learnt_noise.to_vec(),
         }
     }
 }

@@ -154,6 +154,11 @@ class StepResult:
     """The torque adaptation's ratio per axis ``[ψ θ φ]`` that divided this step's torques:
     how many times more strongly the vehicle seems to answer a torque than the controller's
     model (an inertia that is not the model's); ones without the adaptation, shape (3,)."""
+    learnt_noise: np.ndarray
+    """The position sensor noise σ ``[x y z]`` (m) the controller has learnt from its filter's
+    residuals after this step (``controller.kalman.estimate_noise``); zeros without the
+    estimate, before it has evidence of hover, in calm air, and from a server that does not
+    report it, shape (3,)."""
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "StepResult":
@@ -173,6 +178,7 @@ class StepResult:
             model_in_use=int(d.get("model_in_use", 0)),
             model_weights=_vec(d.get("model_weights") or []),
             torque_gain=_vec(d.get("torque_gain") or [1.0, 1.0, 1.0]),
+            learnt_noise=_vec(d.get("learnt_noise") or [0.0, 0.0, 0.0]),
         )
 
     @classmethod
@@ -193,6 +199,7 @@ class StepResult:
             model_in_use=int(m.model_in_use),
             model_weights=_vec(m.model_weights),
             torque_gain=_vec(list(m.torque_gain) or [1.0, 1.0, 1.0]),
+            learnt_noise=_vec(list(m.learnt_noise) or [0.0, 0.0, 0.0]),
         )
 
 

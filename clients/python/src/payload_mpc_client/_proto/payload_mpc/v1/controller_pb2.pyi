@@ -271,7 +271,7 @@ class FieldError(_message.Message):
     def __init__(self, field: _Optional[str] = ..., description: _Optional[str] = ...) -> None: ...
 
 class StepReply(_message.Message):
-    __slots__ = ("k", "u", "body_torques", "status", "d_hat", "path", "iterations", "solve_time_us", "active_constraints", "slacks", "du", "error_code", "error", "model_in_use", "model_weights", "torque_gain")
+    __slots__ = ("k", "u", "body_torques", "status", "d_hat", "path", "iterations", "solve_time_us", "active_constraints", "slacks", "du", "error_code", "error", "model_in_use", "model_weights", "torque_gain", "learnt_noise")
     class SlacksEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -295,6 +295,7 @@ class StepReply(_message.Message):
     MODEL_IN_USE_FIELD_NUMBER: _ClassVar[int]
     MODEL_WEIGHTS_FIELD_NUMBER: _ClassVar[int]
     TORQUE_GAIN_FIELD_NUMBER: _ClassVar[int]
+    LEARNT_NOISE_FIELD_NUMBER: _ClassVar[int]
     k: int
     u: _containers.RepeatedScalarFieldContainer[float]
     body_torques: _containers.RepeatedScalarFieldContainer[float]
@@ -311,7 +312,8 @@ class StepReply(_message.Message):
     model_in_use: int
     model_weights: _containers.RepeatedScalarFieldContainer[float]
     torque_gain: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, k: _Optional[int] = ..., u: _Optional[_Iterable[float]] = ..., body_torques: _Optional[_Iterable[float]] = ..., status: _Optional[str] = ..., d_hat: _Optional[_Iterable[float]] = ..., path: _Optional[str] = ..., iterations: _Optional[int] = ..., solve_time_us: _Optional[float] = ..., active_constraints: _Optional[_Iterable[str]] = ..., slacks: _Optional[_Mapping[str, float]] = ..., du: _Optional[_Iterable[float]] = ..., error_code: _Optional[str] = ..., error: _Optional[_Iterable[_Union[FieldError, _Mapping]]] = ..., model_in_use: _Optional[int] = ..., model_weights: _Optional[_Iterable[float]] = ..., torque_gain: _Optional[_Iterable[float]] = ...) -> None: ...
+    learnt_noise: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, k: _Optional[int] = ..., u: _Optional[_Iterable[float]] = ..., body_torques: _Optional[_Iterable[float]] = ..., status: _Optional[str] = ..., d_hat: _Optional[_Iterable[float]] = ..., path: _Optional[str] = ..., iterations: _Optional[int] = ..., solve_time_us: _Optional[float] = ..., active_constraints: _Optional[_Iterable[str]] = ..., slacks: _Optional[_Mapping[str, float]] = ..., du: _Optional[_Iterable[float]] = ..., error_code: _Optional[str] = ..., error: _Optional[_Iterable[_Union[FieldError, _Mapping]]] = ..., model_in_use: _Optional[int] = ..., model_weights: _Optional[_Iterable[float]] = ..., torque_gain: _Optional[_Iterable[float]] = ..., learnt_noise: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class RunMissionRequest(_message.Message):
     __slots__ = ("mission_json", "include_trajectory")
