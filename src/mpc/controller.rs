@@ -15,7 +15,7 @@ use super::clarabel_qp::{ClarabelOutcome, ClarabelQp};
 use super::adaptation::TorqueGain;
 use super::estimator::{Estimate, Estimator, KalmanModel};
 use super::prediction::{ModelMatrices, Prediction};
-use super::qp::{BoundsPreview, Layout, StepData};
+use super::qp::{noise_terms, BoundsPreview, Layout, StepData};
 use super::riccati::lqr_gain;
 use super::settings::{ControllerKind, EstimatorKind, MpcError, Settings, SolverKind, SWING_CHANNELS};
 
@@ -1076,7 +1076,8 @@ impl Controller {
             return (du0, Status::Optimal, diag);
         }
         let u_prev: [f64; NU] = self.u_prev.into();
-        let (band, price) = d.layout.noise_terms(&d.settings, &est.learnt_noise());
+        let speed = [est.x[1], est.x[3], est.x[5]];
+        let (band, price) = noise_terms(&d.settings, &est.learnt_noise(), &speed);
         let data = StepData {
             free_y: &free_y,
             free_x: free_x.as_ref(),

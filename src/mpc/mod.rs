@@ -10,7 +10,7 @@ pub mod nonlinear;
 mod policy;
 mod prediction;
 mod qp;
-pub use qp::{BoundsPreview, NOISE_PRICE_SIGMA, NOISY_POSITION_BAND, NOISY_POSITION_LINEAR};
+pub use qp::{BoundsPreview, NOISE_BAND_SPEED, NOISE_PRICE_SIGMA, NOISY_POSITION_BAND, NOISY_POSITION_LINEAR};
 pub use estimator::{NOISE_DEAD_ZONE, NOISE_FORGETTING, NOISE_HOVER_SPEED, NOISE_PRIOR_Z, Z_NOISE_LADDER};
 mod riccati;
 mod settings;

@@ -59,11 +59,6 @@ pub struct Row {
     /// The tightening factor `1 − tightening[c]` applied to it (1 where none), applied to a
     /// scheduled bound too.
     pub keep: f64,
-    /// How far past the tightened bound, away from the inside, the row holds it: the noise
-    /// band of a soft position bound on a channel with stated sensor noise
-    /// ([`NOISY_POSITION_BAND`]), 0 elsewhere. Already in `bound`; added to a scheduled bound
-    /// too.
-    pub band: f64,
     /// Index of the slack variable that softens this row, if soft.
     pub slack: Option<usize>,
 }
@@ -114,8 +109,8 @@ pub struct StepData<'a> {
     pub u_prev: &'a [f64; NU],
     /// Bounds that replace the settings' over the horizon, if any.
     pub bounds: Option<&'a BoundsPreview<'a>>,
-    /// Per output, how much further out (m) than the layout holds them this step holds its
-    /// soft bounds: the band of noise learnt beyond the stated one ([`Layout::noise_terms`]).
+    /// Per output, how much further out (m) than its bounds this step holds the soft ones: the
+    /// noise band of a position ([`noise_terms`]), 0 elsewhere.
     pub band: [f64; NY],
 }
 
@@ -158,14 +153,11 @@ fn add_rows<const N: usize>(
     q: Quantity,
     bounds: &Bounds<N>,
     tightening: Option<&[f64; NY]>,
-    bands: Option<&[f64; NY]>,
     scale: Option<&[(f64, f64); NY]>,
     steps: std::ops::Range<usize>,
 ) {
     for c in 0..N {
         let shrink = tightening.map_or(0.0, |t| t[c]);
-        // A hard bound is held where it was set: the band is a softness of its own.
-        let band = if bounds.soft { bands.map_or(0.0, |b| b[c]) } else { 0.0 };
         let lo = bounds.lower[c];
         let hi = bounds.upper[c];
         if !lo.is_finite() && !hi.is_finite() {
@@ -181,45 +173,38 @@ fn add_rows<const N: usize>(
         // Tightening moves a bound towards zero by a fraction of its size, which for the
         // symmetric swing bounds is the usual back-off margin.
         let keep = 1.0 - shrink;
-        let (lo, hi) = (lo * keep - band, hi * keep + band);
+        let (lo, hi) = (lo * keep, hi * keep);
         for step in steps.clone() {
             for (upper, bound) in [(false, lo), (true, hi)] {
                 if bound.is_finite() {
-                    rows.push(Row { quantity: q, channel: c, step, upper, bound, keep, band, slack });
+                    rows.push(Row { quantity: q, channel: c, step, upper, bound, keep, slack });
                 }
             }
         }
     }
 }
 
-/// Factor on the L1 weight of a position bound whose channel has stated sensor noise.
+/// Factor on the L1 weight of a position bound under [`NOISE_PRICE_SIGMA`] of sensor noise,
+/// stated or learnt ([`noise_terms`]).
 pub const NOISY_POSITION_LINEAR: f64 = 1e-3;
-/// The learnt position noise σ (m) at which a position bound's L1 price has fallen to
-/// [`NOISY_POSITION_LINEAR`] of its own ([`Layout::noise_terms`]): the noise of the grid.
+/// The position noise σ (m) at which a position bound's L1 price has fallen to
+/// [`NOISY_POSITION_LINEAR`] of its own ([`noise_terms`]): the noise of the grid.
 pub const NOISE_PRICE_SIGMA: f64 = 5e-3;
+/// Speeds (m/s) of a coordinate's estimate between which its position bounds' noise band and
+/// price come in ([`noise_terms`]): whole below the first, none above the second. The
+/// band keeps noisy predictions near a reference on the bound from biasing the position; in an
+/// approach the box brakes at its full price, as in calm air.
+pub const NOISE_BAND_SPEED: [f64; 2] = [0.3, 0.6];
 
-/// How many standard deviations of the stated sensor noise past a soft position bound the rows
-/// of a noisy channel hold it ([`Row::band`]; a hard bound is held where it is set).
+/// How many standard deviations of the position sensor noise, stated or learnt, past a soft
+/// position bound its rows hold it ([`noise_terms`]; a hard bound is held where it is set).
 pub const NOISY_POSITION_BAND: f64 = 6.0;
-
-/// Whether output channel `c` is a position the Kalman filter is told is noisy
-/// (`kalman.noise_std > 0`), with the priorities in force ([`Settings::offset_free`]).
-fn noisy_position(s: &Settings, c: usize) -> bool {
-    s.offset_free() && c < 3 && s.kalman.noise_std[c] > 0.0
-}
 
 /// The (linear, quadratic) factors of each output's slack on the penalty's weights.
 ///
-/// `penalty.scale` sets the priority. A position bound (x, y, z) on a channel the Kalman
-/// filter is told is noisy is priced and placed differently. An L1 price is a kink at the
-/// bound, and with the paper's reference sitting on the bound every noisy prediction past it
-/// is answered with a push back, a one-sided reaction that averages to a bias of a few noise
-/// σ (2–3 cm at 5 mm). With sensors that noisy the box cannot be held more tightly than the
-/// position is known, so its L1 weight drops by [`NOISY_POSITION_LINEAR`], and its rows hold
-/// it [`NOISY_POSITION_BAND`] σ further out ([`output_bands`]), where the noisy predictions
-/// near the reference seldom reach; past that band it keeps the full quadratic price, so a
-/// transient (an approach, a tailwind) is still braked by it. Swing bounds keep their exact
-/// L1 weight whatever the noise (docs/robustness.md, "Soft constraints, their priority, and
+/// `penalty.scale` sets the priority. A position bound on a noisy channel is priced and
+/// placed differently per step ([`noise_terms`]). Swing bounds keep their exact L1
+/// weight whatever the noise (docs/robustness.md, "Soft constraints, their priority, and
 /// noise").
 fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
     std::array::from_fn(|c| {
@@ -228,8 +213,6 @@ fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
             // The priorities need an offset-free estimator: without a disturbance model a
             // steady force is held only by the bounds, so every output keeps the full price.
             (1.0, 1.0)
-        } else if noisy_position(s, c) {
-            (scale * NOISY_POSITION_LINEAR, 1.0)
         } else {
             // The priority is the L1 price; the quadratic term only keeps the QP strictly
             // convex in the slacks, and a full one stops a cheap bound from being crossed freely.
@@ -238,11 +221,40 @@ fn output_slack_factors(s: &Settings) -> [(f64, f64); NY] {
     })
 }
 
-/// How far past each output's bounds its rows hold them (m, rad): [`NOISY_POSITION_BAND`]
-/// times the stated noise σ on a noisy position channel ([`output_slack_factors`]), 0 on
-/// every other.
-fn output_bands(s: &Settings) -> [f64; NY] {
-    std::array::from_fn(|c| if noisy_position(s, c) { NOISY_POSITION_BAND * s.kalman.noise_std[c] } else { 0.0 })
+/// The noise terms of this step's position bounds, from each coordinate's sensor noise σ
+/// (m: the stated one or the one `learnt` from the residuals, whichever is larger) and its
+/// estimated speed `speed` (m/s): per output the band to add to the rows' right-hand sides,
+/// and per position coordinate the factor on its slack's L1 weight ([`Layout::linear_term`]).
+///
+/// An L1 price is a kink at the bound, and with the paper's reference sitting on the bound
+/// every noisy prediction past it is answered with a push back, a one-sided reaction that
+/// averages to a bias of a few noise σ (2–3 cm at 5 mm). The box cannot be held more
+/// tightly than the position is known, so a hovering coordinate's rows hold it
+/// [`NOISY_POSITION_BAND`] σ further out, where the noisy predictions near the reference
+/// seldom reach, and its L1 price falls smoothly to [`NOISY_POSITION_LINEAR`] of its own as
+/// σ reaches [`NOISE_PRICE_SIGMA`] (`1 / (1 + (σ / NOISE_PRICE_SIGMA)² (1 / factor − 1))`);
+/// past the band it keeps its full quadratic price. A coordinate on the move has neither:
+/// both fade out between the speeds of [`NOISE_BAND_SPEED`], so an approach is braked by
+/// the box as in calm air. Only with the priorities in force and on soft bounds: a hard
+/// box stays where it is set.
+pub(crate) fn noise_terms(s: &Settings, learnt: &[f64; 3], speed: &[f64; 3]) -> ([f64; NY], [f64; 3]) {
+    let mut band = [0.0; NY];
+    let mut price = [1.0; 3];
+    if !s.offset_free() || !s.constraints.outputs.soft {
+        return (band, price);
+    }
+    for c in 0..3 {
+        let sigma = s.kalman.noise_std[c].max(learnt[c]);
+        if sigma == 0.0 {
+            continue;
+        }
+        let [slow, fast] = NOISE_BAND_SPEED;
+        let hover = ((fast - speed[c].abs()) / (fast - slow)).clamp(0.0, 1.0);
+        let reduced = 1.0 / (1.0 + (sigma / NOISE_PRICE_SIGMA).powi(2) * (1.0 / NOISY_POSITION_LINEAR - 1.0));
+        band[c] = hover * NOISY_POSITION_BAND * sigma;
+        price[c] = 1.0 - hover * (1.0 - reduced);
+    }
+    (band, price)
 }
 
 impl Layout {
@@ -257,14 +269,12 @@ impl Layout {
         let mut slacks = Vec::new();
         let factors = output_slack_factors(s);
         let scale = Some(&factors);
-        let bands = output_bands(s);
         add_rows(
             &mut rows,
             &mut slacks,
             Quantity::Output,
             &c.outputs,
             Some(&s.tightening),
-            Some(&bands),
             scale,
             1..ny + 1,
         );
@@ -283,7 +293,6 @@ impl Layout {
             &c.states,
             None,
             None,
-            None,
             1..ny + 1,
         );
         add_rows(
@@ -293,7 +302,6 @@ impl Layout {
             &c.inputs,
             None,
             None,
-            None,
             0..nu,
         );
         add_rows(
@@ -301,7 +309,6 @@ impl Layout {
             &mut slacks,
             Quantity::Rate,
             &c.rates,
-            None,
             None,
             None,
             0..nu,
@@ -374,29 +381,6 @@ impl Layout {
         }
     }
 
-    /// For noise learnt online (`learnt` σ per position coordinate, m): per output the band
-    /// to add to the rows' right-hand sides this step, and per position coordinate the factor
-    /// on its slack's L1 weight ([`Layout::linear_term`]). A position bound is held as for
-    /// stated noise of the learnt size where that exceeds the stated one: [`NOISY_POSITION_BAND`] σ further out for the excess, and an
-    /// L1 price that falls smoothly to [`NOISY_POSITION_LINEAR`] of its own as the learnt σ
-    /// reaches [`NOISE_PRICE_SIGMA`] (`1 / (1 + (σ / NOISE_PRICE_SIGMA)² (1 / factor − 1))`),
-    /// where a channel with stated noise already has it. Only with the priorities in force and
-    /// on soft bounds: a hard box stays where it is set.
-    pub fn noise_terms(&self, s: &Settings, learnt: &[f64; 3]) -> ([f64; NY], [f64; 3]) {
-        let mut band = [0.0; NY];
-        let mut price = [1.0; 3];
-        if !s.offset_free() || !s.constraints.outputs.soft {
-            return (band, price);
-        }
-        for c in 0..3 {
-            let told = s.kalman.noise_std[c];
-            band[c] = NOISY_POSITION_BAND * (learnt[c] - told).max(0.0);
-            if told == 0.0 && learnt[c] > 0.0 {
-                price[c] = 1.0 / (1.0 + (learnt[c] / NOISE_PRICE_SIGMA).powi(2) * (1.0 / NOISY_POSITION_LINEAR - 1.0));
-            }
-        }
-        (band, price)
-    }
 
     /// Number of variables.
     pub fn n(&self) -> usize {
@@ -423,9 +407,7 @@ impl Layout {
     pub fn rhs(&self, d: &StepData<'_>, b: &mut [f64]) {
         for (r, row) in self.rows.iter().enumerate() {
             let free = self.free_value(row, d);
-            let bound = d.bounds.and_then(|s| s.of(row)).map_or(row.bound, |v| {
-                v * row.keep + if row.upper { row.band } else { -row.band }
-            });
+            let bound = d.bounds.and_then(|s| s.of(row)).map_or(row.bound, |v| v * row.keep);
             b[r] = if row.upper { bound - free } else { free - bound };
             if row.quantity == Quantity::Output && row.slack.is_some() {
                 b[r] += d.band[row.channel];
@@ -437,7 +419,7 @@ impl Layout {
     }
 
     /// Linear term `q = [−ΦᵀQ̄ (R̂ − Ŷfree); ρ · price]` for this step (`price`: a factor on the
-    /// slack of each position coordinate's bounds, [`Layout::noise_terms`]; 1 on the others).
+    /// slack of each position coordinate's bounds, [`noise_terms`]; 1 on the others).
     pub fn linear_term(&self, pred: &Prediction, error: &DVector<f64>, price: &[f64; 3], q: &mut [f64]) {
         let g = &pred.phit_q * error;
         for j in 0..self.n_du {

@@ -1,7 +1,7 @@
 //! Controller behaviour: reference values, estimator exactness, soft = hard, statuses, errors.
 
 use super::*;
-use crate::model::{Input, LinearModel, Output, State};
+use crate::model::{Input, LinearModel, Output, State, NY};
 
 use crate::reference_data::paper_vectors as reference_json;
 
@@ -859,6 +859,32 @@ fn a_noisy_position_bound_is_held_its_noise_band_further_out_also_when_the_previ
         let b = c.qp_snapshot().unwrap().b[row];
         assert!((b - at).abs() < 1e-12, "soft {soft}: the row holds x ≤ {b}, expected {at}");
     }
+}
+
+#[test]
+fn the_noise_band_holds_the_box_at_hover_and_gives_way_to_the_full_price_on_the_move() {
+    // One rule for stated and learnt noise: the larger σ of the two sets a hovering
+    // coordinate's band (6σ) and L1 factor (1e-3 at 5 mm); both fade out between 0.3 and
+    // 0.6 m/s of estimated speed, so an approach meets the box at its full price.
+    use super::qp::noise_terms;
+    let mut s = Settings::tuned();
+    s.kalman.noise_std[0] = 0.005;
+    let (band, price) = noise_terms(&s, &[0.0; 3], &[0.0; 3]);
+    assert!((band[0] - 0.03).abs() < 1e-15 && (price[0] - 1e-3).abs() < 1e-12, "hovering: {band:?} {price:?}");
+    assert_eq!((band[1], price[1], band[2], price[2]), (0.0, 1.0, 0.0, 1.0), "no noise on y and z");
+    let (band, price) = noise_terms(&s, &[0.0; 3], &[-0.45, 0.0, 0.0]);
+    assert!((band[0] - 0.015).abs() < 1e-12 && (price[0] - (1.0 - 0.5 * (1.0 - 1e-3))).abs() < 1e-12, "half way: {band:?} {price:?}");
+    assert_eq!(noise_terms(&s, &[0.0; 3], &[0.6, 0.0, 0.0]), ([0.0; NY], [1.0; 3]), "on the move");
+    let (band, price) = noise_terms(&s, &[0.01, 0.004, 0.0], &[0.0; 3]);
+    assert!((band[0] - 0.06).abs() < 1e-15 && (band[1] - 0.024).abs() < 1e-15, "learnt above the stated: {band:?}");
+    assert!((price[1] - 1.0 / (1.0 + 0.64 * 999.0)).abs() < 1e-12, "{price:?}");
+    assert!(band[3..].iter().all(|&b| b == 0.0), "only positions have a band");
+    s.constraints.outputs.soft = false;
+    assert_eq!(noise_terms(&s, &[0.01; 3], &[0.0; 3]), ([0.0; NY], [1.0; 3]), "a hard box is held where it is set");
+    let mut full_state = Settings::tuned();
+    full_state.estimator = EstimatorKind::FullState;
+    full_state.kalman.noise_std[0] = 0.005;
+    assert_eq!(noise_terms(&full_state, &[0.0; 3], &[0.0; 3]), ([0.0; NY], [1.0; 3]), "no priorities without offset-free estimation");
 }
 
 #[test]

@@ -293,9 +293,10 @@ fn under_sensor_noise_the_position_box_still_brakes_the_approach() {
     // 5 mm / 2 mrad of noise, told to the filter. The box on a noisy position channel is held
     // a noise band further out, so that noisy predictions near the reference do not bias it,
     // and is priced in full past that band (docs/robustness.md, "Soft constraints, their
-    // priority, and noise"). Measured over these 10 seeds: overshoot median 98 mm (46–212),
-    // position RMS ≤ 0.83 cm; with the box nearly free instead (no band, a hundredth of the
-    // quadratic price), the median was 155 mm.
+    // priority, and noise"); the band and the lowered L1 price hold only where the coordinate
+    // hovers, so an approach meets the box at its full price. Measured over these 10 seeds:
+    // overshoot median 76 mm (worst 174); with the band also in the approach the median was
+    // 105 mm, with the box nearly free (no band, a hundredth of the quadratic price) 155 mm.
     let noise = [0.005, 0.005, 0.005, 0.002, 0.002, 0.002, 0.002, 0.002];
     let mut s = Settings::tuned();
     s.kalman.noise_std = noise;
@@ -313,7 +314,7 @@ fn under_sensor_noise_the_position_box_still_brakes_the_approach() {
         .collect();
     overshoot.sort_by(f64::total_cmp);
     let median = (overshoot[4] + overshoot[5]) / 2.0;
-    assert!(median <= 0.12, "median overshoot {median:.3} m over 10 seeds: {overshoot:?}");
+    assert!(median <= 0.09, "median overshoot {median:.3} m over 10 seeds: {overshoot:?}");
 }
 
 #[test]

@@ -148,10 +148,10 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
     let within = |g: &str| results.iter().filter(|r| r.group == g && r.pass()).count();
     for (g, n, at_least) in [
         ("wide-mismatch", 90, 90),
-        ("wide-mismatch-lag30", 45, 44),
-        ("wide-wind", 90, 66),
+        ("wide-mismatch-lag30", 45, 45),
+        ("wide-wind", 90, 70),
         ("wide-vehicle", 50, 47),
-        ("wide-vehicle-noise", 50, 46),
+        ("wide-vehicle-noise", 50, 47),
         ("wide-gusts", 80, 78),
         ("wide-bias", 30, 29),
     ] {
