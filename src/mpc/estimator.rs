@@ -171,7 +171,8 @@ const NOISE_MIN_WEIGHT: f64 = 0.095;
 /// the calm rate. A session's client seldom states its noise, and before the vehicle has hovered
 /// nothing tells noise from a manoeuvre; learnt at the calm rate through the climb, the vertical
 /// force follows the noise and the thrust jitter pumps a short or lagging pendulum. In calm air
-/// the first hovering samples read no noise and the calm gain returns (docs/robustness.md,
+/// the hovering samples read next to no noise and the calm gain returns within a few seconds
+/// (the climb's end reads as about 1.4 mm at first on the paper mission; docs/robustness.md,
 /// "Before the noise is heard").
 pub const NOISE_PRIOR_Z: f64 = 2e-3;
 

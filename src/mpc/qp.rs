@@ -381,7 +381,6 @@ impl Layout {
         }
     }
 
-
     /// Number of variables.
     pub fn n(&self) -> usize {
         self.n_du + self.slacks.len()
