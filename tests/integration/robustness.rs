@@ -163,8 +163,8 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
 
 #[test]
 fn untold_noise_does_not_shake_a_short_lagging_pendulum_before_the_vehicle_has_hovered() {
-    // A 0.2 m cable (the model's is 0.35 m) on rotors lagging 30 ms, under 5 mm / 2 mrad of
-    // noise the controller is not told of. Learnt at the calm rate through the climb, the
+    // 0.2 and 0.25 m cables (the model's is 0.35 m) on rotors lagging 30 ms, under 5 mm / 2 mrad
+    // of noise the controller is not told of. Learnt at the calm rate through the climb, the
     // vertical force follows the noise, and the thrust's jitter pumps the short pendulum past
     // 1.8× its bounds; the filter assumes 2 mm of z noise until it has heard the z channel
     // hover (`NOISE_PRIOR_Z`), and these fly within 1.2× (docs/robustness.md, "Before the
