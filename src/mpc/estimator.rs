@@ -109,8 +109,9 @@ pub struct Kalman {
     /// With the noise estimate ([`KalmanSettings::estimate_noise`]): what its statistic reads
     /// per unit of sensor noise on each position coordinate ([`noise_readings`]).
     noise_reading: Option<NoiseReading>,
-    /// The noise estimate's memory; `None` before the first measurement.
-    noise_memory: Option<NoiseMemory>,
+    /// The noise estimate's memory with the σ it reads (read once, when it is committed or
+    /// restored); `None` before the first measurement.
+    noise: Option<NoiseUpdate>,
 }
 
 /// Largest log-likelihood deficit a bank's model can fall behind the best one (a weight of
@@ -386,7 +387,7 @@ impl Kalman {
             nd,
             prior: None,
             noise_reading,
-            noise_memory: None,
+            noise: None,
         })
     }
 }
@@ -540,9 +541,11 @@ impl Kalman {
     /// [`NOISE_PRIOR_Z`] when no z noise is stated (stated noise is the client's word); 0
     /// without the estimate.
     fn z_gain_noise(&self) -> f64 {
-        let Some(reading) = &self.noise_reading else { return 0.0 };
-        match &self.noise_memory {
-            Some(m) if m.weight[2] >= NOISE_MIN_WEIGHT => reading.sigma(m)[2],
+        if self.noise_reading.is_none() {
+            return 0.0;
+        }
+        match &self.noise {
+            Some(n) if n.memory.weight[2] >= NOISE_MIN_WEIGHT => n.sigma[2],
             // Before its evidence the estimate reads nothing (`NoiseMemory::sigma`).
             _ if self.gains[0].told_z == 0.0 => NOISE_PRIOR_Z,
             _ => 0.0,
@@ -553,7 +556,7 @@ impl Kalman {
     fn reset(&mut self) {
         self.prior = None;
         self.scores.fill(0.0);
-        self.noise_memory = None;
+        self.noise = None;
     }
 
     /// How many values the noise estimate adds to the memory: 9 with it, 0 without.
@@ -645,7 +648,7 @@ impl Estimator {
             Self::Kalman(k) => {
                 let (post, bank) = k.correct(y);
                 let noise = k.noise_reading.as_ref().map(|r| {
-                    let memory = NoiseMemory::update(k.noise_memory.as_ref(), &post, y, &k.gains[0].c);
+                    let memory = NoiseMemory::update(k.noise.as_ref().map(|n| &n.memory), &post, y, &k.gains[0].c);
                     NoiseUpdate { memory, sigma: r.sigma(&memory) }
                 });
                 let x = State::from_iterator(post.rows(0, NX).iter().copied());
@@ -678,7 +681,7 @@ impl Estimator {
                     }
                 };
                 k.prior = Some(priors);
-                k.noise_memory = est.noise.map(|n| n.memory);
+                k.noise = est.noise;
             }
         }
     }
@@ -698,7 +701,7 @@ impl Estimator {
     /// `None` without it.
     pub fn learnt_noise(&self) -> Option<[f64; 3]> {
         match self {
-            Self::Kalman(k) => k.noise_reading.as_ref().map(|r| k.noise_memory.as_ref().map_or([0.0; 3], |m| r.sigma(m))),
+            Self::Kalman(k) => k.noise_reading.as_ref().map(|_| k.noise.map_or([0.0; 3], |n| n.sigma)),
             _ => None,
         }
     }
@@ -727,7 +730,7 @@ impl Estimator {
                     m.extend_from_slice(&k.scores);
                 }
                 if k.noise_reading.is_some() {
-                    let memory = k.noise_memory.unwrap_or(NoiseMemory::EMPTY);
+                    let memory = k.noise.map_or(NoiseMemory::EMPTY, |n| n.memory);
                     m.extend(memory.to_vec());
                 }
                 m
@@ -792,12 +795,12 @@ impl Estimator {
                                 format!("{v:?}"),
                             ));
                         }
-                        Some(memory)
+                        k.noise_reading.as_ref().map(|r| NoiseUpdate { memory, sigma: r.sigma(&memory) })
                     }
                 };
                 k.prior = Some((0..models).map(|i| DVector::from_column_slice(&m[i * n..(i + 1) * n])).collect());
                 k.scores = scores;
-                k.noise_memory = noise;
+                k.noise = noise;
             }
         }
         Ok(())

@@ -256,7 +256,8 @@ pub struct KalmanSettings {
     pub noise_reference: [f64; 3],
     /// Learn the position sensor noise from the filter's residuals while the vehicle hovers
     /// (the first difference of `y − C x̂`, [`crate::mpc::NOISE_FORGETTING`]), and hold the
-    /// position box as for stated noise of that size where it exceeds the stated one: the
+    /// position box as for stated noise of that size where it exceeds the stated one (while the
+    /// coordinate hovers, [`crate::mpc::NOISE_BAND_SPEED`]): the
     /// band and the L1 price of [`crate::mpc::NOISY_POSITION_BAND`] and
     /// [`crate::mpc::NOISY_POSITION_LINEAR`], and the filter's z gain that of the design told
     /// that z noise ([`crate::mpc::Z_NOISE_LADDER`]; docs/robustness.md, "Noise the controller
