@@ -214,9 +214,15 @@ pub struct KalmanDoc {
     /// Per position coordinate, 3 numbers ≥ 0 `[x y z]` (m): the stated position noise
     /// (`noise_std`) at which that coordinate's force is learnt at half the rate (its random
     /// walk divided by `1 + (σ / noise_reference)²`), so that noise is not read as force; 0
-    /// ignores the noise. Default `[0, 0, 0.00016]` (at 5 mm of noise the vertical force is
-    /// learnt at a thousandth of the rate, the horizontal ones at the full rate).
+    /// ignores the noise. Default `[0.002, 0.002, 0.00016]` (at 5 mm of noise the vertical
+    /// force is learnt at a thousandth of the rate, the horizontal ones at a seventh).
     pub noise_reference: Option<Vec<f64>>,
+    /// Per position coordinate, 3 numbers in [0, 1e6] `[x y z]` ((m/s²)²): how unsure the
+    /// filter is of that coordinate's force when it starts. The first samples then learn a
+    /// force present from the start (a wind blowing) fast, with the time-varying gains that
+    /// follow, before the steady-state rate takes over (docs/robustness.md, "The forces of the
+    /// start"); 0 everywhere: the steady-state gain from the first sample. Default `[10, 10, 0]`.
+    pub initial_disturbance: Option<Vec<f64>>,
     /// Learn the position sensor noise from the filter's residuals while hovering, and hold
     /// the position box and pick the filter's z gain as for stated noise of that size where it
     /// exceeds `noise_std` (docs/robustness.md, "Noise the controller is not told of"); until
@@ -381,6 +387,11 @@ impl ControllerDoc {
                 .as_deref()
                 .map(|v| fixed::<3>("controller.kalman.noise_reference", v, "x, y, z"))
                 .transpose()?;
+            let initial_disturbance = k
+                .initial_disturbance
+                .as_deref()
+                .map(|v| fixed::<3>("controller.kalman.initial_disturbance", v, "x, y, z"))
+                .transpose()?;
             let cable_bank = k
                 .cable_bank
                 .as_deref()
@@ -402,6 +413,7 @@ impl ControllerDoc {
                 d.noise_std = noise_std.unwrap_or(d.noise_std);
                 d.disturbance_scale = disturbance_scale.unwrap_or(d.disturbance_scale);
                 d.noise_reference = noise_reference.unwrap_or(d.noise_reference);
+                d.initial_disturbance = initial_disturbance.unwrap_or(d.initial_disturbance);
                 d.estimate_noise = k.estimate_noise.unwrap_or(d.estimate_noise);
                 d.prediction = k.prediction.unwrap_or(d.prediction);
                 d.cable_bank = cable_bank.unwrap_or(d.cable_bank);
@@ -427,6 +439,7 @@ impl ControllerDoc {
             disturbance,
             disturbance_scale,
             noise_reference,
+            initial_disturbance,
             estimate_noise,
             prediction,
             cable_bank,
@@ -477,6 +490,7 @@ impl ControllerDoc {
                 disturbance: Some(disturbance),
                 disturbance_scale: Some(disturbance_scale.to_vec()),
                 noise_reference: Some(noise_reference.to_vec()),
+                initial_disturbance: Some(initial_disturbance.to_vec()),
                 estimate_noise: Some(estimate_noise),
                 prediction: Some(prediction),
                 cable_bank: Some(cable_bank.factors().to_vec()),

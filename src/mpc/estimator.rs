@@ -14,7 +14,7 @@ use crate::model::{
     rk4_step, Input, LinearModel, Output, Params, State, NU, NX, NY, OUTPUT_STATE_INDEX,
 };
 
-use super::riccati::kalman_gain;
+use super::riccati::{kalman_gain, kalman_startup_gains};
 use super::settings::{EstimatorKind, KalmanPrediction, KalmanSettings, MpcError};
 
 /// What the predictions start from at one step.
@@ -112,7 +112,19 @@ pub struct Kalman {
     /// The noise estimate's memory with the σ it reads (read once, when it is committed or
     /// restored); `None` before the first measurement.
     noise: Option<NoiseUpdate>,
+    /// How many measurements the filter has taken, counted up to one past its longest
+    /// start-up: which start-up gain the next one takes.
+    seen: u32,
 }
+
+/// How near the steady-state gain a start-up gain must come, row by row relative to the row's
+/// largest entry, for the start-up to end ([`KalmanSettings::initial_disturbance`]).
+pub const STARTUP_REACH: f64 = 1e-2;
+
+/// Most start-up gains a filter keeps: 40 samples (4 s at the paper's 0.1 s). The default
+/// start-up reaches [`STARTUP_REACH`] within 8 samples with no noise stated, 11 with 5 mm and 21
+/// with 2 cm of position noise stated; a slower one ends here and takes the steady-state gain.
+pub const STARTUP_MAX: usize = 40;
 
 /// Largest log-likelihood deficit a bank's model can fall behind the best one (a weight of
 /// e⁻¹⁰ ≈ 4.5e-5 relative to it): no model is ruled out for good, so one that becomes right
@@ -330,6 +342,10 @@ struct KalmanGains {
     b: DMatrix<f64>,
     c: DMatrix<f64>,
     l: DMatrix<f64>,
+    /// The start-up gains ([`KalmanSettings::initial_disturbance`]): the time-varying filter's
+    /// from a covariance that does not know the forces yet, one per measurement from the
+    /// second on, until they come within [`STARTUP_REACH`] of `l` (empty without them).
+    startup: Vec<DMatrix<f64>>,
     /// With the noise estimate: the z column of the gain of the same design told each level
     /// of [`Z_NOISE_LADDER`] above the stated z noise, in order (empty otherwise).
     z_ladder: Vec<(f64, DVector<f64>)>,
@@ -388,6 +404,7 @@ impl Kalman {
             prior: None,
             noise_reading,
             noise: None,
+            seen: 0,
         })
     }
 }
@@ -417,7 +434,7 @@ impl KalmanGains {
         let mut c = DMatrix::zeros(NY, n);
         c.view_mut((0, 0), (NY, NX)).copy_from(&model.c);
         let bd16 = DMatrix::from_iterator(NX, NU, model.b.iter().copied());
-        let gain = |s: &KalmanSettings| {
+        let covariances = |s: &KalmanSettings| {
             let mut qn = DMatrix::zeros(n, n);
             qn.view_mut((0, 0), (NX, NX)).copy_from(&(&bd16 * bd16.transpose() * s.process));
             for i in 0..NX {
@@ -428,9 +445,13 @@ impl KalmanGains {
                 qn[(i, i)] = if nd == NY { s.disturbance_variance(i - NX) } else { s.disturbance };
             }
             let rn = DMatrix::from_diagonal(&DVector::from_iterator(NY, s.measurement_variances()));
-            kalman_gain(&a, &c, &qn, &rn).ok_or_else(|| {
-                MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights")
-            })
+            (qn, rn)
+        };
+        let undetectable =
+            || MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights");
+        let gain = |s: &KalmanSettings| {
+            let (qn, rn) = covariances(s);
+            kalman_gain(&a, &c, &qn, &rn).ok_or_else(undetectable)
         };
         let rn_inv = DVector::from_iterator(NY, s.measurement_variances().map(|v| 1.0 / v));
         let l = gain(s)?;
@@ -444,6 +465,22 @@ impl KalmanGains {
                 z_ladder.push((level, gain(&t)?.column(2).into_owned()));
             }
         }
+        // The start-up gains: the forces of the first samples are not known
+        // (`initial_disturbance`), so the filter weighs its first residuals more on them. They
+        // are designed for the z noise the filter starts with: the stated, or, with the noise
+        // estimate and none stated, [`NOISE_PRIOR_Z`] (the estimate has no evidence yet).
+        let startup = if nd == NY && s.initial_disturbance.iter().any(|&v| v > 0.0) {
+            let mut t = *s;
+            if s.estimate_noise && s.noise_std[2] == 0.0 {
+                t.noise_std[2] = NOISE_PRIOR_Z;
+            }
+            let (qn, rn) = covariances(&t);
+            let mut extra = vec![0.0; n];
+            extra[NX..NX + 3].copy_from_slice(&s.initial_disturbance);
+            kalman_startup_gains(&a, &c, &qn, &rn, &extra, STARTUP_REACH, STARTUP_MAX).ok_or_else(undetectable)?
+        } else {
+            Vec::new()
+        };
         let nonlinear = (s.prediction == KalmanPrediction::Nonlinear).then(|| {
             let substeps = (ts / MAX_SUBSTEP).ceil().max(1.0) as usize;
             NonlinearPredictor {
@@ -454,7 +491,7 @@ impl KalmanGains {
                 lag: *lag,
             }
         });
-        Ok(Self { a, b, c, l, z_ladder, told_z: s.noise_std[2], rn_inv, nd, nonlinear })
+        Ok(Self { a, b, c, l, startup, z_ladder, told_z: s.noise_std[2], rn_inv, nd, nonlinear })
     }
 
     /// The prior of the next step from this step's posterior and applied input (deviation),
@@ -506,8 +543,21 @@ impl KalmanGains {
     /// The posterior from a prior (`None`: the first measurement, with zero velocities and
     /// disturbances), and the innovation's energy weighed by the measurement variances; with
     /// z noise learnt above the stated, `z_change` is what the z column of the gain gains for
-    /// it ([`KalmanGains::z_column`] of the own model, less its own column).
-    fn correct(&self, prior: Option<&DVector<f64>>, y: &Output, z_change: Option<&DVector<f64>>) -> (DVector<f64>, f64) {
+    /// it ([`KalmanGains::z_column`] of the own model, less its own column). After `seen`
+    /// measurements, while the start-up lasts, its gain is used instead, as it was designed
+    /// (for the z noise the filter starts with), and `z_change` is not.
+    fn correct(
+        &self,
+        prior: Option<&DVector<f64>>,
+        y: &Output,
+        z_change: Option<&DVector<f64>>,
+        seen: u32,
+    ) -> (DVector<f64>, f64) {
+        let startup = (seen as usize).checked_sub(1).and_then(|k| self.startup.get(k));
+        let (l, z_change) = match startup {
+            Some(l) => (l, None),
+            None => (&self.l, z_change),
+        };
         let prior = prior.cloned().unwrap_or_else(|| {
             let mut v = DVector::zeros(NX + self.nd);
             v.rows_mut(0, NX).copy_from(&state_from_outputs(y));
@@ -515,7 +565,7 @@ impl KalmanGains {
         });
         let innovation = DVector::from_iterator(NY, y.iter().copied()) - &self.c * &prior;
         let energy = innovation.iter().zip(self.rn_inv.iter()).map(|(e, w)| e * e * w).sum();
-        let mut post = prior + &self.l * &innovation;
+        let mut post = prior + l * &innovation;
         if let Some(change) = z_change {
             post += change * innovation[2];
         }
@@ -557,6 +607,12 @@ impl Kalman {
         self.prior = None;
         self.scores.fill(0.0);
         self.noise = None;
+        self.seen = 0;
+    }
+
+    /// The longest start-up of the bank's filters (0 without start-up gains).
+    fn startup_len(&self) -> u32 {
+        self.gains.iter().map(|g| g.startup.len()).max().unwrap_or(0) as u32
     }
 
     /// How many values the noise estimate adds to the memory: 9 with it, 0 without.
@@ -586,12 +642,12 @@ impl Kalman {
         let own = &self.gains[0];
         let z_change = own.z_column(self.z_gain_noise()).map(|c| c - own.l.column(2));
         if self.gains.len() == 1 {
-            return (own.correct(prior(0), y, z_change.as_ref()).0, None);
+            return (own.correct(prior(0), y, z_change.as_ref(), self.seen).0, None);
         }
         let mut posts = Vec::with_capacity(self.gains.len());
         let mut log_likelihood = Vec::with_capacity(self.gains.len());
         for (k, g) in self.gains.iter().enumerate() {
-            let (post, energy) = g.correct(prior(k), y, z_change.as_ref());
+            let (post, energy) = g.correct(prior(k), y, z_change.as_ref(), self.seen);
             posts.push(post);
             log_likelihood.push(-self.scores[k] - 0.5 * energy);
         }
@@ -682,6 +738,7 @@ impl Estimator {
                 };
                 k.prior = Some(priors);
                 k.noise = est.noise;
+                k.seen = (k.seen + 1).min(k.startup_len() + 1);
             }
         }
     }
@@ -719,7 +776,9 @@ impl Estimator {
     /// x̂ (16 values) or the Kalman prior (16 + disturbance states), and for a bank of K
     /// Kalman models, the K priors followed by the K scores; then, with the noise estimate,
     /// its 9 values (per position coordinate the last residual, the running sum and the
-    /// running weight); `None` before the first measurement and for full-state feedback.
+    /// running weight); last, with start-up gains ([`KalmanSettings::initial_disturbance`]),
+    /// how many measurements it has taken (counted up to one past the start-up); `None`
+    /// before the first measurement and for full-state feedback.
     pub fn memory(&self) -> Option<Vec<f64>> {
         match self {
             Self::Independent { xhat, .. } => xhat.map(|x| x.as_slice().to_vec()),
@@ -732,6 +791,9 @@ impl Estimator {
                 if k.noise_reading.is_some() {
                     let memory = k.noise.map_or(NoiseMemory::EMPTY, |n| n.memory);
                     m.extend(memory.to_vec());
+                }
+                if k.startup_len() > 0 {
+                    m.push(f64::from(k.seen));
                 }
                 m
             }),
@@ -746,7 +808,10 @@ impl Estimator {
             Self::FullState => 0,
             Self::Kalman(k) => {
                 let models = k.gains.len();
-                models * (NX + k.nd) + if models > 1 { models } else { 0 } + k.noise_len()
+                models * (NX + k.nd)
+                    + if models > 1 { models } else { 0 }
+                    + k.noise_len()
+                    + usize::from(k.startup_len() > 0)
             }
         };
         if let Some(m) = memory {
@@ -777,6 +842,21 @@ impl Estimator {
                         format!("{scores:?}"),
                     ));
                 }
+                let startup = k.startup_len();
+                let (m, seen) = if startup > 0 {
+                    let (rest, last) = m.split_at(m.len() - 1);
+                    let count = last[0];
+                    if !(count >= 1.0 && count <= f64::from(startup + 1) && count.fract() == 0.0) {
+                        return Err(MpcError::invalid(
+                            "estimator",
+                            format!("a count of measurements taken, a whole number in [1, {}]", startup + 1),
+                            count,
+                        ));
+                    }
+                    (rest, count as u32)
+                } else {
+                    (m, 0)
+                };
                 let noise = match &m[banked..] {
                     [] => None,
                     v => {
@@ -801,6 +881,7 @@ impl Estimator {
                 k.prior = Some((0..models).map(|i| DVector::from_column_slice(&m[i * n..(i + 1) * n])).collect());
                 k.scores = scores;
                 k.noise = noise;
+                k.seen = seen;
             }
         }
         Ok(())

@@ -48,9 +48,79 @@ pub fn kalman_gain(a: &DMatrix<f64>, c: &DMatrix<f64>, qn: &DMatrix<f64>, rn: &D
     Some(&p * c.transpose() * s.try_inverse()?)
 }
 
+/// The start-up gains of a Kalman filter that is less sure of its state at its first update
+/// than in the steady state: its predicted covariance then is `P + diag(extra)` (P the
+/// steady-state one), and the time-varying filter's gains `L_k = P_k Cᵀ (C P_k Cᵀ + Rn)⁻¹`,
+/// `P_{k+1} = A (I − L_k C) P_k Aᵀ + Qn` follow, for up to `max` updates. Returned: the gains
+/// up to the last that differs from the steady-state gain, row by row, by more than `tol`
+/// times that row's largest entry (none when every one is that close). `None` when the
+/// Riccati equation has no stabilizing solution or an innovation covariance is singular.
+pub fn kalman_startup_gains(
+    a: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    qn: &DMatrix<f64>,
+    rn: &DMatrix<f64>,
+    extra: &[f64],
+    tol: f64,
+    max: usize,
+) -> Option<Vec<DMatrix<f64>>> {
+    let gain = |p: &DMatrix<f64>| -> Option<DMatrix<f64>> {
+        let s = c * p * c.transpose() + rn;
+        Some(p * c.transpose() * s.try_inverse()?)
+    };
+    let mut p = dare(&a.transpose(), &c.transpose(), qn, rn)?;
+    let steady = gain(&p)?;
+    let floor = 1e-9 * steady.amax().max(1e-300);
+    let reach: Vec<f64> = steady.row_iter().map(|r| tol * r.amax().max(floor)).collect();
+    for (i, e) in extra.iter().enumerate() {
+        p[(i, i)] += e;
+    }
+    let n = a.nrows();
+    let eye = DMatrix::<f64>::identity(n, n);
+    let (mut gains, mut needed) = (Vec::with_capacity(max), 0);
+    while gains.len() < max {
+        let l = gain(&p)?;
+        // The first gains can sit at the steady state's (a covariance added on states that
+        // are not measured reaches the gain only through the dynamics): count to the last.
+        if (0..n).any(|i| (l.row(i) - steady.row(i)).amax() > reach[i]) {
+            needed = gains.len() + 1;
+        }
+        let next = a * ((&eye - &l * c) * &p) * a.transpose() + qn;
+        p = (&next + next.transpose()) * 0.5;
+        gains.push(l);
+    }
+    gains.truncate(needed);
+    Some(gains)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn startup_gains_begin_faster_and_reach_the_steady_state() {
+        // A position measured, a constant force on its velocity (the disturbance state of
+        // an offset-free filter): unsure of the force at the start, the filter weighs the
+        // first residuals more on it, then settles to the steady-state gain.
+        let t = 0.1;
+        let a = DMatrix::from_row_slice(3, 3, &[1.0, t, t * t / 2.0, 0.0, 1.0, t, 0.0, 0.0, 1.0]);
+        let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
+        let qn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1e-8, 1e-8, 1e-3]));
+        let rn = DMatrix::from_element(1, 1, 1e-4);
+        let steady = kalman_gain(&a, &c, &qn, &rn).unwrap();
+        let gains = kalman_startup_gains(&a, &c, &qn, &rn, &[0.0, 0.0, 1.0], 1e-2, 200).unwrap();
+        assert!(gains.len() > 2 && gains.len() < 200, "{} start-up gains", gains.len());
+        // The covariance on the force reaches its gain through the dynamics, so the first
+        // gain is the steady state's and the next ones weigh the force more.
+        assert!((gains[0][(2, 0)] - steady[(2, 0)]).abs() < 1e-9);
+        let fastest = gains[1..4].iter().map(|l| l[(2, 0)]).fold(0.0, f64::max);
+        assert!(fastest > 2.0 * steady[(2, 0)], "{fastest} vs {}", steady[(2, 0)]);
+        // They end before the cap, nearer the steady state than where they started from.
+        let off = |l: &DMatrix<f64>| (l - &steady).amax();
+        assert!(off(gains.last().unwrap()) < off(&gains[2]) / 10.0);
+        // Nothing added: nothing to start with.
+        assert!(kalman_startup_gains(&a, &c, &qn, &rn, &[0.0; 3], 1e-2, 200).unwrap().is_empty());
+    }
 
     #[test]
     fn dare_solution_satisfies_the_equation() {

@@ -254,6 +254,16 @@ pub struct KalmanSettings {
     /// (docs/robustness.md, "Position noise and the learning of forces"). 0 leaves the rate
     /// whatever the noise. Default [`DEFAULT_NOISE_REFERENCE`].
     pub noise_reference: [f64; 3],
+    /// Per position coordinate `[x y z]`, how unsure the filter is of that coordinate's force
+    /// when it starts, ≥ 0: the variance ((m/s²)², the force per unit of mass) added to the
+    /// steady-state covariance of that disturbance state at the first update, after which the
+    /// filter runs the time-varying gains that follow from it until they are back at the
+    /// steady state ([`crate::mpc::STARTUP_REACH`], at most [`crate::mpc::STARTUP_MAX`]
+    /// samples). A force present from the start (a wind blowing, a weight not the model's) is
+    /// then learnt within the first samples, however slowly the steady state learns it under
+    /// noise (docs/robustness.md, "The forces of the start"). 0 everywhere: the steady-state
+    /// gain from the first sample. Default [`DEFAULT_INITIAL_DISTURBANCE`].
+    pub initial_disturbance: [f64; 3],
     /// Learn the position sensor noise from the filter's residuals while the vehicle hovers
     /// (the first difference of `y − C x̂`, [`crate::mpc::NOISE_FORGETTING`]), and hold the
     /// position box as for stated noise of that size where it exceeds the stated one (while the
@@ -279,10 +289,22 @@ pub struct KalmanSettings {
 /// The default [`KalmanSettings::noise_reference`] (m): the vertical force (the weight the
 /// thrust answers, which gusts move little) is learnt at a thousandth of the calm rate under
 /// the robustness grid's 5 mm of position noise; the horizontal forces (wind, which a tilt
-/// answers) at the calm rate whatever the noise, because slowing them costs the swing under
-/// a wind blowing from the start more than it saves (docs/robustness.md, "Position noise and
-/// the learning of forces").
-pub const DEFAULT_NOISE_REFERENCE: [f64; 3] = [0.0, 0.0, 1.6e-4];
+/// answers) at a seventh of it there (half the rate at 2 mm), so that an approach is not
+/// braked and pushed by noise read as wind: the noisy paper mission's overshoot falls from
+/// 76 to 41 mm (median of 10 seeds). A wind blowing from the start, which that slowing would
+/// learn late, is left to the start-up gains ([`DEFAULT_INITIAL_DISTURBANCE`];
+/// docs/robustness.md, "Position noise and the learning of forces", "The forces of the start").
+pub const DEFAULT_NOISE_REFERENCE: [f64; 3] = [2e-3, 2e-3, 1.6e-4];
+
+/// The default [`KalmanSettings::initial_disturbance`] ((m/s²)²): the horizontal forces are
+/// not known at the start to about 3 m/s² (1.4 N on the paper's vehicle, seven times the wide
+/// grid's wind: next to nothing is assumed; 1 and 3 learn the wind from the start less well,
+/// 30 and more cost the flights told nothing of their noise). The vertical one is left at its
+/// steady state: learnt fast in the first samples, it reads the climb's transient under rotor
+/// lag the model does not have as force, and the thrust answers it (measured on the wide grid:
+/// 15 flights lost, 12 gained, among them the 20 %-lighter vehicles; docs/robustness.md, "The
+/// forces of the start").
+pub const DEFAULT_INITIAL_DISTURBANCE: [f64; 3] = [10.0, 10.0, 0.0];
 /// Most further models a Kalman bank takes; each costs a filter update (a nonlinear
 /// prediction) per step.
 pub const MAX_CABLE_BANK: usize = 4;
@@ -362,6 +384,7 @@ impl Default for KalmanSettings {
             disturbance: 4e-2,
             disturbance_scale: [1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4, 1.0, 1.0],
             noise_reference: DEFAULT_NOISE_REFERENCE,
+            initial_disturbance: DEFAULT_INITIAL_DISTURBANCE,
             estimate_noise: true,
             prediction: KalmanPrediction::Nonlinear,
             cable_bank: CableBank::NONE,
@@ -706,7 +729,13 @@ impl Settings {
         // cables); every model has a filter.
         let designs = 1 + self.bank_designs().len();
         let filters = self.bank_models().len() * 4 * (NX + NY) * (NX + NY); // a bank's further filters: A, B, C, L
-        (floats * designs + filters) * std::mem::size_of::<f64>()
+        // Every filter's start-up gains, at their most.
+        let startup = if self.kalman.initial_disturbance.iter().any(|&v| v > 0.0) {
+            (1 + self.bank_models().len()) * super::STARTUP_MAX * (NX + NY) * NY
+        } else {
+            0
+        };
+        (floats * designs + filters + startup) * std::mem::size_of::<f64>()
     }
 
     /// Checks a bound preview against these settings: finite values, only on sides the
@@ -873,6 +902,15 @@ impl Settings {
                     return Err(MpcError::invalid(
                         FieldPath::new("kalman.noise_reference").channel(Channels::Outputs, i),
                         "a finite position noise >= 0 (m)",
+                        v,
+                    ));
+                }
+            }
+            for (i, &v) in self.kalman.initial_disturbance.iter().enumerate() {
+                if !(v.is_finite() && (0.0..=1e6).contains(&v)) {
+                    return Err(MpcError::invalid(
+                        FieldPath::new("kalman.initial_disturbance").channel(Channels::Outputs, i),
+                        "a finite variance in [0, 1e6] ((m/s^2)^2)",
                         v,
                     ));
                 }

@@ -376,13 +376,13 @@ fn a_cable_bank_weighs_the_model_whose_cable_the_plant_has() {
         assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{w:?}");
         assert!(w[model] > 0.9, "a {cable} m cable: weights {w:?}");
     }
-    // Its memory: three priors of 16 states and 8 forces, three scores, and the noise
-    // estimate's 9 values. A score that is not finite and >= 0 is refused, and the controller
-    // is left as it was.
+    // Its memory: three priors of 16 states and 8 forces, three scores, the noise estimate's
+    // 9 values and the start-up's count of measurements. A score that is not finite and >= 0
+    // is refused, and the controller is left as it was.
     let mut c = fly(0.21);
     let st = c.state();
     let memory = st.estimator.clone().unwrap();
-    assert_eq!(memory.len(), 3 * (16 + 8) + 3 + 9);
+    assert_eq!(memory.len(), 3 * (16 + 8) + 3 + 9 + 1);
     let mut bad = st.clone();
     bad.estimator.as_mut().unwrap()[3 * (16 + 8) + 2] = -1.0;
     let e = c.set_state(&bad).unwrap_err();
@@ -1063,6 +1063,9 @@ fn stated_position_noise_slows_the_learning_of_that_coordinates_force_by_its_ref
     let expected_z = full(2) / (1.0 + (0.005_f64 / DEFAULT_NOISE_REFERENCE[2]).powi(2));
     assert!((k.disturbance_variance(2) - expected_z).abs() < 1e-15 * full(2));
     assert!(k.disturbance_variance(2) < 2e-3 * full(2), "a thousandth at 5 mm: {}", k.disturbance_variance(2) / full(2));
+    let expected_x = full(0) / (1.0 + (0.005_f64 / 0.002).powi(2));
+    assert!((k.disturbance_variance(0) - expected_x).abs() < 1e-15, "x at a seventh of the rate at 5 mm");
+    k.noise_reference[0] = 0.0;
     assert_eq!(k.disturbance_variance(0), full(0), "a zero reference ignores the noise");
     assert_eq!(k.disturbance_variance(6), full(6), "swing forces are not slowed");
     assert_eq!(k.disturbance_variance(1), full(1), "no noise on y");
@@ -1210,7 +1213,9 @@ fn learnt_noise_holds_the_box_as_stated_noise_would_and_round_trips_through_the_
     let mut b = with(false);
     let mut trimmed = st.clone();
     let memory = trimmed.estimator.as_mut().unwrap();
-    memory.truncate(memory.len() - 9);
+    // The noise estimate's 9 values stand before the start-up's count of measurements.
+    let n = memory.len();
+    memory.drain(n - 10..n - 1);
     b.set_state(&trimmed).unwrap();
     assert!(b.set_state(&st).is_err(), "a state with a noise memory does not fit a controller without one");
     let y = setpoint();
@@ -1225,8 +1230,66 @@ fn learnt_noise_holds_the_box_as_stated_noise_would_and_round_trips_through_the_
     let mut bad = st.clone();
     let memory = bad.estimator.as_mut().unwrap();
     let n = memory.len();
-    memory[n - 1] = 2.0;
+    memory[n - 2] = 2.0;
     let before = a.state();
     assert_eq!(a.set_state(&bad).unwrap_err().field(), "estimator");
     assert_eq!(a.state(), before);
+}
+
+#[test]
+fn the_filter_starts_unsure_of_the_horizontal_forces_and_counts_its_start_up_in_its_state() {
+    // Hovering at the reference on the linear plant, a constant x force of 0.5 m/s² acting
+    // from the first sample, the filter told 5 mm of position noise (so that its steady state
+    // learns the horizontal forces at a seventh of the calm rate): with the default start-up
+    // (`initial_disturbance` [10, 10, 0]) it weighs its first residuals more on the forces: its
+    // estimate of the x force (the own model's, in the estimator memory) reaches half the true
+    // one at the third measurement, where the steady-state gain takes six, and the vehicle is
+    // pushed off less. The count of measurements is the estimator memory's last value,
+    // restored with the state and checked.
+    let push = |initial: [f64; 3]| {
+        let mut s = tuned_instant();
+        s.kalman.initial_disturbance = initial;
+        s.kalman.noise_std[..3].copy_from_slice(&[0.005; 3]);
+        let mut c = Controller::new(s).unwrap();
+        let model = c.model().clone();
+        let u_eq = c.previous_input();
+        let mut x = State::zeros();
+        for (i, v) in [1.0, 2.0, 3.0].iter().enumerate() {
+            x[crate::model::OUTPUT_STATE_INDEX[i]] = *v;
+        }
+        let (ix, iv) = (crate::model::OUTPUT_STATE_INDEX[0], crate::model::OUTPUT_STATE_INDEX[0] + 1);
+        let (ts, a) = (c.settings().ts, 0.5);
+        let (mut worst, mut half): (f64, Option<usize>) = (0.0, None);
+        for k in 0..60 {
+            let out = step(&mut c, model.c * x, None);
+            x = linear_plant(&model, &x, &out.u, &u_eq);
+            x[ix] += a * ts * ts / 2.0;
+            x[iv] += a * ts;
+            worst = worst.max((x[ix] - 1.0).abs());
+            // The own model's prior: 16 states, then the forces `[x y z …]`.
+            if half.is_none() && c.state().estimator.unwrap()[16] >= a / 2.0 {
+                half = Some(k);
+            }
+        }
+        (worst, half.expect("the force is learnt"), c)
+    };
+    let (fast, fast_half, c) = push(DEFAULT_INITIAL_DISTURBANCE);
+    let (steady, steady_half, plain) = push([0.0; 3]);
+    assert!(fast_half <= 2 && steady_half >= 4, "half the force learnt at sample {fast_half} with the start-up, {steady_half} without");
+    assert!(fast < steady, "pushed off {fast} m with the start-up, {steady} m without");
+    let st = c.state();
+    let memory = st.estimator.as_ref().unwrap();
+    let longest = *memory.last().unwrap();
+    assert!(longest > 1.0 && longest < 1.0 + crate::mpc::STARTUP_MAX as f64, "count {longest}: the start-up ends before its cap");
+    assert_eq!(memory.len(), plain.state().estimator.unwrap().len() + 1, "one value more than without a start-up");
+    let mut restored = Controller::new(c.settings().clone()).unwrap();
+    restored.set_state(&st).unwrap();
+    assert_eq!(restored.state(), st);
+    for bad in [0.0, 0.5, longest + 1.0, f64::NAN] {
+        let mut wrong = st.clone();
+        *wrong.estimator.as_mut().unwrap().last_mut().unwrap() = bad;
+        let before = restored.state();
+        assert_eq!(restored.set_state(&wrong).unwrap_err().field(), "estimator", "count {bad}");
+        assert_eq!(restored.state(), before, "a refused state changes nothing");
+    }
 }

@@ -64,7 +64,10 @@ const QUARANTINE: TableDefinition<&str, &[u8]> = TableDefinition::new("quarantin
 /// 10: the Kalman settings say whether the position noise is learnt (`estimate_noise`); the
 /// estimator memory then ends with the estimate's 9 values.
 /// 11: a step reply's diagnostics carry the position noise learnt (`learnt_noise`).
-const FORMAT: u32 = 11;
+/// 12: the Kalman settings carry how unsure the filter starts of each position force
+/// (`initial_disturbance`); with start-up gains the estimator memory then ends with the count
+/// of measurements taken.
+const FORMAT: u32 = 12;
 
 /// Most queued changes committed in one transaction.
 const MAX_BATCH: usize = 4096;
@@ -1640,7 +1643,7 @@ mod tests {
     /// back. Bump `FORMAT` (old stores are then refused with a clear message), then put the new
     /// length and digest here.
     #[test]
-    fn the_record_layout_is_format_11() {
+    fn the_record_layout_is_format_12() {
         let mut pinned = SessionConfig::default();
         pinned.settings.actuator_lag = [0.0; crate::model::NU];
         pinned.settings.kalman.measurement = 1e-5;
@@ -1649,15 +1652,16 @@ mod tests {
         pinned.settings.torque_adaptation = Some(crate::mpc::TorqueAdaptation { prior: 0.03, forgetting: 0.99 });
         pinned.settings.kalman.noise_reference = [0.0, 0.0, 1.6e-4];
         pinned.settings.kalman.estimate_noise = true;
+        pinned.settings.kalman.initial_disturbance = [10.0, 10.0, 0.0];
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
         bytes.extend(sealed("replies", &reply_key("golden", 41), encode(&reply(41)).unwrap()));
         let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(FORMAT, 11, "FORMAT changed: update this test's name, length and digest with it");
+        assert_eq!(FORMAT, 12, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1775, "c63ccfe73f5072df2438d335f73ed6da56b60096347a27ddab0799f099f570ad"),
+            (1799, "d4359d810b40d3c01cf2569851a7ee5c4c8d4167ec8a67f9855a32476cef6f55"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

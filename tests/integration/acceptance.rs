@@ -280,7 +280,13 @@ fn a_vehicle_whose_inertia_is_not_the_model_s_flies_once_its_torques_are_adapted
         plain.torque_adaptation = None;
         plain.kalman.estimate_noise = false;
         let lost = fly(plain, &mission);
-        assert!(!lost.termination.is_completed(), "{mass}× mass, {inertia}× inertia: flew without the adaptation");
+        // Lost, or as good as: the 0.8× / 2× vehicle's swing reaches 13.8× the bounds without
+        // diverging since the filter learns the horizontal forces of the start fast.
+        assert!(
+            !lost.termination.is_completed() || swing_ratio(&lost) > 5.0,
+            "{mass}× mass, {inertia}× inertia: flew without the adaptation ({:.2}× the bounds)",
+            swing_ratio(&lost)
+        );
         let r = fly(Settings::tuned(), &mission);
         assert!(r.termination.is_completed(), "{mass}× mass, {inertia}× inertia: {:?}", r.termination);
         let worst = swing_ratio(&r);
@@ -294,9 +300,12 @@ fn under_sensor_noise_the_position_box_still_brakes_the_approach() {
     // a noise band further out, so that noisy predictions near the reference do not bias it,
     // and is priced in full past that band (docs/robustness.md, "Soft constraints, their
     // priority, and noise"); the band and the lowered L1 price hold only where the coordinate
-    // hovers, so an approach meets the box at its full price. Measured over these 10 seeds:
-    // overshoot median 76 mm (worst 174); with the band also in the approach the median was
-    // 105 mm, with the box nearly free (no band, a hundredth of the quadratic price) 155 mm.
+    // hovers, so an approach meets the box at its full price; and the horizontal forces are
+    // learnt at a seventh of the calm rate under this noise (`noise_reference` 2 mm), so the
+    // approach is not pushed by noise read as wind. Measured over these 10 seeds: overshoot
+    // median 41 mm (worst 99); with the horizontal forces at the calm rate 76 mm (worst 174),
+    // with the band also in the approach 105 mm, with the box nearly free (no band, a
+    // hundredth of the quadratic price) 155 mm.
     let noise = [0.005, 0.005, 0.005, 0.002, 0.002, 0.002, 0.002, 0.002];
     let mut s = Settings::tuned();
     s.kalman.noise_std = noise;
@@ -314,7 +323,7 @@ fn under_sensor_noise_the_position_box_still_brakes_the_approach() {
         .collect();
     overshoot.sort_by(f64::total_cmp);
     let median = (overshoot[4] + overshoot[5]) / 2.0;
-    assert!(median <= 0.09, "median overshoot {median:.3} m over 10 seeds: {overshoot:?}");
+    assert!(median <= 0.06, "median overshoot {median:.3} m over 10 seeds: {overshoot:?}");
 }
 
 #[test]

@@ -819,7 +819,8 @@ async fn a_session_takes_the_robustness_settings_a_mission_takes() {
     assert_eq!(c["kalman"]["noise_std"][0], 0.005);
     assert_eq!(c["kalman"]["disturbance_states"], true, "offset-free by default, as in missions");
     assert_eq!(c["kalman"]["prediction"], "nonlinear");
-    assert_eq!(c["kalman"]["noise_reference"], json!([0.0, 0.0, 0.00016]), "the vertical force is learnt slowly under noise");
+    assert_eq!(c["kalman"]["noise_reference"], json!([0.002, 0.002, 0.00016]), "the forces are learnt slowly under noise");
+    assert_eq!(c["kalman"]["initial_disturbance"], json!([10.0, 10.0, 0.0]), "the horizontal forces are learnt fast at the start");
     assert_eq!(c["kalman"]["estimate_noise"], true, "noise it is not told of is learnt");
     assert_eq!(c["actuator_lag"], json!([0.02, 0.02, 0.02, 0.02]));
     assert_eq!(c["penalty"]["scale"][0], 1e-4);
@@ -831,6 +832,10 @@ async fn a_session_takes_the_robustness_settings_a_mission_takes() {
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.kalman.noise_std[2]");
     let r = post(&app, "/v1/sessions", json!({"controller": {"kalman": {"noise_reference": [0, 0, -1]}}})).await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.kalman.noise_reference[2]");
+    let r = post(&app, "/v1/sessions", json!({"controller": {"kalman": {"initial_disturbance": [0, -1, 0]}}})).await;
+    assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.kalman.initial_disturbance[1]");
+    let r = post(&app, "/v1/sessions", json!({"controller": {"kalman": {"initial_disturbance": [1, 1]}}})).await;
+    assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.kalman.initial_disturbance");
     let r = post(&app, "/v1/sessions", json!({"controller": {"actuator_lag": [0, 0, 0, 20]}})).await;
     assert_problem(&r, StatusCode::UNPROCESSABLE_ENTITY, "controller.actuator_lag[3]");
 }

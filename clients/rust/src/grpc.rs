@@ -486,6 +486,7 @@ fn controller(c: &ControllerConfig) -> pb::ControllerConfig {
             disturbance: k.disturbance,
             disturbance_scale: k.disturbance_scale.map(Vec::from).unwrap_or_default(),
             noise_reference: k.noise_reference.map(Vec::from).unwrap_or_default(),
+            initial_disturbance: k.initial_disturbance.map(Vec::from).unwrap_or_default(),
             estimate_noise: k.estimate_noise,
             prediction: name(k.prediction, KalmanPrediction::as_str),
             cable_bank: k.cable_bank.clone().unwrap_or_default(),

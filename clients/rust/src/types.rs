@@ -293,9 +293,15 @@ pub struct KalmanSettings {
     pub disturbance_scale: Option<[f64; 8]>,
     /// Per position coordinate `[x y z]` (m), ≥ 0: the stated position noise (`noise_std`)
     /// at which that coordinate's force is learnt at half the rate; 0 ignores the noise.
-    /// Default `[0, 0, 0.00016]`.
+    /// Default `[0.002, 0.002, 0.00016]`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub noise_reference: Option<[f64; 3]>,
+    /// Per position coordinate `[x y z]` ((m/s²)²): how unsure the filter is of that
+    /// coordinate's force when it starts, so that a force present from the start is learnt
+    /// in the first samples; 0 everywhere: the steady-state gain from the first sample.
+    /// Default `[10, 10, 0]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_disturbance: Option<[f64; 3]>,
     /// Learn the position sensor noise from the filter's residuals while hovering; where it
     /// exceeds `noise_std`, the position box and the filter's z gain follow it. Default true.
     #[serde(skip_serializing_if = "Option::is_none")]

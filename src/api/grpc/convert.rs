@@ -130,6 +130,7 @@ pub(crate) fn controller_doc(c: pb::ControllerConfig) -> Result<ControllerDoc, F
                 disturbance: k.disturbance,
                 disturbance_scale: list(k.disturbance_scale),
                 noise_reference: list(k.noise_reference),
+                initial_disturbance: list(k.initial_disturbance),
                 estimate_noise: k.estimate_noise,
                 prediction: enum_name("controller.kalman.prediction", &k.prediction)?,
                 cable_bank: list(k.cable_bank),

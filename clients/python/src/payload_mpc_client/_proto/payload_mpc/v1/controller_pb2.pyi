@@ -51,7 +51,7 @@ class PhysicalParams(_message.Message):
     def __init__(self, quad_mass: _Optional[float] = ..., payload_mass: _Optional[float] = ..., arm_length: _Optional[float] = ..., cable_length: _Optional[float] = ..., gravity: _Optional[float] = ..., ix: _Optional[float] = ..., iy: _Optional[float] = ..., iz: _Optional[float] = ..., ip: _Optional[float] = ...) -> None: ...
 
 class KalmanSettings(_message.Message):
-    __slots__ = ("process", "identity", "measurement", "disturbance_states", "disturbance", "noise_std", "prediction", "disturbance_scale", "cable_bank", "noise_reference", "estimate_noise")
+    __slots__ = ("process", "identity", "measurement", "disturbance_states", "disturbance", "noise_std", "prediction", "disturbance_scale", "cable_bank", "noise_reference", "estimate_noise", "initial_disturbance")
     PROCESS_FIELD_NUMBER: _ClassVar[int]
     IDENTITY_FIELD_NUMBER: _ClassVar[int]
     MEASUREMENT_FIELD_NUMBER: _ClassVar[int]
@@ -63,6 +63,7 @@ class KalmanSettings(_message.Message):
     CABLE_BANK_FIELD_NUMBER: _ClassVar[int]
     NOISE_REFERENCE_FIELD_NUMBER: _ClassVar[int]
     ESTIMATE_NOISE_FIELD_NUMBER: _ClassVar[int]
+    INITIAL_DISTURBANCE_FIELD_NUMBER: _ClassVar[int]
     process: float
     identity: float
     measurement: float
@@ -74,7 +75,8 @@ class KalmanSettings(_message.Message):
     cable_bank: _containers.RepeatedScalarFieldContainer[float]
     noise_reference: _containers.RepeatedScalarFieldContainer[float]
     estimate_noise: bool
-    def __init__(self, process: _Optional[float] = ..., identity: _Optional[float] = ..., measurement: _Optional[float] = ..., disturbance_states: _Optional[bool] = ..., disturbance: _Optional[float] = ..., noise_std: _Optional[_Iterable[float]] = ..., prediction: _Optional[str] = ..., disturbance_scale: _Optional[_Iterable[float]] = ..., cable_bank: _Optional[_Iterable[float]] = ..., noise_reference: _Optional[_Iterable[float]] = ..., estimate_noise: _Optional[bool] = ...) -> None: ...
+    initial_disturbance: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, process: _Optional[float] = ..., identity: _Optional[float] = ..., measurement: _Optional[float] = ..., disturbance_states: _Optional[bool] = ..., disturbance: _Optional[float] = ..., noise_std: _Optional[_Iterable[float]] = ..., prediction: _Optional[str] = ..., disturbance_scale: _Optional[_Iterable[float]] = ..., cable_bank: _Optional[_Iterable[float]] = ..., noise_reference: _Optional[_Iterable[float]] = ..., estimate_noise: _Optional[bool] = ..., initial_disturbance: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class SoftPenalty(_message.Message):
     __slots__ = ("linear", "quadratic", "scale")
