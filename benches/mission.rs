@@ -95,11 +95,18 @@ fn bench_mission(cr: &mut Criterion) {
     });
     // The default (Kalman filter, its cable bank of three models, and an MPC design on its
     // own and on the bank's shorter cable: two designs) against the same with one filter (one
-    // design), both built in full.
-    for (name, bank) in [("controller_new_cold_default", true), ("controller_new_cold_one_filter", false)] {
+    // design) and the same without the filter's start-up gains, all built in full.
+    for (name, bank, startup) in [
+        ("controller_new_cold_default", true, true),
+        ("controller_new_cold_one_filter", false, true),
+        ("controller_new_cold_no_startup", true, false),
+    ] {
         let mut s = payload_mpc::mpc::Settings::tuned();
         if !bank {
             s.kalman.cable_bank = payload_mpc::mpc::CableBank::NONE;
+        }
+        if !startup {
+            s.kalman.initial_disturbance = [0.0; 3];
         }
         g.bench_function(name, |b| {
             b.iter_batched(|| s.clone(), |s| drop(black_box(Controller::new(s).unwrap())), BatchSize::SmallInput)
