@@ -14,7 +14,7 @@ use crate::model::{
     rk4_step, Input, LinearModel, Output, Params, State, NU, NX, NY, OUTPUT_STATE_INDEX,
 };
 
-use super::riccati::{kalman_gain, kalman_startup_gains};
+use super::riccati::{kalman_covariance, kalman_gain_of, kalman_startup_gains};
 use super::settings::{EstimatorKind, KalmanPrediction, KalmanSettings, MpcError};
 
 /// What the predictions start from at one step.
@@ -449,12 +449,18 @@ impl KalmanGains {
         };
         let undetectable =
             || MpcError::invalid("kalman", "a detectable design (the Riccati equation did not converge)", "these weights");
-        let gain = |s: &KalmanSettings| {
+        // A design's noise covariances and steady-state P; its gain.
+        let design = |s: &KalmanSettings| {
             let (qn, rn) = covariances(s);
-            kalman_gain(&a, &c, &qn, &rn).ok_or_else(undetectable)
+            let p = kalman_covariance(&a, &c, &qn, &rn).ok_or_else(undetectable)?;
+            Ok::<_, MpcError>((*s, qn, rn, p))
+        };
+        let gain = |d: &(KalmanSettings, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)| {
+            kalman_gain_of(&c, &d.3, &d.2).ok_or_else(undetectable)
         };
         let rn_inv = DVector::from_iterator(NY, s.measurement_variances().map(|v| 1.0 / v));
-        let l = gain(s)?;
+        let mut designs = vec![design(s)?];
+        let l = gain(&designs[0])?;
         // The z column of the designs for learnt z noise above the stated (the gains follow the
         // learnt noise as they follow the stated one: above all, the vertical force slows).
         let mut z_ladder = Vec::new();
@@ -462,7 +468,9 @@ impl KalmanGains {
             for &level in Z_NOISE_LADDER.iter().filter(|&&v| v > s.noise_std[2]) {
                 let mut t = *s;
                 t.noise_std[2] = level;
-                z_ladder.push((level, gain(&t)?.column(2).into_owned()));
+                let d = design(&t)?;
+                z_ladder.push((level, gain(&d)?.column(2).into_owned()));
+                designs.push(d);
             }
         }
         // The start-up gains: the forces of the first samples are not known
@@ -474,10 +482,14 @@ impl KalmanGains {
             if s.estimate_noise && s.noise_std[2] == 0.0 {
                 t.noise_std[2] = NOISE_PRIOR_Z;
             }
-            let (qn, rn) = covariances(&t);
+            // The own design, or the ladder's for the assumed z noise, when it is that one.
+            let d = match designs.iter().position(|d| d.0 == t) {
+                Some(i) => designs.swap_remove(i),
+                None => design(&t)?,
+            };
             let mut extra = vec![0.0; n];
             extra[NX..NX + 3].copy_from_slice(&s.initial_disturbance);
-            kalman_startup_gains(&a, &c, &qn, &rn, &extra, STARTUP_REACH, STARTUP_MAX).ok_or_else(undetectable)?
+            kalman_startup_gains(&a, &c, &d.1, &d.2, &d.3, &extra, STARTUP_REACH, STARTUP_MAX).ok_or_else(undetectable)?
         } else {
             Vec::new()
         };

@@ -40,62 +40,78 @@ pub fn lqr_gain(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatri
     Some(s.try_inverse()? * b.transpose() * x * a)
 }
 
-/// The steady-state Kalman gain `L = P Cᵀ (C P Cᵀ + Rn)⁻¹` (P the predicted covariance) for
-/// the update `x̂ = x̂⁻ + L (y − C x̂⁻)`.
-pub fn kalman_gain(a: &DMatrix<f64>, c: &DMatrix<f64>, qn: &DMatrix<f64>, rn: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let p = dare(&a.transpose(), &c.transpose(), qn, rn)?;
-    let s = c * &p * c.transpose() + rn;
-    Some(&p * c.transpose() * s.try_inverse()?)
+/// The steady-state predicted covariance P of the Kalman filter of the model `(A, C)` with
+/// process noise `Qn` and measurement noise `Rn`, for the update `x̂ = x̂⁻ + L (y − C x̂⁻)`
+/// with the gain [`kalman_gain_of`] P.
+pub fn kalman_covariance(a: &DMatrix<f64>, c: &DMatrix<f64>, qn: &DMatrix<f64>, rn: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    dare(&a.transpose(), &c.transpose(), qn, rn)
 }
 
+/// The Kalman gain `L = P Cᵀ (C P Cᵀ + Rn)⁻¹` of a predicted covariance P.
+pub fn kalman_gain_of(c: &DMatrix<f64>, p: &DMatrix<f64>, rn: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let s = c * p * c.transpose() + rn;
+    Some(p * c.transpose() * s.try_inverse()?)
+}
+
+/// How many gains from the start may sit at the steady state's before a start-up is taken to
+/// have nothing to add ([`kalman_startup_gains`]).
+const STARTUP_WAIT: usize = 4;
+
 /// The start-up gains of a Kalman filter that is less sure of its state at its first update
-/// than in the steady state: its predicted covariance then is `P + diag(extra)` (P the
-/// steady-state one), and the time-varying filter's gains `L_k = P_k Cᵀ (C P_k Cᵀ + Rn)⁻¹`,
-/// `P_{k+1} = A (I − L_k C) P_k Aᵀ + Qn` follow, for up to `max` updates. Returned: the gains
-/// up to the last that differs from the steady-state gain, row by row, by more than `tol`
-/// times that row's largest entry (none when every one is that close). `None` when the
-/// Riccati equation has no stabilizing solution or an innovation covariance is singular.
+/// than in the steady state: its predicted covariance then is `P + diag(extra)` (`p_ss` the
+/// steady-state P of [`kalman_covariance`]), and the time-varying filter's gains
+/// `L_k = P_k Cᵀ (C P_k Cᵀ + Rn)⁻¹`, `P_{k+1} = A (I − L_k C) P_k Aᵀ + Qn` follow, for up to
+/// `max` updates. Returned: the gains until one is back within `tol` of the steady-state gain,
+/// row by row relative to the row's largest entry, that one left out (none when the first
+/// [`STARTUP_WAIT`] are all that close). `None` when an innovation covariance is singular.
 pub fn kalman_startup_gains(
     a: &DMatrix<f64>,
     c: &DMatrix<f64>,
     qn: &DMatrix<f64>,
     rn: &DMatrix<f64>,
+    p_ss: &DMatrix<f64>,
     extra: &[f64],
     tol: f64,
     max: usize,
 ) -> Option<Vec<DMatrix<f64>>> {
-    let gain = |p: &DMatrix<f64>| -> Option<DMatrix<f64>> {
-        let s = c * p * c.transpose() + rn;
-        Some(p * c.transpose() * s.try_inverse()?)
-    };
-    let mut p = dare(&a.transpose(), &c.transpose(), qn, rn)?;
-    let steady = gain(&p)?;
+    let steady = kalman_gain_of(c, p_ss, rn)?;
     let floor = 1e-9 * steady.amax().max(1e-300);
     let reach: Vec<f64> = steady.row_iter().map(|r| tol * r.amax().max(floor)).collect();
+    let mut p = p_ss.clone();
     for (i, e) in extra.iter().enumerate() {
         p[(i, i)] += e;
     }
     let n = a.nrows();
     let eye = DMatrix::<f64>::identity(n, n);
-    let (mut gains, mut needed) = (Vec::with_capacity(max), 0);
+    let (mut gains, mut away) = (Vec::with_capacity(max), false);
     while gains.len() < max {
-        let l = gain(&p)?;
+        let l = kalman_gain_of(c, &p, rn)?;
         // The first gains can sit at the steady state's (a covariance added on states that
-        // are not measured reaches the gain only through the dynamics): count to the last.
-        if (0..n).any(|i| (l.row(i) - steady.row(i)).amax() > reach[i]) {
-            needed = gains.len() + 1;
+        // are not measured reaches the gain only through the dynamics): the start-up ends at
+        // the first gain back within reach after one that was not.
+        let near = (0..n).all(|i| (l.row(i) - steady.row(i)).amax() <= reach[i]);
+        if near && (away || gains.len() + 1 >= STARTUP_WAIT) {
+            if !away {
+                gains.clear();
+            }
+            break;
         }
+        away |= !near;
         let next = a * ((&eye - &l * c) * &p) * a.transpose() + qn;
         p = (&next + next.transpose()) * 0.5;
         gains.push(l);
     }
-    gains.truncate(needed);
     Some(gains)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The steady-state Kalman gain.
+    fn kalman_gain(a: &DMatrix<f64>, c: &DMatrix<f64>, qn: &DMatrix<f64>, rn: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+        kalman_gain_of(c, &kalman_covariance(a, c, qn, rn)?, rn)
+    }
 
     #[test]
     fn startup_gains_begin_faster_and_reach_the_steady_state() {
@@ -108,7 +124,8 @@ mod tests {
         let qn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1e-8, 1e-8, 1e-3]));
         let rn = DMatrix::from_element(1, 1, 1e-4);
         let steady = kalman_gain(&a, &c, &qn, &rn).unwrap();
-        let gains = kalman_startup_gains(&a, &c, &qn, &rn, &[0.0, 0.0, 1.0], 1e-2, 200).unwrap();
+        let p_ss = kalman_covariance(&a, &c, &qn, &rn).unwrap();
+        let gains = kalman_startup_gains(&a, &c, &qn, &rn, &p_ss, &[0.0, 0.0, 1.0], 1e-2, 200).unwrap();
         assert!(gains.len() > 2 && gains.len() < 200, "{} start-up gains", gains.len());
         // The covariance on the force reaches its gain through the dynamics, so the first
         // gain is the steady state's and the next ones weigh the force more.
@@ -119,7 +136,7 @@ mod tests {
         let off = |l: &DMatrix<f64>| (l - &steady).amax();
         assert!(off(gains.last().unwrap()) < off(&gains[2]) / 10.0);
         // Nothing added: nothing to start with.
-        assert!(kalman_startup_gains(&a, &c, &qn, &rn, &[0.0; 3], 1e-2, 200).unwrap().is_empty());
+        assert!(kalman_startup_gains(&a, &c, &qn, &rn, &p_ss, &[0.0; 3], 1e-2, 200).unwrap().is_empty());
     }
 
     #[test]
