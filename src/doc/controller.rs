@@ -221,7 +221,7 @@ pub struct KalmanDoc {
     /// filter is of that coordinate's force when it starts. The first samples then learn a
     /// force present from the start (a wind blowing) fast, with the time-varying gains that
     /// follow, before the steady-state rate takes over (docs/robustness.md, "The forces of the
-    /// start"); 0 everywhere: the steady-state gain from the first sample. Default `[10, 10, 0]`.
+    /// start"); 0 everywhere: the steady-state gain from the first sample. Default `[3, 3, 0]`.
     pub initial_disturbance: Option<Vec<f64>>,
     /// Learn the position sensor noise from the filter's residuals while hovering, and hold
     /// the position box and pick the filter's z gain as for stated noise of that size where it

@@ -121,6 +121,13 @@ pub struct Kalman {
 /// largest entry, for the start-up to end ([`KalmanSettings::initial_disturbance`]).
 pub const STARTUP_REACH: f64 = 1e-2;
 
+/// The x and y position noise (m) the start-up gains are designed for when none is stated and
+/// the noise estimate is on ([`KalmanSettings::initial_disturbance`]): a start-up designed for
+/// none reads noise it is not told of as force at once, and the approach overshoots (the paper
+/// mission under 5 mm told nothing: 66 mm median, 40 mm designed for 5 mm; docs/robustness.md,
+/// "The forces of the start"). The steady-state gains are not moved by it.
+pub const STARTUP_NOISE_XY: f64 = 5e-3;
+
 /// Most start-up gains a filter keeps: 40 samples (4 s at the paper's 0.1 s). The default
 /// start-up reaches [`STARTUP_REACH`] within 8 samples with no noise stated, 11 with 5 mm and 21
 /// with 2 cm of position noise stated; a slower one ends here and takes the steady-state gain.
@@ -475,12 +482,18 @@ impl KalmanGains {
         }
         // The start-up gains: the forces of the first samples are not known
         // (`initial_disturbance`), so the filter weighs its first residuals more on them. They
-        // are designed for the z noise the filter starts with: the stated, or, with the noise
-        // estimate and none stated, [`NOISE_PRIOR_Z`] (the estimate has no evidence yet).
+        // are designed for the noise the filter starts with: the stated, or, with the noise
+        // estimate and none stated (it has no evidence yet), [`NOISE_PRIOR_Z`] on z and
+        // [`STARTUP_NOISE_XY`] on x and y.
         let startup = if nd == NY && s.initial_disturbance.iter().any(|&v| v > 0.0) {
             let mut t = *s;
             if s.estimate_noise && s.noise_std[2] == 0.0 {
                 t.noise_std[2] = NOISE_PRIOR_Z;
+            }
+            for c in 0..2 {
+                if s.estimate_noise && s.noise_std[c] == 0.0 {
+                    t.noise_std[c] = STARTUP_NOISE_XY;
+                }
             }
             // The own design, or the ladder's for the assumed z noise, when it is that one.
             let d = match designs.iter().position(|d| d.0 == t) {

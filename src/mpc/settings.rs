@@ -261,8 +261,11 @@ pub struct KalmanSettings {
     /// steady state ([`crate::mpc::STARTUP_REACH`], at most [`crate::mpc::STARTUP_MAX`]
     /// samples). A force present from the start (a wind blowing, a weight not the model's) is
     /// then learnt within the first samples, however slowly the steady state learns it under
-    /// noise (docs/robustness.md, "The forces of the start"). 0 everywhere: the steady-state
-    /// gain from the first sample. Default [`DEFAULT_INITIAL_DISTURBANCE`].
+    /// noise (docs/robustness.md, "The forces of the start"). The start-up is designed for the
+    /// stated noise, or with [`KalmanSettings::estimate_noise`] and none stated for
+    /// [`crate::mpc::STARTUP_NOISE_XY`] on x, y and [`crate::mpc::NOISE_PRIOR_Z`] on z. 0
+    /// everywhere: the steady-state gain from the first sample. Default
+    /// [`DEFAULT_INITIAL_DISTURBANCE`].
     pub initial_disturbance: [f64; 3],
     /// Learn the position sensor noise from the filter's residuals while the vehicle hovers
     /// (the first difference of `y − C x̂`, [`crate::mpc::NOISE_FORGETTING`]), and hold the
@@ -297,14 +300,17 @@ pub struct KalmanSettings {
 pub const DEFAULT_NOISE_REFERENCE: [f64; 3] = [2e-3, 2e-3, 1.6e-4];
 
 /// The default [`KalmanSettings::initial_disturbance`] ((m/s²)²): the horizontal forces are
-/// not known at the start to about 3 m/s² (1.4 N on the paper's vehicle, seven times the wide
-/// grid's wind: next to nothing is assumed; 1 and 3 learn the wind from the start less well,
-/// 30 and more cost the flights told nothing of their noise). The vertical one is left at its
+/// not known at the start to about 1.7 m/s² (0.75 N on the paper's vehicle, almost four times
+/// the wide grid's wind). Larger learns the wind from the start a little better and reads more
+/// of a mismatched model's climb as force (10: one more of the wide grid's 90 wind flights and
+/// 2 more of the 192 off-grid ones within 1.5×, but 3 fewer of 96 mismatched flights told
+/// nothing of their noise, and their overshoot 54 → 69 mm; 1: 2 fewer off-grid wind flights).
+/// The vertical one is left at its
 /// steady state: learnt fast in the first samples, it reads the climb's transient under rotor
 /// lag the model does not have as force, and the thrust answers it (measured on the wide grid:
 /// 15 flights lost, 12 gained, among them the 20 %-lighter vehicles; docs/robustness.md, "The
 /// forces of the start").
-pub const DEFAULT_INITIAL_DISTURBANCE: [f64; 3] = [10.0, 10.0, 0.0];
+pub const DEFAULT_INITIAL_DISTURBANCE: [f64; 3] = [3.0, 3.0, 0.0];
 /// Most further models a Kalman bank takes; each costs a filter update (a nonlinear
 /// prediction) per step.
 pub const MAX_CABLE_BANK: usize = 4;

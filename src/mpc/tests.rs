@@ -810,10 +810,13 @@ fn a_noisy_position_bound_is_held_its_noise_band_further_out_also_when_the_previ
     // past the bound (docs/robustness.md, "Soft constraints, their priority, and noise"). With
     // x ≤ 0.5 and the reference at 1 the vehicle is held near the bound without noise and the
     // band further out with σ = 5 cm on x; a bound the preview moves gets the same band, bit
-    // for bit; a hard bound gets none.
+    // for bit; a hard bound gets none. (The x force is learnt at the calm rate from the first
+    // sample here, so that both flights settle within the 80 samples whatever the noise.)
     let fly = |sigma: f64, preview: bool| -> (Vec<ControlOutput>, f64) {
         let mut s = Settings::tuned();
         s.kalman.noise_std[0] = sigma;
+        s.kalman.noise_reference[0] = 0.0;
+        s.kalman.initial_disturbance = [0.0; 3];
         if !preview {
             s.constraints.outputs.upper[0] = 0.5;
         }
@@ -1213,9 +1216,13 @@ fn learnt_noise_holds_the_box_as_stated_noise_would_and_round_trips_through_the_
     let mut b = with(false);
     let mut trimmed = st.clone();
     let memory = trimmed.estimator.as_mut().unwrap();
-    // The noise estimate's 9 values stand before the start-up's count of measurements.
+    // The noise estimate's 9 values stand before the start-up's count of measurements, and
+    // without the estimate the start-up is designed for no x, y noise, so it is shorter: the
+    // count is that of its end.
     let n = memory.len();
     memory.drain(n - 10..n - 1);
+    let ended = *hover_with_noise(0.005, 0.0, false, 100).state().estimator.unwrap().last().unwrap();
+    *memory.last_mut().unwrap() = ended;
     b.set_state(&trimmed).unwrap();
     assert!(b.set_state(&st).is_err(), "a state with a noise memory does not fit a controller without one");
     let y = setpoint();
@@ -1241,7 +1248,7 @@ fn the_filter_starts_unsure_of_the_horizontal_forces_and_counts_its_start_up_in_
     // Hovering at the reference on the linear plant, a constant x force of 0.5 m/s² acting
     // from the first sample, the filter told 5 mm of position noise (so that its steady state
     // learns the horizontal forces at a seventh of the calm rate): with the default start-up
-    // (`initial_disturbance` [10, 10, 0]) it weighs its first residuals more on the forces: its
+    // (`initial_disturbance` [3, 3, 0]) it weighs its first residuals more on the forces: its
     // estimate of the x force (the own model's, in the estimator memory) reaches half the true
     // one at the third measurement, where the steady-state gain takes six, and the vehicle is
     // pushed off less. The count of measurements is the estimator memory's last value,

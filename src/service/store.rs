@@ -1652,7 +1652,7 @@ mod tests {
         pinned.settings.torque_adaptation = Some(crate::mpc::TorqueAdaptation { prior: 0.03, forgetting: 0.99 });
         pinned.settings.kalman.noise_reference = [0.0, 0.0, 1.6e-4];
         pinned.settings.kalman.estimate_noise = true;
-        pinned.settings.kalman.initial_disturbance = [10.0, 10.0, 0.0];
+        pinned.settings.kalman.initial_disturbance = [3.0, 3.0, 0.0];
         let config = ConfigRecord::new([7; 32], &pinned);
         let mut bytes = sealed("config", "golden", encode(&config).unwrap());
         bytes.extend(sealed("state", "golden", encode(&state(42)).unwrap()));
@@ -1661,7 +1661,7 @@ mod tests {
         assert_eq!(FORMAT, 12, "FORMAT changed: update this test's name, length and digest with it");
         assert_eq!(
             (bytes.len(), digest.as_str()),
-            (1799, "d4359d810b40d3c01cf2569851a7ee5c4c8d4167ec8a67f9855a32476cef6f55"),
+            (1799, "16b257326262317bacea899fd742ef16f2a43f2c59c02156daed92c94ea86de6"),
             "the store's record layout changed (see this test's comment): bump FORMAT"
         );
     }

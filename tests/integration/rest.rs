@@ -820,7 +820,7 @@ async fn a_session_takes_the_robustness_settings_a_mission_takes() {
     assert_eq!(c["kalman"]["disturbance_states"], true, "offset-free by default, as in missions");
     assert_eq!(c["kalman"]["prediction"], "nonlinear");
     assert_eq!(c["kalman"]["noise_reference"], json!([0.002, 0.002, 0.00016]), "the forces are learnt slowly under noise");
-    assert_eq!(c["kalman"]["initial_disturbance"], json!([10.0, 10.0, 0.0]), "the horizontal forces are learnt fast at the start");
+    assert_eq!(c["kalman"]["initial_disturbance"], json!([3.0, 3.0, 0.0]), "the horizontal forces are learnt fast at the start");
     assert_eq!(c["kalman"]["estimate_noise"], true, "noise it is not told of is learnt");
     assert_eq!(c["actuator_lag"], json!([0.02, 0.02, 0.02, 0.02]));
     assert_eq!(c["penalty"]["scale"][0], 1e-4);

@@ -128,7 +128,7 @@ fn the_suite_fails_a_controller_that_is_not_offset_free() {
 fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_times_the_bounds() {
     // Everything at once over products of the conditions, the controller told none of them
     // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust,
-    // sensor-bias or vehicle case lost, and 409 of the 435 within 1.5× the bounds: 74 of the
+    // sensor-bias or vehicle case lost, and 408 of the 435 within 1.5× the bounds: 73 of the
     // 90 with wind from the start (70 before the start-up gains, 66 with the horizontal forces
     // slowed under noise and no start-up; 46 of the 50 noisy vehicles, 47 before; 74 while the vertical force was learnt at the calm rate
     // under noise, when 86 of the 90 mismatched payloads and 38 of the 45 with 30 ms of lag
@@ -165,9 +165,9 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
 #[test]
 fn a_wind_blowing_from_the_start_is_learnt_in_the_first_samples() {
     // 0.2 N from t = 0 on 0.2–0.25 m cables under 5 mm / 2 mrad of noise, told. The filter
-    // starts unsure of the horizontal forces (`initial_disturbance` [10, 10, 0]) and learns
+    // starts unsure of the horizontal forces (`initial_disturbance` [3, 3, 0]) and learns
     // the wind within the first samples, however slowly the steady state learns it under this
-    // noise: within 1.3× the bounds (1.15–1.23×). From the steady-state gain they swing
+    // noise: within 1.3× the bounds (1.08–1.18×). From the steady-state gain they swing
     // 1.57–1.70× (docs/robustness.md, "The forces of the start").
     let names = [
         "wide-wind/0.015kg-0.25m-lag0ms-seed0-0.2N@0",

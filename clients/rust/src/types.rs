@@ -299,7 +299,7 @@ pub struct KalmanSettings {
     /// Per position coordinate `[x y z]` ((m/s²)²): how unsure the filter is of that
     /// coordinate's force when it starts, so that a force present from the start is learnt
     /// in the first samples; 0 everywhere: the steady-state gain from the first sample.
-    /// Default `[10, 10, 0]`.
+    /// Default `[3, 3, 0]`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub initial_disturbance: Option<[f64; 3]>,
     /// Learn the position sensor noise from the filter's residuals while hovering; where it
