@@ -129,8 +129,9 @@ pub const STARTUP_REACH: f64 = 1e-2;
 pub const STARTUP_NOISE_XY: f64 = 5e-3;
 
 /// Most start-up gains a filter keeps: 40 samples (4 s at the paper's 0.1 s). The default
-/// start-up reaches [`STARTUP_REACH`] within 8 samples with no noise stated, 11 with 5 mm and 21
-/// with 2 cm of position noise stated; a slower one ends here and takes the steady-state gain.
+/// start-up reaches [`STARTUP_REACH`] within 8 samples for no noise (none stated, the noise
+/// estimate off), 11 for 5 mm (stated, or [`STARTUP_NOISE_XY`] assumed) and 21 with 2 cm
+/// stated; a slower one ends here and takes the steady-state gain.
 pub const STARTUP_MAX: usize = 40;
 
 /// Largest log-likelihood deficit a bank's model can fall behind the best one (a weight of
