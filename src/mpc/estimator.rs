@@ -571,7 +571,7 @@ impl KalmanGains {
     /// z noise learnt above the stated, `z_change` is what the z column of the gain gains for
     /// it ([`KalmanGains::z_column`] of the own model, less its own column). After `seen`
     /// measurements, while the start-up lasts, its gain is used instead, as it was designed
-    /// (for the z noise the filter starts with), and `z_change` is not.
+    /// (for the noise the filter starts with), and `z_change` is not.
     fn correct(
         &self,
         prior: Option<&DVector<f64>>,
