@@ -1250,7 +1250,7 @@ fn the_filter_starts_unsure_of_the_horizontal_forces_and_counts_its_start_up_in_
     // learns the horizontal forces at a seventh of the calm rate): with the default start-up
     // (`initial_disturbance` [3, 3, 0]) it weighs its first residuals more on the forces: its
     // estimate of the x force (the own model's, in the estimator memory) reaches half the true
-    // one at the third measurement, where the steady-state gain takes six, and the vehicle is
+    // one by the third measurement, where the steady-state gain takes six, and the vehicle is
     // pushed off less. The count of measurements is the estimator memory's last value,
     // restored with the state and checked.
     let push = |initial: [f64; 3]| {

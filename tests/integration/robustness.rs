@@ -130,12 +130,13 @@ fn the_wide_grid_loses_no_mission_and_flies_nine_in_ten_within_one_and_a_half_ti
     // (docs/robustness.md, "The wide grid"). Measured: no payload, cable, lag, wind, gust,
     // sensor-bias or vehicle case lost, and 408 of the 435 within 1.5× the bounds: 73 of the
     // 90 with wind from the start (70 before the start-up gains, 66 with the horizontal forces
-    // slowed under noise and no start-up; 46 of the 50 noisy vehicles, 47 before; 74 while the vertical force was learnt at the calm rate
-    // under noise, when 86 of the 90 mismatched payloads and 38 of the 45 with 30 ms of lag
-    // flew within; 62 while the box on a noisy position channel had no band
-    // and a hundredth of its price) (without the torque adaptation 8 of each 50 vehicles were
-    // lost and 36 and 34 flew within; following the bank's longer cable too lost 18 and 17; the one filter loses
-    // 27 of the 90 mismatched payloads and 18 of the 45 with 30 ms of lag).
+    // slowed under noise and no start-up; 74 while the vertical force was learnt at the calm
+    // rate under noise, when 86 of the 90 mismatched payloads and 38 of the 45 with 30 ms of
+    // lag flew within; 62 while the box on a noisy position channel had no band and a
+    // hundredth of its price), 46 of the 50 noisy vehicles (47 before the start-up gains)
+    // (without the torque adaptation 8 of each 50 vehicles were lost and 36 and 34 flew
+    // within; following the bank's longer cable too lost 18 and 17; the one filter loses 27 of
+    // the 90 mismatched payloads and 18 of the 45 with 30 ms of lag).
     let cases = robustness_cases(Grid::Wide);
     assert_eq!(cases.len(), 435);
     let mut names: Vec<&str> = cases.iter().map(|c| c.name.as_str()).collect();
