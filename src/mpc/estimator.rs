@@ -461,14 +461,12 @@ impl KalmanGains {
         let design = |s: &KalmanSettings| {
             let (qn, rn) = covariances(s);
             let p = kalman_covariance(&a, &c, &qn, &rn).ok_or_else(undetectable)?;
-            Ok::<_, MpcError>((*s, qn, rn, p))
+            Ok::<_, MpcError>((qn, rn, p))
         };
-        let gain = |d: &(KalmanSettings, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)| {
-            kalman_gain_of(&c, &d.3, &d.2).ok_or_else(undetectable)
-        };
+        let gain = |(_, rn, p): &(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)| kalman_gain_of(&c, p, rn).ok_or_else(undetectable);
         let rn_inv = DVector::from_iterator(NY, s.measurement_variances().map(|v| 1.0 / v));
-        let mut designs = vec![design(s)?];
-        let l = gain(&designs[0])?;
+        let own = design(s)?;
+        let l = gain(&own)?;
         // The z column of the designs for learnt z noise above the stated (the gains follow the
         // learnt noise as they follow the stated one: above all, the vertical force slows).
         let mut z_ladder = Vec::new();
@@ -476,9 +474,7 @@ impl KalmanGains {
             for &level in Z_NOISE_LADDER.iter().filter(|&&v| v > s.noise_std[2]) {
                 let mut t = *s;
                 t.noise_std[2] = level;
-                let d = design(&t)?;
-                z_ladder.push((level, gain(&d)?.column(2).into_owned()));
-                designs.push(d);
+                z_ladder.push((level, gain(&design(&t)?)?.column(2).into_owned()));
             }
         }
         // The start-up gains: the forces of the first samples are not known
@@ -496,14 +492,11 @@ impl KalmanGains {
                     t.noise_std[c] = STARTUP_NOISE_XY;
                 }
             }
-            // The own design, or the ladder's for the assumed z noise, when it is that one.
-            let d = match designs.iter().position(|d| d.0 == t) {
-                Some(i) => designs.swap_remove(i),
-                None => design(&t)?,
-            };
+            // The own design when the start-up assumes nothing (noise stated, or the estimate off).
+            let d = if t == *s { own } else { design(&t)? };
             let mut extra = vec![0.0; n];
             extra[NX..NX + 3].copy_from_slice(&s.initial_disturbance);
-            kalman_startup_gains(&a, &c, &d.1, &d.2, &d.3, &extra, STARTUP_REACH, STARTUP_MAX).ok_or_else(undetectable)?
+            kalman_startup_gains(&a, &c, &d.0, &d.1, &d.2, &extra, STARTUP_REACH, STARTUP_MAX).ok_or_else(undetectable)?
         } else {
             Vec::new()
         };
